@@ -1,0 +1,5 @@
+import sys
+
+from magjax.cli import main
+
+sys.exit(main())

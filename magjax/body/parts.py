@@ -1,0 +1,92 @@
+"""Split full-body poses into EMAGE's per-part vectors and merge them back.
+
+Dimension legend: ``[...]`` any leading dims (e.g. ``[B, T]``).
+
+Part vectors (ascending joint order inside each part, 6 values per joint, rot6d = first two rows):
+
+=======  =====================================================  =====
+part     content                                                dims
+=======  =====================================================  =====
+upper    13 joints (3, 6, 9, 12-21)                             78
+hands    30 joints (25-54)                                      180
+lower    9 joints (0, 1, 2, 4, 5, 7, 8, 10, 11) + trans 3       61
+         + foot contact 4 (joints 7, 8, 10, 11)
+=======  =====================================================  =====
+"""
+
+from __future__ import annotations
+
+from typing import Mapping
+
+import jax.numpy as jnp
+import numpy as np
+
+from magjax.body import skeleton
+from magjax.geometry import IDENTITY_ROT6D
+
+PART_NAMES: tuple[str, ...] = ("upper", "hands", "lower")
+PART_JOINTS: dict[str, tuple[int, ...]] = {
+    "upper": skeleton.UPPER_JOINTS,
+    "hands": skeleton.HANDS_JOINTS,
+    "lower": skeleton.LOWER_JOINTS,
+}
+#: Width of each part vector.
+PART_DIMS: dict[str, int] = {"upper": 78, "hands": 180, "lower": 61}
+
+
+def split_parts(rot6d, trans, contact) -> dict[str, jnp.ndarray]:
+    """Full-body rot6d to part vectors.
+
+    Args:
+      rot6d: [..., 55, 6] or [..., 330] per-joint 6D rotations.
+      trans: [..., 3] root translation (metres).
+      contact: [..., 4] foot contact of joints 7, 8, 10, 11 (0 or 1).
+    Returns:
+      ``{"upper": [..., 78], "hands": [..., 180], "lower": [..., 61]}``.
+    """
+    rot6d = jnp.asarray(rot6d)
+    if rot6d.shape[-1] == 330:
+        rot6d = rot6d.reshape(*rot6d.shape[:-1], 55, 6)
+    if rot6d.shape[-2:] != (55, 6):
+        raise ValueError(f"rot6d must be [..., 55, 6] or [..., 330], got {rot6d.shape}")
+    lead = rot6d.shape[:-2]
+    out = {}
+    for name in PART_NAMES:
+        idx = np.asarray(PART_JOINTS[name])
+        out[name] = rot6d[..., idx, :].reshape(*lead, 6 * len(idx))
+    out["lower"] = jnp.concatenate(
+        [out["lower"], jnp.broadcast_to(trans, lead + (3,)), jnp.broadcast_to(contact, lead + (4,))], axis=-1
+    )
+    return out
+
+
+def merge_parts(parts: Mapping[str, jnp.ndarray], jaw=None, eyes=None):
+    """Part vectors back to full-body rot6d.
+
+    Args:
+      parts: ``{"upper": [..., 78], "hands": [..., 180], "lower": [..., 61]}``.
+      jaw: optional [..., 6] jaw rot6d; identity when omitted (the gesture model does not model it).
+      eyes: optional [..., 2, 6] eye rot6d; identity when omitted (EMAGE leaves eyes at zero).
+    Returns:
+      ``(rot6d [..., 55, 6], trans [..., 3], contact [..., 4])``.
+    """
+    missing = [n for n in PART_NAMES if n not in parts]
+    if missing:
+        raise ValueError(f"merge_parts needs parts {PART_NAMES}; missing {missing}")
+    for name in PART_NAMES:
+        if parts[name].shape[-1] != PART_DIMS[name]:
+            raise ValueError(f"part {name!r} must have {PART_DIMS[name]} dims, got {parts[name].shape}")
+    lead = jnp.broadcast_shapes(*(parts[n].shape[:-1] for n in PART_NAMES))
+    dtype = parts["upper"].dtype
+    ident = jnp.asarray(IDENTITY_ROT6D, dtype)
+    full = jnp.broadcast_to(ident, lead + (55, 6))
+    for name in PART_NAMES:
+        idx = np.asarray(PART_JOINTS[name])
+        vec = jnp.broadcast_to(parts[name], lead + (PART_DIMS[name],))
+        full = full.at[..., idx, :].set(vec[..., : 6 * len(idx)].reshape(*lead, len(idx), 6))
+    if jaw is not None:
+        full = full.at[..., skeleton.JAW_JOINT, :].set(jnp.broadcast_to(jaw, lead + (6,)))
+    if eyes is not None:
+        full = full.at[..., np.asarray(skeleton.EYE_JOINTS), :].set(jnp.broadcast_to(eyes, lead + (2, 6)))
+    lower = jnp.broadcast_to(parts["lower"], lead + (61,))
+    return full, lower[..., 54:57], lower[..., 57:61]

@@ -1,0 +1,156 @@
+"""The ``magjax`` command line. ``magjax <command> --help`` explains each command."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import logging
+import os
+import sys
+import time
+
+from magjax.errors import MagjaxError
+
+log = logging.getLogger("magjax")
+
+
+def _add_config_args(p: argparse.ArgumentParser, default: str | None) -> None:
+    p.add_argument("--config", default=default, help=f"config file[:variant] (default: {default})")
+
+
+def _split_overrides(argv):
+    """Pull ``--config.a.b=v`` items out of argv (argparse cannot declare them)."""
+    overrides = [a for a in argv if a.startswith("--config.")]
+    return [a for a in argv if not a.startswith("--config.")], overrides
+
+
+def _print_table(rows: list[dict]) -> None:
+    if not rows:
+        print("(no sequences)")
+        return
+    cols = list(rows[0])
+    fmt = lambda v: f"{v:.2f}" if isinstance(v, float) else str(v)
+    widths = [max(len(c), *(len(fmt(r[c])) for r in rows)) for c in cols]
+    print("  ".join(c.ljust(w) for c, w in zip(cols, widths)))
+    for r in rows:
+        print("  ".join(fmt(r[c]).ljust(w) for c, w in zip(cols, widths)))
+
+
+# ----------------------------------------------------------------------------------------- make-data
+def cmd_make_data_synthetic(args, overrides) -> int:
+    from magjax.config import load_config, to_dataclass
+    from magjax.data.synthetic import SyntheticConfig, make_synthetic_corpus
+
+    cfg = load_config(args.config, overrides)
+    for name in ("seed", "speakers", "minutes"):
+        if getattr(args, name) is not None:
+            cfg[name] = type(cfg[name])(getattr(args, name))
+    scfg = to_dataclass(SyntheticConfig, cfg)
+    t0 = time.perf_counter()
+    info = make_synthetic_corpus(args.out, scfg)
+    print(
+        f"wrote a synthetic BEAT2-format corpus (not BEAT2) to {info['root']}: {info['sequences']} sequences, "
+        f"{info['seconds'] / 60:.1f} min, speakers {', '.join(info['speakers'])} in {time.perf_counter() - t0:.1f} s"
+    )
+    return 0
+
+
+def cmd_make_data_show(args, overrides) -> int:
+    from magjax.data.show import convert_show
+
+    info = convert_show(args.src, args.out, trust_pickle=args.trust_pickle, seed=args.seed)
+    print(f"converted {info['sequences']} SHOW clips ({info['minutes']:.1f} min) of {', '.join(info['speakers'])} to {args.out}")
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------- info
+def cmd_info(args, overrides) -> int:
+    from magjax.config import load_config, to_dataclass
+    from magjax.data.beat2 import Beat2Corpus, Beat2DataConfig
+
+    cfg = load_config(args.config, overrides)
+    if args.root:
+        cfg.root = args.root
+    dcfg = to_dataclass(Beat2DataConfig, cfg)
+    corpus = Beat2Corpus.from_config(dcfg)
+    rows = corpus.summary(split=args.split, speakers=dcfg.speakers or None)
+    print(f"{corpus.root}: {len(corpus)} sequences listed in the split file")
+    _print_table(rows)
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------- demo
+def cmd_demo(args, overrides) -> int:
+    from magjax.demo import run_demo
+
+    run_demo(args.out, quick=args.quick)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="magjax",
+        description="MAG co-speech gesture generation in JAX: data, training, generation, evaluation.",
+        epilog="Config overrides: append --config.KEY=VALUE (e.g. --config.speakers=2) to commands with --config.",
+    )
+    parser.add_argument("--debug", action="store_true", help="show tracebacks instead of one-line errors")
+    parser.add_argument("-v", "--verbose", action="store_true", help="log progress and conversions")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    p = sub.add_parser("demo", help="run the whole pipeline on the built-in synthetic corpus",
+                       description="Make the synthetic corpus and run every stage magjax has on it, printing where each result is.")
+    p.add_argument("--out", default="demo_out", help="output directory (reused when run again)")
+    p.add_argument("--quick", action="store_true", help="tiny sizes (what the test suite runs)")
+    p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("make-data", help="write a BEAT2-format corpus (synthetic, or converted SHOW)")
+    kinds = p.add_subparsers(dest="kind", metavar="KIND", required=True)
+    s = kinds.add_parser("synthetic", help="the built-in synthetic BEAT2-format corpus (not BEAT2)",
+                         description="Write a synthetic BEAT2-format corpus: speech-like audio, TextGrids and SMPL-X motion that follows the audio.")
+    s.add_argument("--out", required=True, help="root directory to write")
+    _add_config_args(s, "configs/synthetic.py")
+    s.add_argument("--seed", type=int, help="random seed (the corpus is a function of it)")
+    s.add_argument("--speakers", type=int, help="number of speakers (1-10)")
+    s.add_argument("--minutes", type=float, help="minutes of speech per speaker")
+    s.set_defaults(func=cmd_make_data_synthetic)
+    s = kinds.add_parser("show", help="convert the SHOW (TalkSHOW) release to the BEAT2 layout",
+                         description="Convert SHOW's per-clip pickles and wavs to smplxflame_30/wave16k/train_test_split.csv. "
+                         "SHOW ships pickles: they are only read with --trust-pickle.")
+    s.add_argument("--src", required=True, help="the SHOW root (speaker folders chemistry/, conan/, oliver/, seth/)")
+    s.add_argument("--out", required=True, help="BEAT2-format root to write")
+    s.add_argument("--trust-pickle", action="store_true", help="allow unpickling SHOW's .pkl files (only for files you trust)")
+    s.add_argument("--seed", type=int, default=0, help="seed of the 80/10/10 split")
+    s.set_defaults(func=cmd_make_data_show)
+
+    p = sub.add_parser("info", help="read a BEAT2-format corpus and print what is in it",
+                       description="Read every selected sequence (checking each file) and print sequences, minutes and words per split and speaker.")
+    p.add_argument("root", nargs="?", help="data root (overrides the config's root)")
+    _add_config_args(p, "configs/beat2.py:synthetic")
+    p.add_argument("--split", choices=("train", "val", "test", "additional"), help="only this split")
+    p.set_defaults(func=cmd_info)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    argv, overrides = _split_overrides(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(name)s: %(message)s")
+    if overrides and not hasattr(args, "config"):
+        parser.error(f"{args.command} takes no --config overrides (got {overrides[0]})")
+    try:
+        return args.func(args, overrides)
+    except MagjaxError as exc:
+        if args.debug:
+            raise
+        print(f"magjax: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("magjax: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

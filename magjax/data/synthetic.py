@@ -1,0 +1,329 @@
+"""A synthetic BEAT2-format corpus: speech-like audio, word TextGrids and motion that follows them.
+
+This is **not BEAT2**. It exists so that every stage of magjax (preparation, both training stages,
+generation, evaluation, rendering) runs for real on a fresh machine with nothing downloaded, and so
+that tests can check that models learn what the audio tells them.
+
+What is in it (deterministic for a seed):
+
+* audio, 16 kHz mono: phrases of words over a small vocabulary, each word 1-3 voiced syllables with a
+  harmonic source on a per-speaker pitch, a pitch accent and more loudness on the stressed syllable,
+  vowel formants, a consonant burst at each syllable onset, pauses between phrases, per-phrase loudness;
+* TextGrids: the word tier (MFA-style, silences as empty intervals);
+* motion, SMPL-X at 30 fps: a beat-gesture stroke of the arms peaking at (most) stressed syllables with
+  an amplitude that grows with loudness, head nods, hands that open on strokes and relax in pauses,
+  relaxed arms in pauses, spine and lower-body sway, weight shifts with small root translation, jaw
+  opening with the syllable envelope, small smooth noise everywhere. Each speaker has its own style:
+  pitch, tempo, gesture size, handedness, stroke timing and width, hand shape, sway, body shape.
+
+Because strokes are placed by the audio, a model that listens beats one that ignores the audio.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+
+import numpy as np
+import scipy.ndimage
+import scipy.signal
+
+from magjax.data import beat2
+from magjax.data.audio import write_audio
+from magjax.data.speakers import Speaker, SpeakerSet, emage_speaker_index
+from magjax.data.textgrid import WordInterval, write_word_intervals
+from magjax.errors import MagjaxError
+
+SPEAKER_NAMES = ("alpha", "bravo", "charlie", "delta", "echo", "foxtrot", "golf", "hotel", "india", "juliett")
+SPEAKER_IDS = (1, 2, 3, 4, 5, 6, 7, 9, 10, 11)  # BEAT2 ids, so EMAGE's 25-speaker mapping applies
+
+# (word, syllables, stressed syllable)
+VOCABULARY = (
+    ("the", 1, 0), ("a", 1, 0), ("and", 1, 0), ("to", 1, 0), ("of", 1, 0), ("I", 1, 0), ("you", 1, 0),
+    ("we", 1, 0), ("it", 1, 0), ("is", 1, 0), ("that", 1, 0), ("this", 1, 0), ("big", 1, 0),
+    ("small", 1, 0), ("up", 1, 0), ("down", 1, 0), ("here", 1, 0), ("there", 1, 0), ("now", 1, 0),
+    ("think", 1, 0), ("know", 1, 0), ("really", 2, 0), ("very", 2, 0), ("people", 2, 0),
+    ("maybe", 2, 0), ("never", 2, 0), ("always", 2, 0), ("today", 2, 1), ("about", 2, 1),
+    ("because", 2, 1), ("become", 2, 1), ("morning", 2, 0), ("little", 2, 0), ("problem", 2, 0),
+    ("answer", 2, 0), ("question", 2, 0), ("family", 3, 0), ("important", 3, 1), ("everything", 3, 0),
+    ("together", 3, 1), ("remember", 3, 1), ("beautiful", 3, 0), ("understand", 3, 2),
+    ("yesterday", 3, 0), ("computer", 3, 1), ("different", 3, 0), ("amazing", 3, 1), ("tomorrow", 3, 1),
+)
+VOWEL_FORMANTS = ((730, 1090), (270, 2290), (530, 1840), (300, 870), (640, 1190), (490, 1350))
+
+
+@dataclasses.dataclass(frozen=True)
+class SyntheticConfig:
+    """What to generate.
+
+    Attributes:
+      speakers: number of speakers (1-10).
+      minutes: minutes of speech per speaker.
+      clip_seconds: length of each recording; each speaker's last clip is test, the one before val.
+      seed: everything is a function of the seed.
+      sample_rate: audio rate (BEAT2: 16000).
+      fps: motion rate (BEAT2: 30).
+    """
+
+    speakers: int = 4
+    minutes: float = 3.0
+    clip_seconds: float = 30.0
+    seed: int = 0
+    sample_rate: int = 16000
+    fps: int = 30
+
+    def __post_init__(self):
+        if not 1 <= self.speakers <= len(SPEAKER_NAMES):
+            raise MagjaxError(f"--speakers must be in 1..{len(SPEAKER_NAMES)}, got {self.speakers}")
+        if self.clip_seconds < 4:
+            raise MagjaxError(f"clip_seconds must be at least 4 s, got {self.clip_seconds}")
+        if self.clips_per_speaker < 3:
+            raise MagjaxError(
+                f"--minutes {self.minutes} gives {self.clips_per_speaker} clips of {self.clip_seconds:g} s per speaker; "
+                "need at least 3 (train, val, test): raise --minutes or lower clip_seconds"
+            )
+
+    @property
+    def clips_per_speaker(self) -> int:
+        return int(round(self.minutes * 60 / self.clip_seconds))
+
+
+@dataclasses.dataclass(frozen=True)
+class _Style:
+    f0: float
+    tempo: float
+    gesture: float
+    p_left: float
+    p_both: float
+    arm_down: float
+    elbow: float
+    lag: float
+    width: float
+    curl: float
+    sway: float
+    sway_hz: float
+    direction: np.ndarray  # [4] mean stroke direction: shoulder raise, shoulder forward, elbow flex, wrist
+    betas: np.ndarray
+
+
+def _style(rng) -> _Style:
+    betas = np.zeros(300, np.float32)
+    betas[:10] = rng.normal(scale=0.7, size=10)
+    return _Style(
+        f0=rng.uniform(95, 220), tempo=rng.uniform(0.8, 1.25), gesture=rng.uniform(0.3, 0.65),
+        p_left=rng.uniform(0.2, 0.8), p_both=rng.uniform(0.15, 0.45), arm_down=rng.uniform(1.05, 1.3),
+        elbow=rng.uniform(0.3, 0.7), lag=rng.uniform(-0.1, 0.05), width=rng.uniform(0.13, 0.22),
+        curl=rng.uniform(0.2, 0.6), sway=rng.uniform(0.02, 0.06), sway_hz=rng.uniform(0.15, 0.35),
+        direction=np.abs(rng.normal(size=4)) + np.asarray([0.8, 0.6, 0.6, 0.2]), betas=betas,
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class _Syllable:
+    start: float
+    dur: float
+    stressed: bool
+    loud: float
+    vowel: int
+    phrase_pos: float  # 0..1 position in the phrase (pitch declination)
+
+
+def _plan_speech(rng, style: _Style, duration: float):
+    """Words and syllables filling [0, duration)."""
+    syllables, words = [], []
+    t = rng.uniform(0.3, 0.6)
+    while True:
+        n_words = int(rng.integers(3, 9))
+        plan = [VOCABULARY[int(rng.integers(len(VOCABULARY)))] for _ in range(n_words)]
+        durs = [[rng.uniform(0.13, 0.22) * style.tempo * (1.35 if k == stress else 1.0) for k in range(n)] for _, n, stress in plan]
+        gaps = rng.uniform(0.02, 0.1, size=n_words)
+        length = sum(map(sum, durs)) + gaps.sum()
+        if t + length > duration - 0.3:
+            break
+        gain = rng.uniform(0.45, 1.0)
+        pos, total = 0.0, sum(map(len, durs))
+        for (word, n, stress), wd, gap in zip(plan, durs, gaps):
+            w0 = t
+            for k, d in enumerate(wd):
+                syllables.append(_Syllable(t, d, k == stress, gain * (1.0 if k == stress else 0.55), int(rng.integers(6)), pos / total))
+                pos += 1
+                t += d
+            words.append(WordInterval(round(w0, 4), round(t, 4), word))
+            t += gap
+        t += rng.uniform(0.35, 0.9)
+    return syllables, words
+
+
+def _resonator(freq, sr, bandwidth=120.0):
+    r = np.exp(-np.pi * bandwidth / sr)
+    theta = 2 * np.pi * freq / sr
+    return [1 - r], [1.0, -2 * r * np.cos(theta), r * r]
+
+
+def _synth_audio(rng, style: _Style, syllables, n_samples: int, sr: int) -> np.ndarray:
+    out = np.zeros(n_samples, np.float64)
+    for s in syllables:
+        n = int(s.dur * sr)
+        i0 = int(s.start * sr)
+        if i0 + n > n_samples:
+            break
+        tt = np.arange(n) / sr
+        accent = 1.0 + (0.18 if s.stressed else 0.0) * np.sin(np.pi * tt / s.dur)
+        f0 = style.f0 * (1.1 - 0.2 * s.phrase_pos) * accent
+        phase = 2 * np.pi * np.cumsum(f0) / sr
+        src = sum(np.sin(h * phase) / h for h in range(1, 13))
+        f1, f2 = VOWEL_FORMANTS[s.vowel]
+        voiced = scipy.signal.lfilter(*_resonator(f1, sr), src) + 0.6 * scipy.signal.lfilter(*_resonator(f2, sr), src)
+        env = np.ones(n)
+        att, rel = int(0.015 * sr), int(0.04 * sr)
+        env[:att] = 0.5 - 0.5 * np.cos(np.pi * np.arange(att) / att)
+        env[-rel:] = 0.5 + 0.5 * np.cos(np.pi * np.arange(rel) / rel)
+        burst = np.zeros(n)
+        nb = int(0.025 * sr)
+        burst[:nb] = np.diff(rng.normal(size=nb + 1)) * np.hanning(nb) * 0.35
+        out[i0 : i0 + n] += s.loud * (voiced * env / (np.abs(voiced).max() + 1e-9) + burst)
+    out += rng.normal(scale=0.002, size=n_samples)
+    return (0.8 * out / max(np.abs(out).max(), 1e-9)).astype(np.float32)
+
+
+def _smooth_noise(rng, shape, sigma_frames, scale):
+    noise = scipy.ndimage.gaussian_filter1d(rng.normal(size=shape), sigma_frames, axis=0, mode="wrap")
+    return scale * noise / (noise.std() + 1e-9)
+
+
+def _synth_motion(rng, style: _Style, syllables, n_frames: int, fps: int):
+    t = np.arange(n_frames) / fps
+    aa = np.zeros((n_frames, 55, 3))
+    # speech activity (1 inside phrases), smoothed
+    active = np.zeros(n_frames)
+    for s in syllables:
+        active[int(s.start * fps) : int((s.start + s.dur) * fps) + 1] = 1.0
+    active = scipy.ndimage.gaussian_filter1d(scipy.ndimage.maximum_filter1d(active, int(0.4 * fps)), 0.25 * fps)
+    # strokes: [T, 2 hands, 4 channels]
+    stroke = np.zeros((n_frames, 2, 4))
+    nod = np.zeros(n_frames)
+    for s in syllables:
+        if not s.stressed:
+            continue
+        nod += 0.06 * s.loud * np.exp(-0.5 * ((t - s.start) / 0.1) ** 2)
+        if rng.uniform() > 0.85:
+            continue
+        apex = s.start + style.lag
+        bump = np.exp(-0.5 * ((t - apex) / (style.width * rng.uniform(0.8, 1.2))) ** 2)
+        amp = style.gesture * s.loud * rng.uniform(0.7, 1.3)
+        direction = style.direction * rng.uniform(0.6, 1.4, size=4)
+        r = rng.uniform()
+        hands = (0, 1) if r < style.p_both else (0,) if r < style.p_both + (1 - style.p_both) * style.p_left else (1,)
+        for h in hands:
+            stroke[:, h, :] += amp * bump[:, None] * direction[None, :]
+    relax = 1.0 - active
+    raise_, fwd, flex, wrist = (stroke[..., k] for k in range(4))  # each [T, 2] (left, right)
+    # arms (left = +x side): shoulder z lowers the arm, y brings it forward; elbow y flexes forward
+    aa[:, 16, 2] = -style.arm_down + raise_[:, 0] - 0.05 * active
+    aa[:, 17, 2] = style.arm_down - raise_[:, 1] + 0.05 * active
+    aa[:, 16, 1] = -(0.15 * active + fwd[:, 0])
+    aa[:, 17, 1] = 0.15 * active + fwd[:, 1]
+    aa[:, 18, 1] = -(style.elbow + 0.4 * active + flex[:, 0] - 0.2 * relax)
+    aa[:, 19, 1] = style.elbow + 0.4 * active + flex[:, 1] - 0.2 * relax
+    aa[:, 20, 0] = 0.3 * wrist[:, 0]
+    aa[:, 21, 0] = -0.3 * wrist[:, 1]
+    aa[:, 13, 2] = 0.12 * raise_[:, 0]
+    aa[:, 14, 2] = -0.12 * raise_[:, 1]
+    # spine, neck, head
+    for j in (3, 6, 9):
+        aa[:, j, 0] = 0.04 * active
+        aa[:, j, 1] = 0.08 * (raise_[:, 0] - raise_[:, 1])
+    aa[:, 12, 0] = 0.5 * nod
+    aa[:, 15, 0] = nod + 0.03 * active
+    # jaw opens with the syllable envelope
+    for s in syllables:
+        i0, i1 = int(s.start * fps), int((s.start + s.dur) * fps) + 1
+        aa[i0:i1, 22, 0] += 0.12 * s.loud * np.sin(np.linspace(0, np.pi, max(i1 - i0, 1)))
+    # hands: fingers curl in pauses, open on strokes
+    for h, (first, sign) in enumerate(((25, -1.0), (40, 1.0))):
+        curl = style.curl + 0.25 * relax - 0.8 * np.clip(raise_[:, h], 0, None) + _smooth_noise(rng, n_frames, fps, 0.05)
+        for f in range(5):
+            for k in range(3):
+                j = first + 3 * f + k
+                if f == 4:  # thumb
+                    aa[:, j, 1] = sign * 0.4 * curl * (0.5 + 0.25 * k)
+                else:
+                    aa[:, j, 2] = sign * curl * (0.9 + 0.2 * k) * (1.0 + 0.1 * f)
+    # lower body: sway, weight shifts, slightly bent knees
+    phase = rng.uniform(0, 2 * np.pi)
+    sway = style.sway * np.sin(2 * np.pi * style.sway_hz * t + phase)
+    shift_times = np.cumsum(rng.uniform(4, 10, size=int(n_frames / fps / 4) + 2))
+    shift = np.zeros(n_frames)
+    side = 1.0
+    for ts in shift_times:
+        side = -side
+        shift += side * 0.5 * (1 + np.tanh((t - ts) / 0.4))
+    shift -= shift.mean()
+    aa[:, 0, 1] = sway
+    aa[:, 0, 2] = 0.02 * shift
+    aa[:, 1, 2] = -0.03 * shift
+    aa[:, 2, 2] = -0.03 * shift
+    aa[:, 4, 0] = 0.08 + 0.03 * np.clip(shift, 0, None)
+    aa[:, 5, 0] = 0.08 + 0.03 * np.clip(-shift, 0, None)
+    aa[:, 7, 0] = -0.05
+    aa[:, 8, 0] = -0.05
+    body = [j for j in range(22) if j != 0]
+    aa[:, body, :] += _smooth_noise(rng, (n_frames, len(body), 3), 0.3 * fps, 0.015)
+    trans = np.stack([0.03 * shift + 0.01 * sway / style.sway, np.zeros(n_frames), _smooth_noise(rng, n_frames, 2 * fps, 0.02)], -1)
+    expressions = np.zeros((n_frames, 100))
+    expressions[:, 0] = 4.0 * aa[:, 22, 0]
+    expressions[:, 1:10] = _smooth_noise(rng, (n_frames, 9), fps, 0.1)
+    return aa.reshape(n_frames, 165).astype(np.float32), trans.astype(np.float32), expressions.astype(np.float32)
+
+
+README = """This is a SYNTHETIC corpus in the BEAT2 layout, made by `magjax make-data synthetic`.
+It is not BEAT2 and not human motion capture: the audio is synthesised speech-like sound and the motion
+is procedurally generated to follow it. Use it to exercise magjax's pipeline, never to report results
+as BEAT2 results.
+config: {config}
+"""
+
+
+def make_synthetic_corpus(out: str | os.PathLike, cfg: SyntheticConfig = SyntheticConfig()) -> dict:
+    """Write a complete BEAT2-format tree under ``out`` and return a summary."""
+    out = os.fspath(out)
+    for sub in (beat2.MOTION_DIR, beat2.AUDIO_DIR, beat2.TEXT_DIR):
+        os.makedirs(os.path.join(out, sub), exist_ok=True)
+    speakers = tuple(
+        Speaker(SPEAKER_IDS[i], SPEAKER_NAMES[i], emage_speaker_index(SPEAKER_IDS[i])) for i in range(cfg.speakers)
+    )
+    # whole frames and whole audio samples per clip (T a multiple of 3 at 30 fps / 16 kHz)
+    quantum = np.lcm(cfg.fps, cfg.sample_rate) // cfg.sample_rate if cfg.sample_rate % cfg.fps else 1
+    n_frames = int(cfg.clip_seconds * cfg.fps) // quantum * quantum
+    n_samples = n_frames * cfg.sample_rate // cfg.fps
+    rows = []
+    for si, spk in enumerate(speakers):
+        style = _style(np.random.default_rng([cfg.seed, si]))
+        n_clips = cfg.clips_per_speaker
+        for ci in range(n_clips):
+            clip_id = f"{spk.id}_{spk.name}_0_{ci + 1}_{ci + 1}"
+            split = "test" if ci == n_clips - 1 else "val" if ci == n_clips - 2 else "train"
+            rng = np.random.default_rng([cfg.seed, si, ci + 1])
+            syllables, words = _plan_speech(rng, style, n_frames / cfg.fps)
+            audio = _synth_audio(rng, style, syllables, n_samples, cfg.sample_rate)
+            poses, trans, expressions = _synth_motion(rng, style, syllables, n_frames, cfg.fps)
+            beat2.save_motion(
+                os.path.join(out, beat2.MOTION_DIR, clip_id + ".npz"),
+                beat2.Motion(poses, trans, style.betas, expressions, cfg.fps),
+            )
+            write_audio(os.path.join(out, beat2.AUDIO_DIR, clip_id + ".wav"), audio, cfg.sample_rate)
+            write_word_intervals(os.path.join(out, beat2.TEXT_DIR, clip_id + ".TextGrid"), words, n_frames / cfg.fps)
+            rows.append((clip_id, split))
+    with open(os.path.join(out, beat2.SPLIT_FILE), "w") as fh:
+        fh.write("id,type\n" + "".join(f"{c},{s}\n" for c, s in rows))
+    with open(os.path.join(out, "speakers.json"), "w") as fh:
+        json.dump(SpeakerSet(speakers, 25).to_json(), fh, indent=1)
+    with open(os.path.join(out, "README.txt"), "w") as fh:
+        fh.write(README.format(config=json.dumps(dataclasses.asdict(cfg))))
+    return {
+        "root": out,
+        "speakers": [s.name for s in speakers],
+        "sequences": len(rows),
+        "seconds": len(rows) * n_frames / cfg.fps,
+    }

@@ -1,0 +1,71 @@
+"""Word alignments from Praat TextGrids (long or short text format), read with praatio."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from typing import Sequence
+
+from magjax.errors import DataError
+
+
+@dataclasses.dataclass(frozen=True)
+class WordInterval:
+    """One interval of the word tier: ``word`` spoken from ``start`` to ``end`` seconds ('' = silence)."""
+
+    start: float
+    end: float
+    word: str
+
+
+def read_word_intervals(path: str | os.PathLike, tier: str | None = None) -> tuple[WordInterval, ...]:
+    """Intervals of the word tier, empty (silence) intervals included, in time order.
+
+    Args:
+      path: a ``.TextGrid`` file (Montreal Forced Aligner output, long or short format).
+      tier: tier name; default: the tier named "words" if there is one, else the first tier (EMAGE
+        reads ``tgrid[0]``).
+    """
+    from praatio import textgrid as tg  # lazy import: praatio is only needed for transcripts
+
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise DataError(f"TextGrid not found: {path}")
+    try:
+        grid = tg.openTextgrid(path, includeEmptyIntervals=True, reportingMode="silence")
+    except Exception as exc:  # praatio raises many types (ValueError, IndexError, custom) on bad files
+        raise DataError(f"{path}: malformed TextGrid ({type(exc).__name__}: {exc}); re-export it from Praat or MFA") from None
+    names = list(grid.tierNames)
+    if not names:
+        raise DataError(f"{path}: the TextGrid has no tiers; it needs a word tier")
+    name = tier or ("words" if "words" in names else names[0])
+    if name not in names:
+        raise DataError(f"{path}: no tier named {name!r} (tiers: {names})")
+    t = grid.getTier(name)
+    if not isinstance(t, tg.IntervalTier):
+        raise DataError(f"{path}: tier {name!r} is a point tier; the word tier must be an interval tier")
+    return tuple(WordInterval(float(s), float(e), str(w).strip()) for s, e, w in t.entries)
+
+
+def write_word_intervals(
+    path: str | os.PathLike,
+    intervals: Sequence[WordInterval],
+    duration: float,
+    *,
+    fmt: str = "long_textgrid",
+) -> None:
+    """Write a one-tier ("words") TextGrid covering [0, duration], as MFA does (atomic write).
+
+    Args:
+      fmt: ``"long_textgrid"`` or ``"short_textgrid"``.
+    """
+    from praatio import textgrid as tg
+
+    entries = [(w.start, w.end, w.word) for w in intervals if w.word]
+    tier = tg.IntervalTier("words", entries, 0.0, duration)
+    grid = tg.Textgrid(0.0, duration)
+    grid.addTier(tier)
+    path = os.fspath(path)
+    tmp = f"{path}.tmp"
+    grid.save(tmp, format=fmt, includeBlankSpaces=True)
+    os.replace(tmp, path)

@@ -1,0 +1,45 @@
+import json
+import subprocess
+import sys
+
+import pytest
+
+from magjax.cli import main
+
+
+def test_make_data_and_info(tmp_path, capsys):
+    out = tmp_path / "syn"
+    assert main(["make-data", "synthetic", "--out", str(out), "--config", "configs/synthetic.py:tiny", "--speakers", "1"]) == 0
+    assert "not BEAT2" in capsys.readouterr().out
+    assert main(["info", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "3 sequences listed" in text and "1_alpha" in text and "test" in text
+
+
+def test_errors_are_one_line_with_exit_2(tmp_path, capsys):
+    assert main(["info", str(tmp_path / "missing")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("magjax: error: data root not found") and err.count("\n") == 1 and "Traceback" not in err
+    assert main(["make-data", "synthetic", "--out", str(tmp_path / "x"), "--config.nokey=1"]) == 2
+    assert "unknown config key 'nokey'" in capsys.readouterr().err
+    with pytest.raises(Exception):
+        main(["--debug", "info", str(tmp_path / "missing")])
+
+
+def test_demo_quick_runs_and_reuses(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert main(["demo", "--quick", "--out", str(out)]) == 0
+    first = capsys.readouterr().out
+    assert "(written)" in first
+    report = json.loads((out / "report.json").read_text())
+    assert report["sequences"] == 6 and report["part_dims"] == {"upper": 78, "hands": 180, "lower": 61}
+    assert report["part_roundtrip_max_error_deg"] < 1e-3
+    assert main(["demo", "--quick", "--out", str(out)]) == 0
+    assert "(reused)" in capsys.readouterr().out
+
+
+def test_python_dash_m_help():
+    res = subprocess.run([sys.executable, "-m", "magjax", "--help"], capture_output=True, text=True)
+    assert res.returncode == 0 and "demo" in res.stdout and "make-data" in res.stdout
+    res = subprocess.run([sys.executable, "-m", "magjax", "make-data", "synthetic", "--help"], capture_output=True, text=True)
+    assert res.returncode == 0 and "--minutes" in res.stdout

@@ -1,0 +1,101 @@
+import hashlib
+
+import librosa
+import numpy as np
+import pytest
+
+from magjax.body import default_body_model, forward_kinematics
+from magjax.data.beat2 import Beat2Corpus
+from magjax.data.synthetic import SyntheticConfig, make_synthetic_corpus
+from magjax.errors import MagjaxError
+
+
+def _digest(root):
+    h = hashlib.sha256()
+    for p in sorted(root.rglob("*")):
+        if p.is_file():
+            h.update(p.name.encode())
+            h.update(p.read_bytes())
+    return h.hexdigest()
+
+
+def test_layout_and_determinism(tiny_corpus, tmp_path):
+    for sub, ext in (("smplxflame_30", ".npz"), ("wave16k", ".wav"), ("textgrid", ".TextGrid")):
+        assert len(list((tiny_corpus / sub).glob("*" + ext))) == 6
+    assert (tiny_corpus / "train_test_split.csv").read_text().startswith("id,type\n1_alpha_0_1_1,train\n")
+    assert "not BEAT2" in (tiny_corpus / "README.txt").read_text()
+    cfg = SyntheticConfig(speakers=2, minutes=0.6, clip_seconds=12.0)
+    make_synthetic_corpus(tmp_path / "again", cfg)
+    assert _digest(tmp_path / "again") == _digest(tiny_corpus)
+    make_synthetic_corpus(tmp_path / "other", SyntheticConfig(speakers=2, minutes=0.6, clip_seconds=12.0, seed=1))
+    assert _digest(tmp_path / "other") != _digest(tiny_corpus)
+
+
+def test_config_errors():
+    with pytest.raises(MagjaxError, match="need at least 3"):
+        SyntheticConfig(minutes=0.2, clip_seconds=30)
+    with pytest.raises(MagjaxError, match="--speakers must be in 1..10"):
+        SyntheticConfig(speakers=11)
+
+
+def test_audio_is_speech_like(tiny_corpus):
+    seq = Beat2Corpus(tiny_corpus).load("1_alpha_0_1_1")
+    rms = librosa.feature.rms(y=seq.audio, frame_length=512, hop_length=160)[0]  # 100 frames/s
+    silent = rms < 0.05 * rms.max()
+    assert 0.1 < silent.mean() < 0.6  # pauses between phrases
+    # loudness inside words is high, in the silent intervals of the TextGrid it is low
+    t = np.arange(len(rms)) / 100
+    in_words = np.zeros_like(silent)
+    for w in seq.words:
+        if w.word:
+            in_words |= (t >= w.start + 0.03) & (t <= w.end - 0.03)
+    assert rms[in_words].mean() > 8 * rms[~in_words].mean() or np.median(rms[in_words]) > 8 * np.median(rms[~in_words])
+    # voiced: a clear pitch in the speaker's range
+    f0 = librosa.yin(seq.audio[:48000], fmin=70, fmax=400, sr=16000)
+    assert 70 < np.median(f0) < 300
+
+
+def test_motion_is_valid_and_differs_by_speaker(tiny_corpus):
+    corpus = Beat2Corpus(tiny_corpus)
+    body = default_body_model()
+    spans = []
+    for clip in ("1_alpha_0_1_1", "2_bravo_0_1_1"):
+        m = corpus.load(clip, audio=False).motion
+        assert np.all(np.isfinite(m.poses)) and np.abs(m.poses).max() < np.pi
+        j = np.asarray(forward_kinematics(body, m.poses, m.betas, trans=m.trans))
+        assert j[:, 15, 1].min() > j[:, 0, 1].max()  # head stays above the pelvis: upright
+        assert j[:, [20, 21], 1].max() < j[:, 15, 1].min()  # hands below the head
+        speed = np.linalg.norm(np.diff(j[:, [20, 21]], axis=0), axis=-1).mean() * 30
+        assert 0.05 < speed < 1.5  # wrists move at a human pace (m/s)
+        spans.append((m.betas[:10], j[:, [20, 21], 1].std()))
+    assert np.abs(spans[0][0] - spans[1][0]).max() > 0.1  # body shape per speaker
+
+
+def _audio_features(seq):
+    env = librosa.feature.rms(y=seq.audio, frame_length=1066, hop_length=533)[0][: seq.num_frames]
+    onset = librosa.onset.onset_strength(y=seq.audio, sr=16000, hop_length=533)[: seq.num_frames]
+    x = np.stack([env, onset], -1)
+    return np.concatenate([np.roll(x, lag, axis=0) for lag in range(-15, 16)] + [np.ones((len(x), 1))], -1)
+
+
+def test_a_model_that_listens_beats_one_that_does_not(tmp_path):
+    """Ridge regression from audio to wrist height beats the audio-blind (mean) predictor on test clips."""
+    root = tmp_path / "c"
+    make_synthetic_corpus(root, SyntheticConfig(speakers=2, minutes=1.5, clip_seconds=18.0, seed=3))
+    corpus = Beat2Corpus(root)
+    body = default_body_model()
+
+    def data(split, spk):
+        xs, ys = [], []
+        for seq in corpus.sequences(split, speakers=[spk]):
+            j = np.asarray(forward_kinematics(body, seq.motion.poses, seq.motion.betas))
+            xs.append(_audio_features(seq))
+            ys.append(j[:, [20, 21], 1] - j[:, [15], 1])
+        return np.concatenate(xs), np.concatenate(ys)
+
+    for spk in (1, 2):
+        x, y = data("train", spk)
+        w = np.linalg.solve(x.T @ x + 0.1 * np.eye(x.shape[1]), x.T @ y)
+        xt, yt = data("test", spk)
+        r2 = 1 - ((xt @ w - yt) ** 2).mean() / ((y.mean(0) - yt) ** 2).mean()
+        assert r2 > 0.15, (spk, r2)
