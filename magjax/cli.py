@@ -59,8 +59,10 @@ def cmd_make_data_synthetic(args, overrides) -> int:
 def cmd_make_data_show(args, overrides) -> int:
     from magjax.data.show import convert_show
 
-    info = convert_show(args.src, args.out, trust_pickle=args.trust_pickle, seed=args.seed)
-    print(f"converted {info['sequences']} SHOW clips ({info['minutes']:.1f} min) of {', '.join(info['speakers'])} to {args.out}")
+    info = convert_show(args.src, args.out, trust_pickle=args.trust_pickle, smplx_model=args.smplx_model,
+                        wav_src=args.wav_src, split_json=args.split_json, seed=args.seed)
+    print(f"converted {info['sequences']} SHOW clips ({info['minutes']:.1f} min) of {', '.join(info['speakers'])} "
+          f"to {args.out}; skipped {info['skipped']} (shorter than 3 s or outside the split)")
     return 0
 
 
@@ -120,6 +122,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--src", required=True, help="the SHOW root (speaker folders chemistry/, conan/, oliver/, seth/)")
     s.add_argument("--out", required=True, help="BEAT2-format root to write")
     s.add_argument("--trust-pickle", action="store_true", help="allow unpickling SHOW's .pkl files (only for files you trust)")
+    s.add_argument("--smplx-model", help="SMPL-X model .npz; needed to expand SHOW's 12 PCA hand coefficients")
+    s.add_argument("--wav-src", help="where the wavs were extracted, if not next to the pickles")
+    s.add_argument("--split-json", help="TalkSHOW's data_utils/train_val_test.json (default: seeded 80/10/10)")
     s.add_argument("--seed", type=int, default=0, help="seed of the 80/10/10 split")
     s.set_defaults(func=cmd_make_data_show)
 
