@@ -108,14 +108,16 @@ def test_60fps_motion_is_subsampled(tmp_path):
     np.testing.assert_array_equal(m.poses, poses[::2].astype(np.float32))
 
 
-def test_stereo_44k_audio_is_resampled_and_mixed(corpus_copy):
+def test_stereo_44k_audio_is_resampled_and_mixed(corpus_copy, caplog):
     clip = "1_alpha_0_1_1"
     path = corpus_copy / "wave16k" / f"{clip}.wav"
     mono, sr = soundfile.read(path, dtype="float32")
     t = np.arange(int(12.0 * 44100)) / 44100
     tone = 0.5 * np.sin(2 * np.pi * 440 * t)
     soundfile.write(path, np.stack([tone, tone], -1), 44100)
-    seq = Beat2Corpus(corpus_copy).load(clip)
+    with caplog.at_level("INFO", logger="magjax.data.audio"):
+        seq = Beat2Corpus(corpus_copy).load(clip)
+    assert "mixing 2 channels down to mono" in caplog.text and "resampling 44100 Hz -> 16000 Hz" in caplog.text
     assert seq.audio.ndim == 1 and abs(seq.audio.shape[0] - 12 * 16000) <= 1
     spectrum = np.abs(np.fft.rfft(seq.audio))
     assert abs(np.argmax(spectrum) * 16000 / seq.audio.shape[0] - 440) < 2

@@ -4,7 +4,7 @@ import librosa
 import numpy as np
 import pytest
 
-from magjax.body import default_body_model, forward_kinematics
+from magjax.body import default_body_model, foot_contact, forward_kinematics
 from magjax.data.beat2 import Beat2Corpus
 from magjax.data.synthetic import SyntheticConfig, make_synthetic_corpus
 from magjax.errors import MagjaxError
@@ -93,6 +93,11 @@ def test_a_model_that_listens_beats_one_that_does_not(tmp_path):
             ys.append(j[:, [20, 21], 1] - j[:, [15], 1])
         return np.concatenate(xs), np.concatenate(ys)
 
+    contact = np.concatenate([
+        np.asarray(foot_contact(forward_kinematics(body, s.motion.poses, s.motion.betas, trans=s.motion.trans)))
+        for s in corpus.sequences(audio=False, text=False)
+    ])
+    assert 0.9 < contact.mean() < 1.0  # mostly standing, with the occasional step
     for spk in (1, 2):
         x, y = data("train", spk)
         w = np.linalg.solve(x.T @ x + 0.1 * np.eye(x.shape[1]), x.T @ y)

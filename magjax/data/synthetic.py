@@ -12,7 +12,8 @@ What is in it (deterministic for a seed):
 * TextGrids: the word tier (MFA-style, silences as empty intervals);
 * motion, SMPL-X at 30 fps: a beat-gesture stroke of the arms peaking at (most) stressed syllables with
   an amplitude that grows with loudness, head nods, hands that open on strokes and relax in pauses,
-  relaxed arms in pauses, spine and lower-body sway, weight shifts with small root translation, jaw
+  relaxed arms in pauses, spine and lower-body sway, weight shifts with small root translation and
+  an occasional step (so foot contact varies), jaw
   opening with the syllable envelope, small smooth noise everywhere. Each speaker has its own style:
   pitch, tempo, gesture size, handedness, stroke timing and width, hand shape, sway, body shape.
 
@@ -256,9 +257,12 @@ def _synth_motion(rng, style: _Style, syllables, n_frames: int, fps: int):
     shift_times = np.cumsum(rng.uniform(4, 10, size=int(n_frames / fps / 4) + 2))
     shift = np.zeros(n_frames)
     side = 1.0
+    step = np.zeros((n_frames, 2))  # a short step of the unloaded leg at each weight shift
     for ts in shift_times:
         side = -side
         shift += side * 0.5 * (1 + np.tanh((t - ts) / 0.4))
+        if rng.uniform() < 0.6:
+            step[:, int(side > 0)] += np.exp(-0.5 * ((t - ts) / 0.12) ** 2)
     shift -= shift.mean()
     aa[:, 0, 1] = sway
     aa[:, 0, 2] = 0.02 * shift
@@ -268,6 +272,9 @@ def _synth_motion(rng, style: _Style, syllables, n_frames: int, fps: int):
     aa[:, 5, 0] = 0.08 + 0.03 * np.clip(-shift, 0, None)
     aa[:, 7, 0] = -0.05
     aa[:, 8, 0] = -0.05
+    for leg, (hip, knee) in enumerate(((1, 4), (2, 5))):
+        aa[:, hip, 0] -= 0.5 * step[:, leg]
+        aa[:, knee, 0] += 0.8 * step[:, leg]
     body = [j for j in range(22) if j != 0]
     aa[:, body, :] += _smooth_noise(rng, (n_frames, len(body), 3), 0.3 * fps, 0.015)
     trans = np.stack([0.03 * shift + 0.01 * sway / style.sway, np.zeros(n_frames), _smooth_noise(rng, n_frames, 2 * fps, 0.02)], -1)

@@ -1,0 +1,95 @@
+"""Benchmarks (results go to BENCHMARKS.md with command, commit and machine; never asserted in tests).
+
+    python scripts/bench.py data [--json out.json] [--quick]
+
+Sections:
+  data   synthetic corpus generation, BEAT2 reader throughput, JAX forward kinematics throughput.
+Later sections (train steps, sampling, scaling, data parallel) join as those stages land.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+
+
+def _commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                              cwd=os.path.dirname(os.path.abspath(__file__))).stdout.strip() or "unknown"
+    except OSError:
+        return "unknown"
+
+
+def _median_time(fn, repeats):
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def bench_data(quick: bool) -> list[dict]:
+    import jax
+    import numpy as np
+
+    from magjax.body import default_body_model, forward_kinematics
+    from magjax.data.beat2 import Beat2Corpus
+    from magjax.data.synthetic import SyntheticConfig, make_synthetic_corpus
+
+    rows = []
+    cfg = SyntheticConfig(speakers=2, minutes=0.6, clip_seconds=12.0) if quick else SyntheticConfig()
+    with tempfile.TemporaryDirectory() as tmp:
+        t_gen = _median_time(lambda: make_synthetic_corpus(os.path.join(tmp, "c"), cfg), 1 if quick else 3)
+        minutes = cfg.speakers * cfg.clips_per_speaker * cfg.clip_seconds / 60
+        rows.append({"benchmark": "synthetic corpus generation", "size": f"{cfg.speakers} spk x {cfg.clips_per_speaker} clips, {minutes:.1f} min",
+                     "value": round(t_gen, 3), "unit": "s"})
+        corpus = Beat2Corpus(os.path.join(tmp, "c"))
+        t_read = _median_time(lambda: list(corpus.sequences()), 1 if quick else 3)
+        rows.append({"benchmark": "BEAT2 reader, all sequences (npz+wav+TextGrid)", "size": f"{minutes:.1f} min",
+                     "value": round(minutes * 60 / t_read, 1), "unit": "s of data / s"})
+    body = default_body_model()
+    n = 4096 if quick else 65536
+    poses = np.random.default_rng(0).normal(scale=0.5, size=(n, 165)).astype(np.float32)
+    fk = jax.jit(lambda p: forward_kinematics(body, p))
+    t0 = time.perf_counter()
+    fk(poses).block_until_ready()
+    compile_s = time.perf_counter() - t0
+    t = _median_time(lambda: fk(poses).block_until_ready(), 3 if quick else 10)
+    rows.append({"benchmark": "forward kinematics (jit, 55 joints)", "size": f"{n} frames",
+                 "value": round(n / t / 1e6, 3), "unit": "M frames / s"})
+    rows.append({"benchmark": "forward kinematics compile", "size": f"{n} frames", "value": round(compile_s, 2), "unit": "s"})
+    return rows
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("section", choices=("data",))
+    parser.add_argument("--json", help="also write the rows as JSON here")
+    parser.add_argument("--quick", action="store_true", help="tiny sizes (CI smoke run)")
+    args = parser.parse_args(argv)
+    rows = {"data": bench_data}[args.section](args.quick)
+    import jax
+
+    meta = {"commit": _commit(), "machine": f"{platform.machine()}, {os.cpu_count()} cores, {jax.devices()[0].platform}",
+            "python": platform.python_version(), "jax": jax.__version__, "quick": args.quick}
+    print(f"commit {meta['commit']} | {meta['machine']} | jax {meta['jax']}")
+    print("| benchmark | size | value | unit |\n|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['benchmark']} | {r['size']} | {r['value']} | {r['unit']} |")
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump({"meta": meta, "rows": rows}, fh, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
