@@ -59,11 +59,11 @@ def bench_data(quick: bool) -> list[dict]:
     body = default_body_model()
     n = 4096 if quick else 65536
     poses = np.random.default_rng(0).normal(scale=0.5, size=(n, 165)).astype(np.float32)
-    fk = jax.jit(lambda p: forward_kinematics(body, p))
+    fk = jax.jit(forward_kinematics)  # the body model is an argument (a pytree), not a baked-in constant
     t0 = time.perf_counter()
-    fk(poses).block_until_ready()
+    fk(body, poses).block_until_ready()
     compile_s = time.perf_counter() - t0
-    t = _median_time(lambda: fk(poses).block_until_ready(), 3 if quick else 10)
+    t = _median_time(lambda: fk(body, poses).block_until_ready(), 3 if quick else 10)
     rows.append({"benchmark": "forward kinematics (jit, 55 joints)", "size": f"{n} frames",
                  "value": round(n / t / 1e6, 3), "unit": "M frames / s"})
     rows.append({"benchmark": "forward kinematics compile", "size": f"{n} frames", "value": round(compile_s, 2), "unit": "s"})

@@ -161,11 +161,6 @@ def resolve_body_model(smplx_model: str | os.PathLike | None = None) -> BodyMode
     return default_body_model() if smplx_model is None else load_smplx_model(smplx_model)
 
 
-def _levels(parents):
-    depth = skeleton._depths(parents)
-    return [np.asarray([j for j in range(len(parents)) if depth[j] == d]) for d in range(1, max(depth) + 1)]
-
-
 def forward_kinematics(
     body: BodyModel,
     poses,
@@ -199,19 +194,17 @@ def forward_kinematics(
         poses = poses.at[..., 25:, :].add(body.hand_mean.reshape(30, 3))
     lead = poses.shape[:-2]
     rest = jnp.broadcast_to(body.shaped_joints(betas, expressions), lead + (55, 3))
-    parents = np.asarray(body.parents)
     local = axis_angle_to_matrix(poses)
-    offsets = rest - rest[..., np.maximum(parents, 0), :]
-    offsets = offsets.at[..., 0, :].set(rest[..., 0, :])
-    rot, pos = local, rest
-    for idx in _levels(body.parents):
-        par = parents[idx]
-        parent_rot = rot[..., par, :, :]
-        rot = rot.at[..., idx, :, :].set(parent_rot @ local[..., idx, :, :])
-        pos = pos.at[..., idx, :].set(pos[..., par, :] + jnp.einsum("...ij,...j->...i", parent_rot, offsets[..., idx, :]))
+    # Walk the tree once (parents come before children); XLA fuses the 54 small steps.
+    rot, pos = [local[..., 0, :, :]], [rest[..., 0, :]]
+    for j, parent in enumerate(body.parents[1:], start=1):
+        offset = rest[..., j, :] - rest[..., parent, :]
+        pos.append(pos[parent] + jnp.einsum("...ij,...j->...i", rot[parent], offset))
+        rot.append(rot[parent] @ local[..., j, :, :])
+    pos = jnp.stack(pos, axis=-2)
     if trans is not None:
         pos = pos + jnp.asarray(trans, pos.dtype)[..., None, :]
-    return (pos, rot) if return_rotations else pos
+    return (pos, jnp.stack(rot, axis=-3)) if return_rotations else pos
 
 
 forward_kinematics_jit = jax.jit(forward_kinematics, static_argnames=("flat_hand_mean", "return_rotations"))
