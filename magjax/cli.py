@@ -66,6 +66,32 @@ def cmd_make_data_show(args, overrides) -> int:
     return 0
 
 
+# ------------------------------------------------------------------------------------------- prepare
+def cmd_prepare(args, overrides) -> int:
+    from magjax.config import load_config, to_dataclass
+    from magjax.data.beat2 import Beat2DataConfig
+    from magjax.data.prepare import PrepareConfig, prepare
+
+    cfg = load_config(args.config, overrides)
+    cfg.data.root = args.data
+    if args.features:
+        extra = [f.strip() for item in args.features for f in item.split(",") if f.strip()]
+        cfg.prepare.features = tuple(dict.fromkeys(tuple(cfg.prepare.features) + tuple(extra)))
+    for flag, key in (("hubert_model", "hubert_model"), ("clap_model", "clap_model"), ("word_vectors", "word_vectors")):
+        if getattr(args, flag):
+            cfg.prepare[key] = getattr(args, flag)
+    if args.smplx_model:
+        cfg.data.smplx_model = args.smplx_model
+    data = to_dataclass(Beat2DataConfig, cfg.data)
+    prep = to_dataclass(PrepareConfig, cfg.prepare)
+    t0 = time.perf_counter()
+    manifest = prepare(data, prep, args.out, progress=not args.no_progress)
+    print(f"feature cache {args.out} ({time.perf_counter() - t0:.1f} s): "
+          + ", ".join(f"{s} {v['sequences']} seq / {v['windows']} windows" for s, v in manifest["splits"].items()))
+    print("features: " + ", ".join(f"{k} {v['shape']}" for k, v in manifest["features"].items()))
+    return 0
+
+
 # ---------------------------------------------------------------------------------------------- info
 def cmd_info(args, overrides) -> int:
     from magjax.config import load_config, to_dataclass
@@ -127,6 +153,21 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--split-json", help="TalkSHOW's data_utils/train_val_test.json (default: seeded 80/10/10)")
     s.add_argument("--seed", type=int, default=0, help="seed of the 80/10/10 split")
     s.set_defaults(func=cmd_make_data_show)
+
+    p = sub.add_parser("prepare", help="extract features and windows into a cache for training",
+                       description="Extract per-frame motion parts, audio and text features (and optional HuBERT, CLAP and "
+                       "fastText) from a BEAT2-format root into a memory-mapped cache. Re-running resumes; adding "
+                       "--features extends an existing cache.")
+    p.add_argument("--data", required=True, help="BEAT2-format root (e.g. data/synthetic)")
+    p.add_argument("--out", required=True, help="cache directory to write or extend")
+    _add_config_args(p, "configs/prepare.py")
+    p.add_argument("--features", action="append", help="extra feature groups, comma separated: motion mfcc onset_amp hubert word_ids clap")
+    p.add_argument("--hubert-model", help="HuBERT checkpoint directory (transformers save_pretrained layout)")
+    p.add_argument("--clap-model", help="CLAP model directory (transformers ClapModel + ClapProcessor)")
+    p.add_argument("--word-vectors", help="fastText .bin or .vec file for the vocabulary")
+    p.add_argument("--smplx-model", help="SMPL-X model .npz for forward kinematics (foot contact); default built-in skeleton")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_prepare)
 
     p = sub.add_parser("info", help="read a BEAT2-format corpus and print what is in it",
                        description="Read every selected sequence (checking each file) and print sequences, minutes and words per split and speaker.")

@@ -1,0 +1,119 @@
+"""grain loaders over a feature cache: shuffled training batches, and whole test sequences.
+
+A batch is a dict of numpy arrays (``upper [b, L, 78]``, ``word_ids [b, L]`` int32, ``speaker [b]``
+int32, per-window embeddings ``[b, D]``) ready for ``jax.make_array_from_process_local_data``.
+
+Determinism: the window order is grain's shuffle of epoch e seeded by (seed, e); batches are cut from
+the concatenated epochs. With several processes each global batch is split in ``process_count`` equal
+slices and process p reads only slice p (only its rows are read from disk). ``it.get_state()`` is a small
+JSON-able dict; saving it with the checkpoint and ``it.set_state(...)`` on a freshly built loader with the
+same arguments continues with the identical batches.
+"""
+
+from __future__ import annotations
+
+from typing import Iterator, Sequence
+
+import numpy as np
+
+from magjax.data.cache import FeatureCache
+from magjax.errors import DataError
+
+
+class WindowSource:
+    """Random access to the windows of one split: ``source[i]`` -> dict of arrays for window i."""
+
+    def __init__(self, cache: FeatureCache, split: str, fields: Sequence[str]):
+        cache.require(fields, split)
+        self.fields = tuple(fields)
+        self.index = cache.windows(split)
+        self.speakers = np.asarray([s["speaker"] for s in cache.sequences(split)], np.int32)
+        self.arrays = {f: cache.array(split, f) for f in self.fields}
+        self.kinds = {f: cache.kind(f) for f in self.fields}
+        lengths = set(self.index[:, 2].tolist())
+        self.fixed_length = len(lengths) == 1
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def __getitem__(self, i: int) -> dict[str, np.ndarray]:
+        seq, start, length = (int(v) for v in self.index[i])
+        out = {"speaker": self.speakers[seq]}
+        for f in self.fields:
+            arr = self.arrays[f]
+            out[f] = np.asarray(arr[i] if self.kinds[f] == "window" else arr[start : start + length])
+        return out
+
+    def read(self, rows: np.ndarray) -> dict[str, np.ndarray]:
+        """Stack the windows ``rows`` into a batch."""
+        items = [self[int(r)] for r in rows]
+        return {k: np.stack([it[k] for it in items]) for k in items[0]} if items else {}
+
+
+def _process(process_index, process_count):
+    if process_index is None or process_count is None:
+        import jax
+
+        return jax.process_index(), jax.process_count()
+    return process_index, process_count
+
+
+def train_batches(
+    cache: FeatureCache | str,
+    split: str,
+    fields: Sequence[str],
+    global_batch_size: int,
+    *,
+    seed: int = 0,
+    num_epochs: int | None = None,
+    shuffle: bool = True,
+    drop_remainder: bool = True,
+    process_index: int | None = None,
+    process_count: int | None = None,
+):
+    """An iterator (grain ``DatasetIterator``) of this process's slice of each global batch.
+
+    Args:
+      cache: a ``FeatureCache`` or its path.
+      split: ``train`` or ``val`` (fixed-length windows).
+      fields: features to read, e.g. ``("upper", "hands", "lower", "mfcc", "word_ids")``.
+      global_batch_size: windows per step over all processes (divisible by the process count).
+      seed: shuffle seed; num_epochs: None repeats forever.
+      process_index, process_count: default ``jax.process_index()`` / ``jax.process_count()``.
+    """
+    import grain
+
+    cache = FeatureCache(cache) if isinstance(cache, str) else cache
+    p, n_proc = _process(process_index, process_count)
+    if global_batch_size % n_proc:
+        raise DataError(f"global batch size {global_batch_size} is not divisible by the {n_proc} processes")
+    local = global_batch_size // n_proc
+    source = WindowSource(cache, split, fields)
+    if not source.fixed_length:
+        raise DataError(f"split {split!r} of {cache.path} has windows of different lengths; batch it with sequences()")
+    if len(source) < global_batch_size and drop_remainder:
+        raise DataError(f"split {split!r} of {cache.path} has {len(source)} windows, fewer than one batch of {global_batch_size}")
+    ds = grain.MapDataset.range(len(source))
+    if shuffle:
+        ds = ds.shuffle(seed=seed)
+    ds = ds.repeat(num_epochs).batch(global_batch_size, drop_remainder=drop_remainder)
+    ds = ds.map(lambda rows: source.read(np.asarray(rows)[p * local : (p + 1) * local]))
+    return iter(ds.to_iter_dataset())
+
+
+def sequences(cache: FeatureCache | str, split: str, fields: Sequence[str]) -> Iterator[tuple[dict, dict[str, np.ndarray]]]:
+    """Whole sequences of a split (the test protocol): yields (sequence info, arrays with a batch dim of 1)."""
+    cache = FeatureCache(cache) if isinstance(cache, str) else cache
+    cache.require(fields, split)
+    arrays = {f: cache.array(split, f) for f in fields}
+    windows = cache.windows(split)
+    for i, info in enumerate(cache.sequences(split)):
+        start, n = info["offset"], info["frames"]
+        out = {"speaker": np.asarray([info["speaker"]], np.int32)}
+        for f in fields:
+            if cache.kind(f) == "window":
+                rows = np.flatnonzero(windows[:, 0] == i)
+                out[f] = np.asarray(arrays[f][rows[:1]])
+            else:
+                out[f] = np.asarray(arrays[f][start : start + n])[None]
+        yield info, out

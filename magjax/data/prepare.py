@@ -1,0 +1,324 @@
+"""``magjax prepare``: turn a BEAT2-format root into a feature cache (see magjax/data/cache.py).
+
+Per sequence, on the 30 fps motion grid, truncated to whole seconds of min(motion, audio) as EMAGE does:
+
+* ``motion``  -> ``upper`` [T, 78], ``hands`` [T, 180], ``lower`` [T, 61] (rot6d rows, trans, foot contact)
+* ``mfcc``    -> ``mfcc`` [T, n_mfcc]
+* ``onset_amp`` -> ``onset_amp`` [T, 2] (EMAGE's onset + amplitude)
+* ``hubert``  -> ``hubert`` [T, D] (needs ``hubert_model``)
+* ``word_ids`` -> ``word_ids`` [T] int32 (vocabulary built from the training split; PAD without a TextGrid)
+* ``clap``    -> ``clap_audio``, ``clap_text`` [N_windows, D] per window (needs ``clap_model``)
+
+plus, when ``word_vectors`` is set, ``word_vectors.npy`` [V, D] for the vocabulary. Train/val windows are
+``window`` frames every ``stride`` frames; each test sequence is one window of its full length.
+Sequences finished before an interruption are kept and not recomputed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import os
+
+import numpy as np
+
+from magjax.data.beat2 import Beat2Corpus, Beat2DataConfig
+from magjax.data.cache import MANIFEST, FORMAT, VERSION, save_json, save_npy
+from magjax.errors import DataError
+
+log = logging.getLogger(__name__)
+
+FEATURE_FIELDS = {
+    "motion": ("upper", "hands", "lower"),
+    "mfcc": ("mfcc",),
+    "onset_amp": ("onset_amp",),
+    "hubert": ("hubert",),
+    "word_ids": ("word_ids",),
+    "clap": ("clap_audio", "clap_text"),
+}
+WINDOW_FIELDS = ("clap_audio", "clap_text")
+SPLIT_ORDER = ("train", "val", "test")
+
+
+@dataclasses.dataclass(frozen=True)
+class PrepareConfig:
+    """What ``magjax prepare`` extracts.
+
+    Attributes:
+      features: groups to extract (``motion mfcc onset_amp hubert word_ids clap``).
+      window, stride: train/val windows in frames (EMAGE: 64, 20).
+      n_mfcc: MFCC coefficients.
+      hubert_model: HuBERT checkpoint directory (needed for ``hubert``).
+      hubert_layer: hidden state to keep (-1 = last layer).
+      clap_model: CLAP model directory (needed for ``clap``).
+      word_vectors: fastText ``.bin`` or ``.vec`` file; empty = none.
+      batch_size: windows/chunks per forward pass of the neural extractors.
+      seed: seeds the random vectors of special and missing words.
+    """
+
+    features: tuple[str, ...] = ("motion", "mfcc", "onset_amp", "word_ids")
+    window: int = 64
+    stride: int = 20
+    n_mfcc: int = 40
+    hubert_model: str = ""
+    hubert_layer: int = -1
+    clap_model: str = ""
+    word_vectors: str = ""
+    batch_size: int = 16
+    seed: int = 0
+
+    def __post_init__(self):
+        unknown = [f for f in self.features if f not in FEATURE_FIELDS]
+        if unknown:
+            raise DataError(f"unknown features {unknown}; choose from {', '.join(FEATURE_FIELDS)}")
+        if "hubert" in self.features and not self.hubert_model:
+            raise DataError("feature 'hubert' needs a HuBERT checkpoint: --hubert-model DIR")
+        if "clap" in self.features and not self.clap_model:
+            raise DataError("feature 'clap' needs a CLAP model: --clap-model DIR")
+        if self.window < 1 or self.stride < 1:
+            raise DataError(f"window and stride must be positive, got {self.window}, {self.stride}")
+
+
+def window_starts(n_frames: int, window: int, stride: int) -> np.ndarray:
+    """EMAGE's train/val windows: floor((T - window) / stride) + 1 starts, every ``stride`` frames."""
+    if n_frames < window:
+        return np.zeros(0, np.int64)
+    return np.arange((n_frames - window) // stride + 1, dtype=np.int64) * stride
+
+
+class _Extractors:
+    """Builds each extractor once, on first use, and records its provenance."""
+
+    def __init__(self, cfg: PrepareConfig, data: Beat2DataConfig):
+        self.cfg, self.data = cfg, data
+        self._hubert = self._clap = self._body = None
+
+    def provenance(self, group: str) -> dict:
+        import librosa
+
+        cfg = self.cfg
+        if group == "motion":
+            return {"extractor": "magjax.body", "rot6d": "first two rows of R", "smplx_model": self.data.smplx_model or "builtin",
+                    "flat_hand_mean": self.data.flat_hand_mean, "foot_contact": "EMAGE, 0.01 m/frame"}
+        if group == "mfcc":
+            return {"extractor": "librosa.feature.mfcc", "librosa": librosa.__version__, "n_mfcc": cfg.n_mfcc,
+                    "n_fft": 512, "win_length": 400, "hop": 160, "n_mels": 128, "to_frames": "linear interpolation at t/fps"}
+        if group == "onset_amp":
+            return {"extractor": "librosa.onset.onset_detect + max|x| over 1024 samples", "librosa": librosa.__version__}
+        if group == "word_ids":
+            return {"extractor": "magjax.features.text", "rule": "EMAGE: first interval containing t; silence PAD, OOV UNK"}
+        if group == "hubert":
+            return self.hubert.provenance
+        if group == "clap":
+            return self.clap.provenance
+        raise KeyError(group)
+
+    @property
+    def body(self):
+        if self._body is None:
+            from magjax.body import resolve_body_model
+
+            self._body = resolve_body_model(self.data.smplx_model or None)
+        return self._body
+
+    @property
+    def hubert(self):
+        if self._hubert is None:
+            from magjax.features.hubert import HubertFeatures
+
+            self._hubert = HubertFeatures(self.cfg.hubert_model, self.cfg.hubert_layer, batch_size=self.cfg.batch_size)
+        return self._hubert
+
+    @property
+    def clap(self):
+        if self._clap is None:
+            from magjax.features.clap import ClapEmbedder
+
+            self._clap = ClapEmbedder(self.cfg.clap_model, batch_size=self.cfg.batch_size, seed=self.cfg.seed)
+        return self._clap
+
+
+def _motion_parts(seq, n, body, flat_hand_mean):
+    from magjax.body import foot_contact, forward_kinematics, split_parts
+    from magjax.geometry import axis_angle_to_rot6d
+
+    poses, trans = seq.motion.poses[:n], seq.motion.trans[:n]
+    joints = forward_kinematics(body, poses, seq.motion.betas, seq.motion.expressions[:n], trans, flat_hand_mean=flat_hand_mean)
+    parts = split_parts(axis_angle_to_rot6d(poses.reshape(n, 55, 3)), trans, foot_contact(joints))
+    return {k: np.asarray(v, np.float32) for k, v in parts.items()}
+
+
+def _window_text(words, start, length, fps):
+    if not words:
+        return ""
+    t0, t1 = start / fps, (start + length) / fps
+    return " ".join(w.word for w in words if w.word and w.end > t0 and w.start < t1)
+
+
+def _compute(seq, n, groups, ex: _Extractors, vocab, windows):
+    from magjax.features import audio as afeat
+    from magjax.features.text import word_ids_per_frame
+
+    cfg, sr = ex.cfg, seq.sample_rate
+    out = {}
+    for group in groups:
+        if group == "motion":
+            out.update(_motion_parts(seq, n, ex.body, ex.data.flat_hand_mean))
+        elif group == "mfcc":
+            out["mfcc"] = afeat.mfcc(seq.audio, sr, n, n_mfcc=cfg.n_mfcc)
+        elif group == "onset_amp":
+            out["onset_amp"] = afeat.onset_amplitude(seq.audio, sr, n)
+        elif group == "hubert":
+            out["hubert"] = ex.hubert(seq.audio, n)
+        elif group == "word_ids":
+            out["word_ids"] = word_ids_per_frame(seq.words, n, vocab)
+        elif group == "clap":
+            clips = [seq.audio[int(round(s * sr / 30)) : int(round((s + L) * sr / 30))] for s, L in windows]
+            out["clap_audio"] = ex.clap.embed_audio(clips, sr)
+            out["clap_text"] = ex.clap.embed_text([_window_text(seq.words, s, L, 30) for s, L in windows])
+    return out
+
+
+def _check_same(path, key, new, hint):
+    if os.path.exists(path):
+        with open(path) as fh:
+            old = json.load(fh)
+        if key is not None:
+            old = old.get(key)
+        if old is not None and old != new:
+            raise DataError(f"{os.path.dirname(path)} was prepared with a different {hint}; use a new --out directory")
+
+
+def prepare(data: Beat2DataConfig, cfg: PrepareConfig, out: str, *, progress: bool = True) -> dict:
+    """Write or extend the feature cache ``out``; returns its manifest."""
+    from tqdm import tqdm
+
+    corpus = Beat2Corpus.from_config(data)
+    speakers = data.speakers or None
+    split_ids = {
+        "train": corpus.ids(data.train_splits(), speakers),
+        "val": corpus.ids("val", speakers),
+        "test": corpus.ids("test", speakers),
+    }
+    split_ids = {k: v for k, v in split_ids.items() if v}
+    if "train" not in split_ids:
+        raise DataError(f"{data.root}: no training sequences for speakers {list(data.speakers) or 'all'}")
+    selection = {
+        "root": os.path.abspath(data.root), "speakers": list(data.speakers), "additional": data.additional,
+        "fps": data.fps, "sample_rate": data.sample_rate, "window": cfg.window, "stride": cfg.stride,
+        "splits": split_ids,
+    }
+    staging = os.path.join(out, "staging")
+    os.makedirs(staging, exist_ok=True)
+    _check_same(os.path.join(staging, "_selection.json"), None, selection, "data selection (root, speakers, splits or windows)")
+    save_json(os.path.join(staging, "_selection.json"), selection)
+
+    ex = _Extractors(cfg, data)
+    prov_path = os.path.join(staging, "_features.json")
+    provenance = {}
+    if os.path.exists(prov_path):
+        with open(prov_path) as fh:
+            provenance = json.load(fh)
+    for group in cfg.features:
+        new = ex.provenance(group)
+        if group in provenance and provenance[group] != new:
+            raise DataError(
+                f"{out}: feature {group!r} was extracted with other settings ({provenance[group]}); use a new --out directory"
+            )
+        provenance[group] = new
+    save_json(prov_path, provenance)
+
+    vocab = None
+    if "word_ids" in cfg.features or cfg.word_vectors or "word_ids" in provenance:
+        from magjax.features.text import Vocabulary
+
+        vocab = Vocabulary.build(
+            seq.words or () for seq in (corpus.load(c, audio=False) for c in split_ids["train"])
+        )
+        vpath = os.path.join(out, "vocab.json")
+        if os.path.exists(vpath) and Vocabulary.load(vpath) != vocab:
+            raise DataError(f"{vpath} differs from the vocabulary of this training split; use a new --out directory")
+        vocab.save(vpath)
+
+    speaker_set = corpus.speaker_set
+    clips = [(split, c) for split in SPLIT_ORDER for c in split_ids.get(split, [])]
+    groups = list(cfg.features)
+    for split, clip in tqdm(clips, desc="prepare", unit="seq", disable=not progress):
+        folder = os.path.join(staging, clip)
+        os.makedirs(folder, exist_ok=True)
+        todo = [g for g in groups if not all(os.path.exists(os.path.join(folder, f"{f}.npy")) for f in FEATURE_FIELDS[g])]
+        if not todo:
+            continue
+        seq = corpus.load(clip)
+        n = int(min(seq.num_frames / data.fps, len(seq.audio) / seq.sample_rate)) * data.fps
+        if split == "test":
+            windows = [(0, n)] if n > 0 else []
+        else:
+            windows = [(int(s), cfg.window) for s in window_starts(n, cfg.window, cfg.stride)]
+        save_json(os.path.join(folder, "meta.json"), {"frames": n, "speaker": speaker_set.lookup(seq.speaker.id).index,
+                                                      "windows": windows})
+        if not windows:
+            log.info("%s: %d frames, shorter than one window; it contributes no windows", clip, n)
+        for field, value in _compute(seq, n, todo, ex, vocab, windows).items():
+            save_npy(os.path.join(folder, f"{field}.npy"), value)
+
+    fields = [f for g in provenance for f in FEATURE_FIELDS[g]]
+    manifest_path = os.path.join(out, MANIFEST)
+    manifest = {}
+    if os.path.exists(manifest_path):
+        with open(manifest_path) as fh:
+            manifest = json.load(fh)
+    features = dict(manifest.get("features", {}))
+    splits_info = {}
+    for split, ids in split_ids.items():
+        os.makedirs(os.path.join(out, split), exist_ok=True)
+        metas = []
+        for c in ids:
+            with open(os.path.join(staging, c, "meta.json")) as fh:
+                metas.append(json.load(fh))
+        offsets = np.concatenate([[0], np.cumsum([m["frames"] for m in metas])]).astype(np.int64)
+        seq_rows = [{"id": c, "speaker": m["speaker"], "offset": int(o), "frames": m["frames"]}
+                    for c, m, o in zip(ids, metas, offsets)]
+        win = np.asarray([(i, offsets[i] + s, L) for i, m in enumerate(metas) for s, L in m["windows"]], np.int64).reshape(-1, 3)
+        for field in fields:
+            target = os.path.join(out, split, f"{field}.npy")
+            if field in features and os.path.exists(target):
+                continue
+            parts = [np.load(os.path.join(staging, c, f"{field}.npy"), mmap_mode="r") for c in ids]
+            total = sum(len(p) for p in parts)
+            tmp = target + ".tmp"
+            arr = np.lib.format.open_memmap(tmp, mode="w+", dtype=parts[0].dtype, shape=(total,) + parts[0].shape[1:])
+            row = 0
+            for p in parts:
+                arr[row : row + len(p)] = p
+                row += len(p)
+            arr.flush()
+            del arr
+            os.replace(tmp, target)
+            group = next(g for g, fs in FEATURE_FIELDS.items() if field in fs)
+            features[field] = {"kind": "window" if field in WINDOW_FIELDS else "frame", "shape": list(parts[0].shape[1:]),
+                               "dtype": str(parts[0].dtype), "rate": "per window" if field in WINDOW_FIELDS else data.fps,
+                               "provenance": provenance[group]}
+        save_npy(os.path.join(out, split, "windows.npy"), win)
+        save_json(os.path.join(out, split, "sequences.json"), seq_rows)
+        splits_info[split] = {"sequences": len(ids), "windows": int(len(win)), "frames": int(offsets[-1])}
+
+    old_vectors = manifest.get("word_vectors")
+    manifest = {
+        "format": FORMAT, "version": VERSION, "selection": selection, "fps": data.fps, "window": cfg.window,
+        "stride": cfg.stride, "splits": splits_info, "features": features,
+        "speakers": speaker_set.to_json(),
+    }
+    if vocab is not None:
+        manifest["vocab"] = {"file": "vocab.json", "size": len(vocab)}
+    if cfg.word_vectors:
+        from magjax.features.text import load_word_vectors
+
+        table, prov = load_word_vectors(cfg.word_vectors, vocab, seed=cfg.seed)
+        save_npy(os.path.join(out, "word_vectors.npy"), table)
+        manifest["word_vectors"] = {"file": "word_vectors.npy", "shape": list(table.shape), "provenance": prov}
+    elif old_vectors is not None:
+        manifest["word_vectors"] = old_vectors
+    save_json(manifest_path, manifest)
+    return manifest

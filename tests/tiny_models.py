@@ -1,0 +1,71 @@
+"""Tiny random-initialised HuBERT, CLAP and fastText models, built from configs and saved to disk.
+
+The code under test loads them by path exactly as it loads real checkpoints; nothing is downloaded.
+"""
+
+from __future__ import annotations
+
+import os
+import pathlib
+
+import numpy as np
+
+
+def make_tiny_hubert(directory: pathlib.Path, *, normalize: bool = True) -> pathlib.Path:
+    import torch
+    import transformers
+
+    torch.manual_seed(0)
+    config = transformers.HubertConfig(
+        hidden_size=32, num_hidden_layers=2, num_attention_heads=2, intermediate_size=37,
+        conv_dim=(16,) * 7, num_conv_pos_embeddings=16, num_conv_pos_embedding_groups=2,
+    )
+    model = transformers.HubertModel(config).eval()
+    out = pathlib.Path(directory)
+    model.save_pretrained(out)
+    transformers.Wav2Vec2FeatureExtractor(do_normalize=normalize, sampling_rate=16000).save_pretrained(out)
+    return out
+
+
+def make_tiny_clap(directory: pathlib.Path, corpus_text: list[str]) -> pathlib.Path:
+    import torch
+    import transformers
+    from tokenizers import ByteLevelBPETokenizer, processors
+
+    torch.manual_seed(0)
+    out = pathlib.Path(directory)
+    out.mkdir(parents=True, exist_ok=True)
+    bpe = ByteLevelBPETokenizer()
+    bpe.train_from_iterator(corpus_text, vocab_size=300, min_frequency=1,
+                            special_tokens=["<s>", "<pad>", "</s>", "<unk>", "<mask>"])
+    bpe._tokenizer.post_processor = processors.RobertaProcessing(("</s>", bpe.token_to_id("</s>")), ("<s>", bpe.token_to_id("<s>")))
+    tokenizer = transformers.RobertaTokenizerFast(tokenizer_object=bpe._tokenizer, bos_token="<s>", eos_token="</s>",
+                                                  pad_token="<pad>", unk_token="<unk>", mask_token="<mask>")
+    config = transformers.ClapConfig(
+        text_config=dict(vocab_size=300, hidden_size=32, num_hidden_layers=1, num_attention_heads=2,
+                         intermediate_size=37, max_position_embeddings=80),
+        audio_config=dict(hidden_size=32, patch_embeds_hidden_size=16, depths=[1, 1], num_attention_heads=[2, 2],
+                          window_size=4, spec_size=256, num_mel_bins=64, enable_fusion=False),
+        projection_dim=16,
+    )
+    transformers.ClapModel(config).eval().save_pretrained(out)
+    extractor = transformers.ClapFeatureExtractor(feature_size=64, sampling_rate=48000, hop_length=480, max_length_s=10)
+    transformers.ClapProcessor(feature_extractor=extractor, tokenizer=tokenizer).save_pretrained(out)
+    return out
+
+
+def make_tiny_fasttext(path: pathlib.Path, corpus_text: list[str], dim: int = 16) -> pathlib.Path:
+    import fasttext
+
+    text = pathlib.Path(str(path) + ".txt")
+    text.write_text("\n".join(corpus_text))
+    model = fasttext.train_unsupervised(str(text), dim=dim, bucket=20000, minCount=1, epoch=2, verbose=0, thread=1)
+    model.save_model(str(path))
+    return pathlib.Path(path)
+
+
+def write_vec(path: pathlib.Path, words: list[str], dim: int = 8, seed: int = 0) -> pathlib.Path:
+    rng = np.random.default_rng(seed)
+    lines = [f"{len(words)} {dim}"] + [w + " " + " ".join(f"{v:.5f}" for v in rng.normal(size=dim)) for w in words]
+    pathlib.Path(path).write_text("\n".join(lines) + "\n")
+    return pathlib.Path(path)
