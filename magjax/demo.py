@@ -1,9 +1,9 @@
 """``magjax demo``: the main job on the built-in synthetic corpus, as far as the pipeline reaches.
 
 Now: make the synthetic BEAT2-format corpus, read every sequence back through the BEAT2 reader, turn
-one test sequence into per-part 6D rotations and back, and run forward kinematics and foot contact on
-it. Later stages (feature preparation, MTA-VAE, MMAG, generation, evaluation, rendering) join here as
-they land. Re-running reuses the corpus when its config is unchanged.
+one test sequence into per-part 6D rotations and back (forward kinematics, foot contact), prepare the
+feature cache and draw a training batch from the loader. Later stages (MTA-VAE, MMAG, generation,
+evaluation, rendering) join here as they land. Re-running reuses the corpus and the cache.
 """
 
 from __future__ import annotations
@@ -16,7 +16,9 @@ import time
 import numpy as np
 
 from magjax.body import default_body_model, foot_contact, forward_kinematics, merge_parts, split_parts
-from magjax.data.beat2 import Beat2Corpus
+from magjax.data.beat2 import Beat2Corpus, Beat2DataConfig
+from magjax.data.loader import train_batches
+from magjax.data.prepare import PrepareConfig, prepare
 from magjax.data.synthetic import SyntheticConfig, make_synthetic_corpus
 from magjax.geometry import axis_angle_to_rot6d, geodesic_distance, rot6d_to_matrix, axis_angle_to_matrix
 
@@ -36,11 +38,11 @@ def run_demo(out: str = "demo_out", quick: bool = False) -> dict:
     cfg = SyntheticConfig(speakers=2, minutes=0.6, clip_seconds=12.0) if quick else SyntheticConfig()
     os.makedirs(out, exist_ok=True)
     root, reused = _corpus(out, cfg)
-    print(f"[1/3] synthetic corpus (not BEAT2): {root} ({'reused' if reused else 'written'})")
+    print(f"[1/4] synthetic corpus (not BEAT2): {root} ({'reused' if reused else 'written'})")
     corpus = Beat2Corpus(root)
     rows = corpus.summary()
     total = sum(r["minutes"] for r in rows)
-    print(f"[2/3] read back {sum(r['sequences'] for r in rows)} sequences, {total:.1f} min:")
+    print(f"[2/4] read back {sum(r['sequences'] for r in rows)} sequences, {total:.1f} min:")
     for r in rows:
         print(f"      {r['split']:<6} {r['speaker']:<10} {r['sequences']:>3} seq  {r['minutes']:5.1f} min  {r['words']:>5} words")
     seq = corpus.load(corpus.ids("test")[0])
@@ -65,11 +67,23 @@ def run_demo(out: str = "demo_out", quick: bool = False) -> dict:
         "seconds": round(time.perf_counter() - t0, 2),
     }
     print(
-        f"[3/3] {seq.id}: {seq.num_frames} frames -> parts {report['part_dims']}, round trip "
+        f"[3/4] {seq.id}: {seq.num_frames} frames -> parts {report['part_dims']}, round trip "
         f"{report['part_roundtrip_max_error_deg']:.1e} deg, feet in contact {100 * report['foot_contact_fraction']:.0f}% of frames"
     )
+    cache = os.path.join(out, "cache")
+    pcfg = PrepareConfig(window=32, stride=16, n_mfcc=13) if quick else PrepareConfig()
+    t1 = time.perf_counter()
+    manifest = prepare(Beat2DataConfig(root=root), pcfg, cache, progress=False)
+    fields = ("upper", "hands", "lower", "mfcc", "onset_amp", "word_ids")
+    batch = next(train_batches(cache, "train", fields, 8, seed=0, process_index=0, process_count=1))
+    report["cache"] = cache
+    report["windows"] = {k: v["windows"] for k, v in manifest["splits"].items()}
+    report["batch_shapes"] = {k: list(v.shape) for k, v in batch.items()}
+    print(f"[4/4] feature cache {cache} in {time.perf_counter() - t1:.1f} s: windows {report['windows']}; "
+          f"a batch: {report['batch_shapes']}")
+    report["seconds"] = round(time.perf_counter() - t0, 2)
     with open(os.path.join(out, "report.json"), "w") as fh:
         json.dump(report, fh, indent=1)
     print(f"report: {os.path.join(out, 'report.json')}  ({report['seconds']:.1f} s)")
-    print("next stages (feature preparation, MTA-VAE, MMAG, generation, evaluation, rendering) are not built yet.")
+    print("next stages (MTA-VAE, MMAG, generation, evaluation, rendering) are not built yet.")
     return report

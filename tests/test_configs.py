@@ -6,13 +6,19 @@ import pytest
 
 from magjax.config import apply_override, load_config, to_dataclass
 from magjax.data.beat2 import Beat2DataConfig
+from magjax.data.prepare import PrepareConfig
 from magjax.data.synthetic import SyntheticConfig
 from magjax.errors import ConfigError
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 CONFIGS = sorted((ROOT / "configs").glob("*.py"))
 # Which typed dataclass each config file becomes at the module boundary.
-TARGETS = {"synthetic.py": SyntheticConfig, "beat2.py": Beat2DataConfig}
+# A class, or {section: class} for files with several sections.
+TARGETS = {
+    "synthetic.py": SyntheticConfig,
+    "beat2.py": Beat2DataConfig,
+    "prepare.py": {"data": Beat2DataConfig, "prepare": PrepareConfig},
+}
 
 
 def _variants(path):
@@ -36,10 +42,14 @@ def test_every_variant_loads_and_validates(path):
         spec = str(path) if variant is None else f"{path}:{variant}"
         cfg = load_config(spec)
         assert isinstance(cfg, ml_collections.ConfigDict)
-        obj = to_dataclass(TARGETS[path.name], cfg)
-        assert dataclasses.is_dataclass(obj)
-        with pytest.raises(dataclasses.FrozenInstanceError):
-            setattr(obj, dataclasses.fields(obj)[0].name, None)
+        target = TARGETS[path.name]
+        sections = target.items() if isinstance(target, dict) else [(None, target)]
+        assert isinstance(target, type) or set(cfg.keys()) == set(target)
+        for section, cls in sections:
+            obj = to_dataclass(cls, cfg if section is None else cfg[section])
+            assert dataclasses.is_dataclass(obj)
+            with pytest.raises(dataclasses.FrozenInstanceError):
+                setattr(obj, dataclasses.fields(obj)[0].name, None)
 
 
 def test_overrides_are_typed():
