@@ -1,9 +1,11 @@
 """Benchmarks (results go to BENCHMARKS.md with command, commit and machine; never asserted in tests).
 
-    python scripts/bench.py data [--json out.json] [--quick]
+    python scripts/bench.py data|features [--json out.json] [--quick]
 
 Sections:
-  data   synthetic corpus generation, BEAT2 reader throughput, JAX forward kinematics throughput.
+  data      synthetic corpus generation, BEAT2 reader throughput, JAX forward kinematics throughput.
+  features  seconds of audio per second for MFCC, onset/amplitude, HuBERT and CLAP (tiny, and the real
+            architectures with random weights), and `magjax prepare` on the default synthetic corpus.
 Later sections (train steps, sampling, scaling, data parallel) join as those stages land.
 """
 
@@ -70,13 +72,59 @@ def bench_data(quick: bool) -> list[dict]:
     return rows
 
 
+def bench_features(quick: bool) -> list[dict]:
+    import numpy as np
+
+    from magjax.data.beat2 import Beat2DataConfig
+    from magjax.data.prepare import PrepareConfig, prepare
+    from magjax.data.synthetic import SyntheticConfig, make_synthetic_corpus
+    from magjax.features import audio as afeat
+    from magjax.features.clap import ClapEmbedder
+    from magjax.features.hubert import HubertFeatures
+    from magjax.features.random_models import make_random_clap, make_random_hubert
+
+    rows = []
+    seconds = 10 if quick else 60
+    audio = (0.1 * np.random.default_rng(0).normal(size=16000 * seconds)).astype(np.float32)
+    n = seconds * 30
+    afeat.mfcc(audio[:16000], 16000, 30)  # numba warm-up
+    afeat.onset_amplitude(audio[:16000], 16000, 30)
+    for name, fn in (("MFCC (40)", lambda: afeat.mfcc(audio, 16000, n)),
+                     ("onset + amplitude", lambda: afeat.onset_amplitude(audio, 16000, n))):
+        t = _median_time(fn, 3)
+        rows.append({"benchmark": name, "size": f"{seconds} s audio", "value": round(seconds / t, 1), "unit": "s audio / s"})
+    sizes = ("tiny",) if quick else ("tiny", "base")
+    with tempfile.TemporaryDirectory() as tmp:
+        for size in sizes:
+            ext = HubertFeatures(str(make_random_hubert(os.path.join(tmp, f"hubert_{size}"), size=size)))
+            ext(audio[:16000], 30)
+            t = _median_time(lambda: ext(audio, n), 1 if size == "base" else 3)
+            rows.append({"benchmark": f"HuBERT {size} (random weights, torch CPU)", "size": f"{seconds} s audio, 30 s chunks",
+                         "value": round(seconds / t, 2), "unit": "s audio / s"})
+            emb = ClapEmbedder(str(make_random_clap(os.path.join(tmp, f"clap_{size}"), ["hello world"] * 20, size=size)))
+            clips = [audio[i * 34133 : (i + 1) * 34133] for i in range(min(16, len(audio) // 34133))]
+            emb.embed_audio(clips[:1], 16000)
+            t = _median_time(lambda: emb.embed_audio(clips, 16000), 1 if size == "base" else 3)
+            rows.append({"benchmark": f"CLAP audio {size} (random weights, torch CPU)", "size": f"{len(clips)} windows of 64 frames",
+                         "value": round(len(clips) * 34133 / 16000 / t, 2), "unit": "s audio / s"})
+        cfg = SyntheticConfig(speakers=2, minutes=0.6, clip_seconds=12.0) if quick else SyntheticConfig()
+        root = os.path.join(tmp, "corpus")
+        make_synthetic_corpus(root, cfg)
+        t0 = time.perf_counter()
+        prepare(Beat2DataConfig(root=root), PrepareConfig(), os.path.join(tmp, "cache"), progress=False)
+        minutes = cfg.speakers * cfg.clips_per_speaker * cfg.clip_seconds / 60
+        rows.append({"benchmark": "magjax prepare (motion, MFCC, onset+amp, word ids), cold", "size": f"{minutes:.1f} min synthetic corpus",
+                     "value": round(time.perf_counter() - t0, 2), "unit": "s"})
+    return rows
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("section", choices=("data",))
+    parser.add_argument("section", choices=("data", "features"))
     parser.add_argument("--json", help="also write the rows as JSON here")
     parser.add_argument("--quick", action="store_true", help="tiny sizes (CI smoke run)")
     args = parser.parse_args(argv)
-    rows = {"data": bench_data}[args.section](args.quick)
+    rows = {"data": bench_data, "features": bench_features}[args.section](args.quick)
     import jax
 
     meta = {"commit": _commit(), "machine": f"{platform.machine()}, {os.cpu_count()} cores, {jax.devices()[0].platform}",

@@ -75,7 +75,7 @@ def test_vocabulary_round_trip(tmp_path):
 
 
 def test_vec_word_vectors(tmp_path):
-    from tiny_models import write_vec
+    from magjax.features.random_models import write_vec
 
     vocab = Vocabulary.build([[WordInterval(0, 1, "big"), WordInterval(1, 2, "small"), WordInterval(2, 3, "odd")]])
     vec = write_vec(tmp_path / "w.vec", ["small", "big", "other"], dim=8)
@@ -95,9 +95,9 @@ def test_vec_word_vectors(tmp_path):
 
 def test_fasttext_bin_word_vectors(tmp_path):
     pytest.importorskip("fasttext")
-    from tiny_models import make_tiny_fasttext
+    from magjax.features.random_models import make_random_fasttext
 
-    model = make_tiny_fasttext(tmp_path / "ft.bin", ["big small people think big"] * 30)
+    model = make_random_fasttext(tmp_path / "ft.bin", ["big small people think big"] * 30)
     vocab = Vocabulary.build([[WordInterval(0, 1, "big"), WordInterval(1, 2, "unseen")]])
     table, prov = load_word_vectors(str(model), vocab)
     import fasttext
@@ -111,11 +111,11 @@ def test_fasttext_bin_word_vectors(tmp_path):
 @pytest.mark.torch
 def test_hubert_chunks_tile_the_file(tmp_path):
     pytest.importorskip("transformers")
-    from tiny_models import make_tiny_hubert
+    from magjax.features.random_models import make_random_hubert
 
     from magjax.features.hubert import HubertFeatures
 
-    model = make_tiny_hubert(tmp_path / "hubert")
+    model = make_random_hubert(tmp_path / "hubert")
     ext = HubertFeatures(str(model), layer=1, chunk_seconds=10.0, batch_size=2)
     assert ext.dim == 32 and ext.stride == 320 and ext.field == 400 and ext.layer == 1
     audio = np.random.default_rng(0).normal(scale=0.1, size=SR * 45).astype(np.float32)
@@ -136,11 +136,11 @@ def test_hubert_chunks_tile_the_file(tmp_path):
 @pytest.mark.torch
 def test_clap_embedder(tmp_path):
     pytest.importorskip("transformers")
-    from tiny_models import make_tiny_clap
+    from magjax.features.random_models import make_random_clap
 
     from magjax.features.clap import ClapEmbedder
 
-    model = make_tiny_clap(tmp_path / "clap", ["hello big world people today"] * 20)
+    model = make_random_clap(tmp_path / "clap", ["hello big world people today"] * 20)
     emb = ClapEmbedder(str(model), batch_size=2)
     assert emb.dim == 16 and len(emb.provenance["weights_sha256"]) == 64
     clips = [np.random.default_rng(i).normal(scale=0.1, size=34133).astype(np.float32) for i in range(3)]

@@ -135,7 +135,7 @@ def test_adding_a_feature_extends_the_cache(tmp_path, tiny_corpus, tiny_cache):
     out = tmp_path / "c"
     shutil.copytree(tiny_cache, out)
     before = (out / "train" / "upper.npy").stat().st_mtime_ns
-    from tiny_models import write_vec
+    from magjax.features.random_models import write_vec
 
     vec = write_vec(tmp_path / "w.vec", ["never", "about", "people"], dim=8)
     cfg = PrepareConfig(features=("motion", "mfcc", "onset_amp", "word_ids"), window=32, stride=16, n_mfcc=13,
@@ -150,10 +150,10 @@ def test_adding_a_feature_extends_the_cache(tmp_path, tiny_corpus, tiny_cache):
 @pytest.mark.torch
 def test_prepare_with_hubert_and_clap(tmp_path, tiny_corpus):
     pytest.importorskip("transformers")
-    from tiny_models import make_tiny_clap, make_tiny_hubert
+    from magjax.features.random_models import make_random_clap, make_random_hubert
 
-    hubert = make_tiny_hubert(tmp_path / "hubert")
-    clap = make_tiny_clap(tmp_path / "clap", ["never about people really today"] * 20)
+    hubert = make_random_hubert(tmp_path / "hubert")
+    clap = make_random_clap(tmp_path / "clap", ["never about people really today"] * 20)
     from magjax.cli import main
 
     out = tmp_path / "c"

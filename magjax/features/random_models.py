@@ -1,6 +1,8 @@
-"""Tiny random-initialised HuBERT, CLAP and fastText models, built from configs and saved to disk.
+"""Random-initialised HuBERT, CLAP and fastText models built from configs and saved to disk.
 
-The code under test loads them by path exactly as it loads real checkpoints; nothing is downloaded.
+For tests (``size="tiny"``) and benchmarks (``size="base"``: the real architectures' sizes, random
+weights). The code under test loads them by path exactly as it loads real checkpoints; nothing is
+downloaded. Never use these models for real features.
 """
 
 from __future__ import annotations
@@ -11,15 +13,19 @@ import pathlib
 import numpy as np
 
 
-def make_tiny_hubert(directory: pathlib.Path, *, normalize: bool = True) -> pathlib.Path:
+def make_random_hubert(directory: pathlib.Path, *, normalize: bool = True, size: str = "tiny") -> pathlib.Path:
+    """HuBERT: ``tiny`` (hidden 32, 2 layers) or ``base`` (hubert-base-ls960's 94.4 M-parameter shape)."""
     import torch
     import transformers
 
     torch.manual_seed(0)
-    config = transformers.HubertConfig(
-        hidden_size=32, num_hidden_layers=2, num_attention_heads=2, intermediate_size=37,
-        conv_dim=(16,) * 7, num_conv_pos_embeddings=16, num_conv_pos_embedding_groups=2,
-    )
+    if size == "base":
+        config = transformers.HubertConfig()
+    else:
+        config = transformers.HubertConfig(
+            hidden_size=32, num_hidden_layers=2, num_attention_heads=2, intermediate_size=37,
+            conv_dim=(16,) * 7, num_conv_pos_embeddings=16, num_conv_pos_embedding_groups=2,
+        )
     model = transformers.HubertModel(config).eval()
     out = pathlib.Path(directory)
     model.save_pretrained(out)
@@ -27,7 +33,8 @@ def make_tiny_hubert(directory: pathlib.Path, *, normalize: bool = True) -> path
     return out
 
 
-def make_tiny_clap(directory: pathlib.Path, corpus_text: list[str]) -> pathlib.Path:
+def make_random_clap(directory: pathlib.Path, corpus_text: list[str], *, size: str = "tiny") -> pathlib.Path:
+    """CLAP: ``tiny`` (hidden 32, projection 16) or ``base`` (transformers' default ClapConfig, 153.5 M)."""
     import torch
     import transformers
     from tokenizers import ByteLevelBPETokenizer, processors
@@ -41,7 +48,7 @@ def make_tiny_clap(directory: pathlib.Path, corpus_text: list[str]) -> pathlib.P
     bpe._tokenizer.post_processor = processors.RobertaProcessing(("</s>", bpe.token_to_id("</s>")), ("<s>", bpe.token_to_id("<s>")))
     tokenizer = transformers.RobertaTokenizerFast(tokenizer_object=bpe._tokenizer, bos_token="<s>", eos_token="</s>",
                                                   pad_token="<pad>", unk_token="<unk>", mask_token="<mask>")
-    config = transformers.ClapConfig(
+    config = transformers.ClapConfig(text_config=dict(vocab_size=300)) if size == "base" else transformers.ClapConfig(
         text_config=dict(vocab_size=300, hidden_size=32, num_hidden_layers=1, num_attention_heads=2,
                          intermediate_size=37, max_position_embeddings=80),
         audio_config=dict(hidden_size=32, patch_embeds_hidden_size=16, depths=[1, 1], num_attention_heads=[2, 2],
@@ -54,7 +61,7 @@ def make_tiny_clap(directory: pathlib.Path, corpus_text: list[str]) -> pathlib.P
     return out
 
 
-def make_tiny_fasttext(path: pathlib.Path, corpus_text: list[str], dim: int = 16) -> pathlib.Path:
+def make_random_fasttext(path: pathlib.Path, corpus_text: list[str], dim: int = 16) -> pathlib.Path:
     import fasttext
 
     text = pathlib.Path(str(path) + ".txt")
