@@ -92,6 +92,29 @@ def cmd_prepare(args, overrides) -> int:
     return 0
 
 
+# --------------------------------------------------------------------------------------------- train
+def cmd_train_vae(args, overrides) -> int:
+    from magjax.config import load_config, to_dataclass
+    from magjax.data.cache import FeatureCache
+    from magjax.models.motion_vae import MTAVAEConfig
+    from magjax.models.vae_losses import LossWeights
+    from magjax.train.loop import TrainConfig, train
+    from magjax.train.optim import OptimConfig
+    from magjax.train.vae_task import MTAVAETask
+
+    cfg = load_config(args.config, overrides)
+    cache = FeatureCache(args.data)
+    task = MTAVAETask.for_cache(to_dataclass(MTAVAEConfig, cfg.model), to_dataclass(LossWeights, cfg.loss), cache)
+    tcfg, optim = to_dataclass(TrainConfig, cfg.train), to_dataclass(OptimConfig, cfg.optim)
+    t0 = time.perf_counter()
+    out = train(task, optim, tcfg, cache, args.workdir, config_json=json.loads(cfg.to_json()), resume=args.resume,
+                init_from=args.init_from, num_devices=args.devices, progress=not args.no_progress)
+    m = out["last_metrics"]
+    print(f"{args.workdir}: step {out['step']} ({out['source']}) in {time.perf_counter() - t0:.1f} s; loss {m.get('loss', float('nan')):.4f}"
+          + ("" if not out["stopped_by"] else f"; stopped by {out['stopped_by']}"))
+    return 0
+
+
 # ---------------------------------------------------------------------------------------------- info
 def cmd_info(args, overrides) -> int:
     from magjax.config import load_config, to_dataclass
@@ -168,6 +191,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--smplx-model", help="SMPL-X model .npz for forward kinematics (foot contact); default built-in skeleton")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_prepare)
+
+    p = sub.add_parser("train", help="train a stage (vae: MTA-VAE and its Table 3 variants)")
+    stages = p.add_subparsers(dest="stage", metavar="STAGE", required=True)
+    t = stages.add_parser("vae", help="stage 1: the per-part motion VAEs (MTA-VAE, MA/MT-VAE, VAE, VQ-VAE)",
+                          description="Train the three part VAEs on a feature cache. Checkpoints and metrics.jsonl go to "
+                          "--workdir; re-running continues from the workdir's last checkpoint.")
+    t.add_argument("--data", required=True, help="feature cache from magjax prepare")
+    t.add_argument("--workdir", required=True, help="run directory (checkpoints/, metrics.jsonl)")
+    _add_config_args(t, "configs/mtavae_beat2.py")
+    t.add_argument("--resume", help="continue another run's checkpoint (state and data position)")
+    t.add_argument("--init-from", help="start from another run's params (fresh optimiser)")
+    t.add_argument("--devices", type=int, help="use the first N devices (default all)")
+    t.add_argument("--no-progress", action="store_true", help="no progress bar")
+    t.set_defaults(func=cmd_train_vae)
 
     p = sub.add_parser("info", help="read a BEAT2-format corpus and print what is in it",
                        description="Read every selected sequence (checking each file) and print sequences, minutes and words per split and speaker.")

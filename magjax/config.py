@@ -118,6 +118,8 @@ def _check_type(cls, name, hint, value):
         return value
     if origin is tuple and isinstance(value, (list, tuple)):
         return tuple(value)
+    if dataclasses.is_dataclass(hint) and isinstance(value, (dict, ml_collections.ConfigDict)):
+        return to_dataclass(hint, value)
     return value
 
 

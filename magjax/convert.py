@@ -1,0 +1,116 @@
+"""Weights between torch state_dicts (upstream key names) and magjax's Flax params, both directions.
+
+The mapping is structural: a torch key ``a.main.3.weight`` is the Flax path ``a / main_3 / kernel``
+(a numeric segment joins the name before it), with
+
+* Conv1d ``weight`` [out, in, k]  <->  ``kernel`` [k, in, out]
+* Linear ``weight`` [out, in]     <->  ``kernel`` [in, out]
+* Embedding / codebook ``embedding.weight`` [K, D]  <->  ``embedding`` [K, D]
+* ``bias`` and bare parameters (``logit_scale``) as they are.
+
+``torch_to_flax`` reports unknown or missing keys by name when given the expected Flax tree.
+"""
+
+from __future__ import annotations
+
+import re
+from typing import Mapping
+
+import numpy as np
+
+from magjax.errors import ModelFileError
+
+_NUM = re.compile(r"^\d+$")
+
+
+def _flax_path(key: str) -> tuple[str, ...]:
+    out: list[str] = []
+    for seg in key.split("."):
+        if _NUM.match(seg) and out:
+            out[-1] = f"{out[-1]}_{seg}"
+        else:
+            out.append(seg)
+    return tuple(out)
+
+
+def _torch_key(path: tuple[str, ...]) -> str:
+    segs = []
+    for seg in path:
+        m = re.match(r"^(.*)_(\d+)$", seg)
+        segs.extend([m.group(1), m.group(2)] if m and seg not in ("logit_scale",) else [seg])
+    return ".".join(segs)
+
+
+def torch_to_flax(state_dict: Mapping[str, np.ndarray], expected=None, *, strip_prefix: str = "module.") -> dict:
+    """A torch state_dict (tensors or arrays) -> nested Flax params (numpy float32).
+
+    Args:
+      expected: a Flax params tree to check against (names and shapes); mismatches raise ModelFileError.
+      strip_prefix: removed from keys that start with it (DataParallel's ``module.``).
+    """
+    params: dict = {}
+    for key, value in state_dict.items():
+        if strip_prefix and key.startswith(strip_prefix):
+            key = key[len(strip_prefix):]
+        arr = value.detach().cpu().numpy() if hasattr(value, "detach") else np.asarray(value)
+        path = list(_flax_path(key))
+        leaf = path.pop()
+        if leaf == "weight" and path and path[-1] == "embedding":
+            leaf = path.pop()
+        elif leaf == "weight":
+            leaf = "kernel"
+            arr = arr.transpose(2, 1, 0) if arr.ndim == 3 else arr.T if arr.ndim == 2 else arr
+        node = params
+        for seg in path:
+            node = node.setdefault(seg, {})
+        node[leaf] = np.ascontiguousarray(arr, np.float32)
+    if expected is not None:
+        _check(params, expected)
+    return params
+
+
+def flax_to_torch(params) -> dict[str, np.ndarray]:
+    """Nested Flax params -> a flat {torch key: numpy array} (wrap with torch.from_numpy to load)."""
+    out = {}
+
+    def walk(node, path):
+        for name, value in node.items():
+            if isinstance(value, Mapping):
+                walk(value, path + (name,))
+                continue
+            arr = np.asarray(value, np.float32)
+            if name == "kernel":
+                key = _torch_key(path) + ".weight"
+                arr = arr.transpose(2, 1, 0) if arr.ndim == 3 else arr.T
+            elif name == "embedding":
+                key = _torch_key(path + ("embedding",)) + ".weight"
+            else:
+                key = _torch_key(path + (name,)) if path else name
+            out[key] = np.ascontiguousarray(arr)
+
+    walk(params, ())
+    return out
+
+
+def _flatten(tree, prefix=()):
+    for k, v in tree.items():
+        if isinstance(v, Mapping):
+            yield from _flatten(v, prefix + (k,))
+        else:
+            yield prefix + (k,), np.shape(v)
+
+
+def _check(params, expected):
+    got, want = dict(_flatten(params)), dict(_flatten(expected))
+    unknown = sorted("/".join(k) for k in got.keys() - want.keys())
+    missing = sorted("/".join(k) for k in want.keys() - got.keys())
+    wrong = sorted(f"{'/'.join(k)} {got[k]} != {want[k]}" for k in got.keys() & want.keys() if tuple(got[k]) != tuple(want[k]))
+    if unknown or missing or wrong:
+        parts = []
+        if unknown:
+            parts.append(f"unknown keys {unknown[:8]}")
+        if missing:
+            parts.append(f"missing keys {missing[:8]}")
+        if wrong:
+            parts.append(f"shape mismatches {wrong[:8]}")
+        raise ModelFileError("state_dict does not match the model: " + "; ".join(parts))

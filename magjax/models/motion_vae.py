@@ -1,0 +1,293 @@
+"""MTA-VAE: per-body-part TCN motion VAEs with a continuous per-frame latent (paper section 3.2).
+
+Dimension legend: B batch, T frames, P part dims (upper 78, hands 180, lower 61), W TCN width (256),
+Z latent channels (64), K codebook size, D contrastive embedding width.
+
+The encoder is EMAGE's VQEncoderV5 (``vae_layer`` x [Conv1d k3 -> LeakyReLU(0.2) -> ResBlock], width W,
+no temporal downsampling), followed by ``fc_mu``/``fc_logvar`` (EMAGE's VAEConv naming) to a diagonal
+Gaussian of Z channels per frame. The decoder is EMAGE's VQDecoderV5 (2 ResBlocks, ``vae_layer`` x
+[Conv1d k3 -> LeakyReLU], final Conv1d), with an input Conv1d Z -> W when Z != W. The VQ-VAE baseline is
+EMAGE's VQVAEConvZero: no Gaussian head, the quantiser on the W-channel encoder output.
+
+Parameter names map one-to-one onto the torch twin's state_dict (``magjax.torch_ref.motion_vae``):
+``encoder.main.0.weight`` <-> ``params["encoder"]["main_0"]["kernel"]`` (Conv1d [out, in, k] <-> [k, in, out]).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+from magjax.body.parts import PART_DIMS, PART_NAMES
+
+
+@dataclasses.dataclass(frozen=True)
+class VAEConfig:
+    """One part's autoencoder.
+
+    Attributes:
+      width: TCN channels (EMAGE ``vae_length``: 256).
+      layers: TCN blocks in encoder and decoder (EMAGE ``vae_layer``; the paper: four).
+      latent_dim: Z, latent channels per frame (paper: 64).
+      variational: Gaussian latent with KL (VAE); False = deterministic autoencoder.
+      quantize: EMAGE's VQ-VAE (codebook on the W-channel encoder output; latent_dim is ignored).
+      codebook_size, beta: the quantiser's K and commitment weight (EMAGE: 256, 1.0).
+      stride: temporal downsampling of the latent (1 = one latent per frame; 2 or 4 halve it once/twice).
+    """
+
+    width: int = 256
+    layers: int = 4
+    latent_dim: int = 64
+    variational: bool = True
+    quantize: bool = False
+    codebook_size: int = 256
+    beta: float = 1.0
+    stride: int = 1
+
+    def __post_init__(self):
+        if self.stride not in (1, 2, 4):
+            raise ValueError(f"stride must be 1, 2 or 4, got {self.stride}")
+        if {1: 0, 2: 1, 4: 2}[self.stride] > self.layers:
+            raise ValueError(f"stride {self.stride} needs at least log2(stride) layers, got {self.layers}")
+
+    @property
+    def code_dim(self) -> int:
+        """Channels of the latent the decoder takes."""
+        return self.width if self.quantize else self.latent_dim
+
+    @property
+    def n_down(self) -> int:
+        return {1: 0, 2: 1, 4: 2}[self.stride]
+
+
+def _conv(features, name, stride=1):
+    if stride == 1:
+        return nn.Conv(features, (3,), padding=((1, 1),), name=name,
+                       kernel_init=nn.initializers.xavier_normal(), bias_init=nn.initializers.zeros)
+    return nn.Conv(features, (4,), strides=(2,), padding=((1, 1),), name=name,
+                   kernel_init=nn.initializers.xavier_normal(), bias_init=nn.initializers.zeros)
+
+
+def _lrelu(x):
+    return jax.nn.leaky_relu(x, 0.2)
+
+
+class ResBlock(nn.Module):
+    """x + Conv(LReLU(Conv(x))), kernel 3: [B, T, C] -> [B, T, C]."""
+
+    channels: int
+
+    @nn.compact
+    def __call__(self, x):
+        h = _conv(self.channels, "model_0")(x)
+        return x + _conv(self.channels, "model_2")(_lrelu(h))
+
+
+class TCNEncoder(nn.Module):
+    """EMAGE VQEncoderV5: [B, T, P] -> [B, T / stride, W]."""
+
+    cfg: VAEConfig
+
+    @nn.compact
+    def __call__(self, x):
+        idx = 0
+        for i in range(self.cfg.layers):
+            x = _lrelu(_conv(self.cfg.width, f"main_{idx}", stride=2 if i < self.cfg.n_down else 1)(x))
+            x = ResBlock(self.cfg.width, name=f"main_{idx + 2}")(x)
+            idx += 3
+        return x
+
+
+class TCNDecoder(nn.Module):
+    """EMAGE VQDecoderV5: [B, T / stride, Z] -> [B, T, P]."""
+
+    cfg: VAEConfig
+    out_dim: int
+
+    @nn.compact
+    def __call__(self, z):
+        cfg, idx = self.cfg, 0
+        if cfg.code_dim != cfg.width:
+            z = _conv(cfg.width, "main_0")(z)
+            idx = 1
+        for _ in range(2):
+            z = ResBlock(cfg.width, name=f"main_{idx}")(z)
+            idx += 1
+        for i in range(cfg.layers):
+            if i < cfg.n_down:  # nearest-neighbour upsampling x2 (EMAGE VQDecoderV4; a slot of main)
+                z = jnp.repeat(z, 2, axis=1)
+                idx += 1
+            out = cfg.width if i < cfg.layers - 1 else self.out_dim
+            z = _lrelu(_conv(out, f"main_{idx}")(z))
+            idx += 2
+        return _conv(self.out_dim, f"main_{idx}")(z)
+
+
+class Quantizer(nn.Module):
+    """EMAGE's quantiser: nearest code by squared L2, straight-through gradients.
+
+    Returns (z_q [B, T, W], indices [B, T], loss, perplexity); loss = mean((z_q - sg z)^2) +
+    beta * mean((sg z_q - z)^2).
+    """
+
+    codebook_size: int
+    dim: int
+    beta: float
+
+    @nn.compact
+    def __call__(self, z):
+        k = self.codebook_size
+        init = lambda key, shape: jax.random.uniform(key, shape, jnp.float32, -1.0 / k, 1.0 / k)  # EMAGE
+        return quantize(z, self.param("embedding", init, (k, self.dim)), self.beta)
+
+
+def quantize(z, codebook, beta):
+    flat = z.reshape(-1, z.shape[-1])
+    d = jnp.sum(flat**2, 1, keepdims=True) + jnp.sum(codebook**2, 1) - 2 * flat @ codebook.T
+    idx = jnp.argmin(d, axis=1)
+    z_q = codebook[idx].reshape(z.shape)
+    loss = jnp.mean((z_q - jax.lax.stop_gradient(z)) ** 2) + beta * jnp.mean((jax.lax.stop_gradient(z_q) - z) ** 2)
+    z_st = z + jax.lax.stop_gradient(z_q - z)
+    e_mean = jnp.mean(jax.nn.one_hot(idx, codebook.shape[0], dtype=z.dtype), axis=0)
+    perplexity = jnp.exp(-jnp.sum(e_mean * jnp.log(e_mean + 1e-10)))
+    return z_st, idx.reshape(z.shape[:-1]), loss, perplexity
+
+
+class PartVAE(nn.Module):
+    """One body part's autoencoder.
+
+    ``__call__(x [B, T, P], noise [B, T', Z] | None)`` returns a dict with ``recon`` [B, T, P], ``mu`` and
+    ``logvar`` [B, T', Z] (VAE), ``latent`` (what the decoder took), and for the VQ-VAE ``vq_loss``,
+    ``perplexity``, ``indices``. ``noise`` is the reparameterisation draw (None: decode the mean).
+    """
+
+    cfg: VAEConfig
+    part_dim: int
+
+    def setup(self):
+        cfg = self.cfg
+        self.encoder = TCNEncoder(cfg)
+        if cfg.quantize:
+            self.quantizer = Quantizer(cfg.codebook_size, cfg.width, cfg.beta)
+        else:
+            self.fc_mu = nn.Dense(cfg.latent_dim, kernel_init=nn.initializers.xavier_normal())
+            if cfg.variational:
+                self.fc_logvar = nn.Dense(cfg.latent_dim, kernel_init=nn.initializers.xavier_normal())
+        self.decoder = TCNDecoder(cfg, self.part_dim)
+
+    def encode(self, x):
+        """[B, T, P] -> (mu [B, T', Z], logvar [B, T', Z] or None); for the VQ-VAE mu is the quantised code."""
+        h = self.encoder(x)
+        if self.cfg.quantize:
+            return self.quantizer(h)[0], None
+        return self.fc_mu(h), (self.fc_logvar(h) if self.cfg.variational else None)
+
+    def decode(self, z):
+        """[B, T', Z] -> [B, T, P]."""
+        return self.decoder(z)
+
+    def __call__(self, x, noise=None):
+        h = self.encoder(x)
+        out = {}
+        if self.cfg.quantize:
+            z, idx, vq_loss, perplexity = self.quantizer(h)
+            out.update(vq_loss=vq_loss, perplexity=perplexity, indices=idx)
+        else:
+            mu = self.fc_mu(h)
+            out["mu"] = mu
+            z = mu
+            if self.cfg.variational:
+                logvar = self.fc_logvar(h)
+                out["logvar"] = logvar
+                if noise is not None:
+                    z = mu + jnp.exp(0.5 * logvar) * noise
+        out["latent"] = z
+        out["recon"] = self.decoder(z)
+        return out
+
+
+class AttentionPool(nn.Module):
+    """CLAPSpeech-style attentive pooling: softmax over time of a per-frame score. [B, T, D] -> [B, D]."""
+
+    @nn.compact
+    def __call__(self, h):
+        w = jax.nn.softmax(nn.Dense(1, name="score")(h)[..., 0], axis=-1)
+        return jnp.einsum("bt,btd->bd", w, h)
+
+
+class ContrastiveHead(nn.Module):
+    """Linear Z -> D per frame, then attention pooling: e_m [B, T, Z] -> z_m [B, D]."""
+
+    dim: int
+
+    @nn.compact
+    def __call__(self, latent):
+        return AttentionPool(name="pool")(nn.Dense(self.dim, name="proj")(latent))
+
+
+@dataclasses.dataclass(frozen=True)
+class MTAVAEConfig:
+    """The three part VAEs and their alignment heads.
+
+    Attributes:
+      vae: architecture shared by the parts.
+      parts: which parts (default all three).
+      align_audio, align_text: contrastive alignment to the frozen audio / text embeddings (MA, MT, MTA).
+      embed_dim: D, width of the frozen embedder's space (CLAP: 512; the paper's WavCaps: 1024).
+      learn_temperature: CLIP-style learnable logit scale (else fixed 1/temperature).
+      temperature: initial / fixed temperature of the InfoNCE logits on L2-normalised embeddings.
+    """
+
+    vae: VAEConfig = VAEConfig()
+    parts: tuple[str, ...] = PART_NAMES
+    align_audio: bool = True
+    align_text: bool = True
+    embed_dim: int = 512
+    learn_temperature: bool = False
+    temperature: float = 0.07
+
+    @property
+    def aligned(self) -> bool:
+        return self.align_audio or self.align_text
+
+
+class MTAVAE(nn.Module):
+    """All parts: ``__call__(parts {name: [B, T, P]}, noise {name: [B, T', Z]} | None)`` -> per-part outputs.
+
+    Each part output also holds ``z_m`` [B, D] (pooled contrastive embedding) when alignment is on; the
+    model output has ``logit_scale`` (a scalar) then.
+    """
+
+    cfg: MTAVAEConfig
+
+    def setup(self):
+        self.vaes = {p: PartVAE(self.cfg.vae, PART_DIMS[p], name=f"{p}_vae") for p in self.cfg.parts}
+        if self.cfg.aligned:
+            self.heads = {p: ContrastiveHead(self.cfg.embed_dim, name=f"{p}_align") for p in self.cfg.parts}
+            init = float(jnp.log(1.0 / self.cfg.temperature))
+            if self.cfg.learn_temperature:  # CLIP: log(1 / 0.07), learnt
+                self.logit_scale = self.param("logit_scale", lambda _: jnp.asarray(init, jnp.float32))
+            else:
+                self.logit_scale = jnp.asarray(init, jnp.float32)
+
+    def __call__(self, parts, noise=None):
+        out = {}
+        for p in self.cfg.parts:
+            o = self.vaes[p](parts[p], None if noise is None else noise[p])
+            if self.cfg.aligned:
+                o["z_m"] = self.heads[p](o.get("mu", o["latent"]))
+            out[p] = o
+        if self.cfg.aligned:
+            out["logit_scale"] = self.logit_scale
+        return out
+
+    def encode(self, parts):
+        """Latent means e_M: {name: [B, T, P]} -> [B, T', n_parts, Z] (the MMAG tokens)."""
+        return jnp.stack([self.vaes[p].encode(parts[p])[0] for p in self.cfg.parts], axis=2)
+
+    def decode(self, latents):
+        """[B, T', n_parts, Z] -> {name: [B, T, P]}."""
+        return {p: self.vaes[p].decode(latents[:, :, i]) for i, p in enumerate(self.cfg.parts)}

@@ -1,0 +1,125 @@
+"""MTA-VAE losses (paper eq. 2-4), shared by training, evaluation and the parity tests.
+
+Dimension legend: B batch, T frames, J joints of a part, P part dims, Z latent channels, D embedding width.
+
+* rotation terms on the rotation matrices recovered from rot6d (Gram-Schmidt): ``rec`` = mean geodesic
+  angle (rad), ``vel`` / ``acc`` = L1 of first / second temporal differences of the matrices (EMAGE);
+* lower part: ``trans`` = L1 on translation, ``trans_vel`` = L1 on its frame differences, ``contact`` =
+  MSE on the 4 foot-contact channels (EMAGE's lower trainer);
+* ``kl`` = KL(N(mu, exp(logvar)) || N(0, I)), summed over Z, averaged over B and T;
+* ``vq`` = EMAGE's quantiser loss (VQ-VAE baseline);
+* contrastive: InfoNCE in both directions between the pooled motion embedding z_m and the frozen
+  audio (m2a, a2m) and text (m2t, t2m) embeddings, on L2-normalised vectors scaled by exp(logit_scale).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from magjax.geometry import geodesic_distance, rot6d_to_matrix
+
+
+@dataclasses.dataclass(frozen=True)
+class LossWeights:
+    """Weights of the terms (lambda_KL and lambda_c are the paper's)."""
+
+    rec: float = 1.0
+    vel: float = 1.0
+    acc: float = 1.0
+    trans: float = 1.0
+    trans_vel: float = 1.0
+    contact: float = 1.0
+    kl: float = 1e-4
+    contrastive: float = 0.1
+    vq: float = 1.0
+
+
+def _matrices(x):
+    return rot6d_to_matrix(x.reshape(*x.shape[:-1], x.shape[-1] // 6, 6))
+
+
+def rotation_terms(gt, pred):
+    """gt, pred: [B, T, J * 6] rot6d -> {rec, vel, acc} scalars."""
+    rg, rp = _matrices(gt), _matrices(pred)
+    dg, dp = jnp.diff(rg, axis=1), jnp.diff(rp, axis=1)
+    return {
+        "rec": jnp.mean(geodesic_distance(rp, rg)),
+        "vel": jnp.mean(jnp.abs(dp - dg)),
+        "acc": jnp.mean(jnp.abs(jnp.diff(dp, axis=1) - jnp.diff(dg, axis=1))),
+    }
+
+
+def lower_terms(gt, pred):
+    """Lower-part extras: gt, pred [B, T, 61] (54 rot6d, 3 trans, 4 contact) -> {trans, trans_vel, contact}."""
+    tg, tp = gt[..., 54:57], pred[..., 54:57]
+    return {
+        "trans": jnp.mean(jnp.abs(tp - tg)),
+        "trans_vel": jnp.mean(jnp.abs(jnp.diff(tp, axis=1) - jnp.diff(tg, axis=1))),
+        "contact": jnp.mean((pred[..., 57:61] - gt[..., 57:61]) ** 2),
+    }
+
+
+def kl_divergence(mu, logvar):
+    """KL to N(0, I): sum over Z, mean over the rest."""
+    return jnp.mean(jnp.sum(0.5 * (mu**2 + jnp.exp(logvar) - 1.0 - logvar), axis=-1))
+
+
+def info_nce(z_m, z_x, logit_scale):
+    """(motion->x, x->motion) cross-entropies, each averaged over the batch; positives on the diagonal."""
+    z_m = z_m / jnp.linalg.norm(z_m, axis=-1, keepdims=True).clip(1e-8)
+    z_x = z_x / jnp.linalg.norm(z_x, axis=-1, keepdims=True).clip(1e-8)
+    logits = jnp.exp(logit_scale) * z_m @ z_x.T
+    labels = jnp.arange(z_m.shape[0])
+    m2x = optax.softmax_cross_entropy_with_integer_labels(logits, labels).mean()
+    x2m = optax.softmax_cross_entropy_with_integer_labels(logits.T, labels).mean()
+    return m2x, x2m
+
+
+def part_rot_dims(part: str) -> int:
+    return 54 if part == "lower" else {"upper": 78, "hands": 180}[part]
+
+
+def mtavae_loss(outputs, batch, *, parts, weights: LossWeights, align_audio: bool, align_text: bool):
+    """Total loss and named terms (``<part>/<term>``, ``total``).
+
+    Args:
+      outputs: ``MTAVAE.apply`` output.
+      batch: ``{part: [B, T, P], "clap_audio": [B, D], "clap_text": [B, D]}`` (embeddings when aligned).
+    """
+    w = weights
+    metrics, total = {}, 0.0
+    for p in parts:
+        gt, o = batch[p], outputs[p]
+        pred = o["recon"]
+        k = part_rot_dims(p)
+        terms = rotation_terms(gt[..., :k], pred[..., :k])
+        if p == "lower":
+            terms.update(lower_terms(gt, pred))
+        if "logvar" in o:
+            terms["kl"] = kl_divergence(o["mu"], o["logvar"])
+        if "vq_loss" in o:
+            terms["vq"] = o["vq_loss"]
+            metrics[f"{p}/perplexity"] = o["perplexity"]
+        if align_audio:
+            terms["m2a"], terms["a2m"] = info_nce(o["z_m"], batch["clap_audio"], outputs["logit_scale"])
+        if align_text:
+            terms["m2t"], terms["t2m"] = info_nce(o["z_m"], batch["clap_text"], outputs["logit_scale"])
+        for name, value in terms.items():
+            weight = w.contrastive if name in ("m2a", "a2m", "m2t", "t2m") else getattr(w, name)
+            total = total + weight * value
+            metrics[f"{p}/{name}"] = value
+    metrics["total"] = total
+    return total, metrics
+
+
+def reconstruction_metrics(gt, pred, part: str):
+    """Evaluation numbers: mean geodesic angle per joint in degrees, and EMAGE's Rec (MSE of rot6d)."""
+    k = part_rot_dims(part)
+    angle = geodesic_distance(_matrices(pred[..., :k]), _matrices(gt[..., :k]))
+    return {"angle_deg": jnp.degrees(jnp.mean(angle)), "rec_mse": jnp.mean((pred[..., :k] - gt[..., :k]) ** 2)}
+
+

@@ -1,0 +1,233 @@
+"""Torch twin of ``magjax.models.motion_vae`` and ``magjax.models.vae_losses``.
+
+Key names follow EMAGE (``models/motion_encoder.py`` VQEncoderV5 / VQDecoderV5, ``models/utils/layer.py``
+ResBlock, ``models/quantizer.py`` Quantizer, ``models/motion_representation.py`` VAEConv's fc_mu/fc_logvar),
+so an EMAGE VQ-VAE state_dict loads into ``PartVAE(quantize=True)`` unchanged.
+Tensors are [B, T, C] at the interfaces (as in EMAGE, the convs permute to [B, C, T] inside).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from magjax.body.parts import PART_DIMS
+from magjax.models.motion_vae import MTAVAEConfig, VAEConfig
+from magjax.models.vae_losses import LossWeights, part_rot_dims
+
+
+def _conv(cin, cout, stride=1):
+    return nn.Conv1d(cin, cout, 3, 1, 1) if stride == 1 else nn.Conv1d(cin, cout, 4, 2, 1)
+
+
+class ResBlock(nn.Module):
+    def __init__(self, channel):
+        super().__init__()
+        self.model = nn.Sequential(_conv(channel, channel), nn.LeakyReLU(0.2), _conv(channel, channel))
+
+    def forward(self, x):
+        return x + self.model(x)
+
+
+class VQEncoderV5(nn.Module):
+    def __init__(self, cfg: VAEConfig, in_dim: int):
+        super().__init__()
+        layers, c = [], in_dim
+        for i in range(cfg.layers):
+            layers += [_conv(c, cfg.width, 2 if i < cfg.n_down else 1), nn.LeakyReLU(0.2), ResBlock(cfg.width)]
+            c = cfg.width
+        self.main = nn.Sequential(*layers)
+
+    def forward(self, x):
+        return self.main(x.permute(0, 2, 1)).permute(0, 2, 1)
+
+
+class VQDecoderV5(nn.Module):
+    def __init__(self, cfg: VAEConfig, out_dim: int):
+        super().__init__()
+        self.n_down = cfg.n_down
+        layers = [] if cfg.code_dim == cfg.width else [_conv(cfg.code_dim, cfg.width)]
+        layers += [ResBlock(cfg.width), ResBlock(cfg.width)]
+        for i in range(cfg.layers):
+            if i < cfg.n_down:
+                layers.append(nn.Upsample(scale_factor=2, mode="nearest"))
+            layers += [_conv(cfg.width, cfg.width if i < cfg.layers - 1 else out_dim), nn.LeakyReLU(0.2)]
+        layers.append(_conv(out_dim, out_dim))
+        self.main = nn.Sequential(*layers)
+
+    def forward(self, z):
+        return self.main(z.permute(0, 2, 1)).permute(0, 2, 1)
+
+
+class Quantizer(nn.Module):
+    def __init__(self, n_e, e_dim, beta):
+        super().__init__()
+        self.beta = beta
+        self.embedding = nn.Embedding(n_e, e_dim)
+        self.embedding.weight.data.uniform_(-1.0 / n_e, 1.0 / n_e)
+
+    def forward(self, z):
+        flat = z.reshape(-1, z.shape[-1])
+        w = self.embedding.weight
+        d = flat.pow(2).sum(1, keepdim=True) + w.pow(2).sum(1) - 2 * flat @ w.t()
+        idx = d.argmin(1)
+        z_q = self.embedding(idx).view(z.shape)
+        loss = torch.mean((z_q - z.detach()) ** 2) + self.beta * torch.mean((z_q.detach() - z) ** 2)
+        z_st = z + (z_q - z).detach()
+        e_mean = F.one_hot(idx, w.shape[0]).to(z.dtype).mean(0)
+        perplexity = torch.exp(-torch.sum(e_mean * torch.log(e_mean + 1e-10)))
+        return z_st, idx.view(z.shape[:-1]), loss, perplexity
+
+
+class PartVAE(nn.Module):
+    def __init__(self, cfg: VAEConfig, part_dim: int):
+        super().__init__()
+        self.cfg = cfg
+        self.encoder = VQEncoderV5(cfg, part_dim)
+        if cfg.quantize:
+            self.quantizer = Quantizer(cfg.codebook_size, cfg.width, cfg.beta)
+        else:
+            self.fc_mu = nn.Linear(cfg.width, cfg.latent_dim)
+            if cfg.variational:
+                self.fc_logvar = nn.Linear(cfg.width, cfg.latent_dim)
+        self.decoder = VQDecoderV5(cfg, part_dim)
+
+    def forward(self, x, noise=None):
+        h = self.encoder(x)
+        out = {}
+        if self.cfg.quantize:
+            z, idx, vq_loss, perplexity = self.quantizer(h)
+            out.update(vq_loss=vq_loss, perplexity=perplexity, indices=idx)
+        else:
+            z = out["mu"] = self.fc_mu(h)
+            if self.cfg.variational:
+                out["logvar"] = self.fc_logvar(h)
+                if noise is not None:
+                    z = out["mu"] + torch.exp(0.5 * out["logvar"]) * noise
+        out["latent"] = z
+        out["recon"] = self.decoder(z)
+        return out
+
+
+class AttentionPool(nn.Module):
+    def __init__(self, dim):
+        super().__init__()
+        self.score = nn.Linear(dim, 1)
+
+    def forward(self, h):
+        w = torch.softmax(self.score(h)[..., 0], dim=-1)
+        return torch.einsum("bt,btd->bd", w, h)
+
+
+class ContrastiveHead(nn.Module):
+    def __init__(self, latent_dim, dim):
+        super().__init__()
+        self.proj = nn.Linear(latent_dim, dim)
+        self.pool = AttentionPool(dim)
+
+    def forward(self, latent):
+        return self.pool(self.proj(latent))
+
+
+class MTAVAE(nn.Module):
+    def __init__(self, cfg: MTAVAEConfig):
+        super().__init__()
+        self.cfg = cfg
+        for p in cfg.parts:
+            setattr(self, f"{p}_vae", PartVAE(cfg.vae, PART_DIMS[p]))
+            if cfg.aligned:
+                setattr(self, f"{p}_align", ContrastiveHead(cfg.vae.code_dim, cfg.embed_dim))
+        init = math.log(1.0 / cfg.temperature)
+        if cfg.aligned and cfg.learn_temperature:
+            self.logit_scale = nn.Parameter(torch.tensor(init, dtype=torch.float32))
+        else:
+            self.register_buffer("logit_scale", torch.tensor(init, dtype=torch.float32), persistent=False)
+
+    def forward(self, parts, noise=None):
+        out = {}
+        for p in self.cfg.parts:
+            o = getattr(self, f"{p}_vae")(parts[p], None if noise is None else noise[p])
+            if self.cfg.aligned:
+                o["z_m"] = getattr(self, f"{p}_align")(o.get("mu", o["latent"]))
+            out[p] = o
+        if self.cfg.aligned:
+            out["logit_scale"] = self.logit_scale
+        return out
+
+
+# ------------------------------------------------------------------------------------------- losses
+def rot6d_to_matrix(d6):
+    a1, a2 = d6[..., :3], d6[..., 3:]
+    b1 = a1 / a1.norm(dim=-1, keepdim=True).clamp_min(1e-8)
+    a2 = a2 - (b1 * a2).sum(-1, keepdim=True) * b1
+    b2 = a2 / a2.norm(dim=-1, keepdim=True).clamp_min(1e-8)
+    return torch.stack([b1, b2, torch.cross(b1, b2, dim=-1)], dim=-2)
+
+
+def geodesic_distance(r1, r2):
+    rel = r1 @ r2.transpose(-1, -2)
+    cos = (rel[..., 0, 0] + rel[..., 1, 1] + rel[..., 2, 2] - 1.0) * 0.5
+    vee = torch.stack([rel[..., 2, 1] - rel[..., 1, 2], rel[..., 0, 2] - rel[..., 2, 0], rel[..., 1, 0] - rel[..., 0, 1]], -1)
+    return torch.atan2(0.5 * vee.norm(dim=-1), cos)
+
+
+def _matrices(x):
+    return rot6d_to_matrix(x.reshape(*x.shape[:-1], x.shape[-1] // 6, 6))
+
+
+def rotation_terms(gt, pred):
+    rg, rp = _matrices(gt), _matrices(pred)
+    dg, dp = torch.diff(rg, dim=1), torch.diff(rp, dim=1)
+    return {
+        "rec": geodesic_distance(rp, rg).mean(),
+        "vel": (dp - dg).abs().mean(),
+        "acc": (torch.diff(dp, dim=1) - torch.diff(dg, dim=1)).abs().mean(),
+    }
+
+
+def lower_terms(gt, pred):
+    tg, tp = gt[..., 54:57], pred[..., 54:57]
+    return {
+        "trans": (tp - tg).abs().mean(),
+        "trans_vel": (torch.diff(tp, dim=1) - torch.diff(tg, dim=1)).abs().mean(),
+        "contact": ((pred[..., 57:61] - gt[..., 57:61]) ** 2).mean(),
+    }
+
+
+def kl_divergence(mu, logvar):
+    return (0.5 * (mu**2 + logvar.exp() - 1.0 - logvar)).sum(-1).mean()
+
+
+def info_nce(z_m, z_x, logit_scale):
+    z_m = z_m / z_m.norm(dim=-1, keepdim=True).clamp_min(1e-8)
+    z_x = z_x / z_x.norm(dim=-1, keepdim=True).clamp_min(1e-8)
+    logits = logit_scale.exp() * z_m @ z_x.t()
+    labels = torch.arange(z_m.shape[0])
+    return F.cross_entropy(logits, labels), F.cross_entropy(logits.t(), labels)
+
+
+def mtavae_loss(outputs, batch, *, parts, weights: LossWeights, align_audio: bool, align_text: bool):
+    metrics, total = {}, 0.0
+    for p in parts:
+        gt, o = batch[p], outputs[p]
+        pred, k = o["recon"], part_rot_dims(p)
+        terms = rotation_terms(gt[..., :k], pred[..., :k])
+        if p == "lower":
+            terms.update(lower_terms(gt, pred))
+        if "logvar" in o:
+            terms["kl"] = kl_divergence(o["mu"], o["logvar"])
+        if "vq_loss" in o:
+            terms["vq"] = o["vq_loss"]
+        if align_audio:
+            terms["m2a"], terms["a2m"] = info_nce(o["z_m"], batch["clap_audio"], outputs["logit_scale"])
+        if align_text:
+            terms["m2t"], terms["t2m"] = info_nce(o["z_m"], batch["clap_text"], outputs["logit_scale"])
+        for name, value in terms.items():
+            weight = weights.contrastive if name in ("m2a", "a2m", "m2t", "t2m") else getattr(weights, name)
+            total = total + weight * value
+            metrics[f"{p}/{name}"] = value
+    metrics["total"] = total
+    return total, metrics

@@ -1,0 +1,1 @@
+"""Training machinery shared by every stage: sharding, optimiser, state, checkpoints, metrics, loop."""

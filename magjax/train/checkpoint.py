@@ -1,0 +1,71 @@
+"""orbax checkpoints of a training run: the TrainState plus JSON metadata (config, data-iterator state).
+
+Layout: ``<workdir>/checkpoints/<step>/{state, meta}`` written by ``ocp.CheckpointManager`` (keep N).
+orbax writes each step to a temporary directory and renames it when complete, so a checkpoint that a
+listing shows is complete; a run killed mid-save resumes from the previous one.
+"""
+
+from __future__ import annotations
+
+import os
+
+import jax
+import orbax.checkpoint as ocp
+
+from magjax.errors import ModelFileError
+
+
+class Checkpoints:
+    """Save and restore ``(state, meta)`` pairs in ``directory``."""
+
+    def __init__(self, directory: str, keep: int = 3):
+        self.directory = os.path.abspath(directory)
+        self.manager = ocp.CheckpointManager(
+            self.directory, item_names=("state", "meta"),
+            options=ocp.CheckpointManagerOptions(max_to_keep=keep, create=True),
+        )
+
+    def latest_step(self) -> int | None:
+        return self.manager.latest_step()
+
+    def save(self, step: int, state, meta: dict) -> None:
+        self.manager.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(state), meta=ocp.args.JsonSave(meta)))
+        self.manager.wait_until_finished()
+
+    def restore(self, abstract_state, step: int | None = None):
+        """(state, meta) of ``step`` (default latest) restored into the shapes/shardings of ``abstract_state``."""
+        step = self.latest_step() if step is None else step
+        if step is None:
+            raise ModelFileError(f"no checkpoint in {self.directory}")
+        try:
+            out = self.manager.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract_state),
+                                                                     meta=ocp.args.JsonRestore()))
+        except (ValueError, KeyError, FileNotFoundError, OSError) as exc:
+            raise ModelFileError(f"{self.directory}/{step}: cannot restore this checkpoint into the model ({type(exc).__name__}: "
+                                 f"{str(exc).splitlines()[0][:200]}); is it a checkpoint of this model and config?") from None
+        return out.state, out.meta
+
+    def read_meta(self, step: int | None = None) -> dict:
+        step = self.latest_step() if step is None else step
+        if step is None:
+            raise ModelFileError(f"no checkpoint in {self.directory}")
+        return self.manager.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore())).meta
+
+    def close(self) -> None:
+        self.manager.close()
+
+
+def find_checkpoints(path: str) -> Checkpoints:
+    """A run directory (``<path>/checkpoints``) or a checkpoints directory itself."""
+    if not os.path.isdir(path):
+        raise ModelFileError(f"checkpoint directory not found: {path}")
+    sub = os.path.join(path, "checkpoints")
+    ck = Checkpoints(sub if os.path.isdir(sub) else path)
+    if ck.latest_step() is None:
+        raise ModelFileError(f"{path}: no complete checkpoint in it; pass a training workdir (with checkpoints/) of magjax train")
+    return ck
+
+
+def abstract(tree):
+    """ShapeDtypeStructs (with shardings) of a pytree of arrays, for restoring into."""
+    return jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=getattr(x, "sharding", None)), tree)

@@ -1,0 +1,52 @@
+"""Stage 1 as a training task: the three part VAEs (MTA-VAE and its Table 3 variants) on cache windows."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+
+from magjax.data.cache import FeatureCache
+from magjax.models.motion_vae import MTAVAE, MTAVAEConfig
+from magjax.models.vae_losses import LossWeights, mtavae_loss
+
+
+class MTAVAETask:
+    """``loss(params, batch, key)``: reparameterisation noise is drawn from ``key`` and passed in."""
+
+    name = "mtavae"
+
+    def __init__(self, cfg: MTAVAEConfig, weights: LossWeights = LossWeights()):
+        self.cfg, self.weights = cfg, weights
+        self.model = MTAVAE(cfg)
+        self.fields = tuple(cfg.parts) + (("clap_audio",) if cfg.align_audio else ()) + (("clap_text",) if cfg.align_text else ())
+
+    @classmethod
+    def for_cache(cls, cfg: MTAVAEConfig, weights: LossWeights, cache: FeatureCache) -> "MTAVAETask":
+        """Checks the cache has what the variant needs; the embedding width follows the cache's embedder."""
+        task = cls(cfg, weights)
+        cache.require(task.fields, "train")
+        if cfg.aligned:
+            dim = cache.features["clap_audio" if cfg.align_audio else "clap_text"]["shape"][0]
+            task = cls(dataclasses.replace(cfg, embed_dim=int(dim)), weights)
+        return task
+
+    def noise(self, key, batch):
+        if not self.cfg.vae.variational or self.cfg.vae.quantize:
+            return None
+        out = {}
+        for i, p in enumerate(self.cfg.parts):
+            b, t = batch[p].shape[:2]
+            out[p] = jax.random.normal(jax.random.fold_in(key, i), (b, t // self.cfg.vae.stride, self.cfg.vae.latent_dim))
+        return out
+
+    def init_params(self, key, batch):
+        parts = {p: jnp.asarray(batch[p]) for p in self.cfg.parts}
+        return self.model.init(key, parts, self.noise(key, parts))["params"]
+
+    def loss(self, params, batch, key):
+        parts = {p: batch[p] for p in self.cfg.parts}
+        out = self.model.apply({"params": params}, parts, self.noise(key, parts))
+        return mtavae_loss(out, batch, parts=self.cfg.parts, weights=self.weights,
+                           align_audio=self.cfg.align_audio, align_text=self.cfg.align_text)

@@ -1,0 +1,133 @@
+import os
+import socket
+import subprocess
+import sys
+
+import jax
+import numpy as np
+import pytest
+
+from magjax.data.beat2 import Beat2DataConfig
+from magjax.data.cache import FeatureCache
+from magjax.data.prepare import PrepareConfig, prepare
+from magjax.errors import ModelFileError
+from magjax.train.loop import TrainingError, train
+from magjax.train.metrics import read_metrics
+from train_setup import small_task
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+
+
+@pytest.fixture(scope="module")
+def cache(tiny_corpus, tmp_path_factory):
+    out = tmp_path_factory.mktemp("vae_cache") / "c"
+    prepare(Beat2DataConfig(root=str(tiny_corpus)), PrepareConfig(features=("motion",), window=32, stride=16), str(out), progress=False)
+    return FeatureCache(out)
+
+
+def _leaves(state):
+    return [np.asarray(x) for x in jax.tree.leaves(state.params)]
+
+
+def test_resume_is_bitwise_equal_to_an_uninterrupted_run(cache, tmp_path):
+    task, optim, tcfg = small_task(steps=6, parts=("upper",))
+    full = train(task, optim, tcfg, cache, str(tmp_path / "a"), progress=False)
+    part = train(task, optim, tcfg.__class__(**{**tcfg.__dict__, "steps": 3}), cache, str(tmp_path / "b"), progress=False)
+    assert part["step"] == 3
+    rest = train(task, optim, tcfg, cache, str(tmp_path / "b"), progress=False)
+    assert rest["source"] == "workdir step 3" and rest["step"] == 6
+    for x, y in zip(_leaves(full["state"]), _leaves(rest["state"])):
+        np.testing.assert_array_equal(x, y)
+    rows = read_metrics(str(tmp_path / "b" / "metrics.jsonl"))
+    assert [r["step"] for r in rows] == [1, 2, 3, 4, 5, 6]
+    assert sorted(int(d) for d in os.listdir(tmp_path / "b" / "checkpoints") if d.isdigit()) == [2, 3, 4, 6]
+
+
+def test_one_device_equals_eight(cache, tmp_path):
+    """Same losses (1e-5) and params after 3 steps on 1 and on 8 devices.
+
+    Params are compared at atol 1e-4 (0.1 x the peak learning rate): the cross-device gradient sum adds
+    in another order, and Adam turns float noise in near-zero gradients into steps of up to ~lr.
+    """
+    assert jax.device_count() == 8
+    task, optim, tcfg = small_task(steps=3)
+    one = train(task, optim, tcfg, cache, str(tmp_path / "one"), num_devices=1, progress=False)
+    eight = train(task, optim, tcfg, cache, str(tmp_path / "eight"), num_devices=8, progress=False)
+    assert len(eight["state"].params["upper_vae"]["encoder"]["main_0"]["kernel"].sharding.device_set) == 8
+    r1 = read_metrics(str(tmp_path / "one" / "metrics.jsonl"))
+    r8 = read_metrics(str(tmp_path / "eight" / "metrics.jsonl"))
+    for a, b in zip(r1, r8):
+        assert a["loss"] == pytest.approx(b["loss"], rel=1e-5) and a["grad_norm"] == pytest.approx(b["grad_norm"], rel=1e-4)
+    for x, y in zip(_leaves(one["state"]), _leaves(eight["state"])):
+        np.testing.assert_allclose(x, y, rtol=0, atol=1e-4)
+
+
+def _free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.slow
+def test_two_processes_train_like_one(cache, tmp_path):
+    """Two processes joined by jax.distributed (gloo), each feeding half of every global batch."""
+    port = _free_port()
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([HERE, os.path.dirname(HERE), os.environ.get("PYTHONPATH", "")]))
+    out = tmp_path / "dist.npz"
+    procs = [subprocess.Popen([sys.executable, os.path.join(HERE, "dist_worker.py"), str(port), str(i), cache.path,
+                               str(tmp_path / "dist"), str(out)], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+             for i in range(2)]
+    logs = [p.communicate(timeout=300)[0].decode(errors="replace") for p in procs]
+    assert all(p.returncode == 0 for p in procs), logs[0][-3000:] + logs[1][-3000:]
+    task, optim, tcfg = small_task()
+    single = train(task, optim, tcfg, cache, str(tmp_path / "single"), num_devices=1, progress=False)["state"]
+    flat = {"/".join(str(getattr(k, "key", k)) for k in path): np.asarray(v)
+            for path, v in jax.tree_util.tree_flatten_with_path(single.params)[0]}
+    with np.load(out) as dist:
+        assert set(dist.files) == set(flat)
+        for k in flat:
+            np.testing.assert_allclose(dist[k], flat[k], rtol=0, atol=1e-4, err_msg=k)  # see test_one_device_equals_eight
+
+
+def test_loss_falls(cache, tmp_path):
+    task, optim, tcfg = small_task(steps=120)
+    optim = optim.__class__(**{**optim.__dict__, "total_steps": 120, "lr": 2e-3})
+    train(task, optim, tcfg.__class__(**{**tcfg.__dict__, "ckpt_every": 1000}), cache, str(tmp_path / "w"), progress=False)
+    rows = read_metrics(str(tmp_path / "w" / "metrics.jsonl"))
+    rec = lambda r: r["upper/rec"] + r["lower/rec"]
+    first, last = np.mean([rec(r) for r in rows[:5]]), np.mean([rec(r) for r in rows[-5:]])
+    assert last < 0.5 * first, (first, last)
+
+
+def test_non_finite_loss_stops_with_the_step(cache, tmp_path):
+    task, optim, tcfg = small_task(steps=4, parts=("upper",))
+    real = task.loss
+
+    def poisoned(params, batch, key):
+        loss, m = real(params, batch, key)
+        return loss * jax.numpy.nan, m
+
+    task.loss = poisoned
+    with pytest.raises(TrainingError, match="non-finite loss .* at step 1; last good checkpoint: none"):
+        train(task, optim, tcfg, cache, str(tmp_path / "w"), progress=False)
+
+
+def test_checkpoint_of_another_stage_is_refused(cache, tmp_path):
+    task, optim, tcfg = small_task(steps=1, parts=("upper",))
+    train(task, optim, tcfg, cache, str(tmp_path / "w"), progress=False)
+    other, _, _ = small_task(steps=1, parts=("upper",))
+    other.name = "mmag"
+    with pytest.raises(ModelFileError, match="a 'mtavae' checkpoint, but this run trains 'mmag'"):
+        train(other, optim, tcfg, cache, str(tmp_path / "w"), progress=False)
+    with pytest.raises(ModelFileError, match="checkpoint directory not found"):
+        train(task, optim, tcfg, cache, str(tmp_path / "new"), resume=str(tmp_path / "nowhere"), progress=False)
+
+
+def test_init_from_takes_params_and_a_fresh_optimiser(cache, tmp_path):
+    task, optim, tcfg = small_task(steps=1, parts=("upper",))
+    a = train(task, optim, tcfg, cache, str(tmp_path / "a"), progress=False)
+    b = train(task, optim, tcfg.__class__(**{**tcfg.__dict__, "steps": 0}), cache, str(tmp_path / "b"),
+              init_from=str(tmp_path / "a"), progress=False)
+    assert b["source"].startswith("init-from") and int(b["state"].step) == 0
+    for x, y in zip(_leaves(a["state"]), _leaves(b["state"])):
+        np.testing.assert_array_equal(x, y)
