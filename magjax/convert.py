@@ -63,7 +63,7 @@ def torch_to_flax(state_dict: Mapping[str, np.ndarray], expected=None, *, strip_
         node = params
         for seg in path:
             node = node.setdefault(seg, {})
-        node[leaf] = np.ascontiguousarray(arr, np.float32)
+        node[leaf] = np.array(arr, np.float32, order="C")  # (ascontiguousarray would make 0-d arrays 1-d)
     if expected is not None:
         _check(params, expected)
     return params
@@ -86,7 +86,7 @@ def flax_to_torch(params) -> dict[str, np.ndarray]:
                 key = _torch_key(path + ("embedding",)) + ".weight"
             else:
                 key = _torch_key(path + (name,)) if path else name
-            out[key] = np.ascontiguousarray(arr)
+            out[key] = np.array(arr, order="C")
 
     walk(params, ())
     return out

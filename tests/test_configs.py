@@ -8,6 +8,10 @@ from magjax.config import apply_override, load_config, to_dataclass
 from magjax.data.beat2 import Beat2DataConfig
 from magjax.data.prepare import PrepareConfig
 from magjax.data.synthetic import SyntheticConfig
+from magjax.models.motion_vae import MTAVAEConfig
+from magjax.models.vae_losses import LossWeights
+from magjax.train.loop import TrainConfig
+from magjax.train.optim import OptimConfig
 from magjax.errors import ConfigError
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -18,7 +22,9 @@ TARGETS = {
     "synthetic.py": SyntheticConfig,
     "beat2.py": Beat2DataConfig,
     "prepare.py": {"data": Beat2DataConfig, "prepare": PrepareConfig},
+    "mtavae_beat2.py": {"model": MTAVAEConfig, "loss": LossWeights, "optim": OptimConfig, "train": TrainConfig},
 }
+SCALAR_KEYS = {"variant"}  # plain labels, not dataclass sections
 
 
 def _variants(path):
@@ -44,7 +50,7 @@ def test_every_variant_loads_and_validates(path):
         assert isinstance(cfg, ml_collections.ConfigDict)
         target = TARGETS[path.name]
         sections = target.items() if isinstance(target, dict) else [(None, target)]
-        assert isinstance(target, type) or set(cfg.keys()) == set(target)
+        assert isinstance(target, type) or set(cfg.keys()) - SCALAR_KEYS == set(target)
         for section, cls in sections:
             obj = to_dataclass(cls, cfg if section is None else cfg[section])
             assert dataclasses.is_dataclass(obj)

@@ -16,6 +16,7 @@ Parameter names map one-to-one onto the torch twin's state_dict (``magjax.torch_
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import flax.linen as nn
 import jax
@@ -267,7 +268,7 @@ class MTAVAE(nn.Module):
         self.vaes = {p: PartVAE(self.cfg.vae, PART_DIMS[p], name=f"{p}_vae") for p in self.cfg.parts}
         if self.cfg.aligned:
             self.heads = {p: ContrastiveHead(self.cfg.embed_dim, name=f"{p}_align") for p in self.cfg.parts}
-            init = float(jnp.log(1.0 / self.cfg.temperature))
+            init = math.log(1.0 / self.cfg.temperature)
             if self.cfg.learn_temperature:  # CLIP: log(1 / 0.07), learnt
                 self.logit_scale = self.param("logit_scale", lambda _: jnp.asarray(init, jnp.float32))
             else:

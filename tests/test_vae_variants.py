@@ -1,0 +1,66 @@
+"""Every Table 3 row trains through the CLI at tiny size; the full-size rows build (shape-only)."""
+
+import jax
+import numpy as np
+import pytest
+
+from magjax.cli import main
+from magjax.config import load_config, to_dataclass
+from magjax.data.beat2 import Beat2DataConfig
+from magjax.data.cache import FeatureCache
+from magjax.data.prepare import PrepareConfig, prepare
+from magjax.models.motion_vae import MTAVAEConfig
+from magjax.models.vae_losses import LossWeights
+from magjax.train.metrics import read_metrics
+from magjax.train.vae_task import MTAVAETask
+
+ROWS = ("mta_vae", "ma_vae", "mt_vae", "vae", "vqvae")
+
+
+@pytest.fixture(scope="module")
+def clap_cache(tiny_corpus, tmp_path_factory):
+    pytest.importorskip("transformers")
+    from magjax.features.random_models import make_random_clap
+
+    tmp = tmp_path_factory.mktemp("clapcache")
+    clap = make_random_clap(tmp / "clap", ["never about people really today"] * 20)
+    prepare(Beat2DataConfig(root=str(tiny_corpus)),
+            PrepareConfig(features=("motion", "clap"), window=32, stride=16, clap_model=str(clap)), str(tmp / "c"), progress=False)
+    return tmp / "c"
+
+
+@pytest.mark.torch
+@pytest.mark.parametrize("row", ROWS)
+def test_tiny_row_trains_one_step(row, clap_cache, tmp_path):
+    work = tmp_path / row
+    args = ["train", "vae", "--config", f"configs/mtavae_beat2.py:{row},tiny", "--data", str(clap_cache), "--workdir", str(work),
+            "--no-progress", "--config.train.steps=2", "--config.train.log_every=1", "--config.train.eval_every=0"]
+    assert main(args) == 0
+    last = read_metrics(str(work / "metrics.jsonl"))[-1]
+    assert last["step"] == 2 and np.isfinite(last["loss"])
+    assert ("upper/m2a" in last) == (row in ("mta_vae", "ma_vae"))
+    assert ("upper/t2m" in last) == (row in ("mta_vae", "mt_vae"))
+    assert ("upper/vq" in last) == (row == "vqvae") and ("upper/kl" in last) == (row != "vqvae")
+    assert "lower/contact" in last and "lower/trans" in last
+
+
+@pytest.mark.parametrize("row", ROWS)
+def test_full_size_rows_build(row):
+    cfg = load_config(f"configs/mtavae_beat2.py:{row}")
+    task = MTAVAETask(to_dataclass(MTAVAEConfig, cfg.model), to_dataclass(LossWeights, cfg.loss))
+    batch = {p: np.zeros((2, 64, d), np.float32) for p, d in (("upper", 78), ("hands", 180), ("lower", 61))}
+    batch |= {"clap_audio": np.zeros((2, 512), np.float32), "clap_text": np.zeros((2, 512), np.float32)}
+    params = jax.eval_shape(task.init_params, jax.random.key(0), batch)
+    n = sum(np.prod(x.shape) for x in jax.tree.leaves(params))
+    assert cfg.model.vae.width == 256 and cfg.model.vae.layers == 4
+    assert 3e6 < n < 3e7, n  # three TCN autoencoders of width 256
+
+
+def test_variant_needs_its_features(tiny_corpus, tmp_path, capsys):
+    prepare(Beat2DataConfig(root=str(tiny_corpus)), PrepareConfig(features=("motion",), window=32, stride=16),
+            str(tmp_path / "c"), progress=False)
+    code = main(["train", "vae", "--config", "configs/mtavae_beat2.py:mta_vae,tiny", "--data", str(tmp_path / "c"),
+                 "--workdir", str(tmp_path / "w"), "--no-progress"])
+    assert code == 2
+    assert "lacks clap_audio, clap_text; add with: magjax prepare" in capsys.readouterr().err
+    assert FeatureCache(tmp_path / "c").features["upper"]["shape"] == [78]
