@@ -6,6 +6,8 @@ Sections:
   data      synthetic corpus generation, BEAT2 reader throughput, JAX forward kinematics throughput.
   features  seconds of audio per second for MFCC, onset/amplitude, HuBERT and CLAP (tiny, and the real
             architectures with random weights), and `magjax prepare` on the default synthetic corpus.
+  table3    the rows of the paper's Table 3 (VQ-VAE, VAE, MT-, MA-, MTA-VAE) trained at tiny size for the
+            same number of steps on the synthetic corpus; reconstruction on its test split.
 Later sections (train steps, sampling, scaling, data parallel) join as those stages land.
 """
 
@@ -118,13 +120,55 @@ def bench_features(quick: bool) -> list[dict]:
     return rows
 
 
+def bench_table3(quick: bool) -> list[dict]:
+    from magjax.config import load_config, to_dataclass
+    from magjax.data.beat2 import Beat2DataConfig
+    from magjax.data.cache import FeatureCache
+    from magjax.data.prepare import PrepareConfig, prepare
+    from magjax.data.synthetic import SyntheticConfig, make_synthetic_corpus
+    from magjax.features.random_models import make_random_clap
+    from magjax.models.motion_vae import MTAVAEConfig
+    from magjax.models.vae_losses import LossWeights
+    from magjax.train.loop import TrainConfig, train
+    from magjax.train.optim import OptimConfig
+    from magjax.train.vae_task import MTAVAETask, reconstruction_report
+
+    rows = []
+    steps = 20 if quick else 600
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg = SyntheticConfig(speakers=2, minutes=0.6, clip_seconds=12.0) if quick else SyntheticConfig()
+        make_synthetic_corpus(os.path.join(tmp, "corpus"), cfg)
+        clap = make_random_clap(os.path.join(tmp, "clap"), ["synthetic corpus words"] * 20)
+        prepare(Beat2DataConfig(root=os.path.join(tmp, "corpus")),
+                PrepareConfig(features=("motion", "clap"), clap_model=str(clap), window=32 if quick else 64,
+                              stride=16 if quick else 20), os.path.join(tmp, "cache"), progress=False)
+        cache = FeatureCache(os.path.join(tmp, "cache"))
+        for row in ("vqvae", "vae", "mt_vae", "ma_vae", "mta_vae"):
+            c = load_config(f"configs/mtavae_beat2.py:{row},tiny")
+            c.train.steps, c.optim.total_steps, c.train.eval_every = steps, steps, 0
+            task = MTAVAETask.for_cache(to_dataclass(MTAVAEConfig, c.model), to_dataclass(LossWeights, c.loss), cache)
+            t0 = time.perf_counter()
+            out = train(task, to_dataclass(OptimConfig, c.optim), to_dataclass(TrainConfig, c.train), cache,
+                        os.path.join(tmp, row), progress=False)
+            seconds = time.perf_counter() - t0
+            rep = reconstruction_report(task, out["state"].ema_params, cache, "test")
+            rows.append({"benchmark": f"Table 3 row {row} (tiny, {steps} steps, batch 16)", "size": f"{minutes_of(cfg):.0f} min synthetic",
+                         "value": round(rep["angle_deg"], 3), "unit": "deg/joint (test)",
+                         "rec_mse": round(rep["rec_mse"], 6), "train_s": round(seconds, 1)})
+    return rows
+
+
+def minutes_of(cfg) -> float:
+    return cfg.speakers * cfg.clips_per_speaker * cfg.clip_seconds / 60
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("section", choices=("data", "features"))
+    parser.add_argument("section", choices=("data", "features", "table3"))
     parser.add_argument("--json", help="also write the rows as JSON here")
     parser.add_argument("--quick", action="store_true", help="tiny sizes (CI smoke run)")
     args = parser.parse_args(argv)
-    rows = {"data": bench_data, "features": bench_features}[args.section](args.quick)
+    rows = {"data": bench_data, "features": bench_features, "table3": bench_table3}[args.section](args.quick)
     import jax
 
     meta = {"commit": _commit(), "machine": f"{platform.machine()}, {os.cpu_count()} cores, {jax.devices()[0].platform}",
@@ -132,7 +176,8 @@ def main(argv=None) -> int:
     print(f"commit {meta['commit']} | {meta['machine']} | jax {meta['jax']}")
     print("| benchmark | size | value | unit |\n|---|---|---|---|")
     for r in rows:
-        print(f"| {r['benchmark']} | {r['size']} | {r['value']} | {r['unit']} |")
+        extra = "".join(f" {k}={v}" for k, v in r.items() if k not in ("benchmark", "size", "value", "unit"))
+        print(f"| {r['benchmark']} | {r['size']} | {r['value']}{extra} | {r['unit']} |")
     if args.json:
         with open(args.json, "w") as fh:
             json.dump({"meta": meta, "rows": rows}, fh, indent=1)

@@ -50,3 +50,27 @@ class MTAVAETask:
         out = self.model.apply({"params": params}, parts, self.noise(key, parts))
         return mtavae_loss(out, batch, parts=self.cfg.parts, weights=self.weights,
                            align_audio=self.cfg.align_audio, align_text=self.cfg.align_text)
+
+
+def reconstruction_report(task: MTAVAETask, params, cache: FeatureCache, split: str = "test") -> dict:
+    """Encode-decode every whole sequence of ``split`` with the latent mean; per part and overall:
+    mean geodesic angle per joint (degrees) and EMAGE's Rec (MSE of rot6d), frame-weighted."""
+    import numpy as np
+
+    from magjax.data.loader import sequences
+    from magjax.models.vae_losses import reconstruction_metrics
+
+    apply = jax.jit(lambda p, parts: task.model.apply({"params": p}, parts, None))
+    sums, frames = {}, 0
+    for info, arrays in sequences(cache, split, tuple(task.cfg.parts)):
+        n = info["frames"] // task.cfg.vae.stride * task.cfg.vae.stride
+        parts = {p: jnp.asarray(arrays[p][:, :n]) for p in task.cfg.parts}
+        out = apply(params, parts)
+        for p in task.cfg.parts:
+            for k, v in reconstruction_metrics(parts[p], out[p]["recon"], p).items():
+                sums[f"{p}/{k}"] = sums.get(f"{p}/{k}", 0.0) + float(v) * n
+        frames += n
+    report = {k: v / frames for k, v in sums.items()}
+    for k in ("angle_deg", "rec_mse"):
+        report[k] = float(np.mean([report[f"{p}/{k}"] for p in task.cfg.parts]))
+    return report
