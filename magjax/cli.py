@@ -108,7 +108,8 @@ def cmd_train_vae(args, overrides) -> int:
     tcfg, optim = to_dataclass(TrainConfig, cfg.train), to_dataclass(OptimConfig, cfg.optim)
     t0 = time.perf_counter()
     out = train(task, optim, tcfg, cache, args.workdir, config_json=json.loads(cfg.to_json()), resume=args.resume,
-                init_from=args.init_from, num_devices=args.devices, progress=not args.no_progress)
+                init_from=args.init_from, num_devices=args.devices, progress=not args.no_progress,
+                tensorboard=args.tensorboard)
     m = out["last_metrics"]
     print(f"{args.workdir}: step {out['step']} ({out['source']}) in {time.perf_counter() - t0:.1f} s; loss {m.get('loss', float('nan')):.4f}"
           + ("" if not out["stopped_by"] else f"; stopped by {out['stopped_by']}"))
@@ -204,6 +205,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--init-from", help="start from another run's params (fresh optimiser)")
     t.add_argument("--devices", type=int, help="use the first N devices (default all)")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
+    t.add_argument("--tensorboard", action="store_true", help="also write TensorBoard events to WORKDIR/tensorboard (tb extra)")
     t.set_defaults(func=cmd_train_vae)
 
     p = sub.add_parser("info", help="read a BEAT2-format corpus and print what is in it",

@@ -154,7 +154,8 @@ def bench_table3(quick: bool) -> list[dict]:
             rep = reconstruction_report(task, out["state"].ema_params, cache, "test")
             rows.append({"benchmark": f"Table 3 row {row} (tiny, {steps} steps, batch 16)", "size": f"{minutes_of(cfg):.0f} min synthetic",
                          "value": round(rep["angle_deg"], 3), "unit": "deg/joint (test)",
-                         "rec_mse": round(rep["rec_mse"], 6), "train_s": round(seconds, 1)})
+                         "rec_geodesic": round(rep["geodesic"], 5), "rec_mse": round(rep["rec_mse"], 6),
+                         "train_s": round(seconds, 1)})
     return rows
 
 

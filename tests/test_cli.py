@@ -34,6 +34,9 @@ def test_demo_quick_runs_and_reuses(tmp_path, capsys):
     report = json.loads((out / "report.json").read_text())
     assert report["sequences"] == 6 and report["part_dims"] == {"upper": 78, "hands": 180, "lower": 61}
     assert report["part_roundtrip_max_error_deg"] < 1e-3
+    assert report["batch_shapes"]["upper"] == [8, 32, 78]
+    stage1 = report["stage1"]
+    assert stage1["steps"] == 40 and stage1["test_angle_deg"] < 0.7 * stage1["untrained_angle_deg"]
     assert main(["demo", "--quick", "--out", str(out)]) == 0
     assert "(reused)" in capsys.readouterr().out
 

@@ -89,13 +89,23 @@ def test_two_processes_train_like_one(cache, tmp_path):
             np.testing.assert_allclose(dist[k], flat[k], rtol=0, atol=1e-4, err_msg=k)  # see test_one_device_equals_eight
 
 
-def test_loss_falls(cache, tmp_path):
-    task, optim, tcfg = small_task(steps=120)
-    optim = optim.__class__(**{**optim.__dict__, "total_steps": 120, "lr": 2e-3})
-    train(task, optim, tcfg.__class__(**{**tcfg.__dict__, "ckpt_every": 1000}), cache, str(tmp_path / "w"), progress=False)
+def test_the_tiny_config_loss_falls(cache, tmp_path):
+    """configs/mtavae_beat2.py:vae,tiny as shipped (all three parts), 150 steps on the synthetic corpus."""
+    from magjax.config import load_config, to_dataclass
+    from magjax.models.motion_vae import MTAVAEConfig
+    from magjax.models.vae_losses import LossWeights
+    from magjax.train.loop import TrainConfig
+    from magjax.train.optim import OptimConfig
+    from magjax.train.vae_task import MTAVAETask
+
+    c = load_config("configs/mtavae_beat2.py:vae,tiny", ["--config.train.steps=150", "--config.optim.total_steps=150",
+                                                        "--config.train.log_every=5", "--config.train.eval_every=0",
+                                                        "--config.train.ckpt_every=1000"])
+    task = MTAVAETask.for_cache(to_dataclass(MTAVAEConfig, c.model), to_dataclass(LossWeights, c.loss), cache)
+    train(task, to_dataclass(OptimConfig, c.optim), to_dataclass(TrainConfig, c.train), cache, str(tmp_path / "w"), progress=False)
     rows = read_metrics(str(tmp_path / "w" / "metrics.jsonl"))
-    rec = lambda r: r["upper/rec"] + r["lower/rec"]
-    first, last = np.mean([rec(r) for r in rows[:5]]), np.mean([rec(r) for r in rows[-5:]])
+    rec = lambda r: r["upper/rec"] + r["hands/rec"] + r["lower/rec"]
+    first, last = np.mean([rec(r) for r in rows[:3]]), np.mean([rec(r) for r in rows[-3:]])
     assert last < 0.5 * first, (first, last)
 
 

@@ -56,6 +56,18 @@ def test_full_size_rows_build(row):
     assert 3e6 < n < 3e7, n  # three TCN autoencoders of width 256
 
 
+@pytest.mark.torch
+@pytest.mark.slow
+@pytest.mark.parametrize("row", ("mta_vae", "vqvae"))
+def test_full_size_row_runs_one_step(row, clap_cache, tmp_path):
+    """Paper size (width 256, 4 layers, latent 64 / codebook 256x256), one step of batch 2."""
+    args = ["train", "vae", "--config", f"configs/mtavae_beat2.py:{row}", "--data", str(clap_cache), "--workdir",
+            str(tmp_path / row), "--no-progress", "--config.train.steps=1", "--config.train.batch_size=2",
+            "--config.train.log_every=1", "--config.train.eval_every=0"]
+    assert main(args) == 0
+    assert np.isfinite(read_metrics(str(tmp_path / row / "metrics.jsonl"))[-1]["loss"])
+
+
 def test_variant_needs_its_features(tiny_corpus, tmp_path, capsys):
     prepare(Beat2DataConfig(root=str(tiny_corpus)), PrepareConfig(features=("motion",), window=32, stride=16),
             str(tmp_path / "c"), progress=False)
@@ -64,3 +76,20 @@ def test_variant_needs_its_features(tiny_corpus, tmp_path, capsys):
     assert code == 2
     assert "lacks clap_audio, clap_text; add with: magjax prepare" in capsys.readouterr().err
     assert FeatureCache(tmp_path / "c").features["upper"]["shape"] == [78]
+
+
+def test_cli_continues_a_run_and_writes_tensorboard(tiny_corpus, tmp_path, capsys):
+    pytest.importorskip("tensorboardX")
+    import subprocess
+    import sys
+
+    prepare(Beat2DataConfig(root=str(tiny_corpus)), PrepareConfig(features=("motion",), window=32, stride=16),
+            str(tmp_path / "c"), progress=False)
+    base = ["--config", "configs/mtavae_beat2.py:vae,tiny", "--data", str(tmp_path / "c"), "--workdir", str(tmp_path / "w"),
+            "--no-progress", "--config.train.eval_every=0", "--config.train.log_every=1", "--config.model.parts=('upper',)"]
+    assert main(["train", "vae", *base, "--config.train.steps=2", "--tensorboard"]) == 0
+    assert list((tmp_path / "w" / "tensorboard").glob("events.out.tfevents.*"))
+    res = subprocess.run([sys.executable, "scripts/train_vae.py", *base, "--config.train.steps=3"], capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert "step 3 (workdir step 2)" in res.stdout
+    assert [r["step"] for r in read_metrics(str(tmp_path / "w" / "metrics.jsonl"))] == [1, 2, 3]

@@ -117,9 +117,17 @@ def mtavae_loss(outputs, batch, *, parts, weights: LossWeights, align_audio: boo
 
 
 def reconstruction_metrics(gt, pred, part: str):
-    """Evaluation numbers: mean geodesic angle per joint in degrees, and EMAGE's Rec (MSE of rot6d)."""
+    """Evaluation numbers of one part's rotations.
+
+    ``angle_deg``: mean geodesic angle per joint in degrees; ``geodesic``: the same in radians (the
+    L_rec term, what MAG's Table 3 calls Rec); ``rec_mse``: MSE between the ground-truth rot6d and the
+    *orthonormalised* predicted rot6d (the decoder's raw 6D output has a free scale).
+    """
+    from magjax.geometry import matrix_to_rot6d
+
     k = part_rot_dims(part)
-    angle = geodesic_distance(_matrices(pred[..., :k]), _matrices(gt[..., :k]))
-    return {"angle_deg": jnp.degrees(jnp.mean(angle)), "rec_mse": jnp.mean((pred[..., :k] - gt[..., :k]) ** 2)}
-
-
+    rp = _matrices(pred[..., :k])
+    angle = geodesic_distance(rp, _matrices(gt[..., :k]))
+    d6 = matrix_to_rot6d(rp).reshape(*pred.shape[:-1], k)
+    return {"angle_deg": jnp.degrees(jnp.mean(angle)), "geodesic": jnp.mean(angle),
+            "rec_mse": jnp.mean((d6 - gt[..., :k]) ** 2)}

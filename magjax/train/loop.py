@@ -85,7 +85,7 @@ def _stop_signals():
 
 def train(task: Task, optim: OptimConfig, tcfg: TrainConfig, cache: FeatureCache | str, workdir: str, *,
           config_json: dict | None = None, resume: str | None = None, init_from: str | None = None,
-          num_devices: int | None = None, progress: bool = True) -> dict:
+          num_devices: int | None = None, progress: bool = True, tensorboard: bool = False) -> dict:
     """Run (or continue) a training run in ``workdir``; returns a summary."""
     from tqdm import tqdm
 
@@ -133,7 +133,7 @@ def train(task: Task, optim: OptimConfig, tcfg: TrainConfig, cache: FeatureCache
                       out_shardings=(repl, repl), donate_argnums=(0,))
     eval_fn = jax.jit(task.loss, in_shardings=(repl, data, repl), out_shardings=(repl, repl))
     base_key = jax.jit(lambda: jax.random.key(tcfg.seed), out_shardings=repl)()  # global (multi-process) array
-    writer = MetricsWriter(os.path.join(workdir, "metrics.jsonl"))
+    writer = MetricsWriter(os.path.join(workdir, "metrics.jsonl"), os.path.join(workdir, "tensorboard") if tensorboard else None)
     meta_base = {"task": task.name, "config": config_json or {}, "cache": os.path.abspath(cache.path)}
 
     def save(step):

@@ -16,15 +16,31 @@ def to_floats(metrics: dict) -> dict:
 
 
 class MetricsWriter:
-    def __init__(self, path: str):
+    """JSONL always; TensorBoard event files too when ``tensorboard_dir`` is given (``tb`` extra: tensorboardX)."""
+
+    def __init__(self, path: str, tensorboard_dir: str | None = None):
         self.path = path
         self.enabled = jax.process_index() == 0
+        self.tb = None
         if self.enabled:
             os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+            if tensorboard_dir:
+                try:
+                    from tensorboardX import SummaryWriter
+                except ImportError:
+                    from magjax.errors import MagjaxError
+
+                    raise MagjaxError("--tensorboard needs tensorboardX: pip install 'magjax[tb]'") from None
+                self.tb = SummaryWriter(tensorboard_dir)
 
     def write(self, step: int, metrics: dict, **extra) -> None:
         if not self.enabled:
             return
+        if self.tb is not None:
+            for k, v in {**metrics, **extra}.items():
+                if isinstance(v, (int, float)) and math.isfinite(v):
+                    self.tb.add_scalar(k, v, step)
+            self.tb.flush()
         row = {"step": int(step), "time": round(time.time(), 3), **extra}
         row.update({k: (v if math.isfinite(v) else str(v)) for k, v in metrics.items()})
         with open(self.path, "a") as fh:

@@ -71,6 +71,6 @@ def reconstruction_report(task: MTAVAETask, params, cache: FeatureCache, split: 
                 sums[f"{p}/{k}"] = sums.get(f"{p}/{k}", 0.0) + float(v) * n
         frames += n
     report = {k: v / frames for k, v in sums.items()}
-    for k in ("angle_deg", "rec_mse"):
+    for k in ("angle_deg", "geodesic", "rec_mse"):
         report[k] = float(np.mean([report[f"{p}/{k}"] for p in task.cfg.parts]))
     return report
