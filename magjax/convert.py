@@ -6,6 +6,7 @@ The mapping is structural: a torch key ``a.main.3.weight`` is the Flax path ``a 
 * Conv1d ``weight`` [out, in, k]  <->  ``kernel`` [k, in, out]
 * Linear ``weight`` [out, in]     <->  ``kernel`` [in, out]
 * Embedding / codebook ``embedding.weight`` [K, D]  <->  ``embedding`` [K, D]
+* LayerNorm ``weight`` [C]         <->  ``scale`` [C]
 * ``bias`` and bare parameters (``logit_scale``) as they are.
 
 ``torch_to_flax`` reports unknown or missing keys by name when given the expected Flax tree.
@@ -57,9 +58,11 @@ def torch_to_flax(state_dict: Mapping[str, np.ndarray], expected=None, *, strip_
         leaf = path.pop()
         if leaf == "weight" and path and path[-1] == "embedding":
             leaf = path.pop()
+        elif leaf == "weight" and arr.ndim == 1:
+            leaf = "scale"  # LayerNorm / GroupNorm
         elif leaf == "weight":
             leaf = "kernel"
-            arr = arr.transpose(2, 1, 0) if arr.ndim == 3 else arr.T if arr.ndim == 2 else arr
+            arr = arr.transpose(2, 1, 0) if arr.ndim == 3 else arr.T
         node = params
         for seg in path:
             node = node.setdefault(seg, {})
@@ -82,6 +85,8 @@ def flax_to_torch(params) -> dict[str, np.ndarray]:
             if name == "kernel":
                 key = _torch_key(path) + ".weight"
                 arr = arr.transpose(2, 1, 0) if arr.ndim == 3 else arr.T
+            elif name == "scale":
+                key = _torch_key(path) + ".weight"
             elif name == "embedding":
                 key = _torch_key(path + ("embedding",)) + ".weight"
             else:
@@ -114,3 +119,46 @@ def _check(params, expected):
         if wrong:
             parts.append(f"shape mismatches {wrong[:8]}")
         raise ModelFileError("state_dict does not match the model: " + "; ".join(parts))
+
+
+class MarDiffLoss:
+    """magjax's Flax denoiser with params converted from an upstream MAR DiffLoss state_dict.
+
+    ``MarDiffLoss(state_dict)(x [N, C], t [N] int, c [N, Z]) -> [N, C or 2C]``; ``.config`` is the
+    ``DiffLossConfig`` read off the tensor shapes, ``.params`` the Flax params.
+    """
+
+    def __init__(self, state_dict: Mapping, strip=("module.", "net.")):
+        import jax
+
+        from magjax.models.diffloss import DiffLossConfig, SimpleMLPAdaLN
+
+        sd = {}
+        for key, value in state_dict.items():
+            for prefix in strip:
+                if key.startswith(prefix):
+                    key = key[len(prefix):]
+            sd[key] = value
+        try:
+            width, token_dim = np.shape(sd["input_proj.weight"])
+            cond_dim = np.shape(sd["cond_embed.weight"])[1]
+            freq_dim = np.shape(sd["time_embed.mlp.0.weight"])[1]
+            out_dim = np.shape(sd["final_layer.linear.weight"])[0]
+        except KeyError as exc:
+            raise ModelFileError(f"not a MAR DiffLoss state_dict: no {exc.args[0]!r} (keys look like net.input_proj.weight)") from None
+        depth = len({k.split(".")[1] for k in sd if k.startswith("res_blocks.")})
+        self.config = DiffLossConfig(token_dim=int(token_dim), cond_dim=int(cond_dim), width=int(width), depth=depth,
+                                     learn_sigma=int(out_dim) == 2 * int(token_dim), freq_dim=int(freq_dim))
+        self.model = SimpleMLPAdaLN(self.config)
+        expected = jax.eval_shape(self.model.init, jax.random.key(0), np.zeros((1, token_dim), np.float32),
+                                  np.zeros((1,), np.int32), np.zeros((1, cond_dim), np.float32))["params"]
+        self.params = torch_to_flax(sd, expected=expected, strip_prefix="")
+        self._apply = jax.jit(lambda p, x, t, c: self.model.apply({"params": p}, x, t, c))
+
+    def __call__(self, x, t, c):
+        return self._apply(self.params, x, t, c)
+
+
+def mar_diffloss(state_dict: Mapping) -> MarDiffLoss:
+    """An upstream MAR DiffLoss state_dict (``net.*`` keys accepted) -> callable ``f(x, t, c)``."""
+    return MarDiffLoss(state_dict)

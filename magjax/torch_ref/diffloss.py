@@ -1,0 +1,144 @@
+"""Torch twin of ``magjax.models.diffloss`` and ``magjax.diffusion`` with MAR's key names
+(LTH14/mar ``models/diffloss.py``: ``SimpleMLPAdaLN``; a MAR ``DiffLoss`` state_dict has them under ``net.``).
+The schedule is recomputed here independently (numpy float64)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+import torch.nn as nn
+
+from magjax.models.diffloss import DiffLossConfig
+
+
+def _modulate(x, shift, scale):
+    return x * (1 + scale) + shift
+
+
+class TimestepEmbedder(nn.Module):
+    def __init__(self, width, freq_dim=256):
+        super().__init__()
+        self.freq_dim = freq_dim
+        self.mlp = nn.Sequential(nn.Linear(freq_dim, width), nn.SiLU(), nn.Linear(width, width))
+
+    @staticmethod
+    def timestep_embedding(t, dim, max_period=10000):
+        half = dim // 2
+        freqs = torch.exp(-math.log(max_period) * torch.arange(half, dtype=torch.float32) / half)
+        args = t[:, None].float() * freqs[None]
+        emb = torch.cat([torch.cos(args), torch.sin(args)], dim=-1)
+        if dim % 2:
+            emb = torch.cat([emb, torch.zeros_like(emb[:, :1])], dim=-1)
+        return emb
+
+    def forward(self, t):
+        return self.mlp(self.timestep_embedding(t, self.freq_dim))
+
+
+class ResBlock(nn.Module):
+    def __init__(self, width):
+        super().__init__()
+        self.in_ln = nn.LayerNorm(width, eps=1e-6)
+        self.mlp = nn.Sequential(nn.Linear(width, width), nn.SiLU(), nn.Linear(width, width))
+        self.adaLN_modulation = nn.Sequential(nn.SiLU(), nn.Linear(width, 3 * width))
+
+    def forward(self, x, y):
+        shift, scale, gate = self.adaLN_modulation(y).chunk(3, dim=-1)
+        return x + gate * self.mlp(_modulate(self.in_ln(x), shift, scale))
+
+
+class FinalLayer(nn.Module):
+    def __init__(self, width, out):
+        super().__init__()
+        self.norm_final = nn.LayerNorm(width, elementwise_affine=False, eps=1e-6)
+        self.linear = nn.Linear(width, out)
+        self.adaLN_modulation = nn.Sequential(nn.SiLU(), nn.Linear(width, 2 * width))
+
+    def forward(self, x, y):
+        shift, scale = self.adaLN_modulation(y).chunk(2, dim=-1)
+        return self.linear(_modulate(self.norm_final(x), shift, scale))
+
+
+class SimpleMLPAdaLN(nn.Module):
+    def __init__(self, cfg: DiffLossConfig):
+        super().__init__()
+        w = cfg.width
+        self.time_embed = TimestepEmbedder(w, cfg.freq_dim)
+        self.cond_embed = nn.Linear(cfg.cond_dim, w)
+        self.input_proj = nn.Linear(cfg.token_dim, w)
+        self.res_blocks = nn.ModuleList([ResBlock(w) for _ in range(cfg.depth)])
+        self.final_layer = FinalLayer(w, cfg.out_dim)
+
+    def forward(self, x, t, c):
+        y = self.time_embed(t) + self.cond_embed(c)
+        h = self.input_proj(x)
+        for block in self.res_blocks:
+            h = block(h, y)
+        return self.final_layer(h, y)
+
+
+class TorchDiffusion:
+    """Cosine schedule, q_sample, p_sample and the (hybrid) training loss, in torch float32 on float64 constants."""
+
+    def __init__(self, steps=1000, learn_sigma=True, keep=None):
+        abar_f = lambda s: math.cos((s + 0.008) / 1.008 * math.pi / 2) ** 2
+        betas = np.array([min(1 - abar_f((i + 1) / steps) / abar_f(i / steps), 0.999) for i in range(steps)])
+        if keep is not None:
+            abar_full, new, last = np.cumprod(1 - betas), [], 1.0
+            for i in keep:
+                new.append(1 - abar_full[i] / last)
+                last = abar_full[i]
+            betas = np.array(new)
+        self.timestep_map = torch.tensor(np.arange(steps) if keep is None else np.asarray(keep))
+        abar = np.cumprod(1 - betas)
+        prev = np.append(1.0, abar[:-1])
+        pv = betas * (1 - prev) / (1 - abar)
+        f = lambda a: torch.tensor(a, dtype=torch.float32)
+        self.learn_sigma = learn_sigma
+        self.sqrt_abar, self.sqrt_1m_abar = f(np.sqrt(abar)), f(np.sqrt(1 - abar))
+        self.sqrt_recip, self.sqrt_recipm1 = f(np.sqrt(1 / abar)), f(np.sqrt(1 / abar - 1))
+        self.post_log_var = f(np.log(np.append(pv[1], pv[1:])))
+        self.coef1, self.coef2 = f(betas * np.sqrt(prev) / (1 - abar)), f((1 - prev) * np.sqrt(1 - betas) / (1 - abar))
+        self.log_betas = f(np.log(betas))
+        self.fixed_large = f(np.log(np.append(pv[1], betas[1:])))
+
+    def q_sample(self, x0, t, noise):
+        return self.sqrt_abar[t][:, None] * x0 + self.sqrt_1m_abar[t][:, None] * noise
+
+    def p_mean_variance(self, out, x_t, t):
+        c = x_t.shape[-1]
+        eps = out[:, :c]
+        if self.learn_sigma:
+            frac = (out[:, c:] + 1) / 2
+            log_var = frac * self.log_betas[t][:, None] + (1 - frac) * self.post_log_var[t][:, None]
+        else:
+            log_var = self.fixed_large[t][:, None].expand_as(x_t)
+        x0 = self.sqrt_recip[t][:, None] * x_t - self.sqrt_recipm1[t][:, None] * eps
+        return self.coef1[t][:, None] * x0 + self.coef2[t][:, None] * x_t, log_var
+
+    def p_sample(self, out, x_t, t, noise, temperature=1.0):
+        mean, log_var = self.p_mean_variance(out, x_t, t)
+        nonzero = (t != 0).float()[:, None]
+        return mean + nonzero * torch.exp(0.5 * log_var) * noise * temperature
+
+    def training_loss(self, out, x0, t, noise):
+        c = x0.shape[-1]
+        loss = ((noise - out[:, :c]) ** 2).mean(-1)
+        if not self.learn_sigma:
+            return loss
+        x_t = self.q_sample(x0, t, noise)
+        frozen = torch.cat([out[:, :c].detach(), out[:, c:]], dim=1)
+        mean, log_var = self.p_mean_variance(frozen, x_t, t)
+        true_mean = self.coef1[t][:, None] * x0 + self.coef2[t][:, None] * x_t
+        true_lv = self.post_log_var[t][:, None]
+        kl = 0.5 * (-1.0 + log_var - true_lv + torch.exp(true_lv - log_var) + (true_mean - mean) ** 2 * torch.exp(-log_var))
+        kl = kl.mean(-1) / math.log(2.0)
+        cdf = lambda x: 0.5 * (1.0 + torch.tanh(math.sqrt(2.0 / math.pi) * (x + 0.044715 * x**3)))
+        inv = torch.exp(-0.5 * log_var)
+        cp, cm = cdf(inv * (x0 - mean + 1 / 255)), cdf(inv * (x0 - mean - 1 / 255))
+        logp = torch.where(x0 < -0.999, cp.clamp(min=1e-12).log(),
+                           torch.where(x0 > 0.999, (1 - cm).clamp(min=1e-12).log(), (cp - cm).clamp(min=1e-12).log()))
+        nll = -logp.mean(-1) / math.log(2.0)
+        return loss + torch.where(t == 0, nll, kl)

@@ -1,0 +1,163 @@
+"""MAR's diffusion head and diffusion vs the torch twin (MAR key names), fp32, injected t and noise."""
+
+import jax
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from magjax.convert import flax_to_torch, mar_diffloss  # noqa: E402
+from magjax.diffusion import Diffusion, cosine_betas, space_timesteps  # noqa: E402
+from magjax.errors import ModelFileError  # noqa: E402
+from magjax.models.diffloss import DiffLossConfig, SimpleMLPAdaLN, cfg_forward, timestep_features  # noqa: E402
+from magjax.torch_ref import diffloss as tref  # noqa: E402
+
+pytestmark = pytest.mark.torch
+CFG = DiffLossConfig(token_dim=16, cond_dim=24, width=32, depth=3, learn_sigma=True)
+
+
+def _random_params(cfg, seed=0):
+    model = SimpleMLPAdaLN(cfg)
+    params = model.init(jax.random.key(seed), np.zeros((2, cfg.token_dim), np.float32), np.zeros(2, np.int32),
+                        np.zeros((2, cfg.cond_dim), np.float32))["params"]
+    leaves, tree = jax.tree.flatten(params)
+    keys = jax.random.split(jax.random.key(seed + 1), len(leaves))
+    # init zeroes the adaLN and output layers: use random values so every path is exercised
+    return model, jax.tree.unflatten(tree, [0.2 * jax.random.normal(k, x.shape) for k, x in zip(keys, leaves)])
+
+
+def _twin(cfg, params):
+    net = tref.SimpleMLPAdaLN(cfg)
+    net.load_state_dict({k: torch.from_numpy(v) for k, v in flax_to_torch(params).items()}, strict=True)
+    return net
+
+
+def _inputs(n=12, seed=0, cfg=CFG):
+    rng = np.random.default_rng(seed)
+    return (rng.normal(size=(n, cfg.token_dim)).astype(np.float32), rng.integers(0, 1000, size=n).astype(np.int64),
+            rng.normal(size=(n, cfg.cond_dim)).astype(np.float32), rng.normal(size=(n, cfg.token_dim)).astype(np.float32))
+
+
+def test_schedule_known_values_and_respacing():
+    b = cosine_betas(1000)
+    abar = np.cumprod(1 - b)
+    f = lambda s: np.cos((s + 0.008) / 1.008 * np.pi / 2) ** 2
+    np.testing.assert_allclose(abar[:999], f(np.arange(1, 1000) / 1000) / f(0), rtol=1e-9)
+    assert b.max() == 0.999 and b[0] > 0
+    assert len(space_timesteps(1000, "100")) == 100 and space_timesteps(1000, "100")[:3] == [0, 10, 20]
+    assert space_timesteps(1000, "100")[-1] == 999
+    assert space_timesteps(1000, "ddim50") == list(range(0, 1000, 20))
+    d = Diffusion.create(1000, respacing="100")
+    assert d.num_steps == 100 and int(d.timestep_map[-1]) == 999
+    # respaced alpha_bar equals the base alpha_bar at the kept steps
+    np.testing.assert_allclose(np.asarray(d._c["alphas_cumprod"]), abar[d.timestep_map], rtol=1e-9)
+
+
+def test_schedule_constants_match_twin():
+    ours, twin = Diffusion.create(1000), tref.TorchDiffusion(1000)
+    for name, ref in (("sqrt_alphas_cumprod", twin.sqrt_abar), ("posterior_log_variance_clipped", twin.post_log_var),
+                      ("posterior_mean_coef1", twin.coef1), ("posterior_mean_coef2", twin.coef2)):
+        np.testing.assert_allclose(np.asarray(ours.const(name)), ref.numpy(), rtol=1e-6, err_msg=name)
+
+
+def test_timestep_features_match():
+    """atol 1e-4, not 1e-5: the phases t * f reach 999 rad, where one float32 ulp is 6e-5 rad, and XLA's and
+    torch's float32 exp give frequencies an ulp apart; small t match to 1e-6."""
+    t = np.asarray([0, 1, 17, 999])
+    ours = np.asarray(timestep_features(t, 256))
+    ref = tref.TimestepEmbedder.timestep_embedding(torch.from_numpy(t), 256).numpy()
+    np.testing.assert_allclose(ours, ref, rtol=0, atol=1e-4)
+    np.testing.assert_allclose(ours[:3], ref[:3], rtol=0, atol=1e-5)
+
+
+@pytest.mark.parametrize("learn_sigma", [True, False])
+def test_denoiser_parity(learn_sigma):
+    cfg = DiffLossConfig(token_dim=16, cond_dim=24, width=32, depth=3, learn_sigma=learn_sigma)
+    model, params = _random_params(cfg)
+    net = _twin(cfg, params)
+    x, t, c, _ = _inputs(cfg=cfg)
+    out = np.asarray(model.apply({"params": params}, x, t.astype(np.int32), c))
+    with torch.no_grad():
+        ref = net(torch.from_numpy(x), torch.from_numpy(t), torch.from_numpy(c)).numpy()
+    assert out.shape == (12, cfg.out_dim)
+    np.testing.assert_allclose(out, ref, rtol=1e-5, atol=1e-5 * np.abs(ref).max())
+
+
+def test_denoiser_starts_at_zero():
+    cfg = CFG
+    model = SimpleMLPAdaLN(cfg)
+    x, t, c, _ = _inputs()
+    params = model.init(jax.random.key(0), x, t.astype(np.int32), c)["params"]
+    assert np.all(np.asarray(model.apply({"params": params}, x, t.astype(np.int32), c)) == 0)
+
+
+@pytest.mark.parametrize("learn_sigma", [True, False])
+def test_q_sample_p_sample_and_loss_parity(learn_sigma):
+    cfg = DiffLossConfig(token_dim=16, cond_dim=24, width=32, depth=2, learn_sigma=learn_sigma)
+    model, params = _random_params(cfg, seed=3)
+    net = _twin(cfg, params)
+    x0, t, c, noise = _inputs(seed=1, cfg=cfg)
+    t[0] = 0  # exercise the t = 0 branches
+    ours, twin = Diffusion.create(1000, learn_sigma=learn_sigma), tref.TorchDiffusion(1000, learn_sigma=learn_sigma)
+    tt = torch.from_numpy(t)
+    xt = np.array(ours.q_sample(x0, t, noise))  # a writable copy for torch.from_numpy
+    np.testing.assert_allclose(xt, twin.q_sample(torch.from_numpy(x0), tt, torch.from_numpy(noise)).numpy(), rtol=1e-5, atol=1e-6)
+
+    def loss_fn(p):
+        out = model.apply({"params": p}, xt, t.astype(np.int32), c)
+        return ours.training_loss(out, x0, t, noise).mean(), out
+
+    (loss, out), grads = jax.value_and_grad(loss_fn, has_aux=True)(params)
+    tout = net(torch.from_numpy(xt), tt, torch.from_numpy(c))
+    tloss = twin.training_loss(tout, torch.from_numpy(x0), tt, torch.from_numpy(noise)).mean()
+    tloss.backward()
+    assert float(loss) == pytest.approx(float(tloss.detach()), rel=1e-4)
+    from magjax.convert import torch_to_flax
+
+    tgrads = torch_to_flax({k: v.grad for k, v in net.named_parameters()}, expected=params)
+    scale = max(float(np.abs(g).max()) for g in jax.tree.leaves(tgrads))
+    for g, r in zip(jax.tree.leaves(grads), jax.tree.leaves(tgrads)):
+        np.testing.assert_allclose(np.asarray(g), r, rtol=1e-4, atol=1e-4 * scale)
+    step_noise = np.random.default_rng(9).normal(size=x0.shape).astype(np.float32)
+    ours_next = np.asarray(ours.p_sample(out, xt, t, step_noise, temperature=0.9))
+    with torch.no_grad():
+        ref_next = twin.p_sample(tout.detach(), torch.from_numpy(xt), tt, torch.from_numpy(step_noise), temperature=0.9).numpy()
+    np.testing.assert_allclose(ours_next, ref_next, rtol=1e-4, atol=1e-5)
+
+
+def test_respaced_p_sample_parity():
+    keep = space_timesteps(1000, "50")
+    ours, twin = Diffusion.create(1000, respacing="50"), tref.TorchDiffusion(1000, keep=keep)
+    x, _, _, noise = _inputs(seed=4)
+    out = np.random.default_rng(5).normal(size=(12, 32)).astype(np.float32)
+    t = np.arange(12) * 4
+    np.testing.assert_array_equal(np.asarray(ours.model_timesteps(t)), twin.timestep_map[t].numpy())
+    np.testing.assert_allclose(np.asarray(ours.p_sample(out, x, t, noise)),
+                               twin.p_sample(torch.from_numpy(out), torch.from_numpy(x), torch.from_numpy(t),
+                                             torch.from_numpy(noise)).numpy(), rtol=1e-4, atol=1e-5)
+
+
+def test_cfg_forward_guides_eps_only():
+    model, params = _random_params(CFG)
+    x, t, c, _ = _inputs(n=8)
+    apply = lambda xx, tt, cc: model.apply({"params": params}, xx, tt, cc)
+    out = np.asarray(cfg_forward(apply, x, t.astype(np.int32), c, 3.0, CFG.token_dim))
+    raw = np.asarray(apply(np.concatenate([x[:4], x[:4]]), t.astype(np.int32), c))
+    guided = raw[4:, :16] + 3.0 * (raw[:4, :16] - raw[4:, :16])
+    np.testing.assert_allclose(out[:4, :16], guided, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(out[4:, :16], guided, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(out[:, 16:], raw[:, 16:], rtol=1e-6)
+
+
+def test_mar_diffloss_state_dict_converts():
+    model, params = _random_params(CFG)
+    net = _twin(CFG, params)
+    sd = {f"net.{k}": v for k, v in net.state_dict().items()}  # as in a MAR DiffLoss checkpoint
+    f = mar_diffloss(sd)
+    assert f.config == CFG
+    x, t, c, _ = _inputs()
+    with torch.no_grad():
+        ref = net(torch.from_numpy(x), torch.from_numpy(t), torch.from_numpy(c)).numpy()
+    np.testing.assert_allclose(np.asarray(f(x, t.astype(np.int32), c)), ref, rtol=1e-5, atol=1e-5 * np.abs(ref).max())
+    with pytest.raises(ModelFileError, match="not a MAR DiffLoss state_dict"):
+        mar_diffloss({"encoder.weight": np.zeros((2, 2))})
