@@ -106,6 +106,7 @@ def cmd_train_vae(args, overrides) -> int:
     cache = FeatureCache(args.data)
     task = MTAVAETask.for_cache(to_dataclass(MTAVAEConfig, cfg.model), to_dataclass(LossWeights, cfg.loss), cache)
     tcfg, optim = to_dataclass(TrainConfig, cfg.train), to_dataclass(OptimConfig, cfg.optim)
+    cfg.model.embed_dim = task.cfg.embed_dim  # the width the cache's embedder gave, recorded in checkpoints
     t0 = time.perf_counter()
     out = train(task, optim, tcfg, cache, args.workdir, config_json=json.loads(cfg.to_json()), resume=args.resume,
                 init_from=args.init_from, num_devices=args.devices, progress=not args.no_progress,
@@ -113,6 +114,96 @@ def cmd_train_vae(args, overrides) -> int:
     m = out["last_metrics"]
     print(f"{args.workdir}: step {out['step']} ({out['source']}) in {time.perf_counter() - t0:.1f} s; loss {m.get('loss', float('nan')):.4f}"
           + ("" if not out["stopped_by"] else f"; stopped by {out['stopped_by']}"))
+    return 0
+
+
+def build_mmag_task(cfg, cache, vae_path: str):
+    """The stage-2 task for a config and a cache, on the frozen stage-1 run ``vae_path``; returns
+    (task, effective settings to record in checkpoints)."""
+    import dataclasses as dc
+
+    import numpy as np
+
+    from magjax.config import to_dataclass
+    from magjax.models.diffloss import DiffLossConfig
+    from magjax.models.fusion import FusionConfig
+    from magjax.models.mar import MMAGConfig
+    from magjax.train.mmag_task import MMAGTask, MMAGTrainConfig, estimate_latent_scale
+    from magjax.train.vae_task import load_stage1
+
+    vae_task, vae_params, _ = load_stage1(vae_path)
+    fusion = to_dataclass(FusionConfig, cfg.model.fusion)
+    need = ["mfcc", "onset_amp"] + (["hubert"] if cfg.use_hubert else []) + (["word_ids"] if fusion.text else [])
+    cache.require(need + list(vae_task.cfg.parts), "train")
+    word_vectors = None
+    if fusion.text:
+        vocab = len(cache.vocab())
+        if "word_vectors" in cache.manifest:
+            word_vectors = cache.word_vectors()
+        fusion = dc.replace(fusion, vocab_size=vocab, text_dim=word_vectors.shape[1] if word_vectors is not None else fusion.text_dim)
+    fusion = dc.replace(fusion, low_dim=cache.features["mfcc"]["shape"][0] + cache.features["onset_amp"]["shape"][0],
+                        hubert_dim=cache.features["hubert"]["shape"][0] if cfg.use_hubert else 0)
+    m = cfg.model
+    mcfg = MMAGConfig(token_dim=len(vae_task.cfg.parts) * vae_task.cfg.vae.code_dim, length=cache.window // vae_task.cfg.vae.stride,
+                      width=m.width, enc_depth=m.enc_depth, dec_depth=m.dec_depth, heads=m.heads, buffer=m.buffer,
+                      num_speakers=int(cache.manifest["speakers"]["num_speakers"]), fusion=fusion,
+                      diffloss=to_dataclass(DiffLossConfig, m.diffloss))
+    scale = estimate_latent_scale(vae_task, vae_params, cache)
+    task = MMAGTask(mcfg, to_dataclass(MMAGTrainConfig, cfg.stage2), vae_task, vae_params, scale, word_vectors)
+    effective = {"model": dc.asdict(mcfg), "stage2": dc.asdict(task.tcfg), "latent_scale": scale,
+                 "vae": os.path.abspath(vae_path), "word_vectors": word_vectors is not None}
+    return task, json.loads(json.dumps(effective, default=lambda o: np.asarray(o).tolist()))
+
+
+def cmd_train_mmag(args, overrides) -> int:
+    from magjax.config import load_config, to_dataclass
+    from magjax.data.cache import FeatureCache
+    from magjax.train.loop import TrainConfig, train
+    from magjax.train.optim import OptimConfig
+
+    cfg = load_config(args.config, overrides)
+    cache = FeatureCache(args.data)
+    task, effective = build_mmag_task(cfg, cache, args.vae)
+    t0 = time.perf_counter()
+    out = train(task, to_dataclass(OptimConfig, cfg.optim), to_dataclass(TrainConfig, cfg.train), cache, args.workdir,
+                config_json={"config": json.loads(cfg.to_json()), "effective": effective}, resume=args.resume,
+                init_from=args.init_from, num_devices=args.devices, progress=not args.no_progress, tensorboard=args.tensorboard)
+    m = out["last_metrics"]
+    print(f"{args.workdir}: step {out['step']} ({out['source']}) in {time.perf_counter() - t0:.1f} s; "
+          f"diffusion loss {m.get('loss', float('nan')):.4f}" + ("" if not out["stopped_by"] else f"; stopped by {out['stopped_by']}"))
+    return 0
+
+
+# ------------------------------------------------------------------------------------------ generate
+def cmd_generate(args, overrides) -> int:
+    from magjax.data.audio import load_audio
+    from magjax.data.beat2 import save_motion
+    from magjax.data.speakers import SpeakerSet
+    from magjax.data.textgrid import read_word_intervals
+    from magjax.generate import Generator
+    from magjax.sampling import SamplerConfig
+
+    gen = Generator.load(args.checkpoint)
+    audio = load_audio(args.audio)
+    words = read_word_intervals(args.textgrid) if args.textgrid else None
+    speakers = gen.cache_manifest["speakers"]
+    sset = SpeakerSet.beat2() if not speakers else SpeakerSet(
+        tuple(__import__("magjax.data.speakers", fromlist=["Speaker"]).Speaker(**s) for s in speakers["speakers"]),
+        speakers["num_speakers"])
+    speaker = sset.lookup(args.speaker if args.speaker is not None else sset.speakers[0].id)
+    scfg = SamplerConfig(num_iter=args.num_iter, diffusion_steps=str(args.steps), cfg=args.cfg, temperature=args.temperature)
+    t0 = time.perf_counter()
+    outs = []
+    for k in range(args.samples):
+        motion = gen.generate(audio, speaker=speaker.index, words=words, seed=args.seed + k, sampler=scfg, progress=not args.no_progress)
+        root, ext = os.path.splitext(args.out)
+        path = args.out if args.samples == 1 else f"{root}_{k}{ext or '.npz'}"
+        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+        save_motion(path, motion)
+        outs.append(path)
+    seconds = len(audio) / 16000
+    print(f"{', '.join(outs)}: {motion.num_frames} frames ({motion.num_frames / 30:.1f} s) for {seconds:.1f} s of audio, "
+          f"speaker {speaker.id} ({speaker.name}), {time.perf_counter() - t0:.1f} s")
     return 0
 
 
@@ -207,6 +298,37 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.add_argument("--tensorboard", action="store_true", help="also write TensorBoard events to WORKDIR/tensorboard (tb extra)")
     t.set_defaults(func=cmd_train_vae)
+
+    t = stages.add_parser("mmag", help="stage 2: the fusion block, masked AR transformer and diffusion head (MMAG)",
+                          description="Train MMAG on a feature cache over a frozen stage-1 run (--vae). Checkpoints and "
+                          "metrics.jsonl go to --workdir; re-running continues from its last checkpoint.")
+    t.add_argument("--data", required=True, help="feature cache from magjax prepare (mfcc, onset_amp, word_ids[, hubert])")
+    t.add_argument("--vae", required=True, help="stage-1 workdir (magjax train vae)")
+    t.add_argument("--workdir", required=True, help="run directory")
+    _add_config_args(t, "configs/mag_beat2.py")
+    t.add_argument("--resume", help="continue another run's checkpoint")
+    t.add_argument("--init-from", help="start from another run's params")
+    t.add_argument("--devices", type=int, help="use the first N devices (default all)")
+    t.add_argument("--no-progress", action="store_true", help="no progress bar")
+    t.add_argument("--tensorboard", action="store_true", help="also write TensorBoard events")
+    t.set_defaults(func=cmd_train_mmag)
+
+    p = sub.add_parser("generate", help="speech audio -> a BEAT2-format SMPL-X motion npz (stage 2 checkpoint)",
+                       description="Generate gestures for a wav of any rate and channel count, long files window by window "
+                       "(64 frames, 4 carried over). Text is optional (--textgrid); without it the text branch sees PAD.")
+    p.add_argument("--checkpoint", required=True, help="stage-2 workdir (magjax train mmag)")
+    p.add_argument("--audio", required=True, help="speech audio file")
+    p.add_argument("--textgrid", help="word alignment (Praat TextGrid, e.g. from the Montreal Forced Aligner)")
+    p.add_argument("--speaker", help="speaker id or name (default: the first of the training speaker set)")
+    p.add_argument("--seed", type=int, default=0, help="sampling seed (sample k uses seed + k)")
+    p.add_argument("--samples", type=int, default=1, help="how many samples (written as OUT_k.npz)")
+    p.add_argument("--num-iter", type=int, default=16, help="unmasking rounds per window")
+    p.add_argument("--steps", type=int, default=50, help="DDPM steps per round (respaced from 1000)")
+    p.add_argument("--cfg", type=float, default=1.0, help="classifier-free guidance scale")
+    p.add_argument("--temperature", type=float, default=1.0, help="DDPM noise temperature")
+    p.add_argument("--out", required=True, help="output .npz (BEAT2 keys: poses, trans, betas, expressions, mocap_frame_rate)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_generate)
 
     p = sub.add_parser("info", help="read a BEAT2-format corpus and print what is in it",
                        description="Read every selected sequence (checking each file) and print sequences, minutes and words per split and speaker.")

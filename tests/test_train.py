@@ -113,8 +113,8 @@ def test_non_finite_loss_stops_with_the_step(cache, tmp_path):
     task, optim, tcfg = small_task(steps=4, parts=("upper",))
     real = task.loss
 
-    def poisoned(params, batch, key):
-        loss, m = real(params, batch, key)
+    def poisoned(params, frozen, batch, key):
+        loss, m = real(params, frozen, batch, key)
         return loss * jax.numpy.nan, m
 
     task.loss = poisoned

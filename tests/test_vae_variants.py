@@ -63,7 +63,7 @@ def test_full_size_row_runs_one_step(row, clap_cache, tmp_path):
     """Paper size (width 256, 4 layers, latent 64 / codebook 256x256), one step of batch 2."""
     args = ["train", "vae", "--config", f"configs/mtavae_beat2.py:{row}", "--data", str(clap_cache), "--workdir",
             str(tmp_path / row), "--no-progress", "--config.train.steps=1", "--config.train.batch_size=2",
-            "--config.train.log_every=1", "--config.train.eval_every=0"]
+            "--config.train.log_every=1", "--config.train.eval_every=0", "--devices", "1"]
     assert main(args) == 0
     assert np.isfinite(read_metrics(str(tmp_path / row / "metrics.jsonl"))[-1]["loss"])
 

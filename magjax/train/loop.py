@@ -4,8 +4,9 @@ A *task* supplies what differs between stages::
 
     name: str                                  # recorded in checkpoints; a stage refuses another's
     fields: tuple[str, ...]                    # features the loader reads
+    frozen                                     # pytree of non-trained inputs (None when there are none)
     init_params(key, batch) -> params
-    loss(params, batch, key) -> (loss, metrics)   # pure; all randomness from key
+    loss(params, frozen, batch, key) -> (loss, metrics)   # pure; all randomness from key
 
 Resume order: the workdir's own latest checkpoint, else ``resume`` (another run's full state and data
 position), else ``init_from`` (params only), else scratch. SIGINT/SIGTERM save a checkpoint and stop.
@@ -65,10 +66,11 @@ class TrainConfig:
 class Task(Protocol):
     name: str
     fields: tuple[str, ...]
+    frozen: Any
 
     def init_params(self, key, batch) -> Any: ...
 
-    def loss(self, params, batch, key) -> tuple[jax.Array, dict]: ...
+    def loss(self, params, frozen, batch, key) -> tuple[jax.Array, dict]: ...
 
 
 def _stop_signals():
@@ -129,9 +131,11 @@ def train(task: Task, optim: OptimConfig, tcfg: TrainConfig, cache: FeatureCache
         source = f"init-from {init_from}"
     log.info("starting from %s", source)
 
-    step_fn = jax.jit(make_step(task.loss, tx, optim.ema_decay), in_shardings=(repl, data, repl),
+    step_fn = jax.jit(make_step(task.loss, tx, optim.ema_decay), in_shardings=(repl, repl, data, repl),
                       out_shardings=(repl, repl), donate_argnums=(0,))
-    eval_fn = jax.jit(task.loss, in_shardings=(repl, data, repl), out_shardings=(repl, repl))
+    eval_fn = jax.jit(task.loss, in_shardings=(repl, repl, data, repl), out_shardings=(repl, repl))
+    # replicated on the mesh; via jit so that it also works when the mesh spans several processes
+    frozen = None if task.frozen is None else jax.jit(lambda f: f, out_shardings=repl)(task.frozen)
     base_key = jax.jit(lambda: jax.random.key(tcfg.seed), out_shardings=repl)()  # global (multi-process) array
     writer = MetricsWriter(os.path.join(workdir, "metrics.jsonl"), os.path.join(workdir, "tensorboard") if tensorboard else None)
     meta_base = {"task": task.name, "config": config_json or {}, "cache": os.path.abspath(cache.path)}
@@ -146,7 +150,7 @@ def train(task: Task, optim: OptimConfig, tcfg: TrainConfig, cache: FeatureCache
     try:
         while step < tcfg.steps:
             batch = global_batch(next(it), mesh)
-            state, metrics = step_fn(state, batch, base_key)
+            state, metrics = step_fn(state, frozen, batch, base_key)
             step += 1
             if step % tcfg.log_every == 0 or step == tcfg.steps:
                 last = to_floats(metrics)
@@ -160,7 +164,7 @@ def train(task: Task, optim: OptimConfig, tcfg: TrainConfig, cache: FeatureCache
                 writer.write(step, last, windows_per_s=round(rate, 2))
                 bar.set_postfix(loss=f"{last['loss']:.4f}", win_s=f"{rate:.0f}")
             if tcfg.eval_every and step % tcfg.eval_every == 0 and "val" in cache.splits:
-                writer.write(step, evaluate(eval_fn, state.ema_params, cache, task, tcfg, mesh, base_key))
+                writer.write(step, evaluate(eval_fn, state.ema_params, frozen, cache, task, tcfg, mesh, base_key))
             if step % tcfg.ckpt_every == 0 or step == tcfg.steps:
                 save(step)
             bar.update(1)
@@ -176,7 +180,7 @@ def train(task: Task, optim: OptimConfig, tcfg: TrainConfig, cache: FeatureCache
     return {"step": step, "source": source, "last_metrics": last, "stopped_by": flag["stop"], "state": state}
 
 
-def evaluate(eval_fn, params, cache, task, tcfg, mesh, key) -> dict:
+def evaluate(eval_fn, params, frozen, cache, task, tcfg, mesh, key) -> dict:
     """Mean loss terms over the first ``eval_batches`` validation batches (fixed order, fixed key)."""
     try:
         it = train_batches(cache, "val", task.fields, tcfg.batch_size, shuffle=False, num_epochs=1)
@@ -188,7 +192,7 @@ def evaluate(eval_fn, params, cache, task, tcfg, mesh, key) -> dict:
             local = next(it)
         except StopIteration:
             break
-        _, m = eval_fn(params, global_batch(local, mesh), key)
+        _, m = eval_fn(params, frozen, global_batch(local, mesh), key)
         for k, v in to_floats(m).items():
             sums[k] = sums.get(k, 0.0) + v
         n += 1

@@ -24,19 +24,21 @@ class TrainState:
         return cls(jnp.zeros((), jnp.int32), params, tx.init(params), jax.tree.map(jnp.copy, params))
 
 
-LossFn = Callable[[Any, dict, jax.Array], tuple[jax.Array, dict]]
+LossFn = Callable[[Any, Any, dict, jax.Array], tuple[jax.Array, dict]]
 
 
 def make_step(loss_fn: LossFn, tx: optax.GradientTransformation, ema_decay: float):
-    """The pure update ``step(state, batch, base_key) -> (state, metrics)``.
+    """The pure update ``step(state, frozen, batch, base_key) -> (state, metrics)``.
 
-    The step's key is ``fold_in(base_key, state.step)``: randomness is a function of the step, so a
-    resumed run draws what the uninterrupted one would have drawn.
+    ``frozen`` holds parameters that are inputs but not trained (stage 2's frozen VAE); it is an argument,
+    not a constant baked into the compiled step, and it is not donated. The step's key is
+    ``fold_in(base_key, state.step)``: randomness is a function of the step, so a resumed run draws what
+    the uninterrupted one would have drawn.
     """
 
-    def step(state: TrainState, batch: dict, base_key: jax.Array):
+    def step(state: TrainState, frozen, batch: dict, base_key: jax.Array):
         key = jax.random.fold_in(base_key, state.step)
-        (loss, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params, batch, key)
+        (loss, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params, frozen, batch, key)
         updates, opt_state = tx.update(grads, state.opt_state, state.params)
         params = optax.apply_updates(state.params, updates)
         ema = optax.incremental_update(params, state.ema_params, 1.0 - ema_decay)

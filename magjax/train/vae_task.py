@@ -16,6 +16,7 @@ class MTAVAETask:
     """``loss(params, batch, key)``: reparameterisation noise is drawn from ``key`` and passed in."""
 
     name = "mtavae"
+    frozen = None
 
     def __init__(self, cfg: MTAVAEConfig, weights: LossWeights = LossWeights()):
         self.cfg, self.weights = cfg, weights
@@ -45,7 +46,7 @@ class MTAVAETask:
         parts = {p: jnp.asarray(batch[p]) for p in self.cfg.parts}
         return self.model.init(key, parts, self.noise(key, parts))["params"]
 
-    def loss(self, params, batch, key):
+    def loss(self, params, frozen, batch, key):
         parts = {p: batch[p] for p in self.cfg.parts}
         out = self.model.apply({"params": params}, parts, self.noise(key, parts))
         return mtavae_loss(out, batch, parts=self.cfg.parts, weights=self.weights,
@@ -74,3 +75,30 @@ def reconstruction_report(task: MTAVAETask, params, cache: FeatureCache, split: 
     for k in ("angle_deg", "geodesic", "rec_mse"):
         report[k] = float(np.mean([report[f"{p}/{k}"] for p in task.cfg.parts]))
     return report
+
+
+def load_stage1(path: str):
+    """(task, EMA params, meta) of a stage-1 run directory (or its checkpoints/ folder); errors name the
+    problem when ``path`` holds no checkpoint or a checkpoint of another stage."""
+    import numpy as np
+
+    from magjax.config import to_dataclass
+    from magjax.errors import ModelFileError
+    from magjax.train.checkpoint import find_checkpoints
+    from magjax.train.optim import OptimConfig, make_optimizer
+    from magjax.train.state import TrainState
+
+    ck = find_checkpoints(path)
+    meta = ck.read_meta()
+    if meta.get("task") != MTAVAETask.name:
+        raise ModelFileError(f"{path}: a {meta.get('task')!r} checkpoint; stage 2 needs a stage-1 (magjax train vae) workdir")
+    cfg = meta["config"]
+    task = MTAVAETask(to_dataclass(MTAVAEConfig, cfg["model"]), to_dataclass(LossWeights, cfg["loss"]))
+    from magjax.body.parts import PART_DIMS
+
+    dummy = {p: np.zeros((1, 16, PART_DIMS[p]), np.float32) for p in task.cfg.parts}
+    tx = make_optimizer(to_dataclass(OptimConfig, cfg["optim"]))
+    abstract_state = jax.eval_shape(lambda k: TrainState.create(task.init_params(k, dummy), tx), jax.random.key(0))
+    state, _ = ck.restore(abstract_state)
+    ck.close()
+    return task, state.ema_params, meta

@@ -1,0 +1,57 @@
+"""Stage 2, MMAG: the fusion block, the masked autoregressive transformer and the diffusion head, over a
+stage-1 checkpoint's latents (rows of the paper's Tables 1 and 4).
+
+Command:   magjax train mmag --config configs/mag_beat2.py[:variant[,tiny]] --data CACHE --vae W_VAE --workdir W
+Hardware:  paper scale: one accelerator; tiny: any 2-core CPU.
+Time:      tiny ~1-2 min on a 2-core CPU (300 steps); paper scale hours on a GPU.
+Result:    W/checkpoints, W/metrics.jsonl; the diffusion loss falls (tiny: clearly below its first value).
+
+Variants:
+  mag       (default) HGAT with MFCC + onset/amplitude, HuBERT (when the cache has it) and text
+  no_hgat   "MAG (wo HGAT)": an MLP over the concatenated features instead of HGAT
+  no_text   "MAG (w HGAT, wo Text)"
+  no_hubert HGAT without the HuBERT branch (for caches without HuBERT features)
+Add ",tiny" for the CPU size (width 64, 1+1 blocks, head 64 x 2, batch 16, 300 steps).
+"""
+
+import ml_collections
+
+from magjax.config import from_dataclass
+from magjax.models.diffloss import DiffLossConfig
+from magjax.models.fusion import FusionConfig
+from magjax.train.loop import TrainConfig
+from magjax.train.mmag_task import MMAGTrainConfig
+from magjax.train.optim import OptimConfig
+
+VARIANTS = ("mag", "no_hgat", "no_text", "no_hubert", "tiny", "mag,tiny", "no_hgat,tiny", "no_text,tiny", "no_hubert,tiny")
+
+
+def get_config(arg=None):
+    names = [a for a in (arg or "mag").split(",") if a]
+    tiny = "tiny" in names
+    rows = [n for n in names if n != "tiny"] or ["mag"]
+    if len(rows) != 1 or rows[0] not in ("mag", "no_hgat", "no_text", "no_hubert"):
+        raise ValueError(f"unknown variant {arg!r}; variants: {VARIANTS}")
+    row = rows[0]
+    width = 64 if tiny else 512
+    fusion = FusionConfig(kind="mlp" if row == "no_hgat" else "hgat", width=width, text=row != "no_text",
+                          heads=2 if tiny else 8, text_dim=16 if tiny else 300)
+    head = DiffLossConfig(width=64 if tiny else 1024, depth=2 if tiny else 3, learn_sigma=False)
+    steps = 300 if tiny else 200_000
+    model = {
+        "width": width, "enc_depth": 1 if tiny else 6, "dec_depth": 1 if tiny else 6, "heads": 2 if tiny else 8,
+        "buffer": 4 if tiny else 8, "fusion": from_dataclass(fusion).to_dict(), "diffloss": from_dataclass(head).to_dict(),
+    }
+    train = TrainConfig(batch_size=16, steps=steps, log_every=25, eval_every=100, ckpt_every=100, eval_batches=2) if tiny \
+        else TrainConfig(batch_size=120, steps=steps, log_every=100, eval_every=2000, ckpt_every=2000)
+    optim = OptimConfig(lr=1e-3 if tiny else 2e-4, b1=0.9, b2=0.95, weight_decay=0.02, total_steps=steps,
+                        warmup_steps=20 if tiny else 2000, schedule="constant" if not tiny else "cosine",
+                        grad_clip=3.0, ema_decay=0.95 if tiny else 0.9999)
+    return ml_collections.ConfigDict({
+        "variant": ",".join(names),
+        "use_hubert": row != "no_hubert" and not tiny,
+        "model": model,
+        "stage2": from_dataclass(MMAGTrainConfig()).to_dict(),
+        "optim": from_dataclass(optim).to_dict(),
+        "train": from_dataclass(train).to_dict(),
+    })

@@ -1,0 +1,70 @@
+"""Random orders and masks for masked autoregressive training and sampling, with static shapes.
+
+Dimension legend: B batch, L tokens per window. ``True`` in a mask = the token is hidden (to predict).
+The first ``n_seed`` positions are seed frames: always visible, never in an order's prefix.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+
+
+def random_orders(key, batch: int, length: int, n_seed: int = 0):
+    """[B, L] int32: per row a random permutation of the free positions [n_seed, L), then the seeds.
+
+    ``rank[b, i]`` (see ``ranks``) is the position of token i in row b's order.
+    """
+    noise = jax.random.uniform(key, (batch, length))
+    noise = jnp.where(jnp.arange(length)[None] < n_seed, 2.0, noise)  # seeds sort last
+    return jnp.argsort(noise, axis=1).astype(jnp.int32)
+
+
+def ranks(orders):
+    """Inverse permutation: [B, L] rank of each position in its row's order."""
+    b, l = orders.shape
+    return jnp.zeros((b, l), jnp.int32).at[jnp.arange(b)[:, None], orders].set(jnp.arange(l, dtype=jnp.int32)[None])
+
+
+def mask_from_orders(orders, num_masked):
+    """Hide the first ``num_masked`` (scalar or [B]) positions of each order: [B, L] bool."""
+    num_masked = jnp.asarray(num_masked)
+    if num_masked.ndim == 1:
+        num_masked = num_masked[:, None]
+    return ranks(orders) < num_masked
+
+
+def truncated_normal_rate(key, low: float = 0.7, high: float = 1.0, mean: float = 1.0, std: float = 0.25):
+    """MAR's training mask rate: N(mean, std) truncated to [low, high] (one draw per batch)."""
+    a, b = (low - mean) / std, (high - mean) / std
+    return mean + std * jax.random.truncated_normal(key, a, b)
+
+
+def cosine_rate(key, batch: int):
+    """MaskGIT's training rate: cos(pi / 2 * u), u ~ U(0, 1), one per row: [B]."""
+    return jnp.cos(math.pi / 2 * jax.random.uniform(key, (batch,)))
+
+
+def training_mask(key, batch: int, length: int, n_seed: int = 0, schedule: str = "truncnorm", min_rate: float = 0.7):
+    """[B, L] bool training mask over the free positions: ceil(rate * free) hidden, at least 1."""
+    k_order, k_rate = jax.random.split(key)
+    free = length - n_seed
+    orders = random_orders(k_order, batch, length, n_seed)
+    if schedule == "truncnorm":
+        rate = jnp.broadcast_to(truncated_normal_rate(k_rate, low=min_rate), (batch,))
+    elif schedule == "cosine":
+        rate = cosine_rate(k_rate, batch)
+    else:
+        raise ValueError(f"unknown mask schedule {schedule!r} (truncnorm, cosine)")
+    n = jnp.clip(jnp.ceil(rate * free), 1, free).astype(jnp.int32)
+    return mask_from_orders(orders, n)
+
+
+def unmask_schedule(step, num_iter: int, free: int):
+    """How many tokens stay hidden after iteration ``step`` (0-based) of ``num_iter`` (MAR / MaskGIT cosine):
+    floor(free * cos(pi/2 * (step + 1) / num_iter)), at least 1 while iterations remain, 0 after the last."""
+    ratio = jnp.cos(math.pi / 2.0 * (step + 1) / num_iter)
+    n = jnp.floor(free * ratio).astype(jnp.int32)
+    return jnp.where(step + 1 >= num_iter, 0, jnp.clip(n, 1, free))

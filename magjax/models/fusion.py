@@ -1,0 +1,69 @@
+"""HGAT, the hybrid-granularity audio-text fusion block (paper section 3.3), and its ablations.
+
+Dimension legend: B batch, T frames, D width, Fl low-level audio dims (MFCC + onset/amplitude),
+Fh HuBERT dims, V vocabulary, E word-vector width.
+
+``hgat``: low-level audio (MFCC, onset/amplitude) and HuBERT are each projected to D and fused by local
+attention (low-level queries attend to HuBERT frames within +-``local_window`` frames), the audio stream
+is projected down to D and the word vectors (fastText) up to D, and the sum is merged by self-attention.
+``mlp``: the paper's "without HGAT" ablation, one MLP over the concatenated per-frame features.
+``hubert_dim = 0`` drops the HuBERT branch; ``text = False`` drops the text branch (the "w/o text" row).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import flax.linen as nn
+import jax.numpy as jnp
+
+from magjax.models.layers import Block, band_mask
+
+_xavier = nn.initializers.xavier_uniform()
+
+
+@dataclasses.dataclass(frozen=True)
+class FusionConfig:
+    kind: str = "hgat"
+    width: int = 256
+    low_dim: int = 42
+    hubert_dim: int = 0
+    text: bool = True
+    vocab_size: int = 0
+    text_dim: int = 300
+    local_window: int = 8
+    heads: int = 4
+    layers: int = 1
+
+    def __post_init__(self):
+        if self.kind not in ("hgat", "mlp"):
+            raise ValueError(f"fusion kind must be 'hgat' or 'mlp', got {self.kind!r}")
+
+
+class Fusion(nn.Module):
+    """``(low [B, T, Fl], hubert [B, T, Fh] | None, word_ids [B, T] | None) -> [B, T, D]``."""
+
+    cfg: FusionConfig
+
+    @nn.compact
+    def __call__(self, low, hubert=None, word_ids=None):
+        cfg = self.cfg
+        text = None
+        if cfg.text:
+            emb = nn.Embed(cfg.vocab_size, cfg.text_dim, embedding_init=nn.initializers.normal(cfg.text_dim**-0.5),
+                           name="word_embed")(word_ids)
+            text = emb
+        if cfg.kind == "mlp":
+            feats = [low] + ([hubert] if cfg.hubert_dim else []) + ([text] if text is not None else [])
+            h = nn.Dense(cfg.width, kernel_init=_xavier, name="mlp_0")(jnp.concatenate(feats, axis=-1))
+            return nn.Dense(cfg.width, kernel_init=_xavier, name="mlp_2")(nn.gelu(h, approximate=False))
+        a = nn.Dense(cfg.width, kernel_init=_xavier, name="low_proj")(low)
+        if cfg.hubert_dim:
+            hi = nn.Dense(cfg.width, kernel_init=_xavier, name="hubert_proj")(hubert)
+            a = Block(cfg.width, cfg.heads, name="local_attn")(a, band_mask(low.shape[1], cfg.local_window), kv=hi)
+        x = nn.Dense(cfg.width, kernel_init=_xavier, name="audio_down")(a)
+        if text is not None:
+            x = x + nn.Dense(cfg.width, kernel_init=_xavier, name="text_up")(text)
+        for i in range(cfg.layers):
+            x = Block(cfg.width, cfg.heads, name=f"merge_{i}")(x)
+        return nn.LayerNorm(epsilon=1e-6, name="norm")(x)

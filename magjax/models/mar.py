@@ -1,0 +1,112 @@
+"""MMAG: MAR's masked autoregressive encoder-decoder over per-frame continuous motion latents.
+
+Dimension legend: B batch, L tokens (one per frame of a window), C token channels (3 parts x Z = 192),
+D width, Nb buffer tokens, Zc condition width of the diffusion head (= D).
+
+MAR's design with static shapes: the encoder sees the buffer (the speaker embedding in every slot) and
+the visible tokens, masked tokens are hidden from it by an attention mask instead of being dropped;
+the decoder gets the encoder output with a learned mask token at hidden positions. The fusion
+conditioning (HGAT, time-aligned) is added to both the encoder and the decoder inputs. Condition
+dropout (for classifier-free guidance) swaps the speaker for a learned null embedding and zeroes the
+fusion conditioning of the dropped rows. The output ``z`` [B, L, D] conditions the diffusion head.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import flax.linen as nn
+import jax.numpy as jnp
+
+from magjax.models.diffloss import DiffLossConfig, SimpleMLPAdaLN
+from magjax.models.fusion import Fusion, FusionConfig
+from magjax.models.layers import Block, key_mask
+
+_normal = nn.initializers.normal(0.02)
+_xavier = nn.initializers.xavier_uniform()
+
+
+@dataclasses.dataclass(frozen=True)
+class MMAGConfig:
+    """Attributes:
+      token_dim: C (parts x latent channels).
+      length: L, tokens per window (64 frames).
+      width, enc_depth, dec_depth, heads: the transformer.
+      buffer: Nb buffer tokens carrying the speaker.
+      num_speakers: rows of the speaker embedding (BEAT2: 25).
+      fusion: the audio-text block; diffloss: the per-token head (its cond_dim is set to ``width``).
+    """
+
+    token_dim: int = 192
+    length: int = 64
+    width: int = 512
+    enc_depth: int = 4
+    dec_depth: int = 4
+    heads: int = 8
+    buffer: int = 8
+    num_speakers: int = 25
+    fusion: FusionConfig = FusionConfig()
+    diffloss: DiffLossConfig = DiffLossConfig(token_dim=192, cond_dim=512, width=512, depth=3, learn_sigma=False)
+
+
+class MMAG(nn.Module):
+    cfg: MMAGConfig
+
+    def setup(self):
+        cfg = self.cfg
+        self.fusion = Fusion(cfg.fusion)
+        self.z_proj = nn.Dense(cfg.width, kernel_init=_xavier)
+        self.cond_enc = nn.Dense(cfg.width, kernel_init=_xavier)
+        self.cond_dec = nn.Dense(cfg.width, kernel_init=_xavier)
+        self.speaker_embed = nn.Embed(cfg.num_speakers, cfg.width, embedding_init=_normal)
+        self.fake_latent = self.param("fake_latent", _normal, (1, cfg.width))
+        self.mask_token = self.param("mask_token", _normal, (1, 1, cfg.width))
+        n = cfg.length + cfg.buffer
+        self.enc_pos = self.param("encoder_pos_embed_learned", _normal, (1, n, cfg.width))
+        self.dec_pos = self.param("decoder_pos_embed_learned", _normal, (1, n, cfg.width))
+        self.diff_pos = self.param("diffusion_pos_embed_learned", _normal, (1, cfg.length, cfg.width))
+        self.z_proj_ln = nn.LayerNorm(epsilon=1e-6)
+        self.encoder_blocks = [Block(cfg.width, cfg.heads) for _ in range(cfg.enc_depth)]
+        self.encoder_norm = nn.LayerNorm(epsilon=1e-6)
+        self.decoder_embed = nn.Dense(cfg.width, kernel_init=_xavier)
+        self.decoder_blocks = [Block(cfg.width, cfg.heads) for _ in range(cfg.dec_depth)]
+        self.decoder_norm = nn.LayerNorm(epsilon=1e-6)
+        self.head = SimpleMLPAdaLN(dataclasses.replace(cfg.diffloss, token_dim=cfg.token_dim, cond_dim=cfg.width))
+
+    def condition(self, low, hubert, word_ids):
+        """Fusion features [B, L, D] (computed once per window; reused across sampling iterations)."""
+        return self.fusion(low, hubert, word_ids)
+
+    def __call__(self, tokens, mask, cond, speaker, drop):
+        """tokens [B, L, C], mask [B, L] bool (True = hidden), cond [B, L, Df] from ``condition``,
+        speaker [B] int, drop [B] bool (condition dropout) -> z [B, L, D]."""
+        cfg = self.cfg
+        b = tokens.shape[0]
+        keep = (~drop).astype(tokens.dtype)[:, None, None]
+        spk = jnp.where(drop[:, None], self.fake_latent, self.speaker_embed(speaker))
+        buf = jnp.broadcast_to(spk[:, None, :], (b, cfg.buffer, cfg.width))
+        x = self.z_proj(tokens) + keep * self.cond_enc(cond)
+        x = jnp.where(mask[..., None], 0.0, x)
+        x = self.z_proj_ln(jnp.concatenate([buf, x], axis=1) + self.enc_pos)
+        valid = jnp.concatenate([jnp.ones((b, cfg.buffer), bool), ~mask], axis=1)
+        attn = key_mask(valid)
+        for blk in self.encoder_blocks:
+            x = blk(x, attn)
+        x = self.decoder_embed(self.encoder_norm(x))
+        hidden = jnp.concatenate([jnp.zeros((b, cfg.buffer), bool), mask], axis=1)
+        x = jnp.where(hidden[..., None], self.mask_token.astype(x.dtype), x)
+        x = x.at[:, cfg.buffer:].add(keep * self.cond_dec(cond))
+        x = x + self.dec_pos
+        for blk in self.decoder_blocks:
+            x = blk(x)
+        return self.decoder_norm(x)[:, cfg.buffer:] + self.diff_pos
+
+    def denoise(self, x, t, z):
+        """The diffusion head: x [N, C], t [N] (network timesteps), z [N, D] -> [N, C or 2C]."""
+        return self.head(x, t, z)
+
+    def init_all(self, tokens, mask, low, hubert, word_ids, speaker, drop):
+        """Touches every submodule (for ``init``)."""
+        z = self(tokens, mask, self.condition(low, hubert, word_ids), speaker, drop)
+        n = tokens.shape[0] * tokens.shape[1]
+        return self.denoise(tokens.reshape(n, -1), jnp.zeros((n,), jnp.int32), z.reshape(n, -1))

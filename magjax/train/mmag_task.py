@@ -1,0 +1,115 @@
+"""Stage 2 as a training task: MMAG over the frozen stage-1 encoders' latents, with the diffusion loss.
+
+Per step (all randomness from the step key): encode the window's three parts with the frozen VAE
+(latent means, scaled to unit std by ``latent_scale``), draw a MAR mask over the non-seed frames and
+condition dropout, run the fusion block and the transformer, repeat every token ``diffusion_mul`` times
+with independent (t, noise), and average the diffusion loss over the hidden tokens (paper eq. 5; MAR's
+hybrid loss when the head learns its variance).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from magjax.data.cache import FeatureCache
+from magjax.diffusion import Diffusion
+from magjax.masking import training_mask
+from magjax.models.mar import MMAG, MMAGConfig
+from magjax.models.motion_vae import MTAVAE
+from magjax.train.vae_task import MTAVAETask
+
+
+@dataclasses.dataclass(frozen=True)
+class MMAGTrainConfig:
+    """Attributes:
+      diffusion_steps, schedule: the training diffusion (MAR: 1000, cosine).
+      diffusion_mul: repeats of each token row with independent t and noise (MAR: 4).
+      cond_drop: probability of dropping speaker and audio-text conditioning (CFG; MAR: 0.1).
+      seed_frames: leading frames that stay visible (the long-form protocol's 4).
+      mask_schedule: "truncnorm" (MAR, rates in [mask_min, 1]) or "cosine" (MaskGIT).
+    """
+
+    diffusion_steps: int = 1000
+    schedule: str = "cosine"
+    diffusion_mul: int = 4
+    cond_drop: float = 0.1
+    seed_frames: int = 4
+    mask_schedule: str = "truncnorm"
+    mask_min: float = 0.7
+
+
+class MMAGTask:
+    name = "mmag"
+
+    def __init__(self, cfg: MMAGConfig, tcfg: MMAGTrainConfig, vae: MTAVAETask, vae_params, latent_scale: float,
+                 word_vectors: np.ndarray | None = None):
+        self.cfg, self.tcfg, self.vae = cfg, tcfg, vae
+        self.model = MMAG(cfg)
+        self.frozen = {"vae": vae_params}
+        self.latent_scale = float(latent_scale)
+        self.word_vectors = word_vectors
+        self.diffusion = Diffusion.create(tcfg.diffusion_steps, tcfg.schedule, learn_sigma=cfg.diffloss.learn_sigma)
+        f = cfg.fusion
+        self.fields = tuple(vae.cfg.parts) + ("mfcc", "onset_amp") + (("hubert",) if f.hubert_dim else ()) + \
+            (("word_ids",) if f.text else ())
+
+    # ------------------------------------------------------------------------------ inputs
+    def latents(self, vae_params, batch):
+        """[B, L, parts * Z] scaled latent means of the frozen encoders."""
+        parts = {p: batch[p] for p in self.vae.cfg.parts}
+        e = self.vae.model.apply({"params": vae_params}, parts, method=MTAVAE.encode)
+        return jax.lax.stop_gradient(e.reshape(e.shape[0], e.shape[1], -1)) * self.latent_scale
+
+    def audio_text(self, batch):
+        low = jnp.concatenate([batch["mfcc"], batch["onset_amp"]], axis=-1)
+        return low, batch.get("hubert"), batch.get("word_ids")
+
+    # ------------------------------------------------------------------------------ task API
+    def init_params(self, key, batch):
+        batch = {k: jnp.asarray(v) for k, v in batch.items()}
+        b, l = batch[self.vae.cfg.parts[0]].shape[:2]
+        tokens = jnp.zeros((b, l, self.cfg.token_dim))
+        low, hub, words = self.audio_text(batch)
+        params = self.model.init(key, tokens, jnp.zeros((b, l), bool), low, hub, words, batch["speaker"],
+                                 jnp.zeros((b,), bool), method=MMAG.init_all)["params"]
+        if self.word_vectors is not None and self.cfg.fusion.text:
+            params = dict(params)
+            fusion = dict(params["fusion"])
+            fusion["word_embed"] = {"embedding": jnp.asarray(self.word_vectors, jnp.float32)}
+            params["fusion"] = fusion
+        return params
+
+    def loss(self, params, frozen, batch, key):
+        k_mask, k_drop, k_t, k_noise = jax.random.split(key, 4)
+        x = self.latents(frozen["vae"], batch)
+        b, l, c = x.shape
+        mask = training_mask(k_mask, b, l, self.tcfg.seed_frames, self.tcfg.mask_schedule, self.tcfg.mask_min)
+        drop = jax.random.uniform(k_drop, (b,)) < self.tcfg.cond_drop
+        apply = lambda *a, **k: self.model.apply({"params": params}, *a, **k)
+        cond = apply(*self.audio_text(batch), method=MMAG.condition)
+        z = apply(x, mask, cond, batch["speaker"], drop)
+        mul = self.tcfg.diffusion_mul
+        rows = lambda a: jnp.repeat(a.reshape(b * l, -1), mul, axis=0)
+        x0, zr, m = rows(x), rows(z), rows(mask.astype(jnp.float32))[:, 0]
+        t = jax.random.randint(k_t, (x0.shape[0],), 0, self.diffusion.num_steps)
+        noise = jax.random.normal(k_noise, x0.shape)
+        out = apply(self.diffusion.q_sample(x0, t, noise), self.diffusion.model_timesteps(t), zr, method=MMAG.denoise)
+        per_row = self.diffusion.training_loss(out, x0, t, noise)
+        loss = jnp.sum(per_row * m) / jnp.maximum(jnp.sum(m), 1.0)
+        return loss, {"diffusion": loss, "mask_rate": jnp.mean(mask[:, self.tcfg.seed_frames:].astype(jnp.float32))}
+
+
+def estimate_latent_scale(vae: MTAVAETask, vae_params, cache: FeatureCache, windows: int = 256) -> float:
+    """1 / std of the frozen encoders' latent means over the first ``windows`` training windows (MAR scales
+    its VAE latents to unit std the same way, by a constant)."""
+    from magjax.data.loader import WindowSource
+
+    src = WindowSource(cache, "train", tuple(vae.cfg.parts))
+    batch = src.read(np.arange(min(windows, len(src))))
+    parts = {p: jnp.asarray(batch[p]) for p in vae.cfg.parts}
+    e = jax.jit(lambda p, x: vae.model.apply({"params": p}, x, method=MTAVAE.encode))(vae_params, parts)
+    return float(1.0 / max(float(jnp.std(e)), 1e-6))

@@ -1,0 +1,141 @@
+"""Stage 2: masks, the fusion block, MMAG's masking semantics, training through the CLI, long-form generation."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from magjax import masking
+from magjax.cli import main
+from magjax.data.beat2 import Beat2DataConfig, load_motion
+from magjax.data.prepare import PrepareConfig, prepare
+from magjax.models.fusion import Fusion, FusionConfig
+from magjax.models.mar import MMAG, MMAGConfig
+from magjax.models.diffloss import DiffLossConfig
+from magjax.train.metrics import read_metrics
+
+
+def test_training_masks_are_static_and_spare_the_seeds():
+    f = jax.jit(lambda k: masking.training_mask(k, 8, 64, n_seed=4))
+    for s in range(5):
+        m = np.asarray(f(jax.random.key(s)))
+        assert m.shape == (8, 64) and not m[:, :4].any()
+        n = m.sum(1)
+        assert np.all(n == n[0]) and 0.7 * 60 <= n[0] <= 60  # one MAR rate per batch, in [0.7, 1]
+    cos = np.asarray(masking.training_mask(jax.random.key(0), 256, 32, schedule="cosine")).sum(1)
+    assert cos.min() >= 1 and cos.max() <= 32 and cos.std() > 3  # per-row MaskGIT rates
+
+
+def test_unmask_schedule_reveals_everything_monotonically():
+    left = [int(masking.unmask_schedule(s, 8, 60)) for s in range(8)]
+    assert left[-1] == 0 and all(a >= b for a, b in zip(left, left[1:])) and left[0] < 60 and left[-2] >= 1
+
+
+def test_orders_are_permutations_with_seeds_last():
+    o = np.asarray(masking.random_orders(jax.random.key(1), 4, 10, n_seed=3))
+    assert all(sorted(r) == list(range(10)) for r in o) and set(o[:, -3:].ravel()) == {0, 1, 2}
+    r = np.asarray(masking.ranks(jnp.asarray(o)))
+    assert all(o[b, r[b, i]] == i for b in range(4) for i in range(10))
+
+
+@pytest.mark.parametrize("kind,hubert,text", [("hgat", 12, True), ("hgat", 0, True), ("hgat", 12, False), ("mlp", 12, True)])
+def test_fusion_variants(kind, hubert, text):
+    cfg = FusionConfig(kind=kind, width=16, low_dim=5, hubert_dim=hubert, text=text, vocab_size=20, text_dim=8, heads=2,
+                       local_window=2)
+    rng = np.random.default_rng(0)
+    low, hub = rng.normal(size=(2, 10, 5)).astype(np.float32), rng.normal(size=(2, 10, 12)).astype(np.float32)
+    words = rng.integers(0, 20, size=(2, 10))
+    params = Fusion(cfg).init(jax.random.key(0), low, hub, words)
+    out = Fusion(cfg).apply(params, low, hub, words)
+    assert out.shape == (2, 10, 16) and np.all(np.isfinite(out))
+    assert ("local_attn" in params["params"]) == (kind == "hgat" and hubert > 0)
+    assert ("word_embed" in params["params"]) == text
+    if kind == "hgat" and hubert:  # the local attention alone: a HuBERT frame beyond the window cannot reach frame 0
+        from magjax.models.layers import Block, band_mask
+
+        blk = Block(16, 2)
+        a, h = rng.normal(size=(2, 10, 16)).astype(np.float32), rng.normal(size=(2, 10, 16)).astype(np.float32)
+        bp = blk.init(jax.random.key(1), a, band_mask(10, 2), kv=h)
+        far = h.copy()
+        far[:, 9] += 10.0 * rng.normal(size=16)  # not a constant shift: the kv LayerNorm would remove that
+        y, y_far = (np.asarray(blk.apply(bp, a, band_mask(10, 2), kv=k)) for k in (h, far))
+        np.testing.assert_allclose(y_far[:, :7], y[:, :7], rtol=1e-5, atol=1e-6)
+        assert np.abs(y_far[:, 7:] - y[:, 7:]).max() > 1e-3
+
+
+def test_hidden_tokens_do_not_leak_into_the_condition():
+    cfg = MMAGConfig(token_dim=6, length=12, width=16, enc_depth=1, dec_depth=1, heads=2, buffer=2, num_speakers=3,
+                     fusion=FusionConfig(width=16, low_dim=4, text=False, heads=2),
+                     diffloss=DiffLossConfig(width=16, depth=1, learn_sigma=False))
+    rng = np.random.default_rng(0)
+    tokens = rng.normal(size=(2, 12, 6)).astype(np.float32)
+    mask = np.zeros((2, 12), bool)
+    mask[:, 5:] = True
+    low = rng.normal(size=(2, 12, 4)).astype(np.float32)
+    model = MMAG(cfg)
+    params = model.init(jax.random.key(0), tokens, mask, low, None, None, np.zeros(2, np.int32), np.zeros(2, bool),
+                        method=MMAG.init_all)
+    cond = model.apply(params, low, None, None, method=MMAG.condition)
+    z = model.apply(params, tokens, mask, cond, np.asarray([0, 2]), np.zeros(2, bool))
+    other = tokens.copy()
+    other[:, 5:] = rng.normal(size=(2, 7, 6))  # change only hidden tokens
+    z2 = model.apply(params, other, mask, cond, np.asarray([0, 2]), np.zeros(2, bool))
+    np.testing.assert_allclose(np.asarray(z), np.asarray(z2), rtol=1e-5, atol=1e-6)
+    visible = tokens.copy()
+    visible[:, 0] += 1.0  # a visible token does change it
+    z3 = model.apply(params, visible, mask, cond, np.asarray([0, 2]), np.zeros(2, bool))
+    assert np.abs(np.asarray(z3) - np.asarray(z)).max() > 1e-3
+    z4 = model.apply(params, tokens, mask, cond, np.asarray([1, 1]), np.zeros(2, bool))  # the speaker matters
+    assert np.abs(np.asarray(z4) - np.asarray(z)).max() > 1e-4
+
+
+@pytest.fixture(scope="module")
+def stage2(tiny_corpus, tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("stage2")
+    cache = tmp / "cache"
+    prepare(Beat2DataConfig(root=str(tiny_corpus)), PrepareConfig(window=32, stride=16, n_mfcc=13), str(cache), progress=False)
+    common = ["--no-progress", "--config.train.eval_every=0", "--config.train.log_every=5", "--devices", "1"]
+    assert main(["train", "vae", "--config", "configs/mtavae_beat2.py:vae,tiny", "--data", str(cache), "--workdir", str(tmp / "vae"),
+                 "--config.train.steps=60", "--config.optim.total_steps=60", *common]) == 0
+    assert main(["train", "mmag", "--config", "configs/mag_beat2.py:mag,tiny", "--data", str(cache), "--vae", str(tmp / "vae"),
+                 "--workdir", str(tmp / "mmag"), "--config.train.steps=80", "--config.optim.total_steps=80", *common]) == 0
+    return tmp
+
+
+def test_stage2_trains_and_its_loss_falls(stage2):
+    rows = read_metrics(str(stage2 / "mmag" / "metrics.jsonl"))
+    assert rows[-1]["step"] == 80
+    assert np.mean([r["loss"] for r in rows[-3:]]) < 0.6 * rows[0]["loss"]
+    assert 0.6 < rows[-1]["mask_rate"] <= 1.0
+
+
+def test_generate_long_form_from_a_wav(stage2, tiny_corpus, tmp_path):
+    import soundfile
+
+    audio, _ = soundfile.read(tiny_corpus / "wave16k" / "1_alpha_0_3_3.wav", dtype="float32")
+    long = np.concatenate([audio, audio, audio[: 16000 * 5]])  # 29 s: several windows plus a partial one
+    wav = tmp_path / "speech_44k_stereo.wav"
+    import librosa
+
+    up = librosa.resample(long, orig_sr=16000, target_sr=44100)
+    soundfile.write(wav, np.stack([up, up], -1), 44100)
+    args = ["generate", "--checkpoint", str(stage2 / "mmag"), "--audio", str(wav), "--speaker", "bravo", "--num-iter", "3",
+            "--steps", "5", "--no-progress"]
+    assert main(args + ["--out", str(tmp_path / "a.npz"), "--seed", "1"]) == 0
+    assert main(args + ["--out", str(tmp_path / "b.npz"), "--seed", "1"]) == 0
+    assert main(args + ["--out", str(tmp_path / "c.npz"), "--seed", "2"]) == 0
+    a, b, c = (load_motion(tmp_path / f"{k}.npz") for k in "abc")
+    assert a.num_frames == int(len(long) / 16000 * 30) == 870 and a.poses.shape == (870, 165)
+    assert np.all(np.isfinite(a.poses)) and a.trans.shape == (870, 3) and a.expressions.shape == (870, 100)
+    np.testing.assert_array_equal(a.poses, b.poses)  # deterministic for a seed
+    assert np.abs(a.poses - c.poses).max() > 1e-3  # another seed, another sample
+    with np.load(tmp_path / "a.npz") as d:
+        assert int(d["mocap_frame_rate"]) == 30 and str(d["model"]) == "smplx2020"
+
+
+def test_wrong_checkpoint_kinds_are_named(stage2, tmp_path, capsys):
+    assert main(["generate", "--checkpoint", str(stage2 / "vae"), "--audio", "x.wav", "--out", str(tmp_path / "o.npz")]) == 2
+    assert "generation needs a stage-2" in capsys.readouterr().err
+    assert main(["train", "mmag", "--config", "configs/mag_beat2.py:mag,tiny", "--data", str(stage2 / "cache"), "--vae",
+                 str(stage2 / "mmag"), "--workdir", str(tmp_path / "w"), "--no-progress"]) == 2
+    assert "stage 2 needs a stage-1" in capsys.readouterr().err
