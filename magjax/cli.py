@@ -19,6 +19,15 @@ def _add_config_args(p: argparse.ArgumentParser, default: str | None) -> None:
     p.add_argument("--config", default=default, help=f"config file[:variant] (default: {default})")
 
 
+def _add_run_args(p: argparse.ArgumentParser) -> None:
+    """What every training command takes besides its data and config."""
+    p.add_argument("--resume", help="continue another run's checkpoint (state and data position)")
+    p.add_argument("--init-from", help="start from another run's params (fresh optimiser)")
+    p.add_argument("--devices", type=int, help="use the first N devices (default all)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--tensorboard", action="store_true", help="also write TensorBoard events to WORKDIR/tensorboard (tb extra)")
+
+
 def _split_overrides(argv):
     """Pull ``--config.a.b=v`` items out of argv (argparse cannot declare them)."""
     overrides = [a for a in argv if a.startswith("--config.")]
@@ -117,53 +126,16 @@ def cmd_train_vae(args, overrides) -> int:
     return 0
 
 
-def build_mmag_task(cfg, cache, vae_path: str):
-    """The stage-2 task for a config and a cache, on the frozen stage-1 run ``vae_path``; returns
-    (task, effective settings to record in checkpoints)."""
-    import dataclasses as dc
-
-    import numpy as np
-
-    from magjax.config import to_dataclass
-    from magjax.models.diffloss import DiffLossConfig
-    from magjax.models.fusion import FusionConfig
-    from magjax.models.mar import MMAGConfig
-    from magjax.train.mmag_task import MMAGTask, MMAGTrainConfig, estimate_latent_scale
-    from magjax.train.vae_task import load_stage1
-
-    vae_task, vae_params, _ = load_stage1(vae_path)
-    fusion = to_dataclass(FusionConfig, cfg.model.fusion)
-    need = ["mfcc", "onset_amp"] + (["hubert"] if cfg.use_hubert else []) + (["word_ids"] if fusion.text else [])
-    cache.require(need + list(vae_task.cfg.parts), "train")
-    word_vectors = None
-    if fusion.text:
-        vocab = len(cache.vocab())
-        if "word_vectors" in cache.manifest:
-            word_vectors = cache.word_vectors()
-        fusion = dc.replace(fusion, vocab_size=vocab, text_dim=word_vectors.shape[1] if word_vectors is not None else fusion.text_dim)
-    fusion = dc.replace(fusion, low_dim=cache.features["mfcc"]["shape"][0] + cache.features["onset_amp"]["shape"][0],
-                        hubert_dim=cache.features["hubert"]["shape"][0] if cfg.use_hubert else 0)
-    m = cfg.model
-    mcfg = MMAGConfig(token_dim=len(vae_task.cfg.parts) * vae_task.cfg.vae.code_dim, length=cache.window // vae_task.cfg.vae.stride,
-                      width=m.width, enc_depth=m.enc_depth, dec_depth=m.dec_depth, heads=m.heads, buffer=m.buffer,
-                      num_speakers=int(cache.manifest["speakers"]["num_speakers"]), fusion=fusion,
-                      diffloss=to_dataclass(DiffLossConfig, m.diffloss))
-    scale = estimate_latent_scale(vae_task, vae_params, cache)
-    task = MMAGTask(mcfg, to_dataclass(MMAGTrainConfig, cfg.stage2), vae_task, vae_params, scale, word_vectors)
-    effective = {"model": dc.asdict(mcfg), "stage2": dc.asdict(task.tcfg), "latent_scale": scale,
-                 "vae": os.path.abspath(vae_path), "word_vectors": word_vectors is not None}
-    return task, json.loads(json.dumps(effective, default=lambda o: np.asarray(o).tolist()))
-
-
 def cmd_train_mmag(args, overrides) -> int:
     from magjax.config import load_config, to_dataclass
     from magjax.data.cache import FeatureCache
     from magjax.train.loop import TrainConfig, train
+    from magjax.train.mmag_task import build_task
     from magjax.train.optim import OptimConfig
 
     cfg = load_config(args.config, overrides)
     cache = FeatureCache(args.data)
-    task, effective = build_mmag_task(cfg, cache, args.vae)
+    task, effective = build_task(cfg, cache, args.vae)
     t0 = time.perf_counter()
     out = train(task, to_dataclass(OptimConfig, cfg.optim), to_dataclass(TrainConfig, cfg.train), cache, args.workdir,
                 config_json={"config": json.loads(cfg.to_json()), "effective": effective}, resume=args.resume,
@@ -186,10 +158,7 @@ def cmd_generate(args, overrides) -> int:
     gen = Generator.load(args.checkpoint)
     audio = load_audio(args.audio)
     words = read_word_intervals(args.textgrid) if args.textgrid else None
-    speakers = gen.cache_manifest["speakers"]
-    sset = SpeakerSet.beat2() if not speakers else SpeakerSet(
-        tuple(__import__("magjax.data.speakers", fromlist=["Speaker"]).Speaker(**s) for s in speakers["speakers"]),
-        speakers["num_speakers"])
+    sset = SpeakerSet.from_json(gen.cache_manifest["speakers"])
     speaker = sset.lookup(args.speaker if args.speaker is not None else sset.speakers[0].id)
     scfg = SamplerConfig(num_iter=args.num_iter, diffusion_steps=str(args.steps), cfg=args.cfg, temperature=args.temperature)
     t0 = time.perf_counter()
@@ -292,11 +261,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--data", required=True, help="feature cache from magjax prepare")
     t.add_argument("--workdir", required=True, help="run directory (checkpoints/, metrics.jsonl)")
     _add_config_args(t, "configs/mtavae_beat2.py")
-    t.add_argument("--resume", help="continue another run's checkpoint (state and data position)")
-    t.add_argument("--init-from", help="start from another run's params (fresh optimiser)")
-    t.add_argument("--devices", type=int, help="use the first N devices (default all)")
-    t.add_argument("--no-progress", action="store_true", help="no progress bar")
-    t.add_argument("--tensorboard", action="store_true", help="also write TensorBoard events to WORKDIR/tensorboard (tb extra)")
+    _add_run_args(t)
     t.set_defaults(func=cmd_train_vae)
 
     t = stages.add_parser("mmag", help="stage 2: the fusion block, masked AR transformer and diffusion head (MMAG)",
@@ -306,11 +271,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--vae", required=True, help="stage-1 workdir (magjax train vae)")
     t.add_argument("--workdir", required=True, help="run directory")
     _add_config_args(t, "configs/mag_beat2.py")
-    t.add_argument("--resume", help="continue another run's checkpoint")
-    t.add_argument("--init-from", help="start from another run's params")
-    t.add_argument("--devices", type=int, help="use the first N devices (default all)")
-    t.add_argument("--no-progress", action="store_true", help="no progress bar")
-    t.add_argument("--tensorboard", action="store_true", help="also write TensorBoard events")
+    _add_run_args(t)
     t.set_defaults(func=cmd_train_mmag)
 
     p = sub.add_parser("generate", help="speech audio -> a BEAT2-format SMPL-X motion npz (stage 2 checkpoint)",

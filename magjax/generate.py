@@ -34,7 +34,7 @@ class Generator:
 
     @classmethod
     def load(cls, workdir: str) -> "Generator":
-        from magjax.cli import build_mmag_task  # the one place that builds a stage-2 task from a config
+        from magjax.train.mmag_task import build_task
         from magjax.config import to_dataclass
         from magjax.data.cache import FeatureCache
         from magjax.train.checkpoint import find_checkpoints
@@ -49,8 +49,7 @@ class Generator:
         cfg = ml_collections.ConfigDict(meta["config"]["config"])
         eff = meta["config"]["effective"]
         cache = FeatureCache(meta["cache"])
-        task, _ = build_mmag_task(cfg, cache, eff["vae"])
-        task.latent_scale = eff["latent_scale"]
+        task, _ = build_task(cfg, cache, eff["vae"], latent_scale=eff["latent_scale"])
         sample = _dummy_batch(task)
         tx = make_optimizer(to_dataclass(OptimConfig, cfg.optim))
         abstract = jax.eval_shape(lambda k: TrainState.create(task.init_params(k, sample), tx), jax.random.key(0))

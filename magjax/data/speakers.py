@@ -71,10 +71,13 @@ class SpeakerSet:
         try:
             with open(path) as fh:
                 raw = json.load(fh)
-            speakers = tuple(Speaker(int(s["id"]), str(s["name"]), int(s["index"])) for s in raw["speakers"])
-            return cls(speakers, int(raw["num_speakers"]))
+            return cls.from_json(raw)
         except (OSError, ValueError, KeyError, TypeError) as exc:
             raise DataError(f"{path}: malformed speakers.json ({exc}); see magjax/data/speakers.py for the format") from None
+
+    @classmethod
+    def from_json(cls, raw: dict) -> "SpeakerSet":
+        return cls(tuple(Speaker(int(s["id"]), str(s["name"]), int(s["index"])) for s in raw["speakers"]), int(raw["num_speakers"]))
 
     def to_json(self) -> dict:
         return {"num_speakers": self.num_speakers, "speakers": [dataclasses.asdict(s) for s in self.speakers]}

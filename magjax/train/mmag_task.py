@@ -113,3 +113,39 @@ def estimate_latent_scale(vae: MTAVAETask, vae_params, cache: FeatureCache, wind
     parts = {p: jnp.asarray(batch[p]) for p in vae.cfg.parts}
     e = jax.jit(lambda p, x: vae.model.apply({"params": p}, x, method=MTAVAE.encode))(vae_params, parts)
     return float(1.0 / max(float(jnp.std(e)), 1e-6))
+
+
+def build_task(cfg, cache: FeatureCache, vae_path: str, latent_scale: float | None = None):
+    """The stage-2 task for a config and a cache, on the frozen stage-1 run ``vae_path``; returns
+    (task, effective settings to record in checkpoints)."""
+    import dataclasses as dc
+    import json
+    import os
+
+    from magjax.config import to_dataclass
+    from magjax.models.diffloss import DiffLossConfig
+    from magjax.models.fusion import FusionConfig
+    from magjax.train.vae_task import load_stage1
+
+    vae_task, vae_params, _ = load_stage1(vae_path)
+    fusion = to_dataclass(FusionConfig, cfg.model.fusion)
+    need = ["mfcc", "onset_amp"] + (["hubert"] if cfg.use_hubert else []) + (["word_ids"] if fusion.text else [])
+    cache.require(need + list(vae_task.cfg.parts), "train")
+    word_vectors = None
+    if fusion.text:
+        vocab = len(cache.vocab())
+        if "word_vectors" in cache.manifest:
+            word_vectors = cache.word_vectors()
+        fusion = dc.replace(fusion, vocab_size=vocab, text_dim=word_vectors.shape[1] if word_vectors is not None else fusion.text_dim)
+    fusion = dc.replace(fusion, low_dim=cache.features["mfcc"]["shape"][0] + cache.features["onset_amp"]["shape"][0],
+                        hubert_dim=cache.features["hubert"]["shape"][0] if cfg.use_hubert else 0)
+    m = cfg.model
+    mcfg = MMAGConfig(token_dim=len(vae_task.cfg.parts) * vae_task.cfg.vae.code_dim, length=cache.window // vae_task.cfg.vae.stride,
+                      width=m.width, enc_depth=m.enc_depth, dec_depth=m.dec_depth, heads=m.heads, buffer=m.buffer,
+                      num_speakers=int(cache.manifest["speakers"]["num_speakers"]), fusion=fusion,
+                      diffloss=to_dataclass(DiffLossConfig, m.diffloss))
+    scale = estimate_latent_scale(vae_task, vae_params, cache) if latent_scale is None else latent_scale
+    task = MMAGTask(mcfg, to_dataclass(MMAGTrainConfig, cfg.stage2), vae_task, vae_params, scale, word_vectors)
+    effective = {"model": dc.asdict(mcfg), "stage2": dc.asdict(task.tcfg), "latent_scale": scale,
+                 "vae": os.path.abspath(vae_path), "word_vectors": word_vectors is not None}
+    return task, json.loads(json.dumps(effective, default=lambda o: np.asarray(o).tolist()))
