@@ -158,13 +158,22 @@ def cmd_generate(args, overrides) -> int:
     gen = Generator.load(args.checkpoint)
     audio = load_audio(args.audio)
     words = read_word_intervals(args.textgrid) if args.textgrid else None
+    seed_parts = None
+    if args.seed_motion:
+        from magjax.data.beat2 import load_motion
+
+        seed = load_motion(args.seed_motion)
+        if seed.num_frames < gen.task.tcfg.seed_frames:
+            raise MagjaxError(f"{args.seed_motion}: {seed.num_frames} frames; the seed needs at least {gen.task.tcfg.seed_frames}")
+        seed_parts = gen.motion_parts(seed)
     sset = SpeakerSet.from_json(gen.cache_manifest["speakers"])
     speaker = sset.lookup(args.speaker if args.speaker is not None else sset.speakers[0].id)
     scfg = SamplerConfig(num_iter=args.num_iter, diffusion_steps=str(args.steps), cfg=args.cfg, temperature=args.temperature)
     t0 = time.perf_counter()
     outs = []
     for k in range(args.samples):
-        motion = gen.generate(audio, speaker=speaker.index, words=words, seed=args.seed + k, sampler=scfg, progress=not args.no_progress)
+        motion = gen.generate(audio, speaker=speaker.index, words=words, seed=args.seed + k, sampler=scfg,
+                              seed_parts=seed_parts, progress=not args.no_progress)
         root, ext = os.path.splitext(args.out)
         path = args.out if args.samples == 1 else f"{root}_{k}{ext or '.npz'}"
         os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
@@ -282,6 +291,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--textgrid", help="word alignment (Praat TextGrid, e.g. from the Montreal Forced Aligner)")
     p.add_argument("--speaker", help="speaker id or name (default: the first of the training speaker set)")
     p.add_argument("--seed", type=int, default=0, help="sampling seed (sample k uses seed + k)")
+    p.add_argument("--seed-motion", help="BEAT2 npz to continue from: its last 4 frames seed the first window (default rest pose)")
     p.add_argument("--samples", type=int, default=1, help="how many samples (written as OUT_k.npz)")
     p.add_argument("--num-iter", type=int, default=16, help="unmasking rounds per window")
     p.add_argument("--steps", type=int, default=50, help="DDPM steps per round (respaced from 1000)")

@@ -77,6 +77,15 @@ class Generator:
             out["word_ids"] = word_ids_per_frame(words, n_frames, self.vocab)
         return out
 
+    def motion_parts(self, motion: Motion) -> dict:
+        """Part vectors [1, T, P] of a BEAT2 motion (foot contact by forward kinematics on the built-in skeleton)."""
+        from magjax.body import default_body_model, foot_contact, forward_kinematics
+        from magjax.geometry import axis_angle_to_rot6d
+
+        joints = forward_kinematics(default_body_model(), motion.poses, motion.betas, trans=motion.trans)
+        rot6d = axis_angle_to_rot6d(motion.poses.reshape(-1, 55, 3))
+        return {k: np.asarray(v)[None] for k, v in split_parts(rot6d, motion.trans, foot_contact(joints)).items()}
+
     def rest_tokens(self, length: int) -> np.ndarray:
         """Latent tokens of a rest pose (identity rotations, zero translation, feet on the ground)."""
         rot6d = np.tile(np.asarray([1, 0, 0, 0, 1, 0], np.float32), (1, length, 55, 1))

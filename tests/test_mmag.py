@@ -131,6 +131,9 @@ def test_generate_long_form_from_a_wav(stage2, tiny_corpus, tmp_path):
     assert np.abs(a.poses - c.poses).max() > 1e-3  # another seed, another sample
     with np.load(tmp_path / "a.npz") as d:
         assert int(d["mocap_frame_rate"]) == 30 and str(d["model"]) == "smplx2020"
+    seeded = args + ["--out", str(tmp_path / "s.npz"), "--seed", "1", "--seed-motion", str(tiny_corpus / "smplxflame_30" / "2_bravo_0_1_1.npz")]
+    assert main(seeded) == 0
+    assert np.abs(load_motion(tmp_path / "s.npz").poses - a.poses).max() > 1e-3  # the seed changes the continuation
 
 
 def test_wrong_checkpoint_kinds_are_named(stage2, tmp_path, capsys):
