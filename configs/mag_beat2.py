@@ -19,6 +19,7 @@ import ml_collections
 from magjax.config import from_dataclass
 from magjax.models.diffloss import DiffLossConfig
 from magjax.models.fusion import FusionConfig
+from magjax.models.mar import MMAGConfig
 from magjax.train.loop import TrainConfig
 from magjax.train.mmag_task import MMAGTrainConfig
 from magjax.train.optim import OptimConfig
@@ -38,10 +39,9 @@ def get_config(arg=None):
                           heads=2 if tiny else 8, text_dim=16 if tiny else 300)
     head = DiffLossConfig(width=64 if tiny else 1024, depth=2 if tiny else 3, learn_sigma=False)
     steps = 300 if tiny else 200_000
-    model = {
-        "width": width, "enc_depth": 1 if tiny else 6, "dec_depth": 1 if tiny else 6, "heads": 2 if tiny else 8,
-        "buffer": 4 if tiny else 8, "fusion": from_dataclass(fusion).to_dict(), "diffloss": from_dataclass(head).to_dict(),
-    }
+    # token_dim, length, num_speakers and the fusion's input sizes are set from the stage-1 run and the cache
+    model = MMAGConfig(width=width, enc_depth=1 if tiny else 6, dec_depth=1 if tiny else 6, heads=2 if tiny else 8,
+                       buffer=4 if tiny else 8, fusion=fusion, diffloss=head)
     train = TrainConfig(batch_size=16, steps=steps, log_every=25, eval_every=100, ckpt_every=100, eval_batches=2) if tiny \
         else TrainConfig(batch_size=120, steps=steps, log_every=100, eval_every=2000, ckpt_every=2000)
     optim = OptimConfig(lr=1e-3 if tiny else 2e-4, b1=0.9, b2=0.95, weight_decay=0.02, total_steps=steps,
@@ -50,7 +50,7 @@ def get_config(arg=None):
     return ml_collections.ConfigDict({
         "variant": ",".join(names),
         "use_hubert": row != "no_hubert" and not tiny,
-        "model": model,
+        "model": from_dataclass(model).to_dict(),
         "stage2": from_dataclass(MMAGTrainConfig()).to_dict(),
         "optim": from_dataclass(optim).to_dict(),
         "train": from_dataclass(train).to_dict(),

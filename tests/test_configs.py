@@ -8,7 +8,9 @@ from magjax.config import apply_override, load_config, to_dataclass
 from magjax.data.beat2 import Beat2DataConfig
 from magjax.data.prepare import PrepareConfig
 from magjax.data.synthetic import SyntheticConfig
+from magjax.models.mar import MMAGConfig
 from magjax.models.motion_vae import MTAVAEConfig
+from magjax.train.mmag_task import MMAGTrainConfig
 from magjax.models.vae_losses import LossWeights
 from magjax.train.loop import TrainConfig
 from magjax.train.optim import OptimConfig
@@ -23,8 +25,9 @@ TARGETS = {
     "beat2.py": Beat2DataConfig,
     "prepare.py": {"data": Beat2DataConfig, "prepare": PrepareConfig},
     "mtavae_beat2.py": {"model": MTAVAEConfig, "loss": LossWeights, "optim": OptimConfig, "train": TrainConfig},
+    "mag_beat2.py": {"model": MMAGConfig, "stage2": MMAGTrainConfig, "optim": OptimConfig, "train": TrainConfig},
 }
-SCALAR_KEYS = {"variant"}  # plain labels, not dataclass sections
+SCALAR_KEYS = {"variant", "use_hubert"}  # plain settings, not dataclass sections
 
 
 def _variants(path):

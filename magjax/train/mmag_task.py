@@ -123,7 +123,6 @@ def build_task(cfg, cache: FeatureCache, vae_path: str, latent_scale: float | No
     import os
 
     from magjax.config import to_dataclass
-    from magjax.models.diffloss import DiffLossConfig
     from magjax.models.fusion import FusionConfig
     from magjax.train.vae_task import load_stage1
 
@@ -139,11 +138,9 @@ def build_task(cfg, cache: FeatureCache, vae_path: str, latent_scale: float | No
         fusion = dc.replace(fusion, vocab_size=vocab, text_dim=word_vectors.shape[1] if word_vectors is not None else fusion.text_dim)
     fusion = dc.replace(fusion, low_dim=cache.features["mfcc"]["shape"][0] + cache.features["onset_amp"]["shape"][0],
                         hubert_dim=cache.features["hubert"]["shape"][0] if cfg.use_hubert else 0)
-    m = cfg.model
-    mcfg = MMAGConfig(token_dim=len(vae_task.cfg.parts) * vae_task.cfg.vae.code_dim, length=cache.window // vae_task.cfg.vae.stride,
-                      width=m.width, enc_depth=m.enc_depth, dec_depth=m.dec_depth, heads=m.heads, buffer=m.buffer,
-                      num_speakers=int(cache.manifest["speakers"]["num_speakers"]), fusion=fusion,
-                      diffloss=to_dataclass(DiffLossConfig, m.diffloss))
+    mcfg = dc.replace(to_dataclass(MMAGConfig, cfg.model), token_dim=len(vae_task.cfg.parts) * vae_task.cfg.vae.code_dim,
+                      length=cache.window // vae_task.cfg.vae.stride,
+                      num_speakers=int(cache.manifest["speakers"]["num_speakers"]), fusion=fusion)
     scale = estimate_latent_scale(vae_task, vae_params, cache) if latent_scale is None else latent_scale
     task = MMAGTask(mcfg, to_dataclass(MMAGTrainConfig, cfg.stage2), vae_task, vae_params, scale, word_vectors)
     effective = {"model": dc.asdict(mcfg), "stage2": dc.asdict(task.tcfg), "latent_scale": scale,
