@@ -5,7 +5,7 @@ The mapping is structural: a torch key ``a.main.3.weight`` is the Flax path ``a 
 
 * Conv1d ``weight`` [out, in, k]  <->  ``kernel`` [k, in, out]
 * Linear ``weight`` [out, in]     <->  ``kernel`` [in, out]
-* Embedding / codebook ``embedding.weight`` [K, D]  <->  ``embedding`` [K, D]
+* Embedding ``X.weight`` [K, D]      <->  ``X / embedding`` [K, D] (told apart from Linear by the expected tree)
 * LayerNorm ``weight`` [C]         <->  ``scale`` [C]
 * ``bias`` and bare parameters (``logit_scale``) as they are.
 
@@ -50,14 +50,17 @@ def torch_to_flax(state_dict: Mapping[str, np.ndarray], expected=None, *, strip_
       strip_prefix: removed from keys that start with it (DataParallel's ``module.``).
     """
     params: dict = {}
+    # 2-D weights are Linear kernels unless the expected tree (or the common names) say Embedding
+    embeddings = {k for k, _ in _flatten(expected)} if expected is not None else set()
+    embeddings = {k for k in embeddings if k[-1] == "embedding"}
     for key, value in state_dict.items():
         if strip_prefix and key.startswith(strip_prefix):
             key = key[len(strip_prefix):]
         arr = value.detach().cpu().numpy() if hasattr(value, "detach") else np.asarray(value)
         path = list(_flax_path(key))
         leaf = path.pop()
-        if leaf == "weight" and path and path[-1] == "embedding":
-            leaf = path.pop()
+        if leaf == "weight" and tuple(path) + ("embedding",) in embeddings:
+            leaf = "embedding"  # nn.Embedding <-> nn.Embed (no transpose)
         elif leaf == "weight" and arr.ndim == 1:
             leaf = "scale"  # LayerNorm / GroupNorm
         elif leaf == "weight":
@@ -88,7 +91,7 @@ def flax_to_torch(params) -> dict[str, np.ndarray]:
             elif name == "scale":
                 key = _torch_key(path) + ".weight"
             elif name == "embedding":
-                key = _torch_key(path + ("embedding",)) + ".weight"
+                key = _torch_key(path) + ".weight"
             else:
                 key = _torch_key(path + (name,)) if path else name
             out[key] = np.array(arr, order="C")

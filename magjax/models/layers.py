@@ -1,21 +1,65 @@
 """Transformer pieces shared by the fusion block and MMAG: pre-LN blocks with an optional attention mask.
 
-Dimension legend: B batch, S sequence, D width, H heads.
+Dimension legend: B batch, S sequence, D width, H heads, Dh = D / H.
+
+Parameter names follow timm's ViT ``Block`` (what MAR uses): ``norm1``, ``attn.qkv``, ``attn.proj``,
+``norm2``, ``mlp.fc1``, ``mlp.fc2``; cross-attention blocks have ``norm_kv``, ``attn.q`` and ``attn.kv``.
 """
 
 from __future__ import annotations
 
 import flax.linen as nn
+import jax
 import jax.numpy as jnp
 
 _xavier = nn.initializers.xavier_uniform()
+_zeros = nn.initializers.zeros
+
+
+def _dense(features, name):
+    return nn.Dense(features, kernel_init=_xavier, bias_init=_zeros, name=name)
+
+
+class Attention(nn.Module):
+    """Multi-head attention; self-attention (fused ``qkv``) or, given ``kv``, cross-attention (``q``, ``kv``).
+
+    ``mask`` [B, 1 | H, S, S'] bool, True = may attend.
+    """
+
+    width: int
+    heads: int
+
+    @nn.compact
+    def __call__(self, x, mask=None, kv=None):
+        b, s, d = x.shape
+        h, dh = self.heads, self.width // self.heads
+        if kv is None:
+            q, k, v = jnp.split(_dense(3 * self.width, "qkv")(x), 3, axis=-1)
+        else:
+            q = _dense(self.width, "q")(x)
+            k, v = jnp.split(_dense(2 * self.width, "kv")(kv), 2, axis=-1)
+        split = lambda t: t.reshape(b, t.shape[1], h, dh).transpose(0, 2, 1, 3)
+        q, k, v = split(q), split(k), split(v)
+        logits = jnp.einsum("bhqd,bhkd->bhqk", q, k) / jnp.sqrt(dh).astype(x.dtype)
+        if mask is not None:
+            logits = jnp.where(mask, logits, jnp.finfo(logits.dtype).min)
+        out = jnp.einsum("bhqk,bhkd->bhqd", jax.nn.softmax(logits, axis=-1), v)
+        return _dense(self.width, "proj")(out.transpose(0, 2, 1, 3).reshape(b, s, d))
+
+
+class Mlp(nn.Module):
+    width: int
+    hidden: int
+
+    @nn.compact
+    def __call__(self, x):
+        return _dense(self.width, "fc2")(nn.gelu(_dense(self.hidden, "fc1")(x), approximate=False))
 
 
 class Block(nn.Module):
-    """timm-ViT-style block: x + Attn(LN(x)), then x + MLP(LN(x)); LN eps 1e-6, qkv bias, GELU, no dropout.
+    """x + Attn(LN(x)[, LN(kv)]), then x + MLP(LN(x)); LN eps 1e-6, GELU (exact), no dropout.
 
-    ``__call__(x [B, S, D], mask [B, 1 | H, S, S] bool | None, kv [B, S', D] | None)``: ``mask`` True = may attend;
-    ``kv`` gives cross-attention keys/values (local attention between two streams).
+    ``__call__(x [B, S, D], mask [B, 1 | H, S, S'] | None, kv [B, S', D] | None)``.
     """
 
     width: int
@@ -25,11 +69,9 @@ class Block(nn.Module):
     @nn.compact
     def __call__(self, x, mask=None, kv=None):
         h = nn.LayerNorm(epsilon=1e-6, name="norm1")(x)
-        src = h if kv is None else nn.LayerNorm(epsilon=1e-6, name="norm_kv")(kv)
-        x = x + nn.MultiHeadDotProductAttention(num_heads=self.heads, kernel_init=_xavier, name="attn")(h, src, mask=mask)
-        h = nn.LayerNorm(epsilon=1e-6, name="norm2")(x)
-        h = nn.Dense(int(self.width * self.mlp_ratio), kernel_init=_xavier, name="fc1")(h)
-        return x + nn.Dense(self.width, kernel_init=_xavier, name="fc2")(nn.gelu(h, approximate=False))
+        src = None if kv is None else nn.LayerNorm(epsilon=1e-6, name="norm_kv")(kv)
+        x = x + Attention(self.width, self.heads, name="attn")(h, mask, src)
+        return x + Mlp(self.width, int(self.width * self.mlp_ratio), name="mlp")(nn.LayerNorm(epsilon=1e-6, name="norm2")(x))
 
 
 def band_mask(length: int, window: int):

@@ -141,8 +141,9 @@ class Quantizer(nn.Module):
     @nn.compact
     def __call__(self, z):
         k = self.codebook_size
-        init = lambda key, shape: jax.random.uniform(key, shape, jnp.float32, -1.0 / k, 1.0 / k)  # EMAGE
-        return quantize(z, self.param("embedding", init, (k, self.dim)), self.beta)
+        init = lambda key, shape, dtype=jnp.float32: jax.random.uniform(key, shape, dtype, -1.0 / k, 1.0 / k)  # EMAGE
+        codebook = nn.Embed(k, self.dim, embedding_init=init, name="embedding").embedding  # torch: embedding.weight
+        return quantize(z, codebook, self.beta)
 
 
 def quantize(z, codebook, beta):

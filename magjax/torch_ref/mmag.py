@@ -1,0 +1,160 @@
+"""Torch twin of ``magjax.models.layers``, ``magjax.models.fusion`` and ``magjax.models.mar`` (timm/MAR key
+names: ``blocks.{i}.norm1``, ``attn.qkv``, ``attn.proj``, ``mlp.fc1``, ``mlp.fc2``; MAR's ``z_proj``,
+``z_proj_ln``, ``mask_token``, ``fake_latent``, ``*_pos_embed_learned``, ``decoder_embed``). Masks and
+condition dropout are inputs, as in the Flax modules."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from magjax.models.fusion import FusionConfig
+from magjax.models.mar import MMAGConfig
+from magjax.torch_ref.diffloss import SimpleMLPAdaLN
+import dataclasses
+
+
+class Attention(nn.Module):
+    def __init__(self, width, heads, cross=False):
+        super().__init__()
+        self.heads = heads
+        if cross:
+            self.q, self.kv = nn.Linear(width, width), nn.Linear(width, 2 * width)
+        else:
+            self.qkv = nn.Linear(width, 3 * width)
+        self.proj = nn.Linear(width, width)
+
+    def forward(self, x, mask=None, kv=None):
+        b, s, d = x.shape
+        h, dh = self.heads, d // self.heads
+        if kv is None:
+            q, k, v = self.qkv(x).chunk(3, dim=-1)
+        else:
+            q = self.q(x)
+            k, v = self.kv(kv).chunk(2, dim=-1)
+        split = lambda t: t.reshape(b, t.shape[1], h, dh).transpose(1, 2)
+        q, k, v = split(q), split(k), split(v)
+        logits = q @ k.transpose(-1, -2) / math.sqrt(dh)
+        if mask is not None:
+            logits = logits.masked_fill(~mask, torch.finfo(logits.dtype).min)
+        out = torch.softmax(logits, dim=-1) @ v
+        return self.proj(out.transpose(1, 2).reshape(b, s, d))
+
+
+class Mlp(nn.Module):
+    def __init__(self, width, hidden):
+        super().__init__()
+        self.fc1, self.fc2 = nn.Linear(width, hidden), nn.Linear(hidden, width)
+
+    def forward(self, x):
+        return self.fc2(F.gelu(self.fc1(x)))
+
+
+class Block(nn.Module):
+    def __init__(self, width, heads, mlp_ratio=4.0, cross=False):
+        super().__init__()
+        self.norm1 = nn.LayerNorm(width, eps=1e-6)
+        if cross:
+            self.norm_kv = nn.LayerNorm(width, eps=1e-6)
+        self.attn = Attention(width, heads, cross)
+        self.norm2 = nn.LayerNorm(width, eps=1e-6)
+        self.mlp = Mlp(width, int(width * mlp_ratio))
+
+    def forward(self, x, mask=None, kv=None):
+        x = x + self.attn(self.norm1(x), mask, None if kv is None else self.norm_kv(kv))
+        return x + self.mlp(self.norm2(x))
+
+
+def band_mask(length, window):
+    i = torch.arange(length)
+    return ((i[:, None] - i[None, :]).abs() <= window)[None, None]
+
+
+class Fusion(nn.Module):
+    def __init__(self, cfg: FusionConfig):
+        super().__init__()
+        self.cfg = cfg
+        if cfg.text:
+            self.word_embed = nn.Embedding(cfg.vocab_size, cfg.text_dim)
+        if cfg.kind == "mlp":
+            n_in = cfg.low_dim + cfg.hubert_dim + (cfg.text_dim if cfg.text else 0)
+            self.mlp = nn.Sequential(nn.Linear(n_in, cfg.width), nn.GELU(), nn.Linear(cfg.width, cfg.width))
+            return
+        self.low_proj = nn.Linear(cfg.low_dim, cfg.width)
+        if cfg.hubert_dim:
+            self.hubert_proj = nn.Linear(cfg.hubert_dim, cfg.width)
+            self.local_attn = Block(cfg.width, cfg.heads, cross=True)
+        self.audio_down = nn.Linear(cfg.width, cfg.width)
+        if cfg.text:
+            self.text_up = nn.Linear(cfg.text_dim, cfg.width)
+        self.merge = nn.ModuleList([Block(cfg.width, cfg.heads) for _ in range(cfg.layers)])
+        self.norm = nn.LayerNorm(cfg.width, eps=1e-6)
+
+    def forward(self, low, hubert=None, word_ids=None):
+        cfg = self.cfg
+        text = self.word_embed(word_ids) if cfg.text else None
+        if cfg.kind == "mlp":
+            feats = [low] + ([hubert] if cfg.hubert_dim else []) + ([text] if text is not None else [])
+            return self.mlp(torch.cat(feats, dim=-1))
+        a = self.low_proj(low)
+        if cfg.hubert_dim:
+            a = self.local_attn(a, band_mask(low.shape[1], cfg.local_window), kv=self.hubert_proj(hubert))
+        x = self.audio_down(a)
+        if text is not None:
+            x = x + self.text_up(text)
+        for blk in self.merge:
+            x = blk(x)
+        return self.norm(x)
+
+
+class MMAG(nn.Module):
+    def __init__(self, cfg: MMAGConfig):
+        super().__init__()
+        self.cfg = cfg
+        w, n = cfg.width, cfg.length + cfg.buffer
+        self.fusion = Fusion(cfg.fusion)
+        self.z_proj, self.cond_enc, self.cond_dec = nn.Linear(cfg.token_dim, w), nn.Linear(cfg.fusion.width, w), nn.Linear(cfg.fusion.width, w)
+        self.speaker_embed = nn.Embedding(cfg.num_speakers, w)
+        self.fake_latent = nn.Parameter(torch.zeros(1, w))
+        self.mask_token = nn.Parameter(torch.zeros(1, 1, w))
+        self.encoder_pos_embed_learned = nn.Parameter(torch.zeros(1, n, w))
+        self.decoder_pos_embed_learned = nn.Parameter(torch.zeros(1, n, w))
+        self.diffusion_pos_embed_learned = nn.Parameter(torch.zeros(1, cfg.length, w))
+        self.z_proj_ln = nn.LayerNorm(w, eps=1e-6)
+        self.encoder_blocks = nn.ModuleList([Block(w, cfg.heads) for _ in range(cfg.enc_depth)])
+        self.encoder_norm = nn.LayerNorm(w, eps=1e-6)
+        self.decoder_embed = nn.Linear(w, w)
+        self.decoder_blocks = nn.ModuleList([Block(w, cfg.heads) for _ in range(cfg.dec_depth)])
+        self.decoder_norm = nn.LayerNorm(w, eps=1e-6)
+        self.head = SimpleMLPAdaLN(dataclasses.replace(cfg.diffloss, token_dim=cfg.token_dim, cond_dim=w))
+
+    def condition(self, low, hubert=None, word_ids=None):
+        return self.fusion(low, hubert, word_ids)
+
+    def forward(self, tokens, mask, cond, speaker, drop):
+        cfg = self.cfg
+        b = tokens.shape[0]
+        keep = (~drop).float()[:, None, None]
+        spk = torch.where(drop[:, None], self.fake_latent, self.speaker_embed(speaker))
+        buf = spk[:, None, :].expand(b, cfg.buffer, cfg.width)
+        x = self.z_proj(tokens) + keep * self.cond_enc(cond)
+        x = x.masked_fill(mask[..., None], 0.0)
+        x = self.z_proj_ln(torch.cat([buf, x], dim=1) + self.encoder_pos_embed_learned)
+        valid = torch.cat([torch.ones(b, cfg.buffer, dtype=torch.bool), ~mask], dim=1)
+        attn = valid[:, None, None, :].expand(b, 1, valid.shape[1], valid.shape[1])
+        for blk in self.encoder_blocks:
+            x = blk(x, attn)
+        x = self.decoder_embed(self.encoder_norm(x))
+        hidden = torch.cat([torch.zeros(b, cfg.buffer, dtype=torch.bool), mask], dim=1)
+        x = torch.where(hidden[..., None], self.mask_token.expand_as(x), x)
+        x = torch.cat([x[:, : cfg.buffer], x[:, cfg.buffer:] + keep * self.cond_dec(cond)], dim=1)
+        x = x + self.decoder_pos_embed_learned
+        for blk in self.decoder_blocks:
+            x = blk(x)
+        return self.decoder_norm(x)[:, cfg.buffer:] + self.diffusion_pos_embed_learned
+
+    def denoise(self, x, t, z):
+        return self.head(x, t, z)
