@@ -2,10 +2,11 @@
 
 Now: make the synthetic BEAT2-format corpus, read every sequence back through the BEAT2 reader, turn
 one test sequence into per-part 6D rotations and back (forward kinematics, foot contact), prepare the
-feature cache and draw a training batch from the loader, and train the stage-1 motion VAE (tiny, no
+feature cache and draw a training batch from the loader, train the stage-1 motion VAE (tiny, no
 contrastive targets: the synthetic corpus has no audio-text embedder) and report its test
-reconstruction. Later stages (MMAG, generation, evaluation, rendering) join here as they land.
-Re-running reuses the corpus, the cache and the trained checkpoint.
+reconstruction, train stage 2 (MMAG, tiny) on it, and generate motion for every held-out test wav.
+Evaluation and rendering join here as they land. Re-running reuses the corpus, the cache and the
+trained checkpoints.
 """
 
 from __future__ import annotations
@@ -40,11 +41,11 @@ def run_demo(out: str = "demo_out", quick: bool = False) -> dict:
     cfg = SyntheticConfig(speakers=2, minutes=0.6, clip_seconds=12.0) if quick else SyntheticConfig()
     os.makedirs(out, exist_ok=True)
     root, reused = _corpus(out, cfg)
-    print(f"[1/5] synthetic corpus (not BEAT2): {root} ({'reused' if reused else 'written'})")
+    print(f"[1/6] synthetic corpus (not BEAT2): {root} ({'reused' if reused else 'written'})")
     corpus = Beat2Corpus(root)
     rows = corpus.summary()
     total = sum(r["minutes"] for r in rows)
-    print(f"[2/5] read back {sum(r['sequences'] for r in rows)} sequences, {total:.1f} min:")
+    print(f"[2/6] read back {sum(r['sequences'] for r in rows)} sequences, {total:.1f} min:")
     for r in rows:
         print(f"      {r['split']:<6} {r['speaker']:<10} {r['sequences']:>3} seq  {r['minutes']:5.1f} min  {r['words']:>5} words")
     seq = corpus.load(corpus.ids("test")[0])
@@ -69,7 +70,7 @@ def run_demo(out: str = "demo_out", quick: bool = False) -> dict:
         "seconds": round(time.perf_counter() - t0, 2),
     }
     print(
-        f"[3/5] {seq.id}: {seq.num_frames} frames -> parts {report['part_dims']}, round trip "
+        f"[3/6] {seq.id}: {seq.num_frames} frames -> parts {report['part_dims']}, round trip "
         f"{report['part_roundtrip_max_error_deg']:.1e} deg, feet in contact {100 * report['foot_contact_fraction']:.0f}% of frames"
     )
     cache = os.path.join(out, "cache")
@@ -81,16 +82,20 @@ def run_demo(out: str = "demo_out", quick: bool = False) -> dict:
     report["cache"] = cache
     report["windows"] = {k: v["windows"] for k, v in manifest["splits"].items()}
     report["batch_shapes"] = {k: list(v.shape) for k, v in batch.items()}
-    print(f"[4/5] feature cache {cache} in {time.perf_counter() - t1:.1f} s: windows {report['windows']}; "
+    print(f"[4/6] feature cache {cache} in {time.perf_counter() - t1:.1f} s: windows {report['windows']}; "
           f"a batch: {report['batch_shapes']}")
     report["stage1"] = _train_stage1(cache, os.path.join(out, "runs", "vae"), quick)
-    print(f"[5/5] stage 1 (VAE, tiny) {report['stage1']['workdir']}: {report['stage1']['steps']} steps, test reconstruction "
+    print(f"[5/6] stage 1 (VAE, tiny) {report['stage1']['workdir']}: {report['stage1']['steps']} steps, test reconstruction "
           f"{report['stage1']['test_angle_deg']:.2f} deg/joint (untrained {report['stage1']['untrained_angle_deg']:.1f})")
+    report["stage2"] = _train_and_generate(root, cache, os.path.join(out, "runs"), os.path.join(out, "generated"), quick)
+    print(f"[6/6] stage 2 (MMAG, tiny) {report['stage2']['workdir']}: {report['stage2']['steps']} steps; generated "
+          f"{len(report['stage2']['outputs'])} test sequences into {os.path.join(out, 'generated')} "
+          f"({report['stage2']['generate_seconds']:.1f} s)")
     report["seconds"] = round(time.perf_counter() - t0, 2)
     with open(os.path.join(out, "report.json"), "w") as fh:
         json.dump(report, fh, indent=1)
     print(f"report: {os.path.join(out, 'report.json')}  ({report['seconds']:.1f} s)")
-    print("next stages (MMAG, generation, evaluation, rendering) are not built yet.")
+    print("next stages (evaluation, rendering) are not built yet.")
     return report
 
 
@@ -110,9 +115,42 @@ def _train_stage1(cache: str, workdir: str, quick: bool) -> dict:
                                                         "--config.train.eval_every=0"])
     fc = FeatureCache(cache)
     task = MTAVAETask.for_cache(to_dataclass(MTAVAEConfig, c.model), to_dataclass(LossWeights, c.loss), fc)
-    out = train(task, to_dataclass(OptimConfig, c.optim), to_dataclass(TrainConfig, c.train), fc, workdir, progress=False)
+    out = train(task, to_dataclass(OptimConfig, c.optim), to_dataclass(TrainConfig, c.train), fc, workdir,
+                config_json=json.loads(c.to_json()), progress=False)
     sample = {p: fc.array("train", p)[None, :32] for p in task.cfg.parts}
     untrained = task.init_params(jax.random.key(0), sample)
     return {"workdir": workdir, "steps": out["step"],
             "test_angle_deg": reconstruction_report(task, out["state"].ema_params, fc)["angle_deg"],
             "untrained_angle_deg": reconstruction_report(task, untrained, fc)["angle_deg"]}
+
+
+def _train_and_generate(root: str, cache: str, runs: str, out_dir: str, quick: bool) -> dict:
+    from magjax.config import load_config, to_dataclass
+    from magjax.data.beat2 import save_motion
+    from magjax.data.cache import FeatureCache
+    from magjax.generate import Generator
+    from magjax.sampling import SamplerConfig
+    from magjax.train.loop import TrainConfig, train
+    from magjax.train.mmag_task import build_task
+    from magjax.train.optim import OptimConfig
+
+    steps = 60 if quick else 300
+    c = load_config("configs/mag_beat2.py:mag,tiny", [f"--config.train.steps={steps}", f"--config.optim.total_steps={steps}",
+                                                     "--config.train.eval_every=0"])
+    fc = FeatureCache(cache)
+    workdir = os.path.join(runs, "mmag")
+    task, effective = build_task(c, fc, os.path.join(runs, "vae"))
+    out = train(task, to_dataclass(OptimConfig, c.optim), to_dataclass(TrainConfig, c.train), fc, workdir,
+                config_json={"config": json.loads(c.to_json()), "effective": effective}, progress=False)
+    gen = Generator.load(workdir)
+    corpus = Beat2Corpus(root)
+    sampler = SamplerConfig(num_iter=4, diffusion_steps="10") if quick else SamplerConfig()
+    os.makedirs(out_dir, exist_ok=True)
+    t0, outputs = time.perf_counter(), []
+    for clip in corpus.ids("test"):
+        seq = corpus.load(clip)
+        motion = gen.generate(seq.audio, speaker=seq.speaker.index, words=seq.words, sampler=sampler)
+        path = os.path.join(out_dir, f"{clip}.npz")
+        save_motion(path, motion)
+        outputs.append(path)
+    return {"workdir": workdir, "steps": out["step"], "outputs": outputs, "generate_seconds": round(time.perf_counter() - t0, 2)}

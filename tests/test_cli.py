@@ -37,6 +37,11 @@ def test_demo_quick_runs_and_reuses(tmp_path, capsys):
     assert report["batch_shapes"]["upper"] == [8, 32, 78]
     stage1 = report["stage1"]
     assert stage1["steps"] == 40 and stage1["test_angle_deg"] < 0.7 * stage1["untrained_angle_deg"]
+    from magjax.data.beat2 import load_motion
+
+    outputs = report["stage2"]["outputs"]
+    assert report["stage2"]["steps"] == 60 and len(outputs) == 2
+    assert load_motion(outputs[0]).num_frames == 360  # 12 s of test audio -> 12 s of motion
     assert main(["demo", "--quick", "--out", str(out)]) == 0
     assert "(reused)" in capsys.readouterr().out
 

@@ -92,7 +92,9 @@ def load_stage1(path: str):
     meta = ck.read_meta()
     if meta.get("task") != MTAVAETask.name:
         raise ModelFileError(f"{path}: a {meta.get('task')!r} checkpoint; stage 2 needs a stage-1 (magjax train vae) workdir")
-    cfg = meta["config"]
+    cfg = meta.get("config") or {}
+    if not {"model", "loss", "optim"} <= set(cfg):
+        raise ModelFileError(f"{path}: the checkpoint does not record its model config; retrain it with magjax train vae")
     task = MTAVAETask(to_dataclass(MTAVAEConfig, cfg["model"]), to_dataclass(LossWeights, cfg["loss"]))
     from magjax.body.parts import PART_DIMS
 
