@@ -1,0 +1,1 @@
+"""Evaluation: the field's metrics (FGD, beat consistency, L1 diversity) computed EMAGE's way."""

@@ -1,0 +1,129 @@
+"""FGD, beat consistency (BC) and L1 diversity, following EMAGE's code (``utils/metric.py``, OLD code base).
+
+Units: joint positions in metres at 30 fps, audio at 16 kHz, times in seconds. Published tables scale
+FGD and BC by 10 (EMAGE's "x10^-1" header is a mislabel: its maintainer meant x10); the functions here
+return raw values.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg
+from scipy.signal import argrelextrema
+
+#: EMAGE's BC joints: spine1-3, neck, collars, head, shoulders, elbows, wrists.
+BC_JOINTS = (3, 6, 9, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21)
+
+
+def frechet_distance(feats_a, feats_b, eps: float = 1e-6) -> float:
+    """||mu_a - mu_b||^2 + Tr(S_a + S_b - 2 (S_a S_b)^(1/2)), in float64 (pytorch-fid's recipe).
+
+    Args:
+      feats_a: [N, D]; feats_b: [M, D] (e.g. 240-d FGD evaluator features).
+    When the matrix square root is not finite, ``eps * I`` is added to both covariances; a complex result
+    with a non-negligible imaginary diagonal (> 1e-3) raises, a negligible one is dropped.
+    """
+    a, b = np.asarray(feats_a, np.float64), np.asarray(feats_b, np.float64)
+    if a.ndim != 2 or b.ndim != 2 or a.shape[1] != b.shape[1]:
+        raise ValueError(f"features must be [N, D] and [M, D] with the same D, got {a.shape} and {b.shape}")
+    mu_a, mu_b = a.mean(0), b.mean(0)
+    s_a, s_b = np.atleast_2d(np.cov(a, rowvar=False)), np.atleast_2d(np.cov(b, rowvar=False))
+    covmean = scipy.linalg.sqrtm(s_a @ s_b)
+    if not np.all(np.isfinite(covmean)):
+        offset = np.eye(s_a.shape[0]) * eps
+        covmean = scipy.linalg.sqrtm((s_a + offset) @ (s_b + offset))
+    if np.iscomplexobj(covmean):
+        if not np.allclose(np.diagonal(covmean).imag, 0, atol=1e-3):
+            raise ValueError(f"imaginary component {np.max(np.abs(covmean.imag))} in the covariance square root")
+        covmean = covmean.real
+    diff = mu_a - mu_b
+    return float(diff @ diff + np.trace(s_a) + np.trace(s_b) - 2.0 * np.trace(covmean))
+
+
+def joint_speed(joints, fps: int = 30) -> np.ndarray:
+    """[T, J, 3] -> [T, J] speed (m/s): forward difference at the start, central inside, backward at the end."""
+    x = np.asarray(joints, np.float64)
+    dt = 1.0 / fps
+    vel = np.concatenate([(x[1:2] - x[:1]) / dt, (x[2:] - x[:-2]) / (2 * dt), (x[-1:] - x[-2:-1]) / dt], axis=0)
+    return np.linalg.norm(vel, axis=-1)
+
+
+def motion_beats(joints, mean_velocity, *, fps: int = 30, order: int = 7, threshold: float = 0.3, margin: int = 60,
+                 emage_offset: bool = True) -> list[np.ndarray]:
+    """Per joint, the motion beats in seconds from ``margin`` frames in: local minima (``argrelextrema``,
+    ``order``) of the speed normalised by ``mean_velocity`` on frames [margin, T - margin), kept when the
+    normalised speed exceeds ``threshold``.
+
+    EMAGE quirk (``emage_offset=True``, its behaviour): the threshold is looked up at the minimum's
+    *slice-relative* index in the full sequence, i.e. ``margin`` frames early. ``False`` uses the minimum's
+    own frame.
+    """
+    speed = joint_speed(joints, fps) / np.asarray(mean_velocity, np.float64)[None]
+    n = speed.shape[0]
+    beats = []
+    for j in range(speed.shape[1]):
+        seg = speed[margin : n - margin, j]
+        minima = argrelextrema(seg, np.less, order=order)[0]
+        lookup = minima if emage_offset else minima + margin
+        keep = minima[speed[np.clip(lookup, 0, n - 1), j] > threshold]
+        beats.append(keep / fps)
+    return beats
+
+
+def audio_beats(audio, sample_rate: int = 16000, *, n_frames: int, fps: int = 30, margin: int = 60) -> np.ndarray:
+    """librosa onsets (hop 512, seconds) of the audio from ``margin`` frames in to the end of the motion."""
+    import librosa
+
+    start = int(margin * sample_rate / fps)
+    y = np.asarray(audio, np.float32)[: int(sample_rate / fps * n_frames)][start:]
+    if len(y) < 2048:
+        return np.zeros(0)
+    return librosa.onset.onset_detect(y=y, sr=sample_rate, hop_length=512, units="time")
+
+
+def beat_alignment_score(motion_times, audio_times, sigma: float) -> float:
+    """EMAGE's GAHR: mean over audio onsets of exp(-d^2 / (2 sigma^2)), d = distance to the nearest motion
+    beat (0 for an onset when there is no motion beat). No onsets: 0."""
+    audio_times, motion_times = np.asarray(audio_times, np.float64), np.asarray(motion_times, np.float64)
+    if len(audio_times) == 0:
+        return 0.0
+    if len(motion_times) == 0:
+        return 0.0
+    d = np.min(np.abs(audio_times[:, None] - motion_times[None, :]), axis=1)
+    return float(np.mean(np.exp(-(d**2) / (2 * sigma**2))))
+
+
+def beat_consistency(joints, audio, *, mean_velocity, fps: int = 30, sample_rate: int = 16000, sigma: float = 0.3,
+                     order: int = 7, threshold: float = 0.3, margin: int = 60, emage_offset: bool = True) -> float:
+    """BC of one sequence (EMAGE's original recipe, ``alignment(0.3, 7)``): mean over the 13 upper-body
+    joints of the alignment score between audio onsets and motion beats, both from 2 s in.
+
+    Args:
+      joints: [T, 55, 3] forward-kinematics positions of the generated motion (metres).
+      audio: [S] 16 kHz mono.
+      mean_velocity: [55] mean joint speeds of the dataset (EMAGE's ``mean_vel_smplxflame_30.npy``).
+      sigma: 0.3 s for BEAT2, 0.5 s for TalkSHOW (EMAGE's newer README).
+      threshold: 0.3 in EMAGE's original code, 0.1 in its newer evaluation tools.
+    """
+    joints = np.asarray(joints)
+    beats = motion_beats(joints, mean_velocity, fps=fps, order=order, threshold=threshold, margin=margin,
+                         emage_offset=emage_offset)
+    onsets = audio_beats(audio, sample_rate, n_frames=joints.shape[0], fps=fps, margin=margin)
+    return float(np.mean([beat_alignment_score(beats[j], onsets, sigma) for j in BC_JOINTS]))
+
+
+def dataset_beat_consistency(scores, lengths, margin: int = 60) -> float:
+    """EMAGE's dataset BC: per-sequence BC weighted by (T - 2 * margin) frames."""
+    w = np.asarray(lengths, np.float64) - 2 * margin
+    return float(np.sum(np.asarray(scores) * w) / np.sum(w))
+
+
+def l1_diversity(joints_list) -> float:
+    """EMAGE's L1div: per sequence subtract the temporal mean of the [T, 55 * 3] positions, sum |.| over
+    frames and dims; the grand total divided by the total number of frames."""
+    total, frames = 0.0, 0
+    for joints in joints_list:
+        x = np.asarray(joints, np.float64).reshape(len(joints), -1)
+        total += float(np.abs(x - x.mean(0)).sum())
+        frames += len(x)
+    return total / frames

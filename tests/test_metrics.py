@@ -1,0 +1,99 @@
+import numpy as np
+import pytest
+
+from magjax.eval import metrics as M
+
+
+def test_frechet_distance_of_a_set_with_itself_is_zero():
+    x = np.random.default_rng(0).normal(size=(500, 8))
+    assert abs(M.frechet_distance(x, x)) < 1e-8
+
+
+def test_frechet_distance_matches_the_gaussian_closed_form():
+    rng = np.random.default_rng(1)
+    n, mu1, mu2 = 200_000, np.asarray([0.0, 1.0, -2.0]), np.asarray([0.5, 0.0, 1.0])
+    s1, s2 = np.asarray([1.0, 4.0, 0.25]), np.asarray([2.0, 1.0, 1.0])
+    a = mu1 + np.sqrt(s1) * rng.normal(size=(n, 3))
+    b = mu2 + np.sqrt(s2) * rng.normal(size=(n, 3))
+    exact = np.sum((mu1 - mu2) ** 2) + np.sum(s1 + s2 - 2 * np.sqrt(s1 * s2))
+    assert M.frechet_distance(a, b) == pytest.approx(exact, rel=0.02)
+    with pytest.raises(ValueError, match="same D"):
+        M.frechet_distance(a, b[:, :2])
+
+
+def test_alignment_score_formula():
+    onsets = np.asarray([1.0, 2.0, 3.5])
+    assert M.beat_alignment_score(onsets, onsets, 0.3) == 1.0
+    for delta in (0.05, 0.1, 0.3):
+        assert M.beat_alignment_score(onsets + delta, onsets, 0.3) == pytest.approx(np.exp(-delta**2 / (2 * 0.09)))
+    assert M.beat_alignment_score([], onsets, 0.3) == 0.0  # no motion beat: every onset scores 0
+    # nearest beat counts: extra motion beats never lower the score
+    assert M.beat_alignment_score(np.r_[onsets, 0.2, 5.0], onsets, 0.3) == 1.0
+
+
+def _clicks(times, seconds, sr=16000):
+    y = np.zeros(int(seconds * sr), np.float32)
+    for t in times:
+        i = int(t * sr)
+        y[i : i + 400] = 0.8 * np.hanning(400) * np.sin(2 * np.pi * 1000 * np.arange(400) / sr)
+    return y
+
+
+def _joints_with_minima(frames, minima_frames, fps=30):
+    """Upper-body joints swinging so that their speed has minima (but stays above threshold) at the given frames."""
+    t = np.arange(frames)
+    speed = 2.0 + 1e-3 * t  # a slow ramp: no spurious float-noise minima between the dips
+    for m in minima_frames:
+        speed -= 1.0 * np.exp(-0.5 * ((t - m) / 3.0) ** 2)
+    pos = (np.cumsum(speed) - speed / 2) / fps  # 1-D path whose central-difference speed is symmetric about m
+    joints = np.zeros((frames, 55, 3))
+    joints[:, :, 0] = pos[:, None]
+    return joints
+
+
+def test_bc_is_one_when_motion_beats_sit_on_the_onsets_and_falls_with_offset():
+    fps, seconds = 30, 20
+    onsets = np.arange(3.0, 17.0, 1.3)
+    audio = _clicks(onsets, seconds)
+    n = seconds * fps
+    detected = M.audio_beats(audio, n_frames=n) + 2.0  # onset times are relative to the 2 s margin, as in EMAGE
+    nearest = np.min(np.abs(detected[:, None] - onsets[None]), axis=1)
+    # librosa places onsets up to ~2 hops (64 ms) after the click starts
+    assert np.all(nearest < 0.08) and all(np.min(np.abs(detected - t)) < 0.08 for t in onsets)
+    mean_vel = np.ones(55)
+    exact = [int(round(t * fps)) for t in onsets]
+    bc = M.beat_consistency(_joints_with_minima(n, exact), audio, mean_velocity=mean_vel, emage_offset=False)
+    assert bc > 0.9
+    shifted = M.beat_consistency(_joints_with_minima(n, [m + 9 for m in exact]), audio, mean_velocity=mean_vel,
+                                 emage_offset=False)  # 0.3 s late
+    beats = (np.asarray(exact) + 9) / fps  # where the motion beats were placed
+    d = np.min(np.abs(detected[:, None] - beats[None]), axis=1)
+    assert shifted == pytest.approx(np.mean(np.exp(-(d**2) / (2 * 0.09))), abs=0.02)
+    assert shifted < bc
+    assert M.dataset_beat_consistency([bc, shifted], [600, 1200]) == pytest.approx((bc * 480 + shifted * 1080) / 1560)
+
+
+def test_emage_threshold_index_quirk_is_selectable():
+    n = 600
+    joints = _joints_with_minima(n, [200, 400])
+    a = M.motion_beats(joints, np.ones(55), threshold=0.3, emage_offset=True)
+    b = M.motion_beats(joints, np.ones(55), threshold=0.3, emage_offset=False)
+    np.testing.assert_allclose(b[3], (np.asarray([200, 400]) - 60) / 30)  # slice-relative seconds
+    assert len(a[3]) == len(b[3])  # speed stays above the threshold everywhere here, so both agree
+    slow = joints.copy()
+    slow[:146] = slow[146]  # still until frame 146: the quirk looks up the beat at frame 200 at frame 140
+    assert len(M.motion_beats(slow, np.ones(55), emage_offset=True)[3]) < len(M.motion_beats(slow, np.ones(55), emage_offset=False)[3])
+
+
+def test_l1_diversity():
+    assert M.l1_diversity([np.ones((50, 55, 3))]) == 0.0
+    x = np.zeros((2, 55, 3))
+    x[1] = 2.0
+    assert M.l1_diversity([x]) == pytest.approx(165.0)  # |0 - 1| + |2 - 1| per dim, 165 dims, over 2 frames
+    assert M.l1_diversity([x, np.ones((2, 55, 3))]) == pytest.approx(165.0 * 2 / 4)
+
+
+def test_joint_speed():
+    x = np.zeros((5, 1, 3))
+    x[:, 0, 0] = np.arange(5) * 0.1
+    np.testing.assert_allclose(M.joint_speed(x), 3.0)  # 0.1 m per frame at 30 fps
