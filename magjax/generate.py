@@ -31,6 +31,7 @@ class Generator:
     cache_manifest: dict
     vocab: object | None
     hubert: object | None
+    samplers: dict = dataclasses.field(default_factory=dict)  # compiled window samplers by (settings, seeds)
 
     @classmethod
     def load(cls, workdir: str) -> "Generator":
@@ -78,13 +79,11 @@ class Generator:
         return out
 
     def motion_parts(self, motion: Motion) -> dict:
-        """Part vectors [1, T, P] of a BEAT2 motion (foot contact by forward kinematics on the built-in skeleton)."""
-        from magjax.body import default_body_model, foot_contact, forward_kinematics
-        from magjax.geometry import axis_angle_to_rot6d
+        """Part vectors [1, T, P] of a BEAT2 motion (foot contact on the built-in skeleton)."""
+        from magjax.body import default_body_model, motion_to_parts
 
-        joints = forward_kinematics(default_body_model(), motion.poses, motion.betas, trans=motion.trans)
-        rot6d = axis_angle_to_rot6d(motion.poses.reshape(-1, 55, 3))
-        return {k: np.asarray(v)[None] for k, v in split_parts(rot6d, motion.trans, foot_contact(joints)).items()}
+        parts = motion_to_parts(default_body_model(), motion.poses, motion.trans, motion.betas)
+        return {k: v[None] for k, v in parts.items()}
 
     def rest_tokens(self, length: int) -> np.ndarray:
         """Latent tokens of a rest pose (identity rotations, zero translation, feet on the ground)."""
@@ -120,7 +119,9 @@ class Generator:
         n_windows = max(1, int(np.ceil((n - n_seed) / hop))) if n > L else 1
         pad = n_seed + n_windows * hop - n
         padded = {k: np.concatenate([v, np.repeat(v[-1:], max(pad, 0), axis=0)]) for k, v in feats.items()}
-        sample = _cached_sampler(self, sampler, n_seed)
+        if (sampler, n_seed) not in self.samplers:
+            self.samplers[(sampler, n_seed)] = make_window_sampler(task, sampler, n_seed)
+        sample = self.samplers[(sampler, n_seed)]
         seed_tokens = np.zeros((L, task.cfg.token_dim), np.float32)
         seed_tokens[:n_seed] = (np.asarray(self.encode(seed_parts))[0, -n_seed:] if seed_parts is not None
                                 else self.rest_tokens(L)[:n_seed])
@@ -155,15 +156,3 @@ def _dummy_batch(task) -> dict:
         batch["word_ids"] = np.zeros((b, l), np.int32)
     batch["speaker"] = np.zeros((b,), np.int32)
     return batch
-
-
-_SAMPLERS: dict = {}
-
-
-def _cached_sampler(gen: Generator, scfg: SamplerConfig, n_seed: int):
-    key = (id(gen.task), scfg, n_seed)
-    if key not in _SAMPLERS:
-        _SAMPLERS[key] = make_window_sampler(gen.task, scfg, n_seed)
-    return _SAMPLERS[key]
-
-

@@ -90,3 +90,22 @@ def merge_parts(parts: Mapping[str, jnp.ndarray], jaw=None, eyes=None):
         full = full.at[..., np.asarray(skeleton.EYE_JOINTS), :].set(jnp.broadcast_to(eyes, lead + (2, 6)))
     lower = jnp.broadcast_to(parts["lower"], lead + (61,))
     return full, lower[..., 54:57], lower[..., 57:61]
+
+
+def motion_to_parts(body, poses, trans, betas=None, expressions=None, *, flat_hand_mean: bool = False):
+    """BEAT2 motion -> part vectors: rot6d of the axis-angle poses, translation, and foot contact by
+    forward kinematics (EMAGE's rule).
+
+    Args:
+      body: a ``BodyModel``; poses [T, 165]; trans [T, 3]; betas [B'] and expressions [T, E'] optional.
+    Returns:
+      ``{"upper": [T, 78], "hands": [T, 180], "lower": [T, 61]}`` as float32 numpy arrays.
+    """
+    from magjax.body.contact import foot_contact
+    from magjax.body.kinematics import forward_kinematics
+    from magjax.geometry import axis_angle_to_rot6d
+
+    poses = np.asarray(poses, np.float32)
+    joints = forward_kinematics(body, poses, betas, expressions, trans, flat_hand_mean=flat_hand_mean)
+    parts = split_parts(axis_angle_to_rot6d(poses.reshape(-1, 55, 3)), trans, foot_contact(joints))
+    return {k: np.asarray(v, np.float32) for k, v in parts.items()}

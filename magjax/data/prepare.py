@@ -139,16 +139,6 @@ class _Extractors:
         return self._clap
 
 
-def _motion_parts(seq, n, body, flat_hand_mean):
-    from magjax.body import foot_contact, forward_kinematics, split_parts
-    from magjax.geometry import axis_angle_to_rot6d
-
-    poses, trans = seq.motion.poses[:n], seq.motion.trans[:n]
-    joints = forward_kinematics(body, poses, seq.motion.betas, seq.motion.expressions[:n], trans, flat_hand_mean=flat_hand_mean)
-    parts = split_parts(axis_angle_to_rot6d(poses.reshape(n, 55, 3)), trans, foot_contact(joints))
-    return {k: np.asarray(v, np.float32) for k, v in parts.items()}
-
-
 def _window_text(words, start, length, fps):
     if not words:
         return ""
@@ -164,7 +154,11 @@ def _compute(seq, n, groups, ex: _Extractors, vocab, windows):
     out = {}
     for group in groups:
         if group == "motion":
-            out.update(_motion_parts(seq, n, ex.body, ex.data.flat_hand_mean))
+            from magjax.body import motion_to_parts
+
+            m = seq.motion
+            out.update(motion_to_parts(ex.body, m.poses[:n], m.trans[:n], m.betas, m.expressions[:n],
+                                       flat_hand_mean=ex.data.flat_hand_mean))
         elif group == "mfcc":
             out["mfcc"] = afeat.mfcc(seq.audio, sr, n, n_mfcc=cfg.n_mfcc)
         elif group == "onset_amp":
@@ -180,13 +174,12 @@ def _compute(seq, n, groups, ex: _Extractors, vocab, windows):
     return out
 
 
-def _check_same(path, key, new, hint):
+def _check_same(path, new, hint):
+    """Refuse to mix runs: ``path`` (JSON) must hold ``new`` if it exists."""
     if os.path.exists(path):
         with open(path) as fh:
             old = json.load(fh)
-        if key is not None:
-            old = old.get(key)
-        if old is not None and old != new:
+        if old != new:
             raise DataError(f"{os.path.dirname(path)} was prepared with a different {hint}; use a new --out directory")
 
 
@@ -211,7 +204,7 @@ def prepare(data: Beat2DataConfig, cfg: PrepareConfig, out: str, *, progress: bo
     }
     staging = os.path.join(out, "staging")
     os.makedirs(staging, exist_ok=True)
-    _check_same(os.path.join(staging, "_selection.json"), None, selection, "data selection (root, speakers, splits or windows)")
+    _check_same(os.path.join(staging, "_selection.json"), selection, "data selection (root, speakers, splits or windows)")
     save_json(os.path.join(staging, "_selection.json"), selection)
 
     ex = _Extractors(cfg, data)
