@@ -19,6 +19,23 @@ def _add_config_args(p: argparse.ArgumentParser, default: str | None) -> None:
     p.add_argument("--config", default=default, help=f"config file[:variant] (default: {default})")
 
 
+def _add_sampler_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--num-iter", type=int, default=16, help="unmasking rounds per window")
+    p.add_argument("--steps", type=int, default=50, help="diffusion steps per round (respaced from 1000)")
+    p.add_argument("--cfg", type=float, default=1.0, help="classifier-free guidance scale")
+    p.add_argument("--temperature", type=float, default=1.0, help="DDPM noise temperature")
+    p.add_argument("--method", choices=("ddpm", "ddim"), default="ddpm", help="diffusion sampler (ddim: --steps is the DDIM stride)")
+    p.add_argument("--eta", type=float, default=0.0, help="DDIM noise (0 = deterministic)")
+    p.add_argument("--clip-x0", type=float, default=5.0, help="clamp the predicted x0 (standardised latents) to +-this; 0 = off")
+
+
+def _sampler_config(args):
+    from magjax.sampling import SamplerConfig
+
+    return SamplerConfig(num_iter=args.num_iter, diffusion_steps=str(args.steps), cfg=args.cfg, temperature=args.temperature,
+                         method=args.method, eta=args.eta, clip_x0=args.clip_x0)
+
+
 def _add_run_args(p: argparse.ArgumentParser) -> None:
     """What every training command takes besides its data and config."""
     p.add_argument("--resume", help="continue another run's checkpoint (state and data position)")
@@ -126,6 +143,29 @@ def cmd_train_vae(args, overrides) -> int:
     return 0
 
 
+def cmd_train_evaluator(args, overrides) -> int:
+    from magjax.config import load_config, to_dataclass
+    from magjax.data.cache import FeatureCache
+    from magjax.models.fgd_encoder import FGDConfig
+    from magjax.train.fgd_task import FGDLoss, FGDTask
+    from magjax.train.loop import TrainConfig, train
+    from magjax.train.optim import OptimConfig
+
+    cfg = load_config(args.config, overrides)
+    cache = FeatureCache(args.data)
+    cache.require(FGDTask.fields, "train")
+    mcfg = to_dataclass(FGDConfig, cfg.model)
+    task = FGDTask(FGDConfig(**{**dataclasses.asdict(mcfg), "grow": tuple(mcfg.grow)}), to_dataclass(FGDLoss, cfg.loss))
+    t0 = time.perf_counter()
+    out = train(task, to_dataclass(OptimConfig, cfg.optim), to_dataclass(TrainConfig, cfg.train), cache, args.workdir,
+                config_json=json.loads(cfg.to_json()), resume=args.resume, init_from=args.init_from, num_devices=args.devices,
+                progress=not args.no_progress, tensorboard=args.tensorboard)
+    m = out["last_metrics"]
+    print(f"{args.workdir}: step {out['step']} ({out['source']}) in {time.perf_counter() - t0:.1f} s; "
+          f"reconstruction L1 {m.get('rec_l1', float('nan')):.4f}" + ("" if not out["stopped_by"] else f"; stopped by {out['stopped_by']}"))
+    return 0
+
+
 def cmd_train_mmag(args, overrides) -> int:
     from magjax.config import load_config, to_dataclass
     from magjax.data.cache import FeatureCache
@@ -157,7 +197,20 @@ def cmd_generate(args, overrides) -> int:
 
     gen = Generator.load(args.checkpoint)
     audio = load_audio(args.audio)
+    if args.textgrid and args.transcript:
+        raise MagjaxError("give --textgrid or --transcript, not both (the TextGrid already holds the words)")
     words = read_word_intervals(args.textgrid) if args.textgrid else None
+    if args.transcript:
+        from magjax.data.transcript import spread_transcript
+
+        text = args.transcript
+        if text.startswith("@"):
+            if not os.path.exists(text[1:]):
+                raise MagjaxError(f"transcript file not found: {text[1:]}")
+            text = open(text[1:], encoding="utf-8").read()
+        words = spread_transcript(text, audio)
+    if words is not None and gen.vocab is None:
+        print("note: this checkpoint has no text branch (no_text variant); the words are ignored", file=sys.stderr)
     seed_parts = None
     if args.seed_motion:
         from magjax.data.beat2 import load_motion
@@ -168,7 +221,7 @@ def cmd_generate(args, overrides) -> int:
         seed_parts = gen.motion_parts(seed)
     sset = SpeakerSet.from_json(gen.cache_manifest["speakers"])
     speaker = sset.lookup(args.speaker if args.speaker is not None else sset.speakers[0].id)
-    scfg = SamplerConfig(num_iter=args.num_iter, diffusion_steps=str(args.steps), cfg=args.cfg, temperature=args.temperature)
+    scfg = _sampler_config(args)
     t0 = time.perf_counter()
     outs = []
     for k in range(args.samples):
@@ -182,6 +235,22 @@ def cmd_generate(args, overrides) -> int:
     seconds = len(audio) / 16000
     print(f"{', '.join(outs)}: {motion.num_frames} frames ({motion.num_frames / 30:.1f} s) for {seconds:.1f} s of audio, "
           f"speaker {speaker.id} ({speaker.name}), {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+# ------------------------------------------------------------------------------------------ evaluate
+def cmd_evaluate(args, overrides) -> int:
+    from magjax.eval.evaluate import evaluate, format_table, write_report
+    from magjax.sampling import SamplerConfig
+
+    scfg = _sampler_config(args)
+    t0 = time.perf_counter()
+    report = evaluate(args.checkpoint, args.data, split=args.split, evaluator=args.evaluator, samples=args.samples, sampler=scfg,
+                      setting_name=args.setting, controls=args.controls, seed=args.seed, progress=not args.no_progress)
+    report["seconds"] = round(time.perf_counter() - t0, 1)
+    paths = write_report(report, args.out or os.path.join(args.checkpoint, "evaluation"))
+    print(format_table(report))
+    print(f"written: {paths['json']}, {paths['md']}, {paths['png']} ({report['seconds']} s)")
     return 0
 
 
@@ -262,7 +331,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_prepare)
 
-    p = sub.add_parser("train", help="train a stage (vae: MTA-VAE and its Table 3 variants)")
+    p = sub.add_parser("train", help="train a stage: vae (MTA-VAE and Table 3 variants), mmag (stage 2), evaluator (FGD network)")
     stages = p.add_subparsers(dest="stage", metavar="STAGE", required=True)
     t = stages.add_parser("vae", help="stage 1: the per-part motion VAEs (MTA-VAE, MA/MT-VAE, VAE, VQ-VAE)",
                           description="Train the three part VAEs on a feature cache. Checkpoints and metrics.jsonl go to "
@@ -272,6 +341,16 @@ def build_parser() -> argparse.ArgumentParser:
     _add_config_args(t, "configs/mtavae_beat2.py")
     _add_run_args(t)
     t.set_defaults(func=cmd_train_vae)
+
+    t = stages.add_parser("evaluator", help="the FGD feature extractor (EMAGE's AESKConv architecture) on this dataset",
+                          description="Train magjax's own FGD evaluator, EMAGE's skeleton-aware conv autoencoder (330 rot6d -> "
+                          "240 features per 16 frames), on the cache's motion windows. For literature-comparable BEAT2 FGD "
+                          "use EMAGE's released AESKConv_240_100.bin with magjax evaluate --evaluator instead.")
+    t.add_argument("--data", required=True, help="feature cache from magjax prepare")
+    t.add_argument("--workdir", required=True, help="run directory (checkpoints/, metrics.jsonl)")
+    _add_config_args(t, "configs/fgd_evaluator.py")
+    _add_run_args(t)
+    t.set_defaults(func=cmd_train_evaluator)
 
     t = stages.add_parser("mmag", help="stage 2: the fusion block, masked AR transformer and diffusion head (MMAG)",
                           description="Train MMAG on a feature cache over a frozen stage-1 run (--vae). Checkpoints and "
@@ -285,21 +364,37 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("generate", help="speech audio -> a BEAT2-format SMPL-X motion npz (stage 2 checkpoint)",
                        description="Generate gestures for a wav of any rate and channel count, long files window by window "
-                       "(64 frames, 4 carried over). Text is optional (--textgrid); without it the text branch sees PAD.")
+                       "(64 frames, 4 carried over). Text is optional (--textgrid or --transcript); without it the text branch sees PAD.")
     p.add_argument("--checkpoint", required=True, help="stage-2 workdir (magjax train mmag)")
     p.add_argument("--audio", required=True, help="speech audio file")
     p.add_argument("--textgrid", help="word alignment (Praat TextGrid, e.g. from the Montreal Forced Aligner)")
+    p.add_argument("--transcript", help="the spoken text (or @FILE) when there is no TextGrid; words are spread over the "
+                   "voiced stretches of the audio by length (approximate timing; see magjax/data/transcript.py)")
     p.add_argument("--speaker", help="speaker id or name (default: the first of the training speaker set)")
     p.add_argument("--seed", type=int, default=0, help="sampling seed (sample k uses seed + k)")
     p.add_argument("--seed-motion", help="BEAT2 npz to continue from: its last 4 frames seed the first window (default rest pose)")
     p.add_argument("--samples", type=int, default=1, help="how many samples (written as OUT_k.npz)")
-    p.add_argument("--num-iter", type=int, default=16, help="unmasking rounds per window")
-    p.add_argument("--steps", type=int, default=50, help="DDPM steps per round (respaced from 1000)")
-    p.add_argument("--cfg", type=float, default=1.0, help="classifier-free guidance scale")
-    p.add_argument("--temperature", type=float, default=1.0, help="DDPM noise temperature")
+    _add_sampler_args(p)
     p.add_argument("--out", required=True, help="output .npz (BEAT2 keys: poses, trans, betas, expressions, mocap_frame_rate)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_generate)
+
+    p = sub.add_parser("evaluate", help="FGD, BC, Diversity (and Rec) of a checkpoint on the test split; table, JSON, plot",
+                       description="Generate (stage 2) or reconstruct (stage 1) every sequence of the split at full length with "
+                       "the long-form protocol and compute EMAGE's metrics: FGD with --evaluator, BC, L1 diversity. Prints "
+                       "the table in the paper's layout (FGD and BC x10, stated) and writes evaluation.json/.md/.png.")
+    p.add_argument("--checkpoint", required=True, help="workdir of magjax train mmag (or train vae)")
+    p.add_argument("--data", required=True, help="the feature cache the run was trained on (its corpus must still be there)")
+    p.add_argument("--evaluator", required=True, help="magjax train evaluator workdir, or EMAGE's AESKConv_240_100.bin")
+    p.add_argument("--split", default="test", help="split to evaluate (default test)")
+    p.add_argument("--samples", type=int, default=1, help="samples per sequence (BC averaged; all samples enter FGD and Diversity)")
+    p.add_argument("--setting", choices=("beat2", "show"), default="beat2", help="beat2 (EMAGE) or show (TalkSHOW: upper body + hands, BC sigma 0.5)")
+    p.add_argument("--controls", action="store_true", help="add rows: shuffled audio, mean pose, random training windows")
+    p.add_argument("--seed", type=int, default=0, help="sampling seed")
+    _add_sampler_args(p)
+    p.add_argument("--out", help="output folder (default CHECKPOINT/evaluation)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("info", help="read a BEAT2-format corpus and print what is in it",
                        description="Read every selected sequence (checking each file) and print sequences, minutes and words per split and speaker.")

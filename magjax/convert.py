@@ -37,8 +37,8 @@ def _flax_path(key: str) -> tuple[str, ...]:
 def _torch_key(path: tuple[str, ...]) -> str:
     segs = []
     for seg in path:
-        m = re.match(r"^(.*)_(\d+)$", seg)
-        segs.extend([m.group(1), m.group(2)] if m and seg not in ("logit_scale",) else [seg])
+        m = re.match(r"^(.*?)((?:_\d+)+)$", seg)  # layers_0_0 -> layers.0.0
+        segs.extend([m.group(1), *m.group(2)[1:].split("_")] if m else [seg])
     return ".".join(segs)
 
 
@@ -165,3 +165,60 @@ class MarDiffLoss:
 def mar_diffloss(state_dict: Mapping) -> MarDiffLoss:
     """An upstream MAR DiffLoss state_dict (``net.*`` keys accepted) -> callable ``f(x, t, c)``."""
     return MarDiffLoss(state_dict)
+
+
+def emage_fgd_state(state_dict: Mapping, parents=None) -> tuple[dict, "FGDConfig"]:
+    """An EMAGE ``VAESKConv`` state_dict (``AESKConv_240_100.bin``; ``module.`` stripped) -> (Flax params of
+    ``FGDAutoencoder``, its config). The stored SkeletonConv masks and pooling matrices must equal the ones
+    magjax derives from ``parents`` (the SMPL-X kinematic tree; EMAGE reads ``kintree_table[0]`` of
+    ``SMPLX_NEUTRAL_2020.npz``); a mismatch names the first differing key."""
+    import jax
+
+    from magjax.body.skeleton import PARENTS
+    from magjax.models.fgd_encoder import FGDAutoencoder, FGDConfig, encoder_topology
+
+    parents = tuple(int(p) for p in (PARENTS if parents is None else parents))
+    sd = {(k[len("module."):] if k.startswith("module.") else k): (v.detach().cpu().numpy() if hasattr(v, "detach") else np.asarray(v))
+          for k, v in state_dict.items()}
+    if "encoder.layers.0.0.residual.0.weight" not in sd:
+        raise ModelFileError("not an EMAGE FGD evaluator (VAESKConv) state_dict: no 'encoder.layers.0.0.residual.0.weight'")
+    layers = len({k.split(".")[2] for k in sd if k.startswith("encoder.layers.")})
+    length = int(np.shape(sd["fc_mu.weight"])[0])
+    in_dim = int(np.shape(sd["encoder.layers.0.0.residual.0.weight"])[1])
+    grow, base = [], in_dim // len(parents)
+    for i in range(layers):
+        c_out = np.shape(sd[f"encoder.layers.{i}.0.residual.0.weight"])[0]
+        c_in = np.shape(sd[f"encoder.layers.{i}.0.residual.0.weight"])[1]
+        grow.append(int(round(c_out / c_in)))
+    cfg = FGDConfig(in_dim=in_dim, length=length, layers=layers, grow=tuple(grow), channel_base=base)
+    try:
+        topology = encoder_topology(cfg, parents)
+    except ValueError as exc:
+        raise ModelFileError(f"the checkpoint does not fit this kinematic tree: {exc}") from None
+    for i, topo in enumerate(topology):
+        for name, k in (("residual.0", 4), ("shortcut", 1)):
+            key = f"encoder.layers.{i}.0.{name}.mask"
+            if key in sd and not np.array_equal(sd.pop(key), topo.conv_mask(k).transpose(2, 1, 0)):
+                raise ModelFileError(f"{key} differs from the mask of this kinematic tree; pass the parents of the SMPL-X model EMAGE used")
+        key = f"encoder.layers.{i}.0.common.0.weight"
+        if topo.pooled:
+            if key not in sd or not np.allclose(sd.pop(key), topo.pool_matrix()):
+                raise ModelFileError(f"{key} missing or differs from the skeleton pooling of this kinematic tree")
+    model = FGDAutoencoder(cfg, parents)
+    expected = jax.eval_shape(model.init, jax.random.key(0), np.zeros((1, cfg.window, in_dim), np.float32))["params"]
+    return torch_to_flax(sd, expected=expected, strip_prefix=""), cfg
+
+
+def emage_fgd_encoder(state_dict: Mapping, parents=None):
+    """EMAGE's FGD evaluator as a callable: ``f(rot6d [B, T, 330]) -> features [B, T/16, 240]`` (jitted;
+    T a multiple of 16; EMAGE feeds whole test sequences cut to a multiple of 32)."""
+    import jax
+
+    from magjax.models.fgd_encoder import FGDAutoencoder
+
+    params, cfg = emage_fgd_state(state_dict, parents)
+    model = FGDAutoencoder(cfg, tuple(int(p) for p in parents) if parents is not None else FGDAutoencoder.parents)
+    apply = jax.jit(lambda p, x: model.apply({"params": p}, x, method=FGDAutoencoder.encode))
+    f = lambda rot6d: apply(params, rot6d)
+    f.params, f.config = params, cfg
+    return f

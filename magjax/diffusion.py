@@ -84,6 +84,7 @@ class Diffusion:
         post_var = b * (1.0 - prev) / (1.0 - abar)
         c = {
             "alphas_cumprod": abar,
+            "alphas_cumprod_prev": prev,
             "sqrt_alphas_cumprod": np.sqrt(abar),
             "sqrt_one_minus_alphas_cumprod": np.sqrt(1.0 - abar),
             "sqrt_recip_alphas_cumprod": np.sqrt(1.0 / abar),
@@ -113,8 +114,13 @@ class Diffusion:
         """Indices the network sees (original 0..T-1 steps of a respaced diffusion)."""
         return jnp.asarray(self.timestep_map)[t]
 
-    def p_mean_variance(self, model_out, x_t, t):
-        """(mean, log variance, predicted x0) of p(x_{t-1} | x_t) from the network's eps (and variance) output."""
+    def p_mean_variance(self, model_out, x_t, t, clip_x0: float = 0.0):
+        """(mean, log variance, predicted x0) of p(x_{t-1} | x_t) from the network's eps (and variance) output.
+
+        ``clip_x0 > 0`` clamps the predicted x0 to [-clip_x0, clip_x0] (IDDPM's ``clip_denoised`` with a
+        range). Needed for small models: the cosine schedule's last step has abar ~ 2e-9, so x0 = (x_t -
+        sqrt(1 - abar) eps) / sqrt(abar) multiplies the eps error by ~2e4 and an eps error of 0.1 gives
+        |x0| in the thousands (measured on the tiny model; see BENCHMARKS.md)."""
         c = x_t.shape[-1]
         eps = model_out[..., :c]
         if self.learn_sigma:
@@ -125,14 +131,30 @@ class Diffusion:
         else:
             log_var = jnp.broadcast_to(self._at("fixed_large_log_variance", t, x_t.ndim), x_t.shape)
         x0 = self._at("sqrt_recip_alphas_cumprod", t, x_t.ndim) * x_t - self._at("sqrt_recipm1_alphas_cumprod", t, x_t.ndim) * eps
+        if clip_x0:
+            x0 = jnp.clip(x0, -clip_x0, clip_x0)
         mean = self._at("posterior_mean_coef1", t, x_t.ndim) * x0 + self._at("posterior_mean_coef2", t, x_t.ndim) * x_t
         return mean, log_var, x0
 
-    def p_sample(self, model_out, x_t, t, noise, temperature: float = 1.0):
+    def p_sample(self, model_out, x_t, t, noise, temperature: float = 1.0, clip_x0: float = 0.0):
         """One ancestral DDPM step (no noise at t = 0), noise scaled by ``temperature`` (MAR)."""
-        mean, log_var, _ = self.p_mean_variance(model_out, x_t, t)
+        mean, log_var, _ = self.p_mean_variance(model_out, x_t, t, clip_x0)
         nonzero = (t != 0).astype(x_t.dtype).reshape((-1,) + (1,) * (x_t.ndim - 1))
         return mean + nonzero * jnp.exp(0.5 * log_var) * noise * temperature
+
+    def ddim_sample(self, model_out, x_t, t, noise, eta: float = 0.0, clip_x0: float = 0.0):
+        """One DDIM step (IDDPM's ``ddim_sample``): x_{t-1} = sqrt(abar') x0 + sqrt(1 - abar' - s^2) eps + s noise,
+        s = eta sqrt((1 - abar') / (1 - abar)) sqrt(1 - abar / abar'), eps re-derived from the (clipped) x0.
+        eta = 0 is deterministic; the respaced ``timestep_map`` gives the strided DDIM chain."""
+        _, _, x0 = self.p_mean_variance(model_out, x_t, t, clip_x0)
+        nd = x_t.ndim
+        eps = (self._at("sqrt_recip_alphas_cumprod", t, nd) * x_t - x0) / self._at("sqrt_recipm1_alphas_cumprod", t, nd)
+        abar = self._at("alphas_cumprod", t, nd)
+        abar_prev = self._at("alphas_cumprod_prev", t, nd)
+        sigma = eta * jnp.sqrt((1 - abar_prev) / (1 - abar)) * jnp.sqrt(1 - abar / abar_prev)
+        mean = x0 * jnp.sqrt(abar_prev) + jnp.sqrt(1 - abar_prev - sigma**2) * eps
+        nonzero = (t != 0).astype(x_t.dtype).reshape((-1,) + (1,) * (nd - 1))
+        return mean + nonzero * sigma * noise
 
     def eps_mse(self, model_out, noise):
         """Per-row mean over channels of (eps - eps_hat)^2 (paper eq. 5)."""

@@ -31,6 +31,11 @@ class SamplerConfig:
       diffusion_steps: respacing of the 1000-step diffusion for sampling (MAR: "100").
       cfg: guidance scale (1 = none); cfg_schedule: "linear" (MAR) or "constant".
       temperature: scales the DDPM step noise (MAR's tau).
+      method: "ddpm" (ancestral, MAR) or "ddim" (IDDPM's ``ddim_sample``, ``eta`` 0 = deterministic);
+        with "ddim" the respacing ``diffusion_steps`` is the DDIM stride ("ddim50" or "50").
+      clip_x0: clamp the predicted x0 to [-clip_x0, clip_x0] at every step (0 = off, MAR's
+        ``clip_denoised=False``). Tokens are latents divided by their training std, so 5 only cuts what is
+        far outside the data; without it an undertrained model's first step (abar ~ 2e-9) explodes.
     """
 
     num_iter: int = 16
@@ -38,6 +43,17 @@ class SamplerConfig:
     cfg: float = 1.0
     cfg_schedule: str = "linear"
     temperature: float = 1.0
+    method: str = "ddpm"
+    eta: float = 0.0
+    clip_x0: float = 5.0
+
+    def __post_init__(self):
+        if self.method not in ("ddpm", "ddim"):
+            raise ValueError(f"unknown sampling method {self.method!r}: use ddpm or ddim")
+        if self.cfg_schedule not in ("linear", "constant"):
+            raise ValueError(f"unknown cfg schedule {self.cfg_schedule!r}: use linear or constant")
+        if self.num_iter < 1:
+            raise ValueError(f"num_iter must be >= 1, got {self.num_iter}")
 
 
 def make_window_sampler(task, scfg: SamplerConfig, n_seed: int):
@@ -85,7 +101,9 @@ def make_window_sampler(task, scfg: SamplerConfig, n_seed: int):
                 else:
                     out = apply(x, tm, zr, method=MMAG.denoise)
                 noise = jax.random.normal(jax.random.fold_in(ks, i + 1), x.shape)
-                return diffusion.p_sample(out, x, t, noise, scfg.temperature), None
+                if scfg.method == "ddim":
+                    return diffusion.ddim_sample(out, x, t, noise, scfg.eta, scfg.clip_x0), None
+                return diffusion.p_sample(out, x, t, noise, scfg.temperature, scfg.clip_x0), None
 
             x_T = jax.random.normal(jax.random.fold_in(ks, 0), (n, c))
             x, _ = jax.lax.scan(step, x_T, jnp.arange(diffusion.num_steps - 1, -1, -1))

@@ -127,10 +127,18 @@ def test_generate_long_form_from_a_wav(stage2, tiny_corpus, tmp_path):
     a, b, c = (load_motion(tmp_path / f"{k}.npz") for k in "abc")
     assert a.num_frames == int(len(long) / 16000 * 30) == 870 and a.poses.shape == (870, 165)
     assert np.all(np.isfinite(a.poses)) and a.trans.shape == (870, 3) and a.expressions.shape == (870, 100)
+    # the sampler stays in the data's range (unclipped, the first DDPM step of a tiny model explodes to
+    # |trans| ~ 1e3 m; an 80-step model with the clip stays within metres; see Diffusion.p_mean_variance)
+    assert np.abs(a.trans).max() < 50.0
     np.testing.assert_array_equal(a.poses, b.poses)  # deterministic for a seed
     assert np.abs(a.poses - c.poses).max() > 1e-3  # another seed, another sample
     with np.load(tmp_path / "a.npz") as d:
         assert int(d["mocap_frame_rate"]) == 30 and str(d["model"]) == "smplx2020"
+    text = args + ["--out", str(tmp_path / "t.npz"), "--seed", "1", "--method", "ddim", "--transcript", "so this is what we do " * 20]
+    assert main(text) == 0
+    t = load_motion(tmp_path / "t.npz")
+    assert t.num_frames == 870 and np.all(np.isfinite(t.poses)) and np.abs(t.trans).max() < 50.0
+    assert np.abs(t.poses - a.poses).max() > 1e-3
     seeded = args + ["--out", str(tmp_path / "s.npz"), "--seed", "1", "--seed-motion", str(tiny_corpus / "smplxflame_30" / "2_bravo_0_1_1.npz")]
     assert main(seeded) == 0
     assert np.abs(load_motion(tmp_path / "s.npz").poses - a.poses).max() > 1e-3  # the seed changes the continuation
@@ -142,3 +150,35 @@ def test_wrong_checkpoint_kinds_are_named(stage2, tmp_path, capsys):
     assert main(["train", "mmag", "--config", "configs/mag_beat2.py:mag,tiny", "--data", str(stage2 / "cache"), "--vae",
                  str(stage2 / "mmag"), "--workdir", str(tmp_path / "w"), "--no-progress"]) == 2
     assert "stage 2 needs a stage-1" in capsys.readouterr().err
+
+
+def test_evaluator_trains_and_evaluate_prints_the_table(stage2, tmp_path, capsys):
+    import json
+
+    common = ["--no-progress", "--config.train.eval_every=0", "--config.train.log_every=5", "--devices", "1"]
+    assert main(["train", "evaluator", "--config", "configs/fgd_evaluator.py:tiny", "--data", str(stage2 / "cache"),
+                 "--workdir", str(tmp_path / "fgd"), "--config.train.steps=40", "--config.optim.total_steps=40", *common]) == 0
+    rows = read_metrics(str(tmp_path / "fgd" / "metrics.jsonl"))
+    assert rows[-1]["rec_l1"] < 0.8 * rows[0]["rec_l1"]
+    capsys.readouterr()
+    out = tmp_path / "eval"
+    assert main(["evaluate", "--checkpoint", str(stage2 / "mmag"), "--data", str(stage2 / "cache"), "--evaluator", str(tmp_path / "fgd"),
+                 "--controls", "--num-iter", "2", "--steps", "3", "--out", str(out), "--no-progress"]) == 0
+    printed = capsys.readouterr().out
+    assert "FGD x10" in printed and "BC x10" in printed and "| MAG (this checkpoint) |" in printed
+    report = json.loads((out / "evaluation.json").read_text())
+    by = {r["name"].split(" (")[0].split(",")[0]: r for r in report["rows"]}
+    assert set(by) == {"MAG", "same model", "mean pose", "random training windows 64 frames", "ground truth"} or len(by) == 5
+    gt, still = report["rows"][-1], next(r for r in report["rows"] if r["name"].startswith("mean pose"))
+    assert abs(gt["fgd"]) < 1e-6 and still["fgd"] > 1e-4  # FGD of the test set with itself is 0; a still pose is far
+    assert still["bc"] == 0.0 and still["diversity"] == 0.0  # no motion: no beats, no spread
+    assert all(0.0 <= r["bc"] <= 1.0 for r in report["rows"]) and report["rows"][0]["diversity"] > 0
+    assert report["evaluator"].startswith("magjax evaluator") and (out / "evaluation.png").stat().st_size > 10_000
+    # a stage-1 checkpoint reports reconstruction (Rec) too
+    assert main(["evaluate", "--checkpoint", str(stage2 / "vae"), "--data", str(stage2 / "cache"), "--evaluator", str(tmp_path / "fgd"),
+                 "--out", str(tmp_path / "eval1"), "--no-progress"]) == 0
+    assert "Rec (rot6d MSE)" in capsys.readouterr().out
+    # wrong evaluator: named, one line
+    assert main(["evaluate", "--checkpoint", str(stage2 / "mmag"), "--data", str(stage2 / "cache"), "--evaluator", str(stage2 / "mmag"),
+                 "--no-progress"]) == 2
+    assert "a 'mmag' checkpoint; --evaluator needs" in capsys.readouterr().err

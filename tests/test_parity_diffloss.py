@@ -137,6 +137,51 @@ def test_respaced_p_sample_parity():
                                              torch.from_numpy(noise)).numpy(), rtol=1e-4, atol=1e-5)
 
 
+@pytest.mark.parametrize("eta", [0.0, 0.7])
+def test_ddim_and_clipped_steps_parity(eta):
+    """DDIM (IDDPM's ddim_sample) and the x0-clipped DDPM step against the torch twin, on a respaced chain
+    including its first step (abar ~ 2e-9, where clipping matters) and t = 0."""
+    keep = space_timesteps(1000, "ddim20")
+    ours, twin = Diffusion.create(1000, respacing="ddim20", learn_sigma=False), tref.TorchDiffusion(1000, learn_sigma=False, keep=keep)
+    x, _, _, noise = _inputs(seed=6)
+    out = np.random.default_rng(7).normal(size=(12, 16)).astype(np.float32)
+    t = np.array([19, 19, 18, 15, 10, 5, 3, 2, 1, 0, 0, 19])
+    args = [torch.from_numpy(a) for a in (out, x, t, noise)]
+    np.testing.assert_allclose(np.asarray(ours.ddim_sample(out, x, t, noise, eta, clip_x0=5.0)),
+                               twin.ddim_sample(*args, eta=eta, clip_x0=5.0).numpy(), rtol=1e-4, atol=1e-5)
+    clipped = np.asarray(ours.p_sample(out, x, t, noise, clip_x0=5.0))
+    np.testing.assert_allclose(clipped, twin.p_sample(*args, clip_x0=5.0).numpy(), rtol=1e-4, atol=1e-5)
+
+
+def test_clip_x0_bounds_the_first_step():
+    """At the first step of a 50-step respaced cosine chain (abar ~ 2e-9), an eps error of 0.1 moves the
+    unclipped DDPM mean by ~0.1 / sqrt(alpha_t) ~ 70; with clip_x0 = 5 the step stays near the data range."""
+    d = Diffusion.create(1000, respacing="50", learn_sigma=False)
+    rng = np.random.default_rng(1)
+    x0, eps = rng.normal(size=(64, 8)).astype(np.float32), rng.normal(size=(64, 8)).astype(np.float32)
+    t = np.full(64, 49)
+    x = np.asarray(d.q_sample(x0, t, eps))
+    out = eps + 0.1 * rng.normal(size=eps.shape).astype(np.float32)
+    zero = np.zeros_like(x)
+    assert np.abs(np.asarray(d.p_sample(out, x, t, zero))).mean() > 20
+    assert np.abs(np.asarray(d.p_sample(out, x, t, zero, clip_x0=5.0))).max() < 2
+
+
+def test_ddim_eta0_recovers_x0_from_exact_eps():
+    """With the true eps, deterministic DDIM returns the noised point's x0 path exactly: at the last step
+    (t = 0 of a respaced chain) the output is x0."""
+    d = Diffusion.create(1000, respacing="ddim10", learn_sigma=False)
+    rng = np.random.default_rng(0)
+    x0, eps = rng.normal(size=(5, 4)).astype(np.float32), rng.normal(size=(5, 4)).astype(np.float32)
+    x = np.asarray(d.q_sample(x0, np.full(5, 9), eps))
+    for i in range(9, -1, -1):
+        t = np.full(5, i)
+        abar = d.const("alphas_cumprod")[i]
+        true_eps = (x - np.sqrt(abar) * x0) / np.sqrt(1 - abar)
+        x = np.asarray(d.ddim_sample(true_eps, x, t, np.zeros_like(x)))
+    np.testing.assert_allclose(x, x0, atol=2e-3)
+
+
 def test_cfg_forward_guides_eps_only():
     model, params = _random_params(CFG)
     x, t, c, _ = _inputs(n=8)

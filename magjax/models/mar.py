@@ -17,6 +17,7 @@ import dataclasses
 
 import flax.linen as nn
 import jax.numpy as jnp
+import numpy as np
 
 from magjax.models.diffloss import DiffLossConfig, SimpleMLPAdaLN
 from magjax.models.fusion import Fusion, FusionConfig
@@ -35,6 +36,10 @@ class MMAGConfig:
       buffer: Nb buffer tokens carrying the speaker.
       num_speakers: rows of the speaker embedding (BEAT2: 25).
       fusion: the audio-text block; diffloss: the per-token head (its cond_dim is set to ``width``).
+      pos_init: initial value of the (learned) position embeddings: "normal" (MAR's N(0, 0.02)) or
+        "sincos" (1-D sine-cosine over the buffer + L positions, MAE's fixed table used as an init). At
+        the tiny size neither made attention local within 1500-5000 steps (BENCHMARKS.md, "Does stage 2
+        listen"), so MAR's choice stays the default.
     """
 
     token_dim: int = 192
@@ -47,6 +52,29 @@ class MMAGConfig:
     num_speakers: int = 25
     fusion: FusionConfig = FusionConfig()
     diffloss: DiffLossConfig = DiffLossConfig(token_dim=192, cond_dim=512, width=512, depth=3, learn_sigma=False)
+    pos_init: str = "normal"
+
+    def __post_init__(self):
+        if self.pos_init not in ("sincos", "normal"):
+            raise ValueError(f"unknown pos_init {self.pos_init!r}: use sincos or normal")
+
+
+def sincos_positions(n: int, width: int, offset: int = 0) -> np.ndarray:
+    """[1, n, width] sine-cosine position table (sin half, then cos half; periods up to 10000), positions
+    ``offset .. offset + n - 1``."""
+    half = width // 2
+    freq = 1.0 / 10000 ** (np.arange(half, dtype=np.float64) / max(half, 1))
+    ang = (np.arange(n, dtype=np.float64) + offset)[:, None] * freq[None]
+    table = np.concatenate([np.sin(ang), np.cos(ang)], axis=1)
+    if table.shape[1] < width:
+        table = np.pad(table, ((0, 0), (0, width - table.shape[1])))
+    return table[None].astype(np.float32)
+
+
+def _pos_init(kind: str, offset: int = 0):
+    if kind == "normal":
+        return _normal
+    return lambda key, shape, dtype=jnp.float32: jnp.asarray(sincos_positions(shape[1], shape[2], offset), dtype)
 
 
 class MMAG(nn.Module):
@@ -62,9 +90,9 @@ class MMAG(nn.Module):
         self.fake_latent = self.param("fake_latent", _normal, (1, cfg.width))
         self.mask_token = self.param("mask_token", _normal, (1, 1, cfg.width))
         n = cfg.length + cfg.buffer
-        self.enc_pos = self.param("encoder_pos_embed_learned", _normal, (1, n, cfg.width))
-        self.dec_pos = self.param("decoder_pos_embed_learned", _normal, (1, n, cfg.width))
-        self.diff_pos = self.param("diffusion_pos_embed_learned", _normal, (1, cfg.length, cfg.width))
+        self.enc_pos = self.param("encoder_pos_embed_learned", _pos_init(cfg.pos_init), (1, n, cfg.width))
+        self.dec_pos = self.param("decoder_pos_embed_learned", _pos_init(cfg.pos_init), (1, n, cfg.width))
+        self.diff_pos = self.param("diffusion_pos_embed_learned", _pos_init(cfg.pos_init, cfg.buffer), (1, cfg.length, cfg.width))
         self.z_proj_ln = nn.LayerNorm(epsilon=1e-6)
         self.encoder_blocks = [Block(cfg.width, cfg.heads) for _ in range(cfg.enc_depth)]
         self.encoder_norm = nn.LayerNorm(epsilon=1e-6)

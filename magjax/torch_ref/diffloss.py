@@ -97,6 +97,7 @@ class TorchDiffusion:
         pv = betas * (1 - prev) / (1 - abar)
         f = lambda a: torch.tensor(a, dtype=torch.float32)
         self.learn_sigma = learn_sigma
+        self.abar, self.abar_prev = f(abar), f(prev)
         self.sqrt_abar, self.sqrt_1m_abar = f(np.sqrt(abar)), f(np.sqrt(1 - abar))
         self.sqrt_recip, self.sqrt_recipm1 = f(np.sqrt(1 / abar)), f(np.sqrt(1 / abar - 1))
         self.post_log_var = f(np.log(np.append(pv[1], pv[1:])))
@@ -107,7 +108,7 @@ class TorchDiffusion:
     def q_sample(self, x0, t, noise):
         return self.sqrt_abar[t][:, None] * x0 + self.sqrt_1m_abar[t][:, None] * noise
 
-    def p_mean_variance(self, out, x_t, t):
+    def p_mean_variance(self, out, x_t, t, clip_x0=0.0):
         c = x_t.shape[-1]
         eps = out[:, :c]
         if self.learn_sigma:
@@ -116,12 +117,23 @@ class TorchDiffusion:
         else:
             log_var = self.fixed_large[t][:, None].expand_as(x_t)
         x0 = self.sqrt_recip[t][:, None] * x_t - self.sqrt_recipm1[t][:, None] * eps
-        return self.coef1[t][:, None] * x0 + self.coef2[t][:, None] * x_t, log_var
+        if clip_x0:
+            x0 = x0.clamp(-clip_x0, clip_x0)
+        return self.coef1[t][:, None] * x0 + self.coef2[t][:, None] * x_t, log_var, x0
 
-    def p_sample(self, out, x_t, t, noise, temperature=1.0):
-        mean, log_var = self.p_mean_variance(out, x_t, t)
+    def p_sample(self, out, x_t, t, noise, temperature=1.0, clip_x0=0.0):
+        mean, log_var, _ = self.p_mean_variance(out, x_t, t, clip_x0)
         nonzero = (t != 0).float()[:, None]
         return mean + nonzero * torch.exp(0.5 * log_var) * noise * temperature
+
+    def ddim_sample(self, out, x_t, t, noise, eta=0.0, clip_x0=0.0):
+        """IDDPM's ddim_sample."""
+        x0 = self.p_mean_variance(out, x_t, t, clip_x0)[2]
+        eps = (self.sqrt_recip[t][:, None] * x_t - x0) / self.sqrt_recipm1[t][:, None]
+        abar, abar_prev = self.abar[t][:, None], self.abar_prev[t][:, None]
+        sigma = eta * torch.sqrt((1 - abar_prev) / (1 - abar)) * torch.sqrt(1 - abar / abar_prev)
+        mean = x0 * torch.sqrt(abar_prev) + torch.sqrt(1 - abar_prev - sigma**2) * eps
+        return mean + (t != 0).float()[:, None] * sigma * noise
 
     def training_loss(self, out, x0, t, noise):
         c = x0.shape[-1]
@@ -130,7 +142,7 @@ class TorchDiffusion:
             return loss
         x_t = self.q_sample(x0, t, noise)
         frozen = torch.cat([out[:, :c].detach(), out[:, c:]], dim=1)
-        mean, log_var = self.p_mean_variance(frozen, x_t, t)
+        mean, log_var, _ = self.p_mean_variance(frozen, x_t, t)
         true_mean = self.coef1[t][:, None] * x0 + self.coef2[t][:, None] * x_t
         true_lv = self.post_log_var[t][:, None]
         kl = 0.5 * (-1.0 + log_var - true_lv + torch.exp(true_lv - log_var) + (true_mean - mean) ** 2 * torch.exp(-log_var))

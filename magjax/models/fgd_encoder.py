@@ -1,0 +1,282 @@
+"""EMAGE's FGD feature extractor ("AESKConv_240_100"): a skeleton-aware convolutional autoencoder.
+
+Dimension legend: B batch, T frames (a multiple of 16 for the encoder, of 32 in EMAGE's protocol),
+E skeleton edges (55 for SMPL-X: one per joint, the root's edge runs to a virtual joint), c channels
+per edge.
+
+The encoder (EMAGE ``LocalEncoder``, from NeMF) takes rot6d [B, T, 330] (55 joints x 6, root included,
+no translation) through 4 skeleton residual blocks. Each block convolves in time (kernel 4, stride 2,
+zero padding 1) with a weight masked so that an edge's output channels see only the edges within
+distance 2 of it on the kinematic tree, adds a masked 1x1 shortcut, GroupNorm(10) on the residual path,
+then mean-pools edges along the tree's chains (55 -> 35 -> 20 -> 20 -> 20) and applies tanh. Channels per
+edge grow 6, 6, 6, 12, 12, so features are [B, T/16, 20 x 12 = 240]. The decoder is EMAGE's
+``VQDecoderV3`` (two residual blocks, four x2 nearest upsamplings, 240 -> 330). ``fc_mu``/``fc_logvar``
+exist (EMAGE's ``VAEConv`` has them) but the evaluator is not variational.
+
+The topology (edges, neighbourhoods, pooling) is computed from the SMPL-X parents exactly as EMAGE's
+``models/utils/skeleton.py`` does, in the same orders, so channel layouts match its checkpoint; the
+masks and pooling matrices it stores are checked against these on conversion
+(``magjax.convert.emage_fgd_encoder``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from magjax.body.skeleton import PARENTS
+
+
+@dataclasses.dataclass(frozen=True)
+class FGDConfig:
+    """Attributes (EMAGE's ``configs/emage.yaml`` values as defaults):
+      in_dim: 330 (55 x rot6d); length: feature width 240 (``vae_length``); layers: 4 (``vae_layer``);
+      grow: per-layer channel growth (``vae_grow``); channel_base: 6; skeleton_dist: 2;
+      window: training window in frames (``vae_test_len``, 32).
+    """
+
+    in_dim: int = 330
+    length: int = 240
+    layers: int = 4
+    grow: tuple = (1, 1, 2, 1)
+    channel_base: int = 6
+    skeleton_dist: int = 2
+    window: int = 32
+
+    def __post_init__(self):
+        if len(self.grow) != self.layers:
+            raise ValueError(f"FGDConfig.grow has {len(self.grow)} entries for {self.layers} layers")
+
+
+# ------------------------------------------------------------------------------------------ topology
+def skeleton_edges(parents: Sequence[int]) -> list[tuple[int, int]]:
+    """Edge i ends at joint i; edge 0 runs from the root to a virtual joint ``len(parents)``."""
+    j = len(parents)
+    return [(0, j)] + [(int(parents[i]), i) for i in range(1, j)]
+
+
+def edge_neighbours(edges, dist: int) -> list[list[int]]:
+    """For every edge, the edges within ``dist`` hops (edges sharing a joint are 1 apart), ascending."""
+    from scipy.sparse.csgraph import shortest_path
+
+    n = len(edges)
+    adj = np.zeros((n, n))
+    for i, a in enumerate(edges):
+        for k, b in enumerate(edges):
+            if i != k and set(a) & set(b):
+                adj[i, k] = 1
+    d = shortest_path(adj, unweighted=True, directed=False)
+    return [[k for k in range(n) if d[i, k] <= dist] for i in range(n)]
+
+
+def edge_chains(edges) -> list[list[int]]:
+    """The tree split into chains of edge indices at branching joints (degree > 2, the root excepted),
+    in EMAGE's depth-first order (children visited in edge order)."""
+    degree = np.zeros(max(max(e) for e in edges) + 1, int)
+    for a, b in edges:
+        degree[a] += 1
+        degree[b] += 1
+    chains: list[list[int]] = []
+
+    def walk(joint, chain):
+        if degree[joint] > 2 and joint != 0:
+            chains.append(chain)
+            chain = []
+        if degree[joint] == 1:
+            chains.append(chain)
+            return
+        for i, (a, b) in enumerate(edges):
+            if a == joint:
+                walk(b, chain + [i])
+
+    walk(0, [])
+    return chains
+
+
+def pool_groups(edges, last: bool) -> tuple[list[list[int]], list[tuple[int, int]]]:
+    """(groups of edges averaged into one, the pooled edges). Chains of odd length keep their first edge
+    alone and pair the rest; the last layer pools each whole chain."""
+    groups, new_edges = [], []
+    for chain in edge_chains(edges):
+        if last:
+            groups.append(chain)
+            continue
+        if len(chain) % 2:
+            groups.append([chain[0]])
+            new_edges.append(edges[chain[0]])
+            chain = chain[1:]
+        for i in range(0, len(chain), 2):
+            groups.append([chain[i], chain[i + 1]])
+            new_edges.append((edges[chain[i]][0], edges[chain[i + 1]][1]))
+    return groups, new_edges
+
+
+@dataclasses.dataclass(frozen=True)
+class LayerTopology:
+    """One encoder layer: edges in, neighbourhoods, pooling groups, channels per edge in and out."""
+
+    edges: tuple
+    neighbours: tuple
+    groups: tuple
+    c_in: int
+    c_out: int
+
+    @property
+    def pooled(self) -> bool:
+        return len(self.groups) != len(self.edges)
+
+    def conv_mask(self, kernel: int) -> np.ndarray:
+        """[kernel, E c_in, E c_out] 0/1: output edge i reads the input channels of its neighbours."""
+        e = len(self.edges)
+        m = np.zeros((e * self.c_in, e * self.c_out), np.float32)
+        for i, nb in enumerate(self.neighbours):
+            for k in nb:
+                m[k * self.c_in : (k + 1) * self.c_in, i * self.c_out : (i + 1) * self.c_out] = 1
+        return np.broadcast_to(m, (kernel,) + m.shape).copy()
+
+    def pool_matrix(self) -> np.ndarray:
+        """[E' c_out, E c_out]: row block g averages the edges of group g (EMAGE's SkeletonPool.weight)."""
+        c = self.c_out
+        w = np.zeros((len(self.groups) * c, len(self.edges) * c), np.float32)
+        for g, members in enumerate(self.groups):
+            for j in members:
+                for ch in range(c):
+                    w[g * c + ch, j * c + ch] = 1.0 / len(members)
+        return w
+
+
+def encoder_topology(cfg: FGDConfig, parents: Sequence[int] = PARENTS) -> tuple[LayerTopology, ...]:
+    edges = skeleton_edges(parents)
+    if len(edges) * cfg.channel_base != cfg.in_dim:
+        raise ValueError(f"{len(parents)} joints x {cfg.channel_base} = {len(edges) * cfg.channel_base} != in_dim {cfg.in_dim}")
+    base = [cfg.channel_base]
+    for g in cfg.grow:
+        base.append(base[-1] * g)
+    out = []
+    for i in range(cfg.layers):
+        groups, new_edges = pool_groups(edges, last=i == cfg.layers - 1)
+        out.append(LayerTopology(tuple(edges), tuple(map(tuple, edge_neighbours(edges, cfg.skeleton_dist))),
+                                 tuple(map(tuple, groups)), base[i], base[i + 1]))
+        edges = new_edges
+    if len(out[-1].groups) * base[-1] != cfg.length:
+        raise ValueError(f"the encoder ends with {len(out[-1].groups)} edges x {base[-1]} channels != length {cfg.length}")
+    return tuple(out)
+
+
+# ------------------------------------------------------------------------------------------ modules
+class SkeletonConv(nn.Module):
+    """A Conv1d whose [k, E c_in, E c_out] kernel is multiplied by the topology mask: [B, T, E c_in] ->
+    [B, T', E c_out]. ``kernel`` holds EMAGE's ``weight`` (transposed); the mask is a constant."""
+
+    topo: LayerTopology
+    kernel_size: int
+    stride: int
+    padding: int
+
+    @nn.compact
+    def __call__(self, x):
+        e = len(self.topo.edges)
+        mask = jnp.asarray(self.topo.conv_mask(self.kernel_size))
+        kernel = self.param("kernel", _masked_kaiming(mask), mask.shape)
+        bias = self.param("bias", nn.initializers.zeros, (e * self.topo.c_out,))
+        y = jax.lax.conv_general_dilated(x, kernel * mask, (self.stride,), [(self.padding, self.padding)],
+                                         dimension_numbers=("NWC", "WIO", "NWC"))
+        return y + bias
+
+
+def _masked_kaiming(mask):
+    def init(key, shape, dtype=jnp.float32):
+        fan_in = jnp.maximum(mask[..., :1].sum(axis=(0, 1)), 1.0)  # per output column: its receptive inputs
+        bound = 1.0 / jnp.sqrt(fan_in)
+        return jax.random.uniform(key, shape, dtype, -1.0, 1.0) * bound * mask
+
+    return init
+
+
+class SkeletonResidual(nn.Module):
+    """EMAGE SkeletonResidual: tanh(pool(GN(conv_k4_s2(x)) + conv_k1_s2(x))): [B, T, E c_in] -> [B, T/2, E' c_out]."""
+
+    topo: LayerTopology
+
+    @nn.compact
+    def __call__(self, x):
+        res = SkeletonConv(self.topo, 4, 2, 1, name="residual_0")(x)
+        res = nn.GroupNorm(num_groups=10, epsilon=1e-5, name="residual_1")(res)
+        out = res + SkeletonConv(self.topo, 1, 2, 0, name="shortcut")(x)
+        if self.topo.pooled:
+            out = out @ jnp.asarray(self.topo.pool_matrix()).T
+        return jnp.tanh(out)
+
+
+class LocalEncoder(nn.Module):
+    """rot6d [B, T, 330] -> features [B, T/16, 240] (T a multiple of 16)."""
+
+    cfg: FGDConfig
+    parents: tuple = tuple(PARENTS)
+
+    @nn.compact
+    def __call__(self, x):
+        if x.shape[-1] != self.cfg.in_dim:
+            raise ValueError(f"FGD encoder input has {x.shape[-1]} channels; it needs {self.cfg.in_dim} (55 joints x rot6d)")
+        for i, topo in enumerate(encoder_topology(self.cfg, self.parents)):
+            x = SkeletonResidual(topo, name=f"layers_{i}_0")(x)
+        return x
+
+
+def _conv3(features, name):
+    return nn.Conv(features, (3,), padding=((1, 1),), name=name)
+
+
+class _ResBlock(nn.Module):
+    channels: int
+
+    @nn.compact
+    def __call__(self, x):
+        h = jax.nn.leaky_relu(_conv3(self.channels, "model_0")(x), 0.2)
+        return x + _conv3(self.channels, "model_2")(h)
+
+
+class FGDDecoder(nn.Module):
+    """EMAGE VQDecoderV3: [B, T/16, 240] -> [B, T, 330]."""
+
+    cfg: FGDConfig
+
+    @nn.compact
+    def __call__(self, z):
+        cfg = self.cfg
+        z = _ResBlock(cfg.length, name="main_0")(z)
+        z = _ResBlock(cfg.length, name="main_1")(z)
+        idx = 2
+        for i in range(cfg.layers):
+            z = jnp.repeat(z, 2, axis=1)
+            out = cfg.length if i < cfg.layers - 1 else cfg.in_dim
+            z = jax.nn.leaky_relu(_conv3(out, f"main_{idx + 1}")(z), 0.2)
+            idx += 3
+        return _conv3(cfg.in_dim, f"main_{idx}")(z)
+
+
+class FGDAutoencoder(nn.Module):
+    """EMAGE VAESKConv (not variational): ``encode`` [B, T, 330] -> [B, T/16, 240]; ``__call__`` reconstructs."""
+
+    cfg: FGDConfig = FGDConfig()
+    parents: tuple = tuple(PARENTS)
+
+    def setup(self):
+        self.encoder = LocalEncoder(self.cfg, self.parents)
+        self.decoder = FGDDecoder(self.cfg)
+        self.fc_mu = nn.Dense(self.cfg.length)  # present in EMAGE's checkpoint; unused (variational=False)
+        self.fc_logvar = nn.Dense(self.cfg.length)
+
+    def encode(self, x):
+        return self.encoder(x)
+
+    def __call__(self, x):
+        z = self.encoder(x)
+        if self.is_initializing():  # create fc_mu / fc_logvar so the tree matches EMAGE's state_dict
+            self.fc_mu(z), self.fc_logvar(z)
+        return self.decoder(z)
