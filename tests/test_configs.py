@@ -8,7 +8,9 @@ from magjax.config import apply_override, load_config, to_dataclass
 from magjax.data.beat2 import Beat2DataConfig
 from magjax.data.prepare import PrepareConfig
 from magjax.data.synthetic import SyntheticConfig
+from magjax.models.fgd_encoder import FGDConfig
 from magjax.models.mar import MMAGConfig
+from magjax.train.fgd_task import FGDLoss
 from magjax.models.motion_vae import MTAVAEConfig
 from magjax.train.mmag_task import MMAGTrainConfig
 from magjax.models.vae_losses import LossWeights
@@ -25,6 +27,7 @@ TARGETS = {
     "beat2.py": Beat2DataConfig,
     "prepare.py": {"data": Beat2DataConfig, "prepare": PrepareConfig},
     "mtavae_beat2.py": {"model": MTAVAEConfig, "loss": LossWeights, "optim": OptimConfig, "train": TrainConfig},
+    "fgd_evaluator.py": {"model": FGDConfig, "loss": FGDLoss, "optim": OptimConfig, "train": TrainConfig},
     "mag_beat2.py": {"model": MMAGConfig, "stage2": MMAGTrainConfig, "optim": OptimConfig, "train": TrainConfig},
 }
 SCALAR_KEYS = {"variant", "use_hubert"}  # plain settings, not dataclass sections
