@@ -4,9 +4,10 @@ Now: make the synthetic BEAT2-format corpus, read every sequence back through th
 one test sequence into per-part 6D rotations and back (forward kinematics, foot contact), prepare the
 feature cache and draw a training batch from the loader, train the stage-1 motion VAE (tiny, no
 contrastive targets: the synthetic corpus has no audio-text embedder) and report its test
-reconstruction, train stage 2 (MMAG, tiny) on it, and generate motion for every held-out test wav.
-Evaluation and rendering join here as they land. Re-running reuses the corpus, the cache and the
-trained checkpoints.
+reconstruction, train stage 2 (MMAG, tiny) on it, generate motion for every held-out test wav, train
+an FGD evaluator and print the metric table (with the controls that tell whether the model listens),
+and render a video with sound of the first test sequence next to its ground truth. Re-running reuses
+the corpus, the cache, the trained checkpoints and the evaluation.
 """
 
 from __future__ import annotations
@@ -41,11 +42,11 @@ def run_demo(out: str = "demo_out", quick: bool = False) -> dict:
     cfg = SyntheticConfig(speakers=2, minutes=0.6, clip_seconds=12.0) if quick else SyntheticConfig()
     os.makedirs(out, exist_ok=True)
     root, reused = _corpus(out, cfg)
-    print(f"[1/6] synthetic corpus (not BEAT2): {root} ({'reused' if reused else 'written'})")
+    print(f"[1/8] synthetic corpus (not BEAT2): {root} ({'reused' if reused else 'written'})")
     corpus = Beat2Corpus(root)
     rows = corpus.summary()
     total = sum(r["minutes"] for r in rows)
-    print(f"[2/6] read back {sum(r['sequences'] for r in rows)} sequences, {total:.1f} min:")
+    print(f"[2/8] read back {sum(r['sequences'] for r in rows)} sequences, {total:.1f} min:")
     for r in rows:
         print(f"      {r['split']:<6} {r['speaker']:<10} {r['sequences']:>3} seq  {r['minutes']:5.1f} min  {r['words']:>5} words")
     seq = corpus.load(corpus.ids("test")[0])
@@ -70,7 +71,7 @@ def run_demo(out: str = "demo_out", quick: bool = False) -> dict:
         "seconds": round(time.perf_counter() - t0, 2),
     }
     print(
-        f"[3/6] {seq.id}: {seq.num_frames} frames -> parts {report['part_dims']}, round trip "
+        f"[3/8] {seq.id}: {seq.num_frames} frames -> parts {report['part_dims']}, round trip "
         f"{report['part_roundtrip_max_error_deg']:.1e} deg, feet in contact {100 * report['foot_contact_fraction']:.0f}% of frames"
     )
     cache = os.path.join(out, "cache")
@@ -82,21 +83,60 @@ def run_demo(out: str = "demo_out", quick: bool = False) -> dict:
     report["cache"] = cache
     report["windows"] = {k: v["windows"] for k, v in manifest["splits"].items()}
     report["batch_shapes"] = {k: list(v.shape) for k, v in batch.items()}
-    print(f"[4/6] feature cache {cache} in {time.perf_counter() - t1:.1f} s: windows {report['windows']}; "
+    print(f"[4/8] feature cache {cache} in {time.perf_counter() - t1:.1f} s: windows {report['windows']}; "
           f"a batch: {report['batch_shapes']}")
     report["stage1"] = _train_stage1(cache, os.path.join(out, "runs", "vae"), quick)
-    print(f"[5/6] stage 1 (VAE, tiny) {report['stage1']['workdir']}: {report['stage1']['steps']} steps, test reconstruction "
+    print(f"[5/8] stage 1 (VAE, tiny) {report['stage1']['workdir']}: {report['stage1']['steps']} steps, test reconstruction "
           f"{report['stage1']['test_angle_deg']:.2f} deg/joint (untrained {report['stage1']['untrained_angle_deg']:.1f})")
     report["stage2"] = _train_and_generate(root, cache, os.path.join(out, "runs"), os.path.join(out, "generated"), quick)
-    print(f"[6/6] stage 2 (MMAG, tiny) {report['stage2']['workdir']}: {report['stage2']['steps']} steps; generated "
+    print(f"[6/8] stage 2 (MMAG, tiny) {report['stage2']['workdir']}: {report['stage2']['steps']} steps; generated "
           f"{len(report['stage2']['outputs'])} test sequences into {os.path.join(out, 'generated')} "
           f"({report['stage2']['generate_seconds']:.1f} s)")
+    report["evaluation"] = _evaluate(cache, os.path.join(out, "runs"), quick)
+    print(f"[7/8] evaluation ({report['evaluation']['evaluator']}):")
+    print(report["evaluation"]["table"])
+    report["video"] = _render(report["stage2"]["outputs"][0], root, os.path.join(out, "video.mp4"), quick)
+    print(f"[8/8] video with sound: {report['video']['path']} ({report['video']['seconds']:.1f} s, generated | ground truth)")
     report["seconds"] = round(time.perf_counter() - t0, 2)
     with open(os.path.join(out, "report.json"), "w") as fh:
         json.dump(report, fh, indent=1)
     print(f"report: {os.path.join(out, 'report.json')}  ({report['seconds']:.1f} s)")
-    print("next stages (evaluation, rendering) are not built yet.")
+    print(f"results: motions {os.path.join(out, 'generated')}/*.npz, metrics {report['evaluation']['json']}, video {report['video']['path']}")
     return report
+
+
+def _evaluate(cache: str, runs: str, quick: bool) -> dict:
+    from magjax.cli import main
+    from magjax.eval.evaluate import format_table
+
+    ev = os.path.join(runs, "fgd_evaluator")
+    steps = 30 if quick else 300
+    if not os.path.isdir(os.path.join(ev, "checkpoints")):
+        if main(["train", "evaluator", "--config", "configs/fgd_evaluator.py:tiny", "--data", cache, "--workdir", ev,
+                 f"--config.train.steps={steps}", f"--config.optim.total_steps={steps}", "--config.train.eval_every=0",
+                 "--no-progress"]) != 0:
+            raise RuntimeError("training the FGD evaluator failed (see above)")
+    target = os.path.join(runs, "mmag", "evaluation", "evaluation.json")
+    if not os.path.exists(target):
+        from magjax.eval.evaluate import evaluate, write_report
+        from magjax.sampling import SamplerConfig
+
+        sampler = SamplerConfig(num_iter=4, diffusion_steps="10") if quick else SamplerConfig()
+        write_report(evaluate(os.path.join(runs, "mmag"), cache, evaluator=ev, sampler=sampler, controls=True),
+                     os.path.dirname(target))
+    with open(target) as fh:
+        report = json.load(fh)
+    return {"evaluator": report["evaluator"], "json": target, "rows": {r["name"]: {k: r[k] for k in ("fgd", "bc", "diversity")}
+                                                                      for r in report["rows"]}, "table": format_table(report)}
+
+
+def _render(generated: str, root: str, out: str, quick: bool) -> dict:
+    from magjax.render import render
+
+    clip = os.path.splitext(os.path.basename(generated))[0]
+    return render(generated, out, audio=os.path.join(root, "wave16k", f"{clip}.wav"),
+                  compare=os.path.join(root, "smplxflame_30", f"{clip}.npz"), size=160 if quick else 320,
+                  max_seconds=3.0 if quick else None)
 
 
 def _train_stage1(cache: str, workdir: str, quick: bool) -> dict:

@@ -42,6 +42,14 @@ def test_demo_quick_runs_and_reuses(tmp_path, capsys):
     outputs = report["stage2"]["outputs"]
     assert report["stage2"]["steps"] == 60 and len(outputs) == 2
     assert load_motion(outputs[0]).num_frames == 360  # 12 s of test audio -> 12 s of motion
+    rows = report["evaluation"]["rows"]
+    assert {"MAG (this checkpoint)", "ground truth"} <= set(rows) and len(rows) == 5
+    assert rows["ground truth"]["fgd"] < 1e-6 < rows["mean pose (training mean, held still)"]["fgd"]
+    assert "FGD x10" in first and "| MAG (this checkpoint) |" in first  # the table is printed
+    import imageio_ffmpeg
+
+    frames, seconds = imageio_ffmpeg.count_frames_and_secs(report["video"]["path"])
+    assert frames == 90 and report["video"]["audio"]  # the quick demo renders 3 s with sound
     assert main(["demo", "--quick", "--out", str(out)]) == 0
     assert "(reused)" in capsys.readouterr().out
 

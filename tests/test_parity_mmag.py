@@ -50,10 +50,11 @@ def test_fusion_parity(kind, hubert, text):
     assert jax.tree.structure(back) == jax.tree.structure(jax.tree.map(np.asarray, params))
 
 
-def test_mmag_parity_with_injected_mask_and_dropout():
+@pytest.mark.parametrize("attn_window", [0, 2])
+def test_mmag_parity_with_injected_mask_and_dropout(attn_window):
     fusion = FusionConfig(width=16, low_dim=5, hubert_dim=10, text=True, vocab_size=30, text_dim=8, heads=2, local_window=3)
     cfg = MMAGConfig(token_dim=12, length=10, width=24, enc_depth=2, dec_depth=2, heads=3, buffer=3, num_speakers=4,
-                     fusion=fusion, diffloss=DiffLossConfig(width=16, depth=2, learn_sigma=True))
+                     fusion=fusion, diffloss=DiffLossConfig(width=16, depth=2, learn_sigma=True), attn_window=attn_window)
     low, hub, words = _inputs(fusion, b=3, t=10)
     rng = np.random.default_rng(1)
     tokens = rng.normal(size=(3, 10, 12)).astype(np.float32)

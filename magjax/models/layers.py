@@ -83,3 +83,13 @@ def band_mask(length: int, window: int):
 def key_mask(valid):
     """[B, S] bool of valid keys -> [B, 1, S, S] attention mask (every query sees the valid keys)."""
     return jnp.broadcast_to(valid[:, None, None, :], (valid.shape[0], 1, valid.shape[1], valid.shape[1]))
+
+
+def window_mask(buffer: int, length: int, window: int):
+    """[1, 1, Nb + L, Nb + L] bool for MMAG's optional local attention: token i may attend to token j when
+    |i - j| <= window; the Nb buffer tokens attend to and are seen by everything."""
+    n = buffer + length
+    i = jnp.arange(n)
+    near = jnp.abs(i[:, None] - i[None, :]) <= window
+    buf = (i[:, None] < buffer) | (i[None, :] < buffer)
+    return (near | buf)[None, None]

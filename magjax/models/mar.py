@@ -21,7 +21,7 @@ import numpy as np
 
 from magjax.models.diffloss import DiffLossConfig, SimpleMLPAdaLN
 from magjax.models.fusion import Fusion, FusionConfig
-from magjax.models.layers import Block, key_mask
+from magjax.models.layers import Block, key_mask, window_mask
 
 _normal = nn.initializers.normal(0.02)
 _xavier = nn.initializers.xavier_uniform()
@@ -40,6 +40,9 @@ class MMAGConfig:
         "sincos" (1-D sine-cosine over the buffer + L positions, MAE's fixed table used as an init). At
         the tiny size neither made attention local within 1500-5000 steps (BENCHMARKS.md, "Does stage 2
         listen"), so MAR's choice stays the default.
+      attn_window: 0 = full attention (MAR); > 0 limits token-token attention in the encoder and decoder to
+        |i - j| <= attn_window frames (buffer tokens stay global). A locality prior for small data, where
+        the full-attention tiny model memorised training windows instead of reading its neighbours.
     """
 
     token_dim: int = 192
@@ -53,6 +56,7 @@ class MMAGConfig:
     fusion: FusionConfig = FusionConfig()
     diffloss: DiffLossConfig = DiffLossConfig(token_dim=192, cond_dim=512, width=512, depth=3, learn_sigma=False)
     pos_init: str = "normal"
+    attn_window: int = 0
 
     def __post_init__(self):
         if self.pos_init not in ("sincos", "normal"):
@@ -118,6 +122,9 @@ class MMAG(nn.Module):
         x = self.z_proj_ln(jnp.concatenate([buf, x], axis=1) + self.enc_pos)
         valid = jnp.concatenate([jnp.ones((b, cfg.buffer), bool), ~mask], axis=1)
         attn = key_mask(valid)
+        local = window_mask(cfg.buffer, cfg.length, cfg.attn_window) if cfg.attn_window > 0 else None
+        if local is not None:
+            attn = attn & local
         for blk in self.encoder_blocks:
             x = blk(x, attn)
         x = self.decoder_embed(self.encoder_norm(x))
@@ -126,7 +133,7 @@ class MMAG(nn.Module):
         x = x.at[:, cfg.buffer:].add(keep * self.cond_dec(cond))
         x = x + self.dec_pos
         for blk in self.decoder_blocks:
-            x = blk(x)
+            x = blk(x, local)
         return self.decoder_norm(x)[:, cfg.buffer:] + self.diff_pos
 
     def denoise(self, x, t, z):

@@ -68,6 +68,11 @@ class Block(nn.Module):
         return x + self.mlp(self.norm2(x))
 
 
+def window_mask(buffer, length, window):
+    i = torch.arange(buffer + length)
+    return (((i[:, None] - i[None, :]).abs() <= window) | (i[:, None] < buffer) | (i[None, :] < buffer))[None, None]
+
+
 def band_mask(length, window):
     i = torch.arange(length)
     return ((i[:, None] - i[None, :]).abs() <= window)[None, None]
@@ -145,6 +150,9 @@ class MMAG(nn.Module):
         x = self.z_proj_ln(torch.cat([buf, x], dim=1) + self.encoder_pos_embed_learned)
         valid = torch.cat([torch.ones(b, cfg.buffer, dtype=torch.bool), ~mask], dim=1)
         attn = valid[:, None, None, :].expand(b, 1, valid.shape[1], valid.shape[1])
+        local = window_mask(cfg.buffer, cfg.length, cfg.attn_window) if cfg.attn_window > 0 else None
+        if local is not None:
+            attn = attn & local
         for blk in self.encoder_blocks:
             x = blk(x, attn)
         x = self.decoder_embed(self.encoder_norm(x))
@@ -153,7 +161,7 @@ class MMAG(nn.Module):
         x = torch.cat([x[:, : cfg.buffer], x[:, cfg.buffer:] + keep * self.cond_dec(cond)], dim=1)
         x = x + self.decoder_pos_embed_learned
         for blk in self.decoder_blocks:
-            x = blk(x)
+            x = blk(x, local)
         return self.decoder_norm(x)[:, cfg.buffer:] + self.diffusion_pos_embed_learned
 
     def denoise(self, x, t, z):

@@ -1,0 +1,75 @@
+"""magjax render (mp4 with sound, GIF fallback, side-by-side compare) and magjax export --format bvh."""
+
+import numpy as np
+import pytest
+
+from magjax.body import default_body_model, forward_kinematics
+from magjax.body.skeleton import JOINT_NAMES
+from magjax.cli import main
+from magjax.data.beat2 import load_motion
+from magjax.export import bvh_joint_positions, motion_to_bvh, read_bvh
+
+
+def _clip(tiny_corpus):
+    return tiny_corpus / "smplxflame_30" / "1_alpha_0_1_1.npz", tiny_corpus / "wave16k" / "1_alpha_0_1_1.wav"
+
+
+def test_bvh_parses_back_to_the_same_joint_positions(tiny_corpus, tmp_path):
+    npz, _ = _clip(tiny_corpus)
+    out = tmp_path / "m.bvh"
+    assert main(["export", "--format", "bvh", str(npz), "--out", str(out)]) == 0
+    bvh = read_bvh(str(out))
+    motion = load_motion(npz)
+    assert len(bvh["names"]) == 55 and bvh["motion"].shape == (motion.num_frames, 3 + 55 * 3)
+    assert bvh["frame_time"] == pytest.approx(1 / 30, abs=1e-6)
+    assert bvh["names"][0] == "pelvis" and set(bvh["names"]) == set(JOINT_NAMES)
+    pos = bvh_joint_positions(bvh)
+    order = [bvh["names"].index(n) for n in JOINT_NAMES]
+    ref = np.asarray(forward_kinematics(default_body_model(), motion.poses, motion.betas, trans=motion.trans))
+    np.testing.assert_allclose(pos[:, order], ref, atol=1e-4)  # metres; the BVH is the same pose, frame by frame
+
+
+def test_bvh_scale_and_euler_order(tiny_corpus):
+    motion = load_motion(_clip(tiny_corpus)[0])
+    a, b = motion_to_bvh(motion, default_body_model()), motion_to_bvh(motion, default_body_model(), scale=100.0)
+    line = lambda text, k: text.split("\n")[k]
+    assert "CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation" in a
+    off_a = [float(v) for v in line(a, 7).split()[1:]]
+    off_b = [float(v) for v in line(b, 7).split()[1:]]
+    np.testing.assert_allclose(np.asarray(off_b), 100 * np.asarray(off_a), rtol=1e-4, atol=1e-5)
+
+
+def test_render_mp4_with_audio_and_compare(tiny_corpus, tmp_path):
+    import imageio_ffmpeg
+
+    npz, wav = _clip(tiny_corpus)
+    out = tmp_path / "v.mp4"
+    assert main(["render", str(npz), "--audio", str(wav), "--compare", str(npz), "--out", str(out), "--seconds", "2", "--size", "160"]) == 0
+    n_frames, seconds = imageio_ffmpeg.count_frames_and_secs(str(out))
+    assert n_frames == 60 and seconds == pytest.approx(2.0, abs=0.1)
+    reader = imageio_ffmpeg.read_frames(str(out))
+    meta = next(reader)
+    assert meta["size"] == (160 * 4, 160)  # two tracks x front and side
+    assert "aac" in meta.get("audio_codec", "aac") or meta.get("audio_codec") is None
+    import subprocess
+
+    probe = subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-i", str(out)], capture_output=True, text=True).stderr
+    assert "Audio: aac" in probe and "Video: h264" in probe
+    frame = np.frombuffer(next(reader), np.uint8).reshape(160, 640, 3)
+    assert (frame < 200).any(axis=-1).mean() > 0.005  # the skeleton is drawn
+
+
+def test_render_gif_fallback(tiny_corpus, tmp_path):
+    from PIL import Image
+
+    npz, _ = _clip(tiny_corpus)
+    out = tmp_path / "v.gif"
+    assert main(["render", str(npz), "--out", str(out), "--seconds", "1", "--size", "96"]) == 0
+    img = Image.open(out)
+    assert img.n_frames == 15 and img.size == (192, 96)
+
+
+def test_render_and_export_bad_inputs(tmp_path, capsys):
+    assert main(["render", str(tmp_path / "none.npz"), "--out", str(tmp_path / "v.mp4")]) == 2
+    assert "none.npz" in capsys.readouterr().err
+    assert main(["export", "--format", "bvh", str(tmp_path / "none.npz"), "--out", str(tmp_path / "m.bvh")]) == 2
