@@ -11,7 +11,9 @@ Variants:
   no_hgat   "MAG (wo HGAT)": an MLP over the concatenated features instead of HGAT
   no_text   "MAG (w HGAT, wo Text)"
   no_hubert HGAT without the HuBERT branch (for caches without HuBERT features)
-Add ",tiny" for the CPU size (width 64, 1+1 blocks, head 64 x 2, batch 16, 300 steps).
+Add ",tiny" for the CPU size (width 64, 1+1 blocks, head 64 x 2, batch 16, 300 steps, local token
+attention of +-4 frames: with full attention the tiny model memorised training windows instead of
+reading its neighbours; BENCHMARKS.md "Does stage 2 listen").
 """
 
 import ml_collections
@@ -41,7 +43,7 @@ def get_config(arg=None):
     steps = 300 if tiny else 200_000
     # token_dim, length, num_speakers and the fusion's input sizes are set from the stage-1 run and the cache
     model = MMAGConfig(width=width, enc_depth=1 if tiny else 6, dec_depth=1 if tiny else 6, heads=2 if tiny else 8,
-                       buffer=4 if tiny else 8, fusion=fusion, diffloss=head)
+                       buffer=4 if tiny else 8, fusion=fusion, diffloss=head, attn_window=4 if tiny else 0)
     train = TrainConfig(batch_size=16, steps=steps, log_every=25, eval_every=100, ckpt_every=100, eval_batches=2) if tiny \
         else TrainConfig(batch_size=120, steps=steps, log_every=100, eval_every=2000, ckpt_every=2000)
     optim = OptimConfig(lr=1e-3 if tiny else 2e-4, b1=0.9, b2=0.95, weight_decay=0.02, total_steps=steps,

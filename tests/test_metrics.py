@@ -97,3 +97,23 @@ def test_joint_speed():
     x = np.zeros((5, 1, 3))
     x[:, 0, 0] = np.arange(5) * 0.1
     np.testing.assert_allclose(M.joint_speed(x), 3.0)  # 0.1 m per frame at 30 fps
+
+
+def test_wrist_loudness_correlation_known_answers():
+    from magjax.eval.metrics import loudness_envelope, wrist_loudness_correlation
+
+    sr, n = 16000, 300  # 10 s
+    t = np.arange(sr * 10) / sr
+    env = 0.5 + 0.5 * np.sin(2 * np.pi * 0.3 * t)  # slow loudness swell
+    audio = (env * np.sin(2 * np.pi * 220 * t)).astype(np.float32)
+    loud = loudness_envelope(audio, n)
+    assert np.corrcoef(loud, np.interp(np.arange(n) / 30, t, np.log(env * 0.707 + 1e-4)))[0, 1] > 0.95
+    joints = np.zeros((n, 55, 3))
+    joints[:, 20:22, 1] = loud[:, None]  # hands rise exactly with loudness
+    assert wrist_loudness_correlation(joints, audio) == pytest.approx(1.0, abs=1e-9)
+    joints[:, 20:22, 1] = -loud[:, None]
+    assert wrist_loudness_correlation(joints, audio) == pytest.approx(-1.0, abs=1e-9)
+    joints[:, 20:22, 1] = np.random.default_rng(0).normal(size=(n, 1))
+    assert abs(wrist_loudness_correlation(joints, audio)) < 0.2  # unrelated motion
+    joints[:, 20:22, 1] = 0.3
+    assert wrist_loudness_correlation(joints, audio) == 0.0  # still hands: defined as no coupling

@@ -11,6 +11,8 @@ Protocol (EMAGE's, beat2_emage.md sections 5-6):
   training split (with translation, as EMAGE's ``mean_vel_smplxflame_30.npy``); EMAGE's original recipe
   (sigma 0.3 s, threshold 0.3, its 60-frame index offset); dataset BC weighted by T - 120.
 * Diversity: EMAGE's L1div over the 55 joints of the method's motion.
+* wrist-loudness r: magjax's frame-by-frame audio-motion coupling diagnostic
+  (``metrics.wrist_loudness_correlation``), reported next to the literature metrics, never instead.
 * ``setting="show"``: TalkSHOW's evaluation (upper body and hands): BC sigma 0.5 s, Diversity over the
   upper-body and hand joints, FGD on rot6d with the lower body and root set to identity.
 
@@ -95,7 +97,8 @@ def evaluate(checkpoint: str, cache_path: str, *, split: str = "test", evaluator
 
     from magjax.data.beat2 import Beat2Corpus
     from magjax.data.cache import FeatureCache
-    from magjax.eval.metrics import beat_consistency, dataset_beat_consistency, frechet_distance, joint_speed, l1_diversity
+    from magjax.eval.metrics import (beat_consistency, dataset_beat_consistency, frechet_distance, joint_speed, l1_diversity,
+                                     wrist_loudness_correlation)
     from magjax.train.checkpoint import find_checkpoints
     from magjax.train.fgd_task import load_evaluator
 
@@ -160,11 +163,12 @@ def evaluate(checkpoint: str, cache_path: str, *, split: str = "test", evaluator
               "sequences": [s.id for s in test], "frames": [s.num_frames for s in test], "table_scale": TABLE_SCALE,
               "rows": [], **extra}
     for row in rows:
-        bc_seq, joints_all, feats = [], [], []
+        bc_seq, joints_all, feats, coupling = [], [], [], []
         for s, motions in zip(test, row.motions):
             scores = []
             for poses in motions:
                 j = fk(poses, s.motion.betas)
+                coupling.append(wrist_loudness_correlation(j, s.audio))
                 scores.append(beat_consistency(j, s.audio, mean_velocity=mean_vel, sigma=es.sigma, threshold=es.threshold,
                                                emage_offset=es.emage_offset))
                 joints_all.append(j if es.joints is None else j[:, list(es.joints)])
@@ -172,7 +176,8 @@ def evaluate(checkpoint: str, cache_path: str, *, split: str = "test", evaluator
             bc_seq.append(float(np.mean(scores)))
         fgd = frechet_distance(gt_feats, np.concatenate(feats))
         report["rows"].append({"name": row.name, "fgd": fgd, "bc": dataset_beat_consistency(bc_seq, report["frames"]),
-                               "diversity": l1_diversity(joints_all), "bc_per_sequence": bc_seq})
+                               "diversity": l1_diversity(joints_all), "bc_per_sequence": bc_seq,
+                               "wrist_loudness_r": float(np.mean(coupling))})
     return report
 
 
@@ -215,15 +220,17 @@ def _baselines(corpus, test, seed) -> list[Row]:
 def format_table(report: dict) -> str:
     sc = report["table_scale"]
     rec = report.get("reconstruction")
-    head = f"| method | FGD x{sc['fgd']:g} (lower is better) | BC x{sc['bc']:g} (higher) | Diversity (higher) |"
+    head = (f"| method | FGD x{sc['fgd']:g} (lower is better) | BC x{sc['bc']:g} (higher) | Diversity (higher) "
+            f"| wrist-loudness r (diagnostic) |")
     lines = [f"{report['kind']} checkpoint {report['checkpoint']}",
              f"{report['split']} split: {len(report['sequences'])} sequences, {sum(report['frames']) / 30 / 60:.1f} min; "
              f"setting {report['setting']['name']} (BC sigma {report['setting']['sigma']} s); samples per sequence {report['samples']}",
              f"FGD evaluator: {report['evaluator']}",
              f"Scale: published tables print FGD x10 and BC x10 (EMAGE's and MAG's convention; raw values in the JSON).",
-             "", head + (" Rec (rot6d MSE) |" if rec else ""), "|---|---|---|---|" + ("---|" if rec else "")]
+             "", head + (" Rec (rot6d MSE) |" if rec else ""), "|---|---|---|---|---|" + ("---|" if rec else "")]
     for r in report["rows"]:
-        cells = [r['name'], f"{max(r['fgd'], 0.0) * sc['fgd']:.3f}", f"{r['bc'] * sc['bc']:.3f}", f"{r['diversity'] * sc['diversity']:.3f}"]
+        cells = [r['name'], f"{max(r['fgd'], 0.0) * sc['fgd']:.3f}", f"{r['bc'] * sc['bc']:.3f}", f"{r['diversity'] * sc['diversity']:.3f}",
+                 f"{r.get('wrist_loudness_r', float('nan')):+.3f}"]
         if rec:
             cells.append(f"{rec['rec_mse']:.5f}" if r["name"].startswith("reconstruction") else "")
         lines.append("| " + " | ".join(cells) + " |")

@@ -127,3 +127,28 @@ def l1_diversity(joints_list) -> float:
         total += float(np.abs(x - x.mean(0)).sum())
         frames += len(x)
     return total / frames
+
+
+def loudness_envelope(audio, n_frames: int, sample_rate: int = 16000, fps: int = 30) -> np.ndarray:
+    """[n_frames] log RMS loudness (100 ms frames every 10 ms, read at the motion frame times)."""
+    import librosa
+
+    hop = sample_rate // 100
+    rms = librosa.feature.rms(y=np.asarray(audio, np.float32), frame_length=sample_rate // 10, hop_length=hop)[0]
+    t = np.arange(n_frames) / fps * 100.0
+    return np.interp(t, np.arange(len(rms)), np.log(rms + 1e-4))
+
+
+def wrist_loudness_correlation(joints, audio, *, sample_rate: int = 16000, fps: int = 30) -> float:
+    """magjax's audio-motion coupling diagnostic (not a literature metric): Pearson r between the loudness
+    envelope and the mean wrist height above the pelvis (joints 20, 21 vs 0) over the sequence.
+
+    Speakers raise their hands as they speak up; the synthetic corpus builds that in (r ~ 0.5 in its
+    ground truth). Unlike BC it compares the two signals frame by frame, so motion generated from
+    shuffled audio scores ~0 against the true audio while jitter does not raise it."""
+    j = np.asarray(joints, np.float64)
+    height = j[:, 20:22, 1].mean(1) - j[:, 0, 1]
+    loud = loudness_envelope(audio, len(j), sample_rate, fps)
+    if np.std(height) < 1e-9 or np.std(loud) < 1e-9:
+        return 0.0
+    return float(np.corrcoef(height, loud)[0, 1])
