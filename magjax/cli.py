@@ -256,8 +256,12 @@ def cmd_evaluate(args, overrides) -> int:
 
 # ------------------------------------------------------------------------------------ render, export
 def cmd_render(args, overrides) -> int:
-    from magjax.render import render
+    from magjax.render import render, still
 
+    if args.still is not None:
+        path = still(args.motion, args.out, t=args.still, compare=args.compare, smplx_model=args.smplx_model, size=args.size)
+        print(f"{path}: the frame at {args.still:.2f} s")
+        return 0
     out = render(args.motion, args.out, audio=args.audio, compare=args.compare, smplx_model=args.smplx_model, size=args.size,
                  max_seconds=args.seconds)
     print(f"{out['path']}: {out['frames']} frames ({out['seconds']:.1f} s){', with audio' if out['audio'] else ''}")
@@ -424,6 +428,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--smplx-model", help="SMPL-X model .npz for the joints (default built-in skeleton)")
     p.add_argument("--size", type=int, default=360, help="pixels per panel (default 360)")
     p.add_argument("--seconds", type=float, help="render only the first N seconds")
+    p.add_argument("--still", type=float, metavar="T", help="write only the frame at T seconds as a PNG (--out x.png)")
     p.add_argument("--out", required=True, help="output .mp4 (or .gif)")
     p.set_defaults(func=cmd_render)
 

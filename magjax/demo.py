@@ -133,10 +133,14 @@ def _evaluate(cache: str, runs: str, quick: bool) -> dict:
 def _render(generated: str, root: str, out: str, quick: bool) -> dict:
     from magjax.render import render
 
+    from magjax.render import still
+
     clip = os.path.splitext(os.path.basename(generated))[0]
-    return render(generated, out, audio=os.path.join(root, "wave16k", f"{clip}.wav"),
-                  compare=os.path.join(root, "smplxflame_30", f"{clip}.npz"), size=160 if quick else 320,
+    gt = os.path.join(root, "smplxflame_30", f"{clip}.npz")
+    info = render(generated, out, audio=os.path.join(root, "wave16k", f"{clip}.wav"), compare=gt, size=160 if quick else 320,
                   max_seconds=3.0 if quick else None)
+    info["still"] = still(generated, os.path.splitext(out)[0] + "_still.png", t=2.0, compare=gt, size=160 if quick else 320)
+    return info
 
 
 def _train_stage1(cache: str, workdir: str, quick: bool) -> dict:
@@ -174,7 +178,7 @@ def _train_and_generate(root: str, cache: str, runs: str, out_dir: str, quick: b
     from magjax.train.mmag_task import build_task
     from magjax.train.optim import OptimConfig
 
-    steps = 60 if quick else 300
+    steps = 60 if quick else 800  # from ~800 steps the tiny model follows the audio (BENCHMARKS.md)
     c = load_config("configs/mag_beat2.py:mag,tiny", [f"--config.train.steps={steps}", f"--config.optim.total_steps={steps}",
                                                      "--config.train.eval_every=0"])
     fc = FeatureCache(cache)

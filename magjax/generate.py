@@ -103,6 +103,21 @@ class Generator:
         z = z.reshape(1, z.shape[1], len(vae.cfg.parts), -1)
         return {p: np.asarray(v[0]) for p, v in vae.model.apply({"params": self.task.frozen["vae"]}, z, method=MTAVAE.decode).items()}
 
+    def decode_chunked(self, tokens: np.ndarray, chunk: int = 2048, context: int = 64) -> dict:
+        """``decode`` in chunks of ``chunk`` frames with ``context`` frames either side, keeping each chunk's
+        centre: equal to decoding the whole sequence (the decoders' receptive field is a few frames, far
+        below ``context``) with memory bounded by the chunk, not the file."""
+        n = len(tokens)
+        if n <= chunk + 2 * context:
+            return self.decode(tokens)
+        out: dict = {}
+        for start in range(0, n, chunk):
+            a, b = max(0, start - context), min(n, start + chunk + context)
+            part = self.decode(tokens[a:b])
+            for k, v in part.items():
+                out.setdefault(k, []).append(v[start - a : start - a + min(chunk, n - start)])
+        return {k: np.concatenate(v) for k, v in out.items()}
+
     # ------------------------------------------------------------------ long form
     def generate(self, audio: np.ndarray, *, speaker: int, words=None, seed: int = 0, sampler: SamplerConfig = SamplerConfig(),
                  seed_parts: dict | None = None, progress: bool = False) -> Motion:
@@ -138,7 +153,7 @@ class Generator:
             seed_tokens = np.zeros_like(seed_tokens)
             seed_tokens[:n_seed] = tokens[-n_seed:]
         latents = np.concatenate(out_tokens)[:n]
-        parts = self.decode(latents)
+        parts = self.decode_chunked(latents)
         rot6d, trans, _ = merge_parts({p: jnp.asarray(v) for p, v in parts.items()})
         poses = np.asarray(rot6d_to_axis_angle(rot6d)).reshape(n, 165).astype(np.float32)
         return Motion(poses, np.asarray(trans, np.float32), np.zeros(300, np.float32), np.zeros((n, 100), np.float32), 30)

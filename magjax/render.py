@@ -1,7 +1,9 @@
 """``magjax render``: a skeleton video of a BEAT2-format motion, front and side views, audio muxed in.
 
-Joint positions come from forward kinematics (the built-in skeleton, or an SMPL-X model file). Frames
-are drawn with Pillow (lines per bone, thicker for the body, thin for the fingers) and encoded by the
+Joint positions come from forward kinematics (the built-in skeleton, or an SMPL-X model file). With an
+SMPL-X model file the body is drawn as a shaded mesh instead (vertices from the ``smplx`` package, the
+``torch`` extra; faces painted back to front, Lambert shading by the face normal). Frames are drawn
+with Pillow (lines per bone, thicker for the body, thin for the fingers) and encoded by the
 ffmpeg binary of the ``imageio-ffmpeg`` wheel (H.264 + AAC), so nothing needs a system install. Without
 ffmpeg (or with ``.gif`` as the output suffix) an animated GIF is written instead (no sound).
 
@@ -34,7 +36,7 @@ def _frame_box(points: list[np.ndarray], margin: float = 0.15):
     return centre, half
 
 
-def draw_frames(tracks: dict[str, np.ndarray], size: int = 360):
+def draw_frames(tracks: dict[str, np.ndarray], size: int = 360, start: int = 0):
     """Yield RGB frames [H, W, 3] uint8: for each track (name -> joints [T, 55, 3]) a front and a side
     panel of ``size`` x ``size`` pixels, tracks side by side; a fixed camera per panel over the clip."""
     from PIL import Image, ImageDraw
@@ -62,7 +64,65 @@ def draw_frames(tracks: dict[str, np.ndarray], size: int = 360):
                     d.line([tuple(px[parent]), tuple(px[j])], fill=colour, width=w)
                 d.ellipse([tuple(px[15] - 6), tuple(px[15] + 6)], outline=colour, width=2)  # head
                 d.text((x0 + 6, 4), f"{k} - {v}", fill=(90, 90, 90))
-            d.text((6, size - 14), f"{t / 30:6.2f} s", fill=(90, 90, 90))
+            d.text((6, size - 14), f"{(start + t) / 30:6.2f} s", fill=(90, 90, 90))
+        yield np.asarray(img)
+
+
+def mesh_vertices(smplx_model: str, motion, n: int, body) -> tuple[np.ndarray, np.ndarray]:
+    """SMPL-X vertices [n, V, 3] of ``motion`` (its betas, expressions and translation) and faces [F, 3]."""
+    try:
+        import smplx
+        import torch
+    except ImportError:
+        raise DataError("mesh rendering needs the torch extra (pip install 'magjax[torch]'); without --smplx-model a skeleton is drawn") from None
+    model = smplx.create(smplx_model, model_type="smplx", use_pca=False, num_betas=body.num_betas,
+                         num_expression_coeffs=body.num_expressions, batch_size=n)
+    p = torch.from_numpy(np.ascontiguousarray(motion.poses[:n], np.float32))
+    betas = np.zeros((n, body.num_betas), np.float32)
+    k = min(body.num_betas, motion.betas.shape[-1])
+    betas[:, :k] = motion.betas[..., :k]
+    expr = np.zeros((n, body.num_expressions), np.float32)
+    k = min(body.num_expressions, motion.expressions.shape[-1])
+    expr[:, :k] = motion.expressions[:n, :k]
+    with torch.no_grad():
+        out = model(betas=torch.from_numpy(betas), expression=torch.from_numpy(expr),
+                    transl=torch.from_numpy(np.ascontiguousarray(motion.trans[:n], np.float32)),
+                    global_orient=p[:, 0:3], body_pose=p[:, 3:66], jaw_pose=p[:, 66:69], leye_pose=p[:, 69:72],
+                    reye_pose=p[:, 72:75], left_hand_pose=p[:, 75:120], right_hand_pose=p[:, 120:165])
+    return out.vertices.numpy(), np.asarray(model.faces, np.int64)
+
+
+def draw_mesh_frames(tracks: dict[str, tuple[np.ndarray, np.ndarray]], size: int = 360, start: int = 0):
+    """Like ``draw_frames`` for meshes: tracks name -> (vertices [T, V, 3], faces [F, 3])."""
+    from PIL import Image, ImageDraw
+
+    names = list(tracks)
+    n = min(len(v[0]) for v in tracks.values())
+    views = ("front", "side")
+    boxes = {v: _frame_box([_project(tracks[k][0][:n:max(1, n // 30)], v) for k in names]) for v in views}
+    light = np.asarray([0.3, 0.4, 1.0]) / np.linalg.norm([0.3, 0.4, 1.0])
+    for t in range(n):
+        img = Image.new("RGB", (size * len(views) * len(names), size), (250, 250, 250))
+        d = ImageDraw.Draw(img)
+        for i, k in enumerate(names):
+            verts, faces = tracks[k]
+            base = np.asarray(COLOURS.get(k, (200, 80, 40)), np.float64)
+            for jv, v in enumerate(views):
+                x0 = (i * len(views) + jv) * size
+                centre, half = boxes[v]
+                cam = verts[t] if v == "front" else verts[t][:, [2, 1, 0]] * [1, 1, -1]  # side: look along -x
+                tri = cam[faces]
+                normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+                normal /= np.linalg.norm(normal, axis=1, keepdims=True) + 1e-12
+                shade = np.clip(np.abs(normal @ light), 0.15, 1.0)
+                order = np.argsort(tri[:, :, 2].mean(1))  # far (small z) first
+                p2 = (_project(verts[t], v) - centre) / half
+                px = np.stack([x0 + (p2[:, 0] + 1) / 2 * size, (1 - (p2[:, 1] + 1) / 2) * size], -1)
+                for f in order:
+                    c = tuple(int(x) for x in base * (0.35 + 0.65 * shade[f]))
+                    d.polygon([tuple(px[a]) for a in faces[f]], fill=c)
+                d.text((x0 + 6, 4), f"{k} - {v}", fill=(90, 90, 90))
+            d.text((6, size - 14), f"{(start + t) / 30:6.2f} s", fill=(90, 90, 90))
         yield np.asarray(img)
 
 
@@ -82,9 +142,8 @@ def render(motion_path: str, out: str, *, audio: str | None = None, compare: str
         n = min(n, int(max_seconds * 30))
     if n < 1:
         raise DataError(f"{motion_path}: no frames to render")
-    joints = {k: np.asarray(forward_kinematics(body, m.poses[:n], m.betas, trans=m.trans[:n])) for k, m in tracks.items()}
     os.makedirs(os.path.dirname(os.path.abspath(out)) or ".", exist_ok=True)
-    frames = draw_frames(joints, size)
+    frames = _frames(tracks, n, body, smplx_model, size)
     if out.lower().endswith(".gif") or not _have_ffmpeg():
         gif = out if out.lower().endswith(".gif") else os.path.splitext(out)[0] + ".gif"
         _write_gif(frames, gif)
@@ -93,11 +152,20 @@ def render(motion_path: str, out: str, *, audio: str | None = None, compare: str
     if audio:
         wav = _audio_for(audio, n / 30)
     try:
-        _write_mp4(frames, out, (size * 2 * len(joints), size), wav)
+        _write_mp4(frames, out, (size * 2 * len(tracks), size), wav)
     finally:
         if wav and wav != audio:
             os.unlink(wav)
     return {"path": out, "frames": n, "seconds": n / 30, "audio": bool(audio)}
+
+
+def _frames(tracks: dict, n: int, body, smplx_model: str | None, size: int, start: int = 0):
+    """Frames of the first ``n`` frames of each motion: a mesh with an SMPL-X model file, else the skeleton."""
+    from magjax.body import forward_kinematics
+
+    if smplx_model:
+        return draw_mesh_frames({k: mesh_vertices(smplx_model, m, n, body) for k, m in tracks.items()}, size, start)
+    return draw_frames({k: np.asarray(forward_kinematics(body, m.poses[:n], m.betas, trans=m.trans[:n])) for k, m in tracks.items()}, size, start)
 
 
 def _have_ffmpeg() -> bool:
@@ -146,22 +214,27 @@ def _write_gif(frames, out: str) -> None:
     os.replace(tmp, out)
 
 
-def still(motion_path: str, out_png: str, *, t: float = 1.0, compare: str | None = None, size: int = 360) -> str:
-    """One frame as a PNG (the README's still)."""
+def still(motion_path: str, out_png: str, *, t: float = 1.0, compare: str | None = None, smplx_model: str | None = None,
+          size: int = 360) -> str:
+    """The frame at ``t`` seconds as a PNG (the README's still)."""
     from PIL import Image
 
-    from magjax.body import default_body_model, forward_kinematics
+    from magjax.body import resolve_body_model
     from magjax.data.beat2 import load_motion
 
-    body = default_body_model()
+    body = resolve_body_model(smplx_model)
     tracks = {"generated": load_motion(motion_path)}
     if compare:
         tracks["ground truth"] = load_motion(compare)
-    joints = {k: np.asarray(forward_kinematics(body, m.poses, m.betas, trans=m.trans)) for k, m in tracks.items()}
-    frames = draw_frames(joints, size)
-    target = int(t * 30)
-    for i, f in enumerate(frames):
-        if i == target:
-            Image.fromarray(f).save(out_png)
-            return out_png
-    raise DataError(f"{motion_path}: shorter than {t} s")
+    target = int(round(t * 30))
+    n = min(m.num_frames for m in tracks.values())
+    if target >= n:
+        raise DataError(f"{motion_path}: {n / 30:.2f} s long; no frame at {t} s")
+    import dataclasses
+
+    window = {k: dataclasses.replace(m, poses=m.poses[target:], trans=m.trans[target:], expressions=m.expressions[target:])
+              for k, m in tracks.items()}
+    frame = next(iter(_frames(window, 1, body, smplx_model, size, target)))
+    os.makedirs(os.path.dirname(os.path.abspath(out_png)) or ".", exist_ok=True)
+    Image.fromarray(frame).save(out_png)
+    return out_png

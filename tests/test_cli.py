@@ -1,4 +1,5 @@
 import json
+import pathlib
 import subprocess
 import sys
 
@@ -50,6 +51,7 @@ def test_demo_quick_runs_and_reuses(tmp_path, capsys):
 
     frames, seconds = imageio_ffmpeg.count_frames_and_secs(report["video"]["path"])
     assert frames == 90 and report["video"]["audio"]  # the quick demo renders 3 s with sound
+    assert pathlib.Path(report["video"]["still"]).stat().st_size > 1000
     assert main(["demo", "--quick", "--out", str(out)]) == 0
     assert "(reused)" in capsys.readouterr().out
 

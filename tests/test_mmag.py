@@ -182,3 +182,14 @@ def test_evaluator_trains_and_evaluate_prints_the_table(stage2, tmp_path, capsys
     assert main(["evaluate", "--checkpoint", str(stage2 / "mmag"), "--data", str(stage2 / "cache"), "--evaluator", str(stage2 / "mmag"),
                  "--no-progress"]) == 2
     assert "a 'mmag' checkpoint; --evaluator needs" in capsys.readouterr().err
+
+
+def test_chunked_decode_equals_whole_decode(stage2):
+    from magjax.generate import Generator
+
+    gen = Generator.load(str(stage2 / "mmag"))
+    tokens = np.random.default_rng(0).normal(size=(700, gen.task.cfg.token_dim)).astype(np.float32)
+    whole = gen.decode(tokens)
+    chunked = gen.decode_chunked(tokens, chunk=200, context=32)
+    for k in whole:
+        np.testing.assert_allclose(chunked[k], whole[k], rtol=1e-5, atol=1e-5)

@@ -69,7 +69,30 @@ def test_render_gif_fallback(tiny_corpus, tmp_path):
     assert img.n_frames == 15 and img.size == (192, 96)
 
 
+def test_render_still_png(tiny_corpus, tmp_path):
+    from PIL import Image
+
+    npz, _ = _clip(tiny_corpus)
+    assert main(["render", str(npz), "--still", "1.5", "--size", "80", "--out", str(tmp_path / "s.png")]) == 0
+    assert Image.open(tmp_path / "s.png").size == (160, 80)
+    assert main(["render", str(npz), "--still", "99", "--out", str(tmp_path / "t.png")]) == 2  # past the end: named
+
+
 def test_render_and_export_bad_inputs(tmp_path, capsys):
     assert main(["render", str(tmp_path / "none.npz"), "--out", str(tmp_path / "v.mp4")]) == 2
     assert "none.npz" in capsys.readouterr().err
     assert main(["export", "--format", "bvh", str(tmp_path / "none.npz"), "--out", str(tmp_path / "m.bvh")]) == 2
+
+
+def test_render_mesh_with_an_smplx_model(tiny_corpus, smplx_model_file, tmp_path):
+    pytest.importorskip("smplx")
+    from PIL import Image
+
+    npz, _ = _clip(tiny_corpus)
+    out = tmp_path / "mesh.gif"
+    assert main(["render", str(npz), "--smplx-model", str(smplx_model_file), "--seconds", "0.2", "--size", "64",
+                 "--out", str(out)]) == 0
+    gif = Image.open(out)
+    assert gif.size == (128, 64) and gif.n_frames == 3
+    pixels = np.asarray(gif.convert("RGB"))
+    assert (pixels.sum(-1) < 600).mean() > 0.02  # filled, shaded faces (not just thin lines)
