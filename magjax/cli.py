@@ -187,30 +187,16 @@ def cmd_train_mmag(args, overrides) -> int:
 
 
 # ------------------------------------------------------------------------------------------ generate
-def cmd_generate(args, overrides) -> int:
-    from magjax.data.audio import load_audio
-    from magjax.data.beat2 import save_motion
-    from magjax.data.speakers import SpeakerSet
-    from magjax.data.textgrid import read_word_intervals
-    from magjax.generate import Generator
-    from magjax.sampling import SamplerConfig
+AUDIO_SUFFIXES = (".wav", ".flac", ".ogg", ".mp3", ".m4a")
 
-    gen = Generator.load(args.checkpoint)
-    audio = load_audio(args.audio)
+
+def cmd_generate(args, overrides) -> int:
+    from magjax.data.speakers import SpeakerSet
+    from magjax.generate import Generator
+
     if args.textgrid and args.transcript:
         raise MagjaxError("give --textgrid or --transcript, not both (the TextGrid already holds the words)")
-    words = read_word_intervals(args.textgrid) if args.textgrid else None
-    if args.transcript:
-        from magjax.data.transcript import spread_transcript
-
-        text = args.transcript
-        if text.startswith("@"):
-            if not os.path.exists(text[1:]):
-                raise MagjaxError(f"transcript file not found: {text[1:]}")
-            text = open(text[1:], encoding="utf-8").read()
-        words = spread_transcript(text, audio)
-    if words is not None and gen.vocab is None:
-        print("note: this checkpoint has no text branch (no_text variant); the words are ignored", file=sys.stderr)
+    gen = Generator.load(args.checkpoint)
     seed_parts = None
     if args.seed_motion:
         from magjax.data.beat2 import load_motion
@@ -222,20 +208,64 @@ def cmd_generate(args, overrides) -> int:
     sset = SpeakerSet.from_json(gen.cache_manifest["speakers"])
     speaker = sset.lookup(args.speaker if args.speaker is not None else sset.speakers[0].id)
     scfg = _sampler_config(args)
+    if not os.path.isdir(args.audio):
+        _generate_one(gen, args, args.audio, args.textgrid, args.out, speaker, scfg, seed_parts)
+        return 0
+    # batch mode: every audio file of the folder -> OUT/<name>.npz; a bad file gets an error line, the batch goes on
+    if args.transcript:
+        raise MagjaxError("--transcript applies to one file; for a folder give --textgrid DIR with <name>.TextGrid files")
+    files = sorted(f for f in os.listdir(args.audio) if f.lower().endswith(AUDIO_SUFFIXES))
+    if not files:
+        raise MagjaxError(f"{args.audio}: no audio files ({', '.join(AUDIO_SUFFIXES)})")
+    failed = 0
+    for f in files:
+        stem = os.path.splitext(f)[0]
+        tg = os.path.join(args.textgrid, stem + ".TextGrid") if args.textgrid else None
+        try:
+            _generate_one(gen, args, os.path.join(args.audio, f), tg if tg and os.path.exists(tg) else None,
+                          os.path.join(args.out, stem + ".npz"), speaker, scfg, seed_parts)
+        except MagjaxError as exc:
+            failed += 1
+            print(f"magjax: error: {f}: {exc}", file=sys.stderr)
+        except Exception as exc:  # noqa: BLE001 - one bad file must not end a batch
+            failed += 1
+            print(f"magjax: error: {f}: unexpected {type(exc).__name__}: {exc} (rerun it alone with --debug)", file=sys.stderr)
+    print(f"{len(files) - failed} of {len(files)} files generated into {args.out}" + (f"; {failed} failed (above)" if failed else ""))
+    return 1 if failed else 0
+
+
+def _generate_one(gen, args, audio_path, textgrid, out, speaker, scfg, seed_parts) -> list[str]:
+    from magjax.data.audio import load_audio
+    from magjax.data.beat2 import save_motion
+    from magjax.data.textgrid import read_word_intervals
+
+    audio = load_audio(audio_path)
+    words = read_word_intervals(textgrid) if textgrid else None
+    if args.transcript:
+        from magjax.data.transcript import spread_transcript
+
+        text = args.transcript
+        if text.startswith("@"):
+            if not os.path.exists(text[1:]):
+                raise MagjaxError(f"transcript file not found: {text[1:]}")
+            text = open(text[1:], encoding="utf-8").read()
+        words = spread_transcript(text, audio)
+    if words is not None and gen.vocab is None:
+        print("note: this checkpoint has no text branch (no_text variant); the words are ignored", file=sys.stderr)
     t0 = time.perf_counter()
     outs = []
     for k in range(args.samples):
         motion = gen.generate(audio, speaker=speaker.index, words=words, seed=args.seed + k, sampler=scfg,
                               seed_parts=seed_parts, progress=not args.no_progress)
-        root, ext = os.path.splitext(args.out)
-        path = args.out if args.samples == 1 else f"{root}_{k}{ext or '.npz'}"
+        root, ext = os.path.splitext(out)
+        path = out if args.samples == 1 else f"{root}_{k}{ext or '.npz'}"
         os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
         save_motion(path, motion)
         outs.append(path)
     seconds = len(audio) / 16000
     print(f"{', '.join(outs)}: {motion.num_frames} frames ({motion.num_frames / 30:.1f} s) for {seconds:.1f} s of audio, "
           f"speaker {speaker.id} ({speaker.name}), {time.perf_counter() - t0:.1f} s")
-    return 0
+    return outs
 
 
 # ------------------------------------------------------------------------------------------ evaluate
@@ -274,6 +304,20 @@ def cmd_export(args, overrides) -> int:
     out = export_bvh(args.motion, args.out, smplx_model=args.smplx_model, scale=args.scale)
     print(f"{out['path']}: BVH, {out['joints']} joints, {out['frames']} frames at 30 fps")
     return 0
+
+
+# ------------------------------------------------------------------------------------------ parity
+def cmd_parity(args, overrides) -> int:
+    from magjax.parity import format_results, run
+
+    results = run(args.modules.split(",") if args.modules else None, seed=args.seed)
+    print(format_results(results))
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump([dataclasses.asdict(r) for r in results], fh, indent=1)
+    failed = [r.module for r in results if not r.ok]
+    print(f"{len(results) - len(failed)} of {len(results)} pass" + (f"; FAILED: {', '.join(failed)}" if failed else ""))
+    return 1 if failed else 0
 
 
 # ---------------------------------------------------------------------------------------------- info
@@ -388,8 +432,10 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Generate gestures for a wav of any rate and channel count, long files window by window "
                        "(64 frames, 4 carried over). Text is optional (--textgrid or --transcript); without it the text branch sees PAD.")
     p.add_argument("--checkpoint", required=True, help="stage-2 workdir (magjax train mmag)")
-    p.add_argument("--audio", required=True, help="speech audio file")
-    p.add_argument("--textgrid", help="word alignment (Praat TextGrid, e.g. from the Montreal Forced Aligner)")
+    p.add_argument("--audio", required=True, help="speech audio file, or a folder of them (batch: OUT is then a folder; "
+                   "a bad file gets an error line and the batch goes on; exit 1 if any failed)")
+    p.add_argument("--textgrid", help="word alignment (Praat TextGrid, e.g. from the Montreal Forced Aligner); for a folder of "
+                   "audio, a folder of <name>.TextGrid")
     p.add_argument("--transcript", help="the spoken text (or @FILE) when there is no TextGrid; words are spread over the "
                    "voiced stretches of the audio by length (approximate timing; see magjax/data/transcript.py)")
     p.add_argument("--speaker", help="speaker id or name (default: the first of the training speaker set)")
@@ -441,6 +487,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scale", type=float, default=1.0, help="length unit: 1 = metres, 100 = centimetres")
     p.add_argument("--out", required=True, help="output .bvh")
     p.set_defaults(func=cmd_export)
+
+    p = sub.add_parser("parity", help="JAX vs the torch reference, every module, one table (needs the torch extra)",
+                       description="Build every module small with random weights, convert them to its torch twin, feed both the "
+                       "same inputs and injected randomness, and compare in fp32 (1e-5 single modules, 1e-4 composite). "
+                       "Exit 1 if any fails.")
+    p.add_argument("--modules", help="comma separated subset of: vae, diffloss, mmag, fgd (default all)")
+    p.add_argument("--seed", type=int, default=0, help="seed of weights and inputs")
+    p.add_argument("--json", help="also write the rows as JSON here")
+    p.set_defaults(func=cmd_parity)
 
     p = sub.add_parser("info", help="read a BEAT2-format corpus and print what is in it",
                        description="Read every selected sequence (checking each file) and print sequences, minutes and words per split and speaker.")

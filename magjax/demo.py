@@ -137,9 +137,15 @@ def _render(generated: str, root: str, out: str, quick: bool) -> dict:
 
     clip = os.path.splitext(os.path.basename(generated))[0]
     gt = os.path.join(root, "smplxflame_30", f"{clip}.npz")
+    still_png = os.path.splitext(out)[0] + "_still.png"
+    if os.path.exists(out) and os.path.exists(still_png) and os.path.getmtime(out) >= os.path.getmtime(generated):
+        import imageio_ffmpeg
+
+        frames, seconds = imageio_ffmpeg.count_frames_and_secs(out)
+        return {"path": out, "frames": frames, "seconds": frames / 30, "audio": True, "still": still_png, "reused": True}
     info = render(generated, out, audio=os.path.join(root, "wave16k", f"{clip}.wav"), compare=gt, size=160 if quick else 320,
                   max_seconds=3.0 if quick else None)
-    info["still"] = still(generated, os.path.splitext(out)[0] + "_still.png", t=2.0, compare=gt, size=160 if quick else 320)
+    info["still"] = still(generated, still_png, t=2.0, compare=gt, size=160 if quick else 320)
     return info
 
 
@@ -186,15 +192,18 @@ def _train_and_generate(root: str, cache: str, runs: str, out_dir: str, quick: b
     task, effective = build_task(c, fc, os.path.join(runs, "vae"))
     out = train(task, to_dataclass(OptimConfig, c.optim), to_dataclass(TrainConfig, c.train), fc, workdir,
                 config_json={"config": json.loads(c.to_json()), "effective": effective}, progress=False)
-    gen = Generator.load(workdir)
     corpus = Beat2Corpus(root)
+    outputs = [os.path.join(out_dir, f"{clip}.npz") for clip in corpus.ids("test")]
+    stamp = os.path.join(out_dir, "checkpoint_step.txt")  # which trained step the outputs came from
+    if out["source"] != "scratch" and all(map(os.path.exists, outputs)) and os.path.exists(stamp) and open(stamp).read() == str(out["step"]):
+        return {"workdir": workdir, "steps": out["step"], "outputs": outputs, "generate_seconds": 0.0, "reused": True}
+    gen = Generator.load(workdir)
     sampler = SamplerConfig(num_iter=4, diffusion_steps="10") if quick else SamplerConfig()
     os.makedirs(out_dir, exist_ok=True)
-    t0, outputs = time.perf_counter(), []
-    for clip in corpus.ids("test"):
+    t0 = time.perf_counter()
+    for clip, path in zip(corpus.ids("test"), outputs):
         seq = corpus.load(clip)
-        motion = gen.generate(seq.audio, speaker=seq.speaker.index, words=seq.words, sampler=sampler)
-        path = os.path.join(out_dir, f"{clip}.npz")
-        save_motion(path, motion)
-        outputs.append(path)
+        save_motion(path, gen.generate(seq.audio, speaker=seq.speaker.index, words=seq.words, sampler=sampler))
+    with open(stamp, "w") as fh:
+        fh.write(str(out["step"]))
     return {"workdir": workdir, "steps": out["step"], "outputs": outputs, "generate_seconds": round(time.perf_counter() - t0, 2)}

@@ -193,3 +193,25 @@ def test_chunked_decode_equals_whole_decode(stage2):
     chunked = gen.decode_chunked(tokens, chunk=200, context=32)
     for k in whole:
         np.testing.assert_allclose(chunked[k], whole[k], rtol=1e-5, atol=1e-5)
+
+
+def test_generate_batch_over_a_folder_reports_bad_files_and_goes_on(stage2, tiny_corpus, tmp_path, capsys):
+    import shutil
+
+    src = tmp_path / "wavs"
+    src.mkdir()
+    for clip in ("1_alpha_0_1_1", "2_bravo_0_2_2"):
+        shutil.copy(tiny_corpus / "wave16k" / f"{clip}.wav", src / f"{clip}.wav")
+    (src / "broken.wav").write_bytes(b"not audio at all")
+    (src / "empty.wav").write_bytes(b"")
+    (src / "notes.txt").write_text("ignored")
+    out = tmp_path / "out"
+    code = main(["generate", "--checkpoint", str(stage2 / "mmag"), "--audio", str(src), "--out", str(out), "--num-iter", "2",
+                 "--steps", "3", "--no-progress"])
+    captured = capsys.readouterr()
+    assert code == 1
+    assert sorted(p.name for p in out.iterdir()) == ["1_alpha_0_1_1.npz", "2_bravo_0_2_2.npz"]
+    assert load_motion(out / "1_alpha_0_1_1.npz").num_frames == 360
+    errors = [ln for ln in captured.err.splitlines() if ln.startswith("magjax: error:")]
+    assert len(errors) == 2 and any("broken.wav" in e for e in errors) and any("empty.wav" in e for e in errors)
+    assert "2 of 4 files generated" in captured.out

@@ -1,0 +1,29 @@
+import json
+
+import pytest
+
+pytest.importorskip("torch")
+
+from magjax import parity  # noqa: E402
+from magjax.cli import main  # noqa: E402
+
+
+def test_magjax_parity_prints_an_all_pass_table(tmp_path, capsys):
+    """The CLI on two of its modules (the per-module parity tests run every module's comparison already;
+    ``magjax parity`` with no --modules runs them all, ~40 s on 2 cores)."""
+    assert set(parity.CHECKS) == {"vae", "diffloss", "mmag", "fgd"}
+    assert main(["parity", "--modules", "diffloss,fgd", "--json", str(tmp_path / "p.json")]) == 0
+    out = capsys.readouterr().out
+    rows = json.loads((tmp_path / "p.json").read_text())
+    names = {r["module"] for r in rows}
+    assert {"diffusion head (SimpleMLPAdaLN)", "DDIM step (eta 0.5, respaced)", "FGD evaluator (EMAGE AESKConv_240_100, converted)"} <= names
+    assert all(r["ok"] for r in rows) and f"{len(rows)} of {len(rows)} pass" in out and "| pass |" in out
+
+
+def test_magjax_parity_fails_loudly(monkeypatch, capsys):
+    bad = lambda seed: [parity._compare("broken module", [1.0, 2.0], [1.0, 2.5], 1e-5)]
+    monkeypatch.setitem(parity.CHECKS, "broken", bad)
+    assert main(["parity", "--modules", "broken"]) == 1
+    assert "FAILED: broken module" in capsys.readouterr().out
+    assert main(["parity", "--modules", "nope"]) == 2
+    assert "unknown parity modules ['nope']" in capsys.readouterr().err
