@@ -117,3 +117,20 @@ def test_wrist_loudness_correlation_known_answers():
     assert abs(wrist_loudness_correlation(joints, audio)) < 0.2  # unrelated motion
     joints[:, 20:22, 1] = 0.3
     assert wrist_loudness_correlation(joints, audio) == 0.0  # still hands: defined as no coupling
+
+
+def test_show_setting_keeps_upper_body_and_hands():
+    from magjax.body.parts import PART_JOINTS
+    from magjax.errors import DataError
+    from magjax.eval.evaluate import _fgd_input, setting
+
+    es = setting("show")
+    assert es.sigma == 0.5 and set(es.joints) == set(PART_JOINTS["upper"]) | set(PART_JOINTS["hands"])
+    assert setting("beat2").sigma == 0.3 and setting("beat2").joints is None
+    poses = np.random.default_rng(0).normal(scale=0.3, size=(4, 165)).astype(np.float32)
+    x = _fgd_input(poses, es).reshape(4, 55, 6)
+    identity = np.array([1, 0, 0, 0, 1, 0], np.float32)
+    lower = [j for j in range(55) if j not in es.joints]
+    assert np.allclose(x[:, lower], identity) and not np.allclose(x[:, list(es.joints)], identity)
+    with pytest.raises(DataError, match="unknown evaluation setting"):
+        setting("talkshow2")
