@@ -103,7 +103,8 @@ def cmd_prepare(args, overrides) -> int:
     if args.features:
         extra = [f.strip() for item in args.features for f in item.split(",") if f.strip()]
         cfg.prepare.features = tuple(dict.fromkeys(tuple(cfg.prepare.features) + tuple(extra)))
-    for flag, key in (("hubert_model", "hubert_model"), ("clap_model", "clap_model"), ("word_vectors", "word_vectors")):
+    for flag, key in (("hubert_model", "hubert_model"), ("hubert_backend", "hubert_backend"), ("clap_model", "clap_model"),
+                      ("word_vectors", "word_vectors")):
         if getattr(args, flag):
             cfg.prepare[key] = getattr(args, flag)
     if args.smplx_model:
@@ -196,7 +197,7 @@ def cmd_generate(args, overrides) -> int:
 
     if args.textgrid and args.transcript:
         raise MagjaxError("give --textgrid or --transcript, not both (the TextGrid already holds the words)")
-    gen = Generator.load(args.checkpoint)
+    gen = Generator.load(args.checkpoint, hubert_model=args.hubert_model, hubert_backend=args.hubert_backend)
     seed_parts = None
     if args.seed_motion:
         from magjax.data.beat2 import load_motion
@@ -320,6 +321,26 @@ def cmd_parity(args, overrides) -> int:
     return 1 if failed else 0
 
 
+# ----------------------------------------------------------------------------------------- convert
+def cmd_convert(args, overrides) -> int:
+    from magjax import convert
+
+    if os.path.abspath(args.src) == os.path.abspath(args.dst):
+        raise MagjaxError(f"{args.dst}: the output would overwrite the input; give another OUT")
+    if args.direction == "torch":
+        params = convert.convert_torch_to_jax(args.src, args.kind)
+        convert.save_flax_params(params, args.dst, args.kind)
+        n = sum(int(getattr(v, "size", 1)) for _, v in convert._flatten_arrays(params))
+        print(f"{args.dst}: Flax params ({args.kind}, {n:,} values) from the torch state_dict {args.src}")
+    else:
+        if not args.dst.endswith((".safetensors", ".bin", ".pt", ".pth")):
+            raise MagjaxError(f"{args.dst}: give a .safetensors, .bin, .pt or .pth name for the torch state_dict")
+        sd = convert.convert_jax_to_torch(args.src, args.kind)
+        convert.write_state_dict(sd, args.dst)
+        print(f"{args.dst}: torch state_dict ({args.kind}, {len(sd)} tensors) from {args.src}")
+    return 0
+
+
 # ---------------------------------------------------------------------------------------------- info
 def cmd_info(args, overrides) -> int:
     from magjax.config import load_config, to_dataclass
@@ -391,6 +412,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_config_args(p, "configs/prepare.py")
     p.add_argument("--features", action="append", help="extra feature groups, comma separated: motion mfcc onset_amp hubert word_ids clap")
     p.add_argument("--hubert-model", help="HuBERT checkpoint directory (transformers save_pretrained layout)")
+    p.add_argument("--hubert-backend", choices=("flax", "torch"),
+                   help="run HuBERT with magjax's Flax port (default; no torch needed) or transformers' torch model")
     p.add_argument("--clap-model", help="CLAP model directory (transformers ClapModel + ClapProcessor)")
     p.add_argument("--word-vectors", help="fastText .bin or .vec file for the vocabulary")
     p.add_argument("--smplx-model", help="SMPL-X model .npz for forward kinematics (foot contact); default built-in skeleton")
@@ -439,6 +462,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--transcript", help="the spoken text (or @FILE) when there is no TextGrid; words are spread over the "
                    "voiced stretches of the audio by length (approximate timing; see magjax/data/transcript.py)")
     p.add_argument("--speaker", help="speaker id or name (default: the first of the training speaker set)")
+    p.add_argument("--hubert-model", help="HuBERT directory when it moved since magjax prepare (the same weights; checked by hash)")
+    p.add_argument("--hubert-backend", choices=("flax", "torch"), default="flax",
+                   help="HuBERT with magjax's Flax port (default; no torch needed) or transformers' torch model")
     p.add_argument("--seed", type=int, default=0, help="sampling seed (sample k uses seed + k)")
     p.add_argument("--seed-motion", help="BEAT2 npz to continue from: its last 4 frames seed the first window (default rest pose)")
     p.add_argument("--samples", type=int, default=1, help="how many samples (written as OUT_k.npz)")
@@ -490,12 +516,26 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("parity", help="JAX vs the torch reference, every module, one table (needs the torch extra)",
                        description="Build every module small with random weights, convert them to its torch twin, feed both the "
-                       "same inputs and injected randomness, and compare in fp32 (1e-5 single modules, 1e-4 composite). "
-                       "Exit 1 if any fails.")
-    p.add_argument("--modules", help="comma separated subset of: vae, diffloss, mmag, fgd (default all)")
+                       "same inputs and injected randomness, and compare in fp32 (1e-5 single modules, 1e-4 composite); "
+                       "HuBERT against transformers' HubertModel; three AdamW train steps of MTA-VAE and MMAG in "
+                       "magjax's jitted step and in a torch loop. Exit 1 if any fails.")
+    p.add_argument("--modules", help="comma separated subset of: vae, diffloss, mmag, fgd, hubert, train (default all)")
     p.add_argument("--seed", type=int, default=0, help="seed of weights and inputs")
     p.add_argument("--json", help="also write the rows as JSON here")
     p.set_defaults(func=cmd_parity)
+
+    p = sub.add_parser("convert", help="weights between torch state_dicts (upstream keys) and magjax's Flax params",
+                       description="--from torch: a torch state_dict (.bin/.pt with weights_only loading, .safetensors, or a "
+                       "transformers directory for hubert) -> a Flax params .safetensors. --from jax: a Flax params file or "
+                       "a magjax training workdir (EMA params) -> a torch state_dict (.bin/.pt/.safetensors) in the upstream "
+                       "layout. Kinds: hubert (transformers HubertModel), diffloss (MAR DiffLoss, net.* keys; from an MMAG "
+                       "run its head), fgd (EMAGE VAESKConv with masks), vae / mmag / generic (magjax's torch reference "
+                       "keys, EMAGE names for the motion networks).")
+    p.add_argument("--from", dest="direction", choices=("torch", "jax"), required=True, help="which side IN is")
+    p.add_argument("--kind", choices=("hubert", "diffloss", "fgd", "vae", "mmag", "generic"), required=True, help="what the weights are")
+    p.add_argument("src", metavar="IN", help="input file or directory")
+    p.add_argument("dst", metavar="OUT", help="output file (.safetensors for Flax params; .bin/.pt/.safetensors for torch)")
+    p.set_defaults(func=cmd_convert)
 
     p = sub.add_parser("info", help="read a BEAT2-format corpus and print what is in it",
                        description="Read every selected sequence (checking each file) and print sequences, minutes and words per split and speaker.")

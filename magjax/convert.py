@@ -175,22 +175,14 @@ def emage_fgd_state(state_dict: Mapping, parents=None) -> tuple[dict, "FGDConfig
     import jax
 
     from magjax.body.skeleton import PARENTS
-    from magjax.models.fgd_encoder import FGDAutoencoder, FGDConfig, encoder_topology
+    from magjax.models.fgd_encoder import FGDAutoencoder, encoder_topology
 
     parents = tuple(int(p) for p in (PARENTS if parents is None else parents))
     sd = {(k[len("module."):] if k.startswith("module.") else k): (v.detach().cpu().numpy() if hasattr(v, "detach") else np.asarray(v))
           for k, v in state_dict.items()}
     if "encoder.layers.0.0.residual.0.weight" not in sd:
         raise ModelFileError("not an EMAGE FGD evaluator (VAESKConv) state_dict: no 'encoder.layers.0.0.residual.0.weight'")
-    layers = len({k.split(".")[2] for k in sd if k.startswith("encoder.layers.")})
-    length = int(np.shape(sd["fc_mu.weight"])[0])
-    in_dim = int(np.shape(sd["encoder.layers.0.0.residual.0.weight"])[1])
-    grow, base = [], in_dim // len(parents)
-    for i in range(layers):
-        c_out = np.shape(sd[f"encoder.layers.{i}.0.residual.0.weight"])[0]
-        c_in = np.shape(sd[f"encoder.layers.{i}.0.residual.0.weight"])[1]
-        grow.append(int(round(c_out / c_in)))
-    cfg = FGDConfig(in_dim=in_dim, length=length, layers=layers, grow=tuple(grow), channel_base=base)
+    cfg = _fgd_config(sd, len(parents))
     try:
         topology = encoder_topology(cfg, parents)
     except ValueError as exc:
@@ -205,8 +197,38 @@ def emage_fgd_state(state_dict: Mapping, parents=None) -> tuple[dict, "FGDConfig
             if key not in sd or not np.allclose(sd.pop(key), topo.pool_matrix()):
                 raise ModelFileError(f"{key} missing or differs from the skeleton pooling of this kinematic tree")
     model = FGDAutoencoder(cfg, parents)
-    expected = jax.eval_shape(model.init, jax.random.key(0), np.zeros((1, cfg.window, in_dim), np.float32))["params"]
+    expected = jax.eval_shape(model.init, jax.random.key(0), np.zeros((1, cfg.window, cfg.in_dim), np.float32))["params"]
     return torch_to_flax(sd, expected=expected, strip_prefix=""), cfg
+
+
+def _fgd_config(sd, n_joints: int):
+    """FGDConfig read off the tensor shapes of a VAESKConv state_dict."""
+    from magjax.models.fgd_encoder import FGDConfig
+
+    layers = len({k.split(".")[2] for k in sd if k.startswith("encoder.layers.")})
+    length = int(np.shape(sd["fc_mu.weight"])[0])
+    in_dim = int(np.shape(sd["encoder.layers.0.0.residual.0.weight"])[1])
+    grow = []
+    for i in range(layers):
+        c_out, c_in = np.shape(sd[f"encoder.layers.{i}.0.residual.0.weight"])[:2]
+        grow.append(int(round(c_out / c_in)))
+    return FGDConfig(in_dim=in_dim, length=length, layers=layers, grow=tuple(grow), channel_base=in_dim // n_joints)
+
+
+def emage_fgd_state_dict(params, parents=None) -> dict[str, np.ndarray]:
+    """Flax ``FGDAutoencoder`` params -> an EMAGE VAESKConv state_dict with its SkeletonConv masks and
+    pooling matrices (what EMAGE's ``load_state_dict(strict=True)`` expects)."""
+    from magjax.body.skeleton import PARENTS
+    from magjax.models.fgd_encoder import encoder_topology
+
+    parents = tuple(int(p) for p in (PARENTS if parents is None else parents))
+    sd = flax_to_torch(params)
+    for i, topo in enumerate(encoder_topology(_fgd_config(sd, len(parents)), parents)):
+        sd[f"encoder.layers.{i}.0.residual.0.mask"] = np.ascontiguousarray(topo.conv_mask(4).transpose(2, 1, 0), np.float32)
+        sd[f"encoder.layers.{i}.0.shortcut.mask"] = np.ascontiguousarray(topo.conv_mask(1).transpose(2, 1, 0), np.float32)
+        if topo.pooled:
+            sd[f"encoder.layers.{i}.0.common.0.weight"] = np.asarray(topo.pool_matrix(), np.float32)
+    return sd
 
 
 def emage_fgd_encoder(state_dict: Mapping, parents=None):
@@ -222,3 +244,240 @@ def emage_fgd_encoder(state_dict: Mapping, parents=None):
     f = lambda rot6d: apply(params, rot6d)
     f.params, f.config = params, cfg
     return f
+
+
+# ---------------------------------------------------------------------------------------------------
+# Reading and writing state_dict files
+
+def read_state_dict(path: str) -> dict[str, np.ndarray]:
+    """A weights file -> {key: numpy array}. ``.safetensors`` (or a ``*.safetensors.index.json`` of shards,
+    or a directory holding either) loads without torch; ``.bin``/``.pt``/``.pth`` need torch and load with
+    ``weights_only=True`` (never unpickling code). EMAGE's ``{"model_state": ...}`` wrapper is unwrapped."""
+    import json
+    import os
+
+    if os.path.isdir(path):
+        for name in ("model.safetensors", "model.safetensors.index.json", "pytorch_model.bin"):
+            if os.path.exists(os.path.join(path, name)):
+                return read_state_dict(os.path.join(path, name))
+        raise ModelFileError(f"{path}: no model.safetensors, model.safetensors.index.json or pytorch_model.bin in this directory")
+    if not os.path.exists(path):
+        raise ModelFileError(f"weights file not found: {path}")
+    if path.endswith(".index.json"):
+        try:
+            with open(path) as f:
+                shards = sorted(set(json.load(f)["weight_map"].values()))
+        except (OSError, ValueError, KeyError) as exc:
+            raise ModelFileError(f"{path}: not a safetensors shard index ({exc})") from None
+        out: dict[str, np.ndarray] = {}
+        for shard in shards:
+            out.update(read_state_dict(os.path.join(os.path.dirname(path), shard)))
+        return out
+    if path.endswith(".safetensors"):
+        from safetensors import SafetensorError
+        from safetensors.numpy import load_file
+
+        try:
+            return dict(load_file(path))
+        except (SafetensorError, OSError, ValueError) as exc:
+            raise ModelFileError(f"{path}: corrupt or truncated safetensors file ({exc}); re-download or re-convert it") from None
+    try:
+        import torch
+    except ImportError:
+        raise ModelFileError(f"{path}: reading a torch file needs torch (pip install 'magjax[torch]'), or convert it to .safetensors") from None
+    try:
+        sd = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:
+        raise ModelFileError(f"{path}: not a readable torch state_dict ({type(exc).__name__}: {str(exc).splitlines()[0][:120]})") from None
+    if isinstance(sd, dict) and "model_state" in sd:
+        sd = sd["model_state"]
+    if not isinstance(sd, dict):
+        raise ModelFileError(f"{path}: holds a {type(sd).__name__}, not a state_dict")
+    return {k: v.detach().cpu().numpy() if hasattr(v, "detach") else np.asarray(v) for k, v in sd.items()}
+
+
+def write_state_dict(state_dict: Mapping[str, np.ndarray], path: str) -> None:
+    """{key: array} -> ``.safetensors`` (no torch needed) or ``.bin``/``.pt`` (torch.save of tensors).
+    Written to a temporary name and renamed, so a crash never leaves a half-written file."""
+    import os
+
+    tmp = f"{path}.tmp-{os.getpid()}"
+    arrays = {k: np.ascontiguousarray(v) for k, v in state_dict.items()}
+    if path.endswith(".safetensors"):
+        from safetensors.numpy import save_file
+
+        save_file(arrays, tmp)
+    else:
+        import torch
+
+        torch.save({k: torch.from_numpy(v.copy()) for k, v in arrays.items()}, tmp)
+    os.replace(tmp, path)
+
+
+# ---------------------------------------------------------------------------------------------------
+# HuBERT (transformers HubertModel keys)
+
+_HUBERT_IGNORED = ("masked_spec_embed", "lm_head.", "final_proj.", "label_embs_concat", "projector.", "classifier.")
+
+
+def hubert_params(state_dict: Mapping, cfg, n_layers: int | None = None) -> dict:
+    """A transformers ``HubertModel`` / ``HubertForCTC`` state_dict -> Flax params of
+    ``magjax.models.hubert.HubertModel(cfg, n_layers)``. ``hubert.`` prefixes are stripped; weight-norm
+    factors are accepted under both torch spellings (``weight_g``/``weight_v`` and
+    ``parametrizations.weight.original0/1``); training-only tensors (``masked_spec_embed``, CTC heads)
+    are dropped; layers past ``n_layers`` are dropped. Unknown or missing keys raise ModelFileError."""
+    import jax
+
+    from magjax.models.hubert import HubertModel
+
+    n = cfg.num_hidden_layers if n_layers is None else n_layers
+    sd = {}
+    for key, value in state_dict.items():
+        for prefix in ("module.", "hubert."):
+            if key.startswith(prefix):
+                key = key[len(prefix):]
+        if key.startswith(_HUBERT_IGNORED):
+            continue
+        key = key.replace("conv.parametrizations.weight.original0", "conv.weight_g")
+        key = key.replace("conv.parametrizations.weight.original1", "conv.weight_v")
+        if key.startswith("encoder.layers.") and int(key.split(".")[2]) >= n:
+            continue
+        if key.startswith("encoder.layer_norm.") and cfg.do_stable_layer_norm and n < cfg.num_hidden_layers:
+            continue
+        sd[key] = value
+    model = HubertModel(cfg, n)
+    expected = jax.eval_shape(model.init, jax.random.key(0), np.zeros((1, cfg.receptive_field), np.float32))["params"]
+    return torch_to_flax(sd, expected=expected, strip_prefix="")
+
+
+def hubert_state_dict(params) -> dict[str, np.ndarray]:
+    """Flax HuBERT params -> a state_dict that ``transformers.HubertModel.load_state_dict`` takes
+    (weight norm under torch's ``parametrizations`` names; ``masked_spec_embed`` is not included)."""
+    out = {}
+    for key, value in flax_to_torch(params).items():
+        key = key.replace("conv.weight_g", "conv.parametrizations.weight.original0")
+        key = key.replace("conv.weight_v", "conv.parametrizations.weight.original1")
+        out[key] = value
+    return out
+
+
+# ---------------------------------------------------------------------------------------------------
+# Flax params files and `magjax convert`
+
+PARAMS_FORMAT = "magjax-flax-params"
+KINDS = ("hubert", "diffloss", "fgd", "vae", "mmag", "generic")
+
+
+def save_flax_params(params, path: str, kind: str = "generic") -> None:
+    """Nested Flax params -> a ``.safetensors`` file whose keys are the '/'-joined param paths
+    (``encoder/layers_0/attention/q_proj/kernel``), metadata ``format`` and ``kind``. No pickle."""
+    import os
+
+    from safetensors.numpy import save_file
+
+    if not path.endswith(".safetensors"):
+        raise ModelFileError(f"{path}: Flax params are written as .safetensors; give a name ending in .safetensors")
+    flat = {"/".join(k): np.ascontiguousarray(np.asarray(v, np.float32)) for k, v in _flatten_arrays(params)}
+    tmp = f"{path}.tmp-{os.getpid()}"
+    save_file(flat, tmp, metadata={"format": PARAMS_FORMAT, "kind": kind})
+    os.replace(tmp, path)
+
+
+def load_flax_params(path: str) -> tuple[dict, str]:
+    """(nested params, kind) of a file written by ``save_flax_params``."""
+    from safetensors import SafetensorError, safe_open
+
+    try:
+        with safe_open(path, "numpy") as f:
+            meta = f.metadata() or {}
+            flat = {k: f.get_tensor(k) for k in f.keys()}
+    except (SafetensorError, OSError, ValueError) as exc:
+        raise ModelFileError(f"{path}: not a readable .safetensors file ({exc})") from None
+    if meta.get("format") != PARAMS_FORMAT:
+        raise ModelFileError(f"{path}: not a magjax Flax params file (a torch state_dict? convert it with --from torch)")
+    params: dict = {}
+    for key, value in flat.items():
+        node = params
+        *path_, leaf = key.split("/")
+        for seg in path_:
+            node = node.setdefault(seg, {})
+        node[leaf] = value
+    return params, meta.get("kind", "generic")
+
+
+def _flatten_arrays(tree, prefix=()):
+    for k, v in tree.items():
+        if isinstance(v, Mapping):
+            yield from _flatten_arrays(v, prefix + (k,))
+        else:
+            yield prefix + (k,), v
+
+
+def read_workdir_params(path: str, which: str = "ema_params") -> dict:
+    """The (EMA) params of the latest checkpoint of a magjax training workdir, as numpy arrays."""
+    import orbax.checkpoint as ocp
+
+    from magjax.train.checkpoint import find_checkpoints
+
+    ck = find_checkpoints(path)
+    try:
+        state = ck.manager.restore(ck.latest_step(), args=ocp.args.Composite(state=ocp.args.StandardRestore())).state
+    finally:
+        ck.close()
+    params = state[which] if isinstance(state, Mapping) else getattr(state, which)
+    import jax
+
+    return jax.tree.map(np.asarray, params)
+
+
+def convert_torch_to_jax(src: str, kind: str) -> dict:
+    """A torch-side file or directory -> Flax params for ``kind`` (checked against the model where the
+    kind fixes one: hubert from its config.json, diffloss and fgd from the tensor shapes)."""
+    import os
+
+    if src.endswith(".safetensors") and os.path.isfile(src):
+        from safetensors import safe_open
+
+        try:
+            with safe_open(src, "numpy") as f:
+                if (f.metadata() or {}).get("format") == PARAMS_FORMAT:
+                    raise ModelFileError(f"{src}: already magjax Flax params; to get a torch state_dict use --from jax")
+        except ModelFileError:
+            raise
+        except Exception:  # noqa: BLE001 - unreadable files get read_state_dict's message
+            pass
+    sd = read_state_dict(src)
+    if kind == "hubert":
+        from magjax.models.hubert import HubertConfig
+
+        config = src if os.path.isdir(src) else os.path.dirname(os.path.abspath(src))
+        return hubert_params(sd, HubertConfig.from_json(config))
+    if kind == "diffloss":
+        return MarDiffLoss(sd).params
+    if kind == "fgd":
+        return emage_fgd_state(sd)[0]
+    return torch_to_flax(sd)
+
+
+def convert_jax_to_torch(src: str, kind: str) -> dict[str, np.ndarray]:
+    """A Flax params file (``save_flax_params``) or a magjax training workdir (its EMA params) -> a torch
+    state_dict in the upstream layout of ``kind`` (``net.*`` for a MAR DiffLoss; the head of an MMAG run
+    is taken when ``kind`` is diffloss)."""
+    import os
+
+    if os.path.isdir(src) and not os.path.exists(os.path.join(src, "config.json")):
+        params = read_workdir_params(src)
+    else:
+        params, stored = load_flax_params(src)
+        if kind != "generic" and stored not in (kind, "generic") and not (kind == "diffloss" and stored == "mmag"):
+            raise ModelFileError(f"{src}: holds {stored!r} params, not {kind!r}; pass --kind {stored}")
+    if kind == "hubert":
+        return hubert_state_dict(params)
+    if kind == "diffloss":
+        head = params.get("head", params)
+        if "input_proj" not in head:
+            raise ModelFileError(f"{src}: no diffusion head (input_proj) in these params")
+        return {"net." + k: v for k, v in flax_to_torch(head).items()}
+    if kind == "fgd":
+        return emage_fgd_state_dict(params)
+    return flax_to_torch(params)

@@ -9,6 +9,7 @@ frame -> the frozen stage-1 decoders over the whole sequence -> per-part rot6d -
 from __future__ import annotations
 
 import dataclasses
+import os
 
 import jax
 import jax.numpy as jnp
@@ -34,7 +35,9 @@ class Generator:
     samplers: dict = dataclasses.field(default_factory=dict)  # compiled window samplers by (settings, seeds)
 
     @classmethod
-    def load(cls, workdir: str) -> "Generator":
+    def load(cls, workdir: str, *, hubert_model: str | None = None, hubert_backend: str = "flax") -> "Generator":
+        """``hubert_model`` replaces the HuBERT directory recorded in the cache (same weights required:
+        checked by hash); ``hubert_backend`` is ``flax`` (no torch) or ``torch``."""
         from magjax.train.mmag_task import build_task
         from magjax.config import to_dataclass
         from magjax.data.cache import FeatureCache
@@ -61,8 +64,17 @@ class Generator:
         if task.cfg.fusion.hubert_dim:
             from magjax.features.hubert import HubertFeatures
 
+            from magjax.features.provenance import hash_weights
+
             prov = cache.features["hubert"]["provenance"]
-            hubert = HubertFeatures(prov["model_path"], prov["layer"])
+            path = hubert_model or prov["model_path"]
+            if not os.path.isdir(path):
+                raise ModelFileError(f"the HuBERT checkpoint the cache was prepared with is not at {path}; pass it with --hubert-model DIR")
+            if hash_weights(path) != prov["weights_sha256"]:
+                raise ModelFileError(f"{path}: not the HuBERT weights the cache was prepared with (sha256 {prov['weights_sha256'][:12]}...); "
+                                     "pass that checkpoint with --hubert-model")
+            hubert = HubertFeatures(path, prov["layer"], backend=hubert_backend,
+                                    chunk_seconds=prov.get("chunk_seconds", 30.0), context_seconds=prov.get("context_seconds", 1.0))
         return cls(task, state.ema_params, cache.manifest, vocab, hubert)
 
     # ------------------------------------------------------------------ features of a whole file

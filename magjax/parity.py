@@ -36,8 +36,8 @@ def _compare(name, ours, ref, tol) -> Result:
 
 def _randomise(params, seed, scale=0.1):
     leaves, tree = jax.tree.flatten(params)
-    keys = jax.random.split(jax.random.key(seed), len(leaves))
-    return jax.tree.unflatten(tree, [scale * jax.random.normal(k, x.shape) for k, x in zip(keys, leaves)])
+    rng = np.random.default_rng(seed)
+    return jax.tree.unflatten(tree, [(scale * rng.normal(size=np.shape(x))).astype(np.float32) for x in leaves])
 
 
 def _load(twin, params):
@@ -66,7 +66,7 @@ def check_vae(seed: int) -> list[Result]:
         parts = {p: rng.normal(size=(2, 16, PART_DIMS[p])).astype(np.float32) for p in cfg.parts}
         noise = None if vcfg.quantize else {p: rng.normal(size=(2, 16, 8)).astype(np.float32) for p in cfg.parts}
         model = MTAVAE(cfg)
-        params = model.init(jax.random.key(seed), parts, noise)["params"]
+        params = jax.jit(model.init)(jax.random.key(seed), parts, noise)["params"]
         twin = _load(tref.MTAVAE(cfg), params)
         ours = model.apply({"params": params}, parts, noise)
         with torch.no_grad():
@@ -90,9 +90,9 @@ def check_diffloss(seed: int) -> list[Result]:
     x, c = rng.normal(size=(12, 16)).astype(np.float32), rng.normal(size=(12, 24)).astype(np.float32)
     t, noise = rng.integers(0, 1000, size=12), rng.normal(size=(12, 16)).astype(np.float32)
     model = SimpleMLPAdaLN(cfg)
-    params = _randomise(model.init(jax.random.key(seed), x, t.astype(np.int32), c)["params"], seed)
+    params = _randomise(jax.eval_shape(model.init, jax.random.key(seed), x, t.astype(np.int32), c)["params"], seed)
     twin = _load(tref.SimpleMLPAdaLN(cfg), params)
-    out = np.asarray(model.apply({"params": params}, x, t.astype(np.int32), c))
+    out = np.array(model.apply({"params": params}, x, t.astype(np.int32), c))
     with torch.no_grad():
         ref = twin(torch.from_numpy(x), torch.from_numpy(t), torch.from_numpy(c)).numpy()
     res = [_compare("diffusion head (SimpleMLPAdaLN)", out, ref, 1e-5)]
@@ -135,7 +135,8 @@ def check_mmag(seed: int) -> list[Result]:
         mask = np.asarray(training_mask(jax.random.key(seed), 3, 10, n_seed=2))
         speaker, drop = np.asarray([0, 3, 1]), np.asarray([False, True, False])
         model = MMAG(cfg)
-        params = _randomise(model.init(jax.random.key(seed), tokens, mask, low, hub, words, speaker, drop, method=MMAG.init_all)["params"], seed)
+        init = lambda k: model.init(k, tokens, mask, low, hub, words, speaker, drop, method=MMAG.init_all)
+        params = _randomise(jax.eval_shape(init, jax.random.key(seed))["params"], seed)
         twin = _load(tref.MMAG(cfg), params)
         cond = model.apply({"params": params}, low, hub, words, method=MMAG.condition)
         z = model.apply({"params": params}, tokens, mask, cond, speaker, drop)
@@ -165,7 +166,185 @@ def check_fgd(seed: int) -> list[Result]:
     return [_compare("FGD evaluator (EMAGE AESKConv_240_100, converted)", f(x), ref, 1e-4)]
 
 
-CHECKS: dict[str, Callable[[int], list[Result]]] = {"vae": check_vae, "diffloss": check_diffloss, "mmag": check_mmag, "fgd": check_fgd}
+def check_hubert(seed: int) -> list[Result]:
+    """magjax's Flax HuBERT (converted from transformers' state_dict) against transformers' HubertModel,
+    both encoder layouts (base: post-LN + GroupNorm conv; large: pre-LN + LayerNorm convs)."""
+    import torch
+    import transformers
+
+    from magjax.convert import hubert_params
+    from magjax.models.hubert import HubertConfig, HubertModel
+
+    res = []
+    for name, extra in (("base layout", {}), ("large layout", dict(do_stable_layer_norm=True, feat_extract_norm="layer", conv_bias=True))):
+        kw = dict(hidden_size=32, num_hidden_layers=2, num_attention_heads=2, intermediate_size=37, conv_dim=(16,) * 7,
+                  num_conv_pos_embeddings=16, num_conv_pos_embedding_groups=2, **extra)
+        torch.manual_seed(seed)
+        model = transformers.HubertModel(transformers.HubertConfig(**kw)).eval()
+        cfg = HubertConfig(**kw)
+        x = np.random.default_rng(seed).normal(size=(2, 6000)).astype(np.float32)
+        with torch.no_grad():
+            ref = np.stack([h.numpy() for h in model(torch.from_numpy(x), output_hidden_states=True).hidden_states])
+        ours = np.stack(HubertModel(cfg).apply({"params": hubert_params(model.state_dict(), cfg)}, x))
+        res.append(_compare(f"HuBERT hidden states ({name}) vs transformers", ours, ref, 1e-4))
+    return res
+
+
+# ---------------------------------------------------------------------------------------------------
+# Train-step parity: magjax's jitted step (make_step + make_optimizer) against a torch loop
+
+TRAIN_STEPS = 3
+TRAIN_OPTIM = dict(lr=1e-3, b1=0.9, b2=0.99, weight_decay=0.01, warmup_steps=1, schedule="cosine", total_steps=4,
+                   grad_clip=1.0, ema_decay=0.9)
+
+
+class _TorchTrainer:
+    """The torch side of a train step: AdamW (decoupled decay on every tensor, as optax.adamw), global-norm
+    clipping with optax's rule (scale by clip / norm when norm > clip), the learning rate of the same
+    schedule at each step, and the EMA update ``ema = d * ema + (1 - d) * params``."""
+
+    def __init__(self, module, optim):
+        import torch
+
+        from magjax.train.optim import learning_rate
+
+        self.module, self.optim, self.schedule = module, optim, learning_rate(optim)
+        self.params = dict(module.named_parameters())
+        self.opt = torch.optim.AdamW(self.params.values(), lr=optim.lr, betas=(optim.b1, optim.b2), eps=1e-8,
+                                     weight_decay=optim.weight_decay)
+        self.ema = {k: v.detach().clone() for k, v in self.params.items()}
+
+    def step(self, step: int, loss_fn) -> float:
+        import torch
+
+        self.opt.zero_grad()
+        loss = loss_fn()
+        loss.backward()
+        grads = [p.grad for p in self.params.values() if p.grad is not None]
+        norm = torch.sqrt(sum((g.double() ** 2).sum() for g in grads))
+        if self.optim.grad_clip > 0 and norm > self.optim.grad_clip:
+            for g in grads:
+                g.mul_(float(self.optim.grad_clip / norm))
+        for group in self.opt.param_groups:
+            group["lr"] = float(self.schedule(step))
+        self.opt.step()
+        with torch.no_grad():
+            d = self.optim.ema_decay
+            for k, p in self.params.items():
+                self.ema[k].mul_(d).add_(p, alpha=1 - d)
+        return float(loss.detach())
+
+
+def _train_results(name, jax_params, jax_ema, losses, trainer, tol) -> list[Result]:
+    from magjax.convert import flax_to_torch
+
+    ours, ours_ema = flax_to_torch(jax_params), flax_to_torch(jax_ema)
+    keys = sorted(trainer.params)
+    missing = [k for k in keys if k not in ours]
+    if missing:
+        raise KeyError(f"train-step parity: torch parameters with no JAX twin: {missing[:4]}")
+    cat = lambda d: np.concatenate([np.asarray(d[k], np.float64).ravel() for k in keys])
+    theirs = {k: v.detach().numpy() for k, v in trainer.params.items()}
+    ema = {k: v.numpy() for k, v in trainer.ema.items()}
+    return [_compare(f"{name}: loss at each of {TRAIN_STEPS} steps", [a for a, _ in losses], [b for _, b in losses], tol),
+            _compare(f"{name}: params after {TRAIN_STEPS} AdamW steps", cat(ours), cat(theirs), tol),
+            _compare(f"{name}: EMA params after {TRAIN_STEPS} steps", cat(ours_ema), cat(ema), tol)]
+
+
+def _jax_trainer(loss_fn, params, optim):
+    from magjax.train.optim import make_optimizer
+    from magjax.train.state import TrainState, make_step
+
+    tx = make_optimizer(optim)
+    return TrainState.create(params, tx), jax.jit(make_step(loss_fn, tx, optim.ema_decay))
+
+
+def check_train(seed: int) -> list[Result]:
+    """A few AdamW steps of MTA-VAE (all loss terms, contrastive alignment included) and of MMAG (frozen VAE
+    latents, mask, condition dropout, repeated rows, diffusion loss with the hybrid VB term) from the same
+    initial weights on the same batches with the same injected randomness, in magjax's jitted train step
+    and in a torch loop over the torch reference. Tolerance 1e-4 (composite)."""
+    import torch
+
+    from magjax.body.parts import PART_DIMS
+    from magjax.models.diffloss import DiffLossConfig
+    from magjax.models.fusion import FusionConfig
+    from magjax.models.mar import MMAGConfig
+    from magjax.models.motion_vae import MTAVAEConfig, VAEConfig
+    from magjax.models.vae_losses import LossWeights
+    from magjax.torch_ref import mmag as tmmag
+    from magjax.torch_ref import motion_vae as tvae
+    from magjax.torch_ref.diffloss import TorchDiffusion
+    from magjax.train.mmag_task import MMAGTask, MMAGTrainConfig
+    from magjax.train.optim import OptimConfig
+    from magjax.train.vae_task import MTAVAETask
+
+    optim = OptimConfig(**TRAIN_OPTIM)
+    rng = np.random.default_rng(seed)
+    tt = lambda a: torch.from_numpy(np.array(a))
+    res = []
+
+    # ---------------------------------------------------------------- stage 1
+    vcfg = MTAVAEConfig(vae=VAEConfig(width=32, layers=2, latent_dim=8), embed_dim=12, align_audio=True, align_text=True)
+    vtask = MTAVAETask(vcfg, LossWeights(kl=1e-2))
+    batches = [{**{p: rng.normal(size=(4, 16, PART_DIMS[p])).astype(np.float32) for p in vcfg.parts},
+                "clap_audio": rng.normal(size=(4, 12)).astype(np.float32), "clap_text": rng.normal(size=(4, 12)).astype(np.float32)}
+               for _ in range(TRAIN_STEPS)]
+    params = jax.jit(vtask.init_params)(jax.random.key(seed), batches[0])
+    twin = _load(tvae.MTAVAE(vcfg), params).train()
+    state, step = _jax_trainer(lambda p, f, b, k: vtask.loss_with_noise(p, b, b["noise"]), params, optim)
+    trainer, losses = _TorchTrainer(twin, optim), []
+    kw = dict(parts=vcfg.parts, weights=vtask.weights, align_audio=True, align_text=True)
+    for i, batch in enumerate(batches):
+        noise = jax.tree.map(np.asarray, vtask.noise(jax.random.fold_in(jax.random.key(seed), i), batch))
+        state, metrics = step(state, None, {**batch, "noise": noise}, jax.random.key(0))
+        tb = {k: tt(v) for k, v in batch.items()}
+        ref = trainer.step(i, lambda: tvae.mtavae_loss(twin({p: tb[p] for p in vcfg.parts}, {p: tt(n) for p, n in noise.items()}), tb, **kw)[0])
+        losses.append((float(metrics["loss"]), ref))
+    res += _train_results("MTA-VAE train step", state.params, state.ema_params, losses, trainer, 1e-4)
+
+    # ---------------------------------------------------------------- stage 2 (on the stage-1 weights just trained)
+    vae_params = state.params
+    fusion = FusionConfig(width=16, low_dim=5, hubert_dim=6, text=True, vocab_size=20, text_dim=8, heads=2, local_window=3)
+    mcfg = MMAGConfig(token_dim=3 * vcfg.vae.code_dim, length=16, width=24, enc_depth=1, dec_depth=1, heads=3, buffer=2,
+                      num_speakers=3, fusion=fusion, diffloss=DiffLossConfig(width=16, depth=2, learn_sigma=True), attn_window=4)
+    mtask = MMAGTask(mcfg, MMAGTrainConfig(diffusion_mul=2, cond_drop=0.3, seed_frames=2), vtask, vae_params, latent_scale=1.7)
+    batches = [{**{p: b[p] for p in vcfg.parts}, "mfcc": rng.normal(size=(4, 16, 3)).astype(np.float32),
+                "onset_amp": rng.normal(size=(4, 16, 2)).astype(np.float32), "hubert": rng.normal(size=(4, 16, 6)).astype(np.float32),
+                "word_ids": rng.integers(0, 20, size=(4, 16)).astype(np.int32), "speaker": rng.integers(0, 3, size=4).astype(np.int32)}
+               for b in batches]
+    params = _randomise(jax.eval_shape(mtask.init_params, jax.random.key(seed + 1), batches[0]), seed, scale=0.05)
+    twin = _load(tmmag.MMAG(mcfg), params).train()
+    vae_twin = _load(tvae.MTAVAE(vcfg), vae_params)
+    diffusion = TorchDiffusion(1000, learn_sigma=True)
+    state, step = _jax_trainer(lambda p, f, b, k: mtask.loss_with_draws(p, f, b, b["draws"]), params, optim)
+    trainer, losses = _TorchTrainer(twin, optim), []
+
+    def torch_loss(tb, d):
+        with torch.no_grad():
+            x = torch.stack([getattr(vae_twin, f"{p}_vae").fc_mu(getattr(vae_twin, f"{p}_vae").encoder(tb[p])) for p in vcfg.parts], 2)
+            x = x.reshape(4, 16, -1) * mtask.latent_scale
+        cond = twin.condition(torch.cat([tb["mfcc"], tb["onset_amp"]], -1), tb["hubert"], tb["word_ids"])
+        z = twin(x, d["mask"], cond, tb["speaker"], d["drop"])
+        rows = lambda a: torch.repeat_interleave(a.reshape(4 * 16, -1), 2, dim=0)
+        x0, zr, m = rows(x), rows(z), rows(d["mask"].float())[:, 0]
+        out = twin.denoise(diffusion.q_sample(x0, d["t"], d["noise"]), d["t"], zr)
+        return (diffusion.training_loss(out, x0, d["t"], d["noise"]) * m).sum() / m.sum().clamp_min(1.0)
+
+    for i, batch in enumerate(batches):
+        draws = jax.tree.map(np.asarray, mtask.draws(jax.random.fold_in(jax.random.key(seed), i), 4, 16))
+        state, metrics = step(state, mtask.frozen, {**batch, "draws": draws}, jax.random.key(0))
+        tb = {k: tt(v) for k, v in batch.items()}
+        tb["word_ids"], tb["speaker"] = tb["word_ids"].long(), tb["speaker"].long()
+        d = {k: tt(v) for k, v in draws.items()}
+        d["t"] = d["t"].long()
+        losses.append((float(metrics["loss"]), trainer.step(i, lambda: torch_loss(tb, d))))
+    res += _train_results("MMAG train step", state.params, state.ema_params, losses, trainer, 1e-4)
+    return res
+
+
+CHECKS: dict[str, Callable[[int], list[Result]]] = {"vae": check_vae, "diffloss": check_diffloss, "mmag": check_mmag, "fgd": check_fgd,
+                                                      "hubert": check_hubert, "train": check_train}
 
 
 def run(modules=None, seed: int = 0) -> list[Result]:

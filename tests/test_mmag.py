@@ -1,5 +1,10 @@
 """Stage 2: masks, the fusion block, MMAG's masking semantics, training through the CLI, long-form generation."""
 
+import importlib.util
+import json
+import os
+import pathlib
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -91,14 +96,25 @@ def test_hidden_tokens_do_not_leak_into_the_condition():
 
 @pytest.fixture(scope="module")
 def stage2(tiny_corpus, tmp_path_factory):
+    """Tiny MTA-VAE + MMAG with the full HGAT (MFCC + HuBERT + text), HuBERT a random tiny transformers
+    checkpoint; the features come from magjax's Flax HuBERT (the default backend)."""
     tmp = tmp_path_factory.mktemp("stage2")
     cache = tmp / "cache"
-    prepare(Beat2DataConfig(root=str(tiny_corpus)), PrepareConfig(window=32, stride=16, n_mfcc=13), str(cache), progress=False)
+    features = ("motion", "mfcc", "onset_amp", "word_ids")
+    hubert = {}
+    if importlib.util.find_spec("transformers") is not None:
+        from magjax.features.random_models import make_random_hubert
+
+        features += ("hubert",)
+        hubert = dict(hubert_model=str(make_random_hubert(tmp / "hubert")))
+    prepare(Beat2DataConfig(root=str(tiny_corpus)), PrepareConfig(features=features, window=32, stride=16, n_mfcc=13, **hubert),
+            str(cache), progress=False)
     common = ["--no-progress", "--config.train.eval_every=0", "--config.train.log_every=5", "--devices", "1"]
     assert main(["train", "vae", "--config", "configs/mtavae_beat2.py:vae,tiny", "--data", str(cache), "--workdir", str(tmp / "vae"),
                  "--config.train.steps=60", "--config.optim.total_steps=60", *common]) == 0
     assert main(["train", "mmag", "--config", "configs/mag_beat2.py:mag,tiny", "--data", str(cache), "--vae", str(tmp / "vae"),
-                 "--workdir", str(tmp / "mmag"), "--config.train.steps=80", "--config.optim.total_steps=80", *common]) == 0
+                 "--workdir", str(tmp / "mmag"), "--config.train.steps=80", "--config.optim.total_steps=80", *common,
+                 f"--config.use_hubert={bool(hubert)}"]) == 0
     return tmp
 
 
@@ -142,6 +158,39 @@ def test_generate_long_form_from_a_wav(stage2, tiny_corpus, tmp_path):
     seeded = args + ["--out", str(tmp_path / "s.npz"), "--seed", "1", "--seed-motion", str(tiny_corpus / "smplxflame_30" / "2_bravo_0_1_1.npz")]
     assert main(seeded) == 0
     assert np.abs(load_motion(tmp_path / "s.npz").poses - a.poses).max() > 1e-3  # the seed changes the continuation
+
+
+_NO_TORCH = """
+import importlib.abc, sys
+class NoTorch(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] in ("torch", "transformers", "smplx"):
+            raise ModuleNotFoundError(f"No module named {name!r} (hidden by the test)")
+sys.meta_path.insert(0, NoTorch())
+from magjax.cli import main
+rc = main(sys.argv[1:])
+leaked = sorted(m for m in sys.modules if m.split(".")[0] in ("torch", "transformers", "smplx"))
+print("leaked:", leaked)
+sys.exit(rc if not leaked else 3)
+"""
+
+
+def test_generate_runs_without_torch(stage2, tiny_corpus, tmp_path):
+    """The whole generation path (HuBERT included, Flax) with torch, transformers and smplx unimportable,
+    and the same numbers as with them (the torch HuBERT backend's agreement is in test_hubert)."""
+    import subprocess
+    import sys
+
+    meta = json.loads((stage2 / "cache" / "manifest.json").read_text())
+    assert "hubert" in meta["features"] and meta["features"]["hubert"]["provenance"]["extractor"].endswith("(Flax)")
+    args = ["generate", "--checkpoint", str(stage2 / "mmag"), "--audio", str(tiny_corpus / "wave16k" / "1_alpha_0_3_3.wav"),
+            "--num-iter", "2", "--steps", "3", "--no-progress", "--seed", "3"]
+    res = subprocess.run([sys.executable, "-c", _NO_TORCH, *args, "--out", str(tmp_path / "free.npz")], capture_output=True, text=True,
+                         env={**os.environ, "PYTHONPATH": os.pathsep.join([str(pathlib.Path(__file__).parents[1]), os.environ.get("PYTHONPATH", "")])})
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert "leaked: []" in res.stdout
+    assert main(args + ["--out", str(tmp_path / "with.npz")]) == 0
+    np.testing.assert_allclose(load_motion(tmp_path / "free.npz").poses, load_motion(tmp_path / "with.npz").poses, atol=1e-5)
 
 
 def test_wrong_checkpoint_kinds_are_named(stage2, tmp_path, capsys):

@@ -9,14 +9,16 @@ from magjax.cli import main  # noqa: E402
 
 
 def test_magjax_parity_prints_an_all_pass_table(tmp_path, capsys):
-    """The CLI on two of its modules (the per-module parity tests run every module's comparison already;
-    ``magjax parity`` with no --modules runs them all, ~40 s on 2 cores)."""
-    assert set(parity.CHECKS) == {"vae", "diffloss", "mmag", "fgd"}
-    assert main(["parity", "--modules", "diffloss,fgd", "--json", str(tmp_path / "p.json")]) == 0
+    """The CLI on the modules the per-module parity tests do not cover (HuBERT vs transformers, the AdamW
+    train steps) plus two that they do; ``magjax parity`` with no --modules runs all of them."""
+    assert set(parity.CHECKS) == {"vae", "diffloss", "mmag", "fgd", "hubert", "train"}
+    assert main(["parity", "--modules", "diffloss,fgd,hubert,train", "--json", str(tmp_path / "p.json")]) == 0
     out = capsys.readouterr().out
     rows = json.loads((tmp_path / "p.json").read_text())
     names = {r["module"] for r in rows}
-    assert {"diffusion head (SimpleMLPAdaLN)", "DDIM step (eta 0.5, respaced)", "FGD evaluator (EMAGE AESKConv_240_100, converted)"} <= names
+    assert {"diffusion head (SimpleMLPAdaLN)", "DDIM step (eta 0.5, respaced)", "FGD evaluator (EMAGE AESKConv_240_100, converted)",
+            "HuBERT hidden states (base layout) vs transformers", "MTA-VAE train step: params after 3 AdamW steps",
+            "MMAG train step: params after 3 AdamW steps", "MMAG train step: EMA params after 3 steps"} <= names
     assert all(r["ok"] for r in rows) and f"{len(rows)} of {len(rows)} pass" in out and "| pass |" in out
 
 

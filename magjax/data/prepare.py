@@ -51,6 +51,7 @@ class PrepareConfig:
       n_mfcc: MFCC coefficients.
       hubert_model: HuBERT checkpoint directory (needed for ``hubert``).
       hubert_layer: hidden state to keep (-1 = last layer).
+      hubert_backend: ``flax`` (magjax's port, no torch needed) or ``torch`` (transformers).
       clap_model: CLAP model directory (needed for ``clap``).
       word_vectors: fastText ``.bin`` or ``.vec`` file; empty = none.
       batch_size: windows/chunks per forward pass of the neural extractors.
@@ -63,6 +64,7 @@ class PrepareConfig:
     n_mfcc: int = 40
     hubert_model: str = ""
     hubert_layer: int = -1
+    hubert_backend: str = "flax"
     clap_model: str = ""
     word_vectors: str = ""
     batch_size: int = 16
@@ -127,7 +129,8 @@ class _Extractors:
         if self._hubert is None:
             from magjax.features.hubert import HubertFeatures
 
-            self._hubert = HubertFeatures(self.cfg.hubert_model, self.cfg.hubert_layer, batch_size=self.cfg.batch_size)
+            self._hubert = HubertFeatures(self.cfg.hubert_model, self.cfg.hubert_layer, backend=self.cfg.hubert_backend,
+                                          batch_size=self.cfg.batch_size)
         return self._hubert
 
     @property

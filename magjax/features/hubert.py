@@ -1,13 +1,20 @@
 """HuBERT hidden states on the motion frame grid (the fusion block's high-level audio branch).
 
-Runs transformers' torch ``HubertModel`` loaded from a local checkpoint directory (a Flax port that
-needs no torch is a later issue). Long audio is cut into chunks with context on both sides; chunks of
-equal length run as one batch. HuBERT frames (stride 320 samples, receptive field 400 at 16 kHz, both
-read from the model config) are placed at their centre times and interpolated onto the frames.
+Two backends give the same numbers (tested to 1e-4 against transformers):
+
+* ``flax`` (default): ``magjax.models.hubert`` with weights read from the checkpoint directory
+  (safetensors without torch; a torch ``.bin`` with ``weights_only`` loading when torch is installed).
+  Runs wherever JAX runs (CPU, GPU, TPU), one jitted forward per chunk length.
+* ``torch``: transformers' ``HubertModel`` (needs the ``[torch]`` extra), the reference.
+
+Long audio is cut into chunks with context on both sides; chunks of equal length run as one batch.
+HuBERT frames (stride 320 samples, receptive field 400 at 16 kHz, both read from the model config) are
+placed at their centre times and interpolated onto the frames.
 """
 
 from __future__ import annotations
 
+import json
 import os
 
 import numpy as np
@@ -15,6 +22,8 @@ import numpy as np
 from magjax.errors import ModelFileError
 from magjax.features.audio import resample_to_frames
 from magjax.features.provenance import hash_weights, quiet_transformers
+
+BACKENDS = ("flax", "torch")
 
 
 class HubertFeatures:
@@ -25,59 +34,89 @@ class HubertFeatures:
         local copy of ``facebook/hubert-base-ls960``.
       layer: which hidden state: 0 = the projected CNN features, L = the last transformer layer; negative
         values count from the end (-1 = last).
+      backend: ``flax`` (no torch needed) or ``torch`` (transformers' model).
       chunk_seconds, context_seconds: chunking of long files.
       batch_size: chunks per forward pass.
     """
 
     sample_rate = 16000
 
-    def __init__(self, model_dir: str, layer: int = -1, *, chunk_seconds: float = 30.0, context_seconds: float = 1.0,
-                 batch_size: int = 8, device: str = "cpu"):
+    def __init__(self, model_dir: str, layer: int = -1, *, backend: str = "flax", chunk_seconds: float = 30.0,
+                 context_seconds: float = 1.0, batch_size: int = 8, device: str = "cpu"):
+        from magjax.models.hubert import HubertConfig
+
         if not os.path.isdir(model_dir) or not os.path.exists(os.path.join(model_dir, "config.json")):
             raise ModelFileError(f"HuBERT checkpoint directory not found or has no config.json: {model_dir}")
-        quiet_transformers()
-        import torch
-        import transformers
-
-        try:
-            config = transformers.AutoConfig.from_pretrained(model_dir)
-            if config.model_type != "hubert":
-                raise ModelFileError(f"{model_dir}: a {config.model_type!r} checkpoint, not HuBERT")
-            self.model = transformers.HubertModel.from_pretrained(model_dir).eval().to(device)
-        except (OSError, ValueError) as exc:
-            raise ModelFileError(f"{model_dir}: cannot load HuBERT ({exc})") from None
+        if backend not in BACKENDS:
+            raise ModelFileError(f"unknown HuBERT backend {backend!r}; use one of {BACKENDS}")
+        config = HubertConfig.from_json(model_dir)
         n_layers = config.num_hidden_layers
         if not -(n_layers + 1) <= layer <= n_layers:
             raise ModelFileError(f"HuBERT layer {layer} out of range for a {n_layers}-layer model (use 0..{n_layers} or -1)")
         self.layer = layer if layer >= 0 else n_layers + 1 + layer
         self.dim = config.hidden_size
-        self.stride = int(np.prod(config.conv_stride))
-        field = 1
-        for k, s in zip(reversed(config.conv_kernel), reversed(config.conv_stride)):
-            field = (field - 1) * s + k
-        self.field = field
+        self.stride, self.field = config.stride, config.receptive_field
         self.normalize = False
         pre = os.path.join(model_dir, "preprocessor_config.json")
         if os.path.exists(pre):
-            self.normalize = bool(transformers.Wav2Vec2FeatureExtractor.from_pretrained(model_dir).do_normalize)
+            with open(pre) as f:
+                self.normalize = bool(json.load(f).get("do_normalize", True))
         self.chunk = int(chunk_seconds * self.sample_rate) // self.stride * self.stride
         self.context = int(context_seconds * self.sample_rate) // self.stride * self.stride
-        self.batch_size, self.device, self._torch = batch_size, device, torch
+        self.batch_size, self.device, self.backend = batch_size, device, backend
+        if backend == "flax":
+            self._forward = self._flax_forward_fn(model_dir, config)
+            extractor = "magjax.models.hubert (Flax)"
+        else:
+            self._forward = self._torch_forward_fn(model_dir)
+            extractor = "transformers.HubertModel"
         self.provenance = {
-            "extractor": "transformers.HubertModel", "transformers": transformers.__version__,
-            "model_path": os.path.abspath(model_dir), "weights_sha256": hash_weights(model_dir),
+            "extractor": extractor, "model_path": os.path.abspath(model_dir), "weights_sha256": hash_weights(model_dir),
             "layer": self.layer, "normalize": self.normalize, "chunk_seconds": chunk_seconds,
             "context_seconds": context_seconds,
         }
 
-    def _forward(self, batch: np.ndarray) -> np.ndarray:
-        torch = self._torch
-        x = torch.from_numpy(batch).to(self.device)
-        if self.normalize:
-            x = (x - x.mean(-1, keepdim=True)) / torch.sqrt(x.var(-1, keepdim=True, unbiased=False) + 1e-7)
-        with torch.no_grad():
-            out = self.model(x, output_hidden_states=True)
-        return out.hidden_states[self.layer].float().cpu().numpy()
+    def _normalized(self, batch: np.ndarray) -> np.ndarray:
+        batch = np.asarray(batch, np.float32)
+        if not self.normalize:
+            return batch
+        mean = batch.mean(-1, keepdims=True, dtype=np.float64)
+        var = batch.var(-1, keepdims=True, dtype=np.float64)
+        return ((batch - mean) / np.sqrt(var + 1e-7)).astype(np.float32)
+
+    def _flax_forward_fn(self, model_dir, config):
+        import jax
+
+        from magjax.convert import hubert_params, read_state_dict
+        from magjax.models.hubert import HubertModel
+
+        try:
+            params = hubert_params(read_state_dict(model_dir), config, n_layers=self.layer)
+        except ModelFileError as exc:
+            raise ModelFileError(f"{model_dir}: cannot load HuBERT weights ({exc})") from None
+        model, layer = HubertModel(config, self.layer), self.layer
+        apply = jax.jit(lambda p, x: model.apply({"params": p}, x)[layer])
+        return lambda batch: np.asarray(apply(params, self._normalized(batch)))
+
+    def _torch_forward_fn(self, model_dir):
+        try:
+            quiet_transformers()
+            import torch
+            import transformers
+        except ImportError:
+            raise ModelFileError("the torch HuBERT backend needs the [torch] extra: pip install 'magjax[torch]' (or use --hubert-backend flax)") from None
+        try:
+            model = transformers.HubertModel.from_pretrained(model_dir).eval().to(self.device)
+        except (OSError, ValueError) as exc:
+            raise ModelFileError(f"{model_dir}: cannot load HuBERT ({exc})") from None
+
+        def forward(batch):
+            x = torch.from_numpy(self._normalized(batch)).to(self.device)
+            with torch.no_grad():
+                out = model(x, output_hidden_states=True)
+            return out.hidden_states[self.layer].float().cpu().numpy()
+
+        return forward
 
     def frames(self, audio: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Hidden states of the whole file and their centre times: ([N, D], [N] seconds)."""

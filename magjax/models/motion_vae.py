@@ -212,11 +212,14 @@ class PartVAE(nn.Module):
 
 
 class AttentionPool(nn.Module):
-    """CLAPSpeech-style attentive pooling: softmax over time of a per-frame score. [B, T, D] -> [B, D]."""
+    """CLAPSpeech-style attentive pooling: softmax over time of a per-frame score. [B, T, D] -> [B, D].
+
+    The score has no bias: softmax is shift-invariant, so a bias would get an exactly-zero gradient (and
+    Adam would turn its float-rounding gradient into updates that differ between frameworks)."""
 
     @nn.compact
     def __call__(self, h):
-        w = jax.nn.softmax(nn.Dense(1, name="score")(h)[..., 0], axis=-1)
+        w = jax.nn.softmax(nn.Dense(1, use_bias=False, name="score")(h)[..., 0], axis=-1)
         return jnp.einsum("bt,btd->bd", w, h)
 
 

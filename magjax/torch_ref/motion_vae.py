@@ -115,7 +115,7 @@ class PartVAE(nn.Module):
 class AttentionPool(nn.Module):
     def __init__(self, dim):
         super().__init__()
-        self.score = nn.Linear(dim, 1)
+        self.score = nn.Linear(dim, 1, bias=False)
 
     def forward(self, h):
         w = torch.softmax(self.score(h)[..., 0], dim=-1)

@@ -83,20 +83,32 @@ class MMAGTask:
             params["fusion"] = fusion
         return params
 
-    def loss(self, params, frozen, batch, key):
+    def draws(self, key, b: int, l: int) -> dict:
+        """The step's randomness, drawn from ``key``: ``mask`` [B, L] bool (True = hidden), ``drop`` [B] bool
+        (condition dropped), ``t`` [B*L*mul] int and ``noise`` [B*L*mul, C] for the repeated token rows."""
         k_mask, k_drop, k_t, k_noise = jax.random.split(key, 4)
+        n = b * l * self.tcfg.diffusion_mul
+        return {"mask": training_mask(k_mask, b, l, self.tcfg.seed_frames, self.tcfg.mask_schedule, self.tcfg.mask_min),
+                "drop": jax.random.uniform(k_drop, (b,)) < self.tcfg.cond_drop,
+                "t": jax.random.randint(k_t, (n,), 0, self.diffusion.num_steps),
+                "noise": jax.random.normal(k_noise, (n, self.cfg.token_dim))}
+
+    def loss(self, params, frozen, batch, key):
+        b, l = batch[self.vae.cfg.parts[0]].shape[:2]
+        return self.loss_with_draws(params, frozen, batch, self.draws(key, b, l // self.vae.cfg.vae.stride))
+
+    def loss_with_draws(self, params, frozen, batch, draws: dict):
+        """The loss with the randomness given (``draws``, as ``self.draws`` makes it): what the torch
+        reference is fed in the train-step parity check."""
         x = self.latents(frozen["vae"], batch)
         b, l, c = x.shape
-        mask = training_mask(k_mask, b, l, self.tcfg.seed_frames, self.tcfg.mask_schedule, self.tcfg.mask_min)
-        drop = jax.random.uniform(k_drop, (b,)) < self.tcfg.cond_drop
+        mask, drop, t, noise = draws["mask"], draws["drop"], draws["t"], draws["noise"]
         apply = lambda *a, **k: self.model.apply({"params": params}, *a, **k)
         cond = apply(*self.audio_text(batch), method=MMAG.condition)
         z = apply(x, mask, cond, batch["speaker"], drop)
         mul = self.tcfg.diffusion_mul
         rows = lambda a: jnp.repeat(a.reshape(b * l, -1), mul, axis=0)
         x0, zr, m = rows(x), rows(z), rows(mask.astype(jnp.float32))[:, 0]
-        t = jax.random.randint(k_t, (x0.shape[0],), 0, self.diffusion.num_steps)
-        noise = jax.random.normal(k_noise, x0.shape)
         out = apply(self.diffusion.q_sample(x0, t, noise), self.diffusion.model_timesteps(t), zr, method=MMAG.denoise)
         per_row = self.diffusion.training_loss(out, x0, t, noise)
         loss = jnp.sum(per_row * m) / jnp.maximum(jnp.sum(m), 1.0)

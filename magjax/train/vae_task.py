@@ -47,8 +47,12 @@ class MTAVAETask:
         return self.model.init(key, parts, self.noise(key, parts))["params"]
 
     def loss(self, params, frozen, batch, key):
+        return self.loss_with_noise(params, batch, self.noise(key, {p: batch[p] for p in self.cfg.parts}))
+
+    def loss_with_noise(self, params, batch, noise):
+        """The loss with the reparameterisation noise given (``{part: [B, T/stride, Z]}`` or None)."""
         parts = {p: batch[p] for p in self.cfg.parts}
-        out = self.model.apply({"params": params}, parts, self.noise(key, parts))
+        out = self.model.apply({"params": params}, parts, noise)
         return mtavae_loss(out, batch, parts=self.cfg.parts, weights=self.weights,
                            align_audio=self.cfg.align_audio, align_text=self.cfg.align_text)
 

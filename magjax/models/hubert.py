@@ -1,0 +1,260 @@
+"""HuBERT (Hsu et al. 2021) in Flax: transformers' ``HubertModel`` forward pass, inference only, no torch.
+
+Dimension legend: B batch, S audio samples (16 kHz), N HuBERT frames (stride 320), C conv channels,
+D hidden width, L transformer layers.
+
+Parameter names mirror transformers' state_dict keys (``feature_extractor.conv_layers.0.conv.weight``
+is ``feature_extractor / conv_layers_0 / conv / kernel``), so ``magjax.convert.hubert_params`` maps a
+checkpoint one to one. The positional convolution keeps torch's weight-norm factors as they are stored
+(``weight_g`` [1, 1, K], ``weight_v`` [D, D/G, K]) and builds the kernel in the forward pass.
+
+Both encoder variants are covered: post-LN (``do_stable_layer_norm=False``, hubert-base) and pre-LN
+(``True``, hubert-large/xlarge); both feature-extractor norms (``group``: GroupNorm on the first conv
+only, ``layer``: LayerNorm after every conv). ``__call__`` returns transformers' ``hidden_states``
+tuple: L + 1 entries, entry 0 the input of the first layer, entry i the output of layer i.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+from magjax.errors import ModelFileError
+
+_ACTIVATIONS = {
+    "gelu": lambda x: jax.nn.gelu(x, approximate=False),
+    "gelu_new": lambda x: jax.nn.gelu(x, approximate=True),
+    "relu": jax.nn.relu,
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class HubertConfig:
+    """The fields of transformers' ``HubertConfig`` that the forward pass reads."""
+
+    hidden_size: int = 768
+    num_hidden_layers: int = 12
+    num_attention_heads: int = 12
+    intermediate_size: int = 3072
+    conv_dim: tuple[int, ...] = (512,) * 7
+    conv_kernel: tuple[int, ...] = (10, 3, 3, 3, 3, 2, 2)
+    conv_stride: tuple[int, ...] = (5, 2, 2, 2, 2, 2, 2)
+    conv_bias: bool = False
+    feat_extract_norm: str = "group"
+    feat_proj_layer_norm: bool = True
+    num_conv_pos_embeddings: int = 128
+    num_conv_pos_embedding_groups: int = 16
+    do_stable_layer_norm: bool = False
+    layer_norm_eps: float = 1e-5
+    hidden_act: str = "gelu"
+    feat_extract_activation: str = "gelu"
+
+    def __post_init__(self):
+        for f in ("conv_dim", "conv_kernel", "conv_stride"):
+            object.__setattr__(self, f, tuple(int(v) for v in getattr(self, f)))
+        if not len(self.conv_dim) == len(self.conv_kernel) == len(self.conv_stride):
+            raise ModelFileError("HuBERT config: conv_dim, conv_kernel and conv_stride differ in length")
+        if self.feat_extract_norm not in ("group", "layer"):
+            raise ModelFileError(f"HuBERT config: feat_extract_norm {self.feat_extract_norm!r} is not 'group' or 'layer'")
+        for act in (self.hidden_act, self.feat_extract_activation):
+            if act not in _ACTIVATIONS:
+                raise ModelFileError(f"HuBERT config: activation {act!r} not supported (use one of {sorted(_ACTIVATIONS)})")
+        if self.hidden_size % self.num_attention_heads:
+            raise ModelFileError("HuBERT config: hidden_size is not a multiple of num_attention_heads")
+
+    @classmethod
+    def from_json(cls, path: str) -> "HubertConfig":
+        """Read a transformers ``config.json`` (a directory or the file itself)."""
+        if os.path.isdir(path):
+            path = os.path.join(path, "config.json")
+        try:
+            with open(path) as f:
+                raw = json.load(f)
+        except (OSError, json.JSONDecodeError) as exc:
+            raise ModelFileError(f"{path}: cannot read the HuBERT config ({exc})") from None
+        if raw.get("model_type") != "hubert":
+            raise ModelFileError(f"{path}: a {raw.get('model_type')!r} config, not HuBERT")
+        if raw.get("conv_pos_batch_norm"):
+            raise ModelFileError(f"{path}: conv_pos_batch_norm checkpoints are not supported")
+        names = {f.name for f in dataclasses.fields(cls)}
+        return cls(**{k: v for k, v in raw.items() if k in names})
+
+    @property
+    def stride(self) -> int:
+        """Audio samples per HuBERT frame (320 for the released models)."""
+        out = 1
+        for s in self.conv_stride:
+            out *= s
+        return out
+
+    @property
+    def receptive_field(self) -> int:
+        """Audio samples one HuBERT frame sees (400 for the released models)."""
+        field = 1
+        for k, s in zip(reversed(self.conv_kernel), reversed(self.conv_stride)):
+            field = (field - 1) * s + k
+        return field
+
+    def n_frames(self, n_samples: int) -> int:
+        n = n_samples
+        for k, s in zip(self.conv_kernel, self.conv_stride):
+            n = (n - k) // s + 1
+        return max(n, 0)
+
+
+class _LayerNorm(nn.Module):
+    eps: float
+
+    @nn.compact
+    def __call__(self, x):
+        return nn.LayerNorm(epsilon=self.eps, use_fast_variance=False, name="layer_norm")(x)
+
+
+class _ConvLayer(nn.Module):
+    """conv -> (GroupNorm | LayerNorm | nothing) -> activation; [B, S, C_in] -> [B, S', C_out]."""
+
+    cfg: HubertConfig
+    index: int
+    norm: str  # "group" | "layer" | ""
+
+    @nn.compact
+    def __call__(self, x):
+        cfg, i = self.cfg, self.index
+        x = nn.Conv(cfg.conv_dim[i], (cfg.conv_kernel[i],), strides=(cfg.conv_stride[i],), padding="VALID",
+                    use_bias=cfg.conv_bias, name="conv")(x)
+        if self.norm == "group":  # one group per channel: normalise every channel over time (eps 1e-5)
+            x = nn.GroupNorm(num_groups=cfg.conv_dim[i], epsilon=1e-5, use_fast_variance=False, name="layer_norm")(x)
+        elif self.norm == "layer":
+            x = nn.LayerNorm(epsilon=1e-5, use_fast_variance=False, name="layer_norm")(x)
+        return _ACTIVATIONS[cfg.feat_extract_activation](x)
+
+
+class _FeatureEncoder(nn.Module):
+    cfg: HubertConfig
+
+    @nn.compact
+    def __call__(self, audio):
+        x = audio[..., None]
+        for i in range(len(self.cfg.conv_dim)):
+            norm = self.cfg.feat_extract_norm if (self.cfg.feat_extract_norm == "layer" or i == 0) else ""
+            x = _ConvLayer(self.cfg, i, norm, name=f"conv_layers_{i}")(x)
+        return x
+
+
+class _FeatureProjection(nn.Module):
+    cfg: HubertConfig
+
+    @nn.compact
+    def __call__(self, x):
+        if self.cfg.feat_proj_layer_norm:
+            x = nn.LayerNorm(epsilon=self.cfg.layer_norm_eps, use_fast_variance=False, name="layer_norm")(x)
+        return nn.Dense(self.cfg.hidden_size, name="projection")(x)
+
+
+class _WeightNormConv(nn.Module):
+    """The positional grouped conv, kernel = g * v / ||v|| (norm over all axes but the kernel axis, as
+    torch's ``weight_norm(dim=2)``); 'same' padding with the extra frame of an even kernel removed."""
+
+    cfg: HubertConfig
+
+    @nn.compact
+    def __call__(self, x):
+        d, k, g = self.cfg.hidden_size, self.cfg.num_conv_pos_embeddings, self.cfg.num_conv_pos_embedding_groups
+        v = self.param("weight_v", nn.initializers.normal(0.02), (d, d // g, k))
+        gain = self.param("weight_g", nn.initializers.ones, (1, 1, k))
+        bias = self.param("bias", nn.initializers.zeros, (d,))
+        kernel = gain * v / jnp.sqrt(jnp.sum(v * v, axis=(0, 1), keepdims=True))
+        y = jax.lax.conv_general_dilated(x, kernel.transpose(2, 1, 0), window_strides=(1,), padding=[(k // 2, k // 2)],
+                                         dimension_numbers=("NWC", "WIO", "NWC"), feature_group_count=g,
+                                         precision=jax.lax.Precision.HIGHEST)
+        y = y + bias
+        if k % 2 == 0:
+            y = y[:, :-1]
+        return y
+
+
+class _PosConvEmbed(nn.Module):
+    cfg: HubertConfig
+
+    @nn.compact
+    def __call__(self, x):
+        return _ACTIVATIONS[self.cfg.feat_extract_activation](_WeightNormConv(self.cfg, name="conv")(x))
+
+
+class _Attention(nn.Module):
+    cfg: HubertConfig
+
+    @nn.compact
+    def __call__(self, x):
+        b, n, d = x.shape
+        h = self.cfg.num_attention_heads
+        split = lambda t: t.reshape(b, n, h, d // h).transpose(0, 2, 1, 3)
+        q = split(nn.Dense(d, name="q_proj")(x)) * (d // h) ** -0.5
+        k = split(nn.Dense(d, name="k_proj")(x))
+        v = split(nn.Dense(d, name="v_proj")(x))
+        w = jax.nn.softmax(jnp.einsum("bhqd,bhkd->bhqk", q, k), axis=-1)
+        out = jnp.einsum("bhqk,bhkd->bhqd", w, v).transpose(0, 2, 1, 3).reshape(b, n, d)
+        return nn.Dense(d, name="out_proj")(out)
+
+
+class _FeedForward(nn.Module):
+    cfg: HubertConfig
+
+    @nn.compact
+    def __call__(self, x):
+        x = _ACTIVATIONS[self.cfg.hidden_act](nn.Dense(self.cfg.intermediate_size, name="intermediate_dense")(x))
+        return nn.Dense(self.cfg.hidden_size, name="output_dense")(x)
+
+
+class _EncoderLayer(nn.Module):
+    cfg: HubertConfig
+
+    @nn.compact
+    def __call__(self, x):
+        eps = self.cfg.layer_norm_eps
+        ln = lambda name: nn.LayerNorm(epsilon=eps, use_fast_variance=False, name=name)
+        if self.cfg.do_stable_layer_norm:  # pre-LN
+            x = x + _Attention(self.cfg, name="attention")(ln("layer_norm")(x))
+            return x + _FeedForward(self.cfg, name="feed_forward")(ln("final_layer_norm")(x))
+        x = ln("layer_norm")(x + _Attention(self.cfg, name="attention")(x))  # post-LN
+        return ln("final_layer_norm")(x + _FeedForward(self.cfg, name="feed_forward")(x))
+
+
+class _Encoder(nn.Module):
+    cfg: HubertConfig
+    n_layers: int
+
+    @nn.compact
+    def __call__(self, x):
+        x = x + _PosConvEmbed(self.cfg, name="pos_conv_embed")(x)
+        norm = nn.LayerNorm(epsilon=self.cfg.layer_norm_eps, use_fast_variance=False, name="layer_norm")
+        if not self.cfg.do_stable_layer_norm:
+            x = norm(x)
+        hidden = [x]
+        for i in range(self.n_layers):
+            x = _EncoderLayer(self.cfg, name=f"layers_{i}")(x)
+            hidden.append(x)
+        if self.cfg.do_stable_layer_norm and self.n_layers == self.cfg.num_hidden_layers:
+            norm(x)  # the final LayerNorm exists in the checkpoint; transformers' hidden_states skip it
+        return hidden
+
+
+class HubertModel(nn.Module):
+    """``HubertModel(cfg)(audio [B, S]) -> tuple of n_layers + 1 arrays [B, N, D]`` (transformers'
+    ``hidden_states``, N = cfg.n_frames(S)). ``n_layers`` < L runs only the first layers (cheaper when a
+    middle layer is wanted); the params tree is the same whatever ``n_layers`` is only when it equals L."""
+
+    cfg: HubertConfig
+    n_layers: int | None = None
+
+    @nn.compact
+    def __call__(self, audio):
+        n_layers = self.cfg.num_hidden_layers if self.n_layers is None else self.n_layers
+        feats = _FeatureEncoder(self.cfg, name="feature_extractor")(audio)
+        x = _FeatureProjection(self.cfg, name="feature_projection")(feats)
+        return tuple(_Encoder(self.cfg, n_layers, name="encoder")(x))
