@@ -10,6 +10,8 @@ import os
 import sys
 import time
 
+import numpy as np
+
 from magjax.errors import MagjaxError
 
 log = logging.getLogger("magjax")
@@ -197,6 +199,19 @@ def cmd_generate(args, overrides) -> int:
 
     if args.textgrid and args.transcript:
         raise MagjaxError("give --textgrid or --transcript, not both (the TextGrid already holds the words)")
+    if not os.path.isdir(args.audio):  # check the inputs before the model loads: bad files fail fast
+        from magjax.data.audio import AudioStream
+        from magjax.data.textgrid import check_coverage, read_word_intervals
+
+        stream = AudioStream(args.audio)
+        if int(stream.seconds * 30) < 1:
+            raise MagjaxError(f"{args.audio}: {stream.seconds * 1000:.1f} ms of audio is shorter than one motion frame (1/30 s); give a longer recording")
+        if args.textgrid:
+            check_coverage(read_word_intervals(args.textgrid), stream.seconds, args.textgrid)
+    if args.seed_motion:
+        from magjax.data.beat2 import load_motion
+
+        load_motion(args.seed_motion)
     gen = Generator.load(args.checkpoint, hubert_model=args.hubert_model, hubert_backend=args.hubert_backend)
     seed_parts = None
     if args.seed_motion:
@@ -236,12 +251,14 @@ def cmd_generate(args, overrides) -> int:
 
 
 def _generate_one(gen, args, audio_path, textgrid, out, speaker, scfg, seed_parts) -> list[str]:
-    from magjax.data.audio import load_audio
+    from magjax.data.audio import AudioStream
     from magjax.data.beat2 import save_motion
-    from magjax.data.textgrid import read_word_intervals
+    from magjax.data.textgrid import check_coverage, read_word_intervals
 
-    audio = load_audio(audio_path)
+    stream = AudioStream(audio_path)  # read block by block: memory does not grow with the file
     words = read_word_intervals(textgrid) if textgrid else None
+    if words is not None:
+        check_coverage(words, stream.seconds, textgrid)
     if args.transcript:
         from magjax.data.transcript import spread_transcript
 
@@ -250,21 +267,20 @@ def _generate_one(gen, args, audio_path, textgrid, out, speaker, scfg, seed_part
             if not os.path.exists(text[1:]):
                 raise MagjaxError(f"transcript file not found: {text[1:]}")
             text = open(text[1:], encoding="utf-8").read()
-        words = spread_transcript(text, audio)
+        words = spread_transcript(text, np.concatenate(list(stream.blocks())))  # needs the voiced stretches of the whole file
     if words is not None and gen.vocab is None:
         print("note: this checkpoint has no text branch (no_text variant); the words are ignored", file=sys.stderr)
     t0 = time.perf_counter()
     outs = []
     for k in range(args.samples):
-        motion = gen.generate(audio, speaker=speaker.index, words=words, seed=args.seed + k, sampler=scfg,
-                              seed_parts=seed_parts, progress=not args.no_progress)
+        motion = gen.generate_stream(stream.blocks(), len(stream), speaker=speaker.index, words=words, seed=args.seed + k,
+                                     sampler=scfg, seed_parts=seed_parts, progress=not args.no_progress)
         root, ext = os.path.splitext(out)
         path = out if args.samples == 1 else f"{root}_{k}{ext or '.npz'}"
         os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
         save_motion(path, motion)
         outs.append(path)
-    seconds = len(audio) / 16000
-    print(f"{', '.join(outs)}: {motion.num_frames} frames ({motion.num_frames / 30:.1f} s) for {seconds:.1f} s of audio, "
+    print(f"{', '.join(outs)}: {motion.num_frames} frames ({motion.num_frames / 30:.1f} s) for {stream.seconds:.1f} s of audio, "
           f"speaker {speaker.id} ({speaker.name}), {time.perf_counter() - t0:.1f} s")
     return outs
 

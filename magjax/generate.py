@@ -33,6 +33,7 @@ class Generator:
     vocab: object | None
     hubert: object | None
     samplers: dict = dataclasses.field(default_factory=dict)  # compiled window samplers by (settings, seeds)
+    _rest: dict = dataclasses.field(default_factory=dict)  # rest-pose tokens by length
 
     @classmethod
     def load(cls, workdir: str, *, hubert_model: str | None = None, hubert_backend: str = "flax") -> "Generator":
@@ -77,18 +78,53 @@ class Generator:
                                     chunk_seconds=prov.get("chunk_seconds", 30.0), context_seconds=prov.get("context_seconds", 1.0))
         return cls(task, state.ema_params, cache.manifest, vocab, hubert)
 
-    # ------------------------------------------------------------------ features of a whole file
+    # ------------------------------------------------------------------ features, chunk by chunk
+    CHUNK_FRAMES = 1800  # 60 s of frames per feature chunk (a multiple of 3: chunk starts fall on whole samples)
+    CONTEXT_FRAMES = 60  # 2 s of audio either side of a chunk (librosa's windows and HuBERT see past the edge)
+
     def features(self, audio: np.ndarray, n_frames: int, words=None) -> dict:
+        """Per-frame features of a whole array, ``{name: [T, C]}`` (the chunks of ``feature_chunks`` joined)."""
+        parts = [f for _, f in self.feature_chunks([audio], len(audio), n_frames, words)]
+        return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+    def feature_chunks(self, blocks, n_samples: int, n_frames: int, words=None):
+        """Yield ``(first frame, {name: [F, C]})`` for frames 0..n_frames-1 in order, chunk by chunk.
+
+        ``blocks``: the 16 kHz mono audio in consecutive pieces of any size (``AudioStream.blocks()``).
+        Each chunk of ``CHUNK_FRAMES`` frames is computed from its audio plus ``CONTEXT_FRAMES`` frames of
+        audio either side, so only a chunk's audio is ever held: memory does not grow with the file.
+        """
         from magjax.features import audio as afeat
         from magjax.features.text import word_ids_per_frame
 
         mfcc_dim = self.cache_manifest["features"]["mfcc"]["shape"][0]
-        out = {"mfcc": afeat.mfcc(audio, 16000, n_frames, n_mfcc=mfcc_dim), "onset_amp": afeat.onset_amplitude(audio, 16000, n_frames)}
-        if self.hubert is not None:
-            out["hubert"] = self.hubert(audio, n_frames)
-        if self.vocab is not None:
-            out["word_ids"] = word_ids_per_frame(words, n_frames, self.vocab)
-        return out
+        ids = word_ids_per_frame(words, n_frames, self.vocab) if self.vocab is not None else None
+        spf = 16000 / 30  # samples per frame (chunk boundaries are multiples of 3 frames = 1600 samples)
+        it = iter(blocks)
+        buf, buf_start, exhausted = np.zeros(0, np.float32), 0, False
+        for f0 in range(0, n_frames, self.CHUNK_FRAMES):
+            f1 = min(n_frames, f0 + self.CHUNK_FRAMES)
+            a_frame = max(0, f0 - self.CONTEXT_FRAMES)
+            b_frame = min(n_frames, f1 + self.CONTEXT_FRAMES)
+            a = int(round(a_frame * spf))
+            b = n_samples if b_frame == n_frames else int(round(b_frame * spf))
+            while buf_start + len(buf) < b and not exhausted:
+                try:
+                    buf = np.concatenate([buf, np.asarray(next(it), np.float32)])
+                except StopIteration:
+                    exhausted = True
+            seg = buf[a - buf_start : b - buf_start]
+            n_seg = b_frame - a_frame
+            out = {"mfcc": afeat.mfcc(seg, 16000, n_seg, n_mfcc=mfcc_dim), "onset_amp": afeat.onset_amplitude(seg, 16000, n_seg)}
+            if self.hubert is not None:
+                out["hubert"] = self.hubert(seg, n_seg)
+            keep = slice(f0 - a_frame, f1 - a_frame)
+            out = {k: v[keep] for k, v in out.items()}
+            if ids is not None:
+                out["word_ids"] = ids[f0:f1]
+            yield f0, out
+            drop = int(round(max(0, f1 - self.CONTEXT_FRAMES) * spf)) - buf_start  # the next chunk's audio starts here
+            buf, buf_start = buf[drop:], buf_start + drop
 
     def motion_parts(self, motion: Motion) -> dict:
         """Part vectors [1, T, P] of a BEAT2 motion (foot contact on the built-in skeleton)."""
@@ -99,6 +135,11 @@ class Generator:
 
     def rest_tokens(self, length: int) -> np.ndarray:
         """Latent tokens of a rest pose (identity rotations, zero translation, feet on the ground)."""
+        if length not in self._rest:
+            self._rest[length] = self._encode_rest(length)
+        return self._rest[length]
+
+    def _encode_rest(self, length: int) -> np.ndarray:
         rot6d = np.tile(np.asarray([1, 0, 0, 0, 1, 0], np.float32), (1, length, 55, 1))
         parts = split_parts(rot6d, np.zeros((1, length, 3), np.float32), np.ones((1, length, 4), np.float32))
         return np.asarray(self.encode(parts))[0]
@@ -133,19 +174,25 @@ class Generator:
     # ------------------------------------------------------------------ long form
     def generate(self, audio: np.ndarray, *, speaker: int, words=None, seed: int = 0, sampler: SamplerConfig = SamplerConfig(),
                  seed_parts: dict | None = None, progress: bool = False) -> Motion:
-        """Motion for ``audio`` (16 kHz mono): ``floor(duration * 30)`` frames, BEAT2 layout."""
+        """Motion for ``audio`` (16 kHz mono array): ``floor(duration * 30)`` frames, BEAT2 layout."""
+        return self.generate_stream([audio], len(audio), speaker=speaker, words=words, seed=seed, sampler=sampler,
+                                    seed_parts=seed_parts, progress=progress)
+
+    def generate_stream(self, blocks, n_samples: int, *, speaker: int, words=None, seed: int = 0,
+                        sampler: SamplerConfig = SamplerConfig(), seed_parts: dict | None = None, progress: bool = False) -> Motion:
+        """Motion for audio given as consecutive 16 kHz blocks (``AudioStream(path).blocks()``) totalling
+        ``n_samples``: features are computed chunk by chunk as the windows reach them and dropped once
+        used, so the working memory is bounded whatever the length; the same motion as ``generate`` on
+        the joined array."""
         from tqdm import tqdm
 
         task = self.task
         L, n_seed = task.cfg.length, task.tcfg.seed_frames
-        n = int(len(audio) / 16000 * 30)
+        n = int(n_samples / 16000 * 30)
         if n < 1:
-            raise ModelFileError("audio shorter than one motion frame")
-        feats = self.features(audio, n, words)
+            raise ModelFileError("audio shorter than one motion frame (1/30 s); give a longer recording")
         hop = L - n_seed
         n_windows = max(1, int(np.ceil((n - n_seed) / hop))) if n > L else 1
-        pad = n_seed + n_windows * hop - n
-        padded = {k: np.concatenate([v, np.repeat(v[-1:], max(pad, 0), axis=0)]) for k, v in feats.items()}
         if (sampler, n_seed) not in self.samplers:
             self.samplers[(sampler, n_seed)] = make_window_sampler(task, sampler, n_seed)
         sample = self.samplers[(sampler, n_seed)]
@@ -153,10 +200,18 @@ class Generator:
         seed_tokens[:n_seed] = (np.asarray(self.encode(seed_parts))[0, -n_seed:] if seed_parts is not None
                                 else self.rest_tokens(L)[:n_seed])
         key = jax.random.key(seed)
+        chunks = self.feature_chunks(blocks, n_samples, n, words)
+        held, held_start = None, 0  # features of frames held_start.. (what the next windows need)
         out_tokens = []
         for w in tqdm(range(n_windows), desc="generate", unit="window", disable=not progress):
             s = w * hop
-            window = {k: v[s : s + L][None] for k, v in padded.items()}
+            while held is None or (held_start + len(next(iter(held.values()))) < min(n, s + L)):
+                _, feats = next(chunks)
+                held = feats if held is None else {k: np.concatenate([held[k], v]) for k, v in feats.items()}
+            window = {}
+            for k, v in held.items():  # past the last frame, repeat it (the final partial window)
+                piece = v[s - held_start : s - held_start + L]
+                window[k] = np.concatenate([piece, np.repeat(piece[-1:], L - len(piece), axis=0)])[None]
             low = jnp.concatenate([window["mfcc"], window["onset_amp"]], axis=-1)
             tokens = sample(self.params, low, window.get("hubert"), window.get("word_ids"), jnp.asarray([speaker], jnp.int32),
                             jnp.asarray(seed_tokens)[None], jax.random.fold_in(key, w))
@@ -164,11 +219,36 @@ class Generator:
             out_tokens.append(tokens if w == 0 else tokens[n_seed:])
             seed_tokens = np.zeros_like(seed_tokens)
             seed_tokens[:n_seed] = tokens[-n_seed:]
+            nxt = (w + 1) * hop
+            if nxt > held_start:
+                held = {k: v[nxt - held_start:] for k, v in held.items()}
+                held_start = nxt
         latents = np.concatenate(out_tokens)[:n]
-        parts = self.decode_chunked(latents)
-        rot6d, trans, _ = merge_parts({p: jnp.asarray(v) for p, v in parts.items()})
-        poses = np.asarray(rot6d_to_axis_angle(rot6d)).reshape(n, 165).astype(np.float32)
-        return Motion(poses, np.asarray(trans, np.float32), np.zeros(300, np.float32), np.zeros((n, 100), np.float32), 30)
+        poses, trans = parts_to_poses(self.decode_chunked(latents))
+        return Motion(poses, trans, np.zeros(300, np.float32), np.zeros((n, 100), np.float32), 30)
+
+
+POSE_CHUNK = 512  # frames per call of the jitted per-frame conversion (one compiled shape for any length)
+
+
+@jax.jit
+def _parts_to_poses_chunk(parts):
+    rot6d, trans, _ = merge_parts(parts)
+    return rot6d_to_axis_angle(rot6d).reshape(rot6d.shape[0], 165), trans
+
+
+def parts_to_poses(parts: dict) -> tuple[np.ndarray, np.ndarray]:
+    """Decoded part vectors ``{part: [T, P]}`` -> (BEAT2 ``poses`` [T, 165] axis-angle, ``trans`` [T, 3]), in
+    fixed chunks of ``POSE_CHUNK`` frames (the conversion is per frame, so padding the last chunk changes
+    nothing) so that files of every length share one compiled function."""
+    n = len(next(iter(parts.values())))
+    poses, trans = np.empty((n, 165), np.float32), np.empty((n, 3), np.float32)
+    for a in range(0, n, POSE_CHUNK):
+        b = min(n, a + POSE_CHUNK)
+        chunk = {k: np.pad(v[a:b], ((0, POSE_CHUNK - (b - a)), (0, 0)), mode="edge") for k, v in parts.items()}
+        p, t = _parts_to_poses_chunk(chunk)
+        poses[a:b], trans[a:b] = np.asarray(p)[: b - a], np.asarray(t)[: b - a]
+    return poses, trans
 
 
 def _dummy_batch(task) -> dict:

@@ -98,11 +98,13 @@ def bench_features(quick: bool) -> list[dict]:
     sizes = ("tiny",) if quick else ("tiny", "base")
     with tempfile.TemporaryDirectory() as tmp:
         for size in sizes:
-            ext = HubertFeatures(str(make_random_hubert(os.path.join(tmp, f"hubert_{size}"), size=size)))
-            ext(audio[:16000], 30)
-            t = _median_time(lambda: ext(audio, n), 1 if size == "base" else 3)
-            rows.append({"benchmark": f"HuBERT {size} (random weights, torch CPU)", "size": f"{seconds} s audio, 30 s chunks",
-                         "value": round(seconds / t, 2), "unit": "s audio / s"})
+            path = str(make_random_hubert(os.path.join(tmp, f"hubert_{size}"), size=size))
+            for backend, label in (("torch", "torch CPU"), ("flax", "magjax Flax, jit CPU")):
+                ext = HubertFeatures(path, backend=backend)
+                ext(audio, n)  # warm-up (the Flax backend compiles its bucketed shapes here)
+                t = _median_time(lambda: ext(audio, n), 1 if size == "base" else 3)
+                rows.append({"benchmark": f"HuBERT {size} (random weights, {label})", "size": f"{seconds} s audio, 30 s chunks",
+                             "value": round(seconds / t, 2), "unit": "s audio / s"})
             emb = ClapEmbedder(str(make_random_clap(os.path.join(tmp, f"clap_{size}"), ["hello world"] * 20, size=size)))
             clips = [audio[i * 34133 : (i + 1) * 34133] for i in range(min(16, len(audio) // 34133))]
             emb.embed_audio(clips[:1], 16000)

@@ -5,6 +5,7 @@ import os
 os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=8")
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
+import importlib.util  # noqa: E402
 import pathlib  # noqa: E402
 
 import pytest  # noqa: E402
@@ -27,3 +28,31 @@ def smplx_model_file(tmp_path_factory) -> pathlib.Path:
     from smplx_file import write_synthetic_smplx
 
     return write_synthetic_smplx(tmp_path_factory.mktemp("smplx_models"))
+
+
+@pytest.fixture(scope="session")
+def stage2(tiny_corpus, tmp_path_factory):
+    """Tiny MTA-VAE + MMAG with the full HGAT (MFCC + HuBERT + text), HuBERT a random tiny transformers
+    checkpoint; the features come from magjax's Flax HuBERT (the default backend)."""
+    from magjax.cli import main
+    from magjax.data.beat2 import Beat2DataConfig
+    from magjax.data.prepare import PrepareConfig, prepare
+
+    tmp = tmp_path_factory.mktemp("stage2")
+    cache = tmp / "cache"
+    features = ("motion", "mfcc", "onset_amp", "word_ids")
+    hubert = {}
+    if importlib.util.find_spec("transformers") is not None:
+        from magjax.features.random_models import make_random_hubert
+
+        features += ("hubert",)
+        hubert = dict(hubert_model=str(make_random_hubert(tmp / "hubert")))
+    prepare(Beat2DataConfig(root=str(tiny_corpus)), PrepareConfig(features=features, window=32, stride=16, n_mfcc=13, **hubert),
+            str(cache), progress=False)
+    common = ["--no-progress", "--config.train.eval_every=0", "--config.train.log_every=5", "--devices", "1"]
+    assert main(["train", "vae", "--config", "configs/mtavae_beat2.py:vae,tiny", "--data", str(cache), "--workdir", str(tmp / "vae"),
+                 "--config.train.steps=60", "--config.optim.total_steps=60", *common]) == 0
+    assert main(["train", "mmag", "--config", "configs/mag_beat2.py:mag,tiny", "--data", str(cache), "--vae", str(tmp / "vae"),
+                 "--workdir", str(tmp / "mmag"), "--config.train.steps=80", "--config.optim.total_steps=80", *common,
+                 f"--config.use_hubert={bool(hubert)}"]) == 0
+    return tmp

@@ -27,7 +27,7 @@ def test_bench_features_quick(tmp_path):
                          capture_output=True, text=True, cwd=ROOT)
     assert res.returncode == 0, res.stderr
     names = {r["benchmark"] for r in json.loads(out.read_text())["rows"]}
-    assert {"MFCC (40)", "HuBERT tiny (random weights, torch CPU)"} <= names
+    assert {"MFCC (40)", "HuBERT tiny (random weights, torch CPU)", "HuBERT tiny (random weights, magjax Flax, jit CPU)"} <= names
 
 
 def test_reproduce_tables_quick(tmp_path):

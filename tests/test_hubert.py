@@ -47,6 +47,14 @@ def test_hidden_states_match_transformers(tmp_path, overrides):
     # running only the first layer gives the same first hidden states from a pruned params tree
     out1 = HubertModel(cfg, 1).apply({"params": hubert_params(read_state_dict(str(tmp_path)), cfg, n_layers=1)}, x)
     assert len(out1) == 2 and _max_err(out1, ref[:2]) < 1e-4
+    # rows zero-padded to one bucketed width with their lengths: the valid frames equal the unpadded forward
+    padded = np.zeros((2, 9600), np.float32)
+    padded[0, :7000], padded[1, :5200] = x[0], x[1, :5200]
+    outp = HubertModel(cfg).apply({"params": params}, padded, np.array([7000, 5200]))
+    short = _reference(model, x[1:, :5200])
+    n0, n1 = cfg.n_frames(7000), cfg.n_frames(5200)
+    assert max(float(np.abs(np.asarray(o)[0, :n0] - r[0]).max()) for o, r in zip(outp, ref)) < 1e-4
+    assert max(float(np.abs(np.asarray(o)[1, :n1] - r[0]).max()) for o, r in zip(outp, short)) < 1e-4
     # a wrong weight changes the output (the comparison can fail)
     ff = params["encoder"]["layers_1"]["feed_forward"]["intermediate_dense"]
     ff["kernel"] = ff["kernel"] * 1.1

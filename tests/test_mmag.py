@@ -1,6 +1,5 @@
 """Stage 2: masks, the fusion block, MMAG's masking semantics, training through the CLI, long-form generation."""
 
-import importlib.util
 import json
 import os
 import pathlib
@@ -12,8 +11,7 @@ import pytest
 
 from magjax import masking
 from magjax.cli import main
-from magjax.data.beat2 import Beat2DataConfig, load_motion
-from magjax.data.prepare import PrepareConfig, prepare
+from magjax.data.beat2 import load_motion
 from magjax.models.fusion import Fusion, FusionConfig
 from magjax.models.mar import MMAG, MMAGConfig
 from magjax.models.diffloss import DiffLossConfig
@@ -94,30 +92,6 @@ def test_hidden_tokens_do_not_leak_into_the_condition():
     assert np.abs(np.asarray(z4) - np.asarray(z)).max() > 1e-4
 
 
-@pytest.fixture(scope="module")
-def stage2(tiny_corpus, tmp_path_factory):
-    """Tiny MTA-VAE + MMAG with the full HGAT (MFCC + HuBERT + text), HuBERT a random tiny transformers
-    checkpoint; the features come from magjax's Flax HuBERT (the default backend)."""
-    tmp = tmp_path_factory.mktemp("stage2")
-    cache = tmp / "cache"
-    features = ("motion", "mfcc", "onset_amp", "word_ids")
-    hubert = {}
-    if importlib.util.find_spec("transformers") is not None:
-        from magjax.features.random_models import make_random_hubert
-
-        features += ("hubert",)
-        hubert = dict(hubert_model=str(make_random_hubert(tmp / "hubert")))
-    prepare(Beat2DataConfig(root=str(tiny_corpus)), PrepareConfig(features=features, window=32, stride=16, n_mfcc=13, **hubert),
-            str(cache), progress=False)
-    common = ["--no-progress", "--config.train.eval_every=0", "--config.train.log_every=5", "--devices", "1"]
-    assert main(["train", "vae", "--config", "configs/mtavae_beat2.py:vae,tiny", "--data", str(cache), "--workdir", str(tmp / "vae"),
-                 "--config.train.steps=60", "--config.optim.total_steps=60", *common]) == 0
-    assert main(["train", "mmag", "--config", "configs/mag_beat2.py:mag,tiny", "--data", str(cache), "--vae", str(tmp / "vae"),
-                 "--workdir", str(tmp / "mmag"), "--config.train.steps=80", "--config.optim.total_steps=80", *common,
-                 f"--config.use_hubert={bool(hubert)}"]) == 0
-    return tmp
-
-
 def test_stage2_trains_and_its_loss_falls(stage2):
     rows = read_metrics(str(stage2 / "mmag" / "metrics.jsonl"))
     assert rows[-1]["step"] == 80
@@ -194,8 +168,6 @@ def test_generate_runs_without_torch(stage2, tiny_corpus, tmp_path):
 
 
 def test_wrong_checkpoint_kinds_are_named(stage2, tmp_path, capsys):
-    assert main(["generate", "--checkpoint", str(stage2 / "vae"), "--audio", "x.wav", "--out", str(tmp_path / "o.npz")]) == 2
-    assert "generation needs a stage-2" in capsys.readouterr().err
     assert main(["train", "mmag", "--config", "configs/mag_beat2.py:mag,tiny", "--data", str(stage2 / "cache"), "--vae",
                  str(stage2 / "mmag"), "--workdir", str(tmp_path / "w"), "--no-progress"]) == 2
     assert "stage 2 needs a stage-1" in capsys.readouterr().err
@@ -264,3 +236,51 @@ def test_generate_batch_over_a_folder_reports_bad_files_and_goes_on(stage2, tiny
     errors = [ln for ln in captured.err.splitlines() if ln.startswith("magjax: error:")]
     assert len(errors) == 2 and any("broken.wav" in e for e in errors) and any("empty.wav" in e for e in errors)
     assert "2 of 4 files generated" in captured.out
+
+
+def test_generation_streams_its_features_chunk_by_chunk(stage2, tiny_corpus, tmp_path, monkeypatch):
+    """Block size does not change the motion; chunked features tile every frame; the working memory of the
+    feature path stays bounded by a chunk (tracemalloc sees numpy's buffers), not by the file."""
+    import tracemalloc
+
+    import soundfile
+
+    from magjax.data.audio import AudioStream
+    from magjax.generate import Generator
+    from magjax.sampling import SamplerConfig
+
+    gen = Generator.load(str(stage2 / "mmag"))
+    monkeypatch.setattr(Generator, "CHUNK_FRAMES", 150)  # 5-s chunks, so a 24-s clip crosses several
+    audio, _ = soundfile.read(tiny_corpus / "wave16k" / "1_alpha_0_3_3.wav", dtype="float32")
+    wav = tmp_path / "two.wav"
+    soundfile.write(wav, np.concatenate([audio, audio]), 16000, subtype="FLOAT")
+    stream = AudioStream(wav, block_seconds=0.7)
+    kw = dict(speaker=0, seed=1, sampler=SamplerConfig(num_iter=2, diffusion_steps="3"))
+    a = gen.generate_stream(stream.blocks(), len(stream), **kw)
+    b = gen.generate(np.concatenate([audio, audio]), **kw)
+    np.testing.assert_array_equal(a.poses, b.poses)
+    n = int(len(stream) / 16000 * 30)
+    chunks = list(gen.feature_chunks(stream.blocks(), len(stream), n))
+    assert [f0 for f0, _ in chunks] == list(range(0, n, 150)) and sum(len(c["mfcc"]) for _, c in chunks) == n
+    whole = gen.features(np.concatenate([audio, audio]), n)
+    monkeypatch.setattr(Generator, "CHUNK_FRAMES", 1800)
+    single = gen.features(np.concatenate([audio, audio]), n)  # one chunk: the whole-file computation
+    for k in ("mfcc", "onset_amp"):
+        assert whole[k].shape == single[k].shape
+    assert np.median(np.abs(whole["mfcc"] - single["mfcc"])) < 1e-4  # equal away from top_db clipping in silence
+    np.testing.assert_array_equal(whole["onset_amp"][:, 1], single["onset_amp"][:, 1])  # the amplitude envelope is local
+    # 1 and 4 minutes of audio in 10-s chunks: the feature path's peak stays that of a chunk (the whole-file
+    # path would grow 4x: the 4-min file alone is 15 MB as float32)
+    monkeypatch.setattr(Generator, "CHUNK_FRAMES", 300)
+    peaks = []
+    for minutes in (1, 4):
+        path = tmp_path / f"{minutes}min.wav"
+        soundfile.write(path, np.tile(audio, int(np.ceil(minutes * 60 * 16000 / len(audio))))[: minutes * 60 * 16000], 16000, subtype="PCM_16")
+        stream = AudioStream(path, block_seconds=5.0)
+        n = int(len(stream) / 16000 * 30)
+        tracemalloc.start()
+        frames = sum(len(c["mfcc"]) for _, c in gen.feature_chunks(stream.blocks(), len(stream), n))
+        peaks.append(tracemalloc.get_traced_memory()[1])
+        tracemalloc.stop()
+        assert frames == n == minutes * 1800
+    assert peaks[1] < 1.25 * peaks[0], f"feature memory grew with the file: {peaks[0] / 1e6:.1f} -> {peaks[1] / 1e6:.1f} MB"

@@ -29,20 +29,6 @@ def _leaves(state):
     return [np.asarray(x) for x in jax.tree.leaves(state.params)]
 
 
-def test_resume_is_bitwise_equal_to_an_uninterrupted_run(cache, tmp_path):
-    task, optim, tcfg = small_task(steps=6, parts=("upper",))
-    full = train(task, optim, tcfg, cache, str(tmp_path / "a"), progress=False)
-    part = train(task, optim, tcfg.__class__(**{**tcfg.__dict__, "steps": 3}), cache, str(tmp_path / "b"), progress=False)
-    assert part["step"] == 3
-    rest = train(task, optim, tcfg, cache, str(tmp_path / "b"), progress=False)
-    assert rest["source"] == "workdir step 3" and rest["step"] == 6
-    for x, y in zip(_leaves(full["state"]), _leaves(rest["state"])):
-        np.testing.assert_array_equal(x, y)
-    rows = read_metrics(str(tmp_path / "b" / "metrics.jsonl"))
-    assert [r["step"] for r in rows] == [1, 2, 3, 4, 5, 6]
-    assert sorted(int(d) for d in os.listdir(tmp_path / "b" / "checkpoints") if d.isdigit()) == [2, 3, 4, 6]
-
-
 def test_one_device_equals_eight(cache, tmp_path):
     """Same losses (1e-5) and params after 3 steps on 1 and on 8 devices.
 
@@ -140,4 +126,58 @@ def test_init_from_takes_params_and_a_fresh_optimiser(cache, tmp_path):
               init_from=str(tmp_path / "a"), progress=False)
     assert b["source"].startswith("init-from") and int(b["state"].step) == 0
     for x, y in zip(_leaves(a["state"]), _leaves(b["state"])):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_sigkill_at_any_moment_resumes_bitwise(cache, tmp_path):
+    """A run killed with SIGKILL twice (once while orbax writes a checkpoint, once at a random moment) and
+    stopped once with SIGTERM (which saves) resumes from its last complete checkpoint each time and ends
+    bitwise equal to an uninterrupted run."""
+    import random
+    import signal
+    import time
+
+    steps = 12
+    task, optim, tcfg = small_task(steps=steps, parts=("upper",))
+    tcfg = tcfg.__class__(**{**tcfg.__dict__, "ckpt_every": 1, "keep": 3})
+    ref = train(task, optim, tcfg, cache, str(tmp_path / "ref"), progress=False, num_devices=1)
+    work = tmp_path / "killed"
+    ckdir = work / "checkpoints"
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([HERE, os.path.dirname(HERE), os.environ.get("PYTHONPATH", "")])}
+    rnd = random.Random(0)
+    listing = lambda: set(os.listdir(ckdir)) if ckdir.exists() else set()
+    kills = []
+    for mode in ("during save", "random", "sigterm"):
+        ckpt_every = 1000 if mode == "sigterm" else 1  # SIGTERM's checkpoint is then the signal's own save
+        proc = subprocess.Popen([sys.executable, os.path.join(HERE, "kill_worker.py"), str(cache.path), str(work), str(steps), str(ckpt_every)],
+                                env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        before, deadline = listing(), time.time() + 120
+        if mode == "during save":  # as soon as a temporary (incomplete) checkpoint directory shows
+            while time.time() < deadline and not any("tmp" in d for d in listing()):
+                time.sleep(0.001)
+        elif mode == "random":
+            while time.time() < deadline and not listing() - before:
+                time.sleep(0.01)
+            time.sleep(rnd.uniform(0.0, 0.5))
+        else:  # SIGTERM once the step function is running (the metrics file grows)
+            metrics = work / "metrics.jsonl"
+            size = metrics.stat().st_size if metrics.exists() else 0
+            while time.time() < deadline and not (metrics.exists() and metrics.stat().st_size > size):
+                time.sleep(0.01)
+        seen = sorted(listing())
+        proc.send_signal(signal.SIGTERM if mode == "sigterm" else signal.SIGKILL)
+        out, err = proc.communicate(timeout=60)
+        kills.append((mode, seen))
+        if mode == "sigterm":
+            assert proc.returncode == 0 and "stopped_by SIGTERM" in out, err[-2000:]
+            stopped = int(out.split("ended at step ")[1].split()[0])
+            assert stopped < steps and str(stopped) in listing()  # saved where it stopped
+        else:
+            assert proc.returncode == -signal.SIGKILL, err[-2000:]
+    assert any("tmp" in d for d in kills[0][1]), f"the first kill did not land during a save: {kills[0][1]}"
+    done = train(task, optim, tcfg, cache, str(work), progress=False, num_devices=1)
+    assert done["source"] == f"workdir step {stopped}" and done["step"] == steps
+    assert sorted(int(d) for d in os.listdir(ckdir) if d.isdigit()) == [steps - 2, steps - 1, steps]  # keep=3, no leftovers
+    assert [r["step"] for r in read_metrics(str(work / "metrics.jsonl"))][-3:] == [steps - 2, steps - 1, steps]
+    for x, y in zip(_leaves(ref["state"]), _leaves(done["state"])):
         np.testing.assert_array_equal(x, y)

@@ -15,33 +15,75 @@ log = logging.getLogger(__name__)
 SAMPLE_RATE = 16000  # BEAT2's wave16k and every feature extractor in magjax
 
 
-def load_audio(path: str | os.PathLike, sample_rate: int = SAMPLE_RATE) -> np.ndarray:
-    """Read a sound file as mono float32 at ``sample_rate``.
+class AudioStream:
+    """A sound file read block by block as mono float32 at ``sample_rate``: memory bounded by the block,
+    whatever the file's length, rate or channel count.
 
-    Stereo (or more channels) is mixed down and other rates are resampled (librosa/soxr), each with a
-    log line. Errors name the file: missing, not audio, or empty.
+    ``len(stream)`` is the number of output samples (known before reading: ``ceil(frames * rate_out /
+    rate_in)``, librosa.resample's length); ``blocks()`` yields [<= block] float32 arrays that add up to
+    exactly that many samples. Other rates go through soxr's streaming resampler (the HQ quality librosa
+    uses); more channels are averaged. Errors name the file: missing, not audio, or empty.
+    """
+
+    def __init__(self, path: str | os.PathLike, sample_rate: int = SAMPLE_RATE, block_seconds: float = 30.0):
+        self.path = os.fspath(path)
+        if not os.path.exists(self.path):
+            raise DataError(f"audio file not found: {self.path}")
+        try:
+            info = soundfile.info(self.path)
+        except (soundfile.LibsndfileError, RuntimeError, TypeError) as exc:
+            raise DataError(f"{self.path}: not a readable audio file ({exc}); give a .wav/.flac/.ogg file") from None
+        if info.frames <= 0:
+            raise DataError(f"{self.path}: the audio file has no samples; give a recording with speech in it")
+        self.rate, self.channels, self.sample_rate = int(info.samplerate), int(info.channels), sample_rate
+        self.frames = int(info.frames)
+        self.block = max(1, int(block_seconds * self.rate))
+        self.n_samples = self.frames if self.rate == sample_rate else int(np.ceil(self.frames * sample_rate / self.rate))
+
+    def __len__(self) -> int:
+        return self.n_samples
+
+    @property
+    def seconds(self) -> float:
+        return self.n_samples / self.sample_rate
+
+    def blocks(self):
+        if self.channels > 1:
+            log.info("%s: mixing %d channels down to mono", self.path, self.channels)
+        resampler = None
+        if self.rate != self.sample_rate:
+            import soxr
+
+            log.info("%s: resampling %d Hz -> %d Hz", self.path, self.rate, self.sample_rate)
+            resampler = soxr.ResampleStream(self.rate, self.sample_rate, 1, dtype="float32", quality="HQ")
+        left = self.n_samples
+        try:
+            with soundfile.SoundFile(self.path) as f:
+                while left > 0:
+                    block = f.read(self.block, dtype="float32", always_2d=True)
+                    last = len(block) < self.block or f.tell() >= self.frames
+                    mono = np.ascontiguousarray(block.mean(axis=1), np.float32)
+                    out = resampler.resample_chunk(mono, last=last) if resampler is not None else mono
+                    if last and len(out) < left:  # the resampler's tail can be a sample short
+                        out = np.concatenate([out, np.zeros(left - len(out), np.float32)])
+                    out = out[:left]
+                    left -= len(out)
+                    if len(out):
+                        yield out
+                    if last:
+                        break
+        except (soundfile.LibsndfileError, RuntimeError) as exc:
+            raise DataError(f"{self.path}: the audio file is damaged ({exc}); re-export it") from None
+
+
+def load_audio(path: str | os.PathLike, sample_rate: int = SAMPLE_RATE) -> np.ndarray:
+    """Read a sound file as mono float32 at ``sample_rate`` (``AudioStream``'s blocks, joined).
 
     Returns:
       [S] float32 samples in [-1, 1].
     """
-    path = os.fspath(path)
-    if not os.path.exists(path):
-        raise DataError(f"audio file not found: {path}")
-    try:
-        samples, rate = soundfile.read(path, dtype="float32", always_2d=True)
-    except (soundfile.LibsndfileError, RuntimeError, TypeError) as exc:
-        raise DataError(f"{path}: not a readable audio file ({exc}); give a .wav/.flac/.ogg file") from None
-    if samples.shape[0] == 0:
-        raise DataError(f"{path}: the audio file has no samples; give a recording with speech in it")
-    if samples.shape[1] > 1:
-        log.info("%s: mixing %d channels down to mono", path, samples.shape[1])
-    mono = samples.mean(axis=1)
-    if rate != sample_rate:
-        import librosa  # lazy: pulls numba
-
-        log.info("%s: resampling %d Hz -> %d Hz", path, rate, sample_rate)
-        mono = librosa.resample(mono, orig_sr=rate, target_sr=sample_rate)
-    return np.ascontiguousarray(mono, dtype=np.float32)
+    stream = AudioStream(path, sample_rate)
+    return np.ascontiguousarray(np.concatenate(list(stream.blocks())), dtype=np.float32)
 
 
 def write_audio(path: str | os.PathLike, samples: np.ndarray, sample_rate: int = SAMPLE_RATE) -> None:

@@ -47,6 +47,15 @@ def read_word_intervals(path: str | os.PathLike, tier: str | None = None) -> tup
     return tuple(WordInterval(float(s), float(e), str(w).strip()) for s, e, w in t.entries)
 
 
+def check_coverage(intervals: Sequence[WordInterval], seconds: float, path: str | os.PathLike, slack: float = 1.0) -> None:
+    """Raise DataError when a TextGrid's span (its last interval's end; MFA's grids span the recording)
+    differs from the audio's duration by more than ``slack`` seconds: it belongs to another recording."""
+    end = intervals[-1].end if intervals else 0.0
+    if abs(end - seconds) > slack:
+        raise DataError(f"{os.fspath(path)}: the TextGrid spans 0-{end:.1f} s but the audio lasts {seconds:.1f} s; "
+                        "give the TextGrid of this recording (or leave --textgrid out)")
+
+
 def write_word_intervals(
     path: str | os.PathLike,
     intervals: Sequence[WordInterval],

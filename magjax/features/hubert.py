@@ -40,6 +40,7 @@ class HubertFeatures:
     """
 
     sample_rate = 16000
+    BUCKET = 32000  # Flax backend: inputs are zero-padded to a multiple of 2 s (few compiled shapes)
 
     def __init__(self, model_dir: str, layer: int = -1, *, backend: str = "flax", chunk_seconds: float = 30.0,
                  context_seconds: float = 1.0, batch_size: int = 8, device: str = "cpu"):
@@ -95,8 +96,19 @@ class HubertFeatures:
         except ModelFileError as exc:
             raise ModelFileError(f"{model_dir}: cannot load HuBERT weights ({exc})") from None
         model, layer = HubertModel(config, self.layer), self.layer
-        apply = jax.jit(lambda p, x: model.apply({"params": p}, x)[layer])
-        return lambda batch: np.asarray(apply(params, self._normalized(batch)))
+        apply = jax.jit(lambda p, x, n: model.apply({"params": p}, x, n)[layer])
+
+        def forward(batch, lengths):
+            # zero-pad to a bucket of BUCKET samples: one compiled shape serves every length in the bucket
+            # (the valid frames equal the unpadded forward; see HubertModel)
+            width = -(-batch.shape[1] // self.BUCKET) * self.BUCKET
+            x = np.zeros((len(batch), width), np.float32)
+            for i, n in enumerate(lengths):
+                x[i, :n] = self._normalized(batch[i : i + 1, :n])[0]
+            hidden = np.asarray(apply(params, x, np.asarray(lengths, np.int32)))
+            return [h[: config.n_frames(n)] for h, n in zip(hidden, lengths)]
+
+        return forward
 
     def _torch_forward_fn(self, model_dir):
         try:
@@ -110,11 +122,11 @@ class HubertFeatures:
         except (OSError, ValueError) as exc:
             raise ModelFileError(f"{model_dir}: cannot load HuBERT ({exc})") from None
 
-        def forward(batch):
+        def forward(batch, lengths):  # rows of one length (no padding: transformers' unpadded forward)
             x = torch.from_numpy(self._normalized(batch)).to(self.device)
             with torch.no_grad():
                 out = model(x, output_hidden_states=True)
-            return out.hidden_states[self.layer].float().cpu().numpy()
+            return list(out.hidden_states[self.layer].float().cpu().numpy())
 
         return forward
 
@@ -126,18 +138,21 @@ class HubertFeatures:
         for start in range(0, max(n, 1), self.chunk):
             pieces.append((start, max(0, start - self.context), min(n, start + self.chunk + self.context)))
         results: dict[int, np.ndarray] = {}
-        by_length: dict[int, list[int]] = {}
+        groups: dict[int, list[int]] = {}  # torch: by exact length; flax: by padded bucket
         for i, (_, a, b) in enumerate(pieces):
-            by_length.setdefault(b - a, []).append(i)
-        for length, members in by_length.items():
-            if length < self.field:
-                for i in members:
-                    results[i] = np.zeros((0, self.dim), np.float32)
+            if b - a < self.field:
+                results[i] = np.zeros((0, self.dim), np.float32)
                 continue
+            key = b - a if self.backend == "torch" else -(-(b - a) // self.BUCKET)
+            groups.setdefault(key, []).append(i)
+        for members in groups.values():
             for k in range(0, len(members), self.batch_size):
                 group = members[k : k + self.batch_size]
-                batch = np.stack([audio[pieces[i][1] : pieces[i][2]] for i in group])
-                for i, hidden in zip(group, self._forward(batch)):
+                lengths = [pieces[i][2] - pieces[i][1] for i in group]
+                batch = np.zeros((len(group), max(lengths)), np.float32)
+                for j, i in enumerate(group):
+                    batch[j, : lengths[j]] = audio[pieces[i][1] : pieces[i][2]]
+                for i, hidden in zip(group, self._forward(batch, lengths)):
                     results[i] = hidden
         feats, times = [], []
         for i, (start, a, _) in enumerate(pieces):

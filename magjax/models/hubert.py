@@ -115,6 +115,22 @@ class _LayerNorm(nn.Module):
         return nn.LayerNorm(epsilon=self.eps, use_fast_variance=False, name="layer_norm")(x)
 
 
+class _MaskedChannelNorm(nn.Module):
+    """GroupNorm with one group per channel (every channel normalised over time, eps 1e-5, affine), with
+    the statistics taken over the valid frames only (``mask`` [B, S'] or None). Params: scale, bias."""
+
+    @nn.compact
+    def __call__(self, x, mask):
+        c = x.shape[-1]
+        scale = self.param("scale", nn.initializers.ones, (c,))
+        bias = self.param("bias", nn.initializers.zeros, (c,))
+        m = jnp.ones(x.shape[:2], x.dtype) if mask is None else mask.astype(x.dtype)
+        count = jnp.maximum(jnp.sum(m, axis=1, keepdims=True), 1.0)[..., None]
+        mean = jnp.sum(x * m[..., None], axis=1, keepdims=True) / count
+        var = jnp.sum(((x - mean) * m[..., None]) ** 2, axis=1, keepdims=True) / count
+        return (x - mean) * jax.lax.rsqrt(var + 1e-5) * scale + bias
+
+
 class _ConvLayer(nn.Module):
     """conv -> (GroupNorm | LayerNorm | nothing) -> activation; [B, S, C_in] -> [B, S', C_out]."""
 
@@ -123,26 +139,37 @@ class _ConvLayer(nn.Module):
     norm: str  # "group" | "layer" | ""
 
     @nn.compact
-    def __call__(self, x):
+    def __call__(self, x, mask=None):
         cfg, i = self.cfg, self.index
         x = nn.Conv(cfg.conv_dim[i], (cfg.conv_kernel[i],), strides=(cfg.conv_stride[i],), padding="VALID",
                     use_bias=cfg.conv_bias, name="conv")(x)
-        if self.norm == "group":  # one group per channel: normalise every channel over time (eps 1e-5)
-            x = nn.GroupNorm(num_groups=cfg.conv_dim[i], epsilon=1e-5, use_fast_variance=False, name="layer_norm")(x)
+        if self.norm == "group":
+            x = _MaskedChannelNorm(name="layer_norm")(x, mask)
         elif self.norm == "layer":
             x = nn.LayerNorm(epsilon=1e-5, use_fast_variance=False, name="layer_norm")(x)
         return _ACTIVATIONS[cfg.feat_extract_activation](x)
+
+
+def _valid_lengths(cfg: HubertConfig, lengths, upto: int):
+    """Frames after the first ``upto`` conv layers of inputs with ``lengths`` valid samples ([B] ints)."""
+    for k, s in list(zip(cfg.conv_kernel, cfg.conv_stride))[:upto]:
+        lengths = jnp.maximum((lengths - k) // s + 1, 0)
+    return lengths
 
 
 class _FeatureEncoder(nn.Module):
     cfg: HubertConfig
 
     @nn.compact
-    def __call__(self, audio):
+    def __call__(self, audio, lengths=None):
         x = audio[..., None]
         for i in range(len(self.cfg.conv_dim)):
             norm = self.cfg.feat_extract_norm if (self.cfg.feat_extract_norm == "layer" or i == 0) else ""
-            x = _ConvLayer(self.cfg, i, norm, name=f"conv_layers_{i}")(x)
+            mask = None
+            if lengths is not None and norm == "group":
+                n_out = (x.shape[1] - self.cfg.conv_kernel[i]) // self.cfg.conv_stride[i] + 1
+                mask = jnp.arange(n_out)[None, :] < _valid_lengths(self.cfg, lengths, i + 1)[:, None]
+            x = _ConvLayer(self.cfg, i, norm, name=f"conv_layers_{i}")(x, mask)
         return x
 
 
@@ -190,14 +217,17 @@ class _Attention(nn.Module):
     cfg: HubertConfig
 
     @nn.compact
-    def __call__(self, x):
+    def __call__(self, x, mask=None):
         b, n, d = x.shape
         h = self.cfg.num_attention_heads
         split = lambda t: t.reshape(b, n, h, d // h).transpose(0, 2, 1, 3)
         q = split(nn.Dense(d, name="q_proj")(x)) * (d // h) ** -0.5
         k = split(nn.Dense(d, name="k_proj")(x))
         v = split(nn.Dense(d, name="v_proj")(x))
-        w = jax.nn.softmax(jnp.einsum("bhqd,bhkd->bhqk", q, k), axis=-1)
+        logits = jnp.einsum("bhqd,bhkd->bhqk", q, k)
+        if mask is not None:  # padded frames are not attended to
+            logits = jnp.where(mask[:, None, None, :], logits, jnp.finfo(logits.dtype).min)
+        w = jax.nn.softmax(logits, axis=-1)
         out = jnp.einsum("bhqk,bhkd->bhqd", w, v).transpose(0, 2, 1, 3).reshape(b, n, d)
         return nn.Dense(d, name="out_proj")(out)
 
@@ -215,13 +245,13 @@ class _EncoderLayer(nn.Module):
     cfg: HubertConfig
 
     @nn.compact
-    def __call__(self, x):
+    def __call__(self, x, mask=None):
         eps = self.cfg.layer_norm_eps
         ln = lambda name: nn.LayerNorm(epsilon=eps, use_fast_variance=False, name=name)
         if self.cfg.do_stable_layer_norm:  # pre-LN
-            x = x + _Attention(self.cfg, name="attention")(ln("layer_norm")(x))
+            x = x + _Attention(self.cfg, name="attention")(ln("layer_norm")(x), mask)
             return x + _FeedForward(self.cfg, name="feed_forward")(ln("final_layer_norm")(x))
-        x = ln("layer_norm")(x + _Attention(self.cfg, name="attention")(x))  # post-LN
+        x = ln("layer_norm")(x + _Attention(self.cfg, name="attention")(x, mask))  # post-LN
         return ln("final_layer_norm")(x + _FeedForward(self.cfg, name="feed_forward")(x))
 
 
@@ -230,14 +260,16 @@ class _Encoder(nn.Module):
     n_layers: int
 
     @nn.compact
-    def __call__(self, x):
+    def __call__(self, x, mask=None):
+        if mask is not None:  # padded frames are zero before the positional conv, like its own zero padding
+            x = x * mask[..., None].astype(x.dtype)
         x = x + _PosConvEmbed(self.cfg, name="pos_conv_embed")(x)
         norm = nn.LayerNorm(epsilon=self.cfg.layer_norm_eps, use_fast_variance=False, name="layer_norm")
         if not self.cfg.do_stable_layer_norm:
             x = norm(x)
         hidden = [x]
         for i in range(self.n_layers):
-            x = _EncoderLayer(self.cfg, name=f"layers_{i}")(x)
+            x = _EncoderLayer(self.cfg, name=f"layers_{i}")(x, mask)
             hidden.append(x)
         if self.cfg.do_stable_layer_norm and self.n_layers == self.cfg.num_hidden_layers:
             norm(x)  # the final LayerNorm exists in the checkpoint; transformers' hidden_states skip it
@@ -245,16 +277,25 @@ class _Encoder(nn.Module):
 
 
 class HubertModel(nn.Module):
-    """``HubertModel(cfg)(audio [B, S]) -> tuple of n_layers + 1 arrays [B, N, D]`` (transformers'
-    ``hidden_states``, N = cfg.n_frames(S)). ``n_layers`` < L runs only the first layers (cheaper when a
-    middle layer is wanted); the params tree is the same whatever ``n_layers`` is only when it equals L."""
+    """``HubertModel(cfg)(audio [B, S], lengths [B] | None) -> tuple of n_layers + 1 arrays [B, N, D]``
+    (transformers' ``hidden_states``, N = cfg.n_frames(S)).
+
+    ``lengths``: valid samples per row when rows are zero-padded to a common (bucketed) S, so one compiled
+    shape serves many lengths. The first ``cfg.n_frames(lengths[b])`` frames of row b then equal the
+    unpadded computation: the first conv's GroupNorm takes its statistics over valid frames, padded frames
+    are zeroed before the positional conv and masked out of attention. (transformers' own
+    ``attention_mask`` path differs for GroupNorm models; magjax matches the unpadded forward.)
+    ``n_layers`` < L runs only the first layers (cheaper when a middle layer is wanted)."""
 
     cfg: HubertConfig
     n_layers: int | None = None
 
     @nn.compact
-    def __call__(self, audio):
+    def __call__(self, audio, lengths=None):
         n_layers = self.cfg.num_hidden_layers if self.n_layers is None else self.n_layers
-        feats = _FeatureEncoder(self.cfg, name="feature_extractor")(audio)
+        feats = _FeatureEncoder(self.cfg, name="feature_extractor")(audio, lengths)
         x = _FeatureProjection(self.cfg, name="feature_projection")(feats)
-        return tuple(_Encoder(self.cfg, n_layers, name="encoder")(x))
+        mask = None
+        if lengths is not None:
+            mask = jnp.arange(x.shape[1])[None, :] < _valid_lengths(self.cfg, lengths, len(self.cfg.conv_dim))[:, None]
+        return tuple(_Encoder(self.cfg, n_layers, name="encoder")(x, mask))

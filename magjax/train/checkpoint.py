@@ -49,7 +49,11 @@ class Checkpoints:
         step = self.latest_step() if step is None else step
         if step is None:
             raise ModelFileError(f"no checkpoint in {self.directory}")
-        return self.manager.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore())).meta
+        try:
+            return self.manager.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore())).meta
+        except (ValueError, KeyError, FileNotFoundError, OSError) as exc:
+            raise ModelFileError(f"{self.directory}/{step}: the checkpoint is damaged or incomplete ({type(exc).__name__}); "
+                                 "delete this step directory to fall back to the previous checkpoint, or retrain") from None
 
     def close(self) -> None:
         self.manager.close()

@@ -169,7 +169,8 @@ def train(task: Task, optim: OptimConfig, tcfg: TrainConfig, cache: FeatureCache
                 save(step)
             bar.update(1)
             if flag["stop"]:
-                save(step)
+                if ckpt.latest_step() != step:
+                    save(step)
                 log.warning("%s: saved step %d and stopped", flag["stop"], step)
                 break
     finally:

@@ -1,0 +1,158 @@
+"""A corpus of bad inputs, each answered by the CLI with one line that names the problem and the fix,
+exit status 2, no traceback, and no output file; and awkward but valid audio, which must just work."""
+
+import os
+import tracemalloc
+
+import numpy as np
+import pytest
+import soundfile
+
+from magjax.cli import main
+from magjax.data.beat2 import load_motion
+
+
+def _wav(path, samples, rate=16000, **kw):
+    soundfile.write(path, samples, rate, **kw)
+    return path
+
+
+def _npz(path, **arrays):
+    base = dict(poses=np.zeros((30, 165), np.float32), trans=np.zeros((30, 3), np.float32), betas=np.zeros(300, np.float32),
+                expressions=np.zeros((30, 100), np.float32), mocap_frame_rate=np.array(30))
+    base.update(arrays)
+    np.savez(path, **{k: v for k, v in base.items() if v is not None})
+    return path
+
+
+def _speech(tiny_corpus):
+    audio, _ = soundfile.read(tiny_corpus / "wave16k" / "1_alpha_0_3_3.wav", dtype="float32")
+    return audio
+
+
+def _truncated(path, src):
+    data = open(src, "rb").read()
+    open(path, "wb").write(data[: len(data) // 2])
+    return path
+
+
+def _corrupt_checkpoint(tmp):
+    step = tmp / "ck" / "checkpoints" / "7"
+    (step / "state").mkdir(parents=True)
+    (step / "meta").mkdir()
+    (step / "state" / "garbage").write_bytes(b"\x00" * 64)
+    (step / "_CHECKPOINT_METADATA").write_text("{not json")
+    return tmp / "ck"
+
+
+# (case id, builder(tmp, corpus, stage2) -> extra CLI args for `generate` or a full argv, expected message fragment)
+CASES = [
+    ("audio missing", lambda t, c, s: ["--audio", str(t / "none.wav")], "audio file not found"),
+    ("audio empty file", lambda t, c, s: ["--audio", str(_empty(t / "empty.wav"))], "not a readable audio file"),
+    ("audio zero samples", lambda t, c, s: ["--audio", str(_wav(t / "zero.wav", np.zeros(0, np.float32)))], "has no samples"),
+    ("audio shorter than a frame", lambda t, c, s: ["--audio", str(_wav(t / "tick.wav", np.zeros(100, np.float32)))],
+     "shorter than one motion frame"),
+    ("not audio with a .wav name", lambda t, c, s: ["--audio", str(_text(t / "notes.wav"))], "not a readable audio file"),
+    ("seed motion missing keys", lambda t, c, s: ["--audio", str(c / "wave16k" / "1_alpha_0_3_3.wav"), "--seed-motion",
+                                                  str(_npz(t / "nokeys.npz", trans=None))], "missing keys ['trans']"),
+    ("seed motion wrong shape", lambda t, c, s: ["--audio", str(c / "wave16k" / "1_alpha_0_3_3.wav"), "--seed-motion",
+                                                 str(_npz(t / "shape.npz", poses=np.zeros((30, 100), np.float32)))],
+     "'poses' must be [T, 165]"),
+    ("seed motion NaN", lambda t, c, s: ["--audio", str(c / "wave16k" / "1_alpha_0_3_3.wav"), "--seed-motion",
+                                         str(_npz(t / "nan.npz", poses=np.full((30, 165), np.nan, np.float32)))], "NaN/Inf values"),
+    ("seed motion truncated", lambda t, c, s: ["--audio", str(c / "wave16k" / "1_alpha_0_3_3.wav"), "--seed-motion",
+                                               str(_truncated(t / "cut.npz", c / "smplxflame_30" / "1_alpha_0_3_3.npz"))],
+     "cannot read the npz"),
+    ("TextGrid malformed", lambda t, c, s: ["--audio", str(c / "wave16k" / "1_alpha_0_3_3.wav"), "--textgrid", str(_text(t / "bad.TextGrid"))],
+     "malformed TextGrid"),
+    ("TextGrid of another recording", lambda t, c, s: ["--audio", str(_wav(t / "long.wav", np.tile(_speech(c), 2))),
+                                                       "--textgrid", str(c / "textgrid" / "1_alpha_0_3_3.TextGrid")],
+     "the TextGrid spans 0-12.0 s but the audio lasts 24.0 s"),
+    ("unknown speaker id", lambda t, c, s: ["--audio", str(c / "wave16k" / "1_alpha_0_3_3.wav"), "--speaker", "99"], "unknown speaker '99'"),
+    ("unknown speaker name", lambda t, c, s: ["--audio", str(c / "wave16k" / "1_alpha_0_3_3.wav"), "--speaker", "nobody"],
+     "unknown speaker 'nobody'"),
+    ("checkpoint missing", lambda t, c, s: ["generate", "--checkpoint", str(t / "nothing"), "--audio", str(c / "wave16k" / "1_alpha_0_3_3.wav")],
+     "checkpoint directory not found"),
+    ("checkpoint corrupt", lambda t, c, s: ["generate", "--checkpoint", str(_corrupt_checkpoint(t)), "--audio", str(c / "wave16k" / "1_alpha_0_3_3.wav")], "the checkpoint is damaged or incomplete"),
+    ("stage-1 checkpoint for generate", lambda t, c, s: ["generate", "--checkpoint", str(s / "vae"), "--audio", str(c / "wave16k" / "1_alpha_0_3_3.wav")],
+     "generation needs a stage-2"),
+    ("config override of an unknown key", lambda t, c, s: ["train", "vae", "--config", "configs/mtavae_beat2.py:vae,tiny", "--data",
+                                                           str(s / "cache"), "--workdir", str(t / "w"), "--config.train.stepz=3"],
+     "unknown config key"),
+    ("config override of the wrong type", lambda t, c, s: ["train", "vae", "--config", "configs/mtavae_beat2.py:vae,tiny", "--data",
+                                                            str(s / "cache"), "--workdir", str(t / "w"), "--config.train.steps=many"],
+     "train.steps"),
+    ("render npz missing keys", lambda t, c, s: ["render", str(_npz(t / "r.npz", poses=None))], "missing keys ['poses']"),
+]
+
+
+def _empty(path):
+    path.write_bytes(b"")
+    return path
+
+
+def _text(path):
+    path.write_text("these are meeting notes, not a recording\n")
+    return path
+
+
+@pytest.mark.parametrize("case,build,expected", CASES, ids=[c[0] for c in CASES])
+def test_bad_input_is_answered_in_one_line(case, build, expected, stage2, tiny_corpus, tmp_path, capsys):
+    args = build(tmp_path, tiny_corpus, stage2)
+    out = tmp_path / "out.npz"
+    if args[0] in ("generate", "train", "render"):
+        argv = args + ["--out", str(tmp_path / "out.mp4")] if args[0] == "render" else args
+        argv = argv + (["--out", str(out)] if args[0] == "generate" else [])
+    else:
+        argv = ["generate", "--checkpoint", str(stage2 / "mmag"), "--num-iter", "2", "--steps", "3", "--no-progress", *args, "--out", str(out)]
+    capsys.readouterr()
+    assert main(argv) == 2, case
+    err = capsys.readouterr().err
+    assert err.startswith("magjax: error: ") and err.count("\n") == 1 and "Traceback" not in err, err
+    assert expected in err, err
+    assert not out.exists() and not (tmp_path / "out.mp4").exists()
+    assert not [f for f in os.listdir(tmp_path) if ".tmp" in f]
+
+
+def test_awkward_valid_audio_and_a_batch_of_twenty(stage2, tiny_corpus, tmp_path, capsys):
+    """Silence, clipping, stereo and 8/22.05/44.1/48 kHz all generate the right number of frames; a folder
+    of 20 files (two of them bad) writes every good one and a line per bad one, with memory that does not
+    grow with the number of files."""
+    import librosa
+
+    speech = _speech(tiny_corpus)[: 16000 * 3]
+    folder = tmp_path / "in"
+    folder.mkdir()
+    _wav(folder / "silence.wav", np.zeros(16000 * 2, np.float32))
+    _wav(folder / "clipped.wav", np.clip(speech * 50, -1, 1))
+    _wav(folder / "stereo.wav", np.stack([speech, 0.5 * speech], -1))
+    for rate in (8000, 22050, 44100, 48000):
+        _wav(folder / f"rate_{rate}.wav", librosa.resample(speech, orig_sr=16000, target_sr=rate), rate)
+    for k in range(11):
+        _wav(folder / f"clip_{k:02d}.wav", speech[: 16000 * (1 + k % 3)])
+    _text(folder / "broken.wav")
+    _empty(folder / "empty.wav")
+    assert len(os.listdir(folder)) == 20
+    args = ["generate", "--checkpoint", str(stage2 / "mmag"), "--num-iter", "2", "--steps", "3", "--no-progress"]
+    # memory: the traced peak of a 20-file batch stays that of a 4-file batch (after a 1-file warm-up that compiles)
+    small = tmp_path / "small"
+    small.mkdir()
+    (tmp_path / "warm").mkdir()
+    (tmp_path / "warm" / "clip.wav").write_bytes((folder / "clip_00.wav").read_bytes())
+    for name in ("silence.wav", "clipped.wav", "stereo.wav", "rate_48000.wav"):
+        (small / name).write_bytes((folder / name).read_bytes())
+    assert main(args + ["--audio", str(tmp_path / "warm"), "--out", str(tmp_path / "o_warm")]) == 0
+    peaks = []
+    for src, dst in ((small, "o_small"), (folder, "o_all")):
+        tracemalloc.start()
+        code = main(args + ["--audio", str(src), "--out", str(tmp_path / dst)])
+        peaks.append(tracemalloc.get_traced_memory()[1])
+        tracemalloc.stop()
+    assert code == 1
+    err = capsys.readouterr()
+    assert "18 of 20 files generated" in err.out
+    assert "broken.wav: " in err.err and "empty.wav: " in err.err and "Traceback" not in err.err
+    frames = {f: load_motion(tmp_path / "o_all" / f).num_frames for f in os.listdir(tmp_path / "o_all")}
+    assert len(frames) == 18 and frames["silence.npz"] == 60 and frames["clipped.npz"] == frames["stereo.npz"] == 90
+    assert all(frames[f"rate_{r}.npz"] in (89, 90) for r in (8000, 22050, 44100, 48000))  # resampling may round a sample down
+    assert peaks[1] < 1.5 * peaks[0] + 5e6, f"batch memory grew with the number of files: {peaks}"
