@@ -157,8 +157,7 @@ def cmd_train_evaluator(args, overrides) -> int:
     cfg = load_config(args.config, overrides)
     cache = FeatureCache(args.data)
     cache.require(FGDTask.fields, "train")
-    mcfg = to_dataclass(FGDConfig, cfg.model)
-    task = FGDTask(FGDConfig(**{**dataclasses.asdict(mcfg), "grow": tuple(mcfg.grow)}), to_dataclass(FGDLoss, cfg.loss))
+    task = FGDTask(to_dataclass(FGDConfig, cfg.model), to_dataclass(FGDLoss, cfg.loss))
     t0 = time.perf_counter()
     out = train(task, to_dataclass(OptimConfig, cfg.optim), to_dataclass(TrainConfig, cfg.train), cache, args.workdir,
                 config_json=json.loads(cfg.to_json()), resume=args.resume, init_from=args.init_from, num_devices=args.devices,

@@ -49,6 +49,7 @@ class FGDConfig:
     window: int = 32
 
     def __post_init__(self):
+        object.__setattr__(self, "grow", tuple(int(g) for g in self.grow))  # lists from JSON/ConfigDicts: hashable
         if len(self.grow) != self.layers:
             raise ValueError(f"FGDConfig.grow has {len(self.grow)} entries for {self.layers} layers")
 

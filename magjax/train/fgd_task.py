@@ -95,7 +95,7 @@ def load_evaluator(path: str) -> Evaluator:
             raise ModelFileError(f"{path}: a {meta.get('task')!r} checkpoint; --evaluator needs a magjax train evaluator workdir "
                                  "or EMAGE's AESKConv_240_100.bin")
         conf = meta["config"]
-        cfg = FGDConfig(**{**conf["model"], "grow": tuple(conf["model"]["grow"])})
+        cfg = FGDConfig(**conf["model"])
         tx = make_optimizer(to_dataclass(OptimConfig, conf["optim"]))
         model = FGDAutoencoder(cfg)
         abstract = jax.eval_shape(lambda k: TrainState.create(model.init(k, jnp.zeros((1, 32, cfg.in_dim)))["params"], tx),
