@@ -8,7 +8,10 @@ Sections:
             architectures with random weights), and `magjax prepare` on the default synthetic corpus.
   table3    the rows of the paper's Table 3 (VQ-VAE, VAE, MT-, MA-, MTA-VAE) trained at tiny size for the
             same number of steps on the synthetic corpus; reconstruction on its test split.
-Later sections (train steps, sampling, scaling, data parallel) join as those stages land.
+  scaling   generation wall time and peak RSS for 10, 60 and 300 s of audio from a trained stage-2 run
+            (``--run``, e.g. demo_out/runs/mmag; ``--audio`` a wav tiled to each length), each length in a
+            fresh process after a 3-s warm-up that compiles; time should grow linearly, memory stay flat.
+Later sections (train steps, sampling at paper size, data parallel) join as those stages land.
 """
 
 from __future__ import annotations
@@ -165,13 +168,60 @@ def minutes_of(cfg) -> float:
     return cfg.speakers * cfg.clips_per_speaker * cfg.clip_seconds / 60
 
 
+_SCALING_CHILD = """
+import json, resource, sys, tempfile, time
+import numpy as np, soundfile
+from magjax.data.audio import AudioStream
+from magjax.generate import Generator
+run, src, seconds = sys.argv[1], sys.argv[2], float(sys.argv[3])
+gen = Generator.load(run)
+a, sr = soundfile.read(src, dtype="float32")
+with tempfile.TemporaryDirectory() as tmp:
+    for name, sec in (("warm", 3.0), ("main", seconds)):
+        soundfile.write(f"{tmp}/{name}.wav", np.tile(a, int(np.ceil(sec * sr / len(a))))[: int(sec * sr)], sr, subtype="PCM_16")
+    s = AudioStream(f"{tmp}/warm.wav")
+    gen.generate_stream(s.blocks(), len(s), speaker=0)
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    s = AudioStream(f"{tmp}/main.wav")
+    t0 = time.perf_counter()
+    m = gen.generate_stream(s.blocks(), len(s), speaker=0)
+    wall = time.perf_counter() - t0
+print(json.dumps({"wall": wall, "frames": m.num_frames, "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+                  "peak_before_mb": before / 1024}))
+"""
+
+
+def bench_scaling(quick: bool, run: str, audio: str) -> list[dict]:
+    import subprocess
+
+    if not run or not os.path.isdir(run):
+        raise SystemExit("scaling needs --run DIR: a stage-2 workdir (magjax demo writes demo_out/runs/mmag)")
+    if not audio or not os.path.exists(audio):
+        raise SystemExit("scaling needs --audio FILE: a speech wav to tile to each length")
+    rows = []
+    for seconds in ((5, 10) if quick else (10, 60, 300)):
+        res = subprocess.run([sys.executable, "-c", _SCALING_CHILD, run, audio, str(seconds)], capture_output=True, text=True)
+        if res.returncode:
+            raise SystemExit(res.stderr[-2000:])
+        r = json.loads(res.stdout.strip().splitlines()[-1])
+        rows.append({"benchmark": "generation (default sampler, after a 3-s warm-up)", "size": f"{seconds} s audio",
+                     "value": round(r["wall"], 2), "unit": "s wall", "rtf": round(seconds / r["wall"], 2),
+                     "peak_rss_mb": round(r["peak_rss_mb"]), "peak_rss_after_warmup_mb": round(r["peak_before_mb"])})
+    return rows
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("section", choices=("data", "features", "table3"))
+    parser.add_argument("section", choices=("data", "features", "table3", "scaling"))
+    parser.add_argument("--run", default="demo_out/runs/mmag", help="scaling: a stage-2 workdir")
+    parser.add_argument("--audio", help="scaling: a speech wav (tiled to each length)")
     parser.add_argument("--json", help="also write the rows as JSON here")
     parser.add_argument("--quick", action="store_true", help="tiny sizes (CI smoke run)")
     args = parser.parse_args(argv)
-    rows = {"data": bench_data, "features": bench_features, "table3": bench_table3}[args.section](args.quick)
+    if args.section == "scaling":
+        rows = bench_scaling(args.quick, args.run, args.audio)
+    else:
+        rows = {"data": bench_data, "features": bench_features, "table3": bench_table3}[args.section](args.quick)
     import jax
 
     meta = {"commit": _commit(), "machine": f"{platform.machine()}, {os.cpu_count()} cores, {jax.devices()[0].platform}",
