@@ -105,15 +105,8 @@ def load_evaluator(path: str) -> Evaluator:
         return Evaluator(state.ema_params, cfg, f"magjax evaluator {os.path.abspath(path)} (step {meta.get('step')})")
     if not os.path.exists(path):
         raise ModelFileError(f"evaluator not found: {path} (train one: magjax train evaluator --data CACHE --workdir W)")
-    try:
-        import torch
-    except ImportError:
-        raise ModelFileError(f"{path}: reading a torch state_dict needs torch: pip install 'magjax[torch]'") from None
-    try:
-        sd = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:
-        raise ModelFileError(f"{path}: not a readable torch state_dict ({type(exc).__name__}); re-download AESKConv_240_100.bin") from None
-    if isinstance(sd, dict) and "model_state" in sd:  # EMAGE's other_tools.load_checkpoints layout
-        sd = sd["model_state"]
+    from magjax.convert import read_state_dict
+
+    sd = read_state_dict(path)  # weights_only loading; unwraps EMAGE's {"model_state": ...}
     params, cfg = emage_fgd_state(sd)
     return Evaluator(params, cfg, f"EMAGE state_dict {os.path.abspath(path)}")
