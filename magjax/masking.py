@@ -10,6 +10,7 @@ import math
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 
 def random_orders(key, batch: int, length: int, n_seed: int = 0):
@@ -62,9 +63,17 @@ def training_mask(key, batch: int, length: int, n_seed: int = 0, schedule: str =
     return mask_from_orders(orders, n)
 
 
+def hidden_counts(num_iter: int, free: int) -> np.ndarray:
+    """[num_iter + 1] int32: tokens hidden before each round (``free`` first) and after each round (the
+    last: 0), computed on the host (float64, as MAR) so that shapes can depend on them."""
+    steps = np.arange(num_iter)
+    n = np.clip(np.floor(free * np.cos(math.pi / 2.0 * (steps + 1) / num_iter)).astype(np.int64), 1, free)
+    n = np.where(steps + 1 >= num_iter, 0, n)
+    return np.concatenate([[free], n]).astype(np.int32)
+
+
 def unmask_schedule(step, num_iter: int, free: int):
-    """How many tokens stay hidden after iteration ``step`` (0-based) of ``num_iter`` (MAR / MaskGIT cosine):
-    floor(free * cos(pi/2 * (step + 1) / num_iter)), at least 1 while iterations remain, 0 after the last."""
-    ratio = jnp.cos(math.pi / 2.0 * (step + 1) / num_iter)
-    n = jnp.floor(free * ratio).astype(jnp.int32)
-    return jnp.where(step + 1 >= num_iter, 0, jnp.clip(n, 1, free))
+    """How many tokens stay hidden after iteration ``step`` (0-based, may be traced) of ``num_iter`` (MAR /
+    MaskGIT cosine): floor(free * cos(pi/2 * (step + 1) / num_iter)) in float64 as MAR computes it (float32
+    rounds 10 * cos(pi / 3) down to 4), at least 1 while iterations remain, 0 after the last."""
+    return jnp.asarray(hidden_counts(num_iter, free))[step + 1]

@@ -151,6 +151,45 @@ def check_mmag(seed: int) -> list[Result]:
     return res
 
 
+def check_sampler(seed: int) -> list[Result]:
+    """The whole window sampler (transformer rounds, per-round DDPM/DDIM chains on the revealed tokens,
+    guidance) on identical draws: magjax's jitted static-shape sampler vs the torch reference's MAR loop."""
+    import types
+
+    import torch
+
+    from magjax.models.diffloss import DiffLossConfig
+    from magjax.models.fusion import FusionConfig
+    from magjax.models.mar import MMAG, MMAGConfig
+    from magjax.sampling import SamplerConfig, sample_with_draws, window_draws
+    from magjax.torch_ref import mmag as tref
+    from magjax.torch_ref.sampling import sample_window
+    from magjax.train.mmag_task import MMAGTrainConfig
+
+    res = []
+    fusion = FusionConfig(width=16, low_dim=5, hubert_dim=6, text=True, vocab_size=20, text_dim=8, heads=2, local_window=3)
+    cfg = MMAGConfig(token_dim=6, length=12, width=24, enc_depth=1, dec_depth=1, heads=3, buffer=2, num_speakers=3,
+                     fusion=fusion, diffloss=DiffLossConfig(width=16, depth=2, learn_sigma=True), attn_window=4)
+    task = types.SimpleNamespace(model=MMAG(cfg), cfg=cfg, tcfg=MMAGTrainConfig())
+    rng = np.random.default_rng(seed)
+    b, n_seed = 2, 2
+    low, hub = rng.normal(size=(b, 12, 5)).astype(np.float32), rng.normal(size=(b, 12, 6)).astype(np.float32)
+    words, speaker = rng.integers(0, 20, size=(b, 12)), np.asarray([0, 2])
+    seed_tokens = rng.normal(size=(b, 12, 6)).astype(np.float32)
+    init = lambda k: task.model.init(k, seed_tokens, np.zeros((b, 12), bool), low, hub, words, speaker, np.zeros(b, bool),
+                                     method=MMAG.init_all)
+    params = _randomise(jax.eval_shape(init, jax.random.key(seed))["params"], seed, scale=0.2)
+    twin = _load(tref.MMAG(cfg), params)
+    t_ = lambda a: torch.from_numpy(np.array(a))
+    for scfg, name in ((SamplerConfig(num_iter=4, diffusion_steps="8", temperature=0.9), "DDPM 8 steps, 4 rounds"),
+                       (SamplerConfig(num_iter=3, diffusion_steps="ddim5", method="ddim", cfg=2.0), "DDIM 5 steps, CFG 2 linear")):
+        draws = jax.tree.map(np.asarray, window_draws(task, scfg, n_seed, jax.random.key(seed), b))
+        ours = jax.jit(lambda p, d: sample_with_draws(task, scfg, n_seed, p, low, hub, words, speaker, seed_tokens, d))(params, draws)
+        ref = sample_window(twin, scfg, n_seed, t_(low), t_(hub), t_(words), t_(speaker), t_(seed_tokens), draws).numpy()
+        res.append(_compare(f"window sampler ({name})", ours, ref, 1e-4))
+    return res
+
+
 def check_fgd(seed: int) -> list[Result]:
     import torch
 
@@ -320,16 +359,8 @@ def check_train(seed: int) -> list[Result]:
     state, step = _jax_trainer(lambda p, f, b, k: mtask.loss_with_draws(p, f, b, b["draws"]), params, optim)
     trainer, losses = _TorchTrainer(twin, optim), []
 
-    def torch_loss(tb, d):
-        with torch.no_grad():
-            x = torch.stack([getattr(vae_twin, f"{p}_vae").fc_mu(getattr(vae_twin, f"{p}_vae").encoder(tb[p])) for p in vcfg.parts], 2)
-            x = x.reshape(4, 16, -1) * mtask.latent_scale
-        cond = twin.condition(torch.cat([tb["mfcc"], tb["onset_amp"]], -1), tb["hubert"], tb["word_ids"])
-        z = twin(x, d["mask"], cond, tb["speaker"], d["drop"])
-        rows = lambda a: torch.repeat_interleave(a.reshape(4 * 16, -1), 2, dim=0)
-        x0, zr, m = rows(x), rows(z), rows(d["mask"].float())[:, 0]
-        out = twin.denoise(diffusion.q_sample(x0, d["t"], d["noise"]), d["t"], zr)
-        return (diffusion.training_loss(out, x0, d["t"], d["noise"]) * m).sum() / m.sum().clamp_min(1.0)
+    torch_loss = lambda tb, d: tmmag.training_loss(twin, vae_twin, diffusion, tb, d, parts=vcfg.parts, latent_scale=mtask.latent_scale,
+                                                   diffusion_mul=mtask.tcfg.diffusion_mul)
 
     for i, batch in enumerate(batches):
         draws = jax.tree.map(np.asarray, mtask.draws(jax.random.fold_in(jax.random.key(seed), i), 4, 16))
@@ -344,7 +375,7 @@ def check_train(seed: int) -> list[Result]:
 
 
 CHECKS: dict[str, Callable[[int], list[Result]]] = {"vae": check_vae, "diffloss": check_diffloss, "mmag": check_mmag, "fgd": check_fgd,
-                                                      "hubert": check_hubert, "train": check_train}
+                                                      "hubert": check_hubert, "sampler": check_sampler, "train": check_train}
 
 
 def run(modules=None, seed: int = 0) -> list[Result]:

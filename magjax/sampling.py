@@ -1,13 +1,20 @@
 """MMAG sampling: iterative unmasking with the cosine schedule and a DDPM chain per round, in one jitted
 function per window shape (``lax.fori_loop`` over rounds, ``lax.scan`` over diffusion steps).
 
-Dimension legend: B batch, L tokens per window, C token channels, T audio-aligned frames.
+Dimension legend: B batch, L tokens per window, C token channels, K tokens revealed per round (at most).
 
-Every round predicts all hidden tokens (static shapes) and keeps those the schedule reveals; seed
-tokens (the first ``n_seed``) are given and never resampled. With guidance (``cfg > 1``) the batch is
-doubled into [conditioned; dropped-condition] halves sharing the same noisy inputs (MAR's
-``forward_with_cfg``); the scale follows MAR's "linear" schedule (1 + (cfg - 1) * revealed / L) or
-stays constant.
+Each round runs the transformer over the whole window (bidirectional, as in MAR), then denoises only the
+tokens that this round reveals — MAR's ``z[mask_to_pred]`` — gathered into a fixed-size slab of K slots
+per row (K = the largest number any round reveals, known from the schedule before tracing; slots past
+the round's count are ignored), so shapes stay static and the denoiser does ~L/K times less work than
+denoising every token every round. Seed tokens (the first ``n_seed``) are given and never resampled.
+With guidance (``cfg > 1``) the slab is doubled into [conditioned; dropped-condition] halves sharing the
+same noisy inputs (MAR's ``forward_with_cfg``); the scale follows MAR's "linear" schedule
+(1 + (cfg - 1) * revealed / L) or stays constant.
+
+Randomness: ``window_draws`` materialises every draw the jitted sampler makes from its key (the order,
+each round's x_T and each step's noise), and ``sample_with_draws`` runs the same computation on given
+draws, so the torch reference (``magjax.torch_ref.sampling``) can be fed identical ones.
 """
 
 from __future__ import annotations
@@ -17,9 +24,10 @@ import functools
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from magjax.diffusion import Diffusion
-from magjax.masking import random_orders, ranks, unmask_schedule
+from magjax.masking import hidden_counts, random_orders
 from magjax.models.diffloss import cfg_forward
 from magjax.models.mar import MMAG
 
@@ -56,63 +64,113 @@ class SamplerConfig:
             raise ValueError(f"num_iter must be >= 1, got {self.num_iter}")
 
 
+def reveal_slots(scfg: SamplerConfig, free: int) -> tuple[np.ndarray, int]:
+    """(hidden counts [num_iter + 1] before each round and after the last, K slots per round)."""
+    counts = hidden_counts(scfg.num_iter, free)
+    return counts, max(1, int(np.max(counts[:-1] - counts[1:])))
+
+
+def sampler_diffusion(task, scfg: SamplerConfig) -> Diffusion:
+    """The (respaced) diffusion the sampler steps through."""
+    base = task.tcfg
+    return Diffusion.create(base.diffusion_steps, base.schedule, respacing=scfg.diffusion_steps, learn_sigma=task.cfg.diffloss.learn_sigma)
+
+
+def _window(task, scfg: SamplerConfig, n_seed: int, params, low, hubert, word_ids, speaker, seed_tokens, orders, noise):
+    """The sampler on one window: ``noise(round, i, shape)`` gives round ``round``'s x_T (``i = 0``) and
+    the noise of diffusion step t (``i = t + 1``), each [B, K, C]. Returns tokens [B, L, C]."""
+    model: MMAG = task.model
+    diffusion = sampler_diffusion(task, scfg)
+    c = task.cfg.token_dim
+    guided = scfg.cfg != 1.0
+    apply = functools.partial(model.apply, {"params": params})
+    b, l, _ = seed_tokens.shape
+    counts, k = reveal_slots(scfg, l - n_seed)
+    counts = jnp.asarray(counts, jnp.int32)
+    cond = apply(low, hubert, word_ids, method=MMAG.condition)
+    hidden0 = jnp.broadcast_to(jnp.arange(l)[None] >= n_seed, (b, l))
+    tokens0 = jnp.where(hidden0[..., None], 0.0, seed_tokens)
+    rows = jnp.arange(b)[:, None]
+    if guided:
+        cond2, spk2 = jnp.concatenate([cond, cond]), jnp.concatenate([speaker, speaker])
+        drop2 = jnp.concatenate([jnp.zeros((b,), bool), jnp.ones((b,), bool)])
+
+    def round_(s, carry):
+        tokens, hidden = carry
+        if guided:
+            z = apply(jnp.concatenate([tokens, tokens]), jnp.concatenate([hidden, hidden]), cond2, spk2, drop2)
+        else:
+            z = apply(tokens, hidden, cond, speaker, jnp.zeros((b,), bool))
+        n_next = counts[s + 1]
+        # the positions this round reveals: ranks n_next .. counts[s] - 1 of each row's order
+        slot = jnp.arange(k)
+        pos = jnp.take_along_axis(orders, jnp.broadcast_to(jnp.minimum(n_next + slot, l - 1), (b, k)), axis=1)  # [B, K]
+        valid = slot[None] < counts[s] - n_next
+        halves = 2 if guided else 1
+        zk = jnp.take_along_axis(z.reshape(halves, b, l, -1), jnp.broadcast_to(pos[None, :, :, None], (halves, b, k, 1)), axis=2)
+        zr = zk.reshape(halves * b * k, -1)
+        n = b * k
+        scale = 1.0 + (scfg.cfg - 1.0) * (l - n_next) / l if scfg.cfg_schedule == "linear" else scfg.cfg
+
+        def step(x, t_):
+            t = jnp.full((n,), t_, jnp.int32)
+            tm = diffusion.model_timesteps(t)
+            if guided:
+                out = cfg_forward(lambda xx, tt, cc: apply(xx, tt, cc, method=MMAG.denoise),
+                                  jnp.concatenate([x, x]), jnp.concatenate([tm, tm]), zr, scale, c)[:n]
+            else:
+                out = apply(x, tm, zr, method=MMAG.denoise)
+            eps = noise(s, t_ + 1, (b, k, c)).reshape(n, c)
+            if scfg.method == "ddim":
+                return diffusion.ddim_sample(out, x, t, eps, scfg.eta, scfg.clip_x0), None
+            return diffusion.p_sample(out, x, t, eps, scfg.temperature, scfg.clip_x0), None
+
+        x_T = noise(s, 0, (b, k, c)).reshape(n, c)
+        x, _ = jax.lax.scan(step, x_T, jnp.arange(diffusion.num_steps - 1, -1, -1))
+        target = jnp.where(valid, pos, l)  # out of range: dropped
+        tokens = tokens.at[rows, target].set(x.reshape(b, k, c), mode="drop")
+        hidden = hidden.at[rows, target].set(False, mode="drop")
+        return tokens, hidden
+
+    tokens, _ = jax.lax.fori_loop(0, scfg.num_iter, round_, (tokens0, hidden0))
+    return tokens
+
+
+def _key_noise(k_loop):
+    return lambda s, i, shape: jax.random.normal(jax.random.fold_in(jax.random.fold_in(k_loop, s), i), shape)
+
+
 def make_window_sampler(task, scfg: SamplerConfig, n_seed: int):
     """``sample(params, low [B,L,Fl], hubert, word_ids, speaker [B], seed_tokens [B,L,C], key) -> [B, L, C]``
     (jitted; compiled once per batch/window shape)."""
-    model: MMAG = task.model
-    base = task.tcfg
-    diffusion = Diffusion.create(base.diffusion_steps, base.schedule, respacing=scfg.diffusion_steps,
-                                 learn_sigma=task.cfg.diffloss.learn_sigma)
-    c = task.cfg.token_dim
-    guided = scfg.cfg != 1.0
 
     @jax.jit
     def sample(params, low, hubert, word_ids, speaker, seed_tokens, key):
-        apply = functools.partial(model.apply, {"params": params})
         b, l, _ = seed_tokens.shape
-        cond = apply(low, hubert, word_ids, method=MMAG.condition)
         k_order, k_loop = jax.random.split(key)
-        rank = ranks(random_orders(k_order, b, l, n_seed))
-        free = l - n_seed
-        hidden0 = jnp.broadcast_to(jnp.arange(l)[None] >= n_seed, (b, l))
-        tokens0 = jnp.where(hidden0[..., None], 0.0, seed_tokens)
-        if guided:
-            cond2, spk2 = jnp.concatenate([cond, cond]), jnp.concatenate([speaker, speaker])
-            drop2 = jnp.concatenate([jnp.zeros((b,), bool), jnp.ones((b,), bool)])
-
-        def round_(s, carry):
-            tokens, hidden = carry
-            ks = jax.random.fold_in(k_loop, s)
-            if guided:
-                z = apply(jnp.concatenate([tokens, tokens]), jnp.concatenate([hidden, hidden]), cond2, spk2, drop2)
-            else:
-                z = apply(tokens, hidden, cond, speaker, jnp.zeros((b,), bool))
-            n_next = unmask_schedule(s, scfg.num_iter, free)
-            scale = 1.0 + (scfg.cfg - 1.0) * (l - n_next) / l if scfg.cfg_schedule == "linear" else scfg.cfg
-            zr = z.reshape(z.shape[0] * l, -1)
-            n = b * l
-
-            def step(x, i):
-                t = jnp.full((n,), i, jnp.int32)
-                tm = diffusion.model_timesteps(t)
-                if guided:
-                    out = cfg_forward(lambda xx, tt, cc: apply(xx, tt, cc, method=MMAG.denoise),
-                                      jnp.concatenate([x, x]), jnp.concatenate([tm, tm]), zr, scale, c)[:n]
-                else:
-                    out = apply(x, tm, zr, method=MMAG.denoise)
-                noise = jax.random.normal(jax.random.fold_in(ks, i + 1), x.shape)
-                if scfg.method == "ddim":
-                    return diffusion.ddim_sample(out, x, t, noise, scfg.eta, scfg.clip_x0), None
-                return diffusion.p_sample(out, x, t, noise, scfg.temperature, scfg.clip_x0), None
-
-            x_T = jax.random.normal(jax.random.fold_in(ks, 0), (n, c))
-            x, _ = jax.lax.scan(step, x_T, jnp.arange(diffusion.num_steps - 1, -1, -1))
-            new_hidden = hidden & (rank < n_next)
-            reveal = hidden & ~new_hidden
-            tokens = jnp.where(reveal[..., None], x.reshape(b, l, c), tokens)
-            return tokens, new_hidden
-
-        tokens, _ = jax.lax.fori_loop(0, scfg.num_iter, round_, (tokens0, hidden0))
-        return tokens
+        orders = random_orders(k_order, b, l, n_seed)
+        return _window(task, scfg, n_seed, params, low, hubert, word_ids, speaker, seed_tokens, orders, _key_noise(k_loop))
 
     return sample
+
+
+def window_draws(task, scfg: SamplerConfig, n_seed: int, key, batch: int) -> dict:
+    """Every draw ``make_window_sampler``'s function makes from ``key``, as arrays: ``orders`` [B, L] (each
+    row's positions by rank; hidden tokens are revealed from the highest rank down), ``x_T`` [R, B, K, C]
+    and ``noise`` [R, S, B, K, C] (``noise[r, t]`` for diffusion step t of round r)."""
+    l, c = task.cfg.length, task.cfg.token_dim
+    _, k = reveal_slots(scfg, l - n_seed)
+    k_order, k_loop = jax.random.split(key)
+    noise = _key_noise(k_loop)
+    steps = sampler_diffusion(task, scfg).num_steps
+    x_T = jnp.stack([noise(s, 0, (batch, k, c)) for s in range(scfg.num_iter)])
+    eps = jnp.stack([jnp.stack([noise(s, t + 1, (batch, k, c)) for t in range(steps)]) for s in range(scfg.num_iter)])
+    return {"orders": random_orders(k_order, batch, l, n_seed), "x_T": x_T, "noise": eps}
+
+
+def sample_with_draws(task, scfg: SamplerConfig, n_seed: int, params, low, hubert, word_ids, speaker, seed_tokens, draws) -> jax.Array:
+    """The window sampler on explicit draws (``window_draws``'s layout): equal to the jitted sampler with the
+    key the draws came from."""
+    x_T, eps = draws["x_T"], draws["noise"]
+    noise = lambda s, i, shape: jnp.where(i == 0, x_T[s], eps[s, jnp.maximum(i - 1, 0)])
+    return _window(task, scfg, n_seed, params, low, hubert, word_ids, speaker, seed_tokens, draws["orders"], noise)

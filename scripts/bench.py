@@ -210,18 +210,352 @@ def bench_scaling(quick: bool, run: str, audio: str) -> list[dict]:
     return rows
 
 
+def gemm_ceiling(n: int = 2048) -> float:
+    """Measured fp32 GEMM throughput of this machine (GFLOP/s): the best of jax.numpy and numpy on n x n."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    a = np.random.default_rng(0).normal(size=(n, n)).astype(np.float32)
+    mm = jax.jit(jnp.matmul)
+    mm(a, a).block_until_ready()
+    t_jax = _median_time(lambda: mm(a, a).block_until_ready(), 5)
+    t_np = _median_time(lambda: a @ a, 5)
+    return 2 * n**3 / min(t_jax, t_np) / 1e9
+
+
+def _jax_step(task, params, optim, batch, frozen, repeats: int):
+    """(compile s, step s, model FLOPs per step from XLA's cost analysis) of magjax's jitted train step."""
+    import jax
+
+    from magjax.train.optim import make_optimizer
+    from magjax.train.state import TrainState, make_step
+
+    tx = make_optimizer(optim)
+    state = jax.jit(lambda p: TrainState.create(p, tx))(params)
+    key = jax.random.key(0)
+    t0 = time.perf_counter()
+    compiled = jax.jit(make_step(task.loss, tx, optim.ema_decay), donate_argnums=(0,)).lower(state, frozen, batch, key).compile()
+    compile_s = time.perf_counter() - t0
+    cost = compiled.cost_analysis()
+    cost = cost[0] if isinstance(cost, (list, tuple)) else cost
+    holder = [state]
+
+    def one():
+        holder[0], m = compiled(holder[0], frozen, batch, key)
+        jax.block_until_ready(m["loss"])
+
+    one()
+    return compile_s, _median_time(one, repeats), float(cost.get("flops", 0.0))
+
+
+def _torch_step(loss_fn, module, optim, repeats: int, compile_module: bool):
+    """(compile s or 0, step s) of a torch AdamW step (magjax.parity's trainer) on ``loss_fn(module)``."""
+    import torch
+
+    from magjax.parity import _TorchTrainer
+
+    trainer = _TorchTrainer(module, optim)
+    fn = torch.compile(module) if compile_module else module
+    t0 = time.perf_counter()
+    trainer.step(0, lambda: loss_fn(fn))
+    first = time.perf_counter() - t0
+    t = _median_time(lambda: trainer.step(1, lambda: loss_fn(fn)), repeats)
+    return (first - t if compile_module else 0.0), t
+
+
+def bench_train(quick: bool) -> list[dict]:
+    """Train steps of MTA-VAE and MMAG at the paper-size configs, small batch: magjax's jitted step vs the
+    torch reference (eager; torch.compile where it works), with achieved FLOP/s against the GEMM ceiling."""
+    import jax
+    import numpy as np
+
+    import bench_models
+
+    size = "tiny" if quick else "paper"
+    batch_size = 4 if quick else 8
+    repeats = 2 if quick else 5
+    ceiling = gemm_ceiling(512 if quick else 2048)
+    rows = [{"benchmark": "fp32 GEMM ceiling (best of jnp / numpy matmul)", "size": "512^3" if quick else "2048^3",
+             "value": round(ceiling, 1), "unit": "GFLOP/s"}]
+    vtask, vparams, voptim = bench_models.stage1(size)
+    mtask, mparams, moptim = bench_models.stage2(size, vtask, vparams)
+    vb = bench_models.vae_batch(vtask, batch_size)
+    mb = bench_models.mmag_batch(mtask, batch_size)
+    setups = {"MTA-VAE": (vtask, vparams, voptim, vb, None), "MMAG": (mtask, mparams, moptim, mb, mtask.frozen)}
+    for name, (task, params, optim, batch, frozen) in setups.items():
+        label = f"{name} {size} ({bench_models.param_count(params) / 1e6:.1f} M params), batch {batch_size} x {bench_models.WINDOW} frames"
+        compile_s, t, flops = _jax_step(task, params, optim, batch, frozen, repeats)
+        rows.append({"benchmark": f"{name} train step, magjax (jit)", "size": label, "value": round(batch_size / t, 2), "unit": "windows/s",
+                     "step_ms": round(1e3 * t, 1), "compile_s": round(compile_s, 1), "gflop_per_step": round(flops / 1e9, 2),
+                     "gflops": round(flops / t / 1e9, 1), "of_ceiling": round(flops / t / 1e9 / ceiling, 3)})
+        try:
+            import torch
+        except ImportError:
+            rows.append({"benchmark": f"{name} train step, torch reference", "size": label, "value": "skipped", "unit": "no torch"})
+            continue
+        loss_fn, module = _torch_loss(name, task, params, batch)
+        for compiled in (False,) if quick else (False, True):  # --quick (CI smoke) skips torch.compile's ~30 s build
+            tag = "torch.compile" if compiled else "eager"
+            try:
+                c_s, tt = _torch_step(loss_fn, module if not compiled else _torch_loss(name, task, params, batch)[1], optim, repeats, compiled)
+            except Exception as exc:  # torch.compile needs a working C++ toolchain; say why when it does not
+                rows.append({"benchmark": f"{name} train step, torch reference ({tag})", "size": label, "value": "failed",
+                             "unit": f"{type(exc).__name__}: {str(exc).splitlines()[0][:100]}"})
+                continue
+            rows.append({"benchmark": f"{name} train step, torch reference ({tag})", "size": label, "value": round(batch_size / tt, 2),
+                         "unit": "windows/s", "step_ms": round(1e3 * tt, 1), "compile_s": round(c_s, 1), "jax_speedup": round(tt / t, 2),
+                         "torch_threads": torch.get_num_threads()})
+    return rows
+
+
+def bench_train_scaling(quick: bool) -> list[dict]:
+    """magjax's train step time against batch size and window length (paper-size configs)."""
+    import bench_models
+
+    size = "tiny" if quick else "paper"
+    grid = [(2, 32)] if quick else [(1, 64), (4, 64), (16, 64), (4, 32), (4, 128)]  # (batch, window frames)
+    rows = []
+    vtask, vparams, voptim = bench_models.stage1(size)
+    for w in sorted({w for _, w in grid}):
+        mtask, mparams, moptim = bench_models.stage2(size, vtask, vparams, window=w)
+        for b in [b for b, ww in grid if ww == w]:
+            for name, task, params, optim, batch, frozen in (
+                    ("MTA-VAE", vtask, vparams, voptim, bench_models.vae_batch(vtask, b, w), None),
+                    ("MMAG", mtask, mparams, moptim, bench_models.mmag_batch(mtask, b), mtask.frozen)):
+                compile_s, t, flops = _jax_step(task, params, optim, batch, frozen, 3)
+                rows.append({"benchmark": f"{name} train step (magjax jit)", "size": f"{size}, batch {b} x {w} frames",
+                             "value": round(1e3 * t, 1), "unit": "ms/step", "windows_per_s": round(b / t, 2),
+                             "gflops": round(flops / t / 1e9, 1), "compile_s": round(compile_s, 1)})
+    return rows
+
+
+def _torch_loss(name, task, params, batch):
+    """(loss_fn(module) -> scalar, torch twin module) of one train step with fresh randomness per call."""
+    import jax
+    import numpy as np
+    import torch
+
+    from magjax.parity import _load
+
+    tt = lambda a: torch.from_numpy(np.array(a))
+    tb = {k: tt(v) for k, v in batch.items()}
+    if name == "MTA-VAE":
+        from magjax.torch_ref import motion_vae as tvae
+
+        twin = _load(tvae.MTAVAE(task.cfg), params).train()
+        kw = dict(parts=task.cfg.parts, weights=task.weights, align_audio=task.cfg.align_audio, align_text=task.cfg.align_text)
+        shapes = {p: v.shape for p, v in jax.eval_shape(lambda: task.noise(jax.random.key(0), {p: batch[p] for p in task.cfg.parts})).items()}
+
+        def loss_fn(m):
+            noise = {p: torch.randn(s) for p, s in shapes.items()}
+            return tvae.mtavae_loss(m({p: tb[p] for p in task.cfg.parts}, noise), tb, **kw)[0]
+
+        return loss_fn, twin
+    from magjax.torch_ref import mmag as tmmag
+    from magjax.torch_ref import motion_vae as tvae
+    from magjax.torch_ref.diffloss import TorchDiffusion
+
+    twin = _load(tmmag.MMAG(task.cfg), params).train()
+    vae_twin = _load(tvae.MTAVAE(task.vae.cfg), task.frozen["vae"])
+    diffusion = TorchDiffusion(task.tcfg.diffusion_steps, learn_sigma=task.cfg.diffloss.learn_sigma)
+    tb["speaker"] = tb["speaker"].long()
+    if "word_ids" in tb:
+        tb["word_ids"] = tb["word_ids"].long()
+    b, l = batch["speaker"].shape[0], task.cfg.length
+    counter = [0]
+
+    def loss_fn(m):
+        counter[0] += 1
+        d = jax.tree.map(np.asarray, task.draws(jax.random.key(counter[0]), b, l))
+        d = {k: tt(v) for k, v in d.items()}
+        d["t"] = d["t"].long()
+        return tmmag.training_loss(m, vae_twin, diffusion, tb, d, parts=task.vae.cfg.parts, latent_scale=task.latent_scale,
+                                   diffusion_mul=task.tcfg.diffusion_mul)
+
+    return loss_fn, twin
+
+
+def bench_parallel(quick: bool) -> list[dict]:
+    """The data-parallel train step (jit + NamedSharding on a ``data`` mesh): on 8 devices (fake CPU ones
+    here: ``--xla_force_host_platform_device_count=8``, set by this section) it must give the numbers of
+    the 1-device step; its time is reported per device count (on one CPU the 8 fake devices share the
+    same 2 cores, so this is a correctness figure, not a speed-up; GPU figures need a lent accelerator)."""
+    import jax
+    import numpy as np
+
+    import bench_models
+    from magjax.train.optim import make_optimizer
+    from magjax.train.sharding import batch_sharded, make_mesh, replicated
+    from magjax.train.state import TrainState, make_step
+
+    size = "tiny" if quick else "paper"
+    vtask, vparams, _ = bench_models.stage1(size)
+    task, params, optim = bench_models.stage2(size, vtask, vparams)
+    batch = bench_models.mmag_batch(task, 8)
+    tx = make_optimizer(optim)
+    rows, finals = [], {}
+    steps = 3
+    for n_dev in (1, 8):
+        if jax.device_count() < n_dev:
+            raise SystemExit(f"parallel needs {n_dev} devices; run it as its own process (bench.py sets the XLA flag)")
+        mesh = make_mesh(n_dev)
+        repl, data = replicated(mesh), batch_sharded(mesh)
+        state = jax.jit(lambda p: TrainState.create(p, tx), out_shardings=repl)(params)
+        frozen = jax.device_put(task.frozen, repl)
+        step = jax.jit(make_step(task.loss, tx, optim.ema_decay), in_shardings=(repl, repl, data, repl), out_shardings=(repl, repl))
+        b = jax.device_put(batch, data)
+        key = jax.device_put(jax.random.key(0), repl)
+        t0 = time.perf_counter()
+        compiled = step.lower(state, frozen, b, key).compile()
+        compile_s = time.perf_counter() - t0
+        losses, times = [], []
+        for _ in range(steps):
+            t0 = time.perf_counter()
+            state, m = compiled(state, frozen, b, key)
+            losses.append(float(m["loss"]))
+            times.append(time.perf_counter() - t0)
+        finals[n_dev] = (jax.tree.map(np.asarray, state.params), losses)
+        rows.append({"benchmark": f"MMAG train step, data-parallel on {n_dev} device(s)", "size": f"{size}, global batch 8",
+                     "value": round(1e3 * float(np.median(times[1:])), 1), "unit": "ms/step", "compile_s": round(compile_s, 1),
+                     "devices": str(jax.devices()[0].platform)})
+    diff = max(float(np.max(np.abs(a - b))) for a, b in zip(jax.tree.leaves(finals[1][0]), jax.tree.leaves(finals[8][0])))
+    loss_rel = max(abs(a - b) / abs(a) for a, b in zip(finals[1][1], finals[8][1]))
+    rows.append({"benchmark": f"8-device vs 1-device step: max |params diff| after {steps} steps", "size": f"{size}, lr {optim.lr}",
+                 "value": float(f"{diff:.3g}"), "unit": "abs", "loss_max_rel_diff": float(f"{loss_rel:.3g}")})
+    return rows
+
+
+def _speech(tmp: str, seconds: float) -> "np.ndarray":
+    """A synthetic speech recording of ``seconds`` (the synthetic corpus's audio: phrases, accents, pauses)."""
+    import soundfile
+
+    from magjax.data.synthetic import SyntheticConfig, make_synthetic_corpus
+
+    root = os.path.join(tmp, "speech")
+    make_synthetic_corpus(root, SyntheticConfig(speakers=1, minutes=3 * seconds / 60, clip_seconds=seconds))
+    wav = sorted(os.listdir(os.path.join(root, "wave16k")))[0]
+    return soundfile.read(os.path.join(root, "wave16k", wav), dtype="float32")[0]
+
+
+def bench_sampling(quick: bool) -> list[dict]:
+    """60 s of speech to gestures at the paper-size config (random weights) with the default sampler: the
+    wall time (cold and warm), its split, and the torch reference sampler on the same windows."""
+    import jax
+    import numpy as np
+
+    import bench_models
+    from magjax.features.hubert import HubertFeatures
+    from magjax.features.random_models import make_random_hubert
+    from magjax.features.text import Vocabulary
+    from magjax.generate import Generator, parts_to_poses
+    from magjax.models.mar import MMAG
+    from magjax.sampling import SamplerConfig, make_window_sampler, reveal_slots, sampler_diffusion
+
+    size = "tiny" if quick else "paper"
+    seconds = 5 if quick else 60
+    scfg = SamplerConfig()
+    rows = []
+    vtask, vparams, _ = bench_models.stage1(size)
+    task, params, _ = bench_models.stage2(size, vtask, vparams)
+    label = f"{size} config ({bench_models.param_count(params) / 1e6:.1f} M params), default sampler ({scfg.num_iter} rounds x {scfg.diffusion_steps} DDPM steps)"
+    with tempfile.TemporaryDirectory() as tmp:
+        audio = _speech(tmp, seconds)
+        hubert = HubertFeatures(str(make_random_hubert(os.path.join(tmp, "hubert"), size="base" if size == "paper" else "tiny")))
+        vocab = Vocabulary.build([])
+        gen = Generator(task, params, {"features": {"mfcc": {"shape": [40]}}}, vocab, hubert)
+        t0 = time.perf_counter()
+        gen.generate(audio, speaker=0, sampler=scfg)
+        cold = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        motion = gen.generate(audio, speaker=0, sampler=scfg)
+        warm = time.perf_counter() - t0
+        n = motion.num_frames
+        rows.append({"benchmark": f"{seconds} s of speech -> BEAT2 npz (Generator.generate), first call", "size": label,
+                     "value": round(cold, 2), "unit": "s wall (compiles included)"})
+        rows.append({"benchmark": f"{seconds} s of speech -> BEAT2 npz (Generator.generate), warm", "size": label,
+                     "value": round(warm, 2), "unit": "s wall", "rtf": round(seconds / warm, 2)})
+
+        # the split: each part timed alone, warm, at the shapes generate uses
+        l, c, n_seed = task.cfg.length, task.cfg.token_dim, task.tcfg.seed_frames
+        windows = max(1, int(np.ceil((n - n_seed) / (l - n_seed))))
+        feats = gen.features(audio, n)
+        t_feat = _median_time(lambda: gen.features(audio, n), 1)
+        low = np.concatenate([feats["mfcc"][:l], feats["onset_amp"][:l]], -1)[None]
+        hub = feats["hubert"][:l][None]
+        words = feats["word_ids"][:l][None]
+        spk = np.zeros(1, np.int32)
+        apply = jax.jit(lambda p, tok, hid, cond: task.model.apply({"params": p}, tok, hid, cond, spk, np.zeros(1, bool)))
+        cond = jax.jit(lambda p: task.model.apply({"params": p}, low, hub, words, method=MMAG.condition))(params)
+        tok, hid = np.zeros((1, l, c), np.float32), np.ones((1, l), bool)
+        apply(params, tok, hid, cond).block_until_ready()
+        t_pass = _median_time(lambda: apply(params, tok, hid, cond).block_until_ready(), 5)
+        _, k = reveal_slots(scfg, l - n_seed)
+        diffusion = sampler_diffusion(task, scfg)
+
+        @jax.jit
+        def chain(p, z):
+            def step(x, t_):
+                t = jax.numpy.full((k,), t_, jax.numpy.int32)
+                out = task.model.apply({"params": p}, x, diffusion.model_timesteps(t), z, method=MMAG.denoise)
+                return diffusion.p_sample(out, x, t, x, 1.0, 5.0), None
+            return jax.lax.scan(step, z[:, :c], jax.numpy.arange(diffusion.num_steps - 1, -1, -1))[0]
+
+        zk = np.zeros((k, task.cfg.width), np.float32)
+        chain(params, zk).block_until_ready()
+        t_chain = _median_time(lambda: chain(params, zk).block_until_ready(), 5)
+        latents = np.zeros((n, c), np.float32)
+        parts_to_poses(gen.decode_chunked(latents))
+        t_dec = _median_time(lambda: parts_to_poses(gen.decode_chunked(latents)), 3)
+        sample = make_window_sampler(task, scfg, n_seed)
+        seed_tok = np.zeros((1, l, c), np.float32)
+        key = jax.random.key(0)
+        sample(params, low, hub, words, spk, seed_tok, key).block_until_ready()
+        t_window = _median_time(lambda: sample(params, low, hub, words, spk, seed_tok, key).block_until_ready(), 3)
+        split = {"features (MFCC, onsets, HuBERT)": t_feat, f"transformer passes ({windows} windows x {scfg.num_iter})": t_pass * windows * scfg.num_iter,
+                 f"denoiser chains ({windows} x {scfg.num_iter} x {diffusion.num_steps} steps on {k} tokens)": t_chain * windows * scfg.num_iter,
+                 f"VAE decoding + pose conversion ({n} frames)": t_dec}
+        for name, t in split.items():
+            rows.append({"benchmark": f"split: {name}", "size": label, "value": round(t, 2), "unit": "s", "share": round(t / warm, 2)})
+        rows.append({"benchmark": "one window (jitted sampler, warm)", "size": label, "value": round(t_window, 3), "unit": "s"})
+        try:
+            import torch
+
+            from magjax.parity import _load
+            from magjax.sampling import window_draws
+            from magjax.torch_ref import mmag as tref
+            from magjax.torch_ref.sampling import sample_window
+        except ImportError as exc:  # no torch extra (or a sampler without injectable draws)
+            rows.append({"benchmark": "torch reference sampler", "size": label, "value": "skipped", "unit": str(exc)[:80]})
+            return rows
+        twin = _load(tref.MMAG(task.cfg), params).eval()
+        draws = jax.tree.map(np.asarray, window_draws(task, scfg, n_seed, key, 1))
+        tt = lambda a: torch.from_numpy(np.array(a))
+        run = lambda: sample_window(twin, scfg, n_seed, tt(low), tt(hub), tt(words).long(), tt(spk).long(), tt(seed_tok), draws,
+                                    diffusion_steps=task.tcfg.diffusion_steps)
+        run()
+        t_torch = _median_time(run, 1 if size == "paper" else 3)
+        rows.append({"benchmark": "one window (torch reference sampler, eager, same draws)", "size": label, "value": round(t_torch, 3),
+                     "unit": "s", "jax_speedup": round(t_torch / t_window, 2),
+                     "torch_60s_estimate_s": round(t_torch * windows, 1), "torch_threads": torch.get_num_threads()})
+    return rows
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("section", choices=("data", "features", "table3", "scaling"))
+    parser.add_argument("section", choices=("data", "features", "table3", "scaling", "sampling", "train", "train_scaling", "parallel"))
     parser.add_argument("--run", default="demo_out/runs/mmag", help="scaling: a stage-2 workdir")
     parser.add_argument("--audio", help="scaling: a speech wav (tiled to each length)")
     parser.add_argument("--json", help="also write the rows as JSON here")
     parser.add_argument("--quick", action="store_true", help="tiny sizes (CI smoke run)")
     args = parser.parse_args(argv)
+    if args.section == "parallel" and "jax" not in sys.modules:  # before JAX starts: 8 host devices
+        os.environ["XLA_FLAGS"] = os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=8"
     if args.section == "scaling":
         rows = bench_scaling(args.quick, args.run, args.audio)
     else:
-        rows = {"data": bench_data, "features": bench_features, "table3": bench_table3}[args.section](args.quick)
+        rows = {"data": bench_data, "features": bench_features, "table3": bench_table3, "sampling": bench_sampling, "train": bench_train,
+                "train_scaling": bench_train_scaling, "parallel": bench_parallel}[args.section](args.quick)
     import jax
 
     meta = {"commit": _commit(), "machine": f"{platform.machine()}, {os.cpu_count()} cores, {jax.devices()[0].platform}",

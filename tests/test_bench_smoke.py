@@ -47,3 +47,49 @@ def test_reproduce_tables_quick(tmp_path):
     res = subprocess.run([sys.executable, str(ROOT / "scripts" / "reproduce_tables.py"), "--out", str(tmp_path / "t"), "--quick",
                           "--tables", "1"], capture_output=True, text=True, cwd=ROOT)
     assert res.returncode == 0 and "$ magjax train" not in res.stdout
+
+
+def _bench(tmp_path, *args):
+    out = tmp_path / "bench.json"
+    res = subprocess.run([sys.executable, str(ROOT / "scripts" / "bench.py"), *args, "--quick", "--json", str(out)],
+                         capture_output=True, text=True, cwd=ROOT)
+    assert res.returncode == 0, res.stderr[-3000:]
+    rows = json.loads(out.read_text())["rows"]
+    return {(r["size"] if args[0] == "scaling" else r["benchmark"]): r for r in rows}  # scaling: one row per length
+
+
+def test_bench_sampling_quick(tmp_path):
+    import pytest
+
+    pytest.importorskip("torch")
+    rows = _bench(tmp_path, "sampling")
+    warm = rows["5 s of speech -> BEAT2 npz (Generator.generate), warm"]
+    assert warm["value"] > 0 and warm["rtf"] > 0
+    assert sum(r["share"] for k, r in rows.items() if k.startswith("split: ")) > 0.3  # the parts add up to a good share
+    assert rows["one window (torch reference sampler, eager, same draws)"]["jax_speedup"] > 0
+
+
+def test_bench_train_quick(tmp_path):
+    import pytest
+
+    pytest.importorskip("torch")
+    rows = _bench(tmp_path, "train")
+    for name in ("MTA-VAE", "MMAG"):
+        ours = rows[f"{name} train step, magjax (jit)"]
+        assert ours["value"] > 0 and ours["gflop_per_step"] > 0 and 0 < ours["of_ceiling"]
+        assert rows[f"{name} train step, torch reference (eager)"]["jax_speedup"] > 0
+
+
+def test_bench_train_scaling_and_parallel_quick(tmp_path):
+    rows = _bench(tmp_path, "train_scaling")
+    assert {"MTA-VAE train step (magjax jit)", "MMAG train step (magjax jit)"} <= set(rows)
+    rows = _bench(tmp_path, "parallel")
+    diff = rows["8-device vs 1-device step: max |params diff| after 3 steps"]
+    assert diff["value"] < 1e-4 and diff["loss_max_rel_diff"] < 1e-5  # the sharded step computes the same numbers
+
+
+def test_bench_scaling_quick(stage2, tiny_corpus, tmp_path):
+    wav = sorted((tiny_corpus / "wave16k").glob("*.wav"))[0]
+    rows = _bench(tmp_path, "scaling", "--run", str(stage2 / "mmag"), "--audio", str(wav))
+    assert set(rows) == {"5 s audio", "10 s audio"}
+    assert all(r["value"] > 0 and r["peak_rss_mb"] > 0 for r in rows.values())

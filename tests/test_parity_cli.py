@@ -11,7 +11,7 @@ from magjax.cli import main  # noqa: E402
 def test_magjax_parity_prints_an_all_pass_table(tmp_path, capsys):
     """The CLI on the modules the per-module parity tests do not cover (HuBERT vs transformers, the AdamW
     train steps) plus two that they do; ``magjax parity`` with no --modules runs all of them."""
-    assert set(parity.CHECKS) == {"vae", "diffloss", "mmag", "fgd", "hubert", "train"}
+    assert set(parity.CHECKS) == {"vae", "diffloss", "mmag", "fgd", "hubert", "sampler", "train"}
     assert main(["parity", "--modules", "diffloss,fgd,hubert,train", "--json", str(tmp_path / "p.json")]) == 0
     out = capsys.readouterr().out
     rows = json.loads((tmp_path / "p.json").read_text())

@@ -104,3 +104,26 @@ def test_a_model_that_listens_beats_one_that_does_not(tmp_path):
         xt, yt = data("test", spk)
         r2 = 1 - ((xt @ w - yt) ** 2).mean() / ((y.mean(0) - yt) ** 2).mean()
         assert r2 > 0.15, (spk, r2)
+
+
+def test_onsets_are_the_accents_and_the_motion_beats_on_them(tmp_path):
+    """The audio's onsets are sparse (the pitch accents, ~2 per second, not every syllable) and the ground-truth
+    motion's beats sit on them: BC against its own audio clearly beats BC against the same audio shuffled
+    in 1-s blocks (measured on the default corpus: 0.713 vs 0.639; the corpus before accents: 0.634 vs 0.599)."""
+    from magjax.eval.evaluate import shuffle_seconds
+    from magjax.eval.metrics import audio_beats, beat_consistency, joint_speed
+
+    root = tmp_path / "c"
+    make_synthetic_corpus(root, SyntheticConfig(speakers=2, minutes=2.0, clip_seconds=20.0, seed=1))
+    corpus = Beat2Corpus(root)
+    body = default_body_model()
+    fk = lambda m: np.asarray(forward_kinematics(body, m.poses, m.betas, trans=m.trans))
+    seqs = list(corpus.sequences())
+    joints = [fk(s.motion) for s in seqs]
+    mean_vel = np.mean(np.concatenate([joint_speed(j) for j in joints]), axis=0)
+    rate = np.mean([len(audio_beats(s.audio, n_frames=s.num_frames)) / (s.num_frames / 30 - 2) for s in seqs])
+    assert 1.2 < rate < 2.8, rate  # per-syllable onsets would give ~6 per second
+    own = np.mean([beat_consistency(j, s.audio, mean_velocity=mean_vel) for j, s in zip(joints, seqs)])
+    shuffled = np.mean([beat_consistency(j, shuffle_seconds(s.audio, seed=k), mean_velocity=mean_vel)
+                        for j, s in zip(joints, seqs) for k in range(2)])
+    assert own > shuffled + 0.04, (own, shuffled)

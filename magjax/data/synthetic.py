@@ -6,18 +6,27 @@ that tests can check that models learn what the audio tells them.
 
 What is in it (deterministic for a seed):
 
-* audio, 16 kHz mono: phrases of words over a small vocabulary, each word 1-3 voiced syllables with a
-  harmonic source on a per-speaker pitch, a pitch accent and more loudness on the stressed syllable,
-  vowel formants, a consonant burst at each syllable onset, pauses between phrases, per-phrase loudness;
+* audio, 16 kHz mono: phrases of words over a small vocabulary spoken legato, each word 1-3 voiced
+  syllables with a harmonic source on a per-speaker pitch and vowel formants; the stressed syllable of
+  the phrase's first word and of ~60% of the others carries a pitch accent (at least 0.4 s apart): a
+  sharp, loud attack with a consonant burst and a pitch rise, while other syllables fade in softly — so
+  an onset detector finds the accents and phrase starts (~2 per second), as in read speech, not every
+  syllable; pauses of 0.5-1.4 s between phrases, per-phrase loudness;
 * TextGrids: the word tier (MFA-style, silences as empty intervals);
-* motion, SMPL-X at 30 fps: a beat-gesture stroke of the arms peaking at (most) stressed syllables with
-  an amplitude that grows with loudness, head nods, hands that open on strokes and relax in pauses,
-  relaxed arms in pauses, spine and lower-body sway, weight shifts with small root translation and
-  an occasional step (so foot contact varies), jaw
-  opening with the syllable envelope, small smooth noise everywhere. Each speaker has its own style:
-  pitch, tempo, gesture size, handedness, stroke timing and width, hand shape, sway, body shape.
+* motion, SMPL-X at 30 fps: beat gestures — during a phrase the hands move on loops whose lowest and
+  slowest point falls on each accent (so the velocity minima that BC counts as beats are the accents)
+  with an amplitude that grows with loudness, one hand leading and the other following; head nods and
+  torso on the same beat; hands that open on strokes and relax in pauses, relaxed arms in pauses, spine
+  and lower-body sway, weight shifts with small root translation and an occasional step (so foot
+  contact varies), jaw opening with the syllable envelope, small smooth noise everywhere. Each speaker
+  has its own style: pitch, tempo, gesture size, handedness, beat timing (lag) and sharpness, hand
+  shape, sway, body shape.
 
-Because strokes are placed by the audio, a model that listens beats one that ignores the audio.
+Corpus version 2 (session 4): accents and beat loops; version 1 had an onset on every syllable and a
+Gaussian stroke per stressed syllable, so BC could barely tell its ground truth's own audio from
+shuffled audio (0.634 vs 0.599; version 2: 0.713 vs 0.639 on the default corpus).
+
+Because the beats are placed by the audio, a model that listens beats one that ignores the audio.
 """
 
 from __future__ import annotations
@@ -36,6 +45,7 @@ from magjax.data.speakers import Speaker, SpeakerSet, emage_speaker_index
 from magjax.data.textgrid import WordInterval, write_word_intervals
 from magjax.errors import MagjaxError
 
+CORPUS_VERSION = 2  # bump when the generator changes what it writes for a seed (figures name the version)
 SPEAKER_NAMES = ("alpha", "bravo", "charlie", "delta", "echo", "foxtrot", "golf", "hotel", "india", "juliett")
 SPEAKER_IDS = (1, 2, 3, 4, 5, 6, 7, 9, 10, 11)  # BEAT2 ids, so EMAGE's 25-speaker mapping applies
 
@@ -100,7 +110,7 @@ class _Style:
     arm_down: float
     elbow: float
     lag: float
-    width: float
+    sharpness: float
     curl: float
     sway: float
     sway_hz: float
@@ -114,7 +124,7 @@ def _style(rng) -> _Style:
     return _Style(
         f0=rng.uniform(95, 220), tempo=rng.uniform(0.8, 1.25), gesture=rng.uniform(0.3, 0.65),
         p_left=rng.uniform(0.2, 0.8), p_both=rng.uniform(0.15, 0.45), arm_down=rng.uniform(1.05, 1.3),
-        elbow=rng.uniform(0.3, 0.7), lag=rng.uniform(-0.1, 0.05), width=rng.uniform(0.13, 0.22),
+        elbow=rng.uniform(0.3, 0.7), lag=rng.uniform(-0.1, 0.05), sharpness=rng.uniform(0.4, 0.6),
         curl=rng.uniform(0.2, 0.6), sway=rng.uniform(0.02, 0.06), sway_hz=rng.uniform(0.15, 0.35),
         direction=np.abs(rng.normal(size=4)) + np.asarray([0.8, 0.6, 0.6, 0.2]), betas=betas,
     )
@@ -125,34 +135,46 @@ class _Syllable:
     start: float
     dur: float
     stressed: bool
+    accent: bool  # a pitch accent: sharp, loud attack (the audio's onsets) and a gesture stroke
     loud: float
     vowel: int
     phrase_pos: float  # 0..1 position in the phrase (pitch declination)
 
 
 def _plan_speech(rng, style: _Style, duration: float):
-    """Words and syllables filling [0, duration)."""
+    """Words and syllables filling [0, duration).
+
+    Phrases of 3-8 words spoken legato (short gaps); the stressed syllable of the phrase's first word and
+    of about 60% of the other words carries a pitch accent (at least 0.4 s apart: about 1.5-2 per second
+    of speech, as in read speech); phrases are separated by pauses of 0.5-1.4 s.
+    """
     syllables, words = [], []
     t = rng.uniform(0.3, 0.6)
     while True:
         n_words = int(rng.integers(3, 9))
         plan = [VOCABULARY[int(rng.integers(len(VOCABULARY)))] for _ in range(n_words)]
         durs = [[rng.uniform(0.13, 0.22) * style.tempo * (1.35 if k == stress else 1.0) for k in range(n)] for _, n, stress in plan]
-        gaps = rng.uniform(0.02, 0.1, size=n_words)
+        gaps = rng.uniform(0.0, 0.04, size=n_words)
         length = sum(map(sum, durs)) + gaps.sum()
         if t + length > duration - 0.3:
             break
-        gain = rng.uniform(0.45, 1.0)
+        gain = rng.uniform(0.6, 1.0)
+        accents = rng.uniform(size=n_words) < 0.6
+        accents[0] = True
         pos, total = 0.0, sum(map(len, durs))
-        for (word, n, stress), wd, gap in zip(plan, durs, gaps):
+        last_accent = -1.0
+        for (word, n, stress), wd, gap, acc in zip(plan, durs, gaps, accents):
             w0 = t
             for k, d in enumerate(wd):
-                syllables.append(_Syllable(t, d, k == stress, gain * (1.0 if k == stress else 0.55), int(rng.integers(6)), pos / total))
+                accent = bool(acc) and k == stress and t - last_accent > 0.4  # accents >= 0.4 s apart
+                last_accent = t if accent else last_accent
+                loud = gain * (1.0 if accent else 0.4 if k == stress else 0.3)
+                syllables.append(_Syllable(t, d, k == stress, accent, loud, int(rng.integers(6)), pos / total))
                 pos += 1
                 t += d
             words.append(WordInterval(round(w0, 4), round(t, 4), word))
             t += gap
-        t += rng.uniform(0.35, 0.9)
+        t += rng.uniform(0.5, 1.4)
     return syllables, words
 
 
@@ -170,19 +192,22 @@ def _synth_audio(rng, style: _Style, syllables, n_samples: int, sr: int) -> np.n
         if i0 + n > n_samples:
             break
         tt = np.arange(n) / sr
-        accent = 1.0 + (0.18 if s.stressed else 0.0) * np.sin(np.pi * tt / s.dur)
+        accent = 1.0 + (0.18 if s.accent else 0.04 if s.stressed else 0.0) * np.sin(np.pi * tt / s.dur)
         f0 = style.f0 * (1.1 - 0.2 * s.phrase_pos) * accent
         phase = 2 * np.pi * np.cumsum(f0) / sr
         src = sum(np.sin(h * phase) / h for h in range(1, 13))
         f1, f2 = VOWEL_FORMANTS[s.vowel]
         voiced = scipy.signal.lfilter(*_resonator(f1, sr), src) + 0.6 * scipy.signal.lfilter(*_resonator(f2, sr), src)
+        # accents start sharply with a consonant burst; other syllables fade in and out (legato), so
+        # that the onsets an onset detector finds are the accents and the phrase starts
         env = np.ones(n)
-        att, rel = int(0.015 * sr), int(0.04 * sr)
+        att, rel = int((0.005 if s.accent else 0.08) * sr), int(0.05 * sr)
         env[:att] = 0.5 - 0.5 * np.cos(np.pi * np.arange(att) / att)
-        env[-rel:] = 0.5 + 0.5 * np.cos(np.pi * np.arange(rel) / rel)
+        env[-rel:] *= 0.5 + 0.5 * np.cos(np.pi * np.arange(rel) / rel)
         burst = np.zeros(n)
-        nb = int(0.025 * sr)
-        burst[:nb] = np.diff(rng.normal(size=nb + 1)) * np.hanning(nb) * 0.35
+        if s.accent:
+            nb = int(0.025 * sr)
+            burst[:nb] = np.diff(rng.normal(size=nb + 1)) * np.hanning(nb) * 0.35
         out[i0 : i0 + n] += s.loud * (voiced * env / (np.abs(voiced).max() + 1e-9) + burst)
     out += rng.normal(scale=0.002, size=n_samples)
     return (0.8 * out / max(np.abs(out).max(), 1e-9)).astype(np.float32)
@@ -193,6 +218,55 @@ def _smooth_noise(rng, shape, sigma_frames, scale):
     return scale * noise / (noise.std() + 1e-9)
 
 
+def _beat_loops(rng, style: _Style, syllables, t):
+    """Beat gestures: during a phrase each hand moves on a loop whose lowest and slowest point falls on
+    every pitch accent (shifted by the speaker's ``lag``): the hand comes down onto the accent, slows to
+    ``1 - sharpness`` of its mean speed there, and rises again towards the next accent. So the velocity
+    minima that BC counts as motion beats are the accents, while the hand keeps moving between them; it
+    eases in during the half period before a phrase's first accent's preparation (one period early) and
+    out after its last. The amplitude
+    follows the accent's loudness; one hand (or both) leads per phrase, the other follows at 30%.
+
+    Returns stroke [T, 2 hands, 4 channels: raise, forward, elbow flex, wrist] and nod [T, 2: nod, turn].
+    """
+    n = len(t)
+    stroke, nod = np.zeros((n, 2, 4)), np.zeros((n, 2))
+    accents = [s for s in syllables if s.accent]
+    phrases, cur = [], []
+    for s in accents:
+        if cur and s.start - cur[-1].start > 1.2:
+            phrases.append(cur)
+            cur = []
+        cur.append(s)
+    if cur:
+        phrases.append(cur)
+    for phrase in phrases:
+        times = np.asarray([s.start + style.lag for s in phrase])
+        amps = np.asarray([style.gesture * s.loud * rng.uniform(0.7, 1.3) for s in phrase])
+        period = float(np.median(np.diff(times))) if len(times) > 1 else 0.6
+        knots = np.concatenate([[times[0] - period], times, [times[-1] + period]])
+        lo, hi = int(max(knots[0], 0) * 30), min(int(knots[-1] * 30) + 1, n)  # t is at 30 fps
+        tt = t[lo:hi]
+        k = np.clip(np.searchsorted(knots, tt, side="right") - 1, 0, len(knots) - 2)
+        u = (tt - knots[k]) / (knots[k + 1] - knots[k])
+        phi = 2 * np.pi * (u - style.sharpness * np.sin(2 * np.pi * u) / (2 * np.pi))  # slowest at u = 0
+        amp = np.interp(tt, times, amps)
+        ease = np.clip((tt - knots[0]) / (0.5 * period), 0, 1) * np.clip((knots[-1] - tt) / (0.6 * period), 0, 1)
+        env = amp * (0.5 - 0.5 * np.cos(np.pi * ease))
+        # a near-circular loop in (shoulder raise, shoulder forward) and (elbow flex, wrist), so that the
+        # speed is slowest only at u = 0 (a 1-D swing would also stop at the top)
+        loop = np.stack([0.5 - 0.5 * np.cos(phi), 0.5 + 0.5 * np.sin(phi), 0.5 - 0.5 * np.cos(phi), 0.5 * np.sin(phi)], -1)
+        d = style.direction * rng.uniform(0.8, 1.2, size=4)
+        direction = np.asarray([(d[0] + d[1]) / 2, (d[0] + d[1]) / 2, (d[2] + d[3]) / 4, (d[2] + d[3]) / 4])
+        r = rng.uniform()
+        lead = (0, 1) if r < style.p_both else (0,) if r < style.p_both + (1 - style.p_both) * style.p_left else (1,)
+        for h in (0, 1):
+            stroke[lo:hi, h] += (1.0 if h in lead else 0.3) * env[:, None] * loop * direction[None]
+        nod[lo:hi, 0] += 0.06 * env / style.gesture * (0.5 - 0.5 * np.cos(phi))
+        nod[lo:hi, 1] += 0.03 * env / style.gesture * np.sin(phi)
+    return stroke, nod
+
+
 def _synth_motion(rng, style: _Style, syllables, n_frames: int, fps: int):
     t = np.arange(n_frames) / fps
     aa = np.zeros((n_frames, 55, 3))
@@ -201,23 +275,7 @@ def _synth_motion(rng, style: _Style, syllables, n_frames: int, fps: int):
     for s in syllables:
         active[int(s.start * fps) : int((s.start + s.dur) * fps) + 1] = 1.0
     active = scipy.ndimage.gaussian_filter1d(scipy.ndimage.maximum_filter1d(active, int(0.4 * fps)), 0.25 * fps)
-    # strokes: [T, 2 hands, 4 channels]
-    stroke = np.zeros((n_frames, 2, 4))
-    nod = np.zeros(n_frames)
-    for s in syllables:
-        if not s.stressed:
-            continue
-        nod += 0.06 * s.loud * np.exp(-0.5 * ((t - s.start) / 0.1) ** 2)
-        if rng.uniform() > 0.85:
-            continue
-        apex = s.start + style.lag
-        bump = np.exp(-0.5 * ((t - apex) / (style.width * rng.uniform(0.8, 1.2))) ** 2)
-        amp = style.gesture * s.loud * rng.uniform(0.7, 1.3)
-        direction = style.direction * rng.uniform(0.6, 1.4, size=4)
-        r = rng.uniform()
-        hands = (0, 1) if r < style.p_both else (0,) if r < style.p_both + (1 - style.p_both) * style.p_left else (1,)
-        for h in hands:
-            stroke[:, h, :] += amp * bump[:, None] * direction[None, :]
+    stroke, nod = _beat_loops(rng, style, syllables, t)
     relax = 1.0 - active
     raise_, fwd, flex, wrist = (stroke[..., k] for k in range(4))  # each [T, 2] (left, right)
     # arms (left = +x side): shoulder z lowers the arm, y brings it forward; elbow y flexes forward
@@ -233,10 +291,12 @@ def _synth_motion(rng, style: _Style, syllables, n_frames: int, fps: int):
     aa[:, 14, 2] = -0.12 * raise_[:, 1]
     # spine, neck, head
     for j in (3, 6, 9):
-        aa[:, j, 0] = 0.04 * active
-        aa[:, j, 1] = 0.08 * (raise_[:, 0] - raise_[:, 1])
-    aa[:, 12, 0] = 0.5 * nod
-    aa[:, 15, 0] = nod + 0.03 * active
+        aa[:, j, 0] = 0.04 * active + 0.15 * nod[:, 0]
+        aa[:, j, 1] = 0.08 * (raise_[:, 0] - raise_[:, 1]) + 0.15 * nod[:, 1]
+    aa[:, 12, 0] = 0.5 * nod[:, 0]
+    aa[:, 12, 1] = 0.5 * nod[:, 1]
+    aa[:, 15, 0] = nod[:, 0] + 0.03 * active
+    aa[:, 15, 1] = nod[:, 1]
     # jaw opens with the syllable envelope
     for s in syllables:
         i0, i1 = int(s.start * fps), int((s.start + s.dur) * fps) + 1
@@ -276,7 +336,7 @@ def _synth_motion(rng, style: _Style, syllables, n_frames: int, fps: int):
         aa[:, hip, 0] -= 0.5 * step[:, leg]
         aa[:, knee, 0] += 0.8 * step[:, leg]
     body = [j for j in range(22) if j != 0]
-    aa[:, body, :] += _smooth_noise(rng, (n_frames, len(body), 3), 0.3 * fps, 0.015)
+    aa[:, body, :] += _smooth_noise(rng, (n_frames, len(body), 3), 0.5 * fps, 0.005)
     trans = np.stack([0.03 * shift + 0.01 * sway / style.sway, np.zeros(n_frames), _smooth_noise(rng, n_frames, 2 * fps, 0.02)], -1)
     expressions = np.zeros((n_frames, 100))
     expressions[:, 0] = 4.0 * aa[:, 22, 0]
@@ -284,7 +344,7 @@ def _synth_motion(rng, style: _Style, syllables, n_frames: int, fps: int):
     return aa.reshape(n_frames, 165).astype(np.float32), trans.astype(np.float32), expressions.astype(np.float32)
 
 
-README = """This is a SYNTHETIC corpus in the BEAT2 layout, made by `magjax make-data synthetic`.
+README = """This is a SYNTHETIC corpus in the BEAT2 layout, made by `magjax make-data synthetic` (corpus version {version}).
 It is not BEAT2 and not human motion capture: the audio is synthesised speech-like sound and the motion
 is procedurally generated to follow it. Use it to exercise magjax's pipeline, never to report results
 as BEAT2 results.
@@ -327,9 +387,10 @@ def make_synthetic_corpus(out: str | os.PathLike, cfg: SyntheticConfig = Synthet
     with open(os.path.join(out, "speakers.json"), "w") as fh:
         json.dump(SpeakerSet(speakers, 25).to_json(), fh, indent=1)
     with open(os.path.join(out, "README.txt"), "w") as fh:
-        fh.write(README.format(config=json.dumps(dataclasses.asdict(cfg))))
+        fh.write(README.format(config=json.dumps(dataclasses.asdict(cfg)), version=CORPUS_VERSION))
     return {
         "root": out,
+        "version": CORPUS_VERSION,
         "speakers": [s.name for s in speakers],
         "sequences": len(rows),
         "seconds": len(rows) * n_frames / cfg.fps,

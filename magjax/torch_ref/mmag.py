@@ -166,3 +166,21 @@ class MMAG(nn.Module):
 
     def denoise(self, x, t, z):
         return self.head(x, t, z)
+
+
+def training_loss(model: MMAG, vae, diffusion, batch: dict, draws: dict, *, parts, latent_scale: float, diffusion_mul: int):
+    """Stage 2's loss (MAR's recipe) with the step's randomness given (``MMAGTask.draws``' layout: ``mask``
+    [B, L] bool, ``drop`` [B] bool, ``t`` [B*L*mul] long, ``noise`` [B*L*mul, C]): frozen VAE latents
+    (encoder means x ``latent_scale``), the transformer, rows repeated ``diffusion_mul`` times, the diffusion
+    loss of the head (``diffusion``: ``TorchDiffusion``) averaged over the hidden tokens."""
+    with torch.no_grad():
+        x = torch.stack([getattr(vae, f"{p}_vae").fc_mu(getattr(vae, f"{p}_vae").encoder(batch[p])) for p in parts], 2)
+        x = x.reshape(x.shape[0], x.shape[1], -1) * latent_scale
+    b, l = x.shape[:2]
+    cond = model.condition(torch.cat([batch["mfcc"], batch["onset_amp"]], -1), batch.get("hubert"), batch.get("word_ids"))
+    z = model(x, draws["mask"], cond, batch["speaker"], draws["drop"])
+    rows = lambda a: torch.repeat_interleave(a.reshape(b * l, -1), diffusion_mul, dim=0)
+    x0, zr, m = rows(x), rows(z), rows(draws["mask"].float())[:, 0]
+    out = model.denoise(diffusion.q_sample(x0, draws["t"], draws["noise"]), draws["t"], zr)
+    return (diffusion.training_loss(out, x0, draws["t"], draws["noise"]) * m).sum() / m.sum().clamp_min(1.0)
+

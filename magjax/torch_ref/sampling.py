@@ -1,0 +1,80 @@
+"""The torch reference window sampler: MAR's ``sample_tokens`` loop over the torch MMAG twin.
+
+Python loops over rounds and diffusion steps, and per round the tokens to reveal picked with MAR's
+dynamic indexing (``z[mask_to_pred.nonzero()]``: exactly the round's count, no padding), so it checks
+the static-shape choices of ``magjax.sampling`` (a fixed K-slot slab, ``fori_loop``/``scan``) against
+the plain algorithm. Draws are given (``magjax.sampling.window_draws``' layout): slot j of round r uses
+``x_T[r, :, j]`` and ``noise[r, t, :, j]``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from magjax.diffusion import space_timesteps
+from magjax.masking import hidden_counts
+from magjax.torch_ref.diffloss import TorchDiffusion
+
+
+def sampler_diffusion(steps: int, respacing: str, learn_sigma: bool) -> TorchDiffusion:
+    keep = None if not respacing or respacing == str(steps) else space_timesteps(steps, respacing)
+    return TorchDiffusion(steps, learn_sigma=learn_sigma, keep=keep)
+
+
+def cfg_forward(model, x, t, z, scale: float, c: int):
+    """MAR's ``forward_with_cfg`` on [cond; uncond] halves sharing the first half's x."""
+    half = x[: len(x) // 2]
+    out = model.denoise(torch.cat([half, half]), t, z)
+    eps, rest = out[:, :c], out[:, c:]
+    cond, uncond = torch.split(eps, len(eps) // 2)
+    guided = uncond + scale * (cond - uncond)
+    return torch.cat([torch.cat([guided, guided]), rest], dim=1)
+
+
+@torch.no_grad()
+def sample_window(model, scfg, n_seed: int, low, hubert, word_ids, speaker, seed_tokens, draws, *, diffusion_steps: int = 1000):
+    """Tokens [B, L, C] for one window. ``model``: ``magjax.torch_ref.mmag.MMAG``; ``scfg``: a
+    ``magjax.sampling.SamplerConfig``; ``draws``: ``{"orders" [B, L], "x_T" [R, B, K, C], "noise" [R, S, B, K, C]}``."""
+    cfg = model.cfg
+    diffusion = sampler_diffusion(diffusion_steps, scfg.diffusion_steps, cfg.diffloss.learn_sigma)
+    steps = len(diffusion.timestep_map)
+    b, l, c = seed_tokens.shape
+    orders = torch.from_numpy(np.array(draws["orders"], np.int64))
+    x_T, noise = torch.from_numpy(np.array(draws["x_T"], np.float32)), torch.from_numpy(np.array(draws["noise"], np.float32))
+    counts = hidden_counts(scfg.num_iter, l - n_seed)
+    cond = model.condition(low, hubert, word_ids)
+    hidden = (torch.arange(l) >= n_seed)[None].repeat(b, 1)
+    tokens = torch.where(hidden[..., None], torch.zeros(()), seed_tokens)
+    guided = scfg.cfg != 1.0
+    no_drop = torch.zeros(b, dtype=torch.bool)
+    for s in range(scfg.num_iter):
+        if guided:
+            z = model(torch.cat([tokens, tokens]), torch.cat([hidden, hidden]), torch.cat([cond, cond]),
+                      torch.cat([speaker, speaker]), torch.cat([no_drop, ~no_drop]))
+        else:
+            z = model(tokens, hidden, cond, speaker, no_drop)
+        n_next, r = int(counts[s + 1]), int(counts[s] - counts[s + 1])
+        if r == 0:
+            continue
+        pos = orders[:, n_next : n_next + r]  # [B, r]: the hidden tokens of the highest remaining ranks
+        rows = torch.arange(b)[:, None].expand(b, r)
+        zr = z[rows.reshape(-1), pos.reshape(-1)] if not guided else torch.cat(
+            [z[:b][rows.reshape(-1), pos.reshape(-1)], z[b:][rows.reshape(-1), pos.reshape(-1)]])
+        scale = 1.0 + (scfg.cfg - 1.0) * (l - n_next) / l if scfg.cfg_schedule == "linear" else scfg.cfg
+        x = x_T[s, :, :r].reshape(b * r, c)
+        for t_ in range(steps - 1, -1, -1):
+            t = torch.full((b * r,), t_, dtype=torch.long)
+            tm = diffusion.timestep_map[t]
+            out = cfg_forward(model, torch.cat([x, x]), torch.cat([tm, tm]), zr, scale, c)[: b * r] if guided \
+                else model.denoise(x, tm, zr)
+            eps = noise[s, t_, :, :r].reshape(b * r, c)
+            if scfg.method == "ddim":
+                x = diffusion.ddim_sample(out, x, t, eps, scfg.eta, scfg.clip_x0)
+            else:
+                x = diffusion.p_sample(out, x, t, eps, scfg.temperature, scfg.clip_x0)
+        tokens = tokens.clone()
+        tokens[rows, pos] = x.reshape(b, r, c)
+        hidden = hidden.clone()
+        hidden[rows, pos] = False
+    return tokens

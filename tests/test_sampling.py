@@ -1,0 +1,96 @@
+"""The window sampler: its reveal schedule, its draws, and parity with the torch reference's MAR loop."""
+
+import types
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from magjax import masking
+from magjax.models.diffloss import DiffLossConfig
+from magjax.models.fusion import FusionConfig
+from magjax.models.mar import MMAG, MMAGConfig
+from magjax.sampling import SamplerConfig, make_window_sampler, reveal_slots, sample_with_draws, window_draws
+from magjax.train.mmag_task import MMAGTrainConfig
+
+
+def test_reveal_schedule_is_mars_float64_cosine():
+    import math
+
+    for num_iter in (1, 2, 3, 8, 16, 64):
+        for free in (1, 3, 10, 60, 64, 256):
+            counts = masking.hidden_counts(num_iter, free)
+            mar = [free] + [0 if s + 1 >= num_iter else int(np.clip(np.floor(free * np.cos(math.pi / 2.0 * (s + 1) / num_iter)), 1, free))
+                            for s in range(num_iter)]
+            assert counts.tolist() == mar, (num_iter, free)
+            traced = jax.jit(lambda s: masking.unmask_schedule(s, num_iter, free))
+            assert [int(traced(s)) for s in range(num_iter)] == mar[1:]
+    assert masking.hidden_counts(3, 10).tolist() == [10, 8, 5, 0]  # float32 would give 4 after round 2
+    counts, k = reveal_slots(SamplerConfig(num_iter=16), 60)
+    assert k == max(counts[:-1] - counts[1:]) and k < 60 // 4  # the slab is a small fraction of the window
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    fusion = FusionConfig(width=16, low_dim=3, hubert_dim=0, text=False, heads=2)
+    cfg = MMAGConfig(token_dim=4, length=16, width=16, enc_depth=1, dec_depth=1, heads=2, buffer=2, num_speakers=2,
+                     fusion=fusion, diffloss=DiffLossConfig(width=16, depth=1, learn_sigma=False), attn_window=0)
+    task = types.SimpleNamespace(model=MMAG(cfg), cfg=cfg, tcfg=MMAGTrainConfig())
+    rng = np.random.default_rng(0)
+    b = 2
+    low = rng.normal(size=(b, 16, 3)).astype(np.float32)
+    seed = rng.normal(size=(b, 16, 4)).astype(np.float32)
+    spk = np.asarray([0, 1], np.int32)
+    init = lambda k: task.model.init(k, seed, np.zeros((b, 16), bool), low, None, None, spk, np.zeros(b, bool), method=MMAG.init_all)
+    params = jax.jit(init)(jax.random.key(0))["params"]
+    params = jax.tree.map(lambda p: p + 0.1 * jax.random.normal(jax.random.key(1), p.shape), params)  # non-zero gates
+    return task, params, low, spk, seed
+
+
+@pytest.mark.parametrize("scfg", [SamplerConfig(num_iter=5, diffusion_steps="6"),
+                                  SamplerConfig(num_iter=3, diffusion_steps="ddim4", method="ddim", cfg=2.5)])
+def test_jitted_sampler_equals_its_materialised_draws(tiny, scfg):
+    """``window_draws`` lists exactly what the jitted sampler draws from its key (so the torch reference can
+    be fed it); seeds come back untouched and every free token is revealed."""
+    task, params, low, spk, seed = tiny
+    n_seed = 3
+    key = jax.random.key(7)
+    ours = make_window_sampler(task, scfg, n_seed)(params, low, None, None, spk, seed, key)
+    draws = window_draws(task, scfg, n_seed, key, 2)
+    again = jax.jit(lambda p: sample_with_draws(task, scfg, n_seed, p, low, None, None, spk, seed, draws))(params)
+    np.testing.assert_allclose(np.asarray(ours), np.asarray(again), rtol=1e-6, atol=1e-6)
+    ours = np.asarray(ours)
+    np.testing.assert_array_equal(ours[:, :n_seed], seed[:, :n_seed])
+    assert np.all(np.abs(ours[:, n_seed:]).sum(-1) > 0) and np.all(np.isfinite(ours))
+    other = make_window_sampler(task, scfg, n_seed)(params, low, None, None, spk, seed, jax.random.key(8))
+    assert np.abs(np.asarray(other)[:, n_seed:] - ours[:, n_seed:]).max() > 1e-3
+
+
+def test_sampler_reveals_in_order_of_rank(tiny):
+    """With a model that ignores its context, each token is a function of its own draws: changing the draws
+    of the slot of one round changes exactly the tokens that round reveals."""
+    task, params, low, spk, seed = tiny
+    scfg = SamplerConfig(num_iter=4, diffusion_steps="3")
+    draws = jax.tree.map(np.asarray, window_draws(task, scfg, 2, jax.random.key(3), 2))
+    run = jax.jit(lambda d: sample_with_draws(task, scfg, 2, params, low, None, None, spk, seed, d))
+    base = np.asarray(run(draws))
+    counts, k = reveal_slots(scfg, 14)
+    r = 1  # perturb round 1's x_T; tokens revealed before round 1 (rounds 0) and seeds must not move
+    changed = dict(draws, x_T=draws["x_T"].copy())
+    changed["x_T"][r] += 1.0
+    moved = np.abs(np.asarray(run(changed)) - base).sum(-1) > 1e-6  # [B, L]
+    orders = draws["orders"]
+    for row in range(2):
+        revealed_r = set(orders[row, counts[r + 1]:counts[r]].tolist())
+        earlier = set(orders[row, counts[1]:counts[0]].tolist()) | {0, 1}
+        assert revealed_r <= set(np.flatnonzero(moved[row]).tolist())  # this round's tokens changed
+        assert not any(moved[row, list(earlier)])  # earlier rounds' and the seeds did not
+
+
+def test_sampler_parity_with_the_torch_reference():
+    pytest.importorskip("torch")
+    from magjax.parity import check_sampler
+
+    results = check_sampler(0)
+    assert len(results) == 2 and all(r.ok for r in results), [(r.name, r.max_abs) for r in results]
