@@ -126,7 +126,7 @@ def _evaluate(cache: str, runs: str, quick: bool) -> dict:
                      os.path.dirname(target))
     with open(target) as fh:
         report = json.load(fh)
-    return {"evaluator": report["evaluator"], "json": target, "rows": {r["name"]: {k: r[k] for k in ("fgd", "bc", "diversity")}
+    return {"evaluator": report["evaluator"], "json": target, "rows": {r["name"]: {k: r.get(k) for k in ("fgd", "bc", "diversity", "wrist_loudness_r")}
                                                                       for r in report["rows"]}, "table": format_table(report)}
 
 

@@ -7,7 +7,8 @@ Each round runs the transformer over the whole window (bidirectional, as in MAR)
 tokens that this round reveals — MAR's ``z[mask_to_pred]`` — gathered into a fixed-size slab of K slots
 per row (K = the largest number any round reveals, known from the schedule before tracing; slots past
 the round's count are ignored), so shapes stay static and the denoiser does ~L/K times less work than
-denoising every token every round. Seed tokens (the first ``n_seed``) are given and never resampled.
+denoising every token every round; the head's adaLN modulations (which depend on t and the condition,
+not on the noisy token) are computed for all steps of a round's chain at once. Seed tokens (the first ``n_seed``) are given and never resampled.
 With guidance (``cfg > 1``) the slab is doubled into [conditioned; dropped-condition] halves sharing the
 same noisy inputs (MAR's ``forward_with_cfg``); the scale follows MAR's "linear" schedule
 (1 + (cfg - 1) * revealed / L) or stays constant.
@@ -91,6 +92,8 @@ def _window(task, scfg: SamplerConfig, n_seed: int, params, low, hubert, word_id
     hidden0 = jnp.broadcast_to(jnp.arange(l)[None] >= n_seed, (b, l))
     tokens0 = jnp.where(hidden0[..., None], 0.0, seed_tokens)
     rows = jnp.arange(b)[:, None]
+    # the head's time embedding of every step, once per window (it depends on t only)
+    y_t = apply(diffusion.model_timesteps(jnp.arange(diffusion.num_steps)), method=_head("time_embedding"))  # [S, W]
     if guided:
         cond2, spk2 = jnp.concatenate([cond, cond]), jnp.concatenate([speaker, speaker])
         drop2 = jnp.concatenate([jnp.zeros((b,), bool), jnp.ones((b,), bool)])
@@ -112,14 +115,19 @@ def _window(task, scfg: SamplerConfig, n_seed: int, params, low, hubert, word_id
         n = b * k
         scale = 1.0 + (scfg.cfg - 1.0) * (l - n_next) / l if scfg.cfg_schedule == "linear" else scfg.cfg
 
+        # everything of the head that does not depend on x, for all steps of this round's chain at once:
+        # the time + condition embedding (as SimpleMLPAdaLN adds them) and its adaLN modulations
+        y_c = apply(zr, method=_head("condition_embedding"))  # [halves * B * K, W]
+        mods = apply(y_t[:, None] + y_c[None], method=_head("modulations"))  # each [S, halves * B * K, .]
+
         def step(x, t_):
             t = jnp.full((n,), t_, jnp.int32)
-            tm = diffusion.model_timesteps(t)
+            mod = [m[t_] for m in mods]
             if guided:
-                out = cfg_forward(lambda xx, tt, cc: apply(xx, tt, cc, method=MMAG.denoise),
-                                  jnp.concatenate([x, x]), jnp.concatenate([tm, tm]), zr, scale, c)[:n]
+                out = cfg_forward(lambda xx, tt, cc: apply(xx, mod, method=_head("from_modulations")),
+                                  jnp.concatenate([x, x]), None, None, scale, c)[:n]
             else:
-                out = apply(x, tm, zr, method=MMAG.denoise)
+                out = apply(x, mod, method=_head("from_modulations"))
             eps = noise(s, t_ + 1, (b, k, c)).reshape(n, c)
             if scfg.method == "ddim":
                 return diffusion.ddim_sample(out, x, t, eps, scfg.eta, scfg.clip_x0), None
@@ -134,6 +142,11 @@ def _window(task, scfg: SamplerConfig, n_seed: int, params, low, hubert, word_id
 
     tokens, _ = jax.lax.fori_loop(0, scfg.num_iter, round_, (tokens0, hidden0))
     return tokens
+
+
+def _head(name: str):
+    """``method=`` for ``MMAG.apply`` calling the diffusion head's ``name``."""
+    return lambda module, *args: getattr(module.head, name)(*args)
 
 
 def _key_noise(k_loop):

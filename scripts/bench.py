@@ -17,6 +17,7 @@ Later sections (train steps, sampling at paper size, data parallel) join as thos
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import platform
@@ -389,7 +390,9 @@ def bench_parallel(quick: bool) -> list[dict]:
     from magjax.train.sharding import batch_sharded, make_mesh, replicated
     from magjax.train.state import TrainState, make_step
 
-    size = "tiny" if quick else "paper"
+    # tiny in both modes: 8 fake CPU devices each hold a replica of the paper-size train state (params,
+    # EMA, Adam moments: ~1.1 GB) plus activations, which the 24 GB CPU machine cannot hold (killed)
+    size = "tiny"
     vtask, vparams, _ = bench_models.stage1(size)
     task, params, optim = bench_models.stage2(size, vtask, vparams)
     batch = bench_models.mmag_batch(task, 8)
@@ -494,10 +497,16 @@ def bench_sampling(quick: bool) -> list[dict]:
         diffusion = sampler_diffusion(task, scfg)
 
         @jax.jit
-        def chain(p, z):
+        def chain(p, z):  # one round's DDPM chain on K tokens, as the sampler runs it (x-free parts hoisted)
+            head = lambda name: (lambda m, *a: getattr(m.head, name)(*a))
+            apply_ = functools.partial(task.model.apply, {"params": p})
+            y_t = apply_(diffusion.model_timesteps(jax.numpy.arange(diffusion.num_steps)), method=head("time_embedding"))
+            y_c = apply_(z, method=head("condition_embedding"))
+            mods = apply_(y_t[:, None] + y_c[None], method=head("modulations"))
+
             def step(x, t_):
                 t = jax.numpy.full((k,), t_, jax.numpy.int32)
-                out = task.model.apply({"params": p}, x, diffusion.model_timesteps(t), z, method=MMAG.denoise)
+                out = apply_(x, [m[t_] for m in mods], method=head("from_modulations"))
                 return diffusion.p_sample(out, x, t, x, 1.0, 5.0), None
             return jax.lax.scan(step, z[:, :c], jax.numpy.arange(diffusion.num_steps - 1, -1, -1))[0]
 

@@ -27,32 +27,40 @@ def test_errors_are_one_line_with_exit_2(tmp_path, capsys):
         main(["--debug", "info", str(tmp_path / "missing")])
 
 
-def test_demo_quick_runs_and_reuses(tmp_path, capsys):
+def test_demo_runs_end_to_end_and_stage2_follows_the_audio(tmp_path, capsys):
+    """README command 1's job, whole (``magjax demo``: 12-min synthetic corpus, stage 1 300 steps, stage 2 800
+    steps, FGD evaluator, ``evaluate --controls``, a 30-s video with sound), and issue 5's evidence that the
+    tiny stage 2 listens: hands rise with loudness as in the data (wrist-loudness r; BENCHMARKS.md, "Does
+    stage 2 listen?": 0.39 vs 0.39 in the ground truth, corpus v2), the same model on audio shuffled in
+    1-s blocks loses it (-0.11), and FGD is well below the still mean pose's (0.18 vs 0.48 x10)."""
     out = tmp_path / "demo"
-    assert main(["demo", "--quick", "--out", str(out)]) == 0
+    assert main(["demo", "--out", str(out)]) == 0
     first = capsys.readouterr().out
     assert "(written)" in first
     report = json.loads((out / "report.json").read_text())
-    assert report["sequences"] == 6 and report["part_dims"] == {"upper": 78, "hands": 180, "lower": 61}
+    assert report["sequences"] == 24 and report["part_dims"] == {"upper": 78, "hands": 180, "lower": 61}
     assert report["part_roundtrip_max_error_deg"] < 1e-3
-    assert report["batch_shapes"]["upper"] == [8, 32, 78]
+    assert report["batch_shapes"]["upper"] == [8, 64, 78]
     stage1 = report["stage1"]
-    assert stage1["steps"] == 40 and stage1["test_angle_deg"] < 0.7 * stage1["untrained_angle_deg"]
+    assert stage1["steps"] == 300 and stage1["test_angle_deg"] < 0.1 * stage1["untrained_angle_deg"]
     from magjax.data.beat2 import load_motion
 
     outputs = report["stage2"]["outputs"]
-    assert report["stage2"]["steps"] == 60 and len(outputs) == 2
-    assert load_motion(outputs[0]).num_frames == 360  # 12 s of test audio -> 12 s of motion
+    assert report["stage2"]["steps"] == 800 and len(outputs) == 4
+    assert load_motion(outputs[0]).num_frames == 900  # 30 s of test audio -> 30 s of motion
     rows = report["evaluation"]["rows"]
-    assert {"MAG (this checkpoint)", "ground truth"} <= set(rows) and len(rows) == 5
-    assert rows["ground truth"]["fgd"] < 1e-6 < rows["mean pose (training mean, held still)"]["fgd"]
-    assert "FGD x10" in first and "| MAG (this checkpoint) |" in first  # the table is printed
+    assert len(rows) == 5 and "FGD x10" in first and "| MAG (this checkpoint) |" in first  # the table is printed
+    mag, shuffled = rows["MAG (this checkpoint)"], rows["same model, audio shuffled in 1-s blocks"]
+    still, truth = rows["mean pose (training mean, held still)"], rows["ground truth"]
+    assert truth["fgd"] < 1e-6 < still["fgd"]
+    assert mag["wrist_loudness_r"] > 0.25 and mag["wrist_loudness_r"] > shuffled["wrist_loudness_r"] + 0.25
+    assert mag["fgd"] < 0.6 * still["fgd"]
     import imageio_ffmpeg
 
     frames, seconds = imageio_ffmpeg.count_frames_and_secs(report["video"]["path"])
-    assert frames == 90 and report["video"]["audio"]  # the quick demo renders 3 s with sound
+    assert frames == 900 and report["video"]["audio"]
     assert pathlib.Path(report["video"]["still"]).stat().st_size > 1000
-    assert main(["demo", "--quick", "--out", str(out)]) == 0
+    assert main(["demo", "--out", str(out)]) == 0
     assert "(reused)" in capsys.readouterr().out
 
 

@@ -78,44 +78,96 @@ class TimestepEmbedder(nn.Module):
 
 
 class ResBlock(nn.Module):
+    """``x + gate * MLP(modulate(LN(x), shift, scale))``, (shift, scale, gate) = Linear(SiLU(y)).
+    ``modulation(y)`` depends on y only, so a sampler can compute it for all its steps at once."""
+
     width: int
 
-    @nn.compact
+    def setup(self):
+        self.adaLN_modulation_1 = nn.Dense(3 * self.width, kernel_init=_zeros, bias_init=_zeros)
+        self.in_ln = nn.LayerNorm(epsilon=1e-6)
+        self.mlp_0 = nn.Dense(self.width, kernel_init=_xavier, bias_init=_zeros)
+        self.mlp_2 = nn.Dense(self.width, kernel_init=_xavier, bias_init=_zeros)
+
     def __call__(self, x, y):
-        mod = nn.Dense(3 * self.width, kernel_init=_zeros, bias_init=_zeros, name="adaLN_modulation_1")(nn.silu(y))
+        return self.modulated(x, self.modulation(y))
+
+    def modulation(self, y):
+        return self.adaLN_modulation_1(nn.silu(y))
+
+    def modulated(self, x, mod):
         shift, scale, gate = jnp.split(mod, 3, axis=-1)
-        h = _modulate(nn.LayerNorm(epsilon=1e-6, name="in_ln")(x), shift, scale)
-        h = nn.Dense(self.width, kernel_init=_xavier, bias_init=_zeros, name="mlp_0")(h)
-        h = nn.Dense(self.width, kernel_init=_xavier, bias_init=_zeros, name="mlp_2")(nn.silu(h))
-        return x + gate * h
+        h = _modulate(self.in_ln(x), shift, scale)
+        return x + gate * self.mlp_2(nn.silu(self.mlp_0(h)))
 
 
 class FinalLayer(nn.Module):
     width: int
     out_dim: int
 
-    @nn.compact
+    def setup(self):
+        self.adaLN_modulation_1 = nn.Dense(2 * self.width, kernel_init=_zeros, bias_init=_zeros)
+        self.norm_final = nn.LayerNorm(epsilon=1e-6, use_scale=False, use_bias=False)
+        self.linear = nn.Dense(self.out_dim, kernel_init=_zeros, bias_init=_zeros)
+
     def __call__(self, x, y):
-        mod = nn.Dense(2 * self.width, kernel_init=_zeros, bias_init=_zeros, name="adaLN_modulation_1")(nn.silu(y))
+        return self.modulated(x, self.modulation(y))
+
+    def modulation(self, y):
+        return self.adaLN_modulation_1(nn.silu(y))
+
+    def modulated(self, x, mod):
         shift, scale = jnp.split(mod, 2, axis=-1)
-        x = _modulate(nn.LayerNorm(epsilon=1e-6, use_scale=False, use_bias=False, name="norm_final")(x), shift, scale)
-        return nn.Dense(self.out_dim, kernel_init=_zeros, bias_init=_zeros, name="linear")(x)
+        return self.linear(_modulate(self.norm_final(x), shift, scale))
 
 
 class SimpleMLPAdaLN(nn.Module):
-    """``(x [N, C], t [N] int, c [N, Zc]) -> [N, C or 2C]`` (eps, and the variance channels when learnt)."""
+    """``(x [N, C], t [N] int, c [N, Zc]) -> [N, C or 2C]`` (eps, and the variance channels when learnt).
+
+    ``__call__`` = ``from_modulations(x, modulations(time_embedding(t) + condition_embedding(c)))``. A
+    sampler that runs many steps on the same c computes everything that does not depend on x — the
+    embeddings and the adaLN modulations of every step — once per chain, and per step only
+    ``from_modulations`` (the same numbers as ``__call__``).
+    """
 
     cfg: DiffLossConfig
 
-    @nn.compact
-    def __call__(self, x, t, c):
+    def setup(self):
         cfg = self.cfg
-        y = TimestepEmbedder(cfg.width, cfg.freq_dim, name="time_embed")(t)
-        y = y + nn.Dense(cfg.width, kernel_init=_xavier, bias_init=_zeros, name="cond_embed")(c)
-        h = nn.Dense(cfg.width, kernel_init=_xavier, bias_init=_zeros, name="input_proj")(x)
-        for i in range(cfg.depth):
-            h = ResBlock(cfg.width, name=f"res_blocks_{i}")(h, y)
-        return FinalLayer(cfg.width, cfg.out_dim, name="final_layer")(h, y)
+        self.time_embed = TimestepEmbedder(cfg.width, cfg.freq_dim)
+        self.cond_embed = nn.Dense(cfg.width, kernel_init=_xavier, bias_init=_zeros)
+        self.input_proj = nn.Dense(cfg.width, kernel_init=_xavier, bias_init=_zeros)
+        self.res_blocks = [ResBlock(cfg.width) for _ in range(cfg.depth)]
+        self.final_layer = FinalLayer(cfg.width, cfg.out_dim)
+
+    def __call__(self, x, t, c):
+        return self.from_embedding(x, self.time_embedding(t) + self.condition_embedding(c))
+
+    def time_embedding(self, t):
+        """[N] network timesteps -> [N, W]."""
+        return self.time_embed(t)
+
+    def condition_embedding(self, c):
+        """[N, Zc] -> [N, W]."""
+        return self.cond_embed(c)
+
+    def from_embedding(self, x, y):
+        """x [N, C], y [N, W] (time + condition embedding) -> [N, C or 2C]."""
+        return self.from_modulations(x, self.modulations(y))
+
+    def modulations(self, y):
+        """The adaLN (shift, scale, gate) of every block and the final layer's (shift, scale) from y [..., W]:
+        a list of ``depth`` [..., 3W] and one [..., 2W]. They depend on t and c only, not on x: a DDPM chain
+        computes them for all its steps in one pass over these weights (2/3 of the head's) instead of one
+        pass per step."""
+        return [blk.modulation(y) for blk in self.res_blocks] + [self.final_layer.modulation(y)]
+
+    def from_modulations(self, x, mods):
+        """x [N, C] and ``modulations(y)`` (each [N, .]) -> [N, C or 2C]."""
+        h = self.input_proj(x)
+        for blk, mod in zip(self.res_blocks, mods[:-1]):
+            h = blk.modulated(h, mod)
+        return self.final_layer.modulated(h, mods[-1])
 
 
 def cfg_forward(apply_fn, x, t, c, cfg_scale, token_dim: int):
