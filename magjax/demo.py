@@ -36,6 +36,10 @@ def _corpus(out: str, cfg: SyntheticConfig) -> tuple[str, bool]:
     return root, False
 
 
+DEVICES = 1  # the demo's tiny models train on one device: the same numbers on any machine, and on a CPU
+#             forced to show several (XLA's fake host devices share the same cores) no slower
+
+
 def run_demo(out: str = "demo_out", quick: bool = False) -> dict:
     """Run the demo; returns the report it also writes to ``<out>/report.json``."""
     t0 = time.perf_counter()
@@ -114,7 +118,7 @@ def _evaluate(cache: str, runs: str, quick: bool) -> dict:
     if not os.path.isdir(os.path.join(ev, "checkpoints")):
         if main(["train", "evaluator", "--config", "configs/fgd_evaluator.py:tiny", "--data", cache, "--workdir", ev,
                  f"--config.train.steps={steps}", f"--config.optim.total_steps={steps}", "--config.train.eval_every=0",
-                 "--no-progress"]) != 0:
+                 "--no-progress", "--devices", str(DEVICES)]) != 0:
             raise RuntimeError("training the FGD evaluator failed (see above)")
     target = os.path.join(runs, "mmag", "evaluation", "evaluation.json")
     if not os.path.exists(target):
@@ -166,7 +170,7 @@ def _train_stage1(cache: str, workdir: str, quick: bool) -> dict:
     fc = FeatureCache(cache)
     task = MTAVAETask.for_cache(to_dataclass(MTAVAEConfig, c.model), to_dataclass(LossWeights, c.loss), fc)
     out = train(task, to_dataclass(OptimConfig, c.optim), to_dataclass(TrainConfig, c.train), fc, workdir,
-                config_json=json.loads(c.to_json()), progress=False)
+                config_json=json.loads(c.to_json()), progress=False, num_devices=DEVICES)
     sample = {p: fc.array("train", p)[None, :32] for p in task.cfg.parts}
     untrained = task.init_params(jax.random.key(0), sample)
     return {"workdir": workdir, "steps": out["step"],
@@ -191,7 +195,7 @@ def _train_and_generate(root: str, cache: str, runs: str, out_dir: str, quick: b
     workdir = os.path.join(runs, "mmag")
     task, effective = build_task(c, fc, os.path.join(runs, "vae"))
     out = train(task, to_dataclass(OptimConfig, c.optim), to_dataclass(TrainConfig, c.train), fc, workdir,
-                config_json={"config": json.loads(c.to_json()), "effective": effective}, progress=False)
+                config_json={"config": json.loads(c.to_json()), "effective": effective}, progress=False, num_devices=DEVICES)
     corpus = Beat2Corpus(root)
     outputs = [os.path.join(out_dir, f"{clip}.npz") for clip in corpus.ids("test")]
     stamp = os.path.join(out_dir, "checkpoint_step.txt")  # which trained step the outputs came from

@@ -1,8 +1,8 @@
 """Benchmarks (results go to BENCHMARKS.md with command, commit and machine; never asserted in tests).
 
-    python scripts/bench.py data|features [--json out.json] [--quick]
+    python scripts/bench.py SECTION [--json out.json] [--quick] [--run W --audio F]
 
-Sections:
+Sections (``--quick``: tiny sizes, what CI runs so the scripts never rot):
   data      synthetic corpus generation, BEAT2 reader throughput, JAX forward kinematics throughput.
   features  seconds of audio per second for MFCC, onset/amplitude, HuBERT and CLAP (tiny, and the real
             architectures with random weights), and `magjax prepare` on the default synthetic corpus.
@@ -11,7 +11,15 @@ Sections:
   scaling   generation wall time and peak RSS for 10, 60 and 300 s of audio from a trained stage-2 run
             (``--run``, e.g. demo_out/runs/mmag; ``--audio`` a wav tiled to each length), each length in a
             fresh process after a 3-s warm-up that compiles; time should grow linearly, memory stay flat.
-Later sections (train steps, sampling at paper size, data parallel) join as those stages land.
+  train     MTA-VAE and MMAG train steps at the paper-size configs (random weights, batch 8): magjax's
+            jitted step vs the torch reference (eager and torch.compile), compile time, FLOPs from XLA's
+            cost analysis and the achieved fraction of the GEMM ceiling measured in the same run.
+  train_scaling  magjax's train step time against batch size and window length.
+  sampling  60 s of speech -> BEAT2 npz at the paper-size config with the default sampler: first call and
+            warm, the split (features, transformer passes, denoiser chains, decoding), one window vs
+            the torch reference sampler on the same draws.
+  parallel  the data-parallel step on 8 fake CPU devices vs 1 device: numbers and step time.
+Paper-size models are built by scripts/bench_models.py (random weights: timings do not depend on them).
 """
 
 from __future__ import annotations

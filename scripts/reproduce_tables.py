@@ -52,6 +52,8 @@ def main(argv=None) -> int:
     p.add_argument("--evaluator-steps", type=int, help="override evaluator steps")
     p.add_argument("--samples", type=int, default=1, help="samples per test sequence")
     p.add_argument("--quick", action="store_true", help="smallest corpus and a few steps (a smoke run)")
+    p.add_argument("--devices", type=int, help="devices to train on (default: all; the test suite's 8 fake CPU devices "
+                   "share 2 cores, so it passes 1)")
     args = p.parse_args(argv)
     tables = {int(t) for t in args.tables.split(",") if t}
     if not tables <= {1, 3, 4}:
@@ -88,6 +90,7 @@ def main(argv=None) -> int:
         return [f"--config.train.steps={value}", f"--config.optim.total_steps={value}"] if value else []
 
     common = ["--no-progress"] + (["--config.train.eval_every=0"] if args.quick else [])
+    common += ["--devices", str(args.devices)] if args.devices else []
     vae_steps = args.vae_steps or (30 if args.quick else None)
     mmag_steps = args.mmag_steps or (30 if args.quick else None)
     ev_steps = args.evaluator_steps or (20 if args.quick else None)

@@ -36,7 +36,7 @@ def test_reproduce_tables_quick(tmp_path):
 
     pytest.importorskip("transformers")  # the random CLAP behind the MTA-VAE row
     res = subprocess.run([sys.executable, str(ROOT / "scripts" / "reproduce_tables.py"), "--out", str(tmp_path / "t"), "--quick",
-                          "--tables", "1"], capture_output=True, text=True, cwd=ROOT)
+                          "--tables", "1", "--devices", "1"], capture_output=True, text=True, cwd=ROOT)
     assert res.returncode == 0, res.stderr[-3000:]
     text = (tmp_path / "t" / "tables.md").read_text()
     assert "| MAG (VAE) |" in text and "| MAG (MTA-VAE) |" in text and "| ground truth |" in text
@@ -45,7 +45,7 @@ def test_reproduce_tables_quick(tmp_path):
     assert set(data) == {"mmag_mag_on_vae", "mmag_mag_on_mta_vae"}
     # re-running skips every finished step
     res = subprocess.run([sys.executable, str(ROOT / "scripts" / "reproduce_tables.py"), "--out", str(tmp_path / "t"), "--quick",
-                          "--tables", "1"], capture_output=True, text=True, cwd=ROOT)
+                          "--tables", "1", "--devices", "1"], capture_output=True, text=True, cwd=ROOT)
     assert res.returncode == 0 and "$ magjax train" not in res.stdout
 
 
