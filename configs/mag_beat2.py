@@ -11,9 +11,10 @@ Variants:
   no_hgat   "MAG (wo HGAT)": an MLP over the concatenated features instead of HGAT
   no_text   "MAG (w HGAT, wo Text)"
   no_hubert HGAT without the HuBERT branch (for caches without HuBERT features)
-Add ",tiny" for the CPU size (width 64, 1+1 blocks, head 64 x 2, batch 16, 300 steps, local token
-attention of +-4 frames: with full attention the tiny model memorised training windows instead of
-reading its neighbours; BENCHMARKS.md "Does stage 2 listen").
+Add ",tiny" for the CPU size (width 64, 1+1 blocks, head 64 x 2, batch 16, 300 steps, lr 3e-3, local
+token attention of +-4 frames: with full attention the tiny model memorised training windows instead of
+reading its neighbours; BENCHMARKS.md "Does stage 2 listen"; lr 3e-3 rather than 1e-3: at 800 steps
+diffusion loss 0.118 vs 0.154, generated tokens' frame-to-frame change 0.97 vs 1.31 (data 0.55), "Stage 2's jitter").
 """
 
 import ml_collections
@@ -46,7 +47,7 @@ def get_config(arg=None):
                        buffer=4 if tiny else 8, fusion=fusion, diffloss=head, attn_window=4 if tiny else 0)
     train = TrainConfig(batch_size=16, steps=steps, log_every=25, eval_every=100, ckpt_every=100, eval_batches=2) if tiny \
         else TrainConfig(batch_size=120, steps=steps, log_every=100, eval_every=2000, ckpt_every=2000)
-    optim = OptimConfig(lr=1e-3 if tiny else 2e-4, b1=0.9, b2=0.95, weight_decay=0.02, total_steps=steps,
+    optim = OptimConfig(lr=3e-3 if tiny else 2e-4, b1=0.9, b2=0.95, weight_decay=0.02, total_steps=steps,
                         warmup_steps=20 if tiny else 2000, schedule="constant" if not tiny else "cosine",
                         grad_clip=3.0, ema_decay=0.95 if tiny else 0.9999)
     return ml_collections.ConfigDict({

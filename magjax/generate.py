@@ -54,7 +54,8 @@ class Generator:
         cfg = ml_collections.ConfigDict(meta["config"]["config"])
         eff = meta["config"]["effective"]
         cache = FeatureCache(meta["cache"])
-        task, _ = build_task(cfg, cache, eff["vae"], latent_scale=eff["latent_scale"])
+        task, _ = build_task(cfg, cache, eff["vae"], latent_scale=eff["latent_scale"],
+                             latent_shift=eff.get("latent_shift", 0.0))
         sample = _dummy_batch(task)
         tx = make_optimizer(to_dataclass(OptimConfig, cfg.optim))
         abstract = jax.eval_shape(lambda k: TrainState.create(task.init_params(k, sample), tx), jax.random.key(0))
@@ -148,11 +149,11 @@ class Generator:
         vae = self.task.vae
         e = vae.model.apply({"params": self.task.frozen["vae"]}, {p: jnp.asarray(parts[p]) for p in vae.cfg.parts},
                             method=MTAVAE.encode)
-        return e.reshape(e.shape[0], e.shape[1], -1) * self.task.latent_scale
+        return self.task.to_tokens(e.reshape(e.shape[0], e.shape[1], -1))
 
     def decode(self, tokens: np.ndarray) -> dict:
         vae = self.task.vae
-        z = jnp.asarray(tokens)[None] / self.task.latent_scale
+        z = self.task.from_tokens(jnp.asarray(tokens)[None])
         z = z.reshape(1, z.shape[1], len(vae.cfg.parts), -1)
         return {p: np.asarray(v[0]) for p, v in vae.model.apply({"params": self.task.frozen["vae"]}, z, method=MTAVAE.decode).items()}
 

@@ -380,7 +380,7 @@ def _torch_loss(name, task, params, batch):
         d = {k: tt(v) for k, v in d.items()}
         d["t"] = d["t"].long()
         return tmmag.training_loss(m, vae_twin, diffusion, tb, d, parts=task.vae.cfg.parts, latent_scale=task.latent_scale,
-                                   diffusion_mul=task.tcfg.diffusion_mul)
+                                   latent_shift=task.latent_shift, diffusion_mul=task.tcfg.diffusion_mul)
 
     return loss_fn, twin
 

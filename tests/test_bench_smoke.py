@@ -5,13 +5,15 @@ import pathlib
 import subprocess
 import sys
 
+from subprocess_env import single_device_env
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
 def test_bench_data_quick(tmp_path):
     out = tmp_path / "bench.json"
     res = subprocess.run([sys.executable, str(ROOT / "scripts" / "bench.py"), "data", "--quick", "--json", str(out)],
-                         capture_output=True, text=True, cwd=ROOT)
+                         capture_output=True, text=True, cwd=ROOT, env=single_device_env())
     assert res.returncode == 0, res.stderr
     rows = json.loads(out.read_text())["rows"]
     assert {r["benchmark"] for r in rows} >= {"synthetic corpus generation", "forward kinematics (jit, 55 joints)"}
@@ -24,7 +26,7 @@ def test_bench_features_quick(tmp_path):
     pytest.importorskip("transformers")
     out = tmp_path / "bench.json"
     res = subprocess.run([sys.executable, str(ROOT / "scripts" / "bench.py"), "features", "--quick", "--json", str(out)],
-                         capture_output=True, text=True, cwd=ROOT)
+                         capture_output=True, text=True, cwd=ROOT, env=single_device_env())
     assert res.returncode == 0, res.stderr
     names = {r["benchmark"] for r in json.loads(out.read_text())["rows"]}
     assert {"MFCC (40)", "HuBERT tiny (random weights, torch CPU)", "HuBERT tiny (random weights, magjax Flax, jit CPU)"} <= names
@@ -36,7 +38,7 @@ def test_reproduce_tables_quick(tmp_path):
 
     pytest.importorskip("transformers")  # the random CLAP behind the MTA-VAE row
     res = subprocess.run([sys.executable, str(ROOT / "scripts" / "reproduce_tables.py"), "--out", str(tmp_path / "t"), "--quick",
-                          "--tables", "1", "--devices", "1"], capture_output=True, text=True, cwd=ROOT)
+                          "--tables", "1", "--devices", "1"], capture_output=True, text=True, cwd=ROOT, env=single_device_env())
     assert res.returncode == 0, res.stderr[-3000:]
     text = (tmp_path / "t" / "tables.md").read_text()
     assert "| MAG (VAE) |" in text and "| MAG (MTA-VAE) |" in text and "| ground truth |" in text
@@ -45,14 +47,14 @@ def test_reproduce_tables_quick(tmp_path):
     assert set(data) == {"mmag_mag_on_vae", "mmag_mag_on_mta_vae"}
     # re-running skips every finished step
     res = subprocess.run([sys.executable, str(ROOT / "scripts" / "reproduce_tables.py"), "--out", str(tmp_path / "t"), "--quick",
-                          "--tables", "1", "--devices", "1"], capture_output=True, text=True, cwd=ROOT)
+                          "--tables", "1", "--devices", "1"], capture_output=True, text=True, cwd=ROOT, env=single_device_env())
     assert res.returncode == 0 and "$ magjax train" not in res.stdout
 
 
 def _bench(tmp_path, *args):
     out = tmp_path / "bench.json"
     res = subprocess.run([sys.executable, str(ROOT / "scripts" / "bench.py"), *args, "--quick", "--json", str(out)],
-                         capture_output=True, text=True, cwd=ROOT)
+                         capture_output=True, text=True, cwd=ROOT, env=single_device_env())
     assert res.returncode == 0, res.stderr[-3000:]
     rows = json.loads(out.read_text())["rows"]
     return {(r["size"] if args[0] == "scaling" else r["benchmark"]): r for r in rows}  # scaling: one row per length

@@ -6,6 +6,7 @@ import sys
 import pytest
 
 from magjax.cli import main
+from subprocess_env import single_device_env
 
 
 def test_make_data_and_info(tmp_path, capsys):
@@ -27,15 +28,20 @@ def test_errors_are_one_line_with_exit_2(tmp_path, capsys):
         main(["--debug", "info", str(tmp_path / "missing")])
 
 
-def test_demo_runs_end_to_end_and_stage2_follows_the_audio(tmp_path, capsys):
+def test_demo_runs_end_to_end_and_stage2_follows_the_audio(tmp_path):
     """README command 1's job, whole (``magjax demo``: 12-min synthetic corpus, stage 1 300 steps, stage 2 800
     steps, FGD evaluator, ``evaluate --controls``, a 30-s video with sound), and issue 5's evidence that the
     tiny stage 2 listens: hands rise with loudness as in the data (wrist-loudness r; BENCHMARKS.md, "Does
-    stage 2 listen?": 0.39 vs 0.39 in the ground truth, corpus v2), the same model on audio shuffled in
-    1-s blocks loses it (-0.11), and FGD is well below the still mean pose's (0.18 vs 0.48 x10)."""
+    stage 2 listen?": 0.57 vs 0.39 in the ground truth, corpus v2, session 5), the same model on audio
+    shuffled in 1-s blocks loses it (-0.05), and FGD is well below the still mean pose's (0.19 vs 0.62 x10).
+    BC is not asserted: it does not yet separate true from shuffled audio for the tiny model (same section)."""
     out = tmp_path / "demo"
-    assert main(["demo", "--out", str(out)]) == 0
-    first = capsys.readouterr().out
+    # a child process, as README command 1 runs it (without the suite's 8 fake devices)
+    demo = lambda: subprocess.run([sys.executable, "-m", "magjax", "demo", "--out", str(out)], capture_output=True, text=True,
+                                  env=single_device_env())
+    res = demo()
+    assert res.returncode == 0, res.stderr[-3000:]
+    first = res.stdout
     assert "(written)" in first
     report = json.loads((out / "report.json").read_text())
     assert report["sequences"] == 24 and report["part_dims"] == {"upper": 78, "hands": 180, "lower": 61}
@@ -60,8 +66,8 @@ def test_demo_runs_end_to_end_and_stage2_follows_the_audio(tmp_path, capsys):
     frames, seconds = imageio_ffmpeg.count_frames_and_secs(report["video"]["path"])
     assert frames == 900 and report["video"]["audio"]
     assert pathlib.Path(report["video"]["still"]).stat().st_size > 1000
-    assert main(["demo", "--out", str(out)]) == 0
-    assert "(reused)" in capsys.readouterr().out
+    res = demo()
+    assert res.returncode == 0 and "(reused)" in res.stdout
 
 
 def test_python_dash_m_help():

@@ -66,6 +66,21 @@ def test_fusion_variants(kind, hubert, text):
         assert np.abs(y_far[:, 7:] - y[:, 7:]).max() > 1e-3
 
 
+@pytest.mark.parametrize("positions", ["sincos", "none"])
+def test_fusion_knows_the_time_order_of_its_frames(positions):
+    """With positions the merge attention can tell where in time a feature is (what places a beat on an
+    accent a few frames away); without them it is permutation-equivariant over frames."""
+    cfg = FusionConfig(width=16, low_dim=5, hubert_dim=0, text=False, heads=2, positions=positions)
+    low = np.random.default_rng(0).normal(size=(1, 12, 5)).astype(np.float32)
+    perm = np.random.default_rng(1).permutation(12)
+    params = Fusion(cfg).init(jax.random.key(0), low)
+    out, out_perm = np.asarray(Fusion(cfg).apply(params, low)), np.asarray(Fusion(cfg).apply(params, low[:, perm]))
+    if positions == "none":
+        np.testing.assert_allclose(out_perm, out[:, perm], rtol=1e-4, atol=1e-5)
+    else:
+        assert np.abs(out_perm - out[:, perm]).max() > 1e-2
+
+
 def test_hidden_tokens_do_not_leak_into_the_condition():
     cfg = MMAGConfig(token_dim=6, length=12, width=16, enc_depth=1, dec_depth=1, heads=2, buffer=2, num_speakers=3,
                      fusion=FusionConfig(width=16, low_dim=4, text=False, heads=2),
@@ -284,3 +299,28 @@ def test_generation_streams_its_features_chunk_by_chunk(stage2, tiny_corpus, tmp
         tracemalloc.stop()
         assert frames == n == minutes * 1800
     assert peaks[1] < 1.25 * peaks[0], f"feature memory grew with the file: {peaks[0] / 1e6:.1f} -> {peaks[1] / 1e6:.1f} MB"
+
+
+def test_latent_tokens_are_standardised_per_dimension(stage2):
+    """Stage 2's tokens: every latent dimension at mean 0 / std 1 over the training windows (the three part
+    VAEs' latents differ in scale; one MAR-style constant let the smallest part's decoder turn the head's
+    errors into jitter), recorded in the checkpoint, and decoding inverts the normalisation."""
+    from magjax.data.cache import FeatureCache
+    from magjax.data.loader import WindowSource
+    from magjax.generate import Generator
+    from magjax.train.mmag_task import estimate_latent_norm
+
+    gen = Generator.load(str(stage2 / "mmag"))
+    task = gen.task
+    src = WindowSource(FeatureCache(str(stage2 / "cache")), "train", task.vae.cfg.parts)
+    batch = src.read(np.arange(len(src)))
+    tokens = np.asarray(task.latents(task.frozen["vae"], {p: jnp.asarray(batch[p]) for p in task.vae.cfg.parts}))
+    flat = tokens.reshape(-1, tokens.shape[-1])
+    np.testing.assert_allclose(flat.mean(0), 0.0, atol=1e-3)
+    np.testing.assert_allclose(flat.std(0), 1.0, atol=1e-3)
+    raw = flat / task.latent_scale + task.latent_shift
+    assert raw.std(0).max() > 2 * raw.std(0).min()  # the raw dimensions really differ in scale
+    np.testing.assert_allclose(np.asarray(task.from_tokens(task.to_tokens(jnp.asarray(raw)))), raw, rtol=1e-5, atol=1e-5)
+    assert np.any(task.latent_shift != 0)  # Generator.load took the shift recorded in the checkpoint
+    shift, scale = estimate_latent_norm(task.vae, task.frozen["vae"], FeatureCache(str(stage2 / "cache")), "scalar")
+    assert np.all(shift == 0) and np.ptp(scale) == 0

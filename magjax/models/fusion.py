@@ -5,7 +5,10 @@ Fh HuBERT dims, V vocabulary, E word-vector width.
 
 ``hgat``: low-level audio (MFCC, onset/amplitude) and HuBERT are each projected to D and fused by local
 attention (low-level queries attend to HuBERT frames within +-``local_window`` frames), the audio stream
-is projected down to D and the word vectors (fastText) up to D, and the sum is merged by self-attention.
+is projected down to D and the word vectors (fastText) up to D, and the sum, with sine-cosine positions of
+the frames (``positions="sincos"``), is merged by self-attention. Without positions (``"none"``, the
+layout of checkpoints from before the option) attention is blind to time order: a frame cannot tell that an accent was 5
+frames ago, which is what places a gesture's beat on it (BENCHMARKS.md, "Stage 2's jitter and timing").
 ``mlp``: the paper's "without HGAT" ablation, one MLP over the concatenated per-frame features.
 ``hubert_dim = 0`` drops the HuBERT branch; ``text = False`` drops the text branch (the "w/o text" row).
 """
@@ -17,7 +20,7 @@ import dataclasses
 import flax.linen as nn
 import jax.numpy as jnp
 
-from magjax.models.layers import Block, band_mask
+from magjax.models.layers import Block, band_mask, sincos_positions
 
 _xavier = nn.initializers.xavier_uniform()
 
@@ -34,10 +37,13 @@ class FusionConfig:
     local_window: int = 8
     heads: int = 4
     layers: int = 1
+    positions: str = "sincos"
 
     def __post_init__(self):
         if self.kind not in ("hgat", "mlp"):
             raise ValueError(f"fusion kind must be 'hgat' or 'mlp', got {self.kind!r}")
+        if self.positions not in ("sincos", "none"):
+            raise ValueError(f"fusion positions must be 'sincos' or 'none', got {self.positions!r}")
 
 
 class Fusion(nn.Module):
@@ -64,6 +70,8 @@ class Fusion(nn.Module):
         x = nn.Dense(cfg.width, kernel_init=_xavier, name="audio_down")(a)
         if text is not None:
             x = x + nn.Dense(cfg.width, kernel_init=_xavier, name="text_up")(text)
+        if cfg.positions == "sincos":
+            x = x + jnp.asarray(sincos_positions(x.shape[1], cfg.width), x.dtype)
         for i in range(cfg.layers):
             x = Block(cfg.width, cfg.heads, name=f"merge_{i}")(x)
         return nn.LayerNorm(epsilon=1e-6, name="norm")(x)

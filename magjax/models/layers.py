@@ -11,6 +11,7 @@ from __future__ import annotations
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 _xavier = nn.initializers.xavier_uniform()
 _zeros = nn.initializers.zeros
@@ -93,3 +94,15 @@ def window_mask(buffer: int, length: int, window: int):
     near = jnp.abs(i[:, None] - i[None, :]) <= window
     buf = (i[:, None] < buffer) | (i[None, :] < buffer)
     return (near | buf)[None, None]
+
+
+def sincos_positions(n: int, width: int, offset: int = 0) -> np.ndarray:
+    """[1, n, width] sine-cosine position table (sin half, then cos half; periods up to 10000), positions
+    ``offset .. offset + n - 1``."""
+    half = width // 2
+    freq = 1.0 / 10000 ** (np.arange(half, dtype=np.float64) / max(half, 1))
+    ang = (np.arange(n, dtype=np.float64) + offset)[:, None] * freq[None]
+    table = np.concatenate([np.sin(ang), np.cos(ang)], axis=1)
+    if table.shape[1] < width:
+        table = np.pad(table, ((0, 0), (0, width - table.shape[1])))
+    return table[None].astype(np.float32)

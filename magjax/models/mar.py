@@ -21,7 +21,7 @@ import numpy as np
 
 from magjax.models.diffloss import DiffLossConfig, SimpleMLPAdaLN
 from magjax.models.fusion import Fusion, FusionConfig
-from magjax.models.layers import Block, key_mask, window_mask
+from magjax.models.layers import Block, key_mask, sincos_positions, window_mask
 
 _normal = nn.initializers.normal(0.02)
 _xavier = nn.initializers.xavier_uniform()
@@ -61,18 +61,6 @@ class MMAGConfig:
     def __post_init__(self):
         if self.pos_init not in ("sincos", "normal"):
             raise ValueError(f"unknown pos_init {self.pos_init!r}: use sincos or normal")
-
-
-def sincos_positions(n: int, width: int, offset: int = 0) -> np.ndarray:
-    """[1, n, width] sine-cosine position table (sin half, then cos half; periods up to 10000), positions
-    ``offset .. offset + n - 1``."""
-    half = width // 2
-    freq = 1.0 / 10000 ** (np.arange(half, dtype=np.float64) / max(half, 1))
-    ang = (np.arange(n, dtype=np.float64) + offset)[:, None] * freq[None]
-    table = np.concatenate([np.sin(ang), np.cos(ang)], axis=1)
-    if table.shape[1] < width:
-        table = np.pad(table, ((0, 0), (0, width - table.shape[1])))
-    return table[None].astype(np.float32)
 
 
 def _pos_init(kind: str, offset: int = 0):

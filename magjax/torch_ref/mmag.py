@@ -12,6 +12,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from magjax.models.fusion import FusionConfig
+from magjax.models.layers import sincos_positions
 from magjax.models.mar import MMAGConfig
 from magjax.torch_ref.diffloss import SimpleMLPAdaLN
 import dataclasses
@@ -110,6 +111,8 @@ class Fusion(nn.Module):
         x = self.audio_down(a)
         if text is not None:
             x = x + self.text_up(text)
+        if cfg.positions == "sincos":
+            x = x + torch.as_tensor(sincos_positions(x.shape[1], cfg.width), dtype=x.dtype)
         for blk in self.merge:
             x = blk(x)
         return self.norm(x)
@@ -168,14 +171,16 @@ class MMAG(nn.Module):
         return self.head(x, t, z)
 
 
-def training_loss(model: MMAG, vae, diffusion, batch: dict, draws: dict, *, parts, latent_scale: float, diffusion_mul: int):
+def training_loss(model: MMAG, vae, diffusion, batch: dict, draws: dict, *, parts, latent_scale, diffusion_mul: int,
+                  latent_shift=0.0):
     """Stage 2's loss (MAR's recipe) with the step's randomness given (``MMAGTask.draws``' layout: ``mask``
     [B, L] bool, ``drop`` [B] bool, ``t`` [B*L*mul] long, ``noise`` [B*L*mul, C]): frozen VAE latents
-    (encoder means x ``latent_scale``), the transformer, rows repeated ``diffusion_mul`` times, the diffusion
+    (``(encoder means - latent_shift) * latent_scale``, floats or [C]), the transformer, rows repeated ``diffusion_mul`` times, the diffusion
     loss of the head (``diffusion``: ``TorchDiffusion``) averaged over the hidden tokens."""
     with torch.no_grad():
         x = torch.stack([getattr(vae, f"{p}_vae").fc_mu(getattr(vae, f"{p}_vae").encoder(batch[p])) for p in parts], 2)
-        x = x.reshape(x.shape[0], x.shape[1], -1) * latent_scale
+        shift, scale = (torch.as_tensor(v, dtype=x.dtype) for v in (latent_shift, latent_scale))
+        x = (x.reshape(x.shape[0], x.shape[1], -1) - shift) * scale
     b, l = x.shape[:2]
     cond = model.condition(torch.cat([batch["mfcc"], batch["onset_amp"]], -1), batch.get("hubert"), batch.get("word_ids"))
     z = model(x, draws["mask"], cond, batch["speaker"], draws["drop"])

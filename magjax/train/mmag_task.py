@@ -1,7 +1,7 @@
 """Stage 2 as a training task: MMAG over the frozen stage-1 encoders' latents, with the diffusion loss.
 
 Per step (all randomness from the step key): encode the window's three parts with the frozen VAE
-(latent means, scaled to unit std by ``latent_scale``), draw a MAR mask over the non-seed frames and
+(latent means, standardised per dimension by ``latent_shift`` / ``latent_scale``), draw a MAR mask over the non-seed frames and
 condition dropout, run the fusion block and the transformer, repeat every token ``diffusion_mul`` times
 with independent (t, noise), and average the diffusion loss over the hidden tokens (paper eq. 5; MAR's
 hybrid loss when the head learns its variance).
@@ -31,6 +31,11 @@ class MMAGTrainConfig:
       cond_drop: probability of dropping speaker and audio-text conditioning (CFG; MAR: 0.1).
       seed_frames: leading frames that stay visible (the long-form protocol's 4).
       mask_schedule: "truncnorm" (MAR, rates in [mask_min, 1]) or "cosine" (MaskGIT).
+      latent_norm: "dim" (default): every latent dimension standardised (its training mean and std);
+        "scalar": MAR's one constant 1 / std over all dimensions. MAR's single VAE has near-isotropic
+        latents; magjax's three part VAEs do not (tiny: the lower part's latent std is 1/5 of the upper's),
+        and with one constant the head's uniform errors swamp the small part, whose decoder (root
+        orientation and translation) turns them into whole-body jitter (BENCHMARKS.md, "Stage 2's jitter").
     """
 
     diffusion_steps: int = 1000
@@ -40,17 +45,21 @@ class MMAGTrainConfig:
     seed_frames: int = 4
     mask_schedule: str = "truncnorm"
     mask_min: float = 0.7
+    latent_norm: str = "dim"
 
 
 class MMAGTask:
     name = "mmag"
 
-    def __init__(self, cfg: MMAGConfig, tcfg: MMAGTrainConfig, vae: MTAVAETask, vae_params, latent_scale: float,
-                 word_vectors: np.ndarray | None = None):
+    def __init__(self, cfg: MMAGConfig, tcfg: MMAGTrainConfig, vae: MTAVAETask, vae_params, latent_scale,
+                 word_vectors: np.ndarray | None = None, latent_shift=0.0):
+        """``latent_scale``, ``latent_shift``: a float or [C] per token dimension; tokens are
+        ``(encoder mean - shift) * scale``."""
         self.cfg, self.tcfg, self.vae = cfg, tcfg, vae
         self.model = MMAG(cfg)
         self.frozen = {"vae": vae_params}
-        self.latent_scale = float(latent_scale)
+        self.latent_scale = _per_dim(latent_scale, cfg.token_dim, "latent_scale")
+        self.latent_shift = _per_dim(latent_shift, cfg.token_dim, "latent_shift")
         self.word_vectors = word_vectors
         self.diffusion = Diffusion.create(tcfg.diffusion_steps, tcfg.schedule, learn_sigma=cfg.diffloss.learn_sigma)
         f = cfg.fusion
@@ -59,10 +68,18 @@ class MMAGTask:
 
     # ------------------------------------------------------------------------------ inputs
     def latents(self, vae_params, batch):
-        """[B, L, parts * Z] scaled latent means of the frozen encoders."""
+        """[B, L, parts * Z] normalised latent means of the frozen encoders (``to_tokens``)."""
         parts = {p: batch[p] for p in self.vae.cfg.parts}
         e = self.vae.model.apply({"params": vae_params}, parts, method=MTAVAE.encode)
-        return jax.lax.stop_gradient(e.reshape(e.shape[0], e.shape[1], -1)) * self.latent_scale
+        return self.to_tokens(jax.lax.stop_gradient(e.reshape(e.shape[0], e.shape[1], -1)))
+
+    def to_tokens(self, latents):
+        """Encoder means [..., C] -> stage-2 tokens [..., C]: ``(latents - shift) * scale``."""
+        return (latents - self.latent_shift) * self.latent_scale
+
+    def from_tokens(self, tokens):
+        """Stage-2 tokens [..., C] -> decoder latents [..., C] (inverse of ``to_tokens``)."""
+        return tokens / self.latent_scale + self.latent_shift
 
     def audio_text(self, batch):
         low = jnp.concatenate([batch["mfcc"], batch["onset_amp"]], axis=-1)
@@ -115,21 +132,39 @@ class MMAGTask:
         return loss, {"diffusion": loss, "mask_rate": jnp.mean(mask[:, self.tcfg.seed_frames:].astype(jnp.float32))}
 
 
-def estimate_latent_scale(vae: MTAVAETask, vae_params, cache: FeatureCache, windows: int = 256) -> float:
-    """1 / std of the frozen encoders' latent means over the first ``windows`` training windows (MAR scales
-    its VAE latents to unit std the same way, by a constant)."""
+def _per_dim(value, dim: int, name: str) -> np.ndarray:
+    a = np.asarray(value, np.float32)
+    if a.ndim == 0:
+        return np.full((dim,), a, np.float32)
+    if a.shape != (dim,):
+        raise ValueError(f"{name} has shape {a.shape}; the tokens have {dim} dimensions (a float or [{dim}])")
+    return a
+
+
+def estimate_latent_norm(vae: MTAVAETask, vae_params, cache: FeatureCache, kind: str = "dim", windows: int = 256):
+    """(shift, scale) [C] of the frozen encoders' latent means over the first ``windows`` training
+    windows. ``kind="dim"``: per-dimension mean and 1 / std (std floored at 1e-3 of the mean std, so that
+    a dead dimension is not blown up); ``"scalar"``: shift 0 and MAR's one constant 1 / std."""
     from magjax.data.loader import WindowSource
 
     src = WindowSource(cache, "train", tuple(vae.cfg.parts))
     batch = src.read(np.arange(min(windows, len(src))))
     parts = {p: jnp.asarray(batch[p]) for p in vae.cfg.parts}
     e = jax.jit(lambda p, x: vae.model.apply({"params": p}, x, method=MTAVAE.encode))(vae_params, parts)
-    return float(1.0 / max(float(jnp.std(e)), 1e-6))
+    e = np.asarray(e, np.float64).reshape(-1, e.shape[2] * e.shape[3])
+    if kind == "scalar":
+        return np.zeros(e.shape[1], np.float32), np.full(e.shape[1], 1.0 / max(float(e.std()), 1e-6), np.float32)
+    if kind != "dim":
+        raise ValueError(f"unknown latent_norm {kind!r} (dim, scalar)")
+    std = e.std(0)
+    std = np.maximum(std, max(1e-3 * float(std.mean()), 1e-8))
+    return e.mean(0).astype(np.float32), (1.0 / std).astype(np.float32)
 
 
-def build_task(cfg, cache: FeatureCache, vae_path: str, latent_scale: float | None = None):
+def build_task(cfg, cache: FeatureCache, vae_path: str, latent_scale=None, latent_shift=None):
     """The stage-2 task for a config and a cache, on the frozen stage-1 run ``vae_path``; returns
-    (task, effective settings to record in checkpoints)."""
+    (task, effective settings to record in checkpoints). ``latent_scale``/``latent_shift`` (floats or [C]
+    lists, as recorded in a checkpoint) skip estimating the latent normalisation."""
     import dataclasses as dc
     import json
     import os
@@ -139,7 +174,9 @@ def build_task(cfg, cache: FeatureCache, vae_path: str, latent_scale: float | No
     from magjax.train.vae_task import load_stage1
 
     vae_task, vae_params, _ = load_stage1(vae_path)
-    fusion = to_dataclass(FusionConfig, cfg.model.fusion)
+    fusion_cfg = cfg.model.fusion.to_dict() if hasattr(cfg.model.fusion, "to_dict") else dict(cfg.model.fusion)
+    fusion_cfg.setdefault("positions", "none")  # checkpoints written before fusion positions existed
+    fusion = to_dataclass(FusionConfig, fusion_cfg)
     need = ["mfcc", "onset_amp"] + (["hubert"] if cfg.use_hubert else []) + (["word_ids"] if fusion.text else [])
     cache.require(need + list(vae_task.cfg.parts), "train")
     word_vectors = None
@@ -153,8 +190,12 @@ def build_task(cfg, cache: FeatureCache, vae_path: str, latent_scale: float | No
     mcfg = dc.replace(to_dataclass(MMAGConfig, cfg.model), token_dim=len(vae_task.cfg.parts) * vae_task.cfg.vae.code_dim,
                       length=cache.window // vae_task.cfg.vae.stride,
                       num_speakers=int(cache.manifest["speakers"]["num_speakers"]), fusion=fusion)
-    scale = estimate_latent_scale(vae_task, vae_params, cache) if latent_scale is None else latent_scale
-    task = MMAGTask(mcfg, to_dataclass(MMAGTrainConfig, cfg.stage2), vae_task, vae_params, scale, word_vectors)
-    effective = {"model": dc.asdict(mcfg), "stage2": dc.asdict(task.tcfg), "latent_scale": scale,
+    tcfg = to_dataclass(MMAGTrainConfig, cfg.stage2)
+    if latent_scale is None:
+        latent_shift, latent_scale = estimate_latent_norm(vae_task, vae_params, cache, tcfg.latent_norm)
+    task = MMAGTask(mcfg, tcfg, vae_task, vae_params, latent_scale, word_vectors,
+                    latent_shift=0.0 if latent_shift is None else latent_shift)
+    effective = {"model": dc.asdict(mcfg), "stage2": dc.asdict(task.tcfg), "latent_scale": task.latent_scale.tolist(),
+                 "latent_shift": task.latent_shift.tolist(),
                  "vae": os.path.abspath(vae_path), "word_vectors": word_vectors is not None}
     return task, json.loads(json.dumps(effective, default=lambda o: np.asarray(o).tolist()))
