@@ -175,8 +175,8 @@ def training_loss(model: MMAG, vae, diffusion, batch: dict, draws: dict, *, part
                   latent_shift=0.0):
     """Stage 2's loss (MAR's recipe) with the step's randomness given (``MMAGTask.draws``' layout: ``mask``
     [B, L] bool, ``drop`` [B] bool, ``t`` [B*L*mul] long, ``noise`` [B*L*mul, C]): frozen VAE latents
-    (``(encoder means - latent_shift) * latent_scale``, floats or [C]), the transformer, rows repeated ``diffusion_mul`` times, the diffusion
-    loss of the head (``diffusion``: ``TorchDiffusion``) averaged over the hidden tokens."""
+    (``(encoder means - latent_shift) * latent_scale``, floats or [C]), the transformer, rows repeated
+    ``diffusion_mul`` times, the diffusion loss of the head (``diffusion``: ``TorchDiffusion``) averaged over the hidden tokens."""
     with torch.no_grad():
         x = torch.stack([getattr(vae, f"{p}_vae").fc_mu(getattr(vae, f"{p}_vae").encoder(batch[p])) for p in parts], 2)
         shift, scale = (torch.as_tensor(v, dtype=x.dtype) for v in (latent_shift, latent_scale))

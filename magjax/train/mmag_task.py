@@ -1,9 +1,9 @@
 """Stage 2 as a training task: MMAG over the frozen stage-1 encoders' latents, with the diffusion loss.
 
 Per step (all randomness from the step key): encode the window's three parts with the frozen VAE
-(latent means, standardised per dimension by ``latent_shift`` / ``latent_scale``), draw a MAR mask over the non-seed frames and
-condition dropout, run the fusion block and the transformer, repeat every token ``diffusion_mul`` times
-with independent (t, noise), and average the diffusion loss over the hidden tokens (paper eq. 5; MAR's
+(latent means, standardised per dimension by ``latent_shift`` / ``latent_scale``), draw a MAR mask over
+the non-seed frames and condition dropout, run the fusion block and the transformer, repeat every token
+``diffusion_mul`` times with independent (t, noise), and average the diffusion loss over the hidden tokens (paper eq. 5; MAR's
 hybrid loss when the head learns its variance).
 """
 
