@@ -171,11 +171,20 @@ def _train_stage1(cache: str, workdir: str, quick: bool) -> dict:
     task = MTAVAETask.for_cache(to_dataclass(MTAVAEConfig, c.model), to_dataclass(LossWeights, c.loss), fc)
     out = train(task, to_dataclass(OptimConfig, c.optim), to_dataclass(TrainConfig, c.train), fc, workdir,
                 config_json=json.loads(c.to_json()), progress=False, num_devices=DEVICES)
+    scores = os.path.join(workdir, "demo_reconstruction.json")  # the scores of this trained step, kept for re-runs
+    if out["source"] != "scratch" and os.path.exists(scores):
+        with open(scores) as fh:
+            kept = json.load(fh)
+        if kept.get("steps") == out["step"]:
+            return {**kept, "reused": True}
     sample = {p: fc.array("train", p)[None, :32] for p in task.cfg.parts}
     untrained = task.init_params(jax.random.key(0), sample)
-    return {"workdir": workdir, "steps": out["step"],
-            "test_angle_deg": reconstruction_report(task, out["state"].ema_params, fc)["angle_deg"],
-            "untrained_angle_deg": reconstruction_report(task, untrained, fc)["angle_deg"]}
+    result = {"workdir": workdir, "steps": out["step"],
+              "test_angle_deg": reconstruction_report(task, out["state"].ema_params, fc)["angle_deg"],
+              "untrained_angle_deg": reconstruction_report(task, untrained, fc)["angle_deg"]}
+    with open(scores, "w") as fh:
+        json.dump(result, fh)
+    return result
 
 
 def _train_and_generate(root: str, cache: str, runs: str, out_dir: str, quick: bool) -> dict:

@@ -1,6 +1,9 @@
 """Benchmarks (results go to BENCHMARKS.md with command, commit and machine; never asserted in tests).
 
-    python scripts/bench.py SECTION [--json out.json] [--quick] [--run W --audio F]
+    python scripts/bench.py SECTION [SECTION ...] [--json out.json] [--quick] [--run W --audio F]
+
+Several sections run one after another in one process (their rows carry ``section``); ``parallel``
+among them gives the whole process 8 fake CPU devices (the others use the first).
 
 Sections (``--quick``: tiny sizes, what CI runs so the scripts never rot):
   data      synthetic corpus generation, BEAT2 reader throughput, JAX forward kinematics throughput.
@@ -560,19 +563,22 @@ def bench_sampling(quick: bool) -> list[dict]:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("section", choices=("data", "features", "table3", "scaling", "sampling", "train", "train_scaling", "parallel"))
+    parser.add_argument("sections", nargs="+", metavar="SECTION",
+                        choices=("data", "features", "table3", "scaling", "sampling", "train", "train_scaling", "parallel"),
+                        help="data, features, table3, scaling, sampling, train, train_scaling, parallel (one or more)")
     parser.add_argument("--run", default="demo_out/runs/mmag", help="scaling: a stage-2 workdir")
     parser.add_argument("--audio", help="scaling: a speech wav (tiled to each length)")
     parser.add_argument("--json", help="also write the rows as JSON here")
     parser.add_argument("--quick", action="store_true", help="tiny sizes (CI smoke run)")
     args = parser.parse_args(argv)
-    if args.section == "parallel" and "jax" not in sys.modules:  # before JAX starts: 8 host devices
+    if "parallel" in args.sections and "jax" not in sys.modules:  # before JAX starts: 8 host devices
         os.environ["XLA_FLAGS"] = os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=8"
-    if args.section == "scaling":
-        rows = bench_scaling(args.quick, args.run, args.audio)
-    else:
-        rows = {"data": bench_data, "features": bench_features, "table3": bench_table3, "sampling": bench_sampling, "train": bench_train,
-                "train_scaling": bench_train_scaling, "parallel": bench_parallel}[args.section](args.quick)
+    benches = {"data": bench_data, "features": bench_features, "table3": bench_table3, "sampling": bench_sampling,
+               "train": bench_train, "train_scaling": bench_train_scaling, "parallel": bench_parallel,
+               "scaling": lambda quick: bench_scaling(quick, args.run, args.audio)}
+    rows = []
+    for section in dict.fromkeys(args.sections):  # in the order given, each once
+        rows += [{"section": section, **r} for r in benches[section](args.quick)]
     import jax
 
     meta = {"commit": _commit(), "machine": f"{platform.machine()}, {os.cpu_count()} cores, {jax.devices()[0].platform}",
@@ -580,7 +586,7 @@ def main(argv=None) -> int:
     print(f"commit {meta['commit']} | {meta['machine']} | jax {meta['jax']}")
     print("| benchmark | size | value | unit |\n|---|---|---|---|")
     for r in rows:
-        extra = "".join(f" {k}={v}" for k, v in r.items() if k not in ("benchmark", "size", "value", "unit"))
+        extra = "".join(f" {k}={v}" for k, v in r.items() if k not in ("section", "benchmark", "size", "value", "unit"))
         print(f"| {r['benchmark']} | {r['size']} | {r['value']}{extra} | {r['unit']} |")
     if args.json:
         with open(args.json, "w") as fh:

@@ -29,7 +29,7 @@ import numpy as np
 from magjax.data.cache import FeatureCache
 from magjax.data.loader import train_batches
 from magjax.errors import MagjaxError, ModelFileError
-from magjax.train.checkpoint import Checkpoints, abstract, find_checkpoints
+from magjax.train.checkpoint import Checkpoints, find_checkpoints
 from magjax.train.metrics import MetricsWriter, to_floats
 from magjax.train.optim import OptimConfig, make_optimizer
 from magjax.train.sharding import batch_sharded, global_batch, make_mesh, replicated
@@ -103,8 +103,10 @@ def train(task: Task, optim: OptimConfig, tcfg: TrainConfig, cache: FeatureCache
     sample = next(batches())  # a probe iterator: shapes for init, the real one stays at its start
     base_key = jax.random.key(tcfg.seed)
     init_key = jax.random.fold_in(base_key, 2**31 - 1)
-    params = jax.jit(task.init_params, out_shardings=repl)(init_key, sample)
-    state = jax.jit(lambda p: TrainState.create(p, tx), out_shardings=repl)(params)
+    create = jax.jit(lambda p: TrainState.create(p, tx), out_shardings=repl)
+    # what a checkpoint restores into, from shapes alone: a finished or resumed run compiles no init
+    target = jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=repl),
+                          jax.eval_shape(lambda k, b: TrainState.create(task.init_params(k, b), tx), init_key, sample))
 
     ckpt = Checkpoints(os.path.join(workdir, "checkpoints"), keep=tcfg.keep)
     source = "scratch"
@@ -113,7 +115,7 @@ def train(task: Task, optim: OptimConfig, tcfg: TrainConfig, cache: FeatureCache
         meta = ck.read_meta()
         if meta.get("task") != task.name:
             raise ModelFileError(f"{ck.directory}: a {meta.get('task')!r} checkpoint, but this run trains {task.name!r}")
-        return ck.restore(abstract(state))
+        return ck.restore(target)
 
     if ckpt.latest_step() is not None:
         state, meta = restore_from(ckpt)
@@ -127,8 +129,10 @@ def train(task: Task, optim: OptimConfig, tcfg: TrainConfig, cache: FeatureCache
     elif init_from:
         other = find_checkpoints(init_from)
         loaded, _ = restore_from(other)
-        state = jax.jit(lambda p: TrainState.create(p, tx), out_shardings=repl)(loaded.params)
+        state = create(loaded.params)
         source = f"init-from {init_from}"
+    else:
+        state = create(jax.jit(task.init_params, out_shardings=repl)(init_key, sample))
     log.info("starting from %s", source)
 
     step_fn = jax.jit(make_step(task.loss, tx, optim.ema_decay), in_shardings=(repl, repl, data, repl),
