@@ -54,8 +54,8 @@ class Generator:
         cfg = ml_collections.ConfigDict(meta["config"]["config"])
         eff = meta["config"]["effective"]
         cache = FeatureCache(meta["cache"])
-        task, _ = build_task(cfg, cache, eff["vae"], latent_scale=eff["latent_scale"],
-                             latent_shift=eff.get("latent_shift", 0.0))
+        task, _ = build_task(cfg, cache, eff["vae"], latent_scale=eff["latent_scale"], latent_shift=eff.get("latent_shift", 0.0),
+                             feature_shift=eff.get("feature_shift", 0.0), feature_scale=eff.get("feature_scale", 1.0))  # raw before
         sample = _dummy_batch(task)
         tx = make_optimizer(to_dataclass(OptimConfig, cfg.optim))
         abstract = jax.eval_shape(lambda k: TrainState.create(task.init_params(k, sample), tx), jax.random.key(0))
@@ -213,8 +213,8 @@ class Generator:
             for k, v in held.items():  # past the last frame, repeat it (the final partial window)
                 piece = v[s - held_start : s - held_start + L]
                 window[k] = np.concatenate([piece, np.repeat(piece[-1:], L - len(piece), axis=0)])[None]
-            low = jnp.concatenate([window["mfcc"], window["onset_amp"]], axis=-1)
-            tokens = sample(self.params, low, window.get("hubert"), window.get("word_ids"), jnp.asarray([speaker], jnp.int32),
+            low, hubert, word_ids = task.audio_text(window)
+            tokens = sample(self.params, low, hubert, word_ids, jnp.asarray([speaker], jnp.int32),
                             jnp.asarray(seed_tokens)[None], jax.random.fold_in(key, w))
             tokens = np.asarray(tokens[0])
             out_tokens.append(tokens if w == 0 else tokens[n_seed:])

@@ -348,7 +348,8 @@ def check_train(seed: int) -> list[Result]:
     mcfg = MMAGConfig(token_dim=3 * vcfg.vae.code_dim, length=16, width=24, enc_depth=1, dec_depth=1, heads=3, buffer=2,
                       num_speakers=3, fusion=fusion, diffloss=DiffLossConfig(width=16, depth=2, learn_sigma=True), attn_window=4)
     mtask = MMAGTask(mcfg, MMAGTrainConfig(diffusion_mul=2, cond_drop=0.3, seed_frames=2), vtask, vae_params,
-                    latent_scale=rng.uniform(0.5, 3.0, mcfg.token_dim), latent_shift=rng.normal(size=mcfg.token_dim) * 0.1)
+                    latent_scale=rng.uniform(0.5, 3.0, mcfg.token_dim), latent_shift=rng.normal(size=mcfg.token_dim) * 0.1,
+                    feature_shift=rng.normal(size=fusion.low_dim), feature_scale=rng.uniform(0.2, 2.0, fusion.low_dim))
     batches = [{**{p: b[p] for p in vcfg.parts}, "mfcc": rng.normal(size=(4, 16, 3)).astype(np.float32),
                 "onset_amp": rng.normal(size=(4, 16, 2)).astype(np.float32), "hubert": rng.normal(size=(4, 16, 6)).astype(np.float32),
                 "word_ids": rng.integers(0, 20, size=(4, 16)).astype(np.int32), "speaker": rng.integers(0, 3, size=4).astype(np.int32)}
@@ -361,7 +362,8 @@ def check_train(seed: int) -> list[Result]:
     trainer, losses = _TorchTrainer(twin, optim), []
 
     torch_loss = lambda tb, d: tmmag.training_loss(twin, vae_twin, diffusion, tb, d, parts=vcfg.parts, latent_scale=mtask.latent_scale,
-                                                   latent_shift=mtask.latent_shift, diffusion_mul=mtask.tcfg.diffusion_mul)
+                                                   latent_shift=mtask.latent_shift, feature_shift=mtask.feature_shift,
+                                                   feature_scale=mtask.feature_scale, diffusion_mul=mtask.tcfg.diffusion_mul)
 
     for i, batch in enumerate(batches):
         draws = jax.tree.map(np.asarray, mtask.draws(jax.random.fold_in(jax.random.key(seed), i), 4, 16))

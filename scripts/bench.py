@@ -495,9 +495,7 @@ def bench_sampling(quick: bool) -> list[dict]:
         windows = max(1, int(np.ceil((n - n_seed) / (l - n_seed))))
         feats = gen.features(audio, n)
         t_feat = _median_time(lambda: gen.features(audio, n), 1)
-        low = np.concatenate([feats["mfcc"][:l], feats["onset_amp"][:l]], -1)[None]
-        hub = feats["hubert"][:l][None]
-        words = feats["word_ids"][:l][None]
+        low, hub, words = task.audio_text({k: v[:l][None] for k, v in feats.items()})
         spk = np.zeros(1, np.int32)
         apply = jax.jit(lambda p, tok, hid, cond: task.model.apply({"params": p}, tok, hid, cond, spk, np.zeros(1, bool)))
         cond = jax.jit(lambda p: task.model.apply({"params": p}, low, hub, words, method=MMAG.condition))(params)

@@ -68,3 +68,17 @@ def test_bench_scaling_quick(stage2, tiny_corpus, tmp_path):
     rows = {r["size"]: r for r in _bench(tmp_path, "scaling", "--run", str(stage2 / "mmag"), "--audio", str(wav))}  # one row per length
     assert set(rows) == {"5 s audio", "10 s audio"}
     assert all(r["value"] > 0 and r["peak_rss_mb"] > 0 for r in rows.values())
+
+
+def test_context_probe_quick(stage2, tiny_corpus, tmp_path):
+    """scripts/context_probe.py end to end at smoke size: one row per audio half-width, finite scores."""
+    out = tmp_path / "probe.json"
+    res = subprocess.run([sys.executable, str(ROOT / "scripts" / "context_probe.py"), "--run", str(stage2 / "mmag"), "--data",
+                          str(tiny_corpus), "--windows", "2", "6", "--epochs", "3", "--json", str(out)],
+                         capture_output=True, text=True, cwd=ROOT, env=single_device_env())
+    assert res.returncode == 0, res.stderr[-3000:]
+    rows = json.loads(out.read_text())["rows"]
+    assert [r["window"] for r in rows] == [2, 6]
+    for r in rows:
+        assert -1 <= r["token_corr"] <= 1 and 0 < r["bc"] <= 1 and 0 < r["bc_shuffled"] <= 1
+        assert len(r["wrist_speed_m15_to_15_step3"]) == 11

@@ -324,3 +324,41 @@ def test_latent_tokens_are_standardised_per_dimension(stage2):
     assert np.any(task.latent_shift != 0)  # Generator.load took the shift recorded in the checkpoint
     shift, scale = estimate_latent_norm(task.vae, task.frozen["vae"], FeatureCache(str(stage2 / "cache")), "scalar")
     assert np.all(shift == 0) and np.ptp(scale) == 0
+
+
+def test_audio_features_are_standardised_per_dimension(stage2):
+    """The fusion block's low-level inputs (MFCC, onset/amplitude) at mean 0 / std 1 over the training
+    frames (raw MFCC c0 is hundreds, onset strengths below 1: the first Dense saw the onsets drowned),
+    recorded in the checkpoint and applied by generation; a checkpoint without them reads raw features."""
+    from magjax.data.cache import FeatureCache
+    from magjax.generate import Generator
+    from magjax.train.mmag_task import build_task, estimate_feature_norm
+
+    cache = FeatureCache(str(stage2 / "cache"))
+    gen = Generator.load(str(stage2 / "mmag"))
+    task = gen.task
+    raw = np.concatenate([np.asarray(cache.array("train", "mfcc")), np.asarray(cache.array("train", "onset_amp"))], axis=1)
+    assert raw.std(0).max() > 50 * raw.std(0).min()  # the raw dimensions really differ in scale
+    low, _, _ = task.audio_text({"mfcc": cache.array("train", "mfcc")[None], "onset_amp": cache.array("train", "onset_amp")[None]})
+    low = np.asarray(low[0])
+    np.testing.assert_allclose(low.mean(0), 0.0, atol=1e-3)
+    np.testing.assert_allclose(low.std(0), 1.0, atol=1e-3)
+    shift, scale = estimate_feature_norm(cache, "dim", max_frames=len(raw) // 4)  # subsampled: close to the full estimate
+    np.testing.assert_array_less(np.abs(shift - task.feature_shift) * task.feature_scale, 0.3)
+    shift, scale = estimate_feature_norm(cache, "none")
+    assert np.all(shift == 0) and np.all(scale == 1)
+    # what an older checkpoint (no recorded feature statistics) loads as: the raw features
+    import ml_collections
+    from magjax.train.checkpoint import find_checkpoints
+
+    ck = find_checkpoints(str(stage2 / "mmag"))
+    meta = ck.read_meta()
+    ck.close()
+    eff = meta["config"]["effective"]
+    assert len(eff["feature_shift"]) == len(eff["feature_scale"]) == raw.shape[1]
+    old, _ = build_task(ml_collections.ConfigDict(meta["config"]["config"]), cache, eff["vae"], latent_scale=eff["latent_scale"],
+                        latent_shift=eff["latent_shift"], feature_shift=0.0, feature_scale=1.0)
+    np.testing.assert_allclose(np.asarray(old.audio_text({"mfcc": raw[None, :, :-2], "onset_amp": raw[None, :, -2:]})[0][0]), raw, rtol=1e-6)
+    with pytest.raises(ValueError, match="feature_shift"):
+        build_task(ml_collections.ConfigDict(meta["config"]["config"]), cache, eff["vae"], latent_scale=eff["latent_scale"],
+                   feature_shift=[0.0, 1.0], feature_scale=1.0)

@@ -172,17 +172,20 @@ class MMAG(nn.Module):
 
 
 def training_loss(model: MMAG, vae, diffusion, batch: dict, draws: dict, *, parts, latent_scale, diffusion_mul: int,
-                  latent_shift=0.0):
+                  latent_shift=0.0, feature_shift=0.0, feature_scale=1.0):
     """Stage 2's loss (MAR's recipe) with the step's randomness given (``MMAGTask.draws``' layout: ``mask``
     [B, L] bool, ``drop`` [B] bool, ``t`` [B*L*mul] long, ``noise`` [B*L*mul, C]): frozen VAE latents
-    (``(encoder means - latent_shift) * latent_scale``, floats or [C]), the transformer, rows repeated
+    (``(encoder means - latent_shift) * latent_scale``, floats or [C]), the low-level audio features
+    standardised (``(cat(mfcc, onset_amp) - feature_shift) * feature_scale``), the transformer, rows repeated
     ``diffusion_mul`` times, the diffusion loss of the head (``diffusion``: ``TorchDiffusion``) averaged over the hidden tokens."""
     with torch.no_grad():
         x = torch.stack([getattr(vae, f"{p}_vae").fc_mu(getattr(vae, f"{p}_vae").encoder(batch[p])) for p in parts], 2)
         shift, scale = (torch.as_tensor(v, dtype=x.dtype) for v in (latent_shift, latent_scale))
         x = (x.reshape(x.shape[0], x.shape[1], -1) - shift) * scale
     b, l = x.shape[:2]
-    cond = model.condition(torch.cat([batch["mfcc"], batch["onset_amp"]], -1), batch.get("hubert"), batch.get("word_ids"))
+    low = torch.cat([batch["mfcc"], batch["onset_amp"]], -1)
+    low = (low - torch.as_tensor(feature_shift, dtype=low.dtype)) * torch.as_tensor(feature_scale, dtype=low.dtype)
+    cond = model.condition(low, batch.get("hubert"), batch.get("word_ids"))
     z = model(x, draws["mask"], cond, batch["speaker"], draws["drop"])
     rows = lambda a: torch.repeat_interleave(a.reshape(b * l, -1), diffusion_mul, dim=0)
     x0, zr, m = rows(x), rows(z), rows(draws["mask"].float())[:, 0]

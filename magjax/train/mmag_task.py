@@ -2,7 +2,8 @@
 
 Per step (all randomness from the step key): encode the window's three parts with the frozen VAE
 (latent means, standardised per dimension by ``latent_shift`` / ``latent_scale``), draw a MAR mask over
-the non-seed frames and condition dropout, run the fusion block and the transformer, repeat every token
+the non-seed frames and condition dropout, run the fusion block (on the audio features standardised by
+``feature_shift`` / ``feature_scale``) and the transformer, repeat every token
 ``diffusion_mul`` times with independent (t, noise), and average the diffusion loss over the hidden tokens (paper eq. 5; MAR's
 hybrid loss when the head learns its variance).
 """
@@ -36,6 +37,10 @@ class MMAGTrainConfig:
         latents; magjax's three part VAEs do not (tiny: the lower part's latent std is 1/5 of the upper's),
         and with one constant the head's uniform errors swamp the small part, whose decoder (root
         orientation and translation) turns them into whole-body jitter (BENCHMARKS.md, "Stage 2's jitter").
+      feature_norm: "dim" (default): the low-level audio features (MFCC, onset/amplitude) standardised per
+        dimension (training mean / std) before the fusion block; "none": raw, as checkpoints from before the
+        option load. Raw MFCC c0 is about -545 +- 98 next to onset strengths of 0.06 +- 0.24, so the fusion's
+        first Dense saw the onsets 1000x smaller than loudness (BENCHMARKS.md, "Stage 2's inputs").
     """
 
     diffusion_steps: int = 1000
@@ -46,20 +51,24 @@ class MMAGTrainConfig:
     mask_schedule: str = "truncnorm"
     mask_min: float = 0.7
     latent_norm: str = "dim"
+    feature_norm: str = "dim"
 
 
 class MMAGTask:
     name = "mmag"
 
     def __init__(self, cfg: MMAGConfig, tcfg: MMAGTrainConfig, vae: MTAVAETask, vae_params, latent_scale,
-                 word_vectors: np.ndarray | None = None, latent_shift=0.0):
+                 word_vectors: np.ndarray | None = None, latent_shift=0.0, feature_shift=0.0, feature_scale=1.0):
         """``latent_scale``, ``latent_shift``: a float or [C] per token dimension; tokens are
-        ``(encoder mean - shift) * scale``."""
+        ``(encoder mean - shift) * scale``. ``feature_shift``, ``feature_scale``: a float or [Fl] per
+        low-level audio dimension (MFCC then onset/amplitude); the fusion sees ``(features - shift) * scale``."""
         self.cfg, self.tcfg, self.vae = cfg, tcfg, vae
         self.model = MMAG(cfg)
         self.frozen = {"vae": vae_params}
         self.latent_scale = _per_dim(latent_scale, cfg.token_dim, "latent_scale")
         self.latent_shift = _per_dim(latent_shift, cfg.token_dim, "latent_shift")
+        self.feature_shift = _per_dim(feature_shift, cfg.fusion.low_dim, "feature_shift")
+        self.feature_scale = _per_dim(feature_scale, cfg.fusion.low_dim, "feature_scale")
         self.word_vectors = word_vectors
         self.diffusion = Diffusion.create(tcfg.diffusion_steps, tcfg.schedule, learn_sigma=cfg.diffloss.learn_sigma)
         f = cfg.fusion
@@ -82,8 +91,11 @@ class MMAGTask:
         return tokens / self.latent_scale + self.latent_shift
 
     def audio_text(self, batch):
-        low = jnp.concatenate([batch["mfcc"], batch["onset_amp"]], axis=-1)
-        return low, batch.get("hubert"), batch.get("word_ids")
+        """The fusion block's inputs from a batch (or a generation window): ``low`` [B, T, Fl] (MFCC and
+        onset/amplitude, standardised by ``feature_shift`` / ``feature_scale``), HuBERT [B, T, Fh] or None,
+        word ids [B, T] or None."""
+        low = jnp.concatenate([jnp.asarray(batch["mfcc"]), jnp.asarray(batch["onset_amp"])], axis=-1)
+        return (low - self.feature_shift) * self.feature_scale, batch.get("hubert"), batch.get("word_ids")
 
     # ------------------------------------------------------------------------------ task API
     def init_params(self, key, batch):
@@ -137,7 +149,7 @@ def _per_dim(value, dim: int, name: str) -> np.ndarray:
     if a.ndim == 0:
         return np.full((dim,), a, np.float32)
     if a.shape != (dim,):
-        raise ValueError(f"{name} has shape {a.shape}; the tokens have {dim} dimensions (a float or [{dim}])")
+        raise ValueError(f"{name} has shape {a.shape}, expected a float or [{dim}]")
     return a
 
 
@@ -161,10 +173,27 @@ def estimate_latent_norm(vae: MTAVAETask, vae_params, cache: FeatureCache, kind:
     return e.mean(0).astype(np.float32), (1.0 / std).astype(np.float32)
 
 
-def build_task(cfg, cache: FeatureCache, vae_path: str, latent_scale=None, latent_shift=None):
+def estimate_feature_norm(cache: FeatureCache, kind: str = "dim", max_frames: int = 200_000):
+    """(shift, scale) [Fl] of the low-level audio features (MFCC then onset/amplitude) over the training
+    split's frames (evenly subsampled to ``max_frames``). ``kind="dim"``: per-dimension mean and 1 / std
+    (std floored at 1e-6); ``"none"``: 0 and 1 (the raw features)."""
+    if kind not in ("dim", "none"):
+        raise ValueError(f"unknown feature_norm {kind!r} (dim, none)")
+    maps = [cache.array("train", name) for name in ("mfcc", "onset_amp")]  # memory maps: read only the sampled frames
+    width = sum(int(np.prod(a.shape[1:])) for a in maps)
+    if kind == "none":
+        return np.zeros(width, np.float32), np.ones(width, np.float32)
+    step = max(1, len(maps[0]) // max_frames)
+    x = np.concatenate([np.asarray(a[::step], np.float64).reshape(-(-len(a) // step), -1) for a in maps], axis=1)
+    return x.mean(0).astype(np.float32), (1.0 / np.maximum(x.std(0), 1e-6)).astype(np.float32)
+
+
+def build_task(cfg, cache: FeatureCache, vae_path: str, latent_scale=None, latent_shift=None, feature_shift=None,
+               feature_scale=None):
     """The stage-2 task for a config and a cache, on the frozen stage-1 run ``vae_path``; returns
     (task, effective settings to record in checkpoints). ``latent_scale``/``latent_shift`` (floats or [C]
-    lists, as recorded in a checkpoint) skip estimating the latent normalisation."""
+    lists, as recorded in a checkpoint) skip estimating the latent normalisation, ``feature_shift`` /
+    ``feature_scale`` (floats or [Fl]) that of the audio features."""
     import dataclasses as dc
     import json
     import os
@@ -193,9 +222,13 @@ def build_task(cfg, cache: FeatureCache, vae_path: str, latent_scale=None, laten
     tcfg = to_dataclass(MMAGTrainConfig, cfg.stage2)
     if latent_scale is None:
         latent_shift, latent_scale = estimate_latent_norm(vae_task, vae_params, cache, tcfg.latent_norm)
+    if feature_scale is None:
+        feature_shift, feature_scale = estimate_feature_norm(cache, tcfg.feature_norm)
     task = MMAGTask(mcfg, tcfg, vae_task, vae_params, latent_scale, word_vectors,
-                    latent_shift=0.0 if latent_shift is None else latent_shift)
+                    latent_shift=0.0 if latent_shift is None else latent_shift,
+                    feature_shift=0.0 if feature_shift is None else feature_shift, feature_scale=feature_scale)
     effective = {"model": dc.asdict(mcfg), "stage2": dc.asdict(task.tcfg), "latent_scale": task.latent_scale.tolist(),
-                 "latent_shift": task.latent_shift.tolist(),
+                 "latent_shift": task.latent_shift.tolist(), "feature_shift": task.feature_shift.tolist(),
+                 "feature_scale": task.feature_scale.tolist(),
                  "vae": os.path.abspath(vae_path), "word_vectors": word_vectors is not None}
     return task, json.loads(json.dumps(effective, default=lambda o: np.asarray(o).tolist()))
