@@ -32,9 +32,11 @@ def test_demo_runs_end_to_end_and_stage2_follows_the_audio(tmp_path):
     """README command 1's job, whole (``magjax demo``: 12-min synthetic corpus, stage 1 300 steps, stage 2 800
     steps, FGD evaluator, ``evaluate --controls``, a 30-s video with sound), and issue 5's evidence that the
     tiny stage 2 listens: hands rise with loudness as in the data (wrist-loudness r; BENCHMARKS.md, "Does
-    stage 2 listen?": 0.57 vs 0.39 in the ground truth, corpus v2, session 5), the same model on audio
-    shuffled in 1-s blocks loses it (-0.05), and FGD is well below the still mean pose's (0.19 vs 0.62 x10).
-    BC is not asserted: it does not yet separate true from shuffled audio for the tiny model (same section)."""
+    stage 2 listen?": 0.43 vs 0.39 in the ground truth, session 6), the same model on audio shuffled in 1-s
+    blocks loses it (-0.04), FGD is well below the still mean pose's (0.12 vs 0.48 x10), and the motion's
+    beats fall on the true audio's onsets better than those of motion made from the shuffled audio (BC
+    6.48 vs 6.18 x10 as the suite runs it; 6.05 vs 5.84 with the float order of 8 fake devices; before the
+    audio features were standardised the gap was noise, +0.10 / -0.06)."""
     out = tmp_path / "demo"
     # a child process, as README command 1 runs it (without the suite's 8 fake devices)
     demo = lambda: subprocess.run([sys.executable, "-m", "magjax", "demo", "--out", str(out)], capture_output=True, text=True,
@@ -61,6 +63,7 @@ def test_demo_runs_end_to_end_and_stage2_follows_the_audio(tmp_path):
     assert truth["fgd"] < 1e-6 < still["fgd"]
     assert mag["wrist_loudness_r"] > 0.25 and mag["wrist_loudness_r"] > shuffled["wrist_loudness_r"] + 0.25
     assert mag["fgd"] < 0.6 * still["fgd"]
+    assert mag["bc"] > shuffled["bc"]
     import imageio_ffmpeg
 
     frames, seconds = imageio_ffmpeg.count_frames_and_secs(report["video"]["path"])
