@@ -176,7 +176,8 @@ def estimate_latent_norm(vae: MTAVAETask, vae_params, cache: FeatureCache, kind:
 def estimate_feature_norm(cache: FeatureCache, kind: str = "dim", max_frames: int = 200_000):
     """(shift, scale) [Fl] of the low-level audio features (MFCC then onset/amplitude) over the training
     split's frames (evenly subsampled to ``max_frames``). ``kind="dim"``: per-dimension mean and 1 / std
-    (std floored at 1e-6); ``"none"``: 0 and 1 (the raw features)."""
+    (std floored at 1e-3, in the features' own units, so that a dimension constant in training is not
+    blown up at generation); ``"none"``: 0 and 1 (the raw features)."""
     if kind not in ("dim", "none"):
         raise ValueError(f"unknown feature_norm {kind!r} (dim, none)")
     maps = [cache.array("train", name) for name in ("mfcc", "onset_amp")]  # memory maps: read only the sampled frames
@@ -185,7 +186,7 @@ def estimate_feature_norm(cache: FeatureCache, kind: str = "dim", max_frames: in
         return np.zeros(width, np.float32), np.ones(width, np.float32)
     step = max(1, len(maps[0]) // max_frames)
     x = np.concatenate([np.asarray(a[::step], np.float64).reshape(-(-len(a) // step), -1) for a in maps], axis=1)
-    return x.mean(0).astype(np.float32), (1.0 / np.maximum(x.std(0), 1e-6)).astype(np.float32)
+    return x.mean(0).astype(np.float32), (1.0 / np.maximum(x.std(0), 1e-3)).astype(np.float32)
 
 
 def build_task(cfg, cache: FeatureCache, vae_path: str, latent_scale=None, latent_shift=None, feature_shift=None,
