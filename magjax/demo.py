@@ -164,7 +164,7 @@ def _train_stage1(cache: str, workdir: str, quick: bool) -> dict:
     from magjax.train.optim import OptimConfig
     from magjax.train.vae_task import MTAVAETask, reconstruction_report
 
-    steps = 40 if quick else 300
+    steps = 40 if quick else 1500  # the tiny config's steps: the hands VAE leaves its plateau near step 1000 (BENCHMARKS.md)
     c = load_config("configs/mtavae_beat2.py:vae,tiny", [f"--config.train.steps={steps}", f"--config.optim.total_steps={steps}",
                                                         "--config.train.eval_every=0"])
     fc = FeatureCache(cache)

@@ -29,14 +29,15 @@ def test_errors_are_one_line_with_exit_2(tmp_path, capsys):
 
 
 def test_demo_runs_end_to_end_and_stage2_follows_the_audio(tmp_path):
-    """README command 1's job, whole (``magjax demo``: 12-min synthetic corpus, stage 1 300 steps, stage 2 800
+    """README command 1's job, whole (``magjax demo``: 12-min synthetic corpus, stage 1 1500 steps, stage 2 800
     steps, FGD evaluator, ``evaluate --controls``, a 30-s video with sound), and issue 5's evidence that the
-    tiny stage 2 listens: hands rise with loudness as in the data (wrist-loudness r; BENCHMARKS.md, "Does
-    stage 2 listen?": 0.43 vs 0.39 in the ground truth, session 6), the same model on audio shuffled in 1-s
-    blocks loses it (-0.04), FGD is well below the still mean pose's (0.12 vs 0.48 x10), and the motion's
-    beats fall on the true audio's onsets better than those of motion made from the shuffled audio (BC
-    6.48 vs 6.18 x10 as the suite runs it; 6.05 vs 5.84 with the float order of 8 fake devices; before the
-    audio features were standardised the gap was noise, +0.10 / -0.06)."""
+    tiny stage 2 listens (BENCHMARKS.md, "Stage 1 was the ceiling" and "Does stage 2 listen?"): hands rise
+    with loudness as in the data (wrist-loudness r 0.57 vs 0.39 in the ground truth, session 7), the same
+    model on audio shuffled in 1-s blocks loses it (+0.03), and FGD is far below the still mean pose's (0.094
+    vs 0.477 x10). Stage 1 must be past the hands VAE's plateau (0.80 deg/joint at 1500 steps; 2.75 at the
+    300 steps used until session 7, which capped stage 2's FGD). BC is reported, not asserted: on this test
+    split (4 x 30 s) the 800-step model's gap over shuffled audio is +0.06 x10 with one sample and -0.08
+    with four, within the noise (sessions 6-7 measured it on test + val with 16 rounds)."""
     out = tmp_path / "demo"
     # a child process, as README command 1 runs it (without the suite's 8 fake devices)
     demo = lambda: subprocess.run([sys.executable, "-m", "magjax", "demo", "--out", str(out)], capture_output=True, text=True,
@@ -50,7 +51,7 @@ def test_demo_runs_end_to_end_and_stage2_follows_the_audio(tmp_path):
     assert report["part_roundtrip_max_error_deg"] < 1e-3
     assert report["batch_shapes"]["upper"] == [8, 64, 78]
     stage1 = report["stage1"]
-    assert stage1["steps"] == 300 and stage1["test_angle_deg"] < 0.1 * stage1["untrained_angle_deg"]
+    assert stage1["steps"] == 1500 and stage1["test_angle_deg"] < 1.5 < 0.1 * stage1["untrained_angle_deg"]
     from magjax.data.beat2 import load_motion
 
     outputs = report["stage2"]["outputs"]
@@ -62,8 +63,8 @@ def test_demo_runs_end_to_end_and_stage2_follows_the_audio(tmp_path):
     still, truth = rows["mean pose (training mean, held still)"], rows["ground truth"]
     assert truth["fgd"] < 1e-6 < still["fgd"]
     assert mag["wrist_loudness_r"] > 0.25 and mag["wrist_loudness_r"] > shuffled["wrist_loudness_r"] + 0.25
-    assert mag["fgd"] < 0.6 * still["fgd"]
-    assert mag["bc"] > shuffled["bc"]
+    assert mag["fgd"] < 0.4 * still["fgd"]
+    assert 0.0 < mag["bc"] < 1.0 and mag["diversity"] > 0.5 * truth["diversity"]  # 5.75 vs 6.86 (3.7 with the 300-step stage 1)
     import imageio_ffmpeg
 
     frames, seconds = imageio_ffmpeg.count_frames_and_secs(report["video"]["path"])

@@ -154,7 +154,7 @@ def evaluate(checkpoint: str, cache_path: str, *, split: str = "test", evaluator
         extra["reconstruction"] = reconstruction_report(task, params, cache, split)
         rows.append(Row("reconstruction (this stage-1 checkpoint)", [[_reconstruct(task, params, s.motion)] for s in test]))
     if controls:
-        rows += _baselines(corpus, test, seed)
+        rows += _baselines(corpus, test, seed, samples)
     rows.append(gt)
 
     gt_feats = np.concatenate([fgd_net(_fgd_input(m[0], es)) for m in gt.motions])
@@ -195,7 +195,10 @@ def _reconstruct(task, params, motion):
     return np.asarray(rot6d_to_axis_angle(rot6d)).reshape(n, 165)
 
 
-def _baselines(corpus, test, seed) -> list[Row]:
+def _baselines(corpus, test, seed, samples: int = 1) -> list[Row]:
+    """The still training mean pose, and random 64-frame windows of training motion strung together to each
+    test sequence's length, ``samples`` independent draws per sequence (as many as the method's samples, so
+    both rows pool the same number of frames into FGD: its estimate's bias falls with the pool's size)."""
     train = [s.motion.poses for s in corpus.sequences("train", audio=False, text=False)]
     r6 = np.concatenate([rot6d_of(p) for p in train])
     from magjax.geometry import rot6d_to_axis_angle, rot6d_to_matrix, matrix_to_rot6d
@@ -203,15 +206,17 @@ def _baselines(corpus, test, seed) -> list[Row]:
     mean_r6 = np.asarray(matrix_to_rot6d(rot6d_to_matrix(r6.mean(0))))  # Gram-Schmidt back onto SO(3)
     mean_pose = np.asarray(rot6d_to_axis_angle(mean_r6)).reshape(165)
     rng = np.random.default_rng(seed)
-    windows = []
-    for s in test:
+
+    def strung(num_frames):
         out, n = [], 0
-        while n < s.num_frames:
+        while n < num_frames:
             src = train[rng.integers(len(train))]
             a = rng.integers(0, max(len(src) - 64, 1))
             out.append(src[a : a + 64])
             n += len(out[-1])
-        windows.append([np.concatenate(out)[: s.num_frames]])
+        return np.concatenate(out)[:num_frames]
+
+    windows = [[strung(s.num_frames) for _ in range(samples)] for s in test]
     return [Row("mean pose (training mean, held still)", [[np.tile(mean_pose, (s.num_frames, 1))] for s in test]),
             Row("random training windows (64 frames, strung together)", windows)]
 
