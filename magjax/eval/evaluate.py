@@ -18,7 +18,8 @@ Protocol (EMAGE's, beat2_emage.md sections 5-6):
 
 Controls (``controls=True``) add rows that tell whether the model listens: the same model on the audio
 shuffled in 1-s blocks (scored against the true audio), the training mean pose held still, and random
-windows of training motion strung together to the test lengths.
+windows of training motion strung together to the test lengths (as many draws per sequence as the
+method has samples; their FGD varies with the draw, so compare over several seeds).
 """
 
 from __future__ import annotations
