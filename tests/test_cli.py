@@ -64,7 +64,7 @@ def test_demo_runs_end_to_end_and_stage2_follows_the_audio(tmp_path):
     assert truth["fgd"] < 1e-6 < still["fgd"]
     assert mag["wrist_loudness_r"] > 0.25 and mag["wrist_loudness_r"] > shuffled["wrist_loudness_r"] + 0.25
     assert mag["fgd"] < 0.4 * still["fgd"]
-    assert 0.0 < mag["bc"] < 1.0 and mag["diversity"] > 0.5 * truth["diversity"]  # 5.75 vs 6.86 (3.7 with the 300-step stage 1)
+    assert 0.0 < mag["bc"] < 1.0 and mag["diversity"] > 0.5 * truth["diversity"]  # 5.75 vs 6.86 (2.7 on the 300-step stage 1)
     import imageio_ffmpeg
 
     frames, seconds = imageio_ffmpeg.count_frames_and_secs(report["video"]["path"])
