@@ -143,6 +143,8 @@ def test_random_window_baseline_draws_real_windows_as_many_times_as_the_method_s
     corpus = Beat2Corpus(str(tiny_corpus))
     test = [corpus.load(i) for i in corpus.ids("test")]
     train = [s.motion.poses for s in corpus.sequences("train", audio=False, text=False)]
+    windows_of = lambda p: np.lib.stride_tricks.sliding_window_view(p, (64, 165))[:, 0]  # [N, 64, 165]
+    train_windows = [windows_of(p) for p in train if len(p) >= 64]
     still, windows = _baselines(corpus, test, seed=0, samples=3)
     assert [len(m) for m in still.motions] == [1] * len(test)
     for draws, s in zip(windows.motions, test):
@@ -151,7 +153,6 @@ def test_random_window_baseline_draws_real_windows_as_many_times_as_the_method_s
         for d in draws:  # every 64-frame piece is a window of some training sequence
             for a in range(0, s.num_frames - 63, 64):
                 piece = d[a : a + 64]
-                windows_of = lambda p: np.lib.stride_tricks.sliding_window_view(p, (64, 165))[:, 0]  # [N, 64, 165]
-                assert any((windows_of(p) == piece).all((1, 2)).any() for p in train if len(p) >= 64)
+                assert any((w == piece).all((1, 2)).any() for w in train_windows)
     one = _baselines(corpus, test, seed=0, samples=1)[1]
     np.testing.assert_array_equal(one.motions[0][0], windows.motions[0][0])  # the first draw does not depend on samples
