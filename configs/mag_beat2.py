@@ -15,6 +15,12 @@ Add ",tiny" for the CPU size (width 64, 1+1 blocks, head 64 x 2, batch 16, 300 s
 token attention of +-4 frames: with full attention the tiny model memorised training windows instead of
 reading its neighbours; BENCHMARKS.md "Does stage 2 listen"; lr 3e-3 rather than 1e-3: at 800 steps
 diffusion loss 0.118 vs 0.154, generated tokens' frame-to-frame change 0.97 vs 1.31 (data 0.55), "Stage 2's jitter").
+
+Every variant trains 30% of its windows without their words (``stage2.text_drop=0.3``; the paper does not
+say): generation without a TextGrid or transcript feeds "no words", which a model trained with words
+always present never saw. The tiny model at 10 000 steps without it: FGD x10 0.061 with words, 0.365
+without; with it: 0.057 and 0.054, and its beats line up with the true audio better (BC gap over the
+phrase-shuffled control +0.035 vs +0.014; BENCHMARKS.md, "The shuffled-audio control").
 """
 
 import ml_collections
@@ -54,7 +60,7 @@ def get_config(arg=None):
         "variant": ",".join(names),
         "use_hubert": row != "no_hubert" and not tiny,
         "model": from_dataclass(model).to_dict(),
-        "stage2": from_dataclass(MMAGTrainConfig()).to_dict(),
+        "stage2": from_dataclass(MMAGTrainConfig(text_drop=0.3)).to_dict(),
         "optim": from_dataclass(optim).to_dict(),
         "train": from_dataclass(train).to_dict(),
     })

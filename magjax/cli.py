@@ -292,7 +292,7 @@ def cmd_evaluate(args, overrides) -> int:
     scfg = _sampler_config(args)
     t0 = time.perf_counter()
     report = evaluate(args.checkpoint, args.data, split=args.split, evaluator=args.evaluator, samples=args.samples, sampler=scfg,
-                      setting_name=args.setting, controls=args.controls, seed=args.seed, progress=not args.no_progress)
+                      setting_name=args.setting, controls=args.controls, shuffle=args.shuffle, seed=args.seed, progress=not args.no_progress)
     report["seconds"] = round(time.perf_counter() - t0, 1)
     paths = write_report(report, args.out or os.path.join(args.checkpoint, "evaluation"))
     print(format_table(report))
@@ -498,8 +498,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--split", default="test", help="split to evaluate (default test)")
     p.add_argument("--samples", type=int, default=1, help="samples per sequence (BC averaged; all samples enter FGD and Diversity)")
     p.add_argument("--setting", choices=("beat2", "show"), default="beat2", help="beat2 (EMAGE) or show (TalkSHOW: upper body + hands, BC sigma 0.5)")
-    p.add_argument("--controls", action="store_true", help="add rows: shuffled audio, mean pose, random training windows (drawn --samples times)")
-    p.add_argument("--seed", type=int, default=0, help="sampling seed (also draws the random windows of --controls)")
+    p.add_argument("--controls", action="store_true", help="add rows: the same model on shuffled audio and words (scored against the true "
+                   "audio), mean pose, random training windows (drawn --samples times)")
+    p.add_argument("--shuffle", choices=("phrases", "seconds"), default="phrases",
+                   help="how --controls shuffles: phrases (cut in the pauses, every phrase moved; default) or 1-s blocks")
+    p.add_argument("--seed", type=int, default=0, help="sampling seed (also draws the shuffle and the random windows of --controls)")
     _add_sampler_args(p)
     p.add_argument("--out", help="output folder (default CHECKPOINT/evaluation)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -347,7 +347,7 @@ def check_train(seed: int) -> list[Result]:
     fusion = FusionConfig(width=16, low_dim=5, hubert_dim=6, text=True, vocab_size=20, text_dim=8, heads=2, local_window=3)
     mcfg = MMAGConfig(token_dim=3 * vcfg.vae.code_dim, length=16, width=24, enc_depth=1, dec_depth=1, heads=3, buffer=2,
                       num_speakers=3, fusion=fusion, diffloss=DiffLossConfig(width=16, depth=2, learn_sigma=True), attn_window=4)
-    mtask = MMAGTask(mcfg, MMAGTrainConfig(diffusion_mul=2, cond_drop=0.3, seed_frames=2), vtask, vae_params,
+    mtask = MMAGTask(mcfg, MMAGTrainConfig(diffusion_mul=2, cond_drop=0.3, text_drop=0.5, seed_frames=2), vtask, vae_params,
                     latent_scale=rng.uniform(0.5, 3.0, mcfg.token_dim), latent_shift=rng.normal(size=mcfg.token_dim) * 0.1,
                     feature_shift=rng.normal(size=fusion.low_dim), feature_scale=rng.uniform(0.2, 2.0, fusion.low_dim))
     batches = [{**{p: b[p] for p in vcfg.parts}, "mfcc": rng.normal(size=(4, 16, 3)).astype(np.float32),

@@ -32,7 +32,7 @@ def main(argv=None) -> int:
     from magjax.body import default_body_model, forward_kinematics
     from magjax.data.beat2 import Beat2Corpus, Motion
     from magjax.data.cache import FeatureCache
-    from magjax.eval.evaluate import shuffle_seconds
+    from magjax.eval.shuffle import shuffle_seconds
     from magjax.eval.metrics import audio_beats, beat_consistency, joint_speed
     from magjax.generate import Generator, parts_to_poses
     from magjax.train.checkpoint import find_checkpoints

@@ -31,13 +31,13 @@ def test_errors_are_one_line_with_exit_2(tmp_path, capsys):
 def test_demo_runs_end_to_end_and_stage2_follows_the_audio(tmp_path):
     """README command 1's job, whole (``magjax demo``: 12-min synthetic corpus, stage 1 1500 steps, stage 2 800
     steps, FGD evaluator, ``evaluate --controls``, a 30-s video with sound), and issue 5's evidence that the
-    tiny stage 2 listens (BENCHMARKS.md, "Stage 1 was the ceiling" and "Does stage 2 listen?"): hands rise
-    with loudness as in the data (wrist-loudness r 0.57 vs 0.39 in the ground truth, session 7), the same
-    model on audio shuffled in 1-s blocks loses it (+0.03), and FGD is far below the still mean pose's (0.094
-    vs 0.477 x10). Stage 1 must be past the hands VAE's plateau (0.80 deg/joint at 1500 steps; 2.75 at the
-    300 steps used until session 7, which capped stage 2's FGD). BC is reported, not asserted: on this test
-    split (4 x 30 s) the 800-step model's gap over shuffled audio is +0.06 x10 with one sample and -0.08
-    with four, within the noise (sessions 6-7 measured it on test + val with 16 rounds)."""
+    tiny stage 2 listens (BENCHMARKS.md, "Stage 1 was the ceiling", "The shuffled-audio control" and "Does
+    stage 2 listen?"): hands rise with loudness as in the data (wrist-loudness r 0.57 vs 0.39 in the ground
+    truth), the same model on its audio and words shuffled by phrase loses it (+0.04), and FGD is far below
+    the still mean pose's (0.094 vs 0.477 x10). Stage 1 must be past the hands VAE's plateau (0.80 deg/joint
+    at 1500 steps; 2.75 at the 300 steps used until session 7, which capped stage 2's FGD). BC is reported,
+    not asserted: at 800 steps its gap over the phrase-shuffled control is +0.005 +- 0.005 on test + val
+    (4 samples), within the noise; the 10 000-step model's is in BENCHMARKS.md."""
     out = tmp_path / "demo"
     # a child process, as README command 1 runs it (without the suite's 8 fake devices)
     demo = lambda: subprocess.run([sys.executable, "-m", "magjax", "demo", "--out", str(out)], capture_output=True, text=True,
@@ -59,7 +59,7 @@ def test_demo_runs_end_to_end_and_stage2_follows_the_audio(tmp_path):
     assert load_motion(outputs[0]).num_frames == 900  # 30 s of test audio -> 30 s of motion
     rows = report["evaluation"]["rows"]
     assert len(rows) == 5 and "FGD x10" in first and "| MAG (this checkpoint) |" in first  # the table is printed
-    mag, shuffled = rows["MAG (this checkpoint)"], rows["same model, audio shuffled in 1-s blocks"]
+    mag, shuffled = rows["MAG (this checkpoint)"], rows["same model, audio and words shuffled by phrase"]
     still, truth = rows["mean pose (training mean, held still)"], rows["ground truth"]
     assert truth["fgd"] < 1e-6 < still["fgd"]
     assert mag["wrist_loudness_r"] > 0.25 and mag["wrist_loudness_r"] > shuffled["wrist_loudness_r"] + 0.25

@@ -205,6 +205,8 @@ def test_evaluator_trains_and_evaluate_prints_the_table(stage2, tmp_path, capsys
     report = json.loads((out / "evaluation.json").read_text())
     by = {r["name"].split(" (")[0].split(",")[0]: r for r in report["rows"]}
     assert set(by) == {"MAG", "same model", "mean pose", "random training windows 64 frames", "ground truth"} or len(by) == 5
+    assert report["rows"][1]["name"] == "same model, audio and words shuffled by phrase"
+    assert len(report["shuffle"]) == len(report["sequences"]) and set(report["shuffle"]) <= {"phrases", "seconds"}
     gt, still = report["rows"][-1], next(r for r in report["rows"] if r["name"].startswith("mean pose"))
     assert abs(gt["fgd"]) < 1e-6 and still["fgd"] > 1e-4  # FGD of the test set with itself is 0; a still pose is far
     assert still["bc"] == 0.0 and still["diversity"] == 0.0  # no motion: no beats, no spread
@@ -362,3 +364,36 @@ def test_audio_features_are_standardised_per_dimension(stage2):
     with pytest.raises(ValueError, match="feature_shift"):
         build_task(ml_collections.ConfigDict(meta["config"]["config"]), cache, eff["vae"], latent_scale=eff["latent_scale"],
                    feature_shift=[0.0, 1.0], feature_scale=1.0)
+
+
+def test_text_drop_trains_some_windows_without_their_words(stage2):
+    """``text_drop``: the drawn rows see "no transcript" (every frame PAD, what generation without
+    --textgrid / --transcript feeds), exactly as if their words were PAD; the other draws do not change."""
+    import dataclasses
+
+    from magjax.data.cache import FeatureCache
+    from magjax.data.loader import WindowSource
+    from magjax.features.text import PAD
+    from magjax.generate import Generator
+
+    gen = Generator.load(str(stage2 / "mmag"))
+    task = gen.task
+    src = WindowSource(FeatureCache(str(stage2 / "cache")), "train", task.fields)
+    batch = {k: jnp.asarray(v) for k, v in src.read(np.arange(4)).items()}
+    assert (np.asarray(batch["word_ids"]) != PAD).any()
+    key, b, l = jax.random.key(5), 4, task.cfg.length
+
+    def draws(rate, rows=b):
+        task.tcfg = dataclasses.replace(task.tcfg, text_drop=rate)
+        return task.draws(key, rows, l)
+
+    off, on = draws(0.0), draws(1.0)
+    assert not np.asarray(off["text_drop"]).any() and np.asarray(on["text_drop"]).all()
+    for k in ("mask", "drop", "t", "noise"):  # the option adds a draw without moving the others
+        np.testing.assert_array_equal(np.asarray(off[k]), np.asarray(on[k]))
+    assert 0.2 < np.asarray(draws(0.3, rows=400)["text_drop"]).mean() < 0.4
+    jitted = jax.jit(lambda bt, d: task.loss_with_draws(gen.params, task.frozen, bt, d)[0])  # one compile, four calls
+    loss = lambda bt, d: float(jitted(bt, d))
+    unworded = dict(batch, word_ids=jnp.full_like(batch["word_ids"], PAD))
+    assert loss(batch, on) == pytest.approx(loss(unworded, off), rel=1e-6)
+    assert loss(batch, on) != pytest.approx(loss(batch, off), rel=1e-4)

@@ -110,7 +110,7 @@ def test_onsets_are_the_accents_and_the_motion_beats_on_them(tmp_path):
     """The audio's onsets are sparse (the pitch accents, ~2 per second, not every syllable) and the ground-truth
     motion's beats sit on them: BC against its own audio clearly beats BC against the same audio shuffled
     in 1-s blocks (measured on the default corpus: 0.713 vs 0.639; the corpus before accents: 0.634 vs 0.599)."""
-    from magjax.eval.evaluate import shuffle_seconds
+    from magjax.eval.shuffle import shuffle_seconds
     from magjax.eval.metrics import audio_beats, beat_consistency, joint_speed
 
     root = tmp_path / "c"

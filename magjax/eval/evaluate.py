@@ -17,7 +17,8 @@ Protocol (EMAGE's, beat2_emage.md sections 5-6):
   upper-body and hand joints, FGD on rot6d with the lower body and root set to identity.
 
 Controls (``controls=True``) add rows that tell whether the model listens: the same model on the audio
-shuffled in 1-s blocks (scored against the true audio), the training mean pose held still, and random
+and its words shuffled by phrase (or in 1-s blocks, ``shuffle="seconds"``; ``magjax.eval.shuffle``), scored
+against the true audio, the training mean pose held still, and random
 windows of training motion strung together to the test lengths (as many draws per sequence as the
 method has samples; their FGD varies with the draw, so compare over several seeds).
 """
@@ -32,6 +33,10 @@ import numpy as np
 
 from magjax.body import default_body_model, forward_kinematics
 from magjax.errors import DataError, ModelFileError
+from magjax.eval.shuffle import shuffle as shuffle_audio
+
+# the control row's name for each ``shuffle``
+SHUFFLED_ROW = {"phrases": "same model, audio and words shuffled by phrase", "seconds": "same model, audio and words shuffled in 1-s blocks"}
 
 TABLE_SCALE = {"fgd": 10.0, "bc": 10.0, "diversity": 1.0}  # published tables (EMAGE, MAG): FGD x10, BC x10
 
@@ -76,13 +81,6 @@ def _fgd_input(poses, es: EvalSetting) -> np.ndarray:
     return r.reshape(len(r), -1)
 
 
-def shuffle_seconds(audio: np.ndarray, sr: int = 16000, seed: int = 0) -> np.ndarray:
-    """The audio cut in 1-s blocks and put back in a random order (the tail stays at the end)."""
-    blocks = [audio[i : i + sr] for i in range(0, len(audio) - sr + 1, sr)]
-    order = np.random.default_rng(seed).permutation(len(blocks))
-    return np.concatenate([blocks[i] for i in order] + [audio[len(blocks) * sr :]])
-
-
 @dataclasses.dataclass
 class Row:
     name: str
@@ -92,7 +90,8 @@ class Row:
 
 # ------------------------------------------------------------------------------------------ main
 def evaluate(checkpoint: str, cache_path: str, *, split: str = "test", evaluator: str | None = None, samples: int = 1,
-             sampler=None, setting_name: str = "beat2", controls: bool = False, seed: int = 0, progress: bool = False) -> dict:
+             sampler=None, setting_name: str = "beat2", controls: bool = False, shuffle: str = "phrases", seed: int = 0,
+             progress: bool = False) -> dict:
     """Metrics of ``checkpoint`` on ``split`` of the cache's corpus; returns the report dict (see ``write_report``)."""
     from tqdm import tqdm
 
@@ -104,6 +103,8 @@ def evaluate(checkpoint: str, cache_path: str, *, split: str = "test", evaluator
     from magjax.train.fgd_task import load_evaluator
 
     es = setting(setting_name)
+    if shuffle not in SHUFFLED_ROW:
+        raise ValueError(f"unknown shuffle {shuffle!r} for the control: use {' or '.join(SHUFFLED_ROW)}")
     cache = FeatureCache(cache_path)
     root = cache.manifest.get("selection", {}).get("root")
     if not root or not os.path.isdir(root):
@@ -136,13 +137,15 @@ def evaluate(checkpoint: str, cache_path: str, *, split: str = "test", evaluator
         gen = Generator.load(checkpoint)
         sampler = sampler or SamplerConfig()
         method = Row("MAG (this checkpoint)", [])
-        shuffled = Row("same model, audio shuffled in 1-s blocks", [], "true audio")
+        shuffled = Row(SHUFFLED_ROW[shuffle], [], "true audio")
+        extra["shuffle"] = []  # per sequence: how its control was cut (phrases fall back to seconds)
         for s in tqdm(test, desc="generate", unit="seq", disable=not progress):
             method.motions.append([gen.generate(s.audio, speaker=s.speaker.index, words=s.words, seed=seed + k, sampler=sampler).poses
                                    for k in range(samples)])
             if controls:
-                a = shuffle_seconds(s.audio)
-                shuffled.motions.append([gen.generate(a, speaker=s.speaker.index, words=None, seed=seed + k, sampler=sampler).poses
+                a, words, used = shuffle_audio(s.audio, s.words, how=shuffle, seed=seed)
+                extra["shuffle"].append(used)
+                shuffled.motions.append([gen.generate(a, speaker=s.speaker.index, words=words, seed=seed + k, sampler=sampler).poses
                                          for k in range(samples)])
         rows.append(method)
         if controls:

@@ -174,7 +174,8 @@ class MMAG(nn.Module):
 def training_loss(model: MMAG, vae, diffusion, batch: dict, draws: dict, *, parts, latent_scale, diffusion_mul: int,
                   latent_shift=0.0, feature_shift=0.0, feature_scale=1.0):
     """Stage 2's loss (MAR's recipe) with the step's randomness given (``MMAGTask.draws``' layout: ``mask``
-    [B, L] bool, ``drop`` [B] bool, ``t`` [B*L*mul] long, ``noise`` [B*L*mul, C]): frozen VAE latents
+    [B, L] bool, ``drop`` [B] bool, ``text_drop`` [B] bool (optional: words of those rows replaced by PAD),
+    ``t`` [B*L*mul] long, ``noise`` [B*L*mul, C]): frozen VAE latents
     (``(encoder means - latent_shift) * latent_scale``, floats or [C]), the low-level audio features
     standardised (``(cat(mfcc, onset_amp) - feature_shift) * feature_scale``), the transformer, rows repeated
     ``diffusion_mul`` times, the diffusion loss of the head (``diffusion``: ``TorchDiffusion``) averaged over the hidden tokens."""
@@ -185,7 +186,10 @@ def training_loss(model: MMAG, vae, diffusion, batch: dict, draws: dict, *, part
     b, l = x.shape[:2]
     low = torch.cat([batch["mfcc"], batch["onset_amp"]], -1)
     low = (low - torch.as_tensor(feature_shift, dtype=low.dtype)) * torch.as_tensor(feature_scale, dtype=low.dtype)
-    cond = model.condition(low, batch.get("hubert"), batch.get("word_ids"))
+    words = batch.get("word_ids")
+    if words is not None and "text_drop" in draws:
+        words = torch.where(draws["text_drop"][:, None], torch.zeros_like(words), words)  # PAD = 0 (EMAGE's vocabulary)
+    cond = model.condition(low, batch.get("hubert"), words)
     z = model(x, draws["mask"], cond, batch["speaker"], draws["drop"])
     rows = lambda a: torch.repeat_interleave(a.reshape(b * l, -1), diffusion_mul, dim=0)
     x0, zr, m = rows(x), rows(z), rows(draws["mask"].float())[:, 0]

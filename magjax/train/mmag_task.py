@@ -18,6 +18,7 @@ import numpy as np
 
 from magjax.data.cache import FeatureCache
 from magjax.diffusion import Diffusion
+from magjax.features.text import PAD
 from magjax.masking import training_mask
 from magjax.models.mar import MMAG, MMAGConfig
 from magjax.models.motion_vae import MTAVAE
@@ -30,6 +31,10 @@ class MMAGTrainConfig:
       diffusion_steps, schedule: the training diffusion (MAR: 1000, cosine).
       diffusion_mul: repeats of each token row with independent t and noise (MAR: 4).
       cond_drop: probability of dropping speaker and audio-text conditioning (CFG; MAR: 0.1).
+      text_drop: probability that a training window's words are replaced by "no transcript" (every frame
+        PAD, what generation without ``--textgrid`` / ``--transcript`` feeds), independently of
+        ``cond_drop``; 0 (the default, and the paper) trains with words always present, so audio-only
+        generation is an input the model never saw (BENCHMARKS.md, "The shuffled-audio control").
       seed_frames: leading frames that stay visible (the long-form protocol's 4).
       mask_schedule: "truncnorm" (MAR, rates in [mask_min, 1]) or "cosine" (MaskGIT).
       latent_norm: "dim" (default): every latent dimension standardised (its training mean and std);
@@ -47,6 +52,7 @@ class MMAGTrainConfig:
     schedule: str = "cosine"
     diffusion_mul: int = 4
     cond_drop: float = 0.1
+    text_drop: float = 0.0
     seed_frames: int = 4
     mask_schedule: str = "truncnorm"
     mask_min: float = 0.7
@@ -114,11 +120,14 @@ class MMAGTask:
 
     def draws(self, key, b: int, l: int) -> dict:
         """The step's randomness, drawn from ``key``: ``mask`` [B, L] bool (True = hidden), ``drop`` [B] bool
-        (condition dropped), ``t`` [B*L*mul] int and ``noise`` [B*L*mul, C] for the repeated token rows."""
+        (condition dropped), ``text_drop`` [B] bool (words replaced by PAD), ``t`` [B*L*mul] int and
+        ``noise`` [B*L*mul, C] for the repeated token rows."""
         k_mask, k_drop, k_t, k_noise = jax.random.split(key, 4)
+        k_text = jax.random.fold_in(key, 4)  # folded in, so that the other draws are those of runs before the option
         n = b * l * self.tcfg.diffusion_mul
         return {"mask": training_mask(k_mask, b, l, self.tcfg.seed_frames, self.tcfg.mask_schedule, self.tcfg.mask_min),
                 "drop": jax.random.uniform(k_drop, (b,)) < self.tcfg.cond_drop,
+                "text_drop": jax.random.uniform(k_text, (b,)) < self.tcfg.text_drop,
                 "t": jax.random.randint(k_t, (n,), 0, self.diffusion.num_steps),
                 "noise": jax.random.normal(k_noise, (n, self.cfg.token_dim))}
 
@@ -133,7 +142,10 @@ class MMAGTask:
         b, l, c = x.shape
         mask, drop, t, noise = draws["mask"], draws["drop"], draws["t"], draws["noise"]
         apply = lambda *a, **k: self.model.apply({"params": params}, *a, **k)
-        cond = apply(*self.audio_text(batch), method=MMAG.condition)
+        low, hubert, words = self.audio_text(batch)
+        if words is not None:
+            words = jnp.where(draws["text_drop"][:, None], PAD, words)
+        cond = apply(low, hubert, words, method=MMAG.condition)
         z = apply(x, mask, cond, batch["speaker"], drop)
         mul = self.tcfg.diffusion_mul
         rows = lambda a: jnp.repeat(a.reshape(b * l, -1), mul, axis=0)
