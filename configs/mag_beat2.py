@@ -20,7 +20,8 @@ Every variant trains 30% of its windows without their words (``stage2.text_drop=
 say): generation without a TextGrid or transcript feeds "no words", which a model trained with words
 always present never saw. The tiny model at 10 000 steps without it: FGD x10 0.061 with words, 0.365
 without; with it: 0.057 and 0.054, and its beats line up with the true audio better (BC gap over the
-phrase-shuffled control +0.035 vs +0.014; BENCHMARKS.md, "The shuffled-audio control").
+phrase-shuffled control on 32 held-out sequences +0.029 +- 0.008 vs +0.013 +- 0.008; BENCHMARKS.md, "The
+shuffled-audio control").
 """
 
 import ml_collections

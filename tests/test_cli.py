@@ -33,11 +33,12 @@ def test_demo_runs_end_to_end_and_stage2_follows_the_audio(tmp_path):
     steps, FGD evaluator, ``evaluate --controls``, a 30-s video with sound), and issue 5's evidence that the
     tiny stage 2 listens (BENCHMARKS.md, "Stage 1 was the ceiling", "The shuffled-audio control" and "Does
     stage 2 listen?"): hands rise with loudness as in the data (wrist-loudness r 0.57 vs 0.39 in the ground
-    truth), the same model on its audio and words shuffled by phrase loses it (+0.04), and FGD is far below
-    the still mean pose's (0.094 vs 0.477 x10). Stage 1 must be past the hands VAE's plateau (0.80 deg/joint
-    at 1500 steps; 2.75 at the 300 steps used until session 7, which capped stage 2's FGD). BC is reported,
-    not asserted: at 800 steps its gap over the phrase-shuffled control is +0.005 +- 0.005 on test + val
-    (4 samples), within the noise; the 10 000-step model's is in BENCHMARKS.md."""
+    truth), the same model on its audio and words shuffled by phrase loses it (+0.02), and FGD is far below
+    the still mean pose's (0.105 vs 0.477 x10). Stage 1 must be past the hands VAE's plateau (0.80 deg/joint
+    at 1500 steps; 2.75 at the 300 steps used until session 7, which capped stage 2's FGD). BC is
+    asserted on 56 held-out sequences (``held_out_bc_gap``): motion from the true audio and words beats motion
+    from the same audio and words shuffled by phrase (+0.010 +- 0.005 at 800 steps; +0.029 +- 0.008 at 10 000,
+    BENCHMARKS.md, "The shuffled-audio control"). The demo's own 4 test sequences are too few to show it."""
     out = tmp_path / "demo"
     # a child process, as README command 1 runs it (without the suite's 8 fake devices)
     demo = lambda: subprocess.run([sys.executable, "-m", "magjax", "demo", "--out", str(out)], capture_output=True, text=True,
@@ -70,8 +71,45 @@ def test_demo_runs_end_to_end_and_stage2_follows_the_audio(tmp_path):
     frames, seconds = imageio_ffmpeg.count_frames_and_secs(report["video"]["path"])
     assert frames == 900 and report["video"]["audio"]
     assert pathlib.Path(report["video"]["still"]).stat().st_size > 1000
+    gaps = held_out_bc_gap(out / "data", out / "runs" / "mmag", tmp_path / "more")
+    assert len(gaps) == 56 and gaps.mean() > 0.0, gaps.mean()  # +0.0099 +- 0.0047, 34 of 56 > 0, on cpu-2c
     res = demo()
     assert res.returncode == 0 and "(reused)" in res.stdout
+
+
+def held_out_bc_gap(root, checkpoint, more, minutes: float = 9.0):
+    """Mean over held-out sequences of BC(motion from the true audio and words) - BC(motion from the same
+    audio and words shuffled by phrase), both against the true audio, one sample each (seed 0). The corpus
+    of the demo's seed with ``minutes`` per speaker repeats the demo's six clips per speaker and adds more
+    for the same speakers and styles, never trained on: with the demo's val and test clips, 4 x 14 = 56 x
+    30 s. Returns the gap of each sequence [N]."""
+    import numpy as np
+
+    from magjax.body import default_body_model, forward_kinematics
+    from magjax.data.beat2 import Beat2Corpus
+    from magjax.data.synthetic import SyntheticConfig, make_synthetic_corpus
+    from magjax.eval.metrics import beat_consistency, joint_speed
+    from magjax.eval.shuffle import shuffle
+    from magjax.generate import Generator
+
+    demo = Beat2Corpus(root)
+    make_synthetic_corpus(more, SyntheticConfig(minutes=minutes))
+    held = Beat2Corpus(more)
+    body = default_body_model()
+    fk = lambda m: np.asarray(forward_kinematics(body, m.poses, m.betas, trans=m.trans))
+    mean_vel = np.mean(np.concatenate([joint_speed(fk(s.motion)) for s in demo.sequences("train", audio=False, text=False)]), axis=0)
+    trained = set(demo.ids("train"))
+    gen = Generator.load(str(checkpoint))
+    gaps = []
+    for i in [i for i in held.ids() if i not in trained]:
+        s = held.load(i)
+        own = gen.generate(s.audio, speaker=s.speaker.index, words=s.words, seed=0)
+        audio, words, _ = shuffle(s.audio, s.words, how="phrases", seed=0)
+        control = gen.generate(audio, speaker=s.speaker.index, words=words, seed=0)
+        bc = [beat_consistency(np.asarray(forward_kinematics(body, m.poses, s.motion.betas)), s.audio, mean_velocity=mean_vel)
+              for m in (own, control)]
+        gaps.append(bc[0] - bc[1])
+    return np.asarray(gaps)
 
 
 def test_python_dash_m_help():

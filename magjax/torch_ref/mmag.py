@@ -5,17 +5,18 @@ condition dropout are inputs, as in the Flax modules."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from magjax.features.text import PAD
 from magjax.models.fusion import FusionConfig
 from magjax.models.layers import sincos_positions
 from magjax.models.mar import MMAGConfig
 from magjax.torch_ref.diffloss import SimpleMLPAdaLN
-import dataclasses
 
 
 class Attention(nn.Module):
@@ -188,7 +189,7 @@ def training_loss(model: MMAG, vae, diffusion, batch: dict, draws: dict, *, part
     low = (low - torch.as_tensor(feature_shift, dtype=low.dtype)) * torch.as_tensor(feature_scale, dtype=low.dtype)
     words = batch.get("word_ids")
     if words is not None and "text_drop" in draws:
-        words = torch.where(draws["text_drop"][:, None], torch.zeros_like(words), words)  # PAD = 0 (EMAGE's vocabulary)
+        words = torch.where(draws["text_drop"][:, None], torch.full_like(words, PAD), words)
     cond = model.condition(low, batch.get("hubert"), words)
     z = model(x, draws["mask"], cond, batch["speaker"], draws["drop"])
     rows = lambda a: torch.repeat_interleave(a.reshape(b * l, -1), diffusion_mul, dim=0)

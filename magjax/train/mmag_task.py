@@ -2,7 +2,8 @@
 
 Per step (all randomness from the step key): encode the window's three parts with the frozen VAE
 (latent means, standardised per dimension by ``latent_shift`` / ``latent_scale``), draw a MAR mask over
-the non-seed frames and condition dropout, run the fusion block (on the audio features standardised by
+the non-seed frames, condition dropout and text dropout (``text_drop``: the window's words replaced by
+"no transcript"), run the fusion block (on the audio features standardised by
 ``feature_shift`` / ``feature_scale``) and the transformer, repeat every token
 ``diffusion_mul`` times with independent (t, noise), and average the diffusion loss over the hidden tokens (paper eq. 5; MAR's
 hybrid loss when the head learns its variance).
