@@ -78,8 +78,8 @@ def test_demo_runs_end_to_end_and_stage2_follows_the_audio(tmp_path):
 
 
 def held_out_bc_gap(root, checkpoint, more, minutes: float = 9.0):
-    """Mean over held-out sequences of BC(motion from the true audio and words) - BC(motion from the same
-    audio and words shuffled by phrase), both against the true audio, one sample each (seed 0). The corpus
+    """BC(motion from the true audio and words) - BC(motion from the same audio and words shuffled by phrase)
+    of each held-out sequence, both against the true audio, one sample each (seed 0). The corpus
     of the demo's seed with ``minutes`` per speaker repeats the demo's six clips per speaker and adds more
     for the same speakers and styles, never trained on: with the demo's val and test clips, 4 x 14 = 56 x
     30 s. Returns the gap of each sequence [N]."""
@@ -95,6 +95,8 @@ def held_out_bc_gap(root, checkpoint, more, minutes: float = 9.0):
     demo = Beat2Corpus(root)
     make_synthetic_corpus(more, SyntheticConfig(minutes=minutes))
     held = Beat2Corpus(more)
+    first = demo.ids("test")[0]  # the premise: the larger corpus repeats the demo's clips
+    assert np.array_equal(held.load(first).audio, demo.load(first).audio)
     body = default_body_model()
     fk = lambda m: np.asarray(forward_kinematics(body, m.poses, m.betas, trans=m.trans))
     mean_vel = np.mean(np.concatenate([joint_speed(fk(s.motion)) for s in demo.sequences("train", audio=False, text=False)]), axis=0)
