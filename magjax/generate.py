@@ -55,7 +55,7 @@ class Generator:
         eff = meta["config"]["effective"]
         cache = FeatureCache(meta["cache"])
         task, _ = build_task(cfg, cache, eff["vae"], latent_scale=eff["latent_scale"], latent_shift=eff.get("latent_shift", 0.0),
-                             feature_shift=eff.get("feature_shift", 0.0), feature_scale=eff.get("feature_scale", 1.0))  # older runs: raw features
+                             feature_shift=eff.get("feature_shift", 0.0), feature_scale=eff.get("feature_scale", 1.0))  # runs without feature_norm: raw features
         sample = _dummy_batch(task)
         tx = make_optimizer(to_dataclass(OptimConfig, cfg.optim))
         abstract = jax.eval_shape(lambda k: TrainState.create(task.init_params(k, sample), tx), jax.random.key(0))

@@ -392,7 +392,7 @@ def bench_parallel(quick: bool) -> list[dict]:
     """The data-parallel train step (jit + NamedSharding on a ``data`` mesh): on 8 devices (fake CPU ones
     here: ``--xla_force_host_platform_device_count=8``, set by this section) it must give the numbers of
     the 1-device step; its time is reported per device count (on one CPU the 8 fake devices share the
-    same 2 cores, so this is a correctness figure, not a speed-up; GPU figures need a lent accelerator)."""
+    same 2 cores, so this is a correctness figure, not a speed-up; GPU figures need an accelerator)."""
     import jax
     import numpy as np
 

@@ -22,9 +22,10 @@ What is in it (deterministic for a seed):
   has its own style: pitch, tempo, gesture size, handedness, beat timing (lag) and sharpness, hand
   shape, sway, body shape.
 
-Corpus version 2 (session 4): accents and beat loops; version 1 had an onset on every syllable and a
-Gaussian stroke per stressed syllable, so BC could barely tell its ground truth's own audio from
-shuffled audio (0.634 vs 0.599; version 2: 0.713 vs 0.639 on the default corpus).
+Onsets fall on pitch accents and phrase starts (~2 per second), and the hands move on loops whose
+slowest point is the accent: BC then separates the ground truth's own audio from shuffled audio (0.713
+vs 0.639 on the default corpus), which it cannot when every syllable has an onset
+(docs/stage2_conditioning.md, section 1).
 
 Because the beats are placed by the audio, a model that listens beats one that ignores the audio.
 """

@@ -6,10 +6,9 @@ Fh HuBERT dims, V vocabulary, E word-vector width.
 ``hgat``: low-level audio (MFCC, onset/amplitude) and HuBERT are each projected to D and fused by local
 attention (low-level queries attend to HuBERT frames within +-``local_window`` frames), the audio stream
 is projected down to D and the word vectors (fastText) up to D, and the sum, with sine-cosine positions
-of the frames (``positions="sincos"``), is merged by self-attention. Without positions (``"none"``, the
-layout of checkpoints from before the option) attention is blind to time order: a frame cannot tell
-that an accent was 5 frames ago, which is what places a gesture's beat on it (BENCHMARKS.md, "Stage 2's
-jitter and timing").
+of the frames (``positions="sincos"``), is merged by self-attention. Without positions (``"none"``, which
+checkpoints without the field load as) attention is blind to time order: a frame cannot tell that an
+accent was 5 frames ago, which is what places a gesture's beat on it.
 ``mlp``: the paper's "without HGAT" ablation, one MLP over the concatenated per-frame features.
 ``hubert_dim = 0`` drops the HuBERT branch; ``text = False`` drops the text branch (the "w/o text" row).
 """

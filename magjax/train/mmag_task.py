@@ -124,7 +124,7 @@ class MMAGTask:
         (condition dropped), ``text_drop`` [B] bool (words replaced by PAD), ``t`` [B*L*mul] int and
         ``noise`` [B*L*mul, C] for the repeated token rows."""
         k_mask, k_drop, k_t, k_noise = jax.random.split(key, 4)
-        k_text = jax.random.fold_in(key, 4)  # folded in, so that the other draws are those of runs before the option
+        k_text = jax.random.fold_in(key, 4)  # folded in: the other draws do not depend on text_drop
         n = b * l * self.tcfg.diffusion_mul
         return {"mask": training_mask(k_mask, b, l, self.tcfg.seed_frames, self.tcfg.mask_schedule, self.tcfg.mask_min),
                 "drop": jax.random.uniform(k_drop, (b,)) < self.tcfg.cond_drop,
