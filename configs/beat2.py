@@ -12,22 +12,14 @@ Variants:
   show       converted SHOW (TalkSHOW) data; root data/show (see magjax make-data show).
 """
 
-from magjax.config import from_dataclass
-from magjax.data.beat2 import Beat2DataConfig
+from magjax.config import OneOf, from_dataclass, parse_arg
+from magjax.data.configs import Beat2DataConfig
 
+COMMAND = "info"
 VARIANTS = ("scott", "all", "synthetic", "show")
+ROOTS = {"scott": "data/beat2", "all": "data/beat2", "synthetic": "data/synthetic", "show": "data/show"}
 
 
 def get_config(arg=None):
-    arg = arg or "scott"
-    if arg == "scott":
-        cfg = Beat2DataConfig(root="data/beat2", speakers=(2,))
-    elif arg == "all":
-        cfg = Beat2DataConfig(root="data/beat2")
-    elif arg == "synthetic":
-        cfg = Beat2DataConfig(root="data/synthetic")
-    elif arg == "show":
-        cfg = Beat2DataConfig(root="data/show")
-    else:
-        raise ValueError(f"unknown variant {arg!r}; variants: {VARIANTS}")
-    return from_dataclass(cfg)
+    a = parse_arg(arg, data=OneOf("scott", VARIANTS))
+    return from_dataclass(Beat2DataConfig(root=ROOTS[a.data], speakers=(2,) if a.data == "scott" else ()))

@@ -1,9 +1,9 @@
 """magjax's own FGD evaluator: EMAGE's AESKConv_240_100 architecture trained on the cache at hand.
 
-Command:   magjax train evaluator [--config configs/fgd_evaluator.py[:tiny]] --data CACHE --workdir W
+Command:   magjax train evaluator --config configs/fgd_evaluator.py[:tiny][,steps=N] --data CACHE --workdir W
 Hardware:  full: one accelerator or a CPU (the network is small); tiny: any 2-core CPU.
-Time:      tiny ~1 min on a 2-core CPU (300 steps).
-Result:    W/checkpoints, W/metrics.jsonl; ``magjax evaluate --evaluator W`` uses it.
+Time:      tiny ~1 min on a 2-core CPU (300 steps); full (50 000 steps) about an hour on a GPU.
+Result:    W/checkpoints, W/metrics.jsonl (reconstruction L1 falls); ``magjax evaluate --evaluator W`` uses it.
 
 The architecture is always EMAGE's (330 -> 240 features per 16 frames), so features stay comparable;
 ``tiny`` only shortens training. For literature-comparable BEAT2 numbers use EMAGE's released weights
@@ -12,27 +12,23 @@ The architecture is always EMAGE's (330 -> 240 features per 16 frames), so featu
 
 import ml_collections
 
-from magjax.config import from_dataclass
-from magjax.models.fgd_encoder import FGDConfig
-from magjax.train.fgd_task import FGDLoss
-from magjax.train.loop import TrainConfig
-from magjax.train.optim import OptimConfig
+from magjax.config import from_dataclass, parse_arg
+from magjax.models.configs import FGDConfig
+from magjax.train.configs import FGDLoss, OptimConfig, TrainConfig
 
+COMMAND = "train evaluator"
 VARIANTS = ("full", "tiny")
 
 
 def get_config(arg=None):
-    names = [a for a in (arg or "full").split(",") if a]
-    if any(n not in VARIANTS for n in names):
-        raise ValueError(f"unknown variant {arg!r}; variants: {VARIANTS}")
-    tiny = "tiny" in names
-    steps = 300 if tiny else 50_000
-    train = TrainConfig(batch_size=16, steps=steps, log_every=25, eval_every=100, ckpt_every=100, eval_batches=2) if tiny \
+    a = parse_arg(arg, full=False, tiny=False, steps=0)
+    steps = a.steps or (300 if a.tiny else 50_000)
+    train = TrainConfig(batch_size=16, steps=steps, log_every=25, eval_every=100, ckpt_every=100, eval_batches=2) if a.tiny \
         else TrainConfig(batch_size=64, steps=steps, log_every=100, eval_every=2000, ckpt_every=2000)
-    optim = OptimConfig(lr=1e-3 if tiny else 3e-4, total_steps=steps, warmup_steps=10 if tiny else 1000,
-                        ema_decay=0.95 if tiny else 0.999)
+    optim = OptimConfig(lr=1e-3 if a.tiny else 3e-4, total_steps=steps, warmup_steps=10 if a.tiny else 1000,
+                        ema_decay=0.95 if a.tiny else 0.999)
     return ml_collections.ConfigDict({
-        "variant": ",".join(names),
+        "variant": arg or "",
         "model": from_dataclass(FGDConfig()).to_dict(),
         "loss": from_dataclass(FGDLoss()).to_dict(),
         "optim": from_dataclass(optim).to_dict(),

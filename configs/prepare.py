@@ -2,36 +2,29 @@
 
 Command:   magjax prepare --data data/synthetic --out cache/synthetic --config configs/prepare.py[:variant]
            [--features hubert --hubert-model DIR] [--features clap --clap-model DIR] [--word-vectors cc.en.300.bin]
-Hardware:  CPU (HuBERT/CLAP use a GPU when torch sees one is not wired yet: CPU only).
-Time:      default on the default synthetic corpus (12 min of audio): ~15 s on a 2-core CPU
-           (motion + MFCC + onset/amplitude + word ids; see BENCHMARKS.md); HuBERT-base adds about
-           0.2-0.3 s per second of audio on that CPU.
+Hardware:  any CPU; HuBERT runs in Flax on whatever device JAX has.
+Time:      the default synthetic corpus (12 min of audio) ~7 s on a 2-core CPU (motion, MFCC, onset and
+           amplitude, word ids); HuBERT-base adds 0.08 s (torch) to 0.14 s (Flax) per second of audio there.
 Result:    manifest.json, vocab.json, train/val/test folders with per-frame features and windows
            (64 frames, stride 20; test sequences whole).
 
 Variants:
-  default    every speaker of the root (BEAT2: pass --config.data.speakers=[2] for EMAGE's speaker 2).
+  default    every speaker of the root.
   scott      BEAT2 speaker 2 only, the protocol of EMAGE's and MAG's tables.
   tiny       tests and --quick demos: window 32, stride 16, 13 MFCCs.
 """
 
 import ml_collections
 
-from magjax.config import from_dataclass
-from magjax.data.beat2 import Beat2DataConfig
-from magjax.data.prepare import PrepareConfig
+from magjax.config import OneOf, from_dataclass, parse_arg
+from magjax.data.configs import Beat2DataConfig, PrepareConfig
 
+COMMAND = "prepare"
 VARIANTS = ("default", "scott", "tiny")
 
 
 def get_config(arg=None):
-    arg = arg or "default"
-    if arg == "default":
-        data, prep = Beat2DataConfig(), PrepareConfig()
-    elif arg == "scott":
-        data, prep = Beat2DataConfig(root="data/beat2", speakers=(2,)), PrepareConfig()
-    elif arg == "tiny":
-        data, prep = Beat2DataConfig(), PrepareConfig(window=32, stride=16, n_mfcc=13)
-    else:
-        raise ValueError(f"unknown variant {arg!r}; variants: {VARIANTS}")
+    a = parse_arg(arg, data=OneOf("default", ("default", "scott")), tiny=False)
+    data = Beat2DataConfig(root="data/beat2", speakers=(2,)) if a.data == "scott" else Beat2DataConfig()
+    prep = PrepareConfig(window=32, stride=16, n_mfcc=13) if a.tiny else PrepareConfig()
     return ml_collections.ConfigDict({"data": from_dataclass(data).to_dict(), "prepare": from_dataclass(prep).to_dict()})

@@ -1,23 +1,24 @@
-"""The ``magjax`` command line. ``magjax <command> --help`` explains each command."""
+"""The ``magjax`` command line: argument parsing over library calls, and what they return printed.
+``magjax <command> --help`` explains each command. The library is imported per command, so ``--help``
+and the light commands start without JAX's import time."""
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
-import json
 import logging
 import os
 import sys
 import time
 
-import numpy as np
-
+from magjax.config import COMMAND_CONFIGS
+from magjax.conventions import FPS
 from magjax.errors import MagjaxError
 
 log = logging.getLogger("magjax")
 
 
-def _add_config_args(p: argparse.ArgumentParser, default: str | None) -> None:
+def _add_config_args(p: argparse.ArgumentParser, command: str, variant: str = "") -> None:
+    default = COMMAND_CONFIGS[command][0] + (f":{variant}" if variant else "")
     p.add_argument("--config", default=default, help=f"config file[:variant] (default: {default})")
 
 
@@ -32,7 +33,7 @@ def _add_sampler_args(p: argparse.ArgumentParser) -> None:
 
 
 def _sampler_config(args):
-    from magjax.sampling import SamplerConfig
+    from magjax.generation.sampling import SamplerConfig
 
     return SamplerConfig(num_iter=args.num_iter, diffusion_steps=str(args.steps), cfg=args.cfg, temperature=args.temperature,
                          method=args.method, eta=args.eta, clip_x0=args.clip_x0)
@@ -68,19 +69,15 @@ def _print_table(rows: list[dict]) -> None:
 # ----------------------------------------------------------------------------------------- make-data
 def cmd_make_data_synthetic(args, overrides) -> int:
     from magjax.config import load_config, to_dataclass
-    from magjax.data.synthetic import SyntheticConfig, make_synthetic_corpus
+    from magjax.data.configs import SyntheticConfig
+    from magjax.data.synthetic import make_synthetic_corpus
 
-    cfg = load_config(args.config, overrides)
-    for name in ("seed", "speakers", "minutes"):
-        if getattr(args, name) is not None:
-            cfg[name] = type(cfg[name])(getattr(args, name))
-    scfg = to_dataclass(SyntheticConfig, cfg)
+    flags = [f"--config.{k}={getattr(args, k)}" for k in ("seed", "speakers", "minutes") if getattr(args, k) is not None]
+    cfg = load_config(args.config, [*overrides, *flags], command="make-data synthetic")
     t0 = time.perf_counter()
-    info = make_synthetic_corpus(args.out, scfg)
-    print(
-        f"wrote a synthetic BEAT2-format corpus (not BEAT2) to {info['root']}: {info['sequences']} sequences, "
-        f"{info['seconds'] / 60:.1f} min, speakers {', '.join(info['speakers'])} in {time.perf_counter() - t0:.1f} s"
-    )
+    info = make_synthetic_corpus(args.out, to_dataclass(SyntheticConfig, cfg))
+    print(f"wrote a synthetic BEAT2-format corpus (not BEAT2) to {info['root']}: {info['sequences']} sequences, "
+          f"{info['seconds'] / 60:.1f} min, speakers {', '.join(info['speakers'])} in {time.perf_counter() - t0:.1f} s")
     return 0
 
 
@@ -96,23 +93,12 @@ def cmd_make_data_show(args, overrides) -> int:
 
 # ------------------------------------------------------------------------------------------- prepare
 def cmd_prepare(args, overrides) -> int:
-    from magjax.config import load_config, to_dataclass
-    from magjax.data.beat2 import Beat2DataConfig
-    from magjax.data.prepare import PrepareConfig, prepare
+    from magjax.config import load_config
+    from magjax.data.prepare import configure, prepare
 
-    cfg = load_config(args.config, overrides)
-    cfg.data.root = args.data
-    if args.features:
-        extra = [f.strip() for item in args.features for f in item.split(",") if f.strip()]
-        cfg.prepare.features = tuple(dict.fromkeys(tuple(cfg.prepare.features) + tuple(extra)))
-    for flag, key in (("hubert_model", "hubert_model"), ("hubert_backend", "hubert_backend"), ("clap_model", "clap_model"),
-                      ("word_vectors", "word_vectors")):
-        if getattr(args, flag):
-            cfg.prepare[key] = getattr(args, flag)
-    if args.smplx_model:
-        cfg.data.smplx_model = args.smplx_model
-    data = to_dataclass(Beat2DataConfig, cfg.data)
-    prep = to_dataclass(PrepareConfig, cfg.prepare)
+    data, prep = configure(load_config(args.config, overrides, command="prepare"), args.data, features=args.features or (),
+                           hubert_model=args.hubert_model, hubert_backend=args.hubert_backend, clap_model=args.clap_model,
+                           word_vectors=args.word_vectors, smplx_model=args.smplx_model)
     t0 = time.perf_counter()
     manifest = prepare(data, prep, args.out, progress=not args.no_progress)
     print(f"feature cache {args.out} ({time.perf_counter() - t0:.1f} s): "
@@ -122,177 +108,52 @@ def cmd_prepare(args, overrides) -> int:
 
 
 # --------------------------------------------------------------------------------------------- train
-def cmd_train_vae(args, overrides) -> int:
-    from magjax.config import load_config, to_dataclass
-    from magjax.data.cache import FeatureCache
-    from magjax.models.motion_vae import MTAVAEConfig
-    from magjax.models.vae_losses import LossWeights
-    from magjax.train.loop import TrainConfig, train
-    from magjax.train.optim import OptimConfig
-    from magjax.train.vae_task import MTAVAETask
+TRAIN_METRIC = {"vae": ("loss", "loss"), "mmag": ("loss", "diffusion loss"), "evaluator": ("rec_l1", "reconstruction L1")}
 
-    cfg = load_config(args.config, overrides)
-    cache = FeatureCache(args.data)
-    task = MTAVAETask.for_cache(to_dataclass(MTAVAEConfig, cfg.model), to_dataclass(LossWeights, cfg.loss), cache)
-    tcfg, optim = to_dataclass(TrainConfig, cfg.train), to_dataclass(OptimConfig, cfg.optim)
-    cfg.model.embed_dim = task.cfg.embed_dim  # the width the cache's embedder gave, recorded in checkpoints
+
+def cmd_train(args, overrides) -> int:
+    from magjax.train.runs import train_stage
+
     t0 = time.perf_counter()
-    out = train(task, optim, tcfg, cache, args.workdir, config_json=json.loads(cfg.to_json()), resume=args.resume,
-                init_from=args.init_from, num_devices=args.devices, progress=not args.no_progress,
-                tensorboard=args.tensorboard)
-    m = out["last_metrics"]
-    print(f"{args.workdir}: step {out['step']} ({out['source']}) in {time.perf_counter() - t0:.1f} s; loss {m.get('loss', float('nan')):.4f}"
-          + ("" if not out["stopped_by"] else f"; stopped by {out['stopped_by']}"))
-    return 0
-
-
-def cmd_train_evaluator(args, overrides) -> int:
-    from magjax.config import load_config, to_dataclass
-    from magjax.data.cache import FeatureCache
-    from magjax.models.fgd_encoder import FGDConfig
-    from magjax.train.fgd_task import FGDLoss, FGDTask
-    from magjax.train.loop import TrainConfig, train
-    from magjax.train.optim import OptimConfig
-
-    cfg = load_config(args.config, overrides)
-    cache = FeatureCache(args.data)
-    cache.require(FGDTask.fields, "train")
-    task = FGDTask(to_dataclass(FGDConfig, cfg.model), to_dataclass(FGDLoss, cfg.loss))
-    t0 = time.perf_counter()
-    out = train(task, to_dataclass(OptimConfig, cfg.optim), to_dataclass(TrainConfig, cfg.train), cache, args.workdir,
-                config_json=json.loads(cfg.to_json()), resume=args.resume, init_from=args.init_from, num_devices=args.devices,
-                progress=not args.no_progress, tensorboard=args.tensorboard)
-    m = out["last_metrics"]
-    print(f"{args.workdir}: step {out['step']} ({out['source']}) in {time.perf_counter() - t0:.1f} s; "
-          f"reconstruction L1 {m.get('rec_l1', float('nan')):.4f}" + ("" if not out["stopped_by"] else f"; stopped by {out['stopped_by']}"))
-    return 0
-
-
-def cmd_train_mmag(args, overrides) -> int:
-    from magjax.config import load_config, to_dataclass
-    from magjax.data.cache import FeatureCache
-    from magjax.train.loop import TrainConfig, train
-    from magjax.train.mmag_task import build_task
-    from magjax.train.optim import OptimConfig
-
-    cfg = load_config(args.config, overrides)
-    cache = FeatureCache(args.data)
-    task, effective = build_task(cfg, cache, args.vae)
-    t0 = time.perf_counter()
-    out = train(task, to_dataclass(OptimConfig, cfg.optim), to_dataclass(TrainConfig, cfg.train), cache, args.workdir,
-                config_json={"config": json.loads(cfg.to_json()), "effective": effective}, resume=args.resume,
-                init_from=args.init_from, num_devices=args.devices, progress=not args.no_progress, tensorboard=args.tensorboard)
-    m = out["last_metrics"]
-    print(f"{args.workdir}: step {out['step']} ({out['source']}) in {time.perf_counter() - t0:.1f} s; "
-          f"diffusion loss {m.get('loss', float('nan')):.4f}" + ("" if not out["stopped_by"] else f"; stopped by {out['stopped_by']}"))
+    out = train_stage(args.stage, args.config, args.data, args.workdir, overrides=overrides, vae=getattr(args, "vae", None),
+                      resume=args.resume, init_from=args.init_from, devices=args.devices, progress=not args.no_progress,
+                      tensorboard=args.tensorboard)
+    key, label = TRAIN_METRIC[args.stage]
+    print(f"{args.workdir}: step {out.step} ({out.source}) in {time.perf_counter() - t0:.1f} s; {label} "
+          f"{out.metrics.get(key, float('nan')):.4f}" + ("" if not out.stopped_by else f"; stopped by {out.stopped_by}"))
     return 0
 
 
 # ------------------------------------------------------------------------------------------ generate
-AUDIO_SUFFIXES = (".wav", ".flac", ".ogg", ".mp3", ".m4a")
-
-
 def cmd_generate(args, overrides) -> int:
-    from magjax.data.speakers import SpeakerSet
-    from magjax.generate import Generator
+    from magjax.generation.files import generate_files
 
-    if args.textgrid and args.transcript:
-        raise MagjaxError("give --textgrid or --transcript, not both (the TextGrid already holds the words)")
-    if not os.path.isdir(args.audio):  # check the inputs before the model loads: bad files fail fast
-        from magjax.data.audio import AudioStream
-        from magjax.data.textgrid import check_coverage, read_word_intervals
-
-        stream = AudioStream(args.audio)
-        if int(stream.seconds * 30) < 1:
-            raise MagjaxError(f"{args.audio}: {stream.seconds * 1000:.1f} ms of audio is shorter than one motion frame (1/30 s); give a longer recording")
-        if args.textgrid:
-            check_coverage(read_word_intervals(args.textgrid), stream.seconds, args.textgrid)
-    if args.seed_motion:
-        from magjax.data.beat2 import load_motion
-
-        load_motion(args.seed_motion)
-    gen = Generator.load(args.checkpoint, hubert_model=args.hubert_model, hubert_backend=args.hubert_backend)
-    seed_parts = None
-    if args.seed_motion:
-        from magjax.data.beat2 import load_motion
-
-        seed = load_motion(args.seed_motion)
-        if seed.num_frames < gen.task.tcfg.seed_frames:
-            raise MagjaxError(f"{args.seed_motion}: {seed.num_frames} frames; the seed needs at least {gen.task.tcfg.seed_frames}")
-        seed_parts = gen.motion_parts(seed)
-    sset = SpeakerSet.from_json(gen.cache_manifest["speakers"])
-    speaker = sset.lookup(args.speaker if args.speaker is not None else sset.speakers[0].id)
-    scfg = _sampler_config(args)
-    if not os.path.isdir(args.audio):
-        _generate_one(gen, args, args.audio, args.textgrid, args.out, speaker, scfg, seed_parts)
-        return 0
-    # batch mode: every audio file of the folder -> OUT/<name>.npz; a bad file gets an error line, the batch goes on
-    if args.transcript:
-        raise MagjaxError("--transcript applies to one file; for a folder give --textgrid DIR with <name>.TextGrid files")
-    files = sorted(f for f in os.listdir(args.audio) if f.lower().endswith(AUDIO_SUFFIXES))
-    if not files:
-        raise MagjaxError(f"{args.audio}: no audio files ({', '.join(AUDIO_SUFFIXES)})")
-    failed = 0
-    for f in files:
-        stem = os.path.splitext(f)[0]
-        tg = os.path.join(args.textgrid, stem + ".TextGrid") if args.textgrid else None
-        try:
-            _generate_one(gen, args, os.path.join(args.audio, f), tg if tg and os.path.exists(tg) else None,
-                          os.path.join(args.out, stem + ".npz"), speaker, scfg, seed_parts)
-        except MagjaxError as exc:
+    results = generate_files(args.checkpoint, args.audio, args.out, textgrid=args.textgrid, transcript=args.transcript,
+                             speaker=args.speaker, seed_motion=args.seed_motion, sampler=_sampler_config(args),
+                             samples=args.samples, seed=args.seed, hubert_model=args.hubert_model,
+                             hubert_backend=args.hubert_backend, progress=not args.no_progress)
+    done, failed = 0, 0
+    for r in results:
+        if r.error:
             failed += 1
-            print(f"magjax: error: {f}: {exc}", file=sys.stderr)
-        except Exception as exc:  # noqa: BLE001 - one bad file must not end a batch
-            failed += 1
-            print(f"magjax: error: {f}: unexpected {type(exc).__name__}: {exc} (rerun it alone with --debug)", file=sys.stderr)
-    print(f"{len(files) - failed} of {len(files)} files generated into {args.out}" + (f"; {failed} failed (above)" if failed else ""))
+            print(f"magjax: error: {os.path.basename(r.audio)}: {r.error}", file=sys.stderr)
+            continue
+        done += 1
+        print(f"{', '.join(r.outputs)}: {r.frames} frames ({r.frames / FPS:.1f} s) for {r.audio_seconds:.1f} s of audio, "
+              f"speaker {r.speaker.id} ({r.speaker.name}), {r.seconds:.1f} s")
+    if os.path.isdir(args.audio):
+        print(f"{done} of {done + failed} files generated into {args.out}" + (f"; {failed} failed (above)" if failed else ""))
     return 1 if failed else 0
-
-
-def _generate_one(gen, args, audio_path, textgrid, out, speaker, scfg, seed_parts) -> list[str]:
-    from magjax.data.audio import AudioStream
-    from magjax.data.beat2 import save_motion
-    from magjax.data.textgrid import check_coverage, read_word_intervals
-
-    stream = AudioStream(audio_path)  # read block by block: memory does not grow with the file
-    words = read_word_intervals(textgrid) if textgrid else None
-    if words is not None:
-        check_coverage(words, stream.seconds, textgrid)
-    if args.transcript:
-        from magjax.data.transcript import spread_transcript
-
-        text = args.transcript
-        if text.startswith("@"):
-            if not os.path.exists(text[1:]):
-                raise MagjaxError(f"transcript file not found: {text[1:]}")
-            text = open(text[1:], encoding="utf-8").read()
-        words = spread_transcript(text, np.concatenate(list(stream.blocks())))  # needs the voiced stretches of the whole file
-    if words is not None and gen.vocab is None:
-        print("note: this checkpoint has no text branch (no_text variant); the words are ignored", file=sys.stderr)
-    t0 = time.perf_counter()
-    outs = []
-    for k in range(args.samples):
-        motion = gen.generate_stream(stream.blocks(), len(stream), speaker=speaker.index, words=words, seed=args.seed + k,
-                                     sampler=scfg, seed_parts=seed_parts, progress=not args.no_progress)
-        root, ext = os.path.splitext(out)
-        path = out if args.samples == 1 else f"{root}_{k}{ext or '.npz'}"
-        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-        save_motion(path, motion)
-        outs.append(path)
-    print(f"{', '.join(outs)}: {motion.num_frames} frames ({motion.num_frames / 30:.1f} s) for {stream.seconds:.1f} s of audio, "
-          f"speaker {speaker.id} ({speaker.name}), {time.perf_counter() - t0:.1f} s")
-    return outs
 
 
 # ------------------------------------------------------------------------------------------ evaluate
 def cmd_evaluate(args, overrides) -> int:
     from magjax.eval.evaluate import evaluate, format_table, write_report
-    from magjax.sampling import SamplerConfig
 
-    scfg = _sampler_config(args)
     t0 = time.perf_counter()
-    report = evaluate(args.checkpoint, args.data, split=args.split, evaluator=args.evaluator, samples=args.samples, sampler=scfg,
-                      setting_name=args.setting, controls=args.controls, shuffle=args.shuffle, seed=args.seed, progress=not args.no_progress)
+    report = evaluate(args.checkpoint, args.data, split=args.split, evaluator=args.evaluator, samples=args.samples,
+                      sampler=_sampler_config(args), setting_name=args.setting, controls=args.controls, shuffle=args.shuffle,
+                      seed=args.seed, progress=not args.no_progress)
     report["seconds"] = round(time.perf_counter() - t0, 1)
     paths = write_report(report, args.out or os.path.join(args.checkpoint, "evaluation"))
     print(format_table(report))
@@ -318,50 +179,37 @@ def cmd_export(args, overrides) -> int:
     from magjax.export import export_bvh
 
     out = export_bvh(args.motion, args.out, smplx_model=args.smplx_model, scale=args.scale)
-    print(f"{out['path']}: BVH, {out['joints']} joints, {out['frames']} frames at 30 fps")
+    print(f"{out['path']}: BVH, {out['joints']} joints, {out['frames']} frames at {FPS} fps")
     return 0
 
 
-# ------------------------------------------------------------------------------------------ parity
+# ------------------------------------------------------------------------------------ parity, convert
 def cmd_parity(args, overrides) -> int:
-    from magjax.parity import format_results, run
+    from magjax.torch_ref import parity
 
-    results = run(args.modules.split(",") if args.modules else None, seed=args.seed)
-    print(format_results(results))
+    results = parity.run(args.modules.split(",") if args.modules else None, seed=args.seed)
+    print(parity.format_results(results))
     if args.json:
-        with open(args.json, "w") as fh:
-            json.dump([dataclasses.asdict(r) for r in results], fh, indent=1)
+        parity.write_json(results, args.json)
     failed = [r.module for r in results if not r.ok]
     print(f"{len(results) - len(failed)} of {len(results)} pass" + (f"; FAILED: {', '.join(failed)}" if failed else ""))
     return 1 if failed else 0
 
 
-# ----------------------------------------------------------------------------------------- convert
 def cmd_convert(args, overrides) -> int:
-    from magjax import convert
+    from magjax.convert import convert_file
 
-    if os.path.abspath(args.src) == os.path.abspath(args.dst):
-        raise MagjaxError(f"{args.dst}: the output would overwrite the input; give another OUT")
-    if args.direction == "torch":
-        params = convert.convert_torch_to_jax(args.src, args.kind)
-        convert.save_flax_params(params, args.dst, args.kind)
-        n = sum(int(getattr(v, "size", 1)) for _, v in convert._flatten_arrays(params))
-        print(f"{args.dst}: Flax params ({args.kind}, {n:,} values) from the torch state_dict {args.src}")
-    else:
-        if not args.dst.endswith((".safetensors", ".bin", ".pt", ".pth")):
-            raise MagjaxError(f"{args.dst}: give a .safetensors, .bin, .pt or .pth name for the torch state_dict")
-        sd = convert.convert_jax_to_torch(args.src, args.kind)
-        convert.write_state_dict(sd, args.dst)
-        print(f"{args.dst}: torch state_dict ({args.kind}, {len(sd)} tensors) from {args.src}")
+    print(convert_file(args.direction, args.kind, args.src, args.dst))
     return 0
 
 
 # ---------------------------------------------------------------------------------------------- info
 def cmd_info(args, overrides) -> int:
     from magjax.config import load_config, to_dataclass
-    from magjax.data.beat2 import Beat2Corpus, Beat2DataConfig
+    from magjax.data.beat2 import Beat2Corpus
+    from magjax.data.configs import Beat2DataConfig
 
-    cfg = load_config(args.config, overrides)
+    cfg = load_config(args.config, overrides, command="info")
     if args.root:
         cfg.root = args.root
     dcfg = to_dataclass(Beat2DataConfig, cfg)
@@ -401,7 +249,7 @@ def build_parser() -> argparse.ArgumentParser:
     s = kinds.add_parser("synthetic", help="the built-in synthetic BEAT2-format corpus (not BEAT2)",
                          description="Write a synthetic BEAT2-format corpus: speech-like audio, TextGrids and SMPL-X motion that follows the audio.")
     s.add_argument("--out", required=True, help="root directory to write")
-    _add_config_args(s, "configs/synthetic.py")
+    _add_config_args(s, "make-data synthetic")
     s.add_argument("--seed", type=int, help="random seed (the corpus is a function of it)")
     s.add_argument("--speakers", type=int, help="number of speakers (1-10)")
     s.add_argument("--minutes", type=float, help="minutes of speech per speaker")
@@ -424,7 +272,7 @@ def build_parser() -> argparse.ArgumentParser:
                        "--features extends an existing cache.")
     p.add_argument("--data", required=True, help="BEAT2-format root (e.g. data/synthetic)")
     p.add_argument("--out", required=True, help="cache directory to write or extend")
-    _add_config_args(p, "configs/prepare.py")
+    _add_config_args(p, "prepare")
     p.add_argument("--features", action="append", help="extra feature groups, comma separated: motion mfcc onset_amp hubert word_ids clap")
     p.add_argument("--hubert-model", help="HuBERT checkpoint directory (transformers save_pretrained layout)")
     p.add_argument("--hubert-backend", choices=("flax", "torch"),
@@ -442,9 +290,9 @@ def build_parser() -> argparse.ArgumentParser:
                           "--workdir; re-running continues from the workdir's last checkpoint.")
     t.add_argument("--data", required=True, help="feature cache from magjax prepare")
     t.add_argument("--workdir", required=True, help="run directory (checkpoints/, metrics.jsonl)")
-    _add_config_args(t, "configs/mtavae_beat2.py")
+    _add_config_args(t, "train vae")
     _add_run_args(t)
-    t.set_defaults(func=cmd_train_vae)
+    t.set_defaults(func=cmd_train)
 
     t = stages.add_parser("evaluator", help="the FGD feature extractor (EMAGE's AESKConv architecture) on this dataset",
                           description="Train magjax's own FGD evaluator, EMAGE's skeleton-aware conv autoencoder (330 rot6d -> "
@@ -452,9 +300,9 @@ def build_parser() -> argparse.ArgumentParser:
                           "use EMAGE's released AESKConv_240_100.bin with magjax evaluate --evaluator instead.")
     t.add_argument("--data", required=True, help="feature cache from magjax prepare")
     t.add_argument("--workdir", required=True, help="run directory (checkpoints/, metrics.jsonl)")
-    _add_config_args(t, "configs/fgd_evaluator.py")
+    _add_config_args(t, "train evaluator")
     _add_run_args(t)
-    t.set_defaults(func=cmd_train_evaluator)
+    t.set_defaults(func=cmd_train)
 
     t = stages.add_parser("mmag", help="stage 2: the fusion block, masked AR transformer and diffusion head (MMAG)",
                           description="Train MMAG on a feature cache over a frozen stage-1 run (--vae). Checkpoints and "
@@ -462,9 +310,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--data", required=True, help="feature cache from magjax prepare (mfcc, onset_amp, word_ids[, hubert])")
     t.add_argument("--vae", required=True, help="stage-1 workdir (magjax train vae)")
     t.add_argument("--workdir", required=True, help="run directory")
-    _add_config_args(t, "configs/mag_beat2.py")
+    _add_config_args(t, "train mmag")
     _add_run_args(t)
-    t.set_defaults(func=cmd_train_mmag)
+    t.set_defaults(func=cmd_train)
 
     p = sub.add_parser("generate", help="speech audio -> a BEAT2-format SMPL-X motion npz (stage 2 checkpoint)",
                        description="Generate gestures for a wav of any rate and channel count, long files window by window "
@@ -558,7 +406,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("info", help="read a BEAT2-format corpus and print what is in it",
                        description="Read every selected sequence (checking each file) and print sequences, minutes and words per split and speaker.")
     p.add_argument("root", nargs="?", help="data root (overrides the config's root)")
-    _add_config_args(p, "configs/beat2.py:synthetic")
+    _add_config_args(p, "info", "synthetic")
     p.add_argument("--split", choices=("train", "val", "test", "additional"), help="only this split")
     p.set_defaults(func=cmd_info)
     return parser

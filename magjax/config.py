@@ -1,19 +1,25 @@
-"""Config files: ``configs/<name>.py[:variant]`` returning an ``ml_collections.ConfigDict``.
+"""Config files: ``configs/<name>.py[:arg]`` returning an ``ml_collections.ConfigDict``.
 
-* ``load_config("configs/synthetic.py:tiny", ["--config.speakers=2"])`` imports the file, calls its
-  ``get_config("tiny")`` and applies the overrides (type-checked: ``ConfigDict`` refuses a string for
-  an int; unknown keys are refused by name).
-* ``to_dataclass(SyntheticConfig, cfg)`` turns a (sub-)config into the typed frozen dataclass a
-  module takes at its boundary; unknown or missing fields are errors.
+* ``load_config("configs/mtavae_beat2.py:vae,tiny", ["--config.train.steps=3000"], command="train vae")``
+  imports the file, calls its ``get_config("vae,tiny")``, checks that it is a config of that command,
+  and applies the overrides (type-checked: ``ConfigDict`` refuses a string for an int; unknown keys are
+  refused by name).
+* ``parse_arg`` is how every config file reads its ``arg``: comma-separated bare names and
+  ``key=value`` items (big_vision's convention), e.g. ``file.py:vae,tiny`` or ``file.py:tiny,steps=3000``.
+* ``to_dataclass(SyntheticConfig, cfg)`` turns a (sub-)config into the typed frozen dataclass a module
+  takes at its boundary; unknown or missing fields are errors.
 
-Every config file has a module docstring with the command, the hardware, the expected time and the
-expected result, and ``VARIANTS``, the names ``get_config`` accepts.
+Every shipped config file has a module docstring with the command, the hardware, the expected time and
+the expected result; ``COMMAND``, the command it configures; and ``VARIANTS``, its named variants. The
+shipped files travel with the package (``magjax.configs``), so ``configs/<name>.py`` resolves from any
+working directory and from a regular install.
 """
 
 from __future__ import annotations
 
 import ast
 import dataclasses
+import importlib.resources
 import importlib.util
 import os
 import types
@@ -23,6 +29,76 @@ from typing import Any, Sequence
 import ml_collections
 
 from magjax.errors import ConfigError
+
+#: The command each shipped config file is for, and the sections that command reads.
+COMMAND_CONFIGS = {
+    "make-data synthetic": ("configs/synthetic.py", ("speakers", "minutes", "clip_seconds", "seed")),
+    "info": ("configs/beat2.py", ("root", "speakers")),
+    "prepare": ("configs/prepare.py", ("data", "prepare")),
+    "train vae": ("configs/mtavae_beat2.py", ("model", "loss", "optim", "train")),
+    "train mmag": ("configs/mag_beat2.py", ("model", "stage2", "optim", "train", "use_hubert")),
+    "train evaluator": ("configs/fgd_evaluator.py", ("model", "loss", "optim", "train")),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class OneOf:
+    """A config-file setting with fixed choices; a bare choice in the arg selects it (``file.py:vqvae``)."""
+
+    default: str
+    choices: tuple[str, ...]
+
+
+def parse_arg(arg: str | None, **spec) -> ml_collections.ConfigDict:
+    """A config file's ``get_config(arg)`` argument as typed settings (big_vision's ``parse_arg``).
+
+    ``arg`` is comma-separated items: ``key=value`` (converted to the default's type), a bare name of a
+    bool setting (turns it on: ``tiny``) or a bare choice of a ``OneOf`` setting (``vqvae``). ``spec``
+    gives every setting's default: a bool, int, float, str or ``OneOf``. An unknown item, a bad value or
+    two choices for one setting is a ``ConfigError`` that lists what the file takes::
+
+        parse_arg("vae,tiny,steps=3000", row=OneOf("mta_vae", ROWS), tiny=False, steps=0)
+        # -> ConfigDict(row="vae", tiny=True, steps=3000)
+    """
+    values = {k: (v.default if isinstance(v, OneOf) else v) for k, v in spec.items()}
+    chosen: dict[str, str] = {}
+
+    def takes() -> str:
+        items = [f"{k}={'|'.join(v.choices)}" if isinstance(v, OneOf) else (k if isinstance(v, bool) else f"{k}=<{type(v).__name__}>")
+                 for k, v in spec.items()]
+        return ", ".join(items)
+
+    for item in [a.strip() for a in (arg or "").split(",") if a.strip()]:
+        key, sep, raw = item.partition("=")
+        if sep:
+            if key not in spec:
+                raise ConfigError(f"unknown setting {key!r} in {item!r}; this config takes: {takes()}")
+            kind = spec[key]
+            if isinstance(kind, OneOf):
+                if raw not in kind.choices:
+                    raise ConfigError(f"{key}={raw!r}: choose one of {', '.join(kind.choices)}")
+                values[key] = raw
+            elif isinstance(kind, bool):
+                if raw.lower() not in ("true", "false", "1", "0"):
+                    raise ConfigError(f"{key}={raw!r}: give true or false")
+                values[key] = raw.lower() in ("true", "1")
+            else:
+                try:
+                    values[key] = type(kind)(raw)
+                except ValueError:
+                    raise ConfigError(f"{key}={raw!r}: must be {type(kind).__name__}") from None
+            continue
+        if isinstance(spec.get(item), bool):
+            values[item] = True
+            continue
+        owners = [k for k, v in spec.items() if isinstance(v, OneOf) and item in v.choices]
+        if not owners:
+            raise ConfigError(f"unknown variant {item!r}; this config takes: {takes()}")
+        if owners[0] in chosen:
+            raise ConfigError(f"{chosen[owners[0]]!r} and {item!r} both set {owners[0]}; give one")
+        chosen[owners[0]] = item
+        values[owners[0]] = item
+    return ml_collections.ConfigDict(values)
 
 
 def _import_file(path: str) -> types.ModuleType:
@@ -41,33 +117,49 @@ def split_spec(spec: str) -> tuple[str, str | None]:
     return path, (variant or None) if sep else None
 
 
-#: The shipped configs/ (next to the package in a source checkout or editable install).
-SHIPPED_CONFIGS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "configs")
+def shipped_config_dir() -> str:
+    """Where the shipped config files are: the installed ``magjax.configs`` package, else the ``configs/``
+    folder next to the package (a source checkout on ``PYTHONPATH``)."""
+    try:
+        return str(importlib.resources.files("magjax.configs"))
+    except ModuleNotFoundError:
+        return os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "configs")
 
 
 def resolve_config_path(path: str) -> str:
-    """``path`` as given, else ``configs/<name>`` of the magjax checkout (so commands work from any cwd)."""
-    if os.path.exists(path):
+    """``path`` as given when it exists, else the shipped config of that name (``configs/<name>.py``), so
+    the shipped specs work from any working directory and from an installed wheel."""
+    if os.path.exists(path) or os.path.dirname(os.path.normpath(path)) not in ("", "configs"):
         return path
-    shipped = os.path.join(SHIPPED_CONFIGS, os.path.basename(path))
+    shipped = os.path.join(shipped_config_dir(), os.path.basename(path))
     return shipped if os.path.exists(shipped) else path
 
 
-def load_config(spec: str, overrides: Sequence[str] = ()) -> ml_collections.ConfigDict:
-    """Load ``path.py[:variant]`` and apply ``--config.a.b=value`` overrides."""
+def load_config(spec: str, overrides: Sequence[str] = (), command: str | None = None) -> ml_collections.ConfigDict:
+    """Load ``path.py[:arg]`` and apply ``--config.a.b=value`` overrides. With ``command`` (a key of
+    ``COMMAND_CONFIGS``, e.g. ``"train vae"``) a config of another command, or one without the sections
+    the command reads, is a ``ConfigError`` naming the file, what it is for and the config expected."""
     path, variant = split_spec(spec)
     path = resolve_config_path(path)
     if not os.path.exists(path):
-        raise ConfigError(f"config file not found: {path}; the shipped ones are in configs/")
+        raise ConfigError(f"config file not found: {path}; the shipped ones are {', '.join(c for c, _ in COMMAND_CONFIGS.values())}")
     module = _import_file(path)
     if not hasattr(module, "get_config"):
         raise ConfigError(f"{path} has no get_config(arg=None) function")
-    variants = tuple(getattr(module, "VARIANTS", ()))
-    if variant is not None and variants and variant not in variants:
-        raise ConfigError(f"{path} has no variant {variant!r}; variants: {', '.join(variants)}")
-    cfg = module.get_config(variant)
+    expected, sections = COMMAND_CONFIGS.get(command, (None, ()))
+    declared = getattr(module, "COMMAND", None)
+    if command and declared and declared != command:
+        raise ConfigError(f"{path} is the config of `magjax {declared}`, not of `magjax {command}`; give {expected}[:variant]")
+    try:
+        cfg = module.get_config(variant)
+    except ValueError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
     if not isinstance(cfg, ml_collections.ConfigDict):
         raise ConfigError(f"{path}: get_config must return an ml_collections.ConfigDict, got {type(cfg).__name__}")
+    missing = [k for k in sections if k not in cfg]
+    if missing:
+        raise ConfigError(f"{path} lacks {', '.join(missing)}, which `magjax {command}` reads; give {expected}[:variant] "
+                          "or a config built like it")
     for item in overrides:
         apply_override(cfg, item, source=path)
     return cfg

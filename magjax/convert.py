@@ -14,12 +14,20 @@ The mapping is structural: a torch key ``a.main.3.weight`` is the Flax path ``a 
 
 from __future__ import annotations
 
+import json
+import os
 import re
 from typing import Mapping
 
+import jax
 import numpy as np
 
+from magjax.body.skeleton import PARENTS
 from magjax.errors import ModelFileError
+from magjax.models.configs import DiffLossConfig, FGDConfig
+from magjax.models.diffloss import SimpleMLPAdaLN
+from magjax.models.fgd_encoder import FGDAutoencoder, encoder_topology
+from magjax.models.hubert import HubertConfig, HubertModel
 
 _NUM = re.compile(r"^\d+$")
 
@@ -132,10 +140,6 @@ class MarDiffLoss:
     """
 
     def __init__(self, state_dict: Mapping, strip=("module.", "net.")):
-        import jax
-
-        from magjax.models.diffloss import DiffLossConfig, SimpleMLPAdaLN
-
         sd = {}
         for key, value in state_dict.items():
             for prefix in strip:
@@ -172,10 +176,6 @@ def emage_fgd_state(state_dict: Mapping, parents=None) -> tuple[dict, "FGDConfig
     ``FGDAutoencoder``, its config). The stored SkeletonConv masks and pooling matrices must equal the ones
     magjax derives from ``parents`` (the SMPL-X kinematic tree; EMAGE reads ``kintree_table[0]`` of
     ``SMPLX_NEUTRAL_2020.npz``); a mismatch names the first differing key."""
-    import jax
-
-    from magjax.body.skeleton import PARENTS
-    from magjax.models.fgd_encoder import FGDAutoencoder, encoder_topology
 
     parents = tuple(int(p) for p in (PARENTS if parents is None else parents))
     sd = {(k[len("module."):] if k.startswith("module.") else k): (v.detach().cpu().numpy() if hasattr(v, "detach") else np.asarray(v))
@@ -203,7 +203,6 @@ def emage_fgd_state(state_dict: Mapping, parents=None) -> tuple[dict, "FGDConfig
 
 def _fgd_config(sd, n_joints: int):
     """FGDConfig read off the tensor shapes of a VAESKConv state_dict."""
-    from magjax.models.fgd_encoder import FGDConfig
 
     layers = len({k.split(".")[2] for k in sd if k.startswith("encoder.layers.")})
     length = int(np.shape(sd["fc_mu.weight"])[0])
@@ -218,8 +217,6 @@ def _fgd_config(sd, n_joints: int):
 def emage_fgd_state_dict(params, parents=None) -> dict[str, np.ndarray]:
     """Flax ``FGDAutoencoder`` params -> an EMAGE VAESKConv state_dict with its SkeletonConv masks and
     pooling matrices (what EMAGE's ``load_state_dict(strict=True)`` expects)."""
-    from magjax.body.skeleton import PARENTS
-    from magjax.models.fgd_encoder import encoder_topology
 
     parents = tuple(int(p) for p in (PARENTS if parents is None else parents))
     sd = flax_to_torch(params)
@@ -234,9 +231,6 @@ def emage_fgd_state_dict(params, parents=None) -> dict[str, np.ndarray]:
 def emage_fgd_encoder(state_dict: Mapping, parents=None):
     """EMAGE's FGD evaluator as a callable: ``f(rot6d [B, T, 330]) -> features [B, T/16, 240]`` (jitted;
     T a multiple of 16; EMAGE feeds whole test sequences cut to a multiple of 32)."""
-    import jax
-
-    from magjax.models.fgd_encoder import FGDAutoencoder
 
     params, cfg = emage_fgd_state(state_dict, parents)
     model = FGDAutoencoder(cfg, tuple(int(p) for p in parents) if parents is not None else FGDAutoencoder.parents)
@@ -253,8 +247,6 @@ def read_state_dict(path: str) -> dict[str, np.ndarray]:
     """A weights file -> {key: numpy array}. ``.safetensors`` (or a ``*.safetensors.index.json`` of shards,
     or a directory holding either) loads without torch; ``.bin``/``.pt``/``.pth`` need torch and load with
     ``weights_only=True`` (never unpickling code). EMAGE's ``{"model_state": ...}`` wrapper is unwrapped."""
-    import json
-    import os
 
     if os.path.isdir(path):
         for name in ("model.safetensors", "model.safetensors.index.json", "pytorch_model.bin"):
@@ -299,7 +291,6 @@ def read_state_dict(path: str) -> dict[str, np.ndarray]:
 def write_state_dict(state_dict: Mapping[str, np.ndarray], path: str) -> None:
     """{key: array} -> ``.safetensors`` (no torch needed) or ``.bin``/``.pt`` (torch.save of tensors).
     Written to a temporary name and renamed, so a crash never leaves a half-written file."""
-    import os
 
     tmp = f"{path}.tmp-{os.getpid()}"
     arrays = {k: np.ascontiguousarray(v) for k, v in state_dict.items()}
@@ -326,9 +317,6 @@ def hubert_params(state_dict: Mapping, cfg, n_layers: int | None = None) -> dict
     factors are accepted under both torch spellings (``weight_g``/``weight_v`` and
     ``parametrizations.weight.original0/1``); training-only tensors (``masked_spec_embed``, CTC heads)
     are dropped; layers past ``n_layers`` are dropped. Unknown or missing keys raise ModelFileError."""
-    import jax
-
-    from magjax.models.hubert import HubertModel
 
     n = cfg.num_hidden_layers if n_layers is None else n_layers
     sd = {}
@@ -371,7 +359,6 @@ KINDS = ("hubert", "diffloss", "fgd", "vae", "mmag", "generic")
 def save_flax_params(params, path: str, kind: str = "generic") -> None:
     """Nested Flax params -> a ``.safetensors`` file whose keys are the '/'-joined param paths
     (``encoder/layers_0/attention/q_proj/kernel``), metadata ``format`` and ``kind``. No pickle."""
-    import os
 
     from safetensors.numpy import save_file
 
@@ -413,27 +400,9 @@ def _flatten_arrays(tree, prefix=()):
             yield prefix + (k,), v
 
 
-def read_workdir_params(path: str, which: str = "ema_params") -> dict:
-    """The (EMA) params of the latest checkpoint of a magjax training workdir, as numpy arrays."""
-    import orbax.checkpoint as ocp
-
-    from magjax.train.checkpoint import find_checkpoints
-
-    ck = find_checkpoints(path)
-    try:
-        state = ck.manager.restore(ck.latest_step(), args=ocp.args.Composite(state=ocp.args.StandardRestore())).state
-    finally:
-        ck.close()
-    params = state[which] if isinstance(state, Mapping) else getattr(state, which)
-    import jax
-
-    return jax.tree.map(np.asarray, params)
-
-
 def convert_torch_to_jax(src: str, kind: str) -> dict:
     """A torch-side file or directory -> Flax params for ``kind`` (checked against the model where the
     kind fixes one: hubert from its config.json, diffloss and fgd from the tensor shapes)."""
-    import os
 
     if src.endswith(".safetensors") and os.path.isfile(src):
         from safetensors import safe_open
@@ -448,8 +417,6 @@ def convert_torch_to_jax(src: str, kind: str) -> dict:
             pass
     sd = read_state_dict(src)
     if kind == "hubert":
-        from magjax.models.hubert import HubertConfig
-
         config = src if os.path.isdir(src) else os.path.dirname(os.path.abspath(src))
         return hubert_params(sd, HubertConfig.from_json(config))
     if kind == "diffloss":
@@ -463,10 +430,13 @@ def convert_jax_to_torch(src: str, kind: str) -> dict[str, np.ndarray]:
     """A Flax params file (``save_flax_params``) or a magjax training workdir (its EMA params) -> a torch
     state_dict in the upstream layout of ``kind`` (``net.*`` for a MAR DiffLoss; the head of an MMAG run
     is taken when ``kind`` is diffloss)."""
-    import os
 
     if os.path.isdir(src) and not os.path.exists(os.path.join(src, "config.json")):
-        params = read_workdir_params(src)
+        # a training workdir; the training machinery (orbax, grain) stays off the HuBERT feature path,
+        # which imports this module for its weight readers
+        from magjax.train.runs import load_run
+
+        params = jax.tree.map(np.asarray, load_run(src).params)
     else:
         params, stored = load_flax_params(src)
         if kind != "generic" and stored not in (kind, "generic") and not (kind == "diffloss" and stored == "mmag"):
@@ -481,3 +451,23 @@ def convert_jax_to_torch(src: str, kind: str) -> dict[str, np.ndarray]:
     if kind == "fgd":
         return emage_fgd_state_dict(params)
     return flax_to_torch(params)
+
+
+def convert_file(direction: str, kind: str, src: str, dst: str) -> str:
+    """``magjax convert``: ``direction`` ``torch`` (a torch state_dict file or transformers directory ->
+    Flax params ``.safetensors``) or ``jax`` (Flax params or a training workdir -> a torch state_dict in
+    the upstream layout of ``kind``); writes ``dst`` and returns a one-line description of it."""
+    if os.path.abspath(src) == os.path.abspath(dst):
+        raise ModelFileError(f"{dst}: the output would overwrite the input; give another OUT")
+    if direction == "torch":
+        params = convert_torch_to_jax(src, kind)
+        save_flax_params(params, dst, kind)
+        n = sum(int(getattr(v, "size", 1)) for _, v in _flatten_arrays(params))
+        return f"{dst}: Flax params ({kind}, {n:,} values) from the torch state_dict {src}"
+    if direction != "jax":
+        raise ValueError(f"direction must be 'torch' or 'jax', got {direction!r}")
+    if not dst.endswith((".safetensors", ".bin", ".pt", ".pth")):
+        raise ModelFileError(f"{dst}: give a .safetensors, .bin, .pt or .pth name for the torch state_dict")
+    sd = convert_jax_to_torch(src, kind)
+    write_state_dict(sd, dst)
+    return f"{dst}: torch state_dict ({kind}, {len(sd)} tensors) from {src}"

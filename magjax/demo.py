@@ -17,14 +17,25 @@ import json
 import os
 import time
 
+import imageio_ffmpeg
+import jax
 import numpy as np
 
 from magjax.body import default_body_model, foot_contact, forward_kinematics, merge_parts, split_parts
-from magjax.data.beat2 import Beat2Corpus, Beat2DataConfig
+from magjax.conventions import FPS
+from magjax.data.beat2 import Beat2Corpus, save_motion
+from magjax.data.cache import FeatureCache
+from magjax.data.configs import Beat2DataConfig, PrepareConfig, SyntheticConfig
 from magjax.data.loader import train_batches
-from magjax.data.prepare import PrepareConfig, prepare
-from magjax.data.synthetic import SyntheticConfig, make_synthetic_corpus
-from magjax.geometry import axis_angle_to_rot6d, geodesic_distance, rot6d_to_matrix, axis_angle_to_matrix
+from magjax.data.prepare import prepare
+from magjax.data.synthetic import make_synthetic_corpus
+from magjax.eval.evaluate import evaluate, format_table, write_report
+from magjax.generation.generator import Generator
+from magjax.generation.sampling import SamplerConfig
+from magjax.geometry import axis_angle_to_matrix, axis_angle_to_rot6d, geodesic_distance, rot6d_to_matrix
+from magjax.render import render, still
+from magjax.train.runs import train_stage
+from magjax.train.vae_task import reconstruction_report
 
 
 def _corpus(out: str, cfg: SyntheticConfig) -> tuple[str, bool]:
@@ -36,6 +47,7 @@ def _corpus(out: str, cfg: SyntheticConfig) -> tuple[str, bool]:
     return root, False
 
 
+NO_EVAL = ("--config.train.eval_every=0",)  # the demo's runs skip validation passes
 DEVICES = 1  # the demo's tiny models train on one device: the same numbers on any machine, and on a CPU
 #             forced to show several (XLA's fake host devices share the same cores) no slower
 
@@ -110,21 +122,14 @@ def run_demo(out: str = "demo_out", quick: bool = False) -> dict:
 
 
 def _evaluate(cache: str, runs: str, quick: bool) -> dict:
-    from magjax.cli import main
-    from magjax.eval.evaluate import format_table
 
     ev = os.path.join(runs, "fgd_evaluator")
     steps = 30 if quick else 300
     if not os.path.isdir(os.path.join(ev, "checkpoints")):
-        if main(["train", "evaluator", "--config", "configs/fgd_evaluator.py:tiny", "--data", cache, "--workdir", ev,
-                 f"--config.train.steps={steps}", f"--config.optim.total_steps={steps}", "--config.train.eval_every=0",
-                 "--no-progress", "--devices", str(DEVICES)]) != 0:
-            raise RuntimeError("training the FGD evaluator failed (see above)")
+        train_stage("evaluator", f"configs/fgd_evaluator.py:tiny,steps={steps}", cache, ev, overrides=NO_EVAL, devices=DEVICES,
+                    progress=False)
     target = os.path.join(runs, "mmag", "evaluation", "evaluation.json")
     if not os.path.exists(target):
-        from magjax.eval.evaluate import evaluate, write_report
-        from magjax.sampling import SamplerConfig
-
         sampler = SamplerConfig(num_iter=4, diffusion_steps="10") if quick else SamplerConfig()
         write_report(evaluate(os.path.join(runs, "mmag"), cache, evaluator=ev, sampler=sampler, controls=True),
                      os.path.dirname(target))
@@ -135,18 +140,13 @@ def _evaluate(cache: str, runs: str, quick: bool) -> dict:
 
 
 def _render(generated: str, root: str, out: str, quick: bool) -> dict:
-    from magjax.render import render
-
-    from magjax.render import still
 
     clip = os.path.splitext(os.path.basename(generated))[0]
     gt = os.path.join(root, "smplxflame_30", f"{clip}.npz")
     still_png = os.path.splitext(out)[0] + "_still.png"
     if os.path.exists(out) and os.path.exists(still_png) and os.path.getmtime(out) >= os.path.getmtime(generated):
-        import imageio_ffmpeg
-
         frames, seconds = imageio_ffmpeg.count_frames_and_secs(out)
-        return {"path": out, "frames": frames, "seconds": frames / 30, "audio": True, "still": still_png, "reused": True}
+        return {"path": out, "frames": frames, "seconds": frames / FPS, "audio": True, "still": still_png, "reused": True}
     info = render(generated, out, audio=os.path.join(root, "wave16k", f"{clip}.wav"), compare=gt, size=160 if quick else 320,
                   max_seconds=3.0 if quick else None)
     info["still"] = still(generated, still_png, t=2.0, compare=gt, size=160 if quick else 320)
@@ -154,62 +154,35 @@ def _render(generated: str, root: str, out: str, quick: bool) -> dict:
 
 
 def _train_stage1(cache: str, workdir: str, quick: bool) -> dict:
-    import jax
-
-    from magjax.config import load_config, to_dataclass
-    from magjax.data.cache import FeatureCache
-    from magjax.models.motion_vae import MTAVAEConfig
-    from magjax.models.vae_losses import LossWeights
-    from magjax.train.loop import TrainConfig, train
-    from magjax.train.optim import OptimConfig
-    from magjax.train.vae_task import MTAVAETask, reconstruction_report
-
-    steps = 40 if quick else 1500  # the tiny config's steps: the hands VAE leaves its plateau near step 1000 (BENCHMARKS.md)
-    c = load_config("configs/mtavae_beat2.py:vae,tiny", [f"--config.train.steps={steps}", f"--config.optim.total_steps={steps}",
-                                                        "--config.train.eval_every=0"])
-    fc = FeatureCache(cache)
-    task = MTAVAETask.for_cache(to_dataclass(MTAVAEConfig, c.model), to_dataclass(LossWeights, c.loss), fc)
-    out = train(task, to_dataclass(OptimConfig, c.optim), to_dataclass(TrainConfig, c.train), fc, workdir,
-                config_json=json.loads(c.to_json()), progress=False, num_devices=DEVICES)
+    steps = 40 if quick else 1500  # the tiny config's steps: past the hands VAE's reconstruction plateau
+    out = train_stage("vae", f"configs/mtavae_beat2.py:vae,tiny,steps={steps}", cache, workdir, overrides=NO_EVAL,
+                      devices=DEVICES, progress=False)
     scores = os.path.join(workdir, "demo_reconstruction.json")  # the scores of this trained step, kept for re-runs
-    if out["source"] != "scratch" and os.path.exists(scores):
+    if out.source != "scratch" and os.path.exists(scores):
         with open(scores) as fh:
             kept = json.load(fh)
-        if kept.get("steps") == out["step"]:
+        if kept.get("steps") == out.step:
             return {**kept, "reused": True}
-    sample = {p: fc.array("train", p)[None, :32] for p in task.cfg.parts}
-    untrained = task.init_params(jax.random.key(0), sample)
-    result = {"workdir": workdir, "steps": out["step"],
-              "test_angle_deg": reconstruction_report(task, out["state"].ema_params, fc)["angle_deg"],
-              "untrained_angle_deg": reconstruction_report(task, untrained, fc)["angle_deg"]}
+    fc = FeatureCache(cache)
+    untrained = out.task.init_params(jax.random.key(0), {p: fc.array("train", p)[None, :32] for p in out.task.cfg.parts})
+    result = {"workdir": workdir, "steps": out.step,
+              "test_angle_deg": reconstruction_report(out.task, out.params, fc)["angle_deg"],
+              "untrained_angle_deg": reconstruction_report(out.task, untrained, fc)["angle_deg"]}
     with open(scores, "w") as fh:
         json.dump(result, fh)
     return result
 
 
 def _train_and_generate(root: str, cache: str, runs: str, out_dir: str, quick: bool) -> dict:
-    from magjax.config import load_config, to_dataclass
-    from magjax.data.beat2 import save_motion
-    from magjax.data.cache import FeatureCache
-    from magjax.generate import Generator
-    from magjax.sampling import SamplerConfig
-    from magjax.train.loop import TrainConfig, train
-    from magjax.train.mmag_task import build_task
-    from magjax.train.optim import OptimConfig
-
-    steps = 60 if quick else 800  # from ~800 steps the tiny model follows the audio (BENCHMARKS.md)
-    c = load_config("configs/mag_beat2.py:mag,tiny", [f"--config.train.steps={steps}", f"--config.optim.total_steps={steps}",
-                                                     "--config.train.eval_every=0"])
-    fc = FeatureCache(cache)
+    steps = 60 if quick else 800  # from ~800 steps the tiny model follows the audio
     workdir = os.path.join(runs, "mmag")
-    task, effective = build_task(c, fc, os.path.join(runs, "vae"))
-    out = train(task, to_dataclass(OptimConfig, c.optim), to_dataclass(TrainConfig, c.train), fc, workdir,
-                config_json={"config": json.loads(c.to_json()), "effective": effective}, progress=False, num_devices=DEVICES)
+    out = train_stage("mmag", f"configs/mag_beat2.py:mag,tiny,steps={steps}", cache, workdir, overrides=NO_EVAL,
+                      vae=os.path.join(runs, "vae"), devices=DEVICES, progress=False)
     corpus = Beat2Corpus(root)
     outputs = [os.path.join(out_dir, f"{clip}.npz") for clip in corpus.ids("test")]
     stamp = os.path.join(out_dir, "checkpoint_step.txt")  # which trained step the outputs came from
-    if out["source"] != "scratch" and all(map(os.path.exists, outputs)) and os.path.exists(stamp) and open(stamp).read() == str(out["step"]):
-        return {"workdir": workdir, "steps": out["step"], "outputs": outputs, "generate_seconds": 0.0, "reused": True}
+    if out.source != "scratch" and all(map(os.path.exists, outputs)) and os.path.exists(stamp) and open(stamp).read() == str(out.step):
+        return {"workdir": workdir, "steps": out.step, "outputs": outputs, "generate_seconds": 0.0, "reused": True}
     gen = Generator.load(workdir)
     sampler = SamplerConfig(num_iter=4, diffusion_steps="10") if quick else SamplerConfig()
     os.makedirs(out_dir, exist_ok=True)
@@ -218,5 +191,5 @@ def _train_and_generate(root: str, cache: str, runs: str, out_dir: str, quick: b
         seq = corpus.load(clip)
         save_motion(path, gen.generate(seq.audio, speaker=seq.speaker.index, words=seq.words, sampler=sampler))
     with open(stamp, "w") as fh:
-        fh.write(str(out["step"]))
-    return {"workdir": workdir, "steps": out["step"], "outputs": outputs, "generate_seconds": round(time.perf_counter() - t0, 2)}
+        fh.write(str(out.step))
+    return {"workdir": workdir, "steps": out.step, "outputs": outputs, "generate_seconds": round(time.perf_counter() - t0, 2)}

@@ -14,15 +14,17 @@ from __future__ import annotations
 import os
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
+from magjax.body import resolve_body_model
 from magjax.body.skeleton import JOINT_NAMES, PARENTS
+from magjax.data.beat2 import load_motion
 
 CHANNELS = ("Zrotation", "Xrotation", "Yrotation")
 
 
 def motion_to_bvh(motion, body, *, scale: float = 1.0, flat_hand_mean: bool = False) -> str:
     """The BVH text of ``motion`` (a ``magjax.data.beat2.Motion``)."""
-    from scipy.spatial.transform import Rotation
 
     rest = np.asarray(body.shaped_joints(motion.betas), np.float64)
     poses = np.asarray(motion.poses, np.float64).reshape(-1, 55, 3).copy()
@@ -68,8 +70,6 @@ def motion_to_bvh(motion, body, *, scale: float = 1.0, flat_hand_mean: bool = Fa
 
 
 def export_bvh(motion_path: str, out: str, *, smplx_model: str | None = None, scale: float = 1.0) -> dict:
-    from magjax.body import resolve_body_model
-    from magjax.data.beat2 import load_motion
 
     motion = load_motion(motion_path)
     text = motion_to_bvh(motion, resolve_body_model(smplx_model), scale=scale)
@@ -111,7 +111,6 @@ def read_bvh(path: str) -> dict:
 
 def bvh_joint_positions(bvh: dict) -> np.ndarray:
     """World joint positions [T, J, 3] from a ``read_bvh`` result (channel orders as written)."""
-    from scipy.spatial.transform import Rotation
 
     motion, out = bvh["motion"], []
     t = len(motion)

@@ -12,12 +12,21 @@ Dimension legend: T frames, 55 joints.
 
 from __future__ import annotations
 
+import dataclasses
 import os
+import subprocess
 import tempfile
 
+import imageio_ffmpeg
 import numpy as np
+import soundfile
+from PIL import Image, ImageDraw
 
+from magjax.body import forward_kinematics, resolve_body_model
 from magjax.body.skeleton import PARENTS
+from magjax.conventions import FPS, SAMPLE_RATE
+from magjax.data.audio import load_audio
+from magjax.data.beat2 import load_motion
 from magjax.errors import DataError
 
 _BODY = set(range(22))
@@ -39,7 +48,6 @@ def _frame_box(points: list[np.ndarray], margin: float = 0.15):
 def draw_frames(tracks: dict[str, np.ndarray], size: int = 360, start: int = 0):
     """Yield RGB frames [H, W, 3] uint8: for each track (name -> joints [T, 55, 3]) a front and a side
     panel of ``size`` x ``size`` pixels, tracks side by side; a fixed camera per panel over the clip."""
-    from PIL import Image, ImageDraw
 
     names = list(tracks)
     n = min(len(v) for v in tracks.values())
@@ -64,7 +72,7 @@ def draw_frames(tracks: dict[str, np.ndarray], size: int = 360, start: int = 0):
                     d.line([tuple(px[parent]), tuple(px[j])], fill=colour, width=w)
                 d.ellipse([tuple(px[15] - 6), tuple(px[15] + 6)], outline=colour, width=2)  # head
                 d.text((x0 + 6, 4), f"{k} - {v}", fill=(90, 90, 90))
-            d.text((6, size - 14), f"{(start + t) / 30:6.2f} s", fill=(90, 90, 90))
+            d.text((6, size - 14), f"{(start + t) / FPS:6.2f} s", fill=(90, 90, 90))
         yield np.asarray(img)
 
 
@@ -94,7 +102,6 @@ def mesh_vertices(smplx_model: str, motion, n: int, body) -> tuple[np.ndarray, n
 
 def draw_mesh_frames(tracks: dict[str, tuple[np.ndarray, np.ndarray]], size: int = 360, start: int = 0):
     """Like ``draw_frames`` for meshes: tracks name -> (vertices [T, V, 3], faces [F, 3])."""
-    from PIL import Image, ImageDraw
 
     names = list(tracks)
     n = min(len(v[0]) for v in tracks.values())
@@ -122,16 +129,17 @@ def draw_mesh_frames(tracks: dict[str, tuple[np.ndarray, np.ndarray]], size: int
                     c = tuple(int(x) for x in base * (0.35 + 0.65 * shade[f]))
                     d.polygon([tuple(px[a]) for a in faces[f]], fill=c)
                 d.text((x0 + 6, 4), f"{k} - {v}", fill=(90, 90, 90))
-            d.text((6, size - 14), f"{(start + t) / 30:6.2f} s", fill=(90, 90, 90))
+            d.text((6, size - 14), f"{(start + t) / FPS:6.2f} s", fill=(90, 90, 90))
         yield np.asarray(img)
 
 
 def render(motion_path: str, out: str, *, audio: str | None = None, compare: str | None = None, smplx_model: str | None = None,
            size: int = 360, max_seconds: float | None = None) -> dict:
-    """Write ``out`` (.mp4 with sound when ffmpeg is there, else/or .gif); returns what was written."""
-    from magjax.body import forward_kinematics, resolve_body_model
-    from magjax.data.beat2 import load_motion
-
+    """Write ``out`` (.mp4 with sound when ffmpeg is there, else/or .gif); returns what was written. ``size``:
+    pixels per panel (made even: H.264's 4:2:0 frames need even sides)."""
+    if size < 16:
+        raise DataError(f"--size {size}: give at least 16 pixels per panel")
+    size -= size % 2
     body = resolve_body_model(smplx_model)
     motion = load_motion(motion_path)
     tracks = {"generated": motion}
@@ -139,7 +147,7 @@ def render(motion_path: str, out: str, *, audio: str | None = None, compare: str
         tracks["ground truth"] = load_motion(compare)
     n = min(m.num_frames for m in tracks.values())
     if max_seconds:
-        n = min(n, int(max_seconds * 30))
+        n = min(n, int(max_seconds * FPS))
     if n < 1:
         raise DataError(f"{motion_path}: no frames to render")
     os.makedirs(os.path.dirname(os.path.abspath(out)) or ".", exist_ok=True)
@@ -147,21 +155,20 @@ def render(motion_path: str, out: str, *, audio: str | None = None, compare: str
     if out.lower().endswith(".gif") or not _have_ffmpeg():
         gif = out if out.lower().endswith(".gif") else os.path.splitext(out)[0] + ".gif"
         _write_gif(frames, gif)
-        return {"path": gif, "frames": n, "seconds": n / 30, "audio": False}
+        return {"path": gif, "frames": n, "seconds": n / FPS, "audio": False}
     wav = None
     if audio:
-        wav = _audio_for(audio, n / 30)
+        wav = _audio_for(audio, n / FPS)
     try:
         _write_mp4(frames, out, (size * 2 * len(tracks), size), wav)
     finally:
         if wav and wav != audio:
             os.unlink(wav)
-    return {"path": out, "frames": n, "seconds": n / 30, "audio": bool(audio)}
+    return {"path": out, "frames": n, "seconds": n / FPS, "audio": bool(audio)}
 
 
 def _frames(tracks: dict, n: int, body, smplx_model: str | None, size: int, start: int = 0):
     """Frames of the first ``n`` frames of each motion: a mesh with an SMPL-X model file, else the skeleton."""
-    from magjax.body import forward_kinematics
 
     if smplx_model:
         return draw_mesh_frames({k: mesh_vertices(smplx_model, m, n, body) for k, m in tracks.items()}, size, start)
@@ -170,8 +177,6 @@ def _frames(tracks: dict, n: int, body, smplx_model: str | None, size: int, star
 
 def _have_ffmpeg() -> bool:
     try:
-        import imageio_ffmpeg
-
         return os.path.exists(imageio_ffmpeg.get_ffmpeg_exe())
     except Exception:
         return False
@@ -179,34 +184,42 @@ def _have_ffmpeg() -> bool:
 
 def _audio_for(path: str, seconds: float) -> str:
     """The audio cut to the video's length, as a temporary 16 kHz wav (ffmpeg reads it)."""
-    import soundfile
 
-    from magjax.data.audio import load_audio
-
-    a = load_audio(path)[: int(round(seconds * 16000))]
+    a = load_audio(path)[: int(round(seconds * SAMPLE_RATE))]
     fd, tmp = tempfile.mkstemp(suffix=".wav")
     os.close(fd)
-    soundfile.write(tmp, a, 16000)
+    soundfile.write(tmp, a, SAMPLE_RATE)
     return tmp
 
 
-def _write_mp4(frames, out: str, size: tuple[int, int], wav: str | None) -> None:
-    import imageio_ffmpeg
+MP4_CRF = 15  # x264 constant rate factor (lower is better; 15 keeps the thin finger lines clean)
 
+
+def _write_mp4(frames, out: str, size: tuple[int, int], wav: str | None) -> None:
+    """Pipe RGB frames [H, W, 3] (W, H even) into the ffmpeg of the imageio-ffmpeg wheel: H.264 + the wav
+    as AAC. The child is started with ``start_new_session`` (no Ctrl-C propagation) rather than a Python
+    ``preexec_fn``, so no ``fork`` runs Python code in a process whose JAX threads are running."""
     tmp = out + ".part.mp4"
-    kw = dict(fps=30, codec="libx264", pix_fmt_out="yuv420p", macro_block_size=8, quality=7, ffmpeg_log_level="error")
-    if wav:
-        kw.update(audio_path=wav, audio_codec="aac", output_params=["-shortest"])
-    writer = imageio_ffmpeg.write_frames(tmp, size, **kw)
-    writer.send(None)
-    for f in frames:
-        writer.send(np.ascontiguousarray(f))
-    writer.close()
+    cmd = [imageio_ffmpeg.get_ffmpeg_exe(), "-y", "-loglevel", "error", "-f", "rawvideo", "-vcodec", "rawvideo",
+           "-s", f"{size[0]}x{size[1]}", "-pix_fmt", "rgb24", "-r", str(FPS), "-i", "-"]
+    cmd += ["-i", wav, "-map", "0:v:0", "-map", "1:a:0", "-acodec", "aac", "-shortest"] if wav else ["-an"]
+    cmd += ["-vcodec", "libx264", "-pix_fmt", "yuv420p", "-crf", str(MP4_CRF), "-f", "mp4", tmp]
+    proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+    try:
+        for f in frames:
+            proc.stdin.write(np.ascontiguousarray(f, np.uint8).tobytes())
+        proc.stdin.close()
+    except BrokenPipeError:
+        pass
+    err = proc.stderr.read().decode(errors="replace").strip()
+    if proc.wait() != 0:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise RuntimeError(f"ffmpeg failed writing {out}: {err.splitlines()[-1] if err else proc.returncode}")
     os.replace(tmp, out)
 
 
 def _write_gif(frames, out: str) -> None:
-    from PIL import Image
 
     imgs = [Image.fromarray(f) for i, f in enumerate(frames) if i % 2 == 0]  # 15 fps keeps GIFs small
     tmp = out + ".part.gif"
@@ -217,20 +230,15 @@ def _write_gif(frames, out: str) -> None:
 def still(motion_path: str, out_png: str, *, t: float = 1.0, compare: str | None = None, smplx_model: str | None = None,
           size: int = 360) -> str:
     """The frame at ``t`` seconds as a PNG (the README's still)."""
-    from PIL import Image
-
-    from magjax.body import resolve_body_model
-    from magjax.data.beat2 import load_motion
 
     body = resolve_body_model(smplx_model)
     tracks = {"generated": load_motion(motion_path)}
     if compare:
         tracks["ground truth"] = load_motion(compare)
-    target = int(round(t * 30))
+    target = int(round(t * FPS))
     n = min(m.num_frames for m in tracks.values())
     if target >= n:
-        raise DataError(f"{motion_path}: {n / 30:.2f} s long; no frame at {t} s")
-    import dataclasses
+        raise DataError(f"{motion_path}: {n / FPS:.2f} s long; no frame at {t} s")
 
     window = {k: dataclasses.replace(m, poses=m.poses[target:], trans=m.trans[target:], expressions=m.expressions[target:])
               for k, m in tracks.items()}

@@ -62,7 +62,8 @@ def bench_data(quick: bool) -> list[dict]:
 
     from magjax.body import default_body_model, forward_kinematics
     from magjax.data.beat2 import Beat2Corpus
-    from magjax.data.synthetic import SyntheticConfig, make_synthetic_corpus
+    from magjax.data.configs import SyntheticConfig
+    from magjax.data.synthetic import make_synthetic_corpus
 
     rows = []
     cfg = SyntheticConfig(speakers=2, minutes=0.6, clip_seconds=12.0) if quick else SyntheticConfig()
@@ -92,9 +93,9 @@ def bench_data(quick: bool) -> list[dict]:
 def bench_features(quick: bool) -> list[dict]:
     import numpy as np
 
-    from magjax.data.beat2 import Beat2DataConfig
-    from magjax.data.prepare import PrepareConfig, prepare
-    from magjax.data.synthetic import SyntheticConfig, make_synthetic_corpus
+    from magjax.data.configs import Beat2DataConfig, PrepareConfig, SyntheticConfig
+    from magjax.data.prepare import prepare
+    from magjax.data.synthetic import make_synthetic_corpus
     from magjax.features import audio as afeat
     from magjax.features.clap import ClapEmbedder
     from magjax.features.hubert import HubertFeatures
@@ -139,15 +140,14 @@ def bench_features(quick: bool) -> list[dict]:
 
 def bench_table3(quick: bool) -> list[dict]:
     from magjax.config import load_config, to_dataclass
-    from magjax.data.beat2 import Beat2DataConfig
     from magjax.data.cache import FeatureCache
-    from magjax.data.prepare import PrepareConfig, prepare
-    from magjax.data.synthetic import SyntheticConfig, make_synthetic_corpus
+    from magjax.data.configs import Beat2DataConfig, PrepareConfig, SyntheticConfig
+    from magjax.data.prepare import prepare
+    from magjax.data.synthetic import make_synthetic_corpus
     from magjax.features.random_models import make_random_clap
-    from magjax.models.motion_vae import MTAVAEConfig
-    from magjax.models.vae_losses import LossWeights
-    from magjax.train.loop import TrainConfig, train
-    from magjax.train.optim import OptimConfig
+    from magjax.models.configs import LossWeights, MTAVAEConfig
+    from magjax.train.configs import OptimConfig, TrainConfig
+    from magjax.train.loop import train
     from magjax.train.vae_task import MTAVAETask, reconstruction_report
 
     rows = []
@@ -184,7 +184,7 @@ _SCALING_CHILD = """
 import json, resource, sys, tempfile, time
 import numpy as np, soundfile
 from magjax.data.audio import AudioStream
-from magjax.generate import Generator
+from magjax.generation.generator import Generator
 run, src, seconds = sys.argv[1], sys.argv[2], float(sys.argv[3])
 gen = Generator.load(run)
 a, sr = soundfile.read(src, dtype="float32")
@@ -262,10 +262,10 @@ def _jax_step(task, params, optim, batch, frozen, repeats: int):
 
 
 def _torch_step(loss_fn, module, optim, repeats: int, compile_module: bool):
-    """(compile s or 0, step s) of a torch AdamW step (magjax.parity's trainer) on ``loss_fn(module)``."""
+    """(compile s or 0, step s) of a torch AdamW step (magjax.torch_ref.parity's trainer) on ``loss_fn(module)``."""
     import torch
 
-    from magjax.parity import _TorchTrainer
+    from magjax.torch_ref.parity import _TorchTrainer
 
     trainer = _TorchTrainer(module, optim)
     fn = torch.compile(module) if compile_module else module
@@ -279,8 +279,6 @@ def _torch_step(loss_fn, module, optim, repeats: int, compile_module: bool):
 def bench_train(quick: bool) -> list[dict]:
     """Train steps of MTA-VAE and MMAG at the paper-size configs, small batch: magjax's jitted step vs the
     torch reference (eager; torch.compile where it works), with achieved FLOP/s against the GEMM ceiling."""
-    import jax
-    import numpy as np
 
     import bench_models
 
@@ -348,7 +346,7 @@ def _torch_loss(name, task, params, batch):
     import numpy as np
     import torch
 
-    from magjax.parity import _load
+    from magjax.torch_ref.parity import _load
 
     tt = lambda a: torch.from_numpy(np.array(a))
     tb = {k: tt(v) for k, v in batch.items()}
@@ -393,10 +391,10 @@ def bench_parallel(quick: bool) -> list[dict]:
     here: ``--xla_force_host_platform_device_count=8``, set by this section) it must give the numbers of
     the 1-device step; its time is reported per device count (on one CPU the 8 fake devices share the
     same 2 cores, so this is a correctness figure, not a speed-up; GPU figures need an accelerator)."""
+    import bench_models
     import jax
     import numpy as np
 
-    import bench_models
     from magjax.train.optim import make_optimizer
     from magjax.train.sharding import batch_sharded, make_mesh, replicated
     from magjax.train.state import TrainState, make_step
@@ -440,11 +438,12 @@ def bench_parallel(quick: bool) -> list[dict]:
     return rows
 
 
-def _speech(tmp: str, seconds: float) -> "np.ndarray":
+def _speech(tmp: str, seconds: float):
     """A synthetic speech recording of ``seconds`` (the synthetic corpus's audio: phrases, accents, pauses)."""
     import soundfile
 
-    from magjax.data.synthetic import SyntheticConfig, make_synthetic_corpus
+    from magjax.data.configs import SyntheticConfig
+    from magjax.data.synthetic import make_synthetic_corpus
 
     root = os.path.join(tmp, "speech")
     make_synthetic_corpus(root, SyntheticConfig(speakers=1, minutes=3 * seconds / 60, clip_seconds=seconds))
@@ -455,16 +454,16 @@ def _speech(tmp: str, seconds: float) -> "np.ndarray":
 def bench_sampling(quick: bool) -> list[dict]:
     """60 s of speech to gestures at the paper-size config (random weights) with the default sampler: the
     wall time (cold and warm), its split, and the torch reference sampler on the same windows."""
+    import bench_models
     import jax
     import numpy as np
 
-    import bench_models
     from magjax.features.hubert import HubertFeatures
     from magjax.features.random_models import make_random_hubert
     from magjax.features.text import Vocabulary
-    from magjax.generate import Generator, parts_to_poses
+    from magjax.generation.generator import Generator, parts_to_poses
+    from magjax.generation.sampling import SamplerConfig, make_window_sampler, reveal_slots, sampler_diffusion
     from magjax.models.mar import MMAG
-    from magjax.sampling import SamplerConfig, make_window_sampler, reveal_slots, sampler_diffusion
 
     size = "tiny" if quick else "paper"
     seconds = 5 if quick else 60
@@ -539,9 +538,9 @@ def bench_sampling(quick: bool) -> list[dict]:
         try:
             import torch
 
-            from magjax.parity import _load
-            from magjax.sampling import window_draws
+            from magjax.generation.sampling import window_draws
             from magjax.torch_ref import mmag as tref
+            from magjax.torch_ref.parity import _load
             from magjax.torch_ref.sampling import sample_window
         except ImportError as exc:  # no torch extra (or a sampler without injectable draws)
             rows.append({"benchmark": "torch reference sampler", "size": label, "value": "skipped", "unit": str(exc)[:80]})

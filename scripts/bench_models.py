@@ -15,12 +15,9 @@ import numpy as np
 
 from magjax.body.parts import PART_DIMS
 from magjax.config import load_config, to_dataclass
-from magjax.models.fusion import FusionConfig
-from magjax.models.mar import MMAGConfig
-from magjax.models.motion_vae import MTAVAEConfig
-from magjax.models.vae_losses import LossWeights
-from magjax.train.mmag_task import MMAGTask, MMAGTrainConfig
-from magjax.train.optim import OptimConfig
+from magjax.models.configs import FusionConfig, LossWeights, MMAGConfig, MTAVAEConfig
+from magjax.train.configs import MMAGTrainConfig, OptimConfig
+from magjax.train.mmag_task import MMAGTask
 from magjax.train.vae_task import MTAVAETask
 
 WINDOW = 64  # frames per training window and per generated window (BEAT2 / EMAGE)

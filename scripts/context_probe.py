@@ -31,11 +31,10 @@ def main(argv=None) -> int:
 
     from magjax.body import default_body_model, forward_kinematics
     from magjax.data.beat2 import Beat2Corpus, Motion
-    from magjax.data.cache import FeatureCache
+    from magjax.eval.metrics import audio_beats, beat_consistency, joint_speed, mean_joint_speed
     from magjax.eval.shuffle import shuffle_seconds
-    from magjax.eval.metrics import audio_beats, beat_consistency, joint_speed
-    from magjax.generate import Generator, parts_to_poses
-    from magjax.train.checkpoint import find_checkpoints
+    from magjax.generation.generator import Generator, parts_to_poses
+    from magjax.train.runs import load_run
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--run", required=True, help="stage-2 workdir (its stage-1 run and feature cache are used)")
@@ -45,11 +44,8 @@ def main(argv=None) -> int:
     p.add_argument("--json", help="write the numbers here")
     args = p.parse_args(argv)
 
-    gen = Generator.load(args.run)
-    task = gen.task
-    ck = find_checkpoints(args.run)
-    cache = FeatureCache(ck.read_meta()["cache"])  # the cache the run was trained on
-    ck.close()
+    run = load_run(args.run, "mmag", needs="the probe needs a stage-2 (magjax train mmag) workdir")
+    gen, task, cache = Generator.from_run(run), run.task, run.cache  # the cache the run was trained on
     columns = list(range(4)) + [task.cfg.fusion.low_dim - 2, task.cfg.fusion.low_dim - 1]  # MFCC 0-3, onset, amplitude
 
     def low(feats):
@@ -67,7 +63,7 @@ def main(argv=None) -> int:
     corpus = Beat2Corpus(args.data)
     body = default_body_model()
     fk = lambda m: np.asarray(forward_kinematics(body, m.poses, m.betas, trans=m.trans))
-    mean_v = np.mean(np.concatenate([joint_speed(fk(s.motion)) for s in corpus.sequences("train", audio=False, text=False)]), axis=0)
+    mean_v = mean_joint_speed(corpus, "train", body)
     held_out = list(corpus.sequences("test")) + list(corpus.sequences("val"))
 
     def around_onsets(joints, onsets, half=15):

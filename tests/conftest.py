@@ -10,7 +10,8 @@ import pathlib  # noqa: E402
 
 import pytest  # noqa: E402
 
-from magjax.data.synthetic import SyntheticConfig, make_synthetic_corpus  # noqa: E402
+from magjax.data.configs import SyntheticConfig
+from magjax.data.synthetic import make_synthetic_corpus
 
 TINY = SyntheticConfig(speakers=2, minutes=0.6, clip_seconds=12.0)
 
@@ -21,6 +22,18 @@ def tiny_corpus(tmp_path_factory) -> pathlib.Path:
     root = tmp_path_factory.mktemp("tiny_corpus")
     make_synthetic_corpus(root, TINY)
     return root
+
+
+@pytest.fixture(scope="session")
+def tiny_cache(tiny_corpus, tmp_path_factory) -> pathlib.Path:
+    """``magjax prepare``'s default features of the tiny corpus (window 32, stride 16, 13 MFCCs), made once
+    per session. Read-only: a test that changes a cache copies it first."""
+    from magjax.data.configs import Beat2DataConfig, PrepareConfig
+    from magjax.data.prepare import prepare
+
+    out = tmp_path_factory.mktemp("tiny_cache") / "cache"
+    prepare(Beat2DataConfig(root=str(tiny_corpus)), PrepareConfig(window=32, stride=16, n_mfcc=13), str(out), progress=False)
+    return out
 
 
 @pytest.fixture(scope="session")
@@ -35,8 +48,8 @@ def stage2(tiny_corpus, tmp_path_factory):
     """Tiny MTA-VAE + MMAG with the full HGAT (MFCC + HuBERT + text), HuBERT a random tiny transformers
     checkpoint; the features come from magjax's Flax HuBERT (the default backend)."""
     from magjax.cli import main
-    from magjax.data.beat2 import Beat2DataConfig
-    from magjax.data.prepare import PrepareConfig, prepare
+    from magjax.data.configs import Beat2DataConfig, PrepareConfig
+    from magjax.data.prepare import prepare
 
     tmp = tmp_path_factory.mktemp("stage2")
     cache = tmp / "cache"
@@ -56,3 +69,4 @@ def stage2(tiny_corpus, tmp_path_factory):
                  "--workdir", str(tmp / "mmag"), "--config.train.steps=80", "--config.optim.total_steps=80", *common,
                  f"--config.use_hubert={bool(hubert)}"]) == 0
     return tmp
+

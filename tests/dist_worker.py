@@ -14,7 +14,6 @@ def main():
     initialize_distributed(f"127.0.0.1:{port}", 2, pid)
     import jax
     import numpy as np
-
     from train_setup import small_task
 
     from magjax.train.loop import train

@@ -114,6 +114,7 @@ def test_bad_input_is_answered_in_one_line(case, build, expected, stage2, tiny_c
     assert not [f for f in os.listdir(tmp_path) if ".tmp" in f]
 
 
+@pytest.mark.slow
 def test_awkward_valid_audio_and_a_batch_of_twenty(stage2, tiny_corpus, tmp_path, capsys):
     """Silence, clipping, stereo and 8/22.05/44.1/48 kHz all generate the right number of frames; a folder
     of 20 files (two of them bad) writes every good one and a line per bad one, with memory that does not

@@ -5,15 +5,16 @@ import pathlib
 import subprocess
 import sys
 
+import pytest
 from subprocess_env import single_device_env
+
+pytestmark = pytest.mark.slow  # each runs a script end to end at smoke size (compiles dominate)
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
 def test_reproduce_tables_quick(tmp_path):
     """Table 1 and one Table 4 row end to end at smoke size (a few steps each); the table has every row."""
-    import pytest
-
     pytest.importorskip("transformers")  # the random CLAP behind the MTA-VAE row
     res = subprocess.run([sys.executable, str(ROOT / "scripts" / "reproduce_tables.py"), "--out", str(tmp_path / "t"), "--quick",
                           "--tables", "1", "--devices", "1"], capture_output=True, text=True, cwd=ROOT, env=single_device_env())
@@ -39,8 +40,6 @@ def _bench(tmp_path, *args):
 
 def test_bench_sections_quick(tmp_path):
     """Every section in one process, but table3 (its rows train in tests/test_vae_variants.py) and scaling (below)."""
-    import pytest
-
     pytest.importorskip("torch")
     pytest.importorskip("transformers")
     sections = ("data", "features", "sampling", "train", "train_scaling", "parallel")

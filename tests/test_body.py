@@ -1,13 +1,18 @@
-import os
 
 import numpy as np
 import pytest
 
 from magjax.body import (
-    PART_DIMS, PARENTS, default_body_model, foot_contact, forward_kinematics, load_smplx_model,
-    merge_parts, split_parts,
+    PARENTS,
+    PART_DIMS,
+    default_body_model,
+    foot_contact,
+    forward_kinematics,
+    load_smplx_model,
+    merge_parts,
+    skeleton,
+    split_parts,
 )
-from magjax.body import skeleton
 from magjax.errors import ModelFileError
 from magjax.geometry import IDENTITY_ROT6D, axis_angle_to_rot6d
 

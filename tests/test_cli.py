@@ -4,9 +4,9 @@ import subprocess
 import sys
 
 import pytest
+from subprocess_env import single_device_env
 
 from magjax.cli import main
-from subprocess_env import single_device_env
 
 
 def test_make_data_and_info(tmp_path, capsys):
@@ -28,17 +28,31 @@ def test_errors_are_one_line_with_exit_2(tmp_path, capsys):
         main(["--debug", "info", str(tmp_path / "missing")])
 
 
+@pytest.mark.parametrize("argv, expected", [
+    (["prepare", "--config", "configs/mag_beat2.py:tiny", "--data", "d", "--out", "o"],
+     "is the config of `magjax train mmag`, not of `magjax prepare`; give configs/prepare.py[:variant]"),
+    (["train", "vae", "--config", "configs/prepare.py:tiny", "--data", "d", "--workdir", "w"],
+     "is the config of `magjax prepare`, not of `magjax train vae`; give configs/mtavae_beat2.py[:variant]"),
+    (["train", "mmag", "--config", "configs/mtavae_beat2.py:vae,tiny", "--data", "d", "--vae", "v", "--workdir", "w"],
+     "is the config of `magjax train vae`, not of `magjax train mmag`"),
+    (["info", "--config", "configs/fgd_evaluator.py"], "is the config of `magjax train evaluator`, not of `magjax info`"),
+])
+def test_a_config_given_to_the_wrong_command_is_one_line(argv, expected, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # the shipped configs resolve from any directory
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("magjax: error: ") and expected in err and err.count("\n") == 1 and "Traceback" not in err
+
+
+@pytest.mark.slow
 def test_demo_runs_end_to_end_and_stage2_follows_the_audio(tmp_path):
     """README command 1's job, whole (``magjax demo``: 12-min synthetic corpus, stage 1 1500 steps, stage 2 800
-    steps, FGD evaluator, ``evaluate --controls``, a 30-s video with sound), and issue 5's evidence that the
-    tiny stage 2 listens (BENCHMARKS.md, "Stage 1 was the ceiling", "The shuffled-audio control" and "Does
-    stage 2 listen?"): hands rise with loudness as in the data (wrist-loudness r 0.57 vs 0.39 in the ground
-    truth), the same model on its audio and words shuffled by phrase loses it (+0.02), and FGD is far below
-    the still mean pose's (0.105 vs 0.477 x10). Stage 1 must be past the hands VAE's plateau (0.80 deg/joint
-    at 1500 steps; 2.75 at the 300 steps used until session 7, which capped stage 2's FGD). BC is
-    asserted on 56 held-out sequences (``held_out_bc_gap``): motion from the true audio and words beats motion
-    from the same audio and words shuffled by phrase (+0.010 +- 0.005 at 800 steps; +0.029 +- 0.008 at 10 000,
-    BENCHMARKS.md, "The shuffled-audio control"). The demo's own 4 test sequences are too few to show it."""
+    steps, FGD evaluator, ``evaluate --controls``, a 30-s video with sound), and the evidence that the tiny
+    stage 2 listens (BENCHMARKS.md, "Does stage 2 listen?"): hands rise with loudness as in the data, the
+    same model on its audio and words shuffled by phrase loses that, FGD is far below the still mean
+    pose's, stage 1 is past the hands VAE's plateau (< 1.5 deg/joint; ~2.75 before it), and on 56 held-out
+    sequences motion from the true audio and words has a higher BC than motion from the same audio and
+    words shuffled by phrase (``held_out_bc_gap``; the demo's own 4 test sequences are too few to show it)."""
     out = tmp_path / "demo"
     # a child process, as README command 1 runs it (without the suite's 8 fake devices)
     demo = lambda: subprocess.run([sys.executable, "-m", "magjax", "demo", "--out", str(out)], capture_output=True, text=True,
@@ -65,14 +79,14 @@ def test_demo_runs_end_to_end_and_stage2_follows_the_audio(tmp_path):
     assert truth["fgd"] < 1e-6 < still["fgd"]
     assert mag["wrist_loudness_r"] > 0.25 and mag["wrist_loudness_r"] > shuffled["wrist_loudness_r"] + 0.25
     assert mag["fgd"] < 0.4 * still["fgd"]
-    assert 0.0 < mag["bc"] < 1.0 and mag["diversity"] > 0.5 * truth["diversity"]  # 5.75 vs 6.86 (2.7 on the 300-step stage 1)
+    assert 0.0 < mag["bc"] < 1.0 and mag["diversity"] > 0.5 * truth["diversity"]  # 5.75 vs 6.86 (2.7 on an unconverged stage 1)
     import imageio_ffmpeg
 
     frames, seconds = imageio_ffmpeg.count_frames_and_secs(report["video"]["path"])
     assert frames == 900 and report["video"]["audio"]
     assert pathlib.Path(report["video"]["still"]).stat().st_size > 1000
     gaps = held_out_bc_gap(out / "data", out / "runs" / "mmag", tmp_path / "more")
-    assert len(gaps) == 56 and gaps.mean() > 0.0, gaps.mean()  # +0.0099 +- 0.0047, 34 of 56 > 0, on cpu-2c
+    assert len(gaps) == 56 and gaps.mean() > 0.0, gaps.mean()  # +0.0099 +- 0.0047, 34 of 56 > 0 (BENCHMARKS.md)
     res = demo()
     assert res.returncode == 0 and "(reused)" in res.stdout
 
@@ -87,10 +101,11 @@ def held_out_bc_gap(root, checkpoint, more, minutes: float = 9.0):
 
     from magjax.body import default_body_model, forward_kinematics
     from magjax.data.beat2 import Beat2Corpus
-    from magjax.data.synthetic import SyntheticConfig, make_synthetic_corpus
-    from magjax.eval.metrics import beat_consistency, joint_speed
+    from magjax.data.configs import SyntheticConfig
+    from magjax.data.synthetic import make_synthetic_corpus
+    from magjax.eval.metrics import beat_consistency, mean_joint_speed
     from magjax.eval.shuffle import shuffle
-    from magjax.generate import Generator
+    from magjax.generation.generator import Generator
 
     demo = Beat2Corpus(root)
     make_synthetic_corpus(more, SyntheticConfig(minutes=minutes))
@@ -98,8 +113,7 @@ def held_out_bc_gap(root, checkpoint, more, minutes: float = 9.0):
     first = demo.ids("test")[0]  # the premise: the larger corpus repeats the demo's clips
     assert np.array_equal(held.load(first).audio, demo.load(first).audio)
     body = default_body_model()
-    fk = lambda m: np.asarray(forward_kinematics(body, m.poses, m.betas, trans=m.trans))
-    mean_vel = np.mean(np.concatenate([joint_speed(fk(s.motion)) for s in demo.sequences("train", audio=False, text=False)]), axis=0)
+    mean_vel = mean_joint_speed(demo, "train", body)
     trained = set(demo.ids("train"))
     gen = Generator.load(str(checkpoint))
     gaps = []

@@ -1,25 +1,19 @@
 import dataclasses
 import pathlib
+import subprocess
+import sys
 
 import ml_collections
 import pytest
 
-from magjax.config import apply_override, load_config, to_dataclass
-from magjax.data.beat2 import Beat2DataConfig
-from magjax.data.prepare import PrepareConfig
-from magjax.data.synthetic import SyntheticConfig
-from magjax.models.fgd_encoder import FGDConfig
-from magjax.models.mar import MMAGConfig
-from magjax.train.fgd_task import FGDLoss
-from magjax.models.motion_vae import MTAVAEConfig
-from magjax.train.mmag_task import MMAGTrainConfig
-from magjax.models.vae_losses import LossWeights
-from magjax.train.loop import TrainConfig
-from magjax.train.optim import OptimConfig
+from magjax.config import COMMAND_CONFIGS, OneOf, apply_override, load_config, parse_arg, to_dataclass
+from magjax.data.configs import Beat2DataConfig, PrepareConfig, SyntheticConfig
 from magjax.errors import ConfigError
+from magjax.models.configs import FGDConfig, LossWeights, MMAGConfig, MTAVAEConfig
+from magjax.train.configs import FGDLoss, MMAGTrainConfig, OptimConfig, TrainConfig
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-CONFIGS = sorted((ROOT / "configs").glob("*.py"))
+CONFIGS = sorted(p for p in (ROOT / "configs").glob("*.py") if p.name != "__init__.py")
 # Which typed dataclass each config file becomes at the module boundary.
 # A class, or {section: class} for files with several sections.
 TARGETS = {
@@ -41,6 +35,7 @@ def _variants(path):
     spec.loader.exec_module(mod)
     assert mod.__doc__ and all(w in mod.__doc__ for w in ("Command:", "Hardware:", "Time:", "Result:")), path.name
     assert mod.VARIANTS, path.name
+    assert COMMAND_CONFIGS[mod.COMMAND][0] == f"configs/{path.name}", path.name  # the command it is for, and back
     return mod.VARIANTS
 
 
@@ -89,7 +84,7 @@ def test_bad_overrides(override, message):
 def test_bad_specs_and_dataclass_fields(tmp_path):
     with pytest.raises(ConfigError, match="config file not found"):
         load_config(str(tmp_path / "nope.py"))
-    with pytest.raises(ConfigError, match="has no variant 'huge'; variants: default, tiny"):
+    with pytest.raises(ConfigError, match="unknown variant 'huge'; this config takes: default, tiny, speakers=<int>"):
         load_config(f"{ROOT}/configs/synthetic.py:huge")
     broken = tmp_path / "broken.py"
     broken.write_text("import not_a_module\n")
@@ -102,3 +97,56 @@ def test_bad_specs_and_dataclass_fields(tmp_path):
     cfg = ml_collections.ConfigDict({"a": 1})
     apply_override(cfg, "a=2")
     assert cfg.a == 2
+
+
+def test_parse_arg_reads_names_and_typed_settings():
+    spec = dict(row=OneOf("mta_vae", ("mta_vae", "vae", "vqvae")), tiny=False, steps=0, lr=0.1)
+    a = parse_arg("vae,tiny,steps=3000,lr=0.5", **spec)
+    assert (a.row, a.tiny, a.steps, a.lr) == ("vae", True, 3000, 0.5)
+    assert parse_arg(None, **spec).to_dict() == {"row": "mta_vae", "tiny": False, "steps": 0, "lr": 0.1}
+    assert parse_arg("row=vqvae,tiny=false", **spec).row == "vqvae"
+    for arg, message in (("huge", "unknown variant 'huge'; this config takes: row=mta_vae|vae|vqvae, tiny, steps=<int>"),
+                         ("steps=many", "steps='many': must be int"), ("vae,vqvae", "'vae' and 'vqvae' both set row"),
+                         ("row=big", "choose one of mta_vae, vae, vqvae"), ("depth=3", "unknown setting 'depth'")):
+        with pytest.raises(ConfigError, match=message):
+            parse_arg(arg, **spec)
+
+
+def test_steps_sets_the_run_and_its_schedule():
+    for name in ("mtavae_beat2.py:vae,tiny,steps=77", "mag_beat2.py:tiny,steps=77", "fgd_evaluator.py:tiny,steps=77"):
+        cfg = load_config(f"{ROOT}/configs/{name}")
+        assert cfg.train.steps == cfg.optim.total_steps == 77, name
+
+
+@pytest.mark.parametrize("command", sorted(COMMAND_CONFIGS))
+def test_a_config_of_another_command_is_refused_by_name(command):
+    expected = COMMAND_CONFIGS[command][0]
+    for other, (path, _) in COMMAND_CONFIGS.items():
+        if other == command:
+            assert load_config(f"{ROOT}/{path}", command=command)
+            continue
+        with pytest.raises(ConfigError, match=f"is the config of `magjax {other}`, not of `magjax {command}`; give {expected}"):
+            load_config(f"{ROOT}/{path}", command=command)
+
+
+def test_a_config_without_the_sections_a_command_reads_is_refused(tmp_path):
+    own = tmp_path / "mine.py"
+    own.write_text("import ml_collections\n\ndef get_config(arg=None):\n    return ml_collections.ConfigDict({'model': {}})\n")
+    with pytest.raises(ConfigError, match="lacks loss, optim, train, which `magjax train vae` reads; give configs/mtavae_beat2.py"):
+        load_config(str(own), command="train vae")
+
+
+def test_config_files_import_only_config_dataclasses():
+    """Loading every shipped config imports no JAX, Flax, orbax or grain (the dataclasses live apart from the
+    modules that use them)."""
+    code = ("import sys\nfrom magjax.config import COMMAND_CONFIGS, load_config\n"
+            "for command, (path, _) in COMMAND_CONFIGS.items():\n    load_config(path, command=command)\n"
+            "print(sorted(m for m in ('jax', 'flax', 'orbax', 'grain', 'optax', 'torch') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True).stdout
+    assert out.strip() == "[]"
+
+
+def test_shipped_configs_resolve_from_any_directory(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    for command, (path, _) in COMMAND_CONFIGS.items():
+        assert load_config(path, command=command)

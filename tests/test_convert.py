@@ -38,7 +38,7 @@ def test_hubert_round_trip_keeps_outputs(tmp_path):
 
 
 def test_mar_diffloss_round_trip(tmp_path):
-    from magjax.models.diffloss import DiffLossConfig
+    from magjax.models.configs import DiffLossConfig
     from magjax.torch_ref.diffloss import SimpleMLPAdaLN
 
     torch.manual_seed(0)
@@ -71,7 +71,7 @@ def test_fgd_round_trip_loads_strictly_into_emage_layout(tmp_path):
 
 
 def test_generic_round_trip_and_errors(tmp_path, capsys):
-    from magjax.models.motion_vae import MTAVAEConfig, VAEConfig
+    from magjax.models.configs import MTAVAEConfig, VAEConfig
     from magjax.torch_ref.motion_vae import MTAVAE
 
     net = MTAVAE(MTAVAEConfig(vae=VAEConfig(width=16, layers=1, latent_dim=4), align_audio=False, align_text=False))

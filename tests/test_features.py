@@ -111,9 +111,8 @@ def test_fasttext_bin_word_vectors(tmp_path):
 @pytest.mark.torch
 def test_hubert_chunks_tile_the_file(tmp_path):
     pytest.importorskip("transformers")
-    from magjax.features.random_models import make_random_hubert
-
     from magjax.features.hubert import HubertFeatures
+    from magjax.features.random_models import make_random_hubert
 
     model = make_random_hubert(tmp_path / "hubert")
     ext = HubertFeatures(str(model), layer=1, chunk_seconds=10.0, batch_size=2)
@@ -136,9 +135,8 @@ def test_hubert_chunks_tile_the_file(tmp_path):
 @pytest.mark.torch
 def test_clap_embedder(tmp_path):
     pytest.importorskip("transformers")
-    from magjax.features.random_models import make_random_clap
-
     from magjax.features.clap import ClapEmbedder
+    from magjax.features.random_models import make_random_clap
 
     model = make_random_clap(tmp_path / "clap", ["hello big world people today"] * 20)
     emb = ClapEmbedder(str(model), batch_size=2)

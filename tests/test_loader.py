@@ -3,20 +3,16 @@ import json
 import numpy as np
 import pytest
 
-from magjax.data.beat2 import Beat2DataConfig
 from magjax.data.cache import FeatureCache
 from magjax.data.loader import WindowSource, sequences, train_batches
-from magjax.data.prepare import PrepareConfig, prepare
 from magjax.errors import DataError
 
 FIELDS = ("upper", "hands", "lower", "mfcc", "word_ids")
 
 
 @pytest.fixture(scope="module")
-def cache(tiny_corpus, tmp_path_factory):
-    out = tmp_path_factory.mktemp("loader") / "c"
-    prepare(Beat2DataConfig(root=str(tiny_corpus)), PrepareConfig(window=32, stride=16, n_mfcc=13), str(out), progress=False)
-    return FeatureCache(out)
+def cache(tiny_cache):
+    return FeatureCache(tiny_cache)
 
 
 def _take(it, n):

@@ -9,12 +9,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from magjax import masking
 from magjax.cli import main
 from magjax.data.beat2 import load_motion
-from magjax.models.fusion import Fusion, FusionConfig
-from magjax.models.mar import MMAG, MMAGConfig
-from magjax.models.diffloss import DiffLossConfig
+from magjax.models import masking
+from magjax.models.configs import DiffLossConfig, FusionConfig, MMAGConfig
+from magjax.models.fusion import Fusion
+from magjax.models.mar import MMAG
 from magjax.train.metrics import read_metrics
 
 
@@ -114,6 +114,7 @@ def test_stage2_trains_and_its_loss_falls(stage2):
     assert 0.6 < rows[-1]["mask_rate"] <= 1.0
 
 
+@pytest.mark.slow
 def test_generate_long_form_from_a_wav(stage2, tiny_corpus, tmp_path):
     import soundfile
 
@@ -164,6 +165,7 @@ sys.exit(rc if not leaked else 3)
 """
 
 
+@pytest.mark.slow
 def test_generate_runs_without_torch(stage2, tiny_corpus, tmp_path):
     """The whole generation path (HuBERT included, Flax) with torch, transformers and smplx unimportable,
     and the same numbers as with them (the torch HuBERT backend's agreement is in test_hubert)."""
@@ -188,6 +190,7 @@ def test_wrong_checkpoint_kinds_are_named(stage2, tmp_path, capsys):
     assert "stage 2 needs a stage-1" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_evaluator_trains_and_evaluate_prints_the_table(stage2, tmp_path, capsys):
     import json
 
@@ -223,7 +226,7 @@ def test_evaluator_trains_and_evaluate_prints_the_table(stage2, tmp_path, capsys
 
 
 def test_chunked_decode_equals_whole_decode(stage2):
-    from magjax.generate import Generator
+    from magjax.generation.generator import Generator
 
     gen = Generator.load(str(stage2 / "mmag"))
     tokens = np.random.default_rng(0).normal(size=(700, gen.task.cfg.token_dim)).astype(np.float32)
@@ -255,6 +258,7 @@ def test_generate_batch_over_a_folder_reports_bad_files_and_goes_on(stage2, tiny
     assert "2 of 4 files generated" in captured.out
 
 
+@pytest.mark.slow
 def test_generation_streams_its_features_chunk_by_chunk(stage2, tiny_corpus, tmp_path, monkeypatch):
     """Block size does not change the motion; chunked features tile every frame; the working memory of the
     feature path stays bounded by a chunk (tracemalloc sees numpy's buffers), not by the file."""
@@ -263,8 +267,8 @@ def test_generation_streams_its_features_chunk_by_chunk(stage2, tiny_corpus, tmp
     import soundfile
 
     from magjax.data.audio import AudioStream
-    from magjax.generate import Generator
-    from magjax.sampling import SamplerConfig
+    from magjax.generation.generator import Generator
+    from magjax.generation.sampling import SamplerConfig
 
     gen = Generator.load(str(stage2 / "mmag"))
     monkeypatch.setattr(Generator, "CHUNK_FRAMES", 150)  # 5-s chunks, so a 24-s clip crosses several
@@ -309,7 +313,7 @@ def test_latent_tokens_are_standardised_per_dimension(stage2):
     errors into jitter), recorded in the checkpoint, and decoding inverts the normalisation."""
     from magjax.data.cache import FeatureCache
     from magjax.data.loader import WindowSource
-    from magjax.generate import Generator
+    from magjax.generation.generator import Generator
     from magjax.train.mmag_task import estimate_latent_norm
 
     gen = Generator.load(str(stage2 / "mmag"))
@@ -333,7 +337,7 @@ def test_audio_features_are_standardised_per_dimension(stage2):
     frames (raw MFCC c0 is hundreds, onset strengths below 1: the first Dense saw the onsets drowned),
     recorded in the checkpoint and applied by generation; a checkpoint without them reads raw features."""
     from magjax.data.cache import FeatureCache
-    from magjax.generate import Generator
+    from magjax.generation.generator import Generator
     from magjax.train.mmag_task import build_task, estimate_feature_norm
 
     cache = FeatureCache(str(stage2 / "cache"))
@@ -349,20 +353,18 @@ def test_audio_features_are_standardised_per_dimension(stage2):
     np.testing.assert_array_less(np.abs(shift - task.feature_shift) * task.feature_scale, 0.3)
     shift, scale = estimate_feature_norm(cache, "none")
     assert np.all(shift == 0) and np.all(scale == 1)
-    # what an older checkpoint (no recorded feature statistics) loads as: the raw features
-    import ml_collections
-    from magjax.train.checkpoint import find_checkpoints
+    # what a checkpoint without recorded feature statistics loads as: the raw features
+    from magjax.train.runs import load_run
 
-    ck = find_checkpoints(str(stage2 / "mmag"))
-    meta = ck.read_meta()
-    ck.close()
-    eff = meta["config"]["effective"]
+    run = load_run(str(stage2 / "mmag"))
+    eff = run.meta["config"]["effective"]
     assert len(eff["feature_shift"]) == len(eff["feature_scale"]) == raw.shape[1]
-    old, _ = build_task(ml_collections.ConfigDict(meta["config"]["config"]), cache, eff["vae"], latent_scale=eff["latent_scale"],
+    stage1 = load_run(eff["vae"])
+    old, _ = build_task(run.config, cache, stage1.task, stage1.params, eff["vae"], latent_scale=eff["latent_scale"],
                         latent_shift=eff["latent_shift"], feature_shift=0.0, feature_scale=1.0)
     np.testing.assert_allclose(np.asarray(old.audio_text({"mfcc": raw[None, :, :-2], "onset_amp": raw[None, :, -2:]})[0][0]), raw, rtol=1e-6)
     with pytest.raises(ValueError, match="feature_shift"):
-        build_task(ml_collections.ConfigDict(meta["config"]["config"]), cache, eff["vae"], latent_scale=eff["latent_scale"],
+        build_task(run.config, cache, stage1.task, stage1.params, eff["vae"], latent_scale=eff["latent_scale"],
                    feature_shift=[0.0, 1.0], feature_scale=1.0)
 
 
@@ -374,7 +376,7 @@ def test_text_drop_trains_some_windows_without_their_words(stage2):
     from magjax.data.cache import FeatureCache
     from magjax.data.loader import WindowSource
     from magjax.features.text import PAD
-    from magjax.generate import Generator
+    from magjax.generation.generator import Generator
 
     gen = Generator.load(str(stage2 / "mmag"))
     task = gen.task

@@ -4,21 +4,20 @@ import pytest
 
 pytest.importorskip("torch")
 
-from magjax import parity  # noqa: E402
 from magjax.cli import main  # noqa: E402
+from magjax.torch_ref import parity  # noqa: E402
 
 
 def test_magjax_parity_prints_an_all_pass_table(tmp_path, capsys):
-    """The CLI on the modules the per-module parity tests do not cover (HuBERT vs transformers, the AdamW
-    train steps) plus two that they do; ``magjax parity`` with no --modules runs all of them."""
+    """The command over the library's checks (tests/test_parity.py runs every one of them): a table, a
+    summary line and the JSON rows; with no --modules it runs all of them."""
     assert set(parity.CHECKS) == {"vae", "diffloss", "mmag", "fgd", "hubert", "sampler", "train"}
-    assert main(["parity", "--modules", "diffloss,fgd,hubert,train", "--json", str(tmp_path / "p.json")]) == 0
+    assert main(["parity", "--modules", "diffloss,fgd", "--json", str(tmp_path / "p.json")]) == 0
     out = capsys.readouterr().out
     rows = json.loads((tmp_path / "p.json").read_text())
     names = {r["module"] for r in rows}
-    assert {"diffusion head (SimpleMLPAdaLN)", "DDIM step (eta 0.5, respaced)", "FGD evaluator (EMAGE AESKConv_240_100, converted)",
-            "HuBERT hidden states (base layout) vs transformers", "MTA-VAE train step: params after 3 AdamW steps",
-            "MMAG train step: params after 3 AdamW steps", "MMAG train step: EMA params after 3 steps"} <= names
+    assert {"diffusion head (SimpleMLPAdaLN, eps and variance)", "DDIM step (eta 0.5, respaced)",
+            "FGD evaluator (EMAGE AESKConv_240_100, converted)"} <= names
     assert all(r["ok"] for r in rows) and f"{len(rows)} of {len(rows)} pass" in out and "| pass |" in out
 
 

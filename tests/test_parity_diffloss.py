@@ -1,4 +1,6 @@
-"""MAR's diffusion head and diffusion vs the torch twin (MAR key names), fp32, injected t and noise."""
+"""MAR's diffusion head and diffusion: the schedule's known values, sampling steps' properties and MAR's
+DiffLoss state_dicts. Their parity with the torch twin is ``magjax parity``'s ``diffloss`` check
+(tests/test_parity.py); the helpers here are that module's."""
 
 import jax
 import numpy as np
@@ -6,30 +8,28 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from magjax.convert import flax_to_torch, mar_diffloss  # noqa: E402
-from magjax.diffusion import Diffusion, cosine_betas, space_timesteps  # noqa: E402
+from magjax.convert import mar_diffloss  # noqa: E402
 from magjax.errors import ModelFileError  # noqa: E402
-from magjax.models.diffloss import DiffLossConfig, SimpleMLPAdaLN, cfg_forward, timestep_features  # noqa: E402
+from magjax.models.configs import DiffLossConfig
+from magjax.models.diffloss import SimpleMLPAdaLN, cfg_forward, timestep_features
+from magjax.models.diffusion import Diffusion, cosine_betas, space_timesteps  # noqa: E402
 from magjax.torch_ref import diffloss as tref  # noqa: E402
+from magjax.torch_ref import parity  # noqa: E402
 
 pytestmark = pytest.mark.torch
 CFG = DiffLossConfig(token_dim=16, cond_dim=24, width=32, depth=3, learn_sigma=True)
 
 
 def _random_params(cfg, seed=0):
+    """Random values everywhere (init zeroes the adaLN and output layers), so that every path is exercised."""
     model = SimpleMLPAdaLN(cfg)
-    params = model.init(jax.random.key(seed), np.zeros((2, cfg.token_dim), np.float32), np.zeros(2, np.int32),
-                        np.zeros((2, cfg.cond_dim), np.float32))["params"]
-    leaves, tree = jax.tree.flatten(params)
-    keys = jax.random.split(jax.random.key(seed + 1), len(leaves))
-    # init zeroes the adaLN and output layers: use random values so every path is exercised
-    return model, jax.tree.unflatten(tree, [0.2 * jax.random.normal(k, x.shape) for k, x in zip(keys, leaves)])
+    shapes = jax.eval_shape(model.init, jax.random.key(seed), np.zeros((2, cfg.token_dim), np.float32), np.zeros(2, np.int32),
+                            np.zeros((2, cfg.cond_dim), np.float32))["params"]
+    return model, parity._randomise(shapes, seed, scale=0.2)
 
 
 def _twin(cfg, params):
-    net = tref.SimpleMLPAdaLN(cfg)
-    net.load_state_dict({k: torch.from_numpy(v) for k, v in flax_to_torch(params).items()}, strict=True)
-    return net
+    return parity._load(tref.SimpleMLPAdaLN(cfg), params)
 
 
 def _inputs(n=12, seed=0, cfg=CFG):
@@ -70,87 +70,12 @@ def test_timestep_features_match():
     np.testing.assert_allclose(ours[:3], ref[:3], rtol=0, atol=1e-5)
 
 
-@pytest.mark.parametrize("learn_sigma", [True, False])
-def test_denoiser_parity(learn_sigma):
-    cfg = DiffLossConfig(token_dim=16, cond_dim=24, width=32, depth=3, learn_sigma=learn_sigma)
-    model, params = _random_params(cfg)
-    net = _twin(cfg, params)
-    x, t, c, _ = _inputs(cfg=cfg)
-    out = np.asarray(model.apply({"params": params}, x, t.astype(np.int32), c))
-    with torch.no_grad():
-        ref = net(torch.from_numpy(x), torch.from_numpy(t), torch.from_numpy(c)).numpy()
-    assert out.shape == (12, cfg.out_dim)
-    np.testing.assert_allclose(out, ref, rtol=1e-5, atol=1e-5 * np.abs(ref).max())
-
-
 def test_denoiser_starts_at_zero():
     cfg = CFG
     model = SimpleMLPAdaLN(cfg)
     x, t, c, _ = _inputs()
     params = model.init(jax.random.key(0), x, t.astype(np.int32), c)["params"]
     assert np.all(np.asarray(model.apply({"params": params}, x, t.astype(np.int32), c)) == 0)
-
-
-@pytest.mark.parametrize("learn_sigma", [True, False])
-def test_q_sample_p_sample_and_loss_parity(learn_sigma):
-    cfg = DiffLossConfig(token_dim=16, cond_dim=24, width=32, depth=2, learn_sigma=learn_sigma)
-    model, params = _random_params(cfg, seed=3)
-    net = _twin(cfg, params)
-    x0, t, c, noise = _inputs(seed=1, cfg=cfg)
-    t[0] = 0  # exercise the t = 0 branches
-    ours, twin = Diffusion.create(1000, learn_sigma=learn_sigma), tref.TorchDiffusion(1000, learn_sigma=learn_sigma)
-    tt = torch.from_numpy(t)
-    xt = np.array(ours.q_sample(x0, t, noise))  # a writable copy for torch.from_numpy
-    np.testing.assert_allclose(xt, twin.q_sample(torch.from_numpy(x0), tt, torch.from_numpy(noise)).numpy(), rtol=1e-5, atol=1e-6)
-
-    def loss_fn(p):
-        out = model.apply({"params": p}, xt, t.astype(np.int32), c)
-        return ours.training_loss(out, x0, t, noise).mean(), out
-
-    (loss, out), grads = jax.value_and_grad(loss_fn, has_aux=True)(params)
-    tout = net(torch.from_numpy(xt), tt, torch.from_numpy(c))
-    tloss = twin.training_loss(tout, torch.from_numpy(x0), tt, torch.from_numpy(noise)).mean()
-    tloss.backward()
-    assert float(loss) == pytest.approx(float(tloss.detach()), rel=1e-4)
-    from magjax.convert import torch_to_flax
-
-    tgrads = torch_to_flax({k: v.grad for k, v in net.named_parameters()}, expected=params)
-    scale = max(float(np.abs(g).max()) for g in jax.tree.leaves(tgrads))
-    for g, r in zip(jax.tree.leaves(grads), jax.tree.leaves(tgrads)):
-        np.testing.assert_allclose(np.asarray(g), r, rtol=1e-4, atol=1e-4 * scale)
-    step_noise = np.random.default_rng(9).normal(size=x0.shape).astype(np.float32)
-    ours_next = np.asarray(ours.p_sample(out, xt, t, step_noise, temperature=0.9))
-    with torch.no_grad():
-        ref_next = twin.p_sample(tout.detach(), torch.from_numpy(xt), tt, torch.from_numpy(step_noise), temperature=0.9).numpy()
-    np.testing.assert_allclose(ours_next, ref_next, rtol=1e-4, atol=1e-5)
-
-
-def test_respaced_p_sample_parity():
-    keep = space_timesteps(1000, "50")
-    ours, twin = Diffusion.create(1000, respacing="50"), tref.TorchDiffusion(1000, keep=keep)
-    x, _, _, noise = _inputs(seed=4)
-    out = np.random.default_rng(5).normal(size=(12, 32)).astype(np.float32)
-    t = np.arange(12) * 4
-    np.testing.assert_array_equal(np.asarray(ours.model_timesteps(t)), twin.timestep_map[t].numpy())
-    np.testing.assert_allclose(np.asarray(ours.p_sample(out, x, t, noise)),
-                               twin.p_sample(torch.from_numpy(out), torch.from_numpy(x), torch.from_numpy(t),
-                                             torch.from_numpy(noise)).numpy(), rtol=1e-4, atol=1e-5)
-
-
-@pytest.mark.parametrize("eta", [0.0, 0.7])
-def test_ddim_and_clipped_steps_parity(eta):
-    """DDIM (IDDPM's ddim_sample) and the x0-clipped DDPM step against the torch twin, on a respaced chain
-    including its first step (abar ~ 2e-9, where clipping matters) and t = 0."""
-    keep = space_timesteps(1000, "ddim20")
-    ours, twin = Diffusion.create(1000, respacing="ddim20", learn_sigma=False), tref.TorchDiffusion(1000, learn_sigma=False, keep=keep)
-    x, _, _, noise = _inputs(seed=6)
-    out = np.random.default_rng(7).normal(size=(12, 16)).astype(np.float32)
-    t = np.array([19, 19, 18, 15, 10, 5, 3, 2, 1, 0, 0, 19])
-    args = [torch.from_numpy(a) for a in (out, x, t, noise)]
-    np.testing.assert_allclose(np.asarray(ours.ddim_sample(out, x, t, noise, eta, clip_x0=5.0)),
-                               twin.ddim_sample(*args, eta=eta, clip_x0=5.0).numpy(), rtol=1e-4, atol=1e-5)
-    clipped = np.asarray(ours.p_sample(out, x, t, noise, clip_x0=5.0))
-    np.testing.assert_allclose(clipped, twin.p_sample(*args, clip_x0=5.0).numpy(), rtol=1e-4, atol=1e-5)
 
 
 def test_clip_x0_bounds_the_first_step():

@@ -1,4 +1,5 @@
-"""EMAGE's FGD evaluator (AESKConv_240_100): Flax vs the torch twin with EMAGE's key names, at full size."""
+"""EMAGE's FGD evaluator (AESKConv_240_100) at full size: its topology, its released state_dict's layout
+converted both ways and strictly loaded, compared with ``magjax parity``'s rule and tolerance."""
 
 import jax
 import numpy as np
@@ -6,9 +7,11 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from magjax.convert import emage_fgd_encoder, flax_to_torch, torch_to_flax
+from magjax.convert import emage_fgd_encoder, flax_to_torch
 from magjax.errors import ModelFileError
-from magjax.models.fgd_encoder import FGDAutoencoder, FGDConfig, encoder_topology
+from magjax.models.configs import FGDConfig
+from magjax.models.fgd_encoder import FGDAutoencoder, encoder_topology
+from magjax.torch_ref import parity
 from magjax.torch_ref.fgd_encoder import VAESKConv
 
 
@@ -42,9 +45,9 @@ def test_emage_state_dict_converts_and_matches():
     with torch.no_grad():
         ref = net.map2latent(torch.from_numpy(x)).numpy()
         rec = net(torch.from_numpy(x)).numpy()
-    np.testing.assert_allclose(feats, ref, rtol=1e-4, atol=1e-5)
+    assert parity._compare("features", feats, ref, parity.TOL_COMPOSITE).ok
     ours = FGDAutoencoder().apply({"params": f.params}, x)
-    np.testing.assert_allclose(np.asarray(ours), rec, rtol=1e-4, atol=1e-4 * np.abs(rec).max())
+    assert parity._compare("reconstruction", ours, rec, parity.TOL_COMPOSITE).ok
 
 
 def test_flax_params_load_into_the_twin_strictly():
@@ -52,12 +55,12 @@ def test_flax_params_load_into_the_twin_strictly():
     net = VAESKConv()
     sd = {k: torch.from_numpy(v) for k, v in flax_to_torch(params).items()}
     fixed = {k: v for k, v in net.state_dict().items() if k.endswith(".mask") or k.endswith("common.0.weight")}
-    missing, unexpected = net.load_state_dict({**sd, **fixed}, strict=True), None
+    net.load_state_dict({**sd, **fixed}, strict=True)
     x = np.random.default_rng(2).normal(size=(1, 32, 330)).astype(np.float32)
     with torch.no_grad():
         ref = net.map2latent(torch.from_numpy(x)).numpy()
     ours = np.asarray(FGDAutoencoder().apply({"params": params}, x, method=FGDAutoencoder.encode))
-    np.testing.assert_allclose(ours, ref, rtol=1e-4, atol=1e-5)
+    assert parity._compare("features", ours, ref, parity.TOL_COMPOSITE).ok
     # the Flax init keeps weights outside the mask at zero, as EMAGE's reset_parameters does
     k = np.asarray(params["encoder"]["layers_0_0"]["residual_0"]["kernel"])
     assert np.all(k[encoder_topology(FGDConfig())[0].conv_mask(4) == 0] == 0)

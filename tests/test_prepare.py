@@ -1,4 +1,3 @@
-import json
 import os
 import shutil
 
@@ -7,21 +6,16 @@ import pytest
 
 from magjax.body import default_body_model, foot_contact, forward_kinematics, split_parts
 from magjax.data import prepare as prep_mod
-from magjax.data.beat2 import Beat2Corpus, Beat2DataConfig
+from magjax.data.beat2 import Beat2Corpus
 from magjax.data.cache import FeatureCache
-from magjax.data.prepare import PrepareConfig, prepare, window_starts
+from magjax.data.configs import Beat2DataConfig, PrepareConfig
+from magjax.data.prepare import prepare, window_starts
 from magjax.errors import DataError
 from magjax.features.text import PAD
 from magjax.geometry import axis_angle_to_rot6d
 
 TINY = PrepareConfig(window=32, stride=16, n_mfcc=13)
 
-
-@pytest.fixture(scope="module")
-def tiny_cache(tiny_corpus, tmp_path_factory):
-    out = tmp_path_factory.mktemp("cache") / "c"
-    prepare(Beat2DataConfig(root=str(tiny_corpus)), TINY, str(out), progress=False)
-    return out
 
 
 def test_windows_follow_emage():

@@ -39,9 +39,10 @@ def test_bvh_scale_and_euler_order(tiny_corpus):
     np.testing.assert_allclose(np.asarray(off_b), 100 * np.asarray(off_a), rtol=1e-4, atol=1e-5)
 
 
-def test_render_mp4_with_audio_and_compare(tiny_corpus, tmp_path):
+def test_render_mp4_with_audio_and_compare(tiny_corpus, tmp_path, monkeypatch):
     import imageio_ffmpeg
 
+    monkeypatch.setenv("IMAGEIO_FFMPEG_NO_PREVENT_SIGINT", "1")  # the reader below: no preexec_fn fork beside JAX's threads
     npz, wav = _clip(tiny_corpus)
     out = tmp_path / "v.mp4"
     assert main(["render", str(npz), "--audio", str(wav), "--compare", str(npz), "--out", str(out), "--seconds", "2", "--size", "160"]) == 0
@@ -96,3 +97,24 @@ def test_render_mesh_with_an_smplx_model(tiny_corpus, smplx_model_file, tmp_path
     assert gif.size == (128, 64) and gif.n_frames == 3
     pixels = np.asarray(gif.convert("RGB"))
     assert (pixels.sum(-1) < 600).mean() > 0.02  # filled, shaded faces (not just thin lines)
+
+
+def test_rendering_runs_no_fork_beside_jax_threads(tiny_corpus, tmp_path):
+    """ffmpeg is started without a Python-level fork (``start_new_session``, no ``preexec_fn``): JAX's
+    at-fork hook, which warns that a fork beside its threads may deadlock, never runs."""
+    import os
+    import warnings
+
+    import jax.numpy as jnp
+
+    from magjax.render import render
+
+    float(jnp.ones(3).sum())  # JAX's threads are up
+    forks = []
+    os.register_at_fork(before=lambda: forks.append(1))
+    npz, wav = _clip(tiny_corpus)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        info = render(str(npz), str(tmp_path / "v.mp4"), audio=str(wav), size=64, max_seconds=0.5)
+    assert info["audio"] and (tmp_path / "v.mp4").stat().st_size > 1000
+    assert not forks and not [w for w in caught if "fork" in str(w.message)]

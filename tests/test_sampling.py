@@ -3,16 +3,14 @@
 import types
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from magjax import masking
-from magjax.models.diffloss import DiffLossConfig
-from magjax.models.fusion import FusionConfig
-from magjax.models.mar import MMAG, MMAGConfig
-from magjax.sampling import SamplerConfig, make_window_sampler, reveal_slots, sample_with_draws, window_draws
-from magjax.train.mmag_task import MMAGTrainConfig
+from magjax.generation.sampling import SamplerConfig, make_window_sampler, reveal_slots, sample_with_draws, window_draws
+from magjax.models import masking
+from magjax.models.configs import DiffLossConfig, FusionConfig, MMAGConfig
+from magjax.models.mar import MMAG
+from magjax.train.configs import MMAGTrainConfig
 
 
 def test_reveal_schedule_is_mars_float64_cosine():
@@ -90,7 +88,7 @@ def test_sampler_reveals_in_order_of_rank(tiny):
 
 def test_sampler_parity_with_the_torch_reference():
     pytest.importorskip("torch")
-    from magjax.parity import check_sampler
+    from magjax.torch_ref.parity import check_sampler
 
     results = check_sampler(0)
     assert len(results) == 2 and all(r.ok for r in results), [(r.name, r.max_abs) for r in results]

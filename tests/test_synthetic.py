@@ -6,7 +6,8 @@ import pytest
 
 from magjax.body import default_body_model, foot_contact, forward_kinematics
 from magjax.data.beat2 import Beat2Corpus
-from magjax.data.synthetic import SyntheticConfig, make_synthetic_corpus
+from magjax.data.configs import SyntheticConfig
+from magjax.data.synthetic import make_synthetic_corpus
 from magjax.errors import MagjaxError
 
 
@@ -110,8 +111,8 @@ def test_onsets_are_the_accents_and_the_motion_beats_on_them(tmp_path):
     """The audio's onsets are sparse (the pitch accents, ~2 per second, not every syllable) and the ground-truth
     motion's beats sit on them: BC against its own audio clearly beats BC against the same audio shuffled
     in 1-s blocks (measured on the default corpus: 0.713 vs 0.639; the corpus before accents: 0.634 vs 0.599)."""
-    from magjax.eval.shuffle import shuffle_seconds
     from magjax.eval.metrics import audio_beats, beat_consistency, joint_speed
+    from magjax.eval.shuffle import shuffle_seconds
 
     root = tmp_path / "c"
     make_synthetic_corpus(root, SyntheticConfig(speakers=2, minutes=2.0, clip_seconds=20.0, seed=1))

@@ -6,14 +6,14 @@ import sys
 import jax
 import numpy as np
 import pytest
+from train_setup import small_task
 
-from magjax.data.beat2 import Beat2DataConfig
 from magjax.data.cache import FeatureCache
-from magjax.data.prepare import PrepareConfig, prepare
+from magjax.data.configs import Beat2DataConfig, PrepareConfig
+from magjax.data.prepare import prepare
 from magjax.errors import ModelFileError
 from magjax.train.loop import TrainingError, train
 from magjax.train.metrics import read_metrics
-from train_setup import small_task
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 
@@ -29,6 +29,7 @@ def _leaves(state):
     return [np.asarray(x) for x in jax.tree.leaves(state.params)]
 
 
+@pytest.mark.slow
 def test_one_device_equals_eight(cache, tmp_path):
     """Same losses (1e-5) and params after 3 steps on 1 and on 8 devices.
 
@@ -75,13 +76,12 @@ def test_two_processes_train_like_one(cache, tmp_path):
             np.testing.assert_allclose(dist[k], flat[k], rtol=0, atol=1e-4, err_msg=k)  # see test_one_device_equals_eight
 
 
+@pytest.mark.slow
 def test_the_tiny_config_loss_falls(cache, tmp_path):
     """configs/mtavae_beat2.py:vae,tiny as shipped (all three parts), 150 steps on the synthetic corpus."""
     from magjax.config import load_config, to_dataclass
-    from magjax.models.motion_vae import MTAVAEConfig
-    from magjax.models.vae_losses import LossWeights
-    from magjax.train.loop import TrainConfig
-    from magjax.train.optim import OptimConfig
+    from magjax.models.configs import LossWeights, MTAVAEConfig
+    from magjax.train.configs import OptimConfig, TrainConfig
     from magjax.train.vae_task import MTAVAETask
 
     c = load_config("configs/mtavae_beat2.py:vae,tiny", ["--config.train.steps=150", "--config.optim.total_steps=150",
@@ -129,6 +129,7 @@ def test_init_from_takes_params_and_a_fresh_optimiser(cache, tmp_path):
         np.testing.assert_array_equal(x, y)
 
 
+@pytest.mark.slow
 def test_sigkill_at_any_moment_resumes_bitwise(cache, tmp_path):
     """A run killed with SIGKILL twice (once while orbax writes a checkpoint, once at a random moment) and
     stopped once with SIGTERM (which saves) resumes from its last complete checkpoint each time and ends

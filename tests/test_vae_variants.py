@@ -6,11 +6,10 @@ import pytest
 
 from magjax.cli import main
 from magjax.config import load_config, to_dataclass
-from magjax.data.beat2 import Beat2DataConfig
 from magjax.data.cache import FeatureCache
-from magjax.data.prepare import PrepareConfig, prepare
-from magjax.models.motion_vae import MTAVAEConfig
-from magjax.models.vae_losses import LossWeights
+from magjax.data.configs import Beat2DataConfig, PrepareConfig
+from magjax.data.prepare import prepare
+from magjax.models.configs import LossWeights, MTAVAEConfig
 from magjax.train.metrics import read_metrics
 from magjax.train.vae_task import MTAVAETask
 
@@ -30,6 +29,7 @@ def clap_cache(tiny_corpus, tmp_path_factory):
 
 
 @pytest.mark.torch
+@pytest.mark.slow
 @pytest.mark.parametrize("row", ROWS)
 def test_tiny_row_trains_one_step(row, clap_cache, tmp_path):
     work = tmp_path / row
@@ -89,7 +89,7 @@ def test_cli_continues_a_run_and_writes_tensorboard(tiny_corpus, tmp_path, capsy
             "--no-progress", "--config.train.eval_every=0", "--config.train.log_every=1", "--config.model.parts=('upper',)"]
     assert main(["train", "vae", *base, "--config.train.steps=2", "--tensorboard"]) == 0
     assert list((tmp_path / "w" / "tensorboard").glob("events.out.tfevents.*"))
-    res = subprocess.run([sys.executable, "scripts/train_vae.py", *base, "--config.train.steps=3"], capture_output=True, text=True)
+    res = subprocess.run([sys.executable, "-m", "magjax", "train", "vae", *base, "--config.train.steps=3"], capture_output=True, text=True)
     assert res.returncode == 0, res.stderr[-2000:]
     assert "step 3 (workdir step 2)" in res.stdout
     assert [r["step"] for r in read_metrics(str(tmp_path / "w" / "metrics.jsonl"))] == [1, 2, 3]

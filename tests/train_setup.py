@@ -1,9 +1,7 @@
 """A small MTA-VAE task shared by the training tests and the distributed worker."""
 
-from magjax.models.motion_vae import MTAVAEConfig, VAEConfig
-from magjax.models.vae_losses import LossWeights
-from magjax.train.loop import TrainConfig
-from magjax.train.optim import OptimConfig
+from magjax.models.configs import LossWeights, MTAVAEConfig, VAEConfig
+from magjax.train.configs import OptimConfig, TrainConfig
 from magjax.train.vae_task import MTAVAETask
 
 

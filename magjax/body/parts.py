@@ -22,9 +22,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from magjax.body import skeleton
-from magjax.geometry import IDENTITY_ROT6D
+from magjax.body.contact import foot_contact
+from magjax.body.kinematics import forward_kinematics
+from magjax.conventions import PART_NAMES
+from magjax.geometry import IDENTITY_ROT6D, axis_angle_to_rot6d
 
-PART_NAMES: tuple[str, ...] = ("upper", "hands", "lower")
 PART_JOINTS: dict[str, tuple[int, ...]] = {
     "upper": skeleton.UPPER_JOINTS,
     "hands": skeleton.HANDS_JOINTS,
@@ -101,9 +103,6 @@ def motion_to_parts(body, poses, trans, betas=None, expressions=None, *, flat_ha
     Returns:
       ``{"upper": [T, 78], "hands": [T, 180], "lower": [T, 61]}`` as float32 numpy arrays.
     """
-    from magjax.body.contact import foot_contact
-    from magjax.body.kinematics import forward_kinematics
-    from magjax.geometry import axis_angle_to_rot6d
 
     poses = np.asarray(poses, np.float32)
     joints = forward_kinematics(body, poses, betas, expressions, trans, flat_hand_mean=flat_hand_mean)

@@ -7,12 +7,13 @@ import os
 
 import numpy as np
 import soundfile
+import soxr
 
+from magjax.conventions import SAMPLE_RATE
 from magjax.errors import DataError
 
 log = logging.getLogger(__name__)
 
-SAMPLE_RATE = 16000  # BEAT2's wave16k and every feature extractor in magjax
 
 
 class AudioStream:
@@ -52,8 +53,6 @@ class AudioStream:
             log.info("%s: mixing %d channels down to mono", self.path, self.channels)
         resampler = None
         if self.rate != self.sample_rate:
-            import soxr
-
             log.info("%s: resampling %d Hz -> %d Hz", self.path, self.rate, self.sample_rate)
             resampler = soxr.ResampleStream(self.rate, self.sample_rate, 1, dtype="float32", quality="HQ")
         left = self.n_samples

@@ -24,14 +24,15 @@ from typing import Iterable, Iterator, Sequence
 
 import numpy as np
 
-from magjax.data.audio import SAMPLE_RATE, load_audio
+from magjax.conventions import FPS, SAMPLE_RATE
+from magjax.data.audio import load_audio
+from magjax.data.configs import Beat2DataConfig
 from magjax.data.speakers import Speaker, SpeakerSet
 from magjax.data.textgrid import WordInterval, read_word_intervals
 from magjax.errors import DataError
 
 log = logging.getLogger(__name__)
 
-FPS = 30
 SPLITS = ("train", "val", "test", "additional")
 MOTION_DIR, AUDIO_DIR, TEXT_DIR, SPLIT_FILE = "smplxflame_30", "wave16k", "textgrid", "train_test_split.csv"
 
@@ -184,30 +185,6 @@ def save_motion(path: str | os.PathLike, motion: Motion) -> None:
     os.replace(tmp, path)
 
 
-@dataclasses.dataclass(frozen=True)
-class Beat2DataConfig:
-    """Which data to read.
-
-    Attributes:
-      root: the BEAT2-format root directory.
-      speakers: BEAT2 speaker ids to use; empty = every speaker (EMAGE's tables use (2,), "scott").
-      fps: motion rate (files at a multiple are subsampled).
-      sample_rate: audio rate audio is converted to.
-      additional: also train on the split's "additional" rows (EMAGE's ``additional_data``).
-      smplx_model: an SMPL-X model .npz for forward kinematics; "" = the built-in skeleton.
-      flat_hand_mean: smplx's flag (False adds the SMPL-X hand mean pose, as EMAGE does).
-    """
-
-    root: str = "data/synthetic"
-    speakers: tuple[int, ...] = ()
-    fps: int = FPS
-    sample_rate: int = SAMPLE_RATE
-    additional: bool = False
-    smplx_model: str = ""
-    flat_hand_mean: bool = False
-
-    def train_splits(self) -> tuple[str, ...]:
-        return ("train", "additional") if self.additional else ("train",)
 
 
 class Beat2Corpus:

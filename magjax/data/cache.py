@@ -23,6 +23,7 @@ from typing import Iterable
 import numpy as np
 
 from magjax.errors import DataError
+from magjax.features.text import Vocabulary
 
 FORMAT = "magjax-feature-cache"
 VERSION = 1
@@ -119,8 +120,6 @@ class FeatureCache:
             return json.load(fh)
 
     def vocab(self):
-        from magjax.features.text import Vocabulary
-
         self.require(["word_ids"])
         return Vocabulary.load(os.path.join(self.path, "vocab.json"))
 

@@ -14,6 +14,8 @@ from __future__ import annotations
 
 from typing import Iterator, Sequence
 
+import grain
+import jax
 import numpy as np
 
 from magjax.data.cache import FeatureCache
@@ -52,8 +54,6 @@ class WindowSource:
 
 def _process(process_index, process_count):
     if process_index is None or process_count is None:
-        import jax
-
         return jax.process_index(), jax.process_count()
     return process_index, process_count
 
@@ -81,7 +81,6 @@ def train_batches(
       seed: shuffle seed; num_epochs: None repeats forever.
       process_index, process_count: default ``jax.process_index()`` / ``jax.process_count()``.
     """
-    import grain
 
     cache = FeatureCache(cache) if isinstance(cache, str) else cache
     p, n_proc = _process(process_index, process_count)

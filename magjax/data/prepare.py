@@ -16,70 +16,33 @@ Sequences finished before an interruption are kept and not recomputed.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import logging
 import os
 
+import librosa
+import ml_collections
 import numpy as np
+from tqdm import tqdm
 
-from magjax.data.beat2 import Beat2Corpus, Beat2DataConfig
-from magjax.data.cache import MANIFEST, FORMAT, VERSION, save_json, save_npy
+from magjax.body import motion_to_parts, resolve_body_model
+from magjax.config import to_dataclass
+from magjax.conventions import FPS
+from magjax.data.beat2 import Beat2Corpus
+from magjax.data.cache import FORMAT, MANIFEST, VERSION, save_json, save_npy
+from magjax.data.configs import FEATURE_FIELDS, Beat2DataConfig, PrepareConfig
 from magjax.errors import DataError
+from magjax.features import audio as afeat
+from magjax.features.clap import ClapEmbedder
+from magjax.features.hubert import HubertFeatures
+from magjax.features.text import Vocabulary, load_word_vectors, word_ids_per_frame
 
 log = logging.getLogger(__name__)
 
-FEATURE_FIELDS = {
-    "motion": ("upper", "hands", "lower"),
-    "mfcc": ("mfcc",),
-    "onset_amp": ("onset_amp",),
-    "hubert": ("hubert",),
-    "word_ids": ("word_ids",),
-    "clap": ("clap_audio", "clap_text"),
-}
 WINDOW_FIELDS = ("clap_audio", "clap_text")
 SPLIT_ORDER = ("train", "val", "test")
 
 
-@dataclasses.dataclass(frozen=True)
-class PrepareConfig:
-    """What ``magjax prepare`` extracts.
-
-    Attributes:
-      features: groups to extract (``motion mfcc onset_amp hubert word_ids clap``).
-      window, stride: train/val windows in frames (EMAGE: 64, 20).
-      n_mfcc: MFCC coefficients.
-      hubert_model: HuBERT checkpoint directory (needed for ``hubert``).
-      hubert_layer: hidden state to keep (-1 = last layer).
-      hubert_backend: ``flax`` (magjax's port, no torch needed) or ``torch`` (transformers).
-      clap_model: CLAP model directory (needed for ``clap``).
-      word_vectors: fastText ``.bin`` or ``.vec`` file; empty = none.
-      batch_size: windows/chunks per forward pass of the neural extractors.
-      seed: seeds the random vectors of special and missing words.
-    """
-
-    features: tuple[str, ...] = ("motion", "mfcc", "onset_amp", "word_ids")
-    window: int = 64
-    stride: int = 20
-    n_mfcc: int = 40
-    hubert_model: str = ""
-    hubert_layer: int = -1
-    hubert_backend: str = "flax"
-    clap_model: str = ""
-    word_vectors: str = ""
-    batch_size: int = 16
-    seed: int = 0
-
-    def __post_init__(self):
-        unknown = [f for f in self.features if f not in FEATURE_FIELDS]
-        if unknown:
-            raise DataError(f"unknown features {unknown}; choose from {', '.join(FEATURE_FIELDS)}")
-        if "hubert" in self.features and not self.hubert_model:
-            raise DataError("feature 'hubert' needs a HuBERT checkpoint: --hubert-model DIR")
-        if "clap" in self.features and not self.clap_model:
-            raise DataError("feature 'clap' needs a CLAP model: --clap-model DIR")
-        if self.window < 1 or self.stride < 1:
-            raise DataError(f"window and stride must be positive, got {self.window}, {self.stride}")
 
 
 def window_starts(n_frames: int, window: int, stride: int) -> np.ndarray:
@@ -97,8 +60,6 @@ class _Extractors:
         self._hubert = self._clap = self._body = None
 
     def provenance(self, group: str) -> dict:
-        import librosa
-
         cfg = self.cfg
         if group == "motion":
             return {"extractor": "magjax.body", "rot6d": "first two rows of R", "smplx_model": self.data.smplx_model or "builtin",
@@ -119,16 +80,12 @@ class _Extractors:
     @property
     def body(self):
         if self._body is None:
-            from magjax.body import resolve_body_model
-
             self._body = resolve_body_model(self.data.smplx_model or None)
         return self._body
 
     @property
     def hubert(self):
         if self._hubert is None:
-            from magjax.features.hubert import HubertFeatures
-
             self._hubert = HubertFeatures(self.cfg.hubert_model, self.cfg.hubert_layer, backend=self.cfg.hubert_backend,
                                           batch_size=self.cfg.batch_size)
         return self._hubert
@@ -136,8 +93,6 @@ class _Extractors:
     @property
     def clap(self):
         if self._clap is None:
-            from magjax.features.clap import ClapEmbedder
-
             self._clap = ClapEmbedder(self.cfg.clap_model, batch_size=self.cfg.batch_size, seed=self.cfg.seed)
         return self._clap
 
@@ -150,15 +105,11 @@ def _window_text(words, start, length, fps):
 
 
 def _compute(seq, n, groups, ex: _Extractors, vocab, windows):
-    from magjax.features import audio as afeat
-    from magjax.features.text import word_ids_per_frame
 
     cfg, sr = ex.cfg, seq.sample_rate
     out = {}
     for group in groups:
         if group == "motion":
-            from magjax.body import motion_to_parts
-
             m = seq.motion
             out.update(motion_to_parts(ex.body, m.poses[:n], m.trans[:n], m.betas, m.expressions[:n],
                                        flat_hand_mean=ex.data.flat_hand_mean))
@@ -171,9 +122,9 @@ def _compute(seq, n, groups, ex: _Extractors, vocab, windows):
         elif group == "word_ids":
             out["word_ids"] = word_ids_per_frame(seq.words, n, vocab)
         elif group == "clap":
-            clips = [seq.audio[int(round(s * sr / 30)) : int(round((s + L) * sr / 30))] for s, L in windows]
+            clips = [seq.audio[int(round(s * sr / FPS)) : int(round((s + L) * sr / FPS))] for s, L in windows]
             out["clap_audio"] = ex.clap.embed_audio(clips, sr)
-            out["clap_text"] = ex.clap.embed_text([_window_text(seq.words, s, L, 30) for s, L in windows])
+            out["clap_text"] = ex.clap.embed_text([_window_text(seq.words, s, L, FPS) for s, L in windows])
     return out
 
 
@@ -186,9 +137,26 @@ def _check_same(path, new, hint):
             raise DataError(f"{os.path.dirname(path)} was prepared with a different {hint}; use a new --out directory")
 
 
+def configure(cfg, root: str, *, features=(), hubert_model: str | None = None, hubert_backend: str | None = None,
+              clap_model: str | None = None, word_vectors: str | None = None,
+              smplx_model: str | None = None) -> tuple[Beat2DataConfig, PrepareConfig]:
+    """A ``configs/prepare.py`` config with ``magjax prepare``'s options applied: the data ``root``, extra
+    feature groups (``"hubert,clap"`` items, added to the config's), and the model paths given."""
+    cfg = ml_collections.ConfigDict(cfg.to_dict())
+    cfg.data.root = root
+    extra = [f.strip() for item in features for f in item.split(",") if f.strip()]
+    cfg.prepare.features = tuple(dict.fromkeys(tuple(cfg.prepare.features) + tuple(extra)))
+    for key, value in (("hubert_model", hubert_model), ("hubert_backend", hubert_backend), ("clap_model", clap_model),
+                       ("word_vectors", word_vectors)):
+        if value:
+            cfg.prepare[key] = value
+    if smplx_model:
+        cfg.data.smplx_model = smplx_model
+    return to_dataclass(Beat2DataConfig, cfg.data), to_dataclass(PrepareConfig, cfg.prepare)
+
+
 def prepare(data: Beat2DataConfig, cfg: PrepareConfig, out: str, *, progress: bool = True) -> dict:
     """Write or extend the feature cache ``out``; returns its manifest."""
-    from tqdm import tqdm
 
     corpus = Beat2Corpus.from_config(data)
     speakers = data.speakers or None
@@ -227,8 +195,6 @@ def prepare(data: Beat2DataConfig, cfg: PrepareConfig, out: str, *, progress: bo
 
     vocab = None
     if "word_ids" in cfg.features or cfg.word_vectors or "word_ids" in provenance:
-        from magjax.features.text import Vocabulary
-
         vocab = Vocabulary.build(
             seq.words or () for seq in (corpus.load(c, audio=False) for c in split_ids["train"])
         )
@@ -309,8 +275,6 @@ def prepare(data: Beat2DataConfig, cfg: PrepareConfig, out: str, *, progress: bo
     if vocab is not None:
         manifest["vocab"] = {"file": "vocab.json", "size": len(vocab)}
     if cfg.word_vectors:
-        from magjax.features.text import load_word_vectors
-
         table, prov = load_word_vectors(cfg.word_vectors, vocab, seed=cfg.seed)
         save_npy(os.path.join(out, "word_vectors.npy"), table)
         manifest["word_vectors"] = {"file": "word_vectors.npy", "shape": list(table.shape), "provenance": prov}

@@ -29,8 +29,9 @@ import pickle
 
 import numpy as np
 
+from magjax.conventions import FPS, SAMPLE_RATE
 from magjax.data import beat2
-from magjax.data.audio import SAMPLE_RATE, load_audio, write_audio
+from magjax.data.audio import load_audio, write_audio
 from magjax.data.speakers import Speaker, SpeakerSet
 from magjax.errors import DataError, ModelFileError
 
@@ -97,7 +98,7 @@ def read_show_clip(path: str, components=None, *, trust_pickle: bool = False) ->
     betas = arr["betas"].reshape(-1) if arr["betas"].ndim == 1 or arr["betas"].shape[0] == 1 else arr["betas"][0]
     motion = beat2.Motion(
         poses.astype(np.float32), arr["transl"].reshape(n, 3).astype(np.float32), betas.astype(np.float32),
-        arr["expression"].reshape(n, -1).astype(np.float32), 30,
+        arr["expression"].reshape(n, -1).astype(np.float32), FPS,
     )
     for key, value in (("poses", motion.poses), ("transl", motion.trans), ("expression", motion.expressions)):
         if not np.all(np.isfinite(value)):
@@ -158,7 +159,7 @@ def convert_show(
     # first pass: drop clips shorter than MIN_SECONDS before splitting, so every split gets real clips
     long_enough = [
         (speaker, rel) for speaker, rel in clips
-        if read_show_clip(os.path.join(src, rel + ".pkl"), components, trust_pickle=True).num_frames >= MIN_SECONDS * 30
+        if read_show_clip(os.path.join(src, rel + ".pkl"), components, trust_pickle=True).num_frames >= MIN_SECONDS * FPS
     ]
     skipped = len(clips) - len(long_enough)
     clips = long_enough

@@ -40,14 +40,14 @@ import numpy as np
 import scipy.ndimage
 import scipy.signal
 
+from magjax.conventions import FPS
 from magjax.data import beat2
 from magjax.data.audio import write_audio
+from magjax.data.configs import SPEAKER_NAMES, SyntheticConfig
 from magjax.data.speakers import Speaker, SpeakerSet, emage_speaker_index
 from magjax.data.textgrid import WordInterval, write_word_intervals
-from magjax.errors import MagjaxError
 
 CORPUS_VERSION = 2  # bump when the generator changes what it writes for a seed (figures name the version)
-SPEAKER_NAMES = ("alpha", "bravo", "charlie", "delta", "echo", "foxtrot", "golf", "hotel", "india", "juliett")
 SPEAKER_IDS = (1, 2, 3, 4, 5, 6, 7, 9, 10, 11)  # BEAT2 ids, so EMAGE's 25-speaker mapping applies
 
 # (word, syllables, stressed syllable)
@@ -65,40 +65,6 @@ VOCABULARY = (
 VOWEL_FORMANTS = ((730, 1090), (270, 2290), (530, 1840), (300, 870), (640, 1190), (490, 1350))
 
 
-@dataclasses.dataclass(frozen=True)
-class SyntheticConfig:
-    """What to generate.
-
-    Attributes:
-      speakers: number of speakers (1-10).
-      minutes: minutes of speech per speaker.
-      clip_seconds: length of each recording; each speaker's last clip is test, the one before val.
-      seed: everything is a function of the seed.
-      sample_rate: audio rate (BEAT2: 16000).
-      fps: motion rate (BEAT2: 30).
-    """
-
-    speakers: int = 4
-    minutes: float = 3.0
-    clip_seconds: float = 30.0
-    seed: int = 0
-    sample_rate: int = 16000
-    fps: int = 30
-
-    def __post_init__(self):
-        if not 1 <= self.speakers <= len(SPEAKER_NAMES):
-            raise MagjaxError(f"--speakers must be in 1..{len(SPEAKER_NAMES)}, got {self.speakers}")
-        if self.clip_seconds < 4:
-            raise MagjaxError(f"clip_seconds must be at least 4 s, got {self.clip_seconds}")
-        if self.clips_per_speaker < 3:
-            raise MagjaxError(
-                f"--minutes {self.minutes} gives {self.clips_per_speaker} clips of {self.clip_seconds:g} s per speaker; "
-                "need at least 3 (train, val, test): raise --minutes or lower clip_seconds"
-            )
-
-    @property
-    def clips_per_speaker(self) -> int:
-        return int(round(self.minutes * 60 / self.clip_seconds))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -246,7 +212,7 @@ def _beat_loops(rng, style: _Style, syllables, t):
         amps = np.asarray([style.gesture * s.loud * rng.uniform(0.7, 1.3) for s in phrase])
         period = float(np.median(np.diff(times))) if len(times) > 1 else 0.6
         knots = np.concatenate([[times[0] - period], times, [times[-1] + period]])
-        lo, hi = int(max(knots[0], 0) * 30), min(int(knots[-1] * 30) + 1, n)  # t is at 30 fps
+        lo, hi = int(max(knots[0], 0) * FPS), min(int(knots[-1] * FPS) + 1, n)
         tt = t[lo:hi]
         k = np.clip(np.searchsorted(knots, tt, side="right") - 1, 0, len(knots) - 2)
         u = (tt - knots[k]) / (knots[k + 1] - knots[k])

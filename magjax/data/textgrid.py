@@ -6,6 +6,8 @@ import dataclasses
 import os
 from typing import Sequence
 
+from praatio import textgrid as tg
+
 from magjax.errors import DataError
 
 
@@ -26,7 +28,6 @@ def read_word_intervals(path: str | os.PathLike, tier: str | None = None) -> tup
       tier: tier name; default: the tier named "words" if there is one, else the first tier (EMAGE
         reads ``tgrid[0]``).
     """
-    from praatio import textgrid as tg  # lazy import: praatio is only needed for transcripts
 
     path = os.fspath(path)
     if not os.path.exists(path):
@@ -68,7 +69,6 @@ def write_word_intervals(
     Args:
       fmt: ``"long_textgrid"`` or ``"short_textgrid"``.
     """
-    from praatio import textgrid as tg
 
     entries = [(w.start, w.end, w.word) for w in intervals if w.word]
     tier = tg.IntervalTier("words", entries, 0.0, duration)

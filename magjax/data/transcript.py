@@ -11,8 +11,10 @@ from __future__ import annotations
 
 import re
 
+import librosa
 import numpy as np
 
+from magjax.conventions import SAMPLE_RATE
 from magjax.data.textgrid import WordInterval
 from magjax.errors import DataError
 
@@ -24,7 +26,7 @@ def transcript_words(text: str) -> list[str]:
     return [w.lower() for w in _WORD.findall(text)]
 
 
-def spread_transcript(text: str, audio: np.ndarray, sr: int = 16000, *, top_db: float = 35.0,
+def spread_transcript(text: str, audio: np.ndarray, sr: int = SAMPLE_RATE, *, top_db: float = 35.0,
                       min_gap: float = 0.15) -> tuple[WordInterval, ...]:
     """Approximate word intervals for ``text`` spoken in ``audio`` ([S] mono at ``sr``).
 
@@ -34,7 +36,6 @@ def spread_transcript(text: str, audio: np.ndarray, sr: int = 16000, *, top_db: 
     Returns:
       intervals covering [0, duration] in time order; '' marks silence.
     """
-    import librosa
 
     words = transcript_words(text)
     if not words:

@@ -29,11 +29,31 @@ import dataclasses
 import json
 import os
 
+import jax.numpy as jnp
 import numpy as np
+from tqdm import tqdm
 
-from magjax.body import default_body_model, forward_kinematics
+from magjax.body import default_body_model, forward_kinematics, merge_parts, motion_to_parts
+from magjax.body.parts import PART_JOINTS
+from magjax.conventions import FPS
+from magjax.data.beat2 import Beat2Corpus
+from magjax.data.cache import FeatureCache
 from magjax.errors import DataError, ModelFileError
+from magjax.eval.evaluator import load_evaluator
+from magjax.eval.metrics import (
+    beat_consistency,
+    dataset_beat_consistency,
+    frechet_distance,
+    l1_diversity,
+    mean_joint_speed,
+    wrist_loudness_correlation,
+)
 from magjax.eval.shuffle import shuffle as shuffle_audio
+from magjax.generation.generator import Generator
+from magjax.generation.sampling import SamplerConfig
+from magjax.geometry import axis_angle_to_rot6d, matrix_to_rot6d, rot6d_to_axis_angle, rot6d_to_matrix
+from magjax.train.runs import load_run
+from magjax.train.vae_task import reconstruction_report
 
 # the control row's name for each ``shuffle``
 SHUFFLED_ROW = {"phrases": "same model, audio and words shuffled by phrase", "seconds": "same model, audio and words shuffled in 1-s blocks"}
@@ -51,7 +71,6 @@ class EvalSetting:
 
 
 def _show_joints() -> tuple:
-    from magjax.body.parts import PART_JOINTS
 
     return tuple(sorted(set(PART_JOINTS["upper"]) | set(PART_JOINTS["hands"])))
 
@@ -67,7 +86,6 @@ def setting(name: str) -> EvalSetting:
 # ------------------------------------------------------------------------------------------ helpers
 def rot6d_of(poses: np.ndarray) -> np.ndarray:
     """[T, 165] axis-angle -> [T, 55, 6] rot6d (rows of R)."""
-    from magjax.geometry import axis_angle_to_rot6d
 
     return np.asarray(axis_angle_to_rot6d(np.asarray(poses, np.float32).reshape(len(poses), 55, 3)))
 
@@ -93,14 +111,6 @@ def evaluate(checkpoint: str, cache_path: str, *, split: str = "test", evaluator
              sampler=None, setting_name: str = "beat2", controls: bool = False, shuffle: str = "phrases", seed: int = 0,
              progress: bool = False) -> dict:
     """Metrics of ``checkpoint`` on ``split`` of the cache's corpus; returns the report dict (see ``write_report``)."""
-    from tqdm import tqdm
-
-    from magjax.data.beat2 import Beat2Corpus
-    from magjax.data.cache import FeatureCache
-    from magjax.eval.metrics import (beat_consistency, dataset_beat_consistency, frechet_distance, joint_speed, l1_diversity,
-                                     wrist_loudness_correlation)
-    from magjax.train.checkpoint import find_checkpoints
-    from magjax.train.fgd_task import load_evaluator
 
     es = setting(setting_name)
     if shuffle not in SHUFFLED_ROW:
@@ -115,26 +125,19 @@ def evaluate(checkpoint: str, cache_path: str, *, split: str = "test", evaluator
     if evaluator is None:
         raise ModelFileError("evaluate needs --evaluator: a magjax train evaluator workdir or EMAGE's AESKConv_240_100.bin")
     fgd_net = load_evaluator(evaluator)
-    ck = find_checkpoints(checkpoint)
-    kind = ck.read_meta().get("task")
-    ck.close()
-    if kind not in ("mmag", "mtavae"):
-        raise ModelFileError(f"{checkpoint}: a {kind!r} checkpoint; evaluate takes a stage-1 (train vae) or stage-2 (train mmag) workdir")
+    run = load_run(checkpoint, ("mmag", "mtavae"), needs="evaluate takes a stage-1 (train vae) or stage-2 (train mmag) workdir")
+    kind = run.kind
 
     corpus = Beat2Corpus(root)
     body = default_body_model()
     fk = lambda poses, betas, trans=None: np.asarray(forward_kinematics(body, poses, betas, trans=trans))
-    mean_vel = np.mean(np.concatenate([joint_speed(fk(s.motion.poses, s.motion.betas, s.motion.trans))
-                                       for s in corpus.sequences("train", audio=False, text=False)]), axis=0)
+    mean_vel = mean_joint_speed(corpus, "train", body)
     test = [corpus.load(i) for i in ids]
     gt = Row("ground truth", [[s.motion.poses] for s in test])
     rows: list[Row] = []
     extra: dict = {}
     if kind == "mmag":
-        from magjax.generate import Generator
-        from magjax.sampling import SamplerConfig
-
-        gen = Generator.load(checkpoint)
+        gen = Generator.from_run(run)
         sampler = sampler or SamplerConfig()
         method = Row("MAG (this checkpoint)", [])
         shuffled = Row(SHUFFLED_ROW[shuffle], [], "true audio")
@@ -152,9 +155,7 @@ def evaluate(checkpoint: str, cache_path: str, *, split: str = "test", evaluator
             rows.append(shuffled)
         extra["sampler"] = dataclasses.asdict(sampler)
     else:
-        from magjax.train.vae_task import load_stage1, reconstruction_report
-
-        task, params, _ = load_stage1(checkpoint)
+        task, params = run.task, run.params
         extra["reconstruction"] = reconstruction_report(task, params, cache, split)
         rows.append(Row("reconstruction (this stage-1 checkpoint)", [[_reconstruct(task, params, s.motion)] for s in test]))
     if controls:
@@ -186,10 +187,6 @@ def evaluate(checkpoint: str, cache_path: str, *, split: str = "test", evaluator
 
 
 def _reconstruct(task, params, motion):
-    import jax.numpy as jnp
-
-    from magjax.body import merge_parts, motion_to_parts
-    from magjax.geometry import rot6d_to_axis_angle
 
     parts = motion_to_parts(default_body_model(), motion.poses, motion.trans, motion.betas)
     n = motion.num_frames // task.cfg.vae.stride * task.cfg.vae.stride
@@ -205,7 +202,6 @@ def _baselines(corpus, test, seed, samples: int = 1) -> list[Row]:
     both rows pool the same number of frames into FGD: its estimate's bias falls with the pool's size)."""
     train = [s.motion.poses for s in corpus.sequences("train", audio=False, text=False)]
     r6 = np.concatenate([rot6d_of(p) for p in train])
-    from magjax.geometry import rot6d_to_axis_angle, rot6d_to_matrix, matrix_to_rot6d
 
     mean_r6 = np.asarray(matrix_to_rot6d(rot6d_to_matrix(r6.mean(0))))  # Gram-Schmidt back onto SO(3)
     mean_pose = np.asarray(rot6d_to_axis_angle(mean_r6)).reshape(165)
@@ -232,10 +228,10 @@ def format_table(report: dict) -> str:
     head = (f"| method | FGD x{sc['fgd']:g} (lower is better) | BC x{sc['bc']:g} (higher) | Diversity (higher) "
             f"| wrist-loudness r (diagnostic) |")
     lines = [f"{report['kind']} checkpoint {report['checkpoint']}",
-             f"{report['split']} split: {len(report['sequences'])} sequences, {sum(report['frames']) / 30 / 60:.1f} min; "
+             f"{report['split']} split: {len(report['sequences'])} sequences, {sum(report['frames']) / FPS / 60:.1f} min; "
              f"setting {report['setting']['name']} (BC sigma {report['setting']['sigma']} s); samples per sequence {report['samples']}",
              f"FGD evaluator: {report['evaluator']}",
-             f"Scale: published tables print FGD x10 and BC x10 (EMAGE's and MAG's convention; raw values in the JSON).",
+             "Scale: published tables print FGD x10 and BC x10 (EMAGE's and MAG's convention; raw values in the JSON).",
              "", head + (" Rec (rot6d MSE) |" if rec else ""), "|---|---|---|---|---|" + ("---|" if rec else "")]
     for r in report["rows"]:
         cells = [r['name'], f"{max(r['fgd'], 0.0) * sc['fgd']:.3f}", f"{r['bc'] * sc['bc']:.3f}", f"{r['diversity'] * sc['diversity']:.3f}",

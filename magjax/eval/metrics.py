@@ -7,9 +7,13 @@ return raw values.
 
 from __future__ import annotations
 
+import librosa
 import numpy as np
 import scipy.linalg
 from scipy.signal import argrelextrema
+
+from magjax.body import default_body_model, forward_kinematics
+from magjax.conventions import FPS, SAMPLE_RATE
 
 #: EMAGE's BC joints: spine1-3, neck, collars, head, shoulders, elbows, wrists.
 BC_JOINTS = (3, 6, 9, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21)
@@ -40,7 +44,7 @@ def frechet_distance(feats_a, feats_b, eps: float = 1e-6) -> float:
     return float(diff @ diff + np.trace(s_a) + np.trace(s_b) - 2.0 * np.trace(covmean))
 
 
-def joint_speed(joints, fps: int = 30) -> np.ndarray:
+def joint_speed(joints, fps: int = FPS) -> np.ndarray:
     """[T, J, 3] -> [T, J] speed (m/s): forward difference at the start, central inside, backward at the end."""
     x = np.asarray(joints, np.float64)
     dt = 1.0 / fps
@@ -48,7 +52,16 @@ def joint_speed(joints, fps: int = 30) -> np.ndarray:
     return np.linalg.norm(vel, axis=-1)
 
 
-def motion_beats(joints, mean_velocity, *, fps: int = 30, order: int = 7, threshold: float = 0.3, margin: int = 60,
+def mean_joint_speed(corpus, split: str = "train", body=None) -> np.ndarray:
+    """Per-joint mean speed [J] (m/frame) over the motion of ``split`` of a ``Beat2Corpus``, forward
+    kinematics with translation: BC's normaliser (EMAGE computes it on the training split)."""
+    body = body or default_body_model()
+    speeds = [joint_speed(np.asarray(forward_kinematics(body, s.motion.poses, s.motion.betas, trans=s.motion.trans)))
+              for s in corpus.sequences(split, audio=False, text=False)]
+    return np.mean(np.concatenate(speeds), axis=0)
+
+
+def motion_beats(joints, mean_velocity, *, fps: int = FPS, order: int = 7, threshold: float = 0.3, margin: int = 60,
                  emage_offset: bool = True) -> list[np.ndarray]:
     """Per joint, the motion beats in seconds from ``margin`` frames in: local minima (``argrelextrema``,
     ``order``) of the speed normalised by ``mean_velocity`` on frames [margin, T - margin), kept when the
@@ -70,9 +83,8 @@ def motion_beats(joints, mean_velocity, *, fps: int = 30, order: int = 7, thresh
     return beats
 
 
-def audio_beats(audio, sample_rate: int = 16000, *, n_frames: int, fps: int = 30, margin: int = 60) -> np.ndarray:
+def audio_beats(audio, sample_rate: int = SAMPLE_RATE, *, n_frames: int, fps: int = FPS, margin: int = 60) -> np.ndarray:
     """librosa onsets (hop 512, seconds) of the audio from ``margin`` frames in to the end of the motion."""
-    import librosa
 
     start = int(margin * sample_rate / fps)
     y = np.asarray(audio, np.float32)[: int(sample_rate / fps * n_frames)][start:]
@@ -93,7 +105,7 @@ def beat_alignment_score(motion_times, audio_times, sigma: float) -> float:
     return float(np.mean(np.exp(-(d**2) / (2 * sigma**2))))
 
 
-def beat_consistency(joints, audio, *, mean_velocity, fps: int = 30, sample_rate: int = 16000, sigma: float = 0.3,
+def beat_consistency(joints, audio, *, mean_velocity, fps: int = FPS, sample_rate: int = SAMPLE_RATE, sigma: float = 0.3,
                      order: int = 7, threshold: float = 0.3, margin: int = 60, emage_offset: bool = True) -> float:
     """BC of one sequence (EMAGE's original recipe, ``alignment(0.3, 7)``): mean over the 13 upper-body
     joints of the alignment score between audio onsets and motion beats, both from 2 s in.
@@ -129,9 +141,8 @@ def l1_diversity(joints_list) -> float:
     return total / frames
 
 
-def loudness_envelope(audio, n_frames: int, sample_rate: int = 16000, fps: int = 30) -> np.ndarray:
+def loudness_envelope(audio, n_frames: int, sample_rate: int = SAMPLE_RATE, fps: int = FPS) -> np.ndarray:
     """[n_frames] log RMS loudness (100 ms frames every 10 ms, read at the motion frame times)."""
-    import librosa
 
     hop = sample_rate // 100
     rms = librosa.feature.rms(y=np.asarray(audio, np.float32), frame_length=sample_rate // 10, hop_length=hop)[0]
@@ -139,7 +150,7 @@ def loudness_envelope(audio, n_frames: int, sample_rate: int = 16000, fps: int =
     return np.interp(t, np.arange(len(rms)), np.log(rms + 1e-4))
 
 
-def wrist_loudness_correlation(joints, audio, *, sample_rate: int = 16000, fps: int = 30) -> float:
+def wrist_loudness_correlation(joints, audio, *, sample_rate: int = SAMPLE_RATE, fps: int = FPS) -> float:
     """magjax's audio-motion coupling diagnostic (not a literature metric): Pearson r between the loudness
     envelope and the mean wrist height above the pelvis (joints 20, 21 vs 0) over the sequence.
 

@@ -18,31 +18,32 @@ Recordings with fewer than two phrases fall back to 1-s blocks (``shuffle`` repo
 
 from __future__ import annotations
 
+import librosa
 import numpy as np
 
+from magjax.conventions import SAMPLE_RATE
 from magjax.data.textgrid import WordInterval
 
 PAUSE_TOP_DB = 30.0  # a frame is silent when it is this far below the recording's loudest frame
 MIN_PAUSE_S = 0.25  # shorter silences (stop closures, gaps between words) do not end a phrase
 
 
-def pause_cuts(audio: np.ndarray, sr: int = 16000, top_db: float = PAUSE_TOP_DB, min_pause: float = MIN_PAUSE_S) -> list[int]:
+def pause_cuts(audio: np.ndarray, sr: int = SAMPLE_RATE, top_db: float = PAUSE_TOP_DB, min_pause: float = MIN_PAUSE_S) -> list[int]:
     """Sample indices [0, c_1, ..., len(audio)]: the midpoints of the pauses of at least ``min_pause`` s."""
-    import librosa
 
     speech = librosa.effects.split(np.asarray(audio, np.float32), top_db=top_db, frame_length=1024, hop_length=256)
     mids = [int((end + start) // 2) for (_, end), (start, _) in zip(speech[:-1], speech[1:]) if (start - end) / sr >= min_pause]
     return [0] + mids + [len(audio)]
 
 
-def block_cuts(n_samples: int, sr: int = 16000, seconds: float = 1.0) -> list[int]:
+def block_cuts(n_samples: int, sr: int = SAMPLE_RATE, seconds: float = 1.0) -> list[int]:
     """[0, sr, 2 sr, ..., len]: whole blocks of ``seconds``, then the remaining tail (if any)."""
     step = int(round(sr * seconds))
     whole = n_samples // step
     return [k * step for k in range(whole + 1)] + ([n_samples] if n_samples > whole * step else [])
 
 
-def rearrange(audio: np.ndarray, words, cuts: list[int], order, sr: int = 16000):
+def rearrange(audio: np.ndarray, words, cuts: list[int], order, sr: int = SAMPLE_RATE):
     """``(audio, words)`` with piece ``order[0]`` first, then ``order[1]``, ... (piece i: samples
     ``cuts[i]:cuts[i + 1]``). Each word interval moves with the piece it lies in (clipped at the cuts), so
     the words stay on their audio; ``words=None`` stays None."""
@@ -61,7 +62,7 @@ def rearrange(audio: np.ndarray, words, cuts: list[int], order, sr: int = 16000)
     return out, tuple(moved)
 
 
-def shuffle(audio: np.ndarray, words=None, *, how: str = "phrases", sr: int = 16000, seed: int = 0):
+def shuffle(audio: np.ndarray, words=None, *, how: str = "phrases", sr: int = SAMPLE_RATE, seed: int = 0):
     """``(audio, words, how_used)``: the recording cut by ``how`` ("phrases" or "seconds") and put back in a
     random order (``seed``). By phrase, every phrase moves; with fewer than two phrases it falls back to
     "seconds". By seconds, the order is a permutation of the whole blocks and the tail stays last."""
@@ -82,6 +83,6 @@ def shuffle(audio: np.ndarray, words=None, *, how: str = "phrases", sr: int = 16
     return (*rearrange(audio, words, cuts, order, sr), "seconds")
 
 
-def shuffle_seconds(audio: np.ndarray, sr: int = 16000, seed: int = 0) -> np.ndarray:
+def shuffle_seconds(audio: np.ndarray, sr: int = SAMPLE_RATE, seed: int = 0) -> np.ndarray:
     """The audio cut in 1-s blocks and put back in a random order (the tail stays at the end)."""
     return shuffle(audio, None, how="seconds", sr=sr, seed=seed)[0]

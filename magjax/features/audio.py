@@ -9,17 +9,21 @@ Dimension legend: S audio samples, T motion frames, C channels.
 
 from __future__ import annotations
 
+import librosa
 import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
+
+from magjax.conventions import FPS, SAMPLE_RATE
 
 FINE_HOP = 160  # 10 ms at 16 kHz
 
 
-def frame_times(n_frames: int, fps: int = 30) -> np.ndarray:
+def frame_times(n_frames: int, fps: int = FPS) -> np.ndarray:
     """[T] times in seconds of motion frames (frame t starts at t / fps, EMAGE's convention)."""
     return np.arange(n_frames, dtype=np.float64) / fps
 
 
-def resample_to_frames(features: np.ndarray, feature_times: np.ndarray, n_frames: int, fps: int = 30) -> np.ndarray:
+def resample_to_frames(features: np.ndarray, feature_times: np.ndarray, n_frames: int, fps: int = FPS) -> np.ndarray:
     """Linear interpolation of [N, C] features sampled at [N] times onto the T motion frame times."""
     t = frame_times(n_frames, fps)
     out = np.empty((n_frames, features.shape[1]), np.float32)
@@ -28,7 +32,7 @@ def resample_to_frames(features: np.ndarray, feature_times: np.ndarray, n_frames
     return out
 
 
-def mfcc(audio: np.ndarray, sample_rate: int, n_frames: int, *, fps: int = 30, n_mfcc: int = 40) -> np.ndarray:
+def mfcc(audio: np.ndarray, sample_rate: int, n_frames: int, *, fps: int = FPS, n_mfcc: int = 40) -> np.ndarray:
     """MFCCs at the motion frames.
 
     25 ms Hann windows (n_fft 512 at 16 kHz) every 10 ms, centred, 128 mel bands, ``n_mfcc`` coefficients.
@@ -38,18 +42,17 @@ def mfcc(audio: np.ndarray, sample_rate: int, n_frames: int, *, fps: int = 30, n
     Returns:
       [T, n_mfcc] float32.
     """
-    import librosa
 
-    hop = FINE_HOP * sample_rate // 16000
+    hop = FINE_HOP * sample_rate // SAMPLE_RATE
     coeffs = librosa.feature.mfcc(
-        y=audio.astype(np.float32), sr=sample_rate, n_mfcc=n_mfcc, n_fft=512 * sample_rate // 16000,
-        win_length=400 * sample_rate // 16000, hop_length=hop, n_mels=128, center=True,
+        y=audio.astype(np.float32), sr=sample_rate, n_mfcc=n_mfcc, n_fft=512 * sample_rate // SAMPLE_RATE,
+        win_length=400 * sample_rate // SAMPLE_RATE, hop_length=hop, n_mels=128, center=True,
     )
     times = np.arange(coeffs.shape[1]) * hop / sample_rate
     return resample_to_frames(coeffs.T, times, n_frames, fps)
 
 
-def onset_amplitude(audio: np.ndarray, sample_rate: int, n_frames: int, *, fps: int = 30, window: int = 1024) -> np.ndarray:
+def onset_amplitude(audio: np.ndarray, sample_rate: int, n_frames: int, *, fps: int = FPS, window: int = 1024) -> np.ndarray:
     """EMAGE's ``onset+amplitude`` representation on the motion frames.
 
     Channel 0, onset: 1.0 at the frame nearest to each onset of ``librosa.onset.onset_detect``
@@ -60,7 +63,6 @@ def onset_amplitude(audio: np.ndarray, sample_rate: int, n_frames: int, *, fps: 
     Returns:
       [T, 2] float32.
     """
-    import librosa
 
     out = np.zeros((n_frames, 2), np.float32)
     onsets = librosa.onset.onset_detect(y=audio.astype(np.float32), sr=sample_rate, units="time")
@@ -68,7 +70,6 @@ def onset_amplitude(audio: np.ndarray, sample_rate: int, n_frames: int, *, fps: 
     out[idx[(idx >= 0) & (idx < n_frames)], 0] = 1.0
     starts = np.rint(frame_times(n_frames, fps) * sample_rate).astype(np.int64)
     padded = np.concatenate([np.abs(audio), np.full(window, np.abs(audio[-1]) if len(audio) else 0.0)])
-    from numpy.lib.stride_tricks import sliding_window_view
 
     env = sliding_window_view(padded, window)[np.minimum(starts, len(padded) - window)].max(axis=1)
     out[:, 1] = env

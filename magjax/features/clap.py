@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 from typing import Protocol, Sequence
 
+import librosa
 import numpy as np
 
 from magjax.errors import ModelFileError
@@ -66,8 +67,6 @@ class ClapEmbedder:
         return getattr(out, "pooler_output", out)
 
     def embed_audio(self, clips: Sequence[np.ndarray], sample_rate: int) -> np.ndarray:
-        import librosa
-
         torch = self._torch
         np.random.seed(self.seed)
         out = []

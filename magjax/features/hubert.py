@@ -17,11 +17,15 @@ from __future__ import annotations
 import json
 import os
 
+import jax
 import numpy as np
 
+from magjax.conventions import FPS, SAMPLE_RATE
+from magjax.convert import hubert_params, read_state_dict
 from magjax.errors import ModelFileError
 from magjax.features.audio import resample_to_frames
 from magjax.features.provenance import hash_weights, quiet_transformers
+from magjax.models.hubert import HubertConfig, HubertModel
 
 BACKENDS = ("flax", "torch")
 
@@ -39,12 +43,11 @@ class HubertFeatures:
       batch_size: chunks per forward pass.
     """
 
-    sample_rate = 16000
+    sample_rate = SAMPLE_RATE
     BUCKET = 32000  # Flax backend: inputs are zero-padded to a multiple of 2 s (few compiled shapes)
 
     def __init__(self, model_dir: str, layer: int = -1, *, backend: str = "flax", chunk_seconds: float = 30.0,
                  context_seconds: float = 1.0, batch_size: int = 8, device: str = "cpu"):
-        from magjax.models.hubert import HubertConfig
 
         if not os.path.isdir(model_dir) or not os.path.exists(os.path.join(model_dir, "config.json")):
             raise ModelFileError(f"HuBERT checkpoint directory not found or has no config.json: {model_dir}")
@@ -86,11 +89,6 @@ class HubertFeatures:
         return ((batch - mean) / np.sqrt(var + 1e-7)).astype(np.float32)
 
     def _flax_forward_fn(self, model_dir, config):
-        import jax
-
-        from magjax.convert import hubert_params, read_state_dict
-        from magjax.models.hubert import HubertModel
-
         try:
             params = hubert_params(read_state_dict(model_dir), config, n_layers=self.layer)
         except ModelFileError as exc:
@@ -163,7 +161,7 @@ class HubertFeatures:
             times.append(centre[keep] / self.sample_rate)
         return np.concatenate(feats), np.concatenate(times)
 
-    def __call__(self, audio: np.ndarray, n_frames: int, fps: int = 30) -> np.ndarray:
+    def __call__(self, audio: np.ndarray, n_frames: int, fps: int = FPS) -> np.ndarray:
         feats, times = self.frames(audio)
         if len(times) == 0:
             return np.zeros((n_frames, self.dim), np.float32)

@@ -7,10 +7,11 @@ downloaded. Never use these models for real features.
 
 from __future__ import annotations
 
-import os
 import pathlib
 
 import numpy as np
+
+from magjax.conventions import SAMPLE_RATE
 
 
 def make_random_hubert(directory: pathlib.Path, *, normalize: bool = True, size: str = "tiny") -> pathlib.Path:
@@ -29,7 +30,7 @@ def make_random_hubert(directory: pathlib.Path, *, normalize: bool = True, size:
     model = transformers.HubertModel(config).eval()
     out = pathlib.Path(directory)
     model.save_pretrained(out)
-    transformers.Wav2Vec2FeatureExtractor(do_normalize=normalize, sampling_rate=16000).save_pretrained(out)
+    transformers.Wav2Vec2FeatureExtractor(do_normalize=normalize, sampling_rate=SAMPLE_RATE).save_pretrained(out)
     return out
 
 

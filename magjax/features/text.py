@@ -17,6 +17,7 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
+from magjax.conventions import FPS
 from magjax.data.textgrid import WordInterval
 from magjax.errors import DataError
 
@@ -78,7 +79,7 @@ class Vocabulary:
         return cls(words)
 
 
-def word_ids_per_frame(words: Sequence[WordInterval] | None, n_frames: int, vocab: Vocabulary, fps: int = 30) -> np.ndarray:
+def word_ids_per_frame(words: Sequence[WordInterval] | None, n_frames: int, vocab: Vocabulary, fps: int = FPS) -> np.ndarray:
     """[T] int32 word id of every motion frame (see the module docstring for the rule)."""
     if words is None:
         return np.full(n_frames, PAD, np.int32)

@@ -16,39 +16,17 @@ Parameter names follow MAR's state_dict (``net.`` prefix stripped): ``time_embed
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import flax.linen as nn
-import jax
 import jax.numpy as jnp
+
+from magjax.models.configs import DiffLossConfig
 
 _xavier = nn.initializers.xavier_uniform()
 _zeros = nn.initializers.zeros
 
 
-@dataclasses.dataclass(frozen=True)
-class DiffLossConfig:
-    """Attributes:
-      token_dim: C, channels of one token.
-      cond_dim: Zc, width of the per-token condition z.
-      width: W (MAR constructor default 1024).
-      depth: residual blocks (MAR: 3).
-      learn_sigma: output 2C (eps and the learned-range variance interpolation), MAR's default; False =
-        pure eps-MSE with fixed variance (MAG's eq. 5, MARDM).
-      freq_dim: sinusoidal timestep features (256).
-    """
-
-    token_dim: int = 192
-    cond_dim: int = 768
-    width: int = 1024
-    depth: int = 3
-    learn_sigma: bool = True
-    freq_dim: int = 256
-
-    @property
-    def out_dim(self) -> int:
-        return 2 * self.token_dim if self.learn_sigma else self.token_dim
 
 
 def timestep_features(t, dim: int, max_period: float = 10000.0):

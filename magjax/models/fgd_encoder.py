@@ -28,30 +28,10 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
+from scipy.sparse.csgraph import shortest_path
 
 from magjax.body.skeleton import PARENTS
-
-
-@dataclasses.dataclass(frozen=True)
-class FGDConfig:
-    """Attributes (EMAGE's ``configs/emage.yaml`` values as defaults):
-      in_dim: 330 (55 x rot6d); length: feature width 240 (``vae_length``); layers: 4 (``vae_layer``);
-      grow: per-layer channel growth (``vae_grow``); channel_base: 6; skeleton_dist: 2;
-      window: training window in frames (``vae_test_len``, 32).
-    """
-
-    in_dim: int = 330
-    length: int = 240
-    layers: int = 4
-    grow: tuple = (1, 1, 2, 1)
-    channel_base: int = 6
-    skeleton_dist: int = 2
-    window: int = 32
-
-    def __post_init__(self):
-        object.__setattr__(self, "grow", tuple(int(g) for g in self.grow))  # lists from JSON/ConfigDicts: hashable
-        if len(self.grow) != self.layers:
-            raise ValueError(f"FGDConfig.grow has {len(self.grow)} entries for {self.layers} layers")
+from magjax.models.configs import FGDConfig
 
 
 # ------------------------------------------------------------------------------------------ topology
@@ -63,7 +43,6 @@ def skeleton_edges(parents: Sequence[int]) -> list[tuple[int, int]]:
 
 def edge_neighbours(edges, dist: int) -> list[list[int]]:
     """For every edge, the edges within ``dist`` hops (edges sharing a joint are 1 apart), ascending."""
-    from scipy.sparse.csgraph import shortest_path
 
     n = len(edges)
     adj = np.zeros((n, n))

@@ -15,35 +15,15 @@ accent was 5 frames ago, which is what places a gesture's beat on it.
 
 from __future__ import annotations
 
-import dataclasses
-
 import flax.linen as nn
 import jax.numpy as jnp
 
+from magjax.models.configs import FusionConfig
 from magjax.models.layers import Block, band_mask, sincos_positions
 
 _xavier = nn.initializers.xavier_uniform()
 
 
-@dataclasses.dataclass(frozen=True)
-class FusionConfig:
-    kind: str = "hgat"
-    width: int = 256
-    low_dim: int = 42
-    hubert_dim: int = 0
-    text: bool = True
-    vocab_size: int = 0
-    text_dim: int = 300
-    local_window: int = 8
-    heads: int = 4
-    layers: int = 1
-    positions: str = "sincos"
-
-    def __post_init__(self):
-        if self.kind not in ("hgat", "mlp"):
-            raise ValueError(f"fusion kind must be 'hgat' or 'mlp', got {self.kind!r}")
-        if self.positions not in ("sincos", "none"):
-            raise ValueError(f"fusion positions must be 'sincos' or 'none', got {self.positions!r}")
 
 
 class Fusion(nn.Module):

@@ -14,53 +14,20 @@ fusion conditioning of the dropped rows. The output ``z`` [B, L, D] conditions t
 from __future__ import annotations
 
 import dataclasses
+from typing import Callable
 
 import flax.linen as nn
 import jax.numpy as jnp
-import numpy as np
 
-from magjax.models.diffloss import DiffLossConfig, SimpleMLPAdaLN
-from magjax.models.fusion import Fusion, FusionConfig
+from magjax.models.configs import FusionConfig, MMAGConfig
+from magjax.models.diffloss import SimpleMLPAdaLN
+from magjax.models.fusion import Fusion
 from magjax.models.layers import Block, key_mask, sincos_positions, window_mask
 
 _normal = nn.initializers.normal(0.02)
 _xavier = nn.initializers.xavier_uniform()
 
 
-@dataclasses.dataclass(frozen=True)
-class MMAGConfig:
-    """Attributes:
-      token_dim: C (parts x latent channels).
-      length: L, tokens per window (64 frames).
-      width, enc_depth, dec_depth, heads: the transformer.
-      buffer: Nb buffer tokens carrying the speaker.
-      num_speakers: rows of the speaker embedding (BEAT2: 25).
-      fusion: the audio-text block; diffloss: the per-token head (its cond_dim is set to ``width``).
-      pos_init: initial value of the (learned) position embeddings: "normal" (MAR's N(0, 0.02)) or
-        "sincos" (1-D sine-cosine over the buffer + L positions, MAE's fixed table used as an init). At
-        the tiny size neither made attention local within 1500-5000 steps (BENCHMARKS.md, "Does stage 2
-        listen"), so MAR's choice stays the default.
-      attn_window: 0 = full attention (MAR); > 0 limits token-token attention in the encoder and decoder to
-        |i - j| <= attn_window frames (buffer tokens stay global). A locality prior for small data, where
-        the full-attention tiny model memorised training windows instead of reading its neighbours.
-    """
-
-    token_dim: int = 192
-    length: int = 64
-    width: int = 512
-    enc_depth: int = 4
-    dec_depth: int = 4
-    heads: int = 8
-    buffer: int = 8
-    num_speakers: int = 25
-    fusion: FusionConfig = FusionConfig()
-    diffloss: DiffLossConfig = DiffLossConfig(token_dim=192, cond_dim=512, width=512, depth=3, learn_sigma=False)
-    pos_init: str = "normal"
-    attn_window: int = 0
-
-    def __post_init__(self):
-        if self.pos_init not in ("sincos", "normal"):
-            raise ValueError(f"unknown pos_init {self.pos_init!r}: use sincos or normal")
 
 
 def _pos_init(kind: str, offset: int = 0):
@@ -70,11 +37,16 @@ def _pos_init(kind: str, offset: int = 0):
 
 
 class MMAG(nn.Module):
+    """``cfg`` sizes the model; ``make_fusion(cfg.fusion)`` builds the audio-text block (default HGAT,
+    ``Fusion``): any Linen module mapping ``(low [B, L, Fl], hubert [B, L, Fh] | None, word_ids [B, L] |
+    None) -> [B, L, Df]`` fits, its params living under ``fusion``."""
+
     cfg: MMAGConfig
+    make_fusion: Callable[[FusionConfig], nn.Module] = Fusion
 
     def setup(self):
         cfg = self.cfg
-        self.fusion = Fusion(cfg.fusion)
+        self.fusion = self.make_fusion(cfg.fusion)
         self.z_proj = nn.Dense(cfg.width, kernel_init=_xavier)
         self.cond_enc = nn.Dense(cfg.width, kernel_init=_xavier)
         self.cond_dec = nn.Dense(cfg.width, kernel_init=_xavier)

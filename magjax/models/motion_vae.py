@@ -15,53 +15,14 @@ Parameter names map one-to-one onto the torch twin's state_dict (``magjax.torch_
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from magjax.body.parts import PART_DIMS, PART_NAMES
-
-
-@dataclasses.dataclass(frozen=True)
-class VAEConfig:
-    """One part's autoencoder.
-
-    Attributes:
-      width: TCN channels (EMAGE ``vae_length``: 256).
-      layers: TCN blocks in encoder and decoder (EMAGE ``vae_layer``; the paper: four).
-      latent_dim: Z, latent channels per frame (paper: 64).
-      variational: Gaussian latent with KL (VAE); False = deterministic autoencoder.
-      quantize: EMAGE's VQ-VAE (codebook on the W-channel encoder output; latent_dim is ignored).
-      codebook_size, beta: the quantiser's K and commitment weight (EMAGE: 256, 1.0).
-      stride: temporal downsampling of the latent (1 = one latent per frame; 2 or 4 halve it once/twice).
-    """
-
-    width: int = 256
-    layers: int = 4
-    latent_dim: int = 64
-    variational: bool = True
-    quantize: bool = False
-    codebook_size: int = 256
-    beta: float = 1.0
-    stride: int = 1
-
-    def __post_init__(self):
-        if self.stride not in (1, 2, 4):
-            raise ValueError(f"stride must be 1, 2 or 4, got {self.stride}")
-        if {1: 0, 2: 1, 4: 2}[self.stride] > self.layers:
-            raise ValueError(f"stride {self.stride} needs at least log2(stride) layers, got {self.layers}")
-
-    @property
-    def code_dim(self) -> int:
-        """Channels of the latent the decoder takes."""
-        return self.width if self.quantize else self.latent_dim
-
-    @property
-    def n_down(self) -> int:
-        return {1: 0, 2: 1, 4: 2}[self.stride]
+from magjax.body.parts import PART_DIMS
+from magjax.models.configs import MTAVAEConfig, VAEConfig
 
 
 def _conv(features, name, stride=1):
@@ -233,30 +194,6 @@ class ContrastiveHead(nn.Module):
         return AttentionPool(name="pool")(nn.Dense(self.dim, name="proj")(latent))
 
 
-@dataclasses.dataclass(frozen=True)
-class MTAVAEConfig:
-    """The three part VAEs and their alignment heads.
-
-    Attributes:
-      vae: architecture shared by the parts.
-      parts: which parts (default all three).
-      align_audio, align_text: contrastive alignment to the frozen audio / text embeddings (MA, MT, MTA).
-      embed_dim: D, width of the frozen embedder's space (CLAP: 512; the paper's WavCaps: 1024).
-      learn_temperature: CLIP-style learnable logit scale (else fixed 1/temperature).
-      temperature: initial / fixed temperature of the InfoNCE logits on L2-normalised embeddings.
-    """
-
-    vae: VAEConfig = VAEConfig()
-    parts: tuple[str, ...] = PART_NAMES
-    align_audio: bool = True
-    align_text: bool = True
-    embed_dim: int = 512
-    learn_temperature: bool = False
-    temperature: float = 0.07
-
-    @property
-    def aligned(self) -> bool:
-        return self.align_audio or self.align_text
 
 
 class MTAVAE(nn.Module):

@@ -14,28 +14,11 @@ Dimension legend: B batch, T frames, J joints of a part, P part dims, Z latent c
 
 from __future__ import annotations
 
-import dataclasses
-
-import jax
 import jax.numpy as jnp
 import optax
 
-from magjax.geometry import geodesic_distance, rot6d_to_matrix
-
-
-@dataclasses.dataclass(frozen=True)
-class LossWeights:
-    """Weights of the terms (lambda_KL and lambda_c are the paper's)."""
-
-    rec: float = 1.0
-    vel: float = 1.0
-    acc: float = 1.0
-    trans: float = 1.0
-    trans_vel: float = 1.0
-    contact: float = 1.0
-    kl: float = 1e-4
-    contrastive: float = 0.1
-    vq: float = 1.0
+from magjax.geometry import geodesic_distance, matrix_to_rot6d, rot6d_to_matrix
+from magjax.models.configs import LossWeights
 
 
 def _matrices(x):
@@ -123,7 +106,6 @@ def reconstruction_metrics(gt, pred, part: str):
     L_rec term, what MAG's Table 3 calls Rec); ``rec_mse``: MSE between the ground-truth rot6d and the
     *orthonormalised* predicted rot6d (the decoder's raw 6D output has a free scale).
     """
-    from magjax.geometry import matrix_to_rot6d
 
     k = part_rot_dims(part)
     rp = _matrices(pred[..., :k])

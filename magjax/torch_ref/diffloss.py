@@ -1,4 +1,4 @@
-"""Torch twin of ``magjax.models.diffloss`` and ``magjax.diffusion`` with MAR's key names
+"""Torch twin of ``magjax.models.diffloss`` and ``magjax.models.diffusion`` with MAR's key names
 (LTH14/mar ``models/diffloss.py``: ``SimpleMLPAdaLN``; a MAR ``DiffLoss`` state_dict has them under ``net.``).
 The schedule is recomputed here independently (numpy float64)."""
 
@@ -10,7 +10,7 @@ import numpy as np
 import torch
 import torch.nn as nn
 
-from magjax.models.diffloss import DiffLossConfig
+from magjax.models.configs import DiffLossConfig
 
 
 def _modulate(x, shift, scale):

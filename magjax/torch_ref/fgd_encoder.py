@@ -12,7 +12,8 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from magjax.body.skeleton import PARENTS
-from magjax.models.fgd_encoder import FGDConfig, LayerTopology, encoder_topology
+from magjax.models.configs import FGDConfig
+from magjax.models.fgd_encoder import LayerTopology, encoder_topology
 
 
 class SkeletonConv(nn.Module):

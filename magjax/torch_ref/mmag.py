@@ -13,9 +13,8 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from magjax.features.text import PAD
-from magjax.models.fusion import FusionConfig
+from magjax.models.configs import FusionConfig, MMAGConfig
 from magjax.models.layers import sincos_positions
-from magjax.models.mar import MMAGConfig
 from magjax.torch_ref.diffloss import SimpleMLPAdaLN
 
 

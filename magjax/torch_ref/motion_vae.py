@@ -15,8 +15,8 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from magjax.body.parts import PART_DIMS
-from magjax.models.motion_vae import MTAVAEConfig, VAEConfig
-from magjax.models.vae_losses import LossWeights, part_rot_dims
+from magjax.models.configs import LossWeights, MTAVAEConfig, VAEConfig
+from magjax.models.vae_losses import part_rot_dims
 
 
 def _conv(cin, cout, stride=1):

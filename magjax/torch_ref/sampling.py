@@ -2,8 +2,8 @@
 
 Python loops over rounds and diffusion steps, and per round the tokens to reveal picked with MAR's
 dynamic indexing (``z[mask_to_pred.nonzero()]``: exactly the round's count, no padding), so it checks
-the static-shape choices of ``magjax.sampling`` (a fixed K-slot slab, ``fori_loop``/``scan``) against
-the plain algorithm. Draws are given (``magjax.sampling.window_draws``' layout): slot j of round r uses
+the static-shape choices of ``magjax.generation.sampling`` (a fixed K-slot slab, ``fori_loop``/``scan``) against
+the plain algorithm. Draws are given (``magjax.generation.sampling.window_draws``' layout): slot j of round r uses
 ``x_T[r, :, j]`` and ``noise[r, t, :, j]``.
 """
 
@@ -12,8 +12,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from magjax.diffusion import space_timesteps
-from magjax.masking import hidden_counts
+from magjax.models.diffusion import space_timesteps
+from magjax.models.masking import hidden_counts
 from magjax.torch_ref.diffloss import TorchDiffusion
 
 
@@ -35,7 +35,7 @@ def cfg_forward(model, x, t, z, scale: float, c: int):
 @torch.no_grad()
 def sample_window(model, scfg, n_seed: int, low, hubert, word_ids, speaker, seed_tokens, draws, *, diffusion_steps: int = 1000):
     """Tokens [B, L, C] for one window. ``model``: ``magjax.torch_ref.mmag.MMAG``; ``scfg``: a
-    ``magjax.sampling.SamplerConfig``; ``draws``: ``{"orders" [B, L], "x_T" [R, B, K, C], "noise" [R, S, B, K, C]}``."""
+    ``magjax.generation.sampling.SamplerConfig``; ``draws``: ``{"orders" [B, L], "x_T" [R, B, K, C], "noise" [R, S, B, K, C]}``."""
     cfg = model.cfg
     diffusion = sampler_diffusion(diffusion_steps, scfg.diffusion_steps, cfg.diffloss.learn_sigma)
     steps = len(diffusion.timestep_map)

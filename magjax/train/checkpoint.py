@@ -45,6 +45,21 @@ class Checkpoints:
                                  f"{str(exc).splitlines()[0][:200]}); is it a checkpoint of this model and config?") from None
         return out.state, out.meta
 
+    def restore_params(self, abstract_params, which: str = "ema_params", step: int | None = None):
+        """Only the ``which`` params of the saved state (default the EMA params), restored into the shapes
+        of ``abstract_params`` (``jax.eval_shape`` of the model's init): no optimiser state is built or read."""
+        step = self.latest_step() if step is None else step
+        if step is None:
+            raise ModelFileError(f"no checkpoint in {self.directory}")
+        item = {which: abstract_params}
+        try:
+            out = self.manager.restore(step, args=ocp.args.Composite(state=ocp.args.PyTreeRestore(
+                item=item, restore_args=ocp.checkpoint_utils.construct_restore_args(item), partial_restore=True)))
+        except (ValueError, KeyError, FileNotFoundError, OSError) as exc:
+            raise ModelFileError(f"{self.directory}/{step}: cannot restore this checkpoint into the model ({type(exc).__name__}: "
+                                 f"{str(exc).splitlines()[0][:200]}); is it a checkpoint of this model and config?") from None
+        return out.state[which]
+
     def read_meta(self, step: int | None = None) -> dict:
         step = self.latest_step() if step is None else step
         if step is None:

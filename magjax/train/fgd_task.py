@@ -9,16 +9,13 @@ full-body rot6d [B, T, 330] (jaw and eyes at identity, as magjax generates them)
 
 from __future__ import annotations
 
-import dataclasses
-import os
-
-import jax
 import jax.numpy as jnp
 import numpy as np
 
-from magjax.body.parts import PART_NAMES, merge_parts
-from magjax.errors import ModelFileError
-from magjax.models.fgd_encoder import FGDAutoencoder, FGDConfig
+from magjax.body.parts import PART_DIMS, PART_NAMES, merge_parts
+from magjax.models.configs import FGDConfig
+from magjax.models.fgd_encoder import FGDAutoencoder
+from magjax.train.configs import FGDLoss
 
 
 def parts_to_rot6d(batch) -> jnp.ndarray:
@@ -27,10 +24,6 @@ def parts_to_rot6d(batch) -> jnp.ndarray:
     return rot6d.reshape(rot6d.shape[:-2] + (-1,))
 
 
-@dataclasses.dataclass(frozen=True)
-class FGDLoss:
-    rec: float = 1.0
-    vel: float = 1.0
 
 
 class FGDTask:
@@ -41,6 +34,10 @@ class FGDTask:
     def __init__(self, cfg: FGDConfig = FGDConfig(), weights: FGDLoss = FGDLoss()):
         self.cfg, self.weights = cfg, weights
         self.model = FGDAutoencoder(cfg)
+
+    def example_batch(self) -> dict:
+        """Zeros shaped like one training batch ``{part: [1, 32, P]}``: what ``init_params`` needs for shapes."""
+        return {p: np.zeros((1, 32, PART_DIMS[p]), np.float32) for p in PART_NAMES}
 
     def init_params(self, key, batch):
         x = parts_to_rot6d({p: jnp.asarray(batch[p]) for p in PART_NAMES})
@@ -57,56 +54,5 @@ class FGDTask:
         return loss, {"rec_l1": l_rec, "vel_l1": l_vel}
 
 
-class Evaluator:
-    """FGD features of whole sequences: ``Evaluator(rot6d [T, 330]) -> [T // 16 * ... , 240]`` rows.
-
-    ``source`` says which weights: a magjax ``train evaluator`` workdir or EMAGE's released state_dict.
-    Sequences are cut to a multiple of ``multiple`` frames (EMAGE: 32) and run one at a time, as EMAGE does.
-    """
-
-    def __init__(self, params, cfg: FGDConfig, source: str, multiple: int = 32):
-        self.params, self.cfg, self.source, self.multiple = params, cfg, source, multiple
-        model = FGDAutoencoder(cfg)
-        self._apply = jax.jit(lambda p, x: model.apply({"params": p}, x, method=FGDAutoencoder.encode))
-
-    def __call__(self, rot6d: np.ndarray) -> np.ndarray:
-        rot6d = np.asarray(rot6d, np.float32).reshape(len(rot6d), -1)
-        n = len(rot6d) // self.multiple * self.multiple
-        if n == 0:
-            raise ValueError(f"a sequence of {len(rot6d)} frames is shorter than the evaluator's {self.multiple}")
-        return np.asarray(self._apply(self.params, rot6d[None, :n]))[0]
 
 
-def load_evaluator(path: str) -> Evaluator:
-    """A ``magjax train evaluator`` workdir, or EMAGE's ``AESKConv_240_100.bin`` (a torch state_dict; needs the
-    ``torch`` extra to read the file)."""
-    from magjax.convert import emage_fgd_state
-
-    if os.path.isdir(path):
-        from magjax.config import to_dataclass
-        from magjax.train.checkpoint import find_checkpoints
-        from magjax.train.optim import OptimConfig, make_optimizer
-        from magjax.train.state import TrainState
-
-        ck = find_checkpoints(path)
-        meta = ck.read_meta()
-        if meta.get("task") != "fgd":
-            ck.close()
-            raise ModelFileError(f"{path}: a {meta.get('task')!r} checkpoint; --evaluator needs a magjax train evaluator workdir "
-                                 "or EMAGE's AESKConv_240_100.bin")
-        conf = meta["config"]
-        cfg = FGDConfig(**conf["model"])
-        tx = make_optimizer(to_dataclass(OptimConfig, conf["optim"]))
-        model = FGDAutoencoder(cfg)
-        abstract = jax.eval_shape(lambda k: TrainState.create(model.init(k, jnp.zeros((1, 32, cfg.in_dim)))["params"], tx),
-                                  jax.random.key(0))
-        state, _ = ck.restore(abstract)
-        ck.close()
-        return Evaluator(state.ema_params, cfg, f"magjax evaluator {os.path.abspath(path)} (step {meta.get('step')})")
-    if not os.path.exists(path):
-        raise ModelFileError(f"evaluator not found: {path} (train one: magjax train evaluator --data CACHE --workdir W)")
-    from magjax.convert import read_state_dict
-
-    sd = read_state_dict(path)  # weights_only loading; unwraps EMAGE's {"model_state": ...}
-    params, cfg = emage_fgd_state(sd)
-    return Evaluator(params, cfg, f"EMAGE state_dict {os.path.abspath(path)}")

@@ -15,7 +15,6 @@ A non-finite loss stops the run, naming the step and the last good checkpoint.
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import os
 import signal
@@ -25,13 +24,15 @@ from typing import Any, Protocol
 
 import jax
 import numpy as np
+from tqdm import tqdm
 
 from magjax.data.cache import FeatureCache
 from magjax.data.loader import train_batches
 from magjax.errors import MagjaxError, ModelFileError
 from magjax.train.checkpoint import Checkpoints, find_checkpoints
+from magjax.train.configs import OptimConfig, TrainConfig
 from magjax.train.metrics import MetricsWriter, to_floats
-from magjax.train.optim import OptimConfig, make_optimizer
+from magjax.train.optim import make_optimizer
 from magjax.train.sharding import batch_sharded, global_batch, make_mesh, replicated
 from magjax.train.state import TrainState, make_step
 
@@ -42,25 +43,6 @@ class TrainingError(MagjaxError):
     """A run that cannot continue (non-finite loss, wrong checkpoint kind)."""
 
 
-@dataclasses.dataclass(frozen=True)
-class TrainConfig:
-    """Attributes:
-      batch_size: global batch (windows per step over all devices and processes).
-      steps: optimiser steps of the run.
-      seed: base key and data order.
-      log_every, eval_every, ckpt_every: intervals in steps (0 = never for eval).
-      eval_batches: validation batches per evaluation.
-      keep: checkpoints kept.
-    """
-
-    batch_size: int = 64
-    steps: int = 10_000
-    seed: int = 0
-    log_every: int = 50
-    eval_every: int = 1000
-    ckpt_every: int = 1000
-    eval_batches: int = 8
-    keep: int = 3
 
 
 class Task(Protocol):
@@ -89,7 +71,6 @@ def train(task: Task, optim: OptimConfig, tcfg: TrainConfig, cache: FeatureCache
           config_json: dict | None = None, resume: str | None = None, init_from: str | None = None,
           num_devices: int | None = None, progress: bool = True, tensorboard: bool = False) -> dict:
     """Run (or continue) a training run in ``workdir``; returns a summary."""
-    from tqdm import tqdm
 
     cache = FeatureCache(cache) if isinstance(cache, str) else cache
     os.makedirs(workdir, exist_ok=True)

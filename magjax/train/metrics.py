@@ -10,6 +10,8 @@ import time
 import jax
 import numpy as np
 
+from magjax.errors import MagjaxError
+
 
 def to_floats(metrics: dict) -> dict:
     return {k: float(np.asarray(v)) for k, v in jax.device_get(metrics).items()}
@@ -28,8 +30,6 @@ class MetricsWriter:
                 try:
                     from tensorboardX import SummaryWriter
                 except ImportError:
-                    from magjax.errors import MagjaxError
-
                     raise MagjaxError("--tensorboard needs tensorboardX: pip install 'magjax[tb]'") from None
                 self.tb = SummaryWriter(tensorboard_dir)
 

@@ -11,66 +11,41 @@ hybrid loss when the head learns its variance).
 
 from __future__ import annotations
 
-import dataclasses
+import dataclasses as dc
+import json
+import os
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from magjax.body.parts import PART_DIMS
+from magjax.config import to_dataclass
 from magjax.data.cache import FeatureCache
-from magjax.diffusion import Diffusion
+from magjax.data.loader import WindowSource
 from magjax.features.text import PAD
-from magjax.masking import training_mask
-from magjax.models.mar import MMAG, MMAGConfig
+from magjax.models.configs import FusionConfig, MMAGConfig
+from magjax.models.diffusion import Diffusion
+from magjax.models.fusion import Fusion
+from magjax.models.mar import MMAG
+from magjax.models.masking import training_mask
 from magjax.models.motion_vae import MTAVAE
+from magjax.train.configs import MMAGTrainConfig
 from magjax.train.vae_task import MTAVAETask
-
-
-@dataclasses.dataclass(frozen=True)
-class MMAGTrainConfig:
-    """Attributes:
-      diffusion_steps, schedule: the training diffusion (MAR: 1000, cosine).
-      diffusion_mul: repeats of each token row with independent t and noise (MAR: 4).
-      cond_drop: probability of dropping speaker and audio-text conditioning (CFG; MAR: 0.1).
-      text_drop: probability that a training window's words are replaced by "no transcript" (every frame
-        PAD, what generation without ``--textgrid`` / ``--transcript`` feeds), independently of
-        ``cond_drop``; 0 (the default, and the paper) trains with words always present, so audio-only
-        generation is an input the model never saw (BENCHMARKS.md, "The shuffled-audio control").
-      seed_frames: leading frames that stay visible (the long-form protocol's 4).
-      mask_schedule: "truncnorm" (MAR, rates in [mask_min, 1]) or "cosine" (MaskGIT).
-      latent_norm: "dim" (default): every latent dimension standardised (its training mean and std);
-        "scalar": MAR's one constant 1 / std over all dimensions. MAR's single VAE has near-isotropic
-        latents; magjax's three part VAEs do not (tiny: the lower part's latent std is 1/5 of the upper's),
-        and with one constant the head's uniform errors swamp the small part, whose decoder (root
-        orientation and translation) turns them into whole-body jitter (BENCHMARKS.md, "Stage 2's jitter").
-      feature_norm: "dim" (default): the low-level audio features (MFCC, onset/amplitude) standardised per
-        dimension (training mean / std) before the fusion block; "none": raw, as checkpoints from before the
-        option load. Raw MFCC c0 is about -545 +- 98 next to onset strengths of 0.06 +- 0.24, so the fusion's
-        first Dense saw the onsets 1000x smaller than loudness (BENCHMARKS.md, "Stage 2's inputs").
-    """
-
-    diffusion_steps: int = 1000
-    schedule: str = "cosine"
-    diffusion_mul: int = 4
-    cond_drop: float = 0.1
-    text_drop: float = 0.0
-    seed_frames: int = 4
-    mask_schedule: str = "truncnorm"
-    mask_min: float = 0.7
-    latent_norm: str = "dim"
-    feature_norm: str = "dim"
 
 
 class MMAGTask:
     name = "mmag"
 
     def __init__(self, cfg: MMAGConfig, tcfg: MMAGTrainConfig, vae: MTAVAETask, vae_params, latent_scale,
-                 word_vectors: np.ndarray | None = None, latent_shift=0.0, feature_shift=0.0, feature_scale=1.0):
+                 word_vectors: np.ndarray | None = None, latent_shift=0.0, feature_shift=0.0, feature_scale=1.0,
+                 make_fusion=Fusion):
         """``latent_scale``, ``latent_shift``: a float or [C] per token dimension; tokens are
         ``(encoder mean - shift) * scale``. ``feature_shift``, ``feature_scale``: a float or [Fl] per
-        low-level audio dimension (MFCC then onset/amplitude); the fusion sees ``(features - shift) * scale``."""
+        low-level audio dimension (MFCC then onset/amplitude); the fusion sees ``(features - shift) * scale``.
+        ``make_fusion``: builds the audio-text block from ``cfg.fusion`` (default HGAT; see ``MMAG``)."""
         self.cfg, self.tcfg, self.vae = cfg, tcfg, vae
-        self.model = MMAG(cfg)
+        self.model = MMAG(cfg, make_fusion)
         self.frozen = {"vae": vae_params}
         self.latent_scale = _per_dim(latent_scale, cfg.token_dim, "latent_scale")
         self.latent_shift = _per_dim(latent_shift, cfg.token_dim, "latent_shift")
@@ -105,6 +80,20 @@ class MMAGTask:
         return (low - self.feature_shift) * self.feature_scale, batch.get("hubert"), batch.get("word_ids")
 
     # ------------------------------------------------------------------------------ task API
+    def example_batch(self) -> dict:
+        """Zeros shaped like one training batch of one window (parts, features, speaker): what
+        ``init_params`` needs for shapes."""
+        b, l, f = 1, self.cfg.length, self.cfg.fusion
+        batch = {p: np.zeros((b, l, PART_DIMS[p]), np.float32) for p in self.vae.cfg.parts}
+        batch["mfcc"] = np.zeros((b, l, f.low_dim - 2), np.float32)
+        batch["onset_amp"] = np.zeros((b, l, 2), np.float32)
+        if f.hubert_dim:
+            batch["hubert"] = np.zeros((b, l, f.hubert_dim), np.float32)
+        if f.text:
+            batch["word_ids"] = np.zeros((b, l), np.int32)
+        batch["speaker"] = np.zeros((b,), np.int32)
+        return batch
+
     def init_params(self, key, batch):
         batch = {k: jnp.asarray(v) for k, v in batch.items()}
         b, l = batch[self.vae.cfg.parts[0]].shape[:2]
@@ -170,7 +159,6 @@ def estimate_latent_norm(vae: MTAVAETask, vae_params, cache: FeatureCache, kind:
     """(shift, scale) [C] of the frozen encoders' latent means over the first ``windows`` training
     windows. ``kind="dim"``: per-dimension mean and 1 / std (std floored at 1e-3 of the mean std, so that
     a dead dimension is not blown up); ``"scalar"``: shift 0 and MAR's one constant 1 / std."""
-    from magjax.data.loader import WindowSource
 
     src = WindowSource(cache, "train", tuple(vae.cfg.parts))
     batch = src.read(np.arange(min(windows, len(src))))
@@ -202,21 +190,12 @@ def estimate_feature_norm(cache: FeatureCache, kind: str = "dim", max_frames: in
     return x.mean(0).astype(np.float32), (1.0 / np.maximum(x.std(0), 1e-3)).astype(np.float32)
 
 
-def build_task(cfg, cache: FeatureCache, vae_path: str, latent_scale=None, latent_shift=None, feature_shift=None,
-               feature_scale=None):
-    """The stage-2 task for a config and a cache, on the frozen stage-1 run ``vae_path``; returns
-    (task, effective settings to record in checkpoints). ``latent_scale``/``latent_shift`` (floats or [C]
-    lists, as recorded in a checkpoint) skip estimating the latent normalisation, ``feature_shift`` /
-    ``feature_scale`` (floats or [Fl]) that of the audio features."""
-    import dataclasses as dc
-    import json
-    import os
-
-    from magjax.config import to_dataclass
-    from magjax.models.fusion import FusionConfig
-    from magjax.train.vae_task import load_stage1
-
-    vae_task, vae_params, _ = load_stage1(vae_path)
+def build_task(cfg, cache: FeatureCache, vae_task: MTAVAETask, vae_params, vae_path: str, latent_scale=None, latent_shift=None,
+               feature_shift=None, feature_scale=None):
+    """The stage-2 task for a config and a cache, on a frozen stage-1 run (its task, EMA params and
+    workdir ``vae_path``, recorded); returns (task, effective settings to record in checkpoints).
+    ``latent_scale``/``latent_shift`` (floats or [C] lists, as recorded in a checkpoint) skip estimating the
+    latent normalisation, ``feature_shift`` / ``feature_scale`` (floats or [Fl]) that of the audio features."""
     fusion_cfg = cfg.model.fusion.to_dict() if hasattr(cfg.model.fusion, "to_dict") else dict(cfg.model.fusion)
     fusion_cfg.setdefault("positions", "none")  # checkpoints written before fusion positions existed
     fusion = to_dataclass(FusionConfig, fusion_cfg)

@@ -2,38 +2,9 @@
 
 from __future__ import annotations
 
-import dataclasses
-
 import optax
 
-
-@dataclasses.dataclass(frozen=True)
-class OptimConfig:
-    """Attributes:
-      lr: peak learning rate (EMAGE's VQ-VAEs: 3e-4).
-      b1, b2: Adam betas (EMAGE: 0.5, 0.999).
-      weight_decay: decoupled (AdamW) weight decay.
-      warmup_steps: linear warmup from 0.
-      schedule: "cosine" (to ``final_lr_ratio * lr`` at ``total_steps``) or "constant".
-      total_steps: the schedule's length (the run's steps).
-      grad_clip: global-norm clipping (0 = off).
-      ema_decay: EMA of the params (0 = EMA equals the params).
-    """
-
-    lr: float = 3e-4
-    b1: float = 0.5
-    b2: float = 0.999
-    weight_decay: float = 0.0
-    warmup_steps: int = 0
-    schedule: str = "cosine"
-    total_steps: int = 100_000
-    final_lr_ratio: float = 0.01
-    grad_clip: float = 1.0
-    ema_decay: float = 0.999
-
-    def __post_init__(self):
-        if self.schedule not in ("cosine", "constant"):
-            raise ValueError(f"schedule must be 'cosine' or 'constant', got {self.schedule!r}")
+from magjax.train.configs import OptimConfig
 
 
 def learning_rate(cfg: OptimConfig) -> optax.Schedule:

@@ -6,9 +6,10 @@ same mesh over all global devices and feeds its own slice of the batch (``global
 
 from __future__ import annotations
 
-import numpy as np
 import jax
-from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
+import numpy as np
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
 
 
 def make_mesh(num_devices: int | None = None) -> Mesh:

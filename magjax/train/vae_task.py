@@ -6,10 +6,14 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
+from magjax.body.parts import PART_DIMS
 from magjax.data.cache import FeatureCache
-from magjax.models.motion_vae import MTAVAE, MTAVAEConfig
-from magjax.models.vae_losses import LossWeights, mtavae_loss
+from magjax.data.loader import sequences
+from magjax.models.configs import LossWeights, MTAVAEConfig
+from magjax.models.motion_vae import MTAVAE
+from magjax.models.vae_losses import mtavae_loss, reconstruction_metrics
 
 
 class MTAVAETask:
@@ -42,6 +46,10 @@ class MTAVAETask:
             out[p] = jax.random.normal(jax.random.fold_in(key, i), (b, t // self.cfg.vae.stride, self.cfg.vae.latent_dim))
         return out
 
+    def example_batch(self) -> dict:
+        """Zeros shaped like one training batch ``{part: [1, 16, P]}``: what ``init_params`` needs for shapes."""
+        return {p: np.zeros((1, 16, PART_DIMS[p]), np.float32) for p in self.cfg.parts}
+
     def init_params(self, key, batch):
         parts = {p: jnp.asarray(batch[p]) for p in self.cfg.parts}
         return self.model.init(key, parts, self.noise(key, parts))["params"]
@@ -60,10 +68,6 @@ class MTAVAETask:
 def reconstruction_report(task: MTAVAETask, params, cache: FeatureCache, split: str = "test") -> dict:
     """Encode-decode every whole sequence of ``split`` with the latent mean; per part and overall:
     mean geodesic angle per joint (degrees) and EMAGE's Rec (MSE of rot6d), frame-weighted."""
-    import numpy as np
-
-    from magjax.data.loader import sequences
-    from magjax.models.vae_losses import reconstruction_metrics
 
     apply = jax.jit(lambda p, parts: task.model.apply({"params": p}, parts, None))
     sums, frames = {}, 0
@@ -81,30 +85,3 @@ def reconstruction_report(task: MTAVAETask, params, cache: FeatureCache, split: 
     return report
 
 
-def load_stage1(path: str):
-    """(task, EMA params, meta) of a stage-1 run directory (or its checkpoints/ folder); errors name the
-    problem when ``path`` holds no checkpoint or a checkpoint of another stage."""
-    import numpy as np
-
-    from magjax.config import to_dataclass
-    from magjax.errors import ModelFileError
-    from magjax.train.checkpoint import find_checkpoints
-    from magjax.train.optim import OptimConfig, make_optimizer
-    from magjax.train.state import TrainState
-
-    ck = find_checkpoints(path)
-    meta = ck.read_meta()
-    if meta.get("task") != MTAVAETask.name:
-        raise ModelFileError(f"{path}: a {meta.get('task')!r} checkpoint; stage 2 needs a stage-1 (magjax train vae) workdir")
-    cfg = meta.get("config") or {}
-    if not {"model", "loss", "optim"} <= set(cfg):
-        raise ModelFileError(f"{path}: the checkpoint does not record its model config; retrain it with magjax train vae")
-    task = MTAVAETask(to_dataclass(MTAVAEConfig, cfg["model"]), to_dataclass(LossWeights, cfg["loss"]))
-    from magjax.body.parts import PART_DIMS
-
-    dummy = {p: np.zeros((1, 16, PART_DIMS[p]), np.float32) for p in task.cfg.parts}
-    tx = make_optimizer(to_dataclass(OptimConfig, cfg["optim"]))
-    abstract_state = jax.eval_shape(lambda k: TrainState.create(task.init_params(k, dummy), tx), jax.random.key(0))
-    state, _ = ck.restore(abstract_state)
-    ck.close()
-    return task, state.ema_params, meta

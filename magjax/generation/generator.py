@@ -14,13 +14,21 @@ import os
 import jax
 import jax.numpy as jnp
 import numpy as np
+from tqdm import tqdm
 
-from magjax.body.parts import PART_DIMS, merge_parts, split_parts
+from magjax.body import default_body_model, motion_to_parts
+from magjax.body.parts import merge_parts, split_parts
+from magjax.conventions import FPS, SAMPLE_RATE
 from magjax.data.beat2 import Motion
 from magjax.errors import ModelFileError
+from magjax.features import audio as afeat
+from magjax.features.hubert import HubertFeatures
+from magjax.features.provenance import hash_weights
+from magjax.features.text import word_ids_per_frame
+from magjax.generation.sampling import SamplerConfig, make_window_sampler
 from magjax.geometry import rot6d_to_axis_angle
 from magjax.models.motion_vae import MTAVAE
-from magjax.sampling import SamplerConfig, make_window_sampler
+from magjax.train.runs import Run, load_run
 
 
 @dataclasses.dataclass
@@ -37,37 +45,19 @@ class Generator:
 
     @classmethod
     def load(cls, workdir: str, *, hubert_model: str | None = None, hubert_backend: str = "flax") -> "Generator":
-        """``hubert_model`` replaces the HuBERT directory recorded in the cache (same weights required:
-        checked by hash); ``hubert_backend`` is ``flax`` (no torch) or ``torch``."""
-        from magjax.train.mmag_task import build_task
-        from magjax.config import to_dataclass
-        from magjax.data.cache import FeatureCache
-        from magjax.train.checkpoint import find_checkpoints
-        from magjax.train.optim import OptimConfig, make_optimizer
-        from magjax.train.state import TrainState
-        import ml_collections
+        """The stage-2 run in ``workdir`` (``load_run``). ``hubert_model`` replaces the HuBERT directory
+        recorded in the cache (same weights required: checked by hash); ``hubert_backend`` is ``flax`` (no
+        torch) or ``torch``."""
+        run = load_run(workdir, "mmag", needs="generation needs a stage-2 (magjax train mmag) workdir")
+        return cls.from_run(run, hubert_model=hubert_model, hubert_backend=hubert_backend)
 
-        ck = find_checkpoints(workdir)
-        meta = ck.read_meta()
-        if meta.get("task") != "mmag":
-            raise ModelFileError(f"{workdir}: a {meta.get('task')!r} checkpoint; generation needs a stage-2 (magjax train mmag) workdir")
-        cfg = ml_collections.ConfigDict(meta["config"]["config"])
-        eff = meta["config"]["effective"]
-        cache = FeatureCache(meta["cache"])
-        task, _ = build_task(cfg, cache, eff["vae"], latent_scale=eff["latent_scale"], latent_shift=eff.get("latent_shift", 0.0),
-                             feature_shift=eff.get("feature_shift", 0.0), feature_scale=eff.get("feature_scale", 1.0))  # runs without feature_norm: raw features
-        sample = _dummy_batch(task)
-        tx = make_optimizer(to_dataclass(OptimConfig, cfg.optim))
-        abstract = jax.eval_shape(lambda k: TrainState.create(task.init_params(k, sample), tx), jax.random.key(0))
-        state, _ = ck.restore(abstract)
-        ck.close()
+    @classmethod
+    def from_run(cls, run: Run, *, hubert_model: str | None = None, hubert_backend: str = "flax") -> "Generator":
+        """A loaded stage-2 ``Run`` ready to sample (its cache gives the feature extractors' settings)."""
+        task, cache = run.task, run.cache
         vocab = cache.vocab() if task.cfg.fusion.text else None
         hubert = None
         if task.cfg.fusion.hubert_dim:
-            from magjax.features.hubert import HubertFeatures
-
-            from magjax.features.provenance import hash_weights
-
             prov = cache.features["hubert"]["provenance"]
             path = hubert_model or prov["model_path"]
             if not os.path.isdir(path):
@@ -77,7 +67,7 @@ class Generator:
                                      "pass that checkpoint with --hubert-model")
             hubert = HubertFeatures(path, prov["layer"], backend=hubert_backend,
                                     chunk_seconds=prov.get("chunk_seconds", 30.0), context_seconds=prov.get("context_seconds", 1.0))
-        return cls(task, state.ema_params, cache.manifest, vocab, hubert)
+        return cls(task, run.params, cache.manifest, vocab, hubert)
 
     # ------------------------------------------------------------------ features, chunk by chunk
     CHUNK_FRAMES = 1800  # 60 s of frames per feature chunk (a multiple of 3: chunk starts fall on whole samples)
@@ -95,12 +85,10 @@ class Generator:
         Each chunk of ``CHUNK_FRAMES`` frames is computed from its audio plus ``CONTEXT_FRAMES`` frames of
         audio either side, so only a chunk's audio is ever held: memory does not grow with the file.
         """
-        from magjax.features import audio as afeat
-        from magjax.features.text import word_ids_per_frame
 
         mfcc_dim = self.cache_manifest["features"]["mfcc"]["shape"][0]
         ids = word_ids_per_frame(words, n_frames, self.vocab) if self.vocab is not None else None
-        spf = 16000 / 30  # samples per frame (chunk boundaries are multiples of 3 frames = 1600 samples)
+        spf = SAMPLE_RATE / FPS  # samples per frame (chunk boundaries are multiples of 3 frames = 1600 samples)
         it = iter(blocks)
         buf, buf_start, exhausted = np.zeros(0, np.float32), 0, False
         for f0 in range(0, n_frames, self.CHUNK_FRAMES):
@@ -116,7 +104,7 @@ class Generator:
                     exhausted = True
             seg = buf[a - buf_start : b - buf_start]
             n_seg = b_frame - a_frame
-            out = {"mfcc": afeat.mfcc(seg, 16000, n_seg, n_mfcc=mfcc_dim), "onset_amp": afeat.onset_amplitude(seg, 16000, n_seg)}
+            out = {"mfcc": afeat.mfcc(seg, SAMPLE_RATE, n_seg, n_mfcc=mfcc_dim), "onset_amp": afeat.onset_amplitude(seg, SAMPLE_RATE, n_seg)}
             if self.hubert is not None:
                 out["hubert"] = self.hubert(seg, n_seg)
             keep = slice(f0 - a_frame, f1 - a_frame)
@@ -129,7 +117,6 @@ class Generator:
 
     def motion_parts(self, motion: Motion) -> dict:
         """Part vectors [1, T, P] of a BEAT2 motion (foot contact on the built-in skeleton)."""
-        from magjax.body import default_body_model, motion_to_parts
 
         parts = motion_to_parts(default_body_model(), motion.poses, motion.trans, motion.betas)
         return {k: v[None] for k, v in parts.items()}
@@ -185,11 +172,10 @@ class Generator:
         ``n_samples``: features are computed chunk by chunk as the windows reach them and dropped once
         used, so the working memory is bounded whatever the length; the same motion as ``generate`` on
         the joined array."""
-        from tqdm import tqdm
 
         task = self.task
         L, n_seed = task.cfg.length, task.tcfg.seed_frames
-        n = int(n_samples / 16000 * 30)
+        n = int(n_samples / SAMPLE_RATE * FPS)
         if n < 1:
             raise ModelFileError("audio shorter than one motion frame (1/30 s); give a longer recording")
         hop = L - n_seed
@@ -226,7 +212,7 @@ class Generator:
                 held_start = nxt
         latents = np.concatenate(out_tokens)[:n]
         poses, trans = parts_to_poses(self.decode_chunked(latents))
-        return Motion(poses, trans, np.zeros(300, np.float32), np.zeros((n, 100), np.float32), 30)
+        return Motion(poses, trans, np.zeros(300, np.float32), np.zeros((n, 100), np.float32), FPS)
 
 
 POSE_CHUNK = 512  # frames per call of the jitted per-frame conversion (one compiled shape for any length)
@@ -252,15 +238,3 @@ def parts_to_poses(parts: dict) -> tuple[np.ndarray, np.ndarray]:
     return poses, trans
 
 
-def _dummy_batch(task) -> dict:
-    b, l = 1, task.cfg.length
-    batch = {p: np.zeros((b, l, PART_DIMS[p]), np.float32) for p in task.vae.cfg.parts}
-    f = task.cfg.fusion
-    batch["mfcc"] = np.zeros((b, l, f.low_dim - 2), np.float32)
-    batch["onset_amp"] = np.zeros((b, l, 2), np.float32)
-    if f.hubert_dim:
-        batch["hubert"] = np.zeros((b, l, f.hubert_dim), np.float32)
-    if f.text:
-        batch["word_ids"] = np.zeros((b, l), np.int32)
-    batch["speaker"] = np.zeros((b,), np.int32)
-    return batch

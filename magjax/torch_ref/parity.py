@@ -10,10 +10,38 @@ Tolerances: 1e-5 for single modules, 1e-4 for composite ones (the project's rule
 from __future__ import annotations
 
 import dataclasses
+import json
+import types
 from typing import Callable
 
 import jax
 import numpy as np
+import torch
+
+from magjax.body.parts import PART_DIMS
+from magjax.convert import emage_fgd_encoder, flax_to_torch, hubert_params, torch_to_flax
+from magjax.errors import MagjaxError
+from magjax.generation.sampling import SamplerConfig, sample_with_draws, window_draws
+from magjax.models.configs import DiffLossConfig, FusionConfig, LossWeights, MMAGConfig, MTAVAEConfig, VAEConfig
+from magjax.models.diffloss import SimpleMLPAdaLN
+from magjax.models.diffusion import Diffusion, space_timesteps
+from magjax.models.fusion import Fusion
+from magjax.models.hubert import HubertConfig, HubertModel
+from magjax.models.mar import MMAG
+from magjax.models.masking import training_mask
+from magjax.models.motion_vae import MTAVAE
+from magjax.models.vae_losses import mtavae_loss
+from magjax.torch_ref import diffloss as tdiff
+from magjax.torch_ref import mmag as tmmag
+from magjax.torch_ref import motion_vae as tvae
+from magjax.torch_ref.diffloss import TorchDiffusion
+from magjax.torch_ref.fgd_encoder import VAESKConv
+from magjax.torch_ref.sampling import sample_window
+from magjax.train.configs import MMAGTrainConfig, OptimConfig
+from magjax.train.mmag_task import MMAGTask
+from magjax.train.optim import learning_rate, make_optimizer
+from magjax.train.state import TrainState, make_step
+from magjax.train.vae_task import MTAVAETask
 
 
 @dataclasses.dataclass(frozen=True)
@@ -41,9 +69,6 @@ def _randomise(params, seed, scale=0.1):
 
 
 def _load(twin, params):
-    import torch
-
-    from magjax.convert import flax_to_torch
 
     state = {k: torch.from_numpy(v) for k, v in flax_to_torch(params).items()}
     fixed = {k: v for k, v in twin.state_dict().items() if k not in state}  # constant buffers (FGD masks, pooling)
@@ -51,120 +76,154 @@ def _load(twin, params):
     return twin.eval()
 
 
+#: The project's tolerances: single modules, and composite results (losses, gradients, whole models, steps).
+TOL_SINGLE, TOL_COMPOSITE = 1e-5, 1e-4
+#: The part-VAE shapes every stage-1 check runs (test sizes): name -> VAEConfig.
+VAE_CASES = {
+    "MTA-VAE part VAEs": VAEConfig(width=32, layers=2, latent_dim=8),
+    "VQ-VAE part VAEs": VAEConfig(width=32, layers=2, quantize=True, variational=False, codebook_size=16),
+    "MTA-VAE part VAEs, latent stride 4": VAEConfig(width=32, layers=3, latent_dim=8, stride=4),
+}
+
+
+def _vae_case(vcfg: VAEConfig, seed: int, aligned: bool = False, b: int = 2, t: int = 16):
+    cfg = MTAVAEConfig(vae=vcfg, embed_dim=12, align_audio=aligned, align_text=aligned and not vcfg.quantize,
+                       learn_temperature=aligned)
+    rng = np.random.default_rng(seed)
+    batch = {p: rng.normal(size=(b, t, PART_DIMS[p])).astype(np.float32) for p in cfg.parts}
+    batch["clap_audio"], batch["clap_text"] = rng.normal(size=(2, b, 12)).astype(np.float32)
+    noise = None if vcfg.quantize else {p: rng.normal(size=(b, t // vcfg.stride, vcfg.code_dim)).astype(np.float32)
+                                        for p in cfg.parts}
+    model = MTAVAE(cfg)
+    params = jax.jit(model.init)(jax.random.key(seed), {p: batch[p] for p in cfg.parts}, noise)["params"]
+    return cfg, model, params, _load(tvae.MTAVAE(cfg), params), batch, noise
+
+
+def _torch_tree(tree):
+    return None if tree is None else {k: torch.from_numpy(np.asarray(v)) for k, v in tree.items()}
+
+
 def check_vae(seed: int) -> list[Result]:
-    import torch
-
-    from magjax.body.parts import PART_DIMS
-    from magjax.models.motion_vae import MTAVAE, MTAVAEConfig, VAEConfig
-    from magjax.torch_ref import motion_vae as tref
-
+    """Each part VAE's reconstruction, latent and (VQ) code indices; and the MTA-VAE loss terms and every
+    gradient, with both alignment terms and a learned temperature."""
     out = []
-    for name, vcfg in (("MTA-VAE part VAEs", VAEConfig(width=32, layers=2, latent_dim=8)),
-                       ("VQ-VAE part VAEs", VAEConfig(width=32, layers=2, quantize=True, variational=False, codebook_size=16))):
-        cfg = MTAVAEConfig(vae=vcfg, embed_dim=12, align_audio=False, align_text=False)
-        rng = np.random.default_rng(seed)
-        parts = {p: rng.normal(size=(2, 16, PART_DIMS[p])).astype(np.float32) for p in cfg.parts}
-        noise = None if vcfg.quantize else {p: rng.normal(size=(2, 16, 8)).astype(np.float32) for p in cfg.parts}
-        model = MTAVAE(cfg)
-        params = jax.jit(model.init)(jax.random.key(seed), parts, noise)["params"]
-        twin = _load(tref.MTAVAE(cfg), params)
+    for name, vcfg in VAE_CASES.items():
+        cfg, model, params, twin, batch, noise = _vae_case(vcfg, seed)
+        parts = {p: batch[p] for p in cfg.parts}
         ours = model.apply({"params": params}, parts, noise)
         with torch.no_grad():
-            ref = twin({k: torch.from_numpy(v) for k, v in parts.items()},
-                       None if noise is None else {k: torch.from_numpy(v) for k, v in noise.items()})
-        a = np.concatenate([np.asarray(ours[p]["recon"]).ravel() for p in cfg.parts])
-        b = np.concatenate([ref[p]["recon"].numpy().ravel() for p in cfg.parts])
-        out.append(_compare(name, a, b, 1e-5))
+            ref = twin(_torch_tree(parts), _torch_tree(noise))
+        keys = [k for k in ("recon", "latent", "mu", "logvar", "z_m") if k in ref[cfg.parts[0]]]
+        out.append(_compare(f"{name} ({', '.join(keys)})", np.concatenate([np.asarray(ours[p][k]).ravel() for p in cfg.parts for k in keys]),
+                            np.concatenate([ref[p][k].numpy().ravel() for p in cfg.parts for k in keys]), TOL_SINGLE))
+        if "indices" in ref[cfg.parts[0]]:
+            same = all(np.array_equal(np.asarray(ours[p]["indices"]), ref[p]["indices"].numpy()) for p in cfg.parts)
+            out.append(Result(f"{name} (code indices)", 0.0 if same else float("inf"), 0.0 if same else float("inf"), 0.0, same))
+    for name in ("MTA-VAE part VAEs", "VQ-VAE part VAEs"):
+        cfg, model, params, twin, batch, noise = _vae_case(VAE_CASES[name], seed, aligned=True, b=4)
+        kw = dict(parts=cfg.parts, weights=LossWeights(), align_audio=cfg.align_audio, align_text=cfg.align_text)
+        loss_fn = lambda p: mtavae_loss(model.apply({"params": p}, {k: batch[k] for k in cfg.parts}, noise), batch, **kw)
+        (loss, terms), grads = jax.value_and_grad(loss_fn, has_aux=True)(params)
+        tb = _torch_tree(batch)
+        ref_loss, ref_terms = tvae.mtavae_loss(twin.train()({p: tb[p] for p in cfg.parts}, _torch_tree(noise)), tb, **kw)
+        ref_loss.backward()
+        names = sorted(ref_terms)
+        out.append(_compare(f"{name.split()[0]} loss terms (aligned, learned temperature)", [float(terms[k]) for k in names],
+                            [float(ref_terms[k].detach()) for k in names], TOL_COMPOSITE))
+        ref_grads = torch_to_flax({k: v.grad for k, v in twin.named_parameters()}, expected=params)
+        scale = max(float(np.abs(g).max()) for g in jax.tree.leaves(ref_grads))
+        out.append(_compare(f"{name.split()[0]} gradients (relative to the largest)",
+                            np.concatenate([np.ravel(g) / scale for g in jax.tree.leaves(grads)]),
+                            np.concatenate([np.ravel(r) / scale for r in jax.tree.leaves(ref_grads)]), TOL_COMPOSITE))
     return out
 
 
 def check_diffloss(seed: int) -> list[Result]:
-    import torch
-
-    from magjax.diffusion import Diffusion
-    from magjax.models.diffloss import DiffLossConfig, SimpleMLPAdaLN
-    from magjax.torch_ref import diffloss as tref
-
-    cfg = DiffLossConfig(token_dim=16, cond_dim=24, width=32, depth=3, learn_sigma=True)
+    """MAR's head (learned-range variance and eps-only), the cosine diffusion's q_sample, training loss,
+    DDPM step (clipped x0, plain and respaced) and DDIM steps (eta 0 and 0.5), on injected t and noise."""
     rng = np.random.default_rng(seed)
     x, c = rng.normal(size=(12, 16)).astype(np.float32), rng.normal(size=(12, 24)).astype(np.float32)
     t, noise = rng.integers(0, 1000, size=12), rng.normal(size=(12, 16)).astype(np.float32)
-    model = SimpleMLPAdaLN(cfg)
-    params = _randomise(jax.eval_shape(model.init, jax.random.key(seed), x, t.astype(np.int32), c)["params"], seed)
-    twin = _load(tref.SimpleMLPAdaLN(cfg), params)
-    out = np.array(model.apply({"params": params}, x, t.astype(np.int32), c))
-    with torch.no_grad():
-        ref = twin(torch.from_numpy(x), torch.from_numpy(t), torch.from_numpy(c)).numpy()
-    res = [_compare("diffusion head (SimpleMLPAdaLN)", out, ref, 1e-5)]
-    ours, tw = Diffusion.create(1000, learn_sigma=True), tref.TorchDiffusion(1000, learn_sigma=True)
-    tt = torch.from_numpy(t)
-    res.append(_compare("q_sample (cosine, 1000)", ours.q_sample(x, t, noise), tw.q_sample(torch.from_numpy(x), tt, torch.from_numpy(noise)).numpy(), 1e-5))
-    xt = np.array(ours.q_sample(x, t, noise))
-    res.append(_compare("training loss (eps MSE + VB)", ours.training_loss(out, x, t, noise),
-                        tw.training_loss(torch.from_numpy(out), torch.from_numpy(x), tt, torch.from_numpy(noise)).numpy(), 1e-4))
     step = rng.normal(size=x.shape).astype(np.float32)
-    res.append(_compare("DDPM step (x0 clipped)", ours.p_sample(out, xt, t, step, 0.9, 5.0),
-                        tw.p_sample(torch.from_numpy(out), torch.from_numpy(xt), tt, torch.from_numpy(step), 0.9, 5.0).numpy(), 1e-4))
-    from magjax.diffusion import space_timesteps
-
-    d20, t20 = Diffusion.create(1000, respacing="ddim20", learn_sigma=False), tref.TorchDiffusion(1000, learn_sigma=False, keep=space_timesteps(1000, "ddim20"))
-    ts = t % 20
-    res.append(_compare("DDIM step (eta 0.5, respaced)", d20.ddim_sample(out[:, :16], x, ts, step, 0.5, 5.0),
-                        t20.ddim_sample(torch.from_numpy(out[:, :16]), torch.from_numpy(x), torch.from_numpy(ts), torch.from_numpy(step), 0.5, 5.0).numpy(), 1e-4))
+    tt, t_ = torch.from_numpy(t), lambda a: torch.from_numpy(np.array(a))
+    res = []
+    for learn_sigma in (True, False):
+        cfg = DiffLossConfig(token_dim=16, cond_dim=24, width=32, depth=3, learn_sigma=learn_sigma)
+        model = SimpleMLPAdaLN(cfg)
+        params = _randomise(jax.eval_shape(model.init, jax.random.key(seed), x, t.astype(np.int32), c)["params"], seed)
+        twin = _load(tdiff.SimpleMLPAdaLN(cfg), params)
+        out = np.array(model.apply({"params": params}, x, t.astype(np.int32), c))
+        with torch.no_grad():
+            ref = twin(t_(x), tt, t_(c)).numpy()
+        kind = "eps and variance" if learn_sigma else "eps only"
+        res.append(_compare(f"diffusion head (SimpleMLPAdaLN, {kind})", out, ref, TOL_SINGLE))
+        ours, tw = Diffusion.create(1000, learn_sigma=learn_sigma), tdiff.TorchDiffusion(1000, learn_sigma=learn_sigma)
+        if learn_sigma:
+            res.append(_compare("q_sample (cosine, 1000)", ours.q_sample(x, t, noise), tw.q_sample(t_(x), tt, t_(noise)).numpy(), TOL_SINGLE))
+        res.append(_compare(f"training loss ({'eps MSE + VB' if learn_sigma else 'eps MSE'})", ours.training_loss(out, x, t, noise),
+                            tw.training_loss(t_(out), t_(x), tt, t_(noise)).numpy(), TOL_COMPOSITE))
+        xt = np.array(ours.q_sample(x, t, noise))
+        res.append(_compare(f"DDPM step (x0 clipped, {kind})", ours.p_sample(out, xt, t, step, 0.9, 5.0),
+                            tw.p_sample(t_(out), t_(xt), tt, t_(step), 0.9, 5.0).numpy(), TOL_COMPOSITE))
+    d50, t50 = Diffusion.create(1000, respacing="50", learn_sigma=False), tdiff.TorchDiffusion(1000, learn_sigma=False, keep=space_timesteps(1000, "50"))
+    res.append(_compare("DDPM step (respaced to 50)", d50.p_sample(out, x, t % 50, step, 1.0, 5.0),
+                        t50.p_sample(t_(out), t_(x), t_(t % 50), t_(step), 1.0, 5.0).numpy(), TOL_COMPOSITE))
+    d20, t20 = Diffusion.create(1000, respacing="ddim20", learn_sigma=False), tdiff.TorchDiffusion(1000, learn_sigma=False, keep=space_timesteps(1000, "ddim20"))
+    for eta in (0.0, 0.5):
+        res.append(_compare(f"DDIM step (eta {eta:g}, respaced)", d20.ddim_sample(out, x, t % 20, step, eta, 5.0),
+                            t20.ddim_sample(t_(out), t_(x), t_(t % 20), t_(step), eta, 5.0).numpy(), TOL_COMPOSITE))
     return res
 
 
 def check_mmag(seed: int) -> list[Result]:
-    import torch
-
-    from magjax.masking import training_mask
-    from magjax.models.diffloss import DiffLossConfig
-    from magjax.models.fusion import FusionConfig
-    from magjax.models.mar import MMAG, MMAGConfig
-    from magjax.torch_ref import mmag as tref
-
+    """The fusion block (HGAT with and without HuBERT and text, and the MLP of "w/o HGAT"), and the MMAG
+    transformer (full and windowed attention) with an injected mask and condition dropout, and its head."""
+    t_ = lambda a: None if a is None else torch.from_numpy(np.array(a))
+    rng = np.random.default_rng(seed)
+    low, hub = rng.normal(size=(3, 10, 5)).astype(np.float32), rng.normal(size=(3, 10, 10)).astype(np.float32)
+    words = rng.integers(0, 30, size=(3, 10))
     res = []
+    for name, kind, hubert, text in (("fusion block (HGAT, no HuBERT, no text)", "hgat", 0, False), ("fusion block (MLP)", "mlp", 10, True)):
+        fcfg = FusionConfig(kind=kind, width=16, low_dim=5, hubert_dim=hubert, text=text, vocab_size=30, text_dim=8, heads=2, local_window=3)
+        args = (low, hub if hubert else None, words if text else None)
+        params = _randomise(jax.eval_shape(Fusion(fcfg).init, jax.random.key(seed), *args)["params"], seed)
+        twin = _load(tmmag.Fusion(fcfg), params)
+        with torch.no_grad():
+            ref = twin(*map(t_, args)).numpy()
+        res.append(_compare(name, Fusion(fcfg).apply({"params": params}, *args), ref, TOL_COMPOSITE))
+    tokens = rng.normal(size=(3, 10, 12)).astype(np.float32)
+    mask = np.asarray(training_mask(jax.random.key(seed), 3, 10, n_seed=2))
+    speaker, drop = np.asarray([0, 3, 1]), np.asarray([False, True, False])
     for window in (0, 2):
         fusion = FusionConfig(width=16, low_dim=5, hubert_dim=10, text=True, vocab_size=30, text_dim=8, heads=2, local_window=3)
         cfg = MMAGConfig(token_dim=12, length=10, width=24, enc_depth=2, dec_depth=2, heads=3, buffer=3, num_speakers=4,
                          fusion=fusion, diffloss=DiffLossConfig(width=16, depth=2, learn_sigma=True), attn_window=window)
-        rng = np.random.default_rng(seed)
-        low, hub = rng.normal(size=(3, 10, 5)).astype(np.float32), rng.normal(size=(3, 10, 10)).astype(np.float32)
-        words = rng.integers(0, 30, size=(3, 10))
-        tokens = rng.normal(size=(3, 10, 12)).astype(np.float32)
-        mask = np.asarray(training_mask(jax.random.key(seed), 3, 10, n_seed=2))
-        speaker, drop = np.asarray([0, 3, 1]), np.asarray([False, True, False])
         model = MMAG(cfg)
         init = lambda k: model.init(k, tokens, mask, low, hub, words, speaker, drop, method=MMAG.init_all)
         params = _randomise(jax.eval_shape(init, jax.random.key(seed))["params"], seed)
-        twin = _load(tref.MMAG(cfg), params)
+        twin = _load(tmmag.MMAG(cfg), params)
         cond = model.apply({"params": params}, low, hub, words, method=MMAG.condition)
         z = model.apply({"params": params}, tokens, mask, cond, speaker, drop)
-        t_ = lambda a: torch.from_numpy(np.array(a))
         with torch.no_grad():
             tcond = twin.condition(t_(low), t_(hub), t_(words))
             tz = twin(t_(tokens), t_(mask), tcond, t_(speaker), t_(drop)).numpy()
         suffix = "" if not window else f", attn_window {window}"
         if not window:
-            res.append(_compare("fusion block (HGAT)", cond, tcond.numpy(), 1e-4))
-        res.append(_compare(f"MMAG transformer (injected mask, dropout{suffix})", z, tz, 1e-4))
+            res.append(_compare("fusion block (HGAT)", cond, tcond.numpy(), TOL_COMPOSITE))
+            n = 30
+            x, t = rng.normal(size=(n, 12)).astype(np.float32), rng.integers(0, 1000, size=n)
+            out = model.apply({"params": params}, x, t.astype(np.int32), np.asarray(z).reshape(n, -1), method=MMAG.denoise)
+            with torch.no_grad():
+                tout = twin.denoise(t_(x), t_(t), torch.from_numpy(tz.reshape(n, -1))).numpy()
+            res.append(_compare("MMAG diffusion head on the transformer's z", out, tout, TOL_COMPOSITE))
+        res.append(_compare(f"MMAG transformer (injected mask, dropout{suffix})", z, tz, TOL_COMPOSITE))
     return res
 
 
 def check_sampler(seed: int) -> list[Result]:
     """The whole window sampler (transformer rounds, per-round DDPM/DDIM chains on the revealed tokens,
     guidance) on identical draws: magjax's jitted static-shape sampler vs the torch reference's MAR loop."""
-    import types
 
-    import torch
-
-    from magjax.models.diffloss import DiffLossConfig
-    from magjax.models.fusion import FusionConfig
-    from magjax.models.mar import MMAG, MMAGConfig
-    from magjax.sampling import SamplerConfig, sample_with_draws, window_draws
-    from magjax.torch_ref import mmag as tref
-    from magjax.torch_ref.sampling import sample_window
-    from magjax.train.mmag_task import MMAGTrainConfig
 
     res = []
     fusion = FusionConfig(width=16, low_dim=5, hubert_dim=6, text=True, vocab_size=20, text_dim=8, heads=2, local_window=3)
@@ -179,22 +238,18 @@ def check_sampler(seed: int) -> list[Result]:
     init = lambda k: task.model.init(k, seed_tokens, np.zeros((b, 12), bool), low, hub, words, speaker, np.zeros(b, bool),
                                      method=MMAG.init_all)
     params = _randomise(jax.eval_shape(init, jax.random.key(seed))["params"], seed, scale=0.2)
-    twin = _load(tref.MMAG(cfg), params)
+    twin = _load(tmmag.MMAG(cfg), params)
     t_ = lambda a: torch.from_numpy(np.array(a))
     for scfg, name in ((SamplerConfig(num_iter=4, diffusion_steps="8", temperature=0.9), "DDPM 8 steps, 4 rounds"),
                        (SamplerConfig(num_iter=3, diffusion_steps="ddim5", method="ddim", cfg=2.0), "DDIM 5 steps, CFG 2 linear")):
         draws = jax.tree.map(np.asarray, window_draws(task, scfg, n_seed, jax.random.key(seed), b))
         ours = jax.jit(lambda p, d: sample_with_draws(task, scfg, n_seed, p, low, hub, words, speaker, seed_tokens, d))(params, draws)
         ref = sample_window(twin, scfg, n_seed, t_(low), t_(hub), t_(words), t_(speaker), t_(seed_tokens), draws).numpy()
-        res.append(_compare(f"window sampler ({name})", ours, ref, 1e-4))
+        res.append(_compare(f"window sampler ({name})", ours, ref, TOL_COMPOSITE))
     return res
 
 
 def check_fgd(seed: int) -> list[Result]:
-    import torch
-
-    from magjax.convert import emage_fgd_encoder
-    from magjax.torch_ref.fgd_encoder import VAESKConv
 
     torch.manual_seed(seed)
     net = VAESKConv().eval()
@@ -202,17 +257,13 @@ def check_fgd(seed: int) -> list[Result]:
     x = np.random.default_rng(seed).normal(size=(1, 64, 330)).astype(np.float32)
     with torch.no_grad():
         ref = net.map2latent(torch.from_numpy(x)).numpy()
-    return [_compare("FGD evaluator (EMAGE AESKConv_240_100, converted)", f(x), ref, 1e-4)]
+    return [_compare("FGD evaluator (EMAGE AESKConv_240_100, converted)", f(x), ref, TOL_COMPOSITE)]
 
 
 def check_hubert(seed: int) -> list[Result]:
     """magjax's Flax HuBERT (converted from transformers' state_dict) against transformers' HubertModel,
     both encoder layouts (base: post-LN + GroupNorm conv; large: pre-LN + LayerNorm convs)."""
-    import torch
     import transformers
-
-    from magjax.convert import hubert_params
-    from magjax.models.hubert import HubertConfig, HubertModel
 
     res = []
     for name, extra in (("base layout", {}), ("large layout", dict(do_stable_layer_norm=True, feat_extract_norm="layer", conv_bias=True))):
@@ -225,7 +276,7 @@ def check_hubert(seed: int) -> list[Result]:
         with torch.no_grad():
             ref = np.stack([h.numpy() for h in model(torch.from_numpy(x), output_hidden_states=True).hidden_states])
         ours = np.stack(HubertModel(cfg).apply({"params": hubert_params(model.state_dict(), cfg)}, x))
-        res.append(_compare(f"HuBERT hidden states ({name}) vs transformers", ours, ref, 1e-4))
+        res.append(_compare(f"HuBERT hidden states ({name}) vs transformers", ours, ref, TOL_COMPOSITE))
     return res
 
 
@@ -243,9 +294,6 @@ class _TorchTrainer:
     schedule at each step, and the EMA update ``ema = d * ema + (1 - d) * params``."""
 
     def __init__(self, module, optim):
-        import torch
-
-        from magjax.train.optim import learning_rate
 
         self.module, self.optim, self.schedule = module, optim, learning_rate(optim)
         self.params = dict(module.named_parameters())
@@ -254,7 +302,6 @@ class _TorchTrainer:
         self.ema = {k: v.detach().clone() for k, v in self.params.items()}
 
     def step(self, step: int, loss_fn) -> float:
-        import torch
 
         self.opt.zero_grad()
         loss = loss_fn()
@@ -275,7 +322,6 @@ class _TorchTrainer:
 
 
 def _train_results(name, jax_params, jax_ema, losses, trainer, tol) -> list[Result]:
-    from magjax.convert import flax_to_torch
 
     ours, ours_ema = flax_to_torch(jax_params), flax_to_torch(jax_ema)
     keys = sorted(trainer.params)
@@ -291,8 +337,6 @@ def _train_results(name, jax_params, jax_ema, losses, trainer, tol) -> list[Resu
 
 
 def _jax_trainer(loss_fn, params, optim):
-    from magjax.train.optim import make_optimizer
-    from magjax.train.state import TrainState, make_step
 
     tx = make_optimizer(optim)
     return TrainState.create(params, tx), jax.jit(make_step(loss_fn, tx, optim.ema_decay))
@@ -303,20 +347,6 @@ def check_train(seed: int) -> list[Result]:
     latents, mask, condition dropout, repeated rows, diffusion loss with the hybrid VB term) from the same
     initial weights on the same batches with the same injected randomness, in magjax's jitted train step
     and in a torch loop over the torch reference. Tolerance 1e-4 (composite)."""
-    import torch
-
-    from magjax.body.parts import PART_DIMS
-    from magjax.models.diffloss import DiffLossConfig
-    from magjax.models.fusion import FusionConfig
-    from magjax.models.mar import MMAGConfig
-    from magjax.models.motion_vae import MTAVAEConfig, VAEConfig
-    from magjax.models.vae_losses import LossWeights
-    from magjax.torch_ref import mmag as tmmag
-    from magjax.torch_ref import motion_vae as tvae
-    from magjax.torch_ref.diffloss import TorchDiffusion
-    from magjax.train.mmag_task import MMAGTask, MMAGTrainConfig
-    from magjax.train.optim import OptimConfig
-    from magjax.train.vae_task import MTAVAETask
 
     optim = OptimConfig(**TRAIN_OPTIM)
     rng = np.random.default_rng(seed)
@@ -340,7 +370,7 @@ def check_train(seed: int) -> list[Result]:
         tb = {k: tt(v) for k, v in batch.items()}
         ref = trainer.step(i, lambda: tvae.mtavae_loss(twin({p: tb[p] for p in vcfg.parts}, {p: tt(n) for p, n in noise.items()}), tb, **kw)[0])
         losses.append((float(metrics["loss"]), ref))
-    res += _train_results("MTA-VAE train step", state.params, state.ema_params, losses, trainer, 1e-4)
+    res += _train_results("MTA-VAE train step", state.params, state.ema_params, losses, trainer, TOL_COMPOSITE)
 
     # ---------------------------------------------------------------- stage 2 (on the stage-1 weights just trained)
     vae_params = state.params
@@ -373,7 +403,7 @@ def check_train(seed: int) -> list[Result]:
         d = {k: tt(v) for k, v in draws.items()}
         d["t"] = d["t"].long()
         losses.append((float(metrics["loss"]), trainer.step(i, lambda: torch_loss(tb, d))))
-    res += _train_results("MMAG train step", state.params, state.ema_params, losses, trainer, 1e-4)
+    res += _train_results("MMAG train step", state.params, state.ema_params, losses, trainer, TOL_COMPOSITE)
     return res
 
 
@@ -382,16 +412,9 @@ CHECKS: dict[str, Callable[[int], list[Result]]] = {"vae": check_vae, "diffloss"
 
 
 def run(modules=None, seed: int = 0) -> list[Result]:
-    try:
-        import torch  # noqa: F401
-    except ImportError:
-        from magjax.errors import MagjaxError
-
-        raise MagjaxError("magjax parity needs the torch reference: pip install 'magjax[torch]'") from None
+    """The rows of ``modules`` (names of ``CHECKS``; default all) at ``seed``."""
     unknown = [m for m in (modules or []) if m not in CHECKS]
     if unknown:
-        from magjax.errors import MagjaxError
-
         raise MagjaxError(f"unknown parity modules {unknown}; choose from {', '.join(CHECKS)}")
     out = []
     for m in modules or CHECKS:
@@ -404,3 +427,9 @@ def format_results(results: list[Result]) -> str:
     for r in results:
         lines.append(f"| {r.module} | {r.max_abs:.2e} | {r.max_rel:.2e} | {r.tol:g} | {'pass' if r.ok else 'FAIL'} |")
     return "\n".join(lines)
+
+
+def write_json(results: list[Result], path: str) -> None:
+    """The rows as a JSON list of ``Result`` fields."""
+    with open(path, "w") as fh:
+        json.dump([dataclasses.asdict(r) for r in results], fh, indent=1)

@@ -27,10 +27,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from magjax.diffusion import Diffusion
-from magjax.masking import hidden_counts, random_orders
 from magjax.models.diffloss import cfg_forward
+from magjax.models.diffusion import Diffusion
 from magjax.models.mar import MMAG
+from magjax.models.masking import hidden_counts, random_orders
 
 
 @dataclasses.dataclass(frozen=True)

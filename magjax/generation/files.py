@@ -1,0 +1,144 @@
+"""``magjax generate``'s job: speech audio files (one, or a folder of them) -> BEAT2-format motion npz files.
+
+``generate_files`` checks the inputs before the model loads (bad files fail fast), loads the stage-2 run
+once, and yields one ``Generated`` per audio file. For a folder each file is generated on its own: a bad
+file gets its error in its ``Generated`` and the rest go on, and memory does not grow with the number of
+files. Outputs are written to a temporary name and renamed (``save_motion``): nothing is half-written.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import os
+import time
+from typing import Iterator
+
+import numpy as np
+
+from magjax.conventions import FPS
+from magjax.data.audio import AudioStream
+from magjax.data.beat2 import load_motion, save_motion
+from magjax.data.speakers import Speaker, SpeakerSet
+from magjax.data.textgrid import check_coverage, read_word_intervals
+from magjax.data.transcript import spread_transcript
+from magjax.errors import MagjaxError
+from magjax.generation.generator import Generator
+from magjax.generation.sampling import SamplerConfig
+
+log = logging.getLogger(__name__)
+
+AUDIO_SUFFIXES = (".wav", ".flac", ".ogg", ".mp3", ".m4a")
+
+
+@dataclasses.dataclass(frozen=True)
+class Generated:
+    """One audio file's result: the npz files written (one per sample), their frames, the audio's
+    length, the speaker, the wall time; or ``error`` (a one-line message) when the file failed."""
+
+    audio: str
+    outputs: tuple[str, ...] = ()
+    frames: int = 0
+    audio_seconds: float = 0.0
+    speaker: Speaker | None = None
+    seconds: float = 0.0
+    error: str | None = None
+
+
+def read_transcript(text: str) -> str:
+    """``--transcript`` as given, or the contents of ``@FILE``."""
+    if not text.startswith("@"):
+        return text
+    if not os.path.exists(text[1:]):
+        raise MagjaxError(f"transcript file not found: {text[1:]}")
+    with open(text[1:], encoding="utf-8") as fh:
+        return fh.read()
+
+
+def check_audio(path: str, textgrid: str | None = None) -> AudioStream:
+    """Open ``path`` (any rate and channel count) and check it holds at least one motion frame and that the
+    TextGrid, when given, covers it."""
+    stream = AudioStream(path)
+    if int(stream.seconds * FPS) < 1:
+        raise MagjaxError(f"{path}: {stream.seconds * 1000:.1f} ms of audio is shorter than one motion frame (1/{FPS} s); "
+                          "give a longer recording")
+    if textgrid:
+        check_coverage(read_word_intervals(textgrid), stream.seconds, textgrid)
+    return stream
+
+
+def sample_paths(out: str, samples: int) -> list[str]:
+    """``out`` for one sample, else ``OUT_k.npz`` for k = 0..samples-1."""
+    if samples == 1:
+        return [out]
+    root, ext = os.path.splitext(out)
+    return [f"{root}_{k}{ext or '.npz'}" for k in range(samples)]
+
+
+def generate_file(gen: Generator, audio: str, out: str, *, speaker: Speaker, textgrid: str | None = None,
+                  transcript: str | None = None, sampler: SamplerConfig = SamplerConfig(), samples: int = 1, seed: int = 0,
+                  seed_parts: dict | None = None, progress: bool = False) -> Generated:
+    """Generate ``samples`` motions (seeds ``seed + k``) for one audio file and write them; returns what was written.
+    ``transcript``: the spoken text, spread over the voiced stretches of the audio when there is no TextGrid."""
+    stream = check_audio(audio, textgrid)  # read block by block: memory does not grow with the file
+    words = read_word_intervals(textgrid) if textgrid else None
+    if transcript:
+        words = spread_transcript(read_transcript(transcript), np.concatenate(list(stream.blocks())))
+    if words is not None and gen.vocab is None:
+        log.warning("this checkpoint has no text branch (no_text variant); the words are ignored")
+    t0 = time.perf_counter()
+    outputs = sample_paths(out, samples)
+    for k, path in enumerate(outputs):
+        motion = gen.generate_stream(stream.blocks(), len(stream), speaker=speaker.index, words=words, seed=seed + k,
+                                     sampler=sampler, seed_parts=seed_parts, progress=progress)
+        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+        save_motion(path, motion)
+    return Generated(audio, tuple(outputs), motion.num_frames, stream.seconds, speaker, time.perf_counter() - t0)
+
+
+def generate_files(checkpoint: str, audio: str, out: str, *, textgrid: str | None = None, transcript: str | None = None,
+                   speaker: str | None = None, seed_motion: str | None = None, sampler: SamplerConfig = SamplerConfig(),
+                   samples: int = 1, seed: int = 0, hubert_model: str | None = None, hubert_backend: str = "flax",
+                   progress: bool = False) -> Iterator[Generated]:
+    """Motion for ``audio`` (a file, or a folder of audio files) with the stage-2 run ``checkpoint``.
+
+    One file: ``out`` is the npz (``OUT_k.npz`` for several ``samples``). A folder: ``out`` is a folder
+    that gets ``<name>.npz`` per audio file; ``textgrid`` is then a folder of ``<name>.TextGrid`` files (a
+    missing one means no words). ``speaker``: id or name of a training speaker (default the first).
+    ``seed_motion``: a BEAT2 npz whose last frames seed the first window (default a rest pose).
+    Errors of the inputs as a whole raise ``MagjaxError``; a folder's bad file yields a ``Generated``
+    with ``error`` set, and the rest go on."""
+    folder = os.path.isdir(audio)
+    if textgrid and transcript:
+        raise MagjaxError("give --textgrid or --transcript, not both (the TextGrid already holds the words)")
+    if folder and transcript:
+        raise MagjaxError("--transcript applies to one file; for a folder give --textgrid DIR with <name>.TextGrid files")
+    if folder:
+        files = sorted(f for f in os.listdir(audio) if f.lower().endswith(AUDIO_SUFFIXES))
+        if not files:
+            raise MagjaxError(f"{audio}: no audio files ({', '.join(AUDIO_SUFFIXES)})")
+    else:
+        check_audio(audio, textgrid)
+    start = None if seed_motion is None else load_motion(seed_motion)  # checked before the model loads
+    gen = Generator.load(checkpoint, hubert_model=hubert_model, hubert_backend=hubert_backend)
+    seed_parts = None
+    if start is not None:
+        if start.num_frames < gen.task.tcfg.seed_frames:
+            raise MagjaxError(f"{seed_motion}: {start.num_frames} frames; the seed needs at least {gen.task.tcfg.seed_frames}")
+        seed_parts = gen.motion_parts(start)
+    speakers = SpeakerSet.from_json(gen.cache_manifest["speakers"])
+    who = speakers.lookup(speaker if speaker is not None else speakers.speakers[0].id)
+    kw = dict(speaker=who, sampler=sampler, samples=samples, seed=seed, seed_parts=seed_parts, progress=progress)
+    if not folder:
+        yield generate_file(gen, audio, out, textgrid=textgrid, transcript=transcript, **kw)
+        return
+    for f in files:
+        stem = os.path.splitext(f)[0]
+        tg = os.path.join(textgrid, stem + ".TextGrid") if textgrid else None
+        try:
+            yield generate_file(gen, os.path.join(audio, f), os.path.join(out, stem + ".npz"),
+                                textgrid=tg if tg and os.path.exists(tg) else None, **kw)
+        except MagjaxError as exc:
+            yield Generated(os.path.join(audio, f), error=str(exc))
+        except Exception as exc:  # noqa: BLE001 - one bad file must not end a batch
+            yield Generated(os.path.join(audio, f), error=f"unexpected {type(exc).__name__}: {exc} (rerun it alone with --debug)")

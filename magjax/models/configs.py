@@ -1,0 +1,191 @@
+"""The models' configs: frozen dataclasses a config file builds and a model takes (no jax needed to
+import them). Shapes and the paper's values are in each docstring."""
+
+from __future__ import annotations
+
+import dataclasses
+
+from magjax.conventions import PART_NAMES
+
+
+@dataclasses.dataclass(frozen=True)
+class VAEConfig:
+    """One part's autoencoder.
+
+    Attributes:
+      width: TCN channels (EMAGE ``vae_length``: 256).
+      layers: TCN blocks in encoder and decoder (EMAGE ``vae_layer``; the paper: four).
+      latent_dim: Z, latent channels per frame (paper: 64).
+      variational: Gaussian latent with KL (VAE); False = deterministic autoencoder.
+      quantize: EMAGE's VQ-VAE (codebook on the W-channel encoder output; latent_dim is ignored).
+      codebook_size, beta: the quantiser's K and commitment weight (EMAGE: 256, 1.0).
+      stride: temporal downsampling of the latent (1 = one latent per frame; 2 or 4 halve it once/twice).
+    """
+
+    width: int = 256
+    layers: int = 4
+    latent_dim: int = 64
+    variational: bool = True
+    quantize: bool = False
+    codebook_size: int = 256
+    beta: float = 1.0
+    stride: int = 1
+
+    def __post_init__(self):
+        if self.stride not in (1, 2, 4):
+            raise ValueError(f"stride must be 1, 2 or 4, got {self.stride}")
+        if {1: 0, 2: 1, 4: 2}[self.stride] > self.layers:
+            raise ValueError(f"stride {self.stride} needs at least log2(stride) layers, got {self.layers}")
+
+    @property
+    def code_dim(self) -> int:
+        """Channels of the latent the decoder takes."""
+        return self.width if self.quantize else self.latent_dim
+
+    @property
+    def n_down(self) -> int:
+        return {1: 0, 2: 1, 4: 2}[self.stride]
+
+
+@dataclasses.dataclass(frozen=True)
+class MTAVAEConfig:
+    """The three part VAEs and their alignment heads.
+
+    Attributes:
+      vae: architecture shared by the parts.
+      parts: which parts (default all three).
+      align_audio, align_text: contrastive alignment to the frozen audio / text embeddings (MA, MT, MTA).
+      embed_dim: D, width of the frozen embedder's space (CLAP: 512; the paper's WavCaps: 1024).
+      learn_temperature: CLIP-style learnable logit scale (else fixed 1/temperature).
+      temperature: initial / fixed temperature of the InfoNCE logits on L2-normalised embeddings.
+    """
+
+    vae: VAEConfig = VAEConfig()
+    parts: tuple[str, ...] = PART_NAMES
+    align_audio: bool = True
+    align_text: bool = True
+    embed_dim: int = 512
+    learn_temperature: bool = False
+    temperature: float = 0.07
+
+    @property
+    def aligned(self) -> bool:
+        return self.align_audio or self.align_text
+
+
+@dataclasses.dataclass(frozen=True)
+class LossWeights:
+    """Weights of the terms (lambda_KL and lambda_c are the paper's)."""
+
+    rec: float = 1.0
+    vel: float = 1.0
+    acc: float = 1.0
+    trans: float = 1.0
+    trans_vel: float = 1.0
+    contact: float = 1.0
+    kl: float = 1e-4
+    contrastive: float = 0.1
+    vq: float = 1.0
+
+
+@dataclasses.dataclass(frozen=True)
+class FusionConfig:
+    kind: str = "hgat"
+    width: int = 256
+    low_dim: int = 42
+    hubert_dim: int = 0
+    text: bool = True
+    vocab_size: int = 0
+    text_dim: int = 300
+    local_window: int = 8
+    heads: int = 4
+    layers: int = 1
+    positions: str = "sincos"
+
+    def __post_init__(self):
+        if self.kind not in ("hgat", "mlp"):
+            raise ValueError(f"fusion kind must be 'hgat' or 'mlp', got {self.kind!r}")
+        if self.positions not in ("sincos", "none"):
+            raise ValueError(f"fusion positions must be 'sincos' or 'none', got {self.positions!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class DiffLossConfig:
+    """Attributes:
+      token_dim: C, channels of one token.
+      cond_dim: Zc, width of the per-token condition z.
+      width: W (MAR constructor default 1024).
+      depth: residual blocks (MAR: 3).
+      learn_sigma: output 2C (eps and the learned-range variance interpolation), MAR's default; False =
+        pure eps-MSE with fixed variance (MAG's eq. 5, MARDM).
+      freq_dim: sinusoidal timestep features (256).
+    """
+
+    token_dim: int = 192
+    cond_dim: int = 768
+    width: int = 1024
+    depth: int = 3
+    learn_sigma: bool = True
+    freq_dim: int = 256
+
+    @property
+    def out_dim(self) -> int:
+        return 2 * self.token_dim if self.learn_sigma else self.token_dim
+
+
+@dataclasses.dataclass(frozen=True)
+class MMAGConfig:
+    """Attributes:
+      token_dim: C (parts x latent channels).
+      length: L, tokens per window (64 frames).
+      width, enc_depth, dec_depth, heads: the transformer.
+      buffer: Nb buffer tokens carrying the speaker.
+      num_speakers: rows of the speaker embedding (BEAT2: 25).
+      fusion: the audio-text block; diffloss: the per-token head (its cond_dim is set to ``width``).
+      pos_init: initial value of the (learned) position embeddings: "normal" (MAR's N(0, 0.02)) or
+        "sincos" (1-D sine-cosine over the buffer + L positions, MAE's fixed table used as an init). At
+        the tiny size neither made attention local within 1500-5000 steps (BENCHMARKS.md, "Does stage 2
+        listen"), so MAR's choice stays the default.
+      attn_window: 0 = full attention (MAR); > 0 limits token-token attention in the encoder and decoder to
+        |i - j| <= attn_window frames (buffer tokens stay global). A locality prior for small data, where
+        the full-attention tiny model memorised training windows instead of reading its neighbours.
+    """
+
+    token_dim: int = 192
+    length: int = 64
+    width: int = 512
+    enc_depth: int = 4
+    dec_depth: int = 4
+    heads: int = 8
+    buffer: int = 8
+    num_speakers: int = 25
+    fusion: FusionConfig = FusionConfig()
+    diffloss: DiffLossConfig = DiffLossConfig(token_dim=192, cond_dim=512, width=512, depth=3, learn_sigma=False)
+    pos_init: str = "normal"
+    attn_window: int = 0
+
+    def __post_init__(self):
+        if self.pos_init not in ("sincos", "normal"):
+            raise ValueError(f"unknown pos_init {self.pos_init!r}: use sincos or normal")
+
+
+@dataclasses.dataclass(frozen=True)
+class FGDConfig:
+    """Attributes (EMAGE's ``configs/emage.yaml`` values as defaults):
+      in_dim: 330 (55 x rot6d); length: feature width 240 (``vae_length``); layers: 4 (``vae_layer``);
+      grow: per-layer channel growth (``vae_grow``); channel_base: 6; skeleton_dist: 2;
+      window: training window in frames (``vae_test_len``, 32).
+    """
+
+    in_dim: int = 330
+    length: int = 240
+    layers: int = 4
+    grow: tuple = (1, 1, 2, 1)
+    channel_base: int = 6
+    skeleton_dist: int = 2
+    window: int = 32
+
+    def __post_init__(self):
+        object.__setattr__(self, "grow", tuple(int(g) for g in self.grow))  # lists from JSON/ConfigDicts: hashable
+        if len(self.grow) != self.layers:
+            raise ValueError(f"FGDConfig.grow has {len(self.grow)} entries for {self.layers} layers")

@@ -1,0 +1,94 @@
+"""The package's import graph has no cycle, and its function-local imports are only the allowed ones.
+
+Edges are read with ``ast`` from every ``import`` in ``magjax/`` (module level and inside functions):
+``from magjax.a import b`` is an edge to ``magjax.a.b`` when that is a module, else to ``magjax.a``. An
+import of a package's own submodules from inside the package does not count as an edge to the package.
+"""
+
+import ast
+import pathlib
+
+ROOT = pathlib.Path(__file__).resolve().parents[1] / "magjax"
+# function-local imports keep an optional dependency off the import path, or the library off ``magjax --help``
+OPTIONAL = {"torch", "transformers", "smplx", "fasttext", "tokenizers", "tensorboardX", "safetensors", "matplotlib"}
+LAZY_MODULES = {"magjax.cli", "magjax.convert"}  # per-command imports; convert keeps training off the HuBERT path
+
+
+def _modules() -> dict[str, pathlib.Path]:
+    out = {}
+    for path in ROOT.rglob("*.py"):
+        parts = path.relative_to(ROOT.parent).with_suffix("").parts
+        out[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = path
+    return out
+
+
+def _graph():
+    mods = _modules()
+    graph, local = {m: set() for m in mods}, []
+    for name, path in mods.items():
+        tree = ast.parse(path.read_text())
+        package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+        in_function = {id(n) for f in ast.walk(tree) if isinstance(f, (ast.FunctionDef, ast.AsyncFunctionDef)) for n in ast.walk(f)}
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import):
+                targets = [a.name for a in node.names]
+                tops = targets
+            elif isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:
+                    base = ".".join(package.split(".")[: len(package.split(".")) - node.level + 1] + ([base] if base else []))
+                subs = [f"{base}.{a.name}" for a in node.names if f"{base}.{a.name}" in mods]
+                targets = subs + ([base] if len(subs) < len(node.names) else [])
+                tops = [base]
+            else:
+                continue
+            if id(node) in in_function:
+                local.append((name, tops))
+            for t in targets:
+                while t and t not in mods:
+                    t = t.rpartition(".")[0]
+                if t and t != name and not name.startswith(t + "."):
+                    graph[name].add(t)
+    return graph, local
+
+
+def test_the_import_graph_has_no_cycle():
+    graph, _ = _graph()
+    state, stack = {}, []
+
+    def visit(v):
+        state[v] = "open"
+        stack.append(v)
+        for w in sorted(graph[v]):
+            if state.get(w) == "open":
+                raise AssertionError("import cycle: " + " -> ".join(stack[stack.index(w):] + [w]))
+            if w not in state:
+                visit(w)
+        stack.pop()
+        state[v] = "done"
+
+    for v in sorted(graph):
+        if v not in state:
+            visit(v)
+
+
+def test_function_local_imports_are_optional_dependencies():
+    _, local = _graph()
+    bad = [(m, t) for m, tops in local for t in tops if m not in LAZY_MODULES and t.split(".")[0] not in OPTIONAL]
+    assert not bad, f"hoist these imports to module level (or add the dependency to OPTIONAL with its reason): {bad}"
+
+
+def test_the_checker_finds_a_cycle(tmp_path, monkeypatch):
+    pkg = tmp_path / "magjax"
+    (pkg / "a").mkdir(parents=True)
+    (pkg / "__init__.py").write_text("")
+    (pkg / "a" / "__init__.py").write_text("")
+    (pkg / "a" / "x.py").write_text("from magjax.a import y\n")
+    (pkg / "a" / "y.py").write_text("def f():\n    from magjax.a.x import g\n")
+    monkeypatch.setattr(__import__(__name__), "ROOT", pkg)
+    try:
+        test_the_import_graph_has_no_cycle()
+    except AssertionError as exc:
+        assert "magjax.a.x -> magjax.a.y -> magjax.a.x" in str(exc)
+    else:
+        raise AssertionError("the cycle x -> y -> x was not found")
