@@ -80,8 +80,10 @@ def generate_file(gen: Generator, audio: str, out: str, *, speaker: Speaker, tex
                   seed_parts: dict | None = None, progress: bool = False) -> Generated:
     """Generate ``samples`` motions (seeds ``seed + k``) for one audio file and write them; returns what was written.
     ``transcript``: the spoken text, spread over the voiced stretches of the audio when there is no TextGrid."""
-    stream = check_audio(audio, textgrid)  # read block by block: memory does not grow with the file
-    words = read_word_intervals(textgrid) if textgrid else None
+    stream = check_audio(audio)  # read block by block: memory does not grow with the file
+    words = read_word_intervals(textgrid) if textgrid else None  # read once, checked here
+    if words is not None:
+        check_coverage(words, stream.seconds, textgrid)
     if transcript:
         words = spread_transcript(read_transcript(transcript), np.concatenate(list(stream.blocks())))
     if words is not None and gen.vocab is None:
