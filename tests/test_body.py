@@ -1,4 +1,3 @@
-
 import numpy as np
 import pytest
 
@@ -13,6 +12,7 @@ from magjax.body import (
     skeleton,
     split_parts,
 )
+from magjax.body.parts import MOTION_CHUNK, _chunk_to_parts, motion_to_parts
 from magjax.errors import ModelFileError
 from magjax.geometry import IDENTITY_ROT6D, axis_angle_to_rot6d
 
@@ -177,3 +177,23 @@ def test_foot_contact_rule():
     np.testing.assert_array_equal(c[:, 3], 1)
     np.testing.assert_array_equal(c[-1], 1)  # last frame counts as contact
     np.testing.assert_array_equal(np.asarray(foot_contact(joints, threshold=0.004))[:-1, 3], 0)
+
+
+@pytest.mark.parametrize("frames", [1, 7, MOTION_CHUNK, MOTION_CHUNK + 1, 2 * MOTION_CHUNK + 300])
+def test_motion_to_parts_in_chunks_equals_the_whole_sequence(frames):
+    """Chunking (one compiled program for every length) changes nothing: rot6d, translation and the
+    contact across chunk edges equal the unchunked computation; the last frame counts as contact."""
+    rng = np.random.default_rng(frames)
+    body = default_body_model()
+    poses = rng.normal(0, 0.3, (frames, 165)).astype(np.float32)
+    trans = np.cumsum(rng.normal(0, 0.006, (frames, 3)), 0).astype(np.float32)  # contact flips often
+    betas, expr = rng.normal(0, 1, 300).astype(np.float32), rng.normal(0, 1, (frames, 100)).astype(np.float32)
+    got = motion_to_parts(body, poses, trans, betas, expr)
+    assert {k: v.shape for k, v in got.items()} == {k: (frames, d) for k, d in PART_DIMS.items()}
+    np.testing.assert_array_equal(got["lower"][-1, -4:], 1)
+    if frames > 1:
+        joints = forward_kinematics(body, poses, betas, expr, trans)
+        want = split_parts(axis_angle_to_rot6d(poses.reshape(-1, 55, 3)), trans, foot_contact(joints))
+        for k in want:
+            np.testing.assert_allclose(got[k], np.asarray(want[k]), rtol=0, atol=1e-6, err_msg=k)
+    assert _chunk_to_parts._cache_size() <= 2  # one program per (betas, expressions given or not)

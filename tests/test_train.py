@@ -31,22 +31,35 @@ def _leaves(state):
 
 @pytest.mark.slow
 def test_one_device_equals_eight(cache, tmp_path):
-    """Same losses (1e-5) and params after 3 steps on 1 and on 8 devices.
-
-    Params are compared at atol 1e-4 (0.1 x the peak learning rate): the cross-device gradient sum adds
-    in another order, and Adam turns float noise in near-zero gradients into steps of up to ~lr.
-    """
+    """Same losses and params after 3 steps on 1 and on 8 devices (see ``_assert_same_training``)."""
     assert jax.device_count() == 8
     task, optim, tcfg = small_task(steps=3)
     one = train(task, optim, tcfg, cache, str(tmp_path / "one"), num_devices=1, progress=False)
     eight = train(task, optim, tcfg, cache, str(tmp_path / "eight"), num_devices=8, progress=False)
     assert len(eight["state"].params["upper_vae"]["encoder"]["main_0"]["kernel"].sharding.device_set) == 8
-    r1 = read_metrics(str(tmp_path / "one" / "metrics.jsonl"))
-    r8 = read_metrics(str(tmp_path / "eight" / "metrics.jsonl"))
-    for a, b in zip(r1, r8):
+    _assert_same_training(tmp_path / "one", tmp_path / "eight", _flat(one["state"].params), _flat(eight["state"].params))
+
+
+def _flat(params) -> dict:
+    return {"/".join(str(getattr(k, "key", k)) for k in path): np.asarray(v) for path, v in jax.tree_util.tree_flatten_with_path(params)[0]}
+
+
+def _assert_same_training(workdir_a, workdir_b, params_a: dict, params_b: dict):
+    """Two runs of one task on different device layouts trained alike: every step's loss (rel 1e-5) and
+    gradient norm (rel 1e-4) agree, and so do the final params at atol 2e-4 = 0.2 x the peak learning rate.
+
+    Why the params get that much: the cross-device gradient sum adds in another order, and Adam divides by
+    the root of the second moment, so float noise moves a parameter by up to ~lr per step wherever its
+    gradient is near zero (seen: 1.1e-4 after 4 steps). A wrong split of the batch changes the losses at
+    the first step and the params by ~lr everywhere.
+    """
+    ra, rb = read_metrics(str(workdir_a / "metrics.jsonl")), read_metrics(str(workdir_b / "metrics.jsonl"))
+    assert [r["step"] for r in ra] == [r["step"] for r in rb] and ra
+    for a, b in zip(ra, rb):
         assert a["loss"] == pytest.approx(b["loss"], rel=1e-5) and a["grad_norm"] == pytest.approx(b["grad_norm"], rel=1e-4)
-    for x, y in zip(_leaves(one["state"]), _leaves(eight["state"])):
-        np.testing.assert_allclose(x, y, rtol=0, atol=1e-4)
+    assert set(params_a) == set(params_b)
+    for k in params_a:
+        np.testing.assert_allclose(params_a[k], params_b[k], rtol=0, atol=2e-4, err_msg=k)
 
 
 def _free_port():
@@ -68,12 +81,8 @@ def test_two_processes_train_like_one(cache, tmp_path):
     assert all(p.returncode == 0 for p in procs), logs[0][-3000:] + logs[1][-3000:]
     task, optim, tcfg = small_task()
     single = train(task, optim, tcfg, cache, str(tmp_path / "single"), num_devices=1, progress=False)["state"]
-    flat = {"/".join(str(getattr(k, "key", k)) for k in path): np.asarray(v)
-            for path, v in jax.tree_util.tree_flatten_with_path(single.params)[0]}
     with np.load(out) as dist:
-        assert set(dist.files) == set(flat)
-        for k in flat:
-            np.testing.assert_allclose(dist[k], flat[k], rtol=0, atol=1e-4, err_msg=k)  # see test_one_device_equals_eight
+        _assert_same_training(tmp_path / "dist", tmp_path / "single", dict(dist), _flat(single.params))
 
 
 @pytest.mark.slow

@@ -16,8 +16,10 @@ lower    9 joints (0, 1, 2, 4, 5, 7, 8, 10, 11) + trans 3       61
 
 from __future__ import annotations
 
+import functools
 from typing import Mapping
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -94,9 +96,17 @@ def merge_parts(parts: Mapping[str, jnp.ndarray], jaw=None, eyes=None):
     return full, lower[..., 54:57], lower[..., 57:61]
 
 
+#: Frames per compiled call of ``motion_to_parts``: sequences of any length run as chunks of this size,
+#: so preparing a corpus compiles one program, not one per sequence length.
+MOTION_CHUNK = 1024
+
+
 def motion_to_parts(body, poses, trans, betas=None, expressions=None, *, flat_hand_mean: bool = False):
     """BEAT2 motion -> part vectors: rot6d of the axis-angle poses, translation, and foot contact by
     forward kinematics (EMAGE's rule).
+
+    Runs as jitted chunks of ``MOTION_CHUNK`` frames (each with the next frame attached, for contact; the
+    last chunk edge-padded), so every length shares one compiled program.
 
     Args:
       body: a ``BodyModel``; poses [T, 165]; trans [T, 3]; betas [B'] and expressions [T, E'] optional.
@@ -104,7 +114,26 @@ def motion_to_parts(body, poses, trans, betas=None, expressions=None, *, flat_ha
       ``{"upper": [T, 78], "hands": [T, 180], "lower": [T, 61]}`` as float32 numpy arrays.
     """
 
-    poses = np.asarray(poses, np.float32)
+    poses = np.asarray(poses, np.float32).reshape(-1, 165)
+    t = poses.shape[0]
+    trans = np.asarray(trans, np.float32).reshape(t, 3)
+    n_chunks = max(1, -(-t // MOTION_CHUNK))
+    pad = lambda x: np.pad(x, [(0, n_chunks * MOTION_CHUNK + 1 - t)] + [(0, 0)] * (x.ndim - 1), mode="edge")
+    seqs = [pad(poses), pad(trans)]
+    if expressions is not None:
+        seqs.append(pad(np.asarray(expressions, np.float32).reshape(t, -1)))
+    betas = None if betas is None else np.asarray(betas, np.float32)
+    chunks = []
+    for c in range(n_chunks):
+        window = [x[c * MOTION_CHUNK : (c + 1) * MOTION_CHUNK + 1] for x in seqs]
+        chunks.append(_chunk_to_parts(body, betas, *window, flat_hand_mean=flat_hand_mean))
+    return {k: np.concatenate([np.asarray(ch[k]) for ch in chunks])[:t] for k in PART_NAMES}
+
+
+@functools.partial(jax.jit, static_argnames=("flat_hand_mean",))
+def _chunk_to_parts(body, betas, poses, trans, expressions=None, *, flat_hand_mean):
+    """``MOTION_CHUNK + 1`` frames in, the part vectors of the first ``MOTION_CHUNK`` out (the extra frame
+    gives the last one its contact)."""
     joints = forward_kinematics(body, poses, betas, expressions, trans, flat_hand_mean=flat_hand_mean)
     parts = split_parts(axis_angle_to_rot6d(poses.reshape(-1, 55, 3)), trans, foot_contact(joints))
-    return {k: np.asarray(v, np.float32) for k, v in parts.items()}
+    return {k: v[:-1].astype(jnp.float32) for k, v in parts.items()}
