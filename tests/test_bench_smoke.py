@@ -81,3 +81,19 @@ def test_context_probe_quick(stage2, tiny_corpus, tmp_path):
     for r in rows:
         assert -1 <= r["token_corr"] <= 1 and 0 < r["bc"] <= 1 and 0 < r["bc_shuffled"] <= 1
         assert len(r["wrist_speed_m15_to_15_step3"]) == 11
+
+
+def test_held_out_bc_quick(stage2, tiny_corpus, tmp_path):
+    """scripts/held_out_bc.py end to end at smoke size: the larger corpus repeats the tiny one's clips, every
+    sequence not trained on gets a finite gap; a corpus that is not synthetic is one line, exit 2."""
+    script = [sys.executable, str(ROOT / "scripts" / "held_out_bc.py"), "--run", str(stage2 / "mmag")]
+    out = tmp_path / "gaps.json"
+    res = subprocess.run([*script, "--data", str(tiny_corpus), "--minutes", "0.8", "--out", str(tmp_path / "more"), "--json", str(out)],
+                         capture_output=True, text=True, cwd=ROOT, env=single_device_env())
+    assert res.returncode == 0, res.stderr[-3000:]
+    gaps = json.loads(out.read_text())["gaps"]
+    assert len(gaps) == 2 * 3 and all(-1 < g < 1 for g in gaps)  # 2 speakers x 4 clips, 1 each trained on
+    assert "6 held-out sequences: BC gap" in res.stdout
+    res = subprocess.run([*script, "--data", str(tmp_path), "--out", str(tmp_path / "x")], capture_output=True, text=True, cwd=ROOT,
+                         env=single_device_env())
+    assert res.returncode == 2 and "not a synthetic corpus" in res.stderr and res.stderr.count("\n") == 1

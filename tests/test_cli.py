@@ -8,6 +8,8 @@ from subprocess_env import single_device_env
 
 from magjax.cli import main
 
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
 
 def test_make_data_and_info(tmp_path, capsys):
     out = tmp_path / "syn"
@@ -45,87 +47,64 @@ def test_a_config_given_to_the_wrong_command_is_one_line(argv, expected, tmp_pat
 
 
 @pytest.mark.slow
-def test_demo_runs_end_to_end_and_stage2_follows_the_audio(tmp_path):
-    """README command 1's job, whole (``magjax demo``: 12-min synthetic corpus, stage 1 1500 steps, stage 2 800
-    steps, FGD evaluator, ``evaluate --controls``, a 30-s video with sound), and the evidence that the tiny
-    stage 2 listens (BENCHMARKS.md, "Does stage 2 listen?"): hands rise with loudness as in the data, the
-    same model on its audio and words shuffled by phrase loses that, FGD is far below the still mean
-    pose's, stage 1 is past the hands VAE's plateau (< 1.5 deg/joint; ~2.75 before it), and on 56 held-out
-    sequences motion from the true audio and words has a higher BC than motion from the same audio and
-    words shuffled by phrase (``held_out_bc_gap``; the demo's own 4 test sequences are too few to show it)."""
+def test_demo_runs_end_to_end(tmp_path):
+    """README command 1's job at tiny size (``magjax demo --quick``: the same eight steps as the full demo, a
+    2 x 3-clip corpus, 40 + 60 training steps): every artifact is written and a second run reuses them. The
+    full demo's quality claims need its 1500 + 800 steps: scripts/check_demo.py checks them (BENCHMARKS.md)."""
     out = tmp_path / "demo"
     # a child process, as README command 1 runs it (without the suite's 8 fake devices)
-    demo = lambda: subprocess.run([sys.executable, "-m", "magjax", "demo", "--out", str(out)], capture_output=True, text=True,
-                                  env=single_device_env())
+    demo = lambda: subprocess.run([sys.executable, "-m", "magjax", "demo", "--quick", "--out", str(out)], capture_output=True,
+                                  text=True, env=single_device_env())
     res = demo()
     assert res.returncode == 0, res.stderr[-3000:]
     first = res.stdout
-    assert "(written)" in first
+    assert "(written)" in first and "[8/8] video with sound" in first
     report = json.loads((out / "report.json").read_text())
-    assert report["sequences"] == 24 and report["part_dims"] == {"upper": 78, "hands": 180, "lower": 61}
+    assert report["sequences"] == 6 and report["part_dims"] == {"upper": 78, "hands": 180, "lower": 61}
     assert report["part_roundtrip_max_error_deg"] < 1e-3
-    assert report["batch_shapes"]["upper"] == [8, 64, 78]
+    assert report["batch_shapes"]["upper"] == [8, 32, 78]
     stage1 = report["stage1"]
-    assert stage1["steps"] == 1500 and stage1["test_angle_deg"] < 1.5 < 0.1 * stage1["untrained_angle_deg"]
+    assert stage1["steps"] == 40 and stage1["test_angle_deg"] < stage1["untrained_angle_deg"]
     from magjax.data.beat2 import load_motion
 
     outputs = report["stage2"]["outputs"]
-    assert report["stage2"]["steps"] == 800 and len(outputs) == 4
-    assert load_motion(outputs[0]).num_frames == 900  # 30 s of test audio -> 30 s of motion
+    assert report["stage2"]["steps"] == 60 and len(outputs) == 2
+    assert load_motion(outputs[0]).num_frames == 360  # 12 s of test audio -> 12 s of motion
     rows = report["evaluation"]["rows"]
     assert len(rows) == 5 and "FGD x10" in first and "| MAG (this checkpoint) |" in first  # the table is printed
-    mag, shuffled = rows["MAG (this checkpoint)"], rows["same model, audio and words shuffled by phrase"]
     still, truth = rows["mean pose (training mean, held still)"], rows["ground truth"]
-    assert truth["fgd"] < 1e-6 < still["fgd"]
-    assert mag["wrist_loudness_r"] > 0.25 and mag["wrist_loudness_r"] > shuffled["wrist_loudness_r"] + 0.25
-    assert mag["fgd"] < 0.4 * still["fgd"]
-    assert 0.0 < mag["bc"] < 1.0 and mag["diversity"] > 0.5 * truth["diversity"]  # 5.75 vs 6.86 (2.7 on an unconverged stage 1)
+    assert truth["fgd"] < 1e-6 < still["fgd"] and 0.0 < rows["MAG (this checkpoint)"]["bc"] < 1.0
     import imageio_ffmpeg
 
-    frames, seconds = imageio_ffmpeg.count_frames_and_secs(report["video"]["path"])
-    assert frames == 900 and report["video"]["audio"]
+    frames, _ = imageio_ffmpeg.count_frames_and_secs(report["video"]["path"])
+    assert frames == 90 and report["video"]["audio"]  # --quick renders 3 s
     assert pathlib.Path(report["video"]["still"]).stat().st_size > 1000
-    gaps = held_out_bc_gap(out / "data", out / "runs" / "mmag", tmp_path / "more")
-    assert len(gaps) == 56 and gaps.mean() > 0.0, gaps.mean()  # +0.0099 +- 0.0047, 34 of 56 > 0 (BENCHMARKS.md)
     res = demo()
     assert res.returncode == 0 and "(reused)" in res.stdout
+    res = subprocess.run([sys.executable, str(ROOT / "scripts" / "check_demo.py"), str(out)], capture_output=True, text=True)
+    assert res.returncode == 1 and "FAIL  full size" in res.stdout  # the checker reads the report, and --quick is not full size
 
 
-def held_out_bc_gap(root, checkpoint, more, minutes: float = 9.0):
-    """BC(motion from the true audio and words) - BC(motion from the same audio and words shuffled by phrase)
-    of each held-out sequence, both against the true audio, one sample each (seed 0). The corpus
-    of the demo's seed with ``minutes`` per speaker repeats the demo's six clips per speaker and adds more
-    for the same speakers and styles, never trained on: with the demo's val and test clips, 4 x 14 = 56 x
-    30 s. Returns the gap of each sequence [N]."""
-    import numpy as np
-
-    from magjax.body import default_body_model, forward_kinematics
-    from magjax.data.beat2 import Beat2Corpus
-    from magjax.data.configs import SyntheticConfig
-    from magjax.data.synthetic import make_synthetic_corpus
-    from magjax.eval.metrics import beat_consistency, mean_joint_speed
-    from magjax.eval.shuffle import shuffle
-    from magjax.generation.generator import Generator
-
-    demo = Beat2Corpus(root)
-    make_synthetic_corpus(more, SyntheticConfig(minutes=minutes))
-    held = Beat2Corpus(more)
-    first = demo.ids("test")[0]  # the premise: the larger corpus repeats the demo's clips
-    assert np.array_equal(held.load(first).audio, demo.load(first).audio)
-    body = default_body_model()
-    mean_vel = mean_joint_speed(demo, "train", body)
-    trained = set(demo.ids("train"))
-    gen = Generator.load(str(checkpoint))
-    gaps = []
-    for i in [i for i in held.ids() if i not in trained]:
-        s = held.load(i)
-        own = gen.generate(s.audio, speaker=s.speaker.index, words=s.words, seed=0)
-        audio, words, _ = shuffle(s.audio, s.words, how="phrases", seed=0)
-        control = gen.generate(audio, speaker=s.speaker.index, words=words, seed=0)
-        bc = [beat_consistency(np.asarray(forward_kinematics(body, m.poses, s.motion.betas)), s.audio, mean_velocity=mean_vel)
-              for m in (own, control)]
-        gaps.append(bc[0] - bc[1])
-    return np.asarray(gaps)
+def test_check_demo_passes_the_full_demo_and_names_a_miss(tmp_path):
+    """scripts/check_demo.py on the full demo's report (the numbers BENCHMARKS.md gives) passes; one claim
+    missed is named and exits 1; no report is one line, exit 2."""
+    rows = {"MAG (this checkpoint)": {"fgd": 0.0105, "bc": 0.75, "diversity": 5.75, "wrist_loudness_r": 0.45},
+            "same model, audio and words shuffled by phrase": {"fgd": 0.03, "bc": 0.74, "diversity": 5.0, "wrist_loudness_r": 0.02},
+            "mean pose (training mean, held still)": {"fgd": 0.09, "bc": 0.1, "diversity": 0.0, "wrist_loudness_r": 0.0},
+            "ground truth": {"fgd": 0.0, "bc": 0.63, "diversity": 6.86, "wrist_loudness_r": 0.5}}
+    report = {"sequences": 24, "stage1": {"steps": 1500, "test_angle_deg": 1.2, "untrained_angle_deg": 40.0},
+              "stage2": {"steps": 800}, "evaluation": {"rows": rows}, "video": {"seconds": 30.0, "audio": True}}
+    script = [sys.executable, str(ROOT / "scripts" / "check_demo.py"), str(tmp_path)]
+    (tmp_path / "report.json").write_text(json.dumps(report))
+    res = subprocess.run(script, capture_output=True, text=True)
+    assert res.returncode == 0 and res.stdout.count("pass  ") == 8, res.stdout
+    rows["same model, audio and words shuffled by phrase"]["wrist_loudness_r"] = 0.3
+    (tmp_path / "report.json").write_text(json.dumps(report))
+    res = subprocess.run(script, capture_output=True, text=True)
+    assert res.returncode == 1 and "FAIL  shuffled audio and words lose" in res.stdout and res.stdout.count("FAIL") == 1
+    (tmp_path / "report.json").unlink()
+    res = subprocess.run(script, capture_output=True, text=True)
+    assert res.returncode == 2 and "report.json not found" in res.stderr and res.stderr.count("\n") == 1
 
 
 def test_python_dash_m_help():

@@ -46,6 +46,7 @@ from magjax.data.audio import write_audio
 from magjax.data.configs import SPEAKER_NAMES, SyntheticConfig
 from magjax.data.speakers import Speaker, SpeakerSet, emage_speaker_index
 from magjax.data.textgrid import WordInterval, write_word_intervals
+from magjax.errors import DataError
 
 CORPUS_VERSION = 2  # bump when the generator changes what it writes for a seed (figures name the version)
 SPEAKER_IDS = (1, 2, 3, 4, 5, 6, 7, 9, 10, 11)  # BEAT2 ids, so EMAGE's 25-speaker mapping applies
@@ -317,6 +318,19 @@ is procedurally generated to follow it. Use it to exercise magjax's pipeline, ne
 as BEAT2 results.
 config: {config}
 """
+
+
+def read_synthetic_config(root: str | os.PathLike) -> SyntheticConfig:
+    """The ``SyntheticConfig`` a synthetic corpus was written with (its README.txt's ``config:`` line).
+
+    Raises ``DataError`` naming the root when it is not a corpus from ``magjax make-data synthetic``."""
+    path = os.path.join(os.fspath(root), "README.txt")
+    try:
+        with open(path) as fh:
+            line = next(ln for ln in fh if ln.startswith("config: "))
+        return SyntheticConfig(**json.loads(line[len("config: "):]))
+    except (OSError, StopIteration, ValueError, TypeError):
+        raise DataError(f"{root}: not a synthetic corpus (no config line in {path}); make one with: magjax make-data synthetic") from None
 
 
 def make_synthetic_corpus(out: str | os.PathLike, cfg: SyntheticConfig = SyntheticConfig()) -> dict:
