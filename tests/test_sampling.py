@@ -57,7 +57,9 @@ def test_jitted_sampler_equals_its_materialised_draws(tiny, scfg):
     ours = make_window_sampler(task, scfg, n_seed)(params, low, None, None, spk, seed, key)
     draws = window_draws(task, scfg, n_seed, key, 2)
     again = jax.jit(lambda p: sample_with_draws(task, scfg, n_seed, p, low, None, None, spk, seed, draws))(params)
-    np.testing.assert_allclose(np.asarray(ours), np.asarray(again), rtol=1e-6, atol=1e-6)
+    # 1e-5 (simple parity): two XLA programs of one computation differ in fusion and FMA contraction, and
+    # guidance (cfg 2.5) amplifies the rounding (seen: 1.9e-6 at -O0)
+    np.testing.assert_allclose(np.asarray(ours), np.asarray(again), rtol=1e-5, atol=1e-5)
     ours = np.asarray(ours)
     np.testing.assert_array_equal(ours[:, :n_seed], seed[:, :n_seed])
     assert np.all(np.abs(ours[:, n_seed:]).sum(-1) > 0) and np.all(np.isfinite(ours))
