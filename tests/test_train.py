@@ -104,6 +104,8 @@ def test_the_tiny_config_loss_falls(cache, tmp_path):
     assert last < 0.5 * first, (first, last)
 
 
+# The tests below check checkpoints and stops, not sharding (test_one_device_equals_eight does that): one device
+# spares them the 8-device compile and orbax's per-device slices at the first save.
 def test_non_finite_loss_stops_with_the_step(cache, tmp_path):
     task, optim, tcfg = small_task(steps=4, parts=("upper",))
     real = task.loss
@@ -114,25 +116,25 @@ def test_non_finite_loss_stops_with_the_step(cache, tmp_path):
 
     task.loss = poisoned
     with pytest.raises(TrainingError, match="non-finite loss .* at step 1; last good checkpoint: none"):
-        train(task, optim, tcfg, cache, str(tmp_path / "w"), progress=False)
+        train(task, optim, tcfg, cache, str(tmp_path / "w"), progress=False, num_devices=1)
 
 
 def test_checkpoint_of_another_stage_is_refused(cache, tmp_path):
     task, optim, tcfg = small_task(steps=1, parts=("upper",))
-    train(task, optim, tcfg, cache, str(tmp_path / "w"), progress=False)
+    train(task, optim, tcfg, cache, str(tmp_path / "w"), progress=False, num_devices=1)
     other, _, _ = small_task(steps=1, parts=("upper",))
     other.name = "mmag"
     with pytest.raises(ModelFileError, match="a 'mtavae' checkpoint, but this run trains 'mmag'"):
-        train(other, optim, tcfg, cache, str(tmp_path / "w"), progress=False)
+        train(other, optim, tcfg, cache, str(tmp_path / "w"), progress=False, num_devices=1)
     with pytest.raises(ModelFileError, match="checkpoint directory not found"):
-        train(task, optim, tcfg, cache, str(tmp_path / "new"), resume=str(tmp_path / "nowhere"), progress=False)
+        train(task, optim, tcfg, cache, str(tmp_path / "new"), resume=str(tmp_path / "nowhere"), progress=False, num_devices=1)
 
 
 def test_init_from_takes_params_and_a_fresh_optimiser(cache, tmp_path):
     task, optim, tcfg = small_task(steps=1, parts=("upper",))
-    a = train(task, optim, tcfg, cache, str(tmp_path / "a"), progress=False)
+    a = train(task, optim, tcfg, cache, str(tmp_path / "a"), progress=False, num_devices=1)
     b = train(task, optim, tcfg.__class__(**{**tcfg.__dict__, "steps": 0}), cache, str(tmp_path / "b"),
-              init_from=str(tmp_path / "a"), progress=False)
+              init_from=str(tmp_path / "a"), progress=False, num_devices=1)
     assert b["source"].startswith("init-from") and int(b["state"].step) == 0
     for x, y in zip(_leaves(a["state"]), _leaves(b["state"])):
         np.testing.assert_array_equal(x, y)
