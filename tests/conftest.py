@@ -1,10 +1,6 @@
 """Shared fixtures, and how the suite runs JAX (set before jax is imported; subprocesses inherit it):
 
 - 8 fake CPU devices, for the sharding tests;
-- ``JAX_DISABLE_MOST_OPTIMIZATIONS``: the suite's programs are tiny, so XLA's compile time is most of
-  its time; this JAX option compiles them with LLVM at -O0 (about half the compile time, see
-  BENCHMARKS.md). It changes no semantics (XLA:CPU uses no fast-math either way); benchmarks and users
-  run the default;
 - a persistent compilation cache in a fresh directory per run, so a program that several tests (or a
   test's subprocesses) build again is compiled once. It starts empty: no result depends on an earlier run.
 """
@@ -16,7 +12,6 @@ import tempfile
 
 os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=8")
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
-os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
 if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     _cache_dir = tempfile.mkdtemp(prefix="magjax-tests-xla-cache-")
     atexit.register(shutil.rmtree, _cache_dir, ignore_errors=True)
