@@ -21,7 +21,8 @@ import imageio_ffmpeg
 import jax
 import numpy as np
 
-from magjax.body import default_body_model, foot_contact, forward_kinematics, merge_parts, split_parts
+from magjax.body import default_body_model, foot_contact, merge_parts, split_parts
+from magjax.body.frames import joint_positions
 from magjax.conventions import FPS
 from magjax.data.beat2 import Beat2Corpus, save_motion
 from magjax.data.cache import FeatureCache
@@ -69,7 +70,7 @@ def run_demo(out: str = "demo_out", quick: bool = False) -> dict:
     poses = seq.motion.poses.reshape(-1, 55, 3)
     rot6d = axis_angle_to_rot6d(poses)
     body = default_body_model()
-    joints = forward_kinematics(body, seq.motion.poses, seq.motion.betas, trans=seq.motion.trans)
+    joints = joint_positions(body, seq.motion.poses, seq.motion.betas, seq.motion.trans)
     contact = foot_contact(joints)
     parts = split_parts(rot6d, seq.motion.trans, contact)
     back, _, _ = merge_parts(parts)

@@ -22,7 +22,8 @@ import numpy as np
 import soundfile
 from PIL import Image, ImageDraw
 
-from magjax.body import forward_kinematics, resolve_body_model
+from magjax.body import resolve_body_model
+from magjax.body.frames import joint_positions
 from magjax.body.skeleton import PARENTS
 from magjax.conventions import FPS, SAMPLE_RATE
 from magjax.data.audio import load_audio
@@ -172,7 +173,7 @@ def _frames(tracks: dict, n: int, body, smplx_model: str | None, size: int, star
 
     if smplx_model:
         return draw_mesh_frames({k: mesh_vertices(smplx_model, m, n, body) for k, m in tracks.items()}, size, start)
-    return draw_frames({k: np.asarray(forward_kinematics(body, m.poses[:n], m.betas, trans=m.trans[:n])) for k, m in tracks.items()}, size, start)
+    return draw_frames({k: joint_positions(body, m.poses[:n], m.betas, m.trans[:n]) for k, m in tracks.items()}, size, start)
 
 
 def _have_ffmpeg() -> bool:

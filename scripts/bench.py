@@ -324,7 +324,9 @@ def bench_train_scaling(quick: bool) -> list[dict]:
     import bench_models
 
     size = "tiny" if quick else "paper"
-    grid = [(2, 32)] if quick else [(1, 64), (4, 64), (16, 64), (4, 32), (4, 128)]  # (batch, window frames)
+    # (batch, window frames); --quick: the train section's shape (under a persistent compilation cache, as in the
+    # test suite, the two sections then share the compiled steps)
+    grid = [(4, bench_models.WINDOW)] if quick else [(1, 64), (4, 64), (16, 64), (4, 32), (4, 128)]
     rows = []
     vtask, vparams, voptim = bench_models.stage1(size)
     for w in sorted({w for _, w in grid}):

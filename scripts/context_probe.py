@@ -29,7 +29,8 @@ def _windows(low: np.ndarray, w: int) -> np.ndarray:
 def main(argv=None) -> int:
     from sklearn.neural_network import MLPRegressor
 
-    from magjax.body import default_body_model, forward_kinematics
+    from magjax.body import default_body_model
+    from magjax.body.frames import joint_positions
     from magjax.data.beat2 import Beat2Corpus, Motion
     from magjax.eval.metrics import audio_beats, beat_consistency, joint_speed, mean_joint_speed
     from magjax.eval.shuffle import shuffle_seconds
@@ -62,7 +63,7 @@ def main(argv=None) -> int:
 
     corpus = Beat2Corpus(args.data)
     body = default_body_model()
-    fk = lambda m: np.asarray(forward_kinematics(body, m.poses, m.betas, trans=m.trans))
+    fk = lambda m: joint_positions(body, m.poses, m.betas, m.trans)
     mean_v = mean_joint_speed(corpus, "train", body)
     held_out = list(corpus.sequences("test")) + list(corpus.sequences("val"))
 

@@ -23,7 +23,8 @@ import numpy as np
 
 def held_out_gaps(run: str, data: str, out: str, minutes: float, seed: int = 0) -> np.ndarray:
     """BC gap of each held-out sequence [N] (see the module docstring)."""
-    from magjax.body import default_body_model, forward_kinematics
+    from magjax.body import default_body_model
+    from magjax.body.frames import joint_positions
     from magjax.data.beat2 import Beat2Corpus
     from magjax.data.synthetic import make_synthetic_corpus, read_synthetic_config
     from magjax.errors import DataError
@@ -50,7 +51,7 @@ def held_out_gaps(run: str, data: str, out: str, minutes: float, seed: int = 0) 
         own = gen.generate(s.audio, speaker=s.speaker.index, words=s.words, seed=seed)
         audio, words, _ = shuffle(s.audio, s.words, how="phrases", seed=seed)
         control = gen.generate(audio, speaker=s.speaker.index, words=words, seed=seed)
-        bc = [beat_consistency(np.asarray(forward_kinematics(body, m.poses, s.motion.betas)), s.audio, mean_velocity=mean_vel)
+        bc = [beat_consistency(joint_positions(body, m.poses, s.motion.betas), s.audio, mean_velocity=mean_vel)
               for m in (own, control)]
         gaps.append(bc[0] - bc[1])
     return np.asarray(gaps)

@@ -1,3 +1,4 @@
+import jax
 import numpy as np
 import pytest
 
@@ -197,3 +198,26 @@ def test_motion_to_parts_in_chunks_equals_the_whole_sequence(frames):
         for k in want:
             np.testing.assert_allclose(got[k], np.asarray(want[k]), rtol=0, atol=1e-6, err_msg=k)
     assert _chunk_to_parts._cache_size() <= 2  # one program per (betas, expressions given or not)
+
+
+def test_per_frame_functions_in_chunks_equal_the_whole_sequence():
+    """Forward kinematics and the rotation conversions in fixed chunks (one compiled program for every
+    length) equal the computation on the whole sequence, across a chunk edge and for one frame."""
+    from magjax.body import frames
+    from magjax.body.kinematics import forward_kinematics_jit
+    from magjax.geometry import rot6d_to_axis_angle
+
+    body = default_body_model()
+    rng = np.random.default_rng(0)
+    betas = rng.normal(0, 1, 300).astype(np.float32)
+    whole_rot6d, whole_poses = jax.jit(axis_angle_to_rot6d), jax.jit(rot6d_to_axis_angle)
+    for n in (1, 13):  # 13 = 8 + 5: the last chunk is edge-padded
+        poses = rng.normal(0, 0.5, (n, 165)).astype(np.float32)
+        trans = rng.normal(0, 1, (n, 3)).astype(np.float32)
+        want = np.asarray(forward_kinematics_jit(body, poses, betas, trans=trans))
+        np.testing.assert_allclose(frames.joint_positions(body, poses, betas, trans, chunk=8), want, rtol=0, atol=1e-5)
+        r6 = frames.poses_to_rot6d(poses, chunk=8)
+        np.testing.assert_allclose(r6, np.asarray(whole_rot6d(poses.reshape(n, 55, 3))), rtol=0, atol=1e-6)
+        back = frames.rot6d_to_poses(r6, chunk=8)
+        np.testing.assert_allclose(back, np.asarray(whole_poses(r6)).reshape(n, 165), rtol=0, atol=1e-5)
+    assert frames._fk._cache_size() == 1  # the 8-frame chunk, whatever the length

@@ -107,6 +107,31 @@ def test_hidden_tokens_do_not_leak_into_the_condition():
     assert np.abs(np.asarray(z4) - np.asarray(z)).max() > 1e-4
 
 
+def test_the_train_step_takes_its_normalisation_as_input():
+    """The latent and feature normalisation are inputs of the compiled step, not constants in it: runs of one
+    configuration on other data lower to the same program (one compile, and the compilation cache serves both)."""
+    from magjax.models.configs import MTAVAEConfig, VAEConfig
+    from magjax.train.configs import MMAGTrainConfig
+    from magjax.train.mmag_task import MMAGTask
+    from magjax.train.vae_task import MTAVAETask
+
+    vae = MTAVAETask(MTAVAEConfig(vae=VAEConfig(width=16, layers=1, latent_dim=4), parts=("lower",), align_audio=False,
+                                  align_text=False))
+    cfg = MMAGConfig(token_dim=4, length=16, width=16, enc_depth=1, dec_depth=1, heads=2, buffer=2, num_speakers=2,
+                     fusion=FusionConfig(width=16, low_dim=5, text=False, heads=2), diffloss=DiffLossConfig(width=16, depth=1))
+    batch = {"lower": np.zeros((2, 16, 61), np.float32), "mfcc": np.zeros((2, 16, 3), np.float32),
+             "onset_amp": np.zeros((2, 16, 2), np.float32), "speaker": np.zeros(2, np.int32)}
+    vae_params = jax.eval_shape(vae.init_params, jax.random.key(0), batch)
+    programs = []
+    for k in range(2):
+        rng = np.random.default_rng(k)
+        task = MMAGTask(cfg, MMAGTrainConfig(), vae, vae_params, latent_scale=rng.uniform(0.5, 2, 4), latent_shift=rng.normal(size=4),
+                        feature_shift=rng.normal(size=5), feature_scale=rng.uniform(0.5, 2, 5))
+        params = jax.eval_shape(task.init_params, jax.random.key(1), batch)
+        programs.append(jax.jit(task.loss).lower(params, task.frozen, batch, jax.random.key(2)).as_text())
+    assert programs[0] == programs[1]
+
+
 def test_stage2_trains_and_its_loss_falls(stage2):
     rows = read_metrics(str(stage2 / "mmag" / "metrics.jsonl"))
     assert rows[-1]["step"] == 80

@@ -36,7 +36,7 @@ def test_one_device_equals_eight(cache, tmp_path):
     task, optim, tcfg = small_task(steps=3)
     one = train(task, optim, tcfg, cache, str(tmp_path / "one"), num_devices=1, progress=False)
     eight = train(task, optim, tcfg, cache, str(tmp_path / "eight"), num_devices=8, progress=False)
-    assert len(eight["state"].params["upper_vae"]["encoder"]["main_0"]["kernel"].sharding.device_set) == 8
+    assert len(eight["state"].params["lower_vae"]["encoder"]["main_0"]["kernel"].sharding.device_set) == 8
     _assert_same_training(tmp_path / "one", tmp_path / "eight", _flat(one["state"].params), _flat(eight["state"].params))
 
 
@@ -85,20 +85,11 @@ def test_two_processes_train_like_one(cache, tmp_path):
         _assert_same_training(tmp_path / "dist", tmp_path / "single", dict(dist), _flat(single.params))
 
 
-@pytest.mark.slow
-def test_the_tiny_config_loss_falls(cache, tmp_path):
-    """configs/mtavae_beat2.py:vae,tiny as shipped (all three parts), 150 steps on the synthetic corpus."""
-    from magjax.config import load_config, to_dataclass
-    from magjax.models.configs import LossWeights, MTAVAEConfig
-    from magjax.train.configs import OptimConfig, TrainConfig
-    from magjax.train.vae_task import MTAVAETask
-
-    c = load_config("configs/mtavae_beat2.py:vae,tiny", ["--config.train.steps=150", "--config.optim.total_steps=150",
-                                                        "--config.train.log_every=5", "--config.train.eval_every=0",
-                                                        "--config.train.ckpt_every=1000"])
-    task = MTAVAETask.for_cache(to_dataclass(MTAVAEConfig, c.model), to_dataclass(LossWeights, c.loss), cache)
-    train(task, to_dataclass(OptimConfig, c.optim), to_dataclass(TrainConfig, c.train), cache, str(tmp_path / "w"), progress=False)
-    rows = read_metrics(str(tmp_path / "w" / "metrics.jsonl"))
+def test_the_tiny_config_loss_falls(stage2):
+    """configs/mtavae_beat2.py:vae,tiny as shipped (all three parts) through ``magjax train vae``: the stage-2
+    fixture's stage 1, 60 steps on the synthetic corpus; the reconstruction terms fall by more than half."""
+    rows = read_metrics(str(stage2 / "vae" / "metrics.jsonl"))
+    assert [r["step"] for r in rows] == list(range(5, 61, 5))
     rec = lambda r: r["upper/rec"] + r["hands/rec"] + r["lower/rec"]
     first, last = np.mean([rec(r) for r in rows[:3]]), np.mean([rec(r) for r in rows[-3:]])
     assert last < 0.5 * first, (first, last)

@@ -1,4 +1,8 @@
-"""Every Table 3 row trains through the CLI at tiny size; the full-size rows build (shape-only)."""
+"""Every Table 3 row trains through the CLI at tiny size; the full-size rows build (shape-only).
+
+The training tests run the lower-body VAE alone (``--config.model.parts``): it has every loss term a row can
+have (rotation, translation, foot contact, KL or VQ, the alignment terms), and one part compiles in a third
+of the time of three; all three parts train in tests/test_train.py and the stage-2 fixture."""
 
 import jax
 import numpy as np
@@ -14,6 +18,7 @@ from magjax.train.metrics import read_metrics
 from magjax.train.vae_task import MTAVAETask
 
 ROWS = ("mta_vae", "ma_vae", "mt_vae", "vae", "vqvae")
+LOWER_ONLY = ("--config.model.parts=('lower',)", "--devices", "1")  # sharding: tests/test_train.py
 
 
 @pytest.fixture(scope="module")
@@ -34,14 +39,14 @@ def clap_cache(tiny_corpus, tmp_path_factory):
 def test_tiny_row_trains_one_step(row, clap_cache, tmp_path):
     work = tmp_path / row
     args = ["train", "vae", "--config", f"configs/mtavae_beat2.py:{row},tiny", "--data", str(clap_cache), "--workdir", str(work),
-            "--no-progress", "--config.train.steps=2", "--config.train.log_every=1", "--config.train.eval_every=0"]
+            "--no-progress", "--config.train.steps=2", "--config.train.log_every=1", "--config.train.eval_every=0", *LOWER_ONLY]
     assert main(args) == 0
     last = read_metrics(str(work / "metrics.jsonl"))[-1]
     assert last["step"] == 2 and np.isfinite(last["loss"])
-    assert ("upper/m2a" in last) == (row in ("mta_vae", "ma_vae"))
-    assert ("upper/t2m" in last) == (row in ("mta_vae", "mt_vae"))
-    assert ("upper/vq" in last) == (row == "vqvae") and ("upper/kl" in last) == (row != "vqvae")
-    assert "lower/contact" in last and "lower/trans" in last
+    assert ("lower/m2a" in last) == (row in ("mta_vae", "ma_vae"))
+    assert ("lower/t2m" in last) == (row in ("mta_vae", "mt_vae"))
+    assert ("lower/vq" in last) == (row == "vqvae") and ("lower/kl" in last) == (row != "vqvae")
+    assert "lower/contact" in last and "lower/trans" in last and not any(k.startswith("upper/") for k in last)
 
 
 @pytest.mark.parametrize("row", ROWS)
@@ -63,7 +68,7 @@ def test_full_size_row_runs_one_step(row, clap_cache, tmp_path):
     """Paper size (width 256, 4 layers, latent 64 / codebook 256x256), one step of batch 2."""
     args = ["train", "vae", "--config", f"configs/mtavae_beat2.py:{row}", "--data", str(clap_cache), "--workdir",
             str(tmp_path / row), "--no-progress", "--config.train.steps=1", "--config.train.batch_size=2",
-            "--config.train.log_every=1", "--config.train.eval_every=0", "--devices", "1"]
+            "--config.train.log_every=1", "--config.train.eval_every=0", *LOWER_ONLY]
     assert main(args) == 0
     assert np.isfinite(read_metrics(str(tmp_path / row / "metrics.jsonl"))[-1]["loss"])
 
@@ -86,7 +91,8 @@ def test_cli_continues_a_run_and_writes_tensorboard(tiny_corpus, tmp_path, capsy
     prepare(Beat2DataConfig(root=str(tiny_corpus)), PrepareConfig(features=("motion",), window=32, stride=16),
             str(tmp_path / "c"), progress=False)
     base = ["--config", "configs/mtavae_beat2.py:vae,tiny", "--data", str(tmp_path / "c"), "--workdir", str(tmp_path / "w"),
-            "--no-progress", "--config.train.eval_every=0", "--config.train.log_every=1", "--config.model.parts=('upper',)"]
+            "--no-progress", "--config.train.eval_every=0", "--config.train.log_every=1", "--config.model.parts=('upper',)",
+            "--devices", "1"]
     assert main(["train", "vae", *base, "--config.train.steps=2", "--tensorboard"]) == 0
     assert list((tmp_path / "w" / "tensorboard").glob("events.out.tfevents.*"))
     res = subprocess.run([sys.executable, "-m", "magjax", "train", "vae", *base, "--config.train.steps=3"], capture_output=True, text=True)

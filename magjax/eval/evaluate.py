@@ -33,7 +33,8 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
-from magjax.body import default_body_model, forward_kinematics, merge_parts, motion_to_parts
+from magjax.body import default_body_model, merge_parts, motion_to_parts
+from magjax.body.frames import joint_positions, poses_to_rot6d, rot6d_to_poses
 from magjax.body.parts import PART_JOINTS
 from magjax.conventions import FPS
 from magjax.data.beat2 import Beat2Corpus
@@ -51,7 +52,7 @@ from magjax.eval.metrics import (
 from magjax.eval.shuffle import shuffle as shuffle_audio
 from magjax.generation.generator import Generator
 from magjax.generation.sampling import SamplerConfig
-from magjax.geometry import axis_angle_to_rot6d, matrix_to_rot6d, rot6d_to_axis_angle, rot6d_to_matrix
+from magjax.geometry import matrix_to_rot6d, rot6d_to_axis_angle, rot6d_to_matrix
 from magjax.train.runs import load_run
 from magjax.train.vae_task import reconstruction_report
 
@@ -87,7 +88,7 @@ def setting(name: str) -> EvalSetting:
 def rot6d_of(poses: np.ndarray) -> np.ndarray:
     """[T, 165] axis-angle -> [T, 55, 6] rot6d (rows of R)."""
 
-    return np.asarray(axis_angle_to_rot6d(np.asarray(poses, np.float32).reshape(len(poses), 55, 3)))
+    return poses_to_rot6d(poses)
 
 
 def _fgd_input(poses, es: EvalSetting) -> np.ndarray:
@@ -130,7 +131,7 @@ def evaluate(checkpoint: str, cache_path: str, *, split: str = "test", evaluator
 
     corpus = Beat2Corpus(root)
     body = default_body_model()
-    fk = lambda poses, betas, trans=None: np.asarray(forward_kinematics(body, poses, betas, trans=trans))
+    fk = lambda poses, betas, trans=None: joint_positions(body, poses, betas, trans)
     mean_vel = mean_joint_speed(corpus, "train", body)
     test = [corpus.load(i) for i in ids]
     gt = Row("ground truth", [[s.motion.poses] for s in test])
@@ -193,7 +194,7 @@ def _reconstruct(task, params, motion):
     x = {p: jnp.asarray(parts[p][None, :n]) for p in task.cfg.parts}
     out = task.model.apply({"params": params}, x, None)
     rot6d, _, _ = merge_parts({p: out[p]["recon"][0] for p in task.cfg.parts})
-    return np.asarray(rot6d_to_axis_angle(rot6d)).reshape(n, 165)
+    return rot6d_to_poses(rot6d)
 
 
 def _baselines(corpus, test, seed, samples: int = 1) -> list[Row]:

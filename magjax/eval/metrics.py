@@ -12,7 +12,8 @@ import numpy as np
 import scipy.linalg
 from scipy.signal import argrelextrema
 
-from magjax.body import default_body_model, forward_kinematics
+from magjax.body import default_body_model
+from magjax.body.frames import joint_positions
 from magjax.conventions import FPS, SAMPLE_RATE
 
 #: EMAGE's BC joints: spine1-3, neck, collars, head, shoulders, elbows, wrists.
@@ -56,7 +57,7 @@ def mean_joint_speed(corpus, split: str = "train", body=None) -> np.ndarray:
     """Per-joint mean speed [J] (m/frame) over the motion of ``split`` of a ``Beat2Corpus``, forward
     kinematics with translation: BC's normaliser (EMAGE computes it on the training split)."""
     body = body or default_body_model()
-    speeds = [joint_speed(np.asarray(forward_kinematics(body, s.motion.poses, s.motion.betas, trans=s.motion.trans)))
+    speeds = [joint_speed(joint_positions(body, s.motion.poses, s.motion.betas, s.motion.trans))
               for s in corpus.sequences(split, audio=False, text=False)]
     return np.mean(np.concatenate(speeds), axis=0)
 

@@ -9,6 +9,7 @@ frame -> the frozen stage-1 decoders over the whole sequence -> per-part rot6d -
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 
 import jax
@@ -42,6 +43,7 @@ class Generator:
     hubert: object | None
     samplers: dict = dataclasses.field(default_factory=dict)  # compiled window samplers by (settings, seeds)
     _rest: dict = dataclasses.field(default_factory=dict)  # rest-pose tokens by length
+    _jitted: dict = dataclasses.field(default_factory=dict)  # this run's jitted VAE encode / decode
 
     @classmethod
     def load(cls, workdir: str, *, hubert_model: str | None = None, hubert_backend: str = "flax") -> "Generator":
@@ -133,16 +135,16 @@ class Generator:
         return np.asarray(self.encode(parts))[0]
 
     def encode(self, parts) -> jnp.ndarray:
-        vae = self.task.vae
-        e = vae.model.apply({"params": self.task.frozen["vae"]}, {p: jnp.asarray(parts[p]) for p in vae.cfg.parts},
-                            method=MTAVAE.encode)
-        return self.task.to_tokens(e.reshape(e.shape[0], e.shape[1], -1))
+        """Part vectors ``{part: [B, T, P]}`` -> stage-2 tokens [B, T / stride, C] (jitted; one program per shape)."""
+        if "encode" not in self._jitted:
+            self._jitted["encode"] = jax.jit(functools.partial(_encode, self.task))
+        return self._jitted["encode"](self.task.frozen, {p: jnp.asarray(parts[p]) for p in self.task.vae.cfg.parts})
 
     def decode(self, tokens: np.ndarray) -> dict:
-        vae = self.task.vae
-        z = self.task.from_tokens(jnp.asarray(tokens)[None])
-        z = z.reshape(1, z.shape[1], len(vae.cfg.parts), -1)
-        return {p: np.asarray(v[0]) for p, v in vae.model.apply({"params": self.task.frozen["vae"]}, z, method=MTAVAE.decode).items()}
+        """Tokens [T, C] -> decoded part vectors ``{part: [T * stride, P]}`` (jitted; one program per length)."""
+        if "decode" not in self._jitted:
+            self._jitted["decode"] = jax.jit(functools.partial(_decode, self.task))
+        return {p: np.asarray(v[0]) for p, v in self._jitted["decode"](self.task.frozen, jnp.asarray(tokens)[None]).items()}
 
     def decode_chunked(self, tokens: np.ndarray, chunk: int = 2048, context: int = 64) -> dict:
         """``decode`` in chunks of ``chunk`` frames with ``context`` frames either side, keeping each chunk's
@@ -213,6 +215,18 @@ class Generator:
         latents = np.concatenate(out_tokens)[:n]
         poses, trans = parts_to_poses(self.decode_chunked(latents))
         return Motion(poses, trans, np.zeros(300, np.float32), np.zeros((n, 100), np.float32), FPS)
+
+
+def _encode(task, frozen, parts):
+    vae = task.vae
+    e = vae.model.apply({"params": frozen["vae"]}, parts, method=MTAVAE.encode)
+    return task.to_tokens(e.reshape(e.shape[0], e.shape[1], -1), frozen["norm"])
+
+
+def _decode(task, frozen, tokens):
+    vae = task.vae
+    z = task.from_tokens(tokens, frozen["norm"])
+    return vae.model.apply({"params": frozen["vae"]}, z.reshape(1, z.shape[1], len(vae.cfg.parts), -1), method=MTAVAE.decode)
 
 
 POSE_CHUNK = 512  # frames per call of the jitted per-frame conversion (one compiled shape for any length)

@@ -95,7 +95,8 @@ def _vae_case(vcfg: VAEConfig, seed: int, aligned: bool = False, b: int = 2, t: 
     noise = None if vcfg.quantize else {p: rng.normal(size=(b, t // vcfg.stride, vcfg.code_dim)).astype(np.float32)
                                         for p in cfg.parts}
     model = MTAVAE(cfg)
-    params = jax.jit(model.init)(jax.random.key(seed), {p: batch[p] for p in cfg.parts}, noise)["params"]
+    # random weights from shapes alone (as every check does): compiling Flax's initialisers costs more than the check
+    params = _randomise(jax.eval_shape(model.init, jax.random.key(seed), {p: batch[p] for p in cfg.parts}, noise)["params"], seed)
     return cfg, model, params, _load(tvae.MTAVAE(cfg), params), batch, noise
 
 
@@ -110,7 +111,7 @@ def check_vae(seed: int) -> list[Result]:
     for name, vcfg in VAE_CASES.items():
         cfg, model, params, twin, batch, noise = _vae_case(vcfg, seed)
         parts = {p: batch[p] for p in cfg.parts}
-        ours = model.apply({"params": params}, parts, noise)
+        ours = jax.jit(model.apply)({"params": params}, parts, noise)  # one program, not an eager op each
         with torch.no_grad():
             ref = twin(_torch_tree(parts), _torch_tree(noise))
         keys = [k for k in ("recon", "latent", "mu", "logvar", "z_m") if k in ref[cfg.parts[0]]]
@@ -123,7 +124,7 @@ def check_vae(seed: int) -> list[Result]:
         cfg, model, params, twin, batch, noise = _vae_case(VAE_CASES[name], seed, aligned=True, b=4)
         kw = dict(parts=cfg.parts, weights=LossWeights(), align_audio=cfg.align_audio, align_text=cfg.align_text)
         loss_fn = lambda p: mtavae_loss(model.apply({"params": p}, {k: batch[k] for k in cfg.parts}, noise), batch, **kw)
-        (loss, terms), grads = jax.value_and_grad(loss_fn, has_aux=True)(params)
+        (loss, terms), grads = jax.jit(jax.value_and_grad(loss_fn, has_aux=True))(params)
         tb = _torch_tree(batch)
         ref_loss, ref_terms = tvae.mtavae_loss(twin.train()({p: tb[p] for p in cfg.parts}, _torch_tree(noise)), tb, **kw)
         ref_loss.backward()
@@ -190,7 +191,7 @@ def check_mmag(seed: int) -> list[Result]:
         twin = _load(tmmag.Fusion(fcfg), params)
         with torch.no_grad():
             ref = twin(*map(t_, args)).numpy()
-        res.append(_compare(name, Fusion(fcfg).apply({"params": params}, *args), ref, TOL_COMPOSITE))
+        res.append(_compare(name, jax.jit(Fusion(fcfg).apply)({"params": params}, *args), ref, TOL_COMPOSITE))
     tokens = rng.normal(size=(3, 10, 12)).astype(np.float32)
     mask = np.asarray(training_mask(jax.random.key(seed), 3, 10, n_seed=2))
     speaker, drop = np.asarray([0, 3, 1]), np.asarray([False, True, False])
@@ -202,8 +203,9 @@ def check_mmag(seed: int) -> list[Result]:
         init = lambda k: model.init(k, tokens, mask, low, hub, words, speaker, drop, method=MMAG.init_all)
         params = _randomise(jax.eval_shape(init, jax.random.key(seed))["params"], seed)
         twin = _load(tmmag.MMAG(cfg), params)
-        cond = model.apply({"params": params}, low, hub, words, method=MMAG.condition)
-        z = model.apply({"params": params}, tokens, mask, cond, speaker, drop)
+        apply = jax.jit(model.apply, static_argnames="method")
+        cond = apply({"params": params}, low, hub, words, method=MMAG.condition)
+        z = apply({"params": params}, tokens, mask, cond, speaker, drop)
         with torch.no_grad():
             tcond = twin.condition(t_(low), t_(hub), t_(words))
             tz = twin(t_(tokens), t_(mask), tcond, t_(speaker), t_(drop)).numpy()
@@ -212,7 +214,7 @@ def check_mmag(seed: int) -> list[Result]:
             res.append(_compare("fusion block (HGAT)", cond, tcond.numpy(), TOL_COMPOSITE))
             n = 30
             x, t = rng.normal(size=(n, 12)).astype(np.float32), rng.integers(0, 1000, size=n)
-            out = model.apply({"params": params}, x, t.astype(np.int32), np.asarray(z).reshape(n, -1), method=MMAG.denoise)
+            out = apply({"params": params}, x, t.astype(np.int32), np.asarray(z).reshape(n, -1), method=MMAG.denoise)
             with torch.no_grad():
                 tout = twin.denoise(t_(x), t_(t), torch.from_numpy(tz.reshape(n, -1))).numpy()
             res.append(_compare("MMAG diffusion head on the transformer's z", out, tout, TOL_COMPOSITE))
@@ -275,7 +277,7 @@ def check_hubert(seed: int) -> list[Result]:
         x = np.random.default_rng(seed).normal(size=(2, 6000)).astype(np.float32)
         with torch.no_grad():
             ref = np.stack([h.numpy() for h in model(torch.from_numpy(x), output_hidden_states=True).hidden_states])
-        ours = np.stack(HubertModel(cfg).apply({"params": hubert_params(model.state_dict(), cfg)}, x))
+        ours = np.stack(jax.jit(HubertModel(cfg).apply)({"params": hubert_params(model.state_dict(), cfg)}, x))
         res.append(_compare(f"HuBERT hidden states ({name}) vs transformers", ours, ref, TOL_COMPOSITE))
     return res
 
@@ -359,7 +361,7 @@ def check_train(seed: int) -> list[Result]:
     batches = [{**{p: rng.normal(size=(4, 16, PART_DIMS[p])).astype(np.float32) for p in vcfg.parts},
                 "clap_audio": rng.normal(size=(4, 12)).astype(np.float32), "clap_text": rng.normal(size=(4, 12)).astype(np.float32)}
                for _ in range(TRAIN_STEPS)]
-    params = jax.jit(vtask.init_params)(jax.random.key(seed), batches[0])
+    params = _randomise(jax.eval_shape(vtask.init_params, jax.random.key(seed), batches[0]), seed)
     twin = _load(tvae.MTAVAE(vcfg), params).train()
     state, step = _jax_trainer(lambda p, f, b, k: vtask.loss_with_noise(p, b, b["noise"]), params, optim)
     trainer, losses = _TorchTrainer(twin, optim), []

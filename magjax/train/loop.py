@@ -84,10 +84,10 @@ def train(task: Task, optim: OptimConfig, tcfg: TrainConfig, cache: FeatureCache
     sample = next(batches())  # a probe iterator: shapes for init, the real one stays at its start
     base_key = jax.random.key(tcfg.seed)
     init_key = jax.random.fold_in(base_key, 2**31 - 1)
-    create = jax.jit(lambda p: TrainState.create(p, tx), out_shardings=repl)
-    # what a checkpoint restores into, from shapes alone: a finished or resumed run compiles no init
-    target = jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=repl),
-                          jax.eval_shape(lambda k, b: TrainState.create(task.init_params(k, b), tx), init_key, sample))
+    # init and the optimiser state in one program; a run restored from a checkpoint compiles neither
+    init_state = jax.jit(lambda k, b: TrainState.create(task.init_params(k, b), tx), out_shardings=repl)
+    # what a checkpoint restores into, from shapes alone (the trace is the one init_state then runs)
+    target = jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=repl), jax.eval_shape(init_state, init_key, sample))
 
     ckpt = Checkpoints(os.path.join(workdir, "checkpoints"), keep=tcfg.keep)
     source = "scratch"
@@ -110,10 +110,10 @@ def train(task: Task, optim: OptimConfig, tcfg: TrainConfig, cache: FeatureCache
     elif init_from:
         other = find_checkpoints(init_from)
         loaded, _ = restore_from(other)
-        state = create(loaded.params)
+        state = jax.jit(lambda p: TrainState.create(p, tx), out_shardings=repl)(loaded.params)
         source = f"init-from {init_from}"
     else:
-        state = create(jax.jit(task.init_params, out_shardings=repl)(init_key, sample))
+        state = init_state(init_key, sample)
     log.info("starting from %s", source)
 
     step_fn = jax.jit(make_step(task.loss, tx, optim.ema_decay), in_shardings=(repl, repl, data, repl),

@@ -33,6 +33,8 @@ from magjax.models.motion_vae import MTAVAE
 from magjax.train.configs import MMAGTrainConfig
 from magjax.train.vae_task import MTAVAETask
 
+NORM_KEYS = ("latent_shift", "latent_scale", "feature_shift", "feature_scale")
+
 
 class MMAGTask:
     name = "mmag"
@@ -46,11 +48,13 @@ class MMAGTask:
         ``make_fusion``: builds the audio-text block from ``cfg.fusion`` (default HGAT; see ``MMAG``)."""
         self.cfg, self.tcfg, self.vae = cfg, tcfg, vae
         self.model = MMAG(cfg, make_fusion)
-        self.frozen = {"vae": vae_params}
         self.latent_scale = _per_dim(latent_scale, cfg.token_dim, "latent_scale")
         self.latent_shift = _per_dim(latent_shift, cfg.token_dim, "latent_shift")
         self.feature_shift = _per_dim(feature_shift, cfg.fusion.low_dim, "feature_shift")
         self.feature_scale = _per_dim(feature_scale, cfg.fusion.low_dim, "feature_scale")
+        # the frozen inputs of the train step: arguments, not constants of the compiled program, so that runs
+        # of one configuration on other data (other VAE weights, other feature statistics) share one program
+        self.frozen = {"vae": vae_params, "norm": {k: getattr(self, k) for k in NORM_KEYS}}
         self.word_vectors = word_vectors
         self.diffusion = Diffusion.create(tcfg.diffusion_steps, tcfg.schedule, learn_sigma=cfg.diffloss.learn_sigma)
         f = cfg.fusion
@@ -58,26 +62,33 @@ class MMAGTask:
             (("word_ids",) if f.text else ())
 
     # ------------------------------------------------------------------------------ inputs
-    def latents(self, vae_params, batch):
+    def latents(self, vae_params, batch, norm=None):
         """[B, L, parts * Z] normalised latent means of the frozen encoders (``to_tokens``)."""
         parts = {p: batch[p] for p in self.vae.cfg.parts}
         e = self.vae.model.apply({"params": vae_params}, parts, method=MTAVAE.encode)
-        return self.to_tokens(jax.lax.stop_gradient(e.reshape(e.shape[0], e.shape[1], -1)))
+        return self.to_tokens(jax.lax.stop_gradient(e.reshape(e.shape[0], e.shape[1], -1)), norm)
 
-    def to_tokens(self, latents):
-        """Encoder means [..., C] -> stage-2 tokens [..., C]: ``(latents - shift) * scale``."""
-        return (latents - self.latent_shift) * self.latent_scale
+    def _norm(self, norm):
+        return self.frozen["norm"] if norm is None else norm
 
-    def from_tokens(self, tokens):
+    def to_tokens(self, latents, norm=None):
+        """Encoder means [..., C] -> stage-2 tokens [..., C]: ``(latents - shift) * scale``. ``norm``: the
+        normalisation (``frozen["norm"]``, e.g. traced inside a jitted step); default this task's."""
+        n = self._norm(norm)
+        return (latents - n["latent_shift"]) * n["latent_scale"]
+
+    def from_tokens(self, tokens, norm=None):
         """Stage-2 tokens [..., C] -> decoder latents [..., C] (inverse of ``to_tokens``)."""
-        return tokens / self.latent_scale + self.latent_shift
+        n = self._norm(norm)
+        return tokens / n["latent_scale"] + n["latent_shift"]
 
-    def audio_text(self, batch):
+    def audio_text(self, batch, norm=None):
         """The fusion block's inputs from a batch (or a generation window): ``low`` [B, T, Fl] (MFCC and
         onset/amplitude, standardised by ``feature_shift`` / ``feature_scale``), HuBERT [B, T, Fh] or None,
         word ids [B, T] or None."""
+        n = self._norm(norm)
         low = jnp.concatenate([jnp.asarray(batch["mfcc"]), jnp.asarray(batch["onset_amp"])], axis=-1)
-        return (low - self.feature_shift) * self.feature_scale, batch.get("hubert"), batch.get("word_ids")
+        return (low - n["feature_shift"]) * n["feature_scale"], batch.get("hubert"), batch.get("word_ids")
 
     # ------------------------------------------------------------------------------ task API
     def example_batch(self) -> dict:
@@ -128,11 +139,11 @@ class MMAGTask:
     def loss_with_draws(self, params, frozen, batch, draws: dict):
         """The loss with the randomness given (``draws``, as ``self.draws`` makes it): what the torch
         reference is fed in the train-step parity check."""
-        x = self.latents(frozen["vae"], batch)
+        x = self.latents(frozen["vae"], batch, frozen["norm"])
         b, l, c = x.shape
         mask, drop, t, noise = draws["mask"], draws["drop"], draws["t"], draws["noise"]
         apply = lambda *a, **k: self.model.apply({"params": params}, *a, **k)
-        low, hubert, words = self.audio_text(batch)
+        low, hubert, words = self.audio_text(batch, frozen["norm"])
         if words is not None:
             words = jnp.where(draws["text_drop"][:, None], PAD, words)
         cond = apply(low, hubert, words, method=MMAG.condition)

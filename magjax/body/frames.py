@@ -1,0 +1,65 @@
+"""Per-frame functions over whole sequences with one compiled program for every length.
+
+A function whose frame t depends on frame t of its inputs only (forward kinematics, rotation conversions)
+runs here in fixed chunks of ``FRAME_CHUNK`` frames, the last one edge-padded, under ``jax.jit``: a corpus
+of sequences of a thousand different lengths compiles it once, where running it on each whole sequence
+compiles every operation again for each new length.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import jax
+import numpy as np
+
+from magjax.body.kinematics import BodyModel, forward_kinematics
+from magjax.geometry import axis_angle_to_rot6d, rot6d_to_axis_angle
+
+FRAME_CHUNK = 1024
+
+
+def map_frames(fn: Callable, *arrays, chunk: int = FRAME_CHUNK):
+    """``fn`` over [T, ...] arrays (same T) in chunks of ``chunk`` frames; its outputs (arrays or a pytree
+    of them, each [chunk, ...]) are joined and trimmed back to [T, ...] numpy arrays. ``fn`` must be per
+    frame and should be jitted (then every T shares one compiled shape)."""
+    arrays = [np.asarray(a) for a in arrays]
+    n = len(arrays[0])
+    if n == 0:
+        return jax.tree.map(np.asarray, fn(*arrays))
+    pieces = []
+    for a in range(0, n, chunk):
+        b = min(n, a + chunk)
+        padded = [np.pad(x[a:b], [(0, chunk - (b - a))] + [(0, 0)] * (x.ndim - 1), mode="edge") for x in arrays]
+        pieces.append(jax.tree.map(lambda y, k=b - a: np.asarray(y)[:k], fn(*padded)))
+    return jax.tree.map(lambda *ys: np.concatenate(ys), *pieces)
+
+
+@jax.jit
+def _fk(body, poses, betas, trans):
+    return forward_kinematics(body, poses, betas, trans=trans)
+
+
+def joint_positions(body: BodyModel, poses, betas=None, trans=None, *, chunk: int = FRAME_CHUNK) -> np.ndarray:
+    """Forward kinematics of a whole sequence: poses [T, 165] (betas [S'] for the sequence, trans [T, 3] or
+    None) -> joints [T, 55, 3], in chunks (see the module docstring)."""
+    poses = np.asarray(poses, np.float32)
+    betas = np.zeros(0, np.float32) if betas is None else np.asarray(betas, np.float32)
+    trans = np.zeros((len(poses), 3), np.float32) if trans is None else np.asarray(trans, np.float32)
+    return map_frames(lambda p, t: _fk(body, p, betas if betas.size else None, t), poses, trans, chunk=chunk)
+
+
+_to_rot6d = jax.jit(axis_angle_to_rot6d)
+_to_axis_angle = jax.jit(rot6d_to_axis_angle)
+
+
+def poses_to_rot6d(poses, *, chunk: int = FRAME_CHUNK) -> np.ndarray:
+    """[T, 165] axis-angle -> [T, 55, 6] rot6d (rows of R), in chunks."""
+    poses = np.asarray(poses, np.float32)
+    return map_frames(_to_rot6d, poses.reshape(len(poses), 55, 3), chunk=chunk)
+
+
+def rot6d_to_poses(rot6d, *, chunk: int = FRAME_CHUNK) -> np.ndarray:
+    """[T, 55, 6] rot6d -> [T, 165] axis-angle, in chunks."""
+    rot6d = np.asarray(rot6d, np.float32)
+    return map_frames(_to_axis_angle, rot6d, chunk=chunk).reshape(len(rot6d), 165)
