@@ -82,7 +82,7 @@ def test_gradients_finite_at_zero_and_pi(angle):
         lambda x: g.rot6d_to_axis_angle(g.axis_angle_to_rot6d(x)).sum(),
     ]
     for f in fns:
-        grad = jax.grad(f)(v)
+        grad = jax.jit(jax.grad(f))(v)  # as a train step runs it (one program, not every operation compiled eagerly)
         assert np.all(np.isfinite(grad)), grad
 
 

@@ -1,5 +1,8 @@
-"""magjax's Flax HuBERT against transformers' torch HubertModel, its converters and its feature backend."""
+"""magjax's Flax HuBERT against transformers' torch HubertModel, its converters and its feature backend.
 
+Forwards run jitted: one compiled program per input shape, where eager calls compile every operation."""
+
+import jax
 import numpy as np
 import pytest
 
@@ -41,16 +44,17 @@ def test_hidden_states_match_transformers(tmp_path, overrides):
     x = np.random.default_rng(0).normal(size=(2, 7000)).astype(np.float32)
     ref = _reference(model, x)
     params = hubert_params(read_state_dict(str(tmp_path)), cfg)
-    out = HubertModel(cfg).apply({"params": params}, x)
+    apply = jax.jit(HubertModel(cfg).apply)
+    out = apply({"params": params}, x)
     assert len(out) == len(ref) == 3 and out[0].shape == ref[0].shape == (2, cfg.n_frames(7000), 32)
     assert _max_err(out, ref) < 1e-4
     # running only the first layer gives the same first hidden states from a pruned params tree
-    out1 = HubertModel(cfg, 1).apply({"params": hubert_params(read_state_dict(str(tmp_path)), cfg, n_layers=1)}, x)
+    out1 = jax.jit(HubertModel(cfg, 1).apply)({"params": hubert_params(read_state_dict(str(tmp_path)), cfg, n_layers=1)}, x)
     assert len(out1) == 2 and _max_err(out1, ref[:2]) < 1e-4
     # rows zero-padded to one bucketed width with their lengths: the valid frames equal the unpadded forward
     padded = np.zeros((2, 9600), np.float32)
     padded[0, :7000], padded[1, :5200] = x[0], x[1, :5200]
-    outp = HubertModel(cfg).apply({"params": params}, padded, np.array([7000, 5200]))
+    outp = apply({"params": params}, padded, np.array([7000, 5200]))
     short = _reference(model, x[1:, :5200])
     n0, n1 = cfg.n_frames(7000), cfg.n_frames(5200)
     assert max(float(np.abs(np.asarray(o)[0, :n0] - r[0]).max()) for o, r in zip(outp, ref)) < 1e-4
@@ -58,7 +62,7 @@ def test_hidden_states_match_transformers(tmp_path, overrides):
     # a wrong weight changes the output (the comparison can fail)
     ff = params["encoder"]["layers_1"]["feed_forward"]["intermediate_dense"]
     ff["kernel"] = ff["kernel"] * 1.1
-    assert np.abs(np.asarray(HubertModel(cfg).apply({"params": params}, x)[2]) - ref[2]).max() > 1e-3
+    assert np.abs(np.asarray(apply({"params": params}, x)[2]) - ref[2]).max() > 1e-3
 
 
 def test_round_trip_to_torch_and_old_weight_norm_names(tmp_path):
@@ -77,7 +81,7 @@ def test_round_trip_to_torch_and_old_weight_norm_names(tmp_path):
     sd = {("hubert." + k).replace("parametrizations.weight.original0", "weight_g").replace("parametrizations.weight.original1", "weight_v"): v
           for k, v in model.state_dict().items()}
     torch.save(sd, tmp_path / "pytorch_model.bin")
-    out = HubertModel(cfg).apply({"params": hubert_params(read_state_dict(str(tmp_path / "pytorch_model.bin")), cfg)}, x)
+    out = jax.jit(HubertModel(cfg).apply)({"params": hubert_params(read_state_dict(str(tmp_path / "pytorch_model.bin")), cfg)}, x)
     assert _max_err(out, ref) < 1e-4
 
 
@@ -118,6 +122,6 @@ def test_base_size_random_weights_match_transformers():
     cfg = HubertConfig(**{f: getattr(tconf, f) for f in HubertConfig.__dataclass_fields__})
     x = np.random.default_rng(0).normal(size=(1, 16000)).astype(np.float32)
     ref = _reference(model, x)
-    out = HubertModel(cfg).apply({"params": hubert_params(model.state_dict(), cfg)}, x)
+    out = jax.jit(HubertModel(cfg).apply)({"params": hubert_params(model.state_dict(), cfg)}, x)
     assert len(out) == 13 and out[-1].shape == (1, 49, 768)
     assert _max_err(out, ref) < 1e-4
