@@ -91,19 +91,20 @@ def test_hidden_tokens_do_not_leak_into_the_condition():
     mask[:, 5:] = True
     low = rng.normal(size=(2, 12, 4)).astype(np.float32)
     model = MMAG(cfg)
-    params = model.init(jax.random.key(0), tokens, mask, low, None, None, np.zeros(2, np.int32), np.zeros(2, bool),
-                        method=MMAG.init_all)
-    cond = model.apply(params, low, None, None, method=MMAG.condition)
-    z = model.apply(params, tokens, mask, cond, np.asarray([0, 2]), np.zeros(2, bool))
+    params = jax.jit(model.init, static_argnames="method")(jax.random.key(0), tokens, mask, low, None, None, np.zeros(2, np.int32),
+                                                             np.zeros(2, bool), method=MMAG.init_all)
+    apply = jax.jit(model.apply, static_argnames="method")  # one program per method, not every op eagerly
+    cond = apply(params, low, None, None, method=MMAG.condition)
+    z = apply(params, tokens, mask, cond, np.asarray([0, 2]), np.zeros(2, bool))
     other = tokens.copy()
     other[:, 5:] = rng.normal(size=(2, 7, 6))  # change only hidden tokens
-    z2 = model.apply(params, other, mask, cond, np.asarray([0, 2]), np.zeros(2, bool))
+    z2 = apply(params, other, mask, cond, np.asarray([0, 2]), np.zeros(2, bool))
     np.testing.assert_allclose(np.asarray(z), np.asarray(z2), rtol=1e-5, atol=1e-6)
     visible = tokens.copy()
     visible[:, 0] += 1.0  # a visible token does change it
-    z3 = model.apply(params, visible, mask, cond, np.asarray([0, 2]), np.zeros(2, bool))
+    z3 = apply(params, visible, mask, cond, np.asarray([0, 2]), np.zeros(2, bool))
     assert np.abs(np.asarray(z3) - np.asarray(z)).max() > 1e-3
-    z4 = model.apply(params, tokens, mask, cond, np.asarray([1, 1]), np.zeros(2, bool))  # the speaker matters
+    z4 = apply(params, tokens, mask, cond, np.asarray([1, 1]), np.zeros(2, bool))  # the speaker matters
     assert np.abs(np.asarray(z4) - np.asarray(z)).max() > 1e-4
 
 

@@ -46,12 +46,12 @@ def test_emage_state_dict_converts_and_matches():
         ref = net.map2latent(torch.from_numpy(x)).numpy()
         rec = net(torch.from_numpy(x)).numpy()
     assert parity._compare("features", feats, ref, parity.TOL_COMPOSITE).ok
-    ours = FGDAutoencoder().apply({"params": f.params}, x)
+    ours = jax.jit(FGDAutoencoder().apply)({"params": f.params}, x)
     assert parity._compare("reconstruction", ours, rec, parity.TOL_COMPOSITE).ok
 
 
 def test_flax_params_load_into_the_twin_strictly():
-    params = FGDAutoencoder().init(jax.random.key(1), np.zeros((1, 32, 330), np.float32))["params"]
+    params = jax.jit(FGDAutoencoder().init)(jax.random.key(1), np.zeros((1, 32, 330), np.float32))["params"]
     net = VAESKConv()
     sd = {k: torch.from_numpy(v) for k, v in flax_to_torch(params).items()}
     fixed = {k: v for k, v in net.state_dict().items() if k.endswith(".mask") or k.endswith("common.0.weight")}
@@ -59,7 +59,7 @@ def test_flax_params_load_into_the_twin_strictly():
     x = np.random.default_rng(2).normal(size=(1, 32, 330)).astype(np.float32)
     with torch.no_grad():
         ref = net.map2latent(torch.from_numpy(x)).numpy()
-    ours = np.asarray(FGDAutoencoder().apply({"params": params}, x, method=FGDAutoencoder.encode))
+    ours = np.asarray(jax.jit(FGDAutoencoder().apply, static_argnames="method")({"params": params}, x, method=FGDAutoencoder.encode))
     assert parity._compare("features", ours, ref, parity.TOL_COMPOSITE).ok
     # the Flax init keeps weights outside the mask at zero, as EMAGE's reset_parameters does
     k = np.asarray(params["encoder"]["layers_0_0"]["residual_0"]["kernel"])
