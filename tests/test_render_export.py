@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from magjax.body import default_body_model, forward_kinematics
+from magjax.body import default_body_model
+from magjax.body.frames import joint_positions
 from magjax.body.skeleton import JOINT_NAMES
 from magjax.cli import main
 from magjax.data.beat2 import load_motion
@@ -25,7 +26,7 @@ def test_bvh_parses_back_to_the_same_joint_positions(tiny_corpus, tmp_path):
     assert bvh["names"][0] == "pelvis" and set(bvh["names"]) == set(JOINT_NAMES)
     pos = bvh_joint_positions(bvh)
     order = [bvh["names"].index(n) for n in JOINT_NAMES]
-    ref = np.asarray(forward_kinematics(default_body_model(), motion.poses, motion.betas, trans=motion.trans))
+    ref = joint_positions(default_body_model(), motion.poses, motion.betas, motion.trans)
     np.testing.assert_allclose(pos[:, order], ref, atol=1e-4)  # metres; the BVH is the same pose, frame by frame
 
 

@@ -4,7 +4,8 @@ import librosa
 import numpy as np
 import pytest
 
-from magjax.body import default_body_model, foot_contact, forward_kinematics
+from magjax.body import default_body_model, foot_contact
+from magjax.body.frames import joint_positions
 from magjax.data.beat2 import Beat2Corpus
 from magjax.data.configs import SyntheticConfig
 from magjax.data.synthetic import make_synthetic_corpus
@@ -63,7 +64,7 @@ def test_motion_is_valid_and_differs_by_speaker(tiny_corpus):
     for clip in ("1_alpha_0_1_1", "2_bravo_0_1_1"):
         m = corpus.load(clip, audio=False).motion
         assert np.all(np.isfinite(m.poses)) and np.abs(m.poses).max() < np.pi
-        j = np.asarray(forward_kinematics(body, m.poses, m.betas, trans=m.trans))
+        j = joint_positions(body, m.poses, m.betas, m.trans)
         assert j[:, 15, 1].min() > j[:, 0, 1].max()  # head stays above the pelvis: upright
         assert j[:, [20, 21], 1].max() < j[:, 15, 1].min()  # hands below the head
         speed = np.linalg.norm(np.diff(j[:, [20, 21]], axis=0), axis=-1).mean() * 30
@@ -89,13 +90,13 @@ def test_a_model_that_listens_beats_one_that_does_not(tmp_path):
     def data(split, spk):
         xs, ys = [], []
         for seq in corpus.sequences(split, speakers=[spk]):
-            j = np.asarray(forward_kinematics(body, seq.motion.poses, seq.motion.betas))
+            j = joint_positions(body, seq.motion.poses, seq.motion.betas)
             xs.append(_audio_features(seq))
             ys.append(j[:, [20, 21], 1] - j[:, [15], 1])
         return np.concatenate(xs), np.concatenate(ys)
 
     contact = np.concatenate([
-        np.asarray(foot_contact(forward_kinematics(body, s.motion.poses, s.motion.betas, trans=s.motion.trans)))
+        np.asarray(foot_contact(joint_positions(body, s.motion.poses, s.motion.betas, s.motion.trans)))
         for s in corpus.sequences(audio=False, text=False)
     ])
     assert 0.9 < contact.mean() < 1.0  # mostly standing, with the occasional step
@@ -118,7 +119,7 @@ def test_onsets_are_the_accents_and_the_motion_beats_on_them(tmp_path):
     make_synthetic_corpus(root, SyntheticConfig(speakers=2, minutes=2.0, clip_seconds=20.0, seed=1))
     corpus = Beat2Corpus(root)
     body = default_body_model()
-    fk = lambda m: np.asarray(forward_kinematics(body, m.poses, m.betas, trans=m.trans))
+    fk = lambda m: joint_positions(body, m.poses, m.betas, m.trans)
     seqs = list(corpus.sequences())
     joints = [fk(s.motion) for s in seqs]
     mean_vel = np.mean(np.concatenate([joint_speed(j) for j in joints]), axis=0)
