@@ -14,10 +14,11 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
 def test_reproduce_tables_quick(tmp_path):
-    """Table 1 and one Table 4 row end to end at smoke size (a few steps each); the table has every row."""
+    """Table 1 end to end at smoke size (two steps per training); the table has every row."""
     pytest.importorskip("transformers")  # the random CLAP behind the MTA-VAE row
-    res = subprocess.run([sys.executable, str(ROOT / "scripts" / "reproduce_tables.py"), "--out", str(tmp_path / "t"), "--quick",
-                          "--tables", "1", "--devices", "1"], capture_output=True, text=True, cwd=ROOT, env=single_device_env())
+    script = [sys.executable, str(ROOT / "scripts" / "reproduce_tables.py"), "--out", str(tmp_path / "t"), "--quick", "--tables", "1",
+              "--devices", "1", "--vae-steps", "2", "--mmag-steps", "2", "--evaluator-steps", "2"]  # compiles dominate: few steps
+    res = subprocess.run(script, capture_output=True, text=True, cwd=ROOT, env=single_device_env())
     assert res.returncode == 0, res.stderr[-3000:]
     text = (tmp_path / "t" / "tables.md").read_text()
     assert "| MAG (VAE) |" in text and "| MAG (MTA-VAE) |" in text and "| ground truth |" in text
@@ -25,8 +26,7 @@ def test_reproduce_tables_quick(tmp_path):
     data = json.loads((tmp_path / "t" / "tables.json").read_text())
     assert set(data) == {"mmag_mag_on_vae", "mmag_mag_on_mta_vae"}
     # re-running skips every finished step
-    res = subprocess.run([sys.executable, str(ROOT / "scripts" / "reproduce_tables.py"), "--out", str(tmp_path / "t"), "--quick",
-                          "--tables", "1", "--devices", "1"], capture_output=True, text=True, cwd=ROOT, env=single_device_env())
+    res = subprocess.run(script, capture_output=True, text=True, cwd=ROOT, env=single_device_env())
     assert res.returncode == 0 and "$ magjax train" not in res.stdout
 
 
