@@ -135,11 +135,13 @@ def test_awkward_valid_audio_and_a_batch_of_twenty(stage2, tiny_corpus, tmp_path
     _empty(folder / "empty.wav")
     assert len(os.listdir(folder)) == 20
     args = ["generate", "--checkpoint", str(stage2 / "mmag"), "--num-iter", "2", "--steps", "3", "--no-progress"]
-    # memory: the traced peak of a 20-file batch stays that of a 4-file batch (after a 1-file warm-up that compiles)
+    # memory: the traced peak of a 20-file batch stays that of a 4-file batch (after a warm-up on the three
+    # clip lengths, so that no compile runs under tracemalloc)
     small = tmp_path / "small"
     small.mkdir()
     (tmp_path / "warm").mkdir()
-    (tmp_path / "warm" / "clip.wav").write_bytes((folder / "clip_00.wav").read_bytes())
+    for k in range(3):
+        (tmp_path / "warm" / f"clip_{k}.wav").write_bytes((folder / f"clip_{k:02d}.wav").read_bytes())
     for name in ("silence.wav", "clipped.wav", "stereo.wav", "rate_48000.wav"):
         (small / name).write_bytes((folder / name).read_bytes())
     assert main(args + ["--audio", str(tmp_path / "warm"), "--out", str(tmp_path / "o_warm")]) == 0
