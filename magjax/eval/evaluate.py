@@ -85,14 +85,8 @@ def setting(name: str) -> EvalSetting:
 
 
 # ------------------------------------------------------------------------------------------ helpers
-def rot6d_of(poses: np.ndarray) -> np.ndarray:
-    """[T, 165] axis-angle -> [T, 55, 6] rot6d (rows of R)."""
-
-    return poses_to_rot6d(poses)
-
-
 def _fgd_input(poses, es: EvalSetting) -> np.ndarray:
-    r = rot6d_of(poses)
+    r = poses_to_rot6d(poses)
     if es.joints is not None:
         keep = np.zeros(55, bool)
         keep[list(es.joints)] = True
@@ -202,7 +196,7 @@ def _baselines(corpus, test, seed, samples: int = 1) -> list[Row]:
     test sequence's length, ``samples`` independent draws per sequence (as many as the method's samples, so
     both rows pool the same number of frames into FGD: its estimate's bias falls with the pool's size)."""
     train = [s.motion.poses for s in corpus.sequences("train", audio=False, text=False)]
-    r6 = np.concatenate([rot6d_of(p) for p in train])
+    r6 = np.concatenate([poses_to_rot6d(p) for p in train])
 
     mean_r6 = np.asarray(matrix_to_rot6d(rot6d_to_matrix(r6.mean(0))))  # Gram-Schmidt back onto SO(3)
     mean_pose = np.asarray(rot6d_to_axis_angle(mean_r6)).reshape(165)

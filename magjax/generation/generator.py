@@ -18,6 +18,7 @@ import numpy as np
 from tqdm import tqdm
 
 from magjax.body import default_body_model, motion_to_parts
+from magjax.body.frames import map_frames
 from magjax.body.parts import merge_parts, split_parts
 from magjax.conventions import FPS, SAMPLE_RATE
 from magjax.data.beat2 import Motion
@@ -242,13 +243,7 @@ def parts_to_poses(parts: dict) -> tuple[np.ndarray, np.ndarray]:
     """Decoded part vectors ``{part: [T, P]}`` -> (BEAT2 ``poses`` [T, 165] axis-angle, ``trans`` [T, 3]), in
     fixed chunks of ``POSE_CHUNK`` frames (the conversion is per frame, so padding the last chunk changes
     nothing) so that files of every length share one compiled function."""
-    n = len(next(iter(parts.values())))
-    poses, trans = np.empty((n, 165), np.float32), np.empty((n, 3), np.float32)
-    for a in range(0, n, POSE_CHUNK):
-        b = min(n, a + POSE_CHUNK)
-        chunk = {k: np.pad(v[a:b], ((0, POSE_CHUNK - (b - a)), (0, 0)), mode="edge") for k, v in parts.items()}
-        p, t = _parts_to_poses_chunk(chunk)
-        poses[a:b], trans[a:b] = np.asarray(p)[: b - a], np.asarray(t)[: b - a]
-    return poses, trans
+    keys = list(parts)
+    return map_frames(lambda *v: _parts_to_poses_chunk(dict(zip(keys, v))), *(parts[k] for k in keys), chunk=POSE_CHUNK)
 
 
