@@ -155,7 +155,7 @@ def _render(generated: str, root: str, out: str, quick: bool) -> dict:
 
 
 def _train_stage1(cache: str, workdir: str, quick: bool) -> dict:
-    steps = 40 if quick else 1500  # the tiny config's steps: past the hands VAE's reconstruction plateau
+    steps = 60 if quick else 1500  # the tiny config's steps: past the hands VAE's reconstruction plateau
     out = train_stage("vae", f"configs/mtavae_beat2.py:vae,tiny,steps={steps}", cache, workdir, overrides=NO_EVAL,
                       devices=DEVICES, progress=False)
     scores = os.path.join(workdir, "demo_reconstruction.json")  # the scores of this trained step, kept for re-runs

@@ -51,7 +51,7 @@ def main(argv=None) -> int:
     p.add_argument("--mmag-steps", type=int, help="override stage-2 steps")
     p.add_argument("--evaluator-steps", type=int, help="override evaluator steps")
     p.add_argument("--samples", type=int, default=1, help="samples per test sequence")
-    p.add_argument("--quick", action="store_true", help="smallest corpus and a few steps (a smoke run)")
+    p.add_argument("--quick", action="store_true", help="a smoke run at `magjax demo --quick`'s sizes: its corpus, steps and sampler")
     p.add_argument("--devices", type=int, help="devices to train on (default: all; the test suite's 8 fake CPU devices "
                    "share 2 cores, so it passes 1)")
     args = p.parse_args(argv)
@@ -66,7 +66,7 @@ def main(argv=None) -> int:
     if corpus is None:
         corpus = os.path.join(out, "corpus")
         if not os.path.exists(os.path.join(corpus, "train_test_split.csv")):
-            extra = ["--speakers", "2", "--minutes", "0.8", "--config.clip_seconds=12.0"] if args.quick else []
+            extra = ["--speakers", "2", "--minutes", "0.6", "--config.clip_seconds=12.0"] if args.quick else []
             _run(["make-data", "synthetic", "--out", corpus, *extra])
     clap = args.clap_model
     if clap is None:
@@ -91,9 +91,9 @@ def main(argv=None) -> int:
 
     common = ["--no-progress"] + (["--config.train.eval_every=0"] if args.quick else [])
     common += ["--devices", str(args.devices)] if args.devices else []
-    vae_steps = args.vae_steps or (30 if args.quick else None)
-    mmag_steps = args.mmag_steps or (30 if args.quick else None)
-    ev_steps = args.evaluator_steps or (20 if args.quick else None)
+    vae_steps = args.vae_steps or (60 if args.quick else None)
+    mmag_steps = args.mmag_steps or (60 if args.quick else None)
+    ev_steps = args.evaluator_steps or (30 if args.quick else None)
     evaluator = args.evaluator
     if evaluator is None:
         evaluator = os.path.join(out, "evaluator")
@@ -125,7 +125,7 @@ def main(argv=None) -> int:
         if not os.path.exists(target):
             ev = ["evaluate", "--checkpoint", work, "--data", cache, "--evaluator", evaluator, "--samples", str(args.samples), "--no-progress"]
             if args.quick:
-                ev += ["--num-iter", "2", "--steps", "5"]
+                ev += ["--num-iter", "4", "--steps", "10"]
             _run(ev)
         with open(target) as fh:
             reports[name] = json.load(fh)

@@ -3,6 +3,8 @@
 - 8 fake CPU devices, for the sharding tests;
 - a persistent compilation cache in a fresh directory per run, so a program that several tests (or a
   test's subprocesses) build again is compiled once. It starts empty: no result depends on an earlier run.
+  XLA's cache key holds the client's device topology, so a child process shares entries only while it
+  keeps the 8 devices: run children with this environment as it is.
 """
 
 import atexit

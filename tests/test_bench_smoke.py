@@ -6,7 +6,6 @@ import subprocess
 import sys
 
 import pytest
-from subprocess_env import single_device_env
 
 pytestmark = pytest.mark.slow  # each runs a script end to end at smoke size (compiles dominate)
 
@@ -14,11 +13,11 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
 def test_reproduce_tables_quick(tmp_path):
-    """Table 1 end to end at smoke size (two steps per training); the table has every row."""
+    """Table 1 end to end at smoke size (--quick: the demo's tiny corpus and steps); the table has every row."""
     pytest.importorskip("transformers")  # the random CLAP behind the MTA-VAE row
     script = [sys.executable, str(ROOT / "scripts" / "reproduce_tables.py"), "--out", str(tmp_path / "t"), "--quick", "--tables", "1",
-              "--devices", "1", "--vae-steps", "2", "--mmag-steps", "2", "--evaluator-steps", "2"]  # compiles dominate: few steps
-    res = subprocess.run(script, capture_output=True, text=True, cwd=ROOT, env=single_device_env())
+              "--devices", "1"]
+    res = subprocess.run(script, capture_output=True, text=True, cwd=ROOT)
     assert res.returncode == 0, res.stderr[-3000:]
     text = (tmp_path / "t" / "tables.md").read_text()
     assert "| MAG (VAE) |" in text and "| MAG (MTA-VAE) |" in text and "| ground truth |" in text
@@ -26,14 +25,14 @@ def test_reproduce_tables_quick(tmp_path):
     data = json.loads((tmp_path / "t" / "tables.json").read_text())
     assert set(data) == {"mmag_mag_on_vae", "mmag_mag_on_mta_vae"}
     # re-running skips every finished step
-    res = subprocess.run(script, capture_output=True, text=True, cwd=ROOT, env=single_device_env())
+    res = subprocess.run(script, capture_output=True, text=True, cwd=ROOT)
     assert res.returncode == 0 and "$ magjax train" not in res.stdout
 
 
 def _bench(tmp_path, *args):
     out = tmp_path / "bench.json"
     res = subprocess.run([sys.executable, str(ROOT / "scripts" / "bench.py"), *args, "--quick", "--json", str(out)],
-                         capture_output=True, text=True, cwd=ROOT, env=single_device_env())
+                         capture_output=True, text=True, cwd=ROOT)
     assert res.returncode == 0, res.stderr[-3000:]
     return json.loads(out.read_text())["rows"]
 
@@ -74,7 +73,7 @@ def test_context_probe_quick(stage2, tiny_corpus, tmp_path):
     out = tmp_path / "probe.json"
     res = subprocess.run([sys.executable, str(ROOT / "scripts" / "context_probe.py"), "--run", str(stage2 / "mmag"), "--data",
                           str(tiny_corpus), "--windows", "2", "6", "--epochs", "3", "--json", str(out)],
-                         capture_output=True, text=True, cwd=ROOT, env=single_device_env())
+                         capture_output=True, text=True, cwd=ROOT)
     assert res.returncode == 0, res.stderr[-3000:]
     rows = json.loads(out.read_text())["rows"]
     assert [r["window"] for r in rows] == [2, 6]
@@ -89,11 +88,10 @@ def test_held_out_bc_quick(stage2, tiny_corpus, tmp_path):
     script = [sys.executable, str(ROOT / "scripts" / "held_out_bc.py"), "--run", str(stage2 / "mmag")]
     out = tmp_path / "gaps.json"
     res = subprocess.run([*script, "--data", str(tiny_corpus), "--minutes", "0.8", "--out", str(tmp_path / "more"), "--json", str(out)],
-                         capture_output=True, text=True, cwd=ROOT, env=single_device_env())
+                         capture_output=True, text=True, cwd=ROOT)
     assert res.returncode == 0, res.stderr[-3000:]
     gaps = json.loads(out.read_text())["gaps"]
     assert len(gaps) == 2 * 3 and all(-1 < g < 1 for g in gaps)  # 2 speakers x 4 clips, 1 each trained on
     assert "6 held-out sequences: BC gap" in res.stdout
-    res = subprocess.run([*script, "--data", str(tmp_path), "--out", str(tmp_path / "x")], capture_output=True, text=True, cwd=ROOT,
-                         env=single_device_env())
+    res = subprocess.run([*script, "--data", str(tmp_path), "--out", str(tmp_path / "x")], capture_output=True, text=True, cwd=ROOT)
     assert res.returncode == 2 and "not a synthetic corpus" in res.stderr and res.stderr.count("\n") == 1

@@ -4,7 +4,6 @@ import subprocess
 import sys
 
 import pytest
-from subprocess_env import single_device_env
 
 from magjax.cli import main
 
@@ -49,12 +48,11 @@ def test_a_config_given_to_the_wrong_command_is_one_line(argv, expected, tmp_pat
 @pytest.mark.slow
 def test_demo_runs_end_to_end(tmp_path):
     """README command 1's job at tiny size (``magjax demo --quick``: the same eight steps as the full demo, a
-    2 x 3-clip corpus, 40 + 60 training steps): every artifact is written and a second run reuses them. The
+    2 x 3-clip corpus, 60 + 60 training steps): every artifact is written and a second run reuses them. The
     full demo's quality claims need its 1500 + 800 steps: scripts/check_demo.py checks them (BENCHMARKS.md)."""
     out = tmp_path / "demo"
-    # a child process, as README command 1 runs it (without the suite's 8 fake devices)
-    demo = lambda: subprocess.run([sys.executable, "-m", "magjax", "demo", "--quick", "--out", str(out)], capture_output=True,
-                                  text=True, env=single_device_env())
+    # a child process, as README command 1 runs it
+    demo = lambda: subprocess.run([sys.executable, "-m", "magjax", "demo", "--quick", "--out", str(out)], capture_output=True, text=True)
     res = demo()
     assert res.returncode == 0, res.stderr[-3000:]
     first = res.stdout
@@ -64,7 +62,7 @@ def test_demo_runs_end_to_end(tmp_path):
     assert report["part_roundtrip_max_error_deg"] < 1e-3
     assert report["batch_shapes"]["upper"] == [8, 32, 78]
     stage1 = report["stage1"]
-    assert stage1["steps"] == 40 and stage1["test_angle_deg"] < stage1["untrained_angle_deg"]
+    assert stage1["steps"] == 60 and stage1["test_angle_deg"] < stage1["untrained_angle_deg"]
     from magjax.data.beat2 import load_motion
 
     outputs = report["stage2"]["outputs"]

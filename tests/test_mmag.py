@@ -221,8 +221,8 @@ def test_evaluator_trains_and_evaluate_prints_the_table(stage2, tmp_path, capsys
     import json
 
     common = ["--no-progress", "--config.train.eval_every=0", "--config.train.log_every=5", "--devices", "1"]
-    assert main(["train", "evaluator", "--config", "configs/fgd_evaluator.py:tiny", "--data", str(stage2 / "cache"),
-                 "--workdir", str(tmp_path / "fgd"), "--config.train.steps=40", "--config.optim.total_steps=40", *common]) == 0
+    assert main(["train", "evaluator", "--config", "configs/fgd_evaluator.py:tiny,steps=30", "--data", str(stage2 / "cache"),
+                 "--workdir", str(tmp_path / "fgd"), *common]) == 0  # the demo's evaluator: one compile serves both
     rows = read_metrics(str(tmp_path / "fgd" / "metrics.jsonl"))
     assert rows[-1]["rec_l1"] < 0.8 * rows[0]["rec_l1"]
     capsys.readouterr()

@@ -22,6 +22,12 @@ from magjax.data.cache import FeatureCache
 from magjax.errors import DataError
 
 
+# grain's defaults (16 threads, 500 elements ahead) suit remote files of small records; here an element is a
+# whole batch cut from a local memmap in a few milliseconds, so one thread a few batches ahead keeps a
+# step fed, and sixteen would take the cores (and the GIL) from the step and its compiles.
+READ_OPTIONS = grain.ReadOptions(num_threads=1, prefetch_buffer_size=4)
+
+
 class WindowSource:
     """Random access to the windows of one split: ``source[i]`` -> dict of arrays for window i."""
 
@@ -97,7 +103,7 @@ def train_batches(
         ds = ds.shuffle(seed=seed)
     ds = ds.repeat(num_epochs).batch(global_batch_size, drop_remainder=drop_remainder)
     ds = ds.map(lambda rows: source.read(np.asarray(rows)[p * local : (p + 1) * local]))
-    return iter(ds.to_iter_dataset())
+    return iter(ds.to_iter_dataset(READ_OPTIONS))
 
 
 def sequences(cache: FeatureCache | str, split: str, fields: Sequence[str]) -> Iterator[tuple[dict, dict[str, np.ndarray]]]:
