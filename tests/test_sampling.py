@@ -41,8 +41,8 @@ def tiny():
     seed = rng.normal(size=(b, 16, 4)).astype(np.float32)
     spk = np.asarray([0, 1], np.int32)
     init = lambda k: task.model.init(k, seed, np.zeros((b, 16), bool), low, None, None, spk, np.zeros(b, bool), method=MMAG.init_all)
-    params = jax.jit(init)(jax.random.key(0))["params"]
-    params = jax.tree.map(lambda p: p + 0.1 * jax.random.normal(jax.random.key(1), p.shape), params)  # non-zero gates
+    noisy = lambda k: jax.tree.map(lambda p: p + 0.1 * jax.random.normal(jax.random.key(1), p.shape), init(k)["params"])  # non-zero gates
+    params = jax.jit(noisy)(jax.random.key(0))  # one program, not a random draw compiled per leaf shape
     return task, params, low, spk, seed
 
 
