@@ -35,7 +35,6 @@ from magjax.generation.generator import Generator
 from magjax.generation.sampling import SamplerConfig
 from magjax.geometry import axis_angle_to_matrix, axis_angle_to_rot6d, geodesic_distance, rot6d_to_matrix
 from magjax.render import render, still
-from magjax.train.loop import jit_run_once
 from magjax.train.runs import train_stage
 from magjax.train.vae_task import reconstruction_report
 
@@ -166,7 +165,7 @@ def _train_stage1(cache: str, workdir: str, quick: bool) -> dict:
         if kept.get("steps") == out.step:
             return {**kept, "reused": True}
     fc = FeatureCache(cache)
-    untrained = jit_run_once(out.task.init_params)(jax.random.key(0), {p: fc.array("train", p)[None, :32] for p in out.task.cfg.parts})
+    untrained = jax.jit(out.task.init_params)(jax.random.key(0), {p: fc.array("train", p)[None, :32] for p in out.task.cfg.parts})
     result = {"workdir": workdir, "steps": out.step,
               "test_angle_deg": reconstruction_report(out.task, out.params, fc)["angle_deg"],
               "untrained_angle_deg": reconstruction_report(out.task, untrained, fc)["angle_deg"]}

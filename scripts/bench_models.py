@@ -17,7 +17,6 @@ from magjax.body.parts import PART_DIMS
 from magjax.config import load_config, to_dataclass
 from magjax.models.configs import FusionConfig, LossWeights, MMAGConfig, MTAVAEConfig
 from magjax.train.configs import MMAGTrainConfig, OptimConfig
-from magjax.train.loop import jit_run_once
 from magjax.train.mmag_task import MMAGTask
 from magjax.train.vae_task import MTAVAETask
 
@@ -36,7 +35,7 @@ def stage1(size: str, seed: int = 0):
     """(MTA-VAE task with both alignments, random params, optim config)."""
     c = load_config(f"configs/mtavae_beat2.py:mta_vae{_variant(size)}")
     task = MTAVAETask(to_dataclass(MTAVAEConfig, c.model), to_dataclass(LossWeights, c.loss))
-    params = jit_run_once(task.init_params)(jax.random.key(seed), vae_batch(task, 1, 16))
+    params = jax.jit(task.init_params)(jax.random.key(seed), vae_batch(task, 1, 16))
     return task, params, to_dataclass(OptimConfig, c.optim)
 
 
@@ -58,7 +57,7 @@ def stage2(size: str, vae_task: MTAVAETask, vae_params, seed: int = 0, use_huber
     mcfg = dataclasses.replace(to_dataclass(MMAGConfig, c.model), token_dim=len(vae_task.cfg.parts) * vae_task.cfg.vae.code_dim,
                                length=window // vae_task.cfg.vae.stride, num_speakers=f["speakers"], fusion=fusion)
     task = MMAGTask(mcfg, to_dataclass(MMAGTrainConfig, c.stage2), vae_task, vae_params, latent_scale=1.0)
-    params = jit_run_once(task.init_params)(jax.random.key(seed + 1), mmag_batch(task, 1))
+    params = jax.jit(task.init_params)(jax.random.key(seed + 1), mmag_batch(task, 1))
     return task, params, to_dataclass(OptimConfig, c.optim)
 
 

@@ -53,14 +53,6 @@ class Task(Protocol):
     def loss(self, params, frozen, batch, key) -> tuple[jax.Array, dict]: ...
 
 
-def jit_run_once(fn, **jit_kwargs):
-    """``jax.jit`` for a program that runs once per run (init): on CPU without XLA's LLVM optimisation, which
-    costs compile time such a program never earns back (the tiny 3-part VAE's init compiles in 6 s instead of
-    10 s; its params agree with the optimised program's to 1 ulp)."""
-    cpu = jax.default_backend() == "cpu"
-    return jax.jit(fn, compiler_options={"xla_backend_optimization_level": 0} if cpu else None, **jit_kwargs)
-
-
 def _stop_signals():
     flag = {"stop": None}
 
@@ -91,7 +83,7 @@ def train(task: Task, optim: OptimConfig, tcfg: TrainConfig, cache: FeatureCache
     base_key = jax.random.key(tcfg.seed)
     init_key = jax.random.fold_in(base_key, 2**31 - 1)
     # init and the optimiser state in one program; a run restored from a checkpoint compiles neither
-    init_state = jit_run_once(lambda k, b: TrainState.create(task.init_params(k, b), tx), out_shardings=repl)
+    init_state = jax.jit(lambda k, b: TrainState.create(task.init_params(k, b), tx), out_shardings=repl)
     # what a checkpoint restores into, from shapes alone (the trace is the one init_state then runs)
     target = jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=repl), jax.eval_shape(init_state, init_key, sample))
 
@@ -116,7 +108,7 @@ def train(task: Task, optim: OptimConfig, tcfg: TrainConfig, cache: FeatureCache
     elif init_from:
         other = find_checkpoints(init_from)
         loaded, _ = restore_from(other)
-        state = jit_run_once(lambda p: TrainState.create(p, tx), out_shardings=repl)(loaded.params)
+        state = jax.jit(lambda p: TrainState.create(p, tx), out_shardings=repl)(loaded.params)
         source = f"init-from {init_from}"
     else:
         state = init_state(init_key, sample)
