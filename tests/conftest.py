@@ -5,6 +5,11 @@
   test's subprocesses) build again is compiled once. It starts empty: no result depends on an earlier run.
   XLA's cache key holds the client's device topology, so a child process shares entries only while it
   keeps the 8 devices: run children with this environment as it is.
+
+The suite runs on pytest-xdist workers, one per core up to four (``addopts`` in pyproject.toml; ``-n0``
+runs it in this process). They share the compilation cache. ``pytest_collection_modifyitems`` keeps what
+shares an expensive fixture on one worker (xdist groups: every user of ``stage2``; each module with a
+module-scoped fixture) and hands the slow tests out first, so the two cores finish together.
 """
 
 import atexit
@@ -29,6 +34,18 @@ from magjax.data.configs import SyntheticConfig
 from magjax.data.synthetic import make_synthetic_corpus
 
 TINY = SyntheticConfig(speakers=2, minutes=0.6, clip_seconds=12.0)
+
+
+def pytest_collection_modifyitems(config, items):
+    if not os.environ.get("PYTEST_XDIST_WORKER"):
+        return
+    for item in items:
+        defs = item._fixtureinfo.name2fixturedefs
+        if "stage2" in item.fixturenames:
+            item.add_marker(pytest.mark.xdist_group("stage2"))
+        elif any(d[-1].scope == "module" for name, d in defs.items() if name in item.fixturenames):
+            item.add_marker(pytest.mark.xdist_group(item.module.__name__))
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)  # stable: the slow ones first
 
 
 @pytest.fixture(scope="session")

@@ -211,6 +211,7 @@ def test_per_frame_functions_in_chunks_equal_the_whole_sequence():
     rng = np.random.default_rng(0)
     betas = rng.normal(0, 1, 300).astype(np.float32)
     whole_rot6d, whole_poses = jax.jit(axis_angle_to_rot6d), jax.jit(rot6d_to_axis_angle)
+    frames._fk.clear_cache()  # count only this test's compiles (another test on this worker may have run it)
     for n in (1, 13):  # 13 = 8 + 5: the last chunk is edge-padded
         poses = rng.normal(0, 0.5, (n, 165)).astype(np.float32)
         trans = rng.normal(0, 1, (n, 3)).astype(np.float32)
