@@ -48,6 +48,13 @@ def _corpus(out: str, cfg: SyntheticConfig) -> tuple[str, bool]:
     return root, False
 
 
+# ``--quick``'s sizes, which scripts/reproduce_tables.py --quick and the test suite's runs share: a train step
+# compiles with its run's step count (the learning-rate schedule), so equal counts share compiled programs.
+QUICK_CORPUS = SyntheticConfig(speakers=2, minutes=0.6, clip_seconds=12.0)  # 2 speakers x 3 clips of 12 s
+QUICK_PREPARE = PrepareConfig(window=32, stride=16, n_mfcc=13)  # configs/prepare.py:tiny
+QUICK_STEPS = {"vae": 60, "mmag": 60, "evaluator": 30}
+QUICK_SAMPLER = SamplerConfig(num_iter=4, diffusion_steps="10")
+
 NO_EVAL = ("--config.train.eval_every=0",)  # the demo's runs skip validation passes
 DEVICES = 1  # the demo's tiny models train on one device: the same numbers on any machine, and on a CPU
 #             forced to show several (XLA's fake host devices share the same cores) no slower
@@ -56,7 +63,7 @@ DEVICES = 1  # the demo's tiny models train on one device: the same numbers on a
 def run_demo(out: str = "demo_out", quick: bool = False) -> dict:
     """Run the demo; returns the report it also writes to ``<out>/report.json``."""
     t0 = time.perf_counter()
-    cfg = SyntheticConfig(speakers=2, minutes=0.6, clip_seconds=12.0) if quick else SyntheticConfig()
+    cfg = QUICK_CORPUS if quick else SyntheticConfig()
     os.makedirs(out, exist_ok=True)
     root, reused = _corpus(out, cfg)
     print(f"[1/8] synthetic corpus (not BEAT2): {root} ({'reused' if reused else 'written'})")
@@ -92,7 +99,7 @@ def run_demo(out: str = "demo_out", quick: bool = False) -> dict:
         f"{report['part_roundtrip_max_error_deg']:.1e} deg, feet in contact {100 * report['foot_contact_fraction']:.0f}% of frames"
     )
     cache = os.path.join(out, "cache")
-    pcfg = PrepareConfig(window=32, stride=16, n_mfcc=13) if quick else PrepareConfig()
+    pcfg = QUICK_PREPARE if quick else PrepareConfig()
     t1 = time.perf_counter()
     manifest = prepare(Beat2DataConfig(root=root), pcfg, cache, progress=False)
     fields = ("upper", "hands", "lower", "mfcc", "onset_amp", "word_ids")
@@ -125,13 +132,13 @@ def run_demo(out: str = "demo_out", quick: bool = False) -> dict:
 def _evaluate(cache: str, runs: str, quick: bool) -> dict:
 
     ev = os.path.join(runs, "fgd_evaluator")
-    steps = 30 if quick else 300
+    steps = QUICK_STEPS["evaluator"] if quick else 300
     if not os.path.isdir(os.path.join(ev, "checkpoints")):
         train_stage("evaluator", f"configs/fgd_evaluator.py:tiny,steps={steps}", cache, ev, overrides=NO_EVAL, devices=DEVICES,
                     progress=False)
     target = os.path.join(runs, "mmag", "evaluation", "evaluation.json")
     if not os.path.exists(target):
-        sampler = SamplerConfig(num_iter=4, diffusion_steps="10") if quick else SamplerConfig()
+        sampler = QUICK_SAMPLER if quick else SamplerConfig()
         write_report(evaluate(os.path.join(runs, "mmag"), cache, evaluator=ev, sampler=sampler, controls=True),
                      os.path.dirname(target))
     with open(target) as fh:
@@ -155,7 +162,7 @@ def _render(generated: str, root: str, out: str, quick: bool) -> dict:
 
 
 def _train_stage1(cache: str, workdir: str, quick: bool) -> dict:
-    steps = 60 if quick else 1500  # the tiny config's steps: past the hands VAE's reconstruction plateau
+    steps = QUICK_STEPS["vae"] if quick else 1500  # the tiny config's steps: past the hands VAE's reconstruction plateau
     out = train_stage("vae", f"configs/mtavae_beat2.py:vae,tiny,steps={steps}", cache, workdir, overrides=NO_EVAL,
                       devices=DEVICES, progress=False)
     scores = os.path.join(workdir, "demo_reconstruction.json")  # the scores of this trained step, kept for re-runs
@@ -175,7 +182,7 @@ def _train_stage1(cache: str, workdir: str, quick: bool) -> dict:
 
 
 def _train_and_generate(root: str, cache: str, runs: str, out_dir: str, quick: bool) -> dict:
-    steps = 60 if quick else 800  # from ~800 steps the tiny model follows the audio
+    steps = QUICK_STEPS["mmag"] if quick else 800  # from ~800 steps the tiny model follows the audio
     workdir = os.path.join(runs, "mmag")
     out = train_stage("mmag", f"configs/mag_beat2.py:mag,tiny,steps={steps}", cache, workdir, overrides=NO_EVAL,
                       vae=os.path.join(runs, "vae"), devices=DEVICES, progress=False)
@@ -185,7 +192,7 @@ def _train_and_generate(root: str, cache: str, runs: str, out_dir: str, quick: b
     if out.source != "scratch" and all(map(os.path.exists, outputs)) and os.path.exists(stamp) and open(stamp).read() == str(out.step):
         return {"workdir": workdir, "steps": out.step, "outputs": outputs, "generate_seconds": 0.0, "reused": True}
     gen = Generator.load(workdir)
-    sampler = SamplerConfig(num_iter=4, diffusion_steps="10") if quick else SamplerConfig()
+    sampler = QUICK_SAMPLER if quick else SamplerConfig()
     os.makedirs(out_dir, exist_ok=True)
     t0 = time.perf_counter()
     for clip, path in zip(corpus.ids("test"), outputs):

@@ -38,6 +38,8 @@ import sys
 import tempfile
 import time
 
+TINY_BATCH = 8  # the tiny models' train batch (--quick, and the parallel section, always tiny): the sections share one MMAG step
+
 
 def _commit() -> str:
     try:
@@ -236,18 +238,27 @@ def gemm_ceiling(n: int = 2048) -> float:
     return 2 * n**3 / min(t_jax, t_np) / 1e9
 
 
+def _jit_step(task, tx, optim):
+    """magjax's train step as the train loop runs it on one device (jit, the state donated)."""
+    import jax
+
+    from magjax.train.state import make_step
+
+    return jax.jit(make_step(task.loss, tx, optim.ema_decay), donate_argnums=(0,))
+
+
 def _jax_step(task, params, optim, batch, frozen, repeats: int):
     """(compile s, step s, model FLOPs per step from XLA's cost analysis) of magjax's jitted train step."""
     import jax
 
     from magjax.train.optim import make_optimizer
-    from magjax.train.state import TrainState, make_step
+    from magjax.train.state import TrainState
 
     tx = make_optimizer(optim)
     state = jax.jit(lambda p: TrainState.create(p, tx))(params)
     key = jax.random.key(0)
     t0 = time.perf_counter()
-    compiled = jax.jit(make_step(task.loss, tx, optim.ema_decay), donate_argnums=(0,)).lower(state, frozen, batch, key).compile()
+    compiled = _jit_step(task, tx, optim).lower(state, frozen, batch, key).compile()
     compile_s = time.perf_counter() - t0
     cost = compiled.cost_analysis()
     cost = cost[0] if isinstance(cost, (list, tuple)) else cost
@@ -283,7 +294,7 @@ def bench_train(quick: bool) -> list[dict]:
     import bench_models
 
     size = "tiny" if quick else "paper"
-    batch_size = 4 if quick else 8
+    batch_size = TINY_BATCH if quick else 8
     repeats = 2 if quick else 5
     ceiling = gemm_ceiling(512 if quick else 2048)
     rows = [{"benchmark": "fp32 GEMM ceiling (best of jnp / numpy matmul)", "size": "512^3" if quick else "2048^3",
@@ -326,7 +337,7 @@ def bench_train_scaling(quick: bool) -> list[dict]:
     size = "tiny" if quick else "paper"
     # (batch, window frames); --quick: the train section's shape (under a persistent compilation cache, as in the
     # test suite, the two sections then share the compiled steps)
-    grid = [(4, bench_models.WINDOW)] if quick else [(1, 64), (4, 64), (16, 64), (4, 32), (4, 128)]
+    grid = [(TINY_BATCH, bench_models.WINDOW)] if quick else [(1, 64), (4, 64), (16, 64), (4, 32), (4, 128)]
     rows = []
     vtask, vparams, voptim = bench_models.stage1(size)
     for w in sorted({w for _, w in grid}):
@@ -406,20 +417,24 @@ def bench_parallel(quick: bool) -> list[dict]:
     size = "tiny"
     vtask, vparams, _ = bench_models.stage1(size)
     task, params, optim = bench_models.stage2(size, vtask, vparams)
-    batch = bench_models.mmag_batch(task, 8)
+    batch = bench_models.mmag_batch(task, TINY_BATCH)
     tx = make_optimizer(optim)
     rows, finals = [], {}
     steps = 3
     for n_dev in (1, 8):
         if jax.device_count() < n_dev:
             raise SystemExit(f"parallel needs {n_dev} devices; run it as its own process (bench.py sets the XLA flag)")
-        mesh = make_mesh(n_dev)
-        repl, data = replicated(mesh), batch_sharded(mesh)
-        state = jax.jit(lambda p: TrainState.create(p, tx), out_shardings=repl)(params)
-        frozen = jax.device_put(task.frozen, repl)
-        step = jax.jit(make_step(task.loss, tx, optim.ema_decay), in_shardings=(repl, repl, data, repl), out_shardings=(repl, repl))
-        b = jax.device_put(batch, data)
-        key = jax.device_put(jax.random.key(0), repl)
+        if n_dev == 1:  # the train section's program (its --quick batch is this one)
+            state, frozen, b, key = jax.jit(lambda p: TrainState.create(p, tx))(params), task.frozen, batch, jax.random.key(0)
+            step = _jit_step(task, tx, optim)
+        else:
+            mesh = make_mesh(n_dev)
+            repl, data = replicated(mesh), batch_sharded(mesh)
+            state = jax.jit(lambda p: TrainState.create(p, tx), out_shardings=repl)(params)
+            frozen = jax.device_put(task.frozen, repl)
+            step = jax.jit(make_step(task.loss, tx, optim.ema_decay), in_shardings=(repl, repl, data, repl), out_shardings=(repl, repl))
+            b = jax.device_put(batch, data)
+            key = jax.device_put(jax.random.key(0), repl)
         t0 = time.perf_counter()
         compiled = step.lower(state, frozen, b, key).compile()
         compile_s = time.perf_counter() - t0
@@ -430,7 +445,7 @@ def bench_parallel(quick: bool) -> list[dict]:
             losses.append(float(m["loss"]))
             times.append(time.perf_counter() - t0)
         finals[n_dev] = (jax.tree.map(np.asarray, state.params), losses)
-        rows.append({"benchmark": f"MMAG train step, data-parallel on {n_dev} device(s)", "size": f"{size}, global batch 8",
+        rows.append({"benchmark": f"MMAG train step, data-parallel on {n_dev} device(s)", "size": f"{size}, global batch {TINY_BATCH}",
                      "value": round(1e3 * float(np.median(times[1:])), 1), "unit": "ms/step", "compile_s": round(compile_s, 1),
                      "devices": str(jax.devices()[0].platform)})
     diff = max(float(np.max(np.abs(a - b))) for a, b in zip(jax.tree.leaves(finals[1][0]), jax.tree.leaves(finals[8][0])))

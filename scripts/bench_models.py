@@ -3,7 +3,8 @@
 ``size`` is ``"paper"`` (configs/mtavae_beat2.py:mta_vae and configs/mag_beat2.py:mag: VAE width 256,
 MMAG width 512 with 6 + 6 blocks, head 1024 x 3, HuBERT-base features, fastText 300-d words) or
 ``"tiny"`` (the ``,tiny`` variants). Timings do not depend on the weights' values; a benchmark builds
-these instead of training so that its figures need no data.
+these instead of training so that its figures need no data, and fills them from numpy (``random_params``)
+so that it compiles no init program.
 """
 
 from __future__ import annotations
@@ -31,11 +32,18 @@ def _variant(size: str) -> str:
     return ",tiny" if size == "tiny" else ""
 
 
+def random_params(init, batch: dict, seed: int, scale: float = 0.05):
+    """Params shaped as ``init(key, batch)`` makes them (``jax.eval_shape``: nothing compiles), each entry
+    drawn from N(0, scale^2) by numpy."""
+    rng = np.random.default_rng(seed)
+    return jax.tree.map(lambda s: (scale * rng.normal(size=s.shape)).astype(s.dtype), jax.eval_shape(init, jax.random.key(seed), batch))
+
+
 def stage1(size: str, seed: int = 0):
     """(MTA-VAE task with both alignments, random params, optim config)."""
     c = load_config(f"configs/mtavae_beat2.py:mta_vae{_variant(size)}")
     task = MTAVAETask(to_dataclass(MTAVAEConfig, c.model), to_dataclass(LossWeights, c.loss))
-    params = jax.jit(task.init_params)(jax.random.key(seed), vae_batch(task, 1, 16))
+    params = random_params(task.init_params, vae_batch(task, 1, 16), seed)
     return task, params, to_dataclass(OptimConfig, c.optim)
 
 
@@ -57,7 +65,7 @@ def stage2(size: str, vae_task: MTAVAETask, vae_params, seed: int = 0, use_huber
     mcfg = dataclasses.replace(to_dataclass(MMAGConfig, c.model), token_dim=len(vae_task.cfg.parts) * vae_task.cfg.vae.code_dim,
                                length=window // vae_task.cfg.vae.stride, num_speakers=f["speakers"], fusion=fusion)
     task = MMAGTask(mcfg, to_dataclass(MMAGTrainConfig, c.stage2), vae_task, vae_params, latent_scale=1.0)
-    params = jax.jit(task.init_params)(jax.random.key(seed + 1), mmag_batch(task, 1))
+    params = random_params(task.init_params, mmag_batch(task, 1), seed + 1)
     return task, params, to_dataclass(OptimConfig, c.optim)
 
 

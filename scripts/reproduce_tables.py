@@ -55,6 +55,8 @@ def main(argv=None) -> int:
     p.add_argument("--devices", type=int, help="devices to train on (default: all; the test suite's 8 fake CPU devices "
                    "share 2 cores, so it passes 1)")
     args = p.parse_args(argv)
+    from magjax.demo import QUICK_CORPUS, QUICK_SAMPLER, QUICK_STEPS
+
     tables = {int(t) for t in args.tables.split(",") if t}
     if not tables <= {1, 3, 4}:
         raise SystemExit(f"--tables takes 1, 3 and 4, got {args.tables}")
@@ -66,7 +68,8 @@ def main(argv=None) -> int:
     if corpus is None:
         corpus = os.path.join(out, "corpus")
         if not os.path.exists(os.path.join(corpus, "train_test_split.csv")):
-            extra = ["--speakers", "2", "--minutes", "0.6", "--config.clip_seconds=12.0"] if args.quick else []
+            q = QUICK_CORPUS
+            extra = ["--speakers", str(q.speakers), "--minutes", str(q.minutes), f"--config.clip_seconds={q.clip_seconds}"] if args.quick else []
             _run(["make-data", "synthetic", "--out", corpus, *extra])
     clap = args.clap_model
     if clap is None:
@@ -91,9 +94,9 @@ def main(argv=None) -> int:
 
     common = ["--no-progress"] + (["--config.train.eval_every=0"] if args.quick else [])
     common += ["--devices", str(args.devices)] if args.devices else []
-    vae_steps = args.vae_steps or (60 if args.quick else None)
-    mmag_steps = args.mmag_steps or (60 if args.quick else None)
-    ev_steps = args.evaluator_steps or (30 if args.quick else None)
+    vae_steps = args.vae_steps or (QUICK_STEPS["vae"] if args.quick else None)
+    mmag_steps = args.mmag_steps or (QUICK_STEPS["mmag"] if args.quick else None)
+    ev_steps = args.evaluator_steps or (QUICK_STEPS["evaluator"] if args.quick else None)
     evaluator = args.evaluator
     if evaluator is None:
         evaluator = os.path.join(out, "evaluator")
@@ -125,7 +128,7 @@ def main(argv=None) -> int:
         if not os.path.exists(target):
             ev = ["evaluate", "--checkpoint", work, "--data", cache, "--evaluator", evaluator, "--samples", str(args.samples), "--no-progress"]
             if args.quick:
-                ev += ["--num-iter", "4", "--steps", "10"]
+                ev += ["--num-iter", str(QUICK_SAMPLER.num_iter), "--steps", QUICK_SAMPLER.diffusion_steps]
             _run(ev)
         with open(target) as fh:
             reports[name] = json.load(fh)

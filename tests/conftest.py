@@ -13,6 +13,7 @@ module-scoped fixture) and hands the slow tests out first, so the two cores fini
 """
 
 import atexit
+import dataclasses
 import os
 import shutil
 import tempfile
@@ -30,11 +31,6 @@ import pathlib  # noqa: E402
 
 import pytest  # noqa: E402
 
-from magjax.data.configs import SyntheticConfig
-from magjax.data.synthetic import make_synthetic_corpus
-
-TINY = SyntheticConfig(speakers=2, minutes=0.6, clip_seconds=12.0)
-
 
 def pytest_collection_modifyitems(config, items):
     if not os.environ.get("PYTEST_XDIST_WORKER"):
@@ -50,9 +46,12 @@ def pytest_collection_modifyitems(config, items):
 
 @pytest.fixture(scope="session")
 def tiny_corpus(tmp_path_factory) -> pathlib.Path:
-    """The tiny synthetic corpus (2 speakers x 3 clips of 12 s), made once per session. Read-only."""
+    """The tiny synthetic corpus (``magjax demo --quick``'s: 2 speakers x 3 clips of 12 s), made once per session. Read-only."""
+    from magjax.data.synthetic import make_synthetic_corpus
+    from magjax.demo import QUICK_CORPUS
+
     root = tmp_path_factory.mktemp("tiny_corpus")
-    make_synthetic_corpus(root, TINY)
+    make_synthetic_corpus(root, QUICK_CORPUS)
     return root
 
 
@@ -60,11 +59,12 @@ def tiny_corpus(tmp_path_factory) -> pathlib.Path:
 def tiny_cache(tiny_corpus, tmp_path_factory) -> pathlib.Path:
     """``magjax prepare``'s default features of the tiny corpus (window 32, stride 16, 13 MFCCs), made once
     per session. Read-only: a test that changes a cache copies it first."""
-    from magjax.data.configs import Beat2DataConfig, PrepareConfig
+    from magjax.data.configs import Beat2DataConfig
     from magjax.data.prepare import prepare
+    from magjax.demo import QUICK_PREPARE
 
     out = tmp_path_factory.mktemp("tiny_cache") / "cache"
-    prepare(Beat2DataConfig(root=str(tiny_corpus)), PrepareConfig(window=32, stride=16, n_mfcc=13), str(out), progress=False)
+    prepare(Beat2DataConfig(root=str(tiny_corpus)), QUICK_PREPARE, str(out), progress=False)
     return out
 
 
@@ -80,8 +80,9 @@ def stage2(tiny_corpus, tmp_path_factory):
     """Tiny MTA-VAE + MMAG with the full HGAT (MFCC + HuBERT + text), HuBERT a random tiny transformers
     checkpoint; the features come from magjax's Flax HuBERT (the default backend)."""
     from magjax.cli import main
-    from magjax.data.configs import Beat2DataConfig, PrepareConfig
+    from magjax.data.configs import Beat2DataConfig
     from magjax.data.prepare import prepare
+    from magjax.demo import QUICK_PREPARE, QUICK_STEPS
 
     tmp = tmp_path_factory.mktemp("stage2")
     cache = tmp / "cache"
@@ -92,11 +93,11 @@ def stage2(tiny_corpus, tmp_path_factory):
 
         features += ("hubert",)
         hubert = dict(hubert_model=str(make_random_hubert(tmp / "hubert")))
-    prepare(Beat2DataConfig(root=str(tiny_corpus)), PrepareConfig(features=features, window=32, stride=16, n_mfcc=13, **hubert),
+    prepare(Beat2DataConfig(root=str(tiny_corpus)), dataclasses.replace(QUICK_PREPARE, features=features, **hubert),
             str(cache), progress=False)
     common = ["--no-progress", "--config.train.eval_every=0", "--config.train.log_every=5", "--devices", "1"]
     assert main(["train", "vae", "--config", "configs/mtavae_beat2.py:vae,tiny", "--data", str(cache), "--workdir", str(tmp / "vae"),
-                 "--config.train.steps=60", "--config.optim.total_steps=60", *common]) == 0
+                 f"--config.train.steps={QUICK_STEPS['vae']}", f"--config.optim.total_steps={QUICK_STEPS['vae']}", *common]) == 0
     assert main(["train", "mmag", "--config", "configs/mag_beat2.py:mag,tiny", "--data", str(cache), "--vae", str(tmp / "vae"),
                  "--workdir", str(tmp / "mmag"), "--config.train.steps=80", "--config.optim.total_steps=80", *common,
                  f"--config.use_hubert={bool(hubert)}"]) == 0

@@ -150,3 +150,10 @@ def test_shipped_configs_resolve_from_any_directory(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     for command, (path, _) in COMMAND_CONFIGS.items():
         assert load_config(path, command=command)
+
+
+def test_prepare_tiny_is_the_quick_demos_cache():
+    """``reproduce_tables.py --quick`` prepares with configs/prepare.py:tiny, the demo with QUICK_PREPARE: one cache."""
+    from magjax.demo import QUICK_PREPARE
+
+    assert to_dataclass(PrepareConfig, load_config("configs/prepare.py:tiny").prepare) == QUICK_PREPARE
