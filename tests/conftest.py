@@ -9,7 +9,8 @@
 The suite runs on pytest-xdist workers, one per core up to four (``addopts`` in pyproject.toml; ``-n0``
 runs it in this process). They share the compilation cache. ``pytest_collection_modifyitems`` keeps what
 shares an expensive fixture on one worker (xdist groups: every user of ``stage2``; each module with a
-module-scoped fixture) and hands the slow tests out first, so the two cores finish together.
+module-scoped fixture) and hands the slow tests out first, so the two cores finish together. Every test
+that uses ``stage2`` (a trained tiny run, ~90 s to build) counts as slow.
 """
 
 import atexit
@@ -32,7 +33,11 @@ import pathlib  # noqa: E402
 import pytest  # noqa: E402
 
 
+@pytest.hookimpl(tryfirst=True)  # before ``-m`` deselects
 def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if "stage2" in item.fixturenames:
+            item.add_marker(pytest.mark.slow)  # the trained tiny run the fixture builds takes ~90 s
     if not os.environ.get("PYTEST_XDIST_WORKER"):
         return
     for item in items:

@@ -83,6 +83,7 @@ def test_variant_needs_its_features(tiny_corpus, tmp_path, capsys):
     assert FeatureCache(tmp_path / "c").features["upper"]["shape"] == [78]
 
 
+@pytest.mark.slow
 def test_cli_continues_a_run_and_writes_tensorboard(tiny_corpus, tmp_path, capsys):
     pytest.importorskip("tensorboardX")
     import subprocess
