@@ -1,6 +1,9 @@
 """Shared fixtures, and how the suite runs JAX (set before jax is imported; subprocesses inherit it):
 
 - 8 fake CPU devices, for the sharding tests;
+- XLA:CPU code generated for AVX2 at most (``--xla_cpu_max_isa=AVX2``): on an AVX-512 host LLVM compiles
+  a tiny train step and its init ~20% faster, and the suite's programs are tiny, so compiling them is most
+  of its time. Test children that change the device count keep this flag (tests/dist_worker.py);
 - a persistent compilation cache in a fresh directory per run, so a program that several tests (or a
   test's subprocesses) build again is compiled once. It starts empty: no result depends on an earlier run.
   XLA's cache key holds the client's device topology, so a child process shares entries only while it
@@ -19,7 +22,7 @@ import os
 import shutil
 import tempfile
 
-os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=8")
+os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=8 --xla_cpu_max_isa=AVX2")
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     _cache_dir = tempfile.mkdtemp(prefix="magjax-tests-xla-cache-")

@@ -3,7 +3,8 @@
 import os
 import sys
 
-os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=1"
+_flags = [f for f in os.environ.get("XLA_FLAGS", "").split() if not f.startswith("--xla_force_host_platform_device_count")]
+os.environ["XLA_FLAGS"] = " ".join(_flags + ["--xla_force_host_platform_device_count=1"])  # the suite's codegen, one device
 os.environ["JAX_PLATFORMS"] = "cpu"
 
 from magjax.train.sharding import initialize_distributed  # noqa: E402
