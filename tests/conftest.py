@@ -7,7 +7,8 @@
 - a persistent compilation cache in a fresh directory per run, so a program that several tests (or a
   test's subprocesses) build again is compiled once. It starts empty: no result depends on an earlier run.
   XLA's cache key holds the client's device topology, so a child process shares entries only while it
-  keeps the 8 devices: run children with this environment as it is.
+  keeps the 8 devices: run children with this environment as it is;
+- on an xdist worker, numba's cache (librosa) in a directory of that worker's own.
 
 The suite runs on pytest-xdist workers, one per core up to four (``addopts`` in pyproject.toml; ``-n0``
 runs it in this process). They share the compilation cache. ``pytest_collection_modifyitems`` keeps what
@@ -29,6 +30,13 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     atexit.register(shutil.rmtree, _cache_dir, ignore_errors=True)
     os.environ.update(JAX_COMPILATION_CACHE_DIR=_cache_dir, JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
                       JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
+
+if os.environ.get("PYTEST_XDIST_WORKER") and "NUMBA_CACHE_DIR" not in os.environ:
+    # librosa's numba functions cache their machine code beside their sources; two workers compiling and
+    # loading the same cache entries at once can crash one of them (a segfault in a cached gufunc)
+    _numba_dir = tempfile.mkdtemp(prefix=f"magjax-tests-numba-{os.environ['PYTEST_XDIST_WORKER']}-")
+    atexit.register(shutil.rmtree, _numba_dir, ignore_errors=True)
+    os.environ["NUMBA_CACHE_DIR"] = _numba_dir
 
 import importlib.util  # noqa: E402
 import pathlib  # noqa: E402
