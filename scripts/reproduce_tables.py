@@ -51,6 +51,10 @@ def main(argv=None) -> int:
     p.add_argument("--mmag-steps", type=int, help="override stage-2 steps")
     p.add_argument("--evaluator-steps", type=int, help="override evaluator steps")
     p.add_argument("--samples", type=int, default=1, help="samples per test sequence")
+    p.add_argument("--protocol", choices=("emage", "full"), default="emage",
+                   help="stage-2 evaluation protocol (magjax evaluate --protocol): emage, the published tables' (default), or full")
+    p.add_argument("--setting", choices=("beat2", "beat2-new"), default="beat2",
+                   help="metric recipe (magjax evaluate --setting): beat2, EMAGE's original code (default), or beat2-new")
     p.add_argument("--quick", action="store_true", help="a smoke run at `magjax demo --quick`'s sizes: its corpus, steps and sampler")
     p.add_argument("--devices", type=int, help="devices to train on (default: all; the test suite's 8 fake CPU devices "
                    "share 2 cores, so it passes 1)")
@@ -126,7 +130,8 @@ def main(argv=None) -> int:
     for name, work in dict(evaluations).items():
         target = os.path.join(work, "evaluation", "evaluation.json")
         if not os.path.exists(target):
-            ev = ["evaluate", "--checkpoint", work, "--data", cache, "--evaluator", evaluator, "--samples", str(args.samples), "--no-progress"]
+            ev = ["evaluate", "--checkpoint", work, "--data", cache, "--evaluator", evaluator, "--samples", str(args.samples),
+                  "--protocol", args.protocol, "--setting", args.setting, "--no-progress"]
             if args.quick:
                 ev += ["--num-iter", str(QUICK_SAMPLER.num_iter), "--steps", QUICK_SAMPLER.diffusion_steps]
             _run(ev)
@@ -161,12 +166,24 @@ def _finished(workdir: str) -> bool:
     return int(meta.get("step", -1)) >= int(conf.get("train", {}).get("steps", 1 << 30))
 
 
+def _recipe_line(reports: dict) -> str:
+    """Which metric recipe and protocols the reports used (read from the reports themselves)."""
+    if not reports:
+        return ""
+    settings = sorted({r["setting"]["name"] for r in reports.values()})
+    protocols = sorted({r.get("protocol", "full") for r in reports.values() if r["kind"] == "mmag"})
+    return (f"Metric recipe: {', '.join(settings)}. Stage-2 protocol: {', '.join(protocols) or 'none evaluated'} "
+            "(emage: EMAGE's test loop, 60 * rounds + 4 frames per sequence; full: every frame). Stage 1 scores every frame.")
+
+
 def format_tables(reports: dict, tables: set, *, synthetic: bool, random_clap: bool, own_evaluator: bool, scale: str) -> str:
     method = lambda rep: rep["rows"][0]
-    gt = next(iter(reports.values()))["rows"][-1] if reports else None
+    stage2 = next((r for r in reports.values() if r["kind"] == "mmag"), None)
+    gt = (stage2 or next(iter(reports.values())))["rows"][-1] if reports else None
     lines = [f"Scale: {scale}. Data: {'the synthetic corpus (not BEAT2)' if synthetic else 'the given corpus'}. "
              f"FGD evaluator: {'magjax-trained (EMAGE architecture; not comparable with published FGD)' if own_evaluator else 'as given'}.",
              "Published-table scale: FGD x10, BC x10." + (" Alignment targets: a random-weight tiny CLAP (pipeline check only)." if random_clap else ""),
+             _recipe_line(reports),
              ""]
     row = lambda name, r, rec="": f"| {name} | {max(r['fgd'], 0) * 10:.3f} | {r['bc'] * 10:.3f} | {r['diversity']:.3f} |{rec}"
     if 1 in tables:

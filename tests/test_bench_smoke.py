@@ -22,6 +22,7 @@ def test_reproduce_tables_quick(tmp_path):
     text = (tmp_path / "t" / "tables.md").read_text()
     assert "| MAG (VAE) |" in text and "| MAG (MTA-VAE) |" in text and "| ground truth |" in text
     assert "synthetic corpus (not BEAT2)" in text and "random-weight tiny CLAP" in text
+    assert "Metric recipe: beat2. Stage-2 protocol: emage" in text
     data = json.loads((tmp_path / "t" / "tables.json").read_text())
     assert set(data) == {"mmag_mag_on_vae", "mmag_mag_on_mta_vae"}
     # re-running skips every finished step

@@ -73,6 +73,48 @@ def test_bc_is_one_when_motion_beats_sit_on_the_onsets_and_falls_with_offset():
     assert M.dataset_beat_consistency([bc, shifted], [600, 1200]) == pytest.approx((bc * 480 + shifted * 1080) / 1560)
 
 
+@pytest.mark.parametrize("tail, heard", [(0.3, [17.6]), (0.5, [17.6, 18.4]), (3.0, [17.6, 18.4, 19.0, 19.6])])
+def test_bc_audio_window_ends_where_emage_ends_it(tail, heard):
+    """EMAGE's original rule: onsets from 2 s in up to min(motion end, file end - 2 s). A wav 0.3 s or 0.5 s
+    longer than its 20-s motion loses its onsets after 18.3 s or 18.5 s; one 3 s longer loses none."""
+    sr, fps, seconds = 16000, 30, 20
+    clicks = [5.0, 17.6, 18.4, 19.0, 19.6]
+    audio = _clicks(clicks, seconds + tail)
+    n = seconds * fps
+    y = M.audio_window(audio, n_frames=n)
+    assert len(y) == min(int(sr / fps * n), len(audio) - 32000) - 32000  # the written rule, in samples
+    detected = M.audio_beats(audio, n_frames=n) + 2.0
+    found = [t for t in clicks if np.min(np.abs(detected - t)) < 0.08]
+    assert found == [5.0] + heard
+    # the file's length can be given apart from the audio passed in (as the motion's own audio, say)
+    part = audio[: int(sr / fps * n)]
+    np.testing.assert_array_equal(M.audio_beats(part, n_frames=n, file_samples=len(audio)), M.audio_beats(audio, n_frames=n))
+    if tail > 2.0:  # nothing trimmed at the end: the motion's end rules
+        np.testing.assert_array_equal(y, audio[32000 : int(sr / fps * n)])
+    # the newer tools end at (T - 60) / 30 s whatever the file's length
+    assert len(M.audio_window(audio, n_frames=n, end="margin")) == int((n - 60) / fps * sr) - 32000
+    mean_vel = np.ones(55)
+    joints = _joints_with_minima(n, [int(round(t * fps)) for t in clicks])
+    whole = M.beat_consistency(joints, audio, mean_velocity=mean_vel, emage_offset=False)
+    assert whole == pytest.approx(M.beat_consistency(joints, part, mean_velocity=mean_vel, emage_offset=False,
+                                                     file_samples=len(audio)))
+    with pytest.raises(ValueError, match="unknown BC audio end"):
+        M.audio_window(audio, n_frames=n, end="motion")
+
+
+def test_emage_audio_reading_round_trips_through_22050_hz(tmp_path):
+    import soundfile
+
+    sr = 16000
+    t = np.arange(3 * sr) / sr
+    y = (0.3 * np.sin(2 * np.pi * 440 * t)).astype(np.float32)
+    soundfile.write(tmp_path / "a.wav", y, sr)
+    z = M.load_audio_like_emage(str(tmp_path / "a.wav"))
+    assert z.dtype == np.float32 and abs(len(z) - len(y)) <= 1  # back at 16 kHz
+    assert not np.array_equal(z[: len(y)], y)  # resampled twice, not the stored samples
+    assert np.max(np.abs(z[100 : len(y) - 100] - y[100 : len(y) - 100])) < 0.01  # a band-limited tone survives
+
+
 def test_emage_threshold_index_quirk_is_selectable():
     n = 600
     joints = _joints_with_minima(n, [200, 400])
@@ -134,6 +176,35 @@ def test_show_setting_keeps_upper_body_and_hands():
     assert np.allclose(x[:, lower], identity) and not np.allclose(x[:, list(es.joints)], identity)
     with pytest.raises(DataError, match="unknown evaluation setting"):
         setting("talkshow2")
+
+
+def test_emage_protocol_scores_what_emages_test_loop_generates():
+    from magjax.errors import DataError
+    from magjax.eval.evaluate import scored_frames
+
+    # a BEAT2-like file: 1905 frames (63.5 s) with 64.1 s of audio -> 63 whole seconds = 1890 frames, cut
+    # to a multiple of 8 (1888), (1888 - 4) // 60 = 31 windows -> 31 * 60 + 4 = 1864 frames scored
+    assert scored_frames(1905, int(64.1 * 16000), protocol="emage") == 1864
+    assert scored_frames(1905, int(64.1 * 16000), protocol="full") == 1905
+    # the audio can be the shorter one: 50.9 s of audio -> 1500 frames -> 1496 -> 24 windows -> 1444
+    assert scored_frames(1905, int(50.9 * 16000), protocol="emage") == 1444
+    # the model's own window: L = 32, 4 seed frames -> hop 28; 360 frames -> (360 - 4) // 28 = 12 -> 340
+    assert scored_frames(360, 360 * 16000 // 30, protocol="emage", length=32, n_seed=4) == 340
+    assert scored_frames(60, 60 * 16000 // 30, protocol="emage") == 0  # shorter than one window
+    with pytest.raises(DataError, match="unknown protocol"):
+        scored_frames(100, 100, protocol="paper")
+
+
+def test_bc_recipes_by_name():
+    from magjax.errors import DataError
+    from magjax.eval.evaluate import setting
+
+    old, new = setting("beat2"), setting("beat2-new")
+    assert (old.threshold, old.bc_audio_end, old.bc_audio, old.fk_zero_root) == (0.3, "file", "emage", False)
+    assert (new.threshold, new.bc_audio_end, new.bc_audio, new.fk_zero_root) == (0.1, "margin", "stored", True)
+    assert setting("beat2", bc_audio="stored").bc_audio == "stored"
+    with pytest.raises(DataError, match="unknown BC audio reading"):
+        setting("beat2", bc_audio="22k")
 
 
 def test_random_window_baseline_draws_real_windows_as_many_times_as_the_method_samples(tiny_corpus):

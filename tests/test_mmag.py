@@ -241,10 +241,27 @@ def test_evaluator_trains_and_evaluate_prints_the_table(stage2, tmp_path, capsys
     assert still["bc"] == 0.0 and still["diversity"] == 0.0  # no motion: no beats, no spread
     assert all(0.0 <= r["bc"] <= 1.0 for r in report["rows"]) and report["rows"][0]["diversity"] > 0
     assert report["evaluator"].startswith("magjax evaluator") and (out / "evaluation.png").stat().st_size > 10_000
+    # EMAGE's protocol by default: the scored frames are what its test loop generates, the ground truth cut to them
+    from magjax.eval.evaluate import scored_frames
+
+    assert report["protocol"] == "emage" and report["window"]["first_window_seed"] == "ground truth"
+    L, s = report["window"]["length"], report["window"]["seed_frames"]
+    assert report["frames"] == [scored_frames(t, t * 16000 // 30, protocol="emage", length=L, n_seed=s)
+                                for t in report["frames_in_files"]]
+    assert all(f < t for f, t in zip(report["frames"], report["frames_in_files"]))
+    assert "protocol emage" in printed and report["setting"]["bc_audio"] == "emage"
+    assert set(report["timing"]) == {"generation_s", "scoring_s"}
+    assert main(["evaluate", "--checkpoint", str(stage2 / "mmag"), "--data", str(stage2 / "cache"), "--evaluator", str(tmp_path / "fgd"),
+                 "--protocol", "full", "--setting", "beat2-new", "--num-iter", "2", "--steps", "3", "--out", str(tmp_path / "full"),
+                 "--no-progress"]) == 0
+    full = json.loads((tmp_path / "full" / "evaluation.json").read_text())
+    assert full["protocol"] == "full" and full["frames"] == full["frames_in_files"] and full["setting"]["threshold"] == 0.1
+    assert full["window"]["first_window_seed"] == "rest pose" and "protocol full" in capsys.readouterr().out
     # a stage-1 checkpoint reports reconstruction (Rec) too
     assert main(["evaluate", "--checkpoint", str(stage2 / "vae"), "--data", str(stage2 / "cache"), "--evaluator", str(tmp_path / "fgd"),
                  "--out", str(tmp_path / "eval1"), "--no-progress"]) == 0
     assert "Rec (rot6d MSE)" in capsys.readouterr().out
+    assert json.loads((tmp_path / "eval1" / "evaluation.json").read_text())["protocol"] == "full"  # stage 1 scores every frame
     # wrong evaluator: named, one line
     assert main(["evaluate", "--checkpoint", str(stage2 / "mmag"), "--data", str(stage2 / "cache"), "--evaluator", str(stage2 / "mmag"),
                  "--no-progress"]) == 2

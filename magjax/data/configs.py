@@ -48,6 +48,9 @@ class SyntheticConfig:
       seed: everything is a function of the seed.
       sample_rate: audio rate (BEAT2: 16000).
       fps: motion rate (BEAT2: 30).
+      test_clip_seconds: when given, the first speaker's test split is clips of these lengths (BEAT2's is
+        15 files of 48-83 s) and its last regular clip trains instead.
+      audio_tail_seconds: audio past the end of each clip's motion (a BEAT2 wav runs about 0.5 s longer).
     """
 
     speakers: int = 4
@@ -56,8 +59,14 @@ class SyntheticConfig:
     seed: int = 0
     sample_rate: int = SAMPLE_RATE
     fps: int = FPS
+    test_clip_seconds: tuple = ()
+    audio_tail_seconds: float = 0.0
 
     def __post_init__(self):
+        object.__setattr__(self, "test_clip_seconds", tuple(float(x) for x in self.test_clip_seconds))
+        if any(x < 4 for x in self.test_clip_seconds) or self.audio_tail_seconds < 0:
+            raise MagjaxError(f"test clips must be at least 4 s and the audio tail >= 0, got {self.test_clip_seconds}, "
+                              f"{self.audio_tail_seconds}")
         if not 1 <= self.speakers <= len(SPEAKER_NAMES):
             raise MagjaxError(f"--speakers must be in 1..{len(SPEAKER_NAMES)}, got {self.speakers}")
         if self.clip_seconds < 4:

@@ -343,17 +343,25 @@ def make_synthetic_corpus(out: str | os.PathLike, cfg: SyntheticConfig = Synthet
     )
     # whole frames and whole audio samples per clip (T a multiple of 3 at 30 fps / 16 kHz)
     quantum = np.lcm(cfg.fps, cfg.sample_rate) // cfg.sample_rate if cfg.sample_rate % cfg.fps else 1
-    n_frames = int(cfg.clip_seconds * cfg.fps) // quantum * quantum
-    n_samples = n_frames * cfg.sample_rate // cfg.fps
+    frames_of = lambda seconds: int(seconds * cfg.fps) // quantum * quantum
+    tail = int(round(cfg.audio_tail_seconds * cfg.sample_rate))
     rows = []
     for si, spk in enumerate(speakers):
         style = _style(np.random.default_rng([cfg.seed, si]))
         n_clips = cfg.clips_per_speaker
+        clips = []  # (clip index, split, frames)
         for ci in range(n_clips):
-            clip_id = f"{spk.id}_{spk.name}_0_{ci + 1}_{ci + 1}"
             split = "test" if ci == n_clips - 1 else "val" if ci == n_clips - 2 else "train"
+            if si == 0 and cfg.test_clip_seconds and split == "test":
+                split = "train"
+            clips.append((ci, split, frames_of(cfg.clip_seconds)))
+        if si == 0:
+            clips += [(n_clips + k, "test", frames_of(sec)) for k, sec in enumerate(cfg.test_clip_seconds)]
+        for ci, split, n_frames in clips:
+            clip_id = f"{spk.id}_{spk.name}_0_{ci + 1}_{ci + 1}"
+            n_samples = n_frames * cfg.sample_rate // cfg.fps + tail
             rng = np.random.default_rng([cfg.seed, si, ci + 1])
-            syllables, words = _plan_speech(rng, style, n_frames / cfg.fps)
+            syllables, words = _plan_speech(rng, style, n_samples / cfg.sample_rate)
             audio = _synth_audio(rng, style, syllables, n_samples, cfg.sample_rate)
             poses, trans, expressions = _synth_motion(rng, style, syllables, n_frames, cfg.fps)
             beat2.save_motion(
@@ -361,10 +369,10 @@ def make_synthetic_corpus(out: str | os.PathLike, cfg: SyntheticConfig = Synthet
                 beat2.Motion(poses, trans, style.betas, expressions, cfg.fps),
             )
             write_audio(os.path.join(out, beat2.AUDIO_DIR, clip_id + ".wav"), audio, cfg.sample_rate)
-            write_word_intervals(os.path.join(out, beat2.TEXT_DIR, clip_id + ".TextGrid"), words, n_frames / cfg.fps)
-            rows.append((clip_id, split))
+            write_word_intervals(os.path.join(out, beat2.TEXT_DIR, clip_id + ".TextGrid"), words, n_samples / cfg.sample_rate)
+            rows.append((clip_id, split, n_frames))
     with open(os.path.join(out, beat2.SPLIT_FILE), "w") as fh:
-        fh.write("id,type\n" + "".join(f"{c},{s}\n" for c, s in rows))
+        fh.write("id,type\n" + "".join(f"{c},{s}\n" for c, s, _ in rows))
     with open(os.path.join(out, "speakers.json"), "w") as fh:
         json.dump(SpeakerSet(speakers, 25).to_json(), fh, indent=1)
     with open(os.path.join(out, "README.txt"), "w") as fh:
@@ -374,5 +382,5 @@ def make_synthetic_corpus(out: str | os.PathLike, cfg: SyntheticConfig = Synthet
         "version": CORPUS_VERSION,
         "speakers": [s.name for s in speakers],
         "sequences": len(rows),
-        "seconds": len(rows) * n_frames / cfg.fps,
+        "seconds": sum(n for _, _, n in rows) / cfg.fps,
     }

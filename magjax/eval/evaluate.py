@@ -1,20 +1,35 @@
 """``magjax evaluate``: the field's metrics for a trained checkpoint on a cache's test split.
 
-Protocol (EMAGE's, beat2_emage.md sections 5-6):
-* stage-2 checkpoints generate every test sequence at full length with the long-form sampler (64-frame
-  windows, 4 seed frames carried, first window from the rest pose), from the sequence's audio, its
-  TextGrid words when there are any, and its speaker; stage-1 checkpoints reconstruct the sequences
-  (encode-decode with the latent mean) and add Rec.
+Protocols for stage 2 (``protocol=``), both over every test sequence, one sample each by default:
+* ``emage`` (default; EMAGE's original test loop, ``emage_trainer.py::_g_test``/``test``): a sequence is cut
+  to whole seconds of both its motion and its audio, then to a multiple of 8 frames (T); the long-form
+  sampler runs rounds = (T - s) // (L - s) windows of L = 64 frames with s = 4 seed frames carried over, the
+  first window seeded by the ground truth's first s frames, and 60 * rounds + 4 frames are scored, the
+  ground truth cut to the same length (the tail is not generated).
+* ``full``: every frame of the sequence is generated (the last partial window too) and scored; the first
+  window starts from the rest pose, as ``magjax generate`` does from audio alone.
+Stage-1 checkpoints reconstruct the whole sequences (encode-decode with the latent mean) and add Rec.
+
+Metrics (EMAGE's, beat2_emage.md sections 5-6):
 * FGD: evaluator features of whole sequences (cut to a multiple of 32 frames), 55-joint rot6d with the
   root orientation and no translation, pooled over all sequences for ground truth and for the method.
 * BC: forward kinematics with the sequence's betas and zero translation; mean joint speeds from the
-  training split (with translation, as EMAGE's ``mean_vel_smplxflame_30.npy``); EMAGE's original recipe
-  (sigma 0.3 s, threshold 0.3, its 60-frame index offset); dataset BC weighted by T - 120.
-* Diversity: EMAGE's L1div over the 55 joints of the method's motion.
+  training split (with translation, as EMAGE's ``mean_vel_smplxflame_30.npy``); dataset BC weighted by
+  T - 120. Recipes (``setting``): ``beat2`` is EMAGE's original (sigma 0.3 s, threshold 0.3, its 60-frame
+  index offset, onsets from 2 s in up to the motion's end or 2 s before the wav file's end, whichever
+  comes first, on the wav read through librosa's 22 050 Hz default and back to 16 kHz); ``beat2-new`` is
+  EMAGE's newer evaluation tools (threshold 0.1, onsets up to (T - 60) / 30 s, the wav as stored, root,
+  jaw and eyes zeroed for forward kinematics); ``show`` is TalkSHOW's (below).
+* Diversity: EMAGE's L1div over the 55 joints of the method's motion (the same positions as BC).
 * wrist-loudness r: magjax's frame-by-frame audio-motion coupling diagnostic
   (``metrics.wrist_loudness_correlation``), reported next to the literature metrics, never instead.
 * ``setting="show"``: TalkSHOW's evaluation (upper body and hands): BC sigma 0.5 s, Diversity over the
   upper-body and hand joints, FGD on rot6d with the lower body and root set to identity.
+
+Every per-sequence model computation runs in a bounded set of compiled shapes: the window sampler at
+one window shape; the stage-1 encoders and decoders and the FGD evaluator on sequences padded (masked)
+to multiples of 256 or 512 frames, in batches; forward kinematics and rotation conversions in fixed
+chunks of frames (``magjax.buckets``, ``magjax.body.frames``).
 
 Controls (``controls=True``) add rows that tell whether the model listens: the same model on the audio
 and its words shuffled by phrase (or in 1-s blocks, ``shuffle="seconds"``; ``magjax.eval.shuffle``), scored
@@ -28,15 +43,15 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import time
 
-import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
 from magjax.body import default_body_model, merge_parts, motion_to_parts
 from magjax.body.frames import joint_positions, poses_to_rot6d, rot6d_to_poses
 from magjax.body.parts import PART_JOINTS
-from magjax.conventions import FPS
+from magjax.conventions import FPS, SAMPLE_RATE
 from magjax.data.beat2 import Beat2Corpus
 from magjax.data.cache import FeatureCache
 from magjax.errors import DataError, ModelFileError
@@ -46,6 +61,7 @@ from magjax.eval.metrics import (
     dataset_beat_consistency,
     frechet_distance,
     l1_diversity,
+    load_audio_like_emage,
     mean_joint_speed,
     wrist_loudness_correlation,
 )
@@ -54,7 +70,7 @@ from magjax.generation.generator import Generator
 from magjax.generation.sampling import SamplerConfig
 from magjax.geometry import matrix_to_rot6d, rot6d_to_axis_angle, rot6d_to_matrix
 from magjax.train.runs import load_run
-from magjax.train.vae_task import reconstruction_report
+from magjax.train.vae_task import reconstruct_sequences, reconstruction_report
 
 # the control row's name for each ``shuffle``
 SHUFFLED_ROW = {"phrases": "same model, audio and words shuffled by phrase", "seconds": "same model, audio and words shuffled in 1-s blocks"}
@@ -64,11 +80,23 @@ TABLE_SCALE = {"fgd": 10.0, "bc": 10.0, "diversity": 1.0}  # published tables (E
 
 @dataclasses.dataclass(frozen=True)
 class EvalSetting:
+    """A metric recipe. ``bc_audio_end``: ``metrics.AUDIO_ENDS``; ``bc_audio``: ``emage`` (the wav read as
+    EMAGE's original evaluation reads it, through 22 050 Hz) or ``stored`` (its 16 kHz samples);
+    ``fk_zero_root``: BC and Diversity positions with the root, jaw and eyes zeroed (EMAGE's newer tools)."""
+
     name: str
     sigma: float
     threshold: float = 0.3
     emage_offset: bool = True
     joints: tuple | None = None  # joints for Diversity and FGD; None = all 55
+    bc_audio_end: str = "file"
+    bc_audio: str = "emage"
+    fk_zero_root: bool = False
+
+
+SETTINGS = ("beat2", "beat2-new", "show")
+PROTOCOLS = ("emage", "full")
+BC_AUDIO = ("emage", "stored")
 
 
 def _show_joints() -> tuple:
@@ -76,12 +104,37 @@ def _show_joints() -> tuple:
     return tuple(sorted(set(PART_JOINTS["upper"]) | set(PART_JOINTS["hands"])))
 
 
-def setting(name: str) -> EvalSetting:
+def setting(name: str, bc_audio: str | None = None) -> EvalSetting:
+    """The recipe ``name`` (``SETTINGS``); ``bc_audio`` overrides how BC reads the wav (``BC_AUDIO``)."""
     if name == "beat2":
-        return EvalSetting("beat2", sigma=0.3)
-    if name == "show":
-        return EvalSetting("show", sigma=0.5, joints=_show_joints())
-    raise DataError(f"unknown evaluation setting {name!r}: use beat2 or show")
+        es = EvalSetting("beat2", sigma=0.3)
+    elif name == "beat2-new":
+        es = EvalSetting("beat2-new", sigma=0.3, threshold=0.1, bc_audio_end="margin", bc_audio="stored", fk_zero_root=True)
+    elif name == "show":
+        es = EvalSetting("show", sigma=0.5, joints=_show_joints())
+    else:
+        raise DataError(f"unknown evaluation setting {name!r}: use {', '.join(SETTINGS)}")
+    if bc_audio is not None:
+        if bc_audio not in BC_AUDIO:
+            raise DataError(f"unknown BC audio reading {bc_audio!r}: use {' or '.join(BC_AUDIO)}")
+        es = dataclasses.replace(es, bc_audio=bc_audio)
+    return es
+
+
+def scored_frames(num_frames: int, audio_samples: int, *, protocol: str, length: int = 64, n_seed: int = 4) -> int:
+    """How many frames of a test sequence a protocol generates and scores (``PROTOCOLS``; module docstring).
+
+    ``emage``: T = 30 * min(whole seconds of motion, of audio), cut to a multiple of 8; then
+    (T - n_seed) // (length - n_seed) windows of ``length`` frames with ``n_seed`` carried over."""
+    if protocol == "full":
+        return num_frames
+    if protocol != "emage":
+        raise DataError(f"unknown protocol {protocol!r}: use {' or '.join(PROTOCOLS)}")
+    t = FPS * min(audio_samples // SAMPLE_RATE, num_frames // FPS)
+    t -= t % 8
+    hop = length - n_seed
+    rounds = (t - n_seed) // hop
+    return rounds * hop + n_seed if rounds >= 1 else 0
 
 
 # ------------------------------------------------------------------------------------------ helpers
@@ -103,11 +156,16 @@ class Row:
 
 # ------------------------------------------------------------------------------------------ main
 def evaluate(checkpoint: str, cache_path: str, *, split: str = "test", evaluator: str | None = None, samples: int = 1,
-             sampler=None, setting_name: str = "beat2", controls: bool = False, shuffle: str = "phrases", seed: int = 0,
-             progress: bool = False) -> dict:
-    """Metrics of ``checkpoint`` on ``split`` of the cache's corpus; returns the report dict (see ``write_report``)."""
+             sampler=None, setting_name: str = "beat2", protocol: str = "emage", bc_audio: str | None = None,
+             controls: bool = False, shuffle: str = "phrases", seed: int = 0, progress: bool = False) -> dict:
+    """Metrics of ``checkpoint`` on ``split`` of the cache's corpus; returns the report dict (see ``write_report``).
 
-    es = setting(setting_name)
+    ``setting_name``: the metric recipe (``SETTINGS``); ``protocol``: which frames stage 2 generates and
+    scores (``PROTOCOLS``; stage 1 always scores every frame); ``bc_audio``: overrides how BC reads the wav."""
+
+    es = setting(setting_name, bc_audio)
+    if protocol not in PROTOCOLS:
+        raise DataError(f"unknown protocol {protocol!r}: use {' or '.join(PROTOCOLS)}")
     if shuffle not in SHUFFLED_ROW:
         raise ValueError(f"unknown shuffle {shuffle!r} for the control: use {' or '.join(SHUFFLED_ROW)}")
     cache = FeatureCache(cache_path)
@@ -122,78 +180,102 @@ def evaluate(checkpoint: str, cache_path: str, *, split: str = "test", evaluator
     fgd_net = load_evaluator(evaluator)
     run = load_run(checkpoint, ("mmag", "mtavae"), needs="evaluate takes a stage-1 (train vae) or stage-2 (train mmag) workdir")
     kind = run.kind
+    if kind != "mmag":
+        protocol = "full"
 
+    t_start = time.perf_counter()
     corpus = Beat2Corpus(root)
     body = default_body_model()
-    fk = lambda poses, betas, trans=None: joint_positions(body, poses, betas, trans)
     mean_vel = mean_joint_speed(corpus, "train", body)
     test = [corpus.load(i) for i in ids]
-    gt = Row("ground truth", [[s.motion.poses] for s in test])
+    L, n_seed = (run.task.cfg.length, run.task.tcfg.seed_frames) if kind == "mmag" else (64, 4)
+    frames = [scored_frames(s.num_frames, len(s.audio), protocol=protocol, length=L, n_seed=n_seed) for s in test]
+    for s, n in zip(test, frames):
+        if n < 2 * 60 + 1:
+            raise DataError(f"{s.id}: {s.num_frames} frames and {len(s.audio) / SAMPLE_RATE:.1f} s of audio leave {n} frames to score "
+                            f"under the {protocol} protocol; BC needs more than 4 s (2 s margins): use longer test sequences")
+    gt = Row("ground truth", [[s.motion.poses[:n]] for s, n in zip(test, frames)])
     rows: list[Row] = []
     extra: dict = {}
+    generation_s = 0.0
     if kind == "mmag":
         gen = Generator.from_run(run)
         sampler = sampler or SamplerConfig()
         method = Row("MAG (this checkpoint)", [])
         shuffled = Row(SHUFFLED_ROW[shuffle], [], "true audio")
         extra["shuffle"] = []  # per sequence: how its control was cut (phrases fall back to seconds)
-        for s in tqdm(test, desc="generate", unit="seq", disable=not progress):
-            method.motions.append([gen.generate(s.audio, speaker=s.speaker.index, words=s.words, seed=seed + k, sampler=sampler).poses
-                                   for k in range(samples)])
+        t0 = time.perf_counter()
+        for s, n in tqdm(list(zip(test, frames)), desc="generate", unit="seq", disable=not progress):
+            seed_tokens = None
+            if protocol == "emage":  # the first window seeded by the ground truth's first frames
+                parts = gen.motion_parts(s.motion)
+                seed_tokens = gen.encode({p: v[:, :L] for p, v in parts.items()})[0, :n_seed]
+            run_one = lambda a, w, k: gen.generate(a, speaker=s.speaker.index, words=w, seed=seed + k, sampler=sampler,
+                                                   seed_tokens=seed_tokens, n_frames=n).poses
+            method.motions.append([run_one(s.audio, s.words, k) for k in range(samples)])
             if controls:
                 a, words, used = shuffle_audio(s.audio, s.words, how=shuffle, seed=seed)
                 extra["shuffle"].append(used)
-                shuffled.motions.append([gen.generate(a, speaker=s.speaker.index, words=words, seed=seed + k, sampler=sampler).poses
-                                         for k in range(samples)])
+                shuffled.motions.append([run_one(a, words, k) for k in range(samples)])
+        generation_s = time.perf_counter() - t0
         rows.append(method)
         if controls:
             rows.append(shuffled)
         extra["sampler"] = dataclasses.asdict(sampler)
+        extra["window"] = {"length": L, "seed_frames": n_seed, "first_window_seed": "ground truth" if protocol == "emage" else "rest pose"}
     else:
         task, params = run.task, run.params
         extra["reconstruction"] = reconstruction_report(task, params, cache, split)
-        rows.append(Row("reconstruction (this stage-1 checkpoint)", [[_reconstruct(task, params, s.motion)] for s in test]))
+        rows.append(Row("reconstruction (this stage-1 checkpoint)", [[m] for m in _reconstruct(task, params, test)]))
     if controls:
-        rows += _baselines(corpus, test, seed, samples)
+        rows += _baselines(corpus, test, seed, samples, frames)
     rows.append(gt)
 
-    gt_feats = np.concatenate([fgd_net(_fgd_input(m[0], es)) for m in gt.motions])
+    def positions(poses, s):
+        if es.fk_zero_root:
+            poses = np.array(poses, np.float32)
+            poses[:, 0:3] = 0.0
+            poses[:, 66:75] = 0.0
+        return joint_positions(body, poses, s.motion.betas)
+
+    bc_audio_of = [load_audio_like_emage(corpus.path("audio", s.id)) if es.bc_audio == "emage" else s.audio for s in test]
+    gt_feats = np.concatenate(fgd_net.features([_fgd_input(m[0], es) for m in gt.motions]))
     report = {"checkpoint": os.path.abspath(checkpoint), "kind": kind, "cache": os.path.abspath(cache_path), "split": split,
-              "setting": dataclasses.asdict(es), "evaluator": fgd_net.source, "samples": samples,
-              "sequences": [s.id for s in test], "frames": [s.num_frames for s in test], "table_scale": TABLE_SCALE,
-              "rows": [], **extra}
+              "setting": dataclasses.asdict(es), "protocol": protocol, "evaluator": fgd_net.source, "samples": samples,
+              "sequences": [s.id for s in test], "frames": frames, "frames_in_files": [s.num_frames for s in test],
+              "table_scale": TABLE_SCALE, "rows": [], **extra}
     for row in rows:
-        bc_seq, joints_all, feats, coupling = [], [], [], []
-        for s, motions in zip(test, row.motions):
+        bc_seq, joints_all, coupling = [], [], []
+        for s, motions, bc_audio_s in zip(test, row.motions, bc_audio_of):
             scores = []
             for poses in motions:
-                j = fk(poses, s.motion.betas)
+                j = positions(poses, s)
                 coupling.append(wrist_loudness_correlation(j, s.audio))
-                scores.append(beat_consistency(j, s.audio, mean_velocity=mean_vel, sigma=es.sigma, threshold=es.threshold,
-                                               emage_offset=es.emage_offset))
+                scores.append(beat_consistency(j, bc_audio_s, mean_velocity=mean_vel, sigma=es.sigma, threshold=es.threshold,
+                                               emage_offset=es.emage_offset, audio_end=es.bc_audio_end))
                 joints_all.append(j if es.joints is None else j[:, list(es.joints)])
-                feats.append(fgd_net(_fgd_input(poses, es)))
             bc_seq.append(float(np.mean(scores)))
+        feats = fgd_net.features([_fgd_input(poses, es) for motions in row.motions for poses in motions])
         fgd = frechet_distance(gt_feats, np.concatenate(feats))
         report["rows"].append({"name": row.name, "fgd": fgd, "bc": dataset_beat_consistency(bc_seq, report["frames"]),
                                "diversity": l1_diversity(joints_all), "bc_per_sequence": bc_seq,
                                "wrist_loudness_r": float(np.mean(coupling))})
+    total = time.perf_counter() - t_start
+    report["timing"] = {"generation_s": round(generation_s, 2), "scoring_s": round(total - generation_s, 2)}
     return report
 
 
-def _reconstruct(task, params, motion):
-
-    parts = motion_to_parts(default_body_model(), motion.poses, motion.trans, motion.betas)
-    n = motion.num_frames // task.cfg.vae.stride * task.cfg.vae.stride
-    x = {p: jnp.asarray(parts[p][None, :n]) for p in task.cfg.parts}
-    out = task.model.apply({"params": params}, x, None)
-    rot6d, _, _ = merge_parts({p: out[p]["recon"][0] for p in task.cfg.parts})
-    return rot6d_to_poses(rot6d)
+def _reconstruct(task, params, test) -> list[np.ndarray]:
+    """Stage-1 encode-decode of each test sequence: poses [T', 165] (T' = T cut to the VAE's stride)."""
+    body = default_body_model()
+    parts = [motion_to_parts(body, s.motion.poses, s.motion.trans, s.motion.betas) for s in test]
+    out = reconstruct_sequences(task, params, parts)
+    return [rot6d_to_poses(merge_parts({p: o[p]["recon"] for p in task.cfg.parts})[0]) for o in out]
 
 
-def _baselines(corpus, test, seed, samples: int = 1) -> list[Row]:
+def _baselines(corpus, test, seed, samples: int = 1, frames=None) -> list[Row]:
     """The still training mean pose, and random 64-frame windows of training motion strung together to each
-    test sequence's length, ``samples`` independent draws per sequence (as many as the method's samples, so
+    test sequence's scored length (``frames``; default the whole sequence), ``samples`` independent draws per sequence (as many as the method's samples, so
     both rows pool the same number of frames into FGD: its estimate's bias falls with the pool's size)."""
     train = [s.motion.poses for s in corpus.sequences("train", audio=False, text=False)]
     r6 = np.concatenate([poses_to_rot6d(p) for p in train])
@@ -211,8 +293,9 @@ def _baselines(corpus, test, seed, samples: int = 1) -> list[Row]:
             n += len(out[-1])
         return np.concatenate(out)[:num_frames]
 
-    windows = [[strung(s.num_frames) for _ in range(samples)] for s in test]
-    return [Row("mean pose (training mean, held still)", [[np.tile(mean_pose, (s.num_frames, 1))] for s in test]),
+    frames = [s.num_frames for s in test] if frames is None else frames
+    windows = [[strung(n) for _ in range(samples)] for n in frames]
+    return [Row("mean pose (training mean, held still)", [[np.tile(mean_pose, (n, 1))] for n in frames]),
             Row("random training windows (64 frames, strung together)", windows)]
 
 
@@ -224,7 +307,10 @@ def format_table(report: dict) -> str:
             f"| wrist-loudness r (diagnostic) |")
     lines = [f"{report['kind']} checkpoint {report['checkpoint']}",
              f"{report['split']} split: {len(report['sequences'])} sequences, {sum(report['frames']) / FPS / 60:.1f} min; "
-             f"setting {report['setting']['name']} (BC sigma {report['setting']['sigma']} s); samples per sequence {report['samples']}",
+             f"setting {report['setting']['name']} (BC sigma {report['setting']['sigma']} s, threshold {report['setting']['threshold']}, "
+             f"onsets to the {report['setting']['bc_audio_end']} end, wav read {report['setting']['bc_audio']}); "
+             f"protocol {report.get('protocol', 'full')} ({sum(report['frames'])} of {sum(report.get('frames_in_files', report['frames']))} "
+             f"frames scored); samples per sequence {report['samples']}",
              f"FGD evaluator: {report['evaluator']}",
              "Scale: published tables print FGD x10 and BC x10 (EMAGE's and MAG's convention; raw values in the JSON).",
              "", head + (" Rec (rot6d MSE) |" if rec else ""), "|---|---|---|---|---|" + ("---|" if rec else "")]

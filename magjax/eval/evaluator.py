@@ -8,6 +8,7 @@ import os
 import jax
 import numpy as np
 
+from magjax.buckets import map_sequences
 from magjax.convert import emage_fgd_state, read_state_dict
 from magjax.errors import ModelFileError
 from magjax.models.configs import FGDConfig
@@ -16,23 +17,35 @@ from magjax.train.runs import load_run
 
 
 class Evaluator:
-    """FGD features of whole sequences: ``Evaluator(rot6d [T, 330]) -> [T // 16 * ... , 240]`` rows.
+    """FGD features of whole sequences: ``Evaluator(rot6d [T, 330]) -> [T' / 16, 240]`` rows, T' = T cut to a
+    multiple of ``multiple`` frames (EMAGE: 32), each sequence encoded on its own as EMAGE does.
 
+    ``features`` does a list of sequences in padded batches (``magjax.buckets``): ``batch`` sequences per
+    call, lengths padded to a multiple of ``step`` frames, so a split of any lengths compiles at most
+    (longest / step) shapes; the results equal the one-at-a-time ones.
     ``source`` says which weights: a magjax ``train evaluator`` workdir or EMAGE's released state_dict.
-    Sequences are cut to a multiple of ``multiple`` frames (EMAGE: 32) and run one at a time, as EMAGE does.
     """
 
-    def __init__(self, params, cfg: FGDConfig, source: str, multiple: int = 32):
+    def __init__(self, params, cfg: FGDConfig, source: str, multiple: int = 32, batch: int = 8, step: int = 512):
         self.params, self.cfg, self.source, self.multiple = params, cfg, source, multiple
+        self.batch, self.step = batch, step
         model = FGDAutoencoder(cfg)
-        self._apply = jax.jit(lambda p, x: model.apply({"params": p}, x, method=FGDAutoencoder.encode))
+        self._apply = jax.jit(lambda p, x, m: model.apply({"params": p}, x, m, method=FGDAutoencoder.encode))
 
-    def __call__(self, rot6d: np.ndarray) -> np.ndarray:
+    def _cut(self, rot6d) -> np.ndarray:
         rot6d = np.asarray(rot6d, np.float32).reshape(len(rot6d), -1)
         n = len(rot6d) // self.multiple * self.multiple
         if n == 0:
             raise ValueError(f"a sequence of {len(rot6d)} frames is shorter than the evaluator's {self.multiple}")
-        return np.asarray(self._apply(self.params, rot6d[None, :n]))[0]
+        return rot6d[:n]
+
+    def features(self, sequences) -> list[np.ndarray]:
+        """[T_i, 330] rot6d sequences -> their feature rows [T_i' / 16, 240], in order."""
+        return map_sequences(lambda x, m: self._apply(self.params, x, m), [self._cut(r) for r in sequences],
+                             batch=self.batch, step=self.step, out_per_frame=1 / 16)
+
+    def __call__(self, rot6d: np.ndarray) -> np.ndarray:
+        return self.features([rot6d])[0]
 
 
 def load_evaluator(path: str) -> Evaluator:

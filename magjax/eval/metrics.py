@@ -84,14 +84,48 @@ def motion_beats(joints, mean_velocity, *, fps: int = FPS, order: int = 7, thres
     return beats
 
 
-def audio_beats(audio, sample_rate: int = SAMPLE_RATE, *, n_frames: int, fps: int = FPS, margin: int = 60) -> np.ndarray:
-    """librosa onsets (hop 512, seconds) of the audio from ``margin`` frames in to the end of the motion."""
+#: Where BC's audio window ends (it starts ``margin`` frames in):
+#: ``file``: EMAGE's original evaluation (``emage_trainer.py`` test loop): the audio up to the motion's end,
+#: then cut at ``margin`` frames before the end of the whole file, ``audio[:int(sr / fps * T)][a : S - a]``
+#: with ``a = int(margin * (sr / fps))`` and ``S`` the file's length in samples. A BEAT2 wav is only about
+#: 0.5 s longer than its motion, so its last ~1.5 s give no onsets.
+#: ``margin``: EMAGE's newer evaluation tools (``emage_evaltools``): ``audio[a : int((T - margin) / fps * sr)]``.
+AUDIO_ENDS = ("file", "margin")
 
-    start = int(margin * sample_rate / fps)
-    y = np.asarray(audio, np.float32)[: int(sample_rate / fps * n_frames)][start:]
+
+def audio_window(audio, sample_rate: int = SAMPLE_RATE, *, n_frames: int, fps: int = FPS, margin: int = 60,
+                 end: str = "file", file_samples: int | None = None) -> np.ndarray:
+    """The audio BC detects onsets on (see ``AUDIO_ENDS``): [S] -> [S'], starting ``margin`` frames in.
+
+    Args:
+      audio: [S] mono at ``sample_rate``, from the start of the recording.
+      n_frames: T, the length of the motion scored.
+      file_samples: the length of the whole audio file in samples (``end="file"``); None: ``len(audio)``.
+    """
+    y = np.asarray(audio, np.float32)
+    a = int(margin * (sample_rate / fps))
+    if end == "file":
+        total = len(y) if file_samples is None else int(file_samples)
+        return y[: int(sample_rate / fps * n_frames)][a : max(a, total - a)]
+    if end == "margin":
+        return y[a : max(a, int((n_frames - margin) / fps * sample_rate))]
+    raise ValueError(f"unknown BC audio end {end!r}: use one of {', '.join(AUDIO_ENDS)}")
+
+
+def audio_beats(audio, sample_rate: int = SAMPLE_RATE, *, n_frames: int, fps: int = FPS, margin: int = 60,
+                end: str = "file", file_samples: int | None = None) -> np.ndarray:
+    """librosa onsets (hop 512, seconds from ``margin`` frames in) of ``audio_window``'s audio."""
+    y = audio_window(audio, sample_rate, n_frames=n_frames, fps=fps, margin=margin, end=end, file_samples=file_samples)
     if len(y) < 2048:
         return np.zeros(0)
     return librosa.onset.onset_detect(y=y, sr=sample_rate, hop_length=512, units="time")
+
+
+def load_audio_like_emage(path, sample_rate: int = SAMPLE_RATE) -> np.ndarray:
+    """A wav read as EMAGE's original evaluation reads it for BC: ``librosa.load(path)`` (which resamples to
+    librosa's default 22 050 Hz) and then ``librosa.resample`` to ``sample_rate``: [S] float32."""
+    y, sr = librosa.load(path)
+    return np.asarray(librosa.resample(y, orig_sr=sr, target_sr=sample_rate), np.float32)
 
 
 def beat_alignment_score(motion_times, audio_times, sigma: float) -> float:
@@ -107,21 +141,25 @@ def beat_alignment_score(motion_times, audio_times, sigma: float) -> float:
 
 
 def beat_consistency(joints, audio, *, mean_velocity, fps: int = FPS, sample_rate: int = SAMPLE_RATE, sigma: float = 0.3,
-                     order: int = 7, threshold: float = 0.3, margin: int = 60, emage_offset: bool = True) -> float:
+                     order: int = 7, threshold: float = 0.3, margin: int = 60, emage_offset: bool = True,
+                     audio_end: str = "file", file_samples: int | None = None) -> float:
     """BC of one sequence (EMAGE's original recipe, ``alignment(0.3, 7)``): mean over the 13 upper-body
     joints of the alignment score between audio onsets and motion beats, both from 2 s in.
 
     Args:
       joints: [T, 55, 3] forward-kinematics positions of the generated motion (metres).
-      audio: [S] 16 kHz mono.
+      audio: [S] 16 kHz mono, the recording from its start (at least T frames long for EMAGE's window).
       mean_velocity: [55] mean joint speeds of the dataset (EMAGE's ``mean_vel_smplxflame_30.npy``).
       sigma: 0.3 s for BEAT2, 0.5 s for TalkSHOW (EMAGE's newer README).
       threshold: 0.3 in EMAGE's original code, 0.1 in its newer evaluation tools.
+      audio_end, file_samples: where the onsets stop (``AUDIO_ENDS``; ``audio_window``): ``file`` needs the
+        length of the whole audio file (None: ``len(audio)``, right when ``audio`` is the whole file).
     """
     joints = np.asarray(joints)
     beats = motion_beats(joints, mean_velocity, fps=fps, order=order, threshold=threshold, margin=margin,
                          emage_offset=emage_offset)
-    onsets = audio_beats(audio, sample_rate, n_frames=joints.shape[0], fps=fps, margin=margin)
+    onsets = audio_beats(audio, sample_rate, n_frames=joints.shape[0], fps=fps, margin=margin, end=audio_end,
+                         file_samples=file_samples)
     return float(np.mean([beat_alignment_score(beats[j], onsets, sigma) for j in BC_JOINTS]))
 
 

@@ -20,6 +20,7 @@ from tqdm import tqdm
 from magjax.body import default_body_model, motion_to_parts
 from magjax.body.frames import map_frames
 from magjax.body.parts import merge_parts, split_parts
+from magjax.buckets import bucket_length, pad_stack
 from magjax.conventions import FPS, SAMPLE_RATE
 from magjax.data.beat2 import Motion
 from magjax.errors import ModelFileError
@@ -135,17 +136,32 @@ class Generator:
         parts = split_parts(rot6d, np.zeros((1, length, 3), np.float32), np.ones((1, length, 4), np.float32))
         return np.asarray(self.encode(parts))[0]
 
-    def encode(self, parts) -> jnp.ndarray:
-        """Part vectors ``{part: [B, T, P]}`` -> stage-2 tokens [B, T / stride, C] (jitted; one program per shape)."""
+    def encode(self, parts) -> np.ndarray:
+        """Part vectors ``{part: [B, T, P]}`` (T a multiple of the stride) -> stage-2 tokens [B, T / stride, C].
+
+        Jitted, with T padded (masked) to a multiple of ``LENGTH_STEP`` frames: one program per bucket."""
         if "encode" not in self._jitted:
             self._jitted["encode"] = jax.jit(functools.partial(_encode, self.task))
-        return self._jitted["encode"](self.task.frozen, {p: jnp.asarray(parts[p]) for p in self.task.vae.cfg.parts})
+        names = self.task.vae.cfg.parts
+        b, n = np.shape(parts[names[0]])[:2]
+        length = bucket_length(n, LENGTH_STEP)
+        padded = {p: np.pad(np.asarray(parts[p], np.float32), ((0, 0), (0, length - n), (0, 0))) for p in names}
+        mask = np.zeros((b, length), np.float32)
+        mask[:, :n] = 1.0
+        out = self._jitted["encode"](self.task.frozen, padded, mask)
+        return np.asarray(out[:, : n // self.task.vae.cfg.vae.stride])
 
     def decode(self, tokens: np.ndarray) -> dict:
-        """Tokens [T, C] -> decoded part vectors ``{part: [T * stride, P]}`` (jitted; one program per length)."""
+        """Tokens [T, C] -> decoded part vectors ``{part: [T * stride, P]}``.
+
+        Jitted, with T padded (masked) to a multiple of ``LENGTH_STEP`` tokens: one program per bucket,
+        each sequence's frames equal to decoding it alone."""
         if "decode" not in self._jitted:
             self._jitted["decode"] = jax.jit(functools.partial(_decode, self.task))
-        return {p: np.asarray(v[0]) for p, v in self._jitted["decode"](self.task.frozen, jnp.asarray(tokens)[None]).items()}
+        n = len(tokens)
+        x, mask = pad_stack([np.asarray(tokens, np.float32)], bucket_length(n, LENGTH_STEP), 1)
+        out = self._jitted["decode"](self.task.frozen, x, mask)
+        return {p: np.asarray(v[0, : n * self.task.vae.cfg.vae.stride]) for p, v in out.items()}
 
     def decode_chunked(self, tokens: np.ndarray, chunk: int = 2048, context: int = 64) -> dict:
         """``decode`` in chunks of ``chunk`` frames with ``context`` frames either side, keeping each chunk's
@@ -164,21 +180,31 @@ class Generator:
 
     # ------------------------------------------------------------------ long form
     def generate(self, audio: np.ndarray, *, speaker: int, words=None, seed: int = 0, sampler: SamplerConfig = SamplerConfig(),
-                 seed_parts: dict | None = None, progress: bool = False) -> Motion:
-        """Motion for ``audio`` (16 kHz mono array): ``floor(duration * 30)`` frames, BEAT2 layout."""
+                 seed_parts: dict | None = None, seed_tokens: np.ndarray | None = None, n_frames: int | None = None,
+                 progress: bool = False) -> Motion:
+        """Motion for ``audio`` (16 kHz mono array): ``floor(duration * 30)`` frames (or ``n_frames``), BEAT2 layout."""
         return self.generate_stream([audio], len(audio), speaker=speaker, words=words, seed=seed, sampler=sampler,
-                                    seed_parts=seed_parts, progress=progress)
+                                    seed_parts=seed_parts, seed_tokens=seed_tokens, n_frames=n_frames, progress=progress)
 
     def generate_stream(self, blocks, n_samples: int, *, speaker: int, words=None, seed: int = 0,
-                        sampler: SamplerConfig = SamplerConfig(), seed_parts: dict | None = None, progress: bool = False) -> Motion:
+                        sampler: SamplerConfig = SamplerConfig(), seed_parts: dict | None = None,
+                        seed_tokens: np.ndarray | None = None, n_frames: int | None = None, progress: bool = False) -> Motion:
         """Motion for audio given as consecutive 16 kHz blocks (``AudioStream(path).blocks()``) totalling
         ``n_samples``: features are computed chunk by chunk as the windows reach them and dropped once
         used, so the working memory is bounded whatever the length; the same motion as ``generate`` on
-        the joined array."""
+        the joined array.
+
+        The first window is seeded by the last ``seed_frames`` frames of ``seed_parts`` (part vectors
+        ``{part: [1, T, P]}``), or by ``seed_tokens`` [seed_frames, C] given directly, or by a rest pose.
+        ``n_frames``: generate this many frames (at most the audio's); default all the audio's frames."""
 
         task = self.task
         L, n_seed = task.cfg.length, task.tcfg.seed_frames
         n = int(n_samples / SAMPLE_RATE * FPS)
+        if n_frames is not None:
+            if not 1 <= n_frames <= n:
+                raise ModelFileError(f"n_frames {n_frames} is outside 1..{n}, the frames the audio covers")
+            n = int(n_frames)
         if n < 1:
             raise ModelFileError("audio shorter than one motion frame (1/30 s); give a longer recording")
         hop = L - n_seed
@@ -186,9 +212,14 @@ class Generator:
         if (sampler, n_seed) not in self.samplers:
             self.samplers[(sampler, n_seed)] = make_window_sampler(task, sampler, n_seed)
         sample = self.samplers[(sampler, n_seed)]
+        given = seed_tokens
         seed_tokens = np.zeros((L, task.cfg.token_dim), np.float32)
-        seed_tokens[:n_seed] = (np.asarray(self.encode(seed_parts))[0, -n_seed:] if seed_parts is not None
-                                else self.rest_tokens(L)[:n_seed])
+        if given is not None:
+            seed_tokens[:n_seed] = np.asarray(given, np.float32).reshape(n_seed, task.cfg.token_dim)
+        elif seed_parts is not None:
+            seed_tokens[:n_seed] = self.encode(seed_parts)[0, -n_seed:]
+        else:
+            seed_tokens[:n_seed] = self.rest_tokens(L)[:n_seed]
         key = jax.random.key(seed)
         chunks = self.feature_chunks(blocks, n_samples, n, words)
         held, held_start = None, 0  # features of frames held_start.. (what the next windows need)
@@ -218,16 +249,20 @@ class Generator:
         return Motion(poses, trans, np.zeros(300, np.float32), np.zeros((n, 100), np.float32), FPS)
 
 
-def _encode(task, frozen, parts):
+LENGTH_STEP = 256  # encode / decode pad sequences (masked) to a multiple of this many frames / tokens
+
+
+def _encode(task, frozen, parts, mask):
     vae = task.vae
-    e = vae.model.apply({"params": frozen["vae"]}, parts, method=MTAVAE.encode)
+    e = vae.model.apply({"params": frozen["vae"]}, parts, mask, method=MTAVAE.encode)
     return task.to_tokens(e.reshape(e.shape[0], e.shape[1], -1), frozen["norm"])
 
 
-def _decode(task, frozen, tokens):
+def _decode(task, frozen, tokens, mask):
     vae = task.vae
     z = task.from_tokens(tokens, frozen["norm"])
-    return vae.model.apply({"params": frozen["vae"]}, z.reshape(1, z.shape[1], len(vae.cfg.parts), -1), method=MTAVAE.decode)
+    return vae.model.apply({"params": frozen["vae"]}, z.reshape(z.shape[0], z.shape[1], len(vae.cfg.parts), -1), mask,
+                           method=MTAVAE.decode)
 
 
 POSE_CHUNK = 512  # frames per call of the jitted per-frame conversion (one compiled shape for any length)

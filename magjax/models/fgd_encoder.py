@@ -179,32 +179,41 @@ def _masked_kaiming(mask):
 
 
 class SkeletonResidual(nn.Module):
-    """EMAGE SkeletonResidual: tanh(pool(GN(conv_k4_s2(x)) + conv_k1_s2(x))): [B, T, E c_in] -> [B, T/2, E' c_out]."""
+    """EMAGE SkeletonResidual: tanh(pool(GN(conv_k4_s2(x)) + conv_k1_s2(x))): [B, T, E c_in] -> [B, T/2, E' c_out].
+
+    ``mask`` [B, T] (1 = a real frame; real lengths even) pads a batch of sequences at their ends: padded
+    frames are zeroed before the convolutions and left out of GroupNorm's statistics, so each sequence's
+    real outputs are those of the sequence alone. Returns (y, mask [B, T/2] or None)."""
 
     topo: LayerTopology
 
     @nn.compact
-    def __call__(self, x):
+    def __call__(self, x, mask=None):
+        if mask is not None:
+            x = x * mask[..., None].astype(x.dtype)
+            mask = mask[:, ::2]
         res = SkeletonConv(self.topo, 4, 2, 1, name="residual_0")(x)
-        res = nn.GroupNorm(num_groups=10, epsilon=1e-5, name="residual_1")(res)
+        gn_mask = None if mask is None else jnp.broadcast_to(mask[..., None], res.shape).astype(bool)
+        res = nn.GroupNorm(num_groups=10, epsilon=1e-5, name="residual_1")(res, mask=gn_mask)
         out = res + SkeletonConv(self.topo, 1, 2, 0, name="shortcut")(x)
         if self.topo.pooled:
             out = out @ jnp.asarray(self.topo.pool_matrix()).T
-        return jnp.tanh(out)
+        return jnp.tanh(out), mask
 
 
 class LocalEncoder(nn.Module):
-    """rot6d [B, T, 330] -> features [B, T/16, 240] (T a multiple of 16)."""
+    """rot6d [B, T, 330] -> features [B, T/16, 240] (T a multiple of 16). ``mask`` [B, T] marks the real
+    frames of a batch padded at the end (real lengths multiples of 16; ``SkeletonResidual``)."""
 
     cfg: FGDConfig
     parents: tuple = tuple(PARENTS)
 
     @nn.compact
-    def __call__(self, x):
+    def __call__(self, x, mask=None):
         if x.shape[-1] != self.cfg.in_dim:
             raise ValueError(f"FGD encoder input has {x.shape[-1]} channels; it needs {self.cfg.in_dim} (55 joints x rot6d)")
         for i, topo in enumerate(encoder_topology(self.cfg, self.parents)):
-            x = SkeletonResidual(topo, name=f"layers_{i}_0")(x)
+            x, mask = SkeletonResidual(topo, name=f"layers_{i}_0")(x, mask)
         return x
 
 
@@ -252,8 +261,9 @@ class FGDAutoencoder(nn.Module):
         self.fc_mu = nn.Dense(self.cfg.length)  # present in EMAGE's checkpoint; unused (variational=False)
         self.fc_logvar = nn.Dense(self.cfg.length)
 
-    def encode(self, x):
-        return self.encoder(x)
+    def encode(self, x, mask=None):
+        """[B, T, 330] -> [B, T/16, 240] (``mask`` [B, T]: see ``LocalEncoder``)."""
+        return self.encoder(x, mask)
 
     def __call__(self, x):
         z = self.encoder(x)

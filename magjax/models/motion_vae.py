@@ -37,55 +37,68 @@ def _lrelu(x):
     return jax.nn.leaky_relu(x, 0.2)
 
 
+def _masked(x, mask):
+    """Zero the padded frames of x [B, T, C] (mask [B, T], 1 = a real frame; None: no padding). Applied to
+    every convolution's input, so a sequence padded at its end gives, on its real frames, exactly what the
+    unpadded sequence gives with the convolutions' own zero padding."""
+    return x if mask is None else x * mask[..., None].astype(x.dtype)
+
+
 class ResBlock(nn.Module):
-    """x + Conv(LReLU(Conv(x))), kernel 3: [B, T, C] -> [B, T, C]."""
+    """x + Conv(LReLU(Conv(x))), kernel 3: [B, T, C] -> [B, T, C] (``mask`` [B, T]: see ``_masked``)."""
 
     channels: int
 
     @nn.compact
-    def __call__(self, x):
-        h = _conv(self.channels, "model_0")(x)
-        return x + _conv(self.channels, "model_2")(_lrelu(h))
+    def __call__(self, x, mask=None):
+        h = _conv(self.channels, "model_0")(_masked(x, mask))
+        return x + _conv(self.channels, "model_2")(_masked(_lrelu(h), mask))
 
 
 class TCNEncoder(nn.Module):
-    """EMAGE VQEncoderV5: [B, T, P] -> [B, T / stride, W]."""
+    """EMAGE VQEncoderV5: [B, T, P] -> [B, T / stride, W]; ``mask`` [B, T] marks the real frames of a padded
+    batch (T and every real length a multiple of the stride; ``_masked``)."""
 
     cfg: VAEConfig
 
     @nn.compact
-    def __call__(self, x):
+    def __call__(self, x, mask=None):
         idx = 0
         for i in range(self.cfg.layers):
-            x = _lrelu(_conv(self.cfg.width, f"main_{idx}", stride=2 if i < self.cfg.n_down else 1)(x))
-            x = ResBlock(self.cfg.width, name=f"main_{idx + 2}")(x)
+            down = i < self.cfg.n_down
+            x = _lrelu(_conv(self.cfg.width, f"main_{idx}", stride=2 if down else 1)(_masked(x, mask)))
+            if down and mask is not None:
+                mask = mask[:, ::2]
+            x = ResBlock(self.cfg.width, name=f"main_{idx + 2}")(x, mask)
             idx += 3
         return x
 
 
 class TCNDecoder(nn.Module):
-    """EMAGE VQDecoderV5: [B, T / stride, Z] -> [B, T, P]."""
+    """EMAGE VQDecoderV5: [B, T / stride, Z] -> [B, T, P]; ``mask`` [B, T / stride] marks the real tokens of
+    a padded batch (``_masked``)."""
 
     cfg: VAEConfig
     out_dim: int
 
     @nn.compact
-    def __call__(self, z):
+    def __call__(self, z, mask=None):
         cfg, idx = self.cfg, 0
         if cfg.code_dim != cfg.width:
-            z = _conv(cfg.width, "main_0")(z)
+            z = _conv(cfg.width, "main_0")(_masked(z, mask))
             idx = 1
         for _ in range(2):
-            z = ResBlock(cfg.width, name=f"main_{idx}")(z)
+            z = ResBlock(cfg.width, name=f"main_{idx}")(z, mask)
             idx += 1
         for i in range(cfg.layers):
             if i < cfg.n_down:  # nearest-neighbour upsampling x2 (EMAGE VQDecoderV4; a slot of main)
                 z = jnp.repeat(z, 2, axis=1)
+                mask = None if mask is None else jnp.repeat(mask, 2, axis=1)
                 idx += 1
             out = cfg.width if i < cfg.layers - 1 else self.out_dim
-            z = _lrelu(_conv(out, f"main_{idx}")(z))
+            z = _lrelu(_conv(out, f"main_{idx}")(_masked(z, mask)))
             idx += 2
-        return _conv(self.out_dim, f"main_{idx}")(z)
+        return _conv(self.out_dim, f"main_{idx}")(_masked(z, mask))
 
 
 class Quantizer(nn.Module):
@@ -141,16 +154,17 @@ class PartVAE(nn.Module):
                 self.fc_logvar = nn.Dense(cfg.latent_dim, kernel_init=nn.initializers.xavier_normal())
         self.decoder = TCNDecoder(cfg, self.part_dim)
 
-    def encode(self, x):
-        """[B, T, P] -> (mu [B, T', Z], logvar [B, T', Z] or None); for the VQ-VAE mu is the quantised code."""
-        h = self.encoder(x)
+    def encode(self, x, mask=None):
+        """[B, T, P] -> (mu [B, T', Z], logvar [B, T', Z] or None); for the VQ-VAE mu is the quantised code.
+        ``mask`` [B, T]: the real frames of a padded batch (outputs on padded frames are meaningless)."""
+        h = self.encoder(x, mask)
         if self.cfg.quantize:
             return self.quantizer(h)[0], None
         return self.fc_mu(h), (self.fc_logvar(h) if self.cfg.variational else None)
 
-    def decode(self, z):
-        """[B, T', Z] -> [B, T, P]."""
-        return self.decoder(z)
+    def decode(self, z, mask=None):
+        """[B, T', Z] -> [B, T, P]; ``mask`` [B, T']: the real tokens of a padded batch."""
+        return self.decoder(z, mask)
 
     def __call__(self, x, noise=None):
         h = self.encoder(x)
@@ -226,10 +240,16 @@ class MTAVAE(nn.Module):
             out["logit_scale"] = self.logit_scale
         return out
 
-    def encode(self, parts):
-        """Latent means e_M: {name: [B, T, P]} -> [B, T', n_parts, Z] (the MMAG tokens)."""
-        return jnp.stack([self.vaes[p].encode(parts[p])[0] for p in self.cfg.parts], axis=2)
+    def encode(self, parts, mask=None):
+        """Latent means e_M: {name: [B, T, P]} -> [B, T', n_parts, Z] (the MMAG tokens); ``mask`` [B, T]
+        marks the real frames of a padded batch."""
+        return jnp.stack([self.vaes[p].encode(parts[p], mask)[0] for p in self.cfg.parts], axis=2)
 
-    def decode(self, latents):
-        """[B, T', n_parts, Z] -> {name: [B, T, P]}."""
-        return {p: self.vaes[p].decode(latents[:, :, i]) for i, p in enumerate(self.cfg.parts)}
+    def decode(self, latents, mask=None):
+        """[B, T', n_parts, Z] -> {name: [B, T, P]}; ``mask`` [B, T'] marks the real tokens of a padded batch."""
+        return {p: self.vaes[p].decode(latents[:, :, i], mask) for i, p in enumerate(self.cfg.parts)}
+
+    def reconstruct(self, parts, mask=None):
+        """Encode-decode with the latent mean: {name: [B, T, P]} -> {name: [B, T, P]} (``mask`` [B, T])."""
+        tmask = None if mask is None else mask[:, :: self.cfg.vae.stride]
+        return self.decode(self.encode(parts, mask), tmask)

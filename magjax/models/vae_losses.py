@@ -99,17 +99,23 @@ def mtavae_loss(outputs, batch, *, parts, weights: LossWeights, align_audio: boo
     return total, metrics
 
 
-def reconstruction_metrics(gt, pred, part: str):
-    """Evaluation numbers of one part's rotations.
-
-    ``angle_deg``: mean geodesic angle per joint in degrees; ``geodesic``: the same in radians (the
-    L_rec term, what MAG's Table 3 calls Rec); ``rec_mse``: MSE between the ground-truth rot6d and the
-    *orthonormalised* predicted rot6d (the decoder's raw 6D output has a free scale).
-    """
+def reconstruction_per_frame(gt, pred, part: str):
+    """Per-frame evaluation numbers of one part's rotations, gt/pred [..., T, P] -> {name: [..., T]}:
+    ``geodesic`` the mean geodesic angle over the part's joints (radians), ``rec_mse`` the mean squared error
+    between the ground-truth rot6d and the *orthonormalised* predicted rot6d (the decoder's raw 6D output
+    has a free scale)."""
 
     k = part_rot_dims(part)
     rp = _matrices(pred[..., :k])
     angle = geodesic_distance(rp, _matrices(gt[..., :k]))
     d6 = matrix_to_rot6d(rp).reshape(*pred.shape[:-1], k)
-    return {"angle_deg": jnp.degrees(jnp.mean(angle)), "geodesic": jnp.mean(angle),
-            "rec_mse": jnp.mean((d6 - gt[..., :k]) ** 2)}
+    return {"geodesic": jnp.mean(angle.reshape(*pred.shape[:-1], -1), axis=-1), "rec_mse": jnp.mean((d6 - gt[..., :k]) ** 2, axis=-1)}
+
+
+def reconstruction_metrics(gt, pred, part: str):
+    """Evaluation numbers of one part's rotations: the frame means of ``reconstruction_per_frame``, and
+    ``angle_deg`` (the geodesic angle in degrees). ``geodesic`` is the L_rec term, what MAG's Table 3 calls Rec."""
+
+    per_frame = reconstruction_per_frame(gt, pred, part)
+    geo = jnp.mean(per_frame["geodesic"])
+    return {"angle_deg": jnp.degrees(geo), "geodesic": geo, "rec_mse": jnp.mean(per_frame["rec_mse"])}
