@@ -3,6 +3,7 @@ and how many programs XLA compiled, per function.
 
     python scripts/bench_evaluate.py --out runs/bench_eval            # builds the corpus and tiny models once
     python scripts/bench_evaluate.py --out runs/bench_eval --evaluate-only --json eval.json
+    python scripts/bench_evaluate.py --out runs/bench_eval --evaluate-only --bc-readings   # BC by audio rule
 
 The corpus is synthetic (``SyntheticConfig.test_clip_seconds``): one speaker whose test split is 15
 recordings of 40-90 s, every length different, each wav 0.5 s longer than its motion (as in BEAT2);
@@ -70,8 +71,7 @@ def measure(out: str, protocol: str | None, kind: str) -> dict:
 
     jax.config.update("jax_log_compiles", True)
     counter = CompileCounter()
-    for name in ("jax._src.interpreters.pxla", "jax._src.dispatch", "jax"):
-        logging.getLogger(name).addHandler(counter)
+    logging.getLogger("jax").addHandler(counter)  # JAX's loggers below it propagate here (one count per compile)
     from magjax.demo import QUICK_SAMPLER
     from magjax.eval import evaluate as ev
     from magjax.generation.generator import Generator
@@ -103,6 +103,34 @@ def measure(out: str, protocol: str | None, kind: str) -> dict:
             "fgd": report["rows"][0]["fgd"]}
 
 
+def bc_readings(out: str) -> dict:
+    """Dataset BC of the ground-truth test motion under each BC audio rule and reading: how much the
+    choices move the number (EMAGE's tables print BC x10)."""
+    from magjax.body import default_body_model
+    from magjax.body.frames import joint_positions
+    from magjax.data.beat2 import Beat2Corpus
+    from magjax.eval.metrics import beat_consistency, dataset_beat_consistency, load_audio_like_emage, mean_joint_speed
+
+    corpus = Beat2Corpus(os.path.join(out, "corpus"))
+    body = default_body_model()
+    mean_vel = mean_joint_speed(corpus, "train", body)
+    test = list(corpus.sequences("test"))
+    joints = [joint_positions(body, s.motion.poses, s.motion.betas) for s in test]
+    emage_audio = [load_audio_like_emage(corpus.path("audio", s.id)) for s in test]
+    rules = {
+        "onsets to the motion's end (no file rule), stored wav": lambda j, s, a: beat_consistency(
+            j, s.audio, mean_velocity=mean_vel, file_samples=len(s.audio) + 10**9),
+        "EMAGE original: file end - 2 s, stored wav": lambda j, s, a: beat_consistency(j, s.audio, mean_velocity=mean_vel),
+        "EMAGE original: file end - 2 s, wav through 22.05 kHz (default)": lambda j, s, a: beat_consistency(j, a, mean_velocity=mean_vel),
+    }
+    frames = [s.num_frames for s in test]
+    out_rows = {}
+    for name, rule in rules.items():
+        per = [rule(j, s, a) for j, s, a in zip(joints, test, emage_audio)]
+        out_rows[name] = {"bc_x10": round(10 * dataset_beat_consistency(per, frames), 4), "per_sequence": per}
+    return out_rows
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", required=True, help="folder for the corpus, cache and runs (reused)")
@@ -110,9 +138,18 @@ def main(argv=None) -> int:
     p.add_argument("--kind", choices=("mmag", "vae"), default="mmag", help="evaluate the stage-2 or the stage-1 run")
     p.add_argument("--protocol", choices=("emage", "full"), help="stage-2 protocol (default: evaluate's default)")
     p.add_argument("--json", help="write the result here too")
+    p.add_argument("--bc-readings", action="store_true", help="only the ground truth's BC under each audio rule and reading")
     args = p.parse_args(argv)
     if not args.evaluate_only:
         build(args.out)
+    if args.bc_readings:
+        res = bc_readings(args.out)
+        for name, row in res.items():
+            print(f"  BC x10 {row['bc_x10']:.4f}  {name}")
+        if args.json:
+            with open(args.json, "w") as fh:
+                json.dump(res, fh, indent=1)
+        return 0
     res = measure(args.out, args.protocol, args.kind)
     res["python_path"] = os.environ.get("PYTHONPATH", "")
     print(json.dumps({k: v for k, v in res.items() if k != "compiles_by_function"}, indent=1))

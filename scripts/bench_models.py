@@ -17,6 +17,7 @@ import numpy as np
 from magjax.body.parts import PART_DIMS
 from magjax.config import load_config, to_dataclass
 from magjax.models.configs import FusionConfig, LossWeights, MMAGConfig, MTAVAEConfig
+from magjax.models.random_params import normal_like
 from magjax.train.configs import MMAGTrainConfig, OptimConfig
 from magjax.train.mmag_task import MMAGTask
 from magjax.train.vae_task import MTAVAETask
@@ -35,8 +36,7 @@ def _variant(size: str) -> str:
 def random_params(init, batch: dict, seed: int, scale: float = 0.05):
     """Params shaped as ``init(key, batch)`` makes them (``jax.eval_shape``: nothing compiles), each entry
     drawn from N(0, scale^2) by numpy."""
-    rng = np.random.default_rng(seed)
-    return jax.tree.map(lambda s: (scale * rng.normal(size=s.shape)).astype(s.dtype), jax.eval_shape(init, jax.random.key(seed), batch))
+    return normal_like(jax.eval_shape(init, jax.random.key(seed), batch), seed, scale)
 
 
 def stage1(size: str, seed: int = 0):

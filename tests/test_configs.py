@@ -70,7 +70,7 @@ def test_overrides_are_typed():
 @pytest.mark.parametrize(
     "override, message",
     [
-        ("--config.spekers=3", "unknown config key 'spekers'.*keys here: clip_seconds"),
+        ("--config.spekers=3", "unknown config key 'spekers'.*keys here: audio_tail_seconds, clip_seconds"),
         ("--config.speakers=many", "is int, cannot take 'many'"),
         ("--config.speakers", "must look like --config.key=value"),
         ("--config.seed.x=1", "unknown config key 'seed'"),

@@ -277,6 +277,18 @@ def test_chunked_decode_equals_whole_decode(stage2):
     chunked = gen.decode_chunked(tokens, chunk=200, context=32)
     for k in whole:
         np.testing.assert_allclose(chunked[k], whole[k], rtol=1e-5, atol=1e-5)
+    # padding is masked: the one-call decode (700 tokens padded to 768) equals the unpadded model
+    from magjax.generation.generator import _decode
+
+    raw = _decode(gen.task, gen.task.frozen, jnp.asarray(tokens)[None], None)
+    for k in whole:
+        np.testing.assert_allclose(whole[k], np.asarray(raw[k][0]), rtol=1e-5, atol=1e-5)
+    # every length decodes chunked through one program: 264 tokens per call (and 768 for the one-call decode)
+    for n in (333, 90, 201):
+        part = gen.decode_chunked(tokens[:n], chunk=200, context=32)
+        for k in whole:
+            np.testing.assert_allclose(part[k][: n - 40], whole[k][: n - 40], rtol=1e-5, atol=1e-5)
+    assert gen._jitted["decode"]._cache_size() == 2
 
 
 def test_generate_batch_over_a_folder_reports_bad_files_and_goes_on(stage2, tiny_corpus, tmp_path, capsys):

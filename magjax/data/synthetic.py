@@ -268,7 +268,8 @@ def _synth_motion(rng, style: _Style, syllables, n_frames: int, fps: int):
     # jaw opens with the syllable envelope
     for s in syllables:
         i0, i1 = int(s.start * fps), int((s.start + s.dur) * fps) + 1
-        aa[i0:i1, 22, 0] += 0.12 * s.loud * np.sin(np.linspace(0, np.pi, max(i1 - i0, 1)))
+        env = np.sin(np.linspace(0, np.pi, max(i1 - i0, 1)))[: max(0, min(i1, n_frames) - i0)]  # a syllable may outlast the motion
+        aa[i0 : i0 + len(env), 22, 0] += 0.12 * s.loud * env
     # hands: fingers curl in pauses, open on strokes
     for h, (first, sign) in enumerate(((25, -1.0), (40, 1.0))):
         curl = style.curl + 0.25 * relax - 0.8 * np.clip(raise_[:, h], 0, None) + _smooth_noise(rng, n_frames, fps, 0.05)
@@ -361,7 +362,7 @@ def make_synthetic_corpus(out: str | os.PathLike, cfg: SyntheticConfig = Synthet
             clip_id = f"{spk.id}_{spk.name}_0_{ci + 1}_{ci + 1}"
             n_samples = n_frames * cfg.sample_rate // cfg.fps + tail
             rng = np.random.default_rng([cfg.seed, si, ci + 1])
-            syllables, words = _plan_speech(rng, style, n_samples / cfg.sample_rate)
+            syllables, words = _plan_speech(rng, style, float(n_samples) / cfg.sample_rate)
             audio = _synth_audio(rng, style, syllables, n_samples, cfg.sample_rate)
             poses, trans, expressions = _synth_motion(rng, style, syllables, n_frames, cfg.fps)
             beat2.save_motion(
@@ -369,7 +370,7 @@ def make_synthetic_corpus(out: str | os.PathLike, cfg: SyntheticConfig = Synthet
                 beat2.Motion(poses, trans, style.betas, expressions, cfg.fps),
             )
             write_audio(os.path.join(out, beat2.AUDIO_DIR, clip_id + ".wav"), audio, cfg.sample_rate)
-            write_word_intervals(os.path.join(out, beat2.TEXT_DIR, clip_id + ".TextGrid"), words, n_samples / cfg.sample_rate)
+            write_word_intervals(os.path.join(out, beat2.TEXT_DIR, clip_id + ".TextGrid"), words, float(n_samples) / cfg.sample_rate)
             rows.append((clip_id, split, n_frames))
     with open(os.path.join(out, beat2.SPLIT_FILE), "w") as fh:
         fh.write("id,type\n" + "".join(f"{c},{s}\n" for c, s, _ in rows))

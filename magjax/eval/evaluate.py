@@ -48,8 +48,8 @@ import time
 import numpy as np
 from tqdm import tqdm
 
-from magjax.body import default_body_model, merge_parts, motion_to_parts
-from magjax.body.frames import joint_positions, poses_to_rot6d, rot6d_to_poses
+from magjax.body import default_body_model, motion_to_parts
+from magjax.body.frames import joint_positions, poses_to_rot6d
 from magjax.body.parts import PART_JOINTS
 from magjax.conventions import FPS, SAMPLE_RATE
 from magjax.data.beat2 import Beat2Corpus
@@ -66,7 +66,7 @@ from magjax.eval.metrics import (
     wrist_loudness_correlation,
 )
 from magjax.eval.shuffle import shuffle as shuffle_audio
-from magjax.generation.generator import Generator
+from magjax.generation.generator import Generator, parts_to_poses
 from magjax.generation.sampling import SamplerConfig
 from magjax.geometry import matrix_to_rot6d, rot6d_to_axis_angle, rot6d_to_matrix
 from magjax.train.runs import load_run
@@ -270,7 +270,7 @@ def _reconstruct(task, params, test) -> list[np.ndarray]:
     body = default_body_model()
     parts = [motion_to_parts(body, s.motion.poses, s.motion.trans, s.motion.betas) for s in test]
     out = reconstruct_sequences(task, params, parts)
-    return [rot6d_to_poses(merge_parts({p: o[p]["recon"] for p in task.cfg.parts})[0]) for o in out]
+    return [parts_to_poses({p: o[p]["recon"] for p in task.cfg.parts})[0] for o in out]
 
 
 def _baselines(corpus, test, seed, samples: int = 1, frames=None) -> list[Row]:

@@ -3,7 +3,8 @@
 The path: audio -> per-frame features (the cache's extractors, same settings) -> windows of L frames with
 ``n_seed`` frames carried over (hop L - n_seed; the first window is seeded by given motion or a rest
 pose; the last partial window is generated too) -> the jitted window sampler -> latent tokens of every
-frame -> the frozen stage-1 decoders over the whole sequence -> per-part rot6d -> axis-angle poses.
+frame -> the frozen stage-1 decoders over the whole sequence (in fixed windows of tokens, padded and
+masked: one compiled program for every length) -> per-part rot6d -> axis-angle poses.
 """
 
 from __future__ import annotations
@@ -148,34 +149,36 @@ class Generator:
         padded = {p: np.pad(np.asarray(parts[p], np.float32), ((0, 0), (0, length - n), (0, 0))) for p in names}
         mask = np.zeros((b, length), np.float32)
         mask[:, :n] = 1.0
-        out = self._jitted["encode"](self.task.frozen, padded, mask)
-        return np.asarray(out[:, : n // self.task.vae.cfg.vae.stride])
+        out = np.asarray(self._jitted["encode"](self.task.frozen, padded, mask))
+        return out[:, : n // self.task.vae.cfg.vae.stride]
 
-    def decode(self, tokens: np.ndarray) -> dict:
-        """Tokens [T, C] -> decoded part vectors ``{part: [T * stride, P]}``.
-
-        Jitted, with T padded (masked) to a multiple of ``LENGTH_STEP`` tokens: one program per bucket,
-        each sequence's frames equal to decoding it alone."""
+    def _decode_padded(self, tokens: np.ndarray, length: int) -> dict:
+        """Tokens [T, C] padded (masked) to ``length`` tokens, decoded: ``{part: [T * stride, P]}``."""
         if "decode" not in self._jitted:
             self._jitted["decode"] = jax.jit(functools.partial(_decode, self.task))
         n = len(tokens)
-        x, mask = pad_stack([np.asarray(tokens, np.float32)], bucket_length(n, LENGTH_STEP), 1)
+        x, mask = pad_stack([np.asarray(tokens, np.float32)], length, 1)
         out = self._jitted["decode"](self.task.frozen, x, mask)
-        return {p: np.asarray(v[0, : n * self.task.vae.cfg.vae.stride]) for p, v in out.items()}
+        return {p: np.asarray(v)[0, : n * self.task.vae.cfg.vae.stride] for p, v in out.items()}
 
-    def decode_chunked(self, tokens: np.ndarray, chunk: int = 2048, context: int = 64) -> dict:
-        """``decode`` in chunks of ``chunk`` frames with ``context`` frames either side, keeping each chunk's
-        centre: equal to decoding the whole sequence (the decoders' receptive field is a few frames, far
-        below ``context``) with memory bounded by the chunk, not the file."""
-        n = len(tokens)
-        if n <= chunk + 2 * context:
-            return self.decode(tokens)
+    def decode(self, tokens: np.ndarray) -> dict:
+        """Tokens [T, C] -> decoded part vectors ``{part: [T * stride, P]}`` in one call, T padded (masked) to
+        a multiple of ``LENGTH_STEP`` tokens (one program per bucket); equal to decoding it unpadded."""
+        return self._decode_padded(tokens, bucket_length(len(tokens), LENGTH_STEP))
+
+    def decode_chunked(self, tokens: np.ndarray, chunk: int = 1024, context: int = 64) -> dict:
+        """``decode`` in chunks of ``chunk`` tokens with ``context`` tokens either side, keeping each chunk's
+        centre; every call is padded (masked) to ``chunk + 2 * context`` tokens, so sequences of any length
+        share one compiled program and memory is bounded by the chunk. Equal to decoding the whole sequence
+        (the decoders' receptive field is a few tokens, far below ``context``)."""
+        n, window = len(tokens), chunk + 2 * context
         out: dict = {}
         for start in range(0, n, chunk):
             a, b = max(0, start - context), min(n, start + chunk + context)
-            part = self.decode(tokens[a:b])
+            part = self._decode_padded(tokens[a:b], window)
+            s = self.task.vae.cfg.vae.stride
             for k, v in part.items():
-                out.setdefault(k, []).append(v[start - a : start - a + min(chunk, n - start)])
+                out.setdefault(k, []).append(v[(start - a) * s : (start - a + min(chunk, n - start)) * s])
         return {k: np.concatenate(v) for k, v in out.items()}
 
     # ------------------------------------------------------------------ long form

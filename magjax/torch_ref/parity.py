@@ -30,6 +30,7 @@ from magjax.models.hubert import HubertConfig, HubertModel
 from magjax.models.mar import MMAG
 from magjax.models.masking import training_mask
 from magjax.models.motion_vae import MTAVAE
+from magjax.models.random_params import normal_like
 from magjax.models.vae_losses import mtavae_loss
 from magjax.torch_ref import diffloss as tdiff
 from magjax.torch_ref import mmag as tmmag
@@ -62,10 +63,7 @@ def _compare(name, ours, ref, tol) -> Result:
     return Result(name, float(err.max(initial=0.0)), float((err / (np.abs(b) + 1e-12)).max(initial=0.0)), tol, ok)
 
 
-def _randomise(params, seed, scale=0.1):
-    leaves, tree = jax.tree.flatten(params)
-    rng = np.random.default_rng(seed)
-    return jax.tree.unflatten(tree, [(scale * rng.normal(size=np.shape(x))).astype(np.float32) for x in leaves])
+_randomise = normal_like
 
 
 def _load(twin, params):
