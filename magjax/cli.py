@@ -32,6 +32,19 @@ def _add_sampler_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--clip-x0", type=float, default=5.0, help="clamp the predicted x0 (standardised latents) to +-this; 0 = off")
 
 
+def _add_batch_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--batch-size", type=_positive_int, default=8,
+                   help="sequences (files and their samples) sharing each sampler call, windows in lockstep; each motion is "
+                   "what it gets alone (default 8)")
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
 def _sampler_config(args):
     from magjax.generation.sampling import SamplerConfig
 
@@ -131,7 +144,7 @@ def cmd_generate(args, overrides) -> int:
     results = generate_files(args.checkpoint, args.audio, args.out, textgrid=args.textgrid, transcript=args.transcript,
                              speaker=args.speaker, seed_motion=args.seed_motion, sampler=_sampler_config(args),
                              samples=args.samples, seed=args.seed, hubert_model=args.hubert_model,
-                             hubert_backend=args.hubert_backend, progress=not args.no_progress)
+                             hubert_backend=args.hubert_backend, batch_size=args.batch_size, progress=not args.no_progress)
     done, failed = 0, 0
     for r in results:
         if r.error:
@@ -153,7 +166,7 @@ def cmd_evaluate(args, overrides) -> int:
     t0 = time.perf_counter()
     report = evaluate(args.checkpoint, args.data, split=args.split, evaluator=args.evaluator, samples=args.samples,
                       sampler=_sampler_config(args), setting_name=args.setting, protocol=args.protocol, bc_audio=args.bc_audio,
-                      controls=args.controls, shuffle=args.shuffle,
+                      controls=args.controls, shuffle=args.shuffle, batch_size=args.batch_size,
                       seed=args.seed, progress=not args.no_progress)
     report["seconds"] = round(time.perf_counter() - t0, 1)
     paths = write_report(report, args.out or os.path.join(args.checkpoint, "evaluation"))
@@ -237,6 +250,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--debug", action="store_true", help="show tracebacks instead of one-line errors")
     parser.add_argument("-v", "--verbose", action="store_true", help="log progress and conversions")
+    parser.add_argument("--no-compile-cache", action="store_true",
+                        help="do not read or write the persistent compilation cache (default: on, in $MAGJAX_COMPILE_CACHE "
+                        "or ~/.cache/magjax/xla; MAGJAX_COMPILE_CACHE=off also turns it off)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
     p = sub.add_parser("demo", help="run the whole pipeline on the built-in synthetic corpus",
@@ -332,6 +348,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="sampling seed (sample k uses seed + k)")
     p.add_argument("--seed-motion", help="BEAT2 npz to continue from: its last 4 frames seed the first window (default rest pose)")
     p.add_argument("--samples", type=int, default=1, help="how many samples (written as OUT_k.npz)")
+    _add_batch_arg(p)
     _add_sampler_args(p)
     p.add_argument("--out", required=True, help="output .npz (BEAT2 keys: poses, trans, betas, expressions, mocap_frame_rate)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -363,6 +380,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--shuffle", choices=("phrases", "seconds"), default="phrases",
                    help="how --controls shuffles: phrases (cut in the pauses, every phrase moved; default) or 1-s blocks")
     p.add_argument("--seed", type=int, default=0, help="sampling seed (also draws the shuffle and the random windows of --controls)")
+    _add_batch_arg(p)
     _add_sampler_args(p)
     p.add_argument("--out", help="output folder (default CHECKPOINT/evaluation)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -432,6 +450,10 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(name)s: %(message)s")
     if overrides and not hasattr(args, "config"):
         parser.error(f"{args.command} takes no --config overrides (got {overrides[0]})")
+    if not args.no_compile_cache:
+        from magjax.compile_cache import enable
+
+        enable()
     try:
         return args.func(args, overrides)
     except MagjaxError as exc:

@@ -14,6 +14,8 @@ Sections (``--quick``: tiny sizes, what CI runs so the scripts never rot):
   scaling   generation wall time and peak RSS for 10, 60 and 300 s of audio from a trained stage-2 run
             (``--run``, e.g. demo_out/runs/mmag; ``--audio`` a wav tiled to each length), each length in a
             fresh process after a 3-s warm-up that compiles; time should grow linearly, memory stay flat.
+  compile_cache  ``magjax generate`` on 60 s of speech (``--run``, ``--audio``) in fresh processes: the
+            persistent compilation cache off, on and empty, and on in a second process.
   train     MTA-VAE and MMAG train steps at the paper-size configs (random weights, batch 8): magjax's
             jitted step vs the torch reference (eager and torch.compile), compile time, FLOPs from XLA's
             cost analysis and the achieved fraction of the GEMM ceiling measured in the same run.
@@ -21,6 +23,8 @@ Sections (``--quick``: tiny sizes, what CI runs so the scripts never rot):
   sampling  60 s of speech -> BEAT2 npz at the paper-size config with the default sampler: first call and
             warm, the split (features, transformer passes, denoiser chains, decoding), one window vs
             the torch reference sampler on the same draws.
+  batch     batched generation: window sampler throughput by batch size (1-16; tiny and paper size), and
+            8 files of 60 s in one batch against one file alone (tiny).
   parallel  the data-parallel step on 8 fake CPU devices vs 1 device: numbers and step time.
 Paper-size models are built by scripts/bench_models.py (random weights: timings do not depend on them).
 """
@@ -104,7 +108,7 @@ def bench_features(quick: bool) -> list[dict]:
     from magjax.features.random_models import make_random_clap, make_random_hubert
 
     rows = []
-    seconds = 10 if quick else 60
+    seconds = 5 if quick else 60
     audio = (0.1 * np.random.default_rng(0).normal(size=16000 * seconds)).astype(np.float32)
     n = seconds * 30
     afeat.mfcc(audio[:16000], 16000, 30)  # numba warm-up
@@ -180,6 +184,37 @@ def bench_table3(quick: bool) -> list[dict]:
 
 def minutes_of(cfg) -> float:
     return cfg.speakers * cfg.clips_per_speaker * cfg.clip_seconds / 60
+
+
+def bench_compile_cache(quick: bool, run: str, audio: str) -> list[dict]:
+    """``magjax generate`` as a user runs it, one fresh process each, on ``seconds`` of speech: with the
+    persistent compilation cache off, with it on and empty (the first process), and on again (a second
+    process reading what the first wrote). Whole-process wall time, imports and reading the run included."""
+    import numpy as np
+    import soundfile
+
+    if not run or not os.path.isdir(run):
+        raise SystemExit("compile_cache needs --run DIR: a stage-2 workdir (magjax demo writes demo_out/runs/mmag)")
+    if not audio or not os.path.exists(audio):
+        raise SystemExit("compile_cache needs --audio FILE: a speech wav (tiled to the length)")
+    seconds = 5 if quick else 60
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        a, sr = soundfile.read(audio, dtype="float32")
+        wav = os.path.join(tmp, "speech.wav")
+        soundfile.write(wav, np.tile(a, int(np.ceil(seconds * sr / len(a))))[: seconds * sr], sr, subtype="PCM_16")
+        env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_COMPILATION_CACHE")}
+        env["MAGJAX_COMPILE_CACHE"] = os.path.join(tmp, "xla")
+        cmd = ["generate", "--checkpoint", run, "--audio", wav, "--out", os.path.join(tmp, "out.npz"), "--no-progress"]
+        for label, flags in (("cache off", ["--no-compile-cache"]), ("first process, empty cache", []), ("second process", [])):
+            t0 = time.perf_counter()
+            res = subprocess.run([sys.executable, "-m", "magjax", *flags, *cmd], capture_output=True, text=True, env=env)
+            wall = time.perf_counter() - t0
+            if res.returncode:
+                raise SystemExit(res.stderr[-2000:])
+            rows.append({"benchmark": f"magjax generate, whole process ({label})", "size": f"{seconds} s audio",
+                         "value": round(wall, 2), "unit": "s wall"})
+    return rows
 
 
 _SCALING_CHILD = """
@@ -468,17 +503,77 @@ def _speech(tmp: str, seconds: float):
     return soundfile.read(os.path.join(root, "wave16k", wav), dtype="float32")[0]
 
 
-def bench_sampling(quick: bool) -> list[dict]:
-    """60 s of speech to gestures at the paper-size config (random weights) with the default sampler: the
-    wall time (cold and warm), its split, and the torch reference sampler on the same windows."""
+def _bench_generator(size: str, tmp: str):
+    """(task, params, Generator, label) of the ``size`` configs with random weights and a random HuBERT."""
     import bench_models
-    import jax
-    import numpy as np
 
     from magjax.features.hubert import HubertFeatures
     from magjax.features.random_models import make_random_hubert
     from magjax.features.text import Vocabulary
-    from magjax.generation.generator import Generator, parts_to_poses
+    from magjax.generation.generator import Generator
+
+    vtask, vparams, _ = bench_models.stage1(size)
+    task, params, _ = bench_models.stage2(size, vtask, vparams)
+    hubert = HubertFeatures(str(make_random_hubert(os.path.join(tmp, "hubert"), size="base" if size == "paper" else "tiny")))
+    gen = Generator(task, params, {"features": {"mfcc": {"shape": [40]}}}, Vocabulary.build([]), hubert)
+    return task, params, gen, f"{size} config ({bench_models.param_count(params) / 1e6:.1f} M params)"
+
+
+def bench_batch(quick: bool) -> list[dict]:
+    """Batched generation (``Generator.generate_many``): the window sampler's throughput by batch size at
+    the tiny and (without ``--quick``) paper-size configs, and 8 files of 60 s through one batch of 8 against
+    one file alone, tiny config. Default sampler, random weights."""
+    import jax
+    import numpy as np
+
+    from magjax.generation.generator import Request
+    from magjax.generation.sampling import SamplerConfig, make_window_sampler
+
+    scfg = SamplerConfig(num_iter=4, diffusion_steps="10") if quick else SamplerConfig()
+    rows = []
+    for size in ("tiny",) if quick else ("tiny", "paper"):
+        with tempfile.TemporaryDirectory() as tmp:
+            task, params, gen, label = _bench_generator(size, tmp)
+            label += f", {scfg.num_iter} rounds x {scfg.diffusion_steps} steps"
+            l, c, n_seed = task.cfg.length, task.cfg.token_dim, task.tcfg.seed_frames
+            audio = _speech(tmp, 5)
+            feats = {k: v[:l][None] for k, v in gen.features(audio, l).items()}
+            sample = make_window_sampler(task, scfg, n_seed)
+            one = None
+            for b in (1, 2) if quick else (1, 2, 4, 8, 16):
+                low, hub, words = task.audio_text({k: np.repeat(v, b, axis=0) for k, v in feats.items()})
+                args = (params, low, hub, words, np.zeros(b, np.int32), np.zeros((b, l, c), np.float32),
+                        jax.random.split(jax.random.key(0), b))
+                sample(*args).block_until_ready()
+                t = _median_time(lambda: sample(*args).block_until_ready(), 1 if size == "paper" else 3)
+                one = one or t
+                rows.append({"benchmark": "window sampler, one call", "size": f"{label}, batch {b}", "value": round(t, 3),
+                             "unit": "s", "windows_per_s": round(b / t, 2), "cost_vs_batch_1": round(t / one, 2)})
+            if size == "tiny":
+                seconds = 10 if quick else 60
+                a = _speech(os.path.join(tmp, "files"), seconds)  # the same recording, a different seed per file
+                reqs = [Request([a], len(a), 0, None, i) for i in range(2 if quick else 8)]
+                gen.generate_many(reqs[:1], sampler=scfg, batch_size=1)  # compiles batch 1
+                t0 = time.perf_counter()
+                gen.generate_many(reqs[:1], sampler=scfg, batch_size=1)
+                t_one = time.perf_counter() - t0
+                gen.generate_many(reqs, sampler=scfg, batch_size=len(reqs))  # compiles the batch
+                t0 = time.perf_counter()
+                gen.generate_many(reqs, sampler=scfg, batch_size=len(reqs))
+                t_all = time.perf_counter() - t0
+                rows.append({"benchmark": f"{len(reqs)} files of {seconds} s, one batch of {len(reqs)} (warm)", "size": label,
+                             "value": round(t_all, 2), "unit": "s wall", "one_file_s": round(t_one, 2),
+                             "vs_one_file": round(t_all / t_one, 2), "vs_files_one_at_a_time": round(t_all / (len(reqs) * t_one), 2)})
+    return rows
+
+
+def bench_sampling(quick: bool) -> list[dict]:
+    """60 s of speech to gestures at the paper-size config (random weights) with the default sampler: the
+    wall time (cold and warm), its split, and the torch reference sampler on the same windows."""
+    import jax
+    import numpy as np
+
+    from magjax.generation.generator import parts_to_poses
     from magjax.generation.sampling import SamplerConfig, make_window_sampler, reveal_slots, sampler_diffusion
     from magjax.models.mar import MMAG
 
@@ -486,14 +581,10 @@ def bench_sampling(quick: bool) -> list[dict]:
     seconds = 5 if quick else 60
     scfg = SamplerConfig()
     rows = []
-    vtask, vparams, _ = bench_models.stage1(size)
-    task, params, _ = bench_models.stage2(size, vtask, vparams)
-    label = f"{size} config ({bench_models.param_count(params) / 1e6:.1f} M params), default sampler ({scfg.num_iter} rounds x {scfg.diffusion_steps} DDPM steps)"
     with tempfile.TemporaryDirectory() as tmp:
+        task, params, gen, label = _bench_generator(size, tmp)
+        label += f", default sampler ({scfg.num_iter} rounds x {scfg.diffusion_steps} DDPM steps)"
         audio = _speech(tmp, seconds)
-        hubert = HubertFeatures(str(make_random_hubert(os.path.join(tmp, "hubert"), size="base" if size == "paper" else "tiny")))
-        vocab = Vocabulary.build([])
-        gen = Generator(task, params, {"features": {"mfcc": {"shape": [40]}}}, vocab, hubert)
         t0 = time.perf_counter()
         gen.generate(audio, speaker=0, sampler=scfg)
         cold = time.perf_counter() - t0
@@ -543,7 +634,7 @@ def bench_sampling(quick: bool) -> list[dict]:
         t_dec = _median_time(lambda: parts_to_poses(gen.decode_chunked(latents)), 3)
         sample = make_window_sampler(task, scfg, n_seed)
         seed_tok = np.zeros((1, l, c), np.float32)
-        key = jax.random.key(0)
+        key = jax.random.key(0)[None]  # one row, one key
         sample(params, low, hub, words, spk, seed_tok, key).block_until_ready()
         t_window = _median_time(lambda: sample(params, low, hub, words, spk, seed_tok, key).block_until_ready(), 3)
         split = {"features (MFCC, onsets, HuBERT)": t_feat, f"transformer passes ({windows} windows x {scfg.num_iter})": t_pass * windows * scfg.num_iter,
@@ -563,7 +654,7 @@ def bench_sampling(quick: bool) -> list[dict]:
             rows.append({"benchmark": "torch reference sampler", "size": label, "value": "skipped", "unit": str(exc)[:80]})
             return rows
         twin = _load(tref.MMAG(task.cfg), params).eval()
-        draws = jax.tree.map(np.asarray, window_draws(task, scfg, n_seed, key, 1))
+        draws = jax.tree.map(np.asarray, window_draws(task, scfg, n_seed, key))
         tt = lambda a: torch.from_numpy(np.array(a))
         run = lambda: sample_window(twin, scfg, n_seed, tt(low), tt(hub), tt(words).long(), tt(spk).long(), tt(seed_tok), draws,
                                     diffusion_steps=task.tcfg.diffusion_steps)
@@ -578,18 +669,21 @@ def bench_sampling(quick: bool) -> list[dict]:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("sections", nargs="+", metavar="SECTION",
-                        choices=("data", "features", "table3", "scaling", "sampling", "train", "train_scaling", "parallel"),
-                        help="data, features, table3, scaling, sampling, train, train_scaling, parallel (one or more)")
-    parser.add_argument("--run", default="demo_out/runs/mmag", help="scaling: a stage-2 workdir")
-    parser.add_argument("--audio", help="scaling: a speech wav (tiled to each length)")
+                        choices=("data", "features", "table3", "scaling", "compile_cache", "sampling", "batch", "train",
+                                 "train_scaling", "parallel"),
+                        help="data, features, table3, scaling, compile_cache, sampling, batch, train, train_scaling, parallel "
+                        "(one or more)")
+    parser.add_argument("--run", default="demo_out/runs/mmag", help="scaling, compile_cache: a stage-2 workdir")
+    parser.add_argument("--audio", help="scaling, compile_cache: a speech wav (tiled to each length)")
     parser.add_argument("--json", help="also write the rows as JSON here")
     parser.add_argument("--quick", action="store_true", help="tiny sizes (CI smoke run)")
     args = parser.parse_args(argv)
     if "parallel" in args.sections and "jax" not in sys.modules:  # before JAX starts: 8 host devices
         os.environ["XLA_FLAGS"] = os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=8"
-    benches = {"data": bench_data, "features": bench_features, "table3": bench_table3, "sampling": bench_sampling,
+    benches = {"data": bench_data, "features": bench_features, "table3": bench_table3, "sampling": bench_sampling, "batch": bench_batch,
                "train": bench_train, "train_scaling": bench_train_scaling, "parallel": bench_parallel,
-               "scaling": lambda quick: bench_scaling(quick, args.run, args.audio)}
+               "scaling": lambda quick: bench_scaling(quick, args.run, args.audio),
+               "compile_cache": lambda quick: bench_compile_cache(quick, args.run, args.audio)}
     rows = []
     for section in dict.fromkeys(args.sections):  # in the order given, each once
         rows += [{"section": section, **r} for r in benches[section](args.quick)]

@@ -42,7 +42,7 @@ def test_bench_sections_quick(tmp_path):
     """Every section in one process, but table3 (its rows train in tests/test_vae_variants.py) and scaling (below)."""
     pytest.importorskip("torch")
     pytest.importorskip("transformers")
-    sections = ("data", "features", "sampling", "train", "train_scaling", "parallel")
+    sections = ("data", "features", "sampling", "batch", "train", "train_scaling", "parallel")
     rows = _bench(tmp_path, *sections)
     by = {s: {r["benchmark"]: r for r in rows if r["section"] == s} for s in sections}
     assert {"synthetic corpus generation", "forward kinematics (jit, 55 joints)"} <= set(by["data"])
@@ -58,15 +58,23 @@ def test_bench_sections_quick(tmp_path):
         assert ours["value"] > 0 and ours["gflop_per_step"] > 0 and 0 < ours["of_ceiling"]
         assert by["train"][f"{name} train step, torch reference (eager)"]["jax_speedup"] > 0
     assert {"MTA-VAE train step (magjax jit)", "MMAG train step (magjax jit)"} <= set(by["train_scaling"])
+    batch = [r for r in rows if r["section"] == "batch"]
+    assert [r["size"].rsplit(", ", 1)[1] for r in batch if r["benchmark"] == "window sampler, one call"] == ["batch 1", "batch 2"]
+    files = next(r for r in batch if r["benchmark"].startswith("2 files"))
+    assert files["value"] > 0 and files["vs_one_file"] > 0
     diff = by["parallel"]["8-device vs 1-device step: max |params diff| after 3 steps"]
     assert diff["value"] < 1e-4 and diff["loss_max_rel_diff"] < 1e-5  # the sharded step computes the same numbers
 
 
-def test_bench_scaling_quick(stage2, tiny_corpus, tmp_path):
+def test_bench_scaling_and_compile_cache_quick(stage2, tiny_corpus, tmp_path):
     wav = sorted((tiny_corpus / "wave16k").glob("*.wav"))[0]
-    rows = {r["size"]: r for r in _bench(tmp_path, "scaling", "--run", str(stage2 / "mmag"), "--audio", str(wav))}  # one row per length
+    out = _bench(tmp_path, "scaling", "compile_cache", "--run", str(stage2 / "mmag"), "--audio", str(wav))
+    rows = {r["size"]: r for r in out if r["section"] == "scaling"}  # one row per length
     assert set(rows) == {"5 s audio", "10 s audio"}
     assert all(r["value"] > 0 and r["peak_rss_mb"] > 0 for r in rows.values())
+    cache = [r for r in out if r["section"] == "compile_cache"]
+    assert [r["benchmark"].split("(")[1] for r in cache] == ["cache off)", "first process, empty cache)", "second process)"]
+    assert all(r["value"] > 0 for r in cache)
 
 
 def test_context_probe_quick(stage2, tiny_corpus, tmp_path):

@@ -454,3 +454,29 @@ def test_text_drop_trains_some_windows_without_their_words(stage2):
     unworded = dict(batch, word_ids=jnp.full_like(batch["word_ids"], PAD))
     assert loss(batch, on) == pytest.approx(loss(unworded, off), rel=1e-6)
     assert loss(batch, on) != pytest.approx(loss(batch, off), rel=1e-4)
+
+
+def test_batched_generation_equals_each_sequence_alone(stage2, tiny_corpus):
+    """Files of different lengths and samples of one file share sampler calls (windows in lockstep, ended
+    ones riding along): each motion is what it gets alone at its seed; a request that cannot run fails alone."""
+    import soundfile
+
+    from magjax.errors import ModelFileError
+    from magjax.generation.generator import Generator, Request
+    from magjax.generation.sampling import SamplerConfig
+
+    gen = Generator.load(str(stage2 / "mmag"))
+    scfg = SamplerConfig(num_iter=2, diffusion_steps="3")
+    audio, _ = soundfile.read(tiny_corpus / "wave16k" / "1_alpha_0_1_1.wav", dtype="float32")
+    cuts = [audio, audio[: 7 * 16000], audio[: 3 * 16000], audio]  # 12, 7 and 3 s; the last a second sample
+    reqs = [Request([a], len(a), 0, None, seed) for a, seed in zip(cuts, (0, 1, 2, 5))]
+    bad = Request([audio], len(audio), 0, None, 0, n_frames=0)  # no frames: it fails alone
+    results = dict(gen.iter_many([*reqs, bad], sampler=scfg, batch_size=3))
+    assert isinstance(results[4], ModelFileError) and "n_frames" in str(results[4])
+    for i, r in enumerate(reqs):
+        alone = gen.generate_stream(r.blocks, r.n_samples, speaker=0, seed=r.seed, sampler=scfg)
+        assert results[i].num_frames == alone.num_frames == int(len(cuts[i]) / 16000 * 30)
+        np.testing.assert_allclose(results[i].poses, alone.poses, rtol=1e-4, atol=1e-4)
+    assert np.abs(results[0].poses - results[3].poses).max() > 1e-2  # another seed, another motion
+    # by length: (12 s, 12 s, 7 s) then (3 s, the failed one, which runs no row) -> batches of 3 and 1; alone: 1
+    assert gen.samplers[(scfg, gen.task.tcfg.seed_frames)]._cache_size() == 2

@@ -53,9 +53,10 @@ def test_jitted_sampler_equals_its_materialised_draws(tiny, scfg):
     be fed it); seeds come back untouched and every free token is revealed."""
     task, params, low, spk, seed = tiny
     n_seed = 3
-    key = jax.random.key(7)
-    ours = make_window_sampler(task, scfg, n_seed)(params, low, None, None, spk, seed, key)
-    draws = window_draws(task, scfg, n_seed, key, 2)
+    keys = jax.random.split(jax.random.key(7), 2)
+    sample = make_window_sampler(task, scfg, n_seed)
+    ours = sample(params, low, None, None, spk, seed, keys)
+    draws = window_draws(task, scfg, n_seed, keys)
     again = jax.jit(lambda p: sample_with_draws(task, scfg, n_seed, p, low, None, None, spk, seed, draws))(params)
     # 1e-5 (simple parity): two XLA programs of one computation differ in fusion and FMA contraction, and
     # guidance (cfg 2.5) amplifies the rounding (seen: 1.9e-6 at -O0)
@@ -63,8 +64,12 @@ def test_jitted_sampler_equals_its_materialised_draws(tiny, scfg):
     ours = np.asarray(ours)
     np.testing.assert_array_equal(ours[:, :n_seed], seed[:, :n_seed])
     assert np.all(np.abs(ours[:, n_seed:]).sum(-1) > 0) and np.all(np.isfinite(ours))
-    other = make_window_sampler(task, scfg, n_seed)(params, low, None, None, spk, seed, jax.random.key(8))
+    other = sample(params, low, None, None, spk, seed, jax.random.split(jax.random.key(8), 2))
     assert np.abs(np.asarray(other)[:, n_seed:] - ours[:, n_seed:]).max() > 1e-3
+    # each row is what it gets alone with its key: batching sequences does not change their draws
+    for row in range(2):
+        alone = sample(params, low[row : row + 1], None, None, spk[row : row + 1], seed[row : row + 1], keys[row : row + 1])
+        np.testing.assert_allclose(np.asarray(alone)[0], ours[row], rtol=1e-5, atol=1e-5)
 
 
 def test_sampler_reveals_in_order_of_rank(tiny):
@@ -72,7 +77,7 @@ def test_sampler_reveals_in_order_of_rank(tiny):
     of the slot of one round changes exactly the tokens that round reveals."""
     task, params, low, spk, seed = tiny
     scfg = SamplerConfig(num_iter=4, diffusion_steps="3")
-    draws = jax.tree.map(np.asarray, window_draws(task, scfg, 2, jax.random.key(3), 2))
+    draws = jax.tree.map(np.asarray, window_draws(task, scfg, 2, jax.random.split(jax.random.key(3), 2)))
     run = jax.jit(lambda d: sample_with_draws(task, scfg, 2, params, low, None, None, spk, seed, d))
     base = np.asarray(run(draws))
     counts, k = reveal_slots(scfg, 14)

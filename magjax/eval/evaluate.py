@@ -46,7 +46,6 @@ import os
 import time
 
 import numpy as np
-from tqdm import tqdm
 
 from magjax.body import default_body_model, motion_to_parts
 from magjax.body.frames import joint_positions, poses_to_rot6d
@@ -66,7 +65,7 @@ from magjax.eval.metrics import (
     wrist_loudness_correlation,
 )
 from magjax.eval.shuffle import shuffle as shuffle_audio
-from magjax.generation.generator import Generator, parts_to_poses
+from magjax.generation.generator import Generator, Request, parts_to_poses
 from magjax.generation.sampling import SamplerConfig
 from magjax.geometry import matrix_to_rot6d, rot6d_to_axis_angle, rot6d_to_matrix
 from magjax.train.runs import load_run
@@ -157,7 +156,7 @@ class Row:
 # ------------------------------------------------------------------------------------------ main
 def evaluate(checkpoint: str, cache_path: str, *, split: str = "test", evaluator: str | None = None, samples: int = 1,
              sampler=None, setting_name: str = "beat2", protocol: str = "emage", bc_audio: str | None = None,
-             controls: bool = False, shuffle: str = "phrases", seed: int = 0, progress: bool = False) -> dict:
+             controls: bool = False, shuffle: str = "phrases", seed: int = 0, batch_size: int = 8, progress: bool = False) -> dict:
     """Metrics of ``checkpoint`` on ``split`` of the cache's corpus; returns the report dict (see ``write_report``).
 
     ``setting_name``: the metric recipe (``SETTINGS``); ``protocol``: which frames stage 2 generates and
@@ -205,18 +204,25 @@ def evaluate(checkpoint: str, cache_path: str, *, split: str = "test", evaluator
         shuffled = Row(SHUFFLED_ROW[shuffle], [], "true audio")
         extra["shuffle"] = []  # per sequence: how its control was cut (phrases fall back to seconds)
         t0 = time.perf_counter()
-        for s, n in tqdm(list(zip(test, frames)), desc="generate", unit="seq", disable=not progress):
+        requests, slots = [], []  # one request per (row, sequence, sample), all through the batched sampler
+        for si, (s, n) in enumerate(zip(test, frames)):
             seed_tokens = None
             if protocol == "emage":  # the first window seeded by the ground truth's first frames
                 parts = gen.motion_parts(s.motion)
                 seed_tokens = gen.encode({p: v[:, :L] for p, v in parts.items()})[0, :n_seed]
-            run_one = lambda a, w, k: gen.generate(a, speaker=s.speaker.index, words=w, seed=seed + k, sampler=sampler,
-                                                   seed_tokens=seed_tokens, n_frames=n).poses
-            method.motions.append([run_one(s.audio, s.words, k) for k in range(samples)])
+            inputs = [(method, s.audio, s.words)]
             if controls:
                 a, words, used = shuffle_audio(s.audio, s.words, how=shuffle, seed=seed)
                 extra["shuffle"].append(used)
-                shuffled.motions.append([run_one(a, words, k) for k in range(samples)])
+                inputs.append((shuffled, a, words))
+            for row, a, words in inputs:
+                for k in range(samples):
+                    requests.append(Request([a], len(a), s.speaker.index, words, seed + k, seed_tokens=seed_tokens, n_frames=n))
+                    slots.append((row, si))
+        for row in (method, shuffled):
+            row.motions = [[] for _ in test]
+        for (row, si), m in zip(slots, gen.generate_many(requests, sampler=sampler, batch_size=batch_size, progress=progress)):
+            row.motions[si].append(m.poses)
         generation_s = time.perf_counter() - t0
         rows.append(method)
         if controls:

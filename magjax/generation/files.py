@@ -1,9 +1,9 @@
 """``magjax generate``'s job: speech audio files (one, or a folder of them) -> BEAT2-format motion npz files.
 
 ``generate_files`` checks the inputs before the model loads (bad files fail fast), loads the stage-2 run
-once, and yields one ``Generated`` per audio file. For a folder each file is generated on its own: a bad
-file gets its error in its ``Generated`` and the rest go on, and memory does not grow with the number of
-files. Outputs are written to a temporary name and renamed (``save_motion``): nothing is half-written.
+once, and yields one ``Generated`` per audio file. The files and their samples are generated in batches
+(``Generator.iter_many``): a bad file gets its error in its ``Generated`` and the rest go on, and memory
+is bounded by the batch, not the number of files. Outputs are written to a temporary name and renamed (``save_motion``): nothing is half-written.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from magjax.data.speakers import Speaker, SpeakerSet
 from magjax.data.textgrid import check_coverage, read_word_intervals
 from magjax.data.transcript import spread_transcript
 from magjax.errors import MagjaxError
-from magjax.generation.generator import Generator
+from magjax.generation.generator import Generator, Request
 from magjax.generation.sampling import SamplerConfig
 
 log = logging.getLogger(__name__)
@@ -75,12 +75,9 @@ def sample_paths(out: str, samples: int) -> list[str]:
     return [f"{root}_{k}{ext or '.npz'}" for k in range(samples)]
 
 
-def generate_file(gen: Generator, audio: str, out: str, *, speaker: Speaker, textgrid: str | None = None,
-                  transcript: str | None = None, sampler: SamplerConfig = SamplerConfig(), samples: int = 1, seed: int = 0,
-                  seed_parts: dict | None = None, progress: bool = False) -> Generated:
-    """Generate ``samples`` motions (seeds ``seed + k``) for one audio file and write them; returns what was written.
-    ``transcript``: the spoken text, spread over the voiced stretches of the audio when there is no TextGrid."""
-    stream = check_audio(audio)  # read block by block: memory does not grow with the file
+def file_words(gen: Generator, stream: AudioStream, textgrid: str | None, transcript: str | None):
+    """The words of one audio file: its TextGrid (checked to cover the audio), or ``transcript`` spread over
+    the voiced stretches of the audio, or None."""
     words = read_word_intervals(textgrid) if textgrid else None  # read once, checked here
     if words is not None:
         check_coverage(words, stream.seconds, textgrid)
@@ -88,36 +85,37 @@ def generate_file(gen: Generator, audio: str, out: str, *, speaker: Speaker, tex
         words = spread_transcript(read_transcript(transcript), np.concatenate(list(stream.blocks())))
     if words is not None and gen.vocab is None:
         log.warning("this checkpoint has no text branch (no_text variant); the words are ignored")
-    t0 = time.perf_counter()
-    outputs = sample_paths(out, samples)
-    for k, path in enumerate(outputs):
-        motion = gen.generate_stream(stream.blocks(), len(stream), speaker=speaker.index, words=words, seed=seed + k,
-                                     sampler=sampler, seed_parts=seed_parts, progress=progress)
-        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-        save_motion(path, motion)
-    return Generated(audio, tuple(outputs), motion.num_frames, stream.seconds, speaker, time.perf_counter() - t0)
+    return words
+
+
+def _failure(path: str, exc: BaseException) -> Generated:
+    if isinstance(exc, MagjaxError):
+        return Generated(path, error=str(exc))
+    return Generated(path, error=f"unexpected {type(exc).__name__}: {exc} (rerun it alone with --debug)")
 
 
 def generate_files(checkpoint: str, audio: str, out: str, *, textgrid: str | None = None, transcript: str | None = None,
                    speaker: str | None = None, seed_motion: str | None = None, sampler: SamplerConfig = SamplerConfig(),
                    samples: int = 1, seed: int = 0, hubert_model: str | None = None, hubert_backend: str = "flax",
-                   progress: bool = False) -> Iterator[Generated]:
+                   batch_size: int = 8, progress: bool = False) -> Iterator[Generated]:
     """Motion for ``audio`` (a file, or a folder of audio files) with the stage-2 run ``checkpoint``.
 
     One file: ``out`` is the npz (``OUT_k.npz`` for several ``samples``). A folder: ``out`` is a folder
     that gets ``<name>.npz`` per audio file; ``textgrid`` is then a folder of ``<name>.TextGrid`` files (a
     missing one means no words). ``speaker``: id or name of a training speaker (default the first).
     ``seed_motion``: a BEAT2 npz whose last frames seed the first window (default a rest pose).
-    Errors of the inputs as a whole raise ``MagjaxError``; a folder's bad file yields a ``Generated``
-    with ``error`` set, and the rest go on."""
+    All samples of all files go through ``Generator.iter_many``, ``batch_size`` sequences per sampler call
+    (each motion is what it gets alone at its seed); a file is yielded once all its samples are written,
+    with ``seconds`` the wall time since generation began. Errors of the inputs as a whole raise
+    ``MagjaxError``; a folder's bad file yields a ``Generated`` with ``error`` set, and the rest go on."""
     folder = os.path.isdir(audio)
     if textgrid and transcript:
         raise MagjaxError("give --textgrid or --transcript, not both (the TextGrid already holds the words)")
     if folder and transcript:
         raise MagjaxError("--transcript applies to one file; for a folder give --textgrid DIR with <name>.TextGrid files")
     if folder:
-        files = sorted(f for f in os.listdir(audio) if f.lower().endswith(AUDIO_SUFFIXES))
-        if not files:
+        files_in_folder = sorted(f for f in os.listdir(audio) if f.lower().endswith(AUDIO_SUFFIXES))
+        if not files_in_folder:
             raise MagjaxError(f"{audio}: no audio files ({', '.join(AUDIO_SUFFIXES)})")
     else:
         check_audio(audio, textgrid)
@@ -130,17 +128,44 @@ def generate_files(checkpoint: str, audio: str, out: str, *, textgrid: str | Non
         seed_parts = gen.motion_parts(start)
     speakers = SpeakerSet.from_json(gen.cache_manifest["speakers"])
     who = speakers.lookup(speaker if speaker is not None else speakers.speakers[0].id)
-    kw = dict(speaker=who, sampler=sampler, samples=samples, seed=seed, seed_parts=seed_parts, progress=progress)
+    files = []  # (audio file, output npz, TextGrid or None)
     if not folder:
-        yield generate_file(gen, audio, out, textgrid=textgrid, transcript=transcript, **kw)
-        return
-    for f in files:
-        stem = os.path.splitext(f)[0]
-        tg = os.path.join(textgrid, stem + ".TextGrid") if textgrid else None
+        files.append((audio, out, textgrid))
+    else:
+        for f in files_in_folder:
+            stem = os.path.splitext(f)[0]
+            tg = os.path.join(textgrid, stem + ".TextGrid") if textgrid else None
+            files.append((os.path.join(audio, f), os.path.join(out, stem + ".npz"), tg if tg and os.path.exists(tg) else None))
+    requests, owner, pending = [], [], {}  # a request per sample; the file it belongs to; samples left per file
+    info = {}
+    for fi, (path, dest, tg) in enumerate(files):
         try:
-            yield generate_file(gen, os.path.join(audio, f), os.path.join(out, stem + ".npz"),
-                                textgrid=tg if tg and os.path.exists(tg) else None, **kw)
-        except MagjaxError as exc:
-            yield Generated(os.path.join(audio, f), error=str(exc))
-        except Exception as exc:  # noqa: BLE001 - one bad file must not end a batch
-            yield Generated(os.path.join(audio, f), error=f"unexpected {type(exc).__name__}: {exc} (rerun it alone with --debug)")
+            stream = check_audio(path)  # read block by block: memory does not grow with the file
+            words = file_words(gen, stream, tg, transcript)
+        except Exception as exc:  # noqa: BLE001 - a folder's bad file is reported and the rest go on
+            if not folder:
+                raise
+            yield _failure(path, exc)
+            continue
+        info[fi] = (stream, sample_paths(dest, samples))
+        pending[fi] = samples
+        for k in range(samples):
+            requests.append(Request(stream.blocks(), len(stream), who.index, words, seed + k, seed_parts))
+            owner.append((fi, k))
+    t0, failed = time.perf_counter(), set()
+    for ri, result in gen.iter_many(requests, sampler=sampler, batch_size=batch_size, progress=progress):
+        fi, k = owner[ri]
+        stream, outputs = info[fi]
+        if isinstance(result, BaseException):
+            if not folder:
+                raise result
+            if fi not in failed:
+                failed.add(fi)
+                yield _failure(files[fi][0], result)
+        elif fi not in failed:
+            os.makedirs(os.path.dirname(os.path.abspath(outputs[k])), exist_ok=True)
+            save_motion(outputs[k], result)
+            frames = result.num_frames
+        pending[fi] -= 1
+        if pending[fi] == 0 and fi not in failed:
+            yield Generated(files[fi][0], tuple(outputs), frames, stream.seconds, who, time.perf_counter() - t0)

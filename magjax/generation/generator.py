@@ -195,61 +195,169 @@ class Generator:
         """Motion for audio given as consecutive 16 kHz blocks (``AudioStream(path).blocks()``) totalling
         ``n_samples``: features are computed chunk by chunk as the windows reach them and dropped once
         used, so the working memory is bounded whatever the length; the same motion as ``generate`` on
-        the joined array.
+        the joined array. ``generate_many`` with one request (see ``Request`` for the arguments)."""
+        req = Request(blocks, n_samples, speaker, words, seed, seed_parts, seed_tokens, n_frames)
+        return self.generate_many([req], sampler=sampler, batch_size=1, progress=progress)[0]
 
-        The first window is seeded by the last ``seed_frames`` frames of ``seed_parts`` (part vectors
-        ``{part: [1, T, P]}``), or by ``seed_tokens`` [seed_frames, C] given directly, or by a rest pose.
-        ``n_frames``: generate this many frames (at most the audio's); default all the audio's frames."""
+    def generate_many(self, requests, *, sampler: SamplerConfig = SamplerConfig(), batch_size: int = 8,
+                      progress: bool = False) -> list[Motion]:
+        """Motions for many ``Request``s, in their order (``iter_many``; the first failure is raised)."""
+        out: list = [None] * len(requests)
+        for i, result in self.iter_many(requests, sampler=sampler, batch_size=batch_size, progress=progress):
+            if isinstance(result, BaseException):
+                raise result
+            out[i] = result
+        return out
 
-        task = self.task
-        L, n_seed = task.cfg.length, task.tcfg.seed_frames
-        n = int(n_samples / SAMPLE_RATE * FPS)
-        if n_frames is not None:
-            if not 1 <= n_frames <= n:
-                raise ModelFileError(f"n_frames {n_frames} is outside 1..{n}, the frames the audio covers")
-            n = int(n_frames)
+    def iter_many(self, requests, *, sampler: SamplerConfig = SamplerConfig(), batch_size: int = 8, progress: bool = False):
+        """Yield ``(index, Motion or the exception it failed with)`` for ``requests`` (files of any lengths,
+        samples of one file), ``batch_size`` sequences per sampler call.
+
+        The requests are sorted by length and taken ``batch_size`` at a time; a group's windows advance in
+        lockstep, and a sequence that has ended (or failed) rides along on a window already computed while
+        its rows are dropped. Each sequence's motion is what it gets alone at its seed: its draws come from
+        its own key (``make_window_sampler``). Features stream per sequence as in ``generate_stream``, and a
+        group's state is dropped when it is yielded, so memory is bounded by ``batch_size`` sequences."""
+        if batch_size < 1:
+            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        n_seed = self.task.tcfg.seed_frames
+        if (sampler, n_seed) not in self.samplers:
+            self.samplers[(sampler, n_seed)] = make_window_sampler(self.task, sampler, n_seed)
+        sample = self.samplers[(sampler, n_seed)]
+        windows_of = [_windows(self.task, r) for r in requests]
+        order = sorted(range(len(requests)), key=lambda i: -windows_of[i])
+        with tqdm(total=sum(windows_of), desc="generate", unit="window", disable=not progress) as bar:
+            for g in range(0, len(order), batch_size):
+                members = order[g : g + batch_size]
+                group = []
+                for i in members:
+                    try:
+                        group.append(_Stream(self, requests[i]))
+                    except Exception as exc:  # noqa: BLE001 - reported for this request; the others go on
+                        group.append(exc)
+                live = [st for st in group if isinstance(st, _Stream)]
+                if live:
+                    keys = jnp.stack([st.key for st in live])
+                    speakers = jnp.asarray([st.req.speaker for st in live], jnp.int32)
+                    for w in range(max(st.n_windows for st in live)):
+                        windows = [st.window(w) for st in live]
+                        done = [x for x in windows if x is not None]
+                        if not done:
+                            break
+                        feats = {k: np.concatenate([(x if x is not None else done[0])[k] for x in windows]) for k in done[0]}
+                        low, hubert, word_ids = self.task.audio_text(feats)
+                        seeds = np.stack([st.seed_tokens for st in live])
+                        wkeys = jax.vmap(jax.random.fold_in, in_axes=(0, None))(keys, w)
+                        tokens = np.asarray(sample(self.params, low, hubert, word_ids, speakers, jnp.asarray(seeds), wkeys))
+                        for st, t in zip(live, tokens):
+                            bar.update(st.take(w, t))
+                for i, st in zip(members, group):
+                    if isinstance(st, _Stream):
+                        st = st.error or st.result()
+                    yield i, st
+
+
+def _windows(task, req) -> int:
+    """How many windows a request's sequence takes (0 when it has no frames; ``_Stream`` reports why)."""
+    L, n_seed = task.cfg.length, task.tcfg.seed_frames
+    n = int(req.n_samples / SAMPLE_RATE * FPS) if req.n_frames is None else int(req.n_frames)
+    return (max(1, int(np.ceil((n - n_seed) / (L - n_seed)))) if n > L else 1) if n >= 1 else 0
+
+
+@dataclasses.dataclass
+class Request:
+    """One sequence for ``Generator.generate_many``: 16 kHz audio as consecutive ``blocks`` totalling
+    ``n_samples`` (``[array]`` for an array; ``AudioStream(path).blocks()`` for a file), the speaker index,
+    optional word intervals, the sampling seed. The first window is seeded by the last ``seed_frames``
+    frames of ``seed_parts`` (part vectors ``{part: [1, T, P]}``), or by ``seed_tokens`` [seed_frames, C]
+    given directly, or by a rest pose. ``n_frames``: generate this many frames (at most the audio's);
+    default all the audio's frames, ``floor(duration * 30)``."""
+
+    blocks: object
+    n_samples: int
+    speaker: int
+    words: object = None
+    seed: int = 0
+    seed_parts: dict | None = None
+    seed_tokens: np.ndarray | None = None
+    n_frames: int | None = None
+
+
+class _Stream:
+    """One request's state in ``generate_many``: its features (chunk by chunk), the seed of its next window
+    and the tokens generated so far."""
+
+    def __init__(self, gen: Generator, req: Request):
+        task = gen.task
+        self.gen, self.req = gen, req
+        self.L, self.n_seed = task.cfg.length, task.tcfg.seed_frames
+        n = int(req.n_samples / SAMPLE_RATE * FPS)
+        if req.n_frames is not None:
+            if not 1 <= req.n_frames <= n:
+                raise ModelFileError(f"n_frames {req.n_frames} is outside 1..{n}, the frames the audio covers")
+            n = int(req.n_frames)
         if n < 1:
             raise ModelFileError("audio shorter than one motion frame (1/30 s); give a longer recording")
-        hop = L - n_seed
-        n_windows = max(1, int(np.ceil((n - n_seed) / hop))) if n > L else 1
-        if (sampler, n_seed) not in self.samplers:
-            self.samplers[(sampler, n_seed)] = make_window_sampler(task, sampler, n_seed)
-        sample = self.samplers[(sampler, n_seed)]
-        given = seed_tokens
-        seed_tokens = np.zeros((L, task.cfg.token_dim), np.float32)
-        if given is not None:
-            seed_tokens[:n_seed] = np.asarray(given, np.float32).reshape(n_seed, task.cfg.token_dim)
-        elif seed_parts is not None:
-            seed_tokens[:n_seed] = self.encode(seed_parts)[0, -n_seed:]
+        self.n, self.hop = n, self.L - self.n_seed
+        self.n_windows = max(1, int(np.ceil((n - self.n_seed) / self.hop))) if n > self.L else 1
+        self.seed_tokens = np.zeros((self.L, task.cfg.token_dim), np.float32)
+        if req.seed_tokens is not None:
+            self.seed_tokens[: self.n_seed] = np.asarray(req.seed_tokens, np.float32).reshape(self.n_seed, task.cfg.token_dim)
+        elif req.seed_parts is not None:
+            self.seed_tokens[: self.n_seed] = gen.encode(req.seed_parts)[0, -self.n_seed :]
         else:
-            seed_tokens[:n_seed] = self.rest_tokens(L)[:n_seed]
-        key = jax.random.key(seed)
-        chunks = self.feature_chunks(blocks, n_samples, n, words)
-        held, held_start = None, 0  # features of frames held_start.. (what the next windows need)
-        out_tokens = []
-        for w in tqdm(range(n_windows), desc="generate", unit="window", disable=not progress):
-            s = w * hop
-            while held is None or (held_start + len(next(iter(held.values()))) < min(n, s + L)):
-                _, feats = next(chunks)
-                held = feats if held is None else {k: np.concatenate([held[k], v]) for k, v in feats.items()}
-            window = {}
-            for k, v in held.items():  # past the last frame, repeat it (the final partial window)
-                piece = v[s - held_start : s - held_start + L]
-                window[k] = np.concatenate([piece, np.repeat(piece[-1:], L - len(piece), axis=0)])[None]
-            low, hubert, word_ids = task.audio_text(window)
-            tokens = sample(self.params, low, hubert, word_ids, jnp.asarray([speaker], jnp.int32),
-                            jnp.asarray(seed_tokens)[None], jax.random.fold_in(key, w))
-            tokens = np.asarray(tokens[0])
-            out_tokens.append(tokens if w == 0 else tokens[n_seed:])
-            seed_tokens = np.zeros_like(seed_tokens)
-            seed_tokens[:n_seed] = tokens[-n_seed:]
-            nxt = (w + 1) * hop
-            if nxt > held_start:
-                held = {k: v[nxt - held_start:] for k, v in held.items()}
-                held_start = nxt
-        latents = np.concatenate(out_tokens)[:n]
-        poses, trans = parts_to_poses(self.decode_chunked(latents))
-        return Motion(poses, trans, np.zeros(300, np.float32), np.zeros((n, 100), np.float32), FPS)
+            self.seed_tokens[: self.n_seed] = gen.rest_tokens(self.L)[: self.n_seed]
+        self.key = jax.random.key(req.seed)
+        self.chunks = gen.feature_chunks(req.blocks, req.n_samples, n, req.words)
+        self.held, self.held_start = None, 0  # features of frames held_start.. (what the next windows need)
+        self.out: list = []
+        self.last: dict | None = None
+        self.error: BaseException | None = None
+
+    def window(self, w: int) -> dict | None:
+        """Features ``{name: [1, L, C]}`` of window w (past its last window: the last one again); None once
+        the stream has failed (``error`` holds why: a file damaged past its header, say)."""
+        if self.error is not None:
+            return None
+        if w >= self.n_windows:
+            return self.last
+        try:
+            return self._window(w)
+        except Exception as exc:  # noqa: BLE001 - this sequence fails; its group goes on
+            self.error, self.chunks, self.held = exc, None, None
+            return None
+
+    def _window(self, w: int) -> dict:
+        s, L = w * self.hop, self.L
+        while self.held is None or (self.held_start + len(next(iter(self.held.values()))) < min(self.n, s + L)):
+            _, feats = next(self.chunks)
+            self.held = feats if self.held is None else {k: np.concatenate([self.held[k], v]) for k, v in feats.items()}
+        window = {}
+        for k, v in self.held.items():  # past the last frame, repeat it (the final partial window)
+            piece = v[s - self.held_start : s - self.held_start + L]
+            window[k] = np.concatenate([piece, np.repeat(piece[-1:], L - len(piece), axis=0)])[None]
+        nxt = (w + 1) * self.hop
+        if nxt > self.held_start:
+            self.held = {k: v[nxt - self.held_start :] for k, v in self.held.items()}
+            self.held_start = nxt
+        self.last = window
+        return window
+
+    def take(self, w: int, tokens: np.ndarray) -> int:
+        """Keep window w's tokens [L, C] (nothing past the last window); returns windows done (0 or 1)."""
+        if w >= self.n_windows or self.error is not None:
+            return 0
+        if w == self.n_windows - 1:
+            self.chunks = self.held = self.last = None  # the audio is no longer needed
+        self.out.append(tokens if w == 0 else tokens[self.n_seed :])
+        self.seed_tokens = np.zeros_like(self.seed_tokens)
+        self.seed_tokens[: self.n_seed] = tokens[-self.n_seed :]
+        return 1
+
+    def result(self) -> Motion:
+        latents = np.concatenate(self.out)[: self.n]
+        poses, trans = parts_to_poses(self.gen.decode_chunked(latents))
+        return Motion(poses, trans, np.zeros(300, np.float32), np.zeros((self.n, 100), np.float32), FPS)
 
 
 LENGTH_STEP = 256  # encode / decode pad sequences (masked) to a multiple of this many frames / tokens

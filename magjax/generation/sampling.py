@@ -13,8 +13,9 @@ With guidance (``cfg > 1``) the slab is doubled into [conditioned; dropped-condi
 same noisy inputs (MAR's ``forward_with_cfg``); the scale follows MAR's "linear" schedule
 (1 + (cfg - 1) * revealed / L) or stays constant.
 
-Randomness: ``window_draws`` materialises every draw the jitted sampler makes from its key (the order,
-each round's x_T and each step's noise), and ``sample_with_draws`` runs the same computation on given
+Randomness: each row of a batch draws from its own key (``keys`` [B]), so a sequence gets the same
+tokens alone or batched with others. ``window_draws`` materialises every draw the jitted sampler makes
+from its keys (the order, each round's x_T and each step's noise), and ``sample_with_draws`` runs the same computation on given
 draws, so the torch reference (``magjax.torch_ref.sampling``) can be fed identical ones.
 """
 
@@ -149,41 +150,55 @@ def _head(name: str):
     return lambda module, *args: getattr(module.head, name)(*args)
 
 
-def _key_noise(k_loop):
-    return lambda s, i, shape: jax.random.normal(jax.random.fold_in(jax.random.fold_in(k_loop, s), i), shape)
+def _row_keys(keys):
+    """Per-row keys [B] -> (order keys [B], loop keys [B]): each row draws from its own key, so a row's
+    draws do not depend on the batch it rides in."""
+    split = jax.vmap(jax.random.split)(keys)
+    return split[:, 0], split[:, 1]
+
+
+def _rows_noise(k_loops):
+    """``noise(round, i, (B, K, C))``: row b's [K, C] from its loop key, folded with the round and i."""
+    return lambda s, i, shape: jax.vmap(lambda kl: jax.random.normal(jax.random.fold_in(jax.random.fold_in(kl, s), i), shape[1:]))(k_loops)
+
+
+def _rows_orders(k_orders, l: int, n_seed: int):
+    return jax.vmap(lambda ko: random_orders(ko, 1, l, n_seed)[0])(k_orders)
 
 
 def make_window_sampler(task, scfg: SamplerConfig, n_seed: int):
-    """``sample(params, low [B,L,Fl], hubert, word_ids, speaker [B], seed_tokens [B,L,C], key) -> [B, L, C]``
-    (jitted; compiled once per batch/window shape)."""
+    """``sample(params, low [B,L,Fl], hubert, word_ids, speaker [B], seed_tokens [B,L,C], keys [B]) -> [B, L, C]``
+    (jitted; compiled once per batch/window shape). Row b's draws come from ``keys[b]`` alone, so its tokens
+    are what it gets sampled alone with that key (up to float rounding of the batched products)."""
 
     @jax.jit
-    def sample(params, low, hubert, word_ids, speaker, seed_tokens, key):
-        b, l, _ = seed_tokens.shape
-        k_order, k_loop = jax.random.split(key)
-        orders = random_orders(k_order, b, l, n_seed)
-        return _window(task, scfg, n_seed, params, low, hubert, word_ids, speaker, seed_tokens, orders, _key_noise(k_loop))
+    def sample(params, low, hubert, word_ids, speaker, seed_tokens, keys):
+        l = seed_tokens.shape[1]
+        k_orders, k_loops = _row_keys(keys)
+        orders = _rows_orders(k_orders, l, n_seed)
+        return _window(task, scfg, n_seed, params, low, hubert, word_ids, speaker, seed_tokens, orders, _rows_noise(k_loops))
 
     return sample
 
 
-def window_draws(task, scfg: SamplerConfig, n_seed: int, key, batch: int) -> dict:
-    """Every draw ``make_window_sampler``'s function makes from ``key``, as arrays: ``orders`` [B, L] (each
-    row's positions by rank; hidden tokens are revealed from the highest rank down), ``x_T`` [R, B, K, C]
-    and ``noise`` [R, S, B, K, C] (``noise[r, t]`` for diffusion step t of round r)."""
+def window_draws(task, scfg: SamplerConfig, n_seed: int, keys) -> dict:
+    """Every draw ``make_window_sampler``'s function makes from ``keys`` [B] (one key per row), as arrays:
+    ``orders`` [B, L] (each row's positions by rank; hidden tokens are revealed from the highest rank down),
+    ``x_T`` [R, B, K, C] and ``noise`` [R, S, B, K, C] (``noise[r, t]`` for diffusion step t of round r)."""
     l, c = task.cfg.length, task.cfg.token_dim
     _, k = reveal_slots(scfg, l - n_seed)
-    k_order, k_loop = jax.random.split(key)
-    noise = _key_noise(k_loop)
+    k_orders, k_loops = _row_keys(keys)
+    noise = _rows_noise(k_loops)
+    b = len(keys)
     steps = sampler_diffusion(task, scfg).num_steps
-    x_T = jnp.stack([noise(s, 0, (batch, k, c)) for s in range(scfg.num_iter)])
-    eps = jnp.stack([jnp.stack([noise(s, t + 1, (batch, k, c)) for t in range(steps)]) for s in range(scfg.num_iter)])
-    return {"orders": random_orders(k_order, batch, l, n_seed), "x_T": x_T, "noise": eps}
+    x_T = jnp.stack([noise(s, 0, (b, k, c)) for s in range(scfg.num_iter)])
+    eps = jnp.stack([jnp.stack([noise(s, t + 1, (b, k, c)) for t in range(steps)]) for s in range(scfg.num_iter)])
+    return {"orders": _rows_orders(k_orders, l, n_seed), "x_T": x_T, "noise": eps}
 
 
 def sample_with_draws(task, scfg: SamplerConfig, n_seed: int, params, low, hubert, word_ids, speaker, seed_tokens, draws) -> jax.Array:
     """The window sampler on explicit draws (``window_draws``'s layout): equal to the jitted sampler with the
-    key the draws came from."""
+    keys the draws came from."""
     x_T, eps = draws["x_T"], draws["noise"]
     noise = lambda s, i, shape: jnp.where(i == 0, x_T[s], eps[s, jnp.maximum(i - 1, 0)])
     return _window(task, scfg, n_seed, params, low, hubert, word_ids, speaker, seed_tokens, draws["orders"], noise)

@@ -242,7 +242,7 @@ def check_sampler(seed: int) -> list[Result]:
     t_ = lambda a: torch.from_numpy(np.array(a))
     for scfg, name in ((SamplerConfig(num_iter=4, diffusion_steps="8", temperature=0.9), "DDPM 8 steps, 4 rounds"),
                        (SamplerConfig(num_iter=3, diffusion_steps="ddim5", method="ddim", cfg=2.0), "DDIM 5 steps, CFG 2 linear")):
-        draws = jax.tree.map(np.asarray, window_draws(task, scfg, n_seed, jax.random.key(seed), b))
+        draws = jax.tree.map(np.asarray, window_draws(task, scfg, n_seed, jax.random.split(jax.random.key(seed), b)))
         ours = jax.jit(lambda p, d: sample_with_draws(task, scfg, n_seed, p, low, hub, words, speaker, seed_tokens, d))(params, draws)
         ref = sample_window(twin, scfg, n_seed, t_(low), t_(hub), t_(words), t_(speaker), t_(seed_tokens), draws).numpy()
         res.append(_compare(f"window sampler ({name})", ours, ref, TOL_COMPOSITE))
