@@ -33,9 +33,10 @@ def _add_sampler_args(p: argparse.ArgumentParser) -> None:
 
 
 def _add_batch_arg(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--batch-size", type=_positive_int, default=8,
+    p.add_argument("--batch-size", type=_positive_int,
                    help="sequences (files and their samples) sharing each sampler call, windows in lockstep; each motion is "
-                   "what it gets alone (default 8)")
+                   "what it gets alone (default magjax.generation.generator.BATCH_SIZE = 16, the best throughput measured "
+                   "on 2 CPU cores: BENCHMARKS.md)")
 
 
 def _positive_int(text: str) -> int:
@@ -140,11 +141,13 @@ def cmd_train(args, overrides) -> int:
 # ------------------------------------------------------------------------------------------ generate
 def cmd_generate(args, overrides) -> int:
     from magjax.generation.files import generate_files
+    from magjax.generation.generator import BATCH_SIZE
 
     results = generate_files(args.checkpoint, args.audio, args.out, textgrid=args.textgrid, transcript=args.transcript,
                              speaker=args.speaker, seed_motion=args.seed_motion, sampler=_sampler_config(args),
                              samples=args.samples, seed=args.seed, hubert_model=args.hubert_model,
-                             hubert_backend=args.hubert_backend, batch_size=args.batch_size, progress=not args.no_progress)
+                             hubert_backend=args.hubert_backend, batch_size=args.batch_size or BATCH_SIZE,
+                             progress=not args.no_progress)
     done, failed = 0, 0
     for r in results:
         if r.error:
@@ -162,11 +165,12 @@ def cmd_generate(args, overrides) -> int:
 # ------------------------------------------------------------------------------------------ evaluate
 def cmd_evaluate(args, overrides) -> int:
     from magjax.eval.evaluate import evaluate, format_table, write_report
+    from magjax.generation.generator import BATCH_SIZE
 
     t0 = time.perf_counter()
     report = evaluate(args.checkpoint, args.data, split=args.split, evaluator=args.evaluator, samples=args.samples,
                       sampler=_sampler_config(args), setting_name=args.setting, protocol=args.protocol, bc_audio=args.bc_audio,
-                      controls=args.controls, shuffle=args.shuffle, batch_size=args.batch_size,
+                      controls=args.controls, shuffle=args.shuffle, batch_size=args.batch_size or BATCH_SIZE,
                       seed=args.seed, progress=not args.no_progress)
     report["seconds"] = round(time.perf_counter() - t0, 1)
     paths = write_report(report, args.out or os.path.join(args.checkpoint, "evaluation"))

@@ -65,7 +65,7 @@ from magjax.eval.metrics import (
     wrist_loudness_correlation,
 )
 from magjax.eval.shuffle import shuffle as shuffle_audio
-from magjax.generation.generator import Generator, Request, parts_to_poses
+from magjax.generation.generator import BATCH_SIZE, Generator, Request, parts_to_poses
 from magjax.generation.sampling import SamplerConfig
 from magjax.geometry import matrix_to_rot6d, rot6d_to_axis_angle, rot6d_to_matrix
 from magjax.train.runs import load_run
@@ -156,7 +156,8 @@ class Row:
 # ------------------------------------------------------------------------------------------ main
 def evaluate(checkpoint: str, cache_path: str, *, split: str = "test", evaluator: str | None = None, samples: int = 1,
              sampler=None, setting_name: str = "beat2", protocol: str = "emage", bc_audio: str | None = None,
-             controls: bool = False, shuffle: str = "phrases", seed: int = 0, batch_size: int = 8, progress: bool = False) -> dict:
+             controls: bool = False, shuffle: str = "phrases", seed: int = 0, batch_size: int = BATCH_SIZE,
+             progress: bool = False) -> dict:
     """Metrics of ``checkpoint`` on ``split`` of the cache's corpus; returns the report dict (see ``write_report``).
 
     ``setting_name``: the metric recipe (``SETTINGS``); ``protocol``: which frames stage 2 generates and

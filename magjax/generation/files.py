@@ -23,7 +23,7 @@ from magjax.data.speakers import Speaker, SpeakerSet
 from magjax.data.textgrid import check_coverage, read_word_intervals
 from magjax.data.transcript import spread_transcript
 from magjax.errors import MagjaxError
-from magjax.generation.generator import Generator, Request
+from magjax.generation.generator import BATCH_SIZE, Generator, Request
 from magjax.generation.sampling import SamplerConfig
 
 log = logging.getLogger(__name__)
@@ -97,7 +97,7 @@ def _failure(path: str, exc: BaseException) -> Generated:
 def generate_files(checkpoint: str, audio: str, out: str, *, textgrid: str | None = None, transcript: str | None = None,
                    speaker: str | None = None, seed_motion: str | None = None, sampler: SamplerConfig = SamplerConfig(),
                    samples: int = 1, seed: int = 0, hubert_model: str | None = None, hubert_backend: str = "flax",
-                   batch_size: int = 8, progress: bool = False) -> Iterator[Generated]:
+                   batch_size: int = BATCH_SIZE, progress: bool = False) -> Iterator[Generated]:
     """Motion for ``audio`` (a file, or a folder of audio files) with the stage-2 run ``checkpoint``.
 
     One file: ``out`` is the npz (``OUT_k.npz`` for several ``samples``). A folder: ``out`` is a folder

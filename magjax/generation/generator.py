@@ -34,6 +34,10 @@ from magjax.geometry import rot6d_to_axis_angle
 from magjax.models.motion_vae import MTAVAE
 from magjax.train.runs import Run, load_run
 
+#: sequences per sampler call in ``Generator.iter_many``: on 2 CPU cores 16 rows gave the most windows per
+#: second at both the tiny and the paper size (BENCHMARKS.md, "Batched generation")
+BATCH_SIZE = 16
+
 
 @dataclasses.dataclass
 class Generator:
@@ -199,7 +203,7 @@ class Generator:
         req = Request(blocks, n_samples, speaker, words, seed, seed_parts, seed_tokens, n_frames)
         return self.generate_many([req], sampler=sampler, batch_size=1, progress=progress)[0]
 
-    def generate_many(self, requests, *, sampler: SamplerConfig = SamplerConfig(), batch_size: int = 8,
+    def generate_many(self, requests, *, sampler: SamplerConfig = SamplerConfig(), batch_size: int = BATCH_SIZE,
                       progress: bool = False) -> list[Motion]:
         """Motions for many ``Request``s, in their order (``iter_many``; the first failure is raised)."""
         out: list = [None] * len(requests)
@@ -209,7 +213,8 @@ class Generator:
             out[i] = result
         return out
 
-    def iter_many(self, requests, *, sampler: SamplerConfig = SamplerConfig(), batch_size: int = 8, progress: bool = False):
+    def iter_many(self, requests, *, sampler: SamplerConfig = SamplerConfig(), batch_size: int = BATCH_SIZE,
+                  progress: bool = False):
         """Yield ``(index, Motion or the exception it failed with)`` for ``requests`` (files of any lengths,
         samples of one file), ``batch_size`` sequences per sampler call.
 
