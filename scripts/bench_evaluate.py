@@ -94,6 +94,8 @@ def measure(out: str, protocol: str | None, kind: str) -> dict:
     report = ev.evaluate(os.path.join(out, kind), os.path.join(out, "cache"), **kwargs)
     total = time.perf_counter() - t0
     Generator.generate = original
+    if "timing" in report:  # evaluate's own split (its batched generation does not go through generate)
+        spent["generation_s"] = report["timing"]["generation_s"]
     top = counter.counts.most_common()
     return {"kind": kind, "protocol": report.get("protocol", "full (the only one)"), "sequences": len(report["sequences"]),
             "frames_in_files": report.get("frames_in_files", report["frames"]), "frames_scored": report["frames"],
