@@ -258,7 +258,10 @@ class Generator:
                             bar.update(st.take(w, t))
                 for i, st in zip(members, group):
                     if isinstance(st, _Stream):
-                        st = st.error or st.result()
+                        try:
+                            st = st.error or st.result()
+                        except Exception as exc:  # noqa: BLE001 - this sequence fails; the others go on
+                            st = exc
                     yield i, st
 
 
