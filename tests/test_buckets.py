@@ -34,7 +34,7 @@ def test_map_sequences_keeps_order_and_lengths():
     assert [o["z"].shape[0] for o in half] == [25, 5, 65, 35, 10]
 
 
-@pytest.mark.parametrize("stride", [1, 4])
+@pytest.mark.parametrize("stride", [1, pytest.param(4, marks=pytest.mark.slow)])
 def test_padded_vae_reconstruction_equals_each_sequence_alone(stride):
     from magjax.models.configs import MTAVAEConfig, VAEConfig
     from magjax.models.motion_vae import MTAVAE
