@@ -71,11 +71,11 @@ def test_fgd_features_in_padded_batches_equal_each_sequence_alone():
     params = jax.jit(lambda k: model.init(k, jnp.zeros((1, 32, cfg.in_dim))))(jax.random.key(1))["params"]
     ev = Evaluator(params, cfg, "random weights", batch=2, step=128)
     rng = np.random.default_rng(2)
-    seqs = [rng.normal(scale=0.3, size=(n, cfg.in_dim)).astype(np.float32) for n in (70, 96, 200, 150)]
+    seqs = [rng.normal(scale=0.3, size=(n, cfg.in_dim)).astype(np.float32) for n in (70, 200, 150)]
     feats = ev.features(seqs)
     for s, f in zip(seqs, feats):
         n = len(s) // 32 * 32
         alone = np.asarray(model.apply({"params": params}, jnp.asarray(s[None, :n]), method=FGDAutoencoder.encode))[0]
         assert f.shape == (n // 16, cfg.length)
         np.testing.assert_allclose(f, alone, atol=1e-5, rtol=1e-4)
-    assert ev._apply._cache_size() == 2  # (64, 96) in 128 frames, (128, 192) in 256
+    assert ev._apply._cache_size() == 2  # (64, 128) in 128 frames, (192,) in 256

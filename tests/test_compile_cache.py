@@ -30,23 +30,33 @@ def _child(tmp_path, **env):
     return out.stdout.split()
 
 
-def test_default_dir_env_override_and_off(tmp_path):
-    assert _child(tmp_path)[0] == str(tmp_path / "home" / ".cache" / "magjax" / "xla")
-    assert os.listdir(tmp_path / "home" / ".cache" / "magjax" / "xla")  # the program was written
-    mine = tmp_path / "mine"
-    assert _child(tmp_path, MAGJAX_COMPILE_CACHE=str(mine))[0] == str(mine) and os.listdir(mine)
-    assert _child(tmp_path, MAGJAX_COMPILE_CACHE="off")[0] == "None"
-    preset = tmp_path / "preset"
-    assert _child(tmp_path, JAX_COMPILATION_CACHE_DIR=str(preset))[0] == str(preset)  # a JAX setting is left alone
+def test_where_the_cache_goes(monkeypatch, tmp_path):
+    import jax
+
+    from magjax import compile_cache as cc
+
+    monkeypatch.delenv(cc.ENV, raising=False)
+    monkeypatch.setenv("HOME", str(tmp_path))
+    monkeypatch.delenv("XDG_CACHE_HOME", raising=False)
+    assert cc.default_dir() == str(tmp_path / ".cache" / "magjax" / "xla")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert cc.default_dir() == str(tmp_path / "xdg" / "magjax" / "xla")
+    monkeypatch.setenv(cc.ENV, str(tmp_path / "mine"))
+    assert cc.default_dir() == str(tmp_path / "mine")
+    # a directory JAX is already told about (here: the test suite's own) is left as it is
+    assert cc.enable(str(tmp_path / "other")) == jax.config.jax_compilation_cache_dir
+    assert not (tmp_path / "other").exists()
 
 
+@pytest.mark.slow  # three fresh processes, each importing JAX
 def test_a_second_process_reads_the_first_ones_programs(tmp_path):
     d = tmp_path / "cache"
-    assert _child(tmp_path, MAGJAX_COMPILE_CACHE=str(d))[1] == "0"  # compiled and written
+    path, hits = _child(tmp_path, MAGJAX_COMPILE_CACHE=str(d))
+    assert path == str(d) and hits == "0" and os.listdir(d)  # compiled and written
     before = sorted(os.listdir(d))
     assert int(_child(tmp_path, MAGJAX_COMPILE_CACHE=str(d))[1]) >= 1  # read back (each program written is hit)
     assert sorted(os.listdir(d)) == before
-    assert _child(tmp_path, MAGJAX_COMPILE_CACHE="off")[1] == "0"
+    assert _child(tmp_path, MAGJAX_COMPILE_CACHE="off") == ["None", "0"]
 
 
 @pytest.mark.parametrize("flag, called", [([], True), (["--no-compile-cache"], False)])
