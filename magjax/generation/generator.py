@@ -150,9 +150,8 @@ class Generator:
         names = self.task.vae.cfg.parts
         b, n = np.shape(parts[names[0]])[:2]
         length = bucket_length(n, LENGTH_STEP)
-        padded = {p: np.pad(np.asarray(parts[p], np.float32), ((0, 0), (0, length - n), (0, 0))) for p in names}
-        mask = np.zeros((b, length), np.float32)
-        mask[:, :n] = 1.0
+        padded = {p: pad_stack(list(np.asarray(parts[p], np.float32)), length, b)[0] for p in names}
+        mask = pad_stack(list(np.asarray(parts[names[0]])), length, b)[1]
         out = np.asarray(self._jitted["encode"](self.task.frozen, padded, mask))
         return out[:, : n // self.task.vae.cfg.vae.stride]
 
@@ -265,11 +264,15 @@ class Generator:
                     yield i, st
 
 
+def _window_count(n: int, length: int, n_seed: int) -> int:
+    """Windows of ``length`` frames, ``n_seed`` carried over, that cover ``n`` frames (the last may be partial)."""
+    return max(1, int(np.ceil((n - n_seed) / (length - n_seed)))) if n > length else 1
+
+
 def _windows(task, req) -> int:
     """How many windows a request's sequence takes (0 when it has no frames; ``_Stream`` reports why)."""
-    L, n_seed = task.cfg.length, task.tcfg.seed_frames
     n = int(req.n_samples / SAMPLE_RATE * FPS) if req.n_frames is None else int(req.n_frames)
-    return (max(1, int(np.ceil((n - n_seed) / (L - n_seed)))) if n > L else 1) if n >= 1 else 0
+    return _window_count(n, task.cfg.length, task.tcfg.seed_frames) if n >= 1 else 0
 
 
 @dataclasses.dataclass
@@ -307,7 +310,7 @@ class _Stream:
         if n < 1:
             raise ModelFileError("audio shorter than one motion frame (1/30 s); give a longer recording")
         self.n, self.hop = n, self.L - self.n_seed
-        self.n_windows = max(1, int(np.ceil((n - self.n_seed) / self.hop))) if n > self.L else 1
+        self.n_windows = _window_count(n, self.L, self.n_seed)
         self.seed_tokens = np.zeros((self.L, task.cfg.token_dim), np.float32)
         if req.seed_tokens is not None:
             self.seed_tokens[: self.n_seed] = np.asarray(req.seed_tokens, np.float32).reshape(self.n_seed, task.cfg.token_dim)
