@@ -575,6 +575,7 @@ def bench_sampling(quick: bool) -> list[dict]:
 
     from magjax.generation.generator import parts_to_poses
     from magjax.generation.sampling import SamplerConfig, make_window_sampler, reveal_slots, sampler_diffusion
+    from magjax.models.diffloss import chain_weights, from_modulations_t
     from magjax.models.mar import MMAG
 
     size = "tiny" if quick else "paper"
@@ -619,10 +620,11 @@ def bench_sampling(quick: bool) -> list[dict]:
             y_t = apply_(diffusion.model_timesteps(jax.numpy.arange(diffusion.num_steps)), method=head("time_embedding"))
             y_c = apply_(z, method=head("condition_embedding"))
             mods = apply_(y_t[:, None] + y_c[None], method=head("modulations"))
+            x_path = chain_weights(p["head"])
 
             def step(x, t_):
                 t = jax.numpy.full((k,), t_, jax.numpy.int32)
-                out = apply_(x, [m[t_] for m in mods], method=head("from_modulations"))
+                out = from_modulations_t(x_path, x, [m[t_] for m in mods])
                 return diffusion.p_sample(out, x, t, x, 1.0, 5.0), None
             return jax.lax.scan(step, z[:, :c], jax.numpy.arange(diffusion.num_steps - 1, -1, -1))[0]
 

@@ -11,7 +11,7 @@ torch = pytest.importorskip("torch")
 from magjax.convert import mar_diffloss  # noqa: E402
 from magjax.errors import ModelFileError  # noqa: E402
 from magjax.models.configs import DiffLossConfig
-from magjax.models.diffloss import SimpleMLPAdaLN, cfg_forward, timestep_features
+from magjax.models.diffloss import SimpleMLPAdaLN, cfg_forward, chain_weights, from_modulations_t, timestep_features
 from magjax.models.diffusion import Diffusion, cosine_betas, space_timesteps  # noqa: E402
 from magjax.torch_ref import diffloss as tref  # noqa: E402
 from magjax.torch_ref import parity  # noqa: E402
@@ -76,6 +76,28 @@ def test_denoiser_starts_at_zero():
     x, t, c, _ = _inputs()
     params = model.init(jax.random.key(0), x, t.astype(np.int32), c)["params"]
     assert np.all(np.asarray(model.apply({"params": params}, x, t.astype(np.int32), c)) == 0)
+
+
+def test_chain_weights_path_equals_the_module_and_the_twin():
+    """The sampler's x path on [out, in] kernels gives the module's head output, and MAR's blocks' on the same
+    embedding y (the twin's time embedding is compared in test_timestep_features_match)."""
+    model, params = _random_params(CFG)
+    x, t, c, _ = _inputs()
+    ours = model.apply({"params": params}, x, t.astype(np.int32), c)
+    y = model.apply({"params": params}, t.astype(np.int32), method=SimpleMLPAdaLN.time_embedding) + \
+        model.apply({"params": params}, c, method=SimpleMLPAdaLN.condition_embedding)
+    mods = model.apply({"params": params}, y, method=SimpleMLPAdaLN.modulations)
+    path = jax.jit(lambda p, x, m: from_modulations_t(chain_weights(p), x, m))(params, x, mods)
+    twin, ty = _twin(CFG, params), torch.from_numpy(np.asarray(y))
+    with torch.no_grad():
+        h = twin.input_proj(torch.from_numpy(x))
+        for block in twin.res_blocks:
+            h = block(h, ty)
+        ref = twin.final_layer(h, ty).numpy()
+    for name, b in (("module", ours), ("torch twin", ref)):  # the project's rule: |a - b| <= tol (1 + |b|)
+        r = parity._compare(f"x path vs {name}", np.asarray(path), np.asarray(b), parity.TOL_SINGLE)
+        assert r.ok, r
+    assert np.abs(np.asarray(path)).max() > 0.1  # random weights everywhere: not a trivially zero output
 
 
 def test_clip_x0_bounds_the_first_step():

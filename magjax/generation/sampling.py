@@ -8,7 +8,8 @@ tokens that this round reveals — MAR's ``z[mask_to_pred]`` — gathered into a
 per row (K = the largest number any round reveals, known from the schedule before tracing; slots past
 the round's count are ignored), so shapes stay static and the denoiser does ~L/K times less work than
 denoising every token every round; the head's adaLN modulations (which depend on t and the condition,
-not on the noisy token) are computed for all steps of a round's chain at once. Seed tokens (the first ``n_seed``) are given and never resampled.
+not on the noisy token) are computed for all steps of a round's chain at once, and its per-step products
+read kernels stored [out, in] (``chain_weights``). Seed tokens (the first ``n_seed``) are given and never resampled.
 With guidance (``cfg > 1``) the slab is doubled into [conditioned; dropped-condition] halves sharing the
 same noisy inputs (MAR's ``forward_with_cfg``); the scale follows MAR's "linear" schedule
 (1 + (cfg - 1) * revealed / L) or stays constant.
@@ -28,7 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from magjax.models.diffloss import cfg_forward
+from magjax.models.diffloss import cfg_forward, chain_weights, from_modulations_t
 from magjax.models.diffusion import Diffusion
 from magjax.models.mar import MMAG
 from magjax.models.masking import hidden_counts, random_orders
@@ -95,6 +96,7 @@ def _window(task, scfg: SamplerConfig, n_seed: int, params, low, hubert, word_id
     rows = jnp.arange(b)[:, None]
     # the head's time embedding of every step, once per window (it depends on t only)
     y_t = apply(diffusion.model_timesteps(jnp.arange(diffusion.num_steps)), method=_head("time_embedding"))  # [S, W]
+    x_path = chain_weights(params["head"])  # kernels [out, in], once per window
     if guided:
         cond2, spk2 = jnp.concatenate([cond, cond]), jnp.concatenate([speaker, speaker])
         drop2 = jnp.concatenate([jnp.zeros((b,), bool), jnp.ones((b,), bool)])
@@ -125,10 +127,10 @@ def _window(task, scfg: SamplerConfig, n_seed: int, params, low, hubert, word_id
             t = jnp.full((n,), t_, jnp.int32)
             mod = [m[t_] for m in mods]
             if guided:
-                out = cfg_forward(lambda xx, tt, cc: apply(xx, mod, method=_head("from_modulations")),
+                out = cfg_forward(lambda xx, tt, cc: from_modulations_t(x_path, xx, mod),
                                   jnp.concatenate([x, x]), None, None, scale, c)[:n]
             else:
-                out = apply(x, mod, method=_head("from_modulations"))
+                out = from_modulations_t(x_path, x, mod)
             eps = noise(s, t_ + 1, (b, k, c)).reshape(n, c)
             if scfg.method == "ddim":
                 return diffusion.ddim_sample(out, x, t, eps, scfg.eta, scfg.clip_x0), None

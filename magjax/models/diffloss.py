@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 
 import flax.linen as nn
+import jax
 import jax.numpy as jnp
 
 from magjax.models.configs import DiffLossConfig
@@ -146,6 +147,38 @@ class SimpleMLPAdaLN(nn.Module):
         for blk, mod in zip(self.res_blocks, mods[:-1]):
             h = blk.modulated(h, mod)
         return self.final_layer.modulated(h, mods[-1])
+
+
+def chain_weights(head: dict) -> dict:
+    """The head's x path (``from_modulations``'s weights) from its params ``head`` (``params["head"]``),
+    every kernel transposed to [out, in] (torch's Linear layout) and materialised once.
+
+    A DDPM chain multiplies a few rows (K tokens) by the same kernels at every step; on XLA:CPU those
+    products read [out, in] kernels faster than [in, out] ones (measured in BENCHMARKS.md, "Sampling").
+    ``optimization_barrier`` keeps XLA from folding the transpose back into the products; call this
+    outside the chain's loop so the copy is made once per sampler call."""
+    depth = sum(name.startswith("res_blocks_") for name in head)
+    dense = lambda p: {"kernel_t": jax.lax.optimization_barrier(p["kernel"].T), "bias": p["bias"]}
+    return {"input_proj": dense(head["input_proj"]),
+            "blocks": [{"in_ln": head[f"res_blocks_{i}"]["in_ln"], "mlp_0": dense(head[f"res_blocks_{i}"]["mlp_0"]),
+                        "mlp_2": dense(head[f"res_blocks_{i}"]["mlp_2"])} for i in range(depth)],
+            "linear": dense(head["final_layer"]["linear"])}
+
+
+def _dense_t(p: dict, x):
+    return jnp.einsum("ni,oi->no", x, p["kernel_t"]) + p["bias"]
+
+
+def from_modulations_t(w: dict, x, mods):
+    """``SimpleMLPAdaLN.from_modulations`` on ``chain_weights``: x [N, C], ``modulations(y)`` (each [N, .])
+    -> [N, C or 2C] (the same numbers, up to float rounding)."""
+    h = _dense_t(w["input_proj"], x)
+    for blk, mod in zip(w["blocks"], mods[:-1]):
+        shift, scale, gate = jnp.split(mod, 3, axis=-1)
+        u = _modulate(nn.LayerNorm(epsilon=1e-6).apply({"params": blk["in_ln"]}, h), shift, scale)
+        h = h + gate * _dense_t(blk["mlp_2"], nn.silu(_dense_t(blk["mlp_0"], u)))
+    shift, scale = jnp.split(mods[-1], 2, axis=-1)
+    return _dense_t(w["linear"], _modulate(nn.LayerNorm(epsilon=1e-6, use_scale=False, use_bias=False).apply({}, h), shift, scale))
 
 
 def cfg_forward(apply_fn, x, t, c, cfg_scale, token_dim: int):

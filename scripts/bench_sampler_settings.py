@@ -1,0 +1,103 @@
+"""Speed against quality of the stage-2 sampler's settings: DDPM 50 / DDIM 25 / DDIM 10 diffusion steps
+x 16 / 8 unmasking rounds.
+
+    python scripts/bench_sampler_settings.py --demo demo_out                 # time and quality, every setting
+    python scripts/bench_sampler_settings.py --demo demo_out --skip-time     # quality only (minutes, not ten)
+
+Time: 60 s of synthetic speech -> a BEAT2 npz (``Generator.generate``, warm: a 3-s call compiles the same
+window program first) at the paper-size config with random weights (``bench_models``: the weights'
+values do not change the time), one sample, HuBERT-base features included.
+
+Quality: ``magjax evaluate --controls`` of ``--demo``'s trained tiny stage-2 run (``magjax demo``
+builds it; this script runs the demo when the folder has none) on the demo corpus's held-out test split,
+``--samples`` samples per sequence: FGD (the demo's tiny evaluator), BC and Diversity of the generated
+rows and of the shuffled-audio control (the same model on another sequence's audio and words).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+from magjax.generation.sampling import SamplerConfig  # noqa: E402
+
+SETTINGS = {
+    "DDPM 50 steps, 16 rounds (MAR's)": SamplerConfig(),
+    "DDIM 25 steps, 16 rounds": SamplerConfig(method="ddim", diffusion_steps="25"),
+    "DDIM 10 steps, 16 rounds": SamplerConfig(method="ddim", diffusion_steps="10"),
+    "DDPM 50 steps, 8 rounds": SamplerConfig(num_iter=8),
+    "DDIM 25 steps, 8 rounds": SamplerConfig(num_iter=8, method="ddim", diffusion_steps="25"),
+    "DDIM 10 steps, 8 rounds": SamplerConfig(num_iter=8, method="ddim", diffusion_steps="10"),
+}
+
+
+def time_settings(seconds: float = 60.0) -> dict[str, float]:
+    """Warm wall seconds of ``Generator.generate`` on ``seconds`` of speech per setting, paper size."""
+    from bench import _bench_generator, _speech
+
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        _, _, gen, label = _bench_generator("paper", tmp)
+        audio = _speech(tmp, seconds)
+        for name, scfg in SETTINGS.items():
+            gen.generate(audio[: 3 * 16000], speaker=0, sampler=scfg)  # compiles this setting's window program
+            t0 = time.perf_counter()
+            gen.generate(audio, speaker=0, sampler=scfg)
+            out[name] = round(time.perf_counter() - t0, 2)
+            print(f"  {out[name]:7.2f} s  {name}  ({label})", flush=True)
+    return out
+
+
+def quality(demo: str, samples: int) -> dict[str, dict]:
+    """FGD, BC, Diversity of the demo's stage-2 run and its shuffled-audio control, per setting."""
+    from magjax.eval.evaluate import SHUFFLED_ROW, evaluate
+
+    runs = os.path.join(demo, "runs")
+    out = {}
+    for name, scfg in SETTINGS.items():
+        report = evaluate(os.path.join(runs, "mmag"), os.path.join(demo, "cache"), evaluator=os.path.join(runs, "fgd_evaluator"),
+                          sampler=scfg, samples=samples, controls=True)
+        rows = {r["name"]: r for r in report["rows"]}
+        keys = ("fgd", "bc", "diversity", "wrist_loudness_r")
+        out[name] = {"model": {k: rows["MAG (this checkpoint)"][k] for k in keys},
+                     "shuffled_audio": {k: rows[SHUFFLED_ROW["phrases"]][k] for k in keys},
+                     "ground_truth": {k: rows["ground truth"][k] for k in keys}}
+        m, sh = out[name]["model"], out[name]["shuffled_audio"]
+        print(f"  FGD x10 {10 * m['fgd']:.3f} BC x10 {10 * m['bc']:.3f} Div {m['diversity']:.3f} r {m['wrist_loudness_r']:+.3f} | "
+              f"shuffled FGD x10 {10 * sh['fgd']:.3f} BC x10 {10 * sh['bc']:.3f} r {sh['wrist_loudness_r']:+.3f} | {name}", flush=True)
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--demo", required=True, help="a `magjax demo` output folder (made here when it has no stage-2 run)")
+    p.add_argument("--samples", type=int, default=3, help="samples per test sequence for the quality columns")
+    p.add_argument("--skip-time", action="store_true", help="only the quality columns")
+    p.add_argument("--skip-quality", action="store_true", help="only the time column")
+    p.add_argument("--json", help="write the results here too")
+    args = p.parse_args(argv)
+    res: dict = {}
+    if not args.skip_quality:
+        if not os.path.isdir(os.path.join(args.demo, "runs", "mmag", "checkpoints")):
+            from magjax.demo import run_demo
+
+            run_demo(args.demo)
+        print("quality (tiny model, held-out synthetic test split):")
+        res["quality"] = quality(args.demo, args.samples)
+    if not args.skip_time:
+        print("time for 60 s of speech (paper size, warm):")
+        res["time_60s"] = time_settings()
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(res, fh, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
