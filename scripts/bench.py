@@ -24,7 +24,7 @@ Sections (``--quick``: tiny sizes, what CI runs so the scripts never rot):
             warm, the split (features, transformer passes, denoiser chains, decoding), one window vs
             the torch reference sampler on the same draws.
   batch     batched generation: window sampler throughput by batch size (1-16; tiny and paper size), and
-            8 files of 60 s in one batch against one file alone (tiny).
+            8 files of 60 s in one batch against one file alone (both sizes).
   parallel  the data-parallel step on 8 fake CPU devices vs 1 device: numbers and step time.
 Paper-size models are built by scripts/bench_models.py (random weights: timings do not depend on them).
 """
@@ -206,7 +206,8 @@ def bench_compile_cache(quick: bool, run: str, audio: str) -> list[dict]:
         env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_COMPILATION_CACHE")}
         env["MAGJAX_COMPILE_CACHE"] = os.path.join(tmp, "xla")
         cmd = ["generate", "--checkpoint", run, "--audio", wav, "--out", os.path.join(tmp, "out.npz"), "--no-progress"]
-        for label, flags in (("cache off", ["--no-compile-cache"]), ("first process, empty cache", []), ("second process", [])):
+        runs = (("cache off", ["--no-compile-cache"]), ("first process, empty cache", []), ("second process", []))
+        for label, flags in runs[1:] if quick else runs:  # --quick (CI smoke): the same loop, one process fewer
             t0 = time.perf_counter()
             res = subprocess.run([sys.executable, "-m", "magjax", *flags, *cmd], capture_output=True, text=True, env=env)
             wall = time.perf_counter() - t0
@@ -519,10 +520,31 @@ def _bench_generator(size: str, tmp: str):
     return task, params, gen, f"{size} config ({bench_models.param_count(params) / 1e6:.1f} M params)"
 
 
+def window_gflop(task, params, scfg, b: int) -> float:
+    """GFLOP of the weight products in one window-sampler call of ``b`` rows (2 per multiply-add): every
+    round's transformer pass (encoder and decoder blocks over L + buffer tokens) and its chain over the
+    K-slot slab (the adaLN modulations of every step, and each step's x path). Attention scores, norms
+    and the fusion block (once per window) are left out: a lower bound."""
+    import jax
+
+    from magjax.generation.sampling import reveal_slots, sampler_diffusion
+    from magjax.models.diffloss import chain_weights
+
+    count = lambda tree: sum(a.size for a in jax.tree.leaves(tree))
+    blocks = count({k: v for k, v in params.items() if k.startswith(("encoder_blocks_", "decoder_blocks_"))})
+    head = params["head"]
+    ada = sum(count(head[k]["adaLN_modulation_1"]) for k in head if k.startswith("res_blocks_")) + count(head["final_layer"]["adaLN_modulation_1"])
+    x_path = count(jax.eval_shape(chain_weights, head))
+    _, k = reveal_slots(scfg, task.cfg.length - task.tcfg.seed_frames)
+    steps = sampler_diffusion(task, scfg).num_steps
+    return 2 * scfg.num_iter * b * (blocks * (task.cfg.length + task.cfg.buffer) + k * steps * (ada + x_path)) / 1e9
+
+
 def bench_batch(quick: bool) -> list[dict]:
     """Batched generation (``Generator.generate_many``): the window sampler's throughput by batch size at
     the tiny and (without ``--quick``) paper-size configs, and 8 files of 60 s through one batch of 8 against
-    one file alone, tiny config. Default sampler, random weights."""
+    one file alone at each size (warm: one file runs once first, and 3-s files compile the batch's window
+    program). Default sampler, random weights."""
     import jax
     import numpy as np
 
@@ -530,7 +552,9 @@ def bench_batch(quick: bool) -> list[dict]:
     from magjax.generation.sampling import SamplerConfig, make_window_sampler
 
     scfg = SamplerConfig(num_iter=4, diffusion_steps="10") if quick else SamplerConfig()
-    rows = []
+    ceiling = gemm_ceiling(512 if quick else 2048)
+    rows = [{"benchmark": "fp32 GEMM ceiling (best of jnp / numpy matmul)", "size": "512^3" if quick else "2048^3",
+             "value": round(ceiling, 1), "unit": "GFLOP/s"}]
     for size in ("tiny",) if quick else ("tiny", "paper"):
         with tempfile.TemporaryDirectory() as tmp:
             task, params, gen, label = _bench_generator(size, tmp)
@@ -547,23 +571,25 @@ def bench_batch(quick: bool) -> list[dict]:
                 sample(*args).block_until_ready()
                 t = _median_time(lambda: sample(*args).block_until_ready(), 1 if size == "paper" else 3)
                 one = one or t
+                gflop = window_gflop(task, params, scfg, b)
                 rows.append({"benchmark": "window sampler, one call", "size": f"{label}, batch {b}", "value": round(t, 3),
-                             "unit": "s", "windows_per_s": round(b / t, 2), "cost_vs_batch_1": round(t / one, 2)})
-            if size == "tiny":
-                seconds = 10 if quick else 60
-                a = _speech(os.path.join(tmp, "files"), seconds)  # the same recording, a different seed per file
-                reqs = [Request([a], len(a), 0, None, i) for i in range(2 if quick else 8)]
-                gen.generate_many(reqs[:1], sampler=scfg, batch_size=1)  # compiles batch 1
-                t0 = time.perf_counter()
-                gen.generate_many(reqs[:1], sampler=scfg, batch_size=1)
-                t_one = time.perf_counter() - t0
-                gen.generate_many(reqs, sampler=scfg, batch_size=len(reqs))  # compiles the batch
-                t0 = time.perf_counter()
-                gen.generate_many(reqs, sampler=scfg, batch_size=len(reqs))
-                t_all = time.perf_counter() - t0
-                rows.append({"benchmark": f"{len(reqs)} files of {seconds} s, one batch of {len(reqs)} (warm)", "size": label,
-                             "value": round(t_all, 2), "unit": "s wall", "one_file_s": round(t_one, 2),
-                             "vs_one_file": round(t_all / t_one, 2), "vs_files_one_at_a_time": round(t_all / (len(reqs) * t_one), 2)})
+                             "unit": "s", "windows_per_s": round(b / t, 2), "cost_vs_batch_1": round(t / one, 2),
+                             "gflop": round(gflop, 2), "of_ceiling": round(gflop / t / ceiling, 3)})
+            seconds = 10 if quick else 60
+            a = _speech(os.path.join(tmp, "files"), seconds)  # the same recording, a different seed per file
+            reqs = [Request([a], len(a), 0, None, i) for i in range(2 if quick else 8)]
+            short = [Request([a[:3 * 16000]], 3 * 16000, 0, None, i) for i in range(len(reqs))]  # compiles the same window programs
+            gen.generate_many(reqs[:1], sampler=scfg, batch_size=1)  # compiles batch 1 and the features' shapes for this length
+            t0 = time.perf_counter()
+            gen.generate_many(reqs[:1], sampler=scfg, batch_size=1)
+            t_one = time.perf_counter() - t0
+            gen.generate_many(short, sampler=scfg, batch_size=len(reqs))
+            t0 = time.perf_counter()
+            gen.generate_many(reqs, sampler=scfg, batch_size=len(reqs))
+            t_all = time.perf_counter() - t0
+            rows.append({"benchmark": f"{len(reqs)} files of {seconds} s, one batch of {len(reqs)} (warm)", "size": label,
+                         "value": round(t_all, 2), "unit": "s wall", "one_file_s": round(t_one, 2),
+                         "vs_one_file": round(t_all / t_one, 2), "vs_files_one_at_a_time": round(t_all / (len(reqs) * t_one), 2)})
     return rows
 
 
@@ -631,6 +657,12 @@ def bench_sampling(quick: bool) -> list[dict]:
         zk = np.zeros((k, task.cfg.width), np.float32)
         chain(params, zk).block_until_ready()
         t_chain = _median_time(lambda: chain(params, zk).block_until_ready(), 5)
+        # the chain's floor on this machine: each step reads the head's x-path weights once
+        n_bytes = sum(a.size * a.dtype.itemsize for a in jax.tree.leaves(jax.eval_shape(chain_weights, params["head"])))
+        flat = jax.numpy.ones((n_bytes // 4,), jax.numpy.float32)
+        read = jax.jit(jax.numpy.sum)
+        read(flat).block_until_ready()
+        t_read = min(_median_time(lambda: read(flat).block_until_ready(), 10) for _ in range(3))
         latents = np.zeros((n, c), np.float32)
         parts_to_poses(gen.decode_chunked(latents))
         t_dec = _median_time(lambda: parts_to_poses(gen.decode_chunked(latents)), 3)
@@ -645,6 +677,11 @@ def bench_sampling(quick: bool) -> list[dict]:
         for name, t in split.items():
             rows.append({"benchmark": f"split: {name}", "size": label, "value": round(t, 2), "unit": "s", "share": round(t / warm, 2)})
         rows.append({"benchmark": "one window (jitted sampler, warm)", "size": label, "value": round(t_window, 3), "unit": "s"})
+        steps = windows * scfg.num_iter * diffusion.num_steps
+        rows.append({"benchmark": "denoiser step vs one read of its weights (the chains' floor)", "size": label,
+                     "value": round(1e3 * t_chain / diffusion.num_steps, 3), "unit": "ms per step (modulations included)",
+                     "weights_mb": round(n_bytes / 1e6, 1), "read_ms": round(1e3 * t_read, 3),
+                     "read_gb_per_s": round(n_bytes / t_read / 1e9, 1), "chains_floor_s": round(t_read * steps, 1)})
         try:
             import torch
 

@@ -53,6 +53,7 @@ def test_bench_sections_quick(tmp_path):
     assert warm["value"] > 0 and warm["rtf"] > 0
     assert sum(r["share"] for k, r in sampling.items() if k.startswith("split: ")) > 0.3  # the parts add up to a good share
     assert sampling["one window (torch reference sampler, eager, same draws)"]["jax_speedup"] > 0
+    assert sampling["denoiser step vs one read of its weights (the chains' floor)"]["read_ms"] > 0
     for name in ("MTA-VAE", "MMAG"):
         ours = by["train"][f"{name} train step, magjax (jit)"]
         assert ours["value"] > 0 and ours["gflop_per_step"] > 0 and 0 < ours["of_ceiling"]
@@ -60,6 +61,7 @@ def test_bench_sections_quick(tmp_path):
     assert {"MTA-VAE train step (magjax jit)", "MMAG train step (magjax jit)"} <= set(by["train_scaling"])
     batch = [r for r in rows if r["section"] == "batch"]
     assert [r["size"].rsplit(", ", 1)[1] for r in batch if r["benchmark"] == "window sampler, one call"] == ["batch 1", "batch 2"]
+    assert all(r["gflop"] > 0 and r["of_ceiling"] > 0 for r in batch if r["benchmark"] == "window sampler, one call")
     files = next(r for r in batch if r["benchmark"].startswith("2 files"))
     assert files["value"] > 0 and files["vs_one_file"] > 0
     diff = by["parallel"]["8-device vs 1-device step: max |params diff| after 3 steps"]
@@ -73,7 +75,7 @@ def test_bench_scaling_and_compile_cache_quick(stage2, tiny_corpus, tmp_path):
     assert set(rows) == {"5 s audio", "10 s audio"}
     assert all(r["value"] > 0 and r["peak_rss_mb"] > 0 for r in rows.values())
     cache = [r for r in out if r["section"] == "compile_cache"]
-    assert [r["benchmark"].split("(")[1] for r in cache] == ["cache off)", "first process, empty cache)", "second process)"]
+    assert [r["benchmark"].split("(")[1] for r in cache] == ["first process, empty cache)", "second process)"]  # --quick skips "cache off"
     assert all(r["value"] > 0 for r in cache)
 
 
