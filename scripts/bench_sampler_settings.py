@@ -3,10 +3,12 @@ x 16 / 8 unmasking rounds.
 
     python scripts/bench_sampler_settings.py --demo demo_out                 # time and quality, every setting
     python scripts/bench_sampler_settings.py --demo demo_out --skip-time     # quality only (minutes, not ten)
+    python scripts/bench_sampler_settings.py --run RUN --cache CACHE --evaluator FGD   # another stage-2 run
 
-Time: 60 s of synthetic speech -> a BEAT2 npz (``Generator.generate``, warm: a 3-s call compiles the same
-window program first) at the paper-size config with random weights (``bench_models``: the weights'
-values do not change the time), one sample, HuBERT-base features included.
+Time: 60 s of synthetic speech -> a BEAT2 npz (``Generator.generate``, warm: the features of the 60 s
+are computed once first, and a 3-s call per setting compiles its window program) at the paper-size
+config with random weights (``bench_models``: the weights' values do not change the time), one sample,
+HuBERT-base features included.
 
 Quality: ``magjax evaluate --controls`` of ``--demo``'s trained tiny stage-2 run (``magjax demo``
 builds it; this script runs the demo when the folder has none) on the demo corpus's held-out test split,
@@ -37,15 +39,16 @@ SETTINGS = {
 }
 
 
-def time_settings(seconds: float = 60.0) -> dict[str, float]:
-    """Warm wall seconds of ``Generator.generate`` on ``seconds`` of speech per setting, paper size."""
+def time_settings(settings: dict, size: str = "paper", seconds: float = 60.0) -> dict[str, float]:
+    """Warm wall seconds of ``Generator.generate`` on ``seconds`` of speech per setting at ``size``."""
     from bench import _bench_generator, _speech
 
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
-        _, _, gen, label = _bench_generator("paper", tmp)
+        _, _, gen, label = _bench_generator(size, tmp)
         audio = _speech(tmp, seconds)
-        for name, scfg in SETTINGS.items():
+        gen.features(audio, int(seconds * 30))  # compiles the feature extractors' shapes for this length
+        for name, scfg in settings.items():
             gen.generate(audio[: 3 * 16000], speaker=0, sampler=scfg)  # compiles this setting's window program
             t0 = time.perf_counter()
             gen.generate(audio, speaker=0, sampler=scfg)
@@ -54,15 +57,13 @@ def time_settings(seconds: float = 60.0) -> dict[str, float]:
     return out
 
 
-def quality(demo: str, samples: int) -> dict[str, dict]:
-    """FGD, BC, Diversity of the demo's stage-2 run and its shuffled-audio control, per setting."""
+def quality(settings: dict, run: str, cache: str, evaluator: str, samples: int) -> dict[str, dict]:
+    """FGD, BC, Diversity of a stage-2 run and its shuffled-audio control on the cache's test split, per setting."""
     from magjax.eval.evaluate import SHUFFLED_ROW, evaluate
 
-    runs = os.path.join(demo, "runs")
     out = {}
-    for name, scfg in SETTINGS.items():
-        report = evaluate(os.path.join(runs, "mmag"), os.path.join(demo, "cache"), evaluator=os.path.join(runs, "fgd_evaluator"),
-                          sampler=scfg, samples=samples, controls=True)
+    for name, scfg in settings.items():
+        report = evaluate(run, cache, evaluator=evaluator, sampler=scfg, samples=samples, controls=True)
         rows = {r["name"]: r for r in report["rows"]}
         keys = ("fgd", "bc", "diversity", "wrist_loudness_r")
         out[name] = {"model": {k: rows["MAG (this checkpoint)"][k] for k in keys},
@@ -76,23 +77,36 @@ def quality(demo: str, samples: int) -> dict[str, dict]:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--demo", required=True, help="a `magjax demo` output folder (made here when it has no stage-2 run)")
+    p.add_argument("--demo", help="a `magjax demo` output folder (made here when it has no stage-2 run)")
+    p.add_argument("--run", help="instead of --demo's: a stage-2 workdir (with --cache and --evaluator)")
+    p.add_argument("--cache", help="the run's feature cache (its test split is scored)")
+    p.add_argument("--evaluator", help="a magjax train evaluator workdir")
     p.add_argument("--samples", type=int, default=3, help="samples per test sequence for the quality columns")
     p.add_argument("--skip-time", action="store_true", help="only the quality columns")
     p.add_argument("--skip-quality", action="store_true", help="only the time column")
     p.add_argument("--json", help="write the results here too")
+    p.add_argument("--quick", action="store_true", help="CI smoke run: two settings, one sample, the tiny size's time for 5 s")
     args = p.parse_args(argv)
+    settings = {k: SETTINGS[k] for k in list(SETTINGS)[::5]} if args.quick else SETTINGS
+    samples = 1 if args.quick else args.samples
     res: dict = {}
     if not args.skip_quality:
-        if not os.path.isdir(os.path.join(args.demo, "runs", "mmag", "checkpoints")):
-            from magjax.demo import run_demo
+        if args.demo:
+            if not os.path.isdir(os.path.join(args.demo, "runs", "mmag", "checkpoints")):
+                from magjax.demo import run_demo
 
-            run_demo(args.demo)
+                run_demo(args.demo, quick=args.quick)
+            run, cache, evaluator = (os.path.join(args.demo, *parts) for parts in (("runs", "mmag"), ("cache",), ("runs", "fgd_evaluator")))
+        elif args.run and args.cache and args.evaluator:
+            run, cache, evaluator = args.run, args.cache, args.evaluator
+        else:
+            p.error("quality needs --demo DIR, or --run, --cache and --evaluator (or --skip-quality)")
         print("quality (tiny model, held-out synthetic test split):")
-        res["quality"] = quality(args.demo, args.samples)
+        res["quality"] = quality(settings, run, cache, evaluator, samples)
     if not args.skip_time:
-        print("time for 60 s of speech (paper size, warm):")
-        res["time_60s"] = time_settings()
+        size, seconds = ("tiny", 5.0) if args.quick else ("paper", 60.0)
+        print(f"time for {seconds:g} s of speech ({size} size, warm):")
+        res["time"] = {"size": size, "seconds": seconds, "wall_s": time_settings(settings, size, seconds)}
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(res, fh, indent=1)

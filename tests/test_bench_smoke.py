@@ -68,6 +68,28 @@ def test_bench_sections_quick(tmp_path):
     assert diff["value"] < 1e-4 and diff["loss_max_rel_diff"] < 1e-5  # the sharded step computes the same numbers
 
 
+def test_sampler_settings_quick(stage2, tmp_path):
+    """scripts/bench_sampler_settings.py --quick: two settings' quality (the trained tiny run, with its
+    shuffled-audio control) and time (tiny size)."""
+    from magjax.cli import main
+
+    common = ["--no-progress", "--config.train.eval_every=0", "--config.train.log_every=5", "--devices", "1"]
+    assert main(["train", "evaluator", "--config", "configs/fgd_evaluator.py:tiny,steps=30", "--data", str(stage2 / "cache"),
+                 "--workdir", str(tmp_path / "fgd"), *common]) == 0  # the evaluator test's program: one compile serves both
+    out = tmp_path / "settings.json"
+    res = subprocess.run([sys.executable, str(ROOT / "scripts" / "bench_sampler_settings.py"), "--run", str(stage2 / "mmag"),
+                          "--cache", str(stage2 / "cache"), "--evaluator", str(tmp_path / "fgd"), "--quick", "--json", str(out)],
+                         capture_output=True, text=True, cwd=ROOT)
+    assert res.returncode == 0, res.stderr[-3000:]
+    data = json.loads(out.read_text())
+    names = {"DDPM 50 steps, 16 rounds (MAR's)", "DDIM 10 steps, 8 rounds"}
+    assert set(data["quality"]) == set(data["time"]["wall_s"]) == names
+    assert all(w > 0 for w in data["time"]["wall_s"].values())
+    for q in data["quality"].values():
+        assert q["model"]["diversity"] > 0 and set(q["shuffled_audio"]) == {"fgd", "bc", "diversity", "wrist_loudness_r"}
+        assert abs(q["ground_truth"]["fgd"]) < 1e-6
+
+
 def test_bench_scaling_and_compile_cache_quick(stage2, tiny_corpus, tmp_path):
     wav = sorted((tiny_corpus / "wave16k").glob("*.wav"))[0]
     out = _bench(tmp_path, "scaling", "compile_cache", "--run", str(stage2 / "mmag"), "--audio", str(wav))
