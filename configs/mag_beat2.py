@@ -1,8 +1,11 @@
 """Stage 2, MMAG: the fusion block, the masked autoregressive transformer and the diffusion head, over a
 stage-1 run's latents (rows of the paper's Tables 1 and 4).
 
-Command:   magjax train mmag --config configs/mag_beat2.py[:row[,tiny][,steps=N]] --data CACHE --vae W_VAE --workdir W
+Command:   magjax train mmag --config configs/mag_beat2.py[:row[,tiny][,steps=N][,bf16]] --data CACHE --vae W_VAE --workdir W
 Hardware:  paper scale: one accelerator; tiny: any 2-core CPU.
+Precision: on a GPU or TPU add ``bf16`` (train.compute_dtype=bfloat16: the products in bf16; params,
+           optimiser state, normalisation statistics, softmax and losses float32). On a CPU keep float32
+           (the default): XLA:CPU runs bf16 slower (BENCHMARKS.md).
 Time:      tiny ~1-2 min on a 2-core CPU (300 steps; the demo trains 800, ~4 min); paper scale
            (200 000 steps) hours on a GPU.
 Result:    W/checkpoints, W/metrics.jsonl; the diffusion loss falls clearly below its first value, and
@@ -19,6 +22,8 @@ of its windows without their words (``stage2.text_drop``), so generation without
 the model has seen (docs/stage2_conditioning.md says why each tiny setting is what it is).
 """
 
+import dataclasses
+
 import ml_collections
 
 from magjax.config import OneOf, from_dataclass, parse_arg
@@ -27,11 +32,11 @@ from magjax.train.configs import MMAGTrainConfig, OptimConfig, TrainConfig
 
 COMMAND = "train mmag"
 ROWS = ("mag", "no_hgat", "no_text", "no_hubert")
-VARIANTS = ROWS + tuple(f"{row},tiny" for row in ROWS)
+VARIANTS = ROWS + tuple(f"{row},tiny" for row in ROWS) + ("mag,bf16",)
 
 
 def get_config(arg=None):
-    a = parse_arg(arg, row=OneOf("mag", ROWS), tiny=False, steps=0)
+    a = parse_arg(arg, row=OneOf("mag", ROWS), tiny=False, steps=0, bf16=False)
     tiny, row = a.tiny, a.row
     width = 64 if tiny else 512
     fusion = FusionConfig(kind="mlp" if row == "no_hgat" else "hgat", width=width, text=row != "no_text",
@@ -43,6 +48,7 @@ def get_config(arg=None):
                        buffer=4 if tiny else 8, fusion=fusion, diffloss=head, attn_window=4 if tiny else 0)
     train = TrainConfig(batch_size=16, steps=steps, log_every=25, eval_every=100, ckpt_every=100, eval_batches=2) if tiny \
         else TrainConfig(batch_size=120, steps=steps, log_every=100, eval_every=2000, ckpt_every=2000)
+    train = dataclasses.replace(train, compute_dtype="bfloat16" if a.bf16 else "float32")
     optim = OptimConfig(lr=3e-3 if tiny else 2e-4, b1=0.9, b2=0.95, weight_decay=0.02, total_steps=steps,
                         warmup_steps=20 if tiny else 2000, schedule="cosine" if tiny else "constant",
                         grad_clip=3.0, ema_decay=0.95 if tiny else 0.9999)

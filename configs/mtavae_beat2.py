@@ -1,7 +1,10 @@
 """Stage 1, MTA-VAE and the rows of the paper's Table 3, on a feature cache (magjax prepare).
 
-Command:   magjax train vae --config configs/mtavae_beat2.py[:row[,tiny][,steps=N]] --data CACHE --workdir W
+Command:   magjax train vae --config configs/mtavae_beat2.py[:row[,tiny][,steps=N][,bf16]] --data CACHE --workdir W
 Hardware:  paper scale: one accelerator (the paper: one A800); tiny: any 2-core CPU.
+Precision: on a GPU or TPU add ``bf16`` (train.compute_dtype=bfloat16: the products in bf16; params,
+           optimiser state, normalisation statistics, softmax and losses float32). On a CPU keep float32
+           (the default): XLA:CPU runs bf16 slower (BENCHMARKS.md).
 Time:      tiny ~2 min on a 2-core CPU (1500 steps); paper scale (100 000 steps) hours on a GPU.
 Result:    W/checkpoints (orbax), W/metrics.jsonl; the reconstruction loss falls by more than 2x, and
            ``magjax evaluate --checkpoint W`` reports Rec; tiny on the demo corpus: < 1 degree per joint.
@@ -14,6 +17,8 @@ Rows (Table 3):
 Add ``tiny`` for the CPU size (width 64, 2 layers, latent 16, batch 16, 1500 steps: the tiny hands VAE
 leaves a reconstruction plateau near step 1000) and ``steps=N`` to set the run's and the schedule's length.
 """
+
+import dataclasses
 
 import ml_collections
 
@@ -29,11 +34,11 @@ ROWS = {
     "vae": dict(align_audio=False, align_text=False),
     "vqvae": dict(align_audio=False, align_text=False),
 }
-VARIANTS = tuple(ROWS) + tuple(f"{row},tiny" for row in ROWS)
+VARIANTS = tuple(ROWS) + tuple(f"{row},tiny" for row in ROWS) + ("mta_vae,bf16",)
 
 
 def get_config(arg=None):
-    a = parse_arg(arg, row=OneOf("mta_vae", tuple(ROWS)), tiny=False, steps=0)
+    a = parse_arg(arg, row=OneOf("mta_vae", tuple(ROWS)), tiny=False, steps=0, bf16=False)
     vae = VAEConfig(width=64, layers=2, latent_dim=16) if a.tiny else VAEConfig()
     if a.row == "vqvae":
         vae = VAEConfig(width=vae.width, layers=vae.layers, quantize=True, variational=False, codebook_size=256, beta=1.0)
@@ -41,6 +46,7 @@ def get_config(arg=None):
     steps = a.steps or (1500 if a.tiny else 100_000)
     train = TrainConfig(batch_size=16, steps=steps, log_every=25, eval_every=100, ckpt_every=100, eval_batches=2) if a.tiny \
         else TrainConfig(batch_size=64, steps=steps, log_every=100, eval_every=2000, ckpt_every=2000)
+    train = dataclasses.replace(train, compute_dtype="bfloat16" if a.bf16 else "float32")
     optim = OptimConfig(lr=1e-3 if a.tiny else 3e-4, total_steps=steps, warmup_steps=10 if a.tiny else 1000,
                         ema_decay=0.95 if a.tiny else 0.999)
     return ml_collections.ConfigDict({

@@ -60,6 +60,43 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--devices", type=int, help="use the first N devices (default all)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--tensorboard", action="store_true", help="also write TensorBoard events to WORKDIR/tensorboard (tb extra)")
+    p.add_argument("--profile", type=_step_range, metavar="STEP_A:STEP_B",
+                   help="write a jax.profiler trace of steps STEP_A+1..STEP_B to WORKDIR/profile (TensorBoard or Perfetto)")
+    p.add_argument("--log-compiles", action="store_true", help="log every XLA compilation (jax_log_compiles)")
+    d = p.add_argument_group("multi-host (one process per host; every process runs the same command)")
+    d.add_argument("--coordinator", metavar="HOST:PORT", help="address of process 0 (jax.distributed)")
+    d.add_argument("--num-processes", type=_positive_int, help="processes in the run (with --coordinator)")
+    d.add_argument("--process-id", type=int, help="this process's index, 0..N-1 (with --coordinator)")
+    d.add_argument("--distributed", action="store_true",
+                   help="jax.distributed with the platform's auto-detection (Cloud TPU pods, SLURM, Open MPI)")
+
+
+def _step_range(text: str) -> tuple[int, int]:
+    try:
+        a, b = (int(x) for x in text.split(":"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected STEP_A:STEP_B (e.g. 10:15), got {text!r}") from None
+    if not 0 <= a < b:
+        raise argparse.ArgumentTypeError(f"expected 0 <= STEP_A < STEP_B, got {text!r}")
+    return a, b
+
+
+def _start_distributed(args) -> None:
+    """``jax.distributed`` from the multi-host flags, before any other JAX call."""
+    explicit = [args.coordinator, args.num_processes, args.process_id]
+    if any(v is not None for v in explicit):
+        if any(v is None for v in explicit):
+            raise MagjaxError("multi-host runs need all of --coordinator HOST:PORT, --num-processes N and --process-id I "
+                              "(or --distributed for the platform's auto-detection)")
+        if not 0 <= args.process_id < args.num_processes:
+            raise MagjaxError(f"--process-id {args.process_id} is outside 0..{args.num_processes - 1}")
+        from magjax.train.sharding import initialize_distributed
+
+        initialize_distributed(args.coordinator, args.num_processes, args.process_id)
+    elif args.distributed:
+        import jax
+
+        jax.distributed.initialize()
 
 
 def _split_overrides(argv):
@@ -126,12 +163,17 @@ TRAIN_METRIC = {"vae": ("loss", "loss"), "mmag": ("loss", "diffusion loss"), "ev
 
 
 def cmd_train(args, overrides) -> int:
+    _start_distributed(args)
+    import jax
+
     from magjax.train.runs import train_stage
 
+    if args.log_compiles:
+        jax.config.update("jax_log_compiles", True)
     t0 = time.perf_counter()
     out = train_stage(args.stage, args.config, args.data, args.workdir, overrides=overrides, vae=getattr(args, "vae", None),
                       resume=args.resume, init_from=args.init_from, devices=args.devices, progress=not args.no_progress,
-                      tensorboard=args.tensorboard)
+                      tensorboard=args.tensorboard, profile=args.profile)
     key, label = TRAIN_METRIC[args.stage]
     print(f"{args.workdir}: step {out.step} ({out.source}) in {time.perf_counter() - t0:.1f} s; {label} "
           f"{out.metrics.get(key, float('nan')):.4f}" + ("" if not out.stopped_by else f"; stopped by {out.stopped_by}"))

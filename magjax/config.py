@@ -229,7 +229,10 @@ def to_dataclass(cls, cfg: ml_collections.ConfigDict | dict):
             kwargs[name] = _check_type(cls, name, hints[name], values[name])
         elif field.default is dataclasses.MISSING and field.default_factory is dataclasses.MISSING:
             raise ConfigError(f"{cls.__name__} needs field {name!r}")
-    return cls(**kwargs)
+    try:
+        return cls(**kwargs)
+    except ValueError as e:  # a dataclass's own check of its values (__post_init__)
+        raise ConfigError(f"{cls.__name__}: {e}") from None
 
 
 def from_dataclass(obj) -> ml_collections.ConfigDict:

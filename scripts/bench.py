@@ -2,11 +2,13 @@
 
     python scripts/bench.py SECTION [SECTION ...] [--json out.json] [--quick] [--run W --audio F]
 
-Several sections run one after another in one process (their rows carry ``section``); ``parallel``
-among them gives the whole process 8 fake CPU devices (the others use the first).
+Several sections run one after another in one process (their rows carry ``section``); ``parallel`` or
+``fsdp`` among them gives the whole process 8 fake CPU devices (the others use the first).
 
 Sections (``--quick``: tiny sizes, what CI runs so the scripts never rot):
-  data      synthetic corpus generation, BEAT2 reader throughput, JAX forward kinematics throughput.
+  data      synthetic corpus generation, BEAT2 reader throughput, the input pipeline (windows/s from the
+            memory-mapped cache to device-ready batches of the paper-size MMAG fields, with and without grain
+            worker processes), JAX forward kinematics throughput.
   features  seconds of audio per second for MFCC, onset/amplitude, HuBERT and CLAP (tiny, and the real
             architectures with random weights), and `magjax prepare` on the default synthetic corpus.
   table3    the rows of the paper's Table 3 (VQ-VAE, VAE, MT-, MA-, MTA-VAE) trained at tiny size for the
@@ -26,6 +28,8 @@ Sections (``--quick``: tiny sizes, what CI runs so the scripts never rot):
   batch     batched generation: window sampler throughput by batch size (1-16; tiny and paper size), and
             8 files of 60 s in one batch against one file alone (both sizes).
   parallel  the data-parallel step on 8 fake CPU devices vs 1 device: numbers and step time.
+  fsdp      the MMAG step on 8 fake CPU devices, state replicated vs sharded (FSDP): per-device memory
+            from XLA's memory analysis; the FSDP step run (paper size, where the replicated one cannot).
 Paper-size models are built by scripts/bench_models.py (random weights: timings do not depend on them).
 """
 
@@ -82,6 +86,7 @@ def bench_data(quick: bool) -> list[dict]:
         t_read = _median_time(lambda: list(corpus.sequences()), 1 if quick else 3)
         rows.append({"benchmark": "BEAT2 reader, all sequences (npz+wav+TextGrid)", "size": f"{minutes:.1f} min",
                      "value": round(minutes * 60 / t_read, 1), "unit": "s of data / s"})
+        rows += bench_input(_input_cache(tmp, os.path.join(tmp, "c"), quick), quick)
     body = default_body_model()
     n = 4096 if quick else 65536
     poses = np.random.default_rng(0).normal(scale=0.5, size=(n, 165)).astype(np.float32)
@@ -93,6 +98,87 @@ def bench_data(quick: bool) -> list[dict]:
     rows.append({"benchmark": "forward kinematics (jit, 55 joints)", "size": f"{n} frames",
                  "value": round(n / t / 1e6, 3), "unit": "M frames / s"})
     rows.append({"benchmark": "forward kinematics compile", "size": f"{n} frames", "value": round(compile_s, 2), "unit": "s"})
+    return rows
+
+
+PAPER_FIELDS = ("upper", "hands", "lower", "mfcc", "onset_amp", "hubert", "word_ids")  # what the paper-size MMAG step reads
+
+
+def _input_cache(tmp: str, corpus: str, quick: bool) -> str:
+    """A feature cache of ``corpus`` with the paper-size MMAG field set: motion, MFCC, onset/amplitude and
+    word ids from ``magjax prepare``, plus a 768-d per-frame ``hubert`` array (random values: the pipeline
+    moves bytes, HuBERT-base's width is what matters; prepare's real HuBERT is timed in ``features``)."""
+    import numpy as np
+
+    from magjax.data.cache import FeatureCache, save_json, save_npy
+    from magjax.data.configs import Beat2DataConfig, PrepareConfig
+    from magjax.data.prepare import prepare
+
+    out = os.path.join(tmp, "cache")
+    prepare(Beat2DataConfig(root=corpus), PrepareConfig(features=("motion", "mfcc", "onset_amp", "word_ids")), out, progress=False)
+    cache = FeatureCache(out)
+    rng = np.random.default_rng(0)
+    for split in cache.splits:
+        frames = len(cache.array(split, "mfcc"))
+        save_npy(os.path.join(out, split, "hubert.npy"), rng.normal(size=(frames, 768)).astype(np.float32))
+    manifest = dict(cache.manifest)
+    manifest["features"] = dict(manifest["features"], hubert=dict(manifest["features"]["mfcc"], shape=[768], dtype="float32"))
+    save_json(os.path.join(out, "manifest.json"), manifest)
+    return out
+
+
+def bench_input(cache_path: str, quick: bool) -> list[dict]:
+    """Windows/s from the memory-mapped cache to device-ready batches for ``PAPER_FIELDS`` (the paper
+    batch, 120 windows): per-window reads (a Python loop, the reference), the loader's batch gathers on a
+    thread and with grain worker processes, and with the transfer to the device (``global_batch``)."""
+    import jax
+    import numpy as np
+
+    from magjax.data.cache import FeatureCache
+    from magjax.data.loader import WindowSource, train_batches
+    from magjax.train.sharding import global_batch, make_mesh
+
+    cache = FeatureCache(cache_path)
+    src = WindowSource(cache, "train", PAPER_FIELDS)
+    batch = min(120, len(src) // 2)  # --quick's corpus has fewer windows than one paper batch
+    n_batches = 10 if quick else 100
+    mb = sum(v.nbytes for v in src.read(np.arange(batch)).values()) / 2**20
+    size = f"batch {batch} x {cache.window} frames, {mb:.1f} MB; {len(src)} windows in the cache"
+    rows = []
+
+    def rate(fn, n):
+        fn()  # warm (first pages, worker start)
+        t0 = time.perf_counter()
+        for _ in range(n):
+            fn()
+        return n * batch / (time.perf_counter() - t0)
+
+    order = np.random.default_rng(0).permutation(len(src))
+    pick = lambda k: order[(k * batch) % (len(src) - batch): (k * batch) % (len(src) - batch) + batch]
+    counter = [0]
+
+    def per_window():
+        counter[0] += 1
+        items = [src[int(i)] for i in pick(counter[0])]
+        return {k: np.stack([it[k] for it in items]) for k in items[0]}
+
+    rows.append({"benchmark": "input: per-window reads (Python loop), host", "size": size,
+                 "value": round(rate(per_window, max(2, n_batches // 5)), 0), "unit": "windows/s"})
+    def gathered():
+        counter[0] += 1
+        return src.read(pick(counter[0]))
+
+    rows.append({"benchmark": "input: batch gather (WindowSource.read), host", "size": size,
+                 "value": round(rate(gathered, n_batches), 0), "unit": "windows/s"})
+    mesh = make_mesh(1)
+    for workers in (0, 2):
+        it = train_batches(cache, "train", PAPER_FIELDS, batch, seed=1, workers=workers)
+        rows.append({"benchmark": f"input: loader, {workers or 'no'} worker processes, host", "size": size,
+                     "value": round(rate(lambda: next(it), n_batches), 0), "unit": "windows/s"})
+        it = train_batches(cache, "train", PAPER_FIELDS, batch, seed=2, workers=workers)
+        rows.append({"benchmark": f"input: loader, {workers or 'no'} worker processes, on the device", "size": size,
+                     "value": round(rate(lambda: jax.block_until_ready(global_batch(next(it), mesh)), n_batches), 0),
+                     "unit": "windows/s", "device": jax.devices()[0].platform})
     return rows
 
 
@@ -491,6 +577,70 @@ def bench_parallel(quick: bool) -> list[dict]:
     return rows
 
 
+def _memory_row(compiled) -> dict:
+    """Per-device bytes of a compiled SPMD program (XLA's memory analysis), in MB."""
+    m = compiled.memory_analysis()
+    mb = lambda b: round(b / 2**20, 1)
+    peak = m.argument_size_in_bytes + m.output_size_in_bytes + m.temp_size_in_bytes - m.alias_size_in_bytes
+    return {"arguments_mb": mb(m.argument_size_in_bytes), "outputs_mb": mb(m.output_size_in_bytes),
+            "temp_mb": mb(m.temp_size_in_bytes), "aliased_mb": mb(m.alias_size_in_bytes), "peak_mb": mb(peak)}
+
+
+def bench_fsdp(quick: bool) -> list[dict]:
+    """The MMAG train step on 8 fake CPU devices with the state replicated and sharded (FSDP,
+    ``train.state_sharding=fsdp``): per-device memory from XLA's memory analysis of each compiled step
+    (compiled from shapes alone, nothing allocated), then the FSDP step run for real. Paper size: the
+    replicated state (8 copies of params, EMA and Adam moments) is what the 24 GB machine cannot hold."""
+    import bench_models
+    import jax
+    import numpy as np
+
+    from magjax.train.configs import TrainConfig
+    from magjax.train.loop import jit_step
+    from magjax.train.optim import make_optimizer
+    from magjax.train.sharding import batch_sharded, make_mesh, replicated, state_shardings
+    from magjax.train.state import TrainState
+
+    size = "tiny" if quick else "paper"
+    if jax.device_count() < 8:
+        raise SystemExit("fsdp needs 8 devices; run it as its own process (bench.py sets the XLA flag)")
+    vtask, vparams, _ = bench_models.stage1(size)
+    task, params, optim = bench_models.stage2(size, vtask, vparams)
+    batch = bench_models.mmag_batch(task, TINY_BATCH)
+    tx = make_optimizer(optim)
+    mesh = make_mesh(8)
+    repl, data = replicated(mesh), batch_sharded(mesh)
+    create = lambda p: TrainState.create(p, tx)
+    shapes = jax.eval_shape(create, params)
+    frozen = jax.device_put(task.frozen, repl)
+    b = jax.device_put(batch, data)
+    key = jax.device_put(jax.random.key(0), repl)
+    state_mb = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(shapes)) / 2**20
+    rows, compiled = [], {}
+    for kind in ("replicated", "fsdp"):
+        sh = state_shardings(mesh, shapes, kind)
+        abstract = jax.tree.map(lambda s, d: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=d), shapes, sh)
+        t0 = time.perf_counter()
+        compiled[kind] = jit_step(task, tx, optim.ema_decay, TrainConfig(batch_size=TINY_BATCH, state_sharding=kind), mesh,
+                                  sh).lower(abstract, frozen, b, key).compile()
+        rows.append({"benchmark": f"MMAG train step per-device memory, state {kind}", "size": f"{size}, 8 devices, global batch {TINY_BATCH}",
+                     "value": _memory_row(compiled[kind])["peak_mb"], "unit": "MB", **_memory_row(compiled[kind]),
+                     "state_mb_total": round(state_mb, 1), "compile_s": round(time.perf_counter() - t0, 1)})
+    sh = state_shardings(mesh, shapes, "fsdp")
+    state = jax.jit(create, out_shardings=sh)(params)
+    del params
+    times, losses = [], []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        state, m = compiled["fsdp"](state, frozen, b, key)
+        losses.append(float(m["loss"]))
+        times.append(time.perf_counter() - t0)
+    rows.append({"benchmark": "MMAG train step, FSDP state, run", "size": f"{size}, 8 devices, global batch {TINY_BATCH}",
+                 "value": round(1e3 * float(np.median(times[1:])), 1), "unit": "ms/step",
+                 "losses": [round(x, 4) for x in losses], "finite": bool(np.all(np.isfinite(losses)))})
+    return rows
+
+
 def _speech(tmp: str, seconds: float):
     """A synthetic speech recording of ``seconds`` (the synthetic corpus's audio: phrases, accents, pauses)."""
     import soundfile
@@ -709,18 +859,18 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("sections", nargs="+", metavar="SECTION",
                         choices=("data", "features", "table3", "scaling", "compile_cache", "sampling", "batch", "train",
-                                 "train_scaling", "parallel"),
-                        help="data, features, table3, scaling, compile_cache, sampling, batch, train, train_scaling, parallel "
+                                 "train_scaling", "parallel", "fsdp"),
+                        help="data, features, table3, scaling, compile_cache, sampling, batch, train, train_scaling, parallel, fsdp "
                         "(one or more)")
     parser.add_argument("--run", default="demo_out/runs/mmag", help="scaling, compile_cache: a stage-2 workdir")
     parser.add_argument("--audio", help="scaling, compile_cache: a speech wav (tiled to each length)")
     parser.add_argument("--json", help="also write the rows as JSON here")
     parser.add_argument("--quick", action="store_true", help="tiny sizes (CI smoke run)")
     args = parser.parse_args(argv)
-    if "parallel" in args.sections and "jax" not in sys.modules:  # before JAX starts: 8 host devices
+    if {"parallel", "fsdp"} & set(args.sections) and "jax" not in sys.modules:  # before JAX starts: 8 host devices
         os.environ["XLA_FLAGS"] = os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=8"
     benches = {"data": bench_data, "features": bench_features, "table3": bench_table3, "sampling": bench_sampling, "batch": bench_batch,
-               "train": bench_train, "train_scaling": bench_train_scaling, "parallel": bench_parallel,
+               "train": bench_train, "train_scaling": bench_train_scaling, "parallel": bench_parallel, "fsdp": bench_fsdp,
                "scaling": lambda quick: bench_scaling(quick, args.run, args.audio),
                "compile_cache": lambda quick: bench_compile_cache(quick, args.run, args.audio)}
     rows = []

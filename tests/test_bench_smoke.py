@@ -42,11 +42,16 @@ def test_bench_sections_quick(tmp_path):
     """Every section in one process, but table3 (its rows train in tests/test_vae_variants.py) and scaling (below)."""
     pytest.importorskip("torch")
     pytest.importorskip("transformers")
-    sections = ("data", "features", "sampling", "batch", "train", "train_scaling", "parallel")
+    sections = ("data", "features", "sampling", "batch", "train", "train_scaling", "parallel", "fsdp")
     rows = _bench(tmp_path, *sections)
     by = {s: {r["benchmark"]: r for r in rows if r["section"] == s} for s in sections}
     assert {"synthetic corpus generation", "forward kinematics (jit, 55 joints)"} <= set(by["data"])
     assert all(r["value"] > 0 for r in by["data"].values())
+    assert {"input: batch gather (WindowSource.read), host", "input: loader, 2 worker processes, on the device"} <= set(by["data"])
+    mem = {k: r for k, r in by["fsdp"].items() if "memory" in k}
+    repl, fsdp = mem["MMAG train step per-device memory, state replicated"], mem["MMAG train step per-device memory, state fsdp"]
+    assert fsdp["arguments_mb"] < repl["arguments_mb"]  # each device holds a slice of the state
+    assert by["fsdp"]["MMAG train step, FSDP state, run"]["finite"]
     assert {"MFCC (40)", "HuBERT tiny (random weights, torch CPU)", "HuBERT tiny (random weights, magjax Flax, jit CPU)"} <= set(by["features"])
     sampling = by["sampling"]
     warm = sampling["5 s of speech -> BEAT2 npz (Generator.generate), warm"]
@@ -128,3 +133,18 @@ def test_held_out_bc_quick(stage2, tiny_corpus, tmp_path):
     assert "6 held-out sequences: BC gap" in res.stdout
     res = subprocess.run([*script, "--data", str(tmp_path), "--out", str(tmp_path / "x")], capture_output=True, text=True, cwd=ROOT)
     assert res.returncode == 2 and "not a synthetic corpus" in res.stderr and res.stderr.count("\n") == 1
+
+
+def test_device_check_tiny(tmp_path):
+    """scripts/device_check.py at tiny size on the CPU (bf16 steps; parity has its own tests): the table
+    has both train steps and both sampler rows."""
+    out = tmp_path / "check.md"
+    res = subprocess.run([sys.executable, str(ROOT / "scripts" / "device_check.py"), "--tiny", "--dtypes", "bfloat16",
+                          "--skip-parity", "--out", str(out), "--json", str(tmp_path / "check.json")],
+                         capture_output=True, text=True, cwd=ROOT)
+    assert res.returncode == 0, res.stderr[-3000:]
+    text = out.read_text()
+    assert "| MTA-VAE train step, bfloat16" in text and "| MMAG train step, bfloat16" in text
+    assert "sampler, one window" in text and "sampler, 5 s of speech" in text
+    rows = json.loads((tmp_path / "check.json").read_text())["rows"]
+    assert all(r["windows_per_s"] > 0 and r["tflops_per_s"] > 0 for r in rows if "windows_per_s" in r)

@@ -40,6 +40,16 @@ class WindowSource:
         lengths = set(self.index[:, 2].tolist())
         self.fixed_length = len(lengths) == 1
 
+    def __getstate__(self):  # worker processes reopen the memory maps instead of receiving copies of them
+        state = dict(self.__dict__)
+        state["arrays"] = {f: (a.filename, a.dtype.str, a.shape, a.offset) for f, a in self.arrays.items()}
+        return state
+
+    def __setstate__(self, state):
+        state["arrays"] = {f: np.memmap(name, dtype=np.dtype(dt), mode="r", shape=tuple(shape), offset=offset)
+                           for f, (name, dt, shape, offset) in state["arrays"].items()}
+        self.__dict__.update(state)
+
     def __len__(self) -> int:
         return len(self.index)
 
@@ -52,9 +62,21 @@ class WindowSource:
         return out
 
     def read(self, rows: np.ndarray) -> dict[str, np.ndarray]:
-        """Stack the windows ``rows`` into a batch."""
-        items = [self[int(r)] for r in rows]
-        return {k: np.stack([it[k] for it in items]) for k in items[0]} if items else {}
+        """The windows ``rows`` as a batch: one gather per field from its memory map (a [b, L] frame index
+        for per-frame fields), not a Python loop over windows."""
+        rows = np.asarray(rows, np.int64)
+        if len(rows) == 0:
+            return {}
+        if not self.fixed_length:
+            items = [self[int(r)] for r in rows]
+            return {k: np.stack([it[k] for it in items]) for k in items[0]}
+        seq, start, length = self.index[rows, 0], self.index[rows, 1], int(self.index[rows[0], 2])
+        frames = start[:, None] + np.arange(length)[None]
+        out = {"speaker": self.speakers[seq]}
+        for f in self.fields:
+            arr = self.arrays[f]
+            out[f] = np.asarray(arr[rows] if self.kinds[f] == "window" else arr[frames.ravel()].reshape(len(rows), length, *arr.shape[1:]))
+        return out
 
 
 def _process(process_index, process_count):
@@ -75,6 +97,7 @@ def train_batches(
     drop_remainder: bool = True,
     process_index: int | None = None,
     process_count: int | None = None,
+    workers: int = 0,
 ):
     """An iterator (grain ``DatasetIterator``) of this process's slice of each global batch.
 
@@ -85,6 +108,7 @@ def train_batches(
       global_batch_size: windows per step over all processes (divisible by the process count).
       seed: shuffle seed; num_epochs: None repeats forever.
       process_index, process_count: default ``jax.process_index()`` / ``jax.process_count()``.
+      workers: grain worker processes that read batches (0: a thread of this process).
     """
 
     cache = FeatureCache(cache) if isinstance(cache, str) else cache
@@ -102,7 +126,10 @@ def train_batches(
         ds = ds.shuffle(seed=seed)
     ds = ds.repeat(num_epochs).batch(global_batch_size, drop_remainder=drop_remainder)
     ds = ds.map(lambda rows: source.read(np.asarray(rows)[p * local : (p + 1) * local]))
-    return iter(ds.to_iter_dataset(READ_OPTIONS))
+    it = ds.to_iter_dataset(READ_OPTIONS)
+    if workers:
+        it = it.mp_prefetch(grain.MultiprocessingOptions(num_workers=workers))
+    return iter(it)
 
 
 def sequences(cache: FeatureCache | str, split: str, fields: Sequence[str]) -> Iterator[tuple[dict, dict[str, np.ndarray]]]:

@@ -48,12 +48,13 @@ def _modulate(x, shift, scale):
 class TimestepEmbedder(nn.Module):
     width: int
     freq_dim: int = 256
+    dtype: jnp.dtype = jnp.float32
 
     @nn.compact
     def __call__(self, t):
         normal = nn.initializers.normal(0.02)
-        h = nn.Dense(self.width, kernel_init=normal, bias_init=_zeros, name="mlp_0")(timestep_features(t, self.freq_dim))
-        return nn.Dense(self.width, kernel_init=normal, bias_init=_zeros, name="mlp_2")(nn.silu(h))
+        dense = lambda name: nn.Dense(self.width, kernel_init=normal, bias_init=_zeros, name=name, dtype=self.dtype)
+        return dense("mlp_2")(nn.silu(dense("mlp_0")(timestep_features(t, self.freq_dim))))  # features in float32
 
 
 class ResBlock(nn.Module):
@@ -61,12 +62,14 @@ class ResBlock(nn.Module):
     ``modulation(y)`` depends on y only, so a sampler can compute it for all its steps at once."""
 
     width: int
+    dtype: jnp.dtype = jnp.float32
 
     def setup(self):
-        self.adaLN_modulation_1 = nn.Dense(3 * self.width, kernel_init=_zeros, bias_init=_zeros)
-        self.in_ln = nn.LayerNorm(epsilon=1e-6)
-        self.mlp_0 = nn.Dense(self.width, kernel_init=_xavier, bias_init=_zeros)
-        self.mlp_2 = nn.Dense(self.width, kernel_init=_xavier, bias_init=_zeros)
+        dt = self.dtype
+        self.adaLN_modulation_1 = nn.Dense(3 * self.width, kernel_init=_zeros, bias_init=_zeros, dtype=dt)
+        self.in_ln = nn.LayerNorm(epsilon=1e-6, dtype=dt)
+        self.mlp_0 = nn.Dense(self.width, kernel_init=_xavier, bias_init=_zeros, dtype=dt)
+        self.mlp_2 = nn.Dense(self.width, kernel_init=_xavier, bias_init=_zeros, dtype=dt)
 
     def __call__(self, x, y):
         return self.modulated(x, self.modulation(y))
@@ -83,11 +86,13 @@ class ResBlock(nn.Module):
 class FinalLayer(nn.Module):
     width: int
     out_dim: int
+    dtype: jnp.dtype = jnp.float32
 
     def setup(self):
-        self.adaLN_modulation_1 = nn.Dense(2 * self.width, kernel_init=_zeros, bias_init=_zeros)
-        self.norm_final = nn.LayerNorm(epsilon=1e-6, use_scale=False, use_bias=False)
-        self.linear = nn.Dense(self.out_dim, kernel_init=_zeros, bias_init=_zeros)
+        dt = self.dtype
+        self.adaLN_modulation_1 = nn.Dense(2 * self.width, kernel_init=_zeros, bias_init=_zeros, dtype=dt)
+        self.norm_final = nn.LayerNorm(epsilon=1e-6, use_scale=False, use_bias=False, dtype=dt)
+        self.linear = nn.Dense(self.out_dim, kernel_init=_zeros, bias_init=_zeros, dtype=dt)
 
     def __call__(self, x, y):
         return self.modulated(x, self.modulation(y))
@@ -110,17 +115,18 @@ class SimpleMLPAdaLN(nn.Module):
     """
 
     cfg: DiffLossConfig
+    dtype: jnp.dtype = jnp.float32  # compute dtype; params float32, the output float32 (the loss's input)
 
     def setup(self):
-        cfg = self.cfg
-        self.time_embed = TimestepEmbedder(cfg.width, cfg.freq_dim)
-        self.cond_embed = nn.Dense(cfg.width, kernel_init=_xavier, bias_init=_zeros)
-        self.input_proj = nn.Dense(cfg.width, kernel_init=_xavier, bias_init=_zeros)
-        self.res_blocks = [ResBlock(cfg.width) for _ in range(cfg.depth)]
-        self.final_layer = FinalLayer(cfg.width, cfg.out_dim)
+        cfg, dt = self.cfg, self.dtype
+        self.time_embed = TimestepEmbedder(cfg.width, cfg.freq_dim, dt)
+        self.cond_embed = nn.Dense(cfg.width, kernel_init=_xavier, bias_init=_zeros, dtype=dt)
+        self.input_proj = nn.Dense(cfg.width, kernel_init=_xavier, bias_init=_zeros, dtype=dt)
+        self.res_blocks = [ResBlock(cfg.width, dt) for _ in range(cfg.depth)]
+        self.final_layer = FinalLayer(cfg.width, cfg.out_dim, dt)
 
     def __call__(self, x, t, c):
-        return self.from_embedding(x, self.time_embedding(t) + self.condition_embedding(c))
+        return self.from_embedding(x, self.time_embedding(t) + self.condition_embedding(c)).astype(jnp.float32)
 
     def time_embedding(self, t):
         """[N] network timesteps -> [N, W]."""

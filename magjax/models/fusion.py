@@ -19,7 +19,7 @@ import flax.linen as nn
 import jax.numpy as jnp
 
 from magjax.models.configs import FusionConfig
-from magjax.models.layers import Block, band_mask, sincos_positions
+from magjax.models.layers import Block, band_mask, layer_norm, sincos_positions
 
 _xavier = nn.initializers.xavier_uniform()
 
@@ -30,28 +30,30 @@ class Fusion(nn.Module):
     """``(low [B, T, Fl], hubert [B, T, Fh] | None, word_ids [B, T] | None) -> [B, T, D]``."""
 
     cfg: FusionConfig
+    dtype: jnp.dtype = jnp.float32  # compute dtype (params float32; see magjax.models.layers)
 
     @nn.compact
     def __call__(self, low, hubert=None, word_ids=None):
-        cfg = self.cfg
+        cfg, dt = self.cfg, self.dtype
+        dense = lambda name: nn.Dense(cfg.width, kernel_init=_xavier, name=name, dtype=dt)
         text = None
         if cfg.text:
             emb = nn.Embed(cfg.vocab_size, cfg.text_dim, embedding_init=nn.initializers.normal(cfg.text_dim**-0.5),
-                           name="word_embed")(word_ids)
+                           name="word_embed", dtype=dt)(word_ids)
             text = emb
         if cfg.kind == "mlp":
-            feats = [low] + ([hubert] if cfg.hubert_dim else []) + ([text] if text is not None else [])
-            h = nn.Dense(cfg.width, kernel_init=_xavier, name="mlp_0")(jnp.concatenate(feats, axis=-1))
-            return nn.Dense(cfg.width, kernel_init=_xavier, name="mlp_2")(nn.gelu(h, approximate=False))
-        a = nn.Dense(cfg.width, kernel_init=_xavier, name="low_proj")(low)
+            feats = [low] + ([hubert] if cfg.hubert_dim else []) + ([text.astype(low.dtype)] if text is not None else [])
+            h = dense("mlp_0")(jnp.concatenate(feats, axis=-1))
+            return dense("mlp_2")(nn.gelu(h, approximate=False))
+        a = dense("low_proj")(low)
         if cfg.hubert_dim:
-            hi = nn.Dense(cfg.width, kernel_init=_xavier, name="hubert_proj")(hubert)
-            a = Block(cfg.width, cfg.heads, name="local_attn")(a, band_mask(low.shape[1], cfg.local_window), kv=hi)
-        x = nn.Dense(cfg.width, kernel_init=_xavier, name="audio_down")(a)
+            hi = dense("hubert_proj")(hubert)
+            a = Block(cfg.width, cfg.heads, dtype=dt, name="local_attn")(a, band_mask(low.shape[1], cfg.local_window), kv=hi)
+        x = dense("audio_down")(a)
         if text is not None:
-            x = x + nn.Dense(cfg.width, kernel_init=_xavier, name="text_up")(text)
+            x = x + dense("text_up")(text)
         if cfg.positions == "sincos":
             x = x + jnp.asarray(sincos_positions(x.shape[1], cfg.width), x.dtype)
         for i in range(cfg.layers):
-            x = Block(cfg.width, cfg.heads, name=f"merge_{i}")(x)
-        return nn.LayerNorm(epsilon=1e-6, name="norm")(x)
+            x = Block(cfg.width, cfg.heads, dtype=dt, name=f"merge_{i}")(x)
+        return layer_norm("norm", dt)(x)

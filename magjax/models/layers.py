@@ -4,6 +4,9 @@ Dimension legend: B batch, S sequence, D width, H heads, Dh = D / H.
 
 Parameter names follow timm's ViT ``Block`` (what MAR uses): ``norm1``, ``attn.qkv``, ``attn.proj``,
 ``norm2``, ``mlp.fc1``, ``mlp.fc2``; cross-attention blocks have ``norm_kv``, ``attn.q`` and ``attn.kv``.
+
+``dtype`` is the compute dtype (params stay float32): bfloat16 runs the products in bf16, while layer
+norms compute their statistics and attention its softmax in float32.
 """
 
 from __future__ import annotations
@@ -17,8 +20,13 @@ _xavier = nn.initializers.xavier_uniform()
 _zeros = nn.initializers.zeros
 
 
-def _dense(features, name):
-    return nn.Dense(features, kernel_init=_xavier, bias_init=_zeros, name=name)
+def _dense(features, name, dtype=jnp.float32):
+    return nn.Dense(features, kernel_init=_xavier, bias_init=_zeros, name=name, dtype=dtype)
+
+
+def layer_norm(name=None, dtype=jnp.float32, **kw):
+    """LayerNorm, eps 1e-6; its statistics in float32 whatever ``dtype`` (Flax promotes them)."""
+    return nn.LayerNorm(epsilon=1e-6, name=name, dtype=dtype, **kw)
 
 
 class Attention(nn.Module):
@@ -29,32 +37,34 @@ class Attention(nn.Module):
 
     width: int
     heads: int
+    dtype: jnp.dtype = jnp.float32
 
     @nn.compact
     def __call__(self, x, mask=None, kv=None):
         b, s, d = x.shape
         h, dh = self.heads, self.width // self.heads
         if kv is None:
-            q, k, v = jnp.split(_dense(3 * self.width, "qkv")(x), 3, axis=-1)
+            q, k, v = jnp.split(_dense(3 * self.width, "qkv", self.dtype)(x), 3, axis=-1)
         else:
-            q = _dense(self.width, "q")(x)
-            k, v = jnp.split(_dense(2 * self.width, "kv")(kv), 2, axis=-1)
+            q = _dense(self.width, "q", self.dtype)(x)
+            k, v = jnp.split(_dense(2 * self.width, "kv", self.dtype)(kv), 2, axis=-1)
         split = lambda t: t.reshape(b, t.shape[1], h, dh).transpose(0, 2, 1, 3)
         q, k, v = split(q), split(k), split(v)
-        logits = jnp.einsum("bhqd,bhkd->bhqk", q, k) / jnp.sqrt(dh).astype(x.dtype)
+        logits = (jnp.einsum("bhqd,bhkd->bhqk", q, k) / jnp.sqrt(dh).astype(q.dtype)).astype(jnp.float32)
         if mask is not None:
             logits = jnp.where(mask, logits, jnp.finfo(logits.dtype).min)
-        out = jnp.einsum("bhqk,bhkd->bhqd", jax.nn.softmax(logits, axis=-1), v)
-        return _dense(self.width, "proj")(out.transpose(0, 2, 1, 3).reshape(b, s, d))
+        out = jnp.einsum("bhqk,bhkd->bhqd", jax.nn.softmax(logits, axis=-1).astype(v.dtype), v)
+        return _dense(self.width, "proj", self.dtype)(out.transpose(0, 2, 1, 3).reshape(b, s, d))
 
 
 class Mlp(nn.Module):
     width: int
     hidden: int
+    dtype: jnp.dtype = jnp.float32
 
     @nn.compact
     def __call__(self, x):
-        return _dense(self.width, "fc2")(nn.gelu(_dense(self.hidden, "fc1")(x), approximate=False))
+        return _dense(self.width, "fc2", self.dtype)(nn.gelu(_dense(self.hidden, "fc1", self.dtype)(x), approximate=False))
 
 
 class Block(nn.Module):
@@ -66,13 +76,15 @@ class Block(nn.Module):
     width: int
     heads: int
     mlp_ratio: float = 4.0
+    dtype: jnp.dtype = jnp.float32
 
     @nn.compact
     def __call__(self, x, mask=None, kv=None):
-        h = nn.LayerNorm(epsilon=1e-6, name="norm1")(x)
-        src = None if kv is None else nn.LayerNorm(epsilon=1e-6, name="norm_kv")(kv)
-        x = x + Attention(self.width, self.heads, name="attn")(h, mask, src)
-        return x + Mlp(self.width, int(self.width * self.mlp_ratio), name="mlp")(nn.LayerNorm(epsilon=1e-6, name="norm2")(x))
+        dt = self.dtype
+        h = layer_norm("norm1", dt)(x)
+        src = None if kv is None else layer_norm("norm_kv", dt)(kv)
+        x = x + Attention(self.width, self.heads, dt, name="attn")(h, mask, src)
+        return x + Mlp(self.width, int(self.width * self.mlp_ratio), dt, name="mlp")(layer_norm("norm2", dt)(x))
 
 
 def band_mask(length: int, window: int):

@@ -22,7 +22,7 @@ import jax.numpy as jnp
 from magjax.models.configs import FusionConfig, MMAGConfig
 from magjax.models.diffloss import SimpleMLPAdaLN
 from magjax.models.fusion import Fusion
-from magjax.models.layers import Block, key_mask, sincos_positions, window_mask
+from magjax.models.layers import Block, key_mask, layer_norm, sincos_positions, window_mask
 
 _normal = nn.initializers.normal(0.02)
 _xavier = nn.initializers.xavier_uniform()
@@ -43,27 +43,29 @@ class MMAG(nn.Module):
 
     cfg: MMAGConfig
     make_fusion: Callable[[FusionConfig], nn.Module] = Fusion
+    dtype: jnp.dtype = jnp.float32  # compute dtype: params float32, products in ``dtype`` (magjax.models.layers)
 
     def setup(self):
-        cfg = self.cfg
-        self.fusion = self.make_fusion(cfg.fusion)
-        self.z_proj = nn.Dense(cfg.width, kernel_init=_xavier)
-        self.cond_enc = nn.Dense(cfg.width, kernel_init=_xavier)
-        self.cond_dec = nn.Dense(cfg.width, kernel_init=_xavier)
-        self.speaker_embed = nn.Embed(cfg.num_speakers, cfg.width, embedding_init=_normal)
+        cfg, dt = self.cfg, self.dtype
+        fusion = self.make_fusion(cfg.fusion)
+        self.fusion = fusion.clone(dtype=dt) if hasattr(fusion, "dtype") else fusion
+        self.z_proj = nn.Dense(cfg.width, kernel_init=_xavier, dtype=dt)
+        self.cond_enc = nn.Dense(cfg.width, kernel_init=_xavier, dtype=dt)
+        self.cond_dec = nn.Dense(cfg.width, kernel_init=_xavier, dtype=dt)
+        self.speaker_embed = nn.Embed(cfg.num_speakers, cfg.width, embedding_init=_normal, dtype=dt)
         self.fake_latent = self.param("fake_latent", _normal, (1, cfg.width))
         self.mask_token = self.param("mask_token", _normal, (1, 1, cfg.width))
         n = cfg.length + cfg.buffer
         self.enc_pos = self.param("encoder_pos_embed_learned", _pos_init(cfg.pos_init), (1, n, cfg.width))
         self.dec_pos = self.param("decoder_pos_embed_learned", _pos_init(cfg.pos_init), (1, n, cfg.width))
         self.diff_pos = self.param("diffusion_pos_embed_learned", _pos_init(cfg.pos_init, cfg.buffer), (1, cfg.length, cfg.width))
-        self.z_proj_ln = nn.LayerNorm(epsilon=1e-6)
-        self.encoder_blocks = [Block(cfg.width, cfg.heads) for _ in range(cfg.enc_depth)]
-        self.encoder_norm = nn.LayerNorm(epsilon=1e-6)
-        self.decoder_embed = nn.Dense(cfg.width, kernel_init=_xavier)
-        self.decoder_blocks = [Block(cfg.width, cfg.heads) for _ in range(cfg.dec_depth)]
-        self.decoder_norm = nn.LayerNorm(epsilon=1e-6)
-        self.head = SimpleMLPAdaLN(dataclasses.replace(cfg.diffloss, token_dim=cfg.token_dim, cond_dim=cfg.width))
+        self.z_proj_ln = layer_norm(dtype=dt)
+        self.encoder_blocks = [Block(cfg.width, cfg.heads, dtype=dt) for _ in range(cfg.enc_depth)]
+        self.encoder_norm = layer_norm(dtype=dt)
+        self.decoder_embed = nn.Dense(cfg.width, kernel_init=_xavier, dtype=dt)
+        self.decoder_blocks = [Block(cfg.width, cfg.heads, dtype=dt) for _ in range(cfg.dec_depth)]
+        self.decoder_norm = layer_norm(dtype=dt)
+        self.head = SimpleMLPAdaLN(dataclasses.replace(cfg.diffloss, token_dim=cfg.token_dim, cond_dim=cfg.width), dtype=dt)
 
     def condition(self, low, hubert, word_ids):
         """Fusion features [B, L, D] (computed once per window; reused across sampling iterations)."""
@@ -72,14 +74,14 @@ class MMAG(nn.Module):
     def __call__(self, tokens, mask, cond, speaker, drop):
         """tokens [B, L, C], mask [B, L] bool (True = hidden), cond [B, L, Df] from ``condition``,
         speaker [B] int, drop [B] bool (condition dropout) -> z [B, L, D]."""
-        cfg = self.cfg
+        cfg, dt = self.cfg, self.dtype
         b = tokens.shape[0]
-        keep = (~drop).astype(tokens.dtype)[:, None, None]
-        spk = jnp.where(drop[:, None], self.fake_latent, self.speaker_embed(speaker))
+        keep = (~drop).astype(dt)[:, None, None]
+        spk = jnp.where(drop[:, None], self.fake_latent.astype(dt), self.speaker_embed(speaker))
         buf = jnp.broadcast_to(spk[:, None, :], (b, cfg.buffer, cfg.width))
         x = self.z_proj(tokens) + keep * self.cond_enc(cond)
         x = jnp.where(mask[..., None], 0.0, x)
-        x = self.z_proj_ln(jnp.concatenate([buf, x], axis=1) + self.enc_pos)
+        x = self.z_proj_ln(jnp.concatenate([buf, x], axis=1) + self.enc_pos.astype(dt))
         valid = jnp.concatenate([jnp.ones((b, cfg.buffer), bool), ~mask], axis=1)
         attn = key_mask(valid)
         local = window_mask(cfg.buffer, cfg.length, cfg.attn_window) if cfg.attn_window > 0 else None
@@ -91,10 +93,10 @@ class MMAG(nn.Module):
         hidden = jnp.concatenate([jnp.zeros((b, cfg.buffer), bool), mask], axis=1)
         x = jnp.where(hidden[..., None], self.mask_token.astype(x.dtype), x)
         x = x.at[:, cfg.buffer:].add(keep * self.cond_dec(cond))
-        x = x + self.dec_pos
+        x = x + self.dec_pos.astype(dt)
         for blk in self.decoder_blocks:
             x = blk(x, local)
-        return self.decoder_norm(x)[:, cfg.buffer:] + self.diff_pos
+        return self.decoder_norm(x)[:, cfg.buffer:] + self.diff_pos.astype(dt)
 
     def denoise(self, x, t, z):
         """The diffusion head: x [N, C], t [N] (network timesteps), z [N, D] -> [N, C or 2C]."""

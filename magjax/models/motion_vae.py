@@ -25,11 +25,11 @@ from magjax.body.parts import PART_DIMS
 from magjax.models.configs import MTAVAEConfig, VAEConfig
 
 
-def _conv(features, name, stride=1):
+def _conv(features, name, stride=1, dtype=jnp.float32):
     if stride == 1:
-        return nn.Conv(features, (3,), padding=((1, 1),), name=name,
+        return nn.Conv(features, (3,), padding=((1, 1),), name=name, dtype=dtype,
                        kernel_init=nn.initializers.xavier_normal(), bias_init=nn.initializers.zeros)
-    return nn.Conv(features, (4,), strides=(2,), padding=((1, 1),), name=name,
+    return nn.Conv(features, (4,), strides=(2,), padding=((1, 1),), name=name, dtype=dtype,
                    kernel_init=nn.initializers.xavier_normal(), bias_init=nn.initializers.zeros)
 
 
@@ -48,11 +48,12 @@ class ResBlock(nn.Module):
     """x + Conv(LReLU(Conv(x))), kernel 3: [B, T, C] -> [B, T, C] (``mask`` [B, T]: see ``_masked``)."""
 
     channels: int
+    dtype: jnp.dtype = jnp.float32
 
     @nn.compact
     def __call__(self, x, mask=None):
-        h = _conv(self.channels, "model_0")(_masked(x, mask))
-        return x + _conv(self.channels, "model_2")(_masked(_lrelu(h), mask))
+        h = _conv(self.channels, "model_0", dtype=self.dtype)(_masked(x, mask))
+        return x + _conv(self.channels, "model_2", dtype=self.dtype)(_masked(_lrelu(h), mask))
 
 
 class TCNEncoder(nn.Module):
@@ -60,16 +61,17 @@ class TCNEncoder(nn.Module):
     batch (T and every real length a multiple of the stride; ``_masked``)."""
 
     cfg: VAEConfig
+    dtype: jnp.dtype = jnp.float32
 
     @nn.compact
     def __call__(self, x, mask=None):
         idx = 0
         for i in range(self.cfg.layers):
             down = i < self.cfg.n_down
-            x = _lrelu(_conv(self.cfg.width, f"main_{idx}", stride=2 if down else 1)(_masked(x, mask)))
+            x = _lrelu(_conv(self.cfg.width, f"main_{idx}", stride=2 if down else 1, dtype=self.dtype)(_masked(x, mask)))
             if down and mask is not None:
                 mask = mask[:, ::2]
-            x = ResBlock(self.cfg.width, name=f"main_{idx + 2}")(x, mask)
+            x = ResBlock(self.cfg.width, self.dtype, name=f"main_{idx + 2}")(x, mask)
             idx += 3
         return x
 
@@ -80,15 +82,16 @@ class TCNDecoder(nn.Module):
 
     cfg: VAEConfig
     out_dim: int
+    dtype: jnp.dtype = jnp.float32
 
     @nn.compact
     def __call__(self, z, mask=None):
-        cfg, idx = self.cfg, 0
+        cfg, idx, dt = self.cfg, 0, self.dtype
         if cfg.code_dim != cfg.width:
-            z = _conv(cfg.width, "main_0")(_masked(z, mask))
+            z = _conv(cfg.width, "main_0", dtype=dt)(_masked(z, mask))
             idx = 1
         for _ in range(2):
-            z = ResBlock(cfg.width, name=f"main_{idx}")(z, mask)
+            z = ResBlock(cfg.width, dt, name=f"main_{idx}")(z, mask)
             idx += 1
         for i in range(cfg.layers):
             if i < cfg.n_down:  # nearest-neighbour upsampling x2 (EMAGE VQDecoderV4; a slot of main)
@@ -96,9 +99,9 @@ class TCNDecoder(nn.Module):
                 mask = None if mask is None else jnp.repeat(mask, 2, axis=1)
                 idx += 1
             out = cfg.width if i < cfg.layers - 1 else self.out_dim
-            z = _lrelu(_conv(out, f"main_{idx}")(_masked(z, mask)))
+            z = _lrelu(_conv(out, f"main_{idx}", dtype=dt)(_masked(z, mask)))
             idx += 2
-        return _conv(self.out_dim, f"main_{idx}")(_masked(z, mask))
+        return _conv(self.out_dim, f"main_{idx}", dtype=dt)(_masked(z, mask)).astype(jnp.float32)
 
 
 class Quantizer(nn.Module):
@@ -142,22 +145,23 @@ class PartVAE(nn.Module):
 
     cfg: VAEConfig
     part_dim: int
+    dtype: jnp.dtype = jnp.float32  # the convolutions' compute dtype; heads, quantiser and outputs float32
 
     def setup(self):
         cfg = self.cfg
-        self.encoder = TCNEncoder(cfg)
+        self.encoder = TCNEncoder(cfg, self.dtype)
         if cfg.quantize:
             self.quantizer = Quantizer(cfg.codebook_size, cfg.width, cfg.beta)
         else:
             self.fc_mu = nn.Dense(cfg.latent_dim, kernel_init=nn.initializers.xavier_normal())
             if cfg.variational:
                 self.fc_logvar = nn.Dense(cfg.latent_dim, kernel_init=nn.initializers.xavier_normal())
-        self.decoder = TCNDecoder(cfg, self.part_dim)
+        self.decoder = TCNDecoder(cfg, self.part_dim, self.dtype)
 
     def encode(self, x, mask=None):
         """[B, T, P] -> (mu [B, T', Z], logvar [B, T', Z] or None); for the VQ-VAE mu is the quantised code.
         ``mask`` [B, T]: the real frames of a padded batch (outputs on padded frames are meaningless)."""
-        h = self.encoder(x, mask)
+        h = self.encoder(x, mask).astype(jnp.float32)
         if self.cfg.quantize:
             return self.quantizer(h)[0], None
         return self.fc_mu(h), (self.fc_logvar(h) if self.cfg.variational else None)
@@ -167,7 +171,7 @@ class PartVAE(nn.Module):
         return self.decoder(z, mask)
 
     def __call__(self, x, noise=None):
-        h = self.encoder(x)
+        h = self.encoder(x).astype(jnp.float32)
         out = {}
         if self.cfg.quantize:
             z, idx, vq_loss, perplexity = self.quantizer(h)
@@ -218,9 +222,10 @@ class MTAVAE(nn.Module):
     """
 
     cfg: MTAVAEConfig
+    dtype: jnp.dtype = jnp.float32  # compute dtype of the part VAEs' convolutions (``PartVAE``)
 
     def setup(self):
-        self.vaes = {p: PartVAE(self.cfg.vae, PART_DIMS[p], name=f"{p}_vae") for p in self.cfg.parts}
+        self.vaes = {p: PartVAE(self.cfg.vae, PART_DIMS[p], self.dtype, name=f"{p}_vae") for p in self.cfg.parts}
         if self.cfg.aligned:
             self.heads = {p: ContrastiveHead(self.cfg.embed_dim, name=f"{p}_align") for p in self.cfg.parts}
             init = math.log(1.0 / self.cfg.temperature)

@@ -15,6 +15,16 @@ class TrainConfig:
       log_every, eval_every, ckpt_every: intervals in steps (0 = never for eval).
       eval_batches: validation batches per evaluation.
       keep: checkpoints kept.
+      grad_accum: micro-batches per update (K): each step runs ``batch_size / K`` windows at a time and
+        makes one update that equals the update from the whole batch (``make_step``); ``batch_size`` must
+        divide by K x the devices.
+      state_sharding: "replicated" (every device holds params, EMA and optimiser state) or "fsdp" (each is
+        split over the devices where a dimension divides; what lets a state that does not fit one device
+        per replica train: BENCHMARKS.md, "Sharded state").
+      prefetch: batches transferred to the devices ahead of the step (0 = each when its step starts).
+      compute_dtype: "float32" or "bfloat16" (mixed precision for GPU/TPU: the trained model's products in
+        bf16; params, optimiser state, layer-norm statistics, softmax, the diffusion schedule and the losses
+        in float32). On CPU bf16 is slower than float32 (BENCHMARKS.md); use it on accelerators.
     """
 
     batch_size: int = 64
@@ -25,6 +35,20 @@ class TrainConfig:
     ckpt_every: int = 1000
     eval_batches: int = 8
     keep: int = 3
+    grad_accum: int = 1
+    state_sharding: str = "replicated"
+    prefetch: int = 2
+    compute_dtype: str = "float32"
+
+    def __post_init__(self):
+        if self.grad_accum < 1:
+            raise ValueError(f"grad_accum must be >= 1, got {self.grad_accum}")
+        if self.state_sharding not in ("replicated", "fsdp"):
+            raise ValueError(f"state_sharding must be 'replicated' or 'fsdp', got {self.state_sharding!r}")
+        if self.compute_dtype not in ("float32", "bfloat16"):
+            raise ValueError(f"compute_dtype must be 'float32' or 'bfloat16', got {self.compute_dtype!r}")
+        if self.prefetch < 0:
+            raise ValueError(f"prefetch must be >= 0, got {self.prefetch}")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -13,6 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from magjax.body.parts import PART_DIMS, PART_NAMES, merge_parts
+from magjax.errors import ConfigError
 from magjax.models.configs import FGDConfig
 from magjax.models.fgd_encoder import FGDAutoencoder
 from magjax.train.configs import FGDLoss
@@ -45,7 +46,16 @@ class FGDTask:
             raise ValueError(f"FGD evaluator windows need a multiple of 16 frames, the cache has {x.shape[1]}")
         return self.model.init(key, x)["params"]
 
+    def with_compute_dtype(self, dtype):
+        raise ConfigError("the FGD evaluator trains in float32 only: drop --config.train.compute_dtype for magjax train evaluator")
+
+    def draw(self, key, batch):
+        return None  # the autoencoder's loss draws nothing
+
     def loss(self, params, frozen, batch, key):
+        return self.loss_given(params, frozen, batch, None)
+
+    def loss_given(self, params, frozen, batch, draws):
         x = parts_to_rot6d(batch)
         rec = self.model.apply({"params": params}, x)
         l_rec = jnp.mean(jnp.abs(rec - x))

@@ -11,6 +11,7 @@ hybrid loss when the head learns its variance).
 
 from __future__ import annotations
 
+import copy
 import dataclasses as dc
 import json
 import os
@@ -31,6 +32,7 @@ from magjax.models.mar import MMAG
 from magjax.models.masking import training_mask
 from magjax.models.motion_vae import MTAVAE
 from magjax.train.configs import MMAGTrainConfig
+from magjax.train.state import LOSS_WEIGHT
 from magjax.train.vae_task import MTAVAETask
 
 NORM_KEYS = ("latent_shift", "latent_scale", "feature_shift", "feature_scale")
@@ -60,6 +62,14 @@ class MMAGTask:
         f = cfg.fusion
         self.fields = tuple(vae.cfg.parts) + ("mfcc", "onset_amp") + (("hubert",) if f.hubert_dim else ()) + \
             (("word_ids",) if f.text else ())
+
+    def with_compute_dtype(self, dtype) -> "MMAGTask":
+        """This task with the trained model (fusion, transformer, diffusion head) computing in ``dtype``;
+        params, the frozen stage-1 encoders (the token targets), the diffusion schedule and the loss stay
+        float32."""
+        task = copy.copy(self)
+        task.model = self.model.clone(dtype=dtype)
+        return task
 
     # ------------------------------------------------------------------------------ inputs
     def latents(self, vae_params, batch, norm=None):
@@ -132,9 +142,16 @@ class MMAGTask:
                 "t": jax.random.randint(k_t, (n,), 0, self.diffusion.num_steps),
                 "noise": jax.random.normal(k_noise, (n, self.cfg.token_dim))}
 
-    def loss(self, params, frozen, batch, key):
+    def draw(self, key, batch) -> dict:
+        """``draws`` for a batch (every leaf leads with its rows: what gradient accumulation splits)."""
         b, l = batch[self.vae.cfg.parts[0]].shape[:2]
-        return self.loss_with_draws(params, frozen, batch, self.draws(key, b, l // self.vae.cfg.vae.stride))
+        return self.draws(key, b, l // self.vae.cfg.vae.stride)
+
+    def loss(self, params, frozen, batch, key):
+        return self.loss_with_draws(params, frozen, batch, self.draw(key, batch))
+
+    def loss_given(self, params, frozen, batch, draws):
+        return self.loss_with_draws(params, frozen, batch, draws)
 
     def loss_with_draws(self, params, frozen, batch, draws: dict):
         """The loss with the randomness given (``draws``, as ``self.draws`` makes it): what the torch
@@ -154,7 +171,8 @@ class MMAGTask:
         out = apply(self.diffusion.q_sample(x0, t, noise), self.diffusion.model_timesteps(t), zr, method=MMAG.denoise)
         per_row = self.diffusion.training_loss(out, x0, t, noise)
         loss = jnp.sum(per_row * m) / jnp.maximum(jnp.sum(m), 1.0)
-        return loss, {"diffusion": loss, "mask_rate": jnp.mean(mask[:, self.tcfg.seed_frames:].astype(jnp.float32))}
+        return loss, {"diffusion": loss, "mask_rate": jnp.mean(mask[:, self.tcfg.seed_frames:].astype(jnp.float32)),
+                      LOSS_WEIGHT: jnp.sum(m)}
 
 
 def _per_dim(value, dim: int, name: str) -> np.ndarray:

@@ -94,7 +94,7 @@ def stage_task(stage: str, cfg: ml_collections.ConfigDict, cache: FeatureCache, 
 
 def train_stage(stage: str, config: ml_collections.ConfigDict | str, data: str, workdir: str, *, overrides=(),
                 vae: str | None = None, resume: str | None = None, init_from: str | None = None, devices: int | None = None,
-                progress: bool = True, tensorboard: bool = False) -> TrainResult:
+                progress: bool = True, tensorboard: bool = False, profile: tuple[int, int] | None = None) -> TrainResult:
     """Train (or continue) ``stage`` (``vae``, ``mmag`` or ``evaluator``) on the feature cache ``data`` in
     ``workdir``. ``config`` is a ConfigDict or a spec (``configs/mtavae_beat2.py:vae,tiny``) loaded with
     ``overrides`` (``--config.a.b=v`` items). Re-running continues from the workdir's last checkpoint."""
@@ -104,7 +104,7 @@ def train_stage(stage: str, config: ml_collections.ConfigDict | str, data: str, 
     task, config_json = stage_task(stage, config, cache, vae)
     out = train(task, to_dataclass(OptimConfig, config.optim), to_dataclass(TrainConfig, config.train), cache, workdir,
                 config_json=config_json, resume=resume, init_from=init_from, num_devices=devices, progress=progress,
-                tensorboard=tensorboard)
+                tensorboard=tensorboard, profile=profile)
     return TrainResult(workdir, stage, out["step"], out["source"], out["last_metrics"], out["stopped_by"], task,
                        out["state"].ema_params)
 

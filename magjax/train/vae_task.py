@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import functools
 
@@ -39,6 +40,12 @@ class MTAVAETask:
             task = cls(dataclasses.replace(cfg, embed_dim=int(dim)), weights)
         return task
 
+    def with_compute_dtype(self, dtype) -> "MTAVAETask":
+        """This task with the part VAEs' convolutions computing in ``dtype`` (params stay float32)."""
+        task = copy.copy(self)
+        task.model = self.model.clone(dtype=dtype)
+        return task
+
     def noise(self, key, batch):
         if not self.cfg.vae.variational or self.cfg.vae.quantize:
             return None
@@ -56,8 +63,15 @@ class MTAVAETask:
         parts = {p: jnp.asarray(batch[p]) for p in self.cfg.parts}
         return self.model.init(key, parts, self.noise(key, parts))["params"]
 
+    def draw(self, key, batch):
+        """The step's reparameterisation noise (``noise``); leaves lead with the batch rows."""
+        return self.noise(key, {p: batch[p] for p in self.cfg.parts})
+
     def loss(self, params, frozen, batch, key):
-        return self.loss_with_noise(params, batch, self.noise(key, {p: batch[p] for p in self.cfg.parts}))
+        return self.loss_with_noise(params, batch, self.draw(key, batch))
+
+    def loss_given(self, params, frozen, batch, noise):
+        return self.loss_with_noise(params, batch, noise)
 
     @functools.cached_property
     def reconstruct_batch(self):

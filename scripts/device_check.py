@@ -1,0 +1,189 @@
+"""One command that measures magjax on whatever accelerator it runs on, and writes the BENCHMARKS.md table.
+
+    python scripts/device_check.py [--tiny] [--out device_check.md] [--json rows.json] [--skip-parity] [--dtypes float32,bfloat16]
+
+What it does (at the paper-size configs with random weights; ``--tiny``: the tiny configs, what CI runs on
+a CPU to keep the script working):
+  1. the device, its count and the versions of jax, jaxlib, flax, optax;
+  2. both training steps (MTA-VAE at batch 64, MMAG at batch 120: the configs' batches; tiny: 16) in float32
+     and bfloat16 (``train.compute_dtype``), each the jitted step ``magjax train`` runs: windows/s, ms/step,
+     TFLOP/s from XLA's cost analysis and, on an accelerator in ``magjax.train.accelerators``, MFU;
+  3. the sampler (default settings): one window, and 60 s of speech end to end (tiny: 5 s), warm;
+  4. ``magjax parity`` with ``JAX_DEFAULT_MATMUL_PRECISION=highest`` (the JAX side on this device, the torch
+     twin on the CPU): every module's max error against its tolerance.
+Budget: about 8 minutes on one GPU (compiles included); the markdown table goes to ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+
+
+def header() -> dict:
+    import flax
+    import jax
+    import jaxlib
+    import optax
+
+    d = jax.devices()[0]
+    return {"device": d.device_kind, "platform": d.platform, "devices": jax.device_count(), "jax": jax.__version__,
+            "jaxlib": jaxlib.__version__, "flax": flax.__version__, "optax": optax.__version__, "python": platform.python_version(),
+            "host": f"{platform.machine()}, {os.cpu_count()} cores", "commit": _commit()}
+
+
+def _commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=HERE,
+                              check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def train_steps(size: str, repeats: int, dtypes=("float32", "bfloat16")) -> list[dict]:
+    """Both stages' train steps in float32 and bfloat16: the loop's jitted step on one device."""
+    import bench_models
+    import jax
+    import jax.numpy as jnp
+
+    from magjax.train.configs import TrainConfig
+    from magjax.train.loop import jit_step, step_performance
+    from magjax.train.optim import make_optimizer
+    from magjax.train.sharding import make_mesh, state_shardings
+    from magjax.train.state import TrainState
+
+    mesh = make_mesh(1)
+    vtask, vparams, voptim = bench_models.stage1(size)
+    mtask, mparams, moptim = bench_models.stage2(size, vtask, vparams)
+    batches = {"MTA-VAE": 16 if size == "tiny" else 64, "MMAG": 16 if size == "tiny" else 120}
+    rows = []
+    for name, task, params, optim, make_batch, frozen in (
+            ("MTA-VAE", vtask, vparams, voptim, bench_models.vae_batch, None),
+            ("MMAG", mtask, mparams, moptim, bench_models.mmag_batch, mtask.frozen)):
+        b = batches[name]
+        batch = make_batch(task, b)
+        tx = make_optimizer(optim)
+        for dtype in dtypes:
+            t = task if dtype == "float32" else task.with_compute_dtype(jnp.bfloat16)
+            tcfg = TrainConfig(batch_size=b, compute_dtype=dtype)
+            state = jax.jit(lambda p: TrainState.create(p, tx))(params)
+            sh = state_shardings(mesh, jax.eval_shape(lambda s: s, state))
+            key = jax.random.key(0)
+            t0 = time.perf_counter()
+            step = jit_step(t, tx, optim.ema_decay, tcfg, mesh, sh).lower(state, frozen, batch, key).compile()
+            compile_s = time.perf_counter() - t0
+            perf = step_performance(step, mesh, dtype)
+            state, m = step(state, frozen, batch, key)
+            jax.block_until_ready(m)
+            times = []
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                state, m = step(state, frozen, batch, key)
+                jax.block_until_ready(m)
+                times.append(time.perf_counter() - t0)
+            step_s = sorted(times)[len(times) // 2]
+            row = perf.row(step_s)
+            rows.append({"what": f"{name} train step, {dtype}", "size": f"{size}, batch {b} x 64 frames",
+                         "windows_per_s": round(b / step_s, 1), "ms_per_step": round(1e3 * step_s, 2),
+                         "tflops_per_s": row["tflops_per_s"], "mfu": row.get("mfu"), "compile_s": round(compile_s, 1),
+                         "loss": round(float(m["loss"]), 4)})
+            print(rows[-1], flush=True)
+            del state
+    return rows
+
+
+def sampler(size: str) -> list[dict]:
+    """The default sampler on one window and on a recording, warm (second call)."""
+    import bench
+
+    from magjax.conventions import FPS
+    from magjax.generation.sampling import SamplerConfig
+
+    seconds = 5 if size == "tiny" else 60
+    scfg = SamplerConfig()
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        task, _, gen, label = bench._bench_generator(size, tmp)
+        audio = bench._speech(tmp, seconds)
+        one = audio[: 16000 * task.cfg.length * task.vae.cfg.vae.stride // FPS]  # one window of speech
+        for what, wav in (("one window", one), (f"{seconds} s of speech", audio)):
+            gen.generate(wav, speaker=0, sampler=scfg)
+            t0 = time.perf_counter()
+            motion = gen.generate(wav, speaker=0, sampler=scfg)
+            wall = time.perf_counter() - t0
+            rows.append({"what": f"sampler, {what} -> BEAT2 npz (warm)", "size": f"{label}, {scfg.num_iter} rounds x "
+                         f"{scfg.diffusion_steps} DDPM steps", "seconds": round(wall, 3), "frames": int(motion.num_frames),
+                         "realtime_factor": round(len(wav) / 16000 / wall, 2)})
+            print(rows[-1], flush=True)
+    return rows
+
+
+def parity(tiny: bool) -> list[dict]:
+    """``magjax parity`` in a child process with the highest matmul precision on this device."""
+    with tempfile.TemporaryDirectory() as tmp:
+        out = os.path.join(tmp, "parity.json")
+        cmd = [sys.executable, "-m", "magjax", "parity", "--json", out] + (["--modules", "diffloss,mmag"] if tiny else [])
+        env = dict(os.environ, JAX_DEFAULT_MATMUL_PRECISION="highest")
+        proc = subprocess.run(cmd, env=env, capture_output=True, text=True)
+        if not os.path.exists(out):
+            return [{"what": "magjax parity", "ok": False, "error": (proc.stderr or proc.stdout).strip().splitlines()[-1:]}]
+        with open(out) as fh:
+            results = json.load(fh)
+    return [{"what": f"parity: {r['module']}", "max_abs": r["max_abs"], "tol": r["tol"], "ok": r["ok"]} for r in results]
+
+
+def markdown(head: dict, rows: list[dict]) -> str:
+    lines = [f"Device check (`python scripts/device_check.py`), commit `{head['commit']}`: {head['devices']} x {head['device']} "
+             f"({head['platform']}), jax {head['jax']}, jaxlib {head['jaxlib']}, flax {head['flax']}, host {head['host']}.", "",
+             "| step | windows/s | ms/step | TFLOP/s | MFU | compile s |", "|---|---|---|---|---|---|"]
+    for r in rows:
+        if "windows_per_s" in r:
+            mfu = "-" if r["mfu"] is None else f"{100 * r['mfu']:.1f}%"
+            lines.append(f"| {r['what']} ({r['size']}) | {r['windows_per_s']} | {r['ms_per_step']} | {r['tflops_per_s']} | {mfu} | {r['compile_s']} |")
+    lines += ["", "| sampler | s (warm) | real-time factor |", "|---|---|---|"]
+    lines += [f"| {r['what']} ({r['size']}) | {r['seconds']} | {r['realtime_factor']}x |" for r in rows if "seconds" in r]
+    par = [r for r in rows if r["what"].startswith("parity") or r["what"] == "magjax parity"]
+    if par:
+        lines += ["", "| parity (highest precision) | max abs | tolerance | ok |", "|---|---|---|---|"]
+        lines += [f"| {r['what'][8:] if r['what'].startswith('parity: ') else r['what']} | {r.get('max_abs', '-'):.3g} | "
+                  f"{r.get('tol', '-')} | {'yes' if r['ok'] else 'NO'} |" if "max_abs" in r else
+                  f"| {r['what']} | - | - | NO ({r.get('error')}) |" for r in par]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--tiny", action="store_true", help="the tiny configs (CI on a CPU)")
+    parser.add_argument("--out", default="device_check.md", help="markdown table to write (default device_check.md)")
+    parser.add_argument("--json", help="also write the rows as JSON here")
+    parser.add_argument("--skip-parity", action="store_true", help="leave out magjax parity")
+    parser.add_argument("--dtypes", default="float32,bfloat16", help="compute dtypes of the train steps (default both)")
+    args = parser.parse_args(argv)
+    size = "tiny" if args.tiny else "paper"
+    head = header()
+    print(json.dumps(head), flush=True)
+    rows = train_steps(size, repeats=3 if args.tiny else 10, dtypes=tuple(args.dtypes.split(",")))
+    rows += sampler(size)
+    if not args.skip_parity:
+        rows += parity(args.tiny)
+    text = markdown(head, rows)
+    with open(args.out, "w") as fh:
+        fh.write(text)
+    print(text)
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump({"meta": head, "rows": rows}, fh, indent=1)
+    return 0 if all(r.get("ok", True) for r in rows) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
