@@ -204,6 +204,39 @@ def cmd_generate(args, overrides) -> int:
     return 1 if failed else 0
 
 
+DEFAULT_RIGHT_CONTEXT = 0.5
+
+
+def _right_context(text) -> float | None:
+    if isinstance(text, str) and text == "offline":
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected seconds >= 0 or 'offline', got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected seconds >= 0 or 'offline', got {text!r}")
+    return value
+
+
+def cmd_stream(args, overrides) -> int:
+    from magjax.generation.stream import stream_to_file
+
+    report = stream_to_file(args.checkpoint, args.audio, args.out, speaker=args.speaker, sampler=_sampler_config(args),
+                            seed=args.seed, right_context=args.right_context, realtime=args.realtime, rate=args.rate,
+                            block_ms=args.block_ms, jsonl=args.jsonl, hubert_model=args.hubert_model)
+    say = sys.stderr if args.jsonl == "-" else sys.stdout  # stdout carries the frames then
+    rc = "offline feature grid" if args.right_context is None else f"right context {args.right_context:g} s"
+    print(f"{args.out}: {report.frames} frames for {report.audio_seconds:.1f} s of audio ({rc}); latency p50 "
+          f"{report.latency_p50:.2f} s, p95 {report.latency_p95:.2f} s, max {report.latency_max:.2f} s (algorithmic: "
+          f"{report.algorithmic_mean:.2f} s mean, {report.algorithmic_max:.2f} s max)"
+          + (f"; kept up: {'yes' if report.kept_up else 'no'} (max lag {report.max_lag_s:.2f} s)" if report.realtime else ""),
+          file=say)
+    if report.error:
+        raise MagjaxError(report.error + (f" ({report.frames} frames written to {args.out})" if report.frames else ""))
+    return 0
+
+
 # ------------------------------------------------------------------------------------------ evaluate
 def cmd_evaluate(args, overrides) -> int:
     from magjax.eval.evaluate import evaluate, format_table, write_report
@@ -399,6 +432,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output .npz (BEAT2 keys: poses, trans, betas, expressions, mocap_frame_rate)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_generate)
+
+    p = sub.add_parser("stream", help="live gestures from an audio stream (a file, or 16-bit PCM on stdin)",
+                       description="Drive a stage-2 run with streaming audio: each window is generated as soon as its audio and "
+                       "the features' right context have arrived, and each frame is written as soon as it is final. "
+                       "--audio - reads raw 16-bit little-endian mono PCM from stdin (e.g. ffmpeg -i IN -f s16le -ac 1 "
+                       "-ar 16000 - | magjax stream --audio - ...; arecord -f S16_LE -c 1 -r 16000 for a microphone). "
+                       "Prints the frame latencies (p50/p95/max) and, with --realtime, whether it kept up.")
+    p.add_argument("--checkpoint", required=True, help="stage-2 workdir (magjax train mmag)")
+    p.add_argument("--audio", required=True, help="audio file (any rate), or - for raw PCM on stdin")
+    p.add_argument("--rate", type=_positive_int, default=16000, help="sample rate of the PCM on stdin (default 16000)")
+    p.add_argument("--speaker", help="speaker id or name (default: the first of the training speaker set)")
+    p.add_argument("--right-context", type=_right_context, default=DEFAULT_RIGHT_CONTEXT, metavar="S",
+                   help=f"seconds of audio after a chunk its features wait for (default {DEFAULT_RIGHT_CONTEXT}); "
+                   "'offline' = the offline feature grid: the motion of magjax generate, a minute of latency")
+    p.add_argument("--realtime", action="store_true", help="pace a file at speaking speed (stdin is paced by its writer)")
+    p.add_argument("--block-ms", type=float, default=20.0, help="audio block per push in milliseconds (default 20)")
+    p.add_argument("--seed", type=int, default=0, help="sampling seed")
+    p.add_argument("--hubert-model", help="HuBERT directory when it moved since magjax prepare")
+    _add_sampler_args(p)
+    p.add_argument("--jsonl", metavar="PATH", help="also write each final frame as a JSON line here (- = stdout; the "
+                   "summary then goes to stderr)")
+    p.add_argument("--out", required=True, help="output .npz of every final frame (BEAT2 keys), written at the end")
+    p.set_defaults(func=cmd_stream)
 
     p = sub.add_parser("evaluate", help="FGD, BC, Diversity (and Rec) of a checkpoint on the test split; table, JSON, plot",
                        description="Generate (stage 2) or reconstruct (stage 1) every sequence of the split with the long-form "

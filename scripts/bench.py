@@ -171,11 +171,10 @@ def bench_input(cache_path: str, quick: bool) -> list[dict]:
     rows.append({"benchmark": "input: batch gather (WindowSource.read), host", "size": size,
                  "value": round(rate(gathered, n_batches), 0), "unit": "windows/s"})
     mesh = make_mesh(1)
-    for workers in (0, 2):
+    for workers in (0, 2):  # one loader for both rows (a worker pool starts once)
         it = train_batches(cache, "train", PAPER_FIELDS, batch, seed=1, workers=workers)
         rows.append({"benchmark": f"input: loader, {workers or 'no'} worker processes, host", "size": size,
                      "value": round(rate(lambda: next(it), n_batches), 0), "unit": "windows/s"})
-        it = train_batches(cache, "train", PAPER_FIELDS, batch, seed=2, workers=workers)
         rows.append({"benchmark": f"input: loader, {workers or 'no'} worker processes, on the device", "size": size,
                      "value": round(rate(lambda: jax.block_until_ready(global_batch(next(it), mesh)), n_batches), 0),
                      "unit": "windows/s", "device": jax.devices()[0].platform})
@@ -530,9 +529,11 @@ def bench_parallel(quick: bool) -> list[dict]:
     import jax
     import numpy as np
 
+    from magjax.train.configs import TrainConfig
+    from magjax.train.loop import jit_step
     from magjax.train.optim import make_optimizer
-    from magjax.train.sharding import batch_sharded, make_mesh, replicated
-    from magjax.train.state import TrainState, make_step
+    from magjax.train.sharding import batch_sharded, make_mesh, replicated, state_shardings
+    from magjax.train.state import TrainState
 
     # tiny in both modes: 8 fake CPU devices each hold a replica of the paper-size train state (params,
     # EMA, Adam moments: ~1.1 GB) plus activations, which the 24 GB CPU machine cannot hold (killed)
@@ -549,12 +550,13 @@ def bench_parallel(quick: bool) -> list[dict]:
         if n_dev == 1:  # the train section's program (its --quick batch is this one)
             state, frozen, b, key = jax.jit(lambda p: TrainState.create(p, tx))(params), task.frozen, batch, jax.random.key(0)
             step = _jit_step(task, tx, optim)
-        else:
+        else:  # the loop's step (jit_step): the fsdp section's replicated program is this one
             mesh = make_mesh(n_dev)
             repl, data = replicated(mesh), batch_sharded(mesh)
             state = jax.jit(lambda p: TrainState.create(p, tx), out_shardings=repl)(params)
             frozen = jax.device_put(task.frozen, repl)
-            step = jax.jit(make_step(task.loss, tx, optim.ema_decay), in_shardings=(repl, repl, data, repl), out_shardings=(repl, repl))
+            sh = state_shardings(mesh, jax.eval_shape(lambda s: s, state))
+            step = jit_step(task, tx, optim.ema_decay, TrainConfig(batch_size=TINY_BATCH), mesh, sh)
             b = jax.device_put(batch, data)
             key = jax.device_put(jax.random.key(0), repl)
         t0 = time.perf_counter()

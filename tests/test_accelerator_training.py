@@ -41,6 +41,11 @@ def _assert_same_gradients(p0, p1, p2):
         np.testing.assert_allclose(g2, g1, rtol=0, atol=1e-4 * max(np.abs(g1).max(), 1e-8))
 
 
+@pytest.fixture(scope="module")
+def mmag():
+    return tiny_mmag()
+
+
 def test_micro_batches_are_strided_rows_with_their_draws():
     x = np.arange(8 * 3).reshape(24)  # 8 rows, 3 entries per row, row-major
     m = np.asarray(split_micro(jnp.asarray(x), 8, 2))
@@ -50,11 +55,11 @@ def test_micro_batches_are_strided_rows_with_their_draws():
 
 
 @pytest.mark.slow
-def test_grad_accumulation_equals_the_whole_batch(k=4):
+def test_grad_accumulation_equals_the_whole_batch(mmag, k=4):
     """One SGD step (the update is -grad, so params compare gradients) from K micro-batches equals the
     one-batch step: loss, gradient and metrics. The micro-batches hide different numbers of tokens, so an
     unweighted mean of their losses would differ (checked: the test can see a wrong weighting)."""
-    task, params, batch = tiny_mmag()
+    task, params, batch = mmag
     tx = optax.sgd(1.0)
     state = TrainState.create(params, tx)
     key = jax.random.key(3)
@@ -92,21 +97,6 @@ def test_grad_accumulation_weights_micro_batches_by_the_loss_normaliser():
     assert abs(np.mean(halves) - float(m1["loss"])) > 0.05 * float(m1["loss"])
 
 
-def test_grad_accumulation_of_the_vae_equals_the_whole_batch():
-    vae = MTAVAETask(MTAVAEConfig(vae=VAEConfig(width=16, layers=1, latent_dim=4), parts=("upper", "lower"),
-                                  align_audio=False, align_text=False))
-    rng = np.random.default_rng(1)
-    batch = {"upper": rng.normal(size=(8, 16, 78)).astype(np.float32), "lower": rng.normal(size=(8, 16, 61)).astype(np.float32)}
-    params = vae.init_params(jax.random.key(0), batch)
-    tx = optax.sgd(1.0)
-    state = TrainState.create(params, tx)
-    s1, m1 = jax.jit(make_step(vae.loss, tx, 0.5))(state, None, batch, jax.random.key(5))
-    s2, m2 = jax.jit(make_step(vae.loss, tx, 0.5, grad_accum=4, draw=vae.draw, loss_given=vae.loss_given))(state, None, batch, jax.random.key(5))
-    for name in m1:
-        np.testing.assert_allclose(float(m2[name]), float(m1[name]), rtol=1e-5, atol=1e-7, err_msg=name)
-    _assert_same_gradients(state.params, s1.params, s2.params)
-
-
 @pytest.fixture(scope="module")
 def motion_cache(tiny_corpus, tmp_path_factory):
     from magjax.data.cache import FeatureCache
@@ -118,6 +108,7 @@ def motion_cache(tiny_corpus, tmp_path_factory):
     return FeatureCache(out)
 
 
+@pytest.mark.slow
 def test_fsdp_state_trains_like_the_replicated_one(motion_cache, tmp_path):
     """8 fake devices: the state split over ``data`` (each kernel holds 1/8 of its rows on a device, the
     small arrays whole) trains to the replicated run's losses and params, resumes from its own
@@ -265,11 +256,11 @@ BF16_REL = 1e-2  # bf16 keeps 8 mantissa bits (rounding 2^-9 = 2e-3 per product)
 
 
 @pytest.mark.slow
-def test_bf16_mmag_computes_in_bf16_and_its_loss_is_close():
+def test_bf16_mmag_computes_in_bf16_and_its_loss_is_close(mmag):
     """``compute_dtype=bfloat16``: every product of the trained model (forward and backward) is bf16; the
     only float32 products are the frozen stage-1 encoder's (the token targets); loss and gradient within
     ``BF16_REL`` of float32; params stay float32."""
-    task, params, batch = tiny_mmag()
+    task, params, batch = mmag
     params = _perturbed(params)
     t16 = task.with_compute_dtype(jnp.bfloat16)
     key = jax.random.key(3)

@@ -157,11 +157,13 @@ class Row:
 def evaluate(checkpoint: str, cache_path: str, *, split: str = "test", evaluator: str | None = None, samples: int = 1,
              sampler=None, setting_name: str = "beat2", protocol: str = "emage", bc_audio: str | None = None,
              controls: bool = False, shuffle: str = "phrases", seed: int = 0, batch_size: int = BATCH_SIZE,
-             progress: bool = False) -> dict:
+             progress: bool = False, generate=None) -> dict:
     """Metrics of ``checkpoint`` on ``split`` of the cache's corpus; returns the report dict (see ``write_report``).
 
     ``setting_name``: the metric recipe (``SETTINGS``); ``protocol``: which frames stage 2 generates and
-    scores (``PROTOCOLS``; stage 1 always scores every frame); ``bc_audio``: overrides how BC reads the wav."""
+    scores (``PROTOCOLS``; stage 1 always scores every frame); ``bc_audio``: overrides how BC reads the wav.
+    ``generate(gen, requests, sampler) -> [Motion]``: how stage 2 turns the ``Request``s into motion
+    (default ``gen.generate_many``, batched; ``magjax.generation.stream.generate_streamed`` scores the live path)."""
 
     es = setting(setting_name, bc_audio)
     if protocol not in PROTOCOLS:
@@ -222,7 +224,9 @@ def evaluate(checkpoint: str, cache_path: str, *, split: str = "test", evaluator
                     slots.append((row, si))
         for row in (method, shuffled):
             row.motions = [[] for _ in test]
-        for (row, si), m in zip(slots, gen.generate_many(requests, sampler=sampler, batch_size=batch_size, progress=progress)):
+        motions = gen.generate_many(requests, sampler=sampler, batch_size=batch_size, progress=progress) if generate is None \
+            else generate(gen, requests, sampler)
+        for (row, si), m in zip(slots, motions):
             row.motions[si].append(m.poses)
         generation_s = time.perf_counter() - t0
         rows.append(method)

@@ -95,7 +95,6 @@ class Generator:
         audio either side, so only a chunk's audio is ever held: memory does not grow with the file.
         """
 
-        mfcc_dim = self.cache_manifest["features"]["mfcc"]["shape"][0]
         ids = word_ids_per_frame(words, n_frames, self.vocab) if self.vocab is not None else None
         spf = SAMPLE_RATE / FPS  # samples per frame (chunk boundaries are multiples of 3 frames = 1600 samples)
         it = iter(blocks)
@@ -111,18 +110,23 @@ class Generator:
                     buf = np.concatenate([buf, np.asarray(next(it), np.float32)])
                 except StopIteration:
                     exhausted = True
-            seg = buf[a - buf_start : b - buf_start]
-            n_seg = b_frame - a_frame
-            out = {"mfcc": afeat.mfcc(seg, SAMPLE_RATE, n_seg, n_mfcc=mfcc_dim), "onset_amp": afeat.onset_amplitude(seg, SAMPLE_RATE, n_seg)}
-            if self.hubert is not None:
-                out["hubert"] = self.hubert(seg, n_seg)
-            keep = slice(f0 - a_frame, f1 - a_frame)
-            out = {k: v[keep] for k, v in out.items()}
+            out = self.chunk_features(buf[a - buf_start : b - buf_start], a_frame, b_frame, f0, f1)
             if ids is not None:
                 out["word_ids"] = ids[f0:f1]
             yield f0, out
             drop = int(round(max(0, f1 - self.CONTEXT_FRAMES) * spf)) - buf_start  # the next chunk's audio starts here
             buf, buf_start = buf[drop:], buf_start + drop
+
+    def chunk_features(self, seg: np.ndarray, a_frame: int, b_frame: int, f0: int, f1: int) -> dict:
+        """Audio features ``{name: [f1 - f0, C]}`` of frames f0..f1-1 from ``seg``, the audio of frames
+        a_frame..b_frame-1 (the chunk and its context either side; ``feature_chunks``' unit of work)."""
+        mfcc_dim = self.cache_manifest["features"]["mfcc"]["shape"][0]
+        n_seg = b_frame - a_frame
+        out = {"mfcc": afeat.mfcc(seg, SAMPLE_RATE, n_seg, n_mfcc=mfcc_dim), "onset_amp": afeat.onset_amplitude(seg, SAMPLE_RATE, n_seg)}
+        if self.hubert is not None:
+            out["hubert"] = self.hubert(seg, n_seg)
+        keep = slice(f0 - a_frame, f1 - a_frame)
+        return {k: v[keep] for k, v in out.items()}
 
     def motion_parts(self, motion: Motion) -> dict:
         """Part vectors [1, T, P] of a BEAT2 motion (foot contact on the built-in skeleton)."""

@@ -1,0 +1,150 @@
+"""Live gestures (magjax.generation.stream): the streamed motion against offline generation, latency,
+bad streams."""
+
+import numpy as np
+import pytest
+import soundfile
+
+from magjax.errors import DataError
+from magjax.generation.sampling import SamplerConfig
+
+FAST = SamplerConfig(num_iter=3, diffusion_steps="5")
+
+
+@pytest.fixture(scope="module")
+def gen(stage2):
+    from magjax.generation.generator import Generator
+
+    g = Generator.load(str(stage2 / "mmag"))
+    g.CHUNK_FRAMES = 120  # 4-s feature chunks (offline and streamed alike): a 12-s clip crosses the grid
+    return g
+
+
+@pytest.fixture(scope="module")
+def audio(tiny_corpus):
+    return soundfile.read(tiny_corpus / "wave16k" / "1_alpha_0_3_3.wav", dtype="float32")[0]
+
+
+def _stream(gen, audio, block, **kw):
+    from magjax.generation.stream import Frames, GestureStream
+
+    st = GestureStream(gen, speaker=1, sampler=FAST, seed=7, **kw)
+    got, early = [], 0
+    for i in range(0, len(audio), block):
+        st.push(audio[i: i + block])
+        got.append(st.pull())
+        early += len(got[-1])
+    st.finish()
+    got.append(st.pull())
+    return Frames.concat(got), early
+
+
+@pytest.mark.parametrize("block,seconds", [(1, 3.0), (1234, None), (160_000, None)])
+def test_streamed_motion_equals_offline_generation(gen, audio, block, seconds):
+    """With the offline feature grid (``right_context=None``) the stream gives ``generate``'s motion at the
+    same seed, frame for frame, whatever the block size (1 sample to 10 s); frames arrive in order and
+    before the end of the stream when the audio is longer than a chunk."""
+    x = audio if seconds is None else audio[: int(16000 * seconds)]
+    offline = gen.generate(x, speaker=1, seed=7, sampler=FAST)
+    frames, early = _stream(gen, x, block)
+    np.testing.assert_array_equal(frames.index, np.arange(offline.num_frames))
+    np.testing.assert_allclose(frames.poses, offline.poses, rtol=0, atol=1e-4)
+    np.testing.assert_allclose(frames.trans, offline.trans, rtol=0, atol=1e-4)
+    assert np.all(frames.latency_s >= 0)
+    if seconds is None:
+        assert early > 0  # frames handed out while audio was still coming
+
+
+def test_live_right_context_gives_frames_early(gen, audio):
+    """A small right context: the first window's frames are final as soon as its audio and 0.25 s more
+    have arrived, each frame no later than one window hop plus the contexts after its audio."""
+    from magjax.generation.stream import GestureStream, decoder_context
+
+    st = GestureStream(gen, speaker=1, sampler=FAST, seed=7, right_context=0.25)
+    L, hop = st.L, st.hop
+    need = int(np.ceil((L + st.right + 1) * 16000 / 30)) + 1  # frames 0..L-1, the right context, one frame more
+    st.push(audio[:need])
+    first = st.pull()
+    assert len(first) == L - decoder_context(gen) and first.index[0] == 0
+    st.push(audio[need:])
+    st.finish()
+    rest = st.pull()
+    assert rest.index[0] == len(first) and rest.index[-1] == int(len(audio) / 16000 * 30) - 1
+    offline = gen.generate(audio, speaker=1, seed=7, sampler=FAST)
+    diff = np.abs(np.concatenate([first.poses, rest.poses]) - offline.poses)
+    assert np.all(np.isfinite(diff)) and diff.max() > 0  # live features differ near chunk edges
+    assert hop == L - gen.task.tcfg.seed_frames
+
+
+def test_bad_samples_stop_the_stream_and_keep_the_frames(gen, audio):
+    from magjax.generation.stream import GestureStream
+
+    st = GestureStream(gen, speaker=1, sampler=FAST, seed=7, right_context=0.25)
+    st.push(audio[: 16000 * 5])
+    kept = st.pull()
+    bad = audio[16000 * 5: 16000 * 6].copy()
+    bad[100] = np.nan
+    with pytest.raises(DataError, match=r"non-finite sample .* at sample 80100"):
+        st.push(bad)
+    assert len(kept) > 0 and np.all(np.isfinite(kept.poses))
+    with pytest.raises(DataError, match="before one motion frame"):
+        GestureStream(gen, speaker=1, sampler=FAST).finish()
+
+
+def _pcm(x):
+    return (np.clip(x, -1, 1) * 32767).astype("<i2").tobytes()
+
+
+class _Stdin:
+    def __init__(self, data: bytes):
+        import io
+
+        self.buffer = io.BytesIO(data)
+
+
+def _cli(stage2, *args):
+    from magjax.cli import main
+
+    return main(["stream", "--checkpoint", str(stage2 / "mmag"), "--num-iter", "3", "--steps", "5", "--seed", "7", *args])
+
+
+def test_stream_cli_reads_pcm_from_stdin_and_writes_jsonl(stage2, audio, tmp_path, monkeypatch, capsys):
+    from magjax.data.beat2 import load_motion
+
+    monkeypatch.setattr("sys.stdin", _Stdin(_pcm(audio)))
+    out, lines = tmp_path / "live.npz", tmp_path / "live.jsonl"
+    assert _cli(stage2, "--audio", "-", "--right-context", "0.25", "--out", str(out), "--jsonl", str(lines)) == 0
+    n = int(len(audio) / 16000 * 30)
+    motion = load_motion(out)
+    rows = [__import__("json").loads(line) for line in lines.read_text().splitlines()]
+    assert motion.num_frames == n and [r["frame"] for r in rows] == list(range(n))
+    np.testing.assert_allclose(np.asarray([r["poses"] for r in rows]), motion.poses, atol=1e-5)
+    said = capsys.readouterr().out
+    assert f"{n} frames" in said and "latency p50" in said and "right context 0.25 s" in said
+
+
+def test_stream_cli_realtime_file_keeps_up(stage2, audio, tmp_path, capsys):
+    wav = tmp_path / "short.wav"
+    soundfile.write(wav, audio[: 16000 * 3], 16000)
+    assert _cli(stage2, "--audio", str(wav), "--realtime", "--out", str(tmp_path / "rt.npz")) == 0
+    said = capsys.readouterr().out
+    assert "kept up: yes" in said and "90 frames" in said
+
+
+def test_stream_cli_bad_stdin_says_what_and_keeps_the_frames(stage2, audio, tmp_path, monkeypatch, capsys):
+    import io
+
+    from magjax.data.beat2 import load_motion
+
+    wav = io.BytesIO()
+    soundfile.write(wav, audio[:16000], 16000, format="WAV")
+    monkeypatch.setattr("sys.stdin", _Stdin(wav.getvalue()))
+    assert _cli(stage2, "--audio", "-", "--out", str(tmp_path / "a.npz")) == 2
+    assert "audio file header, not raw PCM" in capsys.readouterr().err and not (tmp_path / "a.npz").exists()
+
+    monkeypatch.setattr("sys.stdin", _Stdin(_pcm(audio) + b"\x01"))  # one byte too many: cut mid-sample
+    assert _cli(stage2, "--audio", "-", "--right-context", "0.25", "--out", str(tmp_path / "b.npz")) == 2
+    err = capsys.readouterr().err
+    assert "ended mid-sample" in err and err.count("\n") == 1
+    kept = load_motion(tmp_path / "b.npz")
+    assert 0 < kept.num_frames < int(len(audio) / 16000 * 30) and np.all(np.isfinite(kept.poses))
