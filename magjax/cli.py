@@ -204,7 +204,7 @@ def cmd_generate(args, overrides) -> int:
     return 1 if failed else 0
 
 
-DEFAULT_RIGHT_CONTEXT = 0.5
+DEFAULT_RIGHT_CONTEXT = 0.25
 
 
 def _right_context(text) -> float | None:
@@ -446,7 +446,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--right-context", type=_right_context, default=DEFAULT_RIGHT_CONTEXT, metavar="S",
                    help=f"seconds of audio after a chunk its features wait for (default {DEFAULT_RIGHT_CONTEXT}); "
                    "'offline' = the offline feature grid: the motion of magjax generate, a minute of latency")
-    p.add_argument("--realtime", action="store_true", help="pace a file at speaking speed (stdin is paced by its writer)")
+    p.add_argument("--realtime", action="store_true", help="the audio is speech happening now: a file is paced at speaking "
+                   "speed, stdin taken as live (paced by its writer); latencies count from when each frame was spoken, "
+                   "and the summary says whether compute kept up")
     p.add_argument("--block-ms", type=float, default=20.0, help="audio block per push in milliseconds (default 20)")
     p.add_argument("--seed", type=int, default=0, help="sampling seed")
     p.add_argument("--hubert-model", help="HuBERT directory when it moved since magjax prepare")

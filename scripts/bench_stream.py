@@ -2,7 +2,8 @@
 
     python scripts/bench_stream.py --demo demo_out                       # both tables
     python scripts/bench_stream.py --demo demo_out --skip-latency        # the right-context table only
-    python scripts/bench_stream.py --quick --demo DIR                    # CI smoke run (tiny, short)
+    python scripts/bench_stream.py --run RUN --cache CACHE --evaluator FGD   # another stage-2 run
+    python scripts/bench_stream.py --quick --run RUN --cache CACHE --evaluator FGD   # CI smoke run (tiny, short)
 
 Latency: 60 s of synthetic speech pushed at speaking speed (20-ms blocks, ``run_stream(realtime=True)``) through
 ``GestureStream`` at the default right context, for the demo's tiny stage-2 run and the paper-size config
@@ -67,7 +68,7 @@ def latency(gen, label: str, audio: np.ndarray, right_context: float) -> dict:
     return row
 
 
-def right_context_table(demo: str, contexts, samples: int = 1) -> list[dict]:
+def right_context_table(run: str, cache: str, evaluator: str, contexts, samples: int = 1) -> list[dict]:
     from magjax.body import default_body_model
     from magjax.body.frames import joint_positions
     from magjax.data.beat2 import Beat2Corpus
@@ -76,7 +77,6 @@ def right_context_table(demo: str, contexts, samples: int = 1) -> list[dict]:
     from magjax.generation.generator import Generator
     from magjax.generation.stream import GestureStream, generate_streamed, run_stream
 
-    run, cache, evaluator = (os.path.join(demo, *p) for p in (("runs", "mmag"), ("cache",), ("runs", "fgd_evaluator")))
     gen = Generator.load(run)
     fc = FeatureCache(cache)
     corpus = Beat2Corpus(fc.manifest["selection"]["root"])
@@ -109,17 +109,26 @@ def right_context_table(demo: str, contexts, samples: int = 1) -> list[dict]:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--demo", required=True, help="a `magjax demo` output folder (made here when it has no stage-2 run)")
-    p.add_argument("--right-context", type=float, default=0.5, help="the latency table's right context (s)")
+    p.add_argument("--demo", help="a `magjax demo` output folder (made here when it has no stage-2 run)")
+    p.add_argument("--run", help="instead of --demo's: a stage-2 workdir (with --cache and --evaluator)")
+    p.add_argument("--cache", help="the run's feature cache (its test split is scored)")
+    p.add_argument("--evaluator", help="a magjax train evaluator workdir")
+    p.add_argument("--right-context", type=float, default=0.25, help="the latency table's right context (s)")
     p.add_argument("--skip-latency", action="store_true")
     p.add_argument("--skip-quality", action="store_true")
     p.add_argument("--json", help="write the rows here too")
     p.add_argument("--quick", action="store_true", help="CI smoke run: tiny only, 6 s, two right contexts")
     args = p.parse_args(argv)
-    if not os.path.isdir(os.path.join(args.demo, "runs", "mmag", "checkpoints")):
-        from magjax.demo import run_demo
+    if args.demo:
+        if not os.path.isdir(os.path.join(args.demo, "runs", "mmag", "checkpoints")):
+            from magjax.demo import run_demo
 
-        run_demo(args.demo, quick=args.quick)
+            run_demo(args.demo, quick=args.quick)
+        run, cache, evaluator = (os.path.join(args.demo, *parts) for parts in (("runs", "mmag"), ("cache",), ("runs", "fgd_evaluator")))
+    elif args.run and args.cache and args.evaluator:
+        run, cache, evaluator = args.run, args.cache, args.evaluator
+    else:
+        p.error("give --demo DIR, or --run, --cache and --evaluator")
     out: dict = {}
     if not args.skip_latency:
         from bench import _bench_generator, _speech
@@ -129,12 +138,12 @@ def main(argv=None) -> int:
         seconds = 6 if args.quick else 60
         with tempfile.TemporaryDirectory() as tmp:
             audio = _speech(tmp, seconds)
-            out["latency"] = [latency(Generator.load(os.path.join(args.demo, "runs", "mmag")), "tiny (the demo's run)", audio, args.right_context)]
+            out["latency"] = [latency(Generator.load(run), "tiny (the demo's run)", audio, args.right_context)]
             if not args.quick:
                 _, _, gen, label = _bench_generator("paper", tmp)
                 out["latency"].append(latency(gen, label, audio, args.right_context))
     if not args.skip_quality:
-        out["right_context"] = right_context_table(args.demo, (0.25, None) if args.quick else CONTEXTS)
+        out["right_context"] = right_context_table(run, cache, evaluator, (0.25, None) if args.quick else CONTEXTS)
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(out, fh, indent=1)

@@ -307,3 +307,19 @@ def test_bf16_vae_loss_is_close_and_a_bf16_run_learns(motion_cache, tmp_path):
         assert last < 0.8 * first, (dt, first, last)
         finals[dt] = last
     assert finals["bfloat16"] <= 1.1 * finals["float32"]
+
+
+def test_train_cli_checks_its_accelerator_flags(tmp_path, capsys):
+    """The multi-host flags come as a set; --profile takes STEP_A:STEP_B; a bad compute dtype is named."""
+    from magjax.cli import main
+
+    base = ["train", "vae", "--config", "configs/mtavae_beat2.py:vae,tiny", "--data", str(tmp_path / "none"), "--workdir", str(tmp_path / "w")]
+    assert main(base + ["--coordinator", "10.0.0.1:1234"]) == 2
+    assert "need all of --coordinator HOST:PORT, --num-processes N and --process-id I" in capsys.readouterr().err
+    assert main(base + ["--coordinator", "10.0.0.1:1234", "--num-processes", "2", "--process-id", "2"]) == 2
+    assert "--process-id 2 is outside 0..1" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        main(base + ["--profile", "5:3"])
+    assert e.value.code == 2 and "0 <= STEP_A < STEP_B" in capsys.readouterr().err
+    assert main(base + ["--config.train.compute_dtype=float16"]) == 2
+    assert "compute_dtype must be 'float32' or 'bfloat16'" in capsys.readouterr().err

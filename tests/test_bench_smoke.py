@@ -73,9 +73,9 @@ def test_bench_sections_quick(tmp_path):
     assert diff["value"] < 1e-4 and diff["loss_max_rel_diff"] < 1e-5  # the sharded step computes the same numbers
 
 
-def test_sampler_settings_quick(stage2, tmp_path):
+def test_sampler_settings_and_stream_quick(stage2, tmp_path):
     """scripts/bench_sampler_settings.py --quick: two settings' quality (the trained tiny run, with its
-    shuffled-audio control) and time (tiny size)."""
+    shuffled-audio control) and time (tiny size); scripts/bench_stream.py --quick on the same run."""
     from magjax.cli import main
 
     common = ["--no-progress", "--config.train.eval_every=0", "--config.train.log_every=5", "--devices", "1"]
@@ -93,6 +93,18 @@ def test_sampler_settings_quick(stage2, tmp_path):
     for q in data["quality"].values():
         assert q["model"]["diversity"] > 0 and set(q["shuffled_audio"]) == {"fgd", "bc", "diversity", "wrist_loudness_r"}
         assert abs(q["ground_truth"]["fgd"]) < 1e-6
+
+    # scripts/bench_stream.py --quick on the same run and evaluator: the latency row and the right-context table
+    out = tmp_path / "stream.json"
+    res = subprocess.run([sys.executable, str(ROOT / "scripts" / "bench_stream.py"), "--run", str(stage2 / "mmag"),
+                          "--cache", str(stage2 / "cache"), "--evaluator", str(tmp_path / "fgd"), "--quick", "--json", str(out)],
+                         capture_output=True, text=True, cwd=ROOT)
+    assert res.returncode == 0, res.stderr[-3000:]
+    data = json.loads(out.read_text())
+    (lat,) = data["latency"]
+    assert lat["frames"] == 180 and 0 < lat["p50_s"] <= lat["max_s"] and lat["window_compute_s"] > 0
+    rows = {r["right_context"]: r for r in data["right_context"]}
+    assert rows["offline grid"]["joint_error_mm"] < 1e-2 and rows["0.25 s"]["joint_error_mm"] > 0
 
 
 def test_bench_scaling_and_compile_cache_quick(stage2, tiny_corpus, tmp_path):

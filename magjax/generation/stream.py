@@ -129,8 +129,10 @@ class GestureStream:
         other.pull()
 
     # ------------------------------------------------------------------ audio in
-    def push(self, samples) -> None:
-        """Append 16 kHz mono float samples (any block size) and generate every window that became ready."""
+    def push(self, samples, at: float | None = None) -> None:
+        """Append 16 kHz mono float samples (any block size) and generate every window that became ready.
+        ``at``: when the block's last sample was spoken (its frames' latencies count from then; default
+        now, the time of the push)."""
         if self.finished:
             raise DataError("push after finish(): start a new GestureStream")
         x = np.asarray(samples, np.float32).reshape(-1)
@@ -143,7 +145,7 @@ class GestureStream:
         self.pending.append(x)
         self.pushed += len(x)
         self.push_ends.append(self.pushed)
-        self.push_times.append(self.clock())
+        self.push_times.append(self.clock() if at is None else at)
         if self.n_frames > self._chunk(self.chunk_index)[1] + self.right:  # a chunk's audio is complete
             self._advance(final=False)
 
@@ -323,13 +325,16 @@ class StreamReport:
     error: str | None = None
 
 
-def run_stream(stream: GestureStream, blocks, *, realtime: bool = False, on_frames=None, sleep=time.sleep):
-    """Push ``blocks`` (16 kHz float arrays) into ``stream`` and pull after each; ``realtime`` paces them at
-    speaking speed (block k is pushed when its last sample would have been spoken). ``on_frames(Frames)``
+def run_stream(stream: GestureStream, blocks, *, realtime: bool = False, pace: bool = True, on_frames=None,
+               sleep=time.sleep):
+    """Push ``blocks`` (16 kHz float arrays) into ``stream`` and pull after each. ``realtime``: the audio is
+    speech happening now; block k was spoken at ``t0 + (its last sample) / 16 kHz`` (t0: the first block),
+    frame latencies count from then (so a backlog of unread audio counts too), and ``pace`` (a file) pushes
+    no block before that time (a live pipe is paced by its writer: ``pace=False``). ``on_frames(Frames)``
     sees each pull's frames as they come. A ``DataError`` from the source or the samples ends the stream:
     the frames already produced are returned with the error in the report. Returns (Frames, StreamReport)."""
     clock = stream.clock
-    t0, pushed, lag, parts, error = clock(), 0, 0.0, [], None
+    t0, pushed, lag, parts, error = None, 0, 0.0, [], None
 
     def take(f: Frames):
         if len(f):
@@ -339,11 +344,14 @@ def run_stream(stream: GestureStream, blocks, *, realtime: bool = False, on_fram
 
     try:
         for x in blocks:
+            at = None
             if realtime:
-                wait = t0 + (pushed + len(x)) / SAMPLE_RATE - clock()
-                if wait > 0:
-                    sleep(wait)
-            stream.push(x)
+                t0 = clock() if t0 is None else t0
+                spoken = t0 + (pushed + len(x)) / SAMPLE_RATE
+                if pace and spoken > clock():
+                    sleep(spoken - clock())
+                at = min(clock(), spoken)
+            stream.push(x, at=at)
             pushed += len(x)
             take(stream.pull())
             if realtime:
@@ -363,7 +371,7 @@ def run_stream(stream: GestureStream, blocks, *, realtime: bool = False, on_fram
 
 
 def stream_to_file(checkpoint: str, audio: str, out: str, *, speaker: str | None = None,
-                   sampler: SamplerConfig = SamplerConfig(), seed: int = 0, right_context: float | None = 0.5,
+                   sampler: SamplerConfig = SamplerConfig(), seed: int = 0, right_context: float | None = 0.25,
                    realtime: bool = False, rate: int = SAMPLE_RATE, block_ms: float = 20.0, jsonl: str | None = None,
                    hubert_model: str | None = None, stdin=None) -> StreamReport:
     """``magjax stream``'s job: stream ``audio`` (a file, or ``-``: raw 16-bit PCM at ``rate`` from ``stdin``)
@@ -400,7 +408,7 @@ def stream_to_file(checkpoint: str, audio: str, out: str, *, speaker: str | None
         sink.flush()
 
     try:
-        frames, report = run_stream(st, blocks, realtime=realtime, on_frames=write)
+        frames, report = run_stream(st, blocks, realtime=realtime, pace=audio != "-", on_frames=write)
     finally:
         if sink is not None and sink is not sys.stdout:
             sink.close()
@@ -411,7 +419,7 @@ def stream_to_file(checkpoint: str, audio: str, out: str, *, speaker: str | None
 
 
 def generate_streamed(gen: Generator, requests, sampler: SamplerConfig = SamplerConfig(), *,
-                      right_context: float | None = 0.5, block_seconds: float = 0.02) -> list:
+                      right_context: float | None = 0.25, block_seconds: float = 0.02) -> list:
     """Offline ``Request``s (array audio) through ``GestureStream``, one at a time: the motion a live
     consumer would have received (``evaluate(..., generate=...)`` scores it). ``n_frames`` is honoured by
     streaming only the audio of those frames."""

@@ -100,9 +100,10 @@ def train_stage(stage: str, config: ml_collections.ConfigDict | str, data: str, 
     ``overrides`` (``--config.a.b=v`` items). Re-running continues from the workdir's last checkpoint."""
     if isinstance(config, str):
         config = load_config(config, overrides, command=f"train {stage}")
+    optim, tcfg = to_dataclass(OptimConfig, config.optim), to_dataclass(TrainConfig, config.train)  # config errors first
     cache = FeatureCache(data)
     task, config_json = stage_task(stage, config, cache, vae)
-    out = train(task, to_dataclass(OptimConfig, config.optim), to_dataclass(TrainConfig, config.train), cache, workdir,
+    out = train(task, optim, tcfg, cache, workdir,
                 config_json=config_json, resume=resume, init_from=init_from, num_devices=devices, progress=progress,
                 tensorboard=tensorboard, profile=profile)
     return TrainResult(workdir, stage, out["step"], out["source"], out["last_metrics"], out["stopped_by"], task,
