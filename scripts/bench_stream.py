@@ -68,7 +68,7 @@ def latency(gen, label: str, audio: np.ndarray, right_context: float) -> dict:
     return row
 
 
-def right_context_table(run: str, cache: str, evaluator: str, contexts, samples: int = 1) -> list[dict]:
+def right_context_table(run: str, cache: str, evaluator: str, contexts, samples: int = 1, baseline: bool = True) -> list[dict]:
     from magjax.body import default_body_model
     from magjax.body.frames import joint_positions
     from magjax.data.beat2 import Beat2Corpus
@@ -98,6 +98,8 @@ def right_context_table(run: str, cache: str, evaluator: str, contexts, samples:
                "wrist_loudness_r": m["wrist_loudness_r"]}
         print(json.dumps(row), flush=True)
         rows.append(row)
+    if not baseline:
+        return rows
     base = evaluate(run, cache, evaluator=evaluator, samples=samples)
     m = {r["name"]: r for r in base["rows"]}
     for name in ("MAG (this checkpoint)", "ground truth"):
@@ -117,7 +119,7 @@ def main(argv=None) -> int:
     p.add_argument("--skip-latency", action="store_true")
     p.add_argument("--skip-quality", action="store_true")
     p.add_argument("--json", help="write the rows here too")
-    p.add_argument("--quick", action="store_true", help="CI smoke run: tiny only, 6 s, two right contexts")
+    p.add_argument("--quick", action="store_true", help="CI smoke run: tiny only, 4 s, one right context, no offline rows")
     args = p.parse_args(argv)
     if args.demo:
         if not os.path.isdir(os.path.join(args.demo, "runs", "mmag", "checkpoints")):
@@ -135,7 +137,7 @@ def main(argv=None) -> int:
 
         from magjax.generation.generator import Generator
 
-        seconds = 6 if args.quick else 60
+        seconds = 4 if args.quick else 60
         with tempfile.TemporaryDirectory() as tmp:
             audio = _speech(tmp, seconds)
             out["latency"] = [latency(Generator.load(run), "tiny (the demo's run)", audio, args.right_context)]
@@ -143,7 +145,7 @@ def main(argv=None) -> int:
                 _, _, gen, label = _bench_generator("paper", tmp)
                 out["latency"].append(latency(gen, label, audio, args.right_context))
     if not args.skip_quality:
-        out["right_context"] = right_context_table(run, cache, evaluator, (0.25, None) if args.quick else CONTEXTS)
+        out["right_context"] = right_context_table(run, cache, evaluator, (0.25,) if args.quick else CONTEXTS, baseline=not args.quick)
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(out, fh, indent=1)

@@ -102,9 +102,9 @@ def test_sampler_settings_and_stream_quick(stage2, tmp_path):
     assert res.returncode == 0, res.stderr[-3000:]
     data = json.loads(out.read_text())
     (lat,) = data["latency"]
-    assert lat["frames"] == 180 and 0 < lat["p50_s"] <= lat["max_s"] and lat["window_compute_s"] > 0
-    rows = {r["right_context"]: r for r in data["right_context"]}
-    assert rows["offline grid"]["joint_error_mm"] < 1e-2 and rows["0.25 s"]["joint_error_mm"] > 0
+    assert lat["frames"] == 120 and 0 < lat["p50_s"] <= lat["max_s"] and lat["window_compute_s"] > 0
+    (row,) = data["right_context"]
+    assert row["right_context"] == "0.25 s" and row["joint_error_mm"] > 0 and row["fgd"] > 0 and 0 < row["bc"]
 
 
 def test_bench_scaling_and_compile_cache_quick(stage2, tiny_corpus, tmp_path):

@@ -84,7 +84,7 @@ def test_bad_samples_stop_the_stream_and_keep_the_frames(gen, audio):
     kept = st.pull()
     bad = audio[16000 * 5: 16000 * 6].copy()
     bad[100] = np.nan
-    with pytest.raises(DataError, match=r"non-finite sample .* at sample 80100"):
+    with pytest.raises(DataError, match=r"non-finite sample \(NaN or inf\) 100 samples into the block after 5.000 s"):
         st.push(bad)
     assert len(kept) > 0 and np.all(np.isfinite(kept.poses))
     with pytest.raises(DataError, match="before one motion frame"):
@@ -148,3 +148,24 @@ def test_stream_cli_bad_stdin_says_what_and_keeps_the_frames(stage2, audio, tmp_
     assert "ended mid-sample" in err and err.count("\n") == 1
     kept = load_motion(tmp_path / "b.npz")
     assert 0 < kept.num_frames < int(len(audio) / 16000 * 30) and np.all(np.isfinite(kept.poses))
+
+
+def test_other_rates_go_through_the_streaming_resampler(gen, audio):
+    """44.1 kHz pushed in odd blocks comes out as the 16 kHz audio's frames (the resampler's tail flushed
+    at finish: not one frame short)."""
+    import librosa
+
+    from magjax.generation.stream import Frames, GestureStream
+
+    x = audio[: 16000 * 4]
+    up = librosa.resample(x, orig_sr=16000, target_sr=44100)
+    st = GestureStream(gen, speaker=1, sampler=FAST, seed=7, right_context=0.25, sample_rate=44100)
+    got = []
+    for i in range(0, len(up), 3001):
+        st.push(up[i: i + 3001])
+        got.append(st.pull())
+    st.finish()
+    frames = Frames.concat(got + [st.pull()])
+    ref, _ = _stream(gen, x, 3001, right_context=0.25)
+    assert len(frames) == len(ref) == 120
+    assert np.all(np.isfinite(frames.poses))

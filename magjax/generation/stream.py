@@ -22,13 +22,19 @@ chunk edges, by an amount BENCHMARKS.md measures ("Live gestures").
 from __future__ import annotations
 
 import dataclasses
+import json
+import sys
 import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+import soxr
 
 from magjax.conventions import FPS, SAMPLE_RATE
+from magjax.data.audio import AudioStream
+from magjax.data.beat2 import Motion, save_motion
+from magjax.data.speakers import SpeakerSet
 from magjax.errors import DataError
 from magjax.features.text import word_ids_per_frame
 from magjax.generation.generator import Generator, _window_count, parts_to_poses
@@ -76,13 +82,18 @@ class GestureStream:
         (equal to ``generate``).
       seed_tokens: [seed_frames, C] tokens of the motion to continue from (default: the rest pose).
       words: word intervals known in advance (a TextGrid of a prepared script), or None.
+      sample_rate: the rate of the pushed samples; other than 16 kHz they go through soxr's streaming
+        resampler (the one ``AudioStream`` uses for files).
       clock: the time source of the latencies (``time.perf_counter``).
     """
 
     def __init__(self, gen: Generator, *, speaker: int, sampler: SamplerConfig = SamplerConfig(), seed: int = 0,
                  right_context: float | None = None, seed_tokens: np.ndarray | None = None, words=None,
-                 clock=time.perf_counter):
+                 sample_rate: int = SAMPLE_RATE, clock=time.perf_counter):
         task = gen.task
+        self.resampler = None
+        if sample_rate != SAMPLE_RATE:
+            self.resampler = soxr.ResampleStream(sample_rate, SAMPLE_RATE, 1, dtype="float32", quality="HQ")
         if task.vae.cfg.vae.stride != 1:
             raise ValueError("streaming needs one latent token per frame (stage 1 with stride 1)")
         self.gen, self.speaker, self.words, self.clock = gen, int(speaker), words, clock
@@ -137,9 +148,11 @@ class GestureStream:
             raise DataError("push after finish(): start a new GestureStream")
         x = np.asarray(samples, np.float32).reshape(-1)
         if not np.all(np.isfinite(x)):
-            bad = int(np.flatnonzero(~np.isfinite(x))[0]) + self.pushed
-            raise DataError(f"the audio stream has a non-finite sample (NaN or inf) at sample {bad} "
-                            f"({bad / SAMPLE_RATE:.3f} s); the frames before it are kept")
+            bad = int(np.flatnonzero(~np.isfinite(x))[0])
+            raise DataError(f"the audio stream has a non-finite sample (NaN or inf) {bad} samples into the block "
+                            f"after {self.pushed / SAMPLE_RATE:.3f} s; the frames before it are kept")
+        if self.resampler is not None:
+            x = self.resampler.resample_chunk(x)
         if not len(x):
             return
         self.pending.append(x)
@@ -153,6 +166,10 @@ class GestureStream:
         """End the stream: the features and windows of the audio's last frames (a partial last window)."""
         if self.finished:
             return
+        if self.resampler is not None:  # the resampler's tail
+            tail = self.resampler.resample_chunk(np.zeros(0, np.float32), last=True)
+            self.resampler = None
+            self.push(tail)
         self.finished = True
         if int(self.pushed / SAMPLE_RATE * FPS) < 1:
             raise DataError("the audio stream ended before one motion frame (1/30 s) of audio")
@@ -278,8 +295,6 @@ def pcm_blocks(fh, rate: int = SAMPLE_RATE, block_samples: int = 320):
     ``fh`` (``sys.stdin.buffer``: what ``ffmpeg -f s16le -ac 1 -ar 16000 -`` or ``arecord -f S16_LE -c 1``
     write). Other rates go through soxr's streaming resampler (as ``AudioStream``). A container header
     (WAV, FLAC, Ogg, MP3) or a stream that ends mid-sample is a ``DataError``."""
-    import soxr
-
     resampler = soxr.ResampleStream(rate, SAMPLE_RATE, 1, dtype="float32", quality="HQ") if rate != SAMPLE_RATE else None
     carry, first = b"", True
     while True:
@@ -377,13 +392,6 @@ def stream_to_file(checkpoint: str, audio: str, out: str, *, speaker: str | None
     """``magjax stream``'s job: stream ``audio`` (a file, or ``-``: raw 16-bit PCM at ``rate`` from ``stdin``)
     through the stage-2 run in ``checkpoint``; every final frame goes to ``jsonl`` as it comes (``-``:
     stdout) and all of them to the BEAT2 npz ``out`` at the end, also when a bad stream stops it early."""
-    import json
-    import sys
-
-    from magjax.data.audio import AudioStream
-    from magjax.data.beat2 import Motion, save_motion
-    from magjax.data.speakers import SpeakerSet
-
     if not out.endswith(".npz"):
         raise DataError(f"--out {out}: give a .npz path (BEAT2 keys)")
     block = max(1, int(round(block_ms * SAMPLE_RATE / 1000)))
@@ -423,8 +431,6 @@ def generate_streamed(gen: Generator, requests, sampler: SamplerConfig = Sampler
     """Offline ``Request``s (array audio) through ``GestureStream``, one at a time: the motion a live
     consumer would have received (``evaluate(..., generate=...)`` scores it). ``n_frames`` is honoured by
     streaming only the audio of those frames."""
-    from magjax.data.beat2 import Motion
-
     out = []
     block = max(1, int(block_seconds * SAMPLE_RATE))
     for req in requests:
