@@ -27,6 +27,8 @@ import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
+from run_args import add_run_args, resolve_run  # noqa: E402
+
 from magjax.generation.sampling import SamplerConfig  # noqa: E402
 
 SETTINGS = {
@@ -77,10 +79,7 @@ def quality(settings: dict, run: str, cache: str, evaluator: str, samples: int) 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--demo", help="a `magjax demo` output folder (made here when it has no stage-2 run)")
-    p.add_argument("--run", help="instead of --demo's: a stage-2 workdir (with --cache and --evaluator)")
-    p.add_argument("--cache", help="the run's feature cache (its test split is scored)")
-    p.add_argument("--evaluator", help="a magjax train evaluator workdir")
+    add_run_args(p)
     p.add_argument("--samples", type=int, default=3, help="samples per test sequence for the quality columns")
     p.add_argument("--skip-time", action="store_true", help="only the quality columns")
     p.add_argument("--skip-quality", action="store_true", help="only the time column")
@@ -91,16 +90,7 @@ def main(argv=None) -> int:
     samples = 1 if args.quick else args.samples
     res: dict = {}
     if not args.skip_quality:
-        if args.demo:
-            if not os.path.isdir(os.path.join(args.demo, "runs", "mmag", "checkpoints")):
-                from magjax.demo import run_demo
-
-                run_demo(args.demo, quick=args.quick)
-            run, cache, evaluator = (os.path.join(args.demo, *parts) for parts in (("runs", "mmag"), ("cache",), ("runs", "fgd_evaluator")))
-        elif args.run and args.cache and args.evaluator:
-            run, cache, evaluator = args.run, args.cache, args.evaluator
-        else:
-            p.error("quality needs --demo DIR, or --run, --cache and --evaluator (or --skip-quality)")
+        run, cache, evaluator = resolve_run(p, args, "quality needs --demo DIR, or --run, --cache and --evaluator (or --skip-quality)")
         print("quality (tiny model, held-out synthetic test split):")
         res["quality"] = quality(settings, run, cache, evaluator, samples)
     if not args.skip_time:

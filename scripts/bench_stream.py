@@ -30,6 +30,8 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
+from run_args import add_run_args, resolve_run  # noqa: E402
+
 CONTEXTS = (0.0, 0.25, 0.5, 1.0, None)  # seconds; None = the offline feature grid
 
 
@@ -111,26 +113,14 @@ def right_context_table(run: str, cache: str, evaluator: str, contexts, samples:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--demo", help="a `magjax demo` output folder (made here when it has no stage-2 run)")
-    p.add_argument("--run", help="instead of --demo's: a stage-2 workdir (with --cache and --evaluator)")
-    p.add_argument("--cache", help="the run's feature cache (its test split is scored)")
-    p.add_argument("--evaluator", help="a magjax train evaluator workdir")
+    add_run_args(p)
     p.add_argument("--right-context", type=float, default=0.25, help="the latency table's right context (s)")
     p.add_argument("--skip-latency", action="store_true")
     p.add_argument("--skip-quality", action="store_true")
     p.add_argument("--json", help="write the rows here too")
     p.add_argument("--quick", action="store_true", help="CI smoke run: tiny only, 4 s, one right context, no offline rows")
     args = p.parse_args(argv)
-    if args.demo:
-        if not os.path.isdir(os.path.join(args.demo, "runs", "mmag", "checkpoints")):
-            from magjax.demo import run_demo
-
-            run_demo(args.demo, quick=args.quick)
-        run, cache, evaluator = (os.path.join(args.demo, *parts) for parts in (("runs", "mmag"), ("cache",), ("runs", "fgd_evaluator")))
-    elif args.run and args.cache and args.evaluator:
-        run, cache, evaluator = args.run, args.cache, args.evaluator
-    else:
-        p.error("give --demo DIR, or --run, --cache and --evaluator")
+    run, cache, evaluator = resolve_run(p, args, "give --demo DIR, or --run, --cache and --evaluator")
     out: dict = {}
     if not args.skip_latency:
         from bench import _bench_generator, _speech

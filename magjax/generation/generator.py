@@ -216,6 +216,13 @@ class Generator:
             out[i] = result
         return out
 
+    def window_sampler(self, sampler: SamplerConfig):
+        """The jitted window sampler of these settings (``make_window_sampler``), made once per Generator."""
+        key = (sampler, self.task.tcfg.seed_frames)
+        if key not in self.samplers:
+            self.samplers[key] = make_window_sampler(self.task, sampler, key[1])
+        return self.samplers[key]
+
     def iter_many(self, requests, *, sampler: SamplerConfig = SamplerConfig(), batch_size: int = BATCH_SIZE,
                   progress: bool = False):
         """Yield ``(index, Motion or the exception it failed with)`` for ``requests`` (files of any lengths,
@@ -228,10 +235,7 @@ class Generator:
         group's state is dropped when it is yielded, so memory is bounded by ``batch_size`` sequences."""
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
-        n_seed = self.task.tcfg.seed_frames
-        if (sampler, n_seed) not in self.samplers:
-            self.samplers[(sampler, n_seed)] = make_window_sampler(self.task, sampler, n_seed)
-        sample = self.samplers[(sampler, n_seed)]
+        sample = self.window_sampler(sampler)
         windows_of = [_windows(self.task, r) for r in requests]
         order = sorted(range(len(requests)), key=lambda i: -windows_of[i])
         with tqdm(total=sum(windows_of), desc="generate", unit="window", disable=not progress) as bar:
@@ -266,6 +270,16 @@ class Generator:
                         except Exception as exc:  # noqa: BLE001 - this sequence fails; the others go on
                             st = exc
                     yield i, st
+
+
+def window_features(held: dict, start: int, length: int) -> dict:
+    """``{name: [1, length, C]}``: frames start..start+length-1 of the held features ``{name: [F, C]}``;
+    past the last frame, the last one repeated (the final partial window)."""
+    out = {}
+    for k, v in held.items():
+        piece = v[start: start + length]
+        out[k] = np.concatenate([piece, np.repeat(piece[-1:], length - len(piece), axis=0)])[None]
+    return out
 
 
 def _window_count(n: int, length: int, n_seed: int) -> int:
@@ -347,10 +361,7 @@ class _Stream:
         while self.held is None or (self.held_start + len(next(iter(self.held.values()))) < min(self.n, s + L)):
             _, feats = next(self.chunks)
             self.held = feats if self.held is None else {k: np.concatenate([self.held[k], v]) for k, v in feats.items()}
-        window = {}
-        for k, v in self.held.items():  # past the last frame, repeat it (the final partial window)
-            piece = v[s - self.held_start : s - self.held_start + L]
-            window[k] = np.concatenate([piece, np.repeat(piece[-1:], L - len(piece), axis=0)])[None]
+        window = window_features(self.held, s - self.held_start, L)
         nxt = (w + 1) * self.hop
         if nxt > self.held_start:
             self.held = {k: v[nxt - self.held_start :] for k, v in self.held.items()}

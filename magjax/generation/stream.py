@@ -37,8 +37,8 @@ from magjax.data.beat2 import Motion, save_motion
 from magjax.data.speakers import SpeakerSet
 from magjax.errors import DataError
 from magjax.features.text import word_ids_per_frame
-from magjax.generation.generator import Generator, _window_count, parts_to_poses
-from magjax.generation.sampling import SamplerConfig, make_window_sampler
+from magjax.generation.generator import Generator, _window_count, parts_to_poses, window_features
+from magjax.generation.sampling import SamplerConfig
 
 SPF = SAMPLE_RATE / FPS  # samples per motion frame
 
@@ -105,10 +105,7 @@ class GestureStream:
         self.left = gen.CONTEXT_FRAMES
         self.right = gen.CONTEXT_FRAMES if self.offline else int(round(right_context * FPS))
         self.dctx = decoder_context(gen)
-        key = (sampler, self.n_seed)
-        if key not in gen.samplers:
-            gen.samplers[key] = make_window_sampler(task, sampler, self.n_seed)
-        self.sample = gen.samplers[key]
+        self.sample = gen.window_sampler(sampler)
         self.keys = jnp.stack([jax.random.key(seed)])
         self.seeds = np.zeros((self.L, task.cfg.token_dim), np.float32)
         self.seeds[: self.n_seed] = gen.rest_tokens(self.L)[: self.n_seed] if seed_tokens is None else \
@@ -267,10 +264,7 @@ class GestureStream:
                 return
             if not final and s + self.L > self.feat_end:
                 return
-            window = {}
-            for k, v in self.feats.items():  # past the last frame, repeat it (the final partial window)
-                piece = v[s - self.feat_start: s - self.feat_start + self.L]
-                window[k] = np.concatenate([piece, np.repeat(piece[-1:], self.L - len(piece), axis=0)])[None]
+            window = window_features(self.feats, s - self.feat_start, self.L)
             low, hubert, word_ids = self.gen.task.audio_text(window)
             wkeys = jax.vmap(jax.random.fold_in, in_axes=(0, None))(self.keys, w)
             tokens = np.asarray(self.sample(self.gen.params, low, hubert, word_ids, jnp.asarray([self.speaker], jnp.int32),
