@@ -466,7 +466,10 @@ def test_batched_generation_equals_each_sequence_alone(stage2, tiny_corpus):
     from magjax.generation.sampling import SamplerConfig
 
     gen = Generator.load(str(stage2 / "mmag"))
-    scfg = SamplerConfig(num_iter=2, diffusion_steps="3")
+    # 10 diffusion steps, not 3: a batch of 3 rows and a batch of 1 run different GEMM blockings, so the
+    # condition differs in the last bit (~7e-7), and a 3-step chain's first x0 estimate (abar ~ 2e-9)
+    # multiplies that by ~1e3 (4e-4 in the tokens on an AMD EPYC), beyond what "the same motion" can mean
+    scfg = SamplerConfig(num_iter=2, diffusion_steps="10")
     audio, _ = soundfile.read(tiny_corpus / "wave16k" / "1_alpha_0_1_1.wav", dtype="float32")
     cuts = [audio, audio[: 7 * 16000], audio[: 3 * 16000], audio]  # 12, 7 and 3 s; the last a second sample
     reqs = [Request([a], len(a), 0, None, seed) for a, seed in zip(cuts, (0, 1, 2, 5))]

@@ -15,6 +15,12 @@ from magjax.errors import DataError
 log = logging.getLogger(__name__)
 
 
+def first_non_finite(x: np.ndarray) -> int | None:
+    """Index of the first NaN or inf sample of ``x``, or None when every sample is finite."""
+    if np.all(np.isfinite(x)):
+        return None
+    return int(np.flatnonzero(~np.isfinite(x))[0])
+
 
 class AudioStream:
     """A sound file read block by block as mono float32 at ``sample_rate``: memory bounded by the block,
@@ -23,7 +29,8 @@ class AudioStream:
     ``len(stream)`` is the number of output samples (known before reading: ``ceil(frames * rate_out /
     rate_in)``, librosa.resample's length); ``blocks()`` yields [<= block] float32 arrays that add up to
     exactly that many samples. Other rates go through soxr's streaming resampler (the HQ quality librosa
-    uses); more channels are averaged. Errors name the file: missing, not audio, or empty.
+    uses); more channels are averaged. Errors name the file: missing, not audio, empty, damaged, or holding
+    NaN/inf samples (a float file can).
     """
 
     def __init__(self, path: str | os.PathLike, sample_rate: int = SAMPLE_RATE, block_seconds: float = 30.0):
@@ -58,8 +65,15 @@ class AudioStream:
         left = self.n_samples
         try:
             with soundfile.SoundFile(self.path) as f:
+                done = 0
                 while left > 0:
                     block = f.read(self.block, dtype="float32", always_2d=True)
+                    bad = first_non_finite(block.reshape(-1))
+                    if bad is not None:
+                        at = (done + bad // self.channels) / self.rate
+                        raise DataError(f"{self.path}: a non-finite sample (NaN or inf) at {at:.3f} s; the float data is "
+                                        "damaged: re-export the recording (e.g. as 16-bit PCM)")
+                    done += len(block)
                     last = len(block) < self.block or f.tell() >= self.frames
                     mono = np.ascontiguousarray(block.mean(axis=1), np.float32)
                     out = resampler.resample_chunk(mono, last=last) if resampler is not None else mono

@@ -93,6 +93,12 @@ class Motion:
     def num_frames(self) -> int:
         return self.poses.shape[0]
 
+    @classmethod
+    def from_poses(cls, poses: np.ndarray, trans: np.ndarray, fps: int = FPS) -> "Motion":
+        """Generated motion: ``poses`` [T, 165], ``trans`` [T, 3], BEAT2's neutral body (zero betas and
+        expressions)."""
+        return cls(poses, trans, np.zeros(300, np.float32), np.zeros((len(poses), 100), np.float32), fps)
+
 
 @dataclasses.dataclass(frozen=True)
 class Beat2Sequence:

@@ -79,14 +79,19 @@ class Vocabulary:
         return cls(words)
 
 
-def word_ids_per_frame(words: Sequence[WordInterval] | None, n_frames: int, vocab: Vocabulary, fps: int = FPS) -> np.ndarray:
-    """[T] int32 word id of every motion frame (see the module docstring for the rule)."""
+def word_ids_per_frame(words: Sequence[WordInterval] | None, n_frames: int, vocab: Vocabulary, fps: int = FPS,
+                       start: int = 0) -> np.ndarray:
+    """[T] int32 word id of each motion frame ``start .. start + n_frames - 1`` (see the module docstring for
+    the rule; a frame's id depends on its time only, so a chunk's ids equal the whole sequence's slice)."""
     if words is None:
         return np.full(n_frames, PAD, np.int32)
     ids = np.full(n_frames, UNK, np.int32)
     assigned = np.zeros(n_frames, bool)
-    t = np.arange(n_frames) / fps
+    t = (start + np.arange(n_frames)) / fps
+    t0, t1 = (t[0], t[-1]) if n_frames else (0.0, -1.0)
     for w in words:  # the first interval containing t wins, as in EMAGE's linear scan
+        if w.end < t0 or w.start > t1:
+            continue
         hit = (~assigned) & (t >= w.start) & (t <= w.end)
         if not hit.any():
             continue

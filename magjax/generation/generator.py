@@ -1,10 +1,11 @@
 """Long-form generation: speech audio (+ optional words) -> BEAT2-format SMPL-X motion.
 
-The path: audio -> per-frame features (the cache's extractors, same settings) -> windows of L frames with
-``n_seed`` frames carried over (hop L - n_seed; the first window is seeded by given motion or a rest
-pose; the last partial window is generated too) -> the jitted window sampler -> latent tokens of every
+The path: audio -> per-frame features (the cache's extractors, same settings) chunk by chunk -> windows of L
+frames with ``n_seed`` frames carried over (hop L - n_seed; the first window is seeded by given motion or a
+rest pose; the last partial window is generated too) -> the jitted window sampler -> latent tokens of every
 frame -> the frozen stage-1 decoders over the whole sequence (in fixed windows of tokens, padded and
-masked: one compiled program for every length) -> per-part rot6d -> axis-angle poses.
+masked: one compiled program for every length) -> per-part rot6d -> axis-angle poses. The window loop is
+``magjax.generation.engine``'s, shared with live generation (``magjax.generation.stream``).
 """
 
 from __future__ import annotations
@@ -14,7 +15,6 @@ import functools
 import os
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
@@ -22,13 +22,13 @@ from magjax.body import default_body_model, motion_to_parts
 from magjax.body.frames import map_frames
 from magjax.body.parts import merge_parts, split_parts
 from magjax.buckets import bucket_length, pad_stack
-from magjax.conventions import FPS, SAMPLE_RATE
+from magjax.conventions import SAMPLE_RATE
 from magjax.data.beat2 import Motion
 from magjax.errors import ModelFileError
 from magjax.features import audio as afeat
 from magjax.features.hubert import HubertFeatures
 from magjax.features.provenance import hash_weights
-from magjax.features.text import word_ids_per_frame
+from magjax.generation.engine import FeatureChunker, FeatureGrid, Row, WindowEngine, frames_of, window_count
 from magjax.generation.sampling import SamplerConfig, make_window_sampler
 from magjax.geometry import rot6d_to_axis_angle
 from magjax.models.motion_vae import MTAVAE
@@ -82,40 +82,29 @@ class Generator:
     CHUNK_FRAMES = 1800  # 60 s of frames per feature chunk (a multiple of 3: chunk starts fall on whole samples)
     CONTEXT_FRAMES = 60  # 2 s of audio either side of a chunk (librosa's windows and HuBERT see past the edge)
 
+    def offline_grid(self) -> FeatureGrid:
+        """The feature grid of offline generation: ``CHUNK_FRAMES`` per chunk, ``CONTEXT_FRAMES`` either side."""
+        return FeatureGrid.offline(self.CHUNK_FRAMES, self.CONTEXT_FRAMES)
+
+    def chunker(self, grid: FeatureGrid, words=None) -> FeatureChunker:
+        """A ``FeatureChunker`` of this run's features (and word ids when it has a text branch) on ``grid``."""
+        return FeatureChunker(self.chunk_features, grid, self.vocab, words)
+
     def features(self, audio: np.ndarray, n_frames: int, words=None) -> dict:
         """Per-frame features of a whole array, ``{name: [T, C]}`` (the chunks of ``feature_chunks`` joined)."""
         parts = [f for _, f in self.feature_chunks([audio], len(audio), n_frames, words)]
         return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
     def feature_chunks(self, blocks, n_samples: int, n_frames: int, words=None):
-        """Yield ``(first frame, {name: [F, C]})`` for frames 0..n_frames-1 in order, chunk by chunk.
-
-        ``blocks``: the 16 kHz mono audio in consecutive pieces of any size (``AudioStream.blocks()``).
-        Each chunk of ``CHUNK_FRAMES`` frames is computed from its audio plus ``CONTEXT_FRAMES`` frames of
-        audio either side, so only a chunk's audio is ever held: memory does not grow with the file.
-        """
-
-        ids = word_ids_per_frame(words, n_frames, self.vocab) if self.vocab is not None else None
-        spf = SAMPLE_RATE / FPS  # samples per frame (chunk boundaries are multiples of 3 frames = 1600 samples)
-        it = iter(blocks)
-        buf, buf_start, exhausted = np.zeros(0, np.float32), 0, False
-        for f0 in range(0, n_frames, self.CHUNK_FRAMES):
-            f1 = min(n_frames, f0 + self.CHUNK_FRAMES)
-            a_frame = max(0, f0 - self.CONTEXT_FRAMES)
-            b_frame = min(n_frames, f1 + self.CONTEXT_FRAMES)
-            a = int(round(a_frame * spf))
-            b = n_samples if b_frame == n_frames else int(round(b_frame * spf))
-            while buf_start + len(buf) < b and not exhausted:
-                try:
-                    buf = np.concatenate([buf, np.asarray(next(it), np.float32)])
-                except StopIteration:
-                    exhausted = True
-            out = self.chunk_features(buf[a - buf_start : b - buf_start], a_frame, b_frame, f0, f1)
-            if ids is not None:
-                out["word_ids"] = ids[f0:f1]
-            yield f0, out
-            drop = int(round(max(0, f1 - self.CONTEXT_FRAMES) * spf)) - buf_start  # the next chunk's audio starts here
-            buf, buf_start = buf[drop:], buf_start + drop
+        """Yield ``(first frame, {name: [F, C]})`` for frames 0..n_frames-1 in order, chunk by chunk on the offline
+        grid. ``blocks``: the 16 kHz mono audio in consecutive pieces of any size (``AudioStream.blocks()``)
+        totalling ``n_samples``. Only a chunk's audio is ever held: memory does not grow with the file."""
+        chunker = self.chunker(self.offline_grid(), words)
+        chunker.end(n_frames, n_samples)
+        for block in blocks:
+            chunker.push(block)
+            yield from chunker.chunks()
+        yield from chunker.chunks()
 
     def chunk_features(self, seg: np.ndarray, a_frame: int, b_frame: int, f0: int, f1: int) -> dict:
         """Audio features ``{name: [f1 - f0, C]}`` of frames f0..f1-1 from ``seg``, the audio of frames
@@ -159,8 +148,9 @@ class Generator:
         out = np.asarray(self._jitted["encode"](self.task.frozen, padded, mask))
         return out[:, : n // self.task.vae.cfg.vae.stride]
 
-    def _decode_padded(self, tokens: np.ndarray, length: int) -> dict:
-        """Tokens [T, C] padded (masked) to ``length`` tokens, decoded: ``{part: [T * stride, P]}``."""
+    def decode_padded(self, tokens: np.ndarray, length: int) -> dict:
+        """Tokens [T, C] padded (masked) to ``length`` tokens, decoded: ``{part: [T * stride, P]}`` (one compiled
+        program per ``length``)."""
         if "decode" not in self._jitted:
             self._jitted["decode"] = jax.jit(functools.partial(_decode, self.task))
         n = len(tokens)
@@ -171,22 +161,26 @@ class Generator:
     def decode(self, tokens: np.ndarray) -> dict:
         """Tokens [T, C] -> decoded part vectors ``{part: [T * stride, P]}`` in one call, T padded (masked) to
         a multiple of ``LENGTH_STEP`` tokens (one program per bucket); equal to decoding it unpadded."""
-        return self._decode_padded(tokens, bucket_length(len(tokens), LENGTH_STEP))
+        return self.decode_padded(tokens, bucket_length(len(tokens), LENGTH_STEP))
+
+    def decode_frames(self, tokens: np.ndarray, start: int, stop: int, chunk: int, context: int) -> dict:
+        """Decoded part vectors ``{part: [(stop - start) * stride, P]}`` of tokens ``start .. stop - 1`` of
+        ``tokens`` [T, C], in pieces of ``chunk`` tokens with up to ``context`` tokens either side (those
+        past ``stop`` too, up to T), each padded (masked) to ``chunk + 2 * context``: one compiled program for
+        any length, memory bounded by the piece. Equal to decoding the whole sequence while ``context`` covers
+        the decoders' receptive field (a few tokens)."""
+        s, out = self.task.vae.cfg.vae.stride, {}
+        for p0 in range(start, stop, chunk):
+            p1 = min(stop, p0 + chunk)
+            a, b = max(0, p0 - context), min(len(tokens), p1 + context)
+            part = self.decode_padded(tokens[a:b], chunk + 2 * context)
+            for k, v in part.items():
+                out.setdefault(k, []).append(v[(p0 - a) * s: (p1 - a) * s])
+        return {k: np.concatenate(v) for k, v in out.items()}
 
     def decode_chunked(self, tokens: np.ndarray, chunk: int = 1024, context: int = 64) -> dict:
-        """``decode`` in chunks of ``chunk`` tokens with ``context`` tokens either side, keeping each chunk's
-        centre; every call is padded (masked) to ``chunk + 2 * context`` tokens, so sequences of any length
-        share one compiled program and memory is bounded by the chunk. Equal to decoding the whole sequence
-        (the decoders' receptive field is a few tokens, far below ``context``)."""
-        n, window = len(tokens), chunk + 2 * context
-        out: dict = {}
-        for start in range(0, n, chunk):
-            a, b = max(0, start - context), min(n, start + chunk + context)
-            part = self._decode_padded(tokens[a:b], window)
-            s = self.task.vae.cfg.vae.stride
-            for k, v in part.items():
-                out.setdefault(k, []).append(v[(start - a) * s : (start - a + min(chunk, n - start)) * s])
-        return {k: np.concatenate(v) for k, v in out.items()}
+        """All of ``tokens`` [T, C] through ``decode_frames``: ``{part: [T * stride, P]}``."""
+        return self.decode_frames(tokens, 0, len(tokens), chunk, context)
 
     # ------------------------------------------------------------------ long form
     def generate(self, audio: np.ndarray, *, speaker: int, words=None, seed: int = 0, sampler: SamplerConfig = SamplerConfig(),
@@ -223,74 +217,84 @@ class Generator:
             self.samplers[key] = make_window_sampler(self.task, sampler, key[1])
         return self.samplers[key]
 
+    def engine(self, sampler: SamplerConfig) -> WindowEngine:
+        """The ``WindowEngine`` of these sampler settings over this run."""
+        return WindowEngine(self.task, self.params, self.window_sampler(sampler))
+
+    def seed_tokens(self, seed_tokens: np.ndarray | None = None, seed_parts: dict | None = None) -> np.ndarray:
+        """The first window's seed [seed_frames, C]: ``seed_tokens`` as given, else the last frames of
+        ``seed_parts`` (part vectors ``{part: [1, T, P]}``) encoded, else a rest pose's."""
+        n_seed, c = self.task.tcfg.seed_frames, self.task.cfg.token_dim
+        if seed_tokens is not None:
+            return np.asarray(seed_tokens, np.float32).reshape(n_seed, c)
+        if seed_parts is not None:
+            return self.encode(seed_parts)[0, -n_seed:]
+        return self.rest_tokens(self.task.cfg.length)[:n_seed]
+
+    def row(self, grid: FeatureGrid, *, speaker: int, seed: int = 0, words=None, seed_tokens: np.ndarray | None = None,
+            source=None) -> Row:
+        """A ``Row`` of this run on ``grid``, seeded by ``seed_tokens`` [seed_frames, C] (default a rest pose)."""
+        return Row(self.chunker(grid, words), length=self.task.cfg.length, n_seed=self.task.tcfg.seed_frames,
+                   speaker=speaker, seed=seed, seed_tokens=self.seed_tokens(seed_tokens), source=source)
+
+    def request_row(self, req: "Request") -> Row:
+        """The ``Row`` of an offline request: the offline grid, its end known, its blocks as the source."""
+        n = frames_of(req.n_samples)
+        if req.n_frames is not None:
+            if not 1 <= req.n_frames <= n:
+                raise ModelFileError(f"n_frames {req.n_frames} is outside 1..{n}, the frames the audio covers")
+            n = int(req.n_frames)
+        if n < 1:
+            raise ModelFileError("audio shorter than one motion frame (1/30 s); give a longer recording")
+        row = self.row(self.offline_grid(), speaker=req.speaker, seed=req.seed, words=req.words,
+                       seed_tokens=self.seed_tokens(req.seed_tokens, req.seed_parts), source=iter(req.blocks))
+        row.features.end(n, req.n_samples)
+        return row
+
+    def motion(self, row: Row) -> Motion:
+        """The finished row's motion: its tokens decoded (``decode_chunked``) and turned into BEAT2 poses."""
+        return Motion.from_poses(*parts_to_poses(self.decode_chunked(row.tokens)))
+
     def iter_many(self, requests, *, sampler: SamplerConfig = SamplerConfig(), batch_size: int = BATCH_SIZE,
                   progress: bool = False):
         """Yield ``(index, Motion or the exception it failed with)`` for ``requests`` (files of any lengths,
         samples of one file), ``batch_size`` sequences per sampler call.
 
-        The requests are sorted by length and taken ``batch_size`` at a time; a group's windows advance in
-        lockstep, and a sequence that has ended (or failed) rides along on a window already computed while
-        its rows are dropped. Each sequence's motion is what it gets alone at its seed: its draws come from
-        its own key (``make_window_sampler``). Features stream per sequence as in ``generate_stream``, and a
-        group's state is dropped when it is yielded, so memory is bounded by ``batch_size`` sequences."""
+        The requests are sorted by length and taken ``batch_size`` at a time; a group's rows advance in
+        lockstep (``WindowEngine.advance``), and a row that has ended (or failed) rides along while its result
+        is dropped. Each sequence's motion is what it gets alone at its seed: its draws come from its own key.
+        Features stream per row from its audio blocks, and a group is dropped when it is yielded, so memory is
+        bounded by ``batch_size`` sequences."""
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
-        sample = self.window_sampler(sampler)
+        engine = self.engine(sampler)
         windows_of = [_windows(self.task, r) for r in requests]
         order = sorted(range(len(requests)), key=lambda i: -windows_of[i])
         with tqdm(total=sum(windows_of), desc="generate", unit="window", disable=not progress) as bar:
             for g in range(0, len(order), batch_size):
-                members = order[g : g + batch_size]
+                members = order[g: g + batch_size]
                 group = []
                 for i in members:
                     try:
-                        group.append(_Stream(self, requests[i]))
+                        group.append(self.request_row(requests[i]))
                     except Exception as exc:  # noqa: BLE001 - reported for this request; the others go on
                         group.append(exc)
-                live = [st for st in group if isinstance(st, _Stream)]
-                if live:
-                    keys = jnp.stack([st.key for st in live])
-                    speakers = jnp.asarray([st.req.speaker for st in live], jnp.int32)
-                    for w in range(max(st.n_windows for st in live)):
-                        windows = [st.window(w) for st in live]
-                        done = [x for x in windows if x is not None]
-                        if not done:
-                            break
-                        feats = {k: np.concatenate([(x if x is not None else done[0])[k] for x in windows]) for k in done[0]}
-                        low, hubert, word_ids = self.task.audio_text(feats)
-                        seeds = np.stack([st.seed_tokens for st in live])
-                        wkeys = jax.vmap(jax.random.fold_in, in_axes=(0, None))(keys, w)
-                        tokens = np.asarray(sample(self.params, low, hubert, word_ids, speakers, jnp.asarray(seeds), wkeys))
-                        for st, t in zip(live, tokens):
-                            bar.update(st.take(w, t))
-                for i, st in zip(members, group):
-                    if isinstance(st, _Stream):
+                rows = [r for r in group if isinstance(r, Row)]
+                while rows and (taken := engine.advance(rows, [r.window() for r in rows])):
+                    bar.update(taken)
+                for i, row in zip(members, group):
+                    if isinstance(row, Row):
                         try:
-                            st = st.error or st.result()
+                            row = row.error or self.motion(row)
                         except Exception as exc:  # noqa: BLE001 - this sequence fails; the others go on
-                            st = exc
-                    yield i, st
-
-
-def window_features(held: dict, start: int, length: int) -> dict:
-    """``{name: [1, length, C]}``: frames start..start+length-1 of the held features ``{name: [F, C]}``;
-    past the last frame, the last one repeated (the final partial window)."""
-    out = {}
-    for k, v in held.items():
-        piece = v[start: start + length]
-        out[k] = np.concatenate([piece, np.repeat(piece[-1:], length - len(piece), axis=0)])[None]
-    return out
-
-
-def _window_count(n: int, length: int, n_seed: int) -> int:
-    """Windows of ``length`` frames, ``n_seed`` carried over, that cover ``n`` frames (the last may be partial)."""
-    return max(1, int(np.ceil((n - n_seed) / (length - n_seed)))) if n > length else 1
+                            row = exc
+                    yield i, row
 
 
 def _windows(task, req) -> int:
-    """How many windows a request's sequence takes (0 when it has no frames; ``_Stream`` reports why)."""
-    n = int(req.n_samples / SAMPLE_RATE * FPS) if req.n_frames is None else int(req.n_frames)
-    return _window_count(n, task.cfg.length, task.tcfg.seed_frames) if n >= 1 else 0
+    """How many windows a request's sequence takes (0 when it has no frames; ``request_row`` says why)."""
+    n = frames_of(req.n_samples) if req.n_frames is None else int(req.n_frames)
+    return window_count(n, task.cfg.length, task.tcfg.seed_frames) if n >= 1 else 0
 
 
 @dataclasses.dataclass
@@ -310,80 +314,6 @@ class Request:
     seed_parts: dict | None = None
     seed_tokens: np.ndarray | None = None
     n_frames: int | None = None
-
-
-class _Stream:
-    """One request's state in ``generate_many``: its features (chunk by chunk), the seed of its next window
-    and the tokens generated so far."""
-
-    def __init__(self, gen: Generator, req: Request):
-        task = gen.task
-        self.gen, self.req = gen, req
-        self.L, self.n_seed = task.cfg.length, task.tcfg.seed_frames
-        n = int(req.n_samples / SAMPLE_RATE * FPS)
-        if req.n_frames is not None:
-            if not 1 <= req.n_frames <= n:
-                raise ModelFileError(f"n_frames {req.n_frames} is outside 1..{n}, the frames the audio covers")
-            n = int(req.n_frames)
-        if n < 1:
-            raise ModelFileError("audio shorter than one motion frame (1/30 s); give a longer recording")
-        self.n, self.hop = n, self.L - self.n_seed
-        self.n_windows = _window_count(n, self.L, self.n_seed)
-        self.seed_tokens = np.zeros((self.L, task.cfg.token_dim), np.float32)
-        if req.seed_tokens is not None:
-            self.seed_tokens[: self.n_seed] = np.asarray(req.seed_tokens, np.float32).reshape(self.n_seed, task.cfg.token_dim)
-        elif req.seed_parts is not None:
-            self.seed_tokens[: self.n_seed] = gen.encode(req.seed_parts)[0, -self.n_seed :]
-        else:
-            self.seed_tokens[: self.n_seed] = gen.rest_tokens(self.L)[: self.n_seed]
-        self.key = jax.random.key(req.seed)
-        self.chunks = gen.feature_chunks(req.blocks, req.n_samples, n, req.words)
-        self.held, self.held_start = None, 0  # features of frames held_start.. (what the next windows need)
-        self.out: list = []
-        self.last: dict | None = None
-        self.error: BaseException | None = None
-
-    def window(self, w: int) -> dict | None:
-        """Features ``{name: [1, L, C]}`` of window w (past its last window: the last one again); None once
-        the stream has failed (``error`` holds why: a file damaged past its header, say)."""
-        if self.error is not None:
-            return None
-        if w >= self.n_windows:
-            return self.last
-        try:
-            return self._window(w)
-        except Exception as exc:  # noqa: BLE001 - this sequence fails; its group goes on
-            self.error, self.chunks, self.held = exc, None, None
-            return None
-
-    def _window(self, w: int) -> dict:
-        s, L = w * self.hop, self.L
-        while self.held is None or (self.held_start + len(next(iter(self.held.values()))) < min(self.n, s + L)):
-            _, feats = next(self.chunks)
-            self.held = feats if self.held is None else {k: np.concatenate([self.held[k], v]) for k, v in feats.items()}
-        window = window_features(self.held, s - self.held_start, L)
-        nxt = (w + 1) * self.hop
-        if nxt > self.held_start:
-            self.held = {k: v[nxt - self.held_start :] for k, v in self.held.items()}
-            self.held_start = nxt
-        self.last = window
-        return window
-
-    def take(self, w: int, tokens: np.ndarray) -> int:
-        """Keep window w's tokens [L, C] (nothing past the last window); returns windows done (0 or 1)."""
-        if w >= self.n_windows or self.error is not None:
-            return 0
-        if w == self.n_windows - 1:
-            self.chunks = self.held = self.last = None  # the audio is no longer needed
-        self.out.append(tokens if w == 0 else tokens[self.n_seed :])
-        self.seed_tokens = np.zeros_like(self.seed_tokens)
-        self.seed_tokens[: self.n_seed] = tokens[-self.n_seed :]
-        return 1
-
-    def result(self) -> Motion:
-        latents = np.concatenate(self.out)[: self.n]
-        poses, trans = parts_to_poses(self.gen.decode_chunked(latents))
-        return Motion(poses, trans, np.zeros(300, np.float32), np.zeros((self.n, 100), np.float32), FPS)
 
 
 LENGTH_STEP = 256  # encode / decode pad sequences (masked) to a multiple of this many frames / tokens

@@ -2,9 +2,10 @@
 
 ``GestureStream(gen, speaker=...)`` takes 16 kHz mono float blocks of any size (``push``), and hands back the
 frames that became final since the last call (``pull``); ``finish`` ends the stream (the last, partial
-window). The path per window is the offline one (``Generator.iter_many``): features of a chunk of frames
-from its audio plus context either side, the jitted window sampler with the previous window's last frames
-as its seed and the key ``fold_in(key(seed), w)``, then the frozen decoders and the pose conversion.
+window). The stream is one ``Row`` of the window engine (``magjax.generation.engine``) that offline generation
+runs too: features of a chunk of frames from its audio plus context either side, the jitted window sampler
+with the previous window's last frames as its seed and the key ``fold_in(key(seed), w)``, then the frozen
+decoders (``Generator.decode_frames``) and the pose conversion. Only the feature grid is the stream's choice.
 
 When is a frame final? Window w covers frames ``w * hop .. w * hop + L - 1`` (hop = L - seed frames). It is
 generated once the features of all its frames are final, i.e. once the audio reaches its last frame plus the
@@ -26,21 +27,17 @@ import json
 import sys
 import time
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 import soxr
 
 from magjax.conventions import FPS, SAMPLE_RATE
-from magjax.data.audio import AudioStream
+from magjax.data.audio import AudioStream, first_non_finite
 from magjax.data.beat2 import Motion, save_motion
 from magjax.data.speakers import SpeakerSet
 from magjax.errors import DataError
-from magjax.features.text import word_ids_per_frame
-from magjax.generation.generator import Generator, _window_count, parts_to_poses, window_features
+from magjax.generation.engine import SPF, FeatureGrid, frames_of
+from magjax.generation.generator import Generator, parts_to_poses
 from magjax.generation.sampling import SamplerConfig
-
-SPF = SAMPLE_RATE / FPS  # samples per motion frame
 
 
 @dataclasses.dataclass(frozen=True)
@@ -71,7 +68,8 @@ def decoder_context(gen: Generator) -> int:
 
 
 class GestureStream:
-    """One speaker's live stream over a loaded ``Generator``.
+    """One speaker's live stream over a loaded ``Generator``: one ``Row`` of the window engine that the pushed
+    audio feeds, advanced whenever its next window is ready.
 
     Args:
       gen: the stage-2 run (``Generator.load``).
@@ -96,39 +94,29 @@ class GestureStream:
             self.resampler = soxr.ResampleStream(sample_rate, SAMPLE_RATE, 1, dtype="float32", quality="HQ")
         if task.vae.cfg.vae.stride != 1:
             raise ValueError("streaming needs one latent token per frame (stage 1 with stride 1)")
-        self.gen, self.speaker, self.words, self.clock = gen, int(speaker), words, clock
+        if right_context is not None and right_context < 0:
+            raise ValueError(f"right_context must be >= 0 seconds, got {right_context}")
+        self.gen, self.sampler, self.clock = gen, sampler, clock
         self.L, self.n_seed = task.cfg.length, task.tcfg.seed_frames
         self.hop = self.L - self.n_seed
         self.offline = right_context is None
-        if not self.offline and right_context < 0:
-            raise ValueError(f"right_context must be >= 0 seconds, got {right_context}")
-        self.left = gen.CONTEXT_FRAMES
-        self.right = gen.CONTEXT_FRAMES if self.offline else int(round(right_context * FPS))
+        self.grid = gen.offline_grid() if self.offline else \
+            FeatureGrid.live(self.L, self.hop, gen.CONTEXT_FRAMES, int(round(right_context * FPS)))
+        self.right = self.grid.right
         self.dctx = decoder_context(gen)
-        self.sample = gen.window_sampler(sampler)
-        self.keys = jnp.stack([jax.random.key(seed)])
-        self.seeds = np.zeros((self.L, task.cfg.token_dim), np.float32)
-        self.seeds[: self.n_seed] = gen.rest_tokens(self.L)[: self.n_seed] if seed_tokens is None else \
-            np.asarray(seed_tokens, np.float32).reshape(self.n_seed, -1)
-        # audio: samples buf_start.. held; `pushed` in all; push times to date each frame's audio
-        self.buf, self.buf_start, self.pushed = np.zeros(0, np.float32), 0, 0
-        self.pending: list[np.ndarray] = []  # pushed blocks not yet joined to buf
-        self.push_ends: list[int] = []
+        self.engine = gen.engine(sampler)
+        self.row = gen.row(self.grid, speaker=speaker, seed=seed, words=words, seed_tokens=seed_tokens)
+        self.push_ends: list[int] = []  # samples pushed after each push, and when it happened
         self.push_times: list[float] = []
-        # features of frames feat_start..feat_end-1 held; chunks done in order
-        self.feats: dict | None = None
-        self.feat_start, self.feat_end, self.chunk_index = 0, 0, 0
-        self.tokens = np.zeros((0, task.cfg.token_dim), np.float32)  # every frame's token so far
-        self.window_index = 0
         self.final_end = 0  # frames decoded and handed out
         self.finished = False
-        self.decode_len = self.L + self.hop + 2 * self.dctx  # every decode call is padded to this: one program
+        self.decode_chunk = self.L + self.hop  # every decode call is padded to this + 2 x dctx: one program
 
     def warm_up(self) -> None:
         """Compile what the stream will run (feature shapes of its chunks, the window sampler, the decoder)
         on a throwaway stream of quiet noise, so that the first real window does not wait for XLA."""
-        other = GestureStream(self.gen, speaker=self.speaker, right_context=None if self.offline else self.right / FPS)
-        other.sample = self.sample
+        other = GestureStream(self.gen, speaker=self.row.speaker, sampler=self.sampler,
+                              right_context=None if self.offline else self.right / FPS)
         frames = self.L + 3 * self.hop + self.right + 1
         noise = np.random.default_rng(0).normal(scale=1e-3, size=int(frames * SPF)).astype(np.float32)
         other.push(noise)
@@ -144,20 +132,18 @@ class GestureStream:
         if self.finished:
             raise DataError("push after finish(): start a new GestureStream")
         x = np.asarray(samples, np.float32).reshape(-1)
-        if not np.all(np.isfinite(x)):
-            bad = int(np.flatnonzero(~np.isfinite(x))[0])
+        bad = first_non_finite(x)
+        if bad is not None:
             raise DataError(f"the audio stream has a non-finite sample (NaN or inf) {bad} samples into the block "
                             f"after {self.pushed / SAMPLE_RATE:.3f} s; the frames before it are kept")
         if self.resampler is not None:
             x = self.resampler.resample_chunk(x)
         if not len(x):
             return
-        self.pending.append(x)
-        self.pushed += len(x)
+        self.row.features.push(x)
         self.push_ends.append(self.pushed)
         self.push_times.append(self.clock() if at is None else at)
-        if self.n_frames > self._chunk(self.chunk_index)[1] + self.right:  # a chunk's audio is complete
-            self._advance(final=False)
+        self._advance()
 
     def finish(self) -> None:
         """End the stream: the features and windows of the audio's last frames (a partial last window)."""
@@ -168,32 +154,40 @@ class GestureStream:
             self.resampler = None
             self.push(tail)
         self.finished = True
-        if int(self.pushed / SAMPLE_RATE * FPS) < 1:
+        if self.n_frames < 1:
             raise DataError("the audio stream ended before one motion frame (1/30 s) of audio")
-        self._advance(final=True)
+        self.row.features.end()
+        self._advance()
+
+    @property
+    def pushed(self) -> int:
+        """16 kHz samples pushed so far."""
+        return self.row.features.pushed
 
     @property
     def n_frames(self) -> int:
         """Frames the audio pushed so far covers: ``floor(seconds * 30)``."""
-        return int(self.pushed / SAMPLE_RATE * FPS)
+        return frames_of(self.pushed)
+
+    def _advance(self) -> None:
+        while (window := self.row.window()) is not None:
+            self.engine.advance([self.row], [window])
+        if self.row.error is not None:
+            raise self.row.error
 
     # ------------------------------------------------------------------ frames out
     def pull(self) -> Frames:
         """The frames that became final since the last call (possibly none)."""
-        n = self.n_frames if self.finished else len(self.tokens) - self.dctx
-        n = min(n, len(self.tokens))
-        out = []
-        while self.final_end < n:
-            a = max(0, self.final_end - self.dctx)
-            e = min(n, self.final_end + self.decode_len - 2 * self.dctx)  # frames final in this call
-            b = min(len(self.tokens), e + self.dctx)
-            parts = self.gen._decode_padded(self.tokens[a:b], self.decode_len)
-            poses, trans = parts_to_poses({k: v[self.final_end - a: e - a] for k, v in parts.items()})
-            index = np.arange(self.final_end, e)
-            now = self.clock()
-            out.append(Frames(index, poses, trans, np.asarray([now - self._audio_time(f) for f in index])))
-            self.final_end = e
-        return Frames.concat(out)
+        tokens = self.row.tokens
+        n = min(self.n_frames if self.finished else len(tokens) - self.dctx, len(tokens))
+        if self.final_end >= n:
+            return Frames.concat([])
+        parts = self.gen.decode_frames(tokens, self.final_end, n, self.decode_chunk, self.dctx)
+        poses, trans = parts_to_poses(parts)
+        index = np.arange(self.final_end, n)
+        now = self.clock()
+        self.final_end = n
+        return Frames(index, poses, trans, np.asarray([now - self._audio_time(f) for f in index]))
 
     def algorithmic_latency(self, frame: int) -> float:
         """Seconds from frame ``frame``'s audio to the audio the stream needs before the frame is final
@@ -202,82 +196,15 @@ class GestureStream:
         w = 0 if need < self.L else -(-(need - self.L + 1) // self.hop)  # the window that generates it
         end = w * self.hop + self.L  # that window's last frame + 1
         k = 0
-        while self._chunk(k)[1] < end:
+        while self.grid.chunk(k)[1] < end:
             k += 1
-        return (self._chunk(k)[1] + self.right + 1 - (frame + 1)) / FPS
+        return (self.grid.chunk(k)[1] + self.right + 1 - (frame + 1)) / FPS
 
     def _audio_time(self, frame: int) -> float:
         """When the push that completed frame ``frame``'s audio happened."""
         need = min(self.pushed, int(np.ceil((frame + 1) * SPF)))
         i = int(np.searchsorted(self.push_ends, need))
         return self.push_times[min(i, len(self.push_times) - 1)]
-
-    # ------------------------------------------------------------------ the work
-    def _chunk(self, k: int) -> tuple[int, int]:
-        """Frames [f0, f1) of feature chunk k: the offline grid, or one chunk per window's new frames."""
-        if self.offline:
-            c = self.gen.CHUNK_FRAMES
-            return k * c, (k + 1) * c
-        return (0, self.L) if k == 0 else (self.L + (k - 1) * self.hop, self.L + k * self.hop)
-
-    def _features(self, final: bool) -> None:
-        """Compute every chunk whose audio (with its right context) has arrived; at the end, the rest."""
-        n = self.n_frames
-        if self.pending:
-            self.buf = np.concatenate([self.buf, *self.pending])
-            self.pending = []
-        while True:
-            f0, f1 = self._chunk(self.chunk_index)
-            if f0 >= n:
-                return
-            if final:
-                f1 = min(f1, n)
-                b_frame = min(n, f1 + self.right)
-                b = self.pushed if b_frame == n else int(round(b_frame * SPF))
-            else:
-                b_frame = f1 + self.right
-                if n <= b_frame:  # not yet known to end after the context (the offline rule for the last chunk)
-                    return
-                b = int(round(b_frame * SPF))
-            a_frame = max(0, f0 - self.left)
-            a = int(round(a_frame * SPF))
-            seg = self.buf[a - self.buf_start: b - self.buf_start]
-            out = self.gen.chunk_features(seg, a_frame, b_frame, f0, f1)
-            if self.gen.vocab is not None:
-                out["word_ids"] = word_ids_per_frame(self.words, f1, self.gen.vocab)[f0:f1]
-            self.feats = out if self.feats is None else {k: np.concatenate([self.feats[k], v]) for k, v in out.items()}
-            self.feat_end = f1
-            self.chunk_index += 1
-            nxt0 = self._chunk(self.chunk_index)[0]
-            drop = int(round(max(0, nxt0 - self.left) * SPF)) - self.buf_start  # the next chunk's audio starts here
-            if drop > 0:
-                self.buf, self.buf_start = self.buf[drop:], self.buf_start + drop
-
-    def _advance(self, final: bool) -> None:
-        self._features(final)
-        n = self.n_frames
-        total = _window_count(n, self.L, self.n_seed) if final else None
-        while True:
-            w = self.window_index
-            s = w * self.hop
-            if final and w >= total:
-                return
-            if not final and s + self.L > self.feat_end:
-                return
-            window = window_features(self.feats, s - self.feat_start, self.L)
-            low, hubert, word_ids = self.gen.task.audio_text(window)
-            wkeys = jax.vmap(jax.random.fold_in, in_axes=(0, None))(self.keys, w)
-            tokens = np.asarray(self.sample(self.gen.params, low, hubert, word_ids, jnp.asarray([self.speaker], jnp.int32),
-                                            jnp.asarray(self.seeds[None]), wkeys))[0]
-            new = tokens if w == 0 else tokens[self.n_seed:]
-            self.tokens = np.concatenate([self.tokens, new])[: n if final else None]
-            self.seeds = np.zeros_like(self.seeds)
-            self.seeds[: self.n_seed] = tokens[-self.n_seed:]
-            self.window_index += 1
-            nxt = self.window_index * self.hop  # features before the next window's start are no longer needed
-            if nxt > self.feat_start:
-                self.feats = {k: v[nxt - self.feat_start:] for k, v in self.feats.items()}
-                self.feat_start = nxt
 
 
 # ---------------------------------------------------------------------------------------- sources and the loop
@@ -415,8 +342,7 @@ def stream_to_file(checkpoint: str, audio: str, out: str, *, speaker: str | None
         if sink is not None and sink is not sys.stdout:
             sink.close()
     if len(frames):
-        n = len(frames)
-        save_motion(out, Motion(frames.poses, frames.trans, np.zeros(300, np.float32), np.zeros((n, 100), np.float32), FPS))
+        save_motion(out, Motion.from_poses(frames.poses, frames.trans))
     return report
 
 
@@ -436,6 +362,5 @@ def generate_streamed(gen: Generator, requests, sampler: SamplerConfig = Sampler
         frames, report = run_stream(st, (audio[i: i + block] for i in range(0, len(audio), block)))
         if report.error:
             raise DataError(report.error)
-        n = len(frames)
-        out.append(Motion(frames.poses, frames.trans, np.zeros(300, np.float32), np.zeros((n, 100), np.float32), FPS))
+        out.append(Motion.from_poses(frames.poses, frames.trans))
     return out
