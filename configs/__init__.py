@@ -1,1 +1,1 @@
-"""The shipped config files (installed as the package ``magjax.configs``; see magjax/config.py)."""
+"""The shipped config files (installed as the package ``magjax.configs``; see magjax/core/config.py)."""

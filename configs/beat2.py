@@ -12,8 +12,8 @@ Variants:
   show       converted SHOW (TalkSHOW) data; root data/show (see magjax make-data show).
 """
 
-from magjax.config import OneOf, from_dataclass, parse_arg
-from magjax.data.configs import Beat2DataConfig
+from magjax.core.config import OneOf, from_dataclass, parse_arg
+from magjax.readers.configs import Beat2DataConfig
 
 COMMAND = "info"
 VARIANTS = ("scott", "all", "synthetic", "show")

@@ -12,7 +12,7 @@ The architecture is always EMAGE's (330 -> 240 features per 16 frames), so featu
 
 import ml_collections
 
-from magjax.config import from_dataclass, parse_arg
+from magjax.core.config import from_dataclass, parse_arg
 from magjax.models.configs import FGDConfig
 from magjax.train.configs import FGDLoss, OptimConfig, TrainConfig
 

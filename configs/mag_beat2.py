@@ -26,7 +26,7 @@ import dataclasses
 
 import ml_collections
 
-from magjax.config import OneOf, from_dataclass, parse_arg
+from magjax.core.config import OneOf, from_dataclass, parse_arg
 from magjax.models.configs import DiffLossConfig, FusionConfig, MMAGConfig
 from magjax.train.configs import MMAGTrainConfig, OptimConfig, TrainConfig
 

@@ -22,7 +22,7 @@ import dataclasses
 
 import ml_collections
 
-from magjax.config import OneOf, from_dataclass, parse_arg
+from magjax.core.config import OneOf, from_dataclass, parse_arg
 from magjax.models.configs import LossWeights, MTAVAEConfig, VAEConfig
 from magjax.train.configs import OptimConfig, TrainConfig
 

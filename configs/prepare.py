@@ -16,8 +16,8 @@ Variants:
 
 import ml_collections
 
-from magjax.config import OneOf, from_dataclass, parse_arg
-from magjax.data.configs import Beat2DataConfig, PrepareConfig
+from magjax.core.config import OneOf, from_dataclass, parse_arg
+from magjax.readers.configs import Beat2DataConfig, PrepareConfig
 
 COMMAND = "prepare"
 VARIANTS = ("default", "scott", "tiny")

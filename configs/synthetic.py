@@ -1,4 +1,4 @@
-"""The built-in synthetic BEAT2-format corpus (not BEAT2; ``magjax/data/synthetic.py`` says what it holds).
+"""The built-in synthetic BEAT2-format corpus (not BEAT2; ``magjax/readers/synthetic.py`` says what it holds).
 
 Command:   magjax make-data synthetic --config configs/synthetic.py[:tiny] --out data/synthetic
 Hardware:  any CPU.
@@ -9,8 +9,8 @@ Result:    smplxflame_30/, wave16k/, textgrid/, train_test_split.csv, speakers.j
 Arg:       ``tiny`` (tests and --quick demos); ``speakers=N``, ``minutes=M``, ``seed=S``.
 """
 
-from magjax.config import from_dataclass, parse_arg
-from magjax.data.configs import SyntheticConfig
+from magjax.core.config import from_dataclass, parse_arg
+from magjax.readers.configs import SyntheticConfig
 
 COMMAND = "make-data synthetic"
 VARIANTS = ("default", "tiny")

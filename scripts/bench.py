@@ -71,9 +71,9 @@ def bench_data(quick: bool) -> list[dict]:
     import numpy as np
 
     from magjax.body import default_body_model, forward_kinematics
-    from magjax.data.beat2 import Beat2Corpus
-    from magjax.data.configs import SyntheticConfig
-    from magjax.data.synthetic import make_synthetic_corpus
+    from magjax.readers.beat2 import Beat2Corpus
+    from magjax.readers.configs import SyntheticConfig
+    from magjax.readers.synthetic import make_synthetic_corpus
 
     rows = []
     cfg = SyntheticConfig(speakers=2, minutes=0.6, clip_seconds=12.0) if quick else SyntheticConfig()
@@ -111,8 +111,8 @@ def _input_cache(tmp: str, corpus: str, quick: bool) -> str:
     import numpy as np
 
     from magjax.data.cache import FeatureCache, save_json, save_npy
-    from magjax.data.configs import Beat2DataConfig, PrepareConfig
     from magjax.data.prepare import prepare
+    from magjax.readers.configs import Beat2DataConfig, PrepareConfig
 
     out = os.path.join(tmp, "cache")
     prepare(Beat2DataConfig(root=corpus), PrepareConfig(features=("motion", "mfcc", "onset_amp", "word_ids")), out, progress=False)
@@ -184,13 +184,13 @@ def bench_input(cache_path: str, quick: bool) -> list[dict]:
 def bench_features(quick: bool) -> list[dict]:
     import numpy as np
 
-    from magjax.data.configs import Beat2DataConfig, PrepareConfig, SyntheticConfig
     from magjax.data.prepare import prepare
-    from magjax.data.synthetic import make_synthetic_corpus
     from magjax.features import audio as afeat
     from magjax.features.clap import ClapEmbedder
     from magjax.features.hubert import HubertFeatures
-    from magjax.features.random_models import make_random_clap, make_random_hubert
+    from magjax.readers.configs import Beat2DataConfig, PrepareConfig, SyntheticConfig
+    from magjax.readers.synthetic import make_synthetic_corpus
+    from magjax.testing.random_models import make_random_clap, make_random_hubert
 
     rows = []
     seconds = 5 if quick else 60
@@ -230,13 +230,13 @@ def bench_features(quick: bool) -> list[dict]:
 
 
 def bench_table3(quick: bool) -> list[dict]:
-    from magjax.config import load_config, to_dataclass
+    from magjax.core.config import load_config, to_dataclass
     from magjax.data.cache import FeatureCache
-    from magjax.data.configs import Beat2DataConfig, PrepareConfig, SyntheticConfig
     from magjax.data.prepare import prepare
-    from magjax.data.synthetic import make_synthetic_corpus
-    from magjax.features.random_models import make_random_clap
     from magjax.models.configs import LossWeights, MTAVAEConfig
+    from magjax.readers.configs import Beat2DataConfig, PrepareConfig, SyntheticConfig
+    from magjax.readers.synthetic import make_synthetic_corpus
+    from magjax.testing.random_models import make_random_clap
     from magjax.train.configs import OptimConfig, TrainConfig
     from magjax.train.loop import train
     from magjax.train.vae_task import MTAVAETask, reconstruction_report
@@ -306,7 +306,7 @@ def bench_compile_cache(quick: bool, run: str, audio: str) -> list[dict]:
 _SCALING_CHILD = """
 import json, resource, sys, tempfile, time
 import numpy as np, soundfile
-from magjax.data.audio import AudioStream
+from magjax.readers.audio import AudioStream
 from magjax.generation.generator import Generator
 run, src, seconds = sys.argv[1], sys.argv[2], float(sys.argv[3])
 gen = Generator.load(run)
@@ -489,7 +489,7 @@ def _torch_loss(name, task, params, batch):
 
         twin = _load(tvae.MTAVAE(task.cfg), params).train()
         kw = dict(parts=task.cfg.parts, weights=task.weights, align_audio=task.cfg.align_audio, align_text=task.cfg.align_text)
-        shapes = {p: v.shape for p, v in jax.eval_shape(lambda: task.noise(jax.random.key(0), {p: batch[p] for p in task.cfg.parts})).items()}
+        shapes = {p: v.shape for p, v in jax.eval_shape(lambda: task.draws(jax.random.key(0), {p: batch[p] for p in task.cfg.parts})).items()}
 
         def loss_fn(m):
             noise = {p: torch.randn(s) for p, s in shapes.items()}
@@ -511,7 +511,7 @@ def _torch_loss(name, task, params, batch):
 
     def loss_fn(m):
         counter[0] += 1
-        d = jax.tree.map(np.asarray, task.draws(jax.random.key(counter[0]), b, l))
+        d = jax.tree.map(np.asarray, task.draws_of_shape(jax.random.key(counter[0]), b, l))
         d = {k: tt(v) for k, v in d.items()}
         d["t"] = d["t"].long()
         return tmmag.training_loss(m, vae_twin, diffusion, tb, d, parts=task.vae.cfg.parts, latent_scale=task.latent_scale,
@@ -647,8 +647,8 @@ def _speech(tmp: str, seconds: float):
     """A synthetic speech recording of ``seconds`` (the synthetic corpus's audio: phrases, accents, pauses)."""
     import soundfile
 
-    from magjax.data.configs import SyntheticConfig
-    from magjax.data.synthetic import make_synthetic_corpus
+    from magjax.readers.configs import SyntheticConfig
+    from magjax.readers.synthetic import make_synthetic_corpus
 
     root = os.path.join(tmp, "speech")
     make_synthetic_corpus(root, SyntheticConfig(speakers=1, minutes=3 * seconds / 60, clip_seconds=seconds))
@@ -661,9 +661,9 @@ def _bench_generator(size: str, tmp: str):
     import bench_models
 
     from magjax.features.hubert import HubertFeatures
-    from magjax.features.random_models import make_random_hubert
     from magjax.features.text import Vocabulary
     from magjax.generation.generator import Generator
+    from magjax.testing.random_models import make_random_hubert
 
     vtask, vparams, _ = bench_models.stage1(size)
     task, params, _ = bench_models.stage2(size, vtask, vparams)

@@ -33,10 +33,10 @@ TEST_SECONDS = (40.3, 43.7, 47.1, 50.6, 53.9, 57.2, 60.8, 64.1, 67.4, 70.9, 74.2
 
 def build(out: str) -> None:
     """The corpus, its cache, and the tiny evaluator, stage-1 and stage-2 runs (skipped when present)."""
-    from magjax.data.configs import Beat2DataConfig, SyntheticConfig
+    from magjax.commands.demo import NO_EVAL, QUICK_PREPARE, QUICK_STEPS
     from magjax.data.prepare import prepare
-    from magjax.data.synthetic import make_synthetic_corpus
-    from magjax.demo import NO_EVAL, QUICK_PREPARE, QUICK_STEPS
+    from magjax.readers.configs import Beat2DataConfig, SyntheticConfig
+    from magjax.readers.synthetic import make_synthetic_corpus
     from magjax.train.runs import train_stage
 
     root, cache = os.path.join(out, "corpus"), os.path.join(out, "cache")
@@ -72,7 +72,7 @@ def measure(out: str, protocol: str | None, kind: str) -> dict:
     jax.config.update("jax_log_compiles", True)
     counter = CompileCounter()
     logging.getLogger("jax").addHandler(counter)  # JAX's loggers below it propagate here (one count per compile)
-    from magjax.demo import QUICK_SAMPLER
+    from magjax.commands.demo import QUICK_SAMPLER
     from magjax.eval import evaluate as ev
     from magjax.generation.generator import Generator
 
@@ -110,8 +110,8 @@ def bc_readings(out: str) -> dict:
     choices move the number (EMAGE's tables print BC x10)."""
     from magjax.body import default_body_model
     from magjax.body.frames import joint_positions
-    from magjax.data.beat2 import Beat2Corpus
     from magjax.eval.metrics import beat_consistency, dataset_beat_consistency, load_audio_like_emage, mean_joint_speed
+    from magjax.readers.beat2 import Beat2Corpus
 
     corpus = Beat2Corpus(os.path.join(out, "corpus"))
     body = default_body_model()

@@ -15,9 +15,9 @@ import jax
 import numpy as np
 
 from magjax.body.parts import PART_DIMS
-from magjax.config import load_config, to_dataclass
+from magjax.core.config import load_config, to_dataclass
 from magjax.models.configs import FusionConfig, LossWeights, MMAGConfig, MTAVAEConfig
-from magjax.models.random_params import normal_like
+from magjax.testing.random_params import normal_like
 from magjax.train.configs import MMAGTrainConfig, OptimConfig
 from magjax.train.mmag_task import MMAGTask
 from magjax.train.vae_task import MTAVAETask

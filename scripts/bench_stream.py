@@ -73,11 +73,11 @@ def latency(gen, label: str, audio: np.ndarray, right_context: float) -> dict:
 def right_context_table(run: str, cache: str, evaluator: str, contexts, samples: int = 1, baseline: bool = True) -> list[dict]:
     from magjax.body import default_body_model
     from magjax.body.frames import joint_positions
-    from magjax.data.beat2 import Beat2Corpus
     from magjax.data.cache import FeatureCache
     from magjax.eval.evaluate import evaluate
     from magjax.generation.generator import Generator
     from magjax.generation.stream import GestureStream, generate_streamed, run_stream
+    from magjax.readers.beat2 import Beat2Corpus
 
     gen = Generator.load(run)
     fc = FeatureCache(cache)

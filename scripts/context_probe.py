@@ -31,10 +31,10 @@ def main(argv=None) -> int:
 
     from magjax.body import default_body_model
     from magjax.body.frames import joint_positions
-    from magjax.data.beat2 import Beat2Corpus, Motion
     from magjax.eval.metrics import audio_beats, beat_consistency, joint_speed, mean_joint_speed
     from magjax.eval.shuffle import shuffle_seconds
     from magjax.generation.generator import Generator, parts_to_poses
+    from magjax.readers.beat2 import Beat2Corpus, Motion
     from magjax.train.runs import load_run
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -105,7 +105,7 @@ def sampler(size: str) -> list[dict]:
     """The default sampler on one window and on a recording, warm (second call)."""
     import bench
 
-    from magjax.conventions import FPS
+    from magjax.core.conventions import FPS
     from magjax.generation.sampling import SamplerConfig
 
     seconds = 5 if size == "tiny" else 60

@@ -25,12 +25,12 @@ def held_out_gaps(run: str, data: str, out: str, minutes: float, seed: int = 0) 
     """BC gap of each held-out sequence [N] (see the module docstring)."""
     from magjax.body import default_body_model
     from magjax.body.frames import joint_positions
-    from magjax.data.beat2 import Beat2Corpus
-    from magjax.data.synthetic import make_synthetic_corpus, read_synthetic_config
-    from magjax.errors import DataError
+    from magjax.core.errors import DataError
     from magjax.eval.metrics import beat_consistency, mean_joint_speed
     from magjax.eval.shuffle import shuffle
     from magjax.generation.generator import Generator
+    from magjax.readers.beat2 import Beat2Corpus
+    from magjax.readers.synthetic import make_synthetic_corpus, read_synthetic_config
 
     cfg = read_synthetic_config(data)
     if minutes <= cfg.minutes:
@@ -58,7 +58,7 @@ def held_out_gaps(run: str, data: str, out: str, minutes: float, seed: int = 0) 
 
 
 def main(argv=None) -> int:
-    from magjax.errors import MagjaxError
+    from magjax.core.errors import MagjaxError
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--run", required=True, help="stage-2 workdir (magjax train mmag)")

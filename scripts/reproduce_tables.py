@@ -59,7 +59,7 @@ def main(argv=None) -> int:
     p.add_argument("--devices", type=int, help="devices to train on (default: all; the test suite's 8 fake CPU devices "
                    "share 2 cores, so it passes 1)")
     args = p.parse_args(argv)
-    from magjax.demo import QUICK_CORPUS, QUICK_SAMPLER, QUICK_STEPS
+    from magjax.commands.demo import QUICK_CORPUS, QUICK_SAMPLER, QUICK_STEPS
 
     tables = {int(t) for t in args.tables.split(",") if t}
     if not tables <= {1, 3, 4}:
@@ -77,7 +77,7 @@ def main(argv=None) -> int:
             _run(["make-data", "synthetic", "--out", corpus, *extra])
     clap = args.clap_model
     if clap is None:
-        from magjax.features.random_models import make_random_clap
+        from magjax.testing.random_models import make_random_clap
 
         clap = os.path.join(out, "random_clap")
         if not os.path.exists(clap):

@@ -18,7 +18,7 @@ def resolve_run(p: argparse.ArgumentParser, args, missing: str) -> tuple[str, st
     """(stage-2 workdir, feature cache, evaluator workdir); ``missing``: the usage error when neither is given."""
     if args.demo:
         if not os.path.isdir(os.path.join(args.demo, "runs", "mmag", "checkpoints")):
-            from magjax.demo import run_demo
+            from magjax.commands.demo import run_demo
 
             run_demo(args.demo, quick=args.quick)
         return tuple(os.path.join(args.demo, *parts) for parts in (("runs", "mmag"), ("cache",), ("runs", "fgd_evaluator")))

@@ -63,8 +63,8 @@ def pytest_collection_modifyitems(config, items):
 @pytest.fixture(scope="session")
 def tiny_corpus(tmp_path_factory) -> pathlib.Path:
     """The tiny synthetic corpus (``magjax demo --quick``'s: 2 speakers x 3 clips of 12 s), made once per session. Read-only."""
-    from magjax.data.synthetic import make_synthetic_corpus
-    from magjax.demo import QUICK_CORPUS
+    from magjax.commands.demo import QUICK_CORPUS
+    from magjax.readers.synthetic import make_synthetic_corpus
 
     root = tmp_path_factory.mktemp("tiny_corpus")
     make_synthetic_corpus(root, QUICK_CORPUS)
@@ -75,9 +75,9 @@ def tiny_corpus(tmp_path_factory) -> pathlib.Path:
 def tiny_cache(tiny_corpus, tmp_path_factory) -> pathlib.Path:
     """``magjax prepare``'s default features of the tiny corpus (window 32, stride 16, 13 MFCCs), made once
     per session. Read-only: a test that changes a cache copies it first."""
-    from magjax.data.configs import Beat2DataConfig
+    from magjax.commands.demo import QUICK_PREPARE
     from magjax.data.prepare import prepare
-    from magjax.demo import QUICK_PREPARE
+    from magjax.readers.configs import Beat2DataConfig
 
     out = tmp_path_factory.mktemp("tiny_cache") / "cache"
     prepare(Beat2DataConfig(root=str(tiny_corpus)), QUICK_PREPARE, str(out), progress=False)
@@ -96,16 +96,16 @@ def stage2(tiny_corpus, tmp_path_factory):
     """Tiny MTA-VAE + MMAG with the full HGAT (MFCC + HuBERT + text), HuBERT a random tiny transformers
     checkpoint; the features come from magjax's Flax HuBERT (the default backend)."""
     from magjax.cli import main
-    from magjax.data.configs import Beat2DataConfig
+    from magjax.commands.demo import QUICK_PREPARE, QUICK_STEPS
     from magjax.data.prepare import prepare
-    from magjax.demo import QUICK_PREPARE, QUICK_STEPS
+    from magjax.readers.configs import Beat2DataConfig
 
     tmp = tmp_path_factory.mktemp("stage2")
     cache = tmp / "cache"
     features = ("motion", "mfcc", "onset_amp", "word_ids")
     hubert = {}
     if importlib.util.find_spec("transformers") is not None:
-        from magjax.features.random_models import make_random_hubert
+        from magjax.testing.random_models import make_random_hubert
 
         features += ("hubert",)
         hubert = dict(hubert_model=str(make_random_hubert(tmp / "hubert")))

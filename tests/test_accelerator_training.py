@@ -64,7 +64,7 @@ def test_grad_accumulation_equals_the_whole_batch(mmag, k=4):
     state = TrainState.create(params, tx)
     key = jax.random.key(3)
     whole = jax.jit(make_step(task.loss, tx, 0.5))
-    accum = jax.jit(make_step(task.loss, tx, 0.5, grad_accum=k, draw=task.draw, loss_given=task.loss_given))
+    accum = jax.jit(make_step(task.loss, tx, 0.5, grad_accum=k, draws=task.draws, loss_given=task.loss_given))
     s1, m1 = whole(state, task.frozen, batch, key)
     s2, m2 = accum(state, task.frozen, batch, key)
     np.testing.assert_allclose(float(m2["loss"]), float(m1["loss"]), rtol=1e-5)
@@ -90,7 +90,7 @@ def test_grad_accumulation_weights_micro_batches_by_the_loss_normaliser():
     tx = optax.sgd(1.0)
     state = TrainState.create({"w": jnp.linspace(0.5, 1.5, 5)}, tx)
     s1, m1 = make_step(loss_fn, tx, 0.0)(state, None, {"x": x}, jax.random.key(0))
-    s2, m2 = make_step(loss_fn, tx, 0.0, grad_accum=2, draw=lambda k, b: mask, loss_given=loss_given)(state, None, {"x": x}, jax.random.key(0))
+    s2, m2 = make_step(loss_fn, tx, 0.0, grad_accum=2, draws=lambda k, b: mask, loss_given=loss_given)(state, None, {"x": x}, jax.random.key(0))
     np.testing.assert_allclose(float(m2["loss"]), float(m1["loss"]), rtol=1e-6)
     np.testing.assert_allclose(np.asarray(s2.params["w"]), np.asarray(s1.params["w"]), rtol=1e-6)
     halves = [float(loss_given(state.params, None, {"x": x[j::2]}, mask[j::2])[0]) for j in (0, 1)]
@@ -100,8 +100,8 @@ def test_grad_accumulation_weights_micro_batches_by_the_loss_normaliser():
 @pytest.fixture(scope="module")
 def motion_cache(tiny_corpus, tmp_path_factory):
     from magjax.data.cache import FeatureCache
-    from magjax.data.configs import Beat2DataConfig, PrepareConfig
     from magjax.data.prepare import prepare
+    from magjax.readers.configs import Beat2DataConfig, PrepareConfig
 
     out = tmp_path_factory.mktemp("accel_cache") / "c"
     prepare(Beat2DataConfig(root=str(tiny_corpus)), PrepareConfig(features=("motion",), window=32, stride=16), str(out), progress=False)

@@ -9,7 +9,7 @@ import pytest
 import soundfile
 
 from magjax.cli import main
-from magjax.data.beat2 import load_motion
+from magjax.readers.beat2 import load_motion
 
 
 def _wav(path, samples, rate=16000, **kw):

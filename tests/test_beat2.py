@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 import soundfile
 
-from magjax.data import beat2
-from magjax.data.beat2 import Beat2Corpus, ClipId, Motion, emotion_of, load_motion, save_motion
-from magjax.data.speakers import BEAT2_SPEAKER_NAMES, SpeakerSet, emage_speaker_index
-from magjax.errors import DataError
+from magjax.core.errors import DataError
+from magjax.readers import beat2
+from magjax.readers.beat2 import Beat2Corpus, ClipId, Motion, emotion_of, load_motion, save_motion
+from magjax.readers.speakers import BEAT2_SPEAKER_NAMES, SpeakerSet, emage_speaker_index
 
 
 def _motion(t=60):
@@ -115,7 +115,7 @@ def test_stereo_44k_audio_is_resampled_and_mixed(corpus_copy, caplog):
     t = np.arange(int(12.0 * 44100)) / 44100
     tone = 0.5 * np.sin(2 * np.pi * 440 * t)
     soundfile.write(path, np.stack([tone, tone], -1), 44100)
-    with caplog.at_level("INFO", logger="magjax.data.audio"):
+    with caplog.at_level("INFO", logger="magjax.readers.audio"):
         seq = Beat2Corpus(corpus_copy).load(clip)
     assert "mixing 2 channels down to mono" in caplog.text and "resampling 44100 Hz -> 16000 Hz" in caplog.text
     assert seq.audio.ndim == 1 and abs(seq.audio.shape[0] - 12 * 16000) <= 1
@@ -144,7 +144,7 @@ def test_textgrid_problems(corpus_copy):
     tg.write_text('File type = "ooTextFile"\nObject class = "TextGrid"\n\nxmin = 0\nxmax = oops\n')
     with pytest.raises(DataError, match="malformed TextGrid"):
         Beat2Corpus(corpus_copy).load(clip)
-    from magjax.data.textgrid import WordInterval, write_word_intervals
+    from magjax.readers.textgrid import WordInterval, write_word_intervals
 
     write_word_intervals(tg, [WordInterval(1.0, 30.0, "long")], 30.0)
     with pytest.raises(DataError, match="belongs to another recording"):

@@ -13,9 +13,9 @@ from magjax.body import (
     skeleton,
     split_parts,
 )
+from magjax.body.geometry import IDENTITY_ROT6D, axis_angle_to_rot6d
 from magjax.body.parts import MOTION_CHUNK, _chunk_to_parts, motion_to_parts
-from magjax.errors import ModelFileError
-from magjax.geometry import IDENTITY_ROT6D, axis_angle_to_rot6d
+from magjax.core.errors import ModelFileError
 
 
 def test_skeleton_layout_matches_emage():
@@ -204,8 +204,8 @@ def test_per_frame_functions_in_chunks_equal_the_whole_sequence():
     """Forward kinematics and the rotation conversions in fixed chunks (one compiled program for every
     length) equal the computation on the whole sequence, across a chunk edge and for one frame."""
     from magjax.body import frames
+    from magjax.body.geometry import rot6d_to_axis_angle
     from magjax.body.kinematics import forward_kinematics_jit
-    from magjax.geometry import rot6d_to_axis_angle
 
     body = default_body_model()
     rng = np.random.default_rng(0)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from magjax.body.parts import PART_DIMS
-from magjax.buckets import bucket_length, map_sequences, pad_stack
+from magjax.core.buckets import bucket_length, map_sequences, pad_stack
 
 
 def test_bucket_length_and_pad_stack():

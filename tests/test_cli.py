@@ -63,7 +63,7 @@ def test_demo_runs_end_to_end(tmp_path):
     assert report["batch_shapes"]["upper"] == [8, 32, 78]
     stage1 = report["stage1"]
     assert stage1["steps"] == 60 and stage1["test_angle_deg"] < stage1["untrained_angle_deg"]
-    from magjax.data.beat2 import load_motion
+    from magjax.readers.beat2 import load_motion
 
     outputs = report["stage2"]["outputs"]
     assert report["stage2"]["steps"] == 60 and len(outputs) == 2

@@ -11,7 +11,7 @@ from magjax import cli
 
 CHILD = """
 import sys, time
-from magjax.compile_cache import enable
+from magjax.core.compile_cache import enable
 print(enable())
 import jax, jax.numpy as jnp
 hits = []
@@ -33,7 +33,7 @@ def _child(tmp_path, **env):
 def test_where_the_cache_goes(monkeypatch, tmp_path):
     import jax
 
-    from magjax import compile_cache as cc
+    from magjax.core import compile_cache as cc
 
     monkeypatch.delenv(cc.ENV, raising=False)
     monkeypatch.setenv("HOME", str(tmp_path))
@@ -61,7 +61,7 @@ def test_a_second_process_reads_the_first_ones_programs(tmp_path):
 
 @pytest.mark.parametrize("flag, called", [([], True), (["--no-compile-cache"], False)])
 def test_the_cli_turns_it_on_unless_told_not_to(monkeypatch, tmp_path, capsys, flag, called):
-    import magjax.compile_cache as cc
+    import magjax.core.compile_cache as cc
 
     calls = []
     monkeypatch.setattr(cc, "enable", lambda path=None: calls.append(path))

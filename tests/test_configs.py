@@ -6,10 +6,10 @@ import sys
 import ml_collections
 import pytest
 
-from magjax.config import COMMAND_CONFIGS, OneOf, apply_override, load_config, parse_arg, to_dataclass
-from magjax.data.configs import Beat2DataConfig, PrepareConfig, SyntheticConfig
-from magjax.errors import ConfigError
+from magjax.core.config import COMMAND_CONFIGS, OneOf, apply_override, load_config, parse_arg, to_dataclass
+from magjax.core.errors import ConfigError
 from magjax.models.configs import FGDConfig, LossWeights, MMAGConfig, MTAVAEConfig
+from magjax.readers.configs import Beat2DataConfig, PrepareConfig, SyntheticConfig
 from magjax.train.configs import FGDLoss, MMAGTrainConfig, OptimConfig, TrainConfig
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -139,7 +139,7 @@ def test_a_config_without_the_sections_a_command_reads_is_refused(tmp_path):
 def test_config_files_import_only_config_dataclasses():
     """Loading every shipped config imports no JAX, Flax, orbax or grain (the dataclasses live apart from the
     modules that use them)."""
-    code = ("import sys\nfrom magjax.config import COMMAND_CONFIGS, load_config\n"
+    code = ("import sys\nfrom magjax.core.config import COMMAND_CONFIGS, load_config\n"
             "for command, (path, _) in COMMAND_CONFIGS.items():\n    load_config(path, command=command)\n"
             "print(sorted(m for m in ('jax', 'flax', 'orbax', 'grain', 'optax', 'torch') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True).stdout
@@ -154,6 +154,6 @@ def test_shipped_configs_resolve_from_any_directory(tmp_path, monkeypatch):
 
 def test_prepare_tiny_is_the_quick_demos_cache():
     """``reproduce_tables.py --quick`` prepares with configs/prepare.py:tiny, the demo with QUICK_PREPARE: one cache."""
-    from magjax.demo import QUICK_PREPARE
+    from magjax.commands.demo import QUICK_PREPARE
 
     assert to_dataclass(PrepareConfig, load_config("configs/prepare.py:tiny").prepare) == QUICK_PREPARE

@@ -3,8 +3,9 @@
 import numpy as np
 import pytest
 
-from magjax import convert
 from magjax.cli import main
+from magjax.core.weights import load_flax_params
+from magjax.models.diffloss import mar_diffloss
 
 torch = pytest.importorskip("torch")
 pytestmark = pytest.mark.torch
@@ -14,13 +15,13 @@ def _round_trip(tmp_path, kind, src):
     flax_file, back = tmp_path / f"{kind}.safetensors", tmp_path / f"{kind}_back.bin"
     assert main(["convert", "--from", "torch", "--kind", kind, str(src), str(flax_file)]) == 0
     assert main(["convert", "--from", "jax", "--kind", kind, str(flax_file), str(back)]) == 0
-    return convert.load_flax_params(str(flax_file)), torch.load(back, weights_only=True)
+    return load_flax_params(str(flax_file)), torch.load(back, weights_only=True)
 
 
 def test_hubert_round_trip_keeps_outputs(tmp_path):
     transformers = pytest.importorskip("transformers")
-    from magjax.features.random_models import make_random_hubert
     from magjax.models.hubert import HubertConfig, HubertModel
+    from magjax.testing.random_models import make_random_hubert
 
     src = make_random_hubert(tmp_path / "hubert")
     (params, kind), sd = _round_trip(tmp_path, "hubert", src)
@@ -53,7 +54,7 @@ def test_mar_diffloss_round_trip(tmp_path):
     t = np.array([0, 10, 200, 500, 999])
     with torch.no_grad():
         ref = net(torch.from_numpy(x), torch.from_numpy(t), torch.from_numpy(c)).numpy()
-    np.testing.assert_allclose(np.asarray(convert.mar_diffloss(sd)(x, t.astype(np.int32), c)), ref, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(mar_diffloss(sd)(x, t.astype(np.int32), c)), ref, atol=1e-5)
 
 
 def test_fgd_round_trip_loads_strictly_into_emage_layout(tmp_path):

@@ -7,8 +7,8 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from magjax.convert import torch_to_flax  # noqa: E402
-from magjax.errors import ModelFileError  # noqa: E402
+from magjax.core.errors import ModelFileError  # noqa: E402
+from magjax.core.weights import torch_to_flax  # noqa: E402
 from magjax.models.configs import VAEConfig
 from magjax.models.motion_vae import PartVAE
 from magjax.torch_ref import motion_vae as tref  # noqa: E402

@@ -1,10 +1,10 @@
 import numpy as np
 import pytest
 
-from magjax.data.textgrid import WordInterval
-from magjax.errors import DataError, ModelFileError
+from magjax.core.errors import DataError, ModelFileError
 from magjax.features import audio as afeat
 from magjax.features.text import PAD, UNK, Vocabulary, load_word_vectors, word_ids_per_frame
+from magjax.readers.textgrid import WordInterval
 
 SR, FPS = 16000, 30
 
@@ -75,7 +75,7 @@ def test_vocabulary_round_trip(tmp_path):
 
 
 def test_vec_word_vectors(tmp_path):
-    from magjax.features.random_models import write_vec
+    from magjax.testing.random_models import write_vec
 
     vocab = Vocabulary.build([[WordInterval(0, 1, "big"), WordInterval(1, 2, "small"), WordInterval(2, 3, "odd")]])
     vec = write_vec(tmp_path / "w.vec", ["small", "big", "other"], dim=8)
@@ -95,7 +95,7 @@ def test_vec_word_vectors(tmp_path):
 
 def test_fasttext_bin_word_vectors(tmp_path):
     pytest.importorskip("fasttext")
-    from magjax.features.random_models import make_random_fasttext
+    from magjax.testing.random_models import make_random_fasttext
 
     model = make_random_fasttext(tmp_path / "ft.bin", ["big small people think big"] * 30)
     vocab = Vocabulary.build([[WordInterval(0, 1, "big"), WordInterval(1, 2, "unseen")]])
@@ -112,7 +112,7 @@ def test_fasttext_bin_word_vectors(tmp_path):
 def test_hubert_chunks_tile_the_file(tmp_path):
     pytest.importorskip("transformers")
     from magjax.features.hubert import HubertFeatures
-    from magjax.features.random_models import make_random_hubert
+    from magjax.testing.random_models import make_random_hubert
 
     model = make_random_hubert(tmp_path / "hubert")
     ext = HubertFeatures(str(model), layer=1, chunk_seconds=10.0, batch_size=2)
@@ -136,7 +136,7 @@ def test_hubert_chunks_tile_the_file(tmp_path):
 def test_clap_embedder(tmp_path):
     pytest.importorskip("transformers")
     from magjax.features.clap import ClapEmbedder
-    from magjax.features.random_models import make_random_clap
+    from magjax.testing.random_models import make_random_clap
 
     model = make_random_clap(tmp_path / "clap", ["hello big world people today"] * 20)
     emb = ClapEmbedder(str(model), batch_size=2)

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from magjax import geometry as g
+from magjax.body import geometry as g
 
 
 def _random_rotvecs(n, seed=0, max_angle=np.pi):

@@ -6,9 +6,9 @@ import jax
 import numpy as np
 import pytest
 
-from magjax.convert import hubert_params, hubert_state_dict, read_state_dict
-from magjax.errors import ModelFileError
-from magjax.models.hubert import HubertConfig, HubertModel
+from magjax.core.errors import ModelFileError
+from magjax.core.weights import read_state_dict
+from magjax.models.hubert import HubertConfig, HubertModel, hubert_params, hubert_state_dict
 
 torch = pytest.importorskip("torch")
 transformers = pytest.importorskip("transformers")
@@ -102,7 +102,7 @@ def test_bad_checkpoints_are_named(tmp_path):
 
 def test_feature_backends_agree(tmp_path):
     from magjax.features.hubert import HubertFeatures
-    from magjax.features.random_models import make_random_hubert
+    from magjax.testing.random_models import make_random_hubert
 
     path = str(make_random_hubert(tmp_path / "hubert"))
     audio = np.random.default_rng(0).normal(scale=0.1, size=16000 * 7).astype(np.float32)

@@ -8,10 +8,28 @@ import of a package's own submodules from inside the package does not count as a
 import ast
 import pathlib
 
+import pytest
+
 ROOT = pathlib.Path(__file__).resolve().parents[1] / "magjax"
 # function-local imports keep an optional dependency off the import path, or the library off ``magjax --help``
 OPTIONAL = {"torch", "transformers", "smplx", "fasttext", "tokenizers", "tensorboardX", "safetensors", "matplotlib"}
-LAZY_MODULES = {"magjax.cli", "magjax.convert"}  # per-command imports; convert keeps training off the HuBERT path
+# per-command imports: the CLI and its command groups import the library inside each handler, so ``--help`` is fast
+LAZY_PREFIXES = ("magjax.cli", "magjax.commands.")
+#: the rooms in data-path order: a module may import its own layer and those before it, never one after
+LAYERS = (
+    ("magjax.core",),  # conventions, errors, config, padding buckets, weight files
+    ("magjax.body", "magjax.testing"),  # the skeleton and its geometry; random weights for tests and benchmarks
+    ("magjax.readers",),  # audio, TextGrid, BEAT2, SHOW, the synthetic corpus
+    ("magjax.models",),
+    ("magjax.features",),
+    ("magjax.data",),  # the feature cache and its loader
+    ("magjax.train",),
+    ("magjax.generation",),
+    ("magjax.torch_ref",),  # the twins and the parity run (it drives the training steps and the sampler)
+    ("magjax.eval",),
+    ("magjax.output",),  # render, export
+    ("magjax.commands", "magjax.cli", "magjax.__main__", "magjax"),
+)
 
 
 def _modules() -> dict[str, pathlib.Path]:
@@ -74,8 +92,28 @@ def test_the_import_graph_has_no_cycle():
 
 def test_function_local_imports_are_optional_dependencies():
     _, local = _graph()
-    bad = [(m, t) for m, tops in local for t in tops if m not in LAZY_MODULES and t.split(".")[0] not in OPTIONAL]
+    bad = [(m, t) for m, tops in local for t in tops if not m.startswith(LAZY_PREFIXES) and t.split(".")[0] not in OPTIONAL]
     assert not bad, f"hoist these imports to module level (or add the dependency to OPTIONAL with its reason): {bad}"
+
+
+def layer_of(module: str) -> int:
+    for i, rooms in enumerate(LAYERS):
+        if any(module == r or module.startswith(r + ".") for r in rooms if r != "magjax") or module in rooms:
+            return i
+    raise AssertionError(f"{module} is in no layer of LAYERS: give its room a place in the data path")
+
+
+def test_every_import_goes_down_the_layers():
+    graph, _ = _graph()
+    up = sorted(f"{m} (layer {layer_of(m)}) imports {t} (layer {layer_of(t)})" for m, ts in graph.items() for t in ts
+                if layer_of(t) > layer_of(m))
+    assert not up, "imports against the data path:\n" + "\n".join(up)
+
+
+def test_the_layer_check_sees_an_upward_import():
+    assert layer_of("magjax.models.mar") < layer_of("magjax.generation.engine") < layer_of("magjax.output.render")
+    with pytest.raises(AssertionError, match="no layer"):
+        layer_of("magjax.utils")
 
 
 def test_the_checker_finds_a_cycle(tmp_path, monkeypatch):

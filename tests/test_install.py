@@ -28,7 +28,7 @@ def test_the_wheel_installed_elsewhere_finds_the_shipped_configs(tmp_path):
     subprocess.run([*pip, "install", "--no-deps", "--target", str(site), str(wheel)], check=True, capture_output=True)
     code = ("import magjax, sys\n"
             f"assert magjax.__file__.startswith({str(site)!r}), magjax.__file__\n"
-            "from magjax.config import COMMAND_CONFIGS, load_config\n"
+            "from magjax.core.config import COMMAND_CONFIGS, load_config\n"
             "for command, (path, _) in COMMAND_CONFIGS.items():\n"
             "    load_config(path, command=command)\n"
             "print('loaded', len(COMMAND_CONFIGS))\n")

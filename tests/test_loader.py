@@ -3,9 +3,9 @@ import json
 import numpy as np
 import pytest
 
+from magjax.core.errors import DataError
 from magjax.data.cache import FeatureCache
 from magjax.data.loader import WindowSource, sequences, train_batches
-from magjax.errors import DataError
 
 FIELDS = ("upper", "hands", "lower", "mfcc", "word_ids")
 

@@ -163,7 +163,7 @@ def test_wrist_loudness_correlation_known_answers():
 
 def test_show_setting_keeps_upper_body_and_hands():
     from magjax.body.parts import PART_JOINTS
-    from magjax.errors import DataError
+    from magjax.core.errors import DataError
     from magjax.eval.evaluate import _fgd_input, setting
 
     es = setting("show")
@@ -179,7 +179,7 @@ def test_show_setting_keeps_upper_body_and_hands():
 
 
 def test_emage_protocol_scores_what_emages_test_loop_generates():
-    from magjax.errors import DataError
+    from magjax.core.errors import DataError
     from magjax.eval.evaluate import scored_frames
 
     # a BEAT2-like file: 1905 frames (63.5 s) with 64.1 s of audio -> 63 whole seconds = 1890 frames, cut
@@ -196,7 +196,7 @@ def test_emage_protocol_scores_what_emages_test_loop_generates():
 
 
 def test_bc_recipes_by_name():
-    from magjax.errors import DataError
+    from magjax.core.errors import DataError
     from magjax.eval.evaluate import setting
 
     old, new = setting("beat2"), setting("beat2-new")
@@ -208,8 +208,8 @@ def test_bc_recipes_by_name():
 
 
 def test_random_window_baseline_draws_real_windows_as_many_times_as_the_method_samples(tiny_corpus):
-    from magjax.data.beat2 import Beat2Corpus
     from magjax.eval.evaluate import _baselines
+    from magjax.readers.beat2 import Beat2Corpus
 
     corpus = Beat2Corpus(str(tiny_corpus))
     test = [corpus.load(i) for i in corpus.ids("test")]

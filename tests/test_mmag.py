@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 
 from magjax.cli import main
-from magjax.data.beat2 import load_motion
 from magjax.models import masking
 from magjax.models.configs import DiffLossConfig, FusionConfig, MMAGConfig
 from magjax.models.fusion import Fusion
 from magjax.models.mar import MMAG
+from magjax.readers.beat2 import load_motion
 from magjax.train.metrics import read_metrics
 
 
@@ -321,9 +321,9 @@ def test_generation_streams_its_features_chunk_by_chunk(stage2, tiny_corpus, tmp
 
     import soundfile
 
-    from magjax.data.audio import AudioStream
     from magjax.generation.generator import Generator
     from magjax.generation.sampling import SamplerConfig
+    from magjax.readers.audio import AudioStream
 
     gen = Generator.load(str(stage2 / "mmag"))
     monkeypatch.setattr(Generator, "CHUNK_FRAMES", 150)  # 5-s chunks, so a 24-s clip crosses several
@@ -442,14 +442,14 @@ def test_text_drop_trains_some_windows_without_their_words(stage2):
 
     def draws(rate, rows=b):
         task.tcfg = dataclasses.replace(task.tcfg, text_drop=rate)
-        return task.draws(key, rows, l)
+        return task.draws_of_shape(key, rows, l)
 
     off, on = draws(0.0), draws(1.0)
     assert not np.asarray(off["text_drop"]).any() and np.asarray(on["text_drop"]).all()
     for k in ("mask", "drop", "t", "noise"):  # the option adds a draw without moving the others
         np.testing.assert_array_equal(np.asarray(off[k]), np.asarray(on[k]))
     assert 0.2 < np.asarray(draws(0.3, rows=400)["text_drop"]).mean() < 0.4
-    jitted = jax.jit(lambda bt, d: task.loss_with_draws(gen.params, task.frozen, bt, d)[0])  # one compile, four calls
+    jitted = jax.jit(lambda bt, d: task.loss_given(gen.params, task.frozen, bt, d)[0])  # one compile, four calls
     loss = lambda bt, d: float(jitted(bt, d))
     unworded = dict(batch, word_ids=jnp.full_like(batch["word_ids"], PAD))
     assert loss(batch, on) == pytest.approx(loss(unworded, off), rel=1e-6)
@@ -461,7 +461,7 @@ def test_batched_generation_equals_each_sequence_alone(stage2, tiny_corpus):
     ones riding along): each motion is what it gets alone at its seed; a request that cannot run fails alone."""
     import soundfile
 
-    from magjax.errors import ModelFileError
+    from magjax.core.errors import ModelFileError
     from magjax.generation.generator import Generator, Request
     from magjax.generation.sampling import SamplerConfig
 

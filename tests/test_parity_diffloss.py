@@ -8,10 +8,16 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from magjax.convert import mar_diffloss  # noqa: E402
-from magjax.errors import ModelFileError  # noqa: E402
+from magjax.core.errors import ModelFileError  # noqa: E402
 from magjax.models.configs import DiffLossConfig
-from magjax.models.diffloss import SimpleMLPAdaLN, cfg_forward, chain_weights, from_modulations_t, timestep_features
+from magjax.models.diffloss import (
+    SimpleMLPAdaLN,
+    cfg_forward,
+    chain_weights,
+    from_modulations_t,
+    mar_diffloss,  # noqa: E402
+    timestep_features,
+)
 from magjax.models.diffusion import Diffusion, cosine_betas, space_timesteps  # noqa: E402
 from magjax.torch_ref import diffloss as tref  # noqa: E402
 from magjax.torch_ref import parity  # noqa: E402

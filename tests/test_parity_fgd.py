@@ -7,10 +7,10 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from magjax.convert import emage_fgd_encoder, flax_to_torch
-from magjax.errors import ModelFileError
+from magjax.core.errors import ModelFileError
+from magjax.core.weights import flax_to_torch
 from magjax.models.configs import FGDConfig
-from magjax.models.fgd_encoder import FGDAutoencoder, encoder_topology
+from magjax.models.fgd_encoder import FGDAutoencoder, emage_fgd_encoder, encoder_topology
 from magjax.torch_ref import parity
 from magjax.torch_ref.fgd_encoder import VAESKConv
 

@@ -5,14 +5,14 @@ import numpy as np
 import pytest
 
 from magjax.body import default_body_model, foot_contact, forward_kinematics, split_parts
+from magjax.body.geometry import axis_angle_to_rot6d
+from magjax.core.errors import DataError
 from magjax.data import prepare as prep_mod
-from magjax.data.beat2 import Beat2Corpus
 from magjax.data.cache import FeatureCache
-from magjax.data.configs import Beat2DataConfig, PrepareConfig
 from magjax.data.prepare import prepare, window_starts
-from magjax.errors import DataError
 from magjax.features.text import PAD
-from magjax.geometry import axis_angle_to_rot6d
+from magjax.readers.beat2 import Beat2Corpus
+from magjax.readers.configs import Beat2DataConfig, PrepareConfig
 
 TINY = PrepareConfig(window=32, stride=16, n_mfcc=13)
 
@@ -129,7 +129,7 @@ def test_adding_a_feature_extends_the_cache(tmp_path, tiny_corpus, tiny_cache):
     out = tmp_path / "c"
     shutil.copytree(tiny_cache, out)
     before = (out / "train" / "upper.npy").stat().st_mtime_ns
-    from magjax.features.random_models import write_vec
+    from magjax.testing.random_models import write_vec
 
     vec = write_vec(tmp_path / "w.vec", ["never", "about", "people"], dim=8)
     cfg = PrepareConfig(features=("motion", "mfcc", "onset_amp", "word_ids"), window=32, stride=16, n_mfcc=13,
@@ -144,7 +144,7 @@ def test_adding_a_feature_extends_the_cache(tmp_path, tiny_corpus, tiny_cache):
 @pytest.mark.torch
 def test_prepare_with_hubert_and_clap(tmp_path, tiny_corpus):
     pytest.importorskip("transformers")
-    from magjax.features.random_models import make_random_clap, make_random_hubert
+    from magjax.testing.random_models import make_random_clap, make_random_hubert
 
     hubert = make_random_hubert(tmp_path / "hubert")
     clap = make_random_clap(tmp_path / "clap", ["never about people really today"] * 20)

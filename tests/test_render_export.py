@@ -7,8 +7,8 @@ from magjax.body import default_body_model
 from magjax.body.frames import joint_positions
 from magjax.body.skeleton import JOINT_NAMES
 from magjax.cli import main
-from magjax.data.beat2 import load_motion
-from magjax.export import bvh_joint_positions, motion_to_bvh, read_bvh
+from magjax.output.export import bvh_joint_positions, motion_to_bvh, read_bvh
+from magjax.readers.beat2 import load_motion
 
 
 def _clip(tiny_corpus):
@@ -108,7 +108,7 @@ def test_rendering_runs_no_fork_beside_jax_threads(tiny_corpus, tmp_path):
 
     import jax.numpy as jnp
 
-    from magjax.render import render
+    from magjax.output.render import render
 
     float(jnp.ones(3).sum())  # JAX's threads are up
     forks = []

@@ -99,4 +99,4 @@ def test_sampler_parity_with_the_torch_reference():
     from magjax.torch_ref.parity import check_sampler
 
     results = check_sampler(0)
-    assert len(results) == 2 and all(r.ok for r in results), [(r.name, r.max_abs) for r in results]
+    assert len(results) == 2 and all(r.ok for r in results), [(r.module, r.max_abs, r.tol) for r in results]

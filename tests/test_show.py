@@ -6,9 +6,9 @@ import soundfile
 
 from magjax.body import forward_kinematics, load_smplx_model
 from magjax.cli import main
-from magjax.data.beat2 import Beat2Corpus
-from magjax.data.show import convert_show
-from magjax.errors import DataError
+from magjax.core.errors import DataError
+from magjax.readers.beat2 import Beat2Corpus
+from magjax.readers.show import convert_show
 
 
 def _clip(rng, n):

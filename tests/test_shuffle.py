@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from magjax.data.textgrid import WordInterval
 from magjax.eval.shuffle import pause_cuts, shuffle, shuffle_seconds
+from magjax.readers.textgrid import WordInterval
 
 SR = 16000
 

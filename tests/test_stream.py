@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import soundfile
 
-from magjax.errors import DataError
+from magjax.core.errors import DataError
 from magjax.generation.sampling import SamplerConfig
 
 FAST = SamplerConfig(num_iter=3, diffusion_steps="5")
@@ -71,8 +71,13 @@ def test_live_right_context_gives_frames_early(gen, audio):
     rest = st.pull()
     assert rest.index[0] == len(first) and rest.index[-1] == int(len(audio) / 16000 * 30) - 1
     offline = gen.generate(audio, speaker=1, seed=7, sampler=FAST)
-    diff = np.abs(np.concatenate([first.poses, rest.poses]) - offline.poses)
-    assert np.all(np.isfinite(diff)) and diff.max() > 0  # live features differ near chunk edges
+    live = np.concatenate([first.poses, rest.poses])
+    assert live.shape == offline.poses.shape and np.all(np.isfinite(live))
+    diff = np.abs(live - offline.poses)
+    assert diff.max() > 0  # live features differ near chunk edges
+    # ... yet it is the same motion: much closer to offline at its seed than offline at another seed is
+    other = gen.generate(audio, speaker=1, seed=8, sampler=FAST)
+    assert diff.mean() < 0.5 * np.abs(other.poses - offline.poses).mean()
     assert hop == L - gen.task.tcfg.seed_frames
 
 
@@ -109,7 +114,7 @@ def _cli(stage2, *args):
 
 
 def test_stream_cli_reads_pcm_from_stdin_and_writes_jsonl(stage2, audio, tmp_path, monkeypatch, capsys):
-    from magjax.data.beat2 import load_motion
+    from magjax.readers.beat2 import load_motion
 
     monkeypatch.setattr("sys.stdin", _Stdin(_pcm(audio)))
     out, lines = tmp_path / "live.npz", tmp_path / "live.jsonl"
@@ -134,7 +139,7 @@ def test_stream_cli_realtime_file_keeps_up(stage2, audio, tmp_path, capsys):
 def test_stream_cli_bad_stdin_says_what_and_keeps_the_frames(stage2, audio, tmp_path, monkeypatch, capsys):
     import io
 
-    from magjax.data.beat2 import load_motion
+    from magjax.readers.beat2 import load_motion
 
     wav = io.BytesIO()
     soundfile.write(wav, audio[:16000], 16000, format="WAV")

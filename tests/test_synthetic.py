@@ -6,10 +6,10 @@ import pytest
 
 from magjax.body import default_body_model, foot_contact
 from magjax.body.frames import joint_positions
-from magjax.data.beat2 import Beat2Corpus
-from magjax.data.configs import SyntheticConfig
-from magjax.data.synthetic import make_synthetic_corpus
-from magjax.errors import MagjaxError
+from magjax.core.errors import MagjaxError
+from magjax.readers.beat2 import Beat2Corpus
+from magjax.readers.configs import SyntheticConfig
+from magjax.readers.synthetic import make_synthetic_corpus
 
 
 def _digest(root):

@@ -1,7 +1,7 @@
 import pytest
 
-from magjax.data.textgrid import WordInterval, read_word_intervals, write_word_intervals
-from magjax.errors import DataError
+from magjax.core.errors import DataError
+from magjax.readers.textgrid import WordInterval, read_word_intervals, write_word_intervals
 
 # As Praat writes them (MFA output has the same structure, with "words" and "phones" tiers).
 LONG = '''File type = "ooTextFile"

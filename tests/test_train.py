@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from train_setup import small_task
 
+from magjax.core.errors import ModelFileError
 from magjax.data.cache import FeatureCache
-from magjax.data.configs import Beat2DataConfig, PrepareConfig
 from magjax.data.prepare import prepare
-from magjax.errors import ModelFileError
+from magjax.readers.configs import Beat2DataConfig, PrepareConfig
 from magjax.train.loop import TrainingError, train
 from magjax.train.metrics import read_metrics
 

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from magjax.data.transcript import spread_transcript, transcript_words
-from magjax.errors import DataError
+from magjax.core.errors import DataError
+from magjax.readers.transcript import spread_transcript, transcript_words
 
 SR = 16000
 

@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 from magjax.cli import main
-from magjax.config import load_config, to_dataclass
+from magjax.core.config import load_config, to_dataclass
 from magjax.data.cache import FeatureCache
-from magjax.data.configs import Beat2DataConfig, PrepareConfig
 from magjax.data.prepare import prepare
 from magjax.models.configs import LossWeights, MTAVAEConfig
+from magjax.readers.configs import Beat2DataConfig, PrepareConfig
 from magjax.train.metrics import read_metrics
 from magjax.train.vae_task import MTAVAETask
 
@@ -24,7 +24,7 @@ LOWER_ONLY = ("--config.model.parts=('lower',)", "--devices", "1")  # sharding: 
 @pytest.fixture(scope="module")
 def clap_cache(tiny_corpus, tmp_path_factory):
     pytest.importorskip("transformers")
-    from magjax.features.random_models import make_random_clap
+    from magjax.testing.random_models import make_random_clap
 
     tmp = tmp_path_factory.mktemp("clapcache")
     clap = make_random_clap(tmp / "clap", ["never about people really today"] * 20)

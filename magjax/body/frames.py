@@ -13,8 +13,8 @@ from typing import Callable
 import jax
 import numpy as np
 
+from magjax.body.geometry import axis_angle_to_rot6d, rot6d_to_axis_angle
 from magjax.body.kinematics import BodyModel, forward_kinematics
-from magjax.geometry import axis_angle_to_rot6d, rot6d_to_axis_angle
 
 FRAME_CHUNK = 1024
 

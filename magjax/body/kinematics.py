@@ -27,8 +27,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from magjax.body import skeleton
-from magjax.errors import ModelFileError
-from magjax.geometry import axis_angle_to_matrix
+from magjax.body.geometry import axis_angle_to_matrix
+from magjax.core.errors import ModelFileError
 
 _SHAPE_SPACE_DIM = 300  # smplx's SMPL-X constants: real model files carry 300 betas + 100 expressions
 _EXPRESSION_SPACE_DIM = 100

@@ -25,9 +25,9 @@ import numpy as np
 
 from magjax.body import skeleton
 from magjax.body.contact import foot_contact
+from magjax.body.geometry import IDENTITY_ROT6D, axis_angle_to_rot6d
 from magjax.body.kinematics import forward_kinematics
-from magjax.conventions import PART_NAMES
-from magjax.geometry import IDENTITY_ROT6D, axis_angle_to_rot6d
+from magjax.core.conventions import PART_NAMES
 
 PART_JOINTS: dict[str, tuple[int, ...]] = {
     "upper": skeleton.UPPER_JOINTS,

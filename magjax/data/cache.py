@@ -22,7 +22,7 @@ from typing import Iterable
 
 import numpy as np
 
-from magjax.errors import DataError
+from magjax.core.errors import DataError
 from magjax.features.text import Vocabulary
 
 FORMAT = "magjax-feature-cache"

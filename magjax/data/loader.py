@@ -18,8 +18,8 @@ import grain
 import jax
 import numpy as np
 
+from magjax.core.errors import DataError
 from magjax.data.cache import FeatureCache
-from magjax.errors import DataError
 
 # grain's defaults (16 threads, 500 elements ahead) suit remote files of small records; here an element is a
 # whole batch cut from a local memmap in a few milliseconds, so one thread a few batches ahead keeps a

@@ -26,16 +26,16 @@ import numpy as np
 from tqdm import tqdm
 
 from magjax.body import motion_to_parts, resolve_body_model
-from magjax.config import to_dataclass
-from magjax.conventions import FPS
-from magjax.data.beat2 import Beat2Corpus
+from magjax.core.config import to_dataclass
+from magjax.core.conventions import FPS
+from magjax.core.errors import DataError
 from magjax.data.cache import FORMAT, MANIFEST, VERSION, save_json, save_npy
-from magjax.data.configs import FEATURE_FIELDS, Beat2DataConfig, PrepareConfig
-from magjax.errors import DataError
 from magjax.features import audio as afeat
 from magjax.features.clap import ClapEmbedder
 from magjax.features.hubert import HubertFeatures
 from magjax.features.text import Vocabulary, load_word_vectors, word_ids_per_frame
+from magjax.readers.beat2 import Beat2Corpus
+from magjax.readers.configs import FEATURE_FIELDS, Beat2DataConfig, PrepareConfig
 
 log = logging.getLogger(__name__)
 

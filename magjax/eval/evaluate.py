@@ -29,7 +29,7 @@ Metrics (EMAGE's, beat2_emage.md sections 5-6):
 Every per-sequence model computation runs in a bounded set of compiled shapes: the window sampler at
 one window shape; the stage-1 encoders and decoders and the FGD evaluator on sequences padded (masked)
 to multiples of 256 or 512 frames, in batches; forward kinematics and rotation conversions in fixed
-chunks of frames (``magjax.buckets``, ``magjax.body.frames``).
+chunks of frames (``magjax.core.buckets``, ``magjax.body.frames``).
 
 Controls (``controls=True``) add rows that tell whether the model listens: the same model on the audio
 and its words shuffled by phrase (or in 1-s blocks, ``shuffle="seconds"``; ``magjax.eval.shuffle``), scored
@@ -49,11 +49,11 @@ import numpy as np
 
 from magjax.body import default_body_model, motion_to_parts
 from magjax.body.frames import joint_positions, poses_to_rot6d
+from magjax.body.geometry import matrix_to_rot6d, rot6d_to_axis_angle, rot6d_to_matrix
 from magjax.body.parts import PART_JOINTS
-from magjax.conventions import FPS, SAMPLE_RATE
-from magjax.data.beat2 import Beat2Corpus
+from magjax.core.conventions import FPS, SAMPLE_RATE
+from magjax.core.errors import DataError, ModelFileError
 from magjax.data.cache import FeatureCache
-from magjax.errors import DataError, ModelFileError
 from magjax.eval.evaluator import load_evaluator
 from magjax.eval.metrics import (
     beat_consistency,
@@ -67,7 +67,7 @@ from magjax.eval.metrics import (
 from magjax.eval.shuffle import shuffle as shuffle_audio
 from magjax.generation.generator import BATCH_SIZE, Generator, Request, parts_to_poses
 from magjax.generation.sampling import SamplerConfig
-from magjax.geometry import matrix_to_rot6d, rot6d_to_axis_angle, rot6d_to_matrix
+from magjax.readers.beat2 import Beat2Corpus
 from magjax.train.runs import load_run
 from magjax.train.vae_task import reconstruct_sequences, reconstruction_report
 

@@ -8,11 +8,11 @@ import os
 import jax
 import numpy as np
 
-from magjax.buckets import map_sequences
-from magjax.convert import emage_fgd_state, read_state_dict
-from magjax.errors import ModelFileError
+from magjax.core.buckets import map_sequences
+from magjax.core.errors import ModelFileError
+from magjax.core.weights import read_state_dict
 from magjax.models.configs import FGDConfig
-from magjax.models.fgd_encoder import FGDAutoencoder
+from magjax.models.fgd_encoder import FGDAutoencoder, emage_fgd_state
 from magjax.train.runs import load_run
 
 
@@ -20,7 +20,7 @@ class Evaluator:
     """FGD features of whole sequences: ``Evaluator(rot6d [T, 330]) -> [T' / 16, 240]`` rows, T' = T cut to a
     multiple of ``multiple`` frames (EMAGE: 32), each sequence encoded on its own as EMAGE does.
 
-    ``features`` does a list of sequences in padded batches (``magjax.buckets``): ``batch`` sequences per
+    ``features`` does a list of sequences in padded batches (``magjax.core.buckets``): ``batch`` sequences per
     call, lengths padded to a multiple of ``step`` frames, so a split of any lengths compiles at most
     (longest / step) shapes; the results equal the one-at-a-time ones.
     ``source`` says which weights: a magjax ``train evaluator`` workdir or EMAGE's released state_dict.

@@ -14,7 +14,7 @@ from scipy.signal import argrelextrema
 
 from magjax.body import default_body_model
 from magjax.body.frames import joint_positions
-from magjax.conventions import FPS, SAMPLE_RATE
+from magjax.core.conventions import FPS, SAMPLE_RATE
 
 #: EMAGE's BC joints: spine1-3, neck, collars, head, shoulders, elbows, wrists.
 BC_JOINTS = (3, 6, 9, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21)

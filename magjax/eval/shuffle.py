@@ -21,8 +21,8 @@ from __future__ import annotations
 import librosa
 import numpy as np
 
-from magjax.conventions import SAMPLE_RATE
-from magjax.data.textgrid import WordInterval
+from magjax.core.conventions import SAMPLE_RATE
+from magjax.readers.textgrid import WordInterval
 
 PAUSE_TOP_DB = 30.0  # a frame is silent when it is this far below the recording's loudest frame
 MIN_PAUSE_S = 0.25  # shorter silences (stop closures, gaps between words) do not end a phrase

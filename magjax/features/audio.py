@@ -13,7 +13,7 @@ import librosa
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
-from magjax.conventions import FPS, SAMPLE_RATE
+from magjax.core.conventions import FPS, SAMPLE_RATE
 
 FINE_HOP = 160  # 10 ms at 16 kHz
 

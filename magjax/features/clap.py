@@ -13,7 +13,7 @@ from typing import Protocol, Sequence
 import librosa
 import numpy as np
 
-from magjax.errors import ModelFileError
+from magjax.core.errors import ModelFileError
 from magjax.features.provenance import hash_weights, quiet_transformers
 
 

@@ -20,12 +20,12 @@ import os
 import jax
 import numpy as np
 
-from magjax.conventions import FPS, SAMPLE_RATE
-from magjax.convert import hubert_params, read_state_dict
-from magjax.errors import ModelFileError
+from magjax.core.conventions import FPS, SAMPLE_RATE
+from magjax.core.errors import ModelFileError
+from magjax.core.weights import read_state_dict
 from magjax.features.audio import resample_to_frames
 from magjax.features.provenance import hash_weights, quiet_transformers
-from magjax.models.hubert import HubertConfig, HubertModel
+from magjax.models.hubert import HubertConfig, HubertModel, hubert_params
 
 BACKENDS = ("flax", "torch")
 

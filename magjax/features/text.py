@@ -17,9 +17,9 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from magjax.conventions import FPS
-from magjax.data.textgrid import WordInterval
-from magjax.errors import DataError
+from magjax.core.conventions import FPS
+from magjax.core.errors import DataError
+from magjax.readers.textgrid import WordInterval
 
 PAD, SOS, EOS, UNK = 0, 1, 2, 3
 SPECIALS = ("<pad>", "<sos>", "<eos>", "<unk>")

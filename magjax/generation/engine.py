@@ -25,8 +25,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from magjax.conventions import FPS, SAMPLE_RATE
-from magjax.errors import DataError
+from magjax.core.conventions import FPS, SAMPLE_RATE
+from magjax.core.errors import DataError
 from magjax.features.text import word_ids_per_frame
 
 SPF = SAMPLE_RATE / FPS  # samples per motion frame (chunk starts on multiples of 3 frames fall on whole samples)

@@ -16,15 +16,15 @@ from typing import Iterator
 
 import numpy as np
 
-from magjax.conventions import FPS
-from magjax.data.audio import AudioStream
-from magjax.data.beat2 import load_motion, save_motion
-from magjax.data.speakers import Speaker, SpeakerSet
-from magjax.data.textgrid import check_coverage, read_word_intervals
-from magjax.data.transcript import spread_transcript
-from magjax.errors import MagjaxError
+from magjax.core.conventions import FPS
+from magjax.core.errors import MagjaxError
 from magjax.generation.generator import BATCH_SIZE, Generator, Request
 from magjax.generation.sampling import SamplerConfig
+from magjax.readers.audio import AudioStream
+from magjax.readers.beat2 import load_motion, save_motion
+from magjax.readers.speakers import Speaker, SpeakerSet
+from magjax.readers.textgrid import check_coverage, read_word_intervals
+from magjax.readers.transcript import spread_transcript
 
 log = logging.getLogger(__name__)
 

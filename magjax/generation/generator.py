@@ -20,18 +20,18 @@ from tqdm import tqdm
 
 from magjax.body import default_body_model, motion_to_parts
 from magjax.body.frames import map_frames
+from magjax.body.geometry import rot6d_to_axis_angle
 from magjax.body.parts import merge_parts, split_parts
-from magjax.buckets import bucket_length, pad_stack
-from magjax.conventions import SAMPLE_RATE
-from magjax.data.beat2 import Motion
-from magjax.errors import ModelFileError
+from magjax.core.buckets import bucket_length, pad_stack
+from magjax.core.conventions import SAMPLE_RATE
+from magjax.core.errors import ModelFileError
 from magjax.features import audio as afeat
 from magjax.features.hubert import HubertFeatures
 from magjax.features.provenance import hash_weights
 from magjax.generation.engine import FeatureChunker, FeatureGrid, Row, WindowEngine, frames_of, window_count
 from magjax.generation.sampling import SamplerConfig, make_window_sampler
-from magjax.geometry import rot6d_to_axis_angle
 from magjax.models.motion_vae import MTAVAE
+from magjax.readers.beat2 import Motion
 from magjax.train.runs import Run, load_run
 
 #: sequences per sampler call in ``Generator.iter_many``: on 2 CPU cores 16 rows gave the most windows per

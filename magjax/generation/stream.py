@@ -30,14 +30,14 @@ import time
 import numpy as np
 import soxr
 
-from magjax.conventions import FPS, SAMPLE_RATE
-from magjax.data.audio import AudioStream, first_non_finite
-from magjax.data.beat2 import Motion, save_motion
-from magjax.data.speakers import SpeakerSet
-from magjax.errors import DataError
+from magjax.core.conventions import FPS, SAMPLE_RATE
+from magjax.core.errors import DataError
 from magjax.generation.engine import SPF, FeatureGrid, frames_of
 from magjax.generation.generator import Generator, parts_to_poses
 from magjax.generation.sampling import SamplerConfig
+from magjax.readers.audio import AudioStream, first_non_finite
+from magjax.readers.beat2 import Motion, save_motion
+from magjax.readers.speakers import SpeakerSet
 
 
 @dataclasses.dataclass(frozen=True)

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from magjax.conventions import PART_NAMES
+from magjax.core.conventions import PART_NAMES
 
 
 @dataclasses.dataclass(frozen=True)

@@ -17,11 +17,15 @@ Parameter names follow MAR's state_dict (``net.`` prefix stripped): ``time_embed
 from __future__ import annotations
 
 import math
+from typing import Mapping
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import numpy as np
 
+from magjax.core.errors import ModelFileError
+from magjax.core.weights import torch_to_flax
 from magjax.models.configs import DiffLossConfig
 
 _xavier = nn.initializers.xavier_uniform()
@@ -198,3 +202,43 @@ def cfg_forward(apply_fn, x, t, c, cfg_scale, token_dim: int):
     return jnp.concatenate([jnp.concatenate([guided, guided], 0), rest], axis=1)
 
 
+# ---------------------------------------------------------------------------------------------------
+# MAR's DiffLoss state_dicts
+
+class MarDiffLoss:
+    """magjax's Flax denoiser with params converted from an upstream MAR DiffLoss state_dict.
+
+    ``MarDiffLoss(state_dict)(x [N, C], t [N] int, c [N, Z]) -> [N, C or 2C]``; ``.config`` is the
+    ``DiffLossConfig`` read off the tensor shapes, ``.params`` the Flax params.
+    """
+
+    def __init__(self, state_dict: Mapping, strip=("module.", "net.")):
+        sd = {}
+        for key, value in state_dict.items():
+            for prefix in strip:
+                if key.startswith(prefix):
+                    key = key[len(prefix):]
+            sd[key] = value
+        try:
+            width, token_dim = np.shape(sd["input_proj.weight"])
+            cond_dim = np.shape(sd["cond_embed.weight"])[1]
+            freq_dim = np.shape(sd["time_embed.mlp.0.weight"])[1]
+            out_dim = np.shape(sd["final_layer.linear.weight"])[0]
+        except KeyError as exc:
+            raise ModelFileError(f"not a MAR DiffLoss state_dict: no {exc.args[0]!r} (keys look like net.input_proj.weight)") from None
+        depth = len({k.split(".")[1] for k in sd if k.startswith("res_blocks.")})
+        self.config = DiffLossConfig(token_dim=int(token_dim), cond_dim=int(cond_dim), width=int(width), depth=depth,
+                                     learn_sigma=int(out_dim) == 2 * int(token_dim), freq_dim=int(freq_dim))
+        self.model = SimpleMLPAdaLN(self.config)
+        expected = jax.eval_shape(self.model.init, jax.random.key(0), np.zeros((1, token_dim), np.float32),
+                                  np.zeros((1,), np.int32), np.zeros((1, cond_dim), np.float32))["params"]
+        self.params = torch_to_flax(sd, expected=expected, strip_prefix="")
+        self._apply = jax.jit(lambda p, x, t, c: self.model.apply({"params": p}, x, t, c))
+
+    def __call__(self, x, t, c):
+        return self._apply(self.params, x, t, c)
+
+
+def mar_diffloss(state_dict: Mapping) -> MarDiffLoss:
+    """An upstream MAR DiffLoss state_dict (``net.*`` keys accepted) -> callable ``f(x, t, c)``."""
+    return MarDiffLoss(state_dict)

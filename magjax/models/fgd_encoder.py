@@ -16,13 +16,13 @@ exist (EMAGE's ``VAEConv`` has them) but the evaluator is not variational.
 The topology (edges, neighbourhoods, pooling) is computed from the SMPL-X parents exactly as EMAGE's
 ``models/utils/skeleton.py`` does, in the same orders, so channel layouts match its checkpoint; the
 masks and pooling matrices it stores are checked against these on conversion
-(``magjax.convert.emage_fgd_encoder``).
+(``magjax.models.fgd_encoder.emage_fgd_encoder``).
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Sequence
+from typing import Mapping, Sequence
 
 import flax.linen as nn
 import jax
@@ -31,6 +31,8 @@ import numpy as np
 from scipy.sparse.csgraph import shortest_path
 
 from magjax.body.skeleton import PARENTS
+from magjax.core.errors import ModelFileError
+from magjax.core.weights import flax_to_torch, torch_to_flax
 from magjax.models.configs import FGDConfig
 
 
@@ -270,3 +272,75 @@ class FGDAutoencoder(nn.Module):
         if self.is_initializing():  # create fc_mu / fc_logvar so the tree matches EMAGE's state_dict
             self.fc_mu(z), self.fc_logvar(z)
         return self.decoder(z)
+
+
+# ---------------------------------------------------------------------------------------------------
+# EMAGE's VAESKConv state_dicts
+
+def emage_fgd_state(state_dict: Mapping, parents=None) -> tuple[dict, "FGDConfig"]:
+    """An EMAGE ``VAESKConv`` state_dict (``AESKConv_240_100.bin``; ``module.`` stripped) -> (Flax params of
+    ``FGDAutoencoder``, its config). The stored SkeletonConv masks and pooling matrices must equal the ones
+    magjax derives from ``parents`` (the SMPL-X kinematic tree; EMAGE reads ``kintree_table[0]`` of
+    ``SMPLX_NEUTRAL_2020.npz``); a mismatch names the first differing key."""
+
+    parents = tuple(int(p) for p in (PARENTS if parents is None else parents))
+    sd = {(k[len("module."):] if k.startswith("module.") else k): (v.detach().cpu().numpy() if hasattr(v, "detach") else np.asarray(v))
+          for k, v in state_dict.items()}
+    if "encoder.layers.0.0.residual.0.weight" not in sd:
+        raise ModelFileError("not an EMAGE FGD evaluator (VAESKConv) state_dict: no 'encoder.layers.0.0.residual.0.weight'")
+    cfg = _fgd_config(sd, len(parents))
+    try:
+        topology = encoder_topology(cfg, parents)
+    except ValueError as exc:
+        raise ModelFileError(f"the checkpoint does not fit this kinematic tree: {exc}") from None
+    for i, topo in enumerate(topology):
+        for name, k in (("residual.0", 4), ("shortcut", 1)):
+            key = f"encoder.layers.{i}.0.{name}.mask"
+            if key in sd and not np.array_equal(sd.pop(key), topo.conv_mask(k).transpose(2, 1, 0)):
+                raise ModelFileError(f"{key} differs from the mask of this kinematic tree; pass the parents of the SMPL-X model EMAGE used")
+        key = f"encoder.layers.{i}.0.common.0.weight"
+        if topo.pooled:
+            if key not in sd or not np.allclose(sd.pop(key), topo.pool_matrix()):
+                raise ModelFileError(f"{key} missing or differs from the skeleton pooling of this kinematic tree")
+    model = FGDAutoencoder(cfg, parents)
+    expected = jax.eval_shape(model.init, jax.random.key(0), np.zeros((1, cfg.window, cfg.in_dim), np.float32))["params"]
+    return torch_to_flax(sd, expected=expected, strip_prefix=""), cfg
+
+
+def _fgd_config(sd, n_joints: int):
+    """FGDConfig read off the tensor shapes of a VAESKConv state_dict."""
+
+    layers = len({k.split(".")[2] for k in sd if k.startswith("encoder.layers.")})
+    length = int(np.shape(sd["fc_mu.weight"])[0])
+    in_dim = int(np.shape(sd["encoder.layers.0.0.residual.0.weight"])[1])
+    grow = []
+    for i in range(layers):
+        c_out, c_in = np.shape(sd[f"encoder.layers.{i}.0.residual.0.weight"])[:2]
+        grow.append(int(round(c_out / c_in)))
+    return FGDConfig(in_dim=in_dim, length=length, layers=layers, grow=tuple(grow), channel_base=in_dim // n_joints)
+
+
+def emage_fgd_state_dict(params, parents=None) -> dict[str, np.ndarray]:
+    """Flax ``FGDAutoencoder`` params -> an EMAGE VAESKConv state_dict with its SkeletonConv masks and
+    pooling matrices (what EMAGE's ``load_state_dict(strict=True)`` expects)."""
+
+    parents = tuple(int(p) for p in (PARENTS if parents is None else parents))
+    sd = flax_to_torch(params)
+    for i, topo in enumerate(encoder_topology(_fgd_config(sd, len(parents)), parents)):
+        sd[f"encoder.layers.{i}.0.residual.0.mask"] = np.ascontiguousarray(topo.conv_mask(4).transpose(2, 1, 0), np.float32)
+        sd[f"encoder.layers.{i}.0.shortcut.mask"] = np.ascontiguousarray(topo.conv_mask(1).transpose(2, 1, 0), np.float32)
+        if topo.pooled:
+            sd[f"encoder.layers.{i}.0.common.0.weight"] = np.asarray(topo.pool_matrix(), np.float32)
+    return sd
+
+
+def emage_fgd_encoder(state_dict: Mapping, parents=None):
+    """EMAGE's FGD evaluator as a callable: ``f(rot6d [B, T, 330]) -> features [B, T/16, 240]`` (jitted;
+    T a multiple of 16; EMAGE feeds whole test sequences cut to a multiple of 32)."""
+
+    params, cfg = emage_fgd_state(state_dict, parents)
+    model = FGDAutoencoder(cfg, tuple(int(p) for p in parents) if parents is not None else FGDAutoencoder.parents)
+    apply = jax.jit(lambda p, x: model.apply({"params": p}, x, method=FGDAutoencoder.encode))
+    f = lambda rot6d: apply(params, rot6d)
+    f.params, f.config = params, cfg
+    return f

@@ -4,7 +4,7 @@ Dimension legend: B batch, S audio samples (16 kHz), N HuBERT frames (stride 320
 D hidden width, L transformer layers.
 
 Parameter names mirror transformers' state_dict keys (``feature_extractor.conv_layers.0.conv.weight``
-is ``feature_extractor / conv_layers_0 / conv / kernel``), so ``magjax.convert.hubert_params`` maps a
+is ``feature_extractor / conv_layers_0 / conv / kernel``), so ``magjax.models.hubert.hubert_params`` maps a
 checkpoint one to one. The positional convolution keeps torch's weight-norm factors as they are stored
 (``weight_g`` [1, 1, K], ``weight_v`` [D, D/G, K]) and builds the kernel in the forward pass.
 
@@ -19,12 +19,15 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+from typing import Mapping
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-from magjax.errors import ModelFileError
+from magjax.core.errors import ModelFileError
+from magjax.core.weights import flax_to_torch, torch_to_flax
 
 _ACTIVATIONS = {
     "gelu": lambda x: jax.nn.gelu(x, approximate=False),
@@ -299,3 +302,47 @@ class HubertModel(nn.Module):
         if lengths is not None:
             mask = jnp.arange(x.shape[1])[None, :] < _valid_lengths(self.cfg, lengths, len(self.cfg.conv_dim))[:, None]
         return tuple(_Encoder(self.cfg, n_layers, name="encoder")(x, mask))
+
+
+# ---------------------------------------------------------------------------------------------------
+# transformers HubertModel state_dicts
+
+_HUBERT_IGNORED = ("masked_spec_embed", "lm_head.", "final_proj.", "label_embs_concat", "projector.", "classifier.")
+
+
+def hubert_params(state_dict: Mapping, cfg, n_layers: int | None = None) -> dict:
+    """A transformers ``HubertModel`` / ``HubertForCTC`` state_dict -> Flax params of
+    ``magjax.models.hubert.HubertModel(cfg, n_layers)``. ``hubert.`` prefixes are stripped; weight-norm
+    factors are accepted under both torch spellings (``weight_g``/``weight_v`` and
+    ``parametrizations.weight.original0/1``); training-only tensors (``masked_spec_embed``, CTC heads)
+    are dropped; layers past ``n_layers`` are dropped. Unknown or missing keys raise ModelFileError."""
+
+    n = cfg.num_hidden_layers if n_layers is None else n_layers
+    sd = {}
+    for key, value in state_dict.items():
+        for prefix in ("module.", "hubert."):
+            if key.startswith(prefix):
+                key = key[len(prefix):]
+        if key.startswith(_HUBERT_IGNORED):
+            continue
+        key = key.replace("conv.parametrizations.weight.original0", "conv.weight_g")
+        key = key.replace("conv.parametrizations.weight.original1", "conv.weight_v")
+        if key.startswith("encoder.layers.") and int(key.split(".")[2]) >= n:
+            continue
+        if key.startswith("encoder.layer_norm.") and cfg.do_stable_layer_norm and n < cfg.num_hidden_layers:
+            continue
+        sd[key] = value
+    model = HubertModel(cfg, n)
+    expected = jax.eval_shape(model.init, jax.random.key(0), np.zeros((1, cfg.receptive_field), np.float32))["params"]
+    return torch_to_flax(sd, expected=expected, strip_prefix="")
+
+
+def hubert_state_dict(params) -> dict[str, np.ndarray]:
+    """Flax HuBERT params -> a state_dict that ``transformers.HubertModel.load_state_dict`` takes
+    (weight norm under torch's ``parametrizations`` names; ``masked_spec_embed`` is not included)."""
+    out = {}
+    for key, value in flax_to_torch(params).items():
+        key = key.replace("conv.weight_g", "conv.parametrizations.weight.original0")
+        key = key.replace("conv.weight_v", "conv.parametrizations.weight.original1")
+        out[key] = value
+    return out

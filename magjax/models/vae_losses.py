@@ -17,7 +17,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 import optax
 
-from magjax.geometry import geodesic_distance, matrix_to_rot6d, rot6d_to_matrix
+from magjax.body.geometry import geodesic_distance, matrix_to_rot6d, rot6d_to_matrix
 from magjax.models.configs import LossWeights
 
 

@@ -5,6 +5,6 @@ Needs the ``torch`` extra; randomness is always passed in, never drawn inside.""
 try:
     import torch  # noqa: F401
 except ImportError:
-    from magjax.errors import MagjaxError
+    from magjax.core.errors import MagjaxError
 
     raise MagjaxError("magjax's torch reference needs the torch extra: pip install 'magjax[torch]'") from None

@@ -1,7 +1,7 @@
 """``magjax parity``: every module's JAX output against its torch twin, at fixed seeds, in one table.
 
 Each check builds the module small (the tests' sizes), gives it random weights, moves them to the torch
-twin with ``magjax.convert.flax_to_torch`` (strict ``load_state_dict``), feeds both the same inputs and
+twin with ``magjax.core.weights.flax_to_torch`` (strict ``load_state_dict``), feeds both the same inputs and
 the same injected randomness (noise, timesteps, masks, dropout flags) and compares in fp32.
 Tolerances: 1e-5 for single modules, 1e-4 for composite ones (the project's rule), applied as
 ``|a - b| <= tol * (1 + |b|)`` elementwise. Needs the ``torch`` extra.
@@ -19,19 +19,20 @@ import numpy as np
 import torch
 
 from magjax.body.parts import PART_DIMS
-from magjax.convert import emage_fgd_encoder, flax_to_torch, hubert_params, torch_to_flax
-from magjax.errors import MagjaxError
+from magjax.core.errors import MagjaxError
+from magjax.core.weights import flax_to_torch, torch_to_flax
 from magjax.generation.sampling import SamplerConfig, sample_with_draws, window_draws
 from magjax.models.configs import DiffLossConfig, FusionConfig, LossWeights, MMAGConfig, MTAVAEConfig, VAEConfig
 from magjax.models.diffloss import SimpleMLPAdaLN
 from magjax.models.diffusion import Diffusion, space_timesteps
+from magjax.models.fgd_encoder import emage_fgd_encoder
 from magjax.models.fusion import Fusion
-from magjax.models.hubert import HubertConfig, HubertModel
+from magjax.models.hubert import HubertConfig, HubertModel, hubert_params
 from magjax.models.mar import MMAG
 from magjax.models.masking import training_mask
 from magjax.models.motion_vae import MTAVAE
-from magjax.models.random_params import normal_like
 from magjax.models.vae_losses import mtavae_loss
+from magjax.testing.random_params import normal_like
 from magjax.torch_ref import diffloss as tdiff
 from magjax.torch_ref import mmag as tmmag
 from magjax.torch_ref import motion_vae as tvae
@@ -361,11 +362,11 @@ def check_train(seed: int) -> list[Result]:
                for _ in range(TRAIN_STEPS)]
     params = _randomise(jax.eval_shape(vtask.init_params, jax.random.key(seed), batches[0]), seed)
     twin = _load(tvae.MTAVAE(vcfg), params).train()
-    state, step = _jax_trainer(lambda p, f, b, k: vtask.loss_with_noise(p, b, b["noise"]), params, optim)
+    state, step = _jax_trainer(lambda p, f, b, k: vtask.loss_given(p, f, b, b["noise"]), params, optim)
     trainer, losses = _TorchTrainer(twin, optim), []
     kw = dict(parts=vcfg.parts, weights=vtask.weights, align_audio=True, align_text=True)
     for i, batch in enumerate(batches):
-        noise = jax.tree.map(np.asarray, vtask.noise(jax.random.fold_in(jax.random.key(seed), i), batch))
+        noise = jax.tree.map(np.asarray, vtask.draws(jax.random.fold_in(jax.random.key(seed), i), batch))
         state, metrics = step(state, None, {**batch, "noise": noise}, jax.random.key(0))
         tb = {k: tt(v) for k, v in batch.items()}
         ref = trainer.step(i, lambda: tvae.mtavae_loss(twin({p: tb[p] for p in vcfg.parts}, {p: tt(n) for p, n in noise.items()}), tb, **kw)[0])
@@ -388,7 +389,7 @@ def check_train(seed: int) -> list[Result]:
     twin = _load(tmmag.MMAG(mcfg), params).train()
     vae_twin = _load(tvae.MTAVAE(vcfg), vae_params)
     diffusion = TorchDiffusion(1000, learn_sigma=True)
-    state, step = _jax_trainer(lambda p, f, b, k: mtask.loss_with_draws(p, f, b, b["draws"]), params, optim)
+    state, step = _jax_trainer(lambda p, f, b, k: mtask.loss_given(p, f, b, b["draws"]), params, optim)
     trainer, losses = _TorchTrainer(twin, optim), []
 
     torch_loss = lambda tb, d: tmmag.training_loss(twin, vae_twin, diffusion, tb, d, parts=vcfg.parts, latent_scale=mtask.latent_scale,
@@ -396,7 +397,7 @@ def check_train(seed: int) -> list[Result]:
                                                    feature_scale=mtask.feature_scale, diffusion_mul=mtask.tcfg.diffusion_mul)
 
     for i, batch in enumerate(batches):
-        draws = jax.tree.map(np.asarray, mtask.draws(jax.random.fold_in(jax.random.key(seed), i), 4, 16))
+        draws = jax.tree.map(np.asarray, mtask.draws_of_shape(jax.random.fold_in(jax.random.key(seed), i), 4, 16))
         state, metrics = step(state, mtask.frozen, {**batch, "draws": draws}, jax.random.key(0))
         tb = {k: tt(v) for k, v in batch.items()}
         tb["word_ids"], tb["speaker"] = tb["word_ids"].long(), tb["speaker"].long()

@@ -12,7 +12,7 @@ import os
 import jax
 import orbax.checkpoint as ocp
 
-from magjax.errors import ModelFileError
+from magjax.core.errors import ModelFileError
 
 
 class Checkpoints:

@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from magjax.body.parts import PART_DIMS, PART_NAMES, merge_parts
-from magjax.errors import ConfigError
+from magjax.core.errors import ConfigError
 from magjax.models.configs import FGDConfig
 from magjax.models.fgd_encoder import FGDAutoencoder
 from magjax.train.configs import FGDLoss
@@ -49,7 +49,7 @@ class FGDTask:
     def with_compute_dtype(self, dtype):
         raise ConfigError("the FGD evaluator trains in float32 only: drop --config.train.compute_dtype for magjax train evaluator")
 
-    def draw(self, key, batch):
+    def draws(self, key, batch):
         return None  # the autoencoder's loss draws nothing
 
     def loss(self, params, frozen, batch, key):

@@ -7,10 +7,12 @@ A *task* supplies what differs between stages::
     frozen                                     # pytree of non-trained inputs (None when there are none)
     init_params(key, batch) -> params
     loss(params, frozen, batch, key) -> (loss, metrics)   # pure; all randomness from key
-    draw(key, batch) -> draws                  # the step's randomness; leaves lead with the batch rows
-    loss_given(params, frozen, batch, draws) -> (loss, metrics)   # loss == loss_given(.., draw(key, batch))
+    draws(key, batch) -> draws                 # the step's randomness; leaves lead with the batch rows
+    loss_given(params, frozen, batch, draws) -> (loss, metrics)   # loss == loss_given(.., draws(key, batch))
+    example_batch() -> batch                   # zeros shaped like one batch (init's shapes)
+    with_compute_dtype(dtype) -> task          # the same task computing in dtype (params stay float32)
 
-``draw`` / ``loss_given`` let gradient accumulation (``train.grad_accum``) draw once and split.
+``draws`` / ``loss_given`` let gradient accumulation (``train.grad_accum``) draw once and split.
 
 Resume order: the workdir's own latest checkpoint, else ``resume`` (another run's full state and data
 position), else ``init_from`` (params only), else scratch. SIGINT/SIGTERM save a checkpoint and stop.
@@ -32,9 +34,9 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
+from magjax.core.errors import MagjaxError, ModelFileError
 from magjax.data.cache import FeatureCache
 from magjax.data.loader import train_batches
-from magjax.errors import MagjaxError, ModelFileError
 from magjax.train.accelerators import device_peak
 from magjax.train.checkpoint import Checkpoints, find_checkpoints
 from magjax.train.configs import OptimConfig, TrainConfig
@@ -60,9 +62,13 @@ class Task(Protocol):
 
     def loss(self, params, frozen, batch, key) -> tuple[jax.Array, dict]: ...
 
-    def draw(self, key, batch) -> Any: ...
+    def draws(self, key, batch) -> Any: ...
 
     def loss_given(self, params, frozen, batch, draws) -> tuple[jax.Array, dict]: ...
+
+    def example_batch(self) -> dict: ...
+
+    def with_compute_dtype(self, dtype) -> "Task": ...
 
 
 def _stop_signals():
@@ -108,7 +114,7 @@ def jit_step(task: Task, tx, ema_decay: float, tcfg: TrainConfig, mesh, state_sh
     on ``data``, the state in ``state_sh`` (``state_shardings``; FSDP gathers the params for the passes),
     ``tcfg.grad_accum`` micro-batches per update, the state donated."""
     repl = replicated(mesh)
-    step = make_step(task.loss, tx, ema_decay, grad_accum=tcfg.grad_accum, draw=task.draw, loss_given=task.loss_given,
+    step = make_step(task.loss, tx, ema_decay, grad_accum=tcfg.grad_accum, draws=task.draws, loss_given=task.loss_given,
                      micro_sharding=micro_sharded(mesh), compute_sharding=repl if tcfg.state_sharding == "fsdp" else None)
     return jax.jit(step, in_shardings=(state_sh, repl, batch_sharded(mesh), repl), out_shardings=(state_sh, repl),
                    donate_argnums=(0,))

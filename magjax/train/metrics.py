@@ -10,7 +10,7 @@ import time
 import jax
 import numpy as np
 
-from magjax.errors import MagjaxError
+from magjax.core.errors import MagjaxError
 
 
 def to_floats(metrics: dict) -> dict:

@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from magjax.body.parts import PART_DIMS
-from magjax.config import to_dataclass
+from magjax.core.config import to_dataclass
 from magjax.data.cache import FeatureCache
 from magjax.data.loader import WindowSource
 from magjax.features.text import PAD
@@ -129,7 +129,7 @@ class MMAGTask:
             params["fusion"] = fusion
         return params
 
-    def draws(self, key, b: int, l: int) -> dict:
+    def draws_of_shape(self, key, b: int, l: int) -> dict:
         """The step's randomness, drawn from ``key``: ``mask`` [B, L] bool (True = hidden), ``drop`` [B] bool
         (condition dropped), ``text_drop`` [B] bool (words replaced by PAD), ``t`` [B*L*mul] int and
         ``noise`` [B*L*mul, C] for the repeated token rows."""
@@ -142,18 +142,15 @@ class MMAGTask:
                 "t": jax.random.randint(k_t, (n,), 0, self.diffusion.num_steps),
                 "noise": jax.random.normal(k_noise, (n, self.cfg.token_dim))}
 
-    def draw(self, key, batch) -> dict:
-        """``draws`` for a batch (every leaf leads with its rows: what gradient accumulation splits)."""
+    def draws(self, key, batch) -> dict:
+        """``draws_of_shape`` for a batch (every leaf leads with its rows: what gradient accumulation splits)."""
         b, l = batch[self.vae.cfg.parts[0]].shape[:2]
-        return self.draws(key, b, l // self.vae.cfg.vae.stride)
+        return self.draws_of_shape(key, b, l // self.vae.cfg.vae.stride)
 
     def loss(self, params, frozen, batch, key):
-        return self.loss_with_draws(params, frozen, batch, self.draw(key, batch))
+        return self.loss_given(params, frozen, batch, self.draws(key, batch))
 
-    def loss_given(self, params, frozen, batch, draws):
-        return self.loss_with_draws(params, frozen, batch, draws)
-
-    def loss_with_draws(self, params, frozen, batch, draws: dict):
+    def loss_given(self, params, frozen, batch, draws: dict):
         """The loss with the randomness given (``draws``, as ``self.draws`` makes it): what the torch
         reference is fed in the train-step parity check."""
         x = self.latents(frozen["vae"], batch, frozen["norm"])

@@ -23,9 +23,9 @@ from typing import Any
 import jax
 import ml_collections
 
-from magjax.config import load_config, to_dataclass
+from magjax.core.config import load_config, to_dataclass
+from magjax.core.errors import ModelFileError
 from magjax.data.cache import FeatureCache
-from magjax.errors import ModelFileError
 from magjax.models.configs import FGDConfig, LossWeights, MTAVAEConfig
 from magjax.train.checkpoint import find_checkpoints
 from magjax.train.configs import FGDLoss, OptimConfig, TrainConfig

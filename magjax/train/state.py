@@ -71,7 +71,7 @@ def _weighted_grads(loss_given: LossGivenFn, params, frozen, batch, draws, k: in
 
 
 def make_step(loss_fn: LossFn, tx: optax.GradientTransformation, ema_decay: float, *, grad_accum: int = 1,
-              draw: DrawFn | None = None, loss_given: LossGivenFn | None = None, micro_sharding=None,
+              draws: DrawFn | None = None, loss_given: LossGivenFn | None = None, micro_sharding=None,
               compute_sharding=None):
     """The pure update ``step(state, frozen, batch, base_key) -> (state, metrics)``.
 
@@ -81,7 +81,7 @@ def make_step(loss_fn: LossFn, tx: optax.GradientTransformation, ema_decay: floa
     the uninterrupted one would have drawn.
 
     ``grad_accum = K > 1``: one update from K micro-batches of ``B / K`` rows. The step's randomness is drawn
-    once for the whole batch (``draw(key, batch)``: a pytree whose leaves lead with the batch rows) and
+    once for the whole batch (``draws(key, batch)``: a pytree whose leaves lead with the batch rows) and
     split with the rows, so each micro-batch gets the masks / timesteps / noise the whole batch would have
     given it; ``loss_given(params, frozen, micro_batch, micro_draws)`` is the loss on those draws. Losses and
     gradients are combined with the loss's own normaliser (``LOSS_WEIGHT`` in the aux: MMAG's hidden-token
@@ -94,8 +94,8 @@ def make_step(loss_fn: LossFn, tx: optax.GradientTransformation, ema_decay: floa
     params are gathered to it, replicated, for the forward and backward passes; the gradient is
     reduce-scattered back into the state's layout by the update). None: the params as stored.
     """
-    if grad_accum > 1 and (draw is None or loss_given is None):
-        raise ValueError("gradient accumulation needs the task's draw and loss_given functions")
+    if grad_accum > 1 and (draws is None or loss_given is None):
+        raise ValueError("gradient accumulation needs the task's draws and loss_given functions")
     constrain = (lambda t: jax.lax.with_sharding_constraint(t, micro_sharding)) if micro_sharding is not None else (lambda t: t)
 
     gather = (lambda p: jax.lax.with_sharding_constraint(p, compute_sharding)) if compute_sharding is not None else (lambda p: p)
@@ -105,7 +105,7 @@ def make_step(loss_fn: LossFn, tx: optax.GradientTransformation, ema_decay: floa
 
     def loss_and_grads(params, frozen, batch, key):
         if grad_accum > 1:
-            return _weighted_grads(loss_given, params, frozen, batch, draw(key, batch), grad_accum, constrain)
+            return _weighted_grads(loss_given, params, frozen, batch, draws(key, batch), grad_accum, constrain)
         (loss, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, frozen, batch, key)
         metrics = dict(metrics)
         metrics.pop(LOSS_WEIGHT, None)

@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from magjax.body.parts import PART_DIMS
-from magjax.buckets import map_sequences
+from magjax.core.buckets import map_sequences
 from magjax.data.cache import FeatureCache
 from magjax.data.loader import sequences
 from magjax.models.configs import LossWeights, MTAVAEConfig
@@ -46,7 +46,9 @@ class MTAVAETask:
         task.model = self.model.clone(dtype=dtype)
         return task
 
-    def noise(self, key, batch):
+    def draws(self, key, batch):
+        """The step's reparameterisation noise ``{part: [B, T/stride, Z]}`` (None for a deterministic or quantised
+        VAE); leaves lead with the batch rows."""
         if not self.cfg.vae.variational or self.cfg.vae.quantize:
             return None
         out = {}
@@ -61,17 +63,10 @@ class MTAVAETask:
 
     def init_params(self, key, batch):
         parts = {p: jnp.asarray(batch[p]) for p in self.cfg.parts}
-        return self.model.init(key, parts, self.noise(key, parts))["params"]
-
-    def draw(self, key, batch):
-        """The step's reparameterisation noise (``noise``); leaves lead with the batch rows."""
-        return self.noise(key, {p: batch[p] for p in self.cfg.parts})
+        return self.model.init(key, parts, self.draws(key, parts))["params"]
 
     def loss(self, params, frozen, batch, key):
-        return self.loss_with_noise(params, batch, self.draw(key, batch))
-
-    def loss_given(self, params, frozen, batch, noise):
-        return self.loss_with_noise(params, batch, noise)
+        return self.loss_given(params, frozen, batch, self.draws(key, batch))
 
     @functools.cached_property
     def reconstruct_batch(self):
@@ -83,10 +78,10 @@ class MTAVAETask:
 
         return jax.jit(run)
 
-    def loss_with_noise(self, params, batch, noise):
-        """The loss with the reparameterisation noise given (``{part: [B, T/stride, Z]}`` or None)."""
+    def loss_given(self, params, frozen, batch, draws):
+        """The loss with the reparameterisation noise given (``draws``: ``{part: [B, T/stride, Z]}`` or None)."""
         parts = {p: batch[p] for p in self.cfg.parts}
-        out = self.model.apply({"params": params}, parts, noise)
+        out = self.model.apply({"params": params}, parts, draws)
         return mtavae_loss(out, batch, parts=self.cfg.parts, weights=self.weights,
                            align_audio=self.cfg.align_audio, align_text=self.cfg.align_text)
 
@@ -95,7 +90,7 @@ RECON_BATCH, RECON_STEP = 8, 512  # whole sequences per call, and the length mul
 
 
 def reconstruct_sequences(task: MTAVAETask, params, sequences) -> list[dict]:
-    """Encode-decode whole sequences with the latent mean, in padded batches (``magjax.buckets``: one
+    """Encode-decode whole sequences with the latent mean, in padded batches (``magjax.core.buckets``: one
     compiled shape per multiple of ``RECON_STEP`` frames, whatever the lengths).
 
     Args:

@@ -14,9 +14,9 @@ import re
 import librosa
 import numpy as np
 
-from magjax.conventions import SAMPLE_RATE
-from magjax.data.textgrid import WordInterval
-from magjax.errors import DataError
+from magjax.core.conventions import SAMPLE_RATE
+from magjax.core.errors import DataError
+from magjax.readers.textgrid import WordInterval
 
 _WORD = re.compile(r"[\w']+", re.UNICODE)
 

@@ -11,7 +11,7 @@ import pathlib
 
 import numpy as np
 
-from magjax.conventions import SAMPLE_RATE
+from magjax.core.conventions import SAMPLE_RATE
 
 
 def make_random_hubert(directory: pathlib.Path, *, normalize: bool = True, size: str = "tiny") -> pathlib.Path:

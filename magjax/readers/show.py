@@ -29,11 +29,11 @@ import pickle
 
 import numpy as np
 
-from magjax.conventions import FPS, SAMPLE_RATE
-from magjax.data import beat2
-from magjax.data.audio import load_audio, write_audio
-from magjax.data.speakers import Speaker, SpeakerSet
-from magjax.errors import DataError, ModelFileError
+from magjax.core.conventions import FPS, SAMPLE_RATE
+from magjax.core.errors import DataError, ModelFileError
+from magjax.readers import beat2
+from magjax.readers.audio import load_audio, write_audio
+from magjax.readers.speakers import Speaker, SpeakerSet
 
 SHOW_SPEAKERS = ("chemistry", "conan", "oliver", "seth")
 MIN_SECONDS = 3.0

@@ -6,7 +6,7 @@ Layout of a root (BEAT2's ``beat_english_v2.0.0/``, the synthetic corpus, or con
     wave16k/<id>.wav           speech (16 kHz mono in BEAT2; other rates/channels are converted)
     textgrid/<id>.TextGrid     word alignment (optional per sequence)
     train_test_split.csv       columns id, type in {train, val, test, additional}
-    speakers.json              optional speaker set (see magjax.data.speakers)
+    speakers.json              optional speaker set (see magjax.readers.speakers)
 
 Clip ids follow ``<speaker id>_<name>_<type>_<a>_<b>``: type 0 is speech (clips 1-118, emotion by clip
 number), type 1 conversation.
@@ -24,12 +24,12 @@ from typing import Iterable, Iterator, Sequence
 
 import numpy as np
 
-from magjax.conventions import FPS, SAMPLE_RATE
-from magjax.data.audio import load_audio
-from magjax.data.configs import Beat2DataConfig
-from magjax.data.speakers import Speaker, SpeakerSet
-from magjax.data.textgrid import WordInterval, read_word_intervals
-from magjax.errors import DataError
+from magjax.core.conventions import FPS, SAMPLE_RATE
+from magjax.core.errors import DataError
+from magjax.readers.audio import load_audio
+from magjax.readers.configs import Beat2DataConfig
+from magjax.readers.speakers import Speaker, SpeakerSet
+from magjax.readers.textgrid import WordInterval, read_word_intervals
 
 log = logging.getLogger(__name__)
 

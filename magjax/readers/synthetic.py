@@ -40,13 +40,13 @@ import numpy as np
 import scipy.ndimage
 import scipy.signal
 
-from magjax.conventions import FPS
-from magjax.data import beat2
-from magjax.data.audio import write_audio
-from magjax.data.configs import SPEAKER_NAMES, SyntheticConfig
-from magjax.data.speakers import Speaker, SpeakerSet, emage_speaker_index
-from magjax.data.textgrid import WordInterval, write_word_intervals
-from magjax.errors import DataError
+from magjax.core.conventions import FPS
+from magjax.core.errors import DataError
+from magjax.readers import beat2
+from magjax.readers.audio import write_audio
+from magjax.readers.configs import SPEAKER_NAMES, SyntheticConfig
+from magjax.readers.speakers import Speaker, SpeakerSet, emage_speaker_index
+from magjax.readers.textgrid import WordInterval, write_word_intervals
 
 CORPUS_VERSION = 2  # bump when the generator changes what it writes for a seed (figures name the version)
 SPEAKER_IDS = (1, 2, 3, 4, 5, 6, 7, 9, 10, 11)  # BEAT2 ids, so EMAGE's 25-speaker mapping applies

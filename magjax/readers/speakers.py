@@ -13,7 +13,7 @@ import dataclasses
 import json
 import os
 
-from magjax.errors import DataError
+from magjax.core.errors import DataError
 
 #: BEAT2 English speakers (id -> name as in the file ids, e.g. ``2_scott_0_1_1``).
 BEAT2_SPEAKER_NAMES: dict[int, str] = {
@@ -73,7 +73,7 @@ class SpeakerSet:
                 raw = json.load(fh)
             return cls.from_json(raw)
         except (OSError, ValueError, KeyError, TypeError) as exc:
-            raise DataError(f"{path}: malformed speakers.json ({exc}); see magjax/data/speakers.py for the format") from None
+            raise DataError(f"{path}: malformed speakers.json ({exc}); see magjax/readers/speakers.py for the format") from None
 
     @classmethod
     def from_json(cls, raw: dict) -> "SpeakerSet":

@@ -18,13 +18,13 @@ from scipy.spatial.transform import Rotation
 
 from magjax.body import resolve_body_model
 from magjax.body.skeleton import JOINT_NAMES, PARENTS
-from magjax.data.beat2 import load_motion
+from magjax.readers.beat2 import load_motion
 
 CHANNELS = ("Zrotation", "Xrotation", "Yrotation")
 
 
 def motion_to_bvh(motion, body, *, scale: float = 1.0, flat_hand_mean: bool = False) -> str:
-    """The BVH text of ``motion`` (a ``magjax.data.beat2.Motion``)."""
+    """The BVH text of ``motion`` (a ``magjax.readers.beat2.Motion``)."""
 
     rest = np.asarray(body.shaped_joints(motion.betas), np.float64)
     poses = np.asarray(motion.poses, np.float64).reshape(-1, 55, 3).copy()

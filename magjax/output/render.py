@@ -25,10 +25,10 @@ from PIL import Image, ImageDraw
 from magjax.body import resolve_body_model
 from magjax.body.frames import joint_positions
 from magjax.body.skeleton import PARENTS
-from magjax.conventions import FPS, SAMPLE_RATE
-from magjax.data.audio import load_audio
-from magjax.data.beat2 import load_motion
-from magjax.errors import DataError
+from magjax.core.conventions import FPS, SAMPLE_RATE
+from magjax.core.errors import DataError
+from magjax.readers.audio import load_audio
+from magjax.readers.beat2 import load_motion
 
 _BODY = set(range(22))
 COLOURS = {"generated": (40, 110, 200), "ground truth": (60, 160, 80)}

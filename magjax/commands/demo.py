@@ -23,18 +23,18 @@ import numpy as np
 
 from magjax.body import default_body_model, foot_contact, merge_parts, split_parts
 from magjax.body.frames import joint_positions
-from magjax.conventions import FPS
-from magjax.data.beat2 import Beat2Corpus, save_motion
+from magjax.body.geometry import axis_angle_to_matrix, axis_angle_to_rot6d, geodesic_distance, rot6d_to_matrix
+from magjax.core.conventions import FPS
 from magjax.data.cache import FeatureCache
-from magjax.data.configs import Beat2DataConfig, PrepareConfig, SyntheticConfig
 from magjax.data.loader import train_batches
 from magjax.data.prepare import prepare
-from magjax.data.synthetic import make_synthetic_corpus
 from magjax.eval.evaluate import evaluate, format_table, write_report
 from magjax.generation.generator import Generator
 from magjax.generation.sampling import SamplerConfig
-from magjax.geometry import axis_angle_to_matrix, axis_angle_to_rot6d, geodesic_distance, rot6d_to_matrix
-from magjax.render import render, still
+from magjax.output.render import render, still
+from magjax.readers.beat2 import Beat2Corpus, save_motion
+from magjax.readers.configs import Beat2DataConfig, PrepareConfig, SyntheticConfig
+from magjax.readers.synthetic import make_synthetic_corpus
 from magjax.train.runs import train_stage
 from magjax.train.vae_task import reconstruction_report
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import dataclasses
 
-from magjax.conventions import FPS, SAMPLE_RATE
-from magjax.errors import DataError, MagjaxError
+from magjax.core.conventions import FPS, SAMPLE_RATE
+from magjax.core.errors import DataError, MagjaxError
 
 SPEAKER_NAMES = ("alpha", "bravo", "charlie", "delta", "echo", "foxtrot", "golf", "hotel", "india", "juliett")  # the synthetic corpus's speakers
 

@@ -8,7 +8,7 @@ from typing import Sequence
 
 from praatio import textgrid as tg
 
-from magjax.errors import DataError
+from magjax.core.errors import DataError
 
 
 @dataclasses.dataclass(frozen=True)

@@ -9,8 +9,8 @@ import numpy as np
 import soundfile
 import soxr
 
-from magjax.conventions import SAMPLE_RATE
-from magjax.errors import DataError
+from magjax.core.conventions import SAMPLE_RATE
+from magjax.core.errors import DataError
 
 log = logging.getLogger(__name__)
 

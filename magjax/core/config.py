@@ -28,7 +28,7 @@ from typing import Any, Sequence
 
 import ml_collections
 
-from magjax.errors import ConfigError
+from magjax.core.errors import ConfigError
 
 #: The command each shipped config file is for, and the sections that command reads.
 COMMAND_CONFIGS = {

@@ -1,0 +1,52 @@
+"""``magjax render`` and ``magjax export``: a motion npz as video, still or BVH."""
+
+from __future__ import annotations
+
+from magjax.core.conventions import FPS
+
+
+def cmd_render(args, overrides) -> int:
+    from magjax.output.render import render, still
+
+    if args.still is not None:
+        path = still(args.motion, args.out, t=args.still, compare=args.compare, smplx_model=args.smplx_model, size=args.size)
+        print(f"{path}: the frame at {args.still:.2f} s")
+        return 0
+    out = render(args.motion, args.out, audio=args.audio, compare=args.compare, smplx_model=args.smplx_model, size=args.size,
+                 max_seconds=args.seconds)
+    print(f"{out['path']}: {out['frames']} frames ({out['seconds']:.1f} s){', with audio' if out['audio'] else ''}")
+    return 0
+
+
+def cmd_export(args, overrides) -> int:
+    from magjax.output.export import export_bvh
+
+    out = export_bvh(args.motion, args.out, smplx_model=args.smplx_model, scale=args.scale)
+    print(f"{out['path']}: BVH, {out['joints']} joints, {out['frames']} frames at {FPS} fps")
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser("render", help="a skeleton video (front and side views) of a motion npz, with its audio",
+                       description="Draw the motion's forward-kinematics skeleton (built-in, or --smplx-model) from the front and "
+                       "the side and encode an H.264 mp4 with the audio muxed in (ffmpeg from the imageio-ffmpeg wheel); "
+                       "an output ending in .gif (or no ffmpeg) writes an animated GIF without sound.")
+    p.add_argument("motion", help="BEAT2-format npz (e.g. from magjax generate)")
+    p.add_argument("--audio", help="wav to mux in (cut to the motion's length)")
+    p.add_argument("--compare", help="a second npz (e.g. ground truth) drawn side by side")
+    p.add_argument("--smplx-model", help="SMPL-X model .npz for the joints (default built-in skeleton)")
+    p.add_argument("--size", type=int, default=360, help="pixels per panel (default 360)")
+    p.add_argument("--seconds", type=float, help="render only the first N seconds")
+    p.add_argument("--still", type=float, metavar="T", help="write only the frame at T seconds as a PNG (--out x.png)")
+    p.add_argument("--out", required=True, help="output .mp4 (or .gif)")
+    p.set_defaults(func=cmd_render)
+
+    p = sub.add_parser("export", help="export a motion npz for other tools (BVH for Blender)",
+                       description="Write the 55-joint SMPL-X skeleton and the motion as BVH (ZXY Euler degrees, Y up, metres x "
+                       "--scale). The npz itself already loads in the SMPL-X Blender add-on and PantoMatrix's tools.")
+    p.add_argument("motion", help="BEAT2-format npz")
+    p.add_argument("--format", choices=("bvh",), default="bvh", help="output format")
+    p.add_argument("--smplx-model", help="SMPL-X model .npz for the rest offsets (default built-in skeleton)")
+    p.add_argument("--scale", type=float, default=1.0, help="length unit: 1 = metres, 100 = centimetres")
+    p.add_argument("--out", required=True, help="output .bvh")
+    p.set_defaults(func=cmd_export)
