@@ -15,3 +15,56 @@ def test_library_example_runs(monkeypatch, tmp_path):
     code = re.search(r"```python\n(.*?)```", section, re.S).group(1)
     monkeypatch.chdir(tmp_path)  # the shipped configs resolve from anywhere
     exec(compile(code, "README.md", "exec"), {"__name__": "readme_example"})
+
+
+def test_the_layout_lists_every_module_of_the_tree():
+    """Each room line of the README's Layout (``magjax/room/  [a, b, ...]  what it holds``) names exactly the
+    modules in that folder, and every folder of magjax/ has a line."""
+    text = (ROOT / "README.md").read_text()
+    block = re.search(r"## Layout\n.*?```\n(.*?)```", text, re.S).group(1)
+    listed = {m.group(1): {n.strip() for n in m.group(2).split(",")}
+              for m in re.finditer(r"^magjax/(\w+)/\s+\[([^\]]*)\]", block, re.M)}
+    rooms = {p.name: {f.stem for f in p.glob("*.py") if f.stem != "__init__"}
+             for p in (ROOT / "magjax").iterdir() if p.is_dir() and (p / "__init__.py").exists()}
+    assert listed == rooms, {r: (sorted(listed.get(r, ())), sorted(rooms.get(r, ()))) for r in listed.keys() | rooms.keys()
+                             if listed.get(r) != rooms.get(r)}
+    top = {f.name for f in (ROOT / "magjax").glob("*.py")} - {"__init__.py", "__main__.py"}
+    assert all(f"magjax/{f}" in block for f in top), top
+
+
+def _command_lines(text: str):
+    """The ``magjax ...`` command lines of the bash blocks of ``text``: comments and pipes cut off, a synopsis's
+    optional ``[--flag X | --other Y]`` taken as its first choice, ``$VARIABLES`` as 0."""
+    for block in re.findall(r"```bash\n(.*?)```", text, re.S):
+        for line in block.replace("\\\n", " ").splitlines():
+            line = re.sub(r"\[([^\]|]*)(\|[^\]]*)?\]", r"\1", line.split(" #")[0])
+            line = re.sub(r"\$\w+", "0", line)
+            for part in line.split("|"):
+                part = part.split(" #")[0].strip()
+                if part.startswith("magjax "):
+                    yield part
+
+
+@pytest.mark.parametrize("page", ["README.md", *sorted(p.relative_to(ROOT).as_posix() for p in (ROOT / "docs").glob("*.md"))])
+def test_every_command_line_of_the_docs_parses(page):
+    """Every ``magjax`` command a user would copy from the README and docs/ names a real command with real
+    flags (argparse accepts it); what the commands then do is the rest of the suite's business."""
+    import shlex
+
+    from magjax.cli import _split_overrides, build_parser
+
+    from magjax.core.config import load_config
+
+    parser = build_parser()
+    lines = list(_command_lines((ROOT / page).read_text()))
+    for line in lines:
+        argv, _ = _split_overrides(shlex.split(line)[1:])
+        try:
+            args = parser.parse_args(argv)
+        except SystemExit as exc:
+            raise AssertionError(f"{page}: `{line}` does not parse") from exc
+        if "--config" in argv and args.config.startswith("configs/"):  # the named config file and variants exist
+            command = args.command + ("" if args.command not in ("train", "make-data") else " " + (getattr(args, "stage", None) or args.kind))
+            load_config(args.config, command=command)
+    if page == "README.md":
+        assert len(lines) >= 12
