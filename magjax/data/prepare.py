@@ -156,15 +156,28 @@ def configure(cfg, root: str, *, features=(), hubert_model: str | None = None, h
 
 
 def prepare(data: Beat2DataConfig, cfg: PrepareConfig, out: str, *, progress: bool = True) -> dict:
-    """Write or extend the feature cache ``out``; returns its manifest."""
-
+    """Write or extend the feature cache ``out``; returns its manifest. Four phases: the selection (which
+    sequences, checked against what ``out`` already holds), the features' provenance and the vocabulary, each
+    sequence's features into ``out/staging`` (resumable: finished sequences are skipped), and the splits'
+    memory-mapped arrays with the manifest."""
     corpus = Beat2Corpus.from_config(data)
+    split_ids, selection = _select(corpus, data, cfg)
+    staging = os.path.join(out, "staging")
+    os.makedirs(staging, exist_ok=True)
+    _check_same(os.path.join(staging, "_selection.json"), selection, "data selection (root, speakers, splits or windows)")
+    save_json(os.path.join(staging, "_selection.json"), selection)
+    ex = _Extractors(cfg, data)
+    provenance = _provenance(staging, cfg, ex, out)
+    vocab = _vocabulary(corpus, split_ids, cfg, provenance, out)
+    _stage_sequences(corpus, data, cfg, split_ids, staging, ex, vocab, progress)
+    return _write_manifest(out, staging, data, cfg, corpus, split_ids, selection, provenance, vocab)
+
+
+def _select(corpus, data: Beat2DataConfig, cfg: PrepareConfig) -> tuple[dict, dict]:
+    """(sequence ids per split, the selection record the cache keeps)."""
     speakers = data.speakers or None
-    split_ids = {
-        "train": corpus.ids(data.train_splits(), speakers),
-        "val": corpus.ids("val", speakers),
-        "test": corpus.ids("test", speakers),
-    }
+    split_ids = {"train": corpus.ids(data.train_splits(), speakers), "val": corpus.ids("val", speakers),
+                 "test": corpus.ids("test", speakers)}
     split_ids = {k: v for k, v in split_ids.items() if v}
     if "train" not in split_ids:
         raise DataError(f"{data.root}: no training sequences for speakers {list(data.speakers) or 'all'}")
@@ -173,16 +186,15 @@ def prepare(data: Beat2DataConfig, cfg: PrepareConfig, out: str, *, progress: bo
         "fps": data.fps, "sample_rate": data.sample_rate, "window": cfg.window, "stride": cfg.stride,
         "splits": split_ids,
     }
-    staging = os.path.join(out, "staging")
-    os.makedirs(staging, exist_ok=True)
-    _check_same(os.path.join(staging, "_selection.json"), selection, "data selection (root, speakers, splits or windows)")
-    save_json(os.path.join(staging, "_selection.json"), selection)
+    return split_ids, selection
 
-    ex = _Extractors(cfg, data)
-    prov_path = os.path.join(staging, "_features.json")
+
+def _provenance(staging: str, cfg: PrepareConfig, ex: _Extractors, out: str) -> dict:
+    """The extractor settings of every feature group, old and new; a group extracted with other settings is refused."""
+    path = os.path.join(staging, "_features.json")
     provenance = {}
-    if os.path.exists(prov_path):
-        with open(prov_path) as fh:
+    if os.path.exists(path):
+        with open(path) as fh:
             provenance = json.load(fh)
     for group in cfg.features:
         new = ex.provenance(group)
@@ -191,18 +203,25 @@ def prepare(data: Beat2DataConfig, cfg: PrepareConfig, out: str, *, progress: bo
                 f"{out}: feature {group!r} was extracted with other settings ({provenance[group]}); use a new --out directory"
             )
         provenance[group] = new
-    save_json(prov_path, provenance)
+    save_json(path, provenance)
+    return provenance
 
-    vocab = None
-    if "word_ids" in cfg.features or cfg.word_vectors or "word_ids" in provenance:
-        vocab = Vocabulary.build(
-            seq.words or () for seq in (corpus.load(c, audio=False) for c in split_ids["train"])
-        )
-        vpath = os.path.join(out, "vocab.json")
-        if os.path.exists(vpath) and Vocabulary.load(vpath) != vocab:
-            raise DataError(f"{vpath} differs from the vocabulary of this training split; use a new --out directory")
-        vocab.save(vpath)
 
+def _vocabulary(corpus, split_ids: dict, cfg: PrepareConfig, provenance: dict, out: str):
+    """The training split's vocabulary (written to ``out/vocab.json``), when words are a feature."""
+    if not ("word_ids" in cfg.features or cfg.word_vectors or "word_ids" in provenance):
+        return None
+    vocab = Vocabulary.build(seq.words or () for seq in (corpus.load(c, audio=False) for c in split_ids["train"]))
+    vpath = os.path.join(out, "vocab.json")
+    if os.path.exists(vpath) and Vocabulary.load(vpath) != vocab:
+        raise DataError(f"{vpath} differs from the vocabulary of this training split; use a new --out directory")
+    vocab.save(vpath)
+    return vocab
+
+
+def _stage_sequences(corpus, data: Beat2DataConfig, cfg: PrepareConfig, split_ids: dict, staging: str, ex: _Extractors,
+                     vocab, progress: bool) -> None:
+    """Each sequence's missing feature groups and its windows into ``staging/<id>/``."""
     speaker_set = corpus.speaker_set
     clips = [(split, c) for split in SPLIT_ORDER for c in split_ids.get(split, [])]
     groups = list(cfg.features)
@@ -225,6 +244,23 @@ def prepare(data: Beat2DataConfig, cfg: PrepareConfig, out: str, *, progress: bo
         for field, value in _compute(seq, n, todo, ex, vocab, windows).items():
             save_npy(os.path.join(folder, f"{field}.npy"), value)
 
+
+def _join_field(target: str, parts: list) -> None:
+    """The staged arrays of one field, concatenated into the memory-mapped ``target`` (temp name, then renamed)."""
+    tmp = target + ".tmp"
+    arr = np.lib.format.open_memmap(tmp, mode="w+", dtype=parts[0].dtype, shape=(sum(len(p) for p in parts),) + parts[0].shape[1:])
+    row = 0
+    for p in parts:
+        arr[row: row + len(p)] = p
+        row += len(p)
+    arr.flush()
+    del arr
+    os.replace(tmp, target)
+
+
+def _write_manifest(out: str, staging: str, data: Beat2DataConfig, cfg: PrepareConfig, corpus, split_ids: dict, selection: dict,
+                    provenance: dict, vocab) -> dict:
+    """Every split's fields, windows and sequences from the staged sequences, then the manifest (and word vectors)."""
     fields = [f for g in provenance for f in FEATURE_FIELDS[g]]
     manifest_path = os.path.join(out, MANIFEST)
     manifest = {}
@@ -248,16 +284,7 @@ def prepare(data: Beat2DataConfig, cfg: PrepareConfig, out: str, *, progress: bo
             if field in features and os.path.exists(target):
                 continue
             parts = [np.load(os.path.join(staging, c, f"{field}.npy"), mmap_mode="r") for c in ids]
-            total = sum(len(p) for p in parts)
-            tmp = target + ".tmp"
-            arr = np.lib.format.open_memmap(tmp, mode="w+", dtype=parts[0].dtype, shape=(total,) + parts[0].shape[1:])
-            row = 0
-            for p in parts:
-                arr[row : row + len(p)] = p
-                row += len(p)
-            arr.flush()
-            del arr
-            os.replace(tmp, target)
+            _join_field(target, parts)
             group = next(g for g, fs in FEATURE_FIELDS.items() if field in fs)
             features[field] = {"kind": "window" if field in WINDOW_FIELDS else "frame", "shape": list(parts[0].shape[1:]),
                                "dtype": str(parts[0].dtype), "rate": "per window" if field in WINDOW_FIELDS else data.fps,
@@ -270,7 +297,7 @@ def prepare(data: Beat2DataConfig, cfg: PrepareConfig, out: str, *, progress: bo
     manifest = {
         "format": FORMAT, "version": VERSION, "selection": selection, "fps": data.fps, "window": cfg.window,
         "stride": cfg.stride, "splits": splits_info, "features": features,
-        "speakers": speaker_set.to_json(),
+        "speakers": corpus.speaker_set.to_json(),
     }
     if vocab is not None:
         manifest["vocab"] = {"file": "vocab.json", "size": len(vocab)}

@@ -120,20 +120,40 @@ def jit_step(task: Task, tx, ema_decay: float, tcfg: TrainConfig, mesh, state_sh
                    donate_argnums=(0,))
 
 
-def train(task: Task, optim: OptimConfig, tcfg: TrainConfig, cache: FeatureCache | str, workdir: str, *,
-          config_json: dict | None = None, resume: str | None = None, init_from: str | None = None,
-          num_devices: int | None = None, progress: bool = True, tensorboard: bool = False,
-          profile: tuple[int, int] | None = None) -> dict:
-    """Run (or continue) a training run in ``workdir``; returns a summary.
+@dataclasses.dataclass
+class TrainingRun:
+    """What a training run holds between steps: the task, mesh and shardings, the state and where it came
+    from, the compiled step, the data feed and the data position after the last batch taken, the writers."""
 
-    ``profile=(a, b)``: a ``jax.profiler`` trace of steps ``a + 1 .. b`` written to ``workdir/profile``
-    (TensorBoard's profile plugin or Perfetto read it). Every logged row of ``metrics.jsonl`` has the
-    step time, windows/s, the step's FLOPs (XLA's cost analysis of the compiled step, over all devices)
-    and the achieved TFLOP/s; on an accelerator of known peak (``magjax.train.accelerators``) also
-    ``mfu``, the fraction of the devices' peak.
-    """
+    task: Task
+    tcfg: TrainConfig
+    cache: FeatureCache
+    workdir: str
+    mesh: Any
+    state: Any
+    source: str
+    step_fn: Any
+    eval_fn: Any
+    frozen: Any
+    base_key: Any
+    feed: DevicePrefetch
+    data_state: Any
+    ckpt: Checkpoints
+    writer: MetricsWriter
+    meta: dict
+    perf: StepPerformance | None = None
+    step: int = 0
+    metrics: dict = dataclasses.field(default_factory=dict)  # the last logged metrics (floats)
+    stopped_by: str | None = None
 
-    cache = FeatureCache(cache) if isinstance(cache, str) else cache
+    def save(self, step: int) -> None:
+        self.ckpt.save(step, self.state, dict(self.meta, step=step, data_state=self.data_state))
+
+
+def set_up(task: Task, optim: OptimConfig, tcfg: TrainConfig, cache: FeatureCache, workdir: str, *, config_json: dict | None,
+           resume: str | None, init_from: str | None, num_devices: int | None, tensorboard: bool) -> TrainingRun:
+    """The mesh, the data, the state (the workdir's latest checkpoint, else ``resume``, else ``init_from``'s
+    params, else a fresh init), the jitted step and eval functions, the feed and the writers."""
     if tcfg.compute_dtype != "float32":
         task = task.with_compute_dtype(jnp.dtype(tcfg.compute_dtype))
     os.makedirs(workdir, exist_ok=True)
@@ -147,18 +167,13 @@ def train(task: Task, optim: OptimConfig, tcfg: TrainConfig, cache: FeatureCache
     batches = lambda: train_batches(cache, "train", task.fields, tcfg.batch_size, seed=tcfg.seed)
     it = batches()
     sample = next(batches())  # a probe iterator: shapes for init, the real one stays at its start
-    base_key = jax.random.key(tcfg.seed)
-    init_key = jax.random.fold_in(base_key, 2**31 - 1)
+    init_key = jax.random.fold_in(jax.random.key(tcfg.seed), 2**31 - 1)
     create = lambda k, b: TrainState.create(task.init_params(k, b), tx)
     shapes = jax.eval_shape(create, init_key, sample)
     state_sh = state_shardings(mesh, shapes, tcfg.state_sharding)  # replicated, or split over data (FSDP)
-    # init and the optimiser state in one program; a run restored from a checkpoint compiles neither
-    init_state = jax.jit(create, out_shardings=state_sh)
-    # what a checkpoint restores into, from shapes alone (the trace is the one init_state then runs)
+    # what a checkpoint restores into, from shapes alone (the trace is the one a fresh init then runs)
     target = jax.tree.map(lambda s, sh: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=sh), shapes, state_sh)
-
     ckpt = Checkpoints(os.path.join(workdir, "checkpoints"), keep=tcfg.keep)
-    source = "scratch"
 
     def restore_from(ck: Checkpoints):
         meta = ck.read_meta()
@@ -171,91 +186,176 @@ def train(task: Task, optim: OptimConfig, tcfg: TrainConfig, cache: FeatureCache
         it.set_state(meta["data_state"])
         source = f"workdir step {int(state.step)}"
     elif resume:
-        other = find_checkpoints(resume)
-        state, meta = restore_from(other)
+        state, meta = restore_from(find_checkpoints(resume))
         it.set_state(meta["data_state"])
         source = f"resume {resume} step {int(state.step)}"
     elif init_from:
-        other = find_checkpoints(init_from)
-        loaded, _ = restore_from(other)
+        loaded, _ = restore_from(find_checkpoints(init_from))
         state = jax.jit(lambda p: TrainState.create(p, tx), out_shardings=state_sh)(loaded.params)
         source = f"init-from {init_from}"
-    else:
-        state = init_state(init_key, sample)
+    else:  # init and the optimiser state in one program; a restored run compiles neither
+        state = jax.jit(create, out_shardings=state_sh)(init_key, sample)
+        source = "scratch"
     log.info("starting from %s", source)
-
-    step_fn = jit_step(task, tx, optim.ema_decay, tcfg, mesh, state_sh)
-    eval_fn = jax.jit(task.loss, in_shardings=(state_sh.ema_params, repl, data, repl), out_shardings=(repl, repl))
     # replicated on the mesh; via jit so that it also works when the mesh spans several processes
     frozen = None if task.frozen is None else jax.jit(lambda f: f, out_shardings=repl)(task.frozen)
     base_key = jax.jit(lambda: jax.random.key(tcfg.seed), out_shardings=repl)()  # global (multi-process) array
-    writer = MetricsWriter(os.path.join(workdir, "metrics.jsonl"), os.path.join(workdir, "tensorboard") if tensorboard else None)
-    meta_base = {"task": task.name, "config": config_json or {}, "cache": os.path.abspath(cache.path)}
-
     # batches read and transferred ahead of the step (two deep); each carries the data position after it
     feed = DevicePrefetch(it, lambda local: global_batch(local, mesh), tcfg.prefetch)
-    data_state = it.get_state()
+    return TrainingRun(task, tcfg, cache, workdir, mesh, state, source,
+               step_fn=jit_step(task, tx, optim.ema_decay, tcfg, mesh, state_sh),
+               eval_fn=jax.jit(task.loss, in_shardings=(state_sh.ema_params, repl, data, repl), out_shardings=(repl, repl)),
+               frozen=frozen, base_key=base_key, feed=feed, data_state=it.get_state(), ckpt=ckpt,
+               writer=MetricsWriter(os.path.join(workdir, "metrics.jsonl"), os.path.join(workdir, "tensorboard") if tensorboard else None),
+               meta={"task": task.name, "config": config_json or {}, "cache": os.path.abspath(cache.path)}, step=int(state.step))
 
-    def save(step):
-        ckpt.save(step, state, dict(meta_base, step=step, data_state=data_state))
 
-    step = int(state.step)
+def compile_step(run: TrainingRun) -> Any:
+    """Compile the step ahead, on the run's first batch (XLA's cost analysis gives its FLOPs); returns that
+    batch, or None when the run has no step left."""
+    if run.step >= run.tcfg.steps:
+        return None
+    batch, run.data_state = next(run.feed)
+    run.step_fn = run.step_fn.lower(run.state, run.frozen, batch, run.base_key).compile()
+    run.perf = step_performance(run.step_fn, run.mesh, run.tcfg.compute_dtype)
+    return batch
+
+
+# ------------------------------------------------------------------------------------------------ periodic actions
+# Each runs after a step (``after_step(run)``) and, whatever ends the loop, ``close(run)`` (CLU's periodic actions).
+
+class Profile:
+    """A ``jax.profiler`` trace of steps ``a + 1 .. b`` in ``WORKDIR/profile``."""
+
+    def __init__(self, window: tuple[int, int]):
+        self.a, self.b = window
+        self.tracing = False
+
+    def before_step(self, run: TrainingRun) -> None:
+        if run.step == self.a and not self.tracing:
+            jax.profiler.start_trace(os.path.join(run.workdir, "profile"))
+            self.tracing = True
+
+    def after_step(self, run: TrainingRun, metrics) -> None:
+        if self.tracing and run.step >= self.b:
+            jax.block_until_ready(metrics)
+            self.close(run)
+            log.info("profile of steps %d-%d written to %s", self.a + 1, run.step, os.path.join(run.workdir, "profile"))
+
+    def close(self, run: TrainingRun) -> None:
+        if self.tracing:
+            jax.profiler.stop_trace()
+            self.tracing = False
+
+
+class LogMetrics:
+    """Every ``every`` steps and at the last: the metrics (a non-finite loss stops the run, naming the last good
+    checkpoint), the step time, windows/s and FLOP rates to metrics.jsonl, the progress bar."""
+
+    def __init__(self, run: TrainingRun, every: int, progress: bool):
+        self.every = every
+        self.bar = tqdm(total=run.tcfg.steps, initial=run.step, disable=not progress or jax.process_index() != 0, unit="step")
+        self.last_t, self.last_step = time.perf_counter(), run.step
+
+    def after_step(self, run: TrainingRun, metrics) -> None:
+        if run.step % self.every == 0 or run.step == run.tcfg.steps:
+            run.metrics = to_floats(metrics)
+            if not np.isfinite(run.metrics["loss"]):
+                good = run.ckpt.latest_step()
+                raise TrainingError(f"non-finite loss ({run.metrics['loss']}) at step {run.step}; last good checkpoint: "
+                                    f"{os.path.join(run.ckpt.directory, str(good)) if good is not None else 'none'}")
+            now = time.perf_counter()
+            step_s = max(now - self.last_t, 1e-9) / (run.step - self.last_step)
+            rate = run.tcfg.batch_size / step_s
+            self.last_t, self.last_step = now, run.step
+            run.writer.write(run.step, run.metrics, windows_per_s=round(rate, 2), **run.perf.row(step_s))
+            self.bar.set_postfix(loss=f"{run.metrics['loss']:.4f}", win_s=f"{rate:.0f}")
+        self.bar.update(1)
+
+    def close(self, run: TrainingRun) -> None:
+        self.bar.close()
+
+
+class Evaluate:
+    """Every ``every`` steps: the validation loss of the EMA params (``evaluate``) to metrics.jsonl."""
+
+    def __init__(self, every: int):
+        self.every = every
+
+    def after_step(self, run: TrainingRun, metrics) -> None:
+        if self.every and run.step % self.every == 0 and "val" in run.cache.splits:
+            run.writer.write(run.step, evaluate(run.eval_fn, run.state.ema_params, run.frozen, run.cache, run.task, run.tcfg,
+                                                run.mesh, run.base_key))
+
+
+class SaveCheckpoint:
+    """Every ``every`` steps and at the last: a checkpoint of the state and the data position."""
+
+    def __init__(self, every: int):
+        self.every = every
+
+    def after_step(self, run: TrainingRun, metrics) -> None:
+        if run.step % self.every == 0 or run.step == run.tcfg.steps:
+            run.save(run.step)
+
+
+class StopOnSignal:
+    """SIGINT / SIGTERM: save the step (unless just saved) and stop after it; the handlers are restored at close."""
+
+    def __init__(self):
+        self.flag, self.previous = _stop_signals()
+
+    def after_step(self, run: TrainingRun, metrics) -> None:
+        if self.flag["stop"]:
+            if run.ckpt.latest_step() != run.step:
+                run.save(run.step)
+            log.warning("%s: saved step %d and stopped", self.flag["stop"], run.step)
+            run.stopped_by = self.flag["stop"]
+
+    def close(self, run: TrainingRun) -> None:
+        for s, h in self.previous.items():
+            signal.signal(s, h)
+
+
+def train(task: Task, optim: OptimConfig, tcfg: TrainConfig, cache: FeatureCache | str, workdir: str, *,
+          config_json: dict | None = None, resume: str | None = None, init_from: str | None = None,
+          num_devices: int | None = None, progress: bool = True, tensorboard: bool = False,
+          profile: tuple[int, int] | None = None) -> dict:
+    """TrainingRun (or continue) a training run in ``workdir``; returns a summary: ``set_up``, ``compile_step``, then
+    the steps, each followed by the periodic actions (profile, log, eval, checkpoint, signals).
+
+    ``profile=(a, b)``: a ``jax.profiler`` trace of steps ``a + 1 .. b`` written to ``workdir/profile``
+    (TensorBoard's profile plugin or Perfetto read it). Every logged row of ``metrics.jsonl`` has the
+    step time, windows/s, the step's FLOPs (XLA's cost analysis of the compiled step, over all devices)
+    and the achieved TFLOP/s; on an accelerator of known peak (``magjax.train.accelerators``) also
+    ``mfu``, the fraction of the devices' peak.
+    """
+    cache = FeatureCache(cache) if isinstance(cache, str) else cache
+    run = set_up(task, optim, tcfg, cache, workdir, config_json=config_json, resume=resume, init_from=init_from,
+                 num_devices=num_devices, tensorboard=tensorboard)
     if profile is not None and not 0 <= profile[0] < profile[1]:
         raise MagjaxError(f"--profile {profile[0]}:{profile[1]}: give STEP_A:STEP_B with 0 <= STEP_A < STEP_B")
-    batch, perf = None, None
-    if step < tcfg.steps:
-        batch, data_state = next(feed)
-        step_fn = step_fn.lower(state, frozen, batch, base_key).compile()  # once, ahead: its cost analysis
-        perf = step_performance(step_fn, mesh, tcfg.compute_dtype)
-    tracing = False
-    flag, previous = _stop_signals()
-    bar = tqdm(total=tcfg.steps, initial=step, disable=not progress or jax.process_index() != 0, unit="step")
-    last_t, last_step, last = time.perf_counter(), step, {}
+    batch = compile_step(run)
+    tracer = Profile(profile) if profile is not None else None
+    actions = [a for a in (tracer, LogMetrics(run, tcfg.log_every, progress), Evaluate(tcfg.eval_every),
+                           SaveCheckpoint(tcfg.ckpt_every), StopOnSignal()) if a is not None]
     try:
-        while step < tcfg.steps:
+        while run.step < tcfg.steps and run.stopped_by is None:
             if batch is None:
-                batch, data_state = next(feed)
-            if profile is not None and step == profile[0] and not tracing:
-                jax.profiler.start_trace(os.path.join(workdir, "profile"))
-                tracing = True
-            state, metrics = step_fn(state, frozen, batch, base_key)
+                batch, run.data_state = next(run.feed)
+            if tracer is not None:
+                tracer.before_step(run)
+            run.state, metrics = run.step_fn(run.state, run.frozen, batch, run.base_key)
             batch = None
-            step += 1
-            if tracing and step >= profile[1]:
-                jax.block_until_ready(metrics)
-                jax.profiler.stop_trace()
-                tracing = False
-                log.info("profile of steps %d-%d written to %s", profile[0] + 1, step, os.path.join(workdir, "profile"))
-            if step % tcfg.log_every == 0 or step == tcfg.steps:
-                last = to_floats(metrics)
-                if not np.isfinite(last["loss"]):
-                    good = ckpt.latest_step()
-                    raise TrainingError(f"non-finite loss ({last['loss']}) at step {step}; last good checkpoint: "
-                                        f"{os.path.join(ckpt.directory, str(good)) if good is not None else 'none'}")
-                now = time.perf_counter()
-                step_s = max(now - last_t, 1e-9) / (step - last_step)
-                rate = tcfg.batch_size / step_s
-                last_t, last_step = now, step
-                writer.write(step, last, windows_per_s=round(rate, 2), **perf.row(step_s))
-                bar.set_postfix(loss=f"{last['loss']:.4f}", win_s=f"{rate:.0f}")
-            if tcfg.eval_every and step % tcfg.eval_every == 0 and "val" in cache.splits:
-                writer.write(step, evaluate(eval_fn, state.ema_params, frozen, cache, task, tcfg, mesh, base_key))
-            if step % tcfg.ckpt_every == 0 or step == tcfg.steps:
-                save(step)
-            bar.update(1)
-            if flag["stop"]:
-                if ckpt.latest_step() != step:
-                    save(step)
-                log.warning("%s: saved step %d and stopped", flag["stop"], step)
-                break
+            run.step += 1
+            for action in actions:
+                action.after_step(run, metrics)
     finally:
-        if tracing:
-            jax.profiler.stop_trace()
-        bar.close()
-        for s, h in previous.items():
-            signal.signal(s, h)
-        ckpt.close()
-    return {"step": step, "source": source, "last_metrics": last, "stopped_by": flag["stop"], "state": state}
+        for action in actions:
+            if hasattr(action, "close"):
+                action.close(run)
+        run.ckpt.close()
+    return {"step": run.step, "source": run.source, "last_metrics": run.metrics, "stopped_by": run.stopped_by, "state": run.state}
 
 
 def evaluate(eval_fn, params, frozen, cache, task, tcfg, mesh, key) -> dict:
