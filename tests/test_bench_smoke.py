@@ -1,11 +1,12 @@
-"""CI runs each benchmark at tiny size so the scripts never rot (no timing is asserted)."""
+"""CI runs each benchmark at tiny size so the scripts never rot: no timing is asserted, but every row carries
+the columns BENCHMARKS.md quotes, with finite values and ratios in a sane range (``check_rows``). The scripts
+run in this process (``run_script``), one after another on one worker (conftest's ``smoke`` group)."""
 
 import json
 import pathlib
-import subprocess
-import sys
 
 import pytest
+from scripts_in_process import check_rows, run_script
 
 pytestmark = pytest.mark.slow  # each runs a script end to end at smoke size (compiles dominate)
 
@@ -15,9 +16,8 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 def test_reproduce_tables_quick(tmp_path):
     """Table 1 end to end at smoke size (--quick: the demo's tiny corpus and steps); the table has every row."""
     pytest.importorskip("transformers")  # the random CLAP behind the MTA-VAE row
-    script = [sys.executable, str(ROOT / "scripts" / "reproduce_tables.py"), "--out", str(tmp_path / "t"), "--quick", "--tables", "1",
-              "--devices", "1"]
-    res = subprocess.run(script, capture_output=True, text=True, cwd=ROOT)
+    script = ["--out", tmp_path / "t", "--quick", "--tables", "1", "--devices", "1"]
+    res = run_script("reproduce_tables", script)
     assert res.returncode == 0, res.stderr[-3000:]
     text = (tmp_path / "t" / "tables.md").read_text()
     assert "| MAG (VAE) |" in text and "| MAG (MTA-VAE) |" in text and "| ground truth |" in text
@@ -25,17 +25,20 @@ def test_reproduce_tables_quick(tmp_path):
     assert "Metric recipe: beat2. Stage-2 protocol: emage" in text
     data = json.loads((tmp_path / "t" / "tables.json").read_text())
     assert set(data) == {"mmag_mag_on_vae", "mmag_mag_on_mta_vae"}
+    for row in data.values():
+        assert row["fgd"] >= 0 and 0 < row["bc"] < 2 and row["diversity"] > 0, row
     # re-running skips every finished step
-    res = subprocess.run(script, capture_output=True, text=True, cwd=ROOT)
+    res = run_script("reproduce_tables", script)
     assert res.returncode == 0 and "$ magjax train" not in res.stdout
 
 
 def _bench(tmp_path, *args):
     out = tmp_path / "bench.json"
-    res = subprocess.run([sys.executable, str(ROOT / "scripts" / "bench.py"), *args, "--quick", "--json", str(out)],
-                         capture_output=True, text=True, cwd=ROOT)
+    res = run_script("bench", [*args, "--quick", "--json", out])
     assert res.returncode == 0, res.stderr[-3000:]
-    return json.loads(out.read_text())["rows"]
+    rows = json.loads(out.read_text())["rows"]
+    check_rows(rows)
+    return rows
 
 
 def test_bench_sections_quick(tmp_path):
@@ -82,9 +85,8 @@ def test_sampler_settings_and_stream_quick(stage2, tmp_path):
     assert main(["train", "evaluator", "--config", "configs/fgd_evaluator.py:tiny,steps=30", "--data", str(stage2 / "cache"),
                  "--workdir", str(tmp_path / "fgd"), *common]) == 0  # the evaluator test's program: one compile serves both
     out = tmp_path / "settings.json"
-    res = subprocess.run([sys.executable, str(ROOT / "scripts" / "bench_sampler_settings.py"), "--run", str(stage2 / "mmag"),
-                          "--cache", str(stage2 / "cache"), "--evaluator", str(tmp_path / "fgd"), "--quick", "--json", str(out)],
-                         capture_output=True, text=True, cwd=ROOT)
+    res = run_script("bench_sampler_settings", ["--run", stage2 / "mmag", "--cache", stage2 / "cache", "--evaluator", tmp_path / "fgd",
+                                                "--quick", "--json", out])
     assert res.returncode == 0, res.stderr[-3000:]
     data = json.loads(out.read_text())
     names = {"DDPM 50 steps, 16 rounds (MAR's)", "DDIM 10 steps, 8 rounds"}
@@ -96,15 +98,14 @@ def test_sampler_settings_and_stream_quick(stage2, tmp_path):
 
     # scripts/bench_stream.py --quick on the same run and evaluator: the latency row and the right-context table
     out = tmp_path / "stream.json"
-    res = subprocess.run([sys.executable, str(ROOT / "scripts" / "bench_stream.py"), "--run", str(stage2 / "mmag"),
-                          "--cache", str(stage2 / "cache"), "--evaluator", str(tmp_path / "fgd"), "--quick", "--json", str(out)],
-                         capture_output=True, text=True, cwd=ROOT)
+    res = run_script("bench_stream", ["--run", stage2 / "mmag", "--cache", stage2 / "cache", "--evaluator", tmp_path / "fgd",
+                                      "--quick", "--json", out])
     assert res.returncode == 0, res.stderr[-3000:]
     data = json.loads(out.read_text())
     (lat,) = data["latency"]
-    assert lat["frames"] == 120 and 0 < lat["p50_s"] <= lat["max_s"] and lat["window_compute_s"] > 0
+    assert lat["frames"] == 120 and 0 < lat["p50_s"] <= lat["max_s"] < 60 and lat["window_compute_s"] > 0
     (row,) = data["right_context"]
-    assert row["right_context"] == "0.25 s" and row["joint_error_mm"] > 0 and row["fgd"] > 0 and 0 < row["bc"]
+    assert row["right_context"] == "0.25 s" and 0 < row["joint_error_mm"] < 100 and row["fgd"] > 0 and 0 < row["bc"] < 2
 
 
 def test_bench_scaling_and_compile_cache_quick(stage2, tiny_corpus, tmp_path):
@@ -121,9 +122,8 @@ def test_bench_scaling_and_compile_cache_quick(stage2, tiny_corpus, tmp_path):
 def test_context_probe_quick(stage2, tiny_corpus, tmp_path):
     """scripts/context_probe.py end to end at smoke size: one row per audio half-width, finite scores."""
     out = tmp_path / "probe.json"
-    res = subprocess.run([sys.executable, str(ROOT / "scripts" / "context_probe.py"), "--run", str(stage2 / "mmag"), "--data",
-                          str(tiny_corpus), "--windows", "2", "6", "--epochs", "3", "--json", str(out)],
-                         capture_output=True, text=True, cwd=ROOT)
+    res = run_script("context_probe", ["--run", stage2 / "mmag", "--data", tiny_corpus, "--windows", "2", "6", "--epochs", "3",
+                                       "--json", out])
     assert res.returncode == 0, res.stderr[-3000:]
     rows = json.loads(out.read_text())["rows"]
     assert [r["window"] for r in rows] == [2, 6]
@@ -135,15 +135,14 @@ def test_context_probe_quick(stage2, tiny_corpus, tmp_path):
 def test_held_out_bc_quick(stage2, tiny_corpus, tmp_path):
     """scripts/held_out_bc.py end to end at smoke size: the larger corpus repeats the tiny one's clips, every
     sequence not trained on gets a finite gap; a corpus that is not synthetic is one line, exit 2."""
-    script = [sys.executable, str(ROOT / "scripts" / "held_out_bc.py"), "--run", str(stage2 / "mmag")]
+    script = ["--run", stage2 / "mmag"]
     out = tmp_path / "gaps.json"
-    res = subprocess.run([*script, "--data", str(tiny_corpus), "--minutes", "0.8", "--out", str(tmp_path / "more"), "--json", str(out)],
-                         capture_output=True, text=True, cwd=ROOT)
+    res = run_script("held_out_bc", [*script, "--data", tiny_corpus, "--minutes", "0.8", "--out", tmp_path / "more", "--json", out])
     assert res.returncode == 0, res.stderr[-3000:]
     gaps = json.loads(out.read_text())["gaps"]
     assert len(gaps) == 2 * 3 and all(-1 < g < 1 for g in gaps)  # 2 speakers x 4 clips, 1 each trained on
     assert "6 held-out sequences: BC gap" in res.stdout
-    res = subprocess.run([*script, "--data", str(tmp_path), "--out", str(tmp_path / "x")], capture_output=True, text=True, cwd=ROOT)
+    res = run_script("held_out_bc", [*script, "--data", tmp_path, "--out", tmp_path / "x"])
     assert res.returncode == 2 and "not a synthetic corpus" in res.stderr and res.stderr.count("\n") == 1
 
 
@@ -151,12 +150,11 @@ def test_device_check_tiny(tmp_path):
     """scripts/device_check.py at tiny size on the CPU (bf16 steps; parity has its own tests): the table
     has both train steps and both sampler rows."""
     out = tmp_path / "check.md"
-    res = subprocess.run([sys.executable, str(ROOT / "scripts" / "device_check.py"), "--tiny", "--dtypes", "bfloat16",
-                          "--skip-parity", "--out", str(out), "--json", str(tmp_path / "check.json")],
-                         capture_output=True, text=True, cwd=ROOT)
+    res = run_script("device_check", ["--tiny", "--dtypes", "bfloat16", "--skip-parity", "--out", out, "--json", tmp_path / "check.json"])
     assert res.returncode == 0, res.stderr[-3000:]
     text = out.read_text()
     assert "| MTA-VAE train step, bfloat16" in text and "| MMAG train step, bfloat16" in text
     assert "sampler, one window" in text and "sampler, 5 s of speech" in text
     rows = json.loads((tmp_path / "check.json").read_text())["rows"]
-    assert all(r["windows_per_s"] > 0 and r["tflops_per_s"] > 0 for r in rows if "windows_per_s" in r)
+    steps = [r for r in rows if "windows_per_s" in r]
+    assert len(steps) == 2 and all(r["windows_per_s"] > 0 and 0 < r["tflops_per_s"] < 1e4 for r in steps)

@@ -68,3 +68,21 @@ def test_every_command_line_of_the_docs_parses(page):
             load_config(args.config, command=command)
     if page == "README.md":
         assert len(lines) >= 12
+
+
+@pytest.mark.slow  # the batches and the FK compile (~20 s)
+def test_the_python_of_the_docs_runs(tiny_corpus, tiny_cache, tmp_path, monkeypatch):
+    """The docs' Python blocks, page by page in one namespace, run as written against the tiny corpus and cache
+    (laid where the blocks look: data/synthetic, cache/synthetic)."""
+    for name, target in (("data", tiny_corpus), ("cache", tiny_cache)):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "synthetic").symlink_to(target)
+    monkeypatch.chdir(tmp_path)
+    pages = sorted((ROOT / "docs").glob("*.md"))
+    ran = 0
+    for page in pages:
+        namespace = {"__name__": "docs_example"}
+        for block in re.findall(r"```python\n(.*?)```", page.read_text(), re.S):
+            exec(compile(block, str(page.relative_to(ROOT)), "exec"), namespace)
+            ran += 1
+    assert ran >= 3

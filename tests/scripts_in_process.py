@@ -1,0 +1,68 @@
+"""The scripts' smoke runs in the test process: ``run_script("bench", [...])`` calls ``scripts/bench.py``'s
+``main(argv)`` here, stdout and stderr captured, so every smoke run shares the suite's imports, its jitted
+library functions and its persistent compilation cache (same device topology: one cache key) instead of
+paying a fresh interpreter each."""
+
+import contextlib
+import dataclasses
+import importlib.util
+import io
+import math
+import pathlib
+import sys
+
+SCRIPTS = pathlib.Path(__file__).resolve().parents[1] / "scripts"
+_modules: dict = {}
+
+
+@dataclasses.dataclass
+class Result:
+    returncode: int
+    stdout: str
+    stderr: str
+
+
+def _module(name: str):
+    if name not in _modules:
+        if str(SCRIPTS) not in sys.path:
+            sys.path.insert(0, str(SCRIPTS))  # the scripts import their shared helpers (run_args, bench_models)
+        spec = importlib.util.spec_from_file_location(f"scripts_{name}", SCRIPTS / f"{name}.py")
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        _modules[name] = module
+    return _modules[name]
+
+
+def run_script(name: str, argv: list[str]) -> Result:
+    """``python scripts/NAME.py ARGV`` as a call: its exit status (``SystemExit`` taken as the interpreter
+    would: a message is printed to stderr, status 1) and what it printed."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = _module(name).main([str(a) for a in argv])
+        except SystemExit as exc:
+            code = exc.code
+            if not isinstance(code, int):
+                if code is not None:
+                    print(code, file=sys.stderr)
+                code = 0 if code is None else 1
+    return Result(int(code or 0), out.getvalue(), err.getvalue())
+
+
+RATIOS = {"jax_speedup": (0.01, 1e3), "of_ceiling": (0.0, 1.5), "share": (0.0, 1.0), "cost_vs_batch_1": (0.1, 100.0),
+          "vs_one_file": (0.1, 100.0), "rtf": (0.0, 1e4)}
+
+
+def check_rows(rows: list[dict]) -> None:
+    """What BENCHMARKS.md quotes is there and sane: every row names its benchmark, size, value and unit; every
+    number is finite; measured values are positive (differences non-negative); ratios lie in their range."""
+    for r in rows:
+        assert {"benchmark", "size", "value", "unit"} <= set(r), r
+        for k, v in r.items():
+            if isinstance(v, float):
+                assert math.isfinite(v), (r["benchmark"], k, v)
+        if isinstance(r["value"], (int, float)) and not isinstance(r["value"], bool):
+            assert r["value"] >= 0 if r["unit"] == "abs" else r["value"] > 0, (r["benchmark"], r["value"])
+        for k, (lo, hi) in RATIOS.items():
+            if k in r:
+                assert lo < r[k] <= hi, (r["benchmark"], k, r[k])
