@@ -49,17 +49,13 @@ def latency(gen, label: str, audio: np.ndarray, right_context: float) -> dict:
     t0 = time.perf_counter()
     frames, rep = run_stream(st, blocks, realtime=True)
     wall = time.perf_counter() - t0
-    # compute per window, measured alone on the stream's own features (warm)
+    # compute per window, measured alone on the stream's own features (warm): one WindowEngine.advance of a row
     window = {k: v[None, : st.L] for k, v in gen.features(audio[: 16000 * 4], st.L).items()}
-    low, hub, words = gen.task.audio_text(window)
-    import jax
-    import jax.numpy as jnp
-
-    args = (gen.params, low, hub, words, jnp.zeros(1, jnp.int32), jnp.asarray(st.seeds[None]), jnp.stack([jax.random.key(0)]))
-    st.sample(*args).block_until_ready()
+    row = gen.row(st.grid, speaker=0)
+    st.engine.advance([row], [window])
     t1 = time.perf_counter()
     for _ in range(3):
-        st.sample(*args).block_until_ready()
+        st.engine.advance([row], [window])
     per_window = (time.perf_counter() - t1) / 3
     row = {"model": label, "right_context_s": right_context, "audio_s": rep.audio_seconds, "frames": rep.frames,
            "p50_s": round(rep.latency_p50, 3), "p95_s": round(rep.latency_p95, 3), "max_s": round(rep.latency_max, 3),

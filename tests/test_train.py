@@ -70,7 +70,11 @@ def _free_port():
 
 @pytest.mark.slow
 def test_two_processes_train_like_one(cache, tmp_path):
-    """Two processes joined by jax.distributed (gloo), each feeding half of every global batch."""
+    """Two processes joined by jax.distributed (gloo), each feeding half of every global batch, train like one
+    process over two devices: the same per-device batch (so the same GEMM shapes on every machine), only the
+    process boundary between them. (Against one device the per-device GEMMs differ in their last bits, and
+    Adam grows that into 2e-4 of the gradient norm by step 3 on some CPUs: the device-count equivalence is
+    ``test_one_device_equals_eight``'s, at the first steps.)"""
     port = _free_port()
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([HERE, os.path.dirname(HERE), os.environ.get("PYTHONPATH", "")]))
     out = tmp_path / "dist.npz"
@@ -80,7 +84,7 @@ def test_two_processes_train_like_one(cache, tmp_path):
     logs = [p.communicate(timeout=300)[0].decode(errors="replace") for p in procs]
     assert all(p.returncode == 0 for p in procs), logs[0][-3000:] + logs[1][-3000:]
     task, optim, tcfg = small_task()
-    single = train(task, optim, tcfg, cache, str(tmp_path / "single"), num_devices=1, progress=False)["state"]
+    single = train(task, optim, tcfg, cache, str(tmp_path / "single"), num_devices=2, progress=False)["state"]
     with np.load(out) as dist:
         _assert_same_training(tmp_path / "dist", tmp_path / "single", dict(dist), _flat(single.params))
 
