@@ -12,8 +12,9 @@
 
 The suite runs on pytest-xdist workers, one per core up to four (``addopts`` in pyproject.toml; ``-n0``
 runs it in this process). They share the compilation cache. ``pytest_collection_modifyitems`` keeps what
-shares an expensive fixture on one worker (xdist groups: every user of ``stage2``; each module with a
-module-scoped fixture) and hands the slow tests out first, so the two cores finish together. Every test
+shares an expensive fixture on one worker (xdist groups: every user of ``stage2``, and with them the
+scripts' smoke runs, which run in-process one after another; each module with a module-scoped fixture)
+and hands the slow tests out first, so the two cores finish together. Every test
 that uses ``stage2`` (a trained tiny run, ~90 s to build) counts as slow.
 """
 
@@ -53,8 +54,8 @@ def pytest_collection_modifyitems(config, items):
         return
     for item in items:
         defs = item._fixtureinfo.name2fixturedefs
-        if "stage2" in item.fixturenames:
-            item.add_marker(pytest.mark.xdist_group("stage2"))
+        if "stage2" in item.fixturenames or item.module.__name__ == "test_bench_smoke":
+            item.add_marker(pytest.mark.xdist_group("stage2"))  # the scripts' smoke runs share one process with it
         elif any(d[-1].scope == "module" for name, d in defs.items() if name in item.fixturenames):
             item.add_marker(pytest.mark.xdist_group(item.module.__name__))
     items.sort(key=lambda item: item.get_closest_marker("slow") is None)  # stable: the slow ones first

@@ -25,8 +25,9 @@ def test_reproduce_tables_quick(tmp_path):
     assert "Metric recipe: beat2. Stage-2 protocol: emage" in text
     data = json.loads((tmp_path / "t" / "tables.json").read_text())
     assert set(data) == {"mmag_mag_on_vae", "mmag_mag_on_mta_vae"}
-    for row in data.values():
-        assert row["fgd"] >= 0 and 0 < row["bc"] < 2 and row["diversity"] > 0, row
+    for table in data.values():
+        for row in table["rows"]:
+            assert row["fgd"] >= 0 and 0 < row["bc"] < 2 and row["diversity"] > 0, row
     # re-running skips every finished step
     res = run_script("reproduce_tables", script)
     assert res.returncode == 0 and "$ magjax train" not in res.stdout
