@@ -188,3 +188,19 @@ def test_sigkill_at_any_moment_resumes_bitwise(cache, tmp_path):
     assert [r["step"] for r in read_metrics(str(work / "metrics.jsonl"))][-3:] == [steps - 2, steps - 1, steps]
     for x, y in zip(_leaves(ref["state"]), _leaves(done["state"])):
         np.testing.assert_array_equal(x, y)
+
+
+def test_orbax_advice_on_a_schedule_magjax_chose_is_not_shown(caplog):
+    """Checkpoints are saved synchronously by design; orbax's "waiting for the previous save ... checkpoint less
+    frequently" warning about that is dropped, its other warnings are not."""
+    import logging
+
+    from absl import logging as absl_logging
+
+    import magjax.train.checkpoint  # noqa: F401 - installs the filter
+
+    with caplog.at_level(logging.WARNING, logger="absl"):
+        absl_logging.warning("Waiting for previous save to complete took %f seconds. If this number is high, consider "
+                             "checkpointing less frequently.", 1.5)
+        absl_logging.warning("another orbax warning")
+    assert "Waiting for previous save" not in caplog.text and "another orbax warning" in caplog.text

@@ -7,12 +7,25 @@ listing shows is complete; a run killed mid-save resumes from the previous one.
 
 from __future__ import annotations
 
+import logging
 import os
 
 import jax
 import orbax.checkpoint as ocp
 
 from magjax.core.errors import ModelFileError
+
+
+class _SynchronousSaves(logging.Filter):
+    """magjax waits for every save to finish (``Checkpoints.save``), which orbax counts as time spent "waiting
+    for the previous save" and answers with advice to checkpoint less often: advice about a schedule
+    magjax chose, so it is not shown."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not record.getMessage().startswith("Waiting for previous save to complete")
+
+
+logging.getLogger("absl").addFilter(_SynchronousSaves())
 
 
 class Checkpoints:
