@@ -30,6 +30,12 @@ def _speech(tiny_corpus):
     return audio
 
 
+def _with(samples, at, value):
+    out = samples.copy()
+    out[at] = value
+    return out
+
+
 def _truncated(path, src):
     data = open(src, "rb").read()
     open(path, "wb").write(data[: len(data) // 2])
@@ -53,6 +59,10 @@ CASES = [
     ("audio shorter than a frame", lambda t, c, s: ["--audio", str(_wav(t / "tick.wav", np.zeros(100, np.float32)))],
      "shorter than one motion frame"),
     ("not audio with a .wav name", lambda t, c, s: ["--audio", str(_text(t / "notes.wav"))], "not a readable audio file"),
+    ("float audio with NaN", lambda t, c, s: ["--audio", str(_wav(t / "nan.wav", _with(_speech(c), 40_000, np.nan), subtype="FLOAT"))],
+     "a non-finite sample (NaN or inf) at 2.500 s"),
+    ("float audio with inf", lambda t, c, s: ["--audio", str(_wav(t / "inf.wav", _with(_speech(c), 16_000, np.inf), subtype="DOUBLE"))],
+     "a non-finite sample (NaN or inf) at 1.000 s"),
     ("seed motion missing keys", lambda t, c, s: ["--audio", str(c / "wave16k" / "1_alpha_0_3_3.wav"), "--seed-motion",
                                                   str(_npz(t / "nokeys.npz", trans=None))], "missing keys ['trans']"),
     ("seed motion wrong shape", lambda t, c, s: ["--audio", str(c / "wave16k" / "1_alpha_0_3_3.wav"), "--seed-motion",

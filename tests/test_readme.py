@@ -52,7 +52,6 @@ def test_every_command_line_of_the_docs_parses(page):
     import shlex
 
     from magjax.cli import _split_overrides, build_parser
-
     from magjax.core.config import load_config
 
     parser = build_parser()
