@@ -875,14 +875,16 @@ def main(argv=None) -> int:
                "train": bench_train, "train_scaling": bench_train_scaling, "parallel": bench_parallel, "fsdp": bench_fsdp,
                "scaling": lambda quick: bench_scaling(quick, args.run, args.audio),
                "compile_cache": lambda quick: bench_compile_cache(quick, args.run, args.audio)}
-    rows = []
+    rows, section_s = [], {}
     for section in dict.fromkeys(args.sections):  # in the order given, each once
+        t0 = time.perf_counter()
         rows += [{"section": section, **r} for r in benches[section](args.quick)]
+        section_s[section] = round(time.perf_counter() - t0, 1)
     import jax
 
     meta = {"commit": _commit(), "machine": f"{platform.machine()}, {os.cpu_count()} cores, {jax.devices()[0].platform}",
-            "python": platform.python_version(), "jax": jax.__version__, "quick": args.quick}
-    print(f"commit {meta['commit']} | {meta['machine']} | jax {meta['jax']}")
+            "python": platform.python_version(), "jax": jax.__version__, "quick": args.quick, "section_s": section_s}
+    print(f"commit {meta['commit']} | {meta['machine']} | jax {meta['jax']} | seconds per section: {section_s}")
     print("| benchmark | size | value | unit |\n|---|---|---|---|")
     for r in rows:
         extra = "".join(f" {k}={v}" for k, v in r.items() if k not in ("section", "benchmark", "size", "value", "unit"))

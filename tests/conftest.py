@@ -20,6 +20,7 @@ that uses ``stage2`` (a trained tiny run, ~90 s to build) counts as slow.
 
 import atexit
 import dataclasses
+import fcntl
 import os
 import shutil
 import tempfile
@@ -61,28 +62,42 @@ def pytest_collection_modifyitems(config, items):
     items.sort(key=lambda item: item.get_closest_marker("slow") is None)  # stable: the slow ones first
 
 
+def _built_once(tmp_path_factory, name: str, build) -> pathlib.Path:
+    """``build(path)`` once per run, whichever xdist worker needs it first (the others wait on a lock and then
+    read it): the shared read-only fixtures below cost one build, not one per worker. Outside xdist, in this
+    process's own temporary directory."""
+    base = tmp_path_factory.getbasetemp()
+    root = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base  # the run's directory, shared by its workers
+    target = root / "shared" / name
+    target.parent.mkdir(parents=True, exist_ok=True)
+    with open(root / "shared" / f"{name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+        if not (root / "shared" / f"{name}.done").exists():
+            shutil.rmtree(target, ignore_errors=True)  # a build a crashed worker left half done
+            build(target)
+            (root / "shared" / f"{name}.done").touch()
+    return target
+
+
 @pytest.fixture(scope="session")
 def tiny_corpus(tmp_path_factory) -> pathlib.Path:
-    """The tiny synthetic corpus (``magjax demo --quick``'s: 2 speakers x 3 clips of 12 s), made once per session. Read-only."""
+    """The tiny synthetic corpus (``magjax demo --quick``'s: 2 speakers x 3 clips of 12 s), made once per run. Read-only."""
     from magjax.commands.demo import QUICK_CORPUS
     from magjax.readers.synthetic import make_synthetic_corpus
 
-    root = tmp_path_factory.mktemp("tiny_corpus")
-    make_synthetic_corpus(root, QUICK_CORPUS)
-    return root
+    return _built_once(tmp_path_factory, "tiny_corpus", lambda root: make_synthetic_corpus(root, QUICK_CORPUS))
 
 
 @pytest.fixture(scope="session")
 def tiny_cache(tiny_corpus, tmp_path_factory) -> pathlib.Path:
     """``magjax prepare``'s default features of the tiny corpus (window 32, stride 16, 13 MFCCs), made once
-    per session. Read-only: a test that changes a cache copies it first."""
+    per run. Read-only: a test that changes a cache copies it first."""
     from magjax.commands.demo import QUICK_PREPARE
     from magjax.data.prepare import prepare
     from magjax.readers.configs import Beat2DataConfig
 
-    out = tmp_path_factory.mktemp("tiny_cache") / "cache"
-    prepare(Beat2DataConfig(root=str(tiny_corpus)), QUICK_PREPARE, str(out), progress=False)
-    return out
+    return _built_once(tmp_path_factory, "tiny_cache",
+                       lambda out: prepare(Beat2DataConfig(root=str(tiny_corpus)), QUICK_PREPARE, str(out), progress=False))
 
 
 @pytest.fixture(scope="session")

@@ -27,7 +27,7 @@ def test_reproduce_tables_quick(tmp_path):
     assert set(data) == {"mmag_mag_on_vae", "mmag_mag_on_mta_vae"}
     for table in data.values():
         for row in table["rows"]:
-            assert row["fgd"] >= 0 and 0 < row["bc"] < 2 and row["diversity"] > 0, row
+            assert row["fgd"] > -1e-5 and 0 < row["bc"] < 2 and row["diversity"] > 0, row  # ground truth: 0 up to sqrtm rounding
     # re-running skips every finished step
     res = run_script("reproduce_tables", script)
     assert res.returncode == 0 and "$ magjax train" not in res.stdout
