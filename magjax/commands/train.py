@@ -27,34 +27,32 @@ def cmd_train(args, overrides) -> int:
     return 0
 
 
+_DATA = ("--data", "feature cache from magjax prepare")
+_WORKDIR = ("--workdir", "run directory (checkpoints/, metrics.jsonl)")
+#: (stage, help, description, required inputs) of each ``magjax train`` sub-command
+STAGES = (
+    ("vae", "stage 1: the per-part motion VAEs (MTA-VAE, MA/MT-VAE, VAE, VQ-VAE)",
+     "Train the three part VAEs on a feature cache. Checkpoints and metrics.jsonl go to --workdir; re-running continues "
+     "from the workdir's last checkpoint.", (_DATA, _WORKDIR)),
+    ("evaluator", "the FGD feature extractor (EMAGE's AESKConv architecture) on this dataset",
+     "Train magjax's own FGD evaluator, EMAGE's skeleton-aware conv autoencoder (330 rot6d -> 240 features per 16 frames), "
+     "on the cache's motion windows. For literature-comparable BEAT2 FGD use EMAGE's released AESKConv_240_100.bin with "
+     "magjax evaluate --evaluator instead.", (_DATA, _WORKDIR)),
+    ("mmag", "stage 2: the fusion block, masked AR transformer and diffusion head (MMAG)",
+     "Train MMAG on a feature cache over a frozen stage-1 run (--vae). Checkpoints and metrics.jsonl go to --workdir; "
+     "re-running continues from its last checkpoint.",
+     (("--data", "feature cache from magjax prepare (mfcc, onset_amp, word_ids[, hubert])"), ("--vae", "stage-1 workdir (magjax train vae)"),
+      ("--workdir", "run directory"))),
+)
+
+
 def register(sub) -> None:
     p = sub.add_parser("train", help="train a stage: vae (MTA-VAE and Table 3 variants), mmag (stage 2), evaluator (FGD network)")
     stages = p.add_subparsers(dest="stage", metavar="STAGE", required=True)
-    t = stages.add_parser("vae", help="stage 1: the per-part motion VAEs (MTA-VAE, MA/MT-VAE, VAE, VQ-VAE)",
-                          description="Train the three part VAEs on a feature cache. Checkpoints and metrics.jsonl go to "
-                          "--workdir; re-running continues from the workdir's last checkpoint.")
-    t.add_argument("--data", required=True, help="feature cache from magjax prepare")
-    t.add_argument("--workdir", required=True, help="run directory (checkpoints/, metrics.jsonl)")
-    add_config_args(t, "train vae")
-    add_run_args(t)
-    t.set_defaults(func=cmd_train)
-
-    t = stages.add_parser("evaluator", help="the FGD feature extractor (EMAGE's AESKConv architecture) on this dataset",
-                          description="Train magjax's own FGD evaluator, EMAGE's skeleton-aware conv autoencoder (330 rot6d -> "
-                          "240 features per 16 frames), on the cache's motion windows. For literature-comparable BEAT2 FGD "
-                          "use EMAGE's released AESKConv_240_100.bin with magjax evaluate --evaluator instead.")
-    t.add_argument("--data", required=True, help="feature cache from magjax prepare")
-    t.add_argument("--workdir", required=True, help="run directory (checkpoints/, metrics.jsonl)")
-    add_config_args(t, "train evaluator")
-    add_run_args(t)
-    t.set_defaults(func=cmd_train)
-
-    t = stages.add_parser("mmag", help="stage 2: the fusion block, masked AR transformer and diffusion head (MMAG)",
-                          description="Train MMAG on a feature cache over a frozen stage-1 run (--vae). Checkpoints and "
-                          "metrics.jsonl go to --workdir; re-running continues from its last checkpoint.")
-    t.add_argument("--data", required=True, help="feature cache from magjax prepare (mfcc, onset_amp, word_ids[, hubert])")
-    t.add_argument("--vae", required=True, help="stage-1 workdir (magjax train vae)")
-    t.add_argument("--workdir", required=True, help="run directory")
-    add_config_args(t, "train mmag")
-    add_run_args(t)
-    t.set_defaults(func=cmd_train)
+    for stage, help_, description, inputs in STAGES:
+        t = stages.add_parser(stage, help=help_, description=description)
+        for flag, text in inputs:
+            t.add_argument(flag, required=True, help=text)
+        add_config_args(t, f"train {stage}")
+        add_run_args(t)
+        t.set_defaults(func=cmd_train)

@@ -103,11 +103,6 @@ class FeatureChunker:
         self.end_samples = self.pushed if n_samples is None else int(n_samples)
         self.end_frames = frames_of(self.end_samples) if n_frames is None else int(n_frames)
 
-    @property
-    def done(self) -> bool:
-        """Every chunk up to the last frame has been computed."""
-        return self.end_frames is not None and self.grid.chunk(self.k)[0] >= self.end_frames
-
     def _span(self) -> tuple[int, int, int, int] | None:
         """(f1, b_frame, b sample, samples needed) of the next chunk, or None when it is past the end."""
         f0, f1 = self.grid.chunk(self.k)
@@ -177,7 +172,6 @@ class Row:
         self.w = 0
         self.held: dict | None = None  # features of frames held_start .. held_end - 1
         self.held_start = self.held_end = 0
-        self.last: dict | None = None  # the last window's features (a finished row rides along on them)
         self.error: BaseException | None = None
 
     @property
@@ -207,8 +201,7 @@ class Row:
                 s = self.w * self.hop
                 n = self.features.end_frames
                 if self.held is not None and self.held_end >= (s + self.L if n is None else min(n, s + self.L)):
-                    self.last = window_features(self.held, s - self.held_start, self.L)
-                    return self.last
+                    return window_features(self.held, s - self.held_start, self.L)
                 if self.source is None:
                     return None
                 block = next(self.source, None)
@@ -240,7 +233,7 @@ class Row:
             self.held = {k: v[nxt - self.held_start:] for k, v in self.held.items()}
             self.held_start = nxt
         if self.finished:
-            self.source = self.held = self.last = None  # the audio is no longer needed
+            self.source = self.held = None  # the audio is no longer needed
 
 
 @dataclasses.dataclass
