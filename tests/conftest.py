@@ -1,9 +1,13 @@
 """Shared fixtures, and how the suite runs JAX (set before jax is imported; subprocesses inherit it):
 
 - 8 fake CPU devices, for the sharding tests;
-- XLA:CPU code generated for AVX2 at most (``--xla_cpu_max_isa=AVX2``): on an AVX-512 host LLVM compiles
-  a tiny train step and its init ~20% faster, and the suite's programs are tiny, so compiling them is most
-  of its time. Test children that change the device count keep this flag (tests/dist_worker.py);
+- XLA:CPU tuned to compile fast, since the suite's programs are tiny and compiling them was most of its
+  time: code for AVX2 at most (``--xla_cpu_max_isa=AVX2``: on an AVX-512 host LLVM compiles ~20% faster),
+  and, on the jaxlib of constraints.txt (XLA aborts on a flag it does not know), LLVM at -O0 with XLA's
+  classic loop emitters (``--xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false``):
+  a tiny MMAG train step with gradient accumulation compiles in 9 s instead of 35, its code runs slower
+  (the trained tiny run: 37 s of steps against 28) and computes the same IEEE arithmetic. Test children
+  that change the device count keep these flags (tests/dist_worker.py);
 - a persistent compilation cache in a fresh directory per run, so a program that several tests (or a
   test's subprocesses) build again is compiled once. It starts empty: no result depends on an earlier run.
   XLA's cache key holds the client's device topology, so a child process shares entries only while it
@@ -12,20 +16,24 @@
 
 The suite runs on pytest-xdist workers, one per core up to four (``addopts`` in pyproject.toml; ``-n0``
 runs it in this process). They share the compilation cache. ``pytest_collection_modifyitems`` keeps what
-shares an expensive fixture on one worker (xdist groups: every user of ``stage2``, and with them the
-scripts' smoke runs, which run in-process one after another; each module with a module-scoped fixture)
-and hands the slow tests out first, so the two cores finish together. Every test
-that uses ``stage2`` (a trained tiny run, ~90 s to build) counts as slow.
+shares an expensive fixture on one worker (xdist groups: every user of ``stage2``, the scripts' smoke runs
+among them; the other smoke runs, which run in-process one after another; each module with a
+module-scoped fixture). xdist hands out the groups first, largest first, then the slow tests, so the two
+cores finish together. Every test that uses ``stage2`` (a trained tiny run, ~60 s to build) counts as slow.
 """
 
 import atexit
 import dataclasses
 import fcntl
+import importlib.metadata
 import os
 import shutil
 import tempfile
 
-os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=8 --xla_cpu_max_isa=AVX2")
+_XLA_FLAGS = ["--xla_force_host_platform_device_count=8", "--xla_cpu_max_isa=AVX2"]
+if importlib.metadata.version("jaxlib").startswith("0.10."):  # the flags below checked against this jaxlib only
+    _XLA_FLAGS += ["--xla_backend_optimization_level=0", "--xla_cpu_use_fusion_emitters=false"]
+os.environ.setdefault("XLA_FLAGS", " ".join(_XLA_FLAGS))
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     _cache_dir = tempfile.mkdtemp(prefix="magjax-tests-xla-cache-")
@@ -50,13 +58,15 @@ import pytest  # noqa: E402
 def pytest_collection_modifyitems(config, items):
     for item in items:
         if "stage2" in item.fixturenames:
-            item.add_marker(pytest.mark.slow)  # the trained tiny run the fixture builds takes ~90 s
+            item.add_marker(pytest.mark.slow)  # the trained tiny run the fixture builds takes ~60 s
     if not os.environ.get("PYTEST_XDIST_WORKER"):
         return
     for item in items:
         defs = item._fixtureinfo.name2fixturedefs
-        if "stage2" in item.fixturenames or item.module.__name__ == "test_bench_smoke":
-            item.add_marker(pytest.mark.xdist_group("stage2"))  # the scripts' smoke runs share one process with it
+        if "stage2" in item.fixturenames:
+            item.add_marker(pytest.mark.xdist_group("stage2"))
+        elif item.module.__name__ == "test_bench_smoke":
+            item.add_marker(pytest.mark.xdist_group("smoke"))  # the other scripts' smoke runs: one process for them
         elif any(d[-1].scope == "module" for name, d in defs.items() if name in item.fixturenames):
             item.add_marker(pytest.mark.xdist_group(item.module.__name__))
     items.sort(key=lambda item: item.get_closest_marker("slow") is None)  # stable: the slow ones first

@@ -1,6 +1,7 @@
 """CI runs each benchmark at tiny size so the scripts never rot: no timing is asserted, but every row carries
 the columns BENCHMARKS.md quotes, with finite values and ratios in a sane range (``check_rows``). The scripts
-run in this process (``run_script``), one after another on one worker (conftest's ``smoke`` group)."""
+run in this process (``run_script``), one after another on one worker (conftest's ``smoke`` group; those on
+the trained tiny run, with the ``stage2`` group)."""
 
 import json
 import pathlib
