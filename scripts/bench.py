@@ -36,6 +36,7 @@ Paper-size models are built by scripts/bench_models.py (random weights: timings 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import functools
 import json
 import os
@@ -674,22 +675,24 @@ def _bench_generator(size: str, tmp: str):
 
 def window_gflop(task, params, scfg, b: int) -> float:
     """GFLOP of the weight products in one window-sampler call of ``b`` rows (2 per multiply-add): every
-    round's transformer pass (encoder and decoder blocks over L + buffer tokens) and its chain over the
-    K-slot slab (the adaLN modulations of every step, and each step's x path). Attention scores, norms
-    and the fusion block (once per window) are left out: a lower bound."""
+    round's transformer pass (the encoder over the buffer and the tokens its phase sees, the decoder over
+    L + buffer) and its chain over its phase's slab (the adaLN modulations of every step, and each step's
+    x path). Attention scores, norms and the fusion block (once per window) are left out: a lower bound."""
     import jax
 
-    from magjax.generation.sampling import reveal_slots, sampler_diffusion
+    from magjax.generation.sampling import sampler_diffusion, sampler_phases
     from magjax.models.diffloss import chain_weights
 
     count = lambda tree: sum(a.size for a in jax.tree.leaves(tree))
-    blocks = count({k: v for k, v in params.items() if k.startswith(("encoder_blocks_", "decoder_blocks_"))})
+    enc = count({k: v for k, v in params.items() if k.startswith("encoder_blocks_")})
+    dec = count({k: v for k, v in params.items() if k.startswith("decoder_blocks_")})
     head = params["head"]
     ada = sum(count(head[k]["adaLN_modulation_1"]) for k in head if k.startswith("res_blocks_")) + count(head["final_layer"]["adaLN_modulation_1"])
     x_path = count(jax.eval_shape(chain_weights, head))
-    _, k = reveal_slots(scfg, task.cfg.length - task.tcfg.seed_frames)
+    l, nb = task.cfg.length, task.cfg.buffer
     steps = sampler_diffusion(task, scfg).num_steps
-    return 2 * scfg.num_iter * b * (blocks * (task.cfg.length + task.cfg.buffer) + k * steps * (ada + x_path)) / 1e9
+    per_round = lambda p: enc * (nb + p.seen) + dec * (nb + l) + p.slots * steps * (ada + x_path)
+    return 2 * b * sum((p.stop - p.start) * per_round(p) for p in sampler_phases(task, scfg, l, task.tcfg.seed_frames)) / 1e9
 
 
 def bench_batch(quick: bool) -> list[dict]:
@@ -752,7 +755,7 @@ def bench_sampling(quick: bool) -> list[dict]:
     import numpy as np
 
     from magjax.generation.generator import parts_to_poses
-    from magjax.generation.sampling import SamplerConfig, make_window_sampler, reveal_slots, sampler_diffusion
+    from magjax.generation.sampling import SamplerConfig, make_window_sampler, reveal_slots, sampler_diffusion, sampler_phases
     from magjax.models.diffloss import chain_weights, from_modulations_t
     from magjax.models.mar import MMAG
 
@@ -828,7 +831,13 @@ def bench_sampling(quick: bool) -> list[dict]:
                  f"VAE decoding + pose conversion ({n} frames)": t_dec}
         for name, t in split.items():
             rows.append({"benchmark": f"split: {name}", "size": label, "value": round(t, 2), "unit": "s", "share": round(t / warm, 2)})
-        rows.append({"benchmark": "one window (jitted sampler, warm)", "size": label, "value": round(t_window, 3), "unit": "s"})
+        one = make_window_sampler(task, dataclasses.replace(scfg, phases=1), n_seed)  # every round at the largest slab
+        one(params, low, hub, words, spk, seed_tok, key).block_until_ready()
+        t_one = _median_time(lambda: one(params, low, hub, words, spk, seed_tok, key).block_until_ready(), 3)
+        rows.append({"benchmark": "one window (jitted sampler, warm)", "size": label, "value": round(t_window, 3), "unit": "s",
+                     "gflop": round(window_gflop(task, params, scfg, 1), 1), "phases": len(sampler_phases(task, scfg, l, n_seed)),
+                     "one_phase_s": round(t_one, 3), "one_phase_gflop": round(window_gflop(task, params, dataclasses.replace(scfg, phases=1), 1), 1),
+                     "vs_one_phase": round(t_one / t_window, 2)})
         steps = windows * scfg.num_iter * diffusion.num_steps
         rows.append({"benchmark": "denoiser step vs one read of its weights (the chains' floor)", "size": label,
                      "value": round(1e3 * t_chain / diffusion.num_steps, 3), "unit": "ms per step (modulations included)",

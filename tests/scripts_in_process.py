@@ -50,7 +50,7 @@ def run_script(name: str, argv: list[str]) -> Result:
 
 
 RATIOS = {"jax_speedup": (0.01, 1e3), "of_ceiling": (0.0, 1.5), "share": (0.0, 1.0), "cost_vs_batch_1": (0.1, 100.0),
-          "vs_one_file": (0.1, 100.0), "rtf": (0.0, 1e4)}
+          "vs_one_file": (0.1, 100.0), "rtf": (0.0, 1e4), "vs_one_phase": (0.1, 100.0)}
 
 
 def check_rows(rows: list[dict]) -> None:

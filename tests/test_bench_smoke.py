@@ -63,6 +63,8 @@ def test_bench_sections_quick(tmp_path):
     assert warm["value"] > 0 and warm["rtf"] > 0
     assert sum(r["share"] for k, r in sampling.items() if k.startswith("split: ")) > 0.3  # the parts add up to a good share
     assert sampling["one window (torch reference sampler, eager, same draws)"]["jax_speedup"] > 0
+    window = sampling["one window (jitted sampler, warm)"]
+    assert window["phases"] > 1 and 0 < window["gflop"] < window["one_phase_gflop"] and window["one_phase_s"] > 0
     assert sampling["denoiser step vs one read of its weights (the chains' floor)"]["read_ms"] > 0
     for name in ("MTA-VAE", "MMAG"):
         ours = by["train"][f"{name} train step, magjax (jit)"]

@@ -100,3 +100,66 @@ def test_sampler_parity_with_the_torch_reference():
 
     results = check_sampler(0)
     assert len(results) == 2 and all(r.ok for r in results), [(r.module, r.max_abs, r.tol) for r in results]
+
+
+def test_phases_cover_the_rounds_and_cut_the_padded_work():
+    """Consecutive runs of rounds, each with a slab that holds what its rounds reveal and an encoder width
+    that holds what they see; at paper size the split does less work than one slab for every round."""
+    from magjax.generation.sampling import sampler_phases
+    from magjax.models.configs import MMAGConfig as Paper
+
+    paper = types.SimpleNamespace(cfg=Paper(), tcfg=MMAGTrainConfig())
+    for scfg in (SamplerConfig(), SamplerConfig(num_iter=8), SamplerConfig(num_iter=3, phases=8), SamplerConfig(phases=1)):
+        l, n_seed = paper.cfg.length, 4
+        phases = sampler_phases(paper, scfg, l, n_seed)
+        assert 1 <= len(phases) <= min(scfg.phases, scfg.num_iter)
+        assert [p.start for p in phases] == [0] + [p.stop for p in phases[:-1]] and phases[-1].stop == scfg.num_iter
+        counts, k = reveal_slots(scfg, l - n_seed)
+        for p in phases:
+            for s in range(p.start, p.stop):
+                assert counts[s] - counts[s + 1] <= p.slots <= k and l - counts[s] <= p.seen <= l
+        if scfg.phases == 1:
+            assert phases == (type(phases[0])(0, scfg.num_iter, k, l - counts[scfg.num_iter - 1]),)
+    phases = sampler_phases(paper, SamplerConfig(), 64, 4)
+    _, k = reveal_slots(SamplerConfig(), 60)
+    assert sum((p.stop - p.start) * p.slots for p in phases) < 0.8 * 16 * k  # the slab's empty slots mostly gone
+    with pytest.raises(ValueError, match="phases must be >= 1"):
+        SamplerConfig(phases=0)
+
+
+@pytest.mark.parametrize("window", [0, 3])
+def test_encoder_over_the_visible_tokens_equals_the_masked_one(tiny, window):
+    """``MMAG(..., encode=positions)``: the encoder over the buffer and the given positions only gives the z
+    of the encoder over all L with the hidden tokens masked, local attention included."""
+    import dataclasses
+
+    task, params, low, spk, seed = tiny
+    model = MMAG(dataclasses.replace(task.cfg, attn_window=window))
+    orders = np.asarray(masking.random_orders(jax.random.key(4), 2, 16, 3))
+    ranks = np.asarray(masking.ranks(orders))
+    hidden = ranks < 9  # ranks 9.. visible: 7 tokens, the 3 seeds among them
+    cond = model.apply({"params": params}, low, None, None, method=MMAG.condition)
+    drop = np.asarray([False, True])
+    full = model.apply({"params": params}, seed, hidden, cond, spk, drop)
+    for seen in (7, 10):  # exactly the visible ones, and three hidden ones besides
+        part = model.apply({"params": params}, seed, hidden, cond, spk, drop, orders[:, 16 - seen:])
+        np.testing.assert_allclose(np.asarray(part), np.asarray(full), rtol=1e-5, atol=1e-5)
+    hidden_too = model.apply({"params": params}, seed, np.zeros_like(hidden), cond, spk, drop, orders[:, 16 - 10:])
+    assert np.abs(np.asarray(hidden_too) - np.asarray(full)).max() > 1e-3  # the check sees a token that should be masked
+
+
+@pytest.mark.parametrize("scfg", [SamplerConfig(num_iter=6, diffusion_steps="10"),
+                                  SamplerConfig(num_iter=5, diffusion_steps="ddim8", method="ddim", cfg=2.0)])
+def test_phased_sampler_equals_one_slab_for_every_round(tiny, scfg):
+    """The rounds in phases (their own slab and encoder width) give the tokens of one slab and a full
+    encoder for every round, on the same draws."""
+    import dataclasses
+
+    from magjax.generation.sampling import sampler_phases
+
+    task, params, low, spk, seed = tiny
+    draws = window_draws(task, scfg, 3, jax.random.split(jax.random.key(5), 2))
+    run = lambda c: np.asarray(jax.jit(lambda p: sample_with_draws(task, c, 3, p, low, None, None, spk, seed, draws))(params))
+    one = dataclasses.replace(scfg, phases=1)
+    assert len(sampler_phases(task, scfg, 16, 3)) > 1 and len(sampler_phases(task, one, 16, 3)) == 1
+    np.testing.assert_allclose(run(scfg), run(one), rtol=1e-4, atol=1e-4)  # composite: 6 rounds of chains

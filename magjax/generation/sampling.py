@@ -47,6 +47,9 @@ class SamplerConfig:
       clip_x0: clamp the predicted x0 to [-clip_x0, clip_x0] at every step (0 = off, MAR's
         ``clip_denoised=False``). Tokens are latents divided by their training std, so 5 only cuts what is
         far outside the data; without it an undertrained model's first step (abar ~ 2e-9) explodes.
+      phases: the rounds are run in at most this many phases (``sampler_phases``), each compiled with the
+        slab and the encoder width its rounds need; 1 = every round at the largest (one compiled round,
+        more work). The tokens do not depend on it (up to float rounding of the products).
     """
 
     num_iter: int = 16
@@ -57,6 +60,7 @@ class SamplerConfig:
     method: str = "ddpm"
     eta: float = 0.0
     clip_x0: float = 5.0
+    phases: int = 4
 
     def __post_init__(self):
         if self.method not in ("ddpm", "ddim"):
@@ -65,12 +69,53 @@ class SamplerConfig:
             raise ValueError(f"unknown cfg schedule {self.cfg_schedule!r}: use linear or constant")
         if self.num_iter < 1:
             raise ValueError(f"num_iter must be >= 1, got {self.num_iter}")
+        if self.phases < 1:
+            raise ValueError(f"phases must be >= 1, got {self.phases}")
 
 
 def reveal_slots(scfg: SamplerConfig, free: int) -> tuple[np.ndarray, int]:
     """(hidden counts [num_iter + 1] before each round and after the last, K slots per round)."""
     counts = hidden_counts(scfg.num_iter, free)
     return counts, max(1, int(np.max(counts[:-1] - counts[1:])))
+
+
+@dataclasses.dataclass(frozen=True)
+class Phase:
+    """Rounds ``start .. stop - 1`` of a window, run with a slab of ``slots`` tokens (the most any of them
+    reveals) and the encoder over the ``seen`` highest ranks of the order (the most any of them can see)."""
+
+    start: int
+    stop: int
+    slots: int
+    seen: int
+
+
+def sampler_phases(task, scfg: SamplerConfig, length: int, n_seed: int) -> tuple[Phase, ...]:
+    """The rounds in at most ``scfg.phases`` runs of consecutive rounds, split where the multiply-adds of
+    the window are fewest: per round, the encoder's over the buffer and the seen tokens
+    (``enc_depth x 12 D^2`` each) and the head's chain over the slab (``steps x (5 depth + 2) W^2`` per slot:
+    adaLN modulations and the x path). The cosine schedule reveals few tokens early and many late, while
+    the visible set grows every round, so one slab and one encoder width for all rounds waste both."""
+    counts, _ = reveal_slots(scfg, length - n_seed)
+    revealed = np.maximum(counts[:-1] - counts[1:], 1)
+    seen = np.maximum(length - counts[:-1], 1)
+    cfg, head = task.cfg, task.cfg.diffloss
+    enc = cfg.enc_depth * 12 * cfg.width ** 2
+    slot = sampler_diffusion(task, scfg).num_steps * (5 * head.depth + 2) * head.width ** 2
+    r = scfg.num_iter
+    cost = lambda a, b: (b - a) * (enc * (cfg.buffer + seen[a:b].max()) + slot * revealed[a:b].max())
+    # best[p][b]: the cheapest split of rounds 0 .. b - 1 into p runs, and where its last run starts
+    best = [{0: (0.0, 0)}] + [{} for _ in range(scfg.phases)]
+    for p in range(1, scfg.phases + 1):
+        for b in range(p, r + 1):
+            best[p][b] = min((best[p - 1][a][0] + cost(a, b), a) for a in range(p - 1, b) if a in best[p - 1])
+    p = min((best[q][r][0], q) for q in range(1, min(scfg.phases, r) + 1))[1]
+    bounds, b = [], r
+    while p:
+        a = best[p][b][1]
+        bounds.append((a, b))
+        b, p = a, p - 1
+    return tuple(Phase(a, b, int(revealed[a:b].max()), int(seen[a:b].max())) for a, b in reversed(bounds))
 
 
 def sampler_diffusion(task, scfg: SamplerConfig) -> Diffusion:
@@ -88,7 +133,7 @@ def _window(task, scfg: SamplerConfig, n_seed: int, params, low, hubert, word_id
     guided = scfg.cfg != 1.0
     apply = functools.partial(model.apply, {"params": params})
     b, l, _ = seed_tokens.shape
-    counts, k = reveal_slots(scfg, l - n_seed)
+    counts, k_max = reveal_slots(scfg, l - n_seed)  # the draws' layout: k_max slots per round
     counts = jnp.asarray(counts, jnp.int32)
     cond = apply(low, hubert, word_ids, method=MMAG.condition)
     hidden0 = jnp.broadcast_to(jnp.arange(l)[None] >= n_seed, (b, l))
@@ -101,12 +146,15 @@ def _window(task, scfg: SamplerConfig, n_seed: int, params, low, hubert, word_id
         cond2, spk2 = jnp.concatenate([cond, cond]), jnp.concatenate([speaker, speaker])
         drop2 = jnp.concatenate([jnp.zeros((b,), bool), jnp.ones((b,), bool)])
 
-    def round_(s, carry):
+    def round_(phase: Phase, s, carry):
         tokens, hidden = carry
+        k = phase.slots
+        encode = orders[:, l - phase.seen:]  # the highest ranks: every token visible in this phase's rounds
         if guided:
-            z = apply(jnp.concatenate([tokens, tokens]), jnp.concatenate([hidden, hidden]), cond2, spk2, drop2)
+            z = apply(jnp.concatenate([tokens, tokens]), jnp.concatenate([hidden, hidden]), cond2, spk2, drop2,
+                      jnp.concatenate([encode, encode]))
         else:
-            z = apply(tokens, hidden, cond, speaker, jnp.zeros((b,), bool))
+            z = apply(tokens, hidden, cond, speaker, jnp.zeros((b,), bool), encode)
         n_next = counts[s + 1]
         # the positions this round reveals: ranks n_next .. counts[s] - 1 of each row's order
         slot = jnp.arange(k)
@@ -131,20 +179,22 @@ def _window(task, scfg: SamplerConfig, n_seed: int, params, low, hubert, word_id
                                   jnp.concatenate([x, x]), None, None, scale, c)[:n]
             else:
                 out = from_modulations_t(x_path, x, mod)
-            eps = noise(s, t_ + 1, (b, k, c)).reshape(n, c)
+            eps = noise(s, t_ + 1, (b, k_max, c))[:, :k].reshape(n, c)
             if scfg.method == "ddim":
                 return diffusion.ddim_sample(out, x, t, eps, scfg.eta, scfg.clip_x0), None
             return diffusion.p_sample(out, x, t, eps, scfg.temperature, scfg.clip_x0), None
 
-        x_T = noise(s, 0, (b, k, c)).reshape(n, c)
+        x_T = noise(s, 0, (b, k_max, c))[:, :k].reshape(n, c)
         x, _ = jax.lax.scan(step, x_T, jnp.arange(diffusion.num_steps - 1, -1, -1))
         target = jnp.where(valid, pos, l)  # out of range: dropped
         tokens = tokens.at[rows, target].set(x.reshape(b, k, c), mode="drop")
         hidden = hidden.at[rows, target].set(False, mode="drop")
         return tokens, hidden
 
-    tokens, _ = jax.lax.fori_loop(0, scfg.num_iter, round_, (tokens0, hidden0))
-    return tokens
+    carry = (tokens0, hidden0)
+    for phase in sampler_phases(task, scfg, l, n_seed):
+        carry = jax.lax.fori_loop(phase.start, phase.stop, functools.partial(round_, phase), carry)
+    return carry[0]
 
 
 def _head(name: str):

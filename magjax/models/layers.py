@@ -101,11 +101,14 @@ def key_mask(valid):
 def window_mask(buffer: int, length: int, window: int):
     """[1, 1, Nb + L, Nb + L] bool for MMAG's optional local attention: token i may attend to token j when
     |i - j| <= window; the Nb buffer tokens attend to and are seen by everything."""
-    n = buffer + length
-    i = jnp.arange(n)
-    near = jnp.abs(i[:, None] - i[None, :]) <= window
-    buf = (i[:, None] < buffer) | (i[None, :] < buffer)
-    return (near | buf)[None, None]
+    return window_mask_at(jnp.arange(buffer + length)[None], buffer, window)
+
+
+def window_mask_at(positions, buffer: int, window: int):
+    """``window_mask`` between the tokens at ``positions`` [B, S] (indices into buffer + window) -> [B, 1, S, S]."""
+    i = positions[:, :, None]
+    j = positions[:, None, :]
+    return ((jnp.abs(i - j) <= window) | (i < buffer) | (j < buffer))[:, None]
 
 
 def sincos_positions(n: int, width: int, offset: int = 0) -> np.ndarray:

@@ -22,7 +22,7 @@ import jax.numpy as jnp
 from magjax.models.configs import FusionConfig, MMAGConfig
 from magjax.models.diffloss import SimpleMLPAdaLN
 from magjax.models.fusion import Fusion
-from magjax.models.layers import Block, key_mask, layer_norm, sincos_positions, window_mask
+from magjax.models.layers import Block, key_mask, layer_norm, sincos_positions, window_mask, window_mask_at
 
 _normal = nn.initializers.normal(0.02)
 _xavier = nn.initializers.xavier_uniform()
@@ -71,9 +71,14 @@ class MMAG(nn.Module):
         """Fusion features [B, L, D] (computed once per window; reused across sampling iterations)."""
         return self.fusion(low, hubert, word_ids)
 
-    def __call__(self, tokens, mask, cond, speaker, drop):
+    def __call__(self, tokens, mask, cond, speaker, drop, encode=None):
         """tokens [B, L, C], mask [B, L] bool (True = hidden), cond [B, L, Df] from ``condition``,
-        speaker [B] int, drop [B] bool (condition dropout) -> z [B, L, D]."""
+        speaker [B] int, drop [B] bool (condition dropout) -> z [B, L, D].
+
+        ``encode`` [B, V] int (distinct positions, every visible one among them; None = all L): the encoder
+        runs over the buffer and these V positions only, as MAR's drops the masked tokens; the hidden ones
+        among them stay masked keys. The same z as over all L (a masked key has weight exactly 0), at
+        V / L of the encoder's work: the sampler passes the positions a round can see."""
         cfg, dt = self.cfg, self.dtype
         b = tokens.shape[0]
         keep = (~drop).astype(dt)[:, None, None]
@@ -81,15 +86,27 @@ class MMAG(nn.Module):
         buf = jnp.broadcast_to(spk[:, None, :], (b, cfg.buffer, cfg.width))
         x = self.z_proj(tokens) + keep * self.cond_enc(cond)
         x = jnp.where(mask[..., None], 0.0, x)
-        x = self.z_proj_ln(jnp.concatenate([buf, x], axis=1) + self.enc_pos.astype(dt))
-        valid = jnp.concatenate([jnp.ones((b, cfg.buffer), bool), ~mask], axis=1)
+        pos = self.enc_pos.astype(dt)
+        if encode is None:
+            x = self.z_proj_ln(jnp.concatenate([buf, x], axis=1) + pos)
+            valid = jnp.concatenate([jnp.ones((b, cfg.buffer), bool), ~mask], axis=1)
+            local = window_mask(cfg.buffer, cfg.length, cfg.attn_window) if cfg.attn_window > 0 else None
+        else:
+            seen = jnp.take_along_axis(x, encode[..., None], axis=1) + jnp.take(pos[0, cfg.buffer:], encode, axis=0)
+            x = self.z_proj_ln(jnp.concatenate([buf + pos[:, :cfg.buffer], seen], axis=1))
+            valid = jnp.concatenate([jnp.ones((b, cfg.buffer), bool), ~jnp.take_along_axis(mask, encode, axis=1)], axis=1)
+            at = jnp.concatenate([jnp.broadcast_to(jnp.arange(cfg.buffer), (b, cfg.buffer)), cfg.buffer + encode], axis=1)
+            local = window_mask_at(at, cfg.buffer, cfg.attn_window) if cfg.attn_window > 0 else None
         attn = key_mask(valid)
-        local = window_mask(cfg.buffer, cfg.length, cfg.attn_window) if cfg.attn_window > 0 else None
         if local is not None:
             attn = attn & local
         for blk in self.encoder_blocks:
             x = blk(x, attn)
         x = self.decoder_embed(self.encoder_norm(x))
+        if encode is not None:  # back to every position; the ones not encoded are hidden and get the mask token
+            full = jnp.zeros((b, cfg.buffer + cfg.length, x.shape[-1]), x.dtype).at[:, :cfg.buffer].set(x[:, :cfg.buffer])
+            x = full.at[jnp.arange(b)[:, None], cfg.buffer + encode].set(x[:, cfg.buffer:])
+        local = window_mask(cfg.buffer, cfg.length, cfg.attn_window) if cfg.attn_window > 0 else None
         hidden = jnp.concatenate([jnp.zeros((b, cfg.buffer), bool), mask], axis=1)
         x = jnp.where(hidden[..., None], self.mask_token.astype(x.dtype), x)
         x = x.at[:, cfg.buffer:].add(keep * self.cond_dec(cond))
