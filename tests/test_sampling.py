@@ -120,7 +120,17 @@ def test_phases_cover_the_rounds_and_cut_the_padded_work():
                 assert counts[s] - counts[s + 1] <= p.slots <= k and l - counts[s] <= p.seen <= l
         if scfg.phases == 1:
             assert phases == (type(phases[0])(0, scfg.num_iter, k, l - counts[scfg.num_iter - 1]),)
+    # the split is the cheapest of all splits into at most 4 runs (exhaustive, in Python integers)
+    import itertools
+
+    counts, _ = reveal_slots(SamplerConfig(), 60)
+    rev, seen = [max(int(a - b), 1) for a, b in zip(counts[:-1], counts[1:])], [max(64 - int(c), 1) for c in counts[:-1]]
+    cfg, head = paper.cfg, paper.cfg.diffloss
+    enc, slot = cfg.enc_depth * 12 * cfg.width ** 2, 50 * (5 * head.depth + 2) * head.width ** 2
+    cost = lambda runs: sum((b - a) * (enc * (cfg.buffer + max(seen[a:b])) + slot * max(rev[a:b])) for a, b in runs)
+    splits = [list(zip((0, *cut), (*cut, 16))) for n in range(4) for cut in itertools.combinations(range(1, 16), n)]
     phases = sampler_phases(paper, SamplerConfig(), 64, 4)
+    assert cost([(p.start, p.stop) for p in phases]) == min(map(cost, splits))
     _, k = reveal_slots(SamplerConfig(), 60)
     assert sum((p.stop - p.start) * p.slots for p in phases) < 0.8 * 16 * k  # the slab's empty slots mostly gone
     with pytest.raises(ValueError, match="phases must be >= 1"):

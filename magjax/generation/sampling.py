@@ -97,8 +97,8 @@ def sampler_phases(task, scfg: SamplerConfig, length: int, n_seed: int) -> tuple
     adaLN modulations and the x path). The cosine schedule reveals few tokens early and many late, while
     the visible set grows every round, so one slab and one encoder width for all rounds waste both."""
     counts, _ = reveal_slots(scfg, length - n_seed)
-    revealed = np.maximum(counts[:-1] - counts[1:], 1)
-    seen = np.maximum(length - counts[:-1], 1)
+    revealed = np.maximum(counts[:-1] - counts[1:], 1).astype(np.int64)  # int64: the costs pass 2^31 at paper size
+    seen = np.maximum(length - counts[:-1], 1).astype(np.int64)
     cfg, head = task.cfg, task.cfg.diffloss
     enc = cfg.enc_depth * 12 * cfg.width ** 2
     slot = sampler_diffusion(task, scfg).num_steps * (5 * head.depth + 2) * head.width ** 2
