@@ -786,16 +786,21 @@ def bench_sampling(quick: bool) -> list[dict]:
         t_feat = _median_time(lambda: gen.features(audio, n), 1)
         low, hub, words = task.audio_text({k: v[:l][None] for k, v in feats.items()})
         spk = np.zeros(1, np.int32)
-        apply = jax.jit(lambda p, tok, hid, cond: task.model.apply({"params": p}, tok, hid, cond, spk, np.zeros(1, bool)))
+        apply = jax.jit(lambda p, tok, hid, cond, enc: task.model.apply({"params": p}, tok, hid, cond, spk, np.zeros(1, bool), enc))
         cond = jax.jit(lambda p: task.model.apply({"params": p}, low, hub, words, method=MMAG.condition))(params)
         tok, hid = np.zeros((1, l, c), np.float32), np.ones((1, l), bool)
-        apply(params, tok, hid, cond).block_until_ready()
-        t_pass = _median_time(lambda: apply(params, tok, hid, cond).block_until_ready(), 5)
+        phases = sampler_phases(task, scfg, l, n_seed)
+        t_pass = 0.0  # one window's passes: each phase's encoder width, times its rounds
+        for ph in phases:
+            enc = np.arange(l - ph.seen, l, dtype=np.int32)[None]
+            apply(params, tok, hid, cond, enc).block_until_ready()
+            t_pass += (ph.stop - ph.start) * _median_time(lambda: apply(params, tok, hid, cond, enc).block_until_ready(), 5)
         _, k = reveal_slots(scfg, l - n_seed)
         diffusion = sampler_diffusion(task, scfg)
 
         @jax.jit
-        def chain(p, z):  # one round's DDPM chain on K tokens, as the sampler runs it (x-free parts hoisted)
+        def chain(p, z):  # one round's DDPM chain on z's tokens, as the sampler runs it (x-free parts hoisted)
+            k = z.shape[0]
             head = lambda name: (lambda m, *a: getattr(m.head, name)(*a))
             apply_ = functools.partial(task.model.apply, {"params": p})
             y_t = apply_(diffusion.model_timesteps(jax.numpy.arange(diffusion.num_steps)), method=head("time_embedding"))
@@ -809,7 +814,12 @@ def bench_sampling(quick: bool) -> list[dict]:
                 return diffusion.p_sample(out, x, t, x, 1.0, 5.0), None
             return jax.lax.scan(step, z[:, :c], jax.numpy.arange(diffusion.num_steps - 1, -1, -1))[0]
 
-        zk = np.zeros((k, task.cfg.width), np.float32)
+        t_chains = 0.0  # one window's chains: each phase's slab, times its rounds
+        for ph in phases:
+            zk = np.zeros((ph.slots, task.cfg.width), np.float32)
+            chain(params, zk).block_until_ready()
+            t_chains += (ph.stop - ph.start) * _median_time(lambda: chain(params, zk).block_until_ready(), 5)
+        zk = np.zeros((k, task.cfg.width), np.float32)  # the largest slab: the step against its floor
         chain(params, zk).block_until_ready()
         t_chain = _median_time(lambda: chain(params, zk).block_until_ready(), 5)
         # the chain's floor on this machine: each step reads the head's x-path weights once
@@ -826,8 +836,9 @@ def bench_sampling(quick: bool) -> list[dict]:
         key = jax.random.key(0)[None]  # one row, one key
         sample(params, low, hub, words, spk, seed_tok, key).block_until_ready()
         t_window = _median_time(lambda: sample(params, low, hub, words, spk, seed_tok, key).block_until_ready(), 3)
-        split = {"features (MFCC, onsets, HuBERT)": t_feat, f"transformer passes ({windows} windows x {scfg.num_iter})": t_pass * windows * scfg.num_iter,
-                 f"denoiser chains ({windows} x {scfg.num_iter} x {diffusion.num_steps} steps on {k} tokens)": t_chain * windows * scfg.num_iter,
+        slabs = "/".join(str(ph.slots) for ph in phases)
+        split = {"features (MFCC, onsets, HuBERT)": t_feat, f"transformer passes ({windows} windows x {scfg.num_iter})": t_pass * windows,
+                 f"denoiser chains ({windows} x {scfg.num_iter} x {diffusion.num_steps} steps, slabs of {slabs} tokens)": t_chains * windows,
                  f"VAE decoding + pose conversion ({n} frames)": t_dec}
         for name, t in split.items():
             rows.append({"benchmark": f"split: {name}", "size": label, "value": round(t, 2), "unit": "s", "share": round(t / warm, 2)})
@@ -839,7 +850,7 @@ def bench_sampling(quick: bool) -> list[dict]:
                      "one_phase_s": round(t_one, 3), "one_phase_gflop": round(window_gflop(task, params, dataclasses.replace(scfg, phases=1), 1), 1),
                      "vs_one_phase": round(t_one / t_window, 2)})
         steps = windows * scfg.num_iter * diffusion.num_steps
-        rows.append({"benchmark": "denoiser step vs one read of its weights (the chains' floor)", "size": label,
+        rows.append({"benchmark": f"denoiser step vs one read of its weights (the chains' floor), {k} tokens", "size": label,
                      "value": round(1e3 * t_chain / diffusion.num_steps, 3), "unit": "ms per step (modulations included)",
                      "weights_mb": round(n_bytes / 1e6, 1), "read_ms": round(1e3 * t_read, 3),
                      "read_gb_per_s": round(n_bytes / t_read / 1e9, 1), "chains_floor_s": round(t_read * steps, 1)})

@@ -65,7 +65,8 @@ def test_bench_sections_quick(tmp_path):
     assert sampling["one window (torch reference sampler, eager, same draws)"]["jax_speedup"] > 0
     window = sampling["one window (jitted sampler, warm)"]
     assert window["phases"] > 1 and 0 < window["gflop"] < window["one_phase_gflop"] and window["one_phase_s"] > 0
-    assert sampling["denoiser step vs one read of its weights (the chains' floor)"]["read_ms"] > 0
+    (floor,) = [r for name, r in sampling.items() if name.startswith("denoiser step vs one read of its weights")]
+    assert floor["read_ms"] > 0
     for name in ("MTA-VAE", "MMAG"):
         ours = by["train"][f"{name} train step, magjax (jit)"]
         assert ours["value"] > 0 and ours["gflop_per_step"] > 0 and 0 < ours["of_ceiling"]
