@@ -64,7 +64,7 @@ def test_bench_sections_quick(tmp_path):
     assert sum(r["share"] for k, r in sampling.items() if k.startswith("split: ")) > 0.3  # the parts add up to a good share
     assert sampling["one window (torch reference sampler, eager, same draws)"]["jax_speedup"] > 0
     window = sampling["one window (jitted sampler, warm)"]
-    assert window["phases"] > 1 and 0 < window["gflop"] < window["one_phase_gflop"] and window["one_phase_s"] > 0
+    assert window["phases"] >= 1 and 0 < window["gflop"] <= window["one_phase_gflop"] and window["one_phase_s"] > 0
     (floor,) = [r for name, r in sampling.items() if name.startswith("denoiser step vs one read of its weights")]
     assert floor["read_ms"] > 0
     for name in ("MTA-VAE", "MMAG"):

@@ -105,6 +105,8 @@ def test_sampler_parity_with_the_torch_reference():
 def test_phases_cover_the_rounds_and_cut_the_padded_work():
     """Consecutive runs of rounds, each with a slab that holds what its rounds reveal and an encoder width
     that holds what they see; at paper size the split does less work than one slab for every round."""
+    import dataclasses
+
     from magjax.generation.sampling import sampler_phases
     from magjax.models.configs import MMAGConfig as Paper
 
@@ -112,7 +114,7 @@ def test_phases_cover_the_rounds_and_cut_the_padded_work():
     for scfg in (SamplerConfig(), SamplerConfig(num_iter=8), SamplerConfig(num_iter=3, phases=8), SamplerConfig(phases=1)):
         l, n_seed = paper.cfg.length, 4
         phases = sampler_phases(paper, scfg, l, n_seed)
-        assert 1 <= len(phases) <= min(scfg.phases, scfg.num_iter)
+        assert 1 <= len(phases) <= min(scfg.phases or 4, scfg.num_iter)
         assert [p.start for p in phases] == [0] + [p.stop for p in phases[:-1]] and phases[-1].stop == scfg.num_iter
         counts, k = reveal_slots(scfg, l - n_seed)
         for p in phases:
@@ -129,8 +131,12 @@ def test_phases_cover_the_rounds_and_cut_the_padded_work():
     enc, slot = cfg.enc_depth * 12 * cfg.width ** 2, 50 * (5 * head.depth + 2) * head.width ** 2
     cost = lambda runs: sum((b - a) * (enc * (cfg.buffer + max(seen[a:b])) + slot * max(rev[a:b])) for a, b in runs)
     splits = [list(zip((0, *cut), (*cut, 16))) for n in range(4) for cut in itertools.combinations(range(1, 16), n)]
-    phases = sampler_phases(paper, SamplerConfig(), 64, 4)
+    phases = sampler_phases(paper, SamplerConfig(phases=4), 64, 4)
     assert cost([(p.start, p.stop) for p in phases]) == min(map(cost, splits))
+    assert sampler_phases(paper, SamplerConfig(), 64, 4) == phases  # at paper size every phase pays for its compile
+    tiny = types.SimpleNamespace(cfg=dataclasses.replace(Paper(), width=16, enc_depth=1, diffloss=DiffLossConfig(width=16, depth=1)),
+                                 tcfg=MMAGTrainConfig())
+    assert len(sampler_phases(tiny, SamplerConfig(), 64, 4)) == 1 < len(sampler_phases(tiny, SamplerConfig(phases=4), 64, 4))
     _, k = reveal_slots(SamplerConfig(), 60)
     assert sum((p.stop - p.start) * p.slots for p in phases) < 0.8 * 16 * k  # the slab's empty slots mostly gone
     with pytest.raises(ValueError, match="phases must be >= 1"):
@@ -158,8 +164,8 @@ def test_encoder_over_the_visible_tokens_equals_the_masked_one(tiny, window):
     assert np.abs(np.asarray(hidden_too) - np.asarray(full)).max() > 1e-3  # the check sees a token that should be masked
 
 
-@pytest.mark.parametrize("scfg", [SamplerConfig(num_iter=6, diffusion_steps="10"),
-                                  SamplerConfig(num_iter=5, diffusion_steps="ddim8", method="ddim", cfg=2.0)])
+@pytest.mark.parametrize("scfg", [SamplerConfig(num_iter=6, diffusion_steps="10", phases=4),
+                                  SamplerConfig(num_iter=5, diffusion_steps="ddim8", method="ddim", cfg=2.0, phases=3)])
 def test_phased_sampler_equals_one_slab_for_every_round(tiny, scfg):
     """The rounds in phases (their own slab and encoder width) give the tokens of one slab and a full
     encoder for every round, on the same draws."""

@@ -21,9 +21,10 @@ def add_sampler_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--method", choices=("ddpm", "ddim"), default="ddpm", help="diffusion sampler (ddim: --steps is the DDIM stride)")
     p.add_argument("--eta", type=float, default=0.0, help="DDIM noise (0 = deterministic)")
     p.add_argument("--clip-x0", type=float, default=5.0, help="clamp the predicted x0 (standardised latents) to +-this; 0 = off")
-    p.add_argument("--phases", type=positive_int, default=4,
+    p.add_argument("--phases", type=positive_int,
                    help="the rounds run in at most this many compiled phases, each with the slab and encoder width its "
-                   "rounds need (1 = every round at the largest: one compile, more work; same motion either way)")
+                   "rounds need (1 = every round at the largest: one compile, more work; default: as many as pay for "
+                   "their compile, 4 at paper size; the same motion either way)")
 
 
 def add_batch_arg(p: argparse.ArgumentParser) -> None:

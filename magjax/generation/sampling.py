@@ -49,7 +49,8 @@ class SamplerConfig:
         far outside the data; without it an undertrained model's first step (abar ~ 2e-9) explodes.
       phases: the rounds are run in at most this many phases (``sampler_phases``), each compiled with the
         slab and the encoder width its rounds need; 1 = every round at the largest (one compiled round,
-        more work). The tokens do not depend on it (up to float rounding of the products).
+        more work); None = as many as pay for their compile (up to ``MAX_PHASES``: 4 at paper size, 1 for
+        the tiny models). The tokens do not depend on it (up to float rounding of the products).
     """
 
     num_iter: int = 16
@@ -60,7 +61,7 @@ class SamplerConfig:
     method: str = "ddpm"
     eta: float = 0.0
     clip_x0: float = 5.0
-    phases: int = 4
+    phases: int | None = None
 
     def __post_init__(self):
         if self.method not in ("ddpm", "ddim"):
@@ -69,7 +70,7 @@ class SamplerConfig:
             raise ValueError(f"unknown cfg schedule {self.cfg_schedule!r}: use linear or constant")
         if self.num_iter < 1:
             raise ValueError(f"num_iter must be >= 1, got {self.num_iter}")
-        if self.phases < 1:
+        if self.phases is not None and self.phases < 1:
             raise ValueError(f"phases must be >= 1, got {self.phases}")
 
 
@@ -90,26 +91,32 @@ class Phase:
     seen: int
 
 
+MAX_PHASES = 4
+PHASE_PRICE = 1e9  # multiply-adds per window a phase must save to pay for its compile (~5-10 ms of a CPU window)
+
+
 def sampler_phases(task, scfg: SamplerConfig, length: int, n_seed: int) -> tuple[Phase, ...]:
     """The rounds in at most ``scfg.phases`` runs of consecutive rounds, split where the multiply-adds of
     the window are fewest: per round, the encoder's over the buffer and the seen tokens
     (``enc_depth x 12 D^2`` each) and the head's chain over the slab (``steps x (5 depth + 2) W^2`` per slot:
     adaLN modulations and the x path). The cosine schedule reveals few tokens early and many late, while
-    the visible set grows every round, so one slab and one encoder width for all rounds waste both."""
+    the visible set grows every round, so one slab and one encoder width for all rounds waste both.
+    ``phases=None``: up to ``MAX_PHASES``, each further phase only where it saves ``PHASE_PRICE``."""
     counts, _ = reveal_slots(scfg, length - n_seed)
     revealed = np.maximum(counts[:-1] - counts[1:], 1).astype(np.int64)  # int64: the costs pass 2^31 at paper size
     seen = np.maximum(length - counts[:-1], 1).astype(np.int64)
     cfg, head = task.cfg, task.cfg.diffloss
     enc = cfg.enc_depth * 12 * cfg.width ** 2
     slot = sampler_diffusion(task, scfg).num_steps * (5 * head.depth + 2) * head.width ** 2
-    r = scfg.num_iter
+    r, most = scfg.num_iter, scfg.phases or MAX_PHASES
+    price = PHASE_PRICE if scfg.phases is None else 0.0
     cost = lambda a, b: (b - a) * (enc * (cfg.buffer + seen[a:b].max()) + slot * revealed[a:b].max())
     # best[p][b]: the cheapest split of rounds 0 .. b - 1 into p runs, and where its last run starts
-    best = [{0: (0.0, 0)}] + [{} for _ in range(scfg.phases)]
-    for p in range(1, scfg.phases + 1):
+    best = [{0: (0.0, 0)}] + [{} for _ in range(most)]
+    for p in range(1, most + 1):
         for b in range(p, r + 1):
             best[p][b] = min((best[p - 1][a][0] + cost(a, b), a) for a in range(p - 1, b) if a in best[p - 1])
-    p = min((best[q][r][0], q) for q in range(1, min(scfg.phases, r) + 1))[1]
+    p = min((best[q][r][0] + price * q, q) for q in range(1, min(most, r) + 1))[1]
     bounds, b = [], r
     while p:
         a = best[p][b][1]
