@@ -87,10 +87,11 @@ class MMAG(nn.Module):
         x = self.z_proj(tokens) + keep * self.cond_enc(cond)
         x = jnp.where(mask[..., None], 0.0, x)
         pos = self.enc_pos.astype(dt)
+        local_all = window_mask(cfg.buffer, cfg.length, cfg.attn_window) if cfg.attn_window > 0 else None
         if encode is None:
             x = self.z_proj_ln(jnp.concatenate([buf, x], axis=1) + pos)
             valid = jnp.concatenate([jnp.ones((b, cfg.buffer), bool), ~mask], axis=1)
-            local = window_mask(cfg.buffer, cfg.length, cfg.attn_window) if cfg.attn_window > 0 else None
+            local = local_all
         else:
             seen = jnp.take_along_axis(x, encode[..., None], axis=1) + jnp.take(pos[0, cfg.buffer:], encode, axis=0)
             x = self.z_proj_ln(jnp.concatenate([buf + pos[:, :cfg.buffer], seen], axis=1))
@@ -106,13 +107,12 @@ class MMAG(nn.Module):
         if encode is not None:  # back to every position; the ones not encoded are hidden and get the mask token
             full = jnp.zeros((b, cfg.buffer + cfg.length, x.shape[-1]), x.dtype).at[:, :cfg.buffer].set(x[:, :cfg.buffer])
             x = full.at[jnp.arange(b)[:, None], cfg.buffer + encode].set(x[:, cfg.buffer:])
-        local = window_mask(cfg.buffer, cfg.length, cfg.attn_window) if cfg.attn_window > 0 else None
         hidden = jnp.concatenate([jnp.zeros((b, cfg.buffer), bool), mask], axis=1)
         x = jnp.where(hidden[..., None], self.mask_token.astype(x.dtype), x)
         x = x.at[:, cfg.buffer:].add(keep * self.cond_dec(cond))
         x = x + self.dec_pos.astype(dt)
         for blk in self.decoder_blocks:
-            x = blk(x, local)
+            x = blk(x, local_all)
         return self.decoder_norm(x)[:, cfg.buffer:] + self.diff_pos.astype(dt)
 
     def denoise(self, x, t, z):
