@@ -151,6 +151,18 @@ def test_held_out_bc_quick(stage2, tiny_corpus, tmp_path):
     assert res.returncode == 2 and "not a synthetic corpus" in res.stderr and res.stderr.count("\n") == 1
 
 
+def test_bench_xpath_tiny(tmp_path):
+    """scripts/bench_xpath.py on a small head: every library's row for each row count, against one floor."""
+    out = tmp_path / "xpath.json"
+    res = run_script("bench_xpath", ["--rows", "1", "3", "--width", "64", "--depth", "1", "--token-dim", "8", "--json", out])
+    assert res.returncode == 0, res.stderr[-3000:]
+    rows = json.loads(out.read_text())
+    steps = [r for r in rows if "library" in r]
+    assert {r["rows"] for r in steps} == {1, 3} and len({r["library"] for r in steps}) >= 5
+    assert all(r["ms_per_step"] > 0 and r["floor_ms"] > 0 and r["vs_floor"] > 0 for r in steps)
+    assert rows[-1]["weights_mb"] == round(4 * (64 * 8 + 2 * 64 * 64 + 16 * 64) / 1e6, 3)
+
+
 def test_device_check_tiny(tmp_path):
     """scripts/device_check.py at tiny size on the CPU (bf16 steps; parity has its own tests): the table
     has both train steps and both sampler rows."""

@@ -113,6 +113,20 @@ def test_feature_backends_agree(tmp_path):
     assert a.shape == b.shape == (210, 32) and np.abs(a - b).max() < 1e-4
 
 
+def test_padding_width_does_not_change_features(tmp_path):
+    """A caller's input width (the live chunks' one shape) gives the bucketed features; a longer input than
+    the width falls back to the buckets."""
+    from magjax.features.hubert import HubertFeatures
+    from magjax.testing.random_models import make_random_hubert
+
+    ext = HubertFeatures(str(make_random_hubert(tmp_path / "hubert")), layer=2)
+    audio = np.random.default_rng(1).normal(scale=0.1, size=16000 * 3 + 123).astype(np.float32)
+    for n in (len(audio), 16000 + 7):
+        ref = ext(audio[:n], n * 30 // 16000)
+        for width in (n, 16000 * 4, 640):
+            assert np.abs(ext(audio[:n], n * 30 // 16000, width=width) - ref).max() < 1e-5
+
+
 @pytest.mark.slow
 def test_base_size_random_weights_match_transformers():
     """hubert-base-ls960's shapes (94.4 M parameters, 12 layers) with random weights, 1 s of audio."""

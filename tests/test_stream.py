@@ -55,11 +55,14 @@ def test_streamed_motion_equals_offline_generation(gen, audio, block, seconds):
         assert early > 0  # frames handed out while audio was still coming
 
 
-def test_live_right_context_gives_frames_early(gen, audio):
+def test_live_right_context_gives_frames_early(gen, audio, monkeypatch):
     """A small right context: the first window's frames are final as soon as its audio and 0.25 s more
     have arrived, each frame no later than one window hop plus the contexts after its audio."""
     from magjax.generation.stream import GestureStream, decoder_context
 
+    widths = []
+    forward = gen.hubert._forward
+    monkeypatch.setattr(gen.hubert, "_forward", lambda batch, lengths, width=None: widths.append(width) or forward(batch, lengths, width))
     st = GestureStream(gen, speaker=1, sampler=FAST, seed=7, right_context=0.25)
     L, hop = st.L, st.hop
     need = int(np.ceil((L + st.right + 1) * 16000 / 30)) + 1  # frames 0..L-1, the right context, one frame more
@@ -70,6 +73,7 @@ def test_live_right_context_gives_frames_early(gen, audio):
     st.finish()
     rest = st.pull()
     assert rest.index[0] == len(first) and rest.index[-1] == int(len(audio) / 16000 * 30) - 1
+    assert set(widths) == {int(np.ceil(st.grid.widest * 16000 / 30))}  # every live chunk: one HuBERT shape
     offline = gen.generate(audio, speaker=1, seed=7, sampler=FAST)
     live = np.concatenate([first.poses, rest.poses])
     assert live.shape == offline.poses.shape and np.all(np.isfinite(live))

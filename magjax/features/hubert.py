@@ -96,10 +96,11 @@ class HubertFeatures:
         model, layer = HubertModel(config, self.layer), self.layer
         apply = jax.jit(lambda p, x, n: model.apply({"params": p}, x, n)[layer])
 
-        def forward(batch, lengths):
-            # zero-pad to a bucket of BUCKET samples: one compiled shape serves every length in the bucket
-            # (the valid frames equal the unpadded forward; see HubertModel)
-            width = -(-batch.shape[1] // self.BUCKET) * self.BUCKET
+        def forward(batch, lengths, width=None):
+            # zero-pad to ``width`` samples, or to a bucket of BUCKET samples: one compiled shape serves every
+            # length up to it (the valid frames equal the unpadded forward; see HubertModel)
+            if width is None or width < batch.shape[1]:
+                width = -(-batch.shape[1] // self.BUCKET) * self.BUCKET
             x = np.zeros((len(batch), width), np.float32)
             for i, n in enumerate(lengths):
                 x[i, :n] = self._normalized(batch[i : i + 1, :n])[0]
@@ -120,7 +121,7 @@ class HubertFeatures:
         except (OSError, ValueError) as exc:
             raise ModelFileError(f"{model_dir}: cannot load HuBERT ({exc})") from None
 
-        def forward(batch, lengths):  # rows of one length (no padding: transformers' unpadded forward)
+        def forward(batch, lengths, width=None):  # rows of one length (no padding: transformers' unpadded forward)
             x = torch.from_numpy(self._normalized(batch)).to(self.device)
             with torch.no_grad():
                 out = model(x, output_hidden_states=True)
@@ -128,8 +129,10 @@ class HubertFeatures:
 
         return forward
 
-    def frames(self, audio: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Hidden states of the whole file and their centre times: ([N, D], [N] seconds)."""
+    def frames(self, audio: np.ndarray, width: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Hidden states of the whole file and their centre times: ([N, D], [N] seconds). ``width``: the
+        Flax forward's input is zero-padded to this many samples when it fits (one compiled shape for a
+        caller whose inputs have a known largest length, the live chunks); default ``BUCKET`` multiples."""
         audio = np.asarray(audio, np.float32)
         n = len(audio)
         pieces = []  # (chunk start, input start, input end)
@@ -150,7 +153,7 @@ class HubertFeatures:
                 batch = np.zeros((len(group), max(lengths)), np.float32)
                 for j, i in enumerate(group):
                     batch[j, : lengths[j]] = audio[pieces[i][1] : pieces[i][2]]
-                for i, hidden in zip(group, self._forward(batch, lengths)):
+                for i, hidden in zip(group, self._forward(batch, lengths, width)):
                     results[i] = hidden
         feats, times = [], []
         for i, (start, a, _) in enumerate(pieces):
@@ -161,8 +164,8 @@ class HubertFeatures:
             times.append(centre[keep] / self.sample_rate)
         return np.concatenate(feats), np.concatenate(times)
 
-    def __call__(self, audio: np.ndarray, n_frames: int, fps: int = FPS) -> np.ndarray:
-        feats, times = self.frames(audio)
+    def __call__(self, audio: np.ndarray, n_frames: int, fps: int = FPS, width: int | None = None) -> np.ndarray:
+        feats, times = self.frames(audio, width)
         if len(times) == 0:
             return np.zeros((n_frames, self.dim), np.float32)
         return resample_to_frames(feats, times, n_frames, fps)

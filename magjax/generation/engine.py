@@ -62,6 +62,11 @@ class FeatureGrid:
         """One chunk per window's new frames (the first window's L, then one hop each), ``right`` frames after."""
         return cls(length, hop, left, right)
 
+    @property
+    def widest(self) -> int:
+        """Frames of audio in the longest segment a chunk is computed from (chunk 0 has no left context)."""
+        return max(self.first, self.left + self.step) + self.right + 1
+
     def chunk(self, k: int) -> tuple[int, int]:
         """Frames ``[f0, f1)`` of chunk k."""
         return (0, self.first) if k == 0 else (self.first + (k - 1) * self.step, self.first + k * self.step)

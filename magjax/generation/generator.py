@@ -28,7 +28,7 @@ from magjax.core.errors import ModelFileError
 from magjax.features import audio as afeat
 from magjax.features.hubert import HubertFeatures
 from magjax.features.provenance import hash_weights
-from magjax.generation.engine import FeatureChunker, FeatureGrid, Row, WindowEngine, frames_of, window_count
+from magjax.generation.engine import SPF, FeatureChunker, FeatureGrid, Row, WindowEngine, frames_of, window_count
 from magjax.generation.sampling import SamplerConfig, make_window_sampler
 from magjax.models.motion_vae import MTAVAE
 from magjax.readers.beat2 import Motion
@@ -87,8 +87,13 @@ class Generator:
         return FeatureGrid.offline(self.CHUNK_FRAMES, self.CONTEXT_FRAMES)
 
     def chunker(self, grid: FeatureGrid, words=None) -> FeatureChunker:
-        """A ``FeatureChunker`` of this run's features (and word ids when it has a text branch) on ``grid``."""
-        return FeatureChunker(self.chunk_features, grid, self.vocab, words)
+        """A ``FeatureChunker`` of this run's features (and word ids when it has a text branch) on ``grid``.
+        On a grid other than the offline one (live chunks: seconds, not a minute) HuBERT runs every chunk
+        at the grid's widest segment, one compiled shape with no padding past it."""
+        if grid == self.offline_grid():
+            return FeatureChunker(self.chunk_features, grid, self.vocab, words)
+        width = int(np.ceil(grid.widest * SPF))
+        return FeatureChunker(functools.partial(self.chunk_features, width=width), grid, self.vocab, words)
 
     def features(self, audio: np.ndarray, n_frames: int, words=None) -> dict:
         """Per-frame features of a whole array, ``{name: [T, C]}`` (the chunks of ``feature_chunks`` joined)."""
@@ -106,14 +111,15 @@ class Generator:
             yield from chunker.chunks()
         yield from chunker.chunks()
 
-    def chunk_features(self, seg: np.ndarray, a_frame: int, b_frame: int, f0: int, f1: int) -> dict:
+    def chunk_features(self, seg: np.ndarray, a_frame: int, b_frame: int, f0: int, f1: int, width: int | None = None) -> dict:
         """Audio features ``{name: [f1 - f0, C]}`` of frames f0..f1-1 from ``seg``, the audio of frames
-        a_frame..b_frame-1 (the chunk and its context either side; ``feature_chunks``' unit of work)."""
+        a_frame..b_frame-1 (the chunk and its context either side; ``feature_chunks``' unit of work).
+        ``width``: HuBERT's input padding (``HubertFeatures.frames``); the features do not depend on it."""
         mfcc_dim = self.cache_manifest["features"]["mfcc"]["shape"][0]
         n_seg = b_frame - a_frame
         out = {"mfcc": afeat.mfcc(seg, SAMPLE_RATE, n_seg, n_mfcc=mfcc_dim), "onset_amp": afeat.onset_amplitude(seg, SAMPLE_RATE, n_seg)}
         if self.hubert is not None:
-            out["hubert"] = self.hubert(seg, n_seg)
+            out["hubert"] = self.hubert(seg, n_seg, width=width)
         keep = slice(f0 - a_frame, f1 - a_frame)
         return {k: v[keep] for k, v in out.items()}
 

@@ -1,0 +1,155 @@
+"""The denoiser's x path against its floor: one DDPM step's products on a few rows, in every GEMM library at
+hand, side by side in one run.
+
+    python scripts/bench_xpath.py                      # paper-size head (W 1024, depth 3, C 192)
+    python scripts/bench_xpath.py --rows 1 3 6 12 24 --json xpath.json
+
+A step of a sampler's chain multiplies K rows (the slab's tokens, doubled with guidance) by the head's x-path
+kernels: input_proj C->W, per residual block W->W twice, the final W->2C (26.5 MB in fp32 at paper size).
+Each kernel serves only K rows, so a step can be no faster than one read of those weights (the read floor:
+the faster of ``jnp.sum`` over as many bytes and the one-row step, which reads every weight once) or than its multiply-adds at the machine's GEMM rate (the compute floor,
+``bench.gemm_ceiling``). This script times the products alone (silu between them, as in the head; 50 steps in
+one ``lax.scan`` for jax) with the kernels stored [out, in] (``chain_weights``' layout) and [in, out], the same
+chain in numpy (its BLAS) and torch, and the head's whole step (``from_modulations_t``, LayerNorm and
+modulation included), for each row count. One row is a matrix-vector product: every library streams the
+weights once and meets the read floor there; from 2 rows on, a GEMM packs its B operand (the weights) into
+tiles before multiplying, which costs another read and write of every kernel at every step.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+STEPS = 50
+
+
+def _best(fn, repeats: int = 5) -> float:
+    """Median of ``repeats`` timed calls after one warm-up call (the compile, for jax)."""
+    from bench import _median_time
+
+    fn()
+    return _median_time(fn, repeats)
+
+
+def kernel_shapes(width: int, depth: int, token_dim: int, learn_sigma: bool = True) -> list[tuple[int, int]]:
+    """The x path's kernels as (out, in), in the order a step applies them."""
+    out = 2 * token_dim if learn_sigma else token_dim
+    return [(width, token_dim)] + [(width, width)] * (2 * depth) + [(out, width)]
+
+
+def run(rows: list[int], width: int, depth: int, token_dim: int) -> list[dict]:
+    from bench import gemm_ceiling
+
+    shapes = kernel_shapes(width, depth, token_dim)
+    rng = np.random.default_rng(0)
+    w_oi = [(rng.standard_normal(s) / np.sqrt(s[1])).astype(np.float32) for s in shapes]
+    w_io = [np.ascontiguousarray(w.T) for w in w_oi]
+    n_bytes = sum(w.nbytes for w in w_oi)
+    macs = sum(o * i for o, i in shapes)
+    flat = jnp.ones((n_bytes // 4,), jnp.float32)
+    read = jax.jit(jnp.sum)
+    t_read = min(_best(lambda: read(flat).block_until_ready(), 10) for _ in range(3))
+    ceiling = gemm_ceiling()  # GFLOP/s of a large fp32 product in jax on this machine
+
+    def jax_chain(layout: str):
+        def product(x, w):
+            if layout == "rows":  # one matrix-vector product per row
+                return jnp.stack([w @ x[i] for i in range(x.shape[0])])
+            return jnp.einsum("ni,oi->no", x, w) if layout == "oi" else x @ w
+
+        def step(x, _):
+            for w in ws:
+                x = product(x, w)
+                x = jax.nn.silu(x) if x.shape[1] == width else x[:, :token_dim]
+            return x, None
+        ws = [jnp.asarray(w) for w in (w_io if layout == "io" else w_oi)]
+        f = jax.jit(lambda x: jax.lax.scan(step, x, None, length=STEPS)[0])
+        return lambda x: f(x).block_until_ready()
+
+    def numpy_chain(x):
+        for _ in range(STEPS):
+            h = x
+            for w in w_oi:
+                h = h @ w.T
+                h = h / (1.0 + np.exp(-h)) * 1.0 if h.shape[1] == width else h[:, :token_dim]
+            x = h
+
+    from magjax.models.configs import DiffLossConfig
+    from magjax.models.diffloss import SimpleMLPAdaLN, chain_weights, from_modulations_t
+
+    head = SimpleMLPAdaLN(DiffLossConfig(token_dim=token_dim, width=width, depth=depth))
+    try:
+        import torch
+        torch_ws = [torch.from_numpy(w) for w in w_oi]
+    except ImportError:
+        torch = None
+    jax_oi, jax_io, jax_rows = jax_chain("oi"), jax_chain("io"), jax_chain("rows")
+    t_gemv = _best(lambda: jax_oi(jnp.ones((1, token_dim), jnp.float32))) / STEPS
+    t_read = min(t_read, t_gemv)  # a one-row product reads every weight once: the read takes no longer
+    out = []
+    for n in rows:
+        x = np.ones((n, token_dim), np.float32)
+        xj = jnp.asarray(x)
+        params = head.init(jax.random.key(0), xj, jnp.zeros((n,), jnp.int32), jnp.zeros((n, head.cfg.cond_dim)))["params"]
+        mods = head.apply({"params": params}, jnp.zeros((n, width)), method=SimpleMLPAdaLN.modulations)
+
+        @jax.jit
+        def whole(p, x):
+            wts = chain_weights(p)
+            return jax.lax.scan(lambda x, _: (from_modulations_t(wts, x, mods)[:, :token_dim], None), x, None, length=STEPS)[0]
+
+        times = {"jax, kernels [out, in]": _best(lambda: jax_oi(xj)),
+                 "jax, kernels [in, out]": _best(lambda: jax_io(xj)),
+                 "jax, one matrix-vector product per row": _best(lambda: jax_rows(xj)),
+                 "jax, the head's whole step": _best(lambda: whole(params, xj).block_until_ready()),
+                 f"numpy ({np.__version__}, its BLAS)": _best(lambda: numpy_chain(x), 3)}
+        if torch is not None:
+            def torch_chain():
+                with torch.no_grad():
+                    h = torch.from_numpy(x)
+                    for _ in range(STEPS):
+                        for w in torch_ws:
+                            h = torch.nn.functional.linear(h, w)
+                            h = torch.nn.functional.silu(h) if h.shape[1] == width else h[:, :token_dim]
+            times[f"torch {torch.__version__}"] = _best(torch_chain, 3)
+        compute_floor = 2 * macs * n / (ceiling * 1e9)
+        floor = max(t_read, compute_floor)
+        for name, t in times.items():
+            step = t / STEPS
+            out.append({"rows": n, "library": name, "ms_per_step": round(1e3 * step, 3), "floor_ms": round(1e3 * floor, 3),
+                        "vs_floor": round(step / floor, 2), "gflop_per_s": round(2 * macs * n / step / 1e9, 1)})
+        print(f"rows {n}: floor {1e3 * floor:.3f} ms (read {1e3 * t_read:.3f}, compute {1e3 * compute_floor:.3f})", flush=True)
+        for r in out[-len(times):]:
+            print(f"  {r['ms_per_step']:7.3f} ms  {r['vs_floor']:5.2f}x floor  {r['gflop_per_s']:6.1f} GFLOP/s  {r['library']}", flush=True)
+    out.append({"weights_mb": round(n_bytes / 1e6, 3), "read_ms": round(1e3 * t_read, 3),
+                "read_gb_per_s": round(n_bytes / t_read / 1e9, 1), "gemm_ceiling_gflop_per_s": round(ceiling, 1)})
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--rows", type=int, nargs="+", default=[1, 3, 6, 12], help="rows per product (slab tokens x guidance halves)")
+    ap.add_argument("--width", type=int, default=1024, help="the head's width W (paper: 1024)")
+    ap.add_argument("--depth", type=int, default=3, help="the head's residual blocks (paper: 3)")
+    ap.add_argument("--token-dim", type=int, default=192, help="token channels C (paper: 192)")
+    ap.add_argument("--json", help="also write the rows here")
+    args = ap.parse_args(argv)
+    rows = run(args.rows, args.width, args.depth, args.token_dim)
+    print(json.dumps(rows[-1]))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(rows, f, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
