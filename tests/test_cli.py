@@ -110,3 +110,23 @@ def test_python_dash_m_help():
     assert res.returncode == 0 and "demo" in res.stdout and "make-data" in res.stdout
     res = subprocess.run([sys.executable, "-m", "magjax", "make-data", "synthetic", "--help"], capture_output=True, text=True)
     assert res.returncode == 0 and "--minutes" in res.stdout
+
+
+def test_sampler_presets_and_flags_over_them():
+    """``--preset`` names a whole sampler setting; a flag given beside it replaces that field only; an
+    unknown preset is an argparse error naming the choices."""
+    import argparse
+
+    from magjax.commands.args import add_sampler_args, sampler_config
+    from magjax.generation.sampling import PRESETS, SamplerConfig
+
+    p = argparse.ArgumentParser()
+    add_sampler_args(p)
+    assert sampler_config(p.parse_args([])) == SamplerConfig() == PRESETS["mar"]
+    assert sampler_config(p.parse_args(["--preset", "live"])) == SamplerConfig(num_iter=8, diffusion_steps="25")
+    assert sampler_config(p.parse_args(["--preset", "live", "--steps", "10", "--method", "ddim"])) == \
+        SamplerConfig(num_iter=8, diffusion_steps="10", method="ddim")
+    assert sampler_config(p.parse_args(["--num-iter", "3", "--cfg", "2"])) == SamplerConfig(num_iter=3, cfg=2.0)
+    assert PRESETS["live"].describe() == "--num-iter 8 --steps 25 --method ddpm"
+    with pytest.raises(SystemExit):
+        p.parse_args(["--preset", "nope"])

@@ -99,7 +99,7 @@ def test_sampler_parity_with_the_torch_reference():
     from magjax.torch_ref.parity import check_sampler
 
     results = check_sampler(0)
-    assert len(results) == 2 and all(r.ok for r in results), [(r.module, r.max_abs, r.tol) for r in results]
+    assert len(results) == 3 and all(r.ok for r in results), [(r.module, r.max_abs, r.tol) for r in results]
 
 
 def test_phases_cover_the_rounds_and_cut_the_padded_work():
@@ -179,3 +179,32 @@ def test_phased_sampler_equals_one_slab_for_every_round(tiny, scfg):
     one = dataclasses.replace(scfg, phases=1)
     assert len(sampler_phases(task, scfg, 16, 3)) > 1 and len(sampler_phases(task, one, 16, 3)) == 1
     np.testing.assert_allclose(run(scfg), run(one), rtol=1e-4, atol=1e-4)  # composite: 6 rounds of chains
+
+
+def test_hinted_sampler_keeps_known_tokens_anywhere(tiny):
+    """Known tokens anywhere in the window (gesture hints) come back exactly and every other token is
+    revealed; one compiled program serves every known set; with only the seed known it gives the plain
+    sampler's tokens; a row gets the same tokens alone or batched with a row of another known set."""
+    task, params, low, spk, seed = tiny
+    scfg, n_seed = SamplerConfig(num_iter=4, diffusion_steps="5"), 3
+    keys = jax.random.split(jax.random.key(5), 2)
+    hinted = make_window_sampler(task, scfg, n_seed, hinted=True)
+    plain = make_window_sampler(task, scfg, n_seed)
+    first = np.broadcast_to(np.arange(16) < n_seed, (2, 16))
+    np.testing.assert_allclose(np.asarray(hinted(params, low, None, None, spk, seed, keys, first)),
+                               np.asarray(plain(params, low, None, None, spk, seed, keys)), rtol=1e-5, atol=1e-5)
+    known = first.copy()
+    known[0, 7:10] = True  # a stretch in the middle
+    known[1, [5, 11, 15]] = True  # key poses, one on the last token
+    out = np.asarray(hinted(params, low, None, None, spk, seed, keys, known))
+    np.testing.assert_array_equal(out[known], seed[known])
+    assert np.all(np.abs(out[~known] - seed[~known]).sum(-1) > 1e-3) and np.all(np.isfinite(out))
+    everything = np.ones((2, 16), bool)
+    np.testing.assert_array_equal(np.asarray(hinted(params, low, None, None, spk, seed, keys, everything)), seed)
+    assert hinted._cache_size() == 1  # the known set is data, not a shape
+    for row in range(2):
+        alone = hinted(params, low[row: row + 1], None, None, spk[row: row + 1], seed[row: row + 1], keys[row: row + 1], known[row: row + 1])
+        np.testing.assert_allclose(np.asarray(alone)[0], out[row], rtol=1e-5, atol=1e-5)
+    draws = window_draws(task, scfg, n_seed, keys, known)
+    ranks = np.asarray(masking.ranks(draws["orders"]))
+    assert all(ranks[r][known[r]].min() > ranks[r][~known[r]].max() for r in range(2))  # known tokens rank last

@@ -13,14 +13,19 @@ def add_config_args(p: argparse.ArgumentParser, command: str, variant: str = "")
     p.add_argument("--config", default=default, help=f"config file[:variant] (default: {default})")
 
 
-def add_sampler_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--num-iter", type=int, default=16, help="unmasking rounds per window")
-    p.add_argument("--steps", type=int, default=50, help="diffusion steps per round (respaced from 1000)")
-    p.add_argument("--cfg", type=float, default=1.0, help="classifier-free guidance scale")
-    p.add_argument("--temperature", type=float, default=1.0, help="DDPM noise temperature")
-    p.add_argument("--method", choices=("ddpm", "ddim"), default="ddpm", help="diffusion sampler (ddim: --steps is the DDIM stride)")
-    p.add_argument("--eta", type=float, default=0.0, help="DDIM noise (0 = deterministic)")
-    p.add_argument("--clip-x0", type=float, default=5.0, help="clamp the predicted x0 (standardised latents) to +-this; 0 = off")
+def add_sampler_args(p: argparse.ArgumentParser, preset: str = "mar") -> None:
+    from magjax.generation.sampling import PRESETS
+
+    names = ", ".join(f"{k} ({v.describe()})" for k, v in PRESETS.items())
+    p.add_argument("--preset", choices=tuple(PRESETS), default=preset,
+                   help=f"named sampler settings, the flags below override its fields: {names} (default: {preset})")
+    p.add_argument("--num-iter", type=int, help="unmasking rounds per window")
+    p.add_argument("--steps", type=int, help="diffusion steps per round (respaced from 1000)")
+    p.add_argument("--cfg", type=float, help="classifier-free guidance scale (1 = none)")
+    p.add_argument("--temperature", type=float, help="DDPM noise temperature (1)")
+    p.add_argument("--method", choices=("ddpm", "ddim"), help="diffusion sampler (ddim: --steps is the DDIM stride)")
+    p.add_argument("--eta", type=float, help="DDIM noise (0 = deterministic)")
+    p.add_argument("--clip-x0", type=float, help="clamp the predicted x0 (standardised latents) to +-this (5); 0 = off")
     p.add_argument("--phases", type=positive_int,
                    help="the rounds run in at most this many compiled phases, each with the slab and encoder width its "
                    "rounds need (1 = every round at the largest: one compile, more work; default: as many as pay for "
@@ -42,10 +47,15 @@ def positive_int(text: str) -> int:
 
 
 def sampler_config(args):
-    from magjax.generation.sampling import SamplerConfig
+    """The ``SamplerConfig`` of ``--preset`` with every sampler flag given on the command line in its place."""
+    import dataclasses
 
-    return SamplerConfig(num_iter=args.num_iter, diffusion_steps=str(args.steps), cfg=args.cfg, temperature=args.temperature,
-                         method=args.method, eta=args.eta, clip_x0=args.clip_x0, phases=args.phases)
+    from magjax.generation.sampling import PRESETS
+
+    given = {"num_iter": args.num_iter, "diffusion_steps": None if args.steps is None else str(args.steps), "cfg": args.cfg,
+             "temperature": args.temperature, "method": args.method, "eta": args.eta, "clip_x0": args.clip_x0,
+             "phases": args.phases}
+    return dataclasses.replace(PRESETS[args.preset], **{k: v for k, v in given.items() if v is not None})
 
 
 def add_run_args(p: argparse.ArgumentParser) -> None:

@@ -32,7 +32,7 @@ import numpy as np
 from magjax.models.diffloss import cfg_forward, chain_weights, from_modulations_t
 from magjax.models.diffusion import Diffusion
 from magjax.models.mar import MMAG
-from magjax.models.masking import hidden_counts, random_orders
+from magjax.models.masking import hidden_counts, hidden_counts_table, random_orders
 
 
 @dataclasses.dataclass(frozen=True)
@@ -73,11 +73,37 @@ class SamplerConfig:
         if self.phases is not None and self.phases < 1:
             raise ValueError(f"phases must be >= 1, got {self.phases}")
 
+    def describe(self) -> str:
+        """The settings in the CLI's words, e.g. ``--num-iter 8 --steps 25 --method ddpm``."""
+        extra = "" if self.cfg == 1.0 else f" --cfg {self.cfg:g}"
+        return f"--num-iter {self.num_iter} --steps {self.diffusion_steps} --method {self.method}{extra}"
+
+
+PRESETS = {
+    "mar": SamplerConfig(),  # MAR's sampler: 16 rounds x DDPM 50, follows the audio most closely
+    # paper size live on 2 CPU cores (BENCHMARKS.md, "Live gestures"): 8 rounds x DDPM 25 keeps up with 2-s hops
+    "live": SamplerConfig(num_iter=8, diffusion_steps="25"),
+}
+
 
 def reveal_slots(scfg: SamplerConfig, free: int) -> tuple[np.ndarray, int]:
     """(hidden counts [num_iter + 1] before each round and after the last, K slots per round)."""
     counts = hidden_counts(scfg.num_iter, free)
     return counts, max(1, int(np.max(counts[:-1] - counts[1:])))
+
+
+def hinted_reveals(scfg: SamplerConfig, free: int) -> np.ndarray:
+    """[num_iter]: the most tokens each round reveals over every free count 0 .. ``free`` (a window with
+    known tokens besides its seed has fewer free ones; its schedule is the cosine one over those)."""
+    table = hidden_counts_table(scfg.num_iter, free)
+    return np.max(table[:, :-1] - table[:, 1:], axis=0)
+
+
+def draw_slots(scfg: SamplerConfig, free: int, hinted: bool = False) -> int:
+    """K, the slots per round of the draws (``window_draws``' layout): the most any round reveals, over
+    every free count when ``hinted``."""
+    k = reveal_slots(scfg, free)[1]
+    return max(k, int(hinted_reveals(scfg, free).max())) if hinted else k
 
 
 @dataclasses.dataclass(frozen=True)
@@ -95,16 +121,21 @@ MAX_PHASES = 4
 PHASE_PRICE = 1e9  # multiply-adds per window a phase must save to pay for its compile (~5-10 ms of a CPU window)
 
 
-def sampler_phases(task, scfg: SamplerConfig, length: int, n_seed: int) -> tuple[Phase, ...]:
+def sampler_phases(task, scfg: SamplerConfig, length: int, n_seed: int, hinted: bool = False) -> tuple[Phase, ...]:
     """The rounds in at most ``scfg.phases`` runs of consecutive rounds, split where the multiply-adds of
     the window are fewest: per round, the encoder's over the buffer and the seen tokens
     (``enc_depth x 12 D^2`` each) and the head's chain over the slab (``steps x (5 depth + 2) W^2`` per slot:
     adaLN modulations and the x path). The cosine schedule reveals few tokens early and many late, while
     the visible set grows every round, so one slab and one encoder width for all rounds waste both.
-    ``phases=None``: up to ``MAX_PHASES``, each further phase only where it saves ``PHASE_PRICE``."""
+    ``phases=None``: up to ``MAX_PHASES``, each further phase only where it saves ``PHASE_PRICE``.
+    ``hinted``: for windows with known tokens anywhere (``known``): the slabs hold the most any free count
+    reveals, and the encoder sees every position (a window mostly known sees all of it from round 0)."""
     counts, _ = reveal_slots(scfg, length - n_seed)
     revealed = np.maximum(counts[:-1] - counts[1:], 1).astype(np.int64)  # int64: the costs pass 2^31 at paper size
     seen = np.maximum(length - counts[:-1], 1).astype(np.int64)
+    if hinted:
+        revealed = np.maximum(hinted_reveals(scfg, length - n_seed), 1).astype(np.int64)
+        seen = np.full_like(seen, length)
     cfg, head = task.cfg, task.cfg.diffloss
     enc = cfg.enc_depth * 12 * cfg.width ** 2
     slot = sampler_diffusion(task, scfg).num_steps * (5 * head.depth + 2) * head.width ** 2
@@ -131,19 +162,27 @@ def sampler_diffusion(task, scfg: SamplerConfig) -> Diffusion:
     return Diffusion.create(base.diffusion_steps, base.schedule, respacing=scfg.diffusion_steps, learn_sigma=task.cfg.diffloss.learn_sigma)
 
 
-def _window(task, scfg: SamplerConfig, n_seed: int, params, low, hubert, word_ids, speaker, seed_tokens, orders, noise):
+def _window(task, scfg: SamplerConfig, n_seed: int, params, low, hubert, word_ids, speaker, seed_tokens, orders, noise,
+            known=None):
     """The sampler on one window: ``noise(round, i, shape)`` gives round ``round``'s x_T (``i = 0``) and
-    the noise of diffusion step t (``i = t + 1``), each [B, K, C]. Returns tokens [B, L, C]."""
+    the noise of diffusion step t (``i = t + 1``), each [B, K, C]. ``known`` [B, L] bool: the tokens of
+    ``seed_tokens`` that are given (default the first ``n_seed``); each row's rounds reveal its other tokens
+    on the cosine schedule of their count, in the order of ``orders`` (given ones ranked last). Returns tokens
+    [B, L, C]: the given ones as they came."""
     model: MMAG = task.model
     diffusion = sampler_diffusion(task, scfg)
     c = task.cfg.token_dim
     guided = scfg.cfg != 1.0
     apply = functools.partial(model.apply, {"params": params})
     b, l, _ = seed_tokens.shape
-    counts, k_max = reveal_slots(scfg, l - n_seed)  # the draws' layout: k_max slots per round
-    counts = jnp.asarray(counts, jnp.int32)
+    hinted = known is not None
+    k_max = draw_slots(scfg, l - n_seed, hinted)  # the draws' layout: k_max slots per round
+    if known is None:
+        known = jnp.broadcast_to(jnp.arange(l)[None] < n_seed, (b, l))
+    # each row's schedule: hidden counts before each round of its free tokens [B, R + 1]
+    counts = jnp.asarray(hidden_counts_table(scfg.num_iter, l))[l - jnp.sum(known, axis=1)]
     cond = apply(low, hubert, word_ids, method=MMAG.condition)
-    hidden0 = jnp.broadcast_to(jnp.arange(l)[None] >= n_seed, (b, l))
+    hidden0 = ~known
     tokens0 = jnp.where(hidden0[..., None], 0.0, seed_tokens)
     rows = jnp.arange(b)[:, None]
     # the head's time embedding of every step, once per window (it depends on t only)
@@ -162,16 +201,17 @@ def _window(task, scfg: SamplerConfig, n_seed: int, params, low, hubert, word_id
                       jnp.concatenate([encode, encode]))
         else:
             z = apply(tokens, hidden, cond, speaker, jnp.zeros((b,), bool), encode)
-        n_next = counts[s + 1]
+        n_next = counts[:, s + 1]  # [B]
         # the positions this round reveals: ranks n_next .. counts[s] - 1 of each row's order
         slot = jnp.arange(k)
-        pos = jnp.take_along_axis(orders, jnp.broadcast_to(jnp.minimum(n_next + slot, l - 1), (b, k)), axis=1)  # [B, K]
-        valid = slot[None] < counts[s] - n_next
+        pos = jnp.take_along_axis(orders, jnp.minimum(n_next[:, None] + slot[None], l - 1), axis=1)  # [B, K]
+        valid = slot[None] < (counts[:, s] - n_next)[:, None]
         halves = 2 if guided else 1
         zk = jnp.take_along_axis(z.reshape(halves, b, l, -1), jnp.broadcast_to(pos[None, :, :, None], (halves, b, k, 1)), axis=2)
         zr = zk.reshape(halves * b * k, -1)
         n = b * k
-        scale = 1.0 + (scfg.cfg - 1.0) * (l - n_next) / l if scfg.cfg_schedule == "linear" else scfg.cfg
+        # guidance per row (a row's scale follows its own revealed share), one per slab token: [B * K, 1]
+        scale = jnp.repeat(1.0 + (scfg.cfg - 1.0) * (l - n_next) / l, k)[:, None] if scfg.cfg_schedule == "linear" else scfg.cfg
 
         # everything of the head that does not depend on x, for all steps of this round's chain at once:
         # the time + condition embedding (as SimpleMLPAdaLN adds them) and its adaLN modulations
@@ -199,7 +239,7 @@ def _window(task, scfg: SamplerConfig, n_seed: int, params, low, hubert, word_id
         return tokens, hidden
 
     carry = (tokens0, hidden0)
-    for phase in sampler_phases(task, scfg, l, n_seed):
+    for phase in sampler_phases(task, scfg, l, n_seed, hinted):
         carry = jax.lax.fori_loop(phase.start, phase.stop, functools.partial(round_, phase), carry)
     return carry[0]
 
@@ -221,43 +261,63 @@ def _rows_noise(k_loops):
     return lambda s, i, shape: jax.vmap(lambda kl: jax.random.normal(jax.random.fold_in(jax.random.fold_in(kl, s), i), shape[1:]))(k_loops)
 
 
-def _rows_orders(k_orders, l: int, n_seed: int):
-    return jax.vmap(lambda ko: random_orders(ko, 1, l, n_seed)[0])(k_orders)
+def _rows_orders(k_orders, l: int, n_seed: int, known=None):
+    if known is None:
+        return jax.vmap(lambda ko: random_orders(ko, 1, l, n_seed)[0])(k_orders)
+    return jax.vmap(lambda ko, kn: random_orders(ko, 1, l, known=kn[None])[0])(k_orders, known)
 
 
-def make_window_sampler(task, scfg: SamplerConfig, n_seed: int):
+def make_window_sampler(task, scfg: SamplerConfig, n_seed: int, hinted: bool = False):
     """``sample(params, low [B,L,Fl], hubert, word_ids, speaker [B], seed_tokens [B,L,C], keys [B]) -> [B, L, C]``
     (jitted; compiled once per batch/window shape). Row b's draws come from ``keys[b]`` alone, so its tokens
-    are what it gets sampled alone with that key (up to float rounding of the batched products)."""
+    are what it gets sampled alone with that key (up to float rounding of the batched products).
+
+    ``hinted``: ``sample(..., keys, known [B, L] bool)``, the tokens of ``seed_tokens`` given anywhere in the
+    window (the first ``n_seed`` among them): one compiled program for every known set. A row whose known
+    set is its first ``n_seed`` gets the tokens of the plain sampler (up to float rounding)."""
+
+    if not hinted:
+        @jax.jit
+        def sample(params, low, hubert, word_ids, speaker, seed_tokens, keys):
+            l = seed_tokens.shape[1]
+            k_orders, k_loops = _row_keys(keys)
+            orders = _rows_orders(k_orders, l, n_seed)
+            return _window(task, scfg, n_seed, params, low, hubert, word_ids, speaker, seed_tokens, orders, _rows_noise(k_loops))
+
+        return sample
 
     @jax.jit
-    def sample(params, low, hubert, word_ids, speaker, seed_tokens, keys):
+    def sample_hinted(params, low, hubert, word_ids, speaker, seed_tokens, keys, known):
         l = seed_tokens.shape[1]
         k_orders, k_loops = _row_keys(keys)
-        orders = _rows_orders(k_orders, l, n_seed)
-        return _window(task, scfg, n_seed, params, low, hubert, word_ids, speaker, seed_tokens, orders, _rows_noise(k_loops))
+        orders = _rows_orders(k_orders, l, n_seed, known)
+        return _window(task, scfg, n_seed, params, low, hubert, word_ids, speaker, seed_tokens, orders, _rows_noise(k_loops), known)
 
-    return sample
+    return sample_hinted
 
 
-def window_draws(task, scfg: SamplerConfig, n_seed: int, keys) -> dict:
+def window_draws(task, scfg: SamplerConfig, n_seed: int, keys, known=None) -> dict:
     """Every draw ``make_window_sampler``'s function makes from ``keys`` [B] (one key per row), as arrays:
     ``orders`` [B, L] (each row's positions by rank; hidden tokens are revealed from the highest rank down),
-    ``x_T`` [R, B, K, C] and ``noise`` [R, S, B, K, C] (``noise[r, t]`` for diffusion step t of round r)."""
+    ``x_T`` [R, B, K, C] and ``noise`` [R, S, B, K, C] (``noise[r, t]`` for diffusion step t of round r).
+    ``known`` [B, L]: the hinted sampler's draws for that known set."""
     l, c = task.cfg.length, task.cfg.token_dim
-    _, k = reveal_slots(scfg, l - n_seed)
+    k = draw_slots(scfg, l - n_seed, known is not None)
     k_orders, k_loops = _row_keys(keys)
     noise = _rows_noise(k_loops)
     b = len(keys)
     steps = sampler_diffusion(task, scfg).num_steps
     x_T = jnp.stack([noise(s, 0, (b, k, c)) for s in range(scfg.num_iter)])
     eps = jnp.stack([jnp.stack([noise(s, t + 1, (b, k, c)) for t in range(steps)]) for s in range(scfg.num_iter)])
-    return {"orders": _rows_orders(k_orders, l, n_seed), "x_T": x_T, "noise": eps}
+    known = None if known is None else jnp.asarray(known, bool)
+    return {"orders": _rows_orders(k_orders, l, n_seed, known), "x_T": x_T, "noise": eps}
 
 
-def sample_with_draws(task, scfg: SamplerConfig, n_seed: int, params, low, hubert, word_ids, speaker, seed_tokens, draws) -> jax.Array:
+def sample_with_draws(task, scfg: SamplerConfig, n_seed: int, params, low, hubert, word_ids, speaker, seed_tokens, draws,
+                      known=None) -> jax.Array:
     """The window sampler on explicit draws (``window_draws``'s layout): equal to the jitted sampler with the
-    keys the draws came from."""
+    keys the draws came from (the hinted one with ``known``)."""
     x_T, eps = draws["x_T"], draws["noise"]
     noise = lambda s, i, shape: jnp.where(i == 0, x_T[s], eps[s, jnp.maximum(i - 1, 0)])
-    return _window(task, scfg, n_seed, params, low, hubert, word_ids, speaker, seed_tokens, draws["orders"], noise)
+    known = None if known is None else jnp.asarray(known, bool)
+    return _window(task, scfg, n_seed, params, low, hubert, word_ids, speaker, seed_tokens, draws["orders"], noise, known)

@@ -13,13 +13,16 @@ import jax.numpy as jnp
 import numpy as np
 
 
-def random_orders(key, batch: int, length: int, n_seed: int = 0):
-    """[B, L] int32: per row a random permutation of the free positions [n_seed, L), then the seeds.
+def random_orders(key, batch: int, length: int, n_seed: int = 0, known=None):
+    """[B, L] int32: per row a random permutation of the free positions, then the given ones (the first
+    ``n_seed``, or where ``known`` [B, L] or [L] bool is True), in position order.
 
-    ``rank[b, i]`` (see ``ranks``) is the position of token i in row b's order.
+    ``rank[b, i]`` (see ``ranks``) is the position of token i in row b's order. ``known`` equal to the first
+    ``n_seed`` positions gives the same orders as ``n_seed`` alone.
     """
     noise = jax.random.uniform(key, (batch, length))
-    noise = jnp.where(jnp.arange(length)[None] < n_seed, 2.0, noise)  # seeds sort last
+    given = jnp.arange(length)[None] < n_seed if known is None else jnp.asarray(known, bool)
+    noise = jnp.where(given, 2.0, noise)  # given tokens sort last
     return jnp.argsort(noise, axis=1).astype(jnp.int32)
 
 
@@ -70,6 +73,12 @@ def hidden_counts(num_iter: int, free: int) -> np.ndarray:
     n = np.clip(np.floor(free * np.cos(math.pi / 2.0 * (steps + 1) / num_iter)).astype(np.int64), 1, free)
     n = np.where(steps + 1 >= num_iter, 0, n)
     return np.concatenate([[free], n]).astype(np.int32)
+
+
+def hidden_counts_table(num_iter: int, length: int) -> np.ndarray:
+    """[length + 1, num_iter + 1] int32: ``hidden_counts(num_iter, f)`` for every free count f = 0 .. length
+    (f = 0: nothing to reveal), so a traced per-row free count can index its schedule."""
+    return np.stack([hidden_counts(num_iter, f) if f else np.zeros(num_iter + 1, np.int32) for f in range(length + 1)])
 
 
 def unmask_schedule(step, num_iter: int, free: int):

@@ -247,6 +247,15 @@ def check_sampler(seed: int) -> list[Result]:
         ours = jax.jit(lambda p, d: sample_with_draws(task, scfg, n_seed, p, low, hub, words, speaker, seed_tokens, d))(params, draws)
         ref = sample_window(twin, scfg, n_seed, t_(low), t_(hub), t_(words), t_(speaker), t_(seed_tokens), draws).numpy()
         res.append(_compare(f"window sampler ({name})", ours, ref, TOL_COMPOSITE))
+    # known tokens anywhere (gesture hints): rows with different free counts, guidance on
+    scfg = SamplerConfig(num_iter=4, diffusion_steps="6", cfg=1.5)
+    known = np.arange(12)[None].repeat(b, 0) < n_seed
+    known[0, [5, 6, 9]] = True
+    known[1, 3:11] = True
+    draws = jax.tree.map(np.asarray, window_draws(task, scfg, n_seed, jax.random.split(jax.random.key(seed + 1), b), known))
+    ours = jax.jit(lambda p, d: sample_with_draws(task, scfg, n_seed, p, low, hub, words, speaker, seed_tokens, d, known))(params, draws)
+    ref = sample_window(twin, scfg, n_seed, t_(low), t_(hub), t_(words), t_(speaker), t_(seed_tokens), draws, known=known).numpy()
+    res.append(_compare("window sampler (known tokens anywhere, DDPM 6 steps, CFG 1.5)", ours, ref, TOL_COMPOSITE))
     return res
 
 

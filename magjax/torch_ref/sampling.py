@@ -33,18 +33,22 @@ def cfg_forward(model, x, t, z, scale: float, c: int):
 
 
 @torch.no_grad()
-def sample_window(model, scfg, n_seed: int, low, hubert, word_ids, speaker, seed_tokens, draws, *, diffusion_steps: int = 1000):
+def sample_window(model, scfg, n_seed: int, low, hubert, word_ids, speaker, seed_tokens, draws, *, diffusion_steps: int = 1000,
+                  known=None):
     """Tokens [B, L, C] for one window. ``model``: ``magjax.torch_ref.mmag.MMAG``; ``scfg``: a
-    ``magjax.generation.sampling.SamplerConfig``; ``draws``: ``{"orders" [B, L], "x_T" [R, B, K, C], "noise" [R, S, B, K, C]}``."""
+    ``magjax.generation.sampling.SamplerConfig``; ``draws``: ``{"orders" [B, L], "x_T" [R, B, K, C], "noise" [R, S, B, K, C]}``;
+    ``known`` [B, L] bool: the given tokens of ``seed_tokens`` (default the first ``n_seed``). Each row reveals
+    its own free tokens on the cosine schedule of their count (MAR's loop, one row at a time)."""
     cfg = model.cfg
     diffusion = sampler_diffusion(diffusion_steps, scfg.diffusion_steps, cfg.diffloss.learn_sigma)
     steps = len(diffusion.timestep_map)
     b, l, c = seed_tokens.shape
     orders = torch.from_numpy(np.array(draws["orders"], np.int64))
     x_T, noise = torch.from_numpy(np.array(draws["x_T"], np.float32)), torch.from_numpy(np.array(draws["noise"], np.float32))
-    counts = hidden_counts(scfg.num_iter, l - n_seed)
+    given = np.arange(l)[None].repeat(b, 0) < n_seed if known is None else np.array(known, bool)
+    counts = [hidden_counts(scfg.num_iter, int(l - g.sum())) if g.sum() < l else np.zeros(scfg.num_iter + 1, np.int64) for g in given]
     cond = model.condition(low, hubert, word_ids)
-    hidden = (torch.arange(l) >= n_seed)[None].repeat(b, 1)
+    hidden = torch.from_numpy(~given)
     tokens = torch.where(hidden[..., None], torch.zeros(()), seed_tokens)
     guided = scfg.cfg != 1.0
     no_drop = torch.zeros(b, dtype=torch.bool)
@@ -54,27 +58,25 @@ def sample_window(model, scfg, n_seed: int, low, hubert, word_ids, speaker, seed
                       torch.cat([speaker, speaker]), torch.cat([no_drop, ~no_drop]))
         else:
             z = model(tokens, hidden, cond, speaker, no_drop)
-        n_next, r = int(counts[s + 1]), int(counts[s] - counts[s + 1])
-        if r == 0:
-            continue
-        pos = orders[:, n_next : n_next + r]  # [B, r]: the hidden tokens of the highest remaining ranks
-        rows = torch.arange(b)[:, None].expand(b, r)
-        zr = z[rows.reshape(-1), pos.reshape(-1)] if not guided else torch.cat(
-            [z[:b][rows.reshape(-1), pos.reshape(-1)], z[b:][rows.reshape(-1), pos.reshape(-1)]])
-        scale = 1.0 + (scfg.cfg - 1.0) * (l - n_next) / l if scfg.cfg_schedule == "linear" else scfg.cfg
-        x = x_T[s, :, :r].reshape(b * r, c)
-        for t_ in range(steps - 1, -1, -1):
-            t = torch.full((b * r,), t_, dtype=torch.long)
-            tm = diffusion.timestep_map[t]
-            out = cfg_forward(model, torch.cat([x, x]), torch.cat([tm, tm]), zr, scale, c)[: b * r] if guided \
-                else model.denoise(x, tm, zr)
-            eps = noise[s, t_, :, :r].reshape(b * r, c)
-            if scfg.method == "ddim":
-                x = diffusion.ddim_sample(out, x, t, eps, scfg.eta, scfg.clip_x0)
-            else:
-                x = diffusion.p_sample(out, x, t, eps, scfg.temperature, scfg.clip_x0)
-        tokens = tokens.clone()
-        tokens[rows, pos] = x.reshape(b, r, c)
-        hidden = hidden.clone()
-        hidden[rows, pos] = False
+        tokens, hidden = tokens.clone(), hidden.clone()
+        for row in range(b):
+            n_next, r = int(counts[row][s + 1]), int(counts[row][s] - counts[row][s + 1])
+            if r == 0:
+                continue
+            pos = orders[row, n_next : n_next + r]  # [r]: the hidden tokens of the highest remaining ranks
+            zr = z[row, pos] if not guided else torch.cat([z[row, pos], z[b + row, pos]])
+            scale = 1.0 + (scfg.cfg - 1.0) * (l - n_next) / l if scfg.cfg_schedule == "linear" else scfg.cfg
+            x = x_T[s, row, :r]
+            for t_ in range(steps - 1, -1, -1):
+                t = torch.full((r,), t_, dtype=torch.long)
+                tm = diffusion.timestep_map[t]
+                out = cfg_forward(model, torch.cat([x, x]), torch.cat([tm, tm]), zr, scale, c)[:r] if guided \
+                    else model.denoise(x, tm, zr)
+                eps = noise[s, t_, row, :r]
+                if scfg.method == "ddim":
+                    x = diffusion.ddim_sample(out, x, t, eps, scfg.eta, scfg.clip_x0)
+                else:
+                    x = diffusion.p_sample(out, x, t, eps, scfg.temperature, scfg.clip_x0)
+            tokens[row, pos] = x
+            hidden[row, pos] = False
     return tokens
