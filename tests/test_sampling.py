@@ -99,7 +99,7 @@ def test_sampler_parity_with_the_torch_reference():
     from magjax.torch_ref.parity import check_sampler
 
     results = check_sampler(0)
-    assert len(results) == 3 and all(r.ok for r in results), [(r.module, r.max_abs, r.tol) for r in results]
+    assert len(results) == 4 and all(r.ok for r in results), [(r.module, r.max_abs, r.tol) for r in results]
 
 
 def test_phases_cover_the_rounds_and_cut_the_padded_work():
@@ -208,3 +208,21 @@ def test_hinted_sampler_keeps_known_tokens_anywhere(tiny):
     draws = window_draws(task, scfg, n_seed, keys, known)
     ranks = np.asarray(masking.ranks(draws["orders"]))
     assert all(ranks[r][known[r]].min() > ranks[r][~known[r]].max() for r in range(2))  # known tokens rank last
+
+
+def test_hinted_sampler_writes_given_channels_back(tiny):
+    """Part hints without training: the given channels of hidden tokens come back exactly, the others are
+    sampled (and differ from a run without the hint), the known tokens stay as they came."""
+    task, params, low, spk, seed = tiny
+    scfg, n_seed = SamplerConfig(num_iter=3, diffusion_steps="4"), 2
+    keys = jax.random.split(jax.random.key(9), 2)
+    hinted = make_window_sampler(task, scfg, n_seed, hinted=True)
+    known = np.broadcast_to(np.arange(16) < n_seed, (2, 16)).copy()
+    channels = np.zeros((2, 16, 4), bool)
+    channels[:, n_seed:, 1:3] = True  # two of the four channels of every free token
+    out = np.asarray(hinted(params, low, None, None, spk, seed, keys, known, channels))
+    np.testing.assert_array_equal(out[channels], seed[channels])
+    np.testing.assert_array_equal(out[:, :n_seed], seed[:, :n_seed])
+    free = out[:, n_seed:][..., [0, 3]]
+    plain = np.asarray(hinted(params, low, None, None, spk, seed, keys, known))[:, n_seed:][..., [0, 3]]
+    assert np.all(np.isfinite(free)) and np.abs(free - plain).max() > 1e-4  # the free channels follow the given ones

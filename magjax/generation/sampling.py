@@ -163,12 +163,14 @@ def sampler_diffusion(task, scfg: SamplerConfig) -> Diffusion:
 
 
 def _window(task, scfg: SamplerConfig, n_seed: int, params, low, hubert, word_ids, speaker, seed_tokens, orders, noise,
-            known=None):
+            known=None, channels=None):
     """The sampler on one window: ``noise(round, i, shape)`` gives round ``round``'s x_T (``i = 0``) and
     the noise of diffusion step t (``i = t + 1``), each [B, K, C]. ``known`` [B, L] bool: the tokens of
     ``seed_tokens`` that are given (default the first ``n_seed``); each row's rounds reveal its other tokens
-    on the cosine schedule of their count, in the order of ``orders`` (given ones ranked last). Returns tokens
-    [B, L, C]: the given ones as they came."""
+    on the cosine schedule of their count, in the order of ``orders`` (given ones ranked last). ``channels``
+    [B, L, C] bool: channels of hidden tokens given in ``seed_tokens`` (part hints, training-free): every step
+    of a chain writes them back, noised to the step's level (the step's own noise, which those channels
+    would otherwise not use), and exactly at the last. Returns tokens [B, L, C]: the given ones as they came."""
     model: MMAG = task.model
     diffusion = sampler_diffusion(task, scfg)
     c = task.cfg.token_dim
@@ -216,6 +218,9 @@ def _window(task, scfg: SamplerConfig, n_seed: int, params, low, hubert, word_id
         # everything of the head that does not depend on x, for all steps of this round's chain at once:
         # the time + condition embedding (as SimpleMLPAdaLN adds them) and its adaLN modulations
         y_c = apply(zr, method=_head("condition_embedding"))  # [halves * B * K, W]
+        if channels is not None:  # the slab tokens' given channels and their values [B * K, C]
+            kept = jnp.take_along_axis(channels, pos[..., None], axis=1).reshape(n, c)
+            x0_kept = jnp.take_along_axis(seed_tokens, pos[..., None], axis=1).reshape(n, c)
         mods = apply(y_t[:, None] + y_c[None], method=_head("modulations"))  # each [S, halves * B * K, .]
 
         def step(x, t_):
@@ -228,8 +233,13 @@ def _window(task, scfg: SamplerConfig, n_seed: int, params, low, hubert, word_id
                 out = from_modulations_t(x_path, x, mod)
             eps = noise(s, t_ + 1, (b, k_max, c))[:, :k].reshape(n, c)
             if scfg.method == "ddim":
-                return diffusion.ddim_sample(out, x, t, eps, scfg.eta, scfg.clip_x0), None
-            return diffusion.p_sample(out, x, t, eps, scfg.temperature, scfg.clip_x0), None
+                x_prev = diffusion.ddim_sample(out, x, t, eps, scfg.eta, scfg.clip_x0)
+            else:
+                x_prev = diffusion.p_sample(out, x, t, eps, scfg.temperature, scfg.clip_x0)
+            if channels is not None:
+                level = jnp.where(t_ == 0, x0_kept, diffusion.q_sample(x0_kept, jnp.maximum(t - 1, 0), eps))
+                x_prev = jnp.where(kept, level, x_prev)
+            return x_prev, None
 
         x_T = noise(s, 0, (b, k_max, c))[:, :k].reshape(n, c)
         x, _ = jax.lax.scan(step, x_T, jnp.arange(diffusion.num_steps - 1, -1, -1))
@@ -272,9 +282,10 @@ def make_window_sampler(task, scfg: SamplerConfig, n_seed: int, hinted: bool = F
     (jitted; compiled once per batch/window shape). Row b's draws come from ``keys[b]`` alone, so its tokens
     are what it gets sampled alone with that key (up to float rounding of the batched products).
 
-    ``hinted``: ``sample(..., keys, known [B, L] bool)``, the tokens of ``seed_tokens`` given anywhere in the
-    window (the first ``n_seed`` among them): one compiled program for every known set. A row whose known
-    set is its first ``n_seed`` gets the tokens of the plain sampler (up to float rounding)."""
+    ``hinted``: ``sample(..., keys, known [B, L] bool, channels [B, L, C] bool or None)``, the tokens of
+    ``seed_tokens`` given anywhere in the window (the first ``n_seed`` among them) and the given channels of
+    the others (``_window``): one compiled program for every known set (two with ``channels``). A row whose
+    known set is its first ``n_seed`` gets the tokens of the plain sampler (up to float rounding)."""
 
     if not hinted:
         @jax.jit
@@ -287,11 +298,12 @@ def make_window_sampler(task, scfg: SamplerConfig, n_seed: int, hinted: bool = F
         return sample
 
     @jax.jit
-    def sample_hinted(params, low, hubert, word_ids, speaker, seed_tokens, keys, known):
+    def sample_hinted(params, low, hubert, word_ids, speaker, seed_tokens, keys, known, channels=None):
         l = seed_tokens.shape[1]
         k_orders, k_loops = _row_keys(keys)
         orders = _rows_orders(k_orders, l, n_seed, known)
-        return _window(task, scfg, n_seed, params, low, hubert, word_ids, speaker, seed_tokens, orders, _rows_noise(k_loops), known)
+        return _window(task, scfg, n_seed, params, low, hubert, word_ids, speaker, seed_tokens, orders, _rows_noise(k_loops),
+                       known, channels)
 
     return sample_hinted
 
@@ -314,10 +326,11 @@ def window_draws(task, scfg: SamplerConfig, n_seed: int, keys, known=None) -> di
 
 
 def sample_with_draws(task, scfg: SamplerConfig, n_seed: int, params, low, hubert, word_ids, speaker, seed_tokens, draws,
-                      known=None) -> jax.Array:
+                      known=None, channels=None) -> jax.Array:
     """The window sampler on explicit draws (``window_draws``'s layout): equal to the jitted sampler with the
     keys the draws came from (the hinted one with ``known``)."""
     x_T, eps = draws["x_T"], draws["noise"]
     noise = lambda s, i, shape: jnp.where(i == 0, x_T[s], eps[s, jnp.maximum(i - 1, 0)])
     known = None if known is None else jnp.asarray(known, bool)
-    return _window(task, scfg, n_seed, params, low, hubert, word_ids, speaker, seed_tokens, draws["orders"], noise, known)
+    channels = None if channels is None else jnp.asarray(channels, bool)
+    return _window(task, scfg, n_seed, params, low, hubert, word_ids, speaker, seed_tokens, draws["orders"], noise, known, channels)

@@ -256,6 +256,15 @@ def check_sampler(seed: int) -> list[Result]:
     ours = jax.jit(lambda p, d: sample_with_draws(task, scfg, n_seed, p, low, hub, words, speaker, seed_tokens, d, known))(params, draws)
     ref = sample_window(twin, scfg, n_seed, t_(low), t_(hub), t_(words), t_(speaker), t_(seed_tokens), draws, known=known).numpy()
     res.append(_compare("window sampler (known tokens anywhere, DDPM 6 steps, CFG 1.5)", ours, ref, TOL_COMPOSITE))
+    # given channels of hidden tokens (part hints, written back along each chain), DDIM
+    scfg = SamplerConfig(num_iter=3, diffusion_steps="ddim5", method="ddim")
+    channels = np.zeros((b, 12, 6), bool)
+    channels[:, :, :2] = ~known[..., None]  # the first part's channels wherever the token is not wholly known
+    draws = jax.tree.map(np.asarray, window_draws(task, scfg, n_seed, jax.random.split(jax.random.key(seed + 2), b), known))
+    ours = jax.jit(lambda p, d: sample_with_draws(task, scfg, n_seed, p, low, hub, words, speaker, seed_tokens, d, known, channels))(params, draws)
+    ref = sample_window(twin, scfg, n_seed, t_(low), t_(hub), t_(words), t_(speaker), t_(seed_tokens), draws, known=known,
+                        channels=channels).numpy()
+    res.append(_compare("window sampler (given channels of hidden tokens, DDIM 5 steps)", ours, ref, TOL_COMPOSITE))
     return res
 
 

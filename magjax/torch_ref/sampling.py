@@ -34,11 +34,13 @@ def cfg_forward(model, x, t, z, scale: float, c: int):
 
 @torch.no_grad()
 def sample_window(model, scfg, n_seed: int, low, hubert, word_ids, speaker, seed_tokens, draws, *, diffusion_steps: int = 1000,
-                  known=None):
+                  known=None, channels=None):
     """Tokens [B, L, C] for one window. ``model``: ``magjax.torch_ref.mmag.MMAG``; ``scfg``: a
     ``magjax.generation.sampling.SamplerConfig``; ``draws``: ``{"orders" [B, L], "x_T" [R, B, K, C], "noise" [R, S, B, K, C]}``;
     ``known`` [B, L] bool: the given tokens of ``seed_tokens`` (default the first ``n_seed``). Each row reveals
-    its own free tokens on the cosine schedule of their count (MAR's loop, one row at a time)."""
+    its own free tokens on the cosine schedule of their count (MAR's loop, one row at a time); ``channels``
+    [B, L, C] bool: given channels of the other tokens, written back after every step at the level of the
+    step it reaches (``q_sample`` with that step's noise), exactly after the last."""
     cfg = model.cfg
     diffusion = sampler_diffusion(diffusion_steps, scfg.diffusion_steps, cfg.diffloss.learn_sigma)
     steps = len(diffusion.timestep_map)
@@ -48,6 +50,7 @@ def sample_window(model, scfg, n_seed: int, low, hubert, word_ids, speaker, seed
     given = np.arange(l)[None].repeat(b, 0) < n_seed if known is None else np.array(known, bool)
     counts = [hidden_counts(scfg.num_iter, int(l - g.sum())) if g.sum() < l else np.zeros(scfg.num_iter + 1, np.int64) for g in given]
     cond = model.condition(low, hubert, word_ids)
+    channels = None if channels is None else torch.from_numpy(np.array(channels, bool))
     hidden = torch.from_numpy(~given)
     tokens = torch.where(hidden[..., None], torch.zeros(()), seed_tokens)
     guided = scfg.cfg != 1.0
@@ -77,6 +80,10 @@ def sample_window(model, scfg, n_seed: int, low, hubert, word_ids, speaker, seed
                     x = diffusion.ddim_sample(out, x, t, eps, scfg.eta, scfg.clip_x0)
                 else:
                     x = diffusion.p_sample(out, x, t, eps, scfg.temperature, scfg.clip_x0)
+                if channels is not None:
+                    x0 = seed_tokens[row, pos]
+                    level = x0 if t_ == 0 else diffusion.q_sample(x0, torch.full((r,), t_ - 1, dtype=torch.long), eps)
+                    x = torch.where(channels[row, pos], level, x)
             tokens[row, pos] = x
             hidden[row, pos] = False
     return tokens
