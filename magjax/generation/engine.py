@@ -159,13 +159,14 @@ class Row:
     Holds its ``FeatureChunker`` and the features of the frames later windows need, the seed tokens of its next
     window ([L, C], the first ``n_seed`` set), its key, its window index ``w`` and every frame's token so far
     (``tokens`` [T, C]). ``source``: an iterator of audio blocks the row reads itself (offline), or None (the
-    caller pushes into ``features``). A row whose audio fails (a file damaged past its header) keeps the error
+    caller pushes into ``features``). ``hint``: a ``magjax.generation.hints.Hint`` (tokens given on frames
+    or parts of the sequence), or None. A row whose audio fails (a file damaged past its header) keeps the error
     in ``error`` and stops taking windows.
     """
 
     def __init__(self, features: FeatureChunker, *, length: int, n_seed: int, speaker: int, seed: int,
-                 seed_tokens: np.ndarray, source=None):
-        self.features, self.source = features, source
+                 seed_tokens: np.ndarray, source=None, hint=None):
+        self.features, self.source, self.hint = features, source, hint
         self.L, self.n_seed, self.hop = length, n_seed, length - n_seed
         self.speaker = int(speaker)
         self.key = jax.random.key(seed)
@@ -218,6 +219,20 @@ class Row:
             self.error, self.source, self.held = exc, None, None
             return None
 
+    def given(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Window ``w``'s given tokens [L, C] (the seed, and the hint's where it gives a channel), the tokens
+        given whole [L] bool (the seed's ``n_seed`` and the hint's temporal frames) and the channels given of
+        the others [L, C] bool (part hints)."""
+        known = np.arange(self.L) < self.n_seed
+        if self.hint is None:
+            return self.seeds, known, np.zeros(self.seeds.shape, bool)
+        tok, giv = self.hint.window(self.w * self.hop, self.L)
+        whole = giv.all(-1)
+        known = known | whole
+        channels = giv & ~known[:, None]
+        # a later window's seed already holds the hint where it gives (kept exactly by the window before)
+        return np.where(giv, tok, self.seeds).astype(np.float32), known, channels
+
     def take(self, tokens: np.ndarray) -> None:
         """Keep window ``w``'s tokens [L, C] (the first window all of them, later ones past the seed) and make
         its last ``n_seed`` the next window's seed."""
@@ -249,6 +264,7 @@ class WindowEngine:
     task: object
     params: object
     sample: object  # make_window_sampler's function
+    hinted: object = None  # its hinted twin (make_window_sampler(..., hinted=True)), for rows with hints
 
     def advance(self, rows: list[Row], windows: list[dict | None]) -> int:
         """Sample window ``row.w`` of every row from ``windows`` (its features, or None for a row that rides
@@ -261,8 +277,18 @@ class WindowEngine:
         feats = {k: np.concatenate([(x if x is not None else ready[0])[k] for x in windows]) for k in ready[0]}
         low, hubert, word_ids = self.task.audio_text(feats)
         keys = jax.vmap(jax.random.fold_in)(jnp.stack([r.key for r in rows]), jnp.asarray([r.w for r in rows], jnp.uint32))
-        tokens = np.asarray(self.sample(self.params, low, hubert, word_ids, jnp.asarray([r.speaker for r in rows], jnp.int32),
-                                        jnp.asarray(np.stack([r.seeds for r in rows])), keys))
+        speakers = jnp.asarray([r.speaker for r in rows], jnp.int32)
+        given = [r.given() for r in rows]
+        seeds, known, channels = (np.stack(g) for g in zip(*given))
+        n_seed = rows[0].n_seed
+        if not (known[:, n_seed:].any() or channels.any()):  # only seeds: the plain sampler
+            tokens = self.sample(self.params, low, hubert, word_ids, speakers, jnp.asarray(seeds), keys)
+        else:
+            if self.hinted is None:
+                raise ValueError("this WindowEngine has no hinted sampler; make it with Generator.engine")
+            tokens = self.hinted(self.params, low, hubert, word_ids, speakers, jnp.asarray(seeds), keys, jnp.asarray(known),
+                                 jnp.asarray(channels) if channels.any() else None)
+        tokens = np.asarray(tokens)
         taken = 0
         for row, x, t in zip(rows, windows, tokens):
             if x is not None:

@@ -24,7 +24,7 @@ from magjax.body.geometry import rot6d_to_axis_angle
 from magjax.body.parts import merge_parts, split_parts
 from magjax.core.buckets import bucket_length, pad_stack
 from magjax.core.conventions import SAMPLE_RATE
-from magjax.core.errors import ModelFileError
+from magjax.core.errors import DataError, ModelFileError
 from magjax.features import audio as afeat
 from magjax.features.hubert import HubertFeatures
 from magjax.features.provenance import hash_weights
@@ -191,19 +191,21 @@ class Generator:
     # ------------------------------------------------------------------ long form
     def generate(self, audio: np.ndarray, *, speaker: int, words=None, seed: int = 0, sampler: SamplerConfig = SamplerConfig(),
                  seed_parts: dict | None = None, seed_tokens: np.ndarray | None = None, n_frames: int | None = None,
-                 progress: bool = False) -> Motion:
-        """Motion for ``audio`` (16 kHz mono array): ``floor(duration * 30)`` frames (or ``n_frames``), BEAT2 layout."""
+                 hint=None, progress: bool = False) -> Motion:
+        """Motion for ``audio`` (16 kHz mono array): ``floor(duration * 30)`` frames (or ``n_frames``), BEAT2 layout;
+        ``hint`` (``magjax.generation.hints.make_hint``) kept where it gives."""
         return self.generate_stream([audio], len(audio), speaker=speaker, words=words, seed=seed, sampler=sampler,
-                                    seed_parts=seed_parts, seed_tokens=seed_tokens, n_frames=n_frames, progress=progress)
+                                    seed_parts=seed_parts, seed_tokens=seed_tokens, n_frames=n_frames, hint=hint, progress=progress)
 
     def generate_stream(self, blocks, n_samples: int, *, speaker: int, words=None, seed: int = 0,
                         sampler: SamplerConfig = SamplerConfig(), seed_parts: dict | None = None,
-                        seed_tokens: np.ndarray | None = None, n_frames: int | None = None, progress: bool = False) -> Motion:
+                        seed_tokens: np.ndarray | None = None, n_frames: int | None = None, hint=None,
+                        progress: bool = False) -> Motion:
         """Motion for audio given as consecutive 16 kHz blocks (``AudioStream(path).blocks()``) totalling
         ``n_samples``: features are computed chunk by chunk as the windows reach them and dropped once
         used, so the working memory is bounded whatever the length; the same motion as ``generate`` on
         the joined array. ``generate_many`` with one request (see ``Request`` for the arguments)."""
-        req = Request(blocks, n_samples, speaker, words, seed, seed_parts, seed_tokens, n_frames)
+        req = Request(blocks, n_samples, speaker, words, seed, seed_parts, seed_tokens, n_frames, hint)
         return self.generate_many([req], sampler=sampler, batch_size=1, progress=progress)[0]
 
     def generate_many(self, requests, *, sampler: SamplerConfig = SamplerConfig(), batch_size: int = BATCH_SIZE,
@@ -223,9 +225,17 @@ class Generator:
             self.samplers[key] = make_window_sampler(self.task, sampler, key[1])
         return self.samplers[key]
 
+    def window_sampler_hinted(self, sampler: SamplerConfig):
+        """The hinted window sampler of these settings (known tokens anywhere), made once per Generator."""
+        key = (sampler, self.task.tcfg.seed_frames, "hinted")
+        if key not in self.samplers:
+            self.samplers[key] = make_window_sampler(self.task, sampler, key[1], hinted=True)
+        return self.samplers[key]
+
     def engine(self, sampler: SamplerConfig) -> WindowEngine:
-        """The ``WindowEngine`` of these sampler settings over this run."""
-        return WindowEngine(self.task, self.params, self.window_sampler(sampler))
+        """The ``WindowEngine`` of these sampler settings over this run (its hinted sampler compiles only
+        when a window has a hint)."""
+        return WindowEngine(self.task, self.params, self.window_sampler(sampler), self.window_sampler_hinted(sampler))
 
     def seed_tokens(self, seed_tokens: np.ndarray | None = None, seed_parts: dict | None = None) -> np.ndarray:
         """The first window's seed [seed_frames, C]: ``seed_tokens`` as given, else the last frames of
@@ -238,10 +248,11 @@ class Generator:
         return self.rest_tokens(self.task.cfg.length)[:n_seed]
 
     def row(self, grid: FeatureGrid, *, speaker: int, seed: int = 0, words=None, seed_tokens: np.ndarray | None = None,
-            source=None) -> Row:
-        """A ``Row`` of this run on ``grid``, seeded by ``seed_tokens`` [seed_frames, C] (default a rest pose)."""
+            source=None, hint=None) -> Row:
+        """A ``Row`` of this run on ``grid``, seeded by ``seed_tokens`` [seed_frames, C] (default a rest pose),
+        keeping ``hint`` (``magjax.generation.hints.Hint``) where it gives."""
         return Row(self.chunker(grid, words), length=self.task.cfg.length, n_seed=self.task.tcfg.seed_frames,
-                   speaker=speaker, seed=seed, seed_tokens=self.seed_tokens(seed_tokens), source=source)
+                   speaker=speaker, seed=seed, seed_tokens=self.seed_tokens(seed_tokens), source=source, hint=hint)
 
     def request_row(self, req: "Request") -> Row:
         """The ``Row`` of an offline request: the offline grid, its end known, its blocks as the source."""
@@ -252,8 +263,10 @@ class Generator:
             n = int(req.n_frames)
         if n < 1:
             raise ModelFileError("audio shorter than one motion frame (1/30 s); give a longer recording")
+        if req.hint is not None and len(req.hint) != n:
+            raise DataError(f"the hint has {len(req.hint)} frames, the sequence {n}; give a hint of the sequence's length")
         row = self.row(self.offline_grid(), speaker=req.speaker, seed=req.seed, words=req.words,
-                       seed_tokens=self.seed_tokens(req.seed_tokens, req.seed_parts), source=iter(req.blocks))
+                       seed_tokens=self.seed_tokens(req.seed_tokens, req.seed_parts), source=iter(req.blocks), hint=req.hint)
         row.features.end(n, req.n_samples)
         return row
 
@@ -310,7 +323,8 @@ class Request:
     optional word intervals, the sampling seed. The first window is seeded by the last ``seed_frames``
     frames of ``seed_parts`` (part vectors ``{part: [1, T, P]}``), or by ``seed_tokens`` [seed_frames, C]
     given directly, or by a rest pose. ``n_frames``: generate this many frames (at most the audio's);
-    default all the audio's frames, ``floor(duration * 30)``."""
+    default all the audio's frames, ``floor(duration * 30)``. ``hint``: a ``magjax.generation.hints.Hint`` of
+    those frames (``make_hint``), kept where it gives."""
 
     blocks: object
     n_samples: int
@@ -320,6 +334,7 @@ class Request:
     seed_parts: dict | None = None
     seed_tokens: np.ndarray | None = None
     n_frames: int | None = None
+    hint: object = None
 
 
 LENGTH_STEP = 256  # encode / decode pad sequences (masked) to a multiple of this many frames / tokens

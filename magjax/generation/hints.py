@@ -1,0 +1,108 @@
+"""Gesture hints: a motion kept where it is given (frame ranges, body parts, or both) and generated elsewhere.
+
+A ``Hint`` holds the stage-2 tokens of a motion ([T, C], one per frame: the stage-1 encoders' means,
+normalised as in training) and which of their channels are given ([T, C] bool). A token concatenates the
+three parts' latents (``PART_NAMES`` order, ``code_dim`` channels each), so "the hands on frames 0-300" is
+the hands' channels of tokens 0-299. Where every channel of a token is given (a temporal hint), the token
+enters the masked transformer as already revealed, like a window's seed; where some are (a part hint),
+the token is sampled and the chain of each diffusion step writes the given channels back
+(``magjax.generation.sampling``). Windows take their hint slices through ``Hint.window``.
+
+``make_hint`` builds one from what people say: keep these frames / parts (``keep=True``), or redo these
+(``keep=False``: everything else is kept). Frames are motion frames at 30 fps, half-open ``a:b``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from magjax.core.conventions import FPS, PART_NAMES
+from magjax.core.errors import DataError
+
+
+@dataclasses.dataclass(frozen=True)
+class Hint:
+    """``tokens`` [T, C] float32 (the hint motion's tokens) and ``given`` [T, C] bool (the channels kept)."""
+
+    tokens: np.ndarray
+    given: np.ndarray
+
+    def __post_init__(self):
+        if self.tokens.shape != self.given.shape or self.tokens.ndim != 2:
+            raise ValueError(f"hint tokens {self.tokens.shape} and given {self.given.shape} must both be [T, C]")
+
+    def __len__(self) -> int:
+        return len(self.tokens)
+
+    def window(self, start: int, length: int) -> tuple[np.ndarray, np.ndarray]:
+        """Tokens [length, C] and given channels [length, C] of frames ``start .. start + length - 1``
+        (nothing given past the hint's end)."""
+        c = self.tokens.shape[1]
+        tok, giv = np.zeros((length, c), np.float32), np.zeros((length, c), bool)
+        piece = slice(max(0, start), min(len(self), start + length))
+        n = max(0, piece.stop - piece.start)
+        tok[piece.start - start: piece.start - start + n] = self.tokens[piece]
+        giv[piece.start - start: piece.start - start + n] = self.given[piece]
+        return tok, giv
+
+
+def parse_frames(text: str, n_frames: int, flag: str = "--hint-frames") -> list[tuple[int, int]]:
+    """``"0:90,300:360"`` -> [(0, 90), (300, 360)]: half-open motion-frame ranges within ``n_frames``; ``a:``
+    runs to the end. Anything else is a ``DataError`` naming the range and the fix."""
+    out = []
+    for part in text.split(","):
+        a, sep, b = part.strip().partition(":")
+        try:
+            lo, hi = int(a), (int(b) if b.strip() else n_frames)
+        except ValueError:
+            lo = hi = None
+        if not sep or lo is None:
+            raise DataError(f"{flag} {part.strip()!r}: give frame ranges as A:B (30 fps frames, B excluded), e.g. 0:90,300:360")
+        if not 0 <= lo < hi <= n_frames:
+            raise DataError(f"{flag} {lo}:{hi} is outside the motion's frames 0:{n_frames} (A < B <= {n_frames})")
+        out.append((lo, hi))
+    return out
+
+
+def parse_parts(text: str, flag: str = "--hint-parts") -> tuple[str, ...]:
+    """``"hands,lower"`` -> ("hands", "lower"); an unknown part is a ``DataError`` listing the parts."""
+    parts = tuple(p.strip() for p in text.split(",") if p.strip())
+    bad = [p for p in parts if p not in PART_NAMES]
+    if bad or not parts:
+        raise DataError(f"{flag} {text!r}: unknown part {bad[0] if bad else '(none)'}; the parts are {', '.join(PART_NAMES)}")
+    return parts
+
+
+def given_mask(n_frames: int, code_dim: int, frames=None, parts=None, keep: bool = True) -> np.ndarray:
+    """[n_frames, 3 * code_dim] bool: the channels of ``parts`` (default all) on ``frames`` (ranges, default
+    all) when ``keep``; their complement when not (``--regenerate-*``: redo those, keep the rest)."""
+    rows = np.zeros(n_frames, bool)
+    for a, b in frames if frames is not None else [(0, n_frames)]:
+        rows[a:b] = True
+    cols = np.zeros(len(PART_NAMES) * code_dim, bool)
+    for p in parts if parts is not None else PART_NAMES:
+        i = PART_NAMES.index(p)
+        cols[i * code_dim: (i + 1) * code_dim] = True
+    sel = rows[:, None] & cols[None]
+    return sel if keep else ~sel
+
+
+def make_hint(gen, motion, n_frames: int, *, frames=None, parts=None, keep: bool = True, name: str = "the hint") -> Hint:
+    """The ``Hint`` of a BEAT2 ``Motion`` for a generation of ``n_frames`` frames: its tokens (stage-1
+    encoders of ``gen``) and the channels given by ``frames`` / ``parts`` / ``keep`` (``given_mask``).
+    The motion must have exactly ``n_frames`` frames at 30 fps (the audio's); else a ``DataError``."""
+    if motion.fps != FPS:
+        raise DataError(f"{name}: motion at {motion.fps} fps; hints are 30-fps BEAT2 motions (resample it)")
+    if motion.num_frames != n_frames:
+        raise DataError(f"{name}: {motion.num_frames} frames, but the audio gives {n_frames} (30 fps); "
+                        f"trim or pad the motion (or the audio) to the same length")
+    vcfg = gen.task.vae.cfg
+    if vcfg.vae.stride != 1 or tuple(vcfg.parts) != PART_NAMES or gen.task.cfg.token_dim != 3 * vcfg.vae.code_dim:
+        raise DataError("hints need a stage-1 run with one token per frame (stride 1) over all three parts")
+    given = given_mask(n_frames, vcfg.vae.code_dim, frames, parts, keep)
+    if not given.any():
+        raise DataError(f"{name}: the frames and parts given keep nothing; name frames or parts to keep (or to redo)")
+    tokens = gen.encode(gen.motion_parts(motion))[0]
+    return Hint(np.asarray(tokens, np.float32), given)
