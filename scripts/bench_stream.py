@@ -6,10 +6,10 @@
     python scripts/bench_stream.py --quick --run RUN --cache CACHE --evaluator FGD   # CI smoke run (tiny, short)
 
 Latency: 60 s of synthetic speech pushed at speaking speed (20-ms blocks, ``run_stream(realtime=True)``) through
-``GestureStream`` at the default right context, for the demo's tiny stage-2 run and the paper-size config
-with random weights (``bench_models``; HuBERT-base features): frame latency p50 / p95 / max, its
-algorithmic part (window hop + right context + decode context, no compute), whether compute kept pace,
-and the compute per window.
+``GestureStream`` at the default right context, for the demo's tiny stage-2 run (default sampler) and the
+paper-size config with random weights (``bench_models``; HuBERT-base features; ``--paper-preset``, default
+``live``): frame latency p50 / p95 / max, its algorithmic part (window hop + right context + decode context,
+no compute), whether compute kept pace, the compute per window and the features of one live chunk.
 
 Right context: the demo run on its held-out test split, one sample per sequence, for each right context:
 the mean per-joint position error against offline generation at the same seed (mm, forward kinematics of
@@ -39,10 +39,11 @@ def _name(rc) -> str:
     return "offline grid" if rc is None else f"{rc:g} s"
 
 
-def latency(gen, label: str, audio: np.ndarray, right_context: float) -> dict:
+def latency(gen, label: str, audio: np.ndarray, right_context: float, preset: str = "mar") -> dict:
+    from magjax.generation.sampling import PRESETS
     from magjax.generation.stream import GestureStream, run_stream
 
-    st = GestureStream(gen, speaker=0, right_context=right_context)
+    st = GestureStream(gen, speaker=0, right_context=right_context, sampler=PRESETS[preset])
     st.warm_up()  # as magjax stream does before the audio starts
     block = 320
     blocks = (audio[i: i + block] for i in range(0, len(audio), block))
@@ -57,11 +58,20 @@ def latency(gen, label: str, audio: np.ndarray, right_context: float) -> dict:
     for _ in range(3):
         st.engine.advance([row], [window])
     per_window = (time.perf_counter() - t1) / 3
-    row = {"model": label, "right_context_s": right_context, "audio_s": rep.audio_seconds, "frames": rep.frames,
+    # the features of one live chunk (a hop of new audio, its left and right context), warm
+    f0, f1 = st.grid.chunk(1)
+    a, b = f0 - st.grid.left, f1 + st.grid.right
+    seg = audio[int(a * 16000 / 30): int(b * 16000 / 30)]
+    st.row.features.extract(seg, a, b, f0, f1)
+    t1 = time.perf_counter()
+    for _ in range(3):
+        st.row.features.extract(seg, a, b, f0, f1)
+    per_chunk = (time.perf_counter() - t1) / 3
+    row = {"model": label, "preset": preset, "right_context_s": right_context, "audio_s": rep.audio_seconds, "frames": rep.frames,
            "p50_s": round(rep.latency_p50, 3), "p95_s": round(rep.latency_p95, 3), "max_s": round(rep.latency_max, 3),
            "algorithmic_mean_s": round(rep.algorithmic_mean, 3), "algorithmic_max_s": round(rep.algorithmic_max, 3),
            "kept_up": rep.kept_up, "max_lag_s": round(rep.max_lag_s, 3), "wall_s": round(wall, 1),
-           "window_compute_s": round(per_window, 4), "window_hop_s": round(st.hop / 30, 4)}
+           "window_compute_s": round(per_window, 4), "chunk_features_s": round(per_chunk, 4), "window_hop_s": round(st.hop / 30, 4)}
     print(json.dumps(row), flush=True)
     return row
 
@@ -111,6 +121,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_run_args(p)
     p.add_argument("--right-context", type=float, default=0.25, help="the latency table's right context (s)")
+    p.add_argument("--paper-preset", default="live", help="sampler preset of the paper-size latency row (default live)")
     p.add_argument("--skip-latency", action="store_true")
     p.add_argument("--skip-quality", action="store_true")
     p.add_argument("--json", help="write the rows here too")
@@ -129,7 +140,7 @@ def main(argv=None) -> int:
             out["latency"] = [latency(Generator.load(run), "tiny (the demo's run)", audio, args.right_context)]
             if not args.quick:
                 _, _, gen, label = _bench_generator("paper", tmp)
-                out["latency"].append(latency(gen, label, audio, args.right_context))
+                out["latency"].append(latency(gen, label, audio, args.right_context, args.paper_preset))
     if not args.skip_quality:
         out["right_context"] = right_context_table(run, cache, evaluator, (0.25,) if args.quick else CONTEXTS, baseline=not args.quick)
     if args.json:

@@ -108,7 +108,7 @@ def test_sampler_settings_and_stream_quick(stage2, tmp_path):
     assert res.returncode == 0, res.stderr[-3000:]
     data = json.loads(out.read_text())
     (lat,) = data["latency"]
-    assert lat["frames"] == 120 and 0 < lat["p50_s"] <= lat["max_s"] < 60 and lat["window_compute_s"] > 0
+    assert lat["frames"] == 120 and 0 < lat["p50_s"] <= lat["max_s"] < 60 and lat["window_compute_s"] > 0 and lat["chunk_features_s"] > 0
     (row,) = data["right_context"]
     assert row["right_context"] == "0.25 s" and 0 < row["joint_error_mm"] < 100 and row["fgd"] > 0 and 0 < row["bc"] < 2
 
