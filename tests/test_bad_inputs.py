@@ -51,6 +51,17 @@ def _corrupt_checkpoint(tmp):
     return tmp / "ck"
 
 
+def _take(tmp, corpus, name="take.npz", **arrays):
+    """The test clip's own motion (the audio's length), with ``arrays`` replacing its keys."""
+    src = dict(np.load(corpus / "smplxflame_30" / "1_alpha_0_3_3.npz"))
+    src.update(arrays)
+    np.savez(tmp / name, **src)
+    return str(tmp / name)
+
+
+CLIP = "1_alpha_0_3_3.wav"
+N_CLIP = 900  # its frames (30 s)
+
 # (case id, builder(tmp, corpus, stage2) -> extra CLI args for `generate` or a full argv, expected message fragment)
 CASES = [
     ("audio missing", lambda t, c, s: ["--audio", str(t / "none.wav")], "audio file not found"),
@@ -92,6 +103,24 @@ CASES = [
     ("config override of the wrong type", lambda t, c, s: ["train", "vae", "--config", "configs/mtavae_beat2.py:vae,tiny", "--data",
                                                             str(s / "cache"), "--workdir", str(t / "w"), "--config.train.steps=many"],
      "train.steps"),
+    ("hint of another length", lambda t, c, s: ["--audio", str(c / "wave16k" / CLIP), "--hint", str(_npz(t / "short.npz"))],
+     "30 frames, but the audio gives 900 (30 fps); trim or pad"),
+    ("hint at a frame rate that is not 30", lambda t, c, s: ["--audio", str(c / "wave16k" / CLIP), "--hint",
+                                                             _take(t, c, mocap_frame_rate=np.array(24))], "cannot be subsampled to 30 fps"),
+    ("hint with NaN", lambda t, c, s: ["--audio", str(c / "wave16k" / CLIP), "--hint",
+                                       _take(t, c, poses=np.full((N_CLIP, 165), np.nan, np.float32))], "NaN/Inf values"),
+    ("hint npz of the wrong shape", lambda t, c, s: ["--audio", str(c / "wave16k" / CLIP), "--hint",
+                                                     _take(t, c, poses=np.zeros((N_CLIP, 99), np.float32))], "'poses' must be [T, 165]"),
+    ("hint of an unknown part", lambda t, c, s: ["--audio", str(c / "wave16k" / CLIP), "--hint", _take(t, c), "--hint-parts", "hands,feet"],
+     "unknown part feet; the parts are upper, hands, lower"),
+    ("hint frames out of range", lambda t, c, s: ["--audio", str(c / "wave16k" / CLIP), "--hint", _take(t, c), "--hint-frames", "0:90,850:901"],
+     "--hint-frames 850:901 is outside the motion's frames 0:900"),
+    ("regenerate frames malformed", lambda t, c, s: ["--audio", str(c / "wave16k" / CLIP), "--hint", _take(t, c), "--regenerate-frames", "5-9"],
+     "--regenerate-frames '5-9': give frame ranges as A:B"),
+    ("hint flags without a hint", lambda t, c, s: ["--audio", str(c / "wave16k" / CLIP), "--hint-parts", "hands"], "need --hint MOTION.npz"),
+    ("keep and redo at once", lambda t, c, s: ["--audio", str(c / "wave16k" / CLIP), "--hint", _take(t, c), "--hint-parts", "hands",
+                                               "--regenerate-frames", "0:30"], "not both"),
+    ("hint for a folder of audio", lambda t, c, s: ["--audio", str(c / "wave16k"), "--hint", _take(t, c)], "applies to one audio file"),
     ("render npz missing keys", lambda t, c, s: ["render", str(_npz(t / "r.npz", poses=None))], "missing keys ['poses']"),
 ]
 

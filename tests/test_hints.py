@@ -88,3 +88,28 @@ def test_bad_hints_are_named(take):
         parse_parts("hands,feet")
     with pytest.raises(DataError, match="keep nothing"):
         make_hint(gen, motion, n, keep=False)
+
+
+def test_generate_cli_keeps_the_hinted_hands_on_a_stretch(take, stage2, tiny_corpus, tmp_path, capsys):
+    """``magjax generate --hint TAKE --hint-parts hands --hint-frames A:B``: the hands of those frames are the
+    take's (its reconstruction), and ``--regenerate-frames`` is the complement of ``--hint-frames``."""
+    from magjax.body.parts import PART_JOINTS
+    from magjax.cli import main
+    from magjax.generation.hints import HintSpec, make_hint
+    from magjax.generation.stream import decoder_context
+    from magjax.readers.beat2 import load_motion
+
+    gen, _, motion = take
+    n = motion.num_frames
+    src = tiny_corpus / "smplxflame_30" / "1_alpha_0_3_3.npz"
+    out = tmp_path / "kept.npz"
+    args = ["generate", "--checkpoint", str(stage2 / "mmag"), "--audio", str(tiny_corpus / "wave16k" / "1_alpha_0_3_3.wav"),
+            "--num-iter", "3", "--steps", "5", "--no-progress", "--hint", str(src)]
+    assert main(args + ["--hint-parts", "hands", "--hint-frames", "0:120", "--out", str(out)]) == 0
+    got = load_motion(out).poses.reshape(n, 55, 3)[:, list(PART_JOINTS["hands"])]
+    rec, _ = _reconstruction(gen, make_hint(gen, motion, n, frames=[(0, 120)], parts=("hands",)))
+    d = decoder_context(gen)
+    np.testing.assert_allclose(got[: 120 - d], rec.reshape(n, 55, 3)[: 120 - d, list(PART_JOINTS["hands"])], atol=1e-4)
+    keep = HintSpec(str(src), frames="0:120").resolve(n)
+    redo = HintSpec(str(src), regenerate_frames="0:120").resolve(n)
+    assert keep[1] == redo[1] == [(0, 120)] and keep[3] and not redo[3]

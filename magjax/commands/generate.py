@@ -14,11 +14,13 @@ from magjax.core.errors import MagjaxError
 def cmd_generate(args, overrides) -> int:
     from magjax.generation.files import generate_files
     from magjax.generation.generator import BATCH_SIZE
+    from magjax.generation.hints import HintSpec
 
     results = generate_files(args.checkpoint, args.audio, args.out, textgrid=args.textgrid, transcript=args.transcript,
                              speaker=args.speaker, seed_motion=args.seed_motion, sampler=sampler_config(args),
                              samples=args.samples, seed=args.seed, hubert_model=args.hubert_model,
                              hubert_backend=args.hubert_backend, batch_size=args.batch_size or BATCH_SIZE,
+                             hint=HintSpec(args.hint, args.hint_frames, args.hint_parts, args.regenerate_frames, args.regenerate_parts),
                              progress=not args.no_progress)
     done, failed = 0, 0
     for r in results:
@@ -85,6 +87,14 @@ def register(sub) -> None:
     p.add_argument("--seed", type=int, default=0, help="sampling seed (sample k uses seed + k)")
     p.add_argument("--seed-motion", help="BEAT2 npz to continue from: its last 4 frames seed the first window (default rest pose)")
     p.add_argument("--samples", type=int, default=1, help="how many samples (written as OUT_k.npz)")
+    g = p.add_argument_group("gesture hints and editing", "keep part of a motion and generate the rest in sync with the audio "
+                             "(one audio file; the motion must have its frames: floor(seconds x 30)). Frames are 30-fps motion "
+                             "frames, A:B half-open (B not included; A: runs to the end), comma-separated. Parts: upper, hands, lower.")
+    g.add_argument("--hint", metavar="MOTION.npz", help="a BEAT2 npz of the audio's length to keep from (alone: all of it)")
+    g.add_argument("--hint-frames", metavar="A:B,...", help="keep these frames (every part, or the --hint-parts)")
+    g.add_argument("--hint-parts", metavar="P,...", help="keep these parts (on every frame, or on the --hint-frames)")
+    g.add_argument("--regenerate-frames", metavar="A:B,...", help="redo these frames, keep the rest of --hint")
+    g.add_argument("--regenerate-parts", metavar="P,...", help="redo these parts, keep the rest of --hint")
     add_batch_arg(p)
     add_sampler_args(p)
     p.add_argument("--out", required=True, help="output .npz (BEAT2 keys: poses, trans, betas, expressions, mocap_frame_rate)")

@@ -18,7 +18,9 @@ import numpy as np
 
 from magjax.core.conventions import FPS
 from magjax.core.errors import MagjaxError
+from magjax.generation.engine import frames_of
 from magjax.generation.generator import BATCH_SIZE, Generator, Request
+from magjax.generation.hints import HintSpec, make_hint
 from magjax.generation.sampling import SamplerConfig
 from magjax.readers.audio import AudioStream
 from magjax.readers.beat2 import load_motion, save_motion
@@ -97,13 +99,14 @@ def _failure(path: str, exc: BaseException) -> Generated:
 def generate_files(checkpoint: str, audio: str, out: str, *, textgrid: str | None = None, transcript: str | None = None,
                    speaker: str | None = None, seed_motion: str | None = None, sampler: SamplerConfig = SamplerConfig(),
                    samples: int = 1, seed: int = 0, hubert_model: str | None = None, hubert_backend: str = "flax",
-                   batch_size: int = BATCH_SIZE, progress: bool = False) -> Iterator[Generated]:
+                   batch_size: int = BATCH_SIZE, hint: HintSpec = HintSpec(), progress: bool = False) -> Iterator[Generated]:
     """Motion for ``audio`` (a file, or a folder of audio files) with the stage-2 run ``checkpoint``.
 
     One file: ``out`` is the npz (``OUT_k.npz`` for several ``samples``). A folder: ``out`` is a folder
     that gets ``<name>.npz`` per audio file; ``textgrid`` is then a folder of ``<name>.TextGrid`` files (a
     missing one means no words). ``speaker``: id or name of a training speaker (default the first).
     ``seed_motion``: a BEAT2 npz whose last frames seed the first window (default a rest pose).
+    ``hint``: a motion of the audio's length kept where the spec says (``HintSpec``; one audio file only).
     All samples of all files go through ``Generator.iter_many``, ``batch_size`` sequences per sampler call
     (each motion is what it gets alone at its seed); a file is yielded once all its samples are written,
     with ``seconds`` the wall time since generation began. Errors of the inputs as a whole raise
@@ -118,9 +121,14 @@ def generate_files(checkpoint: str, audio: str, out: str, *, textgrid: str | Non
         if not files_in_folder:
             raise MagjaxError(f"{audio}: no audio files ({', '.join(AUDIO_SUFFIXES)})")
     else:
-        check_audio(audio, textgrid)
-    start = None if seed_motion is None else load_motion(seed_motion)  # checked before the model loads
+        first = check_audio(audio, textgrid)
+    if hint and folder:
+        raise MagjaxError("--hint applies to one audio file (the take it was recorded with), not a folder")
+    hinted = hint.resolve(frames_of(len(first))) if hint else None  # checked before the model loads
+    start = None if seed_motion is None else load_motion(seed_motion)
     gen = Generator.load(checkpoint, hubert_model=hubert_model, hubert_backend=hubert_backend)
+    hint_tokens = None if hinted is None else make_hint(gen, hinted[0], frames_of(len(first)), frames=hinted[1],
+                                                         parts=hinted[2], keep=hinted[3], name=hint.motion)
     seed_parts = None
     if start is not None:
         if start.num_frames < gen.task.tcfg.seed_frames:
@@ -150,7 +158,7 @@ def generate_files(checkpoint: str, audio: str, out: str, *, textgrid: str | Non
         info[fi] = (stream, sample_paths(dest, samples))
         pending[fi] = samples
         for k in range(samples):
-            requests.append(Request(stream.blocks(), len(stream), who.index, words, seed + k, seed_parts))
+            requests.append(Request(stream.blocks(), len(stream), who.index, words, seed + k, seed_parts, hint=hint_tokens))
             owner.append((fi, k))
     t0, failed = time.perf_counter(), set()
     for ri, result in gen.iter_many(requests, sampler=sampler, batch_size=batch_size, progress=progress):

@@ -106,3 +106,40 @@ def make_hint(gen, motion, n_frames: int, *, frames=None, parts=None, keep: bool
         raise DataError(f"{name}: the frames and parts given keep nothing; name frames or parts to keep (or to redo)")
     tokens = gen.encode(gen.motion_parts(motion))[0]
     return Hint(np.asarray(tokens, np.float32), given)
+
+
+@dataclasses.dataclass(frozen=True)
+class HintSpec:
+    """A hint as the command line says it: ``motion`` (a BEAT2 npz path) and either what to keep
+    (``frames`` "A:B,...", ``parts`` "hands,lower"; neither = all of it) or what to redo
+    (``regenerate_frames``, ``regenerate_parts``; the rest is kept)."""
+
+    motion: str | None = None
+    frames: str | None = None
+    parts: str | None = None
+    regenerate_frames: str | None = None
+    regenerate_parts: str | None = None
+
+    def __bool__(self) -> bool:
+        return any(getattr(self, f.name) is not None for f in dataclasses.fields(self))
+
+    def resolve(self, n_frames: int):
+        """(Motion, frame ranges or None, parts or None, keep), every piece checked against ``n_frames``
+        (the audio's) before a model loads; a ``DataError`` names what does not fit."""
+        from magjax.readers.beat2 import load_motion
+
+        keep_flags, redo_flags = (self.frames, self.parts), (self.regenerate_frames, self.regenerate_parts)
+        if self.motion is None:
+            raise DataError("--hint-frames/--hint-parts/--regenerate-frames/--regenerate-parts need --hint MOTION.npz (the take to keep from)")
+        if any(x is not None for x in keep_flags) and any(x is not None for x in redo_flags):
+            raise DataError("give what to keep (--hint-frames/--hint-parts) or what to redo (--regenerate-frames/--regenerate-parts), not both")
+        keep = not any(x is not None for x in redo_flags)
+        frames_text, parts_text = keep_flags if keep else redo_flags
+        flag = "--hint" if keep else "--regenerate"
+        motion = load_motion(self.motion)
+        if motion.num_frames != n_frames:
+            raise DataError(f"{self.motion}: {motion.num_frames} frames, but the audio gives {n_frames} (30 fps); "
+                            f"trim or pad the motion (or the audio) to the same length")
+        frames = None if frames_text is None else parse_frames(frames_text, n_frames, f"{flag}-frames")
+        parts = None if parts_text is None else parse_parts(parts_text, f"{flag}-parts")
+        return motion, frames, parts, keep

@@ -175,7 +175,16 @@ def chain_weights(head: dict) -> dict:
             "linear": dense(head["final_layer"]["linear"])}
 
 
+GEMV_ROWS = 5  # up to this many rows, the chain's products run as one matrix-vector product per row
+
+
 def _dense_t(p: dict, x):
+    """x [N, in] by a kernel stored [out, in]. XLA:CPU's GEMM packs the kernel on every call, which a chain
+    of a few rows pays at every step; matrix-vector products stream it once per row instead, which is
+    faster up to ``GEMV_ROWS`` rows (the head's step: 2x at 2-3 rows, 1.4x at 5, slower at 6;
+    ``scripts/bench_xpath.py``). N is static: the choice is made when the chain is traced."""
+    if x.shape[0] <= GEMV_ROWS:
+        return jnp.stack([p["kernel_t"] @ x[i] for i in range(x.shape[0])]) + p["bias"]
     return jnp.einsum("ni,oi->no", x, p["kernel_t"]) + p["bias"]
 
 
