@@ -1,5 +1,5 @@
 """Speed against quality of the stage-2 sampler's settings: DDPM 50 / DDIM 25 / DDIM 10 diffusion steps
-x 16 / 8 unmasking rounds, and the live preset (DDPM 15 x 8).
+x 16 / 8 unmasking rounds, and the live preset (DDPM 10 x 6 rounds).
 
     python scripts/bench_sampler_settings.py --demo demo_out                 # time and quality, every setting
     python scripts/bench_sampler_settings.py --demo demo_out --skip-time     # quality only (minutes, not ten)
@@ -36,7 +36,7 @@ SETTINGS = {
     "DDIM 25 steps, 16 rounds": SamplerConfig(method="ddim", diffusion_steps="25"),
     "DDIM 10 steps, 16 rounds": SamplerConfig(method="ddim", diffusion_steps="10"),
     "DDPM 50 steps, 8 rounds": SamplerConfig(num_iter=8),
-    "DDPM 15 steps, 8 rounds (--preset live)": SamplerConfig(num_iter=8, diffusion_steps="15"),
+    "DDPM 10 steps, 6 rounds (--preset live)": SamplerConfig(num_iter=6, diffusion_steps="10"),
     "DDIM 25 steps, 8 rounds": SamplerConfig(num_iter=8, method="ddim", diffusion_steps="25"),
     "DDIM 10 steps, 8 rounds": SamplerConfig(num_iter=8, method="ddim", diffusion_steps="10"),
 }

@@ -123,10 +123,10 @@ def test_sampler_presets_and_flags_over_them():
     p = argparse.ArgumentParser()
     add_sampler_args(p)
     assert sampler_config(p.parse_args([])) == SamplerConfig() == PRESETS["mar"]
-    assert sampler_config(p.parse_args(["--preset", "live"])) == SamplerConfig(num_iter=8, diffusion_steps="15")
-    assert sampler_config(p.parse_args(["--preset", "live", "--steps", "10", "--method", "ddim"])) == \
-        SamplerConfig(num_iter=8, diffusion_steps="10", method="ddim")
+    assert sampler_config(p.parse_args(["--preset", "live"])) == SamplerConfig(num_iter=6, diffusion_steps="10")
+    assert sampler_config(p.parse_args(["--preset", "live", "--steps", "5", "--method", "ddim"])) == \
+        SamplerConfig(num_iter=6, diffusion_steps="5", method="ddim")
     assert sampler_config(p.parse_args(["--num-iter", "3", "--cfg", "2"])) == SamplerConfig(num_iter=3, cfg=2.0)
-    assert PRESETS["live"].describe() == "--num-iter 8 --steps 15 --method ddpm"
+    assert PRESETS["live"].describe() == "--num-iter 6 --steps 10 --method ddpm"
     with pytest.raises(SystemExit):
         p.parse_args(["--preset", "nope"])

@@ -81,9 +81,10 @@ class SamplerConfig:
 
 PRESETS = {
     "mar": SamplerConfig(),  # MAR's sampler: 16 rounds x DDPM 50, follows the audio most closely
-    # the paper size live on 2 CPU cores (BENCHMARKS.md, "Live gestures"): 8 rounds x DDPM 15 keeps up with 2-s
-    # hops; on the demo's model it matched the default's FGD and BC, with wrist-loudness r 0.51 against 0.56
-    "live": SamplerConfig(num_iter=8, diffusion_steps="15"),
+    # the paper size live on 2 CPU cores (BENCHMARKS.md, "Live gestures"): 6 rounds x DDPM 10 keeps up with 2-s
+    # hops (8 x DDPM 15 did not, by a few tenths of a second per hop); on the demo's model it matched the default's
+    # FGD, with wrist-loudness r 0.50 against 0.56 and more varied motion ("Speed against quality")
+    "live": SamplerConfig(num_iter=6, diffusion_steps="10"),
 }
 
 
