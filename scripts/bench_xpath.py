@@ -7,7 +7,7 @@ hand, side by side in one run.
 A step of a sampler's chain multiplies K rows (the slab's tokens, doubled with guidance) by the head's x-path
 kernels: input_proj C->W, per residual block W->W twice, the final W->2C (26.5 MB in fp32 at paper size).
 Each kernel serves only K rows, so a step can be no faster than one read of those weights (the read floor:
-the faster of ``jnp.sum`` over as many bytes and the one-row step, which reads every weight once) or than its multiply-adds at the machine's GEMM rate (the compute floor,
+the fastest of ``jnp.sum`` over as many bytes and the one-row products, which read every weight once) or than its multiply-adds at the machine's GEMM rate (the compute floor,
 ``bench.gemm_ceiling``). This script times the products alone (silu between them, as in the head; 50 steps in
 one ``lax.scan`` for jax) with the kernels stored [out, in] (``chain_weights``' layout) and [in, out], the same
 chain in numpy (its BLAS) and torch, and the head's whole step (``from_modulations_t``, LayerNorm and
@@ -93,9 +93,7 @@ def run(rows: list[int], width: int, depth: int, token_dim: int) -> list[dict]:
     except ImportError:
         torch = None
     jax_oi, jax_io, jax_rows = jax_chain("oi"), jax_chain("io"), jax_chain("rows")
-    t_gemv = _best(lambda: jax_oi(jnp.ones((1, token_dim), jnp.float32))) / STEPS
-    t_read = min(t_read, t_gemv)  # a one-row product reads every weight once: the read takes no longer
-    out = []
+    measured = []
     for n in rows:
         x = np.ones((n, token_dim), np.float32)
         xj = jnp.asarray(x)
@@ -121,6 +119,12 @@ def run(rows: list[int], width: int, depth: int, token_dim: int) -> list[dict]:
                             h = torch.nn.functional.linear(h, w)
                             h = torch.nn.functional.silu(h) if h.shape[1] == width else h[:, :token_dim]
             times[f"torch {torch.__version__}"] = _best(torch_chain, 3)
+        measured.append((n, times))
+    # a one-row product reads every weight once: the read takes no longer than the fastest of them
+    one_row = [t / STEPS for n, times in measured if n == 1 for name, t in times.items() if "whole" not in name]
+    t_read = min([t_read] + one_row)
+    out = []
+    for n, times in measured:
         compute_floor = 2 * macs * n / (ceiling * 1e9)
         floor = max(t_read, compute_floor)
         for name, t in times.items():
