@@ -483,3 +483,74 @@ def test_batched_generation_equals_each_sequence_alone(stage2, tiny_corpus):
     assert np.abs(results[0].poses - results[3].poses).max() > 1e-2  # another seed, another motion
     # by length: (12 s, 12 s, 7 s) then (3 s, the failed one, which runs no row) -> batches of 3 and 1; alone: 1
     assert gen.samplers[(scfg, gen.task.tcfg.seed_frames)]._cache_size() == 2
+
+
+def test_part_hints_model_reads_the_given_parts_only():
+    """``part_hints``: a hidden token's given parts enter the encoder (changing them changes z), its other
+    channels do not (changing them changes nothing), and no given part is the model without hints."""
+    cfg = MMAGConfig(token_dim=6, length=12, width=16, enc_depth=1, dec_depth=1, heads=2, buffer=2, num_speakers=3,
+                     fusion=FusionConfig(width=16, low_dim=4, text=False, heads=2),
+                     diffloss=DiffLossConfig(width=16, depth=1, learn_sigma=False), part_hints=True)
+    rng = np.random.default_rng(0)
+    tokens = rng.normal(size=(2, 12, 6)).astype(np.float32)
+    mask = np.zeros((2, 12), bool)
+    mask[:, 5:] = True
+    low = rng.normal(size=(2, 12, 4)).astype(np.float32)
+    model = MMAG(cfg)
+    params = jax.jit(model.init, static_argnames="method")(jax.random.key(0), tokens, mask, low, None, None, np.zeros(2, np.int32),
+                                                             np.zeros(2, bool), method=MMAG.init_all)
+    assert params["params"]["part_embed"]["kernel"].shape == (3, 16)
+    apply = jax.jit(model.apply, static_argnames="method")
+    cond = apply(params, low, None, None, method=MMAG.condition)
+    spk, drop = np.asarray([0, 2]), np.zeros(2, bool)
+    given = np.zeros((2, 12, 3), bool)
+    given[:, 5:, 1] = True  # the middle part (channels 2-3) of every hidden token
+    z = np.asarray(apply(params, tokens, mask, cond, spk, drop, given=given))
+    other = tokens.copy()
+    other[:, 5:, [0, 1, 4, 5]] += 1.0  # the parts not given
+    np.testing.assert_allclose(np.asarray(apply(params, other, mask, cond, spk, drop, given=given)), z, rtol=1e-5, atol=1e-6)
+    moved = tokens.copy()
+    moved[:, 5:, 2:4] += 1.0  # the given part
+    assert np.abs(np.asarray(apply(params, moved, mask, cond, spk, drop, given=given)) - z).max() > 1e-3
+    np.testing.assert_array_equal(np.asarray(apply(params, tokens, mask, cond, spk, drop)),
+                                  np.asarray(apply(params, tokens, mask, cond, spk, drop, given=np.zeros((2, 12, 3), bool))))
+
+
+def test_part_hints_training_draws_parts_and_its_loss_falls():
+    """A ``part_hints`` model trains with random proper subsets of the parts given on some windows' hidden
+    tokens; its loss falls on a repeated batch."""
+    import optax
+
+    from magjax.models.configs import MTAVAEConfig, VAEConfig
+    from magjax.train.configs import MMAGTrainConfig
+    from magjax.train.mmag_task import MMAGTask
+    from magjax.train.vae_task import MTAVAETask
+
+    vae = MTAVAETask(MTAVAEConfig(vae=VAEConfig(width=16, layers=1, latent_dim=2), align_audio=False, align_text=False))
+    cfg = MMAGConfig(token_dim=6, length=16, width=16, enc_depth=1, dec_depth=1, heads=2, buffer=2, num_speakers=2,
+                     fusion=FusionConfig(width=16, low_dim=5, text=False, heads=2), diffloss=DiffLossConfig(width=16, depth=1),
+                     part_hints=True)
+    rng = np.random.default_rng(0)
+    from magjax.body.parts import PART_DIMS
+
+    batch = {p: rng.normal(size=(4, 16, d)).astype(np.float32) for p, d in PART_DIMS.items()}
+    batch.update(mfcc=rng.normal(size=(4, 16, 3)).astype(np.float32), onset_amp=rng.normal(size=(4, 16, 2)).astype(np.float32),
+                 speaker=np.zeros(4, np.int32))
+    vae_params = jax.jit(vae.init_params)(jax.random.key(0), batch)
+    task = MMAGTask(cfg, MMAGTrainConfig(part_hint_prob=0.5), vae, vae_params, latent_scale=1.0)
+    given = np.asarray(task.draws_of_shape(jax.random.key(3), 400, 16)["given"])
+    assert given.shape == (400, 3) and 0.35 < given.any(-1).mean() < 0.65 and not given.all(-1).any()
+    params = jax.jit(task.init_params)(jax.random.key(1), batch)
+    opt = optax.adam(3e-3)
+
+    @jax.jit
+    def step(params, state, key):
+        loss, grads = jax.value_and_grad(lambda p: task.loss(p, task.frozen, batch, key)[0])(params)
+        updates, state = opt.update(grads, state, params)
+        return optax.apply_updates(params, updates), state, loss
+
+    state, losses = opt.init(params), []
+    for i in range(60):
+        params, state, loss = step(params, state, jax.random.key(100 + i % 4))
+        losses.append(float(loss))
+    assert np.mean(losses[-8:]) < 0.8 * np.mean(losses[:8])

@@ -29,6 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from magjax.core.conventions import PART_NAMES
 from magjax.models.diffloss import cfg_forward, chain_weights, from_modulations_t
 from magjax.models.diffusion import Diffusion
 from magjax.models.mar import MMAG
@@ -196,15 +197,27 @@ def _window(task, scfg: SamplerConfig, n_seed: int, params, low, hubert, word_id
         cond2, spk2 = jnp.concatenate([cond, cond]), jnp.concatenate([speaker, speaker])
         drop2 = jnp.concatenate([jnp.zeros((b,), bool), jnp.ones((b,), bool)])
 
+    # a part_hints model also reads the given parts of hidden tokens (their channels and which parts)
+    parts_in = channels is not None and model.cfg.part_hints
+    if parts_in:
+        p = len(PART_NAMES)
+        given_parts = jnp.all(channels.reshape(b, l, p, c // p), axis=-1)  # [B, L, P]: a part is given when all its channels are
+
     def round_(phase: Phase, s, carry):
         tokens, hidden = carry
         k = phase.slots
         encode = orders[:, l - phase.seen:]  # the highest ranks: every token visible in this phase's rounds
+        extra = {}
+        tok_in = tokens
+        if parts_in:
+            tok_in = jnp.where(channels & hidden[..., None], seed_tokens, tokens)
+            extra = {"given": given_parts & hidden[..., None]}
         if guided:
-            z = apply(jnp.concatenate([tokens, tokens]), jnp.concatenate([hidden, hidden]), cond2, spk2, drop2,
-                      jnp.concatenate([encode, encode]))
+            extra = {k_: jnp.concatenate([v, v]) for k_, v in extra.items()}
+            z = apply(jnp.concatenate([tok_in, tok_in]), jnp.concatenate([hidden, hidden]), cond2, spk2, drop2,
+                      jnp.concatenate([encode, encode]), **extra)
         else:
-            z = apply(tokens, hidden, cond, speaker, jnp.zeros((b,), bool), encode)
+            z = apply(tok_in, hidden, cond, speaker, jnp.zeros((b,), bool), encode, **extra)
         n_next = counts[:, s + 1]  # [B]
         # the positions this round reveals: ranks n_next .. counts[s] - 1 of each row's order
         slot = jnp.arange(k)

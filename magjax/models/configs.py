@@ -149,6 +149,12 @@ class MMAGConfig:
       attn_window: 0 = full attention (MAR); > 0 limits token-token attention in the encoder and decoder to
         |i - j| <= attn_window frames (buffer tokens stay global). A locality prior for small data, where
         the full-attention tiny model memorised training windows instead of reading its neighbours.
+      part_hints: the transformer also takes partly given tokens (gesture hints that keep some parts): such a
+        token enters the encoder with its given parts' channels (the others zeroed) plus a learned embedding
+        of which parts are given (``part_embed``, [parts, D]), and training gives random parts of the hidden
+        tokens of some windows (``MMAGTrainConfig.part_hint_prob``). False (the default): the model has no
+        such input and a part hint is kept by writing its channels back along each diffusion chain alone
+        (training-free, works with any checkpoint); BENCHMARKS.md "Gesture hints" compares the two.
     """
 
     token_dim: int = 192
@@ -163,6 +169,7 @@ class MMAGConfig:
     diffloss: DiffLossConfig = DiffLossConfig(token_dim=192, cond_dim=512, width=512, depth=3, learn_sigma=False)
     pos_init: str = "normal"
     attn_window: int = 0
+    part_hints: bool = False
 
     def __post_init__(self):
         if self.pos_init not in ("sincos", "normal"):

@@ -19,6 +19,7 @@ from typing import Callable
 import flax.linen as nn
 import jax.numpy as jnp
 
+from magjax.core.conventions import PART_NAMES
 from magjax.models.configs import FusionConfig, MMAGConfig
 from magjax.models.diffloss import SimpleMLPAdaLN
 from magjax.models.fusion import Fusion
@@ -66,14 +67,20 @@ class MMAG(nn.Module):
         self.decoder_blocks = [Block(cfg.width, cfg.heads, dtype=dt) for _ in range(cfg.dec_depth)]
         self.decoder_norm = layer_norm(dtype=dt)
         self.head = SimpleMLPAdaLN(dataclasses.replace(cfg.diffloss, token_dim=cfg.token_dim, cond_dim=cfg.width), dtype=dt)
+        if cfg.part_hints:
+            self.part_embed = nn.Dense(cfg.width, use_bias=False, kernel_init=_normal, dtype=dt)
 
     def condition(self, low, hubert, word_ids):
         """Fusion features [B, L, D] (computed once per window; reused across sampling iterations)."""
         return self.fusion(low, hubert, word_ids)
 
-    def __call__(self, tokens, mask, cond, speaker, drop, encode=None):
+    def __call__(self, tokens, mask, cond, speaker, drop, encode=None, given=None):
         """tokens [B, L, C], mask [B, L] bool (True = hidden), cond [B, L, Df] from ``condition``,
         speaker [B] int, drop [B] bool (condition dropout) -> z [B, L, D].
+
+        ``given`` [B, L, P] bool (``cfg.part_hints`` models; P parts of C / P channels each): parts of hidden
+        tokens that are given. A hidden token with a part given enters the encoder with those parts'
+        channels of ``tokens`` and ``part_embed`` of the flags (it is still predicted: its z is read).
 
         ``encode`` [B, V] int (distinct positions, every visible one among them; None = all L): the encoder
         runs over the buffer and these V positions only, as MAR's drops the masked tokens; the hidden ones
@@ -84,7 +91,15 @@ class MMAG(nn.Module):
         keep = (~drop).astype(dt)[:, None, None]
         spk = jnp.where(drop[:, None], self.fake_latent.astype(dt), self.speaker_embed(speaker))
         buf = jnp.broadcast_to(spk[:, None, :], (b, cfg.buffer, cfg.width))
-        x = self.z_proj(tokens) + keep * self.cond_enc(cond)
+        if cfg.part_hints:
+            given = jnp.zeros(mask.shape + (len(PART_NAMES),), bool) if given is None else given & mask[..., None]
+            partial = jnp.any(given, axis=-1)
+            channels = jnp.repeat(given, cfg.token_dim // given.shape[-1], axis=-1)
+            tokens = jnp.where(mask[..., None] & ~channels, 0.0, tokens)  # a hidden token: its given parts only
+            x = self.z_proj(tokens) + self.part_embed(given.astype(dt)) + keep * self.cond_enc(cond)
+            mask = mask & ~partial  # the encoder sees partly given tokens; the decoder reads their encoding
+        else:
+            x = self.z_proj(tokens) + keep * self.cond_enc(cond)
         x = jnp.where(mask[..., None], 0.0, x)
         pos = self.enc_pos.astype(dt)
         local_all = window_mask(cfg.buffer, cfg.length, cfg.attn_window) if cfg.attn_window > 0 else None
@@ -121,6 +136,7 @@ class MMAG(nn.Module):
 
     def init_all(self, tokens, mask, low, hubert, word_ids, speaker, drop):
         """Touches every submodule (for ``init``)."""
-        z = self(tokens, mask, self.condition(low, hubert, word_ids), speaker, drop)
+        given = jnp.zeros(mask.shape + (len(PART_NAMES),), bool) if self.cfg.part_hints else None
+        z = self(tokens, mask, self.condition(low, hubert, word_ids), speaker, drop, given=given)
         n = tokens.shape[0] * tokens.shape[1]
         return self.denoise(tokens.reshape(n, -1), jnp.zeros((n,), jnp.int32), z.reshape(n, -1))

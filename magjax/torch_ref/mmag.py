@@ -138,17 +138,26 @@ class MMAG(nn.Module):
         self.decoder_blocks = nn.ModuleList([Block(w, cfg.heads) for _ in range(cfg.dec_depth)])
         self.decoder_norm = nn.LayerNorm(w, eps=1e-6)
         self.head = SimpleMLPAdaLN(dataclasses.replace(cfg.diffloss, token_dim=cfg.token_dim, cond_dim=w))
+        if cfg.part_hints:
+            self.part_embed = nn.Linear(3, w, bias=False)
 
     def condition(self, low, hubert=None, word_ids=None):
         return self.fusion(low, hubert, word_ids)
 
-    def forward(self, tokens, mask, cond, speaker, drop):
+    def forward(self, tokens, mask, cond, speaker, drop, given=None):
         cfg = self.cfg
         b = tokens.shape[0]
         keep = (~drop).float()[:, None, None]
         spk = torch.where(drop[:, None], self.fake_latent, self.speaker_embed(speaker))
         buf = spk[:, None, :].expand(b, cfg.buffer, cfg.width)
-        x = self.z_proj(tokens) + keep * self.cond_enc(cond)
+        if cfg.part_hints:  # partly given hidden tokens: their given parts' channels and which parts (magjax's MMAG)
+            given = torch.zeros(*mask.shape, 3, dtype=torch.bool) if given is None else given & mask[..., None]
+            channels = given.repeat_interleave(cfg.token_dim // given.shape[-1], dim=-1)
+            tokens = tokens.masked_fill(mask[..., None] & ~channels, 0.0)
+            x = self.z_proj(tokens) + self.part_embed(given.float()) + keep * self.cond_enc(cond)
+            mask = mask & ~given.any(-1)
+        else:
+            x = self.z_proj(tokens) + keep * self.cond_enc(cond)
         x = x.masked_fill(mask[..., None], 0.0)
         x = self.z_proj_ln(torch.cat([buf, x], dim=1) + self.encoder_pos_embed_learned)
         valid = torch.cat([torch.ones(b, cfg.buffer, dtype=torch.bool), ~mask], dim=1)
@@ -190,7 +199,9 @@ def training_loss(model: MMAG, vae, diffusion, batch: dict, draws: dict, *, part
     if words is not None and "text_drop" in draws:
         words = torch.where(draws["text_drop"][:, None], torch.full_like(words, PAD), words)
     cond = model.condition(low, batch.get("hubert"), words)
-    z = model(x, draws["mask"], cond, batch["speaker"], draws["drop"])
+    given = draws.get("given")  # [B, P]: parts given on every hidden token of those rows (part_hints models)
+    given = None if given is None else given[:, None, :].expand(b, l, given.shape[-1])
+    z = model(x, draws["mask"], cond, batch["speaker"], draws["drop"], given=given)
     rows = lambda a: torch.repeat_interleave(a.reshape(b * l, -1), diffusion_mul, dim=0)
     x0, zr, m = rows(x), rows(z), rows(draws["mask"].float())[:, 0]
     out = model.denoise(diffusion.q_sample(x0, draws["t"], draws["noise"]), draws["t"], zr)

@@ -218,6 +218,19 @@ def check_mmag(seed: int) -> list[Result]:
                 tout = twin.denoise(t_(x), t_(t), torch.from_numpy(tz.reshape(n, -1))).numpy()
             res.append(_compare("MMAG diffusion head on the transformer's z", out, tout, TOL_COMPOSITE))
         res.append(_compare(f"MMAG transformer (injected mask, dropout{suffix})", z, tz, TOL_COMPOSITE))
+    # part hints: hidden tokens with some parts given enter the encoder with those channels and their flags
+    cfg = dataclasses.replace(cfg, part_hints=True, attn_window=0)
+    model = MMAG(cfg)
+    init = lambda k: model.init(k, tokens, mask, low, hub, words, speaker, drop, method=MMAG.init_all)
+    params = _randomise(jax.eval_shape(init, jax.random.key(seed))["params"], seed)
+    twin = _load(tmmag.MMAG(cfg), params)
+    given = rng.random((3, 10, 3)) < 0.4
+    apply = jax.jit(model.apply, static_argnames="method")
+    cond = apply({"params": params}, low, hub, words, method=MMAG.condition)
+    z = apply({"params": params}, tokens, mask, cond, speaker, drop, given=given)
+    with torch.no_grad():
+        tz = twin(t_(tokens), t_(mask), twin.condition(t_(low), t_(hub), t_(words)), t_(speaker), t_(drop), given=t_(given)).numpy()
+    res.append(_compare("MMAG transformer with part hints (given parts of hidden tokens)", z, tz, TOL_COMPOSITE))
     return res
 
 
@@ -265,6 +278,18 @@ def check_sampler(seed: int) -> list[Result]:
     ref = sample_window(twin, scfg, n_seed, t_(low), t_(hub), t_(words), t_(speaker), t_(seed_tokens), draws, known=known,
                         channels=channels).numpy()
     res.append(_compare("window sampler (given channels of hidden tokens, DDIM 5 steps)", ours, ref, TOL_COMPOSITE))
+    # the same with a part_hints model, which also reads the given parts (whole parts: 2 channels each)
+    task = types.SimpleNamespace(model=MMAG(dataclasses.replace(cfg, part_hints=True)), cfg=dataclasses.replace(cfg, part_hints=True),
+                                 tcfg=MMAGTrainConfig())
+    init = lambda k: task.model.init(k, seed_tokens, np.zeros((b, 12), bool), low, hub, words, speaker, np.zeros(b, bool),
+                                     method=MMAG.init_all)
+    params = _randomise(jax.eval_shape(init, jax.random.key(seed))["params"], seed, scale=0.2)
+    twin = _load(tmmag.MMAG(task.cfg), params)
+    scfg = SamplerConfig(num_iter=3, diffusion_steps="5", cfg=1.5)
+    ours = jax.jit(lambda p, d: sample_with_draws(task, scfg, n_seed, p, low, hub, words, speaker, seed_tokens, d, known, channels))(params, draws)
+    ref = sample_window(twin, scfg, n_seed, t_(low), t_(hub), t_(words), t_(speaker), t_(seed_tokens), draws, known=known,
+                        channels=channels).numpy()
+    res.append(_compare("window sampler (part_hints model, given parts, DDPM 5 steps, CFG 1.5)", ours, ref, TOL_COMPOSITE))
     return res
 
 

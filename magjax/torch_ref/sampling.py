@@ -55,12 +55,18 @@ def sample_window(model, scfg, n_seed: int, low, hubert, word_ids, speaker, seed
     tokens = torch.where(hidden[..., None], torch.zeros(()), seed_tokens)
     guided = scfg.cfg != 1.0
     no_drop = torch.zeros(b, dtype=torch.bool)
+    parts_in = channels is not None and cfg.part_hints  # the model reads the given parts of hidden tokens
     for s in range(scfg.num_iter):
+        tok_in, extra = tokens, {}
+        if parts_in:
+            tok_in = torch.where(channels & hidden[..., None], seed_tokens, tokens)
+            extra = {"given": channels.reshape(b, l, 3, c // 3).all(-1) & hidden[..., None]}
         if guided:
-            z = model(torch.cat([tokens, tokens]), torch.cat([hidden, hidden]), torch.cat([cond, cond]),
-                      torch.cat([speaker, speaker]), torch.cat([no_drop, ~no_drop]))
+            extra = {k: torch.cat([v, v]) for k, v in extra.items()}
+            z = model(torch.cat([tok_in, tok_in]), torch.cat([hidden, hidden]), torch.cat([cond, cond]),
+                      torch.cat([speaker, speaker]), torch.cat([no_drop, ~no_drop]), **extra)
         else:
-            z = model(tokens, hidden, cond, speaker, no_drop)
+            z = model(tok_in, hidden, cond, speaker, no_drop, **extra)
         tokens, hidden = tokens.clone(), hidden.clone()
         for row in range(b):
             n_next, r = int(counts[row][s + 1]), int(counts[row][s] - counts[row][s + 1])

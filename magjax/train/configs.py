@@ -91,6 +91,8 @@ class MMAGTrainConfig:
         ``cond_drop``; 0 (the default, and the paper) trains with words always present, so audio-only
         generation is an input the model never saw (BENCHMARKS.md, "The shuffled-audio control").
       seed_frames: leading frames that stay visible (the long-form protocol's 4).
+      part_hint_prob: with a ``part_hints`` model, the share of training windows whose hidden tokens get a
+        random proper subset of the parts given (EMAGE's masked gesture reconstruction, per part).
       mask_schedule: "truncnorm" (MAR, rates in [mask_min, 1]) or "cosine" (MaskGIT).
       latent_norm: "dim" (default): every latent dimension standardised (its training mean and std);
         "scalar": MAR's one constant 1 / std over all dimensions. MAR's single VAE has near-isotropic
@@ -109,6 +111,7 @@ class MMAGTrainConfig:
     cond_drop: float = 0.1
     text_drop: float = 0.0
     seed_frames: int = 4
+    part_hint_prob: float = 0.5
     mask_schedule: str = "truncnorm"
     mask_min: float = 0.7
     latent_norm: str = "dim"

@@ -136,11 +136,18 @@ class MMAGTask:
         k_mask, k_drop, k_t, k_noise = jax.random.split(key, 4)
         k_text = jax.random.fold_in(key, 4)  # folded in: the other draws do not depend on text_drop
         n = b * l * self.tcfg.diffusion_mul
-        return {"mask": training_mask(k_mask, b, l, self.tcfg.seed_frames, self.tcfg.mask_schedule, self.tcfg.mask_min),
-                "drop": jax.random.uniform(k_drop, (b,)) < self.tcfg.cond_drop,
-                "text_drop": jax.random.uniform(k_text, (b,)) < self.tcfg.text_drop,
-                "t": jax.random.randint(k_t, (n,), 0, self.diffusion.num_steps),
-                "noise": jax.random.normal(k_noise, (n, self.cfg.token_dim))}
+        out = {"mask": training_mask(k_mask, b, l, self.tcfg.seed_frames, self.tcfg.mask_schedule, self.tcfg.mask_min),
+               "drop": jax.random.uniform(k_drop, (b,)) < self.tcfg.cond_drop,
+               "text_drop": jax.random.uniform(k_text, (b,)) < self.tcfg.text_drop,
+               "t": jax.random.randint(k_t, (n,), 0, self.diffusion.num_steps),
+               "noise": jax.random.normal(k_noise, (n, self.cfg.token_dim))}
+        if self.cfg.part_hints:  # some windows' hidden tokens get a random proper subset of the parts given
+            k_rows, k_set = jax.random.split(jax.random.fold_in(key, 5))
+            p = len(self.vae.cfg.parts)
+            subset = jax.random.randint(k_set, (b,), 1, 2 ** p - 1)  # not none, not all
+            bits = (subset[:, None] >> jnp.arange(p)[None]) & 1
+            out["given"] = (jax.random.uniform(k_rows, (b,)) < self.tcfg.part_hint_prob)[:, None] & (bits == 1)  # [B, P]
+        return out
 
     def draws(self, key, batch) -> dict:
         """``draws_of_shape`` for a batch (every leaf leads with its rows: what gradient accumulation splits)."""
@@ -161,7 +168,8 @@ class MMAGTask:
         if words is not None:
             words = jnp.where(draws["text_drop"][:, None], PAD, words)
         cond = apply(low, hubert, words, method=MMAG.condition)
-        z = apply(x, mask, cond, batch["speaker"], drop)
+        given = None if "given" not in draws else jnp.broadcast_to(draws["given"][:, None, :], (b, l, draws["given"].shape[-1]))
+        z = apply(x, mask, cond, batch["speaker"], drop, given=given)
         mul = self.tcfg.diffusion_mul
         rows = lambda a: jnp.repeat(a.reshape(b * l, -1), mul, axis=0)
         x0, zr, m = rows(x), rows(z), rows(mask.astype(jnp.float32))[:, 0]
