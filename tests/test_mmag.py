@@ -81,10 +81,11 @@ def test_fusion_knows_the_time_order_of_its_frames(positions):
         assert np.abs(out_perm - out[:, perm]).max() > 1e-2
 
 
-def test_hidden_tokens_do_not_leak_into_the_condition():
+def _small_mmag(**extra):
+    """(params, jitted apply, cond, tokens [2, 12, 6], mask with tokens 5.. hidden, rng) of a small MMAG."""
     cfg = MMAGConfig(token_dim=6, length=12, width=16, enc_depth=1, dec_depth=1, heads=2, buffer=2, num_speakers=3,
                      fusion=FusionConfig(width=16, low_dim=4, text=False, heads=2),
-                     diffloss=DiffLossConfig(width=16, depth=1, learn_sigma=False))
+                     diffloss=DiffLossConfig(width=16, depth=1, learn_sigma=False), **extra)
     rng = np.random.default_rng(0)
     tokens = rng.normal(size=(2, 12, 6)).astype(np.float32)
     mask = np.zeros((2, 12), bool)
@@ -94,7 +95,11 @@ def test_hidden_tokens_do_not_leak_into_the_condition():
     params = jax.jit(model.init, static_argnames="method")(jax.random.key(0), tokens, mask, low, None, None, np.zeros(2, np.int32),
                                                              np.zeros(2, bool), method=MMAG.init_all)
     apply = jax.jit(model.apply, static_argnames="method")  # one program per method, not every op eagerly
-    cond = apply(params, low, None, None, method=MMAG.condition)
+    return params, apply, apply(params, low, None, None, method=MMAG.condition), tokens, mask, rng
+
+
+def test_hidden_tokens_do_not_leak_into_the_condition():
+    params, apply, cond, tokens, mask, rng = _small_mmag()
     z = apply(params, tokens, mask, cond, np.asarray([0, 2]), np.zeros(2, bool))
     other = tokens.copy()
     other[:, 5:] = rng.normal(size=(2, 7, 6))  # change only hidden tokens
@@ -488,20 +493,8 @@ def test_batched_generation_equals_each_sequence_alone(stage2, tiny_corpus):
 def test_part_hints_model_reads_the_given_parts_only():
     """``part_hints``: a hidden token's given parts enter the encoder (changing them changes z), its other
     channels do not (changing them changes nothing), and no given part is the model without hints."""
-    cfg = MMAGConfig(token_dim=6, length=12, width=16, enc_depth=1, dec_depth=1, heads=2, buffer=2, num_speakers=3,
-                     fusion=FusionConfig(width=16, low_dim=4, text=False, heads=2),
-                     diffloss=DiffLossConfig(width=16, depth=1, learn_sigma=False), part_hints=True)
-    rng = np.random.default_rng(0)
-    tokens = rng.normal(size=(2, 12, 6)).astype(np.float32)
-    mask = np.zeros((2, 12), bool)
-    mask[:, 5:] = True
-    low = rng.normal(size=(2, 12, 4)).astype(np.float32)
-    model = MMAG(cfg)
-    params = jax.jit(model.init, static_argnames="method")(jax.random.key(0), tokens, mask, low, None, None, np.zeros(2, np.int32),
-                                                             np.zeros(2, bool), method=MMAG.init_all)
+    params, apply, cond, tokens, mask, _ = _small_mmag(part_hints=True)
     assert params["params"]["part_embed"]["kernel"].shape == (3, 16)
-    apply = jax.jit(model.apply, static_argnames="method")
-    cond = apply(params, low, None, None, method=MMAG.condition)
     spk, drop = np.asarray([0, 2]), np.zeros(2, bool)
     given = np.zeros((2, 12, 3), bool)
     given[:, 5:, 1] = True  # the middle part (channels 2-3) of every hidden token
