@@ -19,7 +19,9 @@ Rows:
 Add ``tiny`` for the CPU size (width 64, 1+1 blocks, head 64 x 2, batch 16, lr 3e-3, local token
 attention of +-4 frames) and ``steps=N`` to set the run's and the schedule's length. Every row trains 30%
 of its windows without their words (``stage2.text_drop``), so generation without a transcript is an input
-the model has seen (docs/stage2_conditioning.md says why each tiny setting is what it is).
+the model has seen (docs/stage2_conditioning.md says why each tiny setting is what it is). Add
+``part_hints`` to train the transformer on partly given tokens as well (``MMAGConfig.part_hints``: gesture
+hints that keep some parts; without it they are kept by the training-free write-back).
 """
 
 import dataclasses
@@ -32,11 +34,11 @@ from magjax.train.configs import MMAGTrainConfig, OptimConfig, TrainConfig
 
 COMMAND = "train mmag"
 ROWS = ("mag", "no_hgat", "no_text", "no_hubert")
-VARIANTS = ROWS + tuple(f"{row},tiny" for row in ROWS) + ("mag,bf16",)
+VARIANTS = ROWS + tuple(f"{row},tiny" for row in ROWS) + ("mag,bf16", "mag,tiny,part_hints")
 
 
 def get_config(arg=None):
-    a = parse_arg(arg, row=OneOf("mag", ROWS), tiny=False, steps=0, bf16=False)
+    a = parse_arg(arg, row=OneOf("mag", ROWS), tiny=False, steps=0, bf16=False, part_hints=False)
     tiny, row = a.tiny, a.row
     width = 64 if tiny else 512
     fusion = FusionConfig(kind="mlp" if row == "no_hgat" else "hgat", width=width, text=row != "no_text",
@@ -45,7 +47,8 @@ def get_config(arg=None):
     steps = a.steps or (300 if tiny else 200_000)
     # token_dim, length, num_speakers and the fusion's input sizes are set from the stage-1 run and the cache
     model = MMAGConfig(width=width, enc_depth=1 if tiny else 6, dec_depth=1 if tiny else 6, heads=2 if tiny else 8,
-                       buffer=4 if tiny else 8, fusion=fusion, diffloss=head, attn_window=4 if tiny else 0)
+                       buffer=4 if tiny else 8, fusion=fusion, diffloss=head, attn_window=4 if tiny else 0,
+                       part_hints=a.part_hints)
     train = TrainConfig(batch_size=16, steps=steps, log_every=25, eval_every=100, ckpt_every=100, eval_batches=2) if tiny \
         else TrainConfig(batch_size=120, steps=steps, log_every=100, eval_every=2000, ckpt_every=2000)
     train = dataclasses.replace(train, compute_dtype="bfloat16" if a.bf16 else "float32")
