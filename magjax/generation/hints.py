@@ -20,6 +20,7 @@ import numpy as np
 
 from magjax.core.conventions import FPS, PART_NAMES
 from magjax.core.errors import DataError
+from magjax.readers.beat2 import load_motion
 
 
 @dataclasses.dataclass(frozen=True)
@@ -126,8 +127,6 @@ class HintSpec:
     def resolve(self, n_frames: int):
         """(Motion, frame ranges or None, parts or None, keep), every piece checked against ``n_frames``
         (the audio's) before a model loads; a ``DataError`` names what does not fit."""
-        from magjax.readers.beat2 import load_motion
-
         keep_flags, redo_flags = (self.frames, self.parts), (self.regenerate_frames, self.regenerate_parts)
         if self.motion is None:
             raise DataError("--hint-frames/--hint-parts/--regenerate-frames/--regenerate-parts need --hint MOTION.npz (the take to keep from)")
