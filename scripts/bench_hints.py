@@ -81,7 +81,7 @@ def speeds(joints) -> np.ndarray:
     return np.linalg.norm(np.diff(joints, axis=0), axis=-1).max(-1) * 30.0
 
 
-def run(run_dir: str, cache: str, evaluator: str, samples: int = 1) -> dict:
+def run(run_dir: str, cache: str, evaluator: str, samples: int = 1, only=None) -> dict:
     from magjax.body import default_body_model
     from magjax.body.frames import joint_positions
     from magjax.data.cache import FeatureCache
@@ -109,7 +109,7 @@ def run(run_dir: str, cache: str, evaluator: str, samples: int = 1) -> dict:
     out["unconstrained"] = {"listening": report(None)}
     print(json.dumps({"unconstrained": out["unconstrained"]}), flush=True)
     free = [gen.generate(s.audio, speaker=s.speaker.index, seed=0) for s in test]
-    for name in kinds(100):
+    for name in only or kinds(100):
         hints = [make_hint(gen, _trimmed(s.motion, f.num_frames), f.num_frames, **kinds(f.num_frames)[name]) for s, f in zip(test, free)]
         fid, floor, seam, seam_free, infill, t_hint, t_free = [], [], [], [], {"generated": [], "linear": [], "unconstrained": []}, [], []
         for s, f, h in zip(test, free, hints):
@@ -157,10 +157,10 @@ def main(argv=None) -> int:
     add_run_args(p)
     p.add_argument("--samples", type=int, default=1, help="samples per test sequence for the listening columns")
     p.add_argument("--json", help="write the results here too")
-    p.add_argument("--quick", action="store_true", help="(with --demo) the quick demo's run")
+    p.add_argument("--quick", action="store_true", help="CI smoke run: the regeneration kind only (with --demo: the quick demo's run)")
     args = p.parse_args(argv)
     run_dir, cache, evaluator = resolve_run(p, args, "give --demo DIR, or --run, --cache and --evaluator")
-    res = run(run_dir, cache, evaluator, args.samples)
+    res = run(run_dir, cache, evaluator, args.samples, only=["regenerate 2 s"] if args.quick else None)
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(res, fh, indent=1)

@@ -83,7 +83,7 @@ def test_bench_sections_quick(tmp_path):
 
 def test_sampler_settings_and_stream_quick(stage2, tmp_path):
     """scripts/bench_sampler_settings.py --quick: two settings' quality (the trained tiny run, with its
-    shuffled-audio control) and time (tiny size); scripts/bench_stream.py --quick on the same run."""
+    shuffled-audio control) and time (tiny size); scripts/bench_stream.py and bench_hints.py --quick on the same run."""
     from magjax.cli import main
 
     common = ["--no-progress", "--config.train.eval_every=0", "--config.train.log_every=5", "--devices", "1"]
@@ -111,6 +111,17 @@ def test_sampler_settings_and_stream_quick(stage2, tmp_path):
     assert lat["frames"] == 120 and 0 < lat["p50_s"] <= lat["max_s"] < 60 and lat["window_compute_s"] > 0 and lat["chunk_features_s"] > 0
     (row,) = data["right_context"]
     assert row["right_context"] == "0.25 s" and 0 < row["joint_error_mm"] < 100 and row["fgd"] > 0 and 0 < row["bc"] < 2
+
+    # scripts/bench_hints.py --quick on the same run: the regeneration hint against unconstrained generation
+    out = tmp_path / "hints.json"
+    res = run_script("bench_hints", ["--run", stage2 / "mmag", "--cache", stage2 / "cache", "--evaluator", tmp_path / "fgd",
+                                     "--quick", "--json", out])
+    assert res.returncode == 0, res.stderr[-3000:]
+    data = json.loads(out.read_text())
+    row = data["regenerate 2 s"]
+    assert 0 < row["vae_floor_deg"] and row["fidelity_deg"] < row["vae_floor_deg"] + 2.0 and row["seams"] == 2 * data["sequences"]
+    assert set(row["infill_mm"]) == {"generated", "linear", "unconstrained"} and all(v > 0 for v in row["infill_mm"].values())
+    assert -1 <= data["unconstrained"]["listening"]["wrist_loudness_r"] <= 1
 
 
 def test_bench_scaling_and_compile_cache_quick(stage2, tiny_corpus, tmp_path):
