@@ -154,7 +154,10 @@ class MMAGConfig:
         of which parts are given (``part_embed``, [parts, D]), and training gives random parts of the hidden
         tokens of some windows (``MMAGTrainConfig.part_hint_prob``). False (the default): the model has no
         such input and a part hint is kept by writing its channels back along each diffusion chain alone
-        (training-free, works with any checkpoint); BENCHMARKS.md "Gesture hints" compares the two.
+        (training-free, works with any checkpoint). The default is False because, measured on the demo's
+        tiny model (BENCHMARKS.md "Gesture hints"), both keep a part at the VAE's floor and the trained
+        variant's free parts followed the speech less (wrist-loudness r +0.43 against +0.47 with the hands
+        kept, and +0.28 against +0.23 under shuffled speech).
     """
 
     token_dim: int = 192
