@@ -60,7 +60,7 @@ def _take(tmp, corpus, name="take.npz", **arrays):
 
 
 CLIP = "1_alpha_0_3_3.wav"
-N_CLIP = 900  # its frames (30 s)
+N_CLIP = 360  # its frames (12 s: the tiny corpus)
 
 # (case id, builder(tmp, corpus, stage2) -> extra CLI args for `generate` or a full argv, expected message fragment)
 CASES = [
@@ -104,7 +104,7 @@ CASES = [
                                                             str(s / "cache"), "--workdir", str(t / "w"), "--config.train.steps=many"],
      "train.steps"),
     ("hint of another length", lambda t, c, s: ["--audio", str(c / "wave16k" / CLIP), "--hint", str(_npz(t / "short.npz"))],
-     "30 frames, but the audio gives 900 (30 fps); trim or pad"),
+     "30 frames, but the audio gives 360 (30 fps); trim or pad"),
     ("hint at a frame rate that is not 30", lambda t, c, s: ["--audio", str(c / "wave16k" / CLIP), "--hint",
                                                              _take(t, c, mocap_frame_rate=np.array(24))], "cannot be subsampled to 30 fps"),
     ("hint with NaN", lambda t, c, s: ["--audio", str(c / "wave16k" / CLIP), "--hint",
@@ -113,8 +113,8 @@ CASES = [
                                                      _take(t, c, poses=np.zeros((N_CLIP, 99), np.float32))], "'poses' must be [T, 165]"),
     ("hint of an unknown part", lambda t, c, s: ["--audio", str(c / "wave16k" / CLIP), "--hint", _take(t, c), "--hint-parts", "hands,feet"],
      "unknown part feet; the parts are upper, hands, lower"),
-    ("hint frames out of range", lambda t, c, s: ["--audio", str(c / "wave16k" / CLIP), "--hint", _take(t, c), "--hint-frames", "0:90,850:901"],
-     "--hint-frames 850:901 is outside the motion's frames 0:900"),
+    ("hint frames out of range", lambda t, c, s: ["--audio", str(c / "wave16k" / CLIP), "--hint", _take(t, c), "--hint-frames", "0:90,300:361"],
+     "--hint-frames 300:361 is outside the motion's frames 0:360"),
     ("regenerate frames malformed", lambda t, c, s: ["--audio", str(c / "wave16k" / CLIP), "--hint", _take(t, c), "--regenerate-frames", "5-9"],
      "--regenerate-frames '5-9': give frame ranges as A:B"),
     ("hint flags without a hint", lambda t, c, s: ["--audio", str(c / "wave16k" / CLIP), "--hint-parts", "hands"], "need --hint MOTION.npz"),
