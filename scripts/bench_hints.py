@@ -81,16 +81,18 @@ def speeds(joints) -> np.ndarray:
     return np.linalg.norm(np.diff(joints, axis=0), axis=-1).max(-1) * 30.0
 
 
-def run(run_dir: str, cache: str, evaluator: str, samples: int = 1, only=None) -> dict:
+def run(run_dir: str, cache: str, evaluator: str, samples: int = 1, only=None, sampler=None) -> dict:
     from magjax.body import default_body_model
     from magjax.body.frames import joint_positions
     from magjax.data.cache import FeatureCache
     from magjax.eval.evaluate import SHUFFLED_ROW, evaluate
     from magjax.generation.generator import Generator, parts_to_poses
     from magjax.generation.hints import make_hint
+    from magjax.generation.sampling import SamplerConfig
     from magjax.readers.beat2 import Beat2Corpus
 
     gen = Generator.load(run_dir)
+    scfg = sampler or SamplerConfig()
     fc = FeatureCache(cache)
     corpus = Beat2Corpus(fc.manifest["selection"]["root"])
     test = [corpus.load(i) for i in fc.manifest["selection"]["splits"]["test"]]
@@ -100,7 +102,7 @@ def run(run_dir: str, cache: str, evaluator: str, samples: int = 1, only=None) -
     out["gt_speed_p99_m_per_s"] = round(p99, 3)
 
     def report(hint_of):
-        rep = evaluate(run_dir, cache, evaluator=evaluator, samples=samples, controls=True, hint=hint_of)
+        rep = evaluate(run_dir, cache, evaluator=evaluator, samples=samples, controls=True, hint=hint_of, sampler=sampler)
         rows = {r["name"]: r for r in rep["rows"]}
         m, sh = rows["MAG (this checkpoint)"], rows[SHUFFLED_ROW["phrases"]]
         return {"fgd": m["fgd"], "bc": m["bc"], "bc_gap": m["bc"] - sh["bc"], "wrist_loudness_r": m["wrist_loudness_r"],
@@ -108,18 +110,18 @@ def run(run_dir: str, cache: str, evaluator: str, samples: int = 1, only=None) -
 
     out["unconstrained"] = {"listening": report(None)}
     print(json.dumps({"unconstrained": out["unconstrained"]}), flush=True)
-    free = [gen.generate(s.audio, speaker=s.speaker.index, seed=0) for s in test]
+    free = [gen.generate(s.audio, speaker=s.speaker.index, seed=0, sampler=scfg) for s in test]
     for name in only or kinds(100):
         hints = [make_hint(gen, _trimmed(s.motion, f.num_frames), f.num_frames, **kinds(f.num_frames)[name]) for s, f in zip(test, free)]
         fid, floor, seam, seam_free, infill, t_hint, t_free = [], [], [], [], {"generated": [], "linear": [], "unconstrained": []}, [], []
         for s, f, h in zip(test, free, hints):
             n = f.num_frames
-            gen.generate(s.audio, speaker=s.speaker.index, seed=0, hint=h)  # compiles the hinted program once
+            gen.generate(s.audio, speaker=s.speaker.index, seed=0, hint=h, sampler=scfg)  # compiles the hinted program once
             t0 = time.perf_counter()
-            got = gen.generate(s.audio, speaker=s.speaker.index, seed=0, hint=h)
+            got = gen.generate(s.audio, speaker=s.speaker.index, seed=0, hint=h, sampler=scfg)
             t_hint.append(time.perf_counter() - t0)
             t0 = time.perf_counter()
-            gen.generate(s.audio, speaker=s.speaker.index, seed=0)
+            gen.generate(s.audio, speaker=s.speaker.index, seed=0, sampler=scfg)
             t_free.append(time.perf_counter() - t0)
             rec, _ = parts_to_poses(gen.decode_chunked(h.tokens))
             mask = kept_joints(h)
@@ -157,10 +159,16 @@ def main(argv=None) -> int:
     add_run_args(p)
     p.add_argument("--samples", type=int, default=1, help="samples per test sequence for the listening columns")
     p.add_argument("--json", help="write the results here too")
-    p.add_argument("--quick", action="store_true", help="CI smoke run: the regeneration kind only (with --demo: the quick demo's run)")
+    p.add_argument("--quick", action="store_true", help="CI smoke run: the regeneration kind only, 4 rounds x 10 steps "
+                   "(with --demo: the quick demo's run)")
     args = p.parse_args(argv)
     run_dir, cache, evaluator = resolve_run(p, args, "give --demo DIR, or --run, --cache and --evaluator")
-    res = run(run_dir, cache, evaluator, args.samples, only=["regenerate 2 s"] if args.quick else None)
+    if args.quick:
+        from magjax.commands.demo import QUICK_SAMPLER
+
+        res = run(run_dir, cache, evaluator, args.samples, only=["regenerate 2 s"], sampler=QUICK_SAMPLER)
+    else:
+        res = run(run_dir, cache, evaluator, args.samples)
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(res, fh, indent=1)
