@@ -21,7 +21,9 @@ attention of +-4 frames) and ``steps=N`` to set the run's and the schedule's len
 of its windows without their words (``stage2.text_drop``), so generation without a transcript is an input
 the model has seen (docs/stage2_conditioning.md says why each tiny setting is what it is). Add
 ``part_hints`` to train the transformer on partly given tokens as well (``MMAGConfig.part_hints``: gesture
-hints that keep some parts; without it they are kept by the training-free write-back).
+hints that keep some parts; without it they are kept by the training-free write-back), and ``spans`` to
+hide one contiguous stretch in half of the windows (``MMAGTrainConfig.span_prob``: windows mostly known, as a
+short-hop live stream and in-filling give the model).
 """
 
 import dataclasses
@@ -34,11 +36,11 @@ from magjax.train.configs import MMAGTrainConfig, OptimConfig, TrainConfig
 
 COMMAND = "train mmag"
 ROWS = ("mag", "no_hgat", "no_text", "no_hubert")
-VARIANTS = ROWS + tuple(f"{row},tiny" for row in ROWS) + ("mag,bf16", "mag,tiny,part_hints")
+VARIANTS = ROWS + tuple(f"{row},tiny" for row in ROWS) + ("mag,bf16", "mag,tiny,part_hints", "mag,tiny,spans")
 
 
 def get_config(arg=None):
-    a = parse_arg(arg, row=OneOf("mag", ROWS), tiny=False, steps=0, bf16=False, part_hints=False)
+    a = parse_arg(arg, row=OneOf("mag", ROWS), tiny=False, steps=0, bf16=False, part_hints=False, spans=False)
     tiny, row = a.tiny, a.row
     width = 64 if tiny else 512
     fusion = FusionConfig(kind="mlp" if row == "no_hgat" else "hgat", width=width, text=row != "no_text",
@@ -59,7 +61,7 @@ def get_config(arg=None):
         "variant": arg or "",
         "use_hubert": row != "no_hubert" and not tiny,
         "model": from_dataclass(model).to_dict(),
-        "stage2": from_dataclass(MMAGTrainConfig(text_drop=0.3)).to_dict(),
+        "stage2": from_dataclass(MMAGTrainConfig(text_drop=0.3, span_prob=0.5 if a.spans else 0.0)).to_dict(),
         "optim": from_dataclass(optim).to_dict(),
         "train": from_dataclass(train).to_dict(),
     })

@@ -16,6 +16,8 @@ Rows (Table 3):
   vqvae    EMAGE's VQ-VAE baseline: codebook 256 x 256, beta 1, straight-through
 Add ``tiny`` for the CPU size (width 64, 2 layers, latent 16, batch 16, 1500 steps: the tiny hands VAE
 leaves a reconstruction plateau near step 1000) and ``steps=N`` to set the run's and the schedule's length.
+Add ``causal`` for decoders with no look-ahead (``VAEConfig.causal_decoder``: what ``magjax stream --hop``
+needs for its lowest latency).
 """
 
 import dataclasses
@@ -34,14 +36,16 @@ ROWS = {
     "vae": dict(align_audio=False, align_text=False),
     "vqvae": dict(align_audio=False, align_text=False),
 }
-VARIANTS = tuple(ROWS) + tuple(f"{row},tiny" for row in ROWS) + ("mta_vae,bf16",)
+VARIANTS = tuple(ROWS) + tuple(f"{row},tiny" for row in ROWS) + ("mta_vae,bf16", "vae,tiny,causal")
 
 
 def get_config(arg=None):
-    a = parse_arg(arg, row=OneOf("mta_vae", tuple(ROWS)), tiny=False, steps=0, bf16=False)
+    a = parse_arg(arg, row=OneOf("mta_vae", tuple(ROWS)), tiny=False, steps=0, bf16=False, causal=False)
     vae = VAEConfig(width=64, layers=2, latent_dim=16) if a.tiny else VAEConfig()
+    vae = dataclasses.replace(vae, causal_decoder=a.causal)
     if a.row == "vqvae":
-        vae = VAEConfig(width=vae.width, layers=vae.layers, quantize=True, variational=False, codebook_size=256, beta=1.0)
+        vae = VAEConfig(width=vae.width, layers=vae.layers, quantize=True, variational=False, codebook_size=256, beta=1.0,
+                        causal_decoder=a.causal)
     model = MTAVAEConfig(vae=vae, **ROWS[a.row])
     steps = a.steps or (1500 if a.tiny else 100_000)
     train = TrainConfig(batch_size=16, steps=steps, log_every=25, eval_every=100, ckpt_every=100, eval_batches=2) if a.tiny \

@@ -29,6 +29,34 @@ def test_training_masks_are_static_and_spare_the_seeds():
     assert cos.min() >= 1 and cos.max() <= 32 and cos.std() > 3  # per-row MaskGIT rates
 
 
+def test_span_masks_hide_one_stretch_of_the_free_tokens():
+    """``span_mask``: one contiguous hidden run per row, never over the seeds, of every length 1 .. free, half
+    of them ending at the window's end (a stream's next hop); with ``span_prob`` a share of a batch's rows
+    takes it instead of MAR's mask."""
+    m = np.asarray(jax.jit(lambda k: masking.span_mask(k, 2000, 16, n_seed=4))(jax.random.key(0)))
+    assert not m[:, :4].any() and m.any(1).all()
+    starts, ends = m.argmax(1), 16 - m[:, ::-1].argmax(1)
+    assert np.array_equal(m.sum(1), ends - starts)  # contiguous
+    assert set(m.sum(1)) == set(range(1, 13)) and 0.5 < (ends == 16).mean() < 0.65  # half at the end, plus the rest by chance
+    assert (starts[ends < 16] > 4).any()  # in-filling spans between known tokens
+
+    from magjax.models.configs import MTAVAEConfig, VAEConfig
+    from magjax.train.configs import MMAGTrainConfig
+    from magjax.train.mmag_task import MMAGTask
+    from magjax.train.vae_task import MTAVAETask
+
+    vae = MTAVAETask(MTAVAEConfig(vae=VAEConfig(width=16, layers=1, latent_dim=2), align_audio=False, align_text=False))
+    cfg = MMAGConfig(token_dim=6, length=64, width=16, enc_depth=1, dec_depth=1, heads=2, buffer=2, num_speakers=2,
+                     fusion=FusionConfig(width=16, low_dim=5, text=False, heads=2), diffloss=DiffLossConfig(width=16, depth=1))
+    rows = []
+    for prob in (0.0, 0.5):
+        task = MMAGTask(cfg, MMAGTrainConfig(span_prob=prob), vae, None, latent_scale=1.0)
+        mask = np.asarray(task.draws_of_shape(jax.random.key(3), 400, 64)["mask"])
+        rows.append((mask.sum(1) < 0.7 * 60).mean())  # fewer hidden than MAR's least: a span
+        assert not mask[:, :4].any()
+    assert rows[0] == 0 and 0.3 < rows[1] < 0.5
+
+
 def test_unmask_schedule_reveals_everything_monotonically():
     left = [int(masking.unmask_schedule(s, 8, 60)) for s in range(8)]
     assert left[-1] == 0 and all(a >= b for a, b in zip(left, left[1:])) and left[0] < 60 and left[-2] >= 1

@@ -85,6 +85,71 @@ def test_live_right_context_gives_frames_early(gen, audio, monkeypatch):
     assert hop == L - gen.task.tcfg.seed_frames
 
 
+def _causal(gen):
+    """The same run read with causal decoders (``VAEConfig.causal_decoder``: the same weights, no look-ahead)."""
+    import copy
+    import dataclasses
+
+    from magjax.train.vae_task import MTAVAETask
+
+    task = copy.copy(gen.task)
+    cfg = task.vae.cfg
+    task.vae = MTAVAETask(dataclasses.replace(cfg, vae=dataclasses.replace(cfg.vae, causal_decoder=True)), task.vae.weights)
+    return dataclasses.replace(gen, task=task, samplers={}, _rest={}, _jitted={})
+
+
+@pytest.mark.parametrize("causal", [False, True])
+def test_short_hops_hand_each_frame_out_a_hop_after_its_audio(gen, audio, causal):
+    """``hop``: windows every 3 frames, each sampling its last 3 with the rest known. Pushed a frame of audio at a
+    time (right context 0), every frame comes out, once and in order, as soon as the audio reaches the end of
+    its hop plus the decoders' look-ahead (8 tokens; none with a causal decoder), the first one too; one
+    compiled window sampler; and the motion is the run's, not the seed pose held."""
+    from magjax.generation.stream import Frames, GestureStream, decoder_lookahead
+
+    g = _causal(gen) if causal else gen
+    look = decoder_lookahead(g)
+    assert look == (0 if causal else 8)
+    st = GestureStream(g, speaker=1, sampler=FAST, seed=7, right_context=0.0, hop=0.1)
+    assert st.hop == 3 and st.known == st.L - 3 and st.sampler.num_iter == 3
+    x = audio[: 16000 * 4]
+    n = int(len(x) / 16000 * 30)
+    got, out_at = [], {}
+    for f in range(1, n + 1):  # push until the audio covers f frames (and one sample of the next)
+        st.push(x[st.pushed: min(len(x), int(np.ceil(f * 16000 / 30)) + 1)])
+        frames = st.pull()
+        got.append(frames)
+        out_at.update({int(i): f for i in frames.index})
+    st.finish()
+    got.append(st.pull())
+    frames = Frames.concat(got)
+    np.testing.assert_array_equal(frames.index, np.arange(n))
+    for i in range(n - 3 - look):  # the end of the stream hands out the rest at finish
+        ready = 3 * ((i + look) // 3) + 3  # the end of the hop of the last token its decode reads
+        assert out_at[i] <= ready + 1, (i, out_at[i], ready)  # that audio and one frame more (it goes on)
+        assert st.algorithmic_latency(i) == pytest.approx((ready - i) / 30)
+    assert out_at[0] == 3 * (look // 3) + 4
+    assert st.engine.sample._cache_size() == 1
+    assert np.all(np.isfinite(frames.poses)) and frames.poses.std(0).max() > 1e-2  # it moves
+
+
+def test_stream_cli_hop(stage2, audio, tmp_path, capsys):
+    """``magjax stream --hop``: the summary names the hop; a hop past the window's, or a short hop on the offline
+    grid, is one line and exit 2 with nothing written."""
+    from magjax.readers.beat2 import load_motion
+
+    wav = tmp_path / "short.wav"
+    soundfile.write(wav, audio[: 16000 * 3], 16000)
+    assert _cli(stage2, "--audio", str(wav), "--hop", "0.1", "--right-context", "0", "--out", str(tmp_path / "h.npz")) == 0
+    assert "hop 0.1 s" in capsys.readouterr().out and load_motion(tmp_path / "h.npz").num_frames == 90
+    for args, said in ((["--hop", "5"], "the hop must be from 1/30 s"), (["--hop", "0.1", "--right-context", "offline"], "needs live feature chunks")):
+        assert _cli(stage2, "--audio", str(wav), *args, "--out", str(tmp_path / "bad.npz")) == 2
+        err = capsys.readouterr().err
+        assert said in err and err.strip().count("\n") == 0 and not (tmp_path / "bad.npz").exists()
+    with pytest.raises(SystemExit) as exc:  # argparse's own: usage, then the line
+        _cli(stage2, "--audio", str(wav), "--hop", "-1", "--out", str(tmp_path / "bad.npz"))
+    assert exc.value.code == 2 and "expected seconds > 0 or 'window'" in capsys.readouterr().err
+
+
 def test_bad_samples_stop_the_stream_and_keep_the_frames(gen, audio):
     from magjax.generation.stream import GestureStream
 

@@ -12,7 +12,7 @@ from magjax.cli import main
 from magjax.core.config import load_config, to_dataclass
 from magjax.data.cache import FeatureCache
 from magjax.data.prepare import prepare
-from magjax.models.configs import LossWeights, MTAVAEConfig
+from magjax.models.configs import LossWeights, MTAVAEConfig, VAEConfig
 from magjax.readers.configs import Beat2DataConfig, PrepareConfig
 from magjax.train.metrics import read_metrics
 from magjax.train.vae_task import MTAVAETask
@@ -100,3 +100,20 @@ def test_cli_continues_a_run_and_writes_tensorboard(tiny_corpus, tmp_path, capsy
     assert res.returncode == 0, res.stderr[-2000:]
     assert "step 3 (workdir step 2)" in res.stdout
     assert [r["step"] for r in read_metrics(str(tmp_path / "w" / "metrics.jsonl"))] == [1, 2, 3]
+
+
+def test_causal_decoder_reads_no_later_token():
+    """``causal_decoder``: a decoded frame depends on its own and earlier tokens only (EMAGE's centred decoder
+    reads ``layers + 5`` later ones: one per kernel-3 convolution); the parameters are the same, so a
+    checkpoint of either converts to the same torch keys."""
+    from magjax.models.motion_vae import TCNDecoder
+
+    z = jax.random.normal(jax.random.key(0), (1, 24, 8))
+    later = z.at[:, 12:].add(1.0)
+    params = None
+    for causal, reach in ((True, 0), (False, 8)):  # 8: the input projection, 2 x 2 residual, 2 layers, the output
+        dec = TCNDecoder(VAEConfig(width=32, layers=2, latent_dim=8, causal_decoder=causal), 5)
+        params = params or dec.init(jax.random.key(1), z)
+        assert jax.tree.structure(dec.init(jax.random.key(1), z)) == jax.tree.structure(params)
+        diff = np.abs(np.asarray(dec.apply(params, later) - dec.apply(params, z))).max(-1)[0]  # [T]
+        assert diff[: 12 - reach].max() == 0 and diff[12 - reach] > 0 and diff[12:].min() > 0

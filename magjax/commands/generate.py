@@ -37,6 +37,19 @@ def cmd_generate(args, overrides) -> int:
 
 
 DEFAULT_RIGHT_CONTEXT = 0.25
+DEFAULT_HOP = 0.2
+
+
+def hop_seconds(text) -> float | str:
+    if text == "window":
+        return text
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected seconds > 0 or 'window', got {text!r}") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"expected seconds > 0 or 'window', got {text!r}")
+    return value
 
 
 def right_context(text) -> float | None:
@@ -54,11 +67,20 @@ def right_context(text) -> float | None:
 def cmd_stream(args, overrides) -> int:
     from magjax.generation.stream import stream_to_file
 
+    hop = args.hop
+    if hop is None:  # the offline grid's chunks wait a minute: short hops would only cost compute there
+        hop = None if args.right_context is None else DEFAULT_HOP
+    elif hop == "window":
+        hop = None
+    elif args.right_context is None:
+        raise MagjaxError(f"--hop {hop:g} needs live feature chunks: give --right-context in seconds (not 'offline'), "
+                          "or drop --hop")
     report = stream_to_file(args.checkpoint, args.audio, args.out, speaker=args.speaker, sampler=sampler_config(args),
                             seed=args.seed, right_context=args.right_context, realtime=args.realtime, rate=args.rate,
-                            block_ms=args.block_ms, jsonl=args.jsonl, hubert_model=args.hubert_model)
+                            block_ms=args.block_ms, jsonl=args.jsonl, hubert_model=args.hubert_model, hop=hop)
     say = sys.stderr if args.jsonl == "-" else sys.stdout  # stdout carries the frames then
     rc = "offline feature grid" if args.right_context is None else f"right context {args.right_context:g} s"
+    rc += f", hop {report.hop_seconds:g} s"
     print(f"{args.out}: {report.frames} frames for {report.audio_seconds:.1f} s of audio ({rc}); latency p50 "
           f"{report.latency_p50:.2f} s, p95 {report.latency_p95:.2f} s, max {report.latency_max:.2f} s (algorithmic: "
           f"{report.algorithmic_mean:.2f} s mean, {report.algorithmic_max:.2f} s max)"
@@ -114,6 +136,12 @@ def register(sub) -> None:
     p.add_argument("--right-context", type=right_context, default=DEFAULT_RIGHT_CONTEXT, metavar="S",
                    help=f"seconds of audio after a chunk its features wait for (default {DEFAULT_RIGHT_CONTEXT}); "
                    "'offline' = the offline feature grid: the motion of magjax generate, a minute of latency")
+    p.add_argument("--hop", type=hop_seconds, metavar="S",
+                   help=f"seconds between windows, rounded to 30-fps frames (default {DEFAULT_HOP}; with "
+                   "--right-context offline the window hop): each window samples only its last S seconds, the rest of it "
+                   "known from the window before, so a frame is out about S after its audio (plus the right context, the "
+                   "decoders' look-ahead, none for a causal stage 1, and compute). 'window' = the window hop (64 frames, 4 "
+                   "carried over), as magjax generate")
     p.add_argument("--realtime", action="store_true", help="the audio is speech happening now: a file is paced at speaking "
                    "speed, stdin taken as live (paced by its writer); latencies count from when each frame was spoken, "
                    "and the summary says whether compute kept up")

@@ -218,9 +218,10 @@ class Generator:
             out[i] = result
         return out
 
-    def window_sampler(self, sampler: SamplerConfig):
-        """The jitted window sampler of these settings (``make_window_sampler``), made once per Generator."""
-        key = (sampler, self.task.tcfg.seed_frames)
+    def window_sampler(self, sampler: SamplerConfig, n_known: int | None = None):
+        """The jitted window sampler of these settings (``make_window_sampler``), made once per Generator;
+        ``n_known``: the tokens given at a window's start (default the run's seed frames)."""
+        key = (sampler, n_known or self.task.tcfg.seed_frames)
         if key not in self.samplers:
             self.samplers[key] = make_window_sampler(self.task, sampler, key[1])
         return self.samplers[key]
@@ -232,10 +233,11 @@ class Generator:
             self.samplers[key] = make_window_sampler(self.task, sampler, key[1], hinted=True)
         return self.samplers[key]
 
-    def engine(self, sampler: SamplerConfig) -> WindowEngine:
+    def engine(self, sampler: SamplerConfig, n_known: int | None = None) -> WindowEngine:
         """The ``WindowEngine`` of these sampler settings over this run (its hinted sampler compiles only
-        when a window has a hint)."""
-        return WindowEngine(self.task, self.params, self.window_sampler(sampler), self.window_sampler_hinted(sampler))
+        when a window has a hint); ``n_known``: tokens given at each window's start (default the seed frames;
+        a short-hop stream's windows know all but their last hop)."""
+        return WindowEngine(self.task, self.params, self.window_sampler(sampler, n_known), self.window_sampler_hinted(sampler))
 
     def seed_tokens(self, seed_tokens: np.ndarray | None = None, seed_parts: dict | None = None) -> np.ndarray:
         """The first window's seed [seed_frames, C]: ``seed_tokens`` as given, else the last frames of
@@ -248,11 +250,17 @@ class Generator:
         return self.rest_tokens(self.task.cfg.length)[:n_seed]
 
     def row(self, grid: FeatureGrid, *, speaker: int, seed: int = 0, words=None, seed_tokens: np.ndarray | None = None,
-            source=None, hint=None) -> Row:
+            source=None, hint=None, n_known: int | None = None) -> Row:
         """A ``Row`` of this run on ``grid``, seeded by ``seed_tokens`` [seed_frames, C] (default a rest pose),
-        keeping ``hint`` (``magjax.generation.hints.Hint``) where it gives."""
-        return Row(self.chunker(grid, words), length=self.task.cfg.length, n_seed=self.task.tcfg.seed_frames,
-                   speaker=speaker, seed=seed, seed_tokens=self.seed_tokens(seed_tokens), source=source, hint=hint)
+        keeping ``hint`` (``magjax.generation.hints.Hint``) where it gives. ``n_known``: tokens given at each
+        window's start (default the seed frames); more hold the seed's first frame before it."""
+        n_seed = self.task.tcfg.seed_frames
+        k = n_known or n_seed
+        tokens = self.seed_tokens(seed_tokens)
+        if k > n_seed:
+            tokens = np.concatenate([np.repeat(tokens[:1], k - n_seed, axis=0), tokens])
+        return Row(self.chunker(grid, words), length=self.task.cfg.length, n_seed=k, speaker=speaker, seed=seed,
+                   seed_tokens=tokens, source=source, hint=hint)
 
     def request_row(self, req: "Request") -> Row:
         """The ``Row`` of an offline request: the offline grid, its end known, its blocks as the source."""

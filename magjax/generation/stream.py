@@ -7,11 +7,17 @@ runs too: features of a chunk of frames from its audio plus context either side,
 with the previous window's last frames as its seed and the key ``fold_in(key(seed), w)``, then the frozen
 decoders (``Generator.decode_frames``) and the pose conversion. Only the feature grid is the stream's choice.
 
-When is a frame final? Window w covers frames ``w * hop .. w * hop + L - 1`` (hop = L - seed frames). It is
-generated once the features of all its frames are final, i.e. once the audio reaches its last frame plus the
-feature extractors' right context; its frames are decoded once the next ``decode_context`` tokens exist
-(the decoders' receptive field), so a frame's algorithmic latency is at most ``hop + right context +
-decode context`` frames, plus compute.
+When is a frame final? Window w covers frames ``w * hop .. w * hop + L - 1`` (by default hop = L - seed
+frames: each window samples all but its 4 seed tokens). It is generated once the features of all its frames
+are final, i.e. once the audio reaches its last frame plus the feature extractors' right context; its frames
+are decoded once the next ``decoder_lookahead`` tokens exist (the decoders' receptive field after a frame:
+none for a causal decoder), so a frame's algorithmic latency is at most ``hop + right context + look-ahead``
+frames, plus compute.
+
+A shorter ``hop`` (seconds) gives short hops: every window knows all but its last ``hop`` frames (the window
+before it generated them) and samples those, so a frame waits for at most one hop of audio. The stream then
+starts on ``L - hop`` frames of silence in the seed pose before the audio (not output), so the first window
+too samples just one hop: the first frame is out a hop after its audio.
 
 ``right_context=None`` computes features on the offline grid (``Generator.CHUNK_FRAMES`` frames per chunk,
 ``CONTEXT_FRAMES`` either side): the streamed motion then equals ``Generator.generate`` on the same audio
@@ -61,10 +67,18 @@ class Frames:
 
 
 def decoder_context(gen: Generator) -> int:
-    """Tokens either side that a decoded frame depends on: one per kernel-3 convolution of a part decoder
-    (``TCNDecoder``: the input projection, two residual blocks of two, one per layer, the output)."""
+    """Tokens before a decoded frame that it depends on: one per kernel-3 convolution of a part decoder
+    (``TCNDecoder``: the input projection, two residual blocks of two, one per layer, the output); two per
+    convolution for a causal decoder."""
     cfg = gen.task.vae.cfg.vae
-    return int(cfg.code_dim != cfg.width) + 4 + cfg.layers + 1
+    n = int(cfg.code_dim != cfg.width) + 4 + cfg.layers + 1
+    return 2 * n if cfg.causal_decoder else n
+
+
+def decoder_lookahead(gen: Generator) -> int:
+    """Tokens after a decoded frame that it depends on: ``decoder_context`` for EMAGE's centred decoders,
+    0 for causal ones (``VAEConfig.causal_decoder``)."""
+    return 0 if gen.task.vae.cfg.vae.causal_decoder else decoder_context(gen)
 
 
 class GestureStream:
@@ -83,11 +97,15 @@ class GestureStream:
       sample_rate: the rate of the pushed samples; other than 16 kHz they go through soxr's streaming
         resampler (the one ``AudioStream`` uses for files).
       clock: the time source of the latencies (``time.perf_counter``).
+      hop: seconds between windows (rounded to whole frames, 1 frame to ``L - seed frames``); None: the
+        longest (``L - seed frames``, as offline generation). A shorter hop needs live chunks
+        (``right_context`` seconds); its windows sample their last hop in at most one round per frame
+        (``sampler.num_iter`` capped at the hop's frames: more rounds would reveal nothing).
     """
 
     def __init__(self, gen: Generator, *, speaker: int, sampler: SamplerConfig = SamplerConfig(), seed: int = 0,
                  right_context: float | None = None, seed_tokens: np.ndarray | None = None, words=None,
-                 sample_rate: int = SAMPLE_RATE, clock=time.perf_counter):
+                 sample_rate: int = SAMPLE_RATE, clock=time.perf_counter, hop: float | None = None):
         task = gen.task
         self.resampler = None
         if sample_rate != SAMPLE_RATE:
@@ -96,27 +114,42 @@ class GestureStream:
             raise ValueError("streaming needs one latent token per frame (stage 1 with stride 1)")
         if right_context is not None and right_context < 0:
             raise ValueError(f"right_context must be >= 0 seconds, got {right_context}")
-        self.gen, self.sampler, self.clock = gen, sampler, clock
         self.L, self.n_seed = task.cfg.length, task.tcfg.seed_frames
-        self.hop = self.L - self.n_seed
+        longest = self.L - self.n_seed
+        self.hop = longest if hop is None else int(round(hop * FPS))
+        if not 1 <= self.hop <= longest:
+            raise ValueError(f"the hop must be from 1/{FPS} s (one frame) to {longest / FPS:g} s (this run's window hop), "
+                             f"got {hop:g} s")
         self.offline = right_context is None
+        if self.offline and self.hop < longest:
+            raise ValueError("a hop shorter than the window hop needs live feature chunks: give right_context in seconds")
+        if self.hop < longest:  # each window samples its last hop; a cosine schedule over it needs no more rounds
+            sampler = dataclasses.replace(sampler, num_iter=min(sampler.num_iter, self.hop))
+        self.gen, self.sampler, self.clock = gen, sampler, clock
+        self.known = self.L - self.hop  # tokens of a window given before it is sampled
+        self.lead = 0 if self.hop == longest else self.known  # frames of silence in the seed pose before the audio
+        self.lead_samples = int(round(self.lead * SPF))
         self.grid = gen.offline_grid() if self.offline else \
             FeatureGrid.live(self.L, self.hop, gen.CONTEXT_FRAMES, int(round(right_context * FPS)))
         self.right = self.grid.right
-        self.dctx = decoder_context(gen)
-        self.engine = gen.engine(sampler)
-        self.row = gen.row(self.grid, speaker=speaker, seed=seed, words=words, seed_tokens=seed_tokens)
+        self.dctx, self.look = decoder_context(gen), decoder_lookahead(gen)
+        self.engine = gen.engine(sampler, self.known)
+        if words is not None and self.lead:
+            words = [dataclasses.replace(w, start=w.start + self.lead / FPS, end=w.end + self.lead / FPS) for w in words]
+        self.row = gen.row(self.grid, speaker=speaker, seed=seed, words=words, seed_tokens=seed_tokens, n_known=self.known)
+        self.row.features.push(np.zeros(self.lead_samples, np.float32))
         self.push_ends: list[int] = []  # samples pushed after each push, and when it happened
         self.push_times: list[float] = []
-        self.final_end = 0  # frames decoded and handed out
+        self.final_end = self.lead  # the row's frames decoded and handed out (the lead is never handed out)
         self.finished = False
-        self.decode_chunk = self.L + self.hop  # every decode call is padded to this + 2 x dctx: one program
+        # every decode call is padded to this + 2 x dctx: one program
+        self.decode_chunk = self.L + self.hop if self.hop == longest else self.hop
 
     def warm_up(self) -> None:
         """Compile what the stream will run (feature shapes of its chunks, the window sampler, the decoder)
         on a throwaway stream of quiet noise, so that the first real window does not wait for XLA."""
         other = GestureStream(self.gen, speaker=self.row.speaker, sampler=self.sampler,
-                              right_context=None if self.offline else self.right / FPS)
+                              right_context=None if self.offline else self.right / FPS, hop=self.hop / FPS)
         frames = self.L + 3 * self.hop + self.right + 1
         noise = np.random.default_rng(0).normal(scale=1e-3, size=int(frames * SPF)).astype(np.float32)
         other.push(noise)
@@ -156,13 +189,13 @@ class GestureStream:
         self.finished = True
         if self.n_frames < 1:
             raise DataError("the audio stream ended before one motion frame (1/30 s) of audio")
-        self.row.features.end()
+        self.row.features.end(n_frames=self.lead + self.n_frames)
         self._advance()
 
     @property
     def pushed(self) -> int:
         """16 kHz samples pushed so far."""
-        return self.row.features.pushed
+        return self.row.features.pushed - self.lead_samples
 
     @property
     def n_frames(self) -> int:
@@ -179,20 +212,21 @@ class GestureStream:
     def pull(self) -> Frames:
         """The frames that became final since the last call (possibly none)."""
         tokens = self.row.tokens
-        n = min(self.n_frames if self.finished else len(tokens) - self.dctx, len(tokens))
+        n = min(self.lead + self.n_frames if self.finished else len(tokens) - self.look, len(tokens))
         if self.final_end >= n:
             return Frames.concat([])
         parts = self.gen.decode_frames(tokens, self.final_end, n, self.decode_chunk, self.dctx)
         poses, trans = parts_to_poses(parts)
-        index = np.arange(self.final_end, n)
+        index = np.arange(self.final_end, n) - self.lead
         now = self.clock()
         self.final_end = n
         return Frames(index, poses, trans, np.asarray([now - self._audio_time(f) for f in index]))
 
     def algorithmic_latency(self, frame: int) -> float:
         """Seconds from frame ``frame``'s audio to the audio the stream needs before the frame is final
-        (no compute counted): its decode context's window, that window's feature chunk, the right context."""
-        need = frame + self.dctx  # the last token the frame's decode reads
+        (no compute counted): its decoder look-ahead's window, that window's feature chunk, the right context."""
+        frame += self.lead  # the row's frames
+        need = frame + self.look  # the last token the frame's decode reads
         w = 0 if need < self.L else -(-(need - self.L + 1) // self.hop)  # the window that generates it
         end = w * self.hop + self.L  # that window's last frame + 1
         k = 0
@@ -250,6 +284,7 @@ class StreamReport:
 
     frames: int
     audio_seconds: float
+    hop_seconds: float
     latency_p50: float
     latency_p95: float
     latency_max: float
@@ -300,7 +335,7 @@ def run_stream(stream: GestureStream, blocks, *, realtime: bool = False, pace: b
     lat = frames.latency_s if len(frames) else np.zeros(1)
     algo = np.asarray([stream.algorithmic_latency(int(f)) for f in frames.index]) if len(frames) else np.zeros(1)
     hop_s = stream.hop / FPS
-    report = StreamReport(len(frames), pushed / SAMPLE_RATE, float(np.percentile(lat, 50)), float(np.percentile(lat, 95)),
+    report = StreamReport(len(frames), pushed / SAMPLE_RATE, hop_s, float(np.percentile(lat, 50)), float(np.percentile(lat, 95)),
                           float(lat.max()), float(algo.mean()), float(algo.max()), realtime, float(lag),
                           bool(realtime and lag <= hop_s), error)
     return frames, report
@@ -309,7 +344,7 @@ def run_stream(stream: GestureStream, blocks, *, realtime: bool = False, pace: b
 def stream_to_file(checkpoint: str, audio: str, out: str, *, speaker: str | None = None,
                    sampler: SamplerConfig = SamplerConfig(), seed: int = 0, right_context: float | None = 0.25,
                    realtime: bool = False, rate: int = SAMPLE_RATE, block_ms: float = 20.0, jsonl: str | None = None,
-                   hubert_model: str | None = None, stdin=None) -> StreamReport:
+                   hubert_model: str | None = None, stdin=None, hop: float | None = None) -> StreamReport:
     """``magjax stream``'s job: stream ``audio`` (a file, or ``-``: raw 16-bit PCM at ``rate`` from ``stdin``)
     through the stage-2 run in ``checkpoint``; every final frame goes to ``jsonl`` as it comes (``-``:
     stdout) and all of them to the BEAT2 npz ``out`` at the end, also when a bad stream stops it early."""
@@ -324,7 +359,10 @@ def stream_to_file(checkpoint: str, audio: str, out: str, *, speaker: str | None
     gen = Generator.load(checkpoint, hubert_model=hubert_model)
     speakers = SpeakerSet.from_json(gen.cache_manifest["speakers"])
     who = speakers.lookup(speaker if speaker is not None else speakers.speakers[0].id)
-    st = GestureStream(gen, speaker=who.index, sampler=sampler, seed=seed, right_context=right_context)
+    try:
+        st = GestureStream(gen, speaker=who.index, sampler=sampler, seed=seed, right_context=right_context, hop=hop)
+    except ValueError as exc:
+        raise DataError(f"--hop: {exc}") from None
     st.warm_up()
     sink = None if jsonl is None else (sys.stdout if jsonl == "-" else open(jsonl, "w"))
 
@@ -347,7 +385,7 @@ def stream_to_file(checkpoint: str, audio: str, out: str, *, speaker: str | None
 
 
 def generate_streamed(gen: Generator, requests, sampler: SamplerConfig = SamplerConfig(), *,
-                      right_context: float | None = 0.25, block_seconds: float = 0.02) -> list:
+                      right_context: float | None = 0.25, block_seconds: float = 0.02, hop: float | None = None) -> list:
     """Offline ``Request``s (array audio) through ``GestureStream``, one at a time: the motion a live
     consumer would have received (``evaluate(..., generate=...)`` scores it). ``n_frames`` is honoured by
     streaming only the audio of those frames."""
@@ -358,7 +396,7 @@ def generate_streamed(gen: Generator, requests, sampler: SamplerConfig = Sampler
         if req.n_frames is not None:
             audio = audio[: int(req.n_frames * SPF) + 1]
         st = GestureStream(gen, speaker=req.speaker, sampler=sampler, seed=req.seed, right_context=right_context,
-                           seed_tokens=req.seed_tokens, words=req.words)
+                           seed_tokens=req.seed_tokens, words=req.words, hop=hop)
         frames, report = run_stream(st, (audio[i: i + block] for i in range(0, len(audio), block)))
         if report.error:
             raise DataError(report.error)

@@ -20,6 +20,11 @@ class VAEConfig:
       quantize: EMAGE's VQ-VAE (codebook on the W-channel encoder output; latent_dim is ignored).
       codebook_size, beta: the quantiser's K and commitment weight (EMAGE: 256, 1.0).
       stride: temporal downsampling of the latent (1 = one latent per frame; 2 or 4 halve it once/twice).
+      causal_decoder: the decoder's kernel-3 convolutions read the two tokens before a frame and none after
+        (EMAGE's are centred: a frame reads ``layers + 5`` tokens either side), so a decoded frame waits for
+        no later token: a live stream hands it out as soon as its own token exists (``magjax stream --hop``).
+        The encoder stays centred (it only encodes given motion). BENCHMARKS.md ("Live gestures") measures
+        what it costs in reconstruction.
     """
 
     width: int = 256
@@ -30,6 +35,7 @@ class VAEConfig:
     codebook_size: int = 256
     beta: float = 1.0
     stride: int = 1
+    causal_decoder: bool = False
 
     def __post_init__(self):
         if self.stride not in (1, 2, 4):

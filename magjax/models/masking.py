@@ -66,6 +66,19 @@ def training_mask(key, batch: int, length: int, n_seed: int = 0, schedule: str =
     return mask_from_orders(orders, n)
 
 
+def span_mask(key, batch: int, length: int, n_seed: int = 0, end_share: float = 0.5):
+    """[B, L] bool: per row one contiguous hidden span of the free positions, its length uniform in
+    1 .. free; with probability ``end_share`` it ends at the window's end (what a live stream's next hop
+    hides: everything before it known), else it starts anywhere it fits (in-filling between known tokens)."""
+    k_len, k_start, k_end = jax.random.split(key, 3)
+    free = length - n_seed
+    m = jax.random.randint(k_len, (batch,), 1, free + 1)
+    start = n_seed + jnp.floor(jax.random.uniform(k_start, (batch,)) * (free - m + 1)).astype(jnp.int32)
+    start = jnp.where(jax.random.uniform(k_end, (batch,)) < end_share, length - m, start)
+    pos = jnp.arange(length)[None]
+    return (pos >= start[:, None]) & (pos < (start + m)[:, None])
+
+
 def hidden_counts(num_iter: int, free: int) -> np.ndarray:
     """[num_iter + 1] int32: tokens hidden before each round (``free`` first) and after each round (the
     last: 0), computed on the host (float64, as MAR) so that shapes can depend on them."""

@@ -25,9 +25,11 @@ from magjax.body.parts import PART_DIMS
 from magjax.models.configs import MTAVAEConfig, VAEConfig
 
 
-def _conv(features, name, stride=1, dtype=jnp.float32):
+def _conv(features, name, stride=1, dtype=jnp.float32, causal=False):
+    """Kernel-3 convolution (centred; ``causal``: the two frames before and none after) or, at stride 2, EMAGE's
+    kernel-4 downsampling one."""
     if stride == 1:
-        return nn.Conv(features, (3,), padding=((1, 1),), name=name, dtype=dtype,
+        return nn.Conv(features, (3,), padding=((2, 0),) if causal else ((1, 1),), name=name, dtype=dtype,
                        kernel_init=nn.initializers.xavier_normal(), bias_init=nn.initializers.zeros)
     return nn.Conv(features, (4,), strides=(2,), padding=((1, 1),), name=name, dtype=dtype,
                    kernel_init=nn.initializers.xavier_normal(), bias_init=nn.initializers.zeros)
@@ -45,15 +47,17 @@ def _masked(x, mask):
 
 
 class ResBlock(nn.Module):
-    """x + Conv(LReLU(Conv(x))), kernel 3: [B, T, C] -> [B, T, C] (``mask`` [B, T]: see ``_masked``)."""
+    """x + Conv(LReLU(Conv(x))), kernel 3 (``causal``: see ``_conv``): [B, T, C] -> [B, T, C] (``mask`` [B, T]:
+    see ``_masked``)."""
 
     channels: int
     dtype: jnp.dtype = jnp.float32
+    causal: bool = False
 
     @nn.compact
     def __call__(self, x, mask=None):
-        h = _conv(self.channels, "model_0", dtype=self.dtype)(_masked(x, mask))
-        return x + _conv(self.channels, "model_2", dtype=self.dtype)(_masked(_lrelu(h), mask))
+        h = _conv(self.channels, "model_0", dtype=self.dtype, causal=self.causal)(_masked(x, mask))
+        return x + _conv(self.channels, "model_2", dtype=self.dtype, causal=self.causal)(_masked(_lrelu(h), mask))
 
 
 class TCNEncoder(nn.Module):
@@ -78,7 +82,8 @@ class TCNEncoder(nn.Module):
 
 class TCNDecoder(nn.Module):
     """EMAGE VQDecoderV5: [B, T / stride, Z] -> [B, T, P]; ``mask`` [B, T / stride] marks the real tokens of
-    a padded batch (``_masked``)."""
+    a padded batch (``_masked``). With ``cfg.causal_decoder`` every kernel-3 convolution reads the two tokens
+    before and none after, so a frame depends on its own token and earlier ones only (no look-ahead)."""
 
     cfg: VAEConfig
     out_dim: int
@@ -86,12 +91,12 @@ class TCNDecoder(nn.Module):
 
     @nn.compact
     def __call__(self, z, mask=None):
-        cfg, idx, dt = self.cfg, 0, self.dtype
+        cfg, idx, dt, causal = self.cfg, 0, self.dtype, self.cfg.causal_decoder
         if cfg.code_dim != cfg.width:
-            z = _conv(cfg.width, "main_0", dtype=dt)(_masked(z, mask))
+            z = _conv(cfg.width, "main_0", dtype=dt, causal=causal)(_masked(z, mask))
             idx = 1
         for _ in range(2):
-            z = ResBlock(cfg.width, dt, name=f"main_{idx}")(z, mask)
+            z = ResBlock(cfg.width, dt, causal, name=f"main_{idx}")(z, mask)
             idx += 1
         for i in range(cfg.layers):
             if i < cfg.n_down:  # nearest-neighbour upsampling x2 (EMAGE VQDecoderV4; a slot of main)
@@ -99,9 +104,9 @@ class TCNDecoder(nn.Module):
                 mask = None if mask is None else jnp.repeat(mask, 2, axis=1)
                 idx += 1
             out = cfg.width if i < cfg.layers - 1 else self.out_dim
-            z = _lrelu(_conv(out, f"main_{idx}", dtype=dt)(_masked(z, mask)))
+            z = _lrelu(_conv(out, f"main_{idx}", dtype=dt, causal=causal)(_masked(z, mask)))
             idx += 2
-        return _conv(self.out_dim, f"main_{idx}", dtype=dt)(_masked(z, mask)).astype(jnp.float32)
+        return _conv(self.out_dim, f"main_{idx}", dtype=dt, causal=causal)(_masked(z, mask)).astype(jnp.float32)
 
 
 class Quantizer(nn.Module):

@@ -19,14 +19,28 @@ from magjax.models.configs import LossWeights, MTAVAEConfig, VAEConfig
 from magjax.models.vae_losses import part_rot_dims
 
 
-def _conv(cin, cout, stride=1):
+class CausalConv1d(nn.Conv1d):
+    """Kernel-3 Conv1d over the two frames before and none after (zero padding on the left only); the
+    state_dict of a plain Conv1d."""
+
+    def __init__(self, cin, cout):
+        super().__init__(cin, cout, 3, 1, 0)
+
+    def forward(self, x):
+        return super().forward(F.pad(x, (2, 0)))
+
+
+def _conv(cin, cout, stride=1, causal=False):
+    if causal:
+        return CausalConv1d(cin, cout)
     return nn.Conv1d(cin, cout, 3, 1, 1) if stride == 1 else nn.Conv1d(cin, cout, 4, 2, 1)
 
 
 class ResBlock(nn.Module):
-    def __init__(self, channel):
+    def __init__(self, channel, causal=False):
         super().__init__()
-        self.model = nn.Sequential(_conv(channel, channel), nn.LeakyReLU(0.2), _conv(channel, channel))
+        self.model = nn.Sequential(_conv(channel, channel, causal=causal), nn.LeakyReLU(0.2),
+                                   _conv(channel, channel, causal=causal))
 
     def forward(self, x):
         return x + self.model(x)
@@ -49,13 +63,14 @@ class VQDecoderV5(nn.Module):
     def __init__(self, cfg: VAEConfig, out_dim: int):
         super().__init__()
         self.n_down = cfg.n_down
-        layers = [] if cfg.code_dim == cfg.width else [_conv(cfg.code_dim, cfg.width)]
-        layers += [ResBlock(cfg.width), ResBlock(cfg.width)]
+        c = cfg.causal_decoder
+        layers = [] if cfg.code_dim == cfg.width else [_conv(cfg.code_dim, cfg.width, causal=c)]
+        layers += [ResBlock(cfg.width, c), ResBlock(cfg.width, c)]
         for i in range(cfg.layers):
             if i < cfg.n_down:
                 layers.append(nn.Upsample(scale_factor=2, mode="nearest"))
-            layers += [_conv(cfg.width, cfg.width if i < cfg.layers - 1 else out_dim), nn.LeakyReLU(0.2)]
-        layers.append(_conv(out_dim, out_dim))
+            layers += [_conv(cfg.width, cfg.width if i < cfg.layers - 1 else out_dim, causal=c), nn.LeakyReLU(0.2)]
+        layers.append(_conv(out_dim, out_dim, causal=c))
         self.main = nn.Sequential(*layers)
 
     def forward(self, z):

@@ -82,6 +82,7 @@ VAE_CASES = {
     "MTA-VAE part VAEs": VAEConfig(width=32, layers=2, latent_dim=8),
     "VQ-VAE part VAEs": VAEConfig(width=32, layers=2, quantize=True, variational=False, codebook_size=16),
     "MTA-VAE part VAEs, latent stride 4": VAEConfig(width=32, layers=3, latent_dim=8, stride=4),
+    "MTA-VAE part VAEs, causal decoder": VAEConfig(width=32, layers=2, latent_dim=8, causal_decoder=True),
 }
 
 

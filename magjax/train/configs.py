@@ -93,6 +93,10 @@ class MMAGTrainConfig:
       seed_frames: leading frames that stay visible (the long-form protocol's 4).
       part_hint_prob: with a ``part_hints`` model, the share of training windows whose hidden tokens get a
         random proper subset of the parts given (EMAGE's masked gesture reconstruction, per part).
+      span_prob: the share of training windows whose hidden tokens are one contiguous span instead of MAR's
+        random ~70-100% (``masking.span_mask``: half of the spans end at the window's end). A stream with a short
+        hop (``magjax stream --hop``) and in-filling hints give the model windows mostly known with one hidden
+        stretch, which MAR's masks never show it; 0 (the default, and the paper) trains MAR's masks only.
       mask_schedule: "truncnorm" (MAR, rates in [mask_min, 1]) or "cosine" (MaskGIT).
       latent_norm: "dim" (default): every latent dimension standardised (its training mean and std);
         "scalar": MAR's one constant 1 / std over all dimensions. MAR's single VAE has near-isotropic
@@ -112,6 +116,7 @@ class MMAGTrainConfig:
     text_drop: float = 0.0
     seed_frames: int = 4
     part_hint_prob: float = 0.5
+    span_prob: float = 0.0
     mask_schedule: str = "truncnorm"
     mask_min: float = 0.7
     latent_norm: str = "dim"

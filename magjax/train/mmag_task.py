@@ -29,7 +29,7 @@ from magjax.models.configs import FusionConfig, MMAGConfig
 from magjax.models.diffusion import Diffusion
 from magjax.models.fusion import Fusion
 from magjax.models.mar import MMAG
-from magjax.models.masking import training_mask
+from magjax.models.masking import span_mask, training_mask
 from magjax.models.motion_vae import MTAVAE
 from magjax.train.configs import MMAGTrainConfig
 from magjax.train.state import LOSS_WEIGHT
@@ -141,6 +141,10 @@ class MMAGTask:
                "text_drop": jax.random.uniform(k_text, (b,)) < self.tcfg.text_drop,
                "t": jax.random.randint(k_t, (n,), 0, self.diffusion.num_steps),
                "noise": jax.random.normal(k_noise, (n, self.cfg.token_dim))}
+        if self.tcfg.span_prob > 0:  # some windows hide one contiguous span instead
+            k_rows, k_span = jax.random.split(jax.random.fold_in(key, 6))
+            span = span_mask(k_span, b, l, self.tcfg.seed_frames)
+            out["mask"] = jnp.where((jax.random.uniform(k_rows, (b,)) < self.tcfg.span_prob)[:, None], span, out["mask"])
         if self.cfg.part_hints:  # some windows' hidden tokens get a random proper subset of the parts given
             k_rows, k_set = jax.random.split(jax.random.fold_in(key, 5))
             p = len(self.vae.cfg.parts)
