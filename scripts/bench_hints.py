@@ -159,6 +159,7 @@ def main(argv=None) -> int:
     add_run_args(p)
     p.add_argument("--samples", type=int, default=1, help="samples per test sequence for the listening columns")
     p.add_argument("--json", help="write the results here too")
+    p.add_argument("--kinds", nargs="+", metavar="KIND", help="these hint kinds only (default all: " + ", ".join(kinds(100)) + ")")
     p.add_argument("--quick", action="store_true", help="CI smoke run: the regeneration kind only, 4 rounds x 10 steps "
                    "(with --demo: the quick demo's run)")
     args = p.parse_args(argv)
@@ -168,7 +169,10 @@ def main(argv=None) -> int:
 
         res = run(run_dir, cache, evaluator, args.samples, only=["regenerate 2 s"], sampler=QUICK_SAMPLER)
     else:
-        res = run(run_dir, cache, evaluator, args.samples)
+        unknown = set(args.kinds or ()) - set(kinds(100))
+        if unknown:
+            p.error(f"unknown hint kind {sorted(unknown)[0]!r}: use {', '.join(repr(k) for k in kinds(100))}")
+        res = run(run_dir, cache, evaluator, args.samples, only=args.kinds)
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(res, fh, indent=1)

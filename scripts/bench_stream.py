@@ -4,12 +4,17 @@
     python scripts/bench_stream.py --demo demo_out --skip-latency        # the right-context table only
     python scripts/bench_stream.py --run RUN --cache CACHE --evaluator FGD   # another stage-2 run
     python scripts/bench_stream.py --quick --run RUN --cache CACHE --evaluator FGD   # CI smoke run (tiny, short)
+    python scripts/bench_stream.py --demo demo_out --hops 'causal=W1' 'causal, spans=W2' --stage1 causal=V   # the hop table
 
 Latency: 60 s of synthetic speech pushed at speaking speed (20-ms blocks, ``run_stream(realtime=True)``) through
 ``GestureStream`` at the default right context, for the demo's tiny stage-2 run (default sampler) and the
 paper-size config with random weights (``bench_models``; HuBERT-base features; ``--paper-preset``, default
 ``live``): frame latency p50 / p95 / max, its algorithmic part (window hop + right context + decode context,
 no compute), whether compute kept pace, the compute per window and the features of one live chunk.
+
+Hops (``--hops``): each given stage-2 run at each hop, right context 0: latency of paced speech, compute per
+second of speech, quality of the streamed test split (FGD, BC gap over the phrase-shuffled control, wrist-loudness
+r) and seam speed (``hop_table``); ``--stage1`` adds those stage-1 runs' reconstruction error.
 
 Right context: the demo run on its held-out test split, one sample per sequence, for each right context:
 the mean per-joint position error against offline generation at the same seed (mm, forward kinematics of
@@ -117,6 +122,93 @@ def right_context_table(run: str, cache: str, evaluator: str, contexts, samples:
     return rows
 
 
+HOPS = (0.1, 0.2, 0.5, 1.0, None)  # seconds; None = the window hop (64 frames, 4 carried over)
+
+
+def _hop_name(hop) -> str:
+    return "window (2 s)" if hop is None else f"{hop:g} s"
+
+
+def hop_table(runs: dict, cache: str, evaluator: str, hops, audio: np.ndarray, samples: int = 1, quality: bool = True,
+              right_context: float = 0.0) -> list[dict]:
+    """For each stage-2 run (``{label: workdir}``) and hop, at ``right_context`` (seconds): the latency of ``audio`` paced at
+    speaking speed (p50 / p95 / max, kept up), the compute per second of speech (the test split streamed unpaced,
+    warm), quality (``magjax evaluate --controls`` of the streamed motion: FGD, BC and its gap over the
+    phrase-shuffled control, wrist-loudness r) and seams (the fastest joint's speed across the steps where a new
+    window's frames begin, against the ground truth's 99th percentile of frame-to-frame speed)."""
+    from bench_hints import speeds
+
+    from magjax.body import default_body_model
+    from magjax.body.frames import joint_positions
+    from magjax.data.cache import FeatureCache
+    from magjax.eval.evaluate import SHUFFLED_ROW, evaluate
+    from magjax.generation.generator import Generator, Request
+    from magjax.generation.stream import GestureStream, decoder_lookahead, generate_streamed, run_stream
+    from magjax.readers.beat2 import Beat2Corpus
+
+    fc = FeatureCache(cache)
+    corpus = Beat2Corpus(fc.manifest["selection"]["root"])
+    test = [corpus.load(i) for i in fc.manifest["selection"]["splits"]["test"]]
+    body = default_body_model()
+    p99 = float(np.percentile(np.concatenate([speeds(joint_positions(body, s.motion.poses, s.motion.betas)) for s in test]), 99))
+    rows = []
+    for label, run in runs.items():
+        gen = Generator.load(run)
+        for hop in hops:
+            st = GestureStream(gen, speaker=0, right_context=right_context, hop=hop)
+            st.warm_up()
+            frames, rep = run_stream(st, (audio[i: i + 320] for i in range(0, len(audio), 320)), realtime=True)
+            row = {"model": label, "hop": _hop_name(hop), "right_context_s": right_context, "hop_frames": st.hop,
+                   "decoder_lookahead": decoder_lookahead(gen),
+                   "p50_s": round(rep.latency_p50, 3), "p95_s": round(rep.latency_p95, 3), "max_s": round(rep.latency_max, 3),
+                   "algorithmic_max_s": round(rep.algorithmic_max, 3), "kept_up": rep.kept_up, "max_lag_s": round(rep.max_lag_s, 3)}
+            if quality:
+                reqs = [Request([s.audio], len(s.audio), s.speaker.index, s.words, 0) for s in test]
+                generate_streamed(gen, reqs[:1], right_context=right_context, hop=hop)  # compiled before the clock starts
+                t0 = time.perf_counter()
+                motions = generate_streamed(gen, reqs, right_context=right_context, hop=hop)
+                row["compute_per_speech_s"] = round((time.perf_counter() - t0) / sum(len(s.audio) / 16000 for s in test), 3)
+                seam = []
+                for s, m in zip(test, motions):
+                    v = speeds(joint_positions(body, m.poses, s.motion.betas))
+                    first = st.hop if hop is not None else st.L  # the first frame of window 1, then every hop
+                    for e in range(first, len(v), st.hop):
+                        seam.append(float(v[e - 1: e + 1].max()))
+                row.update(seam_speed_max=round(max(seam), 3), seams_over_gt_p99=round(float(np.mean(np.asarray(seam) > p99)), 3),
+                           gt_speed_p99=round(p99, 3))
+                report = evaluate(run, cache, evaluator=evaluator, samples=samples, controls=True,
+                                  generate=functools.partial(generate_streamed, right_context=right_context, hop=hop))
+                r = {x["name"]: x for x in report["rows"]}
+                m, sh = r["MAG (this checkpoint)"], r[SHUFFLED_ROW["phrases"]]
+                row.update(fgd=m["fgd"], bc=m["bc"], bc_gap=m["bc"] - sh["bc"], wrist_loudness_r=m["wrist_loudness_r"])
+            print(json.dumps(row), flush=True)
+            rows.append(row)
+    return rows
+
+
+def reconstruction(runs: dict, cache: str) -> list[dict]:
+    """Each stage-1 run's reconstruction of the test split (``reconstruction_report``: mean joint angle error)."""
+    from magjax.data.cache import FeatureCache
+    from magjax.train.runs import load_run
+    from magjax.train.vae_task import reconstruction_report
+
+    fc, rows = FeatureCache(cache), []
+    for label, path in runs.items():
+        run = load_run(path, "mtavae", needs="a stage-1 workdir")
+        rows.append({"stage1": label, "causal_decoder": run.task.cfg.vae.causal_decoder,
+                     "test_angle_deg": round(float(reconstruction_report(run.task, run.params, fc)["angle_deg"]), 4)})
+        print(json.dumps(rows[-1]), flush=True)
+    return rows
+
+
+def _labelled(items) -> dict:
+    out = {}
+    for item in items or ():
+        label, _, path = item.rpartition("=")
+        out[label or path] = path
+    return out
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_run_args(p)
@@ -126,9 +218,30 @@ def main(argv=None) -> int:
     p.add_argument("--skip-quality", action="store_true")
     p.add_argument("--json", help="write the rows here too")
     p.add_argument("--quick", action="store_true", help="CI smoke run: tiny only, 4 s, one right context, no offline rows")
+    p.add_argument("--hops", nargs="+", metavar="LABEL=WORKDIR", help="the hop table instead: these stage-2 runs (e.g. "
+                   "'causal, spans=runs/mmag_spans'), each at every hop of --hop-list")
+    p.add_argument("--hop-list", nargs="+", default=None, help="hops in seconds, or 'window' (default 0.1 0.2 0.5 1 window)")
+    p.add_argument("--stage1", nargs="+", metavar="LABEL=WORKDIR", help="with --hops: these stage-1 runs' reconstruction too")
+    p.add_argument("--hop-seconds", type=float, default=30.0, help="seconds of paced speech per hop-table latency run (default 30)")
+    p.add_argument("--hop-right-context", type=float, default=0.0, help="the hop table's right context (s, default 0)")
+    p.add_argument("--hop-samples", type=int, default=2, help="samples per test sequence in the hop table's quality (default 2)")
     args = p.parse_args(argv)
     run, cache, evaluator = resolve_run(p, args, "give --demo DIR, or --run, --cache and --evaluator")
     out: dict = {}
+    if args.hops:
+        from bench import _speech
+
+        hops = HOPS if args.hop_list is None else tuple(None if h == "window" else float(h) for h in args.hop_list)
+        with tempfile.TemporaryDirectory() as tmp:
+            audio = _speech(tmp, args.hop_seconds)
+        if args.stage1:
+            out["reconstruction"] = reconstruction(_labelled(args.stage1), cache)
+        out["hops"] = hop_table(_labelled(args.hops), cache, evaluator, hops, audio, samples=args.hop_samples,
+                                quality=not args.skip_quality, right_context=args.hop_right_context)
+        if args.json:
+            with open(args.json, "w") as fh:
+                json.dump(out, fh, indent=1)
+        return 0
     if not args.skip_latency:
         from bench import _bench_generator, _speech
 
@@ -143,6 +256,8 @@ def main(argv=None) -> int:
                 out["latency"].append(latency(gen, label, audio, args.right_context, args.paper_preset))
     if not args.skip_quality:
         out["right_context"] = right_context_table(run, cache, evaluator, (0.25,) if args.quick else CONTEXTS, baseline=not args.quick)
+    if args.quick and not args.skip_latency:  # one hop-table row, latency only
+        out["hops"] = hop_table({"tiny": run}, cache, evaluator, (0.5,), audio, quality=False)
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(out, fh, indent=1)

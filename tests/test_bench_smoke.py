@@ -111,6 +111,9 @@ def test_sampler_settings_and_stream_quick(stage2, tmp_path):
     assert lat["frames"] == 120 and 0 < lat["p50_s"] <= lat["max_s"] < 60 and lat["window_compute_s"] > 0 and lat["chunk_features_s"] > 0
     (row,) = data["right_context"]
     assert row["right_context"] == "0.25 s" and 0 < row["joint_error_mm"] < 100 and row["fgd"] > 0 and 0 < row["bc"] < 2
+    (hop,) = data["hops"]
+    assert hop["hop"] == "0.5 s" and hop["hop_frames"] == 15 and hop["decoder_lookahead"] == 8 and 0 < hop["p50_s"] <= hop["max_s"]
+    assert hop["algorithmic_max_s"] == pytest.approx((15 + 8) / 30, abs=1e-3)  # a hop and the decoders' look-ahead
 
     # scripts/bench_hints.py --quick on the same run: the regeneration hint against unconstrained generation
     out = tmp_path / "hints.json"

@@ -46,12 +46,16 @@ def test_temporal_hint_frames_come_back_and_the_rest_is_generated(take):
     out = gen.generate(audio, speaker=1, seed=3, sampler=FAST, hint=hint)
     rec, _ = _reconstruction(gen, hint)
     d = decoder_context(gen)
-    for a, b in spans:  # inside a span (past the decoders' reach of its edges) the output is the reconstruction
-        inner = slice(a + d, b - d if b < n else b)
-        np.testing.assert_allclose(out.poses[inner], rec[inner], atol=1e-4)
+    for a, b in spans:  # every kept frame is the reconstruction, up to the spans' edges
+        np.testing.assert_allclose(out.poses[a:b], rec[a:b], atol=1e-4)
     outside = slice(60 + d, 100 - d)
     assert np.abs(out.poses[outside] - rec[outside]).max() > 1e-2  # generated, not copied
     assert np.abs(out.poses[outside] - free.poses[outside]).max() > 1e-4  # and it follows the hint around it
+    # single key frames too (their decode reads generated tokens on either side: the hint's decode is blended in)
+    keys = [30, 75, 200]
+    out = gen.generate(audio, speaker=1, seed=3, sampler=FAST, hint=make_hint(gen, motion, n, frames=[(k, k + 1) for k in keys]))
+    np.testing.assert_allclose(out.poses[keys], rec[keys], atol=1e-4)
+    assert np.abs(out.poses[keys[0] + d + 1: keys[1] - d - 1] - rec[keys[0] + d + 1: keys[1] - d - 1]).max() > 1e-2
 
 
 def test_part_hint_keeps_the_hands_and_regenerates_the_rest(take):

@@ -37,7 +37,7 @@ def cmd_generate(args, overrides) -> int:
 
 
 DEFAULT_RIGHT_CONTEXT = 0.25
-DEFAULT_HOP = 0.2
+DEFAULT_HOP = 0.5  # the tiny runs follow the speech at 0.5 s almost as at 2 s, far less at 0.2 (BENCHMARKS.md, "Short hops")
 
 
 def hop_seconds(text) -> float | str:

@@ -29,6 +29,7 @@ from magjax.features import audio as afeat
 from magjax.features.hubert import HubertFeatures
 from magjax.features.provenance import hash_weights
 from magjax.generation.engine import SPF, FeatureChunker, FeatureGrid, Row, WindowEngine, frames_of, window_count
+from magjax.generation.hints import blend_weights
 from magjax.generation.sampling import SamplerConfig, make_window_sampler
 from magjax.models.motion_vae import MTAVAE
 from magjax.readers.beat2 import Motion
@@ -37,6 +38,21 @@ from magjax.train.runs import Run, load_run
 #: sequences per sampler call in ``Generator.iter_many``: on 2 CPU cores 16 rows gave the most windows per
 #: second at both the tiny and the paper size (BENCHMARKS.md, "Batched generation")
 BATCH_SIZE = 16
+
+
+def decoder_context(gen: "Generator") -> int:
+    """Tokens before a decoded frame that it depends on: one per kernel-3 convolution of a part decoder
+    (``TCNDecoder``: the input projection, two residual blocks of two, one per layer, the output); two per
+    convolution for a causal decoder."""
+    cfg = gen.task.vae.cfg.vae
+    n = int(cfg.code_dim != cfg.width) + 4 + cfg.layers + 1
+    return 2 * n if cfg.causal_decoder else n
+
+
+def decoder_lookahead(gen: "Generator") -> int:
+    """Tokens after a decoded frame that it depends on: ``decoder_context`` for EMAGE's centred decoders,
+    0 for causal ones (``VAEConfig.causal_decoder``)."""
+    return 0 if gen.task.vae.cfg.vae.causal_decoder else decoder_context(gen)
 
 
 @dataclasses.dataclass
@@ -279,8 +295,17 @@ class Generator:
         return row
 
     def motion(self, row: Row) -> Motion:
-        """The finished row's motion: its tokens decoded (``decode_chunked``) and turned into BEAT2 poses."""
-        return Motion.from_poses(*parts_to_poses(self.decode_chunked(row.tokens)))
+        """The finished row's motion: its tokens decoded (``decode_chunked``) and turned into BEAT2 poses. With
+        a hint, each part is the VAE's decode of the hint where the hint keeps it (exactly its reconstruction:
+        a decoded frame also reads generated tokens up to ``decoder_context`` away), cross-faded into the
+        generated decode over that many frames either side (``hints.blend_weights``)."""
+        parts = self.decode_chunked(row.tokens)
+        if row.hint is not None and row.hint.given.any():
+            kept = self.decode_chunked(row.hint.tokens)
+            weights = blend_weights(row.hint, decoder_context(self), self.task.vae.cfg.vae.stride)
+            parts = {p: v if p not in weights else weights[p][:, None] * kept[p] + (1 - weights[p][:, None]) * v
+                     for p, v in parts.items()}
+        return Motion.from_poses(*parts_to_poses(parts))
 
     def iter_many(self, requests, *, sampler: SamplerConfig = SamplerConfig(), batch_size: int = BATCH_SIZE,
                   progress: bool = False):

@@ -49,6 +49,24 @@ class Hint:
         return tok, giv
 
 
+def blend_weights(hint: Hint, reach: int, stride: int = 1) -> dict[str, np.ndarray]:
+    """``{part: [T * stride]}`` in [0, 1] for each part the hint keeps somewhere: 1 on the frames where it
+    keeps all of the part's channels, falling linearly to 0 over ``reach`` frames either side (0 from
+    ``reach + 1`` frames away). The weight of the hint's own decode against the generated one."""
+    n, c = hint.given.shape
+    d = c // len(PART_NAMES)
+    out = {}
+    for i, part in enumerate(PART_NAMES):
+        kept = np.flatnonzero(hint.given[:, i * d: (i + 1) * d].all(-1))
+        if not len(kept):
+            continue
+        t = np.arange(n)
+        at = np.searchsorted(kept, t)
+        dist = np.minimum(np.abs(t - kept[np.clip(at - 1, 0, len(kept) - 1)]), np.abs(kept[np.clip(at, 0, len(kept) - 1)] - t))
+        out[part] = np.repeat(np.clip(1.0 - dist / (reach + 1.0), 0.0, 1.0), stride).astype(np.float32)
+    return out
+
+
 def parse_frames(text: str, n_frames: int, flag: str = "--hint-frames") -> list[tuple[int, int]]:
     """``"0:90,300:360"`` -> [(0, 90), (300, 360)]: half-open motion-frame ranges within ``n_frames``; ``a:``
     runs to the end. Anything else is a ``DataError`` naming the range and the fix."""

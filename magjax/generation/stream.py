@@ -39,7 +39,7 @@ import soxr
 from magjax.core.conventions import FPS, SAMPLE_RATE
 from magjax.core.errors import DataError
 from magjax.generation.engine import SPF, FeatureGrid, frames_of
-from magjax.generation.generator import Generator, parts_to_poses
+from magjax.generation.generator import Generator, decoder_context, decoder_lookahead, parts_to_poses
 from magjax.generation.sampling import SamplerConfig
 from magjax.readers.audio import AudioStream, first_non_finite
 from magjax.readers.beat2 import Motion, save_motion
@@ -64,21 +64,6 @@ class Frames:
         if not parts:
             return Frames(np.zeros(0, np.int64), np.zeros((0, 165), np.float32), np.zeros((0, 3), np.float32), np.zeros(0))
         return Frames(*(np.concatenate([getattr(p, f.name) for p in parts]) for f in dataclasses.fields(Frames)))
-
-
-def decoder_context(gen: Generator) -> int:
-    """Tokens before a decoded frame that it depends on: one per kernel-3 convolution of a part decoder
-    (``TCNDecoder``: the input projection, two residual blocks of two, one per layer, the output); two per
-    convolution for a causal decoder."""
-    cfg = gen.task.vae.cfg.vae
-    n = int(cfg.code_dim != cfg.width) + 4 + cfg.layers + 1
-    return 2 * n if cfg.causal_decoder else n
-
-
-def decoder_lookahead(gen: Generator) -> int:
-    """Tokens after a decoded frame that it depends on: ``decoder_context`` for EMAGE's centred decoders,
-    0 for causal ones (``VAEConfig.causal_decoder``)."""
-    return 0 if gen.task.vae.cfg.vae.causal_decoder else decoder_context(gen)
 
 
 class GestureStream:
