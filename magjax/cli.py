@@ -8,13 +8,13 @@ import argparse
 import logging
 import sys
 
-from magjax.commands import data, evaluate, generate, output, run_demo, tools, train
+from magjax.commands import data, evaluate, generate, output, run_demo, tools, train, web
 from magjax.core.errors import MagjaxError
 
 log = logging.getLogger("magjax")
 
 #: the command groups, in the order ``magjax --help`` lists them; each registers its sub-parsers beside its handlers
-COMMANDS = (run_demo, data, train, generate, evaluate, output, tools)
+COMMANDS = (run_demo, data, train, generate, evaluate, output, web, tools)
 
 
 def _split_overrides(argv):

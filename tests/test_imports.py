@@ -12,7 +12,8 @@ import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1] / "magjax"
 # function-local imports keep an optional dependency off the import path, or the library off ``magjax --help``
-OPTIONAL = {"torch", "transformers", "smplx", "fasttext", "tokenizers", "tensorboardX", "safetensors", "matplotlib"}
+OPTIONAL = {"torch", "transformers", "smplx", "fasttext", "tokenizers", "tensorboardX", "safetensors", "matplotlib",
+            "selenium"}  # selenium: the dev extra, for the browser tests' Chromium only
 # per-command imports: the CLI and its command groups import the library inside each handler, so ``--help`` is fast
 LAZY_PREFIXES = ("magjax.cli", "magjax.commands.")
 #: the rooms in data-path order: a module may import its own layer and those before it, never one after
@@ -28,6 +29,7 @@ LAYERS = (
     ("magjax.torch_ref",),  # the twins and the parity run (it drives the training steps and the sampler)
     ("magjax.eval",),
     ("magjax.output",),  # render, export
+    ("magjax.web",),  # the browser page's server: the motions drawn, generation behind it
     ("magjax.commands", "magjax.cli", "magjax.__main__", "magjax"),
 )
 

@@ -126,6 +126,7 @@ def run_demo(out: str = "demo_out", quick: bool = False) -> dict:
         json.dump(report, fh, indent=1)
     print(f"report: {os.path.join(out, 'report.json')}  ({report['seconds']:.1f} s)")
     print(f"results: motions {os.path.join(out, 'generated')}/*.npz, metrics {report['evaluation']['json']}, video {report['video']['path']}")
+    print(f"in the browser: magjax view {report['video']['view']}")
     return report
 
 
@@ -152,12 +153,15 @@ def _render(generated: str, root: str, out: str, quick: bool) -> dict:
     clip = os.path.splitext(os.path.basename(generated))[0]
     gt = os.path.join(root, "smplxflame_30", f"{clip}.npz")
     still_png = os.path.splitext(out)[0] + "_still.png"
+    view = f"{generated} {gt} --audio {os.path.join(root, 'wave16k', clip + '.wav')} --names 'generated,ground truth'"
     if os.path.exists(out) and os.path.exists(still_png) and os.path.getmtime(out) >= os.path.getmtime(generated):
         frames, seconds = imageio_ffmpeg.count_frames_and_secs(out)
-        return {"path": out, "frames": frames, "seconds": frames / FPS, "audio": True, "still": still_png, "reused": True}
+        return {"path": out, "frames": frames, "seconds": frames / FPS, "audio": True, "still": still_png, "reused": True,
+                "view": view}
     info = render(generated, out, audio=os.path.join(root, "wave16k", f"{clip}.wav"), compare=gt, size=160 if quick else 320,
                   max_seconds=3.0 if quick else None)
     info["still"] = still(generated, still_png, t=2.0, compare=gt, size=160 if quick else 320)
+    info["view"] = view
     return info
 
 

@@ -99,7 +99,8 @@ def _failure(path: str, exc: BaseException) -> Generated:
 def generate_files(checkpoint: str, audio: str, out: str, *, textgrid: str | None = None, transcript: str | None = None,
                    speaker: str | None = None, seed_motion: str | None = None, sampler: SamplerConfig = SamplerConfig(),
                    samples: int = 1, seed: int = 0, hubert_model: str | None = None, hubert_backend: str = "flax",
-                   batch_size: int = BATCH_SIZE, hint: HintSpec = HintSpec(), progress: bool = False) -> Iterator[Generated]:
+                   batch_size: int = BATCH_SIZE, hint: HintSpec = HintSpec(), progress: bool = False, on_progress=None,
+                   generator: Generator | None = None) -> Iterator[Generated]:
     """Motion for ``audio`` (a file, or a folder of audio files) with the stage-2 run ``checkpoint``.
 
     One file: ``out`` is the npz (``OUT_k.npz`` for several ``samples``). A folder: ``out`` is a folder
@@ -109,7 +110,9 @@ def generate_files(checkpoint: str, audio: str, out: str, *, textgrid: str | Non
     ``hint``: a motion of the audio's length kept where the spec says (``HintSpec``; one audio file only).
     All samples of all files go through ``Generator.iter_many``, ``batch_size`` sequences per sampler call
     (each motion is what it gets alone at its seed); a file is yielded once all its samples are written,
-    with ``seconds`` the wall time since generation began. Errors of the inputs as a whole raise
+    with ``seconds`` the wall time since generation began. ``on_progress(done, total)``: windows sampled (as
+    ``Generator.iter_many``). ``generator``: the run already loaded (a server's), instead of loading
+    ``checkpoint``. Errors of the inputs as a whole raise
     ``MagjaxError``; a folder's bad file yields a ``Generated`` with ``error`` set, and the rest go on."""
     folder = os.path.isdir(audio)
     if textgrid and transcript:
@@ -126,7 +129,7 @@ def generate_files(checkpoint: str, audio: str, out: str, *, textgrid: str | Non
         raise MagjaxError("--hint applies to one audio file (the take it was recorded with), not a folder")
     hinted = hint.resolve(frames_of(len(first))) if hint else None  # checked before the model loads
     start = None if seed_motion is None else load_motion(seed_motion)
-    gen = Generator.load(checkpoint, hubert_model=hubert_model, hubert_backend=hubert_backend)
+    gen = generator or Generator.load(checkpoint, hubert_model=hubert_model, hubert_backend=hubert_backend)
     hint_tokens = None if hinted is None else make_hint(gen, hinted[0], frames_of(len(first)), frames=hinted[1],
                                                          parts=hinted[2], keep=hinted[3], name=hint.motion)
     seed_parts = None
@@ -161,7 +164,8 @@ def generate_files(checkpoint: str, audio: str, out: str, *, textgrid: str | Non
             requests.append(Request(stream.blocks(), len(stream), who.index, words, seed + k, seed_parts, hint=hint_tokens))
             owner.append((fi, k))
     t0, failed = time.perf_counter(), set()
-    for ri, result in gen.iter_many(requests, sampler=sampler, batch_size=batch_size, progress=progress):
+    for ri, result in gen.iter_many(requests, sampler=sampler, batch_size=batch_size, progress=progress,
+                                         on_progress=on_progress):
         fi, k = owner[ri]
         stream, outputs = info[fi]
         if isinstance(result, BaseException):

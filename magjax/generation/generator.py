@@ -308,9 +308,10 @@ class Generator:
         return Motion.from_poses(*parts_to_poses(parts))
 
     def iter_many(self, requests, *, sampler: SamplerConfig = SamplerConfig(), batch_size: int = BATCH_SIZE,
-                  progress: bool = False):
+                  progress: bool = False, on_progress=None):
         """Yield ``(index, Motion or the exception it failed with)`` for ``requests`` (files of any lengths,
-        samples of one file), ``batch_size`` sequences per sampler call.
+        samples of one file), ``batch_size`` sequences per sampler call. ``progress``: a tqdm bar of the
+        windows; ``on_progress(done, total)``: called with the windows sampled so far after each sampler call.
 
         The requests are sorted by length and taken ``batch_size`` at a time; a group's rows advance in
         lockstep (``WindowEngine.advance``), and a row that has ended (or failed) rides along while its result
@@ -322,7 +323,8 @@ class Generator:
         engine = self.engine(sampler)
         windows_of = [_windows(self.task, r) for r in requests]
         order = sorted(range(len(requests)), key=lambda i: -windows_of[i])
-        with tqdm(total=sum(windows_of), desc="generate", unit="window", disable=not progress) as bar:
+        total, done = sum(windows_of), 0
+        with tqdm(total=total, desc="generate", unit="window", disable=not progress) as bar:
             for g in range(0, len(order), batch_size):
                 members = order[g: g + batch_size]
                 group = []
@@ -334,6 +336,9 @@ class Generator:
                 rows = [r for r in group if isinstance(r, Row)]
                 while rows and (taken := engine.advance(rows, [r.window() for r in rows])):
                     bar.update(taken)
+                    done += taken
+                    if on_progress is not None:
+                        on_progress(done, total)
                 for i, row in zip(members, group):
                     if isinstance(row, Row):
                         try:

@@ -1,0 +1,107 @@
+"""``magjax view`` (motions in the browser) and ``magjax serve`` (the page plus generation and live gestures)."""
+
+from __future__ import annotations
+
+import sys
+
+from magjax.commands.args import add_sampler_args, positive_int, sampler_config
+from magjax.commands.generate import DEFAULT_HOP, DEFAULT_RIGHT_CONTEXT, hop_seconds
+from magjax.core.errors import MagjaxError
+
+LOCAL = ("127.0.0.1", "localhost", "::1")
+
+
+def _names(args) -> list[str | None]:
+    names = [n.strip() for n in args.names.split(",")] if args.names else []
+    if names and len(names) != len(args.motion):
+        raise MagjaxError(f"--names gives {len(names)} names for {len(args.motion)} motions: give one per motion")
+    return names or [None] * len(args.motion)
+
+
+def _announce(args, what: str):
+    def say(url):
+        if args.host not in LOCAL:
+            print(f"magjax: serving on {args.host}: anyone who can reach this machine's port can use the page", file=sys.stderr)
+        print(f"{what} at {url} (Ctrl-C to stop)", flush=True)
+    return say
+
+
+def _load(args, body):
+    from magjax.web.motions import MotionStore, load_view_motion
+
+    store = MotionStore()
+    for path, name in zip(args.motion, _names(args)):
+        store.add(load_view_motion(path, body, audio=args.audio, name=name))
+    return store
+
+
+def cmd_view(args, overrides) -> int:
+    from magjax.body import resolve_body_model
+    from magjax.web import server
+
+    store = _load(args, resolve_body_model(args.smplx_model))
+    server.run_server(server.build_app(store), args.host, args.port, _announce(args, f"{len(args.motion)} motion(s)"))
+    print("magjax: stopped", file=sys.stderr)
+    return 0
+
+
+def cmd_serve(args, overrides) -> int:
+    from magjax.body import resolve_body_model
+    from magjax.web import server
+    from magjax.web.studio import Studio, StudioConfig
+
+    hop = None if args.hop == "window" else args.hop
+    cfg = StudioConfig(queue=args.queue, max_live=args.max_live, max_upload_mb=args.max_upload_mb, hop=hop,
+                       right_context=args.right_context, sampler=sampler_config(args))
+    store = _load(args, resolve_body_model(args.smplx_model))
+    print(f"loading {args.checkpoint} and compiling the live stream ...", file=sys.stderr, flush=True)
+    studio = Studio.open(args.checkpoint, store, cfg, hubert_model=args.hubert_model, smplx_model=args.smplx_model)
+    server.run_server(server.build_app(store, studio), args.host, args.port, _announce(args, "magjax serve"))
+    print("magjax: stopped", file=sys.stderr)
+    return 0
+
+
+def _seconds(text: str) -> float:
+    value = float(text)
+    if value < 0:
+        raise ValueError(text)
+    return value
+
+
+def _common(p) -> None:
+    p.add_argument("--audio", help="a wav played with the motions (the speech they were made for)")
+    p.add_argument("--names", metavar="A,B,...", help="labels of the motions on the page (default: the file names)")
+    p.add_argument("--smplx-model", help="SMPL-X model .npz for the joints (default: the built-in skeleton)")
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1: this machine only; "
+                   "0.0.0.0 exposes the page to the network)")
+    p.add_argument("--port", type=int, default=8000, help="port (default 8000; 0 picks a free one, printed)")
+
+
+def register(sub) -> None:
+    p = sub.add_parser("view", help="a 3D viewer in the browser for BEAT2-format motions, side by side, with sound",
+                       description="Start a local web server and print its URL: the page draws each motion's SMPL-X skeleton "
+                       "in 3D (drag to orbit, wheel to zoom), with play/pause, a frame slider, speed, the audio in sync and "
+                       "per-frame wrist speeds. Any BEAT2-format npz loads (poses, trans, betas, expressions). Nothing is "
+                       "fetched from the network: three.js comes with magjax.")
+    p.add_argument("motion", nargs="+", help="BEAT2 npz files (e.g. a generated motion and its ground truth)")
+    _common(p)
+    p.set_defaults(func=cmd_view)
+
+    p = sub.add_parser("serve", help="the viewer page plus generation: upload speech, or speak into the microphone",
+                       description="Load a stage-2 run once and serve the viewer page with two more panels: upload a wav "
+                       "(with a transcript or a TextGrid) and watch its progress, play the result, download npz / BVH / mp4; "
+                       "and live: the browser's microphone (16-kHz PCM over a WebSocket) drives a GestureStream, whose frames "
+                       "are drawn as they come, with the latency shown. Motions given on the command line are shown too.")
+    p.add_argument("motion", nargs="*", help="BEAT2 npz files to show at the start (optional)")
+    p.add_argument("--checkpoint", required=True, help="stage-2 workdir (magjax train mmag)")
+    p.add_argument("--hubert-model", help="HuBERT directory when it moved since magjax prepare")
+    _common(p)
+    p.add_argument("--queue", type=positive_int, default=4, help="uploads waiting at most (default 4); more are refused")
+    p.add_argument("--max-live", type=positive_int, default=1, help="live streams at once (default 1: one fits two cores)")
+    p.add_argument("--max-upload-mb", type=float, default=50.0, help="largest upload in MB (default 50)")
+    p.add_argument("--hop", type=hop_seconds, default=DEFAULT_HOP, metavar="S",
+                   help=f"live windows' hop in seconds (default {DEFAULT_HOP}; 'window': the run's window hop), as magjax stream")
+    p.add_argument("--right-context", type=_seconds, default=DEFAULT_RIGHT_CONTEXT, metavar="S",
+                   help=f"seconds of audio a live chunk's features wait for (default {DEFAULT_RIGHT_CONTEXT})")
+    add_sampler_args(p)
+    p.set_defaults(func=cmd_serve)

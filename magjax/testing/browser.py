@@ -1,0 +1,108 @@
+"""A real browser and a real server for the page's tests and its latency benchmark.
+
+``chromium`` drives the system's Chromium (Debian's ``chromium`` and ``chromium-driver`` packages) headless
+through selenium, WebGL on SwiftShader (software), the microphone optionally replaced by a wav
+(Chromium's fake capture device, which plays the file in real time, looping). ``ServerProcess`` runs
+``magjax view`` / ``magjax serve`` in a subprocess on a free port, as a user would, and stops it with
+SIGINT (Ctrl-C) at the end.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+INSTALL = "apt-get install chromium chromium-driver (as root, on Debian or Ubuntu), then rerun"
+
+
+def missing_browser() -> str | None:
+    """Why the browser tests cannot run here (a line that says how to fix it), or None."""
+    try:
+        import selenium  # noqa: F401
+    except ImportError:
+        return "selenium is not installed: pip install selenium (the dev extra)"
+    if not (shutil.which("chromium") or shutil.which("chromium-browser")):
+        return f"no Chromium on PATH: {INSTALL}"
+    if not shutil.which("chromedriver"):
+        return f"no chromedriver on PATH: {INSTALL}"
+    return None
+
+
+def chromium(*, fake_audio: str | None = None, size: tuple[int, int] = (1200, 800)):
+    """A headless Chromium under selenium (the caller quits it). ``fake_audio``: a wav that the fake
+    microphone plays (getUserMedia is granted without asking)."""
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+
+    opts = webdriver.ChromeOptions()
+    opts.binary_location = shutil.which("chromium") or shutil.which("chromium-browser")
+    for arg in ("--headless=new", "--no-sandbox", "--disable-dev-shm-usage", "--use-angle=swiftshader",
+                "--enable-unsafe-swiftshader", "--ignore-gpu-blocklist", "--autoplay-policy=no-user-gesture-required",
+                f"--window-size={size[0]},{size[1]}", "--use-fake-ui-for-media-stream"):
+        opts.add_argument(arg)
+    if fake_audio is not None:
+        opts.add_argument("--use-fake-device-for-media-stream")
+        opts.add_argument(f"--use-file-for-fake-audio-capture={os.path.abspath(fake_audio)}")
+    opts.set_capability("goog:loggingPrefs", {"browser": "ALL"})
+    return webdriver.Chrome(options=opts, service=Service(executable_path=shutil.which("chromedriver")))
+
+
+def wait_for(driver, script: str, timeout: float = 30.0, every: float = 0.1):
+    """Run the JavaScript ``script`` (an expression) until it is truthy; its value, or TimeoutError with
+    the page's console and error line."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        value = driver.execute_script(f"return ({script});")
+        if value:
+            return value
+        time.sleep(every)
+    console = [e.get("message") for e in driver.get_log("browser")][-10:]
+    error = driver.execute_script("const e = document.getElementById('error'); return e ? e.textContent : null;")
+    raise TimeoutError(f"{script!r} still false after {timeout:g} s; page error: {error!r}; console: {console}")
+
+
+class ServerProcess:
+    """``magjax ARGS... --port 0`` in a subprocess: ``url`` once it listens; ``stop()`` sends SIGINT and
+    returns (exit status, stderr)."""
+
+    def __init__(self, *args: str, timeout: float = 300.0, env: dict | None = None):
+        self.proc = subprocess.Popen([sys.executable, "-m", "magjax", *args, "--port", "0"], stdout=subprocess.PIPE,
+                                     stderr=subprocess.PIPE, text=True, env={**os.environ, **(env or {})})
+        self.stderr: list[str] = []
+        threading.Thread(target=lambda: self.stderr.extend(self.proc.stderr), daemon=True).start()
+        end = time.monotonic() + timeout
+        self.url = None
+        while time.monotonic() < end:
+            line = self.proc.stdout.readline()
+            if not line:
+                break
+            if m := re.search(r"(http://\S+/)", line):
+                self.url = m.group(1)
+                break
+        if self.url is None:
+            self.proc.kill()
+            self.proc.wait()
+            raise RuntimeError(f"magjax {' '.join(args)} did not start: {''.join(self.stderr)[-2000:]}")
+
+    def stop(self, timeout: float = 60.0) -> tuple[int, str]:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        time.sleep(0.1)
+        return self.proc.returncode, "".join(self.stderr)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.stop()

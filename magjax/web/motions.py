@@ -1,0 +1,94 @@
+"""What the viewer page draws: BEAT2-format motions as joint positions, held by the server under ids.
+
+A motion (any BEAT2-format npz: ``poses`` [T, 165] axis-angle, ``trans`` [T, 3], ``betas``; magjax's or
+another project's, subsampled to 30 fps by ``load_motion``) becomes forward-kinematics joint positions
+[T, 55, 3] float32 (SMPL-X axes: y up, z forward, metres), sent to the page as raw little-endian bytes;
+the page draws the bones from ``PARENTS`` and computes the per-frame metrics (wrist speed) from them.
+
+Dimension legend: T frames, 55 joints.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import threading
+
+import numpy as np
+
+from magjax.body import PARENTS, BodyModel
+from magjax.body.frames import joint_positions
+from magjax.body.skeleton import JOINT_NAMES
+from magjax.core.conventions import FPS
+from magjax.core.errors import DataError
+from magjax.readers.audio import AudioStream
+from magjax.readers.beat2 import Motion, load_motion
+
+#: frames per forward-kinematics call for the short bursts of a live stream (one compiled shape)
+LIVE_CHUNK = 32
+
+
+@dataclasses.dataclass(frozen=True)
+class ViewMotion:
+    """One drawable motion: ``joints`` [T, 55, 3] float32 at ``fps``, a display ``name``, and the wav
+    played with it (a path, or None)."""
+
+    name: str
+    joints: np.ndarray
+    fps: int = FPS
+    audio: str | None = None
+
+    def info(self, motion_id: str) -> dict:
+        return {"id": motion_id, "name": self.name, "frames": int(len(self.joints)), "fps": self.fps,
+                "audio": f"/api/motions/{motion_id}/audio" if self.audio else None}
+
+
+def motion_joints(body: BodyModel, motion: Motion, chunk: int | None = None) -> np.ndarray:
+    """[T, 55, 3] float32 joint positions of ``motion`` (its betas and translation applied)."""
+    kw = {} if chunk is None else {"chunk": chunk}
+    return np.ascontiguousarray(joint_positions(body, motion.poses, motion.betas, motion.trans, **kw), np.float32)
+
+
+def poses_joints(body: BodyModel, poses: np.ndarray, trans: np.ndarray) -> np.ndarray:
+    """[n, 55, 3] float32 joint positions of a live burst (poses [n, 165], trans [n, 3]), mean shape."""
+    return np.ascontiguousarray(joint_positions(body, poses, None, trans, chunk=LIVE_CHUNK), np.float32)
+
+
+def load_view_motion(path: str, body: BodyModel, *, audio: str | None = None, name: str | None = None) -> ViewMotion:
+    """A BEAT2 npz as a ``ViewMotion`` (``DataError`` naming the file when it is not one); ``audio``: a wav
+    checked to open (it plays with the motion, cut or padded by the page to the motion's length)."""
+    motion = load_motion(path)
+    if audio is not None:
+        AudioStream(audio)  # a missing or unreadable file fails here, with its name
+    return ViewMotion(name or os.path.splitext(os.path.basename(path))[0], motion_joints(body, motion), motion.fps, audio)
+
+
+class MotionStore:
+    """The motions the server offers, by id (``m0``, ``m1``, ... in the order added); thread-safe, since
+    generation adds results from its worker thread."""
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self._motions: dict[str, ViewMotion] = {}
+
+    def add(self, motion: ViewMotion) -> str:
+        with self._lock:
+            motion_id = f"m{len(self._motions)}"
+            self._motions[motion_id] = motion
+        return motion_id
+
+    def get(self, motion_id: str) -> ViewMotion:
+        with self._lock:
+            if motion_id not in self._motions:
+                raise DataError(f"no motion {motion_id!r} on this server")
+            return self._motions[motion_id]
+
+    def infos(self) -> list[dict]:
+        with self._lock:
+            return [m.info(k) for k, m in self._motions.items()]
+
+
+def skeleton_info() -> dict:
+    """The skeleton the page draws: parents [55] (-1 for the root), joint names, the wrists' indices."""
+    return {"parents": list(PARENTS), "names": list(JOINT_NAMES),
+            "wrists": [JOINT_NAMES.index("left_wrist"), JOINT_NAMES.index("right_wrist")]}

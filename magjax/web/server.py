@@ -1,0 +1,271 @@
+"""The local web server of ``magjax view`` and ``magjax serve``: the viewer page, the motions as joint
+positions, and (``serve``) uploads, job progress, downloads and the live WebSocket.
+
+Built on aiohttp: one well-kept package holds the HTTP server, static files (with path traversal refused),
+multipart uploads with a size limit, WebSockets and graceful shutdown; starlette would need uvicorn,
+python-multipart and a WebSocket library beside it for the same. Nothing but the page's own files
+(``magjax/web/static``) and the motions and uploads the server holds is served.
+
+Routes: ``/`` the page; ``/static/...`` its files; ``GET /api/info`` (mode, skeleton, motions, speakers);
+``GET /api/motions/{id}/joints`` ([T, 55, 3] float32, little-endian); ``GET /api/motions/{id}/audio``;
+``POST /api/jobs`` (multipart: ``audio``, optional ``transcript`` text, ``textgrid`` file, ``speaker``);
+``GET /api/jobs/{id}``; ``GET /api/jobs/{id}/{motion.npz|motion.bvh|motion.mp4}``; ``GET /ws/live`` (a
+WebSocket: a JSON ``start`` message, then binary 16-bit PCM blocks; JSON ``frames`` messages back).
+Errors are JSON ``{"error": "magjax: error: ..."}`` with status 400 (the CLI's line) or 404.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import os
+import signal
+import time
+
+from aiohttp import WSMsgType, web
+
+from magjax.core.conventions import FPS
+from magjax.core.errors import DataError, MagjaxError
+from magjax.web.motions import MotionStore, skeleton_info
+from magjax.web.studio import LiveSession
+
+log = logging.getLogger(__name__)
+
+STATIC = os.path.join(os.path.dirname(__file__), "static")
+STORE, STUDIO, SOCKETS = web.AppKey("store", MotionStore), web.AppKey("studio", object), web.AppKey("sockets", set)
+
+
+def _error(message: str, status: int = 400) -> web.Response:
+    return web.json_response({"error": f"magjax: error: {message}"}, status=status)
+
+
+class UploadTooLarge(DataError):
+    """An upload over the server's ``--max-upload-mb``."""
+
+
+@web.middleware
+async def _errors(request, handler):
+    """A ``MagjaxError`` is the one-line message (400; 404 for what the server does not hold; 413 for an
+    upload over the limit)."""
+    try:
+        return await handler(request)
+    except UploadTooLarge as exc:
+        return _error(str(exc), 413)
+    except MagjaxError as exc:
+        return _error(str(exc), 404 if str(exc).startswith("no ") else 400)
+
+
+async def index(request):
+    return web.FileResponse(os.path.join(STATIC, "index.html"))
+
+
+async def info(request):
+    studio = request.app[STUDIO]
+    out = {"mode": "serve" if studio else "view", "skeleton": skeleton_info(), "motions": request.app[STORE].infos()}
+    if studio:
+        out["speakers"] = [{"id": s.id, "name": s.name} for s in studio.speakers.speakers]
+        out["limits"] = {"max_upload_mb": studio.cfg.max_upload_mb, "queue": studio.cfg.queue, "max_live": studio.cfg.max_live}
+        out["live"] = {"hop": studio.cfg.hop, "right_context": studio.cfg.right_context}
+    return web.json_response(out)
+
+
+async def joints(request):
+    motion = request.app[STORE].get(request.match_info["id"])
+    return web.Response(body=motion.joints.astype("<f4").tobytes(), content_type="application/octet-stream",
+                        headers={"X-Frames": str(len(motion.joints)), "X-Fps": str(motion.fps)})
+
+
+async def audio(request):
+    motion = request.app[STORE].get(request.match_info["id"])
+    if not motion.audio:
+        raise DataError(f"no audio with motion {request.match_info['id']}")
+    return web.FileResponse(motion.audio)
+
+
+# ---------------------------------------------------------------------------------------------- serve only
+def _studio(request):
+    studio = request.app[STUDIO]
+    if studio is None:
+        raise web.HTTPNotFound(text="magjax view serves motions only: generation needs magjax serve --checkpoint RUN")
+    return studio
+
+
+async def submit(request):
+    studio = _studio(request)
+    limit = int(studio.cfg.max_upload_mb * 2**20)
+    if request.content_length is not None and request.content_length > limit + 2**16:  # the form's own fields
+        raise _too_large(request.content_length, studio)
+    reader = await request.multipart()
+    job, fields = None, {}
+    async for part in reader:
+        if part.name == "audio" and part.filename is not None:
+            job = studio.new_job(part.filename)
+            await _save(part, job.audio, limit, studio)
+        elif part.name == "textgrid" and part.filename:
+            if job is None:
+                raise DataError("send the audio before its TextGrid")
+            job.textgrid = os.path.join(job.folder, "words.TextGrid")
+            await _save(part, job.textgrid, limit, studio)
+        elif part.name in ("transcript", "speaker"):
+            fields[part.name] = (await part.text()).strip() or None
+    if job is None:
+        raise DataError("no audio in the upload: choose a wav (or flac/ogg) file")
+    job.transcript, job.speaker = fields.get("transcript"), fields.get("speaker")
+    if job.transcript and job.textgrid:
+        raise DataError("give a transcript or a TextGrid, not both (the TextGrid already holds the words)")
+    return web.json_response(await studio.submit(job))
+
+
+def _too_large(size: int, studio) -> UploadTooLarge:
+    return UploadTooLarge(f"the upload is {size / 2**20:.1f} MB, over the server's limit of {studio.cfg.max_upload_mb:g} MB "
+                          "(--max-upload-mb)")
+
+
+async def _save(part, path: str, limit: int, studio) -> None:
+    """Write one uploaded file to ``path``, refusing it (the folder removed) once it passes ``limit`` bytes."""
+    size = 0
+    with open(path, "wb") as fh:
+        while chunk := await part.read_chunk():
+            size += len(chunk)
+            if size > limit:
+                fh.close()
+                studio.discard(path)
+                raise _too_large(size, studio)
+            fh.write(chunk)
+
+
+async def job_status(request):
+    return web.json_response(_studio(request).job_info(request.match_info["id"]))
+
+
+async def download(request):
+    path = await _studio(request).download(request.match_info["id"], request.match_info["file"])
+    return web.FileResponse(path, headers={"Content-Disposition": f"attachment; filename={os.path.basename(path)}"})
+
+
+async def live(request):
+    """One live stream per connection: ``{"type": "start", "speaker": ..., "rate": 16000}``, then binary
+    16-bit mono PCM blocks, then ``{"type": "stop"}``; the server answers ``ready``, ``frames`` (``first``,
+    ``n``, ``joints`` [n x 55 x 3] flat, ``server_latency`` seconds per frame), ``end`` or ``error``."""
+    studio = _studio(request)
+    ws = web.WebSocketResponse(heartbeat=30)
+    await ws.prepare(request)
+    if studio.live >= studio.cfg.max_live:
+        await ws.send_json({"type": "error", "message": f"magjax: error: {studio.live} live stream(s) already running, the "
+                            f"server's limit (--max-live {studio.cfg.max_live}): close one, or restart with a higher limit"})
+        await ws.close()
+        return ws
+    studio.live += 1
+    request.app[SOCKETS].add(ws)
+    try:
+        await _live(ws, studio)
+    finally:
+        studio.live -= 1
+        request.app[SOCKETS].discard(ws)
+    return ws
+
+
+async def _live(ws, studio) -> None:
+    loop = asyncio.get_running_loop()
+    session, pending, busy = None, [], None
+
+    async def run(finish: bool = False):
+        while pending or finish:  # blocks that came while the last ones were pushed go in next, together
+            blocks = pending[:]
+            pending.clear()
+            msg = await loop.run_in_executor(session.pool, session.feed, blocks, finish)
+            finish = False
+            if msg is not None and not ws.closed:
+                await ws.send_json(msg)
+
+    try:
+        async for msg in ws:
+            if msg.type == WSMsgType.TEXT:
+                data = json.loads(msg.data)
+                if data.get("type") == "start" and session is None:
+                    stream = await loop.run_in_executor(None, studio.new_stream, data.get("speaker"), int(data.get("rate", 16000)))
+                    session = LiveSession(studio, stream)
+                    await ws.send_json({"type": "ready", "hop": stream.hop / FPS, "right_context": stream.right / FPS})
+                elif data.get("type") == "stop" and session is not None:
+                    if busy is not None:
+                        await busy
+                    await run(finish=True)
+                    await ws.send_json({"type": "end", "frames": session.sent})
+                    break
+            elif msg.type == WSMsgType.BINARY and session is not None:
+                pending.append((msg.data, time.perf_counter()))
+                if busy is None or busy.done():
+                    if busy is not None:
+                        busy.result()
+                    busy = loop.create_task(run())
+    except MagjaxError as exc:
+        if not ws.closed:
+            await ws.send_json({"type": "error", "message": f"magjax: error: {exc}"})
+    finally:
+        if busy is not None and not busy.done():
+            busy.cancel()
+        if session is not None:
+            session.close()
+        await ws.close()
+
+
+# ---------------------------------------------------------------------------------------------- the app
+def build_app(store: MotionStore, studio=None) -> web.Application:
+    """The aiohttp application over ``store`` (and, for ``serve``, a ``Studio``)."""
+    app = web.Application(middlewares=[_errors])
+    app[STORE], app[STUDIO], app[SOCKETS] = store, studio, set()
+    app.router.add_get("/", index)
+    app.router.add_static("/static/", STATIC, follow_symlinks=False, show_index=False)
+    app.router.add_get("/api/info", info)
+    app.router.add_get("/api/motions/{id}/joints", joints)
+    app.router.add_get("/api/motions/{id}/audio", audio)
+    app.router.add_post("/api/jobs", submit)
+    app.router.add_get("/api/jobs/{id}", job_status)
+    app.router.add_get("/api/jobs/{id}/{file}", download)
+    app.router.add_get("/ws/live", live)
+
+    async def started(app):
+        if studio is not None:
+            await studio.start()
+
+    async def closing(app):
+        for ws in list(app[SOCKETS]):
+            await ws.close(code=1001, message=b"server shutdown")
+
+    async def cleanup(app):
+        if studio is not None:
+            await studio.stop()
+
+    app.on_startup.append(started)
+    app.on_shutdown.append(closing)
+    app.on_cleanup.append(cleanup)
+    return app
+
+
+def run_server(app: web.Application, host: str, port: int, announce=print) -> None:
+    """Serve ``app`` on ``host``:``port`` (0: any free port) until SIGINT or SIGTERM, then close the live
+    sockets and stop cleanly. ``announce(url)`` is called once the socket listens."""
+
+    async def main():
+        runner = web.AppRunner(app, handle_signals=False, access_log=None)
+        await runner.setup()
+        try:
+            site = web.TCPSite(runner, host, port)
+            await site.start()
+        except OSError as exc:
+            await runner.cleanup()
+            raise MagjaxError(f"cannot listen on {host}:{port} ({exc.strerror or exc}): give another --port "
+                              "(0 picks a free one)") from None
+        bound = runner.addresses[0][1]
+        announce(f"http://{'127.0.0.1' if host in ('0.0.0.0', '') else host}:{bound}/")
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, stop.set)
+        try:
+            await stop.wait()
+        finally:
+            await runner.cleanup()
+
+    asyncio.run(main())

@@ -1,0 +1,112 @@
+// The 3D view: SMPL-X skeletons (bones as instanced cylinders, the head a sphere) side by side on a floor,
+// orbit and zoom with the mouse (three.js OrbitControls). Joints come as Float32Array [T * 55 * 3], SMPL-X
+// axes (y up, z forward, metres).
+import * as THREE from 'three';
+import { OrbitControls } from 'three/addons/OrbitControls.js';
+
+const COLOURS = [0x2870c8, 0x3ca050, 0xc85028, 0x8a4bc8, 0xc8a028];
+const SPACING = 1.1; // metres between figures
+const UP = new THREE.Vector3(0, 1, 0);
+
+export class SkeletonScene {
+  constructor(container, skeleton) {
+    this.container = container;
+    this.parents = skeleton.parents;
+    this.bones = this.parents.map((p, j) => [p, j]).filter(([p]) => p >= 0);
+    this.renderer = new THREE.WebGLRenderer({ antialias: true, preserveDrawingBuffer: true });
+    this.renderer.setPixelRatio(window.devicePixelRatio || 1);
+    container.appendChild(this.renderer.domElement);
+    this.scene = new THREE.Scene();
+    this.scene.background = new THREE.Color(0xf4f4f4);
+    this.scene.add(new THREE.HemisphereLight(0xffffff, 0x888888, 2.2));
+    const sun = new THREE.DirectionalLight(0xffffff, 1.5);
+    sun.position.set(2, 4, 3);
+    this.scene.add(sun);
+    this.scene.add(new THREE.GridHelper(8, 16, 0xbbbbbb, 0xdddddd));
+    this.camera = new THREE.PerspectiveCamera(35, 1, 0.01, 100);
+    this.camera.position.set(0, 1.3, 4.2);
+    this.controls = new OrbitControls(this.camera, this.renderer.domElement);
+    this.controls.target.set(0, 0.95, 0);
+    this.controls.update();
+    this.figures = [];
+    this._m = new THREE.Matrix4();
+    this._q = new THREE.Quaternion();
+    this._a = new THREE.Vector3();
+    this._b = new THREE.Vector3();
+    this._d = new THREE.Vector3();
+    this._s = new THREE.Vector3();
+    new ResizeObserver(() => this.resize()).observe(container);
+    this.resize();
+  }
+
+  resize() {
+    const w = Math.max(this.container.clientWidth, 1), h = Math.max(this.container.clientHeight, 1);
+    this.renderer.setSize(w, h, false);
+    this.camera.aspect = w / h;
+    this.camera.updateProjectionMatrix();
+  }
+
+  // figures: [{name, joints: Float32Array, frames}]; each is placed on the floor at its own x.
+  setFigures(figures) {
+    for (const f of this.figures) {
+      this.scene.remove(f.group);
+      f.bones.geometry.dispose();
+    }
+    const n = figures.length;
+    this.figures = figures.map((fig, i) => {
+      const colour = COLOURS[i % COLOURS.length];
+      const material = new THREE.MeshStandardMaterial({ color: colour, roughness: 0.6 });
+      const bones = new THREE.InstancedMesh(new THREE.CylinderGeometry(1, 1, 1, 8), material, this.bones.length);
+      const head = new THREE.Mesh(new THREE.SphereGeometry(0.09, 16, 12), material);
+      const group = new THREE.Group();
+      group.add(bones, head);
+      this.scene.add(group);
+      const out = { ...fig, colour, group, bones, head, offset: [0, 0, 0] };
+      out.offset = this.placement(fig, i, n);
+      return out;
+    });
+    const width = Math.max(1, n) * SPACING;
+    this.camera.position.set(0, 1.3, 2.6 + 1.6 * width);
+    this.controls.update();
+    return this.figures;
+  }
+
+  // x centred on the figure's slot, the root's first-frame x/z removed, the lowest joint of the clip on the floor
+  placement(fig, i, n) {
+    const j = fig.joints;
+    let low = Infinity;
+    for (let k = 1; k < j.length; k += 3) low = Math.min(low, j[k]);
+    if (!isFinite(low)) low = 0;
+    return [(i - (n - 1) / 2) * SPACING - (j.length ? j[0] : 0), -low, -(j.length ? j[2] : 0)];
+  }
+
+  // draw figure f at frame t (clamped to the frames it has)
+  pose(f, t) {
+    const fig = this.figures[f];
+    if (!fig || fig.frames < 1) return;
+    t = Math.max(0, Math.min(fig.frames - 1, t));
+    const base = t * this.parents.length * 3, j = fig.joints, o = fig.offset;
+    const at = (k, v) => v.set(j[base + 3 * k] + o[0], j[base + 3 * k + 1] + o[1], j[base + 3 * k + 2] + o[2]);
+    this.bones.forEach(([p, c], i) => {
+      at(p, this._a);
+      at(c, this._b);
+      this._d.subVectors(this._b, this._a);
+      const len = Math.max(this._d.length(), 1e-6);
+      this._q.setFromUnitVectors(UP, this._d.divideScalar(len));
+      const r = c < 22 ? 0.022 : 0.006; // body bones thick, fingers thin
+      this._m.compose(this._a.add(this._b).multiplyScalar(0.5), this._q, this._s.set(r, len, r));
+      fig.bones.setMatrixAt(i, this._m);
+    });
+    fig.bones.instanceMatrix.needsUpdate = true;
+    at(15, fig.head.position);
+    fig.head.position.y += 0.06;
+  }
+
+  render() {
+    this.renderer.render(this.scene, this.camera);
+  }
+}
+
+export function colourCss(hex) {
+  return '#' + hex.toString(16).padStart(6, '0');
+}

@@ -1,0 +1,302 @@
+"""The browser page: the server's routes and limits (aiohttp's test client), ``magjax serve`` as a user runs it
+(a subprocess, stopped with Ctrl-C), and the page in a real headless Chromium (skipped, with how to install
+it, where there is none)."""
+
+from __future__ import annotations
+
+import asyncio
+import io
+import json
+import shutil
+import socket
+import time
+
+import aiohttp
+import numpy as np
+import pytest
+import soundfile
+from aiohttp.test_utils import TestClient, TestServer
+
+from magjax.body import default_body_model
+from magjax.cli import main
+from magjax.testing.browser import ServerProcess, chromium, missing_browser, wait_for
+from magjax.web.motions import MotionStore, load_view_motion, motion_joints
+from magjax.web.server import build_app
+
+CLIP = "1_alpha_0_3_3"
+
+
+def _paths(corpus):
+    return str(corpus / "smplxflame_30" / f"{CLIP}.npz"), str(corpus / "wave16k" / f"{CLIP}.wav")
+
+
+def _call(app, fn):
+    """``await fn(client)`` against ``app`` on a test server."""
+
+    async def go():
+        async with TestClient(TestServer(app)) as client:
+            return await fn(client)
+
+    return asyncio.run(go())
+
+
+def test_view_serves_the_motions_and_nothing_but_the_pages_files(tiny_corpus):
+    npz, wav = _paths(tiny_corpus)
+    body = default_body_model()
+    store = MotionStore()
+    first = load_view_motion(npz, body, audio=wav)
+    store.add(first)
+    store.add(load_view_motion(npz, body, name="copy"))
+
+    async def fn(client):
+        info = await (await client.get("/api/info")).json()
+        joints = await (await client.get("/api/motions/m0/joints")).read()
+        page = await client.get("/")
+        three = await client.get("/static/vendor/three/three.module.js")
+        licence = await (await client.get("/static/vendor/three/LICENSE")).text()
+        wav_back = await (await client.get("/api/motions/m0/audio")).read()
+        refused = [(await client.get(p)).status for p in ("/static/../server.py", "/static/%2e%2e/server.py",
+                                                          "/static/vendor/../../studio.py", "/api/motions/m7/joints",
+                                                          "/api/motions/m1/audio", "/etc/passwd")]
+        no_jobs = await client.post("/api/jobs", data={"audio": io.BytesIO(b"x")})
+        return info, joints, page.status, three.status, licence, wav_back, refused, no_jobs.status
+
+    info, joints, page, three, licence, wav_back, refused, no_jobs = _call(build_app(store), fn)
+    assert info["mode"] == "view" and [m["name"] for m in info["motions"]] == [CLIP, "copy"]
+    assert info["motions"][0]["audio"] and info["motions"][1]["audio"] is None
+    assert info["skeleton"]["parents"][0] == -1 and len(info["skeleton"]["parents"]) == 55
+    got = np.frombuffer(joints, "<f4").reshape(-1, 55, 3)
+    from magjax.readers.beat2 import load_motion
+
+    np.testing.assert_array_equal(got, motion_joints(body, load_motion(npz)))
+    assert got.shape[0] == info["motions"][0]["frames"] and np.ptp(got[:, 20], axis=0).max() > 0.01  # the wrist moves
+    assert page == 200 and three == 200 and "MIT License" in licence
+    assert wav_back == open(wav, "rb").read()
+    assert all(s in (403, 404) for s in refused), refused
+    assert no_jobs == 404  # view serves motions only
+
+
+def test_view_bad_inputs_are_one_line_and_exit_2(tiny_corpus, tmp_path, capsys):
+    npz, wav = _paths(tiny_corpus)
+    text = tmp_path / "notes.npz"
+    text.write_text("not an npz")
+    busy = socket.socket()
+    busy.bind(("127.0.0.1", 0))
+    busy.listen()
+    port = busy.getsockname()[1]
+    cases = [
+        ([str(tmp_path / "missing.npz")], "motion file not found"),
+        ([str(text)], "cannot read the npz"),
+        ([npz, "--audio", str(tmp_path / "none.wav")], "audio file not found"),
+        ([npz, npz, "--names", "a"], "--names gives 1 names for 2 motions"),
+        ([npz, "--port", str(port)], f"cannot listen on 127.0.0.1:{port}"),
+    ]
+    try:
+        for args, expected in cases:
+            assert main(["view", *args]) == 2, args
+            err = capsys.readouterr().err.strip().splitlines()
+            assert len(err) == 1 and err[0].startswith("magjax: error:") and expected in err[0], (args, err)
+    finally:
+        busy.close()
+
+
+# ----------------------------------------------------------------------------------------- magjax serve
+@pytest.fixture(scope="module")
+def served(stage2):
+    """``magjax serve`` on the tiny run, hop 0.5 s, one live stream at most, a 1-MB upload limit."""
+    server = ServerProcess("serve", "--checkpoint", str(stage2 / "mmag"), "--max-upload-mb", "1", "--queue", "2")
+    yield server
+    rc, err = server.stop()
+    assert rc == 0 and "magjax: stopped" in err, err[-2000:]  # Ctrl-C stops it cleanly
+
+
+def _http(url, fn):
+    async def go():
+        async with aiohttp.ClientSession(url) as session:
+            return await fn(session)
+
+    return asyncio.run(go())
+
+
+def _upload(session, data: bytes, name: str, **fields):
+    form = aiohttp.FormData()
+    form.add_field("audio", data, filename=name, content_type="audio/wav")
+    for k, v in fields.items():
+        form.add_field(k, v)
+    return session.post("/api/jobs", data=form)
+
+
+def test_serve_generates_an_upload_as_magjax_generate_does(served, stage2, tiny_corpus, tmp_path):
+    _, wav = _paths(tiny_corpus)
+
+    async def fn(session):
+        async with _upload(session, open(wav, "rb").read(), "take one.wav") as res:
+            job = await res.json()
+        assert res.status == 200 and job["state"] in ("queued", "running"), job
+        for _ in range(600):
+            async with session.get(f"/api/jobs/{job['id']}") as res:
+                job = await res.json()
+            if job["state"] in ("done", "failed"):
+                break
+            await asyncio.sleep(0.2)
+        assert job["state"] == "done", job
+        files = {}
+        for kind, url in job["downloads"].items():
+            async with session.get(url) as res:
+                assert res.status == 200, (kind, await res.text())
+                files[kind] = await res.read()
+        async with session.get(f"/api/motions/{job['motion']}/joints") as res:
+            joints = np.frombuffer(await res.read(), "<f4")
+        return job, files, joints
+
+    job, files, joints = _http(served.url, fn)
+    assert job["name"] == "take_one.wav" and job["progress"] == 1.0
+    out = tmp_path / "cli.npz"
+    assert main(["generate", "--checkpoint", str(stage2 / "mmag"), "--audio", wav, "--out", str(out), "--no-progress"]) == 0
+    served_npz = np.load(io.BytesIO(files["npz"]))
+    cli = np.load(out)
+    np.testing.assert_allclose(served_npz["poses"], cli["poses"], atol=1e-6)  # the same motion at the same seed
+    assert files["bvh"].startswith(b"HIERARCHY") and files["mp4"][4:8] == b"ftyp"
+    assert joints.size == cli["poses"].shape[0] * 55 * 3
+
+
+def test_serve_answers_bad_uploads_with_the_clis_line(served, stage2, tmp_path, capsys):
+    bad = tmp_path / "bad.wav"
+    bad.write_bytes(b"this is not audio")
+    assert main(["generate", "--checkpoint", str(stage2 / "mmag"), "--audio", str(bad), "--out", str(tmp_path / "x.npz")]) == 2
+    cli_line = capsys.readouterr().err.strip().replace(str(tmp_path) + "/", "")
+
+    async def fn(session):
+        out = []
+        for data, name, fields in ((bad.read_bytes(), "bad.wav", {}), (b"\0" * (2 << 20), "big.wav", {}),
+                                   (b"RIFF", "x.wav", {"speaker": "nobody"})):
+            async with _upload(session, data, name, **fields) as res:
+                out.append((res.status, (await res.json())["error"]))
+        async with session.get("/api/jobs/j99") as res:
+            out.append((res.status, (await res.json())["error"]))
+        return out
+
+    (s1, e1), (s2, e2), (s3, e3), (s4, e4) = _http(served.url, fn)
+    assert s1 == 400 and e1 == cli_line, (e1, cli_line)
+    assert s2 == 413 and "over the server's limit of 1 MB (--max-upload-mb)" in e2
+    assert s3 == 400 and e3.startswith("magjax: error: x.wav")
+    assert s4 == 404 and "no job 'j99'" in e4
+
+
+def _pcm(wav) -> tuple[np.ndarray, bytes]:
+    x, rate = soundfile.read(wav, dtype="float32")
+    assert rate == 16000
+    return x, (np.clip(x, -1, 1) * 32767).astype("<i2").tobytes()
+
+
+def test_serve_live_socket_gives_the_streams_frames(served, stage2, tiny_corpus, tmp_path):
+    from magjax.generation.stream import stream_to_file
+    from magjax.readers.beat2 import load_motion
+
+    _, wav = _paths(tiny_corpus)
+    x, pcm = _pcm(wav)
+    seconds = 4.0
+    pcm = pcm[: int(seconds * 16000) * 2]
+
+    async def fn(session):
+        async with session.ws_connect("/ws/live") as ws, session.ws_connect("/ws/live") as other:
+            await ws.send_json({"type": "start", "rate": 16000})
+            ready = await ws.receive_json()
+            refused = await other.receive_json()  # over --max-live 1
+            for i in range(0, len(pcm), 640):
+                await ws.send_bytes(pcm[i: i + 640])
+            await ws.send_json({"type": "stop"})
+            frames = []
+            while (msg := await ws.receive_json(timeout=120))["type"] == "frames":
+                frames.append(msg)
+            return ready, refused, frames, msg
+
+    ready, refused, frames, end = _http(served.url, fn)
+    assert ready == {"type": "ready", "hop": 0.5, "right_context": pytest.approx(0.25, abs=0.02)}
+    assert refused["type"] == "error" and "--max-live 1" in refused["message"]
+    n = int(seconds * 30)
+    assert end == {"type": "end", "frames": n}
+    assert [f["first"] for f in frames] == list(np.cumsum([0] + [f["n"] for f in frames[:-1]]))
+    got = np.concatenate([np.asarray(f["joints"], np.float32) for f in frames]).reshape(n, 55, 3)
+    cut = tmp_path / "cut.wav"
+    soundfile.write(cut, np.frombuffer(pcm, "<i2").astype(np.float32) / 32768, 16000, subtype="PCM_16")
+    stream_to_file(str(stage2 / "mmag"), str(cut), str(tmp_path / "live.npz"), hop=0.5, right_context=0.25)
+    expected = motion_joints(default_body_model(), load_motion(tmp_path / "live.npz"))
+    np.testing.assert_allclose(got, expected, atol=2e-4)  # joints rounded to 0.1 mm on the wire
+
+
+# ----------------------------------------------------------------------------------------- in a real browser
+@pytest.fixture(scope="module")
+def browser(tiny_corpus):
+    reason = missing_browser()
+    if reason:
+        pytest.skip(reason)
+    driver = chromium(fake_audio=_paths(tiny_corpus)[1])
+    yield driver
+    driver.quit()
+
+
+def _png_pixels(png: bytes) -> np.ndarray:
+    from PIL import Image
+
+    return np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(np.int16)
+
+
+def test_page_draws_the_motions_in_3d_and_the_arms_move(browser, tiny_corpus):
+    npz, wav = _paths(tiny_corpus)
+    with ServerProcess("view", npz, npz, "--audio", wav, "--names", "generated,ground truth") as server:
+        browser.get(server.url)
+        wait_for(browser, "window.magjax && window.magjax.ready && window.magjax.framesDrawn > 2")
+        assert browser.execute_script("return document.getElementById('error').hidden") is True
+        canvas = browser.find_element("css selector", "#view canvas")
+        still = _png_pixels(canvas.screenshot_as_png)
+        background = still[2, 2]
+        drawn = np.abs(still - background).sum(-1) > 30
+        assert drawn.mean() > 0.01, drawn.mean()  # skeletons and floor, not a blank canvas
+        browser.find_element("id", "play").click()
+        wait_for(browser, "window.magjax.frame > 3")
+        a = _png_pixels(canvas.screenshot_as_png)
+        time.sleep(1.0)
+        b = _png_pixels(canvas.screenshot_as_png)
+        moved = np.abs(a - b).sum(-1) > 30
+        assert moved.sum() > 200, moved.sum()
+        rows, cols = np.nonzero(moved)
+        height = a.shape[0]
+        assert rows.min() < 0.6 * height  # what moved is up in the figures (the arms), not only the floor
+        audio_t, frame = browser.execute_script("return [document.getElementById('audio').currentTime, window.magjax.frame]")
+        assert audio_t > 0.5 and abs(frame - audio_t * 30) <= 6, (audio_t, frame)  # drawn in sync with the sound
+        metrics = browser.execute_script("return Array.from(document.querySelectorAll('#metrics tbody tr'))"
+                                         ".map(r => Array.from(r.children).map(c => c.textContent))")
+        assert [r[0] for r in metrics] == ["generated", "ground truth"] and all(float(r[2]) >= 0 for r in metrics)
+
+
+def test_page_live_microphone_draws_frames_and_shows_the_latency(browser, served):
+    browser.get(served.url)
+    wait_for(browser, "window.magjax && window.magjax.ready")
+    browser.find_element("id", "live-start").click()
+    wait_for(browser, "window.magjax.live && window.magjax.live.latencies.length > 30", timeout=60)
+    text = browser.find_element("id", "latency").text
+    frames = browser.execute_script("return window.magjax.live.received")
+    browser.find_element("id", "live-stop").click()
+    assert frames >= 30 and "p50" in text and "ms" in text, text
+    latencies = browser.execute_script("return window.magjax.live.latencies")
+    assert 0 < np.median(latencies) < 5000, latencies[:10]
+    assert browser.execute_script("return document.getElementById('error').hidden") is True
+
+
+def test_page_shows_a_bad_uploads_error(browser, served, tmp_path):
+    bad = tmp_path / "bad.wav"
+    bad.write_bytes(b"this is not audio")
+    browser.get(served.url)
+    wait_for(browser, "window.magjax && window.magjax.ready")
+    browser.find_element("id", "audio-file").send_keys(str(bad))
+    browser.find_element("id", "submit").click()
+    message = wait_for(browser, "!document.getElementById('error').hidden && document.getElementById('error').textContent")
+    assert message.startswith("magjax: error: bad.wav: not a readable audio file"), message
+
+
+def test_browser_tests_say_how_to_install_chromium(monkeypatch):
+    monkeypatch.setattr(shutil, "which", lambda name: None)
+    reason = missing_browser()
+    assert reason is not None and "apt-get install chromium chromium-driver" in reason
+    assert json.dumps(reason)  # one printable line
