@@ -36,10 +36,12 @@ def page_latency(run: str, audio: str, seconds: float, hop: float, right_context
         wait_for(driver, "window.magjax && window.magjax.ready")
         driver.find_element("id", "live-start").click()
         wait_for(driver, "window.magjax.live && window.magjax.live.latencies.length > 0", timeout=60)
-        driver.execute_script("window.magjax.live.latencies.length = 0; window.magjax.live.serverLatencies.length = 0;")
+        driver.execute_script("const l = window.magjax.live; l.latencies.length = 0; l.serverLatencies.length = 0; l.ticks = 0;")
+        t0 = time.perf_counter()
         time.sleep(seconds)
-        page, srv, received = driver.execute_script(
-            "const l = window.magjax.live; return [l.latencies, l.serverLatencies, l.received];")
+        page, srv, received, ticks = driver.execute_script(
+            "const l = window.magjax.live; return [l.latencies, l.serverLatencies, l.received, l.ticks];")
+        refresh = ticks / (time.perf_counter() - t0)
         driver.find_element("id", "live-stop").click()
     finally:
         driver.quit()
@@ -47,7 +49,8 @@ def page_latency(run: str, audio: str, seconds: float, hop: float, right_context
     page = np.asarray(page) / 1000.0
     return {"path": "page (mic -> drawn)", "frames": len(page), "p50": float(np.percentile(page, 50)),
             "p95": float(np.percentile(page, 95)), "max": float(page.max()),
-            "server_p50": float(np.percentile(srv, 50)), "server_p95": float(np.percentile(srv, 95)), "received": received}
+            "server_p50": float(np.percentile(srv, 50)), "server_p95": float(np.percentile(srv, 95)), "received": received,
+            "refresh_hz": refresh}
 
 
 def stream_latency(run: str, audio: str, seconds: float, hop: float, right_context: float) -> dict:
@@ -81,7 +84,8 @@ def main(argv=None) -> int:
     print(f"hop {args.hop:g} s, right context {args.right_context:g} s, {args.seconds:g} s of speech\n")
     print("| path | frames | latency p50 | p95 | max | server part p50 / p95 |\n|---|---|---|---|---|---|")
     for r in rows:
-        server = f"{r['server_p50']:.3f} / {r['server_p95']:.3f} s" if "server_p50" in r else \
+        server = f"{r['server_p50']:.3f} / {r['server_p95']:.3f} s (page redrawn {r['refresh_hz']:.0f} times a second)" \
+            if "server_p50" in r else \
             f"kept up: {'yes' if r['kept_up'] else 'no'}"
         print(f"| {r['path']} | {r['frames']} | {r['p50']:.3f} s | {r['p95']:.3f} s | {r['max']:.3f} s | {server} |")
     if args.json:

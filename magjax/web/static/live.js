@@ -26,6 +26,7 @@ export class LiveClient {
     this.credit = 0; // frames the 30-fps clock allows now
     this.marks = []; // [samples sent after the block, when it was sent (ms)]
     this.sent = 0;
+    this.ticks = 0; // screen refreshes drawn while live
     this.latencies = []; // ms, mic -> drawn, per frame drawn
     this.serverLatencies = []; // s, the server's push -> frames out, per frame
   }
@@ -108,7 +109,8 @@ export class LiveClient {
   }
 
   tick(dt, now) {
-    this.credit = Math.min(this.credit + dt * FPS, 2);
+    this.ticks++;
+    this.credit = Math.min(this.credit + dt * FPS, FPS / 4); // a slow screen (or a busy CPU) still plays 30 frames a second
     if (this.received - this.next > FPS) this.next = this.received - 1; // a second behind: jump to the newest
     let drew = false;
     while (this.credit >= 1 && this.next < this.received) {

@@ -66,7 +66,7 @@ export class SkeletonScene {
       return out;
     });
     const width = Math.max(1, n) * SPACING;
-    this.camera.position.set(0, 1.3, 2.6 + 1.6 * width);
+    this.camera.position.set(0, 1.25, 2.4 + 1.1 * width);
     this.controls.update();
     return this.figures;
   }
