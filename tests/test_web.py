@@ -91,9 +91,10 @@ def test_view_bad_inputs_are_one_line_and_exit_2(tiny_corpus, tmp_path, capsys):
         ([npz, npz, "--names", "a"], "--names gives 1 names for 2 motions"),
         ([npz, "--port", str(port)], f"cannot listen on 127.0.0.1:{port}"),
     ]
+    serve = [(["--checkpoint", str(tmp_path / "no_run")], "no_run"), ([npz, "--checkpoint", str(tmp_path)], str(tmp_path))]
     try:
-        for args, expected in cases:
-            assert main(["view", *args]) == 2, args
+        for args, expected in [(["view", *a], e) for a, e in cases] + [(["serve", *a], e) for a, e in serve]:
+            assert main(args) == 2, args
             err = capsys.readouterr().err.strip().splitlines()
             assert len(err) == 1 and err[0].startswith("magjax: error:") and expected in err[0], (args, err)
     finally:

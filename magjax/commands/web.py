@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import sys
 
 from magjax.commands.args import add_sampler_args, positive_int, sampler_config
@@ -54,7 +55,7 @@ def cmd_serve(args, overrides) -> int:
     cfg = StudioConfig(queue=args.queue, max_live=args.max_live, max_upload_mb=args.max_upload_mb, hop=hop,
                        right_context=args.right_context, sampler=sampler_config(args))
     store = _load(args, resolve_body_model(args.smplx_model))
-    print(f"loading {args.checkpoint} and compiling the live stream ...", file=sys.stderr, flush=True)
+    print(f"loading {args.checkpoint} and compiling the live stream ...", flush=True)
     studio = Studio.open(args.checkpoint, store, cfg, hubert_model=args.hubert_model, smplx_model=args.smplx_model)
     server.run_server(server.build_app(store, studio), args.host, args.port, _announce(args, "magjax serve"))
     print("magjax: stopped", file=sys.stderr)
@@ -62,9 +63,12 @@ def cmd_serve(args, overrides) -> int:
 
 
 def _seconds(text: str) -> float:
-    value = float(text)
-    if value < 0:
-        raise ValueError(text)
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if not value >= 0:
+        raise argparse.ArgumentTypeError(f"expected seconds >= 0, got {text!r}")
     return value
 
 
