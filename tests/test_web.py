@@ -175,9 +175,16 @@ def test_serve_answers_bad_uploads_with_the_clis_line(served, stage2, tmp_path, 
                 out.append((res.status, (await res.json())["error"]))
         async with session.get("/api/jobs/j99") as res:
             out.append((res.status, (await res.json())["error"]))
+        form = aiohttp.FormData()
+        form.add_field("audio", b"RIFF", filename="y.wav")
+        form.add_field("transcript", "hello there")
+        form.add_field("textgrid", b"File type", filename="y.TextGrid")
+        async with session.post("/api/jobs", data=form) as res:
+            out.append((res.status, (await res.json())["error"]))
         return out
 
-    (s1, e1), (s2, e2), (s3, e3), (s4, e4) = _http(served.url, fn)
+    (s1, e1), (s2, e2), (s3, e3), (s4, e4), (s5, e5) = _http(served.url, fn)
+    assert s5 == 400 and "give a transcript or a TextGrid, not both" in e5
     assert s1 == 400 and e1 == cli_line, (e1, cli_line)
     assert s2 == 413 and "over the server's limit of 1 MB (--max-upload-mb)" in e2
     assert s3 == 400 and e3.startswith("magjax: error: x.wav")

@@ -98,22 +98,27 @@ async def submit(request):
         raise _too_large(request.content_length, studio)
     reader = await request.multipart()
     job, fields = None, {}
-    async for part in reader:
-        if part.name == "audio" and part.filename is not None:
-            job = studio.new_job(part.filename)
-            await _save(part, job.audio, limit, studio)
-        elif part.name == "textgrid" and part.filename:
-            if job is None:
-                raise DataError("send the audio before its TextGrid")
-            job.textgrid = os.path.join(job.folder, "words.TextGrid")
-            await _save(part, job.textgrid, limit, studio)
-        elif part.name in ("transcript", "speaker"):
-            fields[part.name] = (await part.text()).strip() or None
-    if job is None:
-        raise DataError("no audio in the upload: choose a wav (or flac/ogg) file")
-    job.transcript, job.speaker = fields.get("transcript"), fields.get("speaker")
-    if job.transcript and job.textgrid:
-        raise DataError("give a transcript or a TextGrid, not both (the TextGrid already holds the words)")
+    try:
+        async for part in reader:
+            if part.name == "audio" and part.filename is not None and job is None:
+                job = studio.new_job(part.filename)
+                await _save(part, job.audio, limit, studio)
+            elif part.name == "textgrid" and part.filename:
+                if job is None:
+                    raise DataError("send the audio before its TextGrid")
+                job.textgrid = os.path.join(job.folder, "words.TextGrid")
+                await _save(part, job.textgrid, limit, studio)
+            elif part.name in ("transcript", "speaker"):
+                fields[part.name] = (await part.text()).strip() or None
+        if job is None:
+            raise DataError("no audio in the upload: choose a wav (or flac/ogg) file")
+        job.transcript, job.speaker = fields.get("transcript"), fields.get("speaker")
+        if job.transcript and job.textgrid:
+            raise DataError("give a transcript or a TextGrid, not both (the TextGrid already holds the words)")
+    except MagjaxError:
+        if job is not None:
+            studio.discard(job.audio)
+        raise
     return web.json_response(await studio.submit(job))
 
 
