@@ -11,12 +11,16 @@ a CPU to keep the script working):
   3. the sampler (default settings): one window, and 60 s of speech end to end (tiny: 5 s), warm;
   4. ``magjax parity`` with ``JAX_DEFAULT_MATMUL_PRECISION=highest`` (the JAX side on this device, the torch
      twin on the CPU): every module's max error against its tolerance.
-Budget: about 8 minutes on one GPU (compiles included); the markdown table goes to ``--out``.
+The phases run in that order of value (train steps float32, bfloat16, the sampler, parity); each writes its
+rows to ``--out`` (and ``--json``) as soon as it ends, so a run cut short keeps what it measured, and
+``--budget SECONDS`` (default 480: 8 minutes, compiles included) skips a phase whose estimate
+(``ESTIMATE_S``) would not fit in what is left; a skipped phase is named in the table.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import platform
@@ -27,6 +31,10 @@ import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
+
+#: a phase's expected seconds (compiles included): paper size on one GPU, tiny on a 2-core CPU
+ESTIMATE_S = {"paper": {"train float32": 90, "train bfloat16": 90, "sampler": 150, "parity": 120},
+              "tiny": {"train float32": 25, "train bfloat16": 25, "sampler": 30, "parity": 90}}
 
 
 def header() -> dict:
@@ -49,6 +57,16 @@ def _commit() -> str:
         return "unknown"
 
 
+@functools.lru_cache(maxsize=1)
+def _models(size: str):
+    """Both stages at ``size`` with random weights, built once for the train-step phases."""
+    import bench_models
+
+    vtask, vparams, voptim = bench_models.stage1(size)
+    mtask, mparams, moptim = bench_models.stage2(size, vtask, vparams)
+    return vtask, vparams, voptim, mtask, mparams, moptim
+
+
 def train_steps(size: str, repeats: int, dtypes=("float32", "bfloat16")) -> list[dict]:
     """Both stages' train steps in float32 and bfloat16: the loop's jitted step on one device."""
     import bench_models
@@ -62,8 +80,7 @@ def train_steps(size: str, repeats: int, dtypes=("float32", "bfloat16")) -> list
     from magjax.train.state import TrainState
 
     mesh = make_mesh(1)
-    vtask, vparams, voptim = bench_models.stage1(size)
-    mtask, mparams, moptim = bench_models.stage2(size, vtask, vparams)
+    vtask, vparams, voptim, mtask, mparams, moptim = _models(size)
     batches = {"MTA-VAE": 16 if size == "tiny" else 64, "MMAG": 16 if size == "tiny" else 120}
     rows = []
     for name, task, params, optim, make_batch, frozen in (
@@ -157,7 +174,22 @@ def markdown(head: dict, rows: list[dict]) -> str:
         lines += [f"| {r['what'][8:] if r['what'].startswith('parity: ') else r['what']} | {r.get('max_abs', '-'):.3g} | "
                   f"{r.get('tol', '-')} | {'yes' if r['ok'] else 'NO'} |" if "max_abs" in r else
                   f"| {r['what']} | - | - | NO ({r.get('error')}) |" for r in par]
+    skipped = [r for r in rows if "skipped" in r]
+    if skipped:
+        lines += [""] + [f"Skipped: {r['what'][6:]} ({r['skipped']})." for r in skipped]
     return "\n".join(lines) + "\n"
+
+
+def write(head: dict, rows: list[dict], out: str, json_path: str | None) -> str:
+    text = markdown(head, rows)
+    with open(out + ".part", "w") as fh:
+        fh.write(text)
+    os.replace(out + ".part", out)
+    if json_path:
+        with open(json_path + ".part", "w") as fh:
+            json.dump({"meta": head, "rows": rows}, fh, indent=1)
+        os.replace(json_path + ".part", json_path)
+    return text
 
 
 def main(argv=None) -> int:
@@ -167,21 +199,32 @@ def main(argv=None) -> int:
     parser.add_argument("--json", help="also write the rows as JSON here")
     parser.add_argument("--skip-parity", action="store_true", help="leave out magjax parity")
     parser.add_argument("--dtypes", default="float32,bfloat16", help="compute dtypes of the train steps (default both)")
+    parser.add_argument("--budget", type=float, default=480.0, help="seconds for the whole run (default 480); a phase "
+                        "whose estimate does not fit in what is left is skipped")
     args = parser.parse_args(argv)
+    t0 = time.perf_counter()
     size = "tiny" if args.tiny else "paper"
     head = header()
+    head["budget_s"] = args.budget
     print(json.dumps(head), flush=True)
-    rows = train_steps(size, repeats=3 if args.tiny else 10, dtypes=tuple(args.dtypes.split(",")))
-    rows += sampler(size)
+    repeats = 3 if args.tiny else 10
+    phases = [(f"train {d}", functools.partial(train_steps, size, repeats, (d,))) for d in args.dtypes.split(",")]
+    phases.append(("sampler", functools.partial(sampler, size)))
     if not args.skip_parity:
-        rows += parity(args.tiny)
-    text = markdown(head, rows)
-    with open(args.out, "w") as fh:
-        fh.write(text)
+        phases.append(("parity", functools.partial(parity, args.tiny)))
+    rows: list[dict] = []
+    write(head, rows, args.out, args.json)
+    for name, run in phases:
+        left = args.budget - (time.perf_counter() - t0)
+        need = ESTIMATE_S[size].get(name, 60)
+        if need > left:
+            rows.append({"what": f"phase {name}", "skipped": f"budget: {left:.0f} s left, about {need} s needed"})
+            print(rows[-1], flush=True)
+        else:
+            rows += run()
+        head["elapsed_s"] = round(time.perf_counter() - t0, 1)
+        text = write(head, rows, args.out, args.json)
     print(text)
-    if args.json:
-        with open(args.json, "w") as fh:
-            json.dump({"meta": head, "rows": rows}, fh, indent=1)
     return 0 if all(r.get("ok", True) for r in rows) else 1
 
 

@@ -189,3 +189,8 @@ def test_device_check_tiny(tmp_path):
     rows = json.loads((tmp_path / "check.json").read_text())["rows"]
     steps = [r for r in rows if "windows_per_s" in r]
     assert len(steps) == 2 and all(r["windows_per_s"] > 0 and 0 < r["tflops_per_s"] < 1e4 for r in steps)
+    # a budget that fits nothing skips every phase, says so in the table, and still writes it
+    res = run_script("device_check", ["--tiny", "--budget", "0", "--out", out])
+    assert res.returncode == 0, res.stderr[-3000:]
+    text = out.read_text()
+    assert "Skipped: train float32 (budget: 0 s left" in text and "Skipped: parity" in text and "windows/s |\n|---" in text

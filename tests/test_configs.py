@@ -1,4 +1,5 @@
 import dataclasses
+import os
 import pathlib
 import subprocess
 import sys
@@ -150,6 +151,20 @@ def test_shipped_configs_resolve_from_any_directory(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     for command, (path, _) in COMMAND_CONFIGS.items():
         assert load_config(path, command=command)
+
+
+def test_a_source_checkout_without_install_finds_its_configs(monkeypatch):
+    """magjax imported from a tree that is not installed (no ``magjax.configs`` package): the tree's configs/."""
+    import importlib.resources
+
+    from magjax.core import config
+
+    def missing(name):
+        raise ModuleNotFoundError(name)
+
+    monkeypatch.setattr(importlib.resources, "files", missing)
+    where = config.shipped_config_dir()
+    assert os.path.isfile(os.path.join(where, "mag_beat2.py")), where
 
 
 def test_prepare_tiny_is_the_quick_demos_cache():

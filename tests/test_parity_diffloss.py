@@ -94,7 +94,7 @@ def test_chain_weights_path_equals_the_module_and_the_twin():
         model.apply({"params": params}, c, method=SimpleMLPAdaLN.condition_embedding)
     mods = model.apply({"params": params}, y, method=SimpleMLPAdaLN.modulations)
     path = jax.jit(lambda p, x, m: from_modulations_t(chain_weights(p), x, m))(params, x, mods)
-    twin, ty = _twin(CFG, params), torch.from_numpy(np.asarray(y))
+    twin, ty = _twin(CFG, params), torch.from_numpy(np.array(y))  # a writable copy of the jax array
     with torch.no_grad():
         h = twin.input_proj(torch.from_numpy(x))
         for block in twin.res_blocks:

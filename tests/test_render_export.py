@@ -8,6 +8,7 @@ from magjax.body.frames import joint_positions
 from magjax.body.skeleton import JOINT_NAMES
 from magjax.cli import main
 from magjax.output.export import bvh_joint_positions, motion_to_bvh, read_bvh
+from magjax.output.render import _have_ffmpeg
 from magjax.readers.beat2 import load_motion
 
 
@@ -40,6 +41,11 @@ def test_bvh_scale_and_euler_order(tiny_corpus):
     np.testing.assert_allclose(np.asarray(off_b), 100 * np.asarray(off_a), rtol=1e-4, atol=1e-5)
 
 
+NO_FFMPEG = pytest.mark.skipif(not _have_ffmpeg(), reason="no ffmpeg (imageio-ffmpeg without its binary, none on PATH): "
+                               "render writes GIFs; pip install imageio-ffmpeg's platform wheel, or put ffmpeg on PATH")
+
+
+@NO_FFMPEG
 def test_render_mp4_with_audio_and_compare(tiny_corpus, tmp_path, monkeypatch):
     import imageio_ffmpeg
 
@@ -100,6 +106,7 @@ def test_render_mesh_with_an_smplx_model(tiny_corpus, smplx_model_file, tmp_path
     assert (pixels.sum(-1) < 600).mean() > 0.02  # filled, shaded faces (not just thin lines)
 
 
+@NO_FFMPEG
 def test_rendering_runs_no_fork_beside_jax_threads(tiny_corpus, tmp_path):
     """ffmpeg is started without a Python-level fork (``start_new_session``, no ``preexec_fn``): JAX's
     at-fork hook, which warns that a fork beside its threads may deadlock, never runs."""

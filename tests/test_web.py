@@ -304,6 +304,12 @@ def test_page_shows_a_bad_uploads_error(browser, served, tmp_path):
 
 
 def test_browser_tests_say_how_to_install_chromium(monkeypatch):
+    import importlib.util
+    import sys
+    import types
+
+    if importlib.util.find_spec("selenium") is None:  # the line for a missing selenium comes first; here, the next one
+        monkeypatch.setitem(sys.modules, "selenium", types.ModuleType("selenium"))
     monkeypatch.setattr(shutil, "which", lambda name: None)
     reason = missing_browser()
     assert reason is not None and "apt-get install chromium chromium-driver" in reason

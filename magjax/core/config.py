@@ -123,7 +123,8 @@ def shipped_config_dir() -> str:
     try:
         return str(importlib.resources.files("magjax.configs"))
     except ModuleNotFoundError:
-        return os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "configs")
+        root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # magjax/core/config.py -> root
+        return os.path.join(root, "configs")
 
 
 def resolve_config_path(path: str) -> str:
