@@ -215,7 +215,7 @@ def main(argv=None) -> int:
     rows: list[dict] = []
     write(head, rows, args.out, args.json)
     for name, run in phases:
-        left = args.budget - (time.perf_counter() - t0)
+        left = max(0.0, args.budget - (time.perf_counter() - t0))
         need = ESTIMATE_S[size].get(name, 60)
         if need > left:
             rows.append({"what": f"phase {name}", "skipped": f"budget: {left:.0f} s left, about {need} s needed"})
