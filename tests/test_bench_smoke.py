@@ -193,4 +193,4 @@ def test_device_check_tiny(tmp_path):
     res = run_script("device_check", ["--tiny", "--budget", "0", "--out", out])
     assert res.returncode == 0, res.stderr[-3000:]
     text = out.read_text()
-    assert "Skipped: train float32 (budget: 0 s left" in text and "Skipped: parity" in text and "windows/s |\n|---" in text
+    assert "Skipped: train float32 (budget: 0 s left" in text and "Skipped: parity" in text and "| step | windows/s |" in text

@@ -292,6 +292,22 @@ def test_page_live_microphone_draws_frames_and_shows_the_latency(browser, served
     assert browser.execute_script("return document.getElementById('error').hidden") is True
 
 
+def test_page_generates_an_upload_and_plays_it(browser, served, tiny_corpus):
+    _, wav = _paths(tiny_corpus)
+    browser.get(served.url)
+    wait_for(browser, "window.magjax && window.magjax.ready")
+    browser.find_element("id", "audio-file").send_keys(wav)
+    browser.find_element("id", "submit").click()
+    links = wait_for(browser, "Array.from(document.querySelectorAll('#downloads a')).map(a => a.textContent)", timeout=180)
+    assert links == ["npz", "bvh", "mp4"]
+    wait_for(browser, "window.magjax.figures.length === 1 && window.magjax.figures[0].frames === 360")
+    first = wait_for(browser, "window.magjax.playing && window.magjax.frame > 0 && window.magjax.frame")
+    time.sleep(0.5)
+    assert browser.execute_script("return window.magjax.frame") > first  # the result plays
+    assert browser.execute_script("return document.getElementById('error').hidden") is True
+    assert CLIP in browser.find_element("id", "labels").text
+
+
 def test_page_shows_a_bad_uploads_error(browser, served, tmp_path):
     bad = tmp_path / "bad.wav"
     bad.write_bytes(b"this is not audio")
