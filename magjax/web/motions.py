@@ -28,6 +28,10 @@ from magjax.readers.beat2 import Motion, load_motion
 LIVE_CHUNK = 32
 
 
+class NotHeld(DataError):
+    """A motion, job or file the server does not hold (HTTP 404)."""
+
+
 @dataclasses.dataclass(frozen=True)
 class ViewMotion:
     """One drawable motion: ``joints`` [T, 55, 3] float32 at ``fps``, a display ``name``, and the wav
@@ -80,7 +84,7 @@ class MotionStore:
     def get(self, motion_id: str) -> ViewMotion:
         with self._lock:
             if motion_id not in self._motions:
-                raise DataError(f"no motion {motion_id!r} on this server")
+                raise NotHeld(f"no motion {motion_id!r} on this server")
             return self._motions[motion_id]
 
     def infos(self) -> list[dict]:

@@ -27,7 +27,7 @@ from aiohttp import WSMsgType, web
 
 from magjax.core.conventions import FPS
 from magjax.core.errors import DataError, MagjaxError
-from magjax.web.motions import MotionStore, skeleton_info
+from magjax.web.motions import MotionStore, NotHeld, skeleton_info
 from magjax.web.studio import LiveSession
 
 log = logging.getLogger(__name__)
@@ -52,8 +52,10 @@ async def _errors(request, handler):
         return await handler(request)
     except UploadTooLarge as exc:
         return _error(str(exc), 413)
+    except NotHeld as exc:
+        return _error(str(exc), 404)
     except MagjaxError as exc:
-        return _error(str(exc), 404 if str(exc).startswith("no ") else 400)
+        return _error(str(exc), 400)
 
 
 async def index(request):
@@ -79,7 +81,7 @@ async def joints(request):
 async def audio(request):
     motion = request.app[STORE].get(request.match_info["id"])
     if not motion.audio:
-        raise DataError(f"no audio with motion {request.match_info['id']}")
+        raise NotHeld(f"no audio with motion {request.match_info['id']}")
     return web.FileResponse(motion.audio)
 
 

@@ -33,7 +33,7 @@ from magjax.output.export import export_bvh
 from magjax.output.render import render
 from magjax.readers.beat2 import load_motion
 from magjax.readers.speakers import SpeakerSet
-from magjax.web.motions import MotionStore, ViewMotion, motion_joints, poses_joints
+from magjax.web.motions import MotionStore, NotHeld, ViewMotion, motion_joints, poses_joints
 
 DOWNLOADS = {"npz": "motion.npz", "bvh": "motion.bvh", "mp4": "motion.mp4"}
 
@@ -169,7 +169,7 @@ class Studio:
 
     def job_info(self, job_id: str) -> dict:
         if job_id not in self.jobs:
-            raise DataError(f"no job {job_id!r} on this server")
+            raise NotHeld(f"no job {job_id!r} on this server")
         position = self.waiting.index(job_id) if job_id in self.waiting else None
         return self.jobs[job_id].info(position)
 
@@ -207,7 +207,7 @@ class Studio:
         if info["state"] != "done":
             raise DataError(f"job {job_id} is {info['state']}: its files come when it is done")
         if filename not in DOWNLOADS.values():
-            raise DataError(f"no file {filename!r}: a job has {', '.join(DOWNLOADS.values())}")
+            raise NotHeld(f"no file {filename!r}: a job has {', '.join(DOWNLOADS.values())}")
         job = self.jobs[job_id]
         path = os.path.join(job.folder, filename)
         if not os.path.exists(path):
