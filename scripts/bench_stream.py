@@ -63,10 +63,15 @@ def latency(gen, label: str, audio: np.ndarray, right_context: float, preset: st
     for _ in range(3):
         st.engine.advance([row], [window])
     per_window = (time.perf_counter() - t1) / 3
-    # the features of one live chunk (a hop of new audio, its left and right context), warm
-    f0, f1 = st.grid.chunk(1)
+    # the features of one live chunk (a hop of new audio, its left and right context), warm: the first chunk
+    # with its whole left context inside the audio
+    i = 1
+    while st.grid.chunk(i)[0] < st.grid.left:
+        i += 1
+    f0, f1 = st.grid.chunk(i)
     a, b = f0 - st.grid.left, f1 + st.grid.right
-    seg = audio[int(a * 16000 / 30): int(b * 16000 / 30)]
+    # (audio too short to hold it, as in --quick, is repeated: the chunk's cost depends on its width only)
+    seg = np.resize(audio, max(len(audio), int(b * 16000 / 30)))[int(a * 16000 / 30): int(b * 16000 / 30)]
     st.row.features.extract(seg, a, b, f0, f1)
     t1 = time.perf_counter()
     for _ in range(3):

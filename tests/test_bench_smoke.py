@@ -138,6 +138,7 @@ def test_bench_scaling_and_compile_cache_quick(stage2, tiny_corpus, tmp_path):
     assert all(r["value"] > 0 for r in cache)
 
 
+@pytest.mark.filterwarnings("ignore::sklearn.exceptions.ConvergenceWarning")  # 3 epochs: a smoke run, not a fit
 def test_context_probe_quick(stage2, tiny_corpus, tmp_path):
     """scripts/context_probe.py end to end at smoke size: one row per audio half-width, finite scores."""
     out = tmp_path / "probe.json"
