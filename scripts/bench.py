@@ -688,11 +688,18 @@ def window_gflop(task, params, scfg, b: int) -> float:
     dec = count({k: v for k, v in params.items() if k.startswith("decoder_blocks_")})
     head = params["head"]
     ada = sum(count(head[k]["adaLN_modulation_1"]) for k in head if k.startswith("res_blocks_")) + count(head["final_layer"]["adaLN_modulation_1"])
-    x_path = count(jax.eval_shape(chain_weights, head))
+    x_path = count(_one_layout(jax.eval_shape(chain_weights, head)))
     l, nb = task.cfg.length, task.cfg.buffer
     steps = sampler_diffusion(task, scfg).num_steps
     per_round = lambda p: enc * (nb + p.seen) + dec * (nb + l) + p.slots * steps * (ada + x_path)
     return 2 * b * sum((p.stop - p.start) * per_round(p) for p in sampler_phases(task, scfg, l, task.tcfg.seed_frames)) / 1e9
+
+
+def _one_layout(x_path):
+    """``chain_weights`` without the chain kernel's packed copies: the x path's weights once."""
+    if isinstance(x_path, dict):
+        return {k: _one_layout(v) for k, v in x_path.items() if k != "packed"}
+    return [_one_layout(v) for v in x_path] if isinstance(x_path, list) else x_path
 
 
 def bench_batch(quick: bool) -> list[dict]:
@@ -823,7 +830,7 @@ def bench_sampling(quick: bool) -> list[dict]:
         chain(params, zk).block_until_ready()
         t_chain = _median_time(lambda: chain(params, zk).block_until_ready(), 5)
         # the chain's floor on this machine: each step reads the head's x-path weights once
-        n_bytes = sum(a.size * a.dtype.itemsize for a in jax.tree.leaves(jax.eval_shape(chain_weights, params["head"])))
+        n_bytes = sum(a.size * a.dtype.itemsize for a in jax.tree.leaves(_one_layout(jax.eval_shape(chain_weights, params["head"]))))
         flat = jax.numpy.ones((n_bytes // 4,), jax.numpy.float32)
         read = jax.jit(jax.numpy.sum)
         read(flat).block_until_ready()
@@ -845,10 +852,22 @@ def bench_sampling(quick: bool) -> list[dict]:
         one = make_window_sampler(task, dataclasses.replace(scfg, phases=1), n_seed)  # every round at the largest slab
         one(params, low, hub, words, spk, seed_tok, key).block_until_ready()
         t_one = _median_time(lambda: one(params, low, hub, words, spk, seed_tok, key).block_until_ready(), 3)
+        from magjax.kernels import rows_dense
+
+        kernel = {}
+        if rows_dense.available():  # the same sampler traced on XLA's products only (the chain kernel off)
+            usable, rows_dense.usable = rows_dense.usable, lambda rows, dtype: False
+            try:
+                xla = make_window_sampler(task, scfg, n_seed)
+                xla(params, low, hub, words, spk, seed_tok, key).block_until_ready()
+            finally:
+                rows_dense.usable = usable
+            t_xla = _median_time(lambda: xla(params, low, hub, words, spk, seed_tok, key).block_until_ready(), 3)
+            kernel = {"xla_products_s": round(t_xla, 3), "vs_xla_products": round(t_xla / t_window, 2)}
         rows.append({"benchmark": "one window (jitted sampler, warm)", "size": label, "value": round(t_window, 3), "unit": "s",
                      "gflop": round(window_gflop(task, params, scfg, 1), 1), "phases": len(sampler_phases(task, scfg, l, n_seed)),
                      "one_phase_s": round(t_one, 3), "one_phase_gflop": round(window_gflop(task, params, dataclasses.replace(scfg, phases=1), 1), 1),
-                     "vs_one_phase": round(t_one / t_window, 2)})
+                     "vs_one_phase": round(t_one / t_window, 2), "chain_kernel": rows_dense.available(), **kernel})
         steps = windows * scfg.num_iter * diffusion.num_steps
         rows.append({"benchmark": f"denoiser step vs one read of its weights (the chains' floor), {k} tokens", "size": label,
                      "value": round(1e3 * t_chain / diffusion.num_steps, 3), "unit": "ms per step (modulations included)",

@@ -11,7 +11,8 @@ the fastest of ``jnp.sum`` over as many bytes and the one-row products, which re
 ``bench.gemm_ceiling``). This script times the products alone (silu between them, as in the head; 50 steps in
 one ``lax.scan`` for jax) with the kernels stored [out, in] (``chain_weights``' layout) and [in, out], the same
 chain in numpy (its BLAS) and torch, and the head's whole step (``from_modulations_t``, LayerNorm and
-modulation included), for each row count. One row is a matrix-vector product: every library streams the
+modulation included) on XLA's products and on magjax's chain kernel (``magjax.kernels.rows_dense``: the kernels
+packed once, read once per product), for each row count. One row is a matrix-vector product: every library streams the
 weights once and meets the read floor there; from 2 rows on, a GEMM packs its B operand (the weights) into
 tiles before multiplying, which costs another read and write of every kernel at every step.
 """
@@ -60,8 +61,12 @@ def run(rows: list[int], width: int, depth: int, token_dim: int) -> list[dict]:
     t_read = min(_best(lambda: read(flat).block_until_ready(), 10) for _ in range(3))
     ceiling = gemm_ceiling()  # GFLOP/s of a large fp32 product in jax on this machine
 
+    from magjax.kernels import rows_dense
+
     def jax_chain(layout: str):
         def product(x, w):
+            if layout == "kernel":  # magjax's chain kernel on the packed kernels (w: packed, zero bias)
+                return rows_dense.rows_dense(x, *w)
             if layout == "rows":  # one matrix-vector product per row
                 return jnp.stack([w @ x[i] for i in range(x.shape[0])])
             return jnp.einsum("ni,oi->no", x, w) if layout == "oi" else x @ w
@@ -71,7 +76,10 @@ def run(rows: list[int], width: int, depth: int, token_dim: int) -> list[dict]:
                 x = product(x, w)
                 x = jax.nn.silu(x) if x.shape[1] == width else x[:, :token_dim]
             return x, None
-        ws = [jnp.asarray(w) for w in (w_io if layout == "io" else w_oi)]
+        if layout == "kernel":
+            ws = [(rows_dense.pack(jnp.asarray(w)), jnp.zeros((w.shape[1],), jnp.float32)) for w in w_io]
+        else:
+            ws = [jnp.asarray(w) for w in (w_io if layout == "io" else w_oi)]
         f = jax.jit(lambda x: jax.lax.scan(step, x, None, length=STEPS)[0])
         return lambda x: f(x).block_until_ready()
 
@@ -93,6 +101,7 @@ def run(rows: list[int], width: int, depth: int, token_dim: int) -> list[dict]:
     except ImportError:
         torch = None
     jax_oi, jax_io, jax_rows = jax_chain("oi"), jax_chain("io"), jax_chain("rows")
+    jax_kernel = jax_chain("kernel") if rows_dense.available() else None
     measured = []
     for n in rows:
         x = np.ones((n, token_dim), np.float32)
@@ -100,16 +109,25 @@ def run(rows: list[int], width: int, depth: int, token_dim: int) -> list[dict]:
         params = head.init(jax.random.key(0), xj, jnp.zeros((n,), jnp.int32), jnp.zeros((n, head.cfg.cond_dim)))["params"]
         mods = head.apply({"params": params}, jnp.zeros((n, width)), method=SimpleMLPAdaLN.modulations)
 
-        @jax.jit
         def whole(p, x):
             wts = chain_weights(p)
             return jax.lax.scan(lambda x, _: (from_modulations_t(wts, x, mods)[:, :token_dim], None), x, None, length=STEPS)[0]
 
+        with_kernel = jax.jit(whole)
+        with_kernel(params, xj)  # traced (and compiled) with the chain kernel where it applies
+        usable, rows_dense.usable = rows_dense.usable, lambda rows, dtype: False
+        xla_only = jax.jit(lambda p, x: whole(p, x))
+        xla_only(params, xj)  # traced on XLA's products only
+        rows_dense.usable = usable
         times = {"jax, kernels [out, in]": _best(lambda: jax_oi(xj)),
                  "jax, kernels [in, out]": _best(lambda: jax_io(xj)),
                  "jax, one matrix-vector product per row": _best(lambda: jax_rows(xj)),
-                 "jax, the head's whole step": _best(lambda: whole(params, xj).block_until_ready()),
-                 f"numpy ({np.__version__}, its BLAS)": _best(lambda: numpy_chain(x), 3)}
+                 "jax, the head's whole step, XLA's products": _best(lambda: xla_only(params, xj).block_until_ready())}
+        if rows_dense.available() and n >= 2:
+            times["magjax chain kernel (rows_dense)"] = _best(lambda: jax_kernel(xj))
+            times["jax, the head's whole step, chain kernel (the sampler's)"] = _best(lambda: with_kernel(params, xj).block_until_ready())
+        times |= {
+                  f"numpy ({np.__version__}, its BLAS)": _best(lambda: numpy_chain(x), 3)}
         if torch is not None:
             def torch_chain():
                 with torch.no_grad():

@@ -12,6 +12,7 @@
   test's subprocesses) build again is compiled once. It starts empty: no result depends on an earlier run.
   XLA's cache key holds the client's device topology, so a child process shares entries only while it
   keeps the 8 devices: run children with this environment as it is;
+- the CPU chain kernel (``magjax.kernels.rows_dense``) built into a fresh directory per run, shared likewise;
 - on an xdist worker, numba's cache (librosa) in a directory of that worker's own.
 
 The suite runs on pytest-xdist workers, one per core up to four (``addopts`` in pyproject.toml; ``-n0``
@@ -40,6 +41,11 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     atexit.register(shutil.rmtree, _cache_dir, ignore_errors=True)
     os.environ.update(JAX_COMPILATION_CACHE_DIR=_cache_dir, JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
                       JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
+
+if "MAGJAX_KERNEL_CACHE" not in os.environ:  # the chain kernel (magjax.kernels) built once per run, for every worker
+    _kernel_dir = tempfile.mkdtemp(prefix="magjax-tests-kernels-")
+    atexit.register(shutil.rmtree, _kernel_dir, ignore_errors=True)
+    os.environ["MAGJAX_KERNEL_CACHE"] = _kernel_dir
 
 if os.environ.get("PYTEST_XDIST_WORKER") and "NUMBA_CACHE_DIR" not in os.environ:
     # librosa's numba functions cache their machine code beside their sources; two workers compiling and

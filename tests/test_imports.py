@@ -21,6 +21,7 @@ LAYERS = (
     ("magjax.core",),  # conventions, errors, config, padding buckets, weight files
     ("magjax.body", "magjax.testing"),  # the skeleton and its geometry; random weights for tests and benchmarks
     ("magjax.readers",),  # audio, TextGrid, BEAT2, SHOW, the synthetic corpus
+    ("magjax.kernels",),  # CPU custom calls the models' products use
     ("magjax.models",),
     ("magjax.features",),
     ("magjax.data",),  # the feature cache and its loader

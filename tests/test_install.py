@@ -25,13 +25,17 @@ def test_the_wheel_installed_elsewhere_finds_the_shipped_configs(tmp_path):
     (wheel,) = wheels.glob("magjax-*.whl")
     names = zipfile.ZipFile(wheel).namelist()
     assert "magjax/configs/mtavae_beat2.py" in names and "magjax/body/assets/NOTICE.md" in names
+    assert "magjax/kernels/rows_dense.cc" in names  # the chain kernel's source: built where it is installed
     subprocess.run([*pip, "install", "--no-deps", "--target", str(site), str(wheel)], check=True, capture_output=True)
     code = ("import magjax, sys\n"
             f"assert magjax.__file__.startswith({str(site)!r}), magjax.__file__\n"
             "from magjax.core.config import COMMAND_CONFIGS, load_config\n"
             "for command, (path, _) in COMMAND_CONFIGS.items():\n"
             "    load_config(path, command=command)\n"
-            "print('loaded', len(COMMAND_CONFIGS))\n")
+            "print('loaded', len(COMMAND_CONFIGS))\n"
+            "import shutil\n"
+            "from magjax.kernels import rows_dense\n"
+            "assert rows_dense.available() or not (shutil.which('c++') or shutil.which('g++'))\n")
     env = {**os.environ, "PYTHONPATH": str(site)}
     res = subprocess.run([sys.executable, "-c", code], cwd=elsewhere, env=env, capture_output=True, text=True)
     assert res.returncode == 0 and "loaded 6" in res.stdout, res.stderr[-2000:]

@@ -26,12 +26,11 @@ import numpy as np
 
 from magjax.core.errors import ModelFileError
 from magjax.core.weights import torch_to_flax
+from magjax.kernels import rows_dense
 from magjax.models.configs import DiffLossConfig
 
 _xavier = nn.initializers.xavier_uniform()
 _zeros = nn.initializers.zeros
-
-
 
 
 def timestep_features(t, dim: int, max_period: float = 10000.0):
@@ -161,28 +160,37 @@ class SimpleMLPAdaLN(nn.Module):
 
 def chain_weights(head: dict) -> dict:
     """The head's x path (``from_modulations``'s weights) from its params ``head`` (``params["head"]``),
-    every kernel transposed to [out, in] (torch's Linear layout) and materialised once.
+    materialised once per sampler call in the layouts a chain's products read fastest: every kernel transposed
+    to [out, in] (torch's Linear layout; XLA:CPU's matrix-vector and few-row products read it faster than
+    [in, out]) and, where the CPU chain kernel is available (``magjax.kernels.rows_dense``), packed for it.
 
-    A DDPM chain multiplies a few rows (K tokens) by the same kernels at every step; on XLA:CPU those
-    products read [out, in] kernels faster than [in, out] ones (measured in BENCHMARKS.md, "Sampling").
-    ``optimization_barrier`` keeps XLA from folding the transpose back into the products; call this
-    outside the chain's loop so the copy is made once per sampler call."""
+    ``optimization_barrier`` keeps XLA from folding the copies back into the products; call this outside the
+    chain's loop so they are made once per sampler call (a layout no product uses is dropped by XLA)."""
     depth = sum(name.startswith("res_blocks_") for name in head)
-    dense = lambda p: {"kernel_t": jax.lax.optimization_barrier(p["kernel"].T), "bias": p["bias"]}
+    packed = jax.default_backend() == "cpu" and rows_dense.available()  # no build where the chain runs elsewhere
+
+    def dense(p):
+        out = {"kernel_t": jax.lax.optimization_barrier(p["kernel"].T), "bias": p["bias"]}
+        if packed and p["kernel"].dtype == jnp.float32:
+            out["packed"] = jax.lax.optimization_barrier(rows_dense.pack(p["kernel"]))
+        return out
+
     return {"input_proj": dense(head["input_proj"]),
             "blocks": [{"in_ln": head[f"res_blocks_{i}"]["in_ln"], "mlp_0": dense(head[f"res_blocks_{i}"]["mlp_0"]),
                         "mlp_2": dense(head[f"res_blocks_{i}"]["mlp_2"])} for i in range(depth)],
             "linear": dense(head["final_layer"]["linear"])}
 
 
-GEMV_ROWS = 5  # up to this many rows, the chain's products run as one matrix-vector product per row
+GEMV_ROWS = 5  # without the chain kernel: up to this many rows, one matrix-vector product per row
 
 
 def _dense_t(p: dict, x):
-    """x [N, in] by a kernel stored [out, in]. XLA:CPU's GEMM packs the kernel on every call, which a chain
-    of a few rows pays at every step; matrix-vector products stream it once per row instead, which is
-    faster up to ``GEMV_ROWS`` rows (the head's step: 2x at 2-3 rows, 1.4x at 5, slower at 6;
-    ``scripts/bench_xpath.py``). N is static: the choice is made when the chain is traced."""
+    """x [N, in] by a ``chain_weights`` dense. 2-16 rows go to the chain kernel where it is available (it reads
+    the kernel once per call); otherwise XLA:CPU's GEMM packs the kernel on every call, which a chain of a few
+    rows pays at every step, and matrix-vector products stream it once per row instead, faster up to
+    ``GEMV_ROWS`` rows (``scripts/bench_xpath.py``). N is static: the choice is made when the chain is traced."""
+    if "packed" in p and rows_dense.usable(x.shape[0], x.dtype):
+        return rows_dense.rows_dense(x, p["packed"], p["bias"])
     if x.shape[0] <= GEMV_ROWS:
         return jnp.stack([p["kernel_t"] @ x[i] for i in range(x.shape[0])]) + p["bias"]
     return jnp.einsum("ni,oi->no", x, p["kernel_t"]) + p["bias"]

@@ -1,0 +1,137 @@
+"""magjax.kernels.rows_dense: the CPU chain kernel (an XLA FFI custom call built on first use) against XLA's
+products, inside the sampler, and its fallback when it cannot be built or loaded."""
+
+import shutil
+import types
+import warnings
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from magjax.kernels import rows_dense
+from magjax.models import diffloss
+from magjax.models.configs import DiffLossConfig
+
+pytestmark = pytest.mark.skipif(shutil.which("c++") is None and shutil.which("g++") is None, reason="no C++ compiler: the kernel is off")
+
+
+@pytest.fixture
+def rebuild(monkeypatch):
+    """``available()`` decided afresh in the test, and again after it (with the environment restored)."""
+    rows_dense.available.cache_clear()
+    yield monkeypatch
+    monkeypatch.undo()
+    rows_dense.available.cache_clear()
+
+
+@pytest.mark.parametrize("n,n_in,n_out", [(2, 37, 13), (6, 64, 96), (7, 24, 48), (13, 100, 70), (16, 33, 64), (3, 192, 1024)])
+def test_rows_dense_is_the_product(n, n_in, n_out):
+    assert rows_dense.available()
+    rng = np.random.default_rng(n)
+    x, w, b = (rng.standard_normal(s).astype(np.float32) for s in ((n, n_in), (n_in, n_out), (n_out,)))
+    ours = np.asarray(jax.jit(lambda x, w, b: rows_dense.rows_dense(x, rows_dense.pack(w), b))(x, w, b))
+    ref = x.astype(np.float64) @ w.astype(np.float64) + b
+    assert ours.shape == (n, n_out)
+    np.testing.assert_allclose(ours, ref, rtol=1e-5, atol=1e-5 * np.abs(ref).max())
+
+
+def test_pack_blocks_columns_by_32_zero_padded():
+    w = jnp.arange(5 * 40, dtype=jnp.float32).reshape(5, 40)
+    p = np.asarray(rows_dense.pack(w))
+    assert p.shape == (2, 5, 32)
+    np.testing.assert_array_equal(p[0], np.asarray(w[:, :32]))
+    np.testing.assert_array_equal(p[1, :, :8], np.asarray(w[:, 32:]))
+    assert not p[1, :, 8:].any()
+
+
+def test_the_chain_path_with_the_kernel_equals_xla_in_a_scan(monkeypatch):
+    """``from_modulations_t`` on 2-16 rows: the kernel's numbers are XLA's (up to float rounding), step after
+    step of a ``lax.scan`` as in a DDPM chain, and the program holds the custom call."""
+    cfg = DiffLossConfig(token_dim=8, cond_dim=16, width=48, depth=2, learn_sigma=True)
+    head = diffloss.SimpleMLPAdaLN(cfg)
+    rng = np.random.default_rng(0)
+    x0 = rng.standard_normal((1, 8)).astype(np.float32)
+    params = head.init(jax.random.key(0), x0, np.zeros(1, np.int32), np.zeros((1, 16), np.float32))["params"]
+    params = jax.tree.map(lambda p: p + 0.05 * jnp.asarray(rng.standard_normal(p.shape), jnp.float32), params)  # non-zero gates
+
+    def chain(p, x, y):
+        mods = head.apply({"params": p}, y, method=diffloss.SimpleMLPAdaLN.modulations)
+        w = diffloss.chain_weights(p)
+        return jax.lax.scan(lambda h, _: (jnp.tanh(diffloss.from_modulations_t(w, h, mods)[:, :8]), None), x, None, length=5)[0]
+
+    for n in (2, 5, 9):
+        x, y = rng.standard_normal((n, 8)).astype(np.float32), rng.standard_normal((n, 48)).astype(np.float32)
+        assert "magjax_rows_dense" in jax.jit(chain).lower(params, x, y).as_text()
+        ours = jax.jit(chain)(params, x, y)
+        with monkeypatch.context() as m:
+            m.setattr(rows_dense, "usable", lambda rows, dtype: False)
+            fresh = jax.jit(lambda *a: chain(*a))  # traced again, without the kernel
+            assert "magjax_rows_dense" not in fresh.lower(params, x, y).as_text()
+            ref = fresh(params, x, y)
+        np.testing.assert_allclose(np.asarray(ours), np.asarray(ref), rtol=1e-5, atol=1e-6)
+
+
+def test_one_row_stays_a_matrix_vector_product():
+    assert not rows_dense.usable(1, jnp.float32) and rows_dense.usable(2, jnp.float32)
+    assert not rows_dense.usable(2, jnp.bfloat16) and not rows_dense.usable(rows_dense.MAX_ROWS + 1, jnp.float32)
+
+
+def test_off_by_the_environment(rebuild):
+    rebuild.setenv("MAGJAX_KERNELS", "off")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert not rows_dense.available()
+
+
+def test_no_compiler_falls_back_with_one_warning(rebuild, tmp_path):
+    rebuild.setenv("CXX", str(tmp_path / "no-such-compiler"))
+    rebuild.setenv("MAGJAX_KERNEL_CACHE", str(tmp_path / "cache"))
+    with pytest.warns(RuntimeWarning, match="chain kernel is off.*no-such-compiler.*MAGJAX_KERNELS=off"):
+        assert not rows_dense.available()
+    w = diffloss.chain_weights(_tiny_head_params())
+    assert "packed" not in w["input_proj"]  # the sampler's products stay XLA's
+
+
+def test_a_corrupt_cached_library_falls_back(rebuild, tmp_path):
+    cache = tmp_path / "cache"
+    rebuild.setenv("MAGJAX_KERNEL_CACHE", str(cache))
+    built = rows_dense._build(rows_dense._compiler())  # the file this process would load
+    built.write_bytes(b"not a shared object")
+    rows_dense.available.cache_clear()
+    with pytest.warns(RuntimeWarning, match="chain kernel is off"):
+        assert not rows_dense.available()
+
+
+def _tiny_head_params():
+    cfg = DiffLossConfig(token_dim=4, cond_dim=8, width=16, depth=1, learn_sigma=False)
+    return diffloss.SimpleMLPAdaLN(cfg).init(jax.random.key(0), np.zeros((1, 4), np.float32), np.zeros(1, np.int32),
+                                             np.zeros((1, 8), np.float32))["params"]
+
+
+def test_the_window_sampler_runs_its_chains_on_the_kernel(monkeypatch):
+    """The tiny window sampler's program calls the kernel (its slabs hold 2+ tokens), and its tokens are those
+    of the same sampler on XLA's products."""
+    from magjax.generation.sampling import SamplerConfig, make_window_sampler
+    from magjax.models.configs import FusionConfig, MMAGConfig
+    from magjax.models.mar import MMAG
+    from magjax.train.configs import MMAGTrainConfig
+
+    fusion = FusionConfig(width=16, low_dim=3, hubert_dim=0, text=False, heads=2)
+    cfg = MMAGConfig(token_dim=4, length=16, width=16, enc_depth=1, dec_depth=1, heads=2, buffer=2, num_speakers=2,
+                     fusion=fusion, diffloss=DiffLossConfig(width=16, depth=1, learn_sigma=False), attn_window=0)
+    task = types.SimpleNamespace(model=MMAG(cfg), cfg=cfg, tcfg=MMAGTrainConfig())
+    rng = np.random.default_rng(0)
+    low, seed = rng.normal(size=(1, 16, 3)).astype(np.float32), rng.normal(size=(1, 16, 4)).astype(np.float32)
+    spk = np.zeros(1, np.int32)
+    params = task.model.init(jax.random.key(0), seed, np.zeros((1, 16), bool), low, None, None, spk, np.zeros(1, bool),
+                             method=MMAG.init_all)["params"]
+    params = jax.tree.map(lambda p: p + 0.1 * jnp.asarray(rng.standard_normal(p.shape), jnp.float32), params)
+    scfg, keys = SamplerConfig(num_iter=3, diffusion_steps="5"), jax.random.key(3)[None]
+    sample = make_window_sampler(task, scfg, 2)
+    assert "magjax_rows_dense" in sample.lower(params, low, None, None, spk, seed, keys).as_text()
+    ours = sample(params, low, None, None, spk, seed, keys)
+    monkeypatch.setattr(rows_dense, "usable", lambda rows, dtype: False)  # a fresh sampler traced without the kernel
+    ref = make_window_sampler(task, scfg, 2)(params, low, None, None, spk, seed, keys)
+    np.testing.assert_allclose(np.asarray(ours), np.asarray(ref), rtol=1e-4, atol=1e-5)
