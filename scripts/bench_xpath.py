@@ -71,17 +71,19 @@ def run(rows: list[int], width: int, depth: int, token_dim: int) -> list[dict]:
                 return jnp.stack([w @ x[i] for i in range(x.shape[0])])
             return jnp.einsum("ni,oi->no", x, w) if layout == "oi" else x @ w
 
-        def step(x, _):
-            for w in ws:
-                x = product(x, w)
-                x = jax.nn.silu(x) if x.shape[1] == width else x[:, :token_dim]
-            return x, None
+        def chain(ws, x):
+            def step(x, _):
+                for w in ws:
+                    x = product(x, w)
+                    x = jax.nn.silu(x) if x.shape[1] == width else x[:, :token_dim]
+                return x, None
+            return jax.lax.scan(step, x, None, length=STEPS)[0]
         if layout == "kernel":
             ws = [(rows_dense.pack(jnp.asarray(w)), jnp.zeros((w.shape[1],), jnp.float32)) for w in w_io]
         else:
             ws = [jnp.asarray(w) for w in (w_io if layout == "io" else w_oi)]
-        f = jax.jit(lambda x: jax.lax.scan(step, x, None, length=STEPS)[0])
-        return lambda x: f(x).block_until_ready()
+        f = jax.jit(chain)  # the kernels as arguments, as the sampler has them (not constants of the program)
+        return lambda x: f(ws, x).block_until_ready()
 
     def numpy_chain(x):
         for _ in range(STEPS):
@@ -123,7 +125,7 @@ def run(rows: list[int], width: int, depth: int, token_dim: int) -> list[dict]:
                  "jax, kernels [in, out]": _best(lambda: jax_io(xj)),
                  "jax, one matrix-vector product per row": _best(lambda: jax_rows(xj)),
                  "jax, the head's whole step, XLA's products": _best(lambda: xla_only(params, xj).block_until_ready())}
-        if rows_dense.available() and n >= 2:
+        if rows_dense.available():
             times["magjax chain kernel (rows_dense)"] = _best(lambda: jax_kernel(xj))
             times["jax, the head's whole step, chain kernel (the sampler's)"] = _best(lambda: with_kernel(params, xj).block_until_ready())
         times |= {

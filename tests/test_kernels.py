@@ -26,7 +26,7 @@ def rebuild(monkeypatch):
     rows_dense.available.cache_clear()
 
 
-@pytest.mark.parametrize("n,n_in,n_out", [(2, 37, 13), (6, 64, 96), (7, 24, 48), (13, 100, 70), (16, 33, 64), (3, 192, 1024)])
+@pytest.mark.parametrize("n,n_in,n_out", [(1, 37, 13), (2, 37, 13), (6, 64, 96), (7, 24, 48), (13, 100, 70), (16, 33, 64), (3, 192, 1024)])
 def test_rows_dense_is_the_product(n, n_in, n_out):
     assert rows_dense.available()
     rng = np.random.default_rng(n)
@@ -47,7 +47,7 @@ def test_pack_blocks_columns_by_32_zero_padded():
 
 
 def test_the_chain_path_with_the_kernel_equals_xla_in_a_scan(monkeypatch):
-    """``from_modulations_t`` on 2-16 rows: the kernel's numbers are XLA's (up to float rounding), step after
+    """``from_modulations_t`` on 1-16 rows: the kernel's numbers are XLA's (up to float rounding), step after
     step of a ``lax.scan`` as in a DDPM chain, and the program holds the custom call."""
     cfg = DiffLossConfig(token_dim=8, cond_dim=16, width=48, depth=2, learn_sigma=True)
     head = diffloss.SimpleMLPAdaLN(cfg)
@@ -61,7 +61,7 @@ def test_the_chain_path_with_the_kernel_equals_xla_in_a_scan(monkeypatch):
         w = diffloss.chain_weights(p)
         return jax.lax.scan(lambda h, _: (jnp.tanh(diffloss.from_modulations_t(w, h, mods)[:, :8]), None), x, None, length=5)[0]
 
-    for n in (2, 5, 9):
+    for n in (1, 5, 9):
         x, y = rng.standard_normal((n, 8)).astype(np.float32), rng.standard_normal((n, 48)).astype(np.float32)
         assert "magjax_rows_dense" in jax.jit(chain).lower(params, x, y).as_text()
         ours = jax.jit(chain)(params, x, y)
@@ -73,8 +73,8 @@ def test_the_chain_path_with_the_kernel_equals_xla_in_a_scan(monkeypatch):
         np.testing.assert_allclose(np.asarray(ours), np.asarray(ref), rtol=1e-5, atol=1e-6)
 
 
-def test_one_row_stays_a_matrix_vector_product():
-    assert not rows_dense.usable(1, jnp.float32) and rows_dense.usable(2, jnp.float32)
+def test_what_goes_to_the_kernel():
+    assert rows_dense.usable(1, jnp.float32) and rows_dense.usable(rows_dense.MAX_ROWS, jnp.float32)
     assert not rows_dense.usable(2, jnp.bfloat16) and not rows_dense.usable(rows_dense.MAX_ROWS + 1, jnp.float32)
 
 

@@ -99,9 +99,10 @@ def available() -> bool:
 
 
 def usable(rows: int, dtype) -> bool:
-    """Whether a product of ``rows`` rows in ``dtype`` goes to the kernel: 2 .. ``MAX_ROWS`` rows (one row is a
-    matrix-vector product, which XLA already runs at one read of the kernel), float32, the CPU backend."""
-    return 2 <= rows <= MAX_ROWS and jnp.dtype(dtype) == jnp.float32 and jax.default_backend() == "cpu" and available()
+    """Whether a product of ``rows`` rows in ``dtype`` goes to the kernel: 1 .. ``MAX_ROWS`` rows, float32, the
+    CPU backend. (One row too: XLA's matrix-vector product reads the kernel once when timed alone, but inside the
+    head's step, between LayerNorms and modulations, it runs at twice that; ``scripts/bench_xpath.py``.)"""
+    return 1 <= rows <= MAX_ROWS and jnp.dtype(dtype) == jnp.float32 and jax.default_backend() == "cpu" and available()
 
 
 def pack(kernel: jax.Array) -> jax.Array:

@@ -185,7 +185,7 @@ GEMV_ROWS = 5  # without the chain kernel: up to this many rows, one matrix-vect
 
 
 def _dense_t(p: dict, x):
-    """x [N, in] by a ``chain_weights`` dense. 2-16 rows go to the chain kernel where it is available (it reads
+    """x [N, in] by a ``chain_weights`` dense. 1-16 rows go to the chain kernel where it is available (it reads
     the kernel once per call); otherwise XLA:CPU's GEMM packs the kernel on every call, which a chain of a few
     rows pays at every step, and matrix-vector products stream it once per row instead, faster up to
     ``GEMV_ROWS`` rows (``scripts/bench_xpath.py``). N is static: the choice is made when the chain is traced."""
