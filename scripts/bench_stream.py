@@ -44,11 +44,11 @@ def _name(rc) -> str:
     return "offline grid" if rc is None else f"{rc:g} s"
 
 
-def latency(gen, label: str, audio: np.ndarray, right_context: float, preset: str = "mar") -> dict:
+def latency(gen, label: str, audio: np.ndarray, right_context: float, preset: str = "mar", hop: float | None = None) -> dict:
     from magjax.generation.sampling import PRESETS
     from magjax.generation.stream import GestureStream, run_stream
 
-    st = GestureStream(gen, speaker=0, right_context=right_context, sampler=PRESETS[preset])
+    st = GestureStream(gen, speaker=0, right_context=right_context, sampler=PRESETS[preset], hop=hop)
     st.warm_up()  # as magjax stream does before the audio starts
     block = 320
     blocks = (audio[i: i + block] for i in range(0, len(audio), block))
@@ -219,6 +219,8 @@ def main(argv=None) -> int:
     add_run_args(p)
     p.add_argument("--right-context", type=float, default=0.25, help="the latency table's right context (s)")
     p.add_argument("--paper-preset", default="live", help="sampler preset of the paper-size latency row (default live)")
+    p.add_argument("--paper-hops", nargs="+", default=["window"], help="hops of the paper-size latency rows, in seconds or 'window' "
+                   "(the window hop, 2 s; default)")
     p.add_argument("--skip-latency", action="store_true")
     p.add_argument("--skip-quality", action="store_true")
     p.add_argument("--json", help="write the rows here too")
@@ -258,7 +260,8 @@ def main(argv=None) -> int:
             out["latency"] = [latency(Generator.load(run), "tiny (the demo's run)", audio, args.right_context)]
             if not args.quick:
                 _, _, gen, label = _bench_generator("paper", tmp)
-                out["latency"].append(latency(gen, label, audio, args.right_context, args.paper_preset))
+                for hop in args.paper_hops:
+                    out["latency"].append(latency(gen, label, audio, args.right_context, args.paper_preset, None if hop == "window" else float(hop)))
     if not args.skip_quality:
         out["right_context"] = right_context_table(run, cache, evaluator, (0.25,) if args.quick else CONTEXTS, baseline=not args.quick)
     if args.quick and not args.skip_latency:  # one hop-table row, latency only
