@@ -8,7 +8,8 @@ a CPU to keep the script working):
   2. both training steps (MTA-VAE at batch 64, MMAG at batch 120: the configs' batches; tiny: 16) in float32
      and bfloat16 (``train.compute_dtype``), each the jitted step ``magjax train`` runs: windows/s, ms/step,
      TFLOP/s from XLA's cost analysis and, on an accelerator in ``magjax.train.accelerators``, MFU;
-  3. the sampler (default settings): one window, and 60 s of speech end to end (tiny: 5 s), warm;
+  3. the sampler (default settings): one window, and 60 s of speech end to end (tiny: 5 s), warm, and the kernels
+     one window launches (``kernel_launches``: at the default phases and at one phase);
   4. ``magjax parity`` with ``JAX_DEFAULT_MATMUL_PRECISION=highest`` (the JAX side on this device, the torch
      twin on the CPU): every module's max error against its tolerance.
 The phases run in that order of value (train steps float32, bfloat16, the sampler, parity); each writes its
@@ -24,6 +25,7 @@ import functools
 import json
 import os
 import platform
+import re
 import subprocess
 import sys
 import tempfile
@@ -118,20 +120,72 @@ def train_steps(size: str, repeats: int, dtypes=("float32", "bfloat16")) -> list
     return rows
 
 
+NOT_KERNELS = {"parameter", "constant", "get-tuple-element", "tuple", "bitcast", "while", "call", "conditional",
+               "after-all", "partition-id", "replica-id"}
+
+
+def kernel_launches(hlo: str) -> int:
+    """Kernels one run of a compiled program launches, from its optimised HLO text (``compiled.as_text()``):
+    every instruction that runs as a kernel (a fusion, a custom call such as a GEMM, a copy, an unfused op; not
+    parameters, tuples, constants or control flow) counted once per execution, a ``while`` body as many times
+    as its known trip count (XLA's ``known_trip_count``), a ``call`` as its callee, a ``conditional`` as its
+    costliest branch. On a GPU each is a launch; on the CPU, a thunk."""
+    comps, entry, name = {}, None, None
+    for line in hlo.splitlines():
+        head = re.match(r"^(ENTRY )?%([\w.\-]+) ", line)
+        if head:
+            name = head.group(2)
+            comps[name] = []
+            entry = name if head.group(1) else entry
+        elif name and line.startswith("  ") and " = " in line:
+            comps[name].append(line)
+
+    @functools.cache
+    def count(comp: str) -> int:
+        total = 0
+        for ins in comps.get(comp, []):
+            op = re.search(r" = [^ ]+(?: [^ ]+)*? ([a-z][\w\-]*)\(", ins.split(", metadata=")[0])
+            op = op.group(1) if op else ""
+            if op == "while":
+                trips = re.search(r'"known_trip_count":\{"n":"(\d+)"', ins)
+                body, cond = re.search(r"body=%([\w.\-]+)", ins).group(1), re.search(r"condition=%([\w.\-]+)", ins).group(1)
+                total += (int(trips.group(1)) if trips else 1) * (count(body) + count(cond))
+            elif op == "call":
+                total += count(re.search(r"to_apply=%([\w.\-]+)", ins).group(1))
+            elif op == "conditional":
+                branches = re.findall(r"%([\w.\-]+)", ins.split("branch_computations=")[-1].split("}")[0])
+                total += max((count(b) for b in branches), default=0)
+            elif op and op not in NOT_KERNELS:
+                total += 1
+        return total
+
+    return count(entry) if entry else 0
+
+
 def sampler(size: str) -> list[dict]:
-    """The default sampler on one window and on a recording, warm (second call)."""
+    """The default sampler on one window and on a recording, warm (second call); with the window's kernel
+    launches (``kernel_launches``), at the default phases and at one phase (``--phases 1``)."""
+    import dataclasses
+
     import bench
+    import jax
+    import numpy as np
 
     from magjax.core.conventions import FPS
-    from magjax.generation.sampling import SamplerConfig
+    from magjax.generation.sampling import SamplerConfig, make_window_sampler
 
     seconds = 5 if size == "tiny" else 60
     scfg = SamplerConfig()
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        task, _, gen, label = bench._bench_generator(size, tmp)
+        task, params, gen, label = bench._bench_generator(size, tmp)
         audio = bench._speech(tmp, seconds)
-        one = audio[: 16000 * task.cfg.length * task.vae.cfg.vae.stride // FPS]  # one window of speech
+        l, c, n_seed = task.cfg.length, task.cfg.token_dim, task.tcfg.seed_frames
+        one = audio[: 16000 * l * task.vae.cfg.vae.stride // FPS]  # one window of speech
+        low, hub, words = task.audio_text({k: v[:l][None] for k, v in gen.features(one, l).items()})
+        args = (params, low, hub, words, np.zeros(1, np.int32), np.zeros((1, l, c), np.float32), jax.random.key(0)[None])
+        launches = {name: kernel_launches(make_window_sampler(task, s, n_seed).lower(*args).compile().as_text())
+                    for name, s in (("kernels_per_window", scfg), ("kernels_per_window_one_phase", dataclasses.replace(scfg, phases=1)))}
         for what, wav in (("one window", one), (f"{seconds} s of speech", audio)):
             gen.generate(wav, speaker=0, sampler=scfg)
             t0 = time.perf_counter()
@@ -139,7 +193,7 @@ def sampler(size: str) -> list[dict]:
             wall = time.perf_counter() - t0
             rows.append({"what": f"sampler, {what} -> BEAT2 npz (warm)", "size": f"{label}, {scfg.num_iter} rounds x "
                          f"{scfg.diffusion_steps} DDPM steps", "seconds": round(wall, 3), "frames": int(motion.num_frames),
-                         "realtime_factor": round(len(wav) / 16000 / wall, 2)})
+                         "realtime_factor": round(len(wav) / 16000 / wall, 2), **(launches if what == "one window" else {})})
             print(rows[-1], flush=True)
     return rows
 
@@ -166,8 +220,10 @@ def markdown(head: dict, rows: list[dict]) -> str:
         if "windows_per_s" in r:
             mfu = "-" if r["mfu"] is None else f"{100 * r['mfu']:.1f}%"
             lines.append(f"| {r['what']} ({r['size']}) | {r['windows_per_s']} | {r['ms_per_step']} | {r['tflops_per_s']} | {mfu} | {r['compile_s']} |")
-    lines += ["", "| sampler | s (warm) | real-time factor |", "|---|---|---|"]
-    lines += [f"| {r['what']} ({r['size']}) | {r['seconds']} | {r['realtime_factor']}x |" for r in rows if "seconds" in r]
+    lines += ["", "| sampler | s (warm) | real-time factor | kernels per window (one phase) |", "|---|---|---|---|"]
+    lines += [f"| {r['what']} ({r['size']}) | {r['seconds']} | {r['realtime_factor']}x | "
+              + (f"{r['kernels_per_window']} ({r['kernels_per_window_one_phase']})" if "kernels_per_window" in r else "-") + " |"
+              for r in rows if "seconds" in r]
     par = [r for r in rows if r["what"].startswith("parity") or r["what"] == "magjax parity"]
     if par:
         lines += ["", "| parity (highest precision) | max abs | tolerance | ok |", "|---|---|---|---|"]

@@ -190,6 +190,8 @@ def test_device_check_tiny(tmp_path):
     rows = json.loads((tmp_path / "check.json").read_text())["rows"]
     steps = [r for r in rows if "windows_per_s" in r]
     assert len(steps) == 2 and all(r["windows_per_s"] > 0 and 0 < r["tflops_per_s"] < 1e4 for r in steps)
+    (window,) = [r for r in rows if r["what"].startswith("sampler, one window")]
+    assert window["kernels_per_window"] > 0 and window["kernels_per_window_one_phase"] > 0  # the tiny sampler runs one phase
     # a budget that fits nothing skips every phase, says so in the table, and still writes it
     res = run_script("device_check", ["--tiny", "--budget", "0", "--out", out])
     assert res.returncode == 0, res.stderr[-3000:]
