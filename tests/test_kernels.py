@@ -97,7 +97,8 @@ def test_no_compiler_falls_back_with_one_warning(rebuild, tmp_path):
 def test_a_corrupt_cached_library_falls_back(rebuild, tmp_path):
     cache = tmp_path / "cache"
     rebuild.setenv("MAGJAX_KERNEL_CACHE", str(cache))
-    built = rows_dense._build(rows_dense._compiler())  # the file this process would load
+    built = rows_dense.library_path(rows_dense._compiler())  # the file this process would load
+    built.parent.mkdir(parents=True)
     built.write_bytes(b"not a shared object")
     rows_dense.available.cache_clear()
     with pytest.warns(RuntimeWarning, match="chain kernel is off"):
@@ -110,6 +111,7 @@ def _tiny_head_params():
                                              np.zeros((1, 8), np.float32))["params"]
 
 
+@pytest.mark.slow  # two sampler compiles; the inner loop has the kernel inside the sampler's parity tests
 def test_the_window_sampler_runs_its_chains_on_the_kernel(monkeypatch):
     """The tiny window sampler's program calls the kernel (its slabs hold 2+ tokens), and its tokens are those
     of the same sampler on XLA's products."""

@@ -59,13 +59,18 @@ def _cpu_id() -> str:
         return platform.processor() or platform.machine()
 
 
-def _build(cxx: str) -> pathlib.Path:
-    include = jax.ffi.include_dir()
+def library_path(cxx: str) -> pathlib.Path:
+    """Where the library built by ``cxx`` for this source, jaxlib and CPU lives (built or not)."""
     version = subprocess.run([cxx, "--version"], capture_output=True, text=True, timeout=30).stdout
     key = hashlib.sha256("\0".join([SOURCE.read_text(), jaxlib.__version__, version, _cpu_id(), *FLAGS]).encode()).hexdigest()[:16]
-    out = cache_dir() / f"rows_dense-{key}.so"
+    return cache_dir() / f"rows_dense-{key}.so"
+
+
+def _build(cxx: str) -> pathlib.Path:
+    out = library_path(cxx)
     if out.exists():
         return out
+    include = jax.ffi.include_dir()
     out.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=out.parent) as tmp:
         part = pathlib.Path(tmp) / out.name
