@@ -172,7 +172,7 @@ def sampler(size: str) -> list[dict]:
     import numpy as np
 
     from magjax.core.conventions import FPS
-    from magjax.generation.sampling import SamplerConfig, make_window_sampler
+    from magjax.generation.sampling import SamplerConfig, make_window_sampler, sampler_phases
 
     seconds = 5 if size == "tiny" else 60
     scfg = SamplerConfig()
@@ -184,8 +184,11 @@ def sampler(size: str) -> list[dict]:
         one = audio[: 16000 * l * task.vae.cfg.vae.stride // FPS]  # one window of speech
         low, hub, words = task.audio_text({k: v[:l][None] for k, v in gen.features(one, l).items()})
         args = (params, low, hub, words, np.zeros(1, np.int32), np.zeros((1, l, c), np.float32), jax.random.key(0)[None])
-        launches = {name: kernel_launches(make_window_sampler(task, s, n_seed).lower(*args).compile().as_text())
-                    for name, s in (("kernels_per_window", scfg), ("kernels_per_window_one_phase", dataclasses.replace(scfg, phases=1)))}
+        count = lambda s: kernel_launches(make_window_sampler(task, s, n_seed).lower(*args).compile().as_text())
+        launches = {"kernels_per_window": count(scfg)}
+        one_phase = dataclasses.replace(scfg, phases=1)
+        same = sampler_phases(task, scfg, l, n_seed) == sampler_phases(task, one_phase, l, n_seed)  # one program (tiny)
+        launches["kernels_per_window_one_phase"] = launches["kernels_per_window"] if same else count(one_phase)
         for what, wav in (("one window", one), (f"{seconds} s of speech", audio)):
             gen.generate(wav, speaker=0, sampler=scfg)
             t0 = time.perf_counter()
