@@ -856,12 +856,9 @@ def bench_sampling(quick: bool) -> list[dict]:
 
         kernel = {}
         if rows_dense.available():  # the same sampler traced on XLA's products only (the chain kernel off)
-            usable, rows_dense.usable = rows_dense.usable, lambda rows, dtype: False
-            try:
-                xla = make_window_sampler(task, scfg, n_seed)
+            xla = make_window_sampler(task, scfg, n_seed)
+            with rows_dense.disabled():
                 xla(params, low, hub, words, spk, seed_tok, key).block_until_ready()
-            finally:
-                rows_dense.usable = usable
             t_xla = _median_time(lambda: xla(params, low, hub, words, spk, seed_tok, key).block_until_ready(), 3)
             kernel = {"xla_products_s": round(t_xla, 3), "vs_xla_products": round(t_xla / t_window, 2)}
         rows.append({"benchmark": "one window (jitted sampler, warm)", "size": label, "value": round(t_window, 3), "unit": "s",

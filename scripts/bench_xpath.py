@@ -117,10 +117,9 @@ def run(rows: list[int], width: int, depth: int, token_dim: int) -> list[dict]:
 
         with_kernel = jax.jit(whole)
         with_kernel(params, xj)  # traced (and compiled) with the chain kernel where it applies
-        usable, rows_dense.usable = rows_dense.usable, lambda rows, dtype: False
         xla_only = jax.jit(lambda p, x: whole(p, x))
-        xla_only(params, xj)  # traced on XLA's products only
-        rows_dense.usable = usable
+        with rows_dense.disabled():
+            xla_only(params, xj)  # traced on XLA's products only
         times = {"jax, kernels [out, in]": _best(lambda: jax_oi(xj)),
                  "jax, kernels [in, out]": _best(lambda: jax_io(xj)),
                  "jax, one matrix-vector product per row": _best(lambda: jax_rows(xj)),
@@ -128,8 +127,7 @@ def run(rows: list[int], width: int, depth: int, token_dim: int) -> list[dict]:
         if rows_dense.available():
             times["magjax chain kernel (rows_dense)"] = _best(lambda: jax_kernel(xj))
             times["jax, the head's whole step, chain kernel (the sampler's)"] = _best(lambda: with_kernel(params, xj).block_until_ready())
-        times |= {
-                  f"numpy ({np.__version__}, its BLAS)": _best(lambda: numpy_chain(x), 3)}
+        times[f"numpy ({np.__version__}, its BLAS)"] = _best(lambda: numpy_chain(x), 3)
         if torch is not None:
             def torch_chain():
                 with torch.no_grad():

@@ -46,7 +46,7 @@ def test_pack_blocks_columns_by_32_zero_padded():
     assert not p[1, :, 8:].any()
 
 
-def test_the_chain_path_with_the_kernel_equals_xla_in_a_scan(monkeypatch):
+def test_the_chain_path_with_the_kernel_equals_xla_in_a_scan():
     """``from_modulations_t`` on 1-16 rows: the kernel's numbers are XLA's (up to float rounding), step after
     step of a ``lax.scan`` as in a DDPM chain, and the program holds the custom call."""
     cfg = DiffLossConfig(token_dim=8, cond_dim=16, width=48, depth=2, learn_sigma=True)
@@ -65,8 +65,7 @@ def test_the_chain_path_with_the_kernel_equals_xla_in_a_scan(monkeypatch):
         x, y = rng.standard_normal((n, 8)).astype(np.float32), rng.standard_normal((n, 48)).astype(np.float32)
         assert "magjax_rows_dense" in jax.jit(chain).lower(params, x, y).as_text()
         ours = jax.jit(chain)(params, x, y)
-        with monkeypatch.context() as m:
-            m.setattr(rows_dense, "usable", lambda rows, dtype: False)
+        with rows_dense.disabled():
             fresh = jax.jit(lambda *a: chain(*a))  # traced again, without the kernel
             assert "magjax_rows_dense" not in fresh.lower(params, x, y).as_text()
             ref = fresh(params, x, y)
@@ -112,7 +111,7 @@ def _tiny_head_params():
 
 
 @pytest.mark.slow  # two sampler compiles; the inner loop has the kernel inside the sampler's parity tests
-def test_the_window_sampler_runs_its_chains_on_the_kernel(monkeypatch):
+def test_the_window_sampler_runs_its_chains_on_the_kernel():
     """The tiny window sampler's program calls the kernel (its slabs hold 2+ tokens), and its tokens are those
     of the same sampler on XLA's products."""
     from magjax.generation.sampling import SamplerConfig, make_window_sampler
@@ -134,6 +133,6 @@ def test_the_window_sampler_runs_its_chains_on_the_kernel(monkeypatch):
     sample = make_window_sampler(task, scfg, 2)
     assert "magjax_rows_dense" in sample.lower(params, low, None, None, spk, seed, keys).as_text()
     ours = sample(params, low, None, None, spk, seed, keys)
-    monkeypatch.setattr(rows_dense, "usable", lambda rows, dtype: False)  # a fresh sampler traced without the kernel
-    ref = make_window_sampler(task, scfg, 2)(params, low, None, None, spk, seed, keys)
+    with rows_dense.disabled():  # a fresh sampler traced without the kernel
+        ref = make_window_sampler(task, scfg, 2)(params, low, None, None, spk, seed, keys)
     np.testing.assert_allclose(np.asarray(ours), np.asarray(ref), rtol=1e-4, atol=1e-5)

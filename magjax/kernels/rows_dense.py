@@ -16,6 +16,7 @@ False, one warning says why, and callers use XLA's products (the same numbers up
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import functools
 import hashlib
@@ -103,11 +104,32 @@ def available() -> bool:
     return False
 
 
+_disabled = False
+
+
+@contextlib.contextmanager
+def disabled():
+    """Inside the block, programs are traced on XLA's products only (a side-by-side benchmark, a test); programs
+    traced before keep what they were traced with."""
+    global _disabled
+    before, _disabled = _disabled, True
+    try:
+        yield
+    finally:
+        _disabled = before
+
+
+def active() -> bool:
+    """Whether programs traced now use the kernel: the CPU backend, not ``disabled()``, and ``available()`` (checked
+    last, so a process whose chains run on an accelerator never builds it)."""
+    return not _disabled and jax.default_backend() == "cpu" and available()
+
+
 def usable(rows: int, dtype) -> bool:
-    """Whether a product of ``rows`` rows in ``dtype`` goes to the kernel: 1 .. ``MAX_ROWS`` rows, float32, the
-    CPU backend. (One row too: XLA's matrix-vector product reads the kernel once when timed alone, but inside the
+    """Whether a product of ``rows`` rows in ``dtype`` goes to the kernel: 1 .. ``MAX_ROWS`` rows, float32, and
+    ``active()``. (One row too: XLA's matrix-vector product reads the kernel once when timed alone, but inside the
     head's step, between LayerNorms and modulations, it runs at twice that; ``scripts/bench_xpath.py``.)"""
-    return 1 <= rows <= MAX_ROWS and jnp.dtype(dtype) == jnp.float32 and jax.default_backend() == "cpu" and available()
+    return 1 <= rows <= MAX_ROWS and jnp.dtype(dtype) == jnp.float32 and active()
 
 
 def pack(kernel: jax.Array) -> jax.Array:

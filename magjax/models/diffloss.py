@@ -167,7 +167,7 @@ def chain_weights(head: dict) -> dict:
     ``optimization_barrier`` keeps XLA from folding the copies back into the products; call this outside the
     chain's loop so they are made once per sampler call (a layout no product uses is dropped by XLA)."""
     depth = sum(name.startswith("res_blocks_") for name in head)
-    packed = jax.default_backend() == "cpu" and rows_dense.available()  # no build where the chain runs elsewhere
+    packed = rows_dense.active()
 
     def dense(p):
         out = {"kernel_t": jax.lax.optimization_barrier(p["kernel"].T), "bias": p["bias"]}
