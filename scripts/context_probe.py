@@ -9,7 +9,7 @@ run's stage-1 decoders and scored like generated motion: correlation with the tr
 the true audio for motion predicted from the true audio and from the audio shuffled in 1-s blocks, and the
 wrist speed around the audio onsets (1 = the training mean). The probe is the conditional mean a model
 with a W-frame view of the audio can reach; if it separates true from shuffled audio at some W and stage 2
-does not, stage 2 is not using what the features hold (BENCHMARKS.md, "Stage 2's inputs").
+does not, stage 2 is not using what the features hold (docs/stage2_conditioning.md, section 9).
 """
 
 from __future__ import annotations

@@ -6,7 +6,7 @@ measure alignment and nothing else, the copy must differ from the original only 
 
 * the words move with their audio (``rearrange``), so the text condition is present in both conditions.
   Generating the control without its words changes what the model is given, not only when (measured on
-  the tiny model: BENCHMARKS.md, "The shuffled-audio control").
+  the tiny model: docs/stage2_conditioning.md, section 7).
 * ``"phrases"`` (the default of ``magjax evaluate --controls``) cuts in the middle of the pauses between
   phrases (non-silent stretches found by ``librosa.effects.split``) and puts the phrases in an order that
   moves every one of them. Each piece is a natural stretch of speech: no onsets are made at the cuts.

@@ -20,7 +20,7 @@ class TrainConfig:
         divide by K x the devices.
       state_sharding: "replicated" (every device holds params, EMA and optimiser state) or "fsdp" (each is
         split over the devices where a dimension divides; what lets a state that does not fit one device
-        per replica train: BENCHMARKS.md, "Sharded state").
+        per replica train: BENCHMARKS.md, "Data parallel and sharded state").
       prefetch: batches transferred to the devices ahead of the step (0 = each when its step starts).
       compute_dtype: "float32" or "bfloat16" (mixed precision for GPU/TPU: the trained model's products in
         bf16; params, optimiser state, layer-norm statistics, softmax, the diffusion schedule and the losses
@@ -89,7 +89,7 @@ class MMAGTrainConfig:
       text_drop: probability that a training window's words are replaced by "no transcript" (every frame
         PAD, what generation without ``--textgrid`` / ``--transcript`` feeds), independently of
         ``cond_drop``; 0 (the default, and the paper) trains with words always present, so audio-only
-        generation is an input the model never saw (BENCHMARKS.md, "The shuffled-audio control").
+        generation is an input the model never saw (docs/stage2_conditioning.md, section 7).
       seed_frames: leading frames that stay visible (the long-form protocol's 4).
       part_hint_prob: with a ``part_hints`` model, the share of training windows whose hidden tokens get a
         random proper subset of the parts given (EMAGE's masked gesture reconstruction, per part).
@@ -102,11 +102,11 @@ class MMAGTrainConfig:
         "scalar": MAR's one constant 1 / std over all dimensions. MAR's single VAE has near-isotropic
         latents; magjax's three part VAEs do not (tiny: the lower part's latent std is 1/5 of the upper's),
         and with one constant the head's uniform errors swamp the small part, whose decoder (root
-        orientation and translation) turns them into whole-body jitter (BENCHMARKS.md, "Stage 2's jitter").
+        orientation and translation) turns them into whole-body jitter (docs/stage2_conditioning.md, section 2).
       feature_norm: "dim" (default): the low-level audio features (MFCC, onset/amplitude) standardised per
         dimension (training mean / std) before the fusion block; "none": raw, as checkpoints from before the
         option load. Raw MFCC c0 is about -545 +- 98 next to onset strengths of 0.06 +- 0.24, so the fusion's
-        first Dense saw the onsets 1000x smaller than loudness (BENCHMARKS.md, "Stage 2's inputs").
+        first Dense saw the onsets 1000x smaller than loudness (docs/stage2_conditioning.md, section 3).
     """
 
     diffusion_steps: int = 1000
