@@ -217,18 +217,36 @@ def test_profile_trace_and_step_costs_in_the_metrics(motion_cache, tmp_path):
     assert rows[-1]["tflops_per_s"] == pytest.approx(flops / rows[-1]["step_time_s"] / 1e12, rel=1e-2)
 
 
-def test_peak_table_knows_the_common_accelerators():
-    from magjax.train.accelerators import peak_flops
+def test_peak_table_matches_device_kinds_and_orders_its_rates():
+    """What the lookup does, not the table's numbers again: every entry is reachable (no earlier prefix
+    shadows it: an H100 PCIe is not read as the SXM part, a v5e as a v5p), the device kinds JAX reports
+    match, case and precision spellings are read, and each chip's rates keep the vendors' order: bf16 at
+    least the default fp32 rate, which is at least plain fp32; on NVIDIA's tensor cores TF32 is half bf16."""
+    from magjax.train.accelerators import PEAKS, peak_flops
 
-    assert peak_flops("NVIDIA H100 80GB HBM3", "bfloat16") == 989e12
-    assert peak_flops("NVIDIA H100 80GB HBM3", "float32") == 494e12  # TF32 under the default precision
-    assert peak_flops("NVIDIA H100 80GB HBM3", "float32", "highest") == 67e12
-    assert peak_flops("NVIDIA H100 PCIe", "bfloat16") == 756e12
-    assert peak_flops("NVIDIA A100-SXM4-80GB", "bfloat16") == 312e12
-    assert peak_flops("TPU v4", "bfloat16") == 275e12
-    assert peak_flops("TPU v5 lite", "bfloat16") == 197e12
-    assert peak_flops("TPU v5p", "bfloat16") == 459e12
-    assert peak_flops("cpu", "float32") is None
+    for i, (prefix, rates) in enumerate(PEAKS):
+        assert peak_flops(prefix.upper() + " 80GB", "bfloat16") == rates[0], prefix  # its own row, not an earlier one
+        bf16, fp32, highest = rates
+        assert bf16 >= fp32 >= highest > 0, prefix
+        if prefix.startswith("nvidia"):
+            assert fp32 == pytest.approx(bf16 / 2, rel=0.01), prefix
+        if prefix.startswith("tpu"):
+            assert fp32 == bf16, prefix  # a float32 matmul at default precision is one bf16 pass
+    sxm, pcie = peak_flops("NVIDIA H100 80GB HBM3", "bfloat16"), peak_flops("NVIDIA H100 PCIe", "bfloat16")
+    assert pcie < sxm and peak_flops("TPU v5 lite", "bfloat16") < peak_flops("TPU v5p", "bfloat16")
+    assert peak_flops("NVIDIA H100 80GB HBM3", "float32", "HIGHEST") == peak_flops("nvidia h100", "float32", "float32")
+    assert peak_flops("NVIDIA H100 80GB HBM3", "float32", "highest") < peak_flops("NVIDIA H100 80GB HBM3", "float32")
+    assert peak_flops("NVIDIA H100 80GB HBM3", "float32", None) == peak_flops("NVIDIA H100 80GB HBM3", "float32", "default")
+    for kind in ("cpu", "TFRT_CPU_0", "AMD Instinct MI300X", ""):
+        assert peak_flops(kind, "float32") is None and peak_flops(kind, "bfloat16") is None
+
+
+def test_mfu_is_the_steps_flops_over_the_devices_peak():
+    from magjax.train.loop import StepPerformance
+
+    row = StepPerformance(flops=2e12, devices=4, device_kind="NVIDIA H100 80GB HBM3", peak=1e15).row(0.01)
+    assert row["flops_per_step"] == 8e12 and row["tflops_per_s"] == 800.0 and row["mfu"] == 0.2
+    assert "mfu" not in StepPerformance(2e12, 4, "cpu", None).row(0.01)  # no peak known, no MFU
 
 
 def _products(jaxpr, out=None):

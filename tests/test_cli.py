@@ -96,6 +96,15 @@ def test_check_demo_passes_the_full_demo_and_names_a_miss(tmp_path):
     (tmp_path / "report.json").write_text(json.dumps(report))
     res = subprocess.run(script, capture_output=True, text=True)
     assert res.returncode == 0 and res.stdout.count("pass  ") == 8, res.stdout
+    report["stage1"].update(test_angle_deg=0.5, untrained_angle_deg=12.0)  # under 1.5 and under 0.1 x untrained: holds
+    (tmp_path / "report.json").write_text(json.dumps(report))
+    res = subprocess.run(script, capture_output=True, text=True)
+    assert res.returncode == 0 and res.stdout.count("pass  ") == 8, res.stdout
+    report["stage1"].update(test_angle_deg=1.2, untrained_angle_deg=10.0)  # under 1.5, not under 0.1 x untrained
+    (tmp_path / "report.json").write_text(json.dumps(report))
+    res = subprocess.run(script, capture_output=True, text=True)
+    assert res.returncode == 1 and "FAIL  stage 1 test reconstruction" in res.stdout and res.stdout.count("FAIL") == 1
+    report["stage1"].update(test_angle_deg=1.2, untrained_angle_deg=40.0)
     rows["same model, audio and words shuffled by phrase"]["wrist_loudness_r"] = 0.3
     (tmp_path / "report.json").write_text(json.dumps(report))
     res = subprocess.run(script, capture_output=True, text=True)

@@ -23,3 +23,17 @@ def test_the_comparison_fails_beyond_the_tolerance():
     assert parity._compare("x", [1.0, 2.0], [1.0, 2.0 + 2.9e-5], parity.TOL_SINGLE).ok
     assert not parity._compare("x", [1.0, 2.0], [1.0, 2.0 + 3.1e-5], parity.TOL_SINGLE).ok  # 1e-5 x (1 + |b|)
     assert not parity._compare("x", [1.0, 2.0], [1.0], parity.TOL_SINGLE).ok  # shapes differ
+
+
+def test_gradients_compare_each_leaf_at_its_own_scale():
+    """A leaf 1e-7 of the largest, entirely wrong (its sign flipped), fails: against the largest leaf's scale
+    its error would be 2e-7 and pass."""
+    import numpy as np
+
+    ref = {"big": np.array([100.0, -50.0]), "small": np.array([1e-5, 2e-5])}
+    good = {"big": np.array([100.0, -50.0]), "small": np.array([1e-5, 2e-5 * (1 + 1e-6)])}
+    bad = {"big": np.array([100.0, -50.0]), "small": -ref["small"]}
+    assert parity._compare("g", *parity.leafwise_scaled(good, ref), parity.TOL_COMPOSITE).ok
+    assert not parity._compare("g", *parity.leafwise_scaled(bad, ref), parity.TOL_COMPOSITE).ok
+    zero = {"big": ref["big"], "small": np.zeros(2)}  # a leaf the reference gives zero is compared at scale 1
+    assert parity._compare("g", *parity.leafwise_scaled(zero, zero), parity.TOL_COMPOSITE).ok

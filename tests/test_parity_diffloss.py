@@ -121,8 +121,8 @@ def test_clip_x0_bounds_the_first_step():
 
 
 def test_ddim_eta0_recovers_x0_from_exact_eps():
-    """With the true eps, deterministic DDIM returns the noised point's x0 path exactly: at the last step
-    (t = 0 of a respaced chain) the output is x0."""
+    """With the true eps, deterministic DDIM returns the noised point's x0: at the last step (t = 0 of a
+    respaced chain) the output is x0, up to float32 rounding of the ten steps (measured 2.5e-6)."""
     d = Diffusion.create(1000, respacing="ddim10", learn_sigma=False)
     rng = np.random.default_rng(0)
     x0, eps = rng.normal(size=(5, 4)).astype(np.float32), rng.normal(size=(5, 4)).astype(np.float32)
@@ -132,7 +132,7 @@ def test_ddim_eta0_recovers_x0_from_exact_eps():
         abar = d.const("alphas_cumprod")[i]
         true_eps = (x - np.sqrt(abar) * x0) / np.sqrt(1 - abar)
         x = np.asarray(d.ddim_sample(true_eps, x, t, np.zeros_like(x)))
-    np.testing.assert_allclose(x, x0, atol=2e-3)
+    np.testing.assert_allclose(x, x0, atol=1e-5)
 
 
 def test_cfg_forward_guides_eps_only():

@@ -138,7 +138,15 @@ def test_adding_a_feature_extends_the_cache(tmp_path, tiny_corpus, tiny_cache):
     assert (out / "train" / "upper.npy").stat().st_mtime_ns == before  # consolidated files are kept
     cache = FeatureCache(out)
     assert cache.word_vectors().shape == (len(cache.vocab()), 8)
-    assert m["word_vectors"]["provenance"]["missing_words"] >= 0
+    words = cache.vocab().words[4:]  # past PAD, SOS, EOS, UNK
+    given = {"never", "about", "people"}
+    found = [w for w in words if w in given]
+    assert found, "the tiny corpus says none of the .vec's words: the test checks nothing"
+    assert m["word_vectors"]["provenance"]["missing_words"] == len(words) - len(found)
+    table = cache.word_vectors()
+    vec_rows = {line.split()[0]: np.asarray(line.split()[1:], np.float32) for line in vec.read_text().splitlines()[1:]}
+    for w in found:  # a word the file has gets its vector from the file
+        np.testing.assert_allclose(table[cache.vocab().id(w)], vec_rows[w], atol=1e-6)
 
 
 @pytest.mark.torch

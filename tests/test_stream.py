@@ -25,17 +25,27 @@ def audio(tiny_corpus):
     return soundfile.read(tiny_corpus / "wave16k" / "1_alpha_0_3_3.wav", dtype="float32")[0]
 
 
-def _stream(gen, audio, block, **kw):
+def _stream(gen, audio, block, pulled_at=None, **kw):
+    """The stream's frames pushing ``block`` samples at a time and pulling after each push, and how many came
+    before the end. Its clock reads 10 s x the block's index (``pulled_at``: each frame's index -> the block
+    index it was pulled after, the last block's + 1 for those of ``finish``)."""
     from magjax.generation.stream import Frames, GestureStream
 
-    st = GestureStream(gen, speaker=1, sampler=FAST, seed=7, **kw)
+    now = [0.0]
+    st = GestureStream(gen, speaker=1, sampler=FAST, seed=7, clock=lambda: now[0], **kw)
     got, early = [], 0
-    for i in range(0, len(audio), block):
+    for n, i in enumerate(range(0, len(audio), block)):
+        now[0] = 10.0 * n
         st.push(audio[i: i + block])
         got.append(st.pull())
         early += len(got[-1])
+        if pulled_at is not None:
+            pulled_at.update({int(f): n for f in got[-1].index})
+    now[0] = 10.0 * -(-len(audio) // block)
     st.finish()
     got.append(st.pull())
+    if pulled_at is not None:
+        pulled_at.update({int(f): -(-len(audio) // block) for f in got[-1].index})
     return Frames.concat(got), early
 
 
@@ -46,11 +56,18 @@ def test_streamed_motion_equals_offline_generation(gen, audio, block, seconds):
     before the end of the stream when the audio is longer than a chunk."""
     x = audio if seconds is None else audio[: int(16000 * seconds)]
     offline = gen.generate(x, speaker=1, seed=7, sampler=FAST)
-    frames, early = _stream(gen, x, block)
+    pulled_at = {}
+    frames, early = _stream(gen, x, block, pulled_at)
     np.testing.assert_array_equal(frames.index, np.arange(offline.num_frames))
     np.testing.assert_allclose(frames.poses, offline.poses, rtol=0, atol=1e-4)
     np.testing.assert_allclose(frames.trans, offline.trans, rtol=0, atol=1e-4)
-    assert np.all(frames.latency_s >= 0)
+    # a frame's latency: from the push whose block completed its audio (samples up to ceil((f + 1) * 16000 / 30))
+    # to the pull that gave it, on the stream's clock (10 s per block)
+    blocks = -(-len(x) // block)
+    done = np.minimum(-(-np.ceil((frames.index + 1) * 16000 / 30).astype(int) // block) - 1, blocks - 1)
+    expected = 10.0 * (np.asarray([pulled_at[int(f)] for f in frames.index]) - done)
+    np.testing.assert_array_equal(frames.latency_s, expected)
+    assert expected.min() >= 0
     if seconds is None:
         assert early > 0  # frames handed out while audio was still coming
 
@@ -228,6 +245,7 @@ def test_other_rates_go_through_the_streaming_resampler(gen, audio):
     """44.1 kHz pushed in odd blocks comes out as the 16 kHz audio's frames (the resampler's tail flushed
     at finish: not one frame short)."""
     import librosa
+    import soxr
 
     from magjax.generation.stream import Frames, GestureStream
 
@@ -240,6 +258,8 @@ def test_other_rates_go_through_the_streaming_resampler(gen, audio):
         got.append(st.pull())
     st.finish()
     frames = Frames.concat(got + [st.pull()])
-    ref, _ = _stream(gen, x, 3001, right_context=0.25)
+    # the same 44.1 kHz audio resampled at once by soxr (the same HQ filter) and streamed at 16 kHz
+    ref, _ = _stream(gen, soxr.resample(up, 44100, 16000, quality="HQ").astype(np.float32), 3001, right_context=0.25)
     assert len(frames) == len(ref) == 120
-    assert np.all(np.isfinite(frames.poses))
+    np.testing.assert_allclose(frames.poses, ref.poses, rtol=0, atol=1e-4)
+    np.testing.assert_allclose(frames.trans, ref.trans, rtol=0, atol=1e-4)

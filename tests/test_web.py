@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import asyncio
 import io
-import json
 import shutil
 import socket
 import time
@@ -19,7 +18,7 @@ from aiohttp.test_utils import TestClient, TestServer
 
 from magjax.body import default_body_model
 from magjax.cli import main
-from magjax.testing.browser import ServerProcess, chromium, missing_browser, wait_for
+from magjax.testing.browser import REQUIRE, ServerProcess, chromium, missing_browser, require_browser, wait_for
 from magjax.web.motions import MotionStore, load_view_motion, motion_joints
 from magjax.web.server import build_app
 
@@ -55,9 +54,7 @@ def test_view_serves_the_motions_and_nothing_but_the_pages_files(tiny_corpus):
         three = await client.get("/static/vendor/three/three.module.js")
         licence = await (await client.get("/static/vendor/three/LICENSE")).text()
         wav_back = await (await client.get("/api/motions/m0/audio")).read()
-        refused = [(await client.get(p)).status for p in ("/static/../server.py", "/static/%2e%2e/server.py",
-                                                          "/static/vendor/../../studio.py", "/api/motions/m7/joints",
-                                                          "/api/motions/m1/audio", "/etc/passwd")]
+        refused = [(await client.get(p)).status for p in ("/api/motions/m7/joints", "/api/motions/m1/audio", "/etc/passwd")]
         no_jobs = await client.post("/api/jobs", data={"audio": io.BytesIO(b"x")})
         return info, joints, page.status, three.status, licence, wav_back, refused, no_jobs.status
 
@@ -74,6 +71,48 @@ def test_view_serves_the_motions_and_nothing_but_the_pages_files(tiny_corpus):
     assert wav_back == open(wav, "rb").read()
     assert all(s in (403, 404) for s in refused), refused
     assert no_jobs == 404  # view serves motions only
+
+
+async def _raw_get(host: str, port: int, target: str) -> tuple[int, bytes]:
+    """(status, body) of ``GET target`` sent byte for byte as given (no client normalises it first)."""
+    reader, writer = await asyncio.open_connection(host, port)
+    writer.write(f"GET {target} HTTP/1.1\r\nHost: {host}:{port}\r\nConnection: close\r\n\r\n".encode())
+    await writer.drain()
+    data = await reader.read()
+    writer.close()
+    head, _, body = data.partition(b"\r\n\r\n")
+    return int(head.split(b" ", 2)[1]), body
+
+
+TRAVERSALS = ("/static/../secret.txt", "/static/%2e%2e/secret.txt", "/static/%2E%2E/secret.txt", "/static/..%2fsecret.txt",
+              "/static/%2e%2e%2fsecret.txt", "/static/..\\secret.txt", "/static/..%5csecret.txt", "/static/vendor/../../secret.txt",
+              "/static/vendor/%2e%2e/%2e%2e/secret.txt", "/static/.%2e/secret.txt", "/static//../secret.txt",
+              "/static/%252e%252e/secret.txt", "/static/link.txt", "/static/linked/secret.txt", "/static/" + "/..%2f" * 3 + "secret.txt")
+
+
+def test_static_files_refuse_every_way_out(tmp_path, monkeypatch):
+    """Raw requests (no client in between to normalise them): ``..`` plain, percent-encoded and double-encoded,
+    encoded slashes and backslashes, and symlinks inside the static folder (to a file and to a folder) never
+    serve a file outside it; the page's own files still come."""
+    import magjax.web.server as server
+
+    static = tmp_path / "static"
+    shutil.copytree(server.STATIC, static)
+    (tmp_path / "secret.txt").write_text("SECRET-OUTSIDE-STATIC")
+    (static / "link.txt").symlink_to(tmp_path / "secret.txt")
+    (static / "linked").symlink_to(tmp_path, target_is_directory=True)
+    monkeypatch.setattr(server, "STATIC", str(static))
+
+    async def fn(client):
+        host, port = client.server.host, client.server.port
+        page = await _raw_get(host, port, "/static/app.js")
+        return page, {t: await _raw_get(host, port, t) for t in TRAVERSALS}
+
+    page, answers = _call(build_app(MotionStore()), fn)
+    assert page[0] == 200 and page[1] == (static / "app.js").read_bytes()
+    leaked = {t: status for t, (status, body) in answers.items() if b"SECRET-OUTSIDE-STATIC" in body or status < 400}
+    assert not leaked, leaked
+    assert all(status in (400, 403, 404) for status, _ in answers.values()), {t: a[0] for t, a in answers.items()}
 
 
 def test_view_bad_inputs_are_one_line_and_exit_2(tiny_corpus, tmp_path, capsys):
@@ -158,7 +197,9 @@ def test_serve_generates_an_upload_as_magjax_generate_does(served, stage2, tiny_
     cli = np.load(out)
     np.testing.assert_allclose(served_npz["poses"], cli["poses"], atol=1e-6)  # the same motion at the same seed
     assert files["bvh"].startswith(b"HIERARCHY") and files["mp4"][4:8] == b"ftyp"
-    assert joints.size == cli["poses"].shape[0] * 55 * 3
+    from magjax.readers.beat2 import load_motion
+
+    np.testing.assert_allclose(joints.reshape(-1, 55, 3), motion_joints(default_body_model(), load_motion(out)), atol=1e-5)
 
 
 def test_serve_answers_bad_uploads_with_the_clis_line(served, stage2, tmp_path, capsys):
@@ -236,9 +277,7 @@ def test_serve_live_socket_gives_the_streams_frames(served, stage2, tiny_corpus,
 # ----------------------------------------------------------------------------------------- in a real browser
 @pytest.fixture(scope="module")
 def browser(tiny_corpus):
-    reason = missing_browser()
-    if reason:
-        pytest.skip(reason)
+    require_browser()  # skips saying how to install Chromium; fails instead under the README's test command (CI)
     driver = chromium(fake_audio=_paths(tiny_corpus)[1])
     yield driver
     driver.quit()
@@ -319,6 +358,23 @@ def test_page_shows_a_bad_uploads_error(browser, served, tmp_path):
     assert message.startswith("magjax: error: bad.wav: not a readable audio file"), message
 
 
+def test_a_run_that_requires_the_browser_fails_without_it(tmp_path):
+    """With ``$MAGJAX_REQUIRE_BROWSER`` set (the README's test command, CI) and no Chromium on PATH, a test
+    whose fixture asks for the browser fails with the install line; without it, the same test skips with it."""
+    import os
+    import subprocess
+    import sys
+
+    (tmp_path / "test_needs_browser.py").write_text(
+        "from magjax.testing.browser import require_browser\n\ndef test_page():\n    require_browser()\n")
+    env = {**os.environ, "PATH": os.path.dirname(sys.executable)}  # this Python; no chromium or chromedriver
+    args = [sys.executable, "-m", "pytest", "-q", "-n0", "-p", "no:cacheprovider", "-rs", "test_needs_browser.py"]
+    required = subprocess.run(args, env={**env, REQUIRE: "1"}, cwd=tmp_path, capture_output=True, text=True)
+    assert required.returncode == 1 and "1 failed" in required.stdout and "no Chromium on PATH" in required.stdout, required.stdout[-3000:]
+    plain = subprocess.run(args, env={**env, REQUIRE: "0"}, cwd=tmp_path, capture_output=True, text=True)
+    assert plain.returncode == 0 and "1 skipped" in plain.stdout and "install_chromium.sh" in plain.stdout, plain.stdout[-3000:]
+
+
 def test_browser_tests_say_how_to_install_chromium(monkeypatch):
     import importlib.util
     import sys
@@ -328,5 +384,5 @@ def test_browser_tests_say_how_to_install_chromium(monkeypatch):
         monkeypatch.setitem(sys.modules, "selenium", types.ModuleType("selenium"))
     monkeypatch.setattr(shutil, "which", lambda name: None)
     reason = missing_browser()
-    assert reason is not None and "apt-get install chromium chromium-driver" in reason
-    assert json.dumps(reason)  # one printable line
+    assert reason is not None and "apt-get install chromium chromium-driver" in reason and "chromium-chromedriver" in reason
+    assert "\n" not in reason.strip() and reason.isprintable()  # one printable line

@@ -18,7 +18,15 @@ import sys
 import threading
 import time
 
-INSTALL = "apt-get install chromium chromium-driver (as root, on Debian or Ubuntu), then rerun"
+INSTALL = ("bash scripts/install_chromium.sh (as root: apt-get install chromium chromium-driver on Debian, "
+           "chromium-browser chromium-chromedriver on Ubuntu), then rerun")
+#: set (to anything but 0) by the README's test command and CI: a browser test that cannot run fails instead of skipping
+REQUIRE = "MAGJAX_REQUIRE_BROWSER"
+
+
+def browser_required() -> bool:
+    """Whether this run must run the browser tests (``$MAGJAX_REQUIRE_BROWSER`` set, not "0")."""
+    return os.environ.get(REQUIRE, "0") not in ("", "0")
 
 
 def missing_browser() -> str | None:
@@ -32,6 +40,18 @@ def missing_browser() -> str | None:
     if not shutil.which("chromedriver"):
         return f"no chromedriver on PATH: {INSTALL}"
     return None
+
+
+def require_browser() -> None:
+    """For a browser test's fixture: return when Chromium can run; else skip with ``missing_browser``'s line,
+    or fail with it when the run requires the browser (``browser_required``)."""
+    import pytest
+
+    reason = missing_browser()
+    if reason and browser_required():
+        pytest.fail(f"{reason} (the browser tests must run here: ${REQUIRE} is set)", pytrace=False)
+    if reason:
+        pytest.skip(reason)
 
 
 def chromium(*, fake_audio: str | None = None, size: tuple[int, int] = (1200, 800)):

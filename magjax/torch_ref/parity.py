@@ -64,6 +64,19 @@ def _compare(name, ours, ref, tol) -> Result:
     return Result(name, float(err.max(initial=0.0)), float((err / (np.abs(b) + 1e-12)).max(initial=0.0)), tol, ok)
 
 
+def leafwise_scaled(ours, ref) -> tuple[np.ndarray, np.ndarray]:
+    """Two pytrees of the same structure (gradients), each leaf divided by the largest magnitude of the
+    reference's leaf, flattened and joined: every leaf is compared at its own scale, so a leaf whose
+    gradients are small against the others' is checked as closely as the largest (a leaf the reference
+    gives exactly zero keeps scale 1)."""
+    a, b = [], []
+    for g, r in zip(jax.tree.leaves(ours), jax.tree.leaves(ref), strict=True):
+        scale = float(np.abs(r).max(initial=0.0)) or 1.0
+        a.append(np.ravel(np.asarray(g, np.float64)) / scale)
+        b.append(np.ravel(np.asarray(r, np.float64)) / scale)
+    return np.concatenate(a), np.concatenate(b)
+
+
 _randomise = normal_like
 
 
@@ -132,10 +145,8 @@ def check_vae(seed: int) -> list[Result]:
         out.append(_compare(f"{name.split()[0]} loss terms (aligned, learned temperature)", [float(terms[k]) for k in names],
                             [float(ref_terms[k].detach()) for k in names], TOL_COMPOSITE))
         ref_grads = torch_to_flax({k: v.grad for k, v in twin.named_parameters()}, expected=params)
-        scale = max(float(np.abs(g).max()) for g in jax.tree.leaves(ref_grads))
-        out.append(_compare(f"{name.split()[0]} gradients (relative to the largest)",
-                            np.concatenate([np.ravel(g) / scale for g in jax.tree.leaves(grads)]),
-                            np.concatenate([np.ravel(r) / scale for r in jax.tree.leaves(ref_grads)]), TOL_COMPOSITE))
+        ours_n, ref_n = leafwise_scaled(grads, ref_grads)
+        out.append(_compare(f"{name.split()[0]} gradients (each leaf relative to its own largest)", ours_n, ref_n, TOL_COMPOSITE))
     return out
 
 
