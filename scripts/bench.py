@@ -360,6 +360,63 @@ def gemm_ceiling(n: int = 2048) -> float:
     return 2 * n**3 / min(t_jax, t_np) / 1e9
 
 
+def last_level_cache_bytes() -> int | None:
+    """The size of this CPU's largest cache (Linux sysfs), or None where it cannot be read."""
+    import glob
+
+    sizes = []
+    for path in glob.glob("/sys/devices/system/cpu/cpu0/cache/index*/size"):
+        try:
+            text = open(path).read().strip().upper()
+        except OSError:
+            continue
+        scale = {"K": 1 << 10, "M": 1 << 20, "G": 1 << 30}.get(text[-1:], 1)
+        sizes.append(int(text.rstrip("KMG")) * scale)
+    return max(sizes) if sizes else None
+
+
+@functools.lru_cache(maxsize=None)
+def read_bandwidth(n_bytes: int, repeats: int = 10) -> float:
+    """GB/s of the fastest of three readers (``jnp.sum``, numpy's, torch's when installed: all threads) over
+    one float32 buffer of ``n_bytes``, read again and again: from memory where the buffer is well past the
+    last-level cache, from cache where it fits."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    flat = np.ones((max(1, n_bytes // 4),), np.float32)
+    on_jax = jnp.asarray(flat)
+    read = jax.jit(jnp.sum)
+    readers = [lambda: read(on_jax).block_until_ready(), lambda: flat.sum()]
+    try:
+        import torch
+
+        on_torch = torch.from_numpy(flat)
+        readers.append(lambda: on_torch.sum())
+    except ImportError:
+        pass
+    best = float("inf")
+    for fn in readers:
+        fn()
+        best = min(best, min(_median_time(fn, repeats) for _ in range(3)))
+    return flat.nbytes / best / 1e9
+
+
+def bandwidths(weights_bytes: int) -> dict:
+    """Where ``weights_bytes`` of weights are read from on this machine and how fast: the read bandwidth from
+    memory (a buffer 8 times the last-level cache, at least 512 MB) and from cache (a buffer of the weights'
+    size, at least 4 MB so that a call's overhead does not count, at most half the last-level cache), and
+    ``fits`` ("cache" where the weights are at most the last-level cache, else "memory"). ``gb_per_s``: the
+    bandwidth a step that reads them every time can reach at best (from cache, the faster of the two)."""
+    llc = last_level_cache_bytes()
+    memory = read_bandwidth(max(8 * (llc or 0), 512 << 20), repeats=5)
+    fits = "cache" if llc and weights_bytes <= llc else "memory"
+    half = (llc or 2 << 20) // 2
+    cache = read_bandwidth(min(max(weights_bytes, 4 << 20), half) if fits == "cache" else half)
+    return {"llc_mb": round(llc / 1e6, 1) if llc else None, "memory_gb_per_s": round(memory, 1), "cache_gb_per_s": round(cache, 1),
+            "fits": fits, "gb_per_s": max(cache, memory) if fits == "cache" else memory}
+
+
 def _jit_step(task, tx, optim):
     """magjax's train step as the train loop runs it on one device (jit, the state donated)."""
     import jax
@@ -755,6 +812,43 @@ def bench_batch(quick: bool) -> list[dict]:
     return rows
 
 
+def chain_floor(head: dict, k: int, steps: int, n_x: int) -> dict:
+    """The least time one DDPM chain of ``steps`` steps on ``k`` tokens can take on this machine, as the sampler
+    runs it: the time and condition embeddings and every step's adaLN modulations in one pass (their weights
+    read once, their multiply-adds on ``steps`` x ``k`` rows), then per step the x path (``n_x`` bytes:
+    ``chain_weights``' kernels once, read every step) on k rows and that step's modulations. Bytes are read at
+    the bandwidth of where each group fits (``bandwidths``), multiply-adds at ``gemm_ceiling``; the floor is the
+    larger of the two times."""
+    import jax
+
+    groups = {"x path": 0, "modulations": 0, "time": 0, "condition": 0}
+    macs = dict(groups)
+    n_bytes = dict(groups)
+    for path, a in jax.tree_util.tree_flatten_with_path(head)[0]:
+        name = "/".join(str(getattr(p, "key", p)) for p in path)
+        group = ("modulations" if "adaLN" in name else "time" if name.startswith("time_embed") else
+                 "condition" if name.startswith("cond_embed") else "x path")
+        n_bytes[group] += a.size * a.dtype.itemsize
+        if a.ndim == 2:
+            macs[group] += a.size
+    mod_width = sum(a.shape[-1] for path, a in jax.tree_util.tree_flatten_with_path(head)[0]
+                    if a.ndim == 1 and "adaLN" in "/".join(str(getattr(p, "key", p)) for p in path))
+    activations = steps * k * mod_width * 4  # every step's modulations: written once, read by their step
+    flops = 2 * (steps * k * (macs["x path"] + macs["modulations"]) + steps * macs["time"] + k * macs["condition"])
+    once = n_bytes["modulations"] + n_bytes["time"] + n_bytes["condition"]
+    bw_x, bw_once, bw_act = bandwidths(n_x), bandwidths(once), bandwidths(activations)
+    gb = lambda b: b / 1e9
+    t_bytes = steps * gb(n_x) / bw_x["gb_per_s"] + gb(once) / bw_once["gb_per_s"] + 2 * gb(activations) / bw_act["gb_per_s"]
+    ceiling = gemm_ceiling()
+    t_flops = flops / (ceiling * 1e9)
+    return {"s": max(t_bytes, t_flops), "x_path_mb": round(n_x / 1e6, 1), "x_path_from": bw_x["fits"],
+            "once_mb": round(once / 1e6, 1), "once_from": bw_once["fits"], "modulations_out_mb": round(activations / 1e6, 1),
+            "memory_gb_per_s": bw_x["memory_gb_per_s"], "cache_gb_per_s": bw_x["cache_gb_per_s"], "llc_mb": bw_x["llc_mb"],
+            "bytes_floor_ms_per_step": round(1e3 * t_bytes / steps, 3), "gflop_per_step": round(flops / steps / 1e9, 3),
+            "compute_floor_ms_per_step": round(1e3 * t_flops / steps, 3), "gemm_ceiling_gflop_per_s": round(ceiling, 1),
+            "bound": "bytes" if t_bytes >= t_flops else "compute"}
+
+
 def bench_sampling(quick: bool) -> list[dict]:
     """60 s of speech to gestures at the paper-size config (random weights) with the default sampler: the
     wall time (cold and warm), its split, and the torch reference sampler on the same windows."""
@@ -829,12 +923,8 @@ def bench_sampling(quick: bool) -> list[dict]:
         zk = np.zeros((k, task.cfg.width), np.float32)  # the largest slab: the step against its floor
         chain(params, zk).block_until_ready()
         t_chain = _median_time(lambda: chain(params, zk).block_until_ready(), 5)
-        # the chain's floor on this machine: each step reads the head's x-path weights once
-        n_bytes = sum(a.size * a.dtype.itemsize for a in jax.tree.leaves(_one_layout(jax.eval_shape(chain_weights, params["head"]))))
-        flat = jax.numpy.ones((n_bytes // 4,), jax.numpy.float32)
-        read = jax.jit(jax.numpy.sum)
-        read(flat).block_until_ready()
-        t_read = min(_median_time(lambda: read(flat).block_until_ready(), 10) for _ in range(3))
+        floor = chain_floor(params["head"], k, diffusion.num_steps, n_x=sum(
+            a.size * a.dtype.itemsize for a in jax.tree.leaves(_one_layout(jax.eval_shape(chain_weights, params["head"])))))
         latents = np.zeros((n, c), np.float32)
         parts_to_poses(gen.decode_chunked(latents))
         t_dec = _median_time(lambda: parts_to_poses(gen.decode_chunked(latents)), 3)
@@ -865,11 +955,10 @@ def bench_sampling(quick: bool) -> list[dict]:
                      "gflop": round(window_gflop(task, params, scfg, 1), 1), "phases": len(sampler_phases(task, scfg, l, n_seed)),
                      "one_phase_s": round(t_one, 3), "one_phase_gflop": round(window_gflop(task, params, dataclasses.replace(scfg, phases=1), 1), 1),
                      "vs_one_phase": round(t_one / t_window, 2), "chain_kernel": rows_dense.available(), **kernel})
-        steps = windows * scfg.num_iter * diffusion.num_steps
-        rows.append({"benchmark": f"denoiser step vs one read of its weights (the chains' floor), {k} tokens", "size": label,
+        rows.append({"benchmark": f"denoiser step vs its floor (every weight it reads, its multiply-adds), {k} tokens", "size": label,
                      "value": round(1e3 * t_chain / diffusion.num_steps, 3), "unit": "ms per step (modulations included)",
-                     "weights_mb": round(n_bytes / 1e6, 1), "read_ms": round(1e3 * t_read, 3),
-                     "read_gb_per_s": round(n_bytes / t_read / 1e9, 1), "chains_floor_s": round(t_read * steps, 1)})
+                     "floor_ms": round(1e3 * floor["s"] / diffusion.num_steps, 3), "vs_floor": round(t_chain / floor["s"], 2),
+                     **{key: v for key, v in floor.items() if key != "s"}, "chains_floor_s": round(floor["s"] * windows * scfg.num_iter, 1)})
         try:
             import torch
 
@@ -883,13 +972,18 @@ def bench_sampling(quick: bool) -> list[dict]:
         twin = _load(tref.MMAG(task.cfg), params).eval()
         draws = jax.tree.map(np.asarray, window_draws(task, scfg, n_seed, key))
         tt = lambda a: torch.from_numpy(np.array(a))
-        run = lambda: sample_window(twin, scfg, n_seed, tt(low), tt(hub), tt(words).long(), tt(spk).long(), tt(seed_tok), draws,
-                                    diffusion_steps=task.tcfg.diffusion_steps)
-        run()
-        t_torch = _median_time(run, 1 if size == "paper" else 3)
-        rows.append({"benchmark": "one window (torch reference sampler, eager, same draws)", "size": label, "value": round(t_torch, 3),
-                     "unit": "s", "jax_speedup": round(t_torch / t_window, 2),
-                     "torch_60s_estimate_s": round(t_torch * windows, 1), "torch_threads": torch.get_num_threads()})
+        repeats = 3  # as the JAX window's
+        t_torch = {}
+        for visible in (True, False):  # MAR's encoder (the visible tokens only), and every position key-masked
+            run = lambda: sample_window(twin, scfg, n_seed, tt(low), tt(hub), tt(words).long(), tt(spk).long(), tt(seed_tok), draws,
+                                        diffusion_steps=task.tcfg.diffusion_steps, visible_only=visible)
+            run()
+            t_torch[visible] = _median_time(run, repeats)
+        rows.append({"benchmark": "one window (torch reference sampler, eager, visible-only encoder as MAR's, same draws)", "size": label,
+                     "value": round(t_torch[True], 3), "unit": "s", "repeats": repeats,
+                     "jax_speedup": round(t_torch[True] / t_window, 2), "jax_one_phase_speedup": round(t_torch[True] / t_one, 2),
+                     "key_masked_encoder_s": round(t_torch[False], 3), "torch_60s_estimate_s": round(t_torch[True] * windows, 1),
+                     "torch_threads": torch.get_num_threads()})
     return rows
 
 

@@ -1,23 +1,28 @@
-"""Gesture hints: fidelity to the kept motion, seams, whether the free parts still listen, in-filling, and cost.
+"""Gesture hints judged on what they generate: in-filling, part hints, seams, the sampler alone, and cost.
 
-    python scripts/bench_hints.py --demo demo_out                        # the demo's tiny run, its held-out split
-    python scripts/bench_hints.py --run RUN --cache CACHE --evaluator FGD --json hints.json
+    python scripts/bench_hints.py --demo demo_out                                   # the demo's tiny run, held out
+    python scripts/bench_hints.py --demo demo_out --compare part_hints=runs/mmag_ph  # and a twin stage 2 beside it
+    python scripts/bench_hints.py --run RUN --cache CACHE --json hints.json
 
 On the held-out test sequences of a stage-2 run's cache (the demo's: synthetic speech, not BEAT2), each
-sequence's own ground-truth motion is the hint, kept three ways (``magjax.generation.hints``):
+sequence's own ground truth is the hint, at ``--seeds`` seeds; every figure is a mean over (sequence, seed)
+pairs with its standard error (``magjax.eval.hints`` has the measures):
 
-- **keep a part**: the hands on every frame (a part hint: written back along each diffusion chain);
-- **key poses**: every part on one frame every 2 s (temporal hints: tokens the transformer sees as revealed);
-- **regenerate 2 s**: everything kept except the 2 s in the middle of the take (in-filling).
-
-Per kind, next to unconstrained generation at the same seed: fidelity (the kept joints' rotation error
-against the hint, degrees, next to the stage-1 VAE's own reconstruction of the hint: the floor); seams (the
-fastest joint's speed on the frames either side of every hint edge, against the ground truth's 99th
-percentile of frame-to-frame speed); listening (``magjax evaluate --controls`` with the hint: BC over the
-phrase-shuffled control, which keeps the hint under other speech, and the wrist-loudness correlation);
-for in-filling, the joint position error in the 2 s against the ground truth next to linear interpolation
-of the edge poses and unconstrained generation; and the warm wall time of ``Generator.generate`` with the
-hint against without.
+- **in-filling**: everything kept except spans of 0.5, 1, 2 and 4 s (as many as fit, 2 s kept between):
+  joint position error of the regenerated spans against the ground truth, per part, next to free generation
+  on the same frames (same seed, no hint), the no-model baseline (each joint slerped between the kept poses
+  either side) and the stage-1 VAE's reconstruction of the ground truth (the floor); the ratio to free
+  generation, per (sequence, seed); and how many kept frames the window generating a span's frame holds
+  before and after the span (``window_context``: the context the transformer can condition on);
+- **part hints**: one part kept on every frame; the local rotation error of the other parts against the
+  ground truth, next to free generation (the write-back of the run's own model; ``--compare`` adds others,
+  e.g. a ``part_hints`` model, on the same protocol);
+- **seams**: at every hint edge, the fastest joint's speed and acceleration against the ground truth's 99th
+  percentile, and the in-filled spans' speed distribution (p50, p95) against the ground truth's on them;
+- **the sampler alone**: the 2-s in-filling with the cross-fade off (``make_hint(..., crossfade=False)``:
+  the decode of the sampled tokens everywhere): the kept joints' rotation error against the hint's own pose
+  and against the VAE floor, and the seams without the cross-fade;
+- **cost**: the warm wall time of ``Generator.generate`` with the 2-s in-filling hint against without.
 """
 
 from __future__ import annotations
@@ -34,145 +39,245 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from run_args import add_run_args, resolve_run  # noqa: E402
 
-HOP = 60  # frames: a key pose every 2 s; the in-filled stretch is 2 s
-
-
-def kinds(n: int) -> dict:
-    """name -> make_hint keyword arguments for a sequence of ``n`` frames."""
-    mid = n // 2 - HOP // 2
-    return {"keep the hands": dict(parts=("hands",)),
-            "key poses every 2 s": dict(frames=[(k, k + 1) for k in range(0, n, HOP)]),
-            "regenerate 2 s": dict(frames=[(mid, mid + HOP)], keep=False)}
+SPANS_S = (0.5, 1.0, 2.0, 4.0)
+GAP_S = 2.0  # kept between two regenerated spans, and before the first and after the last
 
 
 def _trimmed(motion, n: int):
     return type(motion)(motion.poses[:n], motion.trans[:n], motion.betas, motion.expressions[:n], motion.fps)
 
 
-def kept_joints(hint, n_joints: int = 55) -> np.ndarray:
-    """[T, 55] bool: the joints whose rotation the hint keeps (a joint's part's channels given)."""
-    from magjax.body.parts import PART_JOINTS
-    from magjax.core.conventions import PART_NAMES
+def _stat(values) -> dict:
+    from magjax.eval.hints import mean_se
 
-    code = hint.given.shape[1] // len(PART_NAMES)
-    out = np.zeros((len(hint), n_joints), bool)
-    for i, p in enumerate(PART_NAMES):
-        out[:, list(PART_JOINTS[p])] |= hint.given[:, i * code: (i + 1) * code].all(-1)[:, None]
+    m, se = mean_se(values)
+    return {"mean": round(m, 3), "se": round(se, 3), "n": len(values)}
+
+
+class Bench:
+    """The held-out sequences of a cache with their ground truth's joints and the VAE floor, for one or more
+    stage-2 runs on the same stage 1."""
+
+    def __init__(self, cache: str, sampler, seeds):
+        from magjax.body import default_body_model
+        from magjax.data.cache import FeatureCache
+        from magjax.eval.hints import accelerations, speeds
+        from magjax.readers.beat2 import Beat2Corpus
+
+        fc = FeatureCache(cache)
+        corpus = Beat2Corpus(fc.manifest["selection"]["root"])
+        self.test = [corpus.load(i) for i in fc.manifest["selection"]["splits"]["test"]]
+        self.body, self.sampler, self.seeds = default_body_model(), sampler, list(seeds)
+        self.motions = [_trimmed(s.motion, int(len(s.audio) / 16000 * 30)) for s in self.test]
+        self.gt = [self.joints(m.poses, s) for m, s in zip(self.motions, self.test)]
+        self.p99_speed = float(np.percentile(np.concatenate([speeds(j) for j in self.gt]), 99))
+        self.p99_accel = float(np.percentile(np.concatenate([accelerations(j) for j in self.gt]), 99))
+
+    def joints(self, poses, seq):
+        from magjax.body.frames import joint_positions
+
+        return joint_positions(self.body, poses, seq.motion.betas)
+
+    def floor(self, gen) -> list:
+        """Each sequence's ground truth through the run's stage-1 encoders and decoders: joints [T, J, 3]."""
+        from magjax.generation.generator import parts_to_poses
+
+        out = []
+        for m, s in zip(self.motions, self.test):
+            poses, _ = parts_to_poses(gen.decode_chunked(gen.encode(gen.motion_parts(m))[0]))
+            out.append((poses, self.joints(poses, s)))
+        return out
+
+    def pairs(self):
+        return [(i, seed) for i in range(len(self.test)) for seed in self.seeds]
+
+
+def infilling(b: Bench, gen, free: dict, floor: list, spans_s, crossfade_off: bool = True) -> dict:
+    from magjax.eval.hints import edges, interpolated, position_error_mm, seam_dynamics, spans, speeds, window_context
+    from magjax.generation.hints import make_hint
+
+    out = {}
+    length_w, n_seed = gen.task.cfg.length, gen.task.tcfg.seed_frames
+    for length_s in spans_s:
+        length, gap = int(round(length_s * 30)), int(round(GAP_S * 30))
+        acc = {k: {p: [] for p in ("upper", "hands", "lower", "all")} for k in ("generated", "free", "interpolated", "vae_floor")}
+        ratio, seam_v, seam_a, v_gen, v_gt, v_free, n_spans, ctx = [], [], [], [], [], [], 0, []
+        for i, seed in b.pairs():
+            seq, motion, gt = b.test[i], b.motions[i], b.gt[i]
+            n = motion.num_frames
+            where = spans(n, length, gap)
+            if not where:
+                continue
+            hint = make_hint(gen, motion, n, frames=where, keep=False)
+            if seed == b.seeds[0]:
+                ctx += [window_context(hint.given.all(-1), a, z, length_w, n_seed) for a, z in where]
+            got = b.joints(gen.generate(seq.audio, speaker=seq.speaker.index, seed=seed, hint=hint, sampler=b.sampler).poses, seq)
+            fr = free[i, seed]
+            per = {k: [] for k in acc}
+            for a, z in where:
+                lerp, _ = interpolated(motion.poses, motion.trans, a, z)
+                for key, j in (("generated", got[a:z]), ("free", fr[a:z]), ("interpolated", b.joints(lerp, seq)),
+                               ("vae_floor", floor[i][1][a:z])):
+                    per[key].append(position_error_mm(j, gt[a:z]))
+                v_gen.append(speeds(got[max(0, a - 1): z + 1]))
+                v_gt.append(speeds(gt[max(0, a - 1): z + 1]))
+                v_free.append(speeds(fr[max(0, a - 1): z + 1]))
+            for key, rows in per.items():
+                for p in acc[key]:
+                    acc[key][p].append(float(np.mean([r[p] for r in rows])))
+            ratio.append(acc["generated"]["all"][-1] / acc["free"]["all"][-1])
+            sv, sa = seam_dynamics(got, edges(hint.given.all(-1)))
+            seam_v.extend(sv)
+            seam_a.extend(sa)
+            n_spans += len(where)
+        if not ratio:
+            continue
+        v_gen, v_gt, v_free = np.concatenate(v_gen), np.concatenate(v_gt), np.concatenate(v_free)
+        row = {"spans": n_spans, "error_mm": {k: {p: _stat(v) for p, v in parts.items()} for k, parts in acc.items()},
+               "ratio_to_free": _stat(ratio),
+               "window_context_frames": {"left": round(float(np.mean([c[0] for c in ctx])), 1),
+                                         "right": round(float(np.mean([c[1] for c in ctx])), 1), "window": length_w},
+               "seams": {"edges": len(seam_v), "speed_max": round(max(seam_v), 3), "speed_over_gt_p99": int(np.sum(np.asarray(seam_v) > b.p99_speed)),
+                         "accel_max": round(max(seam_a), 2), "accel_over_gt_p99": int(np.sum(np.asarray(seam_a) > b.p99_accel))},
+               "span_speed": {k: {"p50": round(float(np.percentile(v, 50)), 3), "p95": round(float(np.percentile(v, 95)), 3)}
+                              for k, v in (("generated", v_gen), ("ground_truth", v_gt), ("free", v_free))}}
+        out[f"{length_s:g} s"] = row
+        print(json.dumps({"in-filling": {f"{length_s:g} s": {"ratio_to_free": row["ratio_to_free"], "spans": n_spans}}}), flush=True)
+    if crossfade_off and 2.0 in spans_s:
+        out["sampler alone (2 s, cross-fade off)"] = sampler_alone(b, gen, floor)
     return out
 
 
-def rotation_error_deg(poses_a, poses_b, mask) -> float:
-    """Mean geodesic angle between the local joint rotations of two [T, 165] axis-angle sequences, over ``mask`` [T, 55]."""
-    from magjax.body.geometry import axis_angle_to_matrix, geodesic_distance
-
-    ra = axis_angle_to_matrix(np.asarray(poses_a, np.float32).reshape(-1, 55, 3))
-    rb = axis_angle_to_matrix(np.asarray(poses_b, np.float32).reshape(-1, 55, 3))
-    return float(np.degrees(np.asarray(geodesic_distance(ra, rb))[mask].mean()))
-
-
-def edges(hint) -> list[int]:
-    """Frames f where the temporal hint switches between kept and free between f - 1 and f."""
-    whole = hint.given.all(-1)
-    return [int(f) for f in np.flatnonzero(whole[1:] != whole[:-1]) + 1]
-
-
-def speeds(joints) -> np.ndarray:
-    """[T - 1]: the fastest joint's frame-to-frame speed (m/s)."""
-    return np.linalg.norm(np.diff(joints, axis=0), axis=-1).max(-1) * 30.0
-
-
-def run(run_dir: str, cache: str, evaluator: str, samples: int = 1, only=None, sampler=None) -> dict:
-    from magjax.body import default_body_model
-    from magjax.body.frames import joint_positions
-    from magjax.data.cache import FeatureCache
-    from magjax.eval.evaluate import SHUFFLED_ROW, evaluate
-    from magjax.generation.generator import Generator, parts_to_poses
+def sampler_alone(b: Bench, gen, floor: list) -> dict:
+    """The 2-s in-filling's kept frames with the cross-fade off: the decode of the sampled tokens there, against
+    the hint's own pose and against the VAE's reconstruction of it; and the seams so."""
+    from magjax.eval.hints import edges, rotation_error_deg, seam_dynamics, spans
     from magjax.generation.hints import make_hint
+
+    vs_hint, vs_floor, floor_vs_hint, seam_v = [], [], [], []
+    for i, seed in b.pairs():
+        seq, motion = b.test[i], b.motions[i]
+        n = motion.num_frames
+        where = spans(n, 60, int(GAP_S * 30))
+        if not where:
+            continue
+        hint = make_hint(gen, motion, n, frames=where, keep=False, crossfade=False)
+        poses = gen.generate(seq.audio, speaker=seq.speaker.index, seed=seed, hint=hint, sampler=b.sampler).poses
+        kept = hint.given.all(-1)
+        vs_hint.append(rotation_error_deg(poses, motion.poses, frames=kept))
+        vs_floor.append(rotation_error_deg(poses, floor[i][0], frames=kept))
+        floor_vs_hint.append(rotation_error_deg(floor[i][0], motion.poses, frames=kept))
+        seam_v.extend(seam_dynamics(b.joints(poses, seq), edges(kept))[0])
+    parts = ("upper", "hands", "lower")
+    return {"kept_vs_hint_deg": {p: _stat([r[p] for r in vs_hint]) for p in parts},
+            "kept_vs_vae_floor_deg": {p: _stat([r[p] for r in vs_floor]) for p in parts},
+            "vae_floor_vs_hint_deg": {p: _stat([r[p] for r in floor_vs_hint]) for p in parts},
+            "seam_speed_max": round(max(seam_v), 3), "seam_speed_over_gt_p99": int(np.sum(np.asarray(seam_v) > b.p99_speed)),
+            "edges": len(seam_v)}
+
+
+def part_hints(b: Bench, gen, free_poses: dict) -> dict:
+    """Each part kept on every frame: the other parts' local rotation error against the ground truth, hinted and
+    free (same seed), and their ratio per (sequence, seed)."""
+    from magjax.core.conventions import PART_NAMES
+    from magjax.eval.hints import rotation_error_deg
+    from magjax.generation.hints import make_hint
+
+    out = {}
+    for kept in PART_NAMES:
+        others = tuple(p for p in PART_NAMES if p != kept)
+        hinted, free, ratio = {p: [] for p in others}, {p: [] for p in others}, []
+        for i, seed in b.pairs():
+            seq, motion = b.test[i], b.motions[i]
+            hint = make_hint(gen, motion, motion.num_frames, parts=(kept,))
+            poses = gen.generate(seq.audio, speaker=seq.speaker.index, seed=seed, hint=hint, sampler=b.sampler).poses
+            e_h = rotation_error_deg(poses, motion.poses, others)
+            e_f = rotation_error_deg(free_poses[i, seed], motion.poses, others)
+            for p in others:
+                hinted[p].append(e_h[p])
+                free[p].append(e_f[p])
+            ratio.append(np.mean([e_h[p] for p in others]) / np.mean([e_f[p] for p in others]))
+        out[f"keep {kept}"] = {"hinted_deg": {p: _stat(v) for p, v in hinted.items()},
+                               "free_deg": {p: _stat(v) for p, v in free.items()}, "ratio_to_free": _stat(ratio)}
+        print(json.dumps({"part hint": {f"keep {kept}": out[f"keep {kept}"]["ratio_to_free"]}}), flush=True)
+    return out
+
+
+def cost(b: Bench, gen) -> dict:
+    """Warm wall time of ``Generator.generate`` on every held-out sequence with the 2-s in-filling hint and without."""
+    from magjax.eval.hints import spans
+    from magjax.generation.hints import make_hint
+
+    hinted, plain = [], []
+    for seq, motion in zip(b.test, b.motions):
+        n = motion.num_frames
+        hint = make_hint(gen, motion, n, frames=spans(n, 60, int(GAP_S * 30)) or [(0, 1)], keep=False)
+        for _ in range(2):  # the second call of each is timed (both programs compiled by the first)
+            t0 = time.perf_counter()
+            gen.generate(seq.audio, speaker=seq.speaker.index, seed=0, hint=hint, sampler=b.sampler)
+            t1 = time.perf_counter()
+            gen.generate(seq.audio, speaker=seq.speaker.index, seed=0, sampler=b.sampler)
+            t2 = time.perf_counter()
+        hinted.append(t1 - t0)
+        plain.append(t2 - t1)
+    return {"seconds_hinted": round(float(np.sum(hinted)), 3), "seconds_free": round(float(np.sum(plain)), 3)}
+
+
+def run(run_dir: str, cache: str, *, seeds=(0, 1, 2), spans_s=SPANS_S, sampler=None, compare: dict | None = None,
+        with_parts: bool = True) -> dict:
+    from magjax.generation.generator import Generator
     from magjax.generation.sampling import SamplerConfig
-    from magjax.readers.beat2 import Beat2Corpus
 
-    gen = Generator.load(run_dir)
-    scfg = sampler or SamplerConfig()
-    fc = FeatureCache(cache)
-    corpus = Beat2Corpus(fc.manifest["selection"]["root"])
-    test = [corpus.load(i) for i in fc.manifest["selection"]["splits"]["test"]]
-    body = default_body_model()
-    out: dict = {"sequences": len(test), "frames": [s.motion.num_frames for s in test]}
-    p99 = float(np.percentile(np.concatenate([speeds(joint_positions(body, s.motion.poses, s.motion.betas)) for s in test]), 99))
-    out["gt_speed_p99_m_per_s"] = round(p99, 3)
-
-    def report(hint_of):
-        rep = evaluate(run_dir, cache, evaluator=evaluator, samples=samples, controls=True, hint=hint_of, sampler=sampler)
-        rows = {r["name"]: r for r in rep["rows"]}
-        m, sh = rows["MAG (this checkpoint)"], rows[SHUFFLED_ROW["phrases"]]
-        return {"fgd": m["fgd"], "bc": m["bc"], "bc_gap": m["bc"] - sh["bc"], "wrist_loudness_r": m["wrist_loudness_r"],
-                "shuffled_wrist_loudness_r": sh["wrist_loudness_r"]}
-
-    out["unconstrained"] = {"listening": report(None)}
-    print(json.dumps({"unconstrained": out["unconstrained"]}), flush=True)
-    free = [gen.generate(s.audio, speaker=s.speaker.index, seed=0, sampler=scfg) for s in test]
-    for name in only or kinds(100):
-        hints = [make_hint(gen, _trimmed(s.motion, f.num_frames), f.num_frames, **kinds(f.num_frames)[name]) for s, f in zip(test, free)]
-        fid, floor, seam, seam_free, infill, t_hint, t_free = [], [], [], [], {"generated": [], "linear": [], "unconstrained": []}, [], []
-        for s, f, h in zip(test, free, hints):
-            n = f.num_frames
-            gen.generate(s.audio, speaker=s.speaker.index, seed=0, hint=h, sampler=scfg)  # compiles the hinted program once
-            t0 = time.perf_counter()
-            got = gen.generate(s.audio, speaker=s.speaker.index, seed=0, hint=h, sampler=scfg)
-            t_hint.append(time.perf_counter() - t0)
-            t0 = time.perf_counter()
-            gen.generate(s.audio, speaker=s.speaker.index, seed=0, sampler=scfg)
-            t_free.append(time.perf_counter() - t0)
-            rec, _ = parts_to_poses(gen.decode_chunked(h.tokens))
-            mask = kept_joints(h)
-            fid.append(rotation_error_deg(got.poses, s.motion.poses[:n], mask))
-            floor.append(rotation_error_deg(rec, s.motion.poses[:n], mask))
-            j_got = joint_positions(body, got.poses, s.motion.betas)
-            j_free = joint_positions(body, f.poses, s.motion.betas)
-            v_got, v_free = speeds(j_got), speeds(j_free)
-            for e in edges(h):  # the two frame steps around an edge: e - 1 -> e and e -> e + 1
-                near = [i for i in (e - 1, e) if 0 <= i < len(v_got)]
-                seam.append(float(v_got[near].max()))
-                seam_free.append(float(v_free[near].max()))
-            if name == "regenerate 2 s":
-                (a, b), = [(e0, e1) for e0, e1 in zip(edges(h)[::2], edges(h)[1::2])]
-                j_gt = joint_positions(body, s.motion.poses[:n], s.motion.betas)
-                w = (np.arange(a, b) - (a - 1))[:, None, None] / (b - (a - 1))
-                lerp = (1 - w) * j_gt[a - 1] + w * j_gt[b]
-                for key, j in (("generated", j_got[a:b]), ("linear", lerp), ("unconstrained", j_free[a:b])):
-                    infill[key].append(float(1000 * np.linalg.norm(j - j_gt[a:b], axis=-1).mean()))
-        row = {"fidelity_deg": round(float(np.mean(fid)), 3), "vae_floor_deg": round(float(np.mean(floor)), 3),
-               "seams": len(seam), "seam_speed_max": round(max(seam), 3) if seam else None,
-               "seams_over_gt_p99": round(float(np.mean(np.asarray(seam) > p99)), 3) if seam else None,
-               "unconstrained_speed_there_max": round(max(seam_free), 3) if seam else None,
-               "seconds_hinted": round(float(np.sum(t_hint)), 3), "seconds_free": round(float(np.sum(t_free)), 3),
-               "listening": report(lambda g, s, n, _k=name: make_hint(g, _trimmed(s.motion, n), n, **kinds(n)[_k]))}
-        if name == "regenerate 2 s":
-            row["infill_mm"] = {k: round(float(np.mean(v)), 2) for k, v in infill.items()}
-        out[name] = row
-        print(json.dumps({name: row}), flush=True)
+    b = Bench(cache, sampler or SamplerConfig(), seeds)
+    out: dict = {"sequences": len(b.test), "seeds": b.seeds, "frames": [m.num_frames for m in b.motions],
+                 "gt_speed_p99_m_per_s": round(b.p99_speed, 3), "gt_accel_p99_m_per_s2": round(b.p99_accel, 2), "models": {}}
+    for label, workdir in {"this run": run_dir, **(compare or {})}.items():
+        gen = Generator.load(workdir)
+        floor = b.floor(gen)
+        free_poses = {(i, seed): gen.generate(b.test[i].audio, speaker=b.test[i].speaker.index, seed=seed, sampler=b.sampler).poses
+                      for i, seed in b.pairs()}
+        free = {k: b.joints(v, b.test[k[0]]) for k, v in free_poses.items()}
+        row = {"in-filling": infilling(b, gen, free, floor, spans_s, crossfade_off=label == "this run")}
+        if with_parts:
+            row["part hints"] = part_hints(b, gen, free_poses)
+        if label == "this run":
+            row["cost"] = cost(b, gen)
+        out["models"][label] = row
     return out
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_run_args(p)
-    p.add_argument("--samples", type=int, default=1, help="samples per test sequence for the listening columns")
+    p.add_argument("--seeds", type=int, default=3, help="sampling seeds per held-out sequence (default 3)")
+    p.add_argument("--spans", type=float, nargs="+", default=list(SPANS_S), metavar="S", help="in-filled span lengths, seconds")
+    p.add_argument("--compare", nargs="+", default=[], metavar="NAME=RUN",
+                   help="other stage-2 runs on the same stage 1 and cache, scored the same way (e.g. part_hints=runs/mmag_ph)")
     p.add_argument("--json", help="write the results here too")
-    p.add_argument("--kinds", nargs="+", metavar="KIND", help="these hint kinds only (default all: " + ", ".join(kinds(100)) + ")")
-    p.add_argument("--quick", action="store_true", help="CI smoke run: the regeneration kind only, 4 rounds x 10 steps "
+    p.add_argument("--quick", action="store_true", help="CI smoke run: 2-s spans, one seed, no part hints, 4 rounds x 10 steps "
                    "(with --demo: the quick demo's run)")
     args = p.parse_args(argv)
-    run_dir, cache, evaluator = resolve_run(p, args, "give --demo DIR, or --run, --cache and --evaluator")
+    if not args.demo and not (args.run and args.cache):
+        p.error("give --demo DIR, or --run and --cache")
+    if args.demo:
+        args.evaluator = None
+        run_dir, cache, _ = resolve_run(p, args, "")
+    else:
+        run_dir, cache = args.run, args.cache
+    compare = {}
+    for item in args.compare:
+        name, sep, path = item.partition("=")
+        if not sep or not os.path.isdir(path):
+            p.error(f"--compare {item!r}: give NAME=RUN with RUN a stage-2 workdir")
+        compare[name] = path
+    if args.seeds < 1:
+        p.error("--seeds must be >= 1")
     if args.quick:
         from magjax.commands.demo import QUICK_SAMPLER
 
-        res = run(run_dir, cache, evaluator, args.samples, only=["regenerate 2 s"], sampler=QUICK_SAMPLER)
+        res = run(run_dir, cache, seeds=(0,), spans_s=(2.0,), sampler=QUICK_SAMPLER, compare=compare, with_parts=False)
     else:
-        unknown = set(args.kinds or ()) - set(kinds(100))
-        if unknown:
-            p.error(f"unknown hint kind {sorted(unknown)[0]!r}: use {', '.join(repr(k) for k in kinds(100))}")
-        res = run(run_dir, cache, evaluator, args.samples, only=args.kinds)
+        res = run(run_dir, cache, seeds=range(args.seeds), spans_s=tuple(args.spans), compare=compare)
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(res, fh, indent=1)

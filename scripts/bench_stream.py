@@ -141,12 +141,11 @@ def hop_table(runs: dict, cache: str, evaluator: str, hops, audio: np.ndarray, s
     warm), quality (``magjax evaluate --controls`` of the streamed motion: FGD, BC and its gap over the
     phrase-shuffled control, wrist-loudness r) and seams (the fastest joint's speed across the steps where a new
     window's frames begin, against the ground truth's 99th percentile of frame-to-frame speed)."""
-    from bench_hints import speeds
-
     from magjax.body import default_body_model
     from magjax.body.frames import joint_positions
     from magjax.data.cache import FeatureCache
     from magjax.eval.evaluate import SHUFFLED_ROW, evaluate
+    from magjax.eval.hints import speeds
     from magjax.generation.generator import Generator, Request
     from magjax.generation.stream import GestureStream, decoder_lookahead, generate_streamed, run_stream
     from magjax.readers.beat2 import Beat2Corpus

@@ -6,9 +6,11 @@
 
 Page: ``magjax serve --checkpoint RUN`` (a subprocess) and headless Chromium (``magjax.testing.browser``)
 whose fake microphone plays the wav in real time; the page's live panel streams it as 16-bit PCM over the
-WebSocket and draws the frames that come back at 30 fps. A frame's latency is the page's clock from sending
-the block that holds the end of its audio to drawing the frame (the worklet's 20-ms block before that is
-not counted); the server's own part (push to frames out) is reported beside it. CLI: ``magjax stream
+WebSocket and draws the frames that come back at 30 fps. A frame's latency runs from when the last sample of its
+audio reached the page's audio worklet (the audio clock's stamp, mapped onto the page's clock: the rest of the
+20-ms block, the hand-over to the page and the WebSocket are in it) to drawing the frame; frames the page
+jumped over (a second behind) are counted, not drawn; the server's own part (push to frames out) is reported
+beside it. CLI: ``magjax stream
 --realtime`` on the same seconds of the wav at the same hop and right context. Needs Chromium and
 chromedriver (``apt-get install chromium chromium-driver``).
 """
@@ -36,11 +38,13 @@ def page_latency(run: str, audio: str, seconds: float, hop: float, right_context
         wait_for(driver, "window.magjax && window.magjax.ready")
         driver.find_element("id", "live-start").click()
         wait_for(driver, "window.magjax.live && window.magjax.live.latencies.length > 0", timeout=60)
-        driver.execute_script("const l = window.magjax.live; l.latencies.length = 0; l.serverLatencies.length = 0; l.ticks = 0;")
+        driver.execute_script("const l = window.magjax.live; l.latencies.length = 0; l.serverLatencies.length = 0; l.ticks = 0;"
+                              "l.skipped = 0; window.magjax.benchFrom = l.next;")
         t0 = time.perf_counter()
         time.sleep(seconds)
-        page, srv, received, ticks = driver.execute_script(
-            "const l = window.magjax.live; return [l.latencies, l.serverLatencies, l.received, l.ticks];")
+        page, srv, received, ticks, skipped, drawn = driver.execute_script(
+            "const l = window.magjax.live; return [l.latencies, l.serverLatencies, l.received, l.ticks, l.skipped,"
+            " l.next - window.magjax.benchFrom];")
         refresh = ticks / (time.perf_counter() - t0)
         driver.find_element("id", "live-stop").click()
     finally:
@@ -50,7 +54,7 @@ def page_latency(run: str, audio: str, seconds: float, hop: float, right_context
     return {"path": "page (mic -> drawn)", "frames": len(page), "p50": float(np.percentile(page, 50)),
             "p95": float(np.percentile(page, 95)), "max": float(page.max()),
             "server_p50": float(np.percentile(srv, 50)), "server_p95": float(np.percentile(srv, 95)), "received": received,
-            "refresh_hz": refresh}
+            "refresh_hz": refresh, "skipped": int(skipped), "drawn": int(drawn) - int(skipped)}
 
 
 def stream_latency(run: str, audio: str, seconds: float, hop: float, right_context: float) -> dict:
@@ -84,7 +88,8 @@ def main(argv=None) -> int:
     print(f"hop {args.hop:g} s, right context {args.right_context:g} s, {args.seconds:g} s of speech\n")
     print("| path | frames | latency p50 | p95 | max | server part p50 / p95 |\n|---|---|---|---|---|---|")
     for r in rows:
-        server = f"{r['server_p50']:.3f} / {r['server_p95']:.3f} s (page redrawn {r['refresh_hz']:.0f} times a second)" \
+        server = f"{r['server_p50']:.3f} / {r['server_p95']:.3f} s (page redrawn {r['refresh_hz']:.0f} times a second; " \
+            f"{r['skipped']} frames skipped)" \
             if "server_p50" in r else \
             f"kept up: {'yes' if r['kept_up'] else 'no'}"
         print(f"| {r['path']} | {r['frames']} | {r['p50']:.3f} s | {r['p95']:.3f} s | {r['max']:.3f} s | {server} |")

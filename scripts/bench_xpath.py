@@ -5,16 +5,17 @@ hand, side by side in one run.
     python scripts/bench_xpath.py --rows 1 3 6 12 24 --json xpath.json
 
 A step of a sampler's chain multiplies K rows (the slab's tokens, doubled with guidance) by the head's x-path
-kernels: input_proj C->W, per residual block W->W twice, the final W->2C (26.5 MB in fp32 at paper size).
-Each kernel serves only K rows, so a step can be no faster than one read of those weights (the read floor:
-the fastest of ``jnp.sum`` over as many bytes and the one-row products, which read every weight once) or than its multiply-adds at the machine's GEMM rate (the compute floor,
+kernels: input_proj C->W, per residual block W->W twice, the final W->2C (27.5 MB in fp32 at paper size).
+Each kernel serves only K rows, so a step can be no faster than one read of those weights at this machine's
+read bandwidth (the read floor: bytes / GB/s, measured by ``bench.bandwidths`` from memory, a buffer well past
+the last-level cache, and from cache, a buffer of the weights' size; the floor takes the one the weights fit
+in, and both are printed) or than its multiply-adds at the machine's GEMM rate (the compute floor,
 ``bench.gemm_ceiling``). This script times the products alone (silu between them, as in the head; 50 steps in
 one ``lax.scan`` for jax) with the kernels stored [out, in] (``chain_weights``' layout) and [in, out], the same
 chain in numpy (its BLAS) and torch, and the head's whole step (``from_modulations_t``, LayerNorm and
 modulation included) on XLA's products and on magjax's chain kernel (``magjax.kernels.rows_dense``: the kernels
-packed once, read once per product), for each row count. One row is a matrix-vector product: every library streams the
-weights once and meets the read floor there; from 2 rows on, a GEMM packs its B operand (the weights) into
-tiles before multiplying, which costs another read and write of every kernel at every step.
+packed once, read once per product), for each row count. From 2 rows on, a GEMM packs its B operand (the
+weights) into tiles before multiplying, which costs another read and write of every kernel at every step.
 """
 
 from __future__ import annotations
@@ -48,7 +49,7 @@ def kernel_shapes(width: int, depth: int, token_dim: int, learn_sigma: bool = Tr
 
 
 def run(rows: list[int], width: int, depth: int, token_dim: int) -> list[dict]:
-    from bench import gemm_ceiling
+    from bench import bandwidths, gemm_ceiling
 
     shapes = kernel_shapes(width, depth, token_dim)
     rng = np.random.default_rng(0)
@@ -56,9 +57,8 @@ def run(rows: list[int], width: int, depth: int, token_dim: int) -> list[dict]:
     w_io = [np.ascontiguousarray(w.T) for w in w_oi]
     n_bytes = sum(w.nbytes for w in w_oi)
     macs = sum(o * i for o, i in shapes)
-    flat = jnp.ones((n_bytes // 4,), jnp.float32)
-    read = jax.jit(jnp.sum)
-    t_read = min(_best(lambda: read(flat).block_until_ready(), 10) for _ in range(3))
+    bw = bandwidths(n_bytes)  # GB/s from memory and from cache, and which of them the weights fit in
+    t_read = n_bytes / (bw["gb_per_s"] * 1e9)
     ceiling = gemm_ceiling()  # GFLOP/s of a large fp32 product in jax on this machine
 
     from magjax.kernels import rows_dense
@@ -138,9 +138,6 @@ def run(rows: list[int], width: int, depth: int, token_dim: int) -> list[dict]:
                             h = torch.nn.functional.silu(h) if h.shape[1] == width else h[:, :token_dim]
             times[f"torch {torch.__version__}"] = _best(torch_chain, 3)
         measured.append((n, times))
-    # a one-row product reads every weight once: the read takes no longer than the fastest of them
-    one_row = [t / STEPS for n, times in measured if n == 1 for name, t in times.items() if "whole" not in name]
-    t_read = min([t_read] + one_row)
     out = []
     for n, times in measured:
         compute_floor = 2 * macs * n / (ceiling * 1e9)
@@ -149,11 +146,15 @@ def run(rows: list[int], width: int, depth: int, token_dim: int) -> list[dict]:
             step = t / STEPS
             out.append({"rows": n, "library": name, "ms_per_step": round(1e3 * step, 3), "floor_ms": round(1e3 * floor, 3),
                         "vs_floor": round(step / floor, 2), "gflop_per_s": round(2 * macs * n / step / 1e9, 1)})
-        print(f"rows {n}: floor {1e3 * floor:.3f} ms (read {1e3 * t_read:.3f}, compute {1e3 * compute_floor:.3f})", flush=True)
+        print(f"rows {n}: floor {1e3 * floor:.3f} ms (read from {bw['fits']} {1e3 * t_read:.3f}, compute {1e3 * compute_floor:.3f})",
+              flush=True)
         for r in out[-len(times):]:
             print(f"  {r['ms_per_step']:7.3f} ms  {r['vs_floor']:5.2f}x floor  {r['gflop_per_s']:6.1f} GFLOP/s  {r['library']}", flush=True)
-    out.append({"weights_mb": round(n_bytes / 1e6, 3), "read_ms": round(1e3 * t_read, 3),
-                "read_gb_per_s": round(n_bytes / t_read / 1e9, 1), "gemm_ceiling_gflop_per_s": round(ceiling, 1)})
+    out.append({"weights_mb": round(n_bytes / 1e6, 3), "llc_mb": bw["llc_mb"], "weights_fit_in": bw["fits"],
+                "memory_gb_per_s": bw["memory_gb_per_s"], "cache_gb_per_s": bw["cache_gb_per_s"],
+                "read_floor_from_memory_ms": round(1e3 * n_bytes / (bw["memory_gb_per_s"] * 1e9), 5),
+                "read_floor_from_cache_ms": round(1e3 * n_bytes / (bw["cache_gb_per_s"] * 1e9), 5),
+                "read_floor_ms": round(1e3 * n_bytes / (round(bw["gb_per_s"], 1) * 1e9), 5), "gemm_ceiling_gflop_per_s": round(ceiling, 1)})
     return out
 
 

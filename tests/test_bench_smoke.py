@@ -62,11 +62,14 @@ def test_bench_sections_quick(tmp_path):
     warm = sampling["5 s of speech -> BEAT2 npz (Generator.generate), warm"]
     assert warm["value"] > 0 and warm["rtf"] > 0
     assert sum(r["share"] for k, r in sampling.items() if k.startswith("split: ")) > 0.3  # the parts add up to a good share
-    assert sampling["one window (torch reference sampler, eager, same draws)"]["jax_speedup"] > 0
+    torch_row = sampling["one window (torch reference sampler, eager, visible-only encoder as MAR's, same draws)"]
+    assert torch_row["repeats"] == 3 and torch_row["jax_speedup"] > 0 and torch_row["jax_one_phase_speedup"] > 0
+    assert torch_row["key_masked_encoder_s"] > 0
     window = sampling["one window (jitted sampler, warm)"]
     assert window["phases"] >= 1 and 0 < window["gflop"] <= window["one_phase_gflop"] and window["one_phase_s"] > 0
-    (floor,) = [r for name, r in sampling.items() if name.startswith("denoiser step vs one read of its weights")]
-    assert floor["read_ms"] > 0
+    (floor,) = [r for name, r in sampling.items() if name.startswith("denoiser step vs its floor")]
+    assert floor["floor_ms"] == pytest.approx(max(floor["bytes_floor_ms_per_step"], floor["compute_floor_ms_per_step"]), abs=2e-3)
+    assert floor["x_path_from"] == "cache" and floor["once_mb"] > 0 and floor["gflop_per_step"] > 0  # the tiny head fits any cache
     for name in ("MTA-VAE", "MMAG"):
         ours = by["train"][f"{name} train step, magjax (jit)"]
         assert ours["value"] > 0 and ours["gflop_per_step"] > 0 and 0 < ours["of_ceiling"]
@@ -115,16 +118,21 @@ def test_sampler_settings_and_stream_quick(stage2, tmp_path):
     assert hop["hop"] == "0.5 s" and hop["hop_frames"] == 15 and hop["decoder_lookahead"] == 8 and 0 < hop["p50_s"] <= hop["max_s"]
     assert hop["algorithmic_max_s"] == pytest.approx((15 + 8) / 30, abs=1e-3)  # a hop and the decoders' look-ahead
 
-    # scripts/bench_hints.py --quick on the same run: the regeneration hint against unconstrained generation
+    # scripts/bench_hints.py --quick on the same run: 2-s in-filling against free generation, the seams, the sampler alone
     out = tmp_path / "hints.json"
-    res = run_script("bench_hints", ["--run", stage2 / "mmag", "--cache", stage2 / "cache", "--evaluator", tmp_path / "fgd",
-                                     "--quick", "--json", out])
+    res = run_script("bench_hints", ["--run", stage2 / "mmag", "--cache", stage2 / "cache", "--quick", "--json", out])
     assert res.returncode == 0, res.stderr[-3000:]
     data = json.loads(out.read_text())
-    row = data["regenerate 2 s"]
-    assert 0 < row["vae_floor_deg"] and row["fidelity_deg"] < row["vae_floor_deg"] + 2.0 and row["seams"] == 2 * data["sequences"]
-    assert set(row["infill_mm"]) == {"generated", "linear", "unconstrained"} and all(v > 0 for v in row["infill_mm"].values())
-    assert -1 <= data["unconstrained"]["listening"]["wrist_loudness_r"] <= 1
+    assert data["seeds"] == [0] and data["gt_speed_p99_m_per_s"] > 0
+    model = data["models"]["this run"]
+    row = model["in-filling"]["2 s"]
+    errors = row["error_mm"]
+    assert set(errors) == {"generated", "free", "interpolated", "vae_floor"}
+    assert all(0 < errors[k][p]["mean"] < 1000 for k in errors for p in ("upper", "hands", "lower", "all"))
+    assert row["ratio_to_free"]["n"] == data["sequences"] and row["seams"]["edges"] >= 2 * row["spans"] - data["sequences"]
+    alone = model["in-filling"]["sampler alone (2 s, cross-fade off)"]
+    assert all(alone["kept_vs_hint_deg"][p]["mean"] > 0 for p in ("upper", "hands", "lower"))  # the decode, not the hint's pose
+    assert model["cost"]["seconds_hinted"] > 0 and "part hints" not in model
 
 
 def test_bench_scaling_and_compile_cache_quick(stage2, tiny_corpus, tmp_path):
@@ -175,7 +183,11 @@ def test_bench_xpath_tiny(tmp_path):
     steps = [r for r in rows if "library" in r]
     assert {r["rows"] for r in steps} == {1, 3} and len({r["library"] for r in steps}) >= 5
     assert all(r["ms_per_step"] > 0 and r["floor_ms"] > 0 and r["vs_floor"] > 0 for r in steps)
-    assert rows[-1]["weights_mb"] == round(4 * (64 * 8 + 2 * 64 * 64 + 16 * 64) / 1e6, 3)
+    meta = rows[-1]
+    assert meta["weights_mb"] == round(4 * (64 * 8 + 2 * 64 * 64 + 16 * 64) / 1e6, 3)
+    assert meta["weights_fit_in"] == "cache" and meta["memory_gb_per_s"] > 0 and meta["cache_gb_per_s"] > 0
+    # the weights fit in cache: the floor reads them at the faster of the two
+    assert meta["read_floor_ms"] == min(meta["read_floor_from_memory_ms"], meta["read_floor_from_cache_ms"])
 
 
 def test_device_check_tiny(tmp_path):

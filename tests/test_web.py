@@ -326,8 +326,12 @@ def test_page_live_microphone_draws_frames_and_shows_the_latency(browser, served
     frames = browser.execute_script("return window.magjax.live.received")
     browser.find_element("id", "live-stop").click()
     assert frames >= 30 and "p50" in text and "ms" in text, text
-    latencies = browser.execute_script("return window.magjax.live.latencies")
+    latencies, server, skipped, offset = browser.execute_script(
+        "const l = window.magjax.live; return [l.latencies, l.serverLatencies, l.skipped, l.clockOffset]")
     assert 0 < np.median(latencies) < 5000, latencies[:10]
+    # from the worklet's capture stamp: the server's part (push to frames out) is inside every page latency
+    assert np.median(latencies) >= 1000 * np.median(server), (np.median(latencies), np.median(server))
+    assert np.isfinite(offset) and isinstance(skipped, int) and skipped >= 0
     assert browser.execute_script("return document.getElementById('error').hidden") is True
 
 

@@ -29,7 +29,7 @@ from magjax.features import audio as afeat
 from magjax.features.hubert import HubertFeatures
 from magjax.features.provenance import hash_weights
 from magjax.generation.engine import SPF, FeatureChunker, FeatureGrid, Row, WindowEngine, frames_of, window_count
-from magjax.generation.hints import blend_weights
+from magjax.generation.hints import blend_weights, cross_fade, keep_exactly
 from magjax.generation.sampling import SamplerConfig, make_window_sampler
 from magjax.models.motion_vae import MTAVAE
 from magjax.readers.beat2 import Motion
@@ -296,16 +296,19 @@ class Generator:
 
     def motion(self, row: Row) -> Motion:
         """The finished row's motion: its tokens decoded (``decode_chunked``) and turned into BEAT2 poses. With
-        a hint, each part is the VAE's decode of the hint where the hint keeps it (exactly its reconstruction:
-        a decoded frame also reads generated tokens up to ``decoder_context`` away), cross-faded into the
-        generated decode over that many frames either side (``hints.blend_weights``)."""
-        parts = self.decode_chunked(row.tokens)
-        if row.hint is not None and row.hint.given.any():
-            kept = self.decode_chunked(row.hint.tokens)
-            weights = blend_weights(row.hint, decoder_context(self), self.task.vae.cfg.vae.stride)
-            parts = {p: v if p not in weights else weights[p][:, None] * kept[p] + (1 - weights[p][:, None]) * v
-                     for p, v in parts.items()}
-        return Motion.from_poses(*parts_to_poses(parts))
+        a hint (``crossfade`` on), each part the hint keeps is the hint's own pose on the frames it keeps it
+        (``hints.keep_exactly``), and the generated poses beside them turn toward the hint's over
+        ``decoder_context`` frames either side (``hints.blend_weights``, ``hints.cross_fade``: each joint
+        slerped). A hint of tokens only (no poses) gives the VAE's decode of its tokens where it keeps, joined
+        the same way."""
+        poses, trans = parts_to_poses(self.decode_chunked(row.tokens))
+        hint = row.hint
+        if hint is None or not hint.given.any() or not hint.crossfade:
+            return Motion.from_poses(poses, trans)
+        own = (hint.poses, hint.trans) if hint.poses is not None else parts_to_poses(self.decode_chunked(hint.tokens))
+        weights = blend_weights(hint, decoder_context(self), self.task.vae.cfg.vae.stride)
+        poses, trans = cross_fade(poses, trans, *own, weights)
+        return Motion.from_poses(*(keep_exactly(hint, poses, trans) if hint.poses is not None else (poses, trans)))
 
     def iter_many(self, requests, *, sampler: SamplerConfig = SamplerConfig(), batch_size: int = BATCH_SIZE,
                   progress: bool = False, on_progress=None):

@@ -1,12 +1,20 @@
 """Gesture hints: a motion kept where it is given (frame ranges, body parts, or both) and generated elsewhere.
 
-A ``Hint`` holds the stage-2 tokens of a motion ([T, C], one per frame: the stage-1 encoders' means,
-normalised as in training) and which of their channels are given ([T, C] bool). A token concatenates the
-three parts' latents (``PART_NAMES`` order, ``code_dim`` channels each), so "the hands on frames 0-300" is
-the hands' channels of tokens 0-299. Where every channel of a token is given (a temporal hint), the token
-enters the masked transformer as already revealed, like a window's seed; where some are (a part hint),
-the token is sampled and the chain of each diffusion step writes the given channels back
+A ``Hint`` holds the hint motion itself (its axis-angle poses, translation and part vectors) and, to
+condition the sampler, its stage-2 tokens ([T, C], one per frame: the stage-1 encoders' means, normalised
+as in training) and which of their channels are given ([T, C] bool). A token concatenates the three parts'
+latents (``PART_NAMES`` order, ``code_dim`` channels each), so "the hands on frames 0-300" is the hands'
+channels of tokens 0-299. Where every channel of a token is given (a temporal hint), the token enters the
+masked transformer as already revealed, like a window's seed; where some are (a part hint), the token is
+sampled and the chain of each diffusion step writes the given channels back
 (``magjax.generation.sampling``). Windows take their hint slices through ``Hint.window``.
+
+What comes out: a kept part on a kept frame is the hint's own pose, exactly (not the VAE's reconstruction of
+it, which for a take unlike the training data can be far from it); the generated motion beside it is
+turned toward the hint over the decoders' reach (``blend_weights``, ``cross_fade``: each joint slerped),
+so the seams join.
+``crossfade=False`` returns the decode of the sampled tokens everywhere instead (what the sampler alone
+gives: for measuring it).
 
 ``make_hint`` builds one from what people say: keep these frames / parts (``keep=True``), or redo these
 (``keep=False``: everything else is kept). Frames are motion frames at 30 fps, half-open ``a:b``.
@@ -25,14 +33,37 @@ from magjax.readers.beat2 import load_motion
 
 @dataclasses.dataclass(frozen=True)
 class Hint:
-    """``tokens`` [T, C] float32 (the hint motion's tokens) and ``given`` [T, C] bool (the channels kept)."""
+    """Attributes:
+      tokens: [T, C] float32, the hint motion's stage-2 tokens.
+      given: [T, C] bool, the channels kept.
+      poses: [T, 165] float32 axis-angle, the hint motion's own poses (None: a hint of tokens only, whose kept
+        frames come back as the VAE's decode of ``tokens``).
+      trans: [T, 3] float32, its root translation (with ``poses``).
+      parts: ``{part: [T, P]}``, its part vectors (``motion_to_parts``; with ``poses``).
+      crossfade: kept parts come back as the hint's poses, joined by a cross-fade (default); False: the decode
+        of the sampled tokens everywhere.
+    """
 
     tokens: np.ndarray
     given: np.ndarray
+    poses: np.ndarray | None = None
+    trans: np.ndarray | None = None
+    parts: dict | None = None
+    crossfade: bool = True
 
     def __post_init__(self):
         if self.tokens.shape != self.given.shape or self.tokens.ndim != 2:
             raise ValueError(f"hint tokens {self.tokens.shape} and given {self.given.shape} must both be [T, C]")
+        n = len(self.tokens)
+        if self.poses is not None and (np.shape(self.poses) != (n, 165) or np.shape(self.trans) != (n, 3) or self.parts is None):
+            raise ValueError(f"a hint's poses [T, 165], trans [T, 3] and parts come together, T = {n} (its tokens')")
+
+    def kept_frames(self) -> dict[str, np.ndarray]:
+        """``{part: [T] bool}``: the frames on which the hint keeps all of the part's channels (parts it keeps
+        nowhere left out)."""
+        d = self.given.shape[1] // len(PART_NAMES)
+        out = {p: self.given[:, i * d: (i + 1) * d].all(-1) for i, p in enumerate(PART_NAMES)}
+        return {p: k for p, k in out.items() if k.any()}
 
     def __len__(self) -> int:
         return len(self.tokens)
@@ -52,14 +83,11 @@ class Hint:
 def blend_weights(hint: Hint, reach: int, stride: int = 1) -> dict[str, np.ndarray]:
     """``{part: [T * stride]}`` in [0, 1] for each part the hint keeps somewhere: 1 on the frames where it
     keeps all of the part's channels, falling linearly to 0 over ``reach`` frames either side (0 from
-    ``reach + 1`` frames away). The weight of the hint's own decode against the generated one."""
-    n, c = hint.given.shape
-    d = c // len(PART_NAMES)
+    ``reach + 1`` frames away). The weight of the hint's own motion against the generated one."""
+    n = len(hint)
     out = {}
-    for i, part in enumerate(PART_NAMES):
-        kept = np.flatnonzero(hint.given[:, i * d: (i + 1) * d].all(-1))
-        if not len(kept):
-            continue
+    for part, frames in hint.kept_frames().items():
+        kept = np.flatnonzero(frames)
         t = np.arange(n)
         at = np.searchsorted(kept, t)
         dist = np.minimum(np.abs(t - kept[np.clip(at - 1, 0, len(kept) - 1)]), np.abs(kept[np.clip(at, 0, len(kept) - 1)] - t))
@@ -108,10 +136,12 @@ def given_mask(n_frames: int, code_dim: int, frames=None, parts=None, keep: bool
     return sel if keep else ~sel
 
 
-def make_hint(gen, motion, n_frames: int, *, frames=None, parts=None, keep: bool = True, name: str = "the hint") -> Hint:
-    """The ``Hint`` of a BEAT2 ``Motion`` for a generation of ``n_frames`` frames: its tokens (stage-1
-    encoders of ``gen``) and the channels given by ``frames`` / ``parts`` / ``keep`` (``given_mask``).
-    The motion must have exactly ``n_frames`` frames at 30 fps (the audio's); else a ``DataError``."""
+def make_hint(gen, motion, n_frames: int, *, frames=None, parts=None, keep: bool = True, name: str = "the hint",
+              crossfade: bool = True) -> Hint:
+    """The ``Hint`` of a BEAT2 ``Motion`` for a generation of ``n_frames`` frames: the motion's poses, its
+    tokens (stage-1 encoders of ``gen``) and the channels given by ``frames`` / ``parts`` / ``keep``
+    (``given_mask``); ``crossfade`` as in ``Hint``. The motion must have exactly ``n_frames`` frames at 30 fps
+    (the audio's); else a ``DataError``."""
     if motion.fps != FPS:
         raise DataError(f"{name}: motion at {motion.fps} fps; hints are 30-fps BEAT2 motions (resample it)")
     if motion.num_frames != n_frames:
@@ -123,8 +153,52 @@ def make_hint(gen, motion, n_frames: int, *, frames=None, parts=None, keep: bool
     given = given_mask(n_frames, vcfg.vae.code_dim, frames, parts, keep)
     if not given.any():
         raise DataError(f"{name}: the frames and parts given keep nothing; name frames or parts to keep (or to redo)")
-    tokens = gen.encode(gen.motion_parts(motion))[0]
-    return Hint(np.asarray(tokens, np.float32), given)
+    own = gen.motion_parts(motion)
+    tokens = gen.encode(own)[0]
+    return Hint(np.asarray(tokens, np.float32), given, np.asarray(motion.poses, np.float32).reshape(n_frames, 165),
+                np.asarray(motion.trans, np.float32).reshape(n_frames, 3), {k: np.asarray(v[0]) for k, v in own.items()}, crossfade)
+
+
+def cross_fade(poses: np.ndarray, trans: np.ndarray, own_poses: np.ndarray, own_trans: np.ndarray,
+               weights: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """The generated ``poses`` [T, 165] and ``trans`` [T, 3] turned toward the hint's ``own_poses`` /
+    ``own_trans`` by ``weights`` (``blend_weights``: {part: [T]}): each joint of a part slerped from the
+    generated rotation to the hint's by the part's weight on that frame (the geodesic, so a joint turns at an
+    even rate across the seam however far apart the two poses are), the translation with the lower body's
+    weight, linearly. Weight 1 gives the hint's pose, 0 the generated one."""
+    from scipy.spatial.transform import Rotation
+
+    from magjax.body.parts import PART_JOINTS
+
+    out = np.asarray(poses, np.float64).reshape(len(poses), 55, 3).copy()
+    own = np.asarray(own_poses, np.float64).reshape(len(poses), 55, 3)
+    tr = np.asarray(trans, np.float64).copy()
+    for part, w in weights.items():
+        near = np.flatnonzero(w > 0)
+        if not len(near):
+            continue
+        joints = np.asarray(PART_JOINTS[part])
+        g = Rotation.from_rotvec(out[np.ix_(near, joints)].reshape(-1, 3))
+        h = Rotation.from_rotvec(own[np.ix_(near, joints)].reshape(-1, 3))
+        step = (g.inv() * h).as_rotvec() * np.repeat(w[near], len(joints))[:, None]
+        out[np.ix_(near, joints)] = (g * Rotation.from_rotvec(step)).as_rotvec().reshape(len(near), len(joints), 3)
+        if part == "lower":
+            tr[near] = (1 - w[near, None]) * tr[near] + w[near, None] * np.asarray(own_trans, np.float64)[near]
+    return out.reshape(len(poses), 165).astype(np.float32), tr.astype(np.float32)
+
+
+def keep_exactly(hint: Hint, poses: np.ndarray, trans: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``poses`` [T, 165] and ``trans`` [T, 3] with the hint's own values where it keeps a part on a frame:
+    the part's joints' axis-angles (and the translation, for the lower body, which holds it)."""
+    from magjax.body.parts import PART_JOINTS
+
+    poses, trans = poses.copy(), trans.copy()
+    for part, frames in hint.kept_frames().items():
+        cols = (3 * np.asarray(PART_JOINTS[part])[:, None] + np.arange(3)).ravel()
+        poses[np.ix_(frames, cols)] = hint.poses[np.ix_(frames, cols)]
+        if part == "lower":
+            trans[frames] = hint.trans[frames]
+    return poses, trans
 
 
 @dataclasses.dataclass(frozen=True)

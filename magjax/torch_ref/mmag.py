@@ -144,7 +144,11 @@ class MMAG(nn.Module):
     def condition(self, low, hubert=None, word_ids=None):
         return self.fusion(low, hubert, word_ids)
 
-    def forward(self, tokens, mask, cond, speaker, drop, given=None):
+    def forward(self, tokens, mask, cond, speaker, drop, given=None, visible_only: bool = True):
+        """Position outputs [B, L, W] of ``tokens`` [B, L, C] with ``mask`` [B, L] bool hidden. The encoder runs
+        over the buffer and the visible tokens only, as MAR's ``forward_mae_encoder`` drops the masked ones
+        (rows with unequal visible counts padded to the most, the padding key-masked); ``visible_only=False``
+        runs it over every position with the hidden ones key-masked (the same outputs, more work)."""
         cfg = self.cfg
         b = tokens.shape[0]
         keep = (~drop).float()[:, None, None]
@@ -161,12 +165,15 @@ class MMAG(nn.Module):
         x = x.masked_fill(mask[..., None], 0.0)
         x = self.z_proj_ln(torch.cat([buf, x], dim=1) + self.encoder_pos_embed_learned)
         valid = torch.cat([torch.ones(b, cfg.buffer, dtype=torch.bool), ~mask], dim=1)
-        attn = valid[:, None, None, :].expand(b, 1, valid.shape[1], valid.shape[1])
         local = window_mask(cfg.buffer, cfg.length, cfg.attn_window) if cfg.attn_window > 0 else None
-        if local is not None:
-            attn = attn & local
-        for blk in self.encoder_blocks:
-            x = blk(x, attn)
+        if visible_only:
+            x = self._encode_visible(x, valid, local)
+        else:
+            attn = valid[:, None, None, :].expand(b, 1, valid.shape[1], valid.shape[1])
+            if local is not None:
+                attn = attn & local
+            for blk in self.encoder_blocks:
+                x = blk(x, attn)
         x = self.decoder_embed(self.encoder_norm(x))
         hidden = torch.cat([torch.zeros(b, cfg.buffer, dtype=torch.bool), mask], dim=1)
         x = torch.where(hidden[..., None], self.mask_token.expand_as(x), x)
@@ -175,6 +182,23 @@ class MMAG(nn.Module):
         for blk in self.decoder_blocks:
             x = blk(x, local)
         return self.decoder_norm(x)[:, cfg.buffer:] + self.diffusion_pos_embed_learned
+
+    def _encode_visible(self, x, valid, local):
+        """The encoder blocks over the positions ``valid`` [B, N] holds (each row's in order, padded to the most
+        any row has), scattered back to [B, N, W]; the positions left out keep their input (the decoder
+        replaces them by the mask token)."""
+        b, n, w = x.shape
+        m = int(valid.sum(1).max())
+        order = torch.argsort((~valid).to(torch.int8), dim=1, stable=True)[:, :m]  # [B, m]: visible positions first
+        keys = torch.gather(valid, 1, order)  # [B, m]: False on a row's padding
+        attn = keys[:, None, None, :].expand(b, 1, m, m)
+        if local is not None:
+            attn = attn & local[0, 0][order[:, :, None], order[:, None, :]][:, None]
+        xv = torch.gather(x, 1, order[..., None].expand(b, m, w))
+        for blk in self.encoder_blocks:
+            xv = blk(xv, attn)
+        keep = keys[..., None].expand(b, m, w)
+        return x.scatter(1, order[..., None].expand(b, m, w), torch.where(keep, xv, torch.gather(x, 1, order[..., None].expand(b, m, w))))
 
     def denoise(self, x, t, z):
         return self.head(x, t, z)

@@ -139,14 +139,23 @@ def check_vae(seed: int) -> list[Result]:
         loss_fn = lambda p: mtavae_loss(model.apply({"params": p}, {k: batch[k] for k in cfg.parts}, noise), batch, **kw)
         (loss, terms), grads = jax.jit(jax.value_and_grad(loss_fn, has_aux=True))(params)
         tb = _torch_tree(batch)
-        ref_loss, ref_terms = tvae.mtavae_loss(twin.train()({p: tb[p] for p in cfg.parts}, _torch_tree(noise)), tb, **kw)
-        ref_loss.backward()
+        with torch.no_grad():
+            ref_terms = tvae.mtavae_loss(twin.train()({p: tb[p] for p in cfg.parts}, _torch_tree(noise)), tb, **kw)[1]
         names = sorted(ref_terms)
         out.append(_compare(f"{name.split()[0]} loss terms (aligned, learned temperature)", [float(terms[k]) for k in names],
-                            [float(ref_terms[k].detach()) for k in names], TOL_COMPOSITE))
-        ref_grads = torch_to_flax({k: v.grad for k, v in twin.named_parameters()}, expected=params)
+                            [float(ref_terms[k]) for k in names], TOL_COMPOSITE))
+        # the gradients against the twin in float64: at its own scale a leaf of these deep random-weight TCNs
+        # carries float32 rounding of ~1e-4 in either framework (the twin's float32 gradients are 1.0e-4 from its
+        # float64 ones on the VQ-VAE's), so float32 against float32 would compare two roundings; against float64
+        # it compares magjax's float32 with the exact values (6.7e-5 on that leaf)
+        twin64, f64 = twin.double(), lambda tree: None if tree is None else {k: v.double() for k, v in _torch_tree(tree).items()}
+        tb64 = f64(batch)
+        ref_loss = tvae.mtavae_loss(twin64.train()({p: tb64[p] for p in cfg.parts}, f64(noise)), tb64, **kw)[0]
+        ref_loss.backward()
+        ref_grads = torch_to_flax({k: v.grad.float() for k, v in twin64.named_parameters()}, expected=params)
         ours_n, ref_n = leafwise_scaled(grads, ref_grads)
-        out.append(_compare(f"{name.split()[0]} gradients (each leaf relative to its own largest)", ours_n, ref_n, TOL_COMPOSITE))
+        out.append(_compare(f"{name.split()[0]} gradients (each leaf relative to its own largest, the twin in float64)", ours_n, ref_n,
+                            TOL_COMPOSITE))
     return out
 
 
@@ -220,7 +229,15 @@ def check_mmag(seed: int) -> list[Result]:
         with torch.no_grad():
             tcond = twin.condition(t_(low), t_(hub), t_(words))
             tz = twin(t_(tokens), t_(mask), tcond, t_(speaker), t_(drop)).numpy()
+            # MAR's visible-only encoder against every position key-masked, on rows of unequal visible counts
+            # (the twin's padded path: row 0 shows one token more) and on the training mask's equal ones
+            uneven = mask.copy()
+            uneven[0, np.flatnonzero(uneven[0])[0]] = False
+            both = [(twin(t_(tokens), t_(m), tcond, t_(speaker), t_(drop)).numpy(),
+                     twin(t_(tokens), t_(m), tcond, t_(speaker), t_(drop), visible_only=False).numpy()) for m in (mask, uneven)]
         suffix = "" if not window else f", attn_window {window}"
+        res.append(_compare(f"torch twin: visible-only encoder = every position key-masked{suffix}",
+                            np.concatenate([a.ravel() for a, _ in both]), np.concatenate([b.ravel() for _, b in both]), TOL_SINGLE))
         if not window:
             res.append(_compare("fusion block (HGAT)", cond, tcond.numpy(), TOL_COMPOSITE))
             n = 30

@@ -34,13 +34,14 @@ def cfg_forward(model, x, t, z, scale: float, c: int):
 
 @torch.no_grad()
 def sample_window(model, scfg, n_seed: int, low, hubert, word_ids, speaker, seed_tokens, draws, *, diffusion_steps: int = 1000,
-                  known=None, channels=None):
+                  known=None, channels=None, visible_only: bool = True):
     """Tokens [B, L, C] for one window. ``model``: ``magjax.torch_ref.mmag.MMAG``; ``scfg``: a
     ``magjax.generation.sampling.SamplerConfig``; ``draws``: ``{"orders" [B, L], "x_T" [R, B, K, C], "noise" [R, S, B, K, C]}``;
     ``known`` [B, L] bool: the given tokens of ``seed_tokens`` (default the first ``n_seed``). Each row reveals
     its own free tokens on the cosine schedule of their count (MAR's loop, one row at a time); ``channels``
     [B, L, C] bool: given channels of the other tokens, written back after every step at the level of the
-    step it reaches (``q_sample`` with that step's noise), exactly after the last."""
+    step it reaches (``q_sample`` with that step's noise), exactly after the last. ``visible_only``: the encoder
+    over the visible tokens only (MAR's ``forward_mae_encoder``), else over every position key-masked (same tokens)."""
     cfg = model.cfg
     diffusion = sampler_diffusion(diffusion_steps, scfg.diffusion_steps, cfg.diffloss.learn_sigma)
     steps = len(diffusion.timestep_map)
@@ -57,12 +58,12 @@ def sample_window(model, scfg, n_seed: int, low, hubert, word_ids, speaker, seed
     no_drop = torch.zeros(b, dtype=torch.bool)
     parts_in = channels is not None and cfg.part_hints  # the model reads the given parts of hidden tokens
     for s in range(scfg.num_iter):
-        tok_in, extra = tokens, {}
+        tok_in, extra = tokens, {"visible_only": visible_only}
         if parts_in:
             tok_in = torch.where(channels & hidden[..., None], seed_tokens, tokens)
-            extra = {"given": channels.reshape(b, l, 3, c // 3).all(-1) & hidden[..., None]}
+            extra["given"] = channels.reshape(b, l, 3, c // 3).all(-1) & hidden[..., None]
         if guided:
-            extra = {k: torch.cat([v, v]) for k, v in extra.items()}
+            extra = {k: v if k == "visible_only" else torch.cat([v, v]) for k, v in extra.items()}
             z = model(torch.cat([tok_in, tok_in]), torch.cat([hidden, hidden]), torch.cat([cond, cond]),
                       torch.cat([speaker, speaker]), torch.cat([no_drop, ~no_drop]), **extra)
         else:

@@ -1,7 +1,10 @@
 // Live gestures: the microphone (getUserMedia, an AudioWorklet at 16 kHz) as 16-bit PCM over a WebSocket to
 // the server's GestureStream; frames come back in bursts (one per hop) and are drawn at 30 fps as they
-// arrive. Latency of a frame: from when the block holding the end of its audio left the microphone's
-// worklet to when the frame was drawn (the page's clock; the worklet's own 20-ms block is not counted).
+// arrive. Latency of a frame: from when the last sample of its audio reached the microphone's worklet (the
+// audio clock's stamp, mapped onto the page's clock) to when the frame was drawn, so the wait for the rest of
+// the worklet's 20-ms block, the hand-over to the page and the WebSocket are all in it; what the browser and
+// the sound card hold before the worklet is not visible to a page. Frames the page jumps over when it falls a
+// second behind are counted in `skipped`, never drawn and never in the latencies.
 const RATE = 16000;
 const FPS = 30;
 
@@ -24,8 +27,10 @@ export class LiveClient {
     this.received = 0; // frames that have arrived
     this.next = 0; // the next frame to draw
     this.credit = 0; // frames the 30-fps clock allows now
-    this.marks = []; // [samples sent after the block, when it was sent (ms)]
+    this.marks = []; // [samples sent after the block, audio-clock time just after its last sample (s)]
     this.sent = 0;
+    this.clockOffset = Infinity; // page clock (ms) minus audio clock (ms): the least seen at a block's arrival
+    this.skipped = 0; // frames jumped over (a second behind), never drawn
     this.ticks = 0; // screen refreshes drawn while live
     this.latencies = []; // ms, mic -> drawn, per frame drawn
     this.serverLatencies = []; // s, the server's push -> frames out, per frame
@@ -62,18 +67,22 @@ export class LiveClient {
     this.ctx = new AudioContext({ sampleRate: RATE });
     await this.ctx.audioWorklet.addModule('/static/pcm-worklet.js');
     this.node = new AudioWorkletNode(this.ctx, 'pcm-capture');
-    this.node.port.onmessage = (e) => this.send(e.data);
+    this.node.port.onmessage = (e) => this.send(e.data.pcm, e.data.end);
     this.ctx.createMediaStreamSource(this.media).connect(this.node);
     this.active = true;
     this.figure = { name: 'live', joints: this.joints, frames: 0 };
     return this.scene.setFigures([this.figure]);
   }
 
-  send(buffer) {
+  // a block from the worklet: `end` is the audio clock just after its last sample (s). The audio clock is
+  // mapped onto the page's by the smallest (page time at arrival - end) seen so far: a block cannot arrive
+  // before it was captured, so this mapping counts no time that was not spent.
+  send(buffer, end) {
     if (!this.active || this.ws.readyState !== WebSocket.OPEN) return;
+    this.clockOffset = Math.min(this.clockOffset, performance.now() - 1000 * end);
     this.ws.send(buffer);
     this.sent += buffer.byteLength / 2;
-    this.marks.push([this.sent, performance.now()]);
+    this.marks.push([this.sent, end]);
   }
 
   message(msg) {
@@ -96,25 +105,29 @@ export class LiveClient {
     this.onStatus(this.received, null);
   }
 
-  // when the block holding the end of frame t's audio was sent (ms), or null if not yet
-  sentAt(t) {
-    const need = Math.ceil(((t + 1) * RATE) / FPS);
+  // when the last sample of frame t's audio reached the worklet, on the page's clock (ms), or null if not yet sent
+  capturedAt(t) {
+    const need = Math.ceil(((t + 1) * RATE) / FPS); // samples up to the end of frame t
     let lo = 0, hi = this.marks.length - 1;
     if (hi < 0 || this.marks[hi][0] < need) return null;
     while (lo < hi) {
       const mid = (lo + hi) >> 1;
       if (this.marks[mid][0] >= need) hi = mid; else lo = mid + 1;
     }
-    return this.marks[lo][1];
+    const [after, end] = this.marks[lo]; // the block holding sample `need`: `after` samples sent with it, ending at `end`
+    return 1000 * (end - (after - need) / RATE) + this.clockOffset;
   }
 
   tick(dt, now) {
     this.ticks++;
     this.credit = Math.min(this.credit + dt * FPS, FPS / 4); // a slow screen (or a busy CPU) still plays 30 frames a second
-    if (this.received - this.next > FPS) this.next = this.received - 1; // a second behind: jump to the newest
+    if (this.received - this.next > FPS) { // a second behind: jump to the newest, counting what is jumped over
+      this.skipped += this.received - 1 - this.next;
+      this.next = this.received - 1;
+    }
     let drew = false;
     while (this.credit >= 1 && this.next < this.received) {
-      const at = this.sentAt(this.next);
+      const at = this.capturedAt(this.next);
       if (at !== null) this.latencies.push(now - at);
       this.next++;
       this.credit -= 1;
@@ -124,7 +137,8 @@ export class LiveClient {
     if (drew) {
       const recent = this.latencies.slice(-150);
       this.onStatus(this.received, `latency (mic to drawn) p50 ${percentile(recent, 0.5).toFixed(0)} ms, ` +
-        `p95 ${percentile(recent, 0.95).toFixed(0)} ms; server ${(1000 * percentile(this.serverLatencies.slice(-150), 0.5)).toFixed(0)} ms`);
+        `p95 ${percentile(recent, 0.95).toFixed(0)} ms; server ${(1000 * percentile(this.serverLatencies.slice(-150), 0.5)).toFixed(0)} ms` +
+        (this.skipped ? `; ${this.skipped} frames skipped` : ''));
     }
   }
 

@@ -1,5 +1,6 @@
 // AudioWorklet: the microphone's samples (mono, the context's rate) as 16-bit PCM blocks of 320 samples
-// (20 ms at 16 kHz), posted to the page, which sends each over the WebSocket as it comes.
+// (20 ms at 16 kHz), posted to the page with the audio clock's time just after the block's last sample
+// (`end`, seconds of context time), which the page sends over the WebSocket as it comes.
 class PcmCapture extends AudioWorkletProcessor {
   constructor() {
     super();
@@ -14,7 +15,7 @@ class PcmCapture extends AudioWorkletProcessor {
       const x = Math.max(-1, Math.min(1, channel[i]));
       this.block[this.fill++] = x < 0 ? x * 32768 : x * 32767;
       if (this.fill === this.block.length) {
-        this.port.postMessage(this.block.buffer, [this.block.buffer]);
+        this.port.postMessage({ pcm: this.block.buffer, end: currentTime + (i + 1) / sampleRate }, [this.block.buffer]);
         this.block = new Int16Array(320);
         this.fill = 0;
       }
