@@ -332,6 +332,10 @@ def test_page_live_microphone_draws_frames_and_shows_the_latency(browser, served
     # from the worklet's capture stamp: the server's part (push to frames out) is inside every page latency
     assert np.median(latencies) >= 1000 * np.median(server), (np.median(latencies), np.median(server))
     assert np.isfinite(offset) and isinstance(skipped, int) and skipped >= 0
+    # the stamp of frame 0's last sample (534 samples in): 106 samples before the end of the block that holds it
+    at = browser.execute_script("const l = window.magjax.live; l.marks = [[320, 0.02], [640, 0.04]]; l.clockOffset = 1000;"
+                                " return [l.capturedAt(0), l.capturedAt(1)];")
+    assert at[0] == pytest.approx(1000 * (0.04 - 106 / 16000) + 1000) and at[1] is None  # frame 1's audio not all sent
     assert browser.execute_script("return document.getElementById('error').hidden") is True
 
 
