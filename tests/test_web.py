@@ -19,6 +19,7 @@ from aiohttp.test_utils import TestClient, TestServer
 from magjax.body import default_body_model
 from magjax.cli import main
 from magjax.testing.browser import REQUIRE, ServerProcess, chromium, missing_browser, require_browser, wait_for
+from magjax.web.access import HEADER, Access
 from magjax.web.motions import MotionStore, load_view_motion, motion_joints
 from magjax.web.server import build_app
 
@@ -29,11 +30,15 @@ def _paths(corpus):
     return str(corpus / "smplxflame_30" / f"{CLIP}.npz"), str(corpus / "wave16k" / f"{CLIP}.wav")
 
 
-def _call(app, fn):
-    """``await fn(client)`` against ``app`` on a test server."""
+ACCESS = Access.new()
+
+
+def _call(app, fn, token: str | None = ACCESS.token):
+    """``await fn(client)`` against ``app`` (built with ``access=ACCESS``) on a test server, the client
+    sending ``token``."""
 
     async def go():
-        async with TestClient(TestServer(app)) as client:
+        async with TestClient(TestServer(app), headers={HEADER: token} if token else {}) as client:
             return await fn(client)
 
     return asyncio.run(go())
@@ -58,7 +63,7 @@ def test_view_serves_the_motions_and_nothing_but_the_pages_files(tiny_corpus):
         no_jobs = await client.post("/api/jobs", data={"audio": io.BytesIO(b"x")})
         return info, joints, page.status, three.status, licence, wav_back, refused, no_jobs.status
 
-    info, joints, page, three, licence, wav_back, refused, no_jobs = _call(build_app(store), fn)
+    info, joints, page, three, licence, wav_back, refused, no_jobs = _call(build_app(store, access=ACCESS), fn)
     assert info["mode"] == "view" and [m["name"] for m in info["motions"]] == [CLIP, "copy"]
     assert info["motions"][0]["audio"] and info["motions"][1]["audio"] is None
     assert info["skeleton"]["parents"][0] == -1 and len(info["skeleton"]["parents"]) == 55
@@ -108,7 +113,7 @@ def test_static_files_refuse_every_way_out(tmp_path, monkeypatch):
         page = await _raw_get(host, port, "/static/app.js")
         return page, {t: await _raw_get(host, port, t) for t in TRAVERSALS}
 
-    page, answers = _call(build_app(MotionStore()), fn)
+    page, answers = _call(build_app(MotionStore(), access=ACCESS), fn)
     assert page[0] == 200 and page[1] == (static / "app.js").read_bytes()
     leaked = {t: status for t, (status, body) in answers.items() if b"SECRET-OUTSIDE-STATIC" in body or status < 400}
     assert not leaked, leaked
@@ -150,9 +155,11 @@ def served(stage2):
     assert rc == 0 and "magjax: stopped" in err, err[-2000:]  # Ctrl-C stops it cleanly
 
 
-def _http(url, fn):
+def _http(server, fn, token: str | None = None):
+    """``await fn(session)`` with a client session on a ``ServerProcess``, sending its token (or ``token``)."""
+
     async def go():
-        async with aiohttp.ClientSession(url) as session:
+        async with aiohttp.ClientSession(server.origin, headers={HEADER: token or server.token}) as session:
             return await fn(session)
 
     return asyncio.run(go())
@@ -189,7 +196,7 @@ def test_serve_generates_an_upload_as_magjax_generate_does(served, stage2, tiny_
             joints = np.frombuffer(await res.read(), "<f4")
         return job, files, joints
 
-    job, files, joints = _http(served.url, fn)
+    job, files, joints = _http(served, fn)
     assert job["name"] == "take_one.wav" and job["progress"] == 1.0
     out = tmp_path / "cli.npz"
     assert main(["generate", "--checkpoint", str(stage2 / "mmag"), "--audio", wav, "--out", str(out), "--no-progress"]) == 0
@@ -224,7 +231,7 @@ def test_serve_answers_bad_uploads_with_the_clis_line(served, stage2, tmp_path, 
             out.append((res.status, (await res.json())["error"]))
         return out
 
-    (s1, e1), (s2, e2), (s3, e3), (s4, e4), (s5, e5) = _http(served.url, fn)
+    (s1, e1), (s2, e2), (s3, e3), (s4, e4), (s5, e5) = _http(served, fn)
     assert s5 == 400 and "give a transcript or a TextGrid, not both" in e5
     assert s1 == 400 and e1 == cli_line, (e1, cli_line)
     assert s2 == 413 and "over the server's limit of 1 MB (--max-upload-mb)" in e2
@@ -260,7 +267,7 @@ def test_serve_live_socket_gives_the_streams_frames(served, stage2, tiny_corpus,
                 frames.append(msg)
             return ready, refused, frames, msg
 
-    ready, refused, frames, end = _http(served.url, fn)
+    ready, refused, frames, end = _http(served, fn)
     assert ready == {"type": "ready", "hop": 0.5, "right_context": pytest.approx(0.25, abs=0.02)}
     assert refused["type"] == "error" and "--max-live 1" in refused["message"]
     n = int(seconds * 30)

@@ -22,9 +22,16 @@ def _names(args) -> list[str | None]:
 def _announce(args, what: str):
     def say(url):
         if args.host not in LOCAL:
-            print(f"magjax: serving on {args.host}: anyone who can reach this machine's port can use the page", file=sys.stderr)
+            print(f"magjax: serving on {args.host}: whoever has the URL's token and reaches this machine's port can use the "
+                  "page (reach it by another name or address with --allow-host NAME)", file=sys.stderr)
         print(f"{what} at {url} (Ctrl-C to stop)", flush=True)
     return say
+
+
+def _access(args):
+    from magjax.web.access import Access
+
+    return Access.new(args.host, args.allow_host)
 
 
 def _load(args, body):
@@ -41,7 +48,8 @@ def cmd_view(args, overrides) -> int:
     from magjax.web import server
 
     store = _load(args, resolve_body_model(args.smplx_model))
-    server.run_server(server.build_app(store), args.host, args.port, _announce(args, f"{len(args.motion)} motion(s)"))
+    app = server.build_app(store, access=_access(args))
+    server.run_server(app, args.host, args.port, _announce(args, f"{len(args.motion)} motion(s)"))
     print("magjax: stopped", file=sys.stderr)
     return 0
 
@@ -57,7 +65,8 @@ def cmd_serve(args, overrides) -> int:
     store = _load(args, resolve_body_model(args.smplx_model))
     print(f"loading {args.checkpoint} and compiling the live stream ...", flush=True)
     studio = Studio.open(args.checkpoint, store, cfg, hubert_model=args.hubert_model, smplx_model=args.smplx_model)
-    server.run_server(server.build_app(store, studio), args.host, args.port, _announce(args, "magjax serve"))
+    app = server.build_app(store, studio, access=_access(args))
+    server.run_server(app, args.host, args.port, _announce(args, "magjax serve"))
     print("magjax: stopped", file=sys.stderr)
     return 0
 
@@ -79,6 +88,9 @@ def _common(p) -> None:
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1: this machine only; "
                    "0.0.0.0 exposes the page to the network)")
     p.add_argument("--port", type=int, default=8000, help="port (default 8000; 0 picks a free one, printed)")
+    p.add_argument("--allow-host", action="append", default=[], metavar="NAME",
+                   help="another name or address the page may be opened by (repeatable; default: localhost, 127.0.0.1, "
+                   "::1 and --host). Every launch prints its URL with a fresh token; the page and the API need it")
 
 
 def register(sub) -> None:

@@ -88,8 +88,9 @@ def wait_for(driver, script: str, timeout: float = 30.0, every: float = 0.1):
 
 
 class ServerProcess:
-    """``magjax ARGS... --port 0`` in a subprocess: ``url`` once it listens; ``stop()`` sends SIGINT and
-    returns (exit status, stderr)."""
+    """``magjax ARGS... --port 0`` in a subprocess: ``url`` (the printed one, its token included), ``origin``
+    (``http://host:port``) and ``token`` once it listens; ``stop()`` sends SIGINT and returns (exit status,
+    stderr)."""
 
     def __init__(self, *args: str, timeout: float = 300.0, env: dict | None = None):
         self.proc = subprocess.Popen([sys.executable, "-m", "magjax", *args, "--port", "0"], stdout=subprocess.PIPE,
@@ -97,13 +98,13 @@ class ServerProcess:
         self.stderr: list[str] = []
         threading.Thread(target=lambda: self.stderr.extend(self.proc.stderr), daemon=True).start()
         end = time.monotonic() + timeout
-        self.url = None
+        self.url = self.origin = self.token = None
         while time.monotonic() < end:
             line = self.proc.stdout.readline()
             if not line:
                 break
-            if m := re.search(r"(http://\S+/)", line):
-                self.url = m.group(1)
+            if m := re.search(r"((http://[^/\s]+)/\?token=([\w-]+))", line):
+                self.url, self.origin, self.token = m.groups()
                 break
         if self.url is None:
             self.proc.kill()

@@ -11,7 +11,8 @@ Routes: ``/`` the page; ``/static/...`` its files; ``GET /api/info`` (mode, skel
 ``POST /api/jobs`` (multipart: ``audio``, optional ``transcript`` text, ``textgrid`` file, ``speaker``);
 ``GET /api/jobs/{id}``; ``GET /api/jobs/{id}/{motion.npz|motion.bvh|motion.mp4}``; ``GET /ws/live`` (a
 WebSocket: a JSON ``start`` message, then binary 16-bit PCM blocks; JSON ``frames`` messages back).
-Errors are JSON ``{"error": "magjax: error: ..."}`` with status 400 (the CLI's line) or 404.
+Errors are JSON ``{"error": "magjax: error: ..."}`` with status 400 (the CLI's line), 403 (refused by
+``magjax.web.access``: a foreign Host or Origin, no token or another launch's) or 404.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from aiohttp import WSMsgType, web
 
 from magjax.core.conventions import FPS
 from magjax.core.errors import DataError, MagjaxError
+from magjax.web.access import Access, guard
 from magjax.web.motions import MotionStore, NotHeld, skeleton_info
 from magjax.web.studio import LiveSession
 
@@ -34,6 +36,7 @@ log = logging.getLogger(__name__)
 
 STATIC = os.path.join(os.path.dirname(__file__), "static")
 STORE, STUDIO, SOCKETS = web.AppKey("store", MotionStore), web.AppKey("studio", object), web.AppKey("sockets", set)
+ACCESS = web.AppKey("access", Access)
 
 
 def _error(message: str, status: int = 400) -> web.Response:
@@ -218,10 +221,11 @@ async def _live(ws, studio) -> None:
 
 
 # ---------------------------------------------------------------------------------------------- the app
-def build_app(store: MotionStore, studio=None) -> web.Application:
-    """The aiohttp application over ``store`` (and, for ``serve``, a ``Studio``)."""
-    app = web.Application(middlewares=[_errors])
-    app[STORE], app[STUDIO], app[SOCKETS] = store, studio, set()
+def build_app(store: MotionStore, studio=None, *, access: Access) -> web.Application:
+    """The aiohttp application over ``store`` (and, for ``serve``, a ``Studio``), open to the requests
+    ``access`` lets through (``magjax.web.access``)."""
+    app = web.Application(middlewares=[guard(access), _errors])
+    app[STORE], app[STUDIO], app[SOCKETS], app[ACCESS] = store, studio, set(), access
     app.router.add_get("/", index)
     app.router.add_static("/static/", STATIC, follow_symlinks=False, show_index=False)
     app.router.add_get("/api/info", info)
@@ -252,7 +256,8 @@ def build_app(store: MotionStore, studio=None) -> web.Application:
 
 def run_server(app: web.Application, host: str, port: int, announce=print) -> None:
     """Serve ``app`` on ``host``:``port`` (0: any free port) until SIGINT or SIGTERM, then close the live
-    sockets and stop cleanly. ``announce(url)`` is called once the socket listens."""
+    sockets and stop cleanly. ``announce(url)`` is called once the socket listens, with the page's URL and
+    its token (``?token=...``)."""
 
     async def main():
         runner = web.AppRunner(app, handle_signals=False, access_log=None)
@@ -265,7 +270,8 @@ def run_server(app: web.Application, host: str, port: int, announce=print) -> No
             raise MagjaxError(f"cannot listen on {host}:{port} ({exc.strerror or exc}): give another --port "
                               "(0 picks a free one)") from None
         bound = runner.addresses[0][1]
-        announce(f"http://{'127.0.0.1' if host in ('0.0.0.0', '') else host}:{bound}/")
+        name = "127.0.0.1" if host in ("0.0.0.0", "", "::") else f"[{host}]" if ":" in host else host
+        announce(f"http://{name}:{bound}/?token={app[ACCESS].token}")
         stop = asyncio.Event()
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
