@@ -13,7 +13,7 @@ import pytest
 ROOT = pathlib.Path(__file__).resolve().parents[1] / "magjax"
 # function-local imports keep an optional dependency off the import path, or the library off ``magjax --help``
 OPTIONAL = {"torch", "transformers", "smplx", "fasttext", "tokenizers", "tensorboardX", "safetensors", "matplotlib",
-            "selenium"}  # selenium: the dev extra, for the browser tests' Chromium only
+            "selenium", "pytest"}  # selenium, pytest: the dev extra (the browser tests' Chromium; require_browser's skip)
 # per-command imports: the CLI and its command groups import the library inside each handler, so ``--help`` is fast
 LAZY_PREFIXES = ("magjax.cli", "magjax.commands.")
 #: the rooms in data-path order: a module may import its own layer and those before it, never one after

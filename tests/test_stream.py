@@ -263,3 +263,82 @@ def test_other_rates_go_through_the_streaming_resampler(gen, audio):
     assert len(frames) == len(ref) == 120
     np.testing.assert_allclose(frames.poses, ref.poses, rtol=0, atol=1e-4)
     np.testing.assert_allclose(frames.trans, ref.trans, rtol=0, atol=1e-4)
+
+
+def test_an_upload_and_two_live_streams_at_once_give_what_each_gives_alone(stage2, audio):
+    """``magjax serve``'s threads: an upload's generation traced on XLA's products (``rows_dense.disabled()``,
+    as a benchmark would) and two live streams on the chain kernel, all three tracing their programs at once on
+    fresh generators: each gives exactly what it gives alone. The chain kernel's choice is per thread and part
+    of each sampler's key, so one thread's choice never leaks into another's program."""
+    import threading
+
+    from magjax.generation.generator import Generator
+    from magjax.generation.stream import GestureStream
+    from magjax.kernels import rows_dense
+
+    x = audio[: 16000 * 3]
+
+    def upload(g):
+        with rows_dense.disabled():
+            return g.generate(x, speaker=1, seed=7, sampler=FAST).poses
+
+    def run_live(g, seed):
+        from magjax.generation.stream import Frames
+
+        st = GestureStream(g, speaker=1, sampler=FAST, seed=seed, right_context=0.25)
+        got = []
+        for i in range(0, len(x), 1600):
+            st.push(x[i: i + 1600])
+            got.append(st.pull())
+        st.finish()
+        got.append(st.pull())
+        return Frames.concat(got).poses
+
+    alone = [upload(Generator.load(str(stage2 / "mmag"))), run_live(Generator.load(str(stage2 / "mmag")), 3),
+             run_live(Generator.load(str(stage2 / "mmag")), 4)]
+    gens = [Generator.load(str(stage2 / "mmag")) for _ in range(3)]  # nothing compiled yet: all three trace at once
+    together, errors = [None] * 3, []
+
+    def work(i):
+        try:
+            together[i] = upload(gens[0]) if i == 0 else run_live(gens[i], 2 + i)
+        except BaseException as exc:  # noqa: BLE001 - reported below
+            errors.append(exc)
+
+    threads = [threading.Thread(target=work, args=(i,)) for i in range(3)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not errors, errors
+    for a, b in zip(alone, together):
+        np.testing.assert_array_equal(a, b)
+    assert np.abs(alone[1] - alone[2]).max() > 1e-3  # two seeds: two motions
+
+
+@pytest.mark.slow
+def test_a_long_live_stream_runs_in_bounded_memory(gen, audio):
+    """Six minutes pushed faster than real time in 100-ms blocks: after the first minute the stream's Python and
+    numpy memory stays flat (tracemalloc; every frame handed out as it comes, none kept: four minutes of tokens
+    alone would be 1.4 MB), and what it holds of the past is bounded: the tokens the decoders still read and the
+    stamps of pushes still to answer."""
+    import tracemalloc
+
+    from magjax.generation.stream import GestureStream
+
+    st = GestureStream(gen, speaker=1, sampler=FAST, seed=0, right_context=0.25)
+    block = np.resize(audio, 16000 * 60)  # a minute of speech, looped
+    tracemalloc.start()
+    try:
+        marks, frames = {}, 0
+        for minute in range(6):
+            for i in range(0, len(block), 1600):
+                st.push(block[i: i + 1600])
+                frames += len(st.pull())
+            if minute in (1, 5):
+                marks[minute] = tracemalloc.get_traced_memory()[0]
+    finally:
+        tracemalloc.stop()
+    assert frames >= 6 * 60 * 30 - 60  # handed out as it went (up to the decoders' look-ahead and a hop)
+    assert marks[5] - marks[1] < 0.75 * 2**20, marks
+    assert len(st.row._tokens) <= 4 * st.L and len(st.push_times) <= 1100

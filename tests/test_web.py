@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import asyncio
 import io
+import json
 import shutil
 import socket
 import time
@@ -147,9 +148,13 @@ def test_view_bad_inputs_are_one_line_and_exit_2(tiny_corpus, tmp_path, capsys):
 
 # ----------------------------------------------------------------------------------------- magjax serve
 @pytest.fixture(scope="module")
-def served(stage2):
-    """``magjax serve`` on the tiny run, hop 0.5 s, one live stream at most, a 1-MB upload limit."""
-    server = ServerProcess("serve", "--checkpoint", str(stage2 / "mmag"), "--max-upload-mb", "1", "--queue", "2")
+def served(stage2, tmp_path_factory):
+    """``magjax serve`` on the tiny run, hop 0.5 s, one live stream at most, a 1-MB upload limit; its job folders
+    under ``served.tmp`` (its TMPDIR)."""
+    tmp = tmp_path_factory.mktemp("serve_tmp")
+    server = ServerProcess("serve", "--checkpoint", str(stage2 / "mmag"), "--max-upload-mb", "1", "--queue", "2",
+                           env={"TMPDIR": str(tmp)})
+    server.tmp = tmp
     yield server
     rc, err = server.stop()
     assert rc == 0 and "magjax: stopped" in err, err[-2000:]  # Ctrl-C stops it cleanly
@@ -229,14 +234,67 @@ def test_serve_answers_bad_uploads_with_the_clis_line(served, stage2, tmp_path, 
         form.add_field("textgrid", b"File type", filename="y.TextGrid")
         async with session.post("/api/jobs", data=form) as res:
             out.append((res.status, (await res.json())["error"]))
+        form = aiohttp.FormData()
+        form.add_field("audio", b"RIFF" + b"\0" * 100, filename="z.wav")
+        form.add_field("transcript", "word " * 60_000)  # 300 KB of text
+        async with session.post("/api/jobs", data=form) as res:
+            out.append((res.status, (await res.json())["error"]))
         return out
 
-    (s1, e1), (s2, e2), (s3, e3), (s4, e4), (s5, e5) = _http(served, fn)
+    folders = lambda: sorted(p.name for root in served.tmp.glob("magjax-serve-*") for p in root.iterdir())
+    before = folders()
+    (s1, e1), (s2, e2), (s3, e3), (s4, e4), (s5, e5), (s6, e6) = _http(served, fn)
+    port = int(served.origin.rsplit(":", 1)[1])
+    with socket.create_connection(("127.0.0.1", port)) as sock:  # a client gone mid-upload
+        head = (f"POST /api/jobs HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nX-Magjax-Token: {served.token}\r\n"
+                "Content-Type: multipart/form-data; boundary=b\r\nContent-Length: 900000\r\n\r\n")
+        sock.sendall(head.encode() + b'--b\r\nContent-Disposition: form-data; name="audio"; filename="gone.wav"\r\n\r\n'
+                     + b"RIFF" + b"\0" * 5000)
+        time.sleep(0.5)
+    for _ in range(50):
+        if folders() == before:
+            break
+        time.sleep(0.1)
+    assert folders() == before  # no refused or abandoned upload leaves its folder behind
+    assert s6 == 413 and "the form's transcript is over 256 KB" in e6
     assert s5 == 400 and "give a transcript or a TextGrid, not both" in e5
     assert s1 == 400 and e1 == cli_line, (e1, cli_line)
     assert s2 == 413 and "over the server's limit of 1 MB (--max-upload-mb)" in e2
     assert s3 == 400 and e3.startswith("magjax: error: x.wav")
     assert s4 == 404 and "no job 'j99'" in e4
+
+
+def test_serve_admits_concurrent_uploads_atomically(served, tiny_corpus):
+    """Twenty uploads at once against ``--queue 2``: each is admitted (200) or refused with the queue's line
+    (503), never a 500, and every admitted job runs to the end (none stays queued)."""
+    _, wav = _paths(tiny_corpus)
+    x, _ = soundfile.read(wav, dtype="float32")
+    buf = io.BytesIO()
+    soundfile.write(buf, x[:16000], 16000, format="WAV", subtype="PCM_16")  # 1 s: quick to generate
+    data = buf.getvalue()
+
+    async def fn(session):
+        async def one(i):
+            async with _upload(session, data, f"burst{i}.wav") as res:
+                return res.status, await res.json()
+
+        answers = await asyncio.gather(*(one(i) for i in range(20)))
+        jobs = [body["id"] for status, body in answers if status == 200]
+        states = {}
+        for _ in range(600):
+            for job in jobs:
+                async with session.get(f"/api/jobs/{job}") as res:
+                    states[job] = (await res.json())["state"]
+            if all(s in ("done", "failed") for s in states.values()):
+                break
+            await asyncio.sleep(0.2)
+        return answers, states
+
+    answers, states = _http(served, fn)
+    statuses = [status for status, _ in answers]
+    assert set(statuses) <= {200, 503} and statuses.count(503) >= 1 and statuses.count(200) >= 2, statuses
+    assert all("the queue is full (2 uploads waiting, --queue)" in body["error"] for status, body in answers if status == 503)
+    assert states and set(states.values()) == {"done"}, states
 
 
 def _pcm(wav) -> tuple[np.ndarray, bytes]:
@@ -279,6 +337,53 @@ def test_serve_live_socket_gives_the_streams_frames(served, stage2, tiny_corpus,
     stream_to_file(str(stage2 / "mmag"), str(cut), str(tmp_path / "live.npz"), hop=0.5, right_context=0.25)
     expected = motion_joints(default_body_model(), load_motion(tmp_path / "live.npz"))
     np.testing.assert_allclose(got, expected, atol=2e-4)  # joints rounded to 0.1 mm on the wire
+
+
+BAD_CONTROLS = [  # (what the client sends, in order; what the error says)
+    (["not json"], "a live control message is JSON"),
+    (["[1, 2]"], "a JSON object"),
+    (['{"type": "dance"}'], "unknown live message type 'dance'"),
+    (['{"type": "start", "rate": "abc"}'], "live rate 'abc'"),
+    (['{"type": "start", "rate": 0}'], "live rate 0"),
+    (['{"type": "start", "rate": -1}'], "live rate -1"),
+    (['{"type": "start", "rate": Infinity}'], "live rate inf"),
+    (['{"type": "start", "rate": 16000.5}'], "live rate 16000.5"),
+    (['{"type": "start", "speaker": [1]}'], "live speaker [1]"),
+    (['{"type": "stop"}'], "stop before start"),
+    ([b"\x00\x00"], "audio before start"),
+    (['{"type": "start"}', '{"type": "start"}'], "the stream has started already"),
+    (['{"type": "start"}', b"\x00" * 641], "a live audio block of 641 bytes"),  # and then silence: said at once
+    (['{"type": "start"}', b"\x00" * (2 * 16000 * 11)], "over the server's --live-backlog 10 s"),
+]
+
+
+def test_serve_live_socket_answers_each_bad_message_with_its_line_and_closes(served):
+    """Each bad control message or block, on its own connection: an ``error`` with the CLI's one line, then
+    the server closes the socket (no reply hangs, no silent death), and the next client is served."""
+
+    async def fn(session):
+        out = []
+        for sends, _ in BAD_CONTROLS:
+            async with session.ws_connect("/ws/live") as ws:
+                replies = []
+                for item in sends:
+                    await (ws.send_bytes(item) if isinstance(item, bytes) else ws.send_str(item))
+                while (msg := await ws.receive(timeout=60)).type == aiohttp.WSMsgType.TEXT:
+                    replies.append(json.loads(msg.data))
+                out.append((replies, msg.type))
+        async with session.ws_connect("/ws/live") as ws:  # and the next client gets a stream
+            await ws.send_json({"type": "start", "rate": 16000})
+            out.append(await ws.receive_json(timeout=60))
+        return out
+
+    *answers, after = _http(served, fn)
+    for (sends, reason), (replies, end) in zip(BAD_CONTROLS, answers):
+        assert replies and replies[-1]["type"] == "error" and reason in replies[-1]["message"], (sends[:2], replies)
+        message = replies[-1]["message"]
+        assert message.startswith("magjax: error: ") and "\n" not in message and message.isprintable(), message
+        assert [r["type"] for r in replies[:-1]] in ([], ["ready"]), replies  # nothing but the start's ready before it
+        assert end in (aiohttp.WSMsgType.CLOSE, aiohttp.WSMsgType.CLOSED, aiohttp.WSMsgType.CLOSING), (sends[:2], end)
+    assert after["type"] == "ready"
 
 
 # ----------------------------------------------------------------------------------------- in a real browser
@@ -324,26 +429,65 @@ def test_page_draws_the_motions_in_3d_and_the_arms_move(browser, tiny_corpus):
         assert [r[0] for r in metrics] == ["generated", "ground truth"] and all(float(r[2]) >= 0 for r in metrics)
 
 
-def test_page_live_microphone_draws_frames_and_shows_the_latency(browser, served):
+def test_page_shows_a_name_holding_markup_as_text(browser, tiny_corpus):
+    """``--names`` is any text: markup in it is shown, never parsed (no element made, no script run)."""
+    npz, _ = _paths(tiny_corpus)
+    name = '<img src=x onerror="window.pwned=1"><b>bold</b>'
+    with ServerProcess("view", npz, "--names", name) as server:
+        browser.get(server.url)
+        wait_for(browser, "window.magjax && window.magjax.ready")
+        cell, label, made, pwned = browser.execute_script(
+            "const t = document.querySelector('#metrics tbody td'); return [t.textContent,"
+            " document.querySelector('#labels span').textContent, document.querySelectorAll('#metrics img, #labels img, b').length,"
+            " window.pwned === undefined ? null : window.pwned]")
+    assert cell == name and label == name and made == 0 and pwned is None
+
+
+@pytest.mark.parametrize("rate", [44100, 48000])
+def test_page_live_microphone_draws_frames_and_shows_the_latency(browser, served, rate):
+    """The microphone at the AudioContext's rate (44.1 and 48 kHz; the server resamples what it is told)."""
     browser.get(served.url)
     wait_for(browser, "window.magjax && window.magjax.ready")
+    browser.execute_script(f"window.magjax.liveRate = {rate};")
     browser.find_element("id", "live-start").click()
     wait_for(browser, "window.magjax.live && window.magjax.live.latencies.length > 30", timeout=60)
     text = browser.find_element("id", "latency").text
     frames = browser.execute_script("return window.magjax.live.received")
     browser.find_element("id", "live-stop").click()
     assert frames >= 30 and "p50" in text and "ms" in text, text
-    latencies, server, skipped, offset = browser.execute_script(
-        "const l = window.magjax.live; return [l.latencies, l.serverLatencies, l.skipped, l.clockOffset]")
+    latencies, of, server, skipped, offset = browser.execute_script(
+        "const l = window.magjax.live; return [l.latencies, l.latencyFrames, l.serverLatencies, l.skipped, l.clockOffset]")
     assert 0 < np.median(latencies) < 5000, latencies[:10]
-    # from the worklet's capture stamp: the server's part (push to frames out) is inside every page latency
-    assert np.median(latencies) >= 1000 * np.median(server), (np.median(latencies), np.median(server))
+    # from the worklet's capture stamp: a drawn frame's latency holds its own server part (push to frames out)
+    inside = [page - 1000 * server[f] for page, f in zip(latencies, of) if f < len(server)]
+    assert len(inside) > 30 and np.median(inside) >= 0, (np.median(latencies), np.median(server))
     assert np.isfinite(offset) and isinstance(skipped, int) and skipped >= 0
     # the stamp of frame 0's last sample (534 samples in): 106 samples before the end of the block that holds it
-    at = browser.execute_script("const l = window.magjax.live; l.marks = [[320, 0.02], [640, 0.04]]; l.clockOffset = 1000;"
-                                " return [l.capturedAt(0), l.capturedAt(1)];")
+    assert browser.execute_script("return window.magjax.live.rate") == rate
+    at = browser.execute_script("const l = window.magjax.live; l.rate = 16000; l.marks = [[320, 0.02], [640, 0.04]];"
+                                " l.clockOffset = 1000; return [l.capturedAt(0), l.capturedAt(1)];")
     assert at[0] == pytest.approx(1000 * (0.04 - 106 / 16000) + 1000) and at[1] is None  # frame 1's audio not all sent
     assert browser.execute_script("return document.getElementById('error').hidden") is True
+
+
+def test_page_live_start_rejects_when_the_socket_fails_before_ready(browser, tiny_corpus):
+    """A live start whose socket fails before the server is ready (here ``magjax view``, which has no live
+    stream) ends with an error, not a promise that never settles, and releases the microphone."""
+    npz, _ = _paths(tiny_corpus)
+    with ServerProcess("view", npz) as server:
+        browser.get(server.url)
+        wait_for(browser, "window.magjax && window.magjax.ready")
+        browser.set_script_timeout(30)
+        message, tracks = browser.execute_async_script(
+            "const done = arguments[arguments.length - 1];"
+            "import('/static/live.js').then(async (m) => {"
+            "  const c = new m.LiveClient(window.magjax.scene, window.magjax.info.skeleton,"
+            "    {speaker: null, onError: () => {}, onStatus: () => {}, draw: () => {}});"
+            "  try { await c.start(); done(['started', null]); }"
+            "  catch (e) { c.stop(); done([e.message, c.media.getTracks().map((t) => t.readyState)]); }"
+            "});")
+    assert message.startswith("magjax: error: the ") and "live connection" in message, message
+    assert tracks and set(tracks) == {"ended"}
 
 
 def test_page_generates_an_upload_and_plays_it(browser, served, tiny_corpus):

@@ -60,7 +60,10 @@ def cmd_serve(args, overrides) -> int:
     from magjax.web.studio import Studio, StudioConfig
 
     hop = None if args.hop == "window" else args.hop
-    cfg = StudioConfig(queue=args.queue, max_live=args.max_live, max_upload_mb=args.max_upload_mb, hop=hop,
+    if args.live_backlog <= 0:
+        raise MagjaxError(f"--live-backlog {args.live_backlog:g}: give the seconds of live audio that may wait, more than 0")
+    cfg = StudioConfig(queue=args.queue, max_live=args.max_live, max_upload_mb=args.max_upload_mb, live_backlog=args.live_backlog,
+                       keep_results=args.keep_results, keep_mb=args.keep_mb, hop=hop,
                        right_context=args.right_context, sampler=sampler_config(args))
     store = _load(args, resolve_body_model(args.smplx_model))
     print(f"loading {args.checkpoint} and compiling the live stream ...", flush=True)
@@ -114,7 +117,14 @@ def register(sub) -> None:
     _common(p)
     p.add_argument("--queue", type=positive_int, default=4, help="uploads waiting at most (default 4); more are refused")
     p.add_argument("--max-live", type=positive_int, default=1, help="live streams at once (default 1: one fits two cores)")
+    p.add_argument("--live-backlog", type=_seconds, default=10.0, metavar="S",
+                   help="seconds of a live stream's audio waiting for generation at most (default 10); a client past it is "
+                   "told and disconnected")
     p.add_argument("--max-upload-mb", type=float, default=50.0, help="largest upload in MB (default 50)")
+    p.add_argument("--keep-results", type=positive_int, default=20,
+                   help="finished uploads kept with their files (default 20); past it the oldest finished are removed")
+    p.add_argument("--keep-mb", type=float, default=2000.0,
+                   help="disk the kept uploads may take in MB (default 2000); past it the oldest finished are removed")
     p.add_argument("--hop", type=hop_seconds, default=DEFAULT_HOP, metavar="S",
                    help=f"live windows' hop in seconds (default {DEFAULT_HOP}; 'window': the run's window hop), as magjax stream")
     p.add_argument("--right-context", type=_seconds, default=DEFAULT_RIGHT_CONTEXT, metavar="S",

@@ -14,6 +14,7 @@ hint edge, judged against the ground truth's 99th percentile of the same quantit
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
 
 from magjax.body.parts import PART_JOINTS
 from magjax.core.conventions import FPS, PART_NAMES
@@ -65,7 +66,6 @@ def position_error_mm(joints_a: np.ndarray, joints_b: np.ndarray, frames=slice(N
 def rotation_error_deg(poses_a: np.ndarray, poses_b: np.ndarray, parts=PART_NAMES, frames=slice(None)) -> dict[str, float]:
     """Mean geodesic angle between the local joint rotations of two [T, 165] axis-angle sequences over
     ``frames``, in degrees, per part of ``parts``."""
-    from scipy.spatial.transform import Rotation
 
     a = np.asarray(poses_a, np.float64)[frames].reshape(-1, 3)
     b = np.asarray(poses_b, np.float64)[frames].reshape(-1, 3)
@@ -77,7 +77,6 @@ def interpolated(poses: np.ndarray, trans: np.ndarray, a: int, b: int) -> tuple[
     """The no-model in-filling of frames ``a .. b - 1``: every joint's rotation slerped from frame ``a - 1``
     to frame ``b`` (the kept poses either side), the translation interpolated linearly. Returns poses
     [b - a, 165] and trans [b - a, 3]; a span at the sequence's start or end holds the one kept pose."""
-    from scipy.spatial.transform import Rotation, Slerp
 
     n = len(poses)
     lo, hi = (a - 1 if a > 0 else b), (b if b < n else a - 1)

@@ -174,7 +174,8 @@ class Row:
         self.seeds = np.zeros((length, c), np.float32)
         self.seeds[:n_seed] = np.asarray(seed_tokens, np.float32).reshape(n_seed, c)
         self._tokens = np.zeros((max(length, 1), c), np.float32)  # capacity doubles as tokens arrive
-        self.n_tokens = 0
+        self.n_tokens = 0  # tokens so far, counted from the sequence's start
+        self.token_offset = 0  # the first token still held (``forget_before``)
         self.w = 0
         self.held: dict | None = None  # features of frames held_start .. held_end - 1
         self.held_start = self.held_end = 0
@@ -182,7 +183,20 @@ class Row:
 
     @property
     def tokens(self) -> np.ndarray:
-        return self._tokens[: self.n_tokens]
+        """[n_tokens - token_offset, C]: the tokens held, frames ``token_offset`` .. ``n_tokens - 1`` (all of
+        them unless a stream has called ``forget_before``)."""
+        return self._tokens[: self.n_tokens - self.token_offset]
+
+    def forget_before(self, frame: int) -> None:
+        """Let go of the tokens before ``frame`` (a live stream that has handed them out and will not read them
+        again), so that an hours-long stream holds a bounded number. Compacts once half the buffer is done with."""
+        drop = min(frame, self.n_tokens) - self.token_offset
+        if drop <= 0 or drop < len(self._tokens) // 2:
+            return
+        kept = self._tokens[drop: self.n_tokens - self.token_offset]
+        buf = np.zeros((max(len(self._tokens) // 2, len(kept), 1), self._tokens.shape[1]), np.float32)
+        buf[: len(kept)] = kept
+        self._tokens, self.token_offset = buf, self.token_offset + drop
 
     @property
     def n_windows(self) -> int | None:
@@ -239,11 +253,12 @@ class Row:
         new = tokens if self.w == 0 else tokens[self.n_seed:]
         n = self.features.end_frames
         keep = len(new) if n is None else max(0, min(len(new), n - self.n_tokens))
-        if self.n_tokens + keep > len(self._tokens):
-            grown = np.zeros((max(2 * len(self._tokens), self.n_tokens + keep), self._tokens.shape[1]), np.float32)
-            grown[: self.n_tokens] = self.tokens
+        held = self.n_tokens - self.token_offset
+        if held + keep > len(self._tokens):
+            grown = np.zeros((max(2 * len(self._tokens), held + keep), self._tokens.shape[1]), np.float32)
+            grown[:held] = self.tokens
             self._tokens = grown
-        self._tokens[self.n_tokens: self.n_tokens + keep] = new[:keep]
+        self._tokens[held: held + keep] = new[:keep]
         self.n_tokens += keep
         self.seeds = np.zeros_like(self.seeds)
         self.seeds[: self.n_seed] = tokens[-self.n_seed:]

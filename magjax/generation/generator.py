@@ -31,6 +31,7 @@ from magjax.features.provenance import hash_weights
 from magjax.generation.engine import SPF, FeatureChunker, FeatureGrid, Row, WindowEngine, frames_of, window_count
 from magjax.generation.hints import blend_weights, cross_fade, keep_exactly
 from magjax.generation.sampling import SamplerConfig, make_window_sampler
+from magjax.kernels import rows_dense
 from magjax.models.motion_vae import MTAVAE
 from magjax.readers.beat2 import Motion
 from magjax.train.runs import Run, load_run
@@ -237,16 +238,16 @@ class Generator:
     def window_sampler(self, sampler: SamplerConfig, n_known: int | None = None):
         """The jitted window sampler of these settings (``make_window_sampler``), made once per Generator;
         ``n_known``: the tokens given at a window's start (default the run's seed frames)."""
-        key = (sampler, n_known or self.task.tcfg.seed_frames)
+        key = (_resolved(sampler), n_known or self.task.tcfg.seed_frames)
         if key not in self.samplers:
-            self.samplers[key] = make_window_sampler(self.task, sampler, key[1])
+            self.samplers[key] = make_window_sampler(self.task, key[0], key[1])
         return self.samplers[key]
 
     def window_sampler_hinted(self, sampler: SamplerConfig):
         """The hinted window sampler of these settings (known tokens anywhere), made once per Generator."""
-        key = (sampler, self.task.tcfg.seed_frames, "hinted")
+        key = (_resolved(sampler), self.task.tcfg.seed_frames, "hinted")
         if key not in self.samplers:
-            self.samplers[key] = make_window_sampler(self.task, sampler, key[1], hinted=True)
+            self.samplers[key] = make_window_sampler(self.task, key[0], key[1], hinted=True)
         return self.samplers[key]
 
     def engine(self, sampler: SamplerConfig, n_known: int | None = None) -> WindowEngine:
@@ -401,6 +402,14 @@ POSE_CHUNK = 512  # frames per call of the jitted per-frame conversion (one comp
 def _parts_to_poses_chunk(parts):
     rot6d, trans, _ = merge_parts(parts)
     return rot6d_to_axis_angle(rot6d).reshape(rot6d.shape[0], 165), trans
+
+
+def _resolved(sampler: SamplerConfig) -> SamplerConfig:
+    """``sampler`` with ``chain_kernel`` decided (None: whether this thread's programs use the chain kernel now),
+    so that the choice is part of the sampler cache's key and of the program compiled for it."""
+    if sampler.chain_kernel is not None:
+        return sampler
+    return dataclasses.replace(sampler, chain_kernel=rows_dense.active())
 
 
 def parts_to_poses(parts: dict) -> tuple[np.ndarray, np.ndarray]:

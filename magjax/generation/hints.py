@@ -25,7 +25,9 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
+from magjax.body.parts import PART_JOINTS
 from magjax.core.conventions import FPS, PART_NAMES
 from magjax.core.errors import DataError
 from magjax.readers.beat2 import load_motion
@@ -166,9 +168,7 @@ def cross_fade(poses: np.ndarray, trans: np.ndarray, own_poses: np.ndarray, own_
     generated rotation to the hint's by the part's weight on that frame (the geodesic, so a joint turns at an
     even rate across the seam however far apart the two poses are), the translation with the lower body's
     weight, linearly. Weight 1 gives the hint's pose, 0 the generated one."""
-    from scipy.spatial.transform import Rotation
 
-    from magjax.body.parts import PART_JOINTS
 
     out = np.asarray(poses, np.float64).reshape(len(poses), 55, 3).copy()
     own = np.asarray(own_poses, np.float64).reshape(len(poses), 55, 3)
@@ -190,7 +190,6 @@ def cross_fade(poses: np.ndarray, trans: np.ndarray, own_poses: np.ndarray, own_
 def keep_exactly(hint: Hint, poses: np.ndarray, trans: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``poses`` [T, 165] and ``trans`` [T, 3] with the hint's own values where it keeps a part on a frame:
     the part's joints' axis-angles (and the translation, for the lower body, which holds it)."""
-    from magjax.body.parts import PART_JOINTS
 
     poses, trans = poses.copy(), trans.copy()
     for part, frames in hint.kept_frames().items():

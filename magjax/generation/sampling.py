@@ -30,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from magjax.core.conventions import PART_NAMES
+from magjax.kernels import rows_dense
 from magjax.models.diffloss import cfg_forward, chain_weights, from_modulations_t
 from magjax.models.diffusion import Diffusion
 from magjax.models.mar import MMAG
@@ -52,6 +53,10 @@ class SamplerConfig:
         slab and the encoder width its rounds need; 1 = every round at the largest (one compiled round,
         more work); None = as many as pay for their compile (up to ``MAX_PHASES``: 4 at paper size, 1 for
         the tiny models). The tokens do not depend on it (up to float rounding of the products).
+      chain_kernel: the denoiser chains' products on magjax's CPU chain kernel (``magjax.kernels.rows_dense``,
+        where it is available) or on XLA's (False); None: what the thread that first calls the sampler has
+        chosen (``rows_dense.chosen``). ``Generator`` resolves None when it makes a sampler, so the choice is
+        part of its sampler cache's key and of what is compiled, whichever thread traces it.
     """
 
     num_iter: int = 16
@@ -63,6 +68,7 @@ class SamplerConfig:
     eta: float = 0.0
     clip_x0: float = 5.0
     phases: int | None = None
+    chain_kernel: bool | None = None
 
     def __post_init__(self):
         if self.method not in ("ddpm", "ddim"):
@@ -308,7 +314,9 @@ def make_window_sampler(task, scfg: SamplerConfig, n_seed: int, hinted: bool = F
             l = seed_tokens.shape[1]
             k_orders, k_loops = _row_keys(keys)
             orders = _rows_orders(k_orders, l, n_seed)
-            return _window(task, scfg, n_seed, params, low, hubert, word_ids, speaker, seed_tokens, orders, _rows_noise(k_loops))
+            with rows_dense.chosen(scfg.chain_kernel):
+                return _window(task, scfg, n_seed, params, low, hubert, word_ids, speaker, seed_tokens, orders,
+                               _rows_noise(k_loops))
 
         return sample
 
@@ -317,8 +325,9 @@ def make_window_sampler(task, scfg: SamplerConfig, n_seed: int, hinted: bool = F
         l = seed_tokens.shape[1]
         k_orders, k_loops = _row_keys(keys)
         orders = _rows_orders(k_orders, l, n_seed, known)
-        return _window(task, scfg, n_seed, params, low, hubert, word_ids, speaker, seed_tokens, orders, _rows_noise(k_loops),
-                       known, channels)
+        with rows_dense.chosen(scfg.chain_kernel):
+            return _window(task, scfg, n_seed, params, low, hubert, word_ids, speaker, seed_tokens, orders,
+                           _rows_noise(k_loops), known, channels)
 
     return sample_hinted
 

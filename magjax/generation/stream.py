@@ -196,16 +196,28 @@ class GestureStream:
     # ------------------------------------------------------------------ frames out
     def pull(self) -> Frames:
         """The frames that became final since the last call (possibly none)."""
-        tokens = self.row.tokens
-        n = min(self.lead + self.n_frames if self.finished else len(tokens) - self.look, len(tokens))
+        tokens, off, total = self.row.tokens, self.row.token_offset, self.row.n_tokens
+        n = min(self.lead + self.n_frames if self.finished else total - self.look, total)
         if self.final_end >= n:
             return Frames.concat([])
-        parts = self.gen.decode_frames(tokens, self.final_end, n, self.decode_chunk, self.dctx)
+        parts = self.gen.decode_frames(tokens, self.final_end - off, n - off, self.decode_chunk, self.dctx)
         poses, trans = parts_to_poses(parts)
         index = np.arange(self.final_end, n) - self.lead
         now = self.clock()
         self.final_end = n
-        return Frames(index, poses, trans, np.asarray([now - self._audio_time(f) for f in index]))
+        out = Frames(index, poses, trans, np.asarray([now - self._audio_time(f) for f in index]))
+        self._forget()
+        return out
+
+    def _forget(self) -> None:
+        """Let go of what no later frame needs: tokens more than the decoders' reach behind the next frame out
+        and the stamps of pushes before its audio (amortised: once a thousand are done with), so that an
+        hours-long stream runs in bounded memory."""
+        self.row.forget_before(self.final_end - self.dctx)
+        need = min(self.pushed, -(-(self.final_end - self.lead + 1) * SAMPLE_RATE // FPS))
+        done = int(np.searchsorted(self.push_ends, need))
+        if done > 1000:
+            del self.push_ends[:done], self.push_times[:done]
 
     def algorithmic_latency(self, frame: int) -> float:
         """Seconds from frame ``frame``'s audio to the audio the stream needs before the frame is final
@@ -221,7 +233,7 @@ class GestureStream:
 
     def _audio_time(self, frame: int) -> float:
         """When the push that completed frame ``frame``'s audio happened."""
-        need = min(self.pushed, int(np.ceil((frame + 1) * SPF)))
+        need = min(self.pushed, -(-(frame + 1) * SAMPLE_RATE // FPS))  # in integers: (f + 1) x 533.33 in floats can round past a whole sample
         i = int(np.searchsorted(self.push_ends, need))
         return self.push_times[min(i, len(self.push_times) - 1)]
 

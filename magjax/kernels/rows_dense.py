@@ -26,6 +26,7 @@ import platform
 import shutil
 import subprocess
 import tempfile
+import threading
 import warnings
 
 import jax
@@ -104,25 +105,32 @@ def available() -> bool:
     return False
 
 
-_disabled = False
+_choice = threading.local()  # per thread: what programs traced in this thread use (None: the kernel where it can)
 
 
 @contextlib.contextmanager
-def disabled():
-    """Inside the block, programs are traced on XLA's products only (a side-by-side benchmark, a test); programs
-    traced before keep what they were traced with."""
-    global _disabled
-    before, _disabled = _disabled, True
+def chosen(use: bool | None):
+    """Inside the block, programs this thread traces use the kernel (``True``: where ``available()``), XLA's
+    products only (``False``), or what the block around it chose (``None``). Per thread, so a program traced in
+    one thread (an upload's generation) is not changed by another's choice (a benchmark's side-by-side run);
+    programs traced before keep what they were traced with."""
+    before = getattr(_choice, "use", None)
+    _choice.use = before if use is None else use
     try:
         yield
     finally:
-        _disabled = before
+        _choice.use = before
+
+
+def disabled():
+    """``chosen(False)``: programs traced inside on XLA's products only (a side-by-side benchmark, a test)."""
+    return chosen(False)
 
 
 def active() -> bool:
-    """Whether programs traced now use the kernel: the CPU backend, not ``disabled()``, and ``available()`` (checked
-    last, so a process whose chains run on an accelerator never builds it)."""
-    return not _disabled and jax.default_backend() == "cpu" and available()
+    """Whether programs this thread traces now use the kernel: the CPU backend, not ``chosen(False)``, and
+    ``available()`` (checked last, so a process whose chains run on an accelerator never builds it)."""
+    return getattr(_choice, "use", None) is not False and jax.default_backend() == "cpu" and available()
 
 
 def usable(rows: int, dtype) -> bool:

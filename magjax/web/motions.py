@@ -74,12 +74,19 @@ class MotionStore:
     def __init__(self):
         self._lock = threading.Lock()
         self._motions: dict[str, ViewMotion] = {}
+        self._next = 0  # ids are never reused, also after a removal
 
     def add(self, motion: ViewMotion) -> str:
         with self._lock:
-            motion_id = f"m{len(self._motions)}"
+            motion_id = f"m{self._next}"
+            self._next += 1
             self._motions[motion_id] = motion
         return motion_id
+
+    def remove(self, motion_id: str) -> None:
+        """Forget a motion (an evicted upload's result); an id not held is ignored."""
+        with self._lock:
+            self._motions.pop(motion_id, None)
 
     def get(self, motion_id: str) -> ViewMotion:
         with self._lock:

@@ -12,7 +12,8 @@ Routes: ``/`` the page; ``/static/...`` its files; ``GET /api/info`` (mode, skel
 ``GET /api/jobs/{id}``; ``GET /api/jobs/{id}/{motion.npz|motion.bvh|motion.mp4}``; ``GET /ws/live`` (a
 WebSocket: a JSON ``start`` message, then binary 16-bit PCM blocks; JSON ``frames`` messages back).
 Errors are JSON ``{"error": "magjax: error: ..."}`` with status 400 (the CLI's line), 403 (refused by
-``magjax.web.access``: a foreign Host or Origin, no token or another launch's) or 404.
+``magjax.web.access``: a foreign Host or Origin, no token or another launch's), 404, 413 (an upload over
+``--max-upload-mb``) or 503 (the queue full).
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
+import math
 import os
 import signal
 import time
@@ -30,7 +32,7 @@ from magjax.core.conventions import FPS
 from magjax.core.errors import DataError, MagjaxError
 from magjax.web.access import Access, guard
 from magjax.web.motions import MotionStore, NotHeld, skeleton_info
-from magjax.web.studio import LiveSession
+from magjax.web.studio import LiveSession, QueueFull
 
 log = logging.getLogger(__name__)
 
@@ -50,11 +52,13 @@ class UploadTooLarge(DataError):
 @web.middleware
 async def _errors(request, handler):
     """A ``MagjaxError`` is the one-line message (400; 404 for what the server does not hold; 413 for an
-    upload over the limit)."""
+    upload over the limit; 503 when the queue is full)."""
     try:
         return await handler(request)
     except UploadTooLarge as exc:
         return _error(str(exc), 413)
+    except QueueFull as exc:
+        return _error(str(exc), 503)
     except NotHeld as exc:
         return _error(str(exc), 404)
     except MagjaxError as exc:
@@ -92,7 +96,7 @@ async def audio(request):
 def _studio(request):
     studio = request.app[STUDIO]
     if studio is None:
-        raise web.HTTPNotFound(text="magjax view serves motions only: generation needs magjax serve --checkpoint RUN")
+        raise NotHeld("magjax view serves motions only: generation needs magjax serve --checkpoint RUN")
     return studio
 
 
@@ -114,17 +118,33 @@ async def submit(request):
                 job.textgrid = os.path.join(job.folder, "words.TextGrid")
                 await _save(part, job.textgrid, limit, studio)
             elif part.name in ("transcript", "speaker"):
-                fields[part.name] = (await part.text()).strip() or None
+                fields[part.name] = (await _text(part)).strip() or None
         if job is None:
             raise DataError("no audio in the upload: choose a wav (or flac/ogg) file")
         job.transcript, job.speaker = fields.get("transcript"), fields.get("speaker")
         if job.transcript and job.textgrid:
             raise DataError("give a transcript or a TextGrid, not both (the TextGrid already holds the words)")
-    except MagjaxError:
+    except BaseException:  # a bad upload, aiohttp's own refusals, the client gone mid-upload: nothing is kept
         if job is not None:
             studio.discard(job.audio)
         raise
     return web.json_response(await studio.submit(job))
+
+
+MAX_FIELD = 2**18  # bytes of a form's text field (an hour of speech is ~60 KB of words)
+
+
+async def _text(part) -> str:
+    """A text field of the upload form, refused past ``MAX_FIELD`` bytes (read in chunks: never all held)."""
+    data = bytearray()
+    while chunk := await part.read_chunk():
+        data += chunk
+        if len(data) > MAX_FIELD:
+            raise UploadTooLarge(f"the form's {part.name} is over {MAX_FIELD // 2**10} KB: give a shorter one (or a TextGrid file)")
+    try:
+        return data.decode(part.get_charset(default="utf-8"))
+    except (UnicodeDecodeError, LookupError):
+        raise DataError(f"the form's {part.name} is not UTF-8 text") from None
 
 
 def _too_large(size: int, studio) -> UploadTooLarge:
@@ -154,69 +174,126 @@ async def download(request):
     return web.FileResponse(path, headers={"Content-Disposition": f"attachment; filename={os.path.basename(path)}"})
 
 
+MAX_MESSAGE = 2**19  # bytes of one socket message: a live block is 20 ms (640 bytes at 16 kHz)
+
+
+def control(text: str) -> dict:
+    """A live socket's JSON control message, checked: ``{"type": "start", "speaker": ..., "rate": Hz}`` or
+    ``{"type": "stop"}``; anything else a ``DataError`` naming what was wrong."""
+    try:
+        data = json.loads(text)
+    except ValueError:
+        raise DataError('a live control message is JSON, {"type": "start", "rate": 16000} or {"type": "stop"}: '
+                        f"got {text[:40]!r}") from None
+    if not isinstance(data, dict):
+        raise DataError(f'a live control message is a JSON object with a "type": got a {type(data).__name__}')
+    if data.get("type") not in ("start", "stop"):
+        raise DataError(f'unknown live message type {data.get("type")!r}: send "start", then binary 16-bit PCM, then "stop"')
+    if data["type"] == "start":
+        rate = data.get("rate", 16000)
+        if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not math.isfinite(rate) or rate != int(rate) \
+                or not 8000 <= rate <= 192000:
+            raise DataError(f"live rate {rate!r}: give the microphone's sample rate in Hz, a whole number from 8000 to 192000")
+        data["rate"] = int(rate)
+        if data.get("speaker") is not None and not isinstance(data["speaker"], (str, int)):
+            raise DataError(f"live speaker {data['speaker']!r}: give a speaker id or name")
+    return data
+
+
 async def live(request):
     """One live stream per connection: ``{"type": "start", "speaker": ..., "rate": 16000}``, then binary
     16-bit mono PCM blocks, then ``{"type": "stop"}``; the server answers ``ready``, ``frames`` (``first``,
-    ``n``, ``joints`` [n x 55 x 3] flat, ``server_latency`` seconds per frame), ``end`` or ``error``."""
+    ``n``, ``joints`` [n x 55 x 3] flat, ``server_latency`` seconds per frame), ``end`` or ``error`` (the
+    CLI's one line; the socket is then closed). A message over 512 KiB closes the socket (1009); audio more
+    than ``--live-backlog`` seconds ahead of the stream is refused."""
     studio = _studio(request)
-    ws = web.WebSocketResponse(heartbeat=30)
+    ws = web.WebSocketResponse(heartbeat=30, max_msg_size=MAX_MESSAGE)
     await ws.prepare(request)
     if studio.live >= studio.cfg.max_live:
         await ws.send_json({"type": "error", "message": f"magjax: error: {studio.live} live stream(s) already running, the "
                             f"server's limit (--max-live {studio.cfg.max_live}): close one, or restart with a higher limit"})
         await ws.close()
         return ws
-    studio.live += 1
+    studio.live += 1  # given back by _live before it closes the socket: the next client may start at once
     request.app[SOCKETS].add(ws)
     try:
         await _live(ws, studio)
     finally:
-        studio.live -= 1
         request.app[SOCKETS].discard(ws)
     return ws
 
 
 async def _live(ws, studio) -> None:
     loop = asyncio.get_running_loop()
-    session, pending, busy = None, [], None
+    session, pending, busy, rate = None, [], None, 16000
 
     async def run(finish: bool = False):
-        while pending or finish:  # blocks that came while the last ones were pushed go in next, together
-            blocks = pending[:]
-            pending.clear()
-            msg = await loop.run_in_executor(session.pool, session.feed, blocks, finish)
-            finish = False
-            if msg is not None and not ws.closed:
-                await ws.send_json(msg)
+        try:
+            while pending or finish:  # blocks that came while the last ones were pushed go in next, together
+                blocks = pending[:]
+                pending.clear()
+                msg = await loop.run_in_executor(session.pool, session.feed, blocks, finish)
+                finish = False
+                if msg is not None and not ws.closed:
+                    await ws.send_json(msg)
+        except MagjaxError as exc:  # said and closed now, not when the client next speaks
+            if not ws.closed:
+                await ws.send_json({"type": "error", "message": f"magjax: error: {exc}"})
+                await ws.close()
+            raise
 
     try:
         async for msg in ws:
+            if busy is not None and busy.done():
+                busy.result()  # a failed push (a MagjaxError) ends the stream here with its line
+                busy = None
             if msg.type == WSMsgType.TEXT:
-                data = json.loads(msg.data)
-                if data.get("type") == "start" and session is None:
-                    stream = await loop.run_in_executor(None, studio.new_stream, data.get("speaker"), int(data.get("rate", 16000)))
+                data = control(msg.data)
+                if data["type"] == "start":
+                    if session is not None:
+                        raise DataError("the stream has started already: one start per connection (stop, then open another)")
+                    rate = data["rate"]
+                    stream = await loop.run_in_executor(None, studio.new_stream, data.get("speaker"), rate)
                     session = LiveSession(studio, stream)
                     await ws.send_json({"type": "ready", "hop": stream.hop / FPS, "right_context": stream.right / FPS})
-                elif data.get("type") == "stop" and session is not None:
+                else:
+                    if session is None:
+                        raise DataError('stop before start: send {"type": "start", "rate": 16000} first')
                     if busy is not None:
                         await busy
                     await run(finish=True)
                     await ws.send_json({"type": "end", "frames": session.sent})
                     break
-            elif msg.type == WSMsgType.BINARY and session is not None:
+            elif msg.type == WSMsgType.BINARY:
+                if session is None:
+                    raise DataError('audio before start: send {"type": "start", "rate": 16000} first, then the PCM blocks')
+                if len(msg.data) % 2:
+                    raise DataError(f"a live audio block of {len(msg.data)} bytes: send 16-bit PCM (2 bytes a sample)")
                 pending.append((msg.data, time.perf_counter()))
-                if busy is None or busy.done():
-                    if busy is not None:
-                        busy.result()
+                waiting = sum(len(b) for b, _ in pending) / 2 / rate
+                if waiting > studio.cfg.live_backlog:
+                    raise DataError(f"{waiting:.1f} s of live audio waiting for the stream, over the server's "
+                                    f"--live-backlog {studio.cfg.live_backlog:g} s: send audio at speaking speed")
+                if busy is None:
                     busy = loop.create_task(run())
     except MagjaxError as exc:
         if not ws.closed:
             await ws.send_json({"type": "error", "message": f"magjax: error: {exc}"})
+    except Exception as exc:  # a bug, not the client's: said once, logged with its traceback, the socket closed
+        log.exception("live stream failed")
+        if not ws.closed:
+            await ws.send_json({"type": "error", "message": f"magjax: error: the live stream failed ({type(exc).__name__}: {exc})"})
     finally:
         if busy is not None and not busy.done():
             busy.cancel()
+        if busy is not None:
+            try:
+                await busy  # retrieved, whatever it ended with
+            except (asyncio.CancelledError, Exception):
+                pass
         if session is not None:
             session.close()
+        studio.live -= 1
         await ws.close()
 
 

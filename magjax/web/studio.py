@@ -41,15 +41,24 @@ DOWNLOADS = {"npz": "motion.npz", "bvh": "motion.bvh", "mp4": "motion.mp4"}
 @dataclasses.dataclass(frozen=True)
 class StudioConfig:
     """Limits and live settings of ``magjax serve``: ``queue`` jobs waiting at most, ``max_live`` live
-    streams at once, uploads up to ``max_upload_mb``; live streams at ``hop`` / ``right_context`` seconds
-    (``GestureStream``) with ``sampler``."""
+    streams at once, uploads up to ``max_upload_mb``, ``live_backlog`` seconds of a live stream's audio
+    waiting at most; live streams at ``hop`` / ``right_context`` seconds (``GestureStream``) with ``sampler``;
+    finished uploads kept: ``keep_results`` at most, within ``keep_mb`` of disk (the oldest finished removed
+    first, their files and result motion with them)."""
 
     queue: int = 4
     max_live: int = 1
     max_upload_mb: float = 50.0
+    live_backlog: float = 10.0  # seconds of live audio waiting for the stream at most; past it the socket is refused
+    keep_results: int = 20  # finished uploads kept (files, result motion) at most; the oldest finished go first
+    keep_mb: float = 2000.0  # disk the kept uploads may take at most
     hop: float | None = 0.5
     right_context: float = 0.25
     sampler: SamplerConfig = SamplerConfig()
+
+
+class QueueFull(DataError):
+    """An upload refused because ``--queue`` uploads wait already (HTTP 503)."""
 
 
 @dataclasses.dataclass
@@ -86,6 +95,18 @@ def _safe_name(filename: str, default: str) -> str:
     return name if name.strip("._") else default
 
 
+def _folder_mb(root: str) -> float:
+    """MB of the files under ``root``."""
+    total = 0
+    for folder, _, files in os.walk(root):
+        for f in files:
+            try:
+                total += os.path.getsize(os.path.join(folder, f))
+            except OSError:
+                pass
+    return total / 2**20
+
+
 class Studio:
     """The loaded run and what the page asks of it. Created by ``Studio.open``; ``close`` removes the
     jobs' folders."""
@@ -97,11 +118,13 @@ class Studio:
         self.root = tempfile.mkdtemp(prefix="magjax-serve-")
         self.jobs: dict[str, Job] = {}
         self.waiting: list[str] = []
+        self.finished: list[str] = []  # done or failed, oldest first (evict's order)
         self._ids = itertools.count()
         self.pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="magjax-generate")
         self.queue: asyncio.Queue | None = None
         self.worker: asyncio.Task | None = None
         self.live = 0
+        self.checking = 0  # uploads admitted and being checked: they hold a place in the queue
 
     @classmethod
     def open(cls, checkpoint: str, store: MotionStore, cfg: StudioConfig, *, hubert_model: str | None = None,
@@ -117,7 +140,7 @@ class Studio:
 
     # ------------------------------------------------------------------ uploads
     async def start(self) -> None:
-        self.queue = asyncio.Queue(self.cfg.queue)
+        self.queue = asyncio.Queue()  # bounded by submit's admission (waiting + being checked <= cfg.queue)
         self.worker = asyncio.get_running_loop().create_task(self._work())
 
     async def stop(self) -> None:
@@ -148,15 +171,21 @@ class Studio:
     async def submit(self, job: Job) -> dict:
         """Check the upload and queue it; ``DataError`` (the one-line message) when it is not usable or the
         queue is full."""
-        if self.queue.full():
+        if len(self.waiting) + self.checking >= self.cfg.queue:  # a place is taken before the first await: atomic
             shutil.rmtree(job.folder, ignore_errors=True)
-            raise DataError(f"the queue is full ({self.cfg.queue} uploads waiting, --queue): try again when one is done")
+            raise QueueFull(f"the queue is full ({self.cfg.queue} uploads waiting, --queue): try again when one is done")
+        self.checking += 1
         loop = asyncio.get_running_loop()
         try:
             await loop.run_in_executor(None, self._check, job)
         except Exception as exc:  # noqa: BLE001 - every failure is the upload's one line
             shutil.rmtree(job.folder, ignore_errors=True)
             raise DataError(self._message(job, exc)) from None
+        except BaseException:  # cancelled (the client went away): nothing kept
+            shutil.rmtree(job.folder, ignore_errors=True)
+            raise
+        finally:
+            self.checking -= 1
         self.jobs[job.id] = job
         self.waiting.append(job.id)
         self.queue.put_nowait(job.id)
@@ -184,6 +213,20 @@ class Studio:
                 job.state = "done"
             except Exception as exc:  # noqa: BLE001 - reported in the job; the server goes on
                 job.state, job.error = "failed", self._message(job, exc)
+            self.finished.append(job.id)
+            self.evict()
+
+    def evict(self) -> list[str]:
+        """Remove the oldest finished uploads (folder, job, result motion) until at most ``keep_results`` are
+        kept and their folders take at most ``keep_mb``; returns the ids removed. Waiting and running jobs stay."""
+        gone = []
+        while self.finished and (len(self.finished) > self.cfg.keep_results or _folder_mb(self.root) > self.cfg.keep_mb):
+            job = self.jobs.pop(self.finished.pop(0))
+            shutil.rmtree(job.folder, ignore_errors=True)
+            if job.motion_id is not None:
+                self.store.remove(job.motion_id)
+            gone.append(job.id)
+        return gone
 
     def _generate(self, job: Job) -> None:
         t0 = time.perf_counter()

@@ -43,16 +43,18 @@ async function show(motions) {
   state.hasAudio = Boolean(withAudio);
   $('scrub').max = Math.max(0, frames() - 1);
   seek(0);
-  $('labels').innerHTML = '';
+  $('labels').replaceChildren();
   const tbody = $('metrics').querySelector('tbody');
-  tbody.innerHTML = '';
+  tbody.replaceChildren();
   for (const f of state.figures) {
     const label = document.createElement('span');
     label.textContent = f.name;
     label.style.background = colourCss(f.colour);
     $('labels').appendChild(label);
     const row = document.createElement('tr');
-    row.innerHTML = `<td style="color:${colourCss(f.colour)}">${f.name}</td><td></td><td></td><td></td>`;
+    for (let k = 0; k < 4; k++) row.appendChild(document.createElement('td'));
+    row.cells[0].textContent = f.name; // text, never markup: a name is whatever --names or an upload said
+    row.cells[0].style.color = colourCss(f.colour);
     tbody.appendChild(row);
     f.row = row;
   }
@@ -152,7 +154,7 @@ function uploadForm() {
   $('upload').onsubmit = async (e) => {
     e.preventDefault();
     showError('');
-    $('downloads').innerHTML = '';
+    $('downloads').replaceChildren();
     $('submit').disabled = true;
     try {
       const job = await getJson('/api/jobs', { method: 'POST', body: new FormData($('upload')) });
@@ -206,14 +208,18 @@ function liveControls() {
         if (text) $('latency').textContent = text;
       },
       draw: (t) => drawFrame(t),
+      sampleRate: state.liveRate, // undefined: the device's rate (scripts and tests may set window.magjax.liveRate)
     });
     $('live-start').disabled = true;
     $('live-stop').disabled = false;
     try {
       const figs = await state.live.start();
       state.figures = figs;
-      $('labels').innerHTML = '<span style="background:#2870c8">live</span>';
-      $('metrics').querySelector('tbody').innerHTML = '';
+      const live = document.createElement('span');
+      live.textContent = 'live';
+      live.style.background = '#2870c8';
+      $('labels').replaceChildren(live);
+      $('metrics').querySelector('tbody').replaceChildren();
     } catch (err) {
       showError(err.message.startsWith('magjax') ? err.message : `magjax: error: the microphone: ${err.message}`);
       stopLive();

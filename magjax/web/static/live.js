@@ -1,11 +1,10 @@
-// Live gestures: the microphone (getUserMedia, an AudioWorklet at 16 kHz) as 16-bit PCM over a WebSocket to
-// the server's GestureStream; frames come back in bursts (one per hop) and are drawn at 30 fps as they
+// Live gestures: the microphone (getUserMedia, an AudioWorklet at the AudioContext's rate, sent to the server
+// as that rate: it resamples) as 16-bit PCM over a WebSocket to the server's GestureStream; frames come back in bursts (one per hop) and are drawn at 30 fps as they
 // arrive. Latency of a frame: from when the last sample of its audio reached the microphone's worklet (the
 // audio clock's stamp, mapped onto the page's clock) to when the frame was drawn, so the wait for the rest of
 // the worklet's 20-ms block, the hand-over to the page and the WebSocket are all in it; what the browser and
 // the sound card hold before the worklet is not visible to a page. Frames the page jumps over when it falls a
 // second behind are counted in `skipped`, never drawn and never in the latencies.
-const RATE = 16000;
 const FPS = 30;
 
 function percentile(xs, q) {
@@ -15,8 +14,11 @@ function percentile(xs, q) {
 }
 
 export class LiveClient {
-  constructor(scene, skeleton, { speaker, onError, onStatus, draw }) {
+  // sampleRate: the AudioContext's (default: the device's); the server is told the rate the context really has
+  constructor(scene, skeleton, { speaker, onError, onStatus, draw, sampleRate }) {
     this.scene = scene;
+    this.sampleRate = sampleRate;
+    this.rate = null; // the capture rate, once the AudioContext exists
     this.stride = skeleton.parents.length * 3;
     this.speaker = speaker;
     this.onError = onError;
@@ -33,39 +35,41 @@ export class LiveClient {
     this.skipped = 0; // frames jumped over (a second behind), never drawn
     this.ticks = 0; // screen refreshes drawn while live
     this.latencies = []; // ms, mic -> drawn, per frame drawn
+    this.latencyFrames = []; // the frame each of those is of
     this.serverLatencies = []; // s, the server's push -> frames out, per frame
   }
 
   async start() {
+    this.media = await navigator.mediaDevices.getUserMedia({
+      audio: { channelCount: 1, echoCancellation: false, noiseSuppression: false, autoGainControl: false },
+    });
+    this.ctx = new AudioContext(this.sampleRate ? { sampleRate: this.sampleRate } : {});
+    this.rate = this.ctx.sampleRate;
+    await this.ctx.audioWorklet.addModule('/static/pcm-worklet.js');
     const proto = location.protocol === 'https:' ? 'wss' : 'ws';
     this.ws = new WebSocket(`${proto}://${location.host}/ws/live`);
     this.ws.binaryType = 'arraybuffer';
-    const ready = new Promise((resolve, reject) => {
+    // until `ready`: an error message, a failed handshake or a close all reject (none is left to hang)
+    this.settings = await new Promise((resolve, reject) => {
+      let settled = false;
+      const fail = (message) => { if (!settled) { settled = true; reject(new Error(message)); } };
+      this.ws.onopen = () => this.ws.send(JSON.stringify({ type: 'start', speaker: this.speaker, rate: this.rate }));
+      this.ws.onerror = () => fail('magjax: error: the live connection failed (is magjax serve running?)');
+      this.ws.onclose = (e) => fail(e.reason ? `magjax: error: the live connection closed: ${e.reason}`
+        : 'magjax: error: the server closed the live connection before the stream was ready');
       this.ws.onmessage = (e) => {
         const msg = JSON.parse(e.data);
-        if (msg.type === 'ready') resolve(msg);
-        else if (msg.type === 'error') reject(new Error(msg.message));
-        else this.message(msg);
+        if (msg.type === 'ready') { settled = true; resolve(msg); }
+        else if (msg.type === 'error') fail(msg.message);
       };
-      this.ws.onerror = () => reject(new Error('magjax: error: the live connection failed (is magjax serve running?)'));
-      this.ws.onclose = () => { if (this.active) this.onError('magjax: error: the server closed the live connection'); };
     });
-    await new Promise((resolve, reject) => {
-      this.ws.onopen = resolve;
-      this.ws.onerror = () => reject(new Error('magjax: error: cannot open the live connection'));
-    });
-    this.ws.send(JSON.stringify({ type: 'start', speaker: this.speaker, rate: RATE }));
-    this.settings = await ready;
     this.ws.onmessage = (e) => {
       const msg = JSON.parse(e.data);
       if (msg.type === 'error') this.onError(msg.message);
       else this.message(msg);
     };
-    this.media = await navigator.mediaDevices.getUserMedia({
-      audio: { channelCount: 1, echoCancellation: false, noiseSuppression: false, autoGainControl: false },
-    });
-    this.ctx = new AudioContext({ sampleRate: RATE });
-    await this.ctx.audioWorklet.addModule('/static/pcm-worklet.js');
+    this.ws.onerror = () => { if (this.active) this.onError('magjax: error: the live connection failed'); };
+    this.ws.onclose = () => { if (this.active) this.onError('magjax: error: the server closed the live connection'); };
     this.node = new AudioWorkletNode(this.ctx, 'pcm-capture');
     this.node.port.onmessage = (e) => this.send(e.data.pcm, e.data.end);
     this.ctx.createMediaStreamSource(this.media).connect(this.node);
@@ -107,7 +111,7 @@ export class LiveClient {
 
   // when the last sample of frame t's audio reached the worklet, on the page's clock (ms), or null if not yet sent
   capturedAt(t) {
-    const need = Math.ceil(((t + 1) * RATE) / FPS); // samples up to the end of frame t
+    const need = Math.ceil(((t + 1) * this.rate) / FPS); // samples up to the end of frame t
     let lo = 0, hi = this.marks.length - 1;
     if (hi < 0 || this.marks[hi][0] < need) return null;
     while (lo < hi) {
@@ -115,7 +119,7 @@ export class LiveClient {
       if (this.marks[mid][0] >= need) hi = mid; else lo = mid + 1;
     }
     const [after, end] = this.marks[lo]; // the block holding sample `need`: `after` samples sent with it, ending at `end`
-    return 1000 * (end - (after - need) / RATE) + this.clockOffset;
+    return 1000 * (end - (after - need) / this.rate) + this.clockOffset;
   }
 
   tick(dt, now) {
@@ -128,7 +132,10 @@ export class LiveClient {
     let drew = false;
     while (this.credit >= 1 && this.next < this.received) {
       const at = this.capturedAt(this.next);
-      if (at !== null) this.latencies.push(now - at);
+      if (at !== null) {
+        this.latencies.push(now - at);
+        this.latencyFrames.push(this.next);
+      }
       this.next++;
       this.credit -= 1;
       drew = true;
@@ -142,11 +149,12 @@ export class LiveClient {
     }
   }
 
-  stop() {
-    if (!this.active) return;
+  stop() { // whatever start() got to: the socket told (or closed), the microphone and the context released
+    const was = this.active;
     this.active = false;
-    if (this.ws && this.ws.readyState === WebSocket.OPEN) this.ws.send(JSON.stringify({ type: 'stop' }));
+    if (this.ws && this.ws.readyState === WebSocket.OPEN && was) this.ws.send(JSON.stringify({ type: 'stop' }));
+    else if (this.ws && this.ws.readyState <= WebSocket.OPEN) this.ws.close();
     if (this.media) this.media.getTracks().forEach((t) => t.stop());
-    if (this.ctx) this.ctx.close();
+    if (this.ctx && this.ctx.state !== 'closed') this.ctx.close();
   }
 }
