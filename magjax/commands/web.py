@@ -109,7 +109,7 @@ def register(sub) -> None:
     p = sub.add_parser("serve", help="the viewer page plus generation: upload speech, or speak into the microphone",
                        description="Load a stage-2 run once and serve the viewer page with two more panels: upload a wav "
                        "(with a transcript or a TextGrid) and watch its progress, play the result, download npz / BVH / mp4; "
-                       "and live: the browser's microphone (16-kHz PCM over a WebSocket) drives a GestureStream, whose frames "
+                       "and live: the browser's microphone (16-bit PCM at its rate, over a WebSocket) drives a GestureStream, whose frames "
                        "are drawn as they come, with the latency shown. Motions given on the command line are shown too.")
     p.add_argument("motion", nargs="*", help="BEAT2 npz files to show at the start (optional)")
     p.add_argument("--checkpoint", required=True, help="stage-2 workdir (magjax train mmag)")
