@@ -3,6 +3,7 @@
 
     python scripts/bench_web.py --run demo_out/runs/mmag --audio demo_out/data/wave16k/CLIP.wav
     python scripts/bench_web.py --run RUN --audio speech.wav --seconds 60 --hop 0.2 --right-context 0
+    python scripts/bench_web.py --run RUN --audio speech.wav --load 4     # live clients at once; uploads beside one
 
 Page: ``magjax serve --checkpoint RUN`` (a subprocess) and headless Chromium (``magjax.testing.browser``)
 whose fake microphone plays the wav in real time; the page's live panel streams it as 16-bit PCM over the
@@ -69,6 +70,119 @@ def stream_latency(run: str, audio: str, seconds: float, hop: float, right_conte
             "max": rep.latency_max, "kept_up": rep.kept_up}
 
 
+async def _paced_client(session, pcm: bytes, seconds: float) -> dict:
+    """One live client sending ``pcm`` (16-bit, 16 kHz) in 20-ms blocks at speaking speed for ``seconds``: the
+    server's latency of each frame, and how far behind the last frame came after the audio ended."""
+    import asyncio
+
+    lat, frames = [], 0
+    async with session.ws_connect("/ws/live") as ws:
+        await ws.send_json({"type": "start", "rate": 16000})
+        ready = await ws.receive_json(timeout=120)
+        if ready.get("type") != "ready":
+            raise RuntimeError(f"live start refused: {ready}")
+
+        async def reader():
+            nonlocal frames
+            async for msg in ws:
+                data = json.loads(msg.data)
+                if data["type"] == "frames":
+                    lat.extend(data["server_latency"])
+                    frames += data["n"]
+                elif data["type"] in ("end", "error"):
+                    return data
+
+        task = asyncio.create_task(reader())
+        t0 = time.perf_counter()
+        n = int(seconds * 16000) * 2
+        for k, i in enumerate(range(0, n, 640)):
+            await ws.send_bytes(pcm[i % len(pcm): i % len(pcm) + 640])
+            delay = t0 + (k + 1) * 0.02 - time.perf_counter()
+            if delay > 0:
+                await asyncio.sleep(delay)
+        spoken = time.perf_counter()
+        await ws.send_json({"type": "stop"})
+        end = await asyncio.wait_for(task, 600)
+        tail = time.perf_counter() - spoken
+    lat = np.asarray(lat)
+    quarter = max(1, len(lat) // 4)
+    return {"frames": frames, "end": end.get("type") if end else None, "p50": float(np.percentile(lat, 50)),
+            "p95": float(np.percentile(lat, 95)), "first_quarter_p95": float(np.percentile(lat[:quarter], 95)),
+            "last_quarter_p95": float(np.percentile(lat[-quarter:], 95)), "tail_s": tail}
+
+
+def live_load(run: str, audio: str, seconds: float, hop: float, right_context: float, most: int, upload_seconds: float) -> list[dict]:
+    """``magjax serve`` without a page: 1 .. ``most`` live clients at once, each paced at speaking speed (a
+    stream keeps up when its last quarter's latency p95 is within 0.5 s of its first quarter's: no growing
+    backlog); then one live client beside uploads of ``upload_seconds`` of the same speech sent one after
+    another, counting the uploads done per minute."""
+    import asyncio
+
+    import aiohttp
+
+    from magjax.testing.browser import ServerProcess
+    from magjax.web.access import HEADER
+
+    x, rate = soundfile.read(audio, dtype="float32")
+    pcm = (np.clip(x, -1, 1) * 32767).astype("<i2").tobytes()
+    buf = tempfile.NamedTemporaryFile(suffix=".wav", delete=False)
+    soundfile.write(buf.name, x[: int(upload_seconds * rate)], rate, subtype="PCM_16")
+    upload = open(buf.name, "rb").read()
+    os.unlink(buf.name)
+    server = ServerProcess("serve", "--checkpoint", run, "--hop", str(hop), "--right-context", str(right_context),
+                           "--max-live", str(most), "--queue", "2")
+    rows = []
+    try:
+        async def streams(n):
+            async with aiohttp.ClientSession(server.origin, headers={HEADER: server.token}) as session:
+                return await asyncio.gather(*(_paced_client(session, pcm, seconds) for _ in range(n)))
+
+        for n in range(1, most + 1):
+            got = asyncio.run(streams(n))
+            kept = all(g["last_quarter_p95"] <= g["first_quarter_p95"] + 0.5 and g["end"] == "end" for g in got)
+            rows.append({"what": f"{n} live stream(s) at once", "streams": n, "kept_up": kept,
+                         "p50": max(g["p50"] for g in got), "p95": max(g["p95"] for g in got),
+                         "last_quarter_p95": max(g["last_quarter_p95"] for g in got), "tail_s": max(g["tail_s"] for g in got)})
+            print(json.dumps(rows[-1]), flush=True)
+            if not kept:
+                break
+
+        async def beside():
+            async with aiohttp.ClientSession(server.origin, headers={HEADER: server.token}) as session:
+                done, t0 = 0, time.perf_counter()
+
+                async def uploads():
+                    nonlocal done
+                    while time.perf_counter() - t0 < seconds:
+                        form = aiohttp.FormData()
+                        form.add_field("audio", upload, filename="load.wav", content_type="audio/wav")
+                        async with session.post("/api/jobs", data=form) as res:
+                            job = await res.json()
+                        if res.status != 200:
+                            await asyncio.sleep(0.5)
+                            continue
+                        while True:
+                            async with session.get(f"/api/jobs/{job['id']}") as res:
+                                state = (await res.json())["state"]
+                            if state in ("done", "failed"):
+                                done += state == "done"
+                                break
+                            await asyncio.sleep(0.2)
+
+                live, _ = await asyncio.gather(_paced_client(session, pcm, seconds), uploads())
+                return live, done, time.perf_counter() - t0
+
+        live, done, wall = asyncio.run(beside())
+        rows.append({"what": f"1 live stream beside uploads of {upload_seconds:g} s", "streams": 1,
+                     "kept_up": live["last_quarter_p95"] <= live["first_quarter_p95"] + 0.5, "p50": live["p50"], "p95": live["p95"],
+                     "last_quarter_p95": live["last_quarter_p95"], "tail_s": live["tail_s"],
+                     "uploads_done": done, "uploads_per_minute": round(60 * done / wall, 1)})
+        print(json.dumps(rows[-1]), flush=True)
+    finally:
+        server.stop()
+    return rows
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--run", required=True, help="stage-2 workdir")
@@ -76,8 +190,22 @@ def main(argv=None) -> int:
     p.add_argument("--seconds", type=float, default=30.0, help="seconds measured after the first frame (default 30)")
     p.add_argument("--hop", type=float, default=0.5, help="live hop in seconds (default 0.5, magjax serve's)")
     p.add_argument("--right-context", type=float, default=0.25, help="seconds (default 0.25, magjax serve's)")
+    p.add_argument("--load", type=int, metavar="N", default=0,
+                   help="instead of the page: up to N paced live clients at once (without a browser), then one beside "
+                   "uploads; the largest number that keeps up and uploads per minute")
+    p.add_argument("--upload-seconds", type=float, default=10.0, help="--load: seconds of speech per upload (default 10)")
     p.add_argument("--json", help="write the rows here too")
     args = p.parse_args(argv)
+    if args.load:
+        rows = live_load(args.run, args.audio, args.seconds, args.hop, args.right_context, args.load, args.upload_seconds)
+        print("| load | streams | kept up | server latency p50 / p95 (last quarter p95) | uploads per minute |\n|---|---|---|---|---|")
+        for r in rows:
+            print(f"| {r['what']} | {r['streams']} | {'yes' if r['kept_up'] else 'no'} | {r['p50']:.3f} / {r['p95']:.3f} s "
+                  f"({r['last_quarter_p95']:.3f}) | {r.get('uploads_per_minute', '-')} |")
+        if args.json:
+            with open(args.json, "w") as fh:
+                json.dump(rows, fh, indent=1)
+        return 0
     from magjax.testing.browser import missing_browser
 
     if (why := missing_browser()) is not None:

@@ -49,7 +49,9 @@ def run_script(name: str, argv: list[str]) -> Result:
     return Result(int(code or 0), out.getvalue(), err.getvalue())
 
 
-RATIOS = {"jax_speedup": (0.01, 1e3), "of_ceiling": (0.0, 1.5), "share": (0.0, 1.0), "cost_vs_batch_1": (0.1, 100.0),
+# share: a part of generation timed alone over the whole; at tiny size a part run alone (each phase and round its
+# own call) can take longer than inside the whole's fused program, on a loaded CI host up to 1.13 of it
+RATIOS = {"jax_speedup": (0.01, 1e3), "of_ceiling": (0.0, 1.5), "share": (0.0, 1.5), "cost_vs_batch_1": (0.1, 100.0),
           "vs_one_file": (0.1, 100.0), "rtf": (0.0, 1e4), "vs_one_phase": (0.1, 100.0)}
 
 

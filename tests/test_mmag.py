@@ -515,7 +515,7 @@ def test_batched_generation_equals_each_sequence_alone(stage2, tiny_corpus):
         np.testing.assert_allclose(results[i].poses, alone.poses, rtol=1e-4, atol=1e-4)
     assert np.abs(results[0].poses - results[3].poses).max() > 1e-2  # another seed, another motion
     # by length: (12 s, 12 s, 7 s) then (3 s, the failed one, which runs no row) -> batches of 3 and 1; alone: 1
-    assert gen.samplers[(scfg, gen.task.tcfg.seed_frames)]._cache_size() == 2
+    assert gen.window_sampler(scfg)._cache_size() == 2
 
 
 def test_part_hints_model_reads_the_given_parts_only():

@@ -270,7 +270,7 @@ def test_an_upload_and_two_live_streams_at_once_give_what_each_gives_alone(stage
     as a benchmark would) and two live streams on the chain kernel, all three tracing their programs at once on
     fresh generators: each gives exactly what it gives alone. The chain kernel's choice is per thread and part
     of each sampler's key, so one thread's choice never leaks into another's program."""
-    import threading
+    import concurrent.futures
 
     from magjax.generation.generator import Generator
     from magjax.generation.stream import GestureStream
@@ -297,20 +297,9 @@ def test_an_upload_and_two_live_streams_at_once_give_what_each_gives_alone(stage
     alone = [upload(Generator.load(str(stage2 / "mmag"))), run_live(Generator.load(str(stage2 / "mmag")), 3),
              run_live(Generator.load(str(stage2 / "mmag")), 4)]
     gens = [Generator.load(str(stage2 / "mmag")) for _ in range(3)]  # nothing compiled yet: all three trace at once
-    together, errors = [None] * 3, []
-
-    def work(i):
-        try:
-            together[i] = upload(gens[0]) if i == 0 else run_live(gens[i], 2 + i)
-        except BaseException as exc:  # noqa: BLE001 - reported below
-            errors.append(exc)
-
-    threads = [threading.Thread(target=work, args=(i,)) for i in range(3)]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
-    assert not errors, errors
+    with concurrent.futures.ThreadPoolExecutor(3) as pool:
+        futures = [pool.submit(upload, gens[0]), pool.submit(run_live, gens[1], 3), pool.submit(run_live, gens[2], 4)]
+        together = [f.result() for f in futures]
     for a, b in zip(alone, together):
         np.testing.assert_array_equal(a, b)
     assert np.abs(alone[1] - alone[2]).max() > 1e-3  # two seeds: two motions
