@@ -538,14 +538,14 @@ def _torch_loss(name, task, params, batch):
     import numpy as np
     import torch
 
-    from magjax.torch_ref.parity import _load
+    from magjax.torch_ref.parity import load_twin
 
     tt = lambda a: torch.from_numpy(np.array(a))
     tb = {k: tt(v) for k, v in batch.items()}
     if name == "MTA-VAE":
         from magjax.torch_ref import motion_vae as tvae
 
-        twin = _load(tvae.MTAVAE(task.cfg), params).train()
+        twin = load_twin(tvae.MTAVAE(task.cfg), params).train()
         kw = dict(parts=task.cfg.parts, weights=task.weights, align_audio=task.cfg.align_audio, align_text=task.cfg.align_text)
         shapes = {p: v.shape for p, v in jax.eval_shape(lambda: task.draws(jax.random.key(0), {p: batch[p] for p in task.cfg.parts})).items()}
 
@@ -558,8 +558,8 @@ def _torch_loss(name, task, params, batch):
     from magjax.torch_ref import motion_vae as tvae
     from magjax.torch_ref.diffloss import TorchDiffusion
 
-    twin = _load(tmmag.MMAG(task.cfg), params).train()
-    vae_twin = _load(tvae.MTAVAE(task.vae.cfg), task.frozen["vae"])
+    twin = load_twin(tmmag.MMAG(task.cfg), params).train()
+    vae_twin = load_twin(tvae.MTAVAE(task.vae.cfg), task.frozen["vae"])
     diffusion = TorchDiffusion(task.tcfg.diffusion_steps, learn_sigma=task.cfg.diffloss.learn_sigma)
     tb["speaker"] = tb["speaker"].long()
     if "word_ids" in tb:
@@ -701,7 +701,7 @@ def bench_fsdp(quick: bool) -> list[dict]:
     return rows
 
 
-def _speech(tmp: str, seconds: float):
+def speech_wav(tmp: str, seconds: float):
     """A synthetic speech recording of ``seconds`` (the synthetic corpus's audio: phrases, accents, pauses)."""
     import soundfile
 
@@ -714,7 +714,7 @@ def _speech(tmp: str, seconds: float):
     return soundfile.read(os.path.join(root, "wave16k", wav), dtype="float32")[0]
 
 
-def _bench_generator(size: str, tmp: str):
+def bench_generator(size: str, tmp: str):
     """(task, params, Generator, label) of the ``size`` configs with random weights and a random HuBERT."""
     import bench_models
 
@@ -776,10 +776,10 @@ def bench_batch(quick: bool) -> list[dict]:
              "value": round(ceiling, 1), "unit": "GFLOP/s"}]
     for size in ("tiny",) if quick else ("tiny", "paper"):
         with tempfile.TemporaryDirectory() as tmp:
-            task, params, gen, label = _bench_generator(size, tmp)
+            task, params, gen, label = bench_generator(size, tmp)
             label += f", {scfg.num_iter} rounds x {scfg.diffusion_steps} steps"
             l, c, n_seed = task.cfg.length, task.cfg.token_dim, task.tcfg.seed_frames
-            audio = _speech(tmp, 5)
+            audio = speech_wav(tmp, 5)
             feats = {k: v[:l][None] for k, v in gen.features(audio, l).items()}
             sample = make_window_sampler(task, scfg, n_seed)
             one = None
@@ -795,7 +795,7 @@ def bench_batch(quick: bool) -> list[dict]:
                              "unit": "s", "windows_per_s": round(b / t, 2), "cost_vs_batch_1": round(t / one, 2),
                              "gflop": round(gflop, 2), "of_ceiling": round(gflop / t / ceiling, 3)})
             seconds = 10 if quick else 60
-            a = _speech(os.path.join(tmp, "files"), seconds)  # the same recording, a different seed per file
+            a = speech_wav(os.path.join(tmp, "files"), seconds)  # the same recording, a different seed per file
             reqs = [Request([a], len(a), 0, None, i) for i in range(2 if quick else 8)]
             short = [Request([a[:3 * 16000]], 3 * 16000, 0, None, i) for i in range(len(reqs))]  # compiles the same window programs
             gen.generate_many(reqs[:1], sampler=scfg, batch_size=1)  # compiles batch 1 and the features' shapes for this length
@@ -824,6 +824,7 @@ def chain_floor(head: dict, k: int, steps: int, n_x: int) -> dict:
     groups = {"x path": 0, "modulations": 0, "time": 0, "condition": 0}
     macs = dict(groups)
     n_bytes = dict(groups)
+    mod_width = 0
     for path, a in jax.tree_util.tree_flatten_with_path(head)[0]:
         name = "/".join(str(getattr(p, "key", p)) for p in path)
         group = ("modulations" if "adaLN" in name else "time" if name.startswith("time_embed") else
@@ -831,8 +832,8 @@ def chain_floor(head: dict, k: int, steps: int, n_x: int) -> dict:
         n_bytes[group] += a.size * a.dtype.itemsize
         if a.ndim == 2:
             macs[group] += a.size
-    mod_width = sum(a.shape[-1] for path, a in jax.tree_util.tree_flatten_with_path(head)[0]
-                    if a.ndim == 1 and "adaLN" in "/".join(str(getattr(p, "key", p)) for p in path))
+        elif group == "modulations":  # a modulation's bias: its output width
+            mod_width += a.shape[-1]
     activations = steps * k * mod_width * 4  # every step's modulations: written once, read by their step
     flops = 2 * (steps * k * (macs["x path"] + macs["modulations"]) + steps * macs["time"] + k * macs["condition"])
     once = n_bytes["modulations"] + n_bytes["time"] + n_bytes["condition"]
@@ -865,9 +866,9 @@ def bench_sampling(quick: bool) -> list[dict]:
     scfg = SamplerConfig()
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        task, params, gen, label = _bench_generator(size, tmp)
+        task, params, gen, label = bench_generator(size, tmp)
         label += f", default sampler ({scfg.num_iter} rounds x {scfg.diffusion_steps} DDPM steps)"
-        audio = _speech(tmp, seconds)
+        audio = speech_wav(tmp, seconds)
         t0 = time.perf_counter()
         gen.generate(audio, speaker=0, sampler=scfg)
         cold = time.perf_counter() - t0
@@ -964,12 +965,12 @@ def bench_sampling(quick: bool) -> list[dict]:
 
             from magjax.generation.sampling import window_draws
             from magjax.torch_ref import mmag as tref
-            from magjax.torch_ref.parity import _load
+            from magjax.torch_ref.parity import load_twin
             from magjax.torch_ref.sampling import sample_window
         except ImportError as exc:  # no torch extra (or a sampler without injectable draws)
             rows.append({"benchmark": "torch reference sampler", "size": label, "value": "skipped", "unit": str(exc)[:80]})
             return rows
-        twin = _load(tref.MMAG(task.cfg), params).eval()
+        twin = load_twin(tref.MMAG(task.cfg), params).eval()
         draws = jax.tree.map(np.asarray, window_draws(task, scfg, n_seed, key))
         tt = lambda a: torch.from_numpy(np.array(a))
         repeats = 3  # as the JAX window's

@@ -44,12 +44,12 @@ SETTINGS = {
 
 def time_settings(settings: dict, size: str = "paper", seconds: float = 60.0) -> dict[str, float]:
     """Warm wall seconds of ``Generator.generate`` on ``seconds`` of speech per setting at ``size``."""
-    from bench import _bench_generator, _speech
+    from bench import bench_generator, speech_wav
 
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
-        _, _, gen, label = _bench_generator(size, tmp)
-        audio = _speech(tmp, seconds)
+        _, _, gen, label = bench_generator(size, tmp)
+        audio = speech_wav(tmp, seconds)
         gen.features(audio, int(seconds * 30))  # compiles the feature extractors' shapes for this length
         for name, scfg in settings.items():
             gen.generate(audio[: 3 * 16000], speaker=0, sampler=scfg)  # compiles this setting's window program

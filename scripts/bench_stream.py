@@ -235,11 +235,11 @@ def main(argv=None) -> int:
     run, cache, evaluator = resolve_run(p, args, "give --demo DIR, or --run, --cache and --evaluator")
     out: dict = {}
     if args.hops:
-        from bench import _speech
+        from bench import speech_wav
 
         hops = HOPS if args.hop_list is None else tuple(None if h == "window" else float(h) for h in args.hop_list)
         with tempfile.TemporaryDirectory() as tmp:
-            audio = _speech(tmp, args.hop_seconds)
+            audio = speech_wav(tmp, args.hop_seconds)
         if args.stage1:
             out["reconstruction"] = reconstruction(_labelled(args.stage1), cache)
         out["hops"] = hop_table(_labelled(args.hops), cache, evaluator, hops, audio, samples=args.hop_samples,
@@ -249,16 +249,16 @@ def main(argv=None) -> int:
                 json.dump(out, fh, indent=1)
         return 0
     if not args.skip_latency:
-        from bench import _bench_generator, _speech
+        from bench import bench_generator, speech_wav
 
         from magjax.generation.generator import Generator
 
         seconds = 4 if args.quick else 60
         with tempfile.TemporaryDirectory() as tmp:
-            audio = _speech(tmp, seconds)
+            audio = speech_wav(tmp, seconds)
             out["latency"] = [latency(Generator.load(run), "tiny (the demo's run)", audio, args.right_context)]
             if not args.quick:
-                _, _, gen, label = _bench_generator("paper", tmp)
+                _, _, gen, label = bench_generator("paper", tmp)
                 for hop in args.paper_hops:
                     out["latency"].append(latency(gen, label, audio, args.right_context, args.paper_preset, None if hop == "window" else float(hop)))
     if not args.skip_quality:

@@ -178,8 +178,8 @@ def sampler(size: str) -> list[dict]:
     scfg = SamplerConfig()
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        task, params, gen, label = bench._bench_generator(size, tmp)
-        audio = bench._speech(tmp, seconds)
+        task, params, gen, label = bench.bench_generator(size, tmp)
+        audio = bench.speech_wav(tmp, seconds)
         l, c, n_seed = task.cfg.length, task.cfg.token_dim, task.tcfg.seed_frames
         one = audio[: 16000 * l * task.vae.cfg.vae.stride // FPS]  # one window of speech
         low, hub, words = task.audio_text({k: v[:l][None] for k, v in gen.features(one, l).items()})

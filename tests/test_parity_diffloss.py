@@ -35,7 +35,7 @@ def _random_params(cfg, seed=0):
 
 
 def _twin(cfg, params):
-    return parity._load(tref.SimpleMLPAdaLN(cfg), params)
+    return parity.load_twin(tref.SimpleMLPAdaLN(cfg), params)
 
 
 def _inputs(n=12, seed=0, cfg=CFG):

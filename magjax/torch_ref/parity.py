@@ -80,8 +80,8 @@ def leafwise_scaled(ours, ref) -> tuple[np.ndarray, np.ndarray]:
 _randomise = normal_like
 
 
-def _load(twin, params):
-
+def load_twin(twin, params):
+    """The torch ``twin`` with the Flax ``params`` loaded (``flax_to_torch``; its constant buffers kept), in eval mode."""
     state = {k: torch.from_numpy(v) for k, v in flax_to_torch(params).items()}
     fixed = {k: v for k, v in twin.state_dict().items() if k not in state}  # constant buffers (FGD masks, pooling)
     twin.load_state_dict({**state, **fixed}, strict=True)
@@ -110,7 +110,7 @@ def _vae_case(vcfg: VAEConfig, seed: int, aligned: bool = False, b: int = 2, t: 
     model = MTAVAE(cfg)
     # random weights from shapes alone (as every check does): compiling Flax's initialisers costs more than the check
     params = _randomise(jax.eval_shape(model.init, jax.random.key(seed), {p: batch[p] for p in cfg.parts}, noise)["params"], seed)
-    return cfg, model, params, _load(tvae.MTAVAE(cfg), params), batch, noise
+    return cfg, model, params, load_twin(tvae.MTAVAE(cfg), params), batch, noise
 
 
 def _torch_tree(tree):
@@ -172,7 +172,7 @@ def check_diffloss(seed: int) -> list[Result]:
         cfg = DiffLossConfig(token_dim=16, cond_dim=24, width=32, depth=3, learn_sigma=learn_sigma)
         model = SimpleMLPAdaLN(cfg)
         params = _randomise(jax.eval_shape(model.init, jax.random.key(seed), x, t.astype(np.int32), c)["params"], seed)
-        twin = _load(tdiff.SimpleMLPAdaLN(cfg), params)
+        twin = load_twin(tdiff.SimpleMLPAdaLN(cfg), params)
         out = np.array(model.apply({"params": params}, x, t.astype(np.int32), c))
         with torch.no_grad():
             ref = twin(t_(x), tt, t_(c)).numpy()
@@ -208,7 +208,7 @@ def check_mmag(seed: int) -> list[Result]:
         fcfg = FusionConfig(kind=kind, width=16, low_dim=5, hubert_dim=hubert, text=text, vocab_size=30, text_dim=8, heads=2, local_window=3)
         args = (low, hub if hubert else None, words if text else None)
         params = _randomise(jax.eval_shape(Fusion(fcfg).init, jax.random.key(seed), *args)["params"], seed)
-        twin = _load(tmmag.Fusion(fcfg), params)
+        twin = load_twin(tmmag.Fusion(fcfg), params)
         with torch.no_grad():
             ref = twin(*map(t_, args)).numpy()
         res.append(_compare(name, jax.jit(Fusion(fcfg).apply)({"params": params}, *args), ref, TOL_COMPOSITE))
@@ -222,7 +222,7 @@ def check_mmag(seed: int) -> list[Result]:
         model = MMAG(cfg)
         init = lambda k: model.init(k, tokens, mask, low, hub, words, speaker, drop, method=MMAG.init_all)
         params = _randomise(jax.eval_shape(init, jax.random.key(seed))["params"], seed)
-        twin = _load(tmmag.MMAG(cfg), params)
+        twin = load_twin(tmmag.MMAG(cfg), params)
         apply = jax.jit(model.apply, static_argnames="method")
         cond = apply({"params": params}, low, hub, words, method=MMAG.condition)
         z = apply({"params": params}, tokens, mask, cond, speaker, drop)
@@ -252,7 +252,7 @@ def check_mmag(seed: int) -> list[Result]:
     model = MMAG(cfg)
     init = lambda k: model.init(k, tokens, mask, low, hub, words, speaker, drop, method=MMAG.init_all)
     params = _randomise(jax.eval_shape(init, jax.random.key(seed))["params"], seed)
-    twin = _load(tmmag.MMAG(cfg), params)
+    twin = load_twin(tmmag.MMAG(cfg), params)
     given = rng.random((3, 10, 3)) < 0.4
     apply = jax.jit(model.apply, static_argnames="method")
     cond = apply({"params": params}, low, hub, words, method=MMAG.condition)
@@ -281,7 +281,7 @@ def check_sampler(seed: int) -> list[Result]:
     init = lambda k: task.model.init(k, seed_tokens, np.zeros((b, 12), bool), low, hub, words, speaker, np.zeros(b, bool),
                                      method=MMAG.init_all)
     params = _randomise(jax.eval_shape(init, jax.random.key(seed))["params"], seed, scale=0.2)
-    twin = _load(tmmag.MMAG(cfg), params)
+    twin = load_twin(tmmag.MMAG(cfg), params)
     t_ = lambda a: torch.from_numpy(np.array(a))
     for scfg, name in ((SamplerConfig(num_iter=4, diffusion_steps="8", temperature=0.9), "DDPM 8 steps, 4 rounds"),
                        (SamplerConfig(num_iter=3, diffusion_steps="ddim5", method="ddim", cfg=2.0), "DDIM 5 steps, CFG 2 linear")):
@@ -313,7 +313,7 @@ def check_sampler(seed: int) -> list[Result]:
     init = lambda k: task.model.init(k, seed_tokens, np.zeros((b, 12), bool), low, hub, words, speaker, np.zeros(b, bool),
                                      method=MMAG.init_all)
     params = _randomise(jax.eval_shape(init, jax.random.key(seed))["params"], seed, scale=0.2)
-    twin = _load(tmmag.MMAG(task.cfg), params)
+    twin = load_twin(tmmag.MMAG(task.cfg), params)
     scfg = SamplerConfig(num_iter=3, diffusion_steps="5", cfg=1.5)
     ours = jax.jit(lambda p, d: sample_with_draws(task, scfg, n_seed, p, low, hub, words, speaker, seed_tokens, d, known, channels))(params, draws)
     ref = sample_window(twin, scfg, n_seed, t_(low), t_(hub), t_(words), t_(speaker), t_(seed_tokens), draws, known=known,
@@ -433,7 +433,7 @@ def check_train(seed: int) -> list[Result]:
                 "clap_audio": rng.normal(size=(4, 12)).astype(np.float32), "clap_text": rng.normal(size=(4, 12)).astype(np.float32)}
                for _ in range(TRAIN_STEPS)]
     params = _randomise(jax.eval_shape(vtask.init_params, jax.random.key(seed), batches[0]), seed)
-    twin = _load(tvae.MTAVAE(vcfg), params).train()
+    twin = load_twin(tvae.MTAVAE(vcfg), params).train()
     state, step = _jax_trainer(lambda p, f, b, k: vtask.loss_given(p, f, b, b["noise"]), params, optim)
     trainer, losses = _TorchTrainer(twin, optim), []
     kw = dict(parts=vcfg.parts, weights=vtask.weights, align_audio=True, align_text=True)
@@ -458,8 +458,8 @@ def check_train(seed: int) -> list[Result]:
                 "word_ids": rng.integers(0, 20, size=(4, 16)).astype(np.int32), "speaker": rng.integers(0, 3, size=4).astype(np.int32)}
                for b in batches]
     params = _randomise(jax.eval_shape(mtask.init_params, jax.random.key(seed + 1), batches[0]), seed, scale=0.05)
-    twin = _load(tmmag.MMAG(mcfg), params).train()
-    vae_twin = _load(tvae.MTAVAE(vcfg), vae_params)
+    twin = load_twin(tmmag.MMAG(mcfg), params).train()
+    vae_twin = load_twin(tvae.MTAVAE(vcfg), vae_params)
     diffusion = TorchDiffusion(1000, learn_sigma=True)
     state, step = _jax_trainer(lambda p, f, b, k: mtask.loss_given(p, f, b, b["draws"]), params, optim)
     trainer, losses = _TorchTrainer(twin, optim), []
