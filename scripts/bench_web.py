@@ -4,6 +4,7 @@
     python scripts/bench_web.py --run demo_out/runs/mmag --audio demo_out/data/wave16k/CLIP.wav
     python scripts/bench_web.py --run RUN --audio speech.wav --seconds 60 --hop 0.2 --right-context 0
     python scripts/bench_web.py --run RUN --audio speech.wav --load 4     # live clients at once; uploads beside one
+    python scripts/bench_web.py --run RUN --audio speech.wav --hour 60    # the server's memory over an hour of live audio
 
 Page: ``magjax serve --checkpoint RUN`` (a subprocess) and headless Chromium (``magjax.testing.browser``)
 whose fake microphone plays the wav in real time; the page's live panel streams it as 16-bit PCM over the
@@ -183,6 +184,78 @@ def live_load(run: str, audio: str, seconds: float, hop: float, right_context: f
     return rows
 
 
+def _rss_mb(pid: int) -> float:
+    with open(f"/proc/{pid}/status") as fh:
+        return next(int(line.split()[1]) for line in fh if line.startswith("VmRSS:")) / 1024
+
+
+def long_session(run: str, audio: str, minutes: float, hop: float, right_context: float, every: float = 5.0) -> list[dict]:
+    """``magjax serve``'s memory over one live session of ``minutes`` of speech (the clip looped), sent faster
+    than real time: 1-s blocks, each sent once the frames of all but the last 4 s have come back (so the
+    stream runs as fast as the server can and the audio waiting stays under ``--live-backlog``). The server
+    process's resident memory every ``every`` minutes of audio, with the frames received and the wall time."""
+    import asyncio
+
+    import aiohttp
+
+    from magjax.testing.browser import ServerProcess
+    from magjax.web.access import HEADER
+
+    x, rate = soundfile.read(audio, dtype="float32")
+    if rate != 16000:
+        import soxr
+
+        x = soxr.resample(x, rate, 16000)
+    pcm = (np.clip(x, -1, 1) * 32767).astype("<i2").tobytes()
+    server = ServerProcess("serve", "--checkpoint", run, "--hop", str(hop), "--right-context", str(right_context))
+    rows = []
+
+    async def go():
+        async with aiohttp.ClientSession(server.origin, headers={HEADER: server.token}) as session:
+            async with session.ws_connect("/ws/live", max_msg_size=2**24) as ws:
+                await ws.send_json({"type": "start", "rate": 16000})
+                ready = await ws.receive_json(timeout=300)
+                if ready.get("type") != "ready":
+                    raise RuntimeError(f"live start refused: {ready}")
+                frames, got = 0, asyncio.Event()
+
+                async def reader():
+                    nonlocal frames
+                    async for msg in ws:
+                        data = json.loads(msg.data)
+                        if data["type"] == "frames":
+                            frames += data["n"]
+                            got.set()
+                        elif data["type"] in ("end", "error"):
+                            return data
+
+                task = asyncio.create_task(reader())
+                t0, second = time.perf_counter(), 32000
+                for k in range(int(minutes * 60)):
+                    while frames < (k - 4) * 30 and not task.done():
+                        got.clear()
+                        await asyncio.wait_for(got.wait(), 300)
+                    if task.done():
+                        raise RuntimeError(f"the stream ended early: {task.result()}")
+                    i = (k * second) % len(pcm)
+                    block = (pcm[i:] + pcm)[:second]
+                    await ws.send_bytes(block)
+                    if (k + 1) % int(every * 60) == 0:
+                        rows.append({"audio_min": (k + 1) / 60, "rss_mb": round(_rss_mb(server.proc.pid), 1),
+                                     "frames": frames, "wall_s": round(time.perf_counter() - t0, 1)})
+                        print(json.dumps(rows[-1]), flush=True)
+                await ws.send_json({"type": "stop"})
+                end = await asyncio.wait_for(task, 600)
+                if not end or end["type"] != "end":
+                    raise RuntimeError(f"the stream did not end cleanly: {end}")
+
+    try:
+        asyncio.run(go())
+    finally:
+        server.stop()
+    return rows
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--run", required=True, help="stage-2 workdir")
@@ -194,8 +267,20 @@ def main(argv=None) -> int:
                    help="instead of the page: up to N paced live clients at once (without a browser), then one beside "
                    "uploads; the largest number that keeps up and uploads per minute")
     p.add_argument("--upload-seconds", type=float, default=10.0, help="--load: seconds of speech per upload (default 10)")
+    p.add_argument("--hour", type=float, metavar="MINUTES", default=0,
+                   help="instead of the page: one live session of MINUTES of speech sent faster than real time; the "
+                   "server's resident memory every 5 minutes of audio")
     p.add_argument("--json", help="write the rows here too")
     args = p.parse_args(argv)
+    if args.hour:
+        rows = long_session(args.run, args.audio, args.hour, args.hop, args.right_context)
+        print("| minutes of audio | server resident memory | frames | wall |\n|---|---|---|---|")
+        for r in rows:
+            print(f"| {r['audio_min']:g} | {r['rss_mb']:.0f} MB | {r['frames']} | {r['wall_s']:.0f} s |")
+        if args.json:
+            with open(args.json, "w") as fh:
+                json.dump(rows, fh, indent=1)
+        return 0
     if args.load:
         rows = live_load(args.run, args.audio, args.seconds, args.hop, args.right_context, args.load, args.upload_seconds)
         print("| load | streams | kept up | server latency p50 / p95 (last quarter p95) | uploads per minute |\n|---|---|---|---|---|")

@@ -7,7 +7,9 @@ from __future__ import annotations
 import asyncio
 import io
 import json
+import os
 import shutil
+import signal
 import socket
 import time
 
@@ -386,6 +388,24 @@ def test_serve_live_socket_answers_each_bad_message_with_its_line_and_closes(ser
     assert after["type"] == "ready"
 
 
+def test_serve_live_socket_closes_on_a_message_too_big_with_its_line(served):
+    """A message over the cap is not read into memory: aiohttp closes the socket with 1009, and the close's
+    reason is the magjax line (what the page shows)."""
+    from magjax.web.server import MAX_MESSAGE
+
+    async def fn(session):
+        async with session.ws_connect("/ws/live") as ws:
+            await ws.send_json({"type": "start", "rate": 16000})
+            assert (await ws.receive_json(timeout=60))["type"] == "ready"
+            await ws.send_bytes(b"\x00" * (MAX_MESSAGE + 2))
+            msg = await ws.receive(timeout=60)
+            return msg.type, msg.data, msg.extra
+
+    kind, code, reason = _http(served, fn)
+    assert kind == aiohttp.WSMsgType.CLOSE and code == 1009, (kind, code)
+    assert reason.startswith("magjax: error: a live message over 512 KiB"), reason
+
+
 # ----------------------------------------------------------------------------------------- in a real browser
 @pytest.fixture(scope="module")
 def browser(tiny_corpus):
@@ -486,6 +506,37 @@ def test_page_live_start_rejects_when_the_socket_fails_before_ready(browser, tin
             "  try { await c.start(); done(['started', null]); }"
             "  catch (e) { c.stop(); done([e.message, c.media.getTracks().map((t) => t.readyState)]); }"
             "});")
+    assert message.startswith("magjax: error: the ") and "live connection" in message, message
+    assert tracks and set(tracks) == {"ended"}
+
+
+def test_page_live_start_rejects_when_the_server_dies_mid_start(browser, tiny_corpus):
+    """The server frozen (SIGSTOP) once the page is up, the start's socket opened against it (its handshake
+    hanging), then the server killed: the start rejects with the connection's error and frees the microphone.
+    (The worklet's module, which the frozen server cannot send, is taken as loaded: the start never gets to
+    the node that uses it.)"""
+    npz, _ = _paths(tiny_corpus)
+    with ServerProcess("view", npz) as server:
+        browser.get(server.url)
+        wait_for(browser, "window.magjax && window.magjax.ready")
+        browser.set_script_timeout(30)
+        browser.execute_async_script("const done = arguments[arguments.length - 1];"
+                                     "import('/static/live.js').then((m) => { window.__live = m; done(); });")
+        os.kill(server.proc.pid, signal.SIGSTOP)
+        try:
+            browser.execute_script(
+                "window.__start = null; AudioWorklet.prototype.addModule = () => Promise.resolve();"
+                "const c = new window.__live.LiveClient(window.magjax.scene, window.magjax.info.skeleton,"
+                "  {speaker: null, onError: () => {}, onStatus: () => {}, draw: () => {}});"
+                "window.__client = c;"
+                "c.start().then(() => { window.__start = ['started', null]; },"
+                "  (e) => { c.stop(); window.__start = [e.message, c.media.getTracks().map((t) => t.readyState)]; });")
+            wait_for(browser, "window.__client && window.__client.ws && window.__client.ws.readyState === 0", timeout=30)
+            assert browser.execute_script("return window.__start") is None  # still waiting on the frozen server
+        finally:
+            os.kill(server.proc.pid, signal.SIGKILL)
+        wait_for(browser, "window.__start !== null", timeout=60)
+        message, tracks = browser.execute_script("return window.__start")
     assert message.startswith("magjax: error: the ") and "live connection" in message, message
     assert tracks and set(tracks) == {"ended"}
 

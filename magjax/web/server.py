@@ -26,7 +26,7 @@ import os
 import signal
 import time
 
-from aiohttp import WSMsgType, web
+from aiohttp import WSCloseCode, WSMsgType, web
 
 from magjax.core.conventions import FPS
 from magjax.core.errors import DataError, MagjaxError
@@ -175,6 +175,17 @@ async def download(request):
 
 
 MAX_MESSAGE = 2**19  # bytes of one socket message: a live block is 20 ms (640 bytes at 16 kHz)
+TOO_BIG = f"magjax: error: a live message over {MAX_MESSAGE // 1024} KiB: send the PCM in blocks (20 ms is 640 bytes)"
+
+
+class _LiveSocket(web.WebSocketResponse):
+    """aiohttp's socket, whose close for a message over ``max_msg_size`` (code 1009, which aiohttp sends
+    without a reason) carries the magjax line as its reason (under the protocol's 123 bytes)."""
+
+    async def close(self, *, code: int = WSCloseCode.OK, message: bytes = b"", drain: bool = True) -> bool:
+        if code == WSCloseCode.MESSAGE_TOO_BIG and not message:
+            message = TOO_BIG.encode()
+        return await super().close(code=code, message=message, drain=drain)
 
 
 def control(text: str) -> dict:
@@ -204,10 +215,11 @@ async def live(request):
     """One live stream per connection: ``{"type": "start", "speaker": ..., "rate": 16000}``, then binary
     16-bit mono PCM blocks, then ``{"type": "stop"}``; the server answers ``ready``, ``frames`` (``first``,
     ``n``, ``joints`` [n x 55 x 3] flat, ``server_latency`` seconds per frame), ``end`` or ``error`` (the
-    CLI's one line; the socket is then closed). A message over 512 KiB closes the socket (1009); audio more
+    CLI's one line; the socket is then closed). A message over 512 KiB closes the socket (code 1009, the reason the
+    CLI's line); audio more
     than ``--live-backlog`` seconds ahead of the stream is refused."""
     studio = _studio(request)
-    ws = web.WebSocketResponse(heartbeat=30, max_msg_size=MAX_MESSAGE)
+    ws = _LiveSocket(heartbeat=30, max_msg_size=MAX_MESSAGE)
     await ws.prepare(request)
     if studio.live >= studio.cfg.max_live:
         await ws.send_json({"type": "error", "message": f"magjax: error: {studio.live} live stream(s) already running, the "

@@ -55,7 +55,8 @@ export class LiveClient {
       const fail = (message) => { if (!settled) { settled = true; reject(new Error(message)); } };
       this.ws.onopen = () => this.ws.send(JSON.stringify({ type: 'start', speaker: this.speaker, rate: this.rate }));
       this.ws.onerror = () => fail('magjax: error: the live connection failed (is magjax serve running?)');
-      this.ws.onclose = (e) => fail(e.reason ? `magjax: error: the live connection closed: ${e.reason}`
+      this.ws.onclose = (e) => fail(e.reason.startsWith('magjax: ') ? e.reason
+        : e.reason ? `magjax: error: the live connection closed: ${e.reason}`
         : 'magjax: error: the server closed the live connection before the stream was ready');
       this.ws.onmessage = (e) => {
         const msg = JSON.parse(e.data);
@@ -69,7 +70,9 @@ export class LiveClient {
       else this.message(msg);
     };
     this.ws.onerror = () => { if (this.active) this.onError('magjax: error: the live connection failed'); };
-    this.ws.onclose = () => { if (this.active) this.onError('magjax: error: the server closed the live connection'); };
+    this.ws.onclose = (e) => { // the server's reason is its line (a message too big: code 1009)
+      if (this.active) this.onError(e.reason || 'magjax: error: the server closed the live connection');
+    };
     this.node = new AudioWorkletNode(this.ctx, 'pcm-capture');
     this.node.port.onmessage = (e) => this.send(e.data.pcm, e.data.end);
     this.ctx.createMediaStreamSource(this.media).connect(this.node);
