@@ -58,7 +58,7 @@ def _commit() -> str:
         return "unknown"
 
 
-def _median_time(fn, repeats):
+def median_time(fn, repeats):
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
@@ -79,12 +79,12 @@ def bench_data(quick: bool) -> list[dict]:
     rows = []
     cfg = SyntheticConfig(speakers=2, minutes=0.6, clip_seconds=12.0) if quick else SyntheticConfig()
     with tempfile.TemporaryDirectory() as tmp:
-        t_gen = _median_time(lambda: make_synthetic_corpus(os.path.join(tmp, "c"), cfg), 1 if quick else 3)
+        t_gen = median_time(lambda: make_synthetic_corpus(os.path.join(tmp, "c"), cfg), 1 if quick else 3)
         minutes = cfg.speakers * cfg.clips_per_speaker * cfg.clip_seconds / 60
         rows.append({"benchmark": "synthetic corpus generation", "size": f"{cfg.speakers} spk x {cfg.clips_per_speaker} clips, {minutes:.1f} min",
                      "value": round(t_gen, 3), "unit": "s"})
         corpus = Beat2Corpus(os.path.join(tmp, "c"))
-        t_read = _median_time(lambda: list(corpus.sequences()), 1 if quick else 3)
+        t_read = median_time(lambda: list(corpus.sequences()), 1 if quick else 3)
         rows.append({"benchmark": "BEAT2 reader, all sequences (npz+wav+TextGrid)", "size": f"{minutes:.1f} min",
                      "value": round(minutes * 60 / t_read, 1), "unit": "s of data / s"})
         rows += bench_input(_input_cache(tmp, os.path.join(tmp, "c"), quick), quick)
@@ -95,7 +95,7 @@ def bench_data(quick: bool) -> list[dict]:
     t0 = time.perf_counter()
     fk(body, poses).block_until_ready()
     compile_s = time.perf_counter() - t0
-    t = _median_time(lambda: fk(body, poses).block_until_ready(), 3 if quick else 10)
+    t = median_time(lambda: fk(body, poses).block_until_ready(), 3 if quick else 10)
     rows.append({"benchmark": "forward kinematics (jit, 55 joints)", "size": f"{n} frames",
                  "value": round(n / t / 1e6, 3), "unit": "M frames / s"})
     rows.append({"benchmark": "forward kinematics compile", "size": f"{n} frames", "value": round(compile_s, 2), "unit": "s"})
@@ -201,7 +201,7 @@ def bench_features(quick: bool) -> list[dict]:
     afeat.onset_amplitude(audio[:16000], 16000, 30)
     for name, fn in (("MFCC (40)", lambda: afeat.mfcc(audio, 16000, n)),
                      ("onset + amplitude", lambda: afeat.onset_amplitude(audio, 16000, n))):
-        t = _median_time(fn, 3)
+        t = median_time(fn, 3)
         rows.append({"benchmark": name, "size": f"{seconds} s audio", "value": round(seconds / t, 1), "unit": "s audio / s"})
     sizes = ("tiny",) if quick else ("tiny", "base")
     with tempfile.TemporaryDirectory() as tmp:
@@ -210,13 +210,13 @@ def bench_features(quick: bool) -> list[dict]:
             for backend, label in (("torch", "torch CPU"), ("flax", "magjax Flax, jit CPU")):
                 ext = HubertFeatures(path, backend=backend)
                 ext(audio, n)  # warm-up (the Flax backend compiles its bucketed shapes here)
-                t = _median_time(lambda: ext(audio, n), 1 if size == "base" else 3)
+                t = median_time(lambda: ext(audio, n), 1 if size == "base" else 3)
                 rows.append({"benchmark": f"HuBERT {size} (random weights, {label})", "size": f"{seconds} s audio, 30 s chunks",
                              "value": round(seconds / t, 2), "unit": "s audio / s"})
             emb = ClapEmbedder(str(make_random_clap(os.path.join(tmp, f"clap_{size}"), ["hello world"] * 20, size=size)))
             clips = [audio[i * 34133 : (i + 1) * 34133] for i in range(min(16, len(audio) // 34133))]
             emb.embed_audio(clips[:1], 16000)
-            t = _median_time(lambda: emb.embed_audio(clips, 16000), 1 if size == "base" else 3)
+            t = median_time(lambda: emb.embed_audio(clips, 16000), 1 if size == "base" else 3)
             rows.append({"benchmark": f"CLAP audio {size} (random weights, torch CPU)", "size": f"{len(clips)} windows of 64 frames",
                          "value": round(len(clips) * 34133 / 16000 / t, 2), "unit": "s audio / s"})
         cfg = SyntheticConfig(speakers=2, minutes=0.6, clip_seconds=12.0) if quick else SyntheticConfig()
@@ -240,7 +240,8 @@ def bench_table3(quick: bool) -> list[dict]:
     from magjax.testing.random_models import make_random_clap
     from magjax.train.configs import OptimConfig, TrainConfig
     from magjax.train.loop import train
-    from magjax.train.vae_task import MTAVAETask, reconstruction_report
+    from magjax.train.vae_task import MTAVAETask
+    from magjax.trained.reconstruction import reconstruction_report
 
     rows = []
     steps = 20 if quick else 600
@@ -260,7 +261,7 @@ def bench_table3(quick: bool) -> list[dict]:
             out = train(task, to_dataclass(OptimConfig, c.optim), to_dataclass(TrainConfig, c.train), cache,
                         os.path.join(tmp, row), progress=False)
             seconds = time.perf_counter() - t0
-            rep = reconstruction_report(task, out["state"].ema_params, cache, "test")
+            rep = reconstruction_report(task.cfg, out["state"].ema_params, cache, "test")
             rows.append({"benchmark": f"Table 3 row {row} (tiny, {steps} steps, batch 16)", "size": f"{minutes_of(cfg):.0f} min synthetic",
                          "value": round(rep["angle_deg"], 3), "unit": "deg/joint (test)",
                          "rec_geodesic": round(rep["geodesic"], 5), "rec_mse": round(rep["rec_mse"], 6),
@@ -316,11 +317,11 @@ with tempfile.TemporaryDirectory() as tmp:
     for name, sec in (("warm", 3.0), ("main", seconds)):
         soundfile.write(f"{tmp}/{name}.wav", np.tile(a, int(np.ceil(sec * sr / len(a))))[: int(sec * sr)], sr, subtype="PCM_16")
     s = AudioStream(f"{tmp}/warm.wav")
-    gen.generate_stream(s.blocks(), len(s), speaker=0)
+    gen.generate_blocks(s.blocks(), len(s), speaker=0)
     before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     s = AudioStream(f"{tmp}/main.wav")
     t0 = time.perf_counter()
-    m = gen.generate_stream(s.blocks(), len(s), speaker=0)
+    m = gen.generate_blocks(s.blocks(), len(s), speaker=0)
     wall = time.perf_counter() - t0
 print(json.dumps({"wall": wall, "frames": m.num_frames, "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
                   "peak_before_mb": before / 1024}))
@@ -355,8 +356,8 @@ def gemm_ceiling(n: int = 2048) -> float:
     a = np.random.default_rng(0).normal(size=(n, n)).astype(np.float32)
     mm = jax.jit(jnp.matmul)
     mm(a, a).block_until_ready()
-    t_jax = _median_time(lambda: mm(a, a).block_until_ready(), 5)
-    t_np = _median_time(lambda: a @ a, 5)
+    t_jax = median_time(lambda: mm(a, a).block_until_ready(), 5)
+    t_np = median_time(lambda: a @ a, 5)
     return 2 * n**3 / min(t_jax, t_np) / 1e9
 
 
@@ -398,7 +399,7 @@ def read_bandwidth(n_bytes: int, repeats: int = 10) -> float:
     best = float("inf")
     for fn in readers:
         fn()
-        best = min(best, min(_median_time(fn, repeats) for _ in range(3)))
+        best = min(best, min(median_time(fn, repeats) for _ in range(3)))
     return flat.nbytes / best / 1e9
 
 
@@ -448,21 +449,21 @@ def _jax_step(task, params, optim, batch, frozen, repeats: int):
         jax.block_until_ready(m["loss"])
 
     one()
-    return compile_s, _median_time(one, repeats), float(cost.get("flops", 0.0))
+    return compile_s, median_time(one, repeats), float(cost.get("flops", 0.0))
 
 
 def _torch_step(loss_fn, module, optim, repeats: int, compile_module: bool):
     """(compile s or 0, step s) of a torch AdamW step (magjax.torch_ref.parity's trainer) on ``loss_fn(module)``."""
     import torch
 
-    from magjax.torch_ref.parity import _TorchTrainer
+    from magjax.torch_ref.parity import TorchTrainer
 
-    trainer = _TorchTrainer(module, optim)
+    trainer = TorchTrainer(module, optim)
     fn = torch.compile(module) if compile_module else module
     t0 = time.perf_counter()
     trainer.step(0, lambda: loss_fn(fn))
     first = time.perf_counter() - t0
-    t = _median_time(lambda: trainer.step(1, lambda: loss_fn(fn)), repeats)
+    t = median_time(lambda: trainer.step(1, lambda: loss_fn(fn)), repeats)
     return (first - t if compile_module else 0.0), t
 
 
@@ -715,7 +716,7 @@ def speech_wav(tmp: str, seconds: float):
 
 
 def bench_generator(size: str, tmp: str):
-    """(task, params, Generator, label) of the ``size`` configs with random weights and a random HuBERT."""
+    """(GestureModel, params, Generator, label) of the ``size`` configs with random weights and a random HuBERT."""
     import bench_models
 
     from magjax.features.hubert import HubertFeatures
@@ -726,11 +727,24 @@ def bench_generator(size: str, tmp: str):
     vtask, vparams, _ = bench_models.stage1(size)
     task, params, _ = bench_models.stage2(size, vtask, vparams)
     hubert = HubertFeatures(str(make_random_hubert(os.path.join(tmp, "hubert"), size="base" if size == "paper" else "tiny")))
-    gen = Generator(task, params, {"features": {"mfcc": {"shape": [40]}}}, Vocabulary.build([]), hubert)
-    return task, params, gen, f"{size} config ({bench_models.param_count(params) / 1e6:.1f} M params)"
+    gen = Generator(task.gesture_model(params, vocab=Vocabulary.build([])), hubert)
+    return gen.model, params, gen, f"{size} config ({bench_models.param_count(params) / 1e6:.1f} M params)"
 
 
-def window_gflop(task, params, scfg, b: int) -> float:
+def _slab_chain(model, scfg, diffusion, slots: int, noise, k_max: int):
+    """``(params, window inputs) -> tokens``: the library's denoiser chain (``sampling.chain``) of one round's
+    slab of ``slots`` tokens of one row (the transformer's output at them zero), jitted."""
+    import jax
+    import jax.numpy as jnp
+
+    from magjax.generation.sampling import chain
+
+    z = jnp.zeros((1, 1, slots, model.cfg.width))
+    pos, n_next = jnp.arange(slots)[None], jnp.zeros((1,), jnp.int32)
+    return jax.jit(lambda p, w: chain(model, scfg, diffusion, p, w, z, pos, n_next, 0, noise, k_max))
+
+
+def window_gflop(model, params, scfg, b: int) -> float:
     """GFLOP of the weight products in one window-sampler call of ``b`` rows (2 per multiply-add): every
     round's transformer pass (the encoder over the buffer and the tokens its phase sees, the decoder over
     L + buffer) and its chain over its phase's slab (the adaLN modulations of every step, and each step's
@@ -746,10 +760,10 @@ def window_gflop(task, params, scfg, b: int) -> float:
     head = params["head"]
     ada = sum(count(head[k]["adaLN_modulation_1"]) for k in head if k.startswith("res_blocks_")) + count(head["final_layer"]["adaLN_modulation_1"])
     x_path = count(_one_layout(jax.eval_shape(chain_weights, head)))
-    l, nb = task.cfg.length, task.cfg.buffer
-    steps = sampler_diffusion(task, scfg).num_steps
+    l, nb = model.cfg.length, model.cfg.buffer
+    steps = sampler_diffusion(model, scfg).num_steps
     per_round = lambda p: enc * (nb + p.seen) + dec * (nb + l) + p.slots * steps * (ada + x_path)
-    return 2 * b * sum((p.stop - p.start) * per_round(p) for p in sampler_phases(task, scfg, l, task.tcfg.seed_frames)) / 1e9
+    return 2 * b * sum((p.stop - p.start) * per_round(p) for p in sampler_phases(model, scfg, l, model.seed_frames)) / 1e9
 
 
 def _one_layout(x_path):
@@ -776,21 +790,21 @@ def bench_batch(quick: bool) -> list[dict]:
              "value": round(ceiling, 1), "unit": "GFLOP/s"}]
     for size in ("tiny",) if quick else ("tiny", "paper"):
         with tempfile.TemporaryDirectory() as tmp:
-            task, params, gen, label = bench_generator(size, tmp)
+            model, params, gen, label = bench_generator(size, tmp)
             label += f", {scfg.num_iter} rounds x {scfg.diffusion_steps} steps"
-            l, c, n_seed = task.cfg.length, task.cfg.token_dim, task.tcfg.seed_frames
+            l, c, n_seed = model.cfg.length, model.cfg.token_dim, model.seed_frames
             audio = speech_wav(tmp, 5)
             feats = {k: v[:l][None] for k, v in gen.features(audio, l).items()}
-            sample = make_window_sampler(task, scfg, n_seed)
+            sample = make_window_sampler(model, scfg, n_seed)
             one = None
             for b in (1, 2) if quick else (1, 2, 4, 8, 16):
-                low, hub, words = task.audio_text({k: np.repeat(v, b, axis=0) for k, v in feats.items()})
+                low, hub, words = model.audio_text({k: np.repeat(v, b, axis=0) for k, v in feats.items()})
                 args = (params, low, hub, words, np.zeros(b, np.int32), np.zeros((b, l, c), np.float32),
                         jax.random.split(jax.random.key(0), b))
                 sample(*args).block_until_ready()
-                t = _median_time(lambda: sample(*args).block_until_ready(), 1 if size == "paper" else 3)
+                t = median_time(lambda: sample(*args).block_until_ready(), 1 if size == "paper" else 3)
                 one = one or t
-                gflop = window_gflop(task, params, scfg, b)
+                gflop = window_gflop(model, params, scfg, b)
                 rows.append({"benchmark": "window sampler, one call", "size": f"{label}, batch {b}", "value": round(t, 3),
                              "unit": "s", "windows_per_s": round(b / t, 2), "cost_vs_batch_1": round(t / one, 2),
                              "gflop": round(gflop, 2), "of_ceiling": round(gflop / t / ceiling, 3)})
@@ -857,16 +871,24 @@ def bench_sampling(quick: bool) -> list[dict]:
     import numpy as np
 
     from magjax.generation.generator import parts_to_poses
-    from magjax.generation.sampling import SamplerConfig, make_window_sampler, reveal_slots, sampler_diffusion, sampler_phases
-    from magjax.models.diffloss import chain_weights, from_modulations_t
-    from magjax.models.mar import MMAG
+    from magjax.generation.sampling import (
+        SamplerConfig,
+        make_window_sampler,
+        reveal_slots,
+        rows_noise,
+        sampler_diffusion,
+        sampler_phases,
+        transformer_pass,
+        window_inputs,
+    )
+    from magjax.models.diffloss import chain_weights
 
     size = "tiny" if quick else "paper"
     seconds = 5 if quick else 60
     scfg = SamplerConfig()
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        task, params, gen, label = bench_generator(size, tmp)
+        model, params, gen, label = bench_generator(size, tmp)
         label += f", default sampler ({scfg.num_iter} rounds x {scfg.diffusion_steps} DDPM steps)"
         audio = speech_wav(tmp, seconds)
         t0 = time.perf_counter()
@@ -882,79 +904,62 @@ def bench_sampling(quick: bool) -> list[dict]:
                      "value": round(warm, 2), "unit": "s wall", "rtf": round(seconds / warm, 2)})
 
         # the split: each part timed alone, warm, at the shapes generate uses
-        l, c, n_seed = task.cfg.length, task.cfg.token_dim, task.tcfg.seed_frames
+        l, c, n_seed = model.cfg.length, model.cfg.token_dim, model.seed_frames
         windows = max(1, int(np.ceil((n - n_seed) / (l - n_seed))))
         feats = gen.features(audio, n)
-        t_feat = _median_time(lambda: gen.features(audio, n), 1)
-        low, hub, words = task.audio_text({k: v[:l][None] for k, v in feats.items()})
+        t_feat = median_time(lambda: gen.features(audio, n), 1)
+        low, hub, words = model.audio_text({k: v[:l][None] for k, v in feats.items()})
         spk = np.zeros(1, np.int32)
-        apply = jax.jit(lambda p, tok, hid, cond, enc: task.model.apply({"params": p}, tok, hid, cond, spk, np.zeros(1, bool), enc))
-        cond = jax.jit(lambda p: task.model.apply({"params": p}, low, hub, words, method=MMAG.condition))(params)
-        tok, hid = np.zeros((1, l, c), np.float32), np.ones((1, l), bool)
-        phases = sampler_phases(task, scfg, l, n_seed)
-        t_pass = 0.0  # one window's passes: each phase's encoder width, times its rounds
-        for ph in phases:
-            enc = np.arange(l - ph.seen, l, dtype=np.int32)[None]
-            apply(params, tok, hid, cond, enc).block_until_ready()
-            t_pass += (ph.stop - ph.start) * _median_time(lambda: apply(params, tok, hid, cond, enc).block_until_ready(), 5)
+        seed_tok = np.zeros((1, l, c), np.float32)
+        # the sampler's own pieces (magjax.generation.sampling), each jitted alone on one row's window
+        diffusion = sampler_diffusion(model, scfg)
+        known, orders = np.arange(l)[None] < n_seed, np.arange(l, dtype=np.int32)[None]
+        w, state = jax.jit(lambda p: window_inputs(model, diffusion, p, low, hub, words, spk, seed_tok, orders, known, None,
+                                                   scfg.num_iter))(params)
+        noise = rows_noise(jax.random.key(0)[None])
+        phases = sampler_phases(model, scfg, l, n_seed)
         _, k = reveal_slots(scfg, l - n_seed)
-        diffusion = sampler_diffusion(task, scfg)
-
-        @jax.jit
-        def chain(p, z):  # one round's DDPM chain on z's tokens, as the sampler runs it (x-free parts hoisted)
-            k = z.shape[0]
-            head = lambda name: (lambda m, *a: getattr(m.head, name)(*a))
-            apply_ = functools.partial(task.model.apply, {"params": p})
-            y_t = apply_(diffusion.model_timesteps(jax.numpy.arange(diffusion.num_steps)), method=head("time_embedding"))
-            y_c = apply_(z, method=head("condition_embedding"))
-            mods = apply_(y_t[:, None] + y_c[None], method=head("modulations"))
-            x_path = chain_weights(p["head"])
-
-            def step(x, t_):
-                t = jax.numpy.full((k,), t_, jax.numpy.int32)
-                out = from_modulations_t(x_path, x, [m[t_] for m in mods])
-                return diffusion.p_sample(out, x, t, x, 1.0, 5.0), None
-            return jax.lax.scan(step, z[:, :c], jax.numpy.arange(diffusion.num_steps - 1, -1, -1))[0]
-
-        t_chains = 0.0  # one window's chains: each phase's slab, times its rounds
+        t_pass = t_chains = 0.0  # one window's transformer passes and chains: each phase's, times its rounds
         for ph in phases:
-            zk = np.zeros((ph.slots, task.cfg.width), np.float32)
-            chain(params, zk).block_until_ready()
-            t_chains += (ph.stop - ph.start) * _median_time(lambda: chain(params, zk).block_until_ready(), 5)
-        zk = np.zeros((k, task.cfg.width), np.float32)  # the largest slab: the step against its floor
-        chain(params, zk).block_until_ready()
-        t_chain = _median_time(lambda: chain(params, zk).block_until_ready(), 5)
+            one_pass = jax.jit(lambda p, w_, st, ph=ph: transformer_pass(model, scfg, p, w_, st, ph))
+            one_pass(params, w, state).block_until_ready()
+            t_pass += (ph.stop - ph.start) * median_time(lambda: one_pass(params, w, state).block_until_ready(), 5)
+            slab = _slab_chain(model, scfg, diffusion, ph.slots, noise, k)
+            slab(params, w).block_until_ready()
+            t_chains += (ph.stop - ph.start) * median_time(lambda: slab(params, w).block_until_ready(), 5)
+        largest = _slab_chain(model, scfg, diffusion, k, noise, k)  # the largest slab: the step against its floor
+        largest(params, w).block_until_ready()
+        t_chain = median_time(lambda: largest(params, w).block_until_ready(), 5)
         floor = chain_floor(params["head"], k, diffusion.num_steps, n_x=sum(
             a.size * a.dtype.itemsize for a in jax.tree.leaves(_one_layout(jax.eval_shape(chain_weights, params["head"])))))
         latents = np.zeros((n, c), np.float32)
         parts_to_poses(gen.decode_chunked(latents))
-        t_dec = _median_time(lambda: parts_to_poses(gen.decode_chunked(latents)), 3)
-        sample = make_window_sampler(task, scfg, n_seed)
-        seed_tok = np.zeros((1, l, c), np.float32)
+        t_dec = median_time(lambda: parts_to_poses(gen.decode_chunked(latents)), 3)
+        sample = make_window_sampler(model, scfg, n_seed)
         key = jax.random.key(0)[None]  # one row, one key
         sample(params, low, hub, words, spk, seed_tok, key).block_until_ready()
-        t_window = _median_time(lambda: sample(params, low, hub, words, spk, seed_tok, key).block_until_ready(), 3)
+        t_window = median_time(lambda: sample(params, low, hub, words, spk, seed_tok, key).block_until_ready(), 3)
         slabs = "/".join(str(ph.slots) for ph in phases)
         split = {"features (MFCC, onsets, HuBERT)": t_feat, f"transformer passes ({windows} windows x {scfg.num_iter})": t_pass * windows,
                  f"denoiser chains ({windows} x {scfg.num_iter} x {diffusion.num_steps} steps, slabs of {slabs} tokens)": t_chains * windows,
                  f"VAE decoding + pose conversion ({n} frames)": t_dec}
         for name, t in split.items():
             rows.append({"benchmark": f"split: {name}", "size": label, "value": round(t, 2), "unit": "s", "share": round(t / warm, 2)})
-        one = make_window_sampler(task, dataclasses.replace(scfg, phases=1), n_seed)  # every round at the largest slab
+        one = make_window_sampler(model, dataclasses.replace(scfg, phases=1), n_seed)  # every round at the largest slab
         one(params, low, hub, words, spk, seed_tok, key).block_until_ready()
-        t_one = _median_time(lambda: one(params, low, hub, words, spk, seed_tok, key).block_until_ready(), 3)
+        t_one = median_time(lambda: one(params, low, hub, words, spk, seed_tok, key).block_until_ready(), 3)
         from magjax.kernels import rows_dense
 
         kernel = {}
         if rows_dense.available():  # the same sampler traced on XLA's products only (the chain kernel off)
-            xla = make_window_sampler(task, scfg, n_seed)
+            xla = make_window_sampler(model, scfg, n_seed)
             with rows_dense.disabled():
                 xla(params, low, hub, words, spk, seed_tok, key).block_until_ready()
-            t_xla = _median_time(lambda: xla(params, low, hub, words, spk, seed_tok, key).block_until_ready(), 3)
+            t_xla = median_time(lambda: xla(params, low, hub, words, spk, seed_tok, key).block_until_ready(), 3)
             kernel = {"xla_products_s": round(t_xla, 3), "vs_xla_products": round(t_xla / t_window, 2)}
         rows.append({"benchmark": "one window (jitted sampler, warm)", "size": label, "value": round(t_window, 3), "unit": "s",
-                     "gflop": round(window_gflop(task, params, scfg, 1), 1), "phases": len(sampler_phases(task, scfg, l, n_seed)),
-                     "one_phase_s": round(t_one, 3), "one_phase_gflop": round(window_gflop(task, params, dataclasses.replace(scfg, phases=1), 1), 1),
+                     "gflop": round(window_gflop(model, params, scfg, 1), 1), "phases": len(sampler_phases(model, scfg, l, n_seed)),
+                     "one_phase_s": round(t_one, 3), "one_phase_gflop": round(window_gflop(model, params, dataclasses.replace(scfg, phases=1), 1), 1),
                      "vs_one_phase": round(t_one / t_window, 2), "chain_kernel": rows_dense.available(), **kernel})
         rows.append({"benchmark": f"denoiser step vs its floor (every weight it reads, its multiply-adds), {k} tokens", "size": label,
                      "value": round(1e3 * t_chain / diffusion.num_steps, 3), "unit": "ms per step (modulations included)",
@@ -970,16 +975,16 @@ def bench_sampling(quick: bool) -> list[dict]:
         except ImportError as exc:  # no torch extra (or a sampler without injectable draws)
             rows.append({"benchmark": "torch reference sampler", "size": label, "value": "skipped", "unit": str(exc)[:80]})
             return rows
-        twin = load_twin(tref.MMAG(task.cfg), params).eval()
-        draws = jax.tree.map(np.asarray, window_draws(task, scfg, n_seed, key))
+        twin = load_twin(tref.MMAG(model.cfg), params).eval()
+        draws = jax.tree.map(np.asarray, window_draws(model, scfg, n_seed, key))
         tt = lambda a: torch.from_numpy(np.array(a))
         repeats = 3  # as the JAX window's
         t_torch = {}
         for visible in (True, False):  # MAR's encoder (the visible tokens only), and every position key-masked
             run = lambda: sample_window(twin, scfg, n_seed, tt(low), tt(hub), tt(words).long(), tt(spk).long(), tt(seed_tok), draws,
-                                        diffusion_steps=task.tcfg.diffusion_steps, visible_only=visible)
+                                        diffusion_steps=model.diffusion_steps, visible_only=visible)
             run()
-            t_torch[visible] = _median_time(run, repeats)
+            t_torch[visible] = median_time(run, repeats)
         rows.append({"benchmark": "one window (torch reference sampler, eager, visible-only encoder as MAR's, same draws)", "size": label,
                      "value": round(t_torch[True], 3), "unit": "s", "repeats": repeats,
                      "jax_speedup": round(t_torch[True] / t_window, 2), "jax_one_phase_speedup": round(t_torch[True] / t_one, 2),

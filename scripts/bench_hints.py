@@ -97,7 +97,7 @@ def infilling(b: Bench, gen, free: dict, floor: list, spans_s, crossfade_off: bo
     from magjax.generation.hints import make_hint
 
     out = {}
-    length_w, n_seed = gen.task.cfg.length, gen.task.tcfg.seed_frames
+    length_w, n_seed = gen.model.length, gen.model.seed_frames
     for length_s in spans_s:
         length, gap = int(round(length_s * 30)), int(round(GAP_S * 30))
         acc = {k: {p: [] for p in ("upper", "hands", "lower", "all")} for k in ("generated", "free", "interpolated", "vae_floor")}

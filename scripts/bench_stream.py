@@ -33,6 +33,8 @@ import time
 
 import numpy as np
 
+from magjax.core.live import LIVE
+
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from run_args import add_run_args, resolve_run  # noqa: E402
@@ -56,7 +58,7 @@ def latency(gen, label: str, audio: np.ndarray, right_context: float, preset: st
     frames, rep = run_stream(st, blocks, realtime=True)
     wall = time.perf_counter() - t0
     # compute per window, measured alone on the stream's own features (warm): one WindowEngine.advance of a row
-    window = {k: v[None, : st.L] for k, v in gen.features(audio[: 16000 * 4], st.L).items()}
+    window = {k: v[None, : st.length] for k, v in gen.features(audio[: 16000 * 4], st.length).items()}
     row = gen.row(st.grid, speaker=0)
     st.engine.advance([row], [window])
     t1 = time.perf_counter()
@@ -92,7 +94,7 @@ def right_context_table(run: str, cache: str, evaluator: str, contexts, samples:
     from magjax.data.cache import FeatureCache
     from magjax.eval.evaluate import evaluate
     from magjax.generation.generator import Generator
-    from magjax.generation.stream import GestureStream, generate_streamed, run_stream
+    from magjax.generation.stream import GestureStream, generate_live, run_stream
     from magjax.readers.beat2 import Beat2Corpus
 
     gen = Generator.load(run)
@@ -110,7 +112,7 @@ def right_context_table(run: str, cache: str, evaluator: str, contexts, samples:
             ja, jb = joint_positions(body, frames.poses, s.motion.betas), joint_positions(body, ref.poses, s.motion.betas)
             errs.append(float(np.mean(np.linalg.norm(ja - jb, axis=-1))))
         report = evaluate(run, cache, evaluator=evaluator, samples=samples,
-                          generate=functools.partial(generate_streamed, right_context=rc))
+                          generate=functools.partial(generate_live, right_context=rc))
         m = {r["name"]: r for r in report["rows"]}["MAG (this checkpoint)"]
         row = {"right_context": _name(rc), "joint_error_mm": round(1000 * float(np.mean(errs)), 2), "fgd": m["fgd"], "bc": m["bc"],
                "wrist_loudness_r": m["wrist_loudness_r"]}
@@ -147,7 +149,7 @@ def hop_table(runs: dict, cache: str, evaluator: str, hops, audio: np.ndarray, s
     from magjax.eval.evaluate import SHUFFLED_ROW, evaluate
     from magjax.eval.hints import speeds
     from magjax.generation.generator import Generator, Request
-    from magjax.generation.stream import GestureStream, decoder_lookahead, generate_streamed, run_stream
+    from magjax.generation.stream import GestureStream, generate_live, run_stream
     from magjax.readers.beat2 import Beat2Corpus
 
     fc = FeatureCache(cache)
@@ -163,25 +165,25 @@ def hop_table(runs: dict, cache: str, evaluator: str, hops, audio: np.ndarray, s
             st.warm_up()
             frames, rep = run_stream(st, (audio[i: i + 320] for i in range(0, len(audio), 320)), realtime=True)
             row = {"model": label, "hop": _hop_name(hop), "right_context_s": right_context, "hop_frames": st.hop,
-                   "decoder_lookahead": decoder_lookahead(gen),
+                   "decoder_lookahead": gen.model.codec.lookahead,
                    "p50_s": round(rep.latency_p50, 3), "p95_s": round(rep.latency_p95, 3), "max_s": round(rep.latency_max, 3),
                    "algorithmic_max_s": round(rep.algorithmic_max, 3), "kept_up": rep.kept_up, "max_lag_s": round(rep.max_lag_s, 3)}
             if quality:
                 reqs = [Request([s.audio], len(s.audio), s.speaker.index, s.words, 0) for s in test]
-                generate_streamed(gen, reqs[:1], right_context=right_context, hop=hop)  # compiled before the clock starts
+                generate_live(gen, reqs[:1], right_context=right_context, hop=hop)  # compiled before the clock starts
                 t0 = time.perf_counter()
-                motions = generate_streamed(gen, reqs, right_context=right_context, hop=hop)
+                motions = generate_live(gen, reqs, right_context=right_context, hop=hop)
                 row["compute_per_speech_s"] = round((time.perf_counter() - t0) / sum(len(s.audio) / 16000 for s in test), 3)
                 seam = []
                 for s, m in zip(test, motions):
                     v = speeds(joint_positions(body, m.poses, s.motion.betas))
-                    first = st.hop if hop is not None else st.L  # the first frame of window 1, then every hop
+                    first = st.hop if hop is not None else st.length  # the first frame of window 1, then every hop
                     for e in range(first, len(v), st.hop):
                         seam.append(float(v[e - 1: e + 1].max()))
                 row.update(seam_speed_max=round(max(seam), 3), seams_over_gt_p99=round(float(np.mean(np.asarray(seam) > p99)), 3),
                            gt_speed_p99=round(p99, 3))
                 report = evaluate(run, cache, evaluator=evaluator, samples=samples, controls=True,
-                                  generate=functools.partial(generate_streamed, right_context=right_context, hop=hop))
+                                  generate=functools.partial(generate_live, right_context=right_context, hop=hop))
                 r = {x["name"]: x for x in report["rows"]}
                 m, sh = r["MAG (this checkpoint)"], r[SHUFFLED_ROW["phrases"]]
                 row.update(fgd=m["fgd"], bc=m["bc"], bc_gap=m["bc"] - sh["bc"], wrist_loudness_r=m["wrist_loudness_r"])
@@ -194,13 +196,13 @@ def reconstruction(runs: dict, cache: str) -> list[dict]:
     """Each stage-1 run's reconstruction of the test split (``reconstruction_report``: mean joint angle error)."""
     from magjax.data.cache import FeatureCache
     from magjax.train.runs import load_run
-    from magjax.train.vae_task import reconstruction_report
+    from magjax.trained.reconstruction import reconstruction_report
 
     fc, rows = FeatureCache(cache), []
     for label, path in runs.items():
         run = load_run(path, "mtavae", needs="a stage-1 workdir")
         rows.append({"stage1": label, "causal_decoder": run.task.cfg.vae.causal_decoder,
-                     "test_angle_deg": round(float(reconstruction_report(run.task, run.params, fc)["angle_deg"]), 4)})
+                     "test_angle_deg": round(float(reconstruction_report(run.task.cfg, run.params, fc)["angle_deg"]), 4)})
         print(json.dumps(rows[-1]), flush=True)
     return rows
 
@@ -216,7 +218,7 @@ def _labelled(items) -> dict:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_run_args(p)
-    p.add_argument("--right-context", type=float, default=0.25, help="the latency table's right context (s)")
+    p.add_argument("--right-context", type=float, default=LIVE.right_context, help="the latency table's right context (s)")
     p.add_argument("--paper-preset", default="live", help="sampler preset of the paper-size latency row (default live)")
     p.add_argument("--paper-hops", nargs="+", default=["window"], help="hops of the paper-size latency rows, in seconds or 'window' "
                    "(the window hop, 2 s; default)")

@@ -6,7 +6,7 @@
     python scripts/bench_web.py --run RUN --audio speech.wav --load 4     # live clients at once; uploads beside one
     python scripts/bench_web.py --run RUN --audio speech.wav --hour 60    # the server's memory over an hour of live audio
 
-Page: ``magjax serve --checkpoint RUN`` (a subprocess) and headless Chromium (``magjax.testing.browser``)
+Page: ``magjax serve --checkpoint RUN`` (a subprocess) and headless Chromium (``tests/browser.py``)
 whose fake microphone plays the wav in real time; the page's live panel streams it as 16-bit PCM over the
 WebSocket and draws the frames that come back at 30 fps. A frame's latency runs from when the last sample of its
 audio reached the page's audio worklet (the audio clock's stamp, mapped onto the page's clock: the rest of the
@@ -29,9 +29,13 @@ import time
 import numpy as np
 import soundfile
 
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "tests"))  # browser.py
+
+from magjax.core.live import LIVE
+
 
 def page_latency(run: str, audio: str, seconds: float, hop: float, right_context: float) -> dict:
-    from magjax.testing.browser import ServerProcess, chromium, wait_for
+    from browser import ServerProcess, chromium, wait_for
 
     server = ServerProcess("serve", "--checkpoint", run, "--hop", str(hop), "--right-context", str(right_context))
     driver = chromium(fake_audio=audio)
@@ -120,8 +124,8 @@ def live_load(run: str, audio: str, seconds: float, hop: float, right_context: f
     import asyncio
 
     import aiohttp
+    from browser import ServerProcess
 
-    from magjax.testing.browser import ServerProcess
     from magjax.web.access import HEADER
 
     x, rate = soundfile.read(audio, dtype="float32")
@@ -197,8 +201,8 @@ def long_session(run: str, audio: str, minutes: float, hop: float, right_context
     import asyncio
 
     import aiohttp
+    from browser import ServerProcess
 
-    from magjax.testing.browser import ServerProcess
     from magjax.web.access import HEADER
 
     x, rate = soundfile.read(audio, dtype="float32")
@@ -261,19 +265,21 @@ def main(argv=None) -> int:
     p.add_argument("--run", required=True, help="stage-2 workdir")
     p.add_argument("--audio", required=True, help="16-bit PCM wav the fake microphone plays (looped)")
     p.add_argument("--seconds", type=float, default=30.0, help="seconds measured after the first frame (default 30)")
-    p.add_argument("--hop", type=float, default=0.5, help="live hop in seconds (default 0.5, magjax serve's)")
-    p.add_argument("--right-context", type=float, default=0.25, help="seconds (default 0.25, magjax serve's)")
+    p.add_argument("--hop", type=float, default=LIVE.hop, help=f"live hop in seconds (default {LIVE.hop:g}, magjax serve's)")
+    p.add_argument("--right-context", type=float, default=LIVE.right_context,
+                   help=f"seconds (default {LIVE.right_context:g}, magjax serve's)")
     p.add_argument("--load", type=int, metavar="N", default=0,
                    help="instead of the page: up to N paced live clients at once (without a browser), then one beside "
                    "uploads; the largest number that keeps up and uploads per minute")
     p.add_argument("--upload-seconds", type=float, default=10.0, help="--load: seconds of speech per upload (default 10)")
     p.add_argument("--hour", type=float, metavar="MINUTES", default=0,
                    help="instead of the page: one live session of MINUTES of speech sent faster than real time; the "
-                   "server's resident memory every 5 minutes of audio")
+                   "server's resident memory every --every minutes of audio")
+    p.add_argument("--every", type=float, default=5.0, help="--hour: minutes of audio between memory readings (default 5)")
     p.add_argument("--json", help="write the rows here too")
     args = p.parse_args(argv)
     if args.hour:
-        rows = long_session(args.run, args.audio, args.hour, args.hop, args.right_context)
+        rows = long_session(args.run, args.audio, args.hour, args.hop, args.right_context, args.every)
         print("| minutes of audio | server resident memory | frames | wall |\n|---|---|---|---|")
         for r in rows:
             print(f"| {r['audio_min']:g} | {r['rss_mb']:.0f} MB | {r['frames']} | {r['wall_s']:.0f} s |")
@@ -291,7 +297,7 @@ def main(argv=None) -> int:
             with open(args.json, "w") as fh:
                 json.dump(rows, fh, indent=1)
         return 0
-    from magjax.testing.browser import missing_browser
+    from browser import missing_browser
 
     if (why := missing_browser()) is not None:
         print(f"bench_web: {why}", file=sys.stderr)

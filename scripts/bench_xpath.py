@@ -36,10 +36,10 @@ STEPS = 50
 
 def _best(fn, repeats: int = 5) -> float:
     """Median of ``repeats`` timed calls after one warm-up call (the compile, for jax)."""
-    from bench import _median_time
+    from bench import median_time
 
     fn()
-    return _median_time(fn, repeats)
+    return median_time(fn, repeats)
 
 
 def kernel_shapes(width: int, depth: int, token_dim: int, learn_sigma: bool = True) -> list[tuple[int, int]]:

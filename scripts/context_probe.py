@@ -46,7 +46,7 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
 
     run = load_run(args.run, "mmag", needs="the probe needs a stage-2 (magjax train mmag) workdir")
-    gen, task, cache = Generator.from_run(run), run.task, run.cache  # the cache the run was trained on
+    gen, task, cache = Generator.from_model(run.gesture_model()), run.task, run.cache  # the cache the run was trained on
     columns = list(range(4)) + [task.cfg.fusion.low_dim - 2, task.cfg.fusion.low_dim - 1]  # MFCC 0-3, onset, amplitude
 
     def low(feats):

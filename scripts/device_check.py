@@ -178,16 +178,16 @@ def sampler(size: str) -> list[dict]:
     scfg = SamplerConfig()
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        task, params, gen, label = bench.bench_generator(size, tmp)
+        model, params, gen, label = bench.bench_generator(size, tmp)
         audio = bench.speech_wav(tmp, seconds)
-        l, c, n_seed = task.cfg.length, task.cfg.token_dim, task.tcfg.seed_frames
-        one = audio[: 16000 * l * task.vae.cfg.vae.stride // FPS]  # one window of speech
-        low, hub, words = task.audio_text({k: v[:l][None] for k, v in gen.features(one, l).items()})
+        l, c, n_seed = model.cfg.length, model.cfg.token_dim, model.seed_frames
+        one = audio[: 16000 * l * model.codec.stride // FPS]  # one window of speech
+        low, hub, words = model.audio_text({k: v[:l][None] for k, v in gen.features(one, l).items()})
         args = (params, low, hub, words, np.zeros(1, np.int32), np.zeros((1, l, c), np.float32), jax.random.key(0)[None])
-        count = lambda s: kernel_launches(make_window_sampler(task, s, n_seed).lower(*args).compile().as_text())
+        count = lambda s: kernel_launches(make_window_sampler(model, s, n_seed).lower(*args).compile().as_text())
         launches = {"kernels_per_window": count(scfg)}
         one_phase = dataclasses.replace(scfg, phases=1)
-        same = sampler_phases(task, scfg, l, n_seed) == sampler_phases(task, one_phase, l, n_seed)  # one program (tiny)
+        same = sampler_phases(model, scfg, l, n_seed) == sampler_phases(model, one_phase, l, n_seed)  # one program (tiny)
         launches["kernels_per_window_one_phase"] = launches["kernels_per_window"] if same else count(one_phase)
         for what, wav in (("one window", one), (f"{seconds} s of speech", audio)):
             gen.generate(wav, speaker=0, sampler=scfg)

@@ -151,7 +151,7 @@ def main(argv=None) -> int:
 
 def _finished(workdir: str) -> bool:
     """A run whose last checkpoint reached its configured steps (the checkpoint meta records both)."""
-    from magjax.train.checkpoint import find_checkpoints
+    from magjax.core.checkpoint import find_checkpoints
 
     if not os.path.isdir(os.path.join(workdir, "checkpoints")):
         return False

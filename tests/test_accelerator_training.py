@@ -116,7 +116,7 @@ def test_fsdp_state_trains_like_the_replicated_one(motion_cache, tmp_path):
     from test_train import _assert_same_training, _flat
     from train_setup import small_task
 
-    from magjax.train.checkpoint import find_checkpoints
+    from magjax.core.checkpoint import find_checkpoints
     from magjax.train.loop import train
 
     assert jax.device_count() == 8

@@ -209,3 +209,17 @@ def test_device_check_tiny(tmp_path):
     assert res.returncode == 0, res.stderr[-3000:]
     text = out.read_text()
     assert "Skipped: train float32 (budget: 0 s left" in text and "Skipped: parity" in text and "| step | windows/s |" in text
+
+
+def test_bench_web_long_session_quick(stage2, tiny_corpus, tmp_path):
+    """``bench_web.py --hour``: one live session through ``magjax serve`` (the tiny run), faster than real time;
+    every frame comes back and the server's resident memory is flat after the first minute."""
+    wav = sorted((tiny_corpus / "wave16k").glob("*.wav"))[0]
+    out = tmp_path / "hour.json"
+    res = run_script("bench_web", ["--run", stage2 / "mmag", "--audio", wav, "--hour", "4", "--every", "1", "--json", out])
+    assert res.returncode == 0, res.stderr[-2000:]
+    rows = json.loads(out.read_text())
+    assert [r["audio_min"] for r in rows] == [1, 2, 3, 4]
+    assert all(r["frames"] >= (r["audio_min"] * 60 - 5) * 30 for r in rows)  # the stream kept pace with what was sent
+    # three minutes more hold nothing more (a stream keeping its audio would add 11 MB; RSS varies by < 1 MB)
+    assert rows[-1]["rss_mb"] - rows[0]["rss_mb"] < 4, rows

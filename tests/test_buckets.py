@@ -38,7 +38,8 @@ def test_map_sequences_keeps_order_and_lengths():
 def test_padded_vae_reconstruction_equals_each_sequence_alone(stride):
     from magjax.models.configs import MTAVAEConfig, VAEConfig
     from magjax.models.motion_vae import MTAVAE
-    from magjax.train.vae_task import MTAVAETask, reconstruct_sequences
+    from magjax.train.vae_task import MTAVAETask
+    from magjax.trained.reconstruction import reconstruct_batch, reconstruct_sequences
 
     parts = ("upper", "lower")
     cfg = MTAVAEConfig(vae=VAEConfig(width=16, layers=2, latent_dim=4, stride=stride), parts=parts, align_audio=False,
@@ -47,7 +48,7 @@ def test_padded_vae_reconstruction_equals_each_sequence_alone(stride):
     rng = np.random.default_rng(0)
     params = task.init_params(jax.random.key(0), task.example_batch())
     seqs = [{p: rng.normal(size=(n, PART_DIMS[p])).astype(np.float32) for p in parts} for n in (36, 100, 64, 8)]
-    out = reconstruct_sequences(task, params, seqs)
+    out = reconstruct_sequences(task.cfg, params, seqs)
     for s, o in zip(seqs, out):
         alone = task.model.apply({"params": params}, {p: jnp.asarray(s[p])[None] for p in parts}, method=MTAVAE.reconstruct)
         for p in parts:
@@ -58,7 +59,7 @@ def test_padded_vae_reconstruction_equals_each_sequence_alone(stride):
     unmasked = task.model.apply({"params": params}, {p: jnp.asarray(pad_stack([seqs[0][p]], 64, 1)[0]) for p in parts},
                                 method=MTAVAE.reconstruct)
     assert not np.allclose(np.asarray(unmasked["upper"][0, :36]), out[0]["upper"]["recon"], atol=1e-5)
-    assert task.reconstruct_batch._cache_size() == 1  # all four in one batch of 8, padded to 128 frames
+    assert reconstruct_batch(task.cfg)._cache_size() == 1  # all four in one batch of 8, padded to 128 frames
 
 
 def test_fgd_features_in_padded_batches_equal_each_sequence_alone():

@@ -41,13 +41,13 @@ def _joints_of(poses, part):
 def test_temporal_hint_frames_are_the_hints_poses_and_the_rest_is_generated(take):
     from magjax.body.parts import PART_JOINTS
     from magjax.generation.hints import Hint, make_hint
-    from magjax.generation.stream import decoder_context
+
 
     gen, audio, motion = take
     n = motion.num_frames
     free = gen.generate(audio, speaker=1, seed=3, sampler=FAST)
     # nothing given: the plain sampler's motion, exactly
-    empty = Hint(np.zeros((n, gen.task.cfg.token_dim), np.float32), np.zeros((n, gen.task.cfg.token_dim), bool))
+    empty = Hint(np.zeros((n, gen.model.cfg.token_dim), np.float32), np.zeros((n, gen.model.cfg.token_dim), bool))
     np.testing.assert_array_equal(gen.generate(audio, speaker=1, seed=3, sampler=FAST, hint=empty).poses, free.poses)
     spans = [(20, 60), (100, n)]  # one inside the first window, one across window seams to the end
     hint = make_hint(gen, motion, n, frames=spans)
@@ -58,7 +58,7 @@ def test_temporal_hint_frames_are_the_hints_poses_and_the_rest_is_generated(take
     for a, b in spans:  # every kept frame is the take's own pose and translation, exactly
         np.testing.assert_array_equal(out.poses[a:b][:, cols], motion.poses[a:b][:, cols])
         np.testing.assert_array_equal(out.trans[a:b], motion.trans[a:b])
-    d = decoder_context(gen)
+    d = gen.model.codec.context
     outside = slice(60 + d, 100 - d)
     assert np.abs(out.poses[outside] - motion.poses[outside]).max() > 1e-2  # generated, not copied
     assert np.abs(out.poses[outside] - free.poses[outside]).max() > 1e-4  # and it follows the hint around it
@@ -105,14 +105,14 @@ def test_without_the_crossfade_the_kept_frames_are_the_sampled_tokens_decode(tak
     """``crossfade=False``: the decode of the sampled tokens everywhere; on kept frames away from the edges those
     tokens are the hint's, so the motion there is the VAE's reconstruction of the hint, not the hint."""
     from magjax.generation.hints import make_hint
-    from magjax.generation.stream import decoder_context
+
 
     gen, audio, motion = take
     n = motion.num_frames
     hint = make_hint(gen, motion, n, frames=[(0, 150)], crossfade=False)
     out = gen.generate(audio, speaker=1, seed=3, sampler=FAST, hint=hint)
     rec, _ = _reconstruction(gen, hint)
-    inner = slice(0, 150 - decoder_context(gen))
+    inner = slice(0, 150 - gen.model.codec.context)
     np.testing.assert_allclose(out.poses[inner], rec[inner], atol=1e-4)
     assert np.abs(out.poses[inner] - motion.poses[inner]).max() > 1e-3  # the reconstruction, not the take itself
 
@@ -174,6 +174,13 @@ def test_bad_hints_are_named(take):
         parse_parts("hands,feet")
     with pytest.raises(DataError, match="keep nothing"):
         make_hint(gen, motion, n, keep=False)
+    # the library names its fields; the CLI gives its flags as the labels (tests/test_bad_inputs.py)
+    from magjax.generation.hints import HintSpec
+
+    with pytest.raises(DataError, match=r"^hint.frames/hint.parts/hint.regenerate_frames/hint.regenerate_parts need hint.motion"):
+        HintSpec(parts="hands").resolve(n)
+    with pytest.raises(DataError, match="^--pick 3:2 is outside"):
+        parse_frames("3:2", n, "--pick")
 
 
 def test_generate_cli_keeps_the_hinted_hands_on_a_stretch(take, stage2, tiny_corpus, tmp_path, capsys):
@@ -182,7 +189,6 @@ def test_generate_cli_keeps_the_hinted_hands_on_a_stretch(take, stage2, tiny_cor
     from magjax.body.parts import PART_JOINTS
     from magjax.cli import main
     from magjax.generation.hints import HintSpec
-    from magjax.generation.stream import decoder_context
     from magjax.readers.beat2 import load_motion
 
     gen, _, motion = take
@@ -194,7 +200,7 @@ def test_generate_cli_keeps_the_hinted_hands_on_a_stretch(take, stage2, tiny_cor
     assert main(args + ["--hint-parts", "hands", "--hint-frames", "0:120", "--out", str(out)]) == 0
     got = load_motion(out).poses.reshape(n, 55, 3)[:, list(PART_JOINTS["hands"])]
     np.testing.assert_array_equal(got[:120], motion.poses.reshape(n, 55, 3)[:120, list(PART_JOINTS["hands"])])
-    assert np.abs(got[120 + decoder_context(gen):] - motion.poses.reshape(n, 55, 3)[120 + decoder_context(gen):, list(PART_JOINTS["hands"])]).max() > 1e-2
+    assert np.abs(got[120 + gen.model.codec.context:] - motion.poses.reshape(n, 55, 3)[120 + gen.model.codec.context:, list(PART_JOINTS["hands"])]).max() > 1e-2
     keep = HintSpec(str(src), frames="0:120").resolve(n)
     redo = HintSpec(str(src), regenerate_frames="0:120").resolve(n)
     assert keep[1] == redo[1] == [(0, 120)] and keep[3] and not redo[3]

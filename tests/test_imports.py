@@ -19,12 +19,13 @@ LAZY_PREFIXES = ("magjax.cli", "magjax.commands.")
 #: the rooms in data-path order: a module may import its own layer and those before it, never one after
 LAYERS = (
     ("magjax.core",),  # conventions, errors, config, padding buckets, weight files
-    ("magjax.body", "magjax.testing"),  # the skeleton and its geometry; random weights for tests and benchmarks
+    ("magjax.body", "magjax.testing"),  # the skeleton and its geometry; random weights (``HELPERS_USED_BY`` says by whom)
     ("magjax.readers",),  # audio, TextGrid, BEAT2, SHOW, the synthetic corpus
     ("magjax.kernels",),  # CPU custom calls the models' products use
     ("magjax.models",),
     ("magjax.features",),
     ("magjax.data",),  # the feature cache and its loader
+    ("magjax.trained",),  # the trained model as inference holds it, and its loader
     ("magjax.train",),
     ("magjax.generation",),
     ("magjax.torch_ref",),  # the twins and the parity run (it drives the training steps and the sampler)
@@ -33,6 +34,12 @@ LAYERS = (
     ("magjax.web",),  # the browser page's server: the motions drawn, generation behind it
     ("magjax.commands", "magjax.cli", "magjax.__main__", "magjax"),
 )
+
+
+#: the library modules that may import the test helpers (``magjax.testing``: random weights) besides tests/ and
+#: scripts/: the parity run builds random twins of every module
+HELPERS_USED_BY = ("magjax.torch_ref.parity",)
+SCRIPTS = ROOT.parent / "scripts"
 
 
 def _modules() -> dict[str, pathlib.Path]:
@@ -133,3 +140,37 @@ def test_the_checker_finds_a_cycle(tmp_path, monkeypatch):
         assert "magjax.a.x -> magjax.a.y -> magjax.a.x" in str(exc)
     else:
         raise AssertionError("the cycle x -> y -> x was not found")
+
+
+def test_only_the_allowed_modules_import_the_test_helpers():
+    graph, _ = _graph()
+    users = sorted(m for m, ts in graph.items() for t in ts
+                   if (t == "magjax.testing" or t.startswith("magjax.testing.")) and not m.startswith("magjax.testing"))
+    assert set(users) <= set(HELPERS_USED_BY), f"the test helpers imported by {sorted(set(users) - set(HELPERS_USED_BY))}"
+    helpers = {t for m, ts in graph.items() if m.startswith("magjax.testing") for t in ts}
+    assert all(layer_of(t) <= layer_of("magjax.testing") for t in helpers), helpers
+
+
+def _private_names_scripts_import() -> list[str]:
+    """``from X import _name`` and ``module._name`` in scripts/, X a magjax module or another script."""
+    siblings = {p.stem for p in SCRIPTS.glob("*.py")}
+    bad = []
+    for path in sorted(SCRIPTS.glob("*.py")):
+        tree = ast.parse(path.read_text())
+        aliases = set()
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and node.module and (node.module.split(".")[0] in siblings | {"magjax"}):
+                bad += [f"{path.name}: from {node.module} import {a.name}" for a in node.names if a.name.startswith("_")]
+            elif isinstance(node, ast.Import):
+                aliases |= {(a.asname or a.name) for a in node.names if a.name.split(".")[0] in siblings | {"magjax"}}
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id in aliases \
+                    and node.attr.startswith("_") and not node.attr.startswith("__"):
+                bad.append(f"{path.name}: {node.value.id}.{node.attr}")
+    return bad
+
+
+def test_scripts_use_only_public_names():
+    """Benchmarks and tools time and call the library's (and each other's) public functions, never a private copy."""
+    bad = _private_names_scripts_import()
+    assert not bad, f"make these public (or move them into the library): {bad}"

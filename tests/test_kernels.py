@@ -190,12 +190,13 @@ def test_the_window_sampler_runs_its_chains_on_the_kernel():
     fusion = FusionConfig(width=16, low_dim=3, hubert_dim=0, text=False, heads=2)
     cfg = MMAGConfig(token_dim=4, length=16, width=16, enc_depth=1, dec_depth=1, heads=2, buffer=2, num_speakers=2,
                      fusion=fusion, diffloss=DiffLossConfig(width=16, depth=1, learn_sigma=False), attn_window=0)
-    task = types.SimpleNamespace(model=MMAG(cfg), cfg=cfg, tcfg=MMAGTrainConfig())
+    tcfg = MMAGTrainConfig()  # what the sampler reads of a GestureModel:
+    task = types.SimpleNamespace(module=MMAG(cfg), cfg=cfg, diffusion_steps=tcfg.diffusion_steps, schedule=tcfg.schedule)
     rng = np.random.default_rng(0)
     low, seed = rng.normal(size=(1, 16, 3)).astype(np.float32), rng.normal(size=(1, 16, 4)).astype(np.float32)
     spk = np.zeros(1, np.int32)
-    params = task.model.init(jax.random.key(0), seed, np.zeros((1, 16), bool), low, None, None, spk, np.zeros(1, bool),
-                             method=MMAG.init_all)["params"]
+    params = task.module.init(jax.random.key(0), seed, np.zeros((1, 16), bool), low, None, None, spk, np.zeros(1, bool),
+                              method=MMAG.init_all)["params"]
     params = jax.tree.map(lambda p: p + 0.1 * jnp.asarray(rng.standard_normal(p.shape), jnp.float32), params)
     scfg, keys = SamplerConfig(num_iter=3, diffusion_steps="5"), jax.random.key(3)[None]
     sample = make_window_sampler(task, scfg, 2)

@@ -305,15 +305,14 @@ def test_chunked_decode_equals_whole_decode(stage2):
     from magjax.generation.generator import Generator
 
     gen = Generator.load(str(stage2 / "mmag"))
-    tokens = np.random.default_rng(0).normal(size=(700, gen.task.cfg.token_dim)).astype(np.float32)
+    tokens = np.random.default_rng(0).normal(size=(700, gen.model.cfg.token_dim)).astype(np.float32)
     whole = gen.decode(tokens)
     chunked = gen.decode_chunked(tokens, chunk=200, context=32)
     for k in whole:
         np.testing.assert_allclose(chunked[k], whole[k], rtol=1e-5, atol=1e-5)
     # padding is masked: the one-call decode (700 tokens padded to 768) equals the unpadded model
-    from magjax.generation.generator import _decode
-
-    raw = _decode(gen.task, gen.task.frozen, jnp.asarray(tokens)[None], None)
+    codec = gen.model.codec
+    raw = codec.decode_fn(codec.params, codec.norm, jnp.asarray(tokens)[None], None)
     for k in whole:
         np.testing.assert_allclose(whole[k], np.asarray(raw[k][0]), rtol=1e-5, atol=1e-5)
     # every length decodes chunked through one program: 264 tokens per call (and 768 for the one-call decode)
@@ -365,7 +364,7 @@ def test_generation_streams_its_features_chunk_by_chunk(stage2, tiny_corpus, tmp
     soundfile.write(wav, np.concatenate([audio, audio]), 16000, subtype="FLOAT")
     stream = AudioStream(wav, block_seconds=0.7)
     kw = dict(speaker=0, seed=1, sampler=SamplerConfig(num_iter=2, diffusion_steps="3"))
-    a = gen.generate_stream(stream.blocks(), len(stream), **kw)
+    a = gen.generate_blocks(stream.blocks(), len(stream), **kw)
     b = gen.generate(np.concatenate([audio, audio]), **kw)
     np.testing.assert_array_equal(a.poses, b.poses)
     n = int(len(stream) / 16000 * 30)
@@ -403,9 +402,10 @@ def test_latent_tokens_are_standardised_per_dimension(stage2):
     from magjax.data.loader import WindowSource
     from magjax.generation.generator import Generator
     from magjax.train.mmag_task import estimate_latent_norm
+    from magjax.train.runs import load_run
 
     gen = Generator.load(str(stage2 / "mmag"))
-    task = gen.task
+    task = load_run(str(stage2 / "mmag")).task  # the training task: its encoders' latents
     src = WindowSource(FeatureCache(str(stage2 / "cache")), "train", task.vae.cfg.parts)
     batch = src.read(np.arange(len(src)))
     tokens = np.asarray(task.latents(task.frozen["vae"], {p: jnp.asarray(batch[p]) for p in task.vae.cfg.parts}))
@@ -415,7 +415,9 @@ def test_latent_tokens_are_standardised_per_dimension(stage2):
     raw = flat / task.latent_scale + task.latent_shift
     assert raw.std(0).max() > 2 * raw.std(0).min()  # the raw dimensions really differ in scale
     np.testing.assert_allclose(np.asarray(task.from_tokens(task.to_tokens(jnp.asarray(raw)))), raw, rtol=1e-5, atol=1e-5)
-    assert np.any(task.latent_shift != 0)  # Generator.load took the shift recorded in the checkpoint
+    assert np.any(task.latent_shift != 0)  # recorded in the checkpoint, and what Generator.load took:
+    np.testing.assert_array_equal(gen.model.codec.latent_shift, task.latent_shift)
+    np.testing.assert_array_equal(gen.model.codec.latent_scale, task.latent_scale)
     shift, scale = estimate_latent_norm(task.vae, task.frozen["vae"], FeatureCache(str(stage2 / "cache")), "scalar")
     assert np.all(shift == 0) and np.ptp(scale) == 0
 
@@ -430,15 +432,15 @@ def test_audio_features_are_standardised_per_dimension(stage2):
 
     cache = FeatureCache(str(stage2 / "cache"))
     gen = Generator.load(str(stage2 / "mmag"))
-    task = gen.task
+    model = gen.model
     raw = np.concatenate([np.asarray(cache.array("train", "mfcc")), np.asarray(cache.array("train", "onset_amp"))], axis=1)
     assert raw.std(0).max() > 50 * raw.std(0).min()  # the raw dimensions really differ in scale
-    low, _, _ = task.audio_text({"mfcc": cache.array("train", "mfcc")[None], "onset_amp": cache.array("train", "onset_amp")[None]})
+    low, _, _ = model.audio_text({"mfcc": cache.array("train", "mfcc")[None], "onset_amp": cache.array("train", "onset_amp")[None]})
     low = np.asarray(low[0])
     np.testing.assert_allclose(low.mean(0), 0.0, atol=1e-3)
     np.testing.assert_allclose(low.std(0), 1.0, atol=1e-3)
     shift, scale = estimate_feature_norm(cache, "dim", max_frames=len(raw) // 4)  # subsampled: close to the full estimate
-    np.testing.assert_array_less(np.abs(shift - task.feature_shift) * task.feature_scale, 0.3)
+    np.testing.assert_array_less(np.abs(shift - model.features.feature_shift) * model.features.feature_scale, 0.3)
     shift, scale = estimate_feature_norm(cache, "none")
     assert np.all(shift == 0) and np.all(scale == 1)
     # what a checkpoint without recorded feature statistics loads as: the raw features
@@ -464,10 +466,10 @@ def test_text_drop_trains_some_windows_without_their_words(stage2):
     from magjax.data.cache import FeatureCache
     from magjax.data.loader import WindowSource
     from magjax.features.text import PAD
-    from magjax.generation.generator import Generator
+    from magjax.train.runs import load_run
 
-    gen = Generator.load(str(stage2 / "mmag"))
-    task = gen.task
+    run = load_run(str(stage2 / "mmag"))
+    task = run.task
     src = WindowSource(FeatureCache(str(stage2 / "cache")), "train", task.fields)
     batch = {k: jnp.asarray(v) for k, v in src.read(np.arange(4)).items()}
     assert (np.asarray(batch["word_ids"]) != PAD).any()
@@ -482,7 +484,7 @@ def test_text_drop_trains_some_windows_without_their_words(stage2):
     for k in ("mask", "drop", "t", "noise"):  # the option adds a draw without moving the others
         np.testing.assert_array_equal(np.asarray(off[k]), np.asarray(on[k]))
     assert 0.2 < np.asarray(draws(0.3, rows=400)["text_drop"]).mean() < 0.4
-    jitted = jax.jit(lambda bt, d: task.loss_given(gen.params, task.frozen, bt, d)[0])  # one compile, four calls
+    jitted = jax.jit(lambda bt, d: task.loss_given(run.params, task.frozen, bt, d)[0])  # one compile, four calls
     loss = lambda bt, d: float(jitted(bt, d))
     unworded = dict(batch, word_ids=jnp.full_like(batch["word_ids"], PAD))
     assert loss(batch, on) == pytest.approx(loss(unworded, off), rel=1e-6)
@@ -510,7 +512,7 @@ def test_batched_generation_equals_each_sequence_alone(stage2, tiny_corpus):
     results = dict(gen.iter_many([*reqs, bad], sampler=scfg, batch_size=3))
     assert isinstance(results[4], ModelFileError) and "n_frames" in str(results[4])
     for i, r in enumerate(reqs):
-        alone = gen.generate_stream(r.blocks, r.n_samples, speaker=0, seed=r.seed, sampler=scfg)
+        alone = gen.generate_blocks(r.blocks, r.n_samples, speaker=0, seed=r.seed, sampler=scfg)
         assert results[i].num_frames == alone.num_frames == int(len(cuts[i]) / 16000 * 30)
         np.testing.assert_allclose(results[i].poses, alone.poses, rtol=1e-4, atol=1e-4)
     assert np.abs(results[0].poses - results[3].poses).max() > 1e-2  # another seed, another motion

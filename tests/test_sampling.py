@@ -12,6 +12,8 @@ from magjax.models.configs import DiffLossConfig, FusionConfig, MMAGConfig
 from magjax.models.mar import MMAG
 from magjax.train.configs import MMAGTrainConfig
 
+_DIFFUSION = {k: getattr(MMAGTrainConfig(), k) for k in ("diffusion_steps", "schedule")}
+
 
 def test_reveal_schedule_is_mars_float64_cosine():
     import math
@@ -34,13 +36,13 @@ def tiny():
     fusion = FusionConfig(width=16, low_dim=3, hubert_dim=0, text=False, heads=2)
     cfg = MMAGConfig(token_dim=4, length=16, width=16, enc_depth=1, dec_depth=1, heads=2, buffer=2, num_speakers=2,
                      fusion=fusion, diffloss=DiffLossConfig(width=16, depth=1, learn_sigma=False), attn_window=0)
-    task = types.SimpleNamespace(model=MMAG(cfg), cfg=cfg, tcfg=MMAGTrainConfig())
+    task = types.SimpleNamespace(module=MMAG(cfg), cfg=cfg, **_DIFFUSION)  # what the sampler reads of a GestureModel
     rng = np.random.default_rng(0)
     b = 2
     low = rng.normal(size=(b, 16, 3)).astype(np.float32)
     seed = rng.normal(size=(b, 16, 4)).astype(np.float32)
     spk = np.asarray([0, 1], np.int32)
-    init = lambda k: task.model.init(k, seed, np.zeros((b, 16), bool), low, None, None, spk, np.zeros(b, bool), method=MMAG.init_all)
+    init = lambda k: task.module.init(k, seed, np.zeros((b, 16), bool), low, None, None, spk, np.zeros(b, bool), method=MMAG.init_all)
     noisy = lambda k: jax.tree.map(lambda p: p + 0.1 * jax.random.normal(jax.random.key(1), p.shape), init(k)["params"])  # non-zero gates
     params = jax.jit(noisy)(jax.random.key(0))  # one program, not a random draw compiled per leaf shape
     return task, params, low, spk, seed
@@ -110,7 +112,7 @@ def test_phases_cover_the_rounds_and_cut_the_padded_work():
     from magjax.generation.sampling import sampler_phases
     from magjax.models.configs import MMAGConfig as Paper
 
-    paper = types.SimpleNamespace(cfg=Paper(), tcfg=MMAGTrainConfig())
+    paper = types.SimpleNamespace(cfg=Paper(), **_DIFFUSION)
     for scfg in (SamplerConfig(), SamplerConfig(num_iter=8), SamplerConfig(num_iter=3, phases=8), SamplerConfig(phases=1)):
         l, n_seed = paper.cfg.length, 4
         phases = sampler_phases(paper, scfg, l, n_seed)
@@ -135,7 +137,7 @@ def test_phases_cover_the_rounds_and_cut_the_padded_work():
     assert cost([(p.start, p.stop) for p in phases]) == min(map(cost, splits))
     assert sampler_phases(paper, SamplerConfig(), 64, 4) == phases  # at paper size every phase pays for its compile
     tiny = types.SimpleNamespace(cfg=dataclasses.replace(Paper(), width=16, enc_depth=1, diffloss=DiffLossConfig(width=16, depth=1)),
-                                 tcfg=MMAGTrainConfig())
+                                 **_DIFFUSION)
     assert len(sampler_phases(tiny, SamplerConfig(), 64, 4)) == 1 < len(sampler_phases(tiny, SamplerConfig(phases=4), 64, 4))
     _, k = reveal_slots(SamplerConfig(), 60)
     assert sum((p.stop - p.start) * p.slots for p in phases) < 0.8 * 16 * k  # the slab's empty slots mostly gone

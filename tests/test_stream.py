@@ -72,20 +72,41 @@ def test_streamed_motion_equals_offline_generation(gen, audio, block, seconds):
         assert early > 0  # frames handed out while audio was still coming
 
 
+def test_generate_live_honours_the_seed_motion_and_refuses_a_hint(gen, audio, tiny_corpus):
+    """``generate_live`` seeds the stream's first window with a request's ``seed_parts`` (on the offline
+    grid: ``generate``'s motion with that seed), and a request with a hint is refused, not run without it."""
+    from magjax.generation.generator import Request
+    from magjax.generation.hints import make_hint
+    from magjax.generation.stream import generate_live
+    from magjax.readers.beat2 import Motion, load_motion
+
+    x = audio[: 16000 * 3]
+    take = load_motion(str(tiny_corpus / "smplxflame_30" / "1_alpha_0_3_3.npz"))
+    seed_parts = {k: v[:, :30] for k, v in gen.motion_parts(take).items()}
+    offline = gen.generate(x, speaker=1, seed=7, sampler=FAST, seed_parts=seed_parts)
+    streamed, = generate_live(gen, [Request([x], len(x), 1, seed=7, seed_parts=seed_parts)], FAST, right_context=None)
+    np.testing.assert_allclose(streamed.poses, offline.poses, rtol=0, atol=1e-4)
+    assert np.abs(offline.poses - gen.generate(x, speaker=1, seed=7, sampler=FAST).poses).max() > 1e-3  # the seed mattered
+    n = offline.num_frames
+    hint = make_hint(gen, Motion.from_poses(take.poses[:n], take.trans[:n]), n, parts=("hands",))
+    with pytest.raises(DataError, match="a live stream takes no hint"):
+        generate_live(gen, [Request([x], len(x), 1, hint=hint)], FAST)
+
+
 def test_live_right_context_gives_frames_early(gen, audio, monkeypatch):
     """A small right context: the first window's frames are final as soon as its audio and 0.25 s more
     have arrived, each frame no later than one window hop plus the contexts after its audio."""
-    from magjax.generation.stream import GestureStream, decoder_context
+    from magjax.generation.stream import GestureStream
 
     widths = []
     forward = gen.hubert._forward
     monkeypatch.setattr(gen.hubert, "_forward", lambda batch, lengths, width=None: widths.append(width) or forward(batch, lengths, width))
     st = GestureStream(gen, speaker=1, sampler=FAST, seed=7, right_context=0.25)
-    L, hop = st.L, st.hop
+    L, hop = st.length, st.hop
     need = int(np.ceil((L + st.right + 1) * 16000 / 30)) + 1  # frames 0..L-1, the right context, one frame more
     st.push(audio[:need])
     first = st.pull()
-    assert len(first) == L - decoder_context(gen) and first.index[0] == 0
+    assert len(first) == L - gen.model.codec.context and first.index[0] == 0
     st.push(audio[need:])
     st.finish()
     rest = st.pull()
@@ -99,20 +120,16 @@ def test_live_right_context_gives_frames_early(gen, audio, monkeypatch):
     # ... yet it is the same motion: much closer to offline at its seed than offline at another seed is
     other = gen.generate(audio, speaker=1, seed=8, sampler=FAST)
     assert diff.mean() < 0.5 * np.abs(other.poses - offline.poses).mean()
-    assert hop == L - gen.task.tcfg.seed_frames
+    assert hop == L - gen.model.seed_frames
 
 
 def _causal(gen):
     """The same run read with causal decoders (``VAEConfig.causal_decoder``: the same weights, no look-ahead)."""
-    import copy
     import dataclasses
 
-    from magjax.train.vae_task import MTAVAETask
-
-    task = copy.copy(gen.task)
-    cfg = task.vae.cfg
-    task.vae = MTAVAETask(dataclasses.replace(cfg, vae=dataclasses.replace(cfg.vae, causal_decoder=True)), task.vae.weights)
-    return dataclasses.replace(gen, task=task, samplers={}, _rest={}, _jitted={})
+    codec = gen.model.codec
+    causal = dataclasses.replace(codec, cfg=dataclasses.replace(codec.cfg, vae=dataclasses.replace(codec.cfg.vae, causal_decoder=True)))
+    return dataclasses.replace(gen, model=dataclasses.replace(gen.model, codec=causal), samplers={}, _rest={}, _jitted={})
 
 
 @pytest.mark.parametrize("causal", [False, True])
@@ -121,13 +138,13 @@ def test_short_hops_hand_each_frame_out_a_hop_after_its_audio(gen, audio, causal
     time (right context 0), every frame comes out, once and in order, as soon as the audio reaches the end of
     its hop plus the decoders' look-ahead (8 tokens; none with a causal decoder), the first one too; one
     compiled window sampler; and the motion is the run's, not the seed pose held."""
-    from magjax.generation.stream import Frames, GestureStream, decoder_lookahead
+    from magjax.generation.stream import Frames, GestureStream
 
     g = _causal(gen) if causal else gen
-    look = decoder_lookahead(g)
+    look = g.model.codec.lookahead
     assert look == (0 if causal else 8)
     st = GestureStream(g, speaker=1, sampler=FAST, seed=7, right_context=0.0, hop=0.1)
-    assert st.hop == 3 and st.known == st.L - 3 and st.sampler.num_iter == 3
+    assert st.hop == 3 and st.known == st.length - 3 and st.sampler.num_iter == 3
     x = audio[: 16000 * 4]
     n = int(len(x) / 16000 * 30)
     got, out_at = [], {}
@@ -330,4 +347,4 @@ def test_a_long_live_stream_runs_in_bounded_memory(gen, audio):
         tracemalloc.stop()
     assert frames >= 6 * 60 * 30 - 60  # handed out as it went (up to the decoders' look-ahead and a hop)
     assert marks[5] - marks[1] < 0.75 * 2**20, marks
-    assert len(st.row._tokens) <= 4 * st.L and len(st.push_times) <= 1100
+    assert len(st.row._tokens) <= 4 * st.length and len(st.push_times) <= 1100

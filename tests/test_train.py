@@ -197,7 +197,7 @@ def test_orbax_advice_on_a_schedule_magjax_chose_is_not_shown(caplog):
 
     from absl import logging as absl_logging
 
-    import magjax.train.checkpoint  # noqa: F401 - installs the filter
+    import magjax.core.checkpoint  # noqa: F401 - installs the filter
 
     with caplog.at_level(logging.WARNING, logger="absl"):
         absl_logging.warning("Waiting for previous save to complete took %f seconds. If this number is high, consider "

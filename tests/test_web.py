@@ -18,10 +18,10 @@ import numpy as np
 import pytest
 import soundfile
 from aiohttp.test_utils import TestClient, TestServer
+from browser import REQUIRE, ServerProcess, chromium, missing_browser, require_browser, wait_for
 
 from magjax.body import default_body_model
 from magjax.cli import main
-from magjax.testing.browser import REQUIRE, ServerProcess, chromium, missing_browser, require_browser, wait_for
 from magjax.web.access import HEADER, Access
 from magjax.web.motions import MotionStore, load_view_motion, motion_joints
 from magjax.web.server import build_app
@@ -474,6 +474,8 @@ def test_page_live_microphone_draws_frames_and_shows_the_latency(browser, served
     text = browser.find_element("id", "latency").text
     frames = browser.execute_script("return window.magjax.live.received")
     browser.find_element("id", "live-stop").click()
+    # the server answers the stop once the audio that waits is through, then closes: the next test's stream may start
+    wait_for(browser, "window.magjax.live.ws.readyState === WebSocket.CLOSED", timeout=120)
     assert frames >= 30 and "p50" in text and "ms" in text, text
     latencies, of, server, skipped, offset = browser.execute_script(
         "const l = window.magjax.live; return [l.latencies, l.latencyFrames, l.serverLatencies, l.skipped, l.clockOffset]")
@@ -576,8 +578,9 @@ def test_a_run_that_requires_the_browser_fails_without_it(tmp_path):
     import sys
 
     (tmp_path / "test_needs_browser.py").write_text(
-        "from magjax.testing.browser import require_browser\n\ndef test_page():\n    require_browser()\n")
-    env = {**os.environ, "PATH": os.path.dirname(sys.executable)}  # this Python; no chromium or chromedriver
+        "from browser import require_browser\n\ndef test_page():\n    require_browser()\n")
+    env = {**os.environ, "PATH": os.path.dirname(sys.executable),  # this Python; no chromium or chromedriver
+           "PYTHONPATH": os.path.dirname(os.path.abspath(__file__))}  # the harness (tests/browser.py)
     args = [sys.executable, "-m", "pytest", "-q", "-n0", "-p", "no:cacheprovider", "-rs", "test_needs_browser.py"]
     required = subprocess.run(args, env={**env, REQUIRE: "1"}, cwd=tmp_path, capture_output=True, text=True)
     assert required.returncode == 1 and "1 failed" in required.stdout and "no Chromium on PATH" in required.stdout, required.stdout[-3000:]

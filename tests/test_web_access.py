@@ -118,7 +118,7 @@ def test_the_printed_token_opens_the_page_and_leaves_a_cookie_for_the_rest(store
 
 
 def test_view_prints_its_url_with_a_token_that_only_its_launch_takes(tiny_corpus):
-    from magjax.testing.browser import ServerProcess
+    from browser import ServerProcess
 
     npz = str(tiny_corpus / "smplxflame_30" / f"{CLIP}.npz")
     with ServerProcess("view", npz) as one, ServerProcess("view", npz) as two:

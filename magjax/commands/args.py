@@ -14,22 +14,19 @@ def add_config_args(p: argparse.ArgumentParser, command: str, variant: str = "")
 
 
 def add_sampler_args(p: argparse.ArgumentParser, preset: str = "mar") -> None:
-    from magjax.generation.sampling import PRESETS
+    """``--preset`` and one flag per ``SamplerConfig`` field that has one (its ``_flag`` metadata)."""
+    import dataclasses
+
+    from magjax.generation.sampling import PRESETS, SamplerConfig
 
     names = ", ".join(f"{k} ({v.describe()})" for k, v in PRESETS.items())
     p.add_argument("--preset", choices=tuple(PRESETS), default=preset,
                    help=f"named sampler settings, the flags below override its fields: {names} (default: {preset})")
-    p.add_argument("--num-iter", type=int, help="unmasking rounds per window")
-    p.add_argument("--steps", type=int, help="diffusion steps per round (respaced from 1000)")
-    p.add_argument("--cfg", type=float, help="classifier-free guidance scale (1 = none)")
-    p.add_argument("--temperature", type=float, help="DDPM noise temperature (1)")
-    p.add_argument("--method", choices=("ddpm", "ddim"), help="diffusion sampler (ddim: --steps is the DDIM stride)")
-    p.add_argument("--eta", type=float, help="DDIM noise (0 = deterministic)")
-    p.add_argument("--clip-x0", type=float, help="clamp the predicted x0 (standardised latents) to +-this (5); 0 = off")
-    p.add_argument("--phases", type=positive_int,
-                   help="the rounds run in at most this many compiled phases, each with the slab and encoder width its "
-                   "rounds need (1 = every round at the largest: one compile, more work; default: as many as pay for "
-                   "their compile, 4 at paper size; the same motion either way)")
+    for f in dataclasses.fields(SamplerConfig):
+        if "flag" in f.metadata:
+            m = f.metadata
+            p.add_argument(m["flag"], dest=f.name, type=positive_int if m["minimum"] == 1 else m["type"], choices=m["choices"],
+                           help=m["help"])
 
 
 def add_batch_arg(p: argparse.ArgumentParser) -> None:
@@ -50,12 +47,14 @@ def sampler_config(args):
     """The ``SamplerConfig`` of ``--preset`` with every sampler flag given on the command line in its place."""
     import dataclasses
 
-    from magjax.generation.sampling import PRESETS
+    from magjax.generation.sampling import PRESETS, SamplerConfig
 
-    given = {"num_iter": args.num_iter, "diffusion_steps": None if args.steps is None else str(args.steps), "cfg": args.cfg,
-             "temperature": args.temperature, "method": args.method, "eta": args.eta, "clip_x0": args.clip_x0,
-             "phases": args.phases}
-    return dataclasses.replace(PRESETS[args.preset], **{k: v for k, v in given.items() if v is not None})
+    given = {}
+    for f in dataclasses.fields(SamplerConfig):
+        value = getattr(args, f.name, None) if "flag" in f.metadata else None
+        if value is not None:
+            given[f.name] = str(value) if f.type == "str" else value  # --steps 25 is the respacing "25"
+    return dataclasses.replace(PRESETS[args.preset], **given)
 
 
 def add_run_args(p: argparse.ArgumentParser) -> None:

@@ -36,7 +36,7 @@ from magjax.readers.beat2 import Beat2Corpus, save_motion
 from magjax.readers.configs import Beat2DataConfig, PrepareConfig, SyntheticConfig
 from magjax.readers.synthetic import make_synthetic_corpus
 from magjax.train.runs import train_stage
-from magjax.train.vae_task import reconstruction_report
+from magjax.trained.reconstruction import reconstruction_report
 
 
 def _corpus(out: str, cfg: SyntheticConfig) -> tuple[str, bool]:
@@ -178,8 +178,8 @@ def _train_stage1(cache: str, workdir: str, quick: bool) -> dict:
     fc = FeatureCache(cache)
     untrained = jax.jit(out.task.init_params)(jax.random.key(0), {p: fc.array("train", p)[None, :32] for p in out.task.cfg.parts})
     result = {"workdir": workdir, "steps": out.step,
-              "test_angle_deg": reconstruction_report(out.task, out.params, fc)["angle_deg"],
-              "untrained_angle_deg": reconstruction_report(out.task, untrained, fc)["angle_deg"]}
+              "test_angle_deg": reconstruction_report(out.task.cfg, out.params, fc)["angle_deg"],
+              "untrained_angle_deg": reconstruction_report(out.task.cfg, untrained, fc)["angle_deg"]}
     with open(scores, "w") as fh:
         json.dump(result, fh)
     return result

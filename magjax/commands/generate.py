@@ -9,6 +9,7 @@ import sys
 from magjax.commands.args import add_batch_arg, add_sampler_args, positive_int, sampler_config
 from magjax.core.conventions import FPS
 from magjax.core.errors import MagjaxError
+from magjax.core.live import LIVE
 
 
 def cmd_generate(args, overrides) -> int:
@@ -20,7 +21,8 @@ def cmd_generate(args, overrides) -> int:
                              speaker=args.speaker, seed_motion=args.seed_motion, sampler=sampler_config(args),
                              samples=args.samples, seed=args.seed, hubert_model=args.hubert_model,
                              hubert_backend=args.hubert_backend, batch_size=args.batch_size or BATCH_SIZE,
-                             hint=HintSpec(args.hint, args.hint_frames, args.hint_parts, args.regenerate_frames, args.regenerate_parts),
+                             hint=HintSpec(args.hint, args.hint_frames, args.hint_parts, args.regenerate_frames, args.regenerate_parts,
+                                           labels=HINT_FLAGS),
                              progress=not args.no_progress)
     done, failed = 0, 0
     for r in results:
@@ -36,8 +38,11 @@ def cmd_generate(args, overrides) -> int:
     return 1 if failed else 0
 
 
-DEFAULT_RIGHT_CONTEXT = 0.25
-DEFAULT_HOP = 0.5  # the tiny runs follow the speech at 0.5 s almost as at 2 s, far less at 0.2 (BENCHMARKS.md, "Short hops")
+
+
+#: how the library's hint fields (``HintSpec``) are given on the command line
+HINT_FLAGS = (("motion", "--hint"), ("frames", "--hint-frames"), ("parts", "--hint-parts"),
+              ("regenerate_frames", "--regenerate-frames"), ("regenerate_parts", "--regenerate-parts"))
 
 
 def hop_seconds(text) -> float | str:
@@ -69,7 +74,7 @@ def cmd_stream(args, overrides) -> int:
 
     hop = args.hop
     if hop is None:  # the offline grid's chunks wait a minute: short hops would only cost compute there
-        hop = None if args.right_context is None else DEFAULT_HOP
+        hop = None if args.right_context is None else LIVE.hop
     elif hop == "window":
         hop = None
     elif args.right_context is None:
@@ -133,11 +138,11 @@ def register(sub) -> None:
     p.add_argument("--audio", required=True, help="audio file (any rate), or - for raw PCM on stdin")
     p.add_argument("--rate", type=positive_int, default=16000, help="sample rate of the PCM on stdin (default 16000)")
     p.add_argument("--speaker", help="speaker id or name (default: the first of the training speaker set)")
-    p.add_argument("--right-context", type=right_context, default=DEFAULT_RIGHT_CONTEXT, metavar="S",
-                   help=f"seconds of audio after a chunk its features wait for (default {DEFAULT_RIGHT_CONTEXT}); "
+    p.add_argument("--right-context", type=right_context, default=LIVE.right_context, metavar="S",
+                   help=f"seconds of audio after a chunk its features wait for (default {LIVE.right_context}); "
                    "'offline' = the offline feature grid: the motion of magjax generate, a minute of latency")
     p.add_argument("--hop", type=hop_seconds, metavar="S",
-                   help=f"seconds between windows, rounded to 30-fps frames (default {DEFAULT_HOP}; with "
+                   help=f"seconds between windows, rounded to 30-fps frames (default {LIVE.hop}; with "
                    "--right-context offline the window hop): each window samples only its last S seconds, the rest of it "
                    "known from the window before, so a frame is out about S after its audio (plus the right context, the "
                    "decoders' look-ahead, none for a causal stage 1, and compute). 'window' = the window hop (64 frames, 4 "

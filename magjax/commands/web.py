@@ -6,8 +6,9 @@ import argparse
 import sys
 
 from magjax.commands.args import add_sampler_args, positive_int, sampler_config
-from magjax.commands.generate import DEFAULT_HOP, DEFAULT_RIGHT_CONTEXT, hop_seconds
+from magjax.commands.generate import hop_seconds
 from magjax.core.errors import MagjaxError
+from magjax.core.live import LIVE
 
 LOCAL = ("127.0.0.1", "localhost", "::1")
 
@@ -125,9 +126,9 @@ def register(sub) -> None:
                    help="finished uploads kept with their files (default 20); past it the oldest finished are removed")
     p.add_argument("--keep-mb", type=float, default=2000.0,
                    help="disk the kept uploads may take in MB (default 2000); past it the oldest finished are removed")
-    p.add_argument("--hop", type=hop_seconds, default=DEFAULT_HOP, metavar="S",
-                   help=f"live windows' hop in seconds (default {DEFAULT_HOP}; 'window': the run's window hop), as magjax stream")
-    p.add_argument("--right-context", type=_seconds, default=DEFAULT_RIGHT_CONTEXT, metavar="S",
-                   help=f"seconds of audio a live chunk's features wait for (default {DEFAULT_RIGHT_CONTEXT})")
+    p.add_argument("--hop", type=hop_seconds, default=LIVE.hop, metavar="S",
+                   help=f"live windows' hop in seconds (default {LIVE.hop}; 'window': the run's window hop), as magjax stream")
+    p.add_argument("--right-context", type=_seconds, default=LIVE.right_context, metavar="S",
+                   help=f"seconds of audio a live chunk's features wait for (default {LIVE.right_context})")
     add_sampler_args(p)
     p.set_defaults(func=cmd_serve)

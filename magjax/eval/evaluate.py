@@ -68,8 +68,8 @@ from magjax.eval.shuffle import shuffle as shuffle_audio
 from magjax.generation.generator import BATCH_SIZE, Generator, Request, parts_to_poses
 from magjax.generation.sampling import SamplerConfig
 from magjax.readers.beat2 import Beat2Corpus
-from magjax.train.runs import load_run
-from magjax.train.vae_task import reconstruct_sequences, reconstruction_report
+from magjax.trained.load import load_codec, read_kind
+from magjax.trained.reconstruction import reconstruct_sequences, reconstruction_report
 
 # the control row's name for each ``shuffle``
 SHUFFLED_ROW = {"phrases": "same model, audio and words shuffled by phrase", "seconds": "same model, audio and words shuffled in 1-s blocks"}
@@ -147,7 +147,7 @@ def _fgd_input(poses, es: EvalSetting) -> np.ndarray:
 
 
 @dataclasses.dataclass
-class Row:
+class TableRow:
     name: str
     motions: list  # per sequence: list of poses [T, 165] (one per sample)
     scored_against: str = "true audio"
@@ -163,7 +163,7 @@ def evaluate(checkpoint: str, cache_path: str, *, split: str = "test", evaluator
     ``setting_name``: the metric recipe (``SETTINGS``); ``protocol``: which frames stage 2 generates and
     scores (``PROTOCOLS``; stage 1 always scores every frame); ``bc_audio``: overrides how BC reads the wav.
     ``generate(gen, requests, sampler) -> [Motion]``: how stage 2 turns the ``Request``s into motion
-    (default ``gen.generate_many``, batched; ``magjax.generation.stream.generate_streamed`` scores the live path).
+    (default ``gen.generate_many``, batched; ``magjax.generation.stream.generate_live`` scores the live path).
     ``hint(gen, sequence, n_frames) -> Hint | None``: a gesture hint for each test sequence's requests, its
     shuffled-audio control's too (the same kept motion under other speech: do the free parts listen?).
     Three phases: the inputs checked and the test split read (``_test_split``), the rows' motions (stage 2
@@ -178,21 +178,22 @@ def evaluate(checkpoint: str, cache_path: str, *, split: str = "test", evaluator
     if evaluator is None:
         raise ModelFileError("evaluate needs --evaluator: a magjax train evaluator workdir or EMAGE's AESKConv_240_100.bin")
     fgd_net = load_evaluator(evaluator)
-    run = load_run(checkpoint, ("mmag", "mtavae"), needs="evaluate takes a stage-1 (train vae) or stage-2 (train mmag) workdir")
-    kind = run.kind
+    kind, _ = read_kind(checkpoint)
+    if kind not in ("mmag", "mtavae"):
+        raise ModelFileError(f"{checkpoint}: a {kind!r} checkpoint; evaluate takes a stage-1 (train vae) or stage-2 (train mmag) workdir")
+    gen = Generator.load(checkpoint) if kind == "mmag" else None
     if kind != "mmag":
         protocol = "full"
 
     t_start = time.perf_counter()
     corpus = Beat2Corpus(root)
     test = [corpus.load(i) for i in ids]
-    L, n_seed = (run.task.cfg.length, run.task.tcfg.seed_frames) if kind == "mmag" else (64, 4)
+    L, n_seed = (gen.model.length, gen.model.seed_frames) if kind == "mmag" else (64, 4)
     frames = _scored(test, protocol, L, n_seed)
-    gt = Row("ground truth", [[s.motion.poses[:n]] for s, n in zip(test, frames)])
+    gt = TableRow("ground truth", [[s.motion.poses[:n]] for s, n in zip(test, frames)])
     extra: dict = {}
     generation_s = 0.0
     if kind == "mmag":
-        gen = Generator.from_run(run)
         t0 = time.perf_counter()
         sampler = sampler or SamplerConfig()
         rows = _generated_rows(gen, test, frames, protocol=protocol, controls=controls, shuffle=shuffle,
@@ -202,9 +203,9 @@ def evaluate(checkpoint: str, cache_path: str, *, split: str = "test", evaluator
         extra["sampler"] = dataclasses.asdict(sampler)
         extra["window"] = {"length": L, "seed_frames": n_seed, "first_window_seed": "ground truth" if protocol == "emage" else "rest pose"}
     else:
-        task, params = run.task, run.params
-        extra["reconstruction"] = reconstruction_report(task, params, cache, split)
-        rows = [Row("reconstruction (this stage-1 checkpoint)", [[m] for m in _reconstruct(task, params, test)])]
+        stage1 = load_codec(checkpoint, 0.0, 1.0)  # stage 1 is judged by its reconstruction (no latent normalisation)
+        extra["reconstruction"] = reconstruction_report(stage1.cfg, stage1.params, cache, split)
+        rows = [TableRow("reconstruction (this stage-1 checkpoint)", [[m] for m in _reconstruct(stage1.cfg, stage1.params, test)])]
     if controls:
         rows += _baselines(corpus, test, seed, samples, frames)
     rows.append(gt)
@@ -241,12 +242,12 @@ def _scored(test, protocol: str, length: int, n_seed: int) -> list[int]:
 
 
 def _generated_rows(gen: Generator, test, frames, *, protocol, controls, shuffle, seed, samples, sampler, batch_size, progress,
-                    generate, extra: dict, hint=None) -> list[Row]:
+                    generate, extra: dict, hint=None) -> list[TableRow]:
     """Stage 2's row (and, with ``controls``, its shuffled-audio control): every (row, sequence, sample) one
     request, all through the batched sampler (or ``generate``)."""
-    L, n_seed = gen.task.cfg.length, gen.task.tcfg.seed_frames
-    method = Row("MAG (this checkpoint)", [])
-    shuffled = Row(SHUFFLED_ROW[shuffle], [], "true audio")
+    L, n_seed = gen.model.length, gen.model.seed_frames
+    method = TableRow("MAG (this checkpoint)", [])
+    shuffled = TableRow(SHUFFLED_ROW[shuffle], [], "true audio")
     extra["shuffle"] = []  # per sequence: how its control was cut (phrases fall back to seconds)
     requests, slots = [], []
     for si, (s, n) in enumerate(zip(test, frames)):
@@ -273,7 +274,7 @@ def _generated_rows(gen: Generator, test, frames, *, protocol, controls, shuffle
     return [method, shuffled] if controls else [method]
 
 
-def _score(rows: list[Row], gt: Row, test, frames, corpus, es, fgd_net) -> list[dict]:
+def _score(rows: list[TableRow], gt: TableRow, test, frames, corpus, es, fgd_net) -> list[dict]:
     """FGD against the ground truth's features, dataset BC, L1 diversity and the wrist-loudness correlation of each row."""
     body = default_body_model()
     mean_vel = mean_joint_speed(corpus, "train", body)
@@ -306,15 +307,15 @@ def _score(rows: list[Row], gt: Row, test, frames, corpus, es, fgd_net) -> list[
     return out
 
 
-def _reconstruct(task, params, test) -> list[np.ndarray]:
+def _reconstruct(cfg, params, test) -> list[np.ndarray]:
     """Stage-1 encode-decode of each test sequence: poses [T', 165] (T' = T cut to the VAE's stride)."""
     body = default_body_model()
     parts = [motion_to_parts(body, s.motion.poses, s.motion.trans, s.motion.betas) for s in test]
-    out = reconstruct_sequences(task, params, parts)
-    return [parts_to_poses({p: o[p]["recon"] for p in task.cfg.parts})[0] for o in out]
+    out = reconstruct_sequences(cfg, params, parts)
+    return [parts_to_poses({p: o[p]["recon"] for p in cfg.parts})[0] for o in out]
 
 
-def _baselines(corpus, test, seed, samples: int = 1, frames=None) -> list[Row]:
+def _baselines(corpus, test, seed, samples: int = 1, frames=None) -> list[TableRow]:
     """The still training mean pose, and random 64-frame windows of training motion strung together to each
     test sequence's scored length (``frames``; default the whole sequence), ``samples`` independent draws per sequence (as many as the method's samples, so
     both rows pool the same number of frames into FGD: its estimate's bias falls with the pool's size)."""
@@ -336,8 +337,8 @@ def _baselines(corpus, test, seed, samples: int = 1, frames=None) -> list[Row]:
 
     frames = [s.num_frames for s in test] if frames is None else frames
     windows = [[strung(n) for _ in range(samples)] for n in frames]
-    return [Row("mean pose (training mean, held still)", [[np.tile(mean_pose, (n, 1))] for n in frames]),
-            Row("random training windows (64 frames, strung together)", windows)]
+    return [TableRow("mean pose (training mean, held still)", [[np.tile(mean_pose, (n, 1))] for n in frames]),
+            TableRow("random training windows (64 frames, strung together)", windows)]
 
 
 # ------------------------------------------------------------------------------------------ output

@@ -13,7 +13,7 @@ from magjax.core.errors import ModelFileError
 from magjax.core.weights import read_state_dict
 from magjax.models.configs import FGDConfig
 from magjax.models.fgd_encoder import FGDAutoencoder, emage_fgd_state
-from magjax.train.runs import load_run
+from magjax.trained.load import load_fgd
 
 
 class Evaluator:
@@ -52,8 +52,8 @@ def load_evaluator(path: str) -> Evaluator:
     """A ``magjax train evaluator`` workdir, or EMAGE's ``AESKConv_240_100.bin`` (a torch state_dict; needs the
     ``torch`` extra to read the file)."""
     if os.path.isdir(path):
-        run = load_run(path, "fgd", needs="--evaluator needs a magjax train evaluator workdir or EMAGE's AESKConv_240_100.bin")
-        return Evaluator(run.params, run.task.cfg, f"magjax evaluator {os.path.abspath(path)} (step {run.step})")
+        cfg, params, step = load_fgd(path, needs="--evaluator needs a magjax train evaluator workdir or EMAGE's AESKConv_240_100.bin")
+        return Evaluator(params, cfg, f"magjax evaluator {os.path.abspath(path)} (step {step})")
     if not os.path.exists(path):
         raise ModelFileError(f"evaluator not found: {path} (train one: magjax train evaluator --data CACHE --workdir W)")
     params, cfg = emage_fgd_state(read_state_dict(path))  # weights_only loading; unwraps EMAGE's {"model_state": ...}

@@ -20,6 +20,7 @@ is offline generation.
 from __future__ import annotations
 
 import dataclasses
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -72,6 +73,17 @@ class FeatureGrid:
         return (0, self.first) if k == 0 else (self.first + (k - 1) * self.step, self.first + k * self.step)
 
 
+
+class ChunkSpan(NamedTuple):
+    """Where a feature chunk ends: its last frame + 1 (``stop``), the frame and the sample its audio runs to
+    (``audio_stop_frame``, ``audio_stop``: the chunk and its right context), and the samples that must be pushed
+    before it can be computed (``needed``)."""
+
+    stop: int
+    audio_stop_frame: int
+    audio_stop: int
+    needed: int
+
 class FeatureChunker:
     """Per-frame features of an audio stream, chunk by chunk on a ``FeatureGrid``.
 
@@ -92,7 +104,7 @@ class FeatureChunker:
         self.extract, self.grid, self.vocab, self.words = extract, grid, vocab, words
         self.buf, self.buf_start, self.pushed = np.zeros(0, np.float32), 0, 0
         self.pending: list[np.ndarray] = []  # pushed blocks not yet joined to buf
-        self.k = 0  # the next chunk
+        self.next_chunk = 0  # index of the next chunk on the grid
         self.end_frames: int | None = None  # frames to generate, once the end is known
         self.end_samples: int | None = None
 
@@ -108,25 +120,27 @@ class FeatureChunker:
         self.end_samples = self.pushed if n_samples is None else int(n_samples)
         self.end_frames = frames_of(self.end_samples) if n_frames is None else int(n_frames)
 
-    def _span(self) -> tuple[int, int, int, int] | None:
-        """(f1, b_frame, b sample, samples needed) of the next chunk, or None when it is past the end."""
-        f0, f1 = self.grid.chunk(self.k)
+    def _span(self) -> "ChunkSpan | None":
+        """The next chunk's ``ChunkSpan``, or None when it is past the end."""
+        f0, f1 = self.grid.chunk(self.next_chunk)
         n = self.end_frames
         if n is None:
             b_frame = f1 + self.grid.right
-            return f1, b_frame, int(round(b_frame * SPF)), int(np.ceil((b_frame + 1) * SPF))  # frames_of(pushed) > b_frame
+            return ChunkSpan(f1, b_frame, int(round(b_frame * SPF)), int(np.ceil((b_frame + 1) * SPF)))  # frames_of(pushed) > b_frame
         if f0 >= n:
             return None
         f1 = min(f1, n)
         b_frame = min(n, f1 + self.grid.right)
         b = self.end_samples if b_frame == n else int(round(b_frame * SPF))
-        return f1, b_frame, b, b
+        return ChunkSpan(f1, b_frame, b, b)
 
     def chunks(self) -> list[tuple[int, dict]]:
+        """Every chunk whose audio (and right context) has been pushed, in order, as ``(first frame, {name:
+        [F, C]})``; the audio before the next chunk's left context is dropped."""
         out = []
-        while (span := self._span()) is not None and self.pushed >= span[3]:
-            f1, b_frame, b, _ = span
-            f0 = self.grid.chunk(self.k)[0]
+        while (span := self._span()) is not None and self.pushed >= span.needed:
+            f1, b_frame, b = span.stop, span.audio_stop_frame, span.audio_stop
+            f0 = self.grid.chunk(self.next_chunk)[0]
             if self.pending:
                 self.buf = np.concatenate([self.buf, *self.pending])
                 self.pending = []
@@ -136,8 +150,8 @@ class FeatureChunker:
             if self.vocab is not None:
                 feats["word_ids"] = word_ids_per_frame(self.words, f1 - f0, self.vocab, start=f0)
             out.append((f0, feats))
-            self.k += 1
-            drop = int(round(max(0, self.grid.chunk(self.k)[0] - self.grid.left) * SPF)) - self.buf_start
+            self.next_chunk += 1
+            drop = int(round(max(0, self.grid.chunk(self.next_chunk)[0] - self.grid.left) * SPF)) - self.buf_start
             if drop > 0:  # the next chunk's audio starts here
                 self.buf, self.buf_start = self.buf[drop:], self.buf_start + drop
         return out
@@ -157,7 +171,7 @@ class Row:
     """One sequence between windows.
 
     Holds its ``FeatureChunker`` and the features of the frames later windows need, the seed tokens of its next
-    window ([L, C], the first ``n_seed`` set), its key, its window index ``w`` and every frame's token so far
+    window ([L, C], the first ``n_seed`` set), its key, its window index ``window_index`` and every frame's token so far
     (``tokens`` [T, C]). ``source``: an iterator of audio blocks the row reads itself (offline), or None (the
     caller pushes into ``features``). ``hint``: a ``magjax.generation.hints.Hint`` (tokens given on frames
     or parts of the sequence), or None. A row whose audio fails (a file damaged past its header) keeps the error
@@ -167,7 +181,7 @@ class Row:
     def __init__(self, features: FeatureChunker, *, length: int, n_seed: int, speaker: int, seed: int,
                  seed_tokens: np.ndarray, source=None, hint=None):
         self.features, self.source, self.hint = features, source, hint
-        self.L, self.n_seed, self.hop = length, n_seed, length - n_seed
+        self.length, self.n_seed, self.hop = length, n_seed, length - n_seed
         self.speaker = int(speaker)
         self.key = jax.random.key(seed)
         c = np.shape(seed_tokens)[-1]
@@ -176,7 +190,7 @@ class Row:
         self._tokens = np.zeros((max(length, 1), c), np.float32)  # capacity doubles as tokens arrive
         self.n_tokens = 0  # tokens so far, counted from the sequence's start
         self.token_offset = 0  # the first token still held (``forget_before``)
-        self.w = 0
+        self.window_index = 0
         self.held: dict | None = None  # features of frames held_start .. held_end - 1
         self.held_start = self.held_end = 0
         self.error: BaseException | None = None
@@ -202,11 +216,11 @@ class Row:
     def n_windows(self) -> int | None:
         """Windows of the whole sequence, once its end is known."""
         n = self.features.end_frames
-        return None if n is None else window_count(n, self.L, self.n_seed)
+        return None if n is None else window_count(n, self.length, self.n_seed)
 
     @property
     def finished(self) -> bool:
-        return self.n_windows is not None and self.w >= self.n_windows
+        return self.n_windows is not None and self.window_index >= self.n_windows
 
     def window(self) -> dict | None:
         """Features ``{name: [1, L, C]}`` of window ``w`` once all its frames' features are final (reading the
@@ -218,10 +232,10 @@ class Row:
                 for f0, feats in self.features.chunks():
                     self.held = feats if self.held is None else {k: np.concatenate([self.held[k], v]) for k, v in feats.items()}
                     self.held_end = f0 + len(next(iter(feats.values())))
-                s = self.w * self.hop
+                s = self.window_index * self.hop
                 n = self.features.end_frames
-                if self.held is not None and self.held_end >= (s + self.L if n is None else min(n, s + self.L)):
-                    return window_features(self.held, s - self.held_start, self.L)
+                if self.held is not None and self.held_end >= (s + self.length if n is None else min(n, s + self.length)):
+                    return window_features(self.held, s - self.held_start, self.length)
                 if self.source is None:
                     return None
                 block = next(self.source, None)
@@ -237,10 +251,10 @@ class Row:
         """Window ``w``'s given tokens [L, C] (the seed, and the hint's where it gives a channel), the tokens
         given whole [L] bool (the seed's ``n_seed`` and the hint's temporal frames) and the channels given of
         the others [L, C] bool (part hints)."""
-        known = np.arange(self.L) < self.n_seed
+        known = np.arange(self.length) < self.n_seed
         if self.hint is None:
             return self.seeds, known, np.zeros(self.seeds.shape, bool)
-        tok, giv = self.hint.window(self.w * self.hop, self.L)
+        tok, giv = self.hint.window(self.window_index * self.hop, self.length)
         whole = giv.all(-1)
         known = known | whole
         channels = giv & ~known[:, None]
@@ -250,7 +264,7 @@ class Row:
     def take(self, tokens: np.ndarray) -> None:
         """Keep window ``w``'s tokens [L, C] (the first window all of them, later ones past the seed) and make
         its last ``n_seed`` the next window's seed."""
-        new = tokens if self.w == 0 else tokens[self.n_seed:]
+        new = tokens if self.window_index == 0 else tokens[self.n_seed:]
         n = self.features.end_frames
         keep = len(new) if n is None else max(0, min(len(new), n - self.n_tokens))
         held = self.n_tokens - self.token_offset
@@ -262,8 +276,8 @@ class Row:
         self.n_tokens += keep
         self.seeds = np.zeros_like(self.seeds)
         self.seeds[: self.n_seed] = tokens[-self.n_seed:]
-        self.w += 1
-        nxt = self.w * self.hop  # features before the next window's start are no longer needed
+        self.window_index += 1
+        nxt = self.window_index * self.hop  # features before the next window's start are no longer needed
         if self.held is not None and nxt > self.held_start:
             self.held = {k: v[nxt - self.held_start:] for k, v in self.held.items()}
             self.held_start = nxt
@@ -273,35 +287,34 @@ class Row:
 
 @dataclasses.dataclass
 class WindowEngine:
-    """The jitted window sampler of one set of settings over a stage-2 run's params: ``advance`` runs the next
-    window of a batch of rows in one call."""
+    """The jitted window sampler of one set of settings over a trained model's params: ``advance`` runs the
+    next window of a batch of rows in one call."""
 
-    task: object
-    params: object
+    model: object  # magjax.trained.GestureModel
     sample: object  # make_window_sampler's function
     hinted: object = None  # its hinted twin (make_window_sampler(..., hinted=True)), for rows with hints
 
     def advance(self, rows: list[Row], windows: list[dict | None]) -> int:
-        """Sample window ``row.w`` of every row from ``windows`` (its features, or None for a row that rides
+        """Sample window ``row.window_index`` of every row from ``windows`` (its features, or None for a row that rides
         along: finished or failed, its slot filled with another row's features, its result dropped). Each
-        row's draws come from ``fold_in(row.key, row.w)``, so a row gets the same tokens alone or batched.
+        row's draws come from ``fold_in(row.key, row.window_index)``, so a row gets the same tokens alone or batched.
         Returns how many rows took a window."""
         ready = [x for x in windows if x is not None]
         if not ready:
             return 0
         feats = {k: np.concatenate([(x if x is not None else ready[0])[k] for x in windows]) for k in ready[0]}
-        low, hubert, word_ids = self.task.audio_text(feats)
-        keys = jax.vmap(jax.random.fold_in)(jnp.stack([r.key for r in rows]), jnp.asarray([r.w for r in rows], jnp.uint32))
+        low, hubert, word_ids = self.model.audio_text(feats)
+        keys = jax.vmap(jax.random.fold_in)(jnp.stack([r.key for r in rows]), jnp.asarray([r.window_index for r in rows], jnp.uint32))
         speakers = jnp.asarray([r.speaker for r in rows], jnp.int32)
         given = [r.given() for r in rows]
         seeds, known, channels = (np.stack(g) for g in zip(*given))
         n_seed = rows[0].n_seed
         if not (known[:, n_seed:].any() or channels.any()):  # only seeds: the plain sampler
-            tokens = self.sample(self.params, low, hubert, word_ids, speakers, jnp.asarray(seeds), keys)
+            tokens = self.sample(self.model.params, low, hubert, word_ids, speakers, jnp.asarray(seeds), keys)
         else:
             if self.hinted is None:
                 raise ValueError("this WindowEngine has no hinted sampler; make it with Generator.engine")
-            tokens = self.hinted(self.params, low, hubert, word_ids, speakers, jnp.asarray(seeds), keys, jnp.asarray(known),
+            tokens = self.hinted(self.model.params, low, hubert, word_ids, speakers, jnp.asarray(seeds), keys, jnp.asarray(known),
                                  jnp.asarray(channels) if channels.any() else None)
         tokens = np.asarray(tokens)
         taken = 0

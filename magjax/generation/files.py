@@ -24,7 +24,7 @@ from magjax.generation.hints import HintSpec, make_hint
 from magjax.generation.sampling import SamplerConfig
 from magjax.readers.audio import AudioStream
 from magjax.readers.beat2 import load_motion, save_motion
-from magjax.readers.speakers import Speaker, SpeakerSet
+from magjax.readers.speakers import Speaker
 from magjax.readers.textgrid import check_coverage, read_word_intervals
 from magjax.readers.transcript import spread_transcript
 
@@ -126,7 +126,7 @@ def generate_files(checkpoint: str, audio: str, out: str, *, textgrid: str | Non
     else:
         first = check_audio(audio, textgrid)
     if hint and folder:
-        raise MagjaxError("--hint applies to one audio file (the take it was recorded with), not a folder")
+        raise MagjaxError(f"{hint.label('motion')} applies to one audio file (the take it was recorded with), not a folder")
     hinted = hint.resolve(frames_of(len(first))) if hint else None  # checked before the model loads
     start = None if seed_motion is None else load_motion(seed_motion)
     gen = generator or Generator.load(checkpoint, hubert_model=hubert_model, hubert_backend=hubert_backend)
@@ -134,10 +134,10 @@ def generate_files(checkpoint: str, audio: str, out: str, *, textgrid: str | Non
                                                          parts=hinted[2], keep=hinted[3], name=hint.motion)
     seed_parts = None
     if start is not None:
-        if start.num_frames < gen.task.tcfg.seed_frames:
-            raise MagjaxError(f"{seed_motion}: {start.num_frames} frames; the seed needs at least {gen.task.tcfg.seed_frames}")
+        if start.num_frames < gen.model.seed_frames:
+            raise MagjaxError(f"{seed_motion}: {start.num_frames} frames; the seed needs at least {gen.model.seed_frames}")
         seed_parts = gen.motion_parts(start)
-    speakers = SpeakerSet.from_json(gen.cache_manifest["speakers"])
+    speakers = gen.model.speakers
     who = speakers.lookup(speaker if speaker is not None else speakers.speakers[0].id)
     files = []  # (audio file, output npz, TextGrid or None)
     if not folder:

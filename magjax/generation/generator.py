@@ -32,68 +32,54 @@ from magjax.generation.engine import SPF, FeatureChunker, FeatureGrid, Row, Wind
 from magjax.generation.hints import blend_weights, cross_fade, keep_exactly
 from magjax.generation.sampling import SamplerConfig, make_window_sampler
 from magjax.kernels import rows_dense
-from magjax.models.motion_vae import MTAVAE
 from magjax.readers.beat2 import Motion
-from magjax.train.runs import Run, load_run
+from magjax.trained.load import load_model
+from magjax.trained.model import GestureModel
 
-#: sequences per sampler call in ``Generator.iter_many``: on 2 CPU cores 16 rows gave the most windows per
-#: second at both the tiny and the paper size (BENCHMARKS.md, "Batched generation")
+#: sequences per sampler call in ``Generator.iter_many``: the most windows per second measured on 2 CPU cores
+#: (BENCHMARKS.md, "Batched generation")
 BATCH_SIZE = 16
-
-
-def decoder_context(gen: "Generator") -> int:
-    """Tokens before a decoded frame that it depends on: one per kernel-3 convolution of a part decoder
-    (``TCNDecoder``: the input projection, two residual blocks of two, one per layer, the output); two per
-    convolution for a causal decoder."""
-    cfg = gen.task.vae.cfg.vae
-    n = int(cfg.code_dim != cfg.width) + 4 + cfg.layers + 1
-    return 2 * n if cfg.causal_decoder else n
-
-
-def decoder_lookahead(gen: "Generator") -> int:
-    """Tokens after a decoded frame that it depends on: ``decoder_context`` for EMAGE's centred decoders,
-    0 for causal ones (``VAEConfig.causal_decoder``)."""
-    return 0 if gen.task.vae.cfg.vae.causal_decoder else decoder_context(gen)
 
 
 @dataclasses.dataclass
 class Generator:
-    """A trained MMAG run ready to sample: ``Generator.load(workdir)``."""
+    """A trained model (``GestureModel``) ready to sample: ``Generator.load(workdir)``, or
+    ``Generator.from_model(model)``. ``hubert``: the HuBERT feature extractor when the model has a HuBERT branch."""
 
-    task: object
-    params: object
-    cache_manifest: dict
-    vocab: object | None
-    hubert: object | None
+    model: GestureModel
+    hubert: object | None = None
     samplers: dict = dataclasses.field(default_factory=dict)  # compiled window samplers by (settings, seeds)
     _rest: dict = dataclasses.field(default_factory=dict)  # rest-pose tokens by length
     _jitted: dict = dataclasses.field(default_factory=dict)  # this run's jitted VAE encode / decode
 
     @classmethod
     def load(cls, workdir: str, *, hubert_model: str | None = None, hubert_backend: str = "flax") -> "Generator":
-        """The stage-2 run in ``workdir`` (``load_run``). ``hubert_model`` replaces the HuBERT directory
-        recorded in the cache (same weights required: checked by hash); ``hubert_backend`` is ``flax`` (no
-        torch) or ``torch``."""
-        run = load_run(workdir, "mmag", needs="generation needs a stage-2 (magjax train mmag) workdir")
-        return cls.from_run(run, hubert_model=hubert_model, hubert_backend=hubert_backend)
+        """The stage-2 run in ``workdir`` (``magjax.trained.load_model``); see ``from_model`` for the rest."""
+        return cls.from_model(load_model(workdir), hubert_model=hubert_model, hubert_backend=hubert_backend)
 
     @classmethod
-    def from_run(cls, run: Run, *, hubert_model: str | None = None, hubert_backend: str = "flax") -> "Generator":
-        """A loaded stage-2 ``Run`` ready to sample (its cache gives the feature extractors' settings)."""
-        task, cache = run.task, run.cache
-        vocab = cache.vocab() if task.cfg.fusion.text else None
+    def from_model(cls, model: GestureModel, *, hubert_model: str | None = None, hubert_backend: str = "flax") -> "Generator":
+        """``model`` ready to sample. ``hubert_model`` replaces the HuBERT directory its features record
+        (``FeatureSpec.hubert``; the same weights required: checked by hash); ``hubert_backend`` is ``flax``
+        (no torch) or ``torch``."""
         hubert = None
-        if task.cfg.fusion.hubert_dim:
-            prov = cache.features["hubert"]["provenance"]
+        if model.cfg.fusion.hubert_dim:
+            prov = model.features.hubert
             path = hubert_model or prov["model_path"]
             if not os.path.isdir(path):
-                raise ModelFileError(f"the HuBERT checkpoint the cache was prepared with is not at {path}; pass it with --hubert-model DIR")
+                raise ModelFileError(f"the HuBERT checkpoint the model's features were made with is not at {path}; give its "
+                                     "directory as hubert_model")
             if hash_weights(path) != prov["weights_sha256"]:
-                raise ModelFileError(f"{path}: not the HuBERT weights the cache was prepared with (sha256 {prov['weights_sha256'][:12]}...); "
-                                     "pass that checkpoint with --hubert-model")
+                raise ModelFileError(f"{path}: not the HuBERT weights the model's features were made with (sha256 "
+                                     f"{prov['weights_sha256'][:12]}...); give that checkpoint as hubert_model")
             hubert = HubertFeatures(path, prov["layer"], backend=hubert_backend,
                                     chunk_seconds=prov.get("chunk_seconds", 30.0), context_seconds=prov.get("context_seconds", 1.0))
-        return cls(task, run.params, cache.manifest, vocab, hubert)
+        return cls(model, hubert)
+
+    @property
+    def vocab(self):
+        """The text branch's vocabulary (None without one)."""
+        return self.model.features.vocab
 
     # ------------------------------------------------------------------ features, chunk by chunk
     CHUNK_FRAMES = 1800  # 60 s of frames per feature chunk (a multiple of 3: chunk starts fall on whole samples)
@@ -132,7 +118,7 @@ class Generator:
         """Audio features ``{name: [f1 - f0, C]}`` of frames f0..f1-1 from ``seg``, the audio of frames
         a_frame..b_frame-1 (the chunk and its context either side; ``feature_chunks``' unit of work).
         ``width``: HuBERT's input padding (``HubertFeatures.frames``); the features do not depend on it."""
-        mfcc_dim = self.cache_manifest["features"]["mfcc"]["shape"][0]
+        mfcc_dim = self.model.features.mfcc_dim
         n_seg = b_frame - a_frame
         out = {"mfcc": afeat.mfcc(seg, SAMPLE_RATE, n_seg, n_mfcc=mfcc_dim), "onset_amp": afeat.onset_amplitude(seg, SAMPLE_RATE, n_seg)}
         if self.hubert is not None:
@@ -162,24 +148,25 @@ class Generator:
 
         Jitted, with T padded (masked) to a multiple of ``LENGTH_STEP`` frames: one program per bucket."""
         if "encode" not in self._jitted:
-            self._jitted["encode"] = jax.jit(functools.partial(_encode, self.task))
-        names = self.task.vae.cfg.parts
+            self._jitted["encode"] = jax.jit(self.model.codec.encode_fn)
+        names = self.model.codec.parts
         b, n = np.shape(parts[names[0]])[:2]
         length = bucket_length(n, LENGTH_STEP)
         padded = {p: pad_stack(list(np.asarray(parts[p], np.float32)), length, b)[0] for p in names}
         mask = pad_stack(list(np.asarray(parts[names[0]])), length, b)[1]
-        out = np.asarray(self._jitted["encode"](self.task.frozen, padded, mask))
-        return out[:, : n // self.task.vae.cfg.vae.stride]
+        codec = self.model.codec
+        out = np.asarray(self._jitted["encode"](codec.params, codec.norm, padded, mask))
+        return out[:, : n // codec.stride]
 
     def decode_padded(self, tokens: np.ndarray, length: int) -> dict:
         """Tokens [T, C] padded (masked) to ``length`` tokens, decoded: ``{part: [T * stride, P]}`` (one compiled
         program per ``length``)."""
         if "decode" not in self._jitted:
-            self._jitted["decode"] = jax.jit(functools.partial(_decode, self.task))
-        n = len(tokens)
+            self._jitted["decode"] = jax.jit(self.model.codec.decode_fn)
+        n, codec = len(tokens), self.model.codec
         x, mask = pad_stack([np.asarray(tokens, np.float32)], length, 1)
-        out = self._jitted["decode"](self.task.frozen, x, mask)
-        return {p: np.asarray(v)[0, : n * self.task.vae.cfg.vae.stride] for p, v in out.items()}
+        out = self._jitted["decode"](codec.params, codec.norm, x, mask)
+        return {p: np.asarray(v)[0, : n * codec.stride] for p, v in out.items()}
 
     def decode(self, tokens: np.ndarray) -> dict:
         """Tokens [T, C] -> decoded part vectors ``{part: [T * stride, P]}`` in one call, T padded (masked) to
@@ -192,7 +179,7 @@ class Generator:
         past ``stop`` too, up to T), each padded (masked) to ``chunk + 2 * context``: one compiled program for
         any length, memory bounded by the piece. Equal to decoding the whole sequence while ``context`` covers
         the decoders' receptive field (a few tokens)."""
-        s, out = self.task.vae.cfg.vae.stride, {}
+        s, out = self.model.codec.stride, {}
         for p0 in range(start, stop, chunk):
             p1 = min(stop, p0 + chunk)
             a, b = max(0, p0 - context), min(len(tokens), p1 + context)
@@ -211,10 +198,10 @@ class Generator:
                  hint=None, progress: bool = False) -> Motion:
         """Motion for ``audio`` (16 kHz mono array): ``floor(duration * 30)`` frames (or ``n_frames``), BEAT2 layout;
         ``hint`` (``magjax.generation.hints.make_hint``) kept where it gives."""
-        return self.generate_stream([audio], len(audio), speaker=speaker, words=words, seed=seed, sampler=sampler,
+        return self.generate_blocks([audio], len(audio), speaker=speaker, words=words, seed=seed, sampler=sampler,
                                     seed_parts=seed_parts, seed_tokens=seed_tokens, n_frames=n_frames, hint=hint, progress=progress)
 
-    def generate_stream(self, blocks, n_samples: int, *, speaker: int, words=None, seed: int = 0,
+    def generate_blocks(self, blocks, n_samples: int, *, speaker: int, words=None, seed: int = 0,
                         sampler: SamplerConfig = SamplerConfig(), seed_parts: dict | None = None,
                         seed_tokens: np.ndarray | None = None, n_frames: int | None = None, hint=None,
                         progress: bool = False) -> Motion:
@@ -238,45 +225,45 @@ class Generator:
     def window_sampler(self, sampler: SamplerConfig, n_known: int | None = None):
         """The jitted window sampler of these settings (``make_window_sampler``), made once per Generator;
         ``n_known``: the tokens given at a window's start (default the run's seed frames)."""
-        key = (_resolved(sampler), n_known or self.task.tcfg.seed_frames)
+        key = (_resolved(sampler), n_known or self.model.seed_frames)
         if key not in self.samplers:
-            self.samplers[key] = make_window_sampler(self.task, key[0], key[1])
+            self.samplers[key] = make_window_sampler(self.model, key[0], key[1])
         return self.samplers[key]
 
     def window_sampler_hinted(self, sampler: SamplerConfig):
         """The hinted window sampler of these settings (known tokens anywhere), made once per Generator."""
-        key = (_resolved(sampler), self.task.tcfg.seed_frames, "hinted")
+        key = (_resolved(sampler), self.model.seed_frames, "hinted")
         if key not in self.samplers:
-            self.samplers[key] = make_window_sampler(self.task, key[0], key[1], hinted=True)
+            self.samplers[key] = make_window_sampler(self.model, key[0], key[1], hinted=True)
         return self.samplers[key]
 
     def engine(self, sampler: SamplerConfig, n_known: int | None = None) -> WindowEngine:
         """The ``WindowEngine`` of these sampler settings over this run (its hinted sampler compiles only
         when a window has a hint); ``n_known``: tokens given at each window's start (default the seed frames;
         a short-hop stream's windows know all but their last hop)."""
-        return WindowEngine(self.task, self.params, self.window_sampler(sampler, n_known), self.window_sampler_hinted(sampler))
+        return WindowEngine(self.model, self.window_sampler(sampler, n_known), self.window_sampler_hinted(sampler))
 
     def seed_tokens(self, seed_tokens: np.ndarray | None = None, seed_parts: dict | None = None) -> np.ndarray:
         """The first window's seed [seed_frames, C]: ``seed_tokens`` as given, else the last frames of
         ``seed_parts`` (part vectors ``{part: [1, T, P]}``) encoded, else a rest pose's."""
-        n_seed, c = self.task.tcfg.seed_frames, self.task.cfg.token_dim
+        n_seed, c = self.model.seed_frames, self.model.cfg.token_dim
         if seed_tokens is not None:
             return np.asarray(seed_tokens, np.float32).reshape(n_seed, c)
         if seed_parts is not None:
             return self.encode(seed_parts)[0, -n_seed:]
-        return self.rest_tokens(self.task.cfg.length)[:n_seed]
+        return self.rest_tokens(self.model.length)[:n_seed]
 
     def row(self, grid: FeatureGrid, *, speaker: int, seed: int = 0, words=None, seed_tokens: np.ndarray | None = None,
             source=None, hint=None, n_known: int | None = None) -> Row:
         """A ``Row`` of this run on ``grid``, seeded by ``seed_tokens`` [seed_frames, C] (default a rest pose),
         keeping ``hint`` (``magjax.generation.hints.Hint``) where it gives. ``n_known``: tokens given at each
         window's start (default the seed frames); more hold the seed's first frame before it."""
-        n_seed = self.task.tcfg.seed_frames
+        n_seed = self.model.seed_frames
         k = n_known or n_seed
         tokens = self.seed_tokens(seed_tokens)
         if k > n_seed:
             tokens = np.concatenate([np.repeat(tokens[:1], k - n_seed, axis=0), tokens])
-        return Row(self.chunker(grid, words), length=self.task.cfg.length, n_seed=k, speaker=speaker, seed=seed,
+        return Row(self.chunker(grid, words), length=self.model.length, n_seed=k, speaker=speaker, seed=seed,
                    seed_tokens=tokens, source=source, hint=hint)
 
     def request_row(self, req: "Request") -> Row:
@@ -299,7 +286,7 @@ class Generator:
         """The finished row's motion: its tokens decoded (``decode_chunked``) and turned into BEAT2 poses. With
         a hint (``crossfade`` on), each part the hint keeps is the hint's own pose on the frames it keeps it
         (``hints.keep_exactly``), and the generated poses beside them turn toward the hint's over
-        ``decoder_context`` frames either side (``hints.blend_weights``, ``hints.cross_fade``: each joint
+        ``MotionCodec.context`` frames either side (``hints.blend_weights``, ``hints.cross_fade``: each joint
         slerped). A hint of tokens only (no poses) gives the VAE's decode of its tokens where it keeps, joined
         the same way."""
         poses, trans = parts_to_poses(self.decode_chunked(row.tokens))
@@ -307,7 +294,7 @@ class Generator:
         if hint is None or not hint.given.any() or not hint.crossfade:
             return Motion.from_poses(poses, trans)
         own = (hint.poses, hint.trans) if hint.poses is not None else parts_to_poses(self.decode_chunked(hint.tokens))
-        weights = blend_weights(hint, decoder_context(self), self.task.vae.cfg.vae.stride)
+        weights = blend_weights(hint, self.model.codec.context, self.model.codec.stride)
         poses, trans = cross_fade(poses, trans, *own, weights)
         return Motion.from_poses(*(keep_exactly(hint, poses, trans) if hint.poses is not None else (poses, trans)))
 
@@ -325,7 +312,7 @@ class Generator:
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
         engine = self.engine(sampler)
-        windows_of = [_windows(self.task, r) for r in requests]
+        windows_of = [_windows(self.model, r) for r in requests]
         order = sorted(range(len(requests)), key=lambda i: -windows_of[i])
         total, done = sum(windows_of), 0
         with tqdm(total=total, desc="generate", unit="window", disable=not progress) as bar:
@@ -352,10 +339,10 @@ class Generator:
                     yield i, row
 
 
-def _windows(task, req) -> int:
+def _windows(model: GestureModel, req) -> int:
     """How many windows a request's sequence takes (0 when it has no frames; ``request_row`` says why)."""
     n = frames_of(req.n_samples) if req.n_frames is None else int(req.n_frames)
-    return window_count(n, task.cfg.length, task.tcfg.seed_frames) if n >= 1 else 0
+    return window_count(n, model.length, model.seed_frames) if n >= 1 else 0
 
 
 @dataclasses.dataclass
@@ -380,19 +367,6 @@ class Request:
 
 
 LENGTH_STEP = 256  # encode / decode pad sequences (masked) to a multiple of this many frames / tokens
-
-
-def _encode(task, frozen, parts, mask):
-    vae = task.vae
-    e = vae.model.apply({"params": frozen["vae"]}, parts, mask, method=MTAVAE.encode)
-    return task.to_tokens(e.reshape(e.shape[0], e.shape[1], -1), frozen["norm"])
-
-
-def _decode(task, frozen, tokens, mask):
-    vae = task.vae
-    z = task.from_tokens(tokens, frozen["norm"])
-    return vae.model.apply({"params": frozen["vae"]}, z.reshape(z.shape[0], z.shape[1], len(vae.cfg.parts), -1), mask,
-                           method=MTAVAE.decode)
 
 
 POSE_CHUNK = 512  # frames per call of the jitted per-frame conversion (one compiled shape for any length)

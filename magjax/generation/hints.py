@@ -97,7 +97,7 @@ def blend_weights(hint: Hint, reach: int, stride: int = 1) -> dict[str, np.ndarr
     return out
 
 
-def parse_frames(text: str, n_frames: int, flag: str = "--hint-frames") -> list[tuple[int, int]]:
+def parse_frames(text: str, n_frames: int, flag: str = "frames") -> list[tuple[int, int]]:
     """``"0:90,300:360"`` -> [(0, 90), (300, 360)]: half-open motion-frame ranges within ``n_frames``; ``a:``
     runs to the end. Anything else is a ``DataError`` naming the range and the fix."""
     out = []
@@ -115,7 +115,7 @@ def parse_frames(text: str, n_frames: int, flag: str = "--hint-frames") -> list[
     return out
 
 
-def parse_parts(text: str, flag: str = "--hint-parts") -> tuple[str, ...]:
+def parse_parts(text: str, flag: str = "parts") -> tuple[str, ...]:
     """``"hands,lower"`` -> ("hands", "lower"); an unknown part is a ``DataError`` listing the parts."""
     parts = tuple(p.strip() for p in text.split(",") if p.strip())
     bad = [p for p in parts if p not in PART_NAMES]
@@ -149,10 +149,10 @@ def make_hint(gen, motion, n_frames: int, *, frames=None, parts=None, keep: bool
     if motion.num_frames != n_frames:
         raise DataError(f"{name}: {motion.num_frames} frames, but the audio gives {n_frames} (30 fps); "
                         f"trim or pad the motion (or the audio) to the same length")
-    vcfg = gen.task.vae.cfg
-    if vcfg.vae.stride != 1 or tuple(vcfg.parts) != PART_NAMES or gen.task.cfg.token_dim != 3 * vcfg.vae.code_dim:
+    codec = gen.model.codec
+    if codec.stride != 1 or codec.parts != PART_NAMES:
         raise DataError("hints need a stage-1 run with one token per frame (stride 1) over all three parts")
-    given = given_mask(n_frames, vcfg.vae.code_dim, frames, parts, keep)
+    given = given_mask(n_frames, codec.code_dim, frames, parts, keep)
     if not given.any():
         raise DataError(f"{name}: the frames and parts given keep nothing; name frames or parts to keep (or to redo)")
     own = gen.motion_parts(motion)
@@ -202,34 +202,42 @@ def keep_exactly(hint: Hint, poses: np.ndarray, trans: np.ndarray) -> tuple[np.n
 
 @dataclasses.dataclass(frozen=True)
 class HintSpec:
-    """A hint as the command line says it: ``motion`` (a BEAT2 npz path) and either what to keep
-    (``frames`` "A:B,...", ``parts`` "hands,lower"; neither = all of it) or what to redo
-    (``regenerate_frames``, ``regenerate_parts``; the rest is kept)."""
+    """A hint as text: ``motion`` (a BEAT2 npz path) and either what to keep (``frames`` "A:B,...", ``parts``
+    "hands,lower"; neither = all of it) or what to redo (``regenerate_frames``, ``regenerate_parts``; the rest
+    is kept). Errors name the fields as ``labels`` says (the CLI's flags: ``magjax.commands.generate``), by
+    default ``hint.<field>``."""
 
     motion: str | None = None
     frames: str | None = None
     parts: str | None = None
     regenerate_frames: str | None = None
     regenerate_parts: str | None = None
+    labels: tuple[tuple[str, str], ...] = ()  # (field, how errors name it) pairs
 
     def __bool__(self) -> bool:
-        return any(getattr(self, f.name) is not None for f in dataclasses.fields(self))
+        return any(getattr(self, f.name) is not None for f in dataclasses.fields(self) if f.name != "labels")
+
+    def label(self, field: str) -> str:
+        """How errors name ``field``."""
+        return dict(self.labels).get(field, f"hint.{field}")
 
     def resolve(self, n_frames: int):
         """(Motion, frame ranges or None, parts or None, keep), every piece checked against ``n_frames``
         (the audio's) before a model loads; a ``DataError`` names what does not fit."""
         keep_flags, redo_flags = (self.frames, self.parts), (self.regenerate_frames, self.regenerate_parts)
+        keep_names = f"{self.label('frames')}/{self.label('parts')}"
+        redo_names = f"{self.label('regenerate_frames')}/{self.label('regenerate_parts')}"
         if self.motion is None:
-            raise DataError("--hint-frames/--hint-parts/--regenerate-frames/--regenerate-parts need --hint MOTION.npz (the take to keep from)")
+            raise DataError(f"{keep_names}/{redo_names} need {self.label('motion')} MOTION.npz (the take to keep from)")
         if any(x is not None for x in keep_flags) and any(x is not None for x in redo_flags):
-            raise DataError("give what to keep (--hint-frames/--hint-parts) or what to redo (--regenerate-frames/--regenerate-parts), not both")
+            raise DataError(f"give what to keep ({keep_names}) or what to redo ({redo_names}), not both")
         keep = not any(x is not None for x in redo_flags)
         frames_text, parts_text = keep_flags if keep else redo_flags
-        flag = "--hint" if keep else "--regenerate"
+        field = "" if keep else "regenerate_"
         motion = load_motion(self.motion)
         if motion.num_frames != n_frames:
             raise DataError(f"{self.motion}: {motion.num_frames} frames, but the audio gives {n_frames} (30 fps); "
                             f"trim or pad the motion (or the audio) to the same length")
-        frames = None if frames_text is None else parse_frames(frames_text, n_frames, f"{flag}-frames")
-        parts = None if parts_text is None else parse_parts(parts_text, f"{flag}-parts")
+        frames = None if frames_text is None else parse_frames(frames_text, n_frames, self.label(f"{field}frames"))
+        parts = None if parts_text is None else parse_parts(parts_text, self.label(f"{field}parts"))
         return motion, frames, parts, keep

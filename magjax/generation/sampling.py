@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -35,6 +36,21 @@ from magjax.models.diffloss import cfg_forward, chain_weights, from_modulations_
 from magjax.models.diffusion import Diffusion
 from magjax.models.mar import MMAG
 from magjax.models.masking import hidden_counts, hidden_counts_table, random_orders
+from magjax.trained.model import GestureModel
+
+#: a denoiser chain's step by ``SamplerConfig.method``: ``step(diffusion, out, x [N, C], t [N], eps [N, C], scfg) ->
+#: x_{t-1}`` (the torch twin's steps: ``magjax.torch_ref.sampling.STEP_METHODS``, the same names)
+STEP_METHODS: dict[str, Callable] = {
+    "ddpm": lambda d, out, x, t, eps, scfg: d.p_sample(out, x, t, eps, scfg.temperature, scfg.clip_x0),  # MAR's, ancestral
+    "ddim": lambda d, out, x, t, eps, scfg: d.ddim_sample(out, x, t, eps, scfg.eta, scfg.clip_x0),  # IDDPM's ddim_sample
+}
+
+
+def _flag(default, flag: str, help: str, type=None, choices=None, minimum=None):
+    """A ``SamplerConfig`` field with its command-line flag: ``magjax.commands.args`` builds the sampler flags
+    from these (``type`` parses the flag's text; the value is stored as the field's type)."""
+    return dataclasses.field(default=default, metadata={"flag": flag, "help": help, "type": type, "choices": choices,
+                                                          "minimum": minimum})
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,20 +75,23 @@ class SamplerConfig:
         part of its sampler cache's key and of what is compiled, whichever thread traces it.
     """
 
-    num_iter: int = 16
-    diffusion_steps: str = "50"
-    cfg: float = 1.0
+    num_iter: int = _flag(16, "--num-iter", "unmasking rounds per window", int, minimum=1)
+    diffusion_steps: str = _flag("50", "--steps", "diffusion steps per round (respaced from 1000)", int)
+    cfg: float = _flag(1.0, "--cfg", "classifier-free guidance scale (1 = none)", float)
     cfg_schedule: str = "linear"
-    temperature: float = 1.0
-    method: str = "ddpm"
-    eta: float = 0.0
-    clip_x0: float = 5.0
-    phases: int | None = None
+    temperature: float = _flag(1.0, "--temperature", "DDPM noise temperature (1)", float)
+    method: str = _flag("ddpm", "--method", "diffusion sampler (ddim: --steps is the DDIM stride)", str, tuple(STEP_METHODS))
+    eta: float = _flag(0.0, "--eta", "DDIM noise (0 = deterministic)", float)
+    clip_x0: float = _flag(5.0, "--clip-x0", "clamp the predicted x0 (standardised latents) to +-this (5); 0 = off", float)
+    phases: int | None = _flag(None, "--phases", "the rounds run in at most this many compiled phases, each with the slab "
+                               "and encoder width its rounds need (1 = every round at the largest: one compile, more work; "
+                               "default: as many as pay for their compile, 4 at paper size; the same motion either way)",
+                               int, minimum=1)
     chain_kernel: bool | None = None
 
     def __post_init__(self):
-        if self.method not in ("ddpm", "ddim"):
-            raise ValueError(f"unknown sampling method {self.method!r}: use ddpm or ddim")
+        if self.method not in STEP_METHODS:
+            raise ValueError(f"unknown sampling method {self.method!r}: use {' or '.join(STEP_METHODS)}")
         if self.cfg_schedule not in ("linear", "constant"):
             raise ValueError(f"unknown cfg schedule {self.cfg_schedule!r}: use linear or constant")
         if self.num_iter < 1:
@@ -87,10 +106,9 @@ class SamplerConfig:
 
 
 PRESETS = {
-    "mar": SamplerConfig(),  # MAR's sampler: 16 rounds x DDPM 50, follows the audio most closely
-    # the paper size live on 2 CPU cores (BENCHMARKS.md, "Live gestures"): 6 rounds x DDPM 10 keeps up with 2-s
-    # hops (8 x DDPM 15 did not, by a few tenths of a second per hop); on the demo's model it matched the default's
-    # FGD, with wrist-loudness r 0.50 against 0.56 and more varied motion ("Speed against quality")
+    "mar": SamplerConfig(),  # MAR's sampler: 16 rounds x DDPM 50
+    # the fewest rounds and steps that keep the paper size live on 2 CPU cores: BENCHMARKS.md, "Live gestures" and
+    # "Speed against quality" (its cost and quality beside the default's)
     "live": SamplerConfig(num_iter=6, diffusion_steps="10"),
 }
 
@@ -130,7 +148,7 @@ MAX_PHASES = 4
 PHASE_PRICE = 1e9  # multiply-adds per window a phase must save to pay for its compile (~5-10 ms of a CPU window)
 
 
-def sampler_phases(task, scfg: SamplerConfig, length: int, n_seed: int, hinted: bool = False) -> tuple[Phase, ...]:
+def sampler_phases(model: GestureModel, scfg: SamplerConfig, length: int, n_seed: int, hinted: bool = False) -> tuple[Phase, ...]:
     """The rounds in at most ``scfg.phases`` runs of consecutive rounds, split where the multiply-adds of
     the window are fewest: per round, the encoder's over the buffer and the seen tokens
     (``enc_depth x 12 D^2`` each) and the head's chain over the slab (``steps x (5 depth + 2) W^2`` per slot:
@@ -145,9 +163,9 @@ def sampler_phases(task, scfg: SamplerConfig, length: int, n_seed: int, hinted: 
     if hinted:
         revealed = np.maximum(hinted_reveals(scfg, length - n_seed), 1).astype(np.int64)
         seen = np.full_like(seen, length)
-    cfg, head = task.cfg, task.cfg.diffloss
+    cfg, head = model.cfg, model.cfg.diffloss
     enc = cfg.enc_depth * 12 * cfg.width ** 2
-    slot = sampler_diffusion(task, scfg).num_steps * (5 * head.depth + 2) * head.width ** 2
+    slot = sampler_diffusion(model, scfg).num_steps * (5 * head.depth + 2) * head.width ** 2
     r, most = scfg.num_iter, scfg.phases or MAX_PHASES
     price = PHASE_PRICE if scfg.phases is None else 0.0
     cost = lambda a, b: (b - a) * (enc * (cfg.buffer + seen[a:b].max()) + slot * revealed[a:b].max())
@@ -165,114 +183,166 @@ def sampler_phases(task, scfg: SamplerConfig, length: int, n_seed: int, hinted: 
     return tuple(Phase(a, b, int(revealed[a:b].max()), int(seen[a:b].max())) for a, b in reversed(bounds))
 
 
-def sampler_diffusion(task, scfg: SamplerConfig) -> Diffusion:
+def sampler_diffusion(model: GestureModel, scfg: SamplerConfig) -> Diffusion:
     """The (respaced) diffusion the sampler steps through."""
-    base = task.tcfg
-    return Diffusion.create(base.diffusion_steps, base.schedule, respacing=scfg.diffusion_steps, learn_sigma=task.cfg.diffloss.learn_sigma)
+    return Diffusion.create(model.diffusion_steps, model.schedule, respacing=scfg.diffusion_steps,
+                            learn_sigma=model.cfg.diffloss.learn_sigma)
 
 
-def _window(task, scfg: SamplerConfig, n_seed: int, params, low, hubert, word_ids, speaker, seed_tokens, orders, noise,
-            known=None, channels=None):
+class WindowState(NamedTuple):
+    """What a window's rounds carry: ``tokens`` [B, L, C] (given, revealed so far, or 0) and ``hidden`` [B, L]
+    bool (not yet revealed)."""
+
+    tokens: jax.Array
+    hidden: jax.Array
+
+
+class WindowInputs(NamedTuple):
+    """What every round of one window reads, made once per window (``window_inputs``).
+
+    seed_tokens [B, L, C]: the given tokens (and given channels of hidden ones); orders [B, L]: each row's
+    positions by rank; counts [B, R + 1]: hidden tokens before each round; cond [B, L, D]: the fusion block's
+    features; speaker [B]; channels [B, L, C] bool or None: given channels of hidden tokens; given_parts
+    [B, L, P] bool or None: the parts a part-hints model is told are given; y_t [S, W]: the head's time
+    embedding of every step; x_path: the head's x-path kernels (``chain_weights``)."""
+
+    seed_tokens: jax.Array
+    orders: jax.Array
+    counts: jax.Array
+    cond: jax.Array
+    speaker: jax.Array
+    channels: jax.Array | None
+    given_parts: jax.Array | None
+    y_t: jax.Array
+    x_path: object
+
+
+def _apply(model: GestureModel, params, *args, **kw):
+    return model.module.apply({"params": params}, *args, **kw)
+
+
+def window_inputs(model: GestureModel, diffusion: Diffusion, params, low, hubert, word_ids, speaker, seed_tokens, orders,
+                   known, channels, num_iter: int) -> tuple[WindowInputs, WindowState]:
+    """The window's ``WindowInputs`` and its first ``WindowState`` (hidden: every token not ``known``)."""
+    b, l, c = seed_tokens.shape
+    counts = jnp.asarray(hidden_counts_table(num_iter, l))[l - jnp.sum(known, axis=1)]  # [B, R + 1]
+    cond = _apply(model, params, low, hubert, word_ids, method=MMAG.condition)
+    given_parts = None
+    if channels is not None and model.cfg.part_hints:  # a part is given when all its channels are
+        p = len(PART_NAMES)
+        given_parts = jnp.all(channels.reshape(b, l, p, c // p), axis=-1)
+    y_t = _apply(model, params, diffusion.model_timesteps(jnp.arange(diffusion.num_steps)), method=_head("time_embedding"))
+    inputs = WindowInputs(seed_tokens, orders, counts, cond, speaker, channels, given_parts, y_t, chain_weights(params["head"]))
+    hidden = ~known
+    return inputs, WindowState(jnp.where(hidden[..., None], 0.0, seed_tokens), hidden)
+
+
+def transformer_pass(model: GestureModel, scfg: SamplerConfig, params, w: WindowInputs, state: WindowState, phase: Phase):
+    """One round's transformer over the tokens (the encoder over the ``phase.seen`` highest ranks: every token
+    visible in the phase's rounds): z [halves, B, L, D] (halves 2 with guidance: conditioned, then dropped)."""
+    b, l = state.hidden.shape
+    encode = w.orders[:, l - phase.seen:]
+    tokens, extra = state.tokens, {}
+    if w.given_parts is not None:  # a part-hints model reads the given parts of hidden tokens
+        tokens = jnp.where(w.channels & state.hidden[..., None], w.seed_tokens, state.tokens)
+        extra = {"given": w.given_parts & state.hidden[..., None]}
+    if scfg.cfg == 1.0:
+        z = _apply(model, params, tokens, state.hidden, w.cond, w.speaker, jnp.zeros((b,), bool), encode, **extra)
+        return z[None]
+    two = lambda a: jnp.concatenate([a, a])
+    z = _apply(model, params, two(tokens), two(state.hidden), two(w.cond), two(w.speaker),
+               jnp.concatenate([jnp.zeros((b,), bool), jnp.ones((b,), bool)]), two(encode), **{k: two(v) for k, v in extra.items()})
+    return z.reshape(2, b, l, -1)
+
+
+def revealed(w: WindowInputs, s, slots: int, l: int):
+    """The positions round ``s`` reveals, ranks ``counts[s + 1] .. counts[s] - 1`` of each row's order, in ``slots``
+    slots: (positions [B, K], valid [B, K] (slots past a row's count are not written), hidden after the round [B])."""
+    n_next = w.counts[:, s + 1]
+    slot = jnp.arange(slots)
+    pos = jnp.take_along_axis(w.orders, jnp.minimum(n_next[:, None] + slot[None], l - 1), axis=1)
+    return pos, slot[None] < (w.counts[:, s] - n_next)[:, None], n_next
+
+
+def chain(model: GestureModel, scfg: SamplerConfig, diffusion: Diffusion, params, w: WindowInputs, z_slab, pos, n_next,
+           s, noise, k_max: int):
+    """The denoiser chains of a round's slab: ``z_slab`` [halves, B, K, D] (the transformer's output at the revealed
+    positions ``pos`` [B, K]) -> the revealed tokens [B * K, C], every step of ``diffusion`` from round ``s``'s x_T
+    (``noise(s, 0, ...)``) with step t's noise ``noise(s, t + 1, ...)`` and the step of ``STEP_METHODS[scfg.method]``.
+    Given channels (``w.channels``) are written back at every step, noised to the step's level, exactly at the last."""
+    halves, b, k, _ = z_slab.shape
+    l, c = w.orders.shape[1], model.cfg.token_dim
+    n = b * k
+    zr = z_slab.reshape(halves * n, -1)
+    # guidance per row (a row's scale follows its own revealed share), one per slab token: [B * K, 1]
+    scale = jnp.repeat(1.0 + (scfg.cfg - 1.0) * (l - n_next) / l, k)[:, None] if scfg.cfg_schedule == "linear" else scfg.cfg
+    # everything of the head that does not depend on x, for all steps at once: the time + condition embedding
+    # (as SimpleMLPAdaLN adds them) and its adaLN modulations, each [S, halves * B * K, .]
+    y_c = _apply(model, params, zr, method=_head("condition_embedding"))
+    mods = _apply(model, params, w.y_t[:, None] + y_c[None], method=_head("modulations"))
+    if w.channels is not None:  # the slab tokens' given channels and their values [B * K, C]
+        kept = jnp.take_along_axis(w.channels, pos[..., None], axis=1).reshape(n, c)
+        x0_kept = jnp.take_along_axis(w.seed_tokens, pos[..., None], axis=1).reshape(n, c)
+    take = STEP_METHODS[scfg.method]
+
+    def step(x, t_):
+        t = jnp.full((n,), t_, jnp.int32)
+        mod = [m[t_] for m in mods]
+        if halves == 2:
+            out = cfg_forward(lambda xx, tt, cc: from_modulations_t(w.x_path, xx, mod), jnp.concatenate([x, x]), None, None,
+                              scale, c)[:n]
+        else:
+            out = from_modulations_t(w.x_path, x, mod)
+        eps = noise(s, t_ + 1, (b, k_max, c))[:, :k].reshape(n, c)
+        x_prev = take(diffusion, out, x, t, eps, scfg)
+        if w.channels is not None:
+            level = jnp.where(t_ == 0, x0_kept, diffusion.q_sample(x0_kept, jnp.maximum(t - 1, 0), eps))
+            x_prev = jnp.where(kept, level, x_prev)
+        return x_prev, None
+
+    x_T = noise(s, 0, (b, k_max, c))[:, :k].reshape(n, c)
+    x, _ = jax.lax.scan(step, x_T, jnp.arange(diffusion.num_steps - 1, -1, -1))
+    return x
+
+
+def sample_round(model: GestureModel, scfg: SamplerConfig, diffusion: Diffusion, params, w: WindowInputs, noise, k_max: int,
+           phase: Phase, s, state: WindowState) -> WindowState:
+    """Round ``s`` of a window (in ``phase``): the transformer over what is known, the chains of the tokens it
+    reveals, those tokens written into the state."""
+    b, l = state.hidden.shape
+    z = transformer_pass(model, scfg, params, w, state, phase)
+    pos, valid, n_next = revealed(w, s, phase.slots, l)
+    halves, k = z.shape[0], phase.slots
+    z_slab = jnp.take_along_axis(z, jnp.broadcast_to(pos[None, :, :, None], (halves, b, k, 1)), axis=2)
+    x = chain(model, scfg, diffusion, params, w, z_slab, pos, n_next, s, noise, k_max)
+    rows, target = jnp.arange(b)[:, None], jnp.where(valid, pos, l)  # out of range: dropped
+    return WindowState(state.tokens.at[rows, target].set(x.reshape(b, k, -1), mode="drop"),
+                       state.hidden.at[rows, target].set(False, mode="drop"))
+
+
+def _window(model: GestureModel, scfg: SamplerConfig, n_seed: int, params, low, hubert, word_ids, speaker, seed_tokens, orders,
+            noise, known=None, channels=None):
     """The sampler on one window: ``noise(round, i, shape)`` gives round ``round``'s x_T (``i = 0``) and
     the noise of diffusion step t (``i = t + 1``), each [B, K, C]. ``known`` [B, L] bool: the tokens of
     ``seed_tokens`` that are given (default the first ``n_seed``); each row's rounds reveal its other tokens
     on the cosine schedule of their count, in the order of ``orders`` (given ones ranked last). ``channels``
     [B, L, C] bool: channels of hidden tokens given in ``seed_tokens`` (part hints, training-free): every step
     of a chain writes them back, noised to the step's level (the step's own noise, which those channels
-    would otherwise not use), and exactly at the last. Returns tokens [B, L, C]: the given ones as they came."""
-    model: MMAG = task.model
-    diffusion = sampler_diffusion(task, scfg)
-    c = task.cfg.token_dim
-    guided = scfg.cfg != 1.0
-    apply = functools.partial(model.apply, {"params": params})
+    would otherwise not use), and exactly at the last. Returns tokens [B, L, C]: the given ones as they came.
+
+    The rounds run phase by phase (``sampler_phases``), each a ``fori_loop`` of ``sample_round`` over a ``WindowState``."""
+    diffusion = sampler_diffusion(model, scfg)
     b, l, _ = seed_tokens.shape
     hinted = known is not None
     k_max = draw_slots(scfg, l - n_seed, hinted)  # the draws' layout: k_max slots per round
     if known is None:
         known = jnp.broadcast_to(jnp.arange(l)[None] < n_seed, (b, l))
-    # each row's schedule: hidden counts before each round of its free tokens [B, R + 1]
-    counts = jnp.asarray(hidden_counts_table(scfg.num_iter, l))[l - jnp.sum(known, axis=1)]
-    cond = apply(low, hubert, word_ids, method=MMAG.condition)
-    hidden0 = ~known
-    tokens0 = jnp.where(hidden0[..., None], 0.0, seed_tokens)
-    rows = jnp.arange(b)[:, None]
-    # the head's time embedding of every step, once per window (it depends on t only)
-    y_t = apply(diffusion.model_timesteps(jnp.arange(diffusion.num_steps)), method=_head("time_embedding"))  # [S, W]
-    x_path = chain_weights(params["head"])  # kernels [out, in], once per window
-    if guided:
-        cond2, spk2 = jnp.concatenate([cond, cond]), jnp.concatenate([speaker, speaker])
-        drop2 = jnp.concatenate([jnp.zeros((b,), bool), jnp.ones((b,), bool)])
-
-    # a part_hints model also reads the given parts of hidden tokens (their channels and which parts)
-    parts_in = channels is not None and model.cfg.part_hints
-    if parts_in:
-        p = len(PART_NAMES)
-        given_parts = jnp.all(channels.reshape(b, l, p, c // p), axis=-1)  # [B, L, P]: a part is given when all its channels are
-
-    def round_(phase: Phase, s, carry):
-        tokens, hidden = carry
-        k = phase.slots
-        encode = orders[:, l - phase.seen:]  # the highest ranks: every token visible in this phase's rounds
-        extra = {}
-        tok_in = tokens
-        if parts_in:
-            tok_in = jnp.where(channels & hidden[..., None], seed_tokens, tokens)
-            extra = {"given": given_parts & hidden[..., None]}
-        if guided:
-            extra = {k_: jnp.concatenate([v, v]) for k_, v in extra.items()}
-            z = apply(jnp.concatenate([tok_in, tok_in]), jnp.concatenate([hidden, hidden]), cond2, spk2, drop2,
-                      jnp.concatenate([encode, encode]), **extra)
-        else:
-            z = apply(tok_in, hidden, cond, speaker, jnp.zeros((b,), bool), encode, **extra)
-        n_next = counts[:, s + 1]  # [B]
-        # the positions this round reveals: ranks n_next .. counts[s] - 1 of each row's order
-        slot = jnp.arange(k)
-        pos = jnp.take_along_axis(orders, jnp.minimum(n_next[:, None] + slot[None], l - 1), axis=1)  # [B, K]
-        valid = slot[None] < (counts[:, s] - n_next)[:, None]
-        halves = 2 if guided else 1
-        zk = jnp.take_along_axis(z.reshape(halves, b, l, -1), jnp.broadcast_to(pos[None, :, :, None], (halves, b, k, 1)), axis=2)
-        zr = zk.reshape(halves * b * k, -1)
-        n = b * k
-        # guidance per row (a row's scale follows its own revealed share), one per slab token: [B * K, 1]
-        scale = jnp.repeat(1.0 + (scfg.cfg - 1.0) * (l - n_next) / l, k)[:, None] if scfg.cfg_schedule == "linear" else scfg.cfg
-
-        # everything of the head that does not depend on x, for all steps of this round's chain at once:
-        # the time + condition embedding (as SimpleMLPAdaLN adds them) and its adaLN modulations
-        y_c = apply(zr, method=_head("condition_embedding"))  # [halves * B * K, W]
-        if channels is not None:  # the slab tokens' given channels and their values [B * K, C]
-            kept = jnp.take_along_axis(channels, pos[..., None], axis=1).reshape(n, c)
-            x0_kept = jnp.take_along_axis(seed_tokens, pos[..., None], axis=1).reshape(n, c)
-        mods = apply(y_t[:, None] + y_c[None], method=_head("modulations"))  # each [S, halves * B * K, .]
-
-        def step(x, t_):
-            t = jnp.full((n,), t_, jnp.int32)
-            mod = [m[t_] for m in mods]
-            if guided:
-                out = cfg_forward(lambda xx, tt, cc: from_modulations_t(x_path, xx, mod),
-                                  jnp.concatenate([x, x]), None, None, scale, c)[:n]
-            else:
-                out = from_modulations_t(x_path, x, mod)
-            eps = noise(s, t_ + 1, (b, k_max, c))[:, :k].reshape(n, c)
-            if scfg.method == "ddim":
-                x_prev = diffusion.ddim_sample(out, x, t, eps, scfg.eta, scfg.clip_x0)
-            else:
-                x_prev = diffusion.p_sample(out, x, t, eps, scfg.temperature, scfg.clip_x0)
-            if channels is not None:
-                level = jnp.where(t_ == 0, x0_kept, diffusion.q_sample(x0_kept, jnp.maximum(t - 1, 0), eps))
-                x_prev = jnp.where(kept, level, x_prev)
-            return x_prev, None
-
-        x_T = noise(s, 0, (b, k_max, c))[:, :k].reshape(n, c)
-        x, _ = jax.lax.scan(step, x_T, jnp.arange(diffusion.num_steps - 1, -1, -1))
-        target = jnp.where(valid, pos, l)  # out of range: dropped
-        tokens = tokens.at[rows, target].set(x.reshape(b, k, c), mode="drop")
-        hidden = hidden.at[rows, target].set(False, mode="drop")
-        return tokens, hidden
-
-    carry = (tokens0, hidden0)
-    for phase in sampler_phases(task, scfg, l, n_seed, hinted):
-        carry = jax.lax.fori_loop(phase.start, phase.stop, functools.partial(round_, phase), carry)
-    return carry[0]
+    w, state = window_inputs(model, diffusion, params, low, hubert, word_ids, speaker, seed_tokens, orders, known, channels,
+                              scfg.num_iter)
+    for phase in sampler_phases(model, scfg, l, n_seed, hinted):
+        state = jax.lax.fori_loop(phase.start, phase.stop,
+                                  functools.partial(sample_round, model, scfg, diffusion, params, w, noise, k_max, phase), state)
+    return state.tokens
 
 
 def _head(name: str):
@@ -287,7 +357,7 @@ def _row_keys(keys):
     return split[:, 0], split[:, 1]
 
 
-def _rows_noise(k_loops):
+def rows_noise(k_loops):
     """``noise(round, i, (B, K, C))``: row b's [K, C] from its loop key, folded with the round and i."""
     return lambda s, i, shape: jax.vmap(lambda kl: jax.random.normal(jax.random.fold_in(jax.random.fold_in(kl, s), i), shape[1:]))(k_loops)
 
@@ -298,7 +368,7 @@ def _rows_orders(k_orders, l: int, n_seed: int, known=None):
     return jax.vmap(lambda ko, kn: random_orders(ko, 1, l, known=kn[None])[0])(k_orders, known)
 
 
-def make_window_sampler(task, scfg: SamplerConfig, n_seed: int, hinted: bool = False):
+def make_window_sampler(model: GestureModel, scfg: SamplerConfig, n_seed: int, hinted: bool = False):
     """``sample(params, low [B,L,Fl], hubert, word_ids, speaker [B], seed_tokens [B,L,C], keys [B]) -> [B, L, C]``
     (jitted; compiled once per batch/window shape). Row b's draws come from ``keys[b]`` alone, so its tokens
     are what it gets sampled alone with that key (up to float rounding of the batched products).
@@ -315,8 +385,8 @@ def make_window_sampler(task, scfg: SamplerConfig, n_seed: int, hinted: bool = F
             k_orders, k_loops = _row_keys(keys)
             orders = _rows_orders(k_orders, l, n_seed)
             with rows_dense.chosen(scfg.chain_kernel):
-                return _window(task, scfg, n_seed, params, low, hubert, word_ids, speaker, seed_tokens, orders,
-                               _rows_noise(k_loops))
+                return _window(model, scfg, n_seed, params, low, hubert, word_ids, speaker, seed_tokens, orders,
+                               rows_noise(k_loops))
 
         return sample
 
@@ -326,30 +396,30 @@ def make_window_sampler(task, scfg: SamplerConfig, n_seed: int, hinted: bool = F
         k_orders, k_loops = _row_keys(keys)
         orders = _rows_orders(k_orders, l, n_seed, known)
         with rows_dense.chosen(scfg.chain_kernel):
-            return _window(task, scfg, n_seed, params, low, hubert, word_ids, speaker, seed_tokens, orders,
-                           _rows_noise(k_loops), known, channels)
+            return _window(model, scfg, n_seed, params, low, hubert, word_ids, speaker, seed_tokens, orders,
+                           rows_noise(k_loops), known, channels)
 
     return sample_hinted
 
 
-def window_draws(task, scfg: SamplerConfig, n_seed: int, keys, known=None) -> dict:
+def window_draws(model: GestureModel, scfg: SamplerConfig, n_seed: int, keys, known=None) -> dict:
     """Every draw ``make_window_sampler``'s function makes from ``keys`` [B] (one key per row), as arrays:
     ``orders`` [B, L] (each row's positions by rank; hidden tokens are revealed from the highest rank down),
     ``x_T`` [R, B, K, C] and ``noise`` [R, S, B, K, C] (``noise[r, t]`` for diffusion step t of round r).
     ``known`` [B, L]: the hinted sampler's draws for that known set."""
-    l, c = task.cfg.length, task.cfg.token_dim
+    l, c = model.cfg.length, model.cfg.token_dim
     k = draw_slots(scfg, l - n_seed, known is not None)
     k_orders, k_loops = _row_keys(keys)
-    noise = _rows_noise(k_loops)
+    noise = rows_noise(k_loops)
     b = len(keys)
-    steps = sampler_diffusion(task, scfg).num_steps
+    steps = sampler_diffusion(model, scfg).num_steps
     x_T = jnp.stack([noise(s, 0, (b, k, c)) for s in range(scfg.num_iter)])
     eps = jnp.stack([jnp.stack([noise(s, t + 1, (b, k, c)) for t in range(steps)]) for s in range(scfg.num_iter)])
     known = None if known is None else jnp.asarray(known, bool)
     return {"orders": _rows_orders(k_orders, l, n_seed, known), "x_T": x_T, "noise": eps}
 
 
-def sample_with_draws(task, scfg: SamplerConfig, n_seed: int, params, low, hubert, word_ids, speaker, seed_tokens, draws,
+def sample_with_draws(model: GestureModel, scfg: SamplerConfig, n_seed: int, params, low, hubert, word_ids, speaker, seed_tokens, draws,
                       known=None, channels=None) -> jax.Array:
     """The window sampler on explicit draws (``window_draws``'s layout): equal to the jitted sampler with the
     keys the draws came from (the hinted one with ``known``)."""
@@ -357,4 +427,4 @@ def sample_with_draws(task, scfg: SamplerConfig, n_seed: int, params, low, huber
     noise = lambda s, i, shape: jnp.where(i == 0, x_T[s], eps[s, jnp.maximum(i - 1, 0)])
     known = None if known is None else jnp.asarray(known, bool)
     channels = None if channels is None else jnp.asarray(channels, bool)
-    return _window(task, scfg, n_seed, params, low, hubert, word_ids, speaker, seed_tokens, draws["orders"], noise, known, channels)
+    return _window(model, scfg, n_seed, params, low, hubert, word_ids, speaker, seed_tokens, draws["orders"], noise, known, channels)

@@ -10,7 +10,7 @@ decoders (``Generator.decode_frames``) and the pose conversion. Only the feature
 When is a frame final? Window w covers frames ``w * hop .. w * hop + L - 1`` (by default hop = L - seed
 frames: each window samples all but its 4 seed tokens). It is generated once the features of all its frames
 are final, i.e. once the audio reaches its last frame plus the feature extractors' right context; its frames
-are decoded once the next ``decoder_lookahead`` tokens exist (the decoders' receptive field after a frame:
+are decoded once the next ``MotionCodec.lookahead`` tokens exist (the decoders' receptive field after a frame:
 none for a causal decoder), so a frame's algorithmic latency is at most ``hop + right context + look-ahead``
 frames, plus compute.
 
@@ -38,12 +38,12 @@ import soxr
 
 from magjax.core.conventions import FPS, SAMPLE_RATE
 from magjax.core.errors import DataError
+from magjax.core.live import LIVE
 from magjax.generation.engine import SPF, FeatureGrid, frames_of
-from magjax.generation.generator import Generator, decoder_context, decoder_lookahead, parts_to_poses
+from magjax.generation.generator import Generator, parts_to_poses
 from magjax.generation.sampling import SamplerConfig
 from magjax.readers.audio import AudioStream, first_non_finite
 from magjax.readers.beat2 import Motion, save_motion
-from magjax.readers.speakers import SpeakerSet
 
 
 @dataclasses.dataclass(frozen=True)
@@ -72,7 +72,7 @@ class GestureStream:
 
     Args:
       gen: the stage-2 run (``Generator.load``).
-      speaker: speaker index (``SpeakerSet.resolve`` gives it from a name).
+      speaker: speaker index (``GestureModel.speakers.lookup(name).index``).
       sampler: sampler settings (as ``magjax generate``).
       seed: sampling seed (the offline ``--seed``).
       right_context: seconds of audio after a chunk that its features wait for; None: the offline grid
@@ -91,16 +91,16 @@ class GestureStream:
     def __init__(self, gen: Generator, *, speaker: int, sampler: SamplerConfig = SamplerConfig(), seed: int = 0,
                  right_context: float | None = None, seed_tokens: np.ndarray | None = None, words=None,
                  sample_rate: int = SAMPLE_RATE, clock=time.perf_counter, hop: float | None = None):
-        task = gen.task
+        model = gen.model
         self.resampler = None
         if sample_rate != SAMPLE_RATE:
             self.resampler = soxr.ResampleStream(sample_rate, SAMPLE_RATE, 1, dtype="float32", quality="HQ")
-        if task.vae.cfg.vae.stride != 1:
+        if model.codec.stride != 1:
             raise ValueError("streaming needs one latent token per frame (stage 1 with stride 1)")
         if right_context is not None and right_context < 0:
             raise ValueError(f"right_context must be >= 0 seconds, got {right_context}")
-        self.L, self.n_seed = task.cfg.length, task.tcfg.seed_frames
-        longest = self.L - self.n_seed
+        self.length, self.n_seed = model.length, model.seed_frames
+        longest = self.length - self.n_seed
         self.hop = longest if hop is None else int(round(hop * FPS))
         if not 1 <= self.hop <= longest:
             raise ValueError(f"the hop must be from 1/{FPS} s (one frame) to {longest / FPS:g} s (this run's window hop), "
@@ -111,13 +111,13 @@ class GestureStream:
         if self.hop < longest:  # each window samples its last hop; a cosine schedule over it needs no more rounds
             sampler = dataclasses.replace(sampler, num_iter=min(sampler.num_iter, self.hop))
         self.gen, self.sampler, self.clock = gen, sampler, clock
-        self.known = self.L - self.hop  # tokens of a window given before it is sampled
+        self.known = self.length - self.hop  # tokens of a window given before it is sampled
         self.lead = 0 if self.hop == longest else self.known  # frames of silence in the seed pose before the audio
         self.lead_samples = int(round(self.lead * SPF))
         self.grid = gen.offline_grid() if self.offline else \
-            FeatureGrid.live(self.L, self.hop, gen.CONTEXT_FRAMES, int(round(right_context * FPS)))
+            FeatureGrid.live(self.length, self.hop, gen.CONTEXT_FRAMES, int(round(right_context * FPS)))
         self.right = self.grid.right
-        self.dctx, self.look = decoder_context(gen), decoder_lookahead(gen)
+        self.dctx, self.look = model.codec.context, model.codec.lookahead
         self.engine = gen.engine(sampler, self.known)
         if words is not None and self.lead:
             words = [dataclasses.replace(w, start=w.start + self.lead / FPS, end=w.end + self.lead / FPS) for w in words]
@@ -128,14 +128,14 @@ class GestureStream:
         self.final_end = self.lead  # the row's frames decoded and handed out (the lead is never handed out)
         self.finished = False
         # every decode call is padded to this + 2 x dctx: one program
-        self.decode_chunk = self.L + self.hop if self.hop == longest else self.hop
+        self.decode_chunk = self.length + self.hop if self.hop == longest else self.hop
 
     def warm_up(self) -> None:
         """Compile what the stream will run (feature shapes of its chunks, the window sampler, the decoder)
         on a throwaway stream of quiet noise, so that the first real window does not wait for XLA."""
         other = GestureStream(self.gen, speaker=self.row.speaker, sampler=self.sampler,
                               right_context=None if self.offline else self.right / FPS, hop=self.hop / FPS)
-        frames = self.L + 3 * self.hop + self.right + 1
+        frames = self.length + 3 * self.hop + self.right + 1
         noise = np.random.default_rng(0).normal(scale=1e-3, size=int(frames * SPF)).astype(np.float32)
         other.push(noise)
         other.pull()
@@ -224,8 +224,8 @@ class GestureStream:
         (no compute counted): its decoder look-ahead's window, that window's feature chunk, the right context."""
         frame += self.lead  # the row's frames
         need = frame + self.look  # the last token the frame's decode reads
-        w = 0 if need < self.L else -(-(need - self.L + 1) // self.hop)  # the window that generates it
-        end = w * self.hop + self.L  # that window's last frame + 1
+        w = 0 if need < self.length else -(-(need - self.length + 1) // self.hop)  # the window that generates it
+        end = w * self.hop + self.length  # that window's last frame + 1
         k = 0
         while self.grid.chunk(k)[1] < end:
             k += 1
@@ -339,7 +339,7 @@ def run_stream(stream: GestureStream, blocks, *, realtime: bool = False, pace: b
 
 
 def stream_to_file(checkpoint: str, audio: str, out: str, *, speaker: str | None = None,
-                   sampler: SamplerConfig = SamplerConfig(), seed: int = 0, right_context: float | None = 0.25,
+                   sampler: SamplerConfig = SamplerConfig(), seed: int = 0, right_context: float | None = LIVE.right_context,
                    realtime: bool = False, rate: int = SAMPLE_RATE, block_ms: float = 20.0, jsonl: str | None = None,
                    hubert_model: str | None = None, stdin=None, hop: float | None = None) -> StreamReport:
     """``magjax stream``'s job: stream ``audio`` (a file, or ``-``: raw 16-bit PCM at ``rate`` from ``stdin``)
@@ -354,7 +354,7 @@ def stream_to_file(checkpoint: str, audio: str, out: str, *, speaker: str | None
         src = AudioStream(audio, block_seconds=block_ms / 1000)
         blocks = src.blocks()
     gen = Generator.load(checkpoint, hubert_model=hubert_model)
-    speakers = SpeakerSet.from_json(gen.cache_manifest["speakers"])
+    speakers = gen.model.speakers
     who = speakers.lookup(speaker if speaker is not None else speakers.speakers[0].id)
     try:
         st = GestureStream(gen, speaker=who.index, sampler=sampler, seed=seed, right_context=right_context, hop=hop)
@@ -381,19 +381,24 @@ def stream_to_file(checkpoint: str, audio: str, out: str, *, speaker: str | None
     return report
 
 
-def generate_streamed(gen: Generator, requests, sampler: SamplerConfig = SamplerConfig(), *,
-                      right_context: float | None = 0.25, block_seconds: float = 0.02, hop: float | None = None) -> list:
+def generate_live(gen: Generator, requests, sampler: SamplerConfig = SamplerConfig(), *,
+                      right_context: float | None = LIVE.right_context, block_seconds: float = 0.02,
+                      hop: float | None = None) -> list:
     """Offline ``Request``s (array audio) through ``GestureStream``, one at a time: the motion a live
     consumer would have received (``evaluate(..., generate=...)`` scores it). ``n_frames`` is honoured by
-    streaming only the audio of those frames."""
+    streaming only the audio of those frames, ``seed_parts`` / ``seed_tokens`` by seeding the stream's first
+    window; a request with a ``hint`` is refused (a live stream keeps no hint: ``Generator.generate_many``)."""
     out = []
     block = max(1, int(block_seconds * SAMPLE_RATE))
     for req in requests:
+        if req.hint is not None:
+            raise DataError("a live stream takes no hint (Request.hint): generate hinted requests offline "
+                            "(Generator.generate_many)")
         audio = np.concatenate([np.asarray(b, np.float32) for b in req.blocks])
         if req.n_frames is not None:
             audio = audio[: int(req.n_frames * SPF) + 1]
         st = GestureStream(gen, speaker=req.speaker, sampler=sampler, seed=req.seed, right_context=right_context,
-                           seed_tokens=req.seed_tokens, words=req.words, hop=hop)
+                           seed_tokens=gen.seed_tokens(req.seed_tokens, req.seed_parts), words=req.words, hop=hop)
         frames, report = run_stream(st, (audio[i: i + block] for i in range(0, len(audio), block)))
         if report.error:
             raise DataError(report.error)

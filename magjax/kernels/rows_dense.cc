@@ -33,52 +33,52 @@ inline v8 load(const float* p) {
   return v;
 }
 
-// columns c .. c + 8 V of block p ([in, 32]) for rows x[0 .. R) (row stride xs) into out[r][c ..]; U: the loop
-// over in unrolled U times with separate accumulators (more independent FMA chains when R V is small)
-template <int R, int V, int U>
-inline void part(const float* x, int64_t xs, const float* p, int c, int64_t in, float (*out)[kBlock]) {
-  v8 a[U][R][V];
+// columns c .. c + 8 * Vectors of block p ([in, 32]) for the rows x[0 .. Rows) (row stride xs) into out[r][c ..]; the
+// loop over in unrolled Unrolled times with separate accumulators (more independent FMA chains when Rows * Vectors is small)
+template <int Rows, int Vectors, int Unrolled>
+inline void block_columns(const float* x, int64_t xs, const float* p, int c, int64_t in, float (*out)[kBlock]) {
+  v8 a[Unrolled][Rows][Vectors];
 #pragma GCC unroll 8
-  for (int u = 0; u < U; ++u)
+  for (int u = 0; u < Unrolled; ++u)
 #pragma GCC unroll 8
-    for (int r = 0; r < R; ++r)
+    for (int r = 0; r < Rows; ++r)
 #pragma GCC unroll 8
-      for (int v = 0; v < V; ++v) a[u][r][v] = v8{};
+      for (int v = 0; v < Vectors; ++v) a[u][r][v] = v8{};
   int64_t i = 0;
-  for (; i + U <= in; i += U) {
+  for (; i + Unrolled <= in; i += Unrolled) {
     if (c == 0)  // the block's next rows, ahead of use (the hardware prefetcher alone reads ~2x slower here)
 #pragma GCC unroll 8
-      for (int u = 0; u < U; ++u) {
+      for (int u = 0; u < Unrolled; ++u) {
         __builtin_prefetch(p + (i + u + kAhead) * kBlock, 0, 0);
         __builtin_prefetch(p + (i + u + kAhead) * kBlock + 16, 0, 0);
       }
 #pragma GCC unroll 8
-    for (int u = 0; u < U; ++u) {
-      v8 q[V];
+    for (int u = 0; u < Unrolled; ++u) {
+      v8 q[Vectors];
 #pragma GCC unroll 8
-      for (int v = 0; v < V; ++v) q[v] = load(p + (i + u) * kBlock + c + 8 * v);
+      for (int v = 0; v < Vectors; ++v) q[v] = load(p + (i + u) * kBlock + c + 8 * v);
 #pragma GCC unroll 8
-      for (int r = 0; r < R; ++r) {
+      for (int r = 0; r < Rows; ++r) {
         const float s = x[r * xs + i + u];
 #pragma GCC unroll 8
-        for (int v = 0; v < V; ++v) a[u][r][v] += q[v] * s;
+        for (int v = 0; v < Vectors; ++v) a[u][r][v] += q[v] * s;
       }
     }
   }
   for (; i < in; ++i) {
 #pragma GCC unroll 8
-    for (int r = 0; r < R; ++r) {
+    for (int r = 0; r < Rows; ++r) {
       const float s = x[r * xs + i];
 #pragma GCC unroll 8
-      for (int v = 0; v < V; ++v) a[0][r][v] += load(p + i * kBlock + c + 8 * v) * s;
+      for (int v = 0; v < Vectors; ++v) a[0][r][v] += load(p + i * kBlock + c + 8 * v) * s;
     }
   }
 #pragma GCC unroll 8
-  for (int r = 0; r < R; ++r)
+  for (int r = 0; r < Rows; ++r)
 #pragma GCC unroll 8
-    for (int v = 0; v < V; ++v) {
+    for (int v = 0; v < Vectors; ++v) {
       v8 t = a[0][r][v];
-      for (int u = 1; u < U; ++u) t += a[u][r][v];
+      for (int u = 1; u < Unrolled; ++u) t += a[u][r][v];
       std::memcpy(&out[r][c + 8 * v], &t, sizeof t);
     }
 }
@@ -86,12 +86,12 @@ inline void part(const float* x, int64_t xs, const float* p, int c, int64_t in, 
 template <int R>
 void rows(const float* x, int64_t xs, const float* p, int64_t in, float (*out)[kBlock]) {
   if constexpr (R == 1) {
-    part<1, 4, 2>(x, xs, p, 0, in, out);
+    block_columns<1, 4, 2>(x, xs, p, 0, in, out);
   } else if constexpr (R <= 3) {
-    part<R, 4, 1>(x, xs, p, 0, in, out);
+    block_columns<R, 4, 1>(x, xs, p, 0, in, out);
   } else {
-    part<R, 2, 1>(x, xs, p, 0, in, out);
-    part<R, 2, 1>(x, xs, p, 16, in, out);
+    block_columns<R, 2, 1>(x, xs, p, 0, in, out);
+    block_columns<R, 2, 1>(x, xs, p, 16, in, out);
   }
 }
 

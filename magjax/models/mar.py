@@ -140,3 +140,14 @@ class MMAG(nn.Module):
         z = self(tokens, mask, self.condition(low, hubert, word_ids), speaker, drop, given=given)
         n = tokens.shape[0] * tokens.shape[1]
         return self.denoise(tokens.reshape(n, -1), jnp.zeros((n,), jnp.int32), z.reshape(n, -1))
+
+
+def init_params(model: MMAG, key, batch: int = 1) -> dict:
+    """``model``'s params drawn from ``key`` (``init_all`` on zero inputs [batch, L, ...]: the params depend on
+    the key and ``model.cfg`` only); ``jax.eval_shape`` of it gives the shapes a checkpoint restores into."""
+    cfg = model.cfg
+    b, l, f = batch, cfg.length, cfg.fusion
+    hubert = jnp.zeros((b, l, f.hubert_dim)) if f.hubert_dim else None
+    words = jnp.zeros((b, l), jnp.int32) if f.text else None
+    return model.init(key, jnp.zeros((b, l, cfg.token_dim)), jnp.zeros((b, l), bool), jnp.zeros((b, l, f.low_dim)), hubert,
+                      words, jnp.zeros((b,), jnp.int32), jnp.zeros((b,), bool), method=MMAG.init_all)["params"]

@@ -14,8 +14,8 @@ Dimension legend: B batch, T frames, J joints of a part, P part dims, Z latent c
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
-import optax
 
 from magjax.body.geometry import geodesic_distance, matrix_to_rot6d, rot6d_to_matrix
 from magjax.models.configs import LossWeights
@@ -56,9 +56,9 @@ def info_nce(z_m, z_x, logit_scale):
     z_m = z_m / jnp.linalg.norm(z_m, axis=-1, keepdims=True).clip(1e-8)
     z_x = z_x / jnp.linalg.norm(z_x, axis=-1, keepdims=True).clip(1e-8)
     logits = jnp.exp(logit_scale) * z_m @ z_x.T
-    labels = jnp.arange(z_m.shape[0])
-    m2x = optax.softmax_cross_entropy_with_integer_labels(logits, labels).mean()
-    x2m = optax.softmax_cross_entropy_with_integer_labels(logits.T, labels).mean()
+    # the positives are the diagonal: each row's cross-entropy is -log_softmax at its own index
+    m2x = -jnp.mean(jnp.diagonal(jax.nn.log_softmax(logits, axis=-1)))
+    x2m = -jnp.mean(jnp.diagonal(jax.nn.log_softmax(logits.T, axis=-1)))
     return m2x, x2m
 
 

@@ -70,7 +70,9 @@ def motion_to_bvh(motion, body, *, scale: float = 1.0, flat_hand_mean: bool = Fa
 
 
 def export_bvh(motion_path: str, out: str, *, smplx_model: str | None = None, scale: float = 1.0) -> dict:
-
+    """The BEAT2 motion at ``motion_path`` as a BVH file at ``out`` (``motion_to_bvh``: the SMPL-X skeleton of
+    ``smplx_model``, default the built-in one, offsets times ``scale``), written whole or not at all. Returns
+    ``{"path", "frames", "joints"}``."""
     motion = load_motion(motion_path)
     text = motion_to_bvh(motion, resolve_body_model(smplx_model), scale=scale)
     os.makedirs(os.path.dirname(os.path.abspath(out)) or ".", exist_ok=True)

@@ -272,13 +272,14 @@ def check_sampler(seed: int) -> list[Result]:
     fusion = FusionConfig(width=16, low_dim=5, hubert_dim=6, text=True, vocab_size=20, text_dim=8, heads=2, local_window=3)
     cfg = MMAGConfig(token_dim=6, length=12, width=24, enc_depth=1, dec_depth=1, heads=3, buffer=2, num_speakers=3,
                      fusion=fusion, diffloss=DiffLossConfig(width=16, depth=2, learn_sigma=True), attn_window=4)
-    task = types.SimpleNamespace(model=MMAG(cfg), cfg=cfg, tcfg=MMAGTrainConfig())
+    tcfg = MMAGTrainConfig()  # the sampler reads a GestureModel's module, config and diffusion, no more
+    task = types.SimpleNamespace(module=MMAG(cfg), cfg=cfg, diffusion_steps=tcfg.diffusion_steps, schedule=tcfg.schedule)
     rng = np.random.default_rng(seed)
     b, n_seed = 2, 2
     low, hub = rng.normal(size=(b, 12, 5)).astype(np.float32), rng.normal(size=(b, 12, 6)).astype(np.float32)
     words, speaker = rng.integers(0, 20, size=(b, 12)), np.asarray([0, 2])
     seed_tokens = rng.normal(size=(b, 12, 6)).astype(np.float32)
-    init = lambda k: task.model.init(k, seed_tokens, np.zeros((b, 12), bool), low, hub, words, speaker, np.zeros(b, bool),
+    init = lambda k: task.module.init(k, seed_tokens, np.zeros((b, 12), bool), low, hub, words, speaker, np.zeros(b, bool),
                                      method=MMAG.init_all)
     params = _randomise(jax.eval_shape(init, jax.random.key(seed))["params"], seed, scale=0.2)
     twin = load_twin(tmmag.MMAG(cfg), params)
@@ -308,9 +309,9 @@ def check_sampler(seed: int) -> list[Result]:
                         channels=channels).numpy()
     res.append(_compare("window sampler (given channels of hidden tokens, DDIM 5 steps)", ours, ref, TOL_COMPOSITE))
     # the same with a part_hints model, which also reads the given parts (whole parts: 2 channels each)
-    task = types.SimpleNamespace(model=MMAG(dataclasses.replace(cfg, part_hints=True)), cfg=dataclasses.replace(cfg, part_hints=True),
-                                 tcfg=MMAGTrainConfig())
-    init = lambda k: task.model.init(k, seed_tokens, np.zeros((b, 12), bool), low, hub, words, speaker, np.zeros(b, bool),
+    task = types.SimpleNamespace(module=MMAG(dataclasses.replace(cfg, part_hints=True)), cfg=dataclasses.replace(cfg, part_hints=True),
+                                 diffusion_steps=tcfg.diffusion_steps, schedule=tcfg.schedule)
+    init = lambda k: task.module.init(k, seed_tokens, np.zeros((b, 12), bool), low, hub, words, speaker, np.zeros(b, bool),
                                      method=MMAG.init_all)
     params = _randomise(jax.eval_shape(init, jax.random.key(seed))["params"], seed, scale=0.2)
     twin = load_twin(tmmag.MMAG(task.cfg), params)
@@ -361,7 +362,7 @@ TRAIN_OPTIM = dict(lr=1e-3, b1=0.9, b2=0.99, weight_decay=0.01, warmup_steps=1, 
                    grad_clip=1.0, ema_decay=0.9)
 
 
-class _TorchTrainer:
+class TorchTrainer:
     """The torch side of a train step: AdamW (decoupled decay on every tensor, as optax.adamw), global-norm
     clipping with optax's rule (scale by clip / norm when norm > clip), the learning rate of the same
     schedule at each step, and the EMA update ``ema = d * ema + (1 - d) * params``."""
@@ -435,7 +436,7 @@ def check_train(seed: int) -> list[Result]:
     params = _randomise(jax.eval_shape(vtask.init_params, jax.random.key(seed), batches[0]), seed)
     twin = load_twin(tvae.MTAVAE(vcfg), params).train()
     state, step = _jax_trainer(lambda p, f, b, k: vtask.loss_given(p, f, b, b["noise"]), params, optim)
-    trainer, losses = _TorchTrainer(twin, optim), []
+    trainer, losses = TorchTrainer(twin, optim), []
     kw = dict(parts=vcfg.parts, weights=vtask.weights, align_audio=True, align_text=True)
     for i, batch in enumerate(batches):
         noise = jax.tree.map(np.asarray, vtask.draws(jax.random.fold_in(jax.random.key(seed), i), batch))
@@ -462,7 +463,7 @@ def check_train(seed: int) -> list[Result]:
     vae_twin = load_twin(tvae.MTAVAE(vcfg), vae_params)
     diffusion = TorchDiffusion(1000, learn_sigma=True)
     state, step = _jax_trainer(lambda p, f, b, k: mtask.loss_given(p, f, b, b["draws"]), params, optim)
-    trainer, losses = _TorchTrainer(twin, optim), []
+    trainer, losses = TorchTrainer(twin, optim), []
 
     torch_loss = lambda tb, d: tmmag.training_loss(twin, vae_twin, diffusion, tb, d, parts=vcfg.parts, latent_scale=mtask.latent_scale,
                                                    latent_shift=mtask.latent_shift, feature_shift=mtask.feature_shift,

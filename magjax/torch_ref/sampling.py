@@ -16,6 +16,12 @@ from magjax.models.diffusion import space_timesteps
 from magjax.models.masking import hidden_counts
 from magjax.torch_ref.diffloss import TorchDiffusion
 
+#: the twins of ``magjax.generation.sampling.STEP_METHODS``, by the same names
+STEP_METHODS = {
+    "ddpm": lambda d, out, x, t, eps, scfg: d.p_sample(out, x, t, eps, scfg.temperature, scfg.clip_x0),
+    "ddim": lambda d, out, x, t, eps, scfg: d.ddim_sample(out, x, t, eps, scfg.eta, scfg.clip_x0),
+}
+
 
 def sampler_diffusion(steps: int, respacing: str, learn_sigma: bool) -> TorchDiffusion:
     keep = None if not respacing or respacing == str(steps) else space_timesteps(steps, respacing)
@@ -83,10 +89,7 @@ def sample_window(model, scfg, n_seed: int, low, hubert, word_ids, speaker, seed
                 out = cfg_forward(model, torch.cat([x, x]), torch.cat([tm, tm]), zr, scale, c)[:r] if guided \
                     else model.denoise(x, tm, zr)
                 eps = noise[s, t_, row, :r]
-                if scfg.method == "ddim":
-                    x = diffusion.ddim_sample(out, x, t, eps, scfg.eta, scfg.clip_x0)
-                else:
-                    x = diffusion.p_sample(out, x, t, eps, scfg.temperature, scfg.clip_x0)
+                x = STEP_METHODS[scfg.method](diffusion, out, x, t, eps, scfg)
                 if channels is not None:
                     x0 = seed_tokens[row, pos]
                     level = x0 if t_ == 0 else diffusion.q_sample(x0, torch.full((r,), t_ - 1, dtype=torch.long), eps)

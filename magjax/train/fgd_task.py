@@ -28,6 +28,10 @@ def parts_to_rot6d(batch) -> jnp.ndarray:
 
 
 class FGDTask:
+    """The FGD evaluator's feature network (EMAGE's ``AESKConv_240_100`` architecture) as a ``Task``: an
+    autoencoder of whole-body rot6d windows (frames a multiple of 16), trained to reconstruct them; its encoder's
+    features are what FGD compares."""
+
     name = "fgd"
     frozen = None
     fields = tuple(PART_NAMES)

@@ -34,11 +34,11 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
+from magjax.core.checkpoint import Checkpoints, find_checkpoints
 from magjax.core.errors import MagjaxError, ModelFileError
 from magjax.data.cache import FeatureCache
 from magjax.data.loader import train_batches
 from magjax.train.accelerators import device_peak
-from magjax.train.checkpoint import Checkpoints, find_checkpoints
 from magjax.train.configs import OptimConfig, TrainConfig
 from magjax.train.metrics import MetricsWriter, to_floats
 from magjax.train.optim import make_optimizer
@@ -54,6 +54,13 @@ class TrainingError(MagjaxError):
 
 
 class Task(Protocol):
+    """What ``train`` trains: ``name`` (the kind its checkpoints record), ``fields`` (the cache arrays a batch
+    holds), ``frozen`` (inputs of the step that are not trained, e.g. stage 1's params; None when there are
+    none), ``init_params(key, batch)`` (the params, from a batch's shapes), ``loss(params, frozen, batch, key)
+    -> (loss, metrics)`` with its randomness drawn from ``key``, ``draws(key, batch)`` (that randomness, every
+    leaf leading with the batch's rows so accumulation can split it) and ``loss_given(params, frozen, batch,
+    draws)`` (the loss with the randomness given: what the torch twins are fed)."""
+
     name: str
     fields: tuple[str, ...]
     frozen: Any

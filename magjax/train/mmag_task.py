@@ -28,17 +28,20 @@ from magjax.features.text import PAD
 from magjax.models.configs import FusionConfig, MMAGConfig
 from magjax.models.diffusion import Diffusion
 from magjax.models.fusion import Fusion
-from magjax.models.mar import MMAG
+from magjax.models.mar import MMAG, init_params
 from magjax.models.masking import span_mask, training_mask
 from magjax.models.motion_vae import MTAVAE
+from magjax.readers.speakers import Speaker, SpeakerSet
 from magjax.train.configs import MMAGTrainConfig
 from magjax.train.state import LOSS_WEIGHT
 from magjax.train.vae_task import MTAVAETask
-
-NORM_KEYS = ("latent_shift", "latent_scale", "feature_shift", "feature_scale")
+from magjax.trained.model import NORM_KEYS, FeatureSpec, GestureModel, MotionCodec, per_dim
 
 
 class MMAGTask:
+    """Stage 2 as a ``Task`` (see the module docstring for the step): MMAG over a frozen stage-1 ``codec``'s
+    normalised latents. ``gesture_model(params, ...)`` is what inference holds of it (``magjax.trained``)."""
+
     name = "mmag"
 
     def __init__(self, cfg: MMAGConfig, tcfg: MMAGTrainConfig, vae: MTAVAETask, vae_params, latent_scale,
@@ -50,10 +53,11 @@ class MMAGTask:
         ``make_fusion``: builds the audio-text block from ``cfg.fusion`` (default HGAT; see ``MMAG``)."""
         self.cfg, self.tcfg, self.vae = cfg, tcfg, vae
         self.model = MMAG(cfg, make_fusion)
-        self.latent_scale = _per_dim(latent_scale, cfg.token_dim, "latent_scale")
-        self.latent_shift = _per_dim(latent_shift, cfg.token_dim, "latent_shift")
-        self.feature_shift = _per_dim(feature_shift, cfg.fusion.low_dim, "feature_shift")
-        self.feature_scale = _per_dim(feature_scale, cfg.fusion.low_dim, "feature_scale")
+        self.latent_scale = per_dim(latent_scale, cfg.token_dim, "latent_scale")
+        self.latent_shift = per_dim(latent_shift, cfg.token_dim, "latent_shift")
+        self.feature_shift = per_dim(feature_shift, cfg.fusion.low_dim, "feature_shift")
+        self.feature_scale = per_dim(feature_scale, cfg.fusion.low_dim, "feature_scale")
+        self.codec = MotionCodec(vae.cfg, vae_params, self.latent_shift, self.latent_scale)  # what inference holds of stage 1
         # the frozen inputs of the train step: arguments, not constants of the compiled program, so that runs
         # of one configuration on other data (other VAE weights, other feature statistics) share one program
         self.frozen = {"vae": vae_params, "norm": {k: getattr(self, k) for k in NORM_KEYS}}
@@ -82,15 +86,29 @@ class MMAGTask:
         return self.frozen["norm"] if norm is None else norm
 
     def to_tokens(self, latents, norm=None):
-        """Encoder means [..., C] -> stage-2 tokens [..., C]: ``(latents - shift) * scale``. ``norm``: the
+        """Encoder means [..., C] -> stage-2 tokens [..., C] (``MotionCodec.to_tokens``). ``norm``: the
         normalisation (``frozen["norm"]``, e.g. traced inside a jitted step); default this task's."""
-        n = self._norm(norm)
-        return (latents - n["latent_shift"]) * n["latent_scale"]
+        return self.codec.to_tokens(latents, self._norm(norm))
 
     def from_tokens(self, tokens, norm=None):
         """Stage-2 tokens [..., C] -> decoder latents [..., C] (inverse of ``to_tokens``)."""
-        n = self._norm(norm)
-        return tokens / n["latent_scale"] + n["latent_shift"]
+        return self.codec.from_tokens(tokens, self._norm(norm))
+
+    def gesture_model(self, params, manifest: dict | None = None, vocab=None, workdir: str | None = None) -> GestureModel:
+        """The trained model this task gives with ``params`` (stage-2 EMA params), over a feature cache's
+        ``manifest`` (its features and speakers) and ``vocab`` (the text branch's; None without one). Without
+        a manifest (a model made in code: parity checks, benchmarks) the features are ``cfg.fusion``'s
+        widths without HuBERT provenance and the speakers are numbered 0 .. num_speakers - 1."""
+        vocab = vocab if self.cfg.fusion.text else None
+        if manifest is None:
+            features = FeatureSpec(self.cfg.fusion.low_dim - 2, self.feature_shift, self.feature_scale, None, vocab)
+            n = self.cfg.num_speakers
+            speakers = SpeakerSet(tuple(Speaker(i, str(i), i) for i in range(n)), n)
+        else:
+            features = FeatureSpec.from_manifest(manifest, vocab, self.feature_shift, self.feature_scale)
+            speakers = SpeakerSet.from_json(manifest["speakers"])
+        return GestureModel(self.cfg, params, self.codec, features, speakers, self.tcfg.seed_frames,
+                            self.tcfg.diffusion_steps, self.tcfg.schedule, workdir, self.model)
 
     def audio_text(self, batch, norm=None):
         """The fusion block's inputs from a batch (or a generation window): ``low`` [B, T, Fl] (MFCC and
@@ -116,12 +134,7 @@ class MMAGTask:
         return batch
 
     def init_params(self, key, batch):
-        batch = {k: jnp.asarray(v) for k, v in batch.items()}
-        b, l = batch[self.vae.cfg.parts[0]].shape[:2]
-        tokens = jnp.zeros((b, l, self.cfg.token_dim))
-        low, hub, words = self.audio_text(batch)
-        params = self.model.init(key, tokens, jnp.zeros((b, l), bool), low, hub, words, batch["speaker"],
-                                 jnp.zeros((b,), bool), method=MMAG.init_all)["params"]
+        params = init_params(self.model, key, np.shape(batch[self.vae.cfg.parts[0]])[0])
         if self.word_vectors is not None and self.cfg.fusion.text:
             params = dict(params)
             fusion = dict(params["fusion"])
@@ -182,15 +195,6 @@ class MMAGTask:
         loss = jnp.sum(per_row * m) / jnp.maximum(jnp.sum(m), 1.0)
         return loss, {"diffusion": loss, "mask_rate": jnp.mean(mask[:, self.tcfg.seed_frames:].astype(jnp.float32)),
                       LOSS_WEIGHT: jnp.sum(m)}
-
-
-def _per_dim(value, dim: int, name: str) -> np.ndarray:
-    a = np.asarray(value, np.float32)
-    if a.ndim == 0:
-        return np.full((dim,), a, np.float32)
-    if a.shape != (dim,):
-        raise ValueError(f"{name} has shape {a.shape}, expected a float or [{dim}]")
-    return a
 
 
 def estimate_latent_norm(vae: MTAVAETask, vae_params, cache: FeatureCache, kind: str = "dim", windows: int = 256):
@@ -261,5 +265,9 @@ def build_task(cfg, cache: FeatureCache, vae_task: MTAVAETask, vae_params, vae_p
     effective = {"model": dc.asdict(mcfg), "stage2": dc.asdict(task.tcfg), "latent_scale": task.latent_scale.tolist(),
                  "latent_shift": task.latent_shift.tolist(), "feature_shift": task.feature_shift.tolist(),
                  "feature_scale": task.feature_scale.tolist(),
-                 "vae": os.path.abspath(vae_path), "word_vectors": word_vectors is not None}
+                 "vae": os.path.abspath(vae_path), "word_vectors": word_vectors is not None,
+                 # what inference reads of the cache, kept with the run (magjax.trained.load_model needs no cache)
+                 "features": {"mfcc_dim": int(cache.features["mfcc"]["shape"][0]),
+                              "hubert": cache.features["hubert"].get("provenance") if cfg.use_hubert else None},
+                 "speakers": cache.manifest["speakers"], "vocab": list(cache.vocab().words) if fusion.text else None}
     return task, json.loads(json.dumps(effective, default=lambda o: np.asarray(o).tolist()))

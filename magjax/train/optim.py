@@ -18,6 +18,8 @@ def learning_rate(cfg: OptimConfig) -> optax.Schedule:
 
 
 def make_optimizer(cfg: OptimConfig) -> optax.GradientTransformation:
+    """AdamW (``cfg.b1``, ``cfg.b2``, decoupled ``weight_decay`` on every leaf) at ``learning_rate(cfg)``, after
+    clipping the gradients' global norm to ``cfg.grad_clip`` (0: no clipping)."""
     parts = [optax.clip_by_global_norm(cfg.grad_clip)] if cfg.grad_clip > 0 else []
     parts.append(optax.adamw(learning_rate(cfg), b1=cfg.b1, b2=cfg.b2, weight_decay=cfg.weight_decay))
     return optax.chain(*parts)

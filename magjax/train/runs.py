@@ -23,11 +23,11 @@ from typing import Any
 import jax
 import ml_collections
 
+from magjax.core.checkpoint import find_checkpoints
 from magjax.core.config import load_config, to_dataclass
 from magjax.core.errors import ModelFileError
 from magjax.data.cache import FeatureCache
 from magjax.models.configs import FGDConfig, LossWeights, MTAVAEConfig
-from magjax.train.checkpoint import find_checkpoints
 from magjax.train.configs import FGDLoss, OptimConfig, TrainConfig
 from magjax.train.fgd_task import FGDTask
 from magjax.train.loop import train
@@ -56,6 +56,14 @@ class Run:
     @property
     def step(self) -> int:
         return int(self.meta.get("step", 0))
+
+    def gesture_model(self):
+        """A stage-2 run as inference holds it (``magjax.trained.GestureModel``; ``magjax.trained.load_model``
+        reads the same from the workdir without building the task)."""
+        if self.kind != "mmag":
+            raise ModelFileError(f"{self.workdir}: a {self.kind!r} run; a GestureModel is made of a stage-2 (magjax train mmag) run")
+        vocab = self.cache.vocab() if self.task.cfg.fusion.text else None
+        return self.task.gesture_model(self.params, self.cache.manifest, vocab, self.workdir)
 
 
 @dataclasses.dataclass(frozen=True)

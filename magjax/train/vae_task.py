@@ -4,19 +4,16 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import functools
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from magjax.body.parts import PART_DIMS
-from magjax.core.buckets import map_sequences
 from magjax.data.cache import FeatureCache
-from magjax.data.loader import sequences
 from magjax.models.configs import LossWeights, MTAVAEConfig
 from magjax.models.motion_vae import MTAVAE
-from magjax.models.vae_losses import mtavae_loss, reconstruction_per_frame
+from magjax.models.vae_losses import mtavae_loss
 
 
 class MTAVAETask:
@@ -68,53 +65,9 @@ class MTAVAETask:
     def loss(self, params, frozen, batch, key):
         return self.loss_given(params, frozen, batch, self.draws(key, batch))
 
-    @functools.cached_property
-    def reconstruct_batch(self):
-        """Jitted ``(params, {part: [B, T, P]}, mask [B, T]) -> {part: {recon, geodesic [B, T], rec_mse [B, T]}}``."""
-
-        def run(p, parts, mask):
-            rec = self.model.apply({"params": p}, parts, mask, method=MTAVAE.reconstruct)
-            return {k: {"recon": rec[k], **reconstruction_per_frame(parts[k], rec[k], k)} for k in self.cfg.parts}
-
-        return jax.jit(run)
-
     def loss_given(self, params, frozen, batch, draws):
         """The loss with the reparameterisation noise given (``draws``: ``{part: [B, T/stride, Z]}`` or None)."""
         parts = {p: batch[p] for p in self.cfg.parts}
         out = self.model.apply({"params": params}, parts, draws)
         return mtavae_loss(out, batch, parts=self.cfg.parts, weights=self.weights,
                            align_audio=self.cfg.align_audio, align_text=self.cfg.align_text)
-
-
-RECON_BATCH, RECON_STEP = 8, 512  # whole sequences per call, and the length multiple they are padded to
-
-
-def reconstruct_sequences(task: MTAVAETask, params, sequences) -> list[dict]:
-    """Encode-decode whole sequences with the latent mean, in padded batches (``magjax.core.buckets``: one
-    compiled shape per multiple of ``RECON_STEP`` frames, whatever the lengths).
-
-    Args:
-      sequences: per sequence ``{part: [T_i, P]}``; each is cut to a multiple of the VAE's stride.
-    Returns per sequence ``{part: {"recon": [T_i', P], "geodesic": [T_i'], "rec_mse": [T_i']}}`` (the per-frame
-    numbers of ``reconstruction_per_frame``).
-    """
-    stride = task.cfg.vae.stride
-    cut = [{p: np.asarray(s[p])[: len(s[p]) // stride * stride] for p in task.cfg.parts} for s in sequences]
-    return map_sequences(lambda x, m: task.reconstruct_batch(params, x, m), cut, batch=RECON_BATCH, step=RECON_STEP)
-
-
-def reconstruction_report(task: MTAVAETask, params, cache: FeatureCache, split: str = "test") -> dict:
-    """Encode-decode every whole sequence of ``split`` with the latent mean; per part and overall:
-    mean geodesic angle per joint (degrees) and EMAGE's Rec (MSE of rot6d), frame-weighted."""
-
-    seqs = [{p: arrays[p][0] for p in task.cfg.parts} for _, arrays in sequences(cache, split, tuple(task.cfg.parts))]
-    out = reconstruct_sequences(task, params, seqs)
-    report = {}
-    for p in task.cfg.parts:
-        geo = np.concatenate([o[p]["geodesic"] for o in out]).astype(np.float64)
-        mse = np.concatenate([o[p]["rec_mse"] for o in out]).astype(np.float64)
-        report.update({f"{p}/angle_deg": float(np.degrees(geo.mean())), f"{p}/geodesic": float(geo.mean()),
-                       f"{p}/rec_mse": float(mse.mean())})
-    for k in ("angle_deg", "geodesic", "rec_mse"):
-        report[k] = float(np.mean([report[f"{p}/{k}"] for p in task.cfg.parts]))
-    return report

@@ -25,6 +25,7 @@ import numpy as np
 from magjax.body import resolve_body_model
 from magjax.core.conventions import FPS, SAMPLE_RATE
 from magjax.core.errors import DataError, MagjaxError
+from magjax.core.live import LIVE
 from magjax.generation.files import check_audio, generate_files
 from magjax.generation.generator import Generator
 from magjax.generation.sampling import SamplerConfig
@@ -32,7 +33,6 @@ from magjax.generation.stream import GestureStream
 from magjax.output.export import export_bvh
 from magjax.output.render import render
 from magjax.readers.beat2 import load_motion
-from magjax.readers.speakers import SpeakerSet
 from magjax.web.motions import MotionStore, NotHeld, ViewMotion, motion_joints, poses_joints
 
 DOWNLOADS = {"npz": "motion.npz", "bvh": "motion.bvh", "mp4": "motion.mp4"}
@@ -52,8 +52,8 @@ class StudioConfig:
     live_backlog: float = 10.0  # seconds of live audio waiting for the stream at most; past it the socket is refused
     keep_results: int = 20  # finished uploads kept (files, result motion) at most; the oldest finished go first
     keep_mb: float = 2000.0  # disk the kept uploads may take at most
-    hop: float | None = 0.5
-    right_context: float = 0.25
+    hop: float | None = LIVE.hop
+    right_context: float = LIVE.right_context
     sampler: SamplerConfig = SamplerConfig()
 
 
@@ -113,7 +113,7 @@ class Studio:
 
     def __init__(self, gen: Generator, store: MotionStore, cfg: StudioConfig, smplx_model: str | None = None):
         self.gen, self.store, self.cfg = gen, store, cfg
-        self.speakers = SpeakerSet.from_json(gen.cache_manifest["speakers"])
+        self.speakers = gen.model.speakers
         self.body = resolve_body_model(smplx_model)
         self.root = tempfile.mkdtemp(prefix="magjax-serve-")
         self.jobs: dict[str, Job] = {}
