@@ -51,16 +51,22 @@ def _restore(workdir: str, abstract):
         ck.close()
 
 
+def _model_run(workdir: str, kind: str, config_cls, needs: str):
+    """(the model config, the checkpoint's metadata) of a ``kind`` run in ``workdir``; another kind is an error
+    saying ``needs``, a run without its model config one saying how to retrain it."""
+    found, meta = read_kind(workdir)
+    if found != kind:
+        raise ModelFileError(f"{workdir}: a {found!r} checkpoint; {needs}")
+    conf = meta.get("config") or {}
+    if "model" not in conf:
+        raise ModelFileError(f"{workdir}: the checkpoint does not record its model config; retrain it with {TRAINED_BY[kind]}")
+    return to_dataclass(config_cls, conf["model"]), meta
+
+
 def load_codec(workdir: str, latent_shift, latent_scale) -> MotionCodec:
     """The stage-1 run in ``workdir`` (``magjax train vae``) as a ``MotionCodec`` with these latent
     normalisations (floats or [C])."""
-    kind, meta = read_kind(workdir)
-    if kind != "mtavae":
-        raise ModelFileError(f"{workdir}: a {kind!r} run; the stage-2 run's stage 1 must be a magjax train vae workdir")
-    conf = meta.get("config") or {}
-    if "model" not in conf:
-        raise ModelFileError(f"{workdir}: the checkpoint does not record its model config; retrain it with magjax train vae")
-    cfg = to_dataclass(MTAVAEConfig, conf["model"])
+    cfg, _ = _model_run(workdir, "mtavae", MTAVAEConfig, "the stage-2 run's stage 1 must be a magjax train vae workdir")
     module = MTAVAE(cfg)
     zeros = {p: jnp.zeros((1, 16, PART_DIMS[p])) for p in cfg.parts}
     abstract = jax.eval_shape(lambda k: module.init(k, zeros)["params"], jax.random.key(0))
@@ -72,13 +78,7 @@ def load_codec(workdir: str, latent_shift, latent_scale) -> MotionCodec:
 def load_fgd(workdir: str, *, needs: str) -> tuple[FGDConfig, object, int]:
     """A ``magjax train evaluator`` run in ``workdir``: (its ``FGDConfig``, EMA params, step); another kind of run is
     an error saying ``needs``."""
-    kind, meta = read_kind(workdir)
-    if kind != "fgd":
-        raise ModelFileError(f"{workdir}: a {kind!r} checkpoint; {needs}")
-    conf = meta.get("config") or {}
-    if "model" not in conf:
-        raise ModelFileError(f"{workdir}: the checkpoint does not record its model config; retrain it with magjax train evaluator")
-    cfg = to_dataclass(FGDConfig, conf["model"])
+    cfg, meta = _model_run(workdir, "fgd", FGDConfig, needs)
     module = FGDAutoencoder(cfg)
     abstract = jax.eval_shape(lambda k: module.init(k, jnp.zeros((1, 32, 330)))["params"], jax.random.key(0))
     return cfg, _restore(workdir, abstract), int(meta.get("step", 0))
