@@ -87,14 +87,28 @@ def wait_for(driver, script: str, timeout: float = 30.0, every: float = 0.1):
     raise TimeoutError(f"{script!r} still false after {timeout:g} s; page error: {error!r}; console: {console}")
 
 
+#: XLA flags the suite sets to compile fast (tests/conftest.py) at the price of slow code: a server that must keep
+#: up with a live microphone runs without them, as a user's does (at them the tiny run streams at ~2.4x real time
+#: alone, and falls behind beside the suite's other worker and Chromium; without them ~6x)
+SLOW_CODE_FLAGS = ("--xla_backend_optimization_level=0", "--xla_cpu_use_fusion_emitters=false")
+
+
+def server_env(env: dict | None = None) -> dict:
+    """This process's environment updated with ``env``, ``SLOW_CODE_FLAGS`` left out of ``XLA_FLAGS``."""
+    out = {**os.environ, **(env or {})}
+    if "XLA_FLAGS" in out:
+        out["XLA_FLAGS"] = " ".join(f for f in out["XLA_FLAGS"].split() if f not in SLOW_CODE_FLAGS)
+    return out
+
+
 class ServerProcess:
-    """``magjax ARGS... --port 0`` in a subprocess: ``url`` (the printed one, its token included), ``origin``
-    (``http://host:port``) and ``token`` once it listens; ``stop()`` sends SIGINT and returns (exit status,
-    stderr)."""
+    """``magjax ARGS... --port 0`` in a subprocess (``server_env``): ``url`` (the printed one, its token included),
+    ``origin`` (``http://host:port``) and ``token`` once it listens; ``stop()`` sends SIGINT and returns (exit
+    status, stderr)."""
 
     def __init__(self, *args: str, timeout: float = 300.0, env: dict | None = None):
         self.proc = subprocess.Popen([sys.executable, "-m", "magjax", *args, "--port", "0"], stdout=subprocess.PIPE,
-                                     stderr=subprocess.PIPE, text=True, env={**os.environ, **(env or {})})
+                                     stderr=subprocess.PIPE, text=True, env=server_env(env))
         self.stderr: list[str] = []
         threading.Thread(target=lambda: self.stderr.extend(self.proc.stderr), daemon=True).start()
         end = time.monotonic() + timeout
