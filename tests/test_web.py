@@ -209,7 +209,9 @@ def test_serve_generates_an_upload_as_magjax_generate_does(served, stage2, tiny_
     assert main(["generate", "--checkpoint", str(stage2 / "mmag"), "--audio", wav, "--out", str(out), "--no-progress"]) == 0
     served_npz = np.load(io.BytesIO(files["npz"]))
     cli = np.load(out)
-    np.testing.assert_allclose(served_npz["poses"], cli["poses"], atol=1e-6)  # the same motion at the same seed
+    # the same motion at the same seed; the server runs XLA's optimised code (tests/browser.py's server_env), this
+    # process the suite's compile-fast code, whose float rounding differs by ~1e-6 rad
+    np.testing.assert_allclose(served_npz["poses"], cli["poses"], atol=1e-5)
     assert files["bvh"].startswith(b"HIERARCHY") and files["mp4"][4:8] == b"ftyp"
     from magjax.readers.beat2 import load_motion
 
