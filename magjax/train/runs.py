@@ -33,9 +33,9 @@ from magjax.train.fgd_task import FGDTask
 from magjax.train.loop import train
 from magjax.train.mmag_task import build_task as build_mmag_task
 from magjax.train.vae_task import MTAVAETask
+from magjax.trained.load import TRAINED_BY
 
 STAGES = {"vae": "mtavae", "mmag": "mmag", "evaluator": "fgd"}  # magjax train STAGE -> the kind it records
-TRAINED_BY = {kind: f"magjax train {stage}" for stage, kind in STAGES.items()}
 
 
 @dataclasses.dataclass(frozen=True)

@@ -152,8 +152,8 @@ class FeatureSpec:
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class GestureModel:
-    """A trained MAG model (see the module docstring for its fields). ``frozen`` is what jitted functions
-    take as an argument (the VAE params and every normalisation), ``audio_text`` the fusion block's inputs."""
+    """A trained MAG model (see the module docstring for its fields); ``audio_text`` gives the fusion block's
+    inputs."""
 
     cfg: MMAGConfig
     params: Any
@@ -170,19 +170,10 @@ class GestureModel:
         if self.module is None:
             object.__setattr__(self, "module", MMAG(self.cfg))
 
-    def with_compute_dtype(self, dtype) -> "GestureModel":
-        """This model with the transformer and head computing in ``dtype`` (params stay float32)."""
-        return dataclasses.replace(self, module=self.module.clone(dtype=dtype))
-
     @property
     def length(self) -> int:
         """L, tokens per window."""
         return self.cfg.length
-
-    @property
-    def frozen(self) -> dict:
-        """``{"vae": the codec's params, "norm": every normalisation}``: a jitted function's argument."""
-        return {"vae": self.codec.params, "norm": {**self.codec.norm, **self.features.norm}}
 
     def audio_text(self, batch: dict, norm: dict | None = None):
         """The fusion block's inputs from a window's features: ``low`` [B, T, Fl] (MFCC and onset/amplitude,
