@@ -87,17 +87,20 @@ def wait_for(driver, script: str, timeout: float = 30.0, every: float = 0.1):
     raise TimeoutError(f"{script!r} still false after {timeout:g} s; page error: {error!r}; console: {console}")
 
 
-#: XLA flags the suite sets to compile fast (tests/conftest.py) at the price of slow code: a server that must keep
-#: up with a live microphone runs without them, as a user's does (at them the tiny run streams at ~2.4x real time
-#: alone, and falls behind beside the suite's other worker and Chromium; without them ~6x)
-SLOW_CODE_FLAGS = ("--xla_backend_optimization_level=0", "--xla_cpu_use_fusion_emitters=false")
+#: XLA flags the suite sets (tests/conftest.py) that a user's server runs without, so ``magjax serve`` in a
+#: subprocess runs as theirs does: the compile-fast ones cost slow code (at them the tiny run streams at ~2.4x
+#: real time alone, and falls behind beside the suite's other worker and Chromium; without them ~6x), and the
+#: eight forced host devices add threads whose allocator arenas settle over the first minutes of a live
+#: stream (RSS +8 MB over 7 minutes, flat after), which a server's memory test would read as growth
+SUITE_ONLY_FLAGS = ("--xla_backend_optimization_level=", "--xla_cpu_use_fusion_emitters=",
+                    "--xla_force_host_platform_device_count=")
 
 
 def server_env(env: dict | None = None) -> dict:
-    """This process's environment updated with ``env``, ``SLOW_CODE_FLAGS`` left out of ``XLA_FLAGS``."""
+    """This process's environment updated with ``env``, ``SUITE_ONLY_FLAGS`` left out of ``XLA_FLAGS``."""
     out = {**os.environ, **(env or {})}
     if "XLA_FLAGS" in out:
-        out["XLA_FLAGS"] = " ".join(f for f in out["XLA_FLAGS"].split() if f not in SLOW_CODE_FLAGS)
+        out["XLA_FLAGS"] = " ".join(f for f in out["XLA_FLAGS"].split() if not f.startswith(SUITE_ONLY_FLAGS))
     return out
 
 
