@@ -18,6 +18,10 @@ Add ``tiny`` for the CPU size (width 64, 2 layers, latent 16, batch 16, 1500 ste
 leaves a reconstruction plateau near step 1000) and ``steps=N`` to set the run's and the schedule's length.
 Add ``causal`` for decoders with no look-ahead (``VAEConfig.causal_decoder``: what ``magjax stream --hop``
 needs for its lowest latency).
+Add ``parts=two`` (body, hands) or ``parts=four`` (torso, arms, hands, lower) to split the body otherwise than
+EMAGE's upper, hands, lower (``magjax.core.parts``; stage 2, generation and hints follow the run's parts). A
+split of your own: ``MTAVAEConfig.parts`` / ``extra_parts`` (``PartSpec``: name, joints, translation, contact)
+and ``part_vae`` (a VAE config per part) in a config file of yours.
 """
 
 import dataclasses
@@ -25,6 +29,7 @@ import dataclasses
 import ml_collections
 
 from magjax.core.config import OneOf, from_dataclass, parse_arg
+from magjax.core.parts import SPLITS
 from magjax.models.configs import LossWeights, MTAVAEConfig, VAEConfig
 from magjax.train.configs import OptimConfig, TrainConfig
 
@@ -36,17 +41,19 @@ ROWS = {
     "vae": dict(align_audio=False, align_text=False),
     "vqvae": dict(align_audio=False, align_text=False),
 }
-VARIANTS = tuple(ROWS) + tuple(f"{row},tiny" for row in ROWS) + ("mta_vae,bf16", "vae,tiny,causal")
+VARIANTS = tuple(ROWS) + tuple(f"{row},tiny" for row in ROWS) + ("mta_vae,bf16", "vae,tiny,causal", "vae,tiny,parts=two",
+                                                                  "vae,tiny,parts=four")
 
 
 def get_config(arg=None):
-    a = parse_arg(arg, row=OneOf("mta_vae", tuple(ROWS)), tiny=False, steps=0, bf16=False, causal=False)
+    a = parse_arg(arg, row=OneOf("mta_vae", tuple(ROWS)), tiny=False, steps=0, bf16=False, causal=False,
+                  parts=OneOf("emage", tuple(SPLITS)))
     vae = VAEConfig(width=64, layers=2, latent_dim=16) if a.tiny else VAEConfig()
     vae = dataclasses.replace(vae, causal_decoder=a.causal)
     if a.row == "vqvae":
         vae = VAEConfig(width=vae.width, layers=vae.layers, quantize=True, variational=False, codebook_size=256, beta=1.0,
                         causal_decoder=a.causal)
-    model = MTAVAEConfig(vae=vae, **ROWS[a.row])
+    model = MTAVAEConfig(vae=vae, parts=SPLITS[a.parts], **ROWS[a.row])
     steps = a.steps or (1500 if a.tiny else 100_000)
     train = TrainConfig(batch_size=16, steps=steps, log_every=25, eval_every=100, ckpt_every=100, eval_batches=2) if a.tiny \
         else TrainConfig(batch_size=64, steps=steps, log_every=100, eval_every=2000, ckpt_every=2000)

@@ -9,7 +9,7 @@ import logging
 import sys
 
 from magjax.commands import data, evaluate, generate, output, run_demo, tools, train, web
-from magjax.core.errors import MagjaxError
+from magjax.core.errors import InputError, MagjaxError
 
 log = logging.getLogger("magjax")
 
@@ -41,6 +41,17 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def flags_of(parser: argparse.ArgumentParser, argv: list[str]) -> dict[str, str]:
+    """``{dest: "--flag"}`` of the command ``argv`` runs (its sub-commands followed): how an ``InputError``'s
+    parameters are named to a user of the command line."""
+    out = {}
+    while parser is not None:
+        out.update({a.dest: max(a.option_strings, key=len) for a in parser._actions if a.option_strings})
+        subs = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+        parser = next((subs[0].choices[t] for t in argv if subs and t in subs[0].choices), None)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     argv, overrides = _split_overrides(argv)
@@ -58,7 +69,7 @@ def main(argv: list[str] | None = None) -> int:
     except MagjaxError as exc:
         if args.debug:
             raise
-        print(f"magjax: error: {exc}", file=sys.stderr)
+        print(f"magjax: error: {exc.labelled(flags_of(parser, argv)) if isinstance(exc, InputError) else exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("magjax: interrupted", file=sys.stderr)

@@ -28,6 +28,10 @@ import re
 import sys
 import time
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # scripts/: bench
+
+from bench import write_json
+
 TEST_SECONDS = (40.3, 43.7, 47.1, 50.6, 53.9, 57.2, 60.8, 64.1, 67.4, 70.9, 74.2, 77.6, 81.3, 84.5, 89.8)
 
 
@@ -148,9 +152,7 @@ def main(argv=None) -> int:
         res = bc_readings(args.out)
         for name, row in res.items():
             print(f"  BC x10 {row['bc_x10']:.4f}  {name}")
-        if args.json:
-            with open(args.json, "w") as fh:
-                json.dump(res, fh, indent=1)
+        write_json(args.json, res)
         return 0
     res = measure(args.out, args.protocol, args.kind)
     res["python_path"] = os.environ.get("PYTHONPATH", "")
@@ -158,9 +160,7 @@ def main(argv=None) -> int:
     print("compiles by function (most first):")
     for name, n in list(res["compiles_by_function"].items())[:25]:
         print(f"  {n:4d}  {name}")
-    if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(res, fh, indent=1)
+    write_json(args.json, res)
     return 0
 
 

@@ -35,8 +35,9 @@ import time
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # scripts/: bench
 
+from bench import write_json
 from run_args import add_run_args, resolve_run  # noqa: E402
 
 SPANS_S = (0.5, 1.0, 2.0, 4.0)
@@ -84,7 +85,7 @@ class Bench:
 
         out = []
         for m, s in zip(self.motions, self.test):
-            poses, _ = parts_to_poses(gen.decode_chunked(gen.encode(gen.motion_parts(m))[0]))
+            poses, _ = parts_to_poses(gen.decode_chunked(gen.encode(gen.motion_parts(m))[0]), gen.model.codec.specs)
             out.append((poses, self.joints(poses, s)))
         return out
 
@@ -179,20 +180,19 @@ def sampler_alone(b: Bench, gen, floor: list) -> dict:
 def part_hints(b: Bench, gen, free_poses: dict) -> dict:
     """Each part kept on every frame: the other parts' local rotation error against the ground truth, hinted and
     free (same seed), and their ratio per (sequence, seed)."""
-    from magjax.core.conventions import PART_NAMES
     from magjax.eval.hints import rotation_error_deg
     from magjax.generation.hints import make_hint
 
-    out = {}
-    for kept in PART_NAMES:
-        others = tuple(p for p in PART_NAMES if p != kept)
+    out, specs = {}, gen.model.codec.specs
+    for kept in gen.model.codec.parts:
+        others = tuple(p for p in gen.model.codec.parts if p != kept)
         hinted, free, ratio = {p: [] for p in others}, {p: [] for p in others}, []
         for i, seed in b.pairs():
             seq, motion = b.test[i], b.motions[i]
             hint = make_hint(gen, motion, motion.num_frames, parts=(kept,))
             poses = gen.generate(seq.audio, speaker=seq.speaker.index, seed=seed, hint=hint, sampler=b.sampler).poses
-            e_h = rotation_error_deg(poses, motion.poses, others)
-            e_f = rotation_error_deg(free_poses[i, seed], motion.poses, others)
+            e_h = rotation_error_deg(poses, motion.poses, others, specs=specs)
+            e_f = rotation_error_deg(free_poses[i, seed], motion.poses, others, specs=specs)
             for p in others:
                 hinted[p].append(e_h[p])
                 free[p].append(e_f[p])
@@ -278,9 +278,7 @@ def main(argv=None) -> int:
         res = run(run_dir, cache, seeds=(0,), spans_s=(2.0,), sampler=QUICK_SAMPLER, compare=compare, with_parts=False)
     else:
         res = run(run_dir, cache, seeds=range(args.seeds), spans_s=tuple(args.spans), compare=compare)
-    if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(res, fh, indent=1)
+    write_json(args.json, res)
     return 0
 
 

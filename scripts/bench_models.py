@@ -14,7 +14,6 @@ import dataclasses
 import jax
 import numpy as np
 
-from magjax.body.parts import PART_DIMS
 from magjax.core.config import load_config, to_dataclass
 from magjax.models.configs import FusionConfig, LossWeights, MMAGConfig, MTAVAEConfig
 from magjax.testing.random_params import normal_like
@@ -49,7 +48,7 @@ def stage1(size: str, seed: int = 0):
 
 def vae_batch(task: MTAVAETask, batch: int, frames: int = WINDOW, seed: int = 0) -> dict:
     rng = np.random.default_rng(seed)
-    out = {p: rng.normal(size=(batch, frames, PART_DIMS[p])).astype(np.float32) for p in task.cfg.parts}
+    out = {p.name: rng.normal(size=(batch, frames, p.dim)).astype(np.float32) for p in task.cfg.specs}
     e = task.cfg.embed_dim
     out["clap_audio"] = rng.normal(size=(batch, e)).astype(np.float32)
     out["clap_text"] = rng.normal(size=(batch, e)).astype(np.float32)
@@ -73,7 +72,7 @@ def mmag_batch(task: MMAGTask, batch: int, seed: int = 0) -> dict:
     rng = np.random.default_rng(seed)
     f = task.cfg.fusion
     WINDOW = task.cfg.length * task.vae.cfg.vae.stride  # noqa: N806 (frames of this task's windows)
-    out = {p: rng.normal(size=(batch, WINDOW, PART_DIMS[p])).astype(np.float32) for p in task.vae.cfg.parts}
+    out = {p.name: rng.normal(size=(batch, WINDOW, p.dim)).astype(np.float32) for p in task.vae.cfg.specs}
     out["mfcc"] = rng.normal(size=(batch, WINDOW, f.low_dim - 2)).astype(np.float32)
     out["onset_amp"] = rng.normal(size=(batch, WINDOW, 2)).astype(np.float32)
     if f.hubert_dim:

@@ -19,14 +19,14 @@ rows and of the shuffled-audio control (the same model on another sequence's aud
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import tempfile
 import time
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # scripts/: bench
 
+from bench import write_json
 from run_args import add_run_args, resolve_run  # noqa: E402
 
 from magjax.generation.sampling import SamplerConfig  # noqa: E402
@@ -98,9 +98,7 @@ def main(argv=None) -> int:
         size, seconds = ("tiny", 5.0) if args.quick else ("paper", 60.0)
         print(f"time for {seconds:g} s of speech ({size} size, warm):")
         res["time"] = {"size": size, "seconds": seconds, "wall_s": time_settings(settings, size, seconds)}
-    if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(res, fh, indent=1)
+    write_json(args.json, res)
     return 0
 
 

@@ -35,8 +35,9 @@ import numpy as np
 
 from magjax.core.live import LIVE
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # scripts/: bench
 
+from bench import write_json
 from run_args import add_run_args, resolve_run  # noqa: E402
 
 CONTEXTS = (0.0, 0.25, 0.5, 1.0, None)  # seconds; None = the offline feature grid
@@ -246,9 +247,7 @@ def main(argv=None) -> int:
             out["reconstruction"] = reconstruction(_labelled(args.stage1), cache)
         out["hops"] = hop_table(_labelled(args.hops), cache, evaluator, hops, audio, samples=args.hop_samples,
                                 quality=not args.skip_quality, right_context=args.hop_right_context)
-        if args.json:
-            with open(args.json, "w") as fh:
-                json.dump(out, fh, indent=1)
+        write_json(args.json, out)
         return 0
     if not args.skip_latency:
         from bench import bench_generator, speech_wav
@@ -267,9 +266,7 @@ def main(argv=None) -> int:
         out["right_context"] = right_context_table(run, cache, evaluator, (0.25,) if args.quick else CONTEXTS, baseline=not args.quick)
     if args.quick and not args.skip_latency:  # one hop-table row, latency only
         out["hops"] = hop_table({"tiny": run}, cache, evaluator, (0.5,), audio, quality=False)
-    if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(out, fh, indent=1)
+    write_json(args.json, out)
     return 0
 
 

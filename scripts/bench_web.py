@@ -30,6 +30,9 @@ import numpy as np
 import soundfile
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "tests"))  # browser.py
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # scripts/: bench
+
+from bench import write_json
 
 from magjax.core.live import LIVE
 
@@ -283,9 +286,7 @@ def main(argv=None) -> int:
         print("| minutes of audio | server resident memory | frames | wall |\n|---|---|---|---|")
         for r in rows:
             print(f"| {r['audio_min']:g} | {r['rss_mb']:.0f} MB | {r['frames']} | {r['wall_s']:.0f} s |")
-        if args.json:
-            with open(args.json, "w") as fh:
-                json.dump(rows, fh, indent=1)
+        write_json(args.json, rows)
         return 0
     if args.load:
         rows = live_load(args.run, args.audio, args.seconds, args.hop, args.right_context, args.load, args.upload_seconds)
@@ -293,9 +294,7 @@ def main(argv=None) -> int:
         for r in rows:
             print(f"| {r['what']} | {r['streams']} | {'yes' if r['kept_up'] else 'no'} | {r['p50']:.3f} / {r['p95']:.3f} s "
                   f"({r['last_quarter_p95']:.3f}) | {r.get('uploads_per_minute', '-')} |")
-        if args.json:
-            with open(args.json, "w") as fh:
-                json.dump(rows, fh, indent=1)
+        write_json(args.json, rows)
         return 0
     from browser import missing_browser
 
@@ -312,9 +311,7 @@ def main(argv=None) -> int:
             if "server_p50" in r else \
             f"kept up: {'yes' if r['kept_up'] else 'no'}"
         print(f"| {r['path']} | {r['frames']} | {r['p50']:.3f} s | {r['p95']:.3f} s | {r['max']:.3f} s | {server} |")
-    if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(rows, fh, indent=1)
+    write_json(args.json, rows)
     return 0
 
 

@@ -7,10 +7,10 @@ hand, side by side in one run.
 A step of a sampler's chain multiplies K rows (the slab's tokens, doubled with guidance) by the head's x-path
 kernels: input_proj C->W, per residual block W->W twice, the final W->2C (27.5 MB in fp32 at paper size).
 Each kernel serves only K rows, so a step can be no faster than one read of those weights at this machine's
-read bandwidth (the read floor: bytes / GB/s, measured by ``bench.bandwidths`` from memory, a buffer well past
+read bandwidth (the read floor: bytes / GB/s, measured by ``bench.hardware.bandwidths`` from memory, a buffer well past
 the last-level cache, and from cache, a buffer of the weights' size; the floor takes the one the weights fit
 in, and both are printed) or than its multiply-adds at the machine's GEMM rate (the compute floor,
-``bench.gemm_ceiling``). This script times the products alone (silu between them, as in the head; 50 steps in
+``bench.hardware.gemm_ceiling``). This script times the products alone (silu between them, as in the head; 50 steps in
 one ``lax.scan`` for jax) with the kernels stored [out, in] (``chain_weights``' layout) and [in, out], the same
 chain in numpy (its BLAS) and torch, and the head's whole step (``from_modulations_t``, LayerNorm and
 modulation included) on XLA's products and on magjax's chain kernel (``magjax.kernels.rows_dense``: the kernels
@@ -49,7 +49,7 @@ def kernel_shapes(width: int, depth: int, token_dim: int, learn_sigma: bool = Tr
 
 
 def run(rows: list[int], width: int, depth: int, token_dim: int) -> list[dict]:
-    from bench import bandwidths, gemm_ceiling
+    from bench.hardware import bandwidths, gemm_ceiling
 
     shapes = kernel_shapes(width, depth, token_dim)
     rng = np.random.default_rng(0)

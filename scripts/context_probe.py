@@ -15,9 +15,14 @@ does not, stage 2 is not using what the features hold (docs/stage2_conditioning.
 from __future__ import annotations
 
 import argparse
-import json
+import os
+import sys
 
 import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # scripts/: bench
+
+from bench import write_json
 
 
 def _windows(low: np.ndarray, w: int) -> np.ndarray:
@@ -87,7 +92,7 @@ def main(argv=None) -> int:
             truth = np.asarray(gen.encode(gen.motion_parts(s.motion)))[0]
             for key, audio in (("bc", s.audio), ("bc_shuffled", shuffle_seconds(s.audio))):
                 pred = mlp.predict(_windows(low(gen.features(audio, n)), w)).astype(np.float32)
-                motion = Motion(*parts_to_poses(gen.decode(pred)), s.motion.betas, s.motion.expressions, 30)
+                motion = Motion(*parts_to_poses(gen.decode(pred), gen.model.codec.specs), s.motion.betas, s.motion.expressions, 30)
                 joints = fk(motion)
                 row[key].append(beat_consistency(joints, s.audio, mean_velocity=mean_v))
                 if key == "bc":
@@ -98,9 +103,7 @@ def main(argv=None) -> int:
         results.append(row)
         print(f"W {w:3d}: token corr {row['token_corr']:.3f}  BC {row['bc']:.3f}  BC from shuffled audio {row['bc_shuffled']:.3f}  "
               f"wrist speed at onset -15..15 (step 3): {' '.join(f'{v:.2f}' for v in row['wrist_speed_m15_to_15_step3'])}", flush=True)
-    if args.json:
-        with open(args.json, "w") as fh:
-            json.dump({"run": args.run, "data": args.data, "rows": results}, fh, indent=1)
+    write_json(args.json, {"run": args.run, "data": args.data, "rows": results})
     return 0
 
 

@@ -15,10 +15,14 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
+import os
 import sys
 
 import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # scripts/: bench
+
+from bench import write_json
 
 
 def held_out_gaps(run: str, data: str, out: str, minutes: float, seed: int = 0) -> np.ndarray:
@@ -75,9 +79,7 @@ def main(argv=None) -> int:
         return 2
     se = float(gaps.std(ddof=1) / np.sqrt(len(gaps))) if len(gaps) > 1 else float("nan")
     print(f"{len(gaps)} held-out sequences: BC gap {gaps.mean():+.4f} +- {se:.4f}, {int((gaps > 0).sum())}/{len(gaps)} > 0")
-    if args.json:
-        with open(args.json, "w") as fh:
-            json.dump({"gaps": gaps.tolist(), "mean": float(gaps.mean()), "se": se}, fh, indent=1)
+    write_json(args.json, {"gaps": gaps.tolist(), "mean": float(gaps.mean()), "se": se})
     return 0
 
 

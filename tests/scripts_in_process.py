@@ -1,10 +1,11 @@
-"""The scripts' smoke runs in the test process: ``run_script("bench", [...])`` calls ``scripts/bench.py``'s
+"""The scripts' smoke runs in the test process: ``run_script("bench", [...])`` calls ``scripts/bench``'s
 ``main(argv)`` here, stdout and stderr captured, so every smoke run shares the suite's imports, its jitted
 library functions and its persistent compilation cache (same device topology: one cache key) instead of
 paying a fresh interpreter each."""
 
 import contextlib
 import dataclasses
+import importlib
 import importlib.util
 import io
 import math
@@ -26,15 +27,18 @@ def _module(name: str):
     if name not in _modules:
         if str(SCRIPTS) not in sys.path:
             sys.path.insert(0, str(SCRIPTS))  # the scripts import their shared helpers (run_args, bench_models)
-        spec = importlib.util.spec_from_file_location(f"scripts_{name}", SCRIPTS / f"{name}.py")
-        module = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(module)
-        _modules[name] = module
+        if (SCRIPTS / name / "__main__.py").exists():  # a package of scripts (``python scripts/bench``)
+            _modules[name] = importlib.import_module(f"{name}.__main__")
+        else:
+            spec = importlib.util.spec_from_file_location(f"scripts_{name}", SCRIPTS / f"{name}.py")
+            module = importlib.util.module_from_spec(spec)
+            spec.loader.exec_module(module)
+            _modules[name] = module
     return _modules[name]
 
 
 def run_script(name: str, argv: list[str]) -> Result:
-    """``python scripts/NAME.py ARGV`` as a call: its exit status (``SystemExit`` taken as the interpreter
+    """``python scripts/NAME.py ARGV`` (or ``python scripts/NAME ARGV``, a package) as a call: its exit status (``SystemExit`` taken as the interpreter
     would: a message is printed to stderr, status 1) and what it printed."""
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):

@@ -112,7 +112,7 @@ CASES = [
     ("hint npz of the wrong shape", lambda t, c, s: ["--audio", str(c / "wave16k" / CLIP), "--hint",
                                                      _take(t, c, poses=np.zeros((N_CLIP, 99), np.float32))], "'poses' must be [T, 165]"),
     ("hint of an unknown part", lambda t, c, s: ["--audio", str(c / "wave16k" / CLIP), "--hint", _take(t, c), "--hint-parts", "hands,feet"],
-     "unknown part feet; the parts are upper, hands, lower"),
+     "--hint-parts 'hands,feet': unknown part 'feet'; the model's parts are upper, hands, lower"),
     ("hint frames out of range", lambda t, c, s: ["--audio", str(c / "wave16k" / CLIP), "--hint", _take(t, c), "--hint-frames", "0:90,300:361"],
      "--hint-frames 300:361 is outside the motion's frames 0:360"),
     ("regenerate frames malformed", lambda t, c, s: ["--audio", str(c / "wave16k" / CLIP), "--hint", _take(t, c), "--regenerate-frames", "5-9"],
@@ -120,6 +120,10 @@ CASES = [
     ("hint flags without a hint", lambda t, c, s: ["--audio", str(c / "wave16k" / CLIP), "--hint-parts", "hands"], "need --hint MOTION.npz"),
     ("keep and redo at once", lambda t, c, s: ["--audio", str(c / "wave16k" / CLIP), "--hint", _take(t, c), "--hint-parts", "hands",
                                                "--regenerate-frames", "0:30"], "not both"),
+    ("words twice", lambda t, c, s: ["--audio", str(c / "wave16k" / CLIP), "--textgrid", str(c / "textgrid" / "1_alpha_0_3_3.TextGrid"),
+                                     "--transcript", "hello"], "give --textgrid or --transcript, not both"),
+    ("stream to a file that is not npz", lambda t, c, s: ["stream", "--checkpoint", str(s / "mmag"), "--audio", str(c / "wave16k" / CLIP),
+                                                          "--out", str(t / "frames.json")], "frames.json: give a .npz path"),
     ("hint for a folder of audio", lambda t, c, s: ["--audio", str(c / "wave16k"), "--hint", _take(t, c)], "applies to one audio file"),
     ("render npz missing keys", lambda t, c, s: ["render", str(_npz(t / "r.npz", poses=None))], "missing keys ['poses']"),
 ]
@@ -139,7 +143,7 @@ def _text(path):
 def test_bad_input_is_answered_in_one_line(case, build, expected, stage2, tiny_corpus, tmp_path, capsys):
     args = build(tmp_path, tiny_corpus, stage2)
     out = tmp_path / "out.npz"
-    if args[0] in ("generate", "train", "render"):
+    if args[0] in ("generate", "train", "render", "stream"):
         argv = args + ["--out", str(tmp_path / "out.mp4")] if args[0] == "render" else args
         argv = argv + (["--out", str(out)] if args[0] == "generate" else [])
     else:

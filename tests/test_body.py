@@ -4,7 +4,6 @@ import pytest
 
 from magjax.body import (
     PARENTS,
-    PART_DIMS,
     default_body_model,
     foot_contact,
     forward_kinematics,
@@ -16,16 +15,17 @@ from magjax.body import (
 from magjax.body.geometry import IDENTITY_ROT6D, axis_angle_to_rot6d
 from magjax.body.parts import MOTION_CHUNK, _chunk_to_parts, motion_to_parts
 from magjax.core.errors import ModelFileError
+from magjax.core.parts import EMAGE_PARTS
 
 
 def test_skeleton_layout_matches_emage():
     assert len(skeleton.JOINT_NAMES) == 55 and skeleton.JOINT_NAMES[22] == "jaw"
     assert skeleton.JOINT_NAMES[25] == "left_index1" and skeleton.JOINT_NAMES[54] == "right_thumb3"
     assert PARENTS[20] == 18 and PARENTS[25] == 20 and PARENTS[40] == 21 and PARENTS[22] == 15
-    parts = set(skeleton.UPPER_JOINTS) | set(skeleton.HANDS_JOINTS) | set(skeleton.LOWER_JOINTS)
+    parts = set().union(*(p.joints for p in EMAGE_PARTS))
     assert parts == set(range(55)) - {22, 23, 24}
-    assert (len(skeleton.UPPER_JOINTS), len(skeleton.HANDS_JOINTS), len(skeleton.LOWER_JOINTS)) == (13, 30, 9)
-    assert PART_DIMS == {"upper": 78, "hands": 180, "lower": 61}
+    assert [len(p.joints) for p in EMAGE_PARTS] == [13, 30, 9]
+    assert {p.name: p.dim for p in EMAGE_PARTS} == {"upper": 78, "hands": 180, "lower": 61}
     with pytest.raises(KeyError, match="unknown SMPL-X joint"):
         skeleton.joint_index("left_hand")
 
@@ -189,15 +189,17 @@ def test_motion_to_parts_in_chunks_equals_the_whole_sequence(frames):
     poses = rng.normal(0, 0.3, (frames, 165)).astype(np.float32)
     trans = np.cumsum(rng.normal(0, 0.006, (frames, 3)), 0).astype(np.float32)  # contact flips often
     betas, expr = rng.normal(0, 1, 300).astype(np.float32), rng.normal(0, 1, (frames, 100)).astype(np.float32)
+    programs = _chunk_to_parts._cache_size()
     got = motion_to_parts(body, poses, trans, betas, expr)
-    assert {k: v.shape for k, v in got.items()} == {k: (frames, d) for k, d in PART_DIMS.items()}
+    assert {k: v.shape for k, v in got.items()} == {p.name: (frames, p.dim) for p in EMAGE_PARTS}
     np.testing.assert_array_equal(got["lower"][-1, -4:], 1)
     if frames > 1:
         joints = forward_kinematics(body, poses, betas, expr, trans)
         want = split_parts(axis_angle_to_rot6d(poses.reshape(-1, 55, 3)), trans, foot_contact(joints))
         for k in want:
             np.testing.assert_allclose(got[k], np.asarray(want[k]), rtol=0, atol=1e-6, err_msg=k)
-    assert _chunk_to_parts._cache_size() <= 2  # one program per (betas, expressions given or not)
+    # every length shares one program per (split, betas and expressions given or not): here EMAGE's, with both
+    assert _chunk_to_parts._cache_size() - programs <= 1
 
 
 def test_per_frame_functions_in_chunks_equal_the_whole_sequence():

@@ -6,8 +6,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from magjax.body.parts import PART_DIMS
 from magjax.core.buckets import bucket_length, map_sequences, pad_stack
+from magjax.core.parts import PARTS
 
 
 def test_bucket_length_and_pad_stack():
@@ -47,7 +47,7 @@ def test_padded_vae_reconstruction_equals_each_sequence_alone(stride):
     task = MTAVAETask(cfg)
     rng = np.random.default_rng(0)
     params = task.init_params(jax.random.key(0), task.example_batch())
-    seqs = [{p: rng.normal(size=(n, PART_DIMS[p])).astype(np.float32) for p in parts} for n in (36, 100, 64, 8)]
+    seqs = [{p: rng.normal(size=(n, PARTS[p].dim)).astype(np.float32) for p in parts} for n in (36, 100, 64, 8)]
     out = reconstruct_sequences(task.cfg, params, seqs)
     for s, o in zip(seqs, out):
         alone = task.model.apply({"params": params}, {p: jnp.asarray(s[p])[None] for p in parts}, method=MTAVAE.reconstruct)

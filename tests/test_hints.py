@@ -29,17 +29,17 @@ def _reconstruction(gen, hint):
     """The hint motion through the stage-1 encoders and decoders: what kept frames can come back as."""
     from magjax.generation.generator import parts_to_poses
 
-    return parts_to_poses(gen.decode_chunked(hint.tokens))
+    return parts_to_poses(gen.decode_chunked(hint.tokens), gen.model.codec.specs)
 
 
 def _joints_of(poses, part):
-    from magjax.body.parts import PART_JOINTS
+    from magjax.core.parts import PARTS
 
-    return np.asarray(poses).reshape(len(poses), 55, 3)[:, list(PART_JOINTS[part])]
+    return np.asarray(poses).reshape(len(poses), 55, 3)[:, list(PARTS[part].joints)]
 
 
 def test_temporal_hint_frames_are_the_hints_poses_and_the_rest_is_generated(take):
-    from magjax.body.parts import PART_JOINTS
+    from magjax.core.parts import PARTS
     from magjax.generation.hints import Hint, make_hint
 
 
@@ -53,7 +53,7 @@ def test_temporal_hint_frames_are_the_hints_poses_and_the_rest_is_generated(take
     hint = make_hint(gen, motion, n, frames=spans)
     out = gen.generate(audio, speaker=1, seed=3, sampler=FAST, hint=hint)
     rec, _ = _reconstruction(gen, hint)
-    body = [j for p in ("upper", "hands", "lower") for j in PART_JOINTS[p]]  # jaw and eyes are no part: generated
+    body = [j for p in ("upper", "hands", "lower") for j in PARTS[p].joints]  # jaw and eyes are no part: generated
     cols = (3 * np.asarray(body)[:, None] + np.arange(3)).ravel()
     for a, b in spans:  # every kept frame is the take's own pose and translation, exactly
         np.testing.assert_array_equal(out.poses[a:b][:, cols], motion.poses[a:b][:, cols])
@@ -85,14 +85,14 @@ def test_part_hint_keeps_the_hands_and_regenerates_the_rest(take):
 def test_kept_hands_are_the_takes_even_where_the_vae_cannot_reproduce_them(take):
     """A take unlike the training data (the hands shaking 0.3 rad at 10 Hz): its VAE reconstruction is far
     from it, and the kept hands are still the take's, exactly."""
-    from magjax.body.parts import PART_JOINTS
+    from magjax.core.parts import PARTS
     from magjax.generation.hints import make_hint
 
     gen, audio, motion = take
     n = motion.num_frames
     poses = motion.poses.copy().reshape(n, 55, 3)
     shake = 0.3 * np.sin(2 * np.pi * 10 * np.arange(n) / 30)[:, None, None] * np.random.default_rng(0).standard_normal((1, 30, 3))
-    poses[:, list(PART_JOINTS["hands"])] += shake.astype(np.float32)
+    poses[:, list(PARTS["hands"].joints)] += shake.astype(np.float32)
     shaky = type(motion)(poses.reshape(n, 165), motion.trans, motion.betas, motion.expressions, motion.fps)
     hint = make_hint(gen, shaky, n, parts=("hands",))
     rec, _ = _reconstruction(gen, hint)
@@ -170,8 +170,10 @@ def test_bad_hints_are_named(take):
     with pytest.raises(DataError, match="outside"):
         parse_frames("30:10", n)
     assert parse_frames("0:90,300:", 400) == [(0, 90), (300, 400)]
-    with pytest.raises(DataError, match="unknown part feet; the parts are upper, hands, lower"):
-        parse_parts("hands,feet")
+    with pytest.raises(DataError, match="the hint's parts 'hands,feet': unknown part 'feet'; the model's parts are upper, hands, lower"):
+        make_hint(gen, motion, n, parts=parse_parts("hands,feet"))
+    with pytest.raises(DataError, match="--pick ' ,': no part named"):
+        parse_parts(" ,", "--pick")
     with pytest.raises(DataError, match="keep nothing"):
         make_hint(gen, motion, n, keep=False)
     # the library names its fields; the CLI gives its flags as the labels (tests/test_bad_inputs.py)
@@ -186,8 +188,8 @@ def test_bad_hints_are_named(take):
 def test_generate_cli_keeps_the_hinted_hands_on_a_stretch(take, stage2, tiny_corpus, tmp_path, capsys):
     """``magjax generate --hint TAKE --hint-parts hands --hint-frames A:B``: the hands of those frames are the
     take's, exactly, and ``--regenerate-frames`` is the complement of ``--hint-frames``."""
-    from magjax.body.parts import PART_JOINTS
     from magjax.cli import main
+    from magjax.core.parts import PARTS
     from magjax.generation.hints import HintSpec
     from magjax.readers.beat2 import load_motion
 
@@ -198,9 +200,9 @@ def test_generate_cli_keeps_the_hinted_hands_on_a_stretch(take, stage2, tiny_cor
     args = ["generate", "--checkpoint", str(stage2 / "mmag"), "--audio", str(tiny_corpus / "wave16k" / "1_alpha_0_3_3.wav"),
             "--num-iter", "3", "--steps", "5", "--no-progress", "--hint", str(src)]
     assert main(args + ["--hint-parts", "hands", "--hint-frames", "0:120", "--out", str(out)]) == 0
-    got = load_motion(out).poses.reshape(n, 55, 3)[:, list(PART_JOINTS["hands"])]
-    np.testing.assert_array_equal(got[:120], motion.poses.reshape(n, 55, 3)[:120, list(PART_JOINTS["hands"])])
-    assert np.abs(got[120 + gen.model.codec.context:] - motion.poses.reshape(n, 55, 3)[120 + gen.model.codec.context:, list(PART_JOINTS["hands"])]).max() > 1e-2
+    got = load_motion(out).poses.reshape(n, 55, 3)[:, list(PARTS["hands"].joints)]
+    np.testing.assert_array_equal(got[:120], motion.poses.reshape(n, 55, 3)[:120, list(PARTS["hands"].joints)])
+    assert np.abs(got[120 + gen.model.codec.context:] - motion.poses.reshape(n, 55, 3)[120 + gen.model.codec.context:, list(PARTS["hands"].joints)]).max() > 1e-2
     keep = HintSpec(str(src), frames="0:120").resolve(n)
     redo = HintSpec(str(src), regenerate_frames="0:120").resolve(n)
     assert keep[1] == redo[1] == [(0, 120)] and keep[3] and not redo[3]

@@ -18,7 +18,7 @@ OPTIONAL = {"torch", "transformers", "smplx", "fasttext", "tokenizers", "tensorb
 LAZY_PREFIXES = ("magjax.cli", "magjax.commands.")
 #: the rooms in data-path order: a module may import its own layer and those before it, never one after
 LAYERS = (
-    ("magjax.core",),  # conventions, errors, config, padding buckets, weight files
+    ("magjax.core",),  # conventions, body parts as data, errors, config, padding buckets, weight files
     ("magjax.body", "magjax.testing"),  # the skeleton and its geometry; random weights (``HELPERS_USED_BY`` says by whom)
     ("magjax.readers",),  # audio, TextGrid, BEAT2, SHOW, the synthetic corpus
     ("magjax.kernels",),  # CPU custom calls the models' products use
@@ -153,9 +153,9 @@ def test_only_the_allowed_modules_import_the_test_helpers():
 
 def _private_names_scripts_import() -> list[str]:
     """``from X import _name`` and ``module._name`` in scripts/, X a magjax module or another script."""
-    siblings = {p.stem for p in SCRIPTS.glob("*.py")}
+    siblings = {p.stem for p in SCRIPTS.glob("*.py")} | {p.parent.name for p in SCRIPTS.glob("*/__init__.py")}
     bad = []
-    for path in sorted(SCRIPTS.glob("*.py")):
+    for path in sorted(SCRIPTS.rglob("*.py")):
         tree = ast.parse(path.read_text())
         aliases = set()
         for node in ast.walk(tree):

@@ -162,12 +162,12 @@ def test_wrist_loudness_correlation_known_answers():
 
 
 def test_show_setting_keeps_upper_body_and_hands():
-    from magjax.body.parts import PART_JOINTS
     from magjax.core.errors import DataError
+    from magjax.core.parts import PARTS
     from magjax.eval.evaluate import _fgd_input, setting
 
     es = setting("show")
-    assert es.sigma == 0.5 and set(es.joints) == set(PART_JOINTS["upper"]) | set(PART_JOINTS["hands"])
+    assert es.sigma == 0.5 and set(es.joints) == set(PARTS["upper"].joints) | set(PARTS["hands"].joints)
     assert setting("beat2").sigma == 0.3 and setting("beat2").joints is None
     poses = np.random.default_rng(0).normal(scale=0.3, size=(4, 165)).astype(np.float32)
     x = _fgd_input(poses, es).reshape(4, 55, 6)

@@ -554,9 +554,9 @@ def test_part_hints_training_draws_parts_and_its_loss_falls():
                      fusion=FusionConfig(width=16, low_dim=5, text=False, heads=2), diffloss=DiffLossConfig(width=16, depth=1),
                      part_hints=True)
     rng = np.random.default_rng(0)
-    from magjax.body.parts import PART_DIMS
+    from magjax.core.parts import EMAGE_PARTS
 
-    batch = {p: rng.normal(size=(4, 16, d)).astype(np.float32) for p, d in PART_DIMS.items()}
+    batch = {p.name: rng.normal(size=(4, 16, p.dim)).astype(np.float32) for p in EMAGE_PARTS}
     batch.update(mfcc=rng.normal(size=(4, 16, 3)).astype(np.float32), onset_amp=rng.normal(size=(4, 16, 2)).astype(np.float32),
                  speaker=np.zeros(4, np.int32))
     vae_params = jax.jit(vae.init_params)(jax.random.key(0), batch)

@@ -1,23 +1,15 @@
-"""Split full-body poses into EMAGE's per-part vectors and merge them back.
+"""Split full-body poses into part vectors and merge them back, for any split of the body
+(``magjax.core.parts``: ``PartSpec``, the named parts, EMAGE's three by default).
 
-Dimension legend: ``[...]`` any leading dims (e.g. ``[B, T]``).
-
-Part vectors (ascending joint order inside each part, 6 values per joint, rot6d = first two rows):
-
-=======  =====================================================  =====
-part     content                                                dims
-=======  =====================================================  =====
-upper    13 joints (3, 6, 9, 12-21)                             78
-hands    30 joints (25-54)                                      180
-lower    9 joints (0, 1, 2, 4, 5, 7, 8, 10, 11) + trans 3       61
-         + foot contact 4 (joints 7, 8, 10, 11)
-=======  =====================================================  =====
+Dimension legend: ``[...]`` any leading dims (e.g. ``[B, T]``). A part vector is the rot6d (first two rows)
+of its joints in ascending order, then the root translation (3) and the foot contact of joints 7, 8, 10, 11
+(4) when the part holds them (EMAGE's lower part holds both: 9 x 6 + 3 + 4 = 61).
 """
 
 from __future__ import annotations
 
 import functools
-from typing import Mapping
+from typing import Mapping, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -27,73 +19,60 @@ from magjax.body import skeleton
 from magjax.body.contact import foot_contact
 from magjax.body.geometry import IDENTITY_ROT6D, axis_angle_to_rot6d
 from magjax.body.kinematics import forward_kinematics
-from magjax.core.conventions import PART_NAMES
-
-PART_JOINTS: dict[str, tuple[int, ...]] = {
-    "upper": skeleton.UPPER_JOINTS,
-    "hands": skeleton.HANDS_JOINTS,
-    "lower": skeleton.LOWER_JOINTS,
-}
-#: Width of each part vector.
-PART_DIMS: dict[str, int] = {"upper": 78, "hands": 180, "lower": 61}
+from magjax.core.parts import CONTACT_COLUMNS, EMAGE_PARTS, FULL_DIM, ROT6D_DIM, TRANS_COLUMNS, PartSpec
 
 
-def split_parts(rot6d, trans, contact) -> dict[str, jnp.ndarray]:
+def split_parts(rot6d, trans, contact, parts: Sequence[PartSpec] = EMAGE_PARTS) -> dict[str, jnp.ndarray]:
     """Full-body rot6d to part vectors.
 
     Args:
       rot6d: [..., 55, 6] or [..., 330] per-joint 6D rotations.
       trans: [..., 3] root translation (metres).
       contact: [..., 4] foot contact of joints 7, 8, 10, 11 (0 or 1).
+      parts: the split (default EMAGE's).
     Returns:
-      ``{"upper": [..., 78], "hands": [..., 180], "lower": [..., 61]}``.
+      ``{part.name: [..., part.dim]}`` (EMAGE's: upper [..., 78], hands [..., 180], lower [..., 61]).
     """
     rot6d = jnp.asarray(rot6d)
-    if rot6d.shape[-1] == 330:
+    if rot6d.shape[-1] == ROT6D_DIM:
         rot6d = rot6d.reshape(*rot6d.shape[:-1], 55, 6)
     if rot6d.shape[-2:] != (55, 6):
         raise ValueError(f"rot6d must be [..., 55, 6] or [..., 330], got {rot6d.shape}")
     lead = rot6d.shape[:-2]
-    out = {}
-    for name in PART_NAMES:
-        idx = np.asarray(PART_JOINTS[name])
-        out[name] = rot6d[..., idx, :].reshape(*lead, 6 * len(idx))
-    out["lower"] = jnp.concatenate(
-        [out["lower"], jnp.broadcast_to(trans, lead + (3,)), jnp.broadcast_to(contact, lead + (4,))], axis=-1
-    )
-    return out
+    full = jnp.concatenate([rot6d.reshape(*lead, ROT6D_DIM), jnp.broadcast_to(trans, lead + (3,)).astype(rot6d.dtype),
+                            jnp.broadcast_to(contact, lead + (4,)).astype(rot6d.dtype)], axis=-1)
+    return {p.name: full[..., p.columns] for p in parts}
 
 
-def merge_parts(parts: Mapping[str, jnp.ndarray], jaw=None, eyes=None):
+def merge_parts(parts: Mapping[str, jnp.ndarray], specs: Sequence[PartSpec] = EMAGE_PARTS, jaw=None, eyes=None):
     """Part vectors back to full-body rot6d.
 
     Args:
-      parts: ``{"upper": [..., 78], "hands": [..., 180], "lower": [..., 61]}``.
+      parts: ``{part.name: [..., part.dim]}`` for each part of ``specs`` (default EMAGE's split).
       jaw: optional [..., 6] jaw rot6d; identity when omitted (the gesture model does not model it).
       eyes: optional [..., 2, 6] eye rot6d; identity when omitted (EMAGE leaves eyes at zero).
     Returns:
-      ``(rot6d [..., 55, 6], trans [..., 3], contact [..., 4])``.
+      ``(rot6d [..., 55, 6], trans [..., 3], contact [..., 4])``: joints no part holds at identity, the
+      translation and contact zero when no part holds them.
     """
-    missing = [n for n in PART_NAMES if n not in parts]
+    missing = [p.name for p in specs if p.name not in parts]
     if missing:
-        raise ValueError(f"merge_parts needs parts {PART_NAMES}; missing {missing}")
-    for name in PART_NAMES:
-        if parts[name].shape[-1] != PART_DIMS[name]:
-            raise ValueError(f"part {name!r} must have {PART_DIMS[name]} dims, got {parts[name].shape}")
-    lead = jnp.broadcast_shapes(*(parts[n].shape[:-1] for n in PART_NAMES))
-    dtype = parts["upper"].dtype
-    ident = jnp.asarray(IDENTITY_ROT6D, dtype)
-    full = jnp.broadcast_to(ident, lead + (55, 6))
-    for name in PART_NAMES:
-        idx = np.asarray(PART_JOINTS[name])
-        vec = jnp.broadcast_to(parts[name], lead + (PART_DIMS[name],))
-        full = full.at[..., idx, :].set(vec[..., : 6 * len(idx)].reshape(*lead, len(idx), 6))
+        raise ValueError(f"merge_parts needs parts {[p.name for p in specs]}; missing {missing}")
+    for p in specs:
+        if parts[p.name].shape[-1] != p.dim:
+            raise ValueError(f"part {p.name!r} must have {p.dim} dims, got {parts[p.name].shape}")
+    lead = jnp.broadcast_shapes(*(parts[p.name].shape[:-1] for p in specs))
+    dtype = parts[specs[0].name].dtype
+    full = jnp.concatenate([jnp.tile(jnp.asarray(IDENTITY_ROT6D, dtype).reshape(6), 55), jnp.zeros((7,), dtype)])
+    full = jnp.broadcast_to(full, lead + (FULL_DIM,))
+    for p in specs:
+        full = full.at[..., p.columns].set(jnp.broadcast_to(parts[p.name], lead + (p.dim,)))
+    rot6d = full[..., :ROT6D_DIM].reshape(*lead, 55, 6)
     if jaw is not None:
-        full = full.at[..., skeleton.JAW_JOINT, :].set(jnp.broadcast_to(jaw, lead + (6,)))
+        rot6d = rot6d.at[..., skeleton.JAW_JOINT, :].set(jnp.broadcast_to(jaw, lead + (6,)))
     if eyes is not None:
-        full = full.at[..., np.asarray(skeleton.EYE_JOINTS), :].set(jnp.broadcast_to(eyes, lead + (2, 6)))
-    lower = jnp.broadcast_to(parts["lower"], lead + (61,))
-    return full, lower[..., 54:57], lower[..., 57:61]
+        rot6d = rot6d.at[..., np.asarray(skeleton.EYE_JOINTS), :].set(jnp.broadcast_to(eyes, lead + (2, 6)))
+    return rot6d, full[..., np.asarray(TRANS_COLUMNS)], full[..., np.asarray(CONTACT_COLUMNS)]
 
 
 #: Frames per compiled call of ``motion_to_parts``: sequences of any length run as chunks of this size,
@@ -101,7 +80,8 @@ def merge_parts(parts: Mapping[str, jnp.ndarray], jaw=None, eyes=None):
 MOTION_CHUNK = 1024
 
 
-def motion_to_parts(body, poses, trans, betas=None, expressions=None, *, flat_hand_mean: bool = False):
+def motion_to_parts(body, poses, trans, betas=None, expressions=None, *, flat_hand_mean: bool = False,
+                    parts: Sequence[PartSpec] = EMAGE_PARTS):
     """BEAT2 motion -> part vectors: rot6d of the axis-angle poses, translation, and foot contact by
     forward kinematics (EMAGE's rule).
 
@@ -109,9 +89,10 @@ def motion_to_parts(body, poses, trans, betas=None, expressions=None, *, flat_ha
     last chunk edge-padded), so every length shares one compiled program.
 
     Args:
-      body: a ``BodyModel``; poses [T, 165]; trans [T, 3]; betas [B'] and expressions [T, E'] optional.
+      body: a ``BodyModel``; poses [T, 165]; trans [T, 3]; betas [B'] and expressions [T, E'] optional;
+      parts: the split (default EMAGE's).
     Returns:
-      ``{"upper": [T, 78], "hands": [T, 180], "lower": [T, 61]}`` as float32 numpy arrays.
+      ``{part.name: [T, part.dim]}`` (EMAGE's: upper [T, 78], hands [T, 180], lower [T, 61]), float32 numpy.
     """
 
     poses = np.asarray(poses, np.float32).reshape(-1, 165)
@@ -126,14 +107,14 @@ def motion_to_parts(body, poses, trans, betas=None, expressions=None, *, flat_ha
     chunks = []
     for c in range(n_chunks):
         window = [x[c * MOTION_CHUNK : (c + 1) * MOTION_CHUNK + 1] for x in seqs]
-        chunks.append(_chunk_to_parts(body, betas, *window, flat_hand_mean=flat_hand_mean))
-    return {k: np.concatenate([np.asarray(ch[k]) for ch in chunks])[:t] for k in PART_NAMES}
+        chunks.append(_chunk_to_parts(body, betas, *window, flat_hand_mean=flat_hand_mean, parts=tuple(parts)))
+    return {p.name: np.concatenate([np.asarray(ch[p.name]) for ch in chunks])[:t] for p in parts}
 
 
-@functools.partial(jax.jit, static_argnames=("flat_hand_mean",))
-def _chunk_to_parts(body, betas, poses, trans, expressions=None, *, flat_hand_mean):
+@functools.partial(jax.jit, static_argnames=("flat_hand_mean", "parts"))
+def _chunk_to_parts(body, betas, poses, trans, expressions=None, *, flat_hand_mean, parts):
     """``MOTION_CHUNK + 1`` frames in, the part vectors of the first ``MOTION_CHUNK`` out (the extra frame
     gives the last one its contact)."""
     joints = forward_kinematics(body, poses, betas, expressions, trans, flat_hand_mean=flat_hand_mean)
-    parts = split_parts(axis_angle_to_rot6d(poses.reshape(-1, 55, 3)), trans, foot_contact(joints))
+    parts = split_parts(axis_angle_to_rot6d(poses.reshape(-1, 55, 3)), trans, foot_contact(joints), parts)
     return {k: v[:-1].astype(jnp.float32) for k, v in parts.items()}

@@ -1,4 +1,4 @@
-"""The 55-joint SMPL-X skeleton and EMAGE's body-part joint sets.
+"""The 55-joint SMPL-X skeleton (the body-part joint sets: ``magjax.core.parts``).
 
 Joint order is the SMPL-X / BEAT2 order of the 165-d ``poses`` vector (3 axis-angle values per joint):
 0 pelvis (global orientation), 1-21 body, 22 jaw, 23-24 eyes, 25-39 left hand, 40-54 right hand; each
@@ -25,10 +25,6 @@ PARENTS: tuple[int, ...] = (
     21, 40, 41, 21, 43, 44, 21, 46, 47, 21, 49, 50, 21, 52, 53,
 )
 
-#: EMAGE's part masks (``beat_smplx_upper/hands/lower`` in its data_tools.py), ascending joint order.
-UPPER_JOINTS: tuple[int, ...] = (3, 6, 9, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21)
-HANDS_JOINTS: tuple[int, ...] = tuple(range(25, 55))
-LOWER_JOINTS: tuple[int, ...] = (0, 1, 2, 4, 5, 7, 8, 10, 11)
 JAW_JOINT = 22
 EYE_JOINTS: tuple[int, ...] = (23, 24)
 

@@ -25,6 +25,7 @@ from magjax.body import default_body_model, foot_contact, merge_parts, split_par
 from magjax.body.frames import joint_positions
 from magjax.body.geometry import axis_angle_to_matrix, axis_angle_to_rot6d, geodesic_distance, rot6d_to_matrix
 from magjax.core.conventions import FPS
+from magjax.core.parts import EMAGE_PARTS
 from magjax.data.cache import FeatureCache
 from magjax.data.loader import train_batches
 from magjax.data.prepare import prepare
@@ -102,7 +103,7 @@ def run_demo(out: str = "demo_out", quick: bool = False) -> dict:
     pcfg = QUICK_PREPARE if quick else PrepareConfig()
     t1 = time.perf_counter()
     manifest = prepare(Beat2DataConfig(root=root), pcfg, cache, progress=False)
-    fields = ("upper", "hands", "lower", "mfcc", "onset_amp", "word_ids")
+    fields = (*EMAGE_PARTS, "mfcc", "onset_amp", "word_ids")
     batch = next(train_batches(cache, "train", fields, 8, seed=0, process_index=0, process_count=1))
     report["cache"] = cache
     report["windows"] = {k: v["windows"] for k, v in manifest["splits"].items()}

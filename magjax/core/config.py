@@ -210,6 +210,10 @@ def _check_type(cls, name, hint, value):
             raise ConfigError(f"{cls.__name__}.{name} must be {hint.__name__}, got {value!r}")
         return value
     if origin is tuple and isinstance(value, (list, tuple)):
+        args = typing.get_args(hint)
+        item = args[0] if len(args) == 2 and args[1] is Ellipsis else None
+        if item is not None and dataclasses.is_dataclass(item):
+            return tuple(to_dataclass(item, v) if isinstance(v, (dict, ml_collections.ConfigDict)) else v for v in value)
         return tuple(value)
     if dataclasses.is_dataclass(hint) and isinstance(value, (dict, ml_collections.ConfigDict)):
         return to_dataclass(hint, value)

@@ -7,6 +7,8 @@ Anything a user can cause (a missing file, a wrong shape, an unknown speaker) ra
 
 from __future__ import annotations
 
+from typing import Mapping
+
 
 class MagjaxError(Exception):
     """An error caused by input, answered with a one-line message that names the fix."""
@@ -18,6 +20,19 @@ class DataError(MagjaxError):
 
 class ConfigError(MagjaxError):
     """A config file, variant or override is wrong."""
+
+
+class InputError(DataError):
+    """A bad value of named inputs: ``template`` says ``{param}`` where an input goes, each placeholder the
+    library parameter's name. ``str()`` names the parameters; ``labelled(labels)`` names them as ``labels``
+    maps them (the CLI: each parameter's flag)."""
+
+    def __init__(self, template: str, *params: str):
+        self.template, self.params = template, params
+        super().__init__(self.labelled({}))
+
+    def labelled(self, labels: Mapping[str, str]) -> str:
+        return self.template.format(**{p: labels.get(p, p) for p in self.params})
 
 
 class ModelFileError(MagjaxError):

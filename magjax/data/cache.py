@@ -23,6 +23,7 @@ from typing import Iterable
 import numpy as np
 
 from magjax.core.errors import DataError
+from magjax.core.parts import PARTS, PartSpec, as_spec, gather_index
 from magjax.features.text import Vocabulary
 
 FORMAT = "magjax-feature-cache"
@@ -31,7 +32,7 @@ MANIFEST = "manifest.json"
 
 #: How to add each feature to a cache (named in the error when a consumer needs a missing one).
 ADD_COMMAND = {
-    "upper": "--features motion", "hands": "--features motion", "lower": "--features motion",
+    "motion": "--features motion", "upper": "--features motion", "hands": "--features motion", "lower": "--features motion",
     "mfcc": "--features mfcc", "onset_amp": "--features onset_amp", "word_ids": "--features word_ids",
     "hubert": "--features hubert --hubert-model DIR",
     "clap_audio": "--features clap --clap-model DIR", "clap_text": "--features clap --clap-model DIR",
@@ -85,8 +86,36 @@ class FeatureCache:
     def window(self) -> int:
         return int(self.manifest["window"])
 
-    def require(self, names: Iterable[str], split: str | None = None) -> None:
-        """Raise a DataError naming each missing feature and the command that adds it."""
+    def stored_parts(self) -> tuple[PartSpec, ...]:
+        """The part vectors stored here (``magjax prepare --features motion``: EMAGE's three), as ``PartSpec``."""
+        out = []
+        for name, info in self.features.items():
+            if "part" in info:
+                out.append(as_spec(info["part"]))
+            elif name in ("upper", "hands", "lower"):  # caches written before their entries named their columns
+                out.append(PARTS[name])
+        return tuple(out)
+
+    def part_source(self, part: PartSpec) -> tuple[tuple[str, ...], np.ndarray | None]:
+        """How to read ``part``'s vectors here: (the stored fields to read, [part.dim] indices into them side by
+        side, or None when ``part`` is stored as it is). A part the stored ones do not cover is a DataError."""
+        stored = self.stored_parts()
+        if part in stored:
+            return (part.name,), None
+        if not stored:
+            self.require(["motion"])
+        try:
+            return gather_index(stored, part)
+        except ValueError as exc:
+            raise DataError(f"feature cache {self.path}: {exc}") from None
+
+    def require(self, names: Iterable[str | PartSpec], split: str | None = None) -> None:
+        """Raise a DataError naming each missing feature and the command that adds it (a ``PartSpec``: the
+        stored parts must hold its columns, ``part_source``)."""
+        names = list(names)
+        for part in [n for n in names if isinstance(n, PartSpec)]:
+            self.part_source(part)
+        names = [n for n in names if not isinstance(n, PartSpec)]
         missing = [n for n in names if n not in self.features and not (n == "word_vectors" and "word_vectors" in self.manifest)]
         if missing:
             src = self.manifest["selection"]["root"]

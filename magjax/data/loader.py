@@ -19,6 +19,7 @@ import jax
 import numpy as np
 
 from magjax.core.errors import DataError
+from magjax.core.parts import PartSpec
 from magjax.data.cache import FeatureCache
 
 # grain's defaults (16 threads, 500 elements ahead) suit remote files of small records; here an element is a
@@ -27,16 +28,47 @@ from magjax.data.cache import FeatureCache
 READ_OPTIONS = grain.ReadOptions(num_threads=1, prefetch_buffer_size=4)
 
 
-class WindowSource:
-    """Random access to the windows of one split: ``source[i]`` -> dict of arrays for window i."""
+def _plan(cache: FeatureCache, fields: Sequence[str | PartSpec]) -> tuple[tuple[str, ...], dict]:
+    """(the stored fields to read, {part name: (stored fields, column index)} for the ``PartSpec`` fields not
+    stored as they are: ``FeatureCache.part_source``)."""
+    stored, derived = [], {}
+    for f in fields:
+        if isinstance(f, PartSpec):
+            sources, index = cache.part_source(f)
+            stored += sources
+            if index is not None:
+                derived[f.name] = (sources, index)
+        else:
+            stored.append(f)
+    return tuple(dict.fromkeys(stored)), derived
 
-    def __init__(self, cache: FeatureCache, split: str, fields: Sequence[str]):
+
+def _assemble(read: dict[str, np.ndarray], names: Sequence[str], derived: dict) -> dict[str, np.ndarray]:
+    """The requested fields ``names`` from the stored ones ``read`` (parts gathered from theirs)."""
+    out = {}
+    for name in names:
+        if name in derived:
+            sources, index = derived[name]
+            out[name] = np.concatenate([read[f] for f in sources], axis=-1)[..., index]
+        else:
+            out[name] = read[name]
+    return out
+
+
+class WindowSource:
+    """Random access to the windows of one split: ``source[i]`` -> dict of arrays for window i.
+
+    ``fields`` name features, or are ``PartSpec`` (the model's parts: read as stored, or gathered from the
+    stored part vectors' columns when the cache holds another split)."""
+
+    def __init__(self, cache: FeatureCache, split: str, fields: Sequence[str | PartSpec]):
         cache.require(fields, split)
-        self.fields = tuple(fields)
+        self.fields = tuple(f.name if isinstance(f, PartSpec) else f for f in fields)
+        self.stored, self.derived = _plan(cache, fields)
         self.index = cache.windows(split)
         self.speakers = np.asarray([s["speaker"] for s in cache.sequences(split)], np.int32)
-        self.arrays = {f: cache.array(split, f) for f in self.fields}
-        self.kinds = {f: cache.kind(f) for f in self.fields}
+        self.arrays = {f: cache.array(split, f) for f in self.stored}
+        self.kinds = {f: cache.kind(f) for f in self.stored}
         lengths = set(self.index[:, 2].tolist())
         self.fixed_length = len(lengths) == 1
 
@@ -55,11 +87,11 @@ class WindowSource:
 
     def __getitem__(self, i: int) -> dict[str, np.ndarray]:
         seq, start, length = (int(v) for v in self.index[i])
-        out = {"speaker": self.speakers[seq]}
-        for f in self.fields:
+        read = {}
+        for f in self.stored:
             arr = self.arrays[f]
-            out[f] = np.asarray(arr[i] if self.kinds[f] == "window" else arr[start : start + length])
-        return out
+            read[f] = np.asarray(arr[i] if self.kinds[f] == "window" else arr[start : start + length])
+        return {"speaker": self.speakers[seq], **_assemble(read, self.fields, self.derived)}
 
     def read(self, rows: np.ndarray) -> dict[str, np.ndarray]:
         """The windows ``rows`` as a batch: one gather per field from its memory map (a [b, L] frame index
@@ -72,11 +104,11 @@ class WindowSource:
             return {k: np.stack([it[k] for it in items]) for k in items[0]}
         seq, start, length = self.index[rows, 0], self.index[rows, 1], int(self.index[rows[0], 2])
         frames = start[:, None] + np.arange(length)[None]
-        out = {"speaker": self.speakers[seq]}
-        for f in self.fields:
+        read = {}
+        for f in self.stored:
             arr = self.arrays[f]
-            out[f] = np.asarray(arr[rows] if self.kinds[f] == "window" else arr[frames.ravel()].reshape(len(rows), length, *arr.shape[1:]))
-        return out
+            read[f] = np.asarray(arr[rows] if self.kinds[f] == "window" else arr[frames.ravel()].reshape(len(rows), length, *arr.shape[1:]))
+        return {"speaker": self.speakers[seq], **_assemble(read, self.fields, self.derived)}
 
 
 def _process(process_index, process_count):
@@ -104,7 +136,8 @@ def train_batches(
     Args:
       cache: a ``FeatureCache`` or its path.
       split: ``train`` or ``val`` (fixed-length windows).
-      fields: features to read, e.g. ``("upper", "hands", "lower", "mfcc", "word_ids")``.
+      fields: features to read, e.g. ``("upper", "hands", "lower", "mfcc", "word_ids")``; a ``PartSpec``
+        reads that part (``WindowSource``).
       global_batch_size: windows per step over all processes (divisible by the process count).
       seed: shuffle seed; num_epochs: None repeats forever.
       process_index, process_count: default ``jax.process_index()`` / ``jax.process_count()``.
@@ -132,19 +165,22 @@ def train_batches(
     return iter(it)
 
 
-def sequences(cache: FeatureCache | str, split: str, fields: Sequence[str]) -> Iterator[tuple[dict, dict[str, np.ndarray]]]:
-    """Whole sequences of a split (the test protocol): yields (sequence info, arrays with a batch dim of 1)."""
+def sequences(cache: FeatureCache | str, split: str, fields: Sequence[str | PartSpec]) -> Iterator[tuple[dict, dict[str, np.ndarray]]]:
+    """Whole sequences of a split (the test protocol): yields (sequence info, arrays with a batch dim of 1);
+    ``fields`` as ``WindowSource`` takes them."""
     cache = FeatureCache(cache) if isinstance(cache, str) else cache
     cache.require(fields, split)
-    arrays = {f: cache.array(split, f) for f in fields}
+    stored, derived = _plan(cache, fields)
+    names = tuple(f.name if isinstance(f, PartSpec) else f for f in fields)
+    arrays = {f: cache.array(split, f) for f in stored}
     windows = cache.windows(split)
     for i, info in enumerate(cache.sequences(split)):
         start, n = info["offset"], info["frames"]
-        out = {"speaker": np.asarray([info["speaker"]], np.int32)}
-        for f in fields:
+        read = {}
+        for f in stored:
             if cache.kind(f) == "window":
                 rows = np.flatnonzero(windows[:, 0] == i)
-                out[f] = np.asarray(arrays[f][rows[:1]])
+                read[f] = np.asarray(arrays[f][rows[:1]])
             else:
-                out[f] = np.asarray(arrays[f][start : start + n])[None]
-        yield info, out
+                read[f] = np.asarray(arrays[f][start : start + n])[None]
+        yield info, {"speaker": np.asarray([info["speaker"]], np.int32), **_assemble(read, names, derived)}

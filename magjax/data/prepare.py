@@ -16,6 +16,7 @@ Sequences finished before an interruption are kept and not recomputed.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import os
@@ -29,6 +30,7 @@ from magjax.body import motion_to_parts, resolve_body_model
 from magjax.core.config import to_dataclass
 from magjax.core.conventions import FPS
 from magjax.core.errors import DataError
+from magjax.core.parts import PARTS
 from magjax.data.cache import FORMAT, MANIFEST, VERSION, save_json, save_npy
 from magjax.features import audio as afeat
 from magjax.features.clap import ClapEmbedder
@@ -289,6 +291,8 @@ def _write_manifest(out: str, staging: str, data: Beat2DataConfig, cfg: PrepareC
             features[field] = {"kind": "window" if field in WINDOW_FIELDS else "frame", "shape": list(parts[0].shape[1:]),
                                "dtype": str(parts[0].dtype), "rate": "per window" if field in WINDOW_FIELDS else data.fps,
                                "provenance": provenance[group]}
+            if group == "motion":  # which columns of the body the part vector holds (magjax.core.parts)
+                features[field]["part"] = dataclasses.asdict(PARTS[field])
         save_npy(os.path.join(out, split, "windows.npy"), win)
         save_json(os.path.join(out, split, "sequences.json"), seq_rows)
         splits_info[split] = {"sequences": len(ids), "windows": int(len(win)), "frames": int(offsets[-1])}

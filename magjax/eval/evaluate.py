@@ -50,9 +50,9 @@ import numpy as np
 from magjax.body import default_body_model, motion_to_parts
 from magjax.body.frames import joint_positions, poses_to_rot6d
 from magjax.body.geometry import matrix_to_rot6d, rot6d_to_axis_angle, rot6d_to_matrix
-from magjax.body.parts import PART_JOINTS
 from magjax.core.conventions import FPS, SAMPLE_RATE
-from magjax.core.errors import DataError, ModelFileError
+from magjax.core.errors import DataError, InputError, ModelFileError
+from magjax.core.parts import PARTS
 from magjax.data.cache import FeatureCache
 from magjax.eval.evaluator import load_evaluator
 from magjax.eval.metrics import (
@@ -100,7 +100,7 @@ BC_AUDIO = ("emage", "stored")
 
 def _show_joints() -> tuple:
 
-    return tuple(sorted(set(PART_JOINTS["upper"]) | set(PART_JOINTS["hands"])))
+    return tuple(sorted(set(PARTS["upper"].joints) | set(PARTS["hands"].joints)))
 
 
 def setting(name: str, bc_audio: str | None = None) -> EvalSetting:
@@ -176,7 +176,7 @@ def evaluate(checkpoint: str, cache_path: str, *, split: str = "test", evaluator
     cache = FeatureCache(cache_path)
     root, ids = _split_of(cache, cache_path, split)
     if evaluator is None:
-        raise ModelFileError("evaluate needs --evaluator: a magjax train evaluator workdir or EMAGE's AESKConv_240_100.bin")
+        raise InputError("evaluate needs {evaluator}: a magjax train evaluator workdir or EMAGE's AESKConv_240_100.bin", "evaluator")
     fgd_net = load_evaluator(evaluator)
     kind, _ = read_kind(checkpoint)
     if kind not in ("mmag", "mtavae"):
@@ -310,9 +310,9 @@ def _score(rows: list[TableRow], gt: TableRow, test, frames, corpus, es, fgd_net
 def _reconstruct(cfg, params, test) -> list[np.ndarray]:
     """Stage-1 encode-decode of each test sequence: poses [T', 165] (T' = T cut to the VAE's stride)."""
     body = default_body_model()
-    parts = [motion_to_parts(body, s.motion.poses, s.motion.trans, s.motion.betas) for s in test]
+    parts = [motion_to_parts(body, s.motion.poses, s.motion.trans, s.motion.betas, parts=cfg.specs) for s in test]
     out = reconstruct_sequences(cfg, params, parts)
-    return [parts_to_poses({p: o[p]["recon"] for p in cfg.parts})[0] for o in out]
+    return [parts_to_poses({p: o[p]["recon"] for p in cfg.parts}, cfg.specs)[0] for o in out]
 
 
 def _baselines(corpus, test, seed, samples: int = 1, frames=None) -> list[TableRow]:

@@ -16,8 +16,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from magjax.body.parts import PART_JOINTS
-from magjax.core.conventions import FPS, PART_NAMES
+from magjax.core.conventions import FPS
+from magjax.core.parts import EMAGE_PARTS
 
 
 def spans(n_frames: int, length: int, gap: int) -> list[tuple[int, int]]:
@@ -54,23 +54,23 @@ def window_context(kept: np.ndarray, a: int, b: int, length: int, n_seed: int) -
     return float(np.mean(left)), float(np.mean(right))
 
 
-def position_error_mm(joints_a: np.ndarray, joints_b: np.ndarray, frames=slice(None)) -> dict[str, float]:
-    """Mean joint position error [T, J, 3] vs [T, J, 3] (metres in) over ``frames``, in mm, per part
-    (``PART_JOINTS``) and over all the parts' joints (``"all"``)."""
+def position_error_mm(joints_a: np.ndarray, joints_b: np.ndarray, frames=slice(None), specs=EMAGE_PARTS) -> dict[str, float]:
+    """Mean joint position error [T, J, 3] vs [T, J, 3] (metres in) over ``frames``, in mm, per part of
+    ``specs`` (``PartSpec``: the parts' joints) and over all their joints (``"all"``)."""
     err = 1000.0 * np.linalg.norm(np.asarray(joints_a)[frames] - np.asarray(joints_b)[frames], axis=-1)  # [t, J]
-    out = {p: float(err[:, list(PART_JOINTS[p])].mean()) for p in PART_NAMES}
-    out["all"] = float(err[:, sorted(j for p in PART_NAMES for j in PART_JOINTS[p])].mean())
+    out = {p.name: float(err[:, list(p.joints)].mean()) for p in specs}
+    out["all"] = float(err[:, sorted(j for p in specs for j in p.joints)].mean())
     return out
 
 
-def rotation_error_deg(poses_a: np.ndarray, poses_b: np.ndarray, parts=PART_NAMES, frames=slice(None)) -> dict[str, float]:
+def rotation_error_deg(poses_a: np.ndarray, poses_b: np.ndarray, parts=None, frames=slice(None), specs=EMAGE_PARTS) -> dict[str, float]:
     """Mean geodesic angle between the local joint rotations of two [T, 165] axis-angle sequences over
-    ``frames``, in degrees, per part of ``parts``."""
+    ``frames``, in degrees, per part of ``specs`` named in ``parts`` (default all)."""
 
     a = np.asarray(poses_a, np.float64)[frames].reshape(-1, 3)
     b = np.asarray(poses_b, np.float64)[frames].reshape(-1, 3)
     angle = np.degrees((Rotation.from_rotvec(a).inv() * Rotation.from_rotvec(b)).magnitude()).reshape(-1, 55)
-    return {p: float(angle[:, list(PART_JOINTS[p])].mean()) for p in parts}
+    return {p.name: float(angle[:, list(p.joints)].mean()) for p in specs if parts is None or p.name in parts}
 
 
 def interpolated(poses: np.ndarray, trans: np.ndarray, a: int, b: int) -> tuple[np.ndarray, np.ndarray]:

@@ -17,7 +17,7 @@ from typing import Iterator
 import numpy as np
 
 from magjax.core.conventions import FPS
-from magjax.core.errors import MagjaxError
+from magjax.core.errors import InputError, MagjaxError
 from magjax.generation.engine import frames_of
 from magjax.generation.generator import BATCH_SIZE, Generator, Request
 from magjax.generation.hints import HintSpec, make_hint
@@ -48,7 +48,7 @@ class Generated:
 
 
 def read_transcript(text: str) -> str:
-    """``--transcript`` as given, or the contents of ``@FILE``."""
+    """A transcript as given, or the contents of ``@FILE``."""
     if not text.startswith("@"):
         return text
     if not os.path.exists(text[1:]):
@@ -116,9 +116,10 @@ def generate_files(checkpoint: str, audio: str, out: str, *, textgrid: str | Non
     ``MagjaxError``; a folder's bad file yields a ``Generated`` with ``error`` set, and the rest go on."""
     folder = os.path.isdir(audio)
     if textgrid and transcript:
-        raise MagjaxError("give --textgrid or --transcript, not both (the TextGrid already holds the words)")
+        raise InputError("give {textgrid} or {transcript}, not both (the TextGrid already holds the words)", "textgrid", "transcript")
     if folder and transcript:
-        raise MagjaxError("--transcript applies to one file; for a folder give --textgrid DIR with <name>.TextGrid files")
+        raise InputError("{transcript} applies to one file; for a folder give {textgrid} DIR with <name>.TextGrid files",
+                         "transcript", "textgrid")
     if folder:
         files_in_folder = sorted(f for f in os.listdir(audio) if f.lower().endswith(AUDIO_SUFFIXES))
         if not files_in_folder:
@@ -131,7 +132,8 @@ def generate_files(checkpoint: str, audio: str, out: str, *, textgrid: str | Non
     start = None if seed_motion is None else load_motion(seed_motion)
     gen = generator or Generator.load(checkpoint, hubert_model=hubert_model, hubert_backend=hubert_backend)
     hint_tokens = None if hinted is None else make_hint(gen, hinted[0], frames_of(len(first)), frames=hinted[1],
-                                                         parts=hinted[2], keep=hinted[3], name=hint.motion)
+                                                         parts=hinted[2], keep=hinted[3], name=hint.motion,
+                                                         parts_label=hint.label("parts" if hinted[3] else "regenerate_parts"))
     seed_parts = None
     if start is not None:
         if start.num_frames < gen.model.seed_frames:

@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import os
+from typing import Sequence
 
 import jax
 import numpy as np
@@ -25,6 +26,7 @@ from magjax.body.parts import merge_parts, split_parts
 from magjax.core.buckets import bucket_length, pad_stack
 from magjax.core.conventions import SAMPLE_RATE
 from magjax.core.errors import DataError, ModelFileError
+from magjax.core.parts import PartSpec
 from magjax.features import audio as afeat
 from magjax.features.hubert import HubertFeatures
 from magjax.features.provenance import hash_weights
@@ -129,7 +131,7 @@ class Generator:
     def motion_parts(self, motion: Motion) -> dict:
         """Part vectors [1, T, P] of a BEAT2 motion (foot contact on the built-in skeleton)."""
 
-        parts = motion_to_parts(default_body_model(), motion.poses, motion.trans, motion.betas)
+        parts = motion_to_parts(default_body_model(), motion.poses, motion.trans, motion.betas, parts=self.model.codec.specs)
         return {k: v[None] for k, v in parts.items()}
 
     def rest_tokens(self, length: int) -> np.ndarray:
@@ -140,7 +142,8 @@ class Generator:
 
     def _encode_rest(self, length: int) -> np.ndarray:
         rot6d = np.tile(np.asarray([1, 0, 0, 0, 1, 0], np.float32), (1, length, 55, 1))
-        parts = split_parts(rot6d, np.zeros((1, length, 3), np.float32), np.ones((1, length, 4), np.float32))
+        parts = split_parts(rot6d, np.zeros((1, length, 3), np.float32), np.ones((1, length, 4), np.float32),
+                            self.model.codec.specs)
         return np.asarray(self.encode(parts))[0]
 
     def encode(self, parts) -> np.ndarray:
@@ -277,6 +280,9 @@ class Generator:
             raise ModelFileError("audio shorter than one motion frame (1/30 s); give a longer recording")
         if req.hint is not None and len(req.hint) != n:
             raise DataError(f"the hint has {len(req.hint)} frames, the sequence {n}; give a hint of the sequence's length")
+        if req.hint is not None and (req.hint.specs != self.model.codec.specs or req.hint.tokens.shape[1] != self.model.cfg.token_dim):
+            raise DataError(f"the hint holds parts {[p.name for p in req.hint.specs]} in {req.hint.tokens.shape[1]} channels, the model "
+                            f"{list(self.model.codec.parts)} in {self.model.cfg.token_dim}; make the hint with this model (make_hint)")
         row = self.row(self.offline_grid(), speaker=req.speaker, seed=req.seed, words=req.words,
                        seed_tokens=self.seed_tokens(req.seed_tokens, req.seed_parts), source=iter(req.blocks), hint=req.hint)
         row.features.end(n, req.n_samples)
@@ -289,13 +295,13 @@ class Generator:
         ``MotionCodec.context`` frames either side (``hints.blend_weights``, ``hints.cross_fade``: each joint
         slerped). A hint of tokens only (no poses) gives the VAE's decode of its tokens where it keeps, joined
         the same way."""
-        poses, trans = parts_to_poses(self.decode_chunked(row.tokens))
+        poses, trans = parts_to_poses(self.decode_chunked(row.tokens), self.model.codec.specs)
         hint = row.hint
         if hint is None or not hint.given.any() or not hint.crossfade:
             return Motion.from_poses(poses, trans)
-        own = (hint.poses, hint.trans) if hint.poses is not None else parts_to_poses(self.decode_chunked(hint.tokens))
+        own = (hint.poses, hint.trans) if hint.poses is not None else parts_to_poses(self.decode_chunked(hint.tokens), self.model.codec.specs)
         weights = blend_weights(hint, self.model.codec.context, self.model.codec.stride)
-        poses, trans = cross_fade(poses, trans, *own, weights)
+        poses, trans = cross_fade(poses, trans, *own, weights, hint.specs)
         return Motion.from_poses(*(keep_exactly(hint, poses, trans) if hint.poses is not None else (poses, trans)))
 
     def iter_many(self, requests, *, sampler: SamplerConfig = SamplerConfig(), batch_size: int = BATCH_SIZE,
@@ -372,9 +378,9 @@ LENGTH_STEP = 256  # encode / decode pad sequences (masked) to a multiple of thi
 POSE_CHUNK = 512  # frames per call of the jitted per-frame conversion (one compiled shape for any length)
 
 
-@jax.jit
-def _parts_to_poses_chunk(parts):
-    rot6d, trans, _ = merge_parts(parts)
+@functools.partial(jax.jit, static_argnames="specs")
+def _parts_to_poses_chunk(parts, specs):
+    rot6d, trans, _ = merge_parts(parts, specs)
     return rot6d_to_axis_angle(rot6d).reshape(rot6d.shape[0], 165), trans
 
 
@@ -386,11 +392,12 @@ def _resolved(sampler: SamplerConfig) -> SamplerConfig:
     return dataclasses.replace(sampler, chain_kernel=rows_dense.active())
 
 
-def parts_to_poses(parts: dict) -> tuple[np.ndarray, np.ndarray]:
-    """Decoded part vectors ``{part: [T, P]}`` -> (BEAT2 ``poses`` [T, 165] axis-angle, ``trans`` [T, 3]), in
-    fixed chunks of ``POSE_CHUNK`` frames (the conversion is per frame, so padding the last chunk changes
+def parts_to_poses(parts: dict, specs: Sequence[PartSpec]) -> tuple[np.ndarray, np.ndarray]:
+    """Decoded part vectors ``{part: [T, P]}`` of the split ``specs`` (``MotionCodec.specs``) -> (BEAT2
+    ``poses`` [T, 165] axis-angle, joints no part holds at identity; ``trans`` [T, 3]), in fixed chunks of ``POSE_CHUNK`` frames (the conversion is per frame, so padding the last chunk changes
     nothing) so that files of every length share one compiled function."""
     keys = list(parts)
-    return map_frames(lambda *v: _parts_to_poses_chunk(dict(zip(keys, v))), *(parts[k] for k in keys), chunk=POSE_CHUNK)
+    specs = tuple(specs)
+    return map_frames(lambda *v: _parts_to_poses_chunk(dict(zip(keys, v)), specs), *(parts[k] for k in keys), chunk=POSE_CHUNK)
 
 

@@ -2,9 +2,9 @@
 
 A ``Hint`` holds the hint motion itself (its axis-angle poses, translation and part vectors) and, to
 condition the sampler, its stage-2 tokens ([T, C], one per frame: the stage-1 encoders' means, normalised
-as in training) and which of their channels are given ([T, C] bool). A token concatenates the three parts'
-latents (``PART_NAMES`` order, ``code_dim`` channels each), so "the hands on frames 0-300" is the hands'
-channels of tokens 0-299. Where every channel of a token is given (a temporal hint), the token enters the
+as in training) and which of their channels are given ([T, C] bool). A token concatenates the parts'
+latents (the stage-1 run's parts in order, ``code_dim`` channels each), so "the hands on frames 0-300" is the
+hands' channels of tokens 0-299. Where every channel of a token is given (a temporal hint), the token enters the
 masked transformer as already revealed, like a window's seed; where some are (a part hint), the token is
 sampled and the chain of each diffusion step writes the given channels back
 (``magjax.generation.sampling``). Windows take their hint slices through ``Hint.window``.
@@ -27,9 +27,9 @@ import dataclasses
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from magjax.body.parts import PART_JOINTS
-from magjax.core.conventions import FPS, PART_NAMES
+from magjax.core.conventions import FPS
 from magjax.core.errors import DataError
+from magjax.core.parts import EMAGE_PARTS, PartSpec
 from magjax.readers.beat2 import load_motion
 
 
@@ -44,6 +44,7 @@ class Hint:
       parts: ``{part: [T, P]}``, its part vectors (``motion_to_parts``; with ``poses``).
       crossfade: kept parts come back as the hint's poses, joined by a cross-fade (default); False: the decode
         of the sampled tokens everywhere.
+      specs: the parts the tokens hold, in order (the model's ``MotionCodec.specs``).
     """
 
     tokens: np.ndarray
@@ -52,10 +53,13 @@ class Hint:
     trans: np.ndarray | None = None
     parts: dict | None = None
     crossfade: bool = True
+    specs: tuple[PartSpec, ...] = EMAGE_PARTS
 
     def __post_init__(self):
         if self.tokens.shape != self.given.shape or self.tokens.ndim != 2:
             raise ValueError(f"hint tokens {self.tokens.shape} and given {self.given.shape} must both be [T, C]")
+        if self.tokens.shape[1] % len(self.specs):
+            raise ValueError(f"hint tokens have {self.tokens.shape[1]} channels, not a multiple of its {len(self.specs)} parts")
         n = len(self.tokens)
         if self.poses is not None and (np.shape(self.poses) != (n, 165) or np.shape(self.trans) != (n, 3) or self.parts is None):
             raise ValueError(f"a hint's poses [T, 165], trans [T, 3] and parts come together, T = {n} (its tokens')")
@@ -63,8 +67,8 @@ class Hint:
     def kept_frames(self) -> dict[str, np.ndarray]:
         """``{part: [T] bool}``: the frames on which the hint keeps all of the part's channels (parts it keeps
         nowhere left out)."""
-        d = self.given.shape[1] // len(PART_NAMES)
-        out = {p: self.given[:, i * d: (i + 1) * d].all(-1) for i, p in enumerate(PART_NAMES)}
+        d = self.given.shape[1] // len(self.specs)
+        out = {p.name: self.given[:, i * d: (i + 1) * d].all(-1) for i, p in enumerate(self.specs)}
         return {p: k for p, k in out.items() if k.any()}
 
     def __len__(self) -> int:
@@ -115,87 +119,97 @@ def parse_frames(text: str, n_frames: int, flag: str = "frames") -> list[tuple[i
     return out
 
 
-def parse_parts(text: str, flag: str = "parts") -> tuple[str, ...]:
-    """``"hands,lower"`` -> ("hands", "lower"); an unknown part is a ``DataError`` listing the parts."""
+def parse_parts(text: str, flag: str = "parts", known=None) -> tuple[str, ...]:
+    """``"hands,lower"`` -> ("hands", "lower"); none, or one not in ``known`` (the model's parts, when given),
+    is a ``DataError`` naming ``flag`` (and listing ``known``)."""
     parts = tuple(p.strip() for p in text.split(",") if p.strip())
-    bad = [p for p in parts if p not in PART_NAMES]
+    bad = [p for p in parts if known is not None and p not in known]
     if bad or not parts:
-        raise DataError(f"{flag} {text!r}: unknown part {bad[0] if bad else '(none)'}; the parts are {', '.join(PART_NAMES)}")
+        listed = f"; the model's parts are {', '.join(known)}" if known is not None else ""
+        raise DataError(f"{flag} {text!r}: {'unknown part ' + repr(bad[0]) if bad else 'no part named'}{listed}")
     return parts
 
 
-def given_mask(n_frames: int, code_dim: int, frames=None, parts=None, keep: bool = True) -> np.ndarray:
-    """[n_frames, 3 * code_dim] bool: the channels of ``parts`` (default all) on ``frames`` (ranges, default
-    all) when ``keep``; their complement when not (``--regenerate-*``: redo those, keep the rest)."""
+def given_mask(n_frames: int, names, code_dim: int, frames=None, parts=None, keep: bool = True) -> np.ndarray:
+    """[n_frames, len(names) * code_dim] bool for tokens holding the parts ``names`` in order: the channels of
+    ``parts`` (default all) on ``frames`` (ranges, default all) when ``keep``; their complement when not
+    (``--regenerate-*``: redo those, keep the rest)."""
     rows = np.zeros(n_frames, bool)
     for a, b in frames if frames is not None else [(0, n_frames)]:
         rows[a:b] = True
-    cols = np.zeros(len(PART_NAMES) * code_dim, bool)
-    for p in parts if parts is not None else PART_NAMES:
-        i = PART_NAMES.index(p)
+    names = tuple(names)
+    cols = np.zeros(len(names) * code_dim, bool)
+    for p in parts if parts is not None else names:
+        i = names.index(p)
         cols[i * code_dim: (i + 1) * code_dim] = True
     sel = rows[:, None] & cols[None]
     return sel if keep else ~sel
 
 
 def make_hint(gen, motion, n_frames: int, *, frames=None, parts=None, keep: bool = True, name: str = "the hint",
-              crossfade: bool = True) -> Hint:
+              crossfade: bool = True, parts_label: str | None = None) -> Hint:
     """The ``Hint`` of a BEAT2 ``Motion`` for a generation of ``n_frames`` frames: the motion's poses, its
     tokens (stage-1 encoders of ``gen``) and the channels given by ``frames`` / ``parts`` / ``keep``
     (``given_mask``); ``crossfade`` as in ``Hint``. The motion must have exactly ``n_frames`` frames at 30 fps
-    (the audio's); else a ``DataError``."""
+    (the audio's), and ``parts`` be the model's; else a ``DataError`` (naming ``parts`` as ``parts_label``, by
+    default after ``name``)."""
     if motion.fps != FPS:
         raise DataError(f"{name}: motion at {motion.fps} fps; hints are 30-fps BEAT2 motions (resample it)")
     if motion.num_frames != n_frames:
         raise DataError(f"{name}: {motion.num_frames} frames, but the audio gives {n_frames} (30 fps); "
                         f"trim or pad the motion (or the audio) to the same length")
     codec = gen.model.codec
-    if codec.stride != 1 or codec.parts != PART_NAMES:
-        raise DataError("hints need a stage-1 run with one token per frame (stride 1) over all three parts")
-    given = given_mask(n_frames, codec.code_dim, frames, parts, keep)
+    if codec.stride != 1:
+        raise DataError("hints need a stage-1 run with one token per frame (stride 1)")
+    if parts is not None:
+        parse_parts(",".join(parts), parts_label or f"{name}'s parts", codec.parts)
+    given = given_mask(n_frames, codec.parts, codec.code_dim, frames, parts, keep)
     if not given.any():
         raise DataError(f"{name}: the frames and parts given keep nothing; name frames or parts to keep (or to redo)")
     own = gen.motion_parts(motion)
     tokens = gen.encode(own)[0]
     return Hint(np.asarray(tokens, np.float32), given, np.asarray(motion.poses, np.float32).reshape(n_frames, 165),
-                np.asarray(motion.trans, np.float32).reshape(n_frames, 3), {k: np.asarray(v[0]) for k, v in own.items()}, crossfade)
+                np.asarray(motion.trans, np.float32).reshape(n_frames, 3), {k: np.asarray(v[0]) for k, v in own.items()}, crossfade,
+                codec.specs)
 
 
 def cross_fade(poses: np.ndarray, trans: np.ndarray, own_poses: np.ndarray, own_trans: np.ndarray,
-               weights: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+               weights: dict[str, np.ndarray], specs=EMAGE_PARTS) -> tuple[np.ndarray, np.ndarray]:
     """The generated ``poses`` [T, 165] and ``trans`` [T, 3] turned toward the hint's ``own_poses`` /
     ``own_trans`` by ``weights`` (``blend_weights``: {part: [T]}): each joint of a part slerped from the
     generated rotation to the hint's by the part's weight on that frame (the geodesic, so a joint turns at an
-    even rate across the seam however far apart the two poses are), the translation with the lower body's
-    weight, linearly. Weight 1 gives the hint's pose, 0 the generated one."""
+    even rate across the seam however far apart the two poses are), the translation with the weight of the
+    part holding it (``specs``: the parts), linearly. Weight 1 gives the hint's pose, 0 the generated one."""
 
 
     out = np.asarray(poses, np.float64).reshape(len(poses), 55, 3).copy()
     own = np.asarray(own_poses, np.float64).reshape(len(poses), 55, 3)
     tr = np.asarray(trans, np.float64).copy()
+    spec = {p.name: p for p in specs}
     for part, w in weights.items():
         near = np.flatnonzero(w > 0)
         if not len(near):
             continue
-        joints = np.asarray(PART_JOINTS[part])
+        joints = np.asarray(spec[part].joints)
         g = Rotation.from_rotvec(out[np.ix_(near, joints)].reshape(-1, 3))
         h = Rotation.from_rotvec(own[np.ix_(near, joints)].reshape(-1, 3))
         step = (g.inv() * h).as_rotvec() * np.repeat(w[near], len(joints))[:, None]
         out[np.ix_(near, joints)] = (g * Rotation.from_rotvec(step)).as_rotvec().reshape(len(near), len(joints), 3)
-        if part == "lower":
+        if spec[part].translation:
             tr[near] = (1 - w[near, None]) * tr[near] + w[near, None] * np.asarray(own_trans, np.float64)[near]
     return out.reshape(len(poses), 165).astype(np.float32), tr.astype(np.float32)
 
 
 def keep_exactly(hint: Hint, poses: np.ndarray, trans: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``poses`` [T, 165] and ``trans`` [T, 3] with the hint's own values where it keeps a part on a frame:
-    the part's joints' axis-angles (and the translation, for the lower body, which holds it)."""
+    the part's joints' axis-angles (and the translation, for the part holding it)."""
 
     poses, trans = poses.copy(), trans.copy()
+    spec = {p.name: p for p in hint.specs}
     for part, frames in hint.kept_frames().items():
-        cols = (3 * np.asarray(PART_JOINTS[part])[:, None] + np.arange(3)).ravel()
+        cols = (3 * np.asarray(spec[part].joints)[:, None] + np.arange(3)).ravel()
         poses[np.ix_(frames, cols)] = hint.poses[np.ix_(frames, cols)]
-        if part == "lower":
+        if spec[part].translation:
             trans[frames] = hint.trans[frames]
     return poses, trans
 

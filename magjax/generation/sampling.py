@@ -30,7 +30,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from magjax.core.conventions import PART_NAMES
 from magjax.kernels import rows_dense
 from magjax.models.diffloss import cfg_forward, chain_weights, from_modulations_t
 from magjax.models.diffusion import Diffusion
@@ -229,7 +228,7 @@ def window_inputs(model: GestureModel, diffusion: Diffusion, params, low, hubert
     cond = _apply(model, params, low, hubert, word_ids, method=MMAG.condition)
     given_parts = None
     if channels is not None and model.cfg.part_hints:  # a part is given when all its channels are
-        p = len(PART_NAMES)
+        p = model.cfg.n_parts
         given_parts = jnp.all(channels.reshape(b, l, p, c // p), axis=-1)
     y_t = _apply(model, params, diffusion.model_timesteps(jnp.arange(diffusion.num_steps)), method=_head("time_embedding"))
     inputs = WindowInputs(seed_tokens, orders, counts, cond, speaker, channels, given_parts, y_t, chain_weights(params["head"]))

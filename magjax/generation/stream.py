@@ -37,7 +37,7 @@ import numpy as np
 import soxr
 
 from magjax.core.conventions import FPS, SAMPLE_RATE
-from magjax.core.errors import DataError
+from magjax.core.errors import DataError, InputError
 from magjax.core.live import LIVE
 from magjax.generation.engine import SPF, FeatureGrid, frames_of
 from magjax.generation.generator import Generator, parts_to_poses
@@ -201,7 +201,7 @@ class GestureStream:
         if self.final_end >= n:
             return Frames.concat([])
         parts = self.gen.decode_frames(tokens, self.final_end - off, n - off, self.decode_chunk, self.dctx)
-        poses, trans = parts_to_poses(parts)
+        poses, trans = parts_to_poses(parts, self.gen.model.codec.specs)
         index = np.arange(self.final_end, n) - self.lead
         now = self.clock()
         self.final_end = n
@@ -346,7 +346,7 @@ def stream_to_file(checkpoint: str, audio: str, out: str, *, speaker: str | None
     through the stage-2 run in ``checkpoint``; every final frame goes to ``jsonl`` as it comes (``-``:
     stdout) and all of them to the BEAT2 npz ``out`` at the end, also when a bad stream stops it early."""
     if not out.endswith(".npz"):
-        raise DataError(f"--out {out}: give a .npz path (BEAT2 keys)")
+        raise InputError(f"{{out}} {out}: give a .npz path (BEAT2 keys)", "out")
     block = max(1, int(round(block_ms * SAMPLE_RATE / 1000)))
     if audio == "-":
         blocks = pcm_blocks(stdin if stdin is not None else sys.stdin.buffer, rate, block)
@@ -359,7 +359,7 @@ def stream_to_file(checkpoint: str, audio: str, out: str, *, speaker: str | None
     try:
         st = GestureStream(gen, speaker=who.index, sampler=sampler, seed=seed, right_context=right_context, hop=hop)
     except ValueError as exc:
-        raise DataError(f"--hop: {exc}") from None
+        raise InputError(f"{{hop}}: {exc}", "hop") from None
     st.warm_up()
     sink = None if jsonl is None else (sys.stdout if jsonl == "-" else open(jsonl, "w"))
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from magjax.core.conventions import PART_NAMES
+from magjax.core.parts import SPLITS, PartSpec, as_spec, check_split
 
 
 @dataclasses.dataclass(frozen=True)
@@ -55,11 +55,17 @@ class VAEConfig:
 
 @dataclasses.dataclass(frozen=True)
 class MTAVAEConfig:
-    """The three part VAEs and their alignment heads.
+    """The part VAEs and their alignment heads.
 
     Attributes:
-      vae: architecture shared by the parts.
-      parts: which parts (default all three).
+      vae: the part VAEs' architecture (each part's unless ``part_vae`` gives its own).
+      parts: the parts' names, in the order a token concatenates their latents (``magjax.core.parts``: the
+        named parts and splits, EMAGE's upper, hands, lower by default).
+      extra_parts: parts defined here (``PartSpec`` or its fields: name, joints, translation, contact) that
+        ``parts`` may name beside the built-in ones.
+      part_vae: one ``VAEConfig`` per part, in ``parts`` order (empty: ``vae`` for all). Width, layers and
+        the variational choice may differ; the latent channels, stride and decoder causality must be the
+        same (one token holds every part's latent of one time step).
       align_audio, align_text: contrastive alignment to the frozen audio / text embeddings (MA, MT, MTA).
       embed_dim: D, width of the frozen embedder's space (CLAP: 512; the paper's WavCaps: 1024).
       learn_temperature: CLIP-style learnable logit scale (else fixed 1/temperature).
@@ -67,12 +73,38 @@ class MTAVAEConfig:
     """
 
     vae: VAEConfig = VAEConfig()
-    parts: tuple[str, ...] = PART_NAMES
+    parts: tuple[str, ...] = SPLITS["emage"]
+    extra_parts: tuple[PartSpec, ...] = ()
+    part_vae: tuple[VAEConfig, ...] = ()
     align_audio: bool = True
     align_text: bool = True
     embed_dim: int = 512
     learn_temperature: bool = False
     temperature: float = 0.07
+
+    def __post_init__(self):
+        object.__setattr__(self, "parts", tuple(self.parts))
+        object.__setattr__(self, "extra_parts", tuple(as_spec(p) for p in self.extra_parts))
+        object.__setattr__(self, "part_vae", tuple(v if isinstance(v, VAEConfig) else VAEConfig(**v) for v in self.part_vae))
+        extra = {p.name: p for p in self.extra_parts}
+        check_split(tuple(as_spec(n, extra) for n in self.parts))
+        if self.part_vae and len(self.part_vae) != len(self.parts):
+            raise ValueError(f"part_vae has {len(self.part_vae)} entries for the {len(self.parts)} parts {list(self.parts)}")
+        for name, v in zip(self.parts, self.part_vae):
+            for field in ("code_dim", "stride", "causal_decoder"):
+                if getattr(v, field) != getattr(self.vae, field):
+                    raise ValueError(f"part {name!r}: its VAE's {field} {getattr(v, field)} differs from the others' "
+                                     f"{getattr(self.vae, field)} (a token holds every part's latent)")
+
+    @property
+    def specs(self) -> tuple[PartSpec, ...]:
+        """The parts' ``PartSpec``, in ``parts`` order."""
+        extra = {p.name: p for p in self.extra_parts}
+        return tuple(as_spec(n, extra) for n in self.parts)
+
+    def vae_of(self, part: str) -> VAEConfig:
+        """The VAE config of part ``part``."""
+        return self.part_vae[self.parts.index(part)] if self.part_vae else self.vae
 
     @property
     def aligned(self) -> bool:
@@ -164,6 +196,7 @@ class MMAGConfig:
         tiny model (BENCHMARKS.md "Gesture hints"), both keep a part at the VAE's floor and the trained
         variant's free parts followed the speech less (wrist-loudness r +0.43 against +0.47 with the hands
         kept, and +0.28 against +0.23 under shuffled speech).
+      n_parts: P, the parts a token holds (stage 1's, C / P channels each; ``magjax train mmag`` sets it).
     """
 
     token_dim: int = 192
@@ -179,6 +212,7 @@ class MMAGConfig:
     pos_init: str = "normal"
     attn_window: int = 0
     part_hints: bool = False
+    n_parts: int = 3
 
     def __post_init__(self):
         if self.pos_init not in ("sincos", "normal"):

@@ -19,7 +19,6 @@ from typing import Callable
 import flax.linen as nn
 import jax.numpy as jnp
 
-from magjax.core.conventions import PART_NAMES
 from magjax.models.configs import FusionConfig, MMAGConfig
 from magjax.models.diffloss import SimpleMLPAdaLN
 from magjax.models.fusion import Fusion
@@ -92,7 +91,7 @@ class MMAG(nn.Module):
         spk = jnp.where(drop[:, None], self.fake_latent.astype(dt), self.speaker_embed(speaker))
         buf = jnp.broadcast_to(spk[:, None, :], (b, cfg.buffer, cfg.width))
         if cfg.part_hints:
-            given = jnp.zeros(mask.shape + (len(PART_NAMES),), bool) if given is None else given & mask[..., None]
+            given = jnp.zeros(mask.shape + (cfg.n_parts,), bool) if given is None else given & mask[..., None]
             partial = jnp.any(given, axis=-1)
             channels = jnp.repeat(given, cfg.token_dim // given.shape[-1], axis=-1)
             tokens = jnp.where(mask[..., None] & ~channels, 0.0, tokens)  # a hidden token: its given parts only
@@ -136,7 +135,7 @@ class MMAG(nn.Module):
 
     def init_all(self, tokens, mask, low, hubert, word_ids, speaker, drop):
         """Touches every submodule (for ``init``)."""
-        given = jnp.zeros(mask.shape + (len(PART_NAMES),), bool) if self.cfg.part_hints else None
+        given = jnp.zeros(mask.shape + (self.cfg.n_parts,), bool) if self.cfg.part_hints else None
         z = self(tokens, mask, self.condition(low, hubert, word_ids), speaker, drop, given=given)
         n = tokens.shape[0] * tokens.shape[1]
         return self.denoise(tokens.reshape(n, -1), jnp.zeros((n,), jnp.int32), z.reshape(n, -1))

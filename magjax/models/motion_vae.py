@@ -21,7 +21,6 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from magjax.body.parts import PART_DIMS
 from magjax.models.configs import MTAVAEConfig, VAEConfig
 
 
@@ -230,7 +229,7 @@ class MTAVAE(nn.Module):
     dtype: jnp.dtype = jnp.float32  # compute dtype of the part VAEs' convolutions (``PartVAE``)
 
     def setup(self):
-        self.vaes = {p: PartVAE(self.cfg.vae, PART_DIMS[p], self.dtype, name=f"{p}_vae") for p in self.cfg.parts}
+        self.vaes = {p.name: PartVAE(self.cfg.vae_of(p.name), p.dim, self.dtype, name=f"{p.name}_vae") for p in self.cfg.specs}
         if self.cfg.aligned:
             self.heads = {p: ContrastiveHead(self.cfg.embed_dim, name=f"{p}_align") for p in self.cfg.parts}
             init = math.log(1.0 / self.cfg.temperature)

@@ -4,8 +4,9 @@ Dimension legend: B batch, T frames, J joints of a part, P part dims, Z latent c
 
 * rotation terms on the rotation matrices recovered from rot6d (Gram-Schmidt): ``rec`` = mean geodesic
   angle (rad), ``vel`` / ``acc`` = L1 of first / second temporal differences of the matrices (EMAGE);
-* lower part: ``trans`` = L1 on translation, ``trans_vel`` = L1 on its frame differences, ``contact`` =
-  MSE on the 4 foot-contact channels (EMAGE's lower trainer);
+* the part holding the root translation and foot contact (EMAGE's lower): ``trans`` = L1 on translation,
+  ``trans_vel`` = L1 on its frame differences, ``contact`` = MSE on the 4 foot-contact channels (EMAGE's
+  lower trainer);
 * ``kl`` = KL(N(mu, exp(logvar)) || N(0, I)), summed over Z, averaged over B and T;
 * ``vq`` = EMAGE's quantiser loss (VQ-VAE baseline);
 * contrastive: InfoNCE in both directions between the pooled motion embedding z_m and the frozen
@@ -18,6 +19,7 @@ import jax
 import jax.numpy as jnp
 
 from magjax.body.geometry import geodesic_distance, matrix_to_rot6d, rot6d_to_matrix
+from magjax.core.parts import PartSpec
 from magjax.models.configs import LossWeights
 
 
@@ -36,14 +38,18 @@ def rotation_terms(gt, pred):
     }
 
 
-def lower_terms(gt, pred):
-    """Lower-part extras: gt, pred [B, T, 61] (54 rot6d, 3 trans, 4 contact) -> {trans, trans_vel, contact}."""
-    tg, tp = gt[..., 54:57], pred[..., 54:57]
-    return {
-        "trans": jnp.mean(jnp.abs(tp - tg)),
-        "trans_vel": jnp.mean(jnp.abs(jnp.diff(tp, axis=1) - jnp.diff(tg, axis=1))),
-        "contact": jnp.mean((pred[..., 57:61] - gt[..., 57:61]) ** 2),
-    }
+def root_terms(gt, pred, part: PartSpec):
+    """The translation and contact terms of a part holding them: gt, pred [B, T, P] (its rot6d, then 3
+    translation, then 4 contact channels, as ``part`` holds them) -> {trans, trans_vel} and / or {contact}."""
+    k, out = part.rot_dim, {}
+    if part.translation:
+        tg, tp = gt[..., k:k + 3], pred[..., k:k + 3]
+        out["trans"] = jnp.mean(jnp.abs(tp - tg))
+        out["trans_vel"] = jnp.mean(jnp.abs(jnp.diff(tp, axis=1) - jnp.diff(tg, axis=1)))
+        k += 3
+    if part.contact:
+        out["contact"] = jnp.mean((pred[..., k:k + 4] - gt[..., k:k + 4]) ** 2)
+    return out
 
 
 def kl_divergence(mu, logvar):
@@ -62,26 +68,23 @@ def info_nce(z_m, z_x, logit_scale):
     return m2x, x2m
 
 
-def part_rot_dims(part: str) -> int:
-    return 54 if part == "lower" else {"upper": 78, "hands": 180}[part]
-
-
 def mtavae_loss(outputs, batch, *, parts, weights: LossWeights, align_audio: bool, align_text: bool):
     """Total loss and named terms (``<part>/<term>``, ``total``).
 
     Args:
       outputs: ``MTAVAE.apply`` output.
       batch: ``{part: [B, T, P], "clap_audio": [B, D], "clap_text": [B, D]}`` (embeddings when aligned).
+      parts: the parts' ``PartSpec`` (``MTAVAEConfig.specs``).
     """
     w = weights
     metrics, total = {}, 0.0
-    for p in parts:
+    for spec in parts:
+        p = spec.name
         gt, o = batch[p], outputs[p]
         pred = o["recon"]
-        k = part_rot_dims(p)
+        k = spec.rot_dim
         terms = rotation_terms(gt[..., :k], pred[..., :k])
-        if p == "lower":
-            terms.update(lower_terms(gt, pred))
+        terms.update(root_terms(gt, pred, spec))
         if "logvar" in o:
             terms["kl"] = kl_divergence(o["mu"], o["logvar"])
         if "vq_loss" in o:
@@ -99,20 +102,20 @@ def mtavae_loss(outputs, batch, *, parts, weights: LossWeights, align_audio: boo
     return total, metrics
 
 
-def reconstruction_per_frame(gt, pred, part: str):
+def reconstruction_per_frame(gt, pred, part: PartSpec):
     """Per-frame evaluation numbers of one part's rotations, gt/pred [..., T, P] -> {name: [..., T]}:
     ``geodesic`` the mean geodesic angle over the part's joints (radians), ``rec_mse`` the mean squared error
     between the ground-truth rot6d and the *orthonormalised* predicted rot6d (the decoder's raw 6D output
     has a free scale)."""
 
-    k = part_rot_dims(part)
+    k = part.rot_dim
     rp = _matrices(pred[..., :k])
     angle = geodesic_distance(rp, _matrices(gt[..., :k]))
     d6 = matrix_to_rot6d(rp).reshape(*pred.shape[:-1], k)
     return {"geodesic": jnp.mean(angle.reshape(*pred.shape[:-1], -1), axis=-1), "rec_mse": jnp.mean((d6 - gt[..., :k]) ** 2, axis=-1)}
 
 
-def reconstruction_metrics(gt, pred, part: str):
+def reconstruction_metrics(gt, pred, part: PartSpec):
     """Evaluation numbers of one part's rotations: the frame means of ``reconstruction_per_frame``, and
     ``angle_deg`` (the geodesic angle in degrees). ``geodesic`` is the L_rec term, what MAG's Table 3 calls Rec."""
 

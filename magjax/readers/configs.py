@@ -7,6 +7,7 @@ import dataclasses
 
 from magjax.core.conventions import FPS, SAMPLE_RATE
 from magjax.core.errors import DataError, MagjaxError
+from magjax.core.parts import EMAGE_PARTS
 
 SPEAKER_NAMES = ("alpha", "bravo", "charlie", "delta", "echo", "foxtrot", "golf", "hotel", "india", "juliett")  # the synthetic corpus's speakers
 
@@ -83,7 +84,7 @@ class SyntheticConfig:
 
 
 FEATURE_FIELDS = {
-    "motion": ("upper", "hands", "lower"),
+    "motion": tuple(p.name for p in EMAGE_PARTS),  # the part vectors magjax prepare stores
     "mfcc": ("mfcc",),
     "onset_amp": ("onset_amp",),
     "hubert": ("hubert",),

@@ -139,7 +139,7 @@ class MMAG(nn.Module):
         self.decoder_norm = nn.LayerNorm(w, eps=1e-6)
         self.head = SimpleMLPAdaLN(dataclasses.replace(cfg.diffloss, token_dim=cfg.token_dim, cond_dim=w))
         if cfg.part_hints:
-            self.part_embed = nn.Linear(3, w, bias=False)
+            self.part_embed = nn.Linear(cfg.n_parts, w, bias=False)
 
     def condition(self, low, hubert=None, word_ids=None):
         return self.fusion(low, hubert, word_ids)
@@ -155,7 +155,7 @@ class MMAG(nn.Module):
         spk = torch.where(drop[:, None], self.fake_latent, self.speaker_embed(speaker))
         buf = spk[:, None, :].expand(b, cfg.buffer, cfg.width)
         if cfg.part_hints:  # partly given hidden tokens: their given parts' channels and which parts (magjax's MMAG)
-            given = torch.zeros(*mask.shape, 3, dtype=torch.bool) if given is None else given & mask[..., None]
+            given = torch.zeros(*mask.shape, cfg.n_parts, dtype=torch.bool) if given is None else given & mask[..., None]
             channels = given.repeat_interleave(cfg.token_dim // given.shape[-1], dim=-1)
             tokens = tokens.masked_fill(mask[..., None] & ~channels, 0.0)
             x = self.z_proj(tokens) + self.part_embed(given.float()) + keep * self.cond_enc(cond)

@@ -14,9 +14,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from magjax.body.parts import PART_DIMS
 from magjax.models.configs import LossWeights, MTAVAEConfig, VAEConfig
-from magjax.models.vae_losses import part_rot_dims
 
 
 class CausalConv1d(nn.Conv1d):
@@ -151,8 +149,9 @@ class MTAVAE(nn.Module):
     def __init__(self, cfg: MTAVAEConfig):
         super().__init__()
         self.cfg = cfg
-        for p in cfg.parts:
-            setattr(self, f"{p}_vae", PartVAE(cfg.vae, PART_DIMS[p]))
+        for spec in cfg.specs:
+            p = spec.name
+            setattr(self, f"{p}_vae", PartVAE(cfg.vae_of(p), spec.dim))
             if cfg.aligned:
                 setattr(self, f"{p}_align", ContrastiveHead(cfg.vae.code_dim, cfg.embed_dim))
         init = math.log(1.0 / cfg.temperature)
@@ -203,13 +202,16 @@ def rotation_terms(gt, pred):
     }
 
 
-def lower_terms(gt, pred):
-    tg, tp = gt[..., 54:57], pred[..., 54:57]
-    return {
-        "trans": (tp - tg).abs().mean(),
-        "trans_vel": (torch.diff(tp, dim=1) - torch.diff(tg, dim=1)).abs().mean(),
-        "contact": ((pred[..., 57:61] - gt[..., 57:61]) ** 2).mean(),
-    }
+def root_terms(gt, pred, part):
+    k, out = part.rot_dim, {}
+    if part.translation:
+        tg, tp = gt[..., k:k + 3], pred[..., k:k + 3]
+        out["trans"] = (tp - tg).abs().mean()
+        out["trans_vel"] = (torch.diff(tp, dim=1) - torch.diff(tg, dim=1)).abs().mean()
+        k += 3
+    if part.contact:
+        out["contact"] = ((pred[..., k:k + 4] - gt[..., k:k + 4]) ** 2).mean()
+    return out
 
 
 def kl_divergence(mu, logvar):
@@ -226,12 +228,12 @@ def info_nce(z_m, z_x, logit_scale):
 
 def mtavae_loss(outputs, batch, *, parts, weights: LossWeights, align_audio: bool, align_text: bool):
     metrics, total = {}, 0.0
-    for p in parts:
+    for spec in parts:
+        p = spec.name
         gt, o = batch[p], outputs[p]
-        pred, k = o["recon"], part_rot_dims(p)
+        pred, k = o["recon"], spec.rot_dim
         terms = rotation_terms(gt[..., :k], pred[..., :k])
-        if p == "lower":
-            terms.update(lower_terms(gt, pred))
+        terms.update(root_terms(gt, pred, spec))
         if "logvar" in o:
             terms["kl"] = kl_divergence(o["mu"], o["logvar"])
         if "vq_loss" in o:

@@ -18,7 +18,6 @@ import jax
 import numpy as np
 import torch
 
-from magjax.body.parts import PART_DIMS
 from magjax.core.errors import MagjaxError
 from magjax.core.weights import flax_to_torch, torch_to_flax
 from magjax.generation.sampling import SamplerConfig, sample_with_draws, window_draws
@@ -103,7 +102,7 @@ def _vae_case(vcfg: VAEConfig, seed: int, aligned: bool = False, b: int = 2, t: 
     cfg = MTAVAEConfig(vae=vcfg, embed_dim=12, align_audio=aligned, align_text=aligned and not vcfg.quantize,
                        learn_temperature=aligned)
     rng = np.random.default_rng(seed)
-    batch = {p: rng.normal(size=(b, t, PART_DIMS[p])).astype(np.float32) for p in cfg.parts}
+    batch = {p.name: rng.normal(size=(b, t, p.dim)).astype(np.float32) for p in cfg.specs}
     batch["clap_audio"], batch["clap_text"] = rng.normal(size=(2, b, 12)).astype(np.float32)
     noise = None if vcfg.quantize else {p: rng.normal(size=(b, t // vcfg.stride, vcfg.code_dim)).astype(np.float32)
                                         for p in cfg.parts}
@@ -135,7 +134,7 @@ def check_vae(seed: int) -> list[Result]:
             out.append(Result(f"{name} (code indices)", 0.0 if same else float("inf"), 0.0 if same else float("inf"), 0.0, same))
     for name in ("MTA-VAE part VAEs", "VQ-VAE part VAEs"):
         cfg, model, params, twin, batch, noise = _vae_case(VAE_CASES[name], seed, aligned=True, b=4)
-        kw = dict(parts=cfg.parts, weights=LossWeights(), align_audio=cfg.align_audio, align_text=cfg.align_text)
+        kw = dict(parts=cfg.specs, weights=LossWeights(), align_audio=cfg.align_audio, align_text=cfg.align_text)
         loss_fn = lambda p: mtavae_loss(model.apply({"params": p}, {k: batch[k] for k in cfg.parts}, noise), batch, **kw)
         (loss, terms), grads = jax.jit(jax.value_and_grad(loss_fn, has_aux=True))(params)
         tb = _torch_tree(batch)
@@ -430,14 +429,14 @@ def check_train(seed: int) -> list[Result]:
     # ---------------------------------------------------------------- stage 1
     vcfg = MTAVAEConfig(vae=VAEConfig(width=32, layers=2, latent_dim=8), embed_dim=12, align_audio=True, align_text=True)
     vtask = MTAVAETask(vcfg, LossWeights(kl=1e-2))
-    batches = [{**{p: rng.normal(size=(4, 16, PART_DIMS[p])).astype(np.float32) for p in vcfg.parts},
+    batches = [{**{p.name: rng.normal(size=(4, 16, p.dim)).astype(np.float32) for p in vcfg.specs},
                 "clap_audio": rng.normal(size=(4, 12)).astype(np.float32), "clap_text": rng.normal(size=(4, 12)).astype(np.float32)}
                for _ in range(TRAIN_STEPS)]
     params = _randomise(jax.eval_shape(vtask.init_params, jax.random.key(seed), batches[0]), seed)
     twin = load_twin(tvae.MTAVAE(vcfg), params).train()
     state, step = _jax_trainer(lambda p, f, b, k: vtask.loss_given(p, f, b, b["noise"]), params, optim)
     trainer, losses = TorchTrainer(twin, optim), []
-    kw = dict(parts=vcfg.parts, weights=vtask.weights, align_audio=True, align_text=True)
+    kw = dict(parts=vcfg.specs, weights=vtask.weights, align_audio=True, align_text=True)
     for i, batch in enumerate(batches):
         noise = jax.tree.map(np.asarray, vtask.draws(jax.random.fold_in(jax.random.key(seed), i), batch))
         state, metrics = step(state, None, {**batch, "noise": noise}, jax.random.key(0))

@@ -67,7 +67,7 @@ def sample_window(model, scfg, n_seed: int, low, hubert, word_ids, speaker, seed
         tok_in, extra = tokens, {"visible_only": visible_only}
         if parts_in:
             tok_in = torch.where(channels & hidden[..., None], seed_tokens, tokens)
-            extra["given"] = channels.reshape(b, l, 3, c // 3).all(-1) & hidden[..., None]
+            extra["given"] = channels.reshape(b, l, cfg.n_parts, c // cfg.n_parts).all(-1) & hidden[..., None]
         if guided:
             extra = {k: v if k == "visible_only" else torch.cat([v, v]) for k, v in extra.items()}
             z = model(torch.cat([tok_in, tok_in]), torch.cat([hidden, hidden]), torch.cat([cond, cond]),

@@ -12,16 +12,17 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from magjax.body.parts import PART_DIMS, PART_NAMES, merge_parts
+from magjax.body.parts import merge_parts
 from magjax.core.errors import ConfigError
+from magjax.core.parts import EMAGE_PARTS
 from magjax.models.configs import FGDConfig
 from magjax.models.fgd_encoder import FGDAutoencoder
 from magjax.train.configs import FGDLoss
 
 
 def parts_to_rot6d(batch) -> jnp.ndarray:
-    """{upper, hands, lower} [B, T, P] -> full-body rot6d [B, T, 330]."""
-    rot6d, _, _ = merge_parts({p: batch[p] for p in PART_NAMES})
+    """The cache's parts (EMAGE's: {upper, hands, lower} [B, T, P]) -> full-body rot6d [B, T, 330]."""
+    rot6d, _, _ = merge_parts({p.name: batch[p.name] for p in EMAGE_PARTS})
     return rot6d.reshape(rot6d.shape[:-2] + (-1,))
 
 
@@ -34,7 +35,7 @@ class FGDTask:
 
     name = "fgd"
     frozen = None
-    fields = tuple(PART_NAMES)
+    fields = tuple(p.name for p in EMAGE_PARTS)
 
     def __init__(self, cfg: FGDConfig = FGDConfig(), weights: FGDLoss = FGDLoss()):
         self.cfg, self.weights = cfg, weights
@@ -42,10 +43,10 @@ class FGDTask:
 
     def example_batch(self) -> dict:
         """Zeros shaped like one training batch ``{part: [1, 32, P]}``: what ``init_params`` needs for shapes."""
-        return {p: np.zeros((1, 32, PART_DIMS[p]), np.float32) for p in PART_NAMES}
+        return {p.name: np.zeros((1, 32, p.dim), np.float32) for p in EMAGE_PARTS}
 
     def init_params(self, key, batch):
-        x = parts_to_rot6d({p: jnp.asarray(batch[p]) for p in PART_NAMES})
+        x = parts_to_rot6d({p.name: jnp.asarray(batch[p.name]) for p in EMAGE_PARTS})
         if x.shape[1] % 16:
             raise ValueError(f"FGD evaluator windows need a multiple of 16 frames, the cache has {x.shape[1]}")
         return self.model.init(key, x)["params"]

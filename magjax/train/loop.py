@@ -3,7 +3,7 @@
 A *task* supplies what differs between stages::
 
     name: str                                  # recorded in checkpoints; a stage refuses another's
-    fields: tuple[str, ...]                    # features the loader reads
+    fields: tuple[str | PartSpec, ...]         # features the loader reads (parts as PartSpec)
     frozen                                     # pytree of non-trained inputs (None when there are none)
     init_params(key, batch) -> params
     loss(params, frozen, batch, key) -> (loss, metrics)   # pure; all randomness from key
@@ -36,6 +36,7 @@ from tqdm import tqdm
 
 from magjax.core.checkpoint import Checkpoints, find_checkpoints
 from magjax.core.errors import MagjaxError, ModelFileError
+from magjax.core.parts import PartSpec
 from magjax.data.cache import FeatureCache
 from magjax.data.loader import train_batches
 from magjax.train.accelerators import device_peak
@@ -62,7 +63,7 @@ class Task(Protocol):
     draws)`` (the loss with the randomness given: what the torch twins are fed)."""
 
     name: str
-    fields: tuple[str, ...]
+    fields: tuple[str | PartSpec, ...]
     frozen: Any
 
     def init_params(self, key, batch) -> Any: ...

@@ -1,6 +1,6 @@
 """Stage 2 as a training task: MMAG over the frozen stage-1 encoders' latents, with the diffusion loss.
 
-Per step (all randomness from the step key): encode the window's three parts with the frozen VAE
+Per step (all randomness from the step key): encode the window's parts with the frozen VAE
 (latent means, standardised per dimension by ``latent_shift`` / ``latent_scale``), draw a MAR mask over
 the non-seed frames, condition dropout and text dropout (``text_drop``: the window's words replaced by
 "no transcript"), run the fusion block (on the audio features standardised by
@@ -20,7 +20,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from magjax.body.parts import PART_DIMS
 from magjax.core.config import to_dataclass
 from magjax.data.cache import FeatureCache
 from magjax.data.loader import WindowSource
@@ -64,7 +63,7 @@ class MMAGTask:
         self.word_vectors = word_vectors
         self.diffusion = Diffusion.create(tcfg.diffusion_steps, tcfg.schedule, learn_sigma=cfg.diffloss.learn_sigma)
         f = cfg.fusion
-        self.fields = tuple(vae.cfg.parts) + ("mfcc", "onset_amp") + (("hubert",) if f.hubert_dim else ()) + \
+        self.fields = tuple(vae.cfg.specs) + ("mfcc", "onset_amp") + (("hubert",) if f.hubert_dim else ()) + \
             (("word_ids",) if f.text else ())
 
     def with_compute_dtype(self, dtype) -> "MMAGTask":
@@ -123,7 +122,7 @@ class MMAGTask:
         """Zeros shaped like one training batch of one window (parts, features, speaker): what
         ``init_params`` needs for shapes."""
         b, l, f = 1, self.cfg.length, self.cfg.fusion
-        batch = {p: np.zeros((b, l, PART_DIMS[p]), np.float32) for p in self.vae.cfg.parts}
+        batch = {p.name: np.zeros((b, l, p.dim), np.float32) for p in self.vae.cfg.specs}
         batch["mfcc"] = np.zeros((b, l, f.low_dim - 2), np.float32)
         batch["onset_amp"] = np.zeros((b, l, 2), np.float32)
         if f.hubert_dim:
@@ -202,7 +201,7 @@ def estimate_latent_norm(vae: MTAVAETask, vae_params, cache: FeatureCache, kind:
     windows. ``kind="dim"``: per-dimension mean and 1 / std (std floored at 1e-3 of the mean std, so that
     a dead dimension is not blown up); ``"scalar"``: shift 0 and MAR's one constant 1 / std."""
 
-    src = WindowSource(cache, "train", tuple(vae.cfg.parts))
+    src = WindowSource(cache, "train", vae.cfg.specs)
     batch = src.read(np.arange(min(windows, len(src))))
     parts = {p: jnp.asarray(batch[p]) for p in vae.cfg.parts}
     e = jax.jit(lambda p, x: vae.model.apply({"params": p}, x, method=MTAVAE.encode))(vae_params, parts)
@@ -242,7 +241,7 @@ def build_task(cfg, cache: FeatureCache, vae_task: MTAVAETask, vae_params, vae_p
     fusion_cfg.setdefault("positions", "none")  # checkpoints written before fusion positions existed
     fusion = to_dataclass(FusionConfig, fusion_cfg)
     need = ["mfcc", "onset_amp"] + (["hubert"] if cfg.use_hubert else []) + (["word_ids"] if fusion.text else [])
-    cache.require(need + list(vae_task.cfg.parts), "train")
+    cache.require(need + list(vae_task.cfg.specs), "train")
     word_vectors = None
     if fusion.text:
         vocab = len(cache.vocab())
@@ -252,6 +251,7 @@ def build_task(cfg, cache: FeatureCache, vae_task: MTAVAETask, vae_params, vae_p
     fusion = dc.replace(fusion, low_dim=cache.features["mfcc"]["shape"][0] + cache.features["onset_amp"]["shape"][0],
                         hubert_dim=cache.features["hubert"]["shape"][0] if cfg.use_hubert else 0)
     mcfg = dc.replace(to_dataclass(MMAGConfig, cfg.model), token_dim=len(vae_task.cfg.parts) * vae_task.cfg.vae.code_dim,
+                      n_parts=len(vae_task.cfg.parts),
                       length=cache.window // vae_task.cfg.vae.stride,
                       num_speakers=int(cache.manifest["speakers"]["num_speakers"]), fusion=fusion)
     tcfg = to_dataclass(MMAGTrainConfig, cfg.stage2)

@@ -9,7 +9,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from magjax.body.parts import PART_DIMS
 from magjax.data.cache import FeatureCache
 from magjax.models.configs import LossWeights, MTAVAEConfig
 from magjax.models.motion_vae import MTAVAE
@@ -25,7 +24,7 @@ class MTAVAETask:
     def __init__(self, cfg: MTAVAEConfig, weights: LossWeights = LossWeights()):
         self.cfg, self.weights = cfg, weights
         self.model = MTAVAE(cfg)
-        self.fields = tuple(cfg.parts) + (("clap_audio",) if cfg.align_audio else ()) + (("clap_text",) if cfg.align_text else ())
+        self.fields = tuple(cfg.specs) + (("clap_audio",) if cfg.align_audio else ()) + (("clap_text",) if cfg.align_text else ())
 
     @classmethod
     def for_cache(cls, cfg: MTAVAEConfig, weights: LossWeights, cache: FeatureCache) -> "MTAVAETask":
@@ -56,7 +55,7 @@ class MTAVAETask:
 
     def example_batch(self) -> dict:
         """Zeros shaped like one training batch ``{part: [1, 16, P]}``: what ``init_params`` needs for shapes."""
-        return {p: np.zeros((1, 16, PART_DIMS[p]), np.float32) for p in self.cfg.parts}
+        return {p.name: np.zeros((1, 16, p.dim), np.float32) for p in self.cfg.specs}
 
     def init_params(self, key, batch):
         parts = {p: jnp.asarray(batch[p]) for p in self.cfg.parts}
@@ -69,5 +68,5 @@ class MTAVAETask:
         """The loss with the reparameterisation noise given (``draws``: ``{part: [B, T/stride, Z]}`` or None)."""
         parts = {p: batch[p] for p in self.cfg.parts}
         out = self.model.apply({"params": params}, parts, draws)
-        return mtavae_loss(out, batch, parts=self.cfg.parts, weights=self.weights,
+        return mtavae_loss(out, batch, parts=self.cfg.specs, weights=self.weights,
                            align_audio=self.cfg.align_audio, align_text=self.cfg.align_text)

@@ -13,7 +13,6 @@ import os
 import jax
 import jax.numpy as jnp
 
-from magjax.body.parts import PART_DIMS
 from magjax.core.checkpoint import find_checkpoints
 from magjax.core.config import to_dataclass
 from magjax.core.errors import ModelFileError
@@ -68,7 +67,7 @@ def load_codec(workdir: str, latent_shift, latent_scale) -> MotionCodec:
     normalisations (floats or [C])."""
     cfg, _ = _model_run(workdir, "mtavae", MTAVAEConfig, "the stage-2 run's stage 1 must be a magjax train vae workdir")
     module = MTAVAE(cfg)
-    zeros = {p: jnp.zeros((1, 16, PART_DIMS[p])) for p in cfg.parts}
+    zeros = {p.name: jnp.zeros((1, 16, p.dim)) for p in cfg.specs}
     abstract = jax.eval_shape(lambda k: module.init(k, zeros)["params"], jax.random.key(0))
     c = len(cfg.parts) * cfg.vae.code_dim
     return MotionCodec(cfg, _restore(workdir, abstract), per_dim(latent_shift, c, "latent_shift"),

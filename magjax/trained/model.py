@@ -21,6 +21,7 @@ from typing import Any
 import jax.numpy as jnp
 import numpy as np
 
+from magjax.core.parts import PartSpec
 from magjax.features.text import Vocabulary
 from magjax.models.configs import MMAGConfig, MTAVAEConfig
 from magjax.models.mar import MMAG
@@ -61,8 +62,18 @@ class MotionCodec:
 
     @property
     def parts(self) -> tuple[str, ...]:
-        """The parts, in the order a token holds their channels."""
+        """The parts' names, in the order a token holds their channels."""
         return tuple(self.cfg.parts)
+
+    @property
+    def specs(self) -> tuple[PartSpec, ...]:
+        """The parts' ``PartSpec`` (joints, translation, contact), in ``parts`` order."""
+        return self.cfg.specs
+
+    def channels(self, part: str) -> slice:
+        """The channels of ``part`` in a token."""
+        i = self.parts.index(part)
+        return slice(i * self.code_dim, (i + 1) * self.code_dim)
 
     @property
     def stride(self) -> int:
@@ -83,9 +94,9 @@ class MotionCodec:
     def context(self) -> int:
         """Tokens before a decoded frame that it depends on: one per kernel-3 convolution of a part decoder
         (``TCNDecoder``: the input projection, two residual blocks of two, one per layer, the output); two
-        per convolution for a causal decoder."""
+        per convolution for a causal decoder. With parts of different depths, the deepest part's."""
         v = self.cfg.vae
-        n = int(v.code_dim != v.width) + 4 + v.layers + 1
+        n = max(int(v.code_dim != w.width) + 4 + w.layers + 1 for w in map(self.cfg.vae_of, self.parts))
         return 2 * n if v.causal_decoder else n
 
     @property

@@ -26,7 +26,7 @@ def reconstruct_batch(cfg: MTAVAEConfig):
 
     def run(p, parts, mask):
         rec = model.apply({"params": p}, parts, mask, method=MTAVAE.reconstruct)
-        return {k: {"recon": rec[k], **reconstruction_per_frame(parts[k], rec[k], k)} for k in cfg.parts}
+        return {k.name: {"recon": rec[k.name], **reconstruction_per_frame(parts[k.name], rec[k.name], k)} for k in cfg.specs}
 
     return jax.jit(run)
 
@@ -49,7 +49,7 @@ def reconstruction_report(cfg: MTAVAEConfig, params, cache: FeatureCache, split:
     """Encode-decode every whole sequence of ``split`` with the latent mean; per part and overall:
     mean geodesic angle per joint (degrees) and EMAGE's Rec (MSE of rot6d), frame-weighted."""
 
-    seqs = [{p: arrays[p][0] for p in cfg.parts} for _, arrays in sequences(cache, split, tuple(cfg.parts))]
+    seqs = [{p: arrays[p][0] for p in cfg.parts} for _, arrays in sequences(cache, split, cfg.specs)]
     out = reconstruct_sequences(cfg, params, seqs)
     report = {}
     for p in cfg.parts:
