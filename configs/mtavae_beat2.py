@@ -18,8 +18,9 @@ Add ``tiny`` for the CPU size (width 64, 2 layers, latent 16, batch 16, 1500 ste
 leaves a reconstruction plateau near step 1000) and ``steps=N`` to set the run's and the schedule's length.
 Add ``causal`` for decoders with no look-ahead (``VAEConfig.causal_decoder``: what ``magjax stream --hop``
 needs for its lowest latency).
-Add ``parts=two`` (body, hands) or ``parts=four`` (torso, arms, hands, lower) to split the body otherwise than
-EMAGE's upper, hands, lower (``magjax.core.parts``; stage 2, generation and hints follow the run's parts). A
+Add ``parts=two`` (body, hands), ``parts=four`` (torso, arms, hands, lower) or ``parts=emage_face`` (EMAGE's
+three and the face: the jaw and 100 expression coefficients; the cache needs ``magjax prepare --features face``)
+to split the body otherwise than EMAGE's upper, hands, lower (``magjax.core.parts``; stage 2, generation and hints follow the run's parts). A
 split of your own: ``MTAVAEConfig.parts`` / ``extra_parts`` (``PartSpec``: name, joints, translation, contact)
 and ``part_vae`` (a VAE config per part) in a config file of yours.
 """
@@ -42,7 +43,7 @@ ROWS = {
     "vqvae": dict(align_audio=False, align_text=False),
 }
 VARIANTS = tuple(ROWS) + tuple(f"{row},tiny" for row in ROWS) + ("mta_vae,bf16", "vae,tiny,causal", "vae,tiny,parts=two",
-                                                                  "vae,tiny,parts=four")
+                                                                  "vae,tiny,parts=four", "vae,tiny,parts=emage_face")
 
 
 def get_config(arg=None):

@@ -85,7 +85,7 @@ class Bench:
 
         out = []
         for m, s in zip(self.motions, self.test):
-            poses, _ = parts_to_poses(gen.decode_chunked(gen.encode(gen.motion_parts(m))[0]), gen.model.codec.specs)
+            poses, _, _ = parts_to_poses(gen.decode_chunked(gen.encode(gen.motion_parts(m))[0]), gen.model.codec.specs)
             out.append((poses, self.joints(poses, s)))
         return out
 

@@ -92,7 +92,8 @@ def main(argv=None) -> int:
             truth = np.asarray(gen.encode(gen.motion_parts(s.motion)))[0]
             for key, audio in (("bc", s.audio), ("bc_shuffled", shuffle_seconds(s.audio))):
                 pred = mlp.predict(_windows(low(gen.features(audio, n)), w)).astype(np.float32)
-                motion = Motion(*parts_to_poses(gen.decode(pred), gen.model.codec.specs), s.motion.betas, s.motion.expressions, 30)
+                poses, trans, _ = parts_to_poses(gen.decode(pred), gen.model.codec.specs)
+                motion = Motion(poses, trans, s.motion.betas, s.motion.expressions, 30)
                 joints = fk(motion)
                 row[key].append(beat_consistency(joints, s.audio, mean_velocity=mean_v))
                 if key == "bc":

@@ -42,13 +42,13 @@ def test_split_merge_round_trip():
     np.testing.assert_array_equal(parts["lower"][..., :6], rot6d[:, :, 0])
     np.testing.assert_array_equal(parts["lower"][..., 54:57], trans)
     np.testing.assert_array_equal(parts["lower"][..., 57:], contact)
-    full, t, c = merge_parts(parts)
+    full, t, c, _ = merge_parts(parts)
     keep = np.r_[0:22, 25:55]
     np.testing.assert_array_equal(np.asarray(full)[:, :, keep], rot6d[:, :, keep])
     np.testing.assert_array_equal(np.asarray(full)[:, :, 22], np.broadcast_to(IDENTITY_ROT6D, (2, 7, 6)))
     np.testing.assert_array_equal(t, trans)
     np.testing.assert_array_equal(c, contact)
-    full_jaw, _, _ = merge_parts(parts, jaw=rot6d[:, :, 22])
+    full_jaw = merge_parts(parts, jaw=rot6d[:, :, 22]).rot6d
     np.testing.assert_array_equal(np.asarray(full_jaw)[:, :, 22], rot6d[:, :, 22])
 
 

@@ -52,7 +52,7 @@ def test_temporal_hint_frames_are_the_hints_poses_and_the_rest_is_generated(take
     spans = [(20, 60), (100, n)]  # one inside the first window, one across window seams to the end
     hint = make_hint(gen, motion, n, frames=spans)
     out = gen.generate(audio, speaker=1, seed=3, sampler=FAST, hint=hint)
-    rec, _ = _reconstruction(gen, hint)
+    rec = _reconstruction(gen, hint)[0]
     body = [j for p in ("upper", "hands", "lower") for j in PARTS[p].joints]  # jaw and eyes are no part: generated
     cols = (3 * np.asarray(body)[:, None] + np.arange(3)).ravel()
     for a, b in spans:  # every kept frame is the take's own pose and translation, exactly
@@ -95,7 +95,7 @@ def test_kept_hands_are_the_takes_even_where_the_vae_cannot_reproduce_them(take)
     poses[:, list(PARTS["hands"].joints)] += shake.astype(np.float32)
     shaky = type(motion)(poses.reshape(n, 165), motion.trans, motion.betas, motion.expressions, motion.fps)
     hint = make_hint(gen, shaky, n, parts=("hands",))
-    rec, _ = _reconstruction(gen, hint)
+    rec = _reconstruction(gen, hint)[0]
     assert np.abs(_joints_of(rec, "hands") - _joints_of(shaky.poses, "hands")).mean() > 0.05  # the VAE does not give it back
     out = gen.generate(audio, speaker=1, seed=3, sampler=FAST, hint=hint)
     np.testing.assert_array_equal(_joints_of(out.poses, "hands"), _joints_of(shaky.poses, "hands"))
@@ -111,7 +111,7 @@ def test_without_the_crossfade_the_kept_frames_are_the_sampled_tokens_decode(tak
     n = motion.num_frames
     hint = make_hint(gen, motion, n, frames=[(0, 150)], crossfade=False)
     out = gen.generate(audio, speaker=1, seed=3, sampler=FAST, hint=hint)
-    rec, _ = _reconstruction(gen, hint)
+    rec = _reconstruction(gen, hint)[0]
     inner = slice(0, 150 - gen.model.codec.context)
     np.testing.assert_allclose(out.poses[inner], rec[inner], atol=1e-4)
     assert np.abs(out.poses[inner] - motion.poses[inner]).max() > 1e-3  # the reconstruction, not the take itself

@@ -19,28 +19,69 @@ def _random_body(rng, lead):
     return rot6d, rng.normal(size=lead + (3,)).astype(np.float32), (rng.uniform(size=lead + (4,)) > 0.5).astype(np.float32)
 
 
+def _face_cache(corpus, out):
+    """The tiny corpus prepared with the face (jaw and expression coefficients) beside the body."""
+    from magjax.commands.demo import QUICK_PREPARE
+    from magjax.data.prepare import prepare
+    from magjax.readers.configs import Beat2DataConfig
+
+    prepare(Beat2DataConfig(root=str(corpus)), dataclasses.replace(QUICK_PREPARE, features=QUICK_PREPARE.features + ("face",)),
+            str(out), progress=False)
+    return out
+
+
 @pytest.mark.parametrize("split", sorted(SPLITS))
 def test_every_split_round_trips_and_regroups_from_the_stored_parts(split):
-    """split -> merge gives the body back on every joint a part holds (the rest at identity), the translation
-    and contact wherever the split holds them; the EMAGE parts a cache stores regroup into the split's
-    vectors exactly as splitting the body directly."""
+    """split -> merge gives the body back on every joint a part holds (the rest at identity), the translation,
+    contact and expression coefficients wherever the split holds them (zero elsewhere); the parts a cache
+    stores (EMAGE's, and the face) regroup into the split's vectors exactly as splitting the body directly."""
     from magjax.body.geometry import IDENTITY_ROT6D
     from magjax.body.parts import merge_parts, split_parts
 
     specs = tuple(PARTS[n] for n in SPLITS[split])
-    rot6d, trans, contact = _random_body(np.random.default_rng(0), (2, 5))
-    parts = split_parts(rot6d, trans, contact, specs)
+    rng = np.random.default_rng(0)
+    rot6d, trans, contact = _random_body(rng, (2, 5))
+    expressions = rng.normal(size=(2, 5, 100)).astype(np.float32)
+    parts = split_parts(rot6d, trans, contact, specs, expressions)
     assert {k: v.shape[-1] for k, v in parts.items()} == {p.name: p.dim for p in specs}
-    back, t, c = merge_parts(parts, specs)
+    back, t, c, e = merge_parts(parts, specs)
+    face = "face" in SPLITS[split]
     held = sorted(j for p in specs for j in p.joints)
-    assert held == sorted(set(range(55)) - {22, 23, 24})  # every named split holds the body but jaw and eyes
+    assert held == sorted(set(range(55)) - {23, 24} - ({22} if not face else set()))  # the body, the jaw with the face
     np.testing.assert_array_equal(np.asarray(back)[:, :, held], rot6d[:, :, held])
-    np.testing.assert_array_equal(np.asarray(back)[:, :, 22], np.broadcast_to(IDENTITY_ROT6D, (2, 5, 6)))
+    np.testing.assert_array_equal(np.asarray(back)[:, :, 23], np.broadcast_to(IDENTITY_ROT6D, (2, 5, 6)))
     np.testing.assert_array_equal(t, trans)
     np.testing.assert_array_equal(c, contact)
-    stored = {k: np.asarray(v) for k, v in split_parts(rot6d, trans, contact).items()}
-    for name, v in regroup(stored, EMAGE_PARTS, specs).items():
+    np.testing.assert_array_equal(e, expressions if face else 0)
+    have = EMAGE_PARTS + (PARTS["face"],)
+    stored = {k: np.asarray(v) for k, v in split_parts(rot6d, trans, contact, have, expressions).items()}
+    for name, v in regroup(stored, have, specs).items():
         np.testing.assert_array_equal(v, np.asarray(parts[name]))
+
+
+def test_the_part_holding_the_translation_or_the_expressions_carries_them_through_a_hint():
+    """cross_fade / keep_exactly move the translation and the expression coefficients with the part that holds
+    them (the body of the two-part split, a face), not with a part of a fixed name."""
+    from magjax.generation.hints import Hint, cross_fade, keep_exactly
+
+    rng = np.random.default_rng(2)
+    n, specs = 6, tuple(PARTS[p] for p in SPLITS["two"]) + (PartSpec("mouth", (22,), expressions=10),)
+    generated = (rng.normal(size=(n, 165)).astype(np.float32), rng.normal(size=(n, 3)).astype(np.float32),
+                 rng.normal(size=(n, 100)).astype(np.float32))
+    own = tuple(rng.normal(size=x.shape).astype(np.float32) for x in generated)
+    ones = np.ones(n, np.float32)
+    poses, trans, expressions = cross_fade(generated, own, {"body": ones, "mouth": ones}, specs)
+    np.testing.assert_allclose(trans, own[1], atol=1e-6)
+    np.testing.assert_allclose(expressions[:, :10], own[2][:, :10], atol=1e-6)
+    np.testing.assert_array_equal(expressions[:, 10:], generated[2][:, 10:])  # coefficients no part holds stay
+    given = np.zeros((n, 3 * 4), bool)  # three parts of 4 channels
+    given[:3, 8:] = True  # the mouth (the third part: channels 8-11) on frames 0-2
+    hint = Hint(np.zeros((n, 12), np.float32), given, own[0], own[1], own[2], {}, specs=specs)
+    poses, trans, expressions = keep_exactly(hint, generated)
+    np.testing.assert_array_equal(expressions[:3, :10], own[2][:3, :10])
+    np.testing.assert_array_equal(expressions[3:], generated[2][3:])
+    np.testing.assert_array_equal(poses[:3, 66:69], own[0][:3, 66:69])  # the jaw
+    np.testing.assert_array_equal(trans, generated[1])  # the body is not kept
 
 
 def test_a_split_without_translation_or_contact_merges_them_as_zeros():
@@ -50,7 +91,7 @@ def test_a_split_without_translation_or_contact_merges_them_as_zeros():
     rot6d, trans, contact = _random_body(np.random.default_rng(1), (3,))
     parts = split_parts(rot6d, trans, contact, specs)
     assert parts["arms"].shape == (3, 48)
-    back, t, c = merge_parts(parts, specs)
+    back, t, c, _ = merge_parts(parts, specs)
     np.testing.assert_array_equal(np.asarray(back)[:, 13], rot6d[:, 13])
     np.testing.assert_array_equal(t, 0)
     np.testing.assert_array_equal(c, 0)
@@ -67,6 +108,12 @@ def test_bad_parts_and_splits_say_what_is_wrong():
         check_split((PARTS["lower"], dataclasses.replace(PARTS["upper"], translation=True)))
     with pytest.raises(ValueError, match="part 'face' needs joint 22"):
         gather_index(EMAGE_PARTS, PartSpec("face", (22,)))
+    with pytest.raises(ValueError, match="part 'face' needs the expressions"):
+        gather_index(EMAGE_PARTS + (PartSpec("jaw", (22,)),), PARTS["face"])
+    with pytest.raises(ValueError, match="expressions must be 0-100"):
+        PartSpec("face", (22,), expressions=101)
+    with pytest.raises(ValueError, match="hold the expressions"):
+        check_split((PARTS["face"], PartSpec("brows", (15,), expressions=4)))
 
 
 def test_the_vae_config_names_its_parts_defines_new_ones_and_checks_them():
@@ -107,17 +154,39 @@ def test_the_loader_reads_any_split_from_a_cache_of_emage_parts(tiny_cache):
     _, whole = next(sequences(cache, "test", (PARTS["body"],)))
     _, emage = next(sequences(cache, "test", EMAGE_PARTS))
     np.testing.assert_array_equal(whole["body"], regroup(emage, EMAGE_PARTS, (PARTS["body"],))["body"])
-    with pytest.raises(DataError, match="part 'face' needs joint 22"):
-        WindowSource(cache, "train", (PartSpec("face", (22,)),))
+    with pytest.raises(DataError, match="part 'face' needs joint 22.*--features face"):
+        WindowSource(cache, "train", (PARTS["face"],))
 
 
-@pytest.fixture(scope="module", params=[pytest.param("two", marks=pytest.mark.slow), "four"])
-def split_run(request, tiny_cache, tmp_path_factory):
-    """Tiny stage 1 + stage 2 trained on another split of the body (``parts=two|four``); the four-part stage 2
-    with part hints (its transformer takes which of the four parts are given)."""
+def test_prepare_stores_the_face_and_the_loader_reads_it(tiny_corpus, tmp_path):
+    """``--features face``: the jaw's rot6d and the take's expression coefficients, as the BEAT2 file holds them."""
+    from magjax.body.geometry import axis_angle_to_rot6d
+    from magjax.data.cache import FeatureCache
+    from magjax.data.loader import sequences
+    from magjax.readers.beat2 import load_motion
+
+    cache = FeatureCache(_face_cache(tiny_corpus, tmp_path / "cache"))
+    assert cache.stored_parts() == EMAGE_PARTS + (PARTS["face"],)
+    info, got = next(sequences(cache, "test", (PARTS["face"], PartSpec("jaw_and_head", (15, 22)))))
+    motion = load_motion(tiny_corpus / "smplxflame_30" / f"{info['id']}.npz")
+    n = info["frames"]
+    np.testing.assert_allclose(got["face"][0, :, :6], np.asarray(axis_angle_to_rot6d(motion.poses[:n].reshape(n, 55, 3)[:, 22])), atol=1e-6)
+    np.testing.assert_array_equal(got["face"][0, :, 6:], motion.expressions[:n])
+    assert np.abs(motion.expressions[:n, :10]).max() > 0.01  # the synthetic face moves
+    assert got["jaw_and_head"].shape == (1, n, 12)
+
+
+@pytest.fixture(scope="module", params=[pytest.param("two", marks=pytest.mark.slow), "four",
+                                        pytest.param("emage_face", marks=pytest.mark.slow)])
+def split_run(request, tiny_cache, tiny_corpus, tmp_path_factory):
+    """Tiny stage 1 + stage 2 trained on another split of the body (``parts=two|four|emage_face``); the four-part
+    stage 2 with part hints (its transformer takes which of the four parts are given); the face from a cache
+    prepared with it."""
     from magjax.cli import main
 
     split, tmp = request.param, tmp_path_factory.mktemp(f"parts-{request.param}")
+    if split == "emage_face":
+        tiny_cache = _face_cache(tiny_corpus, tmp / "cache")
     common = ["--no-progress", "--config.train.eval_every=0", "--config.train.log_every=5", "--devices", "1"]
     assert main(["train", "vae", "--config", f"configs/mtavae_beat2.py:vae,tiny,parts={split}", "--data", str(tiny_cache),
                  "--workdir", str(tmp / "vae"), "--config.train.steps=40", "--config.optim.total_steps=40", *common]) == 0
@@ -152,14 +221,20 @@ def test_a_model_of_another_split_trains_generates_streams_and_keeps_a_hinted_pa
 
     free = gen.generate(audio, speaker=1, seed=3, sampler=FAST)
     assert free.poses.shape == (n, 165) and np.isfinite(free.poses).all()
-    kept = specs[0]  # body (two) or torso (four)
+    kept = specs[-1] if split == "emage_face" else specs[0]  # the face, the body (two) or the torso (four)
     hint = make_hint(gen, motion, n, frames=[(0, 60)], parts=(kept.name,))
-    hinted = gen.generate(audio, speaker=1, seed=3, sampler=FAST, hint=hint).poses.reshape(n, 55, 3)
-    np.testing.assert_array_equal(hinted[:60, list(kept.joints)], motion.poses.reshape(n, 55, 3)[:60, list(kept.joints)])
+    hinted = gen.generate(audio, speaker=1, seed=3, sampler=FAST, hint=hint)
+    joints = list(kept.joints)
+    np.testing.assert_array_equal(hinted.poses.reshape(n, 55, 3)[:60, joints], motion.poses.reshape(n, 55, 3)[:60, joints])
     if kept.translation:
-        np.testing.assert_array_equal(gen.generate(audio, speaker=1, seed=3, sampler=FAST, hint=hint).trans[:60], motion.trans[:60])
+        np.testing.assert_array_equal(hinted.trans[:60], motion.trans[:60])
+    if kept.expressions:  # the face: its coefficients kept where given, generated (and moving) elsewhere
+        np.testing.assert_array_equal(hinted.expressions[:60], motion.expressions[:60])
+        assert np.abs(free.expressions).max() > 0 and np.abs(hinted.expressions[90:] - motion.expressions[90:]).max() > 1e-3
+    else:
+        np.testing.assert_array_equal(free.expressions, 0)
     with pytest.raises(DataError, match="the model's parts are " + ", ".join(SPLITS[split])):
-        make_hint(gen, motion, n, parts=("upper",))
+        make_hint(gen, motion, n, parts=("wings",))
 
     st = GestureStream(gen, speaker=1, sampler=FAST, seed=3)
     got = []
@@ -170,3 +245,4 @@ def test_a_model_of_another_split_trains_generates_streams_and_keeps_a_hinted_pa
     frames = Frames.concat(got + [st.pull()])
     np.testing.assert_array_equal(frames.index, np.arange(n))
     np.testing.assert_allclose(frames.poses, free.poses, rtol=0, atol=1e-4)
+    np.testing.assert_allclose(frames.expressions, free.expressions, rtol=0, atol=1e-4)

@@ -2,14 +2,15 @@
 (``magjax.core.parts``: ``PartSpec``, the named parts, EMAGE's three by default).
 
 Dimension legend: ``[...]`` any leading dims (e.g. ``[B, T]``). A part vector is the rot6d (first two rows)
-of its joints in ascending order, then the root translation (3) and the foot contact of joints 7, 8, 10, 11
-(4) when the part holds them (EMAGE's lower part holds both: 9 x 6 + 3 + 4 = 61).
+of its joints in ascending order, then the root translation (3), the foot contact of joints 7, 8, 10, 11 (4)
+and its first N expression coefficients when the part holds them (EMAGE's lower part holds translation and
+contact: 9 x 6 + 3 + 4 = 61; the face the jaw and 100 coefficients: 6 + 100).
 """
 
 from __future__ import annotations
 
 import functools
-from typing import Mapping, Sequence
+from typing import Mapping, NamedTuple, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -19,10 +20,36 @@ from magjax.body import skeleton
 from magjax.body.contact import foot_contact
 from magjax.body.geometry import IDENTITY_ROT6D, axis_angle_to_rot6d
 from magjax.body.kinematics import forward_kinematics
-from magjax.core.parts import CONTACT_COLUMNS, EMAGE_PARTS, FULL_DIM, ROT6D_DIM, TRANS_COLUMNS, PartSpec
+from magjax.core.parts import (
+    CONTACT_COLUMNS,
+    EMAGE_PARTS,
+    EXPRESSION_COLUMNS,
+    EXPRESSION_DIM,
+    FULL_DIM,
+    ROT6D_DIM,
+    TRANS_COLUMNS,
+    PartSpec,
+)
 
 
-def split_parts(rot6d, trans, contact, parts: Sequence[PartSpec] = EMAGE_PARTS) -> dict[str, jnp.ndarray]:
+class BodyArrays(NamedTuple):
+    """What ``merge_parts`` gives back: rot6d [..., 55, 6], trans [..., 3], contact [..., 4], expressions [..., 100]."""
+
+    rot6d: jnp.ndarray
+    trans: jnp.ndarray
+    contact: jnp.ndarray
+    expressions: jnp.ndarray
+
+
+def _expressions(expressions, lead, dtype):
+    """[..., E] coefficients (E <= 100; None: none) as [..., 100], zero-padded."""
+    if expressions is None:
+        return jnp.zeros(lead + (EXPRESSION_DIM,), dtype)
+    e = jnp.broadcast_to(jnp.asarray(expressions, dtype), lead + (jnp.shape(expressions)[-1],))[..., :EXPRESSION_DIM]
+    return jnp.pad(e, [(0, 0)] * len(lead) + [(0, EXPRESSION_DIM - e.shape[-1])])
+
+
+def split_parts(rot6d, trans, contact, parts: Sequence[PartSpec] = EMAGE_PARTS, expressions=None) -> dict[str, jnp.ndarray]:
     """Full-body rot6d to part vectors.
 
     Args:
@@ -30,6 +57,7 @@ def split_parts(rot6d, trans, contact, parts: Sequence[PartSpec] = EMAGE_PARTS) 
       trans: [..., 3] root translation (metres).
       contact: [..., 4] foot contact of joints 7, 8, 10, 11 (0 or 1).
       parts: the split (default EMAGE's).
+      expressions: [..., E] FLAME expression coefficients (BEAT2: E = 100; None: zeros), for a part holding them.
     Returns:
       ``{part.name: [..., part.dim]}`` (EMAGE's: upper [..., 78], hands [..., 180], lower [..., 61]).
     """
@@ -40,11 +68,12 @@ def split_parts(rot6d, trans, contact, parts: Sequence[PartSpec] = EMAGE_PARTS) 
         raise ValueError(f"rot6d must be [..., 55, 6] or [..., 330], got {rot6d.shape}")
     lead = rot6d.shape[:-2]
     full = jnp.concatenate([rot6d.reshape(*lead, ROT6D_DIM), jnp.broadcast_to(trans, lead + (3,)).astype(rot6d.dtype),
-                            jnp.broadcast_to(contact, lead + (4,)).astype(rot6d.dtype)], axis=-1)
+                            jnp.broadcast_to(contact, lead + (4,)).astype(rot6d.dtype), _expressions(expressions, lead, rot6d.dtype)],
+                           axis=-1)
     return {p.name: full[..., p.columns] for p in parts}
 
 
-def merge_parts(parts: Mapping[str, jnp.ndarray], specs: Sequence[PartSpec] = EMAGE_PARTS, jaw=None, eyes=None):
+def merge_parts(parts: Mapping[str, jnp.ndarray], specs: Sequence[PartSpec] = EMAGE_PARTS, jaw=None, eyes=None) -> BodyArrays:
     """Part vectors back to full-body rot6d.
 
     Args:
@@ -52,8 +81,8 @@ def merge_parts(parts: Mapping[str, jnp.ndarray], specs: Sequence[PartSpec] = EM
       jaw: optional [..., 6] jaw rot6d; identity when omitted (the gesture model does not model it).
       eyes: optional [..., 2, 6] eye rot6d; identity when omitted (EMAGE leaves eyes at zero).
     Returns:
-      ``(rot6d [..., 55, 6], trans [..., 3], contact [..., 4])``: joints no part holds at identity, the
-      translation and contact zero when no part holds them.
+      ``BodyArrays(rot6d [..., 55, 6], trans [..., 3], contact [..., 4], expressions [..., 100])``: joints no
+      part holds at identity, the translation, contact and expression coefficients zero where no part holds them.
     """
     missing = [p.name for p in specs if p.name not in parts]
     if missing:
@@ -63,7 +92,7 @@ def merge_parts(parts: Mapping[str, jnp.ndarray], specs: Sequence[PartSpec] = EM
             raise ValueError(f"part {p.name!r} must have {p.dim} dims, got {parts[p.name].shape}")
     lead = jnp.broadcast_shapes(*(parts[p.name].shape[:-1] for p in specs))
     dtype = parts[specs[0].name].dtype
-    full = jnp.concatenate([jnp.tile(jnp.asarray(IDENTITY_ROT6D, dtype).reshape(6), 55), jnp.zeros((7,), dtype)])
+    full = jnp.concatenate([jnp.tile(jnp.asarray(IDENTITY_ROT6D, dtype).reshape(6), 55), jnp.zeros((FULL_DIM - ROT6D_DIM,), dtype)])
     full = jnp.broadcast_to(full, lead + (FULL_DIM,))
     for p in specs:
         full = full.at[..., p.columns].set(jnp.broadcast_to(parts[p.name], lead + (p.dim,)))
@@ -72,7 +101,8 @@ def merge_parts(parts: Mapping[str, jnp.ndarray], specs: Sequence[PartSpec] = EM
         rot6d = rot6d.at[..., skeleton.JAW_JOINT, :].set(jnp.broadcast_to(jaw, lead + (6,)))
     if eyes is not None:
         rot6d = rot6d.at[..., np.asarray(skeleton.EYE_JOINTS), :].set(jnp.broadcast_to(eyes, lead + (2, 6)))
-    return rot6d, full[..., np.asarray(TRANS_COLUMNS)], full[..., np.asarray(CONTACT_COLUMNS)]
+    return BodyArrays(rot6d, full[..., np.asarray(TRANS_COLUMNS)], full[..., np.asarray(CONTACT_COLUMNS)],
+                      full[..., np.asarray(EXPRESSION_COLUMNS)])
 
 
 #: Frames per compiled call of ``motion_to_parts``: sequences of any length run as chunks of this size,
@@ -89,7 +119,8 @@ def motion_to_parts(body, poses, trans, betas=None, expressions=None, *, flat_ha
     last chunk edge-padded), so every length shares one compiled program.
 
     Args:
-      body: a ``BodyModel``; poses [T, 165]; trans [T, 3]; betas [B'] and expressions [T, E'] optional;
+      body: a ``BodyModel``; poses [T, 165]; trans [T, 3]; betas [B'] and expressions [T, E'] optional (the
+        expressions also fill a part that holds them);
       parts: the split (default EMAGE's).
     Returns:
       ``{part.name: [T, part.dim]}`` (EMAGE's: upper [T, 78], hands [T, 180], lower [T, 61]), float32 numpy.
@@ -116,5 +147,5 @@ def _chunk_to_parts(body, betas, poses, trans, expressions=None, *, flat_hand_me
     """``MOTION_CHUNK + 1`` frames in, the part vectors of the first ``MOTION_CHUNK`` out (the extra frame
     gives the last one its contact)."""
     joints = forward_kinematics(body, poses, betas, expressions, trans, flat_hand_mean=flat_hand_mean)
-    parts = split_parts(axis_angle_to_rot6d(poses.reshape(-1, 55, 3)), trans, foot_contact(joints), parts)
+    parts = split_parts(axis_angle_to_rot6d(poses.reshape(-1, 55, 3)), trans, foot_contact(joints), parts, expressions)
     return {k: v[:-1].astype(jnp.float32) for k, v in parts.items()}

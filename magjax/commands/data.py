@@ -93,7 +93,8 @@ def register(sub) -> None:
     p.add_argument("--data", required=True, help="BEAT2-format root (e.g. data/synthetic)")
     p.add_argument("--out", required=True, help="cache directory to write or extend")
     add_config_args(p, "prepare")
-    p.add_argument("--features", action="append", help="extra feature groups, comma separated: motion mfcc onset_amp hubert word_ids clap")
+    p.add_argument("--features", action="append", help="extra feature groups, comma separated: motion mfcc onset_amp hubert word_ids clap face "
+                   "(face: the jaw and the expression coefficients, for a stage 1 with the face part)")
     p.add_argument("--hubert-model", help="HuBERT checkpoint directory (transformers save_pretrained layout)")
     p.add_argument("--hubert-backend", choices=("flax", "torch"),
                    help="run HuBERT with magjax's Flax port (default; no torch needed) or transformers' torch model")

@@ -81,7 +81,7 @@ def run_demo(out: str = "demo_out", quick: bool = False) -> dict:
     joints = joint_positions(body, seq.motion.poses, seq.motion.betas, seq.motion.trans)
     contact = foot_contact(joints)
     parts = split_parts(rot6d, seq.motion.trans, contact)
-    back, _, _ = merge_parts(parts)
+    back = merge_parts(parts).rot6d
     err = geodesic_distance(rot6d_to_matrix(back), axis_angle_to_matrix(poses))
     keep = np.r_[0:22, 25:55]  # jaw and eyes are not part of the gesture parts
     report = {

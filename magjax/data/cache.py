@@ -33,6 +33,7 @@ MANIFEST = "manifest.json"
 #: How to add each feature to a cache (named in the error when a consumer needs a missing one).
 ADD_COMMAND = {
     "motion": "--features motion", "upper": "--features motion", "hands": "--features motion", "lower": "--features motion",
+    "face": "--features face",
     "mfcc": "--features mfcc", "onset_amp": "--features onset_amp", "word_ids": "--features word_ids",
     "hubert": "--features hubert --hubert-model DIR",
     "clap_audio": "--features clap --clap-model DIR", "clap_text": "--features clap --clap-model DIR",
@@ -107,7 +108,8 @@ class FeatureCache:
         try:
             return gather_index(stored, part)
         except ValueError as exc:
-            raise DataError(f"feature cache {self.path}: {exc}") from None
+            add = " (add them with: magjax prepare ... --features face)" if "expressions" in str(exc) or "joint 22" in str(exc) else ""
+            raise DataError(f"feature cache {self.path}: {exc}{add}") from None
 
     def require(self, names: Iterable[str | PartSpec], split: str | None = None) -> None:
         """Raise a DataError naming each missing feature and the command that adds it (a ``PartSpec``: the

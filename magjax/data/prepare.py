@@ -3,6 +3,7 @@
 Per sequence, on the 30 fps motion grid, truncated to whole seconds of min(motion, audio) as EMAGE does:
 
 * ``motion``  -> ``upper`` [T, 78], ``hands`` [T, 180], ``lower`` [T, 61] (rot6d rows, trans, foot contact)
+* ``face``    -> ``face`` [T, 106] (the jaw's rot6d and the 100 expression coefficients: ``magjax.core.parts``' face)
 * ``mfcc``    -> ``mfcc`` [T, n_mfcc]
 * ``onset_amp`` -> ``onset_amp`` [T, 2] (EMAGE's onset + amplitude)
 * ``hubert``  -> ``hubert`` [T, D] (needs ``hubert_model``)
@@ -66,6 +67,8 @@ class _Extractors:
         if group == "motion":
             return {"extractor": "magjax.body", "rot6d": "first two rows of R", "smplx_model": self.data.smplx_model or "builtin",
                     "flat_hand_mean": self.data.flat_hand_mean, "foot_contact": "EMAGE, 0.01 m/frame"}
+        if group == "face":
+            return {"extractor": "magjax.body", "rot6d": "first two rows of R", "expressions": "BEAT2's, the first 100"}
         if group == "mfcc":
             return {"extractor": "librosa.feature.mfcc", "librosa": librosa.__version__, "n_mfcc": cfg.n_mfcc,
                     "n_fft": 512, "win_length": 400, "hop": 160, "n_mels": 128, "to_frames": "linear interpolation at t/fps"}
@@ -115,6 +118,10 @@ def _compute(seq, n, groups, ex: _Extractors, vocab, windows):
             m = seq.motion
             out.update(motion_to_parts(ex.body, m.poses[:n], m.trans[:n], m.betas, m.expressions[:n],
                                        flat_hand_mean=ex.data.flat_hand_mean))
+        elif group == "face":
+            m = seq.motion
+            out.update(motion_to_parts(ex.body, m.poses[:n], m.trans[:n], m.betas, m.expressions[:n],
+                                       flat_hand_mean=ex.data.flat_hand_mean, parts=(PARTS["face"],)))
         elif group == "mfcc":
             out["mfcc"] = afeat.mfcc(seq.audio, sr, n, n_mfcc=cfg.n_mfcc)
         elif group == "onset_amp":
@@ -291,7 +298,7 @@ def _write_manifest(out: str, staging: str, data: Beat2DataConfig, cfg: PrepareC
             features[field] = {"kind": "window" if field in WINDOW_FIELDS else "frame", "shape": list(parts[0].shape[1:]),
                                "dtype": str(parts[0].dtype), "rate": "per window" if field in WINDOW_FIELDS else data.fps,
                                "provenance": provenance[group]}
-            if group == "motion":  # which columns of the body the part vector holds (magjax.core.parts)
+            if group in ("motion", "face"):  # which columns of the body the part vector holds (magjax.core.parts)
                 features[field]["part"] = dataclasses.asdict(PARTS[field])
         save_npy(os.path.join(out, split, "windows.npy"), win)
         save_json(os.path.join(out, split, "sequences.json"), seq_rows)

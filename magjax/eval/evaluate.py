@@ -52,7 +52,7 @@ from magjax.body.frames import joint_positions, poses_to_rot6d
 from magjax.body.geometry import matrix_to_rot6d, rot6d_to_axis_angle, rot6d_to_matrix
 from magjax.core.conventions import FPS, SAMPLE_RATE
 from magjax.core.errors import DataError, InputError, ModelFileError
-from magjax.core.parts import PARTS
+from magjax.core.parts import PARTS, holder
 from magjax.data.cache import FeatureCache
 from magjax.eval.evaluator import load_evaluator
 from magjax.eval.metrics import (
@@ -310,7 +310,9 @@ def _score(rows: list[TableRow], gt: TableRow, test, frames, corpus, es, fgd_net
 def _reconstruct(cfg, params, test) -> list[np.ndarray]:
     """Stage-1 encode-decode of each test sequence: poses [T', 165] (T' = T cut to the VAE's stride)."""
     body = default_body_model()
-    parts = [motion_to_parts(body, s.motion.poses, s.motion.trans, s.motion.betas, parts=cfg.specs) for s in test]
+    face = holder(cfg.specs, "expressions") is not None
+    parts = [motion_to_parts(body, s.motion.poses, s.motion.trans, s.motion.betas, s.motion.expressions if face else None,
+                             parts=cfg.specs) for s in test]
     out = reconstruct_sequences(cfg, params, parts)
     return [parts_to_poses({p: o[p]["recon"] for p in cfg.parts}, cfg.specs)[0] for o in out]
 

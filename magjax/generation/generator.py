@@ -26,7 +26,7 @@ from magjax.body.parts import merge_parts, split_parts
 from magjax.core.buckets import bucket_length, pad_stack
 from magjax.core.conventions import SAMPLE_RATE
 from magjax.core.errors import DataError, ModelFileError
-from magjax.core.parts import PartSpec
+from magjax.core.parts import PartSpec, holder
 from magjax.features import audio as afeat
 from magjax.features.hubert import HubertFeatures
 from magjax.features.provenance import hash_weights
@@ -131,7 +131,10 @@ class Generator:
     def motion_parts(self, motion: Motion) -> dict:
         """Part vectors [1, T, P] of a BEAT2 motion (foot contact on the built-in skeleton)."""
 
-        parts = motion_to_parts(default_body_model(), motion.poses, motion.trans, motion.betas, parts=self.model.codec.specs)
+        specs = self.model.codec.specs
+        face = holder(specs, "expressions") is not None  # its coefficients fill the part holding them
+        parts = motion_to_parts(default_body_model(), motion.poses, motion.trans, motion.betas,
+                                motion.expressions if face else None, parts=specs)
         return {k: v[None] for k, v in parts.items()}
 
     def rest_tokens(self, length: int) -> np.ndarray:
@@ -295,14 +298,15 @@ class Generator:
         ``MotionCodec.context`` frames either side (``hints.blend_weights``, ``hints.cross_fade``: each joint
         slerped). A hint of tokens only (no poses) gives the VAE's decode of its tokens where it keeps, joined
         the same way."""
-        poses, trans = parts_to_poses(self.decode_chunked(row.tokens), self.model.codec.specs)
+        body = parts_to_poses(self.decode_chunked(row.tokens), self.model.codec.specs)  # (poses, trans, expressions)
         hint = row.hint
         if hint is None or not hint.given.any() or not hint.crossfade:
-            return Motion.from_poses(poses, trans)
-        own = (hint.poses, hint.trans) if hint.poses is not None else parts_to_poses(self.decode_chunked(hint.tokens), self.model.codec.specs)
+            return Motion.from_poses(*body)
+        own = (hint.poses, hint.trans, hint.expressions) if hint.poses is not None \
+            else parts_to_poses(self.decode_chunked(hint.tokens), self.model.codec.specs)
         weights = blend_weights(hint, self.model.codec.context, self.model.codec.stride)
-        poses, trans = cross_fade(poses, trans, *own, weights, hint.specs)
-        return Motion.from_poses(*(keep_exactly(hint, poses, trans) if hint.poses is not None else (poses, trans)))
+        body = cross_fade(body, own, weights, hint.specs)
+        return Motion.from_poses(*(keep_exactly(hint, body) if hint.poses is not None else body))
 
     def iter_many(self, requests, *, sampler: SamplerConfig = SamplerConfig(), batch_size: int = BATCH_SIZE,
                   progress: bool = False, on_progress=None):
@@ -380,8 +384,8 @@ POSE_CHUNK = 512  # frames per call of the jitted per-frame conversion (one comp
 
 @functools.partial(jax.jit, static_argnames="specs")
 def _parts_to_poses_chunk(parts, specs):
-    rot6d, trans, _ = merge_parts(parts, specs)
-    return rot6d_to_axis_angle(rot6d).reshape(rot6d.shape[0], 165), trans
+    body = merge_parts(parts, specs)
+    return rot6d_to_axis_angle(body.rot6d).reshape(body.rot6d.shape[0], 165), body.trans, body.expressions
 
 
 def _resolved(sampler: SamplerConfig) -> SamplerConfig:
@@ -392,10 +396,11 @@ def _resolved(sampler: SamplerConfig) -> SamplerConfig:
     return dataclasses.replace(sampler, chain_kernel=rows_dense.active())
 
 
-def parts_to_poses(parts: dict, specs: Sequence[PartSpec]) -> tuple[np.ndarray, np.ndarray]:
+def parts_to_poses(parts: dict, specs: Sequence[PartSpec]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Decoded part vectors ``{part: [T, P]}`` of the split ``specs`` (``MotionCodec.specs``) -> (BEAT2
-    ``poses`` [T, 165] axis-angle, joints no part holds at identity; ``trans`` [T, 3]), in fixed chunks of ``POSE_CHUNK`` frames (the conversion is per frame, so padding the last chunk changes
-    nothing) so that files of every length share one compiled function."""
+    ``poses`` [T, 165] axis-angle, joints no part holds at identity; ``trans`` [T, 3]; ``expressions``
+    [T, 100], zero where no part holds them), in fixed chunks of ``POSE_CHUNK`` frames (the conversion is per
+    frame, so padding the last chunk changes nothing) so that files of every length share one compiled function."""
     keys = list(parts)
     specs = tuple(specs)
     return map_frames(lambda *v: _parts_to_poses_chunk(dict(zip(keys, v)), specs), *(parts[k] for k in keys), chunk=POSE_CHUNK)

@@ -29,7 +29,7 @@ from scipy.spatial.transform import Rotation
 
 from magjax.core.conventions import FPS
 from magjax.core.errors import DataError
-from magjax.core.parts import EMAGE_PARTS, PartSpec
+from magjax.core.parts import EMAGE_PARTS, EXPRESSION_DIM, PartSpec
 from magjax.readers.beat2 import load_motion
 
 
@@ -41,6 +41,7 @@ class Hint:
       poses: [T, 165] float32 axis-angle, the hint motion's own poses (None: a hint of tokens only, whose kept
         frames come back as the VAE's decode of ``tokens``).
       trans: [T, 3] float32, its root translation (with ``poses``).
+      expressions: [T, 100] float32, its expression coefficients (with ``poses``).
       parts: ``{part: [T, P]}``, its part vectors (``motion_to_parts``; with ``poses``).
       crossfade: kept parts come back as the hint's poses, joined by a cross-fade (default); False: the decode
         of the sampled tokens everywhere.
@@ -51,6 +52,7 @@ class Hint:
     given: np.ndarray
     poses: np.ndarray | None = None
     trans: np.ndarray | None = None
+    expressions: np.ndarray | None = None
     parts: dict | None = None
     crossfade: bool = True
     specs: tuple[PartSpec, ...] = EMAGE_PARTS
@@ -61,8 +63,10 @@ class Hint:
         if self.tokens.shape[1] % len(self.specs):
             raise ValueError(f"hint tokens have {self.tokens.shape[1]} channels, not a multiple of its {len(self.specs)} parts")
         n = len(self.tokens)
-        if self.poses is not None and (np.shape(self.poses) != (n, 165) or np.shape(self.trans) != (n, 3) or self.parts is None):
-            raise ValueError(f"a hint's poses [T, 165], trans [T, 3] and parts come together, T = {n} (its tokens')")
+        if self.poses is not None and (np.shape(self.poses) != (n, 165) or np.shape(self.trans) != (n, 3)
+                                       or np.shape(self.expressions) != (n, EXPRESSION_DIM) or self.parts is None):
+            raise ValueError(f"a hint's poses [T, 165], trans [T, 3], expressions [T, {EXPRESSION_DIM}] and parts come together, "
+                             f"T = {n} (its tokens')")
 
     def kept_frames(self) -> dict[str, np.ndarray]:
         """``{part: [T] bool}``: the frames on which the hint keeps all of the part's channels (parts it keeps
@@ -168,23 +172,28 @@ def make_hint(gen, motion, n_frames: int, *, frames=None, parts=None, keep: bool
         raise DataError(f"{name}: the frames and parts given keep nothing; name frames or parts to keep (or to redo)")
     own = gen.motion_parts(motion)
     tokens = gen.encode(own)[0]
+    expressions = np.zeros((n_frames, EXPRESSION_DIM), np.float32)
+    e = np.asarray(motion.expressions, np.float32).reshape(n_frames, -1)[:, :EXPRESSION_DIM]
+    expressions[:, : e.shape[1]] = e
     return Hint(np.asarray(tokens, np.float32), given, np.asarray(motion.poses, np.float32).reshape(n_frames, 165),
-                np.asarray(motion.trans, np.float32).reshape(n_frames, 3), {k: np.asarray(v[0]) for k, v in own.items()}, crossfade,
-                codec.specs)
+                np.asarray(motion.trans, np.float32).reshape(n_frames, 3), expressions, {k: np.asarray(v[0]) for k, v in own.items()},
+                crossfade, codec.specs)
 
 
-def cross_fade(poses: np.ndarray, trans: np.ndarray, own_poses: np.ndarray, own_trans: np.ndarray,
-               weights: dict[str, np.ndarray], specs=EMAGE_PARTS) -> tuple[np.ndarray, np.ndarray]:
-    """The generated ``poses`` [T, 165] and ``trans`` [T, 3] turned toward the hint's ``own_poses`` /
-    ``own_trans`` by ``weights`` (``blend_weights``: {part: [T]}): each joint of a part slerped from the
-    generated rotation to the hint's by the part's weight on that frame (the geodesic, so a joint turns at an
-    even rate across the seam however far apart the two poses are), the translation with the weight of the
-    part holding it (``specs``: the parts), linearly. Weight 1 gives the hint's pose, 0 the generated one."""
+def cross_fade(body, own_body, weights: dict[str, np.ndarray], specs=EMAGE_PARTS) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The generated ``body`` (poses [T, 165], trans [T, 3], expressions [T, 100]) turned toward the hint's
+    ``own_body`` (the same three) by ``weights`` (``blend_weights``: {part: [T]}): each joint of a part slerped
+    from the generated rotation to the hint's by the part's weight on that frame (the geodesic, so a joint turns
+    at an even rate across the seam however far apart the two poses are), the translation and the expression
+    coefficients with the weight of the part holding them (``specs``: the parts), linearly. Weight 1 gives the
+    hint's values, 0 the generated ones."""
 
-
+    poses, trans, expressions = body
+    own_poses, own_trans, own_expressions = own_body
     out = np.asarray(poses, np.float64).reshape(len(poses), 55, 3).copy()
     own = np.asarray(own_poses, np.float64).reshape(len(poses), 55, 3)
     tr = np.asarray(trans, np.float64).copy()
+    ex = np.asarray(expressions, np.float64).copy()
     spec = {p.name: p for p in specs}
     for part, w in weights.items():
         near = np.flatnonzero(w > 0)
@@ -197,21 +206,25 @@ def cross_fade(poses: np.ndarray, trans: np.ndarray, own_poses: np.ndarray, own_
         out[np.ix_(near, joints)] = (g * Rotation.from_rotvec(step)).as_rotvec().reshape(len(near), len(joints), 3)
         if spec[part].translation:
             tr[near] = (1 - w[near, None]) * tr[near] + w[near, None] * np.asarray(own_trans, np.float64)[near]
-    return out.reshape(len(poses), 165).astype(np.float32), tr.astype(np.float32)
+        e = slice(0, spec[part].expressions)
+        ex[near, e] = (1 - w[near, None]) * ex[near, e] + w[near, None] * np.asarray(own_expressions, np.float64)[near, e]
+    return out.reshape(len(poses), 165).astype(np.float32), tr.astype(np.float32), ex.astype(np.float32)
 
 
-def keep_exactly(hint: Hint, poses: np.ndarray, trans: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``poses`` [T, 165] and ``trans`` [T, 3] with the hint's own values where it keeps a part on a frame:
-    the part's joints' axis-angles (and the translation, for the part holding it)."""
+def keep_exactly(hint: Hint, body) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``body`` (poses [T, 165], trans [T, 3], expressions [T, 100]) with the hint's own values where it keeps a
+    part on a frame: the part's joints' axis-angles (and the translation and expression coefficients, for the
+    part holding them)."""
 
-    poses, trans = poses.copy(), trans.copy()
+    poses, trans, expressions = (np.array(x) for x in body)
     spec = {p.name: p for p in hint.specs}
     for part, frames in hint.kept_frames().items():
         cols = (3 * np.asarray(spec[part].joints)[:, None] + np.arange(3)).ravel()
         poses[np.ix_(frames, cols)] = hint.poses[np.ix_(frames, cols)]
         if spec[part].translation:
             trans[frames] = hint.trans[frames]
-    return poses, trans
+        expressions[np.ix_(frames, np.arange(spec[part].expressions))] = hint.expressions[np.ix_(frames, np.arange(spec[part].expressions))]
+    return poses, trans, expressions
 
 
 @dataclasses.dataclass(frozen=True)

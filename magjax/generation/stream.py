@@ -39,6 +39,7 @@ import soxr
 from magjax.core.conventions import FPS, SAMPLE_RATE
 from magjax.core.errors import DataError, InputError
 from magjax.core.live import LIVE
+from magjax.core.parts import EXPRESSION_DIM, holder
 from magjax.generation.engine import SPF, FeatureGrid, frames_of
 from magjax.generation.generator import Generator, parts_to_poses
 from magjax.generation.sampling import SamplerConfig
@@ -49,12 +50,14 @@ from magjax.readers.beat2 import Motion, save_motion
 @dataclasses.dataclass(frozen=True)
 class Frames:
     """Final frames: ``index`` [n] (frame numbers from 0), ``poses`` [n, 165] axis-angle, ``trans`` [n, 3],
-    ``latency_s`` [n] (from the push that completed the frame's audio to the pull that returned it)."""
+    ``latency_s`` [n] (from the push that completed the frame's audio to the pull that returned it),
+    ``expressions`` [n, 100] (the face's coefficients; zero unless the model has a part holding them)."""
 
     index: np.ndarray
     poses: np.ndarray
     trans: np.ndarray
     latency_s: np.ndarray
+    expressions: np.ndarray
 
     def __len__(self) -> int:
         return len(self.index)
@@ -62,7 +65,8 @@ class Frames:
     @staticmethod
     def concat(parts: list["Frames"]) -> "Frames":
         if not parts:
-            return Frames(np.zeros(0, np.int64), np.zeros((0, 165), np.float32), np.zeros((0, 3), np.float32), np.zeros(0))
+            return Frames(np.zeros(0, np.int64), np.zeros((0, 165), np.float32), np.zeros((0, 3), np.float32), np.zeros(0),
+                          np.zeros((0, EXPRESSION_DIM), np.float32))
         return Frames(*(np.concatenate([getattr(p, f.name) for p in parts]) for f in dataclasses.fields(Frames)))
 
 
@@ -201,11 +205,11 @@ class GestureStream:
         if self.final_end >= n:
             return Frames.concat([])
         parts = self.gen.decode_frames(tokens, self.final_end - off, n - off, self.decode_chunk, self.dctx)
-        poses, trans = parts_to_poses(parts, self.gen.model.codec.specs)
+        poses, trans, expressions = parts_to_poses(parts, self.gen.model.codec.specs)
         index = np.arange(self.final_end, n) - self.lead
         now = self.clock()
         self.final_end = n
-        out = Frames(index, poses, trans, np.asarray([now - self._audio_time(f) for f in index]))
+        out = Frames(index, poses, trans, np.asarray([now - self._audio_time(f) for f in index]), expressions)
         self._forget()
         return out
 
@@ -363,12 +367,16 @@ def stream_to_file(checkpoint: str, audio: str, out: str, *, speaker: str | None
     st.warm_up()
     sink = None if jsonl is None else (sys.stdout if jsonl == "-" else open(jsonl, "w"))
 
+    face = holder(gen.model.codec.specs, "expressions")
+
     def write(f: Frames):
         if sink is None:
             return
-        for i, p, t in zip(f.index, f.poses, f.trans):
-            sink.write(json.dumps({"frame": int(i), "time": round(int(i) / FPS, 4), "poses": np.round(p, 6).tolist(),
-                                   "trans": np.round(t, 6).tolist()}) + "\n")
+        for i, p, t, e in zip(f.index, f.poses, f.trans, f.expressions):
+            line = {"frame": int(i), "time": round(int(i) / FPS, 4), "poses": np.round(p, 6).tolist(), "trans": np.round(t, 6).tolist()}
+            if face is not None:  # the coefficients the model generates
+                line["expressions"] = np.round(e[: face.expressions], 6).tolist()
+            sink.write(json.dumps(line) + "\n")
         sink.flush()
 
     try:
@@ -377,7 +385,7 @@ def stream_to_file(checkpoint: str, audio: str, out: str, *, speaker: str | None
         if sink is not None and sink is not sys.stdout:
             sink.close()
     if len(frames):
-        save_motion(out, Motion.from_poses(frames.poses, frames.trans))
+        save_motion(out, Motion.from_poses(frames.poses, frames.trans, frames.expressions))
     return report
 
 
@@ -402,5 +410,5 @@ def generate_live(gen: Generator, requests, sampler: SamplerConfig = SamplerConf
         frames, report = run_stream(st, (audio[i: i + block] for i in range(0, len(audio), block)))
         if report.error:
             raise DataError(report.error)
-        out.append(Motion.from_poses(frames.poses, frames.trans))
+        out.append(Motion.from_poses(frames.poses, frames.trans, frames.expressions))
     return out

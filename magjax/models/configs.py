@@ -121,6 +121,7 @@ class LossWeights:
     trans: float = 1.0
     trans_vel: float = 1.0
     contact: float = 1.0
+    expressions: float = 1.0
     kl: float = 1e-4
     contrastive: float = 0.1
     vq: float = 1.0

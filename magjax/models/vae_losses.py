@@ -6,7 +6,7 @@ Dimension legend: B batch, T frames, J joints of a part, P part dims, Z latent c
   angle (rad), ``vel`` / ``acc`` = L1 of first / second temporal differences of the matrices (EMAGE);
 * the part holding the root translation and foot contact (EMAGE's lower): ``trans`` = L1 on translation,
   ``trans_vel`` = L1 on its frame differences, ``contact`` = MSE on the 4 foot-contact channels (EMAGE's
-  lower trainer);
+  lower trainer); the part holding expression coefficients (the face): ``expressions`` = MSE on them;
 * ``kl`` = KL(N(mu, exp(logvar)) || N(0, I)), summed over Z, averaged over B and T;
 * ``vq`` = EMAGE's quantiser loss (VQ-VAE baseline);
 * contrastive: InfoNCE in both directions between the pooled motion embedding z_m and the frozen
@@ -39,8 +39,9 @@ def rotation_terms(gt, pred):
 
 
 def root_terms(gt, pred, part: PartSpec):
-    """The translation and contact terms of a part holding them: gt, pred [B, T, P] (its rot6d, then 3
-    translation, then 4 contact channels, as ``part`` holds them) -> {trans, trans_vel} and / or {contact}."""
+    """The translation, contact and expression terms of a part holding them: gt, pred [B, T, P] (its rot6d, then
+    3 translation, 4 contact and N expression channels, as ``part`` holds them) -> {trans, trans_vel},
+    {contact} and / or {expressions}."""
     k, out = part.rot_dim, {}
     if part.translation:
         tg, tp = gt[..., k:k + 3], pred[..., k:k + 3]
@@ -49,6 +50,9 @@ def root_terms(gt, pred, part: PartSpec):
         k += 3
     if part.contact:
         out["contact"] = jnp.mean((pred[..., k:k + 4] - gt[..., k:k + 4]) ** 2)
+        k += 4
+    if part.expressions:
+        out["expressions"] = jnp.mean((pred[..., k:] - gt[..., k:]) ** 2)
     return out
 
 

@@ -94,10 +94,11 @@ class Motion:
         return self.poses.shape[0]
 
     @classmethod
-    def from_poses(cls, poses: np.ndarray, trans: np.ndarray, fps: int = FPS) -> "Motion":
-        """Generated motion: ``poses`` [T, 165], ``trans`` [T, 3], BEAT2's neutral body (zero betas and
-        expressions)."""
-        return cls(poses, trans, np.zeros(300, np.float32), np.zeros((len(poses), 100), np.float32), fps)
+    def from_poses(cls, poses: np.ndarray, trans: np.ndarray, expressions: np.ndarray | None = None, fps: int = FPS) -> "Motion":
+        """Generated motion: ``poses`` [T, 165], ``trans`` [T, 3], ``expressions`` [T, 100] (None: zeros), BEAT2's
+        neutral body shape (zero betas)."""
+        expressions = np.zeros((len(poses), 100), np.float32) if expressions is None else np.asarray(expressions, np.float32)
+        return cls(poses, trans, np.zeros(300, np.float32), expressions, fps)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -85,6 +85,7 @@ class SyntheticConfig:
 
 FEATURE_FIELDS = {
     "motion": tuple(p.name for p in EMAGE_PARTS),  # the part vectors magjax prepare stores
+    "face": ("face",),  # the jaw and the expression coefficients (magjax.core.parts' face)
     "mfcc": ("mfcc",),
     "onset_amp": ("onset_amp",),
     "hubert": ("hubert",),

@@ -211,6 +211,9 @@ def root_terms(gt, pred, part):
         k += 3
     if part.contact:
         out["contact"] = ((pred[..., k:k + 4] - gt[..., k:k + 4]) ** 2).mean()
+        k += 4
+    if part.expressions:
+        out["expressions"] = ((pred[..., k:] - gt[..., k:]) ** 2).mean()
     return out
 
 

@@ -22,7 +22,7 @@ from magjax.train.configs import FGDLoss
 
 def parts_to_rot6d(batch) -> jnp.ndarray:
     """The cache's parts (EMAGE's: {upper, hands, lower} [B, T, P]) -> full-body rot6d [B, T, 330]."""
-    rot6d, _, _ = merge_parts({p.name: batch[p.name] for p in EMAGE_PARTS})
+    rot6d = merge_parts({p.name: batch[p.name] for p in EMAGE_PARTS}).rot6d
     return rot6d.reshape(rot6d.shape[:-2] + (-1,))
 
 
