@@ -70,11 +70,6 @@ class MotionCodec:
         """The parts' ``PartSpec`` (joints, translation, contact), in ``parts`` order."""
         return self.cfg.specs
 
-    def channels(self, part: str) -> slice:
-        """The channels of ``part`` in a token."""
-        i = self.parts.index(part)
-        return slice(i * self.code_dim, (i + 1) * self.code_dim)
-
     @property
     def stride(self) -> int:
         """Frames per token."""
