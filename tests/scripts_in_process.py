@@ -54,8 +54,10 @@ def run_script(name: str, argv: list[str]) -> Result:
 
 
 # share: a part of generation timed alone over the whole; at tiny size a part run alone (each phase and round its
-# own call) can take longer than inside the whole's fused program, on a loaded CI host up to 1.13 of it
-RATIOS = {"jax_speedup": (0.01, 1e3), "of_ceiling": (0.0, 1.5), "share": (0.0, 1.5), "cost_vs_batch_1": (0.1, 100.0),
+# own call) can take longer than inside the whole's fused program, and beside the suite's other worker much longer
+# (the denoiser chains 1.92 of the whole in one CI run at 513d0a4, 1.13 in others): the bound catches a unit slip
+# (a part in ms over a whole in s is ~1000), not a speed, which no test asserts
+RATIOS = {"jax_speedup": (0.01, 1e3), "of_ceiling": (0.0, 1.5), "share": (0.0, 5.0), "cost_vs_batch_1": (0.1, 100.0),
           "vs_one_file": (0.1, 100.0), "rtf": (0.0, 1e4), "vs_one_phase": (0.1, 100.0)}
 
 
