@@ -144,7 +144,8 @@ def run(rows: list[int], width: int, depth: int, token_dim: int) -> list[dict]:
         floor = max(t_read, compute_floor)
         for name, t in times.items():
             step = t / STEPS
-            out.append({"rows": n, "library": name, "ms_per_step": round(1e3 * step, 3), "floor_ms": round(1e3 * floor, 3),
+            # four significant digits, not fixed decimals: a small head's floor is under a microsecond
+            out.append({"rows": n, "library": name, "ms_per_step": float(f"{1e3 * step:.4g}"), "floor_ms": float(f"{1e3 * floor:.4g}"),
                         "vs_floor": round(step / floor, 2), "gflop_per_s": round(2 * macs * n / step / 1e9, 1)})
         print(f"rows {n}: floor {1e3 * floor:.3f} ms (read from {bw['fits']} {1e3 * t_read:.3f}, compute {1e3 * compute_floor:.3f})",
               flush=True)
