@@ -108,7 +108,9 @@ class FeatureCache:
         try:
             return gather_index(stored, part)
         except ValueError as exc:
-            add = " (add them with: magjax prepare ... --features face)" if "expressions" in str(exc) or "joint 22" in str(exc) else ""
+            held = {int(c) for p in stored for c in p.columns}
+            lacks = {int(c) for c in part.columns} - held
+            add = " (add them with: magjax prepare ... --features face)" if lacks & {int(c) for c in PARTS["face"].columns} else ""
             raise DataError(f"feature cache {self.path}: {exc}{add}") from None
 
     def require(self, names: Iterable[str | PartSpec], split: str | None = None) -> None:
