@@ -23,7 +23,10 @@ the model has seen (docs/stage2_conditioning.md says why each tiny setting is wh
 ``part_hints`` to train the transformer on partly given tokens as well (``MMAGConfig.part_hints``: gesture
 hints that keep some parts; without it they are kept by the training-free write-back), and ``spans`` to
 hide one contiguous stretch in half of the windows (``MMAGTrainConfig.span_prob``: windows mostly known, as a
-short-hop live stream and in-filling give the model).
+short-hop live stream and in-filling give the model). Add ``face`` over a stage-1 run with the face
+(``configs/mtavae_beat2.py:...,face``): stage 2 always generates the stage-1 run's parts, and ``face`` widens the
+tiny diffusion head to 128 for the four parts' 64 channels (a head no wider than its token does not learn to
+denoise it; the paper size's 1024 needs nothing).
 """
 
 import dataclasses
@@ -36,16 +39,17 @@ from magjax.train.configs import MMAGTrainConfig, OptimConfig, TrainConfig
 
 COMMAND = "train mmag"
 ROWS = ("mag", "no_hgat", "no_text", "no_hubert")
-VARIANTS = ROWS + tuple(f"{row},tiny" for row in ROWS) + ("mag,bf16", "mag,tiny,part_hints", "mag,tiny,spans")
+VARIANTS = ROWS + tuple(f"{row},tiny" for row in ROWS) + ("mag,bf16", "mag,tiny,part_hints", "mag,tiny,spans", "mag,face",
+                                                           "mag,tiny,face")
 
 
 def get_config(arg=None):
-    a = parse_arg(arg, row=OneOf("mag", ROWS), tiny=False, steps=0, bf16=False, part_hints=False, spans=False)
+    a = parse_arg(arg, row=OneOf("mag", ROWS), tiny=False, steps=0, bf16=False, part_hints=False, spans=False, face=False)
     tiny, row = a.tiny, a.row
     width = 64 if tiny else 512
     fusion = FusionConfig(kind="mlp" if row == "no_hgat" else "hgat", width=width, text=row != "no_text",
                           heads=2 if tiny else 8, text_dim=16 if tiny else 300)
-    head = DiffLossConfig(width=64 if tiny else 1024, depth=2 if tiny else 3, learn_sigma=False)
+    head = DiffLossConfig(width=(128 if a.face else 64) if tiny else 1024, depth=2 if tiny else 3, learn_sigma=False)
     steps = a.steps or (300 if tiny else 200_000)
     # token_dim, length, num_speakers and the fusion's input sizes are set from the stage-1 run and the cache
     model = MMAGConfig(width=width, enc_depth=1 if tiny else 6, dec_depth=1 if tiny else 6, heads=2 if tiny else 8,

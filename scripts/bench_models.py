@@ -38,9 +38,9 @@ def random_params(init, batch: dict, seed: int, scale: float = 0.05):
     return normal_like(jax.eval_shape(init, jax.random.key(seed), batch), seed, scale)
 
 
-def stage1(size: str, seed: int = 0):
-    """(MTA-VAE task with both alignments, random params, optim config)."""
-    c = load_config(f"configs/mtavae_beat2.py:mta_vae{_variant(size)}")
+def stage1(size: str, seed: int = 0, face: bool = False):
+    """(MTA-VAE task with both alignments, random params, optim config); ``face``: the ``face`` variant (four parts)."""
+    c = load_config(f"configs/mtavae_beat2.py:mta_vae{_variant(size)}{',face' if face else ''}")
     task = MTAVAETask(to_dataclass(MTAVAEConfig, c.model), to_dataclass(LossWeights, c.loss))
     params = random_params(task.init_params, vae_batch(task, 1, 16), seed)
     return task, params, to_dataclass(OptimConfig, c.optim)
@@ -56,13 +56,15 @@ def vae_batch(task: MTAVAETask, batch: int, frames: int = WINDOW, seed: int = 0)
 
 
 def stage2(size: str, vae_task: MTAVAETask, vae_params, seed: int = 0, use_hubert: bool = True, window: int = WINDOW):
-    """(MMAG task on the frozen stage-1 params, random params, optim config), full HGAT with text."""
-    c = load_config(f"configs/mag_beat2.py:mag{_variant(size)}")
+    """(MMAG task on the frozen stage-1 params, random params, optim config), full HGAT with text; over a stage 1
+    with the face, the ``face`` variant (its four parts)."""
+    face = "face" in vae_task.cfg.parts
+    c = load_config(f"configs/mag_beat2.py:mag{_variant(size)}{',face' if face else ''}")
     f = FEATURES[size]
     fusion = dataclasses.replace(to_dataclass(FusionConfig, c.model.fusion), low_dim=f["low_dim"],
                                  hubert_dim=f["hubert_dim"] if use_hubert else 0, vocab_size=f["vocab_size"], text_dim=f["text_dim"])
     mcfg = dataclasses.replace(to_dataclass(MMAGConfig, c.model), token_dim=len(vae_task.cfg.parts) * vae_task.cfg.vae.code_dim,
-                               length=window // vae_task.cfg.vae.stride, num_speakers=f["speakers"], fusion=fusion)
+                               n_parts=len(vae_task.cfg.parts), length=window // vae_task.cfg.vae.stride, num_speakers=f["speakers"], fusion=fusion)
     task = MMAGTask(mcfg, to_dataclass(MMAGTrainConfig, c.stage2), vae_task, vae_params, latent_scale=1.0)
     params = random_params(task.init_params, mmag_batch(task, 1), seed + 1)
     return task, params, to_dataclass(OptimConfig, c.optim)

@@ -5,7 +5,9 @@
 The claims: stage 1 is past the hands VAE's plateau (test reconstruction < 1.5 deg/joint and < 0.1 x the
 untrained model's); stage 2 follows the audio (the wrist height follows loudness, r > 0.25, and the same
 model on its audio and words shuffled by phrase loses > 0.25 of that r); its FGD is below 0.4 x the still
-mean pose's; BC is in (0, 1) and the diversity above half the ground truth's; the video is 30 s long
+mean pose's; BC is in (0, 1) and the diversity above half the ground truth's; the face follows the speech
+(the jaw's opening against the loudness, lip-sync r > 0.4, and the shuffled-audio control loses > 0.3 of it)
+and its coefficients are nearer the ground truth's than the still training mean's; the video is 30 s long
 with sound. The test suite runs ``magjax demo --quick`` (the same path at tiny size); these claims need
 the full run's 1500 + 800 steps (about 4-10 minutes on 2 cores), so they are checked here. Exit 0 when all
 pass, 1 when one fails, 2 when the report is missing.
@@ -37,6 +39,11 @@ def claims(report: dict) -> list[tuple[str, bool, str]]:
         ("ground truth FGD ~ 0", truth["fgd"] < 1e-6, f"{truth['fgd']:.1e}"),
         ("BC in (0, 1); diversity > 0.5 x ground truth's", 0.0 < mag["bc"] < 1.0 and mag["diversity"] > 0.5 * truth["diversity"],
          f"BC {mag['bc']:.3f}, diversity {mag['diversity']:.2f} vs {truth['diversity']:.2f}"),
+        ("lip sync: r > 0.4, and shuffled audio and words lose > 0.3 of it",
+         mag["lip_sync_r"] > 0.4 and mag["lip_sync_r"] > shuffled["lip_sync_r"] + 0.3,
+         f"{mag['lip_sync_r']:+.3f} vs {shuffled['lip_sync_r']:+.3f}"),
+        ("face coefficients nearer the ground truth than the still mean's", mag["face_coef_mse"] < still["face_coef_mse"],
+         f"{mag['face_coef_mse']:.4f} vs {still['face_coef_mse']:.4f}"),
         ("a 30-s video with sound", abs(report["video"]["seconds"] - 30.0) < 0.1 and bool(report["video"]["audio"]),
          f"{report['video']['seconds']:.1f} s, audio {report['video']['audio']}"),
     ]

@@ -39,7 +39,7 @@ def test_reader_on_synthetic_corpus(tiny_corpus):
     assert any(w.word for w in seq.words) and all(a.end <= b.start + 1e-6 for a, b in zip(seq.words, seq.words[1:]))
     summary = corpus.summary()
     assert [r["split"] for r in summary] == ["train", "train", "val", "val", "test", "test"]
-    assert all(r["frames"] == 360 and r["no_textgrid"] == 0 for r in summary)
+    assert all(r["frames"] == 360 and r["no_textgrid"] == 0 and r["face"] == 1 for r in summary)
 
 
 def test_save_motion_round_trip_and_beat2_keys(tmp_path):
@@ -67,7 +67,9 @@ def _write(path, **arrays):
         (dict(trans=None), r"missing keys \['trans'\]"),
         (dict(poses=np.zeros((30, 156))), r"'poses' must be \[T, 165\]"),
         (dict(trans=np.zeros((29, 3))), r"'trans' must be \[30, 3\]"),
-        (dict(expressions=np.zeros((31, 100))), "'expressions' must be"),
+        (dict(expressions=np.zeros((31, 100))), r"'expressions' must be \[30, 100\]"),
+        (dict(expressions=np.zeros((30, 50))), r"'expressions' must be \[30, 100\].*got \[30, 50\]; pad"),
+        (dict(expressions=np.full((30, 100), np.nan)), "'expressions' has 3000 NaN/Inf"),
         (dict(poses=np.full((30, 165), np.nan)), "'poses' has 4950 NaN/Inf"),
         (dict(trans=np.full((30, 3), np.inf)), "'trans' has 90 NaN/Inf"),
         (dict(poses=np.zeros((0, 165)), trans=np.zeros((0, 3)), expressions=np.zeros((0, 100))), "no frames"),

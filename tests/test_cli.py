@@ -3,6 +3,7 @@ import pathlib
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from magjax.cli import main
@@ -58,8 +59,8 @@ def test_demo_runs_end_to_end(tmp_path):
     first = res.stdout
     assert "(written)" in first and "[8/8] video with sound" in first
     report = json.loads((out / "report.json").read_text())
-    assert report["sequences"] == 6 and report["part_dims"] == {"upper": 78, "hands": 180, "lower": 61}
-    assert report["part_roundtrip_max_error_deg"] < 1e-3
+    assert report["sequences"] == 6 and report["part_dims"] == {"upper": 78, "hands": 180, "lower": 61, "face": 106}
+    assert report["part_roundtrip_max_error_deg"] < 1e-3 and report["face_roundtrip_max_error"] < 1e-6
     assert report["batch_shapes"]["upper"] == [8, 32, 78]
     stage1 = report["stage1"]
     assert stage1["steps"] == 60 and stage1["test_angle_deg"] < stage1["untrained_angle_deg"]
@@ -70,6 +71,9 @@ def test_demo_runs_end_to_end(tmp_path):
     assert load_motion(outputs[0]).num_frames == 360  # 12 s of test audio -> 12 s of motion
     rows = report["evaluation"]["rows"]
     assert len(rows) == 5 and "FGD x10" in first and "| MAG (this checkpoint) |" in first  # the table is printed
+    assert "lip-sync r (higher)" in first and rows["ground truth"]["lip_sync_r"] > 0.6  # with the face's columns
+    generated = load_motion(outputs[0])
+    assert np.abs(generated.expressions).max() > 0  # the face generated with the body
     still, truth = rows["mean pose (training mean, held still)"], rows["ground truth"]
     assert truth["fgd"] < 1e-6 < still["fgd"] and 0.0 < rows["MAG (this checkpoint)"]["bc"] < 1.0
     import imageio_ffmpeg
@@ -86,20 +90,22 @@ def test_demo_runs_end_to_end(tmp_path):
 def test_check_demo_passes_the_full_demo_and_names_a_miss(tmp_path):
     """scripts/check_demo.py on the full demo's report (the numbers BENCHMARKS.md gives) passes; one claim
     missed is named and exits 1; no report is one line, exit 2."""
-    rows = {"MAG (this checkpoint)": {"fgd": 0.0105, "bc": 0.75, "diversity": 5.75, "wrist_loudness_r": 0.45},
-            "same model, audio and words shuffled by phrase": {"fgd": 0.03, "bc": 0.74, "diversity": 5.0, "wrist_loudness_r": 0.02},
-            "mean pose (training mean, held still)": {"fgd": 0.09, "bc": 0.1, "diversity": 0.0, "wrist_loudness_r": 0.0},
-            "ground truth": {"fgd": 0.0, "bc": 0.63, "diversity": 6.86, "wrist_loudness_r": 0.5}}
+    face = lambda mse, r: {"face_coef_mse": mse, "face_coef_lvd": 0.016, "lip_sync_r": r}
+    rows = {"MAG (this checkpoint)": {"fgd": 0.0105, "bc": 0.75, "diversity": 5.75, "wrist_loudness_r": 0.45, **face(0.002, 0.77)},
+            "same model, audio and words shuffled by phrase": {"fgd": 0.03, "bc": 0.74, "diversity": 5.0, "wrist_loudness_r": 0.02,
+                                                               **face(0.0055, 0.03)},
+            "mean pose (training mean, held still)": {"fgd": 0.09, "bc": 0.1, "diversity": 0.0, "wrist_loudness_r": 0.0, **face(0.0033, 0.0)},
+            "ground truth": {"fgd": 0.0, "bc": 0.63, "diversity": 6.86, "wrist_loudness_r": 0.5, **face(0.0, 0.74)}}
     report = {"sequences": 24, "stage1": {"steps": 1500, "test_angle_deg": 1.2, "untrained_angle_deg": 40.0},
               "stage2": {"steps": 800}, "evaluation": {"rows": rows}, "video": {"seconds": 30.0, "audio": True}}
     script = [sys.executable, str(ROOT / "scripts" / "check_demo.py"), str(tmp_path)]
     (tmp_path / "report.json").write_text(json.dumps(report))
     res = subprocess.run(script, capture_output=True, text=True)
-    assert res.returncode == 0 and res.stdout.count("pass  ") == 8, res.stdout
+    assert res.returncode == 0 and res.stdout.count("pass  ") == 10, res.stdout
     report["stage1"].update(test_angle_deg=0.5, untrained_angle_deg=12.0)  # under 1.5 and under 0.1 x untrained: holds
     (tmp_path / "report.json").write_text(json.dumps(report))
     res = subprocess.run(script, capture_output=True, text=True)
-    assert res.returncode == 0 and res.stdout.count("pass  ") == 8, res.stdout
+    assert res.returncode == 0 and res.stdout.count("pass  ") == 10, res.stdout
     report["stage1"].update(test_angle_deg=1.2, untrained_angle_deg=10.0)  # under 1.5, not under 0.1 x untrained
     (tmp_path / "report.json").write_text(json.dumps(report))
     res = subprocess.run(script, capture_output=True, text=True)
@@ -109,6 +115,11 @@ def test_check_demo_passes_the_full_demo_and_names_a_miss(tmp_path):
     (tmp_path / "report.json").write_text(json.dumps(report))
     res = subprocess.run(script, capture_output=True, text=True)
     assert res.returncode == 1 and "FAIL  shuffled audio and words lose" in res.stdout and res.stdout.count("FAIL") == 1
+    rows["same model, audio and words shuffled by phrase"]["wrist_loudness_r"] = 0.02
+    rows["same model, audio and words shuffled by phrase"]["lip_sync_r"] = 0.6  # the mouth follows shuffled audio as well
+    (tmp_path / "report.json").write_text(json.dumps(report))
+    res = subprocess.run(script, capture_output=True, text=True)
+    assert res.returncode == 1 and "FAIL  lip sync" in res.stdout and res.stdout.count("FAIL") == 1
     (tmp_path / "report.json").unlink()
     res = subprocess.run(script, capture_output=True, text=True)
     assert res.returncode == 2 and "report.json not found" in res.stderr and res.stderr.count("\n") == 1

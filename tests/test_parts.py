@@ -190,9 +190,10 @@ def split_run(request, tiny_cache, tiny_corpus, tmp_path_factory):
     common = ["--no-progress", "--config.train.eval_every=0", "--config.train.log_every=5", "--devices", "1"]
     assert main(["train", "vae", "--config", f"configs/mtavae_beat2.py:vae,tiny,parts={split}", "--data", str(tiny_cache),
                  "--workdir", str(tmp / "vae"), "--config.train.steps=40", "--config.optim.total_steps=40", *common]) == 0
-    row = "mag,tiny,part_hints" if split == "four" else "mag,tiny"
+    row = {"four": "mag,tiny,part_hints", "emage_face": "mag,tiny,face"}.get(split, "mag,tiny")
+    wide = ["--config.model.diffloss.width=128"] if split == "four" else []  # four parts' 64 channels need a head wider than 64
     assert main(["train", "mmag", "--config", f"configs/mag_beat2.py:{row}", "--data", str(tiny_cache), "--vae", str(tmp / "vae"),
-                 "--workdir", str(tmp / "mmag"), "--config.train.steps=30", "--config.optim.total_steps=30", *common,
+                 "--workdir", str(tmp / "mmag"), "--config.train.steps=30", "--config.optim.total_steps=30", *common, *wide,
                  "--config.use_hubert=False"]) == 0
     return split, tmp
 
@@ -231,6 +232,20 @@ def test_a_model_of_another_split_trains_generates_streams_and_keeps_a_hinted_pa
     if kept.expressions:  # the face: its coefficients kept where given, generated (and moving) elsewhere
         np.testing.assert_array_equal(hinted.expressions[:60], motion.expressions[:60])
         assert np.abs(free.expressions).max() > 0 and np.abs(hinted.expressions[90:] - motion.expressions[90:]).max() > 1e-3
+        # keep the body and regenerate the face: the body's joints and translation exact, the face generated
+        body = make_hint(gen, motion, n, parts=("upper", "hands", "lower"))
+        redone = gen.generate(audio, speaker=1, seed=3, sampler=FAST, hint=body)
+        not_face = [j for j in range(55) if j not in (22, 23, 24)]
+        np.testing.assert_array_equal(redone.poses.reshape(n, 55, 3)[:, not_face], motion.poses.reshape(n, 55, 3)[:, not_face])
+        np.testing.assert_array_equal(redone.trans, motion.trans)
+        assert np.abs(redone.expressions - motion.expressions).max() > 1e-3 and np.abs(redone.expressions).max() > 0
+        # keep the face (and the rest of the body) and regenerate the hands
+        face_kept = make_hint(gen, motion, n, parts=("upper", "lower", "face"))
+        redone = gen.generate(audio, speaker=1, seed=3, sampler=FAST, hint=face_kept)
+        np.testing.assert_array_equal(redone.expressions, motion.expressions)
+        np.testing.assert_array_equal(redone.poses[:, 66:69], motion.poses[:, 66:69])
+        hands = list(range(25, 55))
+        assert np.abs(redone.poses.reshape(n, 55, 3)[:, hands] - motion.poses.reshape(n, 55, 3)[:, hands]).max() > 1e-3
     else:
         np.testing.assert_array_equal(free.expressions, 0)
     with pytest.raises(DataError, match="the model's parts are " + ", ".join(SPLITS[split])):
@@ -246,3 +261,66 @@ def test_a_model_of_another_split_trains_generates_streams_and_keeps_a_hinted_pa
     np.testing.assert_array_equal(frames.index, np.arange(n))
     np.testing.assert_allclose(frames.poses, free.poses, rtol=0, atol=1e-4)
     np.testing.assert_allclose(frames.expressions, free.expressions, rtol=0, atol=1e-4)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("split_run", ["emage_face"], indirect=True)
+def test_evaluate_scores_the_face_as_emage_does(split_run, tiny_corpus, smplx_model_file, tmp_path, capsys):
+    """A model with a face gets EMAGE's face columns: vertex MSE and LVD with --smplx-model, the coefficient-space
+    errors and lip sync always. The ground truth's errors are 0 and its lip sync high; a method row whose motion
+    is the ground truth with every coefficient moved by 0.1 and the jaw turned has exactly the errors that
+    perturbation gives; the table prints EMAGE's scales."""
+    import json
+
+    from magjax.cli import main
+    from magjax.eval.evaluate import evaluate
+    from magjax.eval.face import FaceMesh, lip_sync, mse_lvd
+    from magjax.readers.beat2 import Beat2Corpus, Motion
+
+    _, run = split_run
+    cache = run / "cache"
+    assert main(["train", "evaluator", "--config", "configs/fgd_evaluator.py:tiny,steps=30", "--data", str(cache),
+                 "--workdir", str(run / "ev"), "--no-progress", "--config.train.eval_every=0", "--devices", "1"]) == 0
+    capsys.readouterr()
+    assert main(["evaluate", "--checkpoint", str(run / "mmag"), "--data", str(cache), "--evaluator", str(run / "ev"), "--controls",
+                 "--num-iter", "2", "--steps", "3", "--smplx-model", str(smplx_model_file), "--out", str(tmp_path / "e"),
+                 "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert "| face MSE x1e8 (lower) | LVD x1e5 (lower) | face MSE, coefficients (lower) | LVD, coefficients (lower) | lip-sync r" in out
+    report = json.loads((tmp_path / "e" / "evaluation.json").read_text())
+    assert report["face"]["space"] == "vertices"
+    rows = {r["name"]: r for r in report["rows"]}
+    gt = rows["ground truth"]
+    assert gt["face_coef_mse"] == gt["face_coef_lvd"] == gt["face_vertex_mse"] == gt["face_vertex_lvd"] == 0.0 and gt["lip_sync_r"] > 0.6
+    for name, row in rows.items():
+        assert np.isfinite([row["face_coef_mse"], row["face_coef_lvd"], row["face_vertex_mse"], row["face_vertex_lvd"]]).all(), name
+
+    corpus = Beat2Corpus(tiny_corpus)
+    test = [corpus.load(i) for i in report["sequences"]]
+
+    def perturbed(seq, n):
+        poses = seq.motion.poses[:n].copy()
+        poses[:, 66] += 0.05 * np.sin(np.arange(n) / 5)  # the jaw turned, differently each frame
+        return Motion.from_poses(poses, seq.motion.trans[:n], seq.motion.expressions[:n] + 0.1)
+
+    def generate(gen, requests, sampler):
+        assert len(requests) == len(test)
+        return [perturbed(s, r.n_frames) for s, r in zip(test, requests)]
+
+    got = evaluate(str(run / "mmag"), str(cache), evaluator=str(run / "ev"), generate=generate, smplx_model=str(smplx_model_file))
+    method = got["rows"][0]
+    mesh = FaceMesh(str(smplx_model_file))
+    coef, vert, sync, total = np.zeros(2), np.zeros(2), [], 0
+    for s, n in zip(test, got["frames"]):
+        m = perturbed(s, n)
+        g = s.motion
+        p_face = np.concatenate([m.poses[:, 66:69], m.expressions], 1)
+        g_face = np.concatenate([g.poses[:n, 66:69], g.expressions[:n]], 1)
+        coef += n * np.asarray(mse_lvd(p_face, g_face))
+        vert += n * np.asarray(mse_lvd(mesh.vertices(m.poses, m.expressions, g.betas), mesh.vertices(g.poses[:n], g.expressions[:n], g.betas)))
+        sync.append(lip_sync(m.poses, s.audio))
+        total += n
+    np.testing.assert_allclose([method["face_coef_mse"], method["face_coef_lvd"]], coef / total, rtol=1e-9)
+    np.testing.assert_allclose([method["face_vertex_mse"], method["face_vertex_lvd"]], vert / total, rtol=1e-6)
+    assert method["lip_sync_r"] == pytest.approx(np.mean(sync))
+    assert method["face_coef_mse"] > (100 * 0.01) / 103  # the coefficients' part of it, and the jaw's on top

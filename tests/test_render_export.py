@@ -16,12 +16,16 @@ def _clip(tiny_corpus):
     return tiny_corpus / "smplxflame_30" / "1_alpha_0_1_1.npz", tiny_corpus / "wave16k" / "1_alpha_0_1_1.wav"
 
 
-def test_bvh_parses_back_to_the_same_joint_positions(tiny_corpus, tmp_path):
+def _exported(tiny_corpus, tmp_path):
+    """(the BVH ``magjax export`` writes of the test clip, read back; the clip's motion)."""
     npz, _ = _clip(tiny_corpus)
     out = tmp_path / "m.bvh"
     assert main(["export", "--format", "bvh", str(npz), "--out", str(out)]) == 0
-    bvh = read_bvh(str(out))
-    motion = load_motion(npz)
+    return read_bvh(str(out)), load_motion(npz)
+
+
+def test_bvh_parses_back_to_the_same_joint_positions(tiny_corpus, tmp_path):
+    bvh, motion = _exported(tiny_corpus, tmp_path)
     assert len(bvh["names"]) == 55 and bvh["motion"].shape == (motion.num_frames, 3 + 55 * 3)
     assert bvh["frame_time"] == pytest.approx(1 / 30, abs=1e-6)
     assert bvh["names"][0] == "pelvis" and set(bvh["names"]) == set(JOINT_NAMES)
@@ -29,6 +33,39 @@ def test_bvh_parses_back_to_the_same_joint_positions(tiny_corpus, tmp_path):
     order = [bvh["names"].index(n) for n in JOINT_NAMES]
     ref = joint_positions(default_body_model(), motion.poses, motion.betas, motion.trans)
     np.testing.assert_allclose(pos[:, order], ref, atol=1e-4)  # metres; the BVH is the same pose, frame by frame
+
+
+def test_bvh_carries_the_jaw(tiny_corpus, tmp_path):
+    """The jaw's channels hold its rotation frame by frame (no joint hangs below it, so positions cannot show it)."""
+    from scipy.spatial.transform import Rotation
+
+    bvh, motion = _exported(tiny_corpus, tmp_path)
+    col = 3 + 3 * bvh["names"].index("jaw")
+    got = Rotation.from_euler("ZXY", bvh["motion"][:, col : col + 3], degrees=True).as_matrix()
+    want = Rotation.from_rotvec(motion.poses[:, 66:69]).as_matrix()
+    assert np.abs(motion.poses[:, 66]).max() > 0.05  # the synthetic jaw opens
+    np.testing.assert_allclose(got, want, atol=1e-4)
+
+
+def test_the_render_draws_the_jaw_opening(tiny_corpus):
+    """The chin the skeleton render draws from the jaw drops as the jaw opens (a rotation about x), and the
+    frame drawn changes where the jaw is."""
+    from magjax.body.frames import drawn_joints
+    from magjax.output.render import draw_frames
+
+    body = default_body_model()
+    closed = np.zeros((2, 165), np.float32)
+    opened = closed.copy()
+    opened[:, 66] = 0.4
+    d0, d1 = drawn_joints(body, closed), drawn_joints(body, opened)
+    c0, c1, j = d0[:, 55], d1[:, 55], d0[:, :55]
+    np.testing.assert_allclose(j, joint_positions(body, closed), atol=1e-6)
+    np.testing.assert_allclose(d1[:, :55], j, atol=1e-6)  # the jaw moves no joint: only the chin shows it
+    assert c1[0, 1] < c0[0, 1] - 0.02 and c0[0, 1] < j[0, 22, 1]  # lower when open; below the jaw joint at rest
+    assert c0[0, 2] > j[0, 22, 2]  # in front of it
+    frames = [next(iter(draw_frames({"generated": d}, size=128))) for d in (d0, d1)]
+    red = [np.argwhere((f[..., 0] > 150) & (f[..., 1] < 100) & (f[..., 2] < 100)) for f in frames]
+    assert len(red[0]) and len(red[1]) and red[1][:, 0].max() > red[0][:, 0].max()  # the drawn jaw reaches lower
 
 
 def test_bvh_scale_and_euler_order(tiny_corpus):

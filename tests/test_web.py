@@ -69,8 +69,8 @@ def test_view_serves_the_motions_and_nothing_but_the_pages_files(tiny_corpus):
     info, joints, page, three, licence, wav_back, refused, no_jobs = _call(build_app(store, access=ACCESS), fn)
     assert info["mode"] == "view" and [m["name"] for m in info["motions"]] == [CLIP, "copy"]
     assert info["motions"][0]["audio"] and info["motions"][1]["audio"] is None
-    assert info["skeleton"]["parents"][0] == -1 and len(info["skeleton"]["parents"]) == 55
-    got = np.frombuffer(joints, "<f4").reshape(-1, 55, 3)
+    assert info["skeleton"]["parents"][0] == -1 and len(info["skeleton"]["parents"]) == 56 and info["skeleton"]["names"][-1] == "chin"
+    got = np.frombuffer(joints, "<f4").reshape(-1, 56, 3)
     from magjax.readers.beat2 import load_motion
 
     np.testing.assert_array_equal(got, motion_joints(body, load_motion(npz)))
@@ -215,7 +215,7 @@ def test_serve_generates_an_upload_as_magjax_generate_does(served, stage2, tiny_
     assert files["bvh"].startswith(b"HIERARCHY") and files["mp4"][4:8] == b"ftyp"
     from magjax.readers.beat2 import load_motion
 
-    np.testing.assert_allclose(joints.reshape(-1, 55, 3), motion_joints(default_body_model(), load_motion(out)), atol=1e-5)
+    np.testing.assert_allclose(joints.reshape(-1, 56, 3), motion_joints(default_body_model(), load_motion(out)), atol=1e-5)
 
 
 def test_serve_answers_bad_uploads_with_the_clis_line(served, stage2, tmp_path, capsys):
@@ -335,7 +335,7 @@ def test_serve_live_socket_gives_the_streams_frames(served, stage2, tiny_corpus,
     n = int(seconds * 30)
     assert end == {"type": "end", "frames": n}
     assert [f["first"] for f in frames] == list(np.cumsum([0] + [f["n"] for f in frames[:-1]]))
-    got = np.concatenate([np.asarray(f["joints"], np.float32) for f in frames]).reshape(n, 55, 3)
+    got = np.concatenate([np.asarray(f["joints"], np.float32) for f in frames]).reshape(n, 56, 3)
     cut = tmp_path / "cut.wav"
     soundfile.write(cut, np.frombuffer(pcm, "<i2").astype(np.float32) / 32768, 16000, subtype="PCM_16")
     stream_to_file(str(stage2 / "mmag"), str(cut), str(tmp_path / "live.npz"), hop=0.5, right_context=0.25)

@@ -11,6 +11,7 @@ from __future__ import annotations
 from typing import Callable
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from magjax.body.geometry import axis_angle_to_rot6d, rot6d_to_axis_angle
@@ -47,6 +48,29 @@ def joint_positions(body: BodyModel, poses, betas=None, trans=None, *, chunk: in
     betas = np.zeros(0, np.float32) if betas is None else np.asarray(betas, np.float32)
     trans = np.zeros((len(poses), 3), np.float32) if trans is None else np.asarray(trans, np.float32)
     return map_frames(lambda p, t: _fk(body, p, betas if betas.size else None, t), poses, trans, chunk=chunk)
+
+
+#: The chin from the jaw joint at rest (metres, SMPL-X's frame: y up, z forward): a drawn jaw that opens.
+CHIN_OFFSET = (0.0, -0.05, 0.08)
+#: The points a skeleton is drawn with: SMPL-X's 55 joints and the chin, hung from the jaw (joint 22).
+DRAWN_PARENTS_EXTRA = (22,)
+
+
+@jax.jit
+def _drawn(body, poses, betas, trans):
+    pos, rot = forward_kinematics(body, poses, betas, trans=trans, return_rotations=True)
+    chin = pos[:, 22] + jnp.einsum("tij,j->ti", rot[:, 22], jnp.asarray(CHIN_OFFSET, pos.dtype))
+    return jnp.concatenate([pos, chin[:, None]], axis=1)
+
+
+def drawn_joints(body: BodyModel, poses, betas=None, trans=None, *, chunk: int = FRAME_CHUNK) -> np.ndarray:
+    """[T, 56, 3]: ``joint_positions`` and, last, where the jaw's rotation carries the chin (``CHIN_OFFSET`` from
+    the jaw at rest), for poses [T, 165]. A skeleton has no joint past the jaw, so the chin is what shows it
+    opening (``magjax render`` and the browser page draw it)."""
+    poses = np.asarray(poses, np.float32)
+    betas = np.zeros(0, np.float32) if betas is None else np.asarray(betas, np.float32)
+    trans = np.zeros((len(poses), 3), np.float32) if trans is None else np.asarray(trans, np.float32)
+    return map_frames(lambda p, t: _drawn(body, p, betas if betas.size else None, t), poses, trans, chunk=chunk)
 
 
 _to_rot6d = jax.jit(axis_angle_to_rot6d)

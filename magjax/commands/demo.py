@@ -2,11 +2,12 @@
 
 Now: make the synthetic BEAT2-format corpus, read every sequence back through the BEAT2 reader, turn
 one test sequence into per-part 6D rotations and back (forward kinematics, foot contact), prepare the
-feature cache and draw a training batch from the loader, train the stage-1 motion VAE (tiny, no
-contrastive targets: the synthetic corpus has no audio-text embedder) and report its test
-reconstruction, train stage 2 (MMAG, tiny) on it, generate motion for every held-out test wav, train
-an FGD evaluator and print the metric table (with the controls that tell whether the model listens),
-and render a video with sound of the first test sequence next to its ground truth. Re-running reuses
+feature cache (the body and the face) and draw a training batch from the loader, train the stage-1 motion
+VAE (tiny, four parts: EMAGE's upper, hands, lower and the face; no contrastive targets: the synthetic
+corpus has no audio-text embedder) and report its test reconstruction, train stage 2 (MMAG, tiny) on it,
+generate motion (body and face) for every held-out test wav, train an FGD evaluator and print the metric
+table (the face's columns beside the body's, with the controls that tell whether the model listens),
+and render a video with sound of the first test sequence next to its ground truth (the jaw drawn opening). Re-running reuses
 the corpus, the cache, the trained checkpoints and the evaluation.
 """
 
@@ -25,7 +26,7 @@ from magjax.body import default_body_model, foot_contact, merge_parts, split_par
 from magjax.body.frames import joint_positions
 from magjax.body.geometry import axis_angle_to_matrix, axis_angle_to_rot6d, geodesic_distance, rot6d_to_matrix
 from magjax.core.conventions import FPS
-from magjax.core.parts import EMAGE_PARTS
+from magjax.core.parts import SPLITS, as_spec
 from magjax.data.cache import FeatureCache
 from magjax.data.loader import train_batches
 from magjax.data.prepare import prepare
@@ -35,7 +36,7 @@ from magjax.generation.sampling import SamplerConfig
 from magjax.output.render import render, still
 from magjax.readers.beat2 import Beat2Corpus, save_motion
 from magjax.readers.configs import Beat2DataConfig, PrepareConfig, SyntheticConfig
-from magjax.readers.synthetic import make_synthetic_corpus
+from magjax.readers.synthetic import CORPUS_VERSION, make_synthetic_corpus
 from magjax.train.runs import train_stage
 from magjax.trained.reconstruction import reconstruction_report
 
@@ -43,8 +44,10 @@ from magjax.trained.reconstruction import reconstruction_report
 def _corpus(out: str, cfg: SyntheticConfig) -> tuple[str, bool]:
     root = os.path.join(out, "data")
     stamp = os.path.join(root, "README.txt")
-    if os.path.exists(stamp) and json.dumps(dataclasses.asdict(cfg)) in open(stamp).read():
-        return root, True
+    if os.path.exists(stamp):
+        text = open(stamp).read()
+        if json.dumps(dataclasses.asdict(cfg)) in text and f"(corpus version {CORPUS_VERSION})" in text:
+            return root, True
     make_synthetic_corpus(root, cfg)
     return root, False
 
@@ -80,10 +83,12 @@ def run_demo(out: str = "demo_out", quick: bool = False) -> dict:
     body = default_body_model()
     joints = joint_positions(body, seq.motion.poses, seq.motion.betas, seq.motion.trans)
     contact = foot_contact(joints)
-    parts = split_parts(rot6d, seq.motion.trans, contact)
-    back = merge_parts(parts).rot6d
+    specs = tuple(as_spec(p) for p in SPLITS["emage_face"])
+    parts = split_parts(rot6d, seq.motion.trans, contact, specs, seq.motion.expressions)
+    merged = merge_parts(parts, specs)
+    back = merged.rot6d
     err = geodesic_distance(rot6d_to_matrix(back), axis_angle_to_matrix(poses))
-    keep = np.r_[0:22, 25:55]  # jaw and eyes are not part of the gesture parts
+    keep = np.r_[0:23, 25:55]  # the eyes are in no part
     report = {
         "corpus": root,
         "sequences": sum(r["sequences"] for r in rows),
@@ -91,6 +96,7 @@ def run_demo(out: str = "demo_out", quick: bool = False) -> dict:
         "test_sequence": seq.id,
         "part_dims": {k: int(v.shape[-1]) for k, v in parts.items()},
         "part_roundtrip_max_error_deg": float(np.degrees(np.asarray(err)[:, keep].max())),
+        "face_roundtrip_max_error": float(np.abs(np.asarray(merged.expressions) - seq.motion.expressions).max()),
         "foot_contact_fraction": float(np.asarray(contact).mean()),
         "wrist_height_range_m": float(np.ptp(np.asarray(joints)[:, 20:22, 1])),
         "seconds": round(time.perf_counter() - t0, 2),
@@ -101,9 +107,10 @@ def run_demo(out: str = "demo_out", quick: bool = False) -> dict:
     )
     cache = os.path.join(out, "cache")
     pcfg = QUICK_PREPARE if quick else PrepareConfig()
+    pcfg = dataclasses.replace(pcfg, features=pcfg.features + ("face",))
     t1 = time.perf_counter()
     manifest = prepare(Beat2DataConfig(root=root), pcfg, cache, progress=False)
-    fields = (*EMAGE_PARTS, "mfcc", "onset_amp", "word_ids")
+    fields = (*specs, "mfcc", "onset_amp", "word_ids")
     batch = next(train_batches(cache, "train", fields, 8, seed=0, process_index=0, process_count=1))
     report["cache"] = cache
     report["windows"] = {k: v["windows"] for k, v in manifest["splits"].items()}
@@ -145,8 +152,9 @@ def _evaluate(cache: str, runs: str, quick: bool) -> dict:
                      os.path.dirname(target))
     with open(target) as fh:
         report = json.load(fh)
-    return {"evaluator": report["evaluator"], "json": target, "rows": {r["name"]: {k: r.get(k) for k in ("fgd", "bc", "diversity", "wrist_loudness_r")}
-                                                                      for r in report["rows"]}, "table": format_table(report)}
+    keys = ("fgd", "bc", "diversity", "wrist_loudness_r", "face_coef_mse", "face_coef_lvd", "lip_sync_r")
+    return {"evaluator": report["evaluator"], "json": target, "rows": {r["name"]: {k: r.get(k) for k in keys} for r in report["rows"]},
+            "table": format_table(report)}
 
 
 def _render(generated: str, root: str, out: str, quick: bool) -> dict:
@@ -168,7 +176,7 @@ def _render(generated: str, root: str, out: str, quick: bool) -> dict:
 
 def _train_stage1(cache: str, workdir: str, quick: bool) -> dict:
     steps = QUICK_STEPS["vae"] if quick else 1500  # the tiny config's steps: past the hands VAE's reconstruction plateau
-    out = train_stage("vae", f"configs/mtavae_beat2.py:vae,tiny,steps={steps}", cache, workdir, overrides=NO_EVAL,
+    out = train_stage("vae", f"configs/mtavae_beat2.py:vae,tiny,face,steps={steps}", cache, workdir, overrides=NO_EVAL,
                       devices=DEVICES, progress=False)
     scores = os.path.join(workdir, "demo_reconstruction.json")  # the scores of this trained step, kept for re-runs
     if out.source != "scratch" and os.path.exists(scores):
@@ -189,7 +197,7 @@ def _train_stage1(cache: str, workdir: str, quick: bool) -> dict:
 def _train_and_generate(root: str, cache: str, runs: str, out_dir: str, quick: bool) -> dict:
     steps = QUICK_STEPS["mmag"] if quick else 800  # from ~800 steps the tiny model follows the audio
     workdir = os.path.join(runs, "mmag")
-    out = train_stage("mmag", f"configs/mag_beat2.py:mag,tiny,steps={steps}", cache, workdir, overrides=NO_EVAL,
+    out = train_stage("mmag", f"configs/mag_beat2.py:mag,tiny,face,steps={steps}", cache, workdir, overrides=NO_EVAL,
                       vae=os.path.join(runs, "vae"), devices=DEVICES, progress=False)
     corpus = Beat2Corpus(root)
     outputs = [os.path.join(out_dir, f"{clip}.npz") for clip in corpus.ids("test")]

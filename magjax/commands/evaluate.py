@@ -16,7 +16,7 @@ def cmd_evaluate(args, overrides) -> int:
     report = evaluate(args.checkpoint, args.data, split=args.split, evaluator=args.evaluator, samples=args.samples,
                       sampler=sampler_config(args), setting_name=args.setting, protocol=args.protocol, bc_audio=args.bc_audio,
                       controls=args.controls, shuffle=args.shuffle, batch_size=args.batch_size or BATCH_SIZE,
-                      seed=args.seed, progress=not args.no_progress)
+                      seed=args.seed, progress=not args.no_progress, smplx_model=args.smplx_model)
     report["seconds"] = round(time.perf_counter() - t0, 1)
     paths = write_report(report, args.out or os.path.join(args.checkpoint, "evaluation"))
     print(format_table(report))
@@ -51,6 +51,8 @@ def register(sub) -> None:
     p.add_argument("--shuffle", choices=("phrases", "seconds"), default="phrases",
                    help="how --controls shuffles: phrases (cut in the pauses, every phrase moved; default) or 1-s blocks")
     p.add_argument("--seed", type=int, default=0, help="sampling seed (also draws the shuffle and the random windows of --controls)")
+    p.add_argument("--smplx-model", help="an SMPL-X model file (SMPLX_NEUTRAL_2020.npz; the torch extra reads it): a model with a "
+                   "face is also scored by EMAGE's face vertex MSE and LVD (without it the face's errors are in coefficient space)")
     add_batch_arg(p)
     add_sampler_args(p)
     p.add_argument("--out", help="output folder (default CHECKPOINT/evaluation)")

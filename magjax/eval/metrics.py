@@ -180,11 +180,12 @@ def l1_diversity(joints_list) -> float:
     return total / frames
 
 
-def loudness_envelope(audio, n_frames: int, sample_rate: int = SAMPLE_RATE, fps: int = FPS) -> np.ndarray:
-    """[n_frames] log RMS loudness (100 ms frames every 10 ms, read at the motion frame times)."""
+def loudness_envelope(audio, n_frames: int, sample_rate: int = SAMPLE_RATE, fps: int = FPS, frame_s: float = 0.1) -> np.ndarray:
+    """[n_frames] log RMS loudness (``frame_s``-second frames, 100 ms by default, every 10 ms, read at the motion
+    frame times)."""
 
     hop = sample_rate // 100
-    rms = librosa.feature.rms(y=np.asarray(audio, np.float32), frame_length=sample_rate // 10, hop_length=hop)[0]
+    rms = librosa.feature.rms(y=np.asarray(audio, np.float32), frame_length=int(round(sample_rate * frame_s)), hop_length=hop)[0]
     t = np.arange(n_frames) / fps * 100.0
     return np.interp(t, np.arange(len(rms)), np.log(rms + 1e-4))
 

@@ -1,6 +1,7 @@
 """``magjax render``: a skeleton video of a BEAT2-format motion, front and side views, audio muxed in.
 
-Joint positions come from forward kinematics (the built-in skeleton, or an SMPL-X model file). With an
+Joint positions come from forward kinematics (the built-in skeleton, or an SMPL-X model file), and the jaw is
+drawn from its joint to the chin its rotation carries (red), so the mouth is seen opening. With an
 SMPL-X model file the body is drawn as a shaded mesh instead (vertices from the ``smplx`` package, the
 ``torch`` extra; faces painted back to front, Lambert shading by the face normal). Frames are drawn
 with Pillow (lines per bone, thicker for the body, thin for the fingers) and encoded by the
@@ -23,7 +24,7 @@ import soundfile
 from PIL import Image, ImageDraw
 
 from magjax.body import resolve_body_model
-from magjax.body.frames import joint_positions
+from magjax.body.frames import drawn_joints
 from magjax.body.skeleton import PARENTS
 from magjax.core.conventions import FPS, SAMPLE_RATE
 from magjax.core.errors import DataError
@@ -47,8 +48,9 @@ def _frame_box(points: list[np.ndarray], margin: float = 0.15):
 
 
 def draw_frames(tracks: dict[str, np.ndarray], size: int = 360, start: int = 0):
-    """Yield RGB frames [H, W, 3] uint8: for each track (name -> joints [T, 55, 3]) a front and a side
-    panel of ``size`` x ``size`` pixels, tracks side by side; a fixed camera per panel over the clip."""
+    """Yield RGB frames [H, W, 3] uint8: for each track (name -> joints [T, 55, 3], or [T, 56, 3] with the chin
+    last: ``drawn_joints``, drawn from the jaw so that it opens) a front and a side panel of ``size`` x
+    ``size`` pixels, tracks side by side; a fixed camera per panel over the clip."""
 
     names = list(tracks)
     n = min(len(v) for v in tracks.values())
@@ -72,6 +74,8 @@ def draw_frames(tracks: dict[str, np.ndarray], size: int = 360, start: int = 0):
                     w = 4 if j in _BODY else 1
                     d.line([tuple(px[parent]), tuple(px[j])], fill=colour, width=w)
                 d.ellipse([tuple(px[15] - 6), tuple(px[15] + 6)], outline=colour, width=2)  # head
+                if len(px) > 55:  # the jaw, from its joint to the chin
+                    d.line([tuple(px[22]), tuple(px[55])], fill=(200, 60, 60), width=3)
                 d.text((x0 + 6, 4), f"{k} - {v}", fill=(90, 90, 90))
             d.text((6, size - 14), f"{(start + t) / FPS:6.2f} s", fill=(90, 90, 90))
         yield np.asarray(img)
@@ -173,7 +177,7 @@ def _frames(tracks: dict, n: int, body, smplx_model: str | None, size: int, star
 
     if smplx_model:
         return draw_mesh_frames({k: mesh_vertices(smplx_model, m, n, body) for k, m in tracks.items()}, size, start)
-    return draw_frames({k: joint_positions(body, m.poses[:n], m.betas, m.trans[:n]) for k, m in tracks.items()}, size, start)
+    return draw_frames({k: drawn_joints(body, m.poses[:n], m.betas, m.trans[:n]) for k, m in tracks.items()}, size, start)
 
 
 def _have_ffmpeg() -> bool:

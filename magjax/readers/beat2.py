@@ -26,6 +26,7 @@ import numpy as np
 
 from magjax.core.conventions import FPS, SAMPLE_RATE
 from magjax.core.errors import DataError
+from magjax.core.parts import EXPRESSION_DIM
 from magjax.readers.audio import load_audio
 from magjax.readers.configs import Beat2DataConfig
 from magjax.readers.speakers import Speaker, SpeakerSet
@@ -86,7 +87,7 @@ class Motion:
     poses: np.ndarray  # [T, 165] float32 axis-angle, 55 joints
     trans: np.ndarray  # [T, 3] float32 metres
     betas: np.ndarray  # [B] float32 (BEAT2: 300)
-    expressions: np.ndarray  # [T, E] float32 FLAME expressions (BEAT2: 100)
+    expressions: np.ndarray  # [T, 100] float32 FLAME expression coefficients (the face; zeros for a body-only motion)
     fps: int = FPS
 
     @property
@@ -161,8 +162,9 @@ def load_motion(path: str | os.PathLike, fps: int = FPS) -> Motion:
     if betas is None:
         betas = arrays["betas"][0]  # per-frame betas (some exports tile them); BEAT2 betas are constant
     expressions = arrays["expressions"]
-    if expressions.ndim != 2 or expressions.shape[0] != n:
-        raise DataError(f"{path}: 'expressions' must be [{n}, E], got {expressions.shape}")
+    if expressions.ndim != 2 or expressions.shape != (n, EXPRESSION_DIM):
+        raise DataError(f"{path}: 'expressions' must be [{n}, {EXPRESSION_DIM}] (BEAT2's FLAME coefficients, one row per pose), "
+                        f"got {list(expressions.shape)}; pad fewer coefficients with zeros to {EXPRESSION_DIM}")
     for key, arr in (("poses", poses), ("trans", trans), ("betas", betas), ("expressions", expressions)):
         _finite(path, key, arr)
     if file_fps != fps:
@@ -289,13 +291,15 @@ class Beat2Corpus:
             yield self.load(clip_id, **kwargs)
 
     def summary(self, split=None, speakers=None) -> list[dict]:
-        """Read (and so validate) every selected sequence; one row per (split, speaker)."""
+        """Read (and so validate) every selected sequence; one row per (split, speaker). ``face``: sequences whose
+        expression coefficients move (a body-only export writes zeros)."""
         rows: dict[tuple[str, str], dict] = {}
         for seq in self.sequences(split, speakers):
             key = (seq.split, seq.speaker.name)
             row = rows.setdefault(key, {"split": seq.split, "speaker": f"{seq.speaker.id}_{seq.speaker.name}",
-                                        "sequences": 0, "minutes": 0.0, "frames": 0, "words": 0, "no_textgrid": 0})
+                                        "sequences": 0, "minutes": 0.0, "frames": 0, "words": 0, "no_textgrid": 0, "face": 0})
             row["sequences"] += 1
+            row["face"] += bool(np.any(seq.motion.expressions))  # a moving face, not a body-only export's zeros
             row["frames"] += seq.num_frames
             row["minutes"] += seq.duration / 60
             if seq.words is None:

@@ -31,6 +31,7 @@ import numpy as np
 
 from magjax.core.conventions import FPS, SAMPLE_RATE
 from magjax.core.errors import DataError, ModelFileError
+from magjax.core.parts import EXPRESSION_DIM
 from magjax.readers import beat2
 from magjax.readers.audio import load_audio, write_audio
 from magjax.readers.speakers import Speaker, SpeakerSet
@@ -96,9 +97,12 @@ def read_show_clip(path: str, components=None, *, trust_pickle: bool = False) ->
         axis=1,
     )
     betas = arr["betas"].reshape(-1) if arr["betas"].ndim == 1 or arr["betas"].shape[0] == 1 else arr["betas"][0]
+    if arr["expression"].size != n * EXPRESSION_DIM:
+        raise DataError(f"{path}: 'expression' must be [{n}, {EXPRESSION_DIM}] (SHOW's FLAME coefficients, one row per frame), "
+                        f"got {list(arr['expression'].shape)}; re-extract the SHOW archive")
     motion = beat2.Motion(
         poses.astype(np.float32), arr["transl"].reshape(n, 3).astype(np.float32), betas.astype(np.float32),
-        arr["expression"].reshape(n, -1).astype(np.float32), FPS,
+        arr["expression"].reshape(n, EXPRESSION_DIM).astype(np.float32), FPS,
     )
     for key, value in (("poses", motion.poses), ("transl", motion.trans), ("expression", motion.expressions)):
         if not np.all(np.isfinite(value)):

@@ -18,7 +18,9 @@ What is in it (deterministic for a seed):
   with an amplitude that grows with loudness, one hand leading and the other following; head nods and
   torso on the same beat; hands that open on strokes and relax in pauses, relaxed arms in pauses, spine
   and lower-body sway, weight shifts with small root translation and an occasional step (so foot
-  contact varies), jaw opening with the syllable envelope, small smooth noise everywhere. Each speaker
+  contact varies), jaw opening with the syllable envelope, small smooth noise everywhere;
+* a face, BEAT2's 100 expression coefficients (``_synth_face``): the mouth opening with the syllable
+  envelope and shaped by each vowel, brows raised on the accents, a smile per phrase, blinks. Each speaker
   has its own style: pitch, tempo, gesture size, handedness, beat timing (lag) and sharpness, hand
   shape, sway, body shape.
 
@@ -48,7 +50,7 @@ from magjax.readers.configs import SPEAKER_NAMES, SyntheticConfig
 from magjax.readers.speakers import Speaker, SpeakerSet, emage_speaker_index
 from magjax.readers.textgrid import WordInterval, write_word_intervals
 
-CORPUS_VERSION = 2  # bump when the generator changes what it writes for a seed (figures name the version)
+CORPUS_VERSION = 3  # bump when the generator changes what it writes for a seed (figures name the version)
 SPEAKER_IDS = (1, 2, 3, 4, 5, 6, 7, 9, 10, 11)  # BEAT2 ids, so EMAGE's 25-speaker mapping applies
 
 # (word, syllables, stressed syllable)
@@ -307,10 +309,55 @@ def _synth_motion(rng, style: _Style, syllables, n_frames: int, fps: int):
     body = [j for j in range(22) if j != 0]
     aa[:, body, :] += _smooth_noise(rng, (n_frames, len(body), 3), 0.5 * fps, 0.005)
     trans = np.stack([0.03 * shift + 0.01 * sway / style.sway, np.zeros(n_frames), _smooth_noise(rng, n_frames, 2 * fps, 0.02)], -1)
-    expressions = np.zeros((n_frames, 100))
-    expressions[:, 0] = 4.0 * aa[:, 22, 0]
-    expressions[:, 1:10] = _smooth_noise(rng, (n_frames, 9), fps, 0.1)
+    expressions = _synth_face(rng, syllables, aa[:, 22, 0], n_frames, fps)
     return aa.reshape(n_frames, 165).astype(np.float32), trans.astype(np.float32), expressions.astype(np.float32)
+
+
+def _phrases(syllables, gap: float = 0.3):
+    """Syllables grouped into phrases: a pause over ``gap`` seconds starts a new one."""
+    out = []
+    for s in syllables:
+        if out and s.start - (out[-1][-1].start + out[-1][-1].dur) <= gap:
+            out[-1].append(s)
+        else:
+            out.append([s])
+    return out
+
+
+def _synth_face(rng, syllables, jaw, n_frames: int, fps: int) -> np.ndarray:
+    """Expression coefficients [T, 100] that follow the speech as a face does (the first ten move, the rest 0).
+
+    0: mouth opening with the jaw (the syllable envelope); 1: openness by vowel (the first formant: open
+    /a/ wide, close /i/ and /u/ narrow); 2: lip rounding against spreading (the second formant: /u/ round,
+    /i/ spread); 3: brows raised on each pitch accent; 4: a smile held through a phrase at its own level,
+    relaxing in pauses; 5: blinks (0.15 s closures, every 2-6 s and at some phrase ends); 6-9: small
+    smooth noise. Syllables past the motion's end are cut.
+    """
+    t = np.arange(n_frames) / fps
+    e = np.zeros((n_frames, 100))
+    e[:, 0] = 4.0 * jaw
+    for s in syllables:
+        i0, i1 = int(s.start * fps), min(int((s.start + s.dur) * fps) + 1, n_frames)
+        if i0 >= n_frames:
+            break
+        env = np.sin(np.linspace(0, np.pi, max(int((s.start + s.dur) * fps) + 1 - i0, 1)))[: i1 - i0]
+        f1, f2 = VOWEL_FORMANTS[s.vowel]
+        e[i0:i1, 1] += s.loud * (f1 - 450.0) / 200.0 * env
+        e[i0:i1, 2] += (1500.0 - f2) / 900.0 * env
+        if s.accent:
+            e[:, 3] += 0.8 * s.loud * np.exp(-0.5 * ((t - s.start - 0.05) / 0.12) ** 2)
+    smile = np.zeros(n_frames)
+    blinks = list(np.cumsum(rng.uniform(2.0, 6.0, size=int(n_frames / fps / 2) + 2)))
+    for phrase in _phrases(syllables):
+        a, b = int(phrase[0].start * fps), min(int((phrase[-1].start + phrase[-1].dur) * fps) + 1, n_frames)
+        smile[a:b] = rng.uniform(-0.2, 0.9)
+        if rng.uniform() < 0.5:
+            blinks.append(phrase[-1].start + phrase[-1].dur + 0.1)
+    e[:, 4] = scipy.ndimage.gaussian_filter1d(smile, 0.3 * fps)
+    for tb in blinks:
+        e[:, 5] += np.clip(np.cos(np.pi * (t - tb) / 0.15), 0, None) * (np.abs(t - tb) < 0.075)
+    e[:, 6:10] = _smooth_noise(rng, (n_frames, 4), fps, 0.05)
+    return e
 
 
 README = """This is a SYNTHETIC corpus in the BEAT2 layout, made by `magjax make-data synthetic` (corpus version {version}).

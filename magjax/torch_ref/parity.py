@@ -19,6 +19,7 @@ import numpy as np
 import torch
 
 from magjax.core.errors import MagjaxError
+from magjax.core.parts import SPLITS
 from magjax.core.weights import flax_to_torch, torch_to_flax
 from magjax.generation.sampling import SamplerConfig, sample_with_draws, window_draws
 from magjax.models.configs import DiffLossConfig, FusionConfig, LossWeights, MMAGConfig, MTAVAEConfig, VAEConfig
@@ -98,9 +99,9 @@ VAE_CASES = {
 }
 
 
-def _vae_case(vcfg: VAEConfig, seed: int, aligned: bool = False, b: int = 2, t: int = 16):
+def _vae_case(vcfg: VAEConfig, seed: int, aligned: bool = False, b: int = 2, t: int = 16, split: str = "emage"):
     cfg = MTAVAEConfig(vae=vcfg, embed_dim=12, align_audio=aligned, align_text=aligned and not vcfg.quantize,
-                       learn_temperature=aligned)
+                       learn_temperature=aligned, parts=SPLITS[split])
     rng = np.random.default_rng(seed)
     batch = {p.name: rng.normal(size=(b, t, p.dim)).astype(np.float32) for p in cfg.specs}
     batch["clap_audio"], batch["clap_text"] = rng.normal(size=(2, b, 12)).astype(np.float32)
@@ -120,8 +121,9 @@ def check_vae(seed: int) -> list[Result]:
     """Each part VAE's reconstruction, latent and (VQ) code indices; and the MTA-VAE loss terms and every
     gradient, with both alignment terms and a learned temperature."""
     out = []
-    for name, vcfg in VAE_CASES.items():
-        cfg, model, params, twin, batch, noise = _vae_case(vcfg, seed)
+    for name, vcfg, split in [(name, vcfg, "emage") for name, vcfg in VAE_CASES.items()] + [
+            ("MTA-VAE with the face (jaw + 100 coefficients, four parts)", VAE_CASES["MTA-VAE part VAEs"], "emage_face")]:
+        cfg, model, params, twin, batch, noise = _vae_case(vcfg, seed, split=split)
         parts = {p: batch[p] for p in cfg.parts}
         ours = jax.jit(model.apply)({"params": params}, parts, noise)  # one program, not an eager op each
         with torch.no_grad():
@@ -132,8 +134,9 @@ def check_vae(seed: int) -> list[Result]:
         if "indices" in ref[cfg.parts[0]]:
             same = all(np.array_equal(np.asarray(ours[p]["indices"]), ref[p]["indices"].numpy()) for p in cfg.parts)
             out.append(Result(f"{name} (code indices)", 0.0 if same else float("inf"), 0.0 if same else float("inf"), 0.0, same))
-    for name in ("MTA-VAE part VAEs", "VQ-VAE part VAEs"):
-        cfg, model, params, twin, batch, noise = _vae_case(VAE_CASES[name], seed, aligned=True, b=4)
+    for name, split in (("MTA-VAE part VAEs", "emage"), ("VQ-VAE part VAEs", "emage"), ("MTA-VAE part VAEs", "emage_face")):
+        cfg, model, params, twin, batch, noise = _vae_case(VAE_CASES[name], seed, aligned=True, b=4, split=split)
+        label = name.split()[0] + (" with the face" if split == "emage_face" else "")
         kw = dict(parts=cfg.specs, weights=LossWeights(), align_audio=cfg.align_audio, align_text=cfg.align_text)
         loss_fn = lambda p: mtavae_loss(model.apply({"params": p}, {k: batch[k] for k in cfg.parts}, noise), batch, **kw)
         (loss, terms), grads = jax.jit(jax.value_and_grad(loss_fn, has_aux=True))(params)
@@ -141,7 +144,7 @@ def check_vae(seed: int) -> list[Result]:
         with torch.no_grad():
             ref_terms = tvae.mtavae_loss(twin.train()({p: tb[p] for p in cfg.parts}, _torch_tree(noise)), tb, **kw)[1]
         names = sorted(ref_terms)
-        out.append(_compare(f"{name.split()[0]} loss terms (aligned, learned temperature)", [float(terms[k]) for k in names],
+        out.append(_compare(f"{label} loss terms (aligned, learned temperature)", [float(terms[k]) for k in names],
                             [float(ref_terms[k]) for k in names], TOL_COMPOSITE))
         # the gradients against the twin in float64: at its own scale a leaf of these deep random-weight TCNs
         # carries float32 rounding of ~1e-4 in either framework (the twin's float32 gradients are 1.0e-4 from its
@@ -153,7 +156,7 @@ def check_vae(seed: int) -> list[Result]:
         ref_loss.backward()
         ref_grads = torch_to_flax({k: v.grad.float() for k, v in twin64.named_parameters()}, expected=params)
         ours_n, ref_n = leafwise_scaled(grads, ref_grads)
-        out.append(_compare(f"{name.split()[0]} gradients (each leaf relative to its own largest, the twin in float64)", ours_n, ref_n,
+        out.append(_compare(f"{label} gradients (each leaf relative to its own largest, the twin in float64)", ours_n, ref_n,
                             TOL_COMPOSITE))
     return out
 
@@ -246,20 +249,33 @@ def check_mmag(seed: int) -> list[Result]:
                 tout = twin.denoise(t_(x), t_(t), torch.from_numpy(tz.reshape(n, -1))).numpy()
             res.append(_compare("MMAG diffusion head on the transformer's z", out, tout, TOL_COMPOSITE))
         res.append(_compare(f"MMAG transformer (injected mask, dropout{suffix})", z, tz, TOL_COMPOSITE))
+    args = (mask, low, hub, words, speaker, drop)
     # part hints: hidden tokens with some parts given enter the encoder with those channels and their flags
     cfg = dataclasses.replace(cfg, part_hints=True, attn_window=0)
+    res.append(_compare("MMAG transformer with part hints (given parts of hidden tokens)",
+                        *_part_hints_pair(cfg, seed, tokens, rng.random((3, 10, 3)) < 0.4, *args), TOL_COMPOSITE))
+    # four parts (the body's three and the face) of 4 channels each, the face given on some hidden tokens
+    given = np.zeros((3, 10, 4), bool)
+    given[..., 3] = rng.random((3, 10)) < 0.5
+    res.append(_compare("MMAG transformer, four parts (the face given on hidden tokens)",
+                        *_part_hints_pair(dataclasses.replace(cfg, token_dim=16, n_parts=4), seed,
+                                          rng.normal(size=(3, 10, 16)).astype(np.float32), given, *args), TOL_COMPOSITE))
+    return res
+
+
+def _part_hints_pair(cfg: MMAGConfig, seed: int, tokens, given, mask, low, hub, words, speaker, drop):
+    """(magjax's, the twin's) transformer output for a part-hints model on random weights, ``given`` [B, L, parts]."""
+    t_ = lambda a: torch.from_numpy(np.array(a))
     model = MMAG(cfg)
     init = lambda k: model.init(k, tokens, mask, low, hub, words, speaker, drop, method=MMAG.init_all)
     params = _randomise(jax.eval_shape(init, jax.random.key(seed))["params"], seed)
     twin = load_twin(tmmag.MMAG(cfg), params)
-    given = rng.random((3, 10, 3)) < 0.4
     apply = jax.jit(model.apply, static_argnames="method")
     cond = apply({"params": params}, low, hub, words, method=MMAG.condition)
     z = apply({"params": params}, tokens, mask, cond, speaker, drop, given=given)
     with torch.no_grad():
         tz = twin(t_(tokens), t_(mask), twin.condition(t_(low), t_(hub), t_(words)), t_(speaker), t_(drop), given=t_(given)).numpy()
-    res.append(_compare("MMAG transformer with part hints (given parts of hidden tokens)", z, tz, TOL_COMPOSITE))
-    return res
+    return z, tz
 
 
 def check_sampler(seed: int) -> list[Result]:
@@ -319,6 +335,21 @@ def check_sampler(seed: int) -> list[Result]:
     ref = sample_window(twin, scfg, n_seed, t_(low), t_(hub), t_(words), t_(speaker), t_(seed_tokens), draws, known=known,
                         channels=channels).numpy()
     res.append(_compare("window sampler (part_hints model, given parts, DDPM 5 steps, CFG 1.5)", ours, ref, TOL_COMPOSITE))
+    # four parts (the body's three and the face, 2 channels each): the face kept on hidden tokens, the body sampled
+    cfg4 = dataclasses.replace(cfg, token_dim=8, n_parts=4, part_hints=True)
+    task = types.SimpleNamespace(module=MMAG(cfg4), cfg=cfg4, diffusion_steps=tcfg.diffusion_steps, schedule=tcfg.schedule)
+    seed4 = rng.normal(size=(b, 12, 8)).astype(np.float32)
+    init = lambda k: task.module.init(k, seed4, np.zeros((b, 12), bool), low, hub, words, speaker, np.zeros(b, bool),
+                                     method=MMAG.init_all)
+    params = _randomise(jax.eval_shape(init, jax.random.key(seed))["params"], seed, scale=0.2)
+    twin = load_twin(tmmag.MMAG(cfg4), params)
+    channels4 = np.zeros((b, 12, 8), bool)
+    channels4[:, :, 6:] = ~known[..., None]
+    draws = jax.tree.map(np.asarray, window_draws(task, scfg, n_seed, jax.random.split(jax.random.key(seed + 3), b), known))
+    ours = jax.jit(lambda p, d: sample_with_draws(task, scfg, n_seed, p, low, hub, words, speaker, seed4, d, known, channels4))(params, draws)
+    ref = sample_window(twin, scfg, n_seed, t_(low), t_(hub), t_(words), t_(speaker), t_(seed4), draws, known=known,
+                        channels=channels4).numpy()
+    res.append(_compare("window sampler, four parts (the face given, the body sampled, DDPM 5 steps, CFG 1.5)", ours, ref, TOL_COMPOSITE))
     return res
 
 

@@ -21,6 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from magjax.core.config import to_dataclass
+from magjax.core.errors import ConfigError
 from magjax.data.cache import FeatureCache
 from magjax.data.loader import WindowSource
 from magjax.features.text import PAD
@@ -254,6 +255,11 @@ def build_task(cfg, cache: FeatureCache, vae_task: MTAVAETask, vae_params, vae_p
                       n_parts=len(vae_task.cfg.parts),
                       length=cache.window // vae_task.cfg.vae.stride,
                       num_speakers=int(cache.manifest["speakers"]["num_speakers"]), fusion=fusion)
+    if mcfg.diffloss.width <= mcfg.token_dim:
+        raise ConfigError(f"the diffusion head's width {mcfg.diffloss.width} must exceed the token's {mcfg.token_dim} channels "
+                          f"({mcfg.n_parts} parts x {vae_task.cfg.vae.code_dim}): a head no wider than its token does not learn to denoise it "
+                          "(the tiny head 64 wide on four parts' 64 channels samples far outside the latents); add face to "
+                          "configs/mag_beat2.py's variant (the tiny head 128 wide) or set --config.model.diffloss.width")
     tcfg = to_dataclass(MMAGTrainConfig, cfg.stage2)
     if latent_scale is None:
         latent_shift, latent_scale = estimate_latent_norm(vae_task, vae_params, cache, tcfg.latent_norm)

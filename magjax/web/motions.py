@@ -1,11 +1,11 @@
 """What the viewer page draws: BEAT2-format motions as joint positions, held by the server under ids.
 
 A motion (any BEAT2-format npz: ``poses`` [T, 165] axis-angle, ``trans`` [T, 3], ``betas``; magjax's or
-another project's, subsampled to 30 fps by ``load_motion``) becomes forward-kinematics joint positions
-[T, 55, 3] float32 (SMPL-X axes: y up, z forward, metres), sent to the page as raw little-endian bytes;
+another project's, subsampled to 30 fps by ``load_motion``) becomes forward-kinematics joint positions and
+its chin, [T, 56, 3] float32 (SMPL-X axes: y up, z forward, metres), sent to the page as raw little-endian bytes;
 the page draws the bones from ``PARENTS`` and computes the per-frame metrics (wrist speed) from them.
 
-Dimension legend: T frames, 55 joints.
+Dimension legend: T frames, 56 drawn points (SMPL-X's 55 joints and the chin).
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import threading
 import numpy as np
 
 from magjax.body import PARENTS, BodyModel
-from magjax.body.frames import joint_positions
+from magjax.body.frames import DRAWN_PARENTS_EXTRA, drawn_joints
 from magjax.body.skeleton import JOINT_NAMES
 from magjax.core.conventions import FPS
 from magjax.core.errors import DataError
@@ -34,7 +34,7 @@ class NotHeld(DataError):
 
 @dataclasses.dataclass(frozen=True)
 class ViewMotion:
-    """One drawable motion: ``joints`` [T, 55, 3] float32 at ``fps``, a display ``name``, and the wav
+    """One drawable motion: ``joints`` [T, 56, 3] float32 at ``fps``, a display ``name``, and the wav
     played with it (a path, or None)."""
 
     name: str
@@ -48,14 +48,14 @@ class ViewMotion:
 
 
 def motion_joints(body: BodyModel, motion: Motion, chunk: int | None = None) -> np.ndarray:
-    """[T, 55, 3] float32 joint positions of ``motion`` (its betas and translation applied)."""
+    """[T, 56, 3] float32 joint positions of ``motion`` (its betas and translation applied) and its chin (``drawn_joints``)."""
     kw = {} if chunk is None else {"chunk": chunk}
-    return np.ascontiguousarray(joint_positions(body, motion.poses, motion.betas, motion.trans, **kw), np.float32)
+    return np.ascontiguousarray(drawn_joints(body, motion.poses, motion.betas, motion.trans, **kw), np.float32)
 
 
 def poses_joints(body: BodyModel, poses: np.ndarray, trans: np.ndarray) -> np.ndarray:
-    """[n, 55, 3] float32 joint positions of a live burst (poses [n, 165], trans [n, 3]), mean shape."""
-    return np.ascontiguousarray(joint_positions(body, poses, None, trans, chunk=LIVE_CHUNK), np.float32)
+    """[n, 56, 3] float32 joint positions and chin of a live burst (poses [n, 165], trans [n, 3]), mean shape."""
+    return np.ascontiguousarray(drawn_joints(body, poses, None, trans, chunk=LIVE_CHUNK), np.float32)
 
 
 def load_view_motion(path: str, body: BodyModel, *, audio: str | None = None, name: str | None = None) -> ViewMotion:
@@ -100,6 +100,7 @@ class MotionStore:
 
 
 def skeleton_info() -> dict:
-    """The skeleton the page draws: parents [55] (-1 for the root), joint names, the wrists' indices."""
-    return {"parents": list(PARENTS), "names": list(JOINT_NAMES),
+    """The skeleton the page draws: parents [56] (-1 for the root; SMPL-X's 55 joints and the chin hung from the
+    jaw, ``drawn_joints``), their names, the wrists' indices."""
+    return {"parents": list(PARENTS) + list(DRAWN_PARENTS_EXTRA), "names": list(JOINT_NAMES) + ["chin"],
             "wrists": [JOINT_NAMES.index("left_wrist"), JOINT_NAMES.index("right_wrist")]}

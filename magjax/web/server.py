@@ -7,7 +7,7 @@ python-multipart and a WebSocket library beside it for the same. Nothing but the
 (``magjax/web/static``) and the motions and uploads the server holds is served.
 
 Routes: ``/`` the page; ``/static/...`` its files; ``GET /api/info`` (mode, skeleton, motions, speakers);
-``GET /api/motions/{id}/joints`` ([T, 55, 3] float32, little-endian); ``GET /api/motions/{id}/audio``;
+``GET /api/motions/{id}/joints`` ([T, 56, 3] float32: the 55 joints and the chin, little-endian); ``GET /api/motions/{id}/audio``;
 ``POST /api/jobs`` (multipart: ``audio``, optional ``transcript`` text, ``textgrid`` file, ``speaker``);
 ``GET /api/jobs/{id}``; ``GET /api/jobs/{id}/{motion.npz|motion.bvh|motion.mp4}``; ``GET /ws/live`` (a
 WebSocket: a JSON ``start`` message, then binary 16-bit PCM blocks; JSON ``frames`` messages back).
@@ -214,7 +214,7 @@ def control(text: str) -> dict:
 async def live(request):
     """One live stream per connection: ``{"type": "start", "speaker": ..., "rate": 16000}``, then binary
     16-bit mono PCM blocks, then ``{"type": "stop"}``; the server answers ``ready``, ``frames`` (``first``,
-    ``n``, ``joints`` [n x 55 x 3] flat, ``server_latency`` seconds per frame), ``end`` or ``error`` (the
+    ``n``, ``joints`` [n x 56 x 3] flat, ``server_latency`` seconds per frame), ``end`` or ``error`` (the
     CLI's one line; the socket is then closed). A message over 512 KiB closes the socket (code 1009, the reason the
     CLI's line); audio more
     than ``--live-backlog`` seconds ahead of the stream is refused."""

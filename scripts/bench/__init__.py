@@ -46,8 +46,9 @@ def speech_wav(tmp: str, seconds: float):
     return soundfile.read(os.path.join(root, "wave16k", wav), dtype="float32")[0]
 
 
-def bench_generator(size: str, tmp: str):
-    """(GestureModel, params, Generator, label) of the ``size`` configs with random weights and a random HuBERT."""
+def bench_generator(size: str, tmp: str, face: bool = False):
+    """(GestureModel, params, Generator, label) of the ``size`` configs (``face``: their ``face`` variants, four
+    parts) with random weights and a random HuBERT."""
     import bench_models
 
     from magjax.features.hubert import HubertFeatures
@@ -55,7 +56,7 @@ def bench_generator(size: str, tmp: str):
     from magjax.generation.generator import Generator
     from magjax.testing.random_models import make_random_hubert
 
-    vtask, vparams, _ = bench_models.stage1(size)
+    vtask, vparams, _ = bench_models.stage1(size, face=face)
     task, params, _ = bench_models.stage2(size, vtask, vparams)
     hubert = HubertFeatures(str(make_random_hubert(os.path.join(tmp, "hubert"), size="base" if size == "paper" else "tiny")))
     gen = Generator(task.gesture_model(params, vocab=Vocabulary.build([])), hubert)

@@ -1,5 +1,5 @@
 // The 3D view: SMPL-X skeletons (bones as instanced cylinders, the head a sphere) side by side on a floor,
-// orbit and zoom with the mouse (three.js OrbitControls). Joints come as Float32Array [T * 55 * 3], SMPL-X
+// orbit and zoom with the mouse (three.js OrbitControls). Joints come as Float32Array [T * 56 * 3] (the 55 joints and the chin), SMPL-X
 // axes (y up, z forward, metres).
 import * as THREE from 'three';
 import { OrbitControls } from 'three/addons/OrbitControls.js';

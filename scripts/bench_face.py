@@ -1,0 +1,125 @@
+"""The face's figures: how well stage 2 generates it, and what the fourth part costs.
+
+    python scripts/bench_face.py --demo demo_out [--seeds 3]       # quality on the demo's held-out test clips
+    python scripts/bench_face.py --cost [--sizes tiny paper]        # sampler time and live latency, body vs body + face
+    python scripts/bench_face.py --demo demo_out --cost --json face.json
+
+Quality (``--demo``: a ``magjax demo`` output, whose run has the face): ``magjax evaluate``'s face columns on the
+test split with ``--controls``, once per seed (``--seeds``), and stage 1's reconstruction (the VAE's floor).
+Each row is the mean ± standard error over the (sequence, seed) pairs of the face's error in coefficient space
+(MSE and LVD over the jaw's axis-angle and the 100 coefficients) and of lip sync (the jaw's opening against the
+true audio's loudness): the model, the same model on phrase-shuffled audio and words, random training windows,
+the still training mean, stage 1's reconstruction and the ground truth.
+
+Cost (``--cost``): the same configs with random weights, EMAGE's three parts against the ``face`` variants'
+four, side by side in one run: one window's sampler time (warm, the median of 5), the time to generate
+``--seconds`` of speech (tiny; paper size extrapolated from one window per hop), and live latency through
+``GestureStream`` at real time (tiny at the default hop; paper size at ``--paper-hop``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+from bench import bench_generator, median_time, meta, speech_wav, write_json  # noqa: E402
+
+ROWS = ("MAG (this checkpoint)", "same model, audio and words shuffled by phrase", "random training windows (64 frames, strung together)",
+        "mean pose (training mean, held still)", "ground truth")
+KEYS = ("face_coef_mse", "face_coef_lvd", "lip_sync_r")
+
+
+def _mean_se(values) -> tuple[float, float]:
+    v = np.asarray(values, np.float64)
+    return float(v.mean()), float(v.std(ddof=1) / np.sqrt(len(v))) if len(v) > 1 else 0.0
+
+
+def quality(demo: str, seeds: int) -> list[dict]:
+    """Per row: mean and SE over (sequence, seed) pairs of each face measure (module docstring)."""
+    from magjax.eval.evaluate import evaluate
+
+    runs, cache = os.path.join(demo, "runs"), os.path.join(demo, "cache")
+    ev = os.path.join(runs, "fgd_evaluator")
+    pairs: dict[str, list[dict]] = {}
+    for seed in range(seeds):
+        t0 = time.perf_counter()
+        report = evaluate(os.path.join(runs, "mmag"), cache, evaluator=ev, controls=True, seed=seed)
+        if "face" not in report:
+            raise SystemExit(f"bench_face: {os.path.join(runs, 'mmag')} has no face part; run the demo of this version (its run has the face)")
+        for r in report["rows"]:
+            pairs.setdefault(r["name"], []).extend(r["face_per_sequence"])
+        print(f"seed {seed}: {time.perf_counter() - t0:.0f} s", flush=True)
+    floor = evaluate(os.path.join(runs, "vae"), cache, evaluator=ev)["rows"][0]
+    pairs["stage 1 reconstruction (the VAE's floor)"] = floor["face_per_sequence"]
+    out = []
+    for name in ROWS[:-1] + ("stage 1 reconstruction (the VAE's floor)", ROWS[-1]):
+        row = {"row": name, "pairs": len(pairs[name])}
+        for k in KEYS:
+            row[k], row[k + "_se"] = _mean_se([p[k] for p in pairs[name]])
+        out.append(row)
+        print(json.dumps(row), flush=True)
+    return out
+
+
+def cost(sizes, seconds: float, paper_hop: float, tmp: str) -> list[dict]:
+    """Per size and part set: one window's sampler time, generation time for ``seconds`` of speech, live latency."""
+    import bench_stream
+
+    from magjax.generation.sampling import SamplerConfig
+
+    out = []
+    audio = speech_wav(tmp, seconds)
+    for size in sizes:
+        for face in (False, True):
+            model, params, gen, label = bench_generator(size, os.path.join(tmp, f"{size}-{face}"), face=face)
+            parts = "+".join(model.codec.parts)
+            window = {k: v[None, : model.length] for k, v in gen.features(audio[: 16000 * 4], model.length).items()}
+            engine, row = gen.engine(SamplerConfig()), gen.row(gen.offline_grid(), speaker=0)
+            engine.advance([row], [window])  # compiles
+            per_window = median_time(lambda: engine.advance([row], [window]), 5)
+            entry = {"size": size, "parts": parts, "token_dim": model.cfg.token_dim, "label": label, "window_s": round(per_window, 4)}
+            if size == "tiny":
+                t0 = time.perf_counter()
+                gen.generate(audio, speaker=0)
+                entry["generate_s"] = round(time.perf_counter() - t0, 2)
+                entry["speech_s"] = round(len(audio) / 16000, 1)
+            hop = None if size == "tiny" else paper_hop
+            live = bench_stream.latency(gen, label, audio, 0.25, hop=hop)
+            entry.update({k: live[k] for k in ("p50_s", "p95_s", "max_s", "kept_up", "window_hop_s")})
+            out.append(entry)
+            print(json.dumps(entry), flush=True)
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--demo", help="a magjax demo output folder (its run has the face): the quality rows")
+    p.add_argument("--seeds", type=int, default=3, help="sampling seeds for the quality rows (default 3)")
+    p.add_argument("--cost", action="store_true", help="the fourth part's cost: sampler time and live latency, body vs body + face")
+    p.add_argument("--sizes", nargs="+", default=["tiny", "paper"], choices=("tiny", "paper"), help="--cost: config sizes")
+    p.add_argument("--seconds", type=float, default=20.0, help="--cost: seconds of speech generated and streamed (default 20)")
+    p.add_argument("--paper-hop", type=float, default=1.5, help="--cost: the paper size's live hop in seconds (default 1.5)")
+    p.add_argument("--json", help="write the rows here")
+    args = p.parse_args(argv)
+    if not args.demo and not args.cost:
+        p.error("give --demo DIR, --cost, or both")
+    result = {"meta": meta(script="bench_face")}
+    if args.demo:
+        result["quality"] = quality(args.demo, args.seeds)
+    if args.cost:
+        with tempfile.TemporaryDirectory() as tmp:
+            result["cost"] = cost(args.sizes, args.seconds, args.paper_hop, tmp)
+    write_json(args.json, result)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
