@@ -174,6 +174,18 @@ def test_held_out_bc_quick(stage2, tiny_corpus, tmp_path):
     assert res.returncode == 2 and "not a synthetic corpus" in res.stderr and res.stderr.count("\n") == 1
 
 
+def test_bench_face_cost_tiny(tmp_path):
+    """scripts/bench_face.py --cost at tiny size: body-only and body + face side by side, a window's time, generation
+    and live latency for each."""
+    out = tmp_path / "cost.json"
+    res = run_script("bench_face", ["--cost", "--sizes", "tiny", "--seconds", "4", "--json", out])
+    assert res.returncode == 0, res.stderr[-2000:]
+    rows = json.loads(out.read_text())["cost"]
+    assert [r["parts"] for r in rows] == ["upper+hands+lower", "upper+hands+lower+face"]
+    assert [r["token_dim"] for r in rows] == [48, 64]
+    assert all(r["window_s"] > 0 and r["generate_s"] > 0 and r["p95_s"] >= r["p50_s"] > 0 for r in rows), rows
+
+
 def test_bench_xpath_tiny(tmp_path):
     """scripts/bench_xpath.py on a small head: every library's row for each row count, against one floor."""
     out = tmp_path / "xpath.json"

@@ -40,6 +40,7 @@ def _rodrigues(aa):
     return np.eye(3) + np.sin(theta) * kx + (1 - np.cos(theta)) * kx @ kx
 
 
+@pytest.mark.slow
 def test_face_mesh_poses_the_jaw_and_expressions_alone(smplx_model_file, tmp_path):
     """Against linear blend skinning written out here from the file's arrays: the shape and expression blend
     shapes, then the jaw's rotation about its joint for the vertices it weighs (the test file has no pose
