@@ -123,6 +123,53 @@ def test_static_files_refuse_every_way_out(tmp_path, monkeypatch):
     assert all(status in (400, 403, 404) for status, _ in answers.values()), {t: a[0] for t, a in answers.items()}
 
 
+def test_the_head_mesh_and_face_track_of_an_smplx_model(tiny_corpus, smplx_model_file):
+    """With an SMPL-X model file the page gets the head's mesh (vertices the head, jaw and eyes hold, at rest from
+    the head joint; their expression directions as morph targets; the jaw's weight) and each motion's face track
+    (the head's world rotation and the jaw's as quaternions, then the coefficients), over the routes."""
+    from scipy.spatial.transform import Rotation
+
+    from magjax.body.kinematics import forward_kinematics, load_smplx_model
+    from magjax.readers.beat2 import load_motion
+    from magjax.web.face_mesh import face_track, head_mesh
+
+    head = head_mesh(smplx_model_file)
+    with np.load(smplx_model_file) as d:
+        w, v, dirs, reg, faces = d["weights"], d["v_template"], d["shapedirs"], d["J_regressor"], d["f"]
+    keep = np.flatnonzero(w[:, [15, 22, 23, 24]].sum(1) > 0.5)
+    assert len(head.rest) == len(keep) > 100 and head.num_expressions == 10  # the test file's 10 coefficients
+    np.testing.assert_allclose(head.rest, v[keep] - reg[15] @ v, atol=1e-6)
+    np.testing.assert_allclose(head.morphs[3], dirs[keep, :, 13], atol=1e-7)  # coefficient 3 after the 10 betas
+    np.testing.assert_allclose(head.jaw_weight, w[keep, 22] / w[keep][:, [15, 22, 23, 24]].sum(1), atol=1e-6)
+    assert len(head.triangles)
+    np.testing.assert_array_equal(keep[head.triangles], faces[np.all(np.isin(faces, keep), 1)])  # the model's triangles among them
+    npz, _ = _paths(tiny_corpus)
+    motion = load_motion(npz)
+    body = load_smplx_model(smplx_model_file)
+    track = face_track(body, motion.poses, motion.betas, motion.expressions, 10)
+    assert track.shape == (motion.num_frames, 18)
+    _, rot = forward_kinematics(body, motion.poses[:5], motion.betas, return_rotations=True)
+    np.testing.assert_allclose(Rotation.from_quat(track[:5, :4]).as_matrix(), np.asarray(rot[:, 15]), atol=1e-5)
+    np.testing.assert_allclose(Rotation.from_quat(track[:, 4:8]).as_rotvec(), motion.poses[:, 66:69], atol=1e-5)
+    np.testing.assert_array_equal(track[:, 8:], motion.expressions[:, :10])
+
+    store = MotionStore(head)
+    store.add(load_view_motion(npz, body, head=head))
+
+    async def fn(client):
+        info = await (await client.get("/api/info")).json()
+        mesh = await (await client.get("/api/face_mesh")).read()
+        got = await (await client.get("/api/motions/m0/face")).read()
+        return info, mesh, got
+
+    info, mesh, got = _call(build_app(store, access=ACCESS), fn)
+    m = info["face_mesh"]
+    assert m == {"vertices": len(keep), "triangles": len(head.triangles), "expressions": 10, "jaw_offset": list(head.jaw_offset)}
+    assert len(mesh) == 4 * (4 * m["vertices"] + 3 * 10 * m["vertices"] + 3 * m["triangles"])
+    np.testing.assert_array_equal(np.frombuffer(got, "<f4").reshape(-1, 18), track)
+    assert info["motions"][0]["face"] == "/api/motions/m0/face"
+
+
 def test_view_bad_inputs_are_one_line_and_exit_2(tiny_corpus, tmp_path, capsys):
     npz, wav = _paths(tiny_corpus)
     text = tmp_path / "notes.npz"
@@ -449,6 +496,29 @@ def test_page_draws_the_motions_in_3d_and_the_arms_move(browser, tiny_corpus):
         metrics = browser.execute_script("return Array.from(document.querySelectorAll('#metrics tbody tr'))"
                                          ".map(r => Array.from(r.children).map(c => c.textContent))")
         assert [r[0] for r in metrics] == ["generated", "ground truth"] and all(float(r[2]) >= 0 for r in metrics)
+
+
+def test_page_draws_the_face_mesh_with_its_expressions(browser, tiny_corpus, smplx_model_file):
+    """``magjax view --smplx-model``: each figure's head is the model's head mesh, its morph influences the frame's
+    expression coefficients and its bones the frame's head and jaw rotations, changing as the motion plays."""
+    from magjax.readers.beat2 import load_motion
+
+    npz, wav = _paths(tiny_corpus)
+    e = load_motion(npz).expressions
+    with ServerProcess("view", npz, "--audio", wav, "--smplx-model", str(smplx_model_file)) as server:
+        browser.get(server.url)
+        wait_for(browser, "window.magjax && window.magjax.ready && window.magjax.framesDrawn > 2")
+        assert browser.execute_script("return document.getElementById('error').hidden") is True
+        state = "const f = window.magjax.figures[0].faceMesh; return f && [window.magjax.frame, Array.from(f.morphTargetInfluences)," \
+                " f.skeleton.bones[1].quaternion.toArray(), f.visible, window.magjax.figures[0].head.visible]"
+        frame, weights, jaw, shown, sphere = browser.execute_script(state)
+        assert shown and not sphere and len(weights) == 10
+        np.testing.assert_allclose(weights, e[frame, :10], atol=1e-6)
+        browser.find_element("id", "play").click()
+        wait_for(browser, "window.magjax.frame > 20")
+        later, weights2, jaw2, _, _ = browser.execute_script(state)
+        np.testing.assert_allclose(weights2, e[later, :10], atol=1e-6)
+        assert np.abs(np.asarray(weights2) - weights).max() > 1e-3 and np.abs(np.asarray(jaw2) - jaw).max() > 1e-4
 
 
 def test_page_shows_a_name_holding_markup_as_text(browser, tiny_corpus):

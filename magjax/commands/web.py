@@ -36,11 +36,12 @@ def _access(args):
 
 
 def _load(args, body):
+    from magjax.web.face_mesh import head_mesh
     from magjax.web.motions import MotionStore, load_view_motion
 
-    store = MotionStore()
+    store = MotionStore(head_mesh(args.smplx_model) if args.smplx_model else None)
     for path, name in zip(args.motion, _names(args)):
-        store.add(load_view_motion(path, body, audio=args.audio, name=name))
+        store.add(load_view_motion(path, body, audio=args.audio, name=name, head=store.head))
     return store
 
 
@@ -88,7 +89,8 @@ def _seconds(text: str) -> float:
 def _common(p) -> None:
     p.add_argument("--audio", help="a wav played with the motions (the speech they were made for)")
     p.add_argument("--names", metavar="A,B,...", help="labels of the motions on the page (default: the file names)")
-    p.add_argument("--smplx-model", help="SMPL-X model .npz for the joints (default: the built-in skeleton)")
+    p.add_argument("--smplx-model", help="SMPL-X model .npz for the joints, and the face drawn on its head mesh with the "
+                   "motion's jaw and expressions (default: the built-in skeleton, the jaw drawn as a chin)")
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1: this machine only; "
                    "0.0.0.0 exposes the page to the network)")
     p.add_argument("--port", type=int, default=8000, help="port (default 8000; 0 picks a free one, printed)")

@@ -23,6 +23,7 @@ from magjax.core.conventions import FPS
 from magjax.core.errors import DataError
 from magjax.readers.audio import AudioStream
 from magjax.readers.beat2 import Motion, load_motion
+from magjax.web.face_mesh import HeadMesh, face_track
 
 #: frames per forward-kinematics call for the short bursts of a live stream (one compiled shape)
 LIVE_CHUNK = 32
@@ -34,17 +35,19 @@ class NotHeld(DataError):
 
 @dataclasses.dataclass(frozen=True)
 class ViewMotion:
-    """One drawable motion: ``joints`` [T, 56, 3] float32 at ``fps``, a display ``name``, and the wav
-    played with it (a path, or None)."""
+    """One drawable motion: ``joints`` [T, 56, 3] float32 at ``fps``, a display ``name``, the wav played with it
+    (a path, or None), and with an SMPL-X model's head mesh its ``face`` [T, 8 + E] (``face_mesh.face_track``)."""
 
     name: str
     joints: np.ndarray
     fps: int = FPS
     audio: str | None = None
+    face: np.ndarray | None = None
 
     def info(self, motion_id: str) -> dict:
         return {"id": motion_id, "name": self.name, "frames": int(len(self.joints)), "fps": self.fps,
-                "audio": f"/api/motions/{motion_id}/audio" if self.audio else None}
+                "audio": f"/api/motions/{motion_id}/audio" if self.audio else None,
+                "face": f"/api/motions/{motion_id}/face" if self.face is not None else None}
 
 
 def motion_joints(body: BodyModel, motion: Motion, chunk: int | None = None) -> np.ndarray:
@@ -58,20 +61,30 @@ def poses_joints(body: BodyModel, poses: np.ndarray, trans: np.ndarray) -> np.nd
     return np.ascontiguousarray(drawn_joints(body, poses, None, trans, chunk=LIVE_CHUNK), np.float32)
 
 
-def load_view_motion(path: str, body: BodyModel, *, audio: str | None = None, name: str | None = None) -> ViewMotion:
+def view_motion(name: str, motion: Motion, body: BodyModel, audio: str | None = None, head: HeadMesh | None = None) -> ViewMotion:
+    """``motion`` as the page draws it: its joints and chin, and with ``head`` its face track."""
+    face = None if head is None else face_track(body, motion.poses, motion.betas, motion.expressions, head.num_expressions)
+    return ViewMotion(name, motion_joints(body, motion), motion.fps, audio, face)
+
+
+def load_view_motion(path: str, body: BodyModel, *, audio: str | None = None, name: str | None = None,
+                     head: HeadMesh | None = None) -> ViewMotion:
     """A BEAT2 npz as a ``ViewMotion`` (``DataError`` naming the file when it is not one); ``audio``: a wav
-    checked to open (it plays with the motion, cut or padded by the page to the motion's length)."""
+    checked to open (it plays with the motion, cut or padded by the page to the motion's length); ``head``: an
+    SMPL-X model's head mesh, whose face track the motion then carries."""
     motion = load_motion(path)
     if audio is not None:
         AudioStream(audio)  # a missing or unreadable file fails here, with its name
-    return ViewMotion(name or os.path.splitext(os.path.basename(path))[0], motion_joints(body, motion), motion.fps, audio)
+    return view_motion(name or os.path.splitext(os.path.basename(path))[0], motion, body, audio, head)
 
 
 class MotionStore:
     """The motions the server offers, by id (``m0``, ``m1``, ... in the order added); thread-safe, since
-    generation adds results from its worker thread."""
+    generation adds results from its worker thread. ``head``: the SMPL-X head mesh the page draws faces with (None:
+    the skeleton only)."""
 
-    def __init__(self):
+    def __init__(self, head: HeadMesh | None = None):
+        self.head = head
         self._lock = threading.Lock()
         self._motions: dict[str, ViewMotion] = {}
         self._next = 0  # ids are never reused, also after a removal

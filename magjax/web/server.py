@@ -8,6 +8,7 @@ python-multipart and a WebSocket library beside it for the same. Nothing but the
 
 Routes: ``/`` the page; ``/static/...`` its files; ``GET /api/info`` (mode, skeleton, motions, speakers);
 ``GET /api/motions/{id}/joints`` ([T, 56, 3] float32: the 55 joints and the chin, little-endian); ``GET /api/motions/{id}/audio``;
+with ``--smplx-model``, ``GET /api/face_mesh`` and ``GET /api/motions/{id}/face`` (``magjax.web.face_mesh``);
 ``POST /api/jobs`` (multipart: ``audio``, optional ``transcript`` text, ``textgrid`` file, ``speaker``);
 ``GET /api/jobs/{id}``; ``GET /api/jobs/{id}/{motion.npz|motion.bvh|motion.mp4}``; ``GET /ws/live`` (a
 WebSocket: a JSON ``start`` message, then binary 16-bit PCM blocks; JSON ``frames`` messages back).
@@ -71,7 +72,9 @@ async def index(request):
 
 async def info(request):
     studio = request.app[STUDIO]
-    out = {"mode": "serve" if studio else "view", "skeleton": skeleton_info(), "motions": request.app[STORE].infos()}
+    store = request.app[STORE]
+    out = {"mode": "serve" if studio else "view", "skeleton": skeleton_info(), "motions": store.infos(),
+           "face_mesh": store.head.info() if store.head is not None else None}
     if studio:
         out["speakers"] = [{"id": s.id, "name": s.name} for s in studio.speakers.speakers]
         out["limits"] = {"max_upload_mb": studio.cfg.max_upload_mb, "queue": studio.cfg.queue, "max_live": studio.cfg.max_live}
@@ -83,6 +86,21 @@ async def joints(request):
     motion = request.app[STORE].get(request.match_info["id"])
     return web.Response(body=motion.joints.astype("<f4").tobytes(), content_type="application/octet-stream",
                         headers={"X-Frames": str(len(motion.joints)), "X-Fps": str(motion.fps)})
+
+
+async def face(request):
+    motion = request.app[STORE].get(request.match_info["id"])
+    if motion.face is None:
+        raise NotHeld(f"no face with motion {request.match_info['id']}: start the server with --smplx-model to draw faces")
+    return web.Response(body=motion.face.astype("<f4").tobytes(), content_type="application/octet-stream",
+                        headers={"X-Frames": str(len(motion.face))})
+
+
+async def face_mesh(request):
+    head = request.app[STORE].head
+    if head is None:
+        raise NotHeld("no face mesh: start the server with --smplx-model to draw faces")
+    return web.Response(body=head.to_bytes(), content_type="application/octet-stream")
 
 
 async def audio(request):
@@ -320,6 +338,8 @@ def build_app(store: MotionStore, studio=None, *, access: Access) -> web.Applica
     app.router.add_get("/api/info", info)
     app.router.add_get("/api/motions/{id}/joints", joints)
     app.router.add_get("/api/motions/{id}/audio", audio)
+    app.router.add_get("/api/motions/{id}/face", face)
+    app.router.add_get("/api/face_mesh", face_mesh)
     app.router.add_post("/api/jobs", submit)
     app.router.add_get("/api/jobs/{id}", job_status)
     app.router.add_get("/api/jobs/{id}/{file}", download)

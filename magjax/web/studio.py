@@ -23,7 +23,7 @@ import urllib.parse
 import numpy as np
 
 from magjax.body import resolve_body_model
-from magjax.core.conventions import FPS, SAMPLE_RATE
+from magjax.core.conventions import SAMPLE_RATE
 from magjax.core.errors import DataError, MagjaxError
 from magjax.core.live import LIVE
 from magjax.generation.files import check_audio, generate_files
@@ -33,7 +33,7 @@ from magjax.generation.stream import GestureStream
 from magjax.output.export import export_bvh
 from magjax.output.render import render
 from magjax.readers.beat2 import load_motion
-from magjax.web.motions import MotionStore, NotHeld, ViewMotion, motion_joints, poses_joints
+from magjax.web.motions import MotionStore, NotHeld, poses_joints, view_motion
 
 DOWNLOADS = {"npz": "motion.npz", "bvh": "motion.bvh", "mp4": "motion.mp4"}
 
@@ -240,8 +240,7 @@ class Studio:
             if result.error:
                 raise DataError(result.error)
         motion = load_motion(out)
-        job.motion_id = self.store.add(ViewMotion(os.path.splitext(job.name)[0], motion_joints(self.body, motion), FPS,
-                                                  job.audio))
+        job.motion_id = self.store.add(view_motion(os.path.splitext(job.name)[0], motion, self.body, job.audio, self.store.head))
         job.progress, job.seconds = 1.0, time.perf_counter() - t0
 
     async def download(self, job_id: str, filename: str) -> str:

@@ -22,10 +22,26 @@ async function getJson(url, options) {
   return body;
 }
 
-async function loadMotion(m) {
-  const res = await fetch(`/api/motions/${m.id}/joints`);
+async function binary(url) {
+  const res = await fetch(url);
   if (!res.ok) throw new Error((await res.json()).error);
-  return { name: m.name, frames: m.frames, fps: m.fps, audio: m.audio, joints: new Float32Array(await res.arrayBuffer()) };
+  return res.arrayBuffer();
+}
+
+async function loadMotion(m) {
+  const joints = new Float32Array(await binary(`/api/motions/${m.id}/joints`));
+  const face = m.face ? new Float32Array(await binary(m.face)) : null; // [T * (8 + E)]: head and jaw quaternions, coefficients
+  return { name: m.name, frames: m.frames, fps: m.fps, audio: m.audio, joints, face };
+}
+
+// the SMPL-X head mesh (magjax.web.face_mesh's bytes): rest [V, 3], jaw weight [V], morphs [E, V, 3], triangles [F, 3]
+async function loadHeadMesh(info) {
+  const buf = await binary('/api/face_mesh');
+  const v = info.vertices, e = info.expressions, f = info.triangles;
+  let at = 0;
+  const take = (Type, n) => { const a = new Type(buf, at, n); at += n * 4; return a; };
+  return { rest: take(Float32Array, 3 * v), jawWeight: take(Float32Array, v), morphs: take(Float32Array, 3 * e * v),
+           triangles: take(Uint32Array, 3 * f), vertices: v, expressions: e, jawOffset: info.jaw_offset };
 }
 
 function frames() {
@@ -248,6 +264,13 @@ async function main() {
     $('webgl-error').hidden = false;
     showError(`magjax: error: WebGL is not available in this browser (${err.message})`);
     return;
+  }
+  if (state.info.face_mesh) {
+    try {
+      state.scene.setHeadMesh(await loadHeadMesh(state.info.face_mesh));
+    } catch (err) {
+      showError(err.message);
+    }
   }
   playerControls();
   if (state.info.mode === 'serve') {

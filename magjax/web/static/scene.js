@@ -1,6 +1,8 @@
 // The 3D view: SMPL-X skeletons (bones as instanced cylinders, the head a sphere) side by side on a floor,
 // orbit and zoom with the mouse (three.js OrbitControls). Joints come as Float32Array [T * 56 * 3] (the 55 joints and the chin), SMPL-X
-// axes (y up, z forward, metres).
+// axes (y up, z forward, metres). With an SMPL-X model's head mesh (setHeadMesh) a figure whose motion has a face
+// track draws its head as that mesh: a SkinnedMesh of two bones (the head, the jaw) whose morph targets are the
+// model's expression directions, turned and weighted frame by frame (magjax.web.face_mesh).
 import * as THREE from 'three';
 import { OrbitControls } from 'three/addons/OrbitControls.js';
 
@@ -29,6 +31,7 @@ export class SkeletonScene {
     this.controls.target.set(0, 0.95, 0);
     this.controls.update();
     this.figures = [];
+    this.headGeometry = null;
     this._m = new THREE.Matrix4();
     this._q = new THREE.Quaternion();
     this._a = new THREE.Vector3();
@@ -46,7 +49,46 @@ export class SkeletonScene {
     this.camera.updateProjectionMatrix();
   }
 
-  // figures: [{name, joints: Float32Array, frames}]; each is placed on the floor at its own x.
+  // the head mesh figures with a face track draw (app.js's loadHeadMesh), or null
+  setHeadMesh(m) {
+    if (!m) {
+      this.headGeometry = null;
+      return;
+    }
+    const g = new THREE.BufferGeometry();
+    g.setAttribute('position', new THREE.BufferAttribute(m.rest, 3));
+    g.setIndex(new THREE.BufferAttribute(m.triangles, 1));
+    const index = new Uint16Array(4 * m.vertices), weight = new Float32Array(4 * m.vertices);
+    for (let i = 0; i < m.vertices; i++) {
+      index[4 * i + 1] = 1; // bone 0 the head, bone 1 the jaw
+      weight[4 * i] = 1 - m.jawWeight[i];
+      weight[4 * i + 1] = m.jawWeight[i];
+    }
+    g.setAttribute('skinIndex', new THREE.Uint16BufferAttribute(index, 4));
+    g.setAttribute('skinWeight', new THREE.Float32BufferAttribute(weight, 4));
+    g.morphAttributes.position = [];
+    for (let k = 0; k < m.expressions; k++) {
+      g.morphAttributes.position.push(new THREE.BufferAttribute(m.morphs.subarray(3 * k * m.vertices, 3 * (k + 1) * m.vertices), 3));
+    }
+    g.morphTargetsRelative = true; // each target is the coefficient's offsets, as the model's expression directions are
+    g.computeVertexNormals();
+    this.headGeometry = g;
+    this.jawOffset = m.jawOffset;
+  }
+
+  _faceMesh(material) {
+    const head = new THREE.Bone(), jaw = new THREE.Bone();
+    jaw.position.set(...this.jawOffset);
+    head.add(jaw);
+    const mesh = new THREE.SkinnedMesh(this.headGeometry, material);
+    mesh.add(head);
+    mesh.updateMatrixWorld(true);
+    mesh.bind(new THREE.Skeleton([head, jaw]));
+    mesh.frustumCulled = false;
+    return mesh;
+  }
+
+  // figures: [{name, joints: Float32Array, frames, face: Float32Array | null}]; each is placed on the floor at its own x.
   setFigures(figures) {
     for (const f of this.figures) {
       this.scene.remove(f.group);
@@ -60,8 +102,14 @@ export class SkeletonScene {
       const head = new THREE.Mesh(new THREE.SphereGeometry(0.09, 16, 12), material);
       const group = new THREE.Group();
       group.add(bones, head);
+      let faceMesh = null;
+      if (this.headGeometry && fig.face) {
+        faceMesh = this._faceMesh(new THREE.MeshStandardMaterial({ color: colour, roughness: 0.5 }));
+        group.add(faceMesh);
+        head.visible = false;
+      }
       this.scene.add(group);
-      const out = { ...fig, colour, group, bones, head, offset: [0, 0, 0] };
+      const out = { ...fig, colour, group, bones, head, faceMesh, offset: [0, 0, 0] };
       out.offset = this.placement(fig, i, n);
       return out;
     });
@@ -93,13 +141,22 @@ export class SkeletonScene {
       this._d.subVectors(this._b, this._a);
       const len = Math.max(this._d.length(), 1e-6);
       this._q.setFromUnitVectors(UP, this._d.divideScalar(len));
-      const r = c < 22 ? 0.022 : 0.006; // body bones thick, fingers thin
+      const r = c < 22 ? 0.022 : c === 55 ? 0.012 : 0.006; // body bones thick, the jaw (to the chin) middling, fingers thin
       this._m.compose(this._a.add(this._b).multiplyScalar(0.5), this._q, this._s.set(r, len, r));
       fig.bones.setMatrixAt(i, this._m);
     });
     fig.bones.instanceMatrix.needsUpdate = true;
     at(15, fig.head.position);
     fig.head.position.y += 0.06;
+    if (fig.faceMesh) {
+      const stride = 8 + fig.faceMesh.morphTargetInfluences.length, b = t * stride, q = fig.face;
+      at(15, fig.faceMesh.position);
+      const [head, jaw] = fig.faceMesh.skeleton.bones;
+      head.quaternion.set(q[b], q[b + 1], q[b + 2], q[b + 3]);
+      jaw.quaternion.set(q[b + 4], q[b + 5], q[b + 6], q[b + 7]);
+      const w = fig.faceMesh.morphTargetInfluences;
+      for (let k = 0; k < w.length; k++) w[k] = q[b + 8 + k];
+    }
   }
 
   render() {
