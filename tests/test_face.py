@@ -105,3 +105,24 @@ def test_the_synthetic_face_follows_the_speech(tiny_corpus):
     brows = e[:, 3]
     words = [w for w in s.words if w.word]
     assert brows[[min(int(w.start * 30) + 2, s.num_frames - 1) for w in words[:1]]].max() > 0.2  # the phrase's first accent
+
+
+def test_the_face_parts_loss_terms_are_emages():
+    """The face part's terms: the coefficients' MSE and the L1 of their first and second frame differences (EMAGE's
+    face trainer), over the coefficient columns only (the jaw's rot6d has the rotation terms)."""
+    import jax.numpy as jnp
+
+    from magjax.core.parts import PARTS
+    from magjax.models.vae_losses import root_terms
+
+    spec = PARTS["face"]
+    t = np.arange(8, dtype=np.float32)
+    gt = np.zeros((1, 8, spec.dim), np.float32)
+    pred = gt.copy()
+    pred[..., :6] = 5.0  # the jaw's columns: not these terms'
+    pred[..., 6:] = 0.1 * t[None, :, None] ** 2  # second differences 0.2, first 0.1 (2t + 1)
+    out = {k: float(v) for k, v in root_terms(jnp.asarray(gt), jnp.asarray(pred), spec).items()}
+    assert set(out) == {"expressions", "expressions_vel", "expressions_acc"}
+    assert out["expressions"] == pytest.approx(np.mean((0.1 * t**2) ** 2), rel=1e-5)
+    assert out["expressions_vel"] == pytest.approx(np.mean(0.1 * (2 * t[:-1] + 1)), rel=1e-5)
+    assert out["expressions_acc"] == pytest.approx(0.2, rel=1e-5)

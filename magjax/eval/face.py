@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from magjax.body.kinematics import load_smplx_model
 from magjax.core.conventions import FPS, SAMPLE_RATE
 from magjax.core.errors import DataError
 from magjax.core.parts import EXPRESSION_DIM
@@ -57,8 +58,6 @@ class FaceMesh:
     (the ground truth's) for the shape, every other joint, the root and the translation zero."""
 
     def __init__(self, smplx_model: str):
-        from magjax.body.kinematics import load_smplx_model
-
         body = load_smplx_model(smplx_model)  # checks the file (one line on a bad one) before torch reads it
         try:
             import smplx

@@ -122,6 +122,8 @@ class LossWeights:
     trans_vel: float = 1.0
     contact: float = 1.0
     expressions: float = 1.0
+    expressions_vel: float = 1.0
+    expressions_acc: float = 1.0
     kl: float = 1e-4
     contrastive: float = 0.1
     vq: float = 1.0

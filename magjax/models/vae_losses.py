@@ -6,7 +6,8 @@ Dimension legend: B batch, T frames, J joints of a part, P part dims, Z latent c
   angle (rad), ``vel`` / ``acc`` = L1 of first / second temporal differences of the matrices (EMAGE);
 * the part holding the root translation and foot contact (EMAGE's lower): ``trans`` = L1 on translation,
   ``trans_vel`` = L1 on its frame differences, ``contact`` = MSE on the 4 foot-contact channels (EMAGE's
-  lower trainer); the part holding expression coefficients (the face): ``expressions`` = MSE on them;
+  lower trainer); the part holding expression coefficients (the face): ``expressions`` = MSE on them,
+  ``expressions_vel`` / ``expressions_acc`` = L1 of their first / second frame differences (EMAGE's face trainer);
 * ``kl`` = KL(N(mu, exp(logvar)) || N(0, I)), summed over Z, averaged over B and T;
 * ``vq`` = EMAGE's quantiser loss (VQ-VAE baseline);
 * contrastive: InfoNCE in both directions between the pooled motion embedding z_m and the frozen
@@ -41,7 +42,8 @@ def rotation_terms(gt, pred):
 def root_terms(gt, pred, part: PartSpec):
     """The translation, contact and expression terms of a part holding them: gt, pred [B, T, P] (its rot6d, then
     3 translation, 4 contact and N expression channels, as ``part`` holds them) -> {trans, trans_vel},
-    {contact} and / or {expressions}."""
+    {contact} and / or {expressions, expressions_vel, expressions_acc} (EMAGE's face trainer: the coefficients' MSE
+    and the L1 of their first and second frame differences)."""
     k, out = part.rot_dim, {}
     if part.translation:
         tg, tp = gt[..., k:k + 3], pred[..., k:k + 3]
@@ -52,7 +54,11 @@ def root_terms(gt, pred, part: PartSpec):
         out["contact"] = jnp.mean((pred[..., k:k + 4] - gt[..., k:k + 4]) ** 2)
         k += 4
     if part.expressions:
-        out["expressions"] = jnp.mean((pred[..., k:] - gt[..., k:]) ** 2)
+        eg, ep = gt[..., k:], pred[..., k:]
+        dg, dp = jnp.diff(eg, axis=1), jnp.diff(ep, axis=1)
+        out["expressions"] = jnp.mean((ep - eg) ** 2)
+        out["expressions_vel"] = jnp.mean(jnp.abs(dp - dg))
+        out["expressions_acc"] = jnp.mean(jnp.abs(jnp.diff(dp, axis=1) - jnp.diff(dg, axis=1)))
     return out
 
 

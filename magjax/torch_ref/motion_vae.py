@@ -213,7 +213,11 @@ def root_terms(gt, pred, part):
         out["contact"] = ((pred[..., k:k + 4] - gt[..., k:k + 4]) ** 2).mean()
         k += 4
     if part.expressions:
-        out["expressions"] = ((pred[..., k:] - gt[..., k:]) ** 2).mean()
+        eg, ep = gt[..., k:], pred[..., k:]
+        dg, dp = torch.diff(eg, dim=1), torch.diff(ep, dim=1)
+        out["expressions"] = ((ep - eg) ** 2).mean()
+        out["expressions_vel"] = (dp - dg).abs().mean()
+        out["expressions_acc"] = (torch.diff(dp, dim=1) - torch.diff(dg, dim=1)).abs().mean()
     return out
 
 
