@@ -377,7 +377,7 @@ def test_serve_live_socket_gives_the_streams_frames(served, stage2, tiny_corpus,
             return ready, refused, frames, msg
 
     ready, refused, frames, end = _http(served, fn)
-    assert ready == {"type": "ready", "hop": 0.5, "right_context": pytest.approx(0.25, abs=0.02)}
+    assert ready == {"type": "ready", "hop": 0.5, "right_context": pytest.approx(0.25, abs=0.02), "face": None}
     assert refused["type"] == "error" and "--max-live 1" in refused["message"]
     n = int(seconds * 30)
     assert end == {"type": "end", "frames": n}
@@ -519,6 +519,57 @@ def test_page_draws_the_face_mesh_with_its_expressions(browser, tiny_corpus, smp
         later, weights2, jaw2, _, _ = browser.execute_script(state)
         np.testing.assert_allclose(weights2, e[later, :10], atol=1e-6)
         assert np.abs(np.asarray(weights2) - weights).max() > 1e-3 and np.abs(np.asarray(jaw2) - jaw).max() > 1e-4
+
+
+def test_serve_live_draws_the_face_on_the_head_mesh(browser, stage2, tiny_corpus, smplx_model_file, tmp_path):
+    """``magjax serve --smplx-model``: the live socket's ``ready`` names the coefficients it sends, each ``frames``
+    message carries the frames' face track (head and jaw quaternions, coefficients), exactly what the same stream
+    written to a file gives; the page's live figure draws its head as the model's mesh, moved by that track."""
+    from magjax.body import resolve_body_model
+    from magjax.generation.stream import stream_to_file
+    from magjax.readers.beat2 import load_motion
+    from magjax.web.face_mesh import face_track
+
+    _, wav = _paths(tiny_corpus)
+    _, pcm = _pcm(wav)
+    pcm = pcm[: 2 * 16000 * 2]  # two seconds
+
+    async def fn(session):
+        async with session.ws_connect("/ws/live") as ws:
+            await ws.send_json({"type": "start", "rate": 16000})
+            ready = await ws.receive_json(timeout=60)
+            for i in range(0, len(pcm), 640):
+                await ws.send_bytes(pcm[i: i + 640])
+            await ws.send_json({"type": "stop"})
+            frames = []
+            while (msg := await ws.receive_json(timeout=120))["type"] == "frames":
+                frames.append(msg)
+            return ready, frames
+
+    with ServerProcess("serve", "--checkpoint", str(stage2 / "mmag"), "--smplx-model", str(smplx_model_file)) as server:
+        ready, frames = _http(server, fn)
+        assert ready["face"] == 10  # the test model's expression directions
+        got = np.concatenate([np.asarray(f["face"], np.float32) for f in frames]).reshape(60, 18)
+        cut = tmp_path / "cut.wav"
+        soundfile.write(cut, np.frombuffer(pcm, "<i2").astype(np.float32) / 32768, 16000, subtype="PCM_16")
+        stream_to_file(str(stage2 / "mmag"), str(cut), str(tmp_path / "live.npz"), hop=0.5, right_context=0.25)
+        m = load_motion(tmp_path / "live.npz")
+        expected = face_track(resolve_body_model(str(smplx_model_file)), m.poses, None, m.expressions, 10)
+        np.testing.assert_allclose(got, expected, atol=2e-5)  # rounded to 1e-5 on the wire
+        assert np.abs(np.diff(got[:, :4], axis=0)).max() > 1e-4  # the head turns
+
+        browser.get(server.url)
+        wait_for(browser, "window.magjax && window.magjax.ready")
+        browser.find_element("id", "live-start").click()
+        wait_for(browser, "window.magjax.live && window.magjax.live.next > 20", timeout=60)
+        state = "const f = window.magjax.scene.figures[0], l = window.magjax.live, t = l.next - 1;" \
+                " return [!!f.faceMesh, f.head.visible, Array.from(f.faceMesh.skeleton.bones[0].quaternion.toArray())," \
+                " Array.from(l.face.subarray(t * 18, t * 18 + 4)), f.faceMesh.morphTargetInfluences.length]"
+        mesh, sphere, drawn, sent, weights = browser.execute_script(state)
+        browser.find_element("id", "live-stop").click()
+        assert mesh and not sphere and weights == 10
+        np.testing.assert_allclose(drawn, sent, atol=1e-6)  # the head bone turned by the frame drawn
+        assert browser.execute_script("return document.getElementById('error').hidden") is True
 
 
 def test_page_shows_a_name_holding_markup_as_text(browser, tiny_corpus):

@@ -24,7 +24,7 @@ import os
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from magjax.body.frames import map_frames
+from magjax.body.frames import FRAME_CHUNK, map_frames
 from magjax.body.kinematics import BodyModel, forward_kinematics_jit, load_smplx_model
 from magjax.core.errors import ModelFileError
 
@@ -85,12 +85,13 @@ def head_mesh(path: str | os.PathLike) -> HeadMesh:
     )
 
 
-def face_track(body: BodyModel, poses, betas, expressions, num_expressions: int) -> np.ndarray:
+def face_track(body: BodyModel, poses, betas, expressions, num_expressions: int, *, chunk: int = FRAME_CHUNK) -> np.ndarray:
     """[T, 8 + E] float32 for poses [T, 165], betas, expressions [T, 100]: the head's world rotation and the jaw's
-    local rotation (quaternions x, y, z, w), then the first E coefficients (module docstring)."""
+    local rotation (quaternions x, y, z, w), then the first E coefficients (module docstring); the forward
+    kinematics in ``chunk``-frame pieces (one compiled shape whatever T)."""
     poses = np.asarray(poses, np.float32)
     b = None if betas is None else np.asarray(betas, np.float32)
-    rot = map_frames(lambda p: forward_kinematics_jit(body, p, b, return_rotations=True)[1][:, HEAD], poses)
+    rot = map_frames(lambda p: forward_kinematics_jit(body, p, b, return_rotations=True)[1][:, HEAD], poses, chunk=chunk)
     head = Rotation.from_matrix(np.asarray(rot, np.float64)).as_quat()
     jaw = Rotation.from_rotvec(poses.reshape(len(poses), -1)[:, 66:69].astype(np.float64)).as_quat()
     e = np.zeros((len(poses), num_expressions), np.float32)

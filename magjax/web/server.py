@@ -232,7 +232,8 @@ def control(text: str) -> dict:
 async def live(request):
     """One live stream per connection: ``{"type": "start", "speaker": ..., "rate": 16000}``, then binary
     16-bit mono PCM blocks, then ``{"type": "stop"}``; the server answers ``ready``, ``frames`` (``first``,
-    ``n``, ``joints`` [n x 56 x 3] flat, ``server_latency`` seconds per frame), ``end`` or ``error`` (the
+    ``n``, ``joints`` [n x 56 x 3] flat, ``server_latency`` seconds per frame; with ``--smplx-model`` ``face``
+    [n x (8 + E)] flat, ``face_mesh.face_track``, E in ``ready``'s ``face``), ``end`` or ``error`` (the
     CLI's one line; the socket is then closed). A message over 512 KiB closes the socket (code 1009, the reason the
     CLI's line); audio more
     than ``--live-backlog`` seconds ahead of the stream is refused."""
@@ -285,7 +286,9 @@ async def _live(ws, studio) -> None:
                     rate = data["rate"]
                     stream = await loop.run_in_executor(None, studio.new_stream, data.get("speaker"), rate)
                     session = LiveSession(studio, stream)
-                    await ws.send_json({"type": "ready", "hop": stream.hop / FPS, "right_context": stream.right / FPS})
+                    head = studio.store.head
+                    await ws.send_json({"type": "ready", "hop": stream.hop / FPS, "right_context": stream.right / FPS,
+                                        "face": head.num_expressions if head is not None else None})
                 else:
                     if session is None:
                         raise DataError('stop before start: send {"type": "start", "rate": 16000} first')

@@ -33,7 +33,8 @@ from magjax.generation.stream import GestureStream
 from magjax.output.export import export_bvh
 from magjax.output.render import render
 from magjax.readers.beat2 import load_motion
-from magjax.web.motions import MotionStore, NotHeld, poses_joints, view_motion
+from magjax.web.face_mesh import face_track
+from magjax.web.motions import LIVE_CHUNK, MotionStore, NotHeld, poses_joints, view_motion
 
 DOWNLOADS = {"npz": "motion.npz", "bvh": "motion.bvh", "mp4": "motion.mp4"}
 
@@ -135,7 +136,10 @@ class Studio:
         studio = cls(gen, store, cfg, smplx_model)
         if warm:
             studio.new_stream(None).warm_up()
-            poses_joints(studio.body, np.zeros((1, 165), np.float32), np.zeros((1, 3), np.float32))
+            rest = np.zeros((1, 165), np.float32)
+            poses_joints(studio.body, rest, np.zeros((1, 3), np.float32))
+            if store.head is not None:
+                face_track(studio.body, rest, None, np.zeros((1, 100), np.float32), store.head.num_expressions, chunk=LIVE_CHUNK)
         return studio
 
     # ------------------------------------------------------------------ uploads
@@ -278,7 +282,8 @@ class Studio:
 
 class LiveSession:
     """One connection's stream: ``feed`` pushes 16-bit PCM blocks (each with the time it arrived) and returns
-    the frames that became final, as joint positions; runs on its own thread, one block after another."""
+    the frames that became final, as joint positions (and, with the store's head mesh, their face track: the page
+    draws the live face on it); runs on its own thread, one block after another."""
 
     def __init__(self, studio: Studio, stream: GestureStream):
         self.studio, self.stream = studio, stream
@@ -297,9 +302,14 @@ class LiveSession:
             return None
         joints = poses_joints(self.studio.body, frames.poses, frames.trans)
         self.sent += len(frames)
-        return {"type": "frames", "first": int(frames.index[0]), "n": len(frames),
-                "joints": np.round(joints.reshape(-1), 4).tolist(),
-                "server_latency": np.round(frames.latency_s, 4).tolist()}
+        msg = {"type": "frames", "first": int(frames.index[0]), "n": len(frames),
+               "joints": np.round(joints.reshape(-1), 4).tolist(),
+               "server_latency": np.round(frames.latency_s, 4).tolist()}
+        head = self.studio.store.head
+        if head is not None:  # the head mesh's track: head and jaw quaternions, then the coefficients
+            face = face_track(self.studio.body, frames.poses, None, frames.expressions, head.num_expressions, chunk=LIVE_CHUNK)
+            msg["face"] = np.round(face.reshape(-1), 5).tolist()
+        return msg
 
     def close(self) -> None:
         self.pool.shutdown(wait=False, cancel_futures=True)

@@ -1,6 +1,6 @@
 // Live gestures: the microphone (getUserMedia, an AudioWorklet at the AudioContext's rate, sent to the server
 // as that rate: it resamples) as 16-bit PCM over a WebSocket to the server's GestureStream; frames come back in bursts (one per hop) and are drawn at 30 fps as they
-// arrive. Latency of a frame: from when the last sample of its audio reached the microphone's worklet (the
+// arrive (with the server's head mesh, the face on it too). Latency of a frame: from when the last sample of its audio reached the microphone's worklet (the
 // audio clock's stamp, mapped onto the page's clock) to when the frame was drawn, so the wait for the rest of
 // the worklet's 20-ms block, the hand-over to the page and the WebSocket are all in it; what the browser and
 // the sound card hold before the worklet is not visible to a page. Frames the page jumps over when it falls a
@@ -77,7 +77,10 @@ export class LiveClient {
     this.node.port.onmessage = (e) => this.send(e.data.pcm, e.data.end);
     this.ctx.createMediaStreamSource(this.media).connect(this.node);
     this.active = true;
-    this.figure = { name: 'live', joints: this.joints, frames: 0 };
+    // with the server's head mesh (--smplx-model) each frame also brings its face track: [8 + E] per frame
+    this.faceStride = this.settings.face ? 8 + this.settings.face : 0;
+    this.face = this.faceStride ? new Float32Array(this.faceStride * 256) : null;
+    this.figure = { name: 'live', joints: this.joints, frames: 0, face: this.face };
     return this.scene.setFigures([this.figure]);
   }
 
@@ -101,11 +104,21 @@ export class LiveClient {
       this.joints = grown;
     }
     this.joints.set(msg.joints, msg.first * this.stride);
+    if (this.face && msg.face) {
+      const needFace = (msg.first + msg.n) * this.faceStride;
+      if (needFace > this.face.length) {
+        const grown = new Float32Array(Math.max(needFace, 2 * this.face.length));
+        grown.set(this.face);
+        this.face = grown;
+      }
+      this.face.set(msg.face, msg.first * this.faceStride);
+    }
     this.received = msg.first + msg.n;
     this.serverLatencies.push(...msg.server_latency);
     const fig = this.scene.figures[0];
     if (fig) {
       fig.joints = this.joints;
+      fig.face = this.face;
       fig.frames = this.received;
       if (msg.first === 0) fig.offset = [-this.joints[0], -Math.min(...Array.from(msg.joints).filter((_, k) => k % 3 === 1)), -this.joints[2]];
     }
