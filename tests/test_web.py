@@ -354,6 +354,17 @@ def _pcm(wav) -> tuple[np.ndarray, bytes]:
     return x, (np.clip(x, -1, 1) * 32767).astype("<i2").tobytes()
 
 
+async def _stream(ws, pcm: bytes):
+    """``pcm`` sent in 20-ms blocks on a started live socket, then ``stop``: (the frames messages, the last message)."""
+    for i in range(0, len(pcm), 640):
+        await ws.send_bytes(pcm[i: i + 640])
+    await ws.send_json({"type": "stop"})
+    frames = []
+    while (msg := await ws.receive_json(timeout=120))["type"] == "frames":
+        frames.append(msg)
+    return frames, msg
+
+
 def test_serve_live_socket_gives_the_streams_frames(served, stage2, tiny_corpus, tmp_path):
     from magjax.generation.stream import stream_to_file
     from magjax.readers.beat2 import load_motion
@@ -368,12 +379,7 @@ def test_serve_live_socket_gives_the_streams_frames(served, stage2, tiny_corpus,
             await ws.send_json({"type": "start", "rate": 16000})
             ready = await ws.receive_json()
             refused = await other.receive_json()  # over --max-live 1
-            for i in range(0, len(pcm), 640):
-                await ws.send_bytes(pcm[i: i + 640])
-            await ws.send_json({"type": "stop"})
-            frames = []
-            while (msg := await ws.receive_json(timeout=120))["type"] == "frames":
-                frames.append(msg)
+            frames, msg = await _stream(ws, pcm)
             return ready, refused, frames, msg
 
     ready, refused, frames, end = _http(served, fn)
@@ -538,13 +544,7 @@ def test_serve_live_draws_the_face_on_the_head_mesh(browser, stage2, tiny_corpus
         async with session.ws_connect("/ws/live") as ws:
             await ws.send_json({"type": "start", "rate": 16000})
             ready = await ws.receive_json(timeout=60)
-            for i in range(0, len(pcm), 640):
-                await ws.send_bytes(pcm[i: i + 640])
-            await ws.send_json({"type": "stop"})
-            frames = []
-            while (msg := await ws.receive_json(timeout=120))["type"] == "frames":
-                frames.append(msg)
-            return ready, frames
+            return ready, (await _stream(ws, pcm))[0]
 
     with ServerProcess("serve", "--checkpoint", str(stage2 / "mmag"), "--smplx-model", str(smplx_model_file)) as server:
         ready, frames = _http(server, fn)

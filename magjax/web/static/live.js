@@ -13,6 +13,17 @@ function percentile(xs, q) {
   return s[Math.min(s.length - 1, Math.floor(q * (s.length - 1) + 0.5))];
 }
 
+// `values` written into `buffer` at `at`, the buffer grown (doubled at least) when they do not fit: the buffer
+function written(buffer, values, at) {
+  if (at + values.length > buffer.length) {
+    const grown = new Float32Array(Math.max(at + values.length, 2 * buffer.length));
+    grown.set(buffer);
+    buffer = grown;
+  }
+  buffer.set(values, at);
+  return buffer;
+}
+
 export class LiveClient {
   // sampleRate: the AudioContext's (default: the device's); the server is told the rate the context really has
   constructor(scene, skeleton, { speaker, onError, onStatus, draw, sampleRate }) {
@@ -97,22 +108,8 @@ export class LiveClient {
 
   message(msg) {
     if (msg.type !== 'frames') return;
-    const need = (msg.first + msg.n) * this.stride;
-    if (need > this.joints.length) {
-      const grown = new Float32Array(Math.max(need, 2 * this.joints.length));
-      grown.set(this.joints);
-      this.joints = grown;
-    }
-    this.joints.set(msg.joints, msg.first * this.stride);
-    if (this.face && msg.face) {
-      const needFace = (msg.first + msg.n) * this.faceStride;
-      if (needFace > this.face.length) {
-        const grown = new Float32Array(Math.max(needFace, 2 * this.face.length));
-        grown.set(this.face);
-        this.face = grown;
-      }
-      this.face.set(msg.face, msg.first * this.faceStride);
-    }
+    this.joints = written(this.joints, msg.joints, msg.first * this.stride);
+    if (this.face && msg.face) this.face = written(this.face, msg.face, msg.first * this.faceStride);
     this.received = msg.first + msg.n;
     this.serverLatencies.push(...msg.server_latency);
     const fig = this.scene.figures[0];
