@@ -48,7 +48,7 @@ ROWS = {
 }
 VARIANTS = tuple(ROWS) + tuple(f"{row},tiny" for row in ROWS) + ("mta_vae,bf16", "vae,tiny,causal", "vae,tiny,parts=two",
                                                                   "vae,tiny,parts=four", "vae,tiny,parts=emage_face",
-                                                                  "mta_vae,face", "vae,tiny,face")
+                                                                  "mta_vae,face") + tuple(f"{row},tiny,face" for row in ROWS)
 
 
 def get_config(arg=None):

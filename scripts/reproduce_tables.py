@@ -6,6 +6,7 @@ and evaluated with magjax's own commands, written as one table.
     python scripts/reproduce_tables.py --out runs/tables_beat2 --corpus BEAT2_ROOT --scale paper \\
         --clap-model CLAP_DIR --hubert-model HUBERT_DIR --word-vectors crawl-300d-2M.vec \\
         --evaluator AESKConv_240_100.bin                                       # paper scale, accelerator
+    python scripts/reproduce_tables.py --out runs/tables_face --face           # every row with the face as a fourth part
 
 Every step is the command a user would run (``magjax prepare``, ``train evaluator|vae|mmag``,
 ``evaluate``), in OUT/<step>; re-running skips finished steps, so an interrupted run continues. Without
@@ -56,6 +57,8 @@ def main(argv=None) -> int:
     p.add_argument("--setting", choices=("beat2", "beat2-new"), default="beat2",
                    help="metric recipe (magjax evaluate --setting): beat2, EMAGE's original code (default), or beat2-new")
     p.add_argument("--quick", action="store_true", help="a smoke run at `magjax demo --quick`'s sizes: its corpus, steps and sampler")
+    p.add_argument("--face", action="store_true", help="every row with the face as a fourth part (the cache with "
+                   "--features face, the configs' face variants): the tables gain the face's columns")
     p.add_argument("--devices", type=int, help="devices to train on (default: all; the test suite's 8 fake CPU devices "
                    "share 2 cores, so it passes 1)")
     args = p.parse_args(argv)
@@ -66,7 +69,7 @@ def main(argv=None) -> int:
         raise SystemExit(f"--tables takes 1, 3 and 4, got {args.tables}")
     out = os.path.abspath(args.out)
     os.makedirs(out, exist_ok=True)
-    tiny = ",tiny" if args.scale == "tiny" else ""
+    tiny = (",tiny" if args.scale == "tiny" else "") + (",face" if args.face else "")
 
     corpus = args.corpus
     if corpus is None:
@@ -85,6 +88,7 @@ def main(argv=None) -> int:
     cache = os.path.join(out, "cache")
     if not os.path.exists(os.path.join(cache, "manifest.json")):
         prep = ["prepare", "--data", corpus, "--out", cache, "--features", "clap", "--clap-model", clap, "--no-progress"]
+        prep += ["--features", "face"] if args.face else []
         if args.quick:
             prep += ["--config", "configs/prepare.py:tiny"]
         if args.hubert_model:
@@ -105,7 +109,7 @@ def main(argv=None) -> int:
     if evaluator is None:
         evaluator = os.path.join(out, "evaluator")
         if not _finished(evaluator):
-            _run(["train", "evaluator", "--config", f"configs/fgd_evaluator.py:{'tiny' if tiny else 'full'}", "--data", cache,
+            _run(["train", "evaluator", "--config", f"configs/fgd_evaluator.py:{'tiny' if args.scale == 'tiny' else 'full'}", "--data", cache,
                   "--workdir", evaluator, *steps(ev_steps), *common])
 
     need_vae = set(TABLE3) if 3 in tables else set()
@@ -180,14 +184,26 @@ def format_tables(reports: dict, tables: set, *, synthetic: bool, random_clap: b
     method = lambda rep: rep["rows"][0]
     stage2 = next((r for r in reports.values() if r["kind"] == "mmag"), None)
     gt = (stage2 or next(iter(reports.values())))["rows"][-1] if reports else None
+    face = any("face_coef_mse" in rep["rows"][0] for rep in reports.values())
     lines = [f"Scale: {scale}. Data: {'the synthetic corpus (not BEAT2)' if synthetic else 'the given corpus'}. "
              f"FGD evaluator: {'magjax-trained (EMAGE architecture; not comparable with published FGD)' if own_evaluator else 'as given'}.",
              "Published-table scale: FGD x10, BC x10." + (" Alignment targets: a random-weight tiny CLAP (pipeline check only)." if random_clap else ""),
-             _recipe_line(reports),
-             ""]
-    row = lambda name, r, rec="": f"| {name} | {max(r['fgd'], 0) * 10:.3f} | {r['bc'] * 10:.3f} | {r['diversity']:.3f} |{rec}"
+             _recipe_line(reports)]
+    if face:
+        lines.append("Face (a fourth part): MSE and LVD over the jaw's axis-angle and the 100 expression coefficients; lip-sync r: "
+                     "the jaw's opening against the audio's loudness (ground truth's own in its row).")
+    lines.append("")
+    extra = " face MSE | LVD | lip-sync r |" if face else ""
+    rule = "---|---|---|" if face else ""
+
+    def row(name, r, rec=""):
+        cells = f"| {name} | {max(r['fgd'], 0) * 10:.3f} | {r['bc'] * 10:.3f} | {r['diversity']:.3f} |{rec}"
+        if face:
+            cells += f" {r['face_coef_mse']:.4f} | {r['face_coef_lvd']:.4f} | {r['lip_sync_r']:+.3f} |" if "face_coef_mse" in r else " | | |"
+        return cells
+
     if 1 in tables:
-        lines += ["Table 1 (BEAT2 layout): method | FGD | BC | Diversity", "| method | FGD x10 | BC x10 | Diversity |", "|---|---|---|---|"]
+        lines += ["Table 1 (BEAT2 layout): method | FGD | BC | Diversity", "| method | FGD x10 | BC x10 | Diversity |" + extra, "|---|---|---|---|" + rule]
         for name, b, v in TABLE1:
             if f"mmag_{v}_on_{b}" in reports:
                 lines.append(row(name, method(reports[f"mmag_{v}_on_{b}"])))
@@ -196,7 +212,7 @@ def format_tables(reports: dict, tables: set, *, synthetic: bool, random_clap: b
         lines.append("")
     if 3 in tables:
         lines += ["Table 3 (stage 1): Rec | FGD | BC | Diversity of the reconstructions",
-                  "| stage 1 | FGD x10 | BC x10 | Diversity | Rec (rot6d MSE) | angle/joint (deg) |", "|---|---|---|---|---|---|"]
+                  "| stage 1 | FGD x10 | BC x10 | Diversity | Rec (rot6d MSE) | angle/joint (deg) |" + extra, "|---|---|---|---|---|---|" + rule]
         for r in TABLE3:
             rep = reports.get(f"vae_{r}")
             if rep:
@@ -204,7 +220,7 @@ def format_tables(reports: dict, tables: set, *, synthetic: bool, random_clap: b
                 lines.append(row(TABLE3_NAMES[r], method(rep), f" {rec['rec_mse']:.5f} | {rec['angle_deg']:.3f} |"))
         lines.append("")
     if 4 in tables:
-        lines += ["Table 4 (ablations on the MTA-VAE)", "| variant | FGD x10 | BC x10 | Diversity |", "|---|---|---|---|"]
+        lines += ["Table 4 (ablations on the MTA-VAE)", "| variant | FGD x10 | BC x10 | Diversity |" + extra, "|---|---|---|---|" + rule]
         for name, b, v in TABLE4:
             if f"mmag_{v}_on_{b}" in reports:
                 lines.append(row(name, method(reports[f"mmag_{v}_on_{b}"])))

@@ -126,3 +126,27 @@ def test_the_face_parts_loss_terms_are_emages():
     assert out["expressions"] == pytest.approx(np.mean((0.1 * t**2) ** 2), rel=1e-5)
     assert out["expressions_vel"] == pytest.approx(np.mean(0.1 * (2 * t[:-1] + 1)), rel=1e-5)
     assert out["expressions_acc"] == pytest.approx(0.2, rel=1e-5)
+
+
+def test_reproduce_tables_gives_every_row_the_faces_columns():
+    """``reproduce_tables.py --face``: the tables of rows that carry the face's measures gain its three columns, each
+    row its own values (a row without them, e.g. a body-only report beside, left blank); body-only reports print
+    the body's columns alone."""
+    import importlib.util
+    import pathlib
+
+    path = pathlib.Path(__file__).resolve().parents[1] / "scripts" / "reproduce_tables.py"
+    spec = importlib.util.spec_from_file_location("reproduce_tables", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    body = {"fgd": 0.1, "bc": 0.5, "diversity": 3.0}
+    face = lambda k: {**body, "face_coef_mse": 0.001 * k, "face_coef_lvd": 0.002 * k, "lip_sync_r": 0.1 * k}
+    rep = lambda rows, **kw: {"kind": "mmag", "rows": rows, "setting": {"name": "beat2"}, "protocol": "emage", **kw}
+    reports = {"mmag_mag_on_vae": rep([face(1), face(9)]), "mmag_mag_on_mta_vae": rep([face(2), face(9)])}
+    text = mod.format_tables(reports, {1}, synthetic=True, random_clap=True, own_evaluator=True, scale="tiny")
+    assert "| method | FGD x10 | BC x10 | Diversity | face MSE | LVD | lip-sync r |" in text
+    assert "| MAG (VAE) | 1.000 | 5.000 | 3.000 | 0.0010 | 0.0020 | +0.100 |" in text
+    assert "| MAG (MTA-VAE) | 1.000 | 5.000 | 3.000 | 0.0020 | 0.0040 | +0.200 |" in text
+    plain = mod.format_tables({"mmag_mag_on_vae": rep([body, body])}, {1}, synthetic=True, random_clap=True,
+                              own_evaluator=True, scale="tiny")
+    assert "| method | FGD x10 | BC x10 | Diversity |\n" in plain and "lip-sync" not in plain
