@@ -147,6 +147,7 @@ def test_sampler_presets_and_flags_over_them():
     assert sampler_config(p.parse_args(["--preset", "live", "--steps", "5", "--method", "ddim"])) == \
         SamplerConfig(num_iter=6, diffusion_steps="5", method="ddim")
     assert sampler_config(p.parse_args(["--num-iter", "3", "--cfg", "2"])) == SamplerConfig(num_iter=3, cfg=2.0)
-    assert PRESETS["live"].describe() == "--num-iter 6 --steps 10 --method ddpm"
+    assert PRESETS["live"].describe() == "--num-iter 6 --steps 10"  # the head's own method
+    assert SamplerConfig(method="heun", diffusion_steps="4").describe() == "--num-iter 16 --steps 4 --method heun"
     with pytest.raises(SystemExit):
         p.parse_args(["--preset", "nope"])

@@ -30,19 +30,44 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from magjax.core.errors import ConfigError
 from magjax.kernels import rows_dense
 from magjax.models.diffloss import cfg_forward, chain_weights, from_modulations_t
 from magjax.models.diffusion import Diffusion
+from magjax.models.flow import FlowSteps
 from magjax.models.mar import MMAG
 from magjax.models.masking import hidden_counts, hidden_counts_table, random_orders
 from magjax.trained.model import GestureModel
 
-#: a denoiser chain's step by ``SamplerConfig.method``: ``step(diffusion, out, x [N, C], t [N], eps [N, C], scfg) ->
-#: x_{t-1}`` (the torch twin's steps: ``magjax.torch_ref.sampling.STEP_METHODS``, the same names)
+#: a per-token chain's step by ``SamplerConfig.method``: ``step(process, net, x [N, C], i, t [N], eps [N, C], scfg) -> x``
+#: one step on: ``process`` a ``Diffusion`` or ``FlowSteps`` (``sampler_process``), ``net(x, i)`` the head's output at
+#: step index i (guided), i the step index (traced), t it per row, eps the step's noise. The torch twin's steps:
+#: ``magjax.torch_ref.sampling.STEP_METHODS``, the same names.
 STEP_METHODS: dict[str, Callable] = {
-    "ddpm": lambda d, out, x, t, eps, scfg: d.p_sample(out, x, t, eps, scfg.temperature, scfg.clip_x0),  # MAR's, ancestral
-    "ddim": lambda d, out, x, t, eps, scfg: d.ddim_sample(out, x, t, eps, scfg.eta, scfg.clip_x0),  # IDDPM's ddim_sample
+    # MAR's, ancestral
+    "ddpm": lambda d, net, x, i, t, eps, scfg: d.p_sample(net(x, i), x, t, eps, scfg.temperature, scfg.clip_x0),
+    # IDDPM's ddim_sample
+    "ddim": lambda d, net, x, i, t, eps, scfg: d.ddim_sample(net(x, i), x, t, eps, scfg.eta, scfg.clip_x0),
+    # flow matching: the velocity integrated from t = 1 to 0, one evaluation a step (Euler) or two (Heun)
+    "euler": lambda f, net, x, i, t, eps, scfg: f.euler(net(x, i), x),
+    "heun": lambda f, net, x, i, t, eps, scfg: f.heun(net(x, i), x, lambda xe: net(xe, jnp.maximum(i - 1, 0)), i == 0),
 }
+#: the head's training process each method samples, and the method a head's process samples with by default
+METHOD_PROCESS = {"ddpm": "ddpm", "ddim": "ddpm", "euler": "flow", "heun": "flow"}
+DEFAULT_METHOD = {"ddpm": "ddpm", "flow": "euler"}
+EVALUATIONS = {"heun": 2}  # head evaluations per step (1 otherwise)
+
+
+def chain_method(model: GestureModel, scfg: SamplerConfig) -> str:
+    """The step method ``scfg`` samples ``model``'s head with (``method`` None: the head's own); a method of the
+    other process (DDPM's on a flow head, or the reverse) is a ``ConfigError`` naming the ones that fit."""
+    process = model.cfg.diffloss.process
+    method = scfg.method or DEFAULT_METHOD[process]
+    if METHOD_PROCESS[method] != process:
+        fits = " or ".join(m for m, p in METHOD_PROCESS.items() if p == process)
+        raise ConfigError(f"--method {method}: this model's head is trained with {process} "
+                          f"({'flow matching' if process == 'flow' else 'DDPM'}); sample it with --method {fits}")
+    return method
 
 
 def _flag(default, flag: str, help: str, type=None, choices=None, minimum=None):
@@ -59,8 +84,9 @@ class SamplerConfig:
       diffusion_steps: respacing of the 1000-step diffusion for sampling (MAR: "100").
       cfg: guidance scale (1 = none); cfg_schedule: "linear" (MAR) or "constant".
       temperature: scales the DDPM step noise (MAR's tau).
-      method: "ddpm" (ancestral, MAR) or "ddim" (IDDPM's ``ddim_sample``, ``eta`` 0 = deterministic);
-        with "ddim" the respacing ``diffusion_steps`` is the DDIM stride ("ddim50" or "50").
+      method: a diffusion head's "ddpm" (ancestral, MAR) or "ddim" (IDDPM's ``ddim_sample``, ``eta`` 0 =
+        deterministic; the respacing ``diffusion_steps`` is then the DDIM stride, "ddim50" or "50"); a flow head's
+        "euler" or "heun" (``diffusion_steps`` equal steps from t = 1 to 0); None: the head's own (ddpm, euler).
       clip_x0: clamp the predicted x0 to [-clip_x0, clip_x0] at every step (0 = off, MAR's
         ``clip_denoised=False``). Tokens are latents divided by their training std, so 5 only cuts what is
         far outside the data; without it an undertrained model's first step (abar ~ 2e-9) explodes.
@@ -79,7 +105,9 @@ class SamplerConfig:
     cfg: float = _flag(1.0, "--cfg", "classifier-free guidance scale (1 = none)", float)
     cfg_schedule: str = "linear"
     temperature: float = _flag(1.0, "--temperature", "DDPM noise temperature (1)", float)
-    method: str = _flag("ddpm", "--method", "diffusion sampler (ddim: --steps is the DDIM stride)", str, tuple(STEP_METHODS))
+    method: str | None = _flag(None, "--method", "the head's sampler: ddpm or ddim for a diffusion head (ddim: --steps is the "
+                               "DDIM stride), euler or heun for a flow head (default: the head's own, ddpm or euler)",
+                               str, tuple(STEP_METHODS))
     eta: float = _flag(0.0, "--eta", "DDIM noise (0 = deterministic)", float)
     clip_x0: float = _flag(5.0, "--clip-x0", "clamp the predicted x0 (standardised latents) to +-this (5); 0 = off", float)
     phases: int | None = _flag(None, "--phases", "the rounds run in at most this many compiled phases, each with the slab "
@@ -89,7 +117,7 @@ class SamplerConfig:
     chain_kernel: bool | None = None
 
     def __post_init__(self):
-        if self.method not in STEP_METHODS:
+        if self.method is not None and self.method not in STEP_METHODS:
             raise ValueError(f"unknown sampling method {self.method!r}: use {' or '.join(STEP_METHODS)}")
         if self.cfg_schedule not in ("linear", "constant"):
             raise ValueError(f"unknown cfg schedule {self.cfg_schedule!r}: use linear or constant")
@@ -99,9 +127,9 @@ class SamplerConfig:
             raise ValueError(f"phases must be >= 1, got {self.phases}")
 
     def describe(self) -> str:
-        """The settings in the CLI's words, e.g. ``--num-iter 8 --steps 25 --method ddpm``."""
-        extra = "" if self.cfg == 1.0 else f" --cfg {self.cfg:g}"
-        return f"--num-iter {self.num_iter} --steps {self.diffusion_steps} --method {self.method}{extra}"
+        """The settings in the CLI's words, e.g. ``--num-iter 8 --steps 25 --method ddim`` (no ``--method``: the head's own)."""
+        extra = ("" if self.method is None else f" --method {self.method}") + ("" if self.cfg == 1.0 else f" --cfg {self.cfg:g}")
+        return f"--num-iter {self.num_iter} --steps {self.diffusion_steps}{extra}"
 
 
 PRESETS = {
@@ -164,7 +192,7 @@ def sampler_phases(model: GestureModel, scfg: SamplerConfig, length: int, n_seed
         seen = np.full_like(seen, length)
     cfg, head = model.cfg, model.cfg.diffloss
     enc = cfg.enc_depth * 12 * cfg.width ** 2
-    slot = sampler_diffusion(model, scfg).num_steps * (5 * head.depth + 2) * head.width ** 2
+    slot = sampler_process(model, scfg).num_steps * EVALUATIONS.get(chain_method(model, scfg), 1) * (5 * head.depth + 2) * head.width ** 2
     r, most = scfg.num_iter, scfg.phases or MAX_PHASES
     price = PHASE_PRICE if scfg.phases is None else 0.0
     cost = lambda a, b: (b - a) * (enc * (cfg.buffer + seen[a:b].max()) + slot * revealed[a:b].max())
@@ -182,8 +210,14 @@ def sampler_phases(model: GestureModel, scfg: SamplerConfig, length: int, n_seed
     return tuple(Phase(a, b, int(revealed[a:b].max()), int(seen[a:b].max())) for a, b in reversed(bounds))
 
 
-def sampler_diffusion(model: GestureModel, scfg: SamplerConfig) -> Diffusion:
-    """The (respaced) diffusion the sampler steps through."""
+def sampler_process(model: GestureModel, scfg: SamplerConfig) -> Diffusion | FlowSteps:
+    """What the sampler steps through: a diffusion head's (respaced) diffusion, or a flow head's ``FlowSteps``
+    (``scfg.diffusion_steps`` equal steps)."""
+    if model.cfg.diffloss.process == "flow":
+        try:
+            return FlowSteps(int(scfg.diffusion_steps))
+        except ValueError:
+            raise ConfigError(f"--steps {scfg.diffusion_steps}: a flow head takes a number of steps (e.g. --steps 4)") from None
     return Diffusion.create(model.diffusion_steps, model.schedule, respacing=scfg.diffusion_steps,
                             learn_sigma=model.cfg.diffloss.learn_sigma)
 
@@ -282,18 +316,19 @@ def chain(model: GestureModel, scfg: SamplerConfig, diffusion: Diffusion, params
     if w.channels is not None:  # the slab tokens' given channels and their values [B * K, C]
         kept = jnp.take_along_axis(w.channels, pos[..., None], axis=1).reshape(n, c)
         x0_kept = jnp.take_along_axis(w.seed_tokens, pos[..., None], axis=1).reshape(n, c)
-    take = STEP_METHODS[scfg.method]
+    take = STEP_METHODS[chain_method(model, scfg)]
+
+    def net(x, i):  # the head at step index i on the slab's rows x [N, C]: [N, C or 2C], guided
+        mod = [m[i] for m in mods]
+        if halves == 2:
+            return cfg_forward(lambda xx, tt, cc: from_modulations_t(w.x_path, xx, mod), jnp.concatenate([x, x]), None, None,
+                               scale, c)[:n]
+        return from_modulations_t(w.x_path, x, mod)
 
     def step(x, t_):
         t = jnp.full((n,), t_, jnp.int32)
-        mod = [m[t_] for m in mods]
-        if halves == 2:
-            out = cfg_forward(lambda xx, tt, cc: from_modulations_t(w.x_path, xx, mod), jnp.concatenate([x, x]), None, None,
-                              scale, c)[:n]
-        else:
-            out = from_modulations_t(w.x_path, x, mod)
         eps = noise(s, t_ + 1, (b, k_max, c))[:, :k].reshape(n, c)
-        x_prev = take(diffusion, out, x, t, eps, scfg)
+        x_prev = take(diffusion, net, x, t_, t, eps, scfg)
         if w.channels is not None:
             level = jnp.where(t_ == 0, x0_kept, diffusion.q_sample(x0_kept, jnp.maximum(t - 1, 0), eps))
             x_prev = jnp.where(kept, level, x_prev)
@@ -330,7 +365,7 @@ def _window(model: GestureModel, scfg: SamplerConfig, n_seed: int, params, low, 
     would otherwise not use), and exactly at the last. Returns tokens [B, L, C]: the given ones as they came.
 
     The rounds run phase by phase (``sampler_phases``), each a ``fori_loop`` of ``sample_round`` over a ``WindowState``."""
-    diffusion = sampler_diffusion(model, scfg)
+    diffusion = sampler_process(model, scfg)
     b, l, _ = seed_tokens.shape
     hinted = known is not None
     k_max = draw_slots(scfg, l - n_seed, hinted)  # the draws' layout: k_max slots per round
@@ -411,7 +446,7 @@ def window_draws(model: GestureModel, scfg: SamplerConfig, n_seed: int, keys, kn
     k_orders, k_loops = _row_keys(keys)
     noise = rows_noise(k_loops)
     b = len(keys)
-    steps = sampler_diffusion(model, scfg).num_steps
+    steps = sampler_process(model, scfg).num_steps
     x_T = jnp.stack([noise(s, 0, (b, k, c)) for s in range(scfg.num_iter)])
     eps = jnp.stack([jnp.stack([noise(s, t + 1, (b, k, c)) for t in range(steps)]) for s in range(scfg.num_iter)])
     known = None if known is None else jnp.asarray(known, bool)

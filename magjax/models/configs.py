@@ -150,6 +150,9 @@ class FusionConfig:
             raise ValueError(f"fusion positions must be 'sincos' or 'none', got {self.positions!r}")
 
 
+PROCESSES = ("ddpm", "flow")
+
+
 @dataclasses.dataclass(frozen=True)
 class DiffLossConfig:
     """Attributes:
@@ -160,6 +163,10 @@ class DiffLossConfig:
       learn_sigma: output 2C (eps and the learned-range variance interpolation), MAR's default; False =
         pure eps-MSE with fixed variance (MAG's eq. 5, MARDM).
       freq_dim: sinusoidal timestep features (256).
+      process: what the head is trained to do and sampled with: "ddpm" (MAR's recipe: the noise of a cosine
+        diffusion, eq. 5) or "flow" (flow matching, ``magjax.models.flow``: the velocity of the straight path
+        between the token and noise, sampled in a few Euler or Heun steps; its output is the velocity alone, so
+        ``learn_sigma`` must be False).
     """
 
     token_dim: int = 192
@@ -168,6 +175,13 @@ class DiffLossConfig:
     depth: int = 3
     learn_sigma: bool = True
     freq_dim: int = 256
+    process: str = "ddpm"
+
+    def __post_init__(self):
+        if self.process not in PROCESSES:
+            raise ValueError(f"diffloss.process {self.process!r}: use {' or '.join(PROCESSES)}")
+        if self.process == "flow" and self.learn_sigma:
+            raise ValueError("diffloss.process 'flow' predicts a velocity, no variance: set diffloss.learn_sigma=False")
 
     @property
     def out_dim(self) -> int:

@@ -108,6 +108,10 @@ class TorchDiffusion:
     def q_sample(self, x0, t, noise):
         return self.sqrt_abar[t][:, None] * x0 + self.sqrt_1m_abar[t][:, None] * noise
 
+    def network_time(self, t):
+        """The step index the head sees, of the respaced diffusion's steps ``t``."""
+        return self.timestep_map[t]
+
     def p_mean_variance(self, out, x_t, t, clip_x0=0.0):
         c = x_t.shape[-1]
         eps = out[:, :c]
@@ -154,3 +158,42 @@ class TorchDiffusion:
                            torch.where(x0 > 0.999, (1 - cm).clamp(min=1e-12).log(), (cp - cm).clamp(min=1e-12).log()))
         nll = -logp.mean(-1) / math.log(2.0)
         return loss + torch.where(t == 0, nll, kl)
+
+
+class TorchFlow:
+    """Flow matching (rectified flow) in torch: the straight path x_t = (1 - t) x0 + t noise, the velocity target
+    noise - x0, the head fed 1000 t; ``steps``: the sampler's grid, step i from (i + 1) / steps to i / steps."""
+
+    def __init__(self, steps: int = 1):
+        self.steps = steps
+
+    def q_sample(self, x0, t, noise):
+        """The path at times ``t`` [N] (floats in [0, 1])."""
+        return (1 - t)[:, None] * x0 + t[:, None] * noise
+
+    def network_time(self, t):
+        return 1000.0 * t.float()
+
+    def training_loss(self, out, x0, t, noise):
+        return ((out[:, : x0.shape[-1]] - (noise - x0)) ** 2).mean(-1)
+
+    # the sampler's grid: step index i (a long tensor or int)
+    def start(self, i):
+        return torch.as_tensor((i + 1) / self.steps, dtype=torch.float32)
+
+    def step_time(self, i):
+        return self.network_time(self.start(i))
+
+    def level(self, x0, i, noise):
+        """The path at the start of step i (where a given channel is written back before it)."""
+        t = self.start(i)
+        return (1 - t) * x0 + t * noise
+
+    def euler(self, v, x):
+        return x - v / self.steps
+
+    def heun(self, v, x, velocity_at_end, last: bool):
+        x_euler = self.euler(v, x)
+        if last:
+            return x_euler
+        return x - (v + velocity_at_end(x_euler)) / (2 * self.steps)

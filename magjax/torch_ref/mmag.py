@@ -208,10 +208,11 @@ def training_loss(model: MMAG, vae, diffusion, batch: dict, draws: dict, *, part
                   latent_shift=0.0, feature_shift=0.0, feature_scale=1.0):
     """Stage 2's loss (MAR's recipe) with the step's randomness given (``MMAGTask.draws``' layout: ``mask``
     [B, L] bool, ``drop`` [B] bool, ``text_drop`` [B] bool (optional: words of those rows replaced by PAD),
-    ``t`` [B*L*mul] long, ``noise`` [B*L*mul, C]): frozen VAE latents
+    ``t`` [B*L*mul] long (a flow head's: float times), ``noise`` [B*L*mul, C]): frozen VAE latents
     (``(encoder means - latent_shift) * latent_scale``, floats or [C]), the low-level audio features
     standardised (``(cat(mfcc, onset_amp) - feature_shift) * feature_scale``), the transformer, rows repeated
-    ``diffusion_mul`` times, the diffusion loss of the head (``diffusion``: ``TorchDiffusion``) averaged over the hidden tokens."""
+    ``diffusion_mul`` times, the loss of the head (``diffusion``: ``TorchDiffusion``, or ``TorchFlow`` for a flow head)
+    averaged over the hidden tokens."""
     with torch.no_grad():
         x = torch.stack([getattr(vae, f"{p}_vae").fc_mu(getattr(vae, f"{p}_vae").encoder(batch[p])) for p in parts], 2)
         shift, scale = (torch.as_tensor(v, dtype=x.dtype) for v in (latent_shift, latent_scale))
@@ -228,6 +229,6 @@ def training_loss(model: MMAG, vae, diffusion, batch: dict, draws: dict, *, part
     z = model(x, draws["mask"], cond, batch["speaker"], draws["drop"], given=given)
     rows = lambda a: torch.repeat_interleave(a.reshape(b * l, -1), diffusion_mul, dim=0)
     x0, zr, m = rows(x), rows(z), rows(draws["mask"].float())[:, 0]
-    out = model.denoise(diffusion.q_sample(x0, draws["t"], draws["noise"]), draws["t"], zr)
+    out = model.denoise(diffusion.q_sample(x0, draws["t"], draws["noise"]), diffusion.network_time(draws["t"]), zr)
     return (diffusion.training_loss(out, x0, draws["t"], draws["noise"]) * m).sum() / m.sum().clamp_min(1.0)
 

@@ -22,6 +22,7 @@ from magjax.core.errors import MagjaxError
 from magjax.core.parts import SPLITS
 from magjax.core.weights import flax_to_torch, torch_to_flax
 from magjax.generation.sampling import SamplerConfig, sample_with_draws, window_draws
+from magjax.models import flow
 from magjax.models.configs import DiffLossConfig, FusionConfig, LossWeights, MMAGConfig, MTAVAEConfig, VAEConfig
 from magjax.models.diffloss import SimpleMLPAdaLN
 from magjax.models.diffusion import Diffusion, space_timesteps
@@ -36,7 +37,7 @@ from magjax.testing.random_params import normal_like
 from magjax.torch_ref import diffloss as tdiff
 from magjax.torch_ref import mmag as tmmag
 from magjax.torch_ref import motion_vae as tvae
-from magjax.torch_ref.diffloss import TorchDiffusion
+from magjax.torch_ref.diffloss import TorchDiffusion, TorchFlow
 from magjax.torch_ref.fgd_encoder import VAESKConv
 from magjax.torch_ref.sampling import sample_window
 from magjax.train.configs import MMAGTrainConfig, OptimConfig
@@ -195,6 +196,35 @@ def check_diffloss(seed: int) -> list[Result]:
     for eta in (0.0, 0.5):
         res.append(_compare(f"DDIM step (eta {eta:g}, respaced)", d20.ddim_sample(out, x, t % 20, step, eta, 5.0),
                             t20.ddim_sample(t_(out), t_(x), t_(t % 20), t_(step), eta, 5.0).numpy(), TOL_COMPOSITE))
+    res += _flow_rows(seed, x, c, noise)
+    return res
+
+
+def _flow_rows(seed: int, x, c, noise) -> list[Result]:
+    """The flow-matching head on path times, the straight path, the velocity loss and one Euler and one Heun step
+    (``magjax.models.flow`` against ``TorchFlow``)."""
+    t_ = lambda a: torch.from_numpy(np.array(a))
+    u = np.random.default_rng(seed + 1).uniform(size=len(x)).astype(np.float32)
+    cfg = DiffLossConfig(token_dim=16, cond_dim=24, width=32, depth=3, learn_sigma=False, process="flow")
+    model = SimpleMLPAdaLN(cfg)
+    params = _randomise(jax.eval_shape(model.init, jax.random.key(seed), x, u, c)["params"], seed)
+    twin, tf = load_twin(tdiff.SimpleMLPAdaLN(cfg), params), TorchFlow(4)
+    head = lambda xx, tm: np.array(model.apply({"params": params}, xx, tm, c))
+    xt = np.array(flow.interpolate(x, u, noise))
+    res = [_compare("flow path x_t = (1 - t) x0 + t noise", xt, tf.q_sample(t_(x), t_(u), t_(noise)).numpy(), TOL_SINGLE)]
+    v = head(xt, np.array(flow.network_time(u)))
+    with torch.no_grad():
+        tv = twin(t_(xt), tf.network_time(t_(u)), t_(c)).numpy()
+    res.append(_compare("flow head (SimpleMLPAdaLN on path times)", v, tv, TOL_SINGLE))
+    res.append(_compare("flow training loss (velocity MSE)", flow.velocity_loss(v, x, noise),
+                        tf.training_loss(t_(v), t_(x), t_(u), t_(noise)).numpy(), TOL_COMPOSITE))
+    grid = flow.FlowSteps(4)
+    at = lambda i: lambda xx: head(np.asarray(xx), np.full(len(x), np.array(grid.model_timesteps(i)), np.float32))
+    with torch.no_grad():
+        t_at = lambda i: lambda xx: twin(xx, tf.step_time(i).expand(len(x)), t_(c))
+        res.append(_compare("flow Euler step", grid.euler(at(2)(xt), xt), tf.euler(t_at(2)(t_(xt)), t_(xt)).numpy(), TOL_COMPOSITE))
+        res.append(_compare("flow Heun step", grid.heun(at(2)(xt), xt, at(1), False),
+                            tf.heun(t_at(2)(t_(xt)), t_(xt), t_at(1), False).numpy(), TOL_COMPOSITE))
     return res
 
 
@@ -350,6 +380,24 @@ def check_sampler(seed: int) -> list[Result]:
     ref = sample_window(twin, scfg, n_seed, t_(low), t_(hub), t_(words), t_(speaker), t_(seed4), draws, known=known,
                         channels=channels4).numpy()
     res.append(_compare("window sampler, four parts (the face given, the body sampled, DDPM 5 steps, CFG 1.5)", ours, ref, TOL_COMPOSITE))
+    # a flow-matching head: Euler with guidance; Heun with known tokens anywhere and given channels of hidden ones
+    cfgf = dataclasses.replace(cfg, diffloss=DiffLossConfig(width=16, depth=2, learn_sigma=False, process="flow"))
+    task = types.SimpleNamespace(module=MMAG(cfgf), cfg=cfgf, diffusion_steps=tcfg.diffusion_steps, schedule=tcfg.schedule)
+    init = lambda k: task.module.init(k, seed_tokens, np.zeros((b, 12), bool), low, hub, words, speaker, np.zeros(b, bool),
+                                     method=MMAG.init_all)
+    params = _randomise(jax.eval_shape(init, jax.random.key(seed))["params"], seed, scale=0.2)
+    twin = load_twin(tmmag.MMAG(cfgf), params)
+    scfg = SamplerConfig(num_iter=4, diffusion_steps="4", cfg=2.0)
+    draws = jax.tree.map(np.asarray, window_draws(task, scfg, n_seed, jax.random.split(jax.random.key(seed + 4), b)))
+    ours = jax.jit(lambda p, d: sample_with_draws(task, scfg, n_seed, p, low, hub, words, speaker, seed_tokens, d))(params, draws)
+    ref = sample_window(twin, scfg, n_seed, t_(low), t_(hub), t_(words), t_(speaker), t_(seed_tokens), draws).numpy()
+    res.append(_compare("window sampler, flow head (Euler 4 steps, CFG 2 linear)", ours, ref, TOL_COMPOSITE))
+    scfg = SamplerConfig(num_iter=3, diffusion_steps="3", method="heun", cfg=1.5)
+    draws = jax.tree.map(np.asarray, window_draws(task, scfg, n_seed, jax.random.split(jax.random.key(seed + 5), b), known))
+    ours = jax.jit(lambda p, d: sample_with_draws(task, scfg, n_seed, p, low, hub, words, speaker, seed_tokens, d, known, channels))(params, draws)
+    ref = sample_window(twin, scfg, n_seed, t_(low), t_(hub), t_(words), t_(speaker), t_(seed_tokens), draws, known=known,
+                        channels=channels).numpy()
+    res.append(_compare("window sampler, flow head (Heun 3 steps, known tokens and given channels, CFG 1.5)", ours, ref, TOL_COMPOSITE))
     return res
 
 
@@ -479,23 +527,32 @@ def check_train(seed: int) -> list[Result]:
     # ---------------------------------------------------------------- stage 2 (on the stage-1 weights just trained)
     vae_params = state.params
     fusion = FusionConfig(width=16, low_dim=5, hubert_dim=6, text=True, vocab_size=20, text_dim=8, heads=2, local_window=3)
-    mcfg = MMAGConfig(token_dim=3 * vcfg.vae.code_dim, length=16, width=24, enc_depth=1, dec_depth=1, heads=3, buffer=2,
-                      num_speakers=3, fusion=fusion, diffloss=DiffLossConfig(width=16, depth=2, learn_sigma=True), attn_window=4)
-    mtask = MMAGTask(mcfg, MMAGTrainConfig(diffusion_mul=2, cond_drop=0.3, text_drop=0.5, seed_frames=2), vtask, vae_params,
-                    latent_scale=rng.uniform(0.5, 3.0, mcfg.token_dim), latent_shift=rng.normal(size=mcfg.token_dim) * 0.1,
-                    feature_shift=rng.normal(size=fusion.low_dim), feature_scale=rng.uniform(0.2, 2.0, fusion.low_dim))
     batches = [{**{p: b[p] for p in vcfg.parts}, "mfcc": rng.normal(size=(4, 16, 3)).astype(np.float32),
                 "onset_amp": rng.normal(size=(4, 16, 2)).astype(np.float32), "hubert": rng.normal(size=(4, 16, 6)).astype(np.float32),
                 "word_ids": rng.integers(0, 20, size=(4, 16)).astype(np.int32), "speaker": rng.integers(0, 3, size=4).astype(np.int32)}
                for b in batches]
+    heads = (("MMAG train step", DiffLossConfig(width=16, depth=2, learn_sigma=True), TorchDiffusion(1000, learn_sigma=True)),
+             ("MMAG train step, flow head", DiffLossConfig(width=16, depth=2, learn_sigma=False, process="flow"), TorchFlow()))
+    for name, head, process in heads:
+        res += _mmag_train_rows(name, head, process, vtask, vae_params, fusion, batches, optim, seed, rng)
+    return res
+
+
+def _mmag_train_rows(name, head, process, vtask, vae_params, fusion, batches, optim, seed, rng) -> list[Result]:
+    """A few MMAG train steps with the per-token head ``head`` (its torch twin's loss ``process``): ``check_train``."""
+    vcfg, tt = vtask.cfg, lambda a: torch.from_numpy(np.array(a))
+    mcfg = MMAGConfig(token_dim=3 * vcfg.vae.code_dim, length=16, width=24, enc_depth=1, dec_depth=1, heads=3, buffer=2,
+                      num_speakers=3, fusion=fusion, diffloss=head, attn_window=4)
+    mtask = MMAGTask(mcfg, MMAGTrainConfig(diffusion_mul=2, cond_drop=0.3, text_drop=0.5, seed_frames=2), vtask, vae_params,
+                    latent_scale=rng.uniform(0.5, 3.0, mcfg.token_dim), latent_shift=rng.normal(size=mcfg.token_dim) * 0.1,
+                    feature_shift=rng.normal(size=fusion.low_dim), feature_scale=rng.uniform(0.2, 2.0, fusion.low_dim))
     params = _randomise(jax.eval_shape(mtask.init_params, jax.random.key(seed + 1), batches[0]), seed, scale=0.05)
     twin = load_twin(tmmag.MMAG(mcfg), params).train()
     vae_twin = load_twin(tvae.MTAVAE(vcfg), vae_params)
-    diffusion = TorchDiffusion(1000, learn_sigma=True)
     state, step = _jax_trainer(lambda p, f, b, k: mtask.loss_given(p, f, b, b["draws"]), params, optim)
     trainer, losses = TorchTrainer(twin, optim), []
 
-    torch_loss = lambda tb, d: tmmag.training_loss(twin, vae_twin, diffusion, tb, d, parts=vcfg.parts, latent_scale=mtask.latent_scale,
+    torch_loss = lambda tb, d: tmmag.training_loss(twin, vae_twin, process, tb, d, parts=vcfg.parts, latent_scale=mtask.latent_scale,
                                                    latent_shift=mtask.latent_shift, feature_shift=mtask.feature_shift,
                                                    feature_scale=mtask.feature_scale, diffusion_mul=mtask.tcfg.diffusion_mul)
 
@@ -505,10 +562,9 @@ def check_train(seed: int) -> list[Result]:
         tb = {k: tt(v) for k, v in batch.items()}
         tb["word_ids"], tb["speaker"] = tb["word_ids"].long(), tb["speaker"].long()
         d = {k: tt(v) for k, v in draws.items()}
-        d["t"] = d["t"].long()
+        d["t"] = d["t"] if head.process == "flow" else d["t"].long()
         losses.append((float(metrics["loss"]), trainer.step(i, lambda: torch_loss(tb, d))))
-    res += _train_results("MMAG train step", state.params, state.ema_params, losses, trainer, TOL_COMPOSITE)
-    return res
+    return _train_results(name, state.params, state.ema_params, losses, trainer, TOL_COMPOSITE)
 
 
 CHECKS: dict[str, Callable[[int], list[Result]]] = {"vae": check_vae, "diffloss": check_diffloss, "mmag": check_mmag, "fgd": check_fgd,

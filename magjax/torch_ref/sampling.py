@@ -14,16 +14,23 @@ import torch
 
 from magjax.models.diffusion import space_timesteps
 from magjax.models.masking import hidden_counts
-from magjax.torch_ref.diffloss import TorchDiffusion
+from magjax.torch_ref.diffloss import TorchDiffusion, TorchFlow
 
-#: the twins of ``magjax.generation.sampling.STEP_METHODS``, by the same names
+#: the twins of ``magjax.generation.sampling.STEP_METHODS``, by the same names: ``step(process, net, x, i, t, eps, scfg)``,
+#: ``net(x, i)`` the head (guided) at step index i (an int here), t it as a [N] long tensor
 STEP_METHODS = {
-    "ddpm": lambda d, out, x, t, eps, scfg: d.p_sample(out, x, t, eps, scfg.temperature, scfg.clip_x0),
-    "ddim": lambda d, out, x, t, eps, scfg: d.ddim_sample(out, x, t, eps, scfg.eta, scfg.clip_x0),
+    "ddpm": lambda d, net, x, i, t, eps, scfg: d.p_sample(net(x, i), x, t, eps, scfg.temperature, scfg.clip_x0),
+    "ddim": lambda d, net, x, i, t, eps, scfg: d.ddim_sample(net(x, i), x, t, eps, scfg.eta, scfg.clip_x0),
+    "euler": lambda f, net, x, i, t, eps, scfg: f.euler(net(x, i), x),
+    "heun": lambda f, net, x, i, t, eps, scfg: f.heun(net(x, i), x, lambda xe: net(xe, i - 1), i == 0),
 }
+DEFAULT_METHOD = {"ddpm": "ddpm", "flow": "euler"}
 
 
-def sampler_diffusion(steps: int, respacing: str, learn_sigma: bool) -> TorchDiffusion:
+def sampler_process(process: str, steps: int, respacing: str, learn_sigma: bool):
+    """The sampler's ``TorchDiffusion`` (respaced) or, for a flow head, its ``TorchFlow`` grid."""
+    if process == "flow":
+        return TorchFlow(int(respacing))
     keep = None if not respacing or respacing == str(steps) else space_timesteps(steps, respacing)
     return TorchDiffusion(steps, learn_sigma=learn_sigma, keep=keep)
 
@@ -49,8 +56,10 @@ def sample_window(model, scfg, n_seed: int, low, hubert, word_ids, speaker, seed
     step it reaches (``q_sample`` with that step's noise), exactly after the last. ``visible_only``: the encoder
     over the visible tokens only (MAR's ``forward_mae_encoder``), else over every position key-masked (same tokens)."""
     cfg = model.cfg
-    diffusion = sampler_diffusion(diffusion_steps, scfg.diffusion_steps, cfg.diffloss.learn_sigma)
-    steps = len(diffusion.timestep_map)
+    process = cfg.diffloss.process
+    diffusion = sampler_process(process, diffusion_steps, scfg.diffusion_steps, cfg.diffloss.learn_sigma)
+    steps = diffusion.steps if process == "flow" else len(diffusion.timestep_map)
+    take = STEP_METHODS[scfg.method or DEFAULT_METHOD[process]]
     b, l, c = seed_tokens.shape
     orders = torch.from_numpy(np.array(draws["orders"], np.int64))
     x_T, noise = torch.from_numpy(np.array(draws["x_T"], np.float32)), torch.from_numpy(np.array(draws["noise"], np.float32))
@@ -83,16 +92,24 @@ def sample_window(model, scfg, n_seed: int, low, hubert, word_ids, speaker, seed
             zr = z[row, pos] if not guided else torch.cat([z[row, pos], z[b + row, pos]])
             scale = 1.0 + (scfg.cfg - 1.0) * (l - n_next) / l if scfg.cfg_schedule == "linear" else scfg.cfg
             x = x_T[s, row, :r]
+
+            def net(x, i, zr=zr, scale=scale, r=r):  # the head at step index i
+                tm = diffusion.step_time(i).expand(r) if process == "flow" else diffusion.network_time(torch.full((r,), i))
+                return cfg_forward(model, torch.cat([x, x]), torch.cat([tm, tm]), zr, scale, c)[:r] if guided \
+                    else model.denoise(x, tm, zr)
+
             for t_ in range(steps - 1, -1, -1):
                 t = torch.full((r,), t_, dtype=torch.long)
-                tm = diffusion.timestep_map[t]
-                out = cfg_forward(model, torch.cat([x, x]), torch.cat([tm, tm]), zr, scale, c)[:r] if guided \
-                    else model.denoise(x, tm, zr)
                 eps = noise[s, t_, row, :r]
-                x = STEP_METHODS[scfg.method](diffusion, out, x, t, eps, scfg)
+                x = take(diffusion, net, x, t_, t, eps, scfg)
                 if channels is not None:
                     x0 = seed_tokens[row, pos]
-                    level = x0 if t_ == 0 else diffusion.q_sample(x0, torch.full((r,), t_ - 1, dtype=torch.long), eps)
+                    if t_ == 0:
+                        level = x0
+                    elif process == "flow":
+                        level = diffusion.level(x0, t_ - 1, eps)
+                    else:
+                        level = diffusion.q_sample(x0, torch.full((r,), t_ - 1, dtype=torch.long), eps)
                     x = torch.where(channels[row, pos], level, x)
             tokens[row, pos] = x
             hidden[row, pos] = False

@@ -25,6 +25,7 @@ from magjax.core.errors import ConfigError
 from magjax.data.cache import FeatureCache
 from magjax.data.loader import WindowSource
 from magjax.features.text import PAD
+from magjax.models import flow
 from magjax.models.configs import FusionConfig, MMAGConfig
 from magjax.models.diffusion import Diffusion
 from magjax.models.fusion import Fusion
@@ -144,15 +145,16 @@ class MMAGTask:
 
     def draws_of_shape(self, key, b: int, l: int) -> dict:
         """The step's randomness, drawn from ``key``: ``mask`` [B, L] bool (True = hidden), ``drop`` [B] bool
-        (condition dropped), ``text_drop`` [B] bool (words replaced by PAD), ``t`` [B*L*mul] int and
-        ``noise`` [B*L*mul, C] for the repeated token rows."""
+        (condition dropped), ``text_drop`` [B] bool (words replaced by PAD), ``t`` [B*L*mul] (int diffusion
+        steps; a flow head's path times, uniform in [0, 1)) and ``noise`` [B*L*mul, C] for the repeated token rows."""
         k_mask, k_drop, k_t, k_noise = jax.random.split(key, 4)
         k_text = jax.random.fold_in(key, 4)  # folded in: the other draws do not depend on text_drop
         n = b * l * self.tcfg.diffusion_mul
         out = {"mask": training_mask(k_mask, b, l, self.tcfg.seed_frames, self.tcfg.mask_schedule, self.tcfg.mask_min),
                "drop": jax.random.uniform(k_drop, (b,)) < self.tcfg.cond_drop,
                "text_drop": jax.random.uniform(k_text, (b,)) < self.tcfg.text_drop,
-               "t": jax.random.randint(k_t, (n,), 0, self.diffusion.num_steps),
+               "t": jax.random.uniform(k_t, (n,)) if self.cfg.diffloss.process == "flow"
+               else jax.random.randint(k_t, (n,), 0, self.diffusion.num_steps),
                "noise": jax.random.normal(k_noise, (n, self.cfg.token_dim))}
         if self.tcfg.span_prob > 0:  # some windows hide one contiguous span instead
             k_rows, k_span = jax.random.split(jax.random.fold_in(key, 6))
@@ -190,8 +192,12 @@ class MMAGTask:
         mul = self.tcfg.diffusion_mul
         rows = lambda a: jnp.repeat(a.reshape(b * l, -1), mul, axis=0)
         x0, zr, m = rows(x), rows(z), rows(mask.astype(jnp.float32))[:, 0]
-        out = apply(self.diffusion.q_sample(x0, t, noise), self.diffusion.model_timesteps(t), zr, method=MMAG.denoise)
-        per_row = self.diffusion.training_loss(out, x0, t, noise)
+        if self.cfg.diffloss.process == "flow":  # the velocity of the straight path at time t
+            out = apply(flow.interpolate(x0, t, noise), flow.network_time(t), zr, method=MMAG.denoise)
+            per_row = flow.velocity_loss(out, x0, noise)
+        else:
+            out = apply(self.diffusion.q_sample(x0, t, noise), self.diffusion.model_timesteps(t), zr, method=MMAG.denoise)
+            per_row = self.diffusion.training_loss(out, x0, t, noise)
         loss = jnp.sum(per_row * m) / jnp.maximum(jnp.sum(m), 1.0)
         return loss, {"diffusion": loss, "mask_rate": jnp.mean(mask[:, self.tcfg.seed_frames:].astype(jnp.float32)),
                       LOSS_WEIGHT: jnp.sum(m)}

@@ -39,7 +39,7 @@ def window_gflop(model, params, scfg, b: int) -> float:
     x path). Attention scores, norms and the fusion block (once per window) are left out: a lower bound."""
     import jax
 
-    from magjax.generation.sampling import sampler_diffusion, sampler_phases
+    from magjax.generation.sampling import sampler_phases, sampler_process
     from magjax.models.diffloss import chain_weights
 
     count = lambda tree: sum(a.size for a in jax.tree.leaves(tree))
@@ -49,7 +49,7 @@ def window_gflop(model, params, scfg, b: int) -> float:
     ada = sum(count(head[k]["adaLN_modulation_1"]) for k in head if k.startswith("res_blocks_")) + count(head["final_layer"]["adaLN_modulation_1"])
     x_path = count(_one_layout(jax.eval_shape(chain_weights, head)))
     l, nb = model.cfg.length, model.cfg.buffer
-    steps = sampler_diffusion(model, scfg).num_steps
+    steps = sampler_process(model, scfg).num_steps
     per_round = lambda p: enc * (nb + p.seen) + dec * (nb + l) + p.slots * steps * (ada + x_path)
     return 2 * b * sum((p.stop - p.start) * per_round(p) for p in sampler_phases(model, scfg, l, model.seed_frames)) / 1e9
 
@@ -104,8 +104,8 @@ def bench_sampling(quick: bool) -> list[dict]:
         make_window_sampler,
         reveal_slots,
         rows_noise,
-        sampler_diffusion,
         sampler_phases,
+        sampler_process,
         transformer_pass,
         window_inputs,
     )
@@ -140,7 +140,7 @@ def bench_sampling(quick: bool) -> list[dict]:
         spk = np.zeros(1, np.int32)
         seed_tok = np.zeros((1, l, c), np.float32)
         # the sampler's own pieces (magjax.generation.sampling), each jitted alone on one row's window
-        diffusion = sampler_diffusion(model, scfg)
+        diffusion = sampler_process(model, scfg)
         known, orders = np.arange(l)[None] < n_seed, np.arange(l, dtype=np.int32)[None]
         w, state = jax.jit(lambda p: window_inputs(model, diffusion, p, low, hub, words, spk, seed_tok, orders, known, None,
                                                    scfg.num_iter))(params)

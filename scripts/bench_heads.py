@@ -1,0 +1,156 @@
+"""The per-token head's process, side by side: MAR's DDPM against flow matching (``configs/mag_beat2.py:...,flow``),
+each trained for the same steps from the same seeds over one stage 1, then sampled with each setting.
+
+    python scripts/bench_heads.py --demo demo_out [--seeds 3] [--steps 800] --json heads.json   # quality, tiny
+    python scripts/bench_heads.py --time [--seconds 60]                                         # time, paper size
+    python scripts/bench_heads.py --demo demo_out --quick                                       # CI smoke run
+
+Quality (``--demo``: a ``magjax demo`` output; its cache, stage-1 run and FGD evaluator): for each training seed a
+DDPM and a flow stage 2 of the demo's config (``mag,tiny`` with the face when its stage 1 has one), trained into
+``--runs`` (default DEMO/heads; re-runs reuse finished runs). Each setting's rows are ``magjax evaluate --controls``
+on the held-out test split (one sample per sequence): FGD x10, BC x10 and its gap over the phrase-shuffled control,
+wrist-loudness r, L1 diversity, lip-sync r where the model has a face, and the in-filling error of 1-s spans (mm,
+the joints against the ground truth's, ``bench_hints``) - each the mean ± standard error over the training seeds.
+
+Time (``--time``): 60 s of synthetic speech -> a BEAT2 npz (``Generator.generate``, warm, features computed once
+first) at the paper-size config with random weights (DDPM head and flow head), per setting.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # scripts/: bench, bench_hints
+
+from bench import meta, write_json  # noqa: E402
+
+from magjax.generation.sampling import SamplerConfig  # noqa: E402
+
+#: (label, head process, sampler settings)
+SETTINGS = (
+    ("DDPM 50 steps (MAR's)", "ddpm", SamplerConfig()),
+    ("flow, Euler 2 steps", "flow", SamplerConfig(diffusion_steps="2", method="euler")),
+    ("flow, Euler 4 steps", "flow", SamplerConfig(diffusion_steps="4", method="euler")),
+    ("flow, Euler 8 steps", "flow", SamplerConfig(diffusion_steps="8", method="euler")),
+    ("flow, Euler 16 steps", "flow", SamplerConfig(diffusion_steps="16", method="euler")),
+    ("flow, Heun 2 steps", "flow", SamplerConfig(diffusion_steps="2", method="heun")),
+    ("flow, Heun 4 steps", "flow", SamplerConfig(diffusion_steps="4", method="heun")),
+)
+QUICK = ("DDPM 50 steps (MAR's)", "flow, Euler 2 steps")
+KEYS = ("fgd", "bc", "bc_gap", "wrist_loudness_r", "diversity", "lip_sync_r", "infill_mm")
+
+
+def train_runs(demo: str, runs: str, seeds, steps: int, quick: bool) -> dict:
+    """{(process, seed): workdir}: a stage 2 per head process and training seed over the demo's stage 1."""
+    from magjax.train.runs import train_stage
+    from magjax.trained.load import load_codec
+
+    cache, vae = os.path.join(demo, "cache"), os.path.join(demo, "runs", "vae")
+    face = ",face" if "face" in load_codec(vae, 0.0, 1.0).cfg.parts else ""
+    out = {}
+    for seed in seeds:
+        for process in ("ddpm", "flow"):
+            work = os.path.join(runs, f"{process}_seed{seed}")
+            spec = f"configs/mag_beat2.py:mag,tiny{face}{',flow' if process == 'flow' else ''},steps={steps}"
+            t0 = time.perf_counter()
+            res = train_stage("mmag", spec, cache, work, vae=vae, devices=1, progress=False,
+                              overrides=("--config.train.eval_every=0", f"--config.train.seed={seed}"))
+            print(f"  {process} seed {seed}: step {res.step} ({res.source}) in {time.perf_counter() - t0:.0f} s", flush=True)
+            out[process, seed] = work
+    return out
+
+
+def infill_mm(run: str, cache: str, sampler) -> float:
+    """The mean joint error (mm) of 1-s spans regenerated between kept motion, over the test split (seed 0)."""
+    from bench_hints import Bench, infilling
+
+    from magjax.generation.generator import Generator
+
+    b = Bench(cache, sampler, (0,))
+    gen = Generator.load(run)
+    free = {(i, s): b.joints(gen.generate(b.test[i].audio, speaker=b.test[i].speaker.index, seed=s, sampler=sampler).poses, b.test[i])
+            for i, s in b.pairs()}
+    row = infilling(b, gen, free, b.floor(gen), (1.0,), crossfade_off=False)["1 s"]
+    return float(row["error_mm"]["generated"]["all"]["mean"])
+
+
+def quality(runs: dict, cache: str, evaluator: str, settings, seeds) -> dict:
+    """Per setting: each measure's mean ± SE over the training seeds (and the per-seed values)."""
+    from magjax.eval.evaluate import SHUFFLED_ROW, evaluate
+    from magjax.eval.hints import mean_se
+
+    out = {}
+    for label, process, scfg in settings:
+        per_seed = []
+        for seed in seeds:
+            run = runs[process, seed]
+            report = evaluate(run, cache, evaluator=evaluator, sampler=scfg, controls=True)
+            rows = {r["name"]: r for r in report["rows"]}
+            m, sh = rows["MAG (this checkpoint)"], rows[SHUFFLED_ROW["phrases"]]
+            vals = {"fgd": 10 * m["fgd"], "bc": 10 * m["bc"], "bc_gap": 10 * (m["bc"] - sh["bc"]),
+                    "wrist_loudness_r": m["wrist_loudness_r"], "diversity": m["diversity"],
+                    "lip_sync_r": m.get("lip_sync_r", float("nan")), "infill_mm": infill_mm(run, cache, scfg)}
+            per_seed.append(vals)
+        stats = {k: dict(zip(("mean", "se"), mean_se([v[k] for v in per_seed]))) for k in KEYS}
+        out[label] = {"process": process, "sampler": scfg.describe(), "per_seed": per_seed, **stats}
+        print("  " + " | ".join(f"{k} {stats[k]['mean']:.3f} ± {stats[k]['se']:.3f}" for k in KEYS) + f" | {label}", flush=True)
+    return out
+
+
+def time_settings(settings, seconds: float, size: str = "paper") -> dict:
+    """Warm wall seconds of ``Generator.generate`` on ``seconds`` of speech per setting, each head process's model
+    at ``size`` with random weights."""
+    from bench import bench_generator, speech_wav
+
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        audio = speech_wav(tmp, seconds)
+        for process in ("ddpm", "flow"):
+            _, _, gen, label = bench_generator(size, os.path.join(tmp, process), flow=process == "flow")
+            gen.features(audio, int(seconds * 30))
+            for name, p, scfg in settings:
+                if p != process:
+                    continue
+                gen.generate(audio[: 3 * 16000], speaker=0, sampler=scfg)  # compiles this setting's window program
+                t0 = time.perf_counter()
+                gen.generate(audio, speaker=0, sampler=scfg)
+                out[name] = {"wall_s": round(time.perf_counter() - t0, 2), "model": label}
+                print(f"  {out[name]['wall_s']:7.2f} s  {name}  ({label})", flush=True)
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--demo", help="a magjax demo output folder: its cache, stage-1 run and FGD evaluator (quality)")
+    p.add_argument("--runs", help="where the stage-2 runs go (default DEMO/heads)")
+    p.add_argument("--seeds", type=int, default=3, help="training seeds (each trains a DDPM and a flow stage 2)")
+    p.add_argument("--steps", type=int, default=800, help="stage-2 training steps (the demo's 800)")
+    p.add_argument("--time", action="store_true", help="time each setting at paper size")
+    p.add_argument("--seconds", type=float, default=60.0, help="speech timed per setting (--time)")
+    p.add_argument("--quick", action="store_true", help="CI smoke run: one seed, 40 steps, two settings, 5 s timed at tiny size")
+    p.add_argument("--json", help="write the results here too")
+    args = p.parse_args(argv)
+    if not args.demo and not args.time:
+        p.error("give --demo DIR (quality), --time, or both")
+    settings = [s for s in SETTINGS if s[0] in QUICK] if args.quick else list(SETTINGS)
+    seeds = range(1 if args.quick else args.seeds)
+    res: dict = {"meta": meta(steps=40 if args.quick else args.steps, seeds=list(seeds))}
+    if args.demo:
+        runs = train_runs(args.demo, args.runs or os.path.join(args.demo, "heads"), seeds, 40 if args.quick else args.steps, args.quick)
+        print("quality (tiny models, held-out synthetic test split; mean ± SE over training seeds):")
+        res["quality"] = quality(runs, os.path.join(args.demo, "cache"), os.path.join(args.demo, "runs", "fgd_evaluator"),
+                                 settings, seeds)
+    if args.time:
+        size, seconds = ("tiny", 5.0) if args.quick else ("paper", args.seconds)
+        print(f"time for {seconds:g} s of speech ({size} size, warm):")
+        res["time"] = {"size": size, "seconds": seconds, "settings": time_settings(settings, seconds, size)}
+    write_json(args.json, res)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
