@@ -28,7 +28,8 @@ short-hop live stream and in-filling give the model). Add ``face`` over a stage-
 tiny diffusion head to 128 for the four parts' 64 channels (a head no wider than its token does not learn to
 denoise it; the paper size's 1024 needs nothing). Add ``flow`` to train the per-token head with flow matching
 instead of MAR's DDPM (``DiffLossConfig.process``: the velocity of the straight path between token and noise,
-``magjax.models.flow``); it samples in a few Euler or Heun steps (``--method euler|heun --steps N``).
+``magjax.models.flow``); it samples in a few Euler or Heun steps (``--method euler|heun --steps N``). Add
+``meanflow`` for MeanFlow's head (the average velocity over an interval; one or two steps, ``--steps 1``).
 """
 
 import dataclasses
@@ -36,24 +37,28 @@ import dataclasses
 import ml_collections
 
 from magjax.core.config import OneOf, from_dataclass, parse_arg
+from magjax.core.errors import ConfigError
 from magjax.models.configs import DiffLossConfig, FusionConfig, MMAGConfig
 from magjax.train.configs import MMAGTrainConfig, OptimConfig, TrainConfig
 
 COMMAND = "train mmag"
 ROWS = ("mag", "no_hgat", "no_text", "no_hubert")
 VARIANTS = ROWS + tuple(f"{row},tiny" for row in ROWS) + ("mag,bf16", "mag,tiny,part_hints", "mag,tiny,spans", "mag,face",
-                                                           "mag,tiny,face", "mag,flow", "mag,tiny,flow")
+                                                           "mag,tiny,face", "mag,flow", "mag,tiny,flow",
+                                                           "mag,meanflow", "mag,tiny,meanflow")
 
 
 def get_config(arg=None):
     a = parse_arg(arg, row=OneOf("mag", ROWS), tiny=False, steps=0, bf16=False, part_hints=False, spans=False, face=False,
-                  flow=False)
+                  flow=False, meanflow=False)
+    if a.flow and a.meanflow:
+        raise ConfigError("configs/mag_beat2.py: flow and meanflow are two heads; choose one")
     tiny, row = a.tiny, a.row
     width = 64 if tiny else 512
     fusion = FusionConfig(kind="mlp" if row == "no_hgat" else "hgat", width=width, text=row != "no_text",
                           heads=2 if tiny else 8, text_dim=16 if tiny else 300)
     head = DiffLossConfig(width=(128 if a.face else 64) if tiny else 1024, depth=2 if tiny else 3, learn_sigma=False,
-                          process="flow" if a.flow else "ddpm")
+                          process="flow" if a.flow else "meanflow" if a.meanflow else "ddpm")
     steps = a.steps or (300 if tiny else 200_000)
     # token_dim, length, num_speakers and the fusion's input sizes are set from the stage-1 run and the cache
     model = MMAGConfig(width=width, enc_depth=1 if tiny else 6, dec_depth=1 if tiny else 6, heads=2 if tiny else 8,

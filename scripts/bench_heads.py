@@ -1,4 +1,5 @@
-"""The per-token head's process, side by side: MAR's DDPM against flow matching (``configs/mag_beat2.py:...,flow``),
+"""The per-token head's process, side by side: MAR's DDPM against flow matching and MeanFlow
+(``configs/mag_beat2.py:...,flow`` / ``,meanflow``),
 each trained for the same steps from the same seeds over one stage 1, then sampled with each setting.
 
     python scripts/bench_heads.py --demo demo_out [--seeds 3] [--steps 800] --json heads.json   # quality, tiny
@@ -6,14 +7,14 @@ each trained for the same steps from the same seeds over one stage 1, then sampl
     python scripts/bench_heads.py --demo demo_out --quick                                       # CI smoke run
 
 Quality (``--demo``: a ``magjax demo`` output; its cache, stage-1 run and FGD evaluator): for each training seed a
-DDPM and a flow stage 2 of the demo's config (``mag,tiny`` with the face when its stage 1 has one), trained into
+stage 2 per head process of the demo's config (``mag,tiny`` with the face when its stage 1 has one), trained into
 ``--runs`` (default DEMO/heads; re-runs reuse finished runs). Each setting's rows are ``magjax evaluate --controls``
 on the held-out test split (one sample per sequence): FGD x10, BC x10 and its gap over the phrase-shuffled control,
 wrist-loudness r, L1 diversity, lip-sync r where the model has a face, and the in-filling error of 1-s spans (mm,
 the joints against the ground truth's, ``bench_hints``) - each the mean ± standard error over the training seeds.
 
 Time (``--time``): 60 s of synthetic speech -> a BEAT2 npz (``Generator.generate``, warm, features computed once
-first) at the paper-size config with random weights (DDPM head and flow head), per setting.
+first) at the paper-size config with random weights (each process's head), per setting.
 """
 
 from __future__ import annotations
@@ -39,23 +40,27 @@ SETTINGS = (
     ("flow, Euler 16 steps", "flow", SamplerConfig(diffusion_steps="16", method="euler")),
     ("flow, Heun 2 steps", "flow", SamplerConfig(diffusion_steps="2", method="heun")),
     ("flow, Heun 4 steps", "flow", SamplerConfig(diffusion_steps="4", method="heun")),
+    ("flow, Euler 2 steps, 8 rounds", "flow", SamplerConfig(num_iter=8, diffusion_steps="2", method="euler")),
+    ("flow, Euler 2 steps, 4 rounds", "flow", SamplerConfig(num_iter=4, diffusion_steps="2", method="euler")),
+    ("DDPM 10 steps, 6 rounds (--preset live)", "ddpm", SamplerConfig(num_iter=6, diffusion_steps="10")),
+    ("MeanFlow 1 step", "meanflow", SamplerConfig(diffusion_steps="1")),
+    ("MeanFlow 2 steps", "meanflow", SamplerConfig(diffusion_steps="2")),
 )
 QUICK = ("DDPM 50 steps (MAR's)", "flow, Euler 2 steps")
 KEYS = ("fgd", "bc", "bc_gap", "wrist_loudness_r", "diversity", "lip_sync_r", "infill_mm")
 
 
-def train_runs(demo: str, runs: str, seeds, steps: int, quick: bool) -> dict:
-    """{(process, seed): workdir}: a stage 2 per head process and training seed over the demo's stage 1."""
+def train_runs(cache: str, vae: str, runs: str, seeds, steps: int, processes) -> dict:
+    """{(process, seed): workdir}: a stage 2 per head process and training seed over the stage-1 run ``vae``."""
     from magjax.train.runs import train_stage
     from magjax.trained.load import load_codec
 
-    cache, vae = os.path.join(demo, "cache"), os.path.join(demo, "runs", "vae")
     face = ",face" if "face" in load_codec(vae, 0.0, 1.0).cfg.parts else ""
     out = {}
     for seed in seeds:
-        for process in ("ddpm", "flow"):
+        for process in processes:
             work = os.path.join(runs, f"{process}_seed{seed}")
-            spec = f"configs/mag_beat2.py:mag,tiny{face}{',flow' if process == 'flow' else ''},steps={steps}"
+            spec = f"configs/mag_beat2.py:mag,tiny{face}{'' if process == 'ddpm' else ',' + process},steps={steps}"
             t0 = time.perf_counter()
             res = train_stage("mmag", spec, cache, work, vae=vae, devices=1, progress=False,
                               overrides=("--config.train.eval_every=0", f"--config.train.seed={seed}"))
@@ -109,8 +114,8 @@ def time_settings(settings, seconds: float, size: str = "paper") -> dict:
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
         audio = speech_wav(tmp, seconds)
-        for process in ("ddpm", "flow"):
-            _, _, gen, label = bench_generator(size, os.path.join(tmp, process), flow=process == "flow")
+        for process in sorted({s[1] for s in settings}, key=("ddpm", "flow", "meanflow").index):
+            _, _, gen, label = bench_generator(size, os.path.join(tmp, process), process=process)
             gen.features(audio, int(seconds * 30))
             for name, p, scfg in settings:
                 if p != process:
@@ -126,24 +131,39 @@ def time_settings(settings, seconds: float, size: str = "paper") -> dict:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--demo", help="a magjax demo output folder: its cache, stage-1 run and FGD evaluator (quality)")
+    p.add_argument("--cache", help="feature cache (default DEMO/cache)")
+    p.add_argument("--vae", help="stage-1 run both heads train over (default DEMO/runs/vae)")
+    p.add_argument("--evaluator", help="FGD evaluator run (default DEMO/runs/fgd_evaluator)")
     p.add_argument("--runs", help="where the stage-2 runs go (default DEMO/heads)")
     p.add_argument("--seeds", type=int, default=3, help="training seeds (each trains a DDPM and a flow stage 2)")
     p.add_argument("--steps", type=int, default=800, help="stage-2 training steps (the demo's 800)")
     p.add_argument("--time", action="store_true", help="time each setting at paper size")
     p.add_argument("--seconds", type=float, default=60.0, help="speech timed per setting (--time)")
     p.add_argument("--quick", action="store_true", help="CI smoke run: one seed, 40 steps, two settings, 5 s timed at tiny size")
+    p.add_argument("--only", nargs="+", metavar="LABEL", help="only these settings (their labels, as in the table)")
     p.add_argument("--json", help="write the results here too")
     args = p.parse_args(argv)
-    if not args.demo and not args.time:
+    demo = lambda *path: os.path.join(args.demo, *path) if args.demo else None
+    cache, vae, evaluator = args.cache or demo("cache"), args.vae or demo("runs", "vae"), args.evaluator or demo("runs", "fgd_evaluator")
+    quality_wanted = any((args.demo, args.cache, args.vae, args.evaluator))
+    if quality_wanted and not (cache and vae and evaluator and (args.runs or args.demo)):
+        p.error("quality needs --demo DIR, or --cache, --vae, --evaluator and --runs")
+    if not quality_wanted and not args.time:
         p.error("give --demo DIR (quality), --time, or both")
     settings = [s for s in SETTINGS if s[0] in QUICK] if args.quick else list(SETTINGS)
+    if args.only:
+        unknown = set(args.only) - {s[0] for s in SETTINGS}
+        if unknown:
+            p.error(f"unknown settings {sorted(unknown)}; the labels: {', '.join(s[0] for s in SETTINGS)}")
+        settings = [s for s in settings if s[0] in args.only]
     seeds = range(1 if args.quick else args.seeds)
-    res: dict = {"meta": meta(steps=40 if args.quick else args.steps, seeds=list(seeds))}
-    if args.demo:
-        runs = train_runs(args.demo, args.runs or os.path.join(args.demo, "heads"), seeds, 40 if args.quick else args.steps, args.quick)
+    steps = 40 if args.quick else args.steps
+    res: dict = {"meta": meta(steps=steps, seeds=list(seeds))}
+    if quality_wanted:
+        processes = sorted({s[1] for s in settings}, key=("ddpm", "flow", "meanflow").index)
+        runs = train_runs(cache, vae, args.runs or demo("heads"), seeds, steps, processes)
         print("quality (tiny models, held-out synthetic test split; mean ± SE over training seeds):")
-        res["quality"] = quality(runs, os.path.join(args.demo, "cache"), os.path.join(args.demo, "runs", "fgd_evaluator"),
-                                 settings, seeds)
+        res["quality"] = quality(runs, cache, evaluator, settings, seeds)
     if args.time:
         size, seconds = ("tiny", 5.0) if args.quick else ("paper", args.seconds)
         print(f"time for {seconds:g} s of speech ({size} size, warm):")

@@ -56,11 +56,12 @@ def vae_batch(task: MTAVAETask, batch: int, frames: int = WINDOW, seed: int = 0)
 
 
 def stage2(size: str, vae_task: MTAVAETask, vae_params, seed: int = 0, use_hubert: bool = True, window: int = WINDOW,
-           flow: bool = False):
+           process: str = "ddpm"):
     """(MMAG task on the frozen stage-1 params, random params, optim config), full HGAT with text; over a stage 1
-    with the face, the ``face`` variant (its four parts); ``flow``: the ``flow`` variant's flow-matching head."""
+    with the face, the ``face`` variant (its four parts); ``process``: the per-token head's (ddpm, or the ``flow`` /
+    ``meanflow`` variant's)."""
     face = "face" in vae_task.cfg.parts
-    c = load_config(f"configs/mag_beat2.py:mag{_variant(size)}{',face' if face else ''}{',flow' if flow else ''}")
+    c = load_config(f"configs/mag_beat2.py:mag{_variant(size)}{',face' if face else ''}{'' if process == 'ddpm' else ',' + process}")
     f = FEATURES[size]
     fusion = dataclasses.replace(to_dataclass(FusionConfig, c.model.fusion), low_dim=f["low_dim"],
                                  hubert_dim=f["hubert_dim"] if use_hubert else 0, vocab_size=f["vocab_size"], text_dim=f["text_dim"])

@@ -134,6 +134,18 @@ def test_sampler_settings_and_stream_quick(stage2, tmp_path):
     assert all(alone["kept_vs_hint_deg"][p]["mean"] > 0 for p in ("upper", "hands", "lower"))  # the decode, not the hint's pose
     assert model["cost"]["seconds_hinted"] > 0 and "part hints" not in model
 
+    # scripts/bench_heads.py --quick over the same stage 1 and evaluator: a DDPM and a flow stage 2 trained from one seed
+    out = tmp_path / "heads.json"
+    res = run_script("bench_heads", ["--cache", stage2 / "cache", "--vae", stage2 / "vae", "--evaluator", tmp_path / "fgd",
+                                     "--runs", tmp_path / "heads", "--quick", "--json", out])
+    assert res.returncode == 0, res.stderr[-3000:]
+    data = json.loads(out.read_text())
+    assert set(data["quality"]) == {"DDPM 50 steps (MAR's)", "flow, Euler 2 steps"}
+    for row in data["quality"].values():
+        assert row["fgd"]["mean"] > 0 and row["diversity"]["mean"] > 0 and 0 < row["infill_mm"]["mean"] < 1000
+        assert len(row["per_seed"]) == 1 and row["fgd"]["se"] == 0
+    assert data["quality"]["flow, Euler 2 steps"]["process"] == "flow"
+
 
 def test_bench_scaling_and_compile_cache_quick(stage2, tiny_corpus, tmp_path):
     wav = sorted((tiny_corpus / "wave16k").glob("*.wav"))[0]

@@ -48,13 +48,15 @@ STEP_METHODS: dict[str, Callable] = {
     "ddpm": lambda d, net, x, i, t, eps, scfg: d.p_sample(net(x, i), x, t, eps, scfg.temperature, scfg.clip_x0),
     # IDDPM's ddim_sample
     "ddim": lambda d, net, x, i, t, eps, scfg: d.ddim_sample(net(x, i), x, t, eps, scfg.eta, scfg.clip_x0),
-    # flow matching: the velocity integrated from t = 1 to 0, one evaluation a step (Euler) or two (Heun)
+    # flow matching: the velocity integrated from t = 1 to 0, one evaluation a step (Euler) or two (Heun); on a
+    # MeanFlow head Euler's step is x - u / N with u the average velocity over the step
     "euler": lambda f, net, x, i, t, eps, scfg: f.euler(net(x, i), x),
     "heun": lambda f, net, x, i, t, eps, scfg: f.heun(net(x, i), x, lambda xe: net(xe, jnp.maximum(i - 1, 0)), i == 0),
 }
 #: the head's training process each method samples, and the method a head's process samples with by default
-METHOD_PROCESS = {"ddpm": "ddpm", "ddim": "ddpm", "euler": "flow", "heun": "flow"}
-DEFAULT_METHOD = {"ddpm": "ddpm", "flow": "euler"}
+METHOD_PROCESS = {"ddpm": ("ddpm",), "ddim": ("ddpm",), "euler": ("flow", "meanflow"), "heun": ("flow",)}
+DEFAULT_METHOD = {"ddpm": "ddpm", "flow": "euler", "meanflow": "euler"}
+PROCESS_NAMES = {"ddpm": "DDPM", "flow": "flow matching", "meanflow": "MeanFlow"}
 EVALUATIONS = {"heun": 2}  # head evaluations per step (1 otherwise)
 
 
@@ -63,10 +65,10 @@ def chain_method(model: GestureModel, scfg: SamplerConfig) -> str:
     other process (DDPM's on a flow head, or the reverse) is a ``ConfigError`` naming the ones that fit."""
     process = model.cfg.diffloss.process
     method = scfg.method or DEFAULT_METHOD[process]
-    if METHOD_PROCESS[method] != process:
-        fits = " or ".join(m for m, p in METHOD_PROCESS.items() if p == process)
-        raise ConfigError(f"--method {method}: this model's head is trained with {process} "
-                          f"({'flow matching' if process == 'flow' else 'DDPM'}); sample it with --method {fits}")
+    if process not in METHOD_PROCESS[method]:
+        fits = " or ".join(m for m, p in METHOD_PROCESS.items() if process in p)
+        raise ConfigError(f"--method {method}: this model's head is trained with {process} ({PROCESS_NAMES[process]}); "
+                          f"sample it with --method {fits}")
     return method
 
 
@@ -211,11 +213,12 @@ def sampler_phases(model: GestureModel, scfg: SamplerConfig, length: int, n_seed
 
 
 def sampler_process(model: GestureModel, scfg: SamplerConfig) -> Diffusion | FlowSteps:
-    """What the sampler steps through: a diffusion head's (respaced) diffusion, or a flow head's ``FlowSteps``
-    (``scfg.diffusion_steps`` equal steps)."""
-    if model.cfg.diffloss.process == "flow":
+    """What the sampler steps through: a diffusion head's (respaced) diffusion, or a flow or MeanFlow head's
+    ``FlowSteps`` (``scfg.diffusion_steps`` equal steps)."""
+    process = model.cfg.diffloss.process
+    if process in ("flow", "meanflow"):
         try:
-            return FlowSteps(int(scfg.diffusion_steps))
+            return FlowSteps(int(scfg.diffusion_steps), mean=process == "meanflow")
         except ValueError:
             raise ConfigError(f"--steps {scfg.diffusion_steps}: a flow head takes a number of steps (e.g. --steps 4)") from None
     return Diffusion.create(model.diffusion_steps, model.schedule, respacing=scfg.diffusion_steps,
@@ -264,7 +267,8 @@ def window_inputs(model: GestureModel, diffusion: Diffusion, params, low, hubert
     if channels is not None and model.cfg.part_hints:  # a part is given when all its channels are
         p = model.cfg.n_parts
         given_parts = jnp.all(channels.reshape(b, l, p, c // p), axis=-1)
-    y_t = _apply(model, params, diffusion.model_timesteps(jnp.arange(diffusion.num_steps)), method=_head("time_embedding"))
+    steps = jnp.arange(diffusion.num_steps)
+    y_t = _apply(model, params, diffusion.model_timesteps(steps), diffusion.model_intervals(steps), method=_head("time_embedding"))
     inputs = WindowInputs(seed_tokens, orders, counts, cond, speaker, channels, given_parts, y_t, chain_weights(params["head"]))
     hidden = ~known
     return inputs, WindowState(jnp.where(hidden[..., None], 0.0, seed_tokens), hidden)
@@ -411,6 +415,7 @@ def make_window_sampler(model: GestureModel, scfg: SamplerConfig, n_seed: int, h
     ``seed_tokens`` given anywhere in the window (the first ``n_seed`` among them) and the given channels of
     the others (``_window``): one compiled program for every known set (two with ``channels``). A row whose
     known set is its first ``n_seed`` gets the tokens of the plain sampler (up to float rounding)."""
+    chain_method(model, scfg), sampler_process(model, scfg)  # settings this head cannot sample with: one line, now
 
     if not hinted:
         @jax.jit

@@ -150,7 +150,7 @@ class FusionConfig:
             raise ValueError(f"fusion positions must be 'sincos' or 'none', got {self.positions!r}")
 
 
-PROCESSES = ("ddpm", "flow")
+PROCESSES = ("ddpm", "flow", "meanflow")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -165,8 +165,9 @@ class DiffLossConfig:
       freq_dim: sinusoidal timestep features (256).
       process: what the head is trained to do and sampled with: "ddpm" (MAR's recipe: the noise of a cosine
         diffusion, eq. 5) or "flow" (flow matching, ``magjax.models.flow``: the velocity of the straight path
-        between the token and noise, sampled in a few Euler or Heun steps; its output is the velocity alone, so
-        ``learn_sigma`` must be False).
+        between the token and noise, sampled in a few Euler or Heun steps) or "meanflow" (MeanFlow: the average
+        velocity over an interval, the head fed its length too, sampled in 1-2 steps). The flows' output is a
+        velocity alone, so ``learn_sigma`` must be False.
     """
 
     token_dim: int = 192
@@ -180,8 +181,8 @@ class DiffLossConfig:
     def __post_init__(self):
         if self.process not in PROCESSES:
             raise ValueError(f"diffloss.process {self.process!r}: use {' or '.join(PROCESSES)}")
-        if self.process == "flow" and self.learn_sigma:
-            raise ValueError("diffloss.process 'flow' predicts a velocity, no variance: set diffloss.learn_sigma=False")
+        if self.process != "ddpm" and self.learn_sigma:
+            raise ValueError(f"diffloss.process {self.process!r} predicts a velocity, no variance: set diffloss.learn_sigma=False")
 
     @property
     def out_dim(self) -> int:

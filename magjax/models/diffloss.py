@@ -9,7 +9,8 @@ c -> Linear; y = t_emb + c_emb. x -> Linear(C, W), then ``depth`` residual block
 final layer (LN without affine, adaLN shift/scale, Linear to C or 2C with learned variance). The adaLN
 projections and the output layer start at zero, so the head outputs 0 at initialisation.
 
-Parameter names follow MAR's state_dict (``net.`` prefix stripped): ``time_embed.mlp.0``,
+Parameter names follow MAR's state_dict (``net.`` prefix stripped): ``time_embed.mlp.0`` (a MeanFlow head also
+``interval_embed.mlp.0``),
 ``cond_embed``, ``input_proj``, ``res_blocks.{i}.in_ln``, ``res_blocks.{i}.mlp.{0,2}``,
 ``res_blocks.{i}.adaLN_modulation.1``, ``final_layer.linear``, ``final_layer.adaLN_modulation.1``.
 """
@@ -109,7 +110,8 @@ class FinalLayer(nn.Module):
 
 
 class SimpleMLPAdaLN(nn.Module):
-    """``(x [N, C], t [N] int, c [N, Zc]) -> [N, C or 2C]`` (eps, and the variance channels when learnt).
+    """``(x [N, C], t [N] int, c [N, Zc]) -> [N, C or 2C]`` (eps, and the variance channels when learnt; a flow
+    head's velocity, t its network time; a MeanFlow head's average velocity, ``interval`` [N] its interval).
 
     ``__call__`` = ``from_modulations(x, modulations(time_embedding(t) + condition_embedding(c)))``. A
     sampler that runs many steps on the same c computes everything that does not depend on x — the
@@ -123,17 +125,23 @@ class SimpleMLPAdaLN(nn.Module):
     def setup(self):
         cfg, dt = self.cfg, self.dtype
         self.time_embed = TimestepEmbedder(cfg.width, cfg.freq_dim, dt)
+        if cfg.process == "meanflow":  # the interval t - r of MeanFlow's (t, t - r) conditioning
+            self.interval_embed = TimestepEmbedder(cfg.width, cfg.freq_dim, dt)
         self.cond_embed = nn.Dense(cfg.width, kernel_init=_xavier, bias_init=_zeros, dtype=dt)
         self.input_proj = nn.Dense(cfg.width, kernel_init=_xavier, bias_init=_zeros, dtype=dt)
         self.res_blocks = [ResBlock(cfg.width, dt) for _ in range(cfg.depth)]
         self.final_layer = FinalLayer(cfg.width, cfg.out_dim, dt)
 
-    def __call__(self, x, t, c):
-        return self.from_embedding(x, self.time_embedding(t) + self.condition_embedding(c)).astype(jnp.float32)
+    def __call__(self, x, t, c, interval=None):
+        return self.from_embedding(x, self.time_embedding(t, interval) + self.condition_embedding(c)).astype(jnp.float32)
 
-    def time_embedding(self, t):
-        """[N] network timesteps -> [N, W]."""
-        return self.time_embed(t)
+    def time_embedding(self, t, interval=None):
+        """[N] network timesteps -> [N, W]; a MeanFlow head adds its interval's embedding ([N] network-scale
+        lengths t - r; None: 0, the instantaneous velocity)."""
+        y = self.time_embed(t)
+        if self.cfg.process == "meanflow":
+            y = y + self.interval_embed(jnp.zeros_like(jnp.asarray(t, jnp.float32)) if interval is None else interval)
+        return y
 
     def condition_embedding(self, c):
         """[N, Zc] -> [N, W]."""

@@ -114,6 +114,10 @@ class Diffusion:
         """Indices the network sees (original 0..T-1 steps of a respaced diffusion)."""
         return jnp.asarray(self.timestep_map)[t]
 
+    def model_intervals(self, t):
+        """A diffusion head takes no interval input (a MeanFlow head's ``FlowSteps`` does): None."""
+        return None
+
     def p_mean_variance(self, model_out, x_t, t, clip_x0: float = 0.0):
         """(mean, log variance, predicted x0) of p(x_{t-1} | x_t) from the network's eps (and variance) output.
 

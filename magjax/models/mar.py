@@ -129,9 +129,10 @@ class MMAG(nn.Module):
             x = blk(x, local_all)
         return self.decoder_norm(x)[:, cfg.buffer:] + self.diff_pos.astype(dt)
 
-    def denoise(self, x, t, z):
-        """The diffusion head: x [N, C], t [N] (network timesteps), z [N, D] -> [N, C or 2C]."""
-        return self.head(x, t, z)
+    def denoise(self, x, t, z, interval=None):
+        """The diffusion head: x [N, C], t [N] (network timesteps), z [N, D] -> [N, C or 2C]; ``interval`` [N]: a
+        MeanFlow head's interval."""
+        return self.head(x, t, z, interval)
 
     def init_all(self, tokens, mask, low, hubert, word_ids, speaker, drop):
         """Touches every submodule (for ``init``)."""

@@ -66,13 +66,16 @@ class SimpleMLPAdaLN(nn.Module):
         super().__init__()
         w = cfg.width
         self.time_embed = TimestepEmbedder(w, cfg.freq_dim)
+        self.interval_embed = TimestepEmbedder(w, cfg.freq_dim) if cfg.process == "meanflow" else None
         self.cond_embed = nn.Linear(cfg.cond_dim, w)
         self.input_proj = nn.Linear(cfg.token_dim, w)
         self.res_blocks = nn.ModuleList([ResBlock(w) for _ in range(cfg.depth)])
         self.final_layer = FinalLayer(w, cfg.out_dim)
 
-    def forward(self, x, t, c):
+    def forward(self, x, t, c, interval=None):
         y = self.time_embed(t) + self.cond_embed(c)
+        if self.interval_embed is not None:
+            y = y + self.interval_embed(torch.zeros_like(t, dtype=torch.float32) if interval is None else interval)
         h = self.input_proj(x)
         for block in self.res_blocks:
             h = block(h, y)
@@ -162,17 +165,36 @@ class TorchDiffusion:
 
 class TorchFlow:
     """Flow matching (rectified flow) in torch: the straight path x_t = (1 - t) x0 + t noise, the velocity target
-    noise - x0, the head fed 1000 t; ``steps``: the sampler's grid, step i from (i + 1) / steps to i / steps."""
+    noise - x0, the head fed 1000 t (a MeanFlow head t); ``steps``: the sampler's grid, step i from (i + 1) / steps to i / steps.
+    ``mean``: MeanFlow's head (fed the interval too; its loss ``meanflow_loss``)."""
 
-    def __init__(self, steps: int = 1):
-        self.steps = steps
+    def __init__(self, steps: int = 1, mean: bool = False):
+        self.steps, self.mean = steps, mean
+
+    def step_interval(self, n: int):
+        """A MeanFlow head's interval input on a step (its length at network scale), for n rows; None else."""
+        return torch.full((n,), 1.0 / self.steps) if self.mean else None
+
+    def meanflow_loss(self, head, x0, noise, t, r):
+        """MeanFlow's adaptively weighted loss per row: ``head(x_t, t, r)`` the average velocity; its total time
+        derivative along the path by ``torch.func.jvp`` (tangents v, 1, 0), held fixed in the target."""
+        target = self.meanflow_target(head, x0, noise, t, r)
+        err = ((head(self.q_sample(x0, t, noise), t, r)[:, : x0.shape[-1]] - target) ** 2).sum(-1)
+        return err / (err.detach() + 1e-3)
+
+    def meanflow_target(self, head, x0, noise, t, r):
+        """v - (t - r) du/dt at x_t, without gradient: the MeanFlow identity's right-hand side."""
+        x_t, v = self.q_sample(x0, t, noise), noise - x0
+        with torch.no_grad():
+            _, du_dt = torch.func.jvp(head, (x_t, t, r), (v, torch.ones_like(t), torch.zeros_like(r)))
+            return v - (t - r)[:, None] * du_dt[:, : x0.shape[-1]]
 
     def q_sample(self, x0, t, noise):
         """The path at times ``t`` [N] (floats in [0, 1])."""
         return (1 - t)[:, None] * x0 + t[:, None] * noise
 
     def network_time(self, t):
-        return 1000.0 * t.float()
+        return (1.0 if self.mean else 1000.0) * t.float()  # a MeanFlow head's times unscaled
 
     def training_loss(self, out, x0, t, noise):
         return ((out[:, : x0.shape[-1]] - (noise - x0)) ** 2).mean(-1)

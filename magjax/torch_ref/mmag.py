@@ -200,8 +200,8 @@ class MMAG(nn.Module):
         keep = keys[..., None].expand(b, m, w)
         return x.scatter(1, order[..., None].expand(b, m, w), torch.where(keep, xv, torch.gather(x, 1, order[..., None].expand(b, m, w))))
 
-    def denoise(self, x, t, z):
-        return self.head(x, t, z)
+    def denoise(self, x, t, z, interval=None):
+        return self.head(x, t, z, interval)
 
 
 def training_loss(model: MMAG, vae, diffusion, batch: dict, draws: dict, *, parts, latent_scale, diffusion_mul: int,
@@ -229,6 +229,12 @@ def training_loss(model: MMAG, vae, diffusion, batch: dict, draws: dict, *, part
     z = model(x, draws["mask"], cond, batch["speaker"], draws["drop"], given=given)
     rows = lambda a: torch.repeat_interleave(a.reshape(b * l, -1), diffusion_mul, dim=0)
     x0, zr, m = rows(x), rows(z), rows(draws["mask"].float())[:, 0]
-    out = model.denoise(diffusion.q_sample(x0, draws["t"], draws["noise"]), diffusion.network_time(draws["t"]), zr)
-    return (diffusion.training_loss(out, x0, draws["t"], draws["noise"]) * m).sum() / m.sum().clamp_min(1.0)
+    t, noise = draws["t"], draws["noise"]
+    if "r" in draws:  # MeanFlow: the head's average velocity over [r, t]
+        head = lambda x_t, tt, rr: model.denoise(x_t, diffusion.network_time(tt), zr, diffusion.network_time(tt - rr))
+        per_row = diffusion.meanflow_loss(head, x0, noise, t, draws["r"])
+    else:
+        out = model.denoise(diffusion.q_sample(x0, t, noise), diffusion.network_time(t), zr)
+        per_row = diffusion.training_loss(out, x0, t, noise)
+    return (per_row * m).sum() / m.sum().clamp_min(1.0)
 

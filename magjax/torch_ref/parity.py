@@ -15,6 +15,7 @@ import types
 from typing import Callable
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import torch
 
@@ -225,6 +226,24 @@ def _flow_rows(seed: int, x, c, noise) -> list[Result]:
         res.append(_compare("flow Euler step", grid.euler(at(2)(xt), xt), tf.euler(t_at(2)(t_(xt)), t_(xt)).numpy(), TOL_COMPOSITE))
         res.append(_compare("flow Heun step", grid.heun(at(2)(xt), xt, at(1), False),
                             tf.heun(t_at(2)(t_(xt)), t_(xt), t_at(1), False).numpy(), TOL_COMPOSITE))
+    # MeanFlow: the head fed the interval too, and its loss (the jvp target)
+    cfg = dataclasses.replace(cfg, process="meanflow")
+    model = SimpleMLPAdaLN(cfg)
+    r = (u * np.random.default_rng(seed + 2).uniform(size=len(x))).astype(np.float32)
+    params = _randomise(jax.eval_shape(model.init, jax.random.key(seed), x, u, c, u)["params"], seed)
+    twin, tm = load_twin(tdiff.SimpleMLPAdaLN(cfg), params), TorchFlow(mean=True)
+    m_time = lambda a: flow.network_time(a, flow.MEANFLOW_TIME_SCALE)
+    ours = np.array(model.apply({"params": params}, xt, m_time(u), c, m_time(u - r)))
+    with torch.no_grad():
+        ref = twin(t_(xt), tm.network_time(t_(u)), t_(c), tm.network_time(t_(u - r))).numpy()
+    res.append(_compare("MeanFlow head (SimpleMLPAdaLN on a time and an interval)", ours, ref, TOL_SINGLE))
+    head = lambda xx, tt, rr: model.apply({"params": params}, xx, m_time(tt), c, m_time(tt - rr))
+    _, du = jax.jvp(head, (jnp.asarray(xt), jnp.asarray(u), jnp.asarray(r)), (jnp.asarray(noise - x), jnp.ones(len(x)), jnp.zeros(len(x))))
+    twin_head = lambda xx, tt, rr: twin(xx, tm.network_time(tt), t_(c), tm.network_time(tt - rr))
+    target = (noise - x) - (u - r)[:, None] * np.array(du)
+    res.append(_compare("MeanFlow target v - (t - r) du/dt (jvp through the head)", target,
+                        tm.meanflow_target(twin_head, t_(x), t_(noise), t_(u), t_(r)).numpy(), TOL_COMPOSITE))
+    # the weighted loss (err / (err + c), ~1 per row) is judged by its gradients: check_train's MeanFlow rows
     return res
 
 
@@ -398,6 +417,21 @@ def check_sampler(seed: int) -> list[Result]:
     ref = sample_window(twin, scfg, n_seed, t_(low), t_(hub), t_(words), t_(speaker), t_(seed_tokens), draws, known=known,
                         channels=channels).numpy()
     res.append(_compare("window sampler, flow head (Heun 3 steps, known tokens and given channels, CFG 1.5)", ours, ref, TOL_COMPOSITE))
+    # a MeanFlow head: one step, and two with guidance and hints
+    cfgm = dataclasses.replace(cfg, diffloss=DiffLossConfig(width=16, depth=2, learn_sigma=False, process="meanflow"))
+    task = types.SimpleNamespace(module=MMAG(cfgm), cfg=cfgm, diffusion_steps=tcfg.diffusion_steps, schedule=tcfg.schedule)
+    init = lambda k: task.module.init(k, seed_tokens, np.zeros((b, 12), bool), low, hub, words, speaker, np.zeros(b, bool),
+                                     method=MMAG.init_all)
+    params = _randomise(jax.eval_shape(init, jax.random.key(seed))["params"], seed, scale=0.2)
+    twin = load_twin(tmmag.MMAG(cfgm), params)
+    for scfg, hinted, name in ((SamplerConfig(num_iter=4, diffusion_steps="1"), False, "1 step"),
+                               (SamplerConfig(num_iter=3, diffusion_steps="2", cfg=1.5), True, "2 steps, known tokens and given channels, CFG 1.5")):
+        kn, ch = (known, channels) if hinted else (None, None)
+        draws = jax.tree.map(np.asarray, window_draws(task, scfg, n_seed, jax.random.split(jax.random.key(seed + 6), b), kn))
+        ours = jax.jit(lambda p, d: sample_with_draws(task, scfg, n_seed, p, low, hub, words, speaker, seed_tokens, d, kn, ch))(params, draws)
+        ref = sample_window(twin, scfg, n_seed, t_(low), t_(hub), t_(words), t_(speaker), t_(seed_tokens), draws, known=kn,
+                            channels=ch).numpy()
+        res.append(_compare(f"window sampler, MeanFlow head ({name})", ours, ref, TOL_COMPOSITE))
     return res
 
 
@@ -532,7 +566,9 @@ def check_train(seed: int) -> list[Result]:
                 "word_ids": rng.integers(0, 20, size=(4, 16)).astype(np.int32), "speaker": rng.integers(0, 3, size=4).astype(np.int32)}
                for b in batches]
     heads = (("MMAG train step", DiffLossConfig(width=16, depth=2, learn_sigma=True), TorchDiffusion(1000, learn_sigma=True)),
-             ("MMAG train step, flow head", DiffLossConfig(width=16, depth=2, learn_sigma=False, process="flow"), TorchFlow()))
+             ("MMAG train step, flow head", DiffLossConfig(width=16, depth=2, learn_sigma=False, process="flow"), TorchFlow()),
+             ("MMAG train step, MeanFlow head", DiffLossConfig(width=16, depth=2, learn_sigma=False, process="meanflow"),
+              TorchFlow(mean=True)))
     for name, head, process in heads:
         res += _mmag_train_rows(name, head, process, vtask, vae_params, fusion, batches, optim, seed, rng)
     return res
@@ -562,7 +598,7 @@ def _mmag_train_rows(name, head, process, vtask, vae_params, fusion, batches, op
         tb = {k: tt(v) for k, v in batch.items()}
         tb["word_ids"], tb["speaker"] = tb["word_ids"].long(), tb["speaker"].long()
         d = {k: tt(v) for k, v in draws.items()}
-        d["t"] = d["t"] if head.process == "flow" else d["t"].long()
+        d["t"] = d["t"] if head.process in ("flow", "meanflow") else d["t"].long()
         losses.append((float(metrics["loss"]), trainer.step(i, lambda: torch_loss(tb, d))))
     return _train_results(name, state.params, state.ema_params, losses, trainer, TOL_COMPOSITE)
 

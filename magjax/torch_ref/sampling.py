@@ -24,21 +24,21 @@ STEP_METHODS = {
     "euler": lambda f, net, x, i, t, eps, scfg: f.euler(net(x, i), x),
     "heun": lambda f, net, x, i, t, eps, scfg: f.heun(net(x, i), x, lambda xe: net(xe, i - 1), i == 0),
 }
-DEFAULT_METHOD = {"ddpm": "ddpm", "flow": "euler"}
+DEFAULT_METHOD = {"ddpm": "ddpm", "flow": "euler", "meanflow": "euler"}
 
 
 def sampler_process(process: str, steps: int, respacing: str, learn_sigma: bool):
     """The sampler's ``TorchDiffusion`` (respaced) or, for a flow head, its ``TorchFlow`` grid."""
-    if process == "flow":
-        return TorchFlow(int(respacing))
+    if process in ("flow", "meanflow"):
+        return TorchFlow(int(respacing), mean=process == "meanflow")
     keep = None if not respacing or respacing == str(steps) else space_timesteps(steps, respacing)
     return TorchDiffusion(steps, learn_sigma=learn_sigma, keep=keep)
 
 
-def cfg_forward(model, x, t, z, scale: float, c: int):
-    """MAR's ``forward_with_cfg`` on [cond; uncond] halves sharing the first half's x."""
+def cfg_forward(denoise, x, t, z, scale: float, c: int):
+    """MAR's ``forward_with_cfg`` on [cond; uncond] halves sharing the first half's x (``denoise(x, t, z)``)."""
     half = x[: len(x) // 2]
-    out = model.denoise(torch.cat([half, half]), t, z)
+    out = denoise(torch.cat([half, half]), t, z)
     eps, rest = out[:, :c], out[:, c:]
     cond, uncond = torch.split(eps, len(eps) // 2)
     guided = uncond + scale * (cond - uncond)
@@ -58,7 +58,8 @@ def sample_window(model, scfg, n_seed: int, low, hubert, word_ids, speaker, seed
     cfg = model.cfg
     process = cfg.diffloss.process
     diffusion = sampler_process(process, diffusion_steps, scfg.diffusion_steps, cfg.diffloss.learn_sigma)
-    steps = diffusion.steps if process == "flow" else len(diffusion.timestep_map)
+    flows = process in ("flow", "meanflow")
+    steps = diffusion.steps if flows else len(diffusion.timestep_map)
     take = STEP_METHODS[scfg.method or DEFAULT_METHOD[process]]
     b, l, c = seed_tokens.shape
     orders = torch.from_numpy(np.array(draws["orders"], np.int64))
@@ -94,9 +95,13 @@ def sample_window(model, scfg, n_seed: int, low, hubert, word_ids, speaker, seed
             x = x_T[s, row, :r]
 
             def net(x, i, zr=zr, scale=scale, r=r):  # the head at step index i
-                tm = diffusion.step_time(i).expand(r) if process == "flow" else diffusion.network_time(torch.full((r,), i))
-                return cfg_forward(model, torch.cat([x, x]), torch.cat([tm, tm]), zr, scale, c)[:r] if guided \
-                    else model.denoise(x, tm, zr)
+                tm = diffusion.step_time(i).expand(r) if flows else diffusion.network_time(torch.full((r,), i))
+                iv = diffusion.step_interval(r) if flows else None
+                if not guided:
+                    return model.denoise(x, tm, zr, iv)
+                iv2 = None if iv is None else torch.cat([iv, iv])
+                return cfg_forward(lambda xx, tt, zz: model.denoise(xx, tt, zz, iv2), torch.cat([x, x]), torch.cat([tm, tm]), zr,
+                                   scale, c)[:r]
 
             for t_ in range(steps - 1, -1, -1):
                 t = torch.full((r,), t_, dtype=torch.long)
@@ -106,7 +111,7 @@ def sample_window(model, scfg, n_seed: int, low, hubert, word_ids, speaker, seed
                     x0 = seed_tokens[row, pos]
                     if t_ == 0:
                         level = x0
-                    elif process == "flow":
+                    elif flows:
                         level = diffusion.level(x0, t_ - 1, eps)
                     else:
                         level = diffusion.q_sample(x0, torch.full((r,), t_ - 1, dtype=torch.long), eps)

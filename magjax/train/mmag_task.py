@@ -146,16 +146,20 @@ class MMAGTask:
     def draws_of_shape(self, key, b: int, l: int) -> dict:
         """The step's randomness, drawn from ``key``: ``mask`` [B, L] bool (True = hidden), ``drop`` [B] bool
         (condition dropped), ``text_drop`` [B] bool (words replaced by PAD), ``t`` [B*L*mul] (int diffusion
-        steps; a flow head's path times, uniform in [0, 1)) and ``noise`` [B*L*mul, C] for the repeated token rows."""
+        steps; a flow head's path times, uniform in [0, 1); a MeanFlow head's with ``r`` [B*L*mul] <= t, the
+        interval's start, ``flow.meanflow_times``) and ``noise`` [B*L*mul, C] for the repeated token rows."""
         k_mask, k_drop, k_t, k_noise = jax.random.split(key, 4)
         k_text = jax.random.fold_in(key, 4)  # folded in: the other draws do not depend on text_drop
         n = b * l * self.tcfg.diffusion_mul
         out = {"mask": training_mask(k_mask, b, l, self.tcfg.seed_frames, self.tcfg.mask_schedule, self.tcfg.mask_min),
                "drop": jax.random.uniform(k_drop, (b,)) < self.tcfg.cond_drop,
                "text_drop": jax.random.uniform(k_text, (b,)) < self.tcfg.text_drop,
-               "t": jax.random.uniform(k_t, (n,)) if self.cfg.diffloss.process == "flow"
-               else jax.random.randint(k_t, (n,), 0, self.diffusion.num_steps),
                "noise": jax.random.normal(k_noise, (n, self.cfg.token_dim))}
+        process = self.cfg.diffloss.process
+        if process == "meanflow":
+            out["t"], out["r"] = flow.meanflow_times(k_t, n)
+        else:
+            out["t"] = jax.random.uniform(k_t, (n,)) if process == "flow" else jax.random.randint(k_t, (n,), 0, self.diffusion.num_steps)
         if self.tcfg.span_prob > 0:  # some windows hide one contiguous span instead
             k_rows, k_span = jax.random.split(jax.random.fold_in(key, 6))
             span = span_mask(k_span, b, l, self.tcfg.seed_frames)
@@ -192,14 +196,23 @@ class MMAGTask:
         mul = self.tcfg.diffusion_mul
         rows = lambda a: jnp.repeat(a.reshape(b * l, -1), mul, axis=0)
         x0, zr, m = rows(x), rows(z), rows(mask.astype(jnp.float32))[:, 0]
-        if self.cfg.diffloss.process == "flow":  # the velocity of the straight path at time t
+        process, extra = self.cfg.diffloss.process, {}
+        if process == "flow":  # the velocity of the straight path at time t
             out = apply(flow.interpolate(x0, t, noise), flow.network_time(t), zr, method=MMAG.denoise)
             per_row = flow.velocity_loss(out, x0, noise)
+        elif process == "meanflow":  # the average velocity over [r, t], its total derivative along the path by jvp
+            r = draws["r"]
+            scale = flow.MEANFLOW_TIME_SCALE
+            u_of = lambda xt, tt, rr: apply(xt, flow.network_time(tt, scale), zr, flow.network_time(tt - rr, scale), method=MMAG.denoise)
+            u, du_dt = jax.jvp(u_of, (flow.interpolate(x0, t, noise), t, r), (noise - x0, jnp.ones_like(t), jnp.zeros_like(r)))
+            err = flow.meanflow_error(u, du_dt, x0, noise, t, r)
+            per_row = flow.adaptive_weighted(err)
+            extra["velocity_mse"] = jnp.sum(err * m) / jnp.maximum(jnp.sum(m), 1.0) / c  # unweighted: what falls
         else:
             out = apply(self.diffusion.q_sample(x0, t, noise), self.diffusion.model_timesteps(t), zr, method=MMAG.denoise)
             per_row = self.diffusion.training_loss(out, x0, t, noise)
         loss = jnp.sum(per_row * m) / jnp.maximum(jnp.sum(m), 1.0)
-        return loss, {"diffusion": loss, "mask_rate": jnp.mean(mask[:, self.tcfg.seed_frames:].astype(jnp.float32)),
+        return loss, {"diffusion": loss, **extra, "mask_rate": jnp.mean(mask[:, self.tcfg.seed_frames:].astype(jnp.float32)),
                       LOSS_WEIGHT: jnp.sum(m)}
 
 

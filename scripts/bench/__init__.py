@@ -46,9 +46,9 @@ def speech_wav(tmp: str, seconds: float):
     return soundfile.read(os.path.join(root, "wave16k", wav), dtype="float32")[0]
 
 
-def bench_generator(size: str, tmp: str, face: bool = False, flow: bool = False):
+def bench_generator(size: str, tmp: str, face: bool = False, process: str = "ddpm"):
     """(GestureModel, params, Generator, label) of the ``size`` configs (``face``: their ``face`` variants, four
-    parts; ``flow``: the flow-matching head) with random weights and a random HuBERT."""
+    parts; ``process``: the per-token head's, ddpm, flow or meanflow) with random weights and a random HuBERT."""
     import bench_models
 
     from magjax.features.hubert import HubertFeatures
@@ -57,7 +57,7 @@ def bench_generator(size: str, tmp: str, face: bool = False, flow: bool = False)
     from magjax.testing.random_models import make_random_hubert
 
     vtask, vparams, _ = bench_models.stage1(size, face=face)
-    task, params, _ = bench_models.stage2(size, vtask, vparams, flow=flow)
+    task, params, _ = bench_models.stage2(size, vtask, vparams, process=process)
     hubert = HubertFeatures(str(make_random_hubert(os.path.join(tmp, "hubert"), size="base" if size == "paper" else "tiny")))
     gen = Generator(task.gesture_model(params, vocab=Vocabulary.build([])), hubert)
     return gen.model, params, gen, f"{size} config ({bench_models.param_count(params) / 1e6:.1f} M params)"
