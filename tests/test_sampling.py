@@ -101,7 +101,7 @@ def test_sampler_parity_with_the_torch_reference():
     from magjax.torch_ref.parity import check_sampler
 
     results = check_sampler(0)
-    assert len(results) == 8 and all(r.ok for r in results), [(r.module, r.max_abs, r.tol) for r in results]
+    assert len(results) == 10 and all(r.ok for r in results), [(r.module, r.max_abs, r.tol) for r in results]
 
 
 def test_phases_cover_the_rounds_and_cut_the_padded_work():

@@ -327,26 +327,30 @@ def _part_hints_pair(cfg: MMAGConfig, seed: int, tokens, given, mask, low, hub, 
     return z, tz
 
 
+def _sampler_model(cfg: MMAGConfig, tokens, inputs, seed: int):
+    """(the sampler's view of an MMAG of ``cfg``: its module, config and the training diffusion; random params at
+    scale 0.2; their torch twin) for windows of ``tokens`` [B, L, C] with ``inputs`` (low, hubert, words, speaker)."""
+    tcfg = MMAGTrainConfig()  # the sampler reads a GestureModel's module, config and diffusion, no more
+    task = types.SimpleNamespace(module=MMAG(cfg), cfg=cfg, diffusion_steps=tcfg.diffusion_steps, schedule=tcfg.schedule)
+    b, l = tokens.shape[:2]
+    init = lambda k: task.module.init(k, tokens, np.zeros((b, l), bool), *inputs, np.zeros(b, bool), method=MMAG.init_all)
+    params = _randomise(jax.eval_shape(init, jax.random.key(seed))["params"], seed, scale=0.2)
+    return task, params, load_twin(tmmag.MMAG(cfg), params)
+
+
 def check_sampler(seed: int) -> list[Result]:
     """The whole window sampler (transformer rounds, per-round DDPM/DDIM chains on the revealed tokens,
     guidance) on identical draws: magjax's jitted static-shape sampler vs the torch reference's MAR loop."""
-
-
     res = []
     fusion = FusionConfig(width=16, low_dim=5, hubert_dim=6, text=True, vocab_size=20, text_dim=8, heads=2, local_window=3)
     cfg = MMAGConfig(token_dim=6, length=12, width=24, enc_depth=1, dec_depth=1, heads=3, buffer=2, num_speakers=3,
                      fusion=fusion, diffloss=DiffLossConfig(width=16, depth=2, learn_sigma=True), attn_window=4)
-    tcfg = MMAGTrainConfig()  # the sampler reads a GestureModel's module, config and diffusion, no more
-    task = types.SimpleNamespace(module=MMAG(cfg), cfg=cfg, diffusion_steps=tcfg.diffusion_steps, schedule=tcfg.schedule)
     rng = np.random.default_rng(seed)
     b, n_seed = 2, 2
     low, hub = rng.normal(size=(b, 12, 5)).astype(np.float32), rng.normal(size=(b, 12, 6)).astype(np.float32)
     words, speaker = rng.integers(0, 20, size=(b, 12)), np.asarray([0, 2])
     seed_tokens = rng.normal(size=(b, 12, 6)).astype(np.float32)
-    init = lambda k: task.module.init(k, seed_tokens, np.zeros((b, 12), bool), low, hub, words, speaker, np.zeros(b, bool),
-                                     method=MMAG.init_all)
-    params = _randomise(jax.eval_shape(init, jax.random.key(seed))["params"], seed, scale=0.2)
-    twin = load_twin(tmmag.MMAG(cfg), params)
+    task, params, twin = _sampler_model(cfg, seed_tokens, (low, hub, words, speaker), seed)
     t_ = lambda a: torch.from_numpy(np.array(a))
     for scfg, name in ((SamplerConfig(num_iter=4, diffusion_steps="8", temperature=0.9), "DDPM 8 steps, 4 rounds"),
                        (SamplerConfig(num_iter=3, diffusion_steps="ddim5", method="ddim", cfg=2.0), "DDIM 5 steps, CFG 2 linear")):
@@ -373,12 +377,7 @@ def check_sampler(seed: int) -> list[Result]:
                         channels=channels).numpy()
     res.append(_compare("window sampler (given channels of hidden tokens, DDIM 5 steps)", ours, ref, TOL_COMPOSITE))
     # the same with a part_hints model, which also reads the given parts (whole parts: 2 channels each)
-    task = types.SimpleNamespace(module=MMAG(dataclasses.replace(cfg, part_hints=True)), cfg=dataclasses.replace(cfg, part_hints=True),
-                                 diffusion_steps=tcfg.diffusion_steps, schedule=tcfg.schedule)
-    init = lambda k: task.module.init(k, seed_tokens, np.zeros((b, 12), bool), low, hub, words, speaker, np.zeros(b, bool),
-                                     method=MMAG.init_all)
-    params = _randomise(jax.eval_shape(init, jax.random.key(seed))["params"], seed, scale=0.2)
-    twin = load_twin(tmmag.MMAG(task.cfg), params)
+    task, params, twin = _sampler_model(dataclasses.replace(cfg, part_hints=True), seed_tokens, (low, hub, words, speaker), seed)
     scfg = SamplerConfig(num_iter=3, diffusion_steps="5", cfg=1.5)
     ours = jax.jit(lambda p, d: sample_with_draws(task, scfg, n_seed, p, low, hub, words, speaker, seed_tokens, d, known, channels))(params, draws)
     ref = sample_window(twin, scfg, n_seed, t_(low), t_(hub), t_(words), t_(speaker), t_(seed_tokens), draws, known=known,
@@ -386,12 +385,8 @@ def check_sampler(seed: int) -> list[Result]:
     res.append(_compare("window sampler (part_hints model, given parts, DDPM 5 steps, CFG 1.5)", ours, ref, TOL_COMPOSITE))
     # four parts (the body's three and the face, 2 channels each): the face kept on hidden tokens, the body sampled
     cfg4 = dataclasses.replace(cfg, token_dim=8, n_parts=4, part_hints=True)
-    task = types.SimpleNamespace(module=MMAG(cfg4), cfg=cfg4, diffusion_steps=tcfg.diffusion_steps, schedule=tcfg.schedule)
     seed4 = rng.normal(size=(b, 12, 8)).astype(np.float32)
-    init = lambda k: task.module.init(k, seed4, np.zeros((b, 12), bool), low, hub, words, speaker, np.zeros(b, bool),
-                                     method=MMAG.init_all)
-    params = _randomise(jax.eval_shape(init, jax.random.key(seed))["params"], seed, scale=0.2)
-    twin = load_twin(tmmag.MMAG(cfg4), params)
+    task, params, twin = _sampler_model(cfg4, seed4, (low, hub, words, speaker), seed)
     channels4 = np.zeros((b, 12, 8), bool)
     channels4[:, :, 6:] = ~known[..., None]
     draws = jax.tree.map(np.asarray, window_draws(task, scfg, n_seed, jax.random.split(jax.random.key(seed + 3), b), known))
@@ -401,11 +396,7 @@ def check_sampler(seed: int) -> list[Result]:
     res.append(_compare("window sampler, four parts (the face given, the body sampled, DDPM 5 steps, CFG 1.5)", ours, ref, TOL_COMPOSITE))
     # a flow-matching head: Euler with guidance; Heun with known tokens anywhere and given channels of hidden ones
     cfgf = dataclasses.replace(cfg, diffloss=DiffLossConfig(width=16, depth=2, learn_sigma=False, process="flow"))
-    task = types.SimpleNamespace(module=MMAG(cfgf), cfg=cfgf, diffusion_steps=tcfg.diffusion_steps, schedule=tcfg.schedule)
-    init = lambda k: task.module.init(k, seed_tokens, np.zeros((b, 12), bool), low, hub, words, speaker, np.zeros(b, bool),
-                                     method=MMAG.init_all)
-    params = _randomise(jax.eval_shape(init, jax.random.key(seed))["params"], seed, scale=0.2)
-    twin = load_twin(tmmag.MMAG(cfgf), params)
+    task, params, twin = _sampler_model(cfgf, seed_tokens, (low, hub, words, speaker), seed)
     scfg = SamplerConfig(num_iter=4, diffusion_steps="4", cfg=2.0)
     draws = jax.tree.map(np.asarray, window_draws(task, scfg, n_seed, jax.random.split(jax.random.key(seed + 4), b)))
     ours = jax.jit(lambda p, d: sample_with_draws(task, scfg, n_seed, p, low, hub, words, speaker, seed_tokens, d))(params, draws)
@@ -419,11 +410,7 @@ def check_sampler(seed: int) -> list[Result]:
     res.append(_compare("window sampler, flow head (Heun 3 steps, known tokens and given channels, CFG 1.5)", ours, ref, TOL_COMPOSITE))
     # a MeanFlow head: one step, and two with guidance and hints
     cfgm = dataclasses.replace(cfg, diffloss=DiffLossConfig(width=16, depth=2, learn_sigma=False, process="meanflow"))
-    task = types.SimpleNamespace(module=MMAG(cfgm), cfg=cfgm, diffusion_steps=tcfg.diffusion_steps, schedule=tcfg.schedule)
-    init = lambda k: task.module.init(k, seed_tokens, np.zeros((b, 12), bool), low, hub, words, speaker, np.zeros(b, bool),
-                                     method=MMAG.init_all)
-    params = _randomise(jax.eval_shape(init, jax.random.key(seed))["params"], seed, scale=0.2)
-    twin = load_twin(tmmag.MMAG(cfgm), params)
+    task, params, twin = _sampler_model(cfgm, seed_tokens, (low, hub, words, speaker), seed)
     for scfg, hinted, name in ((SamplerConfig(num_iter=4, diffusion_steps="1"), False, "1 step"),
                                (SamplerConfig(num_iter=3, diffusion_steps="2", cfg=1.5), True, "2 steps, known tokens and given channels, CFG 1.5")):
         kn, ch = (known, channels) if hinted else (None, None)
