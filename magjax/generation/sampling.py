@@ -1,5 +1,7 @@
-"""MMAG sampling: iterative unmasking with the cosine schedule and a DDPM chain per round, in one jitted
-function per window shape (``lax.fori_loop`` over rounds, ``lax.scan`` over diffusion steps).
+"""MMAG sampling: iterative unmasking with the cosine schedule and a per-token chain per round (DDPM or DDIM for
+MAR's diffusion head; Euler or Heun for a flow-matching head; the average velocity's steps for a MeanFlow head:
+``DiffLossConfig.process``), in one jitted function per window shape (``lax.fori_loop`` over rounds, ``lax.scan``
+over the chain's steps).
 
 Dimension legend: B batch, L tokens per window, C token channels, K tokens revealed per round (at most).
 
