@@ -14,7 +14,8 @@ wrist-loudness r, L1 diversity, lip-sync r where the model has a face, and the i
 the joints against the ground truth's, ``bench_hints``) - each the mean ± standard error over the training seeds.
 
 Time (``--time``): 60 s of synthetic speech -> a BEAT2 npz (``Generator.generate``, warm, features computed once
-first) at the paper-size config with random weights (each process's head), per setting.
+first) at the paper-size config with random weights (each process's head), per setting; and one window of the
+jitted sampler against the torch reference sampler (eager, MAR's loop over the torch twins) on the same draws.
 """
 
 from __future__ import annotations
@@ -106,16 +107,46 @@ def quality(runs: dict, cache: str, evaluator: str, settings, seeds) -> dict:
     return out
 
 
+def window_times(model, params, gen, scfg, audio) -> dict:
+    """One window, warm: magjax's jitted sampler and the torch reference sampler (eager, MAR's visible-only encoder)
+    on the same draws (the median of 3 each)."""
+    import jax
+    import numpy as np
+    import torch
+    from bench import median_time
+
+    from magjax.generation.sampling import make_window_sampler, window_draws
+    from magjax.torch_ref import mmag as tref
+    from magjax.torch_ref.parity import load_twin
+    from magjax.torch_ref.sampling import sample_window
+
+    l, c, n_seed = model.cfg.length, model.cfg.token_dim, model.seed_frames
+    feats = gen.features(audio[: 3 * 16000], l)
+    low, hub, words = model.audio_text({k: v[:l][None] for k, v in feats.items()})
+    spk, seed_tok, key = np.zeros(1, np.int32), np.zeros((1, l, c), np.float32), jax.random.key(0)[None]
+    sample = make_window_sampler(model, scfg, n_seed)
+    sample(params, low, hub, words, spk, seed_tok, key).block_until_ready()
+    t_jax = median_time(lambda: sample(params, low, hub, words, spk, seed_tok, key).block_until_ready(), 3)
+    twin = load_twin(tref.MMAG(model.cfg), params).eval()
+    draws = jax.tree.map(np.asarray, window_draws(model, scfg, n_seed, key))
+    tt = lambda a: torch.from_numpy(np.array(a))
+    run = lambda: sample_window(twin, scfg, n_seed, tt(low), tt(hub), tt(words).long(), tt(spk).long(), tt(seed_tok), draws,
+                                diffusion_steps=model.diffusion_steps)
+    run()
+    t_torch = median_time(run, 3)
+    return {"window_s": round(t_jax, 3), "torch_window_s": round(t_torch, 3), "vs_torch": round(t_torch / t_jax, 2)}
+
+
 def time_settings(settings, seconds: float, size: str = "paper") -> dict:
     """Warm wall seconds of ``Generator.generate`` on ``seconds`` of speech per setting, each head process's model
-    at ``size`` with random weights."""
+    at ``size`` with random weights, and one window against the torch reference (``window_times``)."""
     from bench import bench_generator, speech_wav
 
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
         audio = speech_wav(tmp, seconds)
         for process in sorted({s[1] for s in settings}, key=("ddpm", "flow", "meanflow").index):
-            _, _, gen, label = bench_generator(size, os.path.join(tmp, process), process=process)
+            model, params, gen, label = bench_generator(size, os.path.join(tmp, process), process=process)
             gen.features(audio, int(seconds * 30))
             for name, p, scfg in settings:
                 if p != process:
@@ -123,8 +154,10 @@ def time_settings(settings, seconds: float, size: str = "paper") -> dict:
                 gen.generate(audio[: 3 * 16000], speaker=0, sampler=scfg)  # compiles this setting's window program
                 t0 = time.perf_counter()
                 gen.generate(audio, speaker=0, sampler=scfg)
-                out[name] = {"wall_s": round(time.perf_counter() - t0, 2), "model": label}
-                print(f"  {out[name]['wall_s']:7.2f} s  {name}  ({label})", flush=True)
+                out[name] = {"wall_s": round(time.perf_counter() - t0, 2), "model": label,
+                             **window_times(model, params, gen, scfg, audio)}
+                print(f"  {out[name]['wall_s']:7.2f} s for {seconds:g} s; one window {out[name]['window_s']:.3f} s, torch "
+                      f"{out[name]['torch_window_s']:.3f} s ({out[name]['vs_torch']:.2f}x)  {name}  ({label})", flush=True)
     return out
 
 

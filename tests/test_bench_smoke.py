@@ -137,7 +137,7 @@ def test_sampler_settings_and_stream_quick(stage2, tmp_path):
     # scripts/bench_heads.py --quick over the same stage 1 and evaluator: a DDPM and a flow stage 2 trained from one seed
     out = tmp_path / "heads.json"
     res = run_script("bench_heads", ["--cache", stage2 / "cache", "--vae", stage2 / "vae", "--evaluator", tmp_path / "fgd",
-                                     "--runs", tmp_path / "heads", "--quick", "--json", out])
+                                     "--runs", tmp_path / "heads", "--quick", "--time", "--json", out])
     assert res.returncode == 0, res.stderr[-3000:]
     data = json.loads(out.read_text())
     assert set(data["quality"]) == {"DDPM 50 steps (MAR's)", "flow, Euler 2 steps"}
@@ -145,6 +145,8 @@ def test_sampler_settings_and_stream_quick(stage2, tmp_path):
         assert row["fgd"]["mean"] > 0 and row["diversity"]["mean"] > 0 and 0 < row["infill_mm"]["mean"] < 1000
         assert len(row["per_seed"]) == 1 and row["fgd"]["se"] == 0
     assert data["quality"]["flow, Euler 2 steps"]["process"] == "flow"
+    assert set(data["time"]["settings"]) == set(data["quality"])
+    assert all(t["wall_s"] > 0 and t["window_s"] > 0 and t["vs_torch"] > 0 for t in data["time"]["settings"].values())
 
 
 def test_bench_scaling_and_compile_cache_quick(stage2, tiny_corpus, tmp_path):
