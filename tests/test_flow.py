@@ -126,6 +126,10 @@ def test_a_flow_model_generates_with_euler_and_heun_streams_and_keeps_hints(flow
     euler = gen.generate(audio, speaker=1, seed=3, sampler=EULER2)
     assert euler.num_frames == 180 and np.isfinite(euler.poses).all()
     np.testing.assert_array_equal(gen.generate(audio, speaker=1, seed=3, sampler=EULER2).poses, euler.poses)  # a seed is a motion
+    from magjax.generation.sampling import PRESETS
+
+    fast = gen.generate(audio, speaker=1, seed=3, sampler=PRESETS["fast"])  # --preset fast: 4 rounds x Euler 2
+    assert fast.num_frames == 180 and np.isfinite(fast.poses).all()
     heun = gen.generate(audio, speaker=1, seed=3, sampler=HEUN2)
     assert np.isfinite(heun.poses).all() and np.abs(heun.poses - euler.poses).max() > 1e-3  # another integrator, another motion
     # live: the stream gives the offline motion on the offline feature grid
@@ -156,6 +160,18 @@ def test_a_diffusion_method_on_a_flow_head_is_one_line(flow_run, tiny_corpus, tm
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["magjax: error: --method ddpm: this model's head is trained with flow (flow matching); "
                    "sample it with --method euler or heun"], err
+    assert not out.exists()
+
+
+def test_the_fast_preset_on_a_diffusion_head_is_one_line(stage2, tiny_corpus, tmp_path, capsys):
+    from magjax.cli import main
+
+    wav = tiny_corpus / "wave16k" / "1_alpha_0_3_3.wav"
+    out = tmp_path / "m.npz"
+    assert main(["generate", "--checkpoint", str(stage2 / "mmag"), "--audio", str(wav), "--out", str(out), "--preset", "fast"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1:] == ["magjax: error: --method euler: this model's head is trained with ddpm (DDPM); sample it with --method "
+                        "ddpm or ddim"], err
     assert not out.exists()
 
 

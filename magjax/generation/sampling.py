@@ -141,6 +141,9 @@ PRESETS = {
     # the fewest rounds and steps that keep the paper size live on 2 CPU cores: BENCHMARKS.md, "Live gestures" and
     # "Speed against quality" (its cost and quality beside the default's)
     "live": SamplerConfig(num_iter=6, diffusion_steps="10"),
+    # a flow-matching head's fastest setting whose quality held against MAR's 16 x DDPM 50 on the tiny models
+    # (BENCHMARKS.md, "The head's process"); a diffusion head refuses it in one line (train with mag_beat2.py:...,flow)
+    "fast": SamplerConfig(num_iter=4, diffusion_steps="2", method="euler"),
 }
 
 
