@@ -9,7 +9,7 @@
 Latency: 60 s of synthetic speech pushed at speaking speed (20-ms blocks, ``run_stream(realtime=True)``) through
 ``GestureStream`` at the default right context, for the demo's tiny stage-2 run (default sampler) and the
 paper-size config with random weights (``bench_models``; HuBERT-base features; ``--paper-preset``, default
-``live``): frame latency p50 / p95 / max, its algorithmic part (window hop + right context + decode context,
+``live``; ``fast`` times the config's flow-matching head): frame latency p50 / p95 / max, its algorithmic part (window hop + right context + decode context,
 no compute), whether compute kept pace, the compute per window and the features of one live chunk.
 
 Hops (``--hops``): each given stage-2 run at each hop, right context 0: latency of paced speech, compute per
@@ -220,7 +220,8 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_run_args(p)
     p.add_argument("--right-context", type=float, default=LIVE.right_context, help="the latency table's right context (s)")
-    p.add_argument("--paper-preset", default="live", help="sampler preset of the paper-size latency row (default live)")
+    p.add_argument("--paper-preset", default="live", help="sampler preset of the paper-size latency row (default live; fast: "
+                   "the model with a flow-matching head)")
     p.add_argument("--paper-hops", nargs="+", default=["window"], help="hops of the paper-size latency rows, in seconds or 'window' "
                    "(the window hop, 2 s; default)")
     p.add_argument("--skip-latency", action="store_true")
@@ -259,7 +260,10 @@ def main(argv=None) -> int:
             audio = speech_wav(tmp, seconds)
             out["latency"] = [latency(Generator.load(run), "tiny (the demo's run)", audio, args.right_context)]
             if not args.quick:
-                _, _, gen, label = bench_generator("paper", tmp)
+                from magjax.generation.sampling import METHOD_PROCESS, PRESETS
+
+                method = PRESETS[args.paper_preset].method  # a preset for a flow head (fast) times a flow head
+                _, _, gen, label = bench_generator("paper", tmp, process=METHOD_PROCESS[method][0] if method else "ddpm")
                 for hop in args.paper_hops:
                     out["latency"].append(latency(gen, label, audio, args.right_context, args.paper_preset, None if hop == "window" else float(hop)))
     if not args.skip_quality:

@@ -105,7 +105,8 @@ class SamplerConfig:
     """
 
     num_iter: int = _flag(16, "--num-iter", "unmasking rounds per window", int, minimum=1)
-    diffusion_steps: str = _flag("50", "--steps", "diffusion steps per round (respaced from 1000)", int)
+    diffusion_steps: str = _flag("50", "--steps", "the head's steps per round (a diffusion head's respaced from 1000; "
+                                 "a flow head's equal steps from noise)", int)
     cfg: float = _flag(1.0, "--cfg", "classifier-free guidance scale (1 = none)", float)
     cfg_schedule: str = "linear"
     temperature: float = _flag(1.0, "--temperature", "DDPM noise temperature (1)", float)
