@@ -138,8 +138,9 @@ def _hop_name(hop) -> str:
 
 
 def hop_table(runs: dict, cache: str, evaluator: str, hops, audio: np.ndarray, samples: int = 1, quality: bool = True,
-              right_context: float = 0.0) -> list[dict]:
-    """For each stage-2 run (``{label: workdir}``) and hop, at ``right_context`` (seconds): the latency of ``audio`` paced at
+              right_context: float = 0.0, sampler=None) -> list[dict]:
+    """For each stage-2 run (``{label: workdir}``) and hop, with ``sampler`` (default MAR's) at ``right_context``
+    (seconds): the latency of ``audio`` paced at
     speaking speed (p50 / p95 / max, kept up), the compute per second of speech (the test split streamed unpaced,
     warm), quality (``magjax evaluate --controls`` of the streamed motion: FGD, BC and its gap over the
     phrase-shuffled control, wrist-loudness r) and seams (the fastest joint's speed across the steps where a new
@@ -150,9 +151,11 @@ def hop_table(runs: dict, cache: str, evaluator: str, hops, audio: np.ndarray, s
     from magjax.eval.evaluate import SHUFFLED_ROW, evaluate
     from magjax.eval.hints import speeds
     from magjax.generation.generator import Generator, Request
+    from magjax.generation.sampling import SamplerConfig
     from magjax.generation.stream import GestureStream, generate_live, run_stream
     from magjax.readers.beat2 import Beat2Corpus
 
+    sampler = sampler or SamplerConfig()
     fc = FeatureCache(cache)
     corpus = Beat2Corpus(fc.manifest["selection"]["root"])
     test = [corpus.load(i) for i in fc.manifest["selection"]["splits"]["test"]]
@@ -162,18 +165,18 @@ def hop_table(runs: dict, cache: str, evaluator: str, hops, audio: np.ndarray, s
     for label, run in runs.items():
         gen = Generator.load(run)
         for hop in hops:
-            st = GestureStream(gen, speaker=0, right_context=right_context, hop=hop)
+            st = GestureStream(gen, speaker=0, right_context=right_context, hop=hop, sampler=sampler)
             st.warm_up()
             frames, rep = run_stream(st, (audio[i: i + 320] for i in range(0, len(audio), 320)), realtime=True)
-            row = {"model": label, "hop": _hop_name(hop), "right_context_s": right_context, "hop_frames": st.hop,
+            row = {"model": label, "hop": _hop_name(hop), "sampler": sampler.describe(), "right_context_s": right_context, "hop_frames": st.hop,
                    "decoder_lookahead": gen.model.codec.lookahead,
                    "p50_s": round(rep.latency_p50, 3), "p95_s": round(rep.latency_p95, 3), "max_s": round(rep.latency_max, 3),
                    "algorithmic_max_s": round(rep.algorithmic_max, 3), "kept_up": rep.kept_up, "max_lag_s": round(rep.max_lag_s, 3)}
             if quality:
                 reqs = [Request([s.audio], len(s.audio), s.speaker.index, s.words, 0) for s in test]
-                generate_live(gen, reqs[:1], right_context=right_context, hop=hop)  # compiled before the clock starts
+                generate_live(gen, reqs[:1], sampler=sampler, right_context=right_context, hop=hop)  # compiled before the clock
                 t0 = time.perf_counter()
-                motions = generate_live(gen, reqs, right_context=right_context, hop=hop)
+                motions = generate_live(gen, reqs, sampler=sampler, right_context=right_context, hop=hop)
                 row["compute_per_speech_s"] = round((time.perf_counter() - t0) / sum(len(s.audio) / 16000 for s in test), 3)
                 seam = []
                 for s, m in zip(test, motions):
@@ -183,7 +186,7 @@ def hop_table(runs: dict, cache: str, evaluator: str, hops, audio: np.ndarray, s
                         seam.append(float(v[e - 1: e + 1].max()))
                 row.update(seam_speed_max=round(max(seam), 3), seams_over_gt_p99=round(float(np.mean(np.asarray(seam) > p99)), 3),
                            gt_speed_p99=round(p99, 3))
-                report = evaluate(run, cache, evaluator=evaluator, samples=samples, controls=True,
+                report = evaluate(run, cache, evaluator=evaluator, samples=samples, controls=True, sampler=sampler,
                                   generate=functools.partial(generate_live, right_context=right_context, hop=hop))
                 r = {x["name"]: x for x in report["rows"]}
                 m, sh = r["MAG (this checkpoint)"], r[SHUFFLED_ROW["phrases"]]
@@ -235,11 +238,14 @@ def main(argv=None) -> int:
     p.add_argument("--hop-seconds", type=float, default=30.0, help="seconds of paced speech per hop-table latency run (default 30)")
     p.add_argument("--hop-right-context", type=float, default=0.0, help="the hop table's right context (s, default 0)")
     p.add_argument("--hop-samples", type=int, default=2, help="samples per test sequence in the hop table's quality (default 2)")
+    p.add_argument("--hop-preset", default="mar", help="the hop table's sampler preset (default mar; fast for flow heads)")
     args = p.parse_args(argv)
     run, cache, evaluator = resolve_run(p, args, "give --demo DIR, or --run, --cache and --evaluator")
     out: dict = {}
     if args.hops:
         from bench import speech_wav
+
+        from magjax.generation.sampling import PRESETS
 
         hops = HOPS if args.hop_list is None else tuple(None if h == "window" else float(h) for h in args.hop_list)
         with tempfile.TemporaryDirectory() as tmp:
@@ -247,7 +253,8 @@ def main(argv=None) -> int:
         if args.stage1:
             out["reconstruction"] = reconstruction(_labelled(args.stage1), cache)
         out["hops"] = hop_table(_labelled(args.hops), cache, evaluator, hops, audio, samples=args.hop_samples,
-                                quality=not args.skip_quality, right_context=args.hop_right_context)
+                                quality=not args.skip_quality, right_context=args.hop_right_context,
+                                sampler=PRESETS[args.hop_preset])
         write_json(args.json, out)
         return 0
     if not args.skip_latency:
