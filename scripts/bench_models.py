@@ -38,9 +38,10 @@ def random_params(init, batch: dict, seed: int, scale: float = 0.05):
     return normal_like(jax.eval_shape(init, jax.random.key(seed), batch), seed, scale)
 
 
-def stage1(size: str, seed: int = 0, face: bool = False):
-    """(MTA-VAE task with both alignments, random params, optim config); ``face``: the ``face`` variant (four parts)."""
-    c = load_config(f"configs/mtavae_beat2.py:mta_vae{_variant(size)}{',face' if face else ''}")
+def stage1(size: str, seed: int = 0, face: bool = False, causal: bool = False):
+    """(MTA-VAE task with both alignments, random params, optim config); ``face``: the ``face`` variant (four parts);
+    ``causal``: the ``causal`` variant (causal decoders: no look-ahead)."""
+    c = load_config(f"configs/mtavae_beat2.py:mta_vae{_variant(size)}{',face' if face else ''}{',causal' if causal else ''}")
     task = MTAVAETask(to_dataclass(MTAVAEConfig, c.model), to_dataclass(LossWeights, c.loss))
     params = random_params(task.init_params, vae_batch(task, 1, 16), seed)
     return task, params, to_dataclass(OptimConfig, c.optim)

@@ -227,6 +227,7 @@ def main(argv=None) -> int:
                    "the model with a flow-matching head)")
     p.add_argument("--paper-hops", nargs="+", default=["window"], help="hops of the paper-size latency rows, in seconds or 'window' "
                    "(the window hop, 2 s; default)")
+    p.add_argument("--paper-causal", action="store_true", help="the paper-size rows over a causal stage 1 (no decoder look-ahead)")
     p.add_argument("--skip-latency", action="store_true")
     p.add_argument("--skip-quality", action="store_true")
     p.add_argument("--json", help="write the rows here too")
@@ -270,7 +271,9 @@ def main(argv=None) -> int:
                 from magjax.generation.sampling import METHOD_PROCESS, PRESETS
 
                 method = PRESETS[args.paper_preset].method  # a preset for a flow head (fast) times a flow head
-                _, _, gen, label = bench_generator("paper", tmp, process=METHOD_PROCESS[method][0] if method else "ddpm")
+                _, _, gen, label = bench_generator("paper", tmp, process=METHOD_PROCESS[method][0] if method else "ddpm",
+                                                   causal=args.paper_causal)
+                label += ", causal stage 1" if args.paper_causal else ""
                 for hop in args.paper_hops:
                     out["latency"].append(latency(gen, label, audio, args.right_context, args.paper_preset, None if hop == "window" else float(hop)))
     if not args.skip_quality:

@@ -46,9 +46,10 @@ def speech_wav(tmp: str, seconds: float):
     return soundfile.read(os.path.join(root, "wave16k", wav), dtype="float32")[0]
 
 
-def bench_generator(size: str, tmp: str, face: bool = False, process: str = "ddpm"):
+def bench_generator(size: str, tmp: str, face: bool = False, process: str = "ddpm", causal: bool = False):
     """(GestureModel, params, Generator, label) of the ``size`` configs (``face``: their ``face`` variants, four
-    parts; ``process``: the per-token head's, ddpm, flow or meanflow) with random weights and a random HuBERT."""
+    parts; ``process``: the per-token head's, ddpm, flow or meanflow; ``causal``: stage 1's causal decoders) with
+    random weights and a random HuBERT."""
     import bench_models
 
     from magjax.features.hubert import HubertFeatures
@@ -56,7 +57,7 @@ def bench_generator(size: str, tmp: str, face: bool = False, process: str = "ddp
     from magjax.generation.generator import Generator
     from magjax.testing.random_models import make_random_hubert
 
-    vtask, vparams, _ = bench_models.stage1(size, face=face)
+    vtask, vparams, _ = bench_models.stage1(size, face=face, causal=causal)
     task, params, _ = bench_models.stage2(size, vtask, vparams, process=process)
     hubert = HubertFeatures(str(make_random_hubert(os.path.join(tmp, "hubert"), size="base" if size == "paper" else "tiny")))
     gen = Generator(task.gesture_model(params, vocab=Vocabulary.build([])), hubert)
