@@ -171,7 +171,8 @@ def test_the_fast_preset_on_a_diffusion_head_is_one_line(stage2, tiny_corpus, tm
     assert main(["generate", "--checkpoint", str(stage2 / "mmag"), "--audio", str(wav), "--out", str(out), "--preset", "fast"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1:] == ["magjax: error: --method euler: this model's head is trained with ddpm (DDPM); sample it with --method "
-                        "ddpm or ddim"], err
+                        "ddpm or ddim (the few-step settings, --preset fast among them, need a head trained with "
+                        "configs/mag_beat2.py:...,flow)"], err
     assert not out.exists()
 
 

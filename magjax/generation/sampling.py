@@ -69,8 +69,10 @@ def chain_method(model: GestureModel, scfg: SamplerConfig) -> str:
     method = scfg.method or DEFAULT_METHOD[process]
     if process not in METHOD_PROCESS[method]:
         fits = " or ".join(m for m, p in METHOD_PROCESS.items() if process in p)
+        few = " (the few-step settings, --preset fast among them, need a head trained with configs/mag_beat2.py:...,flow)" \
+            if process == "ddpm" else ""
         raise ConfigError(f"--method {method}: this model's head is trained with {process} ({PROCESS_NAMES[process]}); "
-                          f"sample it with --method {fits}")
+                          f"sample it with --method {fits}{few}")
     return method
 
 
