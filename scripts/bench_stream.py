@@ -47,11 +47,12 @@ def _name(rc) -> str:
     return "offline grid" if rc is None else f"{rc:g} s"
 
 
-def latency(gen, label: str, audio: np.ndarray, right_context: float, preset: str = "mar", hop: float | None = None) -> dict:
+def latency(gen, label: str, audio: np.ndarray, right_context: float, preset: str = "mar", hop: float | None = None,
+            hubert_context: float | None = LIVE.hubert_context) -> dict:
     from magjax.generation.sampling import PRESETS
     from magjax.generation.stream import GestureStream, run_stream
 
-    st = GestureStream(gen, speaker=0, right_context=right_context, sampler=PRESETS[preset], hop=hop)
+    st = GestureStream(gen, speaker=0, right_context=right_context, sampler=PRESETS[preset], hop=hop, hubert_context=hubert_context)
     st.warm_up()  # as magjax stream does before the audio starts
     block = 320
     blocks = (audio[i: i + block] for i in range(0, len(audio), block))
@@ -66,21 +67,23 @@ def latency(gen, label: str, audio: np.ndarray, right_context: float, preset: st
     for _ in range(3):
         st.engine.advance([row], [window])
     per_window = (time.perf_counter() - t1) / 3
-    # the features of one live chunk (a hop of new audio, its left and right context), warm: the first chunk
-    # with its whole left context inside the audio
-    i = 1
-    while st.grid.chunk(i)[0] < st.grid.left:
-        i += 1
-    f0, f1 = st.grid.chunk(i)
-    a, b = f0 - st.grid.left, f1 + st.grid.right
-    # (audio too short to hold it, as in --quick, is repeated: the chunk's cost depends on its width only)
-    seg = np.resize(audio, max(len(audio), int(b * 16000 / 30)))[int(a * 16000 / 30): int(b * 16000 / 30)]
-    st.row.features.extract(seg, a, b, f0, f1)
-    t1 = time.perf_counter()
-    for _ in range(3):
-        st.row.features.extract(seg, a, b, f0, f1)
-    per_chunk = (time.perf_counter() - t1) / 3
-    row = {"model": label, "preset": preset, "right_context_s": right_context, "audio_s": rep.audio_seconds, "frames": rep.frames,
+    # the features of one live chunk (a hop of new audio, its left and right context), warm: the median chunk of a
+    # fresh chunker of the stream's layout over the recording (its LiveHubert sees the chunks in order, as the stream's)
+    chunker, times = gen.chunker(st.grid, hubert_context=st.hubert_context), []
+    extract = chunker.extract
+
+    def timed(*a):
+        t1 = time.perf_counter()
+        out = extract(*a)
+        times.append(time.perf_counter() - t1)
+        return out
+
+    chunker.extract = timed
+    chunker.end(rep.frames, len(audio))
+    chunker.push(audio)
+    chunker.chunks()
+    per_chunk = float(np.median(times[2:] or times))
+    row = {"model": label, "preset": preset, "right_context_s": right_context, "hubert_context_s": hubert_context, "audio_s": rep.audio_seconds, "frames": rep.frames,
            "p50_s": round(rep.latency_p50, 3), "p95_s": round(rep.latency_p95, 3), "max_s": round(rep.latency_max, 3),
            "algorithmic_mean_s": round(rep.algorithmic_mean, 3), "algorithmic_max_s": round(rep.algorithmic_max, 3),
            "kept_up": rep.kept_up, "max_lag_s": round(rep.max_lag_s, 3), "wall_s": round(wall, 1),
@@ -228,6 +231,8 @@ def main(argv=None) -> int:
     p.add_argument("--paper-hops", nargs="+", default=["window"], help="hops of the paper-size latency rows, in seconds or 'window' "
                    "(the window hop, 2 s; default)")
     p.add_argument("--paper-causal", action="store_true", help="the paper-size rows over a causal stage 1 (no decoder look-ahead)")
+    p.add_argument("--hubert-context", default=str(LIVE.hubert_context), help="the paper-size rows' live HuBERT context in "
+                   f"seconds, or 'chunk' (each chunk's own forward; default {LIVE.hubert_context:g})")
     p.add_argument("--skip-latency", action="store_true")
     p.add_argument("--skip-quality", action="store_true")
     p.add_argument("--json", help="write the rows here too")
@@ -275,7 +280,8 @@ def main(argv=None) -> int:
                                                    causal=args.paper_causal)
                 label += ", causal stage 1" if args.paper_causal else ""
                 for hop in args.paper_hops:
-                    out["latency"].append(latency(gen, label, audio, args.right_context, args.paper_preset, None if hop == "window" else float(hop)))
+                    out["latency"].append(latency(gen, label, audio, args.right_context, args.paper_preset, None if hop == "window" else float(hop),
+                                                  None if args.hubert_context == "chunk" else float(args.hubert_context)))
     if not args.skip_quality:
         out["right_context"] = right_context_table(run, cache, evaluator, (0.25,) if args.quick else CONTEXTS, baseline=not args.quick)
     if args.quick and not args.skip_latency:  # one hop-table row, latency only

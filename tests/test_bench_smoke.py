@@ -86,7 +86,7 @@ def test_bench_sections_quick(tmp_path):
 
 def test_sampler_settings_and_stream_quick(stage2, tmp_path):
     """scripts/bench_sampler_settings.py --quick: two settings' quality (the trained tiny run, with its
-    shuffled-audio control) and time (tiny size); scripts/bench_stream.py and bench_hints.py --quick on the same run."""
+    shuffled-audio control) and time (tiny size); scripts/bench_stream.py, bench_live_hubert.py and bench_hints.py --quick on the same run."""
     from magjax.cli import main
 
     common = ["--no-progress", "--config.train.eval_every=0", "--config.train.log_every=5", "--devices", "1"]
@@ -117,6 +117,17 @@ def test_sampler_settings_and_stream_quick(stage2, tmp_path):
     (hop,) = data["hops"]
     assert hop["hop"] == "0.5 s" and hop["hop_frames"] == 15 and hop["decoder_lookahead"] == 8 and 0 < hop["p50_s"] <= hop["max_s"]
     assert hop["algorithmic_max_s"] == pytest.approx((15 + 8) / 30, abs=1e-3)  # a hop and the decoders' look-ahead
+
+    # scripts/bench_live_hubert.py --quick on the same run (its HuBERT): per-chunk cost, distance, the motion
+    out = tmp_path / "live_hubert.json"
+    res = run_script("bench_live_hubert", ["--run", stage2 / "mmag", "--cache", stage2 / "cache", "--quick", "--json", out])
+    assert res.returncode == 0, res.stderr[-3000:]
+    data = json.loads(out.read_text())
+    assert [r["option"] for r in data["features"]] == ["per chunk, 2 s", "live, 2 s"]
+    assert all(r["chunk_s"] > 0 and 0 < r["feature_distance"] < 10 for r in data["features"])
+    scale, *motion = data["motion"]
+    assert scale["joint_error_mm"] > 0 and [r["option"] for r in motion] == ["per chunk, 2 s", "live, 2 s"]
+    assert all(0 < r["joint_error_mm"] < 1000 for r in motion)
 
     # scripts/bench_hints.py --quick on the same run: 2-s in-filling against free generation, the seams, the sampler alone
     out = tmp_path / "hints.json"

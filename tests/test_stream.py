@@ -101,7 +101,7 @@ def test_live_right_context_gives_frames_early(gen, audio, monkeypatch):
     widths = []
     forward = gen.hubert._forward
     monkeypatch.setattr(gen.hubert, "_forward", lambda batch, lengths, width=None: widths.append(width) or forward(batch, lengths, width))
-    st = GestureStream(gen, speaker=1, sampler=FAST, seed=7, right_context=0.25)
+    st = GestureStream(gen, speaker=1, sampler=FAST, seed=7, right_context=0.25, hubert_context=None)
     L, hop = st.length, st.hop
     need = int(np.ceil((L + st.right + 1) * 16000 / 30)) + 1  # frames 0..L-1, the right context, one frame more
     st.push(audio[:need])

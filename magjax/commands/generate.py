@@ -57,16 +57,24 @@ def hop_seconds(text) -> float | str:
     return value
 
 
-def right_context(text) -> float | None:
-    if isinstance(text, str) and text == "offline":
-        return None
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected seconds >= 0 or 'offline', got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected seconds >= 0 or 'offline', got {text!r}")
-    return value
+def seconds_or(word: str):
+    """An argparse type: seconds >= 0, or ``word`` (-> None)."""
+
+    def parse(text) -> float | None:
+        if isinstance(text, str) and text == word:
+            return None
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected seconds >= 0 or {word!r}, got {text!r}") from None
+        if value < 0:
+            raise argparse.ArgumentTypeError(f"expected seconds >= 0 or {word!r}, got {text!r}")
+        return value
+
+    return parse
+
+
+right_context, hubert_context = seconds_or("offline"), seconds_or("chunk")
 
 
 def cmd_stream(args, overrides) -> int:
@@ -82,7 +90,8 @@ def cmd_stream(args, overrides) -> int:
                           "or drop --hop")
     report = stream_to_file(args.checkpoint, args.audio, args.out, speaker=args.speaker, sampler=sampler_config(args),
                             seed=args.seed, right_context=args.right_context, realtime=args.realtime, rate=args.rate,
-                            block_ms=args.block_ms, jsonl=args.jsonl, hubert_model=args.hubert_model, hop=hop)
+                            block_ms=args.block_ms, jsonl=args.jsonl, hubert_model=args.hubert_model, hop=hop,
+                            hubert_context=args.hubert_context)
     say = sys.stderr if args.jsonl == "-" else sys.stdout  # stdout carries the frames then
     rc = "offline feature grid" if args.right_context is None else f"right context {args.right_context:g} s"
     rc += f", hop {report.hop_seconds:g} s"
@@ -154,6 +163,10 @@ def register(sub) -> None:
     p.add_argument("--block-ms", type=float, default=20.0, help="audio block per push in milliseconds (default 20)")
     p.add_argument("--seed", type=int, default=0, help="sampling seed")
     p.add_argument("--hubert-model", help="HuBERT directory when it moved since magjax prepare")
+    p.add_argument("--hubert-context", type=hubert_context, default=LIVE.hubert_context, metavar="S",
+                   help=f"a run with HuBERT: seconds of HuBERT frames before a live chunk that its transformer pass sees "
+                   f"(default {LIVE.hubert_context:g}); the front-end runs once per audio sample. 'chunk' = each chunk's "
+                   "own forward over its audio and the 2 s before it")
     add_sampler_args(p)
     p.add_argument("--jsonl", metavar="PATH", help="also write each final frame as a JSON line here (- = stdout; the "
                    "summary then goes to stderr)")

@@ -9,10 +9,13 @@ import dataclasses
 @dataclasses.dataclass(frozen=True)
 class LiveConfig:
     """``right_context``: seconds of audio a live chunk's features wait for; ``hop``: seconds between a live
-    stream's windows (the hop's latency against listening: BENCHMARKS.md, "Short hops")."""
+    stream's windows (the hop's latency against listening: BENCHMARKS.md, "Short hops"); ``hubert_context``:
+    seconds of HuBERT frames before a live chunk that its transformer pass sees (``LiveHubert``; BENCHMARKS.md,
+    "Live HuBERT")."""
 
     right_context: float = 0.25
     hop: float = 0.5
+    hubert_context: float = 2.0
 
 
 LIVE = LiveConfig()

@@ -58,6 +58,8 @@ class HubertFeatures:
         if not -(n_layers + 1) <= layer <= n_layers:
             raise ModelFileError(f"HuBERT layer {layer} out of range for a {n_layers}-layer model (use 0..{n_layers} or -1)")
         self.layer = layer if layer >= 0 else n_layers + 1 + layer
+        self.config, self.params = config, None  # params: the Flax backend's weights (``LiveHubert`` shares them)
+        self._live_programs = None  # LiveHubert's jitted pieces, made on its first use
         self.dim = config.hidden_size
         self.stride, self.field = config.stride, config.receptive_field
         self.normalize = False
@@ -93,6 +95,7 @@ class HubertFeatures:
             params = hubert_params(read_state_dict(model_dir), config, n_layers=self.layer)
         except ModelFileError as exc:
             raise ModelFileError(f"{model_dir}: cannot load HuBERT weights ({exc})") from None
+        self.params = params
         model, layer = HubertModel(config, self.layer), self.layer
         apply = jax.jit(lambda p, x, n: model.apply({"params": p}, x, n)[layer])
 

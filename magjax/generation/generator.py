@@ -29,6 +29,7 @@ from magjax.core.errors import DataError, ModelFileError
 from magjax.core.parts import PartSpec, holder
 from magjax.features import audio as afeat
 from magjax.features.hubert import HubertFeatures
+from magjax.features.live_hubert import LiveHubert
 from magjax.features.provenance import hash_weights
 from magjax.generation.engine import SPF, FeatureChunker, FeatureGrid, Row, WindowEngine, frames_of, window_count
 from magjax.generation.hints import blend_weights, cross_fade, keep_exactly
@@ -91,12 +92,17 @@ class Generator:
         """The feature grid of offline generation: ``CHUNK_FRAMES`` per chunk, ``CONTEXT_FRAMES`` either side."""
         return FeatureGrid.offline(self.CHUNK_FRAMES, self.CONTEXT_FRAMES)
 
-    def chunker(self, grid: FeatureGrid, words=None) -> FeatureChunker:
+    def chunker(self, grid: FeatureGrid, words=None, hubert_context: float | None = None) -> FeatureChunker:
         """A ``FeatureChunker`` of this run's features (and word ids when it has a text branch) on ``grid``.
-        On a grid other than the offline one (live chunks: seconds, not a minute) HuBERT runs every chunk
-        at the grid's widest segment, one compiled shape with no padding past it."""
+        On a grid other than the offline one (live chunks: seconds, not a minute) HuBERT runs one of two ways:
+        ``hubert_context`` seconds given, a ``LiveHubert`` of the stream (its front-end once per sample on the
+        offline grid's frame phase, the transformer over that much context per chunk); None, every chunk from its
+        own audio at the grid's widest segment (one compiled shape with no padding past it; also the torch backend's way)."""
         if grid == self.offline_grid():
             return FeatureChunker(self.chunk_features, grid, self.vocab, words)
+        if hubert_context is not None and self.hubert is not None and self.hubert.backend == "flax":
+            live = LiveHubert(self.hubert, hubert_context)
+            return FeatureChunker(functools.partial(self.chunk_features, hubert=live), grid, self.vocab, words)
         width = int(np.ceil(grid.widest * SPF))
         return FeatureChunker(functools.partial(self.chunk_features, width=width), grid, self.vocab, words)
 
@@ -116,17 +122,22 @@ class Generator:
             yield from chunker.chunks()
         yield from chunker.chunks()
 
-    def chunk_features(self, seg: np.ndarray, a_frame: int, b_frame: int, f0: int, f1: int, width: int | None = None) -> dict:
+    def chunk_features(self, seg: np.ndarray, a_frame: int, b_frame: int, f0: int, f1: int, width: int | None = None,
+                       hubert: LiveHubert | None = None) -> dict:
         """Audio features ``{name: [f1 - f0, C]}`` of frames f0..f1-1 from ``seg``, the audio of frames
         a_frame..b_frame-1 (the chunk and its context either side; ``feature_chunks``' unit of work).
-        ``width``: HuBERT's input padding (``HubertFeatures.frames``); the features do not depend on it."""
+        ``width``: HuBERT's input padding (``HubertFeatures.frames``); the features do not depend on it.
+        ``hubert``: a stream's ``LiveHubert``, which computes the chunk's HuBERT features instead."""
         mfcc_dim = self.model.features.mfcc_dim
         n_seg = b_frame - a_frame
         out = {"mfcc": afeat.mfcc(seg, SAMPLE_RATE, n_seg, n_mfcc=mfcc_dim), "onset_amp": afeat.onset_amplitude(seg, SAMPLE_RATE, n_seg)}
-        if self.hubert is not None:
+        if self.hubert is not None and hubert is None:
             out["hubert"] = self.hubert(seg, n_seg, width=width)
         keep = slice(f0 - a_frame, f1 - a_frame)
-        return {k: v[keep] for k, v in out.items()}
+        out = {k: v[keep] for k, v in out.items()}
+        if hubert is not None:
+            out["hubert"] = hubert(seg, a_frame, b_frame, f0, f1)
+        return out
 
     def motion_parts(self, motion: Motion) -> dict:
         """Part vectors [1, T, P] of a BEAT2 motion (foot contact on the built-in skeleton)."""
@@ -260,16 +271,17 @@ class Generator:
         return self.rest_tokens(self.model.length)[:n_seed]
 
     def row(self, grid: FeatureGrid, *, speaker: int, seed: int = 0, words=None, seed_tokens: np.ndarray | None = None,
-            source=None, hint=None, n_known: int | None = None) -> Row:
+            source=None, hint=None, n_known: int | None = None, hubert_context: float | None = None) -> Row:
         """A ``Row`` of this run on ``grid``, seeded by ``seed_tokens`` [seed_frames, C] (default a rest pose),
         keeping ``hint`` (``magjax.generation.hints.Hint``) where it gives. ``n_known``: tokens given at each
-        window's start (default the seed frames); more hold the seed's first frame before it."""
+        window's start (default the seed frames); more hold the seed's first frame before it.
+        ``hubert_context``: live chunks' HuBERT context (``chunker``)."""
         n_seed = self.model.seed_frames
         k = n_known or n_seed
         tokens = self.seed_tokens(seed_tokens)
         if k > n_seed:
             tokens = np.concatenate([np.repeat(tokens[:1], k - n_seed, axis=0), tokens])
-        return Row(self.chunker(grid, words), length=self.model.length, n_seed=k, speaker=speaker, seed=seed,
+        return Row(self.chunker(grid, words, hubert_context), length=self.model.length, n_seed=k, speaker=speaker, seed=seed,
                    seed_tokens=tokens, source=source, hint=hint)
 
     def request_row(self, req: "Request") -> Row:

@@ -90,11 +90,15 @@ class GestureStream:
         longest (``L - seed frames``, as offline generation). A shorter hop needs live chunks
         (``right_context`` seconds); its windows sample their last hop in at most one round per frame
         (``sampler.num_iter`` capped at the hop's frames: more rounds would reveal nothing).
+      hubert_context: seconds of HuBERT frames before a live chunk that its transformer pass sees; the stream's
+        HuBERT front-end runs once per sample (``magjax.features.live_hubert``). None: each chunk's HuBERT from its
+        own audio. Unused on the offline grid and without a HuBERT branch.
     """
 
     def __init__(self, gen: Generator, *, speaker: int, sampler: SamplerConfig = SamplerConfig(), seed: int = 0,
                  right_context: float | None = None, seed_tokens: np.ndarray | None = None, words=None,
-                 sample_rate: int = SAMPLE_RATE, clock=time.perf_counter, hop: float | None = None):
+                 sample_rate: int = SAMPLE_RATE, clock=time.perf_counter, hop: float | None = None,
+                 hubert_context: float | None = LIVE.hubert_context):
         model = gen.model
         self.resampler = None
         if sample_rate != SAMPLE_RATE:
@@ -125,7 +129,9 @@ class GestureStream:
         self.engine = gen.engine(sampler, self.known)
         if words is not None and self.lead:
             words = [dataclasses.replace(w, start=w.start + self.lead / FPS, end=w.end + self.lead / FPS) for w in words]
-        self.row = gen.row(self.grid, speaker=speaker, seed=seed, words=words, seed_tokens=seed_tokens, n_known=self.known)
+        self.hubert_context = hubert_context
+        self.row = gen.row(self.grid, speaker=speaker, seed=seed, words=words, seed_tokens=seed_tokens, n_known=self.known,
+                           hubert_context=hubert_context)
         self.row.features.push(np.zeros(self.lead_samples, np.float32))
         self.push_ends: list[int] = []  # samples pushed after each push, and when it happened
         self.push_times: list[float] = []
@@ -138,7 +144,8 @@ class GestureStream:
         """Compile what the stream will run (feature shapes of its chunks, the window sampler, the decoder)
         on a throwaway stream of quiet noise, so that the first real window does not wait for XLA."""
         other = GestureStream(self.gen, speaker=self.row.speaker, sampler=self.sampler,
-                              right_context=None if self.offline else self.right / FPS, hop=self.hop / FPS)
+                              right_context=None if self.offline else self.right / FPS, hop=self.hop / FPS,
+                              hubert_context=self.hubert_context)
         frames = self.length + 3 * self.hop + self.right + 1
         noise = np.random.default_rng(0).normal(scale=1e-3, size=int(frames * SPF)).astype(np.float32)
         other.push(noise)
@@ -345,7 +352,8 @@ def run_stream(stream: GestureStream, blocks, *, realtime: bool = False, pace: b
 def stream_to_file(checkpoint: str, audio: str, out: str, *, speaker: str | None = None,
                    sampler: SamplerConfig = SamplerConfig(), seed: int = 0, right_context: float | None = LIVE.right_context,
                    realtime: bool = False, rate: int = SAMPLE_RATE, block_ms: float = 20.0, jsonl: str | None = None,
-                   hubert_model: str | None = None, stdin=None, hop: float | None = None) -> StreamReport:
+                   hubert_model: str | None = None, stdin=None, hop: float | None = None,
+                   hubert_context: float | None = LIVE.hubert_context) -> StreamReport:
     """``magjax stream``'s job: stream ``audio`` (a file, or ``-``: raw 16-bit PCM at ``rate`` from ``stdin``)
     through the stage-2 run in ``checkpoint``; every final frame goes to ``jsonl`` as it comes (``-``:
     stdout) and all of them to the BEAT2 npz ``out`` at the end, also when a bad stream stops it early."""
@@ -361,7 +369,8 @@ def stream_to_file(checkpoint: str, audio: str, out: str, *, speaker: str | None
     speakers = gen.model.speakers
     who = speakers.lookup(speaker if speaker is not None else speakers.speakers[0].id)
     try:
-        st = GestureStream(gen, speaker=who.index, sampler=sampler, seed=seed, right_context=right_context, hop=hop)
+        st = GestureStream(gen, speaker=who.index, sampler=sampler, seed=seed, right_context=right_context, hop=hop,
+                           hubert_context=hubert_context)
     except ValueError as exc:
         raise InputError(f"{{hop}}: {exc}", "hop") from None
     st.warm_up()
