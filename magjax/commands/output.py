@@ -19,6 +19,20 @@ def cmd_render(args, overrides) -> int:
 
 
 def cmd_export(args, overrides) -> int:
+    from magjax.core.errors import MagjaxError
+
+    suffix = {"bvh": ".bvh", "glb": ".glb"}[args.format]
+    if not args.out.endswith(suffix):
+        raise MagjaxError(f"--out {args.out}: --format {args.format} writes a {suffix} file; give --out ending in {suffix}")
+    if args.format == "glb":
+        from magjax.output.gltf import export_glb
+
+        if args.scale != 1.0:
+            raise MagjaxError("--scale: glTF's unit is the metre; --scale is for BVH only (drop it)")
+        out = export_glb(args.motion, args.out, smplx_model=args.smplx_model)
+        mesh = f"the SMPL-X mesh ({out['vertices']} vertices)" if args.smplx_model else "a bone figure"
+        print(f"{out['path']}: glTF binary, {out['joints']} joints skinning {mesh}, {out['frames']} frames at {FPS} fps")
+        return 0
     from magjax.output.export import export_bvh
 
     out = export_bvh(args.motion, args.out, smplx_model=args.smplx_model, scale=args.scale)
@@ -41,12 +55,15 @@ def register(sub) -> None:
     p.add_argument("--out", required=True, help="output .mp4 (or .gif)")
     p.set_defaults(func=cmd_render)
 
-    p = sub.add_parser("export", help="export a motion npz for other tools (BVH for Blender)",
+    p = sub.add_parser("export", help="export a motion npz for other tools (BVH, glTF binary for Blender, game engines, three.js)",
                        description="Write the 55-joint SMPL-X skeleton and the motion as BVH (ZXY Euler degrees, Y up, metres x "
-                       "--scale). The npz itself already loads in the SMPL-X Blender add-on and PantoMatrix's tools.")
+                       "--scale) or as a glTF binary (--format glb: a skinned armature with the motion as a glTF animation, "
+                       "30 fps, metres, Y up; with --smplx-model the SMPL-X mesh skinned, and the expressions as morph-target "
+                       "weights, else a bone figure). The npz itself already loads in the SMPL-X Blender add-on and "
+                       "PantoMatrix's tools.")
     p.add_argument("motion", help="BEAT2-format npz")
-    p.add_argument("--format", choices=("bvh",), default="bvh", help="output format")
-    p.add_argument("--smplx-model", help="SMPL-X model .npz for the rest offsets (default built-in skeleton)")
-    p.add_argument("--scale", type=float, default=1.0, help="length unit: 1 = metres, 100 = centimetres")
-    p.add_argument("--out", required=True, help="output .bvh")
+    p.add_argument("--format", choices=("bvh", "glb"), default="bvh", help="output format (default bvh)")
+    p.add_argument("--smplx-model", help="SMPL-X model .npz: the rest offsets (and for glb the mesh); default built-in skeleton")
+    p.add_argument("--scale", type=float, default=1.0, help="BVH length unit: 1 = metres, 100 = centimetres")
+    p.add_argument("--out", required=True, help="output .bvh or .glb")
     p.set_defaults(func=cmd_export)

@@ -26,10 +26,10 @@ from scipy.spatial.transform import Rotation
 
 from magjax.body.frames import FRAME_CHUNK, map_frames
 from magjax.body.kinematics import BodyModel, forward_kinematics_jit, load_smplx_model
+from magjax.body.mesh import load_smplx_mesh
 from magjax.core.errors import ModelFileError
 
 HEAD, JAW, EYES = 15, 22, (23, 24)
-_SHAPE_SPACE = 300  # a file with >= 400 blend shapes holds 300 betas then 100 expressions (smplx's rule)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -56,16 +56,9 @@ class HeadMesh:
 
 def head_mesh(path: str | os.PathLike) -> HeadMesh:
     """The head of the SMPL-X model file at ``path`` (module docstring); a file without a mesh is one line."""
-    path = os.fspath(path)
-    load_smplx_model(path)  # a missing, unreadable or non-SMPL-X file: one line naming it
-    with np.load(path, allow_pickle=False) as d:
-        missing = [k for k in ("f", "weights") if k not in d.files]
-        if missing:
-            raise ModelFileError(f"{path}: no mesh to draw the face with (missing {missing}); pass the SMPLX_*.npz of the SMPL-X download")
-        v = np.asarray(d["v_template"], np.float64)
-        faces, weights = np.asarray(d["f"], np.int64), np.asarray(d["weights"], np.float64)
-        dirs, regressor = np.asarray(d["shapedirs"], np.float64), np.asarray(d["J_regressor"], np.float64)
-    joints = regressor @ v
+    mesh = load_smplx_mesh(path)  # a missing, unreadable, non-SMPL-X or mesh-less file: one line naming it
+    v, faces, weights = mesh.template, mesh.triangles, mesh.weights
+    joints = np.asarray(load_smplx_model(path).rest_joints, np.float64)
     held = weights[:, [HEAD, JAW, *EYES]].sum(1)
     keep = np.flatnonzero(held > 0.5)
     if len(keep) == 0:
@@ -74,14 +67,14 @@ def head_mesh(path: str | os.PathLike) -> HeadMesh:
     index[keep] = np.arange(len(keep))
     tri = index[faces]
     tri = tri[(tri >= 0).all(1)]
-    expr = dirs[:, :, _SHAPE_SPACE:_SHAPE_SPACE + 100] if dirs.shape[-1] >= _SHAPE_SPACE + 100 else dirs[:, :, 10:20]
+    expr = mesh.expr_dirs
     return HeadMesh(
         rest=(v[keep] - joints[HEAD]).astype(np.float32),
         jaw_weight=(weights[keep, JAW] / held[keep]).astype(np.float32),
         morphs=np.ascontiguousarray(expr[keep].transpose(2, 0, 1)).astype(np.float32),
         triangles=tri.astype(np.uint32),
         jaw_offset=tuple(float(x) for x in joints[JAW] - joints[HEAD]),
-        source=path,
+        source=os.fspath(path),
     )
 
 

@@ -1,0 +1,228 @@
+"""``magjax export --format glb``: a BEAT2-format motion as binary glTF 2.0 — the 55-joint SMPL-X skeleton as a skinned
+armature and the motion as a glTF animation (30 fps, metres, Y up: SMPL-X's own axes; the body faces +Z, glTF's front).
+
+Written with ``pygltflib``: a maintained pure-Python reader and writer of the whole glTF 2.0 schema (skins, animations,
+morph targets, GLB chunks) with no native dependencies; trimesh, the other candidate, writes meshes but neither skins nor
+animations.
+
+Layout. A root node ``magjax`` holds the armature (one node per joint, named as ``magjax.body.skeleton.JOINT_NAMES``, each at
+its rest offset from its parent: the built-in skeleton, or an SMPL-X model file, shaped by the motion's betas); the
+skinned mesh ``body`` is the other root. The mesh is SMPL-X's own when a model file is given (its linear-blend weights, four largest per vertex),
+else a figure of octahedral bones, each bound rigidly to its parent joint. The animation ``motion`` keys every joint's
+local rotation at every frame (``poses`` with SMPL-X's hand mean added, as ``smplx`` does by default: the glTF pose is
+the model's) and the pelvis' translation (``trans`` + its rest position), linear interpolation (slerp for rotations).
+
+``glb_joint_positions`` evaluates a written file by glTF's own rules (node TRS, the animation's keys): the tests hold it
+against magjax's forward kinematics.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pygltflib as gl
+from scipy.spatial.transform import Rotation
+
+from magjax.body import resolve_body_model
+from magjax.body.mesh import SmplxMesh, load_smplx_mesh
+from magjax.body.skeleton import JOINT_NAMES, PARENTS
+from magjax.core.conventions import FPS
+from magjax.core.errors import DataError
+from magjax.readers.beat2 import load_motion
+
+N_JOINTS = len(JOINT_NAMES)
+EXPRESSION_NAMES = [f"expression_{e:03d}" for e in range(100)]  # the morph targets' names (the mesh's extras)
+_FLOAT, _USHORT, _UINT = 5126, 5123, 5125
+_ARRAY, _ELEMENTS = 34962, 34963
+
+
+class _Buffer:
+    """One binary buffer of 4-byte-aligned views, and the accessors on them."""
+
+    def __init__(self, gltf: gl.GLTF2):
+        self.gltf, self.data = gltf, bytearray()
+
+    def add(self, array: np.ndarray, kind: str, component: int, target: int | None = None, bounds: bool = False) -> int:
+        array = np.ascontiguousarray(array)
+        while len(self.data) % 4:
+            self.data.append(0)
+        offset = len(self.data)
+        self.data += array.tobytes()
+        self.gltf.bufferViews.append(gl.BufferView(buffer=0, byteOffset=offset, byteLength=array.nbytes, target=target))
+        flat = array.reshape(len(array), -1)
+        acc = gl.Accessor(bufferView=len(self.gltf.bufferViews) - 1, componentType=component, count=len(array), type=kind)
+        if bounds:
+            acc.min, acc.max = flat.min(0).tolist(), flat.max(0).tolist()
+        self.gltf.accessors.append(acc)
+        return len(self.gltf.accessors) - 1
+
+
+def _bone_figure(rest: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Octahedral bones from each joint to each child (parent-bound), a small one at the leaves:
+    (vertices [V, 3], triangles [F, 3], joint of each vertex [V])."""
+    verts, faces, joints = [], [], []
+    for j in range(1, N_JOINTS):
+        p = PARENTS[j]
+        base, tip = rest[p], rest[j]
+        axis = tip - base
+        length = float(np.linalg.norm(axis))
+        if length < 1e-6:
+            continue
+        d = axis / length
+        u = np.cross(d, [0.0, 0.0, 1.0] if abs(d[2]) < 0.9 else [1.0, 0.0, 0.0])
+        u /= np.linalg.norm(u)
+        v = np.cross(d, u)
+        w = min(0.1 * length, 0.02)
+        ring = [base + 0.2 * axis + w * (np.cos(a) * u + np.sin(a) * v) for a in np.arange(4) * np.pi / 2]
+        k = len(verts)
+        verts += [base, tip, *ring]
+        joints += [p] * 6
+        for i in range(4):
+            a, b = k + 2 + i, k + 2 + (i + 1) % 4
+            faces += [(k, b, a), (k + 1, a, b)]
+    return np.asarray(verts, np.float32), np.asarray(faces, np.uint32), np.asarray(joints)
+
+
+def _continuous(quats: np.ndarray) -> np.ndarray:
+    """[T, J, 4] quaternions with each key on the same hemisphere as the one before (slerp takes the short way)."""
+    out = quats.copy()
+    for t in range(1, len(out)):
+        flip = np.sum(out[t] * out[t - 1], axis=-1) < 0
+        out[t, flip] *= -1
+    return out
+
+
+def motion_to_gltf(motion, body, *, mesh: SmplxMesh | None = None, flat_hand_mean: bool = False) -> gl.GLTF2:
+    """A ``pygltflib.GLTF2`` of ``motion`` (``magjax.readers.beat2.Motion``) on ``body``'s skeleton. ``mesh``: an
+    SMPL-X model's (shaped by the motion's betas, skinned by its blend weights, its expression blend shapes as
+    morph targets ``expression_000``.. keyed by ``motion.expressions``), or None for the bone figure."""
+    rest = np.asarray(body.shaped_joints(motion.betas), np.float64)
+    poses = np.asarray(motion.poses, np.float64).reshape(-1, N_JOINTS, 3).copy()
+    if not flat_hand_mean:
+        poses[:, 25:] += np.asarray(body.hand_mean, np.float64).reshape(30, 3)
+    n = len(poses)
+    if n < 1:
+        raise DataError("the motion has no frames: nothing to export")
+    gltf = gl.GLTF2(asset=gl.Asset(generator="magjax", version="2.0"))
+    buf = _Buffer(gltf)
+    children = {j: [c for c in range(1, N_JOINTS) if PARENTS[c] == j] for j in range(N_JOINTS)}
+    for j in range(N_JOINTS):
+        offset = rest[j] if j == 0 else rest[j] - rest[PARENTS[j]]
+        gltf.nodes.append(gl.Node(name=JOINT_NAMES[j], translation=[float(x) for x in offset], children=children[j] or []))
+    if mesh is None:
+        verts, faces, bound = _bone_figure(rest)
+        joints = np.zeros((len(verts), 4), np.uint16)
+        joints[:, 0] = bound
+        weights = np.zeros((len(verts), 4), np.float32)
+        weights[:, 0] = 1.0
+    else:
+        verts, faces, lbs = mesh.shaped(motion.betas), mesh.triangles, mesh.weights
+        top = np.argsort(-lbs, axis=1)[:, :4]
+        weights = np.take_along_axis(lbs, top, axis=1).astype(np.float32)
+        weights /= weights.sum(1, keepdims=True)
+        joints = np.where(weights > 0, top, 0).astype(np.uint16)  # an unused influence names joint 0 (glTF)
+        faces = faces[(faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])]
+    attrs = gl.Attributes(POSITION=buf.add(np.asarray(verts, np.float32), "VEC3", _FLOAT, _ARRAY, bounds=True),
+                          JOINTS_0=buf.add(joints, "VEC4", _USHORT, _ARRAY),
+                          WEIGHTS_0=buf.add(weights, "VEC4", _FLOAT, _ARRAY))
+    n_expr = 0 if mesh is None or not np.any(motion.expressions) else min(mesh.expr_dirs.shape[-1], np.shape(motion.expressions)[-1])
+    targets = [gl.Attributes(POSITION=buf.add(mesh.expr_dirs[..., e].astype(np.float32), "VEC3", _FLOAT, _ARRAY, bounds=True))
+               for e in range(n_expr)]
+    indices = buf.add(np.asarray(faces, np.uint32).reshape(-1), "SCALAR", _UINT, _ELEMENTS)
+    gltf.materials.append(gl.Material(name="body", doubleSided=True, pbrMetallicRoughness=gl.PbrMetallicRoughness(
+        baseColorFactor=[0.55, 0.6, 0.7, 1.0], metallicFactor=0.0, roughnessFactor=0.8)))
+    gltf.meshes.append(gl.Mesh(name="body", primitives=[gl.Primitive(attributes=attrs, indices=indices, material=0,
+                                                                     targets=targets or None)],
+                               weights=[0.0] * n_expr or None, extras={"targetNames": EXPRESSION_NAMES[:n_expr]} if n_expr else {}))
+    # the bind pose: every joint unrotated at its rest position (the mesh's vertices are there)
+    inverse_bind = np.tile(np.eye(4, dtype=np.float32), (N_JOINTS, 1, 1))
+    inverse_bind[:, :3, 3] = -rest
+    gltf.skins.append(gl.Skin(name="smplx", joints=list(range(N_JOINTS)), skeleton=0,
+                              inverseBindMatrices=buf.add(inverse_bind.transpose(0, 2, 1).reshape(N_JOINTS, 16), "MAT4", _FLOAT)))
+    gltf.nodes.append(gl.Node(name="body", mesh=0, skin=0))  # a root node: glTF skins ignore a mesh node's parents
+    gltf.nodes.append(gl.Node(name="magjax", children=[0]))
+    gltf.scenes.append(gl.Scene(name="magjax", nodes=[N_JOINTS + 1, N_JOINTS]))
+    gltf.scene = 0
+    # the motion
+    times = buf.add((np.arange(n) / float(motion.fps or FPS)).astype(np.float32), "SCALAR", _FLOAT, bounds=True)
+    quats = _continuous(Rotation.from_rotvec(poses.reshape(-1, 3)).as_quat().reshape(n, N_JOINTS, 4))  # x, y, z, w
+    samplers, channels = [], []
+    for j in range(N_JOINTS):
+        samplers.append(gl.AnimationSampler(input=times, output=buf.add(quats[:, j].astype(np.float32), "VEC4", _FLOAT),
+                                            interpolation="LINEAR"))
+        channels.append(gl.AnimationChannel(sampler=j, target=gl.AnimationChannelTarget(node=j, path="rotation")))
+    root = (np.asarray(motion.trans, np.float64) + rest[0]).astype(np.float32)
+    samplers.append(gl.AnimationSampler(input=times, output=buf.add(root, "VEC3", _FLOAT), interpolation="LINEAR"))
+    channels.append(gl.AnimationChannel(sampler=N_JOINTS, target=gl.AnimationChannelTarget(node=0, path="translation")))
+    if n_expr:  # the expression coefficients as the body's morph-target weights
+        weights = np.zeros((n, n_expr), np.float32)
+        weights[:] = np.asarray(motion.expressions, np.float32)[:n, :n_expr]
+        samplers.append(gl.AnimationSampler(input=times, output=buf.add(weights.reshape(-1), "SCALAR", _FLOAT), interpolation="LINEAR"))
+        channels.append(gl.AnimationChannel(sampler=len(samplers) - 1, target=gl.AnimationChannelTarget(node=N_JOINTS, path="weights")))
+    gltf.animations.append(gl.Animation(name="motion", samplers=samplers, channels=channels))
+    gltf.buffers.append(gl.Buffer(byteLength=len(buf.data)))
+    gltf.set_binary_blob(bytes(buf.data))
+    return gltf
+
+
+def export_glb(motion_path: str, out: str, *, smplx_model: str | None = None) -> dict:
+    """The BEAT2 motion at ``motion_path`` as a GLB at ``out`` (``motion_to_gltf``; with ``smplx_model`` its mesh,
+    skinned), written whole or not at all. Returns ``{"path", "frames", "joints", "vertices"}``."""
+    motion = load_motion(motion_path)
+    body = resolve_body_model(smplx_model)
+    mesh = None if smplx_model is None else load_smplx_mesh(smplx_model)
+    gltf = motion_to_gltf(motion, body, mesh=mesh)
+    os.makedirs(os.path.dirname(os.path.abspath(out)) or ".", exist_ok=True)
+    gltf.save_binary(out + ".part")
+    os.replace(out + ".part", out)
+    return {"path": out, "frames": motion.num_frames, "joints": N_JOINTS,
+            "vertices": gltf.accessors[gltf.meshes[0].primitives[0].attributes.POSITION].count}
+
+
+# ---------------------------------------------------------------------------------------------------
+# reading back, by glTF's rules
+
+
+def _accessor(gltf: gl.GLTF2, blob: bytes, index: int) -> np.ndarray:
+    acc = gltf.accessors[index]
+    view = gltf.bufferViews[acc.bufferView]
+    width = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT4": 16}[acc.type]
+    dtype = {_FLOAT: np.float32, _USHORT: np.uint16, _UINT: np.uint32, 5121: np.uint8}[acc.componentType]
+    start = (view.byteOffset or 0) + (acc.byteOffset or 0)
+    return np.frombuffer(blob, dtype, acc.count * width, start).reshape(acc.count, width)
+
+
+def glb_joint_positions(path: str) -> tuple[list[str], np.ndarray]:
+    """(joint names, world positions [T, J, 3]) of a GLB's first skin at every key of its first animation, by
+    glTF's rules (a node's world matrix is its parent's times T R S; channels replace a node's TRS)."""
+    gltf = gl.GLTF2().load_binary(path)
+    blob = gltf.binary_blob()
+    anim = gltf.animations[0]
+    times = _accessor(gltf, blob, anim.samplers[0].input)[:, 0]
+    trs = {i: (np.asarray(nd.translation or [0, 0, 0], np.float64), np.asarray(nd.rotation or [0, 0, 0, 1], np.float64),
+               np.asarray(nd.scale or [1, 1, 1], np.float64)) for i, nd in enumerate(gltf.nodes)}
+    keyed = {}
+    for ch in anim.channels:
+        keyed[(ch.target.node, ch.target.path)] = _accessor(gltf, blob, anim.samplers[ch.sampler].output).astype(np.float64)
+    parent = {c: i for i, nd in enumerate(gltf.nodes) for c in (nd.children or [])}
+    joints = gltf.skins[0].joints
+    out = np.zeros((len(times), len(joints), 3))
+    for t in range(len(times)):
+        world: dict[int, np.ndarray] = {}
+
+        def matrix(i):
+            if i not in world:
+                tr, rot, sc = trs[i]
+                tr = keyed.get((i, "translation"), [tr] * len(times))[t]
+                rot = keyed.get((i, "rotation"), [rot] * len(times))[t]
+                sc = keyed.get((i, "scale"), [sc] * len(times))[t]
+                local = np.eye(4)
+                local[:3, :3] = Rotation.from_quat(rot).as_matrix() * sc
+                local[:3, 3] = tr
+                world[i] = local if i not in parent else matrix(parent[i]) @ local
+            return world[i]
+
+        for k, j in enumerate(joints):
+            out[t, k] = matrix(j)[:3, 3]
+    return [gltf.nodes[j].name for j in joints], out
