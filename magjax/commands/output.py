@@ -24,11 +24,20 @@ def cmd_export(args, overrides) -> int:
     suffix = {"bvh": ".bvh", "glb": ".glb"}[args.format]
     if not args.out.endswith(suffix):
         raise MagjaxError(f"--out {args.out}: --format {args.format} writes a {suffix} file; give --out ending in {suffix}")
+    if args.avatar and args.format != "glb":
+        raise MagjaxError("--avatar: the avatar is written as a glTF binary; add --format glb")
     if args.format == "glb":
         from magjax.output.gltf import export_glb
 
         if args.scale != 1.0:
             raise MagjaxError("--scale: glTF's unit is the metre; --scale is for BVH only (drop it)")
+        if args.avatar:
+            from magjax.output.gltf import export_avatar_glb
+
+            out = export_avatar_glb(args.motion, args.avatar, args.out, smplx_model=args.smplx_model)
+            print(f"{out['path']}: {args.avatar} ({out['kind']}, {out['bones']} human bones) moving, {out['frames']} frames at "
+                  f"{FPS} fps, steps x{out['scale']:.2f}")
+            return 0
         out = export_glb(args.motion, args.out, smplx_model=args.smplx_model)
         mesh = f"the SMPL-X mesh ({out['vertices']} vertices)" if args.smplx_model else "a bone figure"
         print(f"{out['path']}: glTF binary, {out['joints']} joints skinning {mesh}, {out['frames']} frames at {FPS} fps")
@@ -64,6 +73,9 @@ def register(sub) -> None:
     p.add_argument("motion", help="BEAT2-format npz")
     p.add_argument("--format", choices=("bvh", "glb"), default="bvh", help="output format (default bvh)")
     p.add_argument("--smplx-model", help="SMPL-X model .npz: the rest offsets (and for glb the mesh); default built-in skeleton")
+    p.add_argument("--avatar", help="with --format glb: a humanoid .vrm (0.x or 1.0) or .glb (Mixamo bone names) to move: "
+                   "the motion retargeted onto it (rest pose, bone lengths and roll handled; feet on the ground), written "
+                   "as that avatar with the motion as an animation")
     p.add_argument("--scale", type=float, default=1.0, help="BVH length unit: 1 = metres, 100 = centimetres")
     p.add_argument("--out", required=True, help="output .bvh or .glb")
     p.set_defaults(func=cmd_export)

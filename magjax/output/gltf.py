@@ -193,36 +193,106 @@ def _accessor(gltf: gl.GLTF2, blob: bytes, index: int) -> np.ndarray:
     return np.frombuffer(blob, dtype, acc.count * width, start).reshape(acc.count, width)
 
 
-def glb_joint_positions(path: str) -> tuple[list[str], np.ndarray]:
-    """(joint names, world positions [T, J, 3]) of a GLB's first skin at every key of its first animation, by
-    glTF's rules (a node's world matrix is its parent's times T R S; channels replace a node's TRS)."""
+def glb_node_positions(path: str, animation: int = -1) -> tuple[list[str], np.ndarray]:
+    """(node names, world positions [T, N, 3]) of every node of a GLB at every key of one of its animations (default
+    the last), by glTF's rules (a node's world matrix is its parent's times T R S; channels replace a node's TRS)."""
     gltf = gl.GLTF2().load_binary(path)
     blob = gltf.binary_blob()
-    anim = gltf.animations[0]
+    anim = gltf.animations[animation]
     times = _accessor(gltf, blob, anim.samplers[0].input)[:, 0]
-    trs = {i: (np.asarray(nd.translation or [0, 0, 0], np.float64), np.asarray(nd.rotation or [0, 0, 0, 1], np.float64),
-               np.asarray(nd.scale or [1, 1, 1], np.float64)) for i, nd in enumerate(gltf.nodes)}
-    keyed = {}
-    for ch in anim.channels:
-        keyed[(ch.target.node, ch.target.path)] = _accessor(gltf, blob, anim.samplers[ch.sampler].output).astype(np.float64)
+    keyed = {(ch.target.node, ch.target.path): _accessor(gltf, blob, anim.samplers[ch.sampler].output).astype(np.float64)
+             for ch in anim.channels}
     parent = {c: i for i, nd in enumerate(gltf.nodes) for c in (nd.children or [])}
-    joints = gltf.skins[0].joints
-    out = np.zeros((len(times), len(joints), 3))
+    out = np.zeros((len(times), len(gltf.nodes), 3))
     for t in range(len(times)):
         world: dict[int, np.ndarray] = {}
 
         def matrix(i):
             if i not in world:
-                tr, rot, sc = trs[i]
-                tr = keyed.get((i, "translation"), [tr] * len(times))[t]
-                rot = keyed.get((i, "rotation"), [rot] * len(times))[t]
-                sc = keyed.get((i, "scale"), [sc] * len(times))[t]
-                local = np.eye(4)
-                local[:3, :3] = Rotation.from_quat(rot).as_matrix() * sc
-                local[:3, 3] = tr
+                nd = gltf.nodes[i]
+                if nd.matrix and not any((i, k) in keyed for k in ("translation", "rotation", "scale")):
+                    local = np.asarray(nd.matrix, np.float64).reshape(4, 4).T
+                else:
+                    pick = lambda k, default: keyed[(i, k)][t] if (i, k) in keyed else np.asarray(default, np.float64)
+                    local = np.eye(4)
+                    local[:3, :3] = Rotation.from_quat(pick("rotation", nd.rotation or [0, 0, 0, 1])).as_matrix() \
+                        * pick("scale", nd.scale or [1, 1, 1])
+                    local[:3, 3] = pick("translation", nd.translation or [0, 0, 0])
                 world[i] = local if i not in parent else matrix(parent[i]) @ local
             return world[i]
 
-        for k, j in enumerate(joints):
-            out[t, k] = matrix(j)[:3, 3]
-    return [gltf.nodes[j].name for j in joints], out
+        for i in range(len(gltf.nodes)):
+            out[t, i] = matrix(i)[:3, 3]
+    return [nd.name for nd in gltf.nodes], out
+
+
+def glb_joint_positions(path: str) -> tuple[list[str], np.ndarray]:
+    """(joint names, world positions [T, J, 3]) of a GLB's first skin at every key of its first animation
+    (``glb_node_positions``)."""
+    gltf = gl.GLTF2().load_binary(path)
+    names, pos = glb_node_positions(path, animation=0)
+    joints = gltf.skins[0].joints
+    return [names[j] for j in joints], pos[:, joints]
+
+
+# ---------------------------------------------------------------------------------------------------
+# another humanoid, animated
+
+
+def animate_avatar(avatar, moved, fps: float = FPS) -> gl.GLTF2:
+    """The avatar's own glTF (``magjax.output.avatar.Avatar``, its meshes, materials and extensions kept: a VRM stays a
+    VRM) with one more animation, ``magjax``: ``moved``'s (``magjax.output.retarget.Retargeted``) rotation of every node
+    from the hips down and the hips' translation, keyed at ``fps``. A node given as a matrix is rewritten as its TRS
+    (glTF animates TRS only)."""
+    gltf = avatar.gltf
+    blob = bytearray(gltf.binary_blob() or b"")
+    gltf.set_binary_blob(b"")
+    buf = _Buffer(gltf)
+    buf.data = blob
+    n = len(moved.local)
+    hips = avatar.bones["hips"]
+    under = {hips}
+    for i in avatar.order():
+        if avatar.parents[i] >= 0 and int(avatar.parents[i]) in under:
+            under.add(i)
+    times = buf.add((np.arange(n) / float(fps)).astype(np.float32), "SCALAR", _FLOAT, bounds=True)
+    samplers, channels = [], []
+    for i in sorted(under):
+        node = gltf.nodes[i]
+        if node.matrix:
+            m = np.asarray(node.matrix, np.float64).reshape(4, 4).T
+            scale = np.linalg.norm(m[:3, :3], axis=0)
+            node.translation, node.scale = m[:3, 3].tolist(), scale.tolist()
+            node.rotation, node.matrix = Rotation.from_matrix(m[:3, :3] / scale).as_quat().tolist(), None
+        quats = _continuous(moved.local[:, i][:, None])[:, 0].astype(np.float32)
+        samplers.append(gl.AnimationSampler(input=times, output=buf.add(quats, "VEC4", _FLOAT), interpolation="LINEAR"))
+        channels.append(gl.AnimationChannel(sampler=len(samplers) - 1, target=gl.AnimationChannelTarget(node=i, path="rotation")))
+    samplers.append(gl.AnimationSampler(input=times, output=buf.add(moved.hips.astype(np.float32), "VEC3", _FLOAT),
+                                        interpolation="LINEAR"))
+    channels.append(gl.AnimationChannel(sampler=len(samplers) - 1, target=gl.AnimationChannelTarget(node=hips, path="translation")))
+    gltf.animations.append(gl.Animation(name="magjax", samplers=samplers, channels=channels))
+    while len(buf.data) % 4:
+        buf.data.append(0)
+    if not gltf.buffers:
+        gltf.buffers.append(gl.Buffer(byteLength=0))
+    gltf.buffers[0].byteLength = len(buf.data)
+    gltf.set_binary_blob(bytes(buf.data))
+    return gltf
+
+
+def export_avatar_glb(motion_path: str, avatar_path: str, out: str, *, smplx_model: str | None = None,
+                      bone_map: dict | None = None) -> dict:
+    """The BEAT2 motion at ``motion_path`` on the humanoid at ``avatar_path`` (``.vrm`` / ``.glb``), written as that
+    avatar animated (``animate_avatar``) at ``out``, whole or not at all. Returns ``{"path", "frames", "bones",
+    "kind", "scale"}``."""
+    from magjax.output.avatar import load_avatar
+    from magjax.output.retarget import retarget
+
+    motion = load_motion(motion_path)
+    avatar = load_avatar(avatar_path, bone_map)
+    moved = retarget(motion, resolve_body_model(smplx_model), avatar)
+    gltf = animate_avatar(avatar, moved, motion.fps or FPS)
+    os.makedirs(os.path.dirname(os.path.abspath(out)) or ".", exist_ok=True)
+    gltf.save_binary(out + ".part")
+    os.replace(out + ".part", out)
+    return {"path": out, "frames": motion.num_frames, "bones": len(avatar.bones), "kind": avatar.kind, "scale": moved.scale}

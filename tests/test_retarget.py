@@ -1,0 +1,105 @@
+"""Retargeting onto other humanoids (tests/avatars.py: Mixamo-named glTF, VRM 1.0, VRM 0.x facing -Z; other bone
+lengths, an A-pose, random bone roll): each limb points where the motion's limb points, frame by frame; the feet stay
+on the ground; the written avatar, evaluated by glTF's rules, moves so; the validator passes it; bad avatars are one line."""
+
+import numpy as np
+import pytest
+from avatars import write_avatar
+from gltf_tools import validate
+
+from magjax.body import default_body_model
+from magjax.body.frames import joint_positions
+from magjax.body.skeleton import JOINT_NAMES
+from magjax.cli import main
+from magjax.core.errors import ModelFileError
+from magjax.output.avatar import SMPLX_BONES, load_avatar
+from magjax.output.gltf import glb_node_positions
+from magjax.output.retarget import _children, retarget
+from magjax.readers.beat2 import load_motion
+
+KINDS = ("mixamo", "vrm1", "vrm0")
+
+
+@pytest.fixture(scope="module")
+def clip(tiny_corpus):
+    return tiny_corpus / "smplxflame_30" / "1_alpha_0_1_1.npz"
+
+
+@pytest.fixture(scope="module")
+def avatars(tmp_path_factory):
+    root = tmp_path_factory.mktemp("avatars")
+    return {k: write_avatar(root / f"{k}.{'glb' if k == 'mixamo' else 'vrm'}", k, seed=i) for i, k in enumerate(KINDS)}
+
+
+def _directions(positions, pairs):
+    d = np.stack([positions[:, b] - positions[:, a] for a, b in pairs], 1)
+    return d / np.linalg.norm(d, axis=-1, keepdims=True)
+
+
+def _segments(avatar):
+    """(avatar node pairs, SMPL-X joint pairs) of every mapped bone with a mapped child."""
+    joint = {b: JOINT_NAMES.index(j) for j, b in SMPLX_BONES.items()}
+    kids = _children(avatar)
+    pairs = [(b, k) for b, k in kids.items()]
+    return [(avatar.bones[b], avatar.bones[k]) for b, k in pairs], [(joint[b], joint[k]) for b, k in pairs]
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_limbs_point_where_the_motions_do(kind, avatars, clip):
+    avatar = load_avatar(avatars[kind])
+    assert avatar.kind == {"mixamo": "gltf", "vrm1": "vrm1", "vrm0": "vrm0"}[kind] and len(avatar.bones) == (54 if kind == "mixamo" else 55)  # Mixamo has no jaw
+    motion = load_motion(clip)
+    moved = retarget(motion, default_body_model(), avatar)
+    src = joint_positions(default_body_model(), motion.poses, motion.betas, motion.trans)
+    nodes, joints = _segments(avatar)
+    assert len(nodes) == 38  # the spine and neck 4, legs 6, arms 6, hands 2, fingers 20
+    cos = np.sum(_directions(moved.world, nodes) * _directions(src, joints), -1)
+    assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 0.05  # every limb, every frame
+    # the feet on the ground: the lower foot as high above the avatar's floor as the motion's, in its proportions
+    feet_a = [avatar.bones[b] for b in ("leftFoot", "rightFoot", "leftToes", "rightToes")]
+    feet_s = [JOINT_NAMES.index(j) for j in ("left_ankle", "right_ankle", "left_foot", "right_foot")]
+    floor_a = min(avatar.world[i, 1, 3] for i in feet_a)
+    rest = np.asarray(default_body_model().shaped_joints(motion.betas))
+    floor_s = rest[feet_s, 1].min()
+    np.testing.assert_allclose(moved.world[:, feet_a, 1].min(1) - floor_a, moved.scale * (src[:, feet_s, 1].min(1) - floor_s), atol=1e-6)
+    assert 1.05 < moved.scale < 1.25  # the test avatars' legs are 1.15x
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_the_written_avatar_moves_so(kind, avatars, clip, tmp_path):
+    out = tmp_path / "moved.glb"
+    assert main(["export", "--format", "glb", str(clip), "--avatar", str(avatars[kind]), "--out", str(out)]) == 0
+    avatar = load_avatar(out)  # still the same humanoid (a VRM keeps its extension)
+    assert avatar.kind == load_avatar(avatars[kind]).kind
+    _, pos = glb_node_positions(str(out))
+    motion = load_motion(clip)
+    src = joint_positions(default_body_model(), motion.poses, motion.betas, motion.trans)
+    nodes, joints = _segments(avatar)
+    cos = np.sum(_directions(pos, nodes) * _directions(src, joints), -1)
+    assert pos.shape[0] == motion.num_frames and np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 0.05
+    report = validate(out)
+    assert report["errors"] == 0, report["messages"]
+
+
+@pytest.mark.parametrize("broken, words", [
+    (dict(drop=("hips",)), "no hips"),
+    (dict(drop=("leftLowerArm",)), "missing leftLowerArm"),
+    (dict(humanoid=False), "without humanoid bones"),
+])
+def test_not_a_humanoid_is_one_line(broken, words, tmp_path, clip, capsys):
+    kind = "vrm1" if "humanoid" in broken else "mixamo"
+    path = write_avatar(tmp_path / f"bad.{'vrm' if kind == 'vrm1' else 'glb'}", kind, **broken)
+    with pytest.raises(ModelFileError, match=words):
+        load_avatar(path)
+    assert main(["export", "--format", "glb", str(clip), "--avatar", str(path), "--out", str(tmp_path / "m.glb")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert words in err and len(err.splitlines()) == 1 and not (tmp_path / "m.glb").exists()
+
+
+def test_a_truncated_file_is_one_line(avatars, tmp_path, clip, capsys):
+    data = avatars["vrm1"].read_bytes()
+    cut = tmp_path / "cut.vrm"
+    cut.write_bytes(data[: len(data) // 2])
+    assert main(["export", "--format", "glb", str(clip), "--avatar", str(cut), "--out", str(tmp_path / "m.glb")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "cut.vrm" in err and len(err.splitlines()) == 1
