@@ -260,3 +260,15 @@ def test_bench_web_long_session_quick(stage2, tiny_corpus, tmp_path):
     assert all(r["frames"] >= (r["audio_min"] * 60 - 5) * 30 for r in rows)  # the stream kept pace with what was sent
     # three minutes more hold nothing more (a stream keeping its audio would add 11 MB; RSS varies by < 1 MB)
     assert rows[-1]["rss_mb"] - rows[0]["rss_mb"] < 4, rows
+
+
+def test_export_quick(tmp_path):
+    """scripts/bench_export.py --quick: every format's time and the retargeting error of every test avatar."""
+    out = tmp_path / "export.json"
+    res = run_script("bench_export", ["--quick", "--json", out])
+    assert res.returncode == 0, res.stderr[-3000:]
+    data = json.loads(out.read_text())
+    assert {r["format"] for r in data["time"]} >= {"BVH", "GLB, bone figure", "GLB, avatar vrm0"}
+    assert all(r["seconds"] > 0 and r["megabytes"] > 0 for r in data["time"])
+    angles = [r for r in data["error"] if "max_deg" in r]
+    assert len(angles) == 12 and all(0 <= r["max_deg"] < 1 for r in angles)

@@ -1,6 +1,13 @@
-"""Blender itself (the ``bpy`` module, the optional ``blender`` extra: ``pip install 'magjax[blender]'``) imports
-magjax's BVH and GLB: every bone of the imported armature is where magjax's forward kinematics puts the joint, frame
-by frame. Skips where bpy is not installed (it is ~1 GB and not in the README's test command)."""
+"""Blender itself imports magjax's BVH and GLB: every bone of the imported armature is where magjax's forward
+kinematics puts the joint, frame by frame. Blender's Python pins its own numpy (bpy 5.0.1: numpy 1.26), so it runs in
+its own interpreter: ``MAGJAX_BLENDER_PYTHON`` (a venv with ``pip install bpy==5.0.1``) or a ``blender`` binary on
+PATH; without either the test skips (it is ~1 GB and not in the README's test command)."""
+
+import json
+import os
+import pathlib
+import shutil
+import subprocess
 
 import numpy as np
 import pytest
@@ -11,35 +18,22 @@ from magjax.body.skeleton import JOINT_NAMES
 from magjax.cli import main
 from magjax.readers.beat2 import load_motion
 
-bpy = pytest.importorskip("bpy")
-
 FRAMES = (0, 13, 47, 89)
+SCRIPT = pathlib.Path(__file__).with_name("blender_import.py")
 
 
-def _bone_heads(armature, frames) -> np.ndarray:
-    """World positions [F, 55, 3] of the armature's bones named as SMPL-X's joints, back in Y-up axes."""
-    scene = bpy.context.scene
-    out = []
-    for f in frames:
-        scene.frame_set(f + 1 if armature.get("magjax_bvh") else f)
-        bpy.context.view_layer.update()
-        heads = [armature.matrix_world @ armature.pose.bones[name].head for name in JOINT_NAMES]
-        out.append([(h.x, h.z, -h.y) for h in heads])  # Blender's Z up to SMPL-X's Y up
-    return np.asarray(out)
-
-
-def _imported(kind: str, path: str):
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    bpy.context.scene.render.fps = 30
-    if kind == "bvh":
-        bpy.ops.import_anim.bvh(filepath=path, global_scale=1.0, frame_start=1, use_fps_scale=False, update_scene_fps=False,
-                                axis_forward="-Z", axis_up="Y", rotate_mode="NATIVE")
+def _blender(path) -> dict:
+    python = os.environ.get("MAGJAX_BLENDER_PYTHON")
+    if python:
+        cmd = [python, str(SCRIPT), str(path), *map(str, FRAMES)]
+    elif shutil.which("blender"):
+        cmd = ["blender", "-b", "--python", str(SCRIPT), "--", str(path), *map(str, FRAMES)]
     else:
-        bpy.ops.import_scene.gltf(filepath=path)
-    (armature,) = [o for o in bpy.context.scene.objects if o.type == "ARMATURE"]
-    if kind == "bvh":
-        armature["magjax_bvh"] = True  # the BVH importer keys frame 1 onwards
-    return armature
+        pytest.skip("no Blender here: set MAGJAX_BLENDER_PYTHON to a Python with bpy==5.0.1, or put blender on PATH")
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    (line,) = [ln for ln in res.stdout.splitlines() if ln.startswith("MAGJAX ")]
+    return json.loads(line[len("MAGJAX "):])
 
 
 @pytest.mark.parametrize("kind", ["bvh", "glb"])
@@ -47,8 +41,10 @@ def test_blender_puts_every_joint_where_magjax_does(kind, tiny_corpus, tmp_path)
     clip = tiny_corpus / "smplxflame_30" / "1_alpha_0_1_1.npz"
     out = tmp_path / f"m.{kind}"
     assert main(["export", "--format", kind, str(clip), "--out", str(out)]) == 0
-    armature = _imported(kind, str(out))
-    assert {b.name for b in armature.data.bones} >= set(JOINT_NAMES)
+    got = _blender(out)
+    assert set(got["bones"]) >= set(JOINT_NAMES)
+    heads = np.asarray([[got["heads"][str(f)][n] for n in JOINT_NAMES] for f in FRAMES])
+    heads = np.stack([heads[..., 0], heads[..., 2], -heads[..., 1]], -1)  # Blender's Z up to SMPL-X's Y up
     motion = load_motion(clip)
     ref = joint_positions(default_body_model(), motion.poses, motion.betas, motion.trans)[list(FRAMES)]
-    np.testing.assert_allclose(_bone_heads(armature, FRAMES), ref, atol=1e-4)  # metres
+    np.testing.assert_allclose(heads, ref, atol=1e-4)  # metres

@@ -4,7 +4,6 @@ on the ground; the written avatar, evaluated by glTF's rules, moves so; the vali
 
 import numpy as np
 import pytest
-from avatars import write_avatar
 from gltf_tools import validate
 
 from magjax.body import default_body_model
@@ -14,8 +13,9 @@ from magjax.cli import main
 from magjax.core.errors import ModelFileError
 from magjax.output.avatar import SMPLX_BONES, load_avatar
 from magjax.output.gltf import glb_node_positions
-from magjax.output.retarget import _children, retarget
+from magjax.output.retarget import bone_children, retarget
 from magjax.readers.beat2 import load_motion
+from magjax.testing.avatars import write_avatar
 
 KINDS = ("mixamo", "vrm1", "vrm0")
 
@@ -39,7 +39,7 @@ def _directions(positions, pairs):
 def _segments(avatar):
     """(avatar node pairs, SMPL-X joint pairs) of every mapped bone with a mapped child."""
     joint = {b: JOINT_NAMES.index(j) for j, b in SMPLX_BONES.items()}
-    kids = _children(avatar)
+    kids = bone_children(avatar)
     pairs = [(b, k) for b, k in kids.items()]
     return [(avatar.bones[b], avatar.bones[k]) for b, k in pairs], [(joint[b], joint[k]) for b, k in pairs]
 

@@ -65,7 +65,7 @@ def _frame(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return np.stack([x, y, np.cross(x, y)], 1)
 
 
-def _children(avatar: Avatar) -> dict[str, str]:
+def bone_children(avatar: Avatar) -> dict[str, str]:
     """Each mapped human bone -> the mapped human bone its direction points to (SMPL-X's child joint's bone)."""
     joint_of = {b: j for j, b in SMPLX_BONES.items()}
     out = {}
@@ -99,7 +99,7 @@ def retarget(motion, body, avatar: Avatar, *, flat_hand_mean: bool = False) -> R
     q_rest = {b: world_rest[i, :3, :3] / np.linalg.norm(world_rest[i, :3, :3], axis=0) for b, i in avatar.bones.items()}
     # the rest alignment of each mapped bone
     align: dict[str, np.ndarray] = {}
-    children = _children(avatar)
+    children = bone_children(avatar)
     src = {b: rest[j] for b, j in joint_of.items()}
     hips_frame_avatar = _frame(avatar.position("leftUpperLeg") - avatar.position("rightUpperLeg"),
                                avatar.position("spine") - avatar.position("hips"))

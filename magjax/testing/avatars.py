@@ -1,4 +1,4 @@
-"""Humanoid avatars built here for the retargeting tests (no downloaded character): SMPL-X's skeleton in other
+"""Humanoid avatars built from SMPL-X's skeleton, for the retargeting tests and benchmarks (no downloaded character): SMPL-X's skeleton in other
 proportions (longer legs, shorter arms, a longer spine), another rest pose (an A-pose, arms 40 degrees down, where
 SMPL-X's rest is close to a T-pose), every bone's rest frame turned by a random roll (the child offsets expressed in it), an extra
 unmapped bone, and a skinned box per bone so that a viewer has something to draw. Written as a Mixamo-named glTF
