@@ -39,9 +39,14 @@ def _load(args, body):
     from magjax.web.face_mesh import head_mesh
     from magjax.web.motions import MotionStore, load_view_motion
 
-    store = MotionStore(head_mesh(args.smplx_model) if args.smplx_model else None)
+    avatar = None
+    if args.avatar:
+        from magjax.output.avatar import load_avatar
+
+        avatar = load_avatar(args.avatar)
+    store = MotionStore(head_mesh(args.smplx_model) if args.smplx_model else None, avatar)
     for path, name in zip(args.motion, _names(args)):
-        store.add(load_view_motion(path, body, audio=args.audio, name=name, head=store.head))
+        store.add(load_view_motion(path, body, audio=args.audio, name=name, head=store.head, avatar=avatar))
     return store
 
 
@@ -91,6 +96,8 @@ def _common(p) -> None:
     p.add_argument("--names", metavar="A,B,...", help="labels of the motions on the page (default: the file names)")
     p.add_argument("--smplx-model", help="SMPL-X model .npz for the joints, and the face drawn on its head mesh with the "
                    "motion's jaw and expressions (default: the built-in skeleton, the jaw drawn as a chin)")
+    p.add_argument("--avatar", help="a humanoid .vrm (0.x or 1.0) or .glb (Mixamo bone names) that each motion moves on the page "
+                   "(retargeted as magjax export --avatar does) instead of the skeleton")
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1: this machine only; "
                    "0.0.0.0 exposes the page to the network)")
     p.add_argument("--port", type=int, default=8000, help="port (default 8000; 0 picks a free one, printed)")

@@ -21,6 +21,8 @@ from magjax.body.frames import DRAWN_PARENTS_EXTRA, drawn_joints
 from magjax.body.skeleton import JOINT_NAMES
 from magjax.core.conventions import FPS
 from magjax.core.errors import DataError
+from magjax.output.avatar import Avatar
+from magjax.output.retarget import retarget
 from magjax.readers.audio import AudioStream
 from magjax.readers.beat2 import Motion, load_motion
 from magjax.web.face_mesh import HeadMesh, face_track
@@ -36,18 +38,21 @@ class NotHeld(DataError):
 @dataclasses.dataclass(frozen=True)
 class ViewMotion:
     """One drawable motion: ``joints`` [T, 56, 3] float32 at ``fps``, a display ``name``, the wav played with it
-    (a path, or None), and with an SMPL-X model's head mesh its ``face`` [T, 8 + E] (``face_mesh.face_track``)."""
+    (a path, or None), with an SMPL-X model's head mesh its ``face`` [T, 8 + E] (``face_mesh.face_track``), and with
+    an avatar its ``avatar`` track [T, 4 N + 3] (``avatar_track``)."""
 
     name: str
     joints: np.ndarray
     fps: int = FPS
     audio: str | None = None
     face: np.ndarray | None = None
+    avatar: np.ndarray | None = None
 
     def info(self, motion_id: str) -> dict:
         return {"id": motion_id, "name": self.name, "frames": int(len(self.joints)), "fps": self.fps,
                 "audio": f"/api/motions/{motion_id}/audio" if self.audio else None,
-                "face": f"/api/motions/{motion_id}/face" if self.face is not None else None}
+                "face": f"/api/motions/{motion_id}/face" if self.face is not None else None,
+                "avatar": f"/api/motions/{motion_id}/avatar" if self.avatar is not None else None}
 
 
 def motion_joints(body: BodyModel, motion: Motion, chunk: int | None = None) -> np.ndarray:
@@ -61,30 +66,41 @@ def poses_joints(body: BodyModel, poses: np.ndarray, trans: np.ndarray) -> np.nd
     return np.ascontiguousarray(drawn_joints(body, poses, None, trans, chunk=LIVE_CHUNK), np.float32)
 
 
-def view_motion(name: str, motion: Motion, body: BodyModel, audio: str | None = None, head: HeadMesh | None = None) -> ViewMotion:
-    """``motion`` as the page draws it: its joints and chin, and with ``head`` its face track."""
+def avatar_track(body: BodyModel, motion: Motion, avatar: Avatar) -> np.ndarray:
+    """[T, 4 N + 3] float32: ``motion`` retargeted onto ``avatar`` (``magjax.output.retarget``), per frame every node's
+    local rotation (x, y, z, w: three.js's order, the avatar file's node order) then the hips node's translation."""
+    moved = retarget(motion, body, avatar)
+    n = len(moved.local)
+    return np.ascontiguousarray(np.concatenate([moved.local.reshape(n, -1), moved.hips], 1), np.float32)
+
+
+def view_motion(name: str, motion: Motion, body: BodyModel, audio: str | None = None, head: HeadMesh | None = None,
+                avatar: Avatar | None = None) -> ViewMotion:
+    """``motion`` as the page draws it: its joints and chin, with ``head`` its face track, with ``avatar`` its track
+    on the avatar."""
     face = None if head is None else face_track(body, motion.poses, motion.betas, motion.expressions, head.num_expressions)
-    return ViewMotion(name, motion_joints(body, motion), motion.fps, audio, face)
+    moved = None if avatar is None else avatar_track(body, motion, avatar)
+    return ViewMotion(name, motion_joints(body, motion), motion.fps, audio, face, moved)
 
 
 def load_view_motion(path: str, body: BodyModel, *, audio: str | None = None, name: str | None = None,
-                     head: HeadMesh | None = None) -> ViewMotion:
+                     head: HeadMesh | None = None, avatar: Avatar | None = None) -> ViewMotion:
     """A BEAT2 npz as a ``ViewMotion`` (``DataError`` naming the file when it is not one); ``audio``: a wav
     checked to open (it plays with the motion, cut or padded by the page to the motion's length); ``head``: an
     SMPL-X model's head mesh, whose face track the motion then carries."""
     motion = load_motion(path)
     if audio is not None:
         AudioStream(audio)  # a missing or unreadable file fails here, with its name
-    return view_motion(name or os.path.splitext(os.path.basename(path))[0], motion, body, audio, head)
+    return view_motion(name or os.path.splitext(os.path.basename(path))[0], motion, body, audio, head, avatar)
 
 
 class MotionStore:
     """The motions the server offers, by id (``m0``, ``m1``, ... in the order added); thread-safe, since
     generation adds results from its worker thread. ``head``: the SMPL-X head mesh the page draws faces with (None:
-    the skeleton only)."""
+    the skeleton only); ``avatar``: the humanoid the page moves each motion on (None: the skeleton)."""
 
-    def __init__(self, head: HeadMesh | None = None):
-        self.head = head
+    def __init__(self, head: HeadMesh | None = None, avatar: Avatar | None = None):
+        self.head, self.avatar = head, avatar
         self._lock = threading.Lock()
         self._motions: dict[str, ViewMotion] = {}
         self._next = 0  # ids are never reused, also after a removal

@@ -74,7 +74,8 @@ async def info(request):
     studio = request.app[STUDIO]
     store = request.app[STORE]
     out = {"mode": "serve" if studio else "view", "skeleton": skeleton_info(), "motions": store.infos(),
-           "face_mesh": store.head.info() if store.head is not None else None}
+           "face_mesh": store.head.info() if store.head is not None else None,
+           "avatar": avatar_info(store.avatar) if store.avatar is not None else None}
     if studio:
         out["speakers"] = [{"id": s.id, "name": s.name} for s in studio.speakers.speakers]
         out["limits"] = {"max_upload_mb": studio.cfg.max_upload_mb, "queue": studio.cfg.queue, "max_live": studio.cfg.max_live}
@@ -94,6 +95,27 @@ async def face(request):
         raise NotHeld(f"no face with motion {request.match_info['id']}: start the server with --smplx-model to draw faces")
     return web.Response(body=motion.face.astype("<f4").tobytes(), content_type="application/octet-stream",
                         headers={"X-Frames": str(len(motion.face))})
+
+
+def avatar_info(avatar) -> dict:
+    """What the page needs of the avatar: its node count, the hips node, its kind and file name."""
+    return {"nodes": len(avatar.names), "hips": avatar.bones["hips"], "kind": avatar.kind, "name": os.path.basename(avatar.path),
+            "url": "/api/avatar"}
+
+
+async def avatar_file(request):
+    avatar = request.app[STORE].avatar
+    if avatar is None:
+        raise NotHeld("no avatar: start the server with --avatar FILE.vrm (or a Mixamo-named .glb)")
+    return web.FileResponse(avatar.path, headers={"Content-Type": "model/gltf-binary"})
+
+
+async def avatar_motion(request):
+    motion = request.app[STORE].get(request.match_info["id"])
+    if motion.avatar is None:
+        raise NotHeld(f"no avatar track with motion {request.match_info['id']}: start the server with --avatar")
+    return web.Response(body=motion.avatar.astype("<f4").tobytes(), content_type="application/octet-stream",
+                        headers={"X-Frames": str(len(motion.avatar))})
 
 
 async def face_mesh(request):
@@ -343,6 +365,8 @@ def build_app(store: MotionStore, studio=None, *, access: Access) -> web.Applica
     app.router.add_get("/api/motions/{id}/audio", audio)
     app.router.add_get("/api/motions/{id}/face", face)
     app.router.add_get("/api/face_mesh", face_mesh)
+    app.router.add_get("/api/avatar", avatar_file)
+    app.router.add_get("/api/motions/{id}/avatar", avatar_motion)
     app.router.add_post("/api/jobs", submit)
     app.router.add_get("/api/jobs/{id}", job_status)
     app.router.add_get("/api/jobs/{id}/{file}", download)

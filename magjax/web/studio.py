@@ -244,7 +244,8 @@ class Studio:
             if result.error:
                 raise DataError(result.error)
         motion = load_motion(out)
-        job.motion_id = self.store.add(view_motion(os.path.splitext(job.name)[0], motion, self.body, job.audio, self.store.head))
+        job.motion_id = self.store.add(view_motion(os.path.splitext(job.name)[0], motion, self.body, job.audio, self.store.head,
+                                                       self.store.avatar))
         job.progress, job.seconds = 1.0, time.perf_counter() - t0
 
     async def download(self, job_id: str, filename: str) -> str:

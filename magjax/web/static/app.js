@@ -31,7 +31,8 @@ async function binary(url) {
 async function loadMotion(m) {
   const joints = new Float32Array(await binary(`/api/motions/${m.id}/joints`));
   const face = m.face ? new Float32Array(await binary(m.face)) : null; // [T * (8 + E)]: head and jaw quaternions, coefficients
-  return { name: m.name, frames: m.frames, fps: m.fps, audio: m.audio, joints, face };
+  const avatar = m.avatar ? new Float32Array(await binary(m.avatar)) : null; // [T * (4 N + 3)]: node rotations, hips
+  return { name: m.name, frames: m.frames, fps: m.fps, audio: m.audio, joints, face, avatar };
 }
 
 // the SMPL-X head mesh (magjax.web.face_mesh's bytes): rest [V, 3], jaw weight [V], morphs [E, V, 3], triangles [F, 3]
@@ -51,6 +52,7 @@ function frames() {
 async function show(motions) {
   const figs = await Promise.all(motions.map(loadMotion));
   state.figures = state.scene.setFigures(figs);
+  await state.scene.attachAvatars();
   state.fps = figs.length ? figs[0].fps : 30;
   const audio = $('audio');
   const withAudio = figs.find((f) => f.audio);
@@ -268,6 +270,13 @@ async function main() {
   if (state.info.face_mesh) {
     try {
       state.scene.setHeadMesh(await loadHeadMesh(state.info.face_mesh));
+    } catch (err) {
+      showError(err.message);
+    }
+  }
+  if (state.info.avatar) {
+    try {
+      state.scene.setAvatar(await binary(state.info.avatar.url), state.info.avatar);
     } catch (err) {
       showError(err.message);
     }

@@ -2,9 +2,12 @@
 // orbit and zoom with the mouse (three.js OrbitControls). Joints come as Float32Array [T * 56 * 3] (the 55 joints and the chin), SMPL-X
 // axes (y up, z forward, metres). With an SMPL-X model's head mesh (setHeadMesh) a figure whose motion has a face
 // track draws its head as that mesh: a SkinnedMesh of two bones (the head, the jaw) whose morph targets are the
-// model's expression directions, turned and weighted frame by frame (magjax.web.face_mesh).
+// model's expression directions, turned and weighted frame by frame (magjax.web.face_mesh). With an avatar (setAvatar:
+// a glTF binary or VRM, three.js's GLTFLoader) a figure whose motion has an avatar track draws that avatar instead, its
+// nodes turned frame by frame by the track (the server's retargeting, magjax.web.motions.avatar_track).
 import * as THREE from 'three';
 import { OrbitControls } from 'three/addons/OrbitControls.js';
+import { GLTFLoader } from 'three/addons/loaders/GLTFLoader.js';
 
 const COLOURS = [0x2870c8, 0x3ca050, 0xc85028, 0x8a4bc8, 0xc8a028];
 const SPACING = 1.1; // metres between figures
@@ -88,11 +91,36 @@ export class SkeletonScene {
     return mesh;
   }
 
-  // figures: [{name, joints: Float32Array, frames, face: Float32Array | null}]; each is placed on the floor at its own x.
+  // the avatar figures with an avatar track draw (app.js: the file's bytes and /api/info's avatar), or null
+  setAvatar(buffer, info) {
+    this.avatarBuffer = buffer;
+    this.avatarInfo = info;
+  }
+
+  // each figure with an avatar track gets its own copy of the avatar (parsed again: its nodes in the file's order)
+  async attachAvatars() {
+    for (const fig of this.figures) {
+      if (!this.avatarBuffer || !fig.avatar || fig.avatarRoot) continue;
+      const gltf = await new GLTFLoader().parseAsync(this.avatarBuffer.slice(0), '');
+      fig.avatarNodes = await gltf.parser.getDependencies('node');
+      fig.avatarRoot = gltf.scene;
+      gltf.scene.traverse((o) => { if (o.isMesh) o.frustumCulled = false; });
+      fig.group.add(gltf.scene);
+      fig.bones.visible = false;
+      fig.head.visible = false;
+      if (fig.faceMesh) fig.faceMesh.visible = false;
+      const n = fig.avatarNodes.length, a = fig.avatar;
+      gltf.scene.position.set(fig.slot - a[4 * n], 0, -a[4 * n + 2]); // the figure's slot, its first frame's hips there
+    }
+  }
+
+  // figures: [{name, joints: Float32Array, frames, face: Float32Array | null, avatar: Float32Array | null}]; each is
+  // placed on the floor at its own x.
   setFigures(figures) {
     for (const f of this.figures) {
       this.scene.remove(f.group);
       f.bones.geometry.dispose();
+      if (f.avatarRoot) f.avatarRoot.traverse((o) => { if (o.geometry) o.geometry.dispose(); });
     }
     const n = figures.length;
     this.figures = figures.map((fig, i) => {
@@ -109,7 +137,7 @@ export class SkeletonScene {
         head.visible = false;
       }
       this.scene.add(group);
-      const out = { ...fig, colour, group, bones, head, faceMesh, offset: [0, 0, 0] };
+      const out = { ...fig, colour, group, bones, head, faceMesh, offset: [0, 0, 0], slot: (i - (n - 1) / 2) * SPACING };
       out.offset = this.placement(fig, i, n);
       return out;
     });
@@ -133,6 +161,12 @@ export class SkeletonScene {
     const fig = this.figures[f];
     if (!fig || fig.frames < 1) return;
     t = Math.max(0, Math.min(fig.frames - 1, t));
+    if (fig.avatarNodes) {
+      const nodes = fig.avatarNodes, n = nodes.length, a = fig.avatar, b = t * (4 * n + 3);
+      for (let i = 0; i < n; i++) nodes[i].quaternion.set(a[b + 4 * i], a[b + 4 * i + 1], a[b + 4 * i + 2], a[b + 4 * i + 3]);
+      nodes[this.avatarInfo.hips].position.set(a[b + 4 * n], a[b + 4 * n + 1], a[b + 4 * n + 2]);
+      return;
+    }
     const base = t * this.parents.length * 3, j = fig.joints, o = fig.offset;
     const at = (k, v) => v.set(j[base + 3 * k] + o[0], j[base + 3 * k + 1] + o[1], j[base + 3 * k + 2] + o[2]);
     this.bones.forEach(([p, c], i) => {
