@@ -61,3 +61,86 @@ def test_not_a_humanoid_avatar_is_one_line(tiny_corpus, tmp_path):
     res = subprocess.run([sys.executable, "-m", "magjax", "view", str(clip), "--avatar", str(bad), "--port", "0"],
                          capture_output=True, text=True, timeout=120)
     assert res.returncode == 2 and "not a humanoid (no hips)" in res.stderr and len(res.stderr.strip().splitlines()) == 1
+
+
+DROP = """
+const [b64, name, done] = [arguments[0], arguments[1], arguments[arguments.length - 1]];
+const bytes = Uint8Array.from(atob(b64), (c) => c.charCodeAt(0));
+const dt = new DataTransfer();
+dt.items.add(new File([bytes], name));
+document.getElementById('view').dispatchEvent(new DragEvent('drop', { dataTransfer: dt, bubbles: true, cancelable: true }));
+done(true);
+"""
+
+
+def test_an_avatar_dropped_on_the_page(tiny_corpus, tmp_path):
+    """magjax view without --avatar: a VRM dropped on the view moves the motion; a non-humanoid or another file type
+    dropped after it is the page's one error line, and the avatar before it stays."""
+    import base64
+
+    require_browser()
+    clip = tiny_corpus / "smplxflame_30" / "1_alpha_0_1_1.npz"
+    good = write_avatar(tmp_path / "mine.vrm", "vrm0")
+    bad = write_avatar(tmp_path / "broken.glb", "mixamo", drop=("leftLowerArm",))
+    with ServerProcess("view", str(clip)) as server:
+        driver = chromium(size=(800, 600))
+        try:
+            driver.get(server.url)
+            wait_for(driver, "window.magjax.ready && window.magjax.figures.length")
+            assert driver.execute_script("return window.magjax.figures[0].avatarNodes === undefined")
+            drop = lambda path, name: driver.execute_async_script(DROP, base64.b64encode(path.read_bytes()).decode(), name)
+            drop(good, "mine.vrm")
+            wait_for(driver, "window.magjax.figures[0].avatarNodes && window.magjax.figures[0].avatarNodes.length > 0", timeout=60)
+            assert driver.execute_script("return window.magjax.info.avatar.kind") == "vrm0"
+            drop(bad, "broken.glb")
+            err = wait_for(driver, "!document.getElementById('error').hidden && document.getElementById('error').textContent")
+            assert "broken.glb: not a humanoid (missing leftLowerArm)" in err and "\n" not in err
+            drop(tmp_path / "mine.vrm", "notes.txt")
+            wait_for(driver, "document.getElementById('error').textContent.includes('notes.txt')")
+            assert driver.execute_script("return window.magjax.info.avatar.kind") == "vrm0"  # the good one stays
+        finally:
+            driver.quit()
+
+
+LIVE_PROBE = """
+const [pairs] = arguments, fig = window.magjax.figures[0], scene = window.magjax.scene;
+const t = fig.frames - 1, j = fig.joints, base = t * 56 * 3;
+scene.pose(0, t);
+fig.avatarRoot.updateMatrixWorld(true);
+const at = (k) => fig.avatarNodes[k].getWorldPosition(fig.avatarNodes[k].position.clone());
+return pairs.map(([na, nb, ja, jb]) => {
+  const a = at(na), b = at(nb);
+  return [[b.x - a.x, b.y - a.y, b.z - a.z],
+          [0, 1, 2].map((d) => j[base + 3 * jb + d] - j[base + 3 * ja + d])];
+});
+"""
+
+
+def test_serve_live_moves_the_avatar(stage2, tiny_corpus, tmp_path):
+    """magjax serve --avatar, the page's microphone (Chromium's fake device playing a clip): the live figure is the
+    avatar, each of its limbs pointing as the streamed frame's SMPL-X limb (the frame's joints sent beside it)."""
+    from magjax.body.skeleton import JOINT_NAMES
+    from magjax.output.avatar import SMPLX_BONES
+    from magjax.output.retarget import bone_children
+
+    require_browser()
+    avatar_path = write_avatar(tmp_path / "live.vrm", "vrm1")
+    avatar = load_avatar(avatar_path)
+    joint = {b: JOINT_NAMES.index(j) for j, b in SMPLX_BONES.items()}
+    pairs = [(avatar.bones[b], avatar.bones[k], joint[b], joint[k]) for b, k in bone_children(avatar).items()
+             if not any(f in b for f in ("Thumb", "Index", "Middle", "Ring", "Little", "Hand"))]  # limbs, not fingers
+    wav = tiny_corpus / "wave16k" / "1_alpha_0_1_1.wav"
+    with ServerProcess("serve", "--checkpoint", str(stage2 / "mmag"), "--avatar", str(avatar_path)) as server:
+        driver = chromium(fake_audio=str(wav), size=(800, 600))
+        try:
+            driver.get(server.url)
+            wait_for(driver, "window.magjax && window.magjax.ready")
+            driver.find_element("id", "live-start").click()
+            wait_for(driver, "window.magjax.live && window.magjax.live.received > 30 && window.magjax.figures[0].avatarNodes && window.magjax.figures[0].avatarNodes.length > 0", timeout=120)
+            got = driver.execute_script(LIVE_PROBE, pairs)
+            driver.find_element("id", "live-stop").click()
+        finally:
+            driver.quit()
+    a, b = np.asarray(got)[:, 0], np.asarray(got)[:, 1]
+    cos = np.sum(a * b, -1) / np.linalg.norm(a, axis=-1) / np.linalg.norm(b, axis=-1)
+    assert len(pairs) >= 14 and np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 0.5

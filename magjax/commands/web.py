@@ -44,9 +44,9 @@ def _load(args, body):
         from magjax.output.avatar import load_avatar
 
         avatar = load_avatar(args.avatar)
-    store = MotionStore(head_mesh(args.smplx_model) if args.smplx_model else None, avatar)
+    store = MotionStore(head_mesh(args.smplx_model) if args.smplx_model else None, avatar, body)
     for path, name in zip(args.motion, _names(args)):
-        store.add(load_view_motion(path, body, audio=args.audio, name=name, head=store.head, avatar=avatar))
+        store.add(load_view_motion(path, body, audio=args.audio, name=name, head=store.head))
     return store
 
 

@@ -24,7 +24,7 @@ import dataclasses
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from magjax.body.frames import map_frames
+from magjax.body.frames import FRAME_CHUNK, map_frames
 from magjax.body.kinematics import forward_kinematics_jit
 from magjax.body.skeleton import JOINT_NAMES, PARENTS
 from magjax.output.avatar import SMPLX_BONES, Avatar
@@ -84,13 +84,14 @@ def bone_children(avatar: Avatar) -> dict[str, str]:
     return out
 
 
-def retarget(motion, body, avatar: Avatar, *, flat_hand_mean: bool = False) -> Retargeted:
-    """``motion`` (``magjax.readers.beat2.Motion``) on ``body``'s skeleton, moved onto ``avatar`` (module docstring)."""
+def retarget(motion, body, avatar: Avatar, *, flat_hand_mean: bool = False, chunk: int = FRAME_CHUNK) -> Retargeted:
+    """``motion`` (``magjax.readers.beat2.Motion``) on ``body``'s skeleton, moved onto ``avatar`` (module docstring).
+    ``chunk``: frames per forward-kinematics call (one compiled shape; a live burst's is small)."""
     poses = np.asarray(motion.poses, np.float32)
     n = len(poses)
     betas = np.broadcast_to(np.asarray(motion.betas, np.float32), (n, np.shape(motion.betas)[-1]))
     pos, rot = map_frames(lambda p, b: forward_kinematics_jit(body, p, b, flat_hand_mean=flat_hand_mean, return_rotations=True),
-                          poses, betas)
+                          poses, betas, chunk=chunk)
     pos, rot = np.asarray(pos, np.float64), np.asarray(rot, np.float64)
     rest = np.asarray(body.shaped_joints(motion.betas), np.float64)
     trans = np.asarray(motion.trans, np.float64)

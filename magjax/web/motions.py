@@ -16,7 +16,7 @@ import threading
 
 import numpy as np
 
-from magjax.body import PARENTS, BodyModel
+from magjax.body import PARENTS, BodyModel, default_body_model
 from magjax.body.frames import DRAWN_PARENTS_EXTRA, drawn_joints
 from magjax.body.skeleton import JOINT_NAMES
 from magjax.core.conventions import FPS
@@ -38,21 +38,21 @@ class NotHeld(DataError):
 @dataclasses.dataclass(frozen=True)
 class ViewMotion:
     """One drawable motion: ``joints`` [T, 56, 3] float32 at ``fps``, a display ``name``, the wav played with it
-    (a path, or None), with an SMPL-X model's head mesh its ``face`` [T, 8 + E] (``face_mesh.face_track``), and with
-    an avatar its ``avatar`` track [T, 4 N + 3] (``avatar_track``)."""
+    (a path, or None), with an SMPL-X model's head mesh its ``face`` [T, 8 + E] (``face_mesh.face_track``), and the
+    ``source`` motion (its avatar track is computed from it: ``MotionStore.avatar_track``)."""
 
     name: str
     joints: np.ndarray
     fps: int = FPS
     audio: str | None = None
     face: np.ndarray | None = None
-    avatar: np.ndarray | None = None
+    source: Motion | None = dataclasses.field(default=None, repr=False)
 
-    def info(self, motion_id: str) -> dict:
+    def info(self, motion_id: str, avatar: bool = False) -> dict:
         return {"id": motion_id, "name": self.name, "frames": int(len(self.joints)), "fps": self.fps,
                 "audio": f"/api/motions/{motion_id}/audio" if self.audio else None,
                 "face": f"/api/motions/{motion_id}/face" if self.face is not None else None,
-                "avatar": f"/api/motions/{motion_id}/avatar" if self.avatar is not None else None}
+                "avatar": f"/api/motions/{motion_id}/avatar" if avatar and self.source is not None else None}
 
 
 def motion_joints(body: BodyModel, motion: Motion, chunk: int | None = None) -> np.ndarray:
@@ -66,44 +66,63 @@ def poses_joints(body: BodyModel, poses: np.ndarray, trans: np.ndarray) -> np.nd
     return np.ascontiguousarray(drawn_joints(body, poses, None, trans, chunk=LIVE_CHUNK), np.float32)
 
 
-def avatar_track(body: BodyModel, motion: Motion, avatar: Avatar) -> np.ndarray:
+def avatar_track(body: BodyModel, motion: Motion, avatar: Avatar, chunk: int | None = None) -> np.ndarray:
     """[T, 4 N + 3] float32: ``motion`` retargeted onto ``avatar`` (``magjax.output.retarget``), per frame every node's
-    local rotation (x, y, z, w: three.js's order, the avatar file's node order) then the hips node's translation."""
-    moved = retarget(motion, body, avatar)
+    local rotation (x, y, z, w: three.js's order, the avatar file's node order) then the hips node's translation.
+    ``chunk``: frames per forward-kinematics call (a live burst's: ``LIVE_CHUNK``)."""
+    moved = retarget(motion, body, avatar, **({} if chunk is None else {"chunk": chunk}))
     n = len(moved.local)
     return np.ascontiguousarray(np.concatenate([moved.local.reshape(n, -1), moved.hips], 1), np.float32)
 
 
-def view_motion(name: str, motion: Motion, body: BodyModel, audio: str | None = None, head: HeadMesh | None = None,
-                avatar: Avatar | None = None) -> ViewMotion:
-    """``motion`` as the page draws it: its joints and chin, with ``head`` its face track, with ``avatar`` its track
-    on the avatar."""
+def view_motion(name: str, motion: Motion, body: BodyModel, audio: str | None = None, head: HeadMesh | None = None) -> ViewMotion:
+    """``motion`` as the page draws it: its joints and chin, and with ``head`` its face track."""
     face = None if head is None else face_track(body, motion.poses, motion.betas, motion.expressions, head.num_expressions)
-    moved = None if avatar is None else avatar_track(body, motion, avatar)
-    return ViewMotion(name, motion_joints(body, motion), motion.fps, audio, face, moved)
+    return ViewMotion(name, motion_joints(body, motion), motion.fps, audio, face, motion)
 
 
 def load_view_motion(path: str, body: BodyModel, *, audio: str | None = None, name: str | None = None,
-                     head: HeadMesh | None = None, avatar: Avatar | None = None) -> ViewMotion:
+                     head: HeadMesh | None = None) -> ViewMotion:
     """A BEAT2 npz as a ``ViewMotion`` (``DataError`` naming the file when it is not one); ``audio``: a wav
     checked to open (it plays with the motion, cut or padded by the page to the motion's length); ``head``: an
     SMPL-X model's head mesh, whose face track the motion then carries."""
     motion = load_motion(path)
     if audio is not None:
         AudioStream(audio)  # a missing or unreadable file fails here, with its name
-    return view_motion(name or os.path.splitext(os.path.basename(path))[0], motion, body, audio, head, avatar)
+    return view_motion(name or os.path.splitext(os.path.basename(path))[0], motion, body, audio, head)
 
 
 class MotionStore:
     """The motions the server offers, by id (``m0``, ``m1``, ... in the order added); thread-safe, since
     generation adds results from its worker thread. ``head``: the SMPL-X head mesh the page draws faces with (None:
-    the skeleton only); ``avatar``: the humanoid the page moves each motion on (None: the skeleton)."""
+    the skeleton only); ``avatar``: the humanoid the page moves each motion on (None: the skeleton; ``set_avatar``
+    replaces it), on ``body``'s skeleton."""
 
-    def __init__(self, head: HeadMesh | None = None, avatar: Avatar | None = None):
-        self.head, self.avatar = head, avatar
+    def __init__(self, head: HeadMesh | None = None, avatar: Avatar | None = None, body: BodyModel | None = None):
+        self.head, self.avatar, self.body = head, avatar, body
         self._lock = threading.Lock()
         self._motions: dict[str, ViewMotion] = {}
+        self._tracks: dict[str, np.ndarray] = {}  # avatar tracks of the current avatar, by motion id
         self._next = 0  # ids are never reused, also after a removal
+
+    def set_avatar(self, avatar: Avatar | None) -> None:
+        """Move every motion on ``avatar`` from now on (the tracks of the one before are dropped)."""
+        with self._lock:
+            self.avatar, self._tracks = avatar, {}
+
+    def avatar_track(self, motion_id: str) -> np.ndarray:
+        """[T, 4 N + 3] float32: the motion on the current avatar (``avatar_track``), computed once per avatar."""
+        motion = self.get(motion_id)
+        with self._lock:
+            avatar, track = self.avatar, self._tracks.get(motion_id)
+        if avatar is None:
+            raise NotHeld("no avatar on this server: start it with --avatar FILE.vrm (or a Mixamo-named .glb), or drop one on the page")
+        if track is None:
+            track = avatar_track(self.body or default_body_model(), motion.source, avatar)
+            with self._lock:
+                if self.avatar is avatar:
+                    self._tracks[motion_id] = track
+        return track
 
     def add(self, motion: ViewMotion) -> str:
         with self._lock:
@@ -116,6 +135,7 @@ class MotionStore:
         """Forget a motion (an evicted upload's result); an id not held is ignored."""
         with self._lock:
             self._motions.pop(motion_id, None)
+            self._tracks.pop(motion_id, None)
 
     def get(self, motion_id: str) -> ViewMotion:
         with self._lock:
@@ -125,7 +145,7 @@ class MotionStore:
 
     def infos(self) -> list[dict]:
         with self._lock:
-            return [m.info(k) for k, m in self._motions.items()]
+            return [m.info(k, self.avatar is not None) for k, m in self._motions.items()]
 
 
 def skeleton_info() -> dict:

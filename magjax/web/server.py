@@ -20,17 +20,21 @@ Errors are JSON ``{"error": "magjax: error: ..."}`` with status 400 (the CLI's l
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import json
 import logging
 import math
 import os
+import shutil
 import signal
+import tempfile
 import time
 
 from aiohttp import WSCloseCode, WSMsgType, web
 
 from magjax.core.conventions import FPS
-from magjax.core.errors import DataError, MagjaxError
+from magjax.core.errors import DataError, MagjaxError, ModelFileError
+from magjax.output.avatar import load_avatar
 from magjax.web.access import Access, guard
 from magjax.web.motions import MotionStore, NotHeld, skeleton_info
 from magjax.web.studio import LiveSession, QueueFull
@@ -40,6 +44,8 @@ log = logging.getLogger(__name__)
 STATIC = os.path.join(os.path.dirname(__file__), "static")
 STORE, STUDIO, SOCKETS = web.AppKey("store", MotionStore), web.AppKey("studio", object), web.AppKey("sockets", set)
 ACCESS = web.AppKey("access", Access)
+DROPS = web.AppKey("drops", dict)  # dropped avatars: their folder, the lock one load holds, the file in use
+MAX_AVATAR_MB = 100.0  # a dropped avatar's largest size on magjax view (magjax serve: --max-upload-mb)
 
 
 def _error(message: str, status: int = 400) -> web.Response:
@@ -83,18 +89,22 @@ async def info(request):
     return web.json_response(out)
 
 
+def _floats(array, **headers) -> web.Response:
+    """A per-frame float32 array [T, ...] as little-endian bytes, its frame count in ``X-Frames``."""
+    return web.Response(body=array.astype("<f4").tobytes(), content_type="application/octet-stream",
+                        headers={"X-Frames": str(len(array)), **headers})
+
+
 async def joints(request):
     motion = request.app[STORE].get(request.match_info["id"])
-    return web.Response(body=motion.joints.astype("<f4").tobytes(), content_type="application/octet-stream",
-                        headers={"X-Frames": str(len(motion.joints)), "X-Fps": str(motion.fps)})
+    return _floats(motion.joints, **{"X-Fps": str(motion.fps)})
 
 
 async def face(request):
     motion = request.app[STORE].get(request.match_info["id"])
     if motion.face is None:
         raise NotHeld(f"no face with motion {request.match_info['id']}: start the server with --smplx-model to draw faces")
-    return web.Response(body=motion.face.astype("<f4").tobytes(), content_type="application/octet-stream",
-                        headers={"X-Frames": str(len(motion.face))})
+    return _floats(motion.face)
 
 
 def avatar_info(avatar) -> dict:
@@ -110,12 +120,47 @@ async def avatar_file(request):
     return web.FileResponse(avatar.path, headers={"Content-Type": "model/gltf-binary"})
 
 
+async def drop_avatar(request):
+    """``POST /api/avatar`` (the file as the body, its name in ``X-Filename``): the humanoid every motion moves on from
+    now on; not a humanoid (or too large, or another still loading): one line, the previous avatar kept."""
+    drops, store, studio = request.app[DROPS], request.app[STORE], request.app[STUDIO]
+    name = os.path.basename(request.headers.get("X-Filename", ""))
+    ext = os.path.splitext(name)[1].lower()
+    if ext not in (".vrm", ".glb"):
+        raise DataError(f"{name or 'the dropped file'}: an avatar is a .vrm (VRM 0.x / 1.0) or a .glb (Mixamo bone names)")
+    limit_mb = studio.cfg.max_upload_mb if studio is not None else MAX_AVATAR_MB
+    if drops["lock"].locked():
+        raise QueueFull("another avatar is loading: drop this one again when it is shown")
+    async with drops["lock"]:
+        drops["count"] += 1
+        path = os.path.join(drops["folder"], f"avatar-{drops['count']}{ext}")
+        try:
+            size = 0
+            with open(path, "wb") as fh:
+                async for chunk in request.content.iter_chunked(2**16):
+                    size += len(chunk)
+                    if size > limit_mb * 2**20:
+                        raise UploadTooLarge(f"{name}: over the server's limit of {limit_mb:g} MB for an avatar")
+                    fh.write(chunk)
+            try:
+                avatar = await asyncio.get_running_loop().run_in_executor(None, load_avatar, path)
+            except ModelFileError as exc:  # the line names the file the user dropped
+                raise ModelFileError(str(exc).replace(path, name)) from None
+        except BaseException:
+            if os.path.exists(path):
+                os.remove(path)
+            raise
+        old, drops["file"] = drops.get("file"), path
+        store.set_avatar(dataclasses.replace(avatar, path=path))
+        if old and os.path.exists(old):
+            os.remove(old)
+    return web.json_response({"avatar": {**avatar_info(avatar), "name": name}})
+
+
 async def avatar_motion(request):
-    motion = request.app[STORE].get(request.match_info["id"])
-    if motion.avatar is None:
-        raise NotHeld(f"no avatar track with motion {request.match_info['id']}: start the server with --avatar")
-    return web.Response(body=motion.avatar.astype("<f4").tobytes(), content_type="application/octet-stream",
-                        headers={"X-Frames": str(len(motion.avatar))})
+    store = request.app[STORE]
+    track = await asyncio.get_running_loop().run_in_executor(None, store.avatar_track, request.match_info["id"])
+    return _floats(track)
 
 
 async def face_mesh(request):
@@ -310,7 +355,8 @@ async def _live(ws, studio) -> None:
                     session = LiveSession(studio, stream)
                     head = studio.store.head
                     await ws.send_json({"type": "ready", "hop": stream.hop / FPS, "right_context": stream.right / FPS,
-                                        "face": head.num_expressions if head is not None else None})
+                                        "face": head.num_expressions if head is not None else None,
+                                        "avatar": len(session.avatar.names) if session.avatar is not None else None})
                 else:
                     if session is None:
                         raise DataError('stop before start: send {"type": "start", "rate": 16000} first')
@@ -358,6 +404,7 @@ def build_app(store: MotionStore, studio=None, *, access: Access) -> web.Applica
     ``access`` lets through (``magjax.web.access``)."""
     app = web.Application(middlewares=[guard(access), _errors])
     app[STORE], app[STUDIO], app[SOCKETS], app[ACCESS] = store, studio, set(), access
+    app[DROPS] = {"folder": tempfile.mkdtemp(prefix="magjax-avatars-"), "lock": asyncio.Lock(), "count": 0}
     app.router.add_get("/", index)
     app.router.add_static("/static/", STATIC, follow_symlinks=False, show_index=False)
     app.router.add_get("/api/info", info)
@@ -366,6 +413,7 @@ def build_app(store: MotionStore, studio=None, *, access: Access) -> web.Applica
     app.router.add_get("/api/motions/{id}/face", face)
     app.router.add_get("/api/face_mesh", face_mesh)
     app.router.add_get("/api/avatar", avatar_file)
+    app.router.add_post("/api/avatar", drop_avatar)
     app.router.add_get("/api/motions/{id}/avatar", avatar_motion)
     app.router.add_post("/api/jobs", submit)
     app.router.add_get("/api/jobs/{id}", job_status)
@@ -383,6 +431,7 @@ def build_app(store: MotionStore, studio=None, *, access: Access) -> web.Applica
     async def cleanup(app):
         if studio is not None:
             await studio.stop()
+        shutil.rmtree(app[DROPS]["folder"], ignore_errors=True)
 
     app.on_startup.append(started)
     app.on_shutdown.append(closing)

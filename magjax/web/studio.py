@@ -32,9 +32,9 @@ from magjax.generation.sampling import SamplerConfig
 from magjax.generation.stream import GestureStream
 from magjax.output.export import export_bvh
 from magjax.output.render import render
-from magjax.readers.beat2 import load_motion
+from magjax.readers.beat2 import Motion, load_motion
 from magjax.web.face_mesh import face_track
-from magjax.web.motions import LIVE_CHUNK, MotionStore, NotHeld, poses_joints, view_motion
+from magjax.web.motions import LIVE_CHUNK, MotionStore, NotHeld, avatar_track, poses_joints, view_motion
 
 DOWNLOADS = {"npz": "motion.npz", "bvh": "motion.bvh", "mp4": "motion.mp4"}
 
@@ -244,8 +244,7 @@ class Studio:
             if result.error:
                 raise DataError(result.error)
         motion = load_motion(out)
-        job.motion_id = self.store.add(view_motion(os.path.splitext(job.name)[0], motion, self.body, job.audio, self.store.head,
-                                                       self.store.avatar))
+        job.motion_id = self.store.add(view_motion(os.path.splitext(job.name)[0], motion, self.body, job.audio, self.store.head))
         job.progress, job.seconds = 1.0, time.perf_counter() - t0
 
     async def download(self, job_id: str, filename: str) -> str:
@@ -284,10 +283,12 @@ class Studio:
 class LiveSession:
     """One connection's stream: ``feed`` pushes 16-bit PCM blocks (each with the time it arrived) and returns
     the frames that became final, as joint positions (and, with the store's head mesh, their face track: the page
-    draws the live face on it); runs on its own thread, one block after another."""
+    draws the live face on it; with the store's avatar when the stream started, the frames on it: ``avatar_track``);
+    runs on its own thread, one block after another."""
 
     def __init__(self, studio: Studio, stream: GestureStream):
         self.studio, self.stream = studio, stream
+        self.avatar = studio.store.avatar  # a later drop moves the next stream
         self.pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="magjax-live")
         self.sent = 0
 
@@ -310,6 +311,9 @@ class LiveSession:
         if head is not None:  # the head mesh's track: head and jaw quaternions, then the coefficients
             face = face_track(self.studio.body, frames.poses, None, frames.expressions, head.num_expressions, chunk=LIVE_CHUNK)
             msg["face"] = np.round(face.reshape(-1), 5).tolist()
+        if self.avatar is not None:  # every node's rotation, then the hips' translation
+            moved = avatar_track(self.studio.body, Motion.from_poses(frames.poses, frames.trans), self.avatar, chunk=LIVE_CHUNK)
+            msg["avatar"] = np.round(moved.reshape(-1), 5).tolist()
         return msg
 
     def close(self) -> None:

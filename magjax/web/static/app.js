@@ -45,6 +45,29 @@ async function loadHeadMesh(info) {
            triangles: take(Uint32Array, 3 * f), vertices: v, expressions: e, jawOffset: info.jaw_offset };
 }
 
+// an avatar dropped on the view (a .vrm or Mixamo-named .glb): sent to the server, which retargets every motion onto it
+async function dropAvatar(file) {
+  try {
+    await getJson('/api/avatar', { method: 'POST', body: file, headers: { 'X-Filename': file.name } });
+    state.info = await getJson('/api/info');
+    state.scene.setAvatar(await binary(state.info.avatar.url), state.info.avatar);
+    await show(state.info.motions);
+    showError('');
+  } catch (err) {
+    showError(err.message);
+  }
+}
+
+function avatarDrop() {
+  const view = $('view');
+  view.addEventListener('dragover', (e) => e.preventDefault());
+  view.addEventListener('drop', (e) => {
+    e.preventDefault();
+    const file = e.dataTransfer && e.dataTransfer.files[0];
+    if (file) dropAvatar(file);
+  });
+}
+
 function frames() {
   return Math.max(0, ...state.figures.map((f) => f.frames));
 }
@@ -282,6 +305,7 @@ async function main() {
     }
   }
   playerControls();
+  avatarDrop();
   if (state.info.mode === 'serve') {
     $('generate').hidden = false;
     $('live').hidden = false;

@@ -91,8 +91,13 @@ export class LiveClient {
     // with the server's head mesh (--smplx-model) each frame also brings its face track: [8 + E] per frame
     this.faceStride = this.settings.face ? 8 + this.settings.face : 0;
     this.face = this.faceStride ? new Float32Array(this.faceStride * 256) : null;
-    this.figure = { name: 'live', joints: this.joints, frames: 0, face: this.face };
-    return this.scene.setFigures([this.figure]);
+    // with the server's avatar each frame also brings the avatar's track: [4 N + 3] per frame (N nodes)
+    this.avatarStride = this.settings.avatar ? 4 * this.settings.avatar + 3 : 0;
+    this.avatar = this.avatarStride ? new Float32Array(this.avatarStride * 256) : null;
+    this.figure = { name: 'live', joints: this.joints, frames: 0, face: this.face, avatar: this.avatar };
+    const figures = this.scene.setFigures([this.figure]);
+    if (this.avatar) await this.scene.attachAvatars();
+    return figures;
   }
 
   // a block from the worklet: `end` is the audio clock just after its last sample (s). The audio clock is
@@ -110,12 +115,14 @@ export class LiveClient {
     if (msg.type !== 'frames') return;
     this.joints = written(this.joints, msg.joints, msg.first * this.stride);
     if (this.face && msg.face) this.face = written(this.face, msg.face, msg.first * this.faceStride);
+    if (this.avatar && msg.avatar) this.avatar = written(this.avatar, msg.avatar, msg.first * this.avatarStride);
     this.received = msg.first + msg.n;
     this.serverLatencies.push(...msg.server_latency);
     const fig = this.scene.figures[0];
     if (fig) {
       fig.joints = this.joints;
       fig.face = this.face;
+      fig.avatar = this.avatar;
       fig.frames = this.received;
       if (msg.first === 0) fig.offset = [-this.joints[0], -Math.min(...Array.from(msg.joints).filter((_, k) => k % 3 === 1)), -this.joints[2]];
     }

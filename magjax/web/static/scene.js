@@ -109,8 +109,7 @@ export class SkeletonScene {
       fig.bones.visible = false;
       fig.head.visible = false;
       if (fig.faceMesh) fig.faceMesh.visible = false;
-      const n = fig.avatarNodes.length, a = fig.avatar;
-      gltf.scene.position.set(fig.slot - a[4 * n], 0, -a[4 * n + 2]); // the figure's slot, its first frame's hips there
+      fig.avatarPlaced = false; // at the first frame drawn (a live figure has none yet)
     }
   }
 
@@ -165,6 +164,10 @@ export class SkeletonScene {
       const nodes = fig.avatarNodes, n = nodes.length, a = fig.avatar, b = t * (4 * n + 3);
       for (let i = 0; i < n; i++) nodes[i].quaternion.set(a[b + 4 * i], a[b + 4 * i + 1], a[b + 4 * i + 2], a[b + 4 * i + 3]);
       nodes[this.avatarInfo.hips].position.set(a[b + 4 * n], a[b + 4 * n + 1], a[b + 4 * n + 2]);
+      if (!fig.avatarPlaced) { // the figure's slot, its first frame's hips over it
+        fig.avatarRoot.position.set(fig.slot - a[4 * n], 0, -a[4 * n + 2]);
+        fig.avatarPlaced = true;
+      }
       return;
     }
     const base = t * this.parents.length * 3, j = fig.joints, o = fig.offset;
