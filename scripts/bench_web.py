@@ -37,10 +37,11 @@ from bench import write_json
 from magjax.core.live import LIVE
 
 
-def page_latency(run: str, audio: str, seconds: float, hop: float, right_context: float) -> dict:
+def page_latency(run: str, audio: str, seconds: float, hop: float, right_context: float, avatar: str | None = None) -> dict:
     from browser import ServerProcess, chromium, wait_for
 
-    server = ServerProcess("serve", "--checkpoint", run, "--hop", str(hop), "--right-context", str(right_context))
+    server = ServerProcess("serve", "--checkpoint", run, "--hop", str(hop), "--right-context", str(right_context),
+                           *(["--avatar", avatar] if avatar else []))
     driver = chromium(fake_audio=audio)
     try:
         driver.get(server.url)
@@ -60,7 +61,7 @@ def page_latency(run: str, audio: str, seconds: float, hop: float, right_context
         driver.quit()
         server.stop()
     page = np.asarray(page) / 1000.0
-    return {"path": "page (mic -> drawn)", "frames": len(page), "p50": float(np.percentile(page, 50)),
+    return {"path": "page (mic -> drawn)" + (f", avatar {os.path.basename(avatar)}" if avatar else ""), "frames": len(page), "p50": float(np.percentile(page, 50)),
             "p95": float(np.percentile(page, 95)), "max": float(page.max()),
             "server_p50": float(np.percentile(srv, 50)), "server_p95": float(np.percentile(srv, 95)), "received": received,
             "refresh_hz": refresh, "skipped": int(skipped), "drawn": int(drawn) - int(skipped)}
@@ -279,6 +280,8 @@ def main(argv=None) -> int:
                    help="instead of the page: one live session of MINUTES of speech sent faster than real time; the "
                    "server's resident memory every --every minutes of audio")
     p.add_argument("--every", type=float, default=5.0, help="--hour: minutes of audio between memory readings (default 5)")
+    p.add_argument("--avatar", help="the page's rows again with this avatar (.vrm / .glb; 'test': magjax.testing.avatars' "
+                   "VRM 1.0) moved live instead of the skeleton")
     p.add_argument("--json", help="write the rows here too")
     args = p.parse_args(argv)
     if args.hour:
@@ -303,6 +306,14 @@ def main(argv=None) -> int:
         return 2
     rows = [page_latency(args.run, args.audio, args.seconds, args.hop, args.right_context),
             stream_latency(args.run, args.audio, args.seconds, args.hop, args.right_context)]
+    if args.avatar:
+        with tempfile.TemporaryDirectory() as tmp:
+            avatar = args.avatar
+            if avatar == "test":
+                from magjax.testing.avatars import write_avatar
+
+                avatar = str(write_avatar(os.path.join(tmp, "test_avatar.vrm"), "vrm1"))
+            rows.insert(1, page_latency(args.run, args.audio, args.seconds, args.hop, args.right_context, avatar))
     print(f"hop {args.hop:g} s, right context {args.right_context:g} s, {args.seconds:g} s of speech\n")
     print("| path | frames | latency p50 | p95 | max | server part p50 / p95 |\n|---|---|---|---|---|---|")
     for r in rows:

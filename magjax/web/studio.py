@@ -274,10 +274,14 @@ class Studio:
         if not 8000 <= rate <= 192000:
             raise DataError(f"live audio at {rate} Hz: send 8-192 kHz PCM (16 kHz is what the model hears)")
         try:
-            return GestureStream(self.gen, speaker=who.index, sampler=self.cfg.sampler, right_context=self.cfg.right_context,
-                                 hop=self.cfg.hop, sample_rate=rate)
+            stream = GestureStream(self.gen, speaker=who.index, sampler=self.cfg.sampler, right_context=self.cfg.right_context,
+                                   hop=self.cfg.hop, sample_rate=rate)
         except ValueError as exc:
             raise DataError(f"--hop: {exc}") from None
+        if self.store.avatar is not None:  # compile the live bursts' retargeting now, not inside the stream
+            avatar_track(self.body, Motion.from_poses(np.zeros((1, 165), np.float32), np.zeros((1, 3), np.float32)),
+                         self.store.avatar, chunk=LIVE_CHUNK)
+        return stream
 
 
 class LiveSession:
