@@ -6,6 +6,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 from browser import ServerProcess, chromium, require_browser, wait_for
 
 from magjax.body import default_body_model
@@ -17,13 +18,17 @@ from magjax.testing.avatars import write_avatar
 FRAMES = (0, 20, 75)
 
 PROBE = """
-const fig = window.magjax.figures[0], scene = window.magjax.scene, out = {positions: [], lit: [], pixels: []};
+const fig = window.magjax.figures[0], scene = window.magjax.scene, out = {positions: [], lit: [], pixels: [], aa: [], morph: []};
+let mesh = null;
+fig.avatarRoot.traverse((o) => { if (o.isMesh && o.morphTargetInfluences && !mesh) mesh = o; });
 const gl = scene.renderer.getContext(), w = gl.drawingBufferWidth, h = gl.drawingBufferHeight;
 for (const t of arguments[0]) {
   scene.pose(0, t);
   fig.avatarRoot.updateMatrixWorld(true);
   const o = fig.avatarRoot.position;
   out.positions.push(fig.avatarNodes.map((n) => { const v = n.getWorldPosition(n.position.clone()); return [v.x - o.x, v.y - o.y, v.z - o.z]; }));
+  out.aa.push(fig.vrm ? fig.vrm.expressionManager.getValue('aa') : null);
+  out.morph.push(mesh ? mesh.morphTargetInfluences[0] : null);
   scene.render();
   const buf = new Uint8Array(w * h * 4);
   gl.readPixels(0, 0, w, h, gl.RGBA, gl.UNSIGNED_BYTE, buf);
@@ -33,13 +38,14 @@ const bg = out.pixels[0][0];
 out.lit = out.pixels.map((p) => { let k = 0; for (let i = 0; i < p.length; i += 4) if (Math.abs(p[i] - bg) > 8) k++; return k; });
 let moved = 0;
 for (let i = 0; i < out.pixels[0].length; i += 4) if (out.pixels[0][i] !== out.pixels[2][i]) moved++;
-return {positions: out.positions, lit: out.lit, moved, skeleton: fig.bones.visible};
+return {positions: out.positions, lit: out.lit, moved, skeleton: fig.bones.visible, aa: out.aa, morph: out.morph, vrm: !!fig.vrm};
 """
 
 
-def test_view_moves_the_avatar(tiny_corpus, tmp_path):
+@pytest.mark.parametrize("kind", ["vrm1", "vrm0", "mixamo"])
+def test_view_moves_the_avatar(kind, tiny_corpus, tmp_path):
     require_browser()
-    avatar = write_avatar(tmp_path / "a.vrm", "vrm1")
+    avatar = write_avatar(tmp_path / ("a.glb" if kind == "mixamo" else "a.vrm"), kind)
     clip = tiny_corpus / "smplxflame_30" / "1_alpha_0_1_1.npz"
     with ServerProcess("view", str(clip), "--avatar", str(avatar)) as server:
         driver = chromium(size=(800, 600))
@@ -53,6 +59,13 @@ def test_view_moves_the_avatar(tiny_corpus, tmp_path):
     ref = retarget(load_motion(clip), default_body_model(), load_avatar(avatar)).world[list(FRAMES)]
     np.testing.assert_allclose(np.asarray(got["positions"]), ref, atol=1e-4)  # metres, three's float32 matrices
     assert min(got["lit"]) > 100 and got["moved"] > 0
+    # a VRM (three-vrm): its "aa" expression opens with the generated jaw, through the expression's bound morph target
+    assert got["vrm"] == (kind != "mixamo")
+    if kind != "mixamo":
+        jaw = np.linalg.norm(load_motion(clip).poses[list(FRAMES), 66:69], axis=-1)
+        np.testing.assert_allclose(got["aa"], np.clip(jaw / 0.35, 0, 1), atol=1e-5)
+        np.testing.assert_allclose(got["morph"], got["aa"], atol=1e-6)
+        assert max(got["aa"]) > 0
 
 
 def test_not_a_humanoid_avatar_is_one_line(tiny_corpus, tmp_path):

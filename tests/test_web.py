@@ -383,7 +383,8 @@ def test_serve_live_socket_gives_the_streams_frames(served, stage2, tiny_corpus,
             return ready, refused, frames, msg
 
     ready, refused, frames, end = _http(served, fn)
-    assert ready == {"type": "ready", "hop": 0.5, "right_context": pytest.approx(0.25, abs=0.02), "face": None}
+    assert ready == {"type": "ready", "hop": 0.5, "right_context": pytest.approx(0.25, abs=0.02), "face": None, "avatar": None,
+                     "avatar_expressions": 1}
     assert refused["type"] == "error" and "--max-live 1" in refused["message"]
     n = int(seconds * 30)
     assert end == {"type": "end", "frames": n}

@@ -36,7 +36,7 @@ from magjax.core.conventions import FPS
 from magjax.core.errors import DataError, MagjaxError, ModelFileError
 from magjax.output.avatar import load_avatar
 from magjax.web.access import Access, guard
-from magjax.web.motions import MotionStore, NotHeld, skeleton_info
+from magjax.web.motions import AVATAR_EXPRESSIONS, MotionStore, NotHeld, skeleton_info
 from magjax.web.studio import LiveSession, QueueFull
 
 log = logging.getLogger(__name__)
@@ -110,7 +110,7 @@ async def face(request):
 def avatar_info(avatar) -> dict:
     """What the page needs of the avatar: its node count, the hips node, its kind and file name."""
     return {"nodes": len(avatar.names), "hips": avatar.bones["hips"], "kind": avatar.kind, "name": os.path.basename(avatar.path),
-            "url": "/api/avatar"}
+            "url": "/api/avatar", "expressions": list(AVATAR_EXPRESSIONS)}
 
 
 async def avatar_file(request):
@@ -300,7 +300,8 @@ async def live(request):
     """One live stream per connection: ``{"type": "start", "speaker": ..., "rate": 16000}``, then binary
     16-bit mono PCM blocks, then ``{"type": "stop"}``; the server answers ``ready``, ``frames`` (``first``,
     ``n``, ``joints`` [n x 56 x 3] flat, ``server_latency`` seconds per frame; with ``--smplx-model`` ``face``
-    [n x (8 + E)] flat, ``face_mesh.face_track``, E in ``ready``'s ``face``), ``end`` or ``error`` (the
+    [n x (8 + E)] flat, ``face_mesh.face_track``, E in ``ready``'s ``face``; with an avatar ``avatar`` [n x (4 N + 3 + X)]
+    flat, ``motions.avatar_track``, N and X in ``ready``'s ``avatar`` and ``avatar_expressions``), ``end`` or ``error`` (the
     CLI's one line; the socket is then closed). A message over 512 KiB closes the socket (code 1009, the reason the
     CLI's line); audio more
     than ``--live-backlog`` seconds ahead of the stream is refused."""
@@ -356,7 +357,8 @@ async def _live(ws, studio) -> None:
                     head = studio.store.head
                     await ws.send_json({"type": "ready", "hop": stream.hop / FPS, "right_context": stream.right / FPS,
                                         "face": head.num_expressions if head is not None else None,
-                                        "avatar": len(session.avatar.names) if session.avatar is not None else None})
+                                        "avatar": len(session.avatar.names) if session.avatar is not None else None,
+                                        "avatar_expressions": len(AVATAR_EXPRESSIONS)})
                 else:
                     if session is None:
                         raise DataError('stop before start: send {"type": "start", "rate": 16000} first')

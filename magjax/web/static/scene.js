@@ -8,6 +8,7 @@
 import * as THREE from 'three';
 import { OrbitControls } from 'three/addons/OrbitControls.js';
 import { GLTFLoader } from 'three/addons/loaders/GLTFLoader.js';
+import { VRMLoaderPlugin } from '@pixiv/three-vrm';
 
 const COLOURS = [0x2870c8, 0x3ca050, 0xc85028, 0x8a4bc8, 0xc8a028];
 const SPACING = 1.1; // metres between figures
@@ -101,8 +102,12 @@ export class SkeletonScene {
   async attachAvatars() {
     for (const fig of this.figures) {
       if (!this.avatarBuffer || !fig.avatar || fig.avatarRoot) continue;
-      const gltf = await new GLTFLoader().parseAsync(this.avatarBuffer.slice(0), '');
+      const loader = new GLTFLoader();
+      loader.register((parser) => new VRMLoaderPlugin(parser)); // a VRM: its MToon materials and its expressions
+      const gltf = await loader.parseAsync(this.avatarBuffer.slice(0), '');
       fig.avatarNodes = await gltf.parser.getDependencies('node');
+      fig.vrm = gltf.userData.vrm || null;
+      if (fig.vrm && fig.vrm.humanoid) fig.vrm.humanoid.autoUpdateHumanBones = false; // the track turns the file's own nodes
       fig.avatarRoot = gltf.scene;
       gltf.scene.traverse((o) => { if (o.isMesh) o.frustumCulled = false; });
       fig.group.add(gltf.scene);
@@ -161,9 +166,14 @@ export class SkeletonScene {
     if (!fig || fig.frames < 1) return;
     t = Math.max(0, Math.min(fig.frames - 1, t));
     if (fig.avatarNodes) {
-      const nodes = fig.avatarNodes, n = nodes.length, a = fig.avatar, b = t * (4 * n + 3);
+      const nodes = fig.avatarNodes, n = nodes.length, a = fig.avatar, b = t * (4 * n + 3 + this.avatarInfo.expressions.length);
       for (let i = 0; i < n; i++) nodes[i].quaternion.set(a[b + 4 * i], a[b + 4 * i + 1], a[b + 4 * i + 2], a[b + 4 * i + 3]);
       nodes[this.avatarInfo.hips].position.set(a[b + 4 * n], a[b + 4 * n + 1], a[b + 4 * n + 2]);
+      const names = this.avatarInfo.expressions, em = fig.vrm && fig.vrm.expressionManager;
+      if (em) {
+        names.forEach((name, k) => em.setValue(name, a[b + 4 * n + 3 + k]));
+        em.update();
+      }
       if (!fig.avatarPlaced) { // the figure's slot, its first frame's hips over it
         fig.avatarRoot.position.set(fig.slot - a[4 * n], 0, -a[4 * n + 2]);
         fig.avatarPlaced = true;
