@@ -4,6 +4,7 @@ need it skip, unless ``MAGJAX_REQUIRE_BROWSER`` is set (CI), where they fail."""
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import pathlib
@@ -26,9 +27,12 @@ def validator_modules() -> pathlib.Path:
             pytest.fail("node and npm are needed for the glTF validator (Debian: apt-get install nodejs npm)")
         pytest.skip("no node/npm here for the glTF validator")
     CACHE.mkdir(parents=True, exist_ok=True)
-    res = subprocess.run(["npm", "install", "--silent", "--no-audit", "--no-fund", "--prefix", str(CACHE), VALIDATOR],
-                         capture_output=True, text=True, timeout=300)
-    assert res.returncode == 0, res.stderr[-2000:]
+    with open(CACHE / ".lock", "w") as lock:  # the suite's workers install it once between them
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not (modules / "gltf-validator" / "package.json").exists():
+            res = subprocess.run(["npm", "install", "--silent", "--no-audit", "--no-fund", "--prefix", str(CACHE), VALIDATOR],
+                                 capture_output=True, text=True, timeout=300)
+            assert res.returncode == 0, res.stderr[-2000:]
     return modules
 
 
