@@ -87,8 +87,8 @@ done(true);
 
 
 def test_an_avatar_dropped_on_the_page(tiny_corpus, tmp_path):
-    """magjax view without --avatar: a VRM dropped on the view moves the motion; a non-humanoid or another file type
-    dropped after it is the page's one error line, and the avatar before it stays."""
+    """magjax view without --avatar: a VRM dropped on the view moves the motion; a non-humanoid, a truncated file or
+    another file type dropped after it is the page's one error line, and the avatar before it stays."""
     import base64
 
     require_browser()
@@ -108,6 +108,10 @@ def test_an_avatar_dropped_on_the_page(tiny_corpus, tmp_path):
             drop(bad, "broken.glb")
             err = wait_for(driver, "!document.getElementById('error').hidden && document.getElementById('error').textContent")
             assert "broken.glb: not a humanoid (missing leftLowerArm)" in err and "\n" not in err
+            cut = tmp_path / "cut.vrm"
+            cut.write_bytes(good.read_bytes()[:5000])
+            drop(cut, "cut.vrm")
+            wait_for(driver, "document.getElementById('error').textContent.includes('cut.vrm: not a readable glTF binary')")
             drop(tmp_path / "mine.vrm", "notes.txt")
             wait_for(driver, "document.getElementById('error').textContent.includes('notes.txt')")
             assert driver.execute_script("return window.magjax.info.avatar.kind") == "vrm0"  # the good one stays

@@ -103,3 +103,34 @@ def test_a_truncated_file_is_one_line(avatars, tmp_path, clip, capsys):
     assert main(["export", "--format", "glb", str(clip), "--avatar", str(cut), "--out", str(tmp_path / "m.glb")]) == 2
     err = capsys.readouterr().err.strip()
     assert "cut.vrm" in err and len(err.splitlines()) == 1
+
+
+def test_a_bone_map_names_another_humanoid(tmp_path, clip, capsys):
+    """A glTF whose bones are named otherwise moves with a bone map file; a bad map is one line."""
+    import json
+
+    import pygltflib as gl
+
+    path = write_avatar(tmp_path / "other.glb", "mixamo")
+    g = gl.GLTF2().load_binary(str(path))
+    renamed = {}
+    for node in g.nodes:
+        if node.name and node.name.startswith("mixamorig:"):
+            node.name = "bone_" + node.name.split(":")[1].lower()
+            renamed[node.name] = node.name
+    g.save_binary(str(path))
+    with pytest.raises(ModelFileError, match="not a humanoid"):
+        load_avatar(path)
+    from magjax.output.avatar import BONE_MAPS
+
+    bone_map = {b: "bone_" + n.lower() for b, n in BONE_MAPS["mixamo"].items() if "bone_" + n.lower() in renamed}
+    (tmp_path / "map.json").write_text(json.dumps(bone_map))
+    out = tmp_path / "moved.glb"
+    assert main(["export", "--format", "glb", str(clip), "--avatar", str(path), "--bone-map", str(tmp_path / "map.json"),
+                 "--out", str(out)]) == 0
+    assert len(load_avatar(path, bone_map).bones) == len(bone_map) >= 50
+    (tmp_path / "bad.json").write_text(json.dumps({"pelvis_bone": "x"}))
+    assert main(["export", "--format", "glb", str(clip), "--avatar", str(path), "--bone-map", str(tmp_path / "bad.json"),
+                 "--out", str(tmp_path / "m2.glb")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "unknown human bones ['pelvis_bone']" in err and len(err.splitlines()) == 1

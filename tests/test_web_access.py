@@ -74,6 +74,13 @@ def test_every_forbidden_request_is_refused_with_its_reason(store):
             out["own origin post"] = (r.status, await r.read(), r)
         async with post() as r:
             out["post without token"] = (r.status, await r.read(), r)
+        drop = lambda **h: client.post("/api/avatar", data=b"glTF", headers={"X-Filename": "a.glb", **h})
+        async with drop(Origin="http://evil.example", **ok) as r:  # a page elsewhere cannot swap the avatar
+            out["foreign origin avatar"] = (r.status, await r.read(), r)
+        async with drop() as r:
+            out["avatar without token"] = (r.status, await r.read(), r)
+        async with drop(**ok) as r:  # past the checks: not a humanoid, one line
+            out["own avatar"] = (r.status, await r.read(), r)
         for name, headers in (("foreign origin socket", {"Origin": "http://evil.example", **ok}),
                               ("socket without token", {})):
             try:
@@ -93,11 +100,14 @@ def test_every_forbidden_request_is_refused_with_its_reason(store):
         "static, foreign host": "--allow-host evil.example",
         "foreign origin post": "a request from the page at http://evil.example refused",
         "post without token": "no token",
+        "foreign origin avatar": "a request from the page at http://evil.example refused",
+        "avatar without token": "no token",
     }
     for name, reason in reasons.items():
         status, body, _ = out[name]
         assert status == 403 and reason in body.decode() and body.decode().startswith('{"error": "magjax: error: '), (name, body)
     assert out["own origin post"][0] == 404  # past the checks: magjax view has no generation
+    assert out["own avatar"][0] == 400 and "a.glb: not a readable glTF binary" in out["own avatar"][1].decode()
     assert out["foreign origin socket"][0] == 403 and out["socket without token"][0] == 403
 
 

@@ -32,9 +32,11 @@ def cmd_export(args, overrides) -> int:
         if args.scale != 1.0:
             raise MagjaxError("--scale: glTF's unit is the metre; --scale is for BVH only (drop it)")
         if args.avatar:
+            from magjax.output.avatar import read_bone_map
             from magjax.output.gltf import export_avatar_glb
 
-            out = export_avatar_glb(args.motion, args.avatar, args.out, smplx_model=args.smplx_model)
+            bone_map = read_bone_map(args.bone_map) if args.bone_map else None
+            out = export_avatar_glb(args.motion, args.avatar, args.out, smplx_model=args.smplx_model, bone_map=bone_map)
             print(f"{out['path']}: {args.avatar} ({out['kind']}, {out['bones']} human bones) moving, {out['frames']} frames at "
                   f"{FPS} fps, steps x{out['scale']:.2f}")
             return 0
@@ -76,6 +78,8 @@ def register(sub) -> None:
     p.add_argument("--avatar", help="with --format glb: a humanoid .vrm (0.x or 1.0) or .glb (Mixamo bone names) to move: "
                    "the motion retargeted onto it (rest pose, bone lengths and roll handled; feet on the ground), written "
                    "as that avatar with the motion as an animation")
+    p.add_argument("--bone-map", metavar="JSON", help="with --avatar, a glTF humanoid named otherwise: a JSON object {human bone "
+                   "(VRM 1.0's names: hips, spine, leftUpperArm, ...): node name}")
     p.add_argument("--scale", type=float, default=1.0, help="BVH length unit: 1 = metres, 100 = centimetres")
     p.add_argument("--out", required=True, help="output .bvh or .glb")
     p.set_defaults(func=cmd_export)

@@ -41,9 +41,9 @@ def _load(args, body):
 
     avatar = None
     if args.avatar:
-        from magjax.output.avatar import load_avatar
+        from magjax.output.avatar import load_avatar, read_bone_map
 
-        avatar = load_avatar(args.avatar)
+        avatar = load_avatar(args.avatar, read_bone_map(args.bone_map) if args.bone_map else None)
     store = MotionStore(head_mesh(args.smplx_model) if args.smplx_model else None, avatar, body)
     for path, name in zip(args.motion, _names(args)):
         store.add(load_view_motion(path, body, audio=args.audio, name=name, head=store.head))
@@ -98,6 +98,8 @@ def _common(p) -> None:
                    "motion's jaw and expressions (default: the built-in skeleton, the jaw drawn as a chin)")
     p.add_argument("--avatar", help="a humanoid .vrm (0.x or 1.0) or .glb (Mixamo bone names) that each motion moves on the page "
                    "(retargeted as magjax export --avatar does) instead of the skeleton")
+    p.add_argument("--bone-map", metavar="JSON", help="with --avatar, a glTF humanoid named otherwise: a JSON object {human bone: "
+                   "node name}")
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1: this machine only; "
                    "0.0.0.0 exposes the page to the network)")
     p.add_argument("--port", type=int, default=8000, help="port (default 8000; 0 picks a free one, printed)")

@@ -13,6 +13,7 @@ a humanoid (unreadable, no hips, a limb chain missing, a VRM without humanoid bo
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import re
 
@@ -155,14 +156,33 @@ def _matched(names: list, bone_map: dict[str, str]) -> dict[str, int]:
     return {bone: plain[node] for bone, node in bone_map.items() if node in plain}
 
 
+def read_bone_map(path: str | os.PathLike) -> dict[str, str]:
+    """A bone map file: a JSON object ``{human bone: node name}`` (VRM 1.0's bone names, ``HUMAN_BONES``); anything
+    else is one ``ModelFileError`` line naming the file."""
+    path = os.fspath(path)
+    try:
+        with open(path) as fh:
+            data = json.load(fh)
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ModelFileError(f"{path}: cannot read the bone map ({exc}); give a JSON object {{human bone: node name}}") from None
+    if not isinstance(data, dict) or not all(isinstance(k, str) and isinstance(v, str) for k, v in data.items()):
+        raise ModelFileError(f"{path}: a bone map is a JSON object {{human bone: node name}}, e.g. {{\"hips\": \"Pelvis\"}}")
+    unknown = sorted(set(data) - set(HUMAN_BONES))
+    if unknown:
+        raise ModelFileError(f"{path}: unknown human bones {unknown[:5]}; use VRM 1.0's names ({', '.join(HUMAN_BONES[:6])}, ...)")
+    return data
+
+
 def load_avatar(path: str | os.PathLike, bone_map: dict[str, str] | None = None) -> Avatar:
     """The humanoid in the ``.glb`` / ``.vrm`` at ``path`` (module docstring). ``bone_map``: {human bone: node name}
     for a glTF that is neither a VRM nor Mixamo-named."""
     path = os.fspath(path)
     if not os.path.exists(path):
         raise ModelFileError(f"avatar file not found: {path}")
+    if not path.lower().endswith((".glb", ".vrm")):
+        raise ModelFileError(f"{path}: an avatar is a .vrm (VRM 0.x / 1.0) or a .glb; export a .gltf as .glb (one file)")
     try:
-        gltf = gl.GLTF2().load_binary(path) if path.lower().endswith((".glb", ".vrm")) else gl.GLTF2().load(path)
+        gltf = gl.GLTF2().load_binary(path)
         if gltf is None or not gltf.nodes:
             raise ValueError("no nodes")
         if gltf.buffers and gltf.buffers[0].uri is None and len(gltf.binary_blob() or b"") < gltf.buffers[0].byteLength:
