@@ -11,6 +11,7 @@ from browser import ServerProcess, chromium, require_browser, wait_for
 
 from magjax.body import default_body_model
 from magjax.output.avatar import load_avatar
+from magjax.output.expressions import JAW_OPEN
 from magjax.output.retarget import retarget
 from magjax.readers.beat2 import load_motion
 from magjax.testing.avatars import write_avatar
@@ -63,7 +64,7 @@ def test_view_moves_the_avatar(kind, tiny_corpus, tmp_path):
     assert got["vrm"] == (kind != "mixamo")
     if kind != "mixamo":
         jaw = np.linalg.norm(load_motion(clip).poses[list(FRAMES), 66:69], axis=-1)
-        np.testing.assert_allclose(got["aa"], np.clip(jaw / 0.35, 0, 1), atol=1e-5)
+        np.testing.assert_allclose(got["aa"], np.clip(jaw / JAW_OPEN, 0, 1), atol=1e-5)
         np.testing.assert_allclose(got["morph"], got["aa"], atol=1e-6)
         assert max(got["aa"]) > 0
 
@@ -161,3 +162,41 @@ def test_serve_live_moves_the_avatar(stage2, tiny_corpus, tmp_path):
     a, b = np.asarray(got)[:, 0], np.asarray(got)[:, 1]
     cos = np.sum(a * b, -1) / np.linalg.norm(a, axis=-1) / np.linalg.norm(b, axis=-1)
     assert len(pairs) >= 14 and np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 0.5
+
+
+EXPRESSIONS_PROBE = """
+const fig = window.magjax.figures[0], scene = window.magjax.scene, names = window.magjax.info.avatar.expressions;
+let mesh = null;
+fig.avatarRoot.traverse((o) => { if (o.isMesh && o.morphTargetInfluences && !mesh) mesh = o; });
+return arguments[0].map((t) => {
+  scene.pose(0, t);
+  return {values: names.map((n) => fig.vrm.expressionManager.getValue(n)), morphs: Array.from(mesh.morphTargetInfluences)};
+}).concat([names]);
+"""
+
+
+def test_the_vrm_expressions_follow_the_generated_face(tiny_corpus, smplx_model_file, tmp_path):
+    """With the server's SMPL-X head mesh the avatar's aa / ih / ou / ee / oh / blink come from the motion's face
+    (magjax.output.expressions), each through the VRM's bound morph target (the test avatar binds preset k to target k)."""
+    from magjax.output.expressions import VRM_EXPRESSIONS, vrm_expressions
+    from magjax.web.face_mesh import head_mesh
+
+    require_browser()
+    avatar = write_avatar(tmp_path / "face.vrm", "vrm1")
+    clip = tiny_corpus / "smplxflame_30" / "1_alpha_0_1_1.npz"
+    with ServerProcess("view", str(clip), "--avatar", str(avatar), "--smplx-model", str(smplx_model_file)) as server:
+        driver = chromium(size=(640, 480))
+        try:
+            driver.get(server.url)
+            wait_for(driver, "window.magjax.ready && window.magjax.figures.length && window.magjax.figures[0].avatarNodes "
+                     "&& window.magjax.figures[0].avatarNodes.length > 0", timeout=60)
+            *frames, names = driver.execute_script(EXPRESSIONS_PROBE, list(FRAMES))
+        finally:
+            driver.quit()
+    assert tuple(names) == VRM_EXPRESSIONS
+    motion = load_motion(clip)
+    _, want = vrm_expressions(motion.poses, motion.expressions, head_mesh(smplx_model_file))
+    got = np.asarray([f["values"] for f in frames])
+    np.testing.assert_allclose(got, want[list(FRAMES)], atol=1e-5)
+    np.testing.assert_allclose(np.asarray([f["morphs"] for f in frames])[:, :6], got, atol=1e-6)
+    assert got.max() > 0

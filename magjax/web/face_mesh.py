@@ -40,6 +40,7 @@ class HeadMesh:
     triangles: np.ndarray  # [F, 3] uint32 into the V vertices
     jaw_offset: tuple  # the jaw joint from the head joint at rest (metres)
     source: str
+    eye_offsets: tuple = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))  # the left and right eye joints from the head joint at rest
 
     @property
     def num_expressions(self) -> int:
@@ -75,6 +76,7 @@ def head_mesh(path: str | os.PathLike) -> HeadMesh:
         triangles=tri.astype(np.uint32),
         jaw_offset=tuple(float(x) for x in joints[JAW] - joints[HEAD]),
         source=os.fspath(path),
+        eye_offsets=tuple(tuple(float(x) for x in joints[e] - joints[HEAD]) for e in EYES),
     )
 
 

@@ -18,10 +18,11 @@ import numpy as np
 
 from magjax.body import PARENTS, BodyModel, default_body_model
 from magjax.body.frames import DRAWN_PARENTS_EXTRA, drawn_joints
-from magjax.body.skeleton import JAW_JOINT, JOINT_NAMES
+from magjax.body.skeleton import JOINT_NAMES
 from magjax.core.conventions import FPS
 from magjax.core.errors import DataError
 from magjax.output.avatar import Avatar
+from magjax.output.expressions import vrm_expressions
 from magjax.output.retarget import retarget
 from magjax.readers.audio import AudioStream
 from magjax.readers.beat2 import Motion, load_motion
@@ -66,22 +67,20 @@ def poses_joints(body: BodyModel, poses: np.ndarray, trans: np.ndarray) -> np.nd
     return np.ascontiguousarray(drawn_joints(body, poses, None, trans, chunk=LIVE_CHUNK), np.float32)
 
 
-#: the VRM expressions an avatar track carries, after the hips: "aa" from the jaw's opening (the generated jaw rotation;
-#: 0.35 rad, a wide-open mouth, is 1). ih / ou / ee / oh and blink need the face's shape, not derived yet.
-AVATAR_EXPRESSIONS = ("aa",)
-JAW_OPEN = 0.35  # radians of jaw rotation that open "aa" fully
-
-
-def avatar_track(body: BodyModel, motion: Motion, avatar: Avatar, chunk: int | None = None) -> np.ndarray:
+def avatar_track(body: BodyModel, motion: Motion, avatar: Avatar, chunk: int | None = None, head: HeadMesh | None = None) -> np.ndarray:
     """[T, 4 N + 3 + X] float32: ``motion`` retargeted onto ``avatar`` (``magjax.output.retarget``), per frame every
     node's local rotation (x, y, z, w: three.js's order, the avatar file's node order), the hips node's translation,
-    then the ``AVATAR_EXPRESSIONS`` weights (X of them, 0..1). ``chunk``: frames per forward-kinematics call (a live
-    burst's: ``LIVE_CHUNK``)."""
+    then the weights of the VRM expressions ``expression_names(head)`` (X of them, 0..1; ``magjax.output.expressions``).
+    ``chunk``: frames per forward-kinematics call (a live burst's: ``LIVE_CHUNK``)."""
     moved = retarget(motion, body, avatar, **({} if chunk is None else {"chunk": chunk}))
     n = len(moved.local)
-    jaw = np.linalg.norm(np.asarray(motion.poses, np.float64).reshape(n, -1, 3)[:, JAW_JOINT], axis=-1)
-    aa = np.clip(jaw / JAW_OPEN, 0.0, 1.0)[:, None]
-    return np.ascontiguousarray(np.concatenate([moved.local.reshape(n, -1), moved.hips, aa], 1), np.float32)
+    _, weights = vrm_expressions(motion.poses, motion.expressions, head)
+    return np.ascontiguousarray(np.concatenate([moved.local.reshape(n, -1), moved.hips, weights], 1), np.float32)
+
+
+def expression_names(head: HeadMesh | None) -> list[str]:
+    """The VRM expressions an avatar track carries with ``head`` (``vrm_expressions``: "aa" alone without a head)."""
+    return list(vrm_expressions(np.zeros((1, 165)), np.zeros((1, 1)), head)[0])
 
 
 def view_motion(name: str, motion: Motion, body: BodyModel, audio: str | None = None, head: HeadMesh | None = None) -> ViewMotion:
@@ -127,7 +126,7 @@ class MotionStore:
         if avatar is None:
             raise NotHeld("no avatar on this server: start it with --avatar FILE.vrm (or a Mixamo-named .glb), or drop one on the page")
         if track is None:
-            track = avatar_track(self.body or default_body_model(), motion.source, avatar)
+            track = avatar_track(self.body or default_body_model(), motion.source, avatar, head=self.head)
             with self._lock:
                 if self.avatar is avatar:
                     self._tracks[motion_id] = track

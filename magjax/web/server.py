@@ -36,7 +36,7 @@ from magjax.core.conventions import FPS
 from magjax.core.errors import DataError, MagjaxError, ModelFileError
 from magjax.output.avatar import load_avatar
 from magjax.web.access import Access, guard
-from magjax.web.motions import AVATAR_EXPRESSIONS, MotionStore, NotHeld, skeleton_info
+from magjax.web.motions import MotionStore, NotHeld, expression_names, skeleton_info
 from magjax.web.studio import LiveSession, QueueFull
 
 log = logging.getLogger(__name__)
@@ -81,7 +81,7 @@ async def info(request):
     store = request.app[STORE]
     out = {"mode": "serve" if studio else "view", "skeleton": skeleton_info(), "motions": store.infos(),
            "face_mesh": store.head.info() if store.head is not None else None,
-           "avatar": avatar_info(store.avatar) if store.avatar is not None else None}
+           "avatar": avatar_info(store.avatar, store.head) if store.avatar is not None else None}
     if studio:
         out["speakers"] = [{"id": s.id, "name": s.name} for s in studio.speakers.speakers]
         out["limits"] = {"max_upload_mb": studio.cfg.max_upload_mb, "queue": studio.cfg.queue, "max_live": studio.cfg.max_live}
@@ -107,10 +107,11 @@ async def face(request):
     return _floats(motion.face)
 
 
-def avatar_info(avatar) -> dict:
-    """What the page needs of the avatar: its node count, the hips node, its kind and file name."""
+def avatar_info(avatar, head=None) -> dict:
+    """What the page needs of the avatar: its node count, the hips node, its kind and file name, the VRM expressions
+    its tracks carry (after the hips; more with the server's head mesh)."""
     return {"nodes": len(avatar.names), "hips": avatar.bones["hips"], "kind": avatar.kind, "name": os.path.basename(avatar.path),
-            "url": "/api/avatar", "expressions": list(AVATAR_EXPRESSIONS)}
+            "url": "/api/avatar", "expressions": expression_names(head)}
 
 
 async def avatar_file(request):
@@ -154,7 +155,7 @@ async def drop_avatar(request):
         store.set_avatar(dataclasses.replace(avatar, path=path))
         if old and os.path.exists(old):
             os.remove(old)
-    return web.json_response({"avatar": {**avatar_info(avatar), "name": name}})
+    return web.json_response({"avatar": {**avatar_info(avatar, store.head), "name": name}})
 
 
 async def avatar_motion(request):
@@ -358,7 +359,7 @@ async def _live(ws, studio) -> None:
                     await ws.send_json({"type": "ready", "hop": stream.hop / FPS, "right_context": stream.right / FPS,
                                         "face": head.num_expressions if head is not None else None,
                                         "avatar": len(session.avatar.names) if session.avatar is not None else None,
-                                        "avatar_expressions": len(AVATAR_EXPRESSIONS)})
+                                        "avatar_expressions": len(expression_names(studio.store.head))})
                 else:
                     if session is None:
                         raise DataError('stop before start: send {"type": "start", "rate": 16000} first')
