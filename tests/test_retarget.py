@@ -134,3 +134,27 @@ def test_a_bone_map_names_another_humanoid(tmp_path, clip, capsys):
                  "--out", str(tmp_path / "m2.glb")]) == 2
     err = capsys.readouterr().err.strip()
     assert "unknown human bones ['pelvis_bone']" in err and len(err.splitlines()) == 1
+
+
+@pytest.mark.parametrize("kind", ["vrm1", "vrm0"])
+def test_the_written_vrm_carries_its_expressions(kind, avatars, clip, smplx_model_file, tmp_path):
+    """With an SMPL-X model file the written VRM keys its expression presets (aa ih ou ee oh blink, from the face) as
+    the morph-target weights they bind; the validator passes it."""
+    import pygltflib as gl
+
+    from magjax.output.expressions import VRM_EXPRESSIONS, vrm_expressions
+    from magjax.output.gltf import _accessor
+    from magjax.web.face_mesh import head_mesh
+
+    out = tmp_path / "face.glb"
+    assert main(["export", "--format", "glb", str(clip), "--avatar", str(avatars[kind]), "--smplx-model", str(smplx_model_file),
+                 "--out", str(out)]) == 0
+    g = gl.GLTF2().load_binary(str(out))
+    anim = g.animations[-1]
+    (channel,) = [c for c in anim.channels if c.target.path == "weights"]
+    keyed = _accessor(g, g.binary_blob(), anim.samplers[channel.sampler].output).reshape(-1, 6)  # the test mesh's 6 targets
+    motion = load_motion(clip)
+    names, want = vrm_expressions(motion.poses, motion.expressions, head_mesh(smplx_model_file))
+    assert names == VRM_EXPRESSIONS and want.max() > 0
+    np.testing.assert_allclose(keyed, np.clip(want, 0, 1), atol=1e-6)  # the test avatars bind preset k to target k
+    assert validate(out)["errors"] == 0

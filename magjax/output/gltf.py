@@ -29,6 +29,7 @@ from magjax.body.mesh import SmplxMesh, load_smplx_mesh
 from magjax.body.skeleton import JOINT_NAMES, PARENTS
 from magjax.core.conventions import FPS
 from magjax.core.errors import DataError
+from magjax.output.expressions import vrm_expressions
 from magjax.readers.beat2 import load_motion
 
 N_JOINTS = len(JOINT_NAMES)
@@ -239,11 +240,35 @@ def glb_joint_positions(path: str) -> tuple[list[str], np.ndarray]:
 # another humanoid, animated
 
 
-def animate_avatar(avatar, moved, fps: float = FPS) -> gl.GLTF2:
+_VRM0_PRESETS = {"aa": "a", "ih": "i", "ou": "u", "ee": "e", "oh": "o", "blink": "blink"}
+
+
+def _expression_binds(avatar) -> dict[str, list[tuple[int, int, float]]]:
+    """{VRM expression: [(mesh, morph target, weight 0..1)]} of a VRM's presets (none for a plain glTF)."""
+    ext, gltf = avatar.gltf.extensions or {}, avatar.gltf
+    out: dict[str, list] = {}
+    if "VRMC_vrm" in ext:
+        for name, e in ((ext["VRMC_vrm"].get("expressions") or {}).get("preset") or {}).items():
+            for b in e.get("morphTargetBinds") or []:
+                mesh = gltf.nodes[b["node"]].mesh
+                if mesh is not None:
+                    out.setdefault(name, []).append((mesh, int(b["index"]), float(b.get("weight", 1.0))))
+    elif "VRM" in ext:
+        presets = {v: k for k, v in _VRM0_PRESETS.items()}
+        for g in (ext["VRM"].get("blendShapeMaster") or {}).get("blendShapeGroups") or []:
+            name = presets.get(g.get("presetName", ""))
+            for b in g.get("binds") or [] if name else []:
+                out.setdefault(name, []).append((int(b["mesh"]), int(b["index"]), float(b.get("weight", 100)) / 100))
+    return out
+
+
+def animate_avatar(avatar, moved, fps: float = FPS, expressions=None) -> gl.GLTF2:
     """The avatar's own glTF (``magjax.output.avatar.Avatar``, its meshes, materials and extensions kept: a VRM stays a
     VRM) with one more animation, ``magjax``: ``moved``'s (``magjax.output.retarget.Retargeted``) rotation of every node
-    from the hips down and the hips' translation, keyed at ``fps``. A node given as a matrix is rewritten as its TRS
-    (glTF animates TRS only)."""
+    from the hips down and the hips' translation, keyed at ``fps``; with ``expressions`` (``(names, weights [T, X])``,
+    ``magjax.output.expressions.vrm_expressions``) a VRM's expression presets too, as the morph-target weights they
+    bind (every target of a bound mesh keyed, the unbound at their rest weight). A node given as a matrix is rewritten
+    as its TRS (glTF animates TRS only)."""
     gltf = avatar.gltf
     blob = bytearray(gltf.binary_blob() or b"")
     gltf.set_binary_blob(b"")
@@ -270,6 +295,25 @@ def animate_avatar(avatar, moved, fps: float = FPS) -> gl.GLTF2:
     samplers.append(gl.AnimationSampler(input=times, output=buf.add(moved.hips.astype(np.float32), "VEC3", _FLOAT),
                                         interpolation="LINEAR"))
     channels.append(gl.AnimationChannel(sampler=len(samplers) - 1, target=gl.AnimationChannelTarget(node=hips, path="translation")))
+    binds = _expression_binds(avatar) if expressions is not None else {}
+    if binds:
+        names, weights = expressions
+        per_mesh: dict[int, np.ndarray] = {}
+        for k, name in enumerate(names):
+            for mesh, target, w in binds.get(name, []):
+                if mesh not in per_mesh:
+                    n_targets = len(gltf.meshes[mesh].primitives[0].targets or [])
+                    rest = np.asarray(gltf.meshes[mesh].weights or [0.0] * n_targets, np.float32)
+                    per_mesh[mesh] = np.tile(rest, (n, 1))
+                if target < per_mesh[mesh].shape[1]:
+                    per_mesh[mesh][:, target] += w * np.asarray(weights[:, k], np.float32)
+        for mesh, w in per_mesh.items():
+            output = buf.add(np.clip(w, 0, 1).reshape(-1), "SCALAR", _FLOAT)
+            samplers.append(gl.AnimationSampler(input=times, output=output, interpolation="LINEAR"))
+            for i, node in enumerate(gltf.nodes):
+                if node.mesh == mesh:
+                    channels.append(gl.AnimationChannel(sampler=len(samplers) - 1,
+                                                        target=gl.AnimationChannelTarget(node=i, path="weights")))
     gltf.animations.append(gl.Animation(name="magjax", samplers=samplers, channels=channels))
     while len(buf.data) % 4:
         buf.data.append(0)
@@ -283,7 +327,8 @@ def animate_avatar(avatar, moved, fps: float = FPS) -> gl.GLTF2:
 def export_avatar_glb(motion_path: str, avatar_path: str, out: str, *, smplx_model: str | None = None,
                       bone_map: dict | None = None) -> dict:
     """The BEAT2 motion at ``motion_path`` on the humanoid at ``avatar_path`` (``.vrm`` / ``.glb``), written as that
-    avatar animated (``animate_avatar``) at ``out``, whole or not at all. Returns ``{"path", "frames", "bones",
+    avatar animated (``animate_avatar``; a VRM's expressions from the face: ``aa`` from the jaw, all six with
+    ``smplx_model``'s head) at ``out``, whole or not at all. Returns ``{"path", "frames", "bones",
     "kind", "scale"}``."""
     from magjax.output.avatar import load_avatar
     from magjax.output.retarget import retarget
@@ -291,7 +336,13 @@ def export_avatar_glb(motion_path: str, avatar_path: str, out: str, *, smplx_mod
     motion = load_motion(motion_path)
     avatar = load_avatar(avatar_path, bone_map)
     moved = retarget(motion, resolve_body_model(smplx_model), avatar)
-    gltf = animate_avatar(avatar, moved, motion.fps or FPS)
+    head = None
+    if smplx_model is not None:
+        from magjax.web.face_mesh import head_mesh
+
+        head = head_mesh(smplx_model)
+    expressions = vrm_expressions(motion.poses, motion.expressions, head)
+    gltf = animate_avatar(avatar, moved, motion.fps or FPS, expressions)
     os.makedirs(os.path.dirname(os.path.abspath(out)) or ".", exist_ok=True)
     gltf.save_binary(out + ".part")
     os.replace(out + ".part", out)
