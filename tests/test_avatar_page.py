@@ -43,7 +43,7 @@ return {positions: out.positions, lit: out.lit, moved, skeleton: fig.bones.visib
 """
 
 
-@pytest.mark.parametrize("kind", ["vrm1", "vrm0", "mixamo"])
+@pytest.mark.parametrize("kind", ["vrm1", pytest.param("vrm0", marks=pytest.mark.slow), pytest.param("mixamo", marks=pytest.mark.slow)])
 def test_view_moves_the_avatar(kind, tiny_corpus, tmp_path):
     require_browser()
     avatar = write_avatar(tmp_path / ("a.glb" if kind == "mixamo" else "a.vrm"), kind)
@@ -87,6 +87,7 @@ done(true);
 """
 
 
+@pytest.mark.slow
 def test_an_avatar_dropped_on_the_page(tiny_corpus, tmp_path):
     """magjax view without --avatar: a VRM dropped on the view moves the motion; a non-humanoid, a truncated file or
     another file type dropped after it is the page's one error line, and the avatar before it stays."""
@@ -175,6 +176,7 @@ return arguments[0].map((t) => {
 """
 
 
+@pytest.mark.slow
 def test_the_vrm_expressions_follow_the_generated_face(tiny_corpus, smplx_model_file, tmp_path):
     """With the server's SMPL-X head mesh the avatar's aa / ih / ou / ee / oh / blink come from the motion's face
     (magjax.output.expressions), each through the VRM's bound morph target (the test avatar binds preset k to target k)."""
