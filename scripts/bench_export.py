@@ -44,9 +44,10 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     from magjax.body import default_body_model
     from magjax.body.frames import joint_positions
+    from magjax.body.humanoid import SMPLX_BONES
     from magjax.body.skeleton import JOINT_NAMES
     from magjax.cli import main as cli
-    from magjax.output.avatar import SMPLX_BONES, load_avatar
+    from magjax.output.avatar import load_avatar
     from magjax.output.gltf import glb_node_positions
     from magjax.output.retarget import bone_children
     from magjax.readers.beat2 import load_motion

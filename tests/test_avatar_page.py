@@ -138,8 +138,8 @@ return pairs.map(([na, nb, ja, jb]) => {
 def test_serve_live_moves_the_avatar(stage2, tiny_corpus, tmp_path):
     """magjax serve --avatar, the page's microphone (Chromium's fake device playing a clip): the live figure is the
     avatar, each of its limbs pointing as the streamed frame's SMPL-X limb (the frame's joints sent beside it)."""
+    from magjax.body.humanoid import SMPLX_BONES
     from magjax.body.skeleton import JOINT_NAMES
-    from magjax.output.avatar import SMPLX_BONES
     from magjax.output.retarget import bone_children
 
     require_browser()

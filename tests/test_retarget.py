@@ -8,10 +8,11 @@ from gltf_tools import validate
 
 from magjax.body import default_body_model
 from magjax.body.frames import joint_positions
+from magjax.body.humanoid import SMPLX_BONES
 from magjax.body.skeleton import JOINT_NAMES
 from magjax.cli import main
 from magjax.core.errors import ModelFileError
-from magjax.output.avatar import SMPLX_BONES, load_avatar
+from magjax.output.avatar import load_avatar
 from magjax.output.gltf import glb_node_positions
 from magjax.output.retarget import bone_children, retarget
 from magjax.readers.beat2 import load_motion
@@ -121,7 +122,7 @@ def test_a_bone_map_names_another_humanoid(tmp_path, clip, capsys):
     g.save_binary(str(path))
     with pytest.raises(ModelFileError, match="not a humanoid"):
         load_avatar(path)
-    from magjax.output.avatar import BONE_MAPS
+    from magjax.body.humanoid import BONE_MAPS
 
     bone_map = {b: "bone_" + n.lower() for b, n in BONE_MAPS["mixamo"].items() if "bone_" + n.lower() in renamed}
     (tmp_path / "map.json").write_text(json.dumps(bone_map))

@@ -36,7 +36,12 @@ def cmd_export(args, overrides) -> int:
             from magjax.output.gltf import export_avatar_glb
 
             bone_map = read_bone_map(args.bone_map) if args.bone_map else None
-            out = export_avatar_glb(args.motion, args.avatar, args.out, smplx_model=args.smplx_model, bone_map=bone_map)
+            head = None
+            if args.smplx_model:
+                from magjax.web.face_mesh import head_mesh
+
+                head = head_mesh(args.smplx_model)
+            out = export_avatar_glb(args.motion, args.avatar, args.out, smplx_model=args.smplx_model, bone_map=bone_map, head=head)
             print(f"{out['path']}: {args.avatar} ({out['kind']}, {out['bones']} human bones) moving, {out['frames']} frames at "
                   f"{FPS} fps, steps x{out['scale']:.2f}")
             return 0

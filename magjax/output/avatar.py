@@ -7,7 +7,7 @@ thumb names are translated to 1.0's); a plain glTF is matched by node name again
 with or without its ``mixamorig:`` prefix) or a map the caller gives (``{human bone: node name}``). A file that is not
 a humanoid (unreadable, no hips, a limb chain missing, a VRM without humanoid bones) is one ``ModelFileError`` line.
 
-``SMPLX_BONES`` maps each SMPL-X joint (``magjax.body.skeleton.JOINT_NAMES``) to the human bone it drives.
+The bone names and maps: ``magjax.body.humanoid``.
 """
 
 from __future__ import annotations
@@ -21,58 +21,8 @@ import numpy as np
 import pygltflib as gl
 from scipy.spatial.transform import Rotation
 
+from magjax.body.humanoid import BONE_MAPS, HUMAN_BONES, REQUIRED
 from magjax.core.errors import ModelFileError
-
-_SIDES = ("left", "right")
-_FINGERS = ("Thumb", "Index", "Middle", "Ring", "Little")
-_FINGER_PARTS = {"Thumb": ("Metacarpal", "Proximal", "Distal")}
-
-#: VRM 1.0's human bones (the names every map here targets)
-HUMAN_BONES: tuple[str, ...] = (
-    "hips", "spine", "chest", "upperChest", "neck", "head", "jaw", "leftEye", "rightEye",
-    *(f"{s}{b}" for s in _SIDES for b in ("UpperLeg", "LowerLeg", "Foot", "Toes", "Shoulder", "UpperArm", "LowerArm", "Hand")),
-    *(f"{s}{f}{p}" for s in _SIDES for f in _FINGERS for p in _FINGER_PARTS.get(f, ("Proximal", "Intermediate", "Distal"))),
-)
-
-#: the bones a humanoid must have (VRM 1.0's required set)
-REQUIRED: tuple[str, ...] = ("hips", "spine", "head", *(f"{s}{b}" for s in _SIDES for b in
-                                                         ("UpperLeg", "LowerLeg", "Foot", "UpperArm", "LowerArm", "Hand")))
-
-_SMPLX_FINGERS = {"index": "Index", "middle": "Middle", "ring": "Ring", "pinky": "Little", "thumb": "Thumb"}
-
-
-def _smplx_bones() -> dict[str, str]:
-    out = {"pelvis": "hips", "spine1": "spine", "spine2": "chest", "spine3": "upperChest", "neck": "neck", "head": "head",
-           "jaw": "jaw", "left_eye_smplhf": "leftEye", "right_eye_smplhf": "rightEye"}
-    for side in _SIDES:
-        out.update({f"{side}_hip": f"{side}UpperLeg", f"{side}_knee": f"{side}LowerLeg", f"{side}_ankle": f"{side}Foot",
-                    f"{side}_foot": f"{side}Toes", f"{side}_collar": f"{side}Shoulder", f"{side}_shoulder": f"{side}UpperArm",
-                    f"{side}_elbow": f"{side}LowerArm", f"{side}_wrist": f"{side}Hand"})
-        for finger, name in _SMPLX_FINGERS.items():
-            parts = _FINGER_PARTS.get(name, ("Proximal", "Intermediate", "Distal"))
-            out.update({f"{side}_{finger}{k + 1}": f"{side}{name}{parts[k]}" for k in range(3)})
-    return out
-
-
-#: SMPL-X joint -> the human bone it drives
-SMPLX_BONES: dict[str, str] = _smplx_bones()
-
-
-def _mixamo() -> dict[str, str]:
-    out = {"hips": "Hips", "spine": "Spine", "chest": "Spine1", "upperChest": "Spine2", "neck": "Neck", "head": "Head",
-           "leftEye": "LeftEye", "rightEye": "RightEye"}
-    for side, cap in zip(_SIDES, ("Left", "Right")):
-        out.update({f"{side}UpperLeg": f"{cap}UpLeg", f"{side}LowerLeg": f"{cap}Leg", f"{side}Foot": f"{cap}Foot",
-                    f"{side}Toes": f"{cap}ToeBase", f"{side}Shoulder": f"{cap}Shoulder", f"{side}UpperArm": f"{cap}Arm",
-                    f"{side}LowerArm": f"{cap}ForeArm", f"{side}Hand": f"{cap}Hand"})
-        for finger, mixamo in zip(_FINGERS, ("Thumb", "Index", "Middle", "Ring", "Pinky")):
-            parts = _FINGER_PARTS.get(finger, ("Proximal", "Intermediate", "Distal"))
-            out.update({f"{side}{finger}{parts[k]}": f"{cap}Hand{mixamo}{k + 1}" for k in range(3)})
-    return out
-
-
-#: built-in bone maps of plain glTF humanoids: {map name: {human bone: node name}}
-BONE_MAPS: dict[str, dict[str, str]] = {"mixamo": _mixamo()}
 
 _VRM0_THUMB = {"ThumbProximal": "ThumbMetacarpal", "ThumbIntermediate": "ThumbProximal", "ThumbDistal": "ThumbDistal"}
 

@@ -29,7 +29,9 @@ from magjax.body.mesh import SmplxMesh, load_smplx_mesh
 from magjax.body.skeleton import JOINT_NAMES, PARENTS
 from magjax.core.conventions import FPS
 from magjax.core.errors import DataError
+from magjax.output.avatar import load_avatar
 from magjax.output.expressions import vrm_expressions
+from magjax.output.retarget import retarget
 from magjax.readers.beat2 import load_motion
 
 N_JOINTS = len(JOINT_NAMES)
@@ -325,22 +327,14 @@ def animate_avatar(avatar, moved, fps: float = FPS, expressions=None) -> gl.GLTF
 
 
 def export_avatar_glb(motion_path: str, avatar_path: str, out: str, *, smplx_model: str | None = None,
-                      bone_map: dict | None = None) -> dict:
+                      bone_map: dict | None = None, head=None) -> dict:
     """The BEAT2 motion at ``motion_path`` on the humanoid at ``avatar_path`` (``.vrm`` / ``.glb``), written as that
-    avatar animated (``animate_avatar``; a VRM's expressions from the face: ``aa`` from the jaw, all six with
-    ``smplx_model``'s head) at ``out``, whole or not at all. Returns ``{"path", "frames", "bones",
+    avatar animated (``animate_avatar``; a VRM's expressions from the face: ``aa`` from the jaw, all six with ``head``,
+    an SMPL-X model's ``magjax.web.face_mesh.HeadMesh``) at ``out``, whole or not at all. Returns ``{"path", "frames", "bones",
     "kind", "scale"}``."""
-    from magjax.output.avatar import load_avatar
-    from magjax.output.retarget import retarget
-
     motion = load_motion(motion_path)
     avatar = load_avatar(avatar_path, bone_map)
     moved = retarget(motion, resolve_body_model(smplx_model), avatar)
-    head = None
-    if smplx_model is not None:
-        from magjax.web.face_mesh import head_mesh
-
-        head = head_mesh(smplx_model)
     expressions = vrm_expressions(motion.poses, motion.expressions, head)
     gltf = animate_avatar(avatar, moved, motion.fps or FPS, expressions)
     os.makedirs(os.path.dirname(os.path.abspath(out)) or ".", exist_ok=True)

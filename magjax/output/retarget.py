@@ -25,9 +25,10 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from magjax.body.frames import FRAME_CHUNK, map_frames
+from magjax.body.humanoid import SMPLX_BONES
 from magjax.body.kinematics import forward_kinematics_jit
 from magjax.body.skeleton import JOINT_NAMES, PARENTS
-from magjax.output.avatar import SMPLX_BONES, Avatar
+from magjax.output.avatar import Avatar
 
 _FEET = ("leftFoot", "rightFoot", "leftToes", "rightToes")
 _SMPLX_FEET = ("left_ankle", "right_ankle", "left_foot", "right_foot")

@@ -13,8 +13,8 @@ import pygltflib as gl
 from scipy.spatial.transform import Rotation
 
 from magjax.body import default_body_model
+from magjax.body.humanoid import BONE_MAPS, SMPLX_BONES
 from magjax.body.skeleton import JOINT_NAMES, PARENTS
-from magjax.output.avatar import BONE_MAPS, SMPLX_BONES
 
 _LEGS = ("hip", "knee", "ankle", "foot")
 _ARM_JOINTS = ("collar", "shoulder", "elbow", "wrist")
