@@ -69,6 +69,7 @@ def test_view_moves_the_avatar(kind, tiny_corpus, tmp_path):
         assert max(got["aa"]) > 0
 
 
+@pytest.mark.slow
 def test_not_a_humanoid_avatar_is_one_line(tiny_corpus, tmp_path):
     bad = write_avatar(tmp_path / "bad.glb", "mixamo", drop=("hips",))
     clip = tiny_corpus / "smplxflame_30" / "1_alpha_0_1_1.npz"

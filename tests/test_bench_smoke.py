@@ -262,6 +262,7 @@ def test_bench_web_long_session_quick(stage2, tiny_corpus, tmp_path):
     assert rows[-1]["rss_mb"] - rows[0]["rss_mb"] < 4, rows
 
 
+@pytest.mark.slow
 def test_export_quick(tmp_path):
     """scripts/bench_export.py --quick: every format's time and the retargeting error of every test avatar."""
     out = tmp_path / "export.json"

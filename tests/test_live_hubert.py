@@ -52,7 +52,7 @@ def _stream(live: LiveHubert, audio: np.ndarray, grid: FeatureGrid, n: int) -> n
     return np.concatenate(out)
 
 
-@pytest.mark.parametrize("which", ["group", "layer"])
+@pytest.mark.parametrize("which", ["group", pytest.param("layer", marks=pytest.mark.slow)])
 def test_one_chunk_is_the_offline_forward(which, hubert_dir, layer_norm_dir):
     """The whole audio as one chunk: the stream's statistics are the segment's, so the features are the offline
     forward's (GroupNorm with the waveform's normalisation folded into it; the LayerNorm front-end)."""

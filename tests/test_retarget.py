@@ -66,7 +66,7 @@ def test_limbs_point_where_the_motions_do(kind, avatars, clip):
     assert 1.05 < moved.scale < 1.25  # the test avatars' legs are 1.15x
 
 
-@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("kind", ["vrm1", pytest.param("mixamo", marks=pytest.mark.slow), pytest.param("vrm0", marks=pytest.mark.slow)])
 def test_the_written_avatar_moves_so(kind, avatars, clip, tmp_path):
     out = tmp_path / "moved.glb"
     assert main(["export", "--format", "glb", str(clip), "--avatar", str(avatars[kind]), "--out", str(out)]) == 0
@@ -106,6 +106,7 @@ def test_a_truncated_file_is_one_line(avatars, tmp_path, clip, capsys):
     assert "cut.vrm" in err and len(err.splitlines()) == 1
 
 
+@pytest.mark.slow
 def test_a_bone_map_names_another_humanoid(tmp_path, clip, capsys):
     """A glTF whose bones are named otherwise moves with a bone map file; a bad map is one line."""
     import json
@@ -137,7 +138,7 @@ def test_a_bone_map_names_another_humanoid(tmp_path, clip, capsys):
     assert "unknown human bones ['pelvis_bone']" in err and len(err.splitlines()) == 1
 
 
-@pytest.mark.parametrize("kind", ["vrm1", "vrm0"])
+@pytest.mark.parametrize("kind", ["vrm1", pytest.param("vrm0", marks=pytest.mark.slow)])
 def test_the_written_vrm_carries_its_expressions(kind, avatars, clip, smplx_model_file, tmp_path):
     """With an SMPL-X model file the written VRM keys its expression presets (aa ih ou ee oh blink, from the face) as
     the morph-target weights they bind; the validator passes it."""
