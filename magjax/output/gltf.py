@@ -196,10 +196,11 @@ def _accessor(gltf: gl.GLTF2, blob: bytes, index: int) -> np.ndarray:
     return np.frombuffer(blob, dtype, acc.count * width, start).reshape(acc.count, width)
 
 
-def glb_node_positions(path: str, animation: int = -1) -> tuple[list[str], np.ndarray]:
+def glb_node_positions(path: str, animation: int = -1, gltf: gl.GLTF2 | None = None) -> tuple[list[str], np.ndarray]:
     """(node names, world positions [T, N, 3]) of every node of a GLB at every key of one of its animations (default
-    the last), by glTF's rules (a node's world matrix is its parent's times T R S; channels replace a node's TRS)."""
-    gltf = gl.GLTF2().load_binary(path)
+    the last), by glTF's rules (a node's world matrix is its parent's times T R S; channels replace a node's TRS).
+    ``gltf``: the file already read."""
+    gltf = gl.GLTF2().load_binary(path) if gltf is None else gltf
     blob = gltf.binary_blob()
     anim = gltf.animations[animation]
     times = _accessor(gltf, blob, anim.samplers[0].input)[:, 0]
@@ -233,7 +234,7 @@ def glb_joint_positions(path: str) -> tuple[list[str], np.ndarray]:
     """(joint names, world positions [T, J, 3]) of a GLB's first skin at every key of its first animation
     (``glb_node_positions``)."""
     gltf = gl.GLTF2().load_binary(path)
-    names, pos = glb_node_positions(path, animation=0)
+    names, pos = glb_node_positions(path, animation=0, gltf=gltf)
     joints = gltf.skins[0].joints
     return [names[j] for j in joints], pos[:, joints]
 

@@ -20,7 +20,6 @@ Errors are JSON ``{"error": "magjax: error: ..."}`` with status 400 (the CLI's l
 from __future__ import annotations
 
 import asyncio
-import dataclasses
 import json
 import logging
 import math
@@ -152,7 +151,7 @@ async def drop_avatar(request):
                 os.remove(path)
             raise
         old, drops["file"] = drops.get("file"), path
-        store.set_avatar(dataclasses.replace(avatar, path=path))
+        store.set_avatar(avatar)
         if old and os.path.exists(old):
             os.remove(old)
     return web.json_response({"avatar": {**avatar_info(avatar, store.head), "name": name}})
