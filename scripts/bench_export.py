@@ -6,7 +6,9 @@ bone lengths, an A-pose, random bone roll).
     python scripts/bench_export.py --quick          # CI smoke run (4 s of motion)
 
 Time: ``magjax export`` of a 60-s motion (the synthetic corpus's, BEAT2 npz), median of 3, per format (BVH, GLB with
-the bone figure, GLB with the SMPL-X mesh and its expressions when a model file is given, each test avatar).
+the bone figure, GLB with the SMPL-X mesh and its expressions when a model file is given, each test avatar, and the
+Mixamo one with 1,000 nodes: hair strands hung from its head, as a VRoid export's), with the peak of the memory the
+export allocates (``tracemalloc``: numpy's arrays and Python's objects, in a run of its own).
 Error: the written avatar evaluated by glTF's rules (``glb_node_positions``) against magjax's forward kinematics, per
 limb group, the angle between each bone's direction and its SMPL-X joint's (max over bones and frames, and mean); the
 feet: the lower foot's height above the avatar's ground against the motion's, scaled (max |difference|).
@@ -18,6 +20,7 @@ import argparse
 import os
 import sys
 import tempfile
+import tracemalloc
 
 import numpy as np
 
@@ -25,6 +28,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # scripts/: benc
 
 from bench import median_time, meta, write_json  # noqa: E402
 
+HAIR = 1000 - 58  # the test avatar's 55 joints, its head end, its armature root and its mesh node, then hair
 GROUPS = {"spine and head": ("spine", "chest", "upperChest", "neck"), "legs": ("UpperLeg", "LowerLeg", "Foot"),
           "arms": ("Shoulder", "UpperArm", "LowerArm"), "hands and fingers": ("Hand", "Thumb", "Index", "Middle", "Ring", "Little")}
 
@@ -44,12 +48,11 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     from magjax.body import default_body_model
     from magjax.body.frames import joint_positions
-    from magjax.body.humanoid import SMPLX_BONES
+    from magjax.body.humanoid import SMPLX_BONES, bone_children
     from magjax.body.skeleton import JOINT_NAMES
     from magjax.cli import main as cli
     from magjax.output.avatar import load_avatar
     from magjax.output.gltf import glb_node_positions
-    from magjax.output.retarget import bone_children
     from magjax.readers.beat2 import load_motion
     from magjax.readers.configs import SyntheticConfig
     from magjax.readers.synthetic import make_synthetic_corpus
@@ -64,15 +67,21 @@ def main(argv=None) -> int:
         motion = load_motion(clip)
         avatars = {k: write_avatar(os.path.join(tmp, f"{k}.{'glb' if k == 'mixamo' else 'vrm'}"), k, seed=i)
                    for i, k in enumerate(("mixamo", "vrm1", "vrm0"))}
+        avatars["mixamo-1000-nodes"] = write_avatar(os.path.join(tmp, "hair.glb"), "mixamo", hair=HAIR)
         rows = [("BVH", ["--format", "bvh"], "m.bvh"), ("GLB, bone figure", ["--format", "glb"], "m.glb")]
         if args.smplx_model:
             rows.append(("GLB, SMPL-X mesh + expressions", ["--format", "glb", "--smplx-model", args.smplx_model], "mesh.glb"))
         rows += [(f"GLB, avatar {k}", ["--format", "glb", "--avatar", str(a)], f"{k}_moved.glb") for k, a in avatars.items()]
         for label, flags, name in rows:
             path = os.path.join(tmp, name)
-            t = median_time(lambda: cli(["export", clip, *flags, "--out", path]) == 0 or sys.exit(f"{label}: export failed"), repeats)
+            export = lambda: cli(["export", clip, *flags, "--out", path]) == 0 or sys.exit(f"{label}: export failed")
+            t = median_time(export, repeats)
+            tracemalloc.start()
+            export()
+            peak = tracemalloc.get_traced_memory()[1]
+            tracemalloc.stop()
             out["time"].append({"format": label, "seconds": round(t, 3), "frames": motion.num_frames,
-                                "megabytes": round(os.path.getsize(path) / 1e6, 2)})
+                                "megabytes": round(os.path.getsize(path) / 1e6, 2), "peak_alloc_mb": round(peak / 2**20, 1)})
             print(out["time"][-1], flush=True)
         src = joint_positions(default_body_model(), motion.poses, motion.betas, motion.trans)
         joint = {b: JOINT_NAMES.index(j) for j, b in SMPLX_BONES.items()}
@@ -81,9 +90,12 @@ def main(argv=None) -> int:
         for kind in avatars:
             written = os.path.join(tmp, f"{kind}_moved.glb")
             avatar = load_avatar(written)
-            _, pos = glb_node_positions(written)
+            nodes = sorted(avatar.bones.values())  # the mapped bones only: the file's other nodes are not evaluated
+            _, mapped = glb_node_positions(written, nodes=nodes)
+            pos = np.full((len(mapped), len(avatar.names), 3), np.nan)
+            pos[:, nodes] = mapped
             angles: dict[str, list] = {}
-            for bone, kid in bone_children(avatar).items():
+            for bone, kid in bone_children(avatar.bones).items():
                 a = pos[:, avatar.bones[kid]] - pos[:, avatar.bones[bone]]
                 b = src[:, joint[kid]] - src[:, joint[bone]]
                 cos = np.sum(a * b, -1) / np.linalg.norm(a, axis=-1) / np.linalg.norm(b, axis=-1)

@@ -57,8 +57,9 @@ def test_view_moves_the_avatar(kind, tiny_corpus, tmp_path):
         finally:
             driver.quit()
     assert got["skeleton"] is False  # the avatar is drawn instead
-    ref = retarget(load_motion(clip), default_body_model(), load_avatar(avatar)).world[list(FRAMES)]
-    np.testing.assert_allclose(np.asarray(got["positions"]), ref, atol=1e-4)  # metres, three's float32 matrices
+    moved = retarget(load_motion(clip), default_body_model(), load_avatar(avatar))
+    # metres, three's float32 matrices: every node the retargeting places (the mapped bones and the nodes above them)
+    np.testing.assert_allclose(np.asarray(got["positions"])[:, list(moved.chain)], moved.world[list(FRAMES)], atol=1e-4)
     assert min(got["lit"]) > 100 and got["moved"] > 0
     # a VRM (three-vrm): its "aa" expression opens with the generated jaw, through the expression's bound morph target
     assert got["vrm"] == (kind != "mixamo")
@@ -114,7 +115,7 @@ def test_an_avatar_dropped_on_the_page(tiny_corpus, tmp_path):
             cut = tmp_path / "cut.vrm"
             cut.write_bytes(good.read_bytes()[:5000])
             drop(cut, "cut.vrm")
-            wait_for(driver, "document.getElementById('error').textContent.includes('cut.vrm: not a readable glTF binary')")
+            wait_for(driver, "document.getElementById('error').textContent.includes('cut.vrm: truncated')")
             drop(tmp_path / "mine.vrm", "notes.txt")
             wait_for(driver, "document.getElementById('error').textContent.includes('notes.txt')")
             assert driver.execute_script("return window.magjax.info.avatar.kind") == "vrm0"  # the good one stays
@@ -139,15 +140,14 @@ return pairs.map(([na, nb, ja, jb]) => {
 def test_serve_live_moves_the_avatar(stage2, tiny_corpus, tmp_path):
     """magjax serve --avatar, the page's microphone (Chromium's fake device playing a clip): the live figure is the
     avatar, each of its limbs pointing as the streamed frame's SMPL-X limb (the frame's joints sent beside it)."""
-    from magjax.body.humanoid import SMPLX_BONES
+    from magjax.body.humanoid import SMPLX_BONES, bone_children
     from magjax.body.skeleton import JOINT_NAMES
-    from magjax.output.retarget import bone_children
 
     require_browser()
     avatar_path = write_avatar(tmp_path / "live.vrm", "vrm1")
     avatar = load_avatar(avatar_path)
     joint = {b: JOINT_NAMES.index(j) for j, b in SMPLX_BONES.items()}
-    pairs = [(avatar.bones[b], avatar.bones[k], joint[b], joint[k]) for b, k in bone_children(avatar).items()
+    pairs = [(avatar.bones[b], avatar.bones[k], joint[b], joint[k]) for b, k in bone_children(avatar.bones).items()
              if not any(f in b for f in ("Thumb", "Index", "Middle", "Ring", "Little", "Hand"))]  # limbs, not fingers
     wav = tiny_corpus / "wave16k" / "1_alpha_0_1_1.wav"
     with ServerProcess("serve", "--checkpoint", str(stage2 / "mmag"), "--avatar", str(avatar_path)) as server:

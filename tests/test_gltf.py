@@ -11,8 +11,15 @@ from magjax.body import default_body_model, load_smplx_model
 from magjax.body.frames import joint_positions
 from magjax.body.skeleton import JOINT_NAMES
 from magjax.cli import main
-from magjax.output.gltf import _accessor, glb_joint_positions
+from magjax.output.glb import accessor_array
+from magjax.output.gltf import glb_joint_positions
 from magjax.readers.beat2 import load_motion
+
+
+def _accessor(g: gl.GLTF2, blob: bytes, index: int) -> np.ndarray:
+    """An accessor of a file read by pygltflib (an independent reader of magjax's output), as [count, width]."""
+    return accessor_array({"accessors": [a.to_dict() for a in g.accessors],
+                           "bufferViews": [v.to_dict() for v in g.bufferViews]}, blob, index)
 
 
 def _clip(tiny_corpus):

@@ -8,13 +8,13 @@ from gltf_tools import validate
 
 from magjax.body import default_body_model
 from magjax.body.frames import joint_positions
-from magjax.body.humanoid import SMPLX_BONES
+from magjax.body.humanoid import SMPLX_BONES, bone_children
 from magjax.body.skeleton import JOINT_NAMES
 from magjax.cli import main
 from magjax.core.errors import ModelFileError
 from magjax.output.avatar import load_avatar
 from magjax.output.gltf import glb_node_positions
-from magjax.output.retarget import bone_children, retarget
+from magjax.output.retarget import retarget
 from magjax.readers.beat2 import load_motion
 from magjax.testing.avatars import write_avatar
 
@@ -40,7 +40,7 @@ def _directions(positions, pairs):
 def _segments(avatar):
     """(avatar node pairs, SMPL-X joint pairs) of every mapped bone with a mapped child."""
     joint = {b: JOINT_NAMES.index(j) for j, b in SMPLX_BONES.items()}
-    kids = bone_children(avatar)
+    kids = bone_children(avatar.bones)
     pairs = [(b, k) for b, k in kids.items()]
     return [(avatar.bones[b], avatar.bones[k]) for b, k in pairs], [(joint[b], joint[k]) for b, k in pairs]
 
@@ -54,7 +54,10 @@ def test_limbs_point_where_the_motions_do(kind, avatars, clip):
     src = joint_positions(default_body_model(), motion.poses, motion.betas, motion.trans)
     nodes, joints = _segments(avatar)
     assert len(nodes) == 38  # the spine and neck 4, legs 6, arms 6, hands 2, fingers 20
-    cos = np.sum(_directions(moved.world, nodes) * _directions(src, joints), -1)
+    world = np.full((motion.num_frames, len(avatar.names), 3), np.nan)
+    world[:, list(moved.chain)] = moved.world  # the nodes it evaluated: the mapped bones and those above them
+    assert set(moved.nodes) == set(avatar.bones.values()) and set(moved.chain) - set(moved.nodes) == {avatar.names.index("Armature")}
+    cos = np.sum(_directions(world, nodes) * _directions(src, joints), -1)
     assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 0.05  # every limb, every frame
     # the feet on the ground: the lower foot as high above the avatar's floor as the motion's, in its proportions
     feet_a = [avatar.bones[b] for b in ("leftFoot", "rightFoot", "leftToes", "rightToes")]
@@ -62,7 +65,7 @@ def test_limbs_point_where_the_motions_do(kind, avatars, clip):
     floor_a = min(avatar.world[i, 1, 3] for i in feet_a)
     rest = np.asarray(default_body_model().shaped_joints(motion.betas))
     floor_s = rest[feet_s, 1].min()
-    np.testing.assert_allclose(moved.world[:, feet_a, 1].min(1) - floor_a, moved.scale * (src[:, feet_s, 1].min(1) - floor_s), atol=1e-6)
+    np.testing.assert_allclose(moved.positions(feet_a)[..., 1].min(1) - floor_a, moved.scale * (src[:, feet_s, 1].min(1) - floor_s), atol=1e-6)
     assert 1.05 < moved.scale < 1.25  # the test avatars' legs are 1.15x
 
 
@@ -142,19 +145,17 @@ def test_a_bone_map_names_another_humanoid(tmp_path, clip, capsys):
 def test_the_written_vrm_carries_its_expressions(kind, avatars, clip, smplx_model_file, tmp_path):
     """With an SMPL-X model file the written VRM keys its expression presets (aa ih ou ee oh blink, from the face) as
     the morph-target weights they bind; the validator passes it."""
-    import pygltflib as gl
-
     from magjax.output.expressions import VRM_EXPRESSIONS, vrm_expressions
-    from magjax.output.gltf import _accessor
+    from magjax.output.glb import accessor_array, read_glb
     from magjax.web.face_mesh import head_mesh
 
     out = tmp_path / "face.glb"
     assert main(["export", "--format", "glb", str(clip), "--avatar", str(avatars[kind]), "--smplx-model", str(smplx_model_file),
                  "--out", str(out)]) == 0
-    g = gl.GLTF2().load_binary(str(out))
-    anim = g.animations[-1]
-    (channel,) = [c for c in anim.channels if c.target.path == "weights"]
-    keyed = _accessor(g, g.binary_blob(), anim.samplers[channel.sampler].output).reshape(-1, 6)  # the test mesh's 6 targets
+    glb = read_glb(str(out), 2**30)
+    (anim,) = glb.document["animations"]
+    (channel,) = [c for c in anim["channels"] if c["target"]["path"] == "weights"]
+    keyed = accessor_array(glb.document, glb.blob, anim["samplers"][channel["sampler"]]["output"]).reshape(-1, 6)  # 6 targets
     motion = load_motion(clip)
     names, want = vrm_expressions(motion.poses, motion.expressions, head_mesh(smplx_model_file))
     assert names == VRM_EXPRESSIONS and want.max() > 0

@@ -47,6 +47,8 @@ async def _get(client, path, **headers):
 def test_host_names_are_read_without_their_port():
     assert host_name("127.0.0.1:8000") == "127.0.0.1" and host_name("[::1]:8000") == "::1" and host_name("[::1]") == "::1"
     assert host_name("LocalHost") == "localhost" and host_name("evil.example:80") == "evil.example"
+    for bad in ("[::1]evil.example", "[::1]:80x", "localhost:80:80", "a b", "evil.example@localhost", "localhost/x", ""):
+        assert host_name(bad) == "", bad  # not exactly a host and a port: no server name matches it
     access = Access.new("0.0.0.0", ["studio.lan", "10.0.0.5:9000"])
     assert {"localhost", "127.0.0.1", "::1", "studio.lan", "10.0.0.5"} == set(access.hosts)  # 0.0.0.0 itself is no name
     assert Access.new().token != Access.new().token and len(Access.new().token) >= 32
@@ -63,6 +65,8 @@ def test_every_forbidden_request_is_refused_with_its_reason(store):
             "no token": await _get(client, "/api/info"),
             "another launch": await _get(client, "/api/info", **{HEADER: other.token}),
             "rebinding host": await _get(client, "/api/motions/m0/audio", Host=f"evil.example:{port}", **ok),
+            "bracket then a name": await _get(client, "/api/info", Host="[::1]evil.example", **ok),
+            "two ports": await _get(client, "/api/info", Host=f"localhost:{port}:{port}", **ok),
             "page without token": await _get(client, "/"),
             "static without token": await _get(client, "/static/app.js"),
             "static, foreign host": await _get(client, "/static/app.js", Host=f"evil.example:{port}"),
@@ -96,6 +100,8 @@ def test_every_forbidden_request_is_refused_with_its_reason(store):
         "no token": "no token: open the URL magjax printed",
         "another launch": "the token is not this server's",
         "rebinding host": "Host 'evil.example:",
+        "bracket then a name": "Host '[::1]evil.example' is not a name of this server",
+        "two ports": "is not a name of this server",
         "page without token": "no token",
         "static, foreign host": "--allow-host evil.example",
         "foreign origin post": "a request from the page at http://evil.example refused",
@@ -107,7 +113,11 @@ def test_every_forbidden_request_is_refused_with_its_reason(store):
         status, body, _ = out[name]
         assert status == 403 and reason in body.decode() and body.decode().startswith('{"error": "magjax: error: '), (name, body)
     assert out["own origin post"][0] == 404  # past the checks: magjax view has no generation
-    assert out["own avatar"][0] == 400 and "a.glb: not a readable glTF binary" in out["own avatar"][1].decode()
+    assert out["own avatar"][0] == 400 and "a.glb: not a glTF binary" in out["own avatar"][1].decode()
+    # every answer, refusals included, carries the page's Content-Security-Policy: nothing but this server is loaded
+    for name in ("info", "page without token", "static without token", "no token"):
+        policy = out[name][2].headers["Content-Security-Policy"]
+        assert "default-src 'self'" in policy and "script-src 'self' 'sha256-" in policy and "object-src 'none'" in policy
     assert out["foreign origin socket"][0] == 403 and out["socket without token"][0] == 403
 
 

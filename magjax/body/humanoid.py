@@ -3,6 +3,8 @@ bone maps of plain glTF humanoids (Mixamo's)."""
 
 from __future__ import annotations
 
+from magjax.body.skeleton import JOINT_NAMES, PARENTS
+
 _SIDES = ("left", "right")
 _FINGERS = ("Thumb", "Index", "Middle", "Ring", "Little")
 _FINGER_PARTS = {"Thumb": ("Metacarpal", "Proximal", "Distal")}
@@ -53,3 +55,21 @@ def _mixamo() -> dict[str, str]:
 
 #: built-in bone maps of plain glTF humanoids: {map name: {human bone: node name}}
 BONE_MAPS: dict[str, dict[str, str]] = {"mixamo": _mixamo()}
+
+
+def bone_children(bones) -> dict[str, str]:
+    """Each of ``bones`` (human bone names, e.g. an avatar's mapped ones) -> the one among them its direction points to
+    (SMPL-X's child joint's bone; a chest: its neck). The hips and leaf bones have none."""
+    joint_of = {b: j for j, b in SMPLX_BONES.items()}
+    out = {}
+    for bone in bones:
+        if bone not in joint_of or bone == "hips":
+            continue
+        j = JOINT_NAMES.index(joint_of[bone])
+        kids = [SMPLX_BONES.get(JOINT_NAMES[c]) for c in range(len(PARENTS)) if PARENTS[c] == j]
+        kids = [k for k in kids if k in bones and k not in ("leftEye", "rightEye", "jaw")]
+        if len(kids) == 1:
+            out[bone] = kids[0]
+        elif kids:
+            out[bone] = "neck" if "neck" in kids else kids[0]
+    return out

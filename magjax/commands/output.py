@@ -26,6 +26,8 @@ def cmd_export(args, overrides) -> int:
         raise MagjaxError(f"--out {args.out}: --format {args.format} writes a {suffix} file; give --out ending in {suffix}")
     if args.avatar and args.format != "glb":
         raise MagjaxError("--avatar: the avatar is written as a glTF binary; add --format glb")
+    if args.keep_clips and not args.avatar:
+        raise MagjaxError("--keep-clips: keeps an avatar's own animations; add --avatar FILE (or drop --keep-clips)")
     if args.format == "glb":
         from magjax.output.gltf import export_glb
 
@@ -41,7 +43,8 @@ def cmd_export(args, overrides) -> int:
                 from magjax.web.face_mesh import head_mesh
 
                 head = head_mesh(args.smplx_model)
-            out = export_avatar_glb(args.motion, args.avatar, args.out, smplx_model=args.smplx_model, bone_map=bone_map, head=head)
+            out = export_avatar_glb(args.motion, args.avatar, args.out, smplx_model=args.smplx_model, bone_map=bone_map, head=head,
+                                    keep_clips=args.keep_clips)
             print(f"{out['path']}: {args.avatar} ({out['kind']}, {out['bones']} human bones) moving, {out['frames']} frames at "
                   f"{FPS} fps, steps x{out['scale']:.2f}")
             return 0
@@ -82,7 +85,9 @@ def register(sub) -> None:
     p.add_argument("--smplx-model", help="SMPL-X model .npz: the rest offsets (and for glb the mesh); default built-in skeleton")
     p.add_argument("--avatar", help="with --format glb: a humanoid .vrm (0.x or 1.0) or .glb (Mixamo bone names) to move: "
                    "the motion retargeted onto it (rest pose, bone lengths and roll handled; feet on the ground), written "
-                   "as that avatar with the motion as an animation")
+                   "as that avatar with the motion as its first animation (what viewers play)")
+    p.add_argument("--keep-clips", action="store_true", help="with --avatar: keep the character's own animations (e.g. "
+                   "Mixamo's T-pose clip), named as they were, after the generated one (default: the generated one only)")
     p.add_argument("--bone-map", metavar="JSON", help="with --avatar, a glTF humanoid named otherwise: a JSON object {human bone "
                    "(VRM 1.0's names: hips, spine, leftUpperArm, ...): node name}")
     p.add_argument("--scale", type=float, default=1.0, help="BVH length unit: 1 = metres, 100 = centimetres")

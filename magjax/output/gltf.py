@@ -18,6 +18,8 @@ against magjax's forward kinematics.
 
 from __future__ import annotations
 
+import copy
+import json
 import os
 
 import numpy as np
@@ -29,8 +31,10 @@ from magjax.body.mesh import SmplxMesh, load_smplx_mesh
 from magjax.body.skeleton import JOINT_NAMES, PARENTS
 from magjax.core.conventions import FPS
 from magjax.core.errors import DataError
-from magjax.output.avatar import load_avatar
+from magjax.output.avatar import MAX_AVATAR_BYTES, load_avatar
 from magjax.output.expressions import vrm_expressions
+from magjax.output.glb import Glb, accessor_array, read_glb, write_glb
+from magjax.output.gltf_checks import check_document, node_matrices
 from magjax.output.retarget import retarget
 from magjax.readers.beat2 import load_motion
 
@@ -176,169 +180,176 @@ def export_glb(motion_path: str, out: str, *, smplx_model: str | None = None) ->
     body = resolve_body_model(smplx_model)
     mesh = None if smplx_model is None else load_smplx_mesh(smplx_model)
     gltf = motion_to_gltf(motion, body, mesh=mesh)
-    os.makedirs(os.path.dirname(os.path.abspath(out)) or ".", exist_ok=True)
-    gltf.save_binary(out + ".part")
-    os.replace(out + ".part", out)
+    _write(out, gltf.to_json(), gltf.binary_blob())
     return {"path": out, "frames": motion.num_frames, "joints": N_JOINTS,
             "vertices": gltf.accessors[gltf.meshes[0].primitives[0].attributes.POSITION].count}
+
+
+def _write(out: str, document_json: str, blob: bytes) -> None:
+    """A GLB at ``out``, whole or not at all (``magjax.output.glb.write_glb``: nothing the document names is read)."""
+    os.makedirs(os.path.dirname(os.path.abspath(out)) or ".", exist_ok=True)
+    write_glb(out + ".part", document_json, blob)
+    os.replace(out + ".part", out)
 
 
 # ---------------------------------------------------------------------------------------------------
 # reading back, by glTF's rules
 
 
-def _accessor(gltf: gl.GLTF2, blob: bytes, index: int) -> np.ndarray:
-    acc = gltf.accessors[index]
-    view = gltf.bufferViews[acc.bufferView]
-    width = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT4": 16}[acc.type]
-    dtype = {_FLOAT: np.float32, _USHORT: np.uint16, _UINT: np.uint32, 5121: np.uint8}[acc.componentType]
-    start = (view.byteOffset or 0) + (acc.byteOffset or 0)
-    return np.frombuffer(blob, dtype, acc.count * width, start).reshape(acc.count, width)
-
-
-def glb_node_positions(path: str, animation: int = -1, gltf: gl.GLTF2 | None = None) -> tuple[list[str], np.ndarray]:
-    """(node names, world positions [T, N, 3]) of every node of a GLB at every key of one of its animations (default
-    the last), by glTF's rules (a node's world matrix is its parent's times T R S; channels replace a node's TRS).
-    ``gltf``: the file already read."""
-    gltf = gl.GLTF2().load_binary(path) if gltf is None else gltf
-    blob = gltf.binary_blob()
-    anim = gltf.animations[animation]
-    times = _accessor(gltf, blob, anim.samplers[0].input)[:, 0]
-    keyed = {(ch.target.node, ch.target.path): _accessor(gltf, blob, anim.samplers[ch.sampler].output).astype(np.float64)
-             for ch in anim.channels}
-    parent = {c: i for i, nd in enumerate(gltf.nodes) for c in (nd.children or [])}
-    out = np.zeros((len(times), len(gltf.nodes), 3))
-    for t in range(len(times)):
-        world: dict[int, np.ndarray] = {}
-
-        def matrix(i):
-            if i not in world:
-                nd = gltf.nodes[i]
-                if nd.matrix and not any((i, k) in keyed for k in ("translation", "rotation", "scale")):
-                    local = np.asarray(nd.matrix, np.float64).reshape(4, 4).T
-                else:
-                    pick = lambda k, default: keyed[(i, k)][t] if (i, k) in keyed else np.asarray(default, np.float64)
-                    local = np.eye(4)
-                    local[:3, :3] = Rotation.from_quat(pick("rotation", nd.rotation or [0, 0, 0, 1])).as_matrix() \
-                        * pick("scale", nd.scale or [1, 1, 1])
-                    local[:3, 3] = pick("translation", nd.translation or [0, 0, 0])
-                world[i] = local if i not in parent else matrix(parent[i]) @ local
-            return world[i]
-
-        for i in range(len(gltf.nodes)):
-            out[t, i] = matrix(i)[:3, 3]
-    return [nd.name for nd in gltf.nodes], out
+def glb_node_positions(path: str, animation: int = 0, nodes=None, glb: Glb | None = None) -> tuple[list[str], np.ndarray]:
+    """(node names, world positions [T, len(nodes), 3]) of some nodes of a GLB (default: all) at every key of one of
+    its animations (default the first, what a viewer plays), by glTF's rules: a node's world matrix is its parent's
+    times its local one, T R S (channels replace a node's TRS) or its ``matrix``. Only the nodes asked for and their
+    ancestors are evaluated, parents first (no recursion). ``glb``: the file already read."""
+    glb = read_glb(path, MAX_AVATAR_BYTES) if glb is None else glb
+    doc, blob = glb.document, glb.blob
+    parents, order = check_document(path, doc, len(blob))
+    nodes_doc = doc["nodes"]
+    rest, _ = node_matrices(nodes_doc, parents, order)
+    anim = doc["animations"][animation]
+    times = accessor_array(doc, blob, anim["samplers"][0]["input"])[:, 0]
+    keyed = {(c["target"]["node"], c["target"]["path"]): accessor_array(doc, blob, anim["samplers"][c["sampler"]]["output"])
+             for c in anim["channels"] if "node" in c["target"]}
+    wanted = list(range(len(nodes_doc))) if nodes is None else [int(i) for i in nodes]
+    needed = set()
+    for i in wanted:
+        while i >= 0 and i not in needed:
+            needed.add(i)
+            i = int(parents[i])
+    n = len(times)
+    world: dict[int, np.ndarray] = {}
+    for i in order:
+        if i not in needed:
+            continue
+        if any((i, k) in keyed for k in ("translation", "rotation", "scale")):
+            trs = {k: keyed[(i, k)][:n].astype(np.float64) if (i, k) in keyed else
+                   np.tile(np.asarray(nodes_doc[i].get(k, default), np.float64), (n, 1))
+                   for k, default in (("translation", (0, 0, 0)), ("rotation", (0, 0, 0, 1)), ("scale", (1, 1, 1)))}
+            local = np.tile(np.eye(4), (n, 1, 1))
+            local[:, :3, :3] = Rotation.from_quat(trs["rotation"]).as_matrix() * trs["scale"][:, None]
+            local[:, :3, 3] = trs["translation"]
+        else:
+            local = rest[i][None]
+        p = int(parents[i])
+        world[i] = np.broadcast_to(local, (n, 4, 4)) if p < 0 else world[p] @ local
+    names = [nd.get("name", f"node_{i}") for i, nd in enumerate(nodes_doc)]
+    return [names[i] for i in wanted], np.stack([world[i][:, :3, 3] for i in wanted], 1) if wanted else np.zeros((n, 0, 3))
 
 
 def glb_joint_positions(path: str) -> tuple[list[str], np.ndarray]:
     """(joint names, world positions [T, J, 3]) of a GLB's first skin at every key of its first animation
     (``glb_node_positions``)."""
-    gltf = gl.GLTF2().load_binary(path)
-    names, pos = glb_node_positions(path, animation=0, gltf=gltf)
-    joints = gltf.skins[0].joints
-    return [names[j] for j in joints], pos[:, joints]
+    glb = read_glb(path, MAX_AVATAR_BYTES)
+    return glb_node_positions(path, animation=0, nodes=glb.document["skins"][0]["joints"], glb=glb)
 
 
 # ---------------------------------------------------------------------------------------------------
 # another humanoid, animated
 
 
-_VRM0_PRESETS = {"aa": "a", "ih": "i", "ou": "u", "ee": "e", "oh": "o", "blink": "blink"}
+class _Blob:
+    """Arrays appended to a glTF document's binary chunk (buffer 0) as 4-byte-aligned views and float accessors."""
+
+    def __init__(self, doc: dict, blob: bytes):
+        self.doc, self.data = doc, bytearray(blob)
+        self.views, self.accessors = doc.setdefault("bufferViews", []), doc.setdefault("accessors", [])
+
+    def add(self, array: np.ndarray, kind: str, bounds: bool = False) -> int:
+        array = np.ascontiguousarray(array, np.float32)
+        self.data += b"\0" * (-len(self.data) % 4)
+        self.views.append({"buffer": 0, "byteOffset": len(self.data), "byteLength": array.nbytes})
+        self.data += array.tobytes()
+        acc = {"bufferView": len(self.views) - 1, "componentType": _FLOAT, "count": len(array), "type": kind}
+        if bounds:
+            flat = array.reshape(len(array), -1)
+            acc["min"], acc["max"] = flat.min(0).tolist(), flat.max(0).tolist()
+        self.accessors.append(acc)
+        return len(self.accessors) - 1
 
 
-def _expression_binds(avatar) -> dict[str, list[tuple[int, int, float]]]:
-    """{VRM expression: [(mesh, morph target, weight 0..1)]} of a VRM's presets (none for a plain glTF)."""
-    ext, gltf = avatar.gltf.extensions or {}, avatar.gltf
-    out: dict[str, list] = {}
-    if "VRMC_vrm" in ext:
-        for name, e in ((ext["VRMC_vrm"].get("expressions") or {}).get("preset") or {}).items():
-            for b in e.get("morphTargetBinds") or []:
-                mesh = gltf.nodes[b["node"]].mesh
-                if mesh is not None:
-                    out.setdefault(name, []).append((mesh, int(b["index"]), float(b.get("weight", 1.0))))
-    elif "VRM" in ext:
-        presets = {v: k for k, v in _VRM0_PRESETS.items()}
-        for g in (ext["VRM"].get("blendShapeMaster") or {}).get("blendShapeGroups") or []:
-            name = presets.get(g.get("presetName", ""))
-            for b in g.get("binds") or [] if name else []:
-                out.setdefault(name, []).append((int(b["mesh"]), int(b["index"]), float(b.get("weight", 100)) / 100))
-    return out
+def _as_trs(node: dict) -> None:
+    """A node given as a matrix rewritten as its translation, rotation and scale (glTF animates TRS only)."""
+    if "matrix" in node:
+        m = np.asarray(node.pop("matrix"), np.float64).reshape(4, 4).T
+        scale = np.linalg.norm(m[:3, :3], axis=0)
+        node["translation"], node["scale"] = m[:3, 3].tolist(), scale.tolist()
+        node["rotation"] = Rotation.from_matrix(m[:3, :3] / scale).as_quat().tolist()
 
 
-def animate_avatar(avatar, moved, fps: float = FPS, expressions=None) -> gl.GLTF2:
-    """The avatar's own glTF (``magjax.output.avatar.Avatar``, its meshes, materials and extensions kept: a VRM stays a
-    VRM) with one more animation, ``magjax``: ``moved``'s (``magjax.output.retarget.Retargeted``) rotation of every node
-    from the hips down and the hips' translation, keyed at ``fps``; with ``expressions`` (``(names, weights [T, X])``,
-    ``magjax.output.expressions.vrm_expressions``) a VRM's expression presets too, as the morph-target weights they
-    bind (every target of a bound mesh keyed, the unbound at their rest weight). A node given as a matrix is rewritten
-    as its TRS (glTF animates TRS only)."""
-    gltf = avatar.gltf
-    blob = bytearray(gltf.binary_blob() or b"")
-    gltf.set_binary_blob(b"")
-    buf = _Buffer(gltf)
-    buf.data = blob
+def _rest_weights(mesh: dict) -> np.ndarray:
+    """A mesh's morph-target weights at rest [K] (its ``weights``, zeros where absent or not K finite numbers)."""
+    k = len(mesh["primitives"][0].get("targets", []))
+    w = mesh.get("weights")
+    ok = isinstance(w, list) and len(w) == k and all(isinstance(x, (int, float)) and np.isfinite(x) for x in w)
+    return np.asarray(w if ok else [0.0] * k, np.float32)
+
+
+def animate_avatar(avatar, moved, fps: float = FPS, expressions=None, *, keep_clips: bool = False) -> tuple[dict, bytes]:
+    """(glTF document, binary chunk) of the avatar (``magjax.output.avatar.Avatar``: its meshes, materials and
+    extensions kept, a VRM stays a VRM) playing ``moved`` (``magjax.output.retarget.Retargeted``): an animation
+    ``magjax`` keying the rotation of each node the motion moves and the hips' translation at ``fps``; with
+    ``expressions`` (``(names, weights [T, X])``, ``magjax.output.expressions.vrm_expressions``) a VRM's expression
+    presets too, as the morph-target weights they bind (every target of a bound mesh keyed, the unbound at their rest
+    weight). ``magjax`` is ``animations[0]``, what viewers and engines play; the character's own clips follow it with
+    ``keep_clips`` and are dropped otherwise. A keyed node given as a matrix is rewritten as its TRS. Only the
+    avatar's own document and binary chunk are read (it was checked whole by ``load_avatar``); the result grows with
+    the frames times the moving nodes."""
+    doc = copy.deepcopy(avatar.document)
+    buffers = doc.setdefault("buffers", [])
+    if not buffers or "uri" in buffers[0]:  # buffer 0 must be the binary chunk: put a new one in front
+        buffers.insert(0, {"byteLength": 0})
+        for view in doc.get("bufferViews", []):
+            view["buffer"] += 1
+    out = _Blob(doc, avatar.blob[: buffers[0]["byteLength"]])
     n = len(moved.local)
-    hips = avatar.bones["hips"]
-    under = {hips}
-    for i in avatar.order():
-        if avatar.parents[i] >= 0 and int(avatar.parents[i]) in under:
-            under.add(i)
-    times = buf.add((np.arange(n) / float(fps)).astype(np.float32), "SCALAR", _FLOAT, bounds=True)
+    nodes = doc["nodes"]
+    times = out.add(np.arange(n) / float(fps), "SCALAR", bounds=True)
     samplers, channels = [], []
-    for i in sorted(under):
-        node = gltf.nodes[i]
-        if node.matrix:
-            m = np.asarray(node.matrix, np.float64).reshape(4, 4).T
-            scale = np.linalg.norm(m[:3, :3], axis=0)
-            node.translation, node.scale = m[:3, 3].tolist(), scale.tolist()
-            node.rotation, node.matrix = Rotation.from_matrix(m[:3, :3] / scale).as_quat().tolist(), None
-        quats = _continuous(moved.local[:, i][:, None])[:, 0].astype(np.float32)
-        samplers.append(gl.AnimationSampler(input=times, output=buf.add(quats, "VEC4", _FLOAT), interpolation="LINEAR"))
-        channels.append(gl.AnimationChannel(sampler=len(samplers) - 1, target=gl.AnimationChannelTarget(node=i, path="rotation")))
-    samplers.append(gl.AnimationSampler(input=times, output=buf.add(moved.hips.astype(np.float32), "VEC3", _FLOAT),
-                                        interpolation="LINEAR"))
-    channels.append(gl.AnimationChannel(sampler=len(samplers) - 1, target=gl.AnimationChannelTarget(node=hips, path="translation")))
-    binds = _expression_binds(avatar) if expressions is not None else {}
-    if binds:
+
+    def key(values: np.ndarray, kind: str, node: int, path: str) -> None:
+        samplers.append({"input": times, "output": out.add(values, kind), "interpolation": "LINEAR"})
+        channels.append({"sampler": len(samplers) - 1, "target": {"node": node, "path": path}})
+
+    hips = avatar.bones["hips"]
+    for k, i in enumerate(moved.nodes):
+        _as_trs(nodes[i])
+        key(_continuous(moved.local[:, k:k + 1])[:, 0], "VEC4", i, "rotation")
+    _as_trs(nodes[hips])
+    key(moved.hips, "VEC3", hips, "translation")
+    if expressions is not None and avatar.expressions:
         names, weights = expressions
         per_mesh: dict[int, np.ndarray] = {}
         for k, name in enumerate(names):
-            for mesh, target, w in binds.get(name, []):
+            for mesh, target, w in avatar.expressions.get(name, ()):
                 if mesh not in per_mesh:
-                    n_targets = len(gltf.meshes[mesh].primitives[0].targets or [])
-                    rest = np.asarray(gltf.meshes[mesh].weights or [0.0] * n_targets, np.float32)
-                    per_mesh[mesh] = np.tile(rest, (n, 1))
-                if target < per_mesh[mesh].shape[1]:
-                    per_mesh[mesh][:, target] += w * np.asarray(weights[:, k], np.float32)
+                    per_mesh[mesh] = np.tile(_rest_weights(doc["meshes"][mesh]), (n, 1))
+                per_mesh[mesh][:, target] += w * np.asarray(weights[:n, k], np.float32)
+        users: dict[int, list[int]] = {}
+        for i, node in enumerate(nodes):
+            if node.get("mesh") in per_mesh:
+                users.setdefault(node["mesh"], []).append(i)
         for mesh, w in per_mesh.items():
-            output = buf.add(np.clip(w, 0, 1).reshape(-1), "SCALAR", _FLOAT)
-            samplers.append(gl.AnimationSampler(input=times, output=output, interpolation="LINEAR"))
-            for i, node in enumerate(gltf.nodes):
-                if node.mesh == mesh:
-                    channels.append(gl.AnimationChannel(sampler=len(samplers) - 1,
-                                                        target=gl.AnimationChannelTarget(node=i, path="weights")))
-    gltf.animations.append(gl.Animation(name="magjax", samplers=samplers, channels=channels))
-    while len(buf.data) % 4:
-        buf.data.append(0)
-    if not gltf.buffers:
-        gltf.buffers.append(gl.Buffer(byteLength=0))
-    gltf.buffers[0].byteLength = len(buf.data)
-    gltf.set_binary_blob(bytes(buf.data))
-    return gltf
+            first, *others = users.get(mesh, [None])
+            if first is not None:  # every node showing the mesh shares one sampler
+                key(np.clip(w, 0, 1).reshape(-1), "SCALAR", first, "weights")
+                channels.extend({"sampler": len(samplers) - 1, "target": {"node": i, "path": "weights"}} for i in others)
+    own = doc.get("animations", [])
+    doc["animations"] = [{"name": "magjax", "samplers": samplers, "channels": channels}] + (own if keep_clips else [])
+    out.data += b"\0" * (-len(out.data) % 4)
+    buffers[0]["byteLength"] = len(out.data)
+    return doc, bytes(out.data)
 
 
 def export_avatar_glb(motion_path: str, avatar_path: str, out: str, *, smplx_model: str | None = None,
-                      bone_map: dict | None = None, head=None) -> dict:
+                      bone_map: dict | None = None, head=None, keep_clips: bool = False) -> dict:
     """The BEAT2 motion at ``motion_path`` on the humanoid at ``avatar_path`` (``.vrm`` / ``.glb``), written as that
     avatar animated (``animate_avatar``; a VRM's expressions from the face: ``aa`` from the jaw, all six with ``head``,
-    an SMPL-X model's ``magjax.web.face_mesh.HeadMesh``) at ``out``, whole or not at all. Returns ``{"path", "frames", "bones",
-    "kind", "scale"}``."""
+    an SMPL-X model's ``magjax.web.face_mesh.HeadMesh``; ``keep_clips``: the character's own clips after the generated
+    one) at ``out``, whole or not at all. Returns ``{"path", "frames", "bones", "kind", "scale"}``."""
     motion = load_motion(motion_path)
     avatar = load_avatar(avatar_path, bone_map)
     moved = retarget(motion, resolve_body_model(smplx_model), avatar)
     expressions = vrm_expressions(motion.poses, motion.expressions, head)
-    gltf = animate_avatar(avatar, moved, motion.fps or FPS, expressions)
-    os.makedirs(os.path.dirname(os.path.abspath(out)) or ".", exist_ok=True)
-    gltf.save_binary(out + ".part")
-    os.replace(out + ".part", out)
+    doc, blob = animate_avatar(avatar, moved, motion.fps or FPS, expressions, keep_clips=keep_clips)
+    _write(out, json.dumps(doc, separators=(",", ":"), allow_nan=False), blob)
     return {"path": out, "frames": motion.num_frames, "bones": len(avatar.bones), "kind": avatar.kind, "scale": moved.scale}

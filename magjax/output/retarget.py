@@ -25,9 +25,9 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from magjax.body.frames import FRAME_CHUNK, map_frames
-from magjax.body.humanoid import SMPLX_BONES
+from magjax.body.humanoid import SMPLX_BONES, bone_children
 from magjax.body.kinematics import forward_kinematics_jit
-from magjax.body.skeleton import JOINT_NAMES, PARENTS
+from magjax.body.skeleton import JOINT_NAMES
 from magjax.output.avatar import Avatar
 
 _FEET = ("leftFoot", "rightFoot", "leftToes", "rightToes")
@@ -36,13 +36,22 @@ _SMPLX_FEET = ("left_ankle", "right_ankle", "left_foot", "right_foot")
 
 @dataclasses.dataclass(frozen=True)
 class Retargeted:
-    """``local`` [T, N, 4]: every node's local rotation (x, y, z, w) per frame; ``hips`` [T, 3]: the hips node's local
-    translation; ``world`` [T, N, 3]: each node's world position (for checks); ``scale``: the proportion used."""
+    """A motion on an avatar, over the nodes it moves: ``nodes`` [M] the rotated nodes (``Avatar.moving``), ``local``
+    [T, M, 4] their local rotations (x, y, z, w) per frame; ``hips`` [T, 3]: the hips node's local translation;
+    ``chain`` [C] (``Avatar.chain``) and ``world`` [T, C, 3]: those nodes' world positions (for checks); ``scale``: the
+    proportion used. Every other node keeps its rest transform relative to its parent."""
 
+    nodes: tuple
     local: np.ndarray
     hips: np.ndarray
+    chain: tuple
     world: np.ndarray
     scale: float
+
+    def positions(self, nodes) -> np.ndarray:
+        """World positions [T, len(nodes), 3] of some of ``chain``'s nodes (by node index)."""
+        col = {i: k for k, i in enumerate(self.chain)}
+        return self.world[:, [col[int(i)] for i in nodes]]
 
 
 def _smallest(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -66,25 +75,6 @@ def _frame(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return np.stack([x, y, np.cross(x, y)], 1)
 
 
-def bone_children(avatar: Avatar) -> dict[str, str]:
-    """Each mapped human bone -> the mapped human bone its direction points to (SMPL-X's child joint's bone)."""
-    joint_of = {b: j for j, b in SMPLX_BONES.items()}
-    out = {}
-    for bone in avatar.bones:
-        if bone not in joint_of:
-            continue
-        j = JOINT_NAMES.index(joint_of[bone])
-        kids = [SMPLX_BONES.get(JOINT_NAMES[c]) for c in range(len(PARENTS)) if PARENTS[c] == j]
-        kids = [k for k in kids if k in avatar.bones and k not in ("leftEye", "rightEye", "jaw")]
-        if bone == "hips":
-            continue
-        if len(kids) == 1:
-            out[bone] = kids[0]
-        elif kids:  # the upper chest / chest: its neck
-            out[bone] = "neck" if "neck" in kids else kids[0]
-    return out
-
-
 def retarget(motion, body, avatar: Avatar, *, flat_hand_mean: bool = False, chunk: int = FRAME_CHUNK) -> Retargeted:
     """``motion`` (``magjax.readers.beat2.Motion``) on ``body``'s skeleton, moved onto ``avatar`` (module docstring).
     ``chunk``: frames per forward-kinematics call (one compiled shape; a live burst's is small)."""
@@ -101,15 +91,16 @@ def retarget(motion, body, avatar: Avatar, *, flat_hand_mean: bool = False, chun
     q_rest = {b: world_rest[i, :3, :3] / np.linalg.norm(world_rest[i, :3, :3], axis=0) for b, i in avatar.bones.items()}
     # the rest alignment of each mapped bone
     align: dict[str, np.ndarray] = {}
-    children = bone_children(avatar)
+    children = bone_children(avatar.bones)
     src = {b: rest[j] for b, j in joint_of.items()}
     hips_frame_avatar = _frame(avatar.position("leftUpperLeg") - avatar.position("rightUpperLeg"),
                                avatar.position("spine") - avatar.position("hips"))
     hips_frame_smplx = _frame(src["leftUpperLeg"] - src["rightUpperLeg"], src["spine"] - src["hips"])
     align["hips"] = hips_frame_smplx @ hips_frame_avatar.T
-    order = avatar.order()
+    chain = avatar.chain
+    col = {i: k for k, i in enumerate(chain)}
     by_node = {i: b for b, i in avatar.bones.items()}
-    for i in order:  # parents first: a leaf takes its parent's alignment
+    for i in chain:  # parents first: a leaf takes its parent's alignment
         bone = by_node.get(i)
         if bone is None or bone == "hips" or bone not in joint_of:
             continue
@@ -121,61 +112,64 @@ def retarget(motion, body, avatar: Avatar, *, flat_hand_mean: bool = False, chun
             while p >= 0 and by_node.get(int(p)) not in align:
                 p = avatar.parents[p]
             align[bone] = align[by_node[int(p)]] if p >= 0 else np.eye(3)
-    # world rotations per frame, then locals down the tree
-    n_nodes = len(avatar.names)
-    local_rest = avatar.rest[:, :3, :3] / np.linalg.norm(avatar.rest[:, :3, :3], axis=1, keepdims=True)
-    world_rot = np.zeros((n, n_nodes, 3, 3))
-    local = np.zeros((n, n_nodes, 3, 3))
-    for i in order:
+    # world rotations per frame, then locals down the chain (every other node keeps its rest local transform)
+    rest_rot = avatar.rest[list(chain), :3, :3]
+    local_rest = rest_rot / np.linalg.norm(rest_rot, axis=1, keepdims=True)
+    world_rot = np.zeros((n, len(chain), 3, 3))
+    local = np.zeros((n, len(chain), 3, 3))
+    for k, i in enumerate(chain):
         parent = avatar.parents[i]
+        parent_rot = world_rot[:, col[int(parent)]] if parent >= 0 else np.eye(3)
         bone = by_node.get(i)
         if bone in align:
-            world_rot[:, i] = rot[:, joint_of[bone]] @ align[bone] @ q_rest[bone]
-            parent_rot = world_rot[:, parent] if parent >= 0 else np.eye(3)
-            local[:, i] = np.swapaxes(parent_rot, -1, -2) @ world_rot[:, i]
+            world_rot[:, k] = rot[:, joint_of[bone]] @ align[bone] @ q_rest[bone]
+            local[:, k] = np.swapaxes(parent_rot, -1, -2) @ world_rot[:, k]
         else:
-            local[:, i] = local_rest[i]
-            world_rot[:, i] = (world_rot[:, parent] if parent >= 0 else np.eye(3)) @ local_rest[i]
+            local[:, k] = local_rest[k]
+            world_rot[:, k] = parent_rot @ local_rest[k]
     # the hips: the pelvis' translation in the avatar's proportions, then the feet on the ground
     ground_src = min(rest[JOINT_NAMES.index(j), 1] for j in _SMPLX_FEET)
-    feet = [b for b in _FEET if b in avatar.bones]
-    ground_avatar = min(avatar.position(b)[1] for b in feet)
+    feet = [col[avatar.bones[b]] for b in _FEET if b in avatar.bones]
+    ground_avatar = min(avatar.world[chain[k], 1, 3] for k in feet)
     scale = (avatar.position("hips")[1] - ground_avatar) / (rest[0, 1] - ground_src)
     hips_world = avatar.position("hips") + scale * (pos[:, 0] + trans - rest[0])
-    world = _positions(avatar, local, hips_world, order)
+    world = _positions(avatar, local, hips_world)
     src_feet = np.min((pos + trans[:, None])[:, [JOINT_NAMES.index(j) for j in _SMPLX_FEET], 1], axis=1) - ground_src
-    lift = ground_avatar + scale * src_feet - np.min(world[:, [avatar.bones[b] for b in feet], 1], axis=1)
+    lift = ground_avatar + scale * src_feet - np.min(world[:, feet, 1], axis=1)
     hips_world[:, 1] += lift
-    world = _positions(avatar, local, hips_world, order)
+    world = _positions(avatar, local, hips_world)
     hips = avatar.bones["hips"]
     parent = avatar.parents[hips]
-    parent_world = world_rest[parent] if parent >= 0 else np.eye(4)  # the hips' ancestors stay at rest
+    parent_world = avatar.world[parent] if parent >= 0 else np.eye(4)  # the hips' ancestors stay at rest
     hips_local = (np.linalg.inv(parent_world) @ np.concatenate([hips_world, np.ones((n, 1))], 1).T).T[:, :3]
-    quats = Rotation.from_matrix(local.reshape(-1, 3, 3)).as_quat().reshape(n, n_nodes, 4)
-    return Retargeted(quats, hips_local, world, float(scale))
+    moving = [col[i] for i in avatar.moving]
+    quats = Rotation.from_matrix(local[:, moving].reshape(-1, 3, 3)).as_quat().reshape(n, len(moving), 4)
+    return Retargeted(tuple(avatar.moving), quats, hips_local, chain, world, float(scale))
 
 
-def _positions(avatar: Avatar, local: np.ndarray, hips_world: np.ndarray, order) -> np.ndarray:
-    """World positions [T, N, 3] of the avatar's nodes: locals [T, N, 3, 3] at the rest translations (and scales), the
-    hips at ``hips_world``; nodes above the hips at rest."""
-    n, n_nodes = local.shape[:2]
+def _positions(avatar: Avatar, local: np.ndarray, hips_world: np.ndarray) -> np.ndarray:
+    """World positions [T, C, 3] of the avatar's chain nodes (``Avatar.chain``): locals [T, C, 3, 3] at the rest
+    translations (and scales), the hips at ``hips_world``; nodes above the hips at rest."""
+    n = len(local)
+    chain = avatar.chain
+    col = {i: k for k, i in enumerate(chain)}
     hips = avatar.bones["hips"]
-    mats = np.zeros((n, n_nodes, 4, 4))
-    scales = np.linalg.norm(avatar.rest[:, :3, :3], axis=1)
+    mats = np.zeros((n, len(chain), 4, 4))
     below = set()
-    for i in order:
-        p = avatar.parents[i]
-        if i == hips or (p >= 0 and int(p) in below):
+    for k, i in enumerate(chain):
+        p = int(avatar.parents[i])
+        if i == hips or (p >= 0 and p in below):
             below.add(i)
-        m = np.tile(np.eye(4), (n, 1, 1))
-        m[:, :3, :3] = local[:, i] * scales[i]
-        m[:, :3, 3] = avatar.rest[i, :3, 3]
         if i not in below:
-            mats[:, i] = avatar.world[i]
-        elif i == hips:
-            mats[:, i] = m
-            mats[:, i, :3, :3] = (avatar.world[p, :3, :3] if p >= 0 else np.eye(3)) @ m[:, :3, :3]
-            mats[:, i, :3, 3] = hips_world
+            mats[:, k] = avatar.world[i]
+            continue
+        m = np.tile(np.eye(4), (n, 1, 1))
+        m[:, :3, :3] = local[:, k] * np.linalg.norm(avatar.rest[i, :3, :3], axis=0)
+        m[:, :3, 3] = avatar.rest[i, :3, 3]
+        if i == hips:
+            mats[:, k] = m
+            mats[:, k, :3, :3] = (avatar.world[p, :3, :3] if p >= 0 else np.eye(3)) @ m[:, :3, :3]
+            mats[:, k, :3, 3] = hips_world
         else:
-            mats[:, i] = mats[:, p] @ m
+            mats[:, k] = mats[:, col[p]] @ m
     return mats[:, :, :3, 3]

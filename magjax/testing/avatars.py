@@ -51,9 +51,11 @@ def _box(center: np.ndarray, size: float):
 
 
 def write_avatar(path: pathlib.Path, kind: str = "mixamo", seed: int = 0, drop: tuple[str, ...] = (),
-                 humanoid: bool = True) -> pathlib.Path:
-    """Write a test avatar: ``kind`` "mixamo" (node names ``mixamorig:...``), "vrm1" or "vrm0"; ``drop``: human bones
-    to leave unnamed / unlisted (a broken humanoid); ``humanoid=False``: a VRM without its humanoid bones."""
+                 humanoid: bool = True, hair: int = 0) -> pathlib.Path:
+    """Write a test avatar: ``kind`` "mixamo" (node names ``mixamorig:...``, and a clip of its own at rest,
+    ``Armature|mixamo.com|Layer0``, as Mixamo's downloads carry), "vrm1" or "vrm0"; ``drop``: human bones to leave
+    unnamed / unlisted (a broken humanoid); ``humanoid=False``: a VRM without its humanoid bones; ``hair``: that many
+    more unmapped nodes, strands of 10 hung from the head (as VRoid's hair and spring bones)."""
     world = _proportioned()
     if kind == "vrm0":
         world = world * [-1, 1, -1]  # turned 180 degrees about Y: facing -Z
@@ -81,6 +83,12 @@ def write_avatar(path: pathlib.Path, kind: str = "mixamo", seed: int = 0, drop: 
     end = len(gltf.nodes)  # an unmapped leaf above the head
     gltf.nodes.append(gl.Node(name="HeadTop_End", translation=(world_rot[15].T @ [0, 0.15, 0]).tolist()))
     gltf.nodes[15].children = list(gltf.nodes[15].children or []) + [end]
+    for k in range(hair):  # strands of 10 nodes, each 1 cm below the one before
+        i = len(gltf.nodes)
+        gltf.nodes.append(gl.Node(name=f"Hair_{k // 10:03d}_{k % 10}", translation=[0.0, -0.01, 0.0] if k % 10 else
+                                  (world_rot[15].T @ [0.05 * np.cos(k), 0.1, 0.05 * np.sin(k)]).tolist()))
+        parent = 15 if k % 10 == 0 else i - 1
+        gltf.nodes[parent].children = list(gltf.nodes[parent].children or []) + [i]
     root = len(gltf.nodes)
     gltf.nodes.append(gl.Node(name="Armature", children=[0]))  # an unmapped root above the hips
     # a box per joint, skinned rigidly to it
@@ -101,7 +109,8 @@ def write_avatar(path: pathlib.Path, kind: str = "mixamo", seed: int = 0, drop: 
         blob.extend(array.tobytes())
         acc = gl.Accessor(bufferView=len(gltf.bufferViews) - 1, componentType=comp, count=len(array), type=kind_)
         if bounds:
-            acc.min, acc.max = array.min(0).tolist(), array.max(0).tolist()
+            flat = array.reshape(len(array), -1)
+            acc.min, acc.max = flat.min(0).tolist(), flat.max(0).tolist()
         gltf.accessors.append(acc)
         return len(gltf.accessors) - 1
 
@@ -124,6 +133,17 @@ def write_avatar(path: pathlib.Path, kind: str = "mixamo", seed: int = 0, drop: 
     gltf.nodes.append(gl.Node(name="body", mesh=0, skin=0))
     gltf.scenes.append(gl.Scene(nodes=[root, mesh_node]))
     gltf.scene = 0
+    if kind == "mixamo":  # the character's own clip: two keys of every bone at rest (Mixamo's T-pose "animation")
+        times = add(np.asarray([0.0, 1.0], np.float32), "SCALAR", 5126, bounds=True)
+        samplers, channels = [], []
+        for j in range(len(JOINT_NAMES)):
+            for path_, value in (("rotation", gltf.nodes[j].rotation), ("translation", gltf.nodes[j].translation)):
+                if path_ == "translation" and j:
+                    continue
+                out = add(np.tile(np.asarray(value, np.float32), (2, 1)), "VEC4" if path_ == "rotation" else "VEC3", 5126)
+                samplers.append(gl.AnimationSampler(input=times, output=out, interpolation="LINEAR"))
+                channels.append(gl.AnimationChannel(sampler=len(samplers) - 1, target=gl.AnimationChannelTarget(node=j, path=path_)))
+        gltf.animations.append(gl.Animation(name="Armature|mixamo.com|Layer0", samplers=samplers, channels=channels))
     human = {bone_of[JOINT_NAMES[j]]: j for j in range(len(JOINT_NAMES)) if bone_of[JOINT_NAMES[j]] not in drop}
     presets = {"aa": 0, "ih": 1, "ou": 2, "ee": 3, "oh": 4, "blink": 5}
     if kind == "vrm1":

@@ -15,13 +15,21 @@ A server on 127.0.0.1 is reachable by every page the user's browser opens. Three
   carries an ``Origin`` must come from the page's own origin; browsers always send it there, so a foreign
   page's form post or socket is refused even before the token is looked at.
 
+- **What the page may load.** Every response carries a Content-Security-Policy (``page_policy``): scripts, styles,
+  fetches and the live socket from this server only (and the page's one inline script, the import map, by its
+  hash), images and fetched data also from ``blob:`` / ``data:`` (three.js decodes an avatar's embedded textures
+  so). A dropped avatar whose file names a URL cannot make the browser call out.
+
 A refusal is 403 with ``{"error": "magjax: error: ..."}``: what was refused and what to do instead.
 """
 
 from __future__ import annotations
 
+import base64
 import dataclasses
+import hashlib
 import hmac
+import re
 import secrets
 
 from aiohttp import web
@@ -32,16 +40,23 @@ HEADER = "X-Magjax-Token"
 SAFE_METHODS = ("GET", "HEAD", "OPTIONS")
 
 
+_BRACKETED = re.compile(r"\[([0-9a-f:.]+)\](?::[0-9]{1,5})?")
+_NAMED = re.compile(r"([a-z0-9._-]+)(?::[0-9]{1,5})?")
+
+
 def host_name(host: str) -> str:
     """The name part of a ``Host`` header value, lower-case: ``"127.0.0.1:8000"`` -> ``"127.0.0.1"``,
-    ``"[::1]:8000"`` -> ``"::1"``, ``"Example.COM"`` -> ``"example.com"``."""
+    ``"[::1]:8000"`` -> ``"::1"``, ``"Example.COM"`` -> ``"example.com"``; ``""`` for anything that is not exactly a
+    host and an optional port (``"[::1]evil.example"``, ``"a b"``, ``"x:80:80"``), which no server name matches."""
     host = host.strip().lower()
-    if host.startswith("["):
-        return host[1:].split("]", 1)[0]
-    name, sep, port = host.rpartition(":")
-    if sep and port.isdigit() and ":" not in name:
-        return name
-    return host
+    m = _BRACKETED.fullmatch(host) or _NAMED.fullmatch(host)
+    return m.group(1) if m else ""
+
+
+def _configured(name: str) -> str:
+    """A name given on the command line (``--allow-host``, the bind address): a bare IPv6 address as it is."""
+    name = name.strip().lower()
+    return name if re.fullmatch(r"[0-9a-f:.]+", name) and name.count(":") >= 2 else host_name(name)
 
 
 def _port(host: str) -> str:
@@ -59,10 +74,10 @@ class Access:
     @classmethod
     def new(cls, bind: str = "127.0.0.1", allow_hosts=()) -> "Access":
         """A fresh token; the localhost names, ``bind`` (unless it is every interface) and ``allow_hosts``."""
-        names = set(LOCAL_NAMES) | {host_name(h) for h in allow_hosts if h.strip()}
+        names = set(LOCAL_NAMES) | {_configured(h) for h in allow_hosts}
         if bind not in ANY_ADDRESS:
-            names.add(host_name(bind))
-        return cls(secrets.token_urlsafe(24), frozenset(names))
+            names.add(_configured(bind))
+        return cls(secrets.token_urlsafe(24), frozenset(names - {""}))
 
     def cookie(self, request: web.Request) -> str:
         """The cookie that holds the token for the port the request came to."""
@@ -103,18 +118,34 @@ class Access:
         return None
 
 
-def guard(access: Access):
+def page_policy(index_html: str) -> str:
+    """The Content-Security-Policy of the page at ``index_html`` (a template: ``{host}`` is the request's Host, for
+    the live socket): its inline import map allowed by its SHA-256, everything else from this server (module
+    docstring)."""
+    with open(index_html, encoding="utf-8") as fh:
+        page = fh.read()
+    hashes = " ".join(f"'sha256-{base64.b64encode(hashlib.sha256(body.encode()).digest()).decode()}'"
+                      for body in re.findall(r"<script type=\"importmap\">(.*?)</script>", page, re.S))
+    return ("default-src 'self'; script-src 'self' " + hashes + "; style-src 'self'; img-src 'self' blob: data:; "
+            "connect-src 'self' ws://{host} blob: data:; media-src 'self' blob:; object-src 'none'; base-uri 'none'; "
+            "form-action 'self'; frame-ancestors 'none'")
+
+
+def guard(access: Access, policy: str | None = None):
     """aiohttp middleware: every request through ``access.refusal`` (403 with the reason); a page load that
-    brought the token in its query sets the token cookie."""
+    brought the token in its query sets the token cookie; every response carries ``policy`` (``page_policy``)."""
 
     @web.middleware
     async def middleware(request, handler):
         why = access.refusal(request)
         if why is not None:
-            return web.json_response({"error": f"magjax: error: {why}"}, status=403)
-        response = await handler(request)
-        if access.given(request)[1] == "query" and not isinstance(response, web.WebSocketResponse) and not response.prepared:
-            response.set_cookie(access.cookie(request), access.token, httponly=True, samesite="Strict", path="/")
+            response = web.json_response({"error": f"magjax: error: {why}"}, status=403)
+        else:
+            response = await handler(request)
+            if access.given(request)[1] == "query" and not isinstance(response, web.WebSocketResponse) and not response.prepared:
+                response.set_cookie(access.cookie(request), access.token, httponly=True, samesite="Strict", path="/")
+        if policy is not None and not response.prepared:
+            response.headers["Content-Security-Policy"] = policy.replace("{host}", request.host if why is None else "localhost")
         return response
 
     return middleware

@@ -10,6 +10,7 @@ Dimension legend: T frames, 56 drawn points (SMPL-X's 55 joints and the chin).
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import os
 import threading
@@ -68,8 +69,9 @@ def poses_joints(body: BodyModel, poses: np.ndarray, trans: np.ndarray) -> np.nd
 
 
 def avatar_track(body: BodyModel, motion: Motion, avatar: Avatar, chunk: int | None = None, head: HeadMesh | None = None) -> np.ndarray:
-    """[T, 4 N + 3 + X] float32: ``motion`` retargeted onto ``avatar`` (``magjax.output.retarget``), per frame every
-    node's local rotation (x, y, z, w: three.js's order, the avatar file's node order), the hips node's translation,
+    """[T, 4 M + 3 + X] float32: ``motion`` retargeted onto ``avatar`` (``magjax.output.retarget``), per frame the local
+    rotation of each node the motion moves (x, y, z, w: three.js's order; the M nodes ``avatar.moving``, the page's
+    ``avatar.moving``; every other node keeps its rest pose), the hips node's translation,
     then the weights of the VRM expressions ``expression_names(head)`` (X of them, 0..1; ``magjax.output.expressions``).
     ``chunk``: frames per forward-kinematics call (a live burst's: ``LIVE_CHUNK``)."""
     moved = retarget(motion, body, avatar, **({} if chunk is None else {"chunk": chunk}))
@@ -104,13 +106,14 @@ class MotionStore:
     """The motions the server offers, by id (``m0``, ``m1``, ... in the order added); thread-safe, since
     generation adds results from its worker thread. ``head``: the SMPL-X head mesh the page draws faces with (None:
     the skeleton only); ``avatar``: the humanoid the page moves each motion on (None: the skeleton; ``set_avatar``
-    replaces it), on ``body``'s skeleton."""
+    replaces it), on ``body``'s skeleton. An avatar track is computed once per motion and avatar: requests that come
+    while it is being computed wait for that one computation."""
 
     def __init__(self, head: HeadMesh | None = None, avatar: Avatar | None = None, body: BodyModel | None = None):
         self.head, self.avatar, self.body = head, avatar, body
         self._lock = threading.Lock()
         self._motions: dict[str, ViewMotion] = {}
-        self._tracks: dict[str, np.ndarray] = {}  # avatar tracks of the current avatar, by motion id
+        self._tracks: dict[str, concurrent.futures.Future] = {}  # the current avatar's tracks, by motion id
         self._next = 0  # ids are never reused, also after a removal
 
     def set_avatar(self, avatar: Avatar | None) -> None:
@@ -119,18 +122,25 @@ class MotionStore:
             self.avatar, self._tracks = avatar, {}
 
     def avatar_track(self, motion_id: str) -> np.ndarray:
-        """[T, 4 N + 3] float32: the motion on the current avatar (``avatar_track``), computed once per avatar."""
+        """[T, 4 M + 3 + X] float32: the motion on the current avatar (``avatar_track``), computed once per avatar
+        (one computation in flight per motion: a second request waits for it)."""
         motion = self.get(motion_id)
         with self._lock:
-            avatar, track = self.avatar, self._tracks.get(motion_id)
-        if avatar is None:
-            raise NotHeld("no avatar on this server: start it with --avatar FILE.vrm (or a Mixamo-named .glb), or drop one on the page")
-        if track is None:
-            track = avatar_track(self.body or default_body_model(), motion.source, avatar, head=self.head)
-            with self._lock:
-                if self.avatar is avatar:
-                    self._tracks[motion_id] = track
-        return track
+            avatar, future = self.avatar, self._tracks.get(motion_id)
+            if avatar is None:
+                raise NotHeld("no avatar on this server: start it with --avatar FILE.vrm (or a Mixamo-named .glb), or drop one on the page")
+            mine = future is None
+            if mine:
+                future = self._tracks[motion_id] = concurrent.futures.Future()
+        if mine:
+            try:
+                future.set_result(avatar_track(self.body or default_body_model(), motion.source, avatar, head=self.head))
+            except BaseException as exc:
+                future.set_exception(exc)
+                with self._lock:  # a failure is not kept: the next request tries again
+                    if self._tracks.get(motion_id) is future:
+                        del self._tracks[motion_id]
+        return future.result()
 
     def add(self, motion: ViewMotion) -> str:
         with self._lock:

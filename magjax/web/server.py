@@ -13,13 +13,15 @@ with ``--smplx-model``, ``GET /api/face_mesh`` and ``GET /api/motions/{id}/face`
 ``GET /api/jobs/{id}``; ``GET /api/jobs/{id}/{motion.npz|motion.bvh|motion.mp4}``; ``GET /ws/live`` (a
 WebSocket: a JSON ``start`` message, then binary 16-bit PCM blocks; JSON ``frames`` messages back).
 Errors are JSON ``{"error": "magjax: error: ..."}`` with status 400 (the CLI's line), 403 (refused by
-``magjax.web.access``: a foreign Host or Origin, no token or another launch's), 404, 413 (an upload over
-``--max-upload-mb``) or 503 (the queue full).
+``magjax.web.access``: a foreign Host or Origin, no token or another launch's), 404, 408 (an upload's body stalled),
+413 (an upload over ``--max-upload-mb``, refused from its ``Content-Length`` before it is read) or 503 (the queue
+full). Every response carries the page's Content-Security-Policy (``magjax.web.access.page_policy``).
 """
 
 from __future__ import annotations
 
 import asyncio
+import functools
 import json
 import logging
 import math
@@ -34,7 +36,7 @@ from aiohttp import WSCloseCode, WSMsgType, web
 from magjax.core.conventions import FPS
 from magjax.core.errors import DataError, MagjaxError, ModelFileError
 from magjax.output.avatar import load_avatar
-from magjax.web.access import Access, guard
+from magjax.web.access import Access, guard, page_policy
 from magjax.web.motions import MotionStore, NotHeld, expression_names, skeleton_info
 from magjax.web.studio import LiveSession, QueueFull
 
@@ -43,8 +45,11 @@ log = logging.getLogger(__name__)
 STATIC = os.path.join(os.path.dirname(__file__), "static")
 STORE, STUDIO, SOCKETS = web.AppKey("store", MotionStore), web.AppKey("studio", object), web.AppKey("sockets", set)
 ACCESS = web.AppKey("access", Access)
-DROPS = web.AppKey("drops", dict)  # dropped avatars: their folder, the lock one load holds, the file in use
+DROPS = web.AppKey("drops", dict)  # dropped avatars: their folder, the lock one load holds, the file in use, timeouts
 MAX_AVATAR_MB = 100.0  # a dropped avatar's largest size on magjax view (magjax serve: --max-upload-mb)
+MAX_DROPS = 2  # avatar drops being received or loaded at once (more: 503)
+#: an upload's body: the longest wait for its next bytes, and the longest it may take in all (seconds)
+RECEIVE_IDLE_S, RECEIVE_DEADLINE_S = 20.0, 600.0
 
 
 def _error(message: str, status: int = 400) -> web.Response:
@@ -55,6 +60,10 @@ class UploadTooLarge(DataError):
     """An upload over the server's ``--max-upload-mb``."""
 
 
+class UploadStalled(DataError):
+    """An upload whose body stopped coming, or came too slowly (HTTP 408)."""
+
+
 @web.middleware
 async def _errors(request, handler):
     """A ``MagjaxError`` is the one-line message (400; 404 for what the server does not hold; 413 for an
@@ -63,6 +72,8 @@ async def _errors(request, handler):
         return await handler(request)
     except UploadTooLarge as exc:
         return _error(str(exc), 413)
+    except UploadStalled as exc:
+        return _error(str(exc), 408)
     except QueueFull as exc:
         return _error(str(exc), 503)
     except NotHeld as exc:
@@ -107,9 +118,11 @@ async def face(request):
 
 
 def avatar_info(avatar, head=None) -> dict:
-    """What the page needs of the avatar: its node count, the hips node, its kind and file name, the VRM expressions
-    its tracks carry (after the hips; more with the server's head mesh)."""
-    return {"nodes": len(avatar.names), "hips": avatar.bones["hips"], "kind": avatar.kind, "name": os.path.basename(avatar.path),
+    """What the page needs of the avatar: its node count, the nodes a track rotates (``moving``, in the track's order),
+    the hips node, its kind and file name, the VRM expressions its tracks carry (after the hips; more with the server's
+    head mesh)."""
+    return {"nodes": len(avatar.names), "moving": [int(i) for i in avatar.moving], "hips": avatar.bones["hips"],
+            "kind": avatar.kind, "name": os.path.basename(avatar.path),
             "url": "/api/avatar", "expressions": expression_names(head)}
 
 
@@ -122,39 +135,68 @@ async def avatar_file(request):
 
 async def drop_avatar(request):
     """``POST /api/avatar`` (the file as the body, its name in ``X-Filename``): the humanoid every motion moves on from
-    now on; not a humanoid (or too large, or another still loading): one line, the previous avatar kept."""
+    now on; not a humanoid, too large (a ``Content-Length`` over the limit is refused before any byte is read), too
+    slow to arrive, or more than ``MAX_DROPS`` in progress: one line, the previous avatar kept. The body is received
+    without holding the avatar lock; only the load and the swap hold it."""
     drops, store, studio = request.app[DROPS], request.app[STORE], request.app[STUDIO]
     name = os.path.basename(request.headers.get("X-Filename", ""))
     ext = os.path.splitext(name)[1].lower()
     if ext not in (".vrm", ".glb"):
         raise DataError(f"{name or 'the dropped file'}: an avatar is a .vrm (VRM 0.x / 1.0) or a .glb (Mixamo bone names)")
     limit_mb = studio.cfg.max_upload_mb if studio is not None else MAX_AVATAR_MB
-    if drops["lock"].locked():
-        raise QueueFull("another avatar is loading: drop this one again when it is shown")
-    async with drops["lock"]:
-        drops["count"] += 1
-        path = os.path.join(drops["folder"], f"avatar-{drops['count']}{ext}")
-        try:
-            size = 0
-            with open(path, "wb") as fh:
-                async for chunk in request.content.iter_chunked(2**16):
-                    size += len(chunk)
-                    if size > limit_mb * 2**20:
-                        raise UploadTooLarge(f"{name}: over the server's limit of {limit_mb:g} MB for an avatar")
-                    fh.write(chunk)
+    limit = int(limit_mb * 2**20)
+    too_large = UploadTooLarge(f"{name}: over the server's limit of {limit_mb:g} MB for an avatar")
+    if request.content_length is not None and request.content_length > limit:
+        raise too_large
+    if drops["busy"] >= MAX_DROPS:
+        raise QueueFull(f"{drops['busy']} avatars are being received or loaded: drop this one again when they are shown")
+    drops["busy"] += 1
+    drops["count"] += 1
+    path = os.path.join(drops["folder"], f"avatar-{drops['count']}{ext}")
+    try:
+        await _receive(request.content.readany, path, limit, too_large, drops["timeouts"])
+        async with drops["lock"]:
+            load = functools.partial(load_avatar, path, max_bytes=limit)
             try:
-                avatar = await asyncio.get_running_loop().run_in_executor(None, load_avatar, path)
+                avatar = await asyncio.get_running_loop().run_in_executor(None, load)
             except ModelFileError as exc:  # the line names the file the user dropped
                 raise ModelFileError(str(exc).replace(path, name)) from None
-        except BaseException:
-            if os.path.exists(path):
-                os.remove(path)
-            raise
-        old, drops["file"] = drops.get("file"), path
-        store.set_avatar(avatar)
-        if old and os.path.exists(old):
-            os.remove(old)
+            old, drops["file"] = drops.get("file"), path
+            store.set_avatar(avatar)
+            if old and os.path.exists(old):
+                os.remove(old)
+    except BaseException:
+        if os.path.exists(path):
+            os.remove(path)
+        raise
+    finally:
+        drops["busy"] -= 1
     return web.json_response({"avatar": {**avatar_info(avatar, store.head), "name": name}})
+
+
+async def _receive(read, path: str, limit: int, too_large: Exception, timeouts: tuple[float, float]) -> None:
+    """Write an upload's bytes (``read()``: the next chunk, ``b""`` at the end) to ``path``; past ``limit`` bytes
+    ``too_large`` is raised, and ``UploadStalled`` when no bytes come for ``timeouts[0]`` seconds or the whole takes
+    longer than ``timeouts[1]``. The caller removes ``path`` on failure."""
+    idle, deadline = timeouts
+    loop = asyncio.get_running_loop()
+    end, size = loop.time() + deadline, 0
+    with open(path, "wb") as fh:
+        while True:
+            wait = min(idle, end - loop.time())
+            try:
+                if wait <= 0:
+                    raise asyncio.TimeoutError
+                chunk = await asyncio.wait_for(read(), wait)
+            except asyncio.TimeoutError:
+                raise UploadStalled(f"the upload stalled after {size / 2**20:.1f} MB (no bytes for {idle:g} s, or over "
+                                    f"{deadline:g} s in all): send it again on a steadier connection") from None
+            if not chunk:
+                return
+            size += len(chunk)
+            if size > limit:
+                raise too_large
+            fh.write(chunk)
 
 
 async def avatar_motion(request):
@@ -196,12 +238,12 @@ async def submit(request):
         async for part in reader:
             if part.name == "audio" and part.filename is not None and job is None:
                 job = studio.new_job(part.filename)
-                await _save(part, job.audio, limit, studio)
+                await _save(part, job.audio, limit, studio, request.app[DROPS]["timeouts"])
             elif part.name == "textgrid" and part.filename:
                 if job is None:
                     raise DataError("send the audio before its TextGrid")
                 job.textgrid = os.path.join(job.folder, "words.TextGrid")
-                await _save(part, job.textgrid, limit, studio)
+                await _save(part, job.textgrid, limit, studio, request.app[DROPS]["timeouts"])
             elif part.name in ("transcript", "speaker"):
                 fields[part.name] = (await _text(part)).strip() or None
         if job is None:
@@ -232,22 +274,19 @@ async def _text(part) -> str:
         raise DataError(f"the form's {part.name} is not UTF-8 text") from None
 
 
-def _too_large(size: int, studio) -> UploadTooLarge:
-    return UploadTooLarge(f"the upload is {size / 2**20:.1f} MB, over the server's limit of {studio.cfg.max_upload_mb:g} MB "
-                          "(--max-upload-mb)")
+def _too_large(size: int | None, studio) -> UploadTooLarge:
+    what = "the upload" if size is None else f"the upload is {size / 2**20:.1f} MB,"
+    return UploadTooLarge(f"{what} over the server's limit of {studio.cfg.max_upload_mb:g} MB (--max-upload-mb)")
 
 
-async def _save(part, path: str, limit: int, studio) -> None:
-    """Write one uploaded file to ``path``, refusing it (the folder removed) once it passes ``limit`` bytes."""
-    size = 0
-    with open(path, "wb") as fh:
-        while chunk := await part.read_chunk():
-            size += len(chunk)
-            if size > limit:
-                fh.close()
-                studio.discard(path)
-                raise _too_large(size, studio)
-            fh.write(chunk)
+async def _save(part, path: str, limit: int, studio, timeouts: tuple[float, float]) -> None:
+    """Write one uploaded file to ``path`` (``_receive``: past ``limit`` bytes, or stalled, refused with the job's
+    folder removed)."""
+    try:
+        await _receive(part.read_chunk, path, limit, _too_large(None, studio), timeouts)
+    except BaseException:
+        studio.discard(path)
+        raise
 
 
 async def job_status(request):
@@ -300,8 +339,8 @@ async def live(request):
     """One live stream per connection: ``{"type": "start", "speaker": ..., "rate": 16000}``, then binary
     16-bit mono PCM blocks, then ``{"type": "stop"}``; the server answers ``ready``, ``frames`` (``first``,
     ``n``, ``joints`` [n x 56 x 3] flat, ``server_latency`` seconds per frame; with ``--smplx-model`` ``face``
-    [n x (8 + E)] flat, ``face_mesh.face_track``, E in ``ready``'s ``face``; with an avatar ``avatar`` [n x (4 N + 3 + X)]
-    flat, ``motions.avatar_track``, N and X in ``ready``'s ``avatar`` and ``avatar_expressions``), ``end`` or ``error`` (the
+    [n x (8 + E)] flat, ``face_mesh.face_track``, E in ``ready``'s ``face``; with an avatar ``avatar`` [n x (4 M + 3 + X)]
+    flat, ``motions.avatar_track``, M and X in ``ready``'s ``avatar`` and ``avatar_expressions``), ``end`` or ``error`` (the
     CLI's one line; the socket is then closed). A message over 512 KiB closes the socket (code 1009, the reason the
     CLI's line); audio more
     than ``--live-backlog`` seconds ahead of the stream is refused."""
@@ -357,7 +396,7 @@ async def _live(ws, studio) -> None:
                     head = studio.store.head
                     await ws.send_json({"type": "ready", "hop": stream.hop / FPS, "right_context": stream.right / FPS,
                                         "face": head.num_expressions if head is not None else None,
-                                        "avatar": len(session.avatar.names) if session.avatar is not None else None,
+                                        "avatar": len(session.avatar.moving) if session.avatar is not None else None,
                                         "avatar_expressions": len(expression_names(studio.store.head))})
                 else:
                     if session is None:
@@ -401,12 +440,15 @@ async def _live(ws, studio) -> None:
 
 
 # ---------------------------------------------------------------------------------------------- the app
-def build_app(store: MotionStore, studio=None, *, access: Access) -> web.Application:
+def build_app(store: MotionStore, studio=None, *, access: Access,
+              receive_timeouts: tuple[float, float] = (RECEIVE_IDLE_S, RECEIVE_DEADLINE_S)) -> web.Application:
     """The aiohttp application over ``store`` (and, for ``serve``, a ``Studio``), open to the requests
-    ``access`` lets through (``magjax.web.access``)."""
-    app = web.Application(middlewares=[guard(access), _errors])
+    ``access`` lets through (``magjax.web.access``); ``receive_timeouts``: (idle, overall) seconds an upload's body
+    may take (``_receive``)."""
+    app = web.Application(middlewares=[guard(access, page_policy(os.path.join(STATIC, "index.html"))), _errors])
     app[STORE], app[STUDIO], app[SOCKETS], app[ACCESS] = store, studio, set(), access
-    app[DROPS] = {"folder": tempfile.mkdtemp(prefix="magjax-avatars-"), "lock": asyncio.Lock(), "count": 0}
+    app[DROPS] = {"folder": tempfile.mkdtemp(prefix="magjax-avatars-"), "lock": asyncio.Lock(), "count": 0, "busy": 0,
+                  "timeouts": receive_timeouts}
     app.router.add_get("/", index)
     app.router.add_static("/static/", STATIC, follow_symlinks=False, show_index=False)
     app.router.add_get("/api/info", info)

@@ -315,7 +315,7 @@ class LiveSession:
         if head is not None:  # the head mesh's track: head and jaw quaternions, then the coefficients
             face = face_track(self.studio.body, frames.poses, None, frames.expressions, head.num_expressions, chunk=LIVE_CHUNK)
             msg["face"] = np.round(face.reshape(-1), 5).tolist()
-        if self.avatar is not None:  # every node's rotation, then the hips' translation
+        if self.avatar is not None:  # the moving nodes' rotations, the hips' translation, the expressions
             moved = avatar_track(self.studio.body, Motion.from_poses(frames.poses, frames.trans, frames.expressions), self.avatar,
                                  chunk=LIVE_CHUNK, head=self.studio.store.head)
             msg["avatar"] = np.round(moved.reshape(-1), 5).tolist()

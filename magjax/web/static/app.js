@@ -31,7 +31,7 @@ async function binary(url) {
 async function loadMotion(m) {
   const joints = new Float32Array(await binary(`/api/motions/${m.id}/joints`));
   const face = m.face ? new Float32Array(await binary(m.face)) : null; // [T * (8 + E)]: head and jaw quaternions, coefficients
-  const avatar = m.avatar ? new Float32Array(await binary(m.avatar)) : null; // [T * (4 N + 3)]: node rotations, hips
+  const avatar = m.avatar ? new Float32Array(await binary(m.avatar)) : null; // [T * (4 M + 3 + X)]: the moving nodes' rotations, hips, expressions
   return { name: m.name, frames: m.frames, fps: m.fps, audio: m.audio, joints, face, avatar };
 }
 

@@ -91,7 +91,7 @@ export class LiveClient {
     // with the server's head mesh (--smplx-model) each frame also brings its face track: [8 + E] per frame
     this.faceStride = this.settings.face ? 8 + this.settings.face : 0;
     this.face = this.faceStride ? new Float32Array(this.faceStride * 256) : null;
-    // with the server's avatar each frame also brings the avatar's track: [4 N + 3 + X] per frame (N nodes, X expressions)
+    // with the server's avatar each frame also brings the avatar's track: [4 M + 3 + X] per frame (M moving nodes, X expressions)
     this.avatarStride = this.settings.avatar ? 4 * this.settings.avatar + 3 + this.settings.avatar_expressions : 0;
     this.avatar = this.avatarStride ? new Float32Array(this.avatarStride * 256) : null;
     this.figure = { name: 'live', joints: this.joints, frames: 0, face: this.face, avatar: this.avatar };

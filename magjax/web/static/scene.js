@@ -166,8 +166,10 @@ export class SkeletonScene {
     if (!fig || fig.frames < 1) return;
     t = Math.max(0, Math.min(fig.frames - 1, t));
     if (fig.avatarNodes) {
-      const nodes = fig.avatarNodes, n = nodes.length, a = fig.avatar, b = t * (4 * n + 3 + this.avatarInfo.expressions.length);
-      for (let i = 0; i < n; i++) nodes[i].quaternion.set(a[b + 4 * i], a[b + 4 * i + 1], a[b + 4 * i + 2], a[b + 4 * i + 3]);
+      // the track keys only the nodes the motion moves (avatarInfo.moving, in its order); the rest stay at rest
+      const nodes = fig.avatarNodes, moving = this.avatarInfo.moving, n = moving.length, a = fig.avatar;
+      const b = t * (4 * n + 3 + this.avatarInfo.expressions.length);
+      for (let i = 0; i < n; i++) nodes[moving[i]].quaternion.set(a[b + 4 * i], a[b + 4 * i + 1], a[b + 4 * i + 2], a[b + 4 * i + 3]);
       nodes[this.avatarInfo.hips].position.set(a[b + 4 * n], a[b + 4 * n + 1], a[b + 4 * n + 2]);
       const names = this.avatarInfo.expressions, em = fig.vrm && fig.vrm.expressionManager;
       if (em) {
