@@ -1,5 +1,6 @@
 """Run by Blender's Python (a venv with ``bpy``, or ``blender -b --python``): import a BVH or GLB that magjax wrote and
-print, as one JSON line, the world position of every bone head at the given frames (Blender's axes).
+print, as one JSON line, the world position of every bone head at the given frames (Blender's axes) and the name of the
+armature's active action (what plays when the file is opened).
 
     PYTHON blender_import.py FILE FRAME [FRAME ...]      (or: blender -b --python blender_import.py -- FILE FRAME ...)
 """
@@ -27,4 +28,6 @@ for f in frames:
     scene.frame_set(f + first)
     bpy.context.view_layer.update()
     heads[f] = {b.name: list(armature.matrix_world @ b.head) for b in armature.pose.bones}
-print("MAGJAX " + json.dumps({"bones": [b.name for b in armature.data.bones], "heads": heads}))
+action = armature.animation_data.action if armature.animation_data else None  # what plays when the file is opened
+print("MAGJAX " + json.dumps({"bones": [b.name for b in armature.data.bones], "heads": heads,
+                              "action": action.name if action else None}))

@@ -135,7 +135,92 @@ CASES = [
                                                           "--out", str(t / "frames.json")], "frames.json: give a .npz path"),
     ("hint for a folder of audio", lambda t, c, s: ["--audio", str(c / "wave16k"), "--hint", _take(t, c)], "applies to one audio file"),
     ("render npz missing keys", lambda t, c, s: ["render", str(_npz(t / "r.npz", poses=None))], "missing keys ['poses']"),
+    ("motion frame rate of zero", lambda t, c, s: ["render", str(_npz(t / "r.npz", mocap_frame_rate=np.array(0)))],
+     "'mocap_frame_rate' is [0], not a frame rate"),
+    ("motion frame rate negative", lambda t, c, s: ["render", str(_npz(t / "r.npz", mocap_frame_rate=np.array(-30)))],
+     "'mocap_frame_rate' is [-30], not a frame rate"),
+    ("motion frame rate a list", lambda t, c, s: ["render", str(_npz(t / "r.npz", mocap_frame_rate=np.array([30, 60])))],
+     "'mocap_frame_rate' is [30, 60], not a frame rate"),
+    ("motion frame rate as text", lambda t, c, s: ["render", str(_npz(t / "r.npz", mocap_frame_rate=np.array("30")))],
+     "'mocap_frame_rate' holds <U2 values, not numbers"),
+    ("motion poses as text", lambda t, c, s: ["render", str(_npz(t / "r.npz", poses=np.full((30, 165), "x")))],
+     "'poses' holds <U1 values, not numbers"),
+    ("motion of complex numbers", lambda t, c, s: ["render", str(_npz(t / "r.npz", trans=np.zeros((30, 3), np.complex64)))],
+     "'trans' holds complex64 values, not numbers"),
+    ("motion of pickled objects", lambda t, c, s: ["render", str(_pickled(t / "r.npz"))], "holds object values, not numbers"),
+    ("motion header claiming a terabyte", lambda t, c, s: ["render", str(_lying_header(t / "r.npz"))],
+     "'poses' claims a [1000000000, 165] array but its entry stores"),
+    ("export avatar naming a local file", lambda t, c, s: ["export", "--format", "glb", str(c / "smplxflame_30" / "1_alpha_0_3_3.npz"),
+                                                           "--avatar", str(_hostile(t, "buffer naming a secret by absolute path"))],
+     "names a file outside it"),
+    ("export avatar with a parent cycle", lambda t, c, s: ["export", "--format", "glb", str(c / "smplxflame_30" / "1_alpha_0_3_3.npz"),
+                                                           "--avatar", str(_hostile(t, "a cycle of parents"))], "in a cycle of parents"),
+    ("export avatar with a zero scale", lambda t, c, s: ["export", "--format", "glb", str(c / "smplxflame_30" / "1_alpha_0_3_3.npz"),
+                                                         "--avatar", str(_hostile(t, "zero scale on the hips"))], "zero scale"),
+    ("export avatar as a .gltf", lambda t, c, s: ["export", "--format", "glb", str(c / "smplxflame_30" / "1_alpha_0_3_3.npz"),
+                                                  "--avatar", str(_text(t / "a.gltf"))], "export a .gltf as .glb"),
+    ("bone map not JSON", lambda t, c, s: ["export", "--format", "glb", str(c / "smplxflame_30" / "1_alpha_0_3_3.npz"), "--avatar",
+                                           str(_avatar(t)), "--bone-map", str(_text(t / "map.json"))], "cannot read the bone map"),
+    ("bone map nested 100,000 deep", lambda t, c, s: ["export", "--format", "glb", str(c / "smplxflame_30" / "1_alpha_0_3_3.npz"),
+                                                      "--avatar", str(_avatar(t)), "--bone-map", str(_nested(t / "map.json"))],
+     "cannot read the bone map (RecursionError"),
+    ("bone map of 2 MB", lambda t, c, s: ["export", "--format", "glb", str(c / "smplxflame_30" / "1_alpha_0_3_3.npz"), "--avatar",
+                                          str(_avatar(t)), "--bone-map", str(_big_map(t / "map.json"))], "is not a bone map"),
+    ("bone map a list", lambda t, c, s: ["export", "--format", "glb", str(c / "smplxflame_30" / "1_alpha_0_3_3.npz"), "--avatar",
+                                         str(_avatar(t)), "--bone-map", str(_json(t / "map.json", ["hips", "Pelvis"]))],
+     "a bone map is a JSON object"),
 ]
+
+
+def _pickled(path):
+    np.savez(path, poses=np.array([object()] * 30), trans=np.zeros((30, 3)), betas=np.zeros(300), expressions=np.zeros((30, 100)))
+    return path
+
+
+def _lying_header(path):
+    """An npz whose poses header claims [10^9, 165] float32 (660 GB) over a few stored bytes."""
+    import io
+    import zipfile
+
+    _npz(path, poses=None)
+    head = io.BytesIO()
+    np.lib.format.write_array_header_1_0(head, {"descr": "<f4", "fortran_order": False, "shape": (10**9, 165)})
+    with zipfile.ZipFile(path, "a") as zf:
+        zf.writestr("poses.npy", head.getvalue() + b"\0" * 64)
+    return path
+
+
+def _avatar(tmp):
+    from magjax.testing.avatars import write_avatar
+
+    return write_avatar(tmp / "avatar.glb", "mixamo")
+
+
+def _hostile(tmp, name):
+    from hostile_avatars import variants
+
+    secret = tmp / "secret.txt"
+    secret.write_text("magjax-planted-secret\n")
+    (data,) = [d for n, d, _ in variants(str(_avatar(tmp)), str(secret)) if n == name]
+    (tmp / "hostile.glb").write_bytes(data)
+    return tmp / "hostile.glb"
+
+
+def _nested(path):
+    path.write_text("[" * 100_000 + "]" * 100_000)
+    return path
+
+
+def _big_map(path):
+    path.write_text('{"hips": "' + "x" * 2**21 + '"}')
+    return path
+
+
+def _json(path, value):
+    import json
+
+    path.write_text(json.dumps(value))
+    return path
 
 
 def _empty(path):
@@ -152,8 +237,8 @@ def _text(path):
 def test_bad_input_is_answered_in_one_line(case, build, expected, stage2, tiny_corpus, tmp_path, capsys):
     args = build(tmp_path, tiny_corpus, stage2)
     out = tmp_path / "out.npz"
-    if args[0] in ("generate", "train", "render", "stream"):
-        argv = args + ["--out", str(tmp_path / "out.mp4")] if args[0] == "render" else args
+    if args[0] in ("generate", "train", "render", "stream", "export"):
+        argv = args + ["--out", str(tmp_path / {"render": "out.mp4", "export": "out.glb"}.get(args[0], ""))] if args[0] in ("render", "export") else args
         argv = argv + (["--out", str(out)] if args[0] == "generate" else [])
     else:
         argv = ["generate", "--checkpoint", str(stage2 / "mmag"), "--num-iter", "2", "--steps", "3", "--no-progress", *args, "--out", str(out)]
@@ -162,7 +247,7 @@ def test_bad_input_is_answered_in_one_line(case, build, expected, stage2, tiny_c
     err = capsys.readouterr().err
     assert err.startswith("magjax: error: ") and err.count("\n") == 1 and "Traceback" not in err, err
     assert expected in err, err
-    assert not out.exists() and not (tmp_path / "out.mp4").exists()
+    assert not out.exists() and not (tmp_path / "out.mp4").exists() and not (tmp_path / "out.glb").exists()
     assert not [f for f in os.listdir(tmp_path) if ".tmp" in f]
 
 

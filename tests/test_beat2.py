@@ -97,8 +97,8 @@ def test_truncated_and_non_npz_files(tmp_path):
         load_motion(tmp_path / "absent.npz")
     obj = tmp_path / "obj.npz"
     np.savez(obj, poses=np.asarray([None, 1], dtype=object), trans=np.zeros(1), betas=np.zeros(1), expressions=np.zeros(1))
-    with pytest.raises(DataError, match="cannot read"):
-        load_motion(obj)
+    with pytest.raises(DataError, match="'poses' holds object values, not numbers"):
+        load_motion(obj)  # refused from its header: nothing is unpickled
 
 
 def test_60fps_motion_is_subsampled(tmp_path):

@@ -48,3 +48,29 @@ def test_blender_puts_every_joint_where_magjax_does(kind, tiny_corpus, tmp_path)
     motion = load_motion(clip)
     ref = joint_positions(default_body_model(), motion.poses, motion.betas, motion.trans)[list(FRAMES)]
     np.testing.assert_allclose(heads, ref, atol=1e-4)  # metres
+
+
+def test_blender_plays_the_generated_clip_of_an_avatar(tiny_corpus, tmp_path):
+    """A Mixamo character with a clip of its own, exported with --keep-clips: Blender makes the generated clip (the
+    first) the armature's active action, and its bones follow the motion."""
+    from magjax.body.humanoid import SMPLX_BONES, bone_children
+    from magjax.output.avatar import load_avatar
+    from magjax.testing.avatars import write_avatar
+
+    clip = tiny_corpus / "smplxflame_30" / "1_alpha_0_1_1.npz"
+    avatar_path = write_avatar(tmp_path / "mixamo.glb", "mixamo")
+    out = tmp_path / "moved.glb"
+    assert main(["export", "--format", "glb", str(clip), "--avatar", str(avatar_path), "--keep-clips", "--out", str(out)]) == 0
+    got = _blender(out)
+    assert got["action"] is not None and got["action"].startswith("magjax"), got["action"]
+    avatar = load_avatar(avatar_path)
+    motion = load_motion(clip)
+    src = joint_positions(default_body_model(), motion.poses, motion.betas, motion.trans)[list(FRAMES)]
+    joint = {b: JOINT_NAMES.index(j) for j, b in SMPLX_BONES.items()}
+    for bone, kid in bone_children(avatar.bones).items():
+        a = np.asarray([np.subtract(got["heads"][str(f)][avatar.names[avatar.bones[kid]]], got["heads"][str(f)][avatar.names[avatar.bones[bone]]])
+                        for f in FRAMES])
+        a = np.stack([a[:, 0], a[:, 2], -a[:, 1]], -1)  # Blender's Z up to glTF's Y up
+        b = src[:, joint[kid]] - src[:, joint[bone]]
+        cos = np.sum(a * b, -1) / np.linalg.norm(a, axis=-1) / np.linalg.norm(b, axis=-1)
+        assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 0.05, bone

@@ -161,3 +161,30 @@ def test_the_written_vrm_carries_its_expressions(kind, avatars, clip, smplx_mode
     assert names == VRM_EXPRESSIONS and want.max() > 0
     np.testing.assert_allclose(keyed, np.clip(want, 0, 1), atol=1e-6)  # the test avatars bind preset k to target k
     assert validate(out)["errors"] == 0
+
+
+def test_the_generated_clip_plays_first(avatars, clip, tmp_path):
+    """A character with a clip of its own (the Mixamo test avatar's, as Mixamo's downloads): the export's
+    ``animations[0]``, what viewers and engines play, is the generated motion and by default the only one;
+    ``--keep-clips`` keeps the character's own after it, named and keyed as they were."""
+    from magjax.output.glb import accessor_array, read_glb
+
+    source = read_glb(str(avatars["mixamo"]), 2**30)
+    (own,) = source.document["animations"]
+    plain, kept = tmp_path / "plain.glb", tmp_path / "kept.glb"
+    assert main(["export", "--format", "glb", str(clip), "--avatar", str(avatars["mixamo"]), "--out", str(plain)]) == 0
+    assert main(["export", "--format", "glb", str(clip), "--avatar", str(avatars["mixamo"]), "--keep-clips", "--out", str(kept)]) == 0
+    assert [a["name"] for a in read_glb(str(plain), 2**30).document["animations"]] == ["magjax"]
+    glb = read_glb(str(kept), 2**30)
+    names = [a["name"] for a in glb.document["animations"]]
+    assert names == ["magjax", "Armature|mixamo.com|Layer0"]
+    for ch_then, ch_now in zip(own["channels"], glb.document["animations"][1]["channels"]):
+        assert ch_then["target"] == ch_now["target"]
+        then = accessor_array(source.document, source.blob, own["samplers"][ch_then["sampler"]]["output"])
+        now = accessor_array(glb.document, glb.blob, glb.document["animations"][1]["samplers"][ch_now["sampler"]]["output"])
+        np.testing.assert_array_equal(then, now)
+    _, first = glb_node_positions(str(kept))  # the default: animations[0]
+    _, second = glb_node_positions(str(kept), animation=1)
+    motion = load_motion(clip)
+    assert len(first) == motion.num_frames and len(second) == 2 and np.abs(first[5] - first[200]).max() > 0.01
+    assert validate(kept)["errors"] == 0

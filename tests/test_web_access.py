@@ -159,3 +159,37 @@ def test_serve_and_view_help_name_the_allow_host_flag():
     for cmd in ("view", "serve"):
         res = subprocess.run([sys.executable, "-m", "magjax", cmd, "--help"], capture_output=True, text=True)
         assert res.returncode == 0 and "--allow-host" in res.stdout and "token" in res.stdout
+
+
+CSP_PROBE = """
+const done = arguments[arguments.length - 1], seen = [];
+document.addEventListener('securitypolicyviolation', (e) => seen.push([e.violatedDirective, e.blockedURI]));
+fetch('http://127.0.0.1:9/stolen').catch(() => {});
+const img = new Image();
+img.src = 'http://127.0.0.1:9/pixel.png';
+document.head.appendChild(Object.assign(document.createElement('script'), {textContent: 'window.injected = 1'}));
+setTimeout(() => done({seen, injected: window.injected === 1}), 1500);
+"""
+
+
+def test_the_page_loads_nothing_from_elsewhere(tiny_corpus):
+    """The page runs under its Content-Security-Policy with no violation of its own (its import map allowed by hash,
+    three.js and the vendored scripts from this server), and what a dropped file or an injected script would make it
+    do (fetch or load an image from another origin, run an inline script) is blocked."""
+    from browser import ServerProcess, chromium, require_browser, wait_for
+
+    require_browser()
+    npz = str(tiny_corpus / "smplxflame_30" / f"{CLIP}.npz")
+    with ServerProcess("view", npz) as server:
+        driver = chromium(size=(800, 600))
+        try:
+            driver.get(server.url)
+            wait_for(driver, "window.magjax && window.magjax.ready && window.magjax.figures.length")
+            own = [e["message"] for e in driver.get_log("browser") if "Content Security Policy" in e.get("message", "")]
+            got = driver.execute_async_script(CSP_PROBE)
+        finally:
+            driver.quit()
+    assert not own, own
+    directives = {d.split(" ")[0] for d, _ in got["seen"]}
+    assert {"connect-src", "img-src", "script-src-elem"} <= directives, got
+    assert not got["injected"]

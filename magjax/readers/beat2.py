@@ -134,22 +134,63 @@ def _finite(path, key, arr):
         raise DataError(f"{path}: '{key}' has {bad} NaN/Inf values; fix or drop this file")
 
 
+#: the largest array a motion npz may hold (an hour of 120 fps poses as float64 is about 570 MB)
+MAX_MOTION_ARRAY_BYTES = 2**30
+_MOTION_KEYS = ("poses", "trans", "betas", "expressions")
+
+
+def _check_members(path: str) -> None:
+    """Each array ``load_motion`` reads, checked from its zip entry and ``.npy`` header before numpy allocates it: a
+    real number type, no larger than ``MAX_MOTION_ARRAY_BYTES``, and no more data claimed than the entry stores."""
+    with zipfile.ZipFile(path) as zf:
+        names = set(zf.namelist())
+        for key in (*_MOTION_KEYS, "mocap_frame_rate"):
+            if f"{key}.npy" not in names:
+                continue
+            info = zf.getinfo(f"{key}.npy")
+            if info.file_size > MAX_MOTION_ARRAY_BYTES:
+                raise DataError(f"{path}: '{key}' is {info.file_size / 2**20:.0f} MB, over the limit of "
+                                f"{MAX_MOTION_ARRAY_BYTES / 2**20:.0f} MB for a motion array; split the take into clips")
+            with zf.open(info) as fh:
+                version = np.lib.format.read_magic(fh)
+                read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+                shape, _, dtype = read(fh)
+            if dtype.kind not in "fiu":
+                raise DataError(f"{path}: '{key}' holds {dtype} values, not numbers; a BEAT2 npz holds float arrays")
+            if int(np.prod(shape, dtype=np.int64)) * dtype.itemsize > info.file_size:
+                raise DataError(f"{path}: '{key}' claims a {list(shape)} array but its entry stores {info.file_size} bytes; "
+                                "the file is damaged")
+
+
+def _frame_rate(path: str, value: np.ndarray) -> int:
+    """The file's ``mocap_frame_rate``: one positive whole number of frames a second."""
+    rate = float(value.reshape(-1)[0]) if value.size == 1 else float("nan")
+    if not (np.isfinite(rate) and rate == round(rate) and 1 <= rate <= 10_000):
+        shown = value.reshape(-1)[:3].tolist() if value.size else "nothing"
+        raise DataError(f"{path}: 'mocap_frame_rate' is {shown}, not a frame rate (one whole number of frames a "
+                        "second, e.g. 30 or 120); fix the key or drop it (30 fps is assumed without it)")
+    return int(rate)
+
+
 def load_motion(path: str | os.PathLike, fps: int = FPS) -> Motion:
-    """Read and check a BEAT2 motion npz, subsampling to ``fps`` when the file has a multiple of it."""
+    """Read and check a BEAT2 motion npz, subsampling to ``fps`` when the file has a multiple of it. The file may come
+    from anyone: its arrays are checked from their headers before they are read (``_check_members``), and anything
+    that is not a BEAT2 motion is one ``DataError`` line naming the file."""
     path = os.fspath(path)
-    if not os.path.exists(path):
+    if not os.path.isfile(path):
         raise DataError(f"motion file not found: {path}")
     try:
+        _check_members(path)
         with np.load(path, allow_pickle=False) as data:
-            missing = [k for k in ("poses", "trans", "betas", "expressions") if k not in data.files]
+            missing = [k for k in _MOTION_KEYS if k not in data.files]
             if missing:
                 raise DataError(f"{path}: missing keys {missing}; a BEAT2 npz has poses, trans, betas, expressions")
-            arrays = {k: np.asarray(data[k]) for k in ("poses", "trans", "betas", "expressions")}
-            file_fps = int(data["mocap_frame_rate"]) if "mocap_frame_rate" in data.files else FPS
+            arrays = {k: np.asarray(data[k]) for k in _MOTION_KEYS}
+            file_fps = _frame_rate(path, np.asarray(data["mocap_frame_rate"])) if "mocap_frame_rate" in data.files else FPS
     except DataError:
         raise
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
-        raise DataError(f"{path}: cannot read the npz ({type(exc).__name__}: {exc}); the file is truncated or not an npz") from None
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error, KeyError, NotImplementedError) as exc:
+        raise DataError(f"{path}: cannot read the npz ({type(exc).__name__}: {str(exc)[:100]}); the file is truncated or not an npz") from None
     poses, trans = arrays["poses"], arrays["trans"]
     if poses.ndim != 2 or poses.shape[1] != 165:
         raise DataError(f"{path}: 'poses' must be [T, 165] axis-angle for 55 SMPL-X joints, got {poses.shape}")

@@ -91,7 +91,7 @@ async def info(request):
     store = request.app[STORE]
     out = {"mode": "serve" if studio else "view", "skeleton": skeleton_info(), "motions": store.infos(),
            "face_mesh": store.head.info() if store.head is not None else None,
-           "avatar": avatar_info(store.avatar, store.head) if store.avatar is not None else None}
+           "avatar": _current_avatar(request.app)}
     if studio:
         out["speakers"] = [{"id": s.id, "name": s.name} for s in studio.speakers.speakers]
         out["limits"] = {"max_upload_mb": studio.cfg.max_upload_mb, "queue": studio.cfg.queue, "max_live": studio.cfg.max_live}
@@ -115,6 +115,15 @@ async def face(request):
     if motion.face is None:
         raise NotHeld(f"no face with motion {request.match_info['id']}: start the server with --smplx-model to draw faces")
     return _floats(motion.face)
+
+
+def _current_avatar(app) -> dict | None:
+    """``avatar_info`` of the avatar in use, named as the user's file (a dropped one's name, not the server's copy)."""
+    store, drops = app[STORE], app[DROPS]
+    if store.avatar is None:
+        return None
+    info = avatar_info(store.avatar, store.head)
+    return {**info, "name": drops["name"]} if drops.get("file") == store.avatar.path else info
 
 
 def avatar_info(avatar, head=None) -> dict:
@@ -161,7 +170,7 @@ async def drop_avatar(request):
                 avatar = await asyncio.get_running_loop().run_in_executor(None, load)
             except ModelFileError as exc:  # the line names the file the user dropped
                 raise ModelFileError(str(exc).replace(path, name)) from None
-            old, drops["file"] = drops.get("file"), path
+            old, drops["file"], drops["name"] = drops.get("file"), path, name
             store.set_avatar(avatar)
             if old and os.path.exists(old):
                 os.remove(old)
