@@ -269,7 +269,7 @@ def test_export_quick(tmp_path):
     res = run_script("bench_export", ["--quick", "--json", out])
     assert res.returncode == 0, res.stderr[-3000:]
     data = json.loads(out.read_text())
-    assert {r["format"] for r in data["time"]} >= {"BVH", "GLB, bone figure", "GLB, avatar vrm0"}
-    assert all(r["seconds"] > 0 and r["megabytes"] > 0 for r in data["time"])
+    assert {r["format"] for r in data["time"]} >= {"BVH", "GLB, bone figure", "GLB, avatar vrm0", "GLB, avatar mixamo-1000-nodes"}
+    assert all(r["seconds"] > 0 and r["megabytes"] > 0 and r["peak_alloc_mb"] > 0 for r in data["time"])
     angles = [r for r in data["error"] if "max_deg" in r]
-    assert len(angles) == 12 and all(0 <= r["max_deg"] < 1 for r in angles)
+    assert len(angles) == 16 and all(0 <= r["max_deg"] < 1 for r in angles)  # 4 limb groups on each of 4 avatars

@@ -262,3 +262,37 @@ def test_the_upload_is_bounded_before_and_while_it_is_read(hostile, tiny_corpus)
     assert big.startswith(b"HTTP/1.1 413") and b"over the server's limit of 100 MB" in big
     assert meanwhile == 200 and store.avatar is not None and store.avatar.kind == "vrm1"
     assert slow.startswith(b"HTTP/1.1 408") and b"the upload stalled" in slow and slow_s < 10
+
+
+def test_a_track_is_computed_once_whatever_the_requests(hostile, tiny_corpus, monkeypatch):
+    """Eight concurrent requests for one motion's avatar track: one computation, every request its result; a failed
+    one is not kept (the next request computes again)."""
+    import threading
+    import time
+
+    import magjax.web.motions as motions
+
+    _, _, good = hostile
+    store = MotionStore(avatar=load_avatar(good["vrm1"]), body=default_body_model())
+    clip = tiny_corpus / "smplxflame_30" / "1_alpha_0_3_3.npz"
+    motion_id = store.add(load_view_motion(str(clip), default_body_model()))
+    calls, real = [], motions.avatar_track
+
+    def counted(*args, **kw):
+        calls.append(1)
+        time.sleep(0.3)  # long enough for every request to arrive while it runs
+        if len(calls) == 1:
+            raise RuntimeError("the first computation fails")
+        return real(*args, **kw)
+
+    monkeypatch.setattr(motions, "avatar_track", counted)
+    with pytest.raises(RuntimeError):
+        store.avatar_track(motion_id)
+    results = []
+    threads = [threading.Thread(target=lambda: results.append(store.avatar_track(motion_id))) for _ in range(8)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert len(calls) == 2 and len(results) == 8 and all(r is results[0] for r in results)
+    assert results[0].shape[1] == 4 * len(store.avatar.moving) + 3 + 1  # the moving nodes, the hips, "aa"
