@@ -159,6 +159,13 @@ CASES = [
                                                          "--avatar", str(_hostile(t, "zero scale on the hips"))], "zero scale"),
     ("export avatar as a .gltf", lambda t, c, s: ["export", "--format", "glb", str(c / "smplxflame_30" / "1_alpha_0_3_3.npz"),
                                                   "--avatar", str(_text(t / "a.gltf"))], "export a .gltf as .glb"),
+    ("transcript file not UTF-8", lambda t, c, s: ["--audio", str(c / "wave16k" / CLIP), "--transcript", "@" + str(_bytes(t / "words.txt", b"hello \xff\xfe"))],
+     "not UTF-8 text (a byte at 6 is not)"),
+    ("transcript file of 2 MB", lambda t, c, s: ["--audio", str(c / "wave16k" / CLIP), "--transcript", "@" + str(_sparse(t / "words.txt", 2 * 2**20))],
+     "2.0 MB is not a transcript"),
+    ("transcript file a folder", lambda t, c, s: ["--audio", str(c / "wave16k" / CLIP), "--transcript", "@" + str(t)], "transcript file not found"),
+    ("TextGrid of 100 MB", lambda t, c, s: ["--audio", str(c / "wave16k" / CLIP), "--textgrid", str(_sparse(t / "words.TextGrid", 100 * 2**20))],
+     "100 MB is not a word alignment"),
     ("bone map not JSON", lambda t, c, s: ["export", "--format", "glb", str(c / "smplxflame_30" / "1_alpha_0_3_3.npz"), "--avatar",
                                            str(_avatar(t)), "--bone-map", str(_text(t / "map.json"))], "cannot read the bone map"),
     ("bone map nested 100,000 deep", lambda t, c, s: ["export", "--format", "glb", str(c / "smplxflame_30" / "1_alpha_0_3_3.npz"),
@@ -170,6 +177,18 @@ CASES = [
                                          str(_avatar(t)), "--bone-map", str(_json(t / "map.json", ["hips", "Pelvis"]))],
      "a bone map is a JSON object"),
 ]
+
+
+def _bytes(path, data):
+    path.write_bytes(data)
+    return path
+
+
+def _sparse(path, size):
+    """A file of ``size`` bytes that takes no disk (a hole)."""
+    with open(path, "wb") as fh:
+        fh.truncate(size)
+    return path
 
 
 def _pickled(path):

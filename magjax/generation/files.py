@@ -47,14 +47,26 @@ class Generated:
     error: str | None = None
 
 
+#: the largest transcript file read (an hour of speech is about 60 KB of words)
+MAX_TRANSCRIPT_BYTES = 2**20
+
+
 def read_transcript(text: str) -> str:
-    """A transcript as given, or the contents of ``@FILE``."""
+    """A transcript as given, or the contents of ``@FILE`` (UTF-8 text, at most ``MAX_TRANSCRIPT_BYTES``)."""
     if not text.startswith("@"):
         return text
-    if not os.path.exists(text[1:]):
-        raise MagjaxError(f"transcript file not found: {text[1:]}")
-    with open(text[1:], encoding="utf-8") as fh:
-        return fh.read()
+    path = text[1:]
+    if not os.path.isfile(path):
+        raise MagjaxError(f"transcript file not found: {path}")
+    size = os.path.getsize(path)
+    if size > MAX_TRANSCRIPT_BYTES:
+        raise MagjaxError(f"{path}: {size / 2**20:.1f} MB is not a transcript (an hour of speech is about 60 KB of words); "
+                          "give the words of this recording")
+    try:
+        with open(path, "rb") as fh:
+            return fh.read(MAX_TRANSCRIPT_BYTES + 1).decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise MagjaxError(f"{path}: not UTF-8 text (a byte at {exc.start} is not); save the transcript as UTF-8") from None
 
 
 def check_audio(path: str, textgrid: str | None = None) -> AudioStream:

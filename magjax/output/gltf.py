@@ -1,9 +1,11 @@
 """``magjax export --format glb``: a BEAT2-format motion as binary glTF 2.0 — the 55-joint SMPL-X skeleton as a skinned
 armature and the motion as a glTF animation (30 fps, metres, Y up: SMPL-X's own axes; the body faces +Z, glTF's front).
 
-Written with ``pygltflib``: a maintained pure-Python reader and writer of the whole glTF 2.0 schema (skins, animations,
-morph targets, GLB chunks) with no native dependencies; trimesh, the other candidate, writes meshes but neither skins nor
-animations.
+Built with ``pygltflib``: a maintained pure-Python model of the whole glTF 2.0 schema (skins, animations, morph
+targets) with no native dependencies; trimesh, the other candidate, writes meshes but neither skins nor animations. The
+file itself is written by ``magjax.output.glb.write_glb`` from the document and magjax's own bytes, and files are read
+back by ``magjax.output.glb.read_glb`` (within limits, checked): pygltflib's own GLB reading and writing would open any
+file a buffer's ``uri`` names. An avatar (``animate_avatar``) is edited as its checked JSON document, never re-parsed.
 
 Layout. A root node ``magjax`` holds the armature (one node per joint, named as ``magjax.body.skeleton.JOINT_NAMES``, each at
 its rest offset from its parent: the built-in skeleton, or an SMPL-X model file, shaped by the motion's betas); the

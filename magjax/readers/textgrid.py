@@ -10,6 +10,9 @@ from praatio import textgrid as tg
 
 from magjax.core.errors import DataError
 
+#: the largest TextGrid read (praatio parses the whole file in memory)
+MAX_TEXTGRID_BYTES = 64 * 2**20
+
 
 @dataclasses.dataclass(frozen=True)
 class WordInterval:
@@ -30,8 +33,11 @@ def read_word_intervals(path: str | os.PathLike, tier: str | None = None) -> tup
     """
 
     path = os.fspath(path)
-    if not os.path.exists(path):
+    if not os.path.isfile(path):
         raise DataError(f"TextGrid not found: {path}")
+    if os.path.getsize(path) > MAX_TEXTGRID_BYTES:
+        raise DataError(f"{path}: {os.path.getsize(path) / 2**20:.0f} MB is not a word alignment (an hour's MFA TextGrid is "
+                        f"under 1 MB; the limit is {MAX_TEXTGRID_BYTES // 2**20} MB); give the TextGrid of this recording")
     try:
         grid = tg.openTextgrid(path, includeEmptyIntervals=True, reportingMode="silence")
     except Exception as exc:  # praatio raises many types (ValueError, IndexError, custom) on bad files
