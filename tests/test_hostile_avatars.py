@@ -296,3 +296,76 @@ def test_a_track_is_computed_once_whatever_the_requests(hostile, tiny_corpus, mo
         t.join()
     assert len(calls) == 2 and len(results) == 8 and all(r is results[0] for r in results)
     assert results[0].shape[1] == 4 * len(store.avatar.moving) + 3 + 1  # the moving nodes, the hips, "aa"
+
+
+def _png() -> bytes:
+    """A 1 x 1 PNG (the texture a .gltf names beside it)."""
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", 1, 1, 8, 2, 0, 0, 0))
+            + chunk(b"IDAT", zlib.compress(b"\0\xc8\x80\x40")) + chunk(b"IEND", b""))
+
+
+def _as_gltf(source, folder, buffer_uri="scene.bin", image_uri="textures/skin%20tone.png"):
+    """The GLB at ``source`` as ``folder/scene.gltf``: its binary chunk as ``scene.bin``, a texture beside it."""
+    glb = read_glb(str(source), 2**30)
+    doc = json.loads(json.dumps(glb.document))
+    (folder / "textures").mkdir(parents=True, exist_ok=True)
+    (folder / "scene.bin").write_bytes(glb.blob)
+    (folder / "textures" / "skin tone.png").write_bytes(_png())
+    doc["buffers"][0]["uri"] = buffer_uri
+    doc["images"] = [{"uri": image_uri}]
+    doc["textures"] = [{"source": 0}]
+    doc.setdefault("materials", []).append({"name": "skin", "pbrMetallicRoughness": {"baseColorTexture": {"index": 0}}})
+    (folder / "scene.gltf").write_text(json.dumps(doc))
+    return folder / "scene.gltf"
+
+
+def test_a_gltf_reads_only_the_files_beside_it(hostile, clip, tmp_path, capsys):
+    """A .gltf with its buffer and a texture beside it (a Sketchfab download) loads as its GLB does and exports as one
+    self-contained GLB holding both; a .gltf naming anything outside its folder (``..``, an absolute path, ``file:``,
+    a URL, a percent-encoded ``..``, a symlink out, a folder) is one line, and the planted secret is never opened."""
+    from gltf_tools import validate
+
+    secret, _, good = hostile
+    gltf = _as_gltf(good["mixamo"], tmp_path / "ok")
+    a, b = load_avatar(gltf), load_avatar(good["mixamo"])
+    assert a.bones == b.bones and np.allclose(a.world, b.world) and a.kind == "gltf"
+    out = tmp_path / "moved.glb"
+    assert main(["export", "--format", "glb", str(clip), "--avatar", str(gltf), "--out", str(out)]) == 0
+    written = read_glb(str(out), 2**30)
+    assert all("uri" not in x for x in written.document["buffers"] + written.document["images"])
+    assert _png() in written.blob and validate(out)["errors"] == 0
+    store, access = MotionStore(avatar=a, body=default_body_model()), Access.new()
+
+    async def served():  # the page fetches the .gltf's files packed as one GLB, nothing beside it
+        async with TestClient(TestServer(build_app(store, access=access))) as client:
+            r = await client.get("/api/avatar", headers={HEADER: access.token})
+            return r.status, await r.read()
+
+    status, body = asyncio.run(served())
+    (tmp_path / "served.glb").write_bytes(body)
+    assert status == 200 and load_avatar(tmp_path / "served.glb").bones == a.bones and _png() in body
+    bad = {"../" + SECRET_NAME: "outside the .gltf's folder", str(secret): "outside the .gltf's folder",
+           "file://" + str(secret): "outside the .gltf's folder", "http://127.0.0.1:9/scene.bin": "outside the .gltf's folder",
+           "%2e%2e/" + SECRET_NAME: "outside the .gltf's folder", "textures/../../" + SECRET_NAME: "outside the .gltf's folder",
+           "..\\" + SECRET_NAME: "outside the .gltf's folder", "link.bin": "a link out of the .gltf's folder",
+           "textures": "not a file beside the .gltf"}
+    wrong = []
+    with _Watch() as opened:
+        for k, (uri, words) in enumerate(bad.items()):
+            for field in ("buffer_uri", "image_uri"):
+                path = _as_gltf(good["mixamo"], secret.parent / f"bad{k}{field}", **{field: uri})
+                if uri == "link.bin":  # a link beside the .gltf, to the secret outside its folder
+                    (path.parent / "link.bin").symlink_to(secret)
+                capsys.readouterr()
+                code = main(["export", "--format", "glb", str(clip), "--avatar", str(path), "--out", str(out)])
+                err = capsys.readouterr().err
+                if code != 2 or words not in err or err.count("\n") != 1:
+                    wrong.append(f"{field} {uri!r}: exit {code}, {err[:200]!r}")
+    assert not wrong, "\n".join(wrong)
+    assert os.path.realpath(secret) not in opened

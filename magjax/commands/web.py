@@ -96,7 +96,7 @@ def _common(p) -> None:
     p.add_argument("--names", metavar="A,B,...", help="labels of the motions on the page (default: the file names)")
     p.add_argument("--smplx-model", help="SMPL-X model .npz for the joints, and the face drawn on its head mesh with the "
                    "motion's jaw and expressions (default: the built-in skeleton, the jaw drawn as a chin)")
-    p.add_argument("--avatar", help="a humanoid .vrm (0.x or 1.0) or .glb (Mixamo bone names) that each motion moves on the page "
+    p.add_argument("--avatar", help="a humanoid .vrm (0.x or 1.0), .glb or .gltf (Mixamo bone names; a .gltf's files are read from its own folder only) that each motion moves on the page "
                    "(retargeted as magjax export --avatar does) instead of the skeleton")
     p.add_argument("--bone-map", metavar="JSON", help="with --avatar, a glTF humanoid named otherwise: a JSON object {human bone: "
                    "node name}")

@@ -1,13 +1,14 @@
-"""A humanoid avatar read from a glTF binary or a VRM (0.x or 1.0): its node tree at rest and which node is which
-human bone, checked whole before anything uses it.
+"""A humanoid avatar read from a glTF binary, a VRM (0.x or 1.0) or a ``.gltf`` with its files beside it: its node
+tree at rest and which node is which human bone, checked whole before anything uses it.
 
 Bones are named as VRM 1.0's humanoid (``HUMAN_BONES``). A VRM says which node is which in its extension (VRM 0.x
 ``extensions.VRM.humanoid.humanBones``, a list; VRM 1.0 ``extensions.VRMC_vrm.humanoid.humanBones``, a dict; VRM 0.x's
 thumb names are translated to 1.0's); a plain glTF is matched by node name against ``BONE_MAPS`` (Mixamo's built in,
 with or without its ``mixamorig:`` prefix) or a map the caller gives (``{human bone: node name}``).
 
-The file may come from anyone (VRoid Hub, Mixamo, a mail), so ``load_avatar`` reads it within limits
-(``magjax.output.glb.read_glb``: a size cap, a damaged container refused), checks the whole document
+The file may come from anyone (VRoid Hub, Mixamo, Sketchfab, a mail), so ``load_avatar`` reads it within limits
+(``magjax.output.glb.read_glb``: a size cap, a damaged container refused; a ``.gltf``'s files from its own folder
+only, packed into one binary chunk: ``magjax.output.gltf_folder``), checks the whole document
 (``magjax.output.gltf_checks``: every index, the node tree, finite transforms, no URI naming a file: nothing it names
 is ever opened), checks the VRM extension's entries by type, and checks what the retargeting relies on: every mapped
 bone under the hips and on a node of its own, bones of non-zero length, a hip frame and a hip height, the nodes from the
@@ -31,6 +32,7 @@ from magjax.body.humanoid import BONE_MAPS, HUMAN_BONES, REQUIRED, bone_children
 from magjax.core.errors import ModelFileError
 from magjax.output.glb import read_glb
 from magjax.output.gltf_checks import check_document, node_matrices
+from magjax.output.gltf_folder import read_gltf
 
 #: the largest avatar file read by default (``load_avatar(max_bytes=...)``; the server passes its upload limit)
 MAX_AVATAR_BYTES = 512 * 2**20
@@ -288,14 +290,15 @@ def _check_humanoid(path: str, names: list, parents: np.ndarray, order: list, re
 
 def load_avatar(path: str | os.PathLike, bone_map: dict[str, str] | None = None, *,
                 max_bytes: int = MAX_AVATAR_BYTES) -> Avatar:
-    """The humanoid in the ``.glb`` / ``.vrm`` at ``path`` (module docstring), checked whole. ``bone_map``: {human
+    """The humanoid in the ``.glb`` / ``.vrm`` / ``.gltf`` (its files read from its folder only:
+    ``magjax.output.gltf_folder``) at ``path`` (module docstring), checked whole. ``bone_map``: {human
     bone: node name} for a glTF that is neither a VRM nor Mixamo-named; ``max_bytes``: the largest file read."""
     path = os.fspath(path)
     if not os.path.isfile(path):
         raise ModelFileError(f"avatar file not found: {path}")
-    if not path.lower().endswith((".glb", ".vrm")):
-        raise ModelFileError(f"{path}: an avatar is a .vrm (VRM 0.x / 1.0) or a .glb; export a .gltf as .glb (one file)")
-    glb = read_glb(path, max_bytes)
+    if not path.lower().endswith((".glb", ".vrm", ".gltf")):
+        raise ModelFileError(f"{path}: an avatar is a .vrm (VRM 0.x / 1.0), a .glb or a .gltf (glTF 2.0); export it as one of them")
+    glb = read_gltf(path, max_bytes) if path.lower().endswith(".gltf") else read_glb(path, max_bytes)
     doc = glb.document
     parents, order = check_document(path, doc, len(glb.blob))
     nodes = doc["nodes"]

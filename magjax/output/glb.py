@@ -65,7 +65,7 @@ def read_glb(path: str, max_bytes: int) -> Glb:
             if chunk_length > MAX_JSON_BYTES:
                 raise ModelFileError(f"{path}: a JSON document of {chunk_length / 2**20:.1f} MB, over the limit of "
                                      f"{MAX_JSON_BYTES / 2**20:g} MB; re-export it with its data in the binary chunk")
-            document = _parse(path, data[start:at])
+            document = parse_document(path, data[start:at])
         elif index == 1 and chunk_type == BIN_CHUNK:
             blob = data[start:at]
         elif chunk_type in (JSON_CHUNK, BIN_CHUNK):
@@ -79,7 +79,8 @@ def read_glb(path: str, max_bytes: int) -> Glb:
     return Glb(document, blob, ignored)
 
 
-def _parse(path: str, raw: bytes) -> dict:
+def parse_document(path: str, raw: bytes) -> dict:
+    """A glTF JSON document (a dict); damaged, nested too deeply or holding NaN: one ``ModelFileError`` line."""
     try:
         document = json.loads(raw.decode("utf-8"), parse_constant=_no_constant)
     except (UnicodeDecodeError, ValueError) as exc:
@@ -110,14 +111,19 @@ def accessor_array(document: dict, blob: bytes, index: int) -> np.ndarray:
     return np.frombuffer(blob, dtype, acc["count"] * width, start).reshape(acc["count"], width)
 
 
-def write_glb(path: str, document_json: str, blob: bytes) -> None:
-    """Write a GLB at ``path``: ``document_json`` (a glTF document whose buffer 0 is the binary chunk) and ``blob``,
-    each chunk padded to 4 bytes (JSON with spaces, the binary chunk with zeros)."""
+def glb_bytes(document_json: str, blob: bytes) -> bytes:
+    """A GLB of ``document_json`` (a glTF document whose buffer 0 is the binary chunk) and ``blob``, each chunk padded
+    to 4 bytes (JSON with spaces, the binary chunk with zeros)."""
     text = document_json.encode("utf-8")
     text += b" " * (-len(text) % 4)
     blob = bytes(blob) + b"\0" * (-len(blob) % 4)
     chunks = struct.pack("<II", len(text), JSON_CHUNK) + text
     if blob:
         chunks += struct.pack("<II", len(blob), BIN_CHUNK) + blob
+    return MAGIC + struct.pack("<II", 2, 12 + len(chunks)) + chunks
+
+
+def write_glb(path: str, document_json: str, blob: bytes) -> None:
+    """Write ``glb_bytes(document_json, blob)`` at ``path``."""
     with open(path, "wb") as fh:
-        fh.write(MAGIC + struct.pack("<II", 2, 12 + len(chunks)) + chunks)
+        fh.write(glb_bytes(document_json, blob))

@@ -36,6 +36,7 @@ from aiohttp import WSCloseCode, WSMsgType, web
 from magjax.core.conventions import FPS
 from magjax.core.errors import DataError, MagjaxError, ModelFileError
 from magjax.output.avatar import load_avatar
+from magjax.output.glb import glb_bytes
 from magjax.web.access import Access, guard, page_policy
 from magjax.web.motions import MotionStore, NotHeld, expression_names, skeleton_info
 from magjax.web.studio import LiveSession, QueueFull
@@ -139,6 +140,9 @@ async def avatar_file(request):
     avatar = request.app[STORE].avatar
     if avatar is None:
         raise NotHeld("no avatar: start the server with --avatar FILE.vrm (or a Mixamo-named .glb)")
+    if avatar.path.lower().endswith(".gltf"):  # its files packed as one GLB: the page fetches nothing else
+        return web.Response(body=glb_bytes(json.dumps(avatar.document, separators=(",", ":")), avatar.blob),
+                            headers={"Content-Type": "model/gltf-binary"})
     return web.FileResponse(avatar.path, headers={"Content-Type": "model/gltf-binary"})
 
 
