@@ -74,6 +74,8 @@ CASES = [
      "a non-finite sample (NaN or inf) at 2.500 s"),
     ("float audio with inf", lambda t, c, s: ["--audio", str(_wav(t / "inf.wav", _with(_speech(c), 16_000, np.inf), subtype="DOUBLE"))],
      "a non-finite sample (NaN or inf) at 1.000 s"),
+    ("audio header claiming 10 hours", lambda t, c, s: ["--audio", str(_lying_flac(t / "long.flac", _speech(c)))],
+     "long.flac: the audio file is damaged"),
     ("seed motion missing keys", lambda t, c, s: ["--audio", str(c / "wave16k" / "1_alpha_0_3_3.wav"), "--seed-motion",
                                                   str(_npz(t / "nokeys.npz", trans=None))], "missing keys ['trans']"),
     ("seed motion wrong shape", lambda t, c, s: ["--audio", str(c / "wave16k" / "1_alpha_0_3_3.wav"), "--seed-motion",
@@ -177,6 +179,16 @@ CASES = [
                                          str(_avatar(t)), "--bone-map", str(_json(t / "map.json", ["hips", "Pelvis"]))],
      "a bone map is a JSON object"),
 ]
+
+
+def _lying_flac(path, samples):
+    """A FLAC of the speech whose STREAMINFO claims 10 hours (the header's 36-bit total-samples field)."""
+    soundfile.write(path, samples, 16000)
+    data = bytearray(path.read_bytes())
+    field = int.from_bytes(data[21:26], "big")
+    data[21:26] = ((field & ~((1 << 36) - 1)) | 16000 * 36000).to_bytes(5, "big")
+    path.write_bytes(bytes(data))
+    return path
 
 
 def _bytes(path, data):

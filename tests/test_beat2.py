@@ -200,3 +200,23 @@ def test_clip_ids_and_emotions():
         "neutral", "neutral", "happiness", "anger", "sadness", "contempt", "surprise", "fear", "disgust", "disgust"]
     assert emotion_of(1, 70) == "neutral"  # conversations carry no emotion label
     assert beat2.EMOTIONS[0] == "neutral"
+
+
+def test_info_describes_a_motion_file(tmp_path, capsys):
+    """``magjax info take.npz``: the file's own frames and rate, its arrays, what moves, its model fields and the
+    commands that take it; a file that is not a motion is the loader's one line."""
+    from magjax.cli import main
+
+    poses = np.zeros((120, 165))
+    poses[:, 40 * 3:55 * 3] = np.linspace(0, 0.5, 120)[:, None]  # the right hand moves, nothing else
+    take = _write(tmp_path / "take.npz", poses=poses, trans=np.zeros((120, 3)), expressions=np.zeros((120, 100)),
+                  mocap_frame_rate=np.array(120), model=np.array("smplx2020"), gender=np.array("female"))
+    assert main(["info", str(take)]) == 0
+    out = capsys.readouterr().out
+    assert f"{take}: a BEAT2-format SMPL-X motion, 120 frames at 120 fps (1.0 s; 30 frames at 30 fps as magjax reads it)" in out
+    assert "poses [120, 165]" in out and "moving: right hand; face: no (zero expressions); translation: none" in out
+    assert "model: smplx2020, gender: female" in out and f"magjax view {take}" in out
+    bad = _write(tmp_path / "bad.npz", mocap_frame_rate=np.array(0))
+    assert main(["info", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "'mocap_frame_rate' is [0], not a frame rate" in err

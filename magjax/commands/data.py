@@ -52,6 +52,8 @@ def cmd_info(args, overrides) -> int:
     from magjax.readers.beat2 import Beat2Corpus
     from magjax.readers.configs import Beat2DataConfig
 
+    if args.root and args.root.lower().endswith(".npz"):
+        return _motion_info(args.root)
     cfg = load_config(args.config, overrides, command="info")
     if args.root:
         cfg.root = args.root
@@ -60,6 +62,23 @@ def cmd_info(args, overrides) -> int:
     rows = corpus.summary(split=args.split, speakers=dcfg.speakers or None)
     print(f"{corpus.root}: {len(corpus)} sequences listed in the split file")
     print_table(rows)
+    return 0
+
+
+def _motion_info(path: str) -> int:
+    """``magjax info take.npz``: what one motion file holds and what takes it."""
+    from magjax.readers.beat2 import describe_motion
+
+    d = describe_motion(path)
+    print(f"{d['path']}: a BEAT2-format SMPL-X motion, {d['frames']} frames at {d['fps']} fps ({d['seconds']:.1f} s"
+          + (f"; {d['frames_30']} frames at 30 fps as magjax reads it)" if d["fps"] != 30 else ")"))
+    print("  arrays: " + ", ".join(f"{k} {v}" for k, v in d["arrays"].items()))
+    print(f"  moving: {', '.join(d['moving']) or 'nothing (a still pose)'}; face: {'yes' if d['face'] else 'no (zero expressions)'}; "
+          f"translation: {'yes' if d['travels'] else 'none'}")
+    if d["model"] or d["gender"]:
+        print(f"  model: {d['model'] or '?'}, gender: {d['gender'] or '?'}")
+    print(f"  use it: magjax view {path} | magjax render {path} --out take.mp4 | magjax export {path} --format glb "
+          f"--out take.glb | magjax generate ... --hint {path} (or --seed-motion)")
     return 0
 
 
@@ -104,9 +123,11 @@ def register(sub) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_prepare)
 
-    p = sub.add_parser("info", help="read a BEAT2-format corpus and print what is in it",
-                       description="Read every selected sequence (checking each file) and print sequences, minutes and words per split and speaker.")
-    p.add_argument("root", nargs="?", help="data root (overrides the config's root)")
+    p = sub.add_parser("info", help="read a BEAT2-format corpus, or one motion file, and print what is in it",
+                       description="Read every selected sequence (checking each file) and print sequences, minutes and words per "
+                       "split and speaker; given one motion .npz, print its frames, frame rate, arrays, what moves, and the "
+                       "commands that take it.")
+    p.add_argument("root", nargs="?", help="data root (overrides the config's root), or one BEAT2-format motion .npz")
     add_config_args(p, "info", "synthetic")
     p.add_argument("--split", choices=("train", "val", "test", "additional"), help="only this split")
     p.set_defaults(func=cmd_info)

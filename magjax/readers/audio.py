@@ -78,6 +78,10 @@ class AudioStream:
                     mono = np.ascontiguousarray(block.mean(axis=1), np.float32)
                     out = resampler.resample_chunk(mono, last=last) if resampler is not None else mono
                     if last and len(out) < left:  # the resampler's tail can be a sample short
+                        if left - len(out) > self.sample_rate:  # a header that claims more than the file holds
+                            raise DataError(f"{self.path}: the file holds {(self.n_samples - left + len(out)) / self.sample_rate:.1f} s "
+                                            f"of the {self.seconds:.1f} s its header gives; it is truncated or damaged: "
+                                            "copy or re-export it")
                         out = np.concatenate([out, np.zeros(left - len(out), np.float32)])
                     out = out[:left]
                     left -= len(out)

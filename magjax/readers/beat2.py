@@ -218,6 +218,31 @@ def load_motion(path: str | os.PathLike, fps: int = FPS) -> Motion:
     return Motion(f32(poses), f32(trans), f32(betas), f32(expressions), fps)
 
 
+_POSE_GROUPS = (("body", 0, 22), ("jaw", 22, 23), ("eyes", 23, 25), ("left hand", 25, 40), ("right hand", 40, 55))
+
+
+def describe_motion(path: str | os.PathLike) -> dict:
+    """What a BEAT2-format motion file holds, checked as ``load_motion`` checks it: ``{"path", "frames", "fps",
+    "seconds"}`` as stored, ``"frames_30"`` (at magjax's 30 fps), ``"arrays"`` ({key: shape} of the BEAT2 keys),
+    ``"moving"`` (the pose groups that move: body, jaw, eyes, hands), ``"face"`` and ``"travels"`` (whether the
+    expressions and the translation are non-zero), and the file's ``"model"`` and ``"gender"`` fields (None when
+    absent)."""
+    path = os.fspath(path)
+    motion = load_motion(path)  # every check, the arrays' headers first
+    with np.load(path, allow_pickle=False) as data:
+        arrays = {k: list(data[k].shape) for k in _MOTION_KEYS}
+        fields = {k: str(data[k].reshape(-1)[0]) if k in data.files and data[k].dtype.kind in "US" and data[k].size == 1 else None
+                  for k in ("model", "gender")}
+        fps = int(data["mocap_frame_rate"].reshape(-1)[0]) if "mocap_frame_rate" in data.files else FPS
+    frames = arrays["poses"][0]
+    joints = motion.poses.reshape(len(motion.poses), 55, 3)
+    spread = np.ptp(joints, axis=0).max(-1) if len(joints) > 1 else np.zeros(55)
+    moving = [name for name, a, b in _POSE_GROUPS if spread[a:b].max() > 1e-4]
+    return {"path": path, "frames": frames, "fps": fps, "seconds": frames / fps, "frames_30": motion.num_frames,
+            "arrays": arrays, "moving": moving, "face": bool(np.abs(motion.expressions).max() > 0),
+            "travels": bool(np.ptp(motion.trans, axis=0).max() > 1e-4) if len(motion.trans) > 1 else False, **fields}
+
+
 def save_motion(path: str | os.PathLike, motion: Motion) -> None:
     """Write a BEAT2-format npz (the keys and dtypes BEAT2, EMAGE and the SMPL-X Blender add-on read)."""
     path = os.fspath(path)
