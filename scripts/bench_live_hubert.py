@@ -79,7 +79,7 @@ def overlap_row(tmp: str, audio: np.ndarray, context: float | None) -> dict:
     """A paper-size window and one chunk's features, one after the other and in two threads."""
     from bench import bench_generator
 
-    from magjax.generation.engine import SPF
+    from magjax.core.conventions import SAMPLES_PER_FRAME
     from magjax.generation.sampling import PRESETS
     from magjax.generation.stream import GestureStream
 
@@ -94,7 +94,7 @@ def overlap_row(tmp: str, audio: np.ndarray, context: float | None) -> dict:
         f0, f1 = grid.chunk(state["chunk"])
         state["chunk"] += 1
         a_frame, b_frame = max(0, f0 - grid.left), f1 + grid.right
-        extract(audio[int(round(a_frame * SPF)): int(round(b_frame * SPF))], a_frame, b_frame, f0, f1)
+        extract(audio[int(round(a_frame * SAMPLES_PER_FRAME)): int(round(b_frame * SAMPLES_PER_FRAME))], a_frame, b_frame, f0, f1)
 
     def window_step():
         st.engine.advance([row], [window])

@@ -5,9 +5,10 @@ import pytest
 
 pytest.importorskip("transformers")
 
+from magjax.core.conventions import SAMPLES_PER_FRAME  # noqa: E402
 from magjax.features.hubert import HubertFeatures  # noqa: E402
 from magjax.features.live_hubert import LiveHubert  # noqa: E402
-from magjax.generation.engine import SPF, FeatureGrid  # noqa: E402
+from magjax.generation.engine import FeatureGrid  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -47,7 +48,7 @@ def _stream(live: LiveHubert, audio: np.ndarray, grid: FeatureGrid, n: int) -> n
     while (f0 := grid.chunk(k)[0]) < n:
         f1 = min(grid.chunk(k)[1], n)
         a_frame, b_frame = max(0, f0 - grid.left), min(n, f1 + grid.right)
-        out.append(live(audio[int(round(a_frame * SPF)): int(round(b_frame * SPF))], a_frame, b_frame, f0, f1))
+        out.append(live(audio[int(round(a_frame * SAMPLES_PER_FRAME)): int(round(b_frame * SAMPLES_PER_FRAME))], a_frame, b_frame, f0, f1))
         k += 1
     return np.concatenate(out)
 

@@ -7,7 +7,7 @@ hand lists index, middle, pinky, ring, thumb (3 joints each).
 
 from __future__ import annotations
 
-NUM_JOINTS = 55
+from magjax.core.conventions import NUM_JOINTS
 
 _FINGERS = ("index", "middle", "pinky", "ring", "thumb")
 

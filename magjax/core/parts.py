@@ -32,7 +32,8 @@ from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 
-NUM_JOINTS = 55
+from magjax.core.conventions import NUM_JOINTS
+
 ROT6D_DIM = 6 * NUM_JOINTS
 TRANS_COLUMNS = tuple(range(ROT6D_DIM, ROT6D_DIM + 3))
 CONTACT_COLUMNS = tuple(range(ROT6D_DIM + 3, ROT6D_DIM + 7))

@@ -27,11 +27,9 @@ import jax
 import numpy as np
 from flax import linen as nn
 
-from magjax.core.conventions import FPS, SAMPLE_RATE
+from magjax.core.conventions import FPS, SAMPLE_RATE, SAMPLES_PER_FRAME
 from magjax.features.audio import resample_to_frames
 from magjax.models.hubert import _ACTIVATIONS, HubertConfig, _ConvLayer, _Encoder, _FeatureEncoder, _FeatureProjection
-
-SPF = SAMPLE_RATE / FPS  # audio samples per motion frame
 
 
 class _FrontEndAfterFirst(nn.Module):
@@ -195,7 +193,7 @@ class LiveHubert:
 
     # ------------------------------------------------------------------ per chunk
     def __call__(self, seg: np.ndarray, a_frame: int, b_frame: int, f0: int, f1: int) -> np.ndarray:
-        self._take(seg, int(round(a_frame * SPF)))
+        self._take(seg, int(round(a_frame * SAMPLES_PER_FRAME)))
         # the frames whose centre is at most ``context`` before the chunk's first frame
         centre0 = f0 / FPS * SAMPLE_RATE - self.context * SAMPLE_RATE - self.field / 2
         j0 = max(self.first_frame, int(np.ceil(centre0 / self.stride)))

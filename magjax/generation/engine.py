@@ -26,11 +26,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from magjax.core.conventions import FPS, SAMPLE_RATE
+from magjax.core.conventions import FPS, SAMPLE_RATE, SAMPLES_PER_FRAME
 from magjax.core.errors import DataError
 from magjax.features.text import word_ids_per_frame
-
-SPF = SAMPLE_RATE / FPS  # samples per motion frame (chunk starts on multiples of 3 frames fall on whole samples)
 
 
 def frames_of(samples: int) -> int:
@@ -126,12 +124,12 @@ class FeatureChunker:
         n = self.end_frames
         if n is None:
             b_frame = f1 + self.grid.right
-            return ChunkSpan(f1, b_frame, int(round(b_frame * SPF)), int(np.ceil((b_frame + 1) * SPF)))  # frames_of(pushed) > b_frame
+            return ChunkSpan(f1, b_frame, int(round(b_frame * SAMPLES_PER_FRAME)), int(np.ceil((b_frame + 1) * SAMPLES_PER_FRAME)))  # frames_of(pushed) > b_frame
         if f0 >= n:
             return None
         f1 = min(f1, n)
         b_frame = min(n, f1 + self.grid.right)
-        b = self.end_samples if b_frame == n else int(round(b_frame * SPF))
+        b = self.end_samples if b_frame == n else int(round(b_frame * SAMPLES_PER_FRAME))
         return ChunkSpan(f1, b_frame, b, b)
 
     def chunks(self) -> list[tuple[int, dict]]:
@@ -145,13 +143,13 @@ class FeatureChunker:
                 self.buf = np.concatenate([self.buf, *self.pending])
                 self.pending = []
             a_frame = max(0, f0 - self.grid.left)
-            a = int(round(a_frame * SPF))
+            a = int(round(a_frame * SAMPLES_PER_FRAME))
             feats = self.extract(self.buf[a - self.buf_start: b - self.buf_start], a_frame, b_frame, f0, f1)
             if self.vocab is not None:
                 feats["word_ids"] = word_ids_per_frame(self.words, f1 - f0, self.vocab, start=f0)
             out.append((f0, feats))
             self.next_chunk += 1
-            drop = int(round(max(0, self.grid.chunk(self.next_chunk)[0] - self.grid.left) * SPF)) - self.buf_start
+            drop = int(round(max(0, self.grid.chunk(self.next_chunk)[0] - self.grid.left) * SAMPLES_PER_FRAME)) - self.buf_start
             if drop > 0:  # the next chunk's audio starts here
                 self.buf, self.buf_start = self.buf[drop:], self.buf_start + drop
         return out

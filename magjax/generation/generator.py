@@ -24,14 +24,14 @@ from magjax.body.frames import map_frames
 from magjax.body.geometry import rot6d_to_axis_angle
 from magjax.body.parts import merge_parts, split_parts
 from magjax.core.buckets import bucket_length, pad_stack
-from magjax.core.conventions import SAMPLE_RATE
+from magjax.core.conventions import SAMPLE_RATE, SAMPLES_PER_FRAME
 from magjax.core.errors import DataError, ModelFileError
 from magjax.core.parts import PartSpec, holder
 from magjax.features import audio as afeat
 from magjax.features.hubert import HubertFeatures
 from magjax.features.live_hubert import LiveHubert
 from magjax.features.provenance import hash_weights
-from magjax.generation.engine import SPF, FeatureChunker, FeatureGrid, Row, WindowEngine, frames_of, window_count
+from magjax.generation.engine import FeatureChunker, FeatureGrid, Row, WindowEngine, frames_of, window_count
 from magjax.generation.hints import blend_weights, cross_fade, keep_exactly
 from magjax.generation.sampling import SamplerConfig, make_window_sampler
 from magjax.kernels import rows_dense
@@ -103,7 +103,7 @@ class Generator:
         if hubert_context is not None and self.hubert is not None and self.hubert.backend == "flax":
             live = LiveHubert(self.hubert, hubert_context)
             return FeatureChunker(functools.partial(self.chunk_features, hubert=live), grid, self.vocab, words)
-        width = int(np.ceil(grid.widest * SPF))
+        width = int(np.ceil(grid.widest * SAMPLES_PER_FRAME))
         return FeatureChunker(functools.partial(self.chunk_features, width=width), grid, self.vocab, words)
 
     def features(self, audio: np.ndarray, n_frames: int, words=None) -> dict:

@@ -36,11 +36,11 @@ import time
 import numpy as np
 import soxr
 
-from magjax.core.conventions import FPS, SAMPLE_RATE
+from magjax.core.conventions import FPS, SAMPLE_RATE, SAMPLES_PER_FRAME
 from magjax.core.errors import DataError, InputError
 from magjax.core.live import LIVE
 from magjax.core.parts import EXPRESSION_DIM, holder
-from magjax.generation.engine import SPF, FeatureGrid, frames_of
+from magjax.generation.engine import FeatureGrid, frames_of
 from magjax.generation.generator import Generator, parts_to_poses
 from magjax.generation.sampling import SamplerConfig
 from magjax.readers.audio import AudioStream, first_non_finite
@@ -121,7 +121,7 @@ class GestureStream:
         self.gen, self.sampler, self.clock = gen, sampler, clock
         self.known = self.length - self.hop  # tokens of a window given before it is sampled
         self.lead = 0 if self.hop == longest else self.known  # frames of silence in the seed pose before the audio
-        self.lead_samples = int(round(self.lead * SPF))
+        self.lead_samples = int(round(self.lead * SAMPLES_PER_FRAME))
         self.grid = gen.offline_grid() if self.offline else \
             FeatureGrid.live(self.length, self.hop, gen.CONTEXT_FRAMES, int(round(right_context * FPS)))
         self.right = self.grid.right
@@ -147,7 +147,7 @@ class GestureStream:
                               right_context=None if self.offline else self.right / FPS, hop=self.hop / FPS,
                               hubert_context=self.hubert_context)
         frames = self.length + 3 * self.hop + self.right + 1
-        noise = np.random.default_rng(0).normal(scale=1e-3, size=int(frames * SPF)).astype(np.float32)
+        noise = np.random.default_rng(0).normal(scale=1e-3, size=int(frames * SAMPLES_PER_FRAME)).astype(np.float32)
         other.push(noise)
         other.pull()
         other.finish()
@@ -413,7 +413,7 @@ def generate_live(gen: Generator, requests, sampler: SamplerConfig = SamplerConf
                             "(Generator.generate_many)")
         audio = np.concatenate([np.asarray(b, np.float32) for b in req.blocks])
         if req.n_frames is not None:
-            audio = audio[: int(req.n_frames * SPF) + 1]
+            audio = audio[: int(req.n_frames * SAMPLES_PER_FRAME) + 1]
         st = GestureStream(gen, speaker=req.speaker, sampler=sampler, seed=req.seed, right_context=right_context,
                            seed_tokens=gen.seed_tokens(req.seed_tokens, req.seed_parts), words=req.words, hop=hop)
         frames, report = run_stream(st, (audio[i: i + block] for i in range(0, len(audio), block)))

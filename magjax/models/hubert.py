@@ -110,14 +110,6 @@ class HubertConfig:
         return max(n, 0)
 
 
-class _LayerNorm(nn.Module):
-    eps: float
-
-    @nn.compact
-    def __call__(self, x):
-        return nn.LayerNorm(epsilon=self.eps, use_fast_variance=False, name="layer_norm")(x)
-
-
 class _MaskedChannelNorm(nn.Module):
     """GroupNorm with one group per channel (every channel normalised over time, eps 1e-5, affine), with
     the statistics taken over the valid frames only (``mask`` [B, S'] or None). Params: scale, bias."""

@@ -124,11 +124,3 @@ def reconstruction_per_frame(gt, pred, part: PartSpec):
     d6 = matrix_to_rot6d(rp).reshape(*pred.shape[:-1], k)
     return {"geodesic": jnp.mean(angle.reshape(*pred.shape[:-1], -1), axis=-1), "rec_mse": jnp.mean((d6 - gt[..., :k]) ** 2, axis=-1)}
 
-
-def reconstruction_metrics(gt, pred, part: PartSpec):
-    """Evaluation numbers of one part's rotations: the frame means of ``reconstruction_per_frame``, and
-    ``angle_deg`` (the geodesic angle in degrees). ``geodesic`` is the L_rec term, what MAG's Table 3 calls Rec."""
-
-    per_frame = reconstruction_per_frame(gt, pred, part)
-    geo = jnp.mean(per_frame["geodesic"])
-    return {"angle_deg": jnp.degrees(geo), "geodesic": geo, "rec_mse": jnp.mean(per_frame["rec_mse"])}
