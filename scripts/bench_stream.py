@@ -273,10 +273,10 @@ def main(argv=None) -> int:
             audio = speech_wav(tmp, seconds)
             out["latency"] = [latency(Generator.load(run), "tiny (the demo's run)", audio, args.right_context)]
             if not args.quick:
-                from magjax.generation.sampling import METHOD_PROCESS, PRESETS
+                from magjax.generation.sampling import PRESETS, STEP_METHODS
 
                 method = PRESETS[args.paper_preset].method  # a preset for a flow head (fast) times a flow head
-                _, _, gen, label = bench_generator("paper", tmp, process=METHOD_PROCESS[method][0] if method else "ddpm",
+                _, _, gen, label = bench_generator("paper", tmp, process=STEP_METHODS[method].processes[0] if method else "ddpm",
                                                    causal=args.paper_causal)
                 label += ", causal stage 1" if args.paper_causal else ""
                 for hop in args.paper_hops:

@@ -41,25 +41,35 @@ from magjax.models.mar import MMAG
 from magjax.models.masking import hidden_counts, hidden_counts_table, random_orders
 from magjax.trained.model import GestureModel
 
-#: a per-token chain's step by ``SamplerConfig.method``: ``step(process, net, x [N, C], i, t [N], eps [N, C], scfg) -> x``
-#: one step on: ``process`` a ``Diffusion`` or ``FlowSteps`` (``sampler_process``), ``net(x, i)`` the head's output at
-#: step index i (guided), i the step index (traced), t it per row, eps the step's noise. The torch twin's steps:
-#: ``magjax.torch_ref.sampling.STEP_METHODS``, the same names.
-STEP_METHODS: dict[str, Callable] = {
+
+@dataclasses.dataclass(frozen=True)
+class StepMethod:
+    """One way to step a per-token chain (``SamplerConfig.method``). ``processes``: the head training processes it
+    samples (the first is the one to train a head for it); ``evaluations``: head evaluations a step; ``step(process,
+    net, x [N, C], i, t [N], eps [N, C], scfg) -> x [N, C]``: one step on, with ``process`` a ``Diffusion`` or
+    ``FlowSteps`` (``sampler_process``), ``net(x, i)`` the head's guided output at step index ``i`` (traced), ``t`` the
+    step's time per row and ``eps`` its noise (a method reads what it needs). The torch twin's steps:
+    ``magjax.torch_ref.sampling.STEP_METHODS``, the same names."""
+
+    processes: tuple[str, ...]
+    evaluations: int
+    step: Callable
+
+
+STEP_METHODS: dict[str, StepMethod] = {
     # MAR's, ancestral
-    "ddpm": lambda d, net, x, i, t, eps, scfg: d.p_sample(net(x, i), x, t, eps, scfg.temperature, scfg.clip_x0),
+    "ddpm": StepMethod(("ddpm",), 1, lambda d, net, x, i, t, eps, scfg: d.p_sample(net(x, i), x, t, eps, scfg.temperature, scfg.clip_x0)),
     # IDDPM's ddim_sample
-    "ddim": lambda d, net, x, i, t, eps, scfg: d.ddim_sample(net(x, i), x, t, eps, scfg.eta, scfg.clip_x0),
+    "ddim": StepMethod(("ddpm",), 1, lambda d, net, x, i, t, eps, scfg: d.ddim_sample(net(x, i), x, t, eps, scfg.eta, scfg.clip_x0)),
     # flow matching: the velocity integrated from t = 1 to 0, one evaluation a step (Euler) or two (Heun); on a
     # MeanFlow head Euler's step is x - u / N with u the average velocity over the step
-    "euler": lambda f, net, x, i, t, eps, scfg: f.euler(net(x, i), x),
-    "heun": lambda f, net, x, i, t, eps, scfg: f.heun(net(x, i), x, lambda xe: net(xe, jnp.maximum(i - 1, 0)), i == 0),
+    "euler": StepMethod(("flow", "meanflow"), 1, lambda f, net, x, i, t, eps, scfg: f.euler(net(x, i), x)),
+    "heun": StepMethod(("flow",), 2, lambda f, net, x, i, t, eps, scfg:
+                       f.heun(net(x, i), x, lambda xe: net(xe, jnp.maximum(i - 1, 0)), i == 0)),
 }
-#: the head's training process each method samples, and the method a head's process samples with by default
-METHOD_PROCESS = {"ddpm": ("ddpm",), "ddim": ("ddpm",), "euler": ("flow", "meanflow"), "heun": ("flow",)}
+#: the method a head's training process samples with by default
 DEFAULT_METHOD = {"ddpm": "ddpm", "flow": "euler", "meanflow": "euler"}
 PROCESS_NAMES = {"ddpm": "DDPM", "flow": "flow matching", "meanflow": "MeanFlow"}
-EVALUATIONS = {"heun": 2}  # head evaluations per step (1 otherwise)
 
 
 def chain_method(model: GestureModel, scfg: SamplerConfig) -> str:
@@ -67,8 +77,8 @@ def chain_method(model: GestureModel, scfg: SamplerConfig) -> str:
     other process (DDPM's on a flow head, or the reverse) is a ``ConfigError`` naming the ones that fit."""
     process = model.cfg.diffloss.process
     method = scfg.method or DEFAULT_METHOD[process]
-    if process not in METHOD_PROCESS[method]:
-        fits = " or ".join(m for m, p in METHOD_PROCESS.items() if process in p)
+    if process not in STEP_METHODS[method].processes:
+        fits = " or ".join(m for m, sm in STEP_METHODS.items() if process in sm.processes)
         few = " (the few-step settings, --preset fast among them, need a head trained with configs/mag_beat2.py:...,flow)" \
             if process == "ddpm" else ""
         raise ConfigError(f"--method {method}: this model's head is trained with {process} ({PROCESS_NAMES[process]}); "
@@ -202,7 +212,8 @@ def sampler_phases(model: GestureModel, scfg: SamplerConfig, length: int, n_seed
         seen = np.full_like(seen, length)
     cfg, head = model.cfg, model.cfg.diffloss
     enc = cfg.enc_depth * 12 * cfg.width ** 2
-    slot = sampler_process(model, scfg).num_steps * EVALUATIONS.get(chain_method(model, scfg), 1) * (5 * head.depth + 2) * head.width ** 2
+    evaluations = sampler_process(model, scfg).num_steps * STEP_METHODS[chain_method(model, scfg)].evaluations
+    slot = evaluations * (5 * head.depth + 2) * head.width ** 2
     r, most = scfg.num_iter, scfg.phases or MAX_PHASES
     price = PHASE_PRICE if scfg.phases is None else 0.0
     cost = lambda a, b: (b - a) * (enc * (cfg.buffer + seen[a:b].max()) + slot * revealed[a:b].max())
@@ -313,7 +324,7 @@ def chain(model: GestureModel, scfg: SamplerConfig, diffusion: Diffusion, params
            s, noise, k_max: int):
     """The denoiser chains of a round's slab: ``z_slab`` [halves, B, K, D] (the transformer's output at the revealed
     positions ``pos`` [B, K]) -> the revealed tokens [B * K, C], every step of ``diffusion`` from round ``s``'s x_T
-    (``noise(s, 0, ...)``) with step t's noise ``noise(s, t + 1, ...)`` and the step of ``STEP_METHODS[scfg.method]``.
+    (``noise(s, 0, ...)``) with step t's noise ``noise(s, t + 1, ...)`` and the step of ``STEP_METHODS[scfg.method].step``.
     Given channels (``w.channels``) are written back at every step, noised to the step's level, exactly at the last."""
     halves, b, k, _ = z_slab.shape
     l, c = w.orders.shape[1], model.cfg.token_dim
@@ -328,7 +339,7 @@ def chain(model: GestureModel, scfg: SamplerConfig, diffusion: Diffusion, params
     if w.channels is not None:  # the slab tokens' given channels and their values [B * K, C]
         kept = jnp.take_along_axis(w.channels, pos[..., None], axis=1).reshape(n, c)
         x0_kept = jnp.take_along_axis(w.seed_tokens, pos[..., None], axis=1).reshape(n, c)
-    take = STEP_METHODS[chain_method(model, scfg)]
+    take = STEP_METHODS[chain_method(model, scfg)].step
 
     def net(x, i):  # the head at step index i on the slab's rows x [N, C]: [N, C or 2C], guided
         mod = [m[i] for m in mods]
