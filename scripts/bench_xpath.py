@@ -21,6 +21,7 @@ weights) into tiles before multiplying, which costs another read and write of ev
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import sys
@@ -111,15 +112,14 @@ def run(rows: list[int], width: int, depth: int, token_dim: int) -> list[dict]:
         params = head.init(jax.random.key(0), xj, jnp.zeros((n,), jnp.int32), jnp.zeros((n, head.cfg.cond_dim)))["params"]
         mods = head.apply({"params": params}, jnp.zeros((n, width)), method=SimpleMLPAdaLN.modulations)
 
-        def whole(p, x):
-            wts = chain_weights(p)
+        def whole(p, x, kernel):
+            wts = chain_weights(p, kernel)
             return jax.lax.scan(lambda x, _: (from_modulations_t(wts, x, mods)[:, :token_dim], None), x, None, length=STEPS)[0]
 
-        with_kernel = jax.jit(whole)
-        with_kernel(params, xj)  # traced (and compiled) with the chain kernel where it applies
-        xla_only = jax.jit(lambda p, x: whole(p, x))
-        with rows_dense.disabled():
-            xla_only(params, xj)  # traced on XLA's products only
+        with_kernel = jax.jit(functools.partial(whole, kernel=rows_dense.resolve(None)))  # the chain kernel where it runs
+        with_kernel(params, xj)
+        xla_only = jax.jit(functools.partial(whole, kernel=False))  # XLA's products only
+        xla_only(params, xj)
         times = {"jax, kernels [out, in]": _best(lambda: jax_oi(xj)),
                  "jax, kernels [in, out]": _best(lambda: jax_io(xj)),
                  "jax, one matrix-vector product per row": _best(lambda: jax_rows(xj)),

@@ -121,19 +121,18 @@ def test_the_chain_path_with_the_kernel_equals_xla_in_a_scan():
     params = head.init(jax.random.key(0), x0, np.zeros(1, np.int32), np.zeros((1, 16), np.float32))["params"]
     params = jax.tree.map(lambda p: p + 0.05 * jnp.asarray(rng.standard_normal(p.shape), jnp.float32), params)  # non-zero gates
 
-    def chain(p, x, y):
+    def chain(p, x, y, kernel=True):
         mods = head.apply({"params": p}, y, method=diffloss.SimpleMLPAdaLN.modulations)
-        w = diffloss.chain_weights(p)
+        w = diffloss.chain_weights(p, kernel)
         return jax.lax.scan(lambda h, _: (jnp.tanh(diffloss.from_modulations_t(w, h, mods)[:, :8]), None), x, None, length=5)[0]
 
     for n in (1, 5, 9):
         x, y = rng.standard_normal((n, 8)).astype(np.float32), rng.standard_normal((n, 48)).astype(np.float32)
         assert "magjax_rows_dense" in jax.jit(chain).lower(params, x, y).as_text()
         ours = jax.jit(chain)(params, x, y)
-        with rows_dense.disabled():
-            fresh = jax.jit(lambda *a: chain(*a))  # traced again, without the kernel
-            assert "magjax_rows_dense" not in fresh.lower(params, x, y).as_text()
-            ref = fresh(params, x, y)
+        fresh = jax.jit(lambda *a: chain(*a, kernel=False))  # the static choice: XLA's products
+        assert "magjax_rows_dense" not in fresh.lower(params, x, y).as_text()
+        ref = fresh(params, x, y)
         np.testing.assert_allclose(np.asarray(ours), np.asarray(ref), rtol=1e-5, atol=1e-6)
 
 
@@ -155,7 +154,7 @@ def test_no_compiler_falls_back_with_one_warning(rebuild, tmp_path):
     rebuild.setenv("MAGJAX_KERNEL_CACHE", str(tmp_path / "cache"))
     with pytest.warns(RuntimeWarning, match="chain kernel is off.*no-such-compiler.*MAGJAX_KERNELS=off"):
         assert not rows_dense.available()
-    w = diffloss.chain_weights(_tiny_head_params())
+    w = diffloss.chain_weights(_tiny_head_params(), rows_dense.resolve(None))
     assert "packed" not in w["input_proj"]  # the sampler's products stay XLA's
 
 
@@ -202,6 +201,6 @@ def test_the_window_sampler_runs_its_chains_on_the_kernel():
     sample = make_window_sampler(task, scfg, 2)
     assert "magjax_rows_dense" in sample.lower(params, low, None, None, spk, seed, keys).as_text()
     ours = sample(params, low, None, None, spk, seed, keys)
-    with rows_dense.disabled():  # a fresh sampler traced without the kernel
+    with rows_dense.disabled():  # a fresh sampler made without the kernel (a static choice)
         ref = make_window_sampler(task, scfg, 2)(params, low, None, None, spk, seed, keys)
     np.testing.assert_allclose(np.asarray(ours), np.asarray(ref), rtol=1e-4, atol=1e-5)

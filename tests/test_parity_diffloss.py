@@ -9,6 +9,7 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from magjax.core.errors import ModelFileError  # noqa: E402
+from magjax.kernels import rows_dense  # noqa: E402
 from magjax.models.configs import DiffLossConfig
 from magjax.models.diffloss import (
     SimpleMLPAdaLN,
@@ -93,7 +94,8 @@ def test_chain_weights_path_equals_the_module_and_the_twin():
     y = model.apply({"params": params}, t.astype(np.int32), method=SimpleMLPAdaLN.time_embedding) + \
         model.apply({"params": params}, c, method=SimpleMLPAdaLN.condition_embedding)
     mods = model.apply({"params": params}, y, method=SimpleMLPAdaLN.modulations)
-    path = jax.jit(lambda p, x, m: from_modulations_t(chain_weights(p), x, m))(params, x, mods)
+    kernel = rows_dense.resolve(None)
+    path = jax.jit(lambda p, x, m: from_modulations_t(chain_weights(p, kernel), x, m))(params, x, mods)
     twin, ty = _twin(CFG, params), torch.from_numpy(np.array(y))  # a writable copy of the jax array
     with torch.no_grad():
         h = twin.input_proj(torch.from_numpy(x))

@@ -111,9 +111,10 @@ class SamplerConfig:
         more work); None = as many as pay for their compile (up to ``MAX_PHASES``: 4 at paper size, 1 for
         the tiny models). The tokens do not depend on it (up to float rounding of the products).
       chain_kernel: the denoiser chains' products on magjax's CPU chain kernel (``magjax.kernels.rows_dense``,
-        where it is available) or on XLA's (False); None: what the thread that first calls the sampler has
-        chosen (``rows_dense.chosen``). ``Generator`` resolves None when it makes a sampler, so the choice is
-        part of its sampler cache's key and of what is compiled, whichever thread traces it.
+        where it is available) or on XLA's (False); None: what the thread making the sampler has chosen
+        (``rows_dense.chosen``). ``make_window_sampler`` resolves it (``rows_dense.resolve``) into a static
+        argument of the compiled function (``Generator`` already when it makes a sampler, so the choice is part of
+        its sampler cache's key); nothing is read from the thread while a program is traced.
     """
 
     num_iter: int = _flag(16, "--num-iter", "unmasking rounds per window", int, minimum=1)
@@ -277,8 +278,9 @@ def _apply(model: GestureModel, params, *args, **kw):
 
 
 def window_inputs(model: GestureModel, diffusion: Diffusion, params, low, hubert, word_ids, speaker, seed_tokens, orders,
-                   known, channels, num_iter: int) -> tuple[WindowInputs, WindowState]:
-    """The window's ``WindowInputs`` and its first ``WindowState`` (hidden: every token not ``known``)."""
+                  known, channels, num_iter: int, chain_kernel: bool = False) -> tuple[WindowInputs, WindowState]:
+    """The window's ``WindowInputs`` and its first ``WindowState`` (hidden: every token not ``known``); ``chain_kernel``
+    (static): the chains' products on the CPU chain kernel (``chain_weights``)."""
     b, l, c = seed_tokens.shape
     counts = jnp.asarray(hidden_counts_table(num_iter, l))[l - jnp.sum(known, axis=1)]  # [B, R + 1]
     cond = _apply(model, params, low, hubert, word_ids, method=MMAG.condition)
@@ -288,7 +290,7 @@ def window_inputs(model: GestureModel, diffusion: Diffusion, params, low, hubert
         given_parts = jnp.all(channels.reshape(b, l, p, c // p), axis=-1)
     steps = jnp.arange(diffusion.num_steps)
     y_t = _apply(model, params, diffusion.model_timesteps(steps), diffusion.model_intervals(steps), method=_head("time_embedding"))
-    inputs = WindowInputs(seed_tokens, orders, counts, cond, speaker, channels, given_parts, y_t, chain_weights(params["head"]))
+    inputs = WindowInputs(seed_tokens, orders, counts, cond, speaker, channels, given_parts, y_t, chain_weights(params["head"], chain_kernel))
     hidden = ~known
     return inputs, WindowState(jnp.where(hidden[..., None], 0.0, seed_tokens), hidden)
 
@@ -395,7 +397,7 @@ def _window(model: GestureModel, scfg: SamplerConfig, n_seed: int, params, low, 
     if known is None:
         known = jnp.broadcast_to(jnp.arange(l)[None] < n_seed, (b, l))
     w, state = window_inputs(model, diffusion, params, low, hubert, word_ids, speaker, seed_tokens, orders, known, channels,
-                              scfg.num_iter)
+                             scfg.num_iter, scfg.chain_kernel is True)
     for phase in sampler_phases(model, scfg, l, n_seed, hinted):
         state = jax.lax.fori_loop(phase.start, phase.stop,
                                   functools.partial(sample_round, model, scfg, diffusion, params, w, noise, k_max, phase), state)
@@ -435,6 +437,7 @@ def make_window_sampler(model: GestureModel, scfg: SamplerConfig, n_seed: int, h
     the others (``_window``): one compiled program for every known set (two with ``channels``). A row whose
     known set is its first ``n_seed`` gets the tokens of the plain sampler (up to float rounding)."""
     chain_method(model, scfg), sampler_process(model, scfg)  # settings this head cannot sample with: one line, now
+    scfg = dataclasses.replace(scfg, chain_kernel=rows_dense.resolve(scfg.chain_kernel))  # static: closed over below
 
     if not hinted:
         @jax.jit
@@ -442,9 +445,8 @@ def make_window_sampler(model: GestureModel, scfg: SamplerConfig, n_seed: int, h
             l = seed_tokens.shape[1]
             k_orders, k_loops = _row_keys(keys)
             orders = _rows_orders(k_orders, l, n_seed)
-            with rows_dense.chosen(scfg.chain_kernel):
-                return _window(model, scfg, n_seed, params, low, hubert, word_ids, speaker, seed_tokens, orders,
-                               rows_noise(k_loops))
+            return _window(model, scfg, n_seed, params, low, hubert, word_ids, speaker, seed_tokens, orders,
+                           rows_noise(k_loops))
 
         return sample
 
@@ -453,9 +455,8 @@ def make_window_sampler(model: GestureModel, scfg: SamplerConfig, n_seed: int, h
         l = seed_tokens.shape[1]
         k_orders, k_loops = _row_keys(keys)
         orders = _rows_orders(k_orders, l, n_seed, known)
-        with rows_dense.chosen(scfg.chain_kernel):
-            return _window(model, scfg, n_seed, params, low, hubert, word_ids, speaker, seed_tokens, orders,
-                           rows_noise(k_loops), known, channels)
+        return _window(model, scfg, n_seed, params, low, hubert, word_ids, speaker, seed_tokens, orders,
+                       rows_noise(k_loops), known, channels)
 
     return sample_hinted
 

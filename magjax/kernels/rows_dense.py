@@ -110,10 +110,10 @@ _choice = threading.local()  # per thread: what programs traced in this thread u
 
 @contextlib.contextmanager
 def chosen(use: bool | None):
-    """Inside the block, programs this thread traces use the kernel (``True``: where ``available()``), XLA's
-    products only (``False``), or what the block around it chose (``None``). Per thread, so a program traced in
-    one thread (an upload's generation) is not changed by another's choice (a benchmark's side-by-side run);
-    programs traced before keep what they were traced with."""
+    """Inside the block, samplers made in this thread (``resolve(None)``) use the kernel (``True``: where
+    ``available()``), XLA's products only (``False``), or what the block around it chose (``None``). Per thread, so
+    a sampler made in one thread (an upload's generation) is not changed by another's choice (a benchmark's
+    side-by-side run); samplers made before keep what they were made with."""
     before = getattr(_choice, "use", None)
     _choice.use = before if use is None else use
     try:
@@ -123,21 +123,31 @@ def chosen(use: bool | None):
 
 
 def disabled():
-    """``chosen(False)``: programs traced inside on XLA's products only (a side-by-side benchmark, a test)."""
+    """``chosen(False)``: samplers made inside on XLA's products only (a side-by-side benchmark, a test)."""
     return chosen(False)
 
 
 def active() -> bool:
-    """Whether programs this thread traces now use the kernel: the CPU backend, not ``chosen(False)``, and
-    ``available()`` (checked last, so a process whose chains run on an accelerator never builds it)."""
+    """Whether a sampler made now in this thread uses the kernel: the CPU backend, not ``chosen(False)``, and
+    ``available()`` (checked last, so a process whose chains run on an accelerator never builds it). Read when a
+    sampler is made (``resolve``), never while a program is traced: the choice reaches the program as a static
+    argument (``magjax.models.diffloss.chain_weights(head, kernel)``)."""
     return getattr(_choice, "use", None) is not False and jax.default_backend() == "cpu" and available()
 
 
+def resolve(use: bool | None) -> bool:
+    """A sampler's ``chain_kernel`` setting as the static choice it compiles with: None is ``active()``, True is the
+    kernel where it can run (the CPU backend, ``available()``), False is XLA's products."""
+    if use is None:
+        return active()
+    return bool(use) and jax.default_backend() == "cpu" and available()
+
+
 def usable(rows: int, dtype) -> bool:
-    """Whether a product of ``rows`` rows in ``dtype`` goes to the kernel: 1 .. ``MAX_ROWS`` rows, float32, and
-    ``active()``. (One row too: XLA's matrix-vector product reads the kernel once when timed alone, but inside the
-    head's step, between LayerNorms and modulations, it runs at twice that; ``scripts/bench_xpath.py``.)"""
-    return 1 <= rows <= MAX_ROWS and jnp.dtype(dtype) == jnp.float32 and active()
+    """Whether a product of ``rows`` rows in ``dtype`` fits the kernel: 1 .. ``MAX_ROWS`` rows, float32. (One row
+    too: XLA's matrix-vector product reads the kernel once when timed alone, but inside the head's step, between
+    LayerNorms and modulations, it runs at twice that; ``scripts/bench_xpath.py``.)"""
+    return 1 <= rows <= MAX_ROWS and jnp.dtype(dtype) == jnp.float32
 
 
 def pack(kernel: jax.Array) -> jax.Array:

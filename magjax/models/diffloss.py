@@ -166,20 +166,19 @@ class SimpleMLPAdaLN(nn.Module):
         return self.final_layer.modulated(h, mods[-1])
 
 
-def chain_weights(head: dict) -> dict:
+def chain_weights(head: dict, kernel: bool) -> dict:
     """The head's x path (``from_modulations``'s weights) from its params ``head`` (``params["head"]``),
     materialised once per sampler call in the layouts a chain's products read fastest: every kernel transposed
     to [out, in] (torch's Linear layout; XLA:CPU's matrix-vector and few-row products read it faster than
-    [in, out]) and, where the CPU chain kernel is available (``magjax.kernels.rows_dense``), packed for it.
+    [in, out]) and, with ``kernel`` (a static choice: ``magjax.kernels.rows_dense.resolve``), packed for the CPU
+    chain kernel, whose products ``from_modulations_t`` then make wherever the rows fit it.
 
     ``optimization_barrier`` keeps XLA from folding the copies back into the products; call this outside the
     chain's loop so they are made once per sampler call (a layout no product uses is dropped by XLA)."""
     depth = sum(name.startswith("res_blocks_") for name in head)
-    packed = rows_dense.active()
-
     def dense(p):
         out = {"kernel_t": jax.lax.optimization_barrier(p["kernel"].T), "bias": p["bias"]}
-        if packed and p["kernel"].dtype == jnp.float32:
+        if kernel and p["kernel"].dtype == jnp.float32:
             out["packed"] = jax.lax.optimization_barrier(rows_dense.pack(p["kernel"]))
         return out
 
@@ -193,7 +192,7 @@ GEMV_ROWS = 5  # without the chain kernel: up to this many rows, one matrix-vect
 
 
 def _dense_t(p: dict, x):
-    """x [N, in] by a ``chain_weights`` dense. 1-16 rows go to the chain kernel where it is available (it reads
+    """x [N, in] by a ``chain_weights`` dense. 1-16 rows go to the chain kernel where the weights are packed (it reads
     the kernel once per call); otherwise XLA:CPU's GEMM packs the kernel on every call, which a chain of a few
     rows pays at every step, and matrix-vector products stream it once per row instead, faster up to
     ``GEMV_ROWS`` rows (``scripts/bench_xpath.py``). N is static: the choice is made when the chain is traced."""

@@ -47,7 +47,7 @@ def window_gflop(model, params, scfg, b: int) -> float:
     dec = count({k: v for k, v in params.items() if k.startswith("decoder_blocks_")})
     head = params["head"]
     ada = sum(count(head[k]["adaLN_modulation_1"]) for k in head if k.startswith("res_blocks_")) + count(head["final_layer"]["adaLN_modulation_1"])
-    x_path = count(_one_layout(jax.eval_shape(chain_weights, head)))
+    x_path = count(_one_layout(jax.eval_shape(lambda h: chain_weights(h, False), head)))
     l, nb = model.cfg.length, model.cfg.buffer
     steps = sampler_process(model, scfg).num_steps
     per_round = lambda p: enc * (nb + p.seen) + dec * (nb + l) + p.slots * steps * (ada + x_path)
@@ -109,6 +109,7 @@ def bench_sampling(quick: bool) -> list[dict]:
         transformer_pass,
         window_inputs,
     )
+    from magjax.kernels import rows_dense
     from magjax.models.diffloss import chain_weights
 
     size = "tiny" if quick else "paper"
@@ -142,8 +143,9 @@ def bench_sampling(quick: bool) -> list[dict]:
         # the sampler's own pieces (magjax.generation.sampling), each jitted alone on one row's window
         diffusion = sampler_process(model, scfg)
         known, orders = np.arange(l)[None] < n_seed, np.arange(l, dtype=np.int32)[None]
+        kernel = rows_dense.resolve(scfg.chain_kernel)
         w, state = jax.jit(lambda p: window_inputs(model, diffusion, p, low, hub, words, spk, seed_tok, orders, known, None,
-                                                   scfg.num_iter))(params)
+                                                   scfg.num_iter, kernel))(params)
         noise = rows_noise(jax.random.key(0)[None])
         phases = sampler_phases(model, scfg, l, n_seed)
         _, k = reveal_slots(scfg, l - n_seed)
@@ -159,7 +161,7 @@ def bench_sampling(quick: bool) -> list[dict]:
         largest(params, w).block_until_ready()
         t_chain = median_time(lambda: largest(params, w).block_until_ready(), 5)
         floor = chain_floor(params["head"], k, diffusion.num_steps, n_x=sum(
-            a.size * a.dtype.itemsize for a in jax.tree.leaves(_one_layout(jax.eval_shape(chain_weights, params["head"])))))
+            a.size * a.dtype.itemsize for a in jax.tree.leaves(_one_layout(jax.eval_shape(lambda h: chain_weights(h, False), params["head"])))))
         latents = np.zeros((n, c), np.float32)
         parts_to_poses(gen.decode_chunked(latents), gen.model.codec.specs)
         t_dec = median_time(lambda: parts_to_poses(gen.decode_chunked(latents), gen.model.codec.specs), 3)
@@ -176,13 +178,10 @@ def bench_sampling(quick: bool) -> list[dict]:
         one = make_window_sampler(model, dataclasses.replace(scfg, phases=1), n_seed)  # every round at the largest slab
         one(params, low, hub, words, spk, seed_tok, key).block_until_ready()
         t_one = median_time(lambda: one(params, low, hub, words, spk, seed_tok, key).block_until_ready(), 3)
-        from magjax.kernels import rows_dense
-
         kernel = {}
-        if rows_dense.available():  # the same sampler traced on XLA's products only (the chain kernel off)
-            xla = make_window_sampler(model, scfg, n_seed)
-            with rows_dense.disabled():
-                xla(params, low, hub, words, spk, seed_tok, key).block_until_ready()
+        if rows_dense.available():  # the same sampler compiled on XLA's products only (the chain kernel off)
+            xla = make_window_sampler(model, dataclasses.replace(scfg, chain_kernel=False), n_seed)
+            xla(params, low, hub, words, spk, seed_tok, key).block_until_ready()
             t_xla = median_time(lambda: xla(params, low, hub, words, spk, seed_tok, key).block_until_ready(), 3)
             kernel = {"xla_products_s": round(t_xla, 3), "vs_xla_products": round(t_xla / t_window, 2)}
         rows.append({"benchmark": "one window (jitted sampler, warm)", "size": label, "value": round(t_window, 3), "unit": "s",
