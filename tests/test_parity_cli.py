@@ -28,3 +28,11 @@ def test_magjax_parity_fails_loudly(monkeypatch, capsys):
     assert "FAILED: broken module" in capsys.readouterr().out
     assert main(["parity", "--modules", "nope"]) == 2
     assert "unknown parity modules ['nope']" in capsys.readouterr().err
+
+
+def test_parity_help_names_every_check():
+    """``magjax parity --help`` lists exactly the checks ``magjax.torch_ref.parity`` runs."""
+    from magjax.commands.tools import PARITY_MODULES
+    from magjax.torch_ref.parity import CHECKS
+
+    assert tuple(CHECKS) == PARITY_MODULES

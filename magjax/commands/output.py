@@ -60,14 +60,15 @@ def cmd_export(args, overrides) -> int:
 
 
 def register(sub) -> None:
-    p = sub.add_parser("render", help="a skeleton video (front and side views) of a motion npz, with its audio",
-                       description="Draw the motion's forward-kinematics skeleton (built-in, or --smplx-model) from the front and "
-                       "the side and encode an H.264 mp4 with the audio muxed in (ffmpeg from the imageio-ffmpeg wheel); "
-                       "an output ending in .gif (or no ffmpeg) writes an animated GIF without sound.")
+    p = sub.add_parser("render", help="a video (front and side views) of a motion npz, with its audio",
+                       description="Draw the motion from the front and the side, as its forward-kinematics skeleton (the built-in "
+                       "one) or, with --smplx-model, as the shaded SMPL-X mesh, and encode an H.264 mp4 with the audio muxed "
+                       "in (ffmpeg from the imageio-ffmpeg wheel); an output ending in .gif (or no ffmpeg) writes an animated "
+                       "GIF without sound.")
     p.add_argument("motion", help="BEAT2-format npz (e.g. from magjax generate)")
     p.add_argument("--audio", help="wav to mux in (cut to the motion's length)")
     p.add_argument("--compare", help="a second npz (e.g. ground truth) drawn side by side")
-    p.add_argument("--smplx-model", help="SMPL-X model .npz for the joints (default built-in skeleton)")
+    p.add_argument("--smplx-model", help="SMPL-X model .npz: the body drawn as its shaded mesh (default: the built-in skeleton)")
     p.add_argument("--size", type=int, default=360, help="pixels per panel (default 360)")
     p.add_argument("--seconds", type=float, help="render only the first N seconds")
     p.add_argument("--still", type=float, metavar="T", help="write only the frame at T seconds as a PNG (--out x.png)")

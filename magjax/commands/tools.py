@@ -22,13 +22,18 @@ def cmd_convert(args, overrides) -> int:
     return 0
 
 
+#: ``magjax parity``'s modules (``magjax.torch_ref.parity.CHECKS``, named here so that ``--help`` needs no torch)
+PARITY_MODULES = ("vae", "diffloss", "mmag", "fgd", "hubert", "sampler", "train")
+
+
 def register(sub) -> None:
     p = sub.add_parser("parity", help="JAX vs the torch reference, every module, one table (needs the torch extra)",
                        description="Build every module small with random weights, convert them to its torch twin, feed both the "
                        "same inputs and injected randomness, and compare in fp32 (1e-5 single modules, 1e-4 composite); "
-                       "HuBERT against transformers' HubertModel; three AdamW train steps of MTA-VAE and MMAG in "
-                       "magjax's jitted step and in a torch loop. Exit 1 if any fails.")
-    p.add_argument("--modules", help="comma separated subset of: vae, diffloss, mmag, fgd, hubert, train (default all)")
+                       "HuBERT against transformers' HubertModel; the whole window sampler against the torch reference's "
+                       "MAR loop on identical draws; three AdamW train steps of MTA-VAE and MMAG in magjax's jitted step "
+                       "and in a torch loop. Exit 1 if any fails.")
+    p.add_argument("--modules", help=f"comma separated subset of: {', '.join(PARITY_MODULES)} (default all)")
     p.add_argument("--seed", type=int, default=0, help="seed of weights and inputs")
     p.add_argument("--json", help="also write the rows as JSON here")
     p.set_defaults(func=cmd_parity)

@@ -29,7 +29,7 @@ from flax import linen as nn
 
 from magjax.core.conventions import FPS, SAMPLE_RATE, SAMPLES_PER_FRAME
 from magjax.features.audio import resample_to_frames
-from magjax.models.hubert import _ACTIVATIONS, HubertConfig, _ConvLayer, _Encoder, _FeatureEncoder, _FeatureProjection
+from magjax.models.hubert import ACTIVATIONS, HubertConfig, ConvLayer, Encoder, FeatureEncoder, FeatureProjection
 
 
 class _FrontEndAfterFirst(nn.Module):
@@ -43,9 +43,9 @@ class _FrontEndAfterFirst(nn.Module):
         cfg = self.cfg
         scale = self.param("conv_layers_0_scale", nn.initializers.ones, (cfg.conv_dim[0],))
         bias = self.param("conv_layers_0_bias", nn.initializers.zeros, (cfg.conv_dim[0],))
-        x = _ACTIVATIONS[cfg.feat_extract_activation]((conv0 - mean) * inv_std * scale + bias)
+        x = ACTIVATIONS[cfg.feat_extract_activation]((conv0 - mean) * inv_std * scale + bias)
         for i in range(1, len(cfg.conv_dim)):
-            x = _ConvLayer(cfg, i, "", name=f"conv_layers_{i}")(x)
+            x = ConvLayer(cfg, i, "", name=f"conv_layers_{i}")(x)
         return x
 
 
@@ -57,8 +57,8 @@ class _Transformer(nn.Module):
 
     @nn.compact
     def __call__(self, feats, mask):
-        x = _FeatureProjection(self.cfg, name="feature_projection")(feats)
-        return _Encoder(self.cfg, self.n_layers, name="encoder")(x, mask)[self.n_layers]
+        x = FeatureProjection(self.cfg, name="feature_projection")(feats)
+        return Encoder(self.cfg, self.n_layers, name="encoder")(x, mask)[self.n_layers]
 
 
 class _Programs(NamedTuple):
@@ -90,7 +90,7 @@ def _programs(features) -> _Programs:
             after_module = _FrontEndAfterFirst(cfg)
             after = jax.jit(lambda q, c0, m, s: after_module.apply({"params": q["after"]}, c0, m, s))
         else:
-            encoder = _FeatureEncoder(cfg)
+            encoder = FeatureEncoder(cfg)
             front = jax.jit(lambda q, x: encoder.apply({"params": q["front"]}, x))
         head_module = _Transformer(cfg, features.layer)
         head = jax.jit(lambda q, x, m: head_module.apply({"params": q["head"]}, x, m))

@@ -29,7 +29,8 @@ import numpy as np
 from magjax.core.errors import ModelFileError
 from magjax.core.weights import flax_to_torch, torch_to_flax
 
-_ACTIVATIONS = {
+#: the activations HuBERT configs name (``feat_extract_activation``, ``hidden_act``), as transformers computes them
+ACTIVATIONS = {
     "gelu": lambda x: jax.nn.gelu(x, approximate=False),
     "gelu_new": lambda x: jax.nn.gelu(x, approximate=True),
     "relu": jax.nn.relu,
@@ -65,8 +66,8 @@ class HubertConfig:
         if self.feat_extract_norm not in ("group", "layer"):
             raise ModelFileError(f"HuBERT config: feat_extract_norm {self.feat_extract_norm!r} is not 'group' or 'layer'")
         for act in (self.hidden_act, self.feat_extract_activation):
-            if act not in _ACTIVATIONS:
-                raise ModelFileError(f"HuBERT config: activation {act!r} not supported (use one of {sorted(_ACTIVATIONS)})")
+            if act not in ACTIVATIONS:
+                raise ModelFileError(f"HuBERT config: activation {act!r} not supported (use one of {sorted(ACTIVATIONS)})")
         if self.hidden_size % self.num_attention_heads:
             raise ModelFileError("HuBERT config: hidden_size is not a multiple of num_attention_heads")
 
@@ -126,7 +127,7 @@ class _MaskedChannelNorm(nn.Module):
         return (x - mean) * jax.lax.rsqrt(var + 1e-5) * scale + bias
 
 
-class _ConvLayer(nn.Module):
+class ConvLayer(nn.Module):
     """conv -> (GroupNorm | LayerNorm | nothing) -> activation; [B, S, C_in] -> [B, S', C_out]."""
 
     cfg: HubertConfig
@@ -142,7 +143,7 @@ class _ConvLayer(nn.Module):
             x = _MaskedChannelNorm(name="layer_norm")(x, mask)
         elif self.norm == "layer":
             x = nn.LayerNorm(epsilon=1e-5, use_fast_variance=False, name="layer_norm")(x)
-        return _ACTIVATIONS[cfg.feat_extract_activation](x)
+        return ACTIVATIONS[cfg.feat_extract_activation](x)
 
 
 def _valid_lengths(cfg: HubertConfig, lengths, upto: int):
@@ -152,7 +153,10 @@ def _valid_lengths(cfg: HubertConfig, lengths, upto: int):
     return lengths
 
 
-class _FeatureEncoder(nn.Module):
+class FeatureEncoder(nn.Module):
+    """HuBERT's convolutional front-end: waveform [B, S] (and valid ``lengths`` [B], which mask GroupNorm's
+    statistics) -> conv features [B, N, C] (``ConvLayer`` after ``ConvLayer``; upstream ``feature_extractor``)."""
+
     cfg: HubertConfig
 
     @nn.compact
@@ -164,11 +168,14 @@ class _FeatureEncoder(nn.Module):
             if lengths is not None and norm == "group":
                 n_out = (x.shape[1] - self.cfg.conv_kernel[i]) // self.cfg.conv_stride[i] + 1
                 mask = jnp.arange(n_out)[None, :] < _valid_lengths(self.cfg, lengths, i + 1)[:, None]
-            x = _ConvLayer(self.cfg, i, norm, name=f"conv_layers_{i}")(x, mask)
+            x = ConvLayer(self.cfg, i, norm, name=f"conv_layers_{i}")(x, mask)
         return x
 
 
-class _FeatureProjection(nn.Module):
+class FeatureProjection(nn.Module):
+    """The conv features into the transformer's width: [B, N, C] -> (LayerNorm where the config has it) -> Dense ->
+    [B, N, D] (upstream ``feature_projection``)."""
+
     cfg: HubertConfig
 
     @nn.compact
@@ -205,7 +212,7 @@ class _PosConvEmbed(nn.Module):
 
     @nn.compact
     def __call__(self, x):
-        return _ACTIVATIONS[self.cfg.feat_extract_activation](_WeightNormConv(self.cfg, name="conv")(x))
+        return ACTIVATIONS[self.cfg.feat_extract_activation](_WeightNormConv(self.cfg, name="conv")(x))
 
 
 class _Attention(nn.Module):
@@ -232,7 +239,7 @@ class _FeedForward(nn.Module):
 
     @nn.compact
     def __call__(self, x):
-        x = _ACTIVATIONS[self.cfg.hidden_act](nn.Dense(self.cfg.intermediate_size, name="intermediate_dense")(x))
+        x = ACTIVATIONS[self.cfg.hidden_act](nn.Dense(self.cfg.intermediate_size, name="intermediate_dense")(x))
         return nn.Dense(self.cfg.hidden_size, name="output_dense")(x)
 
 
@@ -250,7 +257,11 @@ class _EncoderLayer(nn.Module):
         return ln("final_layer_norm")(x + _FeedForward(self.cfg, name="feed_forward")(x))
 
 
-class _Encoder(nn.Module):
+class Encoder(nn.Module):
+    """HuBERT's transformer: [B, N, D] (``mask`` [B, N] of valid frames, or None) -> the hidden states after the
+    positional conv (and its LayerNorm) and after each of the first ``n_layers`` layers, a list of n_layers + 1 arrays
+    [B, N, D], as transformers' ``hidden_states`` (upstream ``encoder``)."""
+
     cfg: HubertConfig
     n_layers: int
 
@@ -288,12 +299,12 @@ class HubertModel(nn.Module):
     @nn.compact
     def __call__(self, audio, lengths=None):
         n_layers = self.cfg.num_hidden_layers if self.n_layers is None else self.n_layers
-        feats = _FeatureEncoder(self.cfg, name="feature_extractor")(audio, lengths)
-        x = _FeatureProjection(self.cfg, name="feature_projection")(feats)
+        feats = FeatureEncoder(self.cfg, name="feature_extractor")(audio, lengths)
+        x = FeatureProjection(self.cfg, name="feature_projection")(feats)
         mask = None
         if lengths is not None:
             mask = jnp.arange(x.shape[1])[None, :] < _valid_lengths(self.cfg, lengths, len(self.cfg.conv_dim))[:, None]
-        return tuple(_Encoder(self.cfg, n_layers, name="encoder")(x, mask))
+        return tuple(Encoder(self.cfg, n_layers, name="encoder")(x, mask))
 
 
 # ---------------------------------------------------------------------------------------------------

@@ -1,4 +1,5 @@
-"""``magjax render``: a skeleton video of a BEAT2-format motion, front and side views, audio muxed in.
+"""``magjax render``: a video of a BEAT2-format motion (its skeleton, or the SMPL-X mesh), front and side views, audio
+muxed in.
 
 Joint positions come from forward kinematics (the built-in skeleton, or an SMPL-X model file), and the jaw is
 drawn from its joint to the chin its rotation carries (red), so the mouth is seen opening. With an
