@@ -29,7 +29,7 @@ from flax import linen as nn
 
 from magjax.core.conventions import FPS, SAMPLE_RATE, SAMPLES_PER_FRAME
 from magjax.features.audio import resample_to_frames
-from magjax.models.hubert import ACTIVATIONS, HubertConfig, ConvLayer, Encoder, FeatureEncoder, FeatureProjection
+from magjax.models.hubert import ACTIVATIONS, ConvLayer, Encoder, FeatureEncoder, FeatureProjection, HubertConfig
 
 
 class _FrontEndAfterFirst(nn.Module):
