@@ -11,5 +11,8 @@ SAMPLE_RATE = 16000
 FPS = 30
 #: audio samples per motion frame (a chunk starting on a multiple of 3 frames falls on a whole sample)
 SAMPLES_PER_FRAME = SAMPLE_RATE / FPS
+#: channels of EMAGE's onset + amplitude feature (``magjax.features.audio.onset_amplitude``); the low-level audio
+#: features a model reads are the MFCCs and these two
+ONSET_AMP_DIM = 2
 #: SMPL-X's joints, in the order of BEAT2's 165-d ``poses`` (``magjax.body.skeleton``)
 NUM_JOINTS = 55

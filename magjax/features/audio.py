@@ -13,7 +13,7 @@ import librosa
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
-from magjax.core.conventions import FPS, SAMPLE_RATE
+from magjax.core.conventions import FPS, ONSET_AMP_DIM, SAMPLE_RATE
 
 FINE_HOP = 160  # 10 ms at 16 kHz
 
@@ -61,10 +61,10 @@ def onset_amplitude(audio: np.ndarray, sample_rate: int, n_frames: int, *, fps: 
     from the frame's first sample (EMAGE's forward 1024-sample envelope, read at frame starts).
 
     Returns:
-      [T, 2] float32.
+      [T, ONSET_AMP_DIM = 2] float32.
     """
 
-    out = np.zeros((n_frames, 2), np.float32)
+    out = np.zeros((n_frames, ONSET_AMP_DIM), np.float32)
     onsets = librosa.onset.onset_detect(y=audio.astype(np.float32), sr=sample_rate, units="time")
     idx = np.rint(np.asarray(onsets) * fps).astype(np.int64)
     out[idx[(idx >= 0) & (idx < n_frames)], 0] = 1.0

@@ -21,6 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from magjax.core.config import to_dataclass
+from magjax.core.conventions import ONSET_AMP_DIM
 from magjax.core.errors import ConfigError
 from magjax.data.cache import FeatureCache
 from magjax.data.loader import WindowSource
@@ -102,7 +103,7 @@ class MMAGTask:
         widths without HuBERT provenance and the speakers are numbered 0 .. num_speakers - 1."""
         vocab = vocab if self.cfg.fusion.text else None
         if manifest is None:
-            features = FeatureSpec(self.cfg.fusion.low_dim - 2, self.feature_shift, self.feature_scale, None, vocab)
+            features = FeatureSpec(self.cfg.fusion.low_dim - ONSET_AMP_DIM, self.feature_shift, self.feature_scale, None, vocab)
             n = self.cfg.num_speakers
             speakers = SpeakerSet(tuple(Speaker(i, str(i), i) for i in range(n)), n)
         else:
@@ -125,8 +126,8 @@ class MMAGTask:
         ``init_params`` needs for shapes."""
         b, l, f = 1, self.cfg.length, self.cfg.fusion
         batch = {p.name: np.zeros((b, l, p.dim), np.float32) for p in self.vae.cfg.specs}
-        batch["mfcc"] = np.zeros((b, l, f.low_dim - 2), np.float32)
-        batch["onset_amp"] = np.zeros((b, l, 2), np.float32)
+        batch["mfcc"] = np.zeros((b, l, f.low_dim - ONSET_AMP_DIM), np.float32)
+        batch["onset_amp"] = np.zeros((b, l, ONSET_AMP_DIM), np.float32)
         if f.hubert_dim:
             batch["hubert"] = np.zeros((b, l, f.hubert_dim), np.float32)
         if f.text:
