@@ -20,18 +20,14 @@ import sys
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from magjax.output.glb import BIN_CHUNK, JSON_CHUNK, read_glb  # noqa: E402
+from magjax.output.glb import glb_bytes, read_glb  # noqa: E402
 
 SECRET_NAME = "secret.txt"
 
 
 def _glb(doc: dict, blob: bytes, text: str | None = None) -> bytes:
     """A GLB of ``doc`` (or of the JSON ``text`` as given) and ``blob``, built in memory."""
-    raw = (text if text is not None else json.dumps(doc, separators=(",", ":"))).encode()
-    raw += b" " * (-len(raw) % 4)
-    blob = blob + b"\0" * (-len(blob) % 4)
-    body = struct.pack("<II", len(raw), JSON_CHUNK) + raw + (struct.pack("<II", len(blob), BIN_CHUNK) + blob if blob else b"")
-    return b"glTF" + struct.pack("<II", 2, 12 + len(body)) + body
+    return glb_bytes(text if text is not None else json.dumps(doc, separators=(",", ":")), blob)
 
 
 def _hips(doc: dict) -> int:

@@ -31,7 +31,7 @@ import numpy as np
 from magjax.body.humanoid import BONE_MAPS, HUMAN_BONES, REQUIRED, bone_children
 from magjax.core.errors import ModelFileError
 from magjax.output.glb import read_glb
-from magjax.output.gltf_checks import check_document, node_matrices
+from magjax.output.gltf_checks import check_document, node_matrices, show
 from magjax.output.gltf_folder import read_gltf
 
 #: the largest avatar file read by default (``load_avatar(max_bytes=...)``; the server passes its upload limit)
@@ -40,7 +40,8 @@ MAX_AVATAR_BYTES = 512 * 2**20
 MAX_BONE_MAP_BYTES = 2**20
 _VRM0_THUMB = {"ThumbProximal": "ThumbMetacarpal", "ThumbIntermediate": "ThumbProximal", "ThumbDistal": "ThumbDistal"}
 _VRM0_PRESETS = {"a": "aa", "i": "ih", "u": "ou", "e": "ee", "o": "oh", "blink": "blink"}
-_FEET = ("leftFoot", "rightFoot", "leftToes", "rightToes")
+#: the human bones a humanoid stands on (its ground: the lowest of them at rest)
+FEET = ("leftFoot", "rightFoot", "leftToes", "rightToes")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -88,7 +89,7 @@ class _Extension:
         """``value``, of ``kind`` (float: any finite number)."""
         ok = _number(value) if kind is float else isinstance(value, kind) and not (kind is int and isinstance(value, bool))
         if not ok:
-            raise ModelFileError(f"{self.path}: {where} is {_show(value)}, not {_KIND_NAMES[kind]}; "
+            raise ModelFileError(f"{self.path}: {where} is {show(value)}, not {_KIND_NAMES[kind]}; "
                                  "the VRM is damaged: export it again from VRoid / UniVRM")
         return float(value) if kind is float else value
 
@@ -96,15 +97,10 @@ class _Extension:
 _KIND_NAMES = {dict: "an object", list: "a list", int: "a node index", str: "a name", float: "a number"}
 
 
-def _show(value) -> str:
-    text = repr(value)
-    return text if len(text) <= 60 else text[:57] + "..."
-
-
 def _vrm_bones(doc: dict, path: str, n_nodes: int) -> tuple[str, dict[str, int]] | None:
     ext = doc.get("extensions", {})
     if not isinstance(ext, dict):
-        raise ModelFileError(f"{path}: 'extensions' is {_show(ext)}, not an object; the file is damaged: re-export it")
+        raise ModelFileError(f"{path}: 'extensions' is {show(ext)}, not an object; the file is damaged: re-export it")
     x = _Extension(path)
     if "VRMC_vrm" in ext:
         vrm = x.get(ext, "VRMC_vrm", dict, "extensions")
@@ -259,10 +255,10 @@ def _check_humanoid(path: str, names: list, parents: np.ndarray, order: list, re
         m = rest[i, :3, :3]
         scale = np.linalg.norm(m, axis=0)
         if not np.isfinite(world[i]).all() or np.abs(world[i, :3, 3]).max() > 1e6:
-            raise ModelFileError(f"{path}: {node(i)} is placed at {_show(world[i, :3, 3].tolist())}, not in the scene; "
+            raise ModelFileError(f"{path}: {node(i)} is placed at {show(world[i, :3, 3].tolist())}, not in the scene; "
                                  "fix its translation and scale and export it again")
         if scale.min() < 1e-6 * max(scale.max(), 1e-30) or scale.max() < 1e-8:
-            raise ModelFileError(f"{path}: {node(i)} has a zero scale ({_show(scale.round(9).tolist())}); the bones it "
+            raise ModelFileError(f"{path}: {node(i)} has a zero scale ({show(scale.round(9).tolist())}); the bones it "
                                  "carries cannot turn: apply its scale (in Blender: Ctrl+A > Scale) and export it again")
         if np.linalg.det(m) < 0:
             raise ModelFileError(f"{path}: {node(i)} is mirrored (a negative scale); the bones it carries would turn the "
@@ -281,7 +277,7 @@ def _check_humanoid(path: str, names: list, parents: np.ndarray, order: list, re
             np.linalg.norm(np.cross(legs, spine)) < 1e-3 * np.linalg.norm(legs) * np.linalg.norm(spine):
         raise ModelFileError(f"{path}: the hips have no frame (the upper legs side by side and the spine above the hips "
                              "are at one point or in one line); export the armature at its rest pose")
-    if pos["hips"][1] - min(pos[b][1] for b in _FEET if b in bones) < tiny:
+    if pos["hips"][1] - min(pos[b][1] for b in FEET if b in bones) < tiny:
         raise ModelFileError(f"{path}: the hips are not above the feet (Y up, glTF's axes); export the character standing, "
                              "Y up")
     moving = tuple(i for i in chain_order if i in by_node)

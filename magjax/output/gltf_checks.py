@@ -47,7 +47,7 @@ class _Checker:
 
     def index(self, value, array: str, where: str) -> int:
         if not _is_index(value) or not 0 <= value < self.size[array]:
-            self.fail(f"{where} is {_show(value)}, not one of the {self.size[array]} {array.strip('_')}")
+            self.fail(f"{where} is {show(value)}, not one of the {self.size[array]} {array.strip('_')}")
         return value
 
     def objects(self, name: str) -> list:
@@ -129,7 +129,7 @@ class _Checker:
 
     def uri(self, uri, where: str, what: str) -> None:
         if not isinstance(uri, str) or not uri.startswith("data:"):
-            shown = _show(uri)
+            shown = show(uri)
             self.fail(f"{where} names a file outside it ({shown}): a .glb / .vrm is self-contained, magjax never opens a "
                       "path a file names", f"re-export the character with {what} embedded (glTF Binary)")
 
@@ -203,10 +203,11 @@ def node_order(parents: np.ndarray, children: list[list[int]]) -> list[int]:
 
 def _node_name(node: dict, i: int) -> str:
     name = node.get("name")
-    return f"{i} ({_show(name)})" if isinstance(name, str) and name else str(i)
+    return f"{i} ({show(name)})" if isinstance(name, str) and name else str(i)
 
 
-def _show(value) -> str:
+def show(value) -> str:
+    """``repr(value)``, cut to 60 characters (a file's value quoted in an error line)."""
     text = repr(value)
     return text if len(text) <= 60 else text[:57] + "..."
 

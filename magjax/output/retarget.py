@@ -28,9 +28,8 @@ from magjax.body.frames import FRAME_CHUNK, map_frames
 from magjax.body.humanoid import SMPLX_BONES, bone_children
 from magjax.body.kinematics import forward_kinematics_jit
 from magjax.body.skeleton import JOINT_NAMES
-from magjax.output.avatar import Avatar
+from magjax.output.avatar import FEET, Avatar
 
-_FEET = ("leftFoot", "rightFoot", "leftToes", "rightToes")
 _SMPLX_FEET = ("left_ankle", "right_ankle", "left_foot", "right_foot")
 
 
@@ -129,7 +128,7 @@ def retarget(motion, body, avatar: Avatar, *, flat_hand_mean: bool = False, chun
             world_rot[:, k] = parent_rot @ local_rest[k]
     # the hips: the pelvis' translation in the avatar's proportions, then the feet on the ground
     ground_src = min(rest[JOINT_NAMES.index(j), 1] for j in _SMPLX_FEET)
-    feet = [col[avatar.bones[b]] for b in _FEET if b in avatar.bones]
+    feet = [col[avatar.bones[b]] for b in FEET if b in avatar.bones]
     ground_avatar = min(avatar.world[chain[k], 1, 3] for k in feet)
     scale = (avatar.position("hips")[1] - ground_avatar) / (rest[0, 1] - ground_src)
     hips_world = avatar.position("hips") + scale * (pos[:, 0] + trans - rest[0])
