@@ -523,9 +523,13 @@ def test_page_draws_the_face_mesh_with_its_expressions(browser, tiny_corpus, smp
         np.testing.assert_allclose(weights, e[frame, :10], atol=1e-6)
         browser.find_element("id", "play").click()
         wait_for(browser, "window.magjax.frame > 20")
-        later, weights2, jaw2, _, _ = browser.execute_script(state)
+        later, weights2, _, _, _ = browser.execute_script(state)
         np.testing.assert_allclose(weights2, e[later, :10], atol=1e-6)
-        assert np.abs(np.asarray(weights2) - weights).max() > 1e-3 and np.abs(np.asarray(jaw2) - jaw).max() > 1e-4
+        assert np.abs(np.asarray(weights2) - weights).max() > 1e-3
+        # the jaw is shut in the clip's pauses (frame 0 among them): it turns once the speech opens it
+        bone = "window.magjax.figures[0].faceMesh.skeleton.bones[1].quaternion"
+        wait_for(browser, f"Math.abs({bone}.x - {jaw[0]}) + Math.abs({bone}.y - {jaw[1]}) + Math.abs({bone}.z - {jaw[2]}) > 1e-4",
+                 timeout=15)
 
 
 def test_serve_live_draws_the_face_on_the_head_mesh(browser, stage2, tiny_corpus, smplx_model_file, tmp_path):
