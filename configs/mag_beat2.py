@@ -12,7 +12,8 @@ Result:    W/checkpoints, W/metrics.jsonl; the diffusion loss falls clearly belo
            ``magjax generate --checkpoint W`` makes motion that follows the audio (the demo's table).
 
 Rows:
-  mag       (default) HGAT with MFCC + onset/amplitude, HuBERT (when the cache has it) and text
+  mag       (default) HGAT with MFCC + onset/amplitude, HuBERT and text (the cache needs --features hubert;
+            ``tiny`` leaves HuBERT out unless --config.use_hubert=True)
   no_hgat   "MAG (wo HGAT)": an MLP over the concatenated features instead of HGAT
   no_text   "MAG (w HGAT, wo Text)"
   no_hubert HGAT without the HuBERT branch (for caches without HuBERT features)
