@@ -23,8 +23,8 @@ coefficients (``parts=emage_face``; the cache needs ``magjax prepare --features 
 all four (``configs/mag_beat2.py`` follows the stage-1 run's parts). The paper's rows stay body-only.
 Add ``parts=two`` (body, hands), ``parts=four`` (torso, arms, hands, lower) or ``parts=emage_face`` (EMAGE's
 three and the face: the jaw and 100 expression coefficients; the cache needs ``magjax prepare --features face``)
-to split the body otherwise than EMAGE's upper, hands, lower (``magjax.core.parts``; stage 2, generation and hints follow the run's parts). A
-split of your own: ``MTAVAEConfig.parts`` / ``extra_parts`` (``PartSpec``: name, joints, translation, contact)
+to split the body otherwise than EMAGE's upper, hands, lower (``magjax.core.parts``; stage 2, generation and hints follow the run's
+parts). A split of your own: ``MTAVAEConfig.parts`` / ``extra_parts`` (``PartSpec``: name, joints, translation, contact)
 and ``part_vae`` (a VAE config per part) in a config file of yours.
 """
 

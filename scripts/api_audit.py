@@ -12,8 +12,8 @@ name that raises is *missing*, one whose access warns (JAX's and NumPy's module 
 is *deprecated*. ``--jax-src`` checks the ``jax.*`` names against a JAX source tree without importing it (a
 release not installable here): the module is found by path, the name's first component past it must be defined or
 re-exported in that module's source and not be a key of its ``_deprecations`` table; an option of
-``jax.config.update`` must be defined in ``jax/_src/config.py``. Run on a new JAX (the GPU host's, a release candidate) it says before any test runs whether
-magjax's API surface is still there; ``docs/jax_versions.md`` keeps the table per release.
+``jax.config.update`` must be defined in ``jax/_src/config.py``. Run on a new JAX (the GPU host's, a release candidate) it says before any
+test runs whether magjax's API surface is still there; ``docs/jax_versions.md`` keeps the table per release.
 """
 
 from __future__ import annotations
@@ -57,10 +57,9 @@ def _aliases(tree: ast.Module) -> dict[str, str]:
             for a in node.names:
                 if a.name.split(".")[0] in ROOTS:
                     out[a.asname or a.name.split(".")[0]] = a.name if a.asname else a.name.split(".")[0]
-        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            if node.module.split(".")[0] in ROOTS:
-                for a in node.names:
-                    out[a.asname or a.name] = f"{node.module}.{a.name}"
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0 and node.module.split(".")[0] in ROOTS:
+            for a in node.names:
+                out[a.asname or a.name] = f"{node.module}.{a.name}"
     return out
 
 

@@ -132,7 +132,7 @@ def bc_readings(out: str) -> dict:
     frames = [s.num_frames for s in test]
     out_rows = {}
     for name, rule in rules.items():
-        per = [rule(j, s, a) for j, s, a in zip(joints, test, emage_audio)]
+        per = [rule(j, s, a) for j, s, a in zip(joints, test, emage_audio, strict=True)]
         out_rows[name] = {"bc_x10": round(10 * dataset_beat_consistency(per, frames), 4), "per_sequence": per}
     return out_rows
 

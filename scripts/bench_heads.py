@@ -101,7 +101,7 @@ def quality(runs: dict, cache: str, evaluator: str, settings, seeds) -> dict:
                     "wrist_loudness_r": m["wrist_loudness_r"], "diversity": m["diversity"],
                     "lip_sync_r": m.get("lip_sync_r", float("nan")), "infill_mm": infill_mm(run, cache, scfg)}
             per_seed.append(vals)
-        stats = {k: dict(zip(("mean", "se"), mean_se([v[k] for v in per_seed]))) for k in KEYS}
+        stats = {k: dict(zip(("mean", "se"), mean_se([v[k] for v in per_seed]), strict=True)) for k in KEYS}
         out[label] = {"process": process, "sampler": scfg.describe(), "per_seed": per_seed, **stats}
         print("  " + " | ".join(f"{k} {stats[k]['mean']:.3f} ± {stats[k]['se']:.3f}" for k in KEYS) + f" | {label}", flush=True)
     return out

@@ -70,7 +70,7 @@ class Bench:
         self.test = [corpus.load(i) for i in fc.manifest["selection"]["splits"]["test"]]
         self.body, self.sampler, self.seeds = default_body_model(), sampler, list(seeds)
         self.motions = [_trimmed(s.motion, int(len(s.audio) / 16000 * 30)) for s in self.test]
-        self.gt = [self.joints(m.poses, s) for m, s in zip(self.motions, self.test)]
+        self.gt = [self.joints(m.poses, s) for m, s in zip(self.motions, self.test, strict=True)]
         self.p99_speed = float(np.percentile(np.concatenate([speeds(j) for j in self.gt]), 99))
         self.p99_accel = float(np.percentile(np.concatenate([accelerations(j) for j in self.gt]), 99))
 
@@ -84,7 +84,7 @@ class Bench:
         from magjax.generation.generator import parts_to_poses
 
         out = []
-        for m, s in zip(self.motions, self.test):
+        for m, s in zip(self.motions, self.test, strict=True):
             poses, _, _ = parts_to_poses(gen.decode_chunked(gen.encode(gen.motion_parts(m))[0]), gen.model.codec.specs)
             out.append((poses, self.joints(poses, s)))
         return out
@@ -138,7 +138,8 @@ def infilling(b: Bench, gen, free: dict, floor: list, spans_s, crossfade_off: bo
                "ratio_to_free": _stat(ratio),
                "window_context_frames": {"left": round(float(np.mean([c[0] for c in ctx])), 1),
                                          "right": round(float(np.mean([c[1] for c in ctx])), 1), "window": length_w},
-               "seams": {"edges": len(seam_v), "speed_max": round(max(seam_v), 3), "speed_over_gt_p99": int(np.sum(np.asarray(seam_v) > b.p99_speed)),
+               "seams": {"edges": len(seam_v), "speed_max": round(max(seam_v), 3),
+                         "speed_over_gt_p99": int(np.sum(np.asarray(seam_v) > b.p99_speed)),
                          "accel_max": round(max(seam_a), 2), "accel_over_gt_p99": int(np.sum(np.asarray(seam_a) > b.p99_accel))},
                "span_speed": {k: {"p50": round(float(np.percentile(v, 50)), 3), "p95": round(float(np.percentile(v, 95)), 3)}
                               for k, v in (("generated", v_gen), ("ground_truth", v_gt), ("free", v_free))}}
@@ -209,7 +210,7 @@ def cost(b: Bench, gen) -> dict:
     from magjax.generation.hints import make_hint
 
     hinted, plain = [], []
-    for seq, motion in zip(b.test, b.motions):
+    for seq, motion in zip(b.test, b.motions, strict=True):
         n = motion.num_frames
         hint = make_hint(gen, motion, n, frames=spans(n, 60, int(GAP_S * 30)) or [(0, 1)], keep=False)
         for _ in range(2):  # the second call of each is timed (both programs compiled by the first)

@@ -139,7 +139,7 @@ def motion_rows(run: str, cache: str, options: dict, hops, limit: int | None = N
     offline = [joints(s, gen.generate(s.audio, speaker=s.speaker.index, seed=0)) for s in test]
     other = [joints(s, gen.generate(s.audio, speaker=s.speaker.index, seed=1)) for s in test]
     mm = lambda pairs: round(1000 * float(np.mean([np.mean(np.linalg.norm(a - b, axis=-1)) for a, b in pairs])), 2)
-    rows = [{"option": "offline generation at another seed", "hop_s": None, "joint_error_mm": mm(zip(other, offline))}]
+    rows = [{"option": "offline generation at another seed", "hop_s": None, "joint_error_mm": mm(zip(other, offline, strict=True))}]
     print(rows[-1], flush=True)
     for hop in hops:
         for name, context in options.items():
@@ -149,7 +149,7 @@ def motion_rows(run: str, cache: str, options: dict, hops, limit: int | None = N
                                    hubert_context=context)
                 frames, _ = run_stream(st, (s.audio[i: i + 320] for i in range(0, len(s.audio), 320)))
                 streamed.append(joints(s, frames))
-            rows.append({"option": name, "hop_s": hop, "joint_error_mm": mm(zip(streamed, offline)), "sequences": len(test)})
+            rows.append({"option": name, "hop_s": hop, "joint_error_mm": mm(zip(streamed, offline, strict=True)), "sequences": len(test)})
             print(rows[-1], flush=True)
     return rows
 

@@ -67,7 +67,8 @@ def stage2(size: str, vae_task: MTAVAETask, vae_params, seed: int = 0, use_huber
     fusion = dataclasses.replace(to_dataclass(FusionConfig, c.model.fusion), low_dim=f["low_dim"],
                                  hubert_dim=f["hubert_dim"] if use_hubert else 0, vocab_size=f["vocab_size"], text_dim=f["text_dim"])
     mcfg = dataclasses.replace(to_dataclass(MMAGConfig, c.model), token_dim=len(vae_task.cfg.parts) * vae_task.cfg.vae.code_dim,
-                               n_parts=len(vae_task.cfg.parts), length=window // vae_task.cfg.vae.stride, num_speakers=f["speakers"], fusion=fusion)
+                               n_parts=len(vae_task.cfg.parts), length=window // vae_task.cfg.vae.stride, num_speakers=f["speakers"],
+                               fusion=fusion)
     task = MMAGTask(mcfg, to_dataclass(MMAGTrainConfig, c.stage2), vae_task, vae_params, latent_scale=1.0)
     params = random_params(task.init_params, mmag_batch(task, 1), seed + 1)
     return task, params, to_dataclass(OptimConfig, c.optim)

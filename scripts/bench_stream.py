@@ -9,8 +9,8 @@
 Latency: 60 s of synthetic speech pushed at speaking speed (20-ms blocks, ``run_stream(realtime=True)``) through
 ``GestureStream`` at the default right context, for the demo's tiny stage-2 run (default sampler) and the
 paper-size config with random weights (``bench_models``; HuBERT-base features; ``--paper-preset``, default
-``live``; ``fast`` times the config's flow-matching head): frame latency p50 / p95 / max, its algorithmic part (window hop + right context + decode context,
-no compute), whether compute kept pace, the compute per window and the features of one live chunk.
+``live``; ``fast`` times the config's flow-matching head): frame latency p50 / p95 / max, its algorithmic part (window hop, right context
+and decode context, no compute), whether compute kept pace, the compute per window and the features of one live chunk.
 
 Hops (``--hops``): each given stage-2 run at each hop, right context 0: latency of paced speech, compute per
 second of speech, quality of the streamed test split (FGD, BC gap over the phrase-shuffled control, wrist-loudness
@@ -83,7 +83,8 @@ def latency(gen, label: str, audio: np.ndarray, right_context: float, preset: st
     chunker.push(audio)
     chunker.chunks()
     per_chunk = float(np.median(times[2:] or times))
-    row = {"model": label, "preset": preset, "right_context_s": right_context, "hubert_context_s": hubert_context, "audio_s": rep.audio_seconds, "frames": rep.frames,
+    row = {"model": label, "preset": preset, "right_context_s": right_context, "hubert_context_s": hubert_context,
+           "audio_s": rep.audio_seconds, "frames": rep.frames,
            "p50_s": round(rep.latency_p50, 3), "p95_s": round(rep.latency_p95, 3), "max_s": round(rep.latency_max, 3),
            "algorithmic_mean_s": round(rep.algorithmic_mean, 3), "algorithmic_max_s": round(rep.algorithmic_max, 3),
            "kept_up": rep.kept_up, "max_lag_s": round(rep.max_lag_s, 3), "wall_s": round(wall, 1),
@@ -110,7 +111,7 @@ def right_context_table(run: str, cache: str, evaluator: str, contexts, samples:
     rows = []
     for rc in contexts:
         errs = []
-        for s, ref in zip(test, offline):
+        for s, ref in zip(test, offline, strict=True):
             st = GestureStream(gen, speaker=s.speaker.index, seed=0, right_context=rc)
             frames, _ = run_stream(st, (s.audio[i: i + 320] for i in range(0, len(s.audio), 320)))
             ja, jb = joint_positions(body, frames.poses, s.motion.betas), joint_positions(body, ref.poses, s.motion.betas)
@@ -127,7 +128,8 @@ def right_context_table(run: str, cache: str, evaluator: str, contexts, samples:
     base = evaluate(run, cache, evaluator=evaluator, samples=samples)
     m = {r["name"]: r for r in base["rows"]}
     for name in ("MAG (this checkpoint)", "ground truth"):
-        rows.append({"right_context": f"{name}, offline generate" if name.startswith("MAG") else name, "joint_error_mm": 0.0 if name.startswith("MAG") else None,
+        rows.append({"right_context": f"{name}, offline generate" if name.startswith("MAG") else name,
+                     "joint_error_mm": 0.0 if name.startswith("MAG") else None,
                      "fgd": m[name]["fgd"], "bc": m[name]["bc"], "wrist_loudness_r": m[name]["wrist_loudness_r"]})
         print(json.dumps(rows[-1]), flush=True)
     return rows
@@ -171,7 +173,8 @@ def hop_table(runs: dict, cache: str, evaluator: str, hops, audio: np.ndarray, s
             st = GestureStream(gen, speaker=0, right_context=right_context, hop=hop, sampler=sampler)
             st.warm_up()
             frames, rep = run_stream(st, (audio[i: i + 320] for i in range(0, len(audio), 320)), realtime=True)
-            row = {"model": label, "hop": _hop_name(hop), "sampler": sampler.describe(), "right_context_s": right_context, "hop_frames": st.hop,
+            row = {"model": label, "hop": _hop_name(hop), "sampler": sampler.describe(), "right_context_s": right_context,
+                   "hop_frames": st.hop,
                    "decoder_lookahead": gen.model.codec.lookahead,
                    "p50_s": round(rep.latency_p50, 3), "p95_s": round(rep.latency_p95, 3), "max_s": round(rep.latency_max, 3),
                    "algorithmic_max_s": round(rep.algorithmic_max, 3), "kept_up": rep.kept_up, "max_lag_s": round(rep.max_lag_s, 3)}
@@ -182,7 +185,7 @@ def hop_table(runs: dict, cache: str, evaluator: str, hops, audio: np.ndarray, s
                 motions = generate_live(gen, reqs, sampler=sampler, right_context=right_context, hop=hop)
                 row["compute_per_speech_s"] = round((time.perf_counter() - t0) / sum(len(s.audio) / 16000 for s in test), 3)
                 seam = []
-                for s, m in zip(test, motions):
+                for s, m in zip(test, motions, strict=True):
                     v = speeds(joint_positions(body, m.poses, s.motion.betas))
                     first = st.hop if hop is not None else st.length  # the first frame of window 1, then every hop
                     for e in range(first, len(v), st.hop):
@@ -280,7 +283,8 @@ def main(argv=None) -> int:
                                                    causal=args.paper_causal)
                 label += ", causal stage 1" if args.paper_causal else ""
                 for hop in args.paper_hops:
-                    out["latency"].append(latency(gen, label, audio, args.right_context, args.paper_preset, None if hop == "window" else float(hop),
+                    out["latency"].append(latency(gen, label, audio, args.right_context, args.paper_preset,
+                                                  None if hop == "window" else float(hop),
                                                   None if args.hubert_context == "chunk" else float(args.hubert_context)))
     if not args.skip_quality:
         out["right_context"] = right_context_table(run, cache, evaluator, (0.25,) if args.quick else CONTEXTS, baseline=not args.quick)

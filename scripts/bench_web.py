@@ -20,6 +20,7 @@ chromedriver (``apt-get install chromium chromium-driver``).
 from __future__ import annotations
 
 import argparse
+import io
 import json
 import os
 import sys
@@ -61,7 +62,8 @@ def page_latency(run: str, audio: str, seconds: float, hop: float, right_context
         driver.quit()
         server.stop()
     page = np.asarray(page) / 1000.0
-    return {"path": "page (mic -> drawn)" + (f", avatar {os.path.basename(avatar)}" if avatar else ""), "frames": len(page), "p50": float(np.percentile(page, 50)),
+    return {"path": "page (mic -> drawn)" + (f", avatar {os.path.basename(avatar)}" if avatar else ""), "frames": len(page),
+            "p50": float(np.percentile(page, 50)),
             "p95": float(np.percentile(page, 95)), "max": float(page.max()),
             "server_p50": float(np.percentile(srv, 50)), "server_p95": float(np.percentile(srv, 95)), "received": received,
             "refresh_hz": refresh, "skipped": int(skipped), "drawn": int(drawn) - int(skipped)}
@@ -134,10 +136,9 @@ def live_load(run: str, audio: str, seconds: float, hop: float, right_context: f
 
     x, rate = soundfile.read(audio, dtype="float32")
     pcm = (np.clip(x, -1, 1) * 32767).astype("<i2").tobytes()
-    buf = tempfile.NamedTemporaryFile(suffix=".wav", delete=False)
-    soundfile.write(buf.name, x[: int(upload_seconds * rate)], rate, subtype="PCM_16")
-    upload = open(buf.name, "rb").read()
-    os.unlink(buf.name)
+    wav = io.BytesIO()
+    soundfile.write(wav, x[: int(upload_seconds * rate)], rate, subtype="PCM_16", format="WAV")
+    upload = wav.getvalue()
     server = ServerProcess("serve", "--checkpoint", run, "--hop", str(hop), "--right-context", str(right_context),
                            "--max-live", str(most), "--queue", "2")
     rows = []
@@ -219,8 +220,8 @@ def long_session(run: str, audio: str, minutes: float, hop: float, right_context
     rows = []
 
     async def go():
-        async with aiohttp.ClientSession(server.origin, headers={HEADER: server.token}) as session:
-            async with session.ws_connect("/ws/live", max_msg_size=2**24) as ws:
+        async with aiohttp.ClientSession(server.origin, headers={HEADER: server.token}) as session, \
+                session.ws_connect("/ws/live", max_msg_size=2**24) as ws:
                 await ws.send_json({"type": "start", "rate": 16000})
                 ready = await ws.receive_json(timeout=300)
                 if ready.get("type") != "ready":

@@ -222,7 +222,8 @@ def markdown(head: dict, rows: list[dict]) -> str:
     for r in rows:
         if "windows_per_s" in r:
             mfu = "-" if r["mfu"] is None else f"{100 * r['mfu']:.1f}%"
-            lines.append(f"| {r['what']} ({r['size']}) | {r['windows_per_s']} | {r['ms_per_step']} | {r['tflops_per_s']} | {mfu} | {r['compile_s']} |")
+            lines.append(f"| {r['what']} ({r['size']}) | {r['windows_per_s']} | {r['ms_per_step']} | {r['tflops_per_s']} | {mfu} | "
+                         f"{r['compile_s']} |")
     lines += ["", "| sampler | s (warm) | real-time factor | kernels per window (one phase) |", "|---|---|---|---|"]
     lines += [f"| {r['what']} ({r['size']}) | {r['seconds']} | {r['realtime_factor']}x | "
               + (f"{r['kernels_per_window']} ({r['kernels_per_window_one_phase']})" if "kernels_per_window" in r else "-") + " |"

@@ -76,7 +76,8 @@ def main(argv=None) -> int:
         corpus = os.path.join(out, "corpus")
         if not os.path.exists(os.path.join(corpus, "train_test_split.csv")):
             q = QUICK_CORPUS
-            extra = ["--speakers", str(q.speakers), "--minutes", str(q.minutes), f"--config.clip_seconds={q.clip_seconds}"] if args.quick else []
+            extra = ["--speakers", str(q.speakers), "--minutes", str(q.minutes),
+                     f"--config.clip_seconds={q.clip_seconds}"] if args.quick else []
             _run(["make-data", "synthetic", "--out", corpus, *extra])
     clap = args.clap_model
     if clap is None:
@@ -109,7 +110,8 @@ def main(argv=None) -> int:
     if evaluator is None:
         evaluator = os.path.join(out, "evaluator")
         if not _finished(evaluator):
-            _run(["train", "evaluator", "--config", f"configs/fgd_evaluator.py:{'tiny' if args.scale == 'tiny' else 'full'}", "--data", cache,
+            _run(["train", "evaluator", "--config", f"configs/fgd_evaluator.py:{'tiny' if args.scale == 'tiny' else 'full'}", "--data",
+                  cache,
                   "--workdir", evaluator, *steps(ev_steps), *common])
 
     need_vae = set(TABLE3) if 3 in tables else set()
@@ -130,7 +132,8 @@ def main(argv=None) -> int:
 
     reports = {}
     evaluations = [(f"vae_{r}", os.path.join(out, f"vae_{r}")) for r in TABLE3 if 3 in tables]
-    evaluations += [(f"mmag_{v}_on_{b}", os.path.join(out, f"mmag_{v}_on_{b}")) for _, b, v in mmag_rows + (list(TABLE4[2:]) if 4 in tables else [])]
+    evaluations += [(f"mmag_{v}_on_{b}", os.path.join(out, f"mmag_{v}_on_{b}")) for _, b,
+                    v in mmag_rows + (list(TABLE4[2:]) if 4 in tables else [])]
     for name, work in dict(evaluations).items():
         target = os.path.join(work, "evaluation", "evaluation.json")
         if not os.path.exists(target):
@@ -187,7 +190,8 @@ def format_tables(reports: dict, tables: set, *, synthetic: bool, random_clap: b
     face = any("face_coef_mse" in rep["rows"][0] for rep in reports.values())
     lines = [f"Scale: {scale}. Data: {'the synthetic corpus (not BEAT2)' if synthetic else 'the given corpus'}. "
              f"FGD evaluator: {'magjax-trained (EMAGE architecture; not comparable with published FGD)' if own_evaluator else 'as given'}.",
-             "Published-table scale: FGD x10, BC x10." + (" Alignment targets: a random-weight tiny CLAP (pipeline check only)." if random_clap else ""),
+             "Published-table scale: FGD x10, BC "
+             "x10." + (" Alignment targets: a random-weight tiny CLAP (pipeline check only)." if random_clap else ""),
              _recipe_line(reports)]
     if face:
         lines.append("Face (a fourth part): MSE and LVD over the jaw's axis-angle and the 100 expression coefficients; lip-sync r: "
@@ -199,11 +203,13 @@ def format_tables(reports: dict, tables: set, *, synthetic: bool, random_clap: b
     def row(name, r, rec=""):
         cells = f"| {name} | {max(r['fgd'], 0) * 10:.3f} | {r['bc'] * 10:.3f} | {r['diversity']:.3f} |{rec}"
         if face:
-            cells += f" {r['face_coef_mse']:.4f} | {r['face_coef_lvd']:.4f} | {r['lip_sync_r']:+.3f} |" if "face_coef_mse" in r else " | | |"
+            has = "face_coef_mse" in r
+            cells += f" {r['face_coef_mse']:.4f} | {r['face_coef_lvd']:.4f} | {r['lip_sync_r']:+.3f} |" if has else " | | |"
         return cells
 
     if 1 in tables:
-        lines += ["Table 1 (BEAT2 layout): method | FGD | BC | Diversity", "| method | FGD x10 | BC x10 | Diversity |" + extra, "|---|---|---|---|" + rule]
+        lines += ["Table 1 (BEAT2 layout): method | FGD | BC | Diversity", "| method | FGD x10 | BC x10 | Diversity |" + extra,
+                  "|---|---|---|---|" + rule]
         for name, b, v in TABLE1:
             if f"mmag_{v}_on_{b}" in reports:
                 lines.append(row(name, method(reports[f"mmag_{v}_on_{b}"])))
@@ -212,7 +218,8 @@ def format_tables(reports: dict, tables: set, *, synthetic: bool, random_clap: b
         lines.append("")
     if 3 in tables:
         lines += ["Table 3 (stage 1): Rec | FGD | BC | Diversity of the reconstructions",
-                  "| stage 1 | FGD x10 | BC x10 | Diversity | Rec (rot6d MSE) | angle/joint (deg) |" + extra, "|---|---|---|---|---|---|" + rule]
+                  "| stage 1 | FGD x10 | BC x10 | Diversity | Rec (rot6d MSE) | angle/joint (deg) "
+                  "|" + extra, "|---|---|---|---|---|---|" + rule]
         for r in TABLE3:
             rep = reports.get(f"vae_{r}")
             if rep:

@@ -168,10 +168,7 @@ def install(folder: str, *, target: str | None, extras: str) -> int:
     if not any(_wheel_name(w) == "magjax" for w in wheels):
         raise WheelhouseError(f"{folder}: no magjax wheel in it; build it with: python scripts/wheelhouse.py build {folder}")
     base = [sys.executable, "-m", "pip", "install", "--isolated", "--no-index", "--find-links", folder]
-    if target:
-        cmd = base + ["--no-deps", "--target", target, *wheels]
-    else:
-        cmd = base + [f"magjax[{extras}]" if extras else "magjax"]
+    cmd = base + (["--no-deps", "--target", target, *wheels] if target else [f"magjax[{extras}]" if extras else "magjax"])
     return subprocess.run(cmd).returncode
 
 

@@ -112,7 +112,8 @@ def variants(source: str, secret: str) -> list[tuple[str, bytes, str | None]]:
         edit("two human bones on one node", "are both node",
              lambda d: _vrm_bones(d)["leftHand"].update(node=_vrm_bones(d)["rightHand"]["node"]))
         edit("a human bone above the hips", "is not under the hips",
-             lambda d: _vrm_bones(d)["leftHand"].update(node=next(i for i, n in enumerate(d["nodes"]) if _hips(d) in n.get("children", []))))
+             lambda d: _vrm_bones(d)["leftHand"].update(node=next(i for i,
+                                                                  n in enumerate(d["nodes"]) if _hips(d) in n.get("children", []))))
         edit("expression bound to a missing morph target", "binds morph target",
              lambda d: d["extensions"]["VRMC_vrm"]["expressions"]["preset"]["aa"]["morphTargetBinds"][0].update(index=999))
     whole = _glb(base, blob)

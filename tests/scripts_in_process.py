@@ -38,8 +38,8 @@ def _module(name: str):
 
 
 def run_script(name: str, argv: list[str]) -> Result:
-    """``python scripts/NAME.py ARGV`` (or ``python scripts/NAME ARGV``, a package) as a call: its exit status (``SystemExit`` taken as the interpreter
-    would: a message is printed to stderr, status 1) and what it printed."""
+    """``python scripts/NAME.py ARGV`` (or ``python scripts/NAME ARGV``, a package) as a call: its exit status (``SystemExit`` taken as
+    the interpreter would: a message is printed to stderr, status 1) and what it printed."""
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
         try:

@@ -36,7 +36,7 @@ def _assert_same_gradients(p0, p1, p2):
     """SGD(1) steps from p0: p0 - p1 and p0 - p2 are the two gradients. Per leaf, to 1e-4 of the leaf's
     largest gradient (the composite rule): summing K partial gradients adds in another order, and a
     gradient through arccos (the geodesic loss) or a softmax keeps ~1e-6 of that noise."""
-    for a, b, c in zip(jax.tree.leaves(p0), jax.tree.leaves(p1), jax.tree.leaves(p2)):
+    for a, b, c in zip(jax.tree.leaves(p0), jax.tree.leaves(p1), jax.tree.leaves(p2), strict=True):
         g1, g2 = np.asarray(a) - np.asarray(b), np.asarray(a) - np.asarray(c)
         np.testing.assert_allclose(g2, g1, rtol=0, atol=1e-4 * max(np.abs(g1).max(), 1e-8))
 
@@ -90,7 +90,8 @@ def test_grad_accumulation_weights_micro_batches_by_the_loss_normaliser():
     tx = optax.sgd(1.0)
     state = TrainState.create({"w": jnp.linspace(0.5, 1.5, 5)}, tx)
     s1, m1 = make_step(loss_fn, tx, 0.0)(state, None, {"x": x}, jax.random.key(0))
-    s2, m2 = make_step(loss_fn, tx, 0.0, grad_accum=2, draws=lambda k, b: mask, loss_given=loss_given)(state, None, {"x": x}, jax.random.key(0))
+    s2, m2 = make_step(loss_fn, tx, 0.0, grad_accum=2, draws=lambda k, b: mask, loss_given=loss_given)(state, None, {"x": x},
+                                                                                                       jax.random.key(0))
     np.testing.assert_allclose(float(m2["loss"]), float(m1["loss"]), rtol=1e-6)
     np.testing.assert_allclose(np.asarray(s2.params["w"]), np.asarray(s1.params["w"]), rtol=1e-6)
     halves = [float(loss_given(state.params, None, {"x": x[j::2]}, mask[j::2])[0]) for j in (0, 1)]
@@ -192,7 +193,7 @@ def test_prefetch_leaves_training_unchanged(motion_cache, tmp_path):
     train(task, optim, dataclasses.replace(tcfg, steps=2), motion_cache, str(tmp_path / "resumed"), num_devices=1, progress=False)
     resumed = train(task, optim, tcfg, motion_cache, str(tmp_path / "resumed"), num_devices=1, progress=False)
     for other in (runs[2], resumed):
-        for a, b in zip(jax.tree.leaves(runs[0]["state"].params), jax.tree.leaves(other["state"].params)):
+        for a, b in zip(jax.tree.leaves(runs[0]["state"].params), jax.tree.leaves(other["state"].params), strict=True):
             np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
@@ -224,7 +225,7 @@ def test_peak_table_matches_device_kinds_and_orders_its_rates():
     least the default fp32 rate, which is at least plain fp32; on NVIDIA's tensor cores TF32 is half bf16."""
     from magjax.train.accelerators import PEAKS, peak_flops
 
-    for i, (prefix, rates) in enumerate(PEAKS):
+    for prefix, rates in PEAKS:
         assert peak_flops(prefix.upper() + " 80GB", "bfloat16") == rates[0], prefix  # its own row, not an earlier one
         bf16, fp32, highest = rates
         assert bf16 >= fp32 >= highest > 0, prefix
@@ -314,7 +315,8 @@ def test_bf16_vae_loss_is_close_and_a_bf16_run_learns(motion_cache, tmp_path):
     l32 = float(jax.jit(task.loss)(params, None, batch, jax.random.key(1))[0])
     l16 = float(jax.jit(t16.loss)(params, None, batch, jax.random.key(1))[0])
     assert abs(l16 - l32) <= BF16_REL * abs(l32) and l16 != l32
-    assert ("conv_general_dilated", "bfloat16", "bfloat16") in _products(jax.make_jaxpr(lambda p: t16.loss(p, None, batch, jax.random.key(1)))(params).jaxpr)
+    jaxpr = jax.make_jaxpr(lambda p: t16.loss(p, None, batch, jax.random.key(1)))(params).jaxpr
+    assert ("conv_general_dilated", "bfloat16", "bfloat16") in _products(jaxpr)
 
     tcfg = dataclasses.replace(tcfg, ckpt_every=30, eval_every=0)
     finals = {}
@@ -331,7 +333,8 @@ def test_train_cli_checks_its_accelerator_flags(tmp_path, capsys):
     """The multi-host flags come as a set; --profile takes STEP_A:STEP_B; a bad compute dtype is named."""
     from magjax.cli import main
 
-    base = ["train", "vae", "--config", "configs/mtavae_beat2.py:vae,tiny", "--data", str(tmp_path / "none"), "--workdir", str(tmp_path / "w")]
+    base = ["train", "vae", "--config", "configs/mtavae_beat2.py:vae,tiny", "--data", str(tmp_path / "none"), "--workdir",
+            str(tmp_path / "w")]
     assert main(base + ["--coordinator", "10.0.0.1:1234"]) == 2
     assert "need all of --coordinator HOST:PORT, --num-processes N and --process-id I" in capsys.readouterr().err
     assert main(base + ["--coordinator", "10.0.0.1:1234", "--num-processes", "2", "--process-id", "2"]) == 2

@@ -27,7 +27,10 @@ for (const t of arguments[0]) {
   scene.pose(0, t);
   fig.avatarRoot.updateMatrixWorld(true);
   const o = fig.avatarRoot.position;
-  out.positions.push(fig.avatarNodes.map((n) => { const v = n.getWorldPosition(n.position.clone()); return [v.x - o.x, v.y - o.y, v.z - o.z]; }));
+  out.positions.push(fig.avatarNodes.map((n) => {
+    const v = n.getWorldPosition(n.position.clone());
+    return [v.x - o.x, v.y - o.y, v.z - o.z];
+  }));
   out.aa.push(fig.vrm ? fig.vrm.expressionManager.getValue('aa') : null);
   out.morph.push(mesh ? mesh.morphTargetInfluences[0] : null);
   scene.render();
@@ -52,7 +55,8 @@ def test_view_moves_the_avatar(kind, tiny_corpus, tmp_path):
         driver = chromium(size=(800, 600))
         try:
             driver.get(server.url)
-            wait_for(driver, "window.magjax.ready && window.magjax.figures.length && window.magjax.figures[0].avatarNodes && window.magjax.figures[0].avatarNodes.length > 0", timeout=60)
+            wait_for(driver, "window.magjax.ready && window.magjax.figures.length && window.magjax.figures[0].avatarNodes && "
+                             "window.magjax.figures[0].avatarNodes.length > 0", timeout=60)
             got = driver.execute_script(PROBE, list(FRAMES))
         finally:
             driver.quit()
@@ -156,7 +160,8 @@ def test_serve_live_moves_the_avatar(stage2, tiny_corpus, tmp_path):
             driver.get(server.url)
             wait_for(driver, "window.magjax && window.magjax.ready")
             driver.find_element("id", "live-start").click()
-            wait_for(driver, "window.magjax.live && window.magjax.live.received > 30 && window.magjax.figures[0].avatarNodes && window.magjax.figures[0].avatarNodes.length > 0", timeout=120)
+            wait_for(driver, "window.magjax.live && window.magjax.live.received > 30 && window.magjax.figures[0].avatarNodes && "
+                             "window.magjax.figures[0].avatarNodes.length > 0", timeout=120)
             got = driver.execute_script(LIVE_PROBE, pairs)
             driver.find_element("id", "live-stop").click()
         finally:

@@ -2,6 +2,7 @@
 exit status 2, no traceback, and no output file; and awkward but valid audio, which must just work."""
 
 import os
+import pathlib
 import tracemalloc
 
 import numpy as np
@@ -37,8 +38,8 @@ def _with(samples, at, value):
 
 
 def _truncated(path, src):
-    data = open(src, "rb").read()
-    open(path, "wb").write(data[: len(data) // 2])
+    data = pathlib.Path(src).read_bytes()
+    pathlib.Path(path).write_bytes(data[: len(data) // 2])
     return path
 
 
@@ -86,18 +87,23 @@ CASES = [
     ("seed motion truncated", lambda t, c, s: ["--audio", str(c / "wave16k" / "1_alpha_0_3_3.wav"), "--seed-motion",
                                                str(_truncated(t / "cut.npz", c / "smplxflame_30" / "1_alpha_0_3_3.npz"))],
      "cannot read the npz"),
-    ("TextGrid malformed", lambda t, c, s: ["--audio", str(c / "wave16k" / "1_alpha_0_3_3.wav"), "--textgrid", str(_text(t / "bad.TextGrid"))],
+    ("TextGrid malformed", lambda t, c, s: ["--audio", str(c / "wave16k" / "1_alpha_0_3_3.wav"), "--textgrid",
+                                            str(_text(t / "bad.TextGrid"))],
      "malformed TextGrid"),
     ("TextGrid of another recording", lambda t, c, s: ["--audio", str(_wav(t / "long.wav", np.tile(_speech(c), 2))),
                                                        "--textgrid", str(c / "textgrid" / "1_alpha_0_3_3.TextGrid")],
      "the TextGrid spans 0-12.0 s but the audio lasts 24.0 s"),
-    ("unknown speaker id", lambda t, c, s: ["--audio", str(c / "wave16k" / "1_alpha_0_3_3.wav"), "--speaker", "99"], "unknown speaker '99'"),
+    ("unknown speaker id", lambda t, c, s: ["--audio", str(c / "wave16k" / "1_alpha_0_3_3.wav"), "--speaker", "99"],
+     "unknown speaker '99'"),
     ("unknown speaker name", lambda t, c, s: ["--audio", str(c / "wave16k" / "1_alpha_0_3_3.wav"), "--speaker", "nobody"],
      "unknown speaker 'nobody'"),
-    ("checkpoint missing", lambda t, c, s: ["generate", "--checkpoint", str(t / "nothing"), "--audio", str(c / "wave16k" / "1_alpha_0_3_3.wav")],
+    ("checkpoint missing", lambda t, c, s: ["generate", "--checkpoint", str(t / "nothing"), "--audio",
+                                            str(c / "wave16k" / "1_alpha_0_3_3.wav")],
      "checkpoint directory not found"),
-    ("checkpoint corrupt", lambda t, c, s: ["generate", "--checkpoint", str(_corrupt_checkpoint(t)), "--audio", str(c / "wave16k" / "1_alpha_0_3_3.wav")], "the checkpoint is damaged or incomplete"),
-    ("stage-1 checkpoint for generate", lambda t, c, s: ["generate", "--checkpoint", str(s / "vae"), "--audio", str(c / "wave16k" / "1_alpha_0_3_3.wav")],
+    ("checkpoint corrupt", lambda t, c, s: ["generate", "--checkpoint", str(_corrupt_checkpoint(t)), "--audio",
+                                            str(c / "wave16k" / "1_alpha_0_3_3.wav")], "the checkpoint is damaged or incomplete"),
+    ("stage-1 checkpoint for generate", lambda t, c, s: ["generate", "--checkpoint", str(s / "vae"), "--audio",
+                                                         str(c / "wave16k" / "1_alpha_0_3_3.wav")],
      "generation needs a stage-2"),
     ("config override of an unknown key", lambda t, c, s: ["train", "vae", "--config", "configs/mtavae_beat2.py:vae,tiny", "--data",
                                                            str(s / "cache"), "--workdir", str(t / "w"), "--config.train.stepz=3"],
@@ -124,11 +130,14 @@ CASES = [
      "'expressions' must be [360, 100]"),
     ("hint of an unknown part", lambda t, c, s: ["--audio", str(c / "wave16k" / CLIP), "--hint", _take(t, c), "--hint-parts", "hands,feet"],
      "--hint-parts 'hands,feet': unknown part 'feet'; the model's parts are upper, hands, lower"),
-    ("hint frames out of range", lambda t, c, s: ["--audio", str(c / "wave16k" / CLIP), "--hint", _take(t, c), "--hint-frames", "0:90,300:361"],
+    ("hint frames out of range", lambda t, c, s: ["--audio", str(c / "wave16k" / CLIP), "--hint", _take(t, c), "--hint-frames",
+                                                  "0:90,300:361"],
      "--hint-frames 300:361 is outside the motion's frames 0:360"),
-    ("regenerate frames malformed", lambda t, c, s: ["--audio", str(c / "wave16k" / CLIP), "--hint", _take(t, c), "--regenerate-frames", "5-9"],
+    ("regenerate frames malformed", lambda t, c, s: ["--audio", str(c / "wave16k" / CLIP), "--hint", _take(t, c), "--regenerate-frames",
+                                                     "5-9"],
      "--regenerate-frames '5-9': give frame ranges as A:B"),
-    ("hint flags without a hint", lambda t, c, s: ["--audio", str(c / "wave16k" / CLIP), "--hint-parts", "hands"], "need --hint MOTION.npz"),
+    ("hint flags without a hint", lambda t, c, s: ["--audio", str(c / "wave16k" / CLIP), "--hint-parts", "hands"],
+     "need --hint MOTION.npz"),
     ("keep and redo at once", lambda t, c, s: ["--audio", str(c / "wave16k" / CLIP), "--hint", _take(t, c), "--hint-parts", "hands",
                                                "--regenerate-frames", "0:30"], "not both"),
     ("words twice", lambda t, c, s: ["--audio", str(c / "wave16k" / CLIP), "--textgrid", str(c / "textgrid" / "1_alpha_0_3_3.TextGrid"),
@@ -161,12 +170,16 @@ CASES = [
                                                          "--avatar", str(_hostile(t, "zero scale on the hips"))], "zero scale"),
     ("export avatar a .gltf of text", lambda t, c, s: ["export", "--format", "glb", str(c / "smplxflame_30" / "1_alpha_0_3_3.npz"),
                                                   "--avatar", str(_text(t / "a.gltf"))], "a.gltf: the JSON document is damaged"),
-    ("transcript file not UTF-8", lambda t, c, s: ["--audio", str(c / "wave16k" / CLIP), "--transcript", "@" + str(_bytes(t / "words.txt", b"hello \xff\xfe"))],
+    ("transcript file not UTF-8", lambda t, c, s: ["--audio", str(c / "wave16k" / CLIP), "--transcript",
+                                                   "@" + str(_bytes(t / "words.txt", b"hello \xff\xfe"))],
      "not UTF-8 text (a byte at 6 is not)"),
-    ("transcript file of 2 MB", lambda t, c, s: ["--audio", str(c / "wave16k" / CLIP), "--transcript", "@" + str(_sparse(t / "words.txt", 2 * 2**20))],
+    ("transcript file of 2 MB", lambda t, c, s: ["--audio", str(c / "wave16k" / CLIP), "--transcript",
+                                                 "@" + str(_sparse(t / "words.txt", 2 * 2**20))],
      "2.0 MB is not a transcript"),
-    ("transcript file a folder", lambda t, c, s: ["--audio", str(c / "wave16k" / CLIP), "--transcript", "@" + str(t)], "transcript file not found"),
-    ("TextGrid of 100 MB", lambda t, c, s: ["--audio", str(c / "wave16k" / CLIP), "--textgrid", str(_sparse(t / "words.TextGrid", 100 * 2**20))],
+    ("transcript file a folder", lambda t, c, s: ["--audio", str(c / "wave16k" / CLIP), "--transcript", "@" + str(t)],
+     "transcript file not found"),
+    ("TextGrid of 100 MB", lambda t, c, s: ["--audio", str(c / "wave16k" / CLIP), "--textgrid", str(_sparse(t / "words.TextGrid",
+                                                                                                            100 * 2**20))],
      "100 MB is not a word alignment"),
     ("bone map not JSON", lambda t, c, s: ["export", "--format", "glb", str(c / "smplxflame_30" / "1_alpha_0_3_3.npz"), "--avatar",
                                            str(_avatar(t)), "--bone-map", str(_text(t / "map.json"))], "cannot read the bone map"),
@@ -269,10 +282,13 @@ def test_bad_input_is_answered_in_one_line(case, build, expected, stage2, tiny_c
     args = build(tmp_path, tiny_corpus, stage2)
     out = tmp_path / "out.npz"
     if args[0] in ("generate", "train", "render", "stream", "export"):
-        argv = args + ["--out", str(tmp_path / {"render": "out.mp4", "export": "out.glb"}.get(args[0], ""))] if args[0] in ("render", "export") else args
+        argv = args + ["--out", str(tmp_path / {"render": "out.mp4", "export": "out.glb"}.get(args[0],
+                                                                                              ""))] if args[0] in ("render",
+                                                                                                                   "export") else args
         argv = argv + (["--out", str(out)] if args[0] == "generate" else [])
     else:
-        argv = ["generate", "--checkpoint", str(stage2 / "mmag"), "--num-iter", "2", "--steps", "3", "--no-progress", *args, "--out", str(out)]
+        argv = ["generate", "--checkpoint", str(stage2 / "mmag"), "--num-iter", "2", "--steps", "3", "--no-progress", *args, "--out",
+                str(out)]
     capsys.readouterr()
     assert main(argv) == 2, case
     err = capsys.readouterr().err

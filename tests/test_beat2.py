@@ -1,3 +1,4 @@
+import itertools
 import shutil
 
 import numpy as np
@@ -36,7 +37,7 @@ def test_reader_on_synthetic_corpus(tiny_corpus):
     assert seq.motion.expressions.shape == (360, 100) and seq.motion.fps == 30
     assert seq.sample_rate == 16000 and seq.audio.shape == (360 * 16000 // 30,)
     assert seq.duration == 12.0 and seq.emotion == "neutral"
-    assert any(w.word for w in seq.words) and all(a.end <= b.start + 1e-6 for a, b in zip(seq.words, seq.words[1:]))
+    assert any(w.word for w in seq.words) and all(a.end <= b.start + 1e-6 for a, b in itertools.pairwise(seq.words))
     summary = corpus.summary()
     assert [r["split"] for r in summary] == ["train", "train", "val", "val", "test", "test"]
     assert all(r["frames"] == 360 and r["no_textgrid"] == 0 and r["face"] == 1 for r in summary)

@@ -57,7 +57,8 @@ def test_bench_sections_quick(tmp_path):
     repl, fsdp = mem["MMAG train step per-device memory, state replicated"], mem["MMAG train step per-device memory, state fsdp"]
     assert fsdp["arguments_mb"] < repl["arguments_mb"]  # each device holds a slice of the state
     assert by["fsdp"]["MMAG train step, FSDP state, run"]["finite"]
-    assert {"MFCC (40)", "HuBERT tiny (random weights, torch CPU)", "HuBERT tiny (random weights, magjax Flax, jit CPU)"} <= set(by["features"])
+    assert {"MFCC (40)", "HuBERT tiny (random weights, torch CPU)",
+            "HuBERT tiny (random weights, magjax Flax, jit CPU)"} <= set(by["features"])
     sampling = by["sampling"]
     warm = sampling["5 s of speech -> BEAT2 npz (Generator.generate), warm"]
     assert warm["value"] > 0 and warm["rtf"] > 0
@@ -72,7 +73,7 @@ def test_bench_sections_quick(tmp_path):
     assert floor["x_path_from"] == "cache" and floor["once_mb"] > 0 and floor["gflop_per_step"] > 0  # the tiny head fits any cache
     for name in ("MTA-VAE", "MMAG"):
         ours = by["train"][f"{name} train step, magjax (jit)"]
-        assert ours["value"] > 0 and ours["gflop_per_step"] > 0 and 0 < ours["of_ceiling"]
+        assert ours["value"] > 0 and ours["gflop_per_step"] > 0 and ours["of_ceiling"] > 0
         assert by["train"][f"{name} train step, torch reference (eager)"]["jax_speedup"] > 0
     assert {"MTA-VAE train step (magjax jit)", "MMAG train step (magjax jit)"} <= set(by["train_scaling"])
     batch = [r for r in rows if r["section"] == "batch"]
@@ -86,7 +87,8 @@ def test_bench_sections_quick(tmp_path):
 
 def test_sampler_settings_and_stream_quick(stage2, tmp_path):
     """scripts/bench_sampler_settings.py --quick: two settings' quality (the trained tiny run, with its
-    shuffled-audio control) and time (tiny size); scripts/bench_stream.py, bench_live_hubert.py and bench_hints.py --quick on the same run."""
+    shuffled-audio control) and time (tiny size); scripts/bench_stream.py, bench_live_hubert.py and bench_hints.py --quick on the same
+    run."""
     from magjax.cli import main
 
     common = ["--no-progress", "--config.train.eval_every=0", "--config.train.log_every=5", "--devices", "1"]

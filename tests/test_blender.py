@@ -68,7 +68,8 @@ def test_blender_plays_the_generated_clip_of_an_avatar(tiny_corpus, tmp_path):
     src = joint_positions(default_body_model(), motion.poses, motion.betas, motion.trans)[list(FRAMES)]
     joint = {b: JOINT_NAMES.index(j) for j, b in SMPLX_BONES.items()}
     for bone, kid in bone_children(avatar.bones).items():
-        a = np.asarray([np.subtract(got["heads"][str(f)][avatar.names[avatar.bones[kid]]], got["heads"][str(f)][avatar.names[avatar.bones[bone]]])
+        a = np.asarray([np.subtract(got["heads"][str(f)][avatar.names[avatar.bones[kid]]],
+                                    got["heads"][str(f)][avatar.names[avatar.bones[bone]]])
                         for f in FRAMES])
         a = np.stack([a[:, 0], a[:, 2], -a[:, 1]], -1)  # Blender's Z up to glTF's Y up
         b = src[:, joint[kid]] - src[:, joint[bone]]

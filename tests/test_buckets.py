@@ -28,7 +28,7 @@ def test_map_sequences_keeps_order_and_lengths():
     seqs = [{"a": np.full((n, 1), float(n))} for n in (50, 10, 130, 70, 20)]
     out = map_sequences(fn, seqs, batch=2, step=64, out_per_frame=1.0)
     assert [o["y"].shape[0] for o in out] == [50, 10, 130, 70, 20]
-    assert all((o["y"] == 2 * s["a"]).all() for o, s in zip(out, seqs))
+    assert all((o["y"] == 2 * s["a"]).all() for o, s in zip(out, seqs, strict=True))
     assert calls == [(2, 64, 1), (2, 128, 1), (2, 192, 1)]  # sorted by length: (10, 20), (50, 70), (130,)
     half = map_sequences(lambda x, m: {"z": x["a"][:, ::2]}, seqs, batch=8, step=64, out_per_frame=0.5)
     assert [o["z"].shape[0] for o in half] == [25, 5, 65, 35, 10]
@@ -49,7 +49,7 @@ def test_padded_vae_reconstruction_equals_each_sequence_alone(stride):
     params = task.init_params(jax.random.key(0), task.example_batch())
     seqs = [{p: rng.normal(size=(n, PARTS[p].dim)).astype(np.float32) for p in parts} for n in (36, 100, 64, 8)]
     out = reconstruct_sequences(task.cfg, params, seqs)
-    for s, o in zip(seqs, out):
+    for s, o in zip(seqs, out, strict=True):
         alone = task.model.apply({"params": params}, {p: jnp.asarray(s[p])[None] for p in parts}, method=MTAVAE.reconstruct)
         for p in parts:
             assert o[p]["recon"].shape == s[p].shape
@@ -74,7 +74,7 @@ def test_fgd_features_in_padded_batches_equal_each_sequence_alone():
     rng = np.random.default_rng(2)
     seqs = [rng.normal(scale=0.3, size=(n, cfg.in_dim)).astype(np.float32) for n in (70, 200, 150)]
     feats = ev.features(seqs)
-    for s, f in zip(seqs, feats):
+    for s, f in zip(seqs, feats, strict=True):
         n = len(s) // 32 * 32
         alone = np.asarray(model.apply({"params": params}, jnp.asarray(s[None, :n]), method=FGDAutoencoder.encode))[0]
         assert f.shape == (n // 16, cfg.length)

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from magjax.cli import main
+from magjax.core.errors import DataError
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -26,7 +27,7 @@ def test_errors_are_one_line_with_exit_2(tmp_path, capsys):
     assert err.startswith("magjax: error: data root not found") and err.count("\n") == 1 and "Traceback" not in err
     assert main(["make-data", "synthetic", "--out", str(tmp_path / "x"), "--config.nokey=1"]) == 2
     assert "unknown config key 'nokey'" in capsys.readouterr().err
-    with pytest.raises(Exception):
+    with pytest.raises(DataError, match="data root not found"):  # --debug: the error itself, with its traceback
         main(["--debug", "info", str(tmp_path / "missing")])
 
 
@@ -94,7 +95,8 @@ def test_check_demo_passes_the_full_demo_and_names_a_miss(tmp_path):
     rows = {"MAG (this checkpoint)": {"fgd": 0.0105, "bc": 0.75, "diversity": 5.75, "wrist_loudness_r": 0.45, **face(0.002, 0.77)},
             "same model, audio and words shuffled by phrase": {"fgd": 0.03, "bc": 0.74, "diversity": 5.0, "wrist_loudness_r": 0.02,
                                                                **face(0.0055, 0.03)},
-            "mean pose (training mean, held still)": {"fgd": 0.09, "bc": 0.1, "diversity": 0.0, "wrist_loudness_r": 0.0, **face(0.0033, 0.0)},
+            "mean pose (training mean, held still)": {"fgd": 0.09, "bc": 0.1, "diversity": 0.0, "wrist_loudness_r": 0.0,
+                                                      **face(0.0033, 0.0)},
             "ground truth": {"fgd": 0.0, "bc": 0.63, "diversity": 6.86, "wrist_loudness_r": 0.5, **face(0.0, 0.74)}}
     report = {"sequences": 24, "stage1": {"steps": 1500, "test_angle_deg": 1.2, "untrained_angle_deg": 40.0},
               "stage2": {"steps": 800}, "evaluation": {"rows": rows}, "video": {"seconds": 30.0, "audio": True}}

@@ -27,7 +27,7 @@ def _weights(jaw: float, coeffs, head=None) -> dict:
     poses = np.zeros((1, 165))
     poses[0, 66] = jaw  # the jaw opens about x
     names, w = vrm_expressions(poses, np.asarray([coeffs], np.float64), head)
-    return dict(zip(names, w[0]))
+    return dict(zip(names, w[0], strict=True))
 
 
 def test_the_jaw_opens_aa_alone_without_a_head():
@@ -44,7 +44,7 @@ def test_spread_rounded_and_closed_eyes_from_the_expressed_mesh():
     opened = _weights(JAW_OPEN, [1, 0, 0], head)
     assert opened["ih"] == pytest.approx(1) and opened["ee"] == pytest.approx(0) and opened["aa"] == 1
     half = _weights(0.0, [0, 0.5, 0], head)
-    assert half["ou"] == pytest.approx((0.1 / 0.15)) and half["ee"] == 0  # a 10% narrowing of the 15% that is full
+    assert half["ou"] == pytest.approx(0.1 / 0.15) and half["ee"] == 0  # a 10% narrowing of the 15% that is full
     assert _weights(JAW_OPEN, [0, 1, 0], head)["oh"] == pytest.approx(1)
     assert _weights(0.0, [0, 0, 1], head)["blink"] == pytest.approx(1)
     assert _weights(0.0, [0, 0, 0.3], head)["blink"] == pytest.approx(0.3 / 0.6)  # 30% closed of the 60% that is full

@@ -143,7 +143,8 @@ def test_in_filled_spans_beat_free_generation_and_join_without_a_pop(take, stage
         where = spans(n, length, 60)
         hint = make_hint(gen, motion, n, frames=where, keep=False)
         for seed in range(3):
-            got = joint_positions(body, gen.generate(seq.audio, speaker=seq.speaker.index, seed=seed, sampler=FAST, hint=hint).poses, motion.betas)
+            got = joint_positions(body, gen.generate(seq.audio, speaker=seq.speaker.index, seed=seed, sampler=FAST, hint=hint).poses,
+                                  motion.betas)
             free = joint_positions(body, gen.generate(seq.audio, speaker=seq.speaker.index, seed=seed, sampler=FAST).poses, motion.betas)
             gen_err += [position_error_mm(got[a:b], gt[a:b])["all"] for a, b in where]
             free_err += [position_error_mm(free[a:b], gt[a:b])["all"] for a, b in where]
@@ -202,7 +203,8 @@ def test_generate_cli_keeps_the_hinted_hands_on_a_stretch(take, stage2, tiny_cor
     assert main(args + ["--hint-parts", "hands", "--hint-frames", "0:120", "--out", str(out)]) == 0
     got = load_motion(out).poses.reshape(n, 55, 3)[:, list(PARTS["hands"].joints)]
     np.testing.assert_array_equal(got[:120], motion.poses.reshape(n, 55, 3)[:120, list(PARTS["hands"].joints)])
-    assert np.abs(got[120 + gen.model.codec.context:] - motion.poses.reshape(n, 55, 3)[120 + gen.model.codec.context:, list(PARTS["hands"].joints)]).max() > 1e-2
+    assert np.abs(got[120 + gen.model.codec.context:] - motion.poses.reshape(n, 55, 3)[120 + gen.model.codec.context:,
+                                                                                       list(PARTS["hands"].joints)]).max() > 1e-2
     keep = HintSpec(str(src), frames="0:120").resolve(n)
     redo = HintSpec(str(src), regenerate_frames="0:120").resolve(n)
     assert keep[1] == redo[1] == [(0, 120)] and keep[3] and not redo[3]

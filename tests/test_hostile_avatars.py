@@ -106,7 +106,7 @@ def test_breaking_the_validation_lets_the_cases_through(hostile, monkeypatch):
     _, cases, _ = hostile
     monkeypatch.setattr("magjax.output.avatar.check_document", lambda path, doc, n: _unchecked(doc))
     caught = 0
-    for case, (path, expected) in cases.items():
+    for path, expected in cases.values():
         if expected is None:
             continue
         try:
@@ -176,7 +176,7 @@ def test_valid_but_heavy_files_cost_what_moves(hostile, clip):
             peaks[name] = tracemalloc.get_traced_memory()[1]
             tracemalloc.stop()
             assert moved.local.shape == (motion.num_frames, len(avatar.moving), 4)
-    for case, peak in peaks.items():  # 20,000 nodes' rest matrices are 20 MB (local and world, float64)
+    for peak in peaks.values():  # 20,000 nodes' rest matrices are 20 MB (local and world, float64)
         assert peak < peaks["plain"] + 40e6, peaks
 
 

@@ -29,7 +29,7 @@ def _reference(model, x):
 
 
 def _max_err(a, b):
-    return max(float(np.abs(np.asarray(u) - v).max()) for u, v in zip(a, b))
+    return max(float(np.abs(np.asarray(u) - v).max()) for u, v in zip(a, b, strict=True))
 
 
 # post-LN with GroupNorm on the first conv (hubert-base) and pre-LN with LayerNorm convs + conv bias (large)
@@ -57,8 +57,8 @@ def test_hidden_states_match_transformers(tmp_path, overrides):
     outp = apply({"params": params}, padded, np.array([7000, 5200]))
     short = _reference(model, x[1:, :5200])
     n0, n1 = cfg.n_frames(7000), cfg.n_frames(5200)
-    assert max(float(np.abs(np.asarray(o)[0, :n0] - r[0]).max()) for o, r in zip(outp, ref)) < 1e-4
-    assert max(float(np.abs(np.asarray(o)[1, :n1] - r[0]).max()) for o, r in zip(outp, short)) < 1e-4
+    assert max(float(np.abs(np.asarray(o)[0, :n0] - r[0]).max()) for o, r in zip(outp, ref, strict=True)) < 1e-4
+    assert max(float(np.abs(np.asarray(o)[1, :n1] - r[0]).max()) for o, r in zip(outp, short, strict=True)) < 1e-4
     # a wrong weight changes the output (the comparison can fail)
     ff = params["encoder"]["layers_1"]["feed_forward"]["intermediate_dense"]
     ff["kernel"] = ff["kernel"] * 1.1
@@ -74,11 +74,12 @@ def test_round_trip_to_torch_and_old_weight_norm_names(tmp_path):
     back = _torch_model()
     for p in back.parameters():
         torch.nn.init.zeros_(p) if p.ndim == 1 else None
-    missing, unexpected = back.load_state_dict({k: torch.from_numpy(v) for k, v in hubert_state_dict(params).items()}, strict=False)
+    missing, unexpected = back.load_state_dict({k: torch.from_numpy(v) for k, v in hubert_state_dict(params).items()}, strict=True)
     assert missing == ["masked_spec_embed"] and unexpected == []
     assert _max_err(_reference(back, x), ref) == 0.0
     # a fairseq-era .bin (weight_g / weight_v names, HubertForCTC's "hubert." prefix) loads with weights_only
-    sd = {("hubert." + k).replace("parametrizations.weight.original0", "weight_g").replace("parametrizations.weight.original1", "weight_v"): v
+    sd = {("hubert." + k).replace("parametrizations.weight.original0", "weight_g").replace("parametrizations.weight.original1",
+                                                                                           "weight_v"): v
           for k, v in model.state_dict().items()}
     torch.save(sd, tmp_path / "pytorch_model.bin")
     out = jax.jit(HubertModel(cfg).apply)({"params": hubert_params(read_state_dict(str(tmp_path / "pytorch_model.bin")), cfg)}, x)

@@ -20,7 +20,7 @@ def _take(it, n):
 
 
 def _same(a, b):
-    return all(np.array_equal(x[k], y[k]) for x, y in zip(a, b) for k in x)
+    return all(np.array_equal(x[k], y[k]) for x, y in zip(a, b, strict=True) for k in x)
 
 
 def test_batches_have_the_right_shapes_and_content(cache):

@@ -218,7 +218,7 @@ def test_random_window_baseline_draws_real_windows_as_many_times_as_the_method_s
     train_windows = [windows_of(p) for p in train if len(p) >= 64]
     still, windows = _baselines(corpus, test, seed=0, samples=3)
     assert [len(m) for m in still.motions] == [1] * len(test)
-    for draws, s in zip(windows.motions, test):
+    for draws, s in zip(windows.motions, test, strict=True):
         assert len(draws) == 3 and all(d.shape == (s.num_frames, 165) for d in draws)
         assert not np.array_equal(draws[0], draws[1])  # independent draws
         for d in draws:  # every 64-frame piece is a window of some training sequence

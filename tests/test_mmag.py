@@ -1,5 +1,6 @@
 """Stage 2: masks, the fusion block, MMAG's masking semantics, training through the CLI, long-form generation."""
 
+import itertools
 import json
 import os
 import pathlib
@@ -59,7 +60,7 @@ def test_span_masks_hide_one_stretch_of_the_free_tokens():
 
 def test_unmask_schedule_reveals_everything_monotonically():
     left = [int(masking.unmask_schedule(s, 8, 60)) for s in range(8)]
-    assert left[-1] == 0 and all(a >= b for a, b in zip(left, left[1:])) and left[0] < 60 and left[-2] >= 1
+    assert left[-1] == 0 and all(a >= b for a, b in itertools.pairwise(left)) and left[0] < 60 and left[-2] >= 1
 
 
 def test_orders_are_permutations_with_seeds_last():
@@ -204,7 +205,8 @@ def test_generate_long_form_from_a_wav(stage2, tiny_corpus, tmp_path):
     t = load_motion(tmp_path / "t.npz")
     assert t.num_frames == 870 and np.all(np.isfinite(t.poses)) and np.abs(t.trans).max() < 50.0
     assert np.abs(t.poses - a.poses).max() > 1e-3
-    seeded = args + ["--out", str(tmp_path / "s.npz"), "--seed", "1", "--seed-motion", str(tiny_corpus / "smplxflame_30" / "2_bravo_0_1_1.npz")]
+    seeded = args + ["--out", str(tmp_path / "s.npz"), "--seed", "1", "--seed-motion",
+                     str(tiny_corpus / "smplxflame_30" / "2_bravo_0_1_1.npz")]
     assert main(seeded) == 0
     assert np.abs(load_motion(tmp_path / "s.npz").poses - a.poses).max() > 1e-3  # the seed changes the continuation
 
@@ -236,7 +238,8 @@ def test_generate_runs_without_torch(stage2, tiny_corpus, tmp_path):
     args = ["generate", "--checkpoint", str(stage2 / "mmag"), "--audio", str(tiny_corpus / "wave16k" / "1_alpha_0_3_3.wav"),
             "--num-iter", "2", "--steps", "3", "--no-progress", "--seed", "3"]
     res = subprocess.run([sys.executable, "-c", _NO_TORCH, *args, "--out", str(tmp_path / "free.npz")], capture_output=True, text=True,
-                         env={**os.environ, "PYTHONPATH": os.pathsep.join([str(pathlib.Path(__file__).parents[1]), os.environ.get("PYTHONPATH", "")])})
+                         env={**os.environ, "PYTHONPATH": os.pathsep.join([str(pathlib.Path(__file__).parents[1]),
+                                                                           os.environ.get("PYTHONPATH", "")])})
     assert res.returncode == 0, res.stderr[-2000:]
     assert "leaked: []" in res.stdout
     assert main(args + ["--out", str(tmp_path / "with.npz")]) == 0
@@ -281,7 +284,7 @@ def test_evaluator_trains_and_evaluate_prints_the_table(stage2, tmp_path, capsys
     L, s = report["window"]["length"], report["window"]["seed_frames"]
     assert report["frames"] == [scored_frames(t, t * 16000 // 30, protocol="emage", length=L, n_seed=s)
                                 for t in report["frames_in_files"]]
-    assert all(f < t for f, t in zip(report["frames"], report["frames_in_files"]))
+    assert all(f < t for f, t in zip(report["frames"], report["frames_in_files"], strict=True))
     assert "protocol emage" in printed and report["setting"]["bc_audio"] == "emage"
     assert set(report["timing"]) == {"generation_s", "scoring_s"}
     assert main(["evaluate", "--checkpoint", str(stage2 / "mmag"), "--data", str(stage2 / "cache"), "--evaluator", str(tmp_path / "fgd"),
@@ -383,7 +386,8 @@ def test_generation_streams_its_features_chunk_by_chunk(stage2, tiny_corpus, tmp
     peaks = []
     for minutes in (1, 4):
         path = tmp_path / f"{minutes}min.wav"
-        soundfile.write(path, np.tile(audio, int(np.ceil(minutes * 60 * 16000 / len(audio))))[: minutes * 60 * 16000], 16000, subtype="PCM_16")
+        soundfile.write(path, np.tile(audio, int(np.ceil(minutes * 60 * 16000 / len(audio))))[: minutes * 60 * 16000], 16000,
+                        subtype="PCM_16")
         stream = AudioStream(path, block_seconds=5.0)
         n = int(len(stream) / 16000 * 30)
         tracemalloc.start()
@@ -452,7 +456,8 @@ def test_audio_features_are_standardised_per_dimension(stage2):
     stage1 = load_run(eff["vae"])
     old, _ = build_task(run.config, cache, stage1.task, stage1.params, eff["vae"], latent_scale=eff["latent_scale"],
                         latent_shift=eff["latent_shift"], feature_shift=0.0, feature_scale=1.0)
-    np.testing.assert_allclose(np.asarray(old.audio_text({"mfcc": raw[None, :, :-2], "onset_amp": raw[None, :, -2:]})[0][0]), raw, rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(old.audio_text({"mfcc": raw[None, :, :-2], "onset_amp": raw[None, :, -2:]})[0][0]), raw,
+                               rtol=1e-6)
     with pytest.raises(ValueError, match="feature_shift"):
         build_task(run.config, cache, stage1.task, stage1.params, eff["vae"], latent_scale=eff["latent_scale"],
                    feature_shift=[0.0, 1.0], feature_scale=1.0)
@@ -507,7 +512,7 @@ def test_batched_generation_equals_each_sequence_alone(stage2, tiny_corpus):
     scfg = SamplerConfig(num_iter=2, diffusion_steps="10")
     audio, _ = soundfile.read(tiny_corpus / "wave16k" / "1_alpha_0_1_1.wav", dtype="float32")
     cuts = [audio, audio[: 7 * 16000], audio[: 3 * 16000], audio]  # 12, 7 and 3 s; the last a second sample
-    reqs = [Request([a], len(a), 0, None, seed) for a, seed in zip(cuts, (0, 1, 2, 5))]
+    reqs = [Request([a], len(a), 0, None, seed) for a, seed in zip(cuts, (0, 1, 2, 5), strict=True)]
     bad = Request([audio], len(audio), 0, None, 0, n_frames=0)  # no frames: it fails alone
     results = dict(gen.iter_many([*reqs, bad], sampler=scfg, batch_size=3))
     assert isinstance(results[4], ModelFileError) and "n_frames" in str(results[4])

@@ -305,19 +305,20 @@ def test_evaluate_scores_the_face_as_emage_does(split_run, tiny_corpus, smplx_mo
 
     def generate(gen, requests, sampler):
         assert len(requests) == len(test)
-        return [perturbed(s, r.n_frames) for s, r in zip(test, requests)]
+        return [perturbed(s, r.n_frames) for s, r in zip(test, requests, strict=True)]
 
     got = evaluate(str(run / "mmag"), str(cache), evaluator=str(run / "ev"), generate=generate, smplx_model=str(smplx_model_file))
     method = got["rows"][0]
     mesh = FaceMesh(str(smplx_model_file))
     coef, vert, sync, total = np.zeros(2), np.zeros(2), [], 0
-    for s, n in zip(test, got["frames"]):
+    for s, n in zip(test, got["frames"], strict=True):
         m = perturbed(s, n)
         g = s.motion
         p_face = np.concatenate([m.poses[:, 66:69], m.expressions], 1)
         g_face = np.concatenate([g.poses[:n, 66:69], g.expressions[:n]], 1)
         coef += n * np.asarray(mse_lvd(p_face, g_face))
-        vert += n * np.asarray(mse_lvd(mesh.vertices(m.poses, m.expressions, g.betas), mesh.vertices(g.poses[:n], g.expressions[:n], g.betas)))
+        vert += n * np.asarray(mse_lvd(mesh.vertices(m.poses, m.expressions, g.betas), mesh.vertices(g.poses[:n], g.expressions[:n],
+                                                                                                     g.betas)))
         sync.append(lip_sync(m.poses, s.audio))
         total += n
     np.testing.assert_allclose([method["face_coef_mse"], method["face_coef_lvd"]], coef / total, rtol=1e-9)
@@ -333,4 +334,5 @@ def test_evaluate_scores_the_face_as_emage_does(split_run, tiny_corpus, smplx_mo
     assert res.returncode == 0, res.stderr[-2000:]
     rows = {r["row"]: r for r in json.loads((tmp_path / "q.json").read_text())["quality"]}
     assert len(rows) == 6 and rows["ground truth"]["face_coef_mse"] == 0 and rows["ground truth"]["lip_sync_r"] > 0.6
-    assert rows["stage 1 reconstruction (the VAE's floor)"]["pairs"] == len(test) and all(np.isfinite(r["lip_sync_r_se"]) for r in rows.values())
+    assert rows["stage 1 reconstruction (the VAE's "
+                "floor)"]["pairs"] == len(test) and all(np.isfinite(r["lip_sync_r_se"]) for r in rows.values())

@@ -64,7 +64,8 @@ def test_motion_and_text_are_aligned_with_the_source(tiny_cache, tiny_corpus):
 
 def test_missing_features_name_the_command(tiny_cache):
     cache = FeatureCache(tiny_cache)
-    with pytest.raises(DataError, match=r"lacks hubert, clap_audio; add with: magjax prepare --data .* --features hubert --hubert-model DIR --features clap"):
+    with pytest.raises(DataError, match=r"lacks hubert, clap_audio; add with: magjax prepare --data .* --features hubert --hubert-model "
+                                        r"DIR --features clap"):
         cache.require(["upper", "hubert", "clap_audio"])
     with pytest.raises(DataError, match="no split 'extra'"):
         cache.require(["upper"], split="extra")

@@ -48,7 +48,8 @@ def _segments(avatar):
 @pytest.mark.parametrize("kind", KINDS)
 def test_limbs_point_where_the_motions_do(kind, avatars, clip):
     avatar = load_avatar(avatars[kind])
-    assert avatar.kind == {"mixamo": "gltf", "vrm1": "vrm1", "vrm0": "vrm0"}[kind] and len(avatar.bones) == (54 if kind == "mixamo" else 55)  # Mixamo has no jaw
+    assert avatar.kind == {"mixamo": "gltf", "vrm1": "vrm1",
+                           "vrm0": "vrm0"}[kind] and len(avatar.bones) == (54 if kind == "mixamo" else 55)  # Mixamo has no jaw
     motion = load_motion(clip)
     moved = retarget(motion, default_body_model(), avatar)
     src = joint_positions(default_body_model(), motion.poses, motion.betas, motion.trans)
@@ -65,7 +66,8 @@ def test_limbs_point_where_the_motions_do(kind, avatars, clip):
     floor_a = min(avatar.world[i, 1, 3] for i in feet_a)
     rest = np.asarray(default_body_model().shaped_joints(motion.betas))
     floor_s = rest[feet_s, 1].min()
-    np.testing.assert_allclose(moved.positions(feet_a)[..., 1].min(1) - floor_a, moved.scale * (src[:, feet_s, 1].min(1) - floor_s), atol=1e-6)
+    np.testing.assert_allclose(moved.positions(feet_a)[..., 1].min(1) - floor_a, moved.scale * (src[:, feet_s, 1].min(1) - floor_s),
+                               atol=1e-6)
     assert 1.05 < moved.scale < 1.25  # the test avatars' legs are 1.15x
 
 
@@ -178,7 +180,7 @@ def test_the_generated_clip_plays_first(avatars, clip, tmp_path):
     glb = read_glb(str(kept), 2**30)
     names = [a["name"] for a in glb.document["animations"]]
     assert names == ["magjax", "Armature|mixamo.com|Layer0"]
-    for ch_then, ch_now in zip(own["channels"], glb.document["animations"][1]["channels"]):
+    for ch_then, ch_now in zip(own["channels"], glb.document["animations"][1]["channels"], strict=True):
         assert ch_then["target"] == ch_now["target"]
         then = accessor_array(source.document, source.blob, own["samplers"][ch_then["sampler"]]["output"])
         now = accessor_array(glb.document, glb.blob, glb.document["animations"][1]["samplers"][ch_now["sampler"]]["output"])

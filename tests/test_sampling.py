@@ -1,5 +1,6 @@
 """The window sampler: its reveal schedule, its draws, and parity with the torch reference's MAR loop."""
 
+import functools
 import types
 
 import jax
@@ -24,7 +25,7 @@ def test_reveal_schedule_is_mars_float64_cosine():
             mar = [free] + [0 if s + 1 >= num_iter else int(np.clip(np.floor(free * np.cos(math.pi / 2.0 * (s + 1) / num_iter)), 1, free))
                             for s in range(num_iter)]
             assert counts.tolist() == mar, (num_iter, free)
-            traced = jax.jit(lambda s: masking.unmask_schedule(s, num_iter, free))
+            traced = jax.jit(functools.partial(masking.unmask_schedule, num_iter=num_iter, free=free))
             assert [int(traced(s)) for s in range(num_iter)] == mar[1:]
     assert masking.hidden_counts(3, 10).tolist() == [10, 8, 5, 0]  # float32 would give 4 after round 2
     counts, k = reveal_slots(SamplerConfig(num_iter=16), 60)
@@ -128,11 +129,11 @@ def test_phases_cover_the_rounds_and_cut_the_padded_work():
     import itertools
 
     counts, _ = reveal_slots(SamplerConfig(), 60)
-    rev, seen = [max(int(a - b), 1) for a, b in zip(counts[:-1], counts[1:])], [max(64 - int(c), 1) for c in counts[:-1]]
+    rev, seen = [max(int(a - b), 1) for a, b in zip(counts[:-1], counts[1:], strict=True)], [max(64 - int(c), 1) for c in counts[:-1]]
     cfg, head = paper.cfg, paper.cfg.diffloss
     enc, slot = cfg.enc_depth * 12 * cfg.width ** 2, 50 * (5 * head.depth + 2) * head.width ** 2
     cost = lambda runs: sum((b - a) * (enc * (cfg.buffer + max(seen[a:b])) + slot * max(rev[a:b])) for a, b in runs)
-    splits = [list(zip((0, *cut), (*cut, 16))) for n in range(4) for cut in itertools.combinations(range(1, 16), n)]
+    splits = [list(zip((0, *cut), (*cut, 16), strict=True)) for n in range(4) for cut in itertools.combinations(range(1, 16), n)]
     phases = sampler_phases(paper, SamplerConfig(phases=4), 64, 4)
     assert cost([(p.start, p.stop) for p in phases]) == min(map(cost, splits))
     assert sampler_phases(paper, SamplerConfig(), 64, 4) == phases  # at paper size every phase pays for its compile
@@ -205,7 +206,8 @@ def test_hinted_sampler_keeps_known_tokens_anywhere(tiny):
     np.testing.assert_array_equal(np.asarray(hinted(params, low, None, None, spk, seed, keys, everything)), seed)
     assert hinted._cache_size() == 1  # the known set is data, not a shape
     for row in range(2):
-        alone = hinted(params, low[row: row + 1], None, None, spk[row: row + 1], seed[row: row + 1], keys[row: row + 1], known[row: row + 1])
+        alone = hinted(params, low[row: row + 1], None, None, spk[row: row + 1], seed[row: row + 1], keys[row: row + 1],
+                       known[row: row + 1])
         np.testing.assert_allclose(np.asarray(alone)[0], out[row], rtol=1e-5, atol=1e-5)
     draws = window_draws(task, scfg, n_seed, keys, known)
     ranks = np.asarray(masking.ranks(draws["orders"]))

@@ -35,7 +35,7 @@ def test_phrase_shuffle_cuts_in_the_pauses_moves_every_phrase_and_keeps_the_word
     audio, words, spans = _phrases()
     cuts = pause_cuts(audio, SR)
     assert len(cuts) == len(spans) + 1  # one cut per pause between phrases, plus both ends
-    for c, (_, end), (start, _) in zip(cuts[1:-1], spans[:-1], spans[1:]):
+    for c, (_, end), (start, _) in zip(cuts[1:-1], spans[:-1], spans[1:], strict=True):
         assert end < c < start  # inside the silence, never in a phrase
     out, moved, how = shuffle(audio, words, how="phrases", seed=3)
     assert how == "phrases" and len(out) == len(audio) and np.allclose(np.sort(out), np.sort(audio))

@@ -175,7 +175,8 @@ def test_stream_cli_hop(stage2, audio, tmp_path, capsys):
     soundfile.write(wav, audio[: 16000 * 3], 16000)
     assert _cli(stage2, "--audio", str(wav), "--hop", "0.1", "--right-context", "0", "--out", str(tmp_path / "h.npz")) == 0
     assert "hop 0.1 s" in capsys.readouterr().out and load_motion(tmp_path / "h.npz").num_frames == 90
-    for args, said in ((["--hop", "5"], "the hop must be from 1/30 s"), (["--hop", "0.1", "--right-context", "offline"], "needs live feature chunks")):
+    for args, said in ((["--hop", "5"], "the hop must be from 1/30 s"), (["--hop", "0.1", "--right-context", "offline"],
+                                                                         "needs live feature chunks")):
         assert _cli(stage2, "--audio", str(wav), *args, "--out", str(tmp_path / "bad.npz")) == 2
         err = capsys.readouterr().err
         assert said in err and err.strip().count("\n") == 0 and not (tmp_path / "bad.npz").exists()
@@ -317,7 +318,7 @@ def test_an_upload_and_two_live_streams_at_once_give_what_each_gives_alone(stage
     with concurrent.futures.ThreadPoolExecutor(3) as pool:
         futures = [pool.submit(upload, gens[0]), pool.submit(run_live, gens[1], 3), pool.submit(run_live, gens[2], 4)]
         together = [f.result() for f in futures]
-    for a, b in zip(alone, together):
+    for a, b in zip(alone, together, strict=True):
         np.testing.assert_array_equal(a, b)
     assert np.abs(alone[1] - alone[2]).max() > 1e-3  # two seeds: two motions
 

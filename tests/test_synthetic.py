@@ -125,7 +125,7 @@ def test_onsets_are_the_accents_and_the_motion_beats_on_them(tmp_path):
     mean_vel = np.mean(np.concatenate([joint_speed(j) for j in joints]), axis=0)
     rate = np.mean([len(audio_beats(s.audio, n_frames=s.num_frames)) / (s.num_frames / 30 - 2) for s in seqs])
     assert 1.2 < rate < 2.8, rate  # per-syllable onsets would give ~6 per second
-    own = np.mean([beat_consistency(j, s.audio, mean_velocity=mean_vel) for j, s in zip(joints, seqs)])
+    own = np.mean([beat_consistency(j, s.audio, mean_velocity=mean_vel) for j, s in zip(joints, seqs, strict=True)])
     shuffled = np.mean([beat_consistency(j, shuffle_seconds(s.audio, seed=k), mean_velocity=mean_vel)
-                        for j, s in zip(joints, seqs) for k in range(2)])
+                        for j, s in zip(joints, seqs, strict=True) for k in range(2)])
     assert own > shuffled + 0.04, (own, shuffled)

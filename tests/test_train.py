@@ -55,7 +55,7 @@ def _assert_same_training(workdir_a, workdir_b, params_a: dict, params_b: dict):
     """
     ra, rb = read_metrics(str(workdir_a / "metrics.jsonl")), read_metrics(str(workdir_b / "metrics.jsonl"))
     assert [r["step"] for r in ra] == [r["step"] for r in rb] and ra
-    for a, b in zip(ra, rb):
+    for a, b in zip(ra, rb, strict=True):
         assert a["loss"] == pytest.approx(b["loss"], rel=1e-5) and a["grad_norm"] == pytest.approx(b["grad_norm"], rel=1e-4)
     assert set(params_a) == set(params_b)
     for k in params_a:
@@ -131,7 +131,7 @@ def test_init_from_takes_params_and_a_fresh_optimiser(cache, tmp_path):
     b = train(task, optim, tcfg.__class__(**{**tcfg.__dict__, "steps": 0}), cache, str(tmp_path / "b"),
               init_from=str(tmp_path / "a"), progress=False, num_devices=1)
     assert b["source"].startswith("init-from") and int(b["state"].step) == 0
-    for x, y in zip(_leaves(a["state"]), _leaves(b["state"])):
+    for x, y in zip(_leaves(a["state"]), _leaves(b["state"]), strict=True):
         np.testing.assert_array_equal(x, y)
 
 
@@ -156,7 +156,8 @@ def test_sigkill_at_any_moment_resumes_bitwise(cache, tmp_path):
     kills = []
     for mode in ("during save", "random", "sigterm"):
         ckpt_every = 1000 if mode == "sigterm" else 1  # SIGTERM's checkpoint is then the signal's own save
-        proc = subprocess.Popen([sys.executable, os.path.join(HERE, "kill_worker.py"), str(cache.path), str(work), str(steps), str(ckpt_every)],
+        proc = subprocess.Popen([sys.executable, os.path.join(HERE, "kill_worker.py"), str(cache.path), str(work), str(steps),
+                                 str(ckpt_every)],
                                 env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         before, deadline = listing(), time.time() + 120
         if mode == "during save":  # as soon as a temporary (incomplete) checkpoint directory shows
@@ -186,7 +187,7 @@ def test_sigkill_at_any_moment_resumes_bitwise(cache, tmp_path):
     assert done["source"] == f"workdir step {stopped}" and done["step"] == steps
     assert sorted(int(d) for d in os.listdir(ckdir) if d.isdigit()) == [steps - 2, steps - 1, steps]  # keep=3, no leftovers
     assert [r["step"] for r in read_metrics(str(work / "metrics.jsonl"))][-3:] == [steps - 2, steps - 1, steps]
-    for x, y in zip(_leaves(ref["state"]), _leaves(done["state"])):
+    for x, y in zip(_leaves(ref["state"]), _leaves(done["state"]), strict=True):
         np.testing.assert_array_equal(x, y)
 
 

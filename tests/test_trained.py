@@ -58,7 +58,7 @@ def test_the_loaded_model_is_the_training_runs(stage2):
     assert (loaded.seed_frames, loaded.diffusion_steps, loaded.schedule) == (run.seed_frames, run.diffusion_steps, run.schedule)
     for a, b in ((loaded.params, run.params), (loaded.codec.params, run.codec.params)):
         assert jax.tree.structure(a) == jax.tree.structure(b)
-        for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+        for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
             np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     for k in ("latent_shift", "latent_scale"):
         np.testing.assert_array_equal(getattr(loaded.codec, k), getattr(run.codec, k))

@@ -1,3 +1,5 @@
+import itertools
+
 import numpy as np
 import pytest
 
@@ -25,7 +27,7 @@ def test_words_fall_in_voiced_stretches_in_order_and_cover_the_file():
     words = [w for w in iv if w.word]
     assert [w.word for w in words] == ["hello", "there", "big", "world"]
     assert iv[0].start == 0.0 and iv[-1].end == pytest.approx(4.0)
-    assert all(a.end == pytest.approx(b.start) for a, b in zip(iv, iv[1:]))  # contiguous, no overlaps
+    assert all(a.end == pytest.approx(b.start) for a, b in itertools.pairwise(iv))  # contiguous, no overlaps
     for w in words:  # every word lies inside a burst (within the analysis hop)
         assert any(a - 0.1 <= w.start and w.end <= b + 0.1 for a, b in [(0.5, 1.5), (2.5, 3.5)]), w
     silence = [w for w in iv if not w.word and w.end - w.start > 0.5]

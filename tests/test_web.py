@@ -8,6 +8,7 @@ import asyncio
 import io
 import json
 import os
+import pathlib
 import shutil
 import signal
 import socket
@@ -76,7 +77,7 @@ def test_view_serves_the_motions_and_nothing_but_the_pages_files(tiny_corpus):
     np.testing.assert_array_equal(got, motion_joints(body, load_motion(npz)))
     assert got.shape[0] == info["motions"][0]["frames"] and np.ptp(got[:, 20], axis=0).max() > 0.01  # the wrist moves
     assert page == 200 and three == 200 and "MIT License" in licence
-    assert wav_back == open(wav, "rb").read()
+    assert wav_back == pathlib.Path(wav).read_bytes()
     assert all(s in (403, 404) for s in refused), refused
     assert no_jobs == 404  # view serves motions only
 
@@ -435,7 +436,7 @@ def test_serve_live_socket_answers_each_bad_message_with_its_line_and_closes(ser
         return out
 
     *answers, after = _http(served, fn)
-    for (sends, reason), (replies, end) in zip(BAD_CONTROLS, answers):
+    for (sends, reason), (replies, end) in zip(BAD_CONTROLS, answers, strict=True):
         assert replies and replies[-1]["type"] == "error" and reason in replies[-1]["message"], (sends[:2], replies)
         message = replies[-1]["message"]
         assert message.startswith("magjax: error: ") and "\n" not in message and message.isprintable(), message
@@ -609,7 +610,7 @@ def test_page_live_microphone_draws_frames_and_shows_the_latency(browser, served
         "const l = window.magjax.live; return [l.latencies, l.latencyFrames, l.serverLatencies, l.skipped, l.clockOffset]")
     assert 0 < np.median(latencies) < 5000, latencies[:10]
     # from the worklet's capture stamp: a drawn frame's latency holds its own server part (push to frames out)
-    inside = [page - 1000 * server[f] for page, f in zip(latencies, of) if f < len(server)]
+    inside = [page - 1000 * server[f] for page, f in zip(latencies, of, strict=True) if f < len(server)]
     assert len(inside) > 30 and np.median(inside) >= 0, (np.median(latencies), np.median(server))
     assert np.isfinite(offset) and isinstance(skipped, int) and skipped >= 0
     # the stamp of frame 0's last sample (534 samples in): 106 samples before the end of the block that holds it

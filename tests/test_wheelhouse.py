@@ -31,7 +31,7 @@ def test_markers_are_the_targets_not_this_interpreters(wh):
 
 def _wheel(path, name, requires):
     with zipfile.ZipFile(path, "w") as zf:
-        meta = "Metadata-Version: 2.1\nName: {}\nVersion: 1.0\n".format(name) + "".join(f"Requires-Dist: {r}\n" for r in requires)
+        meta = f"Metadata-Version: 2.1\nName: {name}\nVersion: 1.0\n" + "".join(f"Requires-Dist: {r}\n" for r in requires)
         zf.writestr(f"{name}-1.0.dist-info/METADATA", meta)
     return str(path)
 

@@ -8,7 +8,7 @@ compiles every operation again for each new length.
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp

@@ -43,11 +43,11 @@ SMPLX_BONES: dict[str, str] = _smplx_bones()
 def _mixamo() -> dict[str, str]:
     out = {"hips": "Hips", "spine": "Spine", "chest": "Spine1", "upperChest": "Spine2", "neck": "Neck", "head": "Head",
            "leftEye": "LeftEye", "rightEye": "RightEye"}
-    for side, cap in zip(_SIDES, ("Left", "Right")):
+    for side, cap in zip(_SIDES, ("Left", "Right"), strict=True):
         out.update({f"{side}UpperLeg": f"{cap}UpLeg", f"{side}LowerLeg": f"{cap}Leg", f"{side}Foot": f"{cap}Foot",
                     f"{side}Toes": f"{cap}ToeBase", f"{side}Shoulder": f"{cap}Shoulder", f"{side}UpperArm": f"{cap}Arm",
                     f"{side}LowerArm": f"{cap}ForeArm", f"{side}Hand": f"{cap}Hand"})
-        for finger, mixamo in zip(_FINGERS, ("Thumb", "Index", "Middle", "Ring", "Pinky")):
+        for finger, mixamo in zip(_FINGERS, ("Thumb", "Index", "Middle", "Ring", "Pinky"), strict=True):
             parts = _FINGER_PARTS.get(finger, ("Proximal", "Intermediate", "Distal"))
             out.update({f"{side}{finger}{parts[k]}": f"{cap}Hand{mixamo}{k + 1}" for k in range(3)})
     return out

@@ -10,7 +10,8 @@ contact: 9 x 6 + 3 + 4 = 61; the face the jaw and 100 coefficients: 6 + 100).
 from __future__ import annotations
 
 import functools
-from typing import Mapping, NamedTuple, Sequence
+from collections.abc import Mapping, Sequence
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp

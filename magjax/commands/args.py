@@ -110,6 +110,6 @@ def print_table(rows: list[dict]) -> None:
     cols = list(rows[0])
     fmt = lambda v: f"{v:.2f}" if isinstance(v, float) else str(v)
     widths = [max(len(c), *(len(fmt(r[c])) for r in rows)) for c in cols]
-    print("  ".join(c.ljust(w) for c, w in zip(cols, widths)))
+    print("  ".join(c.ljust(w) for c, w in zip(cols, widths, strict=True)))
     for r in rows:
-        print("  ".join(fmt(r[c]).ljust(w) for c, w in zip(cols, widths)))
+        print("  ".join(fmt(r[c]).ljust(w) for c, w in zip(cols, widths, strict=True)))

@@ -86,7 +86,8 @@ def register(sub) -> None:
     p = sub.add_parser("make-data", help="write a BEAT2-format corpus (synthetic, or converted SHOW)")
     kinds = p.add_subparsers(dest="kind", metavar="KIND", required=True)
     s = kinds.add_parser("synthetic", help="the built-in synthetic BEAT2-format corpus (not BEAT2)",
-                         description="Write a synthetic BEAT2-format corpus: speech-like audio, TextGrids and SMPL-X motion that follows the audio.")
+                         description="Write a synthetic BEAT2-format corpus: speech-like audio, TextGrids and SMPL-X motion that follows "
+                                     "the audio.")
     s.add_argument("--out", required=True, help="root directory to write")
     add_config_args(s, "make-data synthetic")
     s.add_argument("--seed", type=int, help="random seed (the corpus is a function of it)")
@@ -112,7 +113,8 @@ def register(sub) -> None:
     p.add_argument("--data", required=True, help="BEAT2-format root (e.g. data/synthetic)")
     p.add_argument("--out", required=True, help="cache directory to write or extend")
     add_config_args(p, "prepare")
-    p.add_argument("--features", action="append", help="extra feature groups, comma separated: motion mfcc onset_amp hubert word_ids clap face "
+    p.add_argument("--features", action="append",
+                   help="extra feature groups, comma separated: motion mfcc onset_amp hubert word_ids clap face "
                    "(face: the jaw and the expression coefficients, for a stage 1 with the face part)")
     p.add_argument("--hubert-model", help="HuBERT checkpoint directory (transformers save_pretrained layout)")
     p.add_argument("--hubert-backend", choices=("flax", "torch"),

@@ -41,11 +41,16 @@ from magjax.train.runs import train_stage
 from magjax.trained.reconstruction import reconstruction_report
 
 
+def _read(path: str) -> str:
+    with open(path) as f:
+        return f.read()
+
+
 def _corpus(out: str, cfg: SyntheticConfig) -> tuple[str, bool]:
     root = os.path.join(out, "data")
     stamp = os.path.join(root, "README.txt")
     if os.path.exists(stamp):
-        text = open(stamp).read()
+        text = _read(stamp)
         if json.dumps(dataclasses.asdict(cfg)) in text and f"(corpus version {CORPUS_VERSION})" in text:
             return root, True
     make_synthetic_corpus(root, cfg)
@@ -133,7 +138,8 @@ def run_demo(out: str = "demo_out", quick: bool = False) -> dict:
     with open(os.path.join(out, "report.json"), "w") as fh:
         json.dump(report, fh, indent=1)
     print(f"report: {os.path.join(out, 'report.json')}  ({report['seconds']:.1f} s)")
-    print(f"results: motions {os.path.join(out, 'generated')}/*.npz, metrics {report['evaluation']['json']}, video {report['video']['path']}")
+    print(f"results: motions {os.path.join(out, 'generated')}/*.npz, metrics {report['evaluation']['json']}, video "
+          f"{report['video']['path']}")
     print(f"in the browser: magjax view {report['video']['view']}")
     return report
 
@@ -202,13 +208,13 @@ def _train_and_generate(root: str, cache: str, runs: str, out_dir: str, quick: b
     corpus = Beat2Corpus(root)
     outputs = [os.path.join(out_dir, f"{clip}.npz") for clip in corpus.ids("test")]
     stamp = os.path.join(out_dir, "checkpoint_step.txt")  # which trained step the outputs came from
-    if out.source != "scratch" and all(map(os.path.exists, outputs)) and os.path.exists(stamp) and open(stamp).read() == str(out.step):
+    if out.source != "scratch" and all(map(os.path.exists, outputs)) and os.path.exists(stamp) and _read(stamp) == str(out.step):
         return {"workdir": workdir, "steps": out.step, "outputs": outputs, "generate_seconds": 0.0, "reused": True}
     gen = Generator.load(workdir)
     sampler = QUICK_SAMPLER if quick else SamplerConfig()
     os.makedirs(out_dir, exist_ok=True)
     t0 = time.perf_counter()
-    for clip, path in zip(corpus.ids("test"), outputs):
+    for clip, path in zip(corpus.ids("test"), outputs, strict=True):
         seq = corpus.load(clip)
         save_motion(path, gen.generate(seq.audio, speaker=seq.speaker.index, words=seq.words, sampler=sampler))
     with open(stamp, "w") as fh:

@@ -125,7 +125,8 @@ def register(sub) -> None:
     p.add_argument("--samples", type=int, default=1, help="how many samples (written as OUT_k.npz)")
     g = p.add_argument_group("gesture hints and editing", "keep part of a motion and generate the rest in sync with the audio "
                              "(one audio file; the motion must have its frames: floor(seconds x 30)). Frames are 30-fps motion "
-                             "frames, A:B half-open (B not included; A: runs to the end), comma-separated. Parts: the run's (upper, hands, lower unless "
+                             "frames, A:B half-open (B not included; A: runs to the end), comma-separated. Parts: the run's (upper, hands, "
+                             "lower unless "
                              "stage 1 split the body otherwise: configs/mtavae_beat2.py parts=).")
     g.add_argument("--hint", metavar="MOTION.npz", help="a BEAT2 npz of the audio's length to keep from (alone: all of it)")
     g.add_argument("--hint-frames", metavar="A:B,...", help="keep these frames (every part, or the --hint-parts)")

@@ -84,7 +84,8 @@ def register(sub) -> None:
     p.add_argument("motion", help="BEAT2-format npz")
     p.add_argument("--format", choices=("bvh", "glb"), default="bvh", help="output format (default bvh)")
     p.add_argument("--smplx-model", help="SMPL-X model .npz: the rest offsets (and for glb the mesh); default built-in skeleton")
-    p.add_argument("--avatar", help="with --format glb: a humanoid .vrm (0.x or 1.0), .glb or .gltf (Mixamo bone names; a .gltf's files are read from its own folder only) to move: "
+    p.add_argument("--avatar", help="with --format glb: a humanoid .vrm (0.x or 1.0), .glb or .gltf (Mixamo bone names; a .gltf's files "
+                                    "are read from its own folder only) to move: "
                    "the motion retargeted onto it (rest pose, bone lengths and roll handled; feet on the ground), written "
                    "as that avatar with the motion as its first animation (what viewers play)")
     p.add_argument("--keep-clips", action="store_true", help="with --avatar: keep the character's own animations (e.g. "

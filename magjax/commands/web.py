@@ -45,7 +45,7 @@ def _load(args, body):
 
         avatar = load_avatar(args.avatar, read_bone_map(args.bone_map) if args.bone_map else None)
     store = MotionStore(head_mesh(args.smplx_model) if args.smplx_model else None, avatar, body)
-    for path, name in zip(args.motion, _names(args)):
+    for path, name in zip(args.motion, _names(args), strict=True):
         store.add(load_view_motion(path, body, audio=args.audio, name=name, head=store.head))
     return store
 
@@ -96,7 +96,8 @@ def _common(p) -> None:
     p.add_argument("--names", metavar="A,B,...", help="labels of the motions on the page (default: the file names)")
     p.add_argument("--smplx-model", help="SMPL-X model .npz for the joints, and the face drawn on its head mesh with the "
                    "motion's jaw and expressions (default: the built-in skeleton, the jaw drawn as a chin)")
-    p.add_argument("--avatar", help="a humanoid .vrm (0.x or 1.0), .glb or .gltf (Mixamo bone names; a .gltf's files are read from its own folder only) that each motion moves on the page "
+    p.add_argument("--avatar", help="a humanoid .vrm (0.x or 1.0), .glb or .gltf (Mixamo bone names; a .gltf's files are read from its own "
+                                    "folder only) that each motion moves on the page "
                    "(retargeted as magjax export --avatar does) instead of the skeleton")
     p.add_argument("--bone-map", metavar="JSON", help="with --avatar, a glTF humanoid named otherwise: a JSON object {human bone: "
                    "node name}")

@@ -11,7 +11,7 @@ own zero padding, and normalisation statistics skip padded frames). Shapes compi
 
 from __future__ import annotations
 
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
 import jax
 import numpy as np

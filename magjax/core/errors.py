@@ -7,7 +7,7 @@ Anything a user can cause (a missing file, a wrong shape, an unknown speaker) ra
 
 from __future__ import annotations
 
-from typing import Mapping
+from collections.abc import Mapping
 
 
 class MagjaxError(Exception):

@@ -21,14 +21,14 @@ face     the jaw (22) + 100 expression coefficients (EMAGE's)   106
 =======  =====================================================  =====
 
 ``SPLITS`` names whole splits: ``emage`` (upper, hands, lower: EMAGE's and the paper's), ``two`` (body,
-hands), ``four`` (torso, arms, hands, lower), ``emage_face`` (EMAGE's three and the face). A config may define parts of its own (``MTAVAEConfig.extra_parts``).
-Nothing here imports jax.
+hands), ``four`` (torso, arms, hands, lower), ``emage_face`` (EMAGE's three and the face). A config may define parts of its own
+(``MTAVAEConfig.extra_parts``). Nothing here imports jax.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 
 import numpy as np
 

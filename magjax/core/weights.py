@@ -19,7 +19,7 @@ from __future__ import annotations
 import json
 import os
 import re
-from typing import Mapping
+from collections.abc import Mapping
 
 import numpy as np
 from safetensors import SafetensorError, safe_open
@@ -94,9 +94,7 @@ def flax_to_torch(params) -> dict[str, np.ndarray]:
             if name == "kernel":
                 key = _torch_key(path) + ".weight"
                 arr = arr.transpose(2, 1, 0) if arr.ndim == 3 else arr.T
-            elif name == "scale":
-                key = _torch_key(path) + ".weight"
-            elif name == "embedding":
+            elif name == "scale" or name == "embedding":
                 key = _torch_key(path) + ".weight"
             else:
                 key = _torch_key(path + (name,)) if path else name
@@ -160,7 +158,8 @@ def read_state_dict(path: str) -> dict[str, np.ndarray]:
     try:
         import torch
     except ImportError:
-        raise ModelFileError(f"{path}: reading a torch file needs torch (pip install 'magjax[torch]'), or convert it to .safetensors") from None
+        raise ModelFileError(f"{path}: reading a torch file needs torch (pip install 'magjax[torch]'), or convert it to "
+                             f".safetensors") from None
     try:
         sd = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:
@@ -207,7 +206,7 @@ def load_flax_params(path: str) -> tuple[dict, str]:
     try:
         with safe_open(path, "numpy") as f:
             meta = f.metadata() or {}
-            flat = {k: f.get_tensor(k) for k in f.keys()}
+            flat = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118 (safetensors' handle has keys(), no __iter__)
     except (SafetensorError, OSError, ValueError) as exc:
         raise ModelFileError(f"{path}: not a readable .safetensors file ({exc})") from None
     if meta.get("format") != PARAMS_FORMAT:

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import json
 import os
-from typing import Iterable
+from collections.abc import Iterable
 
 import numpy as np
 
@@ -63,7 +63,8 @@ class FeatureCache:
         self.path = os.fspath(path)
         manifest = os.path.join(self.path, MANIFEST)
         if not os.path.exists(manifest):
-            raise DataError(f"no feature cache at {self.path} (missing {MANIFEST}); make one with: magjax prepare --data DIR --out {self.path}")
+            raise DataError(f"no feature cache at {self.path} (missing {MANIFEST}); make one with: magjax prepare --data DIR --out "
+                            f"{self.path}")
         try:
             with open(manifest) as fh:
                 self.manifest = json.load(fh)

@@ -12,7 +12,7 @@ same arguments continues with the identical batches.
 
 from __future__ import annotations
 
-from typing import Iterator, Sequence
+from collections.abc import Iterator, Sequence
 
 import grain
 import jax

@@ -78,7 +78,8 @@ from magjax.trained.load import load_codec, read_kind
 from magjax.trained.reconstruction import reconstruct_sequences, reconstruction_report
 
 # the control row's name for each ``shuffle``
-SHUFFLED_ROW = {"phrases": "same model, audio and words shuffled by phrase", "seconds": "same model, audio and words shuffled in 1-s blocks"}
+SHUFFLED_ROW = {"phrases": "same model, audio and words shuffled by phrase",
+                "seconds": "same model, audio and words shuffled in 1-s blocks"}
 
 TABLE_SCALE = {"fgd": 10.0, "bc": 10.0, "diversity": 1.0}  # published tables (EMAGE, MAG): FGD x10, BC x10
 
@@ -202,7 +203,8 @@ def evaluate(checkpoint: str, cache_path: str, *, split: str = "test", evaluator
     test = [corpus.load(i) for i in ids]
     L, n_seed = (gen.model.length, gen.model.seed_frames) if kind == "mmag" else (64, 4)
     frames = _scored(test, protocol, L, n_seed)
-    gt = TableRow("ground truth", [[s.motion.poses[:n]] for s, n in zip(test, frames)], faces=[[s.motion.expressions[:n]] for s, n in zip(test, frames)])
+    gt = TableRow("ground truth", [[s.motion.poses[:n]] for s, n in zip(test, frames, strict=True)],
+                  faces=[[s.motion.expressions[:n]] for s, n in zip(test, frames, strict=True)])
     extra: dict = {}
     generation_s = 0.0
     if kind == "mmag":
@@ -251,7 +253,7 @@ def _split_of(cache: FeatureCache, cache_path: str, split: str) -> tuple[str, li
 def _scored(test, protocol: str, length: int, n_seed: int) -> list[int]:
     """Frames scored per test sequence under ``protocol``; each must leave BC more than its 2-s margins."""
     frames = [scored_frames(s.num_frames, len(s.audio), protocol=protocol, length=length, n_seed=n_seed) for s in test]
-    for s, n in zip(test, frames):
+    for s, n in zip(test, frames, strict=True):
         if n < 2 * 60 + 1:
             raise DataError(f"{s.id}: {s.num_frames} frames and {len(s.audio) / SAMPLE_RATE:.1f} s of audio leave {n} frames to score "
                             f"under the {protocol} protocol; BC needs more than 4 s (2 s margins): use longer test sequences")
@@ -267,7 +269,7 @@ def _generated_rows(gen: Generator, test, frames, *, protocol, controls, shuffle
     shuffled = TableRow(SHUFFLED_ROW[shuffle], [], "true audio")
     extra["shuffle"] = []  # per sequence: how its control was cut (phrases fall back to seconds)
     requests, slots = [], []
-    for si, (s, n) in enumerate(zip(test, frames)):
+    for si, (s, n) in enumerate(zip(test, frames, strict=True)):
         seed_tokens = None
         if protocol == "emage":  # the first window seeded by the ground truth's first frames
             parts = gen.motion_parts(s.motion)
@@ -286,7 +288,7 @@ def _generated_rows(gen: Generator, test, frames, *, protocol, controls, shuffle
         row.motions, row.faces = [[] for _ in test], [[] for _ in test]
     motions = gen.generate_many(requests, sampler=sampler, batch_size=batch_size, progress=progress) if generate is None \
         else generate(gen, requests, sampler)
-    for (row, si), m in zip(slots, motions):
+    for (row, si), m in zip(slots, motions, strict=True):
         row.motions[si].append(m.poses)
         row.faces[si].append(m.expressions)
     return [method, shuffled] if controls else [method]
@@ -309,7 +311,7 @@ def _score(rows: list[TableRow], gt: TableRow, test, frames, corpus, es, fgd_net
     out = []
     for row in rows:
         bc_seq, joints_all, coupling = [], [], []
-        for s, motions, bc_audio_s in zip(test, row.motions, bc_audio_of):
+        for s, motions, bc_audio_s in zip(test, row.motions, bc_audio_of, strict=True):
             scores = []
             for poses in motions:
                 j = positions(poses, s)
@@ -330,14 +332,14 @@ def _score_face(out: list[dict], rows: list[TableRow], gt: TableRow, test, mesh)
     axis-angle and the coefficients; ``face_vertex_mse`` / ``face_vertex_lvd`` with ``mesh``), frames and samples
     weighted alike, its lip sync against the true audio (``lip_sync_r``, the mean over sequences and samples), and
     the coefficient errors and lip sync of each sequence (``face_per_sequence``, its samples' mean)."""
-    gt_params = [face_metrics.face_params(m[0], f[0]) for m, f in zip(gt.motions, gt.faces)]
-    gt_verts = [mesh.vertices(m[0], f[0], s.motion.betas) for m, f, s in zip(gt.motions, gt.faces, test)] if mesh else None
-    for o, row in zip(out, rows):
+    gt_params = [face_metrics.face_params(m[0], f[0]) for m, f in zip(gt.motions, gt.faces, strict=True)]
+    gt_verts = [mesh.vertices(m[0], f[0], s.motion.betas) for m, f, s in zip(gt.motions, gt.faces, test, strict=True)] if mesh else None
+    for o, row in zip(out, rows, strict=True):
         coef, vert, sync, per_seq = [], [], [], []
         faces = row.faces or [[None] * len(m) for m in row.motions]
-        for si, (s, motions, exprs) in enumerate(zip(test, row.motions, faces)):
+        for si, (s, motions, exprs) in enumerate(zip(test, row.motions, faces, strict=True)):
             seq = []
-            for poses, e in zip(motions, exprs):
+            for poses, e in zip(motions, exprs, strict=True):
                 n = len(poses)
                 coef.append((n, face_metrics.mse_lvd(face_metrics.face_params(poses, e), gt_params[si])))
                 if mesh:
@@ -345,7 +347,7 @@ def _score_face(out: list[dict], rows: list[TableRow], gt: TableRow, test, mesh)
                     vert.append((n, face_metrics.mse_lvd(mesh.vertices(poses, e, s.motion.betas), gt_verts[si])))
                 sync.append(face_metrics.lip_sync(poses, s.audio))
                 seq.append((*coef[-1][1], sync[-1]))
-            per_seq.append(dict(zip(("face_coef_mse", "face_coef_lvd", "lip_sync_r"), np.mean(seq, axis=0).tolist())))
+            per_seq.append(dict(zip(("face_coef_mse", "face_coef_lvd", "lip_sync_r"), np.mean(seq, axis=0).tolist(), strict=True)))
         weighted = lambda xs, k: float(sum(n * v[k] for n, v in xs) / sum(n for n, _ in xs))
         o.update(face_coef_mse=weighted(coef, 0), face_coef_lvd=weighted(coef, 1), lip_sync_r=float(np.mean(sync)),
                  face_per_sequence=per_seq)
@@ -367,7 +369,8 @@ def _reconstruct(cfg, params, test) -> list[tuple[np.ndarray, np.ndarray]]:
 
 def _baselines(corpus, test, seed, samples: int = 1, frames=None) -> list[TableRow]:
     """The still training mean pose, and random 64-frame windows of training motion strung together to each
-    test sequence's scored length (``frames``; default the whole sequence), ``samples`` independent draws per sequence (as many as the method's samples, so
+    test sequence's scored length (``frames``; default the whole sequence), ``samples`` independent draws per sequence (as many as the
+    method's samples, so
     both rows pool the same number of frames into FGD: its estimate's bias falls with the pool's size)."""
     seqs = list(corpus.sequences("train", audio=False, text=False))
     train = [s.motion.poses for s in seqs]
@@ -408,7 +411,8 @@ def format_table(report: dict) -> str:
              f"{report['split']} split: {len(report['sequences'])} sequences, {sum(report['frames']) / FPS / 60:.1f} min; "
              f"setting {report['setting']['name']} (BC sigma {report['setting']['sigma']} s, threshold {report['setting']['threshold']}, "
              f"onsets to the {report['setting']['bc_audio_end']} end, wav read {report['setting']['bc_audio']}); "
-             f"protocol {report.get('protocol', 'full')} ({sum(report['frames'])} of {sum(report.get('frames_in_files', report['frames']))} "
+             f"protocol {report.get('protocol', 'full')} ({sum(report['frames'])} of "
+             f"{sum(report.get('frames_in_files', report['frames']))} "
              f"frames scored); samples per sequence {report['samples']}",
              f"FGD evaluator: {report['evaluator']}",
              "Scale: published tables print FGD x10 and BC x10 (EMAGE's and MAG's convention; raw values in the JSON).",
@@ -462,7 +466,7 @@ def write_report(report: dict, out_dir: str) -> dict:
     rows = report["rows"]
     fig, axes = plt.subplots(1, 4, figsize=(16, 3.6))
     names = [r["name"] for r in rows]
-    for ax, key, label in zip(axes[:3], ("fgd", "bc", "diversity"), ("FGD (raw)", "BC (raw)", "Diversity (L1div)")):
+    for ax, key, label in zip(axes[:3], ("fgd", "bc", "diversity"), ("FGD (raw)", "BC (raw)", "Diversity (L1div)"), strict=True):
         ax.barh(range(len(rows)), [r[key] for r in rows], color=["C0"] + ["C7"] * (len(rows) - 2) + ["C2"])
         ax.set_yticks(range(len(rows)), names if ax is axes[0] else [""] * len(rows), fontsize=7)
         ax.set_title(label, fontsize=9)

@@ -32,7 +32,8 @@ def pause_cuts(audio: np.ndarray, sr: int = SAMPLE_RATE, top_db: float = PAUSE_T
     """Sample indices [0, c_1, ..., len(audio)]: the midpoints of the pauses of at least ``min_pause`` s."""
 
     speech = librosa.effects.split(np.asarray(audio, np.float32), top_db=top_db, frame_length=1024, hop_length=256)
-    mids = [int((end + start) // 2) for (_, end), (start, _) in zip(speech[:-1], speech[1:]) if (start - end) / sr >= min_pause]
+    mids = [int((end + start) // 2) for (_, end), (start, _) in zip(speech[:-1], speech[1:],
+                                                                    strict=True) if (start - end) / sr >= min_pause]
     return [0] + mids + [len(audio)]
 
 

@@ -8,7 +8,8 @@ local directory (the paper uses WavCaps' 1024-d space; any model behind this int
 from __future__ import annotations
 
 import os
-from typing import Protocol, Sequence
+from collections.abc import Sequence
+from typing import Protocol
 
 import librosa
 import numpy as np

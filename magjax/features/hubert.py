@@ -108,7 +108,7 @@ class HubertFeatures:
             for i, n in enumerate(lengths):
                 x[i, :n] = self._normalized(batch[i : i + 1, :n])[0]
             hidden = np.asarray(apply(params, x, np.asarray(lengths, np.int32)))
-            return [h[: config.n_frames(n)] for h, n in zip(hidden, lengths)]
+            return [h[: config.n_frames(n)] for h, n in zip(hidden, lengths, strict=True)]
 
         return forward
 
@@ -118,7 +118,8 @@ class HubertFeatures:
             import torch
             import transformers
         except ImportError:
-            raise ModelFileError("the torch HuBERT backend needs the [torch] extra: pip install 'magjax[torch]' (or use --hubert-backend flax)") from None
+            raise ModelFileError("the torch HuBERT backend needs the [torch] extra: pip install 'magjax[torch]' (or use --hubert-backend "
+                                 "flax)") from None
         try:
             model = transformers.HubertModel.from_pretrained(model_dir).eval().to(self.device)
         except (OSError, ValueError) as exc:
@@ -156,7 +157,7 @@ class HubertFeatures:
                 batch = np.zeros((len(group), max(lengths)), np.float32)
                 for j, i in enumerate(group):
                     batch[j, : lengths[j]] = audio[pieces[i][1] : pieces[i][2]]
-                for i, hidden in zip(group, self._forward(batch, lengths, width)):
+                for i, hidden in zip(group, self._forward(batch, lengths, width), strict=True):
                     results[i] = hidden
         feats, times = [], []
         for i, (start, a, _) in enumerate(pieces):

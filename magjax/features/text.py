@@ -13,7 +13,7 @@ import dataclasses
 import json
 import os
 import re
-from typing import Iterable, Sequence
+from collections.abc import Iterable, Sequence
 
 import numpy as np
 
@@ -37,7 +37,7 @@ class Vocabulary:
     words: tuple[str, ...]  # index = id
 
     @classmethod
-    def build(cls, transcripts: Iterable[Sequence[WordInterval]]) -> "Vocabulary":
+    def build(cls, transcripts: Iterable[Sequence[WordInterval]]) -> Vocabulary:
         """Words in order of first appearance over ``transcripts`` (give them in a fixed order)."""
         seen: dict[str, None] = {}
         for words in transcripts:
@@ -67,7 +67,7 @@ class Vocabulary:
         os.replace(tmp, path)
 
     @classmethod
-    def load(cls, path: str) -> "Vocabulary":
+    def load(cls, path: str) -> Vocabulary:
         try:
             with open(path) as fh:
                 raw = json.load(fh)

@@ -52,12 +52,12 @@ class FeatureGrid:
     right: int
 
     @classmethod
-    def offline(cls, chunk_frames: int, context_frames: int) -> "FeatureGrid":
+    def offline(cls, chunk_frames: int, context_frames: int) -> FeatureGrid:
         """Chunks of ``chunk_frames`` (a multiple of 3) with ``context_frames`` either side: ``Generator``'s grid."""
         return cls(chunk_frames, chunk_frames, context_frames, context_frames)
 
     @classmethod
-    def live(cls, length: int, hop: int, left: int, right: int) -> "FeatureGrid":
+    def live(cls, length: int, hop: int, left: int, right: int) -> FeatureGrid:
         """One chunk per window's new frames (the first window's L, then one hop each), ``right`` frames after."""
         return cls(length, hop, left, right)
 
@@ -118,13 +118,14 @@ class FeatureChunker:
         self.end_samples = self.pushed if n_samples is None else int(n_samples)
         self.end_frames = frames_of(self.end_samples) if n_frames is None else int(n_frames)
 
-    def _span(self) -> "ChunkSpan | None":
+    def _span(self) -> ChunkSpan | None:
         """The next chunk's ``ChunkSpan``, or None when it is past the end."""
         f0, f1 = self.grid.chunk(self.next_chunk)
         n = self.end_frames
         if n is None:
             b_frame = f1 + self.grid.right
-            return ChunkSpan(f1, b_frame, int(round(b_frame * SAMPLES_PER_FRAME)), int(np.ceil((b_frame + 1) * SAMPLES_PER_FRAME)))  # frames_of(pushed) > b_frame
+            return ChunkSpan(f1, b_frame, int(round(b_frame * SAMPLES_PER_FRAME)),
+                             int(np.ceil((b_frame + 1) * SAMPLES_PER_FRAME)))  # frames_of(pushed) > b_frame
         if f0 >= n:
             return None
         f1 = min(f1, n)
@@ -305,7 +306,7 @@ class WindowEngine:
         keys = jax.vmap(jax.random.fold_in)(jnp.stack([r.key for r in rows]), jnp.asarray([r.window_index for r in rows], jnp.uint32))
         speakers = jnp.asarray([r.speaker for r in rows], jnp.int32)
         given = [r.given() for r in rows]
-        seeds, known, channels = (np.stack(g) for g in zip(*given))
+        seeds, known, channels = (np.stack(g) for g in zip(*given, strict=True))
         n_seed = rows[0].n_seed
         if not (known[:, n_seed:].any() or channels.any()):  # only seeds: the plain sampler
             tokens = self.sample(self.model.params, low, hubert, word_ids, speakers, jnp.asarray(seeds), keys)
@@ -316,7 +317,7 @@ class WindowEngine:
                                  jnp.asarray(channels) if channels.any() else None)
         tokens = np.asarray(tokens)
         taken = 0
-        for row, x, t in zip(rows, windows, tokens):
+        for row, x, t in zip(rows, windows, tokens, strict=True):
             if x is not None:
                 row.take(t)
                 taken += 1

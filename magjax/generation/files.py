@@ -3,7 +3,8 @@
 ``generate_files`` checks the inputs before the model loads (bad files fail fast), loads the stage-2 run
 once, and yields one ``Generated`` per audio file. The files and their samples are generated in batches
 (``Generator.iter_many``): a bad file gets its error in its ``Generated`` and the rest go on, and memory
-is bounded by the batch, not the number of files. Outputs are written to a temporary name and renamed (``save_motion``): nothing is half-written.
+is bounded by the batch, not the number of files. Outputs are written to a temporary name and renamed (``save_motion``): nothing is
+half-written.
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ import dataclasses
 import logging
 import os
 import time
-from typing import Iterator
+from collections.abc import Iterator
 
 import numpy as np
 

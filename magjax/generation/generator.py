@@ -13,7 +13,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import os
-from typing import Sequence
+from collections.abc import Sequence
 
 import jax
 import numpy as np
@@ -56,12 +56,12 @@ class Generator:
     _jitted: dict = dataclasses.field(default_factory=dict)  # this run's jitted VAE encode / decode
 
     @classmethod
-    def load(cls, workdir: str, *, hubert_model: str | None = None, hubert_backend: str = "flax") -> "Generator":
+    def load(cls, workdir: str, *, hubert_model: str | None = None, hubert_backend: str = "flax") -> Generator:
         """The stage-2 run in ``workdir`` (``magjax.trained.load_model``); see ``from_model`` for the rest."""
         return cls.from_model(load_model(workdir), hubert_model=hubert_model, hubert_backend=hubert_backend)
 
     @classmethod
-    def from_model(cls, model: GestureModel, *, hubert_model: str | None = None, hubert_backend: str = "flax") -> "Generator":
+    def from_model(cls, model: GestureModel, *, hubert_model: str | None = None, hubert_backend: str = "flax") -> Generator:
         """``model`` ready to sample. ``hubert_model`` replaces the HuBERT directory its features record
         (``FeatureSpec.hubert``; the same weights required: checked by hash); ``hubert_backend`` is ``flax``
         (no torch) or ``torch``."""
@@ -284,7 +284,7 @@ class Generator:
         return Row(self.chunker(grid, words, hubert_context), length=self.model.length, n_seed=k, speaker=speaker, seed=seed,
                    seed_tokens=tokens, source=source, hint=hint)
 
-    def request_row(self, req: "Request") -> Row:
+    def request_row(self, req: Request) -> Row:
         """The ``Row`` of an offline request: the offline grid, its end known, its blocks as the source."""
         n = frames_of(req.n_samples)
         if req.n_frames is not None:
@@ -352,7 +352,7 @@ class Generator:
                     done += taken
                     if on_progress is not None:
                         on_progress(done, total)
-                for i, row in zip(members, group):
+                for i, row in zip(members, group, strict=True):
                     if isinstance(row, Row):
                         try:
                             row = row.error or self.motion(row)
@@ -415,6 +415,6 @@ def parts_to_poses(parts: dict, specs: Sequence[PartSpec]) -> tuple[np.ndarray, 
     frame, so padding the last chunk changes nothing) so that files of every length share one compiled function."""
     keys = list(parts)
     specs = tuple(specs)
-    return map_frames(lambda *v: _parts_to_poses_chunk(dict(zip(keys, v)), specs), *(parts[k] for k in keys), chunk=POSE_CHUNK)
+    return map_frames(lambda *v: _parts_to_poses_chunk(dict(zip(keys, v, strict=True)), specs), *(parts[k] for k in keys), chunk=POSE_CHUNK)
 
 

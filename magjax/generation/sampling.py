@@ -26,7 +26,8 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import Callable, NamedTuple
+from collections.abc import Callable
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -290,7 +291,8 @@ def window_inputs(model: GestureModel, diffusion: Diffusion, params, low, hubert
         given_parts = jnp.all(channels.reshape(b, l, p, c // p), axis=-1)
     steps = jnp.arange(diffusion.num_steps)
     y_t = _apply(model, params, diffusion.model_timesteps(steps), diffusion.model_intervals(steps), method=_head("time_embedding"))
-    inputs = WindowInputs(seed_tokens, orders, counts, cond, speaker, channels, given_parts, y_t, chain_weights(params["head"], chain_kernel))
+    inputs = WindowInputs(seed_tokens, orders, counts, cond, speaker, channels, given_parts, y_t, chain_weights(params["head"],
+                                                                                                                chain_kernel))
     hidden = ~known
     return inputs, WindowState(jnp.where(hidden[..., None], 0.0, seed_tokens), hidden)
 

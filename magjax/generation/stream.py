@@ -28,6 +28,7 @@ chunk edges, by an amount BENCHMARKS.md measures ("Live gestures").
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import sys
@@ -63,7 +64,7 @@ class Frames:
         return len(self.index)
 
     @staticmethod
-    def concat(parts: list["Frames"]) -> "Frames":
+    def concat(parts: list[Frames]) -> Frames:
         if not parts:
             return Frames(np.zeros(0, np.int64), np.zeros((0, 165), np.float32), np.zeros((0, 3), np.float32), np.zeros(0),
                           np.zeros((0, EXPRESSION_DIM), np.float32))
@@ -244,7 +245,8 @@ class GestureStream:
 
     def _audio_time(self, frame: int) -> float:
         """When the push that completed frame ``frame``'s audio happened."""
-        need = min(self.pushed, -(-(frame + 1) * SAMPLE_RATE // FPS))  # in integers: (f + 1) x 533.33 in floats can round past a whole sample
+        need = min(self.pushed,
+                   -(-(frame + 1) * SAMPLE_RATE // FPS))  # in integers: (f + 1) x 533.33 in floats can round past a whole sample
         i = int(np.searchsorted(self.push_ends, need))
         return self.push_times[min(i, len(self.push_times) - 1)]
 
@@ -374,25 +376,23 @@ def stream_to_file(checkpoint: str, audio: str, out: str, *, speaker: str | None
     except ValueError as exc:
         raise InputError(f"{{hop}}: {exc}", "hop") from None
     st.warm_up()
-    sink = None if jsonl is None else (sys.stdout if jsonl == "-" else open(jsonl, "w"))
+    files = contextlib.ExitStack()  # the JSON-lines file, closed whatever the stream ends with
+    sink = None if jsonl is None else (sys.stdout if jsonl == "-" else files.enter_context(open(jsonl, "w")))  # noqa: SIM115 (ExitStack holds it)
 
     face = holder(gen.model.codec.specs, "expressions")
 
     def write(f: Frames):
         if sink is None:
             return
-        for i, p, t, e in zip(f.index, f.poses, f.trans, f.expressions):
+        for i, p, t, e in zip(f.index, f.poses, f.trans, f.expressions, strict=True):
             line = {"frame": int(i), "time": round(int(i) / FPS, 4), "poses": np.round(p, 6).tolist(), "trans": np.round(t, 6).tolist()}
             if face is not None:  # the coefficients the model generates
                 line["expressions"] = np.round(e[: face.expressions], 6).tolist()
             sink.write(json.dumps(line) + "\n")
         sink.flush()
 
-    try:
+    with files:
         frames, report = run_stream(st, blocks, realtime=realtime, pace=audio != "-", on_frames=write)
-    finally:
-        if sink is not None and sink is not sys.stdout:
-            sink.close()
     if len(frames):
         save_motion(out, Motion.from_poses(frames.poses, frames.trans, frames.expressions))
     return report

@@ -18,7 +18,7 @@ Parameter names follow MAR's state_dict (``net.`` prefix stripped): ``time_embed
 from __future__ import annotations
 
 import math
-from typing import Mapping
+from collections.abc import Mapping
 
 import flax.linen as nn
 import jax
@@ -161,7 +161,7 @@ class SimpleMLPAdaLN(nn.Module):
     def from_modulations(self, x, mods):
         """x [N, C] and ``modulations(y)`` (each [N, .]) -> [N, C or 2C]."""
         h = self.input_proj(x)
-        for blk, mod in zip(self.res_blocks, mods[:-1]):
+        for blk, mod in zip(self.res_blocks, mods[:-1], strict=True):
             h = blk.modulated(h, mod)
         return self.final_layer.modulated(h, mods[-1])
 
@@ -207,7 +207,7 @@ def from_modulations_t(w: dict, x, mods):
     """``SimpleMLPAdaLN.from_modulations`` on ``chain_weights``: x [N, C], ``modulations(y)`` (each [N, .])
     -> [N, C or 2C] (the same numbers, up to float rounding)."""
     h = _dense_t(w["input_proj"], x)
-    for blk, mod in zip(w["blocks"], mods[:-1]):
+    for blk, mod in zip(w["blocks"], mods[:-1], strict=True):
         shift, scale, gate = jnp.split(mod, 3, axis=-1)
         u = _modulate(nn.LayerNorm(epsilon=1e-6).apply({"params": blk["in_ln"]}, h), shift, scale)
         h = h + gate * _dense_t(blk["mlp_2"], nn.silu(_dense_t(blk["mlp_0"], u)))

@@ -22,7 +22,7 @@ masks and pooling matrices it stores are checked against these on conversion
 from __future__ import annotations
 
 import dataclasses
-from typing import Mapping, Sequence
+from collections.abc import Mapping, Sequence
 
 import flax.linen as nn
 import jax
@@ -277,7 +277,7 @@ class FGDAutoencoder(nn.Module):
 # ---------------------------------------------------------------------------------------------------
 # EMAGE's VAESKConv state_dicts
 
-def emage_fgd_state(state_dict: Mapping, parents=None) -> tuple[dict, "FGDConfig"]:
+def emage_fgd_state(state_dict: Mapping, parents=None) -> tuple[dict, FGDConfig]:
     """An EMAGE ``VAESKConv`` state_dict (``AESKConv_240_100.bin``; ``module.`` stripped) -> (Flax params of
     ``FGDAutoencoder``, its config). The stored SkeletonConv masks and pooling matrices must equal the ones
     magjax derives from ``parents`` (the SMPL-X kinematic tree; EMAGE reads ``kintree_table[0]`` of
@@ -299,9 +299,8 @@ def emage_fgd_state(state_dict: Mapping, parents=None) -> tuple[dict, "FGDConfig
             if key in sd and not np.array_equal(sd.pop(key), topo.conv_mask(k).transpose(2, 1, 0)):
                 raise ModelFileError(f"{key} differs from the mask of this kinematic tree; pass the parents of the SMPL-X model EMAGE used")
         key = f"encoder.layers.{i}.0.common.0.weight"
-        if topo.pooled:
-            if key not in sd or not np.allclose(sd.pop(key), topo.pool_matrix()):
-                raise ModelFileError(f"{key} missing or differs from the skeleton pooling of this kinematic tree")
+        if topo.pooled and (key not in sd or not np.allclose(sd.pop(key), topo.pool_matrix())):
+            raise ModelFileError(f"{key} missing or differs from the skeleton pooling of this kinematic tree")
     model = FGDAutoencoder(cfg, parents)
     expected = jax.eval_shape(model.init, jax.random.key(0), np.zeros((1, cfg.window, cfg.in_dim), np.float32))["params"]
     return torch_to_flax(sd, expected=expected, strip_prefix=""), cfg

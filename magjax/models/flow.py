@@ -10,8 +10,8 @@ span the range they span for DDPM's integer steps 0..999.
 MeanFlow (Geng et al. 2025) trains the head for the *average* velocity over an interval, u(x_t, r, t) =
 1 / (t - r) * integral_r^t v(x_s, s) ds, fed the interval's length t - r through a second time embedding (the
 (t, t - r) conditioning; both fed unscaled, ``MEANFLOW_TIME_SCALE``: the target below holds the head's time
-derivative, which a 1000-fold time input would make 1000-fold). Its target comes from the MeanFlow identity u = v - (t - r) du/dt, du/dt the total
-derivative along the path (``jax.jvp`` of the head with tangents (v, 1, 0) for (x_t, t, r)), held fixed
+derivative, which a 1000-fold time input would make 1000-fold). Its target comes from the MeanFlow identity u = v - (t - r) du/dt, du/dt
+the total derivative along the path (``jax.jvp`` of the head with tangents (v, 1, 0) for (x_t, t, r)), held fixed
 (stop-gradient), and the squared error is weighted adaptively, w = 1 / (err + c)^p (p = 1, c = 1e-3, the paper's).
 Of the rows, ``MEANFLOW_RATIO`` draw r < t; the rest r = t, where the target is v (flow matching). Sampled with
 one step x_0 = x_1 - u(x_1, 0, 1), or N: each step the average velocity over it, exact for a perfect u.

@@ -19,7 +19,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-from typing import Mapping
+from collections.abc import Mapping
 
 import flax.linen as nn
 import jax
@@ -72,7 +72,7 @@ class HubertConfig:
             raise ModelFileError("HuBERT config: hidden_size is not a multiple of num_attention_heads")
 
     @classmethod
-    def from_json(cls, path: str) -> "HubertConfig":
+    def from_json(cls, path: str) -> HubertConfig:
         """Read a transformers ``config.json`` (a directory or the file itself)."""
         if os.path.isdir(path):
             path = os.path.join(path, "config.json")
@@ -100,13 +100,13 @@ class HubertConfig:
     def receptive_field(self) -> int:
         """Audio samples one HuBERT frame sees (400 for the released models)."""
         field = 1
-        for k, s in zip(reversed(self.conv_kernel), reversed(self.conv_stride)):
+        for k, s in zip(reversed(self.conv_kernel), reversed(self.conv_stride), strict=True):
             field = (field - 1) * s + k
         return field
 
     def n_frames(self, n_samples: int) -> int:
         n = n_samples
-        for k, s in zip(self.conv_kernel, self.conv_stride):
+        for k, s in zip(self.conv_kernel, self.conv_stride, strict=True):
             n = (n - k) // s + 1
         return max(n, 0)
 
@@ -148,7 +148,7 @@ class ConvLayer(nn.Module):
 
 def _valid_lengths(cfg: HubertConfig, lengths, upto: int):
     """Frames after the first ``upto`` conv layers of inputs with ``lengths`` valid samples ([B] ints)."""
-    for k, s in list(zip(cfg.conv_kernel, cfg.conv_stride))[:upto]:
+    for k, s in list(zip(cfg.conv_kernel, cfg.conv_stride, strict=True))[:upto]:
         lengths = jnp.maximum((lengths - k) // s + 1, 0)
     return lengths
 

@@ -14,7 +14,7 @@ fusion conditioning of the dropped rows. The output ``z`` [B, L, D] conditions t
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable
+from collections.abc import Callable
 
 import flax.linen as nn
 import jax.numpy as jnp

@@ -117,7 +117,7 @@ def bvh_joint_positions(bvh: dict) -> np.ndarray:
     motion, out = bvh["motion"], []
     t = len(motion)
     col, glob_r, glob_p = 0, {}, {}
-    for j, (name, parent, chans) in enumerate(zip(bvh["names"], bvh["parents"], bvh["channels"])):
+    for j, (parent, chans) in enumerate(zip(bvh["parents"], bvh["channels"], strict=True)):
         vals = motion[:, col : col + len(chans)]
         col += len(chans)
         pos = np.zeros((t, 3))

@@ -41,7 +41,7 @@ class FaceGeometry:
     rest_open: float
 
     @classmethod
-    def of(cls, head) -> "FaceGeometry | None":
+    def of(cls, head) -> FaceGeometry | None:
         """The geometry of ``head`` (a ``HeadMesh``), or None when its mouth corners cannot be found."""
         rest = np.asarray(head.rest, np.float64)
         jaw = np.flatnonzero(head.jaw_weight > 0.5)  # the lower lip and chin ride the jaw

@@ -3,7 +3,8 @@
 A GLB is a 12-byte header (``glTF``, version 2, total length), then chunks of (length, type, data): the JSON chunk
 first, at most one ``BIN`` chunk right after it, and chunks of other types that a reader ignores (glTF 2.0 §4.4.3).
 ``read_glb`` refuses a file over its size limit before reading it, checks that layout against the bytes read, caps the
-JSON chunk, counts the chunks it ignores (no warning per chunk) and answers JSON nested too deeply with one line; ``write_glb`` writes a JSON document and one binary chunk, and nothing else
+JSON chunk, counts the chunks it ignores (no warning per chunk) and answers JSON nested too deeply with one line; ``write_glb`` writes a
+JSON document and one binary chunk, and nothing else
 (no file the document names is ever opened: pygltflib's ``save_binary`` would read any buffer's ``uri`` from disk).
 """
 

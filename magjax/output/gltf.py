@@ -9,8 +9,8 @@ file a buffer's ``uri`` names. An avatar (``animate_avatar``) is edited as its c
 
 Layout. A root node ``magjax`` holds the armature (one node per joint, named as ``magjax.body.skeleton.JOINT_NAMES``, each at
 its rest offset from its parent: the built-in skeleton, or an SMPL-X model file, shaped by the motion's betas); the
-skinned mesh ``body`` is the other root. The mesh is SMPL-X's own when a model file is given (its linear-blend weights, four largest per vertex),
-else a figure of octahedral bones, each bound rigidly to its parent joint. The animation ``motion`` keys every joint's
+skinned mesh ``body`` is the other root. The mesh is SMPL-X's own when a model file is given (its linear-blend weights, four largest per
+vertex), else a figure of octahedral bones, each bound rigidly to its parent joint. The animation ``motion`` keys every joint's
 local rotation at every frame (``poses`` with SMPL-X's hand mean added, as ``smplx`` does by default: the glTF pose is
 the model's) and the pelvis' translation (``trans`` + its rest position), linear interpolation (slerp for rotations).
 

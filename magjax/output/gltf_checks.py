@@ -145,9 +145,9 @@ class _Checker:
         for k, c in enumerate(channels):
             self.index(c.get("sampler"), "_samplers of the animation", f"animations[{i}].channels[{k}].sampler")
             target = c.get("target")
-            if not isinstance(target, dict) or target.get("path") not in ("translation", "rotation", "scale", "weights"):
-                if not (isinstance(target, dict) and "extensions" in target):
-                    self.fail(f"animations[{i}].channels[{k}] has no valid target")
+            if (not isinstance(target, dict) or target.get("path") not in ("translation", "rotation", "scale", "weights")) and not (
+                    isinstance(target, dict) and "extensions" in target):
+                self.fail(f"animations[{i}].channels[{k}] has no valid target")
             if isinstance(target, dict) and "node" in target:
                 self.index(target["node"], "nodes", f"animations[{i}].channels[{k}].target.node")
 
@@ -161,7 +161,8 @@ class _Checker:
             for c in children:
                 self.index(c, "nodes", f"a child of node {name}")
                 if c == i or parents[c] >= 0:
-                    self.fail(f"node {_node_name(nodes[c], c)} has two parents ({_node_name(nodes[int(parents[c])], int(parents[c])) if parents[c] >= 0 else name} "
+                    self.fail(f"node {_node_name(nodes[c], c)} has two parents "
+                              f"({_node_name(nodes[int(parents[c])], int(parents[c])) if parents[c] >= 0 else name} "
                               f"and {name}): the nodes must form a tree")
                 parents[c] = i
             for key in ("mesh", "skin", "camera"):

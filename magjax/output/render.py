@@ -88,7 +88,8 @@ def mesh_vertices(smplx_model: str, motion, n: int, body) -> tuple[np.ndarray, n
         import smplx
         import torch
     except ImportError:
-        raise DataError("mesh rendering needs the torch extra (pip install 'magjax[torch]'); without --smplx-model a skeleton is drawn") from None
+        raise DataError("mesh rendering needs the torch extra (pip install 'magjax[torch]'); without --smplx-model a skeleton is "
+                        "drawn") from None
     model = smplx.create(smplx_model, model_type="smplx", use_pca=False, num_betas=body.num_betas,
                          num_expression_coeffs=body.num_expressions, batch_size=n)
     p = torch.from_numpy(np.ascontiguousarray(motion.poses[:n], np.float32))

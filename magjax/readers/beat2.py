@@ -20,7 +20,7 @@ import logging
 import os
 import zipfile
 import zlib
-from typing import Iterable, Iterator, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 
 import numpy as np
 
@@ -68,7 +68,7 @@ class ClipId:
     end: int
 
     @classmethod
-    def parse(cls, clip_id: str) -> "ClipId":
+    def parse(cls, clip_id: str) -> ClipId:
         parts = clip_id.split("_")
         try:
             if len(parts) != 5:
@@ -95,7 +95,7 @@ class Motion:
         return self.poses.shape[0]
 
     @classmethod
-    def from_poses(cls, poses: np.ndarray, trans: np.ndarray, expressions: np.ndarray | None = None, fps: int = FPS) -> "Motion":
+    def from_poses(cls, poses: np.ndarray, trans: np.ndarray, expressions: np.ndarray | None = None, fps: int = FPS) -> Motion:
         """Generated motion: ``poses`` [T, 165], ``trans`` [T, 3], ``expressions`` [T, 100] (None: zeros), BEAT2's
         neutral body shape (zero betas)."""
         expressions = np.zeros((len(poses), 100), np.float32) if expressions is None else np.asarray(expressions, np.float32)
@@ -190,7 +190,8 @@ def load_motion(path: str | os.PathLike, fps: int = FPS) -> Motion:
     except DataError:
         raise
     except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error, KeyError, NotImplementedError) as exc:
-        raise DataError(f"{path}: cannot read the npz ({type(exc).__name__}: {str(exc)[:100]}); the file is truncated or not an npz") from None
+        raise DataError(f"{path}: cannot read the npz ({type(exc).__name__}: {str(exc)[:100]}); the file is truncated or not an "
+                        f"npz") from None
     poses, trans = arrays["poses"], arrays["trans"]
     if poses.ndim != 2 or poses.shape[1] != 165:
         raise DataError(f"{path}: 'poses' must be [T, 165] axis-angle for 55 SMPL-X joints, got {poses.shape}")
@@ -376,5 +377,5 @@ class Beat2Corpus:
         return [rows[k] for k in sorted(rows, key=lambda k: (order[k[0]], k[1]))]
 
     @classmethod
-    def from_config(cls, cfg: Beat2DataConfig) -> "Beat2Corpus":
+    def from_config(cls, cfg: Beat2DataConfig) -> Beat2Corpus:
         return cls(cfg.root, fps=cfg.fps, sample_rate=cfg.sample_rate)

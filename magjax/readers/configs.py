@@ -9,7 +9,8 @@ from magjax.core.conventions import FPS, SAMPLE_RATE
 from magjax.core.errors import DataError, MagjaxError
 from magjax.core.parts import EMAGE_PARTS
 
-SPEAKER_NAMES = ("alpha", "bravo", "charlie", "delta", "echo", "foxtrot", "golf", "hotel", "india", "juliett")  # the synthetic corpus's speakers
+SPEAKER_NAMES = ("alpha", "bravo", "charlie", "delta", "echo", "foxtrot", "golf", "hotel", "india",
+                 "juliett")  # the synthetic corpus's speakers
 
 
 @dataclasses.dataclass(frozen=True)

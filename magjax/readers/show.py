@@ -58,7 +58,8 @@ def _hand(pose, components, path, side):
         return pose
     if components is None:
         raise DataError(
-            f"{path}: {side} hand has {pose.shape[1]} PCA coefficients; pass --smplx-model (its hands_components turn them into 45 rotations)"
+            f"{path}: {side} hand has {pose.shape[1]} PCA coefficients; pass --smplx-model (its hands_components turn them into 45 "
+            f"rotations)"
         )
     return pose @ components[: pose.shape[1]]
 

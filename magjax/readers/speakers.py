@@ -56,14 +56,14 @@ class SpeakerSet:
             raise DataError(f"speaker indices must be distinct and in [0, {self.num_speakers}), got {indices}")
 
     @classmethod
-    def beat2(cls) -> "SpeakerSet":
+    def beat2(cls) -> SpeakerSet:
         return cls(
             tuple(Speaker(i, n, emage_speaker_index(i)) for i, n in sorted(BEAT2_SPEAKER_NAMES.items())),
             num_speakers=25,
         )
 
     @classmethod
-    def for_root(cls, root: str | os.PathLike) -> "SpeakerSet":
+    def for_root(cls, root: str | os.PathLike) -> SpeakerSet:
         """``<root>/speakers.json`` if present, else BEAT2's table."""
         path = os.path.join(os.fspath(root), "speakers.json")
         if not os.path.exists(path):
@@ -76,7 +76,7 @@ class SpeakerSet:
             raise DataError(f"{path}: malformed speakers.json ({exc}); see magjax/readers/speakers.py for the format") from None
 
     @classmethod
-    def from_json(cls, raw: dict) -> "SpeakerSet":
+    def from_json(cls, raw: dict) -> SpeakerSet:
         return cls(tuple(Speaker(int(s["id"]), str(s["name"]), int(s["index"])) for s in raw["speakers"]), int(raw["num_speakers"]))
 
     def to_json(self) -> dict:

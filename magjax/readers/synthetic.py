@@ -133,7 +133,7 @@ def _plan_speech(rng, style: _Style, duration: float):
         accents[0] = True
         pos, total = 0.0, sum(map(len, durs))
         last_accent = -1.0
-        for (word, n, stress), wd, gap, acc in zip(plan, durs, gaps, accents):
+        for (word, _n, stress), wd, gap, acc in zip(plan, durs, gaps, accents, strict=True):
             w0 = t
             for k, d in enumerate(wd):
                 accent = bool(acc) and k == stress and t - last_accent > 0.4  # accents >= 0.4 s apart

@@ -1,5 +1,5 @@
-"""Humanoid avatars built from SMPL-X's skeleton, for the retargeting tests and benchmarks (no downloaded character): SMPL-X's skeleton in other
-proportions (longer legs, shorter arms, a longer spine), another rest pose (an A-pose, arms 40 degrees down, where
+"""Humanoid avatars built from SMPL-X's skeleton, for the retargeting tests and benchmarks (no downloaded character): SMPL-X's skeleton in
+other proportions (longer legs, shorter arms, a longer spine), another rest pose (an A-pose, arms 40 degrees down, where
 SMPL-X's rest is close to a T-pose), every bone's rest frame turned by a random roll (the child offsets expressed in it), an extra
 unmapped bone, and a skinned box per bone so that a viewer has something to draw. Written as a Mixamo-named glTF
 binary, a VRM 1.0 and a VRM 0.x (facing -Z, as VRM 0.x does)."""
@@ -18,6 +18,7 @@ from magjax.body.skeleton import JOINT_NAMES, PARENTS
 
 _LEGS = ("hip", "knee", "ankle", "foot")
 _ARM_JOINTS = ("collar", "shoulder", "elbow", "wrist")
+_FINGERS = ("index", "middle", "ring", "pinky", "thumb")
 
 
 def _proportioned() -> np.ndarray:
@@ -34,7 +35,7 @@ def _proportioned() -> np.ndarray:
             offset = offset * 1.15
         elif any(k in name for k in ("spine", "neck", "head")):
             offset = offset * 1.1
-        elif any(k in name for k in _ARM_JOINTS[1:]) or "_" in name and name.split("_")[1][:-1] in ("index", "middle", "ring", "pinky", "thumb"):
+        elif any(k in name for k in _ARM_JOINTS[1:]) or "_" in name and name.split("_")[1][:-1] in _FINGERS:
             offset = offset * 0.9
             if any(name.endswith(k) for k in _ARM_JOINTS[2:]):  # A-pose: the upper arm and forearm 40 degrees down
                 side = 1.0 if name.startswith("left") else -1.0
@@ -62,7 +63,7 @@ def write_avatar(path: pathlib.Path, kind: str = "mixamo", seed: int = 0, drop: 
     bone_of = dict(SMPLX_BONES)
     mixamo = BONE_MAPS["mixamo"]
     names = []
-    for j, joint in enumerate(JOINT_NAMES):
+    for joint in JOINT_NAMES:
         bone = bone_of[joint]
         if kind == "mixamo":
             names.append("mixamorig:" + mixamo[bone] if bone in mixamo and bone not in drop else f"extra_{joint}")
@@ -121,14 +122,16 @@ def write_avatar(path: pathlib.Path, kind: str = "mixamo", seed: int = 0, drop: 
     attrs = gl.Attributes(POSITION=add(verts, "VEC3", 5126, 34962, True), JOINTS_0=add(jw, "VEC4", 5123, 34962),
                           WEIGHTS_0=add(ww, "VEC4", 5126, 34962))
     targets = [gl.Attributes(POSITION=add(np.full_like(verts, 0.01 * (k + 1)), "VEC3", 5126, 34962, True)) for k in range(6)]
-    gltf.meshes.append(gl.Mesh(name="body", primitives=[gl.Primitive(attributes=attrs, indices=add(faces.reshape(-1), "SCALAR", 5125, 34963),
+    gltf.meshes.append(gl.Mesh(name="body", primitives=[gl.Primitive(attributes=attrs, indices=add(faces.reshape(-1), "SCALAR", 5125,
+                                                                                                   34963),
                                                                      targets=targets)], weights=[0.0] * 6))
     ibm = np.tile(np.eye(4, dtype=np.float32), (len(JOINT_NAMES), 1, 1))
     for j in range(len(JOINT_NAMES)):
         m = np.eye(4)
         m[:3, :3], m[:3, 3] = world_rot[j], world[j]
         ibm[j] = np.linalg.inv(m)
-    gltf.skins.append(gl.Skin(joints=list(range(len(JOINT_NAMES))), inverseBindMatrices=add(ibm.transpose(0, 2, 1).reshape(-1, 16), "MAT4", 5126)))
+    gltf.skins.append(gl.Skin(joints=list(range(len(JOINT_NAMES))), inverseBindMatrices=add(ibm.transpose(0, 2, 1).reshape(-1, 16),
+                                                                                            "MAT4", 5126)))
     mesh_node = len(gltf.nodes)
     gltf.nodes.append(gl.Node(name="body", mesh=0, skin=0))
     gltf.scenes.append(gl.Scene(nodes=[root, mesh_node]))

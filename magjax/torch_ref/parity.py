@@ -12,7 +12,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import types
-from typing import Callable
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
@@ -131,7 +131,8 @@ def check_vae(seed: int) -> list[Result]:
         with torch.no_grad():
             ref = twin(_torch_tree(parts), _torch_tree(noise))
         keys = [k for k in ("recon", "latent", "mu", "logvar", "z_m") if k in ref[cfg.parts[0]]]
-        out.append(_compare(f"{name} ({', '.join(keys)})", np.concatenate([np.asarray(ours[p][k]).ravel() for p in cfg.parts for k in keys]),
+        out.append(_compare(f"{name} ({', '.join(keys)})",
+                            np.concatenate([np.asarray(ours[p][k]).ravel() for p in cfg.parts for k in keys]),
                             np.concatenate([ref[p][k].numpy().ravel() for p in cfg.parts for k in keys]), TOL_SINGLE))
         if "indices" in ref[cfg.parts[0]]:
             same = all(np.array_equal(np.asarray(ours[p]["indices"]), ref[p]["indices"].numpy()) for p in cfg.parts)
@@ -184,16 +185,19 @@ def check_diffloss(seed: int) -> list[Result]:
         res.append(_compare(f"diffusion head (SimpleMLPAdaLN, {kind})", out, ref, TOL_SINGLE))
         ours, tw = Diffusion.create(1000, learn_sigma=learn_sigma), tdiff.TorchDiffusion(1000, learn_sigma=learn_sigma)
         if learn_sigma:
-            res.append(_compare("q_sample (cosine, 1000)", ours.q_sample(x, t, noise), tw.q_sample(t_(x), tt, t_(noise)).numpy(), TOL_SINGLE))
+            res.append(_compare("q_sample (cosine, 1000)", ours.q_sample(x, t, noise), tw.q_sample(t_(x), tt, t_(noise)).numpy(),
+                                TOL_SINGLE))
         res.append(_compare(f"training loss ({'eps MSE + VB' if learn_sigma else 'eps MSE'})", ours.training_loss(out, x, t, noise),
                             tw.training_loss(t_(out), t_(x), tt, t_(noise)).numpy(), TOL_COMPOSITE))
         xt = np.array(ours.q_sample(x, t, noise))
         res.append(_compare(f"DDPM step (x0 clipped, {kind})", ours.p_sample(out, xt, t, step, 0.9, 5.0),
                             tw.p_sample(t_(out), t_(xt), tt, t_(step), 0.9, 5.0).numpy(), TOL_COMPOSITE))
-    d50, t50 = Diffusion.create(1000, respacing="50", learn_sigma=False), tdiff.TorchDiffusion(1000, learn_sigma=False, keep=space_timesteps(1000, "50"))
+    d50, t50 = Diffusion.create(1000, respacing="50", learn_sigma=False), tdiff.TorchDiffusion(1000, learn_sigma=False,
+                                                                                               keep=space_timesteps(1000, "50"))
     res.append(_compare("DDPM step (respaced to 50)", d50.p_sample(out, x, t % 50, step, 1.0, 5.0),
                         t50.p_sample(t_(out), t_(x), t_(t % 50), t_(step), 1.0, 5.0).numpy(), TOL_COMPOSITE))
-    d20, t20 = Diffusion.create(1000, respacing="ddim20", learn_sigma=False), tdiff.TorchDiffusion(1000, learn_sigma=False, keep=space_timesteps(1000, "ddim20"))
+    d20, t20 = Diffusion.create(1000, respacing="ddim20", learn_sigma=False), tdiff.TorchDiffusion(1000, learn_sigma=False,
+                                                                                                   keep=space_timesteps(1000, "ddim20"))
     for eta in (0.0, 0.5):
         res.append(_compare(f"DDIM step (eta {eta:g}, respaced)", d20.ddim_sample(out, x, t % 20, step, eta, 5.0),
                             t20.ddim_sample(t_(out), t_(x), t_(t % 20), t_(step), eta, 5.0).numpy(), TOL_COMPOSITE))
@@ -255,8 +259,10 @@ def check_mmag(seed: int) -> list[Result]:
     low, hub = rng.normal(size=(3, 10, 5)).astype(np.float32), rng.normal(size=(3, 10, 10)).astype(np.float32)
     words = rng.integers(0, 30, size=(3, 10))
     res = []
-    for name, kind, hubert, text in (("fusion block (HGAT, no HuBERT, no text)", "hgat", 0, False), ("fusion block (MLP)", "mlp", 10, True)):
-        fcfg = FusionConfig(kind=kind, width=16, low_dim=5, hubert_dim=hubert, text=text, vocab_size=30, text_dim=8, heads=2, local_window=3)
+    for name, kind, hubert, text in (("fusion block (HGAT, no HuBERT, no text)", "hgat", 0, False), ("fusion block (MLP)", "mlp", 10,
+                                                                                                     True)):
+        fcfg = FusionConfig(kind=kind, width=16, low_dim=5, hubert_dim=hubert, text=text, vocab_size=30, text_dim=8, heads=2,
+                            local_window=3)
         args = (low, hub if hubert else None, words if text else None)
         params = _randomise(jax.eval_shape(Fusion(fcfg).init, jax.random.key(seed), *args)["params"], seed)
         twin = load_twin(tmmag.Fusion(fcfg), params)
@@ -372,14 +378,16 @@ def check_sampler(seed: int) -> list[Result]:
     channels = np.zeros((b, 12, 6), bool)
     channels[:, :, :2] = ~known[..., None]  # the first part's channels wherever the token is not wholly known
     draws = jax.tree.map(np.asarray, window_draws(task, scfg, n_seed, jax.random.split(jax.random.key(seed + 2), b), known))
-    ours = jax.jit(lambda p, d: sample_with_draws(task, scfg, n_seed, p, low, hub, words, speaker, seed_tokens, d, known, channels))(params, draws)
+    ours = jax.jit(lambda p, d: sample_with_draws(task, scfg, n_seed, p, low, hub, words, speaker, seed_tokens, d, known,
+                                                  channels))(params, draws)
     ref = sample_window(twin, scfg, n_seed, t_(low), t_(hub), t_(words), t_(speaker), t_(seed_tokens), draws, known=known,
                         channels=channels).numpy()
     res.append(_compare("window sampler (given channels of hidden tokens, DDIM 5 steps)", ours, ref, TOL_COMPOSITE))
     # the same with a part_hints model, which also reads the given parts (whole parts: 2 channels each)
     task, params, twin = _sampler_model(dataclasses.replace(cfg, part_hints=True), seed_tokens, (low, hub, words, speaker), seed)
     scfg = SamplerConfig(num_iter=3, diffusion_steps="5", cfg=1.5)
-    ours = jax.jit(lambda p, d: sample_with_draws(task, scfg, n_seed, p, low, hub, words, speaker, seed_tokens, d, known, channels))(params, draws)
+    ours = jax.jit(lambda p, d: sample_with_draws(task, scfg, n_seed, p, low, hub, words, speaker, seed_tokens, d, known,
+                                                  channels))(params, draws)
     ref = sample_window(twin, scfg, n_seed, t_(low), t_(hub), t_(words), t_(speaker), t_(seed_tokens), draws, known=known,
                         channels=channels).numpy()
     res.append(_compare("window sampler (part_hints model, given parts, DDPM 5 steps, CFG 1.5)", ours, ref, TOL_COMPOSITE))
@@ -390,7 +398,8 @@ def check_sampler(seed: int) -> list[Result]:
     channels4 = np.zeros((b, 12, 8), bool)
     channels4[:, :, 6:] = ~known[..., None]
     draws = jax.tree.map(np.asarray, window_draws(task, scfg, n_seed, jax.random.split(jax.random.key(seed + 3), b), known))
-    ours = jax.jit(lambda p, d: sample_with_draws(task, scfg, n_seed, p, low, hub, words, speaker, seed4, d, known, channels4))(params, draws)
+    ours = jax.jit(lambda p, d: sample_with_draws(task, scfg, n_seed, p, low, hub, words, speaker, seed4, d, known,
+                                                  channels4))(params, draws)
     ref = sample_window(twin, scfg, n_seed, t_(low), t_(hub), t_(words), t_(speaker), t_(seed4), draws, known=known,
                         channels=channels4).numpy()
     res.append(_compare("window sampler, four parts (the face given, the body sampled, DDPM 5 steps, CFG 1.5)", ours, ref, TOL_COMPOSITE))
@@ -404,7 +413,8 @@ def check_sampler(seed: int) -> list[Result]:
     res.append(_compare("window sampler, flow head (Euler 4 steps, CFG 2 linear)", ours, ref, TOL_COMPOSITE))
     scfg = SamplerConfig(num_iter=3, diffusion_steps="3", method="heun", cfg=1.5)
     draws = jax.tree.map(np.asarray, window_draws(task, scfg, n_seed, jax.random.split(jax.random.key(seed + 5), b), known))
-    ours = jax.jit(lambda p, d: sample_with_draws(task, scfg, n_seed, p, low, hub, words, speaker, seed_tokens, d, known, channels))(params, draws)
+    ours = jax.jit(lambda p, d: sample_with_draws(task, scfg, n_seed, p, low, hub, words, speaker, seed_tokens, d, known,
+                                                  channels))(params, draws)
     ref = sample_window(twin, scfg, n_seed, t_(low), t_(hub), t_(words), t_(speaker), t_(seed_tokens), draws, known=known,
                         channels=channels).numpy()
     res.append(_compare("window sampler, flow head (Heun 3 steps, known tokens and given channels, CFG 1.5)", ours, ref, TOL_COMPOSITE))
@@ -412,10 +422,12 @@ def check_sampler(seed: int) -> list[Result]:
     cfgm = dataclasses.replace(cfg, diffloss=DiffLossConfig(width=16, depth=2, learn_sigma=False, process="meanflow"))
     task, params, twin = _sampler_model(cfgm, seed_tokens, (low, hub, words, speaker), seed)
     for scfg, hinted, name in ((SamplerConfig(num_iter=4, diffusion_steps="1"), False, "1 step"),
-                               (SamplerConfig(num_iter=3, diffusion_steps="2", cfg=1.5), True, "2 steps, known tokens and given channels, CFG 1.5")):
+                               (SamplerConfig(num_iter=3, diffusion_steps="2", cfg=1.5), True,
+                                "2 steps, known tokens and given channels, CFG 1.5")):
         kn, ch = (known, channels) if hinted else (None, None)
         draws = jax.tree.map(np.asarray, window_draws(task, scfg, n_seed, jax.random.split(jax.random.key(seed + 6), b), kn))
-        ours = jax.jit(lambda p, d: sample_with_draws(task, scfg, n_seed, p, low, hub, words, speaker, seed_tokens, d, kn, ch))(params, draws)
+        ours = jax.jit(lambda p, d: sample_with_draws(task, scfg, n_seed, p, low, hub, words, speaker, seed_tokens, d, kn,
+                                                      ch))(params, draws)
         ref = sample_window(twin, scfg, n_seed, t_(low), t_(hub), t_(words), t_(speaker), t_(seed_tokens), draws, known=kn,
                             channels=ch).numpy()
         res.append(_compare(f"window sampler, MeanFlow head ({name})", ours, ref, TOL_COMPOSITE))
@@ -541,7 +553,8 @@ def check_train(seed: int) -> list[Result]:
         noise = jax.tree.map(np.asarray, vtask.draws(jax.random.fold_in(jax.random.key(seed), i), batch))
         state, metrics = step(state, None, {**batch, "noise": noise}, jax.random.key(0))
         tb = {k: tt(v) for k, v in batch.items()}
-        ref = trainer.step(i, lambda: tvae.mtavae_loss(twin({p: tb[p] for p in vcfg.parts}, {p: tt(n) for p, n in noise.items()}), tb, **kw)[0])
+        ref = trainer.step(i, lambda: tvae.mtavae_loss(twin({p: tb[p] for p in vcfg.parts}, {p: tt(n) for p, n in noise.items()}), tb,
+                                                       **kw)[0])
         losses.append((float(metrics["loss"]), ref))
     res += _train_results("MTA-VAE train step", state.params, state.ema_params, losses, trainer, TOL_COMPOSITE)
 

@@ -69,7 +69,7 @@ class MMAGTask:
         self.fields = tuple(vae.cfg.specs) + ("mfcc", "onset_amp") + (("hubert",) if f.hubert_dim else ()) + \
             (("word_ids",) if f.text else ())
 
-    def with_compute_dtype(self, dtype) -> "MMAGTask":
+    def with_compute_dtype(self, dtype) -> MMAGTask:
         """This task with the trained model (fusion, transformer, diffusion head) computing in ``dtype``;
         params, the frozen stage-1 encoders (the token targets), the diffusion schedule and the loss stay
         float32."""
@@ -277,7 +277,8 @@ def build_task(cfg, cache: FeatureCache, vae_task: MTAVAETask, vae_params, vae_p
                       num_speakers=int(cache.manifest["speakers"]["num_speakers"]), fusion=fusion)
     if mcfg.diffloss.width <= mcfg.token_dim:
         raise ConfigError(f"the diffusion head's width {mcfg.diffloss.width} must exceed the token's {mcfg.token_dim} channels "
-                          f"({mcfg.n_parts} parts x {vae_task.cfg.vae.code_dim}): a head no wider than its token does not learn to denoise it "
+                          f"({mcfg.n_parts} parts x {vae_task.cfg.vae.code_dim}): a head no wider than its token does not learn to denoise "
+                          f"it "
                           "(the tiny head 64 wide on four parts' 64 channels samples far outside the latents); add face to "
                           "configs/mag_beat2.py's variant (the tiny head 128 wide) or set --config.model.diffloss.width")
     tcfg = to_dataclass(MMAGTrainConfig, cfg.stage2)

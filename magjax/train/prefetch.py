@@ -10,7 +10,8 @@ checkpoint records the position of the batches the steps consumed, not of those 
 from __future__ import annotations
 
 import collections
-from typing import Any, Callable, Iterator
+from collections.abc import Callable, Iterator
+from typing import Any
 
 
 class DevicePrefetch:

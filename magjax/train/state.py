@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import flax.struct
 import jax
@@ -22,7 +23,7 @@ class TrainState:
     ema_params: Any
 
     @classmethod
-    def create(cls, params, tx: optax.GradientTransformation) -> "TrainState":
+    def create(cls, params, tx: optax.GradientTransformation) -> TrainState:
         return cls(jnp.zeros((), jnp.int32), params, tx.init(params), jax.tree.map(jnp.copy, params))
 
 

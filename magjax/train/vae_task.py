@@ -27,7 +27,7 @@ class MTAVAETask:
         self.fields = tuple(cfg.specs) + (("clap_audio",) if cfg.align_audio else ()) + (("clap_text",) if cfg.align_text else ())
 
     @classmethod
-    def for_cache(cls, cfg: MTAVAEConfig, weights: LossWeights, cache: FeatureCache) -> "MTAVAETask":
+    def for_cache(cls, cfg: MTAVAEConfig, weights: LossWeights, cache: FeatureCache) -> MTAVAETask:
         """Checks the cache has what the variant needs; the embedding width follows the cache's embedder."""
         task = cls(cfg, weights)
         cache.require(task.fields, "train")
@@ -36,7 +36,7 @@ class MTAVAETask:
             task = cls(dataclasses.replace(cfg, embed_dim=int(dim)), weights)
         return task
 
-    def with_compute_dtype(self, dtype) -> "MTAVAETask":
+    def with_compute_dtype(self, dtype) -> MTAVAETask:
         """This task with the part VAEs' convolutions computing in ``dtype`` (params stay float32)."""
         task = copy.copy(self)
         task.model = self.model.clone(dtype=dtype)

@@ -142,7 +142,7 @@ class FeatureSpec:
     vocab: Vocabulary | None = None
 
     @classmethod
-    def from_manifest(cls, manifest: dict, vocab: Vocabulary | None, feature_shift, feature_scale) -> "FeatureSpec":
+    def from_manifest(cls, manifest: dict, vocab: Vocabulary | None, feature_shift, feature_scale) -> FeatureSpec:
         """The spec of a feature cache's manifest (``FeatureCache.manifest``)."""
         feats = manifest["features"]
         low = int(feats["mfcc"]["shape"][0]) + int(feats["onset_amp"]["shape"][0])

@@ -18,7 +18,7 @@ from magjax.models.vae_losses import reconstruction_per_frame
 RECON_BATCH, RECON_STEP = 8, 512  # whole sequences per call, and the length multiple they are padded to
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def reconstruct_batch(cfg: MTAVAEConfig):
     """Jitted ``(params, {part: [B, T, P]}, mask [B, T]) -> {part: {recon, geodesic [B, T], rec_mse [B, T]}}``
     of the part VAEs of ``cfg`` (one per config)."""

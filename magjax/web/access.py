@@ -72,7 +72,7 @@ class Access:
     hosts: frozenset
 
     @classmethod
-    def new(cls, bind: str = "127.0.0.1", allow_hosts=()) -> "Access":
+    def new(cls, bind: str = "127.0.0.1", allow_hosts=()) -> Access:
         """A fresh token; the localhost names, ``bind`` (unless it is every interface) and ``allow_hosts``."""
         names = set(LOCAL_NAMES) | {_configured(h) for h in allow_hosts}
         if bind not in ANY_ADDRESS:

@@ -21,6 +21,7 @@ full). Every response carries the page's Content-Security-Policy (``magjax.web.a
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import functools
 import json
 import logging
@@ -199,9 +200,9 @@ async def _receive(read, path: str, limit: int, too_large: Exception, timeouts: 
             wait = min(idle, end - loop.time())
             try:
                 if wait <= 0:
-                    raise asyncio.TimeoutError
+                    raise TimeoutError
                 chunk = await asyncio.wait_for(read(), wait)
-            except asyncio.TimeoutError:
+            except TimeoutError:
                 raise UploadStalled(f"the upload stalled after {size / 2**20:.1f} MB (no bytes for {idle:g} s, or over "
                                     f"{deadline:g} s in all): send it again on a steadier connection") from None
             if not chunk:
@@ -442,10 +443,8 @@ async def _live(ws, studio) -> None:
         if busy is not None and not busy.done():
             busy.cancel()
         if busy is not None:
-            try:
+            with contextlib.suppress(asyncio.CancelledError, Exception):
                 await busy  # retrieved, whatever it ended with
-            except (asyncio.CancelledError, Exception):
-                pass
         if session is not None:
             session.close()
         studio.live -= 1

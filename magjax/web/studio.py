@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import concurrent.futures
+import contextlib
 import dataclasses
 import itertools
 import os
@@ -101,10 +102,8 @@ def _folder_mb(root: str) -> float:
     total = 0
     for folder, _, files in os.walk(root):
         for f in files:
-            try:
+            with contextlib.suppress(OSError):
                 total += os.path.getsize(os.path.join(folder, f))
-            except OSError:
-                pass
     return total / 2**20
 
 
@@ -129,7 +128,7 @@ class Studio:
 
     @classmethod
     def open(cls, checkpoint: str, store: MotionStore, cfg: StudioConfig, *, hubert_model: str | None = None,
-             smplx_model: str | None = None, warm: bool = True) -> "Studio":
+             smplx_model: str | None = None, warm: bool = True) -> Studio:
         """Load ``checkpoint`` and (``warm``) compile the live stream's programs once, so that neither the
         first upload nor the first live connection waits for XLA."""
         gen = Generator.load(checkpoint, hubert_model=hubert_model)

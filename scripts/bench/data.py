@@ -25,7 +25,8 @@ def bench_data(quick: bool) -> list[dict]:
     with tempfile.TemporaryDirectory() as tmp:
         t_gen = median_time(lambda: make_synthetic_corpus(os.path.join(tmp, "c"), cfg), 1 if quick else 3)
         minutes = cfg.speakers * cfg.clips_per_speaker * cfg.clip_seconds / 60
-        rows.append({"benchmark": "synthetic corpus generation", "size": f"{cfg.speakers} spk x {cfg.clips_per_speaker} clips, {minutes:.1f} min",
+        rows.append({"benchmark": "synthetic corpus generation",
+                     "size": f"{cfg.speakers} spk x {cfg.clips_per_speaker} clips, {minutes:.1f} min",
                      "value": round(t_gen, 3), "unit": "s"})
         corpus = Beat2Corpus(os.path.join(tmp, "c"))
         t_read = median_time(lambda: list(corpus.sequences()), 1 if quick else 3)

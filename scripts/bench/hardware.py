@@ -4,6 +4,7 @@ throughput, the last-level cache size and the memory read bandwidth."""
 from __future__ import annotations
 
 import functools
+import pathlib
 
 from bench import median_time
 
@@ -29,7 +30,7 @@ def last_level_cache_bytes() -> int | None:
     sizes = []
     for path in glob.glob("/sys/devices/system/cpu/cpu0/cache/index*/size"):
         try:
-            text = open(path).read().strip().upper()
+            text = pathlib.Path(path).read_text().strip().upper()
         except OSError:
             continue
         scale = {"K": 1 << 10, "M": 1 << 20, "G": 1 << 30}.get(text[-1:], 1)
@@ -37,7 +38,7 @@ def last_level_cache_bytes() -> int | None:
     return max(sizes) if sizes else None
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def read_bandwidth(n_bytes: int, repeats: int = 10) -> float:
     """GB/s of the fastest of three readers (``jnp.sum``, numpy's, torch's when installed: all threads) over
     one float32 buffer of ``n_bytes``, read again and again: from memory where the buffer is well past the

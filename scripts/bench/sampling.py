@@ -46,7 +46,8 @@ def window_gflop(model, params, scfg, b: int) -> float:
     enc = count({k: v for k, v in params.items() if k.startswith("encoder_blocks_")})
     dec = count({k: v for k, v in params.items() if k.startswith("decoder_blocks_")})
     head = params["head"]
-    ada = sum(count(head[k]["adaLN_modulation_1"]) for k in head if k.startswith("res_blocks_")) + count(head["final_layer"]["adaLN_modulation_1"])
+    ada = sum(count(head[k]["adaLN_modulation_1"]) for k in head if k.startswith("res_blocks_"))
+    ada += count(head["final_layer"]["adaLN_modulation_1"])
     x_path = count(_one_layout(jax.eval_shape(lambda h: chain_weights(h, False), head)))
     l, nb = model.cfg.length, model.cfg.buffer
     steps = sampler_process(model, scfg).num_steps
@@ -161,7 +162,8 @@ def bench_sampling(quick: bool) -> list[dict]:
         largest(params, w).block_until_ready()
         t_chain = median_time(lambda: largest(params, w).block_until_ready(), 5)
         floor = chain_floor(params["head"], k, diffusion.num_steps, n_x=sum(
-            a.size * a.dtype.itemsize for a in jax.tree.leaves(_one_layout(jax.eval_shape(lambda h: chain_weights(h, False), params["head"])))))
+            a.size * a.dtype.itemsize for a in jax.tree.leaves(_one_layout(jax.eval_shape(lambda h: chain_weights(h, False),
+                                                                                          params["head"])))))
         latents = np.zeros((n, c), np.float32)
         parts_to_poses(gen.decode_chunked(latents), gen.model.codec.specs)
         t_dec = median_time(lambda: parts_to_poses(gen.decode_chunked(latents), gen.model.codec.specs), 3)
@@ -171,7 +173,8 @@ def bench_sampling(quick: bool) -> list[dict]:
         t_window = median_time(lambda: sample(params, low, hub, words, spk, seed_tok, key).block_until_ready(), 3)
         slabs = "/".join(str(ph.slots) for ph in phases)
         split = {"features (MFCC, onsets, HuBERT)": t_feat, f"transformer passes ({windows} windows x {scfg.num_iter})": t_pass * windows,
-                 f"denoiser chains ({windows} x {scfg.num_iter} x {diffusion.num_steps} steps, slabs of {slabs} tokens)": t_chains * windows,
+                 f"denoiser chains ({windows} x {scfg.num_iter} x {diffusion.num_steps} steps, slabs of {slabs} "
+                 f"tokens)": t_chains * windows,
                  f"VAE decoding + pose conversion ({n} frames)": t_dec}
         for name, t in split.items():
             rows.append({"benchmark": f"split: {name}", "size": label, "value": round(t, 2), "unit": "s", "share": round(t / warm, 2)})
@@ -186,12 +189,14 @@ def bench_sampling(quick: bool) -> list[dict]:
             kernel = {"xla_products_s": round(t_xla, 3), "vs_xla_products": round(t_xla / t_window, 2)}
         rows.append({"benchmark": "one window (jitted sampler, warm)", "size": label, "value": round(t_window, 3), "unit": "s",
                      "gflop": round(window_gflop(model, params, scfg, 1), 1), "phases": len(sampler_phases(model, scfg, l, n_seed)),
-                     "one_phase_s": round(t_one, 3), "one_phase_gflop": round(window_gflop(model, params, dataclasses.replace(scfg, phases=1), 1), 1),
+                     "one_phase_s": round(t_one, 3), "one_phase_gflop": round(window_gflop(model, params,
+                                                                                           dataclasses.replace(scfg, phases=1), 1), 1),
                      "vs_one_phase": round(t_one / t_window, 2), "chain_kernel": rows_dense.available(), **kernel})
         rows.append({"benchmark": f"denoiser step vs its floor (every weight it reads, its multiply-adds), {k} tokens", "size": label,
                      "value": round(1e3 * t_chain / diffusion.num_steps, 3), "unit": "ms per step (modulations included)",
                      "floor_ms": round(1e3 * floor["s"] / diffusion.num_steps, 3), "vs_floor": round(t_chain / floor["s"], 2),
-                     **{key: v for key, v in floor.items() if key != "s"}, "chains_floor_s": round(floor["s"] * windows * scfg.num_iter, 1)})
+                     **{key: v for key, v in floor.items() if key != "s"}, "chains_floor_s": round(floor["s"] * windows * scfg.num_iter,
+                                                                                                   1)})
         try:
             import torch
 

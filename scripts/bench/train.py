@@ -91,7 +91,8 @@ def bench_train(quick: bool) -> list[dict]:
         for compiled in (False,) if quick else (False, True):  # --quick (CI smoke) skips torch.compile's ~30 s build
             tag = "torch.compile" if compiled else "eager"
             try:
-                c_s, tt = _torch_step(loss_fn, module if not compiled else _torch_loss(name, task, params, batch)[1], optim, repeats, compiled)
+                c_s, tt = _torch_step(loss_fn, module if not compiled else _torch_loss(name, task, params, batch)[1], optim, repeats,
+                                      compiled)
             except Exception as exc:  # torch.compile needs a working C++ toolchain; say why when it does not
                 rows.append({"benchmark": f"{name} train step, torch reference ({tag})", "size": label, "value": "failed",
                              "unit": f"{type(exc).__name__}: {str(exc).splitlines()[0][:100]}"})
@@ -140,7 +141,8 @@ def _torch_loss(name, task, params, batch):
 
         twin = load_twin(tvae.MTAVAE(task.cfg), params).train()
         kw = dict(parts=task.cfg.specs, weights=task.weights, align_audio=task.cfg.align_audio, align_text=task.cfg.align_text)
-        shapes = {p: v.shape for p, v in jax.eval_shape(lambda: task.draws(jax.random.key(0), {p: batch[p] for p in task.cfg.parts})).items()}
+        shapes = {p: v.shape for p, v in jax.eval_shape(lambda: task.draws(jax.random.key(0),
+                                                                           {p: batch[p] for p in task.cfg.parts})).items()}
 
         def loss_fn(m):
             noise = {p: torch.randn(s) for p, s in shapes.items()}
@@ -223,8 +225,8 @@ def bench_parallel(quick: bool) -> list[dict]:
         rows.append({"benchmark": f"MMAG train step, data-parallel on {n_dev} device(s)", "size": f"{size}, global batch {TINY_BATCH}",
                      "value": round(1e3 * float(np.median(times[1:])), 1), "unit": "ms/step", "compile_s": round(compile_s, 1),
                      "devices": str(jax.devices()[0].platform)})
-    diff = max(float(np.max(np.abs(a - b))) for a, b in zip(jax.tree.leaves(finals[1][0]), jax.tree.leaves(finals[8][0])))
-    loss_rel = max(abs(a - b) / abs(a) for a, b in zip(finals[1][1], finals[8][1]))
+    diff = max(float(np.max(np.abs(a - b))) for a, b in zip(jax.tree.leaves(finals[1][0]), jax.tree.leaves(finals[8][0]), strict=True))
+    loss_rel = max(abs(a - b) / abs(a) for a, b in zip(finals[1][1], finals[8][1], strict=True))
     rows.append({"benchmark": f"8-device vs 1-device step: max |params diff| after {steps} steps", "size": f"{size}, lr {optim.lr}",
                  "value": float(f"{diff:.3g}"), "unit": "abs", "loss_max_rel_diff": float(f"{loss_rel:.3g}")})
     return rows
@@ -276,7 +278,8 @@ def bench_fsdp(quick: bool) -> list[dict]:
         t0 = time.perf_counter()
         compiled[kind] = jit_step(task, tx, optim.ema_decay, TrainConfig(batch_size=TINY_BATCH, state_sharding=kind), mesh,
                                   sh).lower(abstract, frozen, b, key).compile()
-        rows.append({"benchmark": f"MMAG train step per-device memory, state {kind}", "size": f"{size}, 8 devices, global batch {TINY_BATCH}",
+        rows.append({"benchmark": f"MMAG train step per-device memory, state {kind}",
+                     "size": f"{size}, 8 devices, global batch {TINY_BATCH}",
                      "value": _memory_row(compiled[kind])["peak_mb"], "unit": "MB", **_memory_row(compiled[kind]),
                      "state_mb_total": round(state_mb, 1), "compile_s": round(time.perf_counter() - t0, 1)})
     sh = state_shardings(mesh, shapes, "fsdp")
