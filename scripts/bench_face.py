@@ -96,8 +96,8 @@ def cost(sizes, seconds: float, tiny_hop: float, paper_hop: float, tmp: str) -> 
                 entry["speech_s"] = round(len(audio) / 16000, 1)
             hop = tiny_hop if size == "tiny" else paper_hop
             live = bench_stream.latency(gen, label, audio, 0.25, preset="mar" if size == "tiny" else "live", hop=hop)
-            entry.update({"hop_s": hop, "preset": live["preset"], **{k: live[k] for k in ("p50_s", "p95_s", "max_s", "kept_up",
-                                                                                          "window_compute_s")}})
+            keys = ("p50_s", "p95_s", "max_s", "kept_up", "window_compute_s")
+            entry.update({"hop_s": hop, "preset": live["preset"], **{k: live[k] for k in keys}})
             out.append(entry)
             print(json.dumps(entry), flush=True)
     return out

@@ -31,8 +31,8 @@ def claims(report: dict) -> list[tuple[str, bool, str]]:
          report["sequences"] == 24 and s1["steps"] == 1500 and report["stage2"]["steps"] == 800,
          f"{report['sequences']} / {s1['steps']} / {report['stage2']['steps']}"),
         ("stage 1 test reconstruction < 1.5 deg/joint and < 0.1 x untrained",
-         s1["test_angle_deg"] < 1.5 and s1["test_angle_deg"] < 0.1 * s1["untrained_angle_deg"], f"{s1['test_angle_deg']:.2f} (untrained "
-                                                                                                f"{s1['untrained_angle_deg']:.1f})"),
+         s1["test_angle_deg"] < 1.5 and s1["test_angle_deg"] < 0.1 * s1["untrained_angle_deg"],
+         f"{s1['test_angle_deg']:.2f} (untrained {s1['untrained_angle_deg']:.1f})"),
         ("wrist height follows loudness: r > 0.25", mag["wrist_loudness_r"] > 0.25, f"{mag['wrist_loudness_r']:+.3f}"),
         ("shuffled audio and words lose > 0.25 of that r", mag["wrist_loudness_r"] > shuffled["wrist_loudness_r"] + 0.25,
          f"{shuffled['wrist_loudness_r']:+.3f}"),

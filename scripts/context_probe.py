@@ -100,8 +100,8 @@ def main(argv=None) -> int:
                     row["token_corr"].append(corr(pred, truth[: len(pred)]))
                     row["wrist_speed"].append(around_onsets(joints, onsets))
         row = {"window": w, "token_corr": float(np.mean(row["token_corr"])), "bc": float(np.mean(row["bc"])),
-               "bc_shuffled": float(np.mean(row["bc_shuffled"])), "wrist_speed_m15_to_15_step3": np.mean(row["wrist_speed"],
-                                                                                                         0)[::3].round(2).tolist()}
+               "bc_shuffled": float(np.mean(row["bc_shuffled"])),
+               "wrist_speed_m15_to_15_step3": np.mean(row["wrist_speed"], 0)[::3].round(2).tolist()}
         results.append(row)
         print(f"W {w:3d}: token corr {row['token_corr']:.3f}  BC {row['bc']:.3f}  BC from shuffled audio {row['bc_shuffled']:.3f}  "
               f"wrist speed at onset -15..15 (step 3): {' '.join(f'{v:.2f}' for v in row['wrist_speed_m15_to_15_step3'])}", flush=True)

@@ -90,8 +90,8 @@ def test_grad_accumulation_weights_micro_batches_by_the_loss_normaliser():
     tx = optax.sgd(1.0)
     state = TrainState.create({"w": jnp.linspace(0.5, 1.5, 5)}, tx)
     s1, m1 = make_step(loss_fn, tx, 0.0)(state, None, {"x": x}, jax.random.key(0))
-    s2, m2 = make_step(loss_fn, tx, 0.0, grad_accum=2, draws=lambda k, b: mask, loss_given=loss_given)(state, None, {"x": x},
-                                                                                                       jax.random.key(0))
+    accumulated = make_step(loss_fn, tx, 0.0, grad_accum=2, draws=lambda k, b: mask, loss_given=loss_given)
+    s2, m2 = accumulated(state, None, {"x": x}, jax.random.key(0))
     np.testing.assert_allclose(float(m2["loss"]), float(m1["loss"]), rtol=1e-6)
     np.testing.assert_allclose(np.asarray(s2.params["w"]), np.asarray(s1.params["w"]), rtol=1e-6)
     halves = [float(loss_given(state.params, None, {"x": x[j::2]}, mask[j::2])[0]) for j in (0, 1)]

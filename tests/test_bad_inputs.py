@@ -178,8 +178,8 @@ CASES = [
      "2.0 MB is not a transcript"),
     ("transcript file a folder", lambda t, c, s: ["--audio", str(c / "wave16k" / CLIP), "--transcript", "@" + str(t)],
      "transcript file not found"),
-    ("TextGrid of 100 MB", lambda t, c, s: ["--audio", str(c / "wave16k" / CLIP), "--textgrid", str(_sparse(t / "words.TextGrid",
-                                                                                                            100 * 2**20))],
+    ("TextGrid of 100 MB", lambda t, c, s: ["--audio", str(c / "wave16k" / CLIP), "--textgrid",
+                                            str(_sparse(t / "words.TextGrid", 100 * 2**20))],
      "100 MB is not a word alignment"),
     ("bone map not JSON", lambda t, c, s: ["export", "--format", "glb", str(c / "smplxflame_30" / "1_alpha_0_3_3.npz"), "--avatar",
                                            str(_avatar(t)), "--bone-map", str(_text(t / "map.json"))], "cannot read the bone map"),
@@ -282,9 +282,8 @@ def test_bad_input_is_answered_in_one_line(case, build, expected, stage2, tiny_c
     args = build(tmp_path, tiny_corpus, stage2)
     out = tmp_path / "out.npz"
     if args[0] in ("generate", "train", "render", "stream", "export"):
-        argv = args + ["--out", str(tmp_path / {"render": "out.mp4", "export": "out.glb"}.get(args[0],
-                                                                                              ""))] if args[0] in ("render",
-                                                                                                                   "export") else args
+        out = {"render": "out.mp4", "export": "out.glb"}.get(args[0], "")
+        argv = args + ["--out", str(tmp_path / out)] if args[0] in ("render", "export") else args
         argv = argv + (["--out", str(out)] if args[0] == "generate" else [])
     else:
         argv = ["generate", "--checkpoint", str(stage2 / "mmag"), "--num-iter", "2", "--steps", "3", "--no-progress", *args, "--out",

@@ -78,9 +78,9 @@ def test_round_trip_to_torch_and_old_weight_norm_names(tmp_path):
     assert missing == ["masked_spec_embed"] and unexpected == []
     assert _max_err(_reference(back, x), ref) == 0.0
     # a fairseq-era .bin (weight_g / weight_v names, HubertForCTC's "hubert." prefix) loads with weights_only
-    sd = {("hubert." + k).replace("parametrizations.weight.original0", "weight_g").replace("parametrizations.weight.original1",
-                                                                                           "weight_v"): v
-          for k, v in model.state_dict().items()}
+    old = lambda k: ("hubert." + k).replace("parametrizations.weight.original0", "weight_g").replace(
+        "parametrizations.weight.original1", "weight_v")
+    sd = {old(k): v for k, v in model.state_dict().items()}
     torch.save(sd, tmp_path / "pytorch_model.bin")
     out = jax.jit(HubertModel(cfg).apply)({"params": hubert_params(read_state_dict(str(tmp_path / "pytorch_model.bin")), cfg)}, x)
     assert _max_err(out, ref) < 1e-4

@@ -238,8 +238,8 @@ def test_generate_runs_without_torch(stage2, tiny_corpus, tmp_path):
     args = ["generate", "--checkpoint", str(stage2 / "mmag"), "--audio", str(tiny_corpus / "wave16k" / "1_alpha_0_3_3.wav"),
             "--num-iter", "2", "--steps", "3", "--no-progress", "--seed", "3"]
     res = subprocess.run([sys.executable, "-c", _NO_TORCH, *args, "--out", str(tmp_path / "free.npz")], capture_output=True, text=True,
-                         env={**os.environ, "PYTHONPATH": os.pathsep.join([str(pathlib.Path(__file__).parents[1]),
-                                                                           os.environ.get("PYTHONPATH", "")])})
+                         env={**os.environ,
+                              "PYTHONPATH": os.pathsep.join([str(pathlib.Path(__file__).parents[1]), os.environ.get("PYTHONPATH", "")])})
     assert res.returncode == 0, res.stderr[-2000:]
     assert "leaked: []" in res.stdout
     assert main(args + ["--out", str(tmp_path / "with.npz")]) == 0

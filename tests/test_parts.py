@@ -317,8 +317,8 @@ def test_evaluate_scores_the_face_as_emage_does(split_run, tiny_corpus, smplx_mo
         p_face = np.concatenate([m.poses[:, 66:69], m.expressions], 1)
         g_face = np.concatenate([g.poses[:n, 66:69], g.expressions[:n]], 1)
         coef += n * np.asarray(mse_lvd(p_face, g_face))
-        vert += n * np.asarray(mse_lvd(mesh.vertices(m.poses, m.expressions, g.betas), mesh.vertices(g.poses[:n], g.expressions[:n],
-                                                                                                     g.betas)))
+        vert += n * np.asarray(mse_lvd(mesh.vertices(m.poses, m.expressions, g.betas),
+                                       mesh.vertices(g.poses[:n], g.expressions[:n], g.betas)))
         sync.append(lip_sync(m.poses, s.audio))
         total += n
     np.testing.assert_allclose([method["face_coef_mse"], method["face_coef_lvd"]], coef / total, rtol=1e-9)

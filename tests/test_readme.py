@@ -63,8 +63,8 @@ def test_every_command_line_of_the_docs_parses(page):
         except SystemExit as exc:
             raise AssertionError(f"{page}: `{line}` does not parse") from exc
         if "--config" in argv and args.config.startswith("configs/"):  # the named config file and variants exist
-            command = args.command + ("" if args.command not in ("train", "make-data") else " " + (getattr(args, "stage",
-                                                                                                           None) or args.kind))
+            what = getattr(args, "stage", None) or getattr(args, "kind", None)
+            command = args.command + ("" if args.command not in ("train", "make-data") else " " + what)
             load_config(args.config, command=command)
     if page == "README.md":
         assert len(lines) >= 12

@@ -175,8 +175,8 @@ def test_stream_cli_hop(stage2, audio, tmp_path, capsys):
     soundfile.write(wav, audio[: 16000 * 3], 16000)
     assert _cli(stage2, "--audio", str(wav), "--hop", "0.1", "--right-context", "0", "--out", str(tmp_path / "h.npz")) == 0
     assert "hop 0.1 s" in capsys.readouterr().out and load_motion(tmp_path / "h.npz").num_frames == 90
-    for args, said in ((["--hop", "5"], "the hop must be from 1/30 s"), (["--hop", "0.1", "--right-context", "offline"],
-                                                                         "needs live feature chunks")):
+    for args, said in ((["--hop", "5"], "the hop must be from 1/30 s"),
+                       (["--hop", "0.1", "--right-context", "offline"], "needs live feature chunks")):
         assert _cli(stage2, "--audio", str(wav), *args, "--out", str(tmp_path / "bad.npz")) == 2
         err = capsys.readouterr().err
         assert said in err and err.strip().count("\n") == 0 and not (tmp_path / "bad.npz").exists()

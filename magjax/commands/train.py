@@ -41,9 +41,8 @@ STAGES = (
     ("mmag", "stage 2: the fusion block, masked AR transformer and diffusion head (MMAG)",
      "Train MMAG on a feature cache over a frozen stage-1 run (--vae). Checkpoints and metrics.jsonl go to --workdir; "
      "re-running continues from its last checkpoint.",
-     (("--data", "feature cache from magjax prepare (mfcc, onset_amp, word_ids[, hubert])"), ("--vae",
-                                                                                              "stage-1 workdir (magjax train vae)"),
-      ("--workdir", "run directory"))),
+     (("--data", "feature cache from magjax prepare (mfcc, onset_amp, word_ids[, hubert])"),
+      ("--vae", "stage-1 workdir (magjax train vae)"), ("--workdir", "run directory"))),
 )
 
 

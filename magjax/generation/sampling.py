@@ -291,8 +291,8 @@ def window_inputs(model: GestureModel, diffusion: Diffusion, params, low, hubert
         given_parts = jnp.all(channels.reshape(b, l, p, c // p), axis=-1)
     steps = jnp.arange(diffusion.num_steps)
     y_t = _apply(model, params, diffusion.model_timesteps(steps), diffusion.model_intervals(steps), method=_head("time_embedding"))
-    inputs = WindowInputs(seed_tokens, orders, counts, cond, speaker, channels, given_parts, y_t, chain_weights(params["head"],
-                                                                                                                chain_kernel))
+    weights = chain_weights(params["head"], chain_kernel)
+    inputs = WindowInputs(seed_tokens, orders, counts, cond, speaker, channels, given_parts, y_t, weights)
     hidden = ~known
     return inputs, WindowState(jnp.where(hidden[..., None], 0.0, seed_tokens), hidden)
 

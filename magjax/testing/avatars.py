@@ -122,16 +122,16 @@ def write_avatar(path: pathlib.Path, kind: str = "mixamo", seed: int = 0, drop: 
     attrs = gl.Attributes(POSITION=add(verts, "VEC3", 5126, 34962, True), JOINTS_0=add(jw, "VEC4", 5123, 34962),
                           WEIGHTS_0=add(ww, "VEC4", 5126, 34962))
     targets = [gl.Attributes(POSITION=add(np.full_like(verts, 0.01 * (k + 1)), "VEC3", 5126, 34962, True)) for k in range(6)]
-    gltf.meshes.append(gl.Mesh(name="body", primitives=[gl.Primitive(attributes=attrs, indices=add(faces.reshape(-1), "SCALAR", 5125,
-                                                                                                   34963),
-                                                                     targets=targets)], weights=[0.0] * 6))
+    indices = add(faces.reshape(-1), "SCALAR", 5125, 34963)
+    gltf.meshes.append(gl.Mesh(name="body", primitives=[gl.Primitive(attributes=attrs, indices=indices, targets=targets)],
+                               weights=[0.0] * 6))
     ibm = np.tile(np.eye(4, dtype=np.float32), (len(JOINT_NAMES), 1, 1))
     for j in range(len(JOINT_NAMES)):
         m = np.eye(4)
         m[:3, :3], m[:3, 3] = world_rot[j], world[j]
         ibm[j] = np.linalg.inv(m)
-    gltf.skins.append(gl.Skin(joints=list(range(len(JOINT_NAMES))), inverseBindMatrices=add(ibm.transpose(0, 2, 1).reshape(-1, 16),
-                                                                                            "MAT4", 5126)))
+    ibm_accessor = add(ibm.transpose(0, 2, 1).reshape(-1, 16), "MAT4", 5126)
+    gltf.skins.append(gl.Skin(joints=list(range(len(JOINT_NAMES))), inverseBindMatrices=ibm_accessor))
     mesh_node = len(gltf.nodes)
     gltf.nodes.append(gl.Node(name="body", mesh=0, skin=0))
     gltf.scenes.append(gl.Scene(nodes=[root, mesh_node]))

@@ -18,6 +18,9 @@ def _modulate(x, shift, scale):
 
 
 class TimestepEmbedder(nn.Module):
+    """MAR's timestep embedder: sinusoidal features of a time, then Linear-SiLU-Linear (``mlp.0``, ``mlp.2``); twin of
+    magjax.models.diffloss's."""
+
     def __init__(self, width, freq_dim=256):
         super().__init__()
         self.freq_dim = freq_dim
@@ -25,6 +28,8 @@ class TimestepEmbedder(nn.Module):
 
     @staticmethod
     def timestep_embedding(t, dim, max_period=10000):
+        """Sinusoidal features of times ``t`` [N] -> [N, dim] (cos half, then sin half; a zero column for odd ``dim``).
+        """
         half = dim // 2
         freqs = torch.exp(-math.log(max_period) * torch.arange(half, dtype=torch.float32) / half)
         args = t[:, None].float() * freqs[None]
@@ -34,10 +39,13 @@ class TimestepEmbedder(nn.Module):
         return emb
 
     def forward(self, t):
+        """Times ``t`` [N] (step indices or network-scale floats) -> embeddings [N, width]."""
         return self.mlp(self.timestep_embedding(t, self.freq_dim))
 
 
 class ResBlock(nn.Module):
+    """One adaLN residual block of MAR's head: LayerNorm, shift / scale from the condition, MLP, gated residual."""
+
     def __init__(self, width):
         super().__init__()
         self.in_ln = nn.LayerNorm(width, eps=1e-6)
@@ -45,11 +53,14 @@ class ResBlock(nn.Module):
         self.adaLN_modulation = nn.Sequential(nn.SiLU(), nn.Linear(width, 3 * width))
 
     def forward(self, x, y):
+        """``x`` [N, width] the token path, ``y`` [N, width] time + condition -> [N, width]."""
         shift, scale, gate = self.adaLN_modulation(y).chunk(3, dim=-1)
         return x + gate * self.mlp(_modulate(self.in_ln(x), shift, scale))
 
 
 class FinalLayer(nn.Module):
+    """The head's output layer: LayerNorm without affine, adaLN shift / scale, then Linear to ``out`` channels."""
+
     def __init__(self, width, out):
         super().__init__()
         self.norm_final = nn.LayerNorm(width, elementwise_affine=False, eps=1e-6)
@@ -57,11 +68,16 @@ class FinalLayer(nn.Module):
         self.adaLN_modulation = nn.Sequential(nn.SiLU(), nn.Linear(width, 2 * width))
 
     def forward(self, x, y):
+        """``x`` [N, width], ``y`` [N, width] -> [N, out]."""
         shift, scale = self.adaLN_modulation(y).chunk(2, dim=-1)
         return self.linear(_modulate(self.norm_final(x), shift, scale))
 
 
 class SimpleMLPAdaLN(nn.Module):
+    """MAR's per-token denoiser (twin of magjax.models.diffloss.SimpleMLPAdaLN): the noisy token, its time and the
+    transformer's condition in, the prediction out (eps and the variance channel for DDPM, a velocity for flow heads).
+    """
+
     def __init__(self, cfg: DiffLossConfig):
         super().__init__()
         w = cfg.width
@@ -73,6 +89,8 @@ class SimpleMLPAdaLN(nn.Module):
         self.final_layer = FinalLayer(w, cfg.out_dim)
 
     def forward(self, x, t, c, interval=None):
+        """``x`` [N, token_dim] noisy tokens, ``t`` [N] network-scale times, ``c`` [N, cond_dim] conditions,
+        ``interval`` [N] (a MeanFlow head's) -> [N, out_dim]."""
         y = self.time_embed(t) + self.cond_embed(c)
         if self.interval_embed is not None:
             y = y + self.interval_embed(torch.zeros_like(t, dtype=torch.float32) if interval is None else interval)
@@ -109,6 +127,7 @@ class TorchDiffusion:
         self.fixed_large = f(np.log(np.append(pv[1], betas[1:])))
 
     def q_sample(self, x0, t, noise):
+        """The forward process at steps ``t`` [N]: sqrt(abar) x0 + sqrt(1 - abar) noise, [N, C]."""
         return self.sqrt_abar[t][:, None] * x0 + self.sqrt_1m_abar[t][:, None] * noise
 
     def network_time(self, t):
@@ -116,6 +135,8 @@ class TorchDiffusion:
         return self.timestep_map[t]
 
     def p_mean_variance(self, out, x_t, t, clip_x0=0.0):
+        """The posterior of the head's output ``out`` [N, 2C or C] at ``x_t`` [N, C], steps ``t`` [N]: (mean [N, C],
+        log-variance [N, C], predicted x0 [N, C]); ``clip_x0`` clamps x0 when > 0."""
         c = x_t.shape[-1]
         eps = out[:, :c]
         if self.learn_sigma:
@@ -129,6 +150,8 @@ class TorchDiffusion:
         return self.coef1[t][:, None] * x0 + self.coef2[t][:, None] * x_t, log_var, x0
 
     def p_sample(self, out, x_t, t, noise, temperature=1.0, clip_x0=0.0):
+        """One ancestral DDPM step from ``x_t`` [N, C] with the given ``noise`` [N, C] (none at t = 0), the noise scaled
+        by ``temperature`` -> [N, C]."""
         mean, log_var, _ = self.p_mean_variance(out, x_t, t, clip_x0)
         nonzero = (t != 0).float()[:, None]
         return mean + nonzero * torch.exp(0.5 * log_var) * noise * temperature
@@ -143,6 +166,8 @@ class TorchDiffusion:
         return mean + (t != 0).float()[:, None] * sigma * noise
 
     def training_loss(self, out, x0, t, noise):
+        """Per-row loss [N]: the eps MSE, plus IDDPM's variational bound (KL, or the discretised NLL at t = 0) when the
+        head learns its variance."""
         c = x0.shape[-1]
         loss = ((noise - out[:, :c]) ** 2).mean(-1)
         if not self.learn_sigma:
@@ -194,16 +219,20 @@ class TorchFlow:
         return (1 - t)[:, None] * x0 + t[:, None] * noise
 
     def network_time(self, t):
+        """The time a head sees for path times ``t`` [N]: 1000 t, or t for a MeanFlow head."""
         return (1.0 if self.mean else 1000.0) * t.float()  # a MeanFlow head's times unscaled
 
     def training_loss(self, out, x0, t, noise):
+        """Per-row flow-matching loss [N]: the MSE of the predicted velocity against noise - x0."""
         return ((out[:, : x0.shape[-1]] - (noise - x0)) ** 2).mean(-1)
 
     # the sampler's grid: step index i (a long tensor or int)
     def start(self, i):
+        """The path time at the start of sampler step ``i`` ((i + 1) / steps), a float32 tensor."""
         return torch.as_tensor((i + 1) / self.steps, dtype=torch.float32)
 
     def step_time(self, i):
+        """The network-scale time of sampler step ``i``'s start."""
         return self.network_time(self.start(i))
 
     def level(self, x0, i, noise):
@@ -212,9 +241,12 @@ class TorchFlow:
         return (1 - t) * x0 + t * noise
 
     def euler(self, v, x):
+        """One Euler step toward the data: x - v / steps, [N, C]."""
         return x - v / self.steps
 
     def heun(self, v, x, velocity_at_end, last: bool):
+        """One Heun step: the Euler step, corrected by the velocity at its end (``velocity_at_end(x)``), except on the
+        ``last`` step."""
         x_euler = self.euler(v, x)
         if last:
             return x_euler

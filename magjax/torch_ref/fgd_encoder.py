@@ -17,6 +17,9 @@ from magjax.models.fgd_encoder import LayerTopology, encoder_topology
 
 
 class SkeletonConv(nn.Module):
+    """EMAGE's skeleton convolution: a Conv1d whose weight is masked so each edge's channels see only its neighbours'
+    (``weight``, ``bias``, ``mask``)."""
+
     def __init__(self, topo: LayerTopology, kernel: int, stride: int, padding: int):
         super().__init__()
         e = len(topo.edges)
@@ -27,19 +30,26 @@ class SkeletonConv(nn.Module):
         self.stride, self.padding = stride, padding
 
     def forward(self, x):  # [B, C, T]
+        """[B, E c_in, T] -> [B, E c_out, T / stride], zero-padded by ``padding`` on both sides."""
         return F.conv1d(F.pad(x, (self.padding, self.padding)), self.weight * self.mask, self.bias, self.stride)
 
 
 class Pool(nn.Module):
+    """The skeleton pooling of a layer that merges edges: a fixed [E' c, E c] matrix (``weight``, not trained)."""
+
     def __init__(self, topo: LayerTopology):
         super().__init__()
         self.weight = nn.Parameter(torch.from_numpy(topo.pool_matrix()), requires_grad=False)
 
     def forward(self, x):  # [B, E c, T] -> [B, E' c, T]
+        """[B, E c, T] -> [B, E' c, T]."""
         return torch.matmul(self.weight, x)
 
 
 class SkeletonResidual(nn.Module):
+    """One encoder layer: masked conv (kernel 4, stride 2) + GroupNorm, plus a strided 1x1 masked shortcut, then pooling
+    (where the layer pools) and tanh."""
+
     def __init__(self, topo: LayerTopology):
         super().__init__()
         self.residual = nn.Sequential(SkeletonConv(topo, 4, 2, 1), nn.GroupNorm(10, len(topo.edges) * topo.c_out))
@@ -47,15 +57,19 @@ class SkeletonResidual(nn.Module):
         self.common = nn.Sequential(*([Pool(topo)] if topo.pooled else []), nn.Tanh())
 
     def forward(self, x):
+        """[B, E c_in, T] -> [B, E' c_out, T / 2]."""
         return self.common(self.residual(x) + self.shortcut(x))
 
 
 class LocalEncoder(nn.Module):
+    """EMAGE's skeleton-aware encoder (``encoder.layers.{i}.0``), four halvings of time."""
+
     def __init__(self, cfg: FGDConfig, parents=PARENTS):
         super().__init__()
         self.layers = nn.ModuleList(nn.Sequential(SkeletonResidual(t)) for t in encoder_topology(cfg, parents))
 
     def forward(self, x):  # [B, T, 330] -> [B, T/16, 240]
+        """Poses [B, T, 330] (rot6d, 55 joints) -> features [B, T / 16, 240]."""
         x = x.permute(0, 2, 1)
         for layer in self.layers:
             x = layer(x)
@@ -63,15 +77,21 @@ class LocalEncoder(nn.Module):
 
 
 class ResBlock(nn.Module):
+    """A residual block of VQDecoderV3: conv 3, LeakyReLU 0.2, conv 3, added to the input."""
+
     def __init__(self, c):
         super().__init__()
         self.model = nn.Sequential(nn.Conv1d(c, c, 3, 1, 1), nn.LeakyReLU(0.2), nn.Conv1d(c, c, 3, 1, 1))
 
     def forward(self, x):
+        """[B, C, T] -> [B, C, T]."""
         return x + self.model(x)
 
 
 class VQDecoderV3(nn.Module):
+    """EMAGE's decoder of the evaluator's autoencoder: two residual blocks, then per layer a nearest x2 upsample and
+    conv."""
+
     def __init__(self, cfg: FGDConfig):
         super().__init__()
         chans = [cfg.length] * cfg.layers + [cfg.in_dim]
@@ -82,10 +102,14 @@ class VQDecoderV3(nn.Module):
         self.main = nn.Sequential(*layers)
 
     def forward(self, z):  # [B, T/16, 240] -> [B, T, 330]
+        """Latents [B, T / 16, 240] -> poses [B, T, 330]."""
         return self.main(z.permute(0, 2, 1)).permute(0, 2, 1)
 
 
 class VAESKConv(nn.Module):
+    """EMAGE's FGD autoencoder (``AESKConv_240_100.bin``'s keys): the encoder whose features FGD compares, its decoder
+    and the unused VAE heads ``fc_mu`` / ``fc_logvar``."""
+
     def __init__(self, cfg: FGDConfig = FGDConfig(), parents=PARENTS):
         super().__init__()
         self.encoder = LocalEncoder(cfg, parents)
@@ -94,7 +118,9 @@ class VAESKConv(nn.Module):
         self.fc_logvar = nn.Linear(cfg.length, cfg.length)
 
     def map2latent(self, x):
+        """FGD's features: poses [B, T, 330] -> [B, T / 16, 240]."""
         return self.encoder(x)
 
     def forward(self, x):
+        """The reconstruction: poses [B, T, 330] -> [B, T, 330]."""
         return self.decoder(self.encoder(x))

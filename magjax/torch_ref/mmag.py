@@ -124,8 +124,8 @@ class MMAG(nn.Module):
         self.cfg = cfg
         w, n = cfg.width, cfg.length + cfg.buffer
         self.fusion = Fusion(cfg.fusion)
-        self.z_proj, self.cond_enc, self.cond_dec = nn.Linear(cfg.token_dim, w), nn.Linear(cfg.fusion.width,
-                                                                                           w), nn.Linear(cfg.fusion.width, w)
+        self.z_proj = nn.Linear(cfg.token_dim, w)
+        self.cond_enc, self.cond_dec = nn.Linear(cfg.fusion.width, w), nn.Linear(cfg.fusion.width, w)
         self.speaker_embed = nn.Embedding(cfg.num_speakers, w)
         self.fake_latent = nn.Parameter(torch.zeros(1, w))
         self.mask_token = nn.Parameter(torch.zeros(1, 1, w))

@@ -192,12 +192,12 @@ def check_diffloss(seed: int) -> list[Result]:
         xt = np.array(ours.q_sample(x, t, noise))
         res.append(_compare(f"DDPM step (x0 clipped, {kind})", ours.p_sample(out, xt, t, step, 0.9, 5.0),
                             tw.p_sample(t_(out), t_(xt), tt, t_(step), 0.9, 5.0).numpy(), TOL_COMPOSITE))
-    d50, t50 = Diffusion.create(1000, respacing="50", learn_sigma=False), tdiff.TorchDiffusion(1000, learn_sigma=False,
-                                                                                               keep=space_timesteps(1000, "50"))
+    d50 = Diffusion.create(1000, respacing="50", learn_sigma=False)
+    t50 = tdiff.TorchDiffusion(1000, learn_sigma=False, keep=space_timesteps(1000, "50"))
     res.append(_compare("DDPM step (respaced to 50)", d50.p_sample(out, x, t % 50, step, 1.0, 5.0),
                         t50.p_sample(t_(out), t_(x), t_(t % 50), t_(step), 1.0, 5.0).numpy(), TOL_COMPOSITE))
-    d20, t20 = Diffusion.create(1000, respacing="ddim20", learn_sigma=False), tdiff.TorchDiffusion(1000, learn_sigma=False,
-                                                                                                   keep=space_timesteps(1000, "ddim20"))
+    d20 = Diffusion.create(1000, respacing="ddim20", learn_sigma=False)
+    t20 = tdiff.TorchDiffusion(1000, learn_sigma=False, keep=space_timesteps(1000, "ddim20"))
     for eta in (0.0, 0.5):
         res.append(_compare(f"DDIM step (eta {eta:g}, respaced)", d20.ddim_sample(out, x, t % 20, step, eta, 5.0),
                             t20.ddim_sample(t_(out), t_(x), t_(t % 20), t_(step), eta, 5.0).numpy(), TOL_COMPOSITE))
@@ -259,8 +259,8 @@ def check_mmag(seed: int) -> list[Result]:
     low, hub = rng.normal(size=(3, 10, 5)).astype(np.float32), rng.normal(size=(3, 10, 10)).astype(np.float32)
     words = rng.integers(0, 30, size=(3, 10))
     res = []
-    for name, kind, hubert, text in (("fusion block (HGAT, no HuBERT, no text)", "hgat", 0, False), ("fusion block (MLP)", "mlp", 10,
-                                                                                                     True)):
+    for name, kind, hubert, text in (("fusion block (HGAT, no HuBERT, no text)", "hgat", 0, False),
+                                     ("fusion block (MLP)", "mlp", 10, True)):
         fcfg = FusionConfig(kind=kind, width=16, low_dim=5, hubert_dim=hubert, text=text, vocab_size=30, text_dim=8, heads=2,
                             local_window=3)
         args = (low, hub if hubert else None, words if text else None)

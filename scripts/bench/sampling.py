@@ -161,9 +161,8 @@ def bench_sampling(quick: bool) -> list[dict]:
         largest = _slab_chain(model, scfg, diffusion, k, noise, k)  # the largest slab: the step against its floor
         largest(params, w).block_until_ready()
         t_chain = median_time(lambda: largest(params, w).block_until_ready(), 5)
-        floor = chain_floor(params["head"], k, diffusion.num_steps, n_x=sum(
-            a.size * a.dtype.itemsize for a in jax.tree.leaves(_one_layout(jax.eval_shape(lambda h: chain_weights(h, False),
-                                                                                          params["head"])))))
+        x_path = _one_layout(jax.eval_shape(lambda h: chain_weights(h, False), params["head"]))
+        floor = chain_floor(params["head"], k, diffusion.num_steps, n_x=sum(a.size * a.dtype.itemsize for a in jax.tree.leaves(x_path)))
         latents = np.zeros((n, c), np.float32)
         parts_to_poses(gen.decode_chunked(latents), gen.model.codec.specs)
         t_dec = median_time(lambda: parts_to_poses(gen.decode_chunked(latents), gen.model.codec.specs), 3)
@@ -195,8 +194,8 @@ def bench_sampling(quick: bool) -> list[dict]:
         rows.append({"benchmark": f"denoiser step vs its floor (every weight it reads, its multiply-adds), {k} tokens", "size": label,
                      "value": round(1e3 * t_chain / diffusion.num_steps, 3), "unit": "ms per step (modulations included)",
                      "floor_ms": round(1e3 * floor["s"] / diffusion.num_steps, 3), "vs_floor": round(t_chain / floor["s"], 2),
-                     **{key: v for key, v in floor.items() if key != "s"}, "chains_floor_s": round(floor["s"] * windows * scfg.num_iter,
-                                                                                                   1)})
+                     **{key: v for key, v in floor.items() if key != "s"},
+                     "chains_floor_s": round(floor["s"] * windows * scfg.num_iter, 1)})
         try:
             import torch
 
