@@ -39,9 +39,11 @@ class Checkpoints:
         )
 
     def latest_step(self) -> int | None:
+        """The newest saved step, or None."""
         return self.manager.latest_step()
 
     def save(self, step: int, state, meta: dict) -> None:
+        """Write ``state`` (a pytree) and ``meta`` (JSON) as step ``step``, and wait until it is on disk."""
         self.manager.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(state), meta=ocp.args.JsonSave(meta)))
         self.manager.wait_until_finished()
 
@@ -74,6 +76,7 @@ class Checkpoints:
         return out.state[which]
 
     def read_meta(self, step: int | None = None) -> dict:
+        """The JSON metadata of ``step`` (default the latest); ModelFileError when there is none or it is damaged."""
         step = self.latest_step() if step is None else step
         if step is None:
             raise ModelFileError(f"no checkpoint in {self.directory}")
@@ -84,6 +87,7 @@ class Checkpoints:
                                  "delete this step directory to fall back to the previous checkpoint, or retrain") from None
 
     def close(self) -> None:
+        """Finish pending writes and release the manager."""
         self.manager.close()
 
 

@@ -32,6 +32,7 @@ class InputError(DataError):
         super().__init__(self.labelled({}))
 
     def labelled(self, labels: Mapping[str, str]) -> str:
+        """The message with each parameter named as ``labels`` maps it (unmapped ones by their own name)."""
         return self.template.format(**{p: labels.get(p, p) for p in self.params})
 
 

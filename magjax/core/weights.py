@@ -222,6 +222,7 @@ def load_flax_params(path: str) -> tuple[dict, str]:
 
 
 def flatten_arrays(tree, prefix=()):
+    """(path tuple, leaf) pairs of a nested mapping, depth first."""
     for k, v in tree.items():
         if isinstance(v, Mapping):
             yield from flatten_arrays(v, prefix + (k,))

@@ -50,6 +50,7 @@ def save_npy(path: str, array: np.ndarray) -> None:
 
 
 def save_json(path: str, obj) -> None:
+    """Write ``obj`` as JSON through a temporary file and a rename: never half-written."""
     tmp = f"{path}.tmp"
     with open(tmp, "w") as fh:
         json.dump(obj, fh, indent=1)
@@ -78,14 +79,17 @@ class FeatureCache:
 
     @property
     def features(self) -> dict:
+        """The manifest's features: {name: {kind, dim, ...}}."""
         return self.manifest["features"]
 
     @property
     def splits(self) -> tuple[str, ...]:
+        """The splits the cache holds (train, val, test)."""
         return tuple(self.manifest["splits"])
 
     @property
     def window(self) -> int:
+        """Frames per training window."""
         return int(self.manifest["window"])
 
     def stored_parts(self) -> tuple[PartSpec, ...]:
@@ -149,17 +153,21 @@ class FeatureCache:
         return np.load(os.path.join(self.path, split, "windows.npy"), allow_pickle=False)
 
     def sequences(self, split: str) -> list[dict]:
+        """The sequences of ``split``: their ids, speakers, frame counts and offsets into the arrays."""
         self.require([], split)
         with open(os.path.join(self.path, split, "sequences.json")) as fh:
             return json.load(fh)
 
     def vocab(self):
+        """The word vocabulary of ``word_ids`` (DataError when the cache has none)."""
         self.require(["word_ids"])
         return Vocabulary.load(os.path.join(self.path, "vocab.json"))
 
     def word_vectors(self) -> np.ndarray:
+        """The vocabulary's word vectors [vocab_size, dim] (DataError when the cache has none)."""
         self.require(["word_vectors"])
         return np.load(os.path.join(self.path, "word_vectors.npy"), allow_pickle=False)
 
     def kind(self, name: str) -> str:
+        """How feature ``name`` is stored (its manifest ``kind``)."""
         return self.features[name]["kind"]

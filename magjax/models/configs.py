@@ -50,6 +50,7 @@ class VAEConfig:
 
     @property
     def n_down(self) -> int:
+        """Temporal halvings of the encoder (and doublings of the decoder): 0, 1 or 2 for stride 1, 2 or 4."""
         return {1: 0, 2: 1, 4: 2}[self.stride]
 
 
@@ -108,6 +109,7 @@ class MTAVAEConfig:
 
     @property
     def aligned(self) -> bool:
+        """Whether the part VAEs carry contrastive heads (aligned to CLAP audio, text or both)."""
         return self.align_audio or self.align_text
 
 
@@ -131,6 +133,11 @@ class LossWeights:
 
 @dataclasses.dataclass(frozen=True)
 class FusionConfig:
+    """The HGAT fusion block (``kind='hgat'``; ``'mlp'``: the w/o-HGAT ablation): ``low_dim`` MFCC + onset / amplitude
+    channels, ``hubert_dim`` HuBERT channels (0: none), word embeddings of ``text_dim`` over ``vocab_size`` words when
+    ``text``, a local cross-attention of ``local_window`` frames each side, ``layers`` merging self-attention blocks of
+    ``heads`` heads at ``width``, sin-cos ``positions`` or none."""
+
     kind: str = "hgat"
     width: int = 256
     low_dim: int = 42
@@ -186,6 +193,7 @@ class DiffLossConfig:
 
     @property
     def out_dim(self) -> int:
+        """The head's output channels: eps and the variance interpolation (2C) when ``learn_sigma``, else C."""
         return 2 * self.token_dim if self.learn_sigma else self.token_dim
 
 

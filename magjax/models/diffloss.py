@@ -50,12 +50,16 @@ def _modulate(x, shift, scale):
 
 
 class TimestepEmbedder(nn.Module):
+    """MAR's timestep embedder: sinusoidal features of a time (float32), then Dense-SiLU-Dense (``mlp_0``, ``mlp_2``) to
+    ``width``."""
+
     width: int
     freq_dim: int = 256
     dtype: jnp.dtype = jnp.float32
 
     @nn.compact
     def __call__(self, t):
+        """Times ``t`` [N] (step indices or network-scale floats) -> [N, width]."""
         normal = nn.initializers.normal(0.02)
         dense = lambda name: nn.Dense(self.width, kernel_init=normal, bias_init=_zeros, name=name, dtype=self.dtype)
         return dense("mlp_2")(nn.silu(dense("mlp_0")(timestep_features(t, self.freq_dim))))  # features in float32
@@ -69,6 +73,7 @@ class ResBlock(nn.Module):
     dtype: jnp.dtype = jnp.float32
 
     def setup(self):
+        """Submodules under MAR's names: ``adaLN_modulation_1`` (zero-initialised), ``in_ln``, ``mlp_0``, ``mlp_2``."""
         dt = self.dtype
         self.adaLN_modulation_1 = nn.Dense(3 * self.width, kernel_init=_zeros, bias_init=_zeros, dtype=dt)
         self.in_ln = nn.LayerNorm(epsilon=1e-6, dtype=dt)
@@ -76,35 +81,46 @@ class ResBlock(nn.Module):
         self.mlp_2 = nn.Dense(self.width, kernel_init=_xavier, bias_init=_zeros, dtype=dt)
 
     def __call__(self, x, y):
+        """``x`` [N, width] the token path, ``y`` [N, width] time + condition -> [N, width]."""
         return self.modulated(x, self.modulation(y))
 
     def modulation(self, y):
+        """The block's adaLN shift / scale / gate of ``y`` [N, width] -> [N, 3 width] (computed once per chain by the
+        sampler)."""
         return self.adaLN_modulation_1(nn.silu(y))
 
     def modulated(self, x, mod):
+        """The block on ``x`` [N, width] with precomputed modulations ``mod`` [N, 3 width] -> [N, width]."""
         shift, scale, gate = jnp.split(mod, 3, axis=-1)
         h = _modulate(self.in_ln(x), shift, scale)
         return x + gate * self.mlp_2(nn.silu(self.mlp_0(h)))
 
 
 class FinalLayer(nn.Module):
+    """The head's output layer: LayerNorm without affine, adaLN shift / scale, Dense to ``out_dim`` (zero-initialised,
+    as MAR's)."""
+
     width: int
     out_dim: int
     dtype: jnp.dtype = jnp.float32
 
     def setup(self):
+        """Submodules under MAR's names: ``adaLN_modulation_1``, ``norm_final``, ``linear``."""
         dt = self.dtype
         self.adaLN_modulation_1 = nn.Dense(2 * self.width, kernel_init=_zeros, bias_init=_zeros, dtype=dt)
         self.norm_final = nn.LayerNorm(epsilon=1e-6, use_scale=False, use_bias=False, dtype=dt)
         self.linear = nn.Dense(self.out_dim, kernel_init=_zeros, bias_init=_zeros, dtype=dt)
 
     def __call__(self, x, y):
+        """``x`` [N, width], ``y`` [N, width] -> [N, out_dim]."""
         return self.modulated(x, self.modulation(y))
 
     def modulation(self, y):
+        """Shift / scale of ``y`` [N, width] -> [N, 2 width]."""
         return self.adaLN_modulation_1(nn.silu(y))
 
     def modulated(self, x, mod):
+        """The layer on ``x`` [N, width] with precomputed modulations ``mod`` [N, 2 width] -> [N, out_dim]."""
         shift, scale = jnp.split(mod, 2, axis=-1)
         return self.linear(_modulate(self.norm_final(x), shift, scale))
 
@@ -123,6 +139,8 @@ class SimpleMLPAdaLN(nn.Module):
     dtype: jnp.dtype = jnp.float32  # compute dtype; params float32, the output float32 (the loss's input)
 
     def setup(self):
+        """Submodules under MAR's names: ``time_embed`` (and ``interval_embed`` for MeanFlow), ``cond_embed``,
+        ``input_proj``, ``res_blocks_{i}``, ``final_layer``."""
         cfg, dt = self.cfg, self.dtype
         self.time_embed = TimestepEmbedder(cfg.width, cfg.freq_dim, dt)
         if cfg.process == "meanflow":  # the interval t - r of MeanFlow's (t, t - r) conditioning
@@ -133,6 +151,8 @@ class SimpleMLPAdaLN(nn.Module):
         self.final_layer = FinalLayer(cfg.width, cfg.out_dim, dt)
 
     def __call__(self, x, t, c, interval=None):
+        """``x`` [N, C] noisy tokens, ``t`` [N] network times, ``c`` [N, Zc] conditions, ``interval`` [N] (MeanFlow) ->
+        [N, out_dim] float32."""
         return self.from_embedding(x, self.time_embedding(t, interval) + self.condition_embedding(c)).astype(jnp.float32)
 
     def time_embedding(self, t, interval=None):
@@ -260,6 +280,7 @@ class MarDiffLoss:
         self._apply = jax.jit(lambda p, x, t, c: self.model.apply({"params": p}, x, t, c))
 
     def __call__(self, x, t, c):
+        """``x`` [N, C], ``t`` [N] int step indices, ``c`` [N, Z] -> [N, C or 2C], jitted."""
         return self._apply(self.params, x, t, c)
 
 

@@ -24,6 +24,7 @@ def cosine_betas(steps: int, max_beta: float = 0.999) -> np.ndarray:
 
 
 def linear_betas(steps: int) -> np.ndarray:
+    """IDDPM's linear schedule of ``steps`` betas, scaled to 1000 steps' range (float64) [steps]."""
     scale = 1000 / steps
     return np.linspace(scale * 1e-4, scale * 0.02, steps, dtype=np.float64)
 
@@ -60,6 +61,8 @@ class Diffusion:
 
     @classmethod
     def create(cls, steps: int = 1000, schedule: str = "cosine", respacing: str | None = None, learn_sigma: bool = True):
+        """The diffusion of ``steps`` steps on the ``schedule`` (cosine or linear), respaced to IDDPM's ``respacing``
+        (e.g. ``'50'``, ``'ddim25'``) when given; ``learn_sigma``: the head predicts the variance interpolation."""
         base = cosine_betas(steps) if schedule == "cosine" else linear_betas(steps) if schedule == "linear" else None
         if base is None:
             raise ValueError(f"unknown noise schedule {schedule!r} (cosine, linear)")
@@ -75,6 +78,7 @@ class Diffusion:
 
     @property
     def num_steps(self) -> int:
+        """The (respaced) number of steps."""
         return len(self.betas)
 
     def __post_init__(self):

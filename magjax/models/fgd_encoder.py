@@ -110,6 +110,7 @@ class LayerTopology:
 
     @property
     def pooled(self) -> bool:
+        """Whether this layer merges edges (its pooling groups are fewer than its edges)."""
         return len(self.groups) != len(self.edges)
 
     def conv_mask(self, kernel: int) -> np.ndarray:
@@ -133,6 +134,8 @@ class LayerTopology:
 
 
 def encoder_topology(cfg: FGDConfig, parents: Sequence[int] = PARENTS) -> tuple[LayerTopology, ...]:
+    """The four encoder layers' topologies of the kinematic tree ``parents``: edges, neighbourhoods and pooling groups
+    per layer, channels growing by ``cfg.grow`` from ``cfg.channel_base``."""
     edges = skeleton_edges(parents)
     if len(edges) * cfg.channel_base != cfg.in_dim:
         raise ValueError(f"{len(parents)} joints x {cfg.channel_base} = {len(edges) * cfg.channel_base} != in_dim {cfg.in_dim}")
@@ -162,6 +165,8 @@ class SkeletonConv(nn.Module):
 
     @nn.compact
     def __call__(self, x):
+        """``x`` [B, T, E c_in] -> [B, T / stride, E c_out]: a conv whose kernel is masked to each edge's neighbourhood.
+        """
         e = len(self.topo.edges)
         mask = jnp.asarray(self.topo.conv_mask(self.kernel_size))
         kernel = self.param("kernel", _masked_kaiming(mask), mask.shape)
@@ -191,6 +196,8 @@ class SkeletonResidual(nn.Module):
 
     @nn.compact
     def __call__(self, x, mask=None):
+        """``x`` [B, T, E c_in], ``mask`` [B, T] bool (valid frames) -> ([B, T / 2, E' c_out], the mask at half rate).
+        """
         if mask is not None:
             x = x * mask[..., None].astype(x.dtype)
             mask = mask[:, ::2]
@@ -212,6 +219,8 @@ class LocalEncoder(nn.Module):
 
     @nn.compact
     def __call__(self, x, mask=None):
+        """Poses ``x`` [B, T, 330] (rot6d, 55 joints), ``mask`` [B, T] bool of valid frames -> FGD features [B, T / 16,
+        240]."""
         if x.shape[-1] != self.cfg.in_dim:
             raise ValueError(f"FGD encoder input has {x.shape[-1]} channels; it needs {self.cfg.in_dim} (55 joints x rot6d)")
         for i, topo in enumerate(encoder_topology(self.cfg, self.parents)):
@@ -239,6 +248,7 @@ class FGDDecoder(nn.Module):
 
     @nn.compact
     def __call__(self, z):
+        """Latents ``z`` [B, T / 16, 240] -> poses [B, T, 330]."""
         cfg = self.cfg
         z = _ResBlock(cfg.length, name="main_0")(z)
         z = _ResBlock(cfg.length, name="main_1")(z)
@@ -258,6 +268,8 @@ class FGDAutoencoder(nn.Module):
     parents: tuple = tuple(PARENTS)
 
     def setup(self):
+        """Submodules under EMAGE's names: ``encoder``, ``decoder``, and the checkpoint's unused ``fc_mu`` /
+        ``fc_logvar``."""
         self.encoder = LocalEncoder(self.cfg, self.parents)
         self.decoder = FGDDecoder(self.cfg)
         self.fc_mu = nn.Dense(self.cfg.length)  # present in EMAGE's checkpoint; unused (variational=False)
@@ -268,6 +280,7 @@ class FGDAutoencoder(nn.Module):
         return self.encoder(x, mask)
 
     def __call__(self, x):
+        """The reconstruction of poses ``x`` [B, T, 330] -> [B, T, 330]."""
         z = self.encoder(x)
         if self.is_initializing():  # create fc_mu / fc_logvar so the tree matches EMAGE's state_dict
             self.fc_mu(z), self.fc_logvar(z)

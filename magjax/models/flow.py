@@ -97,6 +97,7 @@ class FlowSteps:
 
     @property
     def num_steps(self) -> int:
+        """The sampler's steps per chain."""
         return self.steps
 
     @property
@@ -106,6 +107,7 @@ class FlowSteps:
 
     @property
     def time_scale(self) -> float:
+        """The factor from path time to the head's time input (1000, or 1 for a MeanFlow head)."""
         return MEANFLOW_TIME_SCALE if self.mean else TIME_SCALE
 
     def model_timesteps(self, i):

@@ -34,6 +34,8 @@ class Fusion(nn.Module):
 
     @nn.compact
     def __call__(self, low, hubert=None, word_ids=None):
+        """``low`` [B, L, low_dim], ``hubert`` [B, L, hubert_dim] (when configured), ``word_ids`` [B, L] int (when
+        ``text``) -> the per-frame condition [B, L, width]."""
         cfg, dt = self.cfg, self.dtype
         dense = lambda name: nn.Dense(cfg.width, kernel_init=_xavier, name=name, dtype=dt)
         text = None

@@ -105,6 +105,7 @@ class HubertConfig:
         return field
 
     def n_frames(self, n_samples: int) -> int:
+        """Frames the feature encoder gives for ``n_samples`` of 16 kHz audio (0 when too short)."""
         n = n_samples
         for k, s in zip(self.conv_kernel, self.conv_stride, strict=True):
             n = (n - k) // s + 1
@@ -136,6 +137,8 @@ class ConvLayer(nn.Module):
 
     @nn.compact
     def __call__(self, x, mask=None):
+        """``x`` [B, T, C_in] -> [B, T', conv_dim[index]]: the conv, its norm (group: over time per channel, masked by
+        ``mask`` [B, T'] bool; layer; none) and GELU."""
         cfg, i = self.cfg, self.index
         x = nn.Conv(cfg.conv_dim[i], (cfg.conv_kernel[i],), strides=(cfg.conv_stride[i],), padding="VALID",
                     use_bias=cfg.conv_bias, name="conv")(x)
@@ -161,6 +164,8 @@ class FeatureEncoder(nn.Module):
 
     @nn.compact
     def __call__(self, audio, lengths=None):
+        """Waveforms ``audio`` [B, S] (lengths [B] of the valid samples, or all) -> front-end features [B, T, 512] at 50
+        frames/s."""
         x = audio[..., None]
         for i in range(len(self.cfg.conv_dim)):
             norm = self.cfg.feat_extract_norm if (self.cfg.feat_extract_norm == "layer" or i == 0) else ""
@@ -180,6 +185,7 @@ class FeatureProjection(nn.Module):
 
     @nn.compact
     def __call__(self, x):
+        """Front-end features [B, T, 512] -> [B, T, hidden_size] (LayerNorm first when the config has it)."""
         if self.cfg.feat_proj_layer_norm:
             x = nn.LayerNorm(epsilon=self.cfg.layer_norm_eps, use_fast_variance=False, name="layer_norm")(x)
         return nn.Dense(self.cfg.hidden_size, name="projection")(x)
@@ -267,6 +273,8 @@ class Encoder(nn.Module):
 
     @nn.compact
     def __call__(self, x, mask=None):
+        """``x`` [B, T, hidden], ``mask`` [B, T] bool of valid frames -> the hidden states, one [B, T, hidden] per layer
+        and the input's."""
         if mask is not None:  # padded frames are zero before the positional conv, like its own zero padding
             x = x * mask[..., None].astype(x.dtype)
         x = x + _PosConvEmbed(self.cfg, name="pos_conv_embed")(x)
@@ -298,6 +306,8 @@ class HubertModel(nn.Module):
 
     @nn.compact
     def __call__(self, audio, lengths=None):
+        """Waveforms ``audio`` [B, S] at 16 kHz, ``lengths`` [B] -> a tuple of ``n_layers`` + 1 hidden states [B, T,
+        hidden], as transformers' ``output_hidden_states``."""
         n_layers = self.cfg.num_hidden_layers if self.n_layers is None else self.n_layers
         feats = FeatureEncoder(self.cfg, name="feature_extractor")(audio, lengths)
         x = FeatureProjection(self.cfg, name="feature_projection")(feats)

@@ -41,6 +41,8 @@ class Attention(nn.Module):
 
     @nn.compact
     def __call__(self, x, mask=None, kv=None):
+        """``x`` [B, S, W] -> [B, S, W]; ``mask`` [B or 1, 1, S, S_kv] bool (True: may attend); ``kv`` [B, S_kv, W] for
+        cross-attention."""
         b, s, d = x.shape
         h, dh = self.heads, self.width // self.heads
         if kv is None:
@@ -58,12 +60,15 @@ class Attention(nn.Module):
 
 
 class Mlp(nn.Module):
+    """timm's MLP (``fc1``, exact GELU, ``fc2``)."""
+
     width: int
     hidden: int
     dtype: jnp.dtype = jnp.float32
 
     @nn.compact
     def __call__(self, x):
+        """[..., width] -> [..., width]."""
         return _dense(self.width, "fc2", self.dtype)(nn.gelu(_dense(self.hidden, "fc1", self.dtype)(x), approximate=False))
 
 
@@ -80,6 +85,7 @@ class Block(nn.Module):
 
     @nn.compact
     def __call__(self, x, mask=None, kv=None):
+        """``x`` [B, S, W] -> [B, S, W]; ``mask`` as ``Attention``'s; ``kv`` [B, S_kv, W] normalised by ``norm_kv``."""
         dt = self.dtype
         h = layer_norm("norm1", dt)(x)
         src = None if kv is None else layer_norm("norm_kv", dt)(kv)

@@ -46,6 +46,9 @@ class MMAG(nn.Module):
     dtype: jnp.dtype = jnp.float32  # compute dtype: params float32, products in ``dtype`` (magjax.models.layers)
 
     def setup(self):
+        """Submodules under MAR's names (``z_proj``, ``cond_enc`` / ``cond_dec``, ``speaker_embed``, ``fake_latent``,
+        ``mask_token``, the learnt position embeddings, ``encoder_blocks_{i}``, ``decoder_blocks_{i}``, ``head``) and
+        the fusion block."""
         cfg, dt = self.cfg, self.dtype
         fusion = self.make_fusion(cfg.fusion)
         self.fusion = fusion.clone(dtype=dt) if hasattr(fusion, "dtype") else fusion

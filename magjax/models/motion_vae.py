@@ -55,6 +55,7 @@ class ResBlock(nn.Module):
 
     @nn.compact
     def __call__(self, x, mask=None):
+        """``x`` [B, T, C], ``mask`` [B, T] bool (frames outside it zeroed before each conv) -> [B, T, C]."""
         h = _conv(self.channels, "model_0", dtype=self.dtype, causal=self.causal)(_masked(x, mask))
         return x + _conv(self.channels, "model_2", dtype=self.dtype, causal=self.causal)(_masked(_lrelu(h), mask))
 
@@ -68,6 +69,7 @@ class TCNEncoder(nn.Module):
 
     @nn.compact
     def __call__(self, x, mask=None):
+        """A part ``x`` [B, T, part_dim], ``mask`` [B, T] bool -> features [B, T / stride, width]."""
         idx = 0
         for i in range(self.cfg.layers):
             down = i < self.cfg.n_down
@@ -90,6 +92,7 @@ class TCNDecoder(nn.Module):
 
     @nn.compact
     def __call__(self, z, mask=None):
+        """Latents ``z`` [B, T / stride, code_dim], ``mask`` [B, T / stride] bool -> the part [B, T, part_dim]."""
         cfg, idx, dt, causal = self.cfg, 0, self.dtype, self.cfg.causal_decoder
         if cfg.code_dim != cfg.width:
             z = _conv(cfg.width, "main_0", dtype=dt, causal=causal)(_masked(z, mask))
@@ -121,6 +124,7 @@ class Quantizer(nn.Module):
 
     @nn.compact
     def __call__(self, z):
+        """``z`` [B, T, D] -> ``quantize``'s outputs with the codebook ``embedding`` [codebook_size, D]."""
         k = self.codebook_size
         init = lambda key, shape, dtype=jnp.float32: jax.random.uniform(key, shape, dtype, -1.0 / k, 1.0 / k)  # EMAGE
         codebook = nn.Embed(k, self.dim, embedding_init=init, name="embedding").embedding  # torch: embedding.weight
@@ -128,6 +132,8 @@ class Quantizer(nn.Module):
 
 
 def quantize(z, codebook, beta):
+    """Nearest-code quantisation of ``z`` [B, T, D] by ``codebook`` [K, D] -> (straight-through codes [B, T, D], indices
+    [B, T], VQ loss with commitment ``beta``, perplexity)."""
     flat = z.reshape(-1, z.shape[-1])
     d = jnp.sum(flat**2, 1, keepdims=True) + jnp.sum(codebook**2, 1) - 2 * flat @ codebook.T
     idx = jnp.argmin(d, axis=1)
@@ -152,6 +158,8 @@ class PartVAE(nn.Module):
     dtype: jnp.dtype = jnp.float32  # the convolutions' compute dtype; heads, quantiser and outputs float32
 
     def setup(self):
+        """Submodules under EMAGE's names: ``encoder``, ``fc_mu`` / ``fc_logvar`` (continuous) or ``quantizer`` (VQ),
+        ``decoder``."""
         cfg = self.cfg
         self.encoder = TCNEncoder(cfg, self.dtype)
         if cfg.quantize:
@@ -175,6 +183,8 @@ class PartVAE(nn.Module):
         return self.decoder(z, mask)
 
     def __call__(self, x, noise=None):
+        """A part ``x`` [B, T, part_dim], ``noise`` [B, T', latent_dim] for the reparameterised sample (None: the mean)
+        -> {``latent``, ``recon`` [B, T, part_dim], ``mu`` / ``logvar`` or the VQ terms}."""
         h = self.encoder(x).astype(jnp.float32)
         out = {}
         if self.cfg.quantize:
@@ -202,6 +212,7 @@ class AttentionPool(nn.Module):
 
     @nn.compact
     def __call__(self, h):
+        """``h`` [B, T, D] -> [B, D], softmax-weighted over time by a learnt score (``score``)."""
         w = jax.nn.softmax(nn.Dense(1, use_bias=False, name="score")(h)[..., 0], axis=-1)
         return jnp.einsum("bt,btd->bd", w, h)
 
@@ -213,6 +224,7 @@ class ContrastiveHead(nn.Module):
 
     @nn.compact
     def __call__(self, latent):
+        """Latents [B, T', latent_dim] -> one embedding per window [B, embed_dim]."""
         return AttentionPool(name="pool")(nn.Dense(self.dim, name="proj")(latent))
 
 
@@ -229,6 +241,8 @@ class MTAVAE(nn.Module):
     dtype: jnp.dtype = jnp.float32  # compute dtype of the part VAEs' convolutions (``PartVAE``)
 
     def setup(self):
+        """One ``PartVAE`` per part (``{part}_vae``), their alignment heads (``{part}_align``) and the temperature
+        ``logit_scale``."""
         self.vaes = {p.name: PartVAE(self.cfg.vae_of(p.name), p.dim, self.dtype, name=f"{p.name}_vae") for p in self.cfg.specs}
         if self.cfg.aligned:
             self.heads = {p: ContrastiveHead(self.cfg.embed_dim, name=f"{p}_align") for p in self.cfg.parts}
@@ -239,6 +253,8 @@ class MTAVAE(nn.Module):
                 self.logit_scale = jnp.asarray(init, jnp.float32)
 
     def __call__(self, parts, noise=None):
+        """``parts`` {part: [B, T, part_dim]}, ``noise`` {part: [B, T', latent_dim]} or None -> {part: ``PartVAE``
+        outputs (+ ``z_m`` [B, embed_dim] when aligned)}, with ``logit_scale``."""
         out = {}
         for p in self.cfg.parts:
             o = self.vaes[p](parts[p], None if noise is None else noise[p])

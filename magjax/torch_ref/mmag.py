@@ -19,6 +19,9 @@ from magjax.torch_ref.diffloss import SimpleMLPAdaLN
 
 
 class Attention(nn.Module):
+    """timm's multi-head attention (``qkv``, ``proj``), or cross-attention with ``q`` and ``kv`` projections
+    (``cross``)."""
+
     def __init__(self, width, heads, cross=False):
         super().__init__()
         self.heads = heads
@@ -29,6 +32,8 @@ class Attention(nn.Module):
         self.proj = nn.Linear(width, width)
 
     def forward(self, x, mask=None, kv=None):
+        """``x`` [B, S, W] -> [B, S, W]; ``mask`` [B or 1, 1, S, S_kv] bool, True where a query may attend; ``kv`` [B,
+        S_kv, W] for cross-attention."""
         b, s, d = x.shape
         h, dh = self.heads, d // self.heads
         if kv is None:
@@ -46,15 +51,20 @@ class Attention(nn.Module):
 
 
 class Mlp(nn.Module):
+    """timm's MLP: ``fc1``, exact GELU, ``fc2``."""
+
     def __init__(self, width, hidden):
         super().__init__()
         self.fc1, self.fc2 = nn.Linear(width, hidden), nn.Linear(hidden, width)
 
     def forward(self, x):
+        """[..., W] -> [..., W]."""
         return self.fc2(F.gelu(self.fc1(x)))
 
 
 class Block(nn.Module):
+    """A pre-norm transformer block (``norm1``, ``attn``, ``norm2``, ``mlp``; ``norm_kv`` for cross-attention)."""
+
     def __init__(self, width, heads, mlp_ratio=4.0, cross=False):
         super().__init__()
         self.norm1 = nn.LayerNorm(width, eps=1e-6)
@@ -65,21 +75,29 @@ class Block(nn.Module):
         self.mlp = Mlp(width, int(width * mlp_ratio))
 
     def forward(self, x, mask=None, kv=None):
+        """``x`` [B, S, W] -> [B, S, W]; ``mask`` as ``Attention``'s; ``kv`` [B, S_kv, W] (normalised by ``norm_kv``).
+        """
         x = x + self.attn(self.norm1(x), mask, None if kv is None else self.norm_kv(kv))
         return x + self.mlp(self.norm2(x))
 
 
 def window_mask(buffer, length, window):
+    """[1, 1, N, N] bool with N = buffer + length: tokens within ``window`` of each other, and every pair touching the
+    buffer."""
     i = torch.arange(buffer + length)
     return (((i[:, None] - i[None, :]).abs() <= window) | (i[:, None] < buffer) | (i[None, :] < buffer))[None, None]
 
 
 def band_mask(length, window):
+    """[1, 1, L, L] bool: positions within ``window`` of each other (the fusion block's local cross-attention)."""
     i = torch.arange(length)
     return ((i[:, None] - i[None, :]).abs() <= window)[None, None]
 
 
 class Fusion(nn.Module):
+    """Twin of magjax.models.fusion: the HGAT block (low-level audio, HuBERT by local cross-attention, words, merged by
+    self-attention) or the MLP baseline."""
+
     def __init__(self, cfg: FusionConfig):
         super().__init__()
         self.cfg = cfg
@@ -100,6 +118,8 @@ class Fusion(nn.Module):
         self.norm = nn.LayerNorm(cfg.width, eps=1e-6)
 
     def forward(self, low, hubert=None, word_ids=None):
+        """``low`` [B, L, low_dim], ``hubert`` [B, L, hubert_dim], ``word_ids`` [B, L] long -> condition [B, L, width].
+        """
         cfg = self.cfg
         text = self.word_embed(word_ids) if cfg.text else None
         if cfg.kind == "mlp":
@@ -119,6 +139,9 @@ class Fusion(nn.Module):
 
 
 class MMAG(nn.Module):
+    """Twin of magjax.models.mar.MMAG: MAR's encoder-decoder over a window's latent tokens, conditioned per frame by the
+    fusion block and by the speaker in the buffer, with the per-token head ``head``."""
+
     def __init__(self, cfg: MMAGConfig):
         super().__init__()
         self.cfg = cfg
@@ -143,6 +166,7 @@ class MMAG(nn.Module):
             self.part_embed = nn.Linear(cfg.n_parts, w, bias=False)
 
     def condition(self, low, hubert=None, word_ids=None):
+        """The fusion block's per-frame condition [B, L, fusion width] of the window's features."""
         return self.fusion(low, hubert, word_ids)
 
     def forward(self, tokens, mask, cond, speaker, drop, given=None, visible_only: bool = True):
@@ -202,6 +226,8 @@ class MMAG(nn.Module):
         return x.scatter(1, order[..., None].expand(b, m, w), torch.where(keep, xv, torch.gather(x, 1, order[..., None].expand(b, m, w))))
 
     def denoise(self, x, t, z, interval=None):
+        """The head on rows: ``x`` [N, C] noisy tokens, ``t`` [N] network times, ``z`` [N, W] position outputs,
+        ``interval`` [N] (MeanFlow) -> [N, out]."""
         return self.head(x, t, z, interval)
 
 

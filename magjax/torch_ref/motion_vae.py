@@ -25,6 +25,7 @@ class CausalConv1d(nn.Conv1d):
         super().__init__(cin, cout, 3, 1, 0)
 
     def forward(self, x):
+        """[B, C_in, T] -> [B, C_out, T], each output frame from its own and the two before."""
         return super().forward(F.pad(x, (2, 0)))
 
 
@@ -35,16 +36,21 @@ def _conv(cin, cout, stride=1, causal=False):
 
 
 class ResBlock(nn.Module):
+    """EMAGE's residual block (``models/utils/layer.py``): conv, LeakyReLU 0.2, conv, added to the input."""
+
     def __init__(self, channel, causal=False):
         super().__init__()
         self.model = nn.Sequential(_conv(channel, channel, causal=causal), nn.LeakyReLU(0.2),
                                    _conv(channel, channel, causal=causal))
 
     def forward(self, x):
+        """[B, C, T] -> [B, C, T]."""
         return x + self.model(x)
 
 
 class VQEncoderV5(nn.Module):
+    """EMAGE's motion encoder: per layer a conv (stride 2 for the first ``n_down``), LeakyReLU and a residual block."""
+
     def __init__(self, cfg: VAEConfig, in_dim: int):
         super().__init__()
         layers, c = [], in_dim
@@ -54,10 +60,14 @@ class VQEncoderV5(nn.Module):
         self.main = nn.Sequential(*layers)
 
     def forward(self, x):
+        """A part's rot6d (+ extras) [B, T, part_dim] -> features [B, T / 2^n_down, width]."""
         return self.main(x.permute(0, 2, 1)).permute(0, 2, 1)
 
 
 class VQDecoderV5(nn.Module):
+    """EMAGE's motion decoder: an input conv when the code is narrower than the width, two residual blocks, then per
+    layer a nearest x2 upsample (for the first ``n_down``) and conv; causal convs for a causal decoder."""
+
     def __init__(self, cfg: VAEConfig, out_dim: int):
         super().__init__()
         self.n_down = cfg.n_down
@@ -72,10 +82,13 @@ class VQDecoderV5(nn.Module):
         self.main = nn.Sequential(*layers)
 
     def forward(self, z):
+        """Latents [B, T / 2^n_down, code_dim] -> the part [B, T, part_dim]."""
         return self.main(z.permute(0, 2, 1)).permute(0, 2, 1)
 
 
 class Quantizer(nn.Module):
+    """EMAGE's VQ codebook (``embedding``): nearest code, commitment loss with ``beta``, straight-through gradient."""
+
     def __init__(self, n_e, e_dim, beta):
         super().__init__()
         self.beta = beta
@@ -83,6 +96,8 @@ class Quantizer(nn.Module):
         self.embedding.weight.data.uniform_(-1.0 / n_e, 1.0 / n_e)
 
     def forward(self, z):
+        """``z`` [B, T, D] -> (quantised [B, T, D] with straight-through gradient, indices [B, T], VQ loss, codebook
+        perplexity)."""
         flat = z.reshape(-1, z.shape[-1])
         w = self.embedding.weight
         d = flat.pow(2).sum(1, keepdim=True) + w.pow(2).sum(1) - 2 * flat @ w.t()
@@ -96,6 +111,9 @@ class Quantizer(nn.Module):
 
 
 class PartVAE(nn.Module):
+    """One body part's TCN VAE (twin of magjax.models.motion_vae.PartVAE): encoder, then ``fc_mu`` / ``fc_logvar``
+    (continuous) or the quantizer (VQ), then the decoder."""
+
     def __init__(self, cfg: VAEConfig, part_dim: int):
         super().__init__()
         self.cfg = cfg
@@ -109,6 +127,8 @@ class PartVAE(nn.Module):
         self.decoder = VQDecoderV5(cfg, part_dim)
 
     def forward(self, x, noise=None):
+        """``x`` [B, T, part_dim], ``noise`` [B, T', latent_dim] for the reparameterised sample (the mean when None) ->
+        a dict: ``latent``, ``recon`` [B, T, part_dim], and ``mu`` / ``logvar`` or the VQ terms."""
         h = self.encoder(x)
         out = {}
         if self.cfg.quantize:
@@ -126,26 +146,35 @@ class PartVAE(nn.Module):
 
 
 class AttentionPool(nn.Module):
+    """Softmax attention pooling over time (``score``, no bias): [B, T, D] -> [B, D]."""
+
     def __init__(self, dim):
         super().__init__()
         self.score = nn.Linear(dim, 1, bias=False)
 
     def forward(self, h):
+        """``h`` [B, T, D] -> [B, D]."""
         w = torch.softmax(self.score(h)[..., 0], dim=-1)
         return torch.einsum("bt,btd->bd", w, h)
 
 
 class ContrastiveHead(nn.Module):
+    """A part's alignment head: latents projected to the CLAP embedding width, then attention-pooled per window."""
+
     def __init__(self, latent_dim, dim):
         super().__init__()
         self.proj = nn.Linear(latent_dim, dim)
         self.pool = AttentionPool(dim)
 
     def forward(self, latent):
+        """``latent`` [B, T', latent_dim] -> embedding [B, embed_dim]."""
         return self.pool(self.proj(latent))
 
 
 class MTAVAE(nn.Module):
+    """Twin of magjax.models.motion_vae.MTAVAE: one ``PartVAE`` per part (``{part}_vae``), their alignment heads
+    (``{part}_align``) and the InfoNCE temperature ``logit_scale``."""
+
     def __init__(self, cfg: MTAVAEConfig):
         super().__init__()
         self.cfg = cfg
@@ -161,6 +190,8 @@ class MTAVAE(nn.Module):
             self.register_buffer("logit_scale", torch.tensor(init, dtype=torch.float32), persistent=False)
 
     def forward(self, parts, noise=None):
+        """``parts`` {part: [B, T, part_dim]}, ``noise`` {part: [B, T', latent_dim]} or None -> {part: ``PartVAE``
+        outputs (+ ``z_m`` when aligned)}, and ``logit_scale``."""
         out = {}
         for p in self.cfg.parts:
             o = getattr(self, f"{p}_vae")(parts[p], None if noise is None else noise[p])
@@ -174,6 +205,7 @@ class MTAVAE(nn.Module):
 
 # ------------------------------------------------------------------------------------------- losses
 def rot6d_to_matrix(d6):
+    """Rotation matrices [..., 3, 3] of 6-D rotations [..., 6] (Gram-Schmidt of the two columns, EMAGE's rows)."""
     a1, a2 = d6[..., :3], d6[..., 3:]
     b1 = a1 / a1.norm(dim=-1, keepdim=True).clamp_min(1e-8)
     a2 = a2 - (b1 * a2).sum(-1, keepdim=True) * b1
@@ -182,6 +214,7 @@ def rot6d_to_matrix(d6):
 
 
 def geodesic_distance(r1, r2):
+    """The angle (radians) between rotations ``r1`` and ``r2`` [..., 3, 3] -> [...], by atan2 (stable near 0 and pi)."""
     rel = r1 @ r2.transpose(-1, -2)
     cos = (rel[..., 0, 0] + rel[..., 1, 1] + rel[..., 2, 2] - 1.0) * 0.5
     vee = torch.stack([rel[..., 2, 1] - rel[..., 1, 2], rel[..., 0, 2] - rel[..., 2, 0], rel[..., 1, 0] - rel[..., 0, 1]], -1)
@@ -193,6 +226,8 @@ def _matrices(x):
 
 
 def rotation_terms(gt, pred):
+    """A part's rotation losses of ``gt`` / ``pred`` [B, T, 6J]: geodesic reconstruction, velocity and acceleration L1
+    of the matrices."""
     rg, rp = _matrices(gt), _matrices(pred)
     dg, dp = torch.diff(rg, dim=1), torch.diff(rp, dim=1)
     return {
@@ -203,6 +238,8 @@ def rotation_terms(gt, pred):
 
 
 def root_terms(gt, pred, part):
+    """The extra channels' losses of ``part``: translation and its velocity, foot contact, and the face's coefficients
+    with their velocity and acceleration."""
     k, out = part.rot_dim, {}
     if part.translation:
         tg, tp = gt[..., k:k + 3], pred[..., k:k + 3]
@@ -222,10 +259,13 @@ def root_terms(gt, pred, part):
 
 
 def kl_divergence(mu, logvar):
+    """KL to the standard normal of ``mu`` / ``logvar`` [B, T, D], summed over D and averaged over the rest."""
     return (0.5 * (mu**2 + logvar.exp() - 1.0 - logvar)).sum(-1).mean()
 
 
 def info_nce(z_m, z_x, logit_scale):
+    """Symmetric InfoNCE of motion embeddings ``z_m`` [B, E] against ``z_x`` [B, E] at temperature
+    exp(-``logit_scale``): (motion-to-x, x-to-motion)."""
     z_m = z_m / z_m.norm(dim=-1, keepdim=True).clamp_min(1e-8)
     z_x = z_x / z_x.norm(dim=-1, keepdim=True).clamp_min(1e-8)
     logits = logit_scale.exp() * z_m @ z_x.t()
@@ -234,6 +274,8 @@ def info_nce(z_m, z_x, logit_scale):
 
 
 def mtavae_loss(outputs, batch, *, parts, weights: LossWeights, align_audio: bool, align_text: bool):
+    """The MTA-VAE loss (twin of magjax.models.vae_losses.mtavae_loss): every part's weighted terms summed; returns
+    (total, {``part/term``: value, ``total``})."""
     metrics, total = {}, 0.0
     for spec in parts:
         p = spec.name

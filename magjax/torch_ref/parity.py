@@ -50,6 +50,9 @@ from magjax.train.vae_task import MTAVAETask
 
 @dataclasses.dataclass(frozen=True)
 class Result:
+    """One parity row: the check's name, the largest absolute and relative differences, the tolerance and whether it
+    passed."""
+
     module: str
     max_abs: float
     max_rel: float
@@ -435,7 +438,8 @@ def check_sampler(seed: int) -> list[Result]:
 
 
 def check_fgd(seed: int) -> list[Result]:
-
+    """The FGD evaluator: EMAGE's autoencoder (random weights) converted to magjax against its torch encoder on one
+    window."""
     torch.manual_seed(seed)
     net = VAESKConv().eval()
     f = emage_fgd_encoder(net.state_dict())
@@ -487,7 +491,8 @@ class TorchTrainer:
         self.ema = {k: v.detach().clone() for k, v in self.params.items()}
 
     def step(self, step: int, loss_fn) -> float:
-
+        """One training step of ``loss_fn()`` (a torch scalar): backward, optax's global-norm clip, AdamW at the
+        schedule's rate, EMA; the loss."""
         self.opt.zero_grad()
         loss = loss_fn()
         loss.backward()
@@ -619,6 +624,7 @@ def run(modules=None, seed: int = 0) -> list[Result]:
 
 
 def format_results(results: list[Result]) -> str:
+    """The rows as a Markdown table: module, max abs / rel error, tolerance, pass or FAIL."""
     lines = ["| module | max abs error | max rel error | tolerance | result |", "|---|---|---|---|---|"]
     for r in results:
         lines.append(f"| {r.module} | {r.max_abs:.2e} | {r.max_rel:.2e} | {r.tol:g} | {'pass' if r.ok else 'FAIL'} |")

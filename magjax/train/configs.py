@@ -125,5 +125,7 @@ class MMAGTrainConfig:
 
 @dataclasses.dataclass(frozen=True)
 class FGDLoss:
+    """The FGD evaluator autoencoder's loss weights: reconstruction L1 (``rec``) and velocity L1 (``vel``)."""
+
     rec: float = 1.0
     vel: float = 1.0

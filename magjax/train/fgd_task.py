@@ -46,21 +46,26 @@ class FGDTask:
         return {p.name: np.zeros((1, 32, p.dim), np.float32) for p in EMAGE_PARTS}
 
     def init_params(self, key, batch):
+        """The autoencoder's params from a batch's shapes (windows a multiple of 16 frames)."""
         x = parts_to_rot6d({p.name: jnp.asarray(batch[p.name]) for p in EMAGE_PARTS})
         if x.shape[1] % 16:
             raise ValueError(f"FGD evaluator windows need a multiple of 16 frames, the cache has {x.shape[1]}")
         return self.model.init(key, x)["params"]
 
     def with_compute_dtype(self, dtype):
+        """Refused: the evaluator trains in float32 only (ConfigError)."""
         raise ConfigError("the FGD evaluator trains in float32 only: drop --config.train.compute_dtype for magjax train evaluator")
 
     def draws(self, key, batch):
+        """None: the autoencoder's loss draws nothing."""
         return None  # the autoencoder's loss draws nothing
 
     def loss(self, params, frozen, batch, key):
+        """The loss of ``batch`` (no randomness): ``loss_given`` with no draws."""
         return self.loss_given(params, frozen, batch, None)
 
     def loss_given(self, params, frozen, batch, draws):
+        """Reconstruction and velocity L1 of the 55-joint rot6d poses [B, T, 330]: (loss, {rec_l1, vel_l1})."""
         x = parts_to_rot6d(batch)
         rec = self.model.apply({"params": params}, x)
         l_rec = jnp.mean(jnp.abs(rec - x))

@@ -66,17 +66,23 @@ class Task(Protocol):
     fields: tuple[str | PartSpec, ...]
     frozen: Any
 
-    def init_params(self, key, batch) -> Any: ...
+    def init_params(self, key, batch) -> Any:
+        """The params, from a batch's shapes."""
 
-    def loss(self, params, frozen, batch, key) -> tuple[jax.Array, dict]: ...
+    def loss(self, params, frozen, batch, key) -> tuple[jax.Array, dict]:
+        """(loss, metrics) of ``batch``, the step's randomness drawn from ``key``."""
 
-    def draws(self, key, batch) -> Any: ...
+    def draws(self, key, batch) -> Any:
+        """The step's randomness for ``batch``, every leaf leading with the batch's rows."""
 
-    def loss_given(self, params, frozen, batch, draws) -> tuple[jax.Array, dict]: ...
+    def loss_given(self, params, frozen, batch, draws) -> tuple[jax.Array, dict]:
+        """(loss, metrics) with the randomness ``draws`` given (what the torch twins are fed)."""
 
-    def example_batch(self) -> dict: ...
+    def example_batch(self) -> dict:
+        """Zeros shaped like one training batch: what ``init_params`` needs for shapes."""
 
-    def with_compute_dtype(self, dtype) -> Task: ...
+    def with_compute_dtype(self, dtype) -> Task:
+        """The same task computing in ``dtype`` (params stay float32)."""
 
 
 def _stop_signals():
@@ -111,6 +117,8 @@ class StepPerformance:
 
 
 def step_performance(compiled, mesh, compute_dtype: str) -> StepPerformance:
+    """FLOPs per step from XLA's cost analysis of the ``compiled`` step, with the mesh's device count and the device's
+    peak for ``compute_dtype``."""
     cost = compiled.cost_analysis()
     cost = cost[0] if isinstance(cost, (list, tuple)) else cost
     kind, peak = device_peak(compute_dtype)
@@ -155,6 +163,7 @@ class TrainingRun:
     stopped_by: str | None = None
 
     def save(self, step: int) -> None:
+        """Checkpoint the state at ``step`` with the run's metadata and the data loader's position."""
         self.ckpt.save(step, self.state, dict(self.meta, step=step, data_state=self.data_state))
 
 
@@ -240,17 +249,20 @@ class Profile:
         self.tracing = False
 
     def before_step(self, run: TrainingRun) -> None:
+        """Start the profiler trace when the run reaches the first profiled step."""
         if run.step == self.a and not self.tracing:
             jax.profiler.start_trace(os.path.join(run.workdir, "profile"))
             self.tracing = True
 
     def after_step(self, run: TrainingRun, metrics) -> None:
+        """Stop the trace after the last profiled step and say where it is."""
         if self.tracing and run.step >= self.b:
             jax.block_until_ready(metrics)
             self.close(run)
             log.info("profile of steps %d-%d written to %s", self.a + 1, run.step, os.path.join(run.workdir, "profile"))
 
     def close(self, run: TrainingRun) -> None:
+        """Stop a trace still running."""
         if self.tracing:
             jax.profiler.stop_trace()
             self.tracing = False
@@ -266,6 +278,8 @@ class LogMetrics:
         self.last_t, self.last_step = time.perf_counter(), run.step
 
     def after_step(self, run: TrainingRun, metrics) -> None:
+        """Every ``every`` steps and at the last: the metrics to floats, a non-finite loss stopped with the last good
+        checkpoint named, the row written."""
         if run.step % self.every == 0 or run.step == run.tcfg.steps:
             run.metrics = to_floats(metrics)
             if not np.isfinite(run.metrics["loss"]):
@@ -281,6 +295,7 @@ class LogMetrics:
         self.bar.update(1)
 
     def close(self, run: TrainingRun) -> None:
+        """Close the progress bar."""
         self.bar.close()
 
 
@@ -291,6 +306,7 @@ class Evaluate:
         self.every = every
 
     def after_step(self, run: TrainingRun, metrics) -> None:
+        """Every ``every`` steps: the validation split's loss with the EMA params, written to the metrics."""
         if self.every and run.step % self.every == 0 and "val" in run.cache.splits:
             run.writer.write(run.step, evaluate(run.eval_fn, run.state.ema_params, run.frozen, run.cache, run.task, run.tcfg,
                                                 run.mesh, run.base_key))
@@ -303,6 +319,7 @@ class SaveCheckpoint:
         self.every = every
 
     def after_step(self, run: TrainingRun, metrics) -> None:
+        """Every ``every`` steps and at the last: save a checkpoint."""
         if run.step % self.every == 0 or run.step == run.tcfg.steps:
             run.save(run.step)
 
@@ -314,6 +331,7 @@ class StopOnSignal:
         self.flag, self.previous = _stop_signals()
 
     def after_step(self, run: TrainingRun, metrics) -> None:
+        """After SIGINT / SIGTERM: save this step (when not saved) and stop the run."""
         if self.flag["stop"]:
             if run.ckpt.latest_step() != run.step:
                 run.save(run.step)
@@ -321,6 +339,7 @@ class StopOnSignal:
             run.stopped_by = self.flag["stop"]
 
     def close(self, run: TrainingRun) -> None:
+        """Restore the signal handlers there were before."""
         for s, h in self.previous.items():
             signal.signal(s, h)
 

@@ -14,6 +14,7 @@ from magjax.core.errors import MagjaxError
 
 
 def to_floats(metrics: dict) -> dict:
+    """Device scalars to Python floats, one transfer."""
     return {k: float(np.asarray(v)) for k, v in jax.device_get(metrics).items()}
 
 
@@ -34,6 +35,8 @@ class MetricsWriter:
                 self.tb = SummaryWriter(tensorboard_dir)
 
     def write(self, step: int, metrics: dict, **extra) -> None:
+        """Append a row for ``step`` (``metrics`` and ``extra``) to metrics.jsonl, and its finite numbers to TensorBoard
+        when enabled."""
         if not self.enabled:
             return
         if self.tb is not None:
@@ -48,5 +51,6 @@ class MetricsWriter:
 
 
 def read_metrics(path: str) -> list[dict]:
+    """The rows of a metrics.jsonl."""
     with open(path) as fh:
         return [json.loads(line) for line in fh if line.strip()]

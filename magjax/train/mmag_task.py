@@ -136,6 +136,8 @@ class MMAGTask:
         return batch
 
     def init_params(self, key, batch):
+        """The MMAG params from a batch's shapes, the word embedding set to the cache's word vectors when the text
+        branch has them."""
         params = init_params(self.model, key, np.shape(batch[self.vae.cfg.parts[0]])[0])
         if self.word_vectors is not None and self.cfg.fusion.text:
             params = dict(params)
@@ -179,6 +181,7 @@ class MMAGTask:
         return self.draws_of_shape(key, b, l // self.vae.cfg.vae.stride)
 
     def loss(self, params, frozen, batch, key):
+        """(loss, metrics) of ``batch`` with the step's masks, condition drops, times and noise drawn from ``key``."""
         return self.loss_given(params, frozen, batch, self.draws(key, batch))
 
     def loss_given(self, params, frozen, batch, draws: dict):

@@ -8,6 +8,8 @@ from magjax.train.configs import OptimConfig
 
 
 def learning_rate(cfg: OptimConfig) -> optax.Schedule:
+    """The schedule: linear warmup from 0 over ``warmup_steps``, then cosine decay to ``final_lr_ratio`` x lr by
+    ``total_steps`` (or constant)."""
     if cfg.schedule == "constant":
         decay = optax.constant_schedule(cfg.lr)
     else:

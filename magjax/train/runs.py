@@ -55,6 +55,7 @@ class Run:
 
     @property
     def step(self) -> int:
+        """The step of the run's latest checkpoint (0 without one)."""
         return int(self.meta.get("step", 0))
 
     def gesture_model(self):

@@ -22,10 +22,12 @@ def make_mesh(num_devices: int | None = None) -> Mesh:
 
 
 def replicated(mesh: Mesh) -> NamedSharding:
+    """Every device holds the whole array."""
     return NamedSharding(mesh, P())
 
 
 def batch_sharded(mesh: Mesh) -> NamedSharding:
+    """Split on the leading (batch) axis over the mesh's ``data`` axis."""
     return NamedSharding(mesh, P("data"))
 
 

@@ -24,6 +24,7 @@ class TrainState:
 
     @classmethod
     def create(cls, params, tx: optax.GradientTransformation) -> TrainState:
+        """Step 0, ``params``, the optimiser's state and an EMA copy of the params."""
         return cls(jnp.zeros((), jnp.int32), params, tx.init(params), jax.tree.map(jnp.copy, params))
 
 

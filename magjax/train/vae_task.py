@@ -58,10 +58,12 @@ class MTAVAETask:
         return {p.name: np.zeros((1, 16, p.dim), np.float32) for p in self.cfg.specs}
 
     def init_params(self, key, batch):
+        """The MTA-VAE's params from a batch's shapes."""
         parts = {p: jnp.asarray(batch[p]) for p in self.cfg.parts}
         return self.model.init(key, parts, self.draws(key, parts))["params"]
 
     def loss(self, params, frozen, batch, key):
+        """(loss, metrics) of ``batch`` with the reparameterisation noise drawn from ``key``."""
         return self.loss_given(params, frozen, batch, self.draws(key, batch))
 
     def loss_given(self, params, frozen, batch, draws):
