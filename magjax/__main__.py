@@ -1,3 +1,5 @@
+"""``python -m magjax``: the ``magjax`` command."""
+
 import sys
 
 from magjax.cli import main

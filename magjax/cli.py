@@ -24,6 +24,7 @@ def _split_overrides(argv):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The ``magjax`` argument parser with every subcommand registered."""
     parser = argparse.ArgumentParser(
         prog="magjax",
         description="MAG co-speech gesture generation in JAX: data, training, generation, evaluation.",
@@ -53,6 +54,8 @@ def flags_of(parser: argparse.ArgumentParser, argv: list[str]) -> dict[str, str]
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run ``magjax ARGV``: the exit status (0 ok, 2 for any bad input, with one ``magjax: error:`` line; ``--debug``
+    raises instead)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     argv, overrides = _split_overrides(argv)
     parser = build_parser()

@@ -56,10 +56,12 @@ class BodyModel:
 
     @property
     def num_betas(self) -> int:
+        """Shape coefficients the model has."""
         return self.shape_dirs.shape[-1]
 
     @property
     def num_expressions(self) -> int:
+        """Expression coefficients the model has."""
         return self.expr_dirs.shape[-1]
 
     def shaped_joints(self, betas=None, expressions=None):

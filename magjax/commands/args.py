@@ -9,6 +9,7 @@ from magjax.core.errors import MagjaxError
 
 
 def add_config_args(p: argparse.ArgumentParser, command: str, variant: str = "") -> None:
+    """Add ``--config FILE[:VARIANT]`` defaulting to ``command``'s shipped config (with ``variant``)."""
     default = COMMAND_CONFIGS[command][0] + (f":{variant}" if variant else "")
     p.add_argument("--config", default=default, help=f"config file[:variant] (default: {default})")
 
@@ -30,6 +31,7 @@ def add_sampler_args(p: argparse.ArgumentParser, preset: str = "mar") -> None:
 
 
 def add_batch_arg(p: argparse.ArgumentParser) -> None:
+    """Add ``--batch-size`` (sequences per sampler call)."""
     p.add_argument("--batch-size", type=positive_int,
                    help="sequences (files and their samples) sharing each sampler call, windows in lockstep; each motion is "
                    "what it gets alone (default magjax.generation.generator.BATCH_SIZE = 16, the best throughput measured "
@@ -37,6 +39,7 @@ def add_batch_arg(p: argparse.ArgumentParser) -> None:
 
 
 def positive_int(text: str) -> int:
+    """argparse type: an int >= 1."""
     value = int(text)
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
@@ -76,6 +79,7 @@ def add_run_args(p: argparse.ArgumentParser) -> None:
 
 
 def step_range(text: str) -> tuple[int, int]:
+    """argparse type: ``A:B`` with 0 <= A < B -> (A, B)."""
     try:
         a, b = (int(x) for x in text.split(":"))
     except ValueError:
@@ -104,6 +108,7 @@ def start_distributed(args) -> None:
 
 
 def print_table(rows: list[dict]) -> None:
+    """Print dict rows as aligned columns (floats to 2 decimals)."""
     if not rows:
         print("(no sequences)")
         return

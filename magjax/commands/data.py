@@ -9,6 +9,7 @@ from magjax.commands.args import add_config_args, print_table
 
 
 def cmd_make_data_synthetic(args, overrides) -> int:
+    """``magjax make-data synthetic``: write the synthetic BEAT2-format corpus and say where."""
     from magjax.core.config import load_config, to_dataclass
     from magjax.readers.configs import SyntheticConfig
     from magjax.readers.synthetic import make_synthetic_corpus
@@ -23,6 +24,7 @@ def cmd_make_data_synthetic(args, overrides) -> int:
 
 
 def cmd_make_data_show(args, overrides) -> int:
+    """``magjax make-data show``: convert SHOW clips to a BEAT2-format corpus."""
     from magjax.readers.show import convert_show
 
     info = convert_show(args.src, args.out, trust_pickle=args.trust_pickle, smplx_model=args.smplx_model,
@@ -33,6 +35,7 @@ def cmd_make_data_show(args, overrides) -> int:
 
 
 def cmd_prepare(args, overrides) -> int:
+    """``magjax prepare``: the feature cache of a corpus (features, windows, splits)."""
     from magjax.core.config import load_config
     from magjax.data.prepare import configure, prepare
 
@@ -48,6 +51,7 @@ def cmd_prepare(args, overrides) -> int:
 
 
 def cmd_info(args, overrides) -> int:
+    """``magjax info``: describe a corpus root (speakers, splits, sequences) or one motion file."""
     from magjax.core.config import load_config, to_dataclass
     from magjax.readers.beat2 import Beat2Corpus
     from magjax.readers.configs import Beat2DataConfig
@@ -83,6 +87,7 @@ def _motion_info(path: str) -> int:
 
 
 def register(sub) -> None:
+    """Add the ``make-data, prepare and info`` subcommands and their flags to the CLI's subparsers ``sub``."""
     p = sub.add_parser("make-data", help="write a BEAT2-format corpus (synthetic, or converted SHOW)")
     kinds = p.add_subparsers(dest="kind", metavar="KIND", required=True)
     s = kinds.add_parser("synthetic", help="the built-in synthetic BEAT2-format corpus (not BEAT2)",

@@ -9,6 +9,7 @@ from magjax.commands.args import add_batch_arg, add_sampler_args, sampler_config
 
 
 def cmd_evaluate(args, overrides) -> int:
+    """``magjax evaluate``: the metrics table of a checkpoint on a split, written as evaluation.json / .md / .png."""
     from magjax.eval.evaluate import evaluate, format_table, write_report
     from magjax.generation.generator import BATCH_SIZE
 
@@ -25,6 +26,7 @@ def cmd_evaluate(args, overrides) -> int:
 
 
 def register(sub) -> None:
+    """Add the ``evaluate`` subcommand and their flags to the CLI's subparsers ``sub``."""
     p = sub.add_parser("evaluate", help="FGD, BC, Diversity (and Rec) of a checkpoint on the test split; table, JSON, plot",
                        description="Generate (stage 2) or reconstruct (stage 1) every sequence of the split with the long-form "
                        "sampler and compute EMAGE's metrics: FGD with --evaluator, BC, L1 diversity. The defaults reproduce "

@@ -13,6 +13,7 @@ from magjax.core.live import LIVE
 
 
 def cmd_generate(args, overrides) -> int:
+    """``magjax generate``: motion files from speech files (one or a folder); exit 1 when any file of a batch failed."""
     from magjax.generation.files import generate_files
     from magjax.generation.generator import BATCH_SIZE
     from magjax.generation.hints import HintSpec
@@ -46,6 +47,7 @@ HINT_FLAGS = (("motion", "--hint"), ("frames", "--hint-frames"), ("parts", "--hi
 
 
 def hop_seconds(text) -> float | str:
+    """argparse type: seconds > 0, or ``window``."""
     if text == "window":
         return text
     try:
@@ -78,6 +80,8 @@ right_context, hubert_context = seconds_or("offline"), seconds_or("chunk")
 
 
 def cmd_stream(args, overrides) -> int:
+    """``magjax stream``: live gestures from a wav (paced or as fast as it goes) or stdin, to an npz and optional JSON
+    lines."""
     from magjax.generation.stream import stream_to_file
 
     hop = args.hop
@@ -106,6 +110,7 @@ def cmd_stream(args, overrides) -> int:
 
 
 def register(sub) -> None:
+    """Add the ``generate and stream`` subcommands and their flags to the CLI's subparsers ``sub``."""
     p = sub.add_parser("generate", help="speech audio -> a BEAT2-format SMPL-X motion npz (stage 2 checkpoint)",
                        description="Generate gestures for a wav of any rate and channel count, long files window by window "
                        "(64 frames, 4 carried over). Text is optional (--textgrid or --transcript); without it the text branch sees PAD.")

@@ -6,6 +6,7 @@ from magjax.core.conventions import FPS
 
 
 def cmd_render(args, overrides) -> int:
+    """``magjax render``: a video (or one still) of a motion."""
     from magjax.output.render import render, still
 
     if args.still is not None:
@@ -19,6 +20,7 @@ def cmd_render(args, overrides) -> int:
 
 
 def cmd_export(args, overrides) -> int:
+    """``magjax export``: a motion as BVH or glTF binary, on the built-in skeleton, the SMPL-X mesh or an avatar."""
     from magjax.core.errors import MagjaxError
 
     suffix = {"bvh": ".bvh", "glb": ".glb"}[args.format]
@@ -60,6 +62,7 @@ def cmd_export(args, overrides) -> int:
 
 
 def register(sub) -> None:
+    """Add the ``render and export`` subcommands and their flags to the CLI's subparsers ``sub``."""
     p = sub.add_parser("render", help="a video (front and side views) of a motion npz, with its audio",
                        description="Draw the motion from the front and the side, as its forward-kinematics skeleton (the built-in "
                        "one) or, with --smplx-model, as the shaded SMPL-X mesh, and encode an H.264 mp4 with the audio muxed "

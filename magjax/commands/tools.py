@@ -4,6 +4,7 @@ from __future__ import annotations
 
 
 def cmd_parity(args, overrides) -> int:
+    """``magjax parity``: every module against its torch twin; exit 1 when a row fails."""
     from magjax.torch_ref import parity
 
     results = parity.run(args.modules.split(",") if args.modules else None, seed=args.seed)
@@ -16,6 +17,7 @@ def cmd_parity(args, overrides) -> int:
 
 
 def cmd_convert(args, overrides) -> int:
+    """``magjax convert``: weights between magjax and torch / upstream files."""
     from magjax.commands.convert import convert_file
 
     print(convert_file(args.direction, args.kind, args.src, args.dst))
@@ -27,6 +29,7 @@ PARITY_MODULES = ("vae", "diffloss", "mmag", "fgd", "hubert", "sampler", "train"
 
 
 def register(sub) -> None:
+    """Add the ``parity and convert`` subcommands and their flags to the CLI's subparsers ``sub``."""
     p = sub.add_parser("parity", help="JAX vs the torch reference, every module, one table (needs the torch extra)",
                        description="Build every module small with random weights, convert them to its torch twin, feed both the "
                        "same inputs and injected randomness, and compare in fp32 (1e-5 single modules, 1e-4 composite); "

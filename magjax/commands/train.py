@@ -10,6 +10,7 @@ TRAIN_METRIC = {"vae": ("loss", "loss"), "mmag": ("loss", "diffusion loss"), "ev
 
 
 def cmd_train(args, overrides) -> int:
+    """``magjax train STAGE``: train (or resume) a stage into its workdir, on every local device or across hosts."""
     start_distributed(args)
     import jax
 
@@ -47,6 +48,7 @@ STAGES = (
 
 
 def register(sub) -> None:
+    """Add the ``train`` subcommand and their flags to the CLI's subparsers ``sub``."""
     p = sub.add_parser("train", help="train a stage: vae (MTA-VAE and Table 3 variants), mmag (stage 2), evaluator (FGD network)")
     stages = p.add_subparsers(dest="stage", metavar="STAGE", required=True)
     for stage, help_, description, inputs in STAGES:

@@ -51,6 +51,7 @@ def _load(args, body):
 
 
 def cmd_view(args, overrides) -> int:
+    """``magjax view``: serve the 3D page for motion files until interrupted."""
     from magjax.body import resolve_body_model
     from magjax.web import server
 
@@ -62,6 +63,7 @@ def cmd_view(args, overrides) -> int:
 
 
 def cmd_serve(args, overrides) -> int:
+    """``magjax serve``: the page with generation from uploads and live audio for a checkpoint, until interrupted."""
     from magjax.body import resolve_body_model
     from magjax.web import server
     from magjax.web.studio import Studio, StudioConfig
@@ -110,6 +112,7 @@ def _common(p) -> None:
 
 
 def register(sub) -> None:
+    """Add the ``view and serve`` subcommands and their flags to the CLI's subparsers ``sub``."""
     p = sub.add_parser("view", help="a 3D viewer in the browser for BEAT2-format motions, side by side, with sound",
                        description="Start a local web server and print its URL: the page draws each motion's SMPL-X skeleton "
                        "in 3D (drag to orbit, wheel to zoom), with play/pause, a frame slider, speed, the audio in sync and "

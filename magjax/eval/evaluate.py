@@ -155,6 +155,9 @@ def _fgd_input(poses, es: EvalSetting) -> np.ndarray:
 
 @dataclasses.dataclass
 class TableRow:
+    """One row of the table being scored: its name, per sequence the poses of each sample [T, 165] (and expressions [T,
+    100] with a face), and which audio BC scores it against."""
+
     name: str
     motions: list  # per sequence: list of poses [T, 165] (one per sample)
     scored_against: str = "true audio"
@@ -402,6 +405,8 @@ def _baselines(corpus, test, seed, samples: int = 1, frames=None) -> list[TableR
 
 # ------------------------------------------------------------------------------------------ output
 def format_table(report: dict) -> str:
+    """The report as the printed table: the paper's layout (FGD and BC x10, stated), the controls, the face's columns
+    and stage 1's reconstruction where present."""
     sc = report["table_scale"]
     rec = report.get("reconstruction")
     face = report.get("face")

@@ -45,6 +45,7 @@ class Evaluator:
                              batch=self.batch, step=self.step, out_per_frame=1 / 16)
 
     def __call__(self, rot6d: np.ndarray) -> np.ndarray:
+        """One sequence's rot6d poses [T, 330] -> its FGD features [T' / 16, 240] (T cut to a multiple of ``multiple``)."""
         return self.features([rot6d])[0]
 
 

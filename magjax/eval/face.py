@@ -72,6 +72,8 @@ class FaceMesh:
         self.source = smplx_model
 
     def vertices(self, poses, expressions, betas) -> np.ndarray:
+        """SMPL-X's face vertices [T, V, 3] of ``poses`` [T, 165] (the jaw's rotation), ``expressions`` [T, E] and
+        ``betas``."""
         torch = self._torch
         n = len(poses)
         jaw = np.zeros((n, 3), np.float32)

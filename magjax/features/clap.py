@@ -19,6 +19,9 @@ from magjax.features.provenance import hash_weights, quiet_transformers
 
 
 class AudioTextEmbedder(Protocol):
+    """What the alignment targets come from: ``dim``, ``provenance`` (the weights' identity), ``embed_audio`` and
+    ``embed_text``."""
+
     dim: int
     provenance: dict
 
@@ -68,6 +71,7 @@ class ClapEmbedder:
         return getattr(out, "pooler_output", out)
 
     def embed_audio(self, clips: Sequence[np.ndarray], sample_rate: int) -> np.ndarray:
+        """Mono clips at ``sample_rate`` -> [N, dim] float32 CLAP audio projections, batched (``batch_size``)."""
         torch = self._torch
         np.random.seed(self.seed)
         out = []
@@ -82,6 +86,7 @@ class ClapEmbedder:
         return np.concatenate(out) if out else np.zeros((0, self.dim), np.float32)
 
     def embed_text(self, texts: Sequence[str]) -> np.ndarray:
+        """Strings -> [N, dim] float32 CLAP text projections (at most ``max_text_tokens`` tokens each)."""
         torch = self._torch
         out = []
         for k in range(0, len(texts), self.batch_size):

@@ -169,6 +169,8 @@ class HubertFeatures:
         return np.concatenate(feats), np.concatenate(times)
 
     def __call__(self, audio: np.ndarray, n_frames: int, fps: int = FPS, width: int | None = None) -> np.ndarray:
+        """16-kHz ``audio`` [S] -> [n_frames, dim] at ``fps``: the chosen layer's features resampled to the motion's
+        frames (zeros when too short)."""
         feats, times = self.frames(audio, width)
         if len(times) == 0:
             return np.zeros((n_frames, self.dim), np.float32)

@@ -193,6 +193,8 @@ class LiveHubert:
 
     # ------------------------------------------------------------------ per chunk
     def __call__(self, seg: np.ndarray, a_frame: int, b_frame: int, f0: int, f1: int) -> np.ndarray:
+        """The next chunk: ``seg`` the stream's audio of frames a_frame..b_frame - 1 -> features of frames f0..f1 - 1
+        [f1 - f0, D]."""
         self._take(seg, int(round(a_frame * SAMPLES_PER_FRAME)))
         # the frames whose centre is at most ``context`` before the chunk's first frame
         centre0 = f0 / FPS * SAMPLE_RATE - self.context * SAMPLE_RATE - self.field / 2

@@ -27,6 +27,7 @@ _PUNCT = re.compile(r"[,.?!]")
 
 
 def normalise_word(word: str) -> str:
+    """Lower case, punctuation to spaces, trimmed: the form the vocabulary keys on."""
     return _PUNCT.sub(" ", word).strip().lower()
 
 
@@ -50,6 +51,7 @@ class Vocabulary:
         return len(self.words)
 
     def id(self, word: str) -> int:
+        """The id of ``word`` (normalised), or UNK."""
         return self._index.get(normalise_word(word), UNK)
 
     @property
@@ -61,6 +63,7 @@ class Vocabulary:
         return cache
 
     def save(self, path: str) -> None:
+        """Write the vocabulary as JSON (through a temporary file)."""
         tmp = f"{path}.tmp"
         with open(tmp, "w") as fh:
             json.dump({"specials": list(SPECIALS), "words": list(self.words)}, fh)
@@ -68,6 +71,7 @@ class Vocabulary:
 
     @classmethod
     def load(cls, path: str) -> Vocabulary:
+        """Read a vocabulary written by ``save``; DataError naming the file when it is not one."""
         try:
             with open(path) as fh:
                 raw = json.load(fh)

@@ -107,6 +107,7 @@ class FeatureChunker:
         self.end_samples: int | None = None
 
     def push(self, samples: np.ndarray) -> None:
+        """Append live audio samples [N] (16 kHz mono) to the pending input."""
         x = np.asarray(samples, np.float32).reshape(-1)
         if len(x):
             self.pending.append(x)
@@ -219,6 +220,7 @@ class Row:
 
     @property
     def finished(self) -> bool:
+        """Whether every window of the row's sequence has been sampled."""
         return self.n_windows is not None and self.window_index >= self.n_windows
 
     def window(self) -> dict | None:

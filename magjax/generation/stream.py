@@ -65,6 +65,7 @@ class Frames:
 
     @staticmethod
     def concat(parts: list[Frames]) -> Frames:
+        """The frames of ``parts`` one after another (an empty ``Frames`` for none)."""
         if not parts:
             return Frames(np.zeros(0, np.int64), np.zeros((0, 165), np.float32), np.zeros((0, 3), np.float32), np.zeros(0),
                           np.zeros((0, EXPRESSION_DIM), np.float32))

@@ -42,6 +42,8 @@ FLAGS = ("-O3", "-march=native", "-std=c++17", "-shared", "-fPIC")
 
 
 def cache_dir() -> pathlib.Path:
+    """Where built kernels are kept: ``$MAGJAX_KERNEL_CACHE``, else ``$XDG_CACHE_HOME/magjax/kernels`` (default
+    ``~/.cache``)."""
     if ENV_CACHE in os.environ:
         return pathlib.Path(os.environ[ENV_CACHE])
     base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")

@@ -53,9 +53,12 @@ class AudioStream:
 
     @property
     def seconds(self) -> float:
+        """The stream's duration in seconds at the output rate."""
         return self.n_samples / self.sample_rate
 
     def blocks(self):
+        """Yield the audio as mono float32 blocks [<= block] at ``sample_rate`` (mixed down and resampled as read);
+        DataError at a non-finite sample."""
         if self.channels > 1:
             log.info("%s: mixing %d channels down to mono", self.path, self.channels)
         resampler = None

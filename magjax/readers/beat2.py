@@ -61,6 +61,8 @@ def emotion_of(recording_type: int, clip: int) -> str:
 
 @dataclasses.dataclass(frozen=True)
 class ClipId:
+    """A BEAT2 clip name ``{speaker_id}_{name}_{type}_{start}_{end}``, parsed."""
+
     speaker_id: int
     speaker_name: str
     recording_type: int
@@ -69,6 +71,7 @@ class ClipId:
 
     @classmethod
     def parse(cls, clip_id: str) -> ClipId:
+        """Parse a clip name; DataError naming it when it is not BEAT2's form."""
         parts = clip_id.split("_")
         try:
             if len(parts) != 5:
@@ -92,6 +95,7 @@ class Motion:
 
     @property
     def num_frames(self) -> int:
+        """Frames of the motion."""
         return self.poses.shape[0]
 
     @classmethod
@@ -118,6 +122,7 @@ class Beat2Sequence:
 
     @property
     def num_frames(self) -> int:
+        """Frames of the sequence's motion."""
         return self.motion.num_frames
 
     @property
@@ -298,6 +303,7 @@ class Beat2Corpus:
         return len(self._split)
 
     def path(self, kind: str, clip_id: str) -> str:
+        """The file of ``clip_id``'s ``kind`` (motion, audio or text) under the root."""
         sub, ext = {"motion": (MOTION_DIR, ".npz"), "audio": (AUDIO_DIR, ".wav"), "text": (TEXT_DIR, ".TextGrid")}[kind]
         return os.path.join(self.root, sub, clip_id + ext)
 
@@ -314,6 +320,7 @@ class Beat2Corpus:
         ]
 
     def speaker_of(self, clip_id: str) -> Speaker:
+        """The speaker of ``clip_id``; DataError when the clip's name and the corpus's speakers disagree."""
         cid = ClipId.parse(clip_id)
         speaker = self.speaker_set.lookup(cid.speaker_id)
         if speaker.name != cid.speaker_name:
@@ -378,4 +385,5 @@ class Beat2Corpus:
 
     @classmethod
     def from_config(cls, cfg: Beat2DataConfig) -> Beat2Corpus:
+        """The corpus of a ``Beat2DataConfig`` (root, fps, sample rate)."""
         return cls(cfg.root, fps=cfg.fps, sample_rate=cfg.sample_rate)

@@ -36,6 +36,7 @@ class Beat2DataConfig:
     flat_hand_mean: bool = False
 
     def train_splits(self) -> tuple[str, ...]:
+        """The splits training reads: train, and BEAT2's additional clips when ``additional``."""
         return ("train", "additional") if self.additional else ("train",)
 
 
@@ -81,6 +82,7 @@ class SyntheticConfig:
 
     @property
     def clips_per_speaker(self) -> int:
+        """Clips each speaker gets: ``minutes`` of ``clip_seconds`` clips."""
         return int(round(self.minutes * 60 / self.clip_seconds))
 
 

@@ -38,6 +38,8 @@ def emage_speaker_index(speaker_id: int) -> int:
 
 @dataclasses.dataclass(frozen=True)
 class Speaker:
+    """A speaker: BEAT2's id, name and the row of the speaker embedding (``index``)."""
+
     id: int
     name: str
     index: int  # row of the speaker embedding
@@ -57,6 +59,7 @@ class SpeakerSet:
 
     @classmethod
     def beat2(cls) -> SpeakerSet:
+        """BEAT2's 25 speakers with EMAGE's embedding rows."""
         return cls(
             tuple(Speaker(i, n, emage_speaker_index(i)) for i, n in sorted(BEAT2_SPEAKER_NAMES.items())),
             num_speakers=25,
@@ -77,9 +80,11 @@ class SpeakerSet:
 
     @classmethod
     def from_json(cls, raw: dict) -> SpeakerSet:
+        """The set from its JSON form (``to_json``)."""
         return cls(tuple(Speaker(int(s["id"]), str(s["name"]), int(s["index"])) for s in raw["speakers"]), int(raw["num_speakers"]))
 
     def to_json(self) -> dict:
+        """The set as JSON-ready data: ``num_speakers`` and each speaker's id, name, index."""
         return {"num_speakers": self.num_speakers, "speakers": [dataclasses.asdict(s) for s in self.speakers]}
 
     def lookup(self, key: int | str) -> Speaker:

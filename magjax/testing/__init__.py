@@ -1,0 +1,1 @@
+"""Builders for tests and benchmarks: random-weight models and parameters, test avatars (nothing downloaded)."""

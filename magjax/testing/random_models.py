@@ -63,6 +63,8 @@ def make_random_clap(directory: pathlib.Path, corpus_text: list[str], *, size: s
 
 
 def make_random_fasttext(path: pathlib.Path, corpus_text: list[str], dim: int = 16) -> pathlib.Path:
+    """Train a tiny fastText model (``dim``-d, 2 epochs) on ``corpus_text`` and save it at ``path``: word vectors with
+    no download."""
     import fasttext
 
     text = pathlib.Path(str(path) + ".txt")
@@ -73,6 +75,7 @@ def make_random_fasttext(path: pathlib.Path, corpus_text: list[str], dim: int = 
 
 
 def write_vec(path: pathlib.Path, words: list[str], dim: int = 8, seed: int = 0) -> pathlib.Path:
+    """A word2vec-format text file of random ``dim``-d vectors for ``words`` at ``path``."""
     rng = np.random.default_rng(seed)
     lines = [f"{len(words)} {dim}"] + [w + " " + " ".join(f"{v:.5f}" for v in rng.normal(size=dim)) for w in words]
     pathlib.Path(path).write_text("\n".join(lines) + "\n")

@@ -34,6 +34,9 @@ HEAD, JAW, EYES = 15, 22, (23, 24)
 
 @dataclasses.dataclass(frozen=True)
 class HeadMesh:
+    """SMPL-X's head for the page: rest vertices [V, 3] from the head joint, the jaw's skinning weight [V], expression
+    morphs [E, V, 3] and triangles [F, 3]."""
+
     rest: np.ndarray  # [V, 3] float32, metres from the head joint
     jaw_weight: np.ndarray  # [V] float32 in [0, 1]
     morphs: np.ndarray  # [E, V, 3] float32: each coefficient's vertex offsets
@@ -44,13 +47,17 @@ class HeadMesh:
 
     @property
     def num_expressions(self) -> int:
+        """Expression coefficients the mesh has morphs for."""
         return int(self.morphs.shape[0])
 
     def info(self) -> dict:
+        """Counts and the jaw's offset, for the page's info request."""
         return {"vertices": int(len(self.rest)), "triangles": int(len(self.triangles)), "expressions": self.num_expressions,
                 "jaw_offset": [float(v) for v in self.jaw_offset]}
 
     def to_bytes(self) -> bytes:
+        """The arrays as the page reads them: rest, jaw weight, morphs (float32 LE), triangles (uint32 LE),
+        concatenated."""
         return b"".join(np.ascontiguousarray(a).astype(t).tobytes() for a, t in
                         ((self.rest, "<f4"), (self.jaw_weight, "<f4"), (self.morphs, "<f4"), (self.triangles, "<u4")))
 

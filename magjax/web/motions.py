@@ -51,6 +51,8 @@ class ViewMotion:
     source: Motion | None = dataclasses.field(default=None, repr=False)
 
     def info(self, motion_id: str, avatar: bool = False) -> dict:
+        """The motion's entry in the page's info: id, name, frames, fps and the URLs of its audio, face and avatar
+        track."""
         return {"id": motion_id, "name": self.name, "frames": int(len(self.joints)), "fps": self.fps,
                 "audio": f"/api/motions/{motion_id}/audio" if self.audio else None,
                 "face": f"/api/motions/{motion_id}/face" if self.face is not None else None,
@@ -143,6 +145,7 @@ class MotionStore:
         return future.result()
 
     def add(self, motion: ViewMotion) -> str:
+        """Hold ``motion`` under a new id, returned."""
         with self._lock:
             motion_id = f"m{self._next}"
             self._next += 1
@@ -156,12 +159,14 @@ class MotionStore:
             self._tracks.pop(motion_id, None)
 
     def get(self, motion_id: str) -> ViewMotion:
+        """The motion of ``motion_id``; NotHeld (404) when there is none."""
         with self._lock:
             if motion_id not in self._motions:
                 raise NotHeld(f"no motion {motion_id!r} on this server")
             return self._motions[motion_id]
 
     def infos(self) -> list[dict]:
+        """Every held motion's info."""
         with self._lock:
             return [m.info(k, self.avatar is not None) for k, m in self._motions.items()]
 

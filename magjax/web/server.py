@@ -85,10 +85,12 @@ async def _errors(request, handler):
 
 
 async def index(request):
+    """GET /: the page."""
     return web.FileResponse(os.path.join(STATIC, "index.html"))
 
 
 async def info(request):
+    """GET /api/info: the mode, skeleton, motions, face mesh, avatar (and in serve mode the speakers and limits)."""
     studio = request.app[STUDIO]
     store = request.app[STORE]
     out = {"mode": "serve" if studio else "view", "skeleton": skeleton_info(), "motions": store.infos(),
@@ -108,11 +110,14 @@ def _floats(array, **headers) -> web.Response:
 
 
 async def joints(request):
+    """GET /api/motions/{id}/joints: the joint positions [T, 55, 3] as float32 bytes, the frame rate in X-Fps."""
     motion = request.app[STORE].get(request.match_info["id"])
     return _floats(motion.joints, **{"X-Fps": str(motion.fps)})
 
 
 async def face(request):
+    """GET /api/motions/{id}/face: the head mesh's track per frame (head and jaw quaternions, then the
+    expression coefficients) as float32 bytes."""
     motion = request.app[STORE].get(request.match_info["id"])
     if motion.face is None:
         raise NotHeld(f"no face with motion {request.match_info['id']}: start the server with --smplx-model to draw faces")
@@ -138,6 +143,7 @@ def avatar_info(avatar, head=None) -> dict:
 
 
 async def avatar_file(request):
+    """GET /api/avatar: the avatar as one glTF binary (a .gltf's files packed in)."""
     avatar = request.app[STORE].avatar
     if avatar is None:
         raise NotHeld("no avatar: start the server with --avatar FILE.vrm (or a Mixamo-named .glb)")
@@ -214,12 +220,15 @@ async def _receive(read, path: str, limit: int, too_large: Exception, timeouts: 
 
 
 async def avatar_motion(request):
+    """GET /api/motions/{id}/avatar: the motion retargeted onto the avatar (the moving nodes' rotations, the hips'
+    translation, the expressions) as float32 bytes."""
     store = request.app[STORE]
     track = await asyncio.get_running_loop().run_in_executor(None, store.avatar_track, request.match_info["id"])
     return _floats(track)
 
 
 async def face_mesh(request):
+    """GET /api/face_mesh: the head mesh's arrays (``HeadMesh.to_bytes``)."""
     head = request.app[STORE].head
     if head is None:
         raise NotHeld("no face mesh: start the server with --smplx-model to draw faces")
@@ -227,6 +236,7 @@ async def face_mesh(request):
 
 
 async def audio(request):
+    """GET /api/motions/{id}/audio: the motion's wav."""
     motion = request.app[STORE].get(request.match_info["id"])
     if not motion.audio:
         raise NotHeld(f"no audio with motion {request.match_info['id']}")
@@ -242,6 +252,8 @@ def _studio(request):
 
 
 async def submit(request):
+    """POST /api/jobs: a multipart upload (audio, optional transcript, speaker, seed) queued for generation; 413 past
+    the size limit, 503 when the queue is full."""
     studio = _studio(request)
     limit = int(studio.cfg.max_upload_mb * 2**20)
     if request.content_length is not None and request.content_length > limit + 2**16:  # the form's own fields
@@ -304,10 +316,12 @@ async def _save(part, path: str, limit: int, studio, timeouts: tuple[float, floa
 
 
 async def job_status(request):
+    """GET /api/jobs/{id}: the job's state, progress, queue position and downloads."""
     return web.json_response(_studio(request).job_info(request.match_info["id"]))
 
 
 async def download(request):
+    """GET /api/jobs/{id}/{file}: one of a finished job's files."""
     path = await _studio(request).download(request.match_info["id"], request.match_info["file"])
     return web.FileResponse(path, headers={"Content-Disposition": f"attachment; filename={os.path.basename(path)}"})
 

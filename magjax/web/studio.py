@@ -82,6 +82,8 @@ class Job:
     seconds: float = 0.0
 
     def info(self, position: int | None) -> dict:
+        """The job as the page polls it: state, progress, error, its motion, time, queue position and downloads when
+        done."""
         out = {"id": self.id, "name": self.name, "state": self.state, "progress": round(self.progress, 3),
                "error": self.error, "motion": self.motion_id, "seconds": round(self.seconds, 2)}
         if position is not None:
@@ -143,10 +145,12 @@ class Studio:
 
     # ------------------------------------------------------------------ uploads
     async def start(self) -> None:
+        """Start the generation worker (in the server's event loop)."""
         self.queue = asyncio.Queue()  # bounded by submit's admission (waiting + being checked <= cfg.queue)
         self.worker = asyncio.get_running_loop().create_task(self._work())
 
     async def stop(self) -> None:
+        """Cancel the worker, stop the pool and remove the jobs' files."""
         if self.worker is not None:
             self.worker.cancel()
         self.pool.shutdown(wait=False, cancel_futures=True)
@@ -200,6 +204,7 @@ class Studio:
             self.speakers.lookup(job.speaker)
 
     def job_info(self, job_id: str) -> dict:
+        """The info of ``job_id``; NotHeld (404) when there is none."""
         if job_id not in self.jobs:
             raise NotHeld(f"no job {job_id!r} on this server")
         position = self.waiting.index(job_id) if job_id in self.waiting else None
@@ -296,6 +301,8 @@ class LiveSession:
         self.sent = 0
 
     def feed(self, blocks: list[tuple[bytes, float]], finish: bool = False) -> dict | None:
+        """Push PCM blocks ``(16-bit LE bytes, capture time)`` (and the end, when ``finish``); the ``frames`` message of
+        what is ready since the last call (joints, latencies, the face and avatar tracks when drawn), or None."""
         for data, at in blocks:
             if len(data) % 2:
                 raise DataError(f"a live audio block of {len(data)} bytes: send 16-bit PCM (2 bytes a sample)")
@@ -321,4 +328,5 @@ class LiveSession:
         return msg
 
     def close(self) -> None:
+        """Stop the session's worker thread."""
         self.pool.shutdown(wait=False, cancel_futures=True)
