@@ -255,7 +255,7 @@ class WindowState(NamedTuple):
 
 
 class WindowInputs(NamedTuple):
-    """What every round of one window reads, made once per window (``window_inputs``).
+    """What every round of one window reads, made once per window (``WindowProgram.inputs``).
 
     seed_tokens [B, L, C]: the given tokens (and given channels of hidden ones); orders [B, L]: each row's
     positions by rank; counts [B, R + 1]: hidden tokens before each round; cond [B, L, D]: the fusion block's
@@ -274,45 +274,147 @@ class WindowInputs(NamedTuple):
     x_path: object
 
 
+class WindowGiven(NamedTuple):
+    """What a caller gives one window: ``low`` [B, L, Fl] (MFCC + onset / amplitude), ``hubert`` [B, L, Fh] or None,
+    ``word_ids`` [B, L] int or None, ``speaker`` [B] int, ``seed_tokens`` [B, L, C] (the given tokens; the first
+    ``n_seed`` unless ``known`` says otherwise, and the given channels of hidden ones)."""
+
+    low: jax.Array
+    hubert: jax.Array | None
+    word_ids: jax.Array | None
+    speaker: jax.Array
+    seed_tokens: jax.Array
+
+
 def _apply(model: GestureModel, params, *args, **kw):
     return model.module.apply({"params": params}, *args, **kw)
 
 
-def window_inputs(model: GestureModel, diffusion: Diffusion, params, low, hubert, word_ids, speaker, seed_tokens, orders,
-                  known, channels, num_iter: int, chain_kernel: bool = False) -> tuple[WindowInputs, WindowState]:
-    """The window's ``WindowInputs`` and its first ``WindowState`` (hidden: every token not ``known``); ``chain_kernel``
-    (static): the chains' products on the CPU chain kernel (``chain_weights``)."""
-    b, l, c = seed_tokens.shape
-    counts = jnp.asarray(hidden_counts_table(num_iter, l))[l - jnp.sum(known, axis=1)]  # [B, R + 1]
-    cond = _apply(model, params, low, hubert, word_ids, method=MMAG.condition)
-    given_parts = None
-    if channels is not None and model.cfg.part_hints:  # a part is given when all its channels are
-        p = model.cfg.n_parts
-        given_parts = jnp.all(channels.reshape(b, l, p, c // p), axis=-1)
-    steps = jnp.arange(diffusion.num_steps)
-    y_t = _apply(model, params, diffusion.model_timesteps(steps), diffusion.model_intervals(steps), method=_head("time_embedding"))
-    weights = chain_weights(params["head"], chain_kernel)
-    inputs = WindowInputs(seed_tokens, orders, counts, cond, speaker, channels, given_parts, y_t, weights)
-    hidden = ~known
-    return inputs, WindowState(jnp.where(hidden[..., None], 0.0, seed_tokens), hidden)
+@dataclasses.dataclass(frozen=True)
+class WindowProgram:
+    """The sampler on one window, its static settings closed over (the model, ``scfg``, ``n_seed`` seed tokens,
+    ``hinted``: known tokens anywhere; ``diffusion`` follows from them, and per window length the draws' slots per
+    round and the phases). ``program(params, given, orders, noise, known, channels)`` traces under the caller's jit."""
 
+    model: GestureModel
+    scfg: SamplerConfig
+    n_seed: int
+    hinted: bool = False
 
-def transformer_pass(model: GestureModel, scfg: SamplerConfig, params, w: WindowInputs, state: WindowState, phase: Phase):
-    """One round's transformer over the tokens (the encoder over the ``phase.seen`` highest ranks: every token
-    visible in the phase's rounds): z [halves, B, L, D] (halves 2 with guidance: conditioned, then dropped)."""
-    b, l = state.hidden.shape
-    encode = w.orders[:, l - phase.seen:]
-    tokens, extra = state.tokens, {}
-    if w.given_parts is not None:  # a part-hints model reads the given parts of hidden tokens
-        tokens = jnp.where(w.channels & state.hidden[..., None], w.seed_tokens, state.tokens)
-        extra = {"given": w.given_parts & state.hidden[..., None]}
-    if scfg.cfg == 1.0:
-        z = _apply(model, params, tokens, state.hidden, w.cond, w.speaker, jnp.zeros((b,), bool), encode, **extra)
-        return z[None]
-    two = lambda a: jnp.concatenate([a, a])
-    z = _apply(model, params, two(tokens), two(state.hidden), two(w.cond), two(w.speaker),
-               jnp.concatenate([jnp.zeros((b,), bool), jnp.ones((b,), bool)]), two(encode), **{k: two(v) for k, v in extra.items()})
-    return z.reshape(2, b, l, -1)
+    @functools.cached_property
+    def diffusion(self) -> Diffusion | FlowSteps:
+        """What the chains step through (``sampler_process``)."""
+        return sampler_process(self.model, self.scfg)
+
+    def __call__(self, params, given: WindowGiven, orders, noise, known=None, channels=None):
+        """The window's tokens [B, L, C]: ``noise(round, i, shape)`` gives round ``round``'s x_T (``i = 0``) and the
+        noise of diffusion step t (``i = t + 1``), each [B, K, C]. ``known`` [B, L] bool: the tokens of
+        ``given.seed_tokens`` that are given (default the first ``n_seed``); each row's rounds reveal its other
+        tokens on the cosine schedule of their count, in the order of ``orders`` [B, L] (given ones ranked last).
+        ``channels`` [B, L, C] bool: channels of hidden tokens given in ``seed_tokens`` (part hints, training-free):
+        every step of a chain writes them back, noised to the step's level (the step's own noise, which those
+        channels would otherwise not use), and exactly at the last. The given tokens come back as they came.
+
+        The rounds run phase by phase (``sampler_phases``), each a ``fori_loop`` of ``sample_round`` over a ``WindowState``."""
+        b, l, _ = given.seed_tokens.shape
+        if known is None:
+            known = jnp.broadcast_to(jnp.arange(l)[None] < self.n_seed, (b, l))
+        k_max = draw_slots(self.scfg, l - self.n_seed, self.hinted)  # the draws' layout: k_max slots per round
+        w, state = self.inputs(params, given, orders, known, channels)
+        for phase in sampler_phases(self.model, self.scfg, l, self.n_seed, self.hinted):
+            round_ = functools.partial(self.sample_round, params, w, noise, k_max, phase)
+            state = jax.lax.fori_loop(phase.start, phase.stop, round_, state)
+        return state.tokens
+
+    def inputs(self, params, given: WindowGiven, orders, known, channels) -> tuple[WindowInputs, WindowState]:
+        """The window's ``WindowInputs`` and its first ``WindowState`` (hidden: every token not ``known``)."""
+        model, seed_tokens = self.model, given.seed_tokens
+        b, l, c = seed_tokens.shape
+        counts = jnp.asarray(hidden_counts_table(self.scfg.num_iter, l))[l - jnp.sum(known, axis=1)]  # [B, R + 1]
+        cond = _apply(model, params, given.low, given.hubert, given.word_ids, method=MMAG.condition)
+        given_parts = None
+        if channels is not None and model.cfg.part_hints:  # a part is given when all its channels are
+            p = model.cfg.n_parts
+            given_parts = jnp.all(channels.reshape(b, l, p, c // p), axis=-1)
+        steps = jnp.arange(self.diffusion.num_steps)
+        y_t = _apply(model, params, self.diffusion.model_timesteps(steps), self.diffusion.model_intervals(steps),
+                     method=_head("time_embedding"))
+        x_path = chain_weights(params["head"], self.scfg.chain_kernel is True)
+        inputs = WindowInputs(seed_tokens, orders, counts, cond, given.speaker, channels, given_parts, y_t, x_path)
+        hidden = ~known
+        return inputs, WindowState(jnp.where(hidden[..., None], 0.0, seed_tokens), hidden)
+
+    def transformer_pass(self, params, w: WindowInputs, state: WindowState, phase: Phase):
+        """One round's transformer over the tokens (the encoder over the ``phase.seen`` highest ranks: every token
+        visible in the phase's rounds): z [halves, B, L, D] (halves 2 with guidance: conditioned, then dropped)."""
+        model, scfg = self.model, self.scfg
+        b, l = state.hidden.shape
+        encode = w.orders[:, l - phase.seen:]
+        tokens, extra = state.tokens, {}
+        if w.given_parts is not None:  # a part-hints model reads the given parts of hidden tokens
+            tokens = jnp.where(w.channels & state.hidden[..., None], w.seed_tokens, state.tokens)
+            extra = {"given": w.given_parts & state.hidden[..., None]}
+        if scfg.cfg == 1.0:
+            z = _apply(model, params, tokens, state.hidden, w.cond, w.speaker, jnp.zeros((b,), bool), encode, **extra)
+            return z[None]
+        two = lambda a: jnp.concatenate([a, a])
+        z = _apply(model, params, two(tokens), two(state.hidden), two(w.cond), two(w.speaker),
+                   jnp.concatenate([jnp.zeros((b,), bool), jnp.ones((b,), bool)]), two(encode), **{k: two(v) for k, v in extra.items()})
+        return z.reshape(2, b, l, -1)
+
+    def chain(self, params, w: WindowInputs, z_slab, pos, n_next, s, noise, k_max: int):
+        """The denoiser chains of a round's slab: ``z_slab`` [halves, B, K, D] (the transformer's output at the revealed
+        positions ``pos`` [B, K]) -> the revealed tokens [B * K, C], every step of ``diffusion`` from round ``s``'s x_T
+        (``noise(s, 0, ...)``) with step t's noise ``noise(s, t + 1, ...)`` and the step of ``STEP_METHODS[scfg.method].step``.
+        Given channels (``w.channels``) are written back at every step, noised to the step's level, exactly at the last."""
+        model, scfg, diffusion = self.model, self.scfg, self.diffusion
+        halves, b, k, _ = z_slab.shape
+        l, c = w.orders.shape[1], model.cfg.token_dim
+        n = b * k
+        zr = z_slab.reshape(halves * n, -1)
+        # guidance per row (a row's scale follows its own revealed share), one per slab token: [B * K, 1]
+        scale = jnp.repeat(1.0 + (scfg.cfg - 1.0) * (l - n_next) / l, k)[:, None] if scfg.cfg_schedule == "linear" else scfg.cfg
+        # everything of the head that does not depend on x, for all steps at once: the time + condition embedding
+        # (as SimpleMLPAdaLN adds them) and its adaLN modulations, each [S, halves * B * K, .]
+        y_c = _apply(model, params, zr, method=_head("condition_embedding"))
+        mods = _apply(model, params, w.y_t[:, None] + y_c[None], method=_head("modulations"))
+        if w.channels is not None:  # the slab tokens' given channels and their values [B * K, C]
+            kept = jnp.take_along_axis(w.channels, pos[..., None], axis=1).reshape(n, c)
+            x0_kept = jnp.take_along_axis(w.seed_tokens, pos[..., None], axis=1).reshape(n, c)
+        take = STEP_METHODS[chain_method(model, scfg)].step
+
+        def net(x, i):  # the head at step index i on the slab's rows x [N, C]: [N, C or 2C], guided
+            mod = [m[i] for m in mods]
+            if halves == 2:
+                return cfg_forward(lambda xx, tt, cc: from_modulations_t(w.x_path, xx, mod), jnp.concatenate([x, x]), None, None,
+                                   scale, c)[:n]
+            return from_modulations_t(w.x_path, x, mod)
+
+        def step(x, t_):
+            t = jnp.full((n,), t_, jnp.int32)
+            eps = noise(s, t_ + 1, (b, k_max, c))[:, :k].reshape(n, c)
+            x_prev = take(diffusion, net, x, t_, t, eps, scfg)
+            if w.channels is not None:
+                level = jnp.where(t_ == 0, x0_kept, diffusion.q_sample(x0_kept, jnp.maximum(t - 1, 0), eps))
+                x_prev = jnp.where(kept, level, x_prev)
+            return x_prev, None
+
+        x_T = noise(s, 0, (b, k_max, c))[:, :k].reshape(n, c)
+        x, _ = jax.lax.scan(step, x_T, jnp.arange(diffusion.num_steps - 1, -1, -1))
+        return x
+
+    def sample_round(self, params, w: WindowInputs, noise, k_max: int, phase: Phase, s, state: WindowState) -> WindowState:
+        """Round ``s`` of a window (in ``phase``): the transformer over what is known, the chains of the tokens it
+        reveals, those tokens written into the state."""
+        b, l = state.hidden.shape
+        z = self.transformer_pass(params, w, state, phase)
+        pos, valid, n_next = revealed(w, s, phase.slots, l)
+        halves, k = z.shape[0], phase.slots
+        z_slab = jnp.take_along_axis(z, jnp.broadcast_to(pos[None, :, :, None], (halves, b, k, 1)), axis=2)
+        x = self.chain(params, w, z_slab, pos, n_next, s, noise, k_max)
+        rows, target = jnp.arange(b)[:, None], jnp.where(valid, pos, l)  # out of range: dropped
+        return WindowState(state.tokens.at[rows, target].set(x.reshape(b, k, -1), mode="drop"),
+                           state.hidden.at[rows, target].set(False, mode="drop"))
 
 
 def revealed(w: WindowInputs, s, slots: int, l: int):
@@ -322,88 +424,6 @@ def revealed(w: WindowInputs, s, slots: int, l: int):
     slot = jnp.arange(slots)
     pos = jnp.take_along_axis(w.orders, jnp.minimum(n_next[:, None] + slot[None], l - 1), axis=1)
     return pos, slot[None] < (w.counts[:, s] - n_next)[:, None], n_next
-
-
-def chain(model: GestureModel, scfg: SamplerConfig, diffusion: Diffusion, params, w: WindowInputs, z_slab, pos, n_next,
-           s, noise, k_max: int):
-    """The denoiser chains of a round's slab: ``z_slab`` [halves, B, K, D] (the transformer's output at the revealed
-    positions ``pos`` [B, K]) -> the revealed tokens [B * K, C], every step of ``diffusion`` from round ``s``'s x_T
-    (``noise(s, 0, ...)``) with step t's noise ``noise(s, t + 1, ...)`` and the step of ``STEP_METHODS[scfg.method].step``.
-    Given channels (``w.channels``) are written back at every step, noised to the step's level, exactly at the last."""
-    halves, b, k, _ = z_slab.shape
-    l, c = w.orders.shape[1], model.cfg.token_dim
-    n = b * k
-    zr = z_slab.reshape(halves * n, -1)
-    # guidance per row (a row's scale follows its own revealed share), one per slab token: [B * K, 1]
-    scale = jnp.repeat(1.0 + (scfg.cfg - 1.0) * (l - n_next) / l, k)[:, None] if scfg.cfg_schedule == "linear" else scfg.cfg
-    # everything of the head that does not depend on x, for all steps at once: the time + condition embedding
-    # (as SimpleMLPAdaLN adds them) and its adaLN modulations, each [S, halves * B * K, .]
-    y_c = _apply(model, params, zr, method=_head("condition_embedding"))
-    mods = _apply(model, params, w.y_t[:, None] + y_c[None], method=_head("modulations"))
-    if w.channels is not None:  # the slab tokens' given channels and their values [B * K, C]
-        kept = jnp.take_along_axis(w.channels, pos[..., None], axis=1).reshape(n, c)
-        x0_kept = jnp.take_along_axis(w.seed_tokens, pos[..., None], axis=1).reshape(n, c)
-    take = STEP_METHODS[chain_method(model, scfg)].step
-
-    def net(x, i):  # the head at step index i on the slab's rows x [N, C]: [N, C or 2C], guided
-        mod = [m[i] for m in mods]
-        if halves == 2:
-            return cfg_forward(lambda xx, tt, cc: from_modulations_t(w.x_path, xx, mod), jnp.concatenate([x, x]), None, None,
-                               scale, c)[:n]
-        return from_modulations_t(w.x_path, x, mod)
-
-    def step(x, t_):
-        t = jnp.full((n,), t_, jnp.int32)
-        eps = noise(s, t_ + 1, (b, k_max, c))[:, :k].reshape(n, c)
-        x_prev = take(diffusion, net, x, t_, t, eps, scfg)
-        if w.channels is not None:
-            level = jnp.where(t_ == 0, x0_kept, diffusion.q_sample(x0_kept, jnp.maximum(t - 1, 0), eps))
-            x_prev = jnp.where(kept, level, x_prev)
-        return x_prev, None
-
-    x_T = noise(s, 0, (b, k_max, c))[:, :k].reshape(n, c)
-    x, _ = jax.lax.scan(step, x_T, jnp.arange(diffusion.num_steps - 1, -1, -1))
-    return x
-
-
-def sample_round(model: GestureModel, scfg: SamplerConfig, diffusion: Diffusion, params, w: WindowInputs, noise, k_max: int,
-           phase: Phase, s, state: WindowState) -> WindowState:
-    """Round ``s`` of a window (in ``phase``): the transformer over what is known, the chains of the tokens it
-    reveals, those tokens written into the state."""
-    b, l = state.hidden.shape
-    z = transformer_pass(model, scfg, params, w, state, phase)
-    pos, valid, n_next = revealed(w, s, phase.slots, l)
-    halves, k = z.shape[0], phase.slots
-    z_slab = jnp.take_along_axis(z, jnp.broadcast_to(pos[None, :, :, None], (halves, b, k, 1)), axis=2)
-    x = chain(model, scfg, diffusion, params, w, z_slab, pos, n_next, s, noise, k_max)
-    rows, target = jnp.arange(b)[:, None], jnp.where(valid, pos, l)  # out of range: dropped
-    return WindowState(state.tokens.at[rows, target].set(x.reshape(b, k, -1), mode="drop"),
-                       state.hidden.at[rows, target].set(False, mode="drop"))
-
-
-def _window(model: GestureModel, scfg: SamplerConfig, n_seed: int, params, low, hubert, word_ids, speaker, seed_tokens, orders,
-            noise, known=None, channels=None):
-    """The sampler on one window: ``noise(round, i, shape)`` gives round ``round``'s x_T (``i = 0``) and
-    the noise of diffusion step t (``i = t + 1``), each [B, K, C]. ``known`` [B, L] bool: the tokens of
-    ``seed_tokens`` that are given (default the first ``n_seed``); each row's rounds reveal its other tokens
-    on the cosine schedule of their count, in the order of ``orders`` (given ones ranked last). ``channels``
-    [B, L, C] bool: channels of hidden tokens given in ``seed_tokens`` (part hints, training-free): every step
-    of a chain writes them back, noised to the step's level (the step's own noise, which those channels
-    would otherwise not use), and exactly at the last. Returns tokens [B, L, C]: the given ones as they came.
-
-    The rounds run phase by phase (``sampler_phases``), each a ``fori_loop`` of ``sample_round`` over a ``WindowState``."""
-    diffusion = sampler_process(model, scfg)
-    b, l, _ = seed_tokens.shape
-    hinted = known is not None
-    k_max = draw_slots(scfg, l - n_seed, hinted)  # the draws' layout: k_max slots per round
-    if known is None:
-        known = jnp.broadcast_to(jnp.arange(l)[None] < n_seed, (b, l))
-    w, state = window_inputs(model, diffusion, params, low, hubert, word_ids, speaker, seed_tokens, orders, known, channels,
-                             scfg.num_iter, scfg.chain_kernel is True)
-    for phase in sampler_phases(model, scfg, l, n_seed, hinted):
-        state = jax.lax.fori_loop(phase.start, phase.stop,
-                                  functools.partial(sample_round, model, scfg, diffusion, params, w, noise, k_max, phase), state)
-    return state.tokens
 
 
 def _head(name: str):
@@ -442,23 +462,23 @@ def make_window_sampler(model: GestureModel, scfg: SamplerConfig, n_seed: int, h
     scfg = dataclasses.replace(scfg, chain_kernel=rows_dense.resolve(scfg.chain_kernel))  # static: closed over below
 
     if not hinted:
+        program = WindowProgram(model, scfg, n_seed)
+
         @jax.jit
         def sample(params, low, hubert, word_ids, speaker, seed_tokens, keys):
-            l = seed_tokens.shape[1]
             k_orders, k_loops = _row_keys(keys)
-            orders = _rows_orders(k_orders, l, n_seed)
-            return _window(model, scfg, n_seed, params, low, hubert, word_ids, speaker, seed_tokens, orders,
-                           rows_noise(k_loops))
+            orders = _rows_orders(k_orders, seed_tokens.shape[1], n_seed)
+            return program(params, WindowGiven(low, hubert, word_ids, speaker, seed_tokens), orders, rows_noise(k_loops))
 
         return sample
 
+    program = WindowProgram(model, scfg, n_seed, hinted=True)
+
     @jax.jit
     def sample_hinted(params, low, hubert, word_ids, speaker, seed_tokens, keys, known, channels=None):
-        l = seed_tokens.shape[1]
         k_orders, k_loops = _row_keys(keys)
-        orders = _rows_orders(k_orders, l, n_seed, known)
-        return _window(model, scfg, n_seed, params, low, hubert, word_ids, speaker, seed_tokens, orders,
-                       rows_noise(k_loops), known, channels)
+        orders = _rows_orders(k_orders, seed_tokens.shape[1], n_seed, known)
+        return program(params, WindowGiven(low, hubert, word_ids, speaker, seed_tokens), orders, rows_noise(k_loops), known, channels)
 
     return sample_hinted
 
@@ -488,4 +508,5 @@ def sample_with_draws(model: GestureModel, scfg: SamplerConfig, n_seed: int, par
     noise = lambda s, i, shape: jnp.where(i == 0, x_T[s], eps[s, jnp.maximum(i - 1, 0)])
     known = None if known is None else jnp.asarray(known, bool)
     channels = None if channels is None else jnp.asarray(channels, bool)
-    return _window(model, scfg, n_seed, params, low, hubert, word_ids, speaker, seed_tokens, draws["orders"], noise, known, channels)
+    program = WindowProgram(model, scfg, n_seed, hinted=known is not None)
+    return program(params, WindowGiven(low, hubert, word_ids, speaker, seed_tokens), draws["orders"], noise, known, channels)
