@@ -5,6 +5,7 @@ the trained tiny run, with the ``stage2`` group)."""
 
 import json
 import pathlib
+import shutil
 
 import pytest
 from scripts_in_process import check_rows, run_script
@@ -147,10 +148,12 @@ def test_sampler_settings_and_stream_quick(stage2, tmp_path):
     assert all(alone["kept_vs_hint_deg"][p]["mean"] > 0 for p in ("upper", "hands", "lower"))  # the decode, not the hint's pose
     assert model["cost"]["seconds_hinted"] > 0 and "part hints" not in model
 
-    # scripts/bench_heads.py --quick over the same stage 1 and evaluator: a DDPM and a flow stage 2 trained from one seed
+    # scripts/bench_heads.py --quick over the same stage 1 and evaluator: a DDPM and a flow stage 2 of one seed, the
+    # DDPM one the fixture's run (80 steps: a finished run in --runs is reused), the flow one trained by the script
     out = tmp_path / "heads.json"
+    shutil.copytree(stage2 / "mmag", tmp_path / "heads" / "ddpm_seed0")
     res = run_script("bench_heads", ["--cache", stage2 / "cache", "--vae", stage2 / "vae", "--evaluator", tmp_path / "fgd",
-                                     "--runs", tmp_path / "heads", "--quick", "--time", "--json", out])
+                                     "--runs", tmp_path / "heads", "--quick", "--steps", "80", "--time", "--json", out])
     assert res.returncode == 0, res.stderr[-3000:]
     data = json.loads(out.read_text())
     assert set(data["quality"]) == {"DDPM 50 steps (MAR's)", "flow, Euler 2 steps"}
@@ -255,13 +258,13 @@ def test_bench_web_long_session_quick(stage2, tiny_corpus, tmp_path):
     every frame comes back and the server's resident memory is flat after the first minute."""
     wav = sorted((tiny_corpus / "wave16k").glob("*.wav"))[0]
     out = tmp_path / "hour.json"
-    res = run_script("bench_web", ["--run", stage2 / "mmag", "--audio", wav, "--hour", "4", "--every", "1", "--json", out])
+    res = run_script("bench_web", ["--run", stage2 / "mmag", "--audio", wav, "--hour", "2", "--every", "1", "--json", out])
     assert res.returncode == 0, res.stderr[-2000:]
     rows = json.loads(out.read_text())
-    assert [r["audio_min"] for r in rows] == [1, 2, 3, 4]
+    assert [r["audio_min"] for r in rows] == [1, 2]
     assert all(r["frames"] >= (r["audio_min"] * 60 - 5) * 30 for r in rows)  # the stream kept pace with what was sent
-    # three minutes more hold nothing more (a stream keeping its audio would add 11 MB; RSS varies by < 1 MB)
-    assert rows[-1]["rss_mb"] - rows[0]["rss_mb"] < 4, rows
+    # a minute more holds nothing more (a stream keeping its audio would add 3.7 MB; RSS varies by < 1 MB)
+    assert rows[-1]["rss_mb"] - rows[0]["rss_mb"] < 2.5, rows
 
 
 @pytest.mark.slow

@@ -176,10 +176,12 @@ def test_prepare_stores_the_face_and_the_loader_reads_it(tiny_corpus, tmp_path):
     assert got["jaw_and_head"].shape == (1, n, 12)
 
 
-@pytest.fixture(scope="module", params=[pytest.param("two", marks=pytest.mark.slow), "four",
-                                        pytest.param("emage_face", marks=pytest.mark.slow)])
+# trained runs: slow, as every test of a trained model (the two-part split is held by the unit tests above: its
+# translation and regrouping; a third trained split repeated these checks, and four's lower body keeps the
+# translation through a hint here)
+@pytest.fixture(scope="module", params=[pytest.param("four", marks=pytest.mark.slow), pytest.param("emage_face", marks=pytest.mark.slow)])
 def split_run(request, tiny_cache, tiny_corpus, tmp_path_factory):
-    """Tiny stage 1 + stage 2 trained on another split of the body (``parts=two|four|emage_face``); the four-part
+    """Tiny stage 1 + stage 2 trained on another split of the body (``parts=four|emage_face``); the four-part
     stage 2 with part hints (its transformer takes which of the four parts are given); the face from a cache
     prepared with it."""
     from magjax.cli import main
@@ -222,7 +224,7 @@ def test_a_model_of_another_split_trains_generates_streams_and_keeps_a_hinted_pa
 
     free = gen.generate(audio, speaker=1, seed=3, sampler=FAST)
     assert free.poses.shape == (n, 165) and np.isfinite(free.poses).all()
-    kept = specs[-1] if split == "emage_face" else specs[0]  # the face, the body (two) or the torso (four)
+    kept = specs[-1]  # the face (emage_face), or the lower body with the translation (four)
     hint = make_hint(gen, motion, n, frames=[(0, 60)], parts=(kept.name,))
     hinted = gen.generate(audio, speaker=1, seed=3, sampler=FAST, hint=hint)
     joints = list(kept.joints)

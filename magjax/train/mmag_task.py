@@ -37,7 +37,7 @@ from magjax.readers.speakers import Speaker, SpeakerSet
 from magjax.train.configs import MMAGTrainConfig
 from magjax.train.state import LOSS_WEIGHT
 from magjax.train.vae_task import MTAVAETask
-from magjax.trained.model import NORM_KEYS, FeatureSpec, GestureModel, MotionCodec, per_dim
+from magjax.trained.model import NORM_KEYS, FeatureSpec, GestureModel, MotionCodec, fusion_inputs, per_dim
 
 
 class MMAGTask:
@@ -116,9 +116,7 @@ class MMAGTask:
         """The fusion block's inputs from a batch (or a generation window): ``low`` [B, T, Fl] (MFCC and
         onset/amplitude, standardised by ``feature_shift`` / ``feature_scale``), HuBERT [B, T, Fh] or None,
         word ids [B, T] or None."""
-        n = self._norm(norm)
-        low = jnp.concatenate([jnp.asarray(batch["mfcc"]), jnp.asarray(batch["onset_amp"])], axis=-1)
-        return (low - n["feature_shift"]) * n["feature_scale"], batch.get("hubert"), batch.get("word_ids")
+        return fusion_inputs(batch, self._norm(norm))
 
     # ------------------------------------------------------------------------------ task API
     def example_batch(self) -> dict:

@@ -156,6 +156,14 @@ class FeatureSpec:
         return {"feature_shift": self.feature_shift, "feature_scale": self.feature_scale}
 
 
+def fusion_inputs(batch: dict, norm: dict):
+    """The fusion block's inputs from a batch or a window's features: ``low`` [B, T, Fl] (MFCC and onset /
+    amplitude, ``(x - norm["feature_shift"]) * norm["feature_scale"]``), HuBERT [B, T, Fh] or None, word ids
+    [B, T] or None: what training and generation both feed MMAG."""
+    low = jnp.concatenate([jnp.asarray(batch["mfcc"]), jnp.asarray(batch["onset_amp"])], axis=-1)
+    return (low - norm["feature_shift"]) * norm["feature_scale"], batch.get("hubert"), batch.get("word_ids")
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class GestureModel:
     """A trained MAG model (see the module docstring for its fields); ``audio_text`` gives the fusion block's
@@ -182,8 +190,5 @@ class GestureModel:
         return self.cfg.length
 
     def audio_text(self, batch: dict, norm: dict | None = None):
-        """The fusion block's inputs from a window's features: ``low`` [B, T, Fl] (MFCC and onset/amplitude,
-        standardised), HuBERT [B, T, Fh] or None, word ids [B, T] or None."""
-        n = self.features.norm if norm is None else norm
-        low = jnp.concatenate([jnp.asarray(batch["mfcc"]), jnp.asarray(batch["onset_amp"])], axis=-1)
-        return (low - n["feature_shift"]) * n["feature_scale"], batch.get("hubert"), batch.get("word_ids")
+        """``fusion_inputs`` of a window's features, standardised by this model's ``features.norm`` (or ``norm``)."""
+        return fusion_inputs(batch, self.features.norm if norm is None else norm)
