@@ -140,10 +140,11 @@ def _rebuild(kind: str, meta: dict, path: str) -> tuple[Any, ml_collections.Conf
 
 
 def load_run(workdir: str, expect: str | tuple[str, ...] | None = None, *, needs: str = "") -> Run:
-    """The run in ``workdir`` (or its ``checkpoints/`` folder): task, EMA params, config and cache.
+    """The run in ``workdir`` (or its ``checkpoints/`` folder) as training holds it: task, EMA params, config and
+    cache (stage 2's stage 1, ``magjax convert``, diagnostics); inference loads ``magjax.trained.load`` instead.
 
     ``expect``: the kind(s) the caller takes (``mtavae``, ``mmag``, ``fgd``); another kind is an error
-    that says ``needs`` (e.g. "generation needs a stage-2 (magjax train mmag) workdir"). A missing,
+    that says ``needs`` (e.g. "stage 2 needs a stage-1 (magjax train vae) workdir"). A missing,
     damaged or incomplete checkpoint is an error naming the workdir."""
     ck = find_checkpoints(workdir)
     try:
