@@ -36,7 +36,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # scripts/: benc
 
 from bench import write_json  # noqa: E402
 
-from magjax.core.live import LIVE  # noqa: E402
+from magjax.core.live import LIVE, LiveConfig  # noqa: E402
 
 OPTIONS = {"per chunk, 2 s": None, "live, 2 s": 2.0, "live, 1 s": 1.0, "live, 0.5 s": 0.5}
 
@@ -84,7 +84,7 @@ def overlap_row(tmp: str, audio: np.ndarray, context: float | None) -> dict:
     from magjax.generation.stream import GestureStream
 
     _, _, gen, label = bench_generator("paper", tmp, process="flow", causal=True)
-    st = GestureStream(gen, speaker=0, right_context=0.0, sampler=PRESETS["fast"], hop=LIVE.hop, hubert_context=context)
+    st = GestureStream(gen, speaker=0, sampler=PRESETS["fast"], live=LiveConfig(0.0, LIVE.hop, context))
     window = {k: v[None, : st.length] for k, v in gen.features(audio[: 16000 * 4], st.length).items()}
     row = gen.row(st.grid, speaker=0)
     grid, extract = st.grid, gen.chunker(st.grid, hubert_context=context).extract
@@ -145,8 +145,7 @@ def motion_rows(run: str, cache: str, options: dict, hops, limit: int | None = N
         for name, context in options.items():
             streamed = []
             for s in test:
-                st = GestureStream(gen, speaker=s.speaker.index, seed=0, right_context=LIVE.right_context, hop=hop,
-                                   hubert_context=context)
+                st = GestureStream(gen, speaker=s.speaker.index, seed=0, live=LiveConfig(LIVE.right_context, hop, context))
                 frames, _ = run_stream(st, (s.audio[i: i + 320] for i in range(0, len(s.audio), 320)))
                 streamed.append(joints(s, frames))
             rows.append({"option": name, "hop_s": hop, "joint_error_mm": mm(zip(streamed, offline, strict=True)), "sequences": len(test)})

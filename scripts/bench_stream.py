@@ -37,7 +37,7 @@ from magjax.core.live import LIVE
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # scripts/: bench
 
-from bench import write_json
+from bench import live_config, write_json
 from run_args import add_run_args, resolve_run  # noqa: E402
 
 CONTEXTS = (0.0, 0.25, 0.5, 1.0, None)  # seconds; None = the offline feature grid
@@ -52,7 +52,7 @@ def latency(gen, label: str, audio: np.ndarray, right_context: float, preset: st
     from magjax.generation.sampling import PRESETS
     from magjax.generation.stream import GestureStream, run_stream
 
-    st = GestureStream(gen, speaker=0, right_context=right_context, sampler=PRESETS[preset], hop=hop, hubert_context=hubert_context)
+    st = GestureStream(gen, speaker=0, sampler=PRESETS[preset], live=live_config(right_context, hop, hubert_context))
     st.warm_up()  # as magjax stream does before the audio starts
     block = 320
     blocks = (audio[i: i + block] for i in range(0, len(audio), block))
@@ -112,12 +112,12 @@ def right_context_table(run: str, cache: str, evaluator: str, contexts, samples:
     for rc in contexts:
         errs = []
         for s, ref in zip(test, offline, strict=True):
-            st = GestureStream(gen, speaker=s.speaker.index, seed=0, right_context=rc)
+            st = GestureStream(gen, speaker=s.speaker.index, seed=0, live=live_config(rc))
             frames, _ = run_stream(st, (s.audio[i: i + 320] for i in range(0, len(s.audio), 320)))
             ja, jb = joint_positions(body, frames.poses, s.motion.betas), joint_positions(body, ref.poses, s.motion.betas)
             errs.append(float(np.mean(np.linalg.norm(ja - jb, axis=-1))))
         report = evaluate(run, cache, evaluator=evaluator, samples=samples,
-                          generate=functools.partial(generate_live, right_context=rc))
+                          generate=functools.partial(generate_live, live=live_config(rc)))
         m = {r["name"]: r for r in report["rows"]}["MAG (this checkpoint)"]
         row = {"right_context": _name(rc), "joint_error_mm": round(1000 * float(np.mean(errs)), 2), "fgd": m["fgd"], "bc": m["bc"],
                "wrist_loudness_r": m["wrist_loudness_r"]}
@@ -170,7 +170,8 @@ def hop_table(runs: dict, cache: str, evaluator: str, hops, audio: np.ndarray, s
     for label, run in runs.items():
         gen = Generator.load(run)
         for hop in hops:
-            st = GestureStream(gen, speaker=0, right_context=right_context, hop=hop, sampler=sampler)
+            live = live_config(right_context, hop)
+            st = GestureStream(gen, speaker=0, sampler=sampler, live=live)
             st.warm_up()
             frames, rep = run_stream(st, (audio[i: i + 320] for i in range(0, len(audio), 320)), realtime=True)
             row = {"model": label, "hop": _hop_name(hop), "sampler": sampler.describe(), "right_context_s": right_context,
@@ -180,9 +181,9 @@ def hop_table(runs: dict, cache: str, evaluator: str, hops, audio: np.ndarray, s
                    "algorithmic_max_s": round(rep.algorithmic_max, 3), "kept_up": rep.kept_up, "max_lag_s": round(rep.max_lag_s, 3)}
             if quality:
                 reqs = [Request([s.audio], len(s.audio), s.speaker.index, s.words, 0) for s in test]
-                generate_live(gen, reqs[:1], sampler=sampler, right_context=right_context, hop=hop)  # compiled before the clock
+                generate_live(gen, reqs[:1], sampler=sampler, live=live)  # compiled before the clock
                 t0 = time.perf_counter()
-                motions = generate_live(gen, reqs, sampler=sampler, right_context=right_context, hop=hop)
+                motions = generate_live(gen, reqs, sampler=sampler, live=live)
                 row["compute_per_speech_s"] = round((time.perf_counter() - t0) / sum(len(s.audio) / 16000 for s in test), 3)
                 seam = []
                 for s, m in zip(test, motions, strict=True):
@@ -193,7 +194,7 @@ def hop_table(runs: dict, cache: str, evaluator: str, hops, audio: np.ndarray, s
                 row.update(seam_speed_max=round(max(seam), 3), seams_over_gt_p99=round(float(np.mean(np.asarray(seam) > p99)), 3),
                            gt_speed_p99=round(p99, 3))
                 report = evaluate(run, cache, evaluator=evaluator, samples=samples, controls=True, sampler=sampler,
-                                  generate=functools.partial(generate_live, right_context=right_context, hop=hop))
+                                  generate=functools.partial(generate_live, live=live))
                 r = {x["name"]: x for x in report["rows"]}
                 m, sh = r["MAG (this checkpoint)"], r[SHUFFLED_ROW["phrases"]]
                 row.update(fgd=m["fgd"], bc=m["bc"], bc_gap=m["bc"] - sh["bc"], wrist_loudness_r=m["wrist_loudness_r"])

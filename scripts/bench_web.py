@@ -33,7 +33,7 @@ import soundfile
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "tests"))  # browser.py
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # scripts/: bench
 
-from bench import write_json
+from bench import live_config, write_json
 
 from magjax.core.live import LIVE
 
@@ -76,7 +76,7 @@ def stream_latency(run: str, audio: str, seconds: float, hop: float, right_conte
     with tempfile.TemporaryDirectory() as tmp:
         cut = os.path.join(tmp, "cut.wav")
         soundfile.write(cut, x[: int(seconds * rate)], rate)
-        rep = stream_to_file(run, cut, os.path.join(tmp, "out.npz"), realtime=True, hop=hop, right_context=right_context)
+        rep = stream_to_file(run, cut, os.path.join(tmp, "out.npz"), realtime=True, live=live_config(right_context, hop))
     return {"path": "magjax stream --realtime", "frames": rep.frames, "p50": rep.latency_p50, "p95": rep.latency_p95,
             "max": rep.latency_max, "kept_up": rep.kept_up}
 

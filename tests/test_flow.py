@@ -133,7 +133,7 @@ def test_a_flow_model_generates_with_euler_and_heun_streams_and_keeps_hints(flow
     heun = gen.generate(audio, speaker=1, seed=3, sampler=HEUN2)
     assert np.isfinite(heun.poses).all() and np.abs(heun.poses - euler.poses).max() > 1e-3  # another integrator, another motion
     # live: the stream gives the offline motion on the offline feature grid
-    st = GestureStream(gen, speaker=1, sampler=EULER2, seed=3)
+    st = GestureStream(gen, speaker=1, sampler=EULER2, seed=3, live=None)  # the offline grid: offline's motion
     got = []
     for i in range(0, len(audio), 4000):
         st.push(audio[i: i + 4000])

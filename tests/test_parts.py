@@ -253,7 +253,7 @@ def test_a_model_of_another_split_trains_generates_streams_and_keeps_a_hinted_pa
     with pytest.raises(DataError, match="the model's parts are " + ", ".join(SPLITS[split])):
         make_hint(gen, motion, n, parts=("wings",))
 
-    st = GestureStream(gen, speaker=1, sampler=FAST, seed=3)
+    st = GestureStream(gen, speaker=1, sampler=FAST, seed=3, live=None)  # the offline grid: offline's motion
     got = []
     for i in range(0, len(audio), 8000):
         st.push(audio[i: i + 8000])

@@ -6,9 +6,11 @@ import pytest
 import soundfile
 
 from magjax.core.errors import DataError
+from magjax.core.live import LiveConfig
 from magjax.generation.sampling import SamplerConfig
 
 FAST = SamplerConfig(num_iter=3, diffusion_steps="5")
+WINDOW_HOP = LiveConfig(0.25, hop=None)  # live chunks, a window every window hop
 
 
 @pytest.fixture(scope="module")
@@ -32,7 +34,7 @@ def _stream(gen, audio, block, pulled_at=None, **kw):
     from magjax.generation.stream import Frames, GestureStream
 
     now = [0.0]
-    st = GestureStream(gen, speaker=1, sampler=FAST, seed=7, clock=lambda: now[0], **kw)
+    st = GestureStream(gen, speaker=1, sampler=FAST, seed=7, clock=lambda: now[0], **{"live": None, **kw})
     got, early = [], 0
     for n, i in enumerate(range(0, len(audio), block)):
         now[0] = 10.0 * n
@@ -51,7 +53,7 @@ def _stream(gen, audio, block, pulled_at=None, **kw):
 
 @pytest.mark.parametrize("block,seconds", [(1, 3.0), (1234, None), (160_000, None)])
 def test_streamed_motion_equals_offline_generation(gen, audio, block, seconds):
-    """With the offline feature grid (``right_context=None``) the stream gives ``generate``'s motion at the
+    """With the offline feature grid (``live=None``) the stream gives ``generate``'s motion at the
     same seed, frame for frame, whatever the block size (1 sample to 10 s); frames arrive in order and
     before the end of the stream when the audio is longer than a chunk."""
     x = audio if seconds is None else audio[: int(16000 * seconds)]
@@ -84,7 +86,7 @@ def test_generate_live_honours_the_seed_motion_and_refuses_a_hint(gen, audio, ti
     take = load_motion(str(tiny_corpus / "smplxflame_30" / "1_alpha_0_3_3.npz"))
     seed_parts = {k: v[:, :30] for k, v in gen.motion_parts(take).items()}
     offline = gen.generate(x, speaker=1, seed=7, sampler=FAST, seed_parts=seed_parts)
-    streamed, = generate_live(gen, [Request([x], len(x), 1, seed=7, seed_parts=seed_parts)], FAST, right_context=None)
+    streamed, = generate_live(gen, [Request([x], len(x), 1, seed=7, seed_parts=seed_parts)], FAST, live=None)
     np.testing.assert_allclose(streamed.poses, offline.poses, rtol=0, atol=1e-4)
     assert np.abs(offline.poses - gen.generate(x, speaker=1, seed=7, sampler=FAST).poses).max() > 1e-3  # the seed mattered
     n = offline.num_frames
@@ -101,7 +103,7 @@ def test_live_right_context_gives_frames_early(gen, audio, monkeypatch):
     widths = []
     forward = gen.hubert._forward
     monkeypatch.setattr(gen.hubert, "_forward", lambda batch, lengths, width=None: widths.append(width) or forward(batch, lengths, width))
-    st = GestureStream(gen, speaker=1, sampler=FAST, seed=7, right_context=0.25, hubert_context=None)
+    st = GestureStream(gen, speaker=1, sampler=FAST, seed=7, live=LiveConfig(0.25, hop=None, hubert_context=None))
     L, hop = st.length, st.hop
     need = int(np.ceil((L + st.right + 1) * 16000 / 30)) + 1  # frames 0..L-1, the right context, one frame more
     st.push(audio[:need])
@@ -143,7 +145,7 @@ def test_short_hops_hand_each_frame_out_a_hop_after_its_audio(gen, audio, causal
     g = _causal(gen) if causal else gen
     look = g.model.codec.lookahead
     assert look == (0 if causal else 8)
-    st = GestureStream(g, speaker=1, sampler=FAST, seed=7, right_context=0.0, hop=0.1)
+    st = GestureStream(g, speaker=1, sampler=FAST, seed=7, live=LiveConfig(0.0, hop=0.1))
     assert st.hop == 3 and st.known == st.length - 3 and st.sampler.num_iter == 3
     x = audio[: 16000 * 4]
     n = int(len(x) / 16000 * 30)
@@ -188,7 +190,7 @@ def test_stream_cli_hop(stage2, audio, tmp_path, capsys):
 def test_bad_samples_stop_the_stream_and_keep_the_frames(gen, audio):
     from magjax.generation.stream import GestureStream
 
-    st = GestureStream(gen, speaker=1, sampler=FAST, seed=7, right_context=0.25)
+    st = GestureStream(gen, speaker=1, sampler=FAST, seed=7, live=WINDOW_HOP)
     st.push(audio[: 16000 * 5])
     kept = st.pull()
     bad = audio[16000 * 5: 16000 * 6].copy()
@@ -197,7 +199,7 @@ def test_bad_samples_stop_the_stream_and_keep_the_frames(gen, audio):
         st.push(bad)
     assert len(kept) > 0 and np.all(np.isfinite(kept.poses))
     with pytest.raises(DataError, match="before one motion frame"):
-        GestureStream(gen, speaker=1, sampler=FAST).finish()
+        GestureStream(gen, speaker=1, sampler=FAST, live=None).finish()
 
 
 def _pcm(x):
@@ -269,7 +271,7 @@ def test_other_rates_go_through_the_streaming_resampler(gen, audio):
 
     x = audio[: 16000 * 4]
     up = librosa.resample(x, orig_sr=16000, target_sr=44100)
-    st = GestureStream(gen, speaker=1, sampler=FAST, seed=7, right_context=0.25, sample_rate=44100)
+    st = GestureStream(gen, speaker=1, sampler=FAST, seed=7, live=WINDOW_HOP, sample_rate=44100)
     got = []
     for i in range(0, len(up), 3001):
         st.push(up[i: i + 3001])
@@ -277,7 +279,7 @@ def test_other_rates_go_through_the_streaming_resampler(gen, audio):
     st.finish()
     frames = Frames.concat(got + [st.pull()])
     # the same 44.1 kHz audio resampled at once by soxr (the same HQ filter) and streamed at 16 kHz
-    ref, _ = _stream(gen, soxr.resample(up, 44100, 16000, quality="HQ").astype(np.float32), 3001, right_context=0.25)
+    ref, _ = _stream(gen, soxr.resample(up, 44100, 16000, quality="HQ").astype(np.float32), 3001, live=WINDOW_HOP)
     assert len(frames) == len(ref) == 120
     np.testing.assert_allclose(frames.poses, ref.poses, rtol=0, atol=1e-4)
     np.testing.assert_allclose(frames.trans, ref.trans, rtol=0, atol=1e-4)
@@ -303,7 +305,7 @@ def test_an_upload_and_two_live_streams_at_once_give_what_each_gives_alone(stage
     def run_live(g, seed):
         from magjax.generation.stream import Frames
 
-        st = GestureStream(g, speaker=1, sampler=FAST, seed=seed, right_context=0.25)
+        st = GestureStream(g, speaker=1, sampler=FAST, seed=seed, live=WINDOW_HOP)
         got = []
         for i in range(0, len(x), 1600):
             st.push(x[i: i + 1600])
@@ -333,7 +335,7 @@ def test_a_long_live_stream_runs_in_bounded_memory(gen, audio):
 
     from magjax.generation.stream import GestureStream
 
-    st = GestureStream(gen, speaker=1, sampler=FAST, seed=0, right_context=0.25)
+    st = GestureStream(gen, speaker=1, sampler=FAST, seed=0, live=WINDOW_HOP)
     block = np.resize(audio, 16000 * 60)  # a minute of speech, looped
     tracemalloc.start()
     try:

@@ -23,6 +23,7 @@ from browser import REQUIRE, ServerProcess, chromium, missing_browser, require_b
 
 from magjax.body import default_body_model
 from magjax.cli import main
+from magjax.core.live import LiveConfig
 from magjax.web.access import HEADER, Access
 from magjax.web.motions import MotionStore, load_view_motion, motion_joints
 from magjax.web.server import build_app
@@ -393,7 +394,7 @@ def test_serve_live_socket_gives_the_streams_frames(served, stage2, tiny_corpus,
     got = np.concatenate([np.asarray(f["joints"], np.float32) for f in frames]).reshape(n, 56, 3)
     cut = tmp_path / "cut.wav"
     soundfile.write(cut, np.frombuffer(pcm, "<i2").astype(np.float32) / 32768, 16000, subtype="PCM_16")
-    stream_to_file(str(stage2 / "mmag"), str(cut), str(tmp_path / "live.npz"), hop=0.5, right_context=0.25)
+    stream_to_file(str(stage2 / "mmag"), str(cut), str(tmp_path / "live.npz"), live=LiveConfig(0.25, hop=0.5))
     expected = motion_joints(default_body_model(), load_motion(tmp_path / "live.npz"))
     np.testing.assert_allclose(got, expected, atol=2e-4)  # joints rounded to 0.1 mm on the wire
 
@@ -558,7 +559,7 @@ def test_serve_live_draws_the_face_on_the_head_mesh(browser, stage2, tiny_corpus
         got = np.concatenate([np.asarray(f["face"], np.float32) for f in frames]).reshape(60, 18)
         cut = tmp_path / "cut.wav"
         soundfile.write(cut, np.frombuffer(pcm, "<i2").astype(np.float32) / 32768, 16000, subtype="PCM_16")
-        stream_to_file(str(stage2 / "mmag"), str(cut), str(tmp_path / "live.npz"), hop=0.5, right_context=0.25)
+        stream_to_file(str(stage2 / "mmag"), str(cut), str(tmp_path / "live.npz"), live=LiveConfig(0.25, hop=0.5))
         m = load_motion(tmp_path / "live.npz")
         expected = face_track(resolve_body_model(str(smplx_model_file)), m.poses, None, m.expressions, 10)
         np.testing.assert_allclose(got, expected, atol=2e-5)  # rounded to 1e-5 on the wire

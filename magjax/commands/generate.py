@@ -9,7 +9,7 @@ import sys
 from magjax.commands.args import add_batch_arg, add_sampler_args, positive_int, sampler_config
 from magjax.core.conventions import FPS
 from magjax.core.errors import MagjaxError
-from magjax.core.live import LIVE
+from magjax.core.live import LIVE, LiveConfig
 
 
 def cmd_generate(args, overrides) -> int:
@@ -84,18 +84,17 @@ def cmd_stream(args, overrides) -> int:
     lines."""
     from magjax.generation.stream import stream_to_file
 
-    hop = args.hop
-    if hop is None:  # the offline grid's chunks wait a minute: short hops would only cost compute there
-        hop = None if args.right_context is None else LIVE.hop
-    elif hop == "window":
-        hop = None
-    elif args.right_context is None:
-        raise MagjaxError(f"--hop {hop:g} needs live feature chunks: give --right-context in seconds (not 'offline'), "
-                          "or drop --hop")
+    if args.right_context is None:  # the offline grid, at the window hop (its chunks wait a minute anyway)
+        if args.hop not in (None, "window"):
+            raise MagjaxError(f"--hop {args.hop:g} needs live feature chunks: give --right-context in seconds (not 'offline'), "
+                              "or drop --hop")
+        live = None
+    else:
+        hop = LIVE.hop if args.hop is None else None if args.hop == "window" else args.hop
+        live = LiveConfig(args.right_context, hop, args.hubert_context)
     report = stream_to_file(args.checkpoint, args.audio, args.out, speaker=args.speaker, sampler=sampler_config(args),
-                            seed=args.seed, right_context=args.right_context, realtime=args.realtime, rate=args.rate,
-                            block_ms=args.block_ms, jsonl=args.jsonl, hubert_model=args.hubert_model, hop=hop,
-                            hubert_context=args.hubert_context)
+                            seed=args.seed, live=live, realtime=args.realtime, rate=args.rate, block_ms=args.block_ms,
+                            jsonl=args.jsonl, hubert_model=args.hubert_model)
     say = sys.stderr if args.jsonl == "-" else sys.stdout  # stdout carries the frames then
     rc = "offline feature grid" if args.right_context is None else f"right context {args.right_context:g} s"
     rc += f", hop {report.hop_seconds:g} s"

@@ -6,9 +6,9 @@ import argparse
 import sys
 
 from magjax.commands.args import add_sampler_args, positive_int, sampler_config
-from magjax.commands.generate import hop_seconds
+from magjax.commands.generate import hop_seconds, hubert_context
 from magjax.core.errors import MagjaxError
-from magjax.core.live import LIVE
+from magjax.core.live import LIVE, LiveConfig
 
 LOCAL = ("127.0.0.1", "localhost", "::1")
 
@@ -68,12 +68,11 @@ def cmd_serve(args, overrides) -> int:
     from magjax.web import server
     from magjax.web.studio import Studio, StudioConfig
 
-    hop = None if args.hop == "window" else args.hop
+    live = LiveConfig(args.right_context, None if args.hop == "window" else args.hop, args.hubert_context)
     if args.live_backlog <= 0:
         raise MagjaxError(f"--live-backlog {args.live_backlog:g}: give the seconds of live audio that may wait, more than 0")
     cfg = StudioConfig(queue=args.queue, max_live=args.max_live, max_upload_mb=args.max_upload_mb, live_backlog=args.live_backlog,
-                       keep_results=args.keep_results, keep_mb=args.keep_mb, hop=hop,
-                       right_context=args.right_context, sampler=sampler_config(args))
+                       keep_results=args.keep_results, keep_mb=args.keep_mb, live=live, sampler=sampler_config(args))
     store = _load(args, resolve_body_model(args.smplx_model))
     print(f"loading {args.checkpoint} and compiling the live stream ...", flush=True)
     studio = Studio.open(args.checkpoint, store, cfg, hubert_model=args.hubert_model, smplx_model=args.smplx_model)
@@ -145,5 +144,8 @@ def register(sub) -> None:
                    help=f"live windows' hop in seconds (default {LIVE.hop}; 'window': the run's window hop), as magjax stream")
     p.add_argument("--right-context", type=_seconds, default=LIVE.right_context, metavar="S",
                    help=f"seconds of audio a live chunk's features wait for (default {LIVE.right_context})")
+    p.add_argument("--hubert-context", type=hubert_context, default=LIVE.hubert_context, metavar="S",
+                   help=f"seconds of HuBERT frames before a live chunk its transformer sees (default {LIVE.hubert_context:g}; "
+                   "'chunk': each chunk's own forward), as magjax stream")
     add_sampler_args(p)
     p.set_defaults(func=cmd_serve)

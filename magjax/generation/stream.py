@@ -14,16 +14,17 @@ are decoded once the next ``MotionCodec.lookahead`` tokens exist (the decoders' 
 none for a causal decoder), so a frame's algorithmic latency is at most ``hop + right context + look-ahead``
 frames, plus compute.
 
-A shorter ``hop`` (seconds) gives short hops: every window knows all but its last ``hop`` frames (the window
-before it generated them) and samples those, so a frame waits for at most one hop of audio. The stream then
+A shorter hop (``LiveConfig.hop``, seconds; the default 0.5 s) gives short hops: every window knows all but its
+last ``hop`` frames (the window before it generated them) and samples those, so a frame waits for at most one hop
+of audio. The stream then
 starts on ``L - hop`` frames of silence in the seed pose before the audio (not output), so the first window
 too samples just one hop: the first frame is out a hop after its audio.
 
-``right_context=None`` computes features on the offline grid (``Generator.CHUNK_FRAMES`` frames per chunk,
-``CONTEXT_FRAMES`` either side): the streamed motion then equals ``Generator.generate`` on the same audio
-at the same seed, at the price of a chunk's worth of latency (a minute). A number of seconds switches to
-live chunks, one per window (its new frames), with that much audio after them: features then differ near
-chunk edges, by an amount BENCHMARKS.md measures ("Live gestures").
+``live=None`` computes features on the offline grid (``Generator.CHUNK_FRAMES`` frames per chunk,
+``CONTEXT_FRAMES`` either side) at the window hop: the streamed motion then equals ``Generator.generate`` on the
+same audio at the same seed, at the price of a chunk's worth of latency (a minute). A ``LiveConfig`` (the default
+``LIVE``) runs live chunks, one per window (its new frames), with ``right_context`` seconds of audio after them:
+features then differ near chunk edges, by an amount BENCHMARKS.md measures ("Live gestures").
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ import soxr
 
 from magjax.core.conventions import FPS, SAMPLE_RATE, SAMPLES_PER_FRAME
 from magjax.core.errors import DataError, InputError
-from magjax.core.live import LIVE
+from magjax.core.live import LIVE, LiveConfig
 from magjax.core.parts import EXPRESSION_DIM, holder
 from magjax.generation.engine import FeatureGrid, frames_of
 from magjax.generation.generator import Generator, parts_to_poses
@@ -81,34 +82,32 @@ class GestureStream:
       speaker: speaker index (``GestureModel.speakers.lookup(name).index``).
       sampler: sampler settings (as ``magjax generate``).
       seed: sampling seed (the offline ``--seed``).
-      right_context: seconds of audio after a chunk that its features wait for; None: the offline grid
-        (equal to ``generate``).
+      live: the stream's timing (``LiveConfig``: right context, hop, HuBERT context; default ``LIVE``, what
+        ``magjax stream`` and ``magjax serve`` run). None: the offline feature grid and the window hop (equal to
+        ``generate``). A hop shorter than the window hop samples each window's last hop in at most one round per
+        frame (``sampler.num_iter`` capped at the hop's frames: more rounds would reveal nothing); the stream's
+        HuBERT front-end runs once per sample (``magjax.features.live_hubert``) unless ``live.hubert_context`` is
+        None (each chunk's own forward); HuBERT's context is unused on the offline grid and without a HuBERT branch.
       seed_tokens: [seed_frames, C] tokens of the motion to continue from (default: the rest pose).
       words: word intervals known in advance (a TextGrid of a prepared script), or None.
       sample_rate: the rate of the pushed samples; other than 16 kHz they go through soxr's streaming
         resampler (the one ``AudioStream`` uses for files).
       clock: the time source of the latencies (``time.perf_counter``).
-      hop: seconds between windows (rounded to whole frames, 1 frame to ``L - seed frames``); None: the
-        longest (``L - seed frames``, as offline generation). A shorter hop needs live chunks
-        (``right_context`` seconds); its windows sample their last hop in at most one round per frame
-        (``sampler.num_iter`` capped at the hop's frames: more rounds would reveal nothing).
-      hubert_context: seconds of HuBERT frames before a live chunk that its transformer pass sees; the stream's
-        HuBERT front-end runs once per sample (``magjax.features.live_hubert``). None: each chunk's HuBERT from its
-        own audio. Unused on the offline grid and without a HuBERT branch.
     """
 
     def __init__(self, gen: Generator, *, speaker: int, sampler: SamplerConfig = SamplerConfig(), seed: int = 0,
-                 right_context: float | None = None, seed_tokens: np.ndarray | None = None, words=None,
-                 sample_rate: int = SAMPLE_RATE, clock=time.perf_counter, hop: float | None = None,
-                 hubert_context: float | None = LIVE.hubert_context):
+                 live: LiveConfig | None = LIVE, seed_tokens: np.ndarray | None = None, words=None,
+                 sample_rate: int = SAMPLE_RATE, clock=time.perf_counter):
         model = gen.model
+        self.live = live
+        right_context = None if live is None else live.right_context
+        hop = None if live is None else live.hop
+        hubert_context = LIVE.hubert_context if live is None else live.hubert_context
         self.resampler = None
         if sample_rate != SAMPLE_RATE:
             self.resampler = soxr.ResampleStream(sample_rate, SAMPLE_RATE, 1, dtype="float32", quality="HQ")
         if model.codec.stride != 1:
             raise ValueError("streaming needs one latent token per frame (stage 1 with stride 1)")
-        if right_context is not None and right_context < 0:
-            raise ValueError(f"right_context must be >= 0 seconds, got {right_context}")
         self.length, self.n_seed = model.length, model.seed_frames
         longest = self.length - self.n_seed
         self.hop = longest if hop is None else int(round(hop * FPS))
@@ -116,8 +115,6 @@ class GestureStream:
             raise ValueError(f"the hop must be from 1/{FPS} s (one frame) to {longest / FPS:g} s (this run's window hop), "
                              f"got {hop:g} s")
         self.offline = right_context is None
-        if self.offline and self.hop < longest:
-            raise ValueError("a hop shorter than the window hop needs live feature chunks: give right_context in seconds")
         if self.hop < longest:  # each window samples its last hop; a cosine schedule over it needs no more rounds
             sampler = dataclasses.replace(sampler, num_iter=min(sampler.num_iter, self.hop))
         self.gen, self.sampler, self.clock = gen, sampler, clock
@@ -145,9 +142,7 @@ class GestureStream:
     def warm_up(self) -> None:
         """Compile what the stream will run (feature shapes of its chunks, the window sampler, the decoder)
         on a throwaway stream of quiet noise, so that the first real window does not wait for XLA."""
-        other = GestureStream(self.gen, speaker=self.row.speaker, sampler=self.sampler,
-                              right_context=None if self.offline else self.right / FPS, hop=self.hop / FPS,
-                              hubert_context=self.hubert_context)
+        other = GestureStream(self.gen, speaker=self.row.speaker, sampler=self.sampler, live=self.live)
         frames = self.length + 3 * self.hop + self.right + 1
         noise = np.random.default_rng(0).normal(scale=1e-3, size=int(frames * SAMPLES_PER_FRAME)).astype(np.float32)
         other.push(noise)
@@ -353,13 +348,13 @@ def run_stream(stream: GestureStream, blocks, *, realtime: bool = False, pace: b
 
 
 def stream_to_file(checkpoint: str, audio: str, out: str, *, speaker: str | None = None,
-                   sampler: SamplerConfig = SamplerConfig(), seed: int = 0, right_context: float | None = LIVE.right_context,
+                   sampler: SamplerConfig = SamplerConfig(), seed: int = 0, live: LiveConfig | None = LIVE,
                    realtime: bool = False, rate: int = SAMPLE_RATE, block_ms: float = 20.0, jsonl: str | None = None,
-                   hubert_model: str | None = None, stdin=None, hop: float | None = None,
-                   hubert_context: float | None = LIVE.hubert_context) -> StreamReport:
+                   hubert_model: str | None = None, stdin=None) -> StreamReport:
     """``magjax stream``'s job: stream ``audio`` (a file, or ``-``: raw 16-bit PCM at ``rate`` from ``stdin``)
-    through the stage-2 run in ``checkpoint``; every final frame goes to ``jsonl`` as it comes (``-``:
-    stdout) and all of them to the BEAT2 npz ``out`` at the end, also when a bad stream stops it early."""
+    through the stage-2 run in ``checkpoint`` at ``live``'s timing (``GestureStream``); every final frame goes to
+    ``jsonl`` as it comes (``-``: stdout) and all of them to the BEAT2 npz ``out`` at the end, also when a bad stream
+    stops it early."""
     if not out.endswith(".npz"):
         raise InputError(f"{{out}} {out}: give a .npz path (BEAT2 keys)", "out")
     block = max(1, int(round(block_ms * SAMPLE_RATE / 1000)))
@@ -372,8 +367,7 @@ def stream_to_file(checkpoint: str, audio: str, out: str, *, speaker: str | None
     speakers = gen.model.speakers
     who = speakers.lookup(speaker if speaker is not None else speakers.speakers[0].id)
     try:
-        st = GestureStream(gen, speaker=who.index, sampler=sampler, seed=seed, right_context=right_context, hop=hop,
-                           hubert_context=hubert_context)
+        st = GestureStream(gen, speaker=who.index, sampler=sampler, seed=seed, live=live)
     except ValueError as exc:
         raise InputError(f"{{hop}}: {exc}", "hop") from None
     st.warm_up()
@@ -400,8 +394,7 @@ def stream_to_file(checkpoint: str, audio: str, out: str, *, speaker: str | None
 
 
 def generate_live(gen: Generator, requests, sampler: SamplerConfig = SamplerConfig(), *,
-                      right_context: float | None = LIVE.right_context, block_seconds: float = 0.02,
-                      hop: float | None = None) -> list:
+                  live: LiveConfig | None = LIVE, block_seconds: float = 0.02) -> list:
     """Offline ``Request``s (array audio) through ``GestureStream``, one at a time: the motion a live
     consumer would have received (``evaluate(..., generate=...)`` scores it). ``n_frames`` is honoured by
     streaming only the audio of those frames, ``seed_parts`` / ``seed_tokens`` by seeding the stream's first
@@ -415,8 +408,8 @@ def generate_live(gen: Generator, requests, sampler: SamplerConfig = SamplerConf
         audio = np.concatenate([np.asarray(b, np.float32) for b in req.blocks])
         if req.n_frames is not None:
             audio = audio[: int(req.n_frames * SAMPLES_PER_FRAME) + 1]
-        st = GestureStream(gen, speaker=req.speaker, sampler=sampler, seed=req.seed, right_context=right_context,
-                           seed_tokens=gen.seed_tokens(req.seed_tokens, req.seed_parts), words=req.words, hop=hop)
+        st = GestureStream(gen, speaker=req.speaker, sampler=sampler, seed=req.seed, live=live,
+                           seed_tokens=gen.seed_tokens(req.seed_tokens, req.seed_parts), words=req.words)
         frames, report = run_stream(st, (audio[i: i + block] for i in range(0, len(audio), block)))
         if report.error:
             raise DataError(report.error)

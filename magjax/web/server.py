@@ -99,7 +99,8 @@ async def info(request):
     if studio:
         out["speakers"] = [{"id": s.id, "name": s.name} for s in studio.speakers.speakers]
         out["limits"] = {"max_upload_mb": studio.cfg.max_upload_mb, "queue": studio.cfg.queue, "max_live": studio.cfg.max_live}
-        out["live"] = {"hop": studio.cfg.hop, "right_context": studio.cfg.right_context}
+        live = studio.cfg.live
+        out["live"] = {"hop": live.hop, "right_context": live.right_context, "hubert_context": live.hubert_context}
     return web.json_response(out)
 
 

@@ -26,7 +26,7 @@ import numpy as np
 from magjax.body import resolve_body_model
 from magjax.core.conventions import SAMPLE_RATE
 from magjax.core.errors import DataError, MagjaxError
-from magjax.core.live import LIVE
+from magjax.core.live import LIVE, LiveConfig
 from magjax.generation.files import check_audio, generate_files
 from magjax.generation.generator import Generator
 from magjax.generation.sampling import SamplerConfig
@@ -44,7 +44,7 @@ DOWNLOADS = {"npz": "motion.npz", "bvh": "motion.bvh", "mp4": "motion.mp4"}
 class StudioConfig:
     """Limits and live settings of ``magjax serve``: ``queue`` jobs waiting at most, ``max_live`` live
     streams at once, uploads up to ``max_upload_mb``, ``live_backlog`` seconds of a live stream's audio
-    waiting at most; live streams at ``hop`` / ``right_context`` seconds (``GestureStream``) with ``sampler``;
+    waiting at most; live streams at ``live``'s timing (``LiveConfig``: hop, right and HuBERT context) with ``sampler``;
     finished uploads kept: ``keep_results`` at most, within ``keep_mb`` of disk (the oldest finished removed
     first, their files and result motion with them)."""
 
@@ -54,8 +54,7 @@ class StudioConfig:
     live_backlog: float = 10.0  # seconds of live audio waiting for the stream at most; past it the socket is refused
     keep_results: int = 20  # finished uploads kept (files, result motion) at most; the oldest finished go first
     keep_mb: float = 2000.0  # disk the kept uploads may take at most
-    hop: float | None = LIVE.hop
-    right_context: float = LIVE.right_context
+    live: LiveConfig = LIVE
     sampler: SamplerConfig = SamplerConfig()
 
 
@@ -278,8 +277,7 @@ class Studio:
         if not 8000 <= rate <= 192000:
             raise DataError(f"live audio at {rate} Hz: send 8-192 kHz PCM (16 kHz is what the model hears)")
         try:
-            stream = GestureStream(self.gen, speaker=who.index, sampler=self.cfg.sampler, right_context=self.cfg.right_context,
-                                   hop=self.cfg.hop, sample_rate=rate)
+            stream = GestureStream(self.gen, speaker=who.index, sampler=self.cfg.sampler, live=self.cfg.live, sample_rate=rate)
         except ValueError as exc:
             raise DataError(f"--hop: {exc}") from None
         if self.store.avatar is not None:  # compile the live bursts' retargeting now, not inside the stream

@@ -1,6 +1,7 @@
 """The benchmarks (``python scripts/bench SECTION ...``: ``__main__``) and what every benchmark script shares:
 ``median_time``, the run's ``meta`` (commit, machine, versions), ``write_json`` (the ``--json`` tail of
-every script), and the public fixtures ``speech_wav`` and ``bench_generator``. One module per topic: ``data``,
+every script), ``live_config`` (a stream's timing from the scripts' flags), and the public fixtures ``speech_wav``
+and ``bench_generator``. One module per topic: ``data``,
 ``features``, ``table3``, ``train``, ``generation``, ``sampling``, ``hardware`` (the machine's ceilings).
 Results go to BENCHMARKS.md with command, commit and machine; they are never asserted in tests."""
 
@@ -62,6 +63,16 @@ def bench_generator(size: str, tmp: str, face: bool = False, process: str = "ddp
     hubert = HubertFeatures(str(make_random_hubert(os.path.join(tmp, "hubert"), size="base" if size == "paper" else "tiny")))
     gen = Generator(task.gesture_model(params, vocab=Vocabulary.build([])), hubert)
     return gen.model, params, gen, f"{size} config ({bench_models.param_count(params) / 1e6:.1f} M params)"
+
+
+def live_config(right_context: float | None, hop: float | None = None, hubert_context="default"):
+    """A stream's ``live=``: None (the offline grid) when ``right_context`` is None, else a ``LiveConfig`` (``hop``
+    None: the window hop; ``hubert_context`` None: each chunk's own forward; default ``LIVE``'s)."""
+    from magjax.core.live import LIVE, LiveConfig
+
+    if right_context is None:
+        return None
+    return LiveConfig(right_context, hop, LIVE.hubert_context if hubert_context == "default" else hubert_context)
 
 
 def meta(**extra) -> dict:
