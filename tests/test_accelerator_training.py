@@ -178,6 +178,7 @@ def test_prefetch_keeps_order_and_the_consumed_position(depth):
     assert got == [(i, i + 1) for i in range(6)]
 
 
+@pytest.mark.slow  # four training runs; the inner loop keeps test_train's resume checks
 def test_prefetch_leaves_training_unchanged(motion_cache, tmp_path):
     """Runs with prefetch 0 and 2 train bit for bit alike, and a run stopped at step 2 (with two batches
     read ahead) resumes from the consumed position: the same params as the uninterrupted run."""

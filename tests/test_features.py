@@ -133,6 +133,7 @@ def test_hubert_chunks_tile_the_file(tmp_path):
 
 
 @pytest.mark.torch
+@pytest.mark.slow  # a random CLAP built and run in torch; the inner loop's prepare test embeds with one too
 def test_clap_embedder(tmp_path):
     pytest.importorskip("transformers")
     from magjax.features.clap import ClapEmbedder

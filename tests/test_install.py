@@ -8,6 +8,8 @@ import sys
 import tomllib
 import zipfile
 
+import pytest
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
@@ -17,6 +19,7 @@ def test_pyproject_lists_every_package():
     assert listed == tree | {"magjax.configs"}
 
 
+@pytest.mark.slow  # builds the wheel and installs it into a fresh target (pip in a child process)
 def test_the_wheel_installed_elsewhere_finds_the_shipped_configs(tmp_path):
     wheels, site, elsewhere = tmp_path / "wheels", tmp_path / "site", tmp_path / "elsewhere"
     elsewhere.mkdir()

@@ -8,7 +8,9 @@ pytest.importorskip("torch")
 from magjax.torch_ref import parity  # noqa: E402
 
 pytestmark = pytest.mark.torch
-SLOW = {"vae", "mmag", "sampler", "train"}  # each compiles and runs several programs (~20-60 s on 2 cores)
+# each compiles and runs several programs (~20-60 s on 2 cores); the sampler's rows stay in the inner loop (the
+# window sampler, hinted and guided, DDPM and DDIM, the flow and MeanFlow heads, against MAR's loop in torch)
+SLOW = {"vae", "mmag", "train"}
 
 
 @pytest.mark.parametrize("module", [pytest.param(m, marks=pytest.mark.slow) if m in SLOW else m for m in parity.CHECKS])

@@ -97,14 +97,6 @@ def test_sampler_reveals_in_order_of_rank(tiny):
         assert not any(moved[row, list(earlier)])  # earlier rounds' and the seeds did not
 
 
-def test_sampler_parity_with_the_torch_reference():
-    pytest.importorskip("torch")
-    from magjax.torch_ref.parity import check_sampler
-
-    results = check_sampler(0)
-    assert len(results) == 10 and all(r.ok for r in results), [(r.module, r.max_abs, r.tol) for r in results]
-
-
 def test_phases_cover_the_rounds_and_cut_the_padded_work():
     """Consecutive runs of rounds, each with a slab that holds what its rounds reveal and an encoder width
     that holds what they see; at paper size the split does less work than one slab for every round."""
