@@ -36,7 +36,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # scripts/: benc
 
 from bench import write_json  # noqa: E402
 
-from magjax.core.live import LIVE  # noqa: E402
+from magjax.core.live import LIVE, LiveConfig  # noqa: E402
 
 OPTIONS = {"per chunk, 2 s": None, "live, 2 s": 2.0, "live, 1 s": 1.0, "live, 0.5 s": 0.5}
 
@@ -84,7 +84,7 @@ def overlap_row(tmp: str, audio: np.ndarray, context: float | None) -> dict:
     from magjax.generation.stream import GestureStream
 
     _, _, gen, label = bench_generator("paper", tmp, process="flow", causal=True)
-    st = GestureStream(gen, speaker=0, right_context=0.0, sampler=PRESETS["fast"], hop=LIVE.hop, hubert_context=context)
+    st = GestureStream(gen, speaker=0, sampler=PRESETS["fast"], live=LiveConfig(0.0, LIVE.hop, context))
     window = {k: v[None, : st.length] for k, v in gen.features(audio[: 16000 * 4], st.length).items()}
     row = gen.row(st.grid, speaker=0)
     grid, extract = st.grid, gen.chunker(st.grid, hubert_context=context).extract
@@ -139,17 +139,16 @@ def motion_rows(run: str, cache: str, options: dict, hops, limit: int | None = N
     offline = [joints(s, gen.generate(s.audio, speaker=s.speaker.index, seed=0)) for s in test]
     other = [joints(s, gen.generate(s.audio, speaker=s.speaker.index, seed=1)) for s in test]
     mm = lambda pairs: round(1000 * float(np.mean([np.mean(np.linalg.norm(a - b, axis=-1)) for a, b in pairs])), 2)
-    rows = [{"option": "offline generation at another seed", "hop_s": None, "joint_error_mm": mm(zip(other, offline))}]
+    rows = [{"option": "offline generation at another seed", "hop_s": None, "joint_error_mm": mm(zip(other, offline, strict=True))}]
     print(rows[-1], flush=True)
     for hop in hops:
         for name, context in options.items():
             streamed = []
             for s in test:
-                st = GestureStream(gen, speaker=s.speaker.index, seed=0, right_context=LIVE.right_context, hop=hop,
-                                   hubert_context=context)
+                st = GestureStream(gen, speaker=s.speaker.index, seed=0, live=LiveConfig(LIVE.right_context, hop, context))
                 frames, _ = run_stream(st, (s.audio[i: i + 320] for i in range(0, len(s.audio), 320)))
                 streamed.append(joints(s, frames))
-            rows.append({"option": name, "hop_s": hop, "joint_error_mm": mm(zip(streamed, offline)), "sequences": len(test)})
+            rows.append({"option": name, "hop_s": hop, "joint_error_mm": mm(zip(streamed, offline, strict=True)), "sequences": len(test)})
             print(rows[-1], flush=True)
     return rows
 

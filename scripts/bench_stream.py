@@ -9,8 +9,8 @@
 Latency: 60 s of synthetic speech pushed at speaking speed (20-ms blocks, ``run_stream(realtime=True)``) through
 ``GestureStream`` at the default right context, for the demo's tiny stage-2 run (default sampler) and the
 paper-size config with random weights (``bench_models``; HuBERT-base features; ``--paper-preset``, default
-``live``; ``fast`` times the config's flow-matching head): frame latency p50 / p95 / max, its algorithmic part (window hop + right context + decode context,
-no compute), whether compute kept pace, the compute per window and the features of one live chunk.
+``live``; ``fast`` times the config's flow-matching head): frame latency p50 / p95 / max, its algorithmic part (window hop, right context
+and decode context, no compute), whether compute kept pace, the compute per window and the features of one live chunk.
 
 Hops (``--hops``): each given stage-2 run at each hop, right context 0: latency of paced speech, compute per
 second of speech, quality of the streamed test split (FGD, BC gap over the phrase-shuffled control, wrist-loudness
@@ -37,7 +37,7 @@ from magjax.core.live import LIVE
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # scripts/: bench
 
-from bench import write_json
+from bench import live_config, write_json
 from run_args import add_run_args, resolve_run  # noqa: E402
 
 CONTEXTS = (0.0, 0.25, 0.5, 1.0, None)  # seconds; None = the offline feature grid
@@ -52,7 +52,7 @@ def latency(gen, label: str, audio: np.ndarray, right_context: float, preset: st
     from magjax.generation.sampling import PRESETS
     from magjax.generation.stream import GestureStream, run_stream
 
-    st = GestureStream(gen, speaker=0, right_context=right_context, sampler=PRESETS[preset], hop=hop, hubert_context=hubert_context)
+    st = GestureStream(gen, speaker=0, sampler=PRESETS[preset], live=live_config(right_context, hop, hubert_context))
     st.warm_up()  # as magjax stream does before the audio starts
     block = 320
     blocks = (audio[i: i + block] for i in range(0, len(audio), block))
@@ -83,7 +83,8 @@ def latency(gen, label: str, audio: np.ndarray, right_context: float, preset: st
     chunker.push(audio)
     chunker.chunks()
     per_chunk = float(np.median(times[2:] or times))
-    row = {"model": label, "preset": preset, "right_context_s": right_context, "hubert_context_s": hubert_context, "audio_s": rep.audio_seconds, "frames": rep.frames,
+    row = {"model": label, "preset": preset, "right_context_s": right_context, "hubert_context_s": hubert_context,
+           "audio_s": rep.audio_seconds, "frames": rep.frames,
            "p50_s": round(rep.latency_p50, 3), "p95_s": round(rep.latency_p95, 3), "max_s": round(rep.latency_max, 3),
            "algorithmic_mean_s": round(rep.algorithmic_mean, 3), "algorithmic_max_s": round(rep.algorithmic_max, 3),
            "kept_up": rep.kept_up, "max_lag_s": round(rep.max_lag_s, 3), "wall_s": round(wall, 1),
@@ -110,13 +111,13 @@ def right_context_table(run: str, cache: str, evaluator: str, contexts, samples:
     rows = []
     for rc in contexts:
         errs = []
-        for s, ref in zip(test, offline):
-            st = GestureStream(gen, speaker=s.speaker.index, seed=0, right_context=rc)
+        for s, ref in zip(test, offline, strict=True):
+            st = GestureStream(gen, speaker=s.speaker.index, seed=0, live=live_config(rc))
             frames, _ = run_stream(st, (s.audio[i: i + 320] for i in range(0, len(s.audio), 320)))
             ja, jb = joint_positions(body, frames.poses, s.motion.betas), joint_positions(body, ref.poses, s.motion.betas)
             errs.append(float(np.mean(np.linalg.norm(ja - jb, axis=-1))))
         report = evaluate(run, cache, evaluator=evaluator, samples=samples,
-                          generate=functools.partial(generate_live, right_context=rc))
+                          generate=functools.partial(generate_live, live=live_config(rc)))
         m = {r["name"]: r for r in report["rows"]}["MAG (this checkpoint)"]
         row = {"right_context": _name(rc), "joint_error_mm": round(1000 * float(np.mean(errs)), 2), "fgd": m["fgd"], "bc": m["bc"],
                "wrist_loudness_r": m["wrist_loudness_r"]}
@@ -127,7 +128,8 @@ def right_context_table(run: str, cache: str, evaluator: str, contexts, samples:
     base = evaluate(run, cache, evaluator=evaluator, samples=samples)
     m = {r["name"]: r for r in base["rows"]}
     for name in ("MAG (this checkpoint)", "ground truth"):
-        rows.append({"right_context": f"{name}, offline generate" if name.startswith("MAG") else name, "joint_error_mm": 0.0 if name.startswith("MAG") else None,
+        rows.append({"right_context": f"{name}, offline generate" if name.startswith("MAG") else name,
+                     "joint_error_mm": 0.0 if name.startswith("MAG") else None,
                      "fgd": m[name]["fgd"], "bc": m[name]["bc"], "wrist_loudness_r": m[name]["wrist_loudness_r"]})
         print(json.dumps(rows[-1]), flush=True)
     return rows
@@ -168,21 +170,23 @@ def hop_table(runs: dict, cache: str, evaluator: str, hops, audio: np.ndarray, s
     for label, run in runs.items():
         gen = Generator.load(run)
         for hop in hops:
-            st = GestureStream(gen, speaker=0, right_context=right_context, hop=hop, sampler=sampler)
+            live = live_config(right_context, hop)
+            st = GestureStream(gen, speaker=0, sampler=sampler, live=live)
             st.warm_up()
             frames, rep = run_stream(st, (audio[i: i + 320] for i in range(0, len(audio), 320)), realtime=True)
-            row = {"model": label, "hop": _hop_name(hop), "sampler": sampler.describe(), "right_context_s": right_context, "hop_frames": st.hop,
+            row = {"model": label, "hop": _hop_name(hop), "sampler": sampler.describe(), "right_context_s": right_context,
+                   "hop_frames": st.hop,
                    "decoder_lookahead": gen.model.codec.lookahead,
                    "p50_s": round(rep.latency_p50, 3), "p95_s": round(rep.latency_p95, 3), "max_s": round(rep.latency_max, 3),
                    "algorithmic_max_s": round(rep.algorithmic_max, 3), "kept_up": rep.kept_up, "max_lag_s": round(rep.max_lag_s, 3)}
             if quality:
                 reqs = [Request([s.audio], len(s.audio), s.speaker.index, s.words, 0) for s in test]
-                generate_live(gen, reqs[:1], sampler=sampler, right_context=right_context, hop=hop)  # compiled before the clock
+                generate_live(gen, reqs[:1], sampler=sampler, live=live)  # compiled before the clock
                 t0 = time.perf_counter()
-                motions = generate_live(gen, reqs, sampler=sampler, right_context=right_context, hop=hop)
+                motions = generate_live(gen, reqs, sampler=sampler, live=live)
                 row["compute_per_speech_s"] = round((time.perf_counter() - t0) / sum(len(s.audio) / 16000 for s in test), 3)
                 seam = []
-                for s, m in zip(test, motions):
+                for s, m in zip(test, motions, strict=True):
                     v = speeds(joint_positions(body, m.poses, s.motion.betas))
                     first = st.hop if hop is not None else st.length  # the first frame of window 1, then every hop
                     for e in range(first, len(v), st.hop):
@@ -190,7 +194,7 @@ def hop_table(runs: dict, cache: str, evaluator: str, hops, audio: np.ndarray, s
                 row.update(seam_speed_max=round(max(seam), 3), seams_over_gt_p99=round(float(np.mean(np.asarray(seam) > p99)), 3),
                            gt_speed_p99=round(p99, 3))
                 report = evaluate(run, cache, evaluator=evaluator, samples=samples, controls=True, sampler=sampler,
-                                  generate=functools.partial(generate_live, right_context=right_context, hop=hop))
+                                  generate=functools.partial(generate_live, live=live))
                 r = {x["name"]: x for x in report["rows"]}
                 m, sh = r["MAG (this checkpoint)"], r[SHUFFLED_ROW["phrases"]]
                 row.update(fgd=m["fgd"], bc=m["bc"], bc_gap=m["bc"] - sh["bc"], wrist_loudness_r=m["wrist_loudness_r"])
@@ -280,7 +284,8 @@ def main(argv=None) -> int:
                                                    causal=args.paper_causal)
                 label += ", causal stage 1" if args.paper_causal else ""
                 for hop in args.paper_hops:
-                    out["latency"].append(latency(gen, label, audio, args.right_context, args.paper_preset, None if hop == "window" else float(hop),
+                    out["latency"].append(latency(gen, label, audio, args.right_context, args.paper_preset,
+                                                  None if hop == "window" else float(hop),
                                                   None if args.hubert_context == "chunk" else float(args.hubert_context)))
     if not args.skip_quality:
         out["right_context"] = right_context_table(run, cache, evaluator, (0.25,) if args.quick else CONTEXTS, baseline=not args.quick)

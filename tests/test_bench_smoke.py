@@ -5,6 +5,7 @@ the trained tiny run, with the ``stage2`` group)."""
 
 import json
 import pathlib
+import shutil
 
 import pytest
 from scripts_in_process import check_rows, run_script
@@ -57,7 +58,8 @@ def test_bench_sections_quick(tmp_path):
     repl, fsdp = mem["MMAG train step per-device memory, state replicated"], mem["MMAG train step per-device memory, state fsdp"]
     assert fsdp["arguments_mb"] < repl["arguments_mb"]  # each device holds a slice of the state
     assert by["fsdp"]["MMAG train step, FSDP state, run"]["finite"]
-    assert {"MFCC (40)", "HuBERT tiny (random weights, torch CPU)", "HuBERT tiny (random weights, magjax Flax, jit CPU)"} <= set(by["features"])
+    assert {"MFCC (40)", "HuBERT tiny (random weights, torch CPU)",
+            "HuBERT tiny (random weights, magjax Flax, jit CPU)"} <= set(by["features"])
     sampling = by["sampling"]
     warm = sampling["5 s of speech -> BEAT2 npz (Generator.generate), warm"]
     assert warm["value"] > 0 and warm["rtf"] > 0
@@ -72,7 +74,7 @@ def test_bench_sections_quick(tmp_path):
     assert floor["x_path_from"] == "cache" and floor["once_mb"] > 0 and floor["gflop_per_step"] > 0  # the tiny head fits any cache
     for name in ("MTA-VAE", "MMAG"):
         ours = by["train"][f"{name} train step, magjax (jit)"]
-        assert ours["value"] > 0 and ours["gflop_per_step"] > 0 and 0 < ours["of_ceiling"]
+        assert ours["value"] > 0 and ours["gflop_per_step"] > 0 and ours["of_ceiling"] > 0
         assert by["train"][f"{name} train step, torch reference (eager)"]["jax_speedup"] > 0
     assert {"MTA-VAE train step (magjax jit)", "MMAG train step (magjax jit)"} <= set(by["train_scaling"])
     batch = [r for r in rows if r["section"] == "batch"]
@@ -86,7 +88,8 @@ def test_bench_sections_quick(tmp_path):
 
 def test_sampler_settings_and_stream_quick(stage2, tmp_path):
     """scripts/bench_sampler_settings.py --quick: two settings' quality (the trained tiny run, with its
-    shuffled-audio control) and time (tiny size); scripts/bench_stream.py, bench_live_hubert.py and bench_hints.py --quick on the same run."""
+    shuffled-audio control) and time (tiny size); scripts/bench_stream.py, bench_live_hubert.py and bench_hints.py --quick on the same
+    run."""
     from magjax.cli import main
 
     common = ["--no-progress", "--config.train.eval_every=0", "--config.train.log_every=5", "--devices", "1"]
@@ -145,10 +148,12 @@ def test_sampler_settings_and_stream_quick(stage2, tmp_path):
     assert all(alone["kept_vs_hint_deg"][p]["mean"] > 0 for p in ("upper", "hands", "lower"))  # the decode, not the hint's pose
     assert model["cost"]["seconds_hinted"] > 0 and "part hints" not in model
 
-    # scripts/bench_heads.py --quick over the same stage 1 and evaluator: a DDPM and a flow stage 2 trained from one seed
+    # scripts/bench_heads.py --quick over the same stage 1 and evaluator: a DDPM and a flow stage 2 of one seed, the
+    # DDPM one the fixture's run (80 steps: a finished run in --runs is reused), the flow one trained by the script
     out = tmp_path / "heads.json"
+    shutil.copytree(stage2 / "mmag", tmp_path / "heads" / "ddpm_seed0")
     res = run_script("bench_heads", ["--cache", stage2 / "cache", "--vae", stage2 / "vae", "--evaluator", tmp_path / "fgd",
-                                     "--runs", tmp_path / "heads", "--quick", "--time", "--json", out])
+                                     "--runs", tmp_path / "heads", "--quick", "--steps", "80", "--time", "--json", out])
     assert res.returncode == 0, res.stderr[-3000:]
     data = json.loads(out.read_text())
     assert set(data["quality"]) == {"DDPM 50 steps (MAR's)", "flow, Euler 2 steps"}
@@ -253,13 +258,13 @@ def test_bench_web_long_session_quick(stage2, tiny_corpus, tmp_path):
     every frame comes back and the server's resident memory is flat after the first minute."""
     wav = sorted((tiny_corpus / "wave16k").glob("*.wav"))[0]
     out = tmp_path / "hour.json"
-    res = run_script("bench_web", ["--run", stage2 / "mmag", "--audio", wav, "--hour", "4", "--every", "1", "--json", out])
+    res = run_script("bench_web", ["--run", stage2 / "mmag", "--audio", wav, "--hour", "2", "--every", "1", "--json", out])
     assert res.returncode == 0, res.stderr[-2000:]
     rows = json.loads(out.read_text())
-    assert [r["audio_min"] for r in rows] == [1, 2, 3, 4]
+    assert [r["audio_min"] for r in rows] == [1, 2]
     assert all(r["frames"] >= (r["audio_min"] * 60 - 5) * 30 for r in rows)  # the stream kept pace with what was sent
-    # three minutes more hold nothing more (a stream keeping its audio would add 11 MB; RSS varies by < 1 MB)
-    assert rows[-1]["rss_mb"] - rows[0]["rss_mb"] < 4, rows
+    # a minute more holds nothing more (a stream keeping its audio would add 3.7 MB; RSS varies by < 1 MB)
+    assert rows[-1]["rss_mb"] - rows[0]["rss_mb"] < 2.5, rows
 
 
 @pytest.mark.slow

@@ -176,10 +176,12 @@ def test_prepare_stores_the_face_and_the_loader_reads_it(tiny_corpus, tmp_path):
     assert got["jaw_and_head"].shape == (1, n, 12)
 
 
-@pytest.fixture(scope="module", params=[pytest.param("two", marks=pytest.mark.slow), "four",
-                                        pytest.param("emage_face", marks=pytest.mark.slow)])
+# trained runs: slow, as every test of a trained model (the two-part split is held by the unit tests above: its
+# translation and regrouping; a third trained split repeated these checks, and four's lower body keeps the
+# translation through a hint here)
+@pytest.fixture(scope="module", params=[pytest.param("four", marks=pytest.mark.slow), pytest.param("emage_face", marks=pytest.mark.slow)])
 def split_run(request, tiny_cache, tiny_corpus, tmp_path_factory):
-    """Tiny stage 1 + stage 2 trained on another split of the body (``parts=two|four|emage_face``); the four-part
+    """Tiny stage 1 + stage 2 trained on another split of the body (``parts=four|emage_face``); the four-part
     stage 2 with part hints (its transformer takes which of the four parts are given); the face from a cache
     prepared with it."""
     from magjax.cli import main
@@ -222,7 +224,7 @@ def test_a_model_of_another_split_trains_generates_streams_and_keeps_a_hinted_pa
 
     free = gen.generate(audio, speaker=1, seed=3, sampler=FAST)
     assert free.poses.shape == (n, 165) and np.isfinite(free.poses).all()
-    kept = specs[-1] if split == "emage_face" else specs[0]  # the face, the body (two) or the torso (four)
+    kept = specs[-1]  # the face (emage_face), or the lower body with the translation (four)
     hint = make_hint(gen, motion, n, frames=[(0, 60)], parts=(kept.name,))
     hinted = gen.generate(audio, speaker=1, seed=3, sampler=FAST, hint=hint)
     joints = list(kept.joints)
@@ -251,7 +253,7 @@ def test_a_model_of_another_split_trains_generates_streams_and_keeps_a_hinted_pa
     with pytest.raises(DataError, match="the model's parts are " + ", ".join(SPLITS[split])):
         make_hint(gen, motion, n, parts=("wings",))
 
-    st = GestureStream(gen, speaker=1, sampler=FAST, seed=3)
+    st = GestureStream(gen, speaker=1, sampler=FAST, seed=3, live=None)  # the offline grid: offline's motion
     got = []
     for i in range(0, len(audio), 8000):
         st.push(audio[i: i + 8000])
@@ -305,19 +307,20 @@ def test_evaluate_scores_the_face_as_emage_does(split_run, tiny_corpus, smplx_mo
 
     def generate(gen, requests, sampler):
         assert len(requests) == len(test)
-        return [perturbed(s, r.n_frames) for s, r in zip(test, requests)]
+        return [perturbed(s, r.n_frames) for s, r in zip(test, requests, strict=True)]
 
     got = evaluate(str(run / "mmag"), str(cache), evaluator=str(run / "ev"), generate=generate, smplx_model=str(smplx_model_file))
     method = got["rows"][0]
     mesh = FaceMesh(str(smplx_model_file))
     coef, vert, sync, total = np.zeros(2), np.zeros(2), [], 0
-    for s, n in zip(test, got["frames"]):
+    for s, n in zip(test, got["frames"], strict=True):
         m = perturbed(s, n)
         g = s.motion
         p_face = np.concatenate([m.poses[:, 66:69], m.expressions], 1)
         g_face = np.concatenate([g.poses[:n, 66:69], g.expressions[:n]], 1)
         coef += n * np.asarray(mse_lvd(p_face, g_face))
-        vert += n * np.asarray(mse_lvd(mesh.vertices(m.poses, m.expressions, g.betas), mesh.vertices(g.poses[:n], g.expressions[:n], g.betas)))
+        vert += n * np.asarray(mse_lvd(mesh.vertices(m.poses, m.expressions, g.betas),
+                                       mesh.vertices(g.poses[:n], g.expressions[:n], g.betas)))
         sync.append(lip_sync(m.poses, s.audio))
         total += n
     np.testing.assert_allclose([method["face_coef_mse"], method["face_coef_lvd"]], coef / total, rtol=1e-9)
@@ -333,4 +336,5 @@ def test_evaluate_scores_the_face_as_emage_does(split_run, tiny_corpus, smplx_mo
     assert res.returncode == 0, res.stderr[-2000:]
     rows = {r["row"]: r for r in json.loads((tmp_path / "q.json").read_text())["quality"]}
     assert len(rows) == 6 and rows["ground truth"]["face_coef_mse"] == 0 and rows["ground truth"]["lip_sync_r"] > 0.6
-    assert rows["stage 1 reconstruction (the VAE's floor)"]["pairs"] == len(test) and all(np.isfinite(r["lip_sync_r_se"]) for r in rows.values())
+    assert rows["stage 1 reconstruction (the VAE's "
+                "floor)"]["pairs"] == len(test) and all(np.isfinite(r["lip_sync_r_se"]) for r in rows.values())

@@ -8,6 +8,7 @@ import asyncio
 import io
 import json
 import os
+import pathlib
 import shutil
 import signal
 import socket
@@ -22,6 +23,7 @@ from browser import REQUIRE, ServerProcess, chromium, missing_browser, require_b
 
 from magjax.body import default_body_model
 from magjax.cli import main
+from magjax.core.live import LiveConfig
 from magjax.web.access import HEADER, Access
 from magjax.web.motions import MotionStore, load_view_motion, motion_joints
 from magjax.web.server import build_app
@@ -76,7 +78,7 @@ def test_view_serves_the_motions_and_nothing_but_the_pages_files(tiny_corpus):
     np.testing.assert_array_equal(got, motion_joints(body, load_motion(npz)))
     assert got.shape[0] == info["motions"][0]["frames"] and np.ptp(got[:, 20], axis=0).max() > 0.01  # the wrist moves
     assert page == 200 and three == 200 and "MIT License" in licence
-    assert wav_back == open(wav, "rb").read()
+    assert wav_back == pathlib.Path(wav).read_bytes()
     assert all(s in (403, 404) for s in refused), refused
     assert no_jobs == 404  # view serves motions only
 
@@ -392,7 +394,7 @@ def test_serve_live_socket_gives_the_streams_frames(served, stage2, tiny_corpus,
     got = np.concatenate([np.asarray(f["joints"], np.float32) for f in frames]).reshape(n, 56, 3)
     cut = tmp_path / "cut.wav"
     soundfile.write(cut, np.frombuffer(pcm, "<i2").astype(np.float32) / 32768, 16000, subtype="PCM_16")
-    stream_to_file(str(stage2 / "mmag"), str(cut), str(tmp_path / "live.npz"), hop=0.5, right_context=0.25)
+    stream_to_file(str(stage2 / "mmag"), str(cut), str(tmp_path / "live.npz"), live=LiveConfig(0.25, hop=0.5))
     expected = motion_joints(default_body_model(), load_motion(tmp_path / "live.npz"))
     np.testing.assert_allclose(got, expected, atol=2e-4)  # joints rounded to 0.1 mm on the wire
 
@@ -435,7 +437,7 @@ def test_serve_live_socket_answers_each_bad_message_with_its_line_and_closes(ser
         return out
 
     *answers, after = _http(served, fn)
-    for (sends, reason), (replies, end) in zip(BAD_CONTROLS, answers):
+    for (sends, reason), (replies, end) in zip(BAD_CONTROLS, answers, strict=True):
         assert replies and replies[-1]["type"] == "error" and reason in replies[-1]["message"], (sends[:2], replies)
         message = replies[-1]["message"]
         assert message.startswith("magjax: error: ") and "\n" not in message and message.isprintable(), message
@@ -557,7 +559,7 @@ def test_serve_live_draws_the_face_on_the_head_mesh(browser, stage2, tiny_corpus
         got = np.concatenate([np.asarray(f["face"], np.float32) for f in frames]).reshape(60, 18)
         cut = tmp_path / "cut.wav"
         soundfile.write(cut, np.frombuffer(pcm, "<i2").astype(np.float32) / 32768, 16000, subtype="PCM_16")
-        stream_to_file(str(stage2 / "mmag"), str(cut), str(tmp_path / "live.npz"), hop=0.5, right_context=0.25)
+        stream_to_file(str(stage2 / "mmag"), str(cut), str(tmp_path / "live.npz"), live=LiveConfig(0.25, hop=0.5))
         m = load_motion(tmp_path / "live.npz")
         expected = face_track(resolve_body_model(str(smplx_model_file)), m.poses, None, m.expressions, 10)
         np.testing.assert_allclose(got, expected, atol=2e-5)  # rounded to 1e-5 on the wire
@@ -609,7 +611,7 @@ def test_page_live_microphone_draws_frames_and_shows_the_latency(browser, served
         "const l = window.magjax.live; return [l.latencies, l.latencyFrames, l.serverLatencies, l.skipped, l.clockOffset]")
     assert 0 < np.median(latencies) < 5000, latencies[:10]
     # from the worklet's capture stamp: a drawn frame's latency holds its own server part (push to frames out)
-    inside = [page - 1000 * server[f] for page, f in zip(latencies, of) if f < len(server)]
+    inside = [page - 1000 * server[f] for page, f in zip(latencies, of, strict=True) if f < len(server)]
     assert len(inside) > 30 and np.median(inside) >= 0, (np.median(latencies), np.median(server))
     assert np.isfinite(offset) and isinstance(skipped, int) and skipped >= 0
     # the stamp of frame 0's last sample (534 samples in): 106 samples before the end of the block that holds it

@@ -9,6 +9,7 @@ from magjax.commands.args import add_config_args, print_table
 
 
 def cmd_make_data_synthetic(args, overrides) -> int:
+    """``magjax make-data synthetic``: write the synthetic BEAT2-format corpus and say where."""
     from magjax.core.config import load_config, to_dataclass
     from magjax.readers.configs import SyntheticConfig
     from magjax.readers.synthetic import make_synthetic_corpus
@@ -23,6 +24,7 @@ def cmd_make_data_synthetic(args, overrides) -> int:
 
 
 def cmd_make_data_show(args, overrides) -> int:
+    """``magjax make-data show``: convert SHOW clips to a BEAT2-format corpus."""
     from magjax.readers.show import convert_show
 
     info = convert_show(args.src, args.out, trust_pickle=args.trust_pickle, smplx_model=args.smplx_model,
@@ -33,6 +35,7 @@ def cmd_make_data_show(args, overrides) -> int:
 
 
 def cmd_prepare(args, overrides) -> int:
+    """``magjax prepare``: the feature cache of a corpus (features, windows, splits)."""
     from magjax.core.config import load_config
     from magjax.data.prepare import configure, prepare
 
@@ -48,6 +51,7 @@ def cmd_prepare(args, overrides) -> int:
 
 
 def cmd_info(args, overrides) -> int:
+    """``magjax info``: describe a corpus root (speakers, splits, sequences) or one motion file."""
     from magjax.core.config import load_config, to_dataclass
     from magjax.readers.beat2 import Beat2Corpus
     from magjax.readers.configs import Beat2DataConfig
@@ -83,10 +87,12 @@ def _motion_info(path: str) -> int:
 
 
 def register(sub) -> None:
+    """Add the ``make-data, prepare and info`` subcommands and their flags to the CLI's subparsers ``sub``."""
     p = sub.add_parser("make-data", help="write a BEAT2-format corpus (synthetic, or converted SHOW)")
     kinds = p.add_subparsers(dest="kind", metavar="KIND", required=True)
     s = kinds.add_parser("synthetic", help="the built-in synthetic BEAT2-format corpus (not BEAT2)",
-                         description="Write a synthetic BEAT2-format corpus: speech-like audio, TextGrids and SMPL-X motion that follows the audio.")
+                         description="Write a synthetic BEAT2-format corpus: speech-like audio, TextGrids and SMPL-X motion that follows "
+                                     "the audio.")
     s.add_argument("--out", required=True, help="root directory to write")
     add_config_args(s, "make-data synthetic")
     s.add_argument("--seed", type=int, help="random seed (the corpus is a function of it)")
@@ -112,7 +118,8 @@ def register(sub) -> None:
     p.add_argument("--data", required=True, help="BEAT2-format root (e.g. data/synthetic)")
     p.add_argument("--out", required=True, help="cache directory to write or extend")
     add_config_args(p, "prepare")
-    p.add_argument("--features", action="append", help="extra feature groups, comma separated: motion mfcc onset_amp hubert word_ids clap face "
+    p.add_argument("--features", action="append",
+                   help="extra feature groups, comma separated: motion mfcc onset_amp hubert word_ids clap face "
                    "(face: the jaw and the expression coefficients, for a stage 1 with the face part)")
     p.add_argument("--hubert-model", help="HuBERT checkpoint directory (transformers save_pretrained layout)")
     p.add_argument("--hubert-backend", choices=("flax", "torch"),

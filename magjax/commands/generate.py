@@ -9,10 +9,11 @@ import sys
 from magjax.commands.args import add_batch_arg, add_sampler_args, positive_int, sampler_config
 from magjax.core.conventions import FPS
 from magjax.core.errors import MagjaxError
-from magjax.core.live import LIVE
+from magjax.core.live import LIVE, LiveConfig
 
 
 def cmd_generate(args, overrides) -> int:
+    """``magjax generate``: motion files from speech files (one or a folder); exit 1 when any file of a batch failed."""
     from magjax.generation.files import generate_files
     from magjax.generation.generator import BATCH_SIZE
     from magjax.generation.hints import HintSpec
@@ -46,6 +47,7 @@ HINT_FLAGS = (("motion", "--hint"), ("frames", "--hint-frames"), ("parts", "--hi
 
 
 def hop_seconds(text) -> float | str:
+    """argparse type: seconds > 0, or ``window``."""
     if text == "window":
         return text
     try:
@@ -78,20 +80,21 @@ right_context, hubert_context = seconds_or("offline"), seconds_or("chunk")
 
 
 def cmd_stream(args, overrides) -> int:
+    """``magjax stream``: live gestures from a wav (paced or as fast as it goes) or stdin, to an npz and optional JSON
+    lines."""
     from magjax.generation.stream import stream_to_file
 
-    hop = args.hop
-    if hop is None:  # the offline grid's chunks wait a minute: short hops would only cost compute there
-        hop = None if args.right_context is None else LIVE.hop
-    elif hop == "window":
-        hop = None
-    elif args.right_context is None:
-        raise MagjaxError(f"--hop {hop:g} needs live feature chunks: give --right-context in seconds (not 'offline'), "
-                          "or drop --hop")
+    if args.right_context is None:  # the offline grid, at the window hop (its chunks wait a minute anyway)
+        if args.hop not in (None, "window"):
+            raise MagjaxError(f"--hop {args.hop:g} needs live feature chunks: give --right-context in seconds (not 'offline'), "
+                              "or drop --hop")
+        live = None
+    else:
+        hop = LIVE.hop if args.hop is None else None if args.hop == "window" else args.hop
+        live = LiveConfig(args.right_context, hop, args.hubert_context)
     report = stream_to_file(args.checkpoint, args.audio, args.out, speaker=args.speaker, sampler=sampler_config(args),
-                            seed=args.seed, right_context=args.right_context, realtime=args.realtime, rate=args.rate,
-                            block_ms=args.block_ms, jsonl=args.jsonl, hubert_model=args.hubert_model, hop=hop,
-                            hubert_context=args.hubert_context)
+                            seed=args.seed, live=live, realtime=args.realtime, rate=args.rate, block_ms=args.block_ms,
+                            jsonl=args.jsonl, hubert_model=args.hubert_model)
     say = sys.stderr if args.jsonl == "-" else sys.stdout  # stdout carries the frames then
     rc = "offline feature grid" if args.right_context is None else f"right context {args.right_context:g} s"
     rc += f", hop {report.hop_seconds:g} s"
@@ -106,6 +109,7 @@ def cmd_stream(args, overrides) -> int:
 
 
 def register(sub) -> None:
+    """Add the ``generate and stream`` subcommands and their flags to the CLI's subparsers ``sub``."""
     p = sub.add_parser("generate", help="speech audio -> a BEAT2-format SMPL-X motion npz (stage 2 checkpoint)",
                        description="Generate gestures for a wav of any rate and channel count, long files window by window "
                        "(64 frames, 4 carried over). Text is optional (--textgrid or --transcript); without it the text branch sees PAD.")
@@ -125,7 +129,8 @@ def register(sub) -> None:
     p.add_argument("--samples", type=int, default=1, help="how many samples (written as OUT_k.npz)")
     g = p.add_argument_group("gesture hints and editing", "keep part of a motion and generate the rest in sync with the audio "
                              "(one audio file; the motion must have its frames: floor(seconds x 30)). Frames are 30-fps motion "
-                             "frames, A:B half-open (B not included; A: runs to the end), comma-separated. Parts: the run's (upper, hands, lower unless "
+                             "frames, A:B half-open (B not included; A: runs to the end), comma-separated. Parts: the run's (upper, hands, "
+                             "lower unless "
                              "stage 1 split the body otherwise: configs/mtavae_beat2.py parts=).")
     g.add_argument("--hint", metavar="MOTION.npz", help="a BEAT2 npz of the audio's length to keep from (alone: all of it)")
     g.add_argument("--hint-frames", metavar="A:B,...", help="keep these frames (every part, or the --hint-parts)")

@@ -6,6 +6,7 @@ from magjax.core.conventions import FPS
 
 
 def cmd_render(args, overrides) -> int:
+    """``magjax render``: a video (or one still) of a motion."""
     from magjax.output.render import render, still
 
     if args.still is not None:
@@ -19,6 +20,7 @@ def cmd_render(args, overrides) -> int:
 
 
 def cmd_export(args, overrides) -> int:
+    """``magjax export``: a motion as BVH or glTF binary, on the built-in skeleton, the SMPL-X mesh or an avatar."""
     from magjax.core.errors import MagjaxError
 
     suffix = {"bvh": ".bvh", "glb": ".glb"}[args.format]
@@ -60,6 +62,7 @@ def cmd_export(args, overrides) -> int:
 
 
 def register(sub) -> None:
+    """Add the ``render and export`` subcommands and their flags to the CLI's subparsers ``sub``."""
     p = sub.add_parser("render", help="a video (front and side views) of a motion npz, with its audio",
                        description="Draw the motion from the front and the side, as its forward-kinematics skeleton (the built-in "
                        "one) or, with --smplx-model, as the shaded SMPL-X mesh, and encode an H.264 mp4 with the audio muxed "
@@ -84,7 +87,8 @@ def register(sub) -> None:
     p.add_argument("motion", help="BEAT2-format npz")
     p.add_argument("--format", choices=("bvh", "glb"), default="bvh", help="output format (default bvh)")
     p.add_argument("--smplx-model", help="SMPL-X model .npz: the rest offsets (and for glb the mesh); default built-in skeleton")
-    p.add_argument("--avatar", help="with --format glb: a humanoid .vrm (0.x or 1.0), .glb or .gltf (Mixamo bone names; a .gltf's files are read from its own folder only) to move: "
+    p.add_argument("--avatar", help="with --format glb: a humanoid .vrm (0.x or 1.0), .glb or .gltf (Mixamo bone names; a .gltf's files "
+                                    "are read from its own folder only) to move: "
                    "the motion retargeted onto it (rest pose, bone lengths and roll handled; feet on the ground), written "
                    "as that avatar with the motion as its first animation (what viewers play)")
     p.add_argument("--keep-clips", action="store_true", help="with --avatar: keep the character's own animations (e.g. "

@@ -10,6 +10,7 @@ TRAIN_METRIC = {"vae": ("loss", "loss"), "mmag": ("loss", "diffusion loss"), "ev
 
 
 def cmd_train(args, overrides) -> int:
+    """``magjax train STAGE``: train (or resume) a stage into its workdir, on every local device or across hosts."""
     start_distributed(args)
     import jax
 
@@ -41,12 +42,13 @@ STAGES = (
     ("mmag", "stage 2: the fusion block, masked AR transformer and diffusion head (MMAG)",
      "Train MMAG on a feature cache over a frozen stage-1 run (--vae). Checkpoints and metrics.jsonl go to --workdir; "
      "re-running continues from its last checkpoint.",
-     (("--data", "feature cache from magjax prepare (mfcc, onset_amp, word_ids[, hubert])"), ("--vae", "stage-1 workdir (magjax train vae)"),
-      ("--workdir", "run directory"))),
+     (("--data", "feature cache from magjax prepare (mfcc, onset_amp, word_ids[, hubert])"),
+      ("--vae", "stage-1 workdir (magjax train vae)"), ("--workdir", "run directory"))),
 )
 
 
 def register(sub) -> None:
+    """Add the ``train`` subcommand and their flags to the CLI's subparsers ``sub``."""
     p = sub.add_parser("train", help="train a stage: vae (MTA-VAE and Table 3 variants), mmag (stage 2), evaluator (FGD network)")
     stages = p.add_subparsers(dest="stage", metavar="STAGE", required=True)
     for stage, help_, description, inputs in STAGES:

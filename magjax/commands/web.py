@@ -6,9 +6,9 @@ import argparse
 import sys
 
 from magjax.commands.args import add_sampler_args, positive_int, sampler_config
-from magjax.commands.generate import hop_seconds
+from magjax.commands.generate import hop_seconds, hubert_context
 from magjax.core.errors import MagjaxError
-from magjax.core.live import LIVE
+from magjax.core.live import LIVE, LiveConfig
 
 LOCAL = ("127.0.0.1", "localhost", "::1")
 
@@ -45,12 +45,13 @@ def _load(args, body):
 
         avatar = load_avatar(args.avatar, read_bone_map(args.bone_map) if args.bone_map else None)
     store = MotionStore(head_mesh(args.smplx_model) if args.smplx_model else None, avatar, body)
-    for path, name in zip(args.motion, _names(args)):
+    for path, name in zip(args.motion, _names(args), strict=True):
         store.add(load_view_motion(path, body, audio=args.audio, name=name, head=store.head))
     return store
 
 
 def cmd_view(args, overrides) -> int:
+    """``magjax view``: serve the 3D page for motion files until interrupted."""
     from magjax.body import resolve_body_model
     from magjax.web import server
 
@@ -62,16 +63,16 @@ def cmd_view(args, overrides) -> int:
 
 
 def cmd_serve(args, overrides) -> int:
+    """``magjax serve``: the page with generation from uploads and live audio for a checkpoint, until interrupted."""
     from magjax.body import resolve_body_model
     from magjax.web import server
     from magjax.web.studio import Studio, StudioConfig
 
-    hop = None if args.hop == "window" else args.hop
+    live = LiveConfig(args.right_context, None if args.hop == "window" else args.hop, args.hubert_context)
     if args.live_backlog <= 0:
         raise MagjaxError(f"--live-backlog {args.live_backlog:g}: give the seconds of live audio that may wait, more than 0")
     cfg = StudioConfig(queue=args.queue, max_live=args.max_live, max_upload_mb=args.max_upload_mb, live_backlog=args.live_backlog,
-                       keep_results=args.keep_results, keep_mb=args.keep_mb, hop=hop,
-                       right_context=args.right_context, sampler=sampler_config(args))
+                       keep_results=args.keep_results, keep_mb=args.keep_mb, live=live, sampler=sampler_config(args))
     store = _load(args, resolve_body_model(args.smplx_model))
     print(f"loading {args.checkpoint} and compiling the live stream ...", flush=True)
     studio = Studio.open(args.checkpoint, store, cfg, hubert_model=args.hubert_model, smplx_model=args.smplx_model)
@@ -96,7 +97,8 @@ def _common(p) -> None:
     p.add_argument("--names", metavar="A,B,...", help="labels of the motions on the page (default: the file names)")
     p.add_argument("--smplx-model", help="SMPL-X model .npz for the joints, and the face drawn on its head mesh with the "
                    "motion's jaw and expressions (default: the built-in skeleton, the jaw drawn as a chin)")
-    p.add_argument("--avatar", help="a humanoid .vrm (0.x or 1.0), .glb or .gltf (Mixamo bone names; a .gltf's files are read from its own folder only) that each motion moves on the page "
+    p.add_argument("--avatar", help="a humanoid .vrm (0.x or 1.0), .glb or .gltf (Mixamo bone names; a .gltf's files are read from its own "
+                                    "folder only) that each motion moves on the page "
                    "(retargeted as magjax export --avatar does) instead of the skeleton")
     p.add_argument("--bone-map", metavar="JSON", help="with --avatar, a glTF humanoid named otherwise: a JSON object {human bone: "
                    "node name}")
@@ -109,6 +111,7 @@ def _common(p) -> None:
 
 
 def register(sub) -> None:
+    """Add the ``view and serve`` subcommands and their flags to the CLI's subparsers ``sub``."""
     p = sub.add_parser("view", help="a 3D viewer in the browser for BEAT2-format motions, side by side, with sound",
                        description="Start a local web server and print its URL: the page draws each motion's SMPL-X skeleton "
                        "in 3D (drag to orbit, wheel to zoom), with play/pause, a frame slider, speed, the audio in sync and "
@@ -141,5 +144,8 @@ def register(sub) -> None:
                    help=f"live windows' hop in seconds (default {LIVE.hop}; 'window': the run's window hop), as magjax stream")
     p.add_argument("--right-context", type=_seconds, default=LIVE.right_context, metavar="S",
                    help=f"seconds of audio a live chunk's features wait for (default {LIVE.right_context})")
+    p.add_argument("--hubert-context", type=hubert_context, default=LIVE.hubert_context, metavar="S",
+                   help=f"seconds of HuBERT frames before a live chunk its transformer sees (default {LIVE.hubert_context:g}; "
+                   "'chunk': each chunk's own forward), as magjax stream")
     add_sampler_args(p)
     p.set_defaults(func=cmd_serve)

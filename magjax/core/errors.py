@@ -7,7 +7,7 @@ Anything a user can cause (a missing file, a wrong shape, an unknown speaker) ra
 
 from __future__ import annotations
 
-from typing import Mapping
+from collections.abc import Mapping
 
 
 class MagjaxError(Exception):
@@ -32,6 +32,7 @@ class InputError(DataError):
         super().__init__(self.labelled({}))
 
     def labelled(self, labels: Mapping[str, str]) -> str:
+        """The message with each parameter named as ``labels`` maps it (unmapped ones by their own name)."""
         return self.template.format(**{p: labels.get(p, p) for p in self.params})
 
 

@@ -20,7 +20,7 @@ import logging
 import os
 import zipfile
 import zlib
-from typing import Iterable, Iterator, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 
 import numpy as np
 
@@ -61,6 +61,8 @@ def emotion_of(recording_type: int, clip: int) -> str:
 
 @dataclasses.dataclass(frozen=True)
 class ClipId:
+    """A BEAT2 clip name ``{speaker_id}_{name}_{type}_{start}_{end}``, parsed."""
+
     speaker_id: int
     speaker_name: str
     recording_type: int
@@ -68,7 +70,8 @@ class ClipId:
     end: int
 
     @classmethod
-    def parse(cls, clip_id: str) -> "ClipId":
+    def parse(cls, clip_id: str) -> ClipId:
+        """Parse a clip name; DataError naming it when it is not BEAT2's form."""
         parts = clip_id.split("_")
         try:
             if len(parts) != 5:
@@ -92,10 +95,11 @@ class Motion:
 
     @property
     def num_frames(self) -> int:
+        """Frames of the motion."""
         return self.poses.shape[0]
 
     @classmethod
-    def from_poses(cls, poses: np.ndarray, trans: np.ndarray, expressions: np.ndarray | None = None, fps: int = FPS) -> "Motion":
+    def from_poses(cls, poses: np.ndarray, trans: np.ndarray, expressions: np.ndarray | None = None, fps: int = FPS) -> Motion:
         """Generated motion: ``poses`` [T, 165], ``trans`` [T, 3], ``expressions`` [T, 100] (None: zeros), BEAT2's
         neutral body shape (zero betas)."""
         expressions = np.zeros((len(poses), 100), np.float32) if expressions is None else np.asarray(expressions, np.float32)
@@ -118,6 +122,7 @@ class Beat2Sequence:
 
     @property
     def num_frames(self) -> int:
+        """Frames of the sequence's motion."""
         return self.motion.num_frames
 
     @property
@@ -190,7 +195,8 @@ def load_motion(path: str | os.PathLike, fps: int = FPS) -> Motion:
     except DataError:
         raise
     except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error, KeyError, NotImplementedError) as exc:
-        raise DataError(f"{path}: cannot read the npz ({type(exc).__name__}: {str(exc)[:100]}); the file is truncated or not an npz") from None
+        raise DataError(f"{path}: cannot read the npz ({type(exc).__name__}: {str(exc)[:100]}); the file is truncated or not an "
+                        f"npz") from None
     poses, trans = arrays["poses"], arrays["trans"]
     if poses.ndim != 2 or poses.shape[1] != 165:
         raise DataError(f"{path}: 'poses' must be [T, 165] axis-angle for 55 SMPL-X joints, got {poses.shape}")
@@ -297,6 +303,7 @@ class Beat2Corpus:
         return len(self._split)
 
     def path(self, kind: str, clip_id: str) -> str:
+        """The file of ``clip_id``'s ``kind`` (motion, audio or text) under the root."""
         sub, ext = {"motion": (MOTION_DIR, ".npz"), "audio": (AUDIO_DIR, ".wav"), "text": (TEXT_DIR, ".TextGrid")}[kind]
         return os.path.join(self.root, sub, clip_id + ext)
 
@@ -313,6 +320,7 @@ class Beat2Corpus:
         ]
 
     def speaker_of(self, clip_id: str) -> Speaker:
+        """The speaker of ``clip_id``; DataError when the clip's name and the corpus's speakers disagree."""
         cid = ClipId.parse(clip_id)
         speaker = self.speaker_set.lookup(cid.speaker_id)
         if speaker.name != cid.speaker_name:
@@ -376,5 +384,6 @@ class Beat2Corpus:
         return [rows[k] for k in sorted(rows, key=lambda k: (order[k[0]], k[1]))]
 
     @classmethod
-    def from_config(cls, cfg: Beat2DataConfig) -> "Beat2Corpus":
+    def from_config(cls, cfg: Beat2DataConfig) -> Beat2Corpus:
+        """The corpus of a ``Beat2DataConfig`` (root, fps, sample rate)."""
         return cls(cfg.root, fps=cfg.fps, sample_rate=cfg.sample_rate)

@@ -9,7 +9,8 @@ from magjax.core.conventions import FPS, SAMPLE_RATE
 from magjax.core.errors import DataError, MagjaxError
 from magjax.core.parts import EMAGE_PARTS
 
-SPEAKER_NAMES = ("alpha", "bravo", "charlie", "delta", "echo", "foxtrot", "golf", "hotel", "india", "juliett")  # the synthetic corpus's speakers
+SPEAKER_NAMES = ("alpha", "bravo", "charlie", "delta", "echo", "foxtrot", "golf", "hotel", "india",
+                 "juliett")  # the synthetic corpus's speakers
 
 
 @dataclasses.dataclass(frozen=True)
@@ -35,6 +36,7 @@ class Beat2DataConfig:
     flat_hand_mean: bool = False
 
     def train_splits(self) -> tuple[str, ...]:
+        """The splits training reads: train, and BEAT2's additional clips when ``additional``."""
         return ("train", "additional") if self.additional else ("train",)
 
 
@@ -80,6 +82,7 @@ class SyntheticConfig:
 
     @property
     def clips_per_speaker(self) -> int:
+        """Clips each speaker gets: ``minutes`` of ``clip_seconds`` clips."""
         return int(round(self.minutes * 60 / self.clip_seconds))
 
 

@@ -38,6 +38,8 @@ def emage_speaker_index(speaker_id: int) -> int:
 
 @dataclasses.dataclass(frozen=True)
 class Speaker:
+    """A speaker: BEAT2's id, name and the row of the speaker embedding (``index``)."""
+
     id: int
     name: str
     index: int  # row of the speaker embedding
@@ -56,14 +58,15 @@ class SpeakerSet:
             raise DataError(f"speaker indices must be distinct and in [0, {self.num_speakers}), got {indices}")
 
     @classmethod
-    def beat2(cls) -> "SpeakerSet":
+    def beat2(cls) -> SpeakerSet:
+        """BEAT2's 25 speakers with EMAGE's embedding rows."""
         return cls(
             tuple(Speaker(i, n, emage_speaker_index(i)) for i, n in sorted(BEAT2_SPEAKER_NAMES.items())),
             num_speakers=25,
         )
 
     @classmethod
-    def for_root(cls, root: str | os.PathLike) -> "SpeakerSet":
+    def for_root(cls, root: str | os.PathLike) -> SpeakerSet:
         """``<root>/speakers.json`` if present, else BEAT2's table."""
         path = os.path.join(os.fspath(root), "speakers.json")
         if not os.path.exists(path):
@@ -76,10 +79,12 @@ class SpeakerSet:
             raise DataError(f"{path}: malformed speakers.json ({exc}); see magjax/readers/speakers.py for the format") from None
 
     @classmethod
-    def from_json(cls, raw: dict) -> "SpeakerSet":
+    def from_json(cls, raw: dict) -> SpeakerSet:
+        """The set from its JSON form (``to_json``)."""
         return cls(tuple(Speaker(int(s["id"]), str(s["name"]), int(s["index"])) for s in raw["speakers"]), int(raw["num_speakers"]))
 
     def to_json(self) -> dict:
+        """The set as JSON-ready data: ``num_speakers`` and each speaker's id, name, index."""
         return {"num_speakers": self.num_speakers, "speakers": [dataclasses.asdict(s) for s in self.speakers]}
 
     def lookup(self, key: int | str) -> Speaker:

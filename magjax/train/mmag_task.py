@@ -37,7 +37,7 @@ from magjax.readers.speakers import Speaker, SpeakerSet
 from magjax.train.configs import MMAGTrainConfig
 from magjax.train.state import LOSS_WEIGHT
 from magjax.train.vae_task import MTAVAETask
-from magjax.trained.model import NORM_KEYS, FeatureSpec, GestureModel, MotionCodec, per_dim
+from magjax.trained.model import NORM_KEYS, FeatureSpec, GestureModel, MotionCodec, fusion_inputs, per_dim
 
 
 class MMAGTask:
@@ -69,7 +69,7 @@ class MMAGTask:
         self.fields = tuple(vae.cfg.specs) + ("mfcc", "onset_amp") + (("hubert",) if f.hubert_dim else ()) + \
             (("word_ids",) if f.text else ())
 
-    def with_compute_dtype(self, dtype) -> "MMAGTask":
+    def with_compute_dtype(self, dtype) -> MMAGTask:
         """This task with the trained model (fusion, transformer, diffusion head) computing in ``dtype``;
         params, the frozen stage-1 encoders (the token targets), the diffusion schedule and the loss stay
         float32."""
@@ -116,9 +116,7 @@ class MMAGTask:
         """The fusion block's inputs from a batch (or a generation window): ``low`` [B, T, Fl] (MFCC and
         onset/amplitude, standardised by ``feature_shift`` / ``feature_scale``), HuBERT [B, T, Fh] or None,
         word ids [B, T] or None."""
-        n = self._norm(norm)
-        low = jnp.concatenate([jnp.asarray(batch["mfcc"]), jnp.asarray(batch["onset_amp"])], axis=-1)
-        return (low - n["feature_shift"]) * n["feature_scale"], batch.get("hubert"), batch.get("word_ids")
+        return fusion_inputs(batch, self._norm(norm))
 
     # ------------------------------------------------------------------------------ task API
     def example_batch(self) -> dict:
@@ -136,6 +134,8 @@ class MMAGTask:
         return batch
 
     def init_params(self, key, batch):
+        """The MMAG params from a batch's shapes, the word embedding set to the cache's word vectors when the text
+        branch has them."""
         params = init_params(self.model, key, np.shape(batch[self.vae.cfg.parts[0]])[0])
         if self.word_vectors is not None and self.cfg.fusion.text:
             params = dict(params)
@@ -179,6 +179,7 @@ class MMAGTask:
         return self.draws_of_shape(key, b, l // self.vae.cfg.vae.stride)
 
     def loss(self, params, frozen, batch, key):
+        """(loss, metrics) of ``batch`` with the step's masks, condition drops, times and noise drawn from ``key``."""
         return self.loss_given(params, frozen, batch, self.draws(key, batch))
 
     def loss_given(self, params, frozen, batch, draws: dict):
@@ -277,7 +278,8 @@ def build_task(cfg, cache: FeatureCache, vae_task: MTAVAETask, vae_params, vae_p
                       num_speakers=int(cache.manifest["speakers"]["num_speakers"]), fusion=fusion)
     if mcfg.diffloss.width <= mcfg.token_dim:
         raise ConfigError(f"the diffusion head's width {mcfg.diffloss.width} must exceed the token's {mcfg.token_dim} channels "
-                          f"({mcfg.n_parts} parts x {vae_task.cfg.vae.code_dim}): a head no wider than its token does not learn to denoise it "
+                          f"({mcfg.n_parts} parts x {vae_task.cfg.vae.code_dim}): a head no wider than its token does not learn to denoise "
+                          f"it "
                           "(the tiny head 64 wide on four parts' 64 channels samples far outside the latents); add face to "
                           "configs/mag_beat2.py's variant (the tiny head 128 wide) or set --config.model.diffloss.width")
     tcfg = to_dataclass(MMAGTrainConfig, cfg.stage2)

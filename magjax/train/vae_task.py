@@ -27,7 +27,7 @@ class MTAVAETask:
         self.fields = tuple(cfg.specs) + (("clap_audio",) if cfg.align_audio else ()) + (("clap_text",) if cfg.align_text else ())
 
     @classmethod
-    def for_cache(cls, cfg: MTAVAEConfig, weights: LossWeights, cache: FeatureCache) -> "MTAVAETask":
+    def for_cache(cls, cfg: MTAVAEConfig, weights: LossWeights, cache: FeatureCache) -> MTAVAETask:
         """Checks the cache has what the variant needs; the embedding width follows the cache's embedder."""
         task = cls(cfg, weights)
         cache.require(task.fields, "train")
@@ -36,7 +36,7 @@ class MTAVAETask:
             task = cls(dataclasses.replace(cfg, embed_dim=int(dim)), weights)
         return task
 
-    def with_compute_dtype(self, dtype) -> "MTAVAETask":
+    def with_compute_dtype(self, dtype) -> MTAVAETask:
         """This task with the part VAEs' convolutions computing in ``dtype`` (params stay float32)."""
         task = copy.copy(self)
         task.model = self.model.clone(dtype=dtype)
@@ -58,10 +58,12 @@ class MTAVAETask:
         return {p.name: np.zeros((1, 16, p.dim), np.float32) for p in self.cfg.specs}
 
     def init_params(self, key, batch):
+        """The MTA-VAE's params from a batch's shapes."""
         parts = {p: jnp.asarray(batch[p]) for p in self.cfg.parts}
         return self.model.init(key, parts, self.draws(key, parts))["params"]
 
     def loss(self, params, frozen, batch, key):
+        """(loss, metrics) of ``batch`` with the reparameterisation noise drawn from ``key``."""
         return self.loss_given(params, frozen, batch, self.draws(key, batch))
 
     def loss_given(self, params, frozen, batch, draws):

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import concurrent.futures
+import contextlib
 import dataclasses
 import itertools
 import os
@@ -25,7 +26,7 @@ import numpy as np
 from magjax.body import resolve_body_model
 from magjax.core.conventions import SAMPLE_RATE
 from magjax.core.errors import DataError, MagjaxError
-from magjax.core.live import LIVE
+from magjax.core.live import LIVE, LiveConfig
 from magjax.generation.files import check_audio, generate_files
 from magjax.generation.generator import Generator
 from magjax.generation.sampling import SamplerConfig
@@ -43,7 +44,7 @@ DOWNLOADS = {"npz": "motion.npz", "bvh": "motion.bvh", "mp4": "motion.mp4"}
 class StudioConfig:
     """Limits and live settings of ``magjax serve``: ``queue`` jobs waiting at most, ``max_live`` live
     streams at once, uploads up to ``max_upload_mb``, ``live_backlog`` seconds of a live stream's audio
-    waiting at most; live streams at ``hop`` / ``right_context`` seconds (``GestureStream``) with ``sampler``;
+    waiting at most; live streams at ``live``'s timing (``LiveConfig``: hop, right and HuBERT context) with ``sampler``;
     finished uploads kept: ``keep_results`` at most, within ``keep_mb`` of disk (the oldest finished removed
     first, their files and result motion with them)."""
 
@@ -53,8 +54,7 @@ class StudioConfig:
     live_backlog: float = 10.0  # seconds of live audio waiting for the stream at most; past it the socket is refused
     keep_results: int = 20  # finished uploads kept (files, result motion) at most; the oldest finished go first
     keep_mb: float = 2000.0  # disk the kept uploads may take at most
-    hop: float | None = LIVE.hop
-    right_context: float = LIVE.right_context
+    live: LiveConfig = LIVE
     sampler: SamplerConfig = SamplerConfig()
 
 
@@ -81,6 +81,8 @@ class Job:
     seconds: float = 0.0
 
     def info(self, position: int | None) -> dict:
+        """The job as the page polls it: state, progress, error, its motion, time, queue position and downloads when
+        done."""
         out = {"id": self.id, "name": self.name, "state": self.state, "progress": round(self.progress, 3),
                "error": self.error, "motion": self.motion_id, "seconds": round(self.seconds, 2)}
         if position is not None:
@@ -101,10 +103,8 @@ def _folder_mb(root: str) -> float:
     total = 0
     for folder, _, files in os.walk(root):
         for f in files:
-            try:
+            with contextlib.suppress(OSError):
                 total += os.path.getsize(os.path.join(folder, f))
-            except OSError:
-                pass
     return total / 2**20
 
 
@@ -129,7 +129,7 @@ class Studio:
 
     @classmethod
     def open(cls, checkpoint: str, store: MotionStore, cfg: StudioConfig, *, hubert_model: str | None = None,
-             smplx_model: str | None = None, warm: bool = True) -> "Studio":
+             smplx_model: str | None = None, warm: bool = True) -> Studio:
         """Load ``checkpoint`` and (``warm``) compile the live stream's programs once, so that neither the
         first upload nor the first live connection waits for XLA."""
         gen = Generator.load(checkpoint, hubert_model=hubert_model)
@@ -144,10 +144,12 @@ class Studio:
 
     # ------------------------------------------------------------------ uploads
     async def start(self) -> None:
+        """Start the generation worker (in the server's event loop)."""
         self.queue = asyncio.Queue()  # bounded by submit's admission (waiting + being checked <= cfg.queue)
         self.worker = asyncio.get_running_loop().create_task(self._work())
 
     async def stop(self) -> None:
+        """Cancel the worker, stop the pool and remove the jobs' files."""
         if self.worker is not None:
             self.worker.cancel()
         self.pool.shutdown(wait=False, cancel_futures=True)
@@ -201,6 +203,7 @@ class Studio:
             self.speakers.lookup(job.speaker)
 
     def job_info(self, job_id: str) -> dict:
+        """The info of ``job_id``; NotHeld (404) when there is none."""
         if job_id not in self.jobs:
             raise NotHeld(f"no job {job_id!r} on this server")
         position = self.waiting.index(job_id) if job_id in self.waiting else None
@@ -274,8 +277,7 @@ class Studio:
         if not 8000 <= rate <= 192000:
             raise DataError(f"live audio at {rate} Hz: send 8-192 kHz PCM (16 kHz is what the model hears)")
         try:
-            stream = GestureStream(self.gen, speaker=who.index, sampler=self.cfg.sampler, right_context=self.cfg.right_context,
-                                   hop=self.cfg.hop, sample_rate=rate)
+            stream = GestureStream(self.gen, speaker=who.index, sampler=self.cfg.sampler, live=self.cfg.live, sample_rate=rate)
         except ValueError as exc:
             raise DataError(f"--hop: {exc}") from None
         if self.store.avatar is not None:  # compile the live bursts' retargeting now, not inside the stream
@@ -297,6 +299,8 @@ class LiveSession:
         self.sent = 0
 
     def feed(self, blocks: list[tuple[bytes, float]], finish: bool = False) -> dict | None:
+        """Push PCM blocks ``(16-bit LE bytes, capture time)`` (and the end, when ``finish``); the ``frames`` message of
+        what is ready since the last call (joints, latencies, the face and avatar tracks when drawn), or None."""
         for data, at in blocks:
             if len(data) % 2:
                 raise DataError(f"a live audio block of {len(data)} bytes: send 16-bit PCM (2 bytes a sample)")
@@ -322,4 +326,5 @@ class LiveSession:
         return msg
 
     def close(self) -> None:
+        """Stop the session's worker thread."""
         self.pool.shutdown(wait=False, cancel_futures=True)
