@@ -28,7 +28,7 @@ def test_hubert_round_trip_keeps_outputs(tmp_path):
     assert kind == "hubert"
     ref_model = transformers.HubertModel.from_pretrained(str(src)).eval()
     model = transformers.HubertModel(ref_model.config).eval()
-    missing, unexpected = model.load_state_dict(sd, strict=True)
+    missing, unexpected = model.load_state_dict(sd, strict=False)
     assert missing == ["masked_spec_embed"] and unexpected == []
     x = torch.from_numpy(np.random.default_rng(0).normal(size=(1, 5000)).astype(np.float32))
     with torch.no_grad():

@@ -74,7 +74,7 @@ def test_round_trip_to_torch_and_old_weight_norm_names(tmp_path):
     back = _torch_model()
     for p in back.parameters():
         torch.nn.init.zeros_(p) if p.ndim == 1 else None
-    missing, unexpected = back.load_state_dict({k: torch.from_numpy(v) for k, v in hubert_state_dict(params).items()}, strict=True)
+    missing, unexpected = back.load_state_dict({k: torch.from_numpy(v) for k, v in hubert_state_dict(params).items()}, strict=False)
     assert missing == ["masked_spec_embed"] and unexpected == []
     assert _max_err(_reference(back, x), ref) == 0.0
     # a fairseq-era .bin (weight_g / weight_v names, HubertForCTC's "hubert." prefix) loads with weights_only

@@ -286,7 +286,7 @@ def _write_manifest(out: str, staging: str, data: Beat2DataConfig, cfg: PrepareC
                 metas.append(json.load(fh))
         offsets = np.concatenate([[0], np.cumsum([m["frames"] for m in metas])]).astype(np.int64)
         seq_rows = [{"id": c, "speaker": m["speaker"], "offset": int(o), "frames": m["frames"]}
-                    for c, m, o in zip(ids, metas, offsets, strict=True)]
+                    for c, m, o in zip(ids, metas, offsets[:-1], strict=True)]
         win = np.asarray([(i, offsets[i] + s, L) for i, m in enumerate(metas) for s, L in m["windows"]], np.int64).reshape(-1, 3)
         for field in fields:
             target = os.path.join(out, split, f"{field}.npy")

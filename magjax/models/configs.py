@@ -91,7 +91,7 @@ class MTAVAEConfig:
         check_split(tuple(as_spec(n, extra) for n in self.parts))
         if self.part_vae and len(self.part_vae) != len(self.parts):
             raise ValueError(f"part_vae has {len(self.part_vae)} entries for the {len(self.parts)} parts {list(self.parts)}")
-        for name, v in zip(self.parts, self.part_vae, strict=True):
+        for name, v in zip(self.parts, self.part_vae, strict=bool(self.part_vae)):  # no part_vae: none to check
             for field in ("code_dim", "stride", "causal_decoder"):
                 if getattr(v, field) != getattr(self.vae, field):
                     raise ValueError(f"part {name!r}: its VAE's {field} {getattr(v, field)} differs from the others' "
