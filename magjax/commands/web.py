@@ -9,6 +9,7 @@ from magjax.commands.args import add_sampler_args, positive_int, sampler_config
 from magjax.commands.generate import hop_seconds, hubert_context
 from magjax.core.errors import MagjaxError
 from magjax.core.live import LIVE, LiveConfig
+from magjax.web.limits import SERVE
 
 LOCAL = ("127.0.0.1", "localhost", "::1")
 
@@ -130,16 +131,19 @@ def register(sub) -> None:
     p.add_argument("--checkpoint", required=True, help="stage-2 workdir (magjax train mmag)")
     p.add_argument("--hubert-model", help="HuBERT directory when it moved since magjax prepare")
     _common(p)
-    p.add_argument("--queue", type=positive_int, default=4, help="uploads waiting at most (default 4); more are refused")
-    p.add_argument("--max-live", type=positive_int, default=1, help="live streams at once (default 1: one fits two cores)")
-    p.add_argument("--live-backlog", type=_seconds, default=10.0, metavar="S",
-                   help="seconds of a live stream's audio waiting for generation at most (default 10); a client past it is "
-                   "told and disconnected")
-    p.add_argument("--max-upload-mb", type=float, default=50.0, help="largest upload in MB (default 50)")
-    p.add_argument("--keep-results", type=positive_int, default=20,
-                   help="finished uploads kept with their files (default 20); past it the oldest finished are removed")
-    p.add_argument("--keep-mb", type=float, default=2000.0,
-                   help="disk the kept uploads may take in MB (default 2000); past it the oldest finished are removed")
+    p.add_argument("--queue", type=positive_int, default=SERVE.queue,
+                   help=f"uploads waiting at most (default {SERVE.queue}); more are refused")
+    p.add_argument("--max-live", type=positive_int, default=SERVE.max_live,
+                   help=f"live streams at once (default {SERVE.max_live}: one fits two cores)")
+    p.add_argument("--live-backlog", type=_seconds, default=SERVE.live_backlog, metavar="S",
+                   help=f"seconds of a live stream's audio waiting for generation at most (default {SERVE.live_backlog:g}); a "
+                   "client past it is told and disconnected")
+    p.add_argument("--max-upload-mb", type=float, default=SERVE.max_upload_mb,
+                   help=f"largest upload in MB (default {SERVE.max_upload_mb:g})")
+    p.add_argument("--keep-results", type=positive_int, default=SERVE.keep_results,
+                   help=f"finished uploads kept with their files (default {SERVE.keep_results}); past it the oldest finished are removed")
+    p.add_argument("--keep-mb", type=float, default=SERVE.keep_mb,
+                   help=f"disk the kept uploads may take in MB (default {SERVE.keep_mb:g}); past it the oldest finished are removed")
     p.add_argument("--hop", type=hop_seconds, default=LIVE.hop, metavar="S",
                    help=f"live windows' hop in seconds (default {LIVE.hop}; 'window': the run's window hop), as magjax stream")
     p.add_argument("--right-context", type=_seconds, default=LIVE.right_context, metavar="S",

@@ -35,6 +35,7 @@ from magjax.output.export import export_bvh
 from magjax.output.render import render
 from magjax.readers.beat2 import Motion, load_motion
 from magjax.web.face_mesh import face_track
+from magjax.web.limits import SERVE
 from magjax.web.motions import LIVE_CHUNK, MotionStore, NotHeld, avatar_track, poses_joints, view_motion
 
 DOWNLOADS = {"npz": "motion.npz", "bvh": "motion.bvh", "mp4": "motion.mp4"}
@@ -42,18 +43,16 @@ DOWNLOADS = {"npz": "motion.npz", "bvh": "motion.bvh", "mp4": "motion.mp4"}
 
 @dataclasses.dataclass(frozen=True)
 class StudioConfig:
-    """Limits and live settings of ``magjax serve``: ``queue`` jobs waiting at most, ``max_live`` live
-    streams at once, uploads up to ``max_upload_mb``, ``live_backlog`` seconds of a live stream's audio
-    waiting at most; live streams at ``live``'s timing (``LiveConfig``: hop, right and HuBERT context) with ``sampler``;
-    finished uploads kept: ``keep_results`` at most, within ``keep_mb`` of disk (the oldest finished removed
-    first, their files and result motion with them)."""
+    """Limits and live settings of ``magjax serve``: the limits of ``ServeLimits`` (``magjax.web.limits``: what each
+    means, and the defaults) and the live streams' timing ``live`` (``LiveConfig``: hop, right and HuBERT context) and
+    ``sampler``."""
 
-    queue: int = 4
-    max_live: int = 1
-    max_upload_mb: float = 50.0
-    live_backlog: float = 10.0  # seconds of live audio waiting for the stream at most; past it the socket is refused
-    keep_results: int = 20  # finished uploads kept (files, result motion) at most; the oldest finished go first
-    keep_mb: float = 2000.0  # disk the kept uploads may take at most
+    queue: int = SERVE.queue
+    max_live: int = SERVE.max_live
+    max_upload_mb: float = SERVE.max_upload_mb
+    live_backlog: float = SERVE.live_backlog
+    keep_results: int = SERVE.keep_results
+    keep_mb: float = SERVE.keep_mb
     live: LiveConfig = LIVE
     sampler: SamplerConfig = SamplerConfig()
 
