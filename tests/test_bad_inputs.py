@@ -282,8 +282,8 @@ def test_bad_input_is_answered_in_one_line(case, build, expected, stage2, tiny_c
     args = build(tmp_path, tiny_corpus, stage2)
     out = tmp_path / "out.npz"
     if args[0] in ("generate", "train", "render", "stream", "export"):
-        out = {"render": "out.mp4", "export": "out.glb"}.get(args[0], "")
-        argv = args + ["--out", str(tmp_path / out)] if args[0] in ("render", "export") else args
+        named = {"render": "out.mp4", "export": "out.glb"}.get(args[0], "")
+        argv = args + ["--out", str(tmp_path / named)] if args[0] in ("render", "export") else args
         argv = argv + (["--out", str(out)] if args[0] == "generate" else [])
     else:
         argv = ["generate", "--checkpoint", str(stage2 / "mmag"), "--num-iter", "2", "--steps", "3", "--no-progress", *args, "--out",

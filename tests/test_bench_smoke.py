@@ -5,7 +5,6 @@ the trained tiny run, with the ``stage2`` group)."""
 
 import json
 import pathlib
-import shutil
 
 import pytest
 from scripts_in_process import check_rows, run_script
@@ -148,12 +147,10 @@ def test_sampler_settings_and_stream_quick(stage2, tmp_path):
     assert all(alone["kept_vs_hint_deg"][p]["mean"] > 0 for p in ("upper", "hands", "lower"))  # the decode, not the hint's pose
     assert model["cost"]["seconds_hinted"] > 0 and "part hints" not in model
 
-    # scripts/bench_heads.py --quick over the same stage 1 and evaluator: a DDPM and a flow stage 2 of one seed, the
-    # DDPM one the fixture's run (80 steps: a finished run in --runs is reused), the flow one trained by the script
+    # scripts/bench_heads.py --quick over the same stage 1 and evaluator: a DDPM and a flow stage 2 trained from one seed
     out = tmp_path / "heads.json"
-    shutil.copytree(stage2 / "mmag", tmp_path / "heads" / "ddpm_seed0")
     res = run_script("bench_heads", ["--cache", stage2 / "cache", "--vae", stage2 / "vae", "--evaluator", tmp_path / "fgd",
-                                     "--runs", tmp_path / "heads", "--quick", "--steps", "80", "--time", "--json", out])
+                                     "--runs", tmp_path / "heads", "--quick", "--time", "--json", out])
     assert res.returncode == 0, res.stderr[-3000:]
     data = json.loads(out.read_text())
     assert set(data["quality"]) == {"DDPM 50 steps (MAR's)", "flow, Euler 2 steps"}

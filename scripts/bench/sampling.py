@@ -19,17 +19,15 @@ def _one_layout(x_path):
     return [_one_layout(v) for v in x_path] if isinstance(x_path, list) else x_path
 
 
-def _slab_chain(model, scfg, diffusion, slots: int, noise, k_max: int):
-    """``(params, window inputs) -> tokens``: the library's denoiser chain (``sampling.chain``) of one round's
+def _slab_chain(program, slots: int, noise, k_max: int):
+    """``(params, window inputs) -> tokens``: the library's denoiser chain (``WindowProgram.chain``) of one round's
     slab of ``slots`` tokens of one row (the transformer's output at them zero), jitted."""
     import jax
     import jax.numpy as jnp
 
-    from magjax.generation.sampling import chain
-
-    z = jnp.zeros((1, 1, slots, model.cfg.width))
+    z = jnp.zeros((1, 1, slots, program.model.cfg.width))
     pos, n_next = jnp.arange(slots)[None], jnp.zeros((1,), jnp.int32)
-    return jax.jit(lambda p, w: chain(model, scfg, diffusion, p, w, z, pos, n_next, 0, noise, k_max))
+    return jax.jit(lambda p, w: program.chain(p, w, z, pos, n_next, 0, noise, k_max))
 
 
 def window_gflop(model, params, scfg, b: int) -> float:
@@ -102,13 +100,12 @@ def bench_sampling(quick: bool) -> list[dict]:
     from magjax.generation.generator import parts_to_poses
     from magjax.generation.sampling import (
         SamplerConfig,
+        WindowGiven,
+        WindowProgram,
         make_window_sampler,
         reveal_slots,
         rows_noise,
         sampler_phases,
-        sampler_process,
-        transformer_pass,
-        window_inputs,
     )
     from magjax.kernels import rows_dense
     from magjax.models.diffloss import chain_weights
@@ -142,23 +139,23 @@ def bench_sampling(quick: bool) -> list[dict]:
         spk = np.zeros(1, np.int32)
         seed_tok = np.zeros((1, l, c), np.float32)
         # the sampler's own pieces (magjax.generation.sampling), each jitted alone on one row's window
-        diffusion = sampler_process(model, scfg)
         known, orders = np.arange(l)[None] < n_seed, np.arange(l, dtype=np.int32)[None]
-        kernel = rows_dense.resolve(scfg.chain_kernel)
-        w, state = jax.jit(lambda p: window_inputs(model, diffusion, p, low, hub, words, spk, seed_tok, orders, known, None,
-                                                   scfg.num_iter, kernel))(params)
+        program = WindowProgram(model, dataclasses.replace(scfg, chain_kernel=rows_dense.resolve(scfg.chain_kernel)), n_seed)
+        diffusion = program.diffusion
+        given = WindowGiven(low, hub, words, spk, seed_tok)
+        w, state = jax.jit(lambda p: program.inputs(p, given, orders, known, None))(params)
         noise = rows_noise(jax.random.key(0)[None])
         phases = sampler_phases(model, scfg, l, n_seed)
         _, k = reveal_slots(scfg, l - n_seed)
         t_pass = t_chains = 0.0  # one window's transformer passes and chains: each phase's, times its rounds
         for ph in phases:
-            one_pass = jax.jit(lambda p, w_, st, ph=ph: transformer_pass(model, scfg, p, w_, st, ph))
+            one_pass = jax.jit(lambda p, w_, st, ph=ph: program.transformer_pass(p, w_, st, ph))
             one_pass(params, w, state).block_until_ready()
             t_pass += (ph.stop - ph.start) * median_time(lambda: one_pass(params, w, state).block_until_ready(), 5)
-            slab = _slab_chain(model, scfg, diffusion, ph.slots, noise, k)
+            slab = _slab_chain(program, ph.slots, noise, k)
             slab(params, w).block_until_ready()
             t_chains += (ph.stop - ph.start) * median_time(lambda: slab(params, w).block_until_ready(), 5)
-        largest = _slab_chain(model, scfg, diffusion, k, noise, k)  # the largest slab: the step against its floor
+        largest = _slab_chain(program, k, noise, k)  # the largest slab: the step against its floor
         largest(params, w).block_until_ready()
         t_chain = median_time(lambda: largest(params, w).block_until_ready(), 5)
         x_path = _one_layout(jax.eval_shape(lambda h: chain_weights(h, False), params["head"]))
