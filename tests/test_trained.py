@@ -97,3 +97,14 @@ def test_load_model_names_what_is_wrong(stage2, tmp_path):
         meta_file.write_text(json.dumps(meta))
     with pytest.raises(ModelFileError, match="the feature cache it was trained on is not at"):
         load_model(str(moved))
+
+
+def test_fusion_inputs_standardise_the_low_level_features():
+    """Training and generation feed MMAG the same inputs: MFCC then onset / amplitude, each channel shifted and
+    scaled by the run's statistics; HuBERT and word ids as they come (None when absent)."""
+    from magjax.trained.model import fusion_inputs
+
+    batch = {"mfcc": np.array([[[1.0, 2.0, 3.0]]]), "onset_amp": np.array([[[4.0, 5.0]]])}
+    low, hubert, words = fusion_inputs(batch, {"feature_shift": np.arange(5.0), "feature_scale": np.full(5, 2.0)})
+    np.testing.assert_allclose(np.asarray(low), [[[2.0, 2.0, 2.0, 2.0, 2.0]]])
+    assert hubert is None and words is None
