@@ -16,9 +16,8 @@ frames, plus compute.
 
 A shorter hop (``LiveConfig.hop``, seconds; the default 0.5 s) gives short hops: every window knows all but its
 last ``hop`` frames (the window before it generated them) and samples those, so a frame waits for at most one hop
-of audio. The stream then
-starts on ``L - hop`` frames of silence in the seed pose before the audio (not output), so the first window
-too samples just one hop: the first frame is out a hop after its audio.
+of audio. The stream then starts on ``L - hop`` frames of silence in the seed pose before the audio (not output),
+so the first window too samples just one hop: the first frame is out a hop after its audio.
 
 ``live=None`` computes features on the offline grid (``Generator.CHUNK_FRAMES`` frames per chunk,
 ``CONTEXT_FRAMES`` either side) at the window hop: the streamed motion then equals ``Generator.generate`` on the
@@ -241,8 +240,8 @@ class GestureStream:
 
     def _audio_time(self, frame: int) -> float:
         """When the push that completed frame ``frame``'s audio happened."""
-        need = min(self.pushed,
-                   -(-(frame + 1) * SAMPLE_RATE // FPS))  # in integers: (f + 1) x 533.33 in floats can round past a whole sample
+        # in integers: (f + 1) x 533.33 in floats can round past a whole sample
+        need = min(self.pushed, -(-(frame + 1) * SAMPLE_RATE // FPS))
         i = int(np.searchsorted(self.push_ends, need))
         return self.push_times[min(i, len(self.push_times) - 1)]
 
