@@ -13,7 +13,7 @@
   XLA's cache key holds the client's device topology, so a child process shares entries only while it
   keeps the 8 devices: run children with this environment as it is;
 - the CPU chain kernel (``magjax.kernels.rows_dense``) built into a fresh directory per run, shared likewise;
-- on an xdist worker, numba's cache (librosa) in a directory of that worker's own.
+- on an xdist worker, numba's cache (librosa) in a directory of that worker's own, kept across runs.
 
 The suite runs on pytest-xdist workers, one per core up to four (``addopts`` in pyproject.toml; ``-n0``
 runs it in this process). They share the compilation cache. ``pytest_collection_modifyitems`` keeps what
@@ -49,9 +49,19 @@ if "MAGJAX_KERNEL_CACHE" not in os.environ:  # the chain kernel (magjax.kernels)
 
 if os.environ.get("PYTEST_XDIST_WORKER") and "NUMBA_CACHE_DIR" not in os.environ:
     # librosa's numba functions cache their machine code beside their sources; two workers compiling and
-    # loading the same cache entries at once can crash one of them (a segfault in a cached gufunc)
-    _numba_dir = tempfile.mkdtemp(prefix=f"magjax-tests-numba-{os.environ['PYTEST_XDIST_WORKER']}-")
-    atexit.register(shutil.rmtree, _numba_dir, ignore_errors=True)
+    # loading the same cache entries at once can crash one of them (a segfault in a cached gufunc). Each worker
+    # keeps its own, across runs (librosa's first onset envelope compiles for ~20 s, 2 s from the cache; numba
+    # keys entries by source and CPU): one process per directory, held by a lock for the worker's life; a
+    # directory another run holds, or none writable, gives a fresh one for this run
+    _worker = os.environ["PYTEST_XDIST_WORKER"]
+    _numba_dir = os.path.join(os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "magjax-tests", "numba", _worker)
+    try:
+        os.makedirs(_numba_dir, exist_ok=True)
+        _numba_lock = open(os.path.join(_numba_dir, ".lock"), "w")  # noqa: SIM115 (held open for the process's life)
+        fcntl.flock(_numba_lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        _numba_dir = tempfile.mkdtemp(prefix=f"magjax-tests-numba-{_worker}-")
+        atexit.register(shutil.rmtree, _numba_dir, ignore_errors=True)
     os.environ["NUMBA_CACHE_DIR"] = _numba_dir
 
 import importlib.util  # noqa: E402
