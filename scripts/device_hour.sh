@@ -3,7 +3,7 @@
 # (python scripts/wheelhouse.py build wheels --python 3.12 --have host-pip-list.txt, made where there is network),
 #   bash scripts/device_hour.sh
 # installs magjax offline into $OUT/site (the host's environment untouched), checks magjax's API names against the
-# host's JAX (scripts/api_audit.py), runs scripts/device_check.py within
+# host's JAX (scripts/api_audit.py), runs python -m scripts.bench device within
 # $BUDGET seconds (its rows are written as each phase ends), then the inner-loop tests (pytest -m "not slow", on
 # the CPU of the host's own JAX) for at most $TEST_BUDGET seconds. Everything lands in $OUT. CHECK_ARGS=--tiny: the
 # dry run on a CPU (the tiny configs).
@@ -23,7 +23,7 @@ fi
 export PYTHONPATH="$OUT/site${PYTHONPATH:+:$PYTHONPATH}"
 "$PY" -c "import jax, magjax; print('jax', jax.__version__, jax.devices())" | tee "$OUT/versions.txt"
 "$PY" scripts/api_audit.py --out "$OUT/api_audit.md" > /dev/null 2>&1; echo "api_audit exit $?" | tee -a "$OUT/versions.txt"
-"$PY" scripts/device_check.py --budget "$BUDGET" ${CHECK_ARGS:-} --out "$OUT/device_check.md" --json "$OUT/device_check.json" \
+"$PY" -m scripts.bench device --budget "$BUDGET" ${CHECK_ARGS:-} --out "$OUT/device_check.md" --json "$OUT/device_check.json" \
     > "$OUT/device_check.log" 2>&1
 echo "device_check exit $?" >> "$OUT/device_check.log"
 timeout "$TEST_BUDGET" "$PY" -m pytest -m "not slow" -q -p no:cacheprovider --durations=0 > "$OUT/tests.log" 2>&1

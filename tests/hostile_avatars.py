@@ -18,9 +18,7 @@ import os
 import struct
 import sys
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
-
-from magjax.output.glb import glb_bytes, read_glb  # noqa: E402
+from magjax.output.glb import glb_bytes, read_glb
 
 SECRET_NAME = "secret.txt"
 

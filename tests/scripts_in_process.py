@@ -1,19 +1,15 @@
-"""The scripts' smoke runs in the test process: ``run_script("bench", [...])`` calls ``scripts/bench``'s
-``main(argv)`` here, stdout and stderr captured, so every smoke run shares the suite's imports, its jitted
+"""The scripts' smoke runs in the test process: ``run_script("bench", ["face", ...])`` calls ``python -m
+scripts.bench``'s ``main(argv)`` here (``script_module("wheelhouse")``: a tool's module), stdout and stderr
+captured, so every smoke run shares the suite's imports, its jitted
 library functions and its persistent compilation cache (same device topology: one cache key) instead of
 paying a fresh interpreter each."""
 
 import contextlib
 import dataclasses
 import importlib
-import importlib.util
 import io
 import math
-import pathlib
 import sys
-
-SCRIPTS = pathlib.Path(__file__).resolve().parents[1] / "scripts"
-_modules: dict = {}
 
 
 @dataclasses.dataclass
@@ -23,27 +19,20 @@ class Result:
     stderr: str
 
 
-def _module(name: str):
-    if name not in _modules:
-        if str(SCRIPTS) not in sys.path:
-            sys.path.insert(0, str(SCRIPTS))  # the scripts import their shared helpers (run_args, bench_models)
-        if (SCRIPTS / name / "__main__.py").exists():  # a package of scripts (``python scripts/bench``)
-            _modules[name] = importlib.import_module(f"{name}.__main__")
-        else:
-            spec = importlib.util.spec_from_file_location(f"scripts_{name}", SCRIPTS / f"{name}.py")
-            module = importlib.util.module_from_spec(spec)
-            spec.loader.exec_module(module)
-            _modules[name] = module
-    return _modules[name]
+def script_module(name: str):
+    """The module ``python -m scripts.NAME`` runs (a package's ``__main__``); the repository root is on the path
+    (pytest's ``pythonpath``)."""
+    module = importlib.import_module(f"scripts.{name}")
+    return importlib.import_module(f"scripts.{name}.__main__") if hasattr(module, "__path__") else module
 
 
 def run_script(name: str, argv: list[str]) -> Result:
-    """``python scripts/NAME.py ARGV`` (or ``python scripts/NAME ARGV``, a package) as a call: its exit status (``SystemExit`` taken as
+    """``python -m scripts.NAME ARGV`` as a call: its exit status (``SystemExit`` taken as
     the interpreter would: a message is printed to stderr, status 1) and what it printed."""
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
         try:
-            code = _module(name).main([str(a) for a in argv])
+            code = script_module(name).main([str(a) for a in argv])
         except SystemExit as exc:
             code = exc.code
             if not isinstance(code, int):

@@ -7,7 +7,6 @@ import sys
 
 import numpy as np
 import pytest
-from browser import ServerProcess, chromium, require_browser, wait_for
 
 from magjax.body import default_body_model
 from magjax.output.avatar import load_avatar
@@ -15,6 +14,7 @@ from magjax.output.expressions import JAW_OPEN
 from magjax.output.retarget import retarget
 from magjax.readers.beat2 import load_motion
 from magjax.testing.avatars import write_avatar
+from magjax.testing.browser import ServerProcess, chromium, require_browser, wait_for
 
 FRAMES = (0, 20, 75)
 

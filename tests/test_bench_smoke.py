@@ -18,7 +18,7 @@ def test_reproduce_tables_quick(tmp_path):
     """Table 1 end to end at smoke size (--quick: the demo's tiny corpus and steps); the table has every row."""
     pytest.importorskip("transformers")  # the random CLAP behind the MTA-VAE row
     script = ["--out", tmp_path / "t", "--quick", "--tables", "1", "--devices", "1"]
-    res = run_script("reproduce_tables", script)
+    res = run_script("bench", ["tables", *script])
     assert res.returncode == 0, res.stderr[-3000:]
     text = (tmp_path / "t" / "tables.md").read_text()
     assert "| MAG (VAE) |" in text and "| MAG (MTA-VAE) |" in text and "| ground truth |" in text
@@ -30,7 +30,7 @@ def test_reproduce_tables_quick(tmp_path):
         for row in table["rows"]:
             assert row["fgd"] > -1e-5 and 0 < row["bc"] < 2 and row["diversity"] > 0, row  # ground truth: 0 up to sqrtm rounding
     # re-running skips every finished step
-    res = run_script("reproduce_tables", script)
+    res = run_script("bench", ["tables", *script])
     assert res.returncode == 0 and "$ magjax train" not in res.stdout
 
 
@@ -86,8 +86,8 @@ def test_bench_sections_quick(tmp_path):
 
 
 def test_sampler_settings_and_stream_quick(stage2, tmp_path):
-    """scripts/bench_sampler_settings.py --quick: two settings' quality (the trained tiny run, with its
-    shuffled-audio control) and time (tiny size); scripts/bench_stream.py, bench_live_hubert.py and bench_hints.py --quick on the same
+    """scripts/bench/sampler_settings.py --quick: two settings' quality (the trained tiny run, with its
+    shuffled-audio control) and time (tiny size); scripts/bench/stream.py, bench live_hubert and bench hints --quick on the same
     run."""
     from magjax.cli import main
 
@@ -95,8 +95,8 @@ def test_sampler_settings_and_stream_quick(stage2, tmp_path):
     assert main(["train", "evaluator", "--config", "configs/fgd_evaluator.py:tiny,steps=30", "--data", str(stage2 / "cache"),
                  "--workdir", str(tmp_path / "fgd"), *common]) == 0  # the evaluator test's program: one compile serves both
     out = tmp_path / "settings.json"
-    res = run_script("bench_sampler_settings", ["--run", stage2 / "mmag", "--cache", stage2 / "cache", "--evaluator", tmp_path / "fgd",
-                                                "--quick", "--json", out])
+    res = run_script("bench", ["sampler_settings", "--run", stage2 / "mmag", "--cache", stage2 / "cache", "--evaluator", tmp_path / "fgd",
+                               "--quick", "--json", out])
     assert res.returncode == 0, res.stderr[-3000:]
     data = json.loads(out.read_text())
     names = {"DDPM 50 steps, 16 rounds (MAR's)", "DDIM 10 steps, 8 rounds"}
@@ -106,10 +106,10 @@ def test_sampler_settings_and_stream_quick(stage2, tmp_path):
         assert q["model"]["diversity"] > 0 and set(q["shuffled_audio"]) == {"fgd", "bc", "diversity", "wrist_loudness_r"}
         assert abs(q["ground_truth"]["fgd"]) < 1e-6
 
-    # scripts/bench_stream.py --quick on the same run and evaluator: the latency row and the right-context table
+    # scripts/bench/stream.py --quick on the same run and evaluator: the latency row and the right-context table
     out = tmp_path / "stream.json"
-    res = run_script("bench_stream", ["--run", stage2 / "mmag", "--cache", stage2 / "cache", "--evaluator", tmp_path / "fgd",
-                                      "--quick", "--json", out])
+    res = run_script("bench", ["stream", "--run", stage2 / "mmag", "--cache", stage2 / "cache", "--evaluator", tmp_path / "fgd",
+                               "--quick", "--json", out])
     assert res.returncode == 0, res.stderr[-3000:]
     data = json.loads(out.read_text())
     (lat,) = data["latency"]
@@ -120,9 +120,9 @@ def test_sampler_settings_and_stream_quick(stage2, tmp_path):
     assert hop["hop"] == "0.5 s" and hop["hop_frames"] == 15 and hop["decoder_lookahead"] == 8 and 0 < hop["p50_s"] <= hop["max_s"]
     assert hop["algorithmic_max_s"] == pytest.approx((15 + 8) / 30, abs=1e-3)  # a hop and the decoders' look-ahead
 
-    # scripts/bench_live_hubert.py --quick on the same run (its HuBERT): per-chunk cost, distance, the motion
+    # scripts/bench/live_hubert.py --quick on the same run (its HuBERT): per-chunk cost, distance, the motion
     out = tmp_path / "live_hubert.json"
-    res = run_script("bench_live_hubert", ["--run", stage2 / "mmag", "--cache", stage2 / "cache", "--quick", "--json", out])
+    res = run_script("bench", ["live_hubert", "--run", stage2 / "mmag", "--cache", stage2 / "cache", "--quick", "--json", out])
     assert res.returncode == 0, res.stderr[-3000:]
     data = json.loads(out.read_text())
     assert [r["option"] for r in data["features"]] == ["per chunk, 2 s", "live, 2 s"]
@@ -131,9 +131,9 @@ def test_sampler_settings_and_stream_quick(stage2, tmp_path):
     assert scale["joint_error_mm"] > 0 and [r["option"] for r in motion] == ["per chunk, 2 s", "live, 2 s"]
     assert all(0 < r["joint_error_mm"] < 1000 for r in motion)
 
-    # scripts/bench_hints.py --quick on the same run: 2-s in-filling against free generation, the seams, the sampler alone
+    # scripts/bench/hints.py --quick on the same run: 2-s in-filling against free generation, the seams, the sampler alone
     out = tmp_path / "hints.json"
-    res = run_script("bench_hints", ["--run", stage2 / "mmag", "--cache", stage2 / "cache", "--quick", "--json", out])
+    res = run_script("bench", ["hints", "--run", stage2 / "mmag", "--cache", stage2 / "cache", "--quick", "--json", out])
     assert res.returncode == 0, res.stderr[-3000:]
     data = json.loads(out.read_text())
     assert data["seeds"] == [0] and data["gt_speed_p99_m_per_s"] > 0
@@ -147,10 +147,10 @@ def test_sampler_settings_and_stream_quick(stage2, tmp_path):
     assert all(alone["kept_vs_hint_deg"][p]["mean"] > 0 for p in ("upper", "hands", "lower"))  # the decode, not the hint's pose
     assert model["cost"]["seconds_hinted"] > 0 and "part hints" not in model
 
-    # scripts/bench_heads.py --quick over the same stage 1 and evaluator: a DDPM and a flow stage 2 trained from one seed
+    # scripts/bench/heads.py --quick over the same stage 1 and evaluator: a DDPM and a flow stage 2 trained from one seed
     out = tmp_path / "heads.json"
-    res = run_script("bench_heads", ["--cache", stage2 / "cache", "--vae", stage2 / "vae", "--evaluator", tmp_path / "fgd",
-                                     "--runs", tmp_path / "heads", "--quick", "--time", "--json", out])
+    res = run_script("bench", ["heads", "--cache", stage2 / "cache", "--vae", stage2 / "vae", "--evaluator", tmp_path / "fgd",
+                               "--runs", tmp_path / "heads", "--quick", "--time", "--json", out])
     assert res.returncode == 0, res.stderr[-3000:]
     data = json.loads(out.read_text())
     assert set(data["quality"]) == {"DDPM 50 steps (MAR's)", "flow, Euler 2 steps"}
@@ -175,10 +175,10 @@ def test_bench_scaling_and_compile_cache_quick(stage2, tiny_corpus, tmp_path):
 
 @pytest.mark.filterwarnings("ignore::sklearn.exceptions.ConvergenceWarning")  # 3 epochs: a smoke run, not a fit
 def test_context_probe_quick(stage2, tiny_corpus, tmp_path):
-    """scripts/context_probe.py end to end at smoke size: one row per audio half-width, finite scores."""
+    """scripts/bench/context.py end to end at smoke size: one row per audio half-width, finite scores."""
     out = tmp_path / "probe.json"
-    res = run_script("context_probe", ["--run", stage2 / "mmag", "--data", tiny_corpus, "--windows", "2", "6", "--epochs", "3",
-                                       "--json", out])
+    res = run_script("bench", ["context", "--run", stage2 / "mmag", "--data", tiny_corpus, "--windows", "2", "6", "--epochs", "3",
+                               "--json", out])
     assert res.returncode == 0, res.stderr[-3000:]
     rows = json.loads(out.read_text())["rows"]
     assert [r["window"] for r in rows] == [2, 6]
@@ -188,24 +188,24 @@ def test_context_probe_quick(stage2, tiny_corpus, tmp_path):
 
 
 def test_held_out_bc_quick(stage2, tiny_corpus, tmp_path):
-    """scripts/held_out_bc.py end to end at smoke size: the larger corpus repeats the tiny one's clips, every
+    """scripts/bench/held_out_bc.py end to end at smoke size: the larger corpus repeats the tiny one's clips, every
     sequence not trained on gets a finite gap; a corpus that is not synthetic is one line, exit 2."""
-    script = ["--run", stage2 / "mmag"]
+    script = ["held_out_bc", "--run", stage2 / "mmag"]
     out = tmp_path / "gaps.json"
-    res = run_script("held_out_bc", [*script, "--data", tiny_corpus, "--minutes", "0.8", "--out", tmp_path / "more", "--json", out])
+    res = run_script("bench", [*script, "--data", tiny_corpus, "--minutes", "0.8", "--out", tmp_path / "more", "--json", out])
     assert res.returncode == 0, res.stderr[-3000:]
     gaps = json.loads(out.read_text())["gaps"]
     assert len(gaps) == 2 * 3 and all(-1 < g < 1 for g in gaps)  # 2 speakers x 4 clips, 1 each trained on
     assert "6 held-out sequences: BC gap" in res.stdout
-    res = run_script("held_out_bc", [*script, "--data", tmp_path, "--out", tmp_path / "x"])
+    res = run_script("bench", [*script, "--data", tmp_path, "--out", tmp_path / "x"])
     assert res.returncode == 2 and "not a synthetic corpus" in res.stderr and res.stderr.count("\n") == 1
 
 
 def test_bench_face_cost_tiny(tmp_path):
-    """scripts/bench_face.py --cost at tiny size: body-only and body + face side by side, a window's time, generation
+    """scripts/bench/face.py --cost at tiny size: body-only and body + face side by side, a window's time, generation
     and live latency for each."""
     out = tmp_path / "cost.json"
-    res = run_script("bench_face", ["--cost", "--sizes", "tiny", "--seconds", "4", "--json", out])
+    res = run_script("bench", ["face", "--cost", "--sizes", "tiny", "--seconds", "4", "--json", out])
     assert res.returncode == 0, res.stderr[-2000:]
     rows = json.loads(out.read_text())["cost"]
     assert [r["parts"] for r in rows] == ["upper+hands+lower", "upper+hands+lower+face"]
@@ -214,9 +214,9 @@ def test_bench_face_cost_tiny(tmp_path):
 
 
 def test_bench_xpath_tiny(tmp_path):
-    """scripts/bench_xpath.py on a small head: every library's row for each row count, against one floor."""
+    """scripts/bench/xpath.py on a small head: every library's row for each row count, against one floor."""
     out = tmp_path / "xpath.json"
-    res = run_script("bench_xpath", ["--rows", "1", "3", "--width", "64", "--depth", "1", "--token-dim", "8", "--json", out])
+    res = run_script("bench", ["xpath", "--rows", "1", "3", "--width", "64", "--depth", "1", "--token-dim", "8", "--json", out])
     assert res.returncode == 0, res.stderr[-3000:]
     rows = json.loads(out.read_text())
     steps = [r for r in rows if "library" in r]
@@ -230,10 +230,11 @@ def test_bench_xpath_tiny(tmp_path):
 
 
 def test_device_check_tiny(tmp_path):
-    """scripts/device_check.py at tiny size on the CPU (bf16 steps; parity has its own tests): the table
+    """scripts/bench/device.py at tiny size on the CPU (bf16 steps; parity has its own tests): the table
     has both train steps and both sampler rows."""
     out = tmp_path / "check.md"
-    res = run_script("device_check", ["--tiny", "--dtypes", "bfloat16", "--skip-parity", "--out", out, "--json", tmp_path / "check.json"])
+    res = run_script("bench", ["device", "--tiny", "--dtypes", "bfloat16", "--skip-parity", "--out", out,
+                               "--json", tmp_path / "check.json"])
     assert res.returncode == 0, res.stderr[-3000:]
     text = out.read_text()
     assert "| MTA-VAE train step, bfloat16" in text and "| MMAG train step, bfloat16" in text
@@ -244,18 +245,18 @@ def test_device_check_tiny(tmp_path):
     (window,) = [r for r in rows if r["what"].startswith("sampler, one window")]
     assert window["kernels_per_window"] > 0 and window["kernels_per_window_one_phase"] > 0  # the tiny sampler runs one phase
     # a budget that fits nothing skips every phase, says so in the table, and still writes it
-    res = run_script("device_check", ["--tiny", "--budget", "0", "--out", out])
+    res = run_script("bench", ["device", "--tiny", "--budget", "0", "--out", out])
     assert res.returncode == 0, res.stderr[-3000:]
     text = out.read_text()
     assert "Skipped: train float32 (budget: 0 s left" in text and "Skipped: parity" in text and "| step | windows/s |" in text
 
 
 def test_bench_web_long_session_quick(stage2, tiny_corpus, tmp_path):
-    """``bench_web.py --hour``: one live session through ``magjax serve`` (the tiny run), faster than real time;
+    """``bench web --hour``: one live session through ``magjax serve`` (the tiny run), faster than real time;
     every frame comes back and the server's resident memory is flat after the first minute."""
     wav = sorted((tiny_corpus / "wave16k").glob("*.wav"))[0]
     out = tmp_path / "hour.json"
-    res = run_script("bench_web", ["--run", stage2 / "mmag", "--audio", wav, "--hour", "2", "--every", "1", "--json", out])
+    res = run_script("bench", ["web", "--run", stage2 / "mmag", "--audio", wav, "--hour", "2", "--every", "1", "--json", out])
     assert res.returncode == 0, res.stderr[-2000:]
     rows = json.loads(out.read_text())
     assert [r["audio_min"] for r in rows] == [1, 2]
@@ -266,9 +267,9 @@ def test_bench_web_long_session_quick(stage2, tiny_corpus, tmp_path):
 
 @pytest.mark.slow
 def test_export_quick(tmp_path):
-    """scripts/bench_export.py --quick: every format's time and the retargeting error of every test avatar."""
+    """scripts/bench/export.py --quick: every format's time and the retargeting error of every test avatar."""
     out = tmp_path / "export.json"
-    res = run_script("bench_export", ["--quick", "--json", out])
+    res = run_script("bench", ["export", "--quick", "--json", out])
     assert res.returncode == 0, res.stderr[-3000:]
     data = json.loads(out.read_text())
     assert {r["format"] for r in data["time"]} >= {"BVH", "GLB, bone figure", "GLB, avatar vrm0", "GLB, avatar mixamo-1000-nodes"}

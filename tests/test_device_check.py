@@ -1,17 +1,9 @@
-"""scripts/device_check.py's kernel count: launches of a compiled program, loops counted by their trip counts."""
-
-import importlib.util
-import pathlib
-import sys
+"""scripts/bench/device.py's kernel count: launches of a compiled program, loops counted by their trip counts."""
 
 import jax
 import jax.numpy as jnp
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "scripts"))
-spec = importlib.util.spec_from_file_location("device_check", ROOT / "scripts" / "device_check.py")
-device_check = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(device_check)
+from scripts.bench import device as device_check
 
 
 def _launches(f, *args) -> int:

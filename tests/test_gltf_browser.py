@@ -10,13 +10,13 @@ import threading
 
 import numpy as np
 import pytest
-from browser import chromium, require_browser, wait_for
 
 from magjax.body import default_body_model
 from magjax.body.frames import joint_positions
 from magjax.body.skeleton import JOINT_NAMES
 from magjax.cli import main
 from magjax.readers.beat2 import load_motion
+from magjax.testing.browser import chromium, require_browser, wait_for
 
 VENDOR = pathlib.Path(__file__).resolve().parents[1] / "magjax" / "web" / "static" / "vendor" / "three"
 FRAMES = (0, 17, 60)

@@ -152,8 +152,8 @@ def test_only_the_allowed_modules_import_the_test_helpers():
 
 
 def _private_names_scripts_import() -> list[str]:
-    """``from X import _name`` and ``module._name`` in scripts/, X a magjax module or another script."""
-    siblings = {p.stem for p in SCRIPTS.glob("*.py")} | {p.parent.name for p in SCRIPTS.glob("*/__init__.py")}
+    """``from X import _name`` and ``module._name`` in scripts/, X a magjax module or another script (``scripts.*``)."""
+    siblings = {"scripts"}
     bad = []
     for path in sorted(SCRIPTS.rglob("*.py")):
         tree = ast.parse(path.read_text())

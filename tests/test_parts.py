@@ -328,11 +328,11 @@ def test_evaluate_scores_the_face_as_emage_does(split_run, tiny_corpus, smplx_mo
     assert method["lip_sync_r"] == pytest.approx(np.mean(sync))
     assert method["face_coef_mse"] > (100 * 0.01) / 103  # the coefficients' part of it, and the jaw's on top
 
-    # scripts/bench_face.py's quality rows on the same run (one seed): every row, the VAE's floor, mean and SE
+    # scripts/bench/face.py's quality rows on the same run (one seed): every row, the VAE's floor, mean and SE
     from scripts_in_process import run_script
 
-    res = run_script("bench_face", ["--run", run / "mmag", "--cache", cache, "--evaluator", run / "ev", "--seeds", "1",
-                                    "--json", tmp_path / "q.json"])
+    res = run_script("bench", ["face", "--run", run / "mmag", "--cache", cache, "--evaluator", run / "ev", "--seeds", "1",
+                               "--json", tmp_path / "q.json"])
     assert res.returncode == 0, res.stderr[-2000:]
     rows = {r["row"]: r for r in json.loads((tmp_path / "q.json").read_text())["quality"]}
     assert len(rows) == 6 and rows["ground truth"]["face_coef_mse"] == 0 and rows["ground truth"]["lip_sync_r"] > 0.6

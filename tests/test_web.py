@@ -19,11 +19,11 @@ import numpy as np
 import pytest
 import soundfile
 from aiohttp.test_utils import TestClient, TestServer
-from browser import REQUIRE, ServerProcess, chromium, missing_browser, require_browser, wait_for
 
 from magjax.body import default_body_model
 from magjax.cli import main
 from magjax.core.live import LiveConfig
+from magjax.testing.browser import REQUIRE, ServerProcess, chromium, missing_browser, require_browser, wait_for
 from magjax.web.access import HEADER, Access
 from magjax.web.motions import MotionStore, load_view_motion, motion_joints
 from magjax.web.server import build_app
@@ -258,7 +258,7 @@ def test_serve_generates_an_upload_as_magjax_generate_does(served, stage2, tiny_
     assert main(["generate", "--checkpoint", str(stage2 / "mmag"), "--audio", wav, "--out", str(out), "--no-progress"]) == 0
     served_npz = np.load(io.BytesIO(files["npz"]))
     cli = np.load(out)
-    # the same motion at the same seed; the server runs XLA's optimised code (tests/browser.py's server_env), this
+    # the same motion at the same seed; the server runs XLA's optimised code (magjax/testing/browser.py's server_env), this
     # process the suite's compile-fast code, whose float rounding differs by ~1e-6 rad
     np.testing.assert_allclose(served_npz["poses"], cli["poses"], atol=1e-5)
     assert files["bvh"].startswith(b"HIERARCHY") and files["mp4"][4:8] == b"ftyp"
@@ -708,9 +708,8 @@ def test_a_run_that_requires_the_browser_fails_without_it(tmp_path):
     import sys
 
     (tmp_path / "test_needs_browser.py").write_text(
-        "from browser import require_browser\n\ndef test_page():\n    require_browser()\n")
-    env = {**os.environ, "PATH": os.path.dirname(sys.executable),  # this Python; no chromium or chromedriver
-           "PYTHONPATH": os.path.dirname(os.path.abspath(__file__))}  # the harness (tests/browser.py)
+        "from magjax.testing.browser import require_browser\n\ndef test_page():\n    require_browser()\n")
+    env = {**os.environ, "PATH": os.path.dirname(sys.executable)}  # this Python; no chromium or chromedriver
     args = [sys.executable, "-m", "pytest", "-q", "-n0", "-p", "no:cacheprovider", "-rs", "test_needs_browser.py"]
     required = subprocess.run(args, env={**env, REQUIRE: "1"}, cwd=tmp_path, capture_output=True, text=True)
     assert required.returncode == 1 and "1 failed" in required.stdout and "no Chromium on PATH" in required.stdout, required.stdout[-3000:]

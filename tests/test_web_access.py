@@ -138,7 +138,7 @@ def test_the_printed_token_opens_the_page_and_leaves_a_cookie_for_the_rest(store
 
 
 def test_view_prints_its_url_with_a_token_that_only_its_launch_takes(tiny_corpus):
-    from browser import ServerProcess
+    from magjax.testing.browser import ServerProcess
 
     npz = str(tiny_corpus / "smplxflame_30" / f"{CLIP}.npz")
     with ServerProcess("view", npz) as one, ServerProcess("view", npz) as two:
@@ -176,7 +176,7 @@ def test_the_page_loads_nothing_from_elsewhere(tiny_corpus):
     """The page runs under its Content-Security-Policy with no violation of its own (its import map allowed by hash,
     three.js and the vendored scripts from this server), and what a dropped file or an injected script would make it
     do (fetch or load an image from another origin, run an inline script) is blocked."""
-    from browser import ServerProcess, chromium, require_browser, wait_for
+    from magjax.testing.browser import ServerProcess, chromium, require_browser, wait_for
 
     require_browser()
     npz = str(tiny_corpus / "smplxflame_30" / f"{CLIP}.npz")

@@ -6,12 +6,12 @@ import zipfile
 
 import pytest
 from packaging.requirements import Requirement
-from scripts_in_process import _module, run_script
+from scripts_in_process import run_script, script_module
 
 
 @pytest.fixture(scope="module")
 def wh():
-    return _module("wheelhouse")
+    return script_module("wheelhouse")
 
 
 def test_the_hosts_packages_read_from_pip_list_or_freeze(wh):

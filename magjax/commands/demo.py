@@ -57,7 +57,7 @@ def _corpus(out: str, cfg: SyntheticConfig) -> tuple[str, bool]:
     return root, False
 
 
-# ``--quick``'s sizes, which scripts/reproduce_tables.py --quick and the test suite's runs share: a train step
+# ``--quick``'s sizes, which scripts/bench/tables.py --quick and the test suite's runs share: a train step
 # compiles with its run's step count (the learning-rate schedule), so equal counts share compiled programs.
 QUICK_CORPUS = SyntheticConfig(speakers=2, minutes=0.6, clip_seconds=12.0)  # 2 speakers x 3 clips of 12 s
 QUICK_PREPARE = PrepareConfig(window=32, stride=16, n_mfcc=13)  # configs/prepare.py:tiny

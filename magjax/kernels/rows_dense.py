@@ -148,7 +148,7 @@ def resolve(use: bool | None) -> bool:
 def usable(rows: int, dtype) -> bool:
     """Whether a product of ``rows`` rows in ``dtype`` fits the kernel: 1 .. ``MAX_ROWS`` rows, float32. (One row
     too: XLA's matrix-vector product reads the kernel once when timed alone, but inside the head's step, between
-    LayerNorms and modulations, it runs at twice that; ``scripts/bench_xpath.py``.)"""
+    LayerNorms and modulations, it runs at twice that; ``scripts/bench/xpath.py``.)"""
     return 1 <= rows <= MAX_ROWS and jnp.dtype(dtype) == jnp.float32
 
 

@@ -215,7 +215,7 @@ def _dense_t(p: dict, x):
     """x [N, in] by a ``chain_weights`` dense. 1-16 rows go to the chain kernel where the weights are packed (it reads
     the kernel once per call); otherwise XLA:CPU's GEMM packs the kernel on every call, which a chain of a few
     rows pays at every step, and matrix-vector products stream it once per row instead, faster up to
-    ``GEMV_ROWS`` rows (``scripts/bench_xpath.py``). N is static: the choice is made when the chain is traced."""
+    ``GEMV_ROWS`` rows (``scripts/bench/xpath.py``). N is static: the choice is made when the chain is traced."""
     if "packed" in p and rows_dense.usable(x.shape[0], x.dtype):
         return rows_dense.rows_dense(x, p["packed"], p["bias"])
     if x.shape[0] <= GEMV_ROWS:

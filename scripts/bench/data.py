@@ -8,7 +8,7 @@ import os
 import tempfile
 import time
 
-from bench import median_time
+from scripts.bench.timing import median_time
 
 
 def bench_data(quick: bool) -> list[dict]:

@@ -7,7 +7,7 @@ import os
 import tempfile
 import time
 
-from bench import median_time
+from scripts.bench.timing import median_time
 
 
 def bench_features(quick: bool) -> list[dict]:

@@ -11,9 +11,10 @@ import sys
 import tempfile
 import time
 
-from bench import bench_generator, median_time, speech_wav
-from bench.hardware import gemm_ceiling
-from bench.sampling import window_gflop
+from scripts.bench.fixtures import bench_generator, speech_wav
+from scripts.bench.hardware import gemm_ceiling
+from scripts.bench.sampling import window_gflop
+from scripts.bench.timing import median_time
 
 
 def bench_compile_cache(quick: bool, run: str, audio: str) -> list[dict]:

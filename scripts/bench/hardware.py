@@ -6,7 +6,7 @@ from __future__ import annotations
 import functools
 import pathlib
 
-from bench import median_time
+from scripts.bench.timing import median_time
 
 
 def gemm_ceiling(n: int = 2048) -> float:

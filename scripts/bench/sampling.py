@@ -8,8 +8,9 @@ import dataclasses
 import tempfile
 import time
 
-from bench import bench_generator, median_time, speech_wav
-from bench.hardware import bandwidths, gemm_ceiling
+from scripts.bench.fixtures import bench_generator, speech_wav
+from scripts.bench.hardware import bandwidths, gemm_ceiling
+from scripts.bench.timing import median_time
 
 
 def _one_layout(x_path):
@@ -89,6 +90,54 @@ def chain_floor(head: dict, k: int, steps: int, n_x: int) -> dict:
             "bytes_floor_ms_per_step": round(1e3 * t_bytes / steps, 3), "gflop_per_step": round(flops / steps / 1e9, 3),
             "compute_floor_ms_per_step": round(1e3 * t_flops / steps, 3), "gemm_ceiling_gflop_per_s": round(ceiling, 1),
             "bound": "bytes" if t_bytes >= t_flops else "compute"}
+
+
+def first_window(model, gen, audio):
+    """One row's first window of ``audio`` as the sampler takes it: ``WindowGiven(low [1, L, F], hubert [1, L, H],
+    word_ids [1, L], speaker [1], seed_tokens [1, L, C])`` (speaker 0, a zero seed)."""
+    import numpy as np
+
+    from magjax.generation.sampling import WindowGiven
+
+    l, c = model.cfg.length, model.cfg.token_dim
+    feats = gen.features(audio[: 3 * 16000], l)
+    low, hub, words = model.audio_text({k: v[:l][None] for k, v in feats.items()})
+    return WindowGiven(low, hub, words, np.zeros(1, np.int32), np.zeros((1, l, c), np.float32))
+
+
+def jax_window_s(model, params, scfg, given, repeats: int = 3) -> float:
+    """Warm seconds of one window through magjax's jitted sampler (``make_window_sampler``), the median of
+    ``repeats``; key 0."""
+    import jax
+
+    from magjax.generation.sampling import make_window_sampler
+
+    sample, key = make_window_sampler(model, scfg, model.seed_frames), jax.random.key(0)[None]
+    sample(params, *given, key).block_until_ready()
+    return median_time(lambda: sample(params, *given, key).block_until_ready(), repeats)
+
+
+def torch_window_s(model, params, scfg, given, repeats: int = 3, visible_only: bool = True) -> float:
+    """Seconds of the same window through the torch reference sampler (eager; ``visible_only``: MAR's encoder of
+    the visible tokens, else every position key-masked) on the jitted sampler's draws for key 0, the median of
+    ``repeats`` after one warm-up call."""
+    import jax
+    import numpy as np
+    import torch
+
+    from magjax.generation.sampling import window_draws
+    from magjax.torch_ref import mmag as tref
+    from magjax.torch_ref.parity import load_twin
+    from magjax.torch_ref.sampling import sample_window
+
+    twin = load_twin(tref.MMAG(model.cfg), params).eval()
+    draws = jax.tree.map(np.asarray, window_draws(model, scfg, model.seed_frames, jax.random.key(0)[None]))
+    tt = lambda a: torch.from_numpy(np.array(a))
+    run = lambda: sample_window(twin, scfg, model.seed_frames, tt(given.low), tt(given.hubert), tt(given.word_ids).long(),
+                                tt(given.speaker).long(), tt(given.seed_tokens), draws, diffusion_steps=model.diffusion_steps,
+                                visible_only=visible_only)
+    run()
+    return median_time(run, repeats)
 
 
 def bench_sampling(quick: bool) -> list[dict]:
@@ -195,24 +244,12 @@ def bench_sampling(quick: bool) -> list[dict]:
                      "chains_floor_s": round(floor["s"] * windows * scfg.num_iter, 1)})
         try:
             import torch
-
-            from magjax.generation.sampling import window_draws
-            from magjax.torch_ref import mmag as tref
-            from magjax.torch_ref.parity import load_twin
-            from magjax.torch_ref.sampling import sample_window
-        except ImportError as exc:  # no torch extra (or a sampler without injectable draws)
+        except ImportError as exc:  # no torch extra
             rows.append({"benchmark": "torch reference sampler", "size": label, "value": "skipped", "unit": str(exc)[:80]})
             return rows
-        twin = load_twin(tref.MMAG(model.cfg), params).eval()
-        draws = jax.tree.map(np.asarray, window_draws(model, scfg, n_seed, key))
-        tt = lambda a: torch.from_numpy(np.array(a))
         repeats = 3  # as the JAX window's
-        t_torch = {}
-        for visible in (True, False):  # MAR's encoder (the visible tokens only), and every position key-masked
-            run = lambda: sample_window(twin, scfg, n_seed, tt(low), tt(hub), tt(words).long(), tt(spk).long(), tt(seed_tok), draws,
-                                        diffusion_steps=model.diffusion_steps, visible_only=visible)
-            run()
-            t_torch[visible] = median_time(run, repeats)
+        t_torch = {visible: torch_window_s(model, params, scfg, given, repeats, visible_only=visible)
+                   for visible in (True, False)}  # MAR's encoder (the visible tokens only), and every position key-masked
         rows.append({"benchmark": "one window (torch reference sampler, eager, visible-only encoder as MAR's, same draws)", "size": label,
                      "value": round(t_torch[True], 3), "unit": "s", "repeats": repeats,
                      "jax_speedup": round(t_torch[True] / t_window, 2), "jax_one_phase_speedup": round(t_torch[True] / t_one, 2),

@@ -6,8 +6,9 @@ from __future__ import annotations
 
 import time
 
-from bench import TINY_BATCH, median_time
-from bench.hardware import gemm_ceiling
+from scripts.bench.fixtures import TINY_BATCH
+from scripts.bench.hardware import gemm_ceiling
+from scripts.bench.timing import median_time
 
 
 def _jit_step(task, tx, optim):
@@ -63,7 +64,7 @@ def bench_train(quick: bool) -> list[dict]:
     """Train steps of MTA-VAE and MMAG at the paper-size configs, small batch: magjax's jitted step vs the
     torch reference (eager; torch.compile where it works), with achieved FLOP/s against the GEMM ceiling."""
 
-    import bench_models
+    from scripts.bench import models as bench_models
 
     size = "tiny" if quick else "paper"
     batch_size = TINY_BATCH if quick else 8
@@ -105,7 +106,7 @@ def bench_train(quick: bool) -> list[dict]:
 
 def bench_train_scaling(quick: bool) -> list[dict]:
     """magjax's train step time against batch size and window length (paper-size configs)."""
-    import bench_models
+    from scripts.bench import models as bench_models
 
     size = "tiny" if quick else "paper"
     # (batch, window frames); --quick: the train section's shape (under a persistent compilation cache, as in the
@@ -178,7 +179,6 @@ def bench_parallel(quick: bool) -> list[dict]:
     here: ``--xla_force_host_platform_device_count=8``, set by this section) it must give the numbers of
     the 1-device step; its time is reported per device count (on one CPU the 8 fake devices share the
     same 2 cores, so this is a correctness figure, not a speed-up; GPU figures need an accelerator)."""
-    import bench_models
     import jax
     import numpy as np
 
@@ -187,6 +187,7 @@ def bench_parallel(quick: bool) -> list[dict]:
     from magjax.train.optim import make_optimizer
     from magjax.train.sharding import batch_sharded, make_mesh, replicated, state_shardings
     from magjax.train.state import TrainState
+    from scripts.bench import models as bench_models
 
     # tiny in both modes: 8 fake CPU devices each hold a replica of the paper-size train state (params,
     # EMA, Adam moments: ~1.1 GB) plus activations, which the 24 GB CPU machine cannot hold (killed)
@@ -246,7 +247,6 @@ def bench_fsdp(quick: bool) -> list[dict]:
     ``train.state_sharding=fsdp``): per-device memory from XLA's memory analysis of each compiled step
     (compiled from shapes alone, nothing allocated), then the FSDP step run for real. Paper size: the
     replicated state (8 copies of params, EMA and Adam moments) is what the 24 GB machine cannot hold."""
-    import bench_models
     import jax
     import numpy as np
 
@@ -255,6 +255,7 @@ def bench_fsdp(quick: bool) -> list[dict]:
     from magjax.train.optim import make_optimizer
     from magjax.train.sharding import batch_sharded, make_mesh, replicated, state_shardings
     from magjax.train.state import TrainState
+    from scripts.bench import models as bench_models
 
     size = "tiny" if quick else "paper"
     if jax.device_count() < 8:

@@ -1,6 +1,6 @@
 """How much audio context does the motion need? A deterministic probe beside stage 2.
 
-    python scripts/context_probe.py --run runs/mmag --data data/synthetic [--windows 4 12 20] [--json out.json]
+    python -m scripts.bench context --run runs/mmag --data data/synthetic [--windows 4 12 20] [--json out.json]
 
 For each half-width W, an MLP (scikit-learn, 256 x 256) learns the stage-1 tokens of a frame from the
 standardised onset/amplitude and first four MFCC of the frames within +-W of it, on the training split of
@@ -14,15 +14,9 @@ does not, stage 2 is not using what the features hold (docs/stage2_conditioning.
 
 from __future__ import annotations
 
-import argparse
-import os
-import sys
-
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # scripts/: bench
-
-from bench import write_json
+from scripts.bench.timing import topic_parser, write_json
 
 
 def _windows(low: np.ndarray, w: int) -> np.ndarray:
@@ -42,7 +36,7 @@ def main(argv=None) -> int:
     from magjax.readers.beat2 import Beat2Corpus, Motion
     from magjax.train.runs import load_run
 
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = topic_parser("context", __doc__)
     p.add_argument("--run", required=True, help="stage-2 workdir (its stage-1 run and feature cache are used)")
     p.add_argument("--data", required=True, help="BEAT2-format root with the test and val splits")
     p.add_argument("--windows", type=int, nargs="+", default=[4, 12, 20], help="half-widths W of the audio view, frames")
@@ -107,7 +101,3 @@ def main(argv=None) -> int:
               f"wrist speed at onset -15..15 (step 3): {' '.join(f'{v:.2f}' for v in row['wrist_speed_m15_to_15_step3'])}", flush=True)
     write_json(args.json, {"run": args.run, "data": args.data, "rows": results})
     return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

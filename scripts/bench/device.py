@@ -1,6 +1,6 @@
 """One command that measures magjax on whatever accelerator it runs on, and writes the BENCHMARKS.md table.
 
-    python scripts/device_check.py [--tiny] [--out device_check.md] [--json rows.json] [--skip-parity] [--dtypes float32,bfloat16]
+    python -m scripts.bench device [--tiny] [--out device_check.md] [--json rows.json] [--skip-parity] [--dtypes float32,bfloat16]
 
 What it does (at the paper-size configs with random weights; ``--tiny``: the tiny configs, what CI runs on
 a CPU to keep the script working):
@@ -20,7 +20,6 @@ rows to ``--out`` (and ``--json``) as soon as it ends, so a run cut short keeps 
 
 from __future__ import annotations
 
-import argparse
 import functools
 import json
 import os
@@ -31,8 +30,7 @@ import sys
 import tempfile
 import time
 
-HERE = os.path.dirname(os.path.abspath(__file__))
-sys.path.insert(0, HERE)
+from scripts.bench.timing import commit, topic_parser
 
 #: a phase's expected seconds (compiles included): paper size on one GPU, tiny on a 2-core CPU
 ESTIMATE_S = {"paper": {"train float32": 90, "train bfloat16": 90, "sampler": 150, "parity": 120},
@@ -48,21 +46,14 @@ def header() -> dict:
     d = jax.devices()[0]
     return {"device": d.device_kind, "platform": d.platform, "devices": jax.device_count(), "jax": jax.__version__,
             "jaxlib": jaxlib.__version__, "flax": flax.__version__, "optax": optax.__version__, "python": platform.python_version(),
-            "host": f"{platform.machine()}, {os.cpu_count()} cores", "commit": _commit()}
+            "host": f"{platform.machine()}, {os.cpu_count()} cores", "commit": commit()}
 
-
-def _commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=HERE,
-                              check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 @functools.lru_cache(maxsize=1)
 def _models(size: str):
     """Both stages at ``size`` with random weights, built once for the train-step phases."""
-    import bench_models
+    from scripts.bench import models as bench_models
 
     vtask, vparams, voptim = bench_models.stage1(size)
     mtask, mparams, moptim = bench_models.stage2(size, vtask, vparams)
@@ -71,7 +62,6 @@ def _models(size: str):
 
 def train_steps(size: str, repeats: int, dtypes=("float32", "bfloat16")) -> list[dict]:
     """Both stages' train steps in float32 and bfloat16: the loop's jitted step on one device."""
-    import bench_models
     import jax
     import jax.numpy as jnp
 
@@ -80,6 +70,7 @@ def train_steps(size: str, repeats: int, dtypes=("float32", "bfloat16")) -> list
     from magjax.train.optim import make_optimizer
     from magjax.train.sharding import make_mesh, state_shardings
     from magjax.train.state import TrainState
+    from scripts.bench import models as bench_models
 
     mesh = make_mesh(1)
     vtask, vparams, voptim, mtask, mparams, moptim = _models(size)
@@ -167,19 +158,19 @@ def sampler(size: str) -> list[dict]:
     launches (``kernel_launches``), at the default phases and at one phase (``--phases 1``)."""
     import dataclasses
 
-    import bench
     import jax
     import numpy as np
 
     from magjax.core.conventions import FPS
     from magjax.generation.sampling import SamplerConfig, make_window_sampler, sampler_phases
+    from scripts.bench.fixtures import bench_generator, speech_wav
 
     seconds = 5 if size == "tiny" else 60
     scfg = SamplerConfig()
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        model, params, gen, label = bench.bench_generator(size, tmp)
-        audio = bench.speech_wav(tmp, seconds)
+        model, params, gen, label = bench_generator(size, tmp)
+        audio = speech_wav(tmp, seconds)
         l, c, n_seed = model.cfg.length, model.cfg.token_dim, model.seed_frames
         one = audio[: 16000 * l * model.codec.stride // FPS]  # one window of speech
         low, hub, words = model.audio_text({k: v[:l][None] for k, v in gen.features(one, l).items()})
@@ -216,7 +207,7 @@ def parity(tiny: bool) -> list[dict]:
 
 
 def markdown(head: dict, rows: list[dict]) -> str:
-    lines = [f"Device check (`python scripts/device_check.py`), commit `{head['commit']}`: {head['devices']} x {head['device']} "
+    lines = [f"Device check (`python -m scripts.bench device`), commit `{head['commit']}`: {head['devices']} x {head['device']} "
              f"({head['platform']}), jax {head['jax']}, jaxlib {head['jaxlib']}, flax {head['flax']}, host {head['host']}.", "",
              "| step | windows/s | ms/step | TFLOP/s | MFU | compile s |", "|---|---|---|---|---|---|"]
     for r in rows:
@@ -253,7 +244,7 @@ def write(head: dict, rows: list[dict], out: str, json_path: str | None) -> str:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = topic_parser("device", __doc__)
     parser.add_argument("--tiny", action="store_true", help="the tiny configs (CI on a CPU)")
     parser.add_argument("--out", default="device_check.md", help="markdown table to write (default device_check.md)")
     parser.add_argument("--json", help="also write the rows as JSON here")
@@ -286,7 +277,3 @@ def main(argv=None) -> int:
         text = write(head, rows, args.out, args.json)
     print(text)
     return 0 if all(r.get("ok", True) for r in rows) else 1
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -2,16 +2,16 @@
 (``configs/mag_beat2.py:...,flow`` / ``,meanflow``),
 each trained for the same steps from the same seeds over one stage 1, then sampled with each setting.
 
-    python scripts/bench_heads.py --demo demo_out [--seeds 3] [--steps 800] --json heads.json   # quality, tiny
-    python scripts/bench_heads.py --time [--seconds 60]                                         # time, paper size
-    python scripts/bench_heads.py --demo demo_out --quick                                       # CI smoke run
+    python -m scripts.bench heads --demo demo_out [--seeds 3] [--steps 800] --json heads.json   # quality, tiny
+    python -m scripts.bench heads --time [--seconds 60]                                         # time, paper size
+    python -m scripts.bench heads --demo demo_out --quick                                       # CI smoke run
 
 Quality (``--demo``: a ``magjax demo`` output; its cache, stage-1 run and FGD evaluator): for each training seed a
 stage 2 per head process of the demo's config (``mag,tiny`` with the face when its stage 1 has one), trained into
 ``--runs`` (default DEMO/heads; re-runs reuse finished runs). Each setting's rows are ``magjax evaluate --controls``
 on the held-out test split (one sample per sequence): FGD x10, BC x10 and its gap over the phrase-shuffled control,
 wrist-loudness r, L1 diversity, lip-sync r where the model has a face, and the in-filling error of 1-s spans (mm,
-the joints against the ground truth's, ``bench_hints``) - each the mean ± standard error over the training seeds.
+the joints against the ground truth's, ``bench hints``) - each the mean ± standard error over the training seeds.
 
 Time (``--time``): 60 s of synthetic speech -> a BEAT2 npz (``Generator.generate``, warm, features computed once
 first) at the paper-size config with random weights (each process's head), per setting; and one window of the
@@ -20,17 +20,12 @@ jitted sampler against the torch reference sampler (eager, MAR's loop over the t
 
 from __future__ import annotations
 
-import argparse
 import os
-import sys
 import tempfile
 import time
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # scripts/: bench, bench_hints
-
-from bench import meta, write_json  # noqa: E402
-
-from magjax.generation.sampling import SamplerConfig  # noqa: E402
+from magjax.generation.sampling import SamplerConfig
+from scripts.bench.timing import meta, topic_parser, warm_generate_s, write_json
 
 #: (label, head process, sampler settings)
 SETTINGS = (
@@ -72,9 +67,8 @@ def train_runs(cache: str, vae: str, runs: str, seeds, steps: int, processes) ->
 
 def infill_mm(run: str, cache: str, sampler) -> float:
     """The mean joint error (mm) of 1-s spans regenerated between kept motion, over the test split (seed 0)."""
-    from bench_hints import Bench, infilling
-
     from magjax.generation.generator import Generator
+    from scripts.bench.hints import Bench, infilling
 
     b = Bench(cache, sampler, (0,))
     gen = Generator.load(run)
@@ -107,62 +101,33 @@ def quality(runs: dict, cache: str, evaluator: str, settings, seeds) -> dict:
     return out
 
 
-def window_times(model, params, gen, scfg, audio) -> dict:
-    """One window, warm: magjax's jitted sampler and the torch reference sampler (eager, MAR's visible-only encoder)
-    on the same draws (the median of 3 each)."""
-    import jax
-    import numpy as np
-    import torch
-    from bench import median_time
-
-    from magjax.generation.sampling import make_window_sampler, window_draws
-    from magjax.torch_ref import mmag as tref
-    from magjax.torch_ref.parity import load_twin
-    from magjax.torch_ref.sampling import sample_window
-
-    l, c, n_seed = model.cfg.length, model.cfg.token_dim, model.seed_frames
-    feats = gen.features(audio[: 3 * 16000], l)
-    low, hub, words = model.audio_text({k: v[:l][None] for k, v in feats.items()})
-    spk, seed_tok, key = np.zeros(1, np.int32), np.zeros((1, l, c), np.float32), jax.random.key(0)[None]
-    sample = make_window_sampler(model, scfg, n_seed)
-    sample(params, low, hub, words, spk, seed_tok, key).block_until_ready()
-    t_jax = median_time(lambda: sample(params, low, hub, words, spk, seed_tok, key).block_until_ready(), 3)
-    twin = load_twin(tref.MMAG(model.cfg), params).eval()
-    draws = jax.tree.map(np.asarray, window_draws(model, scfg, n_seed, key))
-    tt = lambda a: torch.from_numpy(np.array(a))
-    run = lambda: sample_window(twin, scfg, n_seed, tt(low), tt(hub), tt(words).long(), tt(spk).long(), tt(seed_tok), draws,
-                                diffusion_steps=model.diffusion_steps)
-    run()
-    t_torch = median_time(run, 3)
-    return {"window_s": round(t_jax, 3), "torch_window_s": round(t_torch, 3), "vs_torch": round(t_torch / t_jax, 2)}
-
-
-def time_settings(settings, seconds: float, size: str = "paper") -> dict:
+def time_settings(settings, size: str = "paper", seconds: float = 60.0) -> dict:
     """Warm wall seconds of ``Generator.generate`` on ``seconds`` of speech per setting, each head process's model
-    at ``size`` with random weights, and one window against the torch reference (``window_times``)."""
-    from bench import bench_generator, speech_wav
+    at ``size`` with random weights, and one window, magjax's jitted sampler against the torch reference sampler
+    (eager, MAR's visible-only encoder) on the same draws (the median of 3 each)."""
+    from scripts.bench.fixtures import bench_generator, speech_wav
+    from scripts.bench.sampling import first_window, jax_window_s, torch_window_s
 
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
         audio = speech_wav(tmp, seconds)
         for process in sorted({s[1] for s in settings}, key=("ddpm", "flow", "meanflow").index):
             model, params, gen, label = bench_generator(size, os.path.join(tmp, process), process=process)
-            gen.features(audio, int(seconds * 30))
+            given = first_window(model, gen, audio)
             for name, p, scfg in settings:
                 if p != process:
                     continue
-                gen.generate(audio[: 3 * 16000], speaker=0, sampler=scfg)  # compiles this setting's window program
-                t0 = time.perf_counter()
-                gen.generate(audio, speaker=0, sampler=scfg)
-                out[name] = {"wall_s": round(time.perf_counter() - t0, 2), "model": label,
-                             **window_times(model, params, gen, scfg, audio)}
-                print(f"  {out[name]['wall_s']:7.2f} s for {seconds:g} s; one window {out[name]['window_s']:.3f} s, torch "
-                      f"{out[name]['torch_window_s']:.3f} s ({out[name]['vs_torch']:.2f}x)  {name}  ({label})", flush=True)
+                wall, t_jax, t_torch = warm_generate_s(gen, audio, scfg), jax_window_s(model, params, scfg, given), \
+                    torch_window_s(model, params, scfg, given)
+                out[name] = {"wall_s": round(wall, 2), "model": label, "window_s": round(t_jax, 3), "torch_window_s": round(t_torch, 3),
+                             "vs_torch": round(t_torch / t_jax, 2)}
+                print(f"  {wall:7.2f} s for {seconds:g} s; one window {t_jax:.3f} s, torch {t_torch:.3f} s ({t_torch / t_jax:.2f}x)  "
+                      f"{name}  ({label})", flush=True)
     return out
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = topic_parser("heads", __doc__)
     p.add_argument("--demo", help="a magjax demo output folder: its cache, stage-1 run and FGD evaluator (quality)")
     p.add_argument("--cache", help="feature cache (default DEMO/cache)")
     p.add_argument("--vae", help="stage-1 run both heads train over (default DEMO/runs/vae)")
@@ -200,10 +165,6 @@ def main(argv=None) -> int:
     if args.time:
         size, seconds = ("tiny", 5.0) if args.quick else ("paper", args.seconds)
         print(f"time for {seconds:g} s of speech ({size} size, warm):")
-        res["time"] = {"size": size, "seconds": seconds, "settings": time_settings(settings, seconds, size)}
+        res["time"] = {"size": size, "seconds": seconds, "settings": time_settings(settings, size, seconds)}
     write_json(args.json, res)
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -2,11 +2,11 @@
 Table 3 (stage 1: VQ-VAE, VAE, MT-, MA-, MTA-VAE) and Table 4 (MAG without HGAT, without text), trained
 and evaluated with magjax's own commands, written as one table.
 
-    python scripts/reproduce_tables.py --out runs/tables                       # tiny, synthetic corpus, CPU
-    python scripts/reproduce_tables.py --out runs/tables_beat2 --corpus BEAT2_ROOT --scale paper \\
+    python -m scripts.bench tables --out runs/tables                       # tiny, synthetic corpus, CPU
+    python -m scripts.bench tables --out runs/tables_beat2 --corpus BEAT2_ROOT --scale paper \\
         --clap-model CLAP_DIR --hubert-model HUBERT_DIR --word-vectors crawl-300d-2M.vec \\
         --evaluator AESKConv_240_100.bin                                       # paper scale, accelerator
-    python scripts/reproduce_tables.py --out runs/tables_face --face           # every row with the face as a fourth part
+    python -m scripts.bench tables --out runs/tables_face --face           # every row with the face as a fourth part
 
 Every step is the command a user would run (``magjax prepare``, ``train evaluator|vae|mmag``,
 ``evaluate``), in OUT/<step>; re-running skips finished steps, so an interrupted run continues. Without
@@ -18,10 +18,10 @@ comparable with published FGD.
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
-import sys
+
+from scripts.bench.timing import topic_parser
 
 TABLE3 = ("vqvae", "vae", "mt_vae", "ma_vae", "mta_vae")
 TABLE3_NAMES = {"vqvae": "VQ-VAE", "vae": "VAE", "mt_vae": "MT-VAE", "ma_vae": "MA-VAE", "mta_vae": "MTA-VAE"}
@@ -39,7 +39,7 @@ def _run(argv: list[str]) -> None:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = topic_parser("tables", __doc__)
     p.add_argument("--out", required=True, help="working folder (one subfolder per step; re-runs skip finished steps)")
     p.add_argument("--corpus", help="BEAT2-format root (default: a synthetic corpus made in OUT/corpus)")
     p.add_argument("--scale", choices=("tiny", "paper"), default="tiny", help="tiny CPU configs or the paper's sizes")
@@ -232,7 +232,3 @@ def format_tables(reports: dict, tables: set, *, synthetic: bool, random_clap: b
             if f"mmag_{v}_on_{b}" in reports:
                 lines.append(row(name, method(reports[f"mmag_{v}_on_{b}"])))
     return "\n".join(lines)
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,9 +1,9 @@
 """The face's figures: how well stage 2 generates it, and what the fourth part costs.
 
-    python scripts/bench_face.py --demo demo_out [--seeds 3]       # quality on the demo's held-out test clips
-    python scripts/bench_face.py --run RUN --cache CACHE --evaluator EV   # the same for a stage-2 run of yours
-    python scripts/bench_face.py --cost [--sizes tiny paper]        # sampler time and live latency, body vs body + face
-    python scripts/bench_face.py --demo demo_out --cost --json face.json
+    python -m scripts.bench face --demo demo_out [--seeds 3]       # quality on the demo's held-out test clips
+    python -m scripts.bench face --run RUN --cache CACHE --evaluator EV   # the same for a stage-2 run of yours
+    python -m scripts.bench face --cost [--sizes tiny paper]        # sampler time and live latency, body vs body + face
+    python -m scripts.bench face --demo demo_out --cost --json face.json
 
 Quality (``--demo``: a ``magjax demo`` output, whose run has the face; or ``--run`` with its cache and evaluator):
 ``magjax evaluate``'s face columns on the test split with ``--controls``, once per seed (``--seeds``), and the
@@ -22,18 +22,15 @@ four, side by side in one run: one window's sampler time (warm, the median of 5)
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
-import sys
 import tempfile
 import time
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-
-from bench import bench_generator, median_time, meta, speech_wav, write_json  # noqa: E402
+from scripts.bench.fixtures import bench_generator, speech_wav
+from scripts.bench.timing import median_time, meta, topic_parser, write_json
 
 ROWS = ("MAG (this checkpoint)", "same model, audio and words shuffled by phrase", "random training windows (64 frames, strung together)",
         "mean pose (training mean, held still)", "ground truth")
@@ -55,7 +52,7 @@ def quality(run: str, cache: str, evaluator: str, seeds: int) -> list[dict]:
         t0 = time.perf_counter()
         report = evaluate(run, cache, evaluator=evaluator, controls=True, seed=seed)
         if "face" not in report:
-            raise SystemExit(f"bench_face: {run} has no face part; train one with the face variants (docs/usage.md, \"The face\")")
+            raise SystemExit(f"bench face: {run} has no face part; train one with the face variants (docs/usage.md, \"The face\")")
         for r in report["rows"]:
             pairs.setdefault(r["name"], []).extend(r["face_per_sequence"])
         print(f"seed {seed}: {time.perf_counter() - t0:.0f} s", flush=True)
@@ -74,9 +71,8 @@ def quality(run: str, cache: str, evaluator: str, seeds: int) -> list[dict]:
 
 def cost(sizes, seconds: float, tiny_hop: float, paper_hop: float, tmp: str) -> list[dict]:
     """Per size and part set: one window's sampler time, generation time for ``seconds`` of speech, live latency."""
-    import bench_stream
-
     from magjax.generation.sampling import SamplerConfig
+    from scripts.bench import stream as bench_stream
 
     out = []
     audio = speech_wav(tmp, seconds)
@@ -104,7 +100,7 @@ def cost(sizes, seconds: float, tiny_hop: float, paper_hop: float, tmp: str) -> 
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = topic_parser("face", __doc__)
     p.add_argument("--demo", help="a magjax demo output folder (its run has the face): the quality rows")
     p.add_argument("--run", help="a stage-2 run with the face (instead of --demo), with --cache and --evaluator")
     p.add_argument("--cache", help="--run's feature cache")
@@ -124,7 +120,7 @@ def main(argv=None) -> int:
         p.error("--run needs --cache and --evaluator")
     if not args.run and not args.cost:
         p.error("give --demo DIR (or --run), --cost, or both")
-    result = {"meta": meta(script="bench_face")}
+    result = {"meta": meta(script="face")}
     if args.run:
         result["quality"] = quality(args.run, args.cache, args.evaluator, args.seeds)
     if args.cost:
@@ -132,7 +128,3 @@ def main(argv=None) -> int:
             result["cost"] = cost(args.sizes, args.seconds, args.tiny_hop, args.paper_hop, tmp)
     write_json(args.json, result)
     return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -1,9 +1,9 @@
 """Speed against quality of the stage-2 sampler's settings: DDPM 50 / DDIM 25 / DDIM 10 diffusion steps
 x 16 / 8 unmasking rounds, and the live preset (DDPM 10 x 6 rounds).
 
-    python scripts/bench_sampler_settings.py --demo demo_out                 # time and quality, every setting
-    python scripts/bench_sampler_settings.py --demo demo_out --skip-time     # quality only (minutes, not ten)
-    python scripts/bench_sampler_settings.py --run RUN --cache CACHE --evaluator FGD   # another stage-2 run
+    python -m scripts.bench sampler_settings --demo demo_out                 # time and quality, every setting
+    python -m scripts.bench sampler_settings --demo demo_out --skip-time     # quality only (minutes, not ten)
+    python -m scripts.bench sampler_settings --run RUN --cache CACHE --evaluator FGD   # another stage-2 run
 
 Time: 60 s of synthetic speech -> a BEAT2 npz (``Generator.generate``, warm: the features of the 60 s
 are computed once first, and a 3-s call per setting compiles its window program) at the paper-size
@@ -18,18 +18,11 @@ rows and of the shuffled-audio control (the same model on another sequence's aud
 
 from __future__ import annotations
 
-import argparse
-import os
-import sys
 import tempfile
-import time
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # scripts/: bench
-
-from bench import write_json
-from run_args import add_run_args, resolve_run  # noqa: E402
-
-from magjax.generation.sampling import SamplerConfig  # noqa: E402
+from magjax.generation.sampling import SamplerConfig
+from scripts.bench.fixtures import add_run_args, resolve_run
+from scripts.bench.timing import topic_parser, warm_generate_s, write_json
 
 SETTINGS = {
     "DDPM 50 steps, 16 rounds (MAR's)": SamplerConfig(),
@@ -44,18 +37,14 @@ SETTINGS = {
 
 def time_settings(settings: dict, size: str = "paper", seconds: float = 60.0) -> dict[str, float]:
     """Warm wall seconds of ``Generator.generate`` on ``seconds`` of speech per setting at ``size``."""
-    from bench import bench_generator, speech_wav
+    from scripts.bench.fixtures import bench_generator, speech_wav
 
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
         _, _, gen, label = bench_generator(size, tmp)
         audio = speech_wav(tmp, seconds)
-        gen.features(audio, int(seconds * 30))  # compiles the feature extractors' shapes for this length
         for name, scfg in settings.items():
-            gen.generate(audio[: 3 * 16000], speaker=0, sampler=scfg)  # compiles this setting's window program
-            t0 = time.perf_counter()
-            gen.generate(audio, speaker=0, sampler=scfg)
-            out[name] = round(time.perf_counter() - t0, 2)
+            out[name] = round(warm_generate_s(gen, audio, scfg), 2)
             print(f"  {out[name]:7.2f} s  {name}  ({label})", flush=True)
     return out
 
@@ -79,7 +68,7 @@ def quality(settings: dict, run: str, cache: str, evaluator: str, samples: int) 
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = topic_parser("sampler_settings", __doc__)
     add_run_args(p)
     p.add_argument("--samples", type=int, default=3, help="samples per test sequence for the quality columns")
     p.add_argument("--skip-time", action="store_true", help="only the quality columns")
@@ -100,7 +89,3 @@ def main(argv=None) -> int:
         res["time"] = {"size": size, "seconds": seconds, "wall_s": time_settings(settings, size, seconds)}
     write_json(args.json, res)
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -129,6 +129,7 @@ class ServerProcess:
             raise RuntimeError(f"magjax {' '.join(args)} did not start: {''.join(self.stderr)[-2000:]}")
 
     def stop(self, timeout: float = 60.0) -> tuple[int, str]:
+        """Ctrl-C (SIGINT) the server, killing it after ``timeout`` s: (its exit status, all it wrote to stderr)."""
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGINT)
             try:

@@ -2,8 +2,8 @@
 error per limb on the test avatars (``magjax.testing.avatars``: Mixamo-named glTF, VRM 1.0, VRM 0.x facing -Z; other
 bone lengths, an A-pose, random bone roll).
 
-    python scripts/bench_export.py [--smplx-model SMPLX_NEUTRAL_2020.npz] [--json out.json]
-    python scripts/bench_export.py --quick          # CI smoke run (4 s of motion)
+    python -m scripts.bench export [--smplx-model SMPLX_NEUTRAL_2020.npz] [--json out.json]
+    python -m scripts.bench export --quick          # CI smoke run (4 s of motion)
 
 Time: ``magjax export`` of a 60-s motion (the synthetic corpus's, BEAT2 npz), median of 3, per format (BVH, GLB with
 the bone figure, GLB with the SMPL-X mesh and its expressions when a model file is given, each test avatar, and the
@@ -16,7 +16,6 @@ feet: the lower foot's height above the avatar's ground against the motion's, sc
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 import tempfile
@@ -24,9 +23,7 @@ import tracemalloc
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # scripts/: bench
-
-from bench import median_time, meta, write_json  # noqa: E402
+from scripts.bench.timing import median_time, meta, topic_parser, write_json
 
 HAIR = 1000 - 58  # the test avatar's 55 joints, its head end, its armature root and its mesh node, then hair
 GROUPS = {"spine and head": ("spine", "chest", "upperChest", "neck"), "legs": ("UpperLeg", "LowerLeg", "Foot"),
@@ -41,7 +38,7 @@ def _group(bone: str) -> str:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = topic_parser("export", __doc__)
     p.add_argument("--smplx-model", help="an SMPL-X model .npz: adds the mesh GLB row")
     p.add_argument("--quick", action="store_true", help="CI smoke run: 4 s of motion, one repeat")
     p.add_argument("--json", help="write the rows here too")
@@ -114,7 +111,3 @@ def main(argv=None) -> int:
             print(out["error"][-1], flush=True)
     write_json(args.json, out)
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

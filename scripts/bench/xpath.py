@@ -1,8 +1,8 @@
 """The denoiser's x path against its floor: one DDPM step's products on a few rows, in every GEMM library at
 hand, side by side in one run.
 
-    python scripts/bench_xpath.py                      # paper-size head (W 1024, depth 3, C 192)
-    python scripts/bench_xpath.py --rows 1 3 6 12 24 --json xpath.json
+    python -m scripts.bench xpath                      # paper-size head (W 1024, depth 3, C 192)
+    python -m scripts.bench xpath --rows 1 3 6 12 24 --json xpath.json
 
 A step of a sampler's chain multiplies K rows (the slab's tokens, doubled with guidance) by the head's x-path
 kernels: input_proj C->W, per residual block W->W twice, the final W->2C (27.5 MB in fp32 at paper size).
@@ -20,24 +20,21 @@ weights) into tiles before multiplying, which costs another read and write of ev
 
 from __future__ import annotations
 
-import argparse
 import functools
 import json
-import os
-import sys
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import jax
+import jax.numpy as jnp
+import numpy as np
 
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
+from scripts.bench.timing import topic_parser
 
 STEPS = 50
 
 
 def _best(fn, repeats: int = 5) -> float:
     """Median of ``repeats`` timed calls after one warm-up call (the compile, for jax)."""
-    from bench import median_time
+    from scripts.bench.timing import median_time
 
     fn()
     return median_time(fn, repeats)
@@ -50,7 +47,7 @@ def kernel_shapes(width: int, depth: int, token_dim: int, learn_sigma: bool = Tr
 
 
 def run(rows: list[int], width: int, depth: int, token_dim: int) -> list[dict]:
-    from bench.hardware import bandwidths, gemm_ceiling
+    from scripts.bench.hardware import bandwidths, gemm_ceiling
 
     shapes = kernel_shapes(width, depth, token_dim)
     rng = np.random.default_rng(0)
@@ -160,7 +157,7 @@ def run(rows: list[int], width: int, depth: int, token_dim: int) -> list[dict]:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = topic_parser("xpath", __doc__.split("\n\n")[0])
     ap.add_argument("--rows", type=int, nargs="+", default=[1, 3, 6, 12], help="rows per product (slab tokens x guidance halves)")
     ap.add_argument("--width", type=int, default=1024, help="the head's width W (paper: 1024)")
     ap.add_argument("--depth", type=int, default=3, help="the head's residual blocks (paper: 3)")
@@ -173,7 +170,3 @@ def main(argv=None) -> int:
         with open(args.json, "w") as f:
             json.dump(rows, f, indent=1)
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,6 +1,6 @@
 """Does a trained stage 2 follow the beats of speech it never trained on? The held-out BC gap.
 
-    python scripts/held_out_bc.py --run demo_out/runs/mmag --data demo_out/data --minutes 9 --out held_out [--json out.json]
+    python -m scripts.bench held_out_bc --run demo_out/runs/mmag --data demo_out/data --minutes 9 --out held_out [--json out.json]
 
 The synthetic corpus is built clip by clip from its seed, so ``make-data synthetic`` with the config of
 ``--data`` and more ``--minutes`` per speaker repeats its clips and adds clips of the same speakers and
@@ -13,16 +13,12 @@ listen?"). On the demo's run (``--minutes 9``): 56 sequences of 30 s.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
-import os
 import sys
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # scripts/: bench
-
-from bench import write_json
+from scripts.bench.timing import topic_parser, write_json
 
 
 def held_out_gaps(run: str, data: str, out: str, minutes: float, seed: int = 0) -> np.ndarray:
@@ -64,7 +60,7 @@ def held_out_gaps(run: str, data: str, out: str, minutes: float, seed: int = 0) 
 def main(argv=None) -> int:
     from magjax.core.errors import MagjaxError
 
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = topic_parser("held_out_bc", __doc__)
     p.add_argument("--run", required=True, help="stage-2 workdir (magjax train mmag)")
     p.add_argument("--data", required=True, help="the synthetic corpus the run was trained on (magjax make-data synthetic)")
     p.add_argument("--minutes", type=float, default=9.0, help="minutes per speaker of the larger corpus")
@@ -81,7 +77,3 @@ def main(argv=None) -> int:
     print(f"{len(gaps)} held-out sequences: BC gap {gaps.mean():+.4f} +- {se:.4f}, {int((gaps > 0).sum())}/{len(gaps)} > 0")
     write_json(args.json, {"gaps": gaps.tolist(), "mean": float(gaps.mean()), "se": se})
     return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -1,8 +1,8 @@
 """Live chunks' HuBERT features: what each way of computing them costs, and how far it moves the features and the
 motion from offline generation's.
 
-    python scripts/bench_live_hubert.py --run RUN --cache CACHE            # all three tables, a stage-2 run with HuBERT
-    python scripts/bench_live_hubert.py --quick --run RUN --cache CACHE    # CI smoke run (short audio, one option)
+    python -m scripts.bench live_hubert --run RUN --cache CACHE            # all three tables, a stage-2 run with HuBERT
+    python -m scripts.bench live_hubert --quick --run RUN --cache CACHE    # CI smoke run (short audio, one option)
 
 Options (``OPTIONS``): each chunk's own forward over its audio and 2 s before it (``hubert_context=None``), and
 ``LiveHubert`` (the stream's front-end once per sample, on the offline frame phase, running normalisation
@@ -22,8 +22,6 @@ statistics) with 2, 1 and 0.5 s of frames before the chunk. Live chunks at a 0.5
 
 from __future__ import annotations
 
-import argparse
-import os
 import statistics
 import sys
 import tempfile
@@ -32,11 +30,8 @@ import time
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # scripts/: bench
-
-from bench import write_json  # noqa: E402
-
-from magjax.core.live import LIVE, LiveConfig  # noqa: E402
+from magjax.core.live import LIVE, LiveConfig
+from scripts.bench.timing import topic_parser, write_json
 
 OPTIONS = {"per chunk, 2 s": None, "live, 2 s": 2.0, "live, 1 s": 1.0, "live, 0.5 s": 0.5}
 
@@ -77,11 +72,10 @@ def chunk_rows(gen, audio: np.ndarray, options: dict, rights) -> list[dict]:
 
 def overlap_row(tmp: str, audio: np.ndarray, context: float | None) -> dict:
     """A paper-size window and one chunk's features, one after the other and in two threads."""
-    from bench import bench_generator
-
     from magjax.core.conventions import SAMPLES_PER_FRAME
     from magjax.generation.sampling import PRESETS
     from magjax.generation.stream import GestureStream
+    from scripts.bench.fixtures import bench_generator
 
     _, _, gen, label = bench_generator("paper", tmp, process="flow", causal=True)
     st = GestureStream(gen, speaker=0, sampler=PRESETS["fast"], live=LiveConfig(0.0, LIVE.hop, context))
@@ -154,7 +148,7 @@ def motion_rows(run: str, cache: str, options: dict, hops, limit: int | None = N
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = topic_parser("live_hubert", __doc__)
     p.add_argument("--run", required=True, help="a stage-2 workdir whose features include HuBERT")
     p.add_argument("--cache", required=True, help="the run's feature cache (its test split is streamed)")
     p.add_argument("--skip-overlap", action="store_true", help="no paper-size overlap row")
@@ -163,9 +157,9 @@ def main(argv=None) -> int:
     p.add_argument("--quick", action="store_true", help="CI smoke run: 6 s of audio, two options, one sequence, no overlap row")
     p.add_argument("--json", help="write the rows here too")
     args = p.parse_args(argv)
-    from bench import meta, speech_wav
-
     from magjax.generation.generator import Generator
+    from scripts.bench.fixtures import speech_wav
+    from scripts.bench.timing import meta
 
     gen = Generator.load(args.run)
     if gen.hubert is None:
@@ -183,7 +177,3 @@ def main(argv=None) -> int:
         out["motion"] = motion_rows(args.run, args.cache, options, hops, 1 if args.quick else None)
     write_json(args.json, out)
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

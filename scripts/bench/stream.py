@@ -1,10 +1,10 @@
 """Live gestures (``magjax stream``): latency, keep-up, and what a smaller right context costs.
 
-    python scripts/bench_stream.py --demo demo_out                       # both tables
-    python scripts/bench_stream.py --demo demo_out --skip-latency        # the right-context table only
-    python scripts/bench_stream.py --run RUN --cache CACHE --evaluator FGD   # another stage-2 run
-    python scripts/bench_stream.py --quick --run RUN --cache CACHE --evaluator FGD   # CI smoke run (tiny, short)
-    python scripts/bench_stream.py --demo demo_out --hops 'causal=W1' 'causal, spans=W2' --stage1 causal=V   # the hop table
+    python -m scripts.bench stream --demo demo_out                       # both tables
+    python -m scripts.bench stream --demo demo_out --skip-latency        # the right-context table only
+    python -m scripts.bench stream --run RUN --cache CACHE --evaluator FGD   # another stage-2 run
+    python -m scripts.bench stream --quick --run RUN --cache CACHE --evaluator FGD   # CI smoke run (tiny, short)
+    python -m scripts.bench stream --demo demo_out --hops 'causal=W1' 'causal, spans=W2' --stage1 causal=V   # the hop table
 
 Latency: 60 s of synthetic speech pushed at speaking speed (20-ms blocks, ``run_stream(realtime=True)``) through
 ``GestureStream`` at the default right context, for the demo's tiny stage-2 run (default sampler) and the
@@ -23,22 +23,16 @@ the built-in skeleton), and ``magjax evaluate``'s FGD, BC and wrist-loudness r o
 
 from __future__ import annotations
 
-import argparse
 import functools
 import json
-import os
-import sys
 import tempfile
 import time
 
 import numpy as np
 
 from magjax.core.live import LIVE
-
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # scripts/: bench
-
-from bench import live_config, write_json
-from run_args import add_run_args, resolve_run  # noqa: E402
+from scripts.bench.fixtures import add_run_args, live_config, resolve_run
+from scripts.bench.timing import topic_parser, write_json
 
 CONTEXTS = (0.0, 0.25, 0.5, 1.0, None)  # seconds; None = the offline feature grid
 
@@ -227,7 +221,7 @@ def _labelled(items) -> dict:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = topic_parser("stream", __doc__)
     add_run_args(p)
     p.add_argument("--right-context", type=float, default=LIVE.right_context, help="the latency table's right context (s)")
     p.add_argument("--paper-preset", default="live", help="sampler preset of the paper-size latency row (default live; fast: "
@@ -253,9 +247,8 @@ def main(argv=None) -> int:
     run, cache, evaluator = resolve_run(p, args, "give --demo DIR, or --run, --cache and --evaluator")
     out: dict = {}
     if args.hops:
-        from bench import speech_wav
-
         from magjax.generation.sampling import PRESETS
+        from scripts.bench.fixtures import speech_wav
 
         hops = HOPS if args.hop_list is None else tuple(None if h == "window" else float(h) for h in args.hop_list)
         with tempfile.TemporaryDirectory() as tmp:
@@ -268,9 +261,8 @@ def main(argv=None) -> int:
         write_json(args.json, out)
         return 0
     if not args.skip_latency:
-        from bench import bench_generator, speech_wav
-
         from magjax.generation.generator import Generator
+        from scripts.bench.fixtures import bench_generator, speech_wav
 
         seconds = 4 if args.quick else 60
         with tempfile.TemporaryDirectory() as tmp:
@@ -293,7 +285,3 @@ def main(argv=None) -> int:
         out["hops"] = hop_table({"tiny": run}, cache, evaluator, (0.5,), audio, quality=False)
     write_json(args.json, out)
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,8 +1,8 @@
 """Gesture hints judged on what they generate: in-filling, part hints, seams, the sampler alone, and cost.
 
-    python scripts/bench_hints.py --demo demo_out                                   # the demo's tiny run, held out
-    python scripts/bench_hints.py --demo demo_out --compare part_hints=runs/mmag_ph  # and a twin stage 2 beside it
-    python scripts/bench_hints.py --run RUN --cache CACHE --json hints.json
+    python -m scripts.bench hints --demo demo_out                                   # the demo's tiny run, held out
+    python -m scripts.bench hints --demo demo_out --compare part_hints=runs/mmag_ph  # and a twin stage 2 beside it
+    python -m scripts.bench hints --run RUN --cache CACHE --json hints.json
 
 On the held-out test sequences of a stage-2 run's cache (the demo's: synthetic speech, not BEAT2), each
 sequence's own ground truth is the hint, at ``--seeds`` seeds; every figure is a mean over (sequence, seed)
@@ -27,18 +27,14 @@ pairs with its standard error (``magjax.eval.hints`` has the measures):
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
-import sys
 import time
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # scripts/: bench
-
-from bench import write_json
-from run_args import add_run_args, resolve_run  # noqa: E402
+from scripts.bench.fixtures import add_run_args, resolve_run
+from scripts.bench.timing import topic_parser, write_json
 
 SPANS_S = (0.5, 1.0, 2.0, 4.0)
 GAP_S = 2.0  # kept between two regenerated spans, and before the first and after the last
@@ -248,7 +244,7 @@ def run(run_dir: str, cache: str, *, seeds=(0, 1, 2), spans_s=SPANS_S, sampler=N
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = topic_parser("hints", __doc__)
     add_run_args(p)
     p.add_argument("--seeds", type=int, default=3, help="sampling seeds per held-out sequence (default 3)")
     p.add_argument("--spans", type=float, nargs="+", default=list(SPANS_S), metavar="S", help="in-filled span lengths, seconds")
@@ -281,7 +277,3 @@ def main(argv=None) -> int:
         res = run(run_dir, cache, seeds=range(args.seeds), spans_s=tuple(args.spans), compare=compare)
     write_json(args.json, res)
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,9 +1,9 @@
 """``magjax evaluate`` on a test split built like BEAT2's: wall time split into generation and scoring,
 and how many programs XLA compiled, per function.
 
-    python scripts/bench_evaluate.py --out runs/bench_eval            # builds the corpus and tiny models once
-    python scripts/bench_evaluate.py --out runs/bench_eval --evaluate-only --json eval.json
-    python scripts/bench_evaluate.py --out runs/bench_eval --evaluate-only --bc-readings   # BC by audio rule
+    python -m scripts.bench evaluate --out runs/bench_eval            # builds the corpus and tiny models once
+    python -m scripts.bench evaluate --out runs/bench_eval --evaluate-only --json eval.json
+    python -m scripts.bench evaluate --out runs/bench_eval --evaluate-only --bc-readings   # BC by audio rule
 
 The corpus is synthetic (``SyntheticConfig.test_clip_seconds``): one speaker whose test split is 15
 recordings of 40-90 s, every length different, each wav 0.5 s longer than its motion (as in BEAT2);
@@ -18,19 +18,15 @@ the jitted function (or the primitive, for operations run eagerly one by one).
 
 from __future__ import annotations
 
-import argparse
 import collections
 import inspect
 import json
 import logging
 import os
 import re
-import sys
 import time
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # scripts/: bench
-
-from bench import write_json
+from scripts.bench.timing import topic_parser, write_json
 
 TEST_SECONDS = (40.3, 43.7, 47.1, 50.6, 53.9, 57.2, 60.8, 64.1, 67.4, 70.9, 74.2, 77.6, 81.3, 84.5, 89.8)
 
@@ -138,7 +134,7 @@ def bc_readings(out: str) -> dict:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = topic_parser("evaluate", __doc__)
     p.add_argument("--out", required=True, help="folder for the corpus, cache and runs (reused)")
     p.add_argument("--evaluate-only", action="store_true", help="only measure (the folder must be built)")
     p.add_argument("--kind", choices=("mmag", "vae"), default="mmag", help="evaluate the stage-2 or the stage-1 run")
@@ -162,7 +158,3 @@ def main(argv=None) -> int:
         print(f"  {n:4d}  {name}")
     write_json(args.json, res)
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
