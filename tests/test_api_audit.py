@@ -1,15 +1,11 @@
 """scripts/api_audit.py: magjax's JAX/Flax/optax/orbax names, resolved against the installed set or a JAX source tree."""
 
-import importlib.util
 import pathlib
-import sys
 import textwrap
 
+from scripts import api_audit
+
 REPO = pathlib.Path(__file__).resolve().parents[1]
-spec = importlib.util.spec_from_file_location("api_audit", REPO / "scripts" / "api_audit.py")
-api_audit = importlib.util.module_from_spec(spec)
-sys.modules["api_audit"] = api_audit
-spec.loader.exec_module(api_audit)
 
 
 def test_every_name_magjax_uses_resolves_on_the_installed_set(capsys):

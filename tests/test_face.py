@@ -129,16 +129,10 @@ def test_the_face_parts_loss_terms_are_emages():
 
 
 def test_reproduce_tables_gives_every_row_the_faces_columns():
-    """``reproduce_tables.py --face``: the tables of rows that carry the face's measures gain its three columns, each
+    """``python -m scripts.bench tables --face``: the tables of rows that carry the face's measures gain its three columns, each
     row its own values (a row without them, e.g. a body-only report beside, left blank); body-only reports print
     the body's columns alone."""
-    import importlib.util
-    import pathlib
-
-    path = pathlib.Path(__file__).resolve().parents[1] / "scripts" / "reproduce_tables.py"
-    spec = importlib.util.spec_from_file_location("reproduce_tables", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    from scripts.bench import tables as mod
     body = {"fgd": 0.1, "bc": 0.5, "diversity": 3.0}
     face = lambda k: {**body, "face_coef_mse": 0.001 * k, "face_coef_lvd": 0.002 * k, "lip_sync_r": 0.1 * k}
     rep = lambda rows, **kw: {"kind": "mmag", "rows": rows, "setting": {"name": "beat2"}, "protocol": "emage", **kw}
