@@ -99,7 +99,7 @@ def test_sampler_settings_and_stream_quick(stage2, tmp_path):
                                "--quick", "--json", out])
     assert res.returncode == 0, res.stderr[-3000:]
     data = json.loads(out.read_text())
-    names = {"DDPM 50 steps, 16 rounds (MAR's)", "DDIM 10 steps, 8 rounds"}
+    names = {"DDPM 10 steps, 6 rounds (--preset live)", "DDIM 10 steps, 8 rounds"}
     assert set(data["quality"]) == set(data["time"]["wall_s"]) == names
     assert all(w > 0 for w in data["time"]["wall_s"].values())
     for q in data["quality"].values():
@@ -153,7 +153,7 @@ def test_sampler_settings_and_stream_quick(stage2, tmp_path):
                                "--runs", tmp_path / "heads", "--quick", "--time", "--json", out])
     assert res.returncode == 0, res.stderr[-3000:]
     data = json.loads(out.read_text())
-    assert set(data["quality"]) == {"DDPM 50 steps (MAR's)", "flow, Euler 2 steps"}
+    assert set(data["quality"]) == {"DDPM 10 steps, 6 rounds (--preset live)", "flow, Euler 2 steps"}
     for row in data["quality"].values():
         assert row["fgd"]["mean"] > 0 and row["diversity"]["mean"] > 0 and 0 < row["infill_mm"]["mean"] < 1000
         assert len(row["per_seed"]) == 1 and row["fgd"]["se"] == 0

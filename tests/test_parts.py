@@ -332,7 +332,7 @@ def test_evaluate_scores_the_face_as_emage_does(split_run, tiny_corpus, smplx_mo
     from scripts_in_process import run_script
 
     res = run_script("bench", ["face", "--run", run / "mmag", "--cache", cache, "--evaluator", run / "ev", "--seeds", "1",
-                               "--json", tmp_path / "q.json"])
+                               "--preset", "live", "--json", tmp_path / "q.json"])
     assert res.returncode == 0, res.stderr[-2000:]
     rows = {r["row"]: r for r in json.loads((tmp_path / "q.json").read_text())["quality"]}
     assert len(rows) == 6 and rows["ground truth"]["face_coef_mse"] == 0 and rows["ground truth"]["lip_sync_r"] > 0.6

@@ -42,15 +42,16 @@ def _mean_se(values) -> tuple[float, float]:
     return float(v.mean()), float(v.std(ddof=1) / np.sqrt(len(v))) if len(v) > 1 else 0.0
 
 
-def quality(run: str, cache: str, evaluator: str, seeds: int) -> list[dict]:
-    """Per row: mean and SE over (sequence, seed) pairs of each face measure (module docstring)."""
+def quality(run: str, cache: str, evaluator: str, seeds: int, sampler=None) -> list[dict]:
+    """Per row: mean and SE over (sequence, seed) pairs of each face measure (module docstring), generated with
+    ``sampler`` (default MAR's)."""
     from magjax.eval.evaluate import evaluate
     from magjax.trained.load import read_kind
 
     pairs: dict[str, list[dict]] = {}
     for seed in range(seeds):
         t0 = time.perf_counter()
-        report = evaluate(run, cache, evaluator=evaluator, controls=True, seed=seed)
+        report = evaluate(run, cache, evaluator=evaluator, controls=True, seed=seed, sampler=sampler)
         if "face" not in report:
             raise SystemExit(f"bench face: {run} has no face part; train one with the face variants (docs/usage.md, \"The face\")")
         for r in report["rows"]:
@@ -106,6 +107,7 @@ def main(argv=None) -> int:
     p.add_argument("--cache", help="--run's feature cache")
     p.add_argument("--evaluator", help="--run's FGD evaluator (magjax train evaluator)")
     p.add_argument("--seeds", type=int, default=3, help="sampling seeds for the quality rows (default 3)")
+    p.add_argument("--preset", choices=("mar", "live", "fast"), default="mar", help="the quality rows' sampler (default mar: MAR's)")
     p.add_argument("--cost", action="store_true", help="the fourth part's cost: sampler time and live latency, body vs body + face")
     p.add_argument("--sizes", nargs="+", default=["tiny", "paper"], choices=("tiny", "paper"), help="--cost: config sizes")
     p.add_argument("--seconds", type=float, default=20.0, help="--cost: seconds of speech generated and streamed (default 20)")
@@ -122,7 +124,9 @@ def main(argv=None) -> int:
         p.error("give --demo DIR (or --run), --cost, or both")
     result = {"meta": meta(script="face")}
     if args.run:
-        result["quality"] = quality(args.run, args.cache, args.evaluator, args.seeds)
+        from magjax.generation.sampling import PRESETS
+
+        result["quality"] = quality(args.run, args.cache, args.evaluator, args.seeds, PRESETS[args.preset])
     if args.cost:
         with tempfile.TemporaryDirectory() as tmp:
             result["cost"] = cost(args.sizes, args.seconds, args.tiny_hop, args.paper_hop, tmp)

@@ -42,7 +42,7 @@ SETTINGS = (
     ("MeanFlow 1 step", "meanflow", SamplerConfig(diffusion_steps="1")),
     ("MeanFlow 2 steps", "meanflow", SamplerConfig(diffusion_steps="2")),
 )
-QUICK = ("DDPM 50 steps (MAR's)", "flow, Euler 2 steps")
+QUICK = ("DDPM 10 steps, 6 rounds (--preset live)", "flow, Euler 2 steps")  # --quick: one setting per process, cheap
 KEYS = ("fgd", "bc", "bc_gap", "wrist_loudness_r", "diversity", "lip_sync_r", "infill_mm")
 
 

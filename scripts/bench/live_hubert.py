@@ -114,13 +114,14 @@ def overlap_row(tmp: str, audio: np.ndarray, context: float | None) -> dict:
     return out
 
 
-def motion_rows(run: str, cache: str, options: dict, hops, limit: int | None = None) -> list[dict]:
-    """The test split streamed per option and hop: joint error against offline generation at the same seed; the
-    scale: offline generation at another seed against it."""
+def motion_rows(run: str, cache: str, options: dict, hops, limit: int | None = None, sampler=None) -> list[dict]:
+    """The test split streamed per option and hop with ``sampler`` (default MAR's): joint error against offline
+    generation at the same seed; the scale: offline generation at another seed against it."""
     from magjax.body import default_body_model
     from magjax.body.frames import joint_positions
     from magjax.data.cache import FeatureCache
     from magjax.generation.generator import Generator
+    from magjax.generation.sampling import SamplerConfig
     from magjax.generation.stream import GestureStream, run_stream
     from magjax.readers.beat2 import Beat2Corpus
 
@@ -130,8 +131,9 @@ def motion_rows(run: str, cache: str, options: dict, hops, limit: int | None = N
     test = [corpus.load(i) for i in fc.manifest["selection"]["splits"]["test"][:limit]]
     body = default_body_model()
     joints = lambda s, m: joint_positions(body, m.poses, s.motion.betas)
-    offline = [joints(s, gen.generate(s.audio, speaker=s.speaker.index, seed=0)) for s in test]
-    other = [joints(s, gen.generate(s.audio, speaker=s.speaker.index, seed=1)) for s in test]
+    sampler = sampler or SamplerConfig()
+    offline = [joints(s, gen.generate(s.audio, speaker=s.speaker.index, seed=0, sampler=sampler)) for s in test]
+    other = [joints(s, gen.generate(s.audio, speaker=s.speaker.index, seed=1, sampler=sampler)) for s in test]
     mm = lambda pairs: round(1000 * float(np.mean([np.mean(np.linalg.norm(a - b, axis=-1)) for a, b in pairs])), 2)
     rows = [{"option": "offline generation at another seed", "hop_s": None, "joint_error_mm": mm(zip(other, offline, strict=True))}]
     print(rows[-1], flush=True)
@@ -139,7 +141,7 @@ def motion_rows(run: str, cache: str, options: dict, hops, limit: int | None = N
         for name, context in options.items():
             streamed = []
             for s in test:
-                st = GestureStream(gen, speaker=s.speaker.index, seed=0, live=LiveConfig(LIVE.right_context, hop, context))
+                st = GestureStream(gen, speaker=s.speaker.index, seed=0, sampler=sampler, live=LiveConfig(LIVE.right_context, hop, context))
                 frames, _ = run_stream(st, (s.audio[i: i + 320] for i in range(0, len(s.audio), 320)))
                 streamed.append(joints(s, frames))
             rows.append({"option": name, "hop_s": hop, "joint_error_mm": mm(zip(streamed, offline, strict=True)), "sequences": len(test)})
@@ -154,10 +156,12 @@ def main(argv=None) -> int:
     p.add_argument("--skip-overlap", action="store_true", help="no paper-size overlap row")
     p.add_argument("--skip-features", action="store_true", help="no features table (nor overlap rows)")
     p.add_argument("--skip-motion", action="store_true")
-    p.add_argument("--quick", action="store_true", help="CI smoke run: 6 s of audio, two options, one sequence, no overlap row")
+    p.add_argument("--quick", action="store_true", help="CI smoke run: 6 s of audio, two options, one sequence, no overlap row, "
+                   "--preset live's sampler")
     p.add_argument("--json", help="write the rows here too")
     args = p.parse_args(argv)
     from magjax.generation.generator import Generator
+    from magjax.generation.sampling import PRESETS
     from scripts.bench.fixtures import speech_wav
     from scripts.bench.timing import meta
 
@@ -174,6 +178,7 @@ def main(argv=None) -> int:
             out["overlap"] = [overlap_row(tmp, audio, c) for c in (None, LIVE.hubert_context)]
     if not args.skip_motion:
         hops = (None,) if args.quick else (None, LIVE.hop)
-        out["motion"] = motion_rows(args.run, args.cache, options, hops, 1 if args.quick else None)
+        out["motion"] = motion_rows(args.run, args.cache, options, hops, 1 if args.quick else None,
+                                    PRESETS["live"] if args.quick else None)
     write_json(args.json, out)
     return 0

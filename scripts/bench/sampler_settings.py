@@ -33,6 +33,7 @@ SETTINGS = {
     "DDIM 25 steps, 8 rounds": SamplerConfig(num_iter=8, method="ddim", diffusion_steps="25"),
     "DDIM 10 steps, 8 rounds": SamplerConfig(num_iter=8, method="ddim", diffusion_steps="10"),
 }
+QUICK = ("DDPM 10 steps, 6 rounds (--preset live)", "DDIM 10 steps, 8 rounds")  # --quick: a DDPM and a DDIM setting, the cheapest
 
 
 def time_settings(settings: dict, size: str = "paper", seconds: float = 60.0) -> dict[str, float]:
@@ -74,9 +75,10 @@ def main(argv=None) -> int:
     p.add_argument("--skip-time", action="store_true", help="only the quality columns")
     p.add_argument("--skip-quality", action="store_true", help="only the time column")
     p.add_argument("--json", help="write the results here too")
-    p.add_argument("--quick", action="store_true", help="CI smoke run: two settings, one sample, the tiny size's time for 5 s")
+    p.add_argument("--quick", action="store_true", help="CI smoke run: two cheap settings (DDPM and DDIM), one sample, "
+                   "the tiny size's time for 5 s")
     args = p.parse_args(argv)
-    settings = {k: SETTINGS[k] for k in (list(SETTINGS)[0], list(SETTINGS)[-1])} if args.quick else SETTINGS
+    settings = {k: SETTINGS[k] for k in QUICK} if args.quick else SETTINGS
     samples = 1 if args.quick else args.samples
     res: dict = {}
     if not args.skip_quality:

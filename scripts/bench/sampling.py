@@ -142,7 +142,8 @@ def torch_window_s(model, params, scfg, given, repeats: int = 3, visible_only: b
 
 def bench_sampling(quick: bool) -> list[dict]:
     """60 s of speech to gestures at the paper-size config (random weights) with the default sampler: the
-    wall time (cold and warm), its split, and the torch reference sampler on the same windows."""
+    wall time (cold and warm), its split, and the torch reference sampler on the same windows (``quick``: 5 s at
+    tiny size, 4 rounds x 10 steps)."""
     import jax
     import numpy as np
 
@@ -161,11 +162,11 @@ def bench_sampling(quick: bool) -> list[dict]:
 
     size = "tiny" if quick else "paper"
     seconds = 5 if quick else 60
-    scfg = SamplerConfig()
+    scfg = SamplerConfig(num_iter=4, diffusion_steps="10") if quick else SamplerConfig()  # --quick: a smoke run's sampler
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         model, params, gen, label = bench_generator(size, tmp)
-        label += f", default sampler ({scfg.num_iter} rounds x {scfg.diffusion_steps} DDPM steps)"
+        label += f", {'quick' if quick else 'default'} sampler ({scfg.num_iter} rounds x {scfg.diffusion_steps} DDPM steps)"
         audio = speech_wav(tmp, seconds)
         t0 = time.perf_counter()
         gen.generate(audio, speaker=0, sampler=scfg)

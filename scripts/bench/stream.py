@@ -87,12 +87,14 @@ def latency(gen, label: str, audio: np.ndarray, right_context: float, preset: st
     return row
 
 
-def right_context_table(run: str, cache: str, evaluator: str, contexts, samples: int = 1, baseline: bool = True) -> list[dict]:
+def right_context_table(run: str, cache: str, evaluator: str, contexts, samples: int = 1, baseline: bool = True,
+                        sampler=None) -> list[dict]:
     from magjax.body import default_body_model
     from magjax.body.frames import joint_positions
     from magjax.data.cache import FeatureCache
     from magjax.eval.evaluate import evaluate
     from magjax.generation.generator import Generator
+    from magjax.generation.sampling import SamplerConfig
     from magjax.generation.stream import GestureStream, generate_live, run_stream
     from magjax.readers.beat2 import Beat2Corpus
 
@@ -101,16 +103,16 @@ def right_context_table(run: str, cache: str, evaluator: str, contexts, samples:
     corpus = Beat2Corpus(fc.manifest["selection"]["root"])
     test = [corpus.load(i) for i in fc.manifest["selection"]["splits"]["test"]]
     body = default_body_model()
-    offline = [gen.generate(s.audio, speaker=s.speaker.index, seed=0) for s in test]
+    offline = [gen.generate(s.audio, speaker=s.speaker.index, seed=0, sampler=sampler or SamplerConfig()) for s in test]
     rows = []
     for rc in contexts:
         errs = []
         for s, ref in zip(test, offline, strict=True):
-            st = GestureStream(gen, speaker=s.speaker.index, seed=0, live=live_config(rc))
+            st = GestureStream(gen, speaker=s.speaker.index, seed=0, sampler=sampler or SamplerConfig(), live=live_config(rc))
             frames, _ = run_stream(st, (s.audio[i: i + 320] for i in range(0, len(s.audio), 320)))
             ja, jb = joint_positions(body, frames.poses, s.motion.betas), joint_positions(body, ref.poses, s.motion.betas)
             errs.append(float(np.mean(np.linalg.norm(ja - jb, axis=-1))))
-        report = evaluate(run, cache, evaluator=evaluator, samples=samples,
+        report = evaluate(run, cache, evaluator=evaluator, samples=samples, sampler=sampler,
                           generate=functools.partial(generate_live, live=live_config(rc)))
         m = {r["name"]: r for r in report["rows"]}["MAG (this checkpoint)"]
         row = {"right_context": _name(rc), "joint_error_mm": round(1000 * float(np.mean(errs)), 2), "fgd": m["fgd"], "bc": m["bc"],
@@ -119,7 +121,7 @@ def right_context_table(run: str, cache: str, evaluator: str, contexts, samples:
         rows.append(row)
     if not baseline:
         return rows
-    base = evaluate(run, cache, evaluator=evaluator, samples=samples)
+    base = evaluate(run, cache, evaluator=evaluator, samples=samples, sampler=sampler)
     m = {r["name"]: r for r in base["rows"]}
     for name in ("MAG (this checkpoint)", "ground truth"):
         rows.append({"right_context": f"{name}, offline generate" if name.startswith("MAG") else name,
@@ -234,7 +236,8 @@ def main(argv=None) -> int:
     p.add_argument("--skip-latency", action="store_true")
     p.add_argument("--skip-quality", action="store_true")
     p.add_argument("--json", help="write the rows here too")
-    p.add_argument("--quick", action="store_true", help="CI smoke run: tiny only, 4 s, one right context, no offline rows")
+    p.add_argument("--quick", action="store_true", help="CI smoke run: tiny only, 4 s, one right context, no offline rows, "
+                   "--preset live's sampler")
     p.add_argument("--hops", nargs="+", metavar="LABEL=WORKDIR", help="the hop table instead: these stage-2 runs (e.g. "
                    "'causal, spans=runs/mmag_spans'), each at every hop of --hop-list")
     p.add_argument("--hop-list", nargs="+", default=None, help="hops in seconds, or 'window' (default 0.1 0.2 0.5 1 window)")
@@ -244,10 +247,11 @@ def main(argv=None) -> int:
     p.add_argument("--hop-samples", type=int, default=2, help="samples per test sequence in the hop table's quality (default 2)")
     p.add_argument("--hop-preset", default="mar", help="the hop table's sampler preset (default mar; fast for flow heads)")
     args = p.parse_args(argv)
+    from magjax.generation.sampling import PRESETS
+
     run, cache, evaluator = resolve_run(p, args, "give --demo DIR, or --run, --cache and --evaluator")
     out: dict = {}
     if args.hops:
-        from magjax.generation.sampling import PRESETS
         from scripts.bench.fixtures import speech_wav
 
         hops = HOPS if args.hop_list is None else tuple(None if h == "window" else float(h) for h in args.hop_list)
@@ -267,9 +271,10 @@ def main(argv=None) -> int:
         seconds = 4 if args.quick else 60
         with tempfile.TemporaryDirectory() as tmp:
             audio = speech_wav(tmp, seconds)
-            out["latency"] = [latency(Generator.load(run), "tiny (the demo's run)", audio, args.right_context)]
+            out["latency"] = [latency(Generator.load(run), "tiny (the demo's run)", audio, args.right_context,
+                                      "live" if args.quick else "mar")]
             if not args.quick:
-                from magjax.generation.sampling import PRESETS, STEP_METHODS
+                from magjax.generation.sampling import STEP_METHODS
 
                 method = PRESETS[args.paper_preset].method  # a preset for a flow head (fast) times a flow head
                 _, _, gen, label = bench_generator("paper", tmp, process=STEP_METHODS[method].processes[0] if method else "ddpm",
@@ -280,8 +285,9 @@ def main(argv=None) -> int:
                                                   None if hop == "window" else float(hop),
                                                   None if args.hubert_context == "chunk" else float(args.hubert_context)))
     if not args.skip_quality:
-        out["right_context"] = right_context_table(run, cache, evaluator, (0.25,) if args.quick else CONTEXTS, baseline=not args.quick)
+        out["right_context"] = right_context_table(run, cache, evaluator, (0.25,) if args.quick else CONTEXTS, baseline=not args.quick,
+                                                   sampler=PRESETS["live"] if args.quick else None)
     if args.quick and not args.skip_latency:  # one hop-table row, latency only
-        out["hops"] = hop_table({"tiny": run}, cache, evaluator, (0.5,), audio, quality=False)
+        out["hops"] = hop_table({"tiny": run}, cache, evaluator, (0.5,), audio, quality=False, sampler=PRESETS["live"])
     write_json(args.json, out)
     return 0
