@@ -113,6 +113,7 @@ def time_settings(settings, size: str = "paper", seconds: float = 60.0) -> dict:
         audio = speech_wav(tmp, seconds)
         for process in sorted({s[1] for s in settings}, key=("ddpm", "flow", "meanflow").index):
             model, params, gen, label = bench_generator(size, os.path.join(tmp, process), process=process)
+            gen.features(audio, int(seconds * 30))  # compiles the feature extractors' shapes for this length
             given = first_window(model, gen, audio)
             for name, p, scfg in settings:
                 if p != process:

@@ -44,6 +44,7 @@ def time_settings(settings: dict, size: str = "paper", seconds: float = 60.0) ->
     with tempfile.TemporaryDirectory() as tmp:
         _, _, gen, label = bench_generator(size, tmp)
         audio = speech_wav(tmp, seconds)
+        gen.features(audio, int(seconds * 30))  # compiles the feature extractors' shapes for this length
         for name, scfg in settings.items():
             out[name] = round(warm_generate_s(gen, audio, scfg), 2)
             print(f"  {out[name]:7.2f} s  {name}  ({label})", flush=True)

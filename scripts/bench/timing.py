@@ -45,9 +45,9 @@ def write_json(path: str | None, result) -> None:
 
 
 def warm_generate_s(gen, audio, scfg) -> float:
-    """Warm wall seconds of ``gen.generate(audio)`` (speaker 0) with sampler settings ``scfg``: the features'
-    shapes for this length and the setting's window program compiled first, on 3 s of the same speech."""
-    gen.features(audio, int(len(audio) / 16000 * 30))
+    """Warm wall seconds of ``gen.generate(audio)`` (speaker 0) with sampler settings ``scfg``, the setting's window
+    program compiled first on 3 s of the same speech (the caller compiles the features' shapes for this length
+    once per generator: ``gen.features(audio, frames)``)."""
     gen.generate(audio[: 3 * 16000], speaker=0, sampler=scfg)
     t0 = time.perf_counter()
     gen.generate(audio, speaker=0, sampler=scfg)
