@@ -140,10 +140,12 @@ def test_sampler_settings_and_stream_quick(stage2, tmp_path):
     model = data["models"]["this run"]
     row = model["in-filling"]["2 s"]
     errors = row["error_mm"]
-    assert set(errors) == {"generated", "free", "interpolated", "vae_floor"}
+    assert set(errors) == {"offset", "cut", "free", "interpolated", "vae_floor"}
     assert all(0 < errors[k][p]["mean"] < 1000 for k in errors for p in ("upper", "hands", "lower", "all"))
-    assert row["ratio_to_free"]["n"] == data["sequences"] and row["seams"]["edges"] >= 2 * row["spans"] - data["sequences"]
-    alone = model["in-filling"]["sampler alone (2 s, cross-fade off)"]
+    assert row["independent_of_span_content"] is True  # the spans zeroed give what the take itself gives
+    assert all(row["ratio_to_free"][j]["n"] == data["sequences"] for j in ("offset", "cut"))
+    assert all(row["seams"][j]["edges"] >= 2 * row["spans"] - data["sequences"] for j in ("offset", "cut"))
+    alone = model["in-filling"]["sampler alone (2 s, join decode)"]
     assert all(alone["kept_vs_hint_deg"][p]["mean"] > 0 for p in ("upper", "hands", "lower"))  # the decode, not the hint's pose
     assert model["cost"]["seconds_hinted"] > 0 and "part hints" not in model
 

@@ -60,28 +60,45 @@ def test_every_split_round_trips_and_regroups_from_the_stored_parts(split):
 
 
 def test_the_part_holding_the_translation_or_the_expressions_carries_them_through_a_hint():
-    """cross_fade / keep_exactly move the translation and the expression coefficients with the part that holds
-    them (the body of the two-part split, a face), not with a part of a fixed name."""
-    from magjax.generation.hints import Hint, cross_fade, keep_exactly
+    """offset_join / keep_exactly move the translation and the expression coefficients with the part that holds
+    them (the body of the two-part split, a face), not with a part of a fixed name; what no part holds (the
+    eyes, the coefficients past the face's) is the hint's."""
+    from scipy.spatial.transform import Rotation
+
+    from magjax.generation.hints import Hint, keep_exactly, offset_join
 
     rng = np.random.default_rng(2)
     n, specs = 6, tuple(PARTS[p] for p in SPLITS["two"]) + (PartSpec("mouth", (22,), expressions=10),)
     generated = (rng.normal(size=(n, 165)).astype(np.float32), rng.normal(size=(n, 3)).astype(np.float32),
                  rng.normal(size=(n, 100)).astype(np.float32))
     own = tuple(rng.normal(size=x.shape).astype(np.float32) for x in generated)
-    ones = np.ones(n, np.float32)
-    poses, trans, expressions = cross_fade(generated, own, {"body": ones, "mouth": ones}, specs)
-    np.testing.assert_allclose(trans, own[1], atol=1e-6)
-    np.testing.assert_allclose(expressions[:, :10], own[2][:, :10], atol=1e-6)
-    np.testing.assert_array_equal(expressions[:, 10:], generated[2][:, 10:])  # coefficients no part holds stay
     given = np.zeros((n, 3 * 4), bool)  # three parts of 4 channels
     given[:3, 8:] = True  # the mouth (the third part: channels 8-11) on frames 0-2
+    given[:2, :4] = True  # the body on frames 0-1
     hint = Hint(np.zeros((n, 12), np.float32), given, own[0], own[1], own[2], {}, specs=specs)
     poses, trans, expressions = keep_exactly(hint, generated)
     np.testing.assert_array_equal(expressions[:3, :10], own[2][:3, :10])
-    np.testing.assert_array_equal(expressions[3:], generated[2][3:])
+    np.testing.assert_array_equal(expressions[3:, :10], generated[2][3:, :10])
+    np.testing.assert_array_equal(expressions[:, 10:], own[2][:, 10:])  # no part holds them
     np.testing.assert_array_equal(poses[:3, 66:69], own[0][:3, 66:69])  # the jaw
-    np.testing.assert_array_equal(trans, generated[1])  # the body is not kept
+    np.testing.assert_array_equal(poses[3:, 66:69], generated[0][3:, 66:69])
+    np.testing.assert_array_equal(poses[:, 69:75], own[0][:, 69:75])  # the eyes: no part
+    np.testing.assert_array_equal(trans[:2], own[1][:2])
+    np.testing.assert_array_equal(trans[2:], generated[1][2:])  # the body is not kept there
+    # the offset over 3 frames: frame 2 leaves frame 1 where the hint is and as fast as it was moving; frame 5 is too far
+    poses, trans, expressions = offset_join(hint, generated, length=3)
+    u = 1 / 3
+    w0, w1 = 2 * u ** 3 - 3 * u ** 2 + 1, 3 * (u ** 3 - 2 * u ** 2 + u)
+    g, h = generated[1], own[1]
+    np.testing.assert_allclose(trans[2], g[2] + w0 * (h[1] - g[1]) + w1 * ((h[1] - h[0]) - (g[2] - g[1])), atol=1e-5)
+    np.testing.assert_array_equal(trans[5], generated[1][5])
+    np.testing.assert_array_equal(trans[:2], generated[1][:2])  # kept frames are keep_exactly's
+    g, h = generated[2][:, :10], own[2][:, :10]
+    np.testing.assert_allclose(expressions[3, :10], g[3] + w0 * (h[2] - g[2]) + w1 * ((h[2] - h[1]) - (g[3] - g[2])), atol=1e-5)
+    np.testing.assert_array_equal(expressions[:, 10:], generated[2][:, 10:])
+    g, h = (Rotation.from_rotvec(x[:, 3:6]) for x in (generated[0], own[0]))  # joint 1, the body's
+    step = w0 * (g[1].inv() * h[1]).as_rotvec() + w1 * ((h[0].inv() * h[1]).as_rotvec() - (g[1].inv() * g[2]).as_rotvec())
+    np.testing.assert_allclose(poses[2, 3:6], (g[2] * Rotation.from_rotvec(step)).as_rotvec(), atol=1e-5)
 
 
 def test_a_split_without_translation_or_contact_merges_them_as_zeros():

@@ -7,7 +7,7 @@ import os
 import sys
 
 from magjax.commands.args import add_batch_arg, add_sampler_args, positive_int, sampler_config
-from magjax.core.conventions import FPS
+from magjax.core.conventions import FPS, HINT_JOINS
 from magjax.core.errors import MagjaxError
 from magjax.core.live import LIVE, LiveConfig
 
@@ -23,7 +23,7 @@ def cmd_generate(args, overrides) -> int:
                              samples=args.samples, seed=args.seed, hubert_model=args.hubert_model,
                              hubert_backend=args.hubert_backend, batch_size=args.batch_size or BATCH_SIZE,
                              hint=HintSpec(args.hint, args.hint_frames, args.hint_parts, args.regenerate_frames, args.regenerate_parts,
-                                           labels=HINT_FLAGS),
+                                           args.hint_join, labels=HINT_FLAGS),
                              progress=not args.no_progress)
     done, failed = 0, 0
     for r in results:
@@ -43,7 +43,7 @@ def cmd_generate(args, overrides) -> int:
 
 #: how the library's hint fields (``HintSpec``) are given on the command line
 HINT_FLAGS = (("motion", "--hint"), ("frames", "--hint-frames"), ("parts", "--hint-parts"),
-              ("regenerate_frames", "--regenerate-frames"), ("regenerate_parts", "--regenerate-parts"))
+              ("regenerate_frames", "--regenerate-frames"), ("regenerate_parts", "--regenerate-parts"), ("join", "--hint-join"))
 
 
 def hop_seconds(text) -> float | str:
@@ -137,6 +137,11 @@ def register(sub) -> None:
     g.add_argument("--hint-parts", metavar="P,...", help="keep these parts (on every frame, or on the --hint-frames)")
     g.add_argument("--regenerate-frames", metavar="A:B,...", help="redo these frames, keep the rest of --hint")
     g.add_argument("--regenerate-parts", metavar="P,...", help="redo these parts, keep the rest of --hint")
+    g.add_argument("--hint-join", choices=HINT_JOINS, help="how kept and generated frames meet. offset (default): kept frames are the "
+                   "hint's exactly, and the generated frames next to them carry the difference to the nearest kept pose and "
+                   "velocity, eased out over half a second; cut: no correction (the seam as the sampler makes it); decode: the "
+                   "model's decode everywhere, kept frames included. Only the kept frames are read: what a regenerated frame "
+                   "or part held never reaches the output")
     add_batch_arg(p)
     add_sampler_args(p)
     p.add_argument("--out", required=True, help="output .npz (BEAT2 keys: poses, trans, betas, expressions, mocap_frame_rate)")

@@ -4,6 +4,7 @@
 * ``FPS``: motion is 30 frames per second (BEAT2's ``smplxflame_30``); every per-frame feature is on this grid;
   ``SAMPLES_PER_FRAME`` audio samples a frame.
 * ``NUM_JOINTS``: SMPL-X's 55 joints, 3 axis-angle values each in a 165-d pose.
+* ``HINT_JOINS``: how a gesture hint's kept frames meet the generated ones (``magjax.generation.hints``).
 * Body parts (EMAGE's three by default, any split a config names): ``magjax.core.parts``.
 """
 
@@ -16,3 +17,5 @@ SAMPLES_PER_FRAME = SAMPLE_RATE / FPS
 ONSET_AMP_DIM = 2
 #: SMPL-X's joints, in the order of BEAT2's 165-d ``poses`` (``magjax.body.skeleton``)
 NUM_JOINTS = 55
+#: how a gesture hint's kept frames and the generated ones meet (``magjax.generation.hints``; the first is the default)
+HINT_JOINS = ("offset", "cut", "decode")

@@ -145,7 +145,7 @@ def generate_files(checkpoint: str, audio: str, out: str, *, textgrid: str | Non
     start = None if seed_motion is None else load_motion(seed_motion)
     gen = generator or Generator.load(checkpoint, hubert_model=hubert_model, hubert_backend=hubert_backend)
     hint_tokens = None if hinted is None else make_hint(gen, hinted[0], frames_of(len(first)), frames=hinted[1],
-                                                         parts=hinted[2], keep=hinted[3], name=hint.motion,
+                                                         parts=hinted[2], keep=hinted[3], name=hint.motion, join=hint.join or "offset",
                                                          parts_label=hint.label("parts" if hinted[3] else "regenerate_parts"))
     seed_parts = None
     if start is not None:

@@ -32,7 +32,7 @@ from magjax.features.hubert import HubertFeatures
 from magjax.features.live_hubert import LiveHubert
 from magjax.features.provenance import hash_weights
 from magjax.generation.engine import FeatureChunker, FeatureGrid, Row, WindowEngine, frames_of, window_count
-from magjax.generation.hints import blend_weights, cross_fade, keep_exactly
+from magjax.generation.hints import join_hint
 from magjax.generation.sampling import SamplerConfig, make_window_sampler
 from magjax.kernels import rows_dense
 from magjax.readers.beat2 import Motion
@@ -304,21 +304,17 @@ class Generator:
         return row
 
     def motion(self, row: Row) -> Motion:
-        """The finished row's motion: its tokens decoded (``decode_chunked``) and turned into BEAT2 poses. With
-        a hint (``crossfade`` on), each part the hint keeps is the hint's own pose on the frames it keeps it
-        (``hints.keep_exactly``), and the generated poses beside them turn toward the hint's over
-        ``MotionCodec.context`` frames either side (``hints.blend_weights``, ``hints.cross_fade``: each joint
-        slerped). A hint of tokens only (no poses) gives the VAE's decode of its tokens where it keeps, joined
-        the same way."""
+        """The finished row's motion: its tokens decoded (``decode_chunked``) and turned into BEAT2 poses; with a
+        hint, joined with what it keeps as ``Hint.join`` says (``hints.join_hint``: by default each part the hint
+        keeps is the hint's own pose on the frames it keeps it, and the generated frames next to them carry the
+        difference, eased out over half a second), on the hint's body shape. A hint of tokens
+        only gives the decode of the row's tokens (its kept tokens among them)."""
         body = parts_to_poses(self.decode_chunked(row.tokens), self.model.codec.specs)  # (poses, trans, expressions)
         hint = row.hint
-        if hint is None or not hint.given.any() or not hint.crossfade:
+        if hint is None:
             return Motion.from_poses(*body)
-        own = (hint.poses, hint.trans, hint.expressions) if hint.poses is not None \
-            else parts_to_poses(self.decode_chunked(hint.tokens), self.model.codec.specs)
-        weights = blend_weights(hint, self.model.codec.context, self.model.codec.stride)
-        body = cross_fade(body, own, weights, hint.specs)
-        return Motion.from_poses(*(keep_exactly(hint, body) if hint.poses is not None else body))
+        motion = Motion.from_poses(*join_hint(hint, body))
+        return motion if hint.betas is None else dataclasses.replace(motion, betas=np.asarray(hint.betas, np.float32))
 
     def iter_many(self, requests, *, sampler: SamplerConfig = SamplerConfig(), batch_size: int = BATCH_SIZE,
                   progress: bool = False, on_progress=None):

@@ -74,8 +74,8 @@ def infill_mm(run: str, cache: str, sampler) -> float:
     gen = Generator.load(run)
     free = {(i, s): b.joints(gen.generate(b.test[i].audio, speaker=b.test[i].speaker.index, seed=s, sampler=sampler).poses, b.test[i])
             for i, s in b.pairs()}
-    row = infilling(b, gen, free, b.floor(gen), (1.0,), crossfade_off=False)["1 s"]
-    return float(row["error_mm"]["generated"]["all"]["mean"])
+    row = infilling(b, gen, free, b.floor(gen), (1.0,), with_decode=False)["1 s"]
+    return float(row["error_mm"]["offset"]["all"]["mean"])
 
 
 def quality(runs: dict, cache: str, evaluator: str, settings, seeds) -> dict:

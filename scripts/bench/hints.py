@@ -1,27 +1,24 @@
 """Gesture hints judged on what they generate: in-filling, part hints, seams, the sampler alone, and cost.
 
     python -m scripts.bench hints --demo demo_out                                   # the demo's tiny run, held out
-    python -m scripts.bench hints --demo demo_out --compare part_hints=runs/mmag_ph  # and a twin stage 2 beside it
     python -m scripts.bench hints --run RUN --cache CACHE --json hints.json
 
 On the held-out test sequences of a stage-2 run's cache (the demo's: synthetic speech, not BEAT2), each
 sequence's own ground truth is the hint, at ``--seeds`` seeds; every figure is a mean over (sequence, seed)
 pairs with its standard error (``magjax.eval.hints`` has the measures):
 
-- **in-filling**: everything kept except spans of 0.5, 1, 2 and 4 s (as many as fit, 2 s kept between):
-  joint position error of the regenerated spans against the ground truth, per part, next to free generation
-  on the same frames (same seed, no hint), the no-model baseline (each joint slerped between the kept poses
-  either side) and the stage-1 VAE's reconstruction of the ground truth (the floor); the ratio to free
-  generation, per (sequence, seed); and how many kept frames the window generating a span's frame holds
-  before and after the span (``window_context``: the context the transformer can condition on);
+- **in-filling**: everything kept except spans of 0.5, 1, 2, 4 and 8 s (as many as fit, 2 s kept between), the
+  hint made from the take with the spans zeroed (and checked: the output is the same from the take itself):
+  the spans' joint position error against the ground truth, per part, with the offset join and with ``cut``
+  (the sampler's motion as decoded), next to free generation (same seed, no hint), the boundary poses
+  slerped (no model) and the stage-1 VAE's reconstruction (the floor); the ratio to free generation per
+  (sequence, seed); the kept frames the window generating a span's frame holds either side (``window_context``);
 - **part hints**: one part kept on every frame; the local rotation error of the other parts against the
-  ground truth, next to free generation (the write-back of the run's own model; ``--compare`` adds others,
-  e.g. a ``part_hints`` model, on the same protocol);
-- **seams**: at every hint edge, the fastest joint's speed and acceleration against the ground truth's 99th
-  percentile, and the in-filled spans' speed distribution (p50, p95) against the ground truth's on them;
-- **the sampler alone**: the 2-s in-filling with the cross-fade off (``make_hint(..., crossfade=False)``:
-  the decode of the sampled tokens everywhere): the kept joints' rotation error against the hint's own pose
-  and against the VAE floor, and the seams without the cross-fade;
+  ground truth, next to free generation (``--compare`` adds other runs, e.g. a ``part_hints`` model);
+- **seams**: at every hint edge, for each join, the fastest joint's speed and acceleration against the
+  ground truth's 99th percentile, and the spans' speed distribution (p50, p95) against the ground truth's;
+- **the sampler alone**: the 2-s in-filling with ``join="decode"`` (the decode of the sampled tokens
+  everywhere): the kept joints' rotation error against the hint's own pose and against the VAE floor;
 - **cost**: the warm wall time of ``Generator.generate`` with the 2-s in-filling hint against without.
 """
 
@@ -36,12 +33,12 @@ import numpy as np
 from scripts.bench.fixtures import add_run_args, resolve_run
 from scripts.bench.timing import topic_parser, write_json
 
-SPANS_S = (0.5, 1.0, 2.0, 4.0)
+SPANS_S = (0.5, 1.0, 2.0, 4.0, 8.0)
 GAP_S = 2.0  # kept between two regenerated spans, and before the first and after the last
 
 
-def _trimmed(motion, n: int):
-    return type(motion)(motion.poses[:n], motion.trans[:n], motion.betas, motion.expressions[:n], motion.fps)
+def _trimmed(m, n: int):
+    return type(m)(m.poses[:n], m.trans[:n], m.betas, m.expressions[:n], m.fps)
 
 
 def _stat(values) -> dict:
@@ -89,65 +86,94 @@ class Bench:
         return [(i, seed) for i in range(len(self.test)) for seed in self.seeds]
 
 
-def infilling(b: Bench, gen, free: dict, floor: list, spans_s, crossfade_off: bool = True) -> dict:
+def _seams(b: Bench, sv, sa) -> dict:
+    sv, sa = np.asarray(sv), np.asarray(sa)
+    return {"edges": len(sv), "speed_max": round(float(sv.max()), 3), "speed_over_gt_p99": int(np.sum(sv > b.p99_speed)),
+            "accel_max": round(float(sa.max()), 2), "accel_over_gt_p99": int(np.sum(sa > b.p99_accel))}
+
+
+def emptied(motion, where):
+    """``motion`` with the frames of ``where`` (spans) set to zeros: what a regenerated span held, removed."""
+    poses, trans, ex = motion.poses.copy(), motion.trans.copy(), motion.expressions.copy()
+    for a, z in where:
+        poses[a:z], trans[a:z], ex[a:z] = 0.0, 0.0, 0.0
+    return type(motion)(poses, trans, motion.betas, ex, motion.fps)
+
+
+def infilling(b: Bench, gen, free: dict, floor: list, spans_s, with_decode: bool = True) -> dict:
+    """Per span length: the spans' joint error (the hint made from the take with the spans zeroed) with the
+    offset join and without it (``cut``), next to free generation, the boundary poses interpolated and the VAE
+    floor; whether the output is the same from the take itself; context, seams and span speeds."""
+    import dataclasses
+
     from magjax.eval.hints import edges, interpolated, position_error_mm, seam_dynamics, spans, speeds, window_context
     from magjax.generation.hints import make_hint
 
     out = {}
     length_w, n_seed = gen.model.length, gen.model.seed_frames
+    joins, kinds = ("offset", "cut"), ("offset", "cut", "free", "interpolated", "vae_floor")
     for length_s in spans_s:
         length, gap = int(round(length_s * 30)), int(round(GAP_S * 30))
-        acc = {k: {p: [] for p in ("upper", "hands", "lower", "all")} for k in ("generated", "free", "interpolated", "vae_floor")}
-        ratio, seam_v, seam_a, v_gen, v_gt, v_free, n_spans, ctx = [], [], [], [], [], [], 0, []
+        acc = {k: {p: [] for p in ("upper", "hands", "lower", "all")} for k in kinds}
+        ratio = {j: [] for j in joins}
+        seams = {j: ([], []) for j in joins}
+        v = {k: [] for k in ("offset", "cut", "ground_truth", "free")}
+        n_spans, ctx, independent = 0, [], None
         for i, seed in b.pairs():
             seq, motion, gt = b.test[i], b.motions[i], b.gt[i]
             n = motion.num_frames
             where = spans(n, length, gap)
             if not where:
                 continue
-            hint = make_hint(gen, motion, n, frames=where, keep=False)
+            hint = make_hint(gen, emptied(motion, where), n, frames=where, keep=False)
             if seed == b.seeds[0]:
                 ctx += [window_context(hint.given.all(-1), a, z, length_w, n_seed) for a, z in where]
-            got = b.joints(gen.generate(seq.audio, speaker=seq.speaker.index, seed=seed, hint=hint, sampler=b.sampler).poses, seq)
+            got = {}
+            for join in joins:
+                poses = gen.generate(seq.audio, speaker=seq.speaker.index, seed=seed, hint=dataclasses.replace(hint, join=join),
+                                     sampler=b.sampler).poses
+                got[join] = b.joints(poses, seq)
+                if independent is None and join == "offset":  # the same from the take itself, its spans' content in
+                    again = gen.generate(seq.audio, speaker=seq.speaker.index, seed=seed, sampler=b.sampler,
+                                         hint=make_hint(gen, motion, n, frames=where, keep=False)).poses
+                    independent = bool(np.array_equal(again, poses))
             fr = free[i, seed]
             per = {k: [] for k in acc}
             for a, z in where:
                 lerp, _ = interpolated(motion.poses, motion.trans, a, z)
-                for key, j in (("generated", got[a:z]), ("free", fr[a:z]), ("interpolated", b.joints(lerp, seq)),
-                               ("vae_floor", floor[i][1][a:z])):
+                for key, j in (("offset", got["offset"][a:z]), ("cut", got["cut"][a:z]), ("free", fr[a:z]),
+                               ("interpolated", b.joints(lerp, seq)), ("vae_floor", floor[i][1][a:z])):
                     per[key].append(position_error_mm(j, gt[a:z]))
-                v_gen.append(speeds(got[max(0, a - 1): z + 1]))
-                v_gt.append(speeds(gt[max(0, a - 1): z + 1]))
-                v_free.append(speeds(fr[max(0, a - 1): z + 1]))
+                for key, j in (("offset", got["offset"]), ("cut", got["cut"]), ("ground_truth", gt), ("free", fr)):
+                    v[key].append(speeds(j[max(0, a - 1): z + 1]))
             for key, rows in per.items():
                 for p in acc[key]:
                     acc[key][p].append(float(np.mean([r[p] for r in rows])))
-            ratio.append(acc["generated"]["all"][-1] / acc["free"]["all"][-1])
-            sv, sa = seam_dynamics(got, edges(hint.given.all(-1)))
-            seam_v.extend(sv)
-            seam_a.extend(sa)
+            for join in joins:
+                ratio[join].append(acc[join]["all"][-1] / acc["free"]["all"][-1])
+                sv, sa = seam_dynamics(got[join], edges(hint.given.all(-1)))
+                seams[join][0].extend(sv)
+                seams[join][1].extend(sa)
             n_spans += len(where)
-        if not ratio:
+        if not n_spans:
             continue
-        v_gen, v_gt, v_free = np.concatenate(v_gen), np.concatenate(v_gt), np.concatenate(v_free)
-        row = {"spans": n_spans, "error_mm": {k: {p: _stat(v) for p, v in parts.items()} for k, parts in acc.items()},
-               "ratio_to_free": _stat(ratio),
+        row = {"spans": n_spans, "independent_of_span_content": independent,
+               "error_mm": {k: {p: _stat(x) for p, x in parts.items()} for k, parts in acc.items()},
+               "ratio_to_free": {j: _stat(ratio[j]) for j in joins},
                "window_context_frames": {"left": round(float(np.mean([c[0] for c in ctx])), 1),
                                          "right": round(float(np.mean([c[1] for c in ctx])), 1), "window": length_w},
-               "seams": {"edges": len(seam_v), "speed_max": round(max(seam_v), 3),
-                         "speed_over_gt_p99": int(np.sum(np.asarray(seam_v) > b.p99_speed)),
-                         "accel_max": round(max(seam_a), 2), "accel_over_gt_p99": int(np.sum(np.asarray(seam_a) > b.p99_accel))},
-               "span_speed": {k: {"p50": round(float(np.percentile(v, 50)), 3), "p95": round(float(np.percentile(v, 95)), 3)}
-                              for k, v in (("generated", v_gen), ("ground_truth", v_gt), ("free", v_free))}}
+               "seams": {j: _seams(b, sv, sa) for j, (sv, sa) in seams.items()},
+               "span_speed": {k: {f"p{q}": round(float(np.percentile(np.concatenate(x), q)), 3) for q in (50, 95)} for k, x in v.items()}}
         out[f"{length_s:g} s"] = row
-        print(json.dumps({"in-filling": {f"{length_s:g} s": {"ratio_to_free": row["ratio_to_free"], "spans": n_spans}}}), flush=True)
-    if crossfade_off and 2.0 in spans_s:
-        out["sampler alone (2 s, cross-fade off)"] = sampler_alone(b, gen, floor)
+        print(json.dumps({"in-filling": {f"{length_s:g} s": {"ratio_to_free": row["ratio_to_free"], "spans": n_spans,
+                                                             "independent_of_span_content": independent}}}), flush=True)
+    if with_decode and 2.0 in spans_s:
+        out["sampler alone (2 s, join decode)"] = sampler_alone(b, gen, floor)
     return out
 
 
 def sampler_alone(b: Bench, gen, floor: list) -> dict:
-    """The 2-s in-filling's kept frames with the cross-fade off: the decode of the sampled tokens there, against
+    """The 2-s in-filling's kept frames with ``join="decode"``: the decode of the sampled tokens there, against
     the hint's own pose and against the VAE's reconstruction of it; and the seams so."""
     from magjax.eval.hints import edges, rotation_error_deg, seam_dynamics, spans
     from magjax.generation.hints import make_hint
@@ -159,7 +185,7 @@ def sampler_alone(b: Bench, gen, floor: list) -> dict:
         where = spans(n, 60, int(GAP_S * 30))
         if not where:
             continue
-        hint = make_hint(gen, motion, n, frames=where, keep=False, crossfade=False)
+        hint = make_hint(gen, emptied(motion, where), n, frames=where, keep=False, join="decode")
         poses = gen.generate(seq.audio, speaker=seq.speaker.index, seed=seed, hint=hint, sampler=b.sampler).poses
         kept = hint.given.all(-1)
         vs_hint.append(rotation_error_deg(poses, motion.poses, frames=kept))
@@ -226,15 +252,15 @@ def run(run_dir: str, cache: str, *, seeds=(0, 1, 2), spans_s=SPANS_S, sampler=N
     from magjax.generation.sampling import SamplerConfig
 
     b = Bench(cache, sampler or SamplerConfig(), seeds)
-    out: dict = {"sequences": len(b.test), "seeds": b.seeds, "frames": [m.num_frames for m in b.motions],
-                 "gt_speed_p99_m_per_s": round(b.p99_speed, 3), "gt_accel_p99_m_per_s2": round(b.p99_accel, 2), "models": {}}
+    out: dict = {"sequences": len(b.test), "seeds": b.seeds, "frames": [m.num_frames for m in b.motions], "models": {},
+                 "gt_speed_p99_m_per_s": round(b.p99_speed, 3), "gt_accel_p99_m_per_s2": round(b.p99_accel, 2)}
     for label, workdir in {"this run": run_dir, **(compare or {})}.items():
         gen = Generator.load(workdir)
         floor = b.floor(gen)
         free_poses = {(i, seed): gen.generate(b.test[i].audio, speaker=b.test[i].speaker.index, seed=seed, sampler=b.sampler).poses
                       for i, seed in b.pairs()}
         free = {k: b.joints(v, b.test[k[0]]) for k, v in free_poses.items()}
-        row = {"in-filling": infilling(b, gen, free, floor, spans_s, crossfade_off=label == "this run")}
+        row = {"in-filling": infilling(b, gen, free, floor, spans_s, with_decode=label == "this run")}
         if with_parts:
             row["part hints"] = part_hints(b, gen, free_poses)
         if label == "this run":
@@ -251,8 +277,7 @@ def main(argv=None) -> int:
     p.add_argument("--compare", nargs="+", default=[], metavar="NAME=RUN",
                    help="other stage-2 runs on the same stage 1 and cache, scored the same way (e.g. part_hints=runs/mmag_ph)")
     p.add_argument("--json", help="write the results here too")
-    p.add_argument("--quick", action="store_true", help="CI smoke run: 2-s spans, one seed, no part hints, 4 rounds x 10 steps "
-                   "(with --demo: the quick demo's run)")
+    p.add_argument("--quick", action="store_true", help="CI smoke run: 2-s spans, one seed, no part hints, the quick sampler")
     args = p.parse_args(argv)
     if not args.demo and not (args.run and args.cache):
         p.error("give --demo DIR, or --run and --cache")
@@ -261,19 +286,15 @@ def main(argv=None) -> int:
         run_dir, cache, _ = resolve_run(p, args, "")
     else:
         run_dir, cache = args.run, args.cache
-    compare = {}
+    compare = dict(item.partition("=")[::2] for item in args.compare)
     for item in args.compare:
-        name, sep, path = item.partition("=")
-        if not sep or not os.path.isdir(path):
+        if "=" not in item or not os.path.isdir(item.partition("=")[2]):
             p.error(f"--compare {item!r}: give NAME=RUN with RUN a stage-2 workdir")
-        compare[name] = path
     if args.seeds < 1:
         p.error("--seeds must be >= 1")
-    if args.quick:
-        from magjax.commands.demo import QUICK_SAMPLER
+    from magjax.commands.demo import QUICK_SAMPLER
 
-        res = run(run_dir, cache, seeds=(0,), spans_s=(2.0,), sampler=QUICK_SAMPLER, compare=compare, with_parts=False)
-    else:
-        res = run(run_dir, cache, seeds=range(args.seeds), spans_s=tuple(args.spans), compare=compare)
-    write_json(args.json, res)
+    chosen = dict(seeds=(0,), spans_s=(2.0,), sampler=QUICK_SAMPLER, with_parts=False) if args.quick \
+        else dict(seeds=range(args.seeds), spans_s=tuple(args.spans))
+    write_json(args.json, run(run_dir, cache, compare=compare, **chosen))
     return 0
