@@ -140,11 +140,12 @@ def test_sampler_settings_and_stream_quick(stage2, tmp_path):
     model = data["models"]["this run"]
     row = model["in-filling"]["2 s"]
     errors = row["error_mm"]
-    assert set(errors) == {"offset", "cut", "free", "interpolated", "vae_floor"}
+    assert set(errors) == {"offset", "blend", "cut", "free", "interpolated", "vae_floor"}
+    assert errors["blend"] == errors["cut"]  # blend leaves the spans as decoded
     assert all(0 < errors[k][p]["mean"] < 1000 for k in errors for p in ("upper", "hands", "lower", "all"))
     assert row["independent_of_span_content"] is True  # the spans zeroed give what the take itself gives
-    assert all(row["ratio_to_free"][j]["n"] == data["sequences"] for j in ("offset", "cut"))
-    assert all(row["seams"][j]["edges"] >= 2 * row["spans"] - data["sequences"] for j in ("offset", "cut"))
+    assert all(row["ratio_to_free"][j]["n"] == data["sequences"] for j in ("offset", "blend", "cut"))
+    assert all(row["seams"][j]["edges"] >= 2 * row["spans"] - data["sequences"] for j in ("offset", "blend", "cut"))
     alone = model["in-filling"]["sampler alone (2 s, join decode)"]
     assert all(alone["kept_vs_hint_deg"][p]["mean"] > 0 for p in ("upper", "hands", "lower"))  # the decode, not the hint's pose
     assert model["cost"]["seconds_hinted"] > 0 and "part hints" not in model

@@ -123,6 +123,40 @@ def test_offset_join_leaves_the_kept_pose_at_its_speed_and_reads_only_kept_frame
         np.testing.assert_array_equal(x, y)
 
 
+def test_blend_join_leaves_the_generated_frames_as_decoded_and_eases_the_kept_ones():
+    """``blend``: the generated frames are the decode exactly; the kept frame next to them steps as the
+    generated motion steps (not as the hint does), and kept frames ``length`` away are the hint's exactly; a
+    part kept on every frame is the hint's everywhere; the hint's values off its kept frames are never read."""
+    from magjax.core.parts import EMAGE_PARTS
+    from magjax.generation.hints import Hint, blend_join
+
+    rng = np.random.default_rng(4)
+    n, d = 80, 2
+    t = np.arange(n)[:, None]
+    smooth = lambda: np.cumsum(rng.normal(scale=0.01, size=(n, 3)), 0).astype(np.float32)  # noqa: E731
+    gen = tuple(np.float32(x) for x in (0.1 * rng.normal(size=(n, 165)), smooth() + 0.05 * t, np.zeros((n, 100))))
+    own = tuple(np.float32(x) for x in (0.1 * rng.normal(size=(n, 165)), smooth() - 0.05 * t, np.zeros((n, 100))))
+    given = np.ones((n, 3 * d), bool)
+    given[30:45] = False
+    hint = Hint(np.zeros((n, 3 * d), np.float32), given, *own, {}, specs=EMAGE_PARTS)
+    poses, trans, _ = blend_join(hint, gen, length=20)
+    np.testing.assert_array_equal(trans[30:45], gen[1][30:45])  # the decode, exactly
+    np.testing.assert_array_equal(trans[:10], own[1][:10])  # 20 frames away: the hint's, exactly
+    np.testing.assert_array_equal(trans[65:], own[1][65:])
+    seam = trans[30] - trans[29]  # the step into the generated frames: the decode's next step, not the hint's
+    own_step, gen_step = own[1][29] - own[1][28], gen[1][31] - gen[1][30]
+    assert np.abs(seam - gen_step).max() < 0.4 * np.abs(gen_step - own_step).min()
+    given[:, 2 * d:] = True  # lower kept on every frame: its translation is the hint's everywhere
+    np.testing.assert_array_equal(blend_join(Hint(hint.tokens, given, *own, {}, specs=EMAGE_PARTS), gen, length=20)[1], own[1])
+    given[:, 2 * d:] = given[:, :1]
+    scrambled = tuple(x.copy() for x in own)
+    for x in scrambled:
+        x[30:45] = 5.0
+    other = blend_join(Hint(hint.tokens, given, *scrambled, {}, specs=EMAGE_PARTS), gen, length=20)
+    for x, y in zip(blend_join(hint, gen, length=20), other, strict=True):
+        np.testing.assert_array_equal(x, y)
+
+
 def test_temporal_hint_frames_are_the_hints_poses_and_the_rest_is_generated(take):
     from magjax.generation.hints import Hint, make_hint
 
@@ -234,13 +268,37 @@ def test_a_regenerated_span_owes_nothing_to_what_it_held(take):
                         hint=make_hint(gen, m, n, frames=[(60, 120)], parts=("hands",), keep=False)) for m in takes))
 
 
+def test_what_is_kept_reaches_a_spans_interior_through_the_sampler(take):
+    """The kept frames condition the sampled tokens: with the frames around a span taken from another motion
+    (the take played backwards), the span's interior, beyond the decoders' context of any kept frame, comes out
+    otherwise at the same seed (``cut``: the decode as sampled). Were the known tokens not revealed to the
+    sampler, only the decoders' context would carry the kept frames into the span, and the interior would not
+    move at all. (How much it moves is the model's: on this 80-step run ~1e-5 rad, its tokens' ±4-frame
+    attention reaching the interior only through the sampler's rounds; bench hints measures what it is worth.)"""
+    import dataclasses
+
+    from magjax.generation.hints import make_hint
+
+    gen, audio, motion = take
+    n, ctx = motion.num_frames, gen.model.codec.context
+    backwards = dataclasses.replace(motion, poses=motion.poses[::-1].copy(), trans=motion.trans[::-1].copy(),
+                                    expressions=motion.expressions[::-1].copy())
+    a, b = 40, 40 + 2 * ctx + 12
+    outs = [gen.generate(audio, speaker=1, seed=3, sampler=FAST, hint=make_hint(gen, m, n, frames=[(a, b)], keep=False, join="cut"))
+            for m in (motion, backwards)]
+    inner = slice(a + ctx, b - ctx)
+    for spec in gen.model.codec.specs:  # the joints the model generates (those no part holds follow the kept frames)
+        moved = np.abs(_joints_of(outs[0].poses[inner], spec.name) - _joints_of(outs[1].poses[inner], spec.name)).max()
+        assert moved > 1e-6, (spec.name, moved)  # float32 repeats exactly; 0 when the sampler is not told
+
+
 def test_in_filled_spans_beat_free_generation_and_join_without_a_pop(take, tiny_corpus):
     """On the trained tiny run, every clip's spans of 1 s and 2 s regenerated (the rest kept; nothing of a span's
     old content reaches it), three seeds: the spans' joints with the default (offset) join are closer to the
     ground truth than free generation's at the same seed; no seam moves a joint faster than the fastest frame
     step of the model's own free motion, and seams pass its 99th percentile no more often than its own frame
-    steps would (each seam is the faster of two steps: 2%; 4% allowed), and the median seam is slower than
-    with ``cut`` (the decode as it comes, the hint's pose beside it). This 80-step model's own motion is
+    steps would (each seam is the faster of two steps: 2%; 4% allowed), and the median seam, with ``offset``
+    and with ``blend``, is slower than with ``cut`` (the decode as it comes, the hint's pose beside it). This 80-step model's own motion is
     faster than the ground truth's, so the model's speeds are the scale, not the ground truth's."""
     import dataclasses
 
@@ -253,7 +311,7 @@ def test_in_filled_spans_beat_free_generation_and_join_without_a_pop(take, tiny_
     gen = take[0]
     corpus, body = Beat2Corpus(str(tiny_corpus)), default_body_model()
     err = {k: {30: [], 60: []} for k in ("offset", "free")}
-    seams, own_speed = {"offset": [], "cut": []}, []
+    seams, own_speed = {"offset": [], "blend": [], "cut": []}, []
     for sid in corpus.ids():
         seq = corpus.load(sid)
         n = int(len(seq.audio) / 16000 * 30)
@@ -266,7 +324,7 @@ def test_in_filled_spans_beat_free_generation_and_join_without_a_pop(take, tiny_
             where = spans(n, length, 60)
             hint = make_hint(gen, motion, n, frames=where, keep=False)
             for seed in range(3):
-                for join in ("offset", "cut"):
+                for join in ("offset", "blend", "cut"):
                     out = gen.generate(seq.audio, speaker=seq.speaker.index, seed=seed, sampler=FAST,
                                        hint=dataclasses.replace(hint, join=join))
                     got = joint_positions(body, out.poses, motion.betas)
@@ -278,10 +336,11 @@ def test_in_filled_spans_beat_free_generation_and_join_without_a_pop(take, tiny_
     assert all(mean["offset"][length] < mean["free"][length] for length in (30, 60)), mean
     own_speed = np.concatenate(own_speed)
     p99, fastest = np.percentile(own_speed, 99), own_speed.max()
-    offset, cut = np.asarray(seams["offset"]), np.asarray(seams["cut"])
+    offset, blend, cut = (np.asarray(seams[j]) for j in ("offset", "blend", "cut"))
     assert len(offset) >= 4 * len(corpus.ids()) and offset.max() <= fastest, (offset.max(), fastest)
     assert np.mean(offset > p99) <= 0.04, (np.mean(offset > p99), p99)
     assert np.median(offset) < np.median(cut), (np.median(offset), np.median(cut))  # the offset is what joins them
+    assert blend.max() <= fastest and np.median(blend) < np.median(cut), (blend.max(), np.median(blend))  # so is the blend
 
 
 def test_bad_hints_are_named(take):

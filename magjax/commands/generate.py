@@ -137,11 +137,12 @@ def register(sub) -> None:
     g.add_argument("--hint-parts", metavar="P,...", help="keep these parts (on every frame, or on the --hint-frames)")
     g.add_argument("--regenerate-frames", metavar="A:B,...", help="redo these frames, keep the rest of --hint")
     g.add_argument("--regenerate-parts", metavar="P,...", help="redo these parts, keep the rest of --hint")
-    g.add_argument("--hint-join", choices=HINT_JOINS, help="how kept and generated frames meet. offset (default): kept frames are the "
-                   "hint's exactly, and the generated frames next to them carry the difference to the nearest kept pose and "
-                   "velocity, eased out over half a second; cut: no correction (the seam as the sampler makes it); decode: the "
-                   "model's decode everywhere, kept frames included. Only the kept frames are read: what a regenerated frame "
-                   "or part held never reaches the output")
+    g.add_argument("--hint-join", choices=HINT_JOINS, help="how kept and generated frames meet. offset (default): kept frames "
+                   "are the hint's exactly, and the generated frames next to them carry the difference to the nearest kept pose "
+                   "and velocity, eased out over half a second; blend: the generated frames as decoded, and the kept frames "
+                   "within half a second of them eased toward the generated motion the same way; cut: no correction (the seam "
+                   "as the sampler makes it); decode: the model's decode everywhere, kept frames included. Only the kept "
+                   "frames are read: what a regenerated frame or part held never reaches the output")
     add_batch_arg(p)
     add_sampler_args(p)
     p.add_argument("--out", required=True, help="output .npz (BEAT2 keys: poses, trans, betas, expressions, mocap_frame_rate)")

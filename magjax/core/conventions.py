@@ -18,4 +18,4 @@ ONSET_AMP_DIM = 2
 #: SMPL-X's joints, in the order of BEAT2's 165-d ``poses`` (``magjax.body.skeleton``)
 NUM_JOINTS = 55
 #: how a gesture hint's kept frames and the generated ones meet (``magjax.generation.hints``; the first is the default)
-HINT_JOINS = ("offset", "cut", "decode")
+HINT_JOINS = ("offset", "blend", "cut", "decode")

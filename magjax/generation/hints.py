@@ -23,6 +23,9 @@ How the kept motion and the generated one join (``Hint.join``, ``join_hint``):
   and between their velocities, eased out over half a second (``offset_join``: per joint, in the rotation's
   tangent space, cubic Hermite weights), so the seam joins with no jump in pose or speed while the kept
   frames stay exact;
+- ``"blend"``: the generated frames exactly as decoded, and the kept frames within half a second of them
+  moved toward the generated motion the same way (``blend_join``): the seam is eased inside the kept stretch,
+  whose frames further from a generated one stay exact;
 - ``"cut"``: kept frames exact, generated frames as decoded (the seam is whatever the sampler and the
   decoders' context make of it);
 - ``"decode"``: the decode of the sampled tokens everywhere (what the sampler alone gives: for measuring it).
@@ -306,13 +309,34 @@ def offset_join(hint: Hint, body, length: int = OFFSET_FRAMES) -> tuple[np.ndarr
     Hermite weights over ``length`` frames, or over the gap when it is shorter (the two sides' offsets then
     add up to each side's at its end). Only the hint's kept frames are read; kept frames are left as they
     are (``keep_exactly`` sets them). Work grows with the frames within ``length`` of a kept frame."""
+    own = (hint.poses, hint.trans, hint.expressions)
+    return _offset(hint.kept_frames(), own, body, hint.specs, length)
+
+
+def blend_join(hint: Hint, body, length: int = OFFSET_FRAMES) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``body`` (poses [T, 165], trans [T, 3], expressions [T, 100]) on the frames the hint does not keep, and
+    the hint's kept motion elsewhere with its frames within ``length`` of a generated one moved toward the
+    generated motion as ``offset_join`` moves generated frames toward a kept one (the roles swapped: the
+    motion leaves each generated frame where the decode is and as fast; the hint's side of the difference is
+    ``kept_content``'s, its kept frames alone), so the generated frames are the decode exactly and the seam is
+    eased inside the kept stretch; kept frames further from a generated one are the hint's exactly."""
+    kept = hint.kept_frames()
+    base = kept_content(hint.poses, hint.trans, hint.expressions, kept, hint.specs)  # the kept frames alone
+    generated = {p: ~k for p, k in kept.items() if not k.all()}  # the generated frames, as the side that holds
+    moved = _offset(generated, body, base, hint.specs, length)
+    return keep_exactly(dataclasses.replace(hint, poses=moved[0], trans=moved[1], expressions=moved[2]), body)
+
+
+def _offset(holds: dict, own, body, specs, length: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``offset_join`` over ``holds`` (``{part: [T] bool}``, each with some True: where ``own`` holds), ``own`` (poses [T, 165],
+    trans [T, 3], expressions [T, 100]: what holds on the kept frames) and ``body`` (moved elsewhere)."""
     poses, trans, expressions = (np.array(x, np.float64) for x in body)
     n = len(poses)
     out = poses.reshape(n, NUM_JOINTS, 3)
-    own = np.asarray(hint.poses, np.float64).reshape(n, NUM_JOINTS, 3)
-    own_trans, own_ex = np.asarray(hint.trans, np.float64), np.asarray(hint.expressions, np.float64)
-    spec = {p.name: p for p in hint.specs}
-    for part, kept in hint.kept_frames().items():
+    own_trans, own_ex = np.asarray(own[1], np.float64), np.asarray(own[2], np.float64)
+    own = np.asarray(own[0], np.float64).reshape(n, NUM_JOINTS, 3)
+    spec = {p.name: p for p in specs}
+    for part, kept in holds.items():
         gap = np.flatnonzero(~kept)
         before, after = (x[gap] for x in _neighbours(kept))
         span = np.where((before >= 0) & (after >= 0), np.minimum(length, after - before), length).astype(np.float64)
@@ -369,10 +393,12 @@ def keep_exactly(hint: Hint, body) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def join_hint(hint: Hint, body) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The decoded ``body`` (poses [T, 165], trans [T, 3], expressions [T, 100]) joined with the kept motion as
-    ``hint.join`` says: ``"offset"`` (``offset_join``, then ``keep_exactly``), ``"cut"`` (``keep_exactly``) or
-    ``"decode"`` (unchanged); a hint of tokens only, or one that keeps nothing, leaves it unchanged."""
+    ``hint.join`` says: ``"offset"`` (``offset_join``, then ``keep_exactly``), ``"blend"`` (``blend_join``),
+    ``"cut"`` (``keep_exactly``) or ``"decode"`` (unchanged); a hint of tokens only, or one that keeps nothing, leaves it unchanged."""
     if hint.poses is None or hint.join == "decode" or not hint.given.any():
         return body
+    if hint.join == "blend":
+        return blend_join(hint, body)
     if hint.join == "offset":
         body = offset_join(hint, body)
     return keep_exactly(hint, body)

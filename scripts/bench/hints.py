@@ -9,8 +9,8 @@ pairs with its standard error (``magjax.eval.hints`` has the measures):
 
 - **in-filling**: everything kept except spans of 0.5, 1, 2, 4 and 8 s (as many as fit, 2 s kept between), the
   hint made from the take with the spans zeroed (and checked: the output is the same from the take itself):
-  the spans' joint position error against the ground truth, per part, with the offset join and with ``cut``
-  (the sampler's motion as decoded), next to free generation (same seed, no hint), the boundary poses
+  the spans' joint position error against the ground truth, per part, with the joins ``offset``, ``blend``
+  and ``cut`` (the sampler's motion as decoded), next to free generation (same seed, no hint), the boundary poses
   slerped (no model) and the stage-1 VAE's reconstruction (the floor); the ratio to free generation per
   (sequence, seed); the kept frames the window generating a span's frame holds either side (``window_context``);
 - **part hints**: one part kept on every frame; the local rotation error of the other parts against the
@@ -101,23 +101,23 @@ def emptied(motion, where):
 
 
 def infilling(b: Bench, gen, free: dict, floor: list, spans_s, with_decode: bool = True) -> dict:
-    """Per span length: the spans' joint error (the hint made from the take with the spans zeroed) with the
-    offset join and without it (``cut``), next to free generation, the boundary poses interpolated and the VAE
-    floor; whether the output is the same from the take itself; context, seams and span speeds."""
+    """Per span length: the spans' joint error (the hint made from the take with the spans zeroed) per join
+    (``blend`` leaves the span as ``cut`` does: only its seams differ), next to free generation, the boundary
+    poses interpolated and the VAE floor; whether the output is the same from the take itself; context, seams
+    and span speeds."""
     import dataclasses
 
     from magjax.eval.hints import edges, interpolated, position_error_mm, seam_dynamics, spans, speeds, window_context
     from magjax.generation.hints import make_hint
 
-    out = {}
-    length_w, n_seed = gen.model.length, gen.model.seed_frames
-    joins, kinds = ("offset", "cut"), ("offset", "cut", "free", "interpolated", "vae_floor")
+    out, joins = {}, ("offset", "blend", "cut")
+    length_w, n_seed, kinds = gen.model.length, gen.model.seed_frames, (*joins, "free", "interpolated", "vae_floor")
     for length_s in spans_s:
         length, gap = int(round(length_s * 30)), int(round(GAP_S * 30))
         acc = {k: {p: [] for p in ("upper", "hands", "lower", "all")} for k in kinds}
         ratio = {j: [] for j in joins}
         seams = {j: ([], []) for j in joins}
-        v = {k: [] for k in ("offset", "cut", "ground_truth", "free")}
+        v = {k: [] for k in (*joins, "ground_truth", "free")}
         n_spans, ctx, independent = 0, [], None
         for i, seed in b.pairs():
             seq, motion, gt = b.test[i], b.motions[i], b.gt[i]
@@ -141,10 +141,10 @@ def infilling(b: Bench, gen, free: dict, floor: list, spans_s, with_decode: bool
             per = {k: [] for k in acc}
             for a, z in where:
                 lerp, _ = interpolated(motion.poses, motion.trans, a, z)
-                for key, j in (("offset", got["offset"][a:z]), ("cut", got["cut"][a:z]), ("free", fr[a:z]),
-                               ("interpolated", b.joints(lerp, seq)), ("vae_floor", floor[i][1][a:z])):
+                for key, j in (*((k, got[k][a:z]) for k in joins), ("free", fr[a:z]), ("interpolated", b.joints(lerp, seq)),
+                               ("vae_floor", floor[i][1][a:z])):
                     per[key].append(position_error_mm(j, gt[a:z]))
-                for key, j in (("offset", got["offset"]), ("cut", got["cut"]), ("ground_truth", gt), ("free", fr)):
+                for key, j in (*got.items(), ("ground_truth", gt), ("free", fr)):
                     v[key].append(speeds(j[max(0, a - 1): z + 1]))
             for key, rows in per.items():
                 for p in acc[key]:
@@ -181,11 +181,10 @@ def sampler_alone(b: Bench, gen, floor: list) -> dict:
     vs_hint, vs_floor, floor_vs_hint, seam_v = [], [], [], []
     for i, seed in b.pairs():
         seq, motion = b.test[i], b.motions[i]
-        n = motion.num_frames
-        where = spans(n, 60, int(GAP_S * 30))
+        where = spans(motion.num_frames, 60, int(GAP_S * 30))
         if not where:
             continue
-        hint = make_hint(gen, emptied(motion, where), n, frames=where, keep=False, join="decode")
+        hint = make_hint(gen, emptied(motion, where), motion.num_frames, frames=where, keep=False, join="decode")
         poses = gen.generate(seq.audio, speaker=seq.speaker.index, seed=seed, hint=hint, sampler=b.sampler).poses
         kept = hint.given.all(-1)
         vs_hint.append(rotation_error_deg(poses, motion.poses, frames=kept))
