@@ -305,7 +305,7 @@ def test_in_filled_spans_beat_free_generation_and_join_without_a_pop(take, tiny_
     from magjax.body import default_body_model
     from magjax.body.frames import joint_positions
     from magjax.eval.hints import edges, position_error_mm, seam_dynamics, spans, speeds
-    from magjax.generation.hints import make_hint
+    from magjax.generation.hints import join_hint, make_hint
     from magjax.readers.beat2 import Beat2Corpus
 
     gen = take[0]
@@ -323,11 +323,12 @@ def test_in_filled_spans_beat_free_generation_and_join_without_a_pop(take, tiny_
         for length in (30, 60):
             where = spans(n, length, 60)
             hint = make_hint(gen, motion, n, frames=where, keep=False)
-            for seed in range(3):
+            for seed in range(3):  # one sampling per seed: the joins differ only in what they do to its decode
+                decoded = gen.generate(seq.audio, speaker=seq.speaker.index, seed=seed, sampler=FAST,
+                                       hint=dataclasses.replace(hint, join="decode"))
                 for join in ("offset", "blend", "cut"):
-                    out = gen.generate(seq.audio, speaker=seq.speaker.index, seed=seed, sampler=FAST,
-                                       hint=dataclasses.replace(hint, join=join))
-                    got = joint_positions(body, out.poses, motion.betas)
+                    out = join_hint(dataclasses.replace(hint, join=join), (decoded.poses, decoded.trans, decoded.expressions))
+                    got = joint_positions(body, out[0], motion.betas)
                     if join == "offset":
                         err[join][length] += [position_error_mm(got[a:b], gt[a:b])["all"] for a, b in where]
                     seams[join].extend(seam_dynamics(got, edges(hint.given.all(-1)))[0])
