@@ -161,3 +161,16 @@ def stage2(tiny_corpus, tmp_path_factory):
                  f"--config.use_hubert={bool(hubert)}"]) == 0
     return tmp
 
+
+
+@pytest.fixture(scope="session")
+def stage2_evaluator(stage2) -> pathlib.Path:
+    """The tiny FGD evaluator (the demo's: ``fgd_evaluator.py:tiny``, 30 steps) trained once on ``stage2``'s cache,
+    for every test and smoke run that scores the trained tiny run. Read-only."""
+    from magjax.cli import main
+
+    out = stage2 / "fgd"
+    assert main(["train", "evaluator", "--config", "configs/fgd_evaluator.py:tiny,steps=30", "--data", str(stage2 / "cache"),
+                 "--workdir", str(out), "--no-progress", "--config.train.eval_every=0", "--config.train.log_every=5",
+                 "--devices", "1"]) == 0
+    return out

@@ -85,17 +85,12 @@ def test_bench_sections_quick(tmp_path):
     assert diff["value"] < 1e-4 and diff["loss_max_rel_diff"] < 1e-5  # the sharded step computes the same numbers
 
 
-def test_sampler_settings_and_stream_quick(stage2, tmp_path):
+def test_sampler_settings_and_stream_quick(stage2, stage2_evaluator, tmp_path):
     """scripts/bench/sampler_settings.py --quick: two settings' quality (the trained tiny run, with its
     shuffled-audio control) and time (tiny size); scripts/bench/stream.py, bench live_hubert and bench hints --quick on the same
     run."""
-    from magjax.cli import main
-
-    common = ["--no-progress", "--config.train.eval_every=0", "--config.train.log_every=5", "--devices", "1"]
-    assert main(["train", "evaluator", "--config", "configs/fgd_evaluator.py:tiny,steps=30", "--data", str(stage2 / "cache"),
-                 "--workdir", str(tmp_path / "fgd"), *common]) == 0  # the evaluator test's program: one compile serves both
     out = tmp_path / "settings.json"
-    res = run_script("bench", ["sampler_settings", "--run", stage2 / "mmag", "--cache", stage2 / "cache", "--evaluator", tmp_path / "fgd",
+    res = run_script("bench", ["sampler_settings", "--run", stage2 / "mmag", "--cache", stage2 / "cache", "--evaluator", stage2_evaluator,
                                "--quick", "--json", out])
     assert res.returncode == 0, res.stderr[-3000:]
     data = json.loads(out.read_text())
@@ -108,7 +103,7 @@ def test_sampler_settings_and_stream_quick(stage2, tmp_path):
 
     # scripts/bench/stream.py --quick on the same run and evaluator: the latency row and the right-context table
     out = tmp_path / "stream.json"
-    res = run_script("bench", ["stream", "--run", stage2 / "mmag", "--cache", stage2 / "cache", "--evaluator", tmp_path / "fgd",
+    res = run_script("bench", ["stream", "--run", stage2 / "mmag", "--cache", stage2 / "cache", "--evaluator", stage2_evaluator,
                                "--quick", "--json", out])
     assert res.returncode == 0, res.stderr[-3000:]
     data = json.loads(out.read_text())
@@ -152,7 +147,7 @@ def test_sampler_settings_and_stream_quick(stage2, tmp_path):
 
     # scripts/bench/heads.py --quick over the same stage 1 and evaluator: a DDPM and a flow stage 2 trained from one seed
     out = tmp_path / "heads.json"
-    res = run_script("bench", ["heads", "--cache", stage2 / "cache", "--vae", stage2 / "vae", "--evaluator", tmp_path / "fgd",
+    res = run_script("bench", ["heads", "--cache", stage2 / "cache", "--vae", stage2 / "vae", "--evaluator", stage2_evaluator,
                                "--runs", tmp_path / "heads", "--quick", "--time", "--json", out])
     assert res.returncode == 0, res.stderr[-3000:]
     data = json.loads(out.read_text())

@@ -253,17 +253,14 @@ def test_wrong_checkpoint_kinds_are_named(stage2, tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_evaluator_trains_and_evaluate_prints_the_table(stage2, tmp_path, capsys):
+def test_evaluator_trains_and_evaluate_prints_the_table(stage2, stage2_evaluator, tmp_path, capsys):
     import json
 
-    common = ["--no-progress", "--config.train.eval_every=0", "--config.train.log_every=5", "--devices", "1"]
-    assert main(["train", "evaluator", "--config", "configs/fgd_evaluator.py:tiny,steps=30", "--data", str(stage2 / "cache"),
-                 "--workdir", str(tmp_path / "fgd"), *common]) == 0  # the demo's evaluator: one compile serves both
-    rows = read_metrics(str(tmp_path / "fgd" / "metrics.jsonl"))
+    rows = read_metrics(str(stage2_evaluator / "metrics.jsonl"))  # the fixture's 30 steps: the demo's evaluator
     assert rows[-1]["rec_l1"] < 0.8 * rows[0]["rec_l1"]
     capsys.readouterr()
     out = tmp_path / "eval"
-    assert main(["evaluate", "--checkpoint", str(stage2 / "mmag"), "--data", str(stage2 / "cache"), "--evaluator", str(tmp_path / "fgd"),
+    assert main(["evaluate", "--checkpoint", str(stage2 / "mmag"), "--data", str(stage2 / "cache"), "--evaluator", str(stage2_evaluator),
                  "--controls", "--num-iter", "2", "--steps", "3", "--out", str(out), "--no-progress"]) == 0
     printed = capsys.readouterr().out
     assert "FGD x10" in printed and "BC x10" in printed and "| MAG (this checkpoint) |" in printed
@@ -287,14 +284,14 @@ def test_evaluator_trains_and_evaluate_prints_the_table(stage2, tmp_path, capsys
     assert all(f < t for f, t in zip(report["frames"], report["frames_in_files"], strict=True))
     assert "protocol emage" in printed and report["setting"]["bc_audio"] == "emage"
     assert set(report["timing"]) == {"generation_s", "scoring_s"}
-    assert main(["evaluate", "--checkpoint", str(stage2 / "mmag"), "--data", str(stage2 / "cache"), "--evaluator", str(tmp_path / "fgd"),
+    assert main(["evaluate", "--checkpoint", str(stage2 / "mmag"), "--data", str(stage2 / "cache"), "--evaluator", str(stage2_evaluator),
                  "--protocol", "full", "--setting", "beat2-new", "--num-iter", "2", "--steps", "3", "--out", str(tmp_path / "full"),
                  "--no-progress"]) == 0
     full = json.loads((tmp_path / "full" / "evaluation.json").read_text())
     assert full["protocol"] == "full" and full["frames"] == full["frames_in_files"] and full["setting"]["threshold"] == 0.1
     assert full["window"]["first_window_seed"] == "rest pose" and "protocol full" in capsys.readouterr().out
     # a stage-1 checkpoint reports reconstruction (Rec) too
-    assert main(["evaluate", "--checkpoint", str(stage2 / "vae"), "--data", str(stage2 / "cache"), "--evaluator", str(tmp_path / "fgd"),
+    assert main(["evaluate", "--checkpoint", str(stage2 / "vae"), "--data", str(stage2 / "cache"), "--evaluator", str(stage2_evaluator),
                  "--out", str(tmp_path / "eval1"), "--no-progress"]) == 0
     assert "Rec (rot6d MSE)" in capsys.readouterr().out
     assert json.loads((tmp_path / "eval1" / "evaluation.json").read_text())["protocol"] == "full"  # stage 1 scores every frame

@@ -135,7 +135,7 @@ def main(argv=None) -> int:
     p.add_argument("--evaluator", help="FGD evaluator run (default DEMO/runs/fgd_evaluator)")
     p.add_argument("--runs", help="where the stage-2 runs go (default DEMO/heads)")
     p.add_argument("--seeds", type=int, default=3, help="training seeds (each trains a DDPM and a flow stage 2)")
-    p.add_argument("--steps", type=int, help="stage-2 training steps (default the demo's 800; 40 with --quick)")
+    p.add_argument("--steps", type=int, help="stage-2 training steps (default the demo's 800; 10 with --quick)")
     p.add_argument("--time", action="store_true", help="time each setting at paper size")
     p.add_argument("--seconds", type=float, default=60.0, help="speech timed per setting (--time)")
     p.add_argument("--quick", action="store_true", help="CI smoke run: one seed, two settings, 5 s timed at tiny size")
@@ -156,7 +156,7 @@ def main(argv=None) -> int:
             p.error(f"unknown settings {sorted(unknown)}; the labels: {', '.join(s[0] for s in SETTINGS)}")
         settings = [s for s in settings if s[0] in args.only]
     seeds = range(1 if args.quick else args.seeds)
-    steps = args.steps or (40 if args.quick else 800)
+    steps = args.steps or (10 if args.quick else 800)
     res: dict = {"meta": meta(steps=steps, seeds=list(seeds))}
     if quality_wanted:
         processes = sorted({s[1] for s in settings}, key=("ddpm", "flow", "meanflow").index)
