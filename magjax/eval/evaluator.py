@@ -3,6 +3,7 @@ released ``AESKConv_240_100.bin``, behind one callable."""
 
 from __future__ import annotations
 
+import functools
 import os
 
 import jax
@@ -14,6 +15,14 @@ from magjax.core.weights import read_state_dict
 from magjax.models.configs import FGDConfig
 from magjax.models.fgd_encoder import FGDAutoencoder, emage_fgd_state
 from magjax.trained.load import load_fgd
+
+
+@functools.lru_cache(maxsize=8)
+def _encoder(cfg: FGDConfig):
+    """The jitted FGD encoder ``(params, x [B, T, 330], mask [B, T]) -> [B, T / 16, 240]`` of config ``cfg``, shared in
+    this process by every evaluator of that config (the params are an argument)."""
+    model = FGDAutoencoder(cfg)
+    return jax.jit(lambda p, x, m: model.apply({"params": p}, x, m, method=FGDAutoencoder.encode))
 
 
 class Evaluator:
@@ -29,8 +38,7 @@ class Evaluator:
     def __init__(self, params, cfg: FGDConfig, source: str, multiple: int = 32, batch: int = 8, step: int = 512):
         self.params, self.cfg, self.source, self.multiple = params, cfg, source, multiple
         self.batch, self.step = batch, step
-        model = FGDAutoencoder(cfg)
-        self._apply = jax.jit(lambda p, x, m: model.apply({"params": p}, x, m, method=FGDAutoencoder.encode))
+        self._apply = _encoder(cfg)
 
     def _cut(self, rot6d) -> np.ndarray:
         rot6d = np.asarray(rot6d, np.float32).reshape(len(rot6d), -1)

@@ -14,6 +14,7 @@ placed at their centre times and interpolated onto the frames.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 
@@ -28,6 +29,14 @@ from magjax.features.provenance import hash_weights, quiet_transformers
 from magjax.models.hubert import HubertConfig, HubertModel, hubert_params
 
 BACKENDS = ("flax", "torch")
+
+
+@functools.lru_cache(maxsize=8)
+def _forward(config: HubertConfig, layer: int):
+    """The jitted Flax HuBERT ``(params, audio [B, S], lengths [B]) -> hidden state [B, S / 320, D]`` of layer
+    ``layer``, shared in this process by every extractor of that config (the params are an argument)."""
+    model = HubertModel(config, layer)
+    return jax.jit(lambda p, x, n: model.apply({"params": p}, x, n)[layer])
 
 
 class HubertFeatures:
@@ -96,8 +105,7 @@ class HubertFeatures:
         except ModelFileError as exc:
             raise ModelFileError(f"{model_dir}: cannot load HuBERT weights ({exc})") from None
         self.params = params
-        model, layer = HubertModel(config, self.layer), self.layer
-        apply = jax.jit(lambda p, x, n: model.apply({"params": p}, x, n)[layer])
+        apply = _forward(config, self.layer)
 
         def forward(batch, lengths, width=None):
             # zero-pad to ``width`` samples, or to a bucket of BUCKET samples: one compiled shape serves every

@@ -37,7 +37,7 @@ from magjax.generation.sampling import SamplerConfig, make_window_sampler
 from magjax.kernels import rows_dense
 from magjax.readers.beat2 import Motion
 from magjax.trained.load import load_model
-from magjax.trained.model import GestureModel
+from magjax.trained.model import GestureModel, codec_programs
 
 #: sequences per sampler call in ``Generator.iter_many``: the most windows per second measured on 2 CPU cores
 #: (BENCHMARKS.md, "Batched generation")
@@ -165,7 +165,7 @@ class Generator:
 
         Jitted, with T padded (masked) to a multiple of ``LENGTH_STEP`` frames: one program per bucket."""
         if "encode" not in self._jitted:
-            self._jitted["encode"] = jax.jit(self.model.codec.encode_fn)
+            self._jitted["encode"] = codec_programs(self.model.codec.cfg)[0]
         names = self.model.codec.parts
         b, n = np.shape(parts[names[0]])[:2]
         length = bucket_length(n, LENGTH_STEP)
@@ -179,7 +179,7 @@ class Generator:
         """Tokens [T, C] padded (masked) to ``length`` tokens, decoded: ``{part: [T * stride, P]}`` (one compiled
         program per ``length``)."""
         if "decode" not in self._jitted:
-            self._jitted["decode"] = jax.jit(self.model.codec.decode_fn)
+            self._jitted["decode"] = codec_programs(self.model.codec.cfg)[1]
         n, codec = len(tokens), self.model.codec
         x, mask = pad_stack([np.asarray(tokens, np.float32)], length, 1)
         out = self._jitted["decode"](codec.params, codec.norm, x, mask)

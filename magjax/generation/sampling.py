@@ -457,10 +457,19 @@ def make_window_sampler(model: GestureModel, scfg: SamplerConfig, n_seed: int, h
     ``hinted``: ``sample(..., keys, known [B, L] bool, channels [B, L, C] bool or None)``, the tokens of
     ``seed_tokens`` given anywhere in the window (the first ``n_seed`` among them) and the given channels of
     the others (``_window``): one compiled program for every known set (two with ``channels``). A row whose
-    known set is its first ``n_seed`` gets the tokens of the plain sampler (up to float rounding)."""
+    known set is its first ``n_seed`` gets the tokens of the plain sampler (up to float rounding).
+
+    The function is shared, in this process, by every model of the same static signature (config, Linen module,
+    diffusion steps and schedule): the sampler reads nothing else of the model, and its params are an argument, so a
+    run loaded again (another ``Generator``, test or request) traces and compiles nothing again."""
     chain_method(model, scfg), sampler_process(model, scfg)  # settings this head cannot sample with: one line, now
     scfg = dataclasses.replace(scfg, chain_kernel=rows_dense.resolve(scfg.chain_kernel))  # static: closed over below
+    return _window_sampler(model.cfg, model.module, model.diffusion_steps, model.schedule, scfg, n_seed, hinted)
 
+
+@functools.lru_cache(maxsize=64)  # a few settings per run; a long-lived server's entries hold no params
+def _window_sampler(cfg, module: MMAG, diffusion_steps: int, schedule: str, scfg: SamplerConfig, n_seed: int, hinted: bool):
+    model = GestureModel(cfg, None, None, None, None, n_seed, diffusion_steps, schedule, module=module)  # the static part
     if not hinted:
         program = WindowProgram(model, scfg, n_seed)
 

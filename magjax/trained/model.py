@@ -18,6 +18,7 @@ import dataclasses
 import functools
 from typing import Any
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -126,6 +127,14 @@ class MotionCodec:
         z = self.from_tokens(tokens, norm)
         return self.module.apply({"params": params}, z.reshape(z.shape[0], z.shape[1], len(self.cfg.parts), -1), mask,
                                  method=MTAVAE.decode)
+
+
+@functools.lru_cache(maxsize=16)
+def codec_programs(cfg: MTAVAEConfig) -> tuple:
+    """``(encode, decode)``: ``MotionCodec.encode_fn`` / ``decode_fn`` jitted, shared in this process by every codec
+    of config ``cfg`` (their params and normalisation are arguments): a stage 1 loaded again traces nothing again."""
+    codec = MotionCodec(cfg, None, None, None)
+    return jax.jit(codec.encode_fn), jax.jit(codec.decode_fn)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
