@@ -1,5 +1,6 @@
 """The window sampler: its reveal schedule, its draws, and parity with the torch reference's MAR loop."""
 
+import dataclasses
 import functools
 import types
 
@@ -74,6 +75,26 @@ def test_jitted_sampler_equals_its_materialised_draws(tiny, scfg):
     for row in range(2) if not guided else ():
         alone = sample(params, low[row : row + 1], None, None, spk[row : row + 1], seed[row : row + 1], keys[row : row + 1])
         np.testing.assert_allclose(np.asarray(alone)[0], ours[row], rtol=1e-5, atol=1e-5)
+
+
+def test_models_of_one_config_share_one_sampler_program(tiny):
+    """One jitted sampler per static signature: another model object of the same config (a run loaded again) gets the
+    same function, so it traces nothing again; other settings, another config or diffusion get their own. The params
+    are an argument, never baked in: the shared function follows whichever params it is given."""
+    task, params, low, spk, seed = tiny
+    scfg, n_seed = SamplerConfig(num_iter=2, diffusion_steps="3"), 3
+    model = lambda cfg=task.cfg, **kw: types.SimpleNamespace(module=MMAG(cfg), cfg=cfg, **{**_DIFFUSION, **kw})
+    sample = make_window_sampler(task, scfg, n_seed)
+    assert make_window_sampler(model(), scfg, n_seed) is sample
+    assert make_window_sampler(task, scfg, n_seed, hinted=True) is not sample
+    assert make_window_sampler(task, dataclasses.replace(scfg, num_iter=3), n_seed) is not sample
+    assert make_window_sampler(task, scfg, n_seed + 1) is not sample
+    assert make_window_sampler(model(dataclasses.replace(task.cfg, attn_window=2)), scfg, n_seed) is not sample
+    assert make_window_sampler(model(diffusion_steps=500), scfg, n_seed) is not sample
+    keys = jax.random.split(jax.random.key(3), 2)
+    other = jax.tree.map(lambda p: 1.5 * p, params)
+    a, b = (np.asarray(sample(p, low, None, None, spk, seed, keys)) for p in (params, other))
+    assert np.abs(a - b)[:, n_seed:].max() > 1e-3 and np.array_equal(a[:, :n_seed], b[:, :n_seed])
 
 
 def test_sampler_reveals_in_order_of_rank(tiny):
