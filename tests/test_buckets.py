@@ -71,6 +71,7 @@ def test_fgd_features_in_padded_batches_equal_each_sequence_alone():
     model = FGDAutoencoder(cfg)
     params = jax.jit(lambda k: model.init(k, jnp.zeros((1, 32, cfg.in_dim))))(jax.random.key(1))["params"]
     ev = Evaluator(params, cfg, "random weights", batch=2, step=128)
+    programs = ev._apply._cache_size()  # shared in the process by evaluators of this config: count what this adds
     rng = np.random.default_rng(2)
     seqs = [rng.normal(scale=0.3, size=(n, cfg.in_dim)).astype(np.float32) for n in (70, 200, 150)]
     feats = ev.features(seqs)
@@ -79,4 +80,4 @@ def test_fgd_features_in_padded_batches_equal_each_sequence_alone():
         alone = np.asarray(model.apply({"params": params}, jnp.asarray(s[None, :n]), method=FGDAutoencoder.encode))[0]
         assert f.shape == (n // 16, cfg.length)
         np.testing.assert_allclose(f, alone, atol=1e-5, rtol=1e-4)
-    assert ev._apply._cache_size() == 2  # (64, 128) in 128 frames, (192,) in 256
+    assert ev._apply._cache_size() - programs <= 2  # (64, 128) in 128 frames, (192,) in 256

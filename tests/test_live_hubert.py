@@ -70,6 +70,9 @@ def test_front_end_once_per_sample_and_bounded_shapes(hubert_dir, monkeypatch):
     forward would see each five times), and a 20-s stream compiles a bounded set of programs."""
     hf = HubertFeatures(hubert_dir)
     live = LiveHubert(hf, context=2.0)
+    programs = live._programs  # shared by every extractor of this config in the process: count what this stream adds
+    cached = lambda: [f._cache_size() for f in (programs.conv0, programs.after, programs.head)]
+    before = cached()
     seen = []
     padded = live._padded
     monkeypatch.setattr(live, "_padded", lambda x: seen.append(len(x)) or padded(x))
@@ -79,13 +82,12 @@ def test_front_end_once_per_sample_and_bounded_shapes(hubert_dir, monkeypatch):
     feats = _stream(live, audio, grid, n)
     assert feats.shape == (n, hf.dim) and np.all(np.isfinite(feats))
     assert sum(seen) < 1.1 * len(audio)
-    programs = live._programs
-    sizes = [f._cache_size() for f in (programs.conv0, programs.after, programs.head)]
-    assert max(sizes) <= 3
+    sizes = cached()
+    assert max(a - b for a, b in zip(sizes, before, strict=True)) <= 3
     assert len(live.feats) <= (2.0 + 2.5) * 50  # only the frames later chunks still need are held
     again = LiveHubert(hf, context=2.0)  # another stream of the same layout: the same programs, nothing compiled
     np.testing.assert_array_equal(_stream(again, audio, grid, n), feats)
-    assert [f._cache_size() for f in (programs.conv0, programs.after, programs.head)] == sizes
+    assert cached() == sizes
 
 
 def test_stream_is_closer_to_offline_than_chunk_forwards(hubert_dir):

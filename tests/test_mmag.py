@@ -303,8 +303,11 @@ def test_evaluator_trains_and_evaluate_prints_the_table(stage2, stage2_evaluator
 
 def test_chunked_decode_equals_whole_decode(stage2):
     from magjax.generation.generator import Generator
+    from magjax.trained.model import codec_programs
 
     gen = Generator.load(str(stage2 / "mmag"))
+    decoder = codec_programs(gen.model.codec.cfg)[1]  # shared in the process: count the programs this test adds
+    programs = decoder._cache_size()
     tokens = np.random.default_rng(0).normal(size=(700, gen.model.cfg.token_dim)).astype(np.float32)
     whole = gen.decode(tokens)
     chunked = gen.decode_chunked(tokens, chunk=200, context=32)
@@ -320,7 +323,7 @@ def test_chunked_decode_equals_whole_decode(stage2):
         part = gen.decode_chunked(tokens[:n], chunk=200, context=32)
         for k in whole:
             np.testing.assert_allclose(part[k][: n - 40], whole[k][: n - 40], rtol=1e-5, atol=1e-5)
-    assert gen._jitted["decode"]._cache_size() == 2
+    assert gen._jitted["decode"] is decoder and decoder._cache_size() - programs <= 2
 
 
 def test_generate_batch_over_a_folder_reports_bad_files_and_goes_on(stage2, tiny_corpus, tmp_path, capsys):
@@ -507,6 +510,7 @@ def test_batched_generation_equals_each_sequence_alone(stage2, tiny_corpus):
     # condition differs in the last bit (~7e-7), and a 3-step chain's first x0 estimate (abar ~ 2e-9)
     # multiplies that by ~1e3 (4e-4 in the tokens on an AMD EPYC), beyond what "the same motion" can mean
     scfg = SamplerConfig(num_iter=2, diffusion_steps="10")
+    programs = gen.window_sampler(scfg)._cache_size()  # shared in the process: count the programs this test adds
     audio, _ = soundfile.read(tiny_corpus / "wave16k" / "1_alpha_0_1_1.wav", dtype="float32")
     cuts = [audio, audio[: 7 * 16000], audio[: 3 * 16000], audio]  # 12, 7 and 3 s; the last a second sample
     reqs = [Request([a], len(a), 0, None, seed) for a, seed in zip(cuts, (0, 1, 2, 5), strict=True)]
@@ -519,7 +523,7 @@ def test_batched_generation_equals_each_sequence_alone(stage2, tiny_corpus):
         np.testing.assert_allclose(results[i].poses, alone.poses, rtol=1e-4, atol=1e-4)
     assert np.abs(results[0].poses - results[3].poses).max() > 1e-2  # another seed, another motion
     # by length: (12 s, 12 s, 7 s) then (3 s, the failed one, which runs no row) -> batches of 3 and 1; alone: 1
-    assert gen.window_sampler(scfg)._cache_size() == 2
+    assert gen.window_sampler(scfg)._cache_size() - programs <= 2
 
 
 def test_part_hints_model_reads_the_given_parts_only():

@@ -206,6 +206,7 @@ def test_hinted_sampler_keeps_known_tokens_anywhere(tiny):
     keys = jax.random.split(jax.random.key(5), 2)
     hinted = make_window_sampler(task, scfg, n_seed, hinted=True)
     plain = make_window_sampler(task, scfg, n_seed)
+    programs = hinted._cache_size()  # shared in the process: count the programs this test adds
     first = np.broadcast_to(np.arange(16) < n_seed, (2, 16))
     np.testing.assert_allclose(np.asarray(hinted(params, low, None, None, spk, seed, keys, first)),
                                np.asarray(plain(params, low, None, None, spk, seed, keys)), rtol=1e-5, atol=1e-5)
@@ -217,7 +218,7 @@ def test_hinted_sampler_keeps_known_tokens_anywhere(tiny):
     assert np.all(np.abs(out[~known] - seed[~known]).sum(-1) > 1e-3) and np.all(np.isfinite(out))
     everything = np.ones((2, 16), bool)
     np.testing.assert_array_equal(np.asarray(hinted(params, low, None, None, spk, seed, keys, everything)), seed)
-    assert hinted._cache_size() == 1  # the known set is data, not a shape
+    assert hinted._cache_size() - programs <= 1  # the known set is data, not a shape
     for row in range(2):
         alone = hinted(params, low[row: row + 1], None, None, spk[row: row + 1], seed[row: row + 1], keys[row: row + 1],
                        known[row: row + 1])

@@ -147,6 +147,7 @@ def test_short_hops_hand_each_frame_out_a_hop_after_its_audio(gen, audio, causal
     assert look == (0 if causal else 8)
     st = GestureStream(g, speaker=1, sampler=FAST, seed=7, live=LiveConfig(0.0, hop=0.1))
     assert st.hop == 3 and st.known == st.length - 3 and st.sampler.num_iter == 3
+    programs = st.engine.sample._cache_size()  # the sampler is shared in the process: count what this stream adds
     x = audio[: 16000 * 4]
     n = int(len(x) / 16000 * 30)
     got, out_at = [], {}
@@ -164,7 +165,7 @@ def test_short_hops_hand_each_frame_out_a_hop_after_its_audio(gen, audio, causal
         assert out_at[i] <= ready + 1, (i, out_at[i], ready)  # that audio and one frame more (it goes on)
         assert st.algorithmic_latency(i) == pytest.approx((ready - i) / 30)
     assert out_at[0] == 3 * (look // 3) + 4
-    assert st.engine.sample._cache_size() == 1
+    assert st.engine.sample._cache_size() - programs <= 1
     assert np.all(np.isfinite(frames.poses)) and frames.poses.std(0).max() > 1e-2  # it moves
 
 

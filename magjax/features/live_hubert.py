@@ -21,6 +21,7 @@ on its frames padded (masked) to a multiple of ``FRAME_BUCKET`` frames: a few co
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -71,30 +72,37 @@ class _Programs(NamedTuple):
     head: object  # (params, frames [1, N, C], mask [1, N]) -> the layer's hidden states [1, N, D]
 
 
+@functools.lru_cache(maxsize=8)
+def _jitted(cfg, layer: int) -> tuple:
+    """``(conv0, after, front, head)`` of ``_Programs`` for a HuBERT of config ``cfg`` up to ``layer``: shared in this
+    process by every extractor of that config (the params are an argument), so a run loaded again traces nothing."""
+    conv0 = after = front = None
+    if cfg.feat_extract_norm == "group":
+        conv = nn.Conv(cfg.conv_dim[0], (cfg.conv_kernel[0],), strides=(cfg.conv_stride[0],), padding="VALID",
+                       use_bias=cfg.conv_bias)
+        conv0 = jax.jit(lambda q, x: conv.apply({"params": q["conv0"]}, x[..., None]))
+        after_module = _FrontEndAfterFirst(cfg)
+        after = jax.jit(lambda q, c0, m, s: after_module.apply({"params": q["after"]}, c0, m, s))
+    else:
+        encoder = FeatureEncoder(cfg)
+        front = jax.jit(lambda q, x: encoder.apply({"params": q["front"]}, x))
+    head_module = _Transformer(cfg, layer)
+    head = jax.jit(lambda q, x, m: head_module.apply({"params": q["head"]}, x, m))
+    return conv0, after, front, head
+
+
 def _programs(features) -> _Programs:
     """``features``' live programs, made on first use and kept on it (every stream of a Generator shares them)."""
     if getattr(features, "_live_programs", None) is None:
-        cfg = features.config
         p = features.params
         fe = p["feature_extractor"]
         params = {"head": {k: v for k, v in p.items() if k != "feature_extractor"}, "front": fe}
-        conv0 = after = front = None
-        if cfg.feat_extract_norm == "group":
+        if features.config.feat_extract_norm == "group":
             first = fe["conv_layers_0"]
             rest = {k: v for k, v in fe.items() if k != "conv_layers_0"}
             rest["conv_layers_0_scale"], rest["conv_layers_0_bias"] = first["layer_norm"]["scale"], first["layer_norm"]["bias"]
             params.update(conv0=first["conv"], after=rest)
-            conv = nn.Conv(cfg.conv_dim[0], (cfg.conv_kernel[0],), strides=(cfg.conv_stride[0],), padding="VALID",
-                           use_bias=cfg.conv_bias)
-            conv0 = jax.jit(lambda q, x: conv.apply({"params": q["conv0"]}, x[..., None]))
-            after_module = _FrontEndAfterFirst(cfg)
-            after = jax.jit(lambda q, c0, m, s: after_module.apply({"params": q["after"]}, c0, m, s))
-        else:
-            encoder = FeatureEncoder(cfg)
-            front = jax.jit(lambda q, x: encoder.apply({"params": q["front"]}, x))
-        head_module = _Transformer(cfg, features.layer)
-        head = jax.jit(lambda q, x, m: head_module.apply({"params": q["head"]}, x, m))
-        features._live_programs = _Programs(params, conv0, after, front, head)
+        features._live_programs = _Programs(params, *_jitted(features.config, features.layer))
     return features._live_programs
 
 
